@@ -1,0 +1,626 @@
+"""Load and validate a scenario TOML file into the frozen objects of :mod:`sim.scenario.model`.
+
+TOML units: lengths in metres; angles in degrees in keys ending ``_deg``; CCD sizes and focal lengths
+in millimetres in keys ending ``_mm``; times in seconds in keys ending ``_s``. The objects returned are
+in SI units (m, rad, s); pose and heading angles are wrapped to (-pi, pi].
+
+Every problem is reported as a :class:`ScenarioError` with one line ``"<file>: <key.path>: <problem>"``;
+the first problem found (in file order, roughly) is the one raised. Unknown keys are errors at every
+level, with a suggestion for near misses, so that a typo never passes silently.
+
+The reading is driven by two small pieces: ``_KEYS``, the allowed keys of each kind of table, and
+``_Node``, a typed reader over one table that knows its key path for error messages.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.resources
+import math
+import re
+import tomllib
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from sim.scenario.model import (
+    LENS_MODELS,
+    CostBand,
+    CostTable,
+    Landmark,
+    LedLayout,
+    Lens,
+    Mission,
+    Obstacle,
+    Odometry,
+    OnboardCamera,
+    OverheadCamera,
+    Robot,
+    Room,
+    Scenario,
+    SensorEffects,
+    Wall,
+)
+
+__all__ = ["ScenarioError", "default_scenario_path", "load_scenario", "loads_scenario"]
+
+_EPS = 1e-9  # tolerance (m) for "on the boundary" tests
+_MAX_SUPERSAMPLE = 8
+
+
+class ScenarioError(ValueError):
+    """An invalid scenario: ``str(err)`` is one line ``"<file>: <key.path>: <problem>"``.
+
+    The parts are also available as ``source``, ``path`` (empty for the top level) and ``problem``.
+    """
+
+    def __init__(self, source: str, path: str, problem: str) -> None:
+        self.source = source
+        self.path = path
+        self.problem = problem
+        where = f"{source}: {path}" if path else source
+        super().__init__(f"{where}: {problem}")
+
+    def __reduce__(self) -> tuple[type[ScenarioError], tuple[str, str, str]]:
+        return (type(self), (self.source, self.path, self.problem))
+
+
+# --------------------------------------------------------------------------------------------------
+# Schema: the allowed keys of each kind of table.
+
+_SENSOR_KEYS = (
+    "grey", "illumination_amplitude", "illumination_scale", "illumination_pair_change", "vignetting",
+    "exposure", "shot_noise_gain", "read_noise_sigma", "blur_sigma_px",
+)
+
+_KEYS: dict[str, tuple[str, ...]] = {
+    "root": ("scenario", "room", "obstacles", "cameras", "landmarks", "robots", "mission", "costs", "sensor"),
+    "scenario": ("name", "description"),
+    "room": ("size", "height", "wall_thickness", "walls"),
+    "wall": ("name", "start", "end", "thickness", "height"),
+    "obstacle": ("name", "polygon", "height"),
+    "camera": ("name", "position", "yaw_deg", "tilt_deg", "tilt_azimuth_deg", "resolution", "ccd_size_mm",
+               "supersample", "principal_offset_px", "lens"),
+    "lens": ("model", "focal_mm", "fov_deg", "k"),
+    "landmark": ("id", "position", "height", "normal_deg", "size"),
+    "robot": ("name", "footprint", "height", "start", "landmark_id", "leds", "camera", "odometry"),
+    "leds": ("rectangle", "height", "diameter", "radiance"),
+    "onboard_camera": ("resolution", "ccd_size_mm", "focal_mm", "position", "yaw_deg", "pitch_deg",
+                       "supersample"),
+    "odometry": ("k_r", "k_l", "wheel_base"),
+    "mission": ("start", "goal"),
+    "costs": ("overhead", "landmark", "turn_s_per_rad"),
+    "overhead_band": ("upto_deg", "t_s"),
+    "landmark_band": ("upto_m", "t_s"),
+    "sensor": ("overhead", "onboard"),
+    "sensor_effects": _SENSOR_KEYS,
+}
+
+# Bounds of the SensorEffects numbers: key -> keyword bounds for _Node.number.
+_SENSOR_BOUNDS: dict[str, dict[str, float]] = {
+    "illumination_amplitude": {"ge": 0.0},
+    "illumination_scale": {"gt": 0.0},
+    "illumination_pair_change": {"ge": 0.0},
+    "vignetting": {"ge": 0.0, "le": 1.0},
+    "exposure": {"gt": 0.0},
+    "shot_noise_gain": {"ge": 0.0},
+    "read_noise_sigma": {"ge": 0.0},
+    "blur_sigma_px": {"ge": 0.0},
+}
+
+_REQUIRED: Any = object()
+
+
+# --------------------------------------------------------------------------------------------------
+# Value checks shared by the reader methods.
+
+def _describe(value: Any) -> str:
+    """A TOML-flavoured description of a value's type, for 'must be X, got Y' messages."""
+    if isinstance(value, bool):
+        return f"a boolean ({str(value).lower()})"
+    if isinstance(value, int | float):
+        return f"a number ({value!r})"
+    if isinstance(value, str):
+        return f"a string ({value!r})"
+    if isinstance(value, list):
+        return f"an array of {len(value)}"
+    if isinstance(value, dict):
+        return "a table"
+    return f"a date/time ({value})"
+
+
+def _g(x: float) -> str:
+    return f"{x:g}"
+
+
+def _range_text(gt: float | None, ge: float | None, lt: float | None, le: float | None) -> str:
+    lo = (f"({_g(gt)}" if gt is not None else f"[{_g(ge)}") if (gt is not None or ge is not None) else None
+    hi = (f"{_g(lt)})" if lt is not None else f"{_g(le)}]") if (lt is not None or le is not None) else None
+    if lo and hi:
+        return f"in {lo}, {hi}"
+    if lo:
+        return f"> {_g(gt)}" if gt is not None else f">= {_g(ge)}"
+    return f"< {_g(lt)}" if lt is not None else f"<= {_g(le)}"
+
+
+def _check_number(src: str, path: str, value: Any, *, integer: bool = False, gt: float | None = None,
+                  ge: float | None = None, lt: float | None = None, le: float | None = None) -> float:
+    """``value`` as a finite number (an int when ``integer``) within the given bounds."""
+    if integer:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(src, path, f"must be an integer, got {_describe(value)}")
+    elif isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(src, path, f"must be a number, got {_describe(value)}")
+    if not math.isfinite(value):
+        raise ScenarioError(src, path, f"must be finite, got {value!r}")
+    if ((gt is not None and not value > gt) or (ge is not None and not value >= ge)
+            or (lt is not None and not value < lt) or (le is not None and not value <= le)):
+        raise ScenarioError(src, path, f"must be {_range_text(gt, ge, lt, le)}, got {value!r}")
+    return value if integer else float(value)
+
+
+def _check_vec(src: str, path: str, value: Any, n: int, **bounds: Any) -> tuple:
+    """``value`` as a tuple of exactly ``n`` numbers, each checked by :func:`_check_number`."""
+    if not isinstance(value, list) or len(value) != n:
+        raise ScenarioError(src, path, f"must be an array of {n} numbers, got {_describe(value)}")
+    return tuple(_check_number(src, f"{path}[{i}]", v, **bounds) for i, v in enumerate(value))
+
+
+def _wrap(angle: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    a = math.remainder(angle, 2.0 * math.pi)
+    return math.pi if a <= -math.pi else a
+
+
+def _rad(deg: float) -> float:
+    return _wrap(math.radians(deg))
+
+
+def _mm(values: Iterable[float]) -> tuple[float, ...]:
+    return tuple(v * 1e-3 for v in values)
+
+
+class _Node:
+    """A typed reader over one TOML table at key path ``path`` of file ``src``.
+
+    Unknown keys are rejected when the node is made (before any missing-key error, so that a typo is
+    reported as such, with a suggestion). Each reader method takes the key and validates its value.
+    """
+
+    def __init__(self, src: str, path: str, data: dict[str, Any], keys: Sequence[str]) -> None:
+        self.src, self.path, self.data, self.keys = src, path, data, tuple(keys)
+        for key in data:
+            if key not in self.keys:
+                close = difflib.get_close_matches(key, self.keys, n=1)
+                hint = f"did you mean {close[0]!r}?" if close else f"allowed: {', '.join(self.keys)}"
+                raise self.error(None, f"unknown key {key!r} ({hint})")
+
+    def sub(self, key: str) -> str:
+        """Key path of ``key`` inside this table."""
+        return f"{self.path}.{key}" if self.path else key
+
+    def error(self, key: str | None, problem: str) -> ScenarioError:
+        """An error about ``key`` (or the whole table when None)."""
+        return ScenarioError(self.src, self.path if key is None else self.sub(key), problem)
+
+    def has(self, key: str) -> bool:
+        """Whether ``key`` is present."""
+        return key in self.data
+
+    def _get(self, key: str, default: Any) -> Any:
+        assert key in self.keys, f"schema for {self.path!r} lacks {key!r}"
+        if key in self.data:
+            return self.data[key]
+        if default is _REQUIRED:
+            raise self.error(None, f"missing key {key!r}")
+        return default
+
+    def number(self, key: str, *, default: Any = _REQUIRED, positive: bool = False, **bounds: Any) -> float:
+        """A finite number (int or float, never bool); ``positive`` means > 0."""
+        value = self._get(key, default)
+        if key not in self.data:
+            return value
+        if positive:
+            bounds["gt"] = 0.0
+        return _check_number(self.src, self.sub(key), value, **bounds)
+
+    def integer(self, key: str, *, default: Any = _REQUIRED, **bounds: Any) -> int:
+        """An integer (never bool) within bounds."""
+        value = self._get(key, default)
+        if key not in self.data:
+            return value
+        return int(_check_number(self.src, self.sub(key), value, integer=True, **bounds))
+
+    def boolean(self, key: str, *, default: Any = _REQUIRED) -> bool:
+        """A TOML boolean."""
+        value = self._get(key, default)
+        if key in self.data and not isinstance(value, bool):
+            raise self.error(key, f"must be a boolean (true/false), got {_describe(value)}")
+        return value
+
+    def string(self, key: str, *, default: Any = _REQUIRED, choices: Sequence[str] | None = None) -> str:
+        """A non-empty string, one of ``choices`` when given."""
+        value = self._get(key, default)
+        if key not in self.data:
+            return value
+        if not isinstance(value, str):
+            raise self.error(key, f"must be a string, got {_describe(value)}")
+        if not value.strip():
+            raise self.error(key, "must not be empty")
+        if choices is not None and value not in choices:
+            close = difflib.get_close_matches(value, choices, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise self.error(key, f"must be one of {', '.join(choices)}; got {value!r}{hint}")
+        return value
+
+    def vec(self, key: str, n: int, *, default: Any = _REQUIRED, positive: bool = False,
+            **bounds: Any) -> tuple:
+        """Exactly ``n`` numbers (ints with ``integer=True``); ``positive`` means each > 0."""
+        value = self._get(key, default)
+        if key not in self.data:
+            return value
+        if positive:
+            bounds["gt"] = 0
+        return _check_vec(self.src, self.sub(key), value, n, **bounds)
+
+    def points(self, key: str, *, min_count: int) -> list[tuple[float, float]]:
+        """An array of at least ``min_count`` [x, y] points."""
+        value = self._get(key, _REQUIRED)
+        if not isinstance(value, list):
+            raise self.error(key, f"must be an array of [x, y] points, got {_describe(value)}")
+        if len(value) < min_count:
+            raise self.error(key, f"needs at least {min_count} points, got {len(value)}")
+        return [_check_vec(self.src, f"{self.sub(key)}[{i}]", p, 2) for i, p in enumerate(value)]
+
+    def table(self, key: str, kind: str, *, default: Any = _REQUIRED) -> _Node:
+        """The sub-table ``key``, read with the schema ``_KEYS[kind]`` (empty when absent with a default)."""
+        value = self._get(key, default)
+        if not isinstance(value, dict):
+            raise self.error(key, f"must be a table, got {_describe(value)}")
+        return _Node(self.src, self.sub(key), value, _KEYS[kind])
+
+    def tables(self, key: str, kind: str, *, min_count: int = 0, required: bool = True) -> list[_Node]:
+        """The array of tables ``key`` (``[[key]]`` or an array of inline tables)."""
+        value = self._get(key, _REQUIRED if required else [])
+        if not isinstance(value, list):
+            raise self.error(key, f"must be an array of tables ([[{self.sub(key)}]]), got {_describe(value)}")
+        if len(value) < min_count:
+            raise self.error(key, f"needs at least {min_count} entr{'y' if min_count == 1 else 'ies'}, "
+                                  f"got {len(value)}")
+        nodes = []
+        for i, item in enumerate(value):
+            path = f"{self.sub(key)}[{i}]"
+            if not isinstance(item, dict):
+                raise ScenarioError(self.src, path, f"must be a table, got {_describe(item)}")
+            nodes.append(_Node(self.src, path, item, _KEYS[kind]))
+        return nodes
+
+
+class _Unique:
+    """Registry that rejects a value seen before, naming both places."""
+
+    def __init__(self, src: str, what: str) -> None:
+        self.src, self.what, self.seen = src, what, {}
+
+    def add(self, value: Any, path: str) -> None:
+        if value in self.seen:
+            raise ScenarioError(self.src, path, f"duplicate {self.what} {value!r} (also {self.seen[value]})")
+        self.seen[value] = path
+
+
+# --------------------------------------------------------------------------------------------------
+# Geometry checks.
+
+def _cross(o: Sequence[float], a: Sequence[float], b: Sequence[float]) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _on_segment(p: Sequence[float], a: Sequence[float], b: Sequence[float]) -> bool:
+    """Whether p lies on the closed segment a-b."""
+    return (_cross(a, b, p) == 0.0 and min(a[0], b[0]) <= p[0] <= max(a[0], b[0])
+            and min(a[1], b[1]) <= p[1] <= max(a[1], b[1]))
+
+
+def _segments_intersect(a: Sequence[float], b: Sequence[float], c: Sequence[float],
+                        d: Sequence[float]) -> bool:
+    """Whether closed segments a-b and c-d share a point (touching counts)."""
+    d1, d2, d3, d4 = _cross(c, d, a), _cross(c, d, b), _cross(a, b, c), _cross(a, b, d)
+    if ((d1 > 0) != (d2 > 0) and d1 != 0 and d2 != 0) and ((d3 > 0) != (d4 > 0) and d3 != 0 and d4 != 0):
+        return True
+    return _on_segment(a, c, d) or _on_segment(b, c, d) or _on_segment(c, a, b) or _on_segment(d, a, b)
+
+
+def _signed_area(pts: Sequence[Sequence[float]]) -> float:
+    n = len(pts)
+    return 0.5 * sum(pts[i][0] * pts[(i + 1) % n][1] - pts[(i + 1) % n][0] * pts[i][1] for i in range(n))
+
+
+def _polygon_problem(pts: Sequence[tuple[float, float]]) -> str | None:
+    """Why ``pts`` is not a simple polygon of non-zero area, or None."""
+    n = len(pts)
+    for i in range(n):
+        if pts[i] == pts[(i + 1) % n]:
+            return f"vertices {i} and {(i + 1) % n} coincide"
+    edges = [(i, (i + 1) % n) for i in range(n)]
+    for e in range(n):
+        for f in range(e + 1, n):
+            (a, b), (c, d) = edges[e], edges[f]
+            if b == c or d == a:  # adjacent edges share one vertex: they must not fold back on each other
+                u, w = (a, d) if b == c else (b, c)  # the two non-shared vertices
+                if _on_segment(pts[w], pts[a], pts[b]) or _on_segment(pts[u], pts[c], pts[d]):
+                    return f"is not simple: edges {a}-{b} and {c}-{d} overlap"
+            elif _segments_intersect(pts[a], pts[b], pts[c], pts[d]):
+                return f"is not simple: edges {a}-{b} and {c}-{d} intersect"
+    if abs(_signed_area(pts)) < 1e-12:
+        return "has zero area"
+    return None
+
+
+def _ccw(pts: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
+    """The polygon in counter-clockwise order (clockwise input reversed, first vertex kept)."""
+    if _signed_area(pts) < 0.0:
+        pts = [pts[0], *pts[:0:-1]]
+    return tuple(pts)
+
+
+def _room_text(room: Room) -> str:
+    return f"the room [0, {_g(room.size[0])}] x [0, {_g(room.size[1])}]"
+
+
+def _check_on_floor(n: _Node, key: str, xy: Sequence[float], room: Room, *, strict: bool) -> None:
+    """``xy`` inside the room's floor rectangle (strictly, or with the boundary allowed)."""
+    sx, sy = room.size
+    if strict:
+        ok = 0.0 < xy[0] < sx and 0.0 < xy[1] < sy
+    else:
+        ok = -_EPS <= xy[0] <= sx + _EPS and -_EPS <= xy[1] <= sy + _EPS
+    if not ok:
+        where = "strictly inside" if strict else "inside"
+        raise n.error(key, f"({_g(xy[0])}, {_g(xy[1])}) must be {where} {_room_text(room)}")
+
+
+# --------------------------------------------------------------------------------------------------
+# Readers, one per kind of table.
+
+def _read_room(n: _Node) -> Room:
+    sx, sy = n.vec("size", 2, positive=True)
+    room = Room(size=(sx, sy), height=n.number("height", positive=True),
+                wall_thickness=n.number("wall_thickness", positive=True))
+    names = _Unique(n.src, "name")
+    walls = []
+    for w in n.tables("walls", "wall", required=False):
+        name = w.string("name")
+        start = w.vec("start", 2)
+        end = w.vec("end", 2)
+        _check_on_floor(w, "start", start, room, strict=False)
+        _check_on_floor(w, "end", end, room, strict=False)
+        if math.dist(start, end) <= _EPS:
+            raise w.error(None, f"start and end coincide at ({_g(start[0])}, {_g(start[1])}): zero length")
+        walls.append(Wall(name=name, start=start, end=end, thickness=w.number("thickness", positive=True),
+                          height=w.number("height", positive=True)))
+        names.add(name, w.sub("name"))
+    return Room(size=room.size, height=room.height, wall_thickness=room.wall_thickness, walls=tuple(walls))
+
+
+def _read_obstacle(n: _Node, room: Room) -> Obstacle:
+    name = n.string("name")
+    pts = n.points("polygon", min_count=3)
+    problem = _polygon_problem(pts)
+    if problem:
+        raise n.error("polygon", problem)
+    for i, p in enumerate(pts):
+        _check_on_floor(n, f"polygon[{i}]", p, room, strict=False)
+    return Obstacle(name=name, polygon=_ccw(pts), height=n.number("height", positive=True))
+
+
+def _read_lens(n: _Node) -> Lens:
+    model = n.string("model", choices=LENS_MODELS)
+    focal = n.number("focal_mm", positive=True) * 1e-3
+    fov_deg = n.number("fov_deg", gt=0.0, lt=360.0)
+    if model == "gnomonic" and not fov_deg < 180.0:
+        raise n.error("fov_deg", f"must be < 180 for the gnomonic model (tan diverges), got {fov_deg!r}")
+    if model != "gnomonic" and not fov_deg <= 200.0:
+        raise n.error("fov_deg", f"must be <= 200, got {fov_deg!r}")
+    if model == "kannala_brandt":
+        k = n.vec("k", 4)
+    elif n.has("k"):
+        raise n.error("k", f"allowed only with model 'kannala_brandt', not {model!r}")
+    else:
+        k = (0.0, 0.0, 0.0, 0.0)
+    return Lens(model=model, focal=focal, fov=math.radians(fov_deg), k=k)
+
+
+def _read_camera(n: _Node, room: Room) -> OverheadCamera:
+    name = n.string("name")
+    pos = n.vec("position", 3)
+    _check_on_floor(n, "position", pos, room, strict=True)
+    if not 0.0 < pos[2] < room.height:
+        raise n.error("position", f"z = {_g(pos[2])} must be above the floor and strictly below the "
+                                  f"ceiling (room.height = {_g(room.height)})")
+    return OverheadCamera(
+        name=name,
+        position=pos,
+        yaw=_rad(n.number("yaw_deg")),
+        tilt=math.radians(n.number("tilt_deg", default=0.0, ge=0.0, lt=90.0)),
+        tilt_azimuth=_rad(n.number("tilt_azimuth_deg", default=0.0)),
+        resolution=n.vec("resolution", 2, integer=True, gt=0),
+        ccd_size=_mm(n.vec("ccd_size_mm", 2, positive=True)),
+        supersample=n.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE),
+        principal_offset_px=n.vec("principal_offset_px", 2, default=(0.0, 0.0)),
+        lens=_read_lens(n.table("lens", "lens")),
+    )
+
+
+def _read_landmark(n: _Node, room: Room) -> Landmark:
+    lid = n.integer("id", ge=0, le=255)
+    xy = n.vec("position", 2)
+    _check_on_floor(n, "position", xy, room, strict=False)
+    z = n.number("height", positive=True)
+    normal = _rad(n.number("normal_deg"))
+    w, h = n.vec("size", 2, positive=True)
+    if z - h / 2.0 < -_EPS or z + h / 2.0 > room.height + _EPS:
+        raise n.error("height", f"the sheet spans z = {_g(z - h / 2.0)}..{_g(z + h / 2.0)} m, outside "
+                                f"[0, room.height = {_g(room.height)}]")
+    return Landmark(id=lid, position=(xy[0], xy[1], z), normal=normal, size=(w, h))
+
+
+def _read_robot(n: _Node, room: Room) -> Robot:
+    name = n.string("name")
+    footprint = n.vec("footprint", 2, positive=True)
+    height = n.number("height", positive=True)
+    x, y, th_deg = n.vec("start", 3)
+    _check_on_floor(n, "start", (x, y), room, strict=True)
+    landmark_id = n.integer("landmark_id", default=None, ge=0, le=255)
+
+    ln = n.table("leds", "leds")
+    leds = LedLayout(rectangle=ln.vec("rectangle", 2, positive=True),
+                     height=ln.number("height", positive=True),
+                     diameter=ln.number("diameter", positive=True),
+                     radiance=ln.number("radiance", default=4.0, positive=True))
+    for axis in range(2):
+        half, limit = leds.rectangle[axis] / 2.0, footprint[axis] / 2.0 + leds.diameter / 2.0
+        if half > limit + _EPS:
+            raise ln.error(f"rectangle[{axis}]", f"LEDs at +/-{_g(half)} m stick out of the footprint "
+                                                 f"(footprint[{axis}]/2 + diameter/2 = {_g(limit)} m)")
+
+    cn = n.table("camera", "onboard_camera")
+    camera = OnboardCamera(
+        resolution=cn.vec("resolution", 2, integer=True, gt=0),
+        ccd_size=_mm(cn.vec("ccd_size_mm", 2, positive=True)),
+        focal=cn.number("focal_mm", positive=True) * 1e-3,
+        position=cn.vec("position", 3),
+        yaw=_rad(cn.number("yaw_deg", default=0.0)),
+        pitch=math.radians(cn.number("pitch_deg", default=0.0, gt=-90.0, lt=90.0)),
+        supersample=cn.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE),
+    )
+
+    on = n.table("odometry", "odometry")
+    odometry = Odometry(k_r=on.number("k_r", ge=0.0), k_l=on.number("k_l", ge=0.0),
+                        wheel_base=on.number("wheel_base", positive=True))
+    return Robot(name=name, footprint=footprint, height=height, leds=leds, camera=camera, odometry=odometry,
+                 start=(x, y, _rad(th_deg)), landmark_id=landmark_id)
+
+
+def _read_mission(n: _Node, room: Room) -> Mission:
+    poses = {}
+    for key in ("start", "goal"):
+        x, y, th_deg = n.vec(key, 3)
+        _check_on_floor(n, key, (x, y), room, strict=True)
+        poses[key] = (x, y, _rad(th_deg))
+    return Mission(**poses)
+
+
+def _read_bands(n: _Node, key: str, kind: str, upto_key: str, scale: float,
+                **bounds: Any) -> tuple[CostBand, ...]:
+    bands: list[CostBand] = []
+    prev = None
+    for b in n.tables(key, kind, min_count=1):
+        upto = b.number(upto_key, gt=0.0, **bounds)
+        if prev is not None and not upto > prev:
+            raise b.error(upto_key, f"must be strictly greater than the previous band's ({_g(prev)}), "
+                                    f"got {upto!r}")
+        prev = upto
+        bands.append(CostBand(upto=upto * scale, t=b.number("t_s", ge=0.0)))
+    return tuple(bands)
+
+
+def _read_costs(n: _Node) -> CostTable:
+    return CostTable(
+        overhead=_read_bands(n, "overhead", "overhead_band", "upto_deg", math.pi / 180.0, le=180.0),
+        landmark=_read_bands(n, "landmark", "landmark_band", "upto_m", 1.0),
+        turn_per_rad=n.number("turn_s_per_rad", default=0.0, ge=0.0),
+    )
+
+
+def _read_sensor(n: _Node, defaults: SensorEffects) -> SensorEffects:
+    values: dict[str, Any] = {"grey": n.boolean("grey", default=defaults.grey)}
+    for key, bounds in _SENSOR_BOUNDS.items():
+        values[key] = n.number(key, default=getattr(defaults, key), **bounds)
+    return SensorEffects(**values)
+
+
+def _read_scenario(root: _Node, source: str) -> Scenario:
+    meta = root.table("scenario", "scenario")
+    name = meta.string("name")
+    meta.string("description", default="")
+    room = _read_room(root.table("room", "room"))
+
+    obstacles = []
+    names = _Unique(root.src, "name")
+    for o in root.tables("obstacles", "obstacle", required=False):
+        obstacles.append(_read_obstacle(o, room))
+        names.add(obstacles[-1].name, o.sub("name"))
+
+    cameras = []
+    names = _Unique(root.src, "name")
+    for c in root.tables("cameras", "camera"):
+        cameras.append(_read_camera(c, room))
+        names.add(cameras[-1].name, c.sub("name"))
+
+    landmarks = []
+    ids = _Unique(root.src, "id")
+    for lm in root.tables("landmarks", "landmark", required=False):
+        landmarks.append(_read_landmark(lm, room))
+        ids.add(landmarks[-1].id, lm.sub("id"))
+
+    robots = []
+    names = _Unique(root.src, "name")
+    for r in root.tables("robots", "robot", min_count=1):
+        robots.append(_read_robot(r, room))
+        names.add(robots[-1].name, r.sub("name"))
+        if robots[-1].landmark_id is not None:
+            ids.add(robots[-1].landmark_id, r.sub("landmark_id"))
+
+    mission = _read_mission(root.table("mission", "mission"), room)
+    costs = _read_costs(root.table("costs", "costs"))
+    sensor = root.table("sensor", "sensor", default={})
+    overhead = _read_sensor(sensor.table("overhead", "sensor_effects", default={}), SensorEffects())
+    onboard = _read_sensor(sensor.table("onboard", "sensor_effects", default={}), SensorEffects(grey=False))
+    return Scenario(name=name, source=source, room=room, obstacles=tuple(obstacles), cameras=tuple(cameras),
+                    landmarks=tuple(landmarks), robots=tuple(robots), mission=mission, costs=costs,
+                    overhead_sensor=overhead, onboard_sensor=onboard)
+
+
+# --------------------------------------------------------------------------------------------------
+# Public API.
+
+_TOML_POS = re.compile(r"^(?P<msg>.*) \(at (?:line (?P<line>\d+), column (?P<col>\d+)|end of document)\)$")
+
+
+def loads_scenario(text: str, source: str = "<string>") -> Scenario:
+    """Parse and validate scenario TOML ``text``; ``source`` names it in errors and in ``Scenario.source``.
+
+    Raises :class:`ScenarioError` (one line) on the first problem found.
+    """
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = _TOML_POS.match(str(exc))
+        if m is None:
+            raise ScenarioError(source, "", f"TOML syntax error: {exc}") from None
+        where = f"line {m['line']}, column {m['col']}" if m["line"] else "end of document"
+        raise ScenarioError(source, where, f"TOML syntax error: {m['msg']}") from None
+    return _read_scenario(_Node(source, "", data, _KEYS["root"]), source)
+
+
+def default_scenario_path() -> Path:
+    """Path of the embedded default scenario ``assets/scenarios/lab.toml``."""
+    return Path(str(importlib.resources.files("assets") / "scenarios" / "lab.toml"))
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Load and validate the scenario file at ``path`` (the embedded default when None).
+
+    Raises :class:`ScenarioError` for invalid content (including a file that is not UTF-8) and
+    :class:`OSError` (e.g. FileNotFoundError) when the file cannot be read.
+    """
+    if path is None:
+        resource = importlib.resources.files("assets") / "scenarios" / "lab.toml"
+        source, raw = str(resource), resource.read_bytes()
+    else:
+        source, raw = str(path), Path(path).read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(source, "", f"not a UTF-8 text file ({exc.reason} at byte {exc.start})") from None
+    return loads_scenario(text, source)
