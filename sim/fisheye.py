@@ -6,7 +6,8 @@ is unprojected through the TRUE lens into a ray, the ray picks the cube face it 
 each face is rendered only over the tight sub-window (an asymmetric frustum) its rays reach. The tables
 are built once per camera; a frame is a few face renders, one atlas and one ``cv2.remap``. A region
 of interest is rendered as ONE pinhole view aimed at the region's mean ray, over the sub-window its
-rays reach (falling back to the cube faces for a region wider than 120 deg). Each view's focal length
+rays reach, or as 2 x 2 such tiles where one view would oversample much (a region spanning a wide
+range of angles), falling back to the cube faces for a region wider than 120 deg. Each view's focal length
 is the smallest that samples the scene at least as finely as the fish-eye pixels it serves.
 
 The cube is turned by a small generic rotation against the camera so that no scene vertex lies
@@ -15,6 +16,7 @@ exactly on a face's camera plane (TinyRenderer drops such triangles, DESIGN.md 5
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -30,6 +32,9 @@ from vision.pinhole import PinholeIntrinsics
 CUBE_TWIST = axis_angle(np.array([0.31, 0.53, 0.79]), 0.061)
 ATLAS_GAP = 2
 MAX_VIEW_COS = 0.5   # a region of interest fits one view when its rays are within 60 deg of its mean
+TILE_WHEN_OVERSAMPLED = 1.6   # try 2 x 2 tiles when one view rasterises more pixels than this per ROI pixel
+CALL_COST_PIXELS = 3500
+ROI_PLAN_CACHE = 64
 
 
 def _face_rotations() -> np.ndarray:
@@ -65,6 +70,17 @@ class Plan:
     map_y: np.ndarray
     nearest: np.ndarray
 
+    @property
+    def pixels(self) -> int:
+        """Pixels TinyRenderer rasterises for this plan."""
+        return sum(w.K.width * w.K.height for w in self.windows)
+
+    @property
+    def cost(self) -> float:
+        """Relative render cost: pixels plus a fixed cost per call (measured: ~0.2 us per pixel and
+        ~0.7 ms per call on the lab scene)."""
+        return self.pixels + CALL_COST_PIXELS * len(self.windows)
+
 
 def true_projection(cam: OverheadCamera) -> FisheyeProjection:
     """The camera's TRUE lens projection (what the simulator renders; the pipeline never reads it)."""
@@ -94,34 +110,68 @@ class FisheyeCamera:
         uv = np.stack([(j + 0.5) / ss - 0.5, (i + 0.5) / ss - 0.5], axis=-1)
         self._rays = self.projection.unproject(uv)                  # camera frame, NaN outside the lens
         self._cube = [CUBE_TWIST @ face for face in FACES]
+        self._roi_plans: OrderedDict[tuple[int, int, int, int], Plan] = OrderedDict()
 
     @cached_property
     def _full_plan(self) -> Plan:
-        return self._plan(slice(None), slice(None), self._cube)
+        rays = self._rays
+        return self._plan(rays, self._cube, self._nearest_face(rays, self._cube))
 
-    def _region_views(self, rays: np.ndarray) -> list[np.ndarray]:
-        """One view aimed at the mean ray of a region, or the cube faces if the region is too wide."""
+    @staticmethod
+    def _nearest_face(rays: np.ndarray, views: list[np.ndarray]) -> np.ndarray:
+        """Index of the view each ray leaves through (largest component along its axis); -1 if invalid."""
+        axes = np.stack([R[:, 2] for R in views])
+        owner = np.argmax(np.nan_to_num(rays) @ axes.T, axis=-1)
+        return np.where(np.all(np.isfinite(rays), axis=-1), owner, -1)
+
+    @staticmethod
+    def _aimed_view(rays: np.ndarray) -> np.ndarray | None:
+        """A view aimed at the mean of ``rays`` with x tangential to the fish-eye image, or None if the
+        rays spread wider than one view should cover."""
         good = rays[np.all(np.isfinite(rays), axis=-1)]
         if len(good) == 0:
-            return self._cube
+            return None
         z = good.mean(axis=0)
         z /= np.linalg.norm(z)
         if (good @ z).min() < MAX_VIEW_COS:
-            return self._cube
-        x = np.cross([0.0, 0.0, 1.0], z)          # tangential to the fish-eye image at the region
+            return None
+        x = np.cross([0.0, 0.0, 1.0], z)
         if np.linalg.norm(x) < 0.05:
             x = np.array([1.0, 0.0, 0.0]) - z[0] * z
         x /= np.linalg.norm(x)
-        return [np.column_stack([x, np.cross(z, x), z])]
+        return np.column_stack([x, np.cross(z, x), z])
 
-    def _plan(self, rows: slice, cols: slice, views: list[np.ndarray]) -> Plan:
-        """Windows and resampling maps for the (supersampled) pixels [rows, cols] through ``views``
-        (rotations of the views in the camera frame)."""
+    def _region_plan(self, rows: slice, cols: slice) -> Plan:
+        """The cheapest plan for a region: one aimed view, 2 x 2 aimed tiles, or the cube faces."""
         rays = self._rays[rows, cols]
-        valid = np.all(np.isfinite(rays), axis=-1)
-        rays = np.where(valid[..., None], rays, 0.0)
-        local = np.einsum("fji,hwj->hwfi", np.stack(views), rays)
-        owner = np.where(valid, np.argmax(local[..., 2], axis=-1), -1)
+        h, w = rays.shape[:2]
+        best: Plan | None = None
+        for n in (1, 2):
+            tile = (np.arange(h)[:, None] * n // h) * n + (np.arange(w)[None, :] * n // w)
+            views = [self._aimed_view(rays[tile == t]) for t in range(n * n)]
+            if any(v is None for v in views):
+                continue
+            owner = np.where(np.all(np.isfinite(rays), axis=-1), tile, -1)
+            plan = self._plan(rays, views, owner)
+            if best is None or plan.cost < best.cost:
+                best = plan
+            if best.pixels <= TILE_WHEN_OVERSAMPLED * h * w:
+                break
+        return best if best is not None else self._plan(rays, self._cube, self._nearest_face(rays, self._cube))
+
+    def _roi_plan(self, roi: tuple[int, int, int, int]) -> Plan:
+        """The plan of a region of interest, kept for the most recent ROIs (a campaign repeats them)."""
+        if roi in self._roi_plans:
+            self._roi_plans.move_to_end(roi)
+        else:
+            self._roi_plans[roi] = self._region_plan(*self.roi_slices(roi))
+            if len(self._roi_plans) > ROI_PLAN_CACHE:
+                self._roi_plans.popitem(last=False)
+        return self._roi_plans[roi]
+
+    def _plan(self, rays: np.ndarray, views: list[np.ndarray], owner: np.ndarray) -> Plan:
+        """Windows and resampling maps for (supersampled) camera-frame ``rays`` (h, w, 3) rendered by
+        ``views`` (rotations in the camera frame); ``owner`` (h, w) says which view serves each ray."""
         map_x = np.full(owner.shape, -10.0)
         map_y = np.full(owner.shape, -10.0)
         windows: list[Window] = []
@@ -130,7 +180,7 @@ class FisheyeCamera:
             mask = owner == v
             if not mask.any():
                 continue
-            d = local[:, :, v, :]
+            d = np.where(mask[..., None], rays, np.nan) @ R
             with np.errstate(invalid="ignore", divide="ignore"):
                 fu, fv = d[..., 0] / d[..., 2], d[..., 1] / d[..., 2]
             fx, fy = view_focal(fu, fv, mask)
@@ -163,11 +213,7 @@ class FisheyeCamera:
     def render(self, client: int, emitters: dict[int, float], *, roi: tuple[int, int, int, int] | None = None,
                grey: bool = True) -> Layers:
         """Clean layers of the whole image, or of the region of interest ``roi`` (u0, v0, w, h)."""
-        if roi is None:
-            plan = self._full_plan
-        else:
-            rows, cols = self.roi_slices(roi)
-            plan = self._plan(rows, cols, self._region_views(self._rays[rows, cols]))
+        plan = self._full_plan if roi is None else self._roi_plan(tuple(int(x) for x in roi))
         n_rows, width = plan.atlas_shape
         channels = () if grey else (3,)
         refl = np.zeros((n_rows, width, *channels), dtype=np.float32)
