@@ -21,15 +21,20 @@ def quad_obj_path() -> Path:
     return Path(str(files("assets") / "meshes" / "quad.obj"))
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> float:
+    """z component of the cross product of two 2-D vectors."""
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
 def _is_ear(poly: np.ndarray, i: int, j: int, k: int, alive: list[int]) -> bool:
     a, b, c = poly[i], poly[j], poly[k]
-    if np.cross(b - a, c - b) <= 1e-12:
+    if _cross(b - a, c - b) <= 1e-12:
         return False
     for m in alive:
         if m in (i, j, k):
             continue
         p = poly[m]
-        if (np.cross(b - a, p - a) >= 0 and np.cross(c - b, p - b) >= 0 and np.cross(a - c, p - c) >= 0):
+        if (_cross(b - a, p - a) >= 0 and _cross(c - b, p - b) >= 0 and _cross(a - c, p - c) >= 0):
             return False
     return True
 

@@ -1,0 +1,1 @@
+"""Figure and section builders of ``vispos reproduce`` (one module per section; shared drawing helpers)."""

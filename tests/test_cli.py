@@ -1,0 +1,206 @@
+"""The ``vispos`` command line: scenario check, render overhead / onboard, bench render, error policy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import cv2
+import pytest
+
+from experiments import cli, progress, render_cmd
+from sim.scenario import default_scenario_path, load_scenario
+
+OVERHEAD_KEYS = {"camera", "robot", "robot_pose", "image_size", "leds", "seed", "leds_state", "roi", "supersample",
+                 "scenario", "lens", "true_lens"}
+LED_KEYS = {"u", "v", "visible", "robot", "index", "pixels"}
+ONBOARD_KEYS = {"camera", "robot", "robot_pose", "image_size", "landmarks", "seed"}
+BENCH_KEYS = {"raw_pinhole_ms", "fisheye_full_ms", "fisheye_roi_ms", "fisheye_over_raw", "roi_speedup", "goals",
+              "supersample", "ss2", "roi_positions", "machine", "repeats", "tables_ms"}
+
+
+def _strict_json(path: Path) -> dict[str, Any]:
+    def no_constant(name: str) -> None:
+        raise AssertionError(f"{path.name} holds {name}: not strict JSON")
+    return json.loads(path.read_text(encoding="utf-8"), parse_constant=no_constant)
+
+
+def _png_size(path: Path) -> list[int]:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert image is not None, f"{path} is not a readable PNG"
+    return [image.shape[1], image.shape[0]]
+
+
+@pytest.fixture(scope="module")
+def n_robots() -> int:
+    return len(load_scenario().robots)
+
+
+@pytest.fixture(scope="module")
+def overhead(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
+    """One full-frame overhead render (written into a folder that does not exist yet)."""
+    out = tmp_path_factory.mktemp("overhead") / "new" / "frame.png"
+    rc = cli.main(["render", "overhead", "--camera", "cam_west", "--robot-pose", "3.5", "3.0", "-0.7",
+                   "--seed", "7", "--out", str(out)])
+    return rc, out
+
+
+@pytest.fixture(scope="module")
+def onboard(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
+    out = tmp_path_factory.mktemp("onboard") / "view.png"
+    rc = cli.main(["render", "onboard", "--robot-pose", "10.0", "2.3", "1.0", "--face-landmark", "3",
+                   "--out", str(out)])
+    return rc, out
+
+
+def test_version(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["--version"]) == 0
+    assert capsys.readouterr().out.startswith("vispos ")
+
+
+def test_scenario_check_default(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["scenario", "check", str(default_scenario_path())]) == 0
+    assert "lab" in capsys.readouterr().out
+
+
+def test_render_overhead_writes_png_and_json(overhead: tuple[int, Path], n_robots: int) -> None:
+    rc, out = overhead
+    assert rc == 0
+    record = _strict_json(out.with_suffix(".json"))
+    assert record.keys() >= OVERHEAD_KEYS
+    assert record["camera"] == "cam_west"
+    assert record["robot"] == "labmate"
+    assert record["robot_pose"] == pytest.approx([3.5, 3.0, -0.7])
+    assert record["image_size"] == _png_size(out) == [640, 480]
+    assert record["leds_state"] == "on" and record["seed"] == 7 and record["roi"] is None
+    assert record["lens"] == "equisolid" and "not a calibration" in record["true_lens"]["note"]
+    assert len(record["leds"]) == 4 * n_robots
+    assert all(led.keys() >= LED_KEYS for led in record["leds"])
+    own = [led for led in record["leds"] if led["robot"] == "labmate"]
+    assert [led["index"] for led in own] == [0, 1, 2, 3]
+    assert all(led["visible"] and 0 <= led["u"] < 640 and 0 <= led["v"] < 480 for led in own)
+    assert not list(out.parent.glob("*.tmp")), "temporary files left behind"
+
+
+def test_render_overhead_pair_with_roi(tmp_path: Path, n_robots: int) -> None:
+    out = tmp_path / "pair.png"
+    rc = cli.main(["render", "overhead", "--camera", "cam_west", "--robot-pose", "3.5", "3.0", "0.3",
+                   "--leds", "pair", "--roi", "320", "180", "96", "80", "--out", str(out)])
+    assert rc == 0
+    on, off = tmp_path / "pair_on.png", tmp_path / "pair_off.png"
+    record = _strict_json(tmp_path / "pair.json")
+    assert not out.exists()
+    assert _png_size(on) == _png_size(off) == record["image_size"] == [96, 80]
+    assert record["leds_state"] == "pair" and record["roi"] == [320, 180, 96, 80]
+    assert record["images"] == {"on": "pair_on.png", "off": "pair_off.png"}
+    assert len(record["leds"]) == 4 * n_robots
+    assert sum(led["visible"] for led in record["leds"] if led["robot"] == "labmate") >= 3
+    diff = cv2.imread(str(on), cv2.IMREAD_GRAYSCALE).astype(int) - cv2.imread(str(off), cv2.IMREAD_GRAYSCALE)
+    assert diff.max() > 60, "the lit LEDs should stand out in the difference image"
+
+
+def test_render_onboard_faces_landmark(onboard: tuple[int, Path]) -> None:
+    rc, out = onboard
+    assert rc == 0
+    record = _strict_json(out.with_suffix(".json"))
+    assert record.keys() >= ONBOARD_KEYS
+    assert record["camera"] == "onboard:labmate"
+    assert record["image_size"] == _png_size(out)
+    x, y, theta = record["robot_pose"]
+    assert (x, y) == (10.0, 2.3) and theta != pytest.approx(1.0)      # THETA replaced by the facing heading
+    marks = {lm["id"]: lm for lm in record["landmarks"]}
+    assert marks[3]["visible"] and len(marks[3]["corners_px"]) == 4
+    u = [c[0] for c in marks[3]["corners_px"]]
+    assert abs(sum(u) / 4 - record["image_size"][0] / 2) < 20           # facing it: near the image centre
+
+
+def test_render_onboard_png_is_rgb(onboard: tuple[int, Path]) -> None:
+    """The landmark sheet is green on the page: in RGB order the green channel dominates its centre."""
+    _, out = onboard
+    record = _strict_json(out.with_suffix(".json"))
+    corners = next(lm for lm in record["landmarks"] if lm["id"] == 3)["corners_px"]
+    bgr = cv2.imread(str(out), cv2.IMREAD_COLOR)
+    us, vs = [c[0] for c in corners], [c[1] for c in corners]
+    du, dv = (max(us) - min(us)) / 4, (max(vs) - min(vs)) / 4
+    patch = bgr[int(min(vs) + dv):int(max(vs) - dv), int(min(us) + du):int(max(us) - du)]
+    b, g, r = patch.reshape(-1, 3).mean(axis=0)
+    assert g > r + 30 and g > b + 30
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["render", "overhead", "--camera", "nope", "--robot-pose", "3", "3", "0"], "cam_west"),
+    (["render", "overhead", "--camera", "cam_west", "--robot-pose", "30", "3", "0"], "outside the room"),
+    (["render", "overhead", "--camera", "cam_west", "--robot-pose", "3", "3", "0", "--roi", "600", "0", "128", "128"],
+     "--roi"),
+    (["render", "overhead", "--camera", "cam_west", "--robot", "bob", "--robot-pose", "3", "3", "0"], "labmate"),
+    (["render", "onboard", "--robot-pose", "3", "3", "0", "--face-landmark", "5"], "known: 3, 17, 42"),
+    (["render", "onboard", "--robot-pose", "3", "3", "0", "--scenario", "/no/such/file.toml"], "/no/such/file.toml"),
+])
+def test_errors_are_one_line(argv: list[str], needle: str, tmp_path: Path,
+                             capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main([*argv, "--out", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+    assert needle in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir()), "nothing may be written on an error"
+
+
+def test_error_wrong_extension(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["render", "onboard", "--robot-pose", "3", "3", "0", "--out", str(tmp_path / "x.jpg")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and ".png" in err and "Traceback" not in err
+
+
+def test_verbose_shows_traceback(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["-v", "render", "onboard", "--robot-pose", "-1", "3", "0", "--out", str(tmp_path / "x.png")]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" in err and err.rstrip().splitlines()[-1].startswith("error: ")
+
+
+def test_usage_error_returns_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["render", "onboard", "--robot-pose", "1", "2"]) == 2
+    assert "expected 3 arguments" in capsys.readouterr().err
+
+
+def test_keyboard_interrupt_returns_130(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    def interrupted(args: object) -> int:
+        raise KeyboardInterrupt
+    monkeypatch.setattr(render_cmd, "onboard_command", interrupted)
+    assert cli.main(["render", "onboard", "--robot-pose", "1", "2", "0", "--out", str(tmp_path / "x.png")]) == 130
+
+
+def test_atomic_write_keeps_old_files_on_failure(tmp_path: Path) -> None:
+    old = tmp_path / "a.json"
+    old.write_text("old")
+    with pytest.raises(OSError):
+        render_cmd.write_files_atomically([(old, b"new"), (tmp_path / "missing" / "b.json", b"x")])
+    assert old.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
+
+
+def test_progress_switch(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv(progress.ENV_VAR, "1")
+    assert progress.progress_enabled()
+    monkeypatch.setenv(progress.ENV_VAR, "0")
+    assert not progress.progress_enabled()
+    assert list(progress.progress(range(3), desc="x")) == [0, 1, 2]
+
+
+def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The slowest test here (~4 s): one interleaved round of every benchmark case."""
+    out = tmp_path / "deep" / "bench.json"
+    assert cli.main(["bench", "render", "--repeats", "1", "--json", str(out)]) == 0
+    assert "fish-eye" in capsys.readouterr().out
+    result = _strict_json(out)
+    assert result.keys() >= BENCH_KEYS
+    assert result["supersample"] == 1 and result["repeats"] == 1
+    assert {"fisheye_over_raw_max", "roi_speedup_min", "met"} <= result["goals"].keys()
+    assert result["goals"]["fisheye_over_raw_max"] == 2.5 and result["goals"]["roi_speedup_min"] == 10
+    assert {"fisheye_full_ms", "fisheye_roi_ms", "fisheye_over_raw", "roi_speedup"} <= result["ss2"].keys()
+    assert result["ss2"]["supersample"] == 2
+    assert [p["off_axis_deg"] for p in result["roi_positions"]] == [0, 20, 40, 60]
+    assert {"cpu_count", "python", "pybullet"} <= result["machine"].keys()
+    assert result["fisheye_over_raw"] == pytest.approx(result["fisheye_full_ms"] / result["raw_pinhole_ms"], rel=1e-2)
+    assert result["roi_speedup"] == pytest.approx(result["fisheye_full_ms"] / result["fisheye_roi_ms"], rel=1e-2)
