@@ -30,7 +30,8 @@ import numpy as np
 from experiments.figures.views import views_section
 from experiments.progress import progress
 from experiments.report import Report, Section
-from sim.scenario import Scenario, ScenarioError, load_scenario
+from experiments.scenario_cmd import read_scenario
+from sim.scenario import Scenario
 from sim.testbed import Testbed
 
 matplotlib.use("Agg")
@@ -91,13 +92,8 @@ def _failed(builder: SectionBuilder) -> Section:
 
 def run(args: argparse.Namespace, sections: Sequence[SectionBuilder] | None = None) -> int:
     """Handler of ``reproduce``: build every section (or ``sections``) and write the report."""
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"error: {args.scenario}: cannot read file: {exc.strerror or exc}", file=sys.stderr)
+    scenario = read_scenario(args.scenario)
+    if scenario is None:
         return 2
     out = Path(args.out)
     try:

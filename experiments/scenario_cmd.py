@@ -10,7 +10,7 @@ import json
 import sys
 from typing import Any
 
-from sim.scenario import ScenarioError, load_scenario, scenario_summary_text, scenario_to_dict
+from sim.scenario import Scenario, ScenarioError, load_scenario, scenario_summary_text, scenario_to_dict
 
 __all__ = ["add_parser", "check_command"]
 
@@ -32,16 +32,22 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return scenario
 
 
-def check_command(args: argparse.Namespace) -> int:
-    """Handler of ``scenario check``: 0 when the file is valid, 2 (message on stderr) otherwise."""
+def read_scenario(path: str | None) -> Scenario | None:
+    """Load a scenario for a command; on a bad or unreadable file print ``error: ...`` to stderr and
+    return None (the command then exits 2)."""
     try:
-        scenario = load_scenario(args.file)
+        return load_scenario(path)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
     except OSError as exc:
-        reason = exc.strerror or str(exc)
-        print(f"error: {args.file}: cannot read file: {reason}", file=sys.stderr)
+        print(f"error: {path}: cannot read file: {exc.strerror or exc}", file=sys.stderr)
+    return None
+
+
+def check_command(args: argparse.Namespace) -> int:
+    """Handler of ``scenario check``: 0 when the file is valid, 2 (message on stderr) otherwise."""
+    scenario = read_scenario(args.file)
+    if scenario is None:
         return 2
     if args.json:
         print(json.dumps(scenario_to_dict(scenario), indent=2))

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pybullet as p
 import pytest
 
 from sim import testbed
 from sim.frames import rot_z
+from sim.render import Layers
 from sim.scenario import load_scenario
 
 ROBOT = "labmate"
@@ -55,8 +57,9 @@ def components(image: np.ndarray, threshold: float) -> list[tuple[float, float, 
     return out
 
 
-def clean_difference(tb: testbed.Testbed, pose) -> tuple[np.ndarray, tuple]:
-    """(on - off of reflectance + emission, ground truth of the LEDs-on frame) for ``ROBOT`` at ``pose``."""
+def clean_layers(tb: testbed.Testbed, pose) -> tuple[np.ndarray, tuple, Layers]:
+    """(on - off of reflectance + emission, ground truth and layers of the LEDs-on frame) for ``ROBOT``
+    at ``pose``."""
     fe = tb.fisheye(CAMERA)
     tb.place(ROBOT, np.asarray(pose, dtype=float))
     tb.leds(ROBOT, True)
@@ -64,7 +67,12 @@ def clean_difference(tb: testbed.Testbed, pose) -> tuple[np.ndarray, tuple]:
     truth = tuple(t for t in tb.led_truth(fe, on) if t.robot == ROBOT)
     tb.leds(ROBOT, False)
     off = tb.overhead_clean(fe)
-    return (on.reflectance + on.emission) - (off.reflectance + off.emission), truth
+    return (on.reflectance + on.emission) - (off.reflectance + off.emission), truth, on
+
+
+def clean_difference(tb: testbed.Testbed, pose) -> tuple[np.ndarray, tuple]:
+    diff, truth, _ = clean_layers(tb, pose)
+    return diff, truth
 
 
 def assert_blobs_are_the_visible_leds(blobs, truth, tol: float) -> float:
@@ -170,13 +178,18 @@ def pillar_occlusion_pose(tb: testbed.Testbed, margin: float = 0.1) -> tuple[np.
 
 def test_led_hidden_by_the_pillar_is_not_visible_and_leaves_no_blob(bed):
     pose, hidden = pillar_occlusion_pose(bed)
-    diff, truth = clean_difference(bed, pose)
+    diff, truth, on = clean_layers(bed, pose)
     by_index = {t.index: t for t in truth}
     assert not by_index[hidden].visible and by_index[hidden].pixels == 0.0
     assert all(by_index[i].visible for i in range(4) if i != hidden)
-    # the hidden LED projects inside the image (it is occluded, not out of view)
+    # the hidden LED projects inside the image (it is occluded, not out of view) onto the pillar
     h = by_index[hidden]
     assert np.isfinite(h.u) and 0 <= h.u < 640 and 0 <= h.v < 480
+    ss = on.supersample
+    seen = int(on.seg[round((h.v + 0.5) * ss - 0.5), round((h.u + 0.5) * ss - 0.5)]) & ((1 << 24) - 1)
+    pillar_index = [o.name for o in bed.scenario.obstacles].index("pillar")
+    mesh = p.getVisualShapeData(seen, physicsClientId=bed.world.client)[0][4].decode()
+    assert mesh.endswith(f"obstacle_{pillar_index}.obj"), mesh
     blobs = components(diff, CLEAN_THRESHOLD)
     assert_blobs_are_the_visible_leds(blobs, truth, CLEAN_TOL_PX)
     near = diff[round(h.v) - 3:round(h.v) + 4, round(h.u) - 3:round(h.u) + 4]
