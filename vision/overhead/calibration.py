@@ -1,0 +1,245 @@
+"""The calibrated overhead camera: the paper's "spherical transformation" and primary uncertainty maps.
+
+The pipeline never reads the simulator's true lens. It reads this calibration, obtained from rendered
+calibration-pattern images as the paper's cameras were calibrated (section 3.2, Baczyk 2001):
+
+* the image centre ``center`` (c_u, c_v) and an odd polynomial theta(r) = a1 r + a3 r^3 + a5 r^5 + ...
+  (r in raw pixels from the centre, theta the angle off the optical axis, rad);
+* the spherical transformation: only the distance from the image centre is corrected, to the radius an
+  ideal long-focal-length lens would give, r_c = focal_c tan(theta(r)) (corrected pixels);
+* the camera's pose: optical centre ``position`` (x_k, y_k, z_k) and ``yaw`` psi (image u axis on the
+  floor), the camera assumed vertical (the paper's assumption; the mount error is what C_mount models);
+* primary uncertainty maps (eq. 19): sigma_u, sigma_v of the corrected coordinates (corrected pixels)
+  due to the fish-eye correction and due to a non-vertical mount, over the raw CCD.
+
+Camera floor coordinates (eq. 6): x' = s (u_c - c_u), y' = -s (v_c - c_v), s = (z_k - h) / focal_c for
+the plane at height h (the LED plane). The minus sign makes (x', y') right-handed seen from above (the
+image v axis points to -y'); then eq. 7 turns them into world coordinates with theta_k = yaw.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "vispos-overhead-calibration"
+VERSION = 1
+
+
+class CalibrationError(ValueError):
+    """A calibration file is missing, unreadable or of the wrong format/version."""
+
+
+@dataclass(frozen=True)
+class PrimaryMaps:
+    """Primary uncertainty maps (paper Figs. 5 and 6): standard deviations (corrected pixels) on a
+    regular grid over the raw CCD, bilinearly interpolated; ``valid`` marks calibrated grid nodes."""
+
+    grid_u: np.ndarray
+    grid_v: np.ndarray
+    sigma_u_fisheye: np.ndarray
+    sigma_v_fisheye: np.ndarray
+    sigma_u_mount: np.ndarray
+    sigma_v_mount: np.ndarray
+    valid: np.ndarray
+
+    def sample(self, uv: np.ndarray) -> dict[str, np.ndarray]:
+        """Every map at raw pixels ``uv`` (..., 2) (clamped to the grid), plus ``valid`` (bool)."""
+        q = np.asarray(uv, dtype=float)
+        fu = np.interp(q[..., 0], self.grid_u, np.arange(len(self.grid_u)))
+        fv = np.interp(q[..., 1], self.grid_v, np.arange(len(self.grid_v)))
+        i0 = np.clip(np.floor(fv).astype(int), 0, len(self.grid_v) - 2)
+        j0 = np.clip(np.floor(fu).astype(int), 0, len(self.grid_u) - 2)
+        tv, tu = fv - i0, fu - j0
+        out = {}
+        for name in ("sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount", "valid"):
+            m = np.asarray(getattr(self, name), dtype=float)
+            out[name] = ((1 - tv) * ((1 - tu) * m[i0, j0] + tu * m[i0, j0 + 1])
+                         + tv * ((1 - tu) * m[i0 + 1, j0] + tu * m[i0 + 1, j0 + 1]))
+        out["valid"] = out["valid"] > 0.999
+        return out
+
+    def to_dict(self) -> dict:
+        """JSON-ready arrays."""
+        return {k: np.asarray(getattr(self, k)).tolist() for k in
+                ("grid_u", "grid_v", "sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount",
+                 "valid")}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PrimaryMaps:
+        """Inverse of :meth:`to_dict`."""
+        return cls(**{k: np.asarray(v, dtype=bool if k == "valid" else float) for k, v in d.items()})
+
+
+@dataclass(frozen=True)
+class OverheadCalibration:
+    """A calibrated overhead camera (see the module docstring for the model)."""
+
+    scenario: str
+    camera: str
+    image_size: tuple[int, int]
+    center: tuple[float, float]
+    theta_coeffs: tuple[float, ...]
+    r_max: float
+    focal_c: float
+    position: tuple[float, float, float]
+    yaw: float
+    maps: PrimaryMaps
+    meta: dict = field(default_factory=dict)
+
+    # ----------------------------------------------------------------- radial model
+    def theta(self, r: np.ndarray) -> np.ndarray:
+        """Angle off the optical axis of a raw radius r (pixels): the fitted odd polynomial."""
+        r = np.asarray(r, dtype=float)
+        out = np.zeros_like(r)
+        for k, a in enumerate(self.theta_coeffs):
+            out = out + a * r ** (2 * k + 1)
+        return out
+
+    def dtheta(self, r: np.ndarray) -> np.ndarray:
+        """d theta / d r."""
+        r = np.asarray(r, dtype=float)
+        out = np.zeros_like(r)
+        for k, a in enumerate(self.theta_coeffs):
+            out = out + (2 * k + 1) * a * r ** (2 * k)
+        return out
+
+    def radius(self, theta: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`theta` by Newton iterations (raw pixels)."""
+        t = np.asarray(theta, dtype=float)
+        r = t / self.theta_coeffs[0]
+        for _ in range(30):
+            step = (self.theta(r) - t) / self.dtheta(r)
+            r = r - step
+            if np.all(np.abs(step) < 1e-10):
+                break
+        return r
+
+    # ----------------------------------------------------------------- spherical transformation
+    def correct(self, uv: np.ndarray) -> np.ndarray:
+        """Raw pixels (..., 2) -> corrected pixels (..., 2): only the radius changes (section 2.1)."""
+        q = np.asarray(uv, dtype=float)
+        d = q - np.asarray(self.center)
+        r = np.hypot(d[..., 0], d[..., 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(r > 1e-9, self.focal_c * np.tan(self.theta(r)) / np.maximum(r, 1e-12),
+                             self.focal_c * self.theta_coeffs[0])
+        return np.asarray(self.center) + d * ratio[..., None]
+
+    def distort(self, uv_c: np.ndarray) -> np.ndarray:
+        """Corrected pixels -> raw pixels (inverse of :meth:`correct`)."""
+        q = np.asarray(uv_c, dtype=float)
+        d = q - np.asarray(self.center)
+        rc = np.hypot(d[..., 0], d[..., 1])
+        r = self.radius(np.arctan(rc / self.focal_c))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(rc > 1e-9, r / np.maximum(rc, 1e-12), 1.0 / (self.focal_c * self.theta_coeffs[0]))
+        return np.asarray(self.center) + d * ratio[..., None]
+
+    def scale(self, plane_height: float) -> float:
+        """Metres on the plane at ``plane_height`` per corrected pixel (eq. 6's w / w')."""
+        return (self.position[2] - plane_height) / self.focal_c
+
+    # ----------------------------------------------------------------- camera <-> world
+    def to_camera_floor(self, uv_c: np.ndarray, plane_height: float) -> np.ndarray:
+        """Corrected pixels -> camera floor coordinates (x', y') on the plane (eq. 6, right-handed)."""
+        q = np.asarray(uv_c, dtype=float)
+        s = self.scale(plane_height)
+        return np.stack([s * (q[..., 0] - self.center[0]), -s * (q[..., 1] - self.center[1])], axis=-1)
+
+    def from_camera_floor(self, xy: np.ndarray, plane_height: float) -> np.ndarray:
+        """Camera floor coordinates -> corrected pixels."""
+        p = np.asarray(xy, dtype=float)
+        s = self.scale(plane_height)
+        return np.stack([self.center[0] + p[..., 0] / s, self.center[1] - p[..., 1] / s], axis=-1)
+
+    def world_to_camera_floor(self, xy_world: np.ndarray) -> np.ndarray:
+        """World floor (x, y) -> camera floor coordinates (inverse of eq. 7)."""
+        p = np.asarray(xy_world, dtype=float) - np.asarray(self.position[:2])
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        return np.stack([c * p[..., 0] + s * p[..., 1], -s * p[..., 0] + c * p[..., 1]], axis=-1)
+
+    def camera_floor_to_world(self, xy: np.ndarray) -> np.ndarray:
+        """Camera floor coordinates -> world floor (x, y) (eq. 7)."""
+        p = np.asarray(xy, dtype=float)
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        return np.stack([self.position[0] + c * p[..., 0] - s * p[..., 1],
+                         self.position[1] + s * p[..., 0] + c * p[..., 1]], axis=-1)
+
+    def project_world(self, points: np.ndarray) -> np.ndarray:
+        """World points (..., 3) -> raw pixels (..., 2) through the calibrated model; NaN beyond r_max."""
+        p = np.asarray(points, dtype=float)
+        xy = self.world_to_camera_floor(p[..., :2])
+        dz = self.position[2] - p[..., 2]
+        uv_c = np.stack([self.center[0] + self.focal_c * xy[..., 0] / dz,
+                         self.center[1] - self.focal_c * xy[..., 1] / dz], axis=-1)
+        uv = self.distort(uv_c)
+        r = np.hypot(uv[..., 0] - self.center[0], uv[..., 1] - self.center[1])
+        return np.where(((r <= self.r_max) & (dz > 0))[..., None], uv, np.nan)
+
+    # ----------------------------------------------------------------- primary uncertainty (eq. 18-19)
+    def primary_cov(self, uv: np.ndarray) -> np.ndarray:
+        """C_D(u, v) = C_mount(u, v) + C_fisheye(u, v) (eq. 19), diagonal (eq. 18), (..., 2, 2), in
+        corrected pixels^2, at raw pixels ``uv``."""
+        m = self.maps.sample(uv)
+        var_u = m["sigma_u_fisheye"] ** 2 + m["sigma_u_mount"] ** 2
+        var_v = m["sigma_v_fisheye"] ** 2 + m["sigma_v_mount"] ** 2
+        cov = np.zeros((*np.shape(var_u), 2, 2))
+        cov[..., 0, 0] = var_u
+        cov[..., 1, 1] = var_v
+        return cov
+
+    def calibrated(self, uv: np.ndarray) -> np.ndarray:
+        """True where raw pixels ``uv`` lie inside the calibrated area of the maps."""
+        return self.maps.sample(uv)["valid"]
+
+    # ----------------------------------------------------------------- files
+    def to_dict(self) -> dict:
+        """JSON-ready, versioned."""
+        return {"format": FORMAT, "version": VERSION, "scenario": self.scenario, "camera": self.camera,
+                "image_size": list(self.image_size), "center_px": list(self.center),
+                "theta_coeffs": list(self.theta_coeffs), "r_max_px": self.r_max, "focal_c_px": self.focal_c,
+                "position_m": list(self.position), "yaw_rad": self.yaw, "maps": self.maps.to_dict(),
+                "meta": self.meta}
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "<dict>") -> OverheadCalibration:
+        """Inverse of :meth:`to_dict`, checking format and version."""
+        if d.get("format") != FORMAT:
+            raise CalibrationError(f"{source}: not a vispos overhead calibration (format {d.get('format')!r})")
+        if d.get("version") != VERSION:
+            raise CalibrationError(f"{source}: calibration version {d.get('version')!r}, this code reads {VERSION}")
+        try:
+            return cls(d["scenario"], d["camera"], tuple(d["image_size"]), tuple(d["center_px"]),
+                       tuple(d["theta_coeffs"]), float(d["r_max_px"]), float(d["focal_c_px"]),
+                       tuple(d["position_m"]), float(d["yaw_rad"]), PrimaryMaps.from_dict(d["maps"]),
+                       dict(d.get("meta", {})))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CalibrationError(f"{source}: malformed calibration: {exc}") from None
+
+    def save(self, path: str | Path) -> Path:
+        """Write atomically as JSON."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        with os.fdopen(fd, "w") as fh:
+            json.dump(self.to_dict(), fh)
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> OverheadCalibration:
+        """Read a calibration file; CalibrationError names the file and the problem."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise CalibrationError(f"{path}: no such calibration file (run `vispos calibrate overhead`)") from None
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CalibrationError(f"{path}: cannot read calibration: {exc}") from None
+        return cls.from_dict(data, str(path))
