@@ -12,22 +12,14 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.patches import Circle, Polygon, Rectangle
 
-from sim.scenario.model import OverheadCamera, Robot, Scenario
+from experiments.placement import footprint
+from sim.scenario.model import OverheadCamera, Scenario
 
 CAMERA_COLOURS = ("#2f6fc0", "#1b9e77", "#d95f02", "#7570b3", "#e7298a")
 COVERAGE_DEG = 70.0
 """Off-axis angle of the coverage circle drawn around each overhead camera (at LED height)."""
 
-__all__ = ["COVERAGE_DEG", "coverage_radius", "draw_layout", "robot_outline"]
-
-
-def robot_outline(robot: Robot, pose: np.ndarray, grow: float = 0.0) -> np.ndarray:
-    """Floor corners (4, 2) of a robot's rectangular footprint at ``pose`` [x, y, theta], grown by
-    ``grow`` (m) on every side."""
-    length, width = robot.footprint
-    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * (np.array([length, width]) / 2.0 + grow)
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return local @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2], dtype=float)
+__all__ = ["COVERAGE_DEG", "coverage_radius", "draw_layout"]
 
 
 def coverage_radius(cam: OverheadCamera, height: float, angle_deg: float = COVERAGE_DEG) -> float:
@@ -75,7 +67,7 @@ def draw_layout(ax: Axes, scenario: Scenario, robot_poses: Mapping[str, np.ndarr
                 va="center", zorder=5)
     for robot in scenario.robots:
         pose = np.asarray(poses.get(robot.name, robot.start), dtype=float)
-        ax.add_patch(Polygon(robot_outline(robot, pose), closed=True, facecolor="#4a5570", edgecolor="k",
+        ax.add_patch(Polygon(footprint(robot, pose), closed=True, facecolor="#4a5570", edgecolor="k",
                              alpha=0.85, zorder=6))
         c, s = np.cos(pose[2]), np.sin(pose[2])
         leds = robot.leds.positions()[:, :2] @ np.array([[c, s], [-s, c]]) + pose[:2]

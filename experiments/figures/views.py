@@ -16,14 +16,14 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 from matplotlib.figure import Figure as MplFigure
-from matplotlib.path import Path as MplPath
 
-from experiments.figures.layout import draw_layout, robot_outline
+from experiments.figures.layout import draw_layout
+from experiments.placement import footprint, is_free
 from experiments.progress import progress
 from experiments.report import Figure, Section, Table
 from sim.fisheye import FisheyeCamera
 from sim.groundtruth import LedTruth, QuadTruth
-from sim.scenario.model import Robot, Scenario
+from sim.scenario.model import Robot
 from sim.testbed import OverheadPair
 
 if TYPE_CHECKING:
@@ -45,28 +45,8 @@ CLEARANCE_M = 0.05
 
 
 # ----------------------------------------------------------------------------- placement
-def _footprint_free(scenario: Scenario, robot: Robot, pose: np.ndarray, others: list[np.ndarray]) -> bool:
-    """Whether the robot's footprint (grown by CLEARANCE_M) at ``pose`` lies in the room, clear of
-    obstacles, interior walls and the outlines ``others`` of the other robots."""
-    grown = robot_outline(robot, pose, CLEARANCE_M)
-    a, b = np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 1, 7))
-    pts = grown[0] + np.outer(a.ravel(), grown[1] - grown[0]) + np.outer(b.ravel(), grown[3] - grown[0])
-    sx, sy = scenario.room.size
-    if np.any(pts < 0) or np.any(pts[:, 0] > sx) or np.any(pts[:, 1] > sy):
-        return False
-    polys = [np.asarray(ob.polygon) for ob in scenario.obstacles] + others
-    if any(MplPath(poly).contains_points(pts).any() or MplPath(grown).contains_points(poly).any() for poly in polys):
-        return False
-    for wall in scenario.room.walls:
-        w0, w1 = np.asarray(wall.start), np.asarray(wall.end)
-        s = np.clip((pts - w0) @ (w1 - w0) / max(float((w1 - w0) @ (w1 - w0)), 1e-12), 0, 1)
-        if np.min(np.linalg.norm(pts - (w0 + s[:, None] * (w1 - w0)), axis=1)) < wall.thickness / 2:
-            return False
-    return True
-
-
 def _others(ctx: Context, robot: str) -> list[np.ndarray]:
-    return [robot_outline(r.spec, r.pose) for name, r in ctx.testbed.world.robots.items() if name != robot]
+    return [footprint(r.spec, r.pose) for name, r in ctx.testbed.world.robots.items() if name != robot]
 
 
 def _free_pose(ctx: Context, robot: Robot, centre: np.ndarray, distances: list[float],
@@ -77,7 +57,7 @@ def _free_pose(ctx: Context, robot: Robot, centre: np.ndarray, distances: list[f
     for az in np.radians(np.arange(0.0, 360.0, 15.0)):
         d = np.array([np.cos(az), np.sin(az)])
         poses = [np.array([*(centre + r * d), heading(float(az))]) for r in distances]
-        if all(_footprint_free(ctx.scenario, robot, p, others) for p in poses):
+        if all(is_free(ctx.scenario, robot, p, CLEARANCE_M, others) for p in poses):
             return float(az), poses
     return None
 
@@ -285,7 +265,7 @@ def views_section(ctx: Context) -> Section:
             for dist in LANDMARK_DISTANCES_M:
                 pos = np.asarray(lm.position[:2]) + dist * n
                 pose = np.array([*pos, tb.facing(robot_name, pos, np.asarray(lm.position[:2]))])
-                if _footprint_free(sc, robot, pose, _others(ctx, robot_name)):
+                if is_free(sc, robot, pose, CLEARANCE_M, _others(ctx, robot_name)):
                     tb.place(robot_name, pose)
                     image, truths = timed("on-board RGB frame", "on-board", lambda: tb.onboard_frame(robot_name, rng))
                     cv2.imwrite(str(fig("views/onboard.png", f"On-board camera of {robot_name}, {dist} m in front "
@@ -320,7 +300,7 @@ def views_section(ctx: Context) -> Section:
             probe.append((float(az), [_distance_at_angle(fe, float(az), np.radians(a), h)[0] for a in angles]))
         others = _others(ctx, robot_name)
         choice = next(((az, pts) for az, pts in probe
-                       if all(_footprint_free(sc, robot, np.array([*p, az]), others) for p in pts)), None)
+                       if all(is_free(sc, robot, np.array([*p, az]), CLEARANCE_M, others) for p in pts)), None)
         if choice is None:
             section.paragraphs.append(f"No free direction from {cam.name} for the LED appearance table; skipped.")
             return

@@ -1,0 +1,70 @@
+"""Where a robot can stand: free poses of a scenario, and poses at a given angle off a camera's axis.
+
+Used by evaluations and figures to place robots in the testbed (it reads the scenario's geometry, never
+an image). A pose is free when the robot's footprint, grown by a margin, stays inside the room and
+clear of obstacles and interior walls.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.path import Path as MplPath
+
+from sim.scenario.model import OverheadCamera, Robot, Scenario
+
+
+def footprint(robot: Robot, pose: np.ndarray, grow: float = 0.0) -> np.ndarray:
+    """Floor corners (4, 2) of a robot's rectangular footprint at ``pose`` [x, y, theta], grown by
+    ``grow`` (m) on every side."""
+    length, width = robot.footprint
+    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * (np.array([length, width]) / 2.0 + grow)
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    return local @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2], dtype=float)
+
+
+def is_free(scenario: Scenario, robot: Robot, pose: np.ndarray, margin: float = 0.05,
+            others: Sequence[np.ndarray] = ()) -> bool:
+    """Whether the footprint (grown by ``margin``) at ``pose`` lies in the room, clear of obstacles,
+    interior walls and the outlines ``others`` (e.g. of other robots)."""
+    grown = footprint(robot, np.asarray(pose, dtype=float), margin)
+    a, b = np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 1, 7))
+    pts = grown[0] + np.outer(a.ravel(), grown[1] - grown[0]) + np.outer(b.ravel(), grown[3] - grown[0])
+    sx, sy = scenario.room.size
+    if np.any(pts < 0) or np.any(pts[:, 0] > sx) or np.any(pts[:, 1] > sy):
+        return False
+    polys = [np.asarray(ob.polygon) for ob in scenario.obstacles] + list(others)
+    if any(MplPath(poly).contains_points(pts).any() or MplPath(grown).contains_points(poly).any() for poly in polys):
+        return False
+    for wall in scenario.room.walls:
+        w0, w1 = np.asarray(wall.start), np.asarray(wall.end)
+        t = np.clip((pts - w0) @ (w1 - w0) / max(float((w1 - w0) @ (w1 - w0)), 1e-12), 0, 1)
+        if np.min(np.linalg.norm(pts - (w0 + t[:, None] * (w1 - w0)), axis=1)) < wall.thickness / 2:
+            return False
+    return True
+
+
+def off_axis_angle(camera: OverheadCamera, xy: np.ndarray, height: float) -> np.ndarray:
+    """Angle (rad) between the vertical through a camera and the ray to floor points ``xy`` at ``height``."""
+    d = np.hypot(np.asarray(xy)[..., 0] - camera.position[0], np.asarray(xy)[..., 1] - camera.position[1])
+    return np.arctan2(d, camera.position[2] - height)
+
+
+def sample_free_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Generator, *,
+                      camera: OverheadCamera | None = None, max_off_axis: float = np.radians(70.0),
+                      max_tries: int = 200_000) -> np.ndarray:
+    """``n`` random free poses (uniform position and heading); with ``camera``, only poses whose centre is
+    within ``max_off_axis`` of the camera's vertical at LED height."""
+    sx, sy = scenario.room.size
+    poses = []
+    for _ in range(max_tries):
+        pose = np.array([rng.uniform(0, sx), rng.uniform(0, sy), rng.uniform(-np.pi, np.pi)])
+        if camera is not None and off_axis_angle(camera, pose[:2], robot.leds.height) > max_off_axis:
+            continue
+        if is_free(scenario, robot, pose):
+            poses.append(pose)
+            if len(poses) == n:
+                return np.array(poses)
+    raise ValueError(f"found only {len(poses)} of {n} free poses for robot {robot.name!r} in scenario "
+                     f"{scenario.name!r} after {max_tries} tries")
