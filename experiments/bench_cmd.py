@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.placement import footprint, pose_off_axis
 from experiments.progress import progress
 from experiments.render_cmd import ensure_parent, json_bytes, write_files_atomically
 from sim.scenario import OverheadCamera, Scenario, load_scenario
@@ -44,7 +45,6 @@ __all__ = ["GOALS", "OFF_AXIS_DEG", "ROI_SIZE", "add_parser", "bench_command", "
 OFF_AXIS_DEG = (0.0, 20.0, 40.0, 60.0)
 ROI_SIZE = 128
 GOALS = {"fisheye_over_raw_max": 2.5, "roi_speedup_min": 10.0}
-PLACEMENT_MARGIN = 0.5   # m: keep the placed robot's centre this far from walls and obstacles
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -88,46 +88,16 @@ def _machine() -> dict[str, Any]:
             "platform": platform.platform()}
 
 
-def _clear(scenario: Scenario, xy: np.ndarray, others: list[np.ndarray]) -> bool:
-    """Whether a robot centre at ``xy`` is inside the room and clear of obstacles and other robots."""
-    sx, sy = scenario.room.size
-    m = PLACEMENT_MARGIN
-    if not (m < xy[0] < sx - m and m < xy[1] < sy - m):
-        return False
-    for obstacle in scenario.obstacles:
-        poly = np.asarray(obstacle.polygon)
-        if np.all(xy >= poly.min(axis=0) - m) and np.all(xy <= poly.max(axis=0) + m):
-            return False
-    for wall in scenario.room.walls:
-        a, b = np.asarray(wall.start), np.asarray(wall.end)
-        t = np.clip(np.dot(xy - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
-        if np.hypot(*(a + t * (b - a) - xy)) < m + wall.thickness / 2:
-            return False
-    return all(np.hypot(*(xy - o)) >= 2 * m + 0.3 for o in others)
-
-
 def robot_off_axis(scenario: Scenario, fisheye: Any, robot: str, angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """A robot pose whose centre (at LED height) is ``angle_deg`` off the camera's optical axis, and the
-    true image position of that centre. Azimuths are tried from the image u axis on; ValueError if none
-    puts the robot in a clear spot of the room."""
+    """A free robot pose whose centre (at LED height) is ``angle_deg`` off the camera's optical axis, clear of
+    the other robots' start poses, and the true image position of that centre."""
     from sim.groundtruth import to_camera
 
     spec = scenario.robot(robot)
-    others = [np.asarray(r.start[:2]) for r in scenario.robots if r.name != robot]
-    a = math.radians(angle_deg)
-    for az_deg in range(0, 360, 15):
-        az = math.radians(az_deg)
-        ray = fisheye.R_wc @ np.array([math.sin(a) * math.cos(az), math.sin(a) * math.sin(az), math.cos(a)])
-        if ray[2] >= -1e-9:
-            continue
-        point = fisheye.t_wc + (spec.leds.height - fisheye.t_wc[2]) / ray[2] * ray
-        if not _clear(scenario, point[:2], others):
-            continue
-        uv = fisheye.projection.project(to_camera(point, fisheye.R_wc, fisheye.t_wc))
-        if np.all(np.isfinite(uv)):
-            return np.array([point[0], point[1], 0.0]), uv
-    raise ValueError(f"cannot place robot {robot!r} {angle_deg:g} deg off the axis of camera "
-                     f"{fisheye.spec.name!r} in a clear spot of the room")
+    others = [footprint(r, np.asarray(r.start)) for r in scenario.robots if r.name != robot]
+    pose = pose_off_axis(scenario, spec, fisheye.R_wc, fisheye.t_wc, math.radians(angle_deg), others=others)
+    point = np.array([pose[0], pose[1], spec.leds.height])
+    return pose, fisheye.projection.project(to_camera(point, fisheye.R_wc, fisheye.t_wc))
 
 
 def roi_around(uv: np.ndarray, resolution: tuple[int, int], size: int = ROI_SIZE) -> tuple[int, int, int, int]:

@@ -53,18 +53,35 @@ def off_axis_angle(camera: OverheadCamera, xy: np.ndarray, height: float) -> np.
 
 def sample_free_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Generator, *,
                       camera: OverheadCamera | None = None, max_off_axis: float = np.radians(70.0),
-                      max_tries: int = 200_000) -> np.ndarray:
-    """``n`` random free poses (uniform position and heading); with ``camera``, only poses whose centre is
-    within ``max_off_axis`` of the camera's vertical at LED height."""
+                      others: Sequence[np.ndarray] = (), max_tries: int = 200_000) -> np.ndarray:
+    """``n`` random free poses (uniform position and heading), clear of the outlines ``others``; with
+    ``camera``, only poses whose centre is within ``max_off_axis`` of the camera's vertical at LED height."""
     sx, sy = scenario.room.size
     poses = []
     for _ in range(max_tries):
         pose = np.array([rng.uniform(0, sx), rng.uniform(0, sy), rng.uniform(-np.pi, np.pi)])
         if camera is not None and off_axis_angle(camera, pose[:2], robot.leds.height) > max_off_axis:
             continue
-        if is_free(scenario, robot, pose):
+        if is_free(scenario, robot, pose, others=others):
             poses.append(pose)
             if len(poses) == n:
                 return np.array(poses)
     raise ValueError(f"found only {len(poses)} of {n} free poses for robot {robot.name!r} in scenario "
                      f"{scenario.name!r} after {max_tries} tries")
+
+
+def pose_off_axis(scenario: Scenario, robot: Robot, R_wc: np.ndarray, t_wc: np.ndarray, angle: float, *,
+                  heading: float = 0.0, others: Sequence[np.ndarray] = (), azimuth_step_deg: float = 15.0
+                  ) -> np.ndarray:
+    """A free pose whose centre, at LED height, lies ``angle`` (rad) off a camera's optical axis (camera
+    rotation ``R_wc``, centre ``t_wc``); azimuths are tried from the image u axis on. ValueError if none."""
+    for az in np.radians(np.arange(0.0, 360.0, azimuth_step_deg)):
+        ray = R_wc @ np.array([np.sin(angle) * np.cos(az), np.sin(angle) * np.sin(az), np.cos(angle)])
+        if ray[2] >= -1e-9:
+            continue
+        point = t_wc + (robot.leds.height - t_wc[2]) / ray[2] * ray
+        pose = np.array([point[0], point[1], heading])
+        if is_free(scenario, robot, pose, others=others):
+            return pose
+    raise ValueError(f"cannot place robot {robot.name!r} {np.degrees(angle):g} deg off the camera axis in a free "
+                     f"spot of scenario {scenario.name!r}")
