@@ -65,6 +65,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     render.add_argument("--json", metavar="F", default=None,
                         help="also write the results as JSON to F (parent folders are created)")
     render.set_defaults(func=bench_command)
+    from experiments.bench_overhead import add_overhead_parser
+
+    add_overhead_parser(actions)
     return bench
 
 
@@ -238,17 +241,25 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def check_json_target(json_path: str | None) -> None:
+    """Fail before a long benchmark if ``--json`` names a folder; create the parent folders."""
+    if json_path is not None:
+        if Path(json_path).is_dir():
+            raise ValueError(f"--json {json_path!r} is a folder; give a file name")
+        ensure_parent(Path(json_path))
+
+
+def write_result(result: dict[str, Any], json_path: str | None) -> None:
+    """Write a benchmark result atomically as JSON to ``json_path``, if given."""
+    if json_path is not None:
+        write_files_atomically([(Path(json_path), json_bytes(result))])
+
+
 def bench_command(args: argparse.Namespace) -> int:
     """Handler of ``bench render``: prints the table, writes JSON if asked; returns 0."""
-    out = None
-    if args.json is not None:
-        out = Path(args.json)
-        if out.is_dir():
-            raise ValueError(f"--json {args.json!r} is a folder; give a file name")
-        ensure_parent(out)
+    check_json_target(args.json)
     result = bench_render(load_scenario(args.scenario), args.camera, args.repeats)
     print(format_table(result))
     sys.stdout.flush()
-    if out is not None:
-        write_files_atomically([(out, json_bytes(result))])
+    write_result(result, args.json)
     return 0

@@ -30,6 +30,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.render_cmd",
     "experiments.bench_cmd",
     "experiments.reproduce_cmd",
+    "experiments.detect_cmd",
+    "experiments.calibrate_cmd",
 )
 """Command modules, in the order their commands are listed by ``vispos --help``."""
 

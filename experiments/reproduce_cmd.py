@@ -27,6 +27,8 @@ from typing import Any
 import matplotlib
 import numpy as np
 
+from experiments.figures.calibration import calibration_section
+from experiments.figures.overhead import overhead_section
 from experiments.figures.views import views_section
 from experiments.progress import progress
 from experiments.report import Report, Section
@@ -66,7 +68,7 @@ class Context:
 
 
 SectionBuilder = Callable[[Context], Section]
-SECTIONS: tuple[SectionBuilder, ...] = (views_section,)
+SECTIONS: tuple[SectionBuilder, ...] = (views_section, calibration_section, overhead_section)
 """The report's sections, in order; later capabilities append their builders."""
 
 

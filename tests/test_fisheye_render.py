@@ -1,7 +1,7 @@
 """Geometry of the fish-eye renderer (sim.fisheye): a floor calibration pattern seen through every lens.
 
 A minimal PyBullet world holds only a floor pattern: black flat discs (60 mm, every 0.5 m) on the
-white background, all in one mesh. The discs are meshes rather than a dotted texture: TinyRenderer
+white background, all in one mesh (sim.patterns). The discs are meshes rather than a dotted texture: TinyRenderer
 samples textures nearest-texel without mipmaps, so a texture large enough for 16 m of floor at
 sub-millimetre texels would not load; a mesh edge is exact. Under the default scenario's overhead
 camera (2.95 m above the floor) the pattern is rendered through each lens model with FisheyeCamera
@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -34,6 +33,8 @@ from scipy.spatial import cKDTree
 from sim.fisheye import FisheyeCamera
 from sim.frames import overhead_rotation
 from sim.groundtruth import to_camera
+from sim.patterns import DotPattern, grid_layout
+from sim.patterns import dot_outline as disc_outline
 from sim.render import Layers
 from sim.scenario import load_scenario
 from sim.scenario.model import Lens, OverheadCamera
@@ -90,42 +91,24 @@ def camera_for(name: str) -> OverheadCamera:
 
 def dot_centres(cam: OverheadCamera) -> np.ndarray:
     """World centres (n, 3) of the pattern dots on the floor (z = 0)."""
-    g = np.arange(-9.0, 9.0 + 1e-9, DOT_PITCH)
-    X, Y = np.meshgrid(g + GRID_OFFSET[0], g + GRID_OFFSET[1])
-    xy = np.column_stack([X.ravel(), Y.ravel()])
+    xy = grid_layout((0.0, 0.0), DOT_PITCH, 9.0, GRID_OFFSET)
     keep = np.degrees(np.arctan2(np.hypot(xy[:, 0], xy[:, 1]), cam.position[2])) < MAX_PATTERN_DEG
     xy = xy[keep] + np.asarray(cam.position[:2])
     return np.column_stack([xy, np.zeros(len(xy))])
 
 
 def dot_outline() -> np.ndarray:
-    """Vertices (DOT_SEGMENTS, 2) of a dot polygon around its centre."""
-    ang = np.arange(DOT_SEGMENTS) * 2 * np.pi / DOT_SEGMENTS
-    return np.column_stack([np.cos(ang), np.sin(ang)]) * DOT_DIAMETER / 2
-
-
-def write_pattern_obj(centres: np.ndarray, path: Path) -> Path:
-    ring = dot_outline()
-    lines, faces = [], []
-    for k, (x, y, _) in enumerate(centres):
-        base = k * (DOT_SEGMENTS + 1) + 1
-        lines.append(f"v {x:.6f} {y:.6f} 0.0")
-        lines += [f"v {x + a:.6f} {y + b:.6f} 0.0" for a, b in ring]
-        for s in range(DOT_SEGMENTS):
-            i, j = base + 1 + s, base + 1 + (s + 1) % DOT_SEGMENTS
-            faces += [f"f {base}/1/1 {i}/1/1 {j}/1/1", f"f {base}/1/2 {j}/1/2 {i}/1/2"]
-    path.write_text("\n".join([*lines, "vt 0 0", "vn 0 0 1", "vn 0 0 -1", *faces]) + "\n")
-    return path
+    """Vertices (DOT_SEGMENTS, 2) of a dot polygon around its centre (the mesh's polygon)."""
+    return disc_outline(DOT_DIAMETER, DOT_SEGMENTS)
 
 
 @pytest.fixture(scope="module")
 def pattern(tmp_path_factory):
-    """(client, dot centres): a minimal world with the floor dot pattern only."""
+    """(client, dot centres): a minimal world with the floor dot pattern only (sim.patterns meshes,
+    no white sheet: the background is the renderer's white)."""
     centres = dot_centres(base_camera())
-    obj = write_pattern_obj(centres, tmp_path_factory.mktemp("fisheye_pattern") / "dots.obj")
     client = p.connect(p.DIRECT)
-    vis = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), rgbaColor=[0, 0, 0, 1], physicsClientId=client)
-    p.createMultiBody(baseVisualShapeIndex=vis, physicsClientId=client)
+    DotPattern(centres, DOT_DIAMETER, segments=DOT_SEGMENTS).add(client, tmp_path_factory.mktemp("fisheye_pattern"))
     yield client, centres
     p.disconnect(client)
 

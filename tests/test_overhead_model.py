@@ -49,7 +49,7 @@ def make_calib(sigma_of_r=None, valid_radius=200.0, yaw=YAW) -> OverheadCalibrat
     r = np.hypot(U - 320.0, V - 240.0)
     sig = np.full_like(r, 0.3) if sigma_of_r is None else sigma_of_r(r)
     maps = PrimaryMaps(gu, gv, sig, 1.3 * sig, 0.5 * sig, 0.4 * sig, r <= valid_radius)
-    return OverheadCalibration("synthetic", "cam", (640, 480), (320.0, 240.0), coeffs, 225.0, FOCAL,
+    return OverheadCalibration("synthetic", "cam", (640, 480), (320.0, 240.0), coeffs, valid_radius, FOCAL,
                                (*CAM_XY, 2.95), yaw, maps)
 
 
@@ -338,17 +338,17 @@ def test_invalid_reasons(rng):
     poses = np.array([
         [CAM_XY[0] + 1.0, CAM_XY[1], 0.3],  # ok
         [CAM_XY[0] + 80.0, CAM_XY[1], 0.3],  # far outside the image circle
-        [CAM_XY[0], CAM_XY[1] + d_uncal, 0.3],  # in the image circle, outside the calibrated area
+        [CAM_XY[0], CAM_XY[1] + d_uncal, 0.3],  # beyond the calibrated radius r_max: outside the field of view
         [CAM_XY[0] - 1.0, CAM_XY[1] + 0.5, 1.0],  # two LEDs hidden
         [CAM_XY[0] - 1.0, CAM_XY[1] + 0.5, 1.0],  # one LED hidden: still fine
     ])
     raw, _ = led_pixels(calib, poses[2])
-    assert np.all(np.isfinite(raw)) and not np.any(calib.calibrated(raw))
+    assert not np.any(np.isfinite(raw))
     visible = np.ones((5, 4), dtype=bool)
     visible[3, [0, 1]] = False
     visible[4, 2] = False
     pred = predict_covariance(calib, poses, LEDS, visible=visible)
-    np.testing.assert_array_equal(pred.reason, [0, 1, 2, 3, 0])
+    np.testing.assert_array_equal(pred.reason, [0, 1, 1, 3, 0])
     np.testing.assert_array_equal(pred.valid, [True, False, False, False, True])
     np.testing.assert_array_equal(pred.n_diagonals, [2, 0, 0, 0, 1])
     np.testing.assert_array_equal(pred.n_leds, [4, 0, 0, 2, 3])
@@ -403,7 +403,7 @@ def test_threaded_and_chunked_prediction_equals_single_chunk(rng):
 def test_fast_calibration_matches_the_calibration(rng):
     calib = make_calib(sigma_of_r=lambda r: 0.1 + 0.004 * r, valid_radius=190.0)
     fast = FastCalibration.from_calibration(calib)
-    pts = np.column_stack([rng.uniform(-25, 30, 20000), rng.uniform(-25, 30, 20000), rng.uniform(0, 1.5, 20000)])
+    pts = np.column_stack([rng.uniform(-5, 10, 20000), rng.uniform(-5, 10, 20000), rng.uniform(0, 1.5, 20000)])
     a, b = calib.project_world(pts), fast.project_world(pts)
     np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
     ok = np.isfinite(a[:, 0])

@@ -681,7 +681,6 @@ class FastCalibration:
     grid_v: _F
     maps: dict[str, _F]
     uniform_grid: bool
-    cell_state: NDArray[np.int8]
 
     @classmethod
     def from_parameters(
@@ -748,14 +747,6 @@ class FastCalibration:
                 raise ValueError(f"map {name} must have shape {shape} (grid_v, grid_u), got {arr.shape}")
             maps[name] = np.ascontiguousarray(arr).ravel()
         size = tuple(int(v) for v in np.asarray(image_size).ravel())
-        # per grid cell (flat index of its lower node): 1 when all four nodes are valid, 0 when none, 2 mixed
-        node = maps["valid"].reshape(shape)
-        lo, hi = np.minimum, np.maximum
-        cmin = lo(lo(node[:-1, :-1], node[:-1, 1:]), lo(node[1:, :-1], node[1:, 1:]))
-        cmax = hi(hi(node[:-1, :-1], node[:-1, 1:]), hi(node[1:, :-1], node[1:, 1:]))
-        cells = np.full(shape, 2, dtype=np.int8)
-        cells[:-1, :-1] = np.where(cmin == 1.0, 1, np.where(cmax == 0.0, 0, 2))
-        cell_state = cells.ravel()
         return cls(
             center=(float(np.ravel(center)[0]), float(np.ravel(center)[1])),
             image_size=(size[0], size[1]),
@@ -772,7 +763,6 @@ class FastCalibration:
             grid_v=gv,
             maps=maps,
             uniform_grid=_uniform(gu) and _uniform(gv),
-            cell_state=cell_state,
         )
 
     @classmethod
@@ -897,17 +887,11 @@ class FastCalibration:
         return cov
 
     def calibrated(self, uv: ArrayLike) -> NDArray[np.bool_]:
-        """True where raw pixels lie inside the calibrated area (interpolated ``valid`` > 0.999)."""
+        """True where raw pixels lie within ``r_max`` of the image centre (the calibrated area)."""
         q = np.asarray(uv, dtype=float)
-        k, tu, tv = self._coords(q)
-        state = np.take(self.cell_state, k)  # 1: all four nodes valid, 0: none, 2: mixed
-        finite = np.isfinite(tu) & np.isfinite(tv)
-        out = (state == 1) & finite
-        mixed = (state == 2) & finite
-        if mixed.any():
-            km, tum, tvm = k[mixed], tu[mixed], tv[mixed]
-            out[mixed] = self._bilinear("valid", km, self._weights(tum, tvm)) > 0.999
-        return out
+        du, dv = q[..., 0] - self.center[0], q[..., 1] - self.center[1]
+        with np.errstate(invalid="ignore"):
+            return du * du + dv * dv <= self.r_max * self.r_max
 
 
 # --------------------------------------------------------------------------------------------- benchmark

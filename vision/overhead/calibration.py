@@ -12,6 +12,9 @@ calibration-pattern images as the paper's cameras were calibrated (section 3.2, 
 * primary uncertainty maps (eq. 19): sigma_u, sigma_v of the corrected coordinates (corrected pixels)
   due to the fish-eye correction and due to a non-vertical mount, over the raw CCD.
 
+Calibrations are made by :mod:`vision.overhead.calibrate` (``vispos calibrate overhead``); the package ships
+those of the default scenario's cameras, found by :func:`default_calibration`.
+
 Camera floor coordinates (eq. 6): x' = s (u_c - c_u), y' = -s (v_c - c_v), s = (z_k - h) / focal_c for
 the plane at height h (the LED plane). The minus sign makes (x', y') right-handed seen from above (the
 image v axis points to -y'); then eq. 7 turns them into world coordinates with theta_k = yaw.
@@ -19,11 +22,14 @@ image v axis points to -y'); then eq. 7 turns them into world coordinates with t
 
 from __future__ import annotations
 
+import importlib.resources
 import json
+import math
 import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -195,8 +201,11 @@ class OverheadCalibration:
         return cov
 
     def calibrated(self, uv: np.ndarray) -> np.ndarray:
-        """True where raw pixels ``uv`` lie inside the calibrated area of the maps."""
-        return self.maps.sample(uv)["valid"]
+        """True where raw pixels ``uv`` lie inside the calibrated area: within ``r_max`` of the image centre,
+        the largest radius the pattern's dots reached (the correction is radial; the maps were fitted there)."""
+        q = np.asarray(uv, dtype=float)
+        with np.errstate(invalid="ignore"):
+            return np.hypot(q[..., 0] - self.center[0], q[..., 1] - self.center[1]) <= self.r_max
 
     # ----------------------------------------------------------------- files
     def to_dict(self) -> dict:
@@ -222,14 +231,22 @@ class OverheadCalibration:
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed calibration: {exc}") from None
 
+    def to_json(self) -> str:
+        """Strict, compact JSON (non-finite numbers in ``meta`` become null)."""
+        return json.dumps(_finite(self.to_dict()), allow_nan=False, separators=(",", ":")) + "\n"
+
     def save(self, path: str | Path) -> Path:
         """Write atomically as JSON."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        with os.fdopen(fd, "w") as fh:
-            json.dump(self.to_dict(), fh)
-        os.replace(tmp, path)
+        try:
+            with os.fdopen(fd, "w") as fh:
+                fh.write(self.to_json())
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
         return path
 
     @classmethod
@@ -243,3 +260,40 @@ class OverheadCalibration:
         except (OSError, json.JSONDecodeError) as exc:
             raise CalibrationError(f"{path}: cannot read calibration: {exc}") from None
         return cls.from_dict(data, str(path))
+
+
+def _finite(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None, recursively (strict JSON)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
+def default_calibration(scenario: Any, camera: str) -> OverheadCalibration:
+    """The calibration shipped with the package for ``camera`` of ``scenario`` (a scenario object with
+    a ``name`` or the name itself): ``assets/calibration/<scenario name>/<camera>.json``, found with
+    importlib.resources. CalibrationError names the file and the command that makes it when it is
+    missing, and when the file is for another scenario or camera."""
+    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", None)
+    if not isinstance(name, str) or not name:
+        raise CalibrationError(f"default_calibration: need a scenario name, got {scenario!r}")
+    resource = importlib.resources.files("assets") / "calibration" / name / f"{camera}.json"
+    where = f"assets/calibration/{name}/{camera}.json"
+    if not resource.is_file():
+        raise CalibrationError(
+            f"no shipped calibration {where} for camera {camera!r} of scenario {name!r}; run `vispos calibrate "
+            f"overhead --camera {camera}` (with --scenario FILE for a scenario of your own) and load the file it "
+            f"writes, or copy it to {where}")
+    try:
+        data = json.loads(resource.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CalibrationError(f"{where}: cannot read calibration: {exc}") from None
+    calib = OverheadCalibration.from_dict(data, where)
+    if calib.scenario != name or calib.camera != camera:
+        raise CalibrationError(f"{where}: holds camera {calib.camera!r} of scenario {calib.scenario!r}, "
+                               f"not {camera!r} of {name!r}")
+    return calib

@@ -1,0 +1,500 @@
+"""``vispos calibrate overhead --camera NAME``: calibrate an overhead fish-eye camera from rendered images
+of a floor dot pattern, as the paper's cameras were calibrated (sections 2.1 and 3.2).
+
+The procedure (:func:`calibrate_overhead`), on one :class:`sim.testbed.Testbed`:
+
+1. The robots are parked outside the room (a clear floor), and a calibration pattern is laid out for
+   the camera (:func:`sim.patterns.camera_ring_pattern`: black discs on a white sheet, rings around the
+   camera's NOMINAL nadir, clear of walls and obstacles).
+2. The pattern is rendered through the camera's TRUE lens and mount (the scenario's, with its tilt and
+   principal-point offset) and sensed with the scenario's overhead sensor effects (uneven illumination,
+   vignetting, blur, noise; seeded).
+3. :mod:`vision.overhead.calibrate` detects the dots, matches them to the pattern starting from the
+   NOMINAL camera (scenario position and yaw, datasheet focal length, equidistant guess, centred
+   principal point), fits the spherical-transformation model (odd polynomial theta(r), 4 terms; image
+   centre; camera x, y, yaw; height fixed) and derives the C_fisheye maps from the residuals
+   against the known disc centres (Fig. 5).
+4. The mount is tilted by ``mount_tilt_deg`` (default 1 deg) towards ``azimuths`` equally spaced
+   directions; each view is rendered, sensed, detected and corrected with the vertical calibration
+   (not refitted) and compared with the truth projected by it: C_mount (Fig. 6).
+5. The robots are put back. Nothing of the simulator's true lens is read by steps 3-4; the TRUE lens
+   is used afterwards only to report how well the calibration agrees with it (``validation``).
+
+Output: ``<out>/<scenario>/<camera>.json`` (the versioned :class:`OverheadCalibration`), and beside it
+``<camera>_fig5_fisheye.png`` and ``<camera>_fig6_mount.png`` (sigma_u and sigma_v heat maps over the
+CCD, corrected pixels). Files are written atomically. Exit codes: 0 written; 2 a bad argument, camera
+or scenario (``error: ...`` on stderr).
+
+Random streams: the untilted frame uses child 0 of ``SeedSequence(seed)``, the tilted frame k child
+k + 1, so the fisheye fit does not depend on the number of azimuths.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import io
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from experiments.render_cmd import check_seed, ensure_parent, write_files_atomically
+from sim.scenario import OverheadCamera, Scenario, load_scenario
+from vision.overhead import calibrate as cal
+from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
+
+if TYPE_CHECKING:   # PyBullet only once a frame is rendered
+    from sim.testbed import Testbed
+
+__all__ = [
+    "DEFAULT_AZIMUTHS",
+    "DEFAULT_OUT",
+    "DEFAULT_TILT_DEG",
+    "DEGREE_STUDY",
+    "PROCEDURE_VERSION",
+    "CalibrationRun",
+    "add_parser",
+    "calibrate_command",
+    "calibrate_overhead",
+    "calibration_path",
+    "camera_fingerprint",
+    "figure_paths",
+    "load_or_calibrate",
+    "map_summary",
+    "write_calibration",
+    "write_figures",
+]
+
+DEFAULT_OUT = "out/calibration"
+DEFAULT_TILT_DEG = 1.0
+DEFAULT_AZIMUTHS = 8
+DEGREE_STUDY = (2, 3, 4, 5, 6)
+PROCEDURE_VERSION = 1
+"""Bump when the calibration procedure changes: older files then no longer match (load_or_calibrate)."""
+PARK = np.array([-50.0, -50.0, 0.0])
+"""Where the robots wait during a calibration: outside the room, beyond the cameras' far plane."""
+
+
+# ------------------------------------------------------------------------------------------ paths
+def calibration_path(out_dir: str | Path, scenario: Scenario | str, camera: str) -> Path:
+    """``<out_dir>/<scenario name>/<camera>.json``."""
+    name = scenario if isinstance(scenario, str) else scenario.name
+    return Path(out_dir) / name / f"{camera}.json"
+
+
+def figure_paths(json_path: Path) -> tuple[Path, Path]:
+    """The Fig. 5 and Fig. 6 PNGs beside a calibration file."""
+    stem = json_path.stem
+    return json_path.with_name(f"{stem}_fig5_fisheye.png"), json_path.with_name(f"{stem}_fig6_mount.png")
+
+
+def camera_fingerprint(scenario: Scenario, camera: str) -> str:
+    """A cache key of what a calibration of ``camera`` depends on: the camera as the scenario defines
+    it (a stand-in for a real camera's serial number and mount), the overhead sensor, the room and
+    its obstacles (where the pattern can lie) and :data:`PROCEDURE_VERSION`. A one-way hash: nothing
+    of the simulated lens can be read from it."""
+    cam = scenario.camera(camera)
+    key = {"camera": dataclasses.asdict(cam), "sensor": dataclasses.asdict(scenario.overhead_sensor),
+           "room": dataclasses.asdict(scenario.room), "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles],
+           "procedure": PROCEDURE_VERSION}
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------------------ procedure
+@dataclass
+class CalibrationRun:
+    """What a calibration produced besides the calibration itself (for figures, reports, tests)."""
+
+    camera: str
+    image: np.ndarray                   # the sensed, untilted pattern frame (uint8)
+    detections: np.ndarray              # all detected dot centroids (n, 2)
+    matched_uv: np.ndarray              # matched detections (m, 2)
+    matched_world: np.ndarray           # their pattern dots (m, 3)
+    inliers: np.ndarray                 # (m,) used by the fit
+    centroid_offset: np.ndarray         # (m, 2) disc-centroid offsets subtracted from the detections
+    pattern_dots: int
+    tilted_detections: list[np.ndarray] = field(default_factory=list)
+    validation: dict[str, Any] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def _sense(testbed: Testbed, fisheye: Any, seed: np.random.SeedSequence) -> np.ndarray:
+    from sim.sensor import CleanFrame, apply_sensor
+
+    layers = testbed.overhead_clean(fisheye)
+    return apply_sensor(CleanFrame(layers.reflectance, layers.emission), testbed.scenario.overhead_sensor,
+                        np.random.default_rng(seed))
+
+
+def calibrate_overhead(testbed: Testbed, camera: str, *, mount_tilt_deg: float = DEFAULT_TILT_DEG,
+                       azimuths: int = DEFAULT_AZIMUTHS, seed: int | np.random.SeedSequence = 0,
+                       supersample: int | None = None, n_terms: int = cal.DEFAULT_TERMS, folds: int = 5,
+                       degree_study: Sequence[int] = DEGREE_STUDY) -> tuple[OverheadCalibration, CalibrationRun]:
+    """Calibrate overhead camera ``camera`` of the testbed's scenario (see the module docstring).
+
+    ``azimuths`` = 0 skips the mount maps (they stay at the floor value); ``supersample`` overrides the
+    camera's render supersampling. The testbed's robots are parked during the run and restored after.
+    """
+    from sim.fisheye import FisheyeCamera
+    from sim.patterns import camera_ring_pattern
+
+    sc = testbed.scenario
+    cam = sc.camera(camera)
+    if not np.isfinite(mount_tilt_deg) or not 0.0 < mount_tilt_deg <= 10.0:
+        raise ValueError(f"--mount-tilt-deg must be in (0, 10] deg, got {mount_tilt_deg}")
+    if azimuths < 0 or azimuths in (1, 2):
+        raise ValueError(f"--azimuths must be 0 (no mount maps) or >= 3, got {azimuths}")
+    if n_terms < 1:
+        raise ValueError(f"n_terms must be >= 1, got {n_terms}")
+    ss = cam.supersample if supersample is None else int(supersample)
+    if ss < 1:
+        raise ValueError(f"supersample must be >= 1, got {ss}")
+    seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(check_seed(int(seed)))
+    streams = seq.spawn(1 + max(azimuths, 0))
+    focal_px = cam.lens.focal / cam.pixel_pitch[0]        # the datasheet focal length, in pixels
+    pattern = camera_ring_pattern(sc.room.size, [np.asarray(o.polygon) for o in sc.obstacles], cam.position[:2],
+                                  cam.position[2], focal_px)
+    timings: dict[str, float] = {}
+    world = testbed.world
+    saved = {name: (rb.pose.copy(), rb.leds_on.copy()) for name, rb in world.robots.items()}
+    t0 = time.perf_counter()
+    try:
+        for name in world.robots:
+            world.set_robot_pose(name, PARK)
+            world.set_leds(name, False)
+        with pattern.placed(world.client, world.folder, f"calibration_{camera}"):
+            image = _sense(testbed, testbed.fisheye(camera, supersample=ss), streams[0])
+            timings["render_s"] = time.perf_counter() - t0
+            tilted_images = []
+            az_deg = [360.0 * k / azimuths for k in range(azimuths)] if azimuths else []
+            t1 = time.perf_counter()
+            for k, az in enumerate(az_deg):
+                fe = FisheyeCamera(cam, tilt=np.radians(mount_tilt_deg), tilt_azimuth=np.radians(az), supersample=ss)
+                tilted_images.append(_sense(testbed, fe, streams[k + 1]))
+                del fe                                   # ~50 MB of ray tables each: do not keep them
+            timings["render_tilted_s"] = time.perf_counter() - t1
+    finally:
+        for name, (pose, leds) in saved.items():
+            world.set_robot_pose(name, pose)
+            world.set_leds(name, list(leds))
+
+    t2 = time.perf_counter()
+    dots = cal.detect_dots(image)
+    nominal = cal.nominal_calibration(cam.resolution, cam.position, cam.yaw, focal_px, fov=cam.lens.fov,
+                                      scenario=sc.name, camera=camera)
+    pairs = cal.match_dots(dots, pattern.centres, nominal, n_terms=n_terms)
+    uv, pts, diam = dots[pairs[:, 0]], pattern.centres[pairs[:, 1]], pattern.diameters[pairs[:, 1]]
+    meta = {"camera_fingerprint": camera_fingerprint(sc, camera), "procedure_version": PROCEDURE_VERSION,
+            "scenario_source": _source(sc), "seed": _seed_info(seq), "supersample": ss,
+            "pattern": {"layout": "rings around the nominal nadir (sim.patterns.ring_layout)",
+                        "dots": len(pattern.centres), "height_m": pattern.height,
+                        "diameter_m": [float(pattern.diameters.min()), float(pattern.diameters.max())]},
+            "detected": len(dots), "matched": len(pairs),
+            "sensor_effects": "scenario overhead sensor (illumination, vignetting, blur, noise)"}
+    calib, fit = cal.fit_calibration(uv, pts, cam.resolution, cam.position, cam.yaw, nominal_focal_px=focal_px,
+                                     initial=nominal, n_terms=n_terms, dot_diameters=diam, scenario=sc.name,
+                                     camera=camera, folds=folds, degree_study=degree_study, meta=meta,
+                                     return_fit=True)
+    timings["fit_s"] = time.perf_counter() - t2
+    tilted: list[np.ndarray] = []
+    if azimuths:
+        t3 = time.perf_counter()
+        tilted = [cal.detect_dots(img) for img in tilted_images]
+        calib = cal.add_mount_maps(calib, tilted, pattern.centres, mount_tilt_deg, az_deg,
+                                   dot_diameters=pattern.diameters)
+        timings["mount_s"] = time.perf_counter() - t3
+    timings["total_s"] = time.perf_counter() - t0
+    run = CalibrationRun(camera, image, dots, uv, pts, fit.inliers, fit.offset, len(pattern.centres), tilted,
+                         validate(calib, cam), timings)
+    return calib, run
+
+
+def _source(sc: Scenario) -> str:
+    """The scenario file, as ``embedded:assets/scenarios/lab.toml`` for the package's default."""
+    from sim.scenario import default_scenario_path
+
+    try:
+        if Path(sc.source).resolve() == Path(str(default_scenario_path())).resolve():
+            return "embedded:assets/scenarios/lab.toml"
+    except (OSError, TypeError, ValueError):
+        pass
+    return sc.source
+
+
+def _seed_info(seq: np.random.SeedSequence) -> Any:
+    return {"entropy": str(seq.entropy), "spawn_key": list(seq.spawn_key)}
+
+
+def validate(calib: OverheadCalibration, cam: OverheadCamera) -> dict[str, Any]:
+    """How the calibration agrees with the simulator's TRUE lens and mount (ground truth, for reports and
+    tests only): |calibrated - true| projection of random points at the LED plane height (0.37 m)
+    per band of angle off the axis (within the calibrated radius), and the recovered centre, position
+    and yaw against the true principal point, the image of the nadir, the position and yaw."""
+    from sim.fisheye import true_projection
+    from sim.frames import overhead_rotation
+    from sim.groundtruth import to_camera
+
+    proj = true_projection(cam)
+    R, t = overhead_rotation(cam), np.asarray(cam.position, dtype=float)
+    rng = np.random.default_rng(12345)
+    n = 6000
+    theta = np.radians(rng.uniform(0.0, 80.0, n))
+    phi = rng.uniform(0.0, 2 * np.pi, n)
+    z = 0.37
+    rho = (t[2] - z) * np.tan(theta)
+    P = np.column_stack([t[0] + rho * np.cos(phi), t[1] + rho * np.sin(phi), np.full(n, z)])
+    truth = proj.project(to_camera(P, R, t))
+    est = calib.project_world(P)
+    err = np.hypot(*(est - truth).T)
+    deg = np.degrees(theta)
+    bands = []
+    for lo, hi in ((0, 30), (30, 50), (50, 60), (60, 70), (70, 80)):
+        b = (deg >= lo) & (deg < hi) & np.isfinite(err)
+        if b.sum() >= 10:
+            bands.append({"deg": [lo, hi], "points": int(b.sum()), "max_px": float(err[b].max()),
+                          "rms_px": float(np.sqrt(np.mean(err[b] ** 2)))})
+    nadir = proj.project(to_camera(np.array([[t[0], t[1], 0.0]]), R, t))[0]
+    return {"note": "against the simulator's true lens (not used by the calibration)",
+            "bands": bands,
+            "true_principal_point_px": [float(v) for v in proj.principal_point],
+            "centre_minus_principal_point_px": [float(c - q) for c, q in zip(calib.center, proj.principal_point,
+                                                                              strict=True)],
+            "nadir_image_px": [float(v) for v in nadir],
+            "centre_minus_nadir_image_px": [float(c - q) for c, q in zip(calib.center, nadir, strict=True)],
+            "position_error_mm": [1e3 * (c - q) for c, q in zip(calib.position[:2], cam.position[:2], strict=True)],
+            "yaw_error_deg": float(np.degrees(np.angle(np.exp(1j * (calib.yaw - cam.yaw))))),
+            "true_tilt_deg": float(np.degrees(cam.tilt))}
+
+
+# ------------------------------------------------------------------------------------------ summaries
+def map_summary(calib: OverheadCalibration) -> dict[str, Any]:
+    """Ranges of the four maps over the valid grid nodes, and their values at the image centre and at
+    the edge of the calibrated area (mean over 8 directions at 0.97 x the calibrated radius)."""
+    m = calib.maps
+    out: dict[str, Any] = {}
+    ang = np.arange(8) * np.pi / 4
+    r_edge = 0.97 * calib.r_max
+    edge = np.asarray(calib.center) + r_edge * np.column_stack([np.cos(ang), np.sin(ang)])
+    centre = m.sample(np.asarray(calib.center))
+    at_edge = m.sample(edge)
+    for name in ("sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount"):
+        v = np.asarray(getattr(m, name))[m.valid]
+        out[name] = {"min": float(v.min()), "max": float(v.max()), "centre": float(centre[name]),
+                     "edge": float(np.mean(at_edge[name]))}
+    out["edge_radius_px"] = float(r_edge)
+    out["edge_angle_deg"] = float(np.degrees(calib.theta(r_edge)))
+    return out
+
+
+def _summary_text(calib: OverheadCalibration, run: CalibrationRun, path: Path, figures: tuple[Path, Path],
+                  wall_s: float) -> str:
+    meta = calib.meta
+    s = map_summary(calib)
+    lines = [
+        f"calibrated {calib.camera} of scenario {calib.scenario}: {meta['inliers']} of {run.pattern_dots} pattern dots "
+        f"({meta['detected']} detected, {meta['matched']} matched, {meta['outliers']} outliers), "
+        f"{meta['lens_model']}",
+        f"  fit RMS {meta['fit_rms_px']:.3f} px raw, {meta['fit_rms_corrected_px']:.3f} px corrected; held-out "
+        f"({meta['folds']}-fold) {meta['heldout_rms_px']:.3f} px raw, "
+        f"{meta['heldout_rms_corrected_px']:.3f} px corrected",
+        f"  centre ({calib.center[0]:.3f}, {calib.center[1]:.3f}) px, focal_c {calib.focal_c:.3f} px, position "
+        f"({calib.position[0]:.4f}, {calib.position[1]:.4f}, {calib.position[2]:.3f}) m (height fixed), yaw "
+        f"{np.degrees(calib.yaw):.3f} deg",
+        f"  r_max {calib.r_max:.1f} px ({meta['theta_data_max_deg']:.1f} deg off axis)",
+    ]
+    for kind in ("fisheye", "mount"):
+        su, sv = s[f"sigma_u_{kind}"], s[f"sigma_v_{kind}"]
+        lines.append(f"  C_{kind}: sigma_u {su['min']:.3f}-{su['max']:.3f} px, "
+                     f"sigma_v {sv['min']:.3f}-{sv['max']:.3f} px (centre {su['centre']:.3f} / {sv['centre']:.3f}, "
+                     f"edge at {s['edge_angle_deg']:.0f} deg "
+                     f"{su['edge']:.3f} / {sv['edge']:.3f}; corrected px)")
+    if meta.get("mount_tilt_deg") is not None:
+        lines.append(f"  mount maps: {meta['mount_tilt_deg']:g} deg tilt in {len(meta['mount_azimuths_deg'])} "
+                     f"azimuths, {meta['mount_points']} dots seen in all")
+    v = run.validation
+    if v.get("bands"):
+        worst = ", ".join(f"{b['deg'][0]}-{b['deg'][1]} deg {b['max_px']:.3f}" for b in v["bands"])
+        c = v["centre_minus_principal_point_px"]
+        lines.append(f"  vs simulator truth: max |projection error| {worst} px; centre - true principal point "
+                     f"({c[0]:+.3f}, {c[1]:+.3f}) px")
+    lines.append(f"  wrote {path}, {figures[0].name}, {figures[1].name} ({wall_s:.1f} s)")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------ figures
+def _minor_label(value: float, _pos: int) -> str:
+    """Labels of the minor log ticks 2, 3 and 5 x 10^k (the others stay unlabelled)."""
+    if value <= 0:
+        return ""
+    mantissa = round(value / 10 ** np.floor(np.log10(value)), 6)
+    return f"{value:g}" if mantissa in (2.0, 3.0, 5.0) else ""
+
+
+def _heatmaps(calib: OverheadCalibration, kind: str, title: str, points: np.ndarray | None = None) -> bytes:
+    """Two heat maps (sigma_u, sigma_v of ``kind``) over the CCD as the pipeline samples them (bilinear
+    on the grid), log colour scale; grey outside the calibrated radius (dashed circle)."""
+    from matplotlib.colors import LogNorm
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import FuncFormatter
+
+    m = calib.maps
+    W, H = calib.image_size
+    step = 2
+    j, i = np.meshgrid(np.arange(0, W, step), np.arange(0, H, step))
+    sample = m.sample(np.stack([j, i], axis=-1).astype(float))
+    both = np.concatenate([sample[f"sigma_u_{kind}"][sample["valid"]], sample[f"sigma_v_{kind}"][sample["valid"]]])
+    lo, hi = (float(both.min()), float(both.max())) if both.size else (0.01, 1.0)
+    norm = LogNorm(vmin=lo, vmax=max(hi, lo * 1.01))
+    fig = Figure(figsize=(11.0, 4.6))
+    axes = fig.subplots(1, 2)
+    ang = np.linspace(0, 2 * np.pi, 200)
+    extent = (-0.5, W - 0.5, H - 0.5, -0.5)
+    for ax, axis in zip(axes, ("u", "v"), strict=True):
+        values = np.where(sample["valid"], sample[f"sigma_{axis}_{kind}"], np.nan)
+        ax.set_facecolor("0.85")
+        im = ax.imshow(values, extent=extent, cmap="viridis", norm=norm, interpolation="nearest")
+        ax.plot(calib.center[0] + calib.r_max * np.cos(ang), calib.center[1] + calib.r_max * np.sin(ang), "k--",
+                lw=0.7)
+        if points is not None and len(points):
+            ax.plot(points[:, 0], points[:, 1], ".", ms=0.7, color="w", alpha=0.45)
+        ax.set_xlim(-0.5, W - 0.5)
+        ax.set_ylim(H - 0.5, -0.5)
+        ax.set_aspect("equal")
+        ax.set_xlabel("u (raw px)")
+        ax.set_ylabel("v (raw px)")
+        ax.set_title(f"({'a' if axis == 'u' else 'b'}) sigma_{axis}", fontsize=9)
+        bar = fig.colorbar(im, ax=ax, shrink=0.85, label=f"sigma_{axis} (corrected px)")
+        bar.ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        bar.ax.yaxis.set_minor_formatter(FuncFormatter(_minor_label))
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    return buf.getvalue()
+
+
+def figure_bytes(calib: OverheadCalibration, run: CalibrationRun | None = None) -> tuple[bytes, bytes]:
+    """PNG bytes of Fig. 5 (C_fisheye) and Fig. 6 (C_mount) for ``calib``."""
+    meta = calib.meta
+    pts = None if run is None else run.matched_uv
+    fig5 = _heatmaps(calib, "fisheye", (
+        f"Fig. 5 - {calib.camera}: errors after the fish-eye correction ({meta.get('lens_model', '')}), corrected px\n"
+        f"from {meta.get('inliers', '?')} pattern dots (white); grey: outside the calibrated radius (dashed)"), pts)
+    tilt = meta.get("mount_tilt_deg")
+    az = len(meta.get("mount_azimuths_deg") or [])
+    fig6 = _heatmaps(calib, "mount", (
+        f"Fig. 6 - {calib.camera}: errors due to a {tilt:g} deg non-vertical camera mount, corrected px\n"
+        f"RMS over {az} tilt azimuths of {meta.get('mount_points', '?')} pattern dots"
+        if tilt is not None else f"Fig. 6 - {calib.camera}: no mount maps computed (floor value)"))
+    return fig5, fig6
+
+
+def write_figures(calib: OverheadCalibration, run: CalibrationRun | None, fig5: Path, fig6: Path) -> None:
+    """Write Fig. 5 and Fig. 6 as PNG files (atomically; folders created)."""
+    ensure_parent(fig5)
+    ensure_parent(fig6)
+    a, b = figure_bytes(calib, run)
+    write_files_atomically([(fig5, a), (fig6, b)])
+
+
+def write_calibration(calib: OverheadCalibration, run: CalibrationRun | None, path: Path) -> tuple[Path, Path]:
+    """Write the calibration JSON and its two figures beside it (figures first, then the JSON)."""
+    ensure_parent(path)
+    fig5, fig6 = figure_paths(path)
+    a, b = figure_bytes(calib, run)
+    write_files_atomically([(fig5, a), (fig6, b), (path, calib.to_json().encode("utf-8"))])
+    return fig5, fig6
+
+
+# ------------------------------------------------------------------------------------------ reuse
+def load_or_calibrate(testbed: Testbed, camera: str, out_dir: str | Path = DEFAULT_OUT, *,
+                      mount_tilt_deg: float = DEFAULT_TILT_DEG, recalibrate: bool = False, use_default: bool = True,
+                      write: bool = True, **options: Any) -> OverheadCalibration:
+    """The calibration of ``camera`` for the testbed's scenario: the file in ``out_dir`` if it matches
+    (same :func:`camera_fingerprint` and mount tilt), else the shipped default (``use_default``) if it
+    matches, else a fresh :func:`calibrate_overhead` (``options`` passed on), written to ``out_dir``
+    with its figures when ``write``."""
+    sc = testbed.scenario
+    sc.camera(camera)                                    # KeyError for an unknown camera
+    key = camera_fingerprint(sc, camera)
+
+    def fits(c: OverheadCalibration) -> bool:
+        return (c.meta.get("camera_fingerprint") == key and c.camera == camera
+                and c.meta.get("mount_tilt_deg") == float(mount_tilt_deg))
+
+    path = calibration_path(out_dir, sc, camera)
+    if not recalibrate:
+        candidates = []
+        if path.is_file():
+            candidates.append(lambda: OverheadCalibration.load(path))
+        if use_default:
+            candidates.append(lambda: default_calibration(sc, camera))
+        for get in candidates:
+            try:
+                c = get()
+            except CalibrationError:
+                continue
+            if fits(c):
+                return c
+    calib, run = calibrate_overhead(testbed, camera, mount_tilt_deg=mount_tilt_deg, **options)
+    if write:
+        write_calibration(calib, run, path)
+    return calib
+
+
+# ------------------------------------------------------------------------------------------ CLI
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``calibrate overhead`` on an argparse ``subparsers`` object."""
+    calibrate = subparsers.add_parser("calibrate", help="calibrate cameras from rendered calibration patterns",
+                                      description="Calibrate cameras from rendered images of a calibration pattern.")
+    kinds = calibrate.add_subparsers(dest="calibrate_command", required=True, metavar="CAMERA_KIND")
+    over = kinds.add_parser(
+        "overhead", help="an overhead fish-eye camera: lens model, pose, primary uncertainty maps (Figs. 5, 6)",
+        description="Render a floor dot pattern through an overhead camera (with the scenario's sensor effects), "
+                    "detect and match the dots, fit the spherical-transformation model (odd polynomial theta(r)) "
+                    "and the camera pose, derive the primary uncertainty maps of C_fisheye from the residuals and "
+                    "of C_mount from views with a tilted mount. Writes OUT/<scenario>/<camera>.json and the "
+                    "figures 5 and 6 beside it.")
+    over.add_argument("--camera", required=True, metavar="NAME", help="overhead camera name (see scenario check)")
+    over.add_argument("--scenario", metavar="FILE", default=None,
+                      help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
+    over.add_argument("--out", metavar="DIR", default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})")
+    over.add_argument("--mount-tilt-deg", type=float, default=DEFAULT_TILT_DEG, metavar="DEG",
+                      help=f"mount tilt for the C_mount maps, degrees (default: {DEFAULT_TILT_DEG:g})")
+    over.add_argument("--azimuths", type=int, default=DEFAULT_AZIMUTHS, metavar="N",
+                      help=f"tilt directions for the C_mount maps, equally spaced (>= 3, or 0 to skip; default: "
+                           f"{DEFAULT_AZIMUTHS})")
+    over.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the sensor effects (default: 0)")
+    over.set_defaults(func=calibrate_command)
+    return calibrate
+
+
+def calibrate_command(args: argparse.Namespace) -> int:
+    """Handler of ``calibrate overhead``: calibrate, write the JSON and figures, print a summary; 0."""
+    t0 = time.perf_counter()
+    scenario = load_scenario(args.scenario)
+    scenario.camera(args.camera)
+    check_seed(args.seed)
+    if args.azimuths < 0 or args.azimuths in (1, 2):
+        raise ValueError(f"--azimuths must be 0 (no mount maps) or >= 3, got {args.azimuths}")
+    if not 0.0 < args.mount_tilt_deg <= 10.0:
+        raise ValueError(f"--mount-tilt-deg must be in (0, 10] deg, got {args.mount_tilt_deg}")
+    path = calibration_path(args.out, scenario, args.camera)
+    ensure_parent(path)
+
+    from sim.testbed import Testbed  # PyBullet only once the arguments are checked
+
+    with Testbed(scenario) as tb:
+        calib, run = calibrate_overhead(tb, args.camera, mount_tilt_deg=args.mount_tilt_deg, azimuths=args.azimuths,
+                                        seed=args.seed)
+    figures = write_calibration(calib, run, path)
+    print(_summary_text(calib, run, path, figures, time.perf_counter() - t0))
+    sys.stdout.flush()
+    return 0

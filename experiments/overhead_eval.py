@@ -1,0 +1,131 @@
+"""Accuracy of the overhead-camera positioning on rendered frames (issue 3's evaluation).
+
+For random free robot poses within a camera's field of view, render the LEDs on/off pair of the region
+of interest predicted from a noisy prior (sensor effects on, seeded), run the paper's pipeline
+(:func:`vision.overhead.leds.locate_robot`) with the CALIBRATED camera, and compare with the true pose.
+The detection rate counts the poses where the pipeline should succeed: at least three LEDs visible
+(ground truth) and the robot centre within 70 deg of the optical axis.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from experiments.placement import footprint, off_axis_angle, sample_free_poses
+from experiments.progress import progress
+from sim.testbed import Testbed
+from uncertainty.se2 import wrap_angle
+from vision.overhead.calibration import OverheadCalibration
+from vision.overhead.leds import LedPipelineConfig, locate_robot, roi_for_prior
+
+ELIGIBLE_MAX_OFF_AXIS_DEG = 70.0
+BINS_DEG = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
+
+
+@dataclass(frozen=True)
+class OverheadTrial:
+    """One rendered pair and what the pipeline made of it (SI units; angles in rad unless _deg)."""
+
+    camera: str
+    pose: tuple[float, float, float]
+    off_axis_deg: float
+    leds_visible: int
+    eligible: bool
+    ok: bool
+    reason: str | None
+    estimate: tuple[float, float, float] | None
+    error_xy_m: float | None
+    error_theta_rad: float | None
+    area95_cm2: float | None
+    cov: list | None
+    render_ms: float
+    pipeline_ms: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready record."""
+        return asdict(self)
+
+
+def sample_prior(pose: np.ndarray, rng: np.random.Generator, sigma: tuple[float, float, float]) -> np.ndarray:
+    """A prior pose: the truth plus Gaussian noise of ``sigma`` (m, m, rad) (odometry drift)."""
+    return pose + rng.normal(0.0, sigma)
+
+
+def run_trials(testbed: Testbed, camera: str, calib: OverheadCalibration, poses: np.ndarray,
+               rng: np.random.Generator, *, robot: str | None = None,
+               prior_sigma: tuple[float, float, float] = (0.05, 0.05, np.radians(10.0)),
+               config: LedPipelineConfig | None = None, use_roi: bool = True) -> list[OverheadTrial]:
+    """Render and locate the robot at each of ``poses`` under ``camera``."""
+    cfg = config or LedPipelineConfig()
+    spec = testbed.scenario.robot(robot)
+    cam = testbed.scenario.camera(camera)
+    fe = testbed.fisheye(camera)
+    trials = []
+    for pose in progress(poses, total=len(poses), desc=f"overhead accuracy {camera}", unit="pose"):
+        testbed.place(spec.name, pose)
+        prior = sample_prior(pose, rng, prior_sigma)
+        roi = roi_for_prior(calib, prior, spec.leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1) \
+            if use_roi else None
+        t0 = time.perf_counter()
+        pair = testbed.overhead_pair(fe, spec.name, rng, roi=roi)
+        t1 = time.perf_counter()
+        result = locate_robot(pair.on, pair.off, calib, spec.leds, prior=prior, roi=roi, config=cfg)
+        t2 = time.perf_counter()
+        visible = sum(1 for led in pair.leds if led.robot == spec.name and led.visible)
+        angle = float(np.degrees(off_axis_angle(cam, pose[:2], spec.leds.height)))
+        err_xy = err_th = None
+        if result.ok:
+            err_xy = float(np.hypot(*(result.pose[:2] - pose[:2])))
+            err_th = float(wrap_angle(result.pose[2] - pose[2]))
+        trials.append(OverheadTrial(
+            camera, tuple(float(v) for v in pose), angle, visible,
+            visible >= 3 and angle <= ELIGIBLE_MAX_OFF_AXIS_DEG, result.ok, result.reason,
+            None if result.pose is None else tuple(float(v) for v in result.pose), err_xy, err_th,
+            result.area95_cm2, None if result.cov is None else np.asarray(result.cov).tolist(),
+            1e3 * (t1 - t0), 1e3 * (t2 - t1)))
+    return trials
+
+
+def random_poses(testbed: Testbed, camera: str, n: int, rng: np.random.Generator, robot: str | None = None,
+                 max_off_axis_deg: float = ELIGIBLE_MAX_OFF_AXIS_DEG) -> np.ndarray:
+    """``n`` random free poses of ``robot`` whose centre is within ``max_off_axis_deg`` of ``camera``'s axis,
+    clear of the other robots at their current poses."""
+    spec = testbed.scenario.robot(robot)
+    others = [footprint(r.spec, r.pose) for name, r in testbed.world.robots.items() if name != spec.name]
+    return sample_free_poses(testbed.scenario, spec, n, rng, camera=testbed.scenario.camera(camera),
+                             max_off_axis=np.radians(max_off_axis_deg), others=others)
+
+
+def accuracy_rows(trials: list[OverheadTrial], bins_deg: tuple[float, ...] = BINS_DEG) -> list[list]:
+    """Per off-axis bin: poses, eligible, detection rate among eligible (%), RMS position error (cm) and
+    RMS heading error (deg) of the detections, mean predicted 95 % area (cm^2), failures by reason."""
+    rows = []
+    for lo, hi in itertools.pairwise(bins_deg):
+        inside = [t for t in trials if lo <= t.off_axis_deg < hi]
+        rows.append(_row(f"{lo:.0f}-{hi:.0f}", inside))
+    rows.append(_row("all", trials))
+    return rows
+
+
+def _row(label: str, trials: list[OverheadTrial]) -> list:
+    eligible = [t for t in trials if t.eligible]
+    found = [t for t in trials if t.ok]
+    rate = 100.0 * sum(t.ok for t in eligible) / len(eligible) if eligible else float("nan")
+    rms_xy = 100.0 * float(np.sqrt(np.mean([t.error_xy_m ** 2 for t in found]))) if found else float("nan")
+    rms_th = float(np.degrees(np.sqrt(np.mean([t.error_theta_rad ** 2 for t in found])))) if found else float("nan")
+    area = float(np.mean([t.area95_cm2 for t in found])) if found else float("nan")
+    reasons: dict[str, int] = {}
+    for t in eligible:
+        if not t.ok:
+            reasons[t.reason or "?"] = reasons.get(t.reason or "?", 0) + 1
+    return [label, len(trials), len(eligible), round(rate, 2), round(rms_xy, 3), round(rms_th, 3), round(area, 2),
+            ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items())) or "-"]
+
+
+ACCURACY_COLUMNS = ["off-axis (deg)", "poses", "eligible (>= 3 LEDs visible, <= 70 deg)", "detection rate (%)",
+                    "RMS position error (cm)", "RMS heading error (deg)", "mean predicted area95 (cm2)",
+                    "eligible failures"]

@@ -1,0 +1,377 @@
+"""Overhead-camera calibration (paper 2.1 and 3.2): pattern, detection, matching, fit, primary maps, files, CLI.
+
+The calibration is run on rendered pattern frames of the default scenario (supersample 2, the scenario's
+sensor effects, 3 tilt azimuths to keep the module under a minute) and compared with the simulator's
+TRUE lens and mount, which the calibration never reads. Measured on these machines (seed 0):
+
+  camera     fit RMS raw / held-out   |calib - true| projection, max px       centre - true pp (px)
+  cam_west   0.067 / 0.067 px         0.014 (< 30 deg), 0.021 (30-70 deg)     (+0.02, +0.00)
+  cam_east   0.105 / 0.106 px         0.065 (< 30 deg), 0.36 (30-65 deg)      (-0.36, -0.60): its 0.3 deg tilt
+  cam_east with the tilt set to 0:    pp recovered to < 0.1 px
+
+cam_east's mount is tilted by 0.3 deg; the vertical model cannot represent a tilt and absorbs it into the
+image centre (a small rotation moves the whole image like a principal-point shift): its fitted centre is
+the image of the nadir (within 0.25 px), not the principal point, and the misfit grows to 0.36 px at 65 deg.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from experiments import cli
+from experiments.calibrate_cmd import (
+    calibrate_overhead,
+    calibration_path,
+    camera_fingerprint,
+    figure_paths,
+    load_or_calibrate,
+    map_summary,
+)
+from sim.fisheye import true_projection
+from sim.frames import overhead_rotation
+from sim.groundtruth import to_camera
+from sim.patterns import DotPattern, camera_ring_pattern, keep_clear
+from sim.scenario import load_scenario
+from sim.testbed import Testbed as SimTestbed
+from vision.overhead import calibrate as cal
+from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
+
+AZIMUTHS = 3
+LED_HEIGHT = 0.37
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario()
+
+
+@pytest.fixture(scope="module")
+def testbed(scenario):
+    with SimTestbed(scenario) as tb:
+        yield tb
+
+
+@pytest.fixture(scope="module")
+def east(testbed):
+    """cam_east (Kannala-Brandt lens, principal offset (1.5, -1.0) px, 0.3 deg tilt) calibrated."""
+    return calibrate_overhead(testbed, "cam_east", azimuths=AZIMUTHS, degree_study=(), seed=0)
+
+
+@pytest.fixture(scope="module")
+def east_vertical(scenario):
+    """cam_east with its mount tilt set to 0 (the model's assumption), fisheye part only."""
+    cams = tuple(dataclasses.replace(c, tilt=0.0) if c.name == "cam_east" else c for c in scenario.cameras)
+    sc = dataclasses.replace(scenario, cameras=cams)
+    with SimTestbed(sc) as tb:
+        calib, _ = calibrate_overhead(tb, "cam_east", azimuths=0, degree_study=(), seed=0)
+    return sc.camera("cam_east"), calib
+
+
+@pytest.fixture(scope="module")
+def west_cli(tmp_path_factory):
+    """``vispos calibrate overhead --camera cam_west --azimuths 3`` into a fresh folder."""
+    out = tmp_path_factory.mktemp("calibration")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        rc = cli.main(["calibrate", "overhead", "--camera", "cam_west", "--out", str(out), "--azimuths", str(AZIMUTHS)])
+    return rc, out, buf.getvalue()
+
+
+@pytest.fixture(scope="module")
+def west(west_cli):
+    _, out, _ = west_cli
+    return OverheadCalibration.load(calibration_path(out, "lab", "cam_west"))
+
+
+def _truth_errors(calib: OverheadCalibration, cam, n: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+    """|calibrated - true| projection (px) of random points at the LED plane height, and their angle
+    off the vertical (deg); points beyond the calibrated radius are NaN."""
+    rng = np.random.default_rng(7)
+    theta = np.radians(rng.uniform(0.0, 75.0, n))
+    phi = rng.uniform(0.0, 2 * np.pi, n)
+    x, y, h = cam.position
+    rho = (h - LED_HEIGHT) * np.tan(theta)
+    pts = np.column_stack([x + rho * np.cos(phi), y + rho * np.sin(phi), np.full(n, LED_HEIGHT)])
+    truth = true_projection(cam).project(to_camera(pts, overhead_rotation(cam), np.asarray(cam.position)))
+    return np.hypot(*(calib.project_world(pts) - truth).T), np.degrees(theta)
+
+
+# ------------------------------------------------------------------------------------------ pattern
+def test_ring_pattern_discs_are_apart_and_clear_of_obstacles(scenario):
+    cam = scenario.camera("cam_west")
+    obstacles = [np.asarray(o.polygon) for o in scenario.obstacles]
+    pat = camera_ring_pattern(scenario.room.size, obstacles, cam.position[:2], cam.position[2],
+                              cam.lens.focal / cam.pixel_pitch[0])
+    assert len(pat.centres) > 500
+    assert np.all(keep_clear(pat.centres[:, :2], pat.diameters, (0, 0, *scenario.room.size), obstacles, 0.049))
+    from scipy.spatial import cKDTree
+    d, j = cKDTree(pat.centres[:, :2]).query(pat.centres[:, :2], k=2)
+    gap = d[:, 1] - (pat.diameters + pat.diameters[j[:, 1]]) / 2
+    assert gap.min() > 0.02                      # discs never touch (>= 2 cm of white between them)
+    assert np.allclose(pat.centres[:, 2], pat.height) and pat.height > 0.0
+
+
+def test_pattern_is_added_and_removed(testbed):
+    import pybullet as p
+
+    client = testbed.world.client
+    before = p.getNumBodies(physicsClientId=client)
+    pat = DotPattern(np.array([[1.0, 1.0, 0.004], [2.0, 1.0, 0.004]]), 0.1, sheet=(0.5, 0.5, 2.5, 1.5))
+    with pat.placed(client, testbed.world.folder) as placed:
+        assert p.getNumBodies(physicsClientId=client) == before + 2 and len(placed.bodies) == 2
+    assert p.getNumBodies(physicsClientId=client) == before
+    with pytest.raises(ValueError, match="shape"):
+        DotPattern(np.zeros((3, 2)), 0.1)
+
+
+# ------------------------------------------------------------------------------------------ detection
+def test_detect_dots_under_uneven_light_on_a_synthetic_image():
+    """Dots drawn 8x supersampled and area-averaged, under a strong illumination gradient, with a dark
+    region (no lens light) and a large dark blob and a thin line that are not dots."""
+    rng = np.random.default_rng(1)
+    ss, H, W = 8, 240, 320
+    truth = np.column_stack([rng.uniform(30, W - 30, 40), rng.uniform(30, H - 30, 40)])
+    truth = truth[np.all(np.hypot(*(truth[:, None] - truth[None]).transpose(2, 0, 1)) + 100 * np.eye(40) > 14, axis=1)]
+    big = np.full((H * ss, W * ss), 255.0, np.float32)
+    Y, X = np.mgrid[0:H * ss, 0:W * ss]
+    for u, v in truth:
+        # small-image pixel k covers big pixels [k ss, (k + 1) ss): u <-> (u + 0.5) ss - 0.5
+        cx, cy = (u + 0.5) * ss - 0.5, (v + 0.5) * ss - 0.5
+        big[(X - cx) ** 2 + (Y - cy) ** 2 <= (2.2 * ss) ** 2] = 0.0
+    img = cv2.resize(big, (W, H), interpolation=cv2.INTER_AREA)
+    yy, xx = np.mgrid[0:H, 0:W]
+    light = 0.35 + 0.6 * xx / W + 0.1 * np.sin(yy / 40)
+    img = img * light
+    img[:, :8] = 2.0                                          # outside the lens circle
+    cv2.rectangle(img, (5, 5), (25, 40), 10.0, -1)            # a big dark object (touches the dark border too)
+    img = img + rng.normal(0, 1.5, img.shape)
+    img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    found = cal.detect_dots_full(img)
+    d = np.hypot(*(found.uv[:, None] - truth[None]).transpose(2, 0, 1))
+    assert len(found.uv) == len(truth)
+    # measured: max 0.014 px without noise, 0.031 px with 1.5 grey levels of noise
+    assert d.min(axis=0).max() < 0.05, d.min(axis=0).max()
+    with pytest.raises(ValueError, match="image"):
+        cal.detect_dots(np.zeros((4, 4, 2)))
+
+
+def test_matching_from_the_nominal_camera_is_right(east, scenario):
+    """Every matched pair is the dot whose TRUE projection is nearest, and a perturbed nominal camera
+    (3 cm, 0.5 deg, focal 3 % off) gives the same pairs."""
+    _, run = east
+    cam = scenario.camera("cam_east")
+    truth = true_projection(cam).project(to_camera(run.matched_world, overhead_rotation(cam), np.asarray(cam.position)))
+    assert np.hypot(*(truth - run.matched_uv).T)[run.inliers].max() < 0.8
+    assert len(run.matched_uv) >= 0.97 * len(run.detections)
+    focal = cam.lens.focal / cam.pixel_pitch[0]
+    pattern = camera_ring_pattern(scenario.room.size, [np.asarray(o.polygon) for o in scenario.obstacles],
+                                  cam.position[:2], cam.position[2], focal)
+    nominal = cal.nominal_calibration(cam.resolution, np.add(cam.position, [0.03, -0.02, 0.0]), cam.yaw + 0.009,
+                                      1.03 * focal)
+    pairs = cal.match_dots(run.detections, pattern.centres, nominal)
+    got = {(tuple(run.detections[i]), j) for i, j in pairs}
+    want = {(tuple(u), tuple(w)) for u, w in zip(run.matched_uv, run.matched_world, strict=True)}
+    assert {(u, tuple(pattern.centres[j])) for u, j in got} == want
+
+
+# ------------------------------------------------------------------------------------------ the fit
+def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, scenario):
+    for calib, name, edge_tol in ((west, "cam_west", 0.08), (east[0], "cam_east", 0.5)):
+        err, deg = _truth_errors(calib, scenario.camera(name))
+        inside = np.isfinite(err)
+        assert inside.sum() > 2500 and np.degrees(calib.theta(calib.r_max)) > 62
+        centre = inside & (deg < 30)
+        # measured: centre max 0.014 (west) / 0.065 (east) px; edge max 0.021 / 0.36 px (east: unmodelled tilt)
+        assert err[centre].max() < 0.1, (name, err[centre].max())
+        assert err[inside].max() < edge_tol, (name, err[inside].max())
+
+
+def test_vertical_camera_principal_point_and_pose_are_recovered(east_vertical):
+    cam, calib = east_vertical
+    pp = true_projection(cam).principal_point
+    assert np.allclose(pp, (321.0, 238.5))
+    assert np.hypot(*np.subtract(calib.center, pp)) < 0.2, calib.center
+    assert np.hypot(*np.subtract(calib.position[:2], cam.position[:2])) < 0.003
+    assert abs(np.degrees(calib.yaw - cam.yaw)) < 0.05
+    assert calib.position[2] == cam.position[2]                    # the height is not fitted
+    assert abs(calib.focal_c - 1.0 / calib.theta_coeffs[0]) < 1e-9
+
+
+def test_tilted_camera_centre_is_the_image_of_the_nadir(east, scenario):
+    calib, run = east
+    cam = scenario.camera("cam_east")
+    v = run.validation
+    nadir = true_projection(cam).project(to_camera(np.array([(*cam.position[:2], 0.0)]), overhead_rotation(cam),
+                                                   np.asarray(cam.position)))[0]
+    assert np.allclose(v["nadir_image_px"], nadir)
+    assert np.hypot(*np.subtract(calib.center, nadir)) < 0.3
+    assert np.hypot(*np.subtract(calib.position[:2], cam.position[:2])) < 0.005
+    assert abs(np.degrees(calib.yaw - cam.yaw)) < 0.05
+
+
+def test_correct_distort_round_trip(east):
+    calib, _ = east
+    rng = np.random.default_rng(3)
+    r = calib.r_max * np.sqrt(rng.uniform(0, 1, 500))
+    a = rng.uniform(0, 2 * np.pi, 500)
+    uv = np.asarray(calib.center) + np.column_stack([r * np.cos(a), r * np.sin(a)])
+    assert np.abs(calib.distort(calib.correct(uv)) - uv).max() < 1e-6
+    assert np.allclose(calib.correct(np.asarray(calib.center)), calib.center)
+    near = np.add(calib.center, [[0.5, -0.3]])
+    assert np.allclose(calib.correct(near), near, atol=1e-4)       # focal_c = 1 / a1: same pixels at the centre
+    # project_world is the corrected pinhole image, distorted
+    pts = np.array([[6.5, 3.4, LED_HEIGHT], [7.9, 2.2, 0.0], [5.0, 2.0, 0.2]])
+    uv_c = calib.correct(calib.project_world(pts))
+    xy = calib.world_to_camera_floor(pts[:, :2])
+    for k in range(3):
+        assert np.allclose(uv_c[k], calib.from_camera_floor(xy[k], pts[k, 2]), atol=1e-6)
+        assert np.allclose(calib.camera_floor_to_world(calib.to_camera_floor(uv_c[k], pts[k, 2])), pts[k, :2])
+
+
+def test_more_terms_do_not_help_beyond_four(east):
+    """Degree study on the matched points: 2 terms are clearly worse held-out than 4; 4 and 5 agree."""
+    _, run = east
+    calib = cal.fit_calibration(run.matched_uv, run.matched_world, (640, 480), (6.8, 3.1, 2.95), np.pi / 2,
+                                nominal_focal_px=166.67, folds=3, degree_study=(2, 4, 5))
+    h = {e["terms"]: e["heldout_rms_px"] for e in calib.meta["degree_study"]}
+    assert h[2] > 1.15 * h[4]
+    assert abs(h[5] - h[4]) < 0.02 * h[4]
+
+
+# ------------------------------------------------------------------------------------------ maps
+def test_primary_maps_are_finite_positive_smooth_and_valid_where_calibrated(east, west):
+    for calib in (east[0], west):
+        m = calib.maps
+        assert m.sigma_u_fisheye.shape == (25, 33) and m.valid.shape == (25, 33)
+        U, V = np.meshgrid(m.grid_u, m.grid_v)
+        r = np.hypot(U - calib.center[0], V - calib.center[1])
+        assert np.all(m.valid[r <= calib.r_max - 1e-6]) and not np.any(m.valid[r > calib.r_max + 1e-6])
+        assert m.valid.sum() >= 200
+        theta = np.degrees(calib.theta(np.minimum(r, calib.r_max)))
+        for name in ("sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount"):
+            s = np.asarray(getattr(m, name))
+            assert np.all(np.isfinite(s)) and s.min() >= cal.SIGMA_FLOOR_PX - 1e-12, name
+            # largest ratio of neighbouring grid nodes (20 px apart) within 45 deg and in the whole valid
+            # area; measured 1.16-1.46 and 1.54-2.05: beyond 60 deg the correction's radial gain
+            # dr_c/dr ~ sec^2(theta) alone grows by 1.8x from one node to the next
+            for inside, bound in ((m.valid & (theta <= 45.0), 1.6), (m.valid, 2.3)):
+                both = inside[:, 1:] & inside[:, :-1]
+                ratio_u = np.maximum(s[:, 1:] / s[:, :-1], s[:, :-1] / s[:, 1:])[both]
+                both = inside[1:] & inside[:-1]
+                ratio_v = np.maximum(s[1:] / s[:-1], s[:-1] / s[1:])[both]
+                assert max(ratio_u.max(), ratio_v.max()) < bound, (calib.camera, name, bound)
+        s = map_summary(calib)
+        assert s["sigma_u_fisheye"]["edge"] > 3 * s["sigma_u_fisheye"]["centre"]      # errors grow off axis
+        assert 0.03 < s["sigma_u_fisheye"]["centre"] < 0.15
+        cov = calib.primary_cov(np.array([calib.center, [300.0, 200.0]]))
+        assert cov.shape == (2, 2, 2) and np.all(cov[:, 0, 1] == 0) and np.all(cov[:, [0, 1], [0, 1]] > 0)
+
+
+def test_mount_sigma_at_the_centre_is_the_floor_displacement_of_the_tilt(east, west):
+    """A tilt tau moves the nadir's floor point by h tan(tau), i.e. h tan(tau) / s corrected pixels with
+    s = h / focal_c the floor scale; over tilt azimuths spread evenly the per-axis RMS is that / sqrt(2).
+    cam_east's calibration absorbed its own 0.3 deg tilt, so it sees sqrt(tan^2 1 + tan^2 0.3) instead."""
+    for calib, own_tilt in ((west, 0.0), (east[0], 0.3)):
+        h = calib.position[2]
+        s = calib.scale(0.0)
+        expected = np.hypot(h * np.tan(np.radians(1.0)), h * np.tan(np.radians(own_tilt))) / s
+        m = calib.maps.sample(np.asarray(calib.center))
+        total = np.hypot(m["sigma_u_mount"], m["sigma_v_mount"])
+        assert abs(total / expected - 1) < 0.02, (calib.camera, total, expected)
+        assert abs(m["sigma_u_mount"] / m["sigma_v_mount"] - 1) < 0.02
+        assert calib.meta["mount_tilt_deg"] == 1.0 and len(calib.meta["mount_azimuths_deg"]) == AZIMUTHS
+
+
+# ------------------------------------------------------------------------------------------ files
+def test_save_load_round_trip_and_errors(east, tmp_path):
+    calib, _ = east
+    path = calib.save(tmp_path / "sub" / "cam.json")
+    back = OverheadCalibration.load(path)
+    assert json.loads(json.dumps(back.to_dict())) == json.loads(path.read_text())
+    assert back.center == calib.center and back.theta_coeffs == calib.theta_coeffs
+    uv = np.array([[320.0, 240.0], [420.0, 300.0]])
+    assert np.allclose(back.primary_cov(uv), calib.primary_cov(uv))
+    assert np.allclose(back.correct(uv), calib.correct(uv))
+    data = json.loads(path.read_text())
+    data["version"] = 99
+    (tmp_path / "v99.json").write_text(json.dumps(data))
+    with pytest.raises(CalibrationError, match="version 99"):
+        OverheadCalibration.load(tmp_path / "v99.json")
+    with pytest.raises(CalibrationError, match=r"missing\.json.*vispos calibrate overhead"):
+        OverheadCalibration.load(tmp_path / "missing.json")
+    with pytest.raises(CalibrationError, match=r"assets/calibration/nowhere/cam_x\.json.*vispos calibrate overhead "
+                                               r"--camera cam_x"):
+        default_calibration("nowhere", "cam_x")
+
+
+# ------------------------------------------------------------------------------------------ CLI
+def test_cli_writes_the_calibration_and_both_figures(west_cli):
+    rc, out, text = west_cli
+    assert rc == 0
+    path = calibration_path(out, "lab", "cam_west")
+    assert path.is_file()
+    data = json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"non-strict JSON {c}"))
+    assert data["format"] == "vispos-overhead-calibration" and data["camera"] == "cam_west"
+    for key in ("lens_model", "mount_tilt_deg", "points", "fit_rms_px", "fit_rms_corrected_px", "heldout_rms_px",
+                "date", "vispos_version", "scenario"):
+        assert key in data["meta"], key
+    for fig in figure_paths(path):
+        image = cv2.imread(str(fig))
+        assert image is not None and image.shape[0] > 300 and image.shape[1] > 600, fig
+    assert "fit RMS" in text and "held-out" in text and "r_max" in text and "C_mount" in text
+
+
+def test_cli_bad_camera_is_an_error(tmp_path, capsys):
+    rc = cli.main(["calibrate", "overhead", "--camera", "cam_nowhere", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error:") and "cam_nowhere" in err
+    rc = cli.main(["calibrate", "overhead", "--camera", "cam_west", "--azimuths", "2", "--out", str(tmp_path)])
+    assert rc == 2 and "error:" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------ shipped assets
+def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, scenario):
+    """The regression test that keeps assets/calibration honest: the shipped files (8 azimuths, seed 0)
+    must agree with a fresh run of today's code. Seed-to-seed scatter measured: centre 0.005 px,
+    position 0.2 mm, yaw 0.0007 deg, theta(r) 0.08 px at the edge; tolerances are a few times that.
+    Regenerate them with `vispos calibrate overhead --camera NAME --out assets/calibration`."""
+    for fresh in (east[0], west):
+        shipped = default_calibration(scenario, fresh.camera)
+        assert shipped.meta["camera_fingerprint"] == camera_fingerprint(scenario, fresh.camera)
+        assert shipped.image_size == fresh.image_size and len(shipped.theta_coeffs) == len(fresh.theta_coeffs)
+        assert np.hypot(*np.subtract(shipped.center, fresh.center)) < 0.03
+        assert np.hypot(*np.subtract(shipped.position[:2], fresh.position[:2])) < 0.0005
+        assert abs(np.degrees(shipped.yaw - fresh.yaw)) < 0.005
+        assert abs(shipped.r_max - fresh.r_max) < 1.0
+        r = np.linspace(0.0, min(shipped.r_max, fresh.r_max), 60)
+        assert np.abs(shipped.radius(fresh.theta(r)) - r).max() < 0.15
+        for name in ("sigma_u_fisheye", "sigma_v_fisheye"):
+            a, b = getattr(shipped.maps, name), getattr(fresh.maps, name)
+            assert np.abs(a / b - 1)[shipped.maps.valid & fresh.maps.valid].max() < 0.1, name
+        m_s, m_f = shipped.maps.sample(np.asarray(shipped.center)), fresh.maps.sample(np.asarray(fresh.center))
+        total = [np.hypot(m["sigma_u_mount"], m["sigma_v_mount"]) for m in (m_s, m_f)]
+        assert abs(total[0] / total[1] - 1) < 0.03
+        assert len(shipped.meta["mount_azimuths_deg"]) == 8 and shipped.meta["mount_tilt_deg"] == 1.0
+
+
+def test_load_or_calibrate_takes_a_matching_file_or_the_shipped_default(testbed, scenario, tmp_path):
+    shipped = default_calibration(scenario, "cam_east")
+    got = load_or_calibrate(testbed, "cam_east", tmp_path)             # nothing in tmp_path: the shipped one
+    assert got.to_dict() == shipped.to_dict()
+    mine = dataclasses.replace(shipped, meta={**shipped.meta, "note": "mine"})
+    mine.save(calibration_path(tmp_path, scenario, "cam_east"))
+    assert load_or_calibrate(testbed, "cam_east", tmp_path).meta["note"] == "mine"
+    stale = dataclasses.replace(shipped, meta={**shipped.meta, "camera_fingerprint": "0" * 16, "note": "stale"})
+    stale.save(calibration_path(tmp_path, scenario, "cam_east"))
+    assert "note" not in load_or_calibrate(testbed, "cam_east", tmp_path).meta   # stale: the shipped one again
+    with pytest.raises(KeyError):
+        load_or_calibrate(testbed, "cam_nowhere", tmp_path)
+    assert isinstance(Path(calibration_path(tmp_path, scenario, "cam_east")), Path)

@@ -1,0 +1,323 @@
+"""The overhead LED pipeline (vision.overhead.leds, paper 2.1 and 3.2) on rendered pairs of the default scenario.
+
+Robot ``labmate`` under ``cam_west`` (equisolid, sensor effects on, fixed seeds). The pipeline reads a
+calibration, never the simulator's lens: here a test fixture fits the calibration's odd polynomial theta(r) to
+samples of the TRUE lens (test code may read the truth), with simple primary maps (sigma growing with the
+correction's radial stretch), until the shipped calibrations exist.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from experiments import cli
+from sim import testbed
+from sim.fisheye import true_projection
+from sim.scenario import load_scenario
+from sim.sensor import CleanFrame, sense_pair
+from vision.overhead import leds as L  # noqa: N812
+from vision.overhead.calibration import OverheadCalibration, PrimaryMaps
+
+ROBOT = "labmate"
+OTHER = "labmate_b"            # starts at (4.0, 4.5), in view of cam_west
+CAMERA = "cam_west"
+SEED = 20240611
+NEAR_AXIS = [(2.75, 3.1, 0.4), (2.3, 2.6, -1.2), (3.1, 3.4, 2.6), (2.6, 3.0, 1.0)]   # LEDs within ~15 deg
+POSE = (3.3, 2.2, -2.0)                                                                # ~20 deg off axis
+JSON_KEYS = {"ok", "pose", "cov", "area95_cm2", "leds_matched", "reason", "diagnostics"}
+
+
+def fitted_calibration(scenario, camera: str, n_coeffs: int = 5, max_deg: float = 84.0) -> OverheadCalibration:
+    """A calibration fitted to the TRUE lens (test code only): least-squares odd polynomial theta(r) on
+    samples of the lens, its principal point and the camera pose; sigma maps 0.15 raw px (fish-eye) and
+    0.075 raw px (mount) times the correction's radial stretch, valid within r_max."""
+    cam = scenario.camera(camera)
+    proj = true_projection(cam)
+    pitch = proj.pixel_pitch[0]
+    r_max = float(proj.lens.radius(math.radians(max_deg)) / pitch)
+    r = np.linspace(0.0, r_max, 400)
+    scale = np.array([r_max ** (2 * k + 1) for k in range(n_coeffs)])
+    A = np.stack([r ** (2 * k + 1) for k in range(n_coeffs)], axis=1) / scale
+    coeffs = tuple(np.linalg.lstsq(A, proj.lens.theta(r * pitch), rcond=None)[0] / scale)
+    focal_c = proj.lens.focal / pitch
+    W, H = cam.resolution
+    gu, gv = np.linspace(0, W - 1, 33), np.linspace(0, H - 1, 25)
+    U, V = np.meshgrid(gu, gv)
+    rr = np.minimum(np.hypot(U - proj.principal_point[0], V - proj.principal_point[1]), r_max)
+    theta = sum(a * rr ** (2 * k + 1) for k, a in enumerate(coeffs))
+    dtheta = sum((2 * k + 1) * a * rr ** (2 * k) for k, a in enumerate(coeffs))
+    sig = 0.15 * focal_c * dtheta / np.cos(theta) ** 2
+    valid = np.hypot(U - proj.principal_point[0], V - proj.principal_point[1]) <= r_max
+    maps = PrimaryMaps(gu, gv, sig, sig, 0.5 * sig, 0.5 * sig, valid)
+    return OverheadCalibration(scenario.name, camera, (W, H), tuple(proj.principal_point), coeffs, r_max, focal_c,
+                               tuple(cam.position), float(cam.yaw), maps, {"source": "test fixture"})
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario()
+
+
+@pytest.fixture(scope="module")
+def calib(scenario):
+    return fitted_calibration(scenario, CAMERA)
+
+
+@pytest.fixture(scope="module")
+def layout(scenario):
+    return scenario.robot(ROBOT).leds
+
+
+@pytest.fixture(scope="module")
+def bed(scenario):
+    with testbed.Testbed(scenario) as tb:
+        yield tb
+
+
+def render_pair(tb: testbed.Testbed, pose, seed: int, on_leds=True, blink=(ROBOT,), steady=()) -> tuple:
+    """A sensed (on, off) pair with ``ROBOT`` at ``pose``: the robots in ``blink`` switch their LEDs between
+    the frames (``on_leds``: the on-frame state of ``ROBOT``'s four), those in ``steady`` keep them on. (Like
+    ``Testbed.overhead_pair``, which blinks one robot with all four LEDs.)"""
+    fe = tb.fisheye(CAMERA)
+    tb.place(ROBOT, np.asarray(pose, dtype=float))
+    names = [spec.name for spec in tb.scenario.robots]
+    for name in names:
+        tb.leds(name, name in steady)
+    for name in blink:
+        tb.leds(name, on_leds if name == ROBOT else True)
+    on = tb.overhead_clean(fe)
+    for name in blink:
+        tb.leds(name, False)
+    off = tb.overhead_clean(fe)
+    for name in names:
+        tb.leds(name, False)
+    return sense_pair(CleanFrame(on.reflectance, on.emission), CleanFrame(off.reflectance, off.emission),
+                      tb.scenario.overhead_sensor, np.random.default_rng(seed))
+
+
+def robot_leds(layout, pose) -> np.ndarray:
+    """World positions (4, 3) of the LEDs of a robot at ``pose``."""
+    x, y, th = pose
+    P = layout.positions()
+    c, s = math.cos(th), math.sin(th)
+    return np.column_stack([x + c * P[:, 0] - s * P[:, 1], y + s * P[:, 0] + c * P[:, 1], P[:, 2]])
+
+
+def errors(result: L.LedResult, pose) -> tuple[float, float]:
+    """(position error m, heading error deg) of a result against the true pose."""
+    assert result.ok, (result.reason, result.diagnostics)
+    d = result.pose - np.asarray(pose)
+    return float(np.hypot(d[0], d[1])), abs(math.degrees(math.remainder(d[2], 2 * math.pi)))
+
+
+@pytest.fixture(scope="module")
+def pose_pair(bed):
+    return render_pair(bed, POSE, SEED)
+
+
+# ------------------------------------------------------------------------------------------ accuracy
+def test_near_axis_pose_error_and_four_led_fusion(bed, calib, layout):
+    worst_xy = worst_th = 0.0
+    for k, pose in enumerate(NEAR_AXIS):
+        on, off = render_pair(bed, pose, SEED + k)
+        res = L.locate_robot(on, off, calib, layout, prior=pose)
+        e_xy, e_th = errors(res, pose)
+        worst_xy, worst_th = max(worst_xy, e_xy), max(worst_th, e_th)
+        assert res.leds_matched == (0, 1, 2, 3) and res.reason is None
+        d = res.diagnostics
+        assert d["clusters_found"] == d["clusters_kept"] == 4 and len(d["triangles_used"]) == 4
+        assert len(d["diagonals"]) == 2
+        # eq. 23: the fused 4-LED estimate is tighter than either diagonal alone
+        assert res.area95_cm2 < min(d["diagonal_area95_cm2"])
+        assert np.allclose(res.cov, res.cov.T) and np.all(np.linalg.eigvalsh(res.cov) > 0)
+    # measured: worst 1.0 mm and 0.23 deg over these four poses and seeds (area95 0.34-0.39 cm2 fused,
+    # 0.68-0.78 cm2 per diagonal with the fixture's maps)
+    assert worst_xy < 0.01 and worst_th < 0.5
+
+
+def test_steps_are_exposed_and_consistent(pose_pair, calib, layout):
+    on, off = pose_pair
+    f_on, f_off = L.homomorphic_filter(on, 5.0), L.homomorphic_filter(off, 5.0)
+    assert f_on.dtype == np.float32 and f_on.shape == on.shape
+    diff = L.difference_image(f_on, f_off)
+    assert L.auto_threshold(diff) < 60.0                          # the fixed default sits above the background
+    clusters = L.label_clusters(L.threshold(diff, 60.0), diff)
+    assert len(clusters) == 4
+    expected = L.expected_led_area(calib, clusters.centroid_full, layout.diameter, layout.height)
+    kept, keep = L.prune_clusters(clusters, expected)
+    assert keep.all() and np.all((clusters.area > 0.2 * expected) & (clusters.area < 4 * expected))
+    weighted, plain = L.cluster_centres(kept), L.cluster_centres(kept, weighted=False)
+    assert np.allclose(plain, kept.centroid_full) and np.abs(weighted - plain).max() < 0.5
+    search = L.find_patterns(L.correct_points(calib, weighted), calib, (0.7, 0.5), layout.height, uv_raw=weighted)
+    assert len(search.triangles) == 4 and len(search.patterns) == 1 and not search.patterns[0].ambiguous
+    # the options: automatic threshold, unweighted centroids (eq. 2 exactly)
+    for cfg in (L.LedPipelineConfig(threshold="auto"), L.LedPipelineConfig(grey_weighted=False)):
+        res = L.locate_robot(on, off, calib, layout, prior=POSE, config=cfg)
+        assert errors(res, POSE)[0] < 0.01 and res.leds_matched == (0, 1, 2, 3)
+
+
+# ------------------------------------------------------------------------------------------ occlusion
+def test_three_leds_give_a_pose_and_two_give_a_clear_reason(bed, calib, layout):
+    on, off = render_pair(bed, POSE, SEED + 10, on_leds=[True, True, True, False])
+    res = L.locate_robot(on, off, calib, layout, prior=POSE)
+    e_xy, e_th = errors(res, POSE)
+    assert res.leds_matched == (0, 1, 2) and len(res.diagnostics["triangles_used"]) == 1
+    assert res.diagnostics["diagonals"] == [[2, 0]]
+    assert e_xy < 0.01 and e_th < 0.5                             # measured 2.5 mm, 0.01 deg
+    # a reflection where LED 1 mirrored across the diagonal 0-2 would be: a second right-angled triangle on the
+    # same hypotenuse that fits as well -- two candidate rectangles for one robot, reported as ambiguous
+    world = robot_leds(layout, POSE)
+    a, b, c = world[0, :2], world[2, :2], world[1, :2]
+    d = (b - a) / np.linalg.norm(b - a)
+    mirror = a + 2 * np.dot(c - a, d) * d - (c - a)
+    u, v = calib.project_world(np.array([*mirror, layout.height])).round().astype(int)
+    spotted = on.copy()
+    spotted[v - 1:v + 2, u - 1:u + 2] = 255
+    res = L.locate_robot(spotted, off, calib, layout, prior=POSE)
+    assert res.reason == "ambiguous" and res.diagnostics["clusters_kept"] == 4
+    on, off = render_pair(bed, POSE, SEED + 11, on_leds=[True, False, True, False])
+    res = L.locate_robot(on, off, calib, layout, prior=POSE)
+    assert not res.ok and res.reason == "too_few_leds" and res.pose is None and res.cov is None
+
+
+def test_spurious_blobs_are_rejected(pose_pair, calib, layout):
+    on, off = pose_pair
+    clean = L.locate_robot(on, off, calib, layout, prior=POSE)
+    uv = np.array(clean.diagnostics["centres_raw"])
+    spotted = on.copy()
+    # a LED-sized reflection at the middle of the robot (kept by pruning, rejected by the pattern search) and a
+    # lamp switched on, far larger than a LED: the homomorphic high-pass leaves only fragments of its rim, the
+    # 1-px ones pruned, the rest no LED pattern
+    u, v = uv.mean(axis=0).round().astype(int)
+    cv2.circle(spotted, (int(u), int(v)), 1, 255, -1)
+    cv2.circle(spotted, (200, 250), 15, 255, -1)
+    res = L.locate_robot(spotted, off, calib, layout, prior=POSE)
+    assert res.ok and res.leds_matched == (0, 1, 2, 3)
+    d = res.diagnostics
+    assert d["clusters_found"] > d["clusters_kept"] > 5
+    assert np.allclose(res.pose, clean.pose, atol=1e-9) and np.allclose(res.cov, clean.cov)
+    # pruning by size: a 12 x 12 cluster is far too large for a LED anywhere in this image
+    binary = np.zeros(on.shape, np.uint8)
+    binary[100:112, 300:312] = 1
+    blobs = L.label_clusters(binary, binary.astype(np.float32))
+    area = L.expected_led_area(calib, blobs.centroid_full, layout.diameter, layout.height)
+    assert float(area[0]) < 20 and len(L.prune_clusters(blobs, area)[0]) == 0
+
+
+# ------------------------------------------------------------------------------------------ two robots
+def test_two_robots_in_view(bed, calib, layout, scenario):
+    other = np.asarray(scenario.robot(OTHER).start)
+    # the other robot's LEDs on in both frames: the difference image shows only the blinking robot
+    on, off = render_pair(bed, POSE, SEED + 20, steady=(OTHER,))
+    res = L.locate_robot(on, off, calib, layout, prior=POSE)
+    assert res.ok and res.diagnostics["rectangles"] == 1 and errors(res, POSE)[0] < 0.01
+    # both blink: two rectangles; the prior picks the robot; without a prior it is ambiguous
+    on, off = render_pair(bed, POSE, SEED + 21, blink=(ROBOT, OTHER))
+    mine = L.locate_robot(on, off, calib, layout, prior=POSE)
+    assert mine.diagnostics["rectangles"] == 2 and errors(mine, POSE)[0] < 0.01
+    centres = np.array(mine.diagnostics["rectangle_centres"])
+    assert np.sort(np.hypot(*(centres - other[:2]).T))[0] < 0.01
+    theirs = L.locate_robot(on, off, calib, scenario.robot(OTHER).leds, prior=other + np.array([0.1, -0.1, 0.3]))
+    assert errors(theirs, other)[0] < 0.01
+    assert L.locate_robot(on, off, calib, layout).reason == "ambiguous"
+
+
+# ------------------------------------------------------------------------------------------ pi ambiguity
+def test_pi_ambiguity_resolved_by_the_prior(pose_pair, calib, layout):
+    on, off = pose_pair
+    truth = np.asarray(POSE)
+    for off_deg in (0.0, 55.0, -55.0):
+        res = L.locate_robot(on, off, calib, layout, prior=truth + np.array([0.05, -0.05, math.radians(off_deg)]))
+        assert errors(res, POSE)[1] < 0.5
+    flipped = L.locate_robot(on, off, calib, layout, prior=truth + np.array([0.0, 0.0, math.radians(170.0)]))
+    e_xy, e_th = errors(flipped, POSE)
+    assert e_xy < 0.01 and abs(e_th - 180.0) < 0.5
+    assert flipped.leds_matched == (0, 1, 2, 3)
+    perpendicular = L.locate_robot(on, off, calib, layout, prior=truth + np.array([0.0, 0.0, math.radians(89.5)]))
+    assert perpendicular.reason == "ambiguous"
+    assert L.locate_robot(on, off, calib, layout).reason == "ambiguous"
+    forced = L.locate_robot(on, off, calib, layout, config=L.LedPipelineConfig(force_without_prior=True))
+    assert forced.ok and abs(forced.pose[2]) <= math.pi / 2 and "forced" in forced.diagnostics["note"]
+    assert abs(math.remainder(forced.pose[2] - truth[2], math.pi)) < math.radians(0.5)
+
+
+# ------------------------------------------------------------------------------------------ ROI
+def test_roi_result_equals_full_frame(pose_pair, calib, layout):
+    on, off = pose_pair
+    cfg = L.LedPipelineConfig()
+    full = L.locate_robot(on, off, calib, layout, prior=POSE)
+    roi = L.roi_for_prior(calib, POSE, layout, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
+    u0, v0, w, h = roi
+    assert w <= 128 and h <= 128
+    cropped = L.locate_robot(on[v0:v0 + h, u0:u0 + w], off[v0:v0 + h, u0:u0 + w], calib, layout, prior=POSE, roi=roi)
+    whole = L.locate_robot(on, off, calib, layout, prior=POSE, roi=roi)          # whole frames, cropped inside
+    for res in (cropped, whole):
+        assert res.ok and res.diagnostics["roi"] == list(roi)
+        assert np.abs(res.pose - full.pose).max() < 1e-6 and np.allclose(res.cov, full.cov, rtol=1e-9)
+        assert np.allclose(res.diagnostics["centres_raw"], full.diagnostics["centres_raw"], atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------------ failures and bad input
+def test_ordinary_failures_have_reasons(pose_pair, calib, layout):
+    on, off = pose_pair
+    assert L.locate_robot(on, on, calib, layout, prior=POSE).reason == "no_clusters"
+    far = L.locate_robot(on, off, calib, layout, prior=(40.0, 3.0, 0.0))        # 86 deg: beyond r_max
+    assert far.reason == "outside_fov" and not far.ok
+    elsewhere = L.locate_robot(on, off, calib, layout, prior=(POSE[0] + 1.5, POSE[1], POSE[2]))
+    assert elsewhere.reason == "no_pattern"
+
+
+def test_bad_inputs_raise_value_errors(pose_pair, calib, layout):
+    on, off = pose_pair
+    with pytest.raises(ValueError, match=r"float32.*\(480, 640\)"):
+        L.locate_robot(on.astype(np.float32), off, calib, layout)
+    with pytest.raises(ValueError, match=r"\(480, 640, 4\)"):
+        L.locate_robot(np.dstack([on] * 4), off, calib, layout)
+    with pytest.raises(ValueError, match=r"\(480, 639\)"):
+        L.locate_robot(on, off[:, :639], calib, layout)
+    with pytest.raises(ValueError, match="320x240"):
+        L.locate_robot(on[:240, :320], off[:240, :320], calib, layout)
+    with pytest.raises(ValueError, match="roi"):
+        L.locate_robot(on, off, calib, layout, roi=(600, 0, 100, 100))
+    bgr = L.locate_robot(cv2.cvtColor(on, cv2.COLOR_GRAY2BGR), cv2.cvtColor(off, cv2.COLOR_GRAY2BGR), calib, layout,
+                         prior=POSE)
+    assert bgr.ok
+
+
+# ------------------------------------------------------------------------------------------ CLI
+def test_cli_detect_leds(pose_pair, calib, layout, tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    on, off = pose_pair
+    cv2.imwrite(str(tmp_path / "on.png"), on)
+    cv2.imwrite(str(tmp_path / "off.png"), off)
+    cal = calib.save(tmp_path / "cal.json")
+    args = ["detect", "leds", str(tmp_path / "on.png"), str(tmp_path / "off.png"), "--camera", CAMERA,
+            "--calibration", str(cal)]
+    assert cli.main([*args, "--prior", *(str(v) for v in POSE)]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record.keys() >= JSON_KEYS and record["ok"] is True and record["reason"] is None
+    assert np.hypot(record["pose"][0] - POSE[0], record["pose"][1] - POSE[1]) < 0.01
+    assert np.array(record["cov"]).shape == (3, 3) and record["leds_matched"] == [0, 1, 2, 3]
+    # a region-of-interest crop with its offset gives the whole frame's pose
+    roi = L.roi_for_prior(calib, POSE, layout, 0.25, pad_px=10)
+    u0, v0, w, h = roi
+    cv2.imwrite(str(tmp_path / "on_roi.png"), on[v0:v0 + h, u0:u0 + w])
+    cv2.imwrite(str(tmp_path / "off_roi.png"), off[v0:v0 + h, u0:u0 + w])
+    assert cli.main(["detect", "leds", str(tmp_path / "on_roi.png"), str(tmp_path / "off_roi.png"), *args[4:],
+                     "--roi", *(str(v) for v in roi), "--prior", *(str(v) for v in POSE)]) == 0
+    cropped = json.loads(capsys.readouterr().out)
+    assert cropped["ok"] and np.allclose(cropped["pose"], record["pose"], atol=1e-6) and cropped["roi"] == list(roi)
+    assert cli.main(args) == 0                                                  # no prior: ambiguous, not an error
+    record = json.loads(capsys.readouterr().out)
+    assert record["ok"] is False and record["reason"] == "ambiguous" and record["pose"] is None
+    cv2.imwrite(str(tmp_path / "small.png"), off[:240, :320])
+    bad = [*args[:3], str(tmp_path / "small.png"), *args[4:]]
+    assert cli.main(bad) == 2
+    assert capsys.readouterr().err.startswith("error: ")
+    assert cli.main([*args[:2], str(tmp_path / "missing.png"), *args[3:]]) == 2
+    assert "missing.png" in capsys.readouterr().err
