@@ -13,6 +13,8 @@ with the robot pose expressed relative to a landmark, gives the global pose from
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -36,6 +38,12 @@ def wrap_angle(a: ArrayLike) -> NDArray[np.float64]:
     Non-finite inputs give NaN.
     """
     a = np.asarray(a, dtype=float)
+    if a.ndim == 0:     # scalar fast path (the pipelines wrap single headings): same result, no temporaries
+        x = float(a)
+        if -math.pi < x <= math.pi or not math.isfinite(x):
+            return np.asarray(x if math.isfinite(x) else math.nan)
+        w = math.pi - math.fmod(math.pi - x, _TWO_PI) % _TWO_PI
+        return np.asarray(w + _TWO_PI if w <= -math.pi else w)
     with np.errstate(invalid="ignore"):
         w = np.pi - np.mod(np.pi - a, _TWO_PI)
     # np.mod may round a tiny negative argument up to exactly 2 pi, which would give -pi.
