@@ -31,6 +31,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.bench_cmd",
     "experiments.reproduce_cmd",
     "experiments.detect_cmd",
+    "experiments.detect_landmark_cmd",
+    "experiments.landmarks_cmd",
     "experiments.calibrate_cmd",
 )
 """Command modules, in the order their commands are listed by ``vispos --help``."""

@@ -1,0 +1,378 @@
+"""The coded-landmark detection pipeline (paper section 2.2) on rendered on-board frames and synthetic images.
+
+Rendered frames: the default scenario's robot "labmate" (640x480, f = 4 mm, 7.5 um pixels, supersample 2,
+sensor effects on, fixed seeds) with its CAMERA placed at a distance d from the centre of landmark 3 (on the
+east wall) or 17 (south wall), at an angle a off the landmark's normal, turned on the spot to face it
+(Testbed.facing). Ground truth: the INNER-frame corners projected through the true pinhole model
+(sim.landmarks.inner_frame_corners_px) and the robot pose.
+
+What limits the corner accuracy on these frames is the renderer, not the pipeline: TinyRenderer has no
+anti-aliasing and the scenario's on-board camera renders 2 x 2 samples per pixel, so an edge only ever
+lands on a half-pixel grid (+-0.25 px). The vertical edges stay vertical for the horizontal camera, so
+every scan line across them shares that error; near-frontal views make the top and bottom edges nearly
+horizontal too, and a staircase with a single step also tilts the fitted line (corner errors up to
+~0.5 px). Measured max corner error (sensor effects on, 160 random poses 1-5 m up to 60 deg off the
+normal, landmarks 3 and 17): 1-2 m 0.50 px (median 0.21), 2-3 m 0.40, 3-4 m 0.50, 4-5 m 0.62; at
+supersample 4, 60 poses: 1-2 m 0.15, 2-3 m 0.37, 3-4 m 0.40, 4-5 m 0.40; on exact area-sampled
+synthetic images 0.04-0.25 px at 1-2 m (test_synthetic_corners). So the issue's 0.3 px at 1-2 m is
+checked on supersample-4 renders (FINE, near-frontal poses included), and the default renders get the
+aliasing bounds NEAR_TOL_PX / FAR_TOL_PX.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from experiments import cli
+from sim.frames import onboard_pose
+from sim.landmarks import inner_frame_corners_px, sheet_visible_fraction
+from sim.scenario import load_scenario
+from sim.sensor import CleanFrame, apply_sensor
+from sim.world import LANDMARK_STANDOFF
+from uncertainty.landmark import CameraMount, landmark_vector, robot_pose
+from vision.landmark.detect import (
+    LandmarkPipelineConfig,
+    detect_landmarks,
+    green_regions,
+    measurement_vector,
+)
+from vision.landmark.generator import inner_to_pixel, render_landmark
+from vision.landmark.layout import DEFAULT_LAYOUT
+from vision.pinhole import PinholeIntrinsics
+
+ROBOT = "labmate"
+SCENARIO = load_scenario(None)
+CAM = SCENARIO.robot(ROBOT).camera
+K = PinholeIntrinsics.from_ccd(CAM.resolution, CAM.ccd_size, CAM.focal)
+MOUNT = CameraMount.of(CAM)
+POSES = {lm.id: lm.pose for lm in SCENARIO.landmarks}
+PITCH = CAM.pixel_pitch
+V_L = DEFAULT_LAYOUT.inner_frame_size[1] / 2.0
+
+# (landmark id, camera distance m, angle off the normal deg): in view and unoccluded (checked below).
+NEAR = [(3, 1.0, 0.0), (3, 1.0, -45.0), (3, 1.5, -60.0), (3, 2.0, 0.0), (3, 2.0, -30.0), (3, 2.0, -60.0),
+        (17, 1.5, 20.0), (17, 2.0, -30.0)]
+FAR = [(3, 3.0, -45.0), (3, 4.0, -20.0), (3, 5.0, -30.0), (3, 5.0, -40.0)]
+# rendered at supersample 4 (the renderer's quarter-pixel edge grid becomes an eighth): near-frontal poses,
+# where the aliasing of the default supersample 2 is worst (both edge directions nearly axis-aligned)
+FINE = [(3, 1.0, 0.0), (17, 1.6, 2.5), (3, 2.0, -30.0), (3, 1.5, -60.0)]
+FINE_SUPERSAMPLE = 4
+FINE_TOL_PX = 0.3      # the issue's goal at 1-2 m; measured <= 0.15 px over 60 random poses at supersample 4
+NEAR_TOL_PX = 0.45     # supersample 2 at 1-2 m; measured <= 0.29 px on NEAR, 0.50 px worst of 54 random poses
+FAR_TOL_PX = 0.6       # supersample 2 at 3-5 m; measured <= 0.47 px on FAR, 0.62 px worst of 65 random poses
+
+
+def _wrap(a: float) -> float:
+    return float(np.arctan2(np.sin(a), np.cos(a)))
+
+
+def _place_camera(tb, landmark_id: int, dist: float, angle_deg: float) -> np.ndarray:
+    """Robot pose whose camera is ``dist`` from the landmark centre, ``angle_deg`` off its normal, facing it."""
+    lm = SCENARIO.landmark(landmark_id)
+    centre = np.asarray(lm.position[:2])
+    n = lm.normal + np.radians(angle_deg)
+    want = centre + dist * np.array([np.cos(n), np.sin(n)])
+    pos = want.copy()
+    for _ in range(20):
+        heading = tb.facing(ROBOT, pos, centre)
+        _, t_wc = onboard_pose(CAM, np.array([pos[0], pos[1], heading]))
+        pos = pos + (want - t_wc[:2])
+    return np.array([pos[0], pos[1], tb.facing(ROBOT, pos, centre)])
+
+
+@pytest.fixture(scope="module")
+def frames() -> dict:
+    """Rendered, sensed frames of every pose in NEAR + FAR: {(id, d, a): (image, truth corners, pose)}, of
+    FINE at supersample 4 under ("fine", id, d, a), plus "away": a frame with no landmark in view."""
+    from sim.render import render_pinhole
+    from sim.testbed import Testbed
+
+    out: dict = {}
+    with Testbed(SCENARIO) as tb:
+        for i, case in enumerate(NEAR + FAR):
+            pose = _place_camera(tb, *case)
+            tb.place(ROBOT, pose)
+            layers = tb.onboard_clean(ROBOT)
+            assert sheet_visible_fraction(tb, ROBOT, case[0], layers) > 0.97, f"{case}: landmark occluded"
+            rng = np.random.default_rng(np.random.SeedSequence([4, i]))
+            image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, rng)
+            out[case] = (image, inner_frame_corners_px(tb, ROBOT, case[0]), pose)
+        for i, case in enumerate(FINE):
+            pose = _place_camera(tb, *case)
+            tb.place(ROBOT, pose)
+            R_wc, t_wc = onboard_pose(CAM, pose)
+            layers = render_pinhole(tb.world.client, K, R_wc, t_wc, {}, supersample=FINE_SUPERSAMPLE)
+            rng = np.random.default_rng(np.random.SeedSequence([5, i]))
+            image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, rng)
+            out[("fine", *case)] = (image, inner_frame_corners_px(tb, ROBOT, case[0]), pose)
+        tb.place(ROBOT, np.array([3.0, 3.0, np.pi]))     # facing the west wall: no landmark
+        image, truth = tb.onboard_frame(ROBOT, np.random.default_rng(7))
+        assert not any(q.visible for q in truth)
+        out["away"] = image
+    return out
+
+
+def _detect(image: np.ndarray, poses: dict | None = None, config: LandmarkPipelineConfig | None = None):
+    return detect_landmarks(image, K, PITCH, CAM.focal, MOUNT, POSES if poses is None else poses,
+                            config=config or LandmarkPipelineConfig())
+
+
+# ------------------------------------------------------------------------------------ rendered frames
+@pytest.mark.parametrize("case", NEAR, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in NEAR])
+def test_near_id_and_corners(frames: dict, case: tuple) -> None:
+    image, truth, _ = frames[case]
+    res = _detect(image)
+    assert res.ok and res.reason is None
+    assert [d.id for d in res.detections] == [case[0]]
+    det = res.detections[0]
+    assert not det.rotated
+    err = np.linalg.norm(det.corners_px - truth, axis=1)
+    assert err.max() < NEAR_TOL_PX, f"{case}: corner errors {np.round(err, 3)} px"
+
+
+@pytest.mark.parametrize("case", FINE, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in FINE])
+def test_fine_render_corners(frames: dict, case: tuple) -> None:
+    image, truth, _ = frames[("fine", *case)]
+    res = _detect(image)
+    assert [d.id for d in res.detections] == [case[0]]
+    err = np.linalg.norm(res.detections[0].corners_px - truth, axis=1)
+    assert err.max() < FINE_TOL_PX, f"{case}: corner errors {np.round(err, 3)} px"
+
+
+@pytest.mark.parametrize("case", FAR, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in FAR])
+def test_far_id_and_corners(frames: dict, case: tuple) -> None:
+    image, truth, _ = frames[case]
+    res = _detect(image)
+    assert all(d.id == case[0] for d in res.detections)       # never a wrong id
+    assert res.ok, res.rejected
+    err = np.linalg.norm(res.detections[0].corners_px - truth, axis=1)
+    assert err.max() < FAR_TOL_PX, f"{case}: corner errors {np.round(err, 3)} px"
+
+
+@pytest.mark.parametrize("case", NEAR + FAR, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in NEAR + FAR])
+def test_pose_agrees_with_truth(frames: dict, case: tuple) -> None:
+    image, truth, pose = frames[case]
+    # the chain itself (CCD metres, v_l, mount, eq. 9-13 corrected) is exact on the true corners ...
+    # (the sheet hangs LANDMARK_STANDOFF in front of the wall the scenario's landmark pose is on)
+    lm = POSES[case[0]]
+    sheet = lm + LANDMARK_STANDOFF * np.array([np.cos(lm[2]), np.sin(lm[2]), 0.0])
+    L = landmark_vector(measurement_vector(truth, K, PITCH), CAM.focal, V_L)
+    exact = robot_pose(sheet, L, MOUNT)
+    np.testing.assert_allclose(exact[:2], pose[:2], atol=1e-6)
+    assert abs(_wrap(exact[2] - pose[2])) < 1e-6
+    # ... and on the detected corners: l (eq. 9) and phi1 are well conditioned at every distance; phi2 (eq. 10,
+    # from the difference of the two edge lengths) is not, so the pose is checked against its predicted
+    # covariance where the first order holds (sigma_theta < 0.6 rad, i.e. up to 2 m here), and loosely beyond
+    det = _detect(image).detections[0]
+    L_det = det.diagnostics["L"]
+    assert abs(L_det[0] - L[0]) < 0.02 * L[0] and abs(L_det[1] - L[1]) < 2e-3, f"{case}: L {L_det} vs {L}"
+    e = det.pose - pose
+    e[2] = _wrap(e[2])
+    assert det.area95_cm2 > 0 and np.all(np.linalg.eigvalsh(det.cov) > 0)
+    if case[1] <= 2.0:
+        assert np.sqrt(det.cov[2, 2]) < 0.6
+        nees = float(e @ np.linalg.solve(det.cov, e))
+        assert nees < 16.27, f"{case}: error {np.round(e, 4)}, NEES {nees:.2f} (chi2_3 0.999 = 16.27)"
+        assert np.hypot(*e[:2]) < 0.15 and abs(e[2]) < 0.06, f"{case}: pose error {np.round(e, 4)}"
+    else:
+        assert np.hypot(*e[:2]) < 2.5 and abs(e[2]) < 0.6, f"{case}: pose error {np.round(e, 4)}"
+
+
+def test_sheet_upside_down_is_reported_and_relabelled(frames: dict) -> None:
+    image, truth, _ = frames[(3, 1.0, -45.0)]
+    rot = np.ascontiguousarray(image[::-1, ::-1])               # the view turned by 180 deg
+    truth_rot = np.column_stack([K.width - 1 - truth[:, 0], K.height - 1 - truth[:, 1]])
+    res = _detect(rot)
+    assert [d.id for d in res.detections] == [3]
+    det = res.detections[0]
+    assert det.rotated
+    assert np.linalg.norm(det.corners_px - truth_rot, axis=1).max() < NEAR_TOL_PX
+
+
+def _paint_cells(image: np.ndarray, truth: np.ndarray, cells: list[int]) -> np.ndarray:
+    """Flip the colour of the given code cells (paint black cells green and green cells black)."""
+    from vision.landmark.codec import encode
+
+    out = image.copy()
+    H = cv2.getPerspectiveTransform(DEFAULT_LAYOUT.inner_corners().astype(np.float32), truth.astype(np.float32))
+    bits = encode(3).ravel()
+    lay = DEFAULT_LAYOUT
+    gx = lay.gap[0]
+    green_at = cv2.perspectiveTransform(np.array([[[gx / 2, lay.inner_frame_size[1] / 2]]]), H).reshape(2)
+    black_at = cv2.perspectiveTransform(np.array([[[-lay.frame_band / 2, lay.inner_frame_size[1] / 2]]]),
+                                        H).reshape(2)
+    green = image[round(green_at[1]), round(green_at[0])].tolist()
+    black = image[round(black_at[1]), round(black_at[0])].tolist()
+    for k in cells:
+        x0, y0, x1, y1 = lay.cell_boxes()[k]
+        grow = 0.1 * lay.cell_size
+        box = np.array([[[x0 - grow, y0 - grow], [x1 + grow, y0 - grow], [x1 + grow, y1 + grow],
+                         [x0 - grow, y1 + grow]]])
+        poly = cv2.perspectiveTransform(box, H).reshape(-1, 2)
+        cv2.fillConvexPoly(out, np.round(poly * 16).astype(np.int32), green if bits[k] else black, cv2.LINE_AA, 4)
+    return out
+
+
+@pytest.mark.parametrize("n_cells", [1, 2, 4])
+def test_damaged_code_reads_invalid_never_a_wrong_id(frames: dict, n_cells: int) -> None:
+    image, truth, _ = frames[(3, 1.0, 0.0)]
+    rng = np.random.default_rng(n_cells)
+    for _ in range(3):
+        cells = sorted(rng.choice(DEFAULT_LAYOUT.n_cells, size=n_cells, replace=False).tolist())
+        res = _detect(_paint_cells(image, truth, cells))
+        assert res.detections == [], f"cells {cells}: read {[d.id for d in res.detections]}"
+        assert not res.ok and res.reason in ("invalid_code", "ambiguous_code")
+        assert res.rejected and res.rejected[0]["code"]["distance"] >= 1
+
+
+def test_unknown_id_is_a_detection_without_pose(frames: dict) -> None:
+    image, _, _ = frames[(3, 2.0, 0.0)]
+    res = _detect(image, poses={17: POSES[17]})
+    assert not res.ok and res.reason == "unknown_id"
+    assert [(d.id, d.pose, d.cov, d.reason) for d in res.detections] == [(3, None, None, "unknown_id")]
+
+
+def test_no_landmark_in_view(frames: dict) -> None:
+    res = _detect(frames["away"])
+    assert not res.ok and res.reason == "no_green_region" and res.detections == []
+
+
+def test_landmark_cut_by_the_image_border_is_truncated(frames: dict) -> None:
+    image, truth, _ = frames[(3, 1.0, 0.0)]
+    shift = int(truth[:, 0].min()) + 20                  # the left part of the sheet leaves the image
+    cut = np.zeros_like(image)
+    cut[:, :-shift] = image[:, shift:]
+    res = _detect(cut)
+    assert not res.ok and res.reason == "truncated" and res.detections == []
+
+
+def test_lighting_does_not_matter(frames: dict) -> None:
+    image, truth, _ = frames[(3, 2.0, -30.0)]
+    for gain in (0.45, 1.6):
+        dim = np.clip(image.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+        res = _detect(dim)
+        assert [d.id for d in res.detections] == [3], gain
+        assert np.linalg.norm(res.detections[0].corners_px - truth, axis=1).max() < 0.4
+
+
+def test_bad_inputs_raise() -> None:
+    with pytest.raises(ValueError, match=r"shape \(480, 640\)"):
+        _detect(np.zeros((480, 640), np.uint8))
+    with pytest.raises(ValueError, match="float32"):
+        _detect(np.zeros((480, 640, 3), np.float32))
+    with pytest.raises(ValueError, match="320 x 240"):
+        _detect(np.zeros((240, 320, 3), np.uint8))
+
+
+# ------------------------------------------------------------------------------------ synthetic images
+def _synthetic(corners: np.ndarray, landmark_id: int = 3, ss: int = 4) -> np.ndarray:
+    """A 640x480 image of a landmark whose inner-frame corners are at ``corners`` (exact area sampling:
+    the sheet warped onto a 4x finer grid and box-averaged), dimly lit, blurred and noisy."""
+    tex = render_landmark(landmark_id, 6000.0)
+    src = inner_to_pixel(DEFAULT_LAYOUT.inner_corners(), tex.shape).astype(np.float32)
+    dst = ((corners + 0.5) * ss - 0.5).astype(np.float32)
+    big = cv2.warpPerspective(tex, cv2.getPerspectiveTransform(src, dst), (640 * ss, 480 * ss),
+                              flags=cv2.INTER_AREA, borderValue=(110, 115, 120))
+    img = cv2.resize(big, (640, 480), interpolation=cv2.INTER_AREA).astype(np.float32) * 0.6
+    img = cv2.GaussianBlur(img, (0, 0), 0.5) + np.random.default_rng(0).normal(0.0, 1.5, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+SYNTH_CASES = [(533.0, 0.0), (533.0, 40.0), (400.0, 50.0), (266.0, 0.0), (266.0, 55.0), (300.0, 60.0)]
+
+
+@pytest.mark.parametrize("channel,tol_px", [("grey", 0.3), ("green_chroma", 0.2)])
+def test_synthetic_corners(channel: str, tol_px: float) -> None:
+    """Exact area-sampled images (no renderer aliasing), 1-2 m (533-266 px/m), up to 60 deg oblique. On the
+    grey image the narrow black band's outer (black -> white) edge pulls the far side's inner edge inwards by
+    up to ~0.25 px at 2 m and 55 deg (measured); the G - (R + B) / 2 image has no outer edge and stays
+    within ~0.18 px."""
+    config = LandmarkPipelineConfig(edge_channel=channel)
+    iw, ih = DEFAULT_LAYOUT.inner_frame_size
+    x = DEFAULT_LAYOUT.inner_corners()[:, 0] - iw / 2
+    y = DEFAULT_LAYOUT.inner_corners()[:, 1] - ih / 2
+    for scale, yaw_deg in SYNTH_CASES:
+        z = 1.0 + 0.3 * np.sin(np.radians(yaw_deg)) * x / iw      # the far side is smaller
+        corners = np.column_stack([317.3 + scale * np.cos(np.radians(yaw_deg)) * x / z, 243.6 + scale * y / z])
+        res = _detect(_synthetic(corners), config=config)
+        assert [d.id for d in res.detections] == [3], (scale, yaw_deg)
+        err = np.linalg.norm(res.detections[0].corners_px - corners, axis=1)
+        assert err.max() < tol_px, f"{scale} px/m, {yaw_deg} deg: {np.round(err, 3)}"
+
+
+def test_green_regions_finds_each_sheet() -> None:
+    img = np.full((480, 640, 3), 120, np.uint8)
+    for u0 in (60, 380):
+        c = np.array([[u0, 100], [u0 + 120, 100], [u0 + 120, 290], [u0, 290]], float)
+        one = _synthetic(c)
+        img[:, u0 - 40:u0 + 160] = one[:, u0 - 40:u0 + 160]
+    regions = green_regions(img)
+    assert len(regions) == 2 and not any(r.truncated for r in regions)
+    res = _detect(img)
+    assert sorted(d.id for d in res.detections) == [3, 3]
+
+
+def test_other_green_next_to_a_landmark() -> None:
+    """A larger green object reaching into a landmark's ROI is neither taken for it nor read as a landmark."""
+    c = np.array([[300.0, 200.0], [341.0, 200.0], [341.0, 264.0], [300.0, 264.0]])
+    img = _synthetic(c)
+    green = [int(v) for v in img[232, 305]]
+    img[150:330, 353:600] = green                      # 12 px right of the inner frame, inside the ROI
+    res = _detect(img)
+    assert [d.id for d in res.detections] == [3]
+    assert np.linalg.norm(res.detections[0].corners_px - c, axis=1).max() < 0.3
+    assert [r["reason"] for r in res.rejected] == ["no_frame"]
+
+
+# ------------------------------------------------------------------------------------ command line
+def test_cli_detect_landmark(frames: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    image, truth, _ = frames[(3, 2.0, -30.0)]
+    path = tmp_path / "frame.png"
+    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    assert cli.main(["detect", "landmark", str(path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ok"] is True and out["reason"] is None
+    det = out["detections"][0]
+    assert {"id", "pose", "cov", "area95_cm2", "corners_px", "rotated"} <= set(det)
+    assert det["id"] == 3 and len(det["pose"]) == 3 and np.asarray(det["cov"]).shape == (3, 3)
+    assert np.linalg.norm(np.asarray(det["corners_px"]) - truth, axis=1).max() < NEAR_TOL_PX
+
+
+def test_cli_detect_landmark_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    grey = tmp_path / "grey.png"
+    cv2.imwrite(str(grey), np.full((480, 640), 128, np.uint8))
+    assert cli.main(["detect", "landmark", str(grey)]) == 2
+    assert capsys.readouterr().err.startswith("error: ")
+    assert cli.main(["detect", "landmark", str(tmp_path / "missing.png")]) == 2
+    assert capsys.readouterr().err.startswith("error: ")
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.full((240, 320, 3), 128, np.uint8))
+    assert cli.main(["detect", "landmark", str(small)]) == 2
+    assert "640x480" in capsys.readouterr().err
+
+
+def test_cli_landmarks_print_and_image(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pdf = tmp_path / "sub" / "marks.pdf"
+    assert cli.main(["landmarks", "print", "--ids", "0-2", "--out", str(pdf)]) == 0
+    data = pdf.read_bytes()
+    assert len(re.findall(rb"/Type\s*/Page(?![a-zA-Z])", data)) == 3
+    boxes = re.findall(rb"/MediaBox\s*\[\s*([-\d.]+)\s+([-\d.]+)\s+([-\d.]+)\s+([-\d.]+)\s*\]", data)
+    assert len(boxes) == 3
+    for box in boxes:
+        x0, y0, x1, y1 = map(float, box)
+        assert abs(x1 - x0 - 595.28) < 0.5 and abs(y1 - y0 - 841.89) < 0.5     # A4 in points
+    assert not [p for p in pdf.parent.iterdir() if p.name.endswith(".tmp")]
+    capsys.readouterr()
+    assert cli.main(["landmarks", "print", "--ids", "0-300", "--out", str(tmp_path / "bad.pdf")]) == 2
+    assert "255" in capsys.readouterr().err and not (tmp_path / "bad.pdf").exists()
+    png = tmp_path / "l7.png"
+    assert cli.main(["landmarks", "image", "--id", "7", "--px-per-mm", "2", "--out", str(png)]) == 0
+    assert cv2.imread(str(png)).shape == (594, 420, 3)
+    assert cli.main(["landmarks", "image", "--id", "256", "--out", str(png)]) == 2
+    assert capsys.readouterr().err.splitlines()[-1].startswith("error: ")

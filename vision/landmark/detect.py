@@ -1,0 +1,1144 @@
+"""Detection pipeline of the coded A4 landmarks (paper section 2.2), on real or rendered RGB images.
+
+The paper: "The landmark recognition process consists of three steps: the detection of ROIs in the
+image, the recognition of landmarks in particular ROIs, and the determination of image-coordinates of
+their reference points. ROIs, having the forms of rectangular windows, are determined by using colour
+segmentation methods. Further processing is restricted only to ROIs and based on the grey-scale image.
+The internal edges of the landmark frame are searched by computing gradient maxima. Straight lines are
+fitted to those maxima. Their crossections determine the picture-location of potential frame-corners
+with subpixel accuracy. Having determined the image coordinates of the landmark frame corners, one can
+establish the centres of chessboard fields, and read the landmark code."
+
+One function per step:
+
+1. :func:`green_regions` -- ROIs by colour segmentation of the green filling (hue + saturation, not
+   brightness, so the scene lighting does not matter), external contours of the mask, bounding boxes with
+   a margin.
+2. :func:`inner_frame_edges` -- on the grey ROI (or, optionally, its green chroma: ``edge_channel``): a
+   first quadrilateral from the green contour, then scan
+   lines across each of its four sides and the sub-pixel maximum of the green -> black gradient on each;
+   :func:`fit_lines` (robust total least squares) and :func:`corners_from_lines` (intersections) give the
+   four inner-frame corners TL, TR, BR, BL. :func:`find_inner_frame` chains them (two passes).
+3. :func:`read_code` -- the homography of the four corners gives the cell centres; each cell is sampled,
+   classified black / green against the sheet's own frame and filling levels and decoded by
+   :func:`vision.landmark.codec.decode` (invalid words rejected; an upside-down sheet is reported and its
+   corners relabelled).
+4. :func:`measurement_vector` -- the corners on the CCD in metres and P = [x1, y1, x2, y2] (eq. 9 context,
+   via :func:`uncertainty.landmark.measurement_from_corners`).
+5. :func:`detect_landmarks` -- everything, plus L (eq. 9-10), the robot pose (eq. 12-13, corrected, with
+   the camera's mounting) and its predicted covariance (eq. 24-29) from :mod:`uncertainty.landmark`.
+
+Pixel convention (OpenCV, DESIGN.md 3): u right, v down, pixel (row i, col j) centre at (u, v) = (j, i).
+Every position this module returns is in pixels of the whole image in that convention.
+
+No PyBullet here: the pipeline runs on camera images. An ordinary failure (nothing green, no frame, an
+unreadable code, an id the scenario does not know) is a result with a ``reason``, never an exception;
+malformed inputs raise ``ValueError``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from uncertainty.ellipse import area95
+from uncertainty.landmark import landmark_covariance, landmark_vector, measurement_from_corners, primary_covariance
+from vision.landmark.codec import COLS, ROWS, decode
+from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
+from vision.pinhole import PinholeIntrinsics
+
+__all__ = [
+    "REASONS",
+    "CodeRead",
+    "FrameEdges",
+    "FrameFit",
+    "GreenRegion",
+    "LandmarkDetection",
+    "LandmarkPipelineConfig",
+    "LandmarkResult",
+    "check_rgb",
+    "corners_from_lines",
+    "detect_landmarks",
+    "find_inner_frame",
+    "fit_lines",
+    "green_mask",
+    "green_regions",
+    "initial_quad",
+    "inner_frame_edges",
+    "measurement_vector",
+    "read_code",
+    "settle_roi",
+]
+
+#: Failure reasons, from the earliest step to the latest (a frame's ``reason`` is the latest one reached).
+REASONS = ("no_green_region", "truncated", "no_frame", "too_small", "low_contrast", "ambiguous_code",
+           "invalid_code", "unknown_id", "bad_geometry")
+
+SIDE_NAMES = ("top", "right", "bottom", "left")
+EDGE_CHANNELS = ("grey", "green_chroma")
+
+
+# ==================================================================================== configuration
+@dataclass(frozen=True)
+class LandmarkPipelineConfig:
+    """Parameters of the landmark pipeline (defaults tuned on the testbed's 640x480 on-board camera, 1-5 m).
+
+    Colour segmentation (step 1, :func:`green_regions`); OpenCV 8-bit HSV, hue in degrees here:
+
+    Attributes:
+        hue_deg: (low, high) hue of the green filling in degrees (pure green is 120; the default sheet
+            green (40, 200, 60) is 127). Hue and saturation do not change when the light gets brighter or
+            dimmer, so the segmentation does not depend on the scene's illumination level.
+        min_saturation: minimum HSV saturation (0..1) of a green pixel; grey walls and white paper are < 0.15.
+        min_value: minimum HSV value (0..1): below it the hue of a dark pixel is noise (the black frame).
+        close_px: side of the square closing kernel (morphological clean-up, at the segmentation's
+            resolution): bridges the one-pixel gaps that decimation and noise leave in the thin green strips
+            around the code of a distant, oblique landmark, so that it stays one blob (0 or 1: none).
+        open_px: side of the square opening kernel applied before the closing (0 or 1: none, the default:
+            at the decimated resolution a 3 x 3 opening erases those strips and splits a landmark at 4-5 m
+            into pieces; isolated noise pixels are dropped by ``min_area_px`` anyway).
+        segment_decimation: the ROI search segments every n-th pixel of every n-th row (2: a quarter of the
+            pixels; a landmark at 5 m is still ~8 x 13 samples); the ROIs are then segmented again at full
+            resolution for the contour. 1 segments the full image.
+        min_area_px: smallest green blob (filled contour area, pixels) kept as a candidate.
+        min_side_px: smallest bounding-box side (pixels) of a candidate.
+        max_regions: at most this many candidates (largest first) are examined per image.
+        roi_margin: the ROI is the blob's bounding box grown by this fraction of its size on every side
+            (plus ``roi_margin_px``), so that it holds the black frame band and the white quiet zone.
+        roi_margin_px: fixed extra margin (pixels).
+        border_px: a blob within this many pixels of the image border is cut off ("truncated").
+
+    Inner frame edges (step 2, :func:`inner_frame_edges`, :func:`fit_lines`):
+
+    Attributes:
+        scan_spacing_px: spacing of the scan lines along a side (pixels); at least ``min_scan_lines`` and
+            at most ``max_scan_lines`` lines per side.
+        min_scan_lines, max_scan_lines: bounds on the number of scan lines per side.
+        scan_t_range: the scan lines cover this fraction range of each side, away from the corners, where
+            the neighbouring side's edge would spoil the profile.
+        sample_step_px: step of the samples along a scan line (bilinear interpolation, cv2.remap).
+        search_out: the search reaches this fraction of the frame band's width outwards (into the black
+            band) from the current side estimate; ``search_in``: this fraction of the green gap inwards.
+        min_search_px: but at least this far each way (pixels): the first quadrilateral, from the green
+            mask, can be 2 px off at a corner of a small landmark.
+        refine_search_px: half-width of the search in the second pass, around the first pass's lines.
+        passes: scan / fit passes; pass 2 rescans perpendicular to the lines of pass 1, within
+            ``refine_search_px``, so the result no longer depends on the coarse green contour.
+        subpixel: "centroid" (default): centroid of the positive differences in a window around the gradient
+            maximum (exact for an area-sampled step, see :func:`inner_frame_edges`); "parabola": vertex of
+            the parabola through the maximum and its two neighbours (measured up to ~0.25 px biased on
+            axis-aligned edges at 1 m, where every scan line has the same sampling phase).
+        centroid_halfwidth_px: half-width of the centroid window (pixels).
+        min_edge_strength: weakest accepted gradient maximum (grey levels per pixel).
+        rel_edge_strength: a maximum weaker than this fraction of its side's mean is rejected.
+        min_edge_points, min_edge_fraction: fewest accepted edge points per side, and fewest as a fraction of
+            its scan lines, before and after the outlier rejection ("no_frame" below).
+        max_line_rms_px: largest RMS distance of a side's inliers from its line ("no_frame" above: not a
+            straight edge; measured <= 0.15 px on landmarks).
+        outlier_k: robust line fit: points farther than ``outlier_k`` x the inliers' RMS distance from the
+            line are dropped (iterated ``fit_iterations`` times), never those closer than ``outlier_floor_px``.
+        outlier_floor_px, fit_iterations: see ``outlier_k``.
+        max_area_ratio: the fitted quadrilateral's area and the green blob's must agree within this factor.
+        edge_channel: the image the edges are searched on: "grey" (the paper's grey-scale image, default) or
+            "green_chroma" (G - (R + B) / 2, :func:`green_chroma`): white paper and black print are both ~0
+            there, so the frame's outer black -> white edge vanishes and cannot pull the inner edge; measured
+            on exact synthetic images at 2 m and 55 deg off the normal, the far side's corners move from
+            0.24 px to 0.04 px off (grey's bias: the band is only ~2 px wide there), and on renders at
+            supersample 4 the median corner error at 4-5 m drops from 0.34 to 0.16 px; on the default
+            scenario's supersample-2 renders the renderer's aliasing dominates and both are alike.
+
+    Code reading (step 3, :func:`read_code`):
+
+    Attributes:
+        cell_sample_fraction: the cell is sampled on a 3 x 3 grid spanning this fraction of its side,
+            centred on its centre (mapped through the homography, so the pattern follows the perspective).
+        min_cell_px: a projected cell smaller than this (pixels, its shorter side) is not read ("too_small").
+        min_contrast: the green filling must be at least this many grey levels brighter than the black
+            frame ("low_contrast").
+        max_black_ratio: the frame band must be darker than this fraction of the green filling's grey level
+            (black print reflects ~0.1 of the green's light, whatever the lighting), else "no_frame": a green
+            object that is not a landmark.
+        ambiguity: a cell closer to the black/green threshold than this fraction of the contrast is
+            ambiguous; more than ``max_ambiguous_cells`` ambiguous cells reject the read ("ambiguous_code"),
+            so that a wrong id would need MIN_DISTANCE cells misread with confidence.
+        max_ambiguous_cells: see ``ambiguity``.
+    """
+
+    hue_deg: tuple[float, float] = (75.0, 165.0)
+    min_saturation: float = 0.35
+    min_value: float = 0.08
+    close_px: int = 3
+    open_px: int = 0
+    segment_decimation: int = 2
+    min_area_px: float = 40.0
+    min_side_px: int = 5
+    max_regions: int = 16
+    roi_margin: float = 0.3
+    roi_margin_px: int = 4
+    border_px: int = 1
+
+    scan_spacing_px: float = 1.5
+    min_scan_lines: int = 6
+    max_scan_lines: int = 48
+    scan_t_range: tuple[float, float] = (0.12, 0.88)
+    sample_step_px: float = 0.5
+    search_out: float = 0.75
+    search_in: float = 0.6
+    min_search_px: float = 2.5
+    refine_search_px: float = 1.5
+    passes: int = 2
+    subpixel: str = "centroid"
+    centroid_halfwidth_px: float = 1.5
+    min_edge_strength: float = 4.0
+    rel_edge_strength: float = 0.3
+    min_edge_points: int = 4
+    min_edge_fraction: float = 0.4
+    max_line_rms_px: float = 0.6
+    outlier_k: float = 3.0
+    outlier_floor_px: float = 0.25
+    fit_iterations: int = 3
+    max_area_ratio: float = 1.6
+    edge_channel: str = "grey"
+
+    cell_sample_fraction: float = 0.4
+    min_cell_px: float = 1.5
+    min_contrast: float = 12.0
+    max_black_ratio: float = 0.5
+    ambiguity: float = 0.12
+    max_ambiguous_cells: int = 1
+
+    def __post_init__(self) -> None:
+        lo, hi = self.hue_deg
+        if not 0.0 <= lo < hi <= 360.0:
+            raise ValueError(f"hue_deg must be (low, high) with 0 <= low < high <= 360, got {self.hue_deg!r}")
+        for name in ("min_saturation", "min_value", "cell_sample_fraction", "ambiguity", "max_black_ratio",
+                     "min_edge_fraction"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"LandmarkPipelineConfig.{name} must be in [0, 1], got {v!r}")
+        t0, t1 = self.scan_t_range
+        if not 0.0 <= t0 < t1 <= 1.0:
+            raise ValueError(f"scan_t_range must satisfy 0 <= t0 < t1 <= 1, got {self.scan_t_range!r}")
+        for name in ("sample_step_px", "scan_spacing_px", "min_search_px", "refine_search_px",
+                     "centroid_halfwidth_px", "outlier_k", "max_area_ratio", "max_line_rms_px"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"LandmarkPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.passes < 1 or self.fit_iterations < 1 or self.min_scan_lines < 2 or self.min_edge_points < 2:
+            raise ValueError("passes and fit_iterations must be >= 1, min_scan_lines and min_edge_points >= 2")
+        if self.segment_decimation < 1:
+            raise ValueError(f"segment_decimation must be >= 1, got {self.segment_decimation!r}")
+        if self.max_scan_lines < self.min_scan_lines:
+            raise ValueError("max_scan_lines must be >= min_scan_lines")
+        if self.edge_channel not in EDGE_CHANNELS:
+            raise ValueError(f"edge_channel must be one of {EDGE_CHANNELS}, got {self.edge_channel!r}")
+        if self.subpixel not in ("parabola", "centroid"):
+            raise ValueError(f"subpixel must be 'parabola' or 'centroid', got {self.subpixel!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready parameters."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+DEFAULT_CONFIG = LandmarkPipelineConfig()
+
+
+# ==================================================================================== input checks
+def check_rgb(rgb: Any, K: PinholeIntrinsics | None = None) -> np.ndarray:
+    """The image as a C-contiguous (H, W, 3) uint8 array; ValueError naming the shape / dtype otherwise, or
+    when its size differs from the camera's (``K.width`` x ``K.height``)."""
+    img = np.asarray(rgb)
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"expected an RGB image of shape (H, W, 3) and dtype uint8, got shape {img.shape} "
+                         f"and dtype {img.dtype}")
+    if img.shape[0] < 8 or img.shape[1] < 8:
+        raise ValueError(f"image of shape {img.shape} is too small (at least 8 x 8 pixels)")
+    if K is not None and (img.shape[1], img.shape[0]) != (K.width, K.height):
+        raise ValueError(f"image of shape {img.shape} (W x H = {img.shape[1]} x {img.shape[0]}) does not match "
+                         f"the camera's {K.width} x {K.height}")
+    return np.ascontiguousarray(img)
+
+
+# ==================================================================================== step 1: ROIs
+@dataclass(frozen=True)
+class GreenRegion:
+    """A candidate landmark: a green blob found by colour segmentation (paper 2.2, "ROIs, having the forms
+    of rectangular windows, are determined by using colour segmentation methods").
+
+    Attributes:
+        roi: (u0, v0, w, h) the rectangular window in image pixels (the blob's box plus a margin, clipped).
+        bbox: (u0, v0, w, h) the blob's own bounding box.
+        area_px: area enclosed by the blob's outer contour (its code cells included).
+        contour: (N, 2) int32 outer contour in image pixels.
+        truncated: the blob touches the image border (the landmark is partly out of view).
+    """
+
+    roi: tuple[int, int, int, int]
+    bbox: tuple[int, int, int, int]
+    area_px: float
+    contour: np.ndarray
+    truncated: bool
+
+    def crop(self, image: np.ndarray) -> np.ndarray:
+        """The ROI window of an image (a view)."""
+        u0, v0, w, h = self.roi
+        return image[v0:v0 + h, u0:u0 + w]
+
+
+def green_mask(rgb: np.ndarray, config: LandmarkPipelineConfig = DEFAULT_CONFIG) -> np.ndarray:
+    """(H, W) uint8 mask (255 = green filling) of an RGB image by hue and saturation (paper 2.2: colour
+    segmentation of the "bright green filling").
+
+    Chromaticity, not brightness: a pixel is green when its HSV hue lies in ``config.hue_deg`` and its
+    saturation is at least ``config.min_saturation``; ``config.min_value`` only excludes pixels too dark
+    for their hue to mean anything (the black frame, deep shadow). Scaling the light by any factor leaves
+    hue and saturation unchanged, so a dim corner of the room segments like a bright one.
+    """
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+    lo, hi = config.hue_deg
+    lower = (math.floor(lo / 2.0), math.ceil(config.min_saturation * 255.0),
+             math.ceil(config.min_value * 255.0))
+    upper = (min(180, math.ceil(hi / 2.0)), 255, 255)
+    mask = cv2.inRange(hsv, lower, upper)
+    if config.open_px > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((config.open_px, config.open_px), np.uint8))
+    if config.close_px > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((config.close_px, config.close_px), np.uint8))
+    return mask
+
+
+def green_regions(rgb: np.ndarray, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+                  mask: np.ndarray | None = None) -> list[GreenRegion]:
+    """Step 1 (paper 2.2): rectangular ROIs around the green fillings of an RGB image, largest first.
+
+    The green mask (:func:`green_mask`, of every ``segment_decimation``-th pixel and row unless ``mask`` is
+    given -- full size or decimated by an integer factor) is split into connected blobs by tracing their
+    outer borders (``cv2.findContours`` with ``RETR_EXTERNAL``, Suzuki-Abe border following: the same
+    components as a labelling at a tenth of the cost of ``connectedComponentsWithStats`` here, and the outer
+    contour ignores the holes of the black code cells). Blobs smaller than ``min_area_px`` or
+    ``min_side_px`` (full-resolution pixels) are noise and dropped. Each ROI is the blob's bounding box
+    grown by ``roi_margin`` (so it holds the black band and a little of the white quiet zone), clipped to
+    the image; ``contour`` and ``area_px`` are in full-resolution pixels.
+    """
+    img = check_rgb(rgb)
+    H, W = img.shape[:2]
+    if mask is None:
+        f = config.segment_decimation
+        small = cv2.resize(img, ((W + f - 1) // f, (H + f - 1) // f), interpolation=cv2.INTER_NEAREST) if f > 1 else img
+        m = green_mask(small, config)
+    else:
+        m = np.asarray(mask, dtype=np.uint8)
+        f = max(1, round(H / m.shape[0]))
+    h_s, w_s = m.shape
+    contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    found: list[GreenRegion] = []
+    for c in contours:
+        xs, ys, ws, hs = cv2.boundingRect(c)
+        x, y, w, h = xs * f, ys * f, ws * f, hs * f
+        if w < config.min_side_px or h < config.min_side_px:
+            continue
+        area = float(cv2.contourArea(c)) * f * f
+        if area < config.min_area_px:
+            continue
+        b = max(1, math.ceil(config.border_px / f))
+        truncated = xs < b or ys < b or xs + ws > w_s - b or ys + hs > h_s - b
+        found.append(GreenRegion(_grown_roi(x, y, w, h, W, H, config, extra=f), (x, y, w, h), area,
+                                 (c.reshape(-1, 2) * f).astype(np.int32), bool(truncated)))
+    found.sort(key=lambda r: -r.area_px)
+    return found[:config.max_regions]
+
+
+def _grown_roi(x: int, y: int, w: int, h: int, W: int, H: int, config: LandmarkPipelineConfig, extra: int = 0
+               ) -> tuple[int, int, int, int]:
+    mx = math.ceil(config.roi_margin * w) + config.roi_margin_px + extra
+    my = math.ceil(config.roi_margin * h) + config.roi_margin_px + extra
+    u0, v0 = max(0, x - mx), max(0, y - my)
+    return (u0, v0, min(W, x + w + mx) - u0, min(H, y + h + my) - v0)
+
+
+def settle_roi(rgb: np.ndarray, region: GreenRegion, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+               max_grow: int = 2) -> tuple[GreenRegion, np.ndarray]:
+    """The region with its ROI checked at full resolution, and the ROI's full-resolution green mask.
+
+    The blob enclosing the region's centre is traced in the ROI's own mask; if it reaches the ROI's edge
+    (the decimated blob was only a piece of the landmark, or the margin was too small), the ROI is grown
+    around it and traced again, up to ``max_grow`` times; a blob at the image border is ``truncated``."""
+    img = rgb
+    H, W = img.shape[:2]
+    b = config.border_px
+    for _ in range(max_grow + 1):
+        u0, v0, w, h = region.roi
+        mask = green_mask(np.ascontiguousarray(region.crop(img)), config)
+        bx, by, bw, bh = region.bbox
+        c = _largest_contour(mask, (bx + 0.5 * bw - u0, by + 0.5 * bh - v0))
+        if c is None:
+            return region, mask
+        x, y, cw, ch = cv2.boundingRect(c)
+        x, y = x + u0, y + v0
+        truncated = x < b or y < b or x + cw > W - b or y + ch > H - b
+        at_edge = ((x <= u0 and u0 > 0) or (y <= v0 and v0 > 0) or (x + cw >= u0 + w and u0 + w < W)
+                   or (y + ch >= v0 + h and v0 + h < H))
+        region = GreenRegion(region.roi, (x, y, cw, ch), float(cv2.contourArea(c)),
+                             c.reshape(-1, 2) + np.array([u0, v0], dtype=np.int32), bool(truncated))
+        if truncated or not at_edge:
+            return region, mask
+        region = dataclasses.replace(region, roi=_grown_roi(x, y, cw, ch, W, H, config))
+    return region, green_mask(np.ascontiguousarray(region.crop(img)), config)
+
+
+# ==================================================================================== step 2: frame
+_CHROMA = np.array([[-0.5, 1.0, -0.5]], dtype=np.float32)
+
+
+def green_chroma(rgb: np.ndarray) -> np.ndarray:
+    """(h, w) uint8 G - (R + B) / 2 of an RGB image (negative values clipped to 0): bright on the green
+    filling, ~0 on black print AND on white paper, so the frame's outer black -> white edge vanishes and
+    the inner green -> black edge is an isolated step (an optional edge image, ``edge_channel``)."""
+    return cv2.transform(np.ascontiguousarray(rgb), _CHROMA)
+
+
+_NEXT = np.array([1, 2, 3, 0])
+_PREV = np.array([3, 0, 1, 2])
+
+
+def _order_corners(quad: np.ndarray) -> np.ndarray:
+    """Four corners ordered TL, TR, BR, BL of an upright portrait sheet: clockwise on screen (u right,
+    v down), the first side (TL -> TR) one of the two SHORTER opposite sides, the upper one of those two.
+    A sheet upside down gets the opposite labelling; :func:`read_code` detects that from the code."""
+    q = np.asarray(quad, dtype=float).reshape(4, 2)
+    c = q.mean(axis=0)
+    q = q[np.argsort(np.arctan2(q[:, 1] - c[1], q[:, 0] - c[0]))]  # ascending angle = clockwise on screen
+    side = np.linalg.norm(q[_NEXT] - q, axis=1)                    # side k: corner k -> k + 1
+    start = 0 if side[0] + side[2] <= side[1] + side[3] else 1     # sides start, start + 2 are the short ones
+    mid_a = q[start, 1] + q[(start + 1) % 4, 1]
+    mid_b = q[(start + 2) % 4, 1] + q[(start + 3) % 4, 1]
+    if mid_b < mid_a:
+        start += 2
+    return q[(np.arange(4) + start) % 4]
+
+
+def _largest_contour(mask: np.ndarray, inside: tuple[float, float] | None = None) -> np.ndarray | None:
+    """The largest outer contour of a mask, or, with ``inside`` (x, y mask pixels), the largest of those
+    enclosing that point (another landmark's blob reaching into the ROI is not taken); None if none."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if inside is not None:
+        pt = (float(inside[0]), float(inside[1]))
+        enclosing = [c for c in contours if cv2.pointPolygonTest(c, pt, False) >= 0]
+        contours = enclosing or list(contours)
+    if not contours:
+        return None
+    return max(contours, key=cv2.contourArea)
+
+
+def _reduce_to_quad(poly: np.ndarray) -> np.ndarray:
+    """Drop, one at a time, the vertex of a convex polygon (n, 2) whose removal loses the least area (the
+    triangle it makes with its neighbours), until four remain."""
+    p = np.asarray(poly, dtype=float).reshape(-1, 2)
+    while len(p) > 4:
+        a, b = np.roll(p, 1, axis=0), np.roll(p, -1, axis=0)
+        tri = np.abs((p[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1]) - (p[:, 1] - a[:, 1]) * (b[:, 0] - a[:, 0]))
+        p = np.delete(p, int(np.argmin(tri)), axis=0)
+    return p
+
+
+def initial_quad(mask: np.ndarray, contour: np.ndarray | None = None) -> np.ndarray | None:
+    """A first estimate (4, 2) of the inner-frame corners TL, TR, BR, BL (mask pixels) from the largest
+    outer contour of a green mask (or from ``contour``): its convex hull (the code cells and noise notches
+    do not matter), simplified by ``cv2.approxPolyDP`` (tolerance 2 % of the perimeter) and reduced to the
+    four vertices that keep the most area (a one-pixel bulge of the mask never becomes a corner; a
+    perspective trapezoid stays a trapezoid). None when the mask holds no usable blob."""
+    c = _largest_contour(mask) if contour is None else contour
+    if c is None or len(c) < 4 or cv2.contourArea(c) < 4.0:
+        return None
+    hull = cv2.convexHull(c)
+    if len(hull) < 4:
+        return None
+    approx = cv2.approxPolyDP(hull, 0.02 * cv2.arcLength(hull, True), True)
+    quad = _reduce_to_quad(approx if len(approx) >= 4 else hull)
+    return _order_corners(quad)
+
+
+@dataclass(frozen=True)
+class FrameEdges:
+    """Edge points of the four inner-frame sides found on scan lines (step 2, first half).
+
+    Attributes:
+        points: (N, 2) sub-pixel edge points (image pixels) of all sides.
+        side: (N,) side of each point: 0 top (TL->TR), 1 right (TR->BR), 2 bottom (BR->BL), 3 left (BL->TL).
+        strength: (N,) the gradient maxima (grey levels per pixel) at those points.
+        n_scanned: scan lines per side.
+        quad: (4, 2) the quadrilateral the scan lines were laid across (image pixels).
+    """
+
+    points: np.ndarray
+    side: np.ndarray
+    strength: np.ndarray
+    n_scanned: tuple[int, ...]
+    quad: np.ndarray
+
+    @property
+    def counts(self) -> tuple[int, ...]:
+        """Edge points per side."""
+        return tuple(int(v) for v in np.bincount(self.side, minlength=4))
+
+    def by_side(self) -> tuple[np.ndarray, ...]:
+        """The points as four (n_k, 2) arrays, sides top, right, bottom, left."""
+        return tuple(self.points[self.side == k] for k in range(4))
+
+
+def _perpendicular_scales(quad: np.ndarray, layout: LandmarkLayout) -> np.ndarray:
+    """Pixels per metre across each side (top, right, bottom, left), from the adjacent sides' lengths."""
+    side = np.linalg.norm(quad[_NEXT] - quad, axis=1)
+    iw, ih = layout.inner_frame_size
+    vertical = 0.5 * (side[1] + side[3]) / ih     # across top/bottom: along the vertical sides
+    horizontal = 0.5 * (side[0] + side[2]) / iw   # across left/right
+    return np.array([vertical, horizontal, vertical, horizontal])
+
+
+def inner_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np.ndarray | None = None,
+                      layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+                      quad: np.ndarray | None = None, search_px: float | None = None) -> FrameEdges | None:
+    """Step 2a (paper 2.2): "the internal edges of the landmark frame are searched by computing gradient
+    maxima", on the grey image of one ROI.
+
+    Args:
+        grey: (h, w) uint8 grey image of the ROI window ``roi`` = (u0, v0, w, h) of the whole image (any
+            single-channel image in which the green filling is brighter than the black frame).
+        mask: (h, w) green mask of the ROI; gives the first quadrilateral (:func:`initial_quad`) unless
+            ``quad`` (4, 2, image pixels, TL, TR, BR, BL) is given.
+        search_px: search half-width (pixels) each way around ``quad``'s sides; default: from the layout
+            (``search_out`` of the black band outwards, ``search_in`` of the green gap inwards, scaled by
+            the quadrilateral's own size).
+
+    Scan lines, ``scan_spacing_px`` apart, cross each side of the quadrilateral perpendicularly over the
+    middle ``scan_t_range`` of its length. Each is sampled every ``sample_step_px`` by bilinear
+    interpolation (one ``cv2.remap`` for all lines of all sides), from inside (green) to outside (black
+    band). The inner edge is the maximum of the outward DECREASE of grey level -- the green -> black step;
+    the black -> white step of the outer edge and the black code cells have the opposite sign and are never
+    taken. Its sub-pixel position is the centroid of the positive differences in a window around the
+    maximum (``subpixel="centroid"``: for an area-sampled step, the centroid of the finite differences is
+    exactly the edge position whatever the blur, when the window holds the whole transition) or the vertex
+    of the parabola through the maximum and its two neighbours (``"parabola"``, biased by up to ~0.2 px on
+    axis-aligned edges, measured). Maxima at the ends of the search range, weaker than
+    ``min_edge_strength`` or than ``rel_edge_strength`` of their side's mean are dropped. Pixel centres
+    are at integer (u, v), as in ``cv2.remap``. None when no quadrilateral can be formed.
+    """
+    u0, v0 = roi[0], roi[1]
+    offset = np.array([u0, v0], dtype=float)
+    if quad is None:
+        if mask is None:
+            raise ValueError("inner_frame_edges needs the ROI's green mask or a quadrilateral")
+        q_local = initial_quad(mask)
+        if q_local is None:
+            return None
+        q = q_local + offset
+    else:
+        q = np.asarray(quad, dtype=float).reshape(4, 2)
+        q_local = q - offset
+    a = q_local
+    d = q_local[_NEXT] - a
+    length = np.sqrt((d * d).sum(axis=1))
+    if np.any(length < 2.0):
+        return None
+    t_hat = d / length[:, None]
+    normal = np.column_stack([t_hat[:, 1], -t_hat[:, 0]])   # outward for a clockwise (on screen) quad
+    if search_px is None:
+        scale = _perpendicular_scales(q, layout)
+        r_out = np.maximum(config.search_out * layout.frame_band * scale, config.min_search_px)
+        r_in = np.maximum(config.search_in * min(layout.gap) * scale, config.min_search_px)
+    else:
+        r_out = r_in = np.full(4, float(search_px))
+    h = config.sample_step_px
+    n_in = np.ceil(r_in / h).astype(int) + 1        # one extra sample each way for the derivative
+    n_out = np.ceil(r_out / h).astype(int) + 1
+    w_c = max(1, round(config.centroid_halfwidth_px / h))                # centroid window (samples)
+    n_in_max, n_out_max = int(n_in.max()) + w_c, int(n_out.max()) + w_c  # room for the window at the ends
+    s = np.arange(-n_in_max, n_out_max + 1, dtype=np.float32) * np.float32(h)  # (S,) outward offsets
+    t0, t1 = config.scan_t_range
+    n_lines = np.clip((length * (t1 - t0) / config.scan_spacing_px).astype(int) + 1,
+                      config.min_scan_lines, config.max_scan_lines)
+    side_of = np.repeat(np.arange(4), n_lines)
+    N = side_of.size
+    first = np.concatenate([[0], np.cumsum(n_lines)[:-1]])
+    frac = t0 + (t1 - t0) * ((np.arange(N) - first[side_of]) + 0.5) / n_lines[side_of]
+    base = (a[side_of] + frac[:, None] * d[side_of]).astype(np.float32)              # (N, 2)
+    nrm = normal[side_of].astype(np.float32)
+    mapx = base[:, 0:1] + s[None, :] * nrm[:, 0:1]                                    # (N, S)
+    mapy = base[:, 1:2] + s[None, :] * nrm[:, 1:2]
+    prof = cv2.remap(grey, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    diff = prof[:, :-1] - prof[:, 1:]                   # outward decrease between samples m and m + 1
+    grad = np.empty_like(prof)
+    grad[:, 0] = grad[:, -1] = -np.inf
+    grad[:, 1:-1] = (diff[:, :-1] + diff[:, 1:]) * np.float32(0.5 / h)   # central difference, levels / px
+    lo = n_in_max - n_in[side_of] + 1                   # per-line admissible window [-r_in, r_out]
+    hi = n_in_max + n_out[side_of] - 1
+    idx = np.arange(s.size)[None, :]
+    g = np.where((idx >= lo[:, None]) & (idx <= hi[:, None]), grad, -np.inf)
+    k = np.argmax(g, axis=1)
+    rows = np.arange(N)
+    peak = g[rows, k]
+    ok = (k > lo) & (k < hi) & (peak >= config.min_edge_strength)
+    if config.subpixel == "parabola":
+        kk = np.clip(k, 1, s.size - 2)
+        gm, g0, gp = grad[rows, kk - 1], grad[rows, kk], grad[rows, kk + 1]
+        den = gm - 2.0 * g0 + gp
+        off = np.where(den < 0.0, 0.5 * (gm - gp) / np.where(den < 0.0, den, -1.0), 0.0)
+        pos = s[kk] + np.clip(off, -0.5, 0.5) * h
+    else:
+        # centroid of the positive differences (located half-way between samples) around the maximum
+        j = np.clip(k[:, None] + np.arange(-w_c, w_c)[None, :], 0, diff.shape[1] - 1)
+        wts = np.maximum(diff[rows[:, None], j], 0.0)
+        sw = wts.sum(axis=1)
+        ok &= sw > 0
+        pos = (wts * (s[j] + np.float32(0.5 * h))).sum(axis=1) / np.where(sw > 0, sw, 1.0)
+    # drop maxima much weaker than their side's mean (a stray edge, a shadow)
+    cnt = np.bincount(side_of, weights=ok, minlength=4)
+    mean = np.bincount(side_of, weights=np.where(ok, peak, 0.0), minlength=4) / np.maximum(cnt, 1)
+    ok &= peak >= config.rel_edge_strength * mean[side_of]
+    pts = base[ok] + pos[ok][:, None] * nrm[ok] + offset.astype(np.float32)
+    return FrameEdges(pts.astype(float), side_of[ok], peak[ok].astype(float), tuple(int(n) for n in n_lines), q)
+
+
+@dataclass(frozen=True)
+class FrameFit:
+    """The inner frame found in one ROI (step 2).
+
+    Attributes:
+        corners: (4, 2) sub-pixel corners TL, TR, BR, BL (image pixels), or None with ``reason``.
+        lines: (4, 3) lines [a, b, c] with a u + b v = c, (a, b) a unit normal (top, right, bottom, left).
+        rms_px: per side, RMS distance of the inlier edge points from the fitted line.
+        n_points, n_inliers: per side, edge points found and kept.
+        reason: None, or why no frame was found ("no_frame").
+    """
+
+    corners: np.ndarray | None
+    lines: np.ndarray | None
+    rms_px: tuple[float, ...]
+    n_points: tuple[int, ...]
+    n_inliers: tuple[int, ...]
+    reason: str | None = None
+
+
+def fit_lines(points: np.ndarray | list[np.ndarray] | tuple[np.ndarray, ...], side: np.ndarray | None = None,
+              config: LandmarkPipelineConfig = DEFAULT_CONFIG, n_lines: int = 4
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 2b (paper 2.2: "straight lines are fitted to those maxima"): a robust total-least-squares line
+    per side, all sides at once.
+
+    Args:
+        points: (N, 2) edge points with ``side`` (N,) labels 0..n_lines-1, or a sequence of (n_k, 2) arrays.
+
+    Each line minimises the sum of squared PERPENDICULAR distances: its normal is the minor axis of the
+    points' scatter matrix, in closed form (angle 0.5 atan2(2 S_uv, S_uu - S_vv)), per side via
+    ``np.bincount``. Points farther than max(``outlier_k`` x the inliers' RMS distance,
+    ``outlier_floor_px``) are then dropped and the lines refitted, ``fit_iterations`` times, so that a stray
+    maximum (a code cell, a noise spike) cannot pull a line. Returns (lines (n, 3) [a, b, c] with
+    a u + b v = c and (a, b) a unit normal -- NaN for a side with fewer than 2 points --, rms (n,) of the
+    inliers' distances, inlier mask (N,)).
+    """
+    if side is None:
+        seq = [np.asarray(p, dtype=float).reshape(-1, 2) for p in points]
+        n_lines = len(seq)
+        p = np.concatenate(seq) if seq else np.zeros((0, 2))
+        side = np.repeat(np.arange(n_lines), [len(x) for x in seq])
+    else:
+        p = np.asarray(points, dtype=float).reshape(-1, 2)
+        side = np.asarray(side, dtype=int)
+    keep = np.ones(len(p), dtype=bool)
+    u, v = p[:, 0], p[:, 1]
+    lines = np.full((n_lines, 3), np.nan)
+    rms = np.full(n_lines, np.nan)
+    for it in range(config.fit_iterations + 1):
+        w = keep.astype(float)
+        n = np.bincount(side, weights=w, minlength=n_lines)
+        good = n >= 2
+        nn = np.maximum(n, 1.0)
+        cu = np.bincount(side, weights=w * u, minlength=n_lines) / nn
+        cv = np.bincount(side, weights=w * v, minlength=n_lines) / nn
+        du, dv = u - cu[side], v - cv[side]
+        suu = np.bincount(side, weights=w * du * du, minlength=n_lines)
+        svv = np.bincount(side, weights=w * dv * dv, minlength=n_lines)
+        suv = np.bincount(side, weights=w * du * dv, minlength=n_lines)
+        ang = 0.5 * np.arctan2(2.0 * suv, suu - svv)          # direction of the major axis
+        a, b = -np.sin(ang), np.cos(ang)                        # unit normal
+        r = du * a[side] + dv * b[side]
+        rms = np.sqrt(np.bincount(side, weights=w * r * r, minlength=n_lines) / nn)
+        lines = np.column_stack([a, b, a * cu + b * cv])
+        lines[~good] = np.nan
+        rms[~good] = np.nan
+        if it == config.fit_iterations:
+            break
+        thr = np.maximum(config.outlier_k * np.nan_to_num(rms[side]), config.outlier_floor_px)
+        new = np.abs(r) <= thr
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return lines, rms, keep
+
+
+def corners_from_lines(lines: np.ndarray) -> np.ndarray:
+    """Step 2c (paper 2.2: "their crossections determine the picture-location of potential frame-corners
+    with subpixel accuracy"): corners TL, TR, BR, BL (4, 2) of the lines top, right, bottom, left
+    ([a, b, c], a u + b v = c): corner k is where side k - 1 meets side k. NaN where two lines are parallel."""
+    L = np.asarray(lines, dtype=float).reshape(4, 3)
+    a1, b1, c1 = L[_PREV, 0], L[_PREV, 1], L[_PREV, 2]    # (left, top), (top, right), (right, bottom), ...
+    a2, b2, c2 = L[:, 0], L[:, 1], L[:, 2]
+    det = a1 * b2 - a2 * b1                                # Cramer's rule
+    ok = np.abs(det) > 1e-12
+    den = np.where(ok, det, 1.0)
+    out = np.column_stack([(c1 * b2 - c2 * b1) / den, (a1 * c2 - a2 * c1) / den])
+    out[~ok] = np.nan
+    return out
+
+
+def _polygon_area(q: np.ndarray) -> float:
+    x, y = q[:, 0], q[:, 1]
+    return 0.5 * float(np.dot(x, y[_NEXT]) - np.dot(y, x[_NEXT]))
+
+
+def find_inner_frame(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np.ndarray,
+                     layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+                     green_area_px: float | None = None, centre: tuple[float, float] | None = None
+                     ) -> FrameFit:
+    """Step 2 (paper 2.2): the four sub-pixel inner-frame corners of one ROI: :func:`inner_frame_edges`,
+    :func:`fit_lines`, :func:`corners_from_lines`, then ``passes - 1`` more rounds of scan lines laid
+    perpendicular to the fitted lines (``refine_search_px`` each way), which no longer depend on the
+    coarse green contour. The result must be a convex clockwise quadrilateral inside the ROI whose area
+    agrees with the green blob's (``green_area_px``, default: the ROI mask's blob; within
+    ``max_area_ratio``); otherwise ``reason="no_frame"``. The blob is the ROI mask's largest, or with
+    ``centre`` (image pixels, e.g. the centre of :attr:`GreenRegion.bbox`) the largest enclosing it."""
+    empty = FrameFit(None, None, (), (), (), "no_frame")
+    contour = _largest_contour(mask, None if centre is None else (centre[0] - roi[0], centre[1] - roi[1]))
+    if contour is None:
+        return empty
+    if green_area_px is None:
+        green_area_px = float(cv2.contourArea(contour))
+    q0 = initial_quad(mask, contour)
+    if q0 is None:
+        return empty
+    corners = q0 + np.array([roi[0], roi[1]], dtype=float)
+    lines = None
+    for p in range(config.passes):
+        edges = inner_frame_edges(grey, roi, None, layout, config, quad=corners,
+                                  search_px=None if p == 0 else config.refine_search_px)
+        if edges is None:
+            return empty
+        counts = edges.counts
+        need = np.maximum(config.min_edge_points, config.min_edge_fraction * np.asarray(edges.n_scanned))
+        if np.any(np.asarray(counts) < need):
+            return FrameFit(None, None, (), counts, (), "no_frame")
+        lines, rms, keep = fit_lines(edges.points, edges.side, config)
+        inliers = tuple(int(v) for v in np.bincount(edges.side[keep], minlength=4))
+        if not np.all(np.isfinite(lines)) or np.any(np.asarray(inliers) < need) \
+                or not np.all(rms <= config.max_line_rms_px):
+            return FrameFit(None, None, tuple(float(v) for v in rms), counts, inliers, "no_frame")
+        corners = corners_from_lines(lines)
+        if not _valid_quad(corners, roi, green_area_px, config):
+            return FrameFit(None, lines, tuple(float(v) for v in rms), counts, inliers, "no_frame")
+    return FrameFit(corners, lines, tuple(float(v) for v in rms), counts, inliers, None)
+
+
+def _valid_quad(corners: np.ndarray, roi: tuple[int, int, int, int], green_area_px: float | None,
+                config: LandmarkPipelineConfig) -> bool:
+    """A finite, convex, clockwise-on-screen quadrilateral inside the ROI with about the green blob's area."""
+    if not np.all(np.isfinite(corners)):
+        return False
+    u0, v0, w, h = roi
+    if (corners[:, 0].min() < u0 - 0.5 or corners[:, 0].max() > u0 + w - 0.5
+            or corners[:, 1].min() < v0 - 0.5 or corners[:, 1].max() > v0 + h - 0.5):
+        return False
+    e = corners[_NEXT] - corners
+    f = e[_NEXT]
+    if not np.all(e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0] > 0.0):    # convex and clockwise on screen (v down)
+        return False
+    if green_area_px is not None and green_area_px > 0:
+        ratio = _polygon_area(corners) / green_area_px
+        if not 1.0 / config.max_area_ratio <= ratio <= config.max_area_ratio:
+            return False
+    return True
+
+
+# ==================================================================================== step 3: code
+@dataclass(frozen=True)
+class CodeRead:
+    """The code read in one ROI (step 3).
+
+    Attributes:
+        id: the landmark id (None unless ``valid``).
+        valid: the cells read are exactly a codeword (upright or rotated), with few enough ambiguous cells.
+        rotated: the sheet is upside down in the image: the corners given were BR, BL, TL, TR of the sheet.
+        corners: (4, 2) the corners relabelled to the sheet's TL, TR, BR, BL (rolled by 2 when ``rotated``).
+        bits: (ROWS, COLS) cells as read in the image's orientation (True = black).
+        distance: Hamming distance to the nearest codeword (either orientation).
+        nearest_id: that codeword's id (diagnostics; not a detection).
+        green_level, black_level: grey levels of the sheet's green filling and black frame (medians).
+        threshold: the black / green decision level.
+        n_ambiguous: cells within ``ambiguity`` x contrast of the threshold.
+        min_margin: smallest |cell - threshold| / contrast.
+        cell_px: shorter side (pixels) of the smallest projected cell.
+        reason: None, or "too_small", "no_frame", "low_contrast", "ambiguous_code", "invalid_code".
+    """
+
+    id: int | None
+    valid: bool
+    rotated: bool
+    corners: np.ndarray
+    bits: np.ndarray
+    distance: int
+    nearest_id: int
+    green_level: float
+    black_level: float
+    threshold: float
+    n_ambiguous: int
+    min_margin: float
+    cell_px: float
+    reason: str | None
+
+
+def _ring_points(x0: float, y0: float, x1: float, y1: float, n_side: int) -> np.ndarray:
+    """Points along the rectangle [x0, x1] x [y0, y1] (inner-frame metres), n_side per side, not at corners."""
+    t = (np.arange(n_side) + 0.5) / n_side
+    top = np.column_stack([x0 + t * (x1 - x0), np.full(n_side, y0)])
+    bottom = np.column_stack([x0 + t * (x1 - x0), np.full(n_side, y1)])
+    left = np.column_stack([np.full(n_side, x0), y0 + t * (y1 - y0)])
+    right = np.column_stack([np.full(n_side, x1), y0 + t * (y1 - y0)])
+    return np.concatenate([top, right, bottom, left])
+
+
+@functools.lru_cache(maxsize=16)
+def _code_points(layout: LandmarkLayout, fraction: float) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """Inner-frame points (1, M, 2) sampled by :func:`read_code`, in this order: a 3 x 3 pattern spanning
+    ``fraction`` of each cell around its centre (cells row-major), a ring in the middle of the green gap,
+    a ring in the middle of the black frame band, then the four corners of every cell; and the counts of
+    the first three groups."""
+    cs = layout.cell_size
+    ctr = layout.cell_centres()
+    f = fraction / 2.0 * cs
+    grid = np.array([[dx, dy] for dy in (-f, 0.0, f) for dx in (-f, 0.0, f)])
+    cell_pts = (ctr[:, None, :] + grid[None, :, :]).reshape(-1, 2)
+    iw, ih = layout.inner_frame_size
+    gx, gy = layout.gap
+    b = layout.frame_band
+    green_pts = _ring_points(gx / 2.0, gy / 2.0, iw - gx / 2.0, ih - gy / 2.0, 6)
+    black_pts = _ring_points(-b / 2.0, -b / 2.0, iw + b / 2.0, ih + b / 2.0, 6)
+    boxes = layout.cell_boxes()
+    cc = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], axis=1)
+    pts = np.concatenate([cell_pts, green_pts, black_pts, cc.reshape(-1, 2)]).reshape(1, -1, 2)
+    pts.setflags(write=False)
+    return pts, (len(cell_pts), len(green_pts), len(black_pts))
+
+
+def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a 2-D image at pixel positions uv (..., 2)."""
+    shape = uv.shape[:-1]
+    flat = uv.reshape(1, -1, 2).astype(np.float32)
+    out = cv2.remap(image, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(shape).astype(float)
+
+
+def read_code(image: np.ndarray, corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT,
+              config: LandmarkPipelineConfig = DEFAULT_CONFIG, offset: tuple[float, float] = (0.0, 0.0)
+              ) -> CodeRead:
+    """Step 3 (paper 2.2: "having determined the image coordinates of the landmark frame corners, one can
+    establish the centres of chessboard fields, and read the landmark code").
+
+    Args:
+        image: grey (h, w) or RGB (h, w, 3) uint8 image (RGB is converted to grey); a window whose top-left
+            pixel is at ``offset`` (u0, v0) of the image the ``corners`` refer to.
+        corners: (4, 2) inner-frame corners TL, TR, BR, BL (image pixels).
+
+    The homography of the four corners (``cv2.getPerspectiveTransform`` from the layout's inner-frame
+    rectangle, metres) maps each cell's centre and a 3 x 3 pattern spanning ``cell_sample_fraction`` of the
+    cell into the image; their mean grey level is the cell's value. The black / green threshold comes from
+    the sheet itself: midway between the median of samples in the green gap around the grid and the median
+    of samples in the middle of the black frame band (so it follows the lighting). The cells are decoded by
+    :func:`vision.landmark.codec.decode` (exact codewords only: minimum distance 5 in both orientations, so
+    1-4 misread cells give "invalid_code", never another id); a word that matches a codeword upside down
+    means the sheet is rotated by 180 deg, and the corners are relabelled accordingly.
+    """
+    img = image if image.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    q = np.asarray(corners, dtype=float).reshape(4, 2)
+    q_local = (q - np.asarray(offset, dtype=float)).astype(np.float32)
+    Hm = cv2.getPerspectiveTransform(layout.inner_corners().astype(np.float32), q_local)
+
+    pts, (n_c, n_g, n_b) = _code_points(layout, config.cell_sample_fraction)
+    all_px = cv2.perspectiveTransform(pts, Hm).reshape(-1, 2)
+    corners_px = all_px[n_c + n_g + n_b:].reshape(-1, 4, 2)
+    e = corners_px[:, _NEXT, :] - corners_px
+    cell_px = float(np.sqrt((e * e).sum(axis=2).min()))
+    values = _sample(img, all_px[:n_c + n_g + n_b])
+    cells = values[:n_c].reshape(-1, 9).mean(axis=1)
+    green = float(np.median(values[n_c:n_c + n_g]))
+    black = float(np.median(values[n_c + n_g:]))
+    thr = 0.5 * (green + black)
+    contrast = green - black
+    bits = (cells < thr).reshape(ROWS, COLS)
+    margin = np.abs(cells - thr) / contrast if contrast > 0 else np.zeros_like(cells)
+    n_amb = int(np.count_nonzero(margin < config.ambiguity))
+    res = decode(bits)
+
+    def out(reason: str | None) -> CodeRead:
+        valid = reason is None
+        rotated = bool(res.rotated)
+        rel = q[[2, 3, 0, 1]] if (valid and rotated) else q.copy()
+        return CodeRead(res.id if valid else None, valid, rotated, rel, bits, int(res.distance),
+                        int(res.nearest_id), green, black, thr, n_amb, float(margin.min()), cell_px, reason)
+
+    if cell_px < config.min_cell_px:
+        return out("too_small")
+    if black > config.max_black_ratio * green:       # no black band around the green: not a landmark frame
+        return out("no_frame")
+    if contrast < config.min_contrast:
+        return out("low_contrast")
+    if not res.valid:
+        return out("invalid_code")
+    if n_amb > config.max_ambiguous_cells:
+        return out("ambiguous_code")
+    return out(None)
+
+
+# ==================================================================================== step 4: P
+def _pitch(pixel_pitch: float | tuple[float, float]) -> tuple[float, float]:
+    if isinstance(pixel_pitch, int | float):
+        return float(pixel_pitch), float(pixel_pitch)
+    px, py = pixel_pitch
+    return float(px), float(py)
+
+
+def ccd_corners(corners_px: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float]
+                ) -> np.ndarray:
+    """Corners (..., 4, 2) on the CCD in metres relative to the principal point: x = (u - cx) pitch_u,
+    y = (v - cy) pitch_v (x right, y down, as the image)."""
+    pu, pv = _pitch(pixel_pitch)
+    c = np.asarray(corners_px, dtype=float)
+    return np.stack([(c[..., 0] - K.cx) * pu, (c[..., 1] - K.cy) * pv], axis=-1)
+
+
+def measurement_vector(corners_px: np.ndarray, K: PinholeIntrinsics,
+                       pixel_pitch: float | tuple[float, float] | None = None) -> np.ndarray:
+    """Step 4 (paper 2.2): P = [x1, y1, x2, y2] (metres on the CCD) from the inner-frame corners TL, TR,
+    BR, BL in pixels: "the x-coordinates (x1 and x2) of the centres of the left and right frame edge, and
+    the half-lengths (y1 and y2) of the vertical left and right landmark frame edge"
+    (:func:`uncertainty.landmark.measurement_from_corners` on :func:`ccd_corners`). ``pixel_pitch`` (m,
+    scalar or (u, v)) defaults to square pixels of 1 / fx metres per pixel at unit focal length -- pass
+    the CCD's real pitch (CCD size / resolution) to get metres."""
+    pitch = (1.0 / K.fx, 1.0 / K.fy) if pixel_pitch is None else pixel_pitch
+    return np.asarray(measurement_from_corners(ccd_corners(corners_px, K, pitch)), dtype=float)
+
+
+# ==================================================================================== step 5: all
+@dataclass
+class LandmarkDetection:
+    """One landmark read in an image (a valid code).
+
+    Attributes:
+        id: the landmark id read from the code.
+        pose: robot pose [x, y, theta] in the world (eq. 12-13 with the camera mounting), or None
+            (``reason`` says why: "unknown_id" for an id the scenario does not list, "bad_geometry").
+        cov: 3x3 predicted covariance of ``pose`` (eq. 24-29), or None.
+        area95_cm2: area of its 95 % position ellipse (cm²), or None.
+        corners_px: (4, 2) inner-frame corners TL, TR, BR, BL of the SHEET (relabelled if ``rotated``).
+        rotated: the sheet appears upside down in the image.
+        reason: None, or why there is no pose.
+        diagnostics: ROI, edge points and line fit residuals per side, code read details, P and L.
+    """
+
+    id: int
+    pose: np.ndarray | None
+    cov: np.ndarray | None
+    area95_cm2: float | None
+    corners_px: np.ndarray
+    rotated: bool
+    reason: str | None = None
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready record (``id``, ``pose``, ``cov``, ``area95_cm2``, ``corners_px``, ``rotated``,
+        ``reason``, ``diagnostics``)."""
+        return {
+            "id": int(self.id),
+            "pose": None if self.pose is None else [float(v) for v in self.pose],
+            "cov": None if self.cov is None else np.asarray(self.cov, dtype=float).tolist(),
+            "area95_cm2": None if self.area95_cm2 is None else float(self.area95_cm2),
+            "corners_px": np.round(np.asarray(self.corners_px, dtype=float), 4).tolist(),
+            "rotated": bool(self.rotated),
+            "reason": self.reason,
+            "diagnostics": _jsonable(self.diagnostics),
+        }
+
+
+@dataclass
+class LandmarkResult:
+    """Result of :func:`detect_landmarks` on one image.
+
+    Attributes:
+        ok: at least one detection has a pose.
+        reason: None when ``ok``; else the furthest step any candidate reached before it failed
+            (:data:`REASONS`: "no_green_region", "truncated", "no_frame", "too_small", "low_contrast",
+            "ambiguous_code", "invalid_code", "unknown_id", "bad_geometry").
+        detections: every valid code read (with or without a pose), largest first.
+        rejected: the candidates that failed: ROI, reason (one of :data:`REASONS`, or "duplicate" for a second
+            ROI around a frame already found) and what was measured.
+        timings_ms: time per step (ms), summed over candidates.
+    """
+
+    ok: bool
+    reason: str | None
+    detections: list[LandmarkDetection]
+    rejected: list[dict[str, Any]] = field(default_factory=list)
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready record (``ok``, ``reason``, ``detections``, ``rejected``, ``timings_ms``)."""
+        return {"ok": bool(self.ok), "reason": self.reason, "detections": [d.to_dict() for d in self.detections],
+                "rejected": _jsonable(self.rejected), "timings_ms": {k: round(float(v), 4)
+                                                                     for k, v in self.timings_ms.items()}}
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return _jsonable(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _same_quad(a: np.ndarray, b: np.ndarray, tol_px: float = 2.0) -> bool:
+    """Two quadrilaterals with the same corner set (in any labelling), within ``tol_px``."""
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    return bool(np.all(d.min(axis=1) < tol_px))
+
+
+def _rank(reason: str) -> int:
+    return REASONS.index(reason) if reason in REASONS else -1
+
+
+def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float],
+                     focal: float, mount: Any, landmark_poses: Mapping[int, Any],
+                     layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+                     sigma_px: float = 1.0) -> LandmarkResult:
+    """Steps 1-5 (paper 2.2, 3.3) on one RGB image: every coded landmark in view, its id, inner-frame
+    corners, the robot pose from it and the pose's predicted covariance.
+
+    Args:
+        rgb: (H, W, 3) uint8 RGB image of the camera ``K`` (same size).
+        K: the camera's intrinsics (pixels), :class:`vision.pinhole.PinholeIntrinsics`.
+        pixel_pitch: CCD pixel size (m), scalar or (u, v) (eq. 25-26: sigma = pixel size).
+        focal: focal length (m), the paper's lambda.
+        mount: the camera's mounting on the robot, :class:`uncertainty.landmark.CameraMount` (x, y, yaw).
+        landmark_poses: id -> X_L = [x, y, theta] of the landmarks known a priori (theta = the outward
+            normal); an id read but not listed gives a detection with ``pose`` None and reason "unknown_id".
+        sigma_px: the primary uncertainty in pixels (1 pixel in the paper).
+
+    L (eq. 9-10, with v_l the physical half-length of the inner frame's vertical edge), the pose (eq.
+    12-13 corrected) and C_R = J_L J_P C_P J_P^T J_L^T (eq. 24-29) come from :mod:`uncertainty.landmark`.
+    Ordinary failures are reported in the result; ValueError for an image that is not (H, W, 3) uint8 or
+    not of the camera's size.
+    """
+    t_start = time.perf_counter()
+    img = check_rgb(rgb, K)
+    timings = {"segment": 0.0, "edges": 0.0, "code": 0.0, "pose": 0.0}
+    t0 = time.perf_counter()
+    regions = green_regions(img, config)
+    timings["segment"] += (time.perf_counter() - t0) * 1e3
+    detections: list[LandmarkDetection] = []
+    rejected: list[dict[str, Any]] = []
+    best_reason = "no_green_region"
+    seen: list[np.ndarray] = []
+
+    def reject(region: GreenRegion, reason: str, **extra: Any) -> None:
+        nonlocal best_reason
+        rejected.append({"roi": list(region.roi), "reason": reason, **extra})
+        if _rank(reason) > _rank(best_reason):
+            best_reason = reason
+
+    for region in regions:
+        if region.truncated:
+            reject(region, "truncated")
+            continue
+        t0 = time.perf_counter()
+        region, roi_mask = settle_roi(img, region, config)
+        if region.truncated:
+            timings["edges"] += (time.perf_counter() - t0) * 1e3
+            reject(region, "truncated")
+            continue
+        crop = region.crop(img)
+        grey = cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY)
+        edge_img = grey if config.edge_channel == "grey" else green_chroma(crop)
+        bx, by, bw, bh = region.bbox
+        fit = find_inner_frame(edge_img, region.roi, roi_mask, layout, config, centre=(bx + 0.5 * bw, by + 0.5 * bh))
+        timings["edges"] += (time.perf_counter() - t0) * 1e3
+        if fit.corners is None:
+            reject(region, fit.reason or "no_frame", edge_points=list(fit.n_points))
+            continue
+        if any(_same_quad(fit.corners, other) for other in seen):
+            rejected.append({"roi": list(region.roi), "reason": "duplicate"})
+            continue
+        seen.append(fit.corners)
+        t0 = time.perf_counter()
+        code = read_code(grey, fit.corners, layout, config, offset=(region.roi[0], region.roi[1]))
+        timings["code"] += (time.perf_counter() - t0) * 1e3
+        code_diag = {"distance": code.distance, "nearest_id": code.nearest_id,
+                     "bits": code.bits.astype(int).tolist(), "green_level": code.green_level,
+                     "black_level": code.black_level, "threshold": code.threshold,
+                     "n_ambiguous": code.n_ambiguous, "min_margin": code.min_margin, "cell_px": code.cell_px}
+        if not code.valid:
+            reject(region, code.reason or "invalid_code", corners_px=fit.corners, code=code_diag)
+            continue
+        t0 = time.perf_counter()
+        diag: dict[str, Any] = {
+            "roi": list(region.roi), "green_area_px": region.area_px,
+            "edge_points": list(fit.n_points), "edge_inliers": list(fit.n_inliers),
+            "line_rms_px": list(fit.rms_px), "code": code_diag,
+        }
+        det = LandmarkDetection(int(code.id), None, None, None, code.corners, code.rotated, None, diag)
+        _pose(det, K, pixel_pitch, focal, mount, landmark_poses, layout, sigma_px)
+        timings["pose"] += (time.perf_counter() - t0) * 1e3
+        if det.reason is not None and _rank(det.reason) > _rank(best_reason):
+            best_reason = det.reason
+        detections.append(det)
+
+    ok = any(d.pose is not None for d in detections)
+    timings["total"] = (time.perf_counter() - t_start) * 1e3
+    return LandmarkResult(ok, None if ok else best_reason, detections, rejected, timings)
+
+
+def _pose(det: LandmarkDetection, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float], focal: float,
+          mount: Any, landmark_poses: Mapping[int, Any], layout: LandmarkLayout, sigma_px: float) -> None:
+    """Fill a detection's P, L, pose and covariance (eq. 9-13, 24-29), or its reason."""
+    v_l = layout.inner_frame_size[1] / 2.0
+    P = measurement_vector(det.corners_px, K, pixel_pitch)
+    det.diagnostics["P_m"] = P
+    L = np.asarray(landmark_vector(P, focal, v_l), dtype=float)
+    det.diagnostics["L"] = L
+    if det.id not in landmark_poses:
+        det.reason = "unknown_id"
+        return
+    X_L = np.asarray(landmark_poses[det.id], dtype=float)
+    C_P = np.asarray(primary_covariance(_pitch(pixel_pitch), sigma_px), dtype=float)
+    try:
+        X_R, C_R = landmark_covariance(P, C_P, focal, v_l, X_L, mount)
+        X_R = np.asarray(X_R, dtype=float)
+        C_R = np.asarray(C_R, dtype=float)
+        if not (np.all(np.isfinite(X_R)) and np.all(np.isfinite(C_R)) and np.all(np.isfinite(L))):
+            raise ValueError("non-finite pose or covariance")
+        det.area95_cm2 = float(area95(C_R)) * 1e4
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        det.reason = "bad_geometry"
+        det.diagnostics["geometry_error"] = str(exc)
+        return
+    det.pose = X_R
+    det.cov = C_R
