@@ -4,7 +4,7 @@ of a floor dot pattern, as the paper's cameras were calibrated (sections 2.1 and
 The procedure (:func:`calibrate_overhead`), on one :class:`sim.testbed.Testbed`:
 
 1. The robots are parked outside the room (a clear floor), and a calibration pattern is laid out for
-   the camera (:func:`sim.patterns.camera_ring_pattern`: black discs on a white sheet, rings around the
+   the camera (:func:`calibration_pattern`: black discs on a white sheet in the LED plane, rings around the
    camera's NOMINAL nadir, clear of walls and obstacles).
 2. The pattern is rendered through the camera's TRUE lens and mount (the scenario's, with its tilt and
    principal-point offset) and sensed with the scenario's overhead sensor effects (uneven illumination,
@@ -58,16 +58,19 @@ __all__ = [
     "DEFAULT_OUT",
     "DEFAULT_TILT_DEG",
     "DEGREE_STUDY",
+    "PATTERN_MAX_ANGLE_DEG",
     "PROCEDURE_VERSION",
     "CalibrationRun",
     "add_parser",
     "calibrate_command",
     "calibrate_overhead",
     "calibration_path",
+    "calibration_pattern",
     "camera_fingerprint",
     "figure_paths",
     "load_or_calibrate",
     "map_summary",
+    "pattern_plane_height",
     "write_calibration",
     "write_figures",
 ]
@@ -76,8 +79,11 @@ DEFAULT_OUT = "out/calibration"
 DEFAULT_TILT_DEG = 1.0
 DEFAULT_AZIMUTHS = 8
 DEGREE_STUDY = (2, 3, 4, 5, 6)
-PROCEDURE_VERSION = 1
-"""Bump when the calibration procedure changes: older files then no longer match (load_or_calibrate)."""
+PROCEDURE_VERSION = 2
+"""Bump when the calibration procedure changes: older files then no longer match (load_or_calibrate).
+2: the pattern lies in the LED plane and its rings reach :data:`PATTERN_MAX_ANGLE_DEG`."""
+PATTERN_MAX_ANGLE_DEG = 78.0
+"""The calibration pattern's rings reach this far off the nominal axis (the room's walls cut them earlier)."""
 PARK = np.array([-50.0, -50.0, 0.0])
 """Where the robots wait during a calibration: outside the room, beyond the cameras' far plane."""
 
@@ -98,16 +104,36 @@ def figure_paths(json_path: Path) -> tuple[Path, Path]:
 def camera_fingerprint(scenario: Scenario, camera: str) -> str:
     """A cache key of what a calibration of ``camera`` depends on: the camera as the scenario defines
     it (a stand-in for a real camera's serial number and mount), the overhead sensor, the room and
-    its obstacles (where the pattern can lie) and :data:`PROCEDURE_VERSION`. A one-way hash: nothing
+    its obstacles (where the pattern can lie), the pattern plane and :data:`PROCEDURE_VERSION`. A one-way hash: nothing
     of the simulated lens can be read from it."""
     cam = scenario.camera(camera)
     key = {"camera": dataclasses.asdict(cam), "sensor": dataclasses.asdict(scenario.overhead_sensor),
            "room": dataclasses.asdict(scenario.room), "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles],
-           "procedure": PROCEDURE_VERSION}
+           "pattern_plane_m": pattern_plane_height(scenario), "procedure": PROCEDURE_VERSION}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 # ------------------------------------------------------------------------------------------ procedure
+def pattern_plane_height(scenario: Scenario) -> float:
+    """Height (m) of the calibration sheet: the LED plane of the scenario's (default) robot. The room's
+    walls bound how far off axis a floor pattern reaches (cam_east: 68 deg at the farthest corner), while
+    the LEDs, 0.37 m up, are seen at larger angles at the same floor distance (out to ~72 deg); the pattern
+    in their plane reaches every angle they can (:func:`sim.patterns.camera_ring_pattern`)."""
+    return float(scenario.robot(None).leds.height)
+
+
+def calibration_pattern(scenario: Scenario, camera: str) -> Any:
+    """The calibration pattern of ``camera`` (:func:`sim.patterns.camera_ring_pattern`): rings around the
+    camera's NOMINAL nadir out to :data:`PATTERN_MAX_ANGLE_DEG`, on a sheet at
+    :func:`pattern_plane_height`, clear of walls and obstacles."""
+    from sim.patterns import camera_ring_pattern
+
+    cam = scenario.camera(camera)
+    return camera_ring_pattern(scenario.room.size, [np.asarray(o.polygon) for o in scenario.obstacles],
+                               cam.position[:2], cam.position[2], cam.lens.focal / cam.pixel_pitch[0],
+                               plane_height=pattern_plane_height(scenario), max_angle_deg=PATTERN_MAX_ANGLE_DEG)
+
+
 @dataclass
 class CalibrationRun:
     """What a calibration produced besides the calibration itself (for figures, reports, tests)."""
@@ -143,7 +169,6 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, mount_tilt_deg: float =
     camera's render supersampling. The testbed's robots are parked during the run and restored after.
     """
     from sim.fisheye import FisheyeCamera
-    from sim.patterns import camera_ring_pattern
 
     sc = testbed.scenario
     cam = sc.camera(camera)
@@ -159,8 +184,7 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, mount_tilt_deg: float =
     seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(check_seed(int(seed)))
     streams = seq.spawn(1 + max(azimuths, 0))
     focal_px = cam.lens.focal / cam.pixel_pitch[0]        # the datasheet focal length, in pixels
-    pattern = camera_ring_pattern(sc.room.size, [np.asarray(o.polygon) for o in sc.obstacles], cam.position[:2],
-                                  cam.position[2], focal_px)
+    pattern = calibration_pattern(sc, camera)
     timings: dict[str, float] = {}
     world = testbed.world
     saved = {name: (rb.pose.copy(), rb.leds_on.copy()) for name, rb in world.robots.items()}
@@ -194,6 +218,7 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, mount_tilt_deg: float =
     meta = {"camera_fingerprint": camera_fingerprint(sc, camera), "procedure_version": PROCEDURE_VERSION,
             "scenario_source": _source(sc), "seed": _seed_info(seq), "supersample": ss,
             "pattern": {"layout": "rings around the nominal nadir (sim.patterns.ring_layout)",
+                        "plane_height_m": pattern_plane_height(sc), "max_angle_deg": PATTERN_MAX_ANGLE_DEG,
                         "dots": len(pattern.centres), "height_m": pattern.height,
                         "diameter_m": [float(pattern.diameters.min()), float(pattern.diameters.max())]},
             "detected": len(dots), "matched": len(pairs),

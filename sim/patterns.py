@@ -234,16 +234,25 @@ class PlacedPattern:
 
 
 def camera_ring_pattern(room_size: tuple[float, float], obstacles: Sequence[np.ndarray], nadir: Sequence[float],
-                        camera_height: float, focal_px: float, *, wall_margin: float = 0.03,
+                        camera_height: float, focal_px: float, *, plane_height: float = 0.0, wall_margin: float = 0.03,
                         obstacle_margin: float = 0.05, **ring_options: float) -> DotPattern:
     """The ring pattern of :func:`ring_layout` for a camera at ``camera_height`` above the floor with
-    its NOMINAL nadir at ``nadir``, on a white sheet over the room's floor, keeping ``wall_margin``
-    from the walls and ``obstacle_margin`` from the obstacle footprints ``obstacles``."""
-    z = SHEET_HEIGHT + DOT_LIFT
+    its NOMINAL nadir at ``nadir``, on a white sheet over the room, keeping ``wall_margin`` from the walls
+    and ``obstacle_margin`` from the obstacle footprints ``obstacles``.
+
+    ``plane_height`` (m, default 0: on the floor) raises the sheet, e.g. to the robots' LED plane (a
+    board on trestles): the walls bound how far off axis a pattern can reach, and a raised plane is seen
+    at larger angles at the same floor distance -- by exactly the angles the LEDs reach there, since they
+    move in that plane. Obstacles taller than the plane stick through the sheet (their footprints are
+    kept clear as on the floor)."""
+    if not 0.0 <= plane_height < camera_height:
+        raise ValueError(f"plane_height must be in [0, camera_height), got {plane_height!r}")
+    z = plane_height + SHEET_HEIGHT + DOT_LIFT
     xy, diam = ring_layout(nadir, camera_height - z, focal_px, **ring_options)
     sx, sy = room_size
     keep = keep_clear(xy, diam, (0.0, 0.0, sx, sy), obstacles, obstacle_margin)
     keep &= keep_clear(xy, diam, (wall_margin, wall_margin, sx - wall_margin, sy - wall_margin))
     xy, diam = xy[keep], diam[keep]
     inset = 0.005
-    return DotPattern(np.column_stack([xy, np.full(len(xy), z)]), diam, (inset, inset, sx - inset, sy - inset))
+    return DotPattern(np.column_stack([xy, np.full(len(xy), z)]), diam, (inset, inset, sx - inset, sy - inset),
+                      plane_height + SHEET_HEIGHT)

@@ -30,6 +30,7 @@ from experiments import cli
 from experiments.calibrate_cmd import (
     calibrate_overhead,
     calibration_path,
+    calibration_pattern,
     camera_fingerprint,
     figure_paths,
     load_or_calibrate,
@@ -172,8 +173,7 @@ def test_matching_from_the_nominal_camera_is_right(east, scenario):
     assert np.hypot(*(truth - run.matched_uv).T)[run.inliers].max() < 0.8
     assert len(run.matched_uv) >= 0.97 * len(run.detections)
     focal = cam.lens.focal / cam.pixel_pitch[0]
-    pattern = camera_ring_pattern(scenario.room.size, [np.asarray(o.polygon) for o in scenario.obstacles],
-                                  cam.position[:2], cam.position[2], focal)
+    pattern = calibration_pattern(scenario, "cam_east")
     nominal = cal.nominal_calibration(cam.resolution, np.add(cam.position, [0.03, -0.02, 0.0]), cam.yaw + 0.009,
                                       1.03 * focal)
     pairs = cal.match_dots(run.detections, pattern.centres, nominal)
@@ -187,7 +187,9 @@ def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, sce
     for calib, name, edge_tol in ((west, "cam_west", 0.08), (east[0], "cam_east", 0.5)):
         err, deg = _truth_errors(calib, scenario.camera(name))
         inside = np.isfinite(err)
-        assert inside.sum() > 2500 and np.degrees(calib.theta(calib.r_max)) > 62
+        # the pattern lies in the LED plane: it reaches the angles the LEDs reach near the walls (issue 3: at
+        # 60-70 deg off axis LEDs beyond a floor pattern's reach were masked out; measured 72.2 / 67.4 deg)
+        assert inside.sum() > 2500 and np.degrees(calib.theta(calib.r_max)) > (71.5 if name == "cam_west" else 66.8)
         centre = inside & (deg < 30)
         # measured: centre max 0.014 (west) / 0.065 (east) px; edge max 0.021 / 0.36 px (east: unmodelled tilt)
         assert err[centre].max() < 0.1, (name, err[centre].max())

@@ -321,3 +321,19 @@ def test_cli_detect_leds(pose_pair, calib, layout, tmp_path: Path, capsys: pytes
     assert capsys.readouterr().err.startswith("error: ")
     assert cli.main([*args[:2], str(tmp_path / "missing.png"), *args[3:]]) == 2
     assert "missing.png" in capsys.readouterr().err
+
+
+def test_far_off_axis_pose_with_the_shipped_calibration(bed, layout):
+    """Regression (issue 3): at 69 deg off axis an LED at 70 deg lay beyond the shipped calibration's reach
+    (a floor pattern reached 69.8 deg), was masked out and the pose failed with too_few_leds. The pattern now
+    lies in the LED plane (r_max 72.2 deg) and all three visible LEDs are used."""
+    from vision.overhead.calibration import default_calibration
+
+    shipped = default_calibration("lab", CAMERA)
+    pose = (8.848858, 5.406886, -0.346652)                      # a failing pose of the report's sample
+    on, off = render_pair(bed, pose, SEED + 30)
+    leds = robot_leds(layout, pose)
+    assert np.all(shipped.calibrated(shipped.project_world(leds)))
+    res = L.locate_robot(on, off, shipped, layout, prior=pose)
+    e_xy, e_th = errors(res, pose)
+    assert len(res.leds_matched) >= 3 and e_xy < 0.1 and e_th < 5.0
