@@ -40,6 +40,7 @@ import numpy as np
 
 from sim.scenario import Landmark, Scenario, load_scenario
 from sim.sensor import CleanFrame, Window, apply_sensor
+from vision.jsonable import jsonable
 
 if TYPE_CHECKING:   # sim.render imports PyBullet: only load it when a frame is rendered
     from sim.render import Layers
@@ -204,21 +205,10 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def _finite(value: Any) -> Any:
-    """``value`` with every non-finite float (NaN, inf) replaced by None, recursively."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
-
-
 def json_bytes(record: dict[str, Any]) -> bytes:
     """Pretty, strict JSON bytes (UTF-8, trailing newline); NaN / inf become null (e.g. the corners of a
     landmark behind the camera)."""
-    return (json.dumps(_finite(record), indent=2, allow_nan=False) + "\n").encode("utf-8")
+    return (json.dumps(jsonable(record), indent=2, allow_nan=False) + "\n").encode("utf-8")
 
 
 def _file_mode() -> int:

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from vision.jsonable import jsonable
+
 __all__ = ["Figure", "Report", "Section", "Table", "vispos_version"]
 
 
@@ -69,20 +71,6 @@ def vispos_version() -> str:
             return str(tomllib.load(f)["project"]["version"])
     except (OSError, KeyError, tomllib.TOMLDecodeError):
         return "unknown"
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def _cell(value: Any) -> str:
@@ -159,7 +147,7 @@ class Report:
                              "figures": figures,
                              "tables": [{"caption": t.caption, "columns": t.columns, "rows": t.rows} for t in s.tables],
                              "data": s.data})
-        return _jsonable({"title": self.title, "generated_at": self.generated_at, "vispos_version": self.version,
+        return jsonable({"title": self.title, "generated_at": self.generated_at, "vispos_version": self.version,
                           "scenario": self.scenario_source, "meta": self.meta,
                           "wall_s": sum(s.wall_s or 0.0 for s in self.sections), "sections": sections})
 

@@ -51,6 +51,7 @@ import numpy as np
 
 from uncertainty.ellipse import area95
 from uncertainty.landmark import landmark_covariance, landmark_vector, measurement_from_corners, primary_covariance
+from vision.jsonable import jsonable
 from vision.landmark.codec import COLS, ROWS, decode
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.pinhole import PinholeIntrinsics
@@ -970,7 +971,7 @@ class LandmarkDetection:
             "corners_px": np.round(np.asarray(self.corners_px, dtype=float), 4).tolist(),
             "rotated": bool(self.rotated),
             "reason": self.reason,
-            "diagnostics": _jsonable(self.diagnostics),
+            "diagnostics": jsonable(self.diagnostics),
         }
 
 
@@ -998,22 +999,8 @@ class LandmarkResult:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record (``ok``, ``reason``, ``detections``, ``rejected``, ``timings_ms``)."""
         return {"ok": bool(self.ok), "reason": self.reason, "detections": [d.to_dict() for d in self.detections],
-                "rejected": _jsonable(self.rejected), "timings_ms": {k: round(float(v), 4)
+                "rejected": jsonable(self.rejected), "timings_ms": {k: round(float(v), 4)
                                                                      for k, v in self.timings_ms.items()}}
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return _jsonable(value.item())
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 def _same_quad(a: np.ndarray, b: np.ndarray, tol_px: float = 2.0) -> bool:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import importlib.resources
 import json
-import math
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -32,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from vision.jsonable import jsonable
 
 FORMAT = "vispos-overhead-calibration"
 VERSION = 1
@@ -233,7 +234,7 @@ class OverheadCalibration:
 
     def to_json(self) -> str:
         """Strict, compact JSON (non-finite numbers in ``meta`` become null)."""
-        return json.dumps(_finite(self.to_dict()), allow_nan=False, separators=(",", ":")) + "\n"
+        return json.dumps(jsonable(self.to_dict()), allow_nan=False, separators=(",", ":")) + "\n"
 
     def save(self, path: str | Path) -> Path:
         """Write atomically as JSON."""
@@ -260,17 +261,6 @@ class OverheadCalibration:
         except (OSError, json.JSONDecodeError) as exc:
             raise CalibrationError(f"{path}: cannot read calibration: {exc}") from None
         return cls.from_dict(data, str(path))
-
-
-def _finite(value: Any) -> Any:
-    """``value`` with every non-finite float replaced by None, recursively (strict JSON)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
 
 
 def default_calibration(scenario: Any, camera: str) -> OverheadCalibration:

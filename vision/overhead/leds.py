@@ -75,6 +75,7 @@ import numpy as np
 
 from uncertainty.ellipse import area95
 from uncertainty.overhead import DIAGONALS, FastCalibration, diagonal_alphas, fuse_two, hypotenuse_pose
+from vision.jsonable import jsonable
 from vision.overhead.calibration import OverheadCalibration
 
 __all__ = [
@@ -856,19 +857,7 @@ class LedResult:
                 "area95_cm2": self.area95_cm2,
                 "leds_matched": [int(v) for v in self.leds_matched],
                 "reason": self.reason,
-                "diagnostics": _jsonable(self.diagnostics)}
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+                "diagnostics": jsonable(self.diagnostics)}
 
 
 def _frames(on: Any, off: Any, calib: OverheadCalibration, roi: Sequence[int] | None
