@@ -34,7 +34,7 @@ import numpy as np
 
 from sim.scenario import load_scenario
 
-__all__ = ["add_parser", "detect_group", "detect_leds_command", "load_calibration", "read_frame"]
+__all__ = ["add_parser", "detect_group", "detect_leds_command", "load_calibration", "read_frame", "read_image"]
 
 _GROUP_ATTR = "_vispos_detect_group"
 
@@ -82,18 +82,23 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return leds
 
 
-def read_frame(path: str | Path) -> np.ndarray:
-    """An image file as uint8 grey (a 3-channel file is converted from BGR); OSError if unreadable,
-    ValueError naming the file, shape and dtype if it is not 8-bit grey or colour."""
-    from vision.overhead.leds import as_grey
-
+def read_image(path: str | Path) -> np.ndarray:
+    """An image file as OpenCV decodes it (unchanged depth and channels); OSError if missing or undecodable."""
     p = Path(path)
     if not p.is_file():
         raise OSError(2, "no such image file", str(p))
     image = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise OSError(5, "cannot read the image (not an image file OpenCV can decode)", str(p))
-    return as_grey(image, f"image {p}")
+    return image
+
+
+def read_frame(path: str | Path) -> np.ndarray:
+    """An image file as uint8 grey (a 3-channel file is converted from BGR); OSError if unreadable,
+    ValueError naming the file, shape and dtype if it is not 8-bit grey or colour."""
+    from vision.overhead.leds import as_grey
+
+    return as_grey(read_image(path), f"image {path}")
 
 
 def load_calibration(scenario: Any, camera: str, path: str | None) -> Any:

@@ -34,6 +34,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from experiments.detect_cmd import detect_group, read_image
 from sim.scenario import load_scenario
 
 __all__ = ["add_parser", "detect_landmark_command", "read_colour_image"]
@@ -42,7 +43,6 @@ __all__ = ["add_parser", "detect_landmark_command", "read_colour_image"]
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``detect landmark`` in the ``detect`` group (created by ``experiments.detect_cmd.detect_group``
     if no other detector has created it yet)."""
-    from experiments.detect_cmd import detect_group
 
     parser = detect_group(subparsers).add_parser(
         "landmark", help="on-board camera: robot pose from coded A4 landmarks in a colour image",
@@ -68,11 +68,7 @@ def read_colour_image(path: str | Path) -> np.ndarray:
     undecodable, ValueError naming the file, shape and dtype if it is not 8-bit colour (the pipeline segments
     the green filling by hue, so a grey image cannot be used)."""
     p = Path(path)
-    if not p.is_file():
-        raise OSError(2, "no such image file", str(p))
-    image = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise OSError(5, "cannot read the image (not an image file OpenCV can decode)", str(p))
+    image = read_image(p)
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] not in (3, 4):
         kind = "a grey image" if image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1) else "not 8-bit colour"
         raise ValueError(f"image {p} is {kind} (shape {image.shape}, dtype {image.dtype}); the landmark pipeline "
