@@ -27,13 +27,15 @@ def coverage_radius(cam: OverheadCamera, height: float, angle_deg: float = COVER
     return float((cam.position[2] - height) * np.tan(np.radians(angle_deg)))
 
 
-def draw_layout(ax: Axes, scenario: Scenario, robot_poses: Mapping[str, np.ndarray] | None = None) -> None:
+def draw_layout(ax: Axes, scenario: Scenario, robot_poses: Mapping[str, np.ndarray] | None = None, *,
+                show_robots: bool = True) -> None:
     """Draw the scenario from above onto ``ax`` (metres, world x right, y up).
 
     Outer and interior walls, obstacles (with their heights), overhead cameras (with a circle at
     :data:`COVERAGE_DEG` off-axis at the first robot's LED height), landmarks with their outward
     normals, and robots as rectangles with their LED dots, at ``robot_poses`` (name -> [x, y, theta];
-    robots not named are drawn at their start poses).
+    robots not named are drawn at their start poses; none with ``show_robots`` False). The floor is at
+    zorder 0 and everything else at >= 2, so a map drawn at zorder 1 shows through.
     """
     poses = dict(robot_poses or {})
     sx, sy = scenario.room.size
@@ -65,7 +67,7 @@ def draw_layout(ax: Axes, scenario: Scenario, robot_poses: Mapping[str, np.ndarr
                     arrowprops={"arrowstyle": "->", "color": "#b0007a", "lw": 1.2})
         ax.text(x + 0.65 * n[0], y + 0.65 * n[1], f"L{lm.id}", color="#b0007a", fontsize=8, ha="center",
                 va="center", zorder=5)
-    for robot in scenario.robots:
+    for robot in scenario.robots if show_robots else ():
         pose = np.asarray(poses.get(robot.name, robot.start), dtype=float)
         ax.add_patch(Polygon(footprint(robot, pose), closed=True, facecolor="#4a5570", edgecolor="k",
                              alpha=0.85, zorder=6))

@@ -48,9 +48,9 @@ def _map_figure(ctx: Context, calib: OverheadCalibration, path: str) -> dict[str
     fig, ax = plt.subplots(figsize=(9.5, 5.2))
     finite = area[np.isfinite(area)]
     im = ax.imshow(area, origin="lower", extent=(0, xs[-1] + MAP_STEP_M / 2, 0, ys[-1] + MAP_STEP_M / 2),
-                   norm=LogNorm(vmin=max(finite.min(), 1e-3), vmax=finite.max()), cmap="viridis")
-    draw_layout(ax, ctx.scenario, robot_poses={})
-    ax.plot(*calib.position[:2], "r+", ms=12, mew=2)
+                   norm=LogNorm(vmin=max(finite.min(), 1e-3), vmax=finite.max()), cmap="viridis", zorder=1)
+    draw_layout(ax, ctx.scenario, show_robots=False)
+    ax.plot(*calib.position[:2], "r+", ms=12, mew=2, zorder=6)
     ax.set_title(f"Fig. 7, {calib.camera}: predicted 95 % position ellipse area (cm², log scale), robot heading 0")
     fig.colorbar(im, ax=ax, shrink=0.8, label="area95 (cm²)")
     fig.tight_layout()
