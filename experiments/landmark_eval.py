@@ -1,0 +1,673 @@
+"""Accuracy of the coded-landmark positioning on rendered on-board frames, beside OpenCV's ArUco (issue 4).
+
+Poses. For each trial the position of the robot's CAMERA is drawn: at a distance ``l`` from the landmark
+centre (the paper's ``l``, eq. 9; the robot centre is the mount's 0.38 m farther), stratified so that each of
+1-2, 2-3, 3-4, 4-5 m gets a quarter of the poses (uniform within), at an angle uniform in +-60 deg off the
+normal of a landmark of the scenario drawn at random (:func:`sample_poses`). The robot faces the landmark
+(the heading that puts the landmark centre on the optical axis, as :func:`uncertainty.landmark.facing_heading`
+turns it on the spot), turned further by a random ``delta`` uniform in +-8 deg so that the landmark is not
+always at the image centre; the robot centre is put where that heading puts the camera on the drawn point.
+A draw is kept when the robot's footprint is free (:func:`experiments.placement.is_free`, clear of the other
+robots) and the lines of sight from the camera to the sheet's centre and both vertical edges miss every
+obstacle, interior wall and other robot (all are taller than the sheet's top); else it is drawn again. Each
+trial has its own sensor seed.
+
+Our pipeline. The on-board frame is rendered with the scenario's sensor effects (seeded) and
+:func:`vision.landmark.detect.detect_landmarks` runs with the scenario's intrinsics, pixel pitch, focal
+length, camera mount and landmark poses (sigma = 1 px, the paper's primary uncertainty). Compared: the
+target found with the right id and a pose ("detected"), id errors (a detection whose id is none of the
+landmarks whose sheet covers any pixel of the frame: must be 0), the inner-frame corner errors (px)
+against :func:`sim.landmarks.inner_frame_corners_px`, the position and heading errors against the true
+robot pose, and the covariance the pipeline reports (NEES) and predicts at the true pose
+(:func:`uncertainty.landmark.predict_covariance`: area95 and sigma_theta). A trial is "eligible" when at
+least 97 % of the sheet is seen (unoccluded) and the prediction is valid (in view, <= 60 deg, not too small).
+The pipeline uses the scenario's landmark pose; the sheet hangs ``sim.world.LANDMARK_STANDOFF`` = 2 mm in
+front of it (no z-fighting with the wall), a 2 mm bias along the normal, negligible beside the errors here.
+
+ArUco. At the same poses, with the same camera and the same sensor effects (the same seed: the same
+illumination field and noise realisation), the target landmark's quad is swapped for an ArUco marker
+(``cv2.aruco``, :data:`ARUCO_DICT_NAME` = DICT_4X4_250: 250 ids like our 256, and 6 x 6 modules of 31.7 mm
+on the marker, close to our 30 mm code cells; the 6x6 family would have 23.8 mm modules, 2.5 px at 5 m).
+"Same outer size": the marker is printed on the same A4 sheet (210 x 297 mm) with the same 10 mm white quiet
+zone, so its black square has the side of our outer frame's width, 190 mm (the largest square that
+fits), centred where our landmark's centre is. Our landmark is parked below the floor while the ArUco
+frame is rendered and put back after. Detection: ``cv2.aruco.ArucoDetector`` with
+``cornerRefinementMethod = CORNER_REFINE_SUBPIX`` (other parameters default) on the grey frame; corner
+errors against the black square's corners projected with the true pinhole model; pose from
+``cv2.solvePnP(SOLVEPNP_IPPE_SQUARE)`` on the four corners (known intrinsics, no distortion) and the
+scenario's landmark pose (like ours, 2 mm behind the sheet), reduced to the robot's planar pose through the
+camera mount. Flips / outliers (heading error > :data:`FLIP_DEG`) are counted separately for both methods.
+A second ArUco variant (``aruco_w1``) runs on the same frames with ``relativeCornerRefinmentWinSize`` = 1.0
+instead of the default 0.3: the default limits the cornerSubPix half-window to 0.3 module (2.5 px at 2 m),
+and its corners come out pulled about 0.3 px into the square (measured at 2 m on supersample-8 renders: max
+0.26-0.37 px, against 0.12-0.23 px with 1.0); the goal is checked against the default, the variant is shown
+so that the comparison does not rest on a weak setting.
+Times: ours the whole ``detect_landmarks``; ArUco ``detectMarkers`` alone (grey conversion not timed),
+``solvePnP`` reported apart; each the fastest of :data:`TIME_REPEATS` alternating runs (:func:`run_trials`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+import pybullet as p
+from matplotlib.path import Path as MplPath
+
+from experiments.placement import footprint, is_free
+from experiments.progress import progress
+from sim.frames import onboard_pose
+from sim.groundtruth import seen_pixels
+from sim.landmarks import inner_frame_corners_px, sheet_points_world, sheet_visible_fraction
+from sim.scenario.model import Landmark, Robot, Scenario
+from sim.sensor import CleanFrame, apply_sensor
+from sim.testbed import Testbed, onboard_intrinsics
+from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
+from uncertainty.landmark import CameraMount, predict_covariance
+from uncertainty.se2 import wrap_angle
+from vision.landmark.detect import detect_landmarks
+from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
+from vision.pinhole import PinholeIntrinsics
+
+__all__ = [
+    "ANGLE_BINS_DEG",
+    "ARUCO_DICT",
+    "ARUCO_DICT_NAME",
+    "COMPARISON_COLUMNS",
+    "DIST_BINS_M",
+    "EVAL_COLUMNS",
+    "FLIP_DEG",
+    "ArucoStandIn",
+    "LandmarkTrial",
+    "MethodResult",
+    "PoseSample",
+    "aruco_corners_world",
+    "aruco_detector",
+    "aruco_robot_pose",
+    "aruco_texture",
+    "comparison_rows",
+    "eval_rows",
+    "line_of_sight",
+    "run_trials",
+    "sample_poses",
+]
+
+DIST_RANGE_M = (1.0, 5.0)
+MAX_ANGLE_DEG = 60.0
+JITTER_DEG = 8.0
+DIST_BINS_M = (1.0, 2.0, 3.0, 4.0, 5.0)
+ANGLE_BINS_DEG = (0.0, 20.0, 40.0, 60.0)
+FLIP_DEG = 20.0
+MIN_VISIBLE = 0.97
+NEES_95_3DOF = 7.814727903251178       # chi2 quantile, 3 dof, 0.95
+ARUCO_DICT = cv2.aruco.DICT_4X4_250
+ARUCO_DICT_NAME = "DICT_4X4_250"
+ARUCO_WIDE_WINDOW = 1.0                # the second ArUco variant: cornerSubPix window of a whole module
+ARUCO_MODULES = 6                      # 4 x 4 data bits + a one-module black border on each side
+TIME_REPEATS = 3
+PARK_Z = -100.0                        # a quad parked here is far beyond the renderer's far plane
+
+
+# ==================================================================================== poses
+@dataclass(frozen=True)
+class PoseSample:
+    """A robot pose in front of a landmark: camera distance ``l`` (m) and signed angle off the normal (deg,
+    counter-clockwise seen from above), the heading turn ``jitter_deg`` off the facing heading, and the
+    trial's sensor seed."""
+
+    landmark: int
+    pose: tuple[float, float, float]
+    distance_m: float
+    angle_deg: float
+    jitter_deg: float
+    seed: int
+
+
+def _rot2(theta: float) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def camera_placed_pose(camera_xy: np.ndarray, lm: Landmark, mount: CameraMount, jitter: float = 0.0) -> np.ndarray:
+    """The robot pose whose camera is at ``camera_xy`` with its optical axis ``jitter`` (rad) off the landmark
+    centre: heading = facing heading + ``jitter``, robot centre = camera - R(heading) (m_x, m_y)."""
+    d = np.asarray(lm.position[:2]) - np.asarray(camera_xy, dtype=float)
+    heading = float(wrap_angle(np.arctan2(d[1], d[0]) - mount.yaw + jitter))
+    xy = np.asarray(camera_xy, dtype=float) - _rot2(heading) @ np.array([mount.x, mount.y])
+    return np.array([xy[0], xy[1], heading])
+
+
+def _wall_polygon(start: Sequence[float], end: Sequence[float], thickness: float) -> np.ndarray:
+    a, b = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+    d = (b - a) / max(float(np.hypot(*(b - a))), 1e-12)
+    n = np.array([-d[1], d[0]]) * thickness / 2.0
+    return np.array([a + n, b + n, b - n, a - n])
+
+
+def line_of_sight(scenario: Scenario, camera_xy: np.ndarray, lm: Landmark,
+                  others: Sequence[np.ndarray] = ()) -> bool:
+    """Whether the floor-plane lines from the camera to the sheet's centre and both vertical edges (ending
+    1 cm in front of the sheet) miss every obstacle, interior wall and outline in ``others``."""
+    R = quad_frame(lm.normal)
+    centre = np.asarray(lm.position[:2]) + 0.01 * R[:2, 2]
+    half = lm.size[0] / 2.0
+    targets = [centre, centre + half * R[:2, 0], centre - half * R[:2, 0]]
+    polys = [np.asarray(ob.polygon, dtype=float) for ob in scenario.obstacles]
+    polys += [_wall_polygon(w.start, w.end, w.thickness) for w in scenario.room.walls]
+    polys += [np.asarray(o, dtype=float) for o in others]
+    for target in targets:
+        seg = MplPath(np.array([camera_xy, target], dtype=float))
+        for poly in polys:
+            if MplPath(np.vstack([poly, poly[:1]]), closed=True).intersects_path(seg, filled=True):
+                return False
+    return True
+
+
+def other_outlines(testbed: Testbed, robot: str) -> list[np.ndarray]:
+    """Footprints of every other robot at its current pose."""
+    return [footprint(r.spec, r.pose) for name, r in testbed.world.robots.items() if name != robot]
+
+
+def sample_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Generator, *,
+                 dist_range: tuple[float, float] = DIST_RANGE_M, max_angle_deg: float = MAX_ANGLE_DEG,
+                 jitter_deg: float = JITTER_DEG, others: Sequence[np.ndarray] = (),
+                 landmarks: Sequence[int] | None = None, strata: int = 4, tries_per_geometry: int = 24,
+                 max_tries: int = 200_000) -> list[PoseSample]:
+    """``n`` random poses in front of the scenario's landmarks (module docstring), each with a sensor seed.
+
+    The camera distance is stratified: pose k is drawn uniformly in the ``k mod strata``-th of ``strata``
+    equal parts of ``dist_range`` (1-2, 2-3, 3-4, 4-5 m by default), so every distance bin gets the same
+    number of poses although far poses fit in front of fewer landmarks (42, on the partition, is 3.4 m from
+    the east wall; oblique far views of 17 are cut by the partition). With the distance, the angle off the
+    normal is drawn (uniform); then a landmark and the heading turn are drawn until the pose is free with a
+    clear line of sight (at most ``tries_per_geometry`` times, else a new distance and angle)."""
+    mount = CameraMount.of(robot.camera)
+    pool = [scenario.landmark(i) for i in landmarks] if landmarks is not None else list(scenario.landmarks)
+    if not pool:
+        raise ValueError(f"scenario {scenario.name!r} has no landmarks")
+    out: list[PoseSample] = []
+    tries = 0
+    edges = np.linspace(dist_range[0], dist_range[1], max(int(strata), 1) + 1)
+    while tries < max_tries:
+        k = len(out) % (len(edges) - 1)
+        dist = float(rng.uniform(edges[k], edges[k + 1]))
+        angle = float(rng.uniform(-max_angle_deg, max_angle_deg))
+        for _ in range(tries_per_geometry):
+            tries += 1
+            lm = pool[int(rng.integers(len(pool)))]
+            jitter = float(rng.uniform(-jitter_deg, jitter_deg))
+            a = lm.normal + np.radians(angle)
+            cam_xy = np.asarray(lm.position[:2]) + dist * np.array([np.cos(a), np.sin(a)])
+            pose = camera_placed_pose(cam_xy, lm, mount, np.radians(jitter))
+            if is_free(scenario, robot, pose, others=others) and line_of_sight(scenario, cam_xy, lm, others):
+                out.append(PoseSample(lm.id, tuple(float(v) for v in pose), dist, angle, jitter,
+                                      int(rng.integers(2 ** 63))))
+                break
+        if len(out) == n:
+            return out
+    raise ValueError(f"found only {len(out)} of {n} free poses in front of landmarks of scenario "
+                     f"{scenario.name!r} after {max_tries} tries")
+
+
+# ==================================================================================== ArUco
+def _coverage(n: int, scale: float, edges: np.ndarray) -> np.ndarray:
+    """(n, k) fraction of each of n pixels (pixel j spans [j, j + 1]) covered by each interval
+    [edges[i], edges[i + 1]] (metres, ``scale`` px/m)."""
+    j = np.arange(n, dtype=float)[:, None]
+    lo = np.clip(edges[None, :-1] * scale, j, j + 1.0)
+    hi = np.clip(edges[None, 1:] * scale, j, j + 1.0)
+    return hi - lo
+
+
+def _srgb_to_linear(v: float) -> float:
+    c = v / 255.0
+    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+
+
+def aruco_side(layout: LandmarkLayout = DEFAULT_LAYOUT) -> float:
+    """Side (m) of the ArUco marker's black square: our outer frame's width (190 mm on A4)."""
+    return layout.outer_frame_size[0]
+
+
+def aruco_texture(marker_id: int, px_per_m: float = LANDMARK_PX_PER_M, layout: LandmarkLayout = DEFAULT_LAYOUT,
+                  dictionary: int = ARUCO_DICT) -> np.ndarray:
+    """(H, W, 3) uint8 sRGB image of an A4 sheet (``layout``'s sheet size) with the ArUco marker ``marker_id``:
+    black square of side :func:`aruco_side`, centred, on white paper; the same black and white as our
+    landmark (``layout.black_srgb``, ``white_srgb``), edges anti-aliased by exact area coverage in linear
+    light (like :func:`vision.landmark.generator.render_landmark`)."""
+    d = cv2.aruco.getPredefinedDictionary(dictionary)
+    bits = cv2.aruco.generateImageMarker(d, int(marker_id), ARUCO_MODULES, borderBits=1)
+    black = (bits < 128).astype(float)
+    sw, sh = layout.sheet_size
+    W, H = max(1, round(sw * px_per_m)), max(1, round(sh * px_per_m))
+    side = aruco_side(layout)
+    edges = np.linspace(0.0, side, ARUCO_MODULES + 1)
+    cov = _coverage(H, H / sh, (sh - side) / 2 + edges) @ black @ _coverage(W, W / sw, (sw - side) / 2 + edges).T
+    k = float(np.mean(layout.black_srgb)), float(np.mean(layout.white_srgb))
+    lin = cov * _srgb_to_linear(k[0]) + (1.0 - cov) * _srgb_to_linear(k[1])
+    s = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(np.clip(lin, 0, 1), 1 / 2.4) - 0.055)
+    grey = np.clip(np.rint(s * 255.0), 0, 255).astype(np.uint8)
+    return np.repeat(grey[:, :, None], 3, axis=2)
+
+
+def aruco_corners_world(quad_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """World corners (4, 3) TL, TR, BR, BL (ArUco's order, sheet upright) of the marker's black square on a
+    sheet whose world corners are ``quad_corners``."""
+    side = aruco_side(layout)
+    sw, sh = layout.sheet_size
+    x0, y0 = (sw - side) / 2, (sh - side) / 2
+    sheet = np.array([[x0, y0], [x0 + side, y0], [x0 + side, y0 + side], [x0, y0 + side]])
+    return sheet_points_world(quad_corners, layout.sheet_to_inner(sheet), layout)
+
+
+def aruco_detector(dictionary: int = ARUCO_DICT, relative_window: float | None = None) -> cv2.aruco.ArucoDetector:
+    """``cv2.aruco.ArucoDetector`` with CORNER_REFINE_SUBPIX, other parameters default; ``relative_window``
+    sets ``relativeCornerRefinmentWinSize`` (OpenCV's spelling; default 0.3: the cornerSubPix half-window is
+    min(cornerRefinementWinSize = 5, 0.3 x the module size in pixels))."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    if relative_window is not None:
+        params.relativeCornerRefinmentWinSize = float(relative_window)
+    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params)
+
+
+def aruco_robot_pose(corners_px: np.ndarray, K: PinholeIntrinsics, lm: Landmark, mount: CameraMount,
+                     side: float) -> np.ndarray | None:
+    """Planar robot pose from the marker's four corners: ``cv2.solvePnP(SOLVEPNP_IPPE_SQUARE)`` gives the
+    camera in the marker frame (x right, y up, z the normal), the landmark pose places it in the world; the
+    heading is that of the optical axis minus the mount yaw, the centre the camera minus the mount offset."""
+    h = side / 2.0
+    obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    ok, rvec, tvec = cv2.solvePnP(obj, np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2), K.matrix,
+                                  np.zeros(5), flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    if not ok:
+        return None
+    R_cm, _ = cv2.Rodrigues(rvec)
+    R_wm = quad_frame(lm.normal)
+    z_w = R_wm @ R_cm.T[:, 2]                                 # the optical axis in the world
+    c_w = np.asarray(lm.position, dtype=float) + R_wm @ (-R_cm.T @ tvec.reshape(3))
+    heading = float(wrap_angle(np.arctan2(z_w[1], z_w[0]) - mount.yaw))
+    xy = c_w[:2] - _rot2(heading) @ np.array([mount.x, mount.y])
+    return np.array([xy[0], xy[1], heading])
+
+
+class ArucoStandIn:
+    """ArUco sheets that stand in for the landmarks of a testbed: one textured quad per landmark (same size,
+    place and orientation as the landmark's quad), parked below the floor until :meth:`shown`."""
+
+    def __init__(self, testbed: Testbed, layout: LandmarkLayout = DEFAULT_LAYOUT, dictionary: int = ARUCO_DICT):
+        self.testbed = testbed
+        self.layout = layout
+        self.dictionary = dictionary
+        self.n_ids = int(cv2.aruco.getPredefinedDictionary(dictionary).bytesList.shape[0])
+        self.quads: dict[int, Quad] = {}
+
+    def marker_id(self, landmark_id: int) -> int:
+        """The ArUco id standing in for ``landmark_id`` (the same number when the dictionary has it)."""
+        return int(landmark_id) % self.n_ids
+
+    def _quad(self, landmark_id: int) -> Quad:
+        if landmark_id not in self.quads:
+            world = self.testbed.world
+            lm = self.testbed.scenario.landmark(landmark_id)
+            ours = world.landmark_quads[landmark_id]
+            pos, _ = p.getBasePositionAndOrientation(ours.body, physicsClientId=world.client)
+            mid = self.marker_id(landmark_id)
+            quad = world.add_quad(aruco_texture(mid, LANDMARK_PX_PER_M, self.layout, self.dictionary),
+                                  f"aruco_{self.dictionary}_{mid}", np.asarray(pos), quad_frame(lm.normal), lm.size)
+            self._park(quad.body)
+            self.quads[landmark_id] = quad
+        return self.quads[landmark_id]
+
+    def _park(self, body: int) -> None:
+        world = self.testbed.world
+        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=world.client)
+        p.resetBasePositionAndOrientation(body, [pos[0], pos[1], PARK_Z], orn, physicsClientId=world.client)
+
+    @contextlib.contextmanager
+    def shown(self, landmark_id: int) -> Iterator[Quad]:
+        """Within the block, the ArUco sheet hangs where landmark ``landmark_id``'s sheet was (which is parked)."""
+        world = self.testbed.world
+        marker = self._quad(landmark_id)
+        ours = world.landmark_quads[landmark_id].body
+        pos, orn = p.getBasePositionAndOrientation(ours, physicsClientId=world.client)
+        self._park(ours)
+        p.resetBasePositionAndOrientation(marker.body, pos, orn, physicsClientId=world.client)
+        try:
+            yield marker
+        finally:
+            self._park(marker.body)
+            p.resetBasePositionAndOrientation(ours, pos, orn, physicsClientId=world.client)
+
+    def close(self) -> None:
+        """Remove the ArUco quads from the world."""
+        for quad in self.quads.values():
+            self.testbed.world.remove(quad.body)
+        self.quads.clear()
+
+    def __enter__(self) -> ArucoStandIn:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ==================================================================================== trials
+@dataclass
+class MethodResult:
+    """What one method (ours or ArUco) made of one frame (SI units, angles in rad unless _deg)."""
+
+    detected: bool
+    reason: str | None
+    ids: list[int]
+    id_errors: int
+    corners_px: list | None
+    corner_err_px: list[float] | None
+    estimate: tuple[float, float, float] | None
+    error_xy_m: float | None
+    error_theta_rad: float | None
+    time_ms: float
+    cov: list | None = None
+    area95_cm2: float | None = None
+    nees: float | None = None
+    pnp_ms: float | None = None
+
+
+@dataclass
+class LandmarkTrial:
+    """One pose: the frames of our landmark and of the ArUco stand-in, and what each method found."""
+
+    index: int
+    landmark: int
+    pose: tuple[float, float, float]
+    distance_m: float
+    angle_deg: float
+    jitter_deg: float
+    seed: int
+    visible_fraction: float
+    ids_in_view: list[int]
+    predicted_valid: bool
+    predicted_reason: int
+    predicted_area95_cm2: float | None
+    predicted_sigma_theta_deg: float | None
+    eligible: bool
+    ours: MethodResult
+    aruco: MethodResult | None = None
+    aruco_w1: MethodResult | None = None
+    marker_id: int | None = None
+    render_ms: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-ready record (NaN -> None)."""
+        return _clean(asdict(self))
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
+
+
+def _pose_errors(estimate: np.ndarray | None, truth: np.ndarray) -> tuple[float | None, float | None]:
+    if estimate is None:
+        return None, None
+    return float(np.hypot(*(estimate[:2] - truth[:2]))), float(wrap_angle(estimate[2] - truth[2]))
+
+
+def _sense(testbed: Testbed, robot: str, seed: int) -> tuple[np.ndarray, Any]:
+    layers = testbed.onboard_clean(robot)
+    image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), testbed.scenario.onboard_sensor,
+                         np.random.default_rng(seed))
+    return image, layers
+
+
+def _ours(res: Any, ms: float, target: int, truth_px: np.ndarray, in_view: list[int], pose: np.ndarray
+          ) -> MethodResult:
+    ids = [int(d.id) for d in res.detections]
+    id_errors = sum(1 for i in ids if i not in in_view)
+    det = next((d for d in res.detections if d.id == target and d.pose is not None), None)
+    if det is None:
+        reason = res.reason or ("wrong_id" if ids else "not_found")
+        return MethodResult(False, reason, ids, id_errors, None, None, None, None, None, ms)
+    corners = np.asarray(det.corners_px, dtype=float)
+    err_xy, err_th = _pose_errors(det.pose, pose)
+    e = np.asarray(det.pose, dtype=float) - pose
+    e[2] = wrap_angle(e[2])
+    try:
+        nees = float(e @ np.linalg.solve(det.cov, e))
+    except np.linalg.LinAlgError:
+        nees = None
+    return MethodResult(True, None, ids, id_errors, corners.tolist(),
+                        np.linalg.norm(corners - truth_px, axis=1).tolist(), tuple(float(v) for v in det.pose),
+                        err_xy, err_th, ms, np.asarray(det.cov).tolist(), det.area95_cm2, nees)
+
+
+def _aruco(detected: tuple, ms: float, marker_id: int, truth_px: np.ndarray, pose: np.ndarray, K: PinholeIntrinsics,
+           lm: Landmark, mount: CameraMount, side: float) -> MethodResult:
+    corners, ids, _ = detected
+    found = [] if ids is None else [int(i) for i in np.asarray(ids).ravel()]
+    id_errors = sum(1 for i in found if i != marker_id)
+    if marker_id not in found:
+        return MethodResult(False, "wrong_id" if found else "not_found", found, id_errors, None, None, None, None,
+                            None, ms)
+    c = np.asarray(corners[found.index(marker_id)], dtype=float).reshape(4, 2)
+    t0 = time.perf_counter()
+    est = aruco_robot_pose(c, K, lm, mount, side)
+    pnp_ms = 1e3 * (time.perf_counter() - t0)
+    err_xy, err_th = _pose_errors(est, pose)
+    return MethodResult(True, None if est is not None else "pnp_failed", found, id_errors, c.tolist(),
+                        np.linalg.norm(c - truth_px, axis=1).tolist(),
+                        None if est is None else tuple(float(v) for v in est), err_xy, err_th, ms, pnp_ms=pnp_ms)
+
+
+def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | None = None, *, aruco: bool = True,
+               layout: LandmarkLayout = DEFAULT_LAYOUT, time_repeats: int = TIME_REPEATS,
+               desc: str = "landmark accuracy") -> list[LandmarkTrial]:
+    """Render and evaluate every sample (module docstring); the robot's pose is restored afterwards.
+
+    Both frames of a pose are rendered first; then the two detectors run alternately ``time_repeats``
+    times on their frames; the first run's result is evaluated and the time is the FASTEST run: measured on
+    the 2-core test machine, for a while after a render (a loop of 20 calls, ~40 ms) calls stall by ~4 ms
+    scheduler ticks (medians of 3 alternating runs were then 2-4x the steady value for ours, whose calls are
+    longer and get hit more often). ``vispos bench landmark`` times both on rendered frames with no render in
+    between."""
+    sc = testbed.scenario
+    spec = sc.robot(robot)
+    cam = spec.camera
+    K = onboard_intrinsics(sc, spec.name)
+    mount = CameraMount.of(cam)
+    landmark_poses = {lm.id: lm.pose for lm in sc.landmarks}
+    v_l, half_w = layout.inner_frame_size[1] / 2.0, layout.inner_frame_size[0] / 2.0
+    detectors = {"aruco": aruco_detector(), "aruco_w1": aruco_detector(relative_window=ARUCO_WIDE_WINDOW)}
+    side = aruco_side(layout)
+    home = testbed.world.robots[spec.name].pose.copy()
+    trials: list[LandmarkTrial] = []
+    with ArucoStandIn(testbed, layout) as stand_in:
+        try:
+            for i, s in enumerate(progress(samples, total=len(samples), desc=desc, unit="pose")):
+                lm = sc.landmark(s.landmark)
+                pose = np.asarray(s.pose, dtype=float)
+                testbed.place(spec.name, pose)
+                pred = predict_covariance(pose[None], lm.pose, v_l, half_w, mount, cam.focal, cam.pixel_pitch,
+                                          cam.resolution, 1.0, camera_height_offset=cam.position[2] - lm.position[2])
+                t0 = time.perf_counter()
+                image, layers = _sense(testbed, spec.name, s.seed)
+                render_ms = 1e3 * (time.perf_counter() - t0)
+                truths = testbed.landmark_truth(spec.name, layers)
+                in_view = [q.id for q in truths if q.pixels > 0]
+                visible = sheet_visible_fraction(testbed, spec.name, lm.id, layers)
+                truth_px = inner_frame_corners_px(testbed, spec.name, lm.id, layout)
+                extra: dict[str, Any] = {}
+                if aruco:
+                    with stand_in.shown(lm.id) as marker:
+                        a_image, a_layers = _sense(testbed, spec.name, s.seed)
+                        R_wc, t_wc = onboard_pose(cam, pose)
+                        a_truth = K.project((aruco_corners_world(marker.corners, layout) - t_wc) @ R_wc)
+                        extra["aruco_seen_px"] = seen_pixels(a_layers, marker.body)
+                    a_grey = cv2.cvtColor(a_image, cv2.COLOR_RGB2GRAY)
+                    extra["aruco_truth_px"] = a_truth.tolist()
+
+                def run_ours(image: np.ndarray = image) -> Any:
+                    return detect_landmarks(image, K, cam.pixel_pitch, cam.focal, mount, landmark_poses, layout)
+
+                runs: dict[str, tuple[Any, list[float]]] = {}
+                cases = {"ours": run_ours}
+                if aruco:
+                    for key, detector in detectors.items():
+                        cases[key] = lambda g=a_grey, d=detector: d.detectMarkers(g)
+                for _ in range(max(int(time_repeats), 1)):
+                    for key, fn in cases.items():
+                        t0 = time.perf_counter()
+                        out = fn()
+                        dt = 1e3 * (time.perf_counter() - t0)
+                        runs.setdefault(key, (out, []))[1].append(dt)
+                res, ts = runs["ours"]
+                ours = _ours(res, float(np.min(ts)), lm.id, truth_px, in_view, pose)
+                valid = bool(pred.valid[0])
+                trial = LandmarkTrial(
+                    i, lm.id, s.pose, s.distance_m, s.angle_deg, s.jitter_deg, s.seed, visible, in_view, valid,
+                    int(pred.reason[0]), float(pred.area95_cm2[0]) if valid else None,
+                    float(np.degrees(pred.sigma_theta[0])) if valid else None, valid and visible >= MIN_VISIBLE,
+                    ours, render_ms=render_ms, extra=extra)
+                if aruco:
+                    trial.marker_id = stand_in.marker_id(lm.id)
+                    for key in detectors:
+                        det, ts = runs[key]
+                        setattr(trial, key, _aruco(det, float(np.min(ts)), trial.marker_id, a_truth, pose, K, lm,
+                                                   mount, side))
+                trials.append(trial)
+        finally:
+            testbed.place(spec.name, home)
+    return trials
+
+
+# ==================================================================================== tables
+def _bin_index(value: float, edges: Sequence[float]) -> int:
+    """Index of the bin [edges[k], edges[k + 1]) holding ``value``, the outermost bins taking what is beyond."""
+    return int(np.clip(np.searchsorted(edges, value, side="right") - 1, 0, len(edges) - 2))
+
+
+def _pct(values: Sequence[float], q: float, scale: float = 1.0) -> float:
+    return round(float(np.percentile(values, q)) * scale, 4) if len(values) else float("nan")
+
+
+def _stats(trials: Sequence[LandmarkTrial], method: str) -> dict[str, Any]:
+    """Aggregates of one method over ``trials``: detection among eligible, id errors, corner errors (all
+    corners of the detections), position / heading errors, flips, time."""
+    results = [(t, getattr(t, method)) for t in trials if getattr(t, method) is not None]
+    eligible = [(t, r) for t, r in results if t.eligible]
+    found = [(t, r) for t, r in results if r.detected and r.estimate is not None]
+    corners = [e for _, r in found for e in (r.corner_err_px or [])]
+    exy = [r.error_xy_m for _, r in found]
+    eth = [abs(r.error_theta_rad) for _, r in found]
+    flips = sum(1 for e in eth if np.degrees(e) > FLIP_DEG)
+    reasons: dict[str, int] = {}
+    for _, r in eligible:
+        if not r.detected:
+            reasons[r.reason or "?"] = reasons.get(r.reason or "?", 0) + 1
+    return {
+        "poses": len(results), "eligible": len(eligible),
+        "detection_rate_pct": round(100.0 * sum(r.detected for _, r in eligible) / len(eligible), 2)
+        if eligible else float("nan"),
+        "id_errors": sum(r.id_errors for _, r in results),
+        "corner_median_px": _pct(corners, 50), "corner_p95_px": _pct(corners, 95),
+        "pos_median_cm": _pct(exy, 50, 100.0), "pos_p95_cm": _pct(exy, 95, 100.0),
+        "head_median_deg": _pct(np.degrees(eth), 50), "head_p95_deg": _pct(np.degrees(eth), 95),
+        "flips": flips,
+        "time_median_ms": _pct([r.time_ms for _, r in results], 50),
+        "pnp_median_ms": _pct([r.pnp_ms for _, r in found if r.pnp_ms is not None], 50),
+        "nees_in_95_pct": round(100.0 * float(np.mean([r.nees <= NEES_95_3DOF for _, r in found])), 1)
+        if found and all(r.nees is not None for _, r in found) else float("nan"),
+        "pred_area95_median_cm2": _pct([t.predicted_area95_cm2 for t, _ in results
+                                        if t.predicted_area95_cm2 is not None], 50),
+        "pred_sigma_theta_median_deg": _pct([t.predicted_sigma_theta_deg for t, _ in results
+                                             if t.predicted_sigma_theta_deg is not None], 50),
+        "failures": ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items())) or "-",
+    }
+
+
+EVAL_COLUMNS = ["bin", "poses", "eligible", "detection rate (%)", "id errors", "corner err median (px)",
+                "corner err p95 (px)", "position err median (cm)", "position err p95 (cm)", "heading err median (deg)",
+                "heading err p95 (deg)", f"heading err > {FLIP_DEG:g} deg", "NEES <= chi2_3(0.95) (%)",
+                "predicted area95 median (cm2)", "predicted sigma_theta median (deg)", "eligible failures"]
+_EVAL_KEYS = ["poses", "eligible", "detection_rate_pct", "id_errors", "corner_median_px", "corner_p95_px",
+              "pos_median_cm", "pos_p95_cm", "head_median_deg", "head_p95_deg", "flips", "nees_in_95_pct",
+              "pred_area95_median_cm2", "pred_sigma_theta_median_deg", "failures"]
+
+
+def _groups(trials: Sequence[LandmarkTrial], by: str) -> list[tuple[str, list[LandmarkTrial]]]:
+    if by == "distance":
+        edges, key, unit = DIST_BINS_M, (lambda t: t.distance_m), "m"
+    elif by == "angle":
+        edges, key, unit = ANGLE_BINS_DEG, (lambda t: abs(t.angle_deg)), "deg"
+    else:
+        raise ValueError(f"by must be 'distance' or 'angle', got {by!r}")
+    out = []
+    for k, (lo, hi) in enumerate(itertools.pairwise(edges)):
+        out.append((f"{lo:g}-{hi:g} {unit}", [t for t in trials if _bin_index(key(t), edges) == k]))
+    out.append(("all", list(trials)))
+    return out
+
+
+def eval_rows(trials: Sequence[LandmarkTrial], by: str = "distance") -> list[list]:
+    """Rows of :data:`EVAL_COLUMNS` for our pipeline, binned ``by`` "distance" (camera, 1-2 ... 4-5 m) or
+    "angle" (off the normal, 0-20, 20-40, 40-60 deg), plus "all"."""
+    rows = []
+    for label, group in _groups(trials, by):
+        s = _stats(group, "ours")
+        rows.append([label, *[s[k] for k in _EVAL_KEYS]])
+    return rows
+
+
+COMPARISON_COLUMNS = ["method", "distance", "poses", "detection rate (%)", "id errors", "corner err median (px)",
+                      "corner err p95 (px)", "position err median (cm)", "position err p95 (cm)",
+                      "heading err median (deg)", "heading err p95 (deg)", f"flips / outliers (> {FLIP_DEG:g} deg)",
+                      "time per frame median (ms)", "covariance"]
+
+
+def comparison_rows(trials: Sequence[LandmarkTrial]) -> list[list]:
+    """Ours beside ArUco on the same poses, per distance bin and overall (:data:`COMPARISON_COLUMNS`)."""
+    rows = []
+    for method, label, cov in (("ours", "ours (coded A4, detect_landmarks)", "yes (eq. 24-29)"),
+                               ("aruco", f"ArUco {ARUCO_DICT_NAME} (detectMarkers + IPPE_SQUARE)", "none"),
+                               ("aruco_w1", f"ArUco, SUBPIX window {ARUCO_WIDE_WINDOW:g} module", "none")):
+        for dist, group in _groups(trials, "distance"):
+            s = _stats(group, method)
+            time_ms = s["time_median_ms"]
+            if method != "ours" and np.isfinite(s["pnp_median_ms"]):
+                time_ms = f"{time_ms:.3g} (+ solvePnP {s['pnp_median_ms']:.2g})"
+            rows.append([label, dist, s["poses"], s["detection_rate_pct"], s["id_errors"], s["corner_median_px"],
+                         s["corner_p95_px"], s["pos_median_cm"], s["pos_p95_cm"], s["head_median_deg"],
+                         s["head_p95_deg"], s["flips"], time_ms, cov])
+    return rows
+
+
+def summary(trials: Sequence[LandmarkTrial]) -> dict[str, Any]:
+    """Overall aggregates of both methods and the goals of issue 4 (corner error, time per frame)."""
+    ours, aruco, wide = _stats(trials, "ours"), _stats(trials, "aruco"), _stats(trials, "aruco_w1")
+    out: dict[str, Any] = {"ours": ours, "aruco": aruco, "aruco_w1": wide}
+    if aruco["poses"]:
+        out["goals"] = {
+            "corner_err_median_ours_le_aruco": bool(ours["corner_median_px"] <= aruco["corner_median_px"]),
+            "corner_err_p95_ours_le_aruco": bool(ours["corner_p95_px"] <= aruco["corner_p95_px"]),
+            "corner_err_median_ours_le_aruco_w1": bool(ours["corner_median_px"] <= wide["corner_median_px"]),
+            "time_ours_le_2x_aruco_detect": bool(ours["time_median_ms"] <= 2.0 * aruco["time_median_ms"]),
+            "ours_over_aruco_time": round(ours["time_median_ms"] / aruco["time_median_ms"], 3),
+            "id_errors_zero": ours["id_errors"] == 0,
+        }
+    return out
