@@ -117,12 +117,17 @@ class Testbed:
                               self.world.emitters(), supersample=cam.supersample)
 
     def landmark_truth(self, robot: str, layers: Layers) -> tuple[QuadTruth, ...]:
-        """Corner pixels and visibility of every landmark sheet in a robot's on-board view."""
+        """Corner pixels and visibility of every landmark sheet in a robot's on-board view: the wall
+        landmarks and those the other robots carry."""
         rb = self.world.robots[robot]
         R_wc, t_wc = onboard_pose(rb.spec.camera, rb.pose)
         K = onboard_intrinsics(self.scenario, robot)
-        return tuple(quad_truth(lid, quad.corners, quad.body, K, R_wc, t_wc, layers)
-                     for lid, quad in self.world.landmark_quads.items())
+        walls = [quad_truth(lid, quad.corners, quad.body, K, R_wc, t_wc, layers)
+                 for lid, quad in self.world.landmark_quads.items()]
+        carried = [quad_truth(other.spec.landmark_id, other.landmark_corners(), other.landmark_seg_id, K, R_wc, t_wc,
+                              layers)
+                   for name, other in self.world.robots.items() if name != robot and other.landmark_link is not None]
+        return tuple(walls + carried)
 
     def onboard_frame(self, robot: str, rng: np.random.Generator) -> tuple[np.ndarray, tuple[QuadTruth, ...]]:
         """A sensed on-board RGB frame with the landmark ground truth."""

@@ -30,6 +30,9 @@ MOUNT_RGBA = [0.10, 0.10, 0.10, 1.0]
 GROUND_CLEARANCE = 0.04
 LANDMARK_STANDOFF = 0.002   # a sheet sits this far in front of its wall (no z-fighting)
 LANDMARK_PX_PER_M = 4000.0
+ROBOT_LANDMARK_SIZE = (0.210, 0.297)   # an A4 sheet on a panel at the robot's rear, facing backwards
+ROBOT_LANDMARK_CENTRE_Z = 0.5
+ROBOT_LANDMARK_GAP = 0.005             # between the body's rear face and the sheet
 
 
 @dataclass(frozen=True)
@@ -49,6 +52,24 @@ class RobotBody:
     led_links: tuple[int, ...]
     pose: np.ndarray
     leds_on: np.ndarray = field(default_factory=lambda: np.zeros(4, dtype=bool))
+    landmark_link: int | None = None
+
+    @property
+    def landmark_seg_id(self) -> int | None:
+        """Segmentation value of the robot's landmark sheet (None without one)."""
+        return None if self.landmark_link is None else self.body + ((self.landmark_link + 1) << 24)
+
+    def landmark_centre_local(self) -> np.ndarray:
+        """Centre of the robot's landmark sheet in the robot frame (x, y, z)."""
+        return np.array([-self.spec.footprint[0] / 2 - ROBOT_LANDMARK_GAP, 0.0, ROBOT_LANDMARK_CENTRE_Z])
+
+    def landmark_corners(self) -> np.ndarray:
+        """World corners (TL, TR, BR, BL as seen from behind the robot) of its landmark sheet."""
+        R = quad_frame(self.pose[2] + np.pi)
+        c = self.landmark_centre_local()
+        centre = np.array([*(self.pose[:2] + rot_z(self.pose[2])[:2, :2] @ c[:2]), c[2]])
+        half = np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]]) * np.array(ROBOT_LANDMARK_SIZE) / 2.0
+        return centre + half @ R[:, :2].T
 
     @property
     def led_seg_ids(self) -> tuple[int, ...]:
@@ -223,15 +244,30 @@ class World:
         head = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.03, 0.04, 0.03], rgbaColor=MOUNT_RGBA,
                                    physicsClientId=cl)
         links.append((head, [cx - 0.035, cy, cz]))
+        orientations = [[0.0, 0.0, 0.0, 1.0]] * len(links)
+        landmark_link = None
+        if robot.landmark_id is not None:
+            sheet = p.createVisualShape(p.GEOM_MESH, fileName=str(quad_obj_path()),
+                                        meshScale=[*ROBOT_LANDMARK_SIZE, 1.0], physicsClientId=cl)
+            landmark_link = len(links)
+            links.append((sheet, [-length / 2 - ROBOT_LANDMARK_GAP, 0.0, ROBOT_LANDMARK_CENTRE_Z]))
+            orientations = [*orientations, quaternion(quad_frame(np.pi))]
         n = len(links)
         body = p.createMultiBody(
             baseVisualShapeIndex=base, basePosition=[0, 0, 0],
             linkMasses=[0.0] * n, linkCollisionShapeIndices=[-1] * n,
             linkVisualShapeIndices=[v for v, _ in links], linkPositions=[pos for _, pos in links],
-            linkOrientations=[[0, 0, 0, 1]] * n, linkInertialFramePositions=[[0, 0, 0]] * n,
+            linkOrientations=orientations, linkInertialFramePositions=[[0, 0, 0]] * n,
             linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
             linkJointTypes=[p.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n, physicsClientId=cl)
-        return RobotBody(robot, body, (0, 1, 2, 3), np.asarray(robot.start, dtype=float))
+        if landmark_link is not None:
+            from vision.landmark.generator import render_landmark
+
+            image = render_landmark(robot.landmark_id, LANDMARK_PX_PER_M)
+            texture = self.texture(image, f"landmark_{robot.landmark_id}")
+            p.changeVisualShape(body, landmark_link, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1],
+                                physicsClientId=cl)
+        return RobotBody(robot, body, (0, 1, 2, 3), np.asarray(robot.start, dtype=float), landmark_link=landmark_link)
 
 
 def floor_texture(sx: float, sy: float, px_per_m: float = 100.0, tile: float = 0.5) -> np.ndarray:
