@@ -1,0 +1,748 @@
+"""The action graph of positioning-action planning (paper 5.2) as plain data, and its builder.
+
+Nodes are the start, the goal and one node per possible positioning action at a path sample: the robot's
+pose there (heading = the heading the action needs, e.g. facing a landmark), the action type and aid, the
+covariance ``C_S`` the action yields (``cov``) and its cost ``cost_s`` (s). The graph is a DAG: nodes are
+ordered along the path and edges only go forward.
+
+Propagation rule (the same for every search, for :meth:`ActionGraph.check_sequence` and for anyone reading
+the exported JSON):
+
+* at the start the covariance is ``C = c0``;
+* along an edge ``u -> v`` the robot follows the path: at each of the first ``via`` path samples of ``u``'s
+  ``ahead`` list the covariance is ``F_k C F_k^T + Q_k`` and on arrival at ``v`` it is ``F C F^T + Q``,
+  where ``C`` is the covariance after the action at ``u``;
+* taking the action at ``v`` merges its ``cov`` in information form: ``C <- (C^-1 + C_S^-1)^-1``
+  (evaluated in the equivalent Joseph form, which also accepts a singular ``C``);
+* a sequence is feasible when the 95 % ellipse area of ``c0``, of every arriving covariance and of every
+  covariance at the intermediate path samples is ``<= cmax_cm2``; its cost is the sum of ``cost_s`` of the
+  nodes it acts at.
+
+Checking every path sample, not only the action nodes, is what "keeps the area under C_max at every path
+sample" needs: along a curved path the area between two nodes can exceed the area on arrival (a heading
+error grows the cross-track error and a later turn can cancel part of it). Every edge leaving ``u``
+follows the same path, so the intermediate samples are stored once per node (``ahead``: the transforms
+from the covariance after ``u``'s action to the covariance at each following path sample, the robot
+heading along the path) and an edge only says how many of them it passes (``via``). All three maps are
+monotone in the Loewner order, so the check stays exact for the label search of DESIGN.md 7.4.
+
+JSON export (:meth:`ActionGraph.to_json`), the issue's stable format plus ``ahead``/``via`` and a
+``rule`` text: ``c0``, ``cmax_cm2``, ``start``, ``goal``, ``nodes`` (``id``, ``s_m``, ``pose``, ``type``,
+``aid``, ``cov``, ``cost_s``, ``ahead`` = list of ``{s_m, F, Q}``; start and goal have ``cov: null``) and
+``edges`` (``from``, ``to``, ``F``, ``Q``, ``via``).
+
+:func:`build_action_graph` builds the graph from a :class:`planning.path.Path`, the odometry parameters
+and action providers (the sensor models); see its docstring for the motion model of the edges.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uncertainty.ellipse import chi2_quantile_2dof
+from uncertainty.gaussian import validate_covariance
+from uncertainty.odometry import OdometryModel, straight_segment_fq, turn_q
+from uncertainty.se2 import wrap_angle
+
+__all__ = [
+    "RULE",
+    "ActionGraph",
+    "ActionNode",
+    "Ahead",
+    "Edge",
+    "EdgeArrays",
+    "area95_cm2",
+    "build_action_graph",
+    "merge_batch",
+    "propagate_batch",
+]
+
+RULE = (
+    "C = c0 at the start; along an edge u->v the covariance at the first `via` samples of u's `ahead` list is "
+    "F_k C F_k^T + Q_k and on arrival at v it is F C F^T + Q, C being the covariance after the action at u; "
+    "the action at v merges its `cov` in information form, C <- (C^-1 + cov^-1)^-1; a sequence is feasible "
+    "when the 95% ellipse area (pi * 5.9915 * sqrt(det C_xy), in cm^2) of c0, of every arriving covariance and "
+    "of every intermediate-sample covariance is <= cmax_cm2; its cost is the sum of cost_s of the acting nodes."
+)
+
+_K95 = chi2_quantile_2dof(0.95)
+_CM2 = 1e4
+#: relative slack on the area bound, so that a search and a re-check agree on borderline rounding
+AREA_RTOL = 1e-12
+
+
+# ----------------------------------------------------------------------------------------- batch maths
+
+
+def area95_cm2(C: ArrayLike) -> NDArray[np.float64]:
+    """95 % ellipse areas (cm²) of a batch of covariances ``(..., 3, 3)`` (no validation; det clamped at 0)."""
+    C = np.asarray(C, dtype=float)
+    det = C[..., 0, 0] * C[..., 1, 1] - C[..., 0, 1] * C[..., 1, 0]
+    return (math.pi * _K95 * _CM2) * np.sqrt(np.maximum(det, 0.0))
+
+
+def propagate_batch(F: NDArray[np.float64], C: NDArray[np.float64], Q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``F C F^T + Q`` over broadcast batches of 3x3 matrices."""
+    return F @ C @ np.swapaxes(F, -1, -2) + Q
+
+
+def merge_batch(C: NDArray[np.float64], R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Information-form merge ``(C^-1 + R^-1)^-1`` of batches, evaluated as the Joseph form
+    ``(I - K) C (I - K)^T + K R K^T`` with ``K = C (C + R)^-1`` (``R`` positive definite, ``C`` PSD)."""
+    S = C + R
+    K = np.swapaxes(np.linalg.solve(S, C), -1, -2)
+    I_K = np.eye(3) - K
+    out = I_K @ C @ np.swapaxes(I_K, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def _within(area: ArrayLike, cmax: float) -> NDArray[np.bool_]:
+    return np.asarray(area) <= cmax * (1.0 + AREA_RTOL)
+
+
+# ----------------------------------------------------------------------------------------- data
+
+
+def _mat(a: ArrayLike, name: str) -> NDArray[np.float64]:
+    m = np.array(a, dtype=float)
+    if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+        raise ValueError(f"{name} must be a finite 3x3 matrix, got shape {m.shape}")
+    m.setflags(write=False)
+    return m
+
+
+def _jsonable_aid(aid: Any) -> Any:
+    if aid is None or isinstance(aid, str | bool):
+        return aid
+    if isinstance(aid, int | np.integer):
+        return int(aid)
+    if isinstance(aid, float | np.floating):
+        return float(aid)
+    if isinstance(aid, Iterable):
+        return [_jsonable_aid(a) for a in aid]
+    return str(aid)
+
+
+def _aid_from_json(aid: Any) -> Any:
+    return tuple(_aid_from_json(a) for a in aid) if isinstance(aid, list) else aid
+
+
+@dataclass(frozen=True, eq=False)
+class Ahead:
+    """The path samples a robot passes after leaving a node, in order: arc lengths ``s`` (M,) and the
+    transforms ``F``, ``Q`` (M, 3, 3) from the covariance after the node's action to the covariance at each
+    sample (``F_k C F_k^T + Q_k``)."""
+
+    s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    F: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    Q: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3, 3)))
+
+    def __post_init__(self) -> None:
+        s = np.array(self.s, dtype=float).reshape(-1)
+        F = np.array(self.F, dtype=float).reshape(-1, 3, 3)
+        Q = np.array(self.Q, dtype=float).reshape(-1, 3, 3)
+        if not (len(s) == len(F) == len(Q)):
+            raise ValueError("Ahead.s, Ahead.F and Ahead.Q must have the same length")
+        if not (np.all(np.isfinite(s)) and np.all(np.isfinite(F)) and np.all(np.isfinite(Q))):
+            raise ValueError("Ahead arrays must be finite")
+        for name, arr in (("s", s), ("F", F), ("Q", Q)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    def __len__(self) -> int:
+        return len(self.s)
+
+
+@dataclass(frozen=True, eq=False)
+class ActionNode:
+    """A node of the action graph.
+
+    ``id`` (int), ``s_m`` arc length along the path (m), ``pose`` ``[x, y, theta]`` at which the action is
+    taken, ``type`` (``'start'``, ``'goal'``, ``'overhead'``, ``'landmark'``, ``'overhead+landmark'``, ...),
+    ``aid`` (camera name, landmark id, a tuple for combinations, None for start/goal), ``cov`` the action's
+    covariance ``C_S`` (None for start and goal: they have no action), ``cost_s`` (s), ``ahead`` the path
+    samples passed after leaving this node (:class:`Ahead`; module docstring).
+    """
+
+    id: int
+    s_m: float
+    pose: NDArray[np.float64]
+    type: str
+    aid: Any = None
+    cov: NDArray[np.float64] | None = None
+    cost_s: float = 0.0
+    ahead: Ahead | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "id", int(self.id))
+        object.__setattr__(self, "s_m", float(self.s_m))
+        pose = np.array(self.pose, dtype=float)
+        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+            raise ValueError(f"node {self.id}: pose must be a finite [x, y, theta], got {self.pose!r}")
+        pose.setflags(write=False)
+        object.__setattr__(self, "pose", pose)
+        if self.cov is not None:
+            cov = validate_covariance(self.cov, 3, f"node {self.id} cov")
+            if np.linalg.eigvalsh(cov)[0] <= 0.0:
+                raise ValueError(f"node {self.id}: the action covariance must be positive definite")
+            cov.setflags(write=False)
+            object.__setattr__(self, "cov", cov)
+        cost = float(self.cost_s)
+        if not math.isfinite(cost) or cost < 0.0:
+            raise ValueError(f"node {self.id}: cost_s must be finite and >= 0, got {self.cost_s}")
+        if self.cov is None and cost != 0.0:
+            raise ValueError(f"node {self.id} has no action (cov is None), so its cost_s must be 0, got {cost}")
+        object.__setattr__(self, "cost_s", cost)
+        if self.ahead is None:
+            object.__setattr__(self, "ahead", Ahead())
+        elif not isinstance(self.ahead, Ahead):
+            raise TypeError(f"node {self.id}: ahead must be an Ahead, got {type(self.ahead).__name__}")
+
+    @property
+    def has_action(self) -> bool:
+        return self.cov is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "s_m": self.s_m,
+            "pose": [float(v) for v in self.pose],
+            "type": self.type,
+            "aid": _jsonable_aid(self.aid),
+            "cov": None if self.cov is None else self.cov.tolist(),
+            "cost_s": self.cost_s,
+            "ahead": [{"s_m": float(s), "F": F.tolist(), "Q": Q.tolist()}
+                      for s, F, Q in zip(self.ahead.s, self.ahead.F, self.ahead.Q, strict=True)],
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ActionNode:
+        ahead = d.get("ahead") or []
+        return cls(
+            id=d["id"], s_m=d["s_m"], pose=d["pose"], type=d["type"], aid=_aid_from_json(d.get("aid")),
+            cov=d.get("cov"), cost_s=d.get("cost_s", 0.0),
+            ahead=Ahead([a["s_m"] for a in ahead], [a["F"] for a in ahead], [a["Q"] for a in ahead]),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Edge:
+    """Edge ``src -> dst``: arriving covariance ``F C F^T + Q`` (C after the action at ``src``); the robot
+    passes the first ``via`` entries of ``src``'s ``ahead`` list on the way."""
+
+    src: int
+    dst: int
+    F: NDArray[np.float64]
+    Q: NDArray[np.float64]
+    via: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "src", int(self.src))
+        object.__setattr__(self, "dst", int(self.dst))
+        object.__setattr__(self, "F", _mat(self.F, f"edge {self.src}->{self.dst} F"))
+        object.__setattr__(self, "Q", _mat(self.Q, f"edge {self.src}->{self.dst} Q"))
+        if int(self.via) < 0:
+            raise ValueError(f"edge {self.src}->{self.dst}: via must be >= 0")
+        object.__setattr__(self, "via", int(self.via))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"from": self.src, "to": self.dst, "F": self.F.tolist(), "Q": self.Q.tolist(), "via": self.via}
+
+
+@dataclass(frozen=True, eq=False)
+class EdgeArrays:
+    """All edges as arrays (what the builder produces; :attr:`ActionGraph.edges` gives :class:`Edge`
+    objects on demand): ``src``, ``dst``, ``via`` (E,) and ``F``, ``Q`` (E, 3, 3)."""
+
+    src: NDArray[np.int64]
+    dst: NDArray[np.int64]
+    F: NDArray[np.float64]
+    Q: NDArray[np.float64]
+    via: NDArray[np.int64]
+
+    @classmethod
+    def of(cls, edges: Iterable[Edge]) -> EdgeArrays:
+        edges = list(edges)
+        return cls(
+            np.array([e.src for e in edges], dtype=np.int64), np.array([e.dst for e in edges], dtype=np.int64),
+            np.array([e.F for e in edges]).reshape(-1, 3, 3), np.array([e.Q for e in edges]).reshape(-1, 3, 3),
+            np.array([e.via for e in edges], dtype=np.int64),
+        )
+
+    def __len__(self) -> int:
+        return len(self.src)
+
+
+@dataclass(frozen=True, eq=False)
+class Compiled:
+    """Index-based arrays for the searches (internal): nodes in topological order ``0..N-1``."""
+
+    ids: NDArray[np.int64]            # node id at each index
+    cs: NDArray[np.float64]           # (N, 3, 3) action covariance (zeros without action)
+    act: NDArray[np.bool_]            # (N,) has an action
+    cost: NDArray[np.float64]         # (N,)
+    s_m: NDArray[np.float64]          # (N,)
+    start: int
+    goal: int
+    src: NDArray[np.int64]            # (E,) sorted by (src, dst)
+    dst: NDArray[np.int64]
+    F: NDArray[np.float64]
+    Q: NDArray[np.float64]
+    via: NDArray[np.int64]
+    out_ptr: NDArray[np.int64]        # CSR by src over the sorted edges
+    in_edges: tuple[NDArray[np.int64], ...]   # per node, indices of incoming edges (ascending src)
+    ah_ptr: NDArray[np.int64]         # (N + 1,) offsets into the concatenated ahead arrays
+    ah_s: NDArray[np.float64]
+    ah_f: NDArray[np.float64]
+    ah_q: NDArray[np.float64]
+    c0: NDArray[np.float64]
+    cmax: float
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+    def via_max_area(self, u: int, C: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Running maximum of the area (cm²) over ``u``'s ahead samples for covariances ``C`` (L, 3, 3):
+        shape (L, M + 1) where column k is the max over the first k samples (column 0 is 0)."""
+        a, b = self.ah_ptr[u], self.ah_ptr[u + 1]
+        out = np.zeros((len(C), b - a + 1))
+        if b > a:
+            areas = area95_cm2(propagate_batch(self.ah_f[None, a:b], C[:, None], self.ah_q[None, a:b]))
+            out[:, 1:] = np.maximum.accumulate(areas, axis=1)
+        return out
+
+
+class ActionGraph:
+    """The action graph: ``nodes`` (:class:`ActionNode`), ``edges`` (:class:`Edge` list or
+    :class:`EdgeArrays`), the start covariance ``c0``, the bound ``cmax_cm2`` (cm²) and the ``start`` and
+    ``goal`` node ids. Validated on construction (unique ids, start/goal without action, edges between
+    known nodes, at most one edge per pair, ``via`` within the source's ``ahead`` list, acyclic)."""
+
+    def __init__(
+        self,
+        nodes: Sequence[ActionNode],
+        edges: Sequence[Edge] | EdgeArrays,
+        c0: ArrayLike,
+        cmax_cm2: float,
+        start: int,
+        goal: int,
+    ) -> None:
+        self.nodes: tuple[ActionNode, ...] = tuple(nodes)
+        self._edges = edges if isinstance(edges, EdgeArrays) else EdgeArrays.of(edges)
+        self.c0 = validate_covariance(c0, 3, "c0")
+        self.c0.setflags(write=False)
+        self.cmax_cm2 = float(cmax_cm2)
+        if not math.isfinite(self.cmax_cm2) or self.cmax_cm2 <= 0.0:
+            raise ValueError(f"cmax_cm2 must be finite and > 0, got {cmax_cm2}")
+        self.start, self.goal = int(start), int(goal)
+        self._index = {nd.id: i for i, nd in enumerate(self.nodes)}
+        if len(self._index) != len(self.nodes):
+            raise ValueError("node ids must be unique")
+        for which, nid in (("start", self.start), ("goal", self.goal)):
+            if nid not in self._index:
+                raise ValueError(f"{which} node {nid} is not in the graph")
+            if self.nodes[self._index[nid]].has_action:
+                raise ValueError(f"the {which} node {nid} must not have an action (cov must be None)")
+        if self.start == self.goal:
+            raise ValueError("start and goal must be different nodes")
+        self._compiled = self._compile()
+
+    # -- access ------------------------------------------------------------------------------------
+
+    def node(self, nid: int) -> ActionNode:
+        return self.nodes[self._index[int(nid)]]
+
+    @property
+    def edge_arrays(self) -> EdgeArrays:
+        return self._edges
+
+    @cached_property
+    def edges(self) -> tuple[Edge, ...]:
+        e = self._edges
+        return tuple(Edge(int(s), int(d), F, Q, int(v)) for s, d, F, Q, v in zip(
+            e.src, e.dst, e.F, e.Q, e.via, strict=True))
+
+    def edge(self, src: int, dst: int) -> Edge | None:
+        c = self._compiled
+        try:
+            u, v = self._index[int(src)], self._index[int(dst)]
+        except KeyError:
+            return None
+        lo, hi = c.out_ptr[u], c.out_ptr[u + 1]
+        k = lo + int(np.searchsorted(c.dst[lo:hi], v))
+        if k < hi and c.dst[k] == v:
+            return Edge(src, dst, c.F[k], c.Q[k], int(c.via[k]))
+        return None
+
+    def compiled(self) -> Compiled:
+        """Index-based arrays for the searches (nodes in topological order)."""
+        return self._compiled
+
+    def __repr__(self) -> str:
+        return (f"ActionGraph({len(self.nodes)} nodes, {len(self._edges)} edges, cmax {self.cmax_cm2:g} cm², "
+                f"start {self.start}, goal {self.goal})")
+
+    # -- compilation -------------------------------------------------------------------------------
+
+    def _compile(self) -> Compiled:
+        e = self._edges
+        n = len(self.nodes)
+        try:
+            src = np.array([self._index[int(s)] for s in e.src], dtype=np.int64)
+            dst = np.array([self._index[int(d)] for d in e.dst], dtype=np.int64)
+        except KeyError as exc:
+            raise ValueError(f"edge refers to unknown node {exc.args[0]}") from None
+        if np.any(src == dst):
+            raise ValueError("self-loop edge")
+        # topological order (Kahn), ties by the given node order
+        indeg = np.bincount(dst, minlength=n)
+        succ: list[list[int]] = [[] for _ in range(n)]
+        for s, d in zip(src.tolist(), dst.tolist(), strict=True):
+            succ[s].append(d)
+        heap = [i for i in range(n) if indeg[i] == 0]
+        heapq.heapify(heap)
+        order = []
+        indeg = indeg.copy()
+        while heap:
+            u = heapq.heappop(heap)
+            order.append(u)
+            for v in succ[u]:
+                indeg[v] -= 1
+                if indeg[v] == 0:
+                    heapq.heappush(heap, v)
+        if len(order) != n:
+            raise ValueError("the action graph has a cycle; it must be a DAG (nodes ordered along the path)")
+        rank = np.empty(n, dtype=np.int64)
+        rank[order] = np.arange(n)
+        src, dst = rank[src], rank[dst]
+        key = np.lexsort((dst, src))
+        src, dst = src[key], dst[key]
+        if len(src) > 1 and np.any((np.diff(src) == 0) & (np.diff(dst) == 0)):
+            raise ValueError("at most one edge per (from, to) pair")
+        nodes = [self.nodes[i] for i in order]
+        via = e.via[key]
+        ah_len = np.array([len(nd.ahead) for nd in nodes], dtype=np.int64)
+        if len(via) and np.any(via > ah_len[src]):
+            k = int(np.argmax(via > ah_len[src]))
+            raise ValueError(f"edge {nodes[src[k]].id}->{nodes[dst[k]].id} has via {via[k]} but node "
+                             f"{nodes[src[k]].id} lists only {ah_len[src[k]]} samples ahead")
+        out_ptr = np.searchsorted(src, np.arange(n + 1)).astype(np.int64)
+        by_dst = np.argsort(dst, kind="stable")
+        in_ptr = np.searchsorted(dst[by_dst], np.arange(n + 1))
+        in_edges = tuple(by_dst[in_ptr[i]:in_ptr[i + 1]] for i in range(n))
+        ah_ptr = np.concatenate([[0], np.cumsum(ah_len)]).astype(np.int64)
+        cs = np.zeros((n, 3, 3))
+        act = np.zeros(n, dtype=bool)
+        for i, nd in enumerate(nodes):
+            if nd.cov is not None:
+                cs[i], act[i] = nd.cov, True
+        return Compiled(
+            ids=np.array([nd.id for nd in nodes], dtype=np.int64), cs=cs, act=act,
+            cost=np.array([nd.cost_s for nd in nodes]), s_m=np.array([nd.s_m for nd in nodes]),
+            start=int(rank[self._index[self.start]]), goal=int(rank[self._index[self.goal]]),
+            src=src, dst=dst, F=e.F[key], Q=e.Q[key], via=via, out_ptr=out_ptr, in_edges=in_edges,
+            ah_ptr=ah_ptr,
+            ah_s=np.concatenate([nd.ahead.s for nd in nodes]) if n else np.zeros(0),
+            ah_f=np.concatenate([nd.ahead.F for nd in nodes]) if n else np.zeros((0, 3, 3)),
+            ah_q=np.concatenate([nd.ahead.Q for nd in nodes]) if n else np.zeros((0, 3, 3)),
+            c0=self.c0, cmax=self.cmax_cm2,
+        )
+
+    # -- the rule ----------------------------------------------------------------------------------
+
+    def sequence_cost(self, actions: Sequence[int]) -> float:
+        """Sum of ``cost_s`` over the nodes of ``actions`` that have an action."""
+        return float(sum(self.node(a).cost_s for a in actions if self.node(a).has_action))
+
+    def check_sequence(self, actions: Sequence[int]) -> tuple[bool, list[tuple[float, float]]]:
+        """Re-check a plan by the stated rule alone (module docstring), one matrix at a time.
+
+        ``actions`` are node ids in travel order; the start and goal are added when missing. Returns
+        ``(feasible, profile)`` with ``profile`` the list of ``(s_m, area95_cm2)`` at the start, at every
+        intermediate path sample, on arrival at every node and after every action. A missing edge or an
+        unknown node makes the sequence infeasible (the profile stops there).
+        """
+        seq = [int(a) for a in actions]
+        if not seq or seq[0] != self.start:
+            seq.insert(0, self.start)
+        if seq[-1] != self.goal:
+            seq.append(self.goal)
+        cmax = self.cmax_cm2
+        C = self.c0.copy()
+        first = self.node(self.start)
+        profile = [(first.s_m, float(area95_cm2(C)))]
+        ok = bool(_within(profile[-1][1], cmax))
+        for u, v in itertools.pairwise(seq):
+            if u not in self._index or v not in self._index:
+                return False, profile
+            e = self.edge(u, v)
+            if e is None:
+                return False, profile
+            nu, nv = self.node(u), self.node(v)
+            ah = nu.ahead
+            for k in range(e.via):
+                Ck = ah.F[k] @ C @ ah.F[k].T + ah.Q[k]
+                profile.append((float(ah.s[k]), float(area95_cm2(Ck))))
+                ok &= bool(_within(profile[-1][1], cmax))
+            C = e.F @ C @ e.F.T + e.Q
+            profile.append((nv.s_m, float(area95_cm2(C))))
+            ok &= bool(_within(profile[-1][1], cmax))
+            if nv.cov is not None:
+                C = merge_batch(C, nv.cov)
+                profile.append((nv.s_m, float(area95_cm2(C))))
+        return ok, profile
+
+    # -- JSON --------------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        """The stable export format (module docstring)."""
+        return {
+            "rule": RULE,
+            "c0": self.c0.tolist(),
+            "cmax_cm2": self.cmax_cm2,
+            "start": self.start,
+            "goal": self.goal,
+            "nodes": [nd.to_dict() for nd in self.nodes],
+            "edges": [e.to_dict() for e in self.edges],
+        }
+
+    def to_json(self, indent: int | None = None) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ActionGraph:
+        missing = [k for k in ("c0", "cmax_cm2", "start", "goal", "nodes", "edges") if k not in d]
+        if missing:
+            raise ValueError(f"action graph JSON is missing key(s) {missing}")
+        nodes = [ActionNode.from_dict(n) for n in d["nodes"]]
+        edges = [Edge(e["from"], e["to"], e["F"], e["Q"], e.get("via", 0)) for e in d["edges"]]
+        return cls(nodes, edges, d["c0"], d["cmax_cm2"], d["start"], d["goal"])
+
+    @classmethod
+    def from_json(cls, text: str) -> ActionGraph:
+        return cls.from_dict(json.loads(text))
+
+
+# ----------------------------------------------------------------------------------------- builder
+
+#: what an action provider returns for one path sample: (type, aid, C_S (3x3), cost_s, heading or None)
+Action = tuple[str, Any, ArrayLike, float, float | None]
+ActionProvider = Callable[[int, NDArray[np.float64]], Sequence[Action]]
+
+
+def _turn_qs(dphi: NDArray[np.float64], heading: NDArray[np.float64], k: tuple[float, float], b: float):
+    return np.array([turn_q(float(d), k, b, float(h)) for d, h in zip(dphi, heading, strict=True)]).reshape(-1, 3, 3)
+
+
+def build_action_graph(
+    path: Any,
+    odometry: Any,
+    action_providers: Sequence[ActionProvider],
+    c0: ArrayLike,
+    cmax_cm2: float,
+    *,
+    start_heading: float | None = None,
+    goal_heading: float | None = None,
+    turn_cost_per_rad: float = 0.0,
+    prune_from: str = "zero",
+) -> ActionGraph:
+    """Build the action graph along ``path`` (paper 5.2).
+
+    Args:
+        path: a :class:`planning.path.Path` (``points``, ``s``, ``headings``).
+        odometry: ``k_r``, ``k_l``, ``wheel_base`` (``uncertainty.odometry.OdometryModel``,
+            ``sim.scenario.Odometry`` or a mapping).
+        action_providers: callables ``provider(i, pose) -> [(type, aid, C_S, cost_s, heading), ...]`` giving
+            the actions possible at path sample ``i`` with nominal pose ``pose = [x_i, y_i, headings[i]]``:
+            ``C_S`` the covariance the action yields, ``cost_s`` its cost without any turning, ``heading`` the
+            heading the robot must turn to on the spot for it (None: the path heading, e.g. overhead cameras).
+        c0: covariance at the start; ``cmax_cm2``: the bound on the 95 % area (cm²).
+        start_heading, goal_heading: the robot's heading at the start and the heading wanted at the goal
+            (default: the path's first and last headings); the turns are part of the first/last edges.
+        turn_cost_per_rad: added to an action's cost per radian of EXTRA turning it needs (to its heading
+            and back to the path, minus the turn the path makes there anyway), e.g. the scenario's
+            ``CostTable.turn_per_rad``.
+        prune_from: which covariance after an action bounds the reach of its edges. ``"zero"`` (default):
+            the zero matrix, so an edge is dropped only when odometry alone breaks the bound (Loewner
+            monotonicity makes this exact: no feasible sequence is lost). ``"best_cs"``: the paper's G_D,
+            the action covariance of smallest area in the graph (fewer edges; not a Loewner lower bound of
+            merged covariances, so it may lose sequences). Edges from the start use ``c0`` either way.
+
+    Motion model: the robot leaves sample ``i`` with the path heading ``headings[i]``, turns on the spot to
+    the bearing of the next sample, drives straight to it, and at each following sample ``m`` turns to
+    ``headings[m]`` (the ``ahead`` entries are taken after that turn) -- or, arriving at a node, to the
+    node's heading. An action node at sample ``i`` with heading ``psi`` first turns from ``psi`` back to
+    ``headings[i]``. Nodes at the same sample are linked in node order by a turn alone. Nodes are ordered
+    start, then the actions of samples 0, 1, ..., then the goal; edges go from every node to every later
+    node it can reach, and the search for the reach stops at the first path sample whose area, from the
+    ``prune_from`` covariance, exceeds the bound.
+    """
+    od = OdometryModel.of(odometry)
+    k, b = od.k, od.wheel_base
+    pts = np.asarray(path.points, dtype=float)
+    s_arr = np.asarray(path.s, dtype=float)
+    hd = np.asarray(path.headings, dtype=float)
+    n_s = len(pts)
+    if n_s < 1:
+        raise ValueError("the path has no samples")
+    c0 = validate_covariance(c0, 3, "c0")
+    cmax = float(cmax_cm2)
+    if prune_from not in ("zero", "best_cs"):
+        raise ValueError(f"prune_from must be 'zero' or 'best_cs', got {prune_from!r}")
+    h_start = float(hd[0] if start_heading is None else start_heading)
+    h_goal = float(hd[-1] if goal_heading is None else goal_heading)
+
+    # chords between samples: length and bearing (the heading the robot drives them with)
+    if n_s > 1:
+        d = np.diff(pts, axis=0)
+        dist = np.hypot(d[:, 0], d[:, 1])
+        beta = np.arctan2(d[:, 1], d[:, 0])
+    else:
+        dist = beta = np.zeros(0)
+
+    # ---- nodes: start, actions per sample, goal
+    node_sample: list[int] = [0]
+    node_heading: list[float] = [h_start]
+    raw: list[tuple[str, Any, Any, float]] = [("start", None, None, 0.0)]
+    for i in range(n_s):
+        pose = np.array([pts[i, 0], pts[i, 1], hd[i]])
+        h_in = h_start if i == 0 else float(beta[i - 1])   # the heading the robot arrives with
+        for provider in action_providers:
+            for act in provider(i, pose.copy()) or ():
+                typ, aid, cs, cost, heading = act
+                psi = float(hd[i] if heading is None else heading)
+                extra = (abs(float(wrap_angle(psi - h_in))) + abs(float(wrap_angle(hd[i] - psi)))
+                         - abs(float(wrap_angle(hd[i] - h_in))))
+                node_sample.append(i)
+                node_heading.append(float(wrap_angle(psi)))
+                raw.append((str(typ), aid, cs, float(cost) + turn_cost_per_rad * max(extra, 0.0)))
+    node_sample.append(n_s - 1)
+    node_heading.append(h_goal)
+    raw.append(("goal", None, None, 0.0))
+    N = len(raw)
+    samp = np.array(node_sample)
+    psi = np.array(node_heading)
+    cs_list = [None if r[2] is None else validate_covariance(r[2], 3, f"C_S of node {j}") for j, r in enumerate(raw)]
+    if prune_from == "best_cs" and any(c is not None for c in cs_list):
+        acts = [c for c in cs_list if c is not None]
+        c_prune = acts[int(np.argmin([float(area95_cm2(c)) for c in acts]))]
+    else:
+        c_prune = np.zeros((3, 3))
+
+    # ---- legs: drive from sample m to m + 1 (turn to the chord bearing first), then the pass turn at m + 1
+    leg_F = np.empty((max(n_s - 1, 0), 3, 3))
+    leg_Q = np.empty((max(n_s - 1, 0), 3, 3))
+    for m in range(n_s - 1):
+        Fd, Qd = straight_segment_fq(float(dist[m]), float(beta[m]), k, b)
+        Qt = turn_q(float(wrap_angle(beta[m] - hd[m])), k, b, float(hd[m]))
+        leg_F[m], leg_Q[m] = Fd, Fd @ Qt @ Fd.T + Qd
+    pass_Q = _turn_qs(wrap_angle(hd[1:] - beta), beta, k, b) if n_s > 1 else np.zeros((0, 3, 3))
+    # arrival turn of every node (from the bearing it arrives with), used by edges from earlier samples
+    arr_T = np.zeros((N, 3, 3))
+    for j in range(N):
+        if samp[j] > 0:
+            arr_T[j] = turn_q(float(wrap_angle(psi[j] - beta[samp[j] - 1])), k, b, float(beta[samp[j] - 1]))
+    nodes_at = [np.flatnonzero(samp == i) for i in range(n_s)]
+
+    # base chain per sample (from headings[i], no initial turn), extended while the area from the pruning
+    # covariance could stay under the bound for some node leaving this sample
+    base_cache: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
+
+    def base_chain(i: int, C_from: NDArray[np.float64]):
+        F = np.eye(3)
+        Q = np.zeros((3, 3))
+        Fs, Qpre, Qpass = [], [], []
+        for m in range(i, n_s - 1):
+            F = leg_F[m] @ F
+            Q = leg_F[m] @ Q @ leg_F[m].T + leg_Q[m]
+            Fs.append(F)
+            Qpre.append(Q)
+            Q = Q + pass_Q[m]
+            Qpass.append(Q)
+            if float(area95_cm2(F @ C_from @ F.T + Q)) > cmax:
+                break
+        if not Fs:
+            return np.zeros((0, 3, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3))
+        return np.array(Fs), np.array(Qpre), np.array(Qpass)
+
+    nodes: list[ActionNode] = []
+    e_src: list[NDArray] = []
+    e_dst: list[NDArray] = []
+    e_F: list[NDArray] = []
+    e_Q: list[NDArray] = []
+    e_via: list[NDArray] = []
+    for u in range(N):
+        i = int(samp[u])
+        C_from = c0 if u == 0 else c_prune
+        key = 0 if u == 0 else 1
+        if u == 0:
+            Fb, Qpre_b, Qpass_b = base_chain(i, C_from)
+        else:
+            if (i, key) not in base_cache:
+                base_cache.clear()
+                base_cache[(i, key)] = base_chain(i, C_from)
+            Fb, Qpre_b, Qpass_b = base_cache[(i, key)]
+        Q0 = turn_q(float(wrap_angle(hd[i] - psi[u])), k, b, float(psi[u]))
+        FQ0 = Fb @ Q0 @ np.swapaxes(Fb, 1, 2) if len(Fb) else np.zeros((0, 3, 3))
+        Qpre = Qpre_b + FQ0
+        Qpass = Qpass_b + FQ0
+        # ahead: pass samples i+1.. while the area from C_from stays within the bound
+        if len(Fb):
+            a_pass = area95_cm2(propagate_batch(Fb, C_from, Qpass))
+            bad = np.flatnonzero(a_pass > cmax)
+            M = int(bad[0]) if len(bad) else len(Fb)
+        else:
+            M = 0
+        # candidate targets: later nodes at sample i, then nodes at samples i+1 .. i+M+1 (arrival may be
+        # feasible at the first sample whose pass is not)
+        same = nodes_at[i][nodes_at[i] > u]
+        dsts, Fs, Qs, vias = [], [], [], []
+        if len(same):
+            Qt = np.array([turn_q(float(wrap_angle(psi[v] - psi[u])), k, b, float(psi[u])) for v in same])
+            ok = area95_cm2(C_from + Qt) <= cmax
+            dsts.append(same[ok])
+            Fs.append(np.broadcast_to(np.eye(3), (int(ok.sum()), 3, 3)))
+            Qs.append(Qt[ok])
+            vias.append(np.zeros(int(ok.sum()), dtype=np.int64))
+        last = min(M + 1, len(Fb))
+        if last:
+            tgt = np.concatenate([nodes_at[j] for j in range(i + 1, i + 1 + last)])
+            if len(tgt):
+                mi = samp[tgt] - i - 1
+                Fv = Fb[mi]
+                Qv = Qpre[mi] + arr_T[tgt]
+                ok = area95_cm2(propagate_batch(Fv, C_from, Qv)) <= cmax
+                dsts.append(tgt[ok])
+                Fs.append(Fv[ok])
+                Qs.append(Qv[ok])
+                vias.append(mi[ok].astype(np.int64))
+        if dsts:
+            dd = np.concatenate(dsts)
+            e_src.append(np.full(len(dd), u, dtype=np.int64))
+            e_dst.append(dd)
+            e_F.append(np.concatenate(Fs))
+            e_Q.append(np.concatenate(Qs))
+            e_via.append(np.concatenate(vias))
+        typ, aid, _, cost = raw[u]
+        nodes.append(ActionNode(
+            id=u, s_m=float(s_arr[i]), pose=[pts[i, 0], pts[i, 1], psi[u]], type=typ, aid=aid, cov=cs_list[u],
+            cost_s=cost, ahead=Ahead(s_arr[i + 1:i + 1 + M], Fb[:M], Qpass[:M]),
+        ))
+
+    def cat(xs: list[NDArray], shape: tuple[int, ...]) -> NDArray:
+        return np.concatenate(xs) if xs else np.zeros(shape)
+
+    edges = EdgeArrays(cat(e_src, (0,)).astype(np.int64), cat(e_dst, (0,)).astype(np.int64),
+                       cat(e_F, (0, 3, 3)), cat(e_Q, (0, 3, 3)), cat(e_via, (0,)).astype(np.int64))
+    return ActionGraph(nodes, edges, c0, cmax, start=0, goal=N - 1)

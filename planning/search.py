@@ -1,0 +1,747 @@
+"""Searches for the cheapest feasible sequence of positioning actions (paper 5.3, DESIGN.md 7.4).
+
+All four work on an :class:`planning.graph.ActionGraph` and use its propagation rule (every intermediate
+path sample and every arrival within ``cmax_cm2``); each returns a :class:`PlanResult` whose profile is
+re-computed by :meth:`ActionGraph.check_sequence`.
+
+* :func:`conservative` -- the paper's G_C: an edge is kept only when it stays under the bound starting
+  from the action's own covariance ``C_S`` at its source (``c0`` at the start; an edge from a node without
+  an action other than the start is dropped), then Dijkstra on the cost. The merge never makes the
+  covariance worse than ``C_S`` and propagation is monotone, so its plans are always feasible; it can fail
+  where a feasible sequence exists (a better covariance than ``C_S`` would be needed).
+* :func:`dp` -- the pseudo-polynomial dynamic program exactly as printed in section 5.3: ``C[v, t]`` holds
+  the minimum-area covariance over paths to ``v`` of total cost ``<= t``; ``T_max`` defaults to the
+  largest cost of any start-goal path (a search on the costs alone). Not exact (DESIGN.md 7.4).
+* :func:`fpas` -- cost scaling (Lorenz and Raz 2001) on top of the same table; with ``keep="pareto"``
+  (default) each ``C[v, t]`` cell keeps its Loewner-minimal covariances, which makes the scaled table
+  exact and gives the ``(1 + eps)`` guarantee; ``keep="min-area"`` is the paper's cell.
+* :func:`pareto` -- exact: every non-dominated ``(cost, covariance)`` label per node, nodes in topological
+  order. Label ``a`` dominates ``b`` when ``t_a <= t_b`` and ``C_b - C_a`` is PSD (full 3x3).
+
+How the exact searches stay fast. Labels are handled as arrays, one node at a time (all candidates of a
+node in one batch). Dominance is tested on the cost and the diagonal first and by the principal minors
+only for the pairs that pass. Labels that cannot lead to a plan cheaper than a known feasible one are
+dropped: the lower bound is the cost-to-go of a relaxation in which the covariance after an action is
+replaced by ``merge(Q_e, C_S)`` (:class:`_Relaxation`; monotone, so never above the truth) and the known
+plans come from the min-area table and from the conservative cost-to-go. On the bench graphs this bound
+is within about 1 % of the optimum, which removes most labels; its gap grows with the length of the path,
+and so does the number of labels that survive (see :mod:`planning.bench`).
+
+Failure reasons: :data:`NO_FEASIBLE` ("no feasible sequence under C_max") and :data:`TMAX_EXCEEDED`
+("T_max exceeded", the printed DP's only failure); :attr:`PlanResult.detail` says more.
+
+Integer costs. The paper's costs are integer seconds, and :func:`dp` indexes its table by the integer
+total cost: it rejects non-integer costs unless ``cost_unit`` is given, in which case each cost is
+rounded UP to a multiple of ``cost_unit`` for the table (the reported cost is always the true sum).
+
+Implementation note on :func:`dp`: the printed loop relaxes every edge at every ``t``. A cell ``C[u, t']``
+that was copied from ``C[u, t' - 1]`` offers its successors exactly the candidate it offered before, which
+was then either taken or rejected, and areas in a column only decrease, so it can never pass the strict
+test ``|C_temp| < |C[v, t]|`` again. The implementation therefore relaxes only the edges out of cells that
+changed (``P[u, t'] != nil``), in the printed order (edges by topological order of their source; within a
+node and ``t``, the first edge reaching the smallest area wins), which yields the same table, the same
+pointers and the same answer at a fraction of the work; ``tests/test_planning.py`` checks it against a
+line-by-line transcription of the printed procedure.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planning.graph import ActionGraph, Compiled, _within, area95_cm2, merge_batch, propagate_batch
+
+__all__ = ["NO_FEASIBLE", "TMAX_EXCEEDED", "PlanResult", "conservative", "dp", "fpas", "pareto", "plan"]
+
+NO_FEASIBLE = "no feasible sequence under C_max"
+TMAX_EXCEEDED = "T_max exceeded"
+_DOM_RTOL = 1e-12
+
+
+@dataclass
+class PlanResult:
+    """Outcome of a search. ``actions``: node ids in travel order (start and goal excluded); ``profile``:
+    ``(s_m, area95_cm2)`` at the start, every intermediate path sample, every arrival and after every action
+    (by :meth:`ActionGraph.check_sequence`); ``cost_s``/``max_area95_cm2`` are None on failure."""
+
+    method: str
+    ok: bool
+    reason: str
+    cost_s: float | None
+    actions: list[int]
+    profile: list[tuple[float, float]]
+    max_area95_cm2: float | None
+    detail: str = ""
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self, graph: ActionGraph) -> dict[str, Any]:
+        """The stable ``plan.json`` fields (issue 6)."""
+        return {
+            "method": self.method,
+            "ok": self.ok,
+            "reason": self.reason,
+            "cost_s": self.cost_s,
+            "actions": [{"node": a, "s_m": graph.node(a).s_m, "type": graph.node(a).type,
+                         "aid": graph.node(a).to_dict()["aid"]} for a in self.actions],
+            "max_area95_cm2": self.max_area95_cm2,
+            "profile": [{"s_m": s, "area95_cm2": a} for s, a in self.profile],
+        }
+
+
+def _result(graph: ActionGraph, method: str, seq: list[int] | None, reason: str = "", detail: str = "",
+            stats: dict[str, Any] | None = None) -> PlanResult:
+    """Turn a sequence of compiled indices (start..goal) into a checked PlanResult."""
+    stats = stats or {}
+    if seq is None:
+        return PlanResult(method, False, reason, None, [], [], None, detail, stats)
+    cg = graph.compiled()
+    ids = [int(cg.ids[i]) for i in seq]
+    actions = [a for a in ids if a not in (graph.start, graph.goal)]
+    ok, profile = graph.check_sequence(ids)
+    # the searches apply the same rule to the same numbers in batches; allow for the last bits of rounding
+    if not ok and (len(profile) < 2 or max(a for _, a in profile) > graph.cmax_cm2 * (1 + 1e-9)):
+        raise RuntimeError(f"{method} returned a sequence that breaks the propagation rule: {ids}")
+    return PlanResult(method, True, "", graph.sequence_cost(actions), actions, profile,
+                      max(a for _, a in profile), detail, stats)
+
+
+# ----------------------------------------------------------------------------------------- helpers
+
+
+def _start_covs(cg: Compiled) -> NDArray[np.float64]:
+    """The conservative covariance after each node: its C_S (c0 at the start)."""
+    C = cg.cs.copy()
+    C[cg.start] = cg.c0
+    return C
+
+
+_UPPER = (np.array([0, 1, 2, 0, 0, 1]), np.array([0, 1, 2, 1, 2, 2]))
+
+
+def _psd6(D: NDArray[np.float64], tol: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """PSD test of symmetric 3x3 matrices given by their upper triangles ``D`` (P, 6) =
+    ``[d00, d11, d22, d01, d02, d12]``, shifted by ``tol * I``: all principal minors >= 0."""
+    a, b, c = D[:, 0] + tol, D[:, 1] + tol, D[:, 2] + tol
+    d, e, f = D[:, 3], D[:, 4], D[:, 5]
+    m2c = b * c - f * f
+    det = a * m2c - d * (d * c - f * e) + e * (d * f - b * e)
+    return (a >= 0) & (b >= 0) & (c >= 0) & (a * b - d * d >= 0) & (a * c - e * e >= 0) & (m2c >= 0) & (det >= 0)
+
+
+def _dominated_u(Ua: NDArray[np.float64], ta: NDArray[np.float64], Ub: NDArray[np.float64],
+                 tb: NDArray[np.float64], earlier_only: bool = False) -> NDArray[np.bool_]:
+    """For each label b (upper triangles ``Ub``): is there an a with ``t_a <= t_b`` and ``C_b - C_a`` PSD?
+    With ``earlier_only`` (``Ua is Ub``) only ``a < b`` counts. The cost and the diagonal screen the pairs;
+    the principal minors are computed for the survivors only."""
+    tol = _DOM_RTOL * (Ua[:, :3].sum(1)[:, None] + Ub[:, :3].sum(1)[None, :])
+    m = ta[:, None] <= tb[None, :]
+    if earlier_only:
+        m &= np.arange(len(Ua))[:, None] < np.arange(len(Ub))[None, :]
+    for k in range(3):
+        m &= Ub[None, :, k] - Ua[:, None, k] >= -tol
+    i, j = np.nonzero(m)
+    out = np.zeros(len(Ub), dtype=bool)
+    if len(i):
+        out[j[_psd6(Ub[j] - Ua[i], tol[i, j])]] = True
+    return out
+
+
+def _pareto_keep(t: NDArray[np.float64], C: NDArray[np.float64], block: int = 64) -> NDArray[np.int64]:
+    """Indices of the non-dominated labels among ``(t, C)``, in (t, trace) order.
+
+    A label can only be dominated by one earlier in that order, so near-equal labels never remove each other.
+    Candidates are screened in blocks, against the labels kept so far and within the block (dominance is
+    transitive, so a label dominated by a dropped one is dominated by a kept one too).
+    """
+    n = len(t)
+    tr = np.trace(C, axis1=1, axis2=2)
+    order = np.lexsort((tr, t))
+    if n <= 1:
+        return order
+    t = t[order]
+    U = C[order][:, _UPPER[0], _UPPER[1]]
+    keep = np.zeros(n, dtype=bool)
+    kept = np.zeros(0, dtype=np.int64)
+    for lo in range(0, n, block):
+        hi = min(n, lo + block)
+        dom = _dominated_u(U[lo:hi], t[lo:hi], U[lo:hi], t[lo:hi], earlier_only=True)
+        if len(kept):
+            rest = np.flatnonzero(~dom)
+            dom[rest] |= _dominated_u(U[kept], t[kept], U[lo + rest], t[lo + rest])
+        new = lo + np.flatnonzero(~dom)
+        keep[new] = True
+        kept = np.concatenate([kept, new])
+    return order[keep]
+
+
+def _dag_cost_bounds(cg: Compiled, weights: NDArray[np.float64]) -> tuple[float, float, int]:
+    """Smallest and largest total weight of a start-goal path, and the most positive-weight nodes on one
+    (inf, -inf, 0 when the goal is unreachable). Nodes are in topological order."""
+    n = cg.n
+    lo = np.full(n, math.inf)
+    hi = np.full(n, -math.inf)
+    cnt = np.full(n, -1, dtype=np.int64)
+    lo[cg.start] = hi[cg.start] = 0.0
+    cnt[cg.start] = 0
+    pos = (weights > 0).astype(np.int64)
+    for u in range(n):
+        if not math.isfinite(lo[u]):
+            continue
+        a, b = cg.out_ptr[u], cg.out_ptr[u + 1]
+        if a == b:
+            continue
+        v = cg.dst[a:b]
+        np.minimum.at(lo, v, lo[u] + weights[v])
+        np.maximum.at(hi, v, hi[u] + weights[v])
+        np.maximum.at(cnt, v, cnt[u] + pos[v])
+    return float(lo[cg.goal]), float(hi[cg.goal]), int(max(cnt[cg.goal], 0))
+
+
+# ----------------------------------------------------------------------------------------- G_C
+
+
+def _gc_edges(cg: Compiled) -> NDArray[np.bool_]:
+    """Mask of the edges of the conservative graph G_C: within the bound (every intermediate sample and
+    the arrival) starting from the source's C_S (c0 at the start); none from other nodes without action."""
+    Cst = _start_covs(cg)
+    usable = cg.act.copy()
+    usable[cg.start] = True
+    arr = propagate_batch(cg.F, Cst[cg.src], cg.Q)
+    keep = usable[cg.src] & _within(area95_cm2(arr), cg.cmax)
+    for u in np.flatnonzero(usable):
+        a, b = cg.out_ptr[u], cg.out_ptr[u + 1]
+        if a < b and np.any(cg.via[a:b] > 0):
+            vm = cg.via_max_area(int(u), Cst[u][None])[0]
+            keep[a:b] &= _within(vm[cg.via[a:b]], cg.cmax)
+    return keep
+
+
+def conservative(graph: ActionGraph) -> PlanResult:
+    """The conservative graph G_C and Dijkstra on the cost (paper 5.3; module docstring)."""
+    t0 = time.perf_counter()
+    cg = graph.compiled()
+    if not _within(area95_cm2(cg.c0), cg.cmax):
+        return _result(graph, "conservative", None, NO_FEASIBLE, "c0 itself exceeds C_max")
+    keep = _gc_edges(cg)
+    # Dijkstra with node costs on the kept edges
+    dist = np.full(cg.n, math.inf)
+    prev = np.full(cg.n, -1, dtype=np.int64)
+    dist[cg.start] = 0.0
+    heap = [(0.0, cg.start)]
+    done = np.zeros(cg.n, dtype=bool)
+    while heap:
+        d, u = heapq.heappop(heap)
+        if done[u]:
+            continue
+        done[u] = True
+        if u == cg.goal:
+            break
+        a, b = cg.out_ptr[u], cg.out_ptr[u + 1]
+        for k in range(a, b):
+            if not keep[k]:
+                continue
+            v = int(cg.dst[k])
+            nd = d + float(cg.cost[v])
+            if nd < dist[v]:
+                dist[v], prev[v] = nd, u
+                heapq.heappush(heap, (nd, v))
+    stats = {"edges": len(cg.src), "edges_gc": int(keep.sum()), "ms": 1e3 * (time.perf_counter() - t0)}
+    if not math.isfinite(dist[cg.goal]):
+        return _result(graph, "conservative", None, NO_FEASIBLE,
+                       "the goal is not reachable in the conservative graph G_C", stats)
+    seq = [cg.goal]
+    while seq[-1] != cg.start:
+        seq.append(int(prev[seq[-1]]))
+    res = _result(graph, "conservative", seq[::-1], stats=stats)
+    res.stats["ms"] = 1e3 * (time.perf_counter() - t0)
+    return res
+
+
+# ----------------------------------------------------------------------------------------- bounds
+
+
+def _cost_to_go(cg: Compiled, keep: NDArray[np.bool_] | None = None,
+                cost: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """Cheapest cost from each node to the goal on costs alone, over all edges or the ``keep`` ones
+    (inf when unreachable). Over the G_C edges it is the cost of a plan that is feasible from any
+    covariance below the node's C_S: an upper bound on the cost still to pay from a label there."""
+    cost = cg.cost if cost is None else cost
+    h = np.full(cg.n, math.inf)
+    h[cg.goal] = 0.0
+    for u in range(cg.n - 1, -1, -1):
+        a, b = cg.out_ptr[u], cg.out_ptr[u + 1]
+        if a < b:
+            v = cg.dst[a:b]
+            w = cost[v] + h[v]
+            if keep is not None:
+                w = np.where(keep[a:b], w, math.inf)
+            h[u] = min(h[u], float(np.min(w)))
+    return h
+
+
+class _Relaxation:
+    """Which edge may follow which in a relaxed problem whose covariances are Loewner-below the true ones.
+
+    Arriving at ``x`` by edge ``e`` the covariance is ``F C F^T + Q_e >= Q_e``, so after the action at
+    ``x`` it is at least ``M_e = merge(Q_e, C_S,x)`` (``Q_e`` at nodes without action). Every continuation
+    feasible from the true covariance is feasible from ``M_e`` (monotonicity). ``follow[x]`` is the boolean
+    matrix (in-edges of x) x (out-edges of x) of the pairs feasible from ``M_e``. The cost-to-go on this
+    relaxation (:meth:`cost_to_go`) is a lower bound on the cost still to pay after arriving by ``e``, much
+    tighter than the cost-only one, which assumes a perfect covariance after every action.
+    """
+
+    def __init__(self, cg: Compiled) -> None:
+        self.cg = cg
+        self.follow: list[NDArray[np.bool_] | None] = [None] * cg.n
+        for x in range(cg.n):
+            inc = cg.in_edges[x]
+            a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
+            if not len(inc) or a == b:
+                continue
+            R = np.broadcast_to(cg.cs[x], (len(inc), 3, 3))
+            Ms = merge_batch(cg.Q[inc], R) if cg.act[x] else cg.Q[inc]
+            reach = np.count_nonzero(_within(cg.via_max_area(x, Ms)[:, 1:], cg.cmax), axis=1)
+            arr = propagate_batch(cg.F[None, a:b], Ms[:, None], cg.Q[None, a:b])
+            self.follow[x] = _within(area95_cm2(arr), cg.cmax) & (cg.via[None, a:b] <= reach[:, None])
+
+    def cost_to_go(self, cost: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Lower bound per edge on the cost still to pay after arriving by it (its end's cost excluded)."""
+        cg = self.cg
+        hL = np.full(len(cg.src), math.inf)
+        for x in range(cg.n - 1, -1, -1):
+            inc = cg.in_edges[x]
+            if not len(inc):
+                continue
+            if x == cg.goal:
+                hL[inc] = 0.0
+                continue
+            f = self.follow[x]
+            if f is None:
+                continue
+            a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
+            go = cost[cg.dst[a:b]] + hL[a:b]
+            hL[inc] = np.where(f, go[None], math.inf).min(axis=1)
+        return hL
+
+
+def _ranges(lo: NDArray[np.int64], hi: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Concatenated ``arange(lo[i], hi[i])`` and, for each element, its ``i``."""
+    n = hi - lo
+    total = int(n.sum())
+    which = np.repeat(np.arange(len(lo)), n)
+    start = np.cumsum(n) - n
+    return lo[which] + (np.arange(total) - start[which]), which
+
+
+def _reach(cg: Compiled, nodes: NDArray[np.int64], M: NDArray[np.float64]) -> NDArray[np.int64]:
+    """For labels (node, covariance after its action): how many leading samples of the node's ahead list
+    stay within the bound (an edge with ``via <= reach`` passes them all)."""
+    lo, hi = cg.ah_ptr[nodes], cg.ah_ptr[nodes + 1]
+    r = hi - lo
+    idx, which = _ranges(lo, hi)
+    if len(idx):
+        bad = ~_within(area95_cm2(propagate_batch(cg.ah_f[idx], M[which], cg.ah_q[idx])), cg.cmax)
+        np.minimum.at(r, which[bad], (idx - lo[which])[bad])
+    return r
+
+
+# ----------------------------------------------------------------------------------------- label search
+
+
+class _Pool:
+    """Growing label pool; the labels of one node are contiguous, ``[lo[v], hi[v])``."""
+
+    def __init__(self, cg: Compiled, cap: int = 1024) -> None:
+        self.cg = cg
+        self.C = np.empty((cap, 3, 3))
+        self.t = np.empty(cap)
+        self.reach = np.zeros(cap, dtype=np.int64)
+        self.back = np.empty(cap, dtype=np.int64)    # pool index of the predecessor label (-1 at the start)
+        self.lo = np.zeros(cg.n, dtype=np.int64)
+        self.hi = np.zeros(cg.n, dtype=np.int64)
+        self.size = 0
+
+    def store(self, v: int, C: NDArray[np.float64], t: NDArray[np.float64], back: NDArray[np.int64]) -> None:
+        L = len(t)
+        while self.size + L > len(self.t):
+            cap = 2 * len(self.t)
+            self.C = np.resize(self.C, (cap, 3, 3))
+            self.t, self.back = np.resize(self.t, cap), np.resize(self.back, cap)
+            self.reach = np.resize(self.reach, cap)
+        a, b = self.size, self.size + L
+        self.C[a:b], self.t[a:b], self.back[a:b] = C, t, back
+        self.reach[a:b] = _reach(self.cg, np.full(L, v), C) if v != self.cg.goal else 0
+        self.lo[v], self.hi[v] = a, b
+        self.size = b
+
+    def sequence(self, k: int) -> list[int]:
+        node_of = np.empty(self.size, dtype=np.int64)
+        for v in range(self.cg.n):
+            node_of[self.lo[v]:self.hi[v]] = v
+        seq = []
+        while k >= 0:
+            seq.append(int(node_of[k]))
+            k = int(self.back[k])
+        return seq[::-1]
+
+
+def _slack(x: float) -> float:
+    return x + 1e-9 * max(1.0, abs(x)) if math.isfinite(x) else x
+
+
+@dataclass
+class _SearchOutcome:
+    cost: float                  # in the units of the costs searched (inf when no plan)
+    seq: list[int] | None
+    labels: int
+    candidates: int
+    peak: int
+    ub: float
+
+
+def _label_search(cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float64], ub: float, keep: str,
+                  h_c: NDArray[np.float64] | None = None) -> _SearchOutcome:
+    """Labels in topological order (the section 5.3 table filled node by node instead of cost by cost).
+
+    A label is (t, covariance after the node's action, predecessor label). Candidates at ``v``: every label
+    of a predecessor ``u`` whose reach covers the edge's intermediate samples, whose arrival is within the
+    bound and for which ``t + cost_v + hL[edge] <= ub`` (``hL`` a lower bound on the cost still to pay).
+    ``keep="pareto"``: the non-dominated candidates (exact). ``keep="min-area"``: the paper's cell,
+    per total cost the least-area covariance, kept only where it beats every cheaper one. With ``h_c``
+    (an upper bound on the cost-to-go from a label at each node) the bound ``ub`` tightens as labels appear.
+    Returns the cheapest label at the goal.
+    """
+    pool = _Pool(cg)
+    pool.store(cg.start, cg.c0[None], np.zeros(1), np.array([-1]))
+    if h_c is not None:
+        ub = min(ub, h_c[cg.start])
+    peak, cands = 1, 0
+    for v in range(cg.n):
+        if v == cg.start:
+            continue
+        inc = cg.in_edges[v]
+        if not len(inc):
+            continue
+        srcs = cg.src[inc]
+        if not (pool.hi[srcs] - pool.lo[srcs]).any():
+            continue
+        idx, which = _ranges(pool.lo[srcs], pool.hi[srcs])
+        e = inc[which]
+        t = pool.t[idx] + cost[v]
+        ok = (cg.via[e] <= pool.reach[idx]) & (t + hL[e] <= _slack(ub))
+        if not ok.any():
+            continue
+        idx, e, t = idx[ok], e[ok], t[ok]
+        C = propagate_batch(cg.F[e], pool.C[idx], cg.Q[e])
+        area = area95_cm2(C)
+        ok = _within(area, cg.cmax)
+        if not ok.any():
+            continue
+        idx, e, t, C, area = idx[ok], e[ok], t[ok], C[ok], area[ok]
+        cands += len(t)
+        if keep == "min-area":
+            order = np.lexsort((e, area, t))
+            run = np.minimum.accumulate(area[order])
+            sel = order[np.concatenate([[True], area[order][1:] < run[:-1]])]
+            C, t, idx = C[sel], t[sel], idx[sel]
+        if cg.act[v]:
+            C = merge_batch(C, np.broadcast_to(cg.cs[v], C.shape))
+        if keep == "pareto":
+            sel = _pareto_keep(t, C)
+            C, t, idx = C[sel], t[sel], idx[sel]
+        pool.store(v, C, t, idx)
+        peak = max(peak, len(t))
+        if h_c is not None:
+            ub = min(ub, float(t.min()) + h_c[v])
+    g = cg.goal
+    if pool.hi[g] == pool.lo[g]:
+        return _SearchOutcome(math.inf, None, pool.size, cands, peak, ub)
+    k = int(pool.lo[g] + np.argmin(pool.t[pool.lo[g]:pool.hi[g]]))
+    return _SearchOutcome(float(pool.t[k]), pool.sequence(k), pool.size, cands, peak, ub)
+
+
+def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
+    """Exact search: every non-dominated (cost, covariance) label per node, nodes in topological order.
+
+    Labels at a node hold the covariance after its action; label ``a`` dominates ``b`` when ``t_a <= t_b``
+    and ``C_b - C_a`` is PSD (DESIGN.md 7.4). Optimal: propagation, merging and the area are monotone in
+    the Loewner order, so a dominated label can never lead to a cheaper feasible plan. Labels that cannot
+    beat a known feasible plan are dropped as well: ``t + hL(edge) > UB``, where ``hL`` is the relaxed
+    cost-to-go of :class:`_Relaxation` (a lower bound) and ``UB`` the cheapest of ``upper_bound``
+    (optional), the paper's min-area table filled with the same bounds, and ``t + h_C(v)`` over the labels
+    made so far (``h_C``: the cost-to-go in the conservative graph G_C, feasible from any covariance below
+    the node's ``C_S``). Pruning by a bound never removes a plan cheaper than the bound, so this stays exact.
+    """
+    t0 = time.perf_counter()
+    cg = graph.compiled()
+    if not _within(area95_cm2(cg.c0), cg.cmax):
+        return _result(graph, "pareto", None, NO_FEASIBLE, "c0 itself exceeds C_max")
+    hL = _Relaxation(cg).cost_to_go(cg.cost)
+    h_c = _cost_to_go(cg, _gc_edges(cg))
+    ub = math.inf if upper_bound is None else float(upper_bound)
+    seed = _label_search(cg, cg.cost, hL, ub, "min-area", h_c)
+    t_seed = time.perf_counter()
+    out = _label_search(cg, cg.cost, hL, min(seed.ub, seed.cost), "pareto", h_c)
+    stats = {"labels": out.labels, "candidates": out.candidates, "max_labels_per_node": out.peak,
+             "upper_bound": float(min(seed.ub, seed.cost)), "seed_ms": 1e3 * (t_seed - t0)}
+    if out.seq is None:
+        stats["ms"] = 1e3 * (time.perf_counter() - t0)
+        return _result(graph, "pareto", None, NO_FEASIBLE, "no label reached the goal", stats)
+    res = _result(graph, "pareto", out.seq, stats=stats)
+    res.stats["ms"] = 1e3 * (time.perf_counter() - t0)
+    return res
+
+
+# ----------------------------------------------------------------------------------------- the printed DP
+
+
+def _integer_costs(cg: Compiled, cost_unit: float | None) -> NDArray[np.int64]:
+    if cost_unit is None:
+        r = np.round(cg.cost)
+        bad = np.abs(cg.cost - r) > 1e-9
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            raise ValueError(f"dp needs integer costs (paper 5.2: integer seconds); node {int(cg.ids[k])} costs "
+                             f"{cg.cost[k]}; pass cost_unit (e.g. 1.0) to round costs up to its multiples")
+        return r.astype(np.int64)
+    unit = float(cost_unit)
+    if not unit > 0.0:
+        raise ValueError(f"cost_unit must be > 0, got {cost_unit}")
+    return np.ceil(cg.cost / unit - 1e-9).astype(np.int64)
+
+
+def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | None, list[int] | None, int, bool]:
+    """The section 5.3 program, by increasing ``t`` (module docstring, implementation note).
+
+    Table entries are kept only where they change (``P[v, t] != nil``): the pool holds, per change, the node,
+    ``t``, the arrival covariance ``C[v, t]`` and its area, the covariance after the action
+    ``C[v, t] (x) C_v`` and the predecessor entry. Candidates ``C[u, t - T_v] (x) C_u (+) C_uv`` are made
+    when ``C[u, .]`` changes and wait for their ``t``. At one ``t`` the nodes with positive cost only see
+    entries of earlier columns, so they are settled together; nodes of zero cost (the goal) see the same
+    column and are settled after, one by one in topological order, as the printed loop over the edges in
+    topological order does. Returns (t at which the goal was reached, sequence, entries, candidates left).
+    """
+    cmax = cg.cmax
+    node_l: list[int] = []
+    t_l: list[int] = []
+    area_l: list[float] = []
+    M_l: list[NDArray[np.float64]] = []
+    back_l: list[int] = []
+    cur = np.full(cg.n, math.inf)               # |C[v, t]| so far
+    last = np.full(cg.n, -1, dtype=np.int64)    # latest entry of each node
+    pending: dict[int, list[tuple[NDArray, ...]]] = {}
+    beyond = False
+
+    def add(nodes: NDArray[np.int64], t: int, C: NDArray[np.float64], area: NDArray[np.float64],
+            back: NDArray[np.int64]) -> None:
+        nonlocal beyond
+        act = cg.act[nodes]
+        M = C.copy()
+        if act.any():
+            M[act] = merge_batch(C[act], cg.cs[nodes[act]])
+        first = len(node_l)
+        node_l.extend(nodes.tolist())
+        t_l.extend([t] * len(nodes))
+        area_l.extend(area.tolist())
+        M_l.extend(list(M))
+        back_l.extend(back.tolist())
+        cur[nodes] = area
+        last[nodes] = first + np.arange(len(nodes))
+        # candidates along every out-edge of the new entries
+        e, which = _ranges(cg.out_ptr[nodes], cg.out_ptr[nodes + 1])
+        if not len(e):
+            return
+        reach = _reach(cg, nodes, M)
+        ok = cg.via[e] <= reach[which]
+        e, which = e[ok], which[ok]
+        Ct = propagate_batch(cg.F[e], M[which], cg.Q[e])
+        at = area95_cm2(Ct)
+        ok = _within(at, cmax)
+        e, which, Ct, at = e[ok], which[ok], Ct[ok], at[ok]
+        tt = np.maximum(t + tc[cg.dst[e]], 1)
+        late = tt > t_max
+        if late.any():
+            beyond = True
+            keep = ~late
+            e, which, Ct, at, tt = e[keep], which[keep], Ct[keep], at[keep], tt[keep]
+        for tv in np.unique(tt).tolist():
+            m = tt == tv
+            pending.setdefault(tv, []).append((cg.dst[e[m]], e[m], at[m], Ct[m], first + which[m]))
+
+    def settle(t: int, dst, e, at, Ct, src) -> NDArray[np.int64]:
+        """The printed rule for the candidates of one t: per node the first edge (in edge order) of least
+        area wins if it is strictly below |C[v, t - 1]|."""
+        order = np.lexsort((e, at, dst))
+        d = dst[order]
+        first = order[np.concatenate([[True], d[1:] != d[:-1]])]
+        win = first[at[first] < cur[dst[first]]]
+        if len(win):
+            add(dst[win], t, Ct[win], at[win], src[win])
+        return dst[win]
+
+    a0 = float(area95_cm2(cg.c0))
+    if not _within(a0, cmax):
+        return None, None, 0, False
+    add(np.array([cg.start]), 0, cg.c0[None], np.array([a0]), np.array([-1]))
+    zero = tc == 0
+    while pending:
+        t = min(pending)
+        if t > t_max:
+            break
+        while t in pending:
+            batches = pending.pop(t)
+            dst = np.concatenate([b[0] for b in batches])
+            e = np.concatenate([b[1] for b in batches])
+            at = np.concatenate([b[2] for b in batches])
+            Ct = np.concatenate([b[3] for b in batches])
+            src = np.concatenate([b[4] for b in batches])
+            pos = ~zero[dst]
+            if pos.any():
+                settle(t, dst[pos], e[pos], at[pos], Ct[pos], src[pos])
+            zr = np.flatnonzero(~pos)
+            if len(zr):
+                # zero-cost nodes: the smallest one first; its change may feed later zero-cost nodes at this t
+                v = int(dst[zr].min())
+                now = zr[dst[zr] == v]
+                rest = zr[dst[zr] != v]
+                if len(rest):
+                    pending.setdefault(t, []).append((dst[rest], e[rest], at[rest], Ct[rest], src[rest]))
+                settle(t, dst[now], e[now], at[now], Ct[now], src[now])
+        if last[cg.goal] >= 0:
+            k = int(last[cg.goal])
+            seq = []
+            while k >= 0:
+                seq.append(node_l[k])
+                k = back_l[k]
+            return t, seq[::-1], len(node_l), bool(pending) or beyond
+    return None, None, len(node_l), bool(pending) or beyond
+
+
+def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = None) -> PlanResult:
+    """The paper's dynamic program (section 5.3) with min-area cells, as printed (module docstring).
+
+    ``t_max`` defaults to the largest total cost of a start-goal path (in table units), the printed
+    ``T_max``. Non-integer costs raise ValueError unless ``cost_unit`` is given (costs rounded up to
+    multiples of it for the table; the reported cost is the true sum). ``C[v_s, 0]`` is ``c0`` (the printed
+    ``0`` would declare the start pose exact). The test ``|C_temp| <= C_max`` also covers the intermediate
+    path samples of the edge (the graph's rule).
+    """
+    t0 = time.perf_counter()
+    cg = graph.compiled()
+    tc = _integer_costs(cg, cost_unit)
+    lo, hi, _ = _dag_cost_bounds(cg, tc.astype(float))
+    if not math.isfinite(lo):
+        return _result(graph, "dp", None, NO_FEASIBLE, "the goal is not connected to the start in the graph")
+    T = max(int(hi), 1) if t_max is None else int(t_max)
+    t_found, seq, entries, left = _dp_printed(cg, tc, T)
+    stats = {"t_max": T, "entries": entries, "ms": 1e3 * (time.perf_counter() - t0)}
+    if seq is None:
+        detail = ("candidates remained beyond T_max" if left else
+                  "no candidate left: the min-area table holds no feasible sequence up to T_max")
+        return _result(graph, "dp", None, TMAX_EXCEEDED, detail, stats)
+    stats["t_found"] = t_found
+    res = _result(graph, "dp", seq, stats=stats)
+    res.stats["ms"] = 1e3 * (time.perf_counter() - t0)
+    return res
+
+
+# ----------------------------------------------------------------------------------------- FPAS
+
+
+def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResult:
+    """Fully polynomial approximation by cost scaling (Lorenz and Raz 2001) on top of the section 5.3 table.
+
+    1. Bounds ``LB <= OPT <= UB``: ``LB`` = the cheapest start-goal path on costs alone (at least the
+       smallest positive cost once a zero-cost plan is ruled out), ``UB`` = the dearest (the printed
+       ``T_max``), or the cost of the conservative plan or of the min-area table's plan if lower. With
+       ``h`` the most positive-cost nodes on a start-goal path, a test at ``c`` scales the costs by
+       ``delta = c / h`` (``floor``) and fills the table up to ``h``: a plan found costs
+       ``<= 2 c`` (then ``UB <-`` its cost), none found means ``OPT > c`` (``LB <- c``). Tests at
+       ``c = sqrt(LB UB / 2)`` until ``UB <= 3 LB`` (``O(log log(UB / LB))`` tests).
+    2. ``delta = eps LB / h``; costs ``floor(cost / delta)``; table up to ``floor(UB / delta) + h``; its
+       cheapest plan costs ``<= OPT + h delta <= (1 + eps) OPT``.
+
+    When the costs are integers and ``delta`` would be at most their gcd ``g``, the costs in units of ``g``
+    are used unscaled (exact, and no slower). The table is filled node by node in topological order with
+    the bounds of :func:`pareto` (in scaled units); the guarantee needs an exact table on the scaled costs,
+    hence ``keep="pareto"`` cells (Loewner-minimal covariances per cost); ``keep="min-area"`` is the
+    paper's cell (no guarantee).
+    """
+    t0 = time.perf_counter()
+    if not eps > 0.0:
+        raise ValueError(f"eps must be > 0, got {eps}")
+    if keep not in ("pareto", "min-area"):
+        raise ValueError(f"keep must be 'pareto' or 'min-area', got {keep!r}")
+    cg = graph.compiled()
+    cost = cg.cost
+    stats: dict[str, Any] = {"eps": eps, "keep": keep, "tests": 0}
+    if not _within(area95_cm2(cg.c0), cg.cmax):
+        return _result(graph, "fpas", None, NO_FEASIBLE, "c0 itself exceeds C_max", stats=stats)
+    lo, hi, h = _dag_cost_bounds(cg, cost)
+    if not math.isfinite(lo):
+        return _result(graph, "fpas", None, NO_FEASIBLE, "the goal is not connected to the start in the graph",
+                       stats=stats)
+    relax = _Relaxation(cg)
+    gc = _gc_edges(cg)
+
+    def run(tc: NDArray[np.float64], budget: float) -> _SearchOutcome:
+        return _label_search(cg, tc, relax.cost_to_go(tc), budget, keep, _cost_to_go(cg, gc, tc))
+
+    pos = cost > 0
+    if lo == 0.0:
+        out = run(np.where(pos, 1.0, 0.0), 0.0)
+        if out.seq is not None:
+            stats["ms"] = 1e3 * (time.perf_counter() - t0)
+            return _result(graph, "fpas", out.seq, detail="a zero-cost plan exists", stats=stats)
+        if not pos.any():
+            return _result(graph, "fpas", None, NO_FEASIBLE, "every plan costs 0 and none is feasible", stats=stats)
+    # any feasible plan bounds OPT from above: the dearest path, the conservative plan, the min-area table's
+    LB = max(lo, float(cost[pos].min()))
+    h_c = _cost_to_go(cg, gc)
+    seed = _label_search(cg, cost, relax.cost_to_go(cost), hi, "min-area", h_c)
+    UB = min(hi, float(h_c[cg.start]), seed.cost)
+    ints = bool(np.all(np.abs(cost - np.round(cost)) <= 1e-9))
+    gran = float(np.gcd.reduce(np.round(cost[pos]).astype(np.int64))) if ints else 0.0
+    h = max(h, 1)
+    while UB > 3.0 * LB:
+        c = math.sqrt(LB * UB / 2.0)
+        delta = c / h
+        if gran and delta <= gran:
+            break
+        stats["tests"] += 1
+        out = run(np.floor(cost / delta), float(h))
+        if out.seq is not None:
+            UB = min(UB, float(cost[out.seq].sum()))
+        else:
+            LB = c
+    delta = eps * LB / h
+    if gran and delta <= gran:
+        delta = gran
+        tc = np.round(cost / gran)
+        budget = float(round(UB / gran))
+    else:
+        tc = np.floor(cost / delta)
+        budget = float(math.floor(UB / delta) + h)
+    stats.update({"LB": LB, "UB": UB, "h": h, "delta": delta, "t_max": budget})
+    out = run(tc, budget)
+    stats.update({"labels": out.labels, "ms": 1e3 * (time.perf_counter() - t0)})
+    if out.seq is None:
+        return _result(graph, "fpas", None, TMAX_EXCEEDED, "no feasible sequence within the scaled T_max"
+                       + ("" if keep == "pareto" else " (min-area cells)"), stats)
+    res = _result(graph, "fpas", out.seq, stats=stats)
+    res.stats["ms"] = 1e3 * (time.perf_counter() - t0)
+    return res
+
+
+def plan(graph: ActionGraph, method: str = "pareto", **kwargs: Any) -> PlanResult:
+    """Run the search called ``method`` (``pareto``, ``dp``, ``fpas``, ``conservative``)."""
+    methods = {"pareto": pareto, "dp": dp, "fpas": fpas, "conservative": conservative}
+    if method not in methods:
+        raise ValueError(f"unknown planning method {method!r}; known: {', '.join(methods)}")
+    return methods[method](graph, **kwargs)
