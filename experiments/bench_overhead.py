@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from experiments.bench_cmd import robot_off_axis
+from experiments.landmark_eval import aruco_detector
 from experiments.progress import progress
 from sim.scenario import Scenario
 from sim.testbed import Testbed
@@ -64,9 +65,7 @@ def bench_overhead(scenario: Scenario, camera: str | None = None, repeats: int =
         roi = roi_for_prior(calib, pose, robot.leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
         small = tb.overhead_pair(fe, robot.name, rng, roi=roi)
     frame = aruco_frame(rng)
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250), params)
+    detector = aruco_detector(cv2.aruco.DICT_6X6_250)
     cases = {
         "pipeline_full_ms": lambda: locate_robot(full.on, full.off, calib, robot.leds, prior=pose, config=cfg),
         "pipeline_roi_ms": lambda: locate_robot(small.on, small.off, calib, robot.leds, prior=pose, roi=roi,

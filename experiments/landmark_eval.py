@@ -71,6 +71,7 @@ from sim.testbed import Testbed, onboard_intrinsics
 from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
 from uncertainty.landmark import CameraMount, predict_covariance
 from uncertainty.se2 import wrap_angle
+from vision.jsonable import jsonable
 from vision.landmark.detect import detect_landmarks
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.pinhole import PinholeIntrinsics
@@ -406,21 +407,7 @@ class LandmarkTrial:
 
     def to_dict(self) -> dict:
         """JSON-ready record (NaN -> None)."""
-        return _clean(asdict(self))
-
-
-def _clean(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _clean(v.tolist())
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    return v
+        return jsonable(asdict(self))
 
 
 def _pose_errors(estimate: np.ndarray | None, truth: np.ndarray) -> tuple[float | None, float | None]:
