@@ -128,6 +128,11 @@ class PatternTolerances:
     corner: float = 0.25
     ambiguity_margin: float = 0.02
 
+    def __post_init__(self) -> None:
+        for name in ("side", "angle_deg", "corner"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PatternTolerances.{name} must be > 0, got {getattr(self, name)!r}")
+
 
 @dataclass(frozen=True)
 class LedPipelineConfig:
@@ -149,8 +154,8 @@ class LedPipelineConfig:
 
     Centres (step 4): ``grey_weighted`` (True).
 
-    Pattern (step 6): ``side_tol`` (0.15, relative), ``angle_tol_deg`` (12), ``corner_tol`` (0.25 x width),
-    ``ambiguity_margin`` (0.02); see :class:`PatternTolerances`.
+    Pattern (step 6): ``pattern``, a :class:`PatternTolerances` (sides 0.15 relative, right angle 12 deg,
+    fourth corner 0.25 x width, ambiguity margin 0.02).
 
     Pose (step 7): ``prior_gate_m`` (0.6 m) a rectangle's centre must lie this close to the prior position;
     two rivals for one robot closer to each other than ``prior_separation_m`` (0.1 m) relative to the prior
@@ -174,10 +179,7 @@ class LedPipelineConfig:
     area_halo_px: float = 0.5
     max_clusters: int = 40
     grey_weighted: bool = True
-    side_tol: float = 0.15
-    angle_tol_deg: float = 12.0
-    corner_tol: float = 0.25
-    ambiguity_margin: float = 0.02
+    pattern: PatternTolerances = field(default_factory=PatternTolerances)
     prior_gate_m: float = 0.6
     prior_separation_m: float = 0.1
     prior_heading_tol_deg: float = 80.0
@@ -190,8 +192,8 @@ class LedPipelineConfig:
                 raise ValueError(f"LedPipelineConfig.threshold must be a number or 'auto', got {self.threshold!r}")
         elif not (math.isfinite(float(self.threshold)) and float(self.threshold) > 0):
             raise ValueError(f"LedPipelineConfig.threshold must be > 0, got {self.threshold!r}")
-        positive = ("homomorphic_sigma_px", "dark_offset", "reference_level", "area_max_factor", "side_tol",
-                    "angle_tol_deg", "corner_tol", "prior_gate_m", "auto_k")
+        positive = ("homomorphic_sigma_px", "dark_offset", "reference_level", "area_max_factor", "prior_gate_m",
+                    "auto_k")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"LedPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -199,11 +201,6 @@ class LedPipelineConfig:
             raise ValueError("LedPipelineConfig.area_min_factor must be in [0, area_max_factor)")
         if self.max_clusters < 3:
             raise ValueError(f"LedPipelineConfig.max_clusters must be >= 3, got {self.max_clusters}")
-
-    @property
-    def tolerances(self) -> PatternTolerances:
-        """The pattern-search tolerances of this configuration."""
-        return PatternTolerances(self.side_tol, self.angle_tol_deg, self.corner_tol, self.ambiguity_margin)
 
     @property
     def filter_radius_px(self) -> int:
@@ -986,7 +983,7 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("too_few_leds", diag)
     # 6. pattern search
-    search = find_patterns(uv_c, calib, (length, width), height, cfg.tolerances, uv_raw)
+    search = find_patterns(uv_c, calib, (length, width), height, cfg.pattern, uv_raw)
     diag["triangles_found"] = len(search.triangles)
     diag["rectangles"] = len(search.patterns)
     if search.patterns:
