@@ -70,6 +70,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
     add_overhead_parser(actions)
     add_landmark_parser(actions)
+    from experiments.bench_planning_cmd import add_planning_parser
+
+    add_planning_parser(actions)
     return bench
 
 

@@ -34,6 +34,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.detect_landmark_cmd",
     "experiments.landmarks_cmd",
     "experiments.calibrate_cmd",
+    "experiments.plan_cmd",
 )
 """Command modules, in the order their commands are listed by ``vispos --help``."""
 

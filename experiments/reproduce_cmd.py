@@ -30,6 +30,7 @@ import numpy as np
 from experiments.figures.calibration import calibration_section
 from experiments.figures.landmark import landmark_section
 from experiments.figures.overhead import overhead_section
+from experiments.figures.planning import planning_section
 from experiments.figures.views import views_section
 from experiments.progress import progress
 from experiments.report import Report, Section
@@ -69,7 +70,8 @@ class Context:
 
 
 SectionBuilder = Callable[[Context], Section]
-SECTIONS: tuple[SectionBuilder, ...] = (views_section, calibration_section, overhead_section, landmark_section)
+SECTIONS: tuple[SectionBuilder, ...] = (views_section, calibration_section, overhead_section, landmark_section,
+                                         planning_section)
 """The report's sections, in order; later capabilities append their builders."""
 
 

@@ -3,16 +3,16 @@
 How the graphs are made (:func:`synthetic_graph`): a long corridor-like path meanders along +x (waypoints
 every 8 m, alternately 1.5 m left and right of the axis), resampled every 0.1 m. The infrastructure
 repeats along it: an overhead camera 2.95 m up every 7 m (alternately 1 m either side of the axis) and a
-landmark every 4.5 m on alternate walls at y = +-3 m, facing the corridor. The action providers are
-simple stand-ins for the sensor models, of the same form: an overhead camera sees the robot up to 80 deg
+landmark every 6 m on alternate walls at y = +-3 m, facing the corridor. The action providers are
+simple stand-ins for the sensor models, of the same form: an overhead camera sees the robot up to 55 deg
 off its optical axis, with radial/tangential standard deviations 1 cm / cos^2(a) and 1 cm / cos(a) and a
 heading deviation of 0.01 rad / cos(a); a landmark is usable from 0.5 to 4 m and within 50 deg of its
 normal, after turning to face it, with 0.3 cm + 0.4 cm/m² d² along the line of sight, 0.2 cm + 1 cm/m d
-across it and 0.005 + 0.003/m d rad in heading. Costs are the lab scenario's bands, integers (overhead 2 /
-3 / 5 s by 30 / 60 / 80 deg off axis; landmark 1 / 2 s by 2 / 4 m), no turn cost, so every method runs on
-the same integer costs. Odometry k_r = k_l = 1e-3 m, b = 0.5 m; c0 = 1e-4 I; C_max = 500 cm². The path
-length is scaled so the graph has the requested number of nodes (to within about 1 %); the actual counts
-are in :func:`bench_planning_details`.
+across it and 0.005 + 0.003/m d rad in heading. Costs are the lab scenario's bands, integers (overhead 2 s up
+to 30 deg off axis and 3 s beyond, to the 55 deg limit; landmark 1 / 2 s by 2 / 4 m), no turn cost, so
+every method runs on the same integer costs. Odometry k_r = k_l = 1e-3 m, b = 0.5 m; c0 = 1e-4 I;
+C_max = 500 cm². The path length is scaled so the graph has the requested number of nodes (to within
+about 1 %); the actual counts are in :func:`bench_planning_details`.
 
 Each method runs ``repeats`` times on the same graph (after one untimed warm-up run on the smallest) and
 the median wall-clock time is reported (3 runs below 5 000 nodes, 1 above, by default). The graph is built

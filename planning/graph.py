@@ -63,8 +63,10 @@ __all__ = [
     "EdgeArrays",
     "area95_cm2",
     "build_action_graph",
+    "jsonable_aid",
     "merge_batch",
     "propagate_batch",
+    "within_bound",
 ]
 
 RULE = (
@@ -106,7 +108,8 @@ def merge_batch(C: NDArray[np.float64], R: NDArray[np.float64]) -> NDArray[np.fl
     return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
-def _within(area: ArrayLike, cmax: float) -> NDArray[np.bool_]:
+def within_bound(area: ArrayLike, cmax: float) -> NDArray[np.bool_]:
+    """Whether each 95 % area is within the bound ``cmax`` (cm^2), with the relative slack :data:`AREA_RTOL`."""
     return np.asarray(area) <= cmax * (1.0 + AREA_RTOL)
 
 
@@ -121,7 +124,8 @@ def _mat(a: ArrayLike, name: str) -> NDArray[np.float64]:
     return m
 
 
-def _jsonable_aid(aid: Any) -> Any:
+def jsonable_aid(aid: Any) -> Any:
+    """An action's aid (camera name, landmark id, or a tuple of them for a combined action) as JSON data."""
     if aid is None or isinstance(aid, str | bool):
         return aid
     if isinstance(aid, int | np.integer):
@@ -129,7 +133,7 @@ def _jsonable_aid(aid: Any) -> Any:
     if isinstance(aid, float | np.floating):
         return float(aid)
     if isinstance(aid, Iterable):
-        return [_jsonable_aid(a) for a in aid]
+        return [jsonable_aid(a) for a in aid]
     return str(aid)
 
 
@@ -218,7 +222,7 @@ class ActionNode:
             "s_m": self.s_m,
             "pose": [float(v) for v in self.pose],
             "type": self.type,
-            "aid": _jsonable_aid(self.aid),
+            "aid": jsonable_aid(self.aid),
             "cov": None if self.cov is None else self.cov.tolist(),
             "cost_s": self.cost_s,
             "ahead": [{"s_m": float(s), "F": F.tolist(), "Q": Q.tolist()}
@@ -482,7 +486,7 @@ class ActionGraph:
         C = self.c0.copy()
         first = self.node(self.start)
         profile = [(first.s_m, float(area95_cm2(C)))]
-        ok = bool(_within(profile[-1][1], cmax))
+        ok = bool(within_bound(profile[-1][1], cmax))
         for u, v in itertools.pairwise(seq):
             if u not in self._index or v not in self._index:
                 return False, profile
@@ -494,10 +498,10 @@ class ActionGraph:
             for k in range(e.via):
                 Ck = ah.F[k] @ C @ ah.F[k].T + ah.Q[k]
                 profile.append((float(ah.s[k]), float(area95_cm2(Ck))))
-                ok &= bool(_within(profile[-1][1], cmax))
+                ok &= bool(within_bound(profile[-1][1], cmax))
             C = e.F @ C @ e.F.T + e.Q
             profile.append((nv.s_m, float(area95_cm2(C))))
-            ok &= bool(_within(profile[-1][1], cmax))
+            ok &= bool(within_bound(profile[-1][1], cmax))
             if nv.cov is not None:
                 C = merge_batch(C, nv.cov)
                 profile.append((nv.s_m, float(area95_cm2(C))))

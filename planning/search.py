@@ -55,7 +55,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from planning.graph import ActionGraph, Compiled, _within, area95_cm2, merge_batch, propagate_batch
+from planning.graph import ActionGraph, Compiled, area95_cm2, merge_batch, propagate_batch, within_bound
 
 __all__ = ["NO_FEASIBLE", "TMAX_EXCEEDED", "PlanResult", "conservative", "dp", "fpas", "pareto", "plan"]
 
@@ -213,12 +213,12 @@ def _gc_edges(cg: Compiled) -> NDArray[np.bool_]:
     usable = cg.act.copy()
     usable[cg.start] = True
     arr = propagate_batch(cg.F, Cst[cg.src], cg.Q)
-    keep = usable[cg.src] & _within(area95_cm2(arr), cg.cmax)
+    keep = usable[cg.src] & within_bound(area95_cm2(arr), cg.cmax)
     for u in np.flatnonzero(usable):
         a, b = cg.out_ptr[u], cg.out_ptr[u + 1]
         if a < b and np.any(cg.via[a:b] > 0):
             vm = cg.via_max_area(int(u), Cst[u][None])[0]
-            keep[a:b] &= _within(vm[cg.via[a:b]], cg.cmax)
+            keep[a:b] &= within_bound(vm[cg.via[a:b]], cg.cmax)
     return keep
 
 
@@ -226,7 +226,7 @@ def conservative(graph: ActionGraph) -> PlanResult:
     """The conservative graph G_C and Dijkstra on the cost (paper 5.3; module docstring)."""
     t0 = time.perf_counter()
     cg = graph.compiled()
-    if not _within(area95_cm2(cg.c0), cg.cmax):
+    if not within_bound(area95_cm2(cg.c0), cg.cmax):
         return _result(graph, "conservative", None, NO_FEASIBLE, "c0 itself exceeds C_max")
     keep = _gc_edges(cg)
     # Dijkstra with node costs on the kept edges
@@ -306,9 +306,9 @@ class _Relaxation:
                 continue
             R = np.broadcast_to(cg.cs[x], (len(inc), 3, 3))
             Ms = merge_batch(cg.Q[inc], R) if cg.act[x] else cg.Q[inc]
-            reach = np.count_nonzero(_within(cg.via_max_area(x, Ms)[:, 1:], cg.cmax), axis=1)
+            reach = np.count_nonzero(within_bound(cg.via_max_area(x, Ms)[:, 1:], cg.cmax), axis=1)
             arr = propagate_batch(cg.F[None, a:b], Ms[:, None], cg.Q[None, a:b])
-            self.follow[x] = _within(area95_cm2(arr), cg.cmax) & (cg.via[None, a:b] <= reach[:, None])
+            self.follow[x] = within_bound(area95_cm2(arr), cg.cmax) & (cg.via[None, a:b] <= reach[:, None])
 
     def cost_to_go(self, cost: NDArray[np.float64]) -> NDArray[np.float64]:
         """Lower bound per edge on the cost still to pay after arriving by it (its end's cost excluded)."""
@@ -346,7 +346,7 @@ def _reach(cg: Compiled, nodes: NDArray[np.int64], M: NDArray[np.float64]) -> ND
     r = hi - lo
     idx, which = _ranges(lo, hi)
     if len(idx):
-        bad = ~_within(area95_cm2(propagate_batch(cg.ah_f[idx], M[which], cg.ah_q[idx])), cg.cmax)
+        bad = ~within_bound(area95_cm2(propagate_batch(cg.ah_f[idx], M[which], cg.ah_q[idx])), cg.cmax)
         np.minimum.at(r, which[bad], (idx - lo[which])[bad])
     return r
 
@@ -440,7 +440,7 @@ def _label_search(cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float6
         idx, e, t = idx[ok], e[ok], t[ok]
         C = propagate_batch(cg.F[e], pool.C[idx], cg.Q[e])
         area = area95_cm2(C)
-        ok = _within(area, cg.cmax)
+        ok = within_bound(area, cg.cmax)
         if not ok.any():
             continue
         idx, e, t, C, area = idx[ok], e[ok], t[ok], C[ok], area[ok]
@@ -480,7 +480,7 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     """
     t0 = time.perf_counter()
     cg = graph.compiled()
-    if not _within(area95_cm2(cg.c0), cg.cmax):
+    if not within_bound(area95_cm2(cg.c0), cg.cmax):
         return _result(graph, "pareto", None, NO_FEASIBLE, "c0 itself exceeds C_max")
     hL = _Relaxation(cg).cost_to_go(cg.cost)
     h_c = _cost_to_go(cg, _gc_edges(cg))
@@ -562,7 +562,7 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
         e, which = e[ok], which[ok]
         Ct = propagate_batch(cg.F[e], M[which], cg.Q[e])
         at = area95_cm2(Ct)
-        ok = _within(at, cmax)
+        ok = within_bound(at, cmax)
         e, which, Ct, at = e[ok], which[ok], Ct[ok], at[ok]
         tt = np.maximum(t + tc[cg.dst[e]], 1)
         late = tt > t_max
@@ -586,7 +586,7 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
         return dst[win]
 
     a0 = float(area95_cm2(cg.c0))
-    if not _within(a0, cmax):
+    if not within_bound(a0, cmax):
         return None, None, 0, False
     add(np.array([cg.start]), 0, cg.c0[None], np.array([a0]), np.array([-1]))
     zero = tc == 0
@@ -681,7 +681,7 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
     cg = graph.compiled()
     cost = cg.cost
     stats: dict[str, Any] = {"eps": eps, "keep": keep, "tests": 0}
-    if not _within(area95_cm2(cg.c0), cg.cmax):
+    if not within_bound(area95_cm2(cg.c0), cg.cmax):
         return _result(graph, "fpas", None, NO_FEASIBLE, "c0 itself exceeds C_max", stats=stats)
     lo, hi, h = _dag_cost_bounds(cg, cost)
     if not math.isfinite(lo):

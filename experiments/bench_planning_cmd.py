@@ -1,0 +1,66 @@
+"""``vispos bench planning [--sizes 100,1000,10000] [--repeats R] --json F``: the four searches side by side.
+
+Runs :func:`planning.bench.bench_planning_details` (synthetic action graphs of about the requested node
+counts, generated from longer paths; see :mod:`planning.bench` for how they are made and timed) and writes,
+for each of ``pareto``, ``dp``, ``fpas`` and ``conservative``, a map from node count (``"100"``, ...) to
+milliseconds (the issue's stable format), plus ``graphs`` (actual node / edge counts and path lengths),
+``results`` (each method's outcome), ``turn_costs`` (pareto and fpas with non-integer turn costs, on the
+sizes up to 1000), ``repeats`` and ``machine``. Goal (issue 6): pareto on 1000 nodes under 1 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from experiments.bench_cmd import _machine, check_json_target, write_result
+
+__all__ = ["GOAL_PARETO_1000_MS", "add_planning_parser", "bench_planning_command", "parse_sizes"]
+
+GOAL_PARETO_1000_MS = 1000.0
+
+
+def parse_sizes(text: str) -> list[int]:
+    """``"100,1000"`` -> ``[100, 1000]``; ValueError naming ``--sizes`` for anything else."""
+    try:
+        sizes = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise ValueError(f"--sizes must be comma-separated node counts, got {text!r}") from None
+    if not sizes or any(n < 10 for n in sizes):
+        raise ValueError(f"--sizes must list node counts >= 10, got {text!r}")
+    return sizes
+
+
+def add_planning_parser(actions: Any) -> None:
+    """Register ``bench planning`` in the ``bench`` group's subparsers ``actions``."""
+    p = actions.add_parser("planning", help="time of the four planning searches on 100 / 1000 / 10000-node graphs",
+                           description=__doc__.split("\n\n")[0])
+    p.add_argument("--sizes", default="100,1000,10000", metavar="N,N,...",
+                   help="node counts of the synthetic graphs (default: 100,1000,10000)")
+    p.add_argument("--repeats", type=int, default=None, metavar="R",
+                   help="runs per method and size, median reported (default: 3 below 5000 nodes, 1 above)")
+    p.add_argument("--json", metavar="F", default=None, help="also write the results as JSON to F")
+    p.set_defaults(func=bench_planning_command)
+
+
+def bench_planning_command(args: argparse.Namespace) -> int:
+    """Handler of ``bench planning``: prints a table, writes JSON if asked; returns 0."""
+    from planning.bench import METHODS, bench_planning_details
+
+    sizes = parse_sizes(args.sizes)
+    if args.repeats is not None and args.repeats < 1:
+        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
+    check_json_target(args.json)
+    details = bench_planning_details(sizes, args.repeats)
+    result: dict[str, Any] = {m: details["ms"][m] for m in METHODS}
+    result.update({"graphs": details["graphs"], "results": details["results"], "turn_costs": details["turn_costs"],
+                   "repeats": args.repeats, "machine": _machine(), "unit": "ms (median wall-clock)"})
+    if "1000" in result["pareto"]:
+        result["goal"] = {"pareto_1000_ms_max": GOAL_PARETO_1000_MS,
+                          "met": result["pareto"]["1000"] < GOAL_PARETO_1000_MS}
+    print(f"{'nodes':>8} {'edges':>9} " + " ".join(f"{m:>13}" for m in METHODS) + "   (ms)")
+    for key, g in details["graphs"].items():
+        print(f"{g['nodes']:>8} {g['edges']:>9} " + " ".join(f"{result[m][key]:>13.1f}" for m in METHODS)
+              + f"   requested {key}")
+    write_result(result, args.json)
+    return 0

@@ -1,0 +1,384 @@
+"""Closed-loop execution of a positioning strategy in the testbed (issue 6; paper 5.4, Fig. 15).
+
+The robot drives the planned path sample by sample, kinematically (no physics):
+
+* Motion. At each path sample the robot turns on the spot by the path's change of bearing there (the
+  turn of the planner's model, ``planning.graph.build_action_graph``), then drives the next chord's length
+  on an arc that steers its ESTIMATE back onto the chord's line (pure pursuit of the point
+  :data:`LOOKAHEAD_M` ahead; an arc adds no wheel travel beyond the chord's, so no odometry noise beyond
+  the planner's straight segment, unlike a turn on the spot back to the path). All commands are wheel
+  travels ``(ds_r, ds_l)``: the estimate is dead-reckoned from them and its covariance propagated by the
+  model (``uncertainty.odometry.propagate_step`` in :data:`SUBSTEPS` sub-steps, ``turn_q`` for turns,
+  DESIGN.md 7.2); the TRUE pose performs the same travels with noise drawn from the same model, each
+  wheel's travel ``ds`` getting ``N(0, k |ds|)`` (``k_r``, ``k_l``) per sub-step. The start: estimate = the
+  nominal start with ``c0``, truth = estimate + ``N(0, c0)``.
+* Actions. At a planned node (or when the simple strategy decides, online, from the executed covariance:
+  :class:`planning.simple.SimplePolicy`) the robot turns to the action's heading (a landmark) and takes
+  the fix with the REAL pipelines on rendered frames: overhead, the LED on/off pair of the region of
+  interest predicted from the ESTIMATE (``vision.overhead.leds.roi_for_prior``), rendered by
+  ``sim.testbed.Testbed.overhead_pair`` at the true pose (sensor effects on) and located by
+  ``vision.overhead.leds.locate_robot`` with the camera's shipped calibration and the estimate as prior;
+  landmark, ``Testbed.onboard_frame`` + ``vision.landmark.detect.detect_landmarks`` (the target id's
+  detection). A fix is fused by ``uncertainty.gaussian.PoseEstimate.merge`` (eq. 23) with the covariance
+  the pipeline reports; a failed action costs its time and leaves the estimate. Then it turns back.
+* Record (:class:`Execution`): per path sample on arrival and after every action: ``s_m``, the predicted
+  95 % area of the estimate, the true position and heading errors, whether the true position is inside the
+  predicted 95 % ellipse (``e_xy^T C_xy^-1 e_xy <= 5.99``), the NEES (3 dof) and the cumulative cost.
+
+The scenario's other robots are parked outside the room during execution (the path planner does not
+know them, and they would stand in the path and in the frames). Randomness: one generator for the odometry
+noise and one for the frames, both from the seed passed in.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from experiments.progress import progress
+from planning.graph import jsonable_aid
+from planning.search import PlanResult
+from planning.simple import SimplePolicy, SimpleResult
+from sim.testbed import Testbed, onboard_intrinsics
+from uncertainty.ellipse import chi2_quantile_2dof
+from uncertainty.gaussian import PoseEstimate
+from uncertainty.landmark import CameraMount
+from uncertainty.odometry import OdometryModel, propagate_step, turn_q
+from uncertainty.se2 import wrap_angle
+from vision.landmark.detect import detect_landmarks
+from vision.landmark.layout import DEFAULT_LAYOUT
+from vision.overhead.leds import LedPipelineConfig, locate_robot, roi_for_prior
+
+if TYPE_CHECKING:
+    from experiments.plan_cmd import PlanningProblem
+
+__all__ = ["LOOKAHEAD_M", "SUBSTEPS", "Execution", "Executor", "PlannedAction", "execute", "execute_and_report",
+           "planned_actions", "run_both",
+           "wilson_interval"]
+
+SUBSTEPS = 20
+LOOKAHEAD_M = 1.0
+PARK = np.array([100.0, 100.0, 0.0])
+_K95 = chi2_quantile_2dof(0.95)
+
+
+@dataclass(frozen=True)
+class PlannedAction:
+    """An action of a planned sequence: path sample index, node id, type, aid, heading (None: path
+    heading) and cost (s, turning included)."""
+
+    sample: int
+    node: int | None
+    type: str
+    aid: Any
+    heading: float | None
+    cost_s: float
+
+
+def planned_actions(problem: PlanningProblem, result: PlanResult) -> list[PlannedAction]:
+    """The planned sequence as actions at path samples (a node's sample: the path sample at its ``s_m``)."""
+    s = np.asarray(problem.path.s)
+    out = []
+    for nid in result.actions:
+        nd = problem.graph.node(nid)
+        i = int(np.argmin(np.abs(s - nd.s_m)))
+        heading = None if nd.type == "overhead" else float(nd.pose[2])
+        out.append(PlannedAction(i, nid, nd.type, nd.aid, heading, nd.cost_s))
+    return out
+
+
+@dataclass
+class Execution:
+    """The record of one closed-loop run: ``rows`` (dicts: ``event`` "start" / "arrive" / "action",
+    ``sample``, ``s_m``, ``area95_cm2``, ``err_xy_m``, ``err_theta_rad``, ``inside95``, ``nees``,
+    ``cost_s`` cumulative, and for actions ``type``, ``aid``, ``ok``, ``reason``, ``fix_area95_cm2``),
+    ``truth``/``estimate`` poses and ``cov`` covariances at the rows."""
+
+    strategy: str
+    cmax_cm2: float
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    truth: list[list[float]] = field(default_factory=list)
+    estimate: list[list[float]] = field(default_factory=list)
+    cov: list[list[list[float]]] = field(default_factory=list)
+
+    def arrivals(self) -> list[dict[str, Any]]:
+        """The rows on arrival at the path samples (and the start)."""
+        return [r for r in self.rows if r["event"] in ("start", "arrive")]
+
+    def summary(self) -> dict[str, Any]:
+        """Totals: cost, actions and failed ones, max predicted area on arrival, samples above C_max, the
+        fraction of truths inside the predicted 95 % ellipse (arrival rows) with its binomial 95 % interval
+        (Wilson; the samples of one run are correlated, so it is optimistic),
+        mean NEES, RMS position error."""
+        arr = self.arrivals()
+        acts = [r for r in self.rows if r["event"] == "action"]
+        inside = np.array([r["inside95"] for r in arr], dtype=float)
+        n = len(inside)
+        frac = float(inside.mean()) if n else float("nan")
+        areas = np.array([r["area95_cm2"] for r in arr])
+        return {
+            "strategy": self.strategy,
+            "cost_s": self.rows[-1]["cost_s"] if self.rows else 0.0,
+            "actions": len(acts),
+            "failed_actions": sum(not r["ok"] for r in acts),
+            "max_area95_cm2": float(areas.max()) if n else float("nan"),
+            "samples_above_cmax": int(np.sum(areas > self.cmax_cm2)),
+            "samples": n,
+            "inside95_fraction": frac,
+            "inside95_interval": wilson_interval(int(inside.sum()), n),
+            "mean_nees": float(np.mean([r["nees"] for r in arr])) if n else float("nan"),
+            "rms_error_xy_cm": 100.0 * float(np.sqrt(np.mean([r["err_xy_m"] ** 2 for r in arr]))) if n else
+            float("nan"),
+            "failures": sorted({str(r["reason"]) for r in acts if not r["ok"]}),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready record (rows, poses, covariances and the summary)."""
+        return {**asdict(self), "summary": self.summary()}
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> list[float]:
+    """Wilson score interval of a binomial proportion ``k / n`` (DESIGN.md 7.5); NaNs for ``n = 0``."""
+    if n == 0:
+        return [float("nan"), float("nan")]
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [0.0 if k == 0 else centre - half, 1.0 if k == n else centre + half]   # exact at the ends
+
+
+class Executor:
+    """The real pipelines of one robot in a testbed: :meth:`overhead_fix` and :meth:`landmark_fix` render at
+    the true pose and return the pipeline's estimate (None on failure, with the reason in
+    :attr:`last_reason`)."""
+
+    def __init__(self, testbed: Testbed, problem: PlanningProblem, rng: np.random.Generator) -> None:
+        self.testbed = testbed
+        self.problem = problem
+        self.rng = rng
+        self.spec = problem.robot
+        self.config = LedPipelineConfig()
+        cam = self.spec.camera
+        self.K = onboard_intrinsics(testbed.scenario, self.spec.name)
+        self.mount = CameraMount.of(cam)
+        self.landmark_poses = {lm.id: lm.pose for lm in testbed.scenario.landmarks}
+        self.last_reason: str | None = None
+
+    def overhead_fix(self, camera: str, truth: np.ndarray, prior: np.ndarray) -> PoseEstimate | None:
+        """LED pair of the ROI predicted from ``prior`` at the true pose; ``locate_robot`` with the prior."""
+        calib = self.problem.calibrations[camera]
+        cfg = self.config
+        roi = roi_for_prior(calib, prior, self.spec.leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
+        if roi is None:
+            self.last_reason = "outside_fov"
+            return None
+        self.testbed.place(self.spec.name, truth)
+        pair = self.testbed.overhead_pair(self.testbed.fisheye(camera), self.spec.name, self.rng, roi=roi)
+        res = locate_robot(pair.on, pair.off, calib, self.spec.leds, prior=prior, roi=roi, config=cfg)
+        self.last_reason = res.reason
+        return PoseEstimate(res.pose, res.cov) if res.ok else None
+
+    def landmark_fix(self, landmark: int, truth: np.ndarray) -> PoseEstimate | None:
+        """On-board frame at the true pose; the detection of ``landmark`` with a pose."""
+        cam = self.spec.camera
+        self.testbed.place(self.spec.name, truth)
+        image, _ = self.testbed.onboard_frame(self.spec.name, self.rng)
+        res = detect_landmarks(image, self.K, cam.pixel_pitch, cam.focal, self.mount, self.landmark_poses,
+                               DEFAULT_LAYOUT)
+        det = next((d for d in res.detections if d.id == landmark and d.pose is not None), None)
+        self.last_reason = None if det is not None else (res.reason or "not_found")
+        return None if det is None else PoseEstimate(det.pose, det.cov)
+
+    def fix(self, kind: str, aid: Any, truth: np.ndarray, prior: np.ndarray) -> list[PoseEstimate] | None:
+        """The fixes of an action (two for a combination); None when any of them fails."""
+        parts = list(zip(kind.split("+"), aid if "+" in kind else (aid,), strict=True))
+        out = []
+        for k, a in parts:
+            est = self.overhead_fix(a, truth, prior) if k == "overhead" else self.landmark_fix(int(a), truth)
+            if est is None:
+                return None
+            out.append(est)
+        return out
+
+
+def _true_motion(pose: np.ndarray, ds_r: float, ds_l: float, od: OdometryModel, rng: np.random.Generator
+                 ) -> np.ndarray:
+    """The true pose after commanded wheel travels, with wheel noise ``N(0, k |ds|)`` drawn per sub-step."""
+    zero = np.zeros((3, 3))
+    for _ in range(SUBSTEPS):
+        r, lft = ds_r / SUBSTEPS, ds_l / SUBSTEPS
+        r += math.sqrt(od.k_r * abs(r)) * rng.standard_normal()
+        lft += math.sqrt(od.k_l * abs(lft)) * rng.standard_normal()
+        pose, _ = propagate_step(pose, zero, r, lft, od.k_r, od.k_l, od.wheel_base)
+    return pose
+
+
+class _Run:
+    """State of one execution: truth, estimate, cost and the record."""
+
+    def __init__(self, problem: PlanningProblem, executor: Executor, motion_rng: np.random.Generator,
+                 strategy: str) -> None:
+        self.p = problem
+        self.ex = executor
+        self.rng = motion_rng
+        self.od = OdometryModel.of(problem.robot.odometry)
+        self.poses = problem.path.poses()
+        start = np.array([*self.poses[0, :2], float(problem.scenario.mission.start[2])])
+        self.est = PoseEstimate(start, problem.c0)
+        self.truth = start + motion_rng.multivariate_normal(np.zeros(3), problem.c0)
+        self.cost = 0.0
+        self.rec = Execution(strategy, problem.cmax_cm2)
+
+    def turn_by(self, dphi: float) -> None:
+        """Turn on the spot by the commanded ``dphi``: the truth with wheel noise, the estimate by dead
+        reckoning, its covariance by ``turn_q``."""
+        half = 0.5 * self.od.wheel_base * dphi
+        self.truth = _true_motion(self.truth, half, -half, self.od, self.rng)
+        C = self.est.cov + turn_q(dphi, self.od.k, self.od.wheel_base, float(self.est.mean[2]))
+        self.est = PoseEstimate(self.est.mean + np.array([0.0, 0.0, dphi]), C)
+
+    def drive(self, i: int) -> None:
+        """Drive the chord from path sample ``i`` to ``i + 1`` (its length) on an arc that steers the
+        estimate back onto the chord's line (pure pursuit of the point :data:`LOOKAHEAD_M` ahead of sample
+        ``i`` on that line); estimate and covariance by ``propagate_step`` per sub-step, the truth with the
+        same commanded wheel travels plus noise."""
+        p0, p1 = self.poses[i, :2], self.poses[i + 1, :2]
+        d = float(np.hypot(*(p1 - p0)))
+        if d <= 1e-12:
+            return
+        u = (p1 - p0) / d
+        x, y, th = self.est.mean
+        target = p0 + LOOKAHEAD_M * u
+        D = float(np.hypot(target[0] - x, target[1] - y))
+        alpha = float(wrap_angle(math.atan2(target[1] - y, target[0] - x) - th))
+        dth = 2.0 * math.sin(alpha) / max(D, 1e-9) * d
+        b = self.od.wheel_base
+        ds_r, ds_l = d + 0.5 * b * dth, d - 0.5 * b * dth
+        self.truth = _true_motion(self.truth, ds_r, ds_l, self.od, self.rng)
+        mean, C = self.est.mean, self.est.cov
+        for _ in range(SUBSTEPS):
+            mean, C = propagate_step(mean, C, ds_r / SUBSTEPS, ds_l / SUBSTEPS, self.od.k_r, self.od.k_l, b)
+        self.est = PoseEstimate(mean, C)
+
+    def record(self, event: str, i: int, **extra: Any) -> None:
+        C = self.est.cov
+        e = self.est.mean - self.truth
+        e[2] = float(wrap_angle(e[2]))
+        exy = e[:2]
+        m2 = float(exy @ np.linalg.solve(C[:2, :2], exy))
+        self.rec.rows.append({
+            "event": event, "sample": i, "s_m": float(self.p.path.s[i]),
+            "area95_cm2": float(math.pi * _K95 * math.sqrt(max(np.linalg.det(C[:2, :2]), 0.0)) * 1e4),
+            "err_xy_m": float(np.hypot(*exy)), "err_theta_rad": float(e[2]), "inside95": m2 <= _K95,
+            "nees": float(e @ np.linalg.solve(C, e)), "cost_s": self.cost, **extra})
+        self.rec.truth.append([float(v) for v in self.truth])
+        self.rec.estimate.append([float(v) for v in self.est.mean])
+        self.rec.cov.append(C.tolist())
+
+    def act(self, i: int, kind: str, aid: Any, heading: float | None, cost: float) -> None:
+        dphi = 0.0 if heading is None else float(wrap_angle(heading - self.est.mean[2]))
+        self.turn_by(dphi)
+        fixes = self.ex.fix(kind, aid, self.truth, self.est.mean.copy())
+        self.cost += cost
+        ok = fixes is not None
+        fix_area = None
+        if ok:
+            for f in fixes:
+                self.est = self.est.merge(f)
+            fix_area = [float(math.pi * _K95 * math.sqrt(max(np.linalg.det(f.cov[:2, :2]), 0.0)) * 1e4)
+                        for f in fixes]
+        self.turn_by(-dphi)
+        self.record("action", i, type=kind, aid=jsonable_aid(aid), ok=ok,
+                    reason=None if ok else self.ex.last_reason, fix_area95_cm2=fix_area)
+
+
+def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.SeedSequence,
+            planned: Sequence[PlannedAction] | None = None, policy: SimplePolicy | None = None,
+            samples: int | None = None, strategy: str | None = None) -> Execution:
+    """Drive the path in the testbed and act by the ``planned`` sequence or, online, by the simple
+    ``policy`` (exactly one of them); ``samples`` limits the run to the first path samples."""
+    if (planned is None) == (policy is None):
+        raise ValueError("execute needs exactly one of planned and policy")
+    seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    motion_seed, frame_seed = seq.spawn(2)
+    spec = problem.robot
+    homes = {name: r.pose.copy() for name, r in testbed.world.robots.items()}
+    for name in homes:
+        if name != spec.name:
+            testbed.place(name, PARK)
+    executor = Executor(testbed, problem, np.random.default_rng(frame_seed))
+    run = _Run(problem, executor, np.random.default_rng(motion_seed),
+               strategy or ("planned" if planned is not None else "simple"))
+    by_sample: dict[int, list[PlannedAction]] = {}
+    for a in planned or ():
+        by_sample.setdefault(a.sample, []).append(a)
+    n = len(problem.path) if samples is None else min(int(samples), len(problem.path))
+    try:
+        run.record("start", 0)
+        for i in progress(range(n), desc=f"execute {run.rec.strategy}", unit="sample"):
+            if i > 0:
+                run.drive(i - 1)
+            previous = float(problem.scenario.mission.start[2]) if i == 0 else float(run.poses[i - 1, 2])
+            run.turn_by(float(wrap_angle(run.poses[i, 2] - previous)))
+            run.record("arrive", i)
+            if policy is None:
+                for a in by_sample.get(i, ()):
+                    run.act(i, a.type, a.aid, a.heading, a.cost_s)
+                continue
+            d = policy.decide(i, run.est.cov, float(run.poses[i, 2]))
+            if d is not None:
+                if d.table is None:     # no camera can see the robot: the request times out
+                    run.cost += d.cost_s
+                    run.record("action", i, type=d.type, aid=None, ok=False, reason="no_camera",
+                               fix_area95_cm2=None)
+                else:
+                    run.act(i, d.type, d.aid, d.heading, d.cost_s)
+    finally:
+        for name, pose in homes.items():
+            testbed.place(name, pose)
+    return run.rec
+
+
+def execute_and_report(problem: PlanningProblem, result: PlanResult | SimpleResult, out: Path, seed: int) -> str:
+    """``vispos plan --execute``: execute the planned sequence (when ``result`` is a feasible plan) and the
+    simple strategy in one testbed, write ``execution.json``, ``fig14_plan.png`` and ``fig15_execution.png``
+    in ``out``; returns a one-line summary per run."""
+    from experiments.figures.planning import fig14, fig15
+    from experiments.plan_cmd import write_json
+
+    runs = run_both(problem, result, seed)
+    write_json(out / "execution.json", {"seed": seed, "cmax_cm2": problem.cmax_cm2,
+                                        "executions": {k: v.to_dict() for k, v in runs.items()}})
+    fig14(problem, result if isinstance(result, PlanResult) else None, runs.get("planned"), out / "fig14_plan.png")
+    fig15(runs, problem.cmax_cm2, out / "fig15_execution.png")
+    lines = []
+    for key, run in runs.items():
+        s = run.summary()
+        lines.append(f"executed {key}: cost {s['cost_s']:.2f} s, {s['actions']} actions ({s['failed_actions']} "
+                     f"failed), max area95 {s['max_area95_cm2']:.1f} cm^2, {s['samples_above_cmax']} samples above "
+                     f"C_max, truth inside 95 % ellipse at {100 * s['inside95_fraction']:.1f} % of {s['samples']} "
+                     f"samples, mean NEES {s['mean_nees']:.2f}")
+    return "\n".join(lines)
+
+
+def run_both(problem: PlanningProblem, result: PlanResult | SimpleResult | None, seed: int,
+             samples: int | None = None, testbed: Testbed | None = None) -> dict[str, Execution]:
+    """Execute the planned sequence (``"planned"``, when ``result`` is a feasible :class:`PlanResult`) and the
+    simple strategy (``"simple"``) in ``testbed`` (default: a new one of the problem's scenario), with
+    independent seeds."""
+    sc = problem.scenario
+    policy = SimplePolicy.of(problem.single_tables, problem.cmax_cm2, sc.costs.turn_per_rad)
+    plan_seed, simple_seed = np.random.SeedSequence(seed).spawn(2)
+    runs: dict[str, Execution] = {}
+    with contextlib.nullcontext(testbed) if testbed is not None else Testbed(sc) as tb:
+        if isinstance(result, PlanResult) and result.ok:
+            runs["planned"] = execute(problem, tb, plan_seed, planned=planned_actions(problem, result),
+                                      samples=samples, strategy=f"planned ({result.method})")
+        runs["simple"] = execute(problem, tb, simple_seed, policy=policy, samples=samples)
+    return runs

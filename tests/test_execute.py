@@ -1,0 +1,122 @@
+"""experiments.execute: closed-loop execution in the testbed with the real pipelines (issue 6)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from experiments.execute import PlannedAction, _true_motion, execute, planned_actions, run_both
+from experiments.plan_cmd import planning_problem, run_method
+from planning.simple import SimplePolicy
+from sim.scenario import load_scenario
+from sim.testbed import Testbed as _Testbed
+from uncertainty.odometry import OdometryModel, straight_segment, turn_q
+from uncertainty.se2 import wrap_angle
+
+SAMPLES = 40          # the first 4 m of the mission: three planned overhead fixes under cam_west
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return planning_problem(load_scenario(None), cmax_cm2=500.0)
+
+
+@pytest.fixture(scope="module")
+def testbed(problem):
+    with _Testbed(problem.scenario) as tb:
+        yield tb
+
+
+@pytest.fixture(scope="module")
+def runs(problem, testbed):
+    return run_both(problem, run_method(problem, "pareto"), seed=11, samples=SAMPLES, testbed=testbed)
+
+
+def test_true_motion_draws_the_odometry_model_noise():
+    od = OdometryModel(1e-3, 1e-3, 0.5)
+    rng = np.random.default_rng(5)
+    n = 1500
+    ends = np.array([_true_motion(np.zeros(3), 1.0, 1.0, od, rng) for _ in range(n)])
+    C = straight_segment(np.zeros((3, 3)), 1.0, 0.0, od.k, od.wheel_base)
+    emp = np.cov((ends - [1.0, 0.0, 0.0]).T)
+    # variance ratios within ~4 standard errors (sqrt(2 / n) = 3.7 %)
+    np.testing.assert_allclose(np.diag(emp) / np.diag(C), 1.0, atol=0.15)
+    assert emp[1, 2] / C[1, 2] == pytest.approx(1.0, abs=0.15)      # cross-track error follows the heading
+    turns = np.array([_true_motion(np.zeros(3), 0.25 * math.pi, -0.25 * math.pi, od, rng)[2] for _ in range(n)])
+    # a half turn on the spot: var(theta) = k |dphi| / b (DESIGN.md 7.2)
+    assert np.var(wrap_angle(turns - math.pi)) / (od.k_r * math.pi / od.wheel_base) == pytest.approx(1.0, abs=0.15)
+
+
+def test_planned_execution_follows_the_model_profile(problem, runs):
+    run = runs["planned"]
+    result = run_method(problem, "pareto")
+    acts = [a for a in planned_actions(problem, result) if a.sample < SAMPLES]
+    assert len(acts) >= 3 and all(a.type == "overhead" for a in acts)
+    rows = [r for r in run.rows if r["event"] == "action"]
+    assert [r["sample"] for r in rows] == [a.sample for a in acts]
+    assert all(r["ok"] for r in rows), [r["reason"] for r in rows]
+    assert run.rows[-1]["cost_s"] == pytest.approx(sum(a.cost_s for a in acts))
+    # the executed covariance on arrival equals the planner's profile up to the fixes the pipeline reports
+    feasible, profile = problem.graph.check_sequence(result.actions)
+    assert feasible
+    model: dict[float, float] = {}
+    for s, a in profile:
+        model.setdefault(round(s, 9), a)
+    first = acts[0].sample
+    assert run.rows[0]["event"] == "start" and run.rows[0]["area95_cm2"] == pytest.approx(profile[0][1])
+    for r in run.rows:
+        if r["event"] != "arrive" or r["sample"] == 0:      # the model's sample 0 is c0, before the first turn
+            continue
+        want = model[round(r["s_m"], 9)]
+        if r["sample"] <= first:        # before any fix: odometry alone, arcs in sub-steps vs closed form
+            assert r["area95_cm2"] == pytest.approx(want, rel=0.02)
+        else:
+            assert r["area95_cm2"] == pytest.approx(want, rel=0.15)
+    # a fix merges in information form: never worse than either input
+    prev = [run.rows[k - 1] for k, r in enumerate(run.rows) if r["event"] == "action"]
+    for before, r in zip(prev, rows, strict=True):
+        assert r["area95_cm2"] <= min(before["area95_cm2"], *r["fix_area95_cm2"]) * (1 + 1e-9)
+
+
+def test_truth_inside_the_predicted_ellipse(runs):
+    for run in runs.values():
+        s = run.summary()
+        assert s["samples"] == SAMPLES + 1
+        assert s["inside95_fraction"] >= 0.9, s
+        assert 0.2 < s["mean_nees"] < 6.0, s
+        assert s["rms_error_xy_cm"] < 10.0
+
+
+def test_simple_execution_decides_online(runs):
+    run = runs["simple"]
+    acts = [(k, r) for k, r in enumerate(run.rows) if r["event"] == "action"]
+    assert len(acts) >= 2
+    for k, r in acts:
+        assert run.rows[k - 1]["event"] == "arrive" and run.rows[k - 1]["area95_cm2"] > 500.0
+        assert r["type"] == "overhead" and r["aid"] == "cam_west"
+    assert run.summary()["samples_above_cmax"] == len(acts)
+
+
+def test_execution_is_seeded_and_a_failed_fix_keeps_the_estimate(problem, testbed):
+    a = execute(problem, testbed, 3, planned=[], samples=8)
+    b = execute(problem, testbed, 3, planned=[], samples=8)
+    assert a.truth == b.truth and a.rows == b.rows
+    # the robot turns to landmark 42, which faces away from it (it is on the far side of the partition): the
+    # detection fails, the attempt costs its time and the estimate keeps its mean; only the turns add noise
+    lm = problem.scenario.landmark(42)
+    p5 = problem.path.points[5]
+    psi = math.atan2(lm.position[1] - p5[1], lm.position[0] - p5[0])
+    run = execute(problem, testbed, 3, planned=[PlannedAction(5, None, "landmark", 42, psi, 2.0)], samples=8)
+    k = next(k for k, r in enumerate(run.rows) if r["event"] == "action")
+    act, before = run.rows[k], run.rows[k - 1]
+    assert not act["ok"] and act["reason"] and act["cost_s"] == 2.0 and act["fix_area95_cm2"] is None
+    np.testing.assert_allclose(run.estimate[k], run.estimate[k - 1], atol=1e-12)
+    dphi = float(wrap_angle(psi - run.estimate[k - 1][2]))
+    C = np.asarray(run.cov[k - 1]) + turn_q(dphi, (1e-3, 1e-3), 0.5, run.estimate[k - 1][2]) \
+        + turn_q(-dphi, (1e-3, 1e-3), 0.5, psi)
+    np.testing.assert_allclose(run.cov[k], C, rtol=1e-9, atol=1e-15)
+    assert act["area95_cm2"] >= before["area95_cm2"]
+    with pytest.raises(ValueError, match="exactly one"):
+        execute(problem, testbed, 3, planned=[], policy=SimplePolicy([], 500.0), samples=2)
