@@ -35,6 +35,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.landmarks_cmd",
     "experiments.calibrate_cmd",
     "experiments.plan_cmd",
+    "experiments.agent_cmd",
+    "experiments.negotiate_cmd",
 )
 """Command modules, in the order their commands are listed by ``vispos --help``."""
 

@@ -27,6 +27,7 @@ from typing import Any
 import matplotlib
 import numpy as np
 
+from experiments.figures.agents import agents_section
 from experiments.figures.calibration import calibration_section
 from experiments.figures.landmark import landmark_section
 from experiments.figures.overhead import overhead_section
@@ -71,7 +72,7 @@ class Context:
 
 SectionBuilder = Callable[[Context], Section]
 SECTIONS: tuple[SectionBuilder, ...] = (views_section, calibration_section, overhead_section, landmark_section,
-                                         planning_section)
+                                         planning_section, agents_section)
 """The report's sections, in order; later capabilities append their builders."""
 
 

@@ -1,0 +1,111 @@
+"""``vispos negotiate --experiment fig9|fig10|load|faults --out DIR``: the agents' experiments (paper 4.3).
+
+Runs one experiment of :mod:`agents.experiments` (all agents in this process, every message over real UDP
+sockets on loopback) and writes its JSON atomically under ``--out``:
+
+* ``fig9.json``: ``negotiation`` and ``first_available``, each with ``requests``, ``failed``,
+  ``peak_area95_cm2``, ``profile`` (list of ``{"d_m", "area95_cm2", "error_cm"}``) and the request log;
+* ``fig10.json``: the cooperative positioning of robot A by robot B: the bids, the steps with their
+  covariances, areas and true errors;
+* ``load.json``: ``--robots`` robots negotiating at once with the two PAs (MODEL-ONLY: no rendering) for
+  ``--duration`` seconds: contracts, lost contracts, p50/p99 latency, T_loc against the queue time;
+* ``faults.json``: ``--negotiations`` negotiations at ``--loss`` datagram loss on every endpoint (MODEL-ONLY
+  PAs): the completion rate and the Contract Net invariants.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+from pathlib import Path
+from typing import Any
+
+from agents.experiments import FaultRun, Fig9Config, Fig10Config, run_faults, run_fig9, run_fig10, run_load
+from agents.faults import FaultConfig
+from agents.world import SceneRenderer
+from experiments.render_cmd import json_bytes, write_files_atomically
+from sim.scenario import load_scenario
+
+__all__ = ["EXPERIMENTS", "add_parser", "run"]
+
+EXPERIMENTS = ("fig9", "fig10", "load", "faults")
+
+SUMMARY_KEYS = {
+    "fig9": None,
+    "fig10": ("awarded", "ok", "reason", "latency_s"),
+    "load": ("robots", "duration_s", "negotiations", "completed", "contracts_awarded", "lost_contracts",
+             "latency_p50_ms", "latency_p99_ms", "t_loc_mean_s", "took_mean_s", "t_loc_vs_took_corr"),
+    "faults": ("negotiations", "completed_correctly", "completion_rate", "fallbacks", "reruns", "latency_p50_ms",
+               "latency_p99_ms", "invariants"),
+}
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register the leaf parser ``negotiate`` (``func`` = :func:`run`)."""
+    parser = subparsers.add_parser(
+        "negotiate", help="run an agents experiment (Fig. 9, Fig. 10, load, faults)",
+        description="Operator, perception and robot agents over UDP on loopback with Contract Net negotiation; "
+                    "writes <experiment>.json under --out.")
+    parser.add_argument("--experiment", choices=EXPERIMENTS, required=True, help="which experiment")
+    parser.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    parser.add_argument("--scenario", metavar="F", default=None, help="scenario TOML (default: the embedded lab)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed (default: the experiment's)")
+    parser.add_argument("--duration", type=float, default=60.0, help="load: seconds (default 60)")
+    parser.add_argument("--robots", type=int, default=None, help="load: robots (default 8); faults: concurrent "
+                                                                  "robots (default 20)")
+    parser.add_argument("--negotiations", type=int, default=1000, help="faults: negotiations (default 1000)")
+    parser.add_argument("--loss", type=float, default=0.2, help="faults: datagram loss probability (default 0.2)")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def _seeded(config: Any, seed: int | None) -> Any:
+    return config if seed is None else type(config)(**{**config.__dict__, "seed": seed})
+
+
+def experiment(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the experiment ``args.experiment`` and return its result."""
+    scenario = load_scenario(args.scenario)
+    if args.experiment in ("fig9", "fig10"):
+        from sim.testbed import Testbed
+
+        with Testbed(scenario) as testbed:
+            renderer = SceneRenderer(testbed)
+            try:
+                if args.experiment == "fig9":
+                    return asyncio.run(run_fig9(scenario, renderer, config=_seeded(Fig9Config(), args.seed)))
+                return asyncio.run(run_fig10(scenario, renderer, config=_seeded(Fig10Config(), args.seed)))
+            finally:
+                renderer.close()
+    if args.experiment == "load":
+        if not args.duration > 0 or (args.robots is not None and args.robots < 1):
+            raise ValueError("--duration must be > 0 and --robots >= 1")
+        return asyncio.run(run_load(scenario, robots=args.robots or 8, duration_s=args.duration,
+                                    seed=11 if args.seed is None else args.seed))
+    if not 0.0 <= args.loss < 1.0 or args.negotiations < 1:
+        raise ValueError("--loss must be in [0, 1) and --negotiations >= 1")
+    robots = args.robots or 20
+    run_cfg = FaultRun(negotiations=args.negotiations, robots=min(robots, args.negotiations),
+                       faults=FaultConfig(loss=args.loss, seed=7 if args.seed is None else args.seed))
+    return asyncio.run(run_faults(scenario, run=run_cfg))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``negotiate``: run, write ``<experiment>.json`` atomically, print a summary."""
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {args.out!r} is a file; give a folder")
+    result = experiment(args)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{args.experiment}.json"
+    write_files_atomically([(path, json_bytes(result))])
+    keys = SUMMARY_KEYS[args.experiment]
+    if keys is None:
+        summary = {k: {f: result[k][f] for f in ("requests", "failed", "declined", "peak_area95_cm2")}
+                   for k in ("negotiation", "first_available")}
+    else:
+        summary = {k: result[k] for k in keys}
+    print(json.dumps(summary))
+    print(path)
+    return 0

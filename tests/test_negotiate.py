@@ -1,0 +1,114 @@
+"""``vispos negotiate``: Fig. 9 and Fig. 10 with rendering agents, and a short load run (8 robots, 2 MODEL-ONLY
+PAs), checked against the ground truth and the models; the figure writers; bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.cli import main
+from experiments.figures.agents import fig9_figure, fig10_figure
+from uncertainty.ellipse import area95, chi2_quantile_2dof
+from uncertainty.gaussian import PoseEstimate
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("negotiate")
+    for experiment, extra in (("fig9", []), ("fig10", []), ("load", ["--duration", "5"])):
+        assert main(["negotiate", "--experiment", experiment, "--out", str(folder), *extra]) == 0
+    return folder
+
+
+def read(out: Path, name: str) -> dict:
+    return json.loads((out / f"{name}.json").read_text())
+
+
+def test_fig9_both_strategies(out: Path) -> None:
+    data = read(out, "fig9")
+    path = np.asarray(data["path"])
+    length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+    for key in ("negotiation", "first_available"):
+        d = data[key]
+        prof = d["profile"]
+        d_m = [p["d_m"] for p in prof]
+        assert d["requests"] >= 3 and 0 <= d["failed"] <= d["requests"]
+        assert d["peak_area95_cm2"] == max(p["area95_cm2"] for p in prof)
+        assert np.all(np.diff(d_m) >= 0) and d_m[-1] >= 0.95 * length
+        assert max(p["error_cm"] for p in prof) < 30.0                   # positioning keeps the truth close
+        for r in d["request_log"]:
+            assert r["area_before_cm2"] > data["config"]["request_area95_cm2"]
+            if r["ok"]:
+                assert r["area_after_cm2"] < r["area_before_cm2"]
+                bids = r["bids"]
+                if key == "negotiation":
+                    assert r["contractor"] == min(bids, key=bids.get)
+                else:
+                    assert r["contractor"] == next(iter(bids))           # first proposer, directory order
+    # the same true trajectory noise: the two runs start identically
+    assert data["negotiation"]["profile"][:5] == data["first_available"]["profile"][:5]
+
+
+def test_fig10_cooperative_positioning(out: Path) -> None:
+    data = read(out, "fig10")
+    b = data["robot_b"]
+    assert data["ok"] and data["awarded"] == b
+    pa_bids = [v["area95_cm2"] for k, v in data["bids"].items() if k.startswith("pa_")]
+    assert pa_bids and data["bids"][b]["area95_cm2"] < min(pa_bids)          # the poor PA bids lose
+    steps = {s["step"]: s for s in data["steps"]}
+    own = PoseEstimate.from_dict(steps["own_merged"])
+    z = PoseEstimate.from_dict(steps["relative_measured"])
+    composed = own.compound(z.inverse())                          # X_A = X_B (+) (-)Z, both steps' uncertainty
+    np.testing.assert_allclose(composed.mean, steps["composed"]["pose"], atol=1e-9)
+    np.testing.assert_allclose(composed.cov, steps["composed"]["cov"], rtol=1e-9, atol=1e-15)
+    assert area95(composed.cov) > area95(own.cov)                 # composing adds uncertainty
+    e = np.asarray(steps["composed"]["pose"][:2]) - np.asarray(data["true_pose_a"][:2])
+    nees = float(e @ np.linalg.solve(np.asarray(steps["composed"]["cov"])[:2, :2], e))
+    assert nees < chi2_quantile_2dof(0.999)                       # the truth inside the 99.9 % ellipse
+    assert data["a_after_merge"]["area95_cm2"] < min(steps["composed"]["area95_cm2"], data["a_prior"]["area95_cm2"])
+
+
+def test_load_run(out: Path) -> None:
+    data = read(out, "load")
+    assert data["robots"] == 8 and data["negotiations"] >= 8
+    assert data["lost_contracts"] == 0 and data["completed"] == data["negotiations"]
+    inv = data["invariants"]
+    assert inv["multiple_awards"] == 0 and inv["proposals_undecided"] == 0 and inv["proposals_decided_twice"] == 0
+    assert 0 < data["latency_p50_ms"] <= data["latency_p99_ms"]
+    assert data["t_loc_mean_s"] > data["t_loc_idle_s"]            # queueing shows in the bids ...
+    assert data["t_loc_vs_took_corr"] > 0.5                       # ... and predicts the time taken
+
+
+def test_figures_are_written(out: Path, tmp_path: Path) -> None:
+    from sim.scenario import load_scenario
+
+    class Ctx:
+        scenario = load_scenario()
+
+        @staticmethod
+        def path(rel: str) -> Path:
+            return tmp_path / rel
+
+    fig9_figure(Ctx, read(out, "fig9"), "fig9.png")
+    fig10_figure(Ctx, read(out, "fig10"), "fig10.png")
+    assert (tmp_path / "fig9.png").stat().st_size > 10_000 and (tmp_path / "fig10.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("argv", [
+    ["negotiate", "--experiment", "load", "--duration", "0", "--out", "{tmp}"],
+    ["negotiate", "--experiment", "fig9", "--out", "{file}"],
+    ["agent", "ra", "--robot", "labmate", "--pose", "1,2", "--oa", "127.0.0.1:9"],
+    ["agent", "ra", "--robot", "nobody", "--pose", "1,2,0", "--oa", "127.0.0.1:9"],
+    ["agent", "pa", "--camera", "cam_west", "--oa", "localhost"],
+    ["agent", "pa", "--camera", "cam_west", "--oa", "127.0.0.1:9", "--key-file", "{tmp}/missing.key"],
+    ["agent", "ping", "127.0.0.1:9", "--timeout", "0.2"],
+])
+def test_bad_input_is_a_clear_error(argv: list[str], tmp_path: Path, capsys) -> None:
+    (tmp_path / "file").write_text("x")
+    args = [a.format(tmp=tmp_path, file=tmp_path / "file") for a in argv]
+    assert main(args) == 2
+    err = capsys.readouterr().err                 # (the development-key warning may come first)
+    assert err.strip().splitlines()[-1].startswith("error: ") and "Traceback" not in err
