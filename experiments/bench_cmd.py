@@ -65,10 +65,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     render.add_argument("--json", metavar="F", default=None,
                         help="also write the results as JSON to F (parent folders are created)")
     render.set_defaults(func=bench_command)
+    from experiments.bench_campaign import add_campaign_parser
     from experiments.bench_landmark import add_landmark_parser
     from experiments.bench_overhead import add_overhead_parser
 
     add_overhead_parser(actions)
+    add_campaign_parser(actions)
     add_landmark_parser(actions)
     from experiments.bench_planning_cmd import add_planning_parser
 

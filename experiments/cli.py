@@ -34,6 +34,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.detect_landmark_cmd",
     "experiments.landmarks_cmd",
     "experiments.calibrate_cmd",
+    "experiments.validate_cmd",
     "experiments.plan_cmd",
     "experiments.agent_cmd",
     "experiments.negotiate_cmd",

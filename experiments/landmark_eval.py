@@ -69,7 +69,7 @@ from sim.scenario.model import Landmark, Robot, Scenario
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import Testbed, onboard_intrinsics
 from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
-from uncertainty.landmark import CameraMount, predict_covariance
+from uncertainty.landmark import CameraMount, Prediction, predict_covariance
 from uncertainty.se2 import wrap_angle
 from vision.jsonable import jsonable
 from vision.landmark.detect import detect_landmarks
@@ -87,6 +87,7 @@ __all__ = [
     "ArucoStandIn",
     "LandmarkTrial",
     "MethodResult",
+    "OnboardObservation",
     "PoseSample",
     "aruco_corners_world",
     "aruco_detector",
@@ -95,8 +96,11 @@ __all__ = [
     "comparison_rows",
     "eval_rows",
     "line_of_sight",
+    "observe_onboard",
+    "predicted_fix",
     "run_trials",
     "sample_poses",
+    "target_result",
 ]
 
 DIST_RANGE_M = (1.0, 5.0)
@@ -178,16 +182,18 @@ def other_outlines(testbed: Testbed, robot: str) -> list[np.ndarray]:
 def sample_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Generator, *,
                  dist_range: tuple[float, float] = DIST_RANGE_M, max_angle_deg: float = MAX_ANGLE_DEG,
                  jitter_deg: float = JITTER_DEG, others: Sequence[np.ndarray] = (),
-                 landmarks: Sequence[int] | None = None, strata: int = 4, tries_per_geometry: int = 24,
-                 max_tries: int = 200_000) -> list[PoseSample]:
+                 landmarks: Sequence[int] | None = None, strata: int = 4, angle_strata: int = 1,
+                 tries_per_geometry: int = 24, max_tries: int = 200_000) -> list[PoseSample]:
     """``n`` random poses in front of the scenario's landmarks (module docstring), each with a sensor seed.
 
     The camera distance is stratified: pose k is drawn uniformly in the ``k mod strata``-th of ``strata``
     equal parts of ``dist_range`` (1-2, 2-3, 3-4, 4-5 m by default), so every distance bin gets the same
     number of poses although far poses fit in front of fewer landmarks (42, on the partition, is 3.4 m from
     the east wall; oblique far views of 17 are cut by the partition). With the distance, the angle off the
-    normal is drawn (uniform); then a landmark and the heading turn are drawn until the pose is free with a
-    clear line of sight (at most ``tries_per_geometry`` times, else a new distance and angle)."""
+    normal is drawn (uniform in +-``max_angle_deg``; with ``angle_strata`` > 1 its magnitude is stratified too:
+    pose k takes the ``(k // strata) mod angle_strata``-th of ``angle_strata`` equal parts of [0, ``max_angle_deg``],
+    uniform within, and a random sign); then a landmark and the heading turn are drawn until the pose is free with
+    a clear line of sight (at most ``tries_per_geometry`` times, else a new distance and angle)."""
     mount = CameraMount.of(robot.camera)
     pool = [scenario.landmark(i) for i in landmarks] if landmarks is not None else list(scenario.landmarks)
     if not pool:
@@ -195,10 +201,15 @@ def sample_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Genera
     out: list[PoseSample] = []
     tries = 0
     edges = np.linspace(dist_range[0], dist_range[1], max(int(strata), 1) + 1)
+    angle_edges = np.linspace(0.0, max_angle_deg, max(int(angle_strata), 1) + 1)
     while tries < max_tries:
         k = len(out) % (len(edges) - 1)
         dist = float(rng.uniform(edges[k], edges[k + 1]))
-        angle = float(rng.uniform(-max_angle_deg, max_angle_deg))
+        if len(angle_edges) == 2:
+            angle = float(rng.uniform(-max_angle_deg, max_angle_deg))
+        else:
+            j = (len(out) // (len(edges) - 1)) % (len(angle_edges) - 1)
+            angle = float(rng.uniform(angle_edges[j], angle_edges[j + 1]) * rng.choice((-1.0, 1.0)))
         for _ in range(tries_per_geometry):
             tries += 1
             lm = pool[int(rng.integers(len(pool)))]
@@ -416,15 +427,50 @@ def _pose_errors(estimate: np.ndarray | None, truth: np.ndarray) -> tuple[float 
     return float(np.hypot(*(estimate[:2] - truth[:2]))), float(wrap_angle(estimate[2] - truth[2]))
 
 
-def _sense(testbed: Testbed, robot: str, seed: int) -> tuple[np.ndarray, Any]:
+def _sense(testbed: Testbed, robot: str, rng: np.random.Generator) -> tuple[np.ndarray, Any]:
     layers = testbed.onboard_clean(robot)
-    image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), testbed.scenario.onboard_sensor,
-                         np.random.default_rng(seed))
+    image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), testbed.scenario.onboard_sensor, rng)
     return image, layers
 
 
-def _ours(res: Any, ms: float, target: int, truth_px: np.ndarray, in_view: list[int], pose: np.ndarray
-          ) -> MethodResult:
+@dataclass(frozen=True)
+class OnboardObservation:
+    """One sensed on-board frame and its ground truth: the RGB ``image``, the render ``layers``, the ids of
+    the landmark sheets covering any pixel (``in_view``), the fraction of the target sheet seen and the
+    target's true inner-frame corners (4, 2) px (:func:`sim.landmarks.inner_frame_corners_px`)."""
+
+    image: np.ndarray
+    layers: Any
+    in_view: list[int]
+    visible_fraction: float
+    truth_px: np.ndarray
+
+
+def observe_onboard(testbed: Testbed, robot: str, landmark_id: int, rng: np.random.Generator,
+                    layout: LandmarkLayout = DEFAULT_LAYOUT) -> OnboardObservation:
+    """Render and sense ``robot``'s on-board frame in the current state (sensor noise and illumination from
+    ``rng``) with the ground truth of landmark ``landmark_id``."""
+    image, layers = _sense(testbed, robot, rng)
+    in_view = [q.id for q in testbed.landmark_truth(robot, layers) if q.pixels > 0]
+    return OnboardObservation(image, layers, in_view, sheet_visible_fraction(testbed, robot, landmark_id, layers),
+                              inner_frame_corners_px(testbed, robot, landmark_id, layout))
+
+
+def predicted_fix(scenario: Scenario, robot: Robot, lm: Landmark, pose: np.ndarray,
+                  layout: LandmarkLayout = DEFAULT_LAYOUT, sigma_px: float = 1.0) -> Prediction:
+    """The closed-form prediction (eq. 24-29, :func:`uncertainty.landmark.predict_covariance`) of the fix on
+    ``lm`` at the robot pose ``pose`` [x, y, theta], with primary uncertainty ``sigma_px`` (1 px: the paper's)."""
+    cam = robot.camera
+    return predict_covariance(np.asarray(pose, dtype=float)[None], lm.pose, layout.inner_frame_size[1] / 2.0,
+                              layout.inner_frame_size[0] / 2.0, CameraMount.of(cam), cam.focal, cam.pixel_pitch,
+                              cam.resolution, sigma_px, camera_height_offset=cam.position[2] - lm.position[2])
+
+
+def target_result(res: Any, ms: float, target: int, truth_px: np.ndarray, in_view: list[int], pose: np.ndarray
+                  ) -> MethodResult:
+    """What :func:`vision.landmark.detect.detect_landmarks`' result ``res`` says of landmark ``target`` at the
+    true robot ``pose``: detected (a detection of ``target`` with a pose), id errors (ids read whose sheet is
+    not in view), corners and their errors against ``truth_px``, pose errors, covariance and NEES."""
     ids = [int(d.id) for d in res.detections]
     id_errors = sum(1 for i in ids if i not in in_view)
     det = next((d for d in res.detections if d.id == target and d.pose is not None), None)
@@ -479,7 +525,6 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
     K = onboard_intrinsics(sc, spec.name)
     mount = CameraMount.of(cam)
     landmark_poses = {lm.id: lm.pose for lm in sc.landmarks}
-    v_l, half_w = layout.inner_frame_size[1] / 2.0, layout.inner_frame_size[0] / 2.0
     detectors = {"aruco": aruco_detector(), "aruco_w1": aruco_detector(relative_window=ARUCO_WIDE_WINDOW)}
     side = aruco_side(layout)
     home = testbed.world.robots[spec.name].pose.copy()
@@ -490,19 +535,15 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
                 lm = sc.landmark(s.landmark)
                 pose = np.asarray(s.pose, dtype=float)
                 testbed.place(spec.name, pose)
-                pred = predict_covariance(pose[None], lm.pose, v_l, half_w, mount, cam.focal, cam.pixel_pitch,
-                                          cam.resolution, 1.0, camera_height_offset=cam.position[2] - lm.position[2])
+                pred = predicted_fix(sc, spec, lm, pose, layout)
                 t0 = time.perf_counter()
-                image, layers = _sense(testbed, spec.name, s.seed)
+                obs = observe_onboard(testbed, spec.name, lm.id, np.random.default_rng(s.seed), layout)
                 render_ms = 1e3 * (time.perf_counter() - t0)
-                truths = testbed.landmark_truth(spec.name, layers)
-                in_view = [q.id for q in truths if q.pixels > 0]
-                visible = sheet_visible_fraction(testbed, spec.name, lm.id, layers)
-                truth_px = inner_frame_corners_px(testbed, spec.name, lm.id, layout)
+                image, in_view, visible, truth_px = obs.image, obs.in_view, obs.visible_fraction, obs.truth_px
                 extra: dict[str, Any] = {}
                 if aruco:
                     with stand_in.shown(lm.id) as marker:
-                        a_image, a_layers = _sense(testbed, spec.name, s.seed)
+                        a_image, a_layers = _sense(testbed, spec.name, np.random.default_rng(s.seed))
                         R_wc, t_wc = onboard_pose(cam, pose)
                         a_truth = K.project((aruco_corners_world(marker.corners, layout) - t_wc) @ R_wc)
                         extra["aruco_seen_px"] = seen_pixels(a_layers, marker.body)
@@ -524,7 +565,7 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
                         dt = 1e3 * (time.perf_counter() - t0)
                         runs.setdefault(key, (out, []))[1].append(dt)
                 res, ts = runs["ours"]
-                ours = _ours(res, float(np.min(ts)), lm.id, truth_px, in_view, pose)
+                ours = target_result(res, float(np.min(ts)), lm.id, truth_px, in_view, pose)
                 valid = bool(pred.valid[0])
                 trial = LandmarkTrial(
                     i, lm.id, s.pose, s.distance_m, s.angle_deg, s.jitter_deg, s.seed, visible, in_view, valid,

@@ -17,13 +17,17 @@ import numpy as np
 
 from experiments.placement import footprint, off_axis_angle, sample_free_poses
 from experiments.progress import progress
-from sim.testbed import Testbed
+from sim.fisheye import FisheyeCamera
+from sim.scenario.model import Robot
+from sim.testbed import OverheadPair, Testbed
 from uncertainty.se2 import wrap_angle
 from vision.overhead.calibration import OverheadCalibration
-from vision.overhead.leds import LedPipelineConfig, locate_robot, roi_for_prior
+from vision.overhead.leds import LedPipelineConfig, LedResult, locate_robot, roi_for_prior
 
 ELIGIBLE_MAX_OFF_AXIS_DEG = 70.0
 BINS_DEG = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
+PRIOR_SIGMA = (0.05, 0.05, float(np.radians(10.0)))
+"""Default prior noise (m, m, rad): the odometry drift a positioning request carries."""
 
 
 @dataclass(frozen=True)
@@ -55,27 +59,54 @@ def sample_prior(pose: np.ndarray, rng: np.random.Generator, sigma: tuple[float,
     return pose + rng.normal(0.0, sigma)
 
 
+@dataclass(frozen=True)
+class OverheadObservation:
+    """One sensed LEDs on/off pair of a robot at its true pose and what the pipeline made of it: the noisy
+    ``prior`` the request carried, the region of interest predicted from it (None: whole image), the pair
+    with its ground truth, the :class:`vision.overhead.leds.LedResult` and the render / pipeline wall times."""
+
+    prior: np.ndarray
+    roi: tuple[int, int, int, int] | None
+    pair: OverheadPair
+    result: LedResult
+    render_ms: float
+    pipeline_ms: float
+
+
+def observe_pair(testbed: Testbed, fisheye: FisheyeCamera, calib: OverheadCalibration, robot: Robot,
+                 pose: np.ndarray, rng: np.random.Generator, *,
+                 prior_sigma: tuple[float, float, float] = PRIOR_SIGMA, config: LedPipelineConfig | None = None,
+                 use_roi: bool = True) -> OverheadObservation:
+    """One trial of the overhead positioning: place ``robot`` at ``pose``, draw the prior
+    (:func:`sample_prior`) from ``rng``, predict the ROI from it (:func:`roi_for_prior`), render and sense the
+    pair with ``rng`` (sensor noise, illumination) and run :func:`locate_robot` with the CALIBRATED camera."""
+    cfg = config or LedPipelineConfig()
+    testbed.place(robot.name, pose)
+    prior = sample_prior(pose, rng, prior_sigma)
+    roi = roi_for_prior(calib, prior, robot.leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1) \
+        if use_roi else None
+    t0 = time.perf_counter()
+    pair = testbed.overhead_pair(fisheye, robot.name, rng, roi=roi)
+    t1 = time.perf_counter()
+    result = locate_robot(pair.on, pair.off, calib, robot.leds, prior=prior, roi=roi, config=cfg)
+    t2 = time.perf_counter()
+    return OverheadObservation(prior, roi, pair, result, 1e3 * (t1 - t0), 1e3 * (t2 - t1))
+
+
 def run_trials(testbed: Testbed, camera: str, calib: OverheadCalibration, poses: np.ndarray,
                rng: np.random.Generator, *, robot: str | None = None,
-               prior_sigma: tuple[float, float, float] = (0.05, 0.05, np.radians(10.0)),
+               prior_sigma: tuple[float, float, float] = PRIOR_SIGMA,
                config: LedPipelineConfig | None = None, use_roi: bool = True) -> list[OverheadTrial]:
-    """Render and locate the robot at each of ``poses`` under ``camera``."""
-    cfg = config or LedPipelineConfig()
+    """Render and locate the robot at each of ``poses`` under ``camera`` (:func:`observe_pair`)."""
     spec = testbed.scenario.robot(robot)
     cam = testbed.scenario.camera(camera)
     fe = testbed.fisheye(camera)
     trials = []
     for pose in progress(poses, total=len(poses), desc=f"overhead accuracy {camera}", unit="pose"):
-        testbed.place(spec.name, pose)
-        prior = sample_prior(pose, rng, prior_sigma)
-        roi = roi_for_prior(calib, prior, spec.leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1) \
-            if use_roi else None
-        t0 = time.perf_counter()
-        pair = testbed.overhead_pair(fe, spec.name, rng, roi=roi)
-        t1 = time.perf_counter()
-        result = locate_robot(pair.on, pair.off, calib, spec.leds, prior=prior, roi=roi, config=cfg)
-        t2 = time.perf_counter()
-        visible = sum(1 for led in pair.leds if led.robot == spec.name and led.visible)
+        obs = observe_pair(testbed, fe, calib, spec, pose, rng, prior_sigma=prior_sigma, config=config,
+                           use_roi=use_roi)
+        result = obs.result
+        visible = sum(1 for led in obs.pair.leds if led.robot == spec.name and led.visible)
         angle = float(np.degrees(off_axis_angle(cam, pose[:2], spec.leds.height)))
         err_xy = err_th = None
         if result.ok:
@@ -86,7 +117,7 @@ def run_trials(testbed: Testbed, camera: str, calib: OverheadCalibration, poses:
             visible >= 3 and angle <= ELIGIBLE_MAX_OFF_AXIS_DEG, result.ok, result.reason,
             None if result.pose is None else tuple(float(v) for v in result.pose), err_xy, err_th,
             result.area95_cm2, None if result.cov is None else np.asarray(result.cov).tolist(),
-            1e3 * (t1 - t0), 1e3 * (t2 - t1)))
+            obs.render_ms, obs.pipeline_ms))
     return trials
 
 

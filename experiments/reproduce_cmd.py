@@ -32,6 +32,7 @@ from experiments.figures.calibration import calibration_section
 from experiments.figures.landmark import landmark_section
 from experiments.figures.overhead import overhead_section
 from experiments.figures.planning import planning_section
+from experiments.figures.validation import validation_section
 from experiments.figures.views import views_section
 from experiments.progress import progress
 from experiments.report import Report, Section
@@ -72,7 +73,7 @@ class Context:
 
 SectionBuilder = Callable[[Context], Section]
 SECTIONS: tuple[SectionBuilder, ...] = (views_section, calibration_section, overhead_section, landmark_section,
-                                         planning_section, agents_section)
+                                         planning_section, agents_section, validation_section)
 """The report's sections, in order; later capabilities append their builders."""
 
 

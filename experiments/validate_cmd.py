@@ -1,0 +1,108 @@
+"""``vispos validate overhead|landmark``: a validation campaign of a sensor's closed-form uncertainty model.
+
+M nominal poses x N trials of the real pipeline on rendered frames, each against the covariance the model
+predicts at the true pose (:mod:`experiments.campaign.runner`); the records stream to ``--out``/trials.jsonl,
+the statistics go to summary.json (issue 5). Exit codes: 0 done; 2 bad input (``error: ...``); 1 the campaign
+could not complete (what was written is kept: finish it with ``--resume``); 130 interrupted (Ctrl-C: the
+finished trials are kept; the message says how to resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from experiments.campaign.executors import EXECUTOR_SPECS
+from experiments.campaign.runner import (
+    DEFAULT_POSES,
+    DEFAULT_SEED,
+    DEFAULT_TRIALS,
+    SENSOR_MODULES,
+    CampaignError,
+    CampaignSpec,
+    run_campaign,
+)
+from experiments.campaign.store import CampaignStore
+
+__all__ = ["add_parser", "validate_command"]
+
+EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``validate overhead|landmark`` (leaf parsers set ``func`` = :func:`validate_command`)."""
+    validate = subparsers.add_parser(
+        "validate", help="validation campaign: predicted covariances against Monte Carlo errors",
+        description="Run a validation campaign of a sensor's uncertainty model on rendered frames.")
+    sensors = validate.add_subparsers(dest="sensor", required=True, metavar="SENSOR")
+    for sensor in SENSOR_MODULES:
+        p = sensors.add_parser(sensor, help=f"campaign of the {sensor} positioning",
+                               description=f"M poses x N trials of the {sensor} pipeline against its model; "
+                                           "records in OUT/trials.jsonl, statistics in OUT/summary.json.")
+        p.add_argument("--scenario", metavar="FILE", default=None,
+                       help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
+        p.add_argument("--poses", type=int, default=None, metavar="M",
+                       help=f"nominal poses (default {DEFAULT_POSES}; with --resume: the campaign's)")
+        p.add_argument("--trials", type=int, default=None, metavar="N",
+                       help=f"trials per pose (default {DEFAULT_TRIALS}; with --resume: the campaign's)")
+        p.add_argument("--seed", type=int, default=None, metavar="S",
+                       help=f"root seed (default {DEFAULT_SEED}; with --resume: the campaign's)")
+        p.add_argument("--executor", default="process", metavar="E",
+                       help=f"where trials run: {', '.join(EXECUTOR_SPECS)} (default: process)")
+        p.add_argument("--workers", type=int, default=None, metavar="W",
+                       help="worker processes (default: the CPU count)")
+        p.add_argument("--chunk", type=int, default=None, metavar="C",
+                       help="trials per task (default: the sensor's, tasks of ~1-3 s)")
+        p.add_argument("--resume", action="store_true", help="finish the campaign in --out (only missing trials)")
+        p.add_argument("--force", action="store_true", help="replace a campaign already in --out")
+        p.add_argument("--fit-primary", action="store_true",
+                       help="also fit the primary uncertainty to the trials (OUT/primary_fit.json)")
+        p.add_argument("--out", metavar="DIR", required=True, help="output folder")
+        p.set_defaults(func=validate_command)
+    return validate
+
+
+def _spec(args: argparse.Namespace) -> CampaignSpec:
+    """The campaign of the command line; with --resume, what is not given comes from the manifest."""
+    given = {"scenario": args.scenario, "poses": args.poses, "trials": args.trials, "seed": args.seed}
+    if args.resume:
+        store = CampaignStore(args.out)
+        if store.has_manifest():
+            m = store.read_manifest()
+            saved = {"scenario": m.get("scenario"), "poses": m.get("n_poses"), "trials": m.get("n_trials"),
+                     "seed": m.get("seed")}
+            given = {k: saved[k] if v is None else v for k, v in given.items()}
+    defaults = {"poses": DEFAULT_POSES, "trials": DEFAULT_TRIALS, "seed": DEFAULT_SEED}
+    values = {k: defaults.get(k) if v is None else v for k, v in given.items()}
+    return CampaignSpec(args.sensor, **values)
+
+
+def validate_command(args: argparse.Namespace) -> int:
+    """Handler of ``validate SENSOR``: run the campaign, print where its files are and the headline."""
+    spec = _spec(args)
+    store = CampaignStore(args.out)
+    try:
+        summary = run_campaign(spec, args.out, args.executor, args.workers, args.resume, args.chunk,
+                               force=args.force, fit_primary=args.fit_primary)
+    except KeyboardInterrupt:
+        n = len(store.read_records()) if store.trials_path.exists() else 0
+        print(f"interrupted: {n} of {spec.poses * spec.trials} trials are kept in {store.trials_path}; finish with "
+              f"`vispos validate {spec.sensor} --resume --out {args.out}`", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except CampaignError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    run = summary["run"]
+    line = (f"validate {spec.sensor}: {run['trials']} trials ({run['trials_run']} run now, {run['wall_s']} s, "
+            f"{run['trials_per_s']} trials/s on {run['executor']} x{run['workers']}) in {args.out}")
+    if summary.get("consistent_fraction") is not None:
+        line += f"; consistent at {summary['consistent_fraction']:.0%} of poses"
+    fit = summary.get("primary_fit")
+    if isinstance(fit, dict) and fit.get("consistent_fraction_after") is not None:
+        line += f", {fit['consistent_fraction_after']:.0%} after --fit-primary"
+    print(line)
+    for path in summary.get("figures", []):
+        print(path)
+    return 0

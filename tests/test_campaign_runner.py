@@ -1,0 +1,209 @@
+"""The campaign runner (experiments.campaign): identical records on every executor and chunking, streaming
+records that survive a SIGKILL, a Ctrl-C and a killed worker and resume to the same final result, the torn-line
+rule, refused resumes, executor specs.
+
+Small overhead campaigns of the default scenario (2 poses, fixed seed; analysis off where run in-process).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import cli
+from experiments.campaign.executors import open_executor
+from experiments.campaign.runner import CampaignSpec, run_campaign
+from experiments.campaign.store import TRIALS, CampaignStore
+
+SMALL = CampaignSpec("overhead", poses=2, trials=3, seed=7)
+LONG = CampaignSpec("overhead", poses=2, trials=30, seed=7)
+RECORD_KEYS = {"pose", "trial", "seed", "sensor", "aid", "truth", "detected", "reason", "estimate", "error", "cov",
+               "pred_cov", "features", "flags"}
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _lines(folder: Path) -> list[bytes]:
+    return (folder / TRIALS).read_bytes().splitlines()
+
+
+@pytest.fixture(scope="module")
+def small_ref(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("small_serial")
+    run_campaign(SMALL, out, executor="serial", chunk=1, analyse=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def long_ref(tmp_path_factory: pytest.TempPathFactory) -> list[bytes]:
+    out = tmp_path_factory.mktemp("long_serial")
+    run_campaign(LONG, out, executor="serial", analyse=False)
+    return _lines(out)
+
+
+def test_records_are_identical_on_every_executor_and_chunking(small_ref: Path, tmp_path: Path) -> None:
+    ref = (small_ref / TRIALS).read_bytes()
+    for executor, chunk in (("process", 2), ("dask-local", 3)):
+        out = tmp_path / executor
+        summary = run_campaign(SMALL, out, executor=executor, workers=2, chunk=chunk, analyse=False)
+        assert summary["run"]["trials_run"] == 6
+        assert (out / TRIALS).read_bytes() == ref, executor
+
+
+def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> None:
+    manifest = json.loads((small_ref / "manifest.json").read_text())
+    nominal = {p["pose"]: np.array(p["nominal"]) for p in manifest["poses"]}
+    assert [p["aid"] for p in manifest["poses"]] == ["cam_west", "cam_east"]
+    records = [json.loads(line) for line in _lines(small_ref)]
+    assert [(r["pose"], r["trial"]) for r in records] == [(p, t) for p in range(2) for t in range(3)]
+    for r in records:
+        assert set(r) == RECORD_KEYS
+        assert r["seed"] == [7, r["pose"], r["trial"]]
+        d = np.array(r["truth"]) - nominal[r["pose"]]
+        assert np.all(np.abs(d[:2]) <= 0.002) and abs(d[2]) <= math.radians(0.2)
+        assert r["detected"], r["reason"]           # near-axis poses of the lab: the pipeline must find the robot
+        e = np.array(r["estimate"]) - np.array(r["truth"])
+        assert np.allclose(r["error"], [e[0], e[1], math.remainder(e[2], 2 * math.pi)], atol=1e-9)
+        assert np.hypot(*e[:2]) < 0.03 and abs(r["error"][2]) < math.radians(3)
+        assert np.all(np.linalg.eigvalsh(np.array(r["pred_cov"])) > 0)
+        measured, true = r["features"]["measured"], r["features"]["true"]
+        pairs = [(m, t) for m, t in zip(measured, true, strict=True) if m is not None and t is not None]
+        assert len(pairs) >= 3 and all(np.hypot(m[0] - t[0], m[1] - t[1]) < 1.0 for m, t in pairs)
+        assert r["flags"] == {"wrong_id": False, "heading_flip": False}
+    trials_of_pose0 = {tuple(r["truth"]) for r in records if r["pose"] == 0}
+    assert len(trials_of_pose0) == 3                # every trial its own jitter
+
+
+def test_landmark_records_measure_the_inner_frame(tmp_path: Path) -> None:
+    run_campaign(CampaignSpec("landmark", poses=1, trials=2, seed=3), tmp_path, executor="serial", analyse=False)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert 1.0 <= manifest["poses"][0]["distance_m"] <= 2.0 and abs(manifest["poses"][0]["angle_deg"]) <= 20.0
+    for r in (json.loads(line) for line in _lines(tmp_path)):
+        assert r["sensor"] == "landmark" and r["aid"] == manifest["poses"][0]["aid"] and r["detected"]
+        m, t = np.array(r["features"]["measured"]), np.array(r["features"]["true"])
+        assert np.max(np.linalg.norm(m - t, axis=1)) < 1.5
+        assert np.all(np.linalg.eigvalsh(np.array(r["pred_cov"])) > 0)
+
+
+def _start(args: list[str]) -> subprocess.Popen:
+    env = {**os.environ, "VISPOS_PROGRESS": "0"}
+    return subprocess.Popen([sys.executable, "-m", "experiments", *args], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for_lines(proc: subprocess.Popen, path: Path, more_than: int, timeout: float = 40.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if path.exists() and path.read_bytes().count(b"\n") > more_than:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.02)
+    raise AssertionError(f"no more than {more_than} records after {timeout} s")
+
+
+def test_killed_and_interrupted_campaign_resumes_to_the_same_records(long_ref: list[bytes], tmp_path: Path) -> None:
+    out = tmp_path / "campaign"
+    base = ["validate", "overhead", "--poses", "2", "--trials", "30", "--seed", "7", "--out", str(out)]
+    path = out / TRIALS
+    proc = _start([*base, "--executor", "serial", "--chunk", "2"])
+    _wait_for_lines(proc, path, 1)
+    proc.kill()                                     # SIGKILL: no chance to clean up
+    proc.wait()
+    killed = CampaignStore(out).read_records()
+    assert 2 <= len(killed) < 60
+    proc = _start(["validate", "overhead", "--resume", "--executor", "process", "--workers", "2", "--chunk", "2",
+                   "--out", str(out)])
+    _wait_for_lines(proc, path, len(killed) + 1)
+    proc.send_signal(signal.SIGINT)                 # Ctrl-C
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "--resume" in err and "interrupted" in err
+    kept = CampaignStore(out).read_records()
+    assert len(killed) < len(kept) < 60
+    assert {(r["pose"], r["trial"]) for r in killed} <= {(r["pose"], r["trial"]) for r in kept}
+    proc = _start([*base, "--resume", "--executor", "serial"])
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert _lines(out) == long_ref
+
+
+def test_a_killed_worker_is_replaced_without_losing_or_repeating_a_trial(
+        long_ref: list[bytes], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    result: dict[str, object] = {}
+
+    def run() -> None:
+        try:
+            result["summary"] = run_campaign(LONG, tmp_path, executor="process", workers=2, chunk=2, analyse=False)
+        except BaseException as exc:     # reported by the assertion below
+            result["error"] = exc
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    t0 = time.monotonic()
+    while not ((tmp_path / TRIALS).exists() and (tmp_path / TRIALS).read_bytes().count(b"\n") >= 2):
+        assert thread.is_alive() and time.monotonic() - t0 < 40, result
+        time.sleep(0.02)
+    workers = multiprocessing.active_children()
+    assert workers
+    os.kill(workers[0].pid, signal.SIGKILL)
+    thread.join(120)
+    assert "error" not in result, result
+    assert "executor broke" in capsys.readouterr().err
+    assert _lines(tmp_path) == long_ref
+
+
+def test_torn_last_line_is_dropped_and_the_trial_redone(small_ref: Path, tmp_path: Path) -> None:
+    lines = _lines(small_ref)
+    shutil.copy(small_ref / "manifest.json", tmp_path / "manifest.json")
+    (tmp_path / TRIALS).write_bytes(b"".join(line + b"\n" for line in lines[:3]) + lines[3][:40])
+    store = CampaignStore(tmp_path)
+    assert len(store.read_records()) == 3
+    assert (tmp_path / TRIALS).read_bytes().endswith(lines[3][:40])          # reading alone changes nothing
+    summary = run_campaign(SMALL, tmp_path, executor="serial", resume=True, analyse=False)
+    assert summary["run"]["trials_run"] == 3
+    assert _lines(tmp_path) == lines
+
+
+def test_a_bad_line_inside_the_file_is_an_error_naming_it(tmp_path: Path) -> None:
+    (tmp_path / TRIALS).write_text('{"pose": 0, "trial": 0}\nnot json\n{"pose": 0, "trial": 1}\n')
+    with pytest.raises(ValueError, match="line 2"):
+        CampaignStore(tmp_path).read_records()
+
+
+def test_resume_refuses_other_parameters_and_overwrites_only_with_force(small_ref: Path, tmp_path: Path) -> None:
+    shutil.copytree(small_ref, tmp_path, dirs_exist_ok=True)
+    for spec, key in ((CampaignSpec("overhead", poses=2, trials=4, seed=7), "n_trials"),
+                      (CampaignSpec("overhead", poses=2, trials=3, seed=8), "seed"),
+                      (CampaignSpec("landmark", poses=2, trials=3, seed=7), "sensor")):
+        with pytest.raises(ValueError, match=key):
+            run_campaign(spec, tmp_path, executor="serial", resume=True, analyse=False)
+    with pytest.raises(ValueError, match="already holds a campaign"):
+        run_campaign(SMALL, tmp_path, executor="serial", analyse=False)
+    with pytest.raises(ValueError, match="no campaign to resume"):
+        run_campaign(SMALL, tmp_path / "empty", executor="serial", resume=True, analyse=False)
+    assert _lines(tmp_path) == _lines(small_ref)
+    run_campaign(CampaignSpec("overhead", poses=1, trials=2, seed=7), tmp_path, executor="serial", force=True,
+                 analyse=False)
+    assert len(_lines(tmp_path)) == 2
+
+
+def test_bad_executor_specs_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for spec in ("bogus", "dask://nohost", "dask://:8786"):
+        with pytest.raises(ValueError, match=spec.replace("/", ".")), open_executor(spec, 2):
+            pass
+    with pytest.raises(ValueError, match="workers"), open_executor("process", 0):
+        pass
+    assert cli.main(["validate", "overhead", "--executor", "bogus", "--out", str(tmp_path)]) == 2
+    assert "error: unknown executor 'bogus'" in capsys.readouterr().err
+    assert not (tmp_path / "manifest.json").exists()
