@@ -72,7 +72,7 @@ def _timed(ex: Executor, tasks: list[dict[str, Any]]) -> tuple[float, list[str]]
 def bench_campaign(scenario: str | None = None, sensor: str = "overhead", trials: int | None = None,
                    repeats: int = 3, seed: int = 0) -> dict[str, Any]:
     """Trials per second of a campaign on 1 and on 2 worker processes (module docstring)."""
-    from experiments.bench_cmd import _machine
+    from experiments.bench_cmd import machine_info
 
     module = sensor_module(sensor)
     total = DEFAULT_TRIALS[sensor] if trials is None else int(trials)
@@ -114,7 +114,7 @@ def bench_campaign(scenario: str | None = None, sensor: str = "overhead", trials
         "goal": {"speedup_2_min": GOAL_SPEEDUP, "met": bool(speedup >= GOAL_SPEEDUP)},
         "records_identical": outputs[1] == outputs[2], "default_chunk": module.DEFAULT_CHUNK,
         "loadavg_before": [round(v, 2) for v in load_before], "loadavg_after": [round(v, 2) for v in load_after],
-        "machine": _machine(),
+        "machine": machine_info(),
         "method": "two spawn process pools (1 and 2 workers) side by side, warmed up, alternating timed runs, "
                   "medians of trials/s (wall clock, first submit to last result)",
     }

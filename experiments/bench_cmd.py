@@ -40,7 +40,7 @@ from experiments.progress import progress
 from experiments.render_cmd import ensure_parent, json_bytes, write_files_atomically
 from sim.scenario import OverheadCamera, Scenario, load_scenario
 
-__all__ = ["GOALS", "OFF_AXIS_DEG", "ROI_SIZE", "add_parser", "bench_command", "bench_render"]
+__all__ = ["GOALS", "OFF_AXIS_DEG", "ROI_SIZE", "add_parser", "bench_command", "bench_render", "machine_info"]
 
 OFF_AXIS_DEG = (0.0, 20.0, 40.0, 60.0)
 ROI_SIZE = 128
@@ -89,7 +89,8 @@ def _ms(samples: list[float]) -> float:
     return round(1e3 * statistics.median(samples), 3)
 
 
-def _machine() -> dict[str, Any]:
+def machine_info() -> dict[str, Any]:
+    """CPU count, Python and PyBullet versions and the platform, recorded beside every benchmark result."""
     try:
         pybullet_version = metadata.version("pybullet")
     except metadata.PackageNotFoundError:
@@ -214,7 +215,7 @@ def bench_render(scenario: Scenario, camera: str | None = None, repeats: int = 1
         "image_size": [W, H],
         "roi_size": [ROI_SIZE, ROI_SIZE],
         "raw_pinhole": {"image_size": [W, H], "focal_px": K_raw.fx},
-        "machine": _machine(),
+        "machine": machine_info(),
         "method": "interleaved round-robin in one process, medians over repeats, wall-clock ms",
     })
     return result

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from experiments.bench_cmd import _machine, check_json_target, write_result
+from experiments.bench_cmd import check_json_target, machine_info, write_result
 
 __all__ = ["GOAL_PARETO_1000_MS", "add_planning_parser", "bench_planning_command", "parse_sizes"]
 
@@ -54,7 +54,7 @@ def bench_planning_command(args: argparse.Namespace) -> int:
     details = bench_planning_details(sizes, args.repeats)
     result: dict[str, Any] = {m: details["ms"][m] for m in METHODS}
     result.update({"graphs": details["graphs"], "results": details["results"], "turn_costs": details["turn_costs"],
-                   "repeats": args.repeats, "machine": _machine(), "unit": "ms (median wall-clock)"})
+                   "repeats": args.repeats, "machine": machine_info(), "unit": "ms (median wall-clock)"})
     if "1000" in result["pareto"]:
         result["goal"] = {"pareto_1000_ms_max": GOAL_PARETO_1000_MS,
                           "met": result["pareto"]["1000"] < GOAL_PARETO_1000_MS}
