@@ -34,7 +34,7 @@ from sim.scenario.model import Scenario
 from uncertainty.ellipse import area95
 from uncertainty.overhead import predict_covariance
 from vision.overhead.calibration import OverheadCalibration
-from vision.overhead.leds import LedPipelineConfig, locate_robot, roi_for_prior
+from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
 __all__ = ["Localisation", "Locator", "ModelLocator", "PerceptionAgent", "PerceptionConfig", "RenderedLocator"]
 
@@ -89,7 +89,7 @@ class RenderedLocator:
             return Localisation(None, None, "no_scene", {"note": f"no pose of {robot} to render"})
         leds = self.scenario.robot(model).leds
         cfg = self.config
-        roi = roi_for_prior(self.calib, prior, leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
+        roi = pipeline_roi(self.calib, prior, leds, cfg)
         pair, render_s = await self.renderer.overhead_pair(self.camera, robot, truth, self.rng, roi)
         t0 = time.perf_counter()
         result = locate_robot(pair.on, pair.off, self.calib, leds, prior=prior, roi=roi, config=cfg)

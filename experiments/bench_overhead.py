@@ -28,7 +28,7 @@ from sim.scenario import Scenario
 from sim.testbed import Testbed
 from uncertainty.overhead import FastCalibration, benchmark_map
 from vision.overhead.calibration import default_calibration
-from vision.overhead.leds import LedPipelineConfig, locate_robot, roi_for_prior
+from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
 GOALS = {"pipeline_full_ms_max": 3.0, "pipeline_roi_ms_max": 1.0}
 
@@ -62,7 +62,7 @@ def bench_overhead(scenario: Scenario, camera: str | None = None, repeats: int =
         pose[2] = 0.4
         tb.place(robot.name, pose)
         full = tb.overhead_pair(fe, robot.name, rng)
-        roi = roi_for_prior(calib, pose, robot.leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
+        roi = pipeline_roi(calib, pose, robot.leds, cfg)
         small = tb.overhead_pair(fe, robot.name, rng, roi=roi)
     frame = aruco_frame(rng)
     detector = aruco_detector(cv2.aruco.DICT_6X6_250)

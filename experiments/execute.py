@@ -15,7 +15,7 @@ The robot drives the planned path sample by sample, kinematically (no physics):
 * Actions. At a planned node (or when the simple strategy decides, online, from the executed covariance:
   :class:`planning.simple.SimplePolicy`) the robot turns to the action's heading (a landmark) and takes
   the fix with the REAL pipelines on rendered frames: overhead, the LED on/off pair of the region of
-  interest predicted from the ESTIMATE (``vision.overhead.leds.roi_for_prior``), rendered by
+  interest predicted from the ESTIMATE (``vision.overhead.leds.pipeline_roi``), rendered by
   ``sim.testbed.Testbed.overhead_pair`` at the true pose (sensor effects on) and located by
   ``vision.overhead.leds.locate_robot`` with the camera's shipped calibration and the estimate as prior;
   landmark, ``Testbed.onboard_frame`` + ``vision.landmark.detect.detect_landmarks`` (the target id's
@@ -53,7 +53,7 @@ from uncertainty.odometry import OdometryModel, propagate_step, turn_q
 from uncertainty.se2 import wrap_angle
 from vision.landmark.detect import detect_landmarks
 from vision.landmark.layout import DEFAULT_LAYOUT
-from vision.overhead.leds import LedPipelineConfig, locate_robot, roi_for_prior
+from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
 if TYPE_CHECKING:
     from experiments.plan_cmd import PlanningProblem
@@ -174,7 +174,7 @@ class Executor:
         """LED pair of the ROI predicted from ``prior`` at the true pose; ``locate_robot`` with the prior."""
         calib = self.problem.calibrations[camera]
         cfg = self.config
-        roi = roi_for_prior(calib, prior, self.spec.leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
+        roi = pipeline_roi(calib, prior, self.spec.leds, cfg)
         if roi is None:
             self.last_reason = "outside_fov"
             return None

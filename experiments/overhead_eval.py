@@ -22,7 +22,7 @@ from sim.scenario.model import Robot
 from sim.testbed import OverheadPair, Testbed
 from uncertainty.se2 import wrap_angle
 from vision.overhead.calibration import OverheadCalibration
-from vision.overhead.leds import LedPipelineConfig, LedResult, locate_robot, roi_for_prior
+from vision.overhead.leds import LedPipelineConfig, LedResult, locate_robot, pipeline_roi
 
 ELIGIBLE_MAX_OFF_AXIS_DEG = 70.0
 BINS_DEG = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
@@ -78,13 +78,12 @@ def observe_pair(testbed: Testbed, fisheye: FisheyeCamera, calib: OverheadCalibr
                  prior_sigma: tuple[float, float, float] = PRIOR_SIGMA, config: LedPipelineConfig | None = None,
                  use_roi: bool = True) -> OverheadObservation:
     """One trial of the overhead positioning: place ``robot`` at ``pose``, draw the prior
-    (:func:`sample_prior`) from ``rng``, predict the ROI from it (:func:`roi_for_prior`), render and sense the
+    (:func:`sample_prior`) from ``rng``, predict the ROI from it (:func:`pipeline_roi`), render and sense the
     pair with ``rng`` (sensor noise, illumination) and run :func:`locate_robot` with the CALIBRATED camera."""
     cfg = config or LedPipelineConfig()
     testbed.place(robot.name, pose)
     prior = sample_prior(pose, rng, prior_sigma)
-    roi = roi_for_prior(calib, prior, robot.leds, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1) \
-        if use_roi else None
+    roi = pipeline_roi(calib, prior, robot.leds, cfg) if use_roi else None
     t0 = time.perf_counter()
     pair = testbed.overhead_pair(fisheye, robot.name, rng, roi=roi)
     t1 = time.perf_counter()

@@ -98,6 +98,7 @@ __all__ = [
     "homomorphic_filter",
     "label_clusters",
     "locate_robot",
+    "pipeline_roi",
     "pose_from_pattern",
     "prune_clusters",
     "roi_for_prior",
@@ -818,6 +819,14 @@ def roi_for_prior(calib: OverheadCalibration, prior_pose: Sequence[float], leds_
     if u1 <= u0 or v1 <= v0:
         return None
     return (int(u0), int(v0), int(u1 - u0), int(v1 - v0))
+
+
+def pipeline_roi(calib: OverheadCalibration, prior_pose: Sequence[float], leds_layout: Any,
+                 config: LedPipelineConfig) -> tuple[int, int, int, int] | None:
+    """The region of interest :func:`locate_robot` needs around ``prior_pose`` under ``config`` (step 8):
+    :func:`roi_for_prior` with ``config.roi_margin_m`` and a pad of ``config.filter_radius_px + 1`` pixels, so
+    that the result on the region is the one on the whole frame."""
+    return roi_for_prior(calib, prior_pose, leds_layout, config.roi_margin_m, pad_px=config.filter_radius_px + 1)
 
 
 # ================================================================================================ step 9
