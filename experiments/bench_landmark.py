@@ -39,6 +39,7 @@ from experiments.landmark_eval import (
     aruco_detector,
     aruco_robot_pose,
     aruco_side,
+    onboard_detector,
     other_outlines,
     sample_poses,
 )
@@ -49,7 +50,6 @@ from sim.scenario import Scenario
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import Testbed, onboard_intrinsics
 from uncertainty.landmark import CameraMount, benchmark_map
-from vision.landmark.detect import detect_landmarks
 
 GOALS = {"ours_over_aruco_max": 2.0, "map_poses_per_s_min": 1e6, "corner_err": "median of ours <= median of ArUco"}
 DIST_RANGE_M = (2.0, 3.0)
@@ -69,7 +69,7 @@ def bench_landmark(scenario: Scenario, robot: str | None = None, repeats: int = 
     cam = spec.camera
     K = onboard_intrinsics(scenario, spec.name)
     mount = CameraMount.of(cam)
-    landmark_poses = {lm.id: lm.pose for lm in scenario.landmarks}
+    detect = onboard_detector(scenario, spec.name)
     frames: list[dict[str, Any]] = []
     with Testbed(scenario) as tb, ArucoStandIn(tb) as stand_in:
         samples = sample_poses(scenario, spec, n_poses, np.random.default_rng(seed), dist_range=DIST_RANGE_M, strata=1,
@@ -90,7 +90,7 @@ def bench_landmark(scenario: Scenario, robot: str | None = None, repeats: int = 
     wide = aruco_detector(relative_window=ARUCO_WIDE_WINDOW)
 
     def ours_fn(f: dict[str, Any]) -> Any:
-        return detect_landmarks(f["rgb"], K, cam.pixel_pitch, cam.focal, mount, landmark_poses)
+        return detect(f["rgb"])
 
     # checks and corner errors (also the warm-up)
     err_ours: list[float] = []

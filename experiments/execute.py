@@ -41,17 +41,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from experiments.landmark_eval import onboard_detector
 from experiments.progress import progress
 from planning.graph import jsonable_aid
 from planning.search import PlanResult
 from planning.simple import SimplePolicy, SimpleResult
-from sim.testbed import Testbed, onboard_intrinsics
+from sim.testbed import Testbed
 from uncertainty.ellipse import chi2_quantile_2dof
 from uncertainty.gaussian import PoseEstimate
-from uncertainty.landmark import CameraMount
 from uncertainty.odometry import OdometryModel, propagate_step, turn_q
 from uncertainty.se2 import wrap_angle
-from vision.landmark.detect import detect_landmarks
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
@@ -164,10 +163,7 @@ class Executor:
         self.rng = rng
         self.spec = problem.robot
         self.config = LedPipelineConfig()
-        cam = self.spec.camera
-        self.K = onboard_intrinsics(testbed.scenario, self.spec.name)
-        self.mount = CameraMount.of(cam)
-        self.landmark_poses = {lm.id: lm.pose for lm in testbed.scenario.landmarks}
+        self.detect = onboard_detector(testbed.scenario, self.spec.name, DEFAULT_LAYOUT)
         self.last_reason: str | None = None
 
     def overhead_fix(self, camera: str, truth: np.ndarray, prior: np.ndarray) -> PoseEstimate | None:
@@ -186,11 +182,9 @@ class Executor:
 
     def landmark_fix(self, landmark: int, truth: np.ndarray) -> PoseEstimate | None:
         """On-board frame at the true pose; the detection of ``landmark`` with a pose."""
-        cam = self.spec.camera
         self.testbed.place(self.spec.name, truth)
         image, _ = self.testbed.onboard_frame(self.spec.name, self.rng)
-        res = detect_landmarks(image, self.K, cam.pixel_pitch, cam.focal, self.mount, self.landmark_poses,
-                               DEFAULT_LAYOUT)
+        res = self.detect(image)
         det = next((d for d in res.detections if d.id == landmark and d.pose is not None), None)
         self.last_reason = None if det is not None else (res.reason or "not_found")
         return None if det is None else PoseEstimate(det.pose, det.cov)

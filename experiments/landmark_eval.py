@@ -49,9 +49,10 @@ Times: ours the whole ``detect_landmarks``; ArUco ``detectMarkers`` alone (grey 
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -72,7 +73,7 @@ from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
 from uncertainty.landmark import CameraMount, Prediction, predict_covariance
 from uncertainty.se2 import wrap_angle
 from vision.jsonable import jsonable
-from vision.landmark.detect import detect_landmarks
+from vision.landmark.detect import LandmarkResult, detect_landmarks
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.pinhole import PinholeIntrinsics
 
@@ -97,6 +98,7 @@ __all__ = [
     "eval_rows",
     "line_of_sight",
     "observe_onboard",
+    "onboard_detector",
     "predicted_fix",
     "run_trials",
     "sample_poses",
@@ -456,6 +458,17 @@ def observe_onboard(testbed: Testbed, robot: str, landmark_id: int, rng: np.rand
                               inner_frame_corners_px(testbed, robot, landmark_id, layout))
 
 
+def onboard_detector(scenario: Scenario, robot: str | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT,
+                     sigma_px: float = 1.0) -> Callable[[np.ndarray], LandmarkResult]:
+    """:func:`vision.landmark.detect.detect_landmarks` bound to ``robot``'s on-board camera (intrinsics, pixel
+    pitch, focal length, mount) and the poses of the scenario's wall landmarks: ``detector(rgb) -> result``."""
+    cam = scenario.robot(robot).camera
+    return functools.partial(detect_landmarks, K=onboard_intrinsics(scenario, robot), pixel_pitch=cam.pixel_pitch,
+                             focal=cam.focal, mount=CameraMount.of(cam),
+                             landmark_poses={lm.id: lm.pose for lm in scenario.landmarks}, layout=layout,
+                             sigma_px=sigma_px)
+
+
 def predicted_fix(scenario: Scenario, robot: Robot, lm: Landmark, pose: np.ndarray,
                   layout: LandmarkLayout = DEFAULT_LAYOUT, sigma_px: float = 1.0) -> Prediction:
     """The closed-form prediction (eq. 24-29, :func:`uncertainty.landmark.predict_covariance`) of the fix on
@@ -524,7 +537,7 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
     cam = spec.camera
     K = onboard_intrinsics(sc, spec.name)
     mount = CameraMount.of(cam)
-    landmark_poses = {lm.id: lm.pose for lm in sc.landmarks}
+    detect = onboard_detector(sc, spec.name, layout)
     detectors = {"aruco": aruco_detector(), "aruco_w1": aruco_detector(relative_window=ARUCO_WIDE_WINDOW)}
     side = aruco_side(layout)
     home = testbed.world.robots[spec.name].pose.copy()
@@ -551,7 +564,7 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
                     extra["aruco_truth_px"] = a_truth.tolist()
 
                 def run_ours(image: np.ndarray = image) -> Any:
-                    return detect_landmarks(image, K, cam.pixel_pitch, cam.focal, mount, landmark_poses, layout)
+                    return detect(image)
 
                 runs: dict[str, tuple[Any, list[float]]] = {}
                 cases = {"ours": run_ours}

@@ -28,11 +28,9 @@ import numpy as np
 
 from experiments.campaign.runner import WorkerState, jitter_pose, trial_rng
 from experiments.campaign.store import make_record
-from experiments.landmark_eval import observe_onboard, predicted_fix, sample_poses, target_result
+from experiments.landmark_eval import observe_onboard, onboard_detector, predicted_fix, sample_poses, target_result
 from experiments.placement import footprint
 from sim.scenario.model import Scenario
-from uncertainty.landmark import CameraMount
-from vision.landmark.detect import detect_landmarks
 from vision.landmark.layout import DEFAULT_LAYOUT
 
 __all__ = ["ANGLE_STRATA", "DEFAULT_CHUNK", "DISTANCE_STRATA", "JITTER", "SENSOR", "SIGMA_PX", "design_poses",
@@ -64,21 +62,16 @@ def parameters(scenario: Scenario) -> dict[str, Any]:
 
 def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int) -> dict[str, Any]:
     """The record of trial ``trial`` at the nominal pose ``entry`` (module docstring)."""
-    from sim.testbed import onboard_intrinsics
-
     scenario, testbed = state.scenario, state.testbed
     robot = scenario.robot()
-    cam = robot.camera
     lm = scenario.landmark(int(entry["aid"]))
-    K = state.cached("onboard_K", lambda: onboard_intrinsics(scenario, robot.name))
-    landmark_poses = {m.id: m.pose for m in scenario.landmarks}
+    detect = state.cached("onboard_detector", lambda: onboard_detector(scenario, robot.name, DEFAULT_LAYOUT, SIGMA_PX))
     rng = trial_rng(seed, entry["pose"], trial)
     truth = jitter_pose(entry["nominal"], rng, JITTER["xy_m"], JITTER["theta_rad"])
     testbed.place(robot.name, truth)
     pred = predicted_fix(scenario, robot, lm, truth, DEFAULT_LAYOUT, SIGMA_PX)
     obs = observe_onboard(testbed, robot.name, lm.id, rng, DEFAULT_LAYOUT)
-    res = detect_landmarks(obs.image, K, cam.pixel_pitch, cam.focal, CameraMount.of(cam), landmark_poses,
-                           DEFAULT_LAYOUT, sigma_px=SIGMA_PX)
+    res = detect(obs.image)
     found = target_result(res, 0.0, lm.id, obs.truth_px, obs.in_view, truth)
     return make_record(
         pose=entry["pose"], trial=trial, seed=seed, sensor=SENSOR, aid=lm.id, truth=truth,
