@@ -67,6 +67,7 @@ from sim.frames import onboard_pose
 from sim.groundtruth import seen_pixels
 from sim.landmarks import inner_frame_corners_px, sheet_points_world, sheet_visible_fraction
 from sim.scenario.model import Landmark, Robot, Scenario
+from sim.scenario.walls import wall_polygon
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import Testbed, onboard_intrinsics
 from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
@@ -150,13 +151,6 @@ def camera_placed_pose(camera_xy: np.ndarray, lm: Landmark, mount: CameraMount, 
     return np.array([xy[0], xy[1], heading])
 
 
-def _wall_polygon(start: Sequence[float], end: Sequence[float], thickness: float) -> np.ndarray:
-    a, b = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
-    d = (b - a) / max(float(np.hypot(*(b - a))), 1e-12)
-    n = np.array([-d[1], d[0]]) * thickness / 2.0
-    return np.array([a + n, b + n, b - n, a - n])
-
-
 def line_of_sight(scenario: Scenario, camera_xy: np.ndarray, lm: Landmark,
                   others: Sequence[np.ndarray] = ()) -> bool:
     """Whether the floor-plane lines from the camera to the sheet's centre and both vertical edges (ending
@@ -166,7 +160,7 @@ def line_of_sight(scenario: Scenario, camera_xy: np.ndarray, lm: Landmark,
     half = lm.size[0] / 2.0
     targets = [centre, centre + half * R[:2, 0], centre - half * R[:2, 0]]
     polys = [np.asarray(ob.polygon, dtype=float) for ob in scenario.obstacles]
-    polys += [_wall_polygon(w.start, w.end, w.thickness) for w in scenario.room.walls]
+    polys += [wall_polygon(w) for w in scenario.room.walls]
     polys += [np.asarray(o, dtype=float) for o in others]
     for target in targets:
         seg = MplPath(np.array([camera_xy, target], dtype=float))

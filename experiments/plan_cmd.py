@@ -52,6 +52,7 @@ from planning.search import PlanResult, plan
 from planning.simple import SimpleResult, simple_strategy
 from sim.scenario import Scenario, load_scenario
 from sim.scenario.model import Robot
+from sim.scenario.walls import wall_polygon
 from uncertainty.overhead import FastCalibration
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 
@@ -105,8 +106,6 @@ def led_visibility(scenario: Scenario, camera_xyz: Any, poses: np.ndarray, leds:
     each outline's convex hull, exact for the convex outlines of the default scenario; Cyrus-Beck clipping)."""
     from scipy.spatial import ConvexHull
 
-    from experiments.landmark_eval import _wall_polygon
-
     P = np.asarray(leds.positions(), dtype=float)
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     led = np.stack([poses[:, None, 0] + c[:, None] * P[:, 0] - s[:, None] * P[:, 1],
@@ -115,7 +114,7 @@ def led_visibility(scenario: Scenario, camera_xyz: Any, poses: np.ndarray, leds:
     cam = np.asarray(camera_xyz, dtype=float)
     d = led - cam
     prisms = [(np.asarray(o.polygon, dtype=float), o.height) for o in scenario.obstacles]
-    prisms += [(_wall_polygon(w.start, w.end, w.thickness), w.height) for w in scenario.room.walls]
+    prisms += [(wall_polygon(w), w.height) for w in scenario.room.walls]
     visible = np.ones(led.shape[:2], dtype=bool)
     for poly, height in prisms:
         hull = poly[ConvexHull(poly).vertices]                                      # counter-clockwise

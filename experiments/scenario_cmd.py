@@ -1,4 +1,6 @@
-"""``vispos scenario check FILE [--json]``: validate a scenario file and describe it.
+"""``vispos scenario check FILE [--json]``: validate a scenario file and describe it (tolerances included);
+``vispos scenario draw [--scenario F] --seed S --index K [--json]``: the build errors of one installation
+drawn from its tolerances (``docs/tolerances.md``).
 
 Exit codes: 0 valid (summary or JSON on stdout); 2 invalid or unreadable (``error: ...`` on stderr).
 """
@@ -7,12 +9,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import Any
 
-from sim.scenario import Scenario, ScenarioError, load_scenario, scenario_summary_text, scenario_to_dict
+from sim.scenario import (
+    Installation,
+    Scenario,
+    ScenarioError,
+    draw_installation,
+    load_scenario,
+    scenario_summary_text,
+    scenario_to_dict,
+)
 
-__all__ = ["add_parser", "check_command"]
+__all__ = ["add_parser", "check_command", "draw_command", "installation_text"]
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -29,6 +40,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     check.add_argument("--json", action="store_true",
                        help="print the scenario as JSON (SI units, angles in rad)")
     check.set_defaults(func=check_command)
+    draw = actions.add_parser("draw", help="draw one installation from a scenario's tolerances",
+                              description="Draw installation K of seed S from a scenario's [tolerances] and "
+                                          "print its build errors (deviations from the design).")
+    draw.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
+    draw.add_argument("--seed", type=int, required=True, metavar="S", help="installation seed (>= 0)")
+    draw.add_argument("--index", type=int, required=True, metavar="K", help="installation index (>= 0)")
+    draw.add_argument("--json", action="store_true",
+                      help="print the installation as JSON (SI units named in the keys, angles in rad)")
+    draw.set_defaults(func=draw_command)
     return scenario
 
 
@@ -53,4 +73,40 @@ def check_command(args: argparse.Namespace) -> int:
         print(json.dumps(scenario_to_dict(scenario), indent=2))
     else:
         print(scenario_summary_text(scenario))
+    return 0
+
+
+def _signed(values: list[float], scale: float, unit: str) -> str:
+    return ", ".join(f"{v * scale:+.3g}" for v in values) + f" {unit}"
+
+
+def installation_text(inst: Installation) -> str:
+    """The deviations of an installation in human units (cm, deg, %, px), one line per item."""
+    deg = 180.0 / math.pi
+    dev = inst.deviations
+    lines = [f"installation {inst.index} of seed {inst.seed} of scenario {inst.nominal.name!r} "
+             f"({inst.nominal.source}): build errors (truncated at {inst.nominal.tolerances.truncation_sigma:g} "
+             f"sigma)"]
+    for name, d in dev["cameras"].items():
+        lines.append(f"  camera {name}: position {_signed(d['position_m'], 100.0, 'cm')}; yaw "
+                     f"{_signed([d['yaw_rad']], deg, 'deg')}; tilt {_signed(d['tilt_rad'], deg, 'deg')} "
+                     f"(towards x, y); focal {_signed([d['focal_rel']], 100.0, '%')}; principal point "
+                     f"{_signed(d['principal_px'], 1.0, 'px')}")
+    for lid, d in dev["landmarks"].items():
+        lines.append(f"  landmark {lid}: along its wall {_signed([d['along_wall_m']], 100.0, 'cm')}; vertical "
+                     f"{_signed([d['vertical_m']], 100.0, 'cm')}; yaw {_signed([d['yaw_rad']], deg, 'deg')}")
+    for name, d in dev["robots"].items():
+        leds = "; ".join(_signed(o, 100.0, "cm") for o in d["led_offsets_m"])
+        lines.append(f"  robot {name}: camera pitch {_signed([d['camera_pitch_rad']], deg, 'deg')}, yaw "
+                     f"{_signed([d['camera_yaw_rad']], deg, 'deg')}; LEDs (x, y) {leds}")
+    return "\n".join(lines)
+
+
+def draw_command(args: argparse.Namespace) -> int:
+    """Handler of ``scenario draw``: print installation ``--index`` of ``--seed`` (text or JSON)."""
+    scenario = read_scenario(args.scenario)
+    if scenario is None:
+        return 2
+    inst = draw_installation(scenario, args.seed, args.index)
+    print(json.dumps(inst.to_dict(), indent=2) if args.json else installation_text(inst))
     return 0

@@ -19,6 +19,7 @@ import pybullet as p
 from sim.frames import quaternion, rot_z
 from sim.meshes import quad_obj_path, write_prism_obj
 from sim.scenario.model import Landmark, Robot, Scenario
+from sim.scenario.walls import sheet_axes
 
 WALL_RGBA = [0.82, 0.80, 0.74, 1.0]
 OBSTACLE_RGBA = [0.55, 0.45, 0.35, 1.0]
@@ -86,8 +87,8 @@ class RobotBody:
 def quad_frame(normal: float) -> np.ndarray:
     """Rotation of a vertical quad whose front faces the floor direction ``normal`` (columns: the
     quad's right, up and normal axes, as seen by a viewer in front of it)."""
-    n = np.array([np.cos(normal), np.sin(normal), 0.0])
-    return np.column_stack([[-n[1], n[0], 0.0], [0.0, 0.0, 1.0], n])
+    right, n = sheet_axes(normal)
+    return np.column_stack([[*right, 0.0], [0.0, 0.0, 1.0], [*n, 0.0]])
 
 
 class World:

@@ -4,6 +4,11 @@ TOML units: lengths in metres; angles in degrees in keys ending ``_deg``; CCD si
 in millimetres in keys ending ``_mm``; times in seconds in keys ending ``_s``. The objects returned are
 in SI units (m, rad, s); pose and heading angles are wrapped to (-pi, pi].
 
+Besides the types and ranges of single values, the geometry is checked: everything lies in the room, every
+wall landmark hangs on a wall face (:mod:`sim.scenario.walls`) with its whole sheet on it, and the
+``[tolerances]`` (one standard deviation of each build error, ``docs/tolerances.md``) keep cameras in the
+room, sheets on their walls and LEDs on their robots at 3 sigma.
+
 Every problem is reported as a :class:`ScenarioError` with one line ``"<file>: <key.path>: <problem>"``;
 the first problem found (in file order, roughly) is the one raised. Unknown keys are errors at every
 level, with a suggestion for near misses, so that a typo never passes silently.
@@ -25,9 +30,11 @@ from typing import Any
 
 from sim.scenario.model import (
     LENS_MODELS,
+    CameraTolerance,
     CostBand,
     CostTable,
     Landmark,
+    LandmarkTolerance,
     LedLayout,
     Lens,
     Mission,
@@ -36,11 +43,15 @@ from sim.scenario.model import (
     OnboardCamera,
     OverheadCamera,
     Robot,
+    RobotTolerance,
     Room,
     Scenario,
     SensorEffects,
+    Tolerances,
     Wall,
 )
+from sim.scenario.walls import WallFace, face_of, nearest_face
+from uncertainty.truncated import TRUNCATION_SIGMA
 
 __all__ = ["ScenarioError", "default_scenario_path", "load_scenario", "loads_scenario"]
 
@@ -74,7 +85,8 @@ _SENSOR_KEYS = (
 )
 
 _KEYS: dict[str, tuple[str, ...]] = {
-    "root": ("scenario", "room", "obstacles", "cameras", "landmarks", "robots", "mission", "costs", "sensor"),
+    "root": ("scenario", "room", "obstacles", "cameras", "landmarks", "robots", "mission", "costs", "sensor",
+             "tolerances"),
     "scenario": ("name", "description"),
     "room": ("size", "height", "wall_thickness", "walls"),
     "wall": ("name", "start", "end", "thickness", "height"),
@@ -94,6 +106,12 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "landmark_band": ("upto_m", "t_s"),
     "sensor": ("overhead", "onboard"),
     "sensor_effects": _SENSOR_KEYS,
+    "tolerances": ("cameras", "lens", "landmarks", "robot_camera", "leds"),
+    "tol_cameras": ("position_m", "height_m", "yaw_deg", "tilt_deg"),
+    "tol_lens": ("focal_rel", "principal_px"),
+    "tol_landmarks": ("position_m", "yaw_deg"),
+    "tol_robot_camera": ("pitch_deg", "yaw_deg"),
+    "tol_leds": ("position_m",),
 }
 
 # Bounds of the SensorEffects numbers: key -> keyword bounds for _Node.number.
@@ -451,6 +469,25 @@ def _read_camera(n: _Node, room: Room) -> OverheadCamera:
     )
 
 
+def _sheet_off_face(lm: Landmark, face: WallFace, margin: float) -> str | None:
+    """Why landmark ``lm``'s sheet, widened by ``margin`` (m) each side, is not within its face, or None."""
+    s, half = face.along(lm.position), lm.size[0] / 2.0 + margin
+    if s - half < -_EPS or s + half > face.length + _EPS:
+        return (f"the sheet spans {_g(s - half)}..{_g(s + half)} m along the {face.describe()} "
+                f"(0..{_g(face.length)} m)")
+    return None
+
+
+def _sheet_off_height(lm: Landmark, face: WallFace, margin: float) -> str | None:
+    """Why landmark ``lm``'s sheet, heightened by ``margin`` (m) each side, is not between the floor and the
+    top of its face, or None."""
+    z, half = lm.position[2], lm.size[1] / 2.0 + margin
+    if z - half < -_EPS or z + half > face.height + _EPS:
+        return f"the sheet spans z = {_g(z - half)}..{_g(z + half)} m, outside [0, top of the {face.name} = " \
+               f"{_g(face.height)}]"
+    return None
+
+
 def _read_landmark(n: _Node, room: Room) -> Landmark:
     lid = n.integer("id", ge=0, le=255)
     xy = n.vec("position", 2)
@@ -458,10 +495,28 @@ def _read_landmark(n: _Node, room: Room) -> Landmark:
     z = n.number("height", positive=True)
     normal = _rad(n.number("normal_deg"))
     w, h = n.vec("size", 2, positive=True)
-    if z - h / 2.0 < -_EPS or z + h / 2.0 > room.height + _EPS:
-        raise n.error("height", f"the sheet spans z = {_g(z - h / 2.0)}..{_g(z + h / 2.0)} m, outside "
-                                f"[0, room.height = {_g(room.height)}]")
-    return Landmark(id=lid, position=(xy[0], xy[1], z), normal=normal, size=(w, h))
+    lm = Landmark(id=lid, position=(xy[0], xy[1], z), normal=normal, size=(w, h))
+    face = face_of(room, xy, normal)
+    if face is None:
+        near = nearest_face(room, xy, normal)
+        hint = (f"nearest wall facing that way: the {near[0].describe()}, {_g(near[1])} m away" if near
+                else "no wall faces that way")
+        raise n.error("position", f"a sheet at ({_g(xy[0])}, {_g(xy[1])}) facing {_g(math.degrees(normal))} deg "
+                                  f"hangs on no wall ({hint})")
+    for key, problem in (("position", _sheet_off_face(lm, face, 0.0)), ("height", _sheet_off_height(lm, face, 0.0))):
+        if problem:
+            raise n.error(key, problem)
+    return lm
+
+
+def _leds_off_footprint(leds: LedLayout, footprint: Sequence[float], margin: float) -> tuple[int, str] | None:
+    """(axis, why) when the LEDs, each moved ``margin`` (m) outwards, stick out of the footprint, or None."""
+    for axis in range(2):
+        half, limit = leds.rectangle[axis] / 2.0 + margin, footprint[axis] / 2.0 + leds.diameter / 2.0
+        if half > limit + _EPS:
+            return axis, (f"LEDs at +/-{_g(half)} m stick out of the footprint "
+                          f"(footprint[{axis}]/2 + diameter/2 = {_g(limit)} m)")
+    return None
 
 
 def _read_robot(n: _Node, room: Room) -> Robot:
@@ -477,11 +532,9 @@ def _read_robot(n: _Node, room: Room) -> Robot:
                      height=ln.number("height", positive=True),
                      diameter=ln.number("diameter", positive=True),
                      radiance=ln.number("radiance", default=4.0, positive=True))
-    for axis in range(2):
-        half, limit = leds.rectangle[axis] / 2.0, footprint[axis] / 2.0 + leds.diameter / 2.0
-        if half > limit + _EPS:
-            raise ln.error(f"rectangle[{axis}]", f"LEDs at +/-{_g(half)} m stick out of the footprint "
-                                                 f"(footprint[{axis}]/2 + diameter/2 = {_g(limit)} m)")
+    off = _leds_off_footprint(leds, footprint, 0.0)
+    if off:
+        raise ln.error(f"rectangle[{off[0]}]", off[1])
 
     cn = n.table("camera", "onboard_camera")
     camera = OnboardCamera(
@@ -539,6 +592,117 @@ def _read_sensor(n: _Node, defaults: SensorEffects) -> SensorEffects:
     return SensorEffects(**values)
 
 
+_IMPLAUSIBLE: dict[str, float] = {"tilt_deg": 10.0, "pitch_deg": 10.0, "yaw_deg": 45.0, "focal_rel": 0.5}
+"""Exclusive upper bounds of tolerances (1 sigma) beyond which a build error is not a tolerance any more."""
+
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+# name -> TOML key -> (value, key path the value came from)
+_ItemTolerances = dict[str, dict[str, tuple[float, str]]]
+
+
+def _tolerance(n: _Node, key: str) -> float:
+    """A tolerance: a finite number >= 0 (default 0), below its :data:`_IMPLAUSIBLE` bound."""
+    value = n.number(key, default=0.0, ge=0.0)
+    limit = _IMPLAUSIBLE.get(key)
+    if limit is not None and value >= limit:
+        raise n.error(key, f"{_g(value)} is implausible for a tolerance (one standard deviation of a build "
+                           f"error): must be < {_g(limit)}")
+    return value
+
+
+def _read_item_tolerances(parent: _Node, kind: str, what: str, names: Sequence[str]) -> _ItemTolerances:
+    """The table ``tolerances.<kind>``: its own keys are the defaults of every item; a sub-table named after
+    an item (a ``what`` of ``names``) overrides them for that item."""
+    raw = parent.data.get(kind, {})
+    if not isinstance(raw, dict):
+        raise parent.error(kind, f"must be a table, got {_describe(raw)}")
+    path = parent.sub(kind)
+    items = {k: v for k, v in raw.items() if isinstance(v, dict)}
+    for name in items:
+        if name not in names:
+            close = difflib.get_close_matches(name, names, n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ScenarioError(parent.src, path, f"unknown {what} {name!r} ({hint}known: {', '.join(names)})")
+    defaults = _Node(parent.src, path, {k: v for k, v in raw.items() if k not in items}, _KEYS[f"tol_{kind}"])
+    base = {key: (_tolerance(defaults, key), defaults.sub(key)) for key in defaults.keys}
+    out: _ItemTolerances = {}
+    for name in names:
+        if name not in items:
+            out[name] = base
+            continue
+        node = _Node(parent.src, f"{path}.{name if _BARE_KEY.match(name) else repr(name)}", items[name],
+                     defaults.keys)
+        out[name] = {key: (_tolerance(node, key), node.sub(key)) if node.has(key) else base[key]
+                     for key in defaults.keys}
+    return out
+
+
+def _camera_tolerance(src: str, cam: OverheadCamera, room: Room, t: dict[str, tuple[float, str]]) -> CameraTolerance:
+    """The tolerances of one overhead camera, checked to keep it in the room and its lens sane at 3 sigma."""
+    k = TRUNCATION_SIGMA
+    (pos, pos_path), (height, height_path) = t["position_m"], t["height_m"]
+    x, y, z = cam.position
+    if min(x, y) - k * pos <= 0.0 or x + k * pos >= room.size[0] or y + k * pos >= room.size[1]:
+        raise ScenarioError(src, pos_path, f"at {_g(k)} sigma ({_g(k * pos)} m) camera {cam.name!r} at ({_g(x)}, "
+                                           f"{_g(y)}) could leave {_room_text(room)}")
+    where = (f"{_g(z + k * height)} m, at or above the ceiling (room.height = {_g(room.height)})"
+             if z + k * height >= room.height else f"{_g(z - k * height)} m, at or below the floor"
+             if z - k * height <= 0.0 else None)
+    if where:
+        raise ScenarioError(src, height_path, f"at {_g(k)} sigma ({_g(k * height)} m) camera {cam.name!r} at "
+                                              f"z = {_g(z)} could reach z = {where}")
+    (focal, focal_path), (principal, principal_path) = t["focal_rel"], t["principal_px"]
+    if not k * focal < 1.0:
+        raise ScenarioError(src, focal_path, f"at {_g(k)} sigma the focal length of camera {cam.name!r} could "
+                                             f"reach 0")
+    if not k * principal < min(cam.resolution) / 2.0:
+        raise ScenarioError(src, principal_path, f"at {_g(k)} sigma the principal point of camera {cam.name!r} "
+                                                 f"could leave its {cam.resolution[0]}x{cam.resolution[1]} image")
+    return CameraTolerance(position_m=pos, height_m=height, yaw=math.radians(t["yaw_deg"][0]),
+                           tilt=math.radians(t["tilt_deg"][0]), focal_rel=focal, principal_px=principal)
+
+
+def _landmark_tolerance(src: str, lm: Landmark, room: Room, t: dict[str, tuple[float, str]]) -> LandmarkTolerance:
+    """The tolerances of one wall landmark, checked to keep its sheet on its wall at 3 sigma."""
+    (pos, path), k = t["position_m"], TRUNCATION_SIGMA
+    face = face_of(room, lm.position, lm.normal)
+    assert face is not None, "_read_landmark checked that every landmark hangs on a wall"
+    for problem in (_sheet_off_face(lm, face, k * pos), _sheet_off_height(lm, face, k * pos)):
+        if problem:
+            raise ScenarioError(src, path, f"at {_g(k)} sigma ({_g(k * pos)} m) landmark {lm.id} could leave its "
+                                           f"wall: {problem}")
+    return LandmarkTolerance(position_m=pos, yaw=math.radians(t["yaw_deg"][0]))
+
+
+def _robot_tolerance(src: str, robot: Robot, camera: dict[str, tuple[float, str]],
+                     leds: dict[str, tuple[float, str]]) -> RobotTolerance:
+    """The tolerances of one robot, checked to keep its LEDs on its body at 3 sigma."""
+    (pos, path), k = leds["position_m"], TRUNCATION_SIGMA
+    off = _leds_off_footprint(robot.leds, robot.footprint, k * pos)
+    if off:
+        raise ScenarioError(src, path, f"at {_g(k)} sigma ({_g(k * pos)} m) the LEDs of robot {robot.name!r} "
+                                       f"could leave it: {off[1]}")
+    return RobotTolerance(camera_pitch=math.radians(camera["pitch_deg"][0]),
+                          camera_yaw=math.radians(camera["yaw_deg"][0]), led_position_m=pos)
+
+
+def _read_tolerances(n: _Node, room: Room, cameras: Sequence[OverheadCamera], landmarks: Sequence[Landmark],
+                     robots: Sequence[Robot]) -> Tolerances:
+    """``[tolerances]``: one standard deviation of each build error, per item (``docs/tolerances.md``)."""
+    cam_names, robot_names = [c.name for c in cameras], [r.name for r in robots]
+    lens = _read_item_tolerances(n, "lens", "camera", cam_names)
+    mount = _read_item_tolerances(n, "cameras", "camera", cam_names)
+    sheets = _read_item_tolerances(n, "landmarks", "landmark", [str(lm.id) for lm in landmarks])
+    onboard = _read_item_tolerances(n, "robot_camera", "robot", robot_names)
+    leds = _read_item_tolerances(n, "leds", "robot", robot_names)
+    return Tolerances(
+        cameras={c.name: _camera_tolerance(n.src, c, room, {**mount[c.name], **lens[c.name]}) for c in cameras},
+        landmarks={lm.id: _landmark_tolerance(n.src, lm, room, sheets[str(lm.id)]) for lm in landmarks},
+        robots={r.name: _robot_tolerance(n.src, r, onboard[r.name], leds[r.name]) for r in robots},
+    )
+
+
 def _read_scenario(root: _Node, source: str) -> Scenario:
     meta = root.table("scenario", "scenario")
     name = meta.string("name")
@@ -576,9 +740,11 @@ def _read_scenario(root: _Node, source: str) -> Scenario:
     sensor = root.table("sensor", "sensor", default={})
     overhead = _read_sensor(sensor.table("overhead", "sensor_effects", default={}), SensorEffects())
     onboard = _read_sensor(sensor.table("onboard", "sensor_effects", default={}), SensorEffects(grey=False))
+    tolerances = _read_tolerances(root.table("tolerances", "tolerances", default={}), room, cameras, landmarks,
+                                  robots)
     return Scenario(name=name, source=source, room=room, obstacles=tuple(obstacles), cameras=tuple(cameras),
                     landmarks=tuple(landmarks), robots=tuple(robots), mission=mission, costs=costs,
-                    overhead_sensor=overhead, onboard_sensor=onboard)
+                    overhead_sensor=overhead, onboard_sensor=onboard, tolerances=tolerances)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -6,9 +6,11 @@ only these objects. They are frozen: a scenario does not change while it is simu
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
+
+from uncertainty.truncated import TRUNCATION_SIGMA, truncated_normal_variance
 
 LENS_MODELS = ("equidistant", "equisolid", "stereographic", "orthographic", "gnomonic", "kannala_brandt")
 
@@ -103,8 +105,8 @@ class OverheadCamera:
 
 @dataclass(frozen=True)
 class Landmark:
-    """A planar landmark: ``position`` is its centre (x, y, z); ``normal`` the heading (rad) of its
-    outward normal into the room; ``size`` (width, height) of the sheet (m)."""
+    """A planar landmark on a wall face (``sim.scenario.walls``): ``position`` is its centre (x, y, z);
+    ``normal`` the heading (rad) of its outward normal into the room; ``size`` (width, height) of the sheet (m)."""
 
     id: int
     position: tuple[float, float, float]
@@ -130,12 +132,19 @@ class LedLayout:
     height: float
     diameter: float
     radiance: float = 4.0
+    offsets: tuple[tuple[float, float], ...] = ((0.0, 0.0),) * 4
 
     def positions(self) -> np.ndarray:
-        """LED centres in the robot frame, shape (4, 3), order (+x,+y), (+x,-y), (-x,-y), (-x,+y)."""
+        """LED centres in the robot frame, shape (4, 3), order (+x,+y), (+x,-y), (-x,-y), (-x,+y).
+
+        ``offsets`` (4, 2) move each LED in the robot's x, y (m) off its rectangle corner: zero in a
+        scenario (the design is symmetric), drawn in an installation's true robot (``docs/tolerances.md``).
+        """
         a, b = self.rectangle[0] / 2.0, self.rectangle[1] / 2.0
         z = self.height
-        return np.array([[a, b, z], [a, -b, z], [-a, -b, z], [-a, b, z]])
+        corners = np.array([[a, b, z], [a, -b, z], [-a, -b, z], [-a, b, z]])
+        corners[:, :2] += np.asarray(self.offsets, dtype=float)
+        return corners
 
 
 @dataclass(frozen=True)
@@ -207,8 +216,84 @@ class Mission:
 
 
 @dataclass(frozen=True)
+class CameraTolerance:
+    """How far an overhead camera as built may differ from its drawing: one standard deviation of each
+    installation error (normal draws truncated at ``Tolerances.truncation_sigma``, ``docs/tolerances.md``).
+
+    ``position_m`` each horizontal axis of the optical centre, ``height_m`` its z (m); ``yaw`` about the
+    vertical, ``tilt`` each of two orthogonal tilt components of the optical axis (world x, y) (rad);
+    ``focal_rel`` the relative focal length error; ``principal_px`` each axis of the principal point (px).
+    """
+
+    position_m: float = 0.0
+    height_m: float = 0.0
+    yaw: float = 0.0
+    tilt: float = 0.0
+    focal_rel: float = 0.0
+    principal_px: float = 0.0
+
+
+@dataclass(frozen=True)
+class LandmarkTolerance:
+    """One standard deviation of a wall landmark's placement errors: ``position_m`` along its wall and
+    vertically, each (m); ``yaw`` of the sheet's normal about the vertical (rad)."""
+
+    position_m: float = 0.0
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class RobotTolerance:
+    """One standard deviation of a robot's build errors: its on-board camera mount's ``camera_pitch`` and
+    ``camera_yaw`` (rad), and ``led_position_m`` each LED's position, each horizontal axis of the robot frame (m)."""
+
+    camera_pitch: float = 0.0
+    camera_yaw: float = 0.0
+    led_position_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """A scenario's tolerances per item: overhead cameras by name, wall landmarks by id, robots by name.
+
+    A loaded scenario lists every item (the table's defaults filled in); an item missing from a dict (e.g. a
+    scenario built in code) is exact, as :meth:`camera`, :meth:`landmark` and :meth:`robot` return.
+    """
+
+    cameras: dict[str, CameraTolerance] = field(default_factory=dict)
+    landmarks: dict[int, LandmarkTolerance] = field(default_factory=dict)
+    robots: dict[str, RobotTolerance] = field(default_factory=dict)
+    truncation_sigma: float = TRUNCATION_SIGMA
+
+    def camera(self, name: str) -> CameraTolerance:
+        """Tolerances of overhead camera ``name`` (zero when not listed)."""
+        return self.cameras.get(name, CameraTolerance())
+
+    def landmark(self, landmark_id: int) -> LandmarkTolerance:
+        """Tolerances of wall landmark ``landmark_id`` (zero when not listed)."""
+        return self.landmarks.get(landmark_id, LandmarkTolerance())
+
+    def robot(self, name: str) -> RobotTolerance:
+        """Tolerances of robot ``name`` (zero when not listed)."""
+        return self.robots.get(name, RobotTolerance())
+
+    @property
+    def variance_factor(self) -> float:
+        """Variance of the draws over the squared tolerance: 0.97334 for the truncation at 3 sigma
+        (:data:`uncertainty.truncated.TRUNCATED_NORMAL_VARIANCE`)."""
+        return truncated_normal_variance(self.truncation_sigma)
+
+    @property
+    def exact(self) -> bool:
+        """Whether every tolerance is zero (every installation is the drawing)."""
+        items = (*self.cameras.values(), *self.landmarks.values(), *self.robots.values())
+        return not any(any(getattr(t, f.name) for f in fields(t)) for t in items)
+
+
+@dataclass(frozen=True)
 class Scenario:
-    """A whole validated scenario."""
+    """A whole validated scenario: the NOMINAL design, with the ``tolerances`` of how a built room may
+    differ from it (one drawn installation's true scenario: ``sim.scenario.installation``)."""
 
     name: str
     source: str
@@ -221,6 +306,7 @@ class Scenario:
     costs: CostTable
     overhead_sensor: SensorEffects = field(default_factory=SensorEffects)
     onboard_sensor: SensorEffects = field(default_factory=lambda: SensorEffects(grey=False))
+    tolerances: Tolerances = field(default_factory=Tolerances)
 
     def camera(self, name: str) -> OverheadCamera:
         """The overhead camera called ``name``; KeyError lists the known names."""

@@ -3,7 +3,9 @@
 Units in :func:`scenario_to_dict`: lengths in metres and **angles in radians everywhere** (yaw, tilt,
 pose theta, FOV, cost-band angles); times in seconds. Keys carry a unit suffix where the unit is not
 plain SI-obvious or where the TOML used another unit: ``focal_m``, ``fov_rad``, ``ccd_size_m``,
-``upto_rad``, ``upto_m``, ``t_s``, ``turn_s_per_rad``, ``principal_offset_px``, ``blur_sigma_px``.
+``upto_rad``, ``upto_m``, ``t_s``, ``turn_s_per_rad``, ``principal_offset_px``, ``blur_sigma_px``, ``offsets_m``;
+the tolerances (one standard deviation each, ``docs/tolerances.md``) name theirs too: ``position_m``,
+``yaw_rad``, ``focal_rel`` (relative), ``principal_px``.
 Resolutions are pixels [width, height]; grey levels are on the 0-255 scale.
 """
 
@@ -13,7 +15,17 @@ import math
 from dataclasses import asdict
 from typing import Any
 
-from sim.scenario.model import Lens, OnboardCamera, OverheadCamera, Robot, Scenario
+from sim.scenario.model import (
+    CameraTolerance,
+    LandmarkTolerance,
+    Lens,
+    OnboardCamera,
+    OverheadCamera,
+    Robot,
+    RobotTolerance,
+    Scenario,
+    Tolerances,
+)
 
 __all__ = ["scenario_summary_text", "scenario_to_dict"]
 
@@ -62,12 +74,28 @@ def _robot(robot: Robot) -> dict[str, Any]:
         "height": float(robot.height),
         "start": _floats(robot.start),
         "leds": {"rectangle": _floats(leds.rectangle), "height": float(leds.height),
-                 "diameter": float(leds.diameter), "radiance": float(leds.radiance)},
+                 "diameter": float(leds.diameter), "radiance": float(leds.radiance),
+                 "offsets_m": [_floats(o) for o in leds.offsets]},
         "camera": _onboard(robot.camera),
         "odometry": {"k_r": float(robot.odometry.k_r), "k_l": float(robot.odometry.k_l),
                      "wheel_base": float(robot.odometry.wheel_base)},
         "landmark_id": robot.landmark_id,
     }
+
+
+_ANGLE_FIELDS = ("yaw", "tilt", "camera_pitch", "camera_yaw")
+
+
+def _tolerance(t: CameraTolerance | LandmarkTolerance | RobotTolerance) -> dict[str, float]:
+    """One item's tolerances, the angles' keys suffixed ``_rad``."""
+    return {f"{k}_rad" if k in _ANGLE_FIELDS else k: float(v) for k, v in asdict(t).items()}
+
+
+def _tolerances(t: Tolerances) -> dict[str, Any]:
+    return {"truncation_sigma": float(t.truncation_sigma), "variance_factor": t.variance_factor,
+            "cameras": {name: _tolerance(c) for name, c in t.cameras.items()},
+            "landmarks": {str(lid): _tolerance(lm) for lid, lm in t.landmarks.items()},
+            "robots": {name: _tolerance(r) for name, r in t.robots.items()}}
 
 
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:
@@ -96,11 +124,41 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "turn_s_per_rad": float(s.costs.turn_per_rad),
         },
         "sensor": {"overhead": asdict(s.overhead_sensor), "onboard": asdict(s.onboard_sensor)},
+        "tolerances": _tolerances(s.tolerances),
     }
 
 
 def _pose_text(pose: tuple[float, float, float]) -> str:
     return f"({pose[0]:.2f}, {pose[1]:.2f}, {math.degrees(pose[2]):.0f} deg)"
+
+
+def _tolerance_text(t: CameraTolerance | LandmarkTolerance | RobotTolerance) -> str:
+    """``"position 2 cm, yaw 1 deg"``: the non-zero tolerances of one item, in human units."""
+    parts = {
+        CameraTolerance: (("position", "position_m", 100.0, "cm"), ("height", "height_m", 100.0, "cm"),
+                          ("yaw", "yaw", 180.0 / math.pi, "deg"), ("tilt", "tilt", 180.0 / math.pi, "deg"),
+                          ("focal", "focal_rel", 100.0, "%"), ("principal point", "principal_px", 1.0, "px")),
+        LandmarkTolerance: (("position", "position_m", 100.0, "cm"), ("yaw", "yaw", 180.0 / math.pi, "deg")),
+        RobotTolerance: (("camera pitch", "camera_pitch", 180.0 / math.pi, "deg"),
+                         ("camera yaw", "camera_yaw", 180.0 / math.pi, "deg"),
+                         ("LEDs", "led_position_m", 100.0, "cm")),
+    }[type(t)]
+    text = ", ".join(f"{label} {getattr(t, key) * scale:.3g} {unit}" for label, key, scale, unit in parts
+                     if getattr(t, key))
+    return text or "exact"
+
+
+def _tolerance_lines(t: Tolerances) -> list[str]:
+    """Summary lines of the tolerances, items with the same tolerances on one line."""
+    if t.exact:
+        return ["tolerances: none (every installation is the design)"]
+    lines = [f"tolerances (1 sigma, normal draws truncated at {t.truncation_sigma:g} sigma):"]
+    for what, items in (("cameras", t.cameras), ("landmarks", t.landmarks), ("robots", t.robots)):
+        groups: dict[str, list[str]] = {}
+        for name, tol in items.items():
+            groups.setdefault(_tolerance_text(tol), []).append(str(name))
+        lines += [f"  {what} {', '.join(names)}: {text}" for text, names in groups.items()]
+    return lines
 
 
 def scenario_summary_text(s: Scenario) -> str:
@@ -130,4 +188,5 @@ def scenario_summary_text(s: Scenario) -> str:
         size = f"{r.footprint[0]:g} x {r.footprint[1]:g} m"
         lines.append(f"  {r.name}: {size}, start {_pose_text(r.start)}{tag}")
     lines.append(f"mission: {_pose_text(s.mission.start)} -> {_pose_text(s.mission.goal)}")
+    lines += _tolerance_lines(s.tolerances)
     return "\n".join(lines)
