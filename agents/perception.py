@@ -1,13 +1,16 @@
 """The perception agent (PA): one per overhead camera (paper 4.1-4.2).
 
 "Each PA knows how positioning uncertainty depends on position of the robot with respect to the overhead
-camera of this agent." On a cfp it predicts the covariance ``C_RA(PA)`` with the closed-form model
-(:func:`uncertainty.overhead.predict_covariance`, eq. 18-23) at the manager's pose estimate, and ``T_loc``
+camera of this agent." On a cfp it predicts the covariance ``C_RA(PA)`` with the camera's two-level fix model
+(:class:`sim.fix_models.OverheadFixModel`: the chain of eq. 3-8 and 20-23 with the per-frame LED noise of its
+calibration plus the installation's systematic part, ``docs/error-model.md``) at the manager's pose estimate,
+and ``T_loc``
 from its queue; it refuses when the model says it cannot localise that robot (fewer than three LEDs in its
 calibrated field of view) or its queue is full. On an award the job joins a FIFO queue served by one worker:
 the LED on/off pair is rendered in the agent's testbed (the robot's true pose from the award's ``sim``
 field, :mod:`agents.world`), the paper's pipeline (:func:`vision.overhead.leds.locate_robot`) runs on it with
-the camera's CALIBRATION and the prior from the cfp, and the pose with its covariance goes back to the robot.
+the camera's CALIBRATION, the prior from the cfp and the scenario's systematic standard deviations, and the
+pose with its total covariance goes back to the robot.
 
 ``T_loc = (jobs waiting + job running + 1) * service_s + 2 * frame_interval_s``: ``service_s`` is a running
 mean (exponential, weight :attr:`PerceptionConfig.ewma`) of the measured render + pipeline time, and the
@@ -30,9 +33,10 @@ import numpy as np
 from agents.contract_net import CnpConfig, Contractor, Deal
 from agents.directory import MemberAgent
 from agents.world import SceneRenderer, sim_poses
+from sim.fix_models import OverheadFixModel
 from sim.scenario.model import Scenario
+from sim.systematics import overhead_systematics
 from uncertainty.ellipse import area95
-from uncertainty.overhead import predict_covariance
 from vision.overhead.calibration import OverheadCalibration
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
@@ -92,7 +96,8 @@ class RenderedLocator:
         roi = pipeline_roi(self.calib, prior, leds, cfg)
         pair, render_s = await self.renderer.overhead_pair(self.camera, robot, truth, self.rng, roi)
         t0 = time.perf_counter()
-        result = locate_robot(pair.on, pair.off, self.calib, leds, prior=prior, roi=roi, config=cfg)
+        result = locate_robot(pair.on, pair.off, self.calib, leds, prior=prior, roi=roi, config=cfg,
+                              systematics=overhead_systematics(self.scenario, self.camera, model))
         detail = {"render_s": round(render_s, 4), "pipeline_s": round(time.perf_counter() - t0, 4),
                   "roi": None if roi is None else list(roi)}
         if not result.ok:
@@ -110,13 +115,16 @@ class ModelLocator:
         self.calib = calib
         self.rng = rng
         self.service_s = float(service_s)
+        self._models: dict[str, OverheadFixModel] = {}
 
     async def __call__(self, robot: str, model: str, prior: np.ndarray, truth: Mapping[str, np.ndarray]
                        ) -> Localisation:
         await asyncio.sleep(self.service_s)
         if robot not in truth:
             return Localisation(None, None, "no_scene", {})
-        pred = predict_covariance(self.calib, truth[robot][None], self.scenario.robot(model).leds)
+        if model not in self._models:
+            self._models[model] = OverheadFixModel.of(self.scenario, self.calib.camera, self.calib, model)
+        pred = self._models[model](truth[robot][None])
         if not pred.valid[0]:
             return Localisation(None, None, pred.reason_text(0), {})
         cov = pred.cov[0]
@@ -161,6 +169,7 @@ class PerceptionAgent(MemberAgent):
         self._worker: asyncio.Task | None = None
         self.served: list[dict[str, Any]] = []
         self.notify: Callable[[dict[str, Any]], None] | None = None
+        self._models: dict[str, OverheadFixModel] = {}
 
     def on_open(self) -> None:
         """Start the worker and the contractor before registering."""
@@ -188,15 +197,17 @@ class PerceptionAgent(MemberAgent):
     async def _bid(self, deal: Deal) -> tuple[str, dict[str, Any]]:
         body = deal.cfp.body
         task = body["task"]
+        model = _model(body, deal.manager)
         try:
-            leds = self.scenario.robot(_model(body, deal.manager)).leds
+            if model not in self._models:
+                self._models[model] = OverheadFixModel.of(self.scenario, self.camera, self.calib, model)
         except KeyError:
-            return "refuse", {"task": task, "reason": f"unknown robot model {_model(body, deal.manager)}"}
+            return "refuse", {"task": task, "reason": f"unknown robot model {model}"}
         if task != "ovr_loc_active":
             return "refuse", {"task": task, "reason": f"{self.name} does not do {task}"}
         if self._queue.qsize() + self._running >= self.config.max_queue:
             return "refuse", {"task": task, "reason": "queue full"}
-        pred = predict_covariance(self.calib, np.asarray(body["pose"], dtype=float)[None], leds)
+        pred = self._models[model](np.asarray(body["pose"], dtype=float)[None])
         if not pred.valid[0]:
             return "refuse", {"task": task, "reason": pred.reason_text(0)}
         cov = pred.cov[0]

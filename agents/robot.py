@@ -11,11 +11,12 @@ As a CONTRACTOR for ``cam_loc_active`` (Fig. 10: robot B localises robot A by th
 
 * bid: B first calls the PAs for ITS OWN pose (a sub-negotiation; B is then a manager on the positioning
   topic and refuses other positioning calls) and keeps the best bid open; the predicted own estimate is the
-  information-form merge of its estimate with that bid. The relative fix is predicted by the landmark model
-  (:func:`uncertainty.landmark.predict_covariance`, eq. 24-29) at B's pose in A's frame (from the two
+  information-form merge of its estimate with that bid. The relative fix is predicted by the sheet
+  estimator's fix model (:class:`sim.fix_models.LandmarkFixModel`) at B's pose in A's frame (from the two
   estimates), with the sheet's pose on A (:func:`agents.world.carried_landmark`). A's global pose is
   ``X_A = X_B (+) (-)Z`` (``Z`` = B's pose in A's frame), so the bid's covariance is the first-order
-  compounding of the two steps (DESIGN.md 7.1; :meth:`PoseEstimate.compound` and :meth:`PoseEstimate.inverse`).
+  compounding of the two steps (``docs/design.md``, compounding; :meth:`PoseEstimate.compound` and
+  :meth:`PoseEstimate.inverse`).
 * work: B awards its sub-contract (or releases it when not awarded), merges the PA's result into its own
   estimate, renders its on-board frame with both bodies at their true poses, runs the landmark pipeline
   (:func:`vision.landmark.detect.detect_landmarks`, with the sheet's pose in A's frame as the known landmark
@@ -35,12 +36,14 @@ import numpy as np
 from agents.contract_net import TOPIC_POSITIONING, CnpConfig, Contractor, Deal, Manager, Outcome
 from agents.directory import AgentInfo, MemberAgent
 from agents.world import SceneRenderer, carried_landmark, sim_field, sim_poses
-from sim.scenario.model import Scenario
+from sim.fix_models import LandmarkFixModel, onboard_noise
+from sim.scenario.model import Landmark, Scenario
 from sim.testbed import onboard_intrinsics
 from uncertainty.ellipse import area95
 from uncertainty.gaussian import PoseEstimate
-from uncertainty.landmark import CameraMount, predict_covariance
+from uncertainty.landmark import CameraMount
 from uncertainty.se2 import relative
+from uncertainty.sheet_errors import SheetModel, SheetSystematics
 from vision.landmark.detect import detect_landmarks
 from vision.landmark.layout import DEFAULT_LAYOUT
 
@@ -53,7 +56,8 @@ _CM2_PER_M2 = 1e4
 class RobotConfig:
     """``camera_service_s``: the robot's estimate of one on-board landmark fix (render/grab + pipeline), added
     to the PA's T_loc in a cooperative bid; ``sub_window_fraction``: the share of the caller's remaining bid
-    window a sub-negotiation may use; ``sigma_px``: the landmark model's primary uncertainty (pixels)."""
+    window a sub-negotiation may use; ``sigma_px``: the paper's landmark model's primary uncertainty (pixels),
+    reported beside the sheet estimator's in the detection's diagnostics."""
 
     camera_service_s: float = 1.0
     sub_window_fraction: float = 0.5
@@ -143,13 +147,11 @@ class RobotAgent(MemberAgent):
 
     # ------------------------------------------------------------------ contractor (cam_loc_active)
     def _relative_prediction(self, target: PoseEstimate, own: PoseEstimate, X_L: np.ndarray,
-                             landmark_z: float) -> Any:
-        cam = self.spec.camera
-        iw, ih = DEFAULT_LAYOUT.inner_frame_size
+                             landmark_z: float, landmark_id: int) -> Any:
+        size = (DEFAULT_LAYOUT.sheet_width, DEFAULT_LAYOUT.sheet_height)
+        sheet = Landmark(landmark_id, (float(X_L[0]), float(X_L[1]), float(landmark_z)), float(X_L[2]), size)
         Z = relative(target.mean, own.mean)
-        return Z, predict_covariance(Z[None], X_L, ih / 2, iw / 2, CameraMount.of(cam), cam.focal, cam.pixel_pitch,
-                                     cam.resolution, self.config.sigma_px,
-                                     camera_height_offset=cam.position[2] - landmark_z)
+        return Z, LandmarkFixModel.of(self.scenario, sheet, self.spec.name)(Z[None])
 
     async def _bid(self, deal: Deal) -> tuple[str, dict[str, Any]]:
         body = deal.cfp.body
@@ -170,13 +172,14 @@ class RobotAgent(MemberAgent):
                                           self.cfp_body(), window_s=window)
         winner, _reason = sub.choose("smallest_area")
         own = self.estimate if winner is None else _predicted_merge(self.estimate, winner.cov)
-        Z, pred = self._relative_prediction(target, own, X_L, landmark_z)
+        Z, pred = self._relative_prediction(target, own, X_L, landmark_z, int(target_spec.landmark_id))
         if not pred.valid[0]:
             await sub.cancel("not awarded")
             return "refuse", {"task": task, "reason": "the landmark on the robot is not in view of the camera"}
         z = PoseEstimate(Z, pred.cov[0])
         composed = own.compound(z.inverse())
-        deal.context.update(sub=sub, winner=winner, target=target_name, X_L=X_L, landmark_id=target_spec.landmark_id)
+        deal.context.update(sub=sub, winner=winner, target=target_name, X_L=X_L, landmark_z=landmark_z,
+                            landmark_id=target_spec.landmark_id)
         steps = [step_record("own_estimate", self.estimate),
                  step_record("own_after_pa_bid", own, contractor=None if winner is None else winner.bidder,
                              pa_bid_area95_cm2=None if winner is None else winner.area95_cm2),
@@ -209,10 +212,12 @@ class RobotAgent(MemberAgent):
         image, render_s = await self.renderer.onboard_frame(self.name, truth, self.rng)
         cam = self.spec.camera
         t0 = time.perf_counter()
+        model = SheetModel(onboard_noise(self.scenario, self.spec.name),
+                           SheetSystematics(edge_offset_px=self.scenario.onboard_sensor.edge_offset_px))
         result = await asyncio.to_thread(detect_landmarks, image, onboard_intrinsics(self.scenario, self.name),
                                          cam.pixel_pitch, cam.focal, CameraMount.of(cam),
-                                         {ctx["landmark_id"]: ctx["X_L"]}, DEFAULT_LAYOUT,
-                                         sigma_px=self.config.sigma_px)
+                                         {ctx["landmark_id"]: [*ctx["X_L"], ctx["landmark_z"]]}, DEFAULT_LAYOUT,
+                                         sigma_px=self.config.sigma_px, sheet_model=model)
         found = [d for d in result.detections if d.id == ctx["landmark_id"] and d.pose is not None]
         detail = {"render_s": round(render_s, 4), "pipeline_s": round(time.perf_counter() - t0, 4)}
         if not found:

@@ -1,6 +1,7 @@
 """``vispos bench campaign``: campaign throughput (trials per second) with 1 and with 2 worker processes.
 
-The same small campaign (:data:`BENCH_POSES` poses of the sensor's design, ``--trials`` trials in all, split in
+The same small campaign in the nominal world (:data:`BENCH_POSES` poses of the sensor's design, ``--trials`` trials
+in all, its setup -- the shipped overhead calibrations -- done first and not timed, split in
 tasks of :data:`TASKS_PER_POSE` chunks per pose) runs on two process pools (spawn) kept open side by side, one
 with 1 worker and one with 2. Warm-up is excluded: before any timing every worker has started, built its
 testbed and run one trial of each aid (camera or landmark) of the campaign, so its fish-eye tables are built
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
 from concurrent.futures import Executor
 from typing import Any
@@ -31,8 +33,9 @@ from experiments.campaign.runner import (
     read_scenario_text,
     run_task,
     sensor_module,
+    setup_installations,
 )
-from experiments.campaign.store import dumps, record_key
+from experiments.campaign.store import CampaignStore, dumps, record_key
 
 __all__ = ["BENCH_POSES", "GOAL_SPEEDUP", "add_campaign_parser", "bench_campaign"]
 
@@ -80,13 +83,15 @@ def bench_campaign(scenario: str | None = None, sensor: str = "overhead", trials
     chunk = max(per_pose // TASKS_PER_POSE, 1)
     if repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {repeats}")
-    spec = CampaignSpec(sensor, scenario, poses=BENCH_POSES, trials=per_pose * repeats + 1, seed=seed)
+    spec = CampaignSpec(sensor, scenario, poses=BENCH_POSES, trials=per_pose * repeats + 1, seed=seed, installations=0)
     source, text = read_scenario_text(scenario)
     manifest = build_manifest(spec, source, text, chunk)
-    keys = {(int(e["pose"]), t) for e in manifest["poses"] for t in range(spec.trials)}
+    keys = {(0, int(e["pose"]), t) for e in manifest["poses"] for t in range(spec.trials)}
+    store = CampaignStore(tempfile.mkdtemp(prefix="vispos-bench-campaign-"))
+    setup_installations(manifest, source, text, store, "serial", None)
 
     def tasks_of(trials: range) -> list[dict[str, Any]]:
-        return plan_tasks(manifest, source, text, {k for k in keys if k[1] not in trials}, chunk)
+        return plan_tasks(manifest, source, text, {k for k in keys if k[2] not in trials}, chunk, store)
 
     first_of_aid = {str(e["aid"]): e for e in reversed(manifest["poses"])}
     warm = [{**tasks_of(range(1))[0], "entry": e, "trials": [spec.trials - 1]} for e in first_of_aid.values()]

@@ -45,8 +45,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from experiments import calibrate_onboard
+from experiments.calibrate_frames import FRAME_PAIRS, FRAME_POSES, measure_frame_noise
 from experiments.render_cmd import check_seed, ensure_parent, write_files_atomically
 from sim.scenario import OverheadCamera, Scenario, load_scenario
+from uncertainty.overhead_errors import WORKFLOWS
 from vision.overhead import calibrate as cal
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 
@@ -79,9 +82,10 @@ DEFAULT_OUT = "out/calibration"
 DEFAULT_TILT_DEG = 1.0
 DEFAULT_AZIMUTHS = 8
 DEGREE_STUDY = (2, 3, 4, 5, 6)
-PROCEDURE_VERSION = 2
+PROCEDURE_VERSION = 3
 """Bump when the calibration procedure changes: older files then no longer match (load_or_calibrate).
-2: the pattern lies in the LED plane and its rings reach :data:`PATTERN_MAX_ANGLE_DEG`."""
+2: the pattern lies in the LED plane and its rings reach :data:`PATTERN_MAX_ANGLE_DEG`.
+3: the two-level error model: the fit's parameter covariance and modes, the workflow, the frame noise."""
 PATTERN_MAX_ANGLE_DEG = 78.0
 """The calibration pattern's rings reach this far off the nominal axis (the room's walls cut them earlier)."""
 PARK = np.array([-50.0, -50.0, 0.0])
@@ -159,19 +163,31 @@ def _sense(testbed: Testbed, fisheye: Any, seed: np.random.SeedSequence) -> np.n
                         np.random.default_rng(seed))
 
 
-def calibrate_overhead(testbed: Testbed, camera: str, *, mount_tilt_deg: float = DEFAULT_TILT_DEG,
+def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | None = None,
+                       workflow: str = "in_place", mount_tilt_deg: float = DEFAULT_TILT_DEG,
                        azimuths: int = DEFAULT_AZIMUTHS, seed: int | np.random.SeedSequence = 0,
                        supersample: int | None = None, n_terms: int = cal.DEFAULT_TERMS, folds: int = 5,
-                       degree_study: Sequence[int] = DEGREE_STUDY) -> tuple[OverheadCalibration, CalibrationRun]:
-    """Calibrate overhead camera ``camera`` of the testbed's scenario (see the module docstring).
+                       degree_study: Sequence[int] = DEGREE_STUDY, frame_poses: int = FRAME_POSES,
+                       frame_pairs: int = FRAME_PAIRS) -> tuple[OverheadCalibration, CalibrationRun]:
+    """Calibrate overhead camera ``camera`` of the testbed's world (see the module docstring).
 
-    ``azimuths`` = 0 skips the mount maps (they stay at the floor value); ``supersample`` overrides the
-    camera's render supersampling. The testbed's robots are parked during the run and restored after.
+    The testbed renders the world as built; ``nominal`` is the design the calibration starts from (where the
+    camera should hang, its yaw and datasheet focal length, where the pattern is laid), by default the
+    testbed's own scenario. ``workflow`` (:data:`uncertainty.overhead_errors.WORKFLOWS`): "in_place" fits the
+    mounted camera; "on_stand" fits the lens with the camera vertical at a known distance (its true height)
+    and, once mounted, refits x, y, yaw only, with the nominal height. Then the per-frame LED centroid noise is
+    measured on ``frame_poses`` x ``frame_pairs`` LED frames (:mod:`experiments.calibrate_frames`).
+    ``azimuths`` = 0 skips the (paper's) mount maps; ``supersample`` overrides the camera's render
+    supersampling. The testbed's robots are parked during the pattern renders and restored after.
     """
     from sim.fisheye import FisheyeCamera
 
     sc = testbed.scenario
+    nom = sc if nominal is None else nominal
     cam = sc.camera(camera)
+    ncam = nom.camera(camera)
+    if workflow not in WORKFLOWS:
+        raise ValueError(f"--workflow must be one of {', '.join(WORKFLOWS)}, got {workflow!r}")
     if not np.isfinite(mount_tilt_deg) or not 0.0 < mount_tilt_deg <= 10.0:
         raise ValueError(f"--mount-tilt-deg must be in (0, 10] deg, got {mount_tilt_deg}")
     if azimuths < 0 or azimuths in (1, 2):
@@ -182,26 +198,30 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, mount_tilt_deg: float =
     if ss < 1:
         raise ValueError(f"supersample must be >= 1, got {ss}")
     seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(check_seed(int(seed)))
-    streams = seq.spawn(1 + max(azimuths, 0))
-    focal_px = cam.lens.focal / cam.pixel_pitch[0]        # the datasheet focal length, in pixels
-    pattern = calibration_pattern(sc, camera)
+    streams = seq.spawn(3 + max(azimuths, 0))
+    focal_px = ncam.lens.focal / ncam.pixel_pitch[0]        # the datasheet focal length, in pixels
+    pattern = calibration_pattern(nom, camera)
     timings: dict[str, float] = {}
     world = testbed.world
     saved = {name: (rb.pose.copy(), rb.leds_on.copy()) for name, rb in world.robots.items()}
     t0 = time.perf_counter()
+    stand_image = None
     try:
         for name in world.robots:
             world.set_robot_pose(name, PARK)
             world.set_leds(name, False)
         with pattern.placed(world.client, world.folder, f"calibration_{camera}"):
             image = _sense(testbed, testbed.fisheye(camera, supersample=ss), streams[0])
+            if workflow == "on_stand":
+                stand_image = _sense(testbed, FisheyeCamera(cam, tilt=0.0, tilt_azimuth=0.0, supersample=ss),
+                                     streams[1])
             timings["render_s"] = time.perf_counter() - t0
             tilted_images = []
             az_deg = [360.0 * k / azimuths for k in range(azimuths)] if azimuths else []
             t1 = time.perf_counter()
             for k, az in enumerate(az_deg):
                 fe = FisheyeCamera(cam, tilt=np.radians(mount_tilt_deg), tilt_azimuth=np.radians(az), supersample=ss)
-                tilted_images.append(_sense(testbed, fe, streams[k + 1]))
+                tilted_images.append(_sense(testbed, fe, streams[k + 3]))
                 del fe                                   # ~50 MB of ray tables each: do not keep them
             timings["render_tilted_s"] = time.perf_counter() - t1
     finally:
@@ -211,22 +231,36 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, mount_tilt_deg: float =
 
     t2 = time.perf_counter()
     dots = cal.detect_dots(image)
-    nominal = cal.nominal_calibration(cam.resolution, cam.position, cam.yaw, focal_px, fov=cam.lens.fov,
-                                      scenario=sc.name, camera=camera)
-    pairs = cal.match_dots(dots, pattern.centres, nominal, n_terms=n_terms)
+    nominal_calib = cal.nominal_calibration(ncam.resolution, ncam.position, ncam.yaw, focal_px, fov=ncam.lens.fov,
+                                            scenario=nom.name, camera=camera)
+    pairs = cal.match_dots(dots, pattern.centres, nominal_calib, n_terms=n_terms)
     uv, pts, diam = dots[pairs[:, 0]], pattern.centres[pairs[:, 1]], pattern.diameters[pairs[:, 1]]
-    meta = {"camera_fingerprint": camera_fingerprint(sc, camera), "procedure_version": PROCEDURE_VERSION,
-            "scenario_source": _source(sc), "seed": _seed_info(seq), "supersample": ss,
+    meta = {"camera_fingerprint": camera_fingerprint(nom, camera), "procedure_version": PROCEDURE_VERSION,
+            "scenario_source": _source(nom), "seed": _seed_info(seq), "supersample": ss, "workflow": workflow,
             "pattern": {"layout": "rings around the nominal nadir (sim.patterns.ring_layout)",
-                        "plane_height_m": pattern_plane_height(sc), "max_angle_deg": PATTERN_MAX_ANGLE_DEG,
+                        "plane_height_m": pattern_plane_height(nom), "max_angle_deg": PATTERN_MAX_ANGLE_DEG,
                         "dots": len(pattern.centres), "height_m": pattern.height,
                         "diameter_m": [float(pattern.diameters.min()), float(pattern.diameters.max())]},
             "detected": len(dots), "matched": len(pairs),
             "sensor_effects": "scenario overhead sensor (illumination, vignetting, blur, noise)"}
-    calib, fit = cal.fit_calibration(uv, pts, cam.resolution, cam.position, cam.yaw, nominal_focal_px=focal_px,
-                                     initial=nominal, n_terms=n_terms, dot_diameters=diam, scenario=sc.name,
+    fit_uv, fit_pts, fit_diam, fit_pos = uv, pts, diam, ncam.position
+    if stand_image is not None:
+        # on the stand: the lens is fitted with the camera vertical at a known distance (its true height)
+        stand_dots = cal.detect_dots(stand_image)
+        stand_pairs = cal.match_dots(stand_dots, pattern.centres, nominal_calib, n_terms=n_terms)
+        fit_uv, fit_pts = stand_dots[stand_pairs[:, 0]], pattern.centres[stand_pairs[:, 1]]
+        fit_diam = pattern.diameters[stand_pairs[:, 1]]
+        fit_pos = (ncam.position[0], ncam.position[1], cam.position[2])
+    calib, fit = cal.fit_calibration(fit_uv, fit_pts, ncam.resolution, fit_pos, ncam.yaw, nominal_focal_px=focal_px,
+                                     initial=nominal_calib, n_terms=n_terms, dot_diameters=fit_diam, scenario=nom.name,
                                      camera=camera, folds=folds, degree_study=degree_study, meta=meta,
                                      return_fit=True)
+    if stand_image is not None:
+        mounted = cal.match_dots(dots, pattern.centres, dataclasses.replace(
+            calib, position=tuple(ncam.position), yaw=ncam.yaw), n_terms=n_terms, refit=False)
+        offset = cal.disc_centroid_offset(calib, pattern.centres[mounted[:, 1]], pattern.diameters[mounted[:, 1]])
+        calib = cal.mounted_calibration(calib, dots[mounted[:, 0]] - offset, pattern.centres[mounted[:, 1]],
+                                        ncam.position, ncam.yaw)
     timings["fit_s"] = time.perf_counter() - t2
     tilted: list[np.ndarray] = []
     if azimuths:
@@ -235,6 +269,12 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, mount_tilt_deg: float =
         calib = cal.add_mount_maps(calib, tilted, pattern.centres, mount_tilt_deg, az_deg,
                                    dot_diameters=pattern.diameters)
         timings["mount_s"] = time.perf_counter() - t3
+    if frame_poses:
+        t4 = time.perf_counter()
+        noise = measure_frame_noise(testbed, camera, calib, np.random.default_rng(streams[2]), poses=frame_poses,
+                                    pairs=frame_pairs, nominal=nom)
+        calib = dataclasses.replace(calib, frame_noise=noise)
+        timings["frame_noise_s"] = time.perf_counter() - t4
     timings["total_s"] = time.perf_counter() - t0
     run = CalibrationRun(camera, image, dots, uv, pts, fit.inliers, fit.offset, len(pattern.centres), tilted,
                          validate(calib, cam), timings)
@@ -497,7 +537,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                       help=f"tilt directions for the C_mount maps, equally spaced (>= 3, or 0 to skip; default: "
                            f"{DEFAULT_AZIMUTHS})")
     over.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the sensor effects (default: 0)")
+    over.add_argument("--workflow", choices=WORKFLOWS, default="in_place",
+                      help="in_place: calibrated as mounted; on_stand: the lens on a stand, then mounted and its "
+                           "x, y, yaw refitted (default: in_place)")
     over.set_defaults(func=calibrate_command)
+    calibrate_onboard.add_parser(kinds)
     return calibrate
 
 
@@ -518,7 +562,7 @@ def calibrate_command(args: argparse.Namespace) -> int:
 
     with Testbed(scenario) as tb:
         calib, run = calibrate_overhead(tb, args.camera, mount_tilt_deg=args.mount_tilt_deg, azimuths=args.azimuths,
-                                        seed=args.seed)
+                                        seed=args.seed, workflow=args.workflow)
     figures = write_calibration(calib, run, path)
     print(_summary_text(calib, run, path, figures, time.perf_counter() - t0))
     sys.stdout.flush()

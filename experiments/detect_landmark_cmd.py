@@ -1,22 +1,25 @@
 """``vispos detect landmark``: the on-board camera's coded-landmark pipeline (paper section 2.2) on an image file.
 
-``vispos detect landmark IMG.png [--scenario F] [--robot NAME] [--sigma-px S]`` reads a colour image taken by
-the robot's on-board camera, runs :func:`vision.landmark.detect.detect_landmarks` with the camera of the
-scenario's robot (intrinsics from its CCD size, resolution and focal length; its mounting on the robot) and
-the landmark poses of the scenario, and prints one JSON object (a stable interface; SI units, angles in rad,
+``vispos detect landmark IMG.png [--scenario F] [--robot NAME] [--estimator sheet|paper] [--sigma-px S]`` reads a
+colour image taken by the robot's on-board camera, runs :func:`vision.landmark.detect.detect_landmarks` with the
+camera of the scenario's robot (intrinsics from its CCD size, resolution and focal length; its mounting on the
+robot), the landmark poses and heights of the scenario and, for the sheet estimator (the default), its
+two-level error model (the camera's shipped edge-noise calibration and the scenario's tolerances:
+:func:`sim.fix_models.sheet_models`), and prints one JSON object (a stable interface; SI units, angles in rad,
 image pixels with u right, v down, pixel centres at integers):
 
 - ``ok`` (bool: at least one landmark gave a robot pose), ``reason`` (null when ok, else the furthest step a
   candidate reached: ``no_green_region``, ``truncated``, ``no_frame``, ``too_small``, ``low_contrast``,
   ``ambiguous_code``, ``invalid_code``, ``unknown_id``, ``bad_geometry``);
 - ``detections``: one per valid code read (several landmarks in one image give several), each
-  ``{"id", "pose", "cov", "area95_cm2", "corners_px", "rotated", "reason", "diagnostics"}``: ``pose`` the
-  robot pose [x, y, theta] from that landmark (eq. 12-13, corrected, with the camera mounting) or null
-  (``reason`` "unknown_id" when the scenario does not list the id), ``cov`` its predicted 3x3 covariance
-  (eq. 24-29; order x, y, theta) or null, ``area95_cm2`` the 95 % position ellipse, ``corners_px`` the
-  inner-frame corners TL, TR, BR, BL of the sheet (relabelled when the sheet is upside down, ``rotated``);
+  ``{"id", "estimator", "pose", "cov", "cov_frame", "cov_sys", "area95_cm2", "corners_px", "rotated", "reason",
+  "diagnostics"}``: ``pose`` the robot pose [x, y, theta] from that landmark or null (``reason``
+  "unknown_id" when the scenario does not list the id, "bad_geometry" when the sheet's edges do not fit),
+  ``cov`` its 3x3 covariance (order x, y, theta; the sheet estimator's ``cov_frame + cov_sys``, or eq. 24-29
+  for the paper's), ``area95_cm2`` the 95 % position ellipse, ``corners_px`` the inner-frame corners TL, TR,
+  BR, BL of the sheet (relabelled when the sheet is upside down, ``rotated``);
 - ``rejected`` (candidates that failed and why), ``timings_ms``; context: ``image``, ``image_size``,
-  ``robot``, ``scenario``, ``camera`` (the intrinsics and mount used), ``sigma_px``.
+  ``robot``, ``scenario``, ``camera`` (the intrinsics and mount used), ``estimator``, ``sigma_px``.
 
 An ordinary failure (nothing found, an unreadable code) is a result (``ok`` false, exit 0). Errors -- a
 missing or undecodable file, an image that is not 8-bit colour, an image whose size is not the camera's --
@@ -49,16 +52,20 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description="Find the coded A4 landmarks in a colour image of a robot's on-board camera (paper section "
                     "2.2: green ROIs, gradient maxima of the inner frame edges, fitted lines and their "
                     "intersections, code read through the corners' homography), and print JSON with each "
-                    "landmark's id, inner-frame corners, the robot pose and its predicted covariance (eq. 9-13, "
-                    "24-29). Pixels of the whole image; poses in metres and radians.")
+                    "landmark's id, inner-frame corners, the robot pose and its covariance (by default fitted "
+                    "to all the sheet's edges, with its per-frame and systematic parts). Pixels of the whole "
+                    "image; poses in metres and radians.")
     parser.add_argument("image", metavar="IMG.png", help="colour image (8-bit, 3 channels) of the on-board camera")
     parser.add_argument("--scenario", metavar="FILE", default=None,
                         help="scenario TOML file: the robot's camera and the landmark poses (default: the embedded "
                              "assets/scenarios/lab.toml)")
     parser.add_argument("--robot", metavar="NAME", default=None,
                         help="robot whose on-board camera took the image (default: the scenario's first robot)")
+    parser.add_argument("--estimator", choices=("sheet", "paper"), default="sheet",
+                        help="sheet: the pose fitted to all the sheet's edges with its two-level covariance "
+                             "(default); paper: eq. 9-13 on the four inner corners with eq. 24-29")
     parser.add_argument("--sigma-px", type=float, default=1.0, metavar="S",
-                        help="primary uncertainty of P in pixels (paper eq. 25-26: 1 pixel; default: 1)")
+                        help="the paper's primary uncertainty of P in pixels (eq. 25-26: 1 pixel; default: 1)")
     parser.set_defaults(func=detect_landmark_command)
     return parser
 
@@ -81,6 +88,7 @@ def detect_landmark_command(args: argparse.Namespace) -> int:
     """Handler of ``detect landmark``: prints the JSON result; returns 0 (also when nothing valid is found:
     see ``ok`` and ``reason``)."""
     from experiments.render_cmd import json_bytes
+    from sim.fix_models import known_landmarks, sheet_models
     from uncertainty.landmark import CameraMount
     from vision.landmark.detect import detect_landmarks
     from vision.pinhole import PinholeIntrinsics
@@ -96,8 +104,9 @@ def detect_landmark_command(args: argparse.Namespace) -> int:
     if (image.shape[1], image.shape[0]) != (K.width, K.height):
         raise ValueError(f"image {args.image} is {image.shape[1]}x{image.shape[0]} but the on-board camera of robot "
                          f"{robot.name!r} is {K.width}x{K.height}")
-    poses = {lm.id: lm.pose for lm in scenario.landmarks}
-    result = detect_landmarks(image, K, cam.pixel_pitch, cam.focal, mount, poses, sigma_px=float(args.sigma_px))
+    result = detect_landmarks(image, K, cam.pixel_pitch, cam.focal, mount, known_landmarks(scenario),
+                              sigma_px=float(args.sigma_px), estimator=args.estimator,
+                              sheet_model=sheet_models(scenario, robot.name))
     record: dict[str, Any] = result.to_dict()
     on_robots = {r.landmark_id: r.name for r in scenario.robots if r.landmark_id is not None}
     for det in record["detections"]:
@@ -110,8 +119,8 @@ def detect_landmark_command(args: argparse.Namespace) -> int:
         "scenario": scenario.source,
         "camera": {"width": K.width, "height": K.height, "fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy,
                    "focal_m": float(cam.focal), "pixel_pitch_m": [float(v) for v in cam.pixel_pitch],
-                   "mount": {"x": mount.x, "y": mount.y, "yaw": mount.yaw}},
-        "sigma_px": float(args.sigma_px),
+                   "mount": {"x": mount.x, "y": mount.y, "z": mount.z, "yaw": mount.yaw, "pitch": mount.pitch}},
+        "estimator": args.estimator, "sigma_px": float(args.sigma_px),
     })
     sys.stdout.write(json_bytes(record).decode("utf-8"))
     return 0

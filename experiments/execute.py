@@ -46,6 +46,7 @@ from experiments.progress import progress
 from planning.graph import jsonable_aid
 from planning.search import PlanResult
 from planning.simple import SimplePolicy, SimpleResult
+from sim.systematics import overhead_systematics
 from sim.testbed import Testbed
 from uncertainty.ellipse import chi2_quantile_2dof
 from uncertainty.gaussian import PoseEstimate
@@ -176,7 +177,8 @@ class Executor:
             return None
         self.testbed.place(self.spec.name, truth)
         pair = self.testbed.overhead_pair(self.testbed.fisheye(camera), self.spec.name, self.rng, roi=roi)
-        res = locate_robot(pair.on, pair.off, calib, self.spec.leds, prior=prior, roi=roi, config=cfg)
+        res = locate_robot(pair.on, pair.off, calib, self.spec.leds, prior=prior, roi=roi, config=cfg,
+                           systematics=overhead_systematics(self.testbed.scenario, camera, self.spec.name))
         self.last_reason = res.reason
         return PoseEstimate(res.pose, res.cov) if res.ok else None
 

@@ -63,6 +63,7 @@ from matplotlib.path import Path as MplPath
 
 from experiments.placement import footprint, is_free
 from experiments.progress import progress
+from sim.fix_models import known_landmarks, sheet_models
 from sim.frames import onboard_pose
 from sim.groundtruth import seen_pixels
 from sim.landmarks import inner_frame_corners_px, sheet_points_world, sheet_visible_fraction
@@ -73,6 +74,7 @@ from sim.testbed import Testbed, onboard_intrinsics
 from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
 from uncertainty.landmark import CameraMount, Prediction, predict_covariance
 from uncertainty.se2 import wrap_angle
+from uncertainty.sheet_errors import EdgeNoise
 from vision.jsonable import jsonable
 from vision.landmark.detect import LandmarkResult, detect_landmarks
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
@@ -385,6 +387,8 @@ class MethodResult:
     area95_cm2: float | None = None
     nees: float | None = None
     pnp_ms: float | None = None
+    cov_frame: list | None = None
+    cov_sys: list | None = None
 
 
 @dataclass
@@ -453,20 +457,25 @@ def observe_onboard(testbed: Testbed, robot: str, landmark_id: int, rng: np.rand
 
 
 def onboard_detector(scenario: Scenario, robot: str | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT,
-                     sigma_px: float = 1.0) -> Callable[[np.ndarray], LandmarkResult]:
+                     sigma_px: float = 1.0, *, estimator: str = "sheet", noise: EdgeNoise | None = None
+                     ) -> Callable[[np.ndarray], LandmarkResult]:
     """:func:`vision.landmark.detect.detect_landmarks` bound to ``robot``'s on-board camera (intrinsics, pixel
-    pitch, focal length, mount) and the poses of the scenario's wall landmarks: ``detector(rgb) -> result``."""
+    pitch, focal length, mount) and the scenario's wall landmarks (poses and heights): ``detector(rgb) ->
+    result``. ``estimator`` "sheet" (the default) or "paper"; the sheet estimator's error model takes the
+    per-frame edge ``noise`` (default: the camera's shipped calibration, :func:`sim.fix_models.onboard_noise`;
+    without one, each image's line-fit residuals) and the systematic standard deviations of the scenario's
+    tolerances (:func:`sim.systematics.sheet_systematics`)."""
     cam = scenario.robot(robot).camera
     return functools.partial(detect_landmarks, K=onboard_intrinsics(scenario, robot), pixel_pitch=cam.pixel_pitch,
-                             focal=cam.focal, mount=CameraMount.of(cam),
-                             landmark_poses={lm.id: lm.pose for lm in scenario.landmarks}, layout=layout,
-                             sigma_px=sigma_px)
+                             focal=cam.focal, mount=CameraMount.of(cam), landmark_poses=known_landmarks(scenario),
+                             layout=layout, sigma_px=sigma_px, estimator=estimator,
+                             sheet_model=sheet_models(scenario, robot, noise))
 
 
 def predicted_fix(scenario: Scenario, robot: Robot, lm: Landmark, pose: np.ndarray,
                   layout: LandmarkLayout = DEFAULT_LAYOUT, sigma_px: float = 1.0) -> Prediction:
-    """The closed-form prediction (eq. 24-29, :func:`uncertainty.landmark.predict_covariance`) of the fix on
-    ``lm`` at the robot pose ``pose`` [x, y, theta], with primary uncertainty ``sigma_px`` (1 px: the paper's)."""
+    """The paper's closed-form prediction (eq. 24-29, :func:`uncertainty.landmark.predict_covariance`) of the fix
+    on ``lm`` at the robot pose ``pose`` [x, y, theta], with primary uncertainty ``sigma_px`` (1 px: the paper's)."""
     cam = robot.camera
     return predict_covariance(np.asarray(pose, dtype=float)[None], lm.pose, layout.inner_frame_size[1] / 2.0,
                               layout.inner_frame_size[0] / 2.0, CameraMount.of(cam), cam.focal, cam.pixel_pitch,
@@ -494,7 +503,9 @@ def target_result(res: Any, ms: float, target: int, truth_px: np.ndarray, in_vie
         nees = None
     return MethodResult(True, None, ids, id_errors, corners.tolist(),
                         np.linalg.norm(corners - truth_px, axis=1).tolist(), tuple(float(v) for v in det.pose),
-                        err_xy, err_th, ms, np.asarray(det.cov).tolist(), det.area95_cm2, nees)
+                        err_xy, err_th, ms, np.asarray(det.cov).tolist(), det.area95_cm2, nees,
+                        cov_frame=None if det.cov_frame is None else np.asarray(det.cov_frame).tolist(),
+                        cov_sys=None if det.cov_sys is None else np.asarray(det.cov_sys).tolist())
 
 
 def _aruco(detected: tuple, ms: float, marker_id: int, truth_px: np.ndarray, pose: np.ndarray, K: PinholeIntrinsics,

@@ -20,6 +20,7 @@ from experiments.progress import progress
 from sim.fisheye import FisheyeCamera
 from sim.scenario.model import Robot
 from sim.testbed import OverheadPair, Testbed
+from uncertainty.overhead_errors import OverheadSystematics
 from uncertainty.se2 import wrap_angle
 from vision.overhead.calibration import OverheadCalibration
 from vision.overhead.leds import LedPipelineConfig, LedResult, locate_robot, pipeline_roi
@@ -76,10 +77,11 @@ class OverheadObservation:
 def observe_pair(testbed: Testbed, fisheye: FisheyeCamera, calib: OverheadCalibration, robot: Robot,
                  pose: np.ndarray, rng: np.random.Generator, *,
                  prior_sigma: tuple[float, float, float] = PRIOR_SIGMA, config: LedPipelineConfig | None = None,
-                 use_roi: bool = True) -> OverheadObservation:
+                 use_roi: bool = True, systematics: OverheadSystematics | None = None) -> OverheadObservation:
     """One trial of the overhead positioning: place ``robot`` at ``pose``, draw the prior
     (:func:`sample_prior`) from ``rng``, predict the ROI from it (:func:`pipeline_roi`), render and sense the
-    pair with ``rng`` (sensor noise, illumination) and run :func:`locate_robot` with the CALIBRATED camera."""
+    pair with ``rng`` (sensor noise, illumination) and run :func:`locate_robot` with the CALIBRATED camera,
+    ``robot``'s (nominal) LED layout and the ``systematics`` of the two-level error model."""
     cfg = config or LedPipelineConfig()
     testbed.place(robot.name, pose)
     prior = sample_prior(pose, rng, prior_sigma)
@@ -87,7 +89,8 @@ def observe_pair(testbed: Testbed, fisheye: FisheyeCamera, calib: OverheadCalibr
     t0 = time.perf_counter()
     pair = testbed.overhead_pair(fisheye, robot.name, rng, roi=roi)
     t1 = time.perf_counter()
-    result = locate_robot(pair.on, pair.off, calib, robot.leds, prior=prior, roi=roi, config=cfg)
+    result = locate_robot(pair.on, pair.off, calib, robot.leds, prior=prior, roi=roi, config=cfg,
+                          systematics=systematics)
     t2 = time.perf_counter()
     return OverheadObservation(prior, roi, pair, result, 1e3 * (t1 - t0), 1e3 * (t2 - t1))
 

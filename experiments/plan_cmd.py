@@ -7,11 +7,12 @@
    walls and obstacles for a disc robot (radius = half the footprint's diagonal), from the mission's start
    to its goal, resampled every ``--step`` m.
 2. The action space (:func:`planning_problem`, the glue between the scenario and :mod:`planning.actions`):
-   one action table per overhead camera (its SHIPPED calibration, ``assets/calibration/<scenario>/<cam>.json``,
-   tabulated as ``uncertainty.overhead.FastCalibration``; LEDs hidden by obstacles and walls from the
-   camera are not usable, :func:`led_visibility`), per landmark (the robot's on-board camera, the
-   default A4 layout's inner frame, sigma = 1 px, occlusion by
-   :func:`experiments.landmark_eval.line_of_sight`) and per (camera, landmark) combination; costs from the
+   one action table per overhead camera (the two-level fix model of its SHIPPED calibration,
+   ``assets/calibration/<scenario>/<cam>.json``, :class:`sim.fix_models.OverheadFixModel`; LEDs hidden by
+   obstacles and walls from the camera are not usable, :func:`sim.occlusion.led_visibility`), per landmark (the sheet
+   estimator's two-level fix model with the robot's on-board camera, :class:`sim.fix_models.LandmarkFixModel`;
+   occlusion by :func:`experiments.landmark_eval.line_of_sight`) and per (camera, landmark) combination, all
+   with the total covariance ``C_frame + C_sys`` (``docs/error-model.md``); costs from the
    scenario's ``[costs]`` bands and ``turn_s_per_rad``; the start covariance :data:`C0_SIGMA`.
 3. The action graph (:func:`planning.graph.build_action_graph`) and the search ``--method``
    (:func:`planning.search.plan`; ``dp`` with ``cost_unit`` 1 s: costs rounded up to whole seconds in its
@@ -50,10 +51,11 @@ from planning.path import FreeSpace, find_path
 from planning.path import Path as PlanPath
 from planning.search import PlanResult, plan
 from planning.simple import SimpleResult, simple_strategy
+from sim.fix_models import LandmarkFixModel, OverheadFixModel
+from sim.occlusion import led_visibility
 from sim.scenario import Scenario, load_scenario
 from sim.scenario.model import Robot
-from sim.scenario.walls import wall_polygon
-from uncertainty.overhead import FastCalibration
+from uncertainty.landmark import CameraMount
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 
 __all__ = ["C0_SIGMA", "METHODS", "PlanningProblem", "add_parser", "plan_command", "planning_problem",
@@ -100,47 +102,12 @@ def _line_of_sight(scenario: Scenario):
     return check
 
 
-def led_visibility(scenario: Scenario, camera_xyz: Any, poses: np.ndarray, leds: Any) -> np.ndarray:
-    """(N, 4) bool: whether the straight ray from the camera centre to each LED of a robot at ``poses``
-    misses every obstacle and interior wall (vertical prisms over their floor outlines up to their heights;
-    each outline's convex hull, exact for the convex outlines of the default scenario; Cyrus-Beck clipping)."""
-    from scipy.spatial import ConvexHull
-
-    P = np.asarray(leds.positions(), dtype=float)
-    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    led = np.stack([poses[:, None, 0] + c[:, None] * P[:, 0] - s[:, None] * P[:, 1],
-                    poses[:, None, 1] + s[:, None] * P[:, 0] + c[:, None] * P[:, 1],
-                    np.broadcast_to(P[:, 2], (len(poses), 4))], axis=-1)          # (N, 4, 3)
-    cam = np.asarray(camera_xyz, dtype=float)
-    d = led - cam
-    prisms = [(np.asarray(o.polygon, dtype=float), o.height) for o in scenario.obstacles]
-    prisms += [(wall_polygon(w), w.height) for w in scenario.room.walls]
-    visible = np.ones(led.shape[:2], dtype=bool)
-    for poly, height in prisms:
-        hull = poly[ConvexHull(poly).vertices]                                      # counter-clockwise
-        t0, t1 = np.zeros(led.shape[:2]), np.ones(led.shape[:2])
-        for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
-            n = np.array([b[1] - a[1], a[0] - b[0]])                                # outward normal
-            num = (a - cam[:2]) @ n                                                # inside: n.(p - a) <= 0
-            den = d[..., :2] @ n
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = num / den
-            t0 = np.where(den < 0, np.maximum(t0, t), t0)
-            t1 = np.where(den > 0, np.minimum(t1, t), t1)
-            t1 = np.where((den == 0) & (num < 0), -1.0, t1)
-        z_exit = cam[2] + t1 * d[..., 2]                                            # z falls towards the LED
-        visible &= ~((t0 < t1) & (z_exit < float(height)))
-    return visible
-
-
 def planning_problem(scenario: Scenario, robot: str | None = None, cmax_cm2: float = 500.0, step: float = 0.1,
                      combinations: bool = True) -> PlanningProblem:
     """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring).
 
     Raises ValueError for ``cmax_cm2 <= 0`` or ``step <= 0``, KeyError for an unknown robot, and
     ``planning.path.PathError`` (a ValueError) when the goal cannot be reached."""
-    from vision.landmark.layout import DEFAULT_LAYOUT
-
     cmax = float(cmax_cm2)
     if not (math.isfinite(cmax) and cmax > 0.0):
         raise ValueError(f"--cmax-cm2 must be a positive area in cm^2, got {cmax_cm2}")
@@ -155,13 +122,13 @@ def planning_problem(scenario: Scenario, robot: str | None = None, cmax_cm2: flo
     t0 = time.perf_counter()
     calibs = {cam.name: default_calibration(scenario, cam.name) for cam in scenario.cameras}
     poses = path.poses()
-    tables = [overhead_table(path, name, FastCalibration.from_calibration(c), spec.leds, scenario.costs.overhead,
-                             led_visibility(scenario, c.position, poses, spec.leds))
+    tables = [overhead_table(path, name, OverheadFixModel.of(scenario, name, c, spec.name), spec.leds,
+                             scenario.costs.overhead, led_visibility(scenario, c.position, poses, spec.leds))
               for name, c in calibs.items()]
-    v_l, half_w = DEFAULT_LAYOUT.inner_frame_size[1] / 2.0, DEFAULT_LAYOUT.inner_frame_size[0] / 2.0
     los = _line_of_sight(scenario)
-    tables += [landmark_table(path, lm, spec.camera, v_l, half_w, scenario.costs.landmark, los)
-               for lm in scenario.landmarks]
+    mount = CameraMount.of(spec.camera)
+    tables += [landmark_table(path, lm, mount, LandmarkFixModel.of(scenario, lm.id, spec.name), scenario.costs.landmark,
+                              los) for lm in scenario.landmarks]
     if combinations:
         tables = with_combinations(tables)
     timings["tables"] = 1e3 * (time.perf_counter() - t0)

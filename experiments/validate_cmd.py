@@ -1,8 +1,10 @@
-"""``vispos validate overhead|landmark``: a validation campaign of a sensor's closed-form uncertainty model.
+"""``vispos validate overhead|landmark``: a validation campaign of a sensor's uncertainty model.
 
-M nominal poses x N trials of the real pipeline on rendered frames, each against the covariance the model
-predicts at the true pose (:mod:`experiments.campaign.runner`); the records stream to ``--out``/trials.jsonl,
-the statistics go to summary.json (issue 5). Exit codes: 0 done; 2 bad input (``error: ...``); 1 the campaign
+K installations drawn from the scenario's tolerances x M nominal poses x N trials of the real pipeline on
+rendered frames, each fix against the covariances the pipeline reported and the two-level model predicts at the
+true pose (:mod:`experiments.campaign.runner`, ``docs/error-model.md``); the records stream to
+``--out``/trials.jsonl, the statistics of the frame, systematic and total levels go to summary.json.
+Exit codes: 0 done; 2 bad input (``error: ...``); 1 the campaign
 could not complete (what was written is kept: finish it with ``--resume``); 130 interrupted (Ctrl-C: the
 finished trials are kept; the message says how to resume).
 """
@@ -15,6 +17,7 @@ from typing import Any
 
 from experiments.campaign.executors import EXECUTOR_SPECS
 from experiments.campaign.runner import (
+    DEFAULT_INSTALLATIONS,
     DEFAULT_POSES,
     DEFAULT_SEED,
     DEFAULT_TRIALS,
@@ -24,6 +27,8 @@ from experiments.campaign.runner import (
     run_campaign,
 )
 from experiments.campaign.store import CampaignStore
+from uncertainty.overhead_errors import WORKFLOWS
+from vision.landmark.detect import ESTIMATORS
 
 __all__ = ["add_parser", "validate_command"]
 
@@ -49,6 +54,17 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                        help=f"trials per pose (default {DEFAULT_TRIALS}; with --resume: the campaign's)")
         p.add_argument("--seed", type=int, default=None, metavar="S",
                        help=f"root seed (default {DEFAULT_SEED}; with --resume: the campaign's)")
+        p.add_argument("--installations", type=int, default=None, metavar="K",
+                       help=f"installations drawn from the scenario's tolerances (default {DEFAULT_INSTALLATIONS}; "
+                            "0: the nominal world, built exactly; with --resume: the campaign's)")
+        if sensor == "overhead":
+            p.add_argument("--calibration", choices=WORKFLOWS, default=None,
+                           help="how each installation's cameras are calibrated: in_place (as mounted) or on_stand "
+                                "(the lens on a stand, then mounted; x, y, yaw refitted) (default in_place)")
+        else:
+            p.add_argument("--estimator", choices=ESTIMATORS, default=None,
+                           help="landmark pose estimator: sheet (all the sheet's edges) or paper (eq. 9-13) "
+                                "(default sheet)")
         p.add_argument("--executor", default="process", metavar="E",
                        help=f"where trials run: {', '.join(EXECUTOR_SPECS)} (default: process)")
         p.add_argument("--workers", type=int, default=None, metavar="W",
@@ -58,7 +74,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         p.add_argument("--resume", action="store_true", help="finish the campaign in --out (only missing trials)")
         p.add_argument("--force", action="store_true", help="replace a campaign already in --out")
         p.add_argument("--fit-primary", action="store_true",
-                       help="also fit the primary uncertainty to the trials (OUT/primary_fit.json)")
+                       help="also fit the paper's primary uncertainty to the trials (OUT/primary_fit.json)")
         p.add_argument("--out", metavar="DIR", required=True, help="output folder")
         p.set_defaults(func=validate_command)
     return validate
@@ -66,17 +82,25 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def _spec(args: argparse.Namespace) -> CampaignSpec:
     """The campaign of the command line; with --resume, what is not given comes from the manifest."""
-    given = {"scenario": args.scenario, "poses": args.poses, "trials": args.trials, "seed": args.seed}
+    given = {"scenario": args.scenario, "poses": args.poses, "trials": args.trials, "seed": args.seed,
+             "installations": args.installations, "calibration": getattr(args, "calibration", None),
+             "estimator": getattr(args, "estimator", None)}
     if args.resume:
         store = CampaignStore(args.out)
         if store.has_manifest():
             m = store.read_manifest()
             saved = {"scenario": m.get("scenario"), "poses": m.get("n_poses"), "trials": m.get("n_trials"),
-                     "seed": m.get("seed")}
+                     "seed": m.get("seed"), "installations": m.get("n_installations"),
+                     "calibration": m.get("calibration"), "estimator": m.get("estimator")}
             given = {k: saved[k] if v is None else v for k, v in given.items()}
-    defaults = {"poses": DEFAULT_POSES, "trials": DEFAULT_TRIALS, "seed": DEFAULT_SEED}
+    defaults = {"poses": DEFAULT_POSES, "trials": DEFAULT_TRIALS, "seed": DEFAULT_SEED,
+                "installations": DEFAULT_INSTALLATIONS, "calibration": "in_place", "estimator": "sheet"}
     values = {k: defaults.get(k) if v is None else v for k, v in given.items()}
     return CampaignSpec(args.sensor, **values)
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3g}"
 
 
 def validate_command(args: argparse.Namespace) -> int:
@@ -88,7 +112,8 @@ def validate_command(args: argparse.Namespace) -> int:
                                force=args.force, fit_primary=args.fit_primary)
     except KeyboardInterrupt:
         n = len(store.read_records()) if store.trials_path.exists() else 0
-        print(f"interrupted: {n} of {spec.poses * spec.trials} trials are kept in {store.trials_path}; finish with "
+        total = max(spec.installations, 1) * spec.poses * spec.trials
+        print(f"interrupted: {n} of {total} trials are kept in {store.trials_path}; finish with "
               f"`vispos validate {spec.sensor} --resume --out {args.out}`", file=sys.stderr)
         return EXIT_INTERRUPTED
     except CampaignError as exc:
@@ -97,8 +122,13 @@ def validate_command(args: argparse.Namespace) -> int:
     run = summary["run"]
     line = (f"validate {spec.sensor}: {run['trials']} trials ({run['trials_run']} run now, {run['wall_s']} s, "
             f"{run['trials_per_s']} trials/s on {run['executor']} x{run['workers']}) in {args.out}")
-    if summary.get("consistent_fraction") is not None:
-        line += f"; consistent at {summary['consistent_fraction']:.0%} of poses"
+    levels = summary.get("levels")
+    if levels:
+        f, sy, t = levels["frame"], levels["systematic"], levels["total"]
+        frac, inside = f.get("consistent_fraction"), t.get("inside95")
+        line += (f"; frame level consistent at {'-' if frac is None else f'{frac:.0%}'} of groups, systematic mean "
+                 f"NEES {_fmt(sy.get('mean_nees'))}, total mean NEES {_fmt(t.get('mean_nees'))}, "
+                 f"inside 95 % {'-' if inside is None else f'{inside:.1%}'}")
     fit = summary.get("primary_fit")
     if isinstance(fit, dict) and fit.get("consistent_fraction_after") is not None:
         line += f", {fit['consistent_fraction_after']:.0%} after --fit-primary"

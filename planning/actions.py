@@ -5,14 +5,18 @@ For every aid the sensor model is evaluated ONCE for all path samples (vectorise
 (paper section 3, closed form), its cost from the scenario's cost table and the heading it needs.
 :func:`providers` then serves the tables to :func:`planning.graph.build_action_graph`.
 
-* Overhead camera (:func:`overhead_table`, paper 2.1 / 3.2): ``uncertainty.overhead.predict_covariance``
+The sensor models come in as fix models: callables returning a prediction with ``valid`` and ``cov`` (the
+two-level models' total covariance, ``cov_frame + cov_sys``, ``docs/error-model.md``; e.g.
+``sim.fix_models.OverheadFixModel`` and ``LandmarkFixModel``, or the paper's closed forms).
+
+* Overhead camera (:func:`overhead_table`, paper 2.1 / 3.2): the camera's fix model ``model(poses, visible)``
   at the nominal pose ``[x_i, y_i, heading_i]`` (the robot stops on the path, heading None = the path's);
   possible where the model says the robot is measurable (>= 3 LEDs in the calibrated field of view and not
-  occluded: ``visible``, computed by the caller); the
-  cost is the overhead band of the angle between the camera's vertical and the robot centre at LED height.
+  occluded: ``visible``, computed by the caller); the cost is the overhead band of the angle between the
+  camera's vertical (``model.position``) and the robot centre at LED height.
 * Landmark (:func:`landmark_table`, paper 2.2 / 3.3): the robot turns on the spot to
-  ``uncertainty.landmark.facing_heading`` (the fixed camera's axis through the landmark centre) and
-  ``uncertainty.landmark.predict_covariance`` is evaluated at that pose; possible where the model says so
+  ``uncertainty.landmark.facing_heading`` (the fixed camera's axis through the landmark centre) and the
+  landmark's fix model ``model(poses)`` is evaluated at that pose; possible where the model says so
   (in the image, obliquity, size), where the cost table has a band for the camera's distance ``l`` to the
   landmark (eq. 9) and where ``line_of_sight(camera_xy, landmark)`` says nothing occludes it. The turn's
   cost is added by the graph builder (``turn_cost_per_rad``).
@@ -39,8 +43,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from planning.graph import Action, ActionProvider, merge_batch
 from uncertainty.landmark import CameraMount, facing_heading
-from uncertainty.landmark import predict_covariance as landmark_covariance
-from uncertainty.overhead import predict_covariance as overhead_covariance
 
 __all__ = [
     "ActionTable",
@@ -99,17 +101,17 @@ def _poses(path: Any) -> NDArray[np.float64]:
     return np.column_stack([np.asarray(path.points, dtype=float), np.asarray(path.headings, dtype=float)])
 
 
-def overhead_table(path: Any, name: str, calib: Any, leds: Any, bands: Iterable[Any],
+def overhead_table(path: Any, name: str, model: Callable[..., Any], leds: Any, bands: Iterable[Any],
                    visible: ArrayLike | None = None) -> ActionTable:
     """The overhead camera ``name``'s action along ``path`` (module docstring).
 
-    ``calib`` implements ``uncertainty.overhead.CalibratedCamera`` (e.g. a ``FastCalibration`` of the
-    camera's calibration; its ``position`` gives the off-axis angle), ``leds`` the robot's LED layout,
-    ``bands`` the overhead cost bands (``upto`` in rad off the vertical), ``visible`` (n, 4) which LEDs the
-    camera can see at each sample (occlusion by obstacles; None: all)."""
+    ``model(poses, visible)`` the camera's fix model (a prediction with ``valid`` and ``cov``; its
+    ``position`` gives the off-axis angle), ``leds`` the robot's LED layout (its ``height``), ``bands`` the
+    overhead cost bands (``upto`` in rad off the vertical), ``visible`` (n, 4) which LEDs the camera can see at
+    each sample (occlusion by obstacles; None: all)."""
     poses = _poses(path)
-    pred = overhead_covariance(calib, poses, leds, visible)
-    cx, cy, cz = (float(v) for v in calib.position)
+    pred = model(poses, visible)
+    cx, cy, cz = (float(v) for v in model.position)
     off_axis = np.arctan2(np.hypot(poses[:, 0] - cx, poses[:, 1] - cy), cz - float(leds.height))
     cost = band_cost(bands, off_axis)
     valid = pred.valid & np.isfinite(cost)
@@ -117,24 +119,20 @@ def overhead_table(path: Any, name: str, calib: Any, leds: Any, bands: Iterable[
                        np.where(valid, cost, np.nan), None, np.degrees(off_axis))
 
 
-def landmark_table(path: Any, landmark: Any, camera: Any, v_l: float, half_width: float, bands: Iterable[Any],
-                   line_of_sight: LineOfSight | None = None, sigma_px: float = 1.0) -> ActionTable:
+def landmark_table(path: Any, landmark: Any, mount: CameraMount, model: Callable[[NDArray[np.float64]], Any],
+                   bands: Iterable[Any], line_of_sight: LineOfSight | None = None) -> ActionTable:
     """The landmark's action along ``path`` after turning to face it (module docstring).
 
-    ``landmark``: ``id``, ``pose`` ``[x, y, normal]`` and ``position`` (its centre, z = height);
-    ``camera``: the on-board camera (``position`` (x, y, z) on the robot, ``yaw``, ``pitch`` 0, ``focal``,
-    ``pixel_pitch``, ``resolution``, e.g. ``sim.scenario.OnboardCamera``); ``v_l``, ``half_width``: half
-    height and half width of the inner frame (m); ``bands``: landmark cost bands (``upto`` in m of the
-    camera's distance to the landmark centre); ``line_of_sight``: occlusion test (None: never occluded)."""
-    mount = CameraMount.of(camera)
+    ``landmark``: ``id`` and ``pose`` ``[x, y, normal]``; ``mount``: the on-board camera's mount on the robot;
+    ``model(poses)``: the landmark's fix model (a prediction with ``valid`` and ``cov``); ``bands``: landmark
+    cost bands (``upto`` in m of the camera's distance to the landmark centre); ``line_of_sight``: occlusion
+    test (None: never occluded)."""
     pts = np.asarray(path.points, dtype=float)
     X_L = np.asarray(landmark.pose, dtype=float)
     heading = facing_heading(pts, X_L, mount)
     has = np.isfinite(heading)
     poses = np.column_stack([pts, np.where(has, heading, 0.0)])
-    pred = landmark_covariance(poses, X_L, v_l, half_width, mount, camera.focal, camera.pixel_pitch,
-                               camera.resolution, sigma_px,
-                               camera_height_offset=float(camera.position[2]) - float(landmark.position[2]))
+    pred = model(poses)
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     cam_xy = np.column_stack([pts[:, 0] + c * mount.x - s * mount.y, pts[:, 1] + s * mount.x + c * mount.y])
     dist = np.hypot(cam_xy[:, 0] - X_L[0], cam_xy[:, 1] - X_L[1])

@@ -27,10 +27,10 @@ from experiments.campaign.executors import open_executor
 from experiments.campaign.runner import CampaignSpec, run_campaign
 from experiments.campaign.store import TRIALS, CampaignStore
 
-SMALL = CampaignSpec("overhead", poses=2, trials=3, seed=7)
-LONG = CampaignSpec("overhead", poses=2, trials=30, seed=7)
-RECORD_KEYS = {"pose", "trial", "seed", "sensor", "aid", "truth", "detected", "reason", "estimate", "error", "cov",
-               "pred_cov", "features", "flags"}
+SMALL = CampaignSpec("overhead", poses=2, trials=3, seed=7, installations=0)
+LONG = CampaignSpec("overhead", poses=2, trials=30, seed=7, installations=0)
+RECORD_KEYS = {"installation", "pose", "trial", "seed", "sensor", "aid", "truth", "detected", "reason", "estimate",
+               "error", "cov", "cov_frame", "cov_sys", "pred_frame", "pred_sys", "pred_cov", "features", "flags"}
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -69,7 +69,11 @@ def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> 
     assert [(r["pose"], r["trial"]) for r in records] == [(p, t) for p in range(2) for t in range(3)]
     for r in records:
         assert set(r) == RECORD_KEYS
-        assert r["seed"] == [7, r["pose"], r["trial"]]
+        assert r["seed"] == [7, 0, r["pose"], r["trial"]] and r["installation"] == 0
+        # the reported covariance is its two parts; the model's parts at the truth are positive definite
+        assert np.allclose(np.array(r["cov"]), np.array(r["cov_frame"]) + np.array(r["cov_sys"]))
+        assert np.all(np.linalg.eigvalsh(np.array(r["pred_frame"])) > 0)
+        assert np.all(np.linalg.eigvalsh(np.array(r["pred_sys"])) > 0)
         d = np.array(r["truth"]) - nominal[r["pose"]]
         assert np.all(np.abs(d[:2]) <= 0.002) and abs(d[2]) <= math.radians(0.2)
         assert r["detected"], r["reason"]           # near-axis poses of the lab: the pipeline must find the robot
@@ -86,7 +90,8 @@ def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> 
 
 
 def test_landmark_records_measure_the_inner_frame(tmp_path: Path) -> None:
-    run_campaign(CampaignSpec("landmark", poses=1, trials=2, seed=3), tmp_path, executor="serial", analyse=False)
+    run_campaign(CampaignSpec("landmark", poses=1, trials=2, seed=3, installations=0), tmp_path, executor="serial",
+                 analyse=False)
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert 1.0 <= manifest["poses"][0]["distance_m"] <= 2.0 and abs(manifest["poses"][0]["angle_deg"]) <= 20.0
     for r in (json.loads(line) for line in _lines(tmp_path)):
@@ -183,9 +188,9 @@ def test_a_bad_line_inside_the_file_is_an_error_naming_it(tmp_path: Path) -> Non
 
 def test_resume_refuses_other_parameters_and_overwrites_only_with_force(small_ref: Path, tmp_path: Path) -> None:
     shutil.copytree(small_ref, tmp_path, dirs_exist_ok=True)
-    for spec, key in ((CampaignSpec("overhead", poses=2, trials=4, seed=7), "n_trials"),
-                      (CampaignSpec("overhead", poses=2, trials=3, seed=8), "seed"),
-                      (CampaignSpec("landmark", poses=2, trials=3, seed=7), "sensor")):
+    for spec, key in ((CampaignSpec("overhead", poses=2, trials=4, seed=7, installations=0), "n_trials"),
+                      (CampaignSpec("overhead", poses=2, trials=3, seed=8, installations=0), "seed"),
+                      (CampaignSpec("landmark", poses=2, trials=3, seed=7, installations=0), "sensor")):
         with pytest.raises(ValueError, match=key):
             run_campaign(spec, tmp_path, executor="serial", resume=True, analyse=False)
     with pytest.raises(ValueError, match="already holds a campaign"):
@@ -193,8 +198,8 @@ def test_resume_refuses_other_parameters_and_overwrites_only_with_force(small_re
     with pytest.raises(ValueError, match="no campaign to resume"):
         run_campaign(SMALL, tmp_path / "empty", executor="serial", resume=True, analyse=False)
     assert _lines(tmp_path) == _lines(small_ref)
-    run_campaign(CampaignSpec("overhead", poses=1, trials=2, seed=7), tmp_path, executor="serial", force=True,
-                 analyse=False)
+    run_campaign(CampaignSpec("overhead", poses=1, trials=2, seed=7, installations=0), tmp_path, executor="serial",
+                 force=True, analyse=False)
     assert len(_lines(tmp_path)) == 2
 
 

@@ -500,7 +500,9 @@ def test_input_validation():
         measurement_from_corners(np.zeros((3, 2)))
     with pytest.raises(ValueError):
         landmark_vector([0.0, -1e-4, 0.0, 1e-4], FOCAL, V_L)
-    with pytest.raises(ValueError):
-        CameraMount.of(OnboardCamera(RES, CCD, FOCAL, (0.0, 0.0, 0.5), pitch=0.1))
+    pitched = CameraMount.of(OnboardCamera(RES, CCD, FOCAL, (0.0, 0.0, 0.5), pitch=0.1))
+    assert (pitched.z, pitched.pitch) == (0.5, 0.1)
+    with pytest.raises(ValueError, match="horizontal optical axis"):
+        predict(np.zeros((2, 3)), [0.0, 0.0, 0.0], pitched)
     with pytest.raises(ValueError):
         predict(np.zeros((2, 3)), [0.0, 0.0], NO_MOUNT)

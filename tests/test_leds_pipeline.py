@@ -152,12 +152,12 @@ def test_steps_are_exposed_and_consistent(pose_pair, calib, layout):
     expected = L.expected_led_area(calib, clusters.centroid_full, layout.diameter, layout.height)
     kept, keep = L.prune_clusters(clusters, expected)
     assert keep.all() and np.all((clusters.area > 0.2 * expected) & (clusters.area < 4 * expected))
-    weighted, plain = L.cluster_centres(kept), L.cluster_centres(kept, weighted=False)
+    weighted, plain = L.cluster_centres(kept), L.cluster_centres(kept, "binary")
     assert np.allclose(plain, kept.centroid_full) and np.abs(weighted - plain).max() < 0.5
     search = L.find_patterns(L.correct_points(calib, weighted), calib, (0.7, 0.5), layout.height, uv_raw=weighted)
     assert len(search.triangles) == 4 and len(search.patterns) == 1 and not search.patterns[0].ambiguous
     # the options: automatic threshold, unweighted centroids (eq. 2 exactly)
-    for cfg in (L.LedPipelineConfig(threshold="auto"), L.LedPipelineConfig(grey_weighted=False)):
+    for cfg in (L.LedPipelineConfig(threshold="auto"), L.LedPipelineConfig(centroid="binary")):
         res = L.locate_robot(on, off, calib, layout, prior=POSE, config=cfg)
         assert errors(res, POSE)[0] < 0.01 and res.leds_matched == (0, 1, 2, 3)
 

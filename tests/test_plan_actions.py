@@ -18,17 +18,13 @@ from planning.actions import (
 from planning.graph import area95_cm2, build_action_graph
 from planning.path import FreeSpace, straight_path
 from planning.simple import SimplePolicy, simple_strategy
+from sim.fix_models import LandmarkFixModel, OverheadFixModel
 from sim.scenario import load_scenario
+from sim.scenario.model import Landmark
 from uncertainty.landmark import CameraMount, facing_heading
-from uncertainty.landmark import predict_covariance as lm_predict
 from uncertainty.odometry import motion_between
-from uncertainty.overhead import FastCalibration
-from uncertainty.overhead import predict_covariance as oh_predict
-from vision.landmark.layout import DEFAULT_LAYOUT
-from vision.overhead.calibration import default_calibration
 
 ODO = {"k_r": 1e-3, "k_l": 1e-3, "wheel_base": 0.5}
-V_L, HALF_W = DEFAULT_LAYOUT.inner_frame_size[1] / 2.0, DEFAULT_LAYOUT.inner_frame_size[0] / 2.0
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +34,7 @@ def lab():
 
 @pytest.fixture(scope="module")
 def west(lab):
-    return FastCalibration.from_calibration(default_calibration(lab, "cam_west"))
+    return OverheadFixModel.of(lab, "cam_west")
 
 
 def test_band_cost_first_band_that_fits():
@@ -52,7 +48,7 @@ def test_overhead_table_is_the_model_at_the_path_poses(lab, west):
     path = straight_path((1.0, 3.0), (11.5, 3.0), 0.1)
     robot = lab.robot()
     table = overhead_table(path, "cam_west", west, robot.leds, lab.costs.overhead)
-    direct = oh_predict(west, path.poses(), robot.leds)
+    direct = west(path.poses())
     np.testing.assert_array_equal(table.valid, direct.valid)
     assert table.valid.any() and not table.valid.all()          # the camera's field of view ends on the way
     np.testing.assert_allclose(table.cov[table.valid], direct.cov[direct.valid], rtol=0, atol=0)
@@ -72,19 +68,24 @@ def test_overhead_table_is_the_model_at_the_path_poses(lab, west):
 
 
 def _landmark(x, y, normal_deg, lid=5, z=0.5):
-    return SimpleNamespace(id=lid, pose=np.array([x, y, math.radians(normal_deg)]), position=(x, y, z))
+    return Landmark(lid, (x, y, z), math.radians(normal_deg), (0.210, 0.297))
+
+
+def _lm_table(lab, path, lm, line_of_sight=None):
+    cam = lab.robot().camera
+    return landmark_table(path, lm, CameraMount.of(cam), LandmarkFixModel.of(lab, lm), lab.costs.landmark,
+                          line_of_sight)
 
 
 def test_landmark_table_faces_the_landmark_and_matches_the_model(lab):
     cam = lab.robot().camera
     lm = _landmark(6.0, 0.0, 90.0)                              # on the south wall, facing +y
     path = straight_path((1.0, 2.0), (11.0, 2.0), 0.1)
-    table = landmark_table(path, lm, cam, V_L, HALF_W, lab.costs.landmark)
+    table = _lm_table(lab, path, lm)
     mount = CameraMount.of(cam)
     heading = facing_heading(path.points, lm.pose, mount)
     np.testing.assert_allclose(table.heading, heading)
-    direct = lm_predict(np.column_stack([path.points, heading]), lm.pose, V_L, HALF_W, mount, cam.focal,
-                        cam.pixel_pitch, cam.resolution, 1.0, camera_height_offset=cam.position[2] - 0.5)
+    direct = LandmarkFixModel.of(lab, lm)(np.column_stack([path.points, heading]))
     # valid = the model's validity where the cost table has a band (<= 6 m of camera distance)
     np.testing.assert_array_equal(table.valid, direct.valid & (table.detail <= 6.0))
     assert 0 < table.valid.sum() < len(path)                    # too oblique at the ends of the path
@@ -112,8 +113,8 @@ def test_landmark_occluded_by_an_obstacle_of_a_synthetic_free_space(lab):
         return space.segment_clearance(xy, np.broadcast_to(target, xy.shape)) > 0.0
 
     path = straight_path((1.0, 2.0), (11.0, 2.0), 0.1)
-    free = landmark_table(path, lm, cam, V_L, HALF_W, lab.costs.landmark)
-    hid = landmark_table(path, lm, cam, V_L, HALF_W, lab.costs.landmark, line_of_sight=sight)
+    free = _lm_table(lab, path, lm)
+    hid = _lm_table(lab, path, lm, line_of_sight=sight)
     # a sample is lost exactly where the segment camera -> landmark crosses the box
     c, s = np.cos(free.heading), np.sin(free.heading)
     cam_xy = path.points + np.column_stack([c * cam.position[0], s * cam.position[0]])
@@ -126,7 +127,7 @@ def test_combined_node_is_the_information_merge(lab, west):
     robot = lab.robot()
     path = straight_path((1.5, 3.0), (3.5, 3.0), 0.1)
     oh = overhead_table(path, "cam_west", west, robot.leds, lab.costs.overhead)
-    lm = landmark_table(path, _landmark(0.0, 3.0, 0.0), robot.camera, V_L, HALF_W, lab.costs.landmark)
+    lm = _lm_table(lab, path, _landmark(0.0, 3.0, 0.0))
     both = combined_table(oh, lm)
     assert both.type == "overhead+landmark" and both.aid == ("cam_west", 5)
     ok = oh.valid & lm.valid
@@ -144,7 +145,7 @@ def test_providers_feed_the_graph_builder(lab, west):
     robot = lab.robot()
     path = straight_path((1.5, 3.0), (3.5, 3.0), 0.1)
     oh = overhead_table(path, "cam_west", west, robot.leds, lab.costs.overhead)
-    lm = landmark_table(path, _landmark(0.0, 3.0, 0.0), robot.camera, V_L, HALF_W, lab.costs.landmark)
+    lm = _lm_table(lab, path, _landmark(0.0, 3.0, 0.0))
     tables = with_combinations([oh, lm])
     g = build_action_graph(path, ODO, providers(tables), 1e-4 * np.eye(3), 500.0, turn_cost_per_rad=0.5)
     acts = [n for n in g.nodes if n.has_action]

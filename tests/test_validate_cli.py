@@ -1,4 +1,4 @@
-"""``vispos validate`` and ``vispos bench campaign`` end to end: the stable summary keys (with H2's analysis), a
+"""``vispos validate`` and ``vispos bench campaign`` end to end: the stable summary keys (the three levels), a
 resume that takes its parameters from the manifest, the benchmark's JSON."""
 
 from __future__ import annotations
@@ -10,39 +10,49 @@ import pytest
 
 from experiments import cli
 
-POSE_KEYS = {"pose", "mean_nees", "nees_band", "consistent", "inside95_frac", "area_ratio", "detection_rate",
-             "outliers"}
+GROUP_KEYS = {"installation", "pose", "aid", "n", "n_gaussian", "frame_nees", "frame_verdict", "systematic_nees",
+              "total_nees", "mean_error"}
 
 
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("validate")
-    rc = cli.main(["validate", "overhead", "--poses", "2", "--trials", "4", "--seed", "5", "--executor", "serial",
-                   "--out", str(out)])
+    rc = cli.main(["validate", "overhead", "--installations", "0", "--poses", "2", "--trials", "6", "--seed", "5",
+                   "--executor", "serial", "--out", str(out)])
     assert rc == 0
     return out
 
 
 def test_validate_writes_the_stable_summary_keys(campaign: Path, capsys: pytest.CaptureFixture[str]) -> None:
     summary = json.loads((campaign / "summary.json").read_text())
-    assert summary["sensor"] == "overhead" and summary["executor"] == "serial"
-    assert summary["consistent_fraction"] is None or 0.0 <= summary["consistent_fraction"] <= 1.0
-    assert [p["pose"] for p in summary["poses"]] == [0, 1]
-    assert all(set(p) >= POSE_KEYS for p in summary["poses"])
-    assert summary["run"]["trials"] == 8 and summary["run"]["trials_run"] == 8
+    assert summary["sensor"] == "overhead" and summary["executor"] == "serial" and summary["installations"] == 0
+    assert [(g["installation"], g["pose"]) for g in summary["groups"]] == [(0, 0), (0, 1)]
+    assert all(set(g) >= GROUP_KEYS for g in summary["groups"])
+    assert set(summary["levels"]) == {"frame", "systematic", "total"}
+    # the frame verdicts are those of each group's NEES against its chi-square band
+    from uncertainty.consistency import classify, mean_nees_band
+
+    for g in summary["groups"]:
+        if g["frame_nees"] is not None:
+            assert g["frame_verdict"] == classify(g["frame_nees"], mean_nees_band(3, g["n_gaussian"] - 1))
+    frac = summary["levels"]["frame"]["consistent_fraction"]
+    judged = [g for g in summary["groups"] if g["frame_verdict"] != "insufficient"]
+    assert frac == sum(g["frame_verdict"] == "consistent" for g in judged) / len(judged)
+    assert set(summary["paper_model"]) >= {"frame", "total"}
+    assert summary["run"]["trials"] == 12 and summary["run"]["trials_run"] == 12
     assert summary["figures"] and all(Path(f).is_file() for f in summary["figures"])
     records = (campaign / "trials.jsonl").read_text().splitlines()
     assert [(json.loads(r)["pose"], json.loads(r)["trial"]) for r in records] == [(p, t) for p in (0, 1)
-                                                                                 for t in range(4)]
+                                                                                 for t in range(6)]
 
 
 def test_resume_takes_the_campaign_parameters_from_the_manifest(campaign: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
     before = (campaign / "trials.jsonl").read_bytes()
     assert cli.main(["validate", "overhead", "--resume", "--executor", "serial", "--out", str(campaign)]) == 0
-    assert "8 trials (0 run now" in capsys.readouterr().out
+    assert "12 trials (0 run now" in capsys.readouterr().out
     assert (campaign / "trials.jsonl").read_bytes() == before
-    assert cli.main(["validate", "overhead", "--resume", "--trials", "5", "--executor", "serial",
+    assert cli.main(["validate", "overhead", "--resume", "--trials", "7", "--executor", "serial",
                      "--out", str(campaign)]) == 2
     assert "'n_trials'" in capsys.readouterr().err
 

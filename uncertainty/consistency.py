@@ -40,6 +40,8 @@ __all__ = [
     "area_ratio",
     "binomial_interval",
     "classify",
+    "cluster_band",
+    "deviation_nees",
     "inside_fraction",
     "mean_nees_band",
     "nees",
@@ -125,6 +127,35 @@ def classify(mean_nees: float, band: tuple[float, float]) -> str:
     if mean_nees < lo:
         return "conservative"
     return "consistent"
+
+
+def deviation_nees(errors: ArrayLike, covs: ArrayLike) -> float:
+    """Mean NEES of the deviations from the ensemble's own mean: ``sum_i d_i^T C^-1 d_i / (N - 1)`` with ``d_i =
+    e_i - mean(e)`` and ``C`` the mean of ``covs``: the frame level of a two-level model (``docs/error-model.md``),
+    blind to a bias shared by the ensemble. For consistent trials it is ``chi2(n (N - 1)) / (N - 1)``
+    (:func:`mean_nees_band` with ``N - 1``), expected value n."""
+    e, C = _errors_covs(errors, covs)
+    if e.shape[0] < 2:
+        raise ValueError("deviation_nees needs at least 2 trials")
+    d = e - e.mean(axis=0)
+    Cm = C.mean(axis=0)
+    return float(np.einsum("ij,ij->", d, np.linalg.solve(Cm, d.T).T)) / (e.shape[0] - 1)
+
+
+def cluster_band(values: ArrayLike, clusters: ArrayLike, expected: float, p: float = 0.95
+                 ) -> tuple[float, float] | None:
+    """The ``p`` band of the mean of ``values`` around its ``expected`` value when the values come in
+    ``clusters`` that share errors (the poses of one installation share its systematic errors): the mean of the
+    K cluster means, ``expected +- t_{(1+p)/2}(K - 1) s / sqrt(K)``, ``s`` the clusters' means' standard
+    deviation (the spread the data show, whatever the correlation within a cluster). None for K < 2."""
+    v = np.asarray(values, dtype=float)
+    c = np.asarray(clusters)
+    keys = np.unique(c)
+    if keys.size < 2:
+        return None
+    means = np.array([v[c == k].mean() for k in keys])
+    half = float(stats.t.ppf(0.5 * (1.0 + p), keys.size - 1)) * float(means.std(ddof=1)) / math.sqrt(keys.size)
+    return (expected - half, expected + half)
 
 
 @dataclass(frozen=True)

@@ -125,23 +125,28 @@ _CM2_PER_M2 = 1e4
 @dataclass(frozen=True)
 class CameraMount:
     """Where the on-board camera sits on the robot: position ``(x, y)`` (m) in the robot frame (x forward,
-    y left) and ``yaw`` (rad), the facing of its optical axis relative to the robot heading.
+    y left), ``yaw`` (rad), the facing of its optical axis relative to the robot heading, and, for the sheet
+    estimator (:mod:`uncertainty.sheet`), ``z`` the optical centre's height above the floor (m) and ``pitch``
+    (rad, up positive).
 
-    This is the planar part of ``sim.scenario.model.OnboardCamera`` (``position[:2]``, ``yaw``); the camera's
-    height does not enter the measurement equations (module docstring). Its pitch must be 0.
+    This is ``sim.scenario.model.OnboardCamera`` (``position``, ``yaw``, ``pitch``). The paper's measurement
+    equations need a horizontal optical axis and do not depend on the height (module docstring): they read
+    ``x``, ``y``, ``yaw`` only, and :func:`predict_covariance` refuses a pitched camera.
     """
 
     x: float = 0.0
     y: float = 0.0
     yaw: float = 0.0
+    z: float = 0.0
+    pitch: float = 0.0
 
     @classmethod
     def of(cls, camera: Any) -> CameraMount:
-        """The mount of any object with ``position`` (x, y[, z]) and ``yaw`` (e.g. an ``OnboardCamera``)."""
-        pitch = float(getattr(camera, "pitch", 0.0))
-        if pitch != 0.0:
-            raise ValueError(f"the landmark measurement equations need a horizontal optical axis, got pitch {pitch}")
-        return cls(float(camera.position[0]), float(camera.position[1]), float(camera.yaw))
+        """The mount of any object with ``position`` (x, y[, z]), ``yaw`` and optionally ``pitch`` (e.g. an
+        ``OnboardCamera``)."""
+        pos = tuple(float(v) for v in camera.position)
+        return cls(pos[0], pos[1], float(camera.yaw), pos[2] if len(pos) > 2 else 0.0,
+                   float(getattr(camera, "pitch", 0.0)))
 
 
 NO_MOUNT = CameraMount()
@@ -586,6 +591,8 @@ def predict_covariance(robot_poses: ArrayLike, landmark: Any, v_l: float, half_w
         :class:`Prediction`.
     """
     _check_geometry(focal, v_l, half_width)
+    if mount.pitch != 0.0:
+        raise ValueError(f"the landmark measurement equations need a horizontal optical axis, got pitch {mount.pitch}")
     poses = np.ascontiguousarray(_as_last(robot_poses, 3, "robot_poses").reshape(-1, 3))
     if not np.all(np.isfinite(poses)):
         raise ValueError("robot_poses must be finite")

@@ -45,6 +45,7 @@ from uncertainty.se2 import wrap_angle
 
 __all__ = [
     "DIAGONALS",
+    "RADIUS_NORM",
     "REASONS",
     "CalibratedCamera",
     "FastCalibration",
@@ -53,6 +54,7 @@ __all__ = [
     "benchmark_map",
     "camera_pose",
     "camera_pose_jacobian",
+    "chain_estimate",
     "diagonal_alphas",
     "fuse_two",
     "global_pose",
@@ -60,8 +62,12 @@ __all__ = [
     "hypotenuse_pose",
     "image_pose",
     "image_pose_jacobians",
+    "led_pixels",
+    "led_world",
+    "parameter_names",
     "predict_covariance",
     "scale_covariance",
+    "untilt",
 ]
 
 DIAGONALS: tuple[tuple[int, int], ...] = ((2, 0), (3, 1))
@@ -78,6 +84,32 @@ REASONS: dict[int, str] = {
 
 _CM2_PER_M2 = 1e4
 _F = NDArray[np.float64]
+
+RADIUS_NORM = 200.0
+"""Normalisation of the raw radius (px) in the calibration's parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw]``
+with ``b_k = a_k RADIUS_NORM^(2k - 1)`` (the odd polynomial theta(r) = sum a_k r^(2k - 1)), so the coefficients
+are of comparable size for the fit and its covariance."""
+
+
+def parameter_names(n_terms: int) -> tuple[str, ...]:
+    """Names of the calibration's parameter vector for ``n_terms`` polynomial terms (:data:`RADIUS_NORM`)."""
+    return ("c_u", "c_v", *(f"b{2 * k + 1}" for k in range(n_terms)), "x", "y", "yaw")
+
+
+def untilt(points: ArrayLike, centre: ArrayLike, tilt_xy: ArrayLike) -> _F:
+    """World points (..., 3) as a VERTICAL camera at ``centre`` would have to see them to image them where a
+    camera tilted by the rotation vector ``(tilt_x, tilt_y, 0)`` (rad, about world x and y) does: ``c + R^T (p -
+    c)``, ``R`` the tilt (Rodrigues). A vertical camera model projecting these gives the tilted camera's pixels."""
+    p = np.asarray(points, dtype=float)
+    c = np.asarray(centre, dtype=float)
+    w = np.array([float(tilt_xy[0]), float(tilt_xy[1]), 0.0])
+    angle = float(np.linalg.norm(w))
+    if angle == 0.0:
+        return p.copy()
+    k = w / angle
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    R = np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
+    return c + (p - c) @ R              # row vectors: (R^T d)^T = d^T R
 
 
 # --------------------------------------------------------------------------------------------- protocols
@@ -376,7 +408,7 @@ class Prediction:
         return REASONS[int(self.reason[i])]
 
 
-def _led_world(poses: _F, P: _F) -> _F:
+def led_world(poses: _F, P: _F) -> _F:
     """World positions (n, 4, 3) of the LEDs (robot-frame ``P`` (4, 3)) of robot poses (n, 3)."""
     c = np.cos(poses[:, 2])
     s = np.sin(poses[:, 2])
@@ -465,28 +497,21 @@ def _fuse6(m1: tuple[_F, ...], m2: tuple[_F, ...]) -> tuple[_F, ...]:
     return x, y, t, c00, c01, c02, c11, c12, c22
 
 
-def _predict_chunk(
-    calib: CalibratedCamera,
-    poses: _F,
-    P: _F,
-    s: float,
-    alphas: _F,
-    visible: NDArray[np.bool_],
-    out: dict[str, np.ndarray],
-    sl: slice,
-) -> None:
-    """Evaluate the model for ``poses`` and write the results into ``out[...][sl]``."""
+def led_pixels(calib: CalibratedCamera, poses: _F, P: _F, visible: NDArray[np.bool_]
+               ) -> tuple[_F, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int8]]:
+    """Raw pixels (n, 4, 2) of the LEDs (robot-frame ``P`` (4, 3)) of robot ``poses`` (n, 3) through ``calib``
+    (the image centre where not in the image), which are ``usable`` (n, 4) (visible, in the image and the
+    calibrated area), which poses are ``valid`` (n,) (at least 3 usable: a full diagonal and one more), and
+    the ``reason`` codes (:data:`REASONS`)."""
     n = poses.shape[0]
     cu, cv = (float(v) for v in calib.center)
     width, height = calib.image_size
-    raw = np.asarray(calib.project_world(_led_world(poses, P)), dtype=float)  # (n, 4, 2), NaN off the circle
+    raw = np.asarray(calib.project_world(led_world(poses, P)), dtype=float)  # (n, 4, 2), NaN off the circle
     ru, rv = raw[..., 0], raw[..., 1]
     with np.errstate(invalid="ignore"):
         in_fov = (ru >= -0.5) & (ru <= width - 0.5) & (rv >= -0.5) & (rv <= height - 0.5)  # False for NaN
     if not in_fov.all():
         raw = np.where(in_fov[..., None], raw, np.array([cu, cv]))
-    uvc = np.asarray(calib.correct(raw), dtype=float)
-    CD = np.asarray(calib.primary_cov(raw), dtype=float)
     in_cal = in_fov & np.asarray(calib.calibrated(raw), dtype=bool)
     usable = in_cal & visible
     valid = _at_least_3(usable)
@@ -495,6 +520,19 @@ def _predict_chunk(
         reason[~valid] = 3
         reason[~valid & ~_at_least_3(in_cal)] = 2
         reason[~valid & ~_at_least_3(in_fov)] = 1
+    return raw, usable, valid, reason
+
+
+def chain_estimate(uvc: _F, CD: _F, usable: NDArray[np.bool_], valid: NDArray[np.bool_], s: float,
+                   center: tuple[float, float], alphas: _F, position: tuple[float, ...], yaw: float
+                   ) -> tuple[_F, _F, NDArray[np.bool_], NDArray[np.bool_]]:
+    """The pose estimate and its covariance from corrected LED pixels ``uvc`` (n, 4, 2) with covariances ``CD``
+    (n, 4, 2, 2) (eq. 3-8, 20-22 per usable diagonal, eq. 23 for both), vectorised: returns ``mean`` (n, 3),
+    ``cov`` (n, 3, 3) (not masked: garbage where not ``valid``) and which diagonals were used (n,), (n,).
+    ``s`` metres per corrected pixel at the LED plane, ``center`` the image centre, ``alphas`` the diagonals'
+    directions in the robot frame, ``position``/``yaw`` the camera (eq. 7)."""
+    n = uvc.shape[0]
+    cu, cv = float(center[0]), float(center[1])
     (a0, b0), (a1, b1) = DIAGONALS
     d0 = usable[:, a0] & usable[:, b0] & valid
     d1 = usable[:, a1] & usable[:, b1] & valid
@@ -509,14 +547,13 @@ def _predict_chunk(
             res = tuple(np.where(both, f, np.where(d0, a, b)) for f, a, b in zip(mf, m0, m1, strict=True))
     xp, yp, tp, c00, c01, c02, c11, c12, c22 = res
     # eq. 7-8 and 22: J_K is the same rotation for every pose and both diagonals.
-    xk, yk, _ = calib.position
-    yaw = float(calib.yaw)
+    xk, yk = float(position[0]), float(position[1])
     cy, sy = math.cos(yaw), math.sin(yaw)
-    mean = out["mean"][sl]
+    mean = np.empty((n, 3))
     mean[:, 0] = xk + cy * xp - sy * yp
     mean[:, 1] = yk + sy * xp + cy * yp
     mean[:, 2] = wrap_angle(yaw + tp)
-    cov = out["cov"][sl].reshape(n, 9)
+    cov = np.empty((n, 9))
     cov[:, 0] = cy * cy * c00 - 2.0 * cy * sy * c01 + sy * sy * c11
     cov[:, 4] = sy * sy * c00 + 2.0 * cy * sy * c01 + cy * cy * c11
     cov[:, 1] = cy * sy * (c00 - c11) + (cy * cy - sy * sy) * c01
@@ -524,6 +561,28 @@ def _predict_chunk(
     cov[:, 2] = cov[:, 6] = cy * c02 - sy * c12
     cov[:, 5] = cov[:, 7] = sy * c02 + cy * c12
     cov[:, 8] = c22
+    return mean, cov.reshape(n, 3, 3), d0, d1
+
+
+def _predict_chunk(
+    calib: CalibratedCamera,
+    poses: _F,
+    P: _F,
+    s: float,
+    alphas: _F,
+    visible: NDArray[np.bool_],
+    out: dict[str, np.ndarray],
+    sl: slice,
+) -> None:
+    """Evaluate the model for ``poses`` and write the results into ``out[...][sl]``."""
+    raw, usable, valid, reason = led_pixels(calib, poses, P, visible)
+    uvc = np.asarray(calib.correct(raw), dtype=float)
+    CD = np.asarray(calib.primary_cov(raw), dtype=float)
+    mean, cov, d0, d1 = chain_estimate(uvc, CD, usable, valid, s, calib.center, alphas, calib.position,
+                                       float(calib.yaw))
+    out["mean"][sl] = mean
+    out["cov"][sl] = cov
+    mean, cov = out["mean"][sl], out["cov"][sl].reshape(-1, 9)
     area = out["area95_cm2"][sl]
     if valid.all():
         area[:] = area95(out["cov"][sl]) * _CM2_PER_M2

@@ -1,19 +1,23 @@
-"""Coded-landmark campaign trials: pose design and one trial of the landmark pipeline (issue 5, paper 2.2, 3.3).
+"""Coded-landmark campaign trials: pose design and one trial of the landmark pipeline (paper 2.2, 3.3;
+``docs/error-model.md``).
 
 Pose design: :func:`experiments.landmark_eval.sample_poses` over the scenario's wall landmarks (each pose's
 landmark drawn at random among those that give a free pose with a clear line of sight), the camera distance
 stratified over :data:`DISTANCE_STRATA` equal bands of 1-5 m and the angle off the landmark normal over
 :data:`ANGLE_STRATA` bands of 0-60 deg (random sign), the robot facing the landmark turned by up to +-8 deg,
-clear of the other robots at their start poses.
+clear of the other robots at their start poses. No setup: the on-board camera's per-frame edge noise is the
+shipped calibration's (:func:`sim.fix_models.onboard_noise`), a property of the camera, not of the
+installation.
 
 One trial (:func:`run_trial`), all randomness from the trial's generator: the true pose = nominal + uniform
-jitter of +-2 mm (x, y) and +-0.1 deg (heading) (:data:`JITTER`: 0.1 deg turns the view by 0.93 px with the lab's
-533 px focal length, 2 mm moves the landmark by at most ~1 px at 1 m); the on-board frame is rendered and
-sensed (fresh noise and illumination; :func:`experiments.landmark_eval.observe_onboard`) and
-:func:`vision.landmark.detect.detect_landmarks` runs with the scenario's intrinsics and landmark poses and the
-paper's primary sigma of :data:`SIGMA_PX` = 1 px. ``pred_cov``: :func:`uncertainty.landmark.predict_covariance`
-at the TRUE pose with sigma 1 px (:func:`experiments.landmark_eval.predicted_fix`). Features: the 4 inner-frame
-corners TL, TR, BR, BL (px): measured by the pipeline (the target's detection), true from
+jitter of +-2 mm (x, y) and +-0.1 deg (heading) (:data:`JITTER`); the robot is placed in the installation's
+TRUE world (its landmarks where they were hung, its camera as mounted), the on-board frame is rendered and
+sensed (:func:`experiments.landmark_eval.observe_onboard`) and :func:`vision.landmark.detect.detect_landmarks`
+runs with the NOMINAL design (intrinsics, mount, landmark map), the campaign's estimator ("sheet": all the
+sheet's edges, with ``cov_frame`` and ``cov_sys``; "paper": eq. 9-13 with eq. 24-29) and the scenario's
+systematic standard deviations. At the TRUE pose: ``pred_frame`` / ``pred_sys`` the sheet estimator's two-level
+prediction (:class:`sim.fix_models.LandmarkFixModel`) and ``pred_cov`` the paper's (sigma :data:`SIGMA_PX` =
+1 px). Features: the 4 inner-frame corners TL, TR, BR, BL (px): measured by the pipeline, true from
 :func:`sim.landmarks.inner_frame_corners_px`. ``flags.wrong_id``: the pipeline read an id whose sheet covers no
 pixel of the frame (a misread code); a frame where only another landmark in view was read is "not detected" with
 reason ``wrong_id``.
@@ -30,11 +34,13 @@ from experiments.campaign.runner import WorkerState, jitter_pose, trial_rng
 from experiments.campaign.store import make_record
 from experiments.landmark_eval import observe_onboard, onboard_detector, predicted_fix, sample_poses, target_result
 from experiments.placement import footprint
+from sim.fix_models import LandmarkFixModel, onboard_noise
 from sim.scenario.model import Scenario
+from sim.systematics import sheet_systematics
 from vision.landmark.layout import DEFAULT_LAYOUT
 
 __all__ = ["ANGLE_STRATA", "DEFAULT_CHUNK", "DISTANCE_STRATA", "JITTER", "SENSOR", "SIGMA_PX", "design_poses",
-           "parameters", "run_trial"]
+           "parameters", "run_setup", "run_trial", "setup_context", "setup_tasks", "trial_context"]
 
 SENSOR = "landmark"
 DEFAULT_CHUNK = 5           # ~0.37 s a trial here: tasks of ~1.8 s
@@ -54,27 +60,62 @@ def design_poses(scenario: Scenario, n: int, rng: np.random.Generator) -> list[d
              "angle_deg": s.angle_deg, "turn_deg": s.jitter_deg} for i, s in enumerate(samples)]
 
 
-def parameters(scenario: Scenario) -> dict[str, Any]:
-    """Manifest entries of the model: the primary sigma (px) and the landmarks' poses."""
-    return {"primary": {"model": "corner pixel noise (eq. 25-26)", "sigma_px": SIGMA_PX},
-            "landmarks": {str(lm.id): [float(v) for v in lm.pose] for lm in scenario.landmarks}}
+def parameters(scenario: Scenario, spec: Any) -> dict[str, Any]:
+    """Manifest entries of the models: the estimator, the paper's primary sigma, the edge noise, the landmarks'
+    poses and the systematic standard deviations per landmark."""
+    noise = onboard_noise(scenario)
+    return {"primary": {"model": "paper: corner pixel noise (eq. 25-26)", "sigma_px": SIGMA_PX,
+                        "estimator": spec.estimator, "edge_noise": None if noise is None else noise.to_dict()},
+            "landmarks": {str(lm.id): [float(v) for v in lm.pose] for lm in scenario.landmarks},
+            "systematics": {str(lm.id): sheet_systematics(scenario, lm.id).to_dict() for lm in scenario.landmarks}}
 
 
-def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int) -> dict[str, Any]:
-    """The record of trial ``trial`` at the nominal pose ``entry`` (module docstring)."""
-    scenario, testbed = state.scenario, state.testbed
+def setup_context(manifest: dict[str, Any]) -> dict[str, Any]:
+    """Nothing: the landmark campaign has no setup."""
+    return {}
+
+
+def setup_tasks(manifest: dict[str, Any]) -> list[dict[str, Any]]:
+    """None (module docstring)."""
+    return []
+
+
+def run_setup(state: WorkerState, setup: dict[str, Any], context: dict[str, Any]) -> dict[str, Any]:
+    """Never called: :func:`setup_tasks` gives none."""
+    raise ValueError(f"the landmark campaign has no setup task {setup.get('name')!r}")
+
+
+def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[str, dict[str, Any]]
+                  ) -> dict[str, Any]:
+    """The estimator."""
+    return {"estimator": manifest["estimator"]}
+
+
+def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]
+              ) -> dict[str, Any]:
+    """The record of trial ``trial`` at the nominal pose ``entry`` in the state's installation (module
+    docstring)."""
+    scenario, testbed = state.nominal, state.testbed
     robot = scenario.robot()
     lm = scenario.landmark(int(entry["aid"]))
-    detect = state.cached("onboard_detector", lambda: onboard_detector(scenario, robot.name, DEFAULT_LAYOUT, SIGMA_PX))
-    rng = trial_rng(seed, entry["pose"], trial)
+    noise = state.cached("noise", lambda: onboard_noise(scenario, robot.name))
+    detect = state.cached(f"detector/{context['estimator']}", lambda: onboard_detector(
+        scenario, robot.name, DEFAULT_LAYOUT, SIGMA_PX, estimator=context["estimator"], noise=noise))
+    rng = trial_rng(seed, state.index, entry["pose"], trial)
     truth = jitter_pose(entry["nominal"], rng, JITTER["xy_m"], JITTER["theta_rad"])
     testbed.place(robot.name, truth)
-    pred = predicted_fix(scenario, robot, lm, truth, DEFAULT_LAYOUT, SIGMA_PX)
+    model = state.cached(f"model/{lm.id}", lambda: None if noise is None else LandmarkFixModel.of(
+        scenario, lm.id, robot.name, noise))
+    pred = None if model is None else model(truth[None])
+    pred_paper = predicted_fix(scenario, robot, lm, truth, DEFAULT_LAYOUT, SIGMA_PX)
     obs = observe_onboard(testbed, robot.name, lm.id, rng, DEFAULT_LAYOUT)
     res = detect(obs.image)
     found = target_result(res, 0.0, lm.id, obs.truth_px, obs.in_view, truth)
+    two_level = pred is not None and bool(pred.valid[0])
     return make_record(
-        pose=entry["pose"], trial=trial, seed=seed, sensor=SENSOR, aid=lm.id, truth=truth,
+        installation=state.index, pose=entry["pose"], trial=trial, seed=seed, sensor=SENSOR, aid=lm.id, truth=truth,
         estimate=found.estimate if found.detected else None, reason=found.reason, cov=found.cov,
-        pred_cov=pred.cov[0] if pred.valid[0] else None, measured=found.corners_px, true=obs.truth_px,
+        cov_frame=found.cov_frame, cov_sys=found.cov_sys,
+        pred_frame=pred.cov_frame[0] if two_level else None, pred_sys=pred.cov_sys[0] if two_level else None,
+        pred_cov=pred_paper.cov[0] if pred_paper.valid[0] else None, measured=found.corners_px, true=obs.truth_px,
         wrong_id=found.id_errors > 0)

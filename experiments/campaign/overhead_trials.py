@@ -1,32 +1,39 @@
-"""Overhead-camera campaign trials: pose design and one trial of the LED pipeline (issue 5, paper 2.1, 3.2).
+"""Overhead-camera campaign trials: pose design, the installations' calibrations and one trial of the LED
+pipeline (paper 2.1, 3.2; ``docs/error-model.md``).
 
 Pose design. The M poses are split over the scenario's cameras (the first cameras get one more when M is not
 a multiple). For a camera with m poses, the angle of the robot centre (at LED height) off the camera's
 vertical (:func:`experiments.placement.off_axis_angle`) is stratified: pose k lies in the k-th of m equal bands
-of [0, edge], edge = the angle the calibrated field reaches (``calib.theta(calib.r_max)``, 72.2 deg for the
-lab cameras), drawn with :func:`experiments.placement.sample_free_poses` (uniform position and random heading,
-free, clear of the other robots at their start poses) until it falls in the band and the model predicts a fix
-there (at least 3 LEDs in the calibrated field).
+of [0, edge], edge = the angle the calibrated field reaches (``calib.theta(calib.r_max)`` of the shipped
+calibration, 72.2 deg for the lab cameras), drawn with :func:`experiments.placement.sample_free_poses`
+(uniform position and random heading, free, clear of the other robots at their start poses) until it falls in
+the band and the model predicts a fix there (at least 3 LEDs in the calibrated field and in sight of the camera,
+:func:`sim.occlusion.led_visibility`).
+
+Setup. In each installation every camera is calibrated by :func:`experiments.calibrate_cmd.calibrate_overhead`
+in the installation's true world, starting from the nominal design, with the campaign's workflow (in place or
+on a stand) and the per-frame noise frames (in the nominal world, the shipped calibration when it is this
+procedure's and workflow's); the paper's mount maps are not made (the paper's model is taken
+from the shipped calibration, :func:`vision.overhead.calibration.default_calibration`). The calibration's seed is
+``SeedSequence(seed, spawn_key=(k, crc32(camera), 1))``.
 
 One trial (:func:`run_trial`), all randomness from the trial's generator: the true pose = nominal + uniform
-jitter of +-2 mm (x, y) and +-0.2 deg (heading) (:data:`JITTER`; a floor pixel is ~15 mm at the image centre,
-and 0.2 deg moves an LED by 1.5 mm); then :func:`experiments.overhead_eval.observe_pair`: the prior (truth +
-N(0, 5 cm, 5 cm, 10 deg)), the region of interest it predicts, the sensed LEDs on/off pair (fresh noise and
-illumination) and :func:`vision.overhead.leds.locate_robot` with the camera's shipped calibration
-(``assets/calibration/<scenario>/<camera>.json``, as ``vispos reproduce`` loads it). ``pred_cov`` is
-:func:`uncertainty.overhead.predict_covariance` at the TRUE pose with that calibration and the LEDs the ground
-truth shows in the rendered region. Features: the 4 LED centres in layout order (raw whole-image pixels):
-measured = the pipeline's matched cluster centres, true = the true-lens projections of the visible LEDs.
-``flags.wrong_id`` = a wrong pattern: a matched cluster farther than :data:`WRONG_PATTERN_PX` from every true
-LED projection of the robot (a cluster of another robot, or noise, was taken for an LED).
-
-Random mount tilt: the scenario format declares a fixed tilt per camera (``tilt_deg``, ``tilt_azimuth_deg``)
-and nothing random, so the trials use the declared mount.
+jitter of +-2 mm (x, y) and +-0.2 deg (heading) (:data:`JITTER`); then :func:`experiments.overhead_eval.
+observe_pair`: the prior (truth + N(0, 5 cm, 5 cm, 10 deg)), the region of interest it predicts, the sensed LEDs
+on/off pair (fresh noise and illumination) and :func:`vision.overhead.leds.locate_robot` with the
+installation's calibration, the NOMINAL LED layout and the scenario's systematic standard deviations
+(:func:`sim.systematics.overhead_systematics`): ``cov``, ``cov_frame``, ``cov_sys`` as reported. At the TRUE
+pose, with the LEDs the ground truth shows: ``pred_frame`` / ``pred_sys``, the two-level model
+(:func:`uncertainty.overhead_errors.predict_fix`), and ``pred_cov``, the paper's (eq. 18-23 with the shipped
+primary maps). Features: the 4 LED centres in layout order (raw whole-image pixels): measured = the pipeline's
+matched cluster centres, true = the true-lens projections of the visible LEDs. ``flags.wrong_id`` = a wrong
+pattern: a matched cluster farther than :data:`WRONG_PATTERN_PX` from every true LED projection of the robot.
 """
 
 from __future__ import annotations
 
 import math
+import zlib
 from typing import Any
 
 import numpy as np
@@ -35,12 +42,15 @@ from experiments.campaign.runner import WorkerState, jitter_pose, trial_rng
 from experiments.campaign.store import make_record
 from experiments.overhead_eval import observe_pair
 from experiments.placement import footprint, off_axis_angle, sample_free_poses
+from sim.occlusion import led_visibility
 from sim.scenario.model import OverheadCamera, Robot, Scenario
-from uncertainty.overhead import predict_covariance
-from vision.overhead.calibration import OverheadCalibration, default_calibration
+from sim.systematics import overhead_systematics
+from uncertainty.overhead import FastCalibration, predict_covariance
+from uncertainty.overhead_errors import predict_fix
+from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 
 __all__ = ["DEFAULT_CHUNK", "JITTER", "SENSOR", "WRONG_PATTERN_PX", "design_poses", "field_edge_deg",
-           "parameters", "run_trial"]
+           "parameters", "run_setup", "run_trial", "setup_context", "setup_tasks", "trial_context"]
 
 SENSOR = "overhead"
 DEFAULT_CHUNK = 40          # ~40 ms a trial here: tasks of ~1.5 s
@@ -65,7 +75,8 @@ def _pose_in_band(scenario: Scenario, robot: Robot, cam: OverheadCamera, calib: 
         pose = sample_free_poses(scenario, robot, 1, rng, camera=cam, max_off_axis=math.radians(hi),
                                  others=others)[0]
         angle = float(np.degrees(off_axis_angle(cam, pose[:2], robot.leds.height)))
-        if angle >= lo and bool(predict_covariance(calib, pose[None], robot.leds).valid[0]):
+        visible = led_visibility(scenario, cam.position, pose[None], robot.leds)
+        if angle >= lo and bool(predict_covariance(calib, pose[None], robot.leds, visible).valid[0]):
             return pose
     raise ValueError(f"scenario {scenario.name!r}, camera {cam.name!r}: no free pose {lo:.1f}-{hi:.1f} deg off "
                      f"the axis where the model predicts a fix, after {MAX_DRAWS} draws")
@@ -89,14 +100,60 @@ def design_poses(scenario: Scenario, n: int, rng: np.random.Generator) -> list[d
     return entries
 
 
-def parameters(scenario: Scenario) -> dict[str, Any]:
-    """Manifest entries of the model: the calibration file of each camera and the field edge."""
+def parameters(scenario: Scenario, spec: Any) -> dict[str, Any]:
+    """Manifest entries of the models: the paper's primary maps (shipped calibrations), the workflow and the
+    systematic standard deviations per camera."""
     out = {}
     for cam in scenario.cameras:
         calib = default_calibration(scenario.name, cam.name)
-        out[cam.name] = {"calibration": f"assets/calibration/{scenario.name}/{cam.name}.json",
-                         "field_edge_deg": field_edge_deg(calib)}
-    return {"primary": {"model": "calibration primary maps (eq. 18-19), nominal scale 1", "cameras": out}}
+        out[cam.name] = {"paper_calibration": f"assets/calibration/{scenario.name}/{cam.name}.json",
+                         "field_edge_deg": field_edge_deg(calib),
+                         "systematics": overhead_systematics(scenario, cam.name).to_dict()}
+    return {"primary": {"model": "paper: calibration primary maps (eq. 18-19), nominal scale 1",
+                        "two_level": "frame noise and systematics of each installation's calibration",
+                        "workflow": spec.calibration, "cameras": out}}
+
+
+def setup_context(manifest: dict[str, Any]) -> dict[str, Any]:
+    """What every setup task needs: the workflow and the seed."""
+    return {"workflow": manifest["calibration"], "seed": int(manifest["seed"])}
+
+
+def setup_tasks(manifest: dict[str, Any]) -> list[dict[str, Any]]:
+    """One calibration per camera that the poses use."""
+    cams = sorted({str(p["aid"]) for p in manifest["poses"]})
+    return [{"name": cam, "camera": cam} for cam in cams]
+
+
+def run_setup(state: WorkerState, setup: dict[str, Any], context: dict[str, Any]) -> dict[str, Any]:
+    """Calibrate camera ``setup["camera"]`` in the installation (module docstring); the calibration as JSON. In
+    the nominal world the shipped calibration serves when it was made for this camera design by this procedure
+    and workflow (it is what calibrating the nominal world gives)."""
+    from experiments.calibrate_cmd import PROCEDURE_VERSION, calibrate_overhead, camera_fingerprint
+
+    camera = setup["camera"]
+    if state.index is None:
+        try:
+            shipped = default_calibration(state.nominal, camera)
+        except CalibrationError:
+            shipped = None
+        meta = {} if shipped is None else shipped.meta
+        if (shipped is not None and shipped.frame_noise is not None and shipped.errors is not None
+                and shipped.errors.workflow == context["workflow"]
+                and meta.get("procedure_version") == PROCEDURE_VERSION
+                and meta.get("camera_fingerprint") == camera_fingerprint(state.nominal, camera)):
+            return shipped.to_dict()
+    k = 0 if state.index is None else state.index
+    seq = np.random.SeedSequence(int(context["seed"]), spawn_key=(k, zlib.crc32(camera.encode()), 1))
+    calib, _ = calibrate_overhead(state.testbed, camera, nominal=state.nominal, workflow=context["workflow"],
+                                  azimuths=0, degree_study=(), seed=seq)
+    return calib.to_dict()
+
+
+def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[str, dict[str, Any]]
+                  ) -> dict[str, Any]:
+    """The calibration of the pose's camera in the task's installation."""
+    return {"calibration": setup[str(entry["aid"])]}
 
 
 def _measured_centres(result: Any) -> list[list[float] | None]:
@@ -115,23 +172,33 @@ def _wrong_pattern(measured: list[list[float] | None], projections: np.ndarray) 
     return False
 
 
-def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int) -> dict[str, Any]:
-    """The record of trial ``trial`` at the nominal pose ``entry`` (module docstring)."""
-    scenario, testbed = state.scenario, state.testbed
+def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]
+              ) -> dict[str, Any]:
+    """The record of trial ``trial`` at the nominal pose ``entry`` in the state's installation (module
+    docstring)."""
+    scenario, testbed = state.nominal, state.testbed
     robot = scenario.robot()
     camera = str(entry["aid"])
-    calib = state.cached(f"calibration/{camera}", lambda: default_calibration(scenario.name, camera))
-    rng = trial_rng(seed, entry["pose"], trial)
+    calib = state.cached(f"calibration/{camera}", lambda: OverheadCalibration.from_dict(context["calibration"]))
+    fast = state.cached(f"fast/{camera}", lambda: FastCalibration.from_calibration(calib))
+    paper = state.cached(f"paper/{camera}", lambda: default_calibration(scenario.name, camera))
+    systematics = state.cached(f"systematics/{camera}", lambda: overhead_systematics(scenario, camera))
+    rng = trial_rng(seed, state.index, entry["pose"], trial)
     truth = jitter_pose(entry["nominal"], rng, JITTER["xy_m"], JITTER["theta_rad"])
-    obs = observe_pair(testbed, testbed.fisheye(camera), calib, robot, truth, rng)
+    obs = observe_pair(testbed, testbed.fisheye(camera), calib, robot, truth, rng, systematics=systematics)
     leds = sorted((led for led in obs.pair.leds if led.robot == robot.name), key=lambda led: led.index)
     visible = np.array([led.visible for led in leds])
-    pred = predict_covariance(calib, truth[None], robot.leds, visible[None])
+    pred = predict_fix(fast, calib.frame_noise, calib.errors, truth[None], robot.leds, systematics, visible[None])
+    pred_paper = predict_covariance(paper, truth[None], robot.leds, visible[None])
     projections = np.array([[led.u, led.v] for led in leds], dtype=float)
     measured = _measured_centres(obs.result)
+    ok = obs.result.ok
     return make_record(
-        pose=entry["pose"], trial=trial, seed=seed, sensor=SENSOR, aid=camera, truth=truth,
-        estimate=obs.result.pose if obs.result.ok else None, reason=obs.result.reason,
-        cov=obs.result.cov if obs.result.ok else None, pred_cov=pred.cov[0] if pred.valid[0] else None,
+        installation=state.index, pose=entry["pose"], trial=trial, seed=seed, sensor=SENSOR, aid=camera, truth=truth,
+        estimate=obs.result.pose if ok else None, reason=obs.result.reason,
+        cov=obs.result.cov if ok else None, cov_frame=obs.result.cov_frame if ok else None,
+        cov_sys=obs.result.cov_sys if ok else None,
+        pred_frame=pred.cov_frame[0] if pred.valid[0] else None, pred_sys=pred.cov_sys[0] if pred.valid[0] else None,
+        pred_cov=pred_paper.cov[0] if pred_paper.valid[0] else None,
         measured=measured, true=[uv if ok else None for uv, ok in zip(projections, visible, strict=True)],
         wrong_id=_wrong_pattern(measured, projections))

@@ -8,6 +8,8 @@ Files (all JSON, UTF-8):
   it) is dropped when the file is read, and cut off before appending (:meth:`CampaignStore.open_records`).
   When the campaign completes it is rewritten sorted by (pose, trial), atomically.
 - ``summary.json`` (and ``primary_fit.json`` with ``--fit-primary``): written atomically at the end.
+- ``installations/<k>/<name>.json``: the setup results of installation k (e.g. a camera's calibration), each
+  written atomically when its task finishes (k = 0 for the nominal world).
 
 A record's floats are rounded to :data:`SIGNIFICANT_DIGITS` significant digits and serialised with sorted
 keys, so the same trial gives byte-identical lines whichever executor or chunking ran it; nothing timed goes
@@ -73,35 +75,42 @@ def _matrix(cov: Any) -> list | None:
     return c.tolist() if c.shape == (3, 3) and np.all(np.isfinite(c)) else None
 
 
-def make_record(*, pose: int, trial: int, seed: int, sensor: str, aid: str | int, truth: np.ndarray,
-                estimate: np.ndarray | None, reason: str | None, cov: Any, pred_cov: Any,
-                measured: Sequence[Any] | None, true: Sequence[Any] | None, wrong_id: bool) -> dict[str, Any]:
-    """One trial's record (the stable schema H2's analysis reads; issue 5).
+def make_record(*, installation: int | None, pose: int, trial: int, seed: int, sensor: str, aid: str | int,
+                truth: np.ndarray, estimate: np.ndarray | None, reason: str | None, cov: Any, cov_frame: Any,
+                cov_sys: Any, pred_frame: Any, pred_sys: Any, pred_cov: Any, measured: Sequence[Any] | None,
+                true: Sequence[Any] | None, wrong_id: bool) -> dict[str, Any]:
+    """One trial's record (the stable schema the analysis reads).
 
-    ``error`` = ``estimate - truth`` with the heading wrapped to (-pi, pi]; ``detected`` = an estimate exists;
-    ``flags.heading_flip`` = |heading error| > 90 deg; ``flags.wrong_id`` as the sensor module defines it.
-    ``cov`` / ``pred_cov`` become None unless finite 3x3; feature points None where missing or non-finite."""
+    ``installation`` (0 for the nominal world, None given); ``cov`` = ``cov_frame`` + ``cov_sys`` as the
+    pipeline reported them; ``pred_frame`` / ``pred_sys`` the two-level model's prediction at the true pose;
+    ``pred_cov`` the paper's one-level model there. ``error`` = ``estimate - truth`` with the heading wrapped
+    to (-pi, pi]; ``detected`` = an estimate exists; ``flags.heading_flip`` = |heading error| > 90 deg;
+    ``flags.wrong_id`` as the sensor module defines it. Covariances become None unless finite 3x3; feature
+    points None where missing or non-finite."""
     truth = np.asarray(truth, dtype=float)
     error = None
     if estimate is not None:
         error = np.asarray(estimate, dtype=float) - truth
         error[2] = wrap_angle(error[2])
+    k = 0 if installation is None else int(installation)
     record = {
-        "pose": int(pose), "trial": int(trial), "seed": [int(seed), int(pose), int(trial)], "sensor": sensor,
+        "installation": k, "pose": int(pose), "trial": int(trial), "seed": [int(seed), k, int(pose), int(trial)],
+        "sensor": sensor,
         "aid": aid if isinstance(aid, str) else int(aid), "truth": truth.tolist(),
         "detected": estimate is not None, "reason": reason,
         "estimate": None if estimate is None else np.asarray(estimate, dtype=float).tolist(),
         "error": None if error is None else error.tolist(),
-        "cov": _matrix(cov), "pred_cov": _matrix(pred_cov),
+        "cov": _matrix(cov), "cov_frame": _matrix(cov_frame), "cov_sys": _matrix(cov_sys),
+        "pred_frame": _matrix(pred_frame), "pred_sys": _matrix(pred_sys), "pred_cov": _matrix(pred_cov),
         "features": {"measured": _points(measured), "true": _points(true)},
         "flags": {"wrong_id": bool(wrong_id), "heading_flip": bool(error is not None and abs(error[2]) > FLIP_RAD)},
     }
     return rounded(record)
 
 
-def record_key(record: dict[str, Any]) -> tuple[int, int]:
-    """(pose, trial) of a record."""
-    return int(record["pose"]), int(record["trial"])
+def record_key(record: dict[str, Any]) -> tuple[int, int, int]:
+    """(installation, pose, trial) of a record."""
+    return int(record.get("installation", 0)), int(record["pose"]), int(record["trial"])
 
 
 def dumps(record: dict[str, Any]) -> str:
@@ -135,23 +144,28 @@ class CampaignStore:
         return data
 
     def start(self, manifest: dict[str, Any]) -> None:
-        """Begin a fresh campaign: remove this folder's campaign files (only those), write the manifest."""
+        """Begin a fresh campaign: remove this folder's campaign files (only those: the records, summaries and
+        setup results), write the manifest."""
         self.dir.mkdir(parents=True, exist_ok=True)
         for name in FINAL_FILES:
             (self.dir / name).unlink(missing_ok=True)
+        setup = self.dir / "installations"
+        if setup.is_dir():
+            for f in setup.glob("*/*.json"):
+                f.unlink()
         write_files_atomically([(self.manifest_path, json_bytes(manifest))])
 
     # ----------------------------------------------------------------- records
     def read_records(self, repair: bool = False) -> list[dict[str, Any]]:
-        """The records written so far, in file order, without duplicates (the first of a (pose, trial) key
-        wins). Bytes after the last newline are the torn tail of an interrupted write: dropped and, with
+        """The records written so far, in file order, without duplicates (the first of an (installation, pose,
+        trial) key wins). Bytes after the last newline are the torn tail of an interrupted write: dropped and, with
         ``repair``, cut off the file. A bad complete line is a ValueError naming the file and line."""
         if not self.trials_path.exists():
             return []
         raw = self.trials_path.read_bytes()
         complete, newline, _tail = raw.rpartition(b"\n")
         records: list[dict[str, Any]] = []
-        seen: set[tuple[int, int]] = set()
+        seen: set[tuple[int, int, int]] = set()
         for number, line in enumerate(complete.split(b"\n") if newline else [], 1):
             if not line.strip():
                 continue
@@ -182,10 +196,35 @@ class CampaignStore:
         fh.flush()
         os.fsync(fh.fileno())
 
+    # ----------------------------------------------------------------- setup results
+    def setup_dir(self, installation: int) -> Path:
+        """``installations/<k>/``."""
+        return self.dir / "installations" / str(int(installation))
+
+    def setup_results(self, installation: int) -> dict[str, dict[str, Any]]:
+        """The stored setup results of an installation, name -> content; a file that is not valid JSON (a
+        write torn before its rename cannot happen, but a hand-edited file can) is a ValueError naming it."""
+        d = self.setup_dir(installation)
+        out: dict[str, dict[str, Any]] = {}
+        if d.is_dir():
+            for f in sorted(d.glob("*.json")):
+                try:
+                    out[f.stem] = json.loads(f.read_text(encoding="utf-8"))
+                except json.JSONDecodeError as exc:
+                    raise ValueError(f"{f}: not valid JSON: {exc}") from None
+        return out
+
+    def write_setup_result(self, installation: int, name: str, content: dict[str, Any]) -> Path:
+        """Store one setup result (atomically)."""
+        path = self.setup_dir(installation) / f"{name}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_files_atomically([(path, json_bytes(content))])
+        return path
+
     # ----------------------------------------------------------------- final files
     def finish(self, records: Sequence[dict[str, Any]], summary: dict[str, Any],
                extra: dict[Path, dict[str, Any]] | None = None) -> None:
-        """Write ``trials.jsonl`` sorted by (pose, trial), ``summary.json`` and the ``extra`` JSON files
+        """Write ``trials.jsonl`` sorted by (installation, pose, trial), ``summary.json`` and the ``extra`` JSON files
         (path -> content, e.g. ``primary_fit.json``), each atomically."""
         ordered = sorted(records, key=record_key)
         body = "".join(dumps(r) + "\n" for r in ordered).encode("utf-8")

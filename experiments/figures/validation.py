@@ -1,22 +1,17 @@
-"""Figures and report section of the validation campaigns (issue 5): does the paper's closed-form covariance
-(3.2-3.3) describe the Monte Carlo error of the real pipelines?
+"""Figures and report section of the validation campaigns: do the two-level covariances (``docs/error-model.md``)
+describe the errors of the real pipelines, at the frame, systematic and total levels?
 
 :func:`campaign_figures` draws, from a campaign's summary, records and manifest:
 
-* ``<sensor>_ellipses.png``: predicted (left) and empirical (right) 95 % position ellipses (eq. 15-17) at every
-  nominal pose over the room map (:func:`experiments.figures.layout.draw_layout`), each panel magnified by a
-  stated power-of-ten factor (:func:`magnification`) so that mm-level ellipses are visible, coloured by the
-  pose's verdict;
-* ``<sensor>_nees.png``: the mean NEES of each pose (log scale) against the pose's distance or off-axis angle,
-  with its chi-square 95 % band (DESIGN.md 7.5), colour by verdict; hollow markers: the NEES of the covariance
-  the pipeline reported; crosses: its spread part, the bias of the pose removed (``nees_spread`` of
-  :mod:`experiments.campaign.analysis`), coloured by its own verdict -- where the dot is out of the band and
-  the cross in it, a per-pose bias is the reason;
-* ``<sensor>_area_ratio.png``: empirical / predicted 95 % area as a map (log colour scale centred on 1);
-* ``<sensor>_nees_fitted.png`` when the summary carries a ``primary_fit``: the NEES figure with the fitted
-  primary uncertainty.
+* ``<sensor>_levels.png``: the three levels (:mod:`experiments.campaign.levels`) -- each (installation, pose)
+  group's frame-level mean NEES with its chi-square 95 % band against the pose's distance or off-axis angle,
+  coloured by verdict; the groups' mean errors' NEES against ``C_sys + C_frame / N``, coloured by
+  installation; the single fixes' NEES as a histogram with the chi2(3) density;
+* ``<sensor>_ellipses.png``: at every nominal pose over the room map (:func:`experiments.figures.layout.
+  draw_layout`), the reported 95 % position ellipse (eq. 15-17; the mean over the fixes) and the paper's model's,
+  with one fix's error per installation, all magnified by one stated power of ten (:func:`magnification`).
 
-:func:`validation_section` runs a quick campaign per sensor through
+:func:`validation_section` runs small campaigns of each sensor and variant (:data:`VARIANTS`) through
 :func:`experiments.campaign.runner.run_campaign` for ``vispos reproduce``.
 """
 
@@ -25,19 +20,16 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure as MplFigure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon
 
-from experiments.campaign.analysis import pose_covariances
 from experiments.figures.layout import draw_layout
 from experiments.report import Figure, Section, Table
 from experiments.scenario_cmd import read_scenario
@@ -53,9 +45,9 @@ VERDICT_COLOURS = {"consistent": "#1b9e77", "optimistic": "#d95f02", "conservati
 TARGET_SEMI_AXIS_M = 0.15
 """The magnification makes the median predicted major semi-axis about this long on the map."""
 DPI = 110
-SIZES = {"quick": {"poses": 3, "trials": 10}, "full": {"poses": 8, "trials": 30}}
-"""Campaign size per sensor in ``vispos reproduce`` (``--quick``, serial; default, a 2-worker process pool).
-Measured here on one core: overhead ~9 trials/s, landmark ~2.6 trials/s."""
+SIZES = {"quick": {"installations": 1, "poses": 2, "trials": 4}, "full": {"installations": 2, "poses": 8, "trials": 10}}
+"""Campaign size per sensor in ``vispos reproduce`` (``--quick``, serial; default, a 2-worker process pool). Each
+installation calibrates the overhead cameras it uses (~40 s each here)."""
 
 
 def _save(fig: MplFigure, path: Path) -> Path:
@@ -82,83 +74,124 @@ def magnification(covs: Sequence[np.ndarray], target: float = TARGET_SEMI_AXIS_M
     return float(10.0 ** round(math.log10(target / float(np.median(axes)))))
 
 
-def _metric(poses: Sequence[Mapping[str, Any]]) -> tuple[str, list[float]]:
-    """The x axis of the NEES figure: camera distance (landmark) or angle off the optical axis (overhead)."""
+def _metric(manifest: Mapping[str, Any]) -> tuple[str, dict[int, float]]:
+    """The x axis of the level figures: camera distance (landmark) or angle off the optical axis (overhead)."""
+    poses = manifest.get("poses", [])
     for key, label in (("distance_m", "camera distance from the landmark (m)"),
                        ("off_axis_deg", "robot centre off the camera's optical axis (deg)")):
         if poses and all(p.get(key) is not None for p in poses):
-            return label, [float(p[key]) for p in poses]
-    return "pose", [float(p["pose"]) for p in poses]
+            return label, {int(p["pose"]): float(p[key]) for p in poses}
+    return "pose", {int(p["pose"]): float(p["pose"]) for p in poses}
 
 
-def _nees_figure(poses: Sequence[Mapping[str, Any]], title: str, path: Path, reported: bool = True) -> Path:
-    label, xs = _metric(poses)
-    fig, ax = plt.subplots(figsize=(8.5, 4.6))
-    for x, p in zip(xs, poses, strict=True):
-        if p.get("mean_nees") is None:
+def _levels_figure(summary: Mapping[str, Any], manifest: Mapping[str, Any], path: Path) -> Path:
+    """Three panels: frame-level NEES of every (installation, pose) group with its band; the group means' NEES
+    against C_sys + C_frame / N with the chi2(3) 95 % quantile; the single fixes' NEES against the reported
+    covariance, as a histogram with the chi2(3) density."""
+    from scipy import stats
+
+    label, where = _metric(manifest)
+    rows = summary.get("groups", [])
+    lv = summary["levels"]
+    fig, axes = plt.subplots(1, 3, figsize=(16.5, 4.8))
+    ax = axes[0]
+    for r in rows:
+        if r.get("frame_nees") is None:
             continue
-        c = VERDICT_COLOURS[p["verdict"]]
-        lo, hi = p["nees_band"]
-        ax.plot([x, x], [lo, hi], color="0.55", lw=3.0, alpha=0.6, solid_capstyle="butt", zorder=1)
-        ax.plot(x, p["mean_nees"], "o", color=c, ms=6, zorder=3)
-        if reported and p.get("mean_nees_reported") is not None:
-            ax.plot(x, p["mean_nees_reported"], "o", mfc="none", mec=c, ms=8, zorder=2)
-        if p.get("nees_spread") is not None:
-            ax.plot(x, p["nees_spread"], "x", color=VERDICT_COLOURS[p["verdict_spread"]], ms=6, zorder=3)
-    ax.axhline(3.0, color="k", lw=0.8, ls=":")
+        x = where.get(int(r["pose"]), float(r["pose"]))
+        n = int(r["n_gaussian"]) - 1
+        lo, hi = (stats.chi2.ppf(q, 3 * n) / n for q in (0.025, 0.975))
+        ax.plot([x, x], [lo, hi], color="0.7", lw=3.0, solid_capstyle="butt", zorder=1)
+        ax.plot(x, r["frame_nees"], "o", color=VERDICT_COLOURS[r["frame_verdict"]], ms=4, zorder=3)
+    f = lv["frame"]
+    frac = f.get("consistent_fraction")
+    ax.set_title(f"frame level: deviations from each group's mean vs C_frame\nconsistent at "
+                 f"{'-' if frac is None else f'{frac:.0%}'} of groups (goal {f['goal']:.0%})", fontsize=9)
     ax.set_yscale("log")
+    ax.axhline(3.0, color="k", lw=0.8, ls=":")
     ax.set_xlabel(label)
     ax.set_ylabel("mean NEES (3 dof)")
-    ax.set_title("\n".join(textwrap.wrap(title, 110)), fontsize=9)
-    handles = [Line2D([], [], marker="o", ls="", color=c, label=v) for v, c in VERDICT_COLOURS.items()
-               if any(p.get("verdict") == v for p in poses)]
-    handles.append(Line2D([], [], color="0.55", lw=3, alpha=0.6, label="chi-square 95 % band"))
-    if reported:
-        handles.append(Line2D([], [], marker="o", ls="", mfc="none", mec="k", label="with the reported cov"))
-    if any(p.get("nees_spread") is not None for p in poses):
-        handles.append(Line2D([], [], marker="x", ls="", color="k", label="spread part (bias removed)"))
-    ax.legend(handles=handles, fontsize=8, loc="best")
+    ax.legend(handles=[Line2D([], [], marker="o", ls="", color=c, label=v) for v, c in VERDICT_COLOURS.items()
+                       if v != "insufficient"] + [Line2D([], [], color="0.7", lw=3, label="95 % band")],
+              fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax = axes[1]
+    xs = [where.get(int(r["pose"]), float(r["pose"])) for r in rows if r.get("systematic_nees") is not None]
+    ys = [r["systematic_nees"] for r in rows if r.get("systematic_nees") is not None]
+    ks = [r["installation"] for r in rows if r.get("systematic_nees") is not None]
+    sc = ax.scatter(xs, ys, c=ks, cmap="tab10", s=14, zorder=3)
+    ax.axhline(stats.chi2.ppf(0.95, 3), color="k", lw=0.8, ls="--", label="chi2(3) 95 %")
+    ax.axhline(3.0, color="k", lw=0.8, ls=":", label="expected mean 3")
+    s_ = lv["systematic"]
+    ax.set_title(f"systematic level: group means vs C_sys + C_frame / N\nmean NEES {_num(s_.get('mean_nees'))}, "
+                 f"band {_band(s_.get('band_clustered'))} (clustered by installation)", fontsize=9)
+    ax.set_yscale("log")
+    ax.set_xlabel(label)
+    ax.set_ylabel("NEES of the group mean (3 dof)")
+    if ks:
+        fig.colorbar(sc, ax=ax, label="installation", shrink=0.8)
+    ax.legend(fontsize=7, loc="lower left")
+    ax = axes[2]
+    t = [r["total_nees"] for r in rows if r.get("total_nees") is not None]
+    tl = lv["total"]
+    if t:
+        hi = max(float(np.max(t)), 20.0)
+        bins = np.logspace(-3, math.log10(hi), 40)
+        ax.hist(t, bins=bins, density=True, color="#7570b3", alpha=0.7, label="one fix per group")
+        grid = np.logspace(-3, math.log10(hi), 400)
+        ax.plot(grid, stats.chi2.pdf(grid, 3), "k-", lw=1.0, label="chi2(3)")
+        ax.set_xscale("log")
+    inside = tl.get("inside95")
+    ax.set_title(f"total level: single fixes vs the reported cov\nmean NEES {_num(tl.get('mean_nees'))}, "
+                 f"inside 95 %: {'-' if inside is None else f'{inside:.1%}'}", fontsize=9)
+    ax.set_xlabel("NEES (3 dof)")
+    ax.set_ylabel("density")
+    ax.legend(fontsize=7)
+    variant = summary.get("estimator") if summary["sensor"] == "landmark" else summary.get("calibration")
+    fig.suptitle(f"{summary['sensor']} ({variant}): {summary.get('installations')} installations x "
+                 f"{manifest.get('n_poses')} poses x "
+                 f"{manifest.get('n_trials')} trials", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
 
-def _ellipse_figure(summary: Mapping[str, Any], covs: Mapping[int, Mapping[str, Any]], scenario: Any, path: Path
+def _num(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3g}"
+
+
+def _band(b: Sequence[float] | None) -> str:
+    return "-" if not b else f"[{b[0]:.2f}, {b[1]:.2f}]"
+
+
+def _ellipse_figure(summary: Mapping[str, Any], records: Sequence[Mapping[str, Any]], scenario: Any, path: Path
                     ) -> Path:
-    verdict = {int(p["pose"]): p["verdict"] for p in summary["poses"]}
-    fig, axes = plt.subplots(1, 2, figsize=(15.0, 4.6))
-    for ax, key, name in ((axes[0], "predicted", "predicted (model at the true pose)"),
-                          (axes[1], "empirical", "empirical (Monte Carlo errors)")):
-        # each panel its own power of ten: the two can differ by orders of magnitude (the ratio map shows by how
-        # much); shapes and orientations compare directly
-        k = magnification([c[key] for c in covs.values()])
-        draw_layout(ax, scenario, show_robots=False)
-        for p, c in covs.items():
-            C = c[key]
-            if C is None or not np.all(np.isfinite(C)):
-                continue
-            pts = ellipse_points(c["truth"][:2], k * k * np.asarray(C)[:2, :2])
-            ax.add_patch(Polygon(pts, closed=True, fill=False, lw=1.2, zorder=8,
-                                 edgecolor=VERDICT_COLOURS.get(verdict.get(p, "insufficient"), "k")))
-            ax.plot(*c["truth"][:2], "k.", ms=2, zorder=9)
-        ax.set_title(f"{summary['sensor']}: 95 % position ellipses, {name}; magnified x{k:g}", fontsize=10)
-    fig.tight_layout()
-    return _save(fig, path)
-
-
-def _ratio_figure(summary: Mapping[str, Any], covs: Mapping[int, Mapping[str, Any]], scenario: Any, path: Path
-                  ) -> Path:
-    pts = [(covs[int(p["pose"])]["truth"][:2], p["area_ratio"]) for p in summary["poses"]
-           if p.get("area_ratio") is not None and int(p["pose"]) in covs]
-    fig, ax = plt.subplots(figsize=(9.5, 5.0))
+    """Per nominal pose, over the room map: the reported total 95 % ellipse (mean over the fixes) and the paper's
+    (dashed), both magnified by one stated power of ten, with one fix's error per installation as dots."""
+    by_pose: dict[int, list[Mapping[str, Any]]] = {}
+    for r in records:
+        if r.get("detected") and r.get("cov") is not None:
+            by_pose.setdefault(int(r["pose"]), []).append(r)
+    mean_cov = {p: np.mean([np.asarray(r["cov"]) for r in rs], axis=0) for p, rs in by_pose.items()}
+    k = magnification(list(mean_cov.values()))
+    fig, ax = plt.subplots(figsize=(11.0, 5.6))
     draw_layout(ax, scenario, show_robots=False)
-    if pts:
-        xy = np.array([q for q, _ in pts])
-        r = np.array([v for _, v in pts])
-        span = max(float(np.max(np.abs(np.log10(r)))), 0.1)
-        sc = ax.scatter(xy[:, 0], xy[:, 1], c=r, cmap="coolwarm", norm=LogNorm(10 ** -span, 10 ** span), s=60,
-                        edgecolors="k", linewidths=0.5, zorder=9)
-        fig.colorbar(sc, ax=ax, shrink=0.8, label="empirical / predicted 95 % area (log)")
-    ax.set_title(f"{summary['sensor']}: area ratio by pose (blue: model conservative, red: optimistic)", fontsize=10)
+    for p, rs in by_pose.items():
+        centre = np.mean([np.asarray(r["truth"][:2]) for r in rs], axis=0)
+        pts = ellipse_points(centre, k * k * mean_cov[p][:2, :2])
+        ax.add_patch(Polygon(pts, closed=True, fill=False, lw=1.2, edgecolor="#1b9e77", zorder=8))
+        paper = [np.asarray(r["pred_cov"]) for r in rs if r.get("pred_cov") is not None]
+        if paper:
+            q = ellipse_points(centre, k * k * np.mean(paper, axis=0)[:2, :2])
+            ax.add_patch(Polygon(q, closed=True, fill=False, lw=0.8, ls="--", edgecolor="0.4", zorder=7))
+        first = {}
+        for r in rs:
+            first.setdefault(int(r.get("installation", 0)), r)
+        e = np.array([np.asarray(r["error"][:2]) for r in first.values()])
+        ax.plot(centre[0] + k * e[:, 0], centre[1] + k * e[:, 1], ".", color="#d95f02", ms=3, zorder=9)
+    ax.legend(handles=[Line2D([], [], color="#1b9e77", label="reported 95 % ellipse (two-level model)"),
+                       Line2D([], [], color="0.4", ls="--", label="the paper's model"),
+                       Line2D([], [], marker=".", ls="", color="#d95f02", label="one fix's error per installation")],
+              fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.set_title(f"{summary['sensor']}: errors and ellipses magnified x{k:g} (same factor for all)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -170,137 +203,134 @@ def campaign_figures(summary: dict, records: list[dict], manifest: dict, out_dir
     scenario = read_scenario(manifest.get("scenario"))
     if scenario is None:
         raise ValueError(f"campaign manifest: cannot load scenario {manifest.get('scenario')!r}")
-    covs = pose_covariances(records)
-    n_trials = manifest.get("n_trials", "?")
-    paths = []
-    paths.append(_ellipse_figure(summary, covs, scenario, out / f"{sensor}_ellipses.png"))
-    paths.append(_nees_figure(summary["poses"], f"{sensor}: mean NEES by pose ({n_trials} trials per pose), nominal "
-                              "primary uncertainty", out / f"{sensor}_nees.png"))
-    paths.append(_ratio_figure(summary, covs, scenario, out / f"{sensor}_area_ratio.png"))
-    fit = summary.get("primary_fit")
-    if fit:
-        meta = {int(p["pose"]): p for p in summary["poses"]}
-        after = [{**meta.get(int(p["pose"]), {}), **p} for p in fit["after"]["poses"]]
-        params = ", ".join(f"{n} = {fit['fitted'][n]:.3g}" for n in fit["model"])
-        paths.append(_nees_figure(after, f"{sensor}: mean NEES by pose with the fitted primary ({params})",
-                                  out / f"{sensor}_nees_fitted.png", reported=False))
-    return paths
+    return [_levels_figure(summary, manifest, out / f"{sensor}_levels.png"),
+            _ellipse_figure(summary, records, scenario, out / f"{sensor}_ellipses.png")]
 
 
 # ============================================================================================= report section
-def _verdict_rows(summary: Mapping[str, Any]) -> list[list[Any]]:
-    after = (summary.get("primary_fit") or {}).get("after", {}).get("per_aid", {})
+def _f(v: float | None, fmt: str = ".3g") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def _level_row(name: str, summary: Mapping[str, Any]) -> list[Any]:
+    lv = summary["levels"]
+    f, sy, t = lv["frame"], lv["systematic"], lv["total"]
+    iv = t.get("inside95_interval")
+    return [name, summary["installations"], f"{_pct(f['consistent_fraction'])} (goal {_pct(f['goal'])})",
+            f"{_f(f['pooled_mean_nees'])} in {_band(f['pooled_band'])}",
+            f"{_f(sy['mean_nees'])} in {_band(sy['band_clustered'])}",
+            f"{_f(t['mean_nees'])} in {_band(t['band_clustered'])}",
+            f"{_pct(t.get('inside95'))} [{_f(iv and iv[0], '.3f')}, {_f(iv and iv[1], '.3f')}]",
+            _pct(summary["detection_rate"]), sum(summary["outliers"].values())]
+
+
+def _paper_row(name: str, summary: Mapping[str, Any]) -> list[Any]:
+    pm = summary["paper_model"]
+    cells = []
+    for level in ("frame", "systematic", "total"):
+        v = pm.get(level)
+        cells.append("-" if v is None else f"{v['factor']:.3g} {_band(v['interval'])}")
+    return [name, *cells]
+
+
+def _accuracy_rows(name: str, summary: Mapping[str, Any]) -> list[list[Any]]:
+    acc = summary["accuracy"]
+    unit = "m" if acc["by"] == "distance_m" else "deg"
     rows = []
-    for aid, c in summary["per_aid"].items():
-        a = after.get(aid, {})
-        rows.append([summary["sensor"], aid, c["poses"], c["consistent"], c["optimistic"], c["conservative"],
-                     c["insufficient"], c["consistent_fraction"], a.get("consistent_fraction")])
-    return rows
-
-
-def _fit_rows(fit: Mapping[str, Any]) -> list[list[Any]]:
-    rows = []
-    for name in fit["model"]:
-        iv = fit["interval95"].get(name)
-        rows.append([fit["sensor"], name, fit["parameter_defaults"][name], fit["fitted"][name],
-                     "not identified" if iv is None else f"[{iv[0]:.3g}, {iv[1]:.3g}]",
-                     fit["nominal_variance_factor"], fit["consistent_fraction_before_held_out"],
-                     fit["consistent_fraction_after_held_out"], fit["consistent_fraction_after_in_sample"]])
-    return rows
-
-
-def _linearisation_rows(summary: Mapping[str, Any]) -> list[list[Any]]:
-    meta = {int(p["pose"]): p for p in summary["poses"]}
-    rows = []
-    for r in summary.get("linearisation", {}).get("poses", []):
-        if not r.get("valid"):
+    for b in acc["bands"]:
+        if not b.get("fixes"):
             continue
-        m = meta.get(int(r["pose"]), {})
-        where = m.get("distance_m", m.get("off_axis_deg"))
-        rows.append([summary["sensor"], r["pose"], r["aid"], where, r["area95_first_order_cm2"],
-                     r["ut_over_first_order_area"], r["ut_over_first_order_sigma_theta"],
-                     r.get("mc_over_first_order_area"), r.get("mc_over_first_order_sigma_theta"),
-                     "yes" if r["breaks_down"] else "no"])
+        rows.append([name, f"{b['band'][0]:g}-{b['band'][1]:g} {unit}", b["fixes"], _f(b["position_rms_cm"]),
+                     _f(b["heading_rms_deg"]), _f(b["bias_position_rms_cm"]), _f(b["spread_position_rms_cm"]),
+                     _f(b.get("rms_over_crb_position")), _f(b.get("rms_over_crb_heading"))])
     return rows
 
 
 def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100.0 * x:.0f} %"
+    return "-" if x is None else f"{100.0 * x:.1f} %"
 
 
-def _fit_paragraph(summary: Mapping[str, Any], fit: Mapping[str, Any]) -> str:
-    """What the campaign of one sensor found, in words."""
-    params = ", ".join(f"{n} = {fit['fitted'][n]:.3g}" for n in fit["model"])
-    factor = fit["nominal_variance_factor"]
-    how = f"{1 / factor:.3g}x too large" if factor < 1 else f"{factor:.3g}x too small"
-    richer = "richer model: " if fit["richer_model_needed"] else ""
-    return (f"{summary['sensor']}: with the nominal primary the model is consistent at "
-            f"{_pct(summary['consistent_fraction'])} of the poses; its covariances are on average {how} "
-            f"({fit['nominal_verdict']}: mean NEES / 3 = {factor:.3g}). Fitted ({richer}{params}): consistent at "
-            f"{_pct(fit['consistent_fraction_after'])} of the poses "
-            f"({_pct(fit['consistent_fraction_after_held_out'])} on the held-out odd trials, "
-            f"{_pct(fit['consistent_fraction_after_in_sample'])} in sample). The trial-to-trial part alone (bias of "
-            f"each pose removed) is consistent at {_pct(fit['consistent_fraction_spread_after'])} of the poses after "
-            "the fit: where the dots of the NEES figure leave the band but the crosses do not, a per-pose bias (e.g. "
-            f"the calibration residual at that spot of the image, the same in every trial) is the reason. "
-            f"Linearisation breaks down (UT vs first order > 10 %) at {summary['linearisation']['n_breaks_down']} of "
-            f"{summary['linearisation']['n_poses']} poses with the nominal primary, "
-            f"{fit['linearisation_after']['n_breaks_down']} with the fitted one.")
+def _conclusion(name: str, summary: Mapping[str, Any]) -> str:
+    lv = summary["levels"]
+    f, sy, t = lv["frame"], lv["systematic"], lv["total"]
+    met = [f.get("met"), sy.get("met"), t.get("met"), t.get("inside95_met")]
+    words = "holds at every level" if all(met) else "misses " + ", ".join(
+        n for n, ok in zip(("the frame level", "the systematic level", "the total level's NEES",
+                            "the total level's 95 % coverage"), met, strict=True) if not ok)
+    pm = summary["paper_model"].get("total")
+    paper = ("" if pm is None else f" The paper's one-level model on the same fixes has a variance factor of "
+             f"{pm['factor']:.3g} for a single fix ({'conservative' if pm['factor'] < 1 else 'optimistic'}).")
+    return (f"{name}: the two-level model {words}: frame level consistent at {_pct(f['consistent_fraction'])} of "
+            f"the groups, systematic mean NEES {_f(sy['mean_nees'])}, total mean NEES {_f(t['mean_nees'])} "
+            f"(expected 3), truths inside the 95 % ellipse {_pct(t.get('inside95'))}.{paper}")
+
+
+VARIANTS = (("overhead", {"calibration": "in_place"}), ("overhead", {"calibration": "on_stand"}),
+            ("landmark", {"estimator": "sheet"}))
+"""The campaigns of the report: both overhead calibration workflows and the landmark sheet estimator."""
 
 
 def validation_section(ctx: Context) -> Section:
-    """A quick validation campaign per sensor (:data:`SIZES`), its figures, per-aid verdicts, the fitted
-    primary uncertainty and the linearisation check."""
+    """Small validation campaigns (:data:`SIZES`) of the two-level error models, per sensor and variant: the
+    three levels, the paper's models' variance factors, accuracy by band, and the figures."""
     from experiments.campaign.runner import CampaignSpec, run_campaign
 
     size = SIZES["quick" if ctx.quick else "full"]
     executor, workers = ("serial", None) if ctx.quick else ("process", 2)
-    section = Section("validation", "Validation campaigns: predicted covariance against the Monte Carlo error")
+    section = Section("validation", "Validation campaigns: do the predicted covariances hold?")
     section.paragraphs.append(
-        f"For each sensor, {size['poses']} nominal poses over its working area (overhead: centre to edge of each "
-        f"camera's field; landmark: distances and angles in front of the landmarks) x {size['trials']} independent "
-        "trials (a new render with fresh sensor noise and illumination, a sub-pixel jitter of the true pose), the "
-        "real pipeline, and the closed-form covariance at the TRUE pose with the paper's primary uncertainty "
-        "(overhead: the calibration's primary maps, eq. 18-19; landmark: 1 px, eq. 24-26). Per pose, outliers "
-        "(wrong pattern or id, pi flips, errors beyond chi2_0.9999(3) of the ensemble's own robust spread) are "
-        "counted apart; on the rest, the mean NEES is judged against its chi-square 95 % band (DESIGN.md 7.5). "
-        f"Campaigns ran with `vispos validate` machinery ({executor} executor); `vispos validate ... --poses 30 "
-        "--trials 200` is the full-size run. These quick sizes give wide bands: read them as a smoke test.")
-    data: dict[str, Any] = {"size": size, "executor": executor, "sensors": {}}
-    verdicts, fits, lin = [], [], []
-    for sensor in ("overhead", "landmark"):
-        seed = int(ctx.rng(f"validation/{sensor}").integers(2 ** 31))
-        out = ctx.out_dir / "validation" / sensor
-        summary = run_campaign(CampaignSpec(sensor, ctx.scenario.source, size["poses"], size["trials"], seed), out,
-                               executor=executor, workers=workers, force=True, fit_primary=True)
+        f"For each sensor, {size['installations']} installations drawn from the scenario's tolerances (the true "
+        f"world the testbed renders; the pipelines know only the nominal design and calibrate it) x "
+        f"{size['poses']} nominal poses over the working area x {size['trials']} trials (a fresh render with new "
+        "sensor noise and illumination, a sub-pixel jitter of the true pose), the real pipeline, and its reported "
+        "covariance split into a per-frame and a systematic part (docs/error-model.md). The frame level judges "
+        "each group's scatter about its own mean against C_frame; the systematic level the groups' means against "
+        "C_sys + C_frame / N; the total level single fixes against the reported covariance, with the band of the "
+        "installations' means (the poses of one installation share its errors). These report-sized campaigns "
+        "give wide bands; the README quotes full-size runs of `vispos validate` (10 installations x 30 poses x "
+        "50 trials).")
+    data: dict[str, Any] = {"size": size, "executor": executor, "campaigns": {}}
+    levels, paper, accuracy = [], [], []
+    for sensor, variant in VARIANTS:
+        name = f"{sensor} ({next(iter(variant.values()))})"
+        key = f"{sensor}_{next(iter(variant.values()))}"
+        seed = int(ctx.rng(f"validation/{key}").integers(2 ** 31))
+        out = ctx.out_dir / "validation" / key
+        spec = CampaignSpec(sensor, ctx.scenario.source, size["poses"], size["trials"], seed, size["installations"],
+                            **variant)
+        summary = run_campaign(spec, out, executor=executor, workers=workers, force=True)
+        captions = {"levels": f"{name}: the three levels. Left, each (installation, pose) group's scatter about its "
+                              "own mean against C_frame, with its chi-square 95 % band, coloured by verdict; middle, "
+                              "the groups' mean errors against C_sys + C_frame / N (chi2(3) 95 % quantile dashed), "
+                              "coloured by installation; right, one fix per group against its reported covariance, "
+                              "with the chi2(3) density.",
+                    "ellipses": f"{name}: at every nominal pose, the reported 95 % position ellipse (mean over the "
+                                "fixes, green) and the paper's (dashed), with one fix's error per installation "
+                                "(orange), all magnified by the stated factor."}
         for p in summary.get("figures", []):
             rel = Path(p).relative_to(ctx.out_dir).as_posix()
-            section.figures.append(Figure(rel, f"{sensor}: {Path(p).stem.split('_', 1)[1].replace('_', ' ')} "
-                                               "(see the module docstring of experiments.figures.validation)."))
-        verdicts += _verdict_rows(summary)
-        fit = summary.get("primary_fit")
-        if fit:
-            fits += _fit_rows(fit)
-            section.paragraphs.append(_fit_paragraph(summary, fit))
-        lin += _linearisation_rows(summary)
-        data["sensors"][sensor] = {
-            "consistent_fraction": summary["consistent_fraction"], "counts": summary["counts"],
-            "consistent_fraction_after_fit": fit and fit["consistent_fraction_after"],
-            "fitted": fit and fit["fitted"], "linearisation_breaks_down": summary["linearisation"]["n_breaks_down"],
-            "seed": seed, "out_dir": out.relative_to(ctx.out_dir).as_posix(), "run": summary.get("run")}
-    section.tables.append(Table("Verdicts per navigation aid (camera or landmark id), nominal primary uncertainty, "
-                                "and the consistent fraction with the fitted primary.",
-                                ["sensor", "aid", "poses", "consistent", "optimistic", "conservative", "insufficient",
-                                 "consistent fraction", "after fit"], verdicts))
-    section.tables.append(Table("Fitted primary uncertainty (maximum likelihood on the even trials, judged on the odd "
-                                "ones). Variance factor: mean NEES / 3 under the nominal model (< 1: conservative).",
-                                ["sensor", "parameter", "nominal", "fitted", "95 % interval", "nominal variance factor",
-                                 "consistent before (held out)", "after (held out)", "after (in sample)"], fits))
-    section.tables.append(Table("Linearisation check at each nominal pose: first-order area, unscented transform / "
-                                "first order, Monte Carlo / first order (breaks down: UT and first order differ by "
-                                "> 10 % in area or sigma_theta).",
-                                ["sensor", "pose", "aid", "distance (m) / off-axis (deg)", "area95 first order (cm2)",
-                                 "UT / FO area", "UT / FO sigma_theta", "MC / FO area", "MC / FO sigma_theta",
-                                 "breaks down"], lin))
+            section.figures.append(Figure(rel, captions[Path(p).stem.split("_", 1)[1]]))
+        levels.append(_level_row(name, summary))
+        paper.append(_paper_row(name, summary))
+        accuracy += _accuracy_rows(name, summary)
+        section.paragraphs.append(_conclusion(name, summary))
+        data["campaigns"][key] = {"levels": summary["levels"], "paper_model": summary["paper_model"],
+                                  "accuracy": summary["accuracy"], "seed": seed, "run": summary.get("run"),
+                                  "out_dir": out.relative_to(ctx.out_dir).as_posix()}
+    section.tables.append(Table("The two-level model at each level (verdict bands: frame, chi-square; systematic and "
+                                "total, clustered by installation).",
+                                ["campaign", "installations", "frame: groups consistent", "frame: pooled mean NEES",
+                                 "systematic: mean NEES", "total: mean NEES", "total: inside 95 % [CP interval]",
+                                 "detected", "outliers"], levels))
+    section.tables.append(Table("The paper's one-level models on the same fixes: variance factor (mean NEES / 3; < 1 "
+                                "conservative, > 1 optimistic) with its 95 % interval, per level.",
+                                ["campaign", "frame", "systematic (group means vs C / N)", "total (single fixes)"],
+                                paper))
+    section.tables.append(Table("Accuracy by band: RMS position and heading error, the RMS of the groups' mean errors "
+                                "(bias) and of the deviations from them (spread), and the RMS over the per-frame "
+                                "prediction (for the sheet estimator the Cramer-Rao bound).",
+                                ["campaign", "band", "fixes", "position RMS (cm)", "heading RMS (deg)",
+                                 "bias RMS (cm)", "spread RMS (cm)", "RMS / CRB position", "RMS / CRB heading"],
+                                accuracy))
     section.data = data
     return section

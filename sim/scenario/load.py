@@ -81,7 +81,7 @@ class ScenarioError(ValueError):
 
 _SENSOR_KEYS = (
     "grey", "illumination_amplitude", "illumination_scale", "illumination_pair_change", "vignetting",
-    "exposure", "shot_noise_gain", "read_noise_sigma", "blur_sigma_px",
+    "exposure", "shot_noise_gain", "read_noise_sigma", "blur_sigma_px", "centroid_offset_px", "edge_offset_px",
 )
 
 _KEYS: dict[str, tuple[str, ...]] = {
@@ -124,6 +124,8 @@ _SENSOR_BOUNDS: dict[str, dict[str, float]] = {
     "shot_noise_gain": {"ge": 0.0},
     "read_noise_sigma": {"ge": 0.0},
     "blur_sigma_px": {"ge": 0.0},
+    "centroid_offset_px": {"ge": 0.0, "lt": 5.0},
+    "edge_offset_px": {"ge": 0.0, "lt": 5.0},
 }
 
 _REQUIRED: Any = object()

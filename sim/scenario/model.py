@@ -63,7 +63,11 @@ class Lens:
 class SensorEffects:
     """Seeded sensor model applied to a clean render (see :mod:`sim.sensor`).
 
-    Grey levels are on the 0-255 scale of the 8-bit output.
+    Grey levels are on the 0-255 scale of the 8-bit output. ``centroid_offset_px`` (overhead) and
+    ``edge_offset_px`` (on-board) declare the simulated camera's own systematic errors, measured against
+    analytic ground truth (``docs/renderer.md``): the standard deviation of a small blob's centroid offset per
+    axis and of a straight edge's perpendicular offset (pixels, fixed for a given view); the two-level error
+    models count them as systematic (``sim.systematics``). A real camera has its own; 0: none declared.
     """
 
     grey: bool = True
@@ -75,6 +79,8 @@ class SensorEffects:
     shot_noise_gain: float = 0.08
     read_noise_sigma: float = 1.5
     blur_sigma_px: float = 0.6
+    centroid_offset_px: float = 0.0
+    edge_offset_px: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ import dataclasses
 import functools
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -50,13 +50,24 @@ import cv2
 import numpy as np
 
 from uncertainty.ellipse import area95
-from uncertainty.landmark import landmark_covariance, landmark_vector, measurement_from_corners, primary_covariance
+from uncertainty.landmark import (
+    CameraMount,
+    landmark_covariance,
+    landmark_vector,
+    measurement_from_corners,
+    primary_covariance,
+    robot_pose,
+)
+from uncertainty.se2 import wrap_angle
+from uncertainty.sheet import SheetCamera, SheetEdges, SheetFit, estimate_pose, residuals
+from uncertainty.sheet_errors import EdgeNoise, SheetModel, systematic_covariance
 from vision.jsonable import jsonable
 from vision.landmark.codec import COLS, ROWS, decode
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.pinhole import PinholeIntrinsics
 
 __all__ = [
+    "ESTIMATORS",
     "REASONS",
     "CodeRead",
     "FrameEdges",
@@ -69,15 +80,23 @@ __all__ = [
     "corners_from_lines",
     "detect_landmarks",
     "find_inner_frame",
+    "find_outer_frame",
     "fit_lines",
     "green_mask",
     "green_regions",
     "initial_quad",
     "inner_frame_edges",
     "measurement_vector",
+    "outer_frame_edges",
+    "predicted_outer_quad",
     "read_code",
     "settle_roi",
+    "sheet_camera",
+    "sheet_edges",
 ]
+
+ESTIMATORS = ("sheet", "paper")
+"""The pose estimators of :func:`detect_landmarks`."""
 
 #: Failure reasons, from the earliest step to the latest (a frame's ``reason`` is the latest one reached).
 REASONS = ("no_green_region", "truncated", "no_frame", "too_small", "low_contrast", "ambiguous_code",
@@ -171,6 +190,12 @@ class LandmarkPipelineConfig:
             ambiguous; more than ``max_ambiguous_cells`` ambiguous cells reject the read ("ambiguous_code"),
             so that a wrong id would need MIN_DISTANCE cells misread with confidence.
         max_ambiguous_cells: see ``ambiguity``.
+
+    Pose (step 5, sheet estimator):
+
+    Attributes:
+        max_pose_rms_px: largest RMS distance (pixels) of the edge points from the projected sheet edges at the
+            fitted pose; above it the detection is "bad_geometry" (measured: <= 0.15 px on landmarks).
     """
 
     hue_deg: tuple[float, float] = (75.0, 165.0)
@@ -215,6 +240,8 @@ class LandmarkPipelineConfig:
     max_black_ratio: float = 0.5
     ambiguity: float = 0.12
     max_ambiguous_cells: int = 1
+
+    max_pose_rms_px: float = 0.5
 
     def __post_init__(self) -> None:
         lo, hi = self.hue_deg
@@ -494,10 +521,11 @@ class FrameEdges:
         return tuple(self.points[self.side == k] for k in range(4))
 
 
-def _perpendicular_scales(quad: np.ndarray, layout: LandmarkLayout) -> np.ndarray:
-    """Pixels per metre across each side (top, right, bottom, left), from the adjacent sides' lengths."""
+def _perpendicular_scales(quad: np.ndarray, layout: LandmarkLayout, frame: str = "inner") -> np.ndarray:
+    """Pixels per metre across each side (top, right, bottom, left) of the ``frame`` ("inner" or "outer")
+    quadrilateral ``quad``, from the adjacent sides' lengths."""
     side = np.linalg.norm(quad[_NEXT] - quad, axis=1)
-    iw, ih = layout.inner_frame_size
+    iw, ih = layout.inner_frame_size if frame == "inner" else layout.outer_frame_size
     vertical = 0.5 * (side[1] + side[3]) / ih     # across top/bottom: along the vertical sides
     horizontal = 0.5 * (side[0] + side[2]) / iw   # across left/right
     return np.array([vertical, horizontal, vertical, horizontal])
@@ -532,30 +560,56 @@ def inner_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np
     are at integer (u, v), as in ``cv2.remap``. None when no quadrilateral can be formed.
     """
     u0, v0 = roi[0], roi[1]
-    offset = np.array([u0, v0], dtype=float)
     if quad is None:
         if mask is None:
             raise ValueError("inner_frame_edges needs the ROI's green mask or a quadrilateral")
         q_local = initial_quad(mask)
         if q_local is None:
             return None
-        q = q_local + offset
+        q = q_local + np.array([u0, v0], dtype=float)
     else:
         q = np.asarray(quad, dtype=float).reshape(4, 2)
-        q_local = q - offset
-    a = q_local
-    d = q_local[_NEXT] - a
-    length = np.sqrt((d * d).sum(axis=1))
-    if np.any(length < 2.0):
-        return None
-    t_hat = d / length[:, None]
-    normal = np.column_stack([t_hat[:, 1], -t_hat[:, 0]])   # outward for a clockwise (on screen) quad
     if search_px is None:
         scale = _perpendicular_scales(q, layout)
         r_out = np.maximum(config.search_out * layout.frame_band * scale, config.min_search_px)
         r_in = np.maximum(config.search_in * min(layout.gap) * scale, config.min_search_px)
     else:
         r_out = r_in = np.full(4, float(search_px))
+    return _scan_sides(grey, roi, q, r_in, r_out, -1.0, config)
+
+
+def outer_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], quad: np.ndarray,
+                      layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+                      search_px: float | None = None) -> FrameEdges | None:
+    """The outer edges of the black frame band (the black -> white step to the quiet zone), scanned like
+    :func:`inner_frame_edges` across the sides of ``quad`` (4, 2, image pixels, TL, TR, BR, BL of the OUTER
+    frame, e.g. predicted from the inner corners by :func:`predicted_outer_quad`): the maximum of the outward
+    INCREASE of grey level, searched ``search_in`` of the band inwards and half the quiet zone outwards (at
+    least ``min_search_px`` each way), or ``search_px`` each way."""
+    q = np.asarray(quad, dtype=float).reshape(4, 2)
+    if search_px is None:
+        scale = _perpendicular_scales(q, layout, "outer")
+        r_in = np.maximum(config.search_in * layout.frame_band * scale, config.min_search_px)
+        r_out = np.maximum(0.5 * layout.margin * scale, config.min_search_px)
+    else:
+        r_out = r_in = np.full(4, float(search_px))
+    return _scan_sides(grey, roi, q, r_in, r_out, 1.0, config)
+
+
+def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray, r_in: np.ndarray,
+                r_out: np.ndarray, polarity: float, config: LandmarkPipelineConfig) -> FrameEdges | None:
+    """Scan lines across the sides of the quadrilateral ``q`` (image pixels), ``r_in`` / ``r_out`` (4,) pixels
+    inwards / outwards; the edge is the maximum of the outward change of grey level of sign ``polarity`` (-1:
+    a decrease, +1: an increase) at sub-pixel precision (:func:`inner_frame_edges` explains the steps)."""
+    u0, v0 = roi[0], roi[1]
+    offset = np.array([u0, v0], dtype=float)
+    a = q - offset
+    d = a[_NEXT] - a
+    length = np.sqrt((d * d).sum(axis=1))
+    if np.any(length < 2.0):
+        return None
+    t_hat = d / length[:, None]
+    normal = np.column_stack([t_hat[:, 1], -t_hat[:, 0]])   # outward for a clockwise (on screen) quad
     h = config.sample_step_px
     n_in = np.ceil(r_in / h).astype(int) + 1        # one extra sample each way for the derivative
     n_out = np.ceil(r_out / h).astype(int) + 1
@@ -574,7 +628,7 @@ def inner_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np
     mapx = base[:, 0:1] + s[None, :] * nrm[:, 0:1]                                    # (N, S)
     mapy = base[:, 1:2] + s[None, :] * nrm[:, 1:2]
     prof = cv2.remap(grey, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    diff = prof[:, :-1] - prof[:, 1:]                   # outward decrease between samples m and m + 1
+    diff = (prof[:, 1:] - prof[:, :-1]) * np.float32(polarity)   # outward change of the sought sign
     grad = np.empty_like(prof)
     grad[:, 0] = grad[:, -1] = -np.inf
     grad[:, 1:-1] = (diff[:, :-1] + diff[:, 1:]) * np.float32(0.5 / h)   # central difference, levels / px
@@ -617,6 +671,7 @@ class FrameFit:
         rms_px: per side, RMS distance of the inlier edge points from the fitted line.
         n_points, n_inliers: per side, edge points found and kept.
         reason: None, or why no frame was found ("no_frame").
+        edges: the last pass's edge points, and ``inliers`` (N,) the ones the line fit kept.
     """
 
     corners: np.ndarray | None
@@ -625,6 +680,8 @@ class FrameFit:
     n_points: tuple[int, ...]
     n_inliers: tuple[int, ...]
     reason: str | None = None
+    edges: FrameEdges | None = None
+    inliers: np.ndarray | None = None
 
 
 def fit_lines(points: np.ndarray | list[np.ndarray] | tuple[np.ndarray, ...], side: np.ndarray | None = None,
@@ -715,22 +772,57 @@ def find_inner_frame(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np.
     agrees with the green blob's (``green_area_px``, default: the ROI mask's blob; within
     ``max_area_ratio``); otherwise ``reason="no_frame"``. The blob is the ROI mask's largest, or with
     ``centre`` (image pixels, e.g. the centre of :attr:`GreenRegion.bbox`) the largest enclosing it."""
-    empty = FrameFit(None, None, (), (), (), "no_frame")
     contour = _largest_contour(mask, None if centre is None else (centre[0] - roi[0], centre[1] - roi[1]))
     if contour is None:
-        return empty
+        return _NO_FRAME
     if green_area_px is None:
         green_area_px = float(cv2.contourArea(contour))
     q0 = initial_quad(mask, contour)
     if q0 is None:
-        return empty
-    corners = q0 + np.array([roi[0], roi[1]], dtype=float)
-    lines = None
+        return _NO_FRAME
+
+    def scan(quad: np.ndarray, first: bool) -> FrameEdges | None:
+        return inner_frame_edges(grey, roi, None, layout, config, quad=quad,
+                                 search_px=None if first else config.refine_search_px)
+
+    return _fit_frame(scan, q0 + np.array([roi[0], roi[1]], dtype=float), roi, green_area_px, config)
+
+
+def predicted_outer_quad(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """The outer frame's corners TL, TR, BR, BL (4, 2, image pixels) predicted from the inner-frame corners
+    through their homography (the sheet is planar)."""
+    Hm = cv2.getPerspectiveTransform(layout.inner_corners().astype(np.float32),
+                                     np.asarray(inner_corners, dtype=np.float32).reshape(4, 2))
+    return cv2.perspectiveTransform(layout.outer_corners().reshape(1, 4, 2), Hm).reshape(4, 2)
+
+
+def find_outer_frame(grey: np.ndarray, roi: tuple[int, int, int, int], inner_corners: np.ndarray,
+                     layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG
+                     ) -> FrameFit:
+    """The four outer edges of the black frame band of one ROI, started from the quadrilateral that the inner
+    corners predict (:func:`predicted_outer_quad`) and refined like :func:`find_inner_frame`
+    (:func:`outer_frame_edges`); ``reason="no_frame"`` when they cannot be found (a far sheet whose quiet zone
+    is under a pixel, a sheet on a white wall)."""
+    start = predicted_outer_quad(inner_corners, layout)
+
+    def scan(quad: np.ndarray, first: bool) -> FrameEdges | None:
+        return outer_frame_edges(grey, roi, quad, layout, config, search_px=None if first else config.refine_search_px)
+
+    return _fit_frame(scan, start, roi, None, config)
+
+
+_NO_FRAME = FrameFit(None, None, (), (), (), "no_frame")
+
+
+def _fit_frame(scan: Callable[[np.ndarray, bool], FrameEdges | None], corners: np.ndarray,
+               roi: tuple[int, int, int, int], green_area_px: float | None, config: LandmarkPipelineConfig
+               ) -> FrameFit:
+    """``config.passes`` rounds of ``scan`` (edge points across the current quadrilateral), :func:`fit_lines`
+    and :func:`corners_from_lines`, with the checks of :func:`find_inner_frame`."""
     for p in range(config.passes):
-        edges = inner_frame_edges(grey, roi, None, layout, config, quad=corners,
-                                  search_px=None if p == 0 else config.refine_search_px)
+        edges = scan(corners, p == 0)
         if edges is None:
-            return empty
+            return _NO_FRAME
         counts = edges.counts
         need = np.maximum(config.min_edge_points, config.min_edge_fraction * np.asarray(edges.n_scanned))
         if np.any(np.asarray(counts) < need):
@@ -743,7 +835,7 @@ def find_inner_frame(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np.
         corners = corners_from_lines(lines)
         if not _valid_quad(corners, roi, green_area_px, config):
             return FrameFit(None, lines, tuple(float(v) for v in rms), counts, inliers, "no_frame")
-    return FrameFit(corners, lines, tuple(float(v) for v in rms), counts, inliers, None)
+    return FrameFit(corners, lines, tuple(float(v) for v in rms), counts, inliers, None, edges, keep)
 
 
 def _valid_quad(corners: np.ndarray, roi: tuple[int, int, int, int], green_area_px: float | None,
@@ -941,14 +1033,19 @@ class LandmarkDetection:
 
     Attributes:
         id: the landmark id read from the code.
-        pose: robot pose [x, y, theta] in the world (eq. 12-13 with the camera mounting), or None
-            (``reason`` says why: "unknown_id" for an id the scenario does not list, "bad_geometry").
-        cov: 3x3 predicted covariance of ``pose`` (eq. 24-29), or None.
+        pose: robot pose [x, y, theta] in the world, or None (``reason`` says why: "unknown_id" for an id the
+            scenario does not list, "bad_geometry"): by the sheet estimator (all the sheet's edges,
+            :mod:`uncertainty.sheet`) or the paper's (eq. 9-13 with the camera mounting), see ``estimator``.
+        cov: 3x3 covariance of ``pose``, ``cov_frame + cov_sys`` (sheet estimator) or eq. 24-29 (paper's).
         area95_cm2: area of its 95 % position ellipse (cm²), or None.
         corners_px: (4, 2) inner-frame corners TL, TR, BR, BL of the SHEET (relabelled if ``rotated``).
         rotated: the sheet appears upside down in the image.
         reason: None, or why there is no pose.
-        diagnostics: ROI, edge points and line fit residuals per side, code read details, P and L.
+        diagnostics: ROI, edge points and line fit residuals per side, code read details, P and L, the sheet
+            fit (cost, points, modes).
+        cov_frame, cov_sys: the per-frame and systematic parts of ``cov`` (sheet estimator;
+            :mod:`uncertainty.sheet_errors`); None for the paper's estimator, whose model has one level.
+        estimator: "sheet" or "paper".
     """
 
     id: int
@@ -959,14 +1056,23 @@ class LandmarkDetection:
     rotated: bool
     reason: str | None = None
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    cov_frame: np.ndarray | None = None
+    cov_sys: np.ndarray | None = None
+    estimator: str = "sheet"
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready record (``id``, ``pose``, ``cov``, ``area95_cm2``, ``corners_px``, ``rotated``,
-        ``reason``, ``diagnostics``)."""
+        """JSON-ready record (``id``, ``estimator``, ``pose``, ``cov``, ``cov_frame``, ``cov_sys``,
+        ``area95_cm2``, ``corners_px``, ``rotated``, ``reason``, ``diagnostics``)."""
+        def matrix(m: np.ndarray | None) -> list | None:
+            return None if m is None else np.asarray(m, dtype=float).tolist()
+
         return {
             "id": int(self.id),
+            "estimator": self.estimator,
             "pose": None if self.pose is None else [float(v) for v in self.pose],
-            "cov": None if self.cov is None else np.asarray(self.cov, dtype=float).tolist(),
+            "cov": matrix(self.cov),
+            "cov_frame": matrix(self.cov_frame),
+            "cov_sys": matrix(self.cov_sys),
             "area95_cm2": None if self.area95_cm2 is None else float(self.area95_cm2),
             "corners_px": np.round(np.asarray(self.corners_px, dtype=float), 4).tolist(),
             "rotated": bool(self.rotated),
@@ -1016,7 +1122,8 @@ def _rank(reason: str) -> int:
 def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float],
                      focal: float, mount: Any, landmark_poses: Mapping[int, Any],
                      layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
-                     sigma_px: float = 1.0) -> LandmarkResult:
+                     sigma_px: float = 1.0, *, estimator: str = "sheet",
+                     sheet_model: SheetModel | Mapping[int, SheetModel] | None = None) -> LandmarkResult:
     """Steps 1-5 (paper 2.2, 3.3) on one RGB image: every coded landmark in view, its id, inner-frame
     corners, the robot pose from it and the pose's predicted covariance.
 
@@ -1025,17 +1132,36 @@ def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float |
         K: the camera's intrinsics (pixels), :class:`vision.pinhole.PinholeIntrinsics`.
         pixel_pitch: CCD pixel size (m), scalar or (u, v) (eq. 25-26: sigma = pixel size).
         focal: focal length (m), the paper's lambda.
-        mount: the camera's mounting on the robot, :class:`uncertainty.landmark.CameraMount` (x, y, yaw).
-        landmark_poses: id -> X_L = [x, y, theta] of the landmarks known a priori (theta = the outward
-            normal); an id read but not listed gives a detection with ``pose`` None and reason "unknown_id".
-        sigma_px: the primary uncertainty in pixels (1 pixel in the paper).
+        mount: the camera's mounting on the robot, :class:`uncertainty.landmark.CameraMount` (x, y, yaw; the
+            sheet estimator also reads its height z and pitch).
+        landmark_poses: id -> ``[x, y, theta]`` or ``[x, y, theta, z]`` of the landmarks known a priori
+            (theta = the outward normal, z the sheet centre's height; without z the sheet estimator takes the
+            camera's height); an id read but not listed gives a detection with ``pose`` None and reason
+            "unknown_id".
+        sigma_px: the primary uncertainty of the paper's model, pixels (1 pixel in the paper).
+        estimator: "sheet" (default): the robot pose fitted to all the sheet's edges, inner and outer frame
+            (:mod:`uncertainty.sheet`), with ``cov = cov_frame + cov_sys`` (:mod:`uncertainty.sheet_errors`);
+            "paper": eq. 9-13 on the four inner corners with the covariance of eq. 24-29.
+        sheet_model: what the sheet estimator knows of its errors (:class:`uncertainty.sheet_errors.SheetModel`,
+            or one per landmark id):
+            the calibrated per-frame edge noise (the weights and ``cov_frame``; without it each edge's noise is
+            estimated from its line fit's residuals) and the standard deviations of what the estimator takes as
+            known but an installation may get wrong (landmark placement, camera mount, edge offsets), for
+            ``cov_sys``; None: residual-based weights and no systematic part.
 
-    L (eq. 9-10, with v_l the physical half-length of the inner frame's vertical edge), the pose (eq.
+    Paper: L (eq. 9-10, with v_l the physical half-length of the inner frame's vertical edge), the pose (eq.
     12-13 corrected) and C_R = J_L J_P C_P J_P^T J_L^T (eq. 24-29) come from :mod:`uncertainty.landmark`.
-    Ordinary failures are reported in the result; ValueError for an image that is not (H, W, 3) uint8 or
-    not of the camera's size.
+    Sheet: the outer frame edges are found from the inner corners (:func:`find_outer_frame`); the fit starts
+    from the paper's pose and its mirror image (the sign of the sheet's yaw is the weakly observed direction);
+    when both starts end in distinct minima whose costs do not rule one out, ``cov_frame`` is the second moment
+    of the two-mode mixture about the reported (better) mode, so the covariance covers the ambiguity. A fit
+    whose RMS residual exceeds ``config.max_pose_rms_px`` is "bad_geometry": the edges do not fit the sheet
+    that was decoded. Ordinary failures are reported in the result; ValueError for an image that is not (H, W,
+    3) uint8 or not of the camera's size, or an unknown ``estimator``.
     """
     t_start = time.perf_counter()
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
     img = check_rgb(rgb, K)
     timings = {"segment": 0.0, "edges": 0.0, "code": 0.0, "pose": 0.0}
     t0 = time.perf_counter()
@@ -1091,8 +1217,13 @@ def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float |
             "edge_points": list(fit.n_points), "edge_inliers": list(fit.n_inliers),
             "line_rms_px": list(fit.rms_px), "code": code_diag,
         }
-        det = LandmarkDetection(int(code.id), None, None, None, code.corners, code.rotated, None, diag)
+        det = LandmarkDetection(int(code.id), None, None, None, code.corners, code.rotated, None, diag,
+                                estimator=estimator)
         _pose(det, K, pixel_pitch, focal, mount, landmark_poses, layout, sigma_px)
+        if estimator == "sheet" and det.pose is not None:
+            outer = find_outer_frame(edge_img, region.roi, fit.corners, layout, config)
+            model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
+            _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model)
         timings["pose"] += (time.perf_counter() - t0) * 1e3
         if det.reason is not None and _rank(det.reason) > _rank(best_reason):
             best_reason = det.reason
@@ -1114,7 +1245,7 @@ def _pose(det: LandmarkDetection, K: PinholeIntrinsics, pixel_pitch: float | tup
     if det.id not in landmark_poses:
         det.reason = "unknown_id"
         return
-    X_L = np.asarray(landmark_poses[det.id], dtype=float)
+    X_L, _ = _known_landmark(landmark_poses[det.id])
     C_P = np.asarray(primary_covariance(_pitch(pixel_pitch), sigma_px), dtype=float)
     try:
         X_R, C_R = landmark_covariance(P, C_P, focal, v_l, X_L, mount)
@@ -1129,3 +1260,127 @@ def _pose(det: LandmarkDetection, K: PinholeIntrinsics, pixel_pitch: float | tup
         return
     det.pose = X_R
     det.cov = C_R
+
+
+def _known_landmark(value: Any) -> tuple[np.ndarray, float | None]:
+    """``([x, y, theta], z or None)`` of a ``landmark_poses`` entry."""
+    a = np.asarray(value, dtype=float).ravel()
+    if a.shape not in ((3,), (4,)) or not np.all(np.isfinite(a)):
+        raise ValueError(f"a landmark pose must be a finite [x, y, theta] or [x, y, theta, z], got {value!r}")
+    return a[:3], (float(a[3]) if a.size == 4 else None)
+
+
+@functools.lru_cache(maxsize=8)
+def sheet_edges(layout: LandmarkLayout = DEFAULT_LAYOUT, t_range: tuple[float, float] = (0.12, 0.88)) -> SheetEdges:
+    """The sheet's edges for :mod:`uncertainty.sheet`: the inner frame's four sides (edges 0-3: top, right,
+    bottom, left) and the outer frame's (4-7), centred on the sheet."""
+    return SheetEdges.rectangles({"inner": layout.inner_frame_size, "outer": layout.outer_frame_size}, t_range)
+
+
+def sheet_camera(K: PinholeIntrinsics, mount: Any) -> SheetCamera:
+    """The estimator's camera: intrinsics ``K`` and the mount (x, y, z, yaw, pitch) of a ``CameraMount``."""
+    return SheetCamera(K.fx, K.fy, K.cx, K.cy, float(mount.x), float(mount.y), float(getattr(mount, "z", 0.0)),
+                       float(mount.yaw), float(getattr(mount, "pitch", 0.0)))
+
+
+#: Floor (pixels) of an edge's noise estimated from its line fit's residuals.
+EDGE_SIGMA_FLOOR_PX = 0.01
+
+
+def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool) -> np.ndarray:
+    """(4,) edge-point noise per side (pixels): from the calibrated ``noise`` scaled by each side's gradient
+    strength (:meth:`EdgeNoise.sigma`) or, without it, the line fit's inlier RMS with the small-sample
+    correction ``sqrt(n / (n - 2))`` (two line parameters); floored at :data:`EDGE_SIGMA_FLOOR_PX`."""
+    if noise is not None:
+        keep = fit.inliers
+        side = fit.edges.side[keep]
+        strength = np.bincount(side, weights=fit.edges.strength[keep], minlength=4) / np.maximum(
+            np.bincount(side, minlength=4), 1)
+        return np.maximum(noise.sigma(strength, np.full(4, outer)), EDGE_SIGMA_FLOOR_PX)
+    n = np.asarray(fit.n_inliers, dtype=float)
+    rms = np.asarray(fit.rms_px, dtype=float)
+    return np.maximum(rms * np.sqrt(n / np.maximum(n - 2.0, 1.0)), EDGE_SIGMA_FLOOR_PX)
+
+
+def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: PinholeIntrinsics, mount: Any,
+                landmark: Any, layout: LandmarkLayout, config: LandmarkPipelineConfig,
+                model: SheetModel | None) -> None:
+    """Replace the paper's pose of ``det`` by the sheet estimator's (module :mod:`uncertainty.sheet`), with
+    ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check)."""
+    X_L, z_l = _known_landmark(landmark)
+    cam = sheet_camera(K, mount)
+    z_l = cam.z if z_l is None else z_l
+    edges = sheet_edges(layout, config.scan_t_range)
+    flip = 2 if det.rotated else 0                          # image side k is sheet side k + 2 upside down
+    pts, lab, sigma = [], [], np.full(len(edges), np.inf)
+    for fit, base in ((inner, 0), (outer, 4)):
+        if fit.corners is None or fit.edges is None:
+            continue
+        keep = fit.inliers
+        pts.append(fit.edges.points[keep])
+        lab.append(base + (fit.edges.side[keep] + flip) % 4)
+        sigma[base + (np.arange(4) + flip) % 4] = _edge_sigma(fit, None if model is None else model.noise, base == 4)
+    points, labels = np.concatenate(pts), np.concatenate(lab)
+    L = np.asarray(det.diagnostics["L"], dtype=float)
+    mirror = robot_pose(X_L, [L[0], L[1], -L[2]], CameraMount(mount.x, mount.y, mount.yaw))
+    try:
+        fit = estimate_pose(points, labels, sigma, np.stack([det.pose, mirror]), X_L, z_l, edges, cam,
+                            pitch_sigma=None if model is None else model.pitch_sigma)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        _bad_geometry(det, str(exc))
+        return
+    r = residuals(fit.pose, X_L, z_l, edges, cam.shift(pitch=fit.pitch), points, labels)
+    rms = float(np.sqrt(np.mean(r * r)))
+    cov_frame, weights = _mixture(fit)
+    det.diagnostics["sheet"] = {"outer_found": outer.corners is not None, "outer_rms_px": list(outer.rms_px),
+                                "edges": {"inner": _edge_summary(inner), "outer": _edge_summary(outer)},
+                                "n_points": fit.n_points, "cost": fit.cost, "rms_px": rms,
+                                "iterations": fit.iterations, "converged": fit.converged, "pitch_rad": fit.pitch,
+                                "modes": [{"pose": m.tolist(), "cost": c, "weight": w}
+                                          for (m, c), w in zip(fit.modes, weights, strict=True)],
+                                "sigma_px": [None if not np.isfinite(v) else float(v) for v in sigma],
+                                "paper_pose": [float(v) for v in det.pose]}
+    if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):
+        _bad_geometry(det, f"the sheet's edges do not fit: RMS residual {rms:.3f} px, converged {fit.converged}")
+        return
+    use = np.isfinite(sigma)
+    cov_sys = np.zeros((3, 3)) if model is None else systematic_covariance(
+        fit.pose, X_L, z_l, edges, cam, np.where(use, sigma, 1.0), model.systematics, use=use,
+        pitch_sigma=model.pitch_sigma)[0]
+    det.pose, det.cov_frame, det.cov_sys = fit.pose, cov_frame, cov_sys
+    det.cov = cov_frame + cov_sys
+    det.area95_cm2 = float(area95(det.cov)) * 1e4
+
+
+def _edge_summary(fit: FrameFit) -> dict[str, Any] | None:
+    """Per side (image order top, right, bottom, left): the fitted line [a, b, c], its inliers, their RMS
+    distance and mean gradient strength (grey levels per pixel) -- for the on-board camera's noise calibration."""
+    if fit.corners is None or fit.edges is None:
+        return None
+    keep = fit.inliers
+    side = fit.edges.side[keep]
+    strength = np.bincount(side, weights=fit.edges.strength[keep], minlength=4) / np.maximum(
+        np.bincount(side, minlength=4), 1)
+    return {"lines": np.asarray(fit.lines).tolist(), "n_inliers": list(fit.n_inliers),
+            "rms_px": list(fit.rms_px), "strength": strength.tolist(), "corners_px": np.asarray(fit.corners).tolist()}
+
+
+def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:
+    """The covariance of the fit about its best mode and the modes' weights: with one mode ``fit.cov``; with
+    several, weights ``exp(-(cost_i - cost_best) / 2)`` (normalised) and ``sum_i w_i (C + d_i d_i^T)``,
+    ``d_i`` the mode's offset from the best (``C`` the fit's covariance, the same at nearby minima)."""
+    costs = np.array([c for _, c in fit.modes])
+    w = np.exp(-0.5 * (costs - costs.min()))
+    w /= w.sum()
+    C = fit.cov.copy()
+    for (m, _), wi in zip(fit.modes, w, strict=True):
+        d = m - fit.pose
+        d[2] = wrap_angle(d[2])
+        C += wi * np.outer(d, d)
+    return 0.5 * (C + C.T), [float(v) for v in w]
+
+
+def _bad_geometry(det: LandmarkDetection, why: str) -> None:
+    det.reason = "bad_geometry"
+    det.pose = det.cov = det.cov_frame = det.cov_sys = det.area95_cm2 = None
+    det.diagnostics["geometry_error"] = why

@@ -66,6 +66,8 @@ from scipy.ndimage import median_filter
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
+from uncertainty.overhead import RADIUS_NORM, untilt
+from uncertainty.overhead_errors import CalibrationErrors
 from vision.overhead.calibration import OverheadCalibration, PrimaryMaps
 
 __all__ = [
@@ -78,13 +80,19 @@ __all__ = [
     "detect_dots",
     "detect_dots_full",
     "disc_centroid_offset",
+    "extrinsic_refit_covariance",
     "fit_calibration",
+    "fit_extrinsics",
     "fit_lens",
+    "fit_radial_variances",
     "match_dots",
     "mount_displacements",
+    "mounted_calibration",
     "nominal_calibration",
+    "parameter_covariance",
     "residuals_corrected",
     "sigma_maps",
+    "systematic_modes",
 ]
 
 DEFAULT_TERMS = 4
@@ -93,8 +101,6 @@ GRID_SHAPE = (33, 25)
 """(columns, rows) of the primary-map grid over the CCD (about 20 px cells on 640 x 480)."""
 SIGMA_FLOOR_PX = 0.02
 """Floor of every primary-map sigma (corrected pixels): no pixel is ever claimed exact."""
-RADIUS_NORM = 200.0
-"""Internal normalisation of the radius (px) for the polynomial coefficients and the map basis."""
 MAP_POWERS = (1, 2, 3)
 """Even powers rho^(2k) of the radial and tangential variance polynomials (plus a shared constant)."""
 OUTLIER_SIGMA = 5.0
@@ -516,6 +522,115 @@ def fit_lens(uv: np.ndarray, world: np.ndarray, initial: _Geometry | OverheadCal
     return LensFit(geo, inliers, res, heldout, offset)
 
 
+# ------------------------------------------------------------------------------------------ fit uncertainty
+def _lens_jacobian(geo: _Geometry, world: np.ndarray, free: Sequence[int]) -> np.ndarray:
+    """d(raw pixels) / d(parameters ``free`` of :meth:`_Geometry.vector`) at ``world`` points, (2n, len(free)),
+    by central differences."""
+    p0 = geo.vector()
+    cols = []
+    for k in free:
+        h = 1e-6 * max(abs(p0[k]), 1e-2)
+        plus, minus = p0.copy(), p0.copy()
+        plus[k] += h
+        minus[k] -= h
+        d = (_Geometry.from_vector(plus, geo.z).project(world) - _Geometry.from_vector(minus, geo.z).project(world))
+        cols.append(d.ravel() / (2.0 * h))
+    return np.column_stack(cols)
+
+
+def parameter_covariance(geo: _Geometry, uv: np.ndarray, world: np.ndarray, free: Sequence[int] | None = None
+                         ) -> np.ndarray:
+    """Covariance (p, p) of the fitted parameters (:meth:`_Geometry.vector`, ``p = 5 + terms``) from the
+    matched inliers ``uv`` / ``world`` of the least-squares fit: the heteroscedasticity-consistent sandwich
+    ``(J^T J)^-1 J^T diag(e^2) J (J^T J)^-1 n / (n - p)`` (HC1) of the raw-pixel reprojection residuals ``e``
+    over the ``free`` parameters (default all); rows and columns of the parameters held fixed are zero."""
+    p = len(geo.vector())
+    free = list(range(p)) if free is None else list(free)
+    J = _lens_jacobian(geo, world, free)
+    e = (geo.project(world) - np.asarray(uv, dtype=float)).ravel()
+    ok = np.isfinite(e) & np.all(np.isfinite(J), axis=1)
+    J, e = J[ok], e[ok]
+    A = np.linalg.inv(J.T @ J)
+    meat = (J * (e * e)[:, None]).T @ J
+    n = len(e)
+    cov_free = A @ meat @ A * n / max(n - len(free), 1)
+    out = np.zeros((p, p))
+    out[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
+    return out
+
+
+def extrinsic_refit_covariance(geo: _Geometry, uv: np.ndarray, world: np.ndarray, intrinsic_cov: np.ndarray
+                               ) -> np.ndarray:
+    """Covariance (p, p) of a camera calibrated on a stand, then mounted and its x, y, yaw refitted
+    (:func:`fit_extrinsics`) to ``uv`` / ``world``: the lens block of ``intrinsic_cov`` (the stand fit's
+    :func:`parameter_covariance`), the refit's own noise, and the correlation the refit takes from the lens
+    error (``dq = A dl`` with ``A = -(J_q^T J_q)^-1 J_q^T J_l``, ``q`` = x, y, yaw, ``l`` the lens)."""
+    p = len(geo.vector())
+    ext, lens = [p - 3, p - 2, p - 1], list(range(p - 3))
+    J_q = _lens_jacobian(geo, world, ext)
+    J_l = _lens_jacobian(geo, world, lens)
+    ok = np.all(np.isfinite(J_q), axis=1) & np.all(np.isfinite(J_l), axis=1)
+    A = -np.linalg.solve(J_q[ok].T @ J_q[ok], J_q[ok].T @ J_l[ok])
+    S_l = np.asarray(intrinsic_cov, dtype=float)[np.ix_(lens, lens)]
+    S_q = parameter_covariance(geo, uv, world, ext)[np.ix_(ext, ext)]
+    out = np.zeros((p, p))
+    out[np.ix_(lens, lens)] = S_l
+    out[np.ix_(ext, lens)] = A @ S_l
+    out[np.ix_(lens, ext)] = S_l @ A.T
+    out[np.ix_(ext, ext)] = A @ S_l @ A.T + S_q
+    return 0.5 * (out + out.T)
+
+
+def systematic_modes(geo: _Geometry, world: np.ndarray, free: Sequence[int], *, tilt_step: float = 1e-3,
+                     height_step: float = 1e-3) -> dict[str, list[float]]:
+    """How the calibration's ``free`` parameters absorb what its model cannot represent, per unit of it: a
+    tilt of the optical axis about world x and about world y (rad) and a camera height off the assumed one
+    (m). For each, the pattern ``world`` points are projected by the fitted model ``geo`` so perturbed (the
+    stand-in for the true camera) and the free parameters are refitted to them, linearised: the change of
+    :meth:`_Geometry.vector` per unit. ``uncertainty.overhead_errors`` uses these to predict the error a tilt
+    or a height error leaves after the calibration workflow's fit."""
+    J = _lens_jacobian(geo, world, free)
+    base = geo.project(world)
+    pos = (float(geo.xy[0]), float(geo.xy[1]), float(geo.z))
+    out: dict[str, list[float]] = {}
+    for name, step in (("tilt_x", tilt_step), ("tilt_y", tilt_step), ("height", height_step)):
+        if name == "height":
+            moved = dataclasses.replace(geo, z=geo.z + step).project(world)
+        else:
+            tilt = (step, 0.0) if name == "tilt_x" else (0.0, step)
+            moved = geo.project(untilt(world, pos, tilt))
+        d = (moved - base).ravel()
+        ok = np.isfinite(d) & np.all(np.isfinite(J), axis=1)
+        delta = np.zeros(len(geo.vector()))
+        delta[list(free)] = np.linalg.lstsq(J[ok], d[ok], rcond=None)[0] / step
+        out[name] = [float(v) for v in delta]
+    return out
+
+
+def fit_extrinsics(uv: np.ndarray, world: np.ndarray, calib: OverheadCalibration) -> tuple[OverheadCalibration,
+                                                                                          np.ndarray]:
+    """The camera's x, y and yaw refitted to matched detections ``uv`` / pattern points ``world`` with the
+    lens (centre, theta(r)) and the height of ``calib`` held: the second step of a camera calibrated on a stand
+    and then mounted (robust like :func:`fit_lens`). Returns the calibration with the new pose and the inlier
+    mask."""
+    geo = _Geometry.from_calibration(calib)
+    uv = np.asarray(uv, dtype=float)
+    world = np.asarray(world, dtype=float)
+    inl = np.ones(len(uv), dtype=bool)
+    for _ in range(3):
+        def fun(q: np.ndarray, keep: np.ndarray = inl, base: _Geometry = geo) -> np.ndarray:
+            g = dataclasses.replace(base, xy=q[:2], yaw=float(q[2]))
+            return np.nan_to_num(g.project(world[keep]) - uv[keep], nan=50.0).ravel()
+
+        sol = least_squares(fun, np.r_[geo.xy, geo.yaw], method="lm", xtol=1e-12, ftol=1e-12)
+        geo = dataclasses.replace(geo, xy=sol.x[:2], yaw=float(sol.x[2]))
+        res = np.hypot(*(geo.project(world) - uv).T)
+        sigma = _local_sigma(np.hypot(*(uv - geo.center).T), np.nan_to_num(res, nan=1e9))
+        inl = np.nan_to_num(res, nan=1e9) < np.maximum(OUTLIER_SIGMA * sigma, MIN_OUTLIER_PX)
+    out = dataclasses.replace(calib, position=(float(geo.xy[0]), float(geo.xy[1]), float(geo.z)), yaw=float(geo.yaw))
+    return out, inl
+
+
 # ------------------------------------------------------------------------------------------ matching
 def _mutual_nearest(det: np.ndarray, pred: np.ndarray, gate: np.ndarray) -> np.ndarray:
     """Pairs (m, 2) [detection, prediction] that are each other's nearest within ``gate`` (per prediction)."""
@@ -633,7 +748,7 @@ def _design(rho: np.ndarray) -> np.ndarray:
     return np.stack([rho ** (2 * k) for k in MAP_POWERS], axis=-1)
 
 
-def _fit_variances(r: np.ndarray, qr2: np.ndarray, qt2: np.ndarray) -> np.ndarray:
+def fit_radial_variances(r: np.ndarray, qr2: np.ndarray, qt2: np.ndarray) -> np.ndarray:
     """Coefficients [c0, c_r..., c_t...] of p_r(rho) = c0 + sum c_rk rho^2k, p_t likewise (shared c0),
     least squares on the squared raw-equivalent residuals, reweighted by 1 / p^2 (var(q^2) ~ p^2)."""
     rho = r / RADIUS_NORM
@@ -675,7 +790,7 @@ def sigma_maps(calib: OverheadCalibration, uv: np.ndarray, errors: np.ndarray, r
     g_r, g_t = geo.gains(r)
     qr2 = np.mean((e_r / g_r[:, None]) ** 2, axis=1)
     qt2 = np.mean((e_t / g_t[:, None]) ** 2, axis=1)
-    coef = _fit_variances(r, qr2, qt2)
+    coef = fit_radial_variances(r, qr2, qt2)
     m = len(MAP_POWERS)
     gu, gv = _grid(calib.image_size, grid_shape)
     U, V = np.meshgrid(gu, gv)
@@ -779,8 +894,34 @@ def fit_calibration(uv: np.ndarray, world: np.ndarray, image_size: tuple[int, in
                     "focal_px": None if nominal_focal_px is None else float(nominal_focal_px)},
     }
     m.update(meta or {})
-    calib = dataclasses.replace(base, maps=maps, meta=m)
+    pts = world[inl]
+    errors = CalibrationErrors("in_place", parameter_covariance(geo, uv_c[inl], pts),
+                               {k: tuple(v) for k, v in systematic_modes(geo, pts, range(len(geo.vector()))).items()})
+    calib = dataclasses.replace(base, maps=maps, meta=m, errors=errors)
     return (calib, fit) if return_fit else calib
+
+
+def mounted_calibration(stand: OverheadCalibration, uv: np.ndarray, world: np.ndarray,
+                        position: Sequence[float], yaw: float) -> OverheadCalibration:
+    """A camera calibrated on a stand (``stand``: the lens, fitted with the camera vertical at a known
+    distance), then hung at its nominal ``position`` (the height is taken as nominal) with nominal ``yaw``:
+    x, y and yaw refitted (:func:`fit_extrinsics`) to the mounted camera's matched detections ``uv`` of the
+    pattern points ``world``, with the errors of this workflow (``on_stand``: the lens and refit covariance
+    of :func:`extrinsic_refit_covariance`, and the modes a refit of x, y, yaw absorbs)."""
+    start = dataclasses.replace(stand, position=tuple(float(v) for v in position), yaw=float(yaw))
+    calib, inl = fit_extrinsics(uv, world, start)
+    if stand.errors is None:
+        raise ValueError("mounted_calibration: the stand calibration carries no fit covariance")
+    geo = _Geometry.from_calibration(calib)
+    pts = np.asarray(world, dtype=float)[inl]
+    p = len(geo.vector())
+    cov = extrinsic_refit_covariance(geo, np.asarray(uv, dtype=float)[inl], pts, stand.errors.parameter_cov)
+    modes = systematic_modes(geo, pts, [p - 3, p - 2, p - 1])
+    meta = dict(calib.meta)
+    meta["workflow"] = {"kind": "on_stand", "mounted_inliers": int(inl.sum()), "mounted_points": len(inl),
+                        "stand_position_m": list(stand.position), "stand_yaw_rad": stand.yaw}
+    return dataclasses.replace(calib, meta=meta,
+                               errors=CalibrationErrors("on_stand", cov, {k: tuple(v) for k, v in modes.items()}))
 
 
 def mount_displacements(calib: OverheadCalibration, detections: Sequence[np.ndarray], world: np.ndarray, *,

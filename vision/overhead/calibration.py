@@ -10,7 +10,10 @@ calibration-pattern images as the paper's cameras were calibrated (section 3.2, 
 * the camera's pose: optical centre ``position`` (x_k, y_k, z_k) and ``yaw`` psi (image u axis on the
   floor), the camera assumed vertical (the paper's assumption; the mount error is what C_mount models);
 * primary uncertainty maps (eq. 19): sigma_u, sigma_v of the corrected coordinates (corrected pixels)
-  due to the fish-eye correction and due to a non-vertical mount, over the raw CCD.
+  due to the fish-eye correction and due to a non-vertical mount, over the raw CCD (the paper's model);
+* the two-level error model (:mod:`uncertainty.overhead_errors`): ``frame_noise``, the per-frame LED centroid
+  noise measured on calibration frames, and ``errors``, the calibration workflow and its fit's own
+  uncertainty (parameter covariance, how its fit absorbs a tilt or a height error).
 
 Calibrations are made by :mod:`vision.overhead.calibrate` (``vispos calibrate overhead``); the package ships
 those of the default scenario's cameras, found by :func:`default_calibration`.
@@ -32,10 +35,14 @@ from typing import Any
 
 import numpy as np
 
+from uncertainty.overhead_errors import CalibrationErrors, FrameNoise
 from vision.jsonable import jsonable
 
 FORMAT = "vispos-overhead-calibration"
-VERSION = 1
+VERSION = 2
+READS = (1, 2)
+"""Versions this code reads: 1 has no ``frame_noise`` nor ``errors`` (the two-level error model then falls
+back to the paper's primary maps)."""
 
 
 class CalibrationError(ValueError):
@@ -98,6 +105,8 @@ class OverheadCalibration:
     yaw: float
     maps: PrimaryMaps
     meta: dict = field(default_factory=dict)
+    frame_noise: FrameNoise | None = None
+    errors: CalibrationErrors | None = None
 
     # ----------------------------------------------------------------- radial model
     def theta(self, r: np.ndarray) -> np.ndarray:
@@ -215,6 +224,8 @@ class OverheadCalibration:
                 "image_size": list(self.image_size), "center_px": list(self.center),
                 "theta_coeffs": list(self.theta_coeffs), "r_max_px": self.r_max, "focal_c_px": self.focal_c,
                 "position_m": list(self.position), "yaw_rad": self.yaw, "maps": self.maps.to_dict(),
+                "frame_noise": None if self.frame_noise is None else self.frame_noise.to_dict(),
+                "errors": None if self.errors is None else self.errors.to_dict(),
                 "meta": self.meta}
 
     @classmethod
@@ -222,13 +233,16 @@ class OverheadCalibration:
         """Inverse of :meth:`to_dict`, checking format and version."""
         if d.get("format") != FORMAT:
             raise CalibrationError(f"{source}: not a vispos overhead calibration (format {d.get('format')!r})")
-        if d.get("version") != VERSION:
-            raise CalibrationError(f"{source}: calibration version {d.get('version')!r}, this code reads {VERSION}")
+        if d.get("version") not in READS:
+            raise CalibrationError(f"{source}: calibration version {d.get('version')!r}, this code reads "
+                                   f"{', '.join(map(str, READS))}")
         try:
+            noise, errors = d.get("frame_noise"), d.get("errors")
             return cls(d["scenario"], d["camera"], tuple(d["image_size"]), tuple(d["center_px"]),
                        tuple(d["theta_coeffs"]), float(d["r_max_px"]), float(d["focal_c_px"]),
                        tuple(d["position_m"]), float(d["yaw_rad"]), PrimaryMaps.from_dict(d["maps"]),
-                       dict(d.get("meta", {})))
+                       dict(d.get("meta", {})), None if noise is None else FrameNoise.from_dict(noise),
+                       None if errors is None else CalibrationErrors.from_dict(errors))
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed calibration: {exc}") from None
 

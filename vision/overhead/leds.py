@@ -7,7 +7,8 @@ and one with them off. Each step of the paper's procedure is one function here:
 2. :func:`difference_image`, :func:`threshold` (eq. 1), :func:`auto_threshold` (optional I_T);
 3. :func:`label_clusters`, :func:`expected_led_area`, :func:`prune_clusters` -- labelling and pruning of
    clusters too small or too large for a LED at that image position;
-4. :func:`cluster_centres` -- first moments (eq. 2), grey-weighted by the difference image by default;
+4. :func:`cluster_centres` -- first moments (eq. 2), by default of the difference image above a low floor
+   over each cluster's box grown by two pixels (a soft-edged weight, no pixel jumps in or out);
 5. :func:`correct_points` -- the spherical transformation of the few centres only, with the CALIBRATED lens;
 6. :func:`find_patterns` -- right-angled triangles that fit the LED rectangle, grouped into rectangles;
 7. :func:`pose_from_pattern` -- which LED is which (the pi ambiguity resolved by the prior heading), the pose
@@ -41,8 +42,15 @@ Choices (the paper leaves them open):
   background statistics, about 32 on these frames), never below a floor; it is global (a region of interest
   would get another value), so it is not the default.
 * Eq. 1 as printed: |I_1 - I_2| >= I_T (an absolute difference).
-* Centres: grey-weighted first moments, weights = the difference image over the cluster's pixels (eq. 2 with
-  I_B replaced by the difference value); ``grey_weighted=False`` gives eq. 2 exactly.
+* Centres: first moments of soft weights, ``max(diff - centroid_floor, 0)`` over the cluster's bounding box
+  grown by ``centroid_grow_px`` (eq. 2 with I_B replaced by the floored difference, ``centroid="soft"``).
+  A LED blob is only 3-8 pixels off axis; with the threshold's hard membership (``centroid="cluster"``: the
+  difference over the cluster's pixels; ``"binary"``: eq. 2 exactly) a rim pixel that crosses I_T from one
+  frame to the next moves the centroid by a large step. Measured on 64 LEDs at 16 poses of cam_west, 12
+  sensed pairs each: per-frame centroid sd (median) 0.071 px with "cluster", 0.061 px with "soft" (0.124 vs
+  0.071 px beyond 160 px from the centre), and the LED-to-LED spread of the noise about a smooth function of
+  the radius (log variance) 0.67 vs 0.40 (0.30 from the finite sample alone): the soft centroid is more
+  precise and its noise is predictable from where the LED is, which the two-level error model needs.
 * Which LED is which: a rigid (rotation + translation, no reflection) least-squares fit of the LED layout
   to the matched points for every assignment of LED labels; for a rectangle that is not a square exactly two
   assignments fit, related by a rotation by pi (the symmetric pattern's ambiguity), and the prior heading
@@ -75,10 +83,12 @@ import numpy as np
 
 from uncertainty.ellipse import area95
 from uncertainty.overhead import DIAGONALS, FastCalibration, diagonal_alphas, fuse_two, hypotenuse_pose
+from uncertainty.overhead_errors import OverheadSystematics, frame_cov, predict_fix
 from vision.jsonable import jsonable
 from vision.overhead.calibration import OverheadCalibration
 
 __all__ = [
+    "CENTROIDS",
     "REASONS",
     "Clusters",
     "LedPipelineConfig",
@@ -106,6 +116,8 @@ __all__ = [
 ]
 
 REASONS = ("no_clusters", "no_pattern", "ambiguous", "outside_fov", "too_few_leds")
+CENTROIDS = ("soft", "cluster", "binary")
+"""The centroid modes of :func:`cluster_centres` (step 4)."""
 """Failure reasons of :class:`LedResult` (``reason`` is None when ``ok``)."""
 
 MAD_TO_SIGMA = 1.4826
@@ -153,7 +165,8 @@ class LedPipelineConfig:
     kept. Measured on 150 sensed pairs of the default scenario (0-72 deg off axis): LED cluster area / expected
     area 0.27 - 2.1 (median 1.2).
 
-    Centres (step 4): ``grey_weighted`` (True).
+    Centres (step 4): ``centroid`` ("soft"; "cluster", "binary"), ``centroid_floor`` (10, filtered units) and
+    ``centroid_grow_px`` (2) of the soft centroid (module docstring, :func:`cluster_centres`).
 
     Pattern (step 6): ``pattern``, a :class:`PatternTolerances` (sides 0.15 relative, right angle 12 deg,
     fourth corner 0.25 x width, ambiguity margin 0.02).
@@ -179,7 +192,9 @@ class LedPipelineConfig:
     area_max_factor: float = 4.0
     area_halo_px: float = 0.5
     max_clusters: int = 40
-    grey_weighted: bool = True
+    centroid: str = "soft"
+    centroid_floor: float = 10.0
+    centroid_grow_px: int = 2
     pattern: PatternTolerances = field(default_factory=PatternTolerances)
     prior_gate_m: float = 0.6
     prior_separation_m: float = 0.1
@@ -202,6 +217,10 @@ class LedPipelineConfig:
             raise ValueError("LedPipelineConfig.area_min_factor must be in [0, area_max_factor)")
         if self.max_clusters < 3:
             raise ValueError(f"LedPipelineConfig.max_clusters must be >= 3, got {self.max_clusters}")
+        if self.centroid not in CENTROIDS:
+            raise ValueError(f"LedPipelineConfig.centroid must be one of {CENTROIDS}, got {self.centroid!r}")
+        if not (self.centroid_floor >= 0 and self.centroid_grow_px >= 0):
+            raise ValueError("LedPipelineConfig.centroid_floor and centroid_grow_px must be >= 0")
 
     @property
     def filter_radius_px(self) -> int:
@@ -434,25 +453,42 @@ def prune_clusters(clusters: Clusters, expected_area: np.ndarray | Callable[[np.
 
 
 # ================================================================================================ step 4
-def cluster_centres(clusters: Clusters, weighted: bool = True) -> np.ndarray:
+def cluster_centres(clusters: Clusters, mode: str = "cluster", diff: np.ndarray | None = None, floor: float = 10.0,
+                    grow_px: int = 2) -> np.ndarray:
     """Cluster centres by first moments (eq. 2), in whole-image raw pixels (n, 2) as (u, v).
 
-    ``weighted`` (the default): each pixel of the cluster counts with its difference-image value (a grey-
-    weighted centroid, less sensitive to which rim pixels pass the threshold); otherwise every pixel counts 1
-    (eq. 2 exactly)."""
+    ``mode`` (:data:`CENTROIDS`): "cluster" -- each pixel of the cluster counts with its difference-image value
+    (a grey-weighted centroid); "binary" -- every pixel counts 1 (eq. 2 exactly); "soft" -- over the cluster's
+    bounding box grown by ``grow_px`` pixels of the processed frame's difference image ``diff`` (required),
+    each pixel counts ``max(diff - floor, 0)`` (module docstring)."""
     if len(clusters) == 0:
         return np.zeros((0, 2))
+    if mode not in CENTROIDS:
+        raise ValueError(f"centroid mode must be one of {CENTROIDS}, got {mode!r}")
+    origin = np.array(clusters.origin, dtype=float)
+    if mode == "soft":
+        if diff is None:
+            raise ValueError("the soft centroid needs the difference image")
+        H, W = diff.shape
+        out = np.empty((len(clusters), 2))
+        for k, (bu, bv, bw, bh) in enumerate(clusters.bbox):
+            u0, v0 = max(int(bu) - grow_px, 0), max(int(bv) - grow_px, 0)
+            u1, v1 = min(int(bu + bw) + grow_px, W), min(int(bv + bh) + grow_px, H)
+            w = np.maximum(diff[v0:v1, u0:u1].astype(np.float64) - floor, 0.0)
+            s0 = w.sum()
+            out[k] = (w.sum(axis=0) @ np.arange(u0, u1) / s0, w.sum(axis=1) @ np.arange(v0, v1) / s0)
+        return out + origin
     flat = clusters.labels.ravel()
     pix = np.flatnonzero(flat)                       # the clusters' pixels only
     lab = flat[pix]
     n_labels = int(lab.max()) + 1
     ii, jj = np.divmod(pix, clusters.labels.shape[1])
-    wts = clusters.weights.ravel()[pix].astype(np.float64) if weighted else np.ones(pix.size)
+    wts = clusters.weights.ravel()[pix].astype(np.float64) if mode == "cluster" else np.ones(pix.size)
     s0 = np.bincount(lab, weights=wts, minlength=n_labels)
     su = np.bincount(lab, weights=wts * jj, minlength=n_labels)
     sv = np.bincount(lab, weights=wts * ii, minlength=n_labels)
     ids = clusters.ids
-    off = np.array(clusters.offset, dtype=float) + np.array(clusters.origin, dtype=float)
+    off = np.array(clusters.offset, dtype=float) + origin
     return np.column_stack([su[ids] / s0[ids], sv[ids] / s0[ids]]) + off
 
 
@@ -676,8 +712,10 @@ def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout:
     heading is taken (none within ``prior_heading_tol_deg``, or no prior without ``force_without_prior``:
     ``ambiguous``). Then each diagonal present (:data:`uncertainty.overhead.DIAGONALS`: LED 2 -> 0 and
     3 -> 1) gives a pose and covariance through :func:`uncertainty.overhead.hypotenuse_pose` (eq. 3-8,
-    20-22: C_D from the primary maps at the raw pixels, s = calib.scale(LED height), X_K = camera position
-    and yaw); two diagonals are fused by the static Kalman filter (eq. 23,
+    20-22: C_D at the raw pixels -- the per-frame centroid noise of the calibration's two-level model
+    (:func:`uncertainty.overhead_errors.frame_cov`) or, for a calibration without one, the paper's primary maps
+    --, s = calib.scale(LED height), X_K = camera position and yaw); two diagonals are fused by the static
+    Kalman filter (eq. 23,
     :func:`uncertainty.overhead.fuse_two`). A diagonal with an LED outside the calibrated area is not used;
     with none left the reason is ``outside_fov``.
     """
@@ -719,7 +757,10 @@ def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout:
         details["diagonals_outside_calibration"] = skipped
     if not use:
         return PoseFromPattern(False, None, None, labels, (), "outside_fov", details)
-    C_D = np.asarray(ops.primary_cov(pattern.uv_raw), dtype=float)
+    if calib.frame_noise is None:                      # the paper's model: C_D from the primary maps
+        C_D = np.asarray(ops.primary_cov(pattern.uv_raw), dtype=float)
+    else:                                              # two-level model: the per-frame centroid noise
+        C_D = frame_cov(calib, calib.frame_noise, pattern.uv_raw)
     X_K = (float(calib.position[0]), float(calib.position[1]), float(calib.yaw))
     # both diagonals in one vectorised call of eq. 3-8, 20-22
     X, C = hypotenuse_pose(pattern.uv_c[ia], pattern.uv_c[ib], C_D[ia], C_D[ib], calib.center,
@@ -834,8 +875,11 @@ def pipeline_roi(calib: OverheadCalibration, prior_pose: Sequence[float], leds_l
 class LedResult:
     """The result of :func:`locate_robot`.
 
-    ``ok``; ``pose`` [x, y, theta] (world, m and rad) and ``cov`` (3, 3) (order x, y, theta) or None;
-    ``area95_cm2`` the 95 % position ellipse area (cm^2) or None; ``leds_matched`` the LED indices found
+    ``ok``; ``pose`` [x, y, theta] (world, m and rad) and ``cov`` (3, 3) (order x, y, theta) or None:
+    ``cov_frame + cov_sys`` for a calibration with the two-level error model (``cov_frame`` the per-frame part
+    from the measured LEDs, ``cov_sys`` the systematic part, :mod:`uncertainty.overhead_errors`), else the
+    paper's eq. 18-23 (``cov_frame``, ``cov_sys`` None); ``area95_cm2`` the 95 % position ellipse area (cm^2)
+    of ``cov`` or None; ``leds_matched`` the LED indices found
     (layout order); ``reason`` None when ok, else one of :data:`REASONS`; ``diagnostics`` (JSON-ready):
     ``clusters_found``, ``clusters_kept``, ``threshold``, ``centres_raw`` / ``centres_corrected`` (of the kept
     clusters, whole-image pixels), ``triangles_found``, ``triangles_used`` ((A, B, C) indices into the
@@ -853,13 +897,18 @@ class LedResult:
     leds_matched: tuple[int, ...]
     reason: str | None
     diagnostics: dict = field(default_factory=dict)
+    cov_frame: np.ndarray | None = None
+    cov_sys: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready record with the stable keys ``ok``, ``pose``, ``cov``, ``area95_cm2``, ``leds_matched``,
-        ``reason`` and ``diagnostics``."""
+        """JSON-ready record with the stable keys ``ok``, ``pose``, ``cov``, ``cov_frame``, ``cov_sys``,
+        ``area95_cm2``, ``leds_matched``, ``reason`` and ``diagnostics``."""
+        def matrix(m: np.ndarray | None) -> list | None:
+            return None if m is None else np.asarray(m, dtype=float).tolist()
+
         return {"ok": self.ok,
                 "pose": None if self.pose is None else [float(v) for v in self.pose],
-                "cov": None if self.cov is None else np.asarray(self.cov, dtype=float).tolist(),
+                "cov": matrix(self.cov), "cov_frame": matrix(self.cov_frame), "cov_sys": matrix(self.cov_sys),
                 "area95_cm2": self.area95_cm2,
                 "leds_matched": [int(v) for v in self.leds_matched],
                 "reason": self.reason,
@@ -896,7 +945,8 @@ def _fail(reason: str, diagnostics: dict, leds: tuple[int, ...] = ()) -> LedResu
 
 def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, leds_layout: Any,
                  prior: Sequence[float] | None = None, roi: Sequence[int] | None = None,
-                 config: LedPipelineConfig | None = None) -> LedResult:
+                 config: LedPipelineConfig | None = None, systematics: OverheadSystematics | None = None
+                 ) -> LedResult:
     """Locate a robot from an LEDs-on / LEDs-off frame pair (the whole procedure of paper 2.1).
 
     ``on``, ``off``: uint8 grey (H, W) or BGR (H, W, 3) frames, of the same shape. Without ``roi`` they are
@@ -910,6 +960,10 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     layout order, and ``diameter``). ``prior``: the prior pose [x, y, theta] the request carries; it resolves
     the pi ambiguity of the pattern and picks one robot among several in view. Without it the result is
     ``ambiguous`` unless ``config.force_without_prior``.
+
+    ``systematics``: the standard deviations of the systematic sources the calibration does not measure (mount
+    tilt, camera height, LED placement, centroid offsets) for ``cov_sys`` (None: zero; the calibration's own
+    fit error is always included when the calibration has the two-level model).
 
     Returns a :class:`LedResult`; an ordinary failure is a result with ``ok`` False and a ``reason``
     (``outside_fov``: the prior is outside the calibrated field of view; ``no_clusters``; ``too_few_leds``:
@@ -981,7 +1035,7 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_clusters", diag)
     # 4. centres (eq. 2)
-    uv_raw = cluster_centres(kept, cfg.grey_weighted)
+    uv_raw = cluster_centres(kept, cfg.centroid, diff, cfg.centroid_floor, cfg.centroid_grow_px)
     t = tick("centres", t)
     # 5. fish-eye correction of the centres only
     uv_c = correct_points(calib, uv_raw)
@@ -1026,10 +1080,24 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         tick("pose", t)
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail(result.reason or "ambiguous", diag, matched)
-    area = float(area95(result.cov)) * 1e4
+    cov_frame = cov_sys = None
+    cov = result.cov
+    if calib.frame_noise is not None:
+        used = np.zeros((1, 4), dtype=bool)
+        used[0, list(matched)] = True
+        pred = predict_fix(_point_ops(calib).fast, calib.frame_noise, calib.errors, result.pose[None], leds_layout,
+                           systematics or OverheadSystematics(), used)
+        if not pred.valid[0]:
+            diag["note"] = "the estimate lies where the calibrated model predicts no fix"
+            tick("pose", t)
+            timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
+            return _fail("outside_fov", diag, matched)
+        cov_frame, cov_sys = result.cov, pred.cov_sys[0]
+        cov = cov_frame + cov_sys
+    area = float(area95(cov)) * 1e4
     tick("pose", t)
     timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
-    return LedResult(True, result.pose, result.cov, area, matched, None, diag)
+    return LedResult(True, result.pose, cov, area, matched, None, diag, cov_frame, cov_sys)
 
 
 def _choose_pattern(patterns: Sequence[Pattern], calib: OverheadCalibration, prior: Sequence[float] | None,

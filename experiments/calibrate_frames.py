@@ -1,0 +1,90 @@
+"""The per-frame LED centroid noise of an overhead camera, measured on calibration frames (the frame level of
+the two-level error model, :class:`uncertainty.overhead_errors.FrameNoise`; ``docs/error-model.md``).
+
+A camera's calibration renders its robot's LEDs at ``poses`` poses spread over the calibrated field (stratified
+by the angle off the optical axis, from the axis to the field's edge), ``pairs`` sensed on/off pairs at each
+(fresh sensor noise and illumination every pair), and runs the LED pipeline (:func:`vision.overhead.leds.
+locate_robot`) with the fresh calibration. Each LED's centroid (raw pixels) scatters about its mean over the
+pairs; the scatter is split into its radial and tangential components about the image centre, and their mean
+squares (unbiased, ``N - 1``) are fitted as smooth functions of the radius
+(:func:`vision.overhead.calibrate.fit_radial_variances`, the basis of the primary maps). What the blobs look
+like where they are -- smaller and dimmer off axis, squashed radially by the lens -- is in the data; nothing is
+assumed about the noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from experiments.overhead_eval import observe_pair
+from experiments.placement import footprint, off_axis_angle, sample_free_poses
+from sim.scenario import Scenario
+from sim.testbed import Testbed
+from uncertainty.overhead_errors import FrameNoise
+from vision.overhead.calibrate import MAP_POWERS, fit_radial_variances
+from vision.overhead.calibration import OverheadCalibration
+
+__all__ = ["FRAME_PAIRS", "FRAME_POSES", "frame_poses", "measure_frame_noise"]
+
+FRAME_POSES = 24
+FRAME_PAIRS = 8
+
+
+def frame_poses(testbed: Testbed, camera: str, calib: OverheadCalibration, n: int, rng: np.random.Generator
+                ) -> np.ndarray:
+    """``n`` free poses of the scenario's robot under ``camera`` whose centres' angles off the axis are spread
+    evenly over [0, the calibrated field's edge] (the k-th of n equal quantiles of 20 n random candidates)."""
+    sc = testbed.scenario
+    robot = sc.robot()
+    cam = sc.camera(camera)
+    edge = float(calib.theta(np.array(calib.r_max)))
+    others = [footprint(r, np.asarray(r.start)) for r in sc.robots if r.name != robot.name]
+    cand = sample_free_poses(sc, robot, 20 * n, rng, camera=cam, max_off_axis=edge, others=others)
+    angle = off_axis_angle(cam, cand[:, :2], robot.leds.height)
+    order = np.argsort(angle)
+    return cand[order[((np.arange(n) + 0.5) * len(cand) / n).astype(int)]]
+
+
+def measure_frame_noise(testbed: Testbed, camera: str, calib: OverheadCalibration, rng: np.random.Generator, *,
+                        poses: int = FRAME_POSES, pairs: int = FRAME_PAIRS, nominal: Scenario | None = None
+                        ) -> FrameNoise:
+    """The :class:`FrameNoise` of ``camera`` with the calibration ``calib`` (module docstring). The pipeline is
+    told the robot's LED layout of the ``nominal`` design (default: the testbed's scenario), as it would be in
+    use; the robot's pose is restored afterwards; a pose where the pipeline misses an LED in any pair is
+    skipped."""
+    if poses < 3 or pairs < 3:
+        raise ValueError(f"frame noise needs at least 3 poses and 3 pairs each, got {poses} x {pairs}")
+    robot = (testbed.scenario if nominal is None else nominal).robot()
+    saved = testbed.world.robots[robot.name].pose.copy()
+    fisheye = testbed.fisheye(camera)
+    radii, qr2, qt2 = [], [], []
+    try:
+        for pose in frame_poses(testbed, camera, calib, poses, rng):
+            centres = []
+            for _ in range(pairs):
+                res = observe_pair(testbed, fisheye, calib, robot, pose, rng).result
+                found = res.diagnostics.get("centres_raw") or []
+                which = res.diagnostics.get("led_clusters") or {}
+                centres.append([found[which[str(i)]] if res.ok and str(i) in which else None for i in range(4)])
+            for i in range(4):
+                c = [row[i] for row in centres]
+                if any(v is None for v in c):
+                    continue
+                c = np.asarray(c, dtype=float)
+                mean = c.mean(axis=0)
+                d = c - mean
+                rad = mean - np.asarray(calib.center)
+                r = float(np.hypot(*rad))
+                n_r = rad / r if r > 1e-9 else np.array([1.0, 0.0])
+                e_r = d @ n_r
+                e_t = d @ np.array([-n_r[1], n_r[0]])
+                radii.append(r)
+                qr2.append(float(e_r @ e_r) / (pairs - 1))
+                qt2.append(float(e_t @ e_t) / (pairs - 1))
+    finally:
+        testbed.place(robot.name, saved)
+    if len(radii) < 8:
+        raise ValueError(f"camera {camera!r}: only {len(radii)} LEDs were found in every frame pair; cannot "
+                         "measure the frame noise")
+    coef = fit_radial_variances(np.asarray(radii), np.asarray(qr2), np.asarray(qt2))
+    return FrameNoise(tuple(float(v) for v in coef), float(max(radii)), tuple(MAP_POWERS), samples=len(radii) * pairs)

@@ -1,0 +1,141 @@
+"""The positioning fixes a scenario's aids give, predicted before any image: the two-level error models
+(``docs/error-model.md``) bound to a scenario's cameras, landmarks and robots, for the planner, the agents and
+the campaigns.
+
+* :class:`OverheadFixModel`: an overhead camera's calibration (its tabulated twin for speed, its per-frame LED
+  centroid noise and its fit's own errors) with the robot's nominal LED layout and the scenario's systematic
+  standard deviations (:func:`sim.systematics.overhead_systematics`): ``model(poses, visible)`` is
+  :func:`uncertainty.overhead_errors.predict_fix`.
+* :class:`LandmarkFixModel`: a wall landmark seen by a robot's on-board camera with the sheet estimator: the
+  camera's intrinsics and nominal mount, the calibrated per-frame edge noise and the scenario's systematic
+  standard deviations (:func:`sim.systematics.sheet_systematics`): ``model(poses)`` is
+  :func:`uncertainty.sheet_errors.predict_fix`.
+
+Both return predictions with ``valid``, ``cov`` (the total, ``cov_frame + cov_sys``), ``cov_frame``,
+``cov_sys`` and ``area95_cm2``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from sim.scenario.model import Landmark, LedLayout, Scenario
+from sim.systematics import overhead_systematics, sheet_systematics
+from uncertainty.landmark import CameraMount
+from uncertainty.overhead import FastCalibration
+from uncertainty.overhead_errors import CalibrationErrors, FrameNoise, OverheadSystematics
+from uncertainty.overhead_errors import FixPrediction as OverheadPrediction
+from uncertainty.overhead_errors import predict_fix as overhead_fix
+from uncertainty.sheet import SheetCamera, SheetEdges
+from uncertainty.sheet_errors import EdgeNoise, SheetModel, SheetSystematics
+from uncertainty.sheet_errors import FixPrediction as LandmarkPrediction
+from uncertainty.sheet_errors import predict_fix as landmark_fix
+from vision.landmark.detect import sheet_camera, sheet_edges
+from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
+from vision.landmark.noise import default_onboard_noise
+from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
+from vision.pinhole import PinholeIntrinsics
+
+__all__ = ["LandmarkFixModel", "OverheadFixModel", "known_landmarks", "onboard_noise", "sheet_models"]
+
+
+@dataclass(frozen=True, eq=False)
+class OverheadFixModel:
+    """The two-level fix of a robot by one overhead camera (module docstring)."""
+
+    camera: str
+    calib: Any
+    noise: FrameNoise
+    errors: CalibrationErrors | None
+    leds: LedLayout
+    systematics: OverheadSystematics
+
+    @classmethod
+    def of(cls, scenario: Scenario, camera: str, calib: OverheadCalibration | None = None,
+           robot: str | None = None) -> OverheadFixModel:
+        """The model of ``camera`` in ``scenario`` with ``calib`` (default: the shipped calibration) for
+        ``robot`` (default: the scenario's first). CalibrationError when the calibration has no per-frame noise
+        (a calibration made before the two-level model: recalibrate with ``vispos calibrate overhead``)."""
+        c = default_calibration(scenario, camera) if calib is None else calib
+        if c.frame_noise is None:
+            raise CalibrationError(f"the calibration of {camera!r} carries no per-frame noise (made by an older "
+                                   f"vispos); recalibrate it with `vispos calibrate overhead --camera {camera}`")
+        spec = scenario.robot(robot)
+        return cls(camera, FastCalibration.from_calibration(c), c.frame_noise, c.errors, spec.leds,
+                   overhead_systematics(scenario, camera, spec.name))
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        """The calibrated camera's optical centre (m)."""
+        return tuple(float(v) for v in self.calib.position)
+
+    def __call__(self, poses: ArrayLike, visible: ArrayLike | None = None) -> OverheadPrediction:
+        """The fixes of robot ``poses`` (N, 3) with the LEDs ``visible`` (N, 4) (None: all)."""
+        return overhead_fix(self.calib, self.noise, self.errors, np.asarray(poses, dtype=float).reshape(-1, 3),
+                            self.leds, self.systematics, visible)
+
+
+@dataclass(frozen=True, eq=False)
+class LandmarkFixModel:
+    """The two-level fix of a robot on one landmark by the sheet estimator (module docstring)."""
+
+    landmark: Landmark
+    mount: CameraMount
+    camera: SheetCamera
+    edges: SheetEdges
+    resolution: tuple[int, int]
+    noise: EdgeNoise
+    systematics: SheetSystematics
+    margin_m: float
+
+    @classmethod
+    def of(cls, scenario: Scenario, landmark: int | Landmark, robot: str | None = None,
+           noise: EdgeNoise | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT) -> LandmarkFixModel:
+        """The model of ``landmark`` (an id of the scenario's wall landmarks, or a :class:`Landmark`, e.g. one a
+        robot carries) seen by ``robot``'s on-board camera, with the per-frame edge ``noise`` (default: the
+        shipped calibration of that camera; CalibrationError names the file when there is none)."""
+        lm = scenario.landmark(landmark) if isinstance(landmark, int) else landmark
+        spec = scenario.robot(robot)
+        cam = spec.camera
+        n = default_onboard_noise(scenario, spec.name).edge_noise if noise is None else noise
+        K = PinholeIntrinsics.from_ccd(cam.resolution, cam.ccd_size, cam.focal)
+        mount = CameraMount.of(cam)
+        sys = sheet_systematics(scenario, lm.id, spec.name) if lm in scenario.landmarks else SheetSystematics(
+            edge_offset_px=scenario.onboard_sensor.edge_offset_px)
+        return cls(lm, mount, sheet_camera(K, mount), sheet_edges(layout), tuple(cam.resolution), n, sys,
+                   layout.margin)
+
+    def __call__(self, poses: ArrayLike) -> LandmarkPrediction:
+        """The fixes of robot ``poses`` (N, 3) (the camera must face the landmark)."""
+        return landmark_fix(np.asarray(poses, dtype=float).reshape(-1, 3), self.landmark.pose,
+                            self.landmark.position[2], self.edges, self.camera, self.resolution, self.noise,
+                            self.systematics, margin_m=self.margin_m)
+
+
+def onboard_noise(scenario: Scenario, robot: str | None = None) -> EdgeNoise | None:
+    """The per-frame edge noise of ``robot``'s on-board camera: the shipped calibration of the scenario
+    (``assets/calibration/<scenario>/onboard_<robot>.json``) when there is one, else None (the sheet estimator
+    then estimates each image's edge noise from its line-fit residuals)."""
+    try:
+        return default_onboard_noise(scenario, scenario.robot(robot).name).edge_noise
+    except CalibrationError:
+        return None
+
+
+def sheet_models(scenario: Scenario, robot: str | None = None, noise: EdgeNoise | None = None
+                 ) -> dict[int, SheetModel]:
+    """What the sheet estimator knows of its errors on each wall landmark, as ``robot``'s on-board camera
+    sees it: the per-frame edge ``noise`` (default: :func:`onboard_noise`) and the scenario's systematic
+    standard deviations (:func:`sim.systematics.sheet_systematics`); the detector's ``sheet_model``."""
+    n = onboard_noise(scenario, robot) if noise is None else noise
+    return {lm.id: SheetModel(n, sheet_systematics(scenario, lm.id, robot)) for lm in scenario.landmarks}
+
+
+def known_landmarks(scenario: Scenario) -> dict[int, list[float]]:
+    """The wall landmarks as the detector is told them: id -> ``[x, y, theta, z]`` (the sheet centre's
+    position, the normal's heading and the centre's height)."""
+    return {lm.id: [*(float(v) for v in lm.pose), float(lm.position[2])] for lm in scenario.landmarks}

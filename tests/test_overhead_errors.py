@@ -1,0 +1,200 @@
+"""Tests for uncertainty.overhead_errors: the two-level error model of an overhead fix.
+
+Every systematic term is checked against a Monte Carlo of its source through the real estimation chain (eq.
+3-8, 20-23 with the calibrated spherical transformation): draws of the source, the LEDs' raw pixels as the
+perturbed world would image them, the estimate with what the pipeline knows, and the sample covariance against
+the predicted one, judged by its mean NEES in the chi-square band. The calibration is the shipped cam_west one.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from sim.scenario import load_scenario
+from uncertainty.overhead import FastCalibration, chain_estimate, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
+from uncertainty.overhead_errors import OverheadSystematics, correct_with, frame_cov, predict_fix
+from uncertainty.se2 import wrap_angle
+from vision.overhead.calibration import default_calibration
+
+
+@pytest.fixture(scope="module")
+def setup():
+    sc = load_scenario()
+    calib = default_calibration(sc, "cam_west")
+    return sc, calib, FastCalibration.from_calibration(calib), sc.robot().leds
+
+
+POSES = np.array([[2.6, 3.0, 0.3], [3.9, 2.1, 1.2], [1.2, 4.6, -2.0]])
+
+
+def _band(n_samples: int) -> tuple[float, float]:
+    lo, hi = stats.chi2.ppf([0.001, 0.999], 3 * n_samples)
+    return lo / n_samples, hi / n_samples
+
+
+def _estimate(fast, raw, leds, CD):
+    n = raw.shape[0]
+    usable = np.ones((n, 4), dtype=bool)
+    valid = np.ones(n, dtype=bool)
+    L = leds.positions()
+    s = fast.scale(float(leds.height))
+    mean, _, _, _ = chain_estimate(fast.correct(raw), CD, usable, valid, s, fast.center, diagonal_alphas(L),
+                                   fast.position, float(fast.yaw))
+    return mean
+
+
+def _led_world(poses, L):
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    return np.stack([poses[:, 0, None] + c[:, None] * L[:, 0] - s[:, None] * L[:, 1],
+                     poses[:, 1, None] + s[:, None] * L[:, 0] + c[:, None] * L[:, 1],
+                     np.broadcast_to(L[:, 2], (poses.shape[0], 4))], axis=-1)
+
+
+def _nees(errors, C):
+    e = np.asarray(errors)
+    e[:, 2] = wrap_angle(e[:, 2])
+    return float(np.mean(np.einsum("ni,ij,nj->n", e, np.linalg.inv(C), e)))
+
+
+def test_frame_cov_is_radial_and_tangential(setup):
+    _, calib, fast, _ = setup
+    noise = calib.frame_noise
+    cu, cv = calib.center
+    for ang in (0.0, 0.7, 2.0):
+        r = 120.0
+        uv = np.array([cu + r * math.cos(ang), cv + r * math.sin(ang)])
+        C = frame_cov(calib, noise, uv)
+        n = np.array([math.cos(ang), math.sin(ang)])
+        t = np.array([-n[1], n[0]])
+        p_r, p_t = noise.raw_variances(np.array(r))
+        # the gains of the spherical transformation, by finite differences of the correction
+        h = 1e-4
+        g_r = np.linalg.norm(correct_with(uv + h * n, calib.center, calib.theta_coeffs)
+                             - correct_with(uv - h * n, calib.center, calib.theta_coeffs)) / (2 * h)
+        g_t = np.linalg.norm(correct_with(uv + h * t, calib.center, calib.theta_coeffs)
+                             - correct_with(uv - h * t, calib.center, calib.theta_coeffs)) / (2 * h)
+        assert math.isclose(n @ C @ n, g_r ** 2 * p_r, rel_tol=1e-5)
+        assert math.isclose(t @ C @ t, g_t ** 2 * p_t, rel_tol=1e-5)
+        assert abs(n @ C @ t) < 1e-9 * (n @ C @ n)
+    uv = np.array([cu + 50.0, cv])
+    assert np.allclose(frame_cov(fast, noise, uv), frame_cov(calib, noise, uv))
+
+
+def test_frame_part_is_the_papers_chain_with_the_frame_noise(setup):
+    """C_frame of predict_fix = eq. 20-23 (hypotenuse_pose + fuse_two) with C_D the per-frame noise."""
+    _, calib, fast, leds = setup
+    pred = predict_fix(fast, calib.frame_noise, None, POSES, leds)
+    L = leds.positions()
+    for i, pose in enumerate(POSES):
+        raw = fast.project_world(_led_world(pose[None], L))[0]
+        CD = frame_cov(calib, calib.frame_noise, raw)
+        uvc = fast.correct(raw)
+        X_K = (fast.position[0], fast.position[1], fast.yaw)
+        X, C = hypotenuse_pose(uvc[[2, 3]], uvc[[0, 1]], CD[[2, 3]], CD[[0, 1]], fast.center,
+                               fast.scale(leds.height), diagonal_alphas(L), X_K)
+        x, Cf = fuse_two(X[0], C[0], X[1], C[1])
+        assert np.allclose(pred.cov_frame[i], Cf, rtol=1e-6, atol=1e-14)
+        assert np.allclose(pred.mean[i][:2], x[:2], atol=1e-9)
+        assert np.allclose(pred.cov_sys[i], 0.0)
+
+
+def test_led_placement_term_is_the_monte_carlo(setup):
+    _, calib, fast, leds = setup
+    sigma = 0.002
+    pred = predict_fix(fast, calib.frame_noise, None, POSES, leds, OverheadSystematics(led_position_m=sigma))
+    L = leds.positions()
+    rng = np.random.default_rng(11)
+    CD = frame_cov(calib, calib.frame_noise, fast.project_world(_led_world(POSES, L)))
+    base = _estimate(fast, fast.project_world(_led_world(POSES, L)), leds, CD)
+    errs = [[] for _ in POSES]
+    for _ in range(400):
+        Lm = L.copy()
+        Lm[:, :2] += rng.normal(0.0, sigma, (4, 2))
+        est = _estimate(fast, fast.project_world(_led_world(POSES, Lm)), leds, CD)
+        for i in range(len(POSES)):
+            errs[i].append(est[i] - base[i])
+    lo, hi = _band(400)
+    for i in range(len(POSES)):
+        assert lo < _nees(errs[i], pred.sources["led_placement"][i]) < hi
+
+
+def test_calibration_term_is_the_monte_carlo(setup):
+    """Parameters drawn from the calibration's own covariance, the LEDs imaged by the unperturbed camera and
+    estimated with the perturbed calibration."""
+    _, calib, fast, leds = setup
+    pred = predict_fix(fast, calib.frame_noise, calib.errors, POSES, leds)
+    L = leds.positions()
+    raw = fast.project_world(_led_world(POSES, L))
+    CD = frame_cov(calib, calib.frame_noise, raw)
+    S = np.asarray(calib.errors.parameter_cov)
+    rng = np.random.default_rng(12)
+    p0 = np.concatenate([calib.center, np.asarray(calib.theta_coeffs) * 200.0 ** (2 * np.arange(4) + 1),
+                         calib.position[:2], [calib.yaw]])
+    base = _estimate(fast, raw, leds, CD)
+    errs = [[] for _ in POSES]
+    draws = rng.multivariate_normal(np.zeros(p0.size), S, 400)
+    for d in draws:
+        p = p0 + d
+        coeffs = p[2:6] / 200.0 ** (2 * np.arange(4) + 1)
+        uvc = correct_with(raw, p[:2], coeffs)
+        usable = np.ones((len(POSES), 4), dtype=bool)
+        est, _, _, _ = chain_estimate(uvc, CD, usable, np.ones(len(POSES), bool),
+                                      (calib.position[2] - leds.height) * coeffs[0], p[:2], diagonal_alphas(L),
+                                      (p[6], p[7], calib.position[2]), float(p[8]))
+        for i in range(len(POSES)):
+            errs[i].append(est[i] - base[i])
+    lo, hi = _band(400)
+    for i in range(len(POSES)):
+        assert lo < _nees(errs[i], pred.sources["calibration"][i]) < hi
+
+
+def test_tilt_mode_is_linear_and_mostly_absorbed_in_place(setup):
+    """A tilt's effect left after the in-place fit (the refit mode): predicted by the model and checked by
+    projecting the LEDs through the tilted camera and estimating with the refitted parameters; the residual
+    error is far smaller than what an unmodelled tilt does to an uncalibrated vertical model."""
+    _, calib, fast, leds = setup
+    tilt = math.radians(0.5)
+    pred = predict_fix(fast, calib.frame_noise, calib.errors, POSES, leds, OverheadSystematics(tilt=tilt))
+    L = leds.positions()
+    world = _led_world(POSES, L)
+    raw = fast.project_world(world)
+    CD = frame_cov(calib, calib.frame_noise, raw)
+    base = _estimate(fast, raw, leds, CD)
+    tilted = fast.project_world(untilt(world, calib.position, (tilt, 0.0)))
+    unabsorbed = _estimate(fast, tilted, leds, CD) - base
+    refit = np.asarray(calib.errors.modes["tilt_x"]) * tilt
+    p0 = np.concatenate([calib.center, np.asarray(calib.theta_coeffs) * 200.0 ** (2 * np.arange(4) + 1),
+                         calib.position[:2], [calib.yaw]])
+    p = p0 + refit
+    coeffs = p[2:6] / 200.0 ** (2 * np.arange(4) + 1)
+    est, _, _, _ = chain_estimate(correct_with(tilted, p[:2], coeffs), CD, np.ones((3, 4), bool), np.ones(3, bool),
+                                  (calib.position[2] - leds.height) * coeffs[0], p[:2], diagonal_alphas(L),
+                                  (p[6], p[7], calib.position[2]), float(p[8]))
+    left = est - base
+    for i in range(len(POSES)):
+        assert np.linalg.norm(left[i, :2]) < 0.3 * np.linalg.norm(unabsorbed[i, :2])
+        sd = math.sqrt(pred.sources["tilt_x"][i][0, 0] + pred.sources["tilt_x"][i][1, 1])
+        assert math.isclose(np.linalg.norm(left[i, :2]), sd, rel_tol=0.05)
+
+
+def test_centroid_term_and_total(setup):
+    _, calib, fast, leds = setup
+    sy = OverheadSystematics(tilt=math.radians(0.3), height_m=0.01, led_position_m=0.002, centroid_px=0.05)
+    pred = predict_fix(fast, calib.frame_noise, calib.errors, POSES, leds, sy)
+    assert set(pred.sources) == {"calibration", "tilt_x", "tilt_y", "height", "led_placement", "centroid"}
+    total = sum(pred.sources.values())
+    assert np.allclose(pred.cov_sys, 0.5 * (total + np.swapaxes(total, 1, 2)))
+    assert np.allclose(pred.cov, pred.cov_frame + pred.cov_sys)
+    # in place, the fit on the pattern in the LED plane absorbs a height error
+    assert np.max(np.abs(pred.sources["height"])) < 1e-3 * np.max(np.abs(pred.sources["led_placement"]))
+    L = leds.positions()
+    raw = fast.project_world(_led_world(POSES, L))
+    CD = frame_cov(calib, calib.frame_noise, raw)
+    base = _estimate(fast, raw, leds, CD)
+    rng = np.random.default_rng(13)
+    errs = [_estimate(fast, raw + rng.normal(0.0, 0.05, raw.shape), leds, CD) - base for _ in range(400)]
+    lo, hi = _band(400)
+    for i in range(len(POSES)):
+        assert lo < _nees([e[i] for e in errs], pred.sources["centroid"][i]) < hi

@@ -1,0 +1,366 @@
+"""The two-level error model of an overhead-camera fix (paper 3.2, eq. 18-23, split by how errors repeat).
+
+The paper's primary maps (eq. 18-19, Figs. 5-6) put everything into one per-LED covariance: the fish-eye
+correction's residuals and the errors of a 1 deg non-vertical mount. Seen from a positioning system that takes
+many fixes, errors come in two kinds (``docs/error-model.md``):
+
+* **per frame** (``C_frame``): the LED centroids' noise, new in every frame pair (sensor noise, the illumination
+  change between the two frames). It is measured on calibration frames (:class:`FrameNoise`, fitted by
+  ``vispos calibrate overhead``) as radial and tangential centroid variances that grow with the radius, as the
+  LED blobs shrink and dim off axis; the chain of eq. 3-8 and 20-23 propagates it
+  (:func:`uncertainty.overhead.chain_estimate`), independently for the four LEDs.
+* **systematic** (``C_sys``): what is fixed for an installation and unknown to the pipeline, the same in every
+  frame at one pose. Each source moves the estimate through the same chain; the derivatives are central
+  differences of the estimate (``dp/ds``) and ``C_sys = sum_s (dp/ds) Var(s) (dp/ds)^T``:
+
+  - the calibration's own parameter error (``CalibrationErrors.parameter_cov``: the covariance of the fitted
+    centre, theta(r) coefficients, x, y, yaw), with the LEDs' raw pixels held;
+  - a mount tilt (two components) and a camera height off the assumed one, after the calibration workflow's
+    fit has absorbed what it can (``CalibrationErrors.modes``: the refit per unit of each; in place, the fit
+    on the mounted camera absorbs most of a tilt and all of a height error at the pattern's plane; on a stand,
+    only x, y and yaw are refitted after mounting);
+  - the LEDs' placement on the robot (each LED, each axis);
+  - a constant centroid offset of each LED blob (pixels; e.g. the renderer's sampling of small blobs).
+
+A fix reports ``cov = C_frame + C_sys``. Pure NumPy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uncertainty.ellipse import area95
+from uncertainty.overhead import (
+    RADIUS_NORM,
+    REASONS,
+    CalibratedCamera,
+    LedLayoutLike,
+    chain_estimate,
+    diagonal_alphas,
+    led_pixels,
+    led_world,
+    untilt,
+)
+
+__all__ = [
+    "MODE_NAMES",
+    "WORKFLOWS",
+    "CalibrationErrors",
+    "FixPrediction",
+    "FrameNoise",
+    "OverheadSystematics",
+    "correct_with",
+    "frame_cov",
+    "predict_fix",
+]
+
+_F = NDArray[np.float64]
+_CM2_PER_M2 = 1e4
+WORKFLOWS = ("in_place", "on_stand")
+"""How a camera was calibrated: as mounted (the pattern seen by the mounted camera; every parameter fitted), or
+on a stand (the lens fitted with the camera vertical; after mounting only x, y and yaw are refitted)."""
+MODE_NAMES = ("tilt_x", "tilt_y", "height")
+"""The systematic modes a calibration's fit partly absorbs (:attr:`CalibrationErrors.modes`)."""
+
+
+# --------------------------------------------------------------------------------------------- models
+@dataclass(frozen=True)
+class FrameNoise:
+    """Per-frame LED centroid noise of a calibrated camera (estimated from calibration frames).
+
+    The deviations of each LED's centroid from its mean over repeated frames at one pose, split into radial and
+    tangential components and divided by the spherical transformation's local gains (raw-equivalent pixels),
+    have mean squares ``p_r(rho) = c0 + sum_k c_rk rho^(2k)`` and ``p_t(rho) = c0 + sum_k c_tk rho^(2k)``
+    (``rho = r / RADIUS_NORM``, the radius clamped to ``r_data_px``; ``coefficients_px2 = [c0, c_r..., c_t...]``
+    for the ``powers`` k); the corrected-pixel covariance at a raw pixel is ``R diag(G_r^2 p_r, G_t^2 p_t) R^T``
+    (``R`` the radial direction, ``G_r``, ``G_t`` the gains) floored at ``floor_px``^2.
+    """
+
+    coefficients_px2: tuple[float, ...]
+    r_data_px: float
+    powers: tuple[int, ...] = (1, 2, 3)
+    floor_px: float = 0.005
+    samples: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {**asdict(self), "coefficients_px2": list(self.coefficients_px2), "powers": list(self.powers)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FrameNoise:
+        """Inverse of :meth:`to_dict`."""
+        return cls(tuple(float(v) for v in d["coefficients_px2"]), float(d["r_data_px"]),
+                   tuple(int(v) for v in d.get("powers", (1, 2, 3))), float(d.get("floor_px", 0.005)),
+                   int(d.get("samples", 0)))
+
+    def raw_variances(self, r: ArrayLike) -> tuple[_F, _F]:
+        """``(p_r, p_t)`` (raw-equivalent px^2) at raw radii ``r``."""
+        rho = np.minimum(np.asarray(r, dtype=float), self.r_data_px) / RADIUS_NORM
+        c = np.asarray(self.coefficients_px2, dtype=float)
+        m = len(self.powers)
+        D = np.stack([rho ** (2 * k) for k in self.powers], axis=-1)
+        return np.maximum(c[0] + D @ c[1:1 + m], 0.0), np.maximum(c[0] + D @ c[1 + m:], 0.0)
+
+
+@dataclass(frozen=True)
+class CalibrationErrors:
+    """What a calibration knows of its own errors: its ``workflow`` (:data:`WORKFLOWS`), the covariance of its
+    parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw]`` (``b_k = a_k RADIUS_NORM^(2k-1)``), and for each mode
+    of :data:`MODE_NAMES` the parameter change its fit makes per unit (rad, m) of that mode."""
+
+    workflow: str
+    parameter_cov: _F
+    modes: dict[str, tuple[float, ...]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.workflow not in WORKFLOWS:
+            raise ValueError(f"workflow must be one of {WORKFLOWS}, got {self.workflow!r}")
+        C = np.asarray(self.parameter_cov, dtype=float)
+        if C.ndim != 2 or C.shape[0] != C.shape[1] or not np.all(np.isfinite(C)):
+            raise ValueError(f"parameter_cov must be a finite square matrix, got shape {C.shape}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {"workflow": self.workflow, "parameter_cov": np.asarray(self.parameter_cov).tolist(),
+                "modes": {k: list(v) for k, v in self.modes.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CalibrationErrors:
+        """Inverse of :meth:`to_dict`."""
+        return cls(str(d["workflow"]), np.asarray(d["parameter_cov"], dtype=float),
+                   {str(k): tuple(float(x) for x in v) for k, v in d.get("modes", {}).items()})
+
+
+@dataclass(frozen=True)
+class OverheadSystematics:
+    """Standard deviations of the systematic sources the calibration does not measure (SI, rad): the mount tilt
+    (each of two components), the camera height, each LED's placement on the robot (each horizontal axis) and a
+    constant offset of each LED centroid (pixels, each axis)."""
+
+    tilt: float = 0.0
+    height_m: float = 0.0
+    led_position_m: float = 0.0
+    centroid_px: float = 0.0
+
+    def __post_init__(self) -> None:
+        for k, v in asdict(self).items():
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"OverheadSystematics.{k} must be a finite standard deviation >= 0, got {v!r}")
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-ready (angles in rad)."""
+        return {"tilt_rad": self.tilt, "height_m": self.height_m, "led_position_m": self.led_position_m,
+                "centroid_px": self.centroid_px}
+
+
+# --------------------------------------------------------------------------------------------- pieces
+def _theta(coeffs: _F, r: _F) -> tuple[_F, _F]:
+    """theta(r) and d theta / d r of the odd polynomial ``coeffs`` (a1, a3, ...)."""
+    r2 = r * r
+    th = np.zeros_like(r)
+    dth = np.zeros_like(r)
+    for k in range(len(coeffs) - 1, -1, -1):
+        th = th * r2 + coeffs[k]
+        dth = dth * r2 + (2 * k + 1) * coeffs[k]
+    return th * r, dth
+
+
+def correct_with(uv: ArrayLike, center: ArrayLike, coeffs: ArrayLike) -> _F:
+    """The spherical transformation ``r_c = focal_c tan(theta(r))``, ``focal_c = 1 / a1``, of raw pixels (..., 2)
+    with explicit parameters (the same formula as the calibrations' ``correct``)."""
+    q = np.asarray(uv, dtype=float)
+    c = np.asarray(center, dtype=float)
+    a = np.asarray(coeffs, dtype=float)
+    d = q - c
+    r = np.hypot(d[..., 0], d[..., 1])
+    th, _ = _theta(a, r)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(r > 1e-9, np.tan(th) / (a[0] * np.maximum(r, 1e-12)), 1.0)
+    return c + d * ratio[..., None]
+
+
+def frame_cov(calib: Any, noise: FrameNoise, uv: ArrayLike) -> _F:
+    """``C_frame`` of each LED centroid (..., 2, 2), corrected px^2, at raw pixels ``uv`` (..., 2) of the
+    calibrated camera ``calib`` (its ``center``, ``theta_coeffs``) (:class:`FrameNoise`)."""
+    q = np.asarray(uv, dtype=float)
+    a = np.asarray(calib.theta_coeffs, dtype=float)
+    d = q - np.asarray(calib.center, dtype=float)
+    r = np.hypot(d[..., 0], d[..., 1])
+    th, dth = _theta(a, r)
+    f = 1.0 / a[0]
+    g_r = f * dth / np.cos(th) ** 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g_t = np.where(r > 1e-9, f * np.tan(th) / np.maximum(r, 1e-12), 1.0)
+        cu = np.where(r > 1e-9, d[..., 0] / np.maximum(r, 1e-12), 1.0)
+        su = np.where(r > 1e-9, d[..., 1] / np.maximum(r, 1e-12), 0.0)
+    p_r, p_t = noise.raw_variances(r)
+    vr = np.maximum(g_r * g_r * p_r, noise.floor_px ** 2)
+    vt = np.maximum(g_t * g_t * p_t, noise.floor_px ** 2)
+    out = np.empty((*q.shape[:-1], 2, 2))
+    out[..., 0, 0] = vr * cu * cu + vt * su * su
+    out[..., 1, 1] = vr * su * su + vt * cu * cu
+    out[..., 0, 1] = out[..., 1, 0] = (vr - vt) * cu * su
+    return out
+
+
+def _vector(calib: Any) -> _F:
+    """The calibration's parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw]``."""
+    a = np.asarray(calib.theta_coeffs, dtype=float)
+    b = a * RADIUS_NORM ** (2 * np.arange(len(a)) + 1)
+    return np.concatenate([np.asarray(calib.center, dtype=float), b,
+                           np.asarray(calib.position[:2], dtype=float), [float(calib.yaw)]])
+
+
+def _unpack(p: _F, n: int) -> tuple[_F, _F, tuple[float, float], float]:
+    a = p[2:2 + n] / RADIUS_NORM ** (2 * np.arange(n) + 1)
+    return p[:2], a, (float(p[2 + n]), float(p[3 + n])), float(p[4 + n])
+
+
+# --------------------------------------------------------------------------------------------- prediction
+@dataclass(frozen=True)
+class FixPrediction:
+    """Two-level predicted overhead fixes of N poses (:func:`predict_fix`): ``mean`` (N, 3) the pose the model
+    reports, ``cov`` = ``cov_frame`` + ``cov_sys`` (N, 3, 3), NaN where not ``valid``; ``reason`` codes of
+    :data:`uncertainty.overhead.REASONS`; ``n_diagonals``; ``area95_cm2`` of ``cov``; ``sources`` the
+    systematic covariance of each source (name -> (N, 3, 3)), for reports."""
+
+    mean: _F
+    cov: _F
+    cov_frame: _F
+    cov_sys: _F
+    valid: NDArray[np.bool_]
+    reason: NDArray[np.int8]
+    n_diagonals: NDArray[np.int8]
+    area95_cm2: _F
+    sources: dict[str, _F]
+
+    def reason_text(self, i: int) -> str:
+        """The reason of pose ``i`` in words."""
+        return REASONS[int(self.reason[i])]
+
+
+def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationErrors | None, poses: ArrayLike,
+                leds: LedLayoutLike, systematics: OverheadSystematics = OverheadSystematics(),
+                visible: ArrayLike | None = None, *, variance_factor: float = 1.0) -> FixPrediction:
+    """The overhead fix of N robot ``poses`` (N, 3) before any image: its pose, ``C_frame``, ``C_sys`` and
+    total covariance (module docstring).
+
+    ``calib`` the calibrated camera (``OverheadCalibration`` or its ``FastCalibration`` twin), ``noise`` its
+    per-frame model, ``errors`` its fit's own uncertainty and workflow (None: no calibration or mode terms),
+    ``leds`` the robot's NOMINAL LED layout, ``systematics`` the standard deviations of the other sources,
+    ``visible`` (N, 4) as in :func:`uncertainty.overhead.predict_covariance`; ``variance_factor`` scales the
+    variances of the drawn sources (tilt, height, LED placement: e.g. 0.973 for normals truncated at 3 sigma).
+    """
+    P0 = np.asarray(poses, dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(P0)):
+        raise ValueError("poses contain non-finite values")
+    n = P0.shape[0]
+    L = np.asarray(leds.positions(), dtype=float)
+    vis = np.ones((n, 4), dtype=bool) if visible is None else np.broadcast_to(np.asarray(visible, dtype=bool), (n, 4))
+    h = float(leds.height)
+    alphas = diagonal_alphas(L)
+    raw, usable, valid, reason = led_pixels(calib, P0, L, vis)
+    CD = frame_cov(calib, noise, raw)
+    p0 = _vector(calib)
+    nt = len(calib.theta_coeffs)
+    z = float(calib.position[2])
+
+    def estimate(raw_uv: _F, p: _F = p0, z_cam: float = z) -> _F:
+        center, a, xy, yaw = _unpack(p, nt)
+        uvc = correct_with(raw_uv, center, a)
+        mean, _, _, _ = chain_estimate(uvc, CD, usable, valid, (z_cam - h) * a[0], center, alphas,
+                                       (xy[0], xy[1], z_cam), yaw)
+        return mean
+
+    center, a, xy, yaw = _unpack(p0, nt)
+    mean, C_frame, d0, d1 = chain_estimate(correct_with(raw, center, a), CD, usable, valid, (z - h) * a[0], center,
+                                           alphas, (xy[0], xy[1], z), yaw)
+
+    def diff(plus: _F, minus: _F, step: float) -> _F:
+        d = plus - minus
+        d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+        return d / (2.0 * step)
+
+    sources: dict[str, _F] = {}
+
+    def add(name: str, J: _F, var: _F | float) -> None:
+        v = np.broadcast_to(np.asarray(var, dtype=float), (J.shape[-1],))
+        sources[name] = np.einsum("nia,a,nja->nij", J, v, J)
+
+    if errors is not None:
+        S = np.asarray(errors.parameter_cov, dtype=float)
+        if S.shape != (p0.size, p0.size):
+            raise ValueError(f"parameter_cov is {S.shape}, the calibration has {p0.size} parameters")
+        free = np.flatnonzero(np.diag(S) > 0)
+        J = np.zeros((n, 3, free.size))
+        for j, k in enumerate(free):
+            step = 1e-4 * math.sqrt(S[k, k])
+            e = np.zeros(p0.size)
+            e[k] = step
+            J[:, :, j] = diff(estimate(raw, p0 + e), estimate(raw, p0 - e), step)
+        sources["calibration"] = np.einsum("nia,ab,njb->nij", J, S[np.ix_(free, free)], J)
+        pos = calib.position
+        for name, sigma in (("tilt_x", systematics.tilt), ("tilt_y", systematics.tilt),
+                            ("height", systematics.height_m)):
+            if sigma <= 0.0 or name not in errors.modes:
+                continue
+            step = 1e-4
+            refit = np.asarray(errors.modes[name], dtype=float)
+            J = np.empty((n, 3, 1))
+            ends = []
+            for sgn in (1.0, -1.0):
+                world = led_world(P0, L)
+                if name == "height":
+                    moved = _raised(calib, sgn * step).project_world(world)
+                else:
+                    tilt = (sgn * step, 0.0) if name == "tilt_x" else (0.0, sgn * step)
+                    moved = calib.project_world(untilt(world, pos, tilt))
+                moved = np.where(usable[..., None], moved, raw)
+                ends.append(estimate(np.nan_to_num(moved), p0 + sgn * step * refit, z))
+            J[:, :, 0] = diff(ends[0], ends[1], step)
+            add(name, J, sigma * sigma * variance_factor)
+    if systematics.led_position_m > 0.0:
+        step = 1e-5
+        J = np.empty((n, 3, 8))
+        for i in range(4):
+            for ax in range(2):
+                ends = []
+                for sgn in (1.0, -1.0):
+                    Lm = L.copy()
+                    Lm[i, ax] += sgn * step
+                    moved = np.asarray(calib.project_world(led_world(P0, Lm)), dtype=float)
+                    ends.append(estimate(np.nan_to_num(np.where(usable[..., None], moved, raw))))
+                J[:, :, 2 * i + ax] = diff(ends[0], ends[1], step)
+        add("led_placement", J, systematics.led_position_m ** 2 * variance_factor)
+    if systematics.centroid_px > 0.0:
+        step = 1e-4
+        J = np.empty((n, 3, 8))
+        for i in range(4):
+            for ax in range(2):
+                e = np.zeros((4, 2))
+                e[i, ax] = step
+                J[:, :, 2 * i + ax] = diff(estimate(raw + e), estimate(raw - e), step)
+        add("centroid", J, systematics.centroid_px ** 2)
+    C_sys = np.zeros((n, 3, 3))
+    for C in sources.values():
+        C_sys += C
+    C_sys = 0.5 * (C_sys + np.swapaxes(C_sys, -1, -2))
+    cov = C_frame + C_sys
+    area = np.full(n, np.nan)
+    if np.any(valid):
+        area[valid] = area95(cov[valid]) * _CM2_PER_M2
+    for arr in (mean, cov, C_frame, C_sys, *sources.values()):
+        arr[~valid] = np.nan
+    return FixPrediction(mean, cov, C_frame, C_sys, valid, reason, (d0.view(np.int8) + d1.view(np.int8)), area,
+                         sources)
+
+
+def _raised(calib: Any, dz: float) -> Any:
+    """The calibrated camera moved up by ``dz`` (the stand-in for a camera hanging higher than assumed)."""
+    x, y, z = calib.position
+    return replace(calib, position=(x, y, z + dz))

@@ -1,0 +1,277 @@
+"""The two-level error model of a landmark fix by the sheet estimator (:mod:`uncertainty.sheet`).
+
+A fix's error is the sum of two parts with different statistics (``docs/error-model.md``):
+
+* **per frame** (``C_frame``): the edge points' noise, new in every frame (sensor noise, illumination). With
+  edge-point noise ``sigma_k`` on edge ``k`` it is the inverse Fisher information of the fit,
+  :func:`uncertainty.sheet.information`: ``C_frame = I^-1``.
+* **systematic** (``C_sys``): what is fixed for an installation but unknown to the estimator, which takes the
+  nominal design as true: where the landmark hangs (along its wall, in height, its yaw), how the camera is
+  mounted (pitch, yaw), and a constant perpendicular offset of each edge (the print, the renderer's sampling).
+  Each source ``s`` with covariance ``S`` moves the estimate by ``A_s = dp/ds`` (:func:`uncertainty.sheet.
+  sensitivity`), so ``C_sys = sum_s A_s S A_s^T``. It is the same in every frame of one installation at one
+  pose, and differs between installations (and, for the edge offsets, between poses).
+
+A single fix's error has the covariance ``C_frame + C_sys``; the mean of N fixes at one pose has
+``C_frame / N + C_sys``. :func:`predict_fix` evaluates all three before any image is taken.
+
+Pure NumPy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uncertainty.ellipse import area95
+from uncertainty.sheet import SheetCamera, SheetEdges, edge_motion, information, project_sheet, sensitivity
+
+__all__ = [
+    "PITCH_PRIOR",
+    "REASONS",
+    "EdgeNoise",
+    "FixPrediction",
+    "SheetModel",
+    "SheetSystematics",
+    "frame_covariance",
+    "predict_fix",
+    "systematic_covariance",
+]
+
+_F = NDArray[np.float64]
+_CM2_PER_M2 = 1e4
+
+REASONS = {0: "ok", 1: "behind the camera or seen from behind", 2: "a corner of the sheet is outside the image",
+           3: "too oblique", 4: "too small in the image"}
+
+
+@dataclass(frozen=True)
+class SheetSystematics:
+    """Standard deviations of the systematic error sources of a landmark fix (SI units, angles in rad):
+    the landmark's placement along its wall, in height and its yaw; the camera mount's pitch and yaw; a
+    constant perpendicular offset of each edge in the image (pixels). All zero: an exactly built installation
+    seen by an exact camera."""
+
+    landmark_along_m: float = 0.0
+    landmark_up_m: float = 0.0
+    landmark_yaw: float = 0.0
+    camera_pitch: float = 0.0
+    camera_yaw: float = 0.0
+    edge_offset_px: float = 0.0
+
+    def __post_init__(self) -> None:
+        for k, v in asdict(self).items():
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"SheetSystematics.{k} must be a finite standard deviation >= 0, got {v!r}")
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-ready values (angles in rad, keys name their units where they have one)."""
+        return {"landmark_along_m": self.landmark_along_m, "landmark_up_m": self.landmark_up_m,
+                "landmark_yaw_rad": self.landmark_yaw, "camera_pitch_rad": self.camera_pitch,
+                "camera_yaw_rad": self.camera_yaw, "edge_offset_px": self.edge_offset_px}
+
+
+@dataclass(frozen=True)
+class EdgeNoise:
+    """Per-frame noise of the edge points (pixels, perpendicular to the edge), measured on calibration frames
+    (``vispos calibrate onboard``), for the inner and the outer edges of the black frame band.
+
+    The noise of a sub-pixel edge point is inversely proportional to the edge's contrast: ``inner_px`` and
+    ``outer_px`` hold at the gradient strengths ``inner_strength`` and ``outer_strength`` (grey levels per pixel)
+    of the calibration frames; :meth:`sigma` scales them to the strength an image shows (0 strengths: no
+    scaling). Predictions before an image use them as they are. ``outer_min_margin_px``: the quiet zone (white
+    margin outside the band) the outer edge needs in the image to be found.
+    """
+
+    inner_px: float
+    outer_px: float
+    inner_strength: float = 0.0
+    outer_strength: float = 0.0
+    outer_min_margin_px: float = 2.0
+
+    def __post_init__(self) -> None:
+        for k, v in asdict(self).items():
+            if not (math.isfinite(v) and v >= 0.0) or (k in ("inner_px", "outer_px") and v <= 0.0):
+                raise ValueError(f"EdgeNoise.{k} must be finite and positive, got {v!r}")
+
+    def sigma(self, strength: ArrayLike, outer: ArrayLike) -> _F:
+        """Edge-point noise (pixels) of edges with mean gradient ``strength`` (grey levels per pixel), outer
+        edges where ``outer``: the calibrated noise times calibration strength / strength, within 1/3-3x."""
+        g = np.asarray(strength, dtype=float)
+        o = np.asarray(outer, dtype=bool)
+        base = np.where(o, self.outer_px, self.inner_px)
+        ref = np.where(o, self.outer_strength, self.inner_strength)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale = np.where((ref > 0) & (g > 0), ref / np.where(g > 0, g, 1.0), 1.0)
+        return base * np.clip(scale, 1.0 / 3.0, 3.0)
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-ready values."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EdgeNoise:
+        """Inverse of :meth:`to_dict`."""
+        return cls(**{k: float(v) for k, v in d.items()})
+
+
+PITCH_PRIOR = math.radians(1.0)
+"""Default standard deviation (rad) of the prior on the camera's pitch, which the sheet estimator estimates with
+the pose: wide enough for a mount a few tenths of a degree off (and a landmark hung a few mm high or low, which
+the pitch absorbs), narrow enough to keep a far sheet's fit well conditioned."""
+
+
+@dataclass(frozen=True)
+class SheetModel:
+    """What the sheet estimator knows of its own errors: the per-frame edge ``noise`` (None: taken from each
+    image's line-fit residuals), the ``systematics`` (standard deviations of what it takes as known), and
+    ``pitch_sigma``, the prior of the camera pitch it estimates with the pose (None: the pitch is taken as
+    known)."""
+
+    noise: EdgeNoise | None = None
+    systematics: SheetSystematics = SheetSystematics()
+    pitch_sigma: float | None = PITCH_PRIOR
+
+
+def systematic_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
+                          sigma_px: ArrayLike, systematics: SheetSystematics, *, use: ArrayLike | None = None,
+                          variance_factor: float = 1.0, pitch_sigma: float | None = None) -> _F:
+    """``C_sys`` (N, 3, 3) of fixes at ``poses`` (module docstring) with the edge weights ``sigma_px`` (K,) or
+    (N, K) of the fit (the sensitivities depend on them), the edges ``use``d and the fit's pitch prior
+    ``pitch_sigma`` (None: pitch known). ``variance_factor`` scales the variances of the placement and mount
+    draws (e.g. the variance of a normal truncated at 3 sigma, 0.973)."""
+    s = systematics
+    P = np.asarray(poses, dtype=float).reshape(-1, 3)
+    C = np.zeros((P.shape[0], 3, 3))
+    kw = {"use": use, "pitch_sigma": pitch_sigma}
+    lm = np.array([s.landmark_along_m, s.landmark_up_m, s.landmark_yaw]) ** 2 * variance_factor
+    if np.any(lm > 0):
+        A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "landmark", **kw)
+        C += np.einsum("nia,a,nja->nij", A, lm, A)
+    mt = np.array([s.camera_pitch, s.camera_yaw]) ** 2 * variance_factor
+    if np.any(mt > 0):
+        A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "camera", **kw)
+        C += np.einsum("nia,a,nja->nij", A, mt, A)
+    if s.edge_offset_px > 0:
+        A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "edges", **kw)
+        if use is not None:
+            A = A * np.broadcast_to(np.asarray(use, dtype=bool), (P.shape[0], len(edges)))[:, None, :]
+        C += s.edge_offset_px ** 2 * np.einsum("nia,nja->nij", A, A)
+    return 0.5 * (C + np.swapaxes(C, -1, -2))
+
+
+def frame_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
+                     sigma_px: ArrayLike, *, use: ArrayLike | None = None, pitch_sigma: float | None = None) -> _F:
+    """``C_frame = I^-1`` (N, 3, 3) (module docstring; :func:`uncertainty.sheet.information`, the pitch
+    marginalised when estimated with the prior ``pitch_sigma``)."""
+    info = information(poses, X_L, z_l, edges, cam, sigma_px, use=use, pitch_sigma=pitch_sigma)
+    C = np.linalg.inv(info)
+    return 0.5 * (C + np.swapaxes(C, -1, -2))
+
+
+@dataclass(frozen=True)
+class FixPrediction:
+    """Predicted landmark fixes at N robot poses (:func:`predict_fix`): ``cov`` = ``cov_frame`` + ``cov_sys``
+    (N, 3, 3, NaN where not valid), ``valid`` (N,), ``reason`` (N,) codes of :data:`REASONS`, ``outer`` (N,)
+    whether the outer edges are expected to be found, ``area95_cm2`` and ``sigma_theta`` (rad) of ``cov``."""
+
+    cov: _F
+    cov_frame: _F
+    cov_sys: _F
+    valid: NDArray[np.bool_]
+    reason: NDArray[np.int8]
+    outer: NDArray[np.bool_]
+    area95_cm2: _F
+    sigma_theta: _F
+
+    def reason_text(self, i: int) -> str:
+        """The reason of pose ``i`` in words."""
+        return REASONS[int(self.reason[i])]
+
+    def to_dict(self, i: int) -> dict[str, Any]:
+        """JSON-ready prediction of pose ``i``."""
+        def m(a: _F) -> list | None:
+            return None if not self.valid[i] else np.asarray(a[i]).tolist()
+        return {"valid": bool(self.valid[i]), "reason": REASONS[int(self.reason[i])], "cov": m(self.cov),
+                "cov_frame": m(self.cov_frame), "cov_sys": m(self.cov_sys),
+                "area95_cm2": float(self.area95_cm2[i]) if self.valid[i] else None}
+
+
+def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
+                resolution: tuple[int, int], noise: EdgeNoise, systematics: SheetSystematics, *,
+                margin_m: float, pitch_sigma: float | None = PITCH_PRIOR, max_obliquity: float = math.radians(60.0),
+                min_edge_px: float = 10.0, image_margin_px: float = 1.0, variance_factor: float = 1.0
+                ) -> FixPrediction:
+    """The sheet estimator's fix at N robot ``poses`` before any image: which poses give a fix, and its
+    ``C_frame``, ``C_sys`` and total covariance (module docstring).
+
+    ``edges`` must be the inner edges (K = 4) followed by the outer ones (4 more, optional); the outer edges
+    count only where the quiet zone (``margin_m`` of white paper outside the band) is at least
+    ``noise.outer_min_margin_px`` wide in the image. ``pitch_sigma``: the estimator's pitch prior (as in
+    :class:`SheetModel`). A pose is valid when the whole sheet outline is in front
+    of the camera and inside the image (``image_margin_px``), the camera is in front of the sheet within
+    ``max_obliquity`` of its normal, and the shortest inner edge is at least ``min_edge_px`` long.
+    """
+    P = np.asarray(poses, dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(P)):
+        raise ValueError("robot poses must be finite")
+    n = P.shape[0]
+    K = len(edges)
+    if K not in (4, 8):
+        raise ValueError(f"edges must be the 4 inner edges, optionally followed by the 4 outer ones; got {K}")
+    X = np.asarray(X_L, dtype=float)
+    _, ends, length = edge_motion(P, X, z_l, edges, cam, wrt="edges")
+    W, H = (int(v) for v in resolution)
+    # validity: in front and facing, in the image, not too oblique, large enough
+    c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
+    cam_xy = np.stack([P[:, 0] + c * cam.x - s * cam.y, P[:, 1] + s * cam.x + c * cam.y], axis=-1)
+    rel = cam_xy - X[:2]
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    front = rel[:, 0] * math.cos(X[2]) + rel[:, 1] * math.sin(X[2])
+    pts = ends.reshape(n, -1, 2)
+    behind = ~np.all(np.isfinite(pts), axis=(1, 2)) | (front <= 0.0)
+    with np.errstate(invalid="ignore"):
+        outside = ~np.all((pts[..., 0] >= image_margin_px - 0.5) & (pts[..., 0] <= W - 0.5 - image_margin_px)
+                          & (pts[..., 1] >= image_margin_px - 0.5) & (pts[..., 1] <= H - 0.5 - image_margin_px), axis=1)
+        oblique = front < math.cos(max_obliquity) * dist
+        small = np.nanmin(length[:, :4], axis=1) < min_edge_px
+    reason = np.zeros(n, dtype=np.int8)
+    for code, bad in ((4, small), (3, oblique), (2, outside), (1, behind)):
+        reason[bad] = code
+    valid = reason == 0
+    # the quiet zone's width in the image, across each outer edge: the band's image scale at that edge
+    use = np.ones((n, K), dtype=bool)
+    if K == 8:
+        px_per_m = _edge_scale(P, X, z_l, edges, cam)
+        use[:, 4:] = (margin_m * px_per_m >= noise.outer_min_margin_px)[:, None]
+    sigma = np.where(np.arange(K) < 4, noise.inner_px, noise.outer_px)
+    nan = np.full((n, 3, 3), np.nan)
+    C_frame, C_sys = nan.copy(), nan.copy()
+    if np.any(valid):
+        Pv, uv = P[valid], use[valid]
+        C_frame[valid] = frame_covariance(Pv, X, z_l, edges, cam, sigma, use=uv, pitch_sigma=pitch_sigma)
+        C_sys[valid] = systematic_covariance(Pv, X, z_l, edges, cam, sigma, systematics, use=uv,
+                                             variance_factor=variance_factor, pitch_sigma=pitch_sigma)
+    cov = C_frame + C_sys
+    area = np.full(n, np.nan)
+    st = np.full(n, np.nan)
+    if np.any(valid):
+        area[valid] = area95(cov[valid]) * _CM2_PER_M2
+        st[valid] = np.sqrt(cov[valid][:, 2, 2])
+    return FixPrediction(cov, C_frame, C_sys, valid, reason, use[:, -1] & (K == 8), area, st)
+
+
+def _edge_scale(P: _F, X: _F, z_l: float, edges: SheetEdges, cam: SheetCamera) -> _F:
+    """Smallest image scale (pixels per metre on the sheet, perpendicular to the edge) over the outer edges:
+    the projected distance between each outer edge's midpoint and a point 1 cm further out."""
+    e = np.asarray(edges.endpoints)[4:]
+    mid = e.mean(axis=1)                                         # (4, 2)
+    normal = np.sign(mid) * (np.abs(mid) == np.abs(mid).max(axis=1, keepdims=True))
+    probe = np.concatenate([mid, mid + 0.01 * normal])
+    uv = project_sheet(P, X, z_l, probe, cam)
+    d = np.linalg.norm(uv[:, 4:] - uv[:, :4], axis=-1) / 0.01
+    return np.nanmin(d, axis=1)

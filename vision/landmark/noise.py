@@ -1,0 +1,94 @@
+"""The on-board camera's noise calibration file: the per-frame edge-point noise the sheet estimator's two-level
+error model uses (:class:`uncertainty.sheet_errors.EdgeNoise`), measured by ``vispos calibrate onboard``.
+
+Format ``vispos-onboard-noise`` version 1 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields)
+and ``meta`` (how it was measured: poses, frames, per-pose rows). The package ships the default scenario's in
+``assets/calibration/<scenario>/onboard_<robot>.json``.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uncertainty.sheet_errors import EdgeNoise
+from vision.jsonable import jsonable
+from vision.overhead.calibration import CalibrationError
+
+__all__ = ["FORMAT", "VERSION", "OnboardNoise", "default_onboard_noise", "onboard_noise_path"]
+
+FORMAT = "vispos-onboard-noise"
+VERSION = 1
+
+
+@dataclass(frozen=True)
+class OnboardNoise:
+    """A robot's on-board camera noise calibration (module docstring)."""
+
+    scenario: str
+    robot: str
+    edge_noise: EdgeNoise
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready, versioned."""
+        return {"format": FORMAT, "version": VERSION, "scenario": self.scenario, "robot": self.robot,
+                "edge_noise": self.edge_noise.to_dict(), "meta": jsonable(self.meta)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> OnboardNoise:
+        """Inverse of :meth:`to_dict`; CalibrationError naming ``source`` and the problem."""
+        if d.get("format") != FORMAT or d.get("version") != VERSION:
+            raise CalibrationError(f"{source}: not a {FORMAT} file of version {VERSION} (format "
+                                   f"{d.get('format')!r}, version {d.get('version')!r})")
+        try:
+            return cls(str(d["scenario"]), str(d["robot"]), EdgeNoise.from_dict(d["edge_noise"]),
+                       dict(d.get("meta", {})))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CalibrationError(f"{source}: malformed on-board noise calibration: {exc}") from None
+
+    def save(self, path: str | Path) -> Path:
+        """Write as JSON (atomically: a temporary file renamed)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+        tmp.replace(path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> OnboardNoise:
+        """Read a file; CalibrationError names the file and the problem."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise CalibrationError(f"{path}: no such file (run `vispos calibrate onboard`)") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise CalibrationError(f"{path}: cannot read: {exc}") from None
+        return cls.from_dict(data, str(path))
+
+
+def onboard_noise_path(out_dir: str | Path, scenario: str, robot: str) -> Path:
+    """``<out_dir>/<scenario>/onboard_<robot>.json``."""
+    return Path(out_dir) / scenario / f"onboard_{robot}.json"
+
+
+def default_onboard_noise(scenario: Any, robot: str) -> OnboardNoise:
+    """The shipped calibration of ``robot``'s on-board camera in ``scenario`` (an object with ``name`` or the
+    name): ``assets/calibration/<scenario>/onboard_<robot>.json``; CalibrationError naming the file and the
+    command that makes it when missing."""
+    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
+    where = f"assets/calibration/{name}/onboard_{robot}.json"
+    resource = importlib.resources.files("assets") / "calibration" / name / f"onboard_{robot}.json"
+    if not resource.is_file():
+        raise CalibrationError(f"no shipped on-board noise calibration {where}; run `vispos calibrate onboard "
+                               f"--robot {robot}` and load the file it writes")
+    try:
+        data = json.loads(resource.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CalibrationError(f"{where}: cannot read: {exc}") from None
+    return OnboardNoise.from_dict(data, where)
