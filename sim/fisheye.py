@@ -101,20 +101,47 @@ class FisheyeCamera:
                  supersample: int | None = None) -> None:
         self.spec = cam
         self.supersample = int(cam.supersample if supersample is None else supersample)
+        self.tilt, self.tilt_azimuth = tilt, tilt_azimuth
         self.R_wc = overhead_rotation(cam, tilt, tilt_azimuth)
         self.t_wc = np.asarray(cam.position, dtype=float)
         self.projection = true_projection(cam)
-        ss = self.supersample
-        w, h = cam.resolution
-        j, i = np.meshgrid(np.arange(w * ss), np.arange(h * ss))
-        uv = np.stack([(j + 0.5) / ss - 0.5, (i + 0.5) / ss - 0.5], axis=-1)
-        self._rays = self.projection.unproject(uv)                  # camera frame, NaN outside the lens
         self._cube = [CUBE_TWIST @ face for face in FACES]
         self._roi_plans: OrderedDict[tuple[int, int, int, int], Plan] = OrderedDict()
+        self._finer: dict[int, FisheyeCamera] = {}
+
+    def finer(self, supersample: int) -> FisheyeCamera:
+        """The same camera and mount sampled ``supersample`` times finer (made once, kept)."""
+        if supersample not in self._finer:
+            self._finer[supersample] = FisheyeCamera(self.spec, tilt=self.tilt, tilt_azimuth=self.tilt_azimuth,
+                                                     supersample=supersample)
+        return self._finer[supersample]
+
+    def sphere_region(self, centre_w: np.ndarray, diameter: float, margin_px: int,
+                      bounds: tuple[int, int, int, int] | None = None) -> tuple[int, int, int, int] | None:
+        """Image region (u0, v0, w, h) of a sphere (world centre ``centre_w``, ``diameter`` m) through the TRUE
+        lens: the bounding box of its six extreme points along the world axes plus ``margin_px``, clipped to
+        ``bounds`` (u0, v0, w, h; default the whole image); None outside the lens or the bounds."""
+        u0, v0, w, h = (0, 0, *self.spec.resolution) if bounds is None else bounds
+        points = np.asarray(centre_w, dtype=float) + 0.5 * diameter * np.vstack([np.eye(3), -np.eye(3)])
+        uv = self.projection.project((points - self.t_wc) @ self.R_wc)
+        if not np.all(np.isfinite(uv)):
+            return None
+        lo = np.maximum(np.floor(uv.min(axis=0)).astype(int) - margin_px, [u0, v0])
+        hi = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + margin_px, [u0 + w - 1, v0 + h - 1])
+        if np.any(hi < lo):
+            return None
+        return int(lo[0]), int(lo[1]), int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
+
+    def _rays(self, rows: slice, cols: slice) -> np.ndarray:
+        """Camera-frame rays (h, w, 3) of the supersampled pixels ``rows`` x ``cols``, NaN outside the lens."""
+        ss = self.supersample
+        j, i = np.meshgrid(np.arange(cols.start, cols.stop), np.arange(rows.start, rows.stop))
+        return self.projection.unproject(np.stack([(j + 0.5) / ss - 0.5, (i + 0.5) / ss - 0.5], axis=-1))
 
     @cached_property
     def _full_plan(self) -> Plan:
-        rays = self._rays
+        w, h = self.spec.resolution
+        rays = self._rays(slice(0, h * self.supersample), slice(0, w * self.supersample))
         return self._plan(rays, self._cube, self._nearest_face(rays, self._cube))
 
     @staticmethod
@@ -143,7 +170,7 @@ class FisheyeCamera:
 
     def _region_plan(self, rows: slice, cols: slice) -> Plan:
         """The cheapest plan for a region: one aimed view, 2 x 2 aimed tiles, or the cube faces."""
-        rays = self._rays[rows, cols]
+        rays = self._rays(rows, cols)
         h, w = rays.shape[:2]
         best: Plan | None = None
         for n in (1, 2):

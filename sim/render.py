@@ -60,14 +60,18 @@ def render_raw(client: int, K: PinholeIntrinsics, R_wc: np.ndarray, t_wc: np.nda
     return RawImage(rgba[:, :, :3], np.asarray(seg, dtype=np.int32).reshape(K.height, K.width))
 
 
+def reflectance_of(rgb: np.ndarray, grey: bool) -> np.ndarray:
+    """Reflectance (float32, 1 = white) of RGB values on the 0-255 scale (H, W, 3), grey (H, W) or RGB."""
+    reflectance = rgb.astype(np.float32) * np.float32(1.0 / 255.0)
+    return reflectance @ GREY_WEIGHTS if grey else reflectance
+
+
 def raw_layers(raw: RawImage, emitters: dict[int, float], grey: bool) -> tuple[np.ndarray, np.ndarray]:
     """Reflectance and emission layers of a raw frame, grey (H, W) or RGB (H, W, 3) (LEDs are white).
 
     ``emitters`` maps segmentation ids (object + link) of lit LEDs to their radiance.
     """
-    reflectance = raw.rgb.astype(np.float32) * np.float32(1.0 / 255.0)
-    if grey:
-        reflectance = reflectance @ GREY_WEIGHTS
+    reflectance = reflectance_of(raw.rgb, grey)
     emission = np.zeros(raw.seg.shape, dtype=np.float32)
     for seg_id, radiance in emitters.items():
         emission[raw.seg == seg_id] = radiance

@@ -15,11 +15,15 @@ import numpy as np
 from sim.fisheye import FisheyeCamera
 from sim.frames import onboard_pose
 from sim.groundtruth import LedTruth, QuadTruth, quad_truth, seen_pixels, to_camera
-from sim.render import Layers, render_pinhole
+from sim.regions import Region, paste_regions, quad_region, region_layers, render_with_regions
+from sim.render import NEAR, Layers
 from sim.scenario.model import Scenario
 from sim.sensor import CleanFrame, Window, apply_sensor, sense_pair
 from sim.world import World
 from vision.pinhole import PinholeIntrinsics
+
+LED_MARGIN_PX = 2
+"""Margin (pixels) around an LED's image in its finer region: the optical blur (sigma 0.6 px) spreads it ~2 px."""
 
 
 @dataclass(frozen=True)
@@ -77,8 +81,25 @@ class Testbed:
 
     # ----------------------------------------------------------------- overhead
     def overhead_clean(self, fisheye: FisheyeCamera, roi: tuple[int, int, int, int] | None = None) -> Layers:
-        """Clean grey layers of an overhead view in the current state."""
-        return fisheye.render(self.world.client, self.world.emitters(), roi=roi)
+        """Clean grey layers of an overhead view (or its region of interest ``roi``) in the current state: at
+        the fish-eye's supersample, with the region of every LED in it at the camera's ``led_supersample`` when
+        that is finer (:meth:`led_regions`, :mod:`sim.regions`)."""
+        client, emitters = self.world.client, self.world.emitters()
+        layers = fisheye.render(client, emitters, roi=roi)
+        factor = fisheye.spec.led_supersample
+        if factor <= fisheye.supersample:
+            return layers
+        finer = fisheye.finer(factor)
+        regions = [region_layers(finer.render(client, emitters, roi=r), r, fisheye.supersample)
+                   for r in self.led_regions(fisheye, roi)]
+        return paste_regions(layers, regions, origin=(0, 0) if roi is None else (roi[0], roi[1]))
+
+    def led_regions(self, fisheye: FisheyeCamera, roi: tuple[int, int, int, int] | None = None) -> list[Region]:
+        """Image regions (u0, v0, w, h) of every robot's LEDs in a fish-eye view, inside ``roi`` if given
+        (:meth:`sim.fisheye.FisheyeCamera.sphere_region` with :data:`LED_MARGIN_PX`)."""
+        regions = [fisheye.sphere_region(centre, rb.spec.leds.diameter, LED_MARGIN_PX, roi)
+                   for rb in self.world.robots.values() for centre in rb.led_positions()]
+        return [r for r in regions if r is not None]
 
     def led_truth(self, fisheye: FisheyeCamera, layers: Layers) -> tuple[LedTruth, ...]:
         """Every robot's LEDs through the TRUE lens, with what the render ``layers`` show of them."""
@@ -109,12 +130,41 @@ class Testbed:
 
     # ----------------------------------------------------------------- on-board
     def onboard_clean(self, robot: str) -> Layers:
-        """Clean RGB layers of a robot's on-board camera view."""
+        """Clean RGB layers of a robot's on-board camera view: the frame at the camera's ``supersample``, the
+        region of every landmark sheet facing it at ``landmark_supersample`` (:mod:`sim.regions`)."""
         rb = self.world.robots[robot]
         cam = rb.spec.camera
         R_wc, t_wc = onboard_pose(cam, rb.pose)
-        return render_pinhole(self.world.client, onboard_intrinsics(self.scenario, robot), R_wc, t_wc,
-                              self.world.emitters(), supersample=cam.supersample)
+        regions = self.sheet_regions(robot) if cam.landmark_supersample > cam.supersample else []
+        return render_with_regions(self.world.client, onboard_intrinsics(self.scenario, robot), R_wc, t_wc,
+                                   self.world.emitters(), supersample=cam.supersample, regions=regions,
+                                   region_supersample=cam.landmark_supersample)
+
+    def _sheets(self, robot: str) -> list[tuple[int, np.ndarray, int]]:
+        """(landmark id, world corners TL, TR, BR, BL, segmentation id) of every sheet ``robot``'s camera may
+        see: the wall landmarks and those the other robots carry."""
+        walls = [(lid, quad.corners, quad.body) for lid, quad in self.world.landmark_quads.items()]
+        carried = [(other.spec.landmark_id, other.landmark_corners(), other.landmark_seg_id)
+                   for name, other in self.world.robots.items() if name != robot and other.landmark_link is not None]
+        return walls + carried
+
+    def sheet_regions(self, robot: str) -> list[Region]:
+        """Image regions (u0, v0, w, h) of the landmark sheets that face ``robot``'s on-board camera (a sheet
+        seen from behind is skipped), each its projected bounding box plus a margin, clipped to the image."""
+        rb = self.world.robots[robot]
+        R_wc, t_wc = onboard_pose(rb.spec.camera, rb.pose)
+        K = onboard_intrinsics(self.scenario, robot)
+        regions = []
+        for _, corners_w, _ in self._sheets(robot):
+            corners = to_camera(corners_w, R_wc, t_wc)
+            if np.all(corners[:, 2] > NEAR):
+                u, v = K.project(corners).T
+                if np.dot(u, np.roll(v, -1)) - np.dot(v, np.roll(u, -1)) <= 0.0:   # not clockwise on screen: its back
+                    continue
+            region = quad_region(corners, K, NEAR)
+            if region is not None:
+                regions.append(region)
+        return regions
 
     def landmark_truth(self, robot: str, layers: Layers) -> tuple[QuadTruth, ...]:
         """Corner pixels and visibility of every landmark sheet in a robot's on-board view: the wall
@@ -122,12 +172,8 @@ class Testbed:
         rb = self.world.robots[robot]
         R_wc, t_wc = onboard_pose(rb.spec.camera, rb.pose)
         K = onboard_intrinsics(self.scenario, robot)
-        walls = [quad_truth(lid, quad.corners, quad.body, K, R_wc, t_wc, layers)
-                 for lid, quad in self.world.landmark_quads.items()]
-        carried = [quad_truth(other.spec.landmark_id, other.landmark_corners(), other.landmark_seg_id, K, R_wc, t_wc,
-                              layers)
-                   for name, other in self.world.robots.items() if name != robot and other.landmark_link is not None]
-        return tuple(walls + carried)
+        return tuple(quad_truth(lid, corners, seg_id, K, R_wc, t_wc, layers)
+                     for lid, corners, seg_id in self._sheets(robot))
 
     def onboard_frame(self, robot: str, rng: np.random.Generator) -> tuple[np.ndarray, tuple[QuadTruth, ...]]:
         """A sensed on-board RGB frame with the landmark ground truth."""

@@ -46,6 +46,7 @@ __all__ = ["ScenarioError", "default_scenario_path", "load_scenario", "loads_sce
 
 _EPS = 1e-9  # tolerance (m) for "on the boundary" tests
 _MAX_SUPERSAMPLE = 8
+_MAX_REGION_SUPERSAMPLE = 16
 
 
 class ScenarioError(ValueError):
@@ -80,13 +81,13 @@ _KEYS: dict[str, tuple[str, ...]] = {
     "wall": ("name", "start", "end", "thickness", "height"),
     "obstacle": ("name", "polygon", "height"),
     "camera": ("name", "position", "yaw_deg", "tilt_deg", "tilt_azimuth_deg", "resolution", "ccd_size_mm",
-               "supersample", "principal_offset_px", "lens"),
+               "supersample", "led_supersample", "principal_offset_px", "lens"),
     "lens": ("model", "focal_mm", "fov_deg", "k"),
     "landmark": ("id", "position", "height", "normal_deg", "size"),
     "robot": ("name", "footprint", "height", "start", "landmark_id", "leds", "camera", "odometry"),
     "leds": ("rectangle", "height", "diameter", "radiance"),
     "onboard_camera": ("resolution", "ccd_size_mm", "focal_mm", "position", "yaw_deg", "pitch_deg",
-                       "supersample"),
+                       "supersample", "landmark_supersample"),
     "odometry": ("k_r", "k_l", "wheel_base"),
     "mission": ("start", "goal"),
     "costs": ("overhead", "landmark", "turn_s_per_rad"),
@@ -430,6 +431,16 @@ def _read_lens(n: _Node) -> Lens:
     return Lens(model=model, focal=focal, fov=math.radians(fov_deg), k=k)
 
 
+def _region_supersample(n: _Node, key: str, supersample: int, what: str) -> int:
+    """The supersample factor ``key`` of the regions around each ``what`` (:mod:`sim.regions`): an integer
+    from the frame's ``supersample`` (the default: no finer regions) to 16."""
+    value = n.integer(key, default=supersample, ge=1, le=_MAX_REGION_SUPERSAMPLE)
+    if value < supersample:
+        raise n.error(key, f"must be >= supersample ({supersample}): the {what} regions are rendered at least as "
+                           f"finely as the frame, got {value}")
+    return value
+
+
 def _read_camera(n: _Node, room: Room) -> OverheadCamera:
     name = n.string("name")
     pos = n.vec("position", 3)
@@ -437,6 +448,7 @@ def _read_camera(n: _Node, room: Room) -> OverheadCamera:
     if not 0.0 < pos[2] < room.height:
         raise n.error("position", f"z = {_g(pos[2])} must be above the floor and strictly below the "
                                   f"ceiling (room.height = {_g(room.height)})")
+    supersample = n.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE)
     return OverheadCamera(
         name=name,
         position=pos,
@@ -445,7 +457,8 @@ def _read_camera(n: _Node, room: Room) -> OverheadCamera:
         tilt_azimuth=_rad(n.number("tilt_azimuth_deg", default=0.0)),
         resolution=n.vec("resolution", 2, integer=True, gt=0),
         ccd_size=_mm(n.vec("ccd_size_mm", 2, positive=True)),
-        supersample=n.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE),
+        supersample=supersample,
+        led_supersample=_region_supersample(n, "led_supersample", supersample, "LED"),
         principal_offset_px=n.vec("principal_offset_px", 2, default=(0.0, 0.0)),
         lens=_read_lens(n.table("lens", "lens")),
     )
@@ -484,6 +497,7 @@ def _read_robot(n: _Node, room: Room) -> Robot:
                                                  f"(footprint[{axis}]/2 + diameter/2 = {_g(limit)} m)")
 
     cn = n.table("camera", "onboard_camera")
+    supersample = cn.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE)
     camera = OnboardCamera(
         resolution=cn.vec("resolution", 2, integer=True, gt=0),
         ccd_size=_mm(cn.vec("ccd_size_mm", 2, positive=True)),
@@ -491,7 +505,8 @@ def _read_robot(n: _Node, room: Room) -> Robot:
         position=cn.vec("position", 3),
         yaw=_rad(cn.number("yaw_deg", default=0.0)),
         pitch=math.radians(cn.number("pitch_deg", default=0.0, gt=-90.0, lt=90.0)),
-        supersample=cn.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE),
+        supersample=supersample,
+        landmark_supersample=_region_supersample(cn, "landmark_supersample", supersample, "landmark sheet"),
     )
 
     on = n.table("odometry", "odometry")

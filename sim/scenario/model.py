@@ -81,7 +81,9 @@ class OverheadCamera:
 
     ``yaw`` turns the image u axis from world +x about the vertical; the mount tilt rotates the optical
     axis away from the vertical by ``tilt`` towards the floor direction ``tilt_azimuth`` (world frame).
-    ``principal_offset_px`` shifts the true principal point from the CCD centre.
+    ``principal_offset_px`` shifts the true principal point from the CCD centre. Frames are rendered
+    ``supersample`` times finer and area-averaged; the region of every LED in view ``led_supersample`` times
+    finer (:meth:`sim.testbed.Testbed.overhead_clean`; equal to ``supersample``: off).
     """
 
     name: str
@@ -94,6 +96,7 @@ class OverheadCamera:
     tilt_azimuth: float = 0.0
     principal_offset_px: tuple[float, float] = (0.0, 0.0)
     supersample: int = 2
+    led_supersample: int = 2
 
     @property
     def pixel_pitch(self) -> tuple[float, float]:
@@ -141,7 +144,9 @@ class LedLayout:
 @dataclass(frozen=True)
 class OnboardCamera:
     """A pinhole camera fixed to the robot: ``position`` (x, y, z) in the robot frame, ``yaw`` its
-    facing relative to the robot heading, ``pitch`` positive up (rad)."""
+    facing relative to the robot heading, ``pitch`` positive up (rad). Frames are rendered ``supersample``
+    times finer and area-averaged; the region of every landmark sheet in view is rendered on a turned
+    lattice ``landmark_supersample`` times finer (:mod:`sim.regions`; equal to ``supersample``: off)."""
 
     resolution: tuple[int, int]
     ccd_size: tuple[float, float]
@@ -150,6 +155,7 @@ class OnboardCamera:
     yaw: float = 0.0
     pitch: float = 0.0
     supersample: int = 2
+    landmark_supersample: int = 2
 
     @property
     def pixel_pitch(self) -> tuple[float, float]:

@@ -39,6 +39,7 @@ def _overhead(cam: OverheadCamera) -> dict[str, Any]:
         "ccd_size_m": _floats(cam.ccd_size),
         "principal_offset_px": _floats(cam.principal_offset_px),
         "supersample": int(cam.supersample),
+        "led_supersample": int(cam.led_supersample),
     }
 
 
@@ -51,6 +52,7 @@ def _onboard(cam: OnboardCamera) -> dict[str, Any]:
         "yaw": float(cam.yaw),
         "pitch": float(cam.pitch),
         "supersample": int(cam.supersample),
+        "landmark_supersample": int(cam.landmark_supersample),
     }
 
 
