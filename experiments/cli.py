@@ -38,6 +38,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.plan_cmd",
     "experiments.agent_cmd",
     "experiments.negotiate_cmd",
+    "experiments.renderer_study",
 )
 """Command modules, in the order their commands are listed by ``vispos --help``."""
 
