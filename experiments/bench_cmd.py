@@ -10,7 +10,9 @@ downward camera pose (the overhead camera's), robot LEDs on:
 - ``fisheye_roi_ms``: a 128x128 fish-eye region of interest, supersample 1, centred on the true image
   position of the robot placed at 0, 20, 40 and 60 deg off the optical axis (median over all positions;
   per-position medians in ``roi_positions``);
-- the same two fish-eye cases at the camera's scenario supersample factor, under ``ss2``.
+- the same two fish-eye cases at the camera's scenario supersample factor, under ``ss2``;
+- ``onboard``: the on-board frame with and without the landmark sheets' finer regions and one landmark
+  campaign trial, at the scenario's and at the former settings (:mod:`experiments.bench_onboard`).
 
 The fish-eye tables (rays, full-frame plan, ROI plans) are built before timing; their build times are
 reported as ``tables_ms`` (camera + full-frame plan) and ``roi_tables_ms`` (median per ROI plan).
@@ -35,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from experiments.bench_onboard import POSES as ONBOARD_POSES
+from experiments.bench_onboard import bench_onboard
 from experiments.placement import footprint, pose_off_axis
 from experiments.progress import progress
 from experiments.render_cmd import ensure_parent, json_bytes, write_files_atomically
@@ -62,6 +66,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         help="overhead camera (default: the scenario's first camera)")
     render.add_argument("--repeats", type=int, default=15, metavar="N",
                         help="frames per case; results are medians over them (default: 15)")
+    render.add_argument("--onboard-poses", type=int, default=ONBOARD_POSES, metavar="N",
+                        help=f"landmark campaign poses of the on-board cases (default: {ONBOARD_POSES})")
     render.add_argument("--json", metavar="F", default=None,
                         help="also write the results as JSON to F (parent folders are created)")
     render.set_defaults(func=bench_command)
@@ -121,7 +127,8 @@ def roi_around(uv: np.ndarray, resolution: tuple[int, int], size: int = ROI_SIZE
     return (int(u0), int(v0), size, size)
 
 
-def bench_render(scenario: Scenario, camera: str | None = None, repeats: int = 15) -> dict[str, Any]:
+def bench_render(scenario: Scenario, camera: str | None = None, repeats: int = 15,
+                 onboard_poses: int = ONBOARD_POSES) -> dict[str, Any]:
     """Run the render benchmark (see the module docstring); returns the JSON-ready results."""
     from sim.fisheye import FisheyeCamera
     from sim.render import render_raw
@@ -215,6 +222,7 @@ def bench_render(scenario: Scenario, camera: str | None = None, repeats: int = 1
         "image_size": [W, H],
         "roi_size": [ROI_SIZE, ROI_SIZE],
         "raw_pinhole": {"image_size": [W, H], "focal_px": K_raw.fx},
+        "onboard": bench_onboard(scenario, onboard_poses),
         "machine": machine_info(),
         "method": "interleaved round-robin in one process, medians over repeats, wall-clock ms",
     })
@@ -246,6 +254,14 @@ def format_table(result: dict[str, Any]) -> str:
                   f"   goal >= {goals['roi_speedup_min']:g}"),
               f"goals met at supersample 1: {'yes' if goals['met']['all'] else 'NO'} "
               f"(fisheye_over_raw: {goals['met']['fisheye_over_raw']}, roi_speedup: {goals['met']['roi_speedup']})"]
+    onboard = result["onboard"]
+    c, frame, trial = onboard["camera"], onboard["frame_ms"], onboard["trial_ms"]
+    lines += [f"on-board, medians over {onboard['poses']} landmark campaign poses (wall-clock ms):",
+              row(f"frame ss{c['supersample']} + sheet regions {c['landmark_supersample']}x", frame["regions"]),
+              row(f"frame ss{c['supersample']} without regions", frame["plain"]),
+              row(f"frame ss{c['former_supersample']} (former)", frame["former"]),
+              row("landmark trial, scenario settings", trial["scenario"]),
+              row("landmark trial, former settings", trial["former"])]
     return "\n".join(lines)
 
 
@@ -266,7 +282,7 @@ def write_result(result: dict[str, Any], json_path: str | None) -> None:
 def bench_command(args: argparse.Namespace) -> int:
     """Handler of ``bench render``: prints the table, writes JSON if asked; returns 0."""
     check_json_target(args.json)
-    result = bench_render(load_scenario(args.scenario), args.camera, args.repeats)
+    result = bench_render(load_scenario(args.scenario), args.camera, args.repeats, args.onboard_poses)
     print(format_table(result))
     sys.stdout.flush()
     write_result(result, args.json)

@@ -17,7 +17,7 @@ OVERHEAD_KEYS = {"camera", "robot", "robot_pose", "image_size", "leds", "seed", 
 LED_KEYS = {"u", "v", "visible", "robot", "index", "pixels"}
 ONBOARD_KEYS = {"camera", "robot", "robot_pose", "image_size", "landmarks", "seed"}
 BENCH_KEYS = {"raw_pinhole_ms", "fisheye_full_ms", "fisheye_roi_ms", "fisheye_over_raw", "roi_speedup", "goals",
-              "supersample", "ss2", "roi_positions", "machine", "repeats", "tables_ms"}
+              "supersample", "ss2", "roi_positions", "machine", "repeats", "tables_ms", "onboard"}
 
 
 def _strict_json(path: Path) -> dict[str, Any]:
@@ -191,7 +191,7 @@ def test_progress_switch(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The slowest test here (~4 s): one interleaved round of every benchmark case."""
     out = tmp_path / "deep" / "bench.json"
-    assert cli.main(["bench", "render", "--repeats", "1", "--json", str(out)]) == 0
+    assert cli.main(["bench", "render", "--repeats", "1", "--onboard-poses", "1", "--json", str(out)]) == 0
     assert "fish-eye" in capsys.readouterr().out
     result = _strict_json(out)
     assert result.keys() >= BENCH_KEYS
@@ -202,5 +202,8 @@ def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert result["ss2"]["supersample"] == 2
     assert [p["off_axis_deg"] for p in result["roi_positions"]] == [0, 20, 40, 60]
     assert {"cpu_count", "python", "pybullet"} <= result["machine"].keys()
+    assert result["onboard"]["poses"] == 1
+    assert result["onboard"]["frame_ms"].keys() == {"regions", "plain", "former"}
+    assert result["onboard"]["trial_ms"].keys() == {"scenario", "former"}
     assert result["fisheye_over_raw"] == pytest.approx(result["fisheye_full_ms"] / result["raw_pinhole_ms"], rel=1e-2)
     assert result["roi_speedup"] == pytest.approx(result["fisheye_full_ms"] / result["fisheye_roi_ms"], rel=1e-2)
