@@ -305,6 +305,7 @@ def overhead_command(args: argparse.Namespace) -> int:
         "clean": bool(args.clean),
         "roi": None if roi is None else list(roi),
         "supersample": int(supersample),
+        "led_supersample": int(cam.led_supersample),
         "scenario": scenario.source,
         "lens": lens.model,
         "true_lens": {
@@ -354,6 +355,7 @@ def onboard_command(args: argparse.Namespace) -> int:
         "face_landmark": args.face_landmark,
         "clean": bool(args.clean),
         "supersample": int(scenario.robot(robot).camera.supersample),
+        "landmark_supersample": int(scenario.robot(robot).camera.landmark_supersample),
         "scenario": scenario.source,
         "true_intrinsics": {"width": K.width, "height": K.height, "fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy,
                             "note": "simulator ground truth, not a calibration"},

@@ -37,7 +37,7 @@ __all__ = ["ANGLE_STRATA", "DEFAULT_CHUNK", "DISTANCE_STRATA", "JITTER", "SENSOR
            "parameters", "run_trial"]
 
 SENSOR = "landmark"
-DEFAULT_CHUNK = 5           # ~0.37 s a trial here: tasks of ~1.8 s
+DEFAULT_CHUNK = 8           # ~0.2 s a trial here (sheet regions 6x over a 1x frame): tasks of ~1.6 s
 JITTER = {"xy_m": 0.002, "theta_rad": math.radians(0.1)}
 SIGMA_PX = 1.0
 DISTANCE_STRATA = 4

@@ -350,13 +350,15 @@ def views_section(ctx: Context) -> Section:
 
     leds, fx = robot.leds, sc.overhead_sensor
     ss = sorted({c.supersample for c in sc.cameras})
+    led_ss = sorted({c.led_supersample for c in sc.cameras})
     section.paragraphs[:0] = [
         "Each overhead camera renders a cube map with TinyRenderer and resamples it through its TRUE fish-eye "
         "lens; the sensor model then adds uneven illumination, vignetting, optical blur, shot and read noise and "
         "8-bit quantisation. The LEDs-on frame corresponds to the paper's Fig. 2A; the difference of the on and "
         "off frames is what the pipeline thresholds (Fig. 2B).",
         f"LED appearance model: diffuser diameter {leds.diameter * 1000:.0f} mm (spheres at "
-        f"{leds.height:.2f} m), rendered with supersampling {'/'.join(map(str, ss))}x per axis and area-averaged, "
+        f"{leds.height:.2f} m), rendered with supersampling {'/'.join(map(str, ss))}x per axis (the region of each "
+        f"LED {'/'.join(map(str, led_ss))}x) and area-averaged, "
         f"then blurred by a Gaussian optical PSF of sigma {fx.blur_sigma_px} px on the linear signal; the LED "
         f"radiance is {leds.radiance} x a white surface, i.e. {leds.radiance * fx.exposure:.2f} x full scale at "
         f"exposure {fx.exposure}, so an LED saturates its pixels and its blur spills light into its neighbours. "
