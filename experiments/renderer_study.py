@@ -389,7 +389,7 @@ def renderer_study(scenario: Scenario, *, seed: int = 0, landmark_poses: int = L
                    led_poses: int = LED_POSES, dithers: int = DITHERS, noise_frames: int = NOISE_FRAMES
                    ) -> dict[str, Any]:
     """Run the study (module docstring); returns the JSON-ready result."""
-    for name, value, low in (("landmark poses", landmark_poses, 1), ("LED poses", led_poses, 0),
+    for name, value, low in (("--landmark-poses", landmark_poses, 1), ("--led-poses", led_poses, 0),
                              ("dithers", dithers, 1), ("noise frames", noise_frames, 3)):
         if value < low:
             raise ValueError(f"{name} must be >= {low}, got {value}")
@@ -452,14 +452,17 @@ def figure(result: dict[str, Any], path: Path) -> None:
         ax.set_title(title, fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7, ncol=2)
+    axes[1].legend(fontsize=7, ncol=2)
     ax = axes[2]
-    for camera, bands_c in result["leds"]["bands"].items():
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for style, (camera, bands_c) in zip(("o-", "s:"), result["leds"]["bands"].items(), strict=False):
         labels = [b for b in bands_c if b != "all"]
         xs = [float(b.split("-")[0]) + 5 for b in labels]
-        for k in result["leds"]["factors"]:
-            ax.plot(xs, [bands_c[b]["renderer_sampling"][str(k)]["rms_px"] for b in labels], "o-",
+        for colour, k in zip(colours, result["leds"]["factors"], strict=False):
+            ax.plot(xs, [bands_c[b]["renderer_sampling"][str(k)]["rms_px"] for b in labels], style, color=colour,
                     label=f"{camera} ss{k}")
-        ax.plot(xs, [bands_c[b]["noise_std"]["rms_px"] / 3 for b in labels], "--", lw=2, label=f"{camera} noise / 3")
+        ax.plot(xs, [bands_c[b]["noise_std"]["rms_px"] / 3 for b in labels], style[1:], color="k", lw=2,
+                label=f"{camera} noise / 3")
     ax.set_yscale("log")
     ax.set_xlabel("angle off the optical axis (deg)")
     ax.set_ylabel("RMS per coordinate (px)")

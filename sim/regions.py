@@ -16,10 +16,10 @@ regular grid would line up are spread over every phase: along an axis-aligned ed
 edge at a phase that drifts from pixel to pixel, so the per-pixel errors of the box filter average out
 along the edge instead of adding up. The turn's tangent, 1 / (4 + golden ratio), has the continued fraction
 [0; 5, 1, 1, 1, ...], the worst approximable by ratios of small integers, so the drift has no short period
-(a turn of atan(1/2) = 26.6 deg, rational, was measured 6 to 12 times worse at 2-4 samples per pixel). The
-turned lattice is rendered as one rolled, finer pinhole view over the lattice window that covers the region,
-and each sample is averaged into the output pixel it falls in (the box filter on an irregular sample set).
-Measured with :mod:`experiments.renderer_study` (docs/renderer.md).
+(turned by atan(1/2) = 26.6 deg, a rational slope, the sheets' edges come out 7 to 12 times farther off at
+4 x 4, docs/renderer.md). The turned lattice is rendered as one rolled, finer pinhole view over the lattice
+window that covers the region, and each sample is averaged into the output pixel it falls in (the box filter
+on an irregular sample set).
 """
 
 from __future__ import annotations

@@ -9,10 +9,13 @@ by j (experiments.landmark_eval.camera_placed_pose), fixed, so the frames are th
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from experiments import cli
 from experiments.landmark_eval import camera_placed_pose, onboard_detector
 from experiments.render_fidelity import (
     clean_effects,
@@ -230,3 +233,20 @@ def test_sheet_frame_edges_lie_on_texel_boundaries() -> None:
                                                           DEFAULT_LAYOUT.cell_boxes().reshape(-1, 2)]))
     texels = inner * np.array([w / DEFAULT_LAYOUT.sheet_width, h / DEFAULT_LAYOUT.sheet_height])
     assert np.allclose(texels, np.rint(texels), atol=1e-6)
+
+
+def test_study_renderer_command_slower(tmp_path: Path) -> None:
+    """One on-board and two overhead poses of ``vispos study renderer --quick``: strict JSON and the figure."""
+    assert cli.main(["study", "renderer", "--out", str(tmp_path), "--quick", "--landmark-poses", "1",
+                     "--led-poses", "2"]) == 0
+    def not_strict(name: str) -> None:
+        raise AssertionError(f"renderer_errors.json holds {name}: not strict JSON")
+
+    result = json.loads((tmp_path / "renderer_errors.json").read_text(), parse_constant=not_strict)
+    assert (tmp_path / "renderer_errors.png").stat().st_size > 10_000
+    inner = result["landmarks"]["bands"]["all"]["inner"]
+    assert inner["settings"]["roi16"]["renderer_bias"]["rms_px"] == 0.0          # the reference itself
+    assert inner["settings"]["ss2"]["edge_offset"]["rms_px"] > 10 * inner["settings"]["roi6"]["edge_offset"]["rms_px"]
+    assert result["landmarks"]["camera"] == {"supersample": 1, "landmark_supersample": 6}
+    assert set(result["leds"]["bands"]) <= {"cam_west", "cam_east"} and result["leds"]["bands"]
+    assert cli.main(["study", "renderer", "--out", str(tmp_path / "renderer_errors.json")]) == 2
