@@ -105,9 +105,10 @@ def camera_fingerprint(scenario: Scenario, camera: str) -> str:
     """A cache key of what a calibration of ``camera`` depends on: the camera as the scenario defines
     it (a stand-in for a real camera's serial number and mount), the overhead sensor, the room and
     its obstacles (where the pattern can lie), the pattern plane and :data:`PROCEDURE_VERSION`. A one-way hash: nothing
-    of the simulated lens can be read from it."""
-    cam = scenario.camera(camera)
-    key = {"camera": dataclasses.asdict(cam), "sensor": dataclasses.asdict(scenario.overhead_sensor),
+    of the simulated lens can be read from it. The camera's ``led_supersample`` takes no part: the robots are
+    parked off the floor while the pattern is rendered."""
+    cam = {k: v for k, v in dataclasses.asdict(scenario.camera(camera)).items() if k != "led_supersample"}
+    key = {"camera": cam, "sensor": dataclasses.asdict(scenario.overhead_sensor),
            "room": dataclasses.asdict(scenario.room), "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles],
            "pattern_plane_m": pattern_plane_height(scenario), "procedure": PROCEDURE_VERSION}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
