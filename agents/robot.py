@@ -36,7 +36,7 @@ import numpy as np
 from agents.contract_net import TOPIC_POSITIONING, CnpConfig, Contractor, Deal, Manager, Outcome
 from agents.directory import AgentInfo, MemberAgent
 from agents.world import SceneRenderer, carried_landmark, sim_field, sim_poses
-from sim.fix_models import LandmarkFixModel, onboard_noise
+from sim.fix_models import LandmarkFixModel, onboard_noise, onboard_response
 from sim.scenario.model import Landmark, Scenario
 from sim.testbed import onboard_intrinsics
 from uncertainty.ellipse import area95
@@ -213,7 +213,8 @@ class RobotAgent(MemberAgent):
         cam = self.spec.camera
         t0 = time.perf_counter()
         model = SheetModel(onboard_noise(self.scenario, self.spec.name),
-                           SheetSystematics(edge_offset_px=self.scenario.onboard_sensor.edge_offset_px))
+                           SheetSystematics(edge_offset_px=self.scenario.onboard_sensor.edge_offset_px),
+                           response=onboard_response(self.scenario, self.spec.name))
         result = await asyncio.to_thread(detect_landmarks, image, onboard_intrinsics(self.scenario, self.name),
                                          cam.pixel_pitch, cam.focal, CameraMount.of(cam),
                                          {ctx["landmark_id"]: [*ctx["X_L"], ctx["landmark_z"]]}, DEFAULT_LAYOUT,

@@ -53,7 +53,7 @@ import functools
 import itertools
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -74,7 +74,7 @@ from sim.testbed import Testbed, onboard_intrinsics
 from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
 from uncertainty.landmark import CameraMount, Prediction, predict_covariance
 from uncertainty.se2 import wrap_angle
-from uncertainty.sheet_errors import EdgeNoise
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
 from vision.jsonable import jsonable
 from vision.landmark.detect import LandmarkResult, detect_landmarks
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
@@ -427,49 +427,62 @@ def _pose_errors(estimate: np.ndarray | None, truth: np.ndarray) -> tuple[float 
     return float(np.hypot(*(estimate[:2] - truth[:2]))), float(wrap_angle(estimate[2] - truth[2]))
 
 
-def _sense(testbed: Testbed, robot: str, rng: np.random.Generator) -> tuple[np.ndarray, Any]:
-    layers = testbed.onboard_clean(robot)
-    image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), testbed.scenario.onboard_sensor, rng)
-    return image, layers
-
-
 @dataclass(frozen=True)
 class OnboardObservation:
-    """One sensed on-board frame and its ground truth: the RGB ``image``, the render ``layers``, the ids of
-    the landmark sheets covering any pixel (``in_view``), the fraction of the target sheet seen and the
-    target's true inner-frame corners (4, 2) px (:func:`sim.landmarks.inner_frame_corners_px`)."""
+    """One sensed on-board frame and its ground truth: the RGB ``image`` (None: rendered, not yet sensed), the
+    render ``layers``, the ids of the landmark sheets covering any pixel (``in_view``), the fraction of the
+    target sheet seen and the target's true inner-frame corners (4, 2) px
+    (:func:`sim.landmarks.inner_frame_corners_px`)."""
 
-    image: np.ndarray
+    image: np.ndarray | None
     layers: Any
     in_view: list[int]
     visible_fraction: float
     truth_px: np.ndarray
 
 
-def observe_onboard(testbed: Testbed, robot: str, landmark_id: int, rng: np.random.Generator,
-                    layout: LandmarkLayout = DEFAULT_LAYOUT) -> OnboardObservation:
-    """Render and sense ``robot``'s on-board frame in the current state (sensor noise and illumination from
-    ``rng``) with the ground truth of landmark ``landmark_id``."""
-    image, layers = _sense(testbed, robot, rng)
+def render_onboard(testbed: Testbed, robot: str, landmark_id: int, layout: LandmarkLayout = DEFAULT_LAYOUT
+                   ) -> OnboardObservation:
+    """Render ``robot``'s on-board view in the current state with the ground truth of landmark ``landmark_id``,
+    not yet sensed (``image`` None; :func:`observe_onboard` senses it)."""
+    layers = testbed.onboard_clean(robot)
     in_view = [q.id for q in testbed.landmark_truth(robot, layers) if q.pixels > 0]
-    return OnboardObservation(image, layers, in_view, sheet_visible_fraction(testbed, robot, landmark_id, layers),
+    return OnboardObservation(None, layers, in_view, sheet_visible_fraction(testbed, robot, landmark_id, layers),
                               inner_frame_corners_px(testbed, robot, landmark_id, layout))
 
 
+def sense_onboard(testbed: Testbed, layers: Any, rng: np.random.Generator) -> np.ndarray:
+    """A sensed RGB frame of on-board render ``layers`` (the scenario's on-board sensor effects, noise and
+    illumination from ``rng``)."""
+    return apply_sensor(CleanFrame(layers.reflectance, layers.emission), testbed.scenario.onboard_sensor, rng)
+
+
+def observe_onboard(testbed: Testbed, robot: str, landmark_id: int, rng: np.random.Generator,
+                    layout: LandmarkLayout = DEFAULT_LAYOUT, clean: OnboardObservation | None = None
+                    ) -> OnboardObservation:
+    """Render (unless ``clean``, a :func:`render_onboard` of the same landmark in the same state, is given) and
+    sense ``robot``'s on-board frame in the current state (sensor noise and illumination from ``rng``) with the
+    ground truth of landmark ``landmark_id``."""
+    clean = render_onboard(testbed, robot, landmark_id, layout) if clean is None else clean
+    return replace(clean, image=sense_onboard(testbed, clean.layers, rng))
+
+
 def onboard_detector(scenario: Scenario, robot: str | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT,
-                     sigma_px: float = 1.0, *, estimator: str = "sheet", noise: EdgeNoise | None = None
+                     sigma_px: float = 1.0, *, estimator: str = "sheet", noise: EdgeNoise | None = None,
+                     response: EdgeResponse | None = None, shipped: bool = True
                      ) -> Callable[[np.ndarray], LandmarkResult]:
     """:func:`vision.landmark.detect.detect_landmarks` bound to ``robot``'s on-board camera (intrinsics, pixel
     pitch, focal length, mount) and the scenario's wall landmarks (poses and heights): ``detector(rgb) ->
     result``. ``estimator`` "sheet" (the default) or "paper"; the sheet estimator's error model takes the
-    per-frame edge ``noise`` (default: the camera's shipped calibration, :func:`sim.fix_models.onboard_noise`;
-    without one, each image's line-fit residuals) and the systematic standard deviations of the scenario's
-    tolerances (:func:`sim.systematics.sheet_systematics`)."""
+    per-frame edge ``noise`` and the edge detector's ``response`` (default: the camera's shipped calibration,
+    :func:`sim.fix_models.sheet_models`, unless ``shipped`` is False; without noise, each image's line-fit
+    residuals; without a response, the edges where they are seen) and the systematic standard deviations of
+    the scenario's tolerances (:func:`sim.systematics.sheet_systematics`)."""
     cam = scenario.robot(robot).camera
     return functools.partial(detect_landmarks, K=onboard_intrinsics(scenario, robot), pixel_pitch=cam.pixel_pitch,
                              focal=cam.focal, mount=CameraMount.of(cam), landmark_poses=known_landmarks(scenario),
                              layout=layout, sigma_px=sigma_px, estimator=estimator,
-                             sheet_model=sheet_models(scenario, robot, noise))
+                             sheet_model=sheet_models(scenario, robot, noise, response, shipped=shipped))
 
 
 def predicted_fix(scenario: Scenario, robot: Robot, lm: Landmark, pose: np.ndarray,
@@ -561,7 +574,8 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
                 extra: dict[str, Any] = {}
                 if aruco:
                     with stand_in.shown(lm.id) as marker:
-                        a_image, a_layers = _sense(testbed, spec.name, np.random.default_rng(s.seed))
+                        a_layers = testbed.onboard_clean(spec.name)
+                        a_image = sense_onboard(testbed, a_layers, np.random.default_rng(s.seed))
                         R_wc, t_wc = onboard_pose(cam, pose)
                         a_truth = K.project((aruco_corners_world(marker.corners, layout) - t_wc) @ R_wc)
                         extra["aruco_seen_px"] = seen_pixels(a_layers, marker.body)

@@ -31,16 +31,23 @@ from uncertainty.overhead_errors import CalibrationErrors, FrameNoise, OverheadS
 from uncertainty.overhead_errors import FixPrediction as OverheadPrediction
 from uncertainty.overhead_errors import predict_fix as overhead_fix
 from uncertainty.sheet import SheetCamera, SheetEdges
-from uncertainty.sheet_errors import EdgeNoise, SheetModel, SheetSystematics
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, SheetModel, SheetSystematics
 from uncertainty.sheet_errors import FixPrediction as LandmarkPrediction
 from uncertainty.sheet_errors import predict_fix as landmark_fix
 from vision.landmark.detect import sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
-from vision.landmark.noise import default_onboard_noise
+from vision.landmark.noise import OnboardNoise, default_onboard_noise
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 from vision.pinhole import PinholeIntrinsics
 
-__all__ = ["LandmarkFixModel", "OverheadFixModel", "known_landmarks", "onboard_noise", "sheet_models"]
+__all__ = [
+    "LandmarkFixModel",
+    "OverheadFixModel",
+    "known_landmarks",
+    "onboard_noise",
+    "onboard_response",
+    "sheet_models",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,48 +98,72 @@ class LandmarkFixModel:
     noise: EdgeNoise
     systematics: SheetSystematics
     margin_m: float
+    band_m: float
+    response: EdgeResponse | None = None
 
     @classmethod
     def of(cls, scenario: Scenario, landmark: int | Landmark, robot: str | None = None,
-           noise: EdgeNoise | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT) -> LandmarkFixModel:
+           noise: EdgeNoise | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT,
+           response: EdgeResponse | None = None) -> LandmarkFixModel:
         """The model of ``landmark`` (an id of the scenario's wall landmarks, or a :class:`Landmark`, e.g. one a
-        robot carries) seen by ``robot``'s on-board camera, with the per-frame edge ``noise`` (default: the
-        shipped calibration of that camera; CalibrationError names the file when there is none)."""
+        robot carries) seen by ``robot``'s on-board camera, with the per-frame edge ``noise`` and the edge
+        detector's ``response`` (defaults: the shipped calibration of that camera; CalibrationError names the
+        file when there is none and no ``noise`` is given)."""
         lm = scenario.landmark(landmark) if isinstance(landmark, int) else landmark
         spec = scenario.robot(robot)
         cam = spec.camera
-        n = default_onboard_noise(scenario, spec.name).edge_noise if noise is None else noise
+        if noise is None:
+            noise = default_onboard_noise(scenario, spec.name).edge_noise
+        if response is None:
+            response = onboard_response(scenario, spec.name)
         K = PinholeIntrinsics.from_ccd(cam.resolution, cam.ccd_size, cam.focal)
         mount = CameraMount.of(cam)
         sys = sheet_systematics(scenario, lm.id, spec.name) if lm in scenario.landmarks else SheetSystematics(
             edge_offset_px=scenario.onboard_sensor.edge_offset_px)
-        return cls(lm, mount, sheet_camera(K, mount), sheet_edges(layout), tuple(cam.resolution), n, sys,
-                   layout.margin)
+        return cls(lm, mount, sheet_camera(K, mount), sheet_edges(layout), tuple(cam.resolution), noise, sys,
+                   layout.margin, layout.frame_band, response)
 
     def __call__(self, poses: ArrayLike) -> LandmarkPrediction:
         """The fixes of robot ``poses`` (N, 3) (the camera must face the landmark)."""
         return landmark_fix(np.asarray(poses, dtype=float).reshape(-1, 3), self.landmark.pose,
                             self.landmark.position[2], self.edges, self.camera, self.resolution, self.noise,
-                            self.systematics, margin_m=self.margin_m)
+                            self.systematics, margin_m=self.margin_m, band_m=self.band_m,
+                            response=self.response)
+
+
+def _shipped(scenario: Scenario, robot: str | None) -> OnboardNoise | None:
+    try:
+        return default_onboard_noise(scenario, scenario.robot(robot).name)
+    except CalibrationError:
+        return None
 
 
 def onboard_noise(scenario: Scenario, robot: str | None = None) -> EdgeNoise | None:
     """The per-frame edge noise of ``robot``'s on-board camera: the shipped calibration of the scenario
     (``assets/calibration/<scenario>/onboard_<robot>.json``) when there is one, else None (the sheet estimator
     then estimates each image's edge noise from its line-fit residuals)."""
-    try:
-        return default_onboard_noise(scenario, scenario.robot(robot).name).edge_noise
-    except CalibrationError:
-        return None
+    cal = _shipped(scenario, robot)
+    return None if cal is None else cal.edge_noise
 
 
-def sheet_models(scenario: Scenario, robot: str | None = None, noise: EdgeNoise | None = None
-                 ) -> dict[int, SheetModel]:
+def onboard_response(scenario: Scenario, robot: str | None = None) -> EdgeResponse | None:
+    """The edge detector's response of ``robot``'s on-board camera from the shipped calibration (as
+    :func:`onboard_noise`), or None when there is none or it has no response table."""
+    cal = _shipped(scenario, robot)
+    return None if cal is None else cal.response
+
+
+def sheet_models(scenario: Scenario, robot: str | None = None, noise: EdgeNoise | None = None,
+                 response: EdgeResponse | None = None, *, shipped: bool = True) -> dict[int, SheetModel]:
     """What the sheet estimator knows of its errors on each wall landmark, as ``robot``'s on-board camera
-    sees it: the per-frame edge ``noise`` (default: :func:`onboard_noise`) and the scenario's systematic
-    standard deviations (:func:`sim.systematics.sheet_systematics`); the detector's ``sheet_model``."""
-    n = onboard_noise(scenario, robot) if noise is None else noise
-    return {lm.id: SheetModel(n, sheet_systematics(scenario, lm.id, robot)) for lm in scenario.landmarks}
+    sees it: the per-frame edge ``noise``, the edge detector's ``response`` (each defaulting to the shipped
+    calibration's, :func:`onboard_noise` / :func:`onboard_response`, unless ``shipped`` is False: then None
+    means none) and the scenario's systematic standard deviations (:func:`sim.systematics.sheet_systematics`);
+    the detector's ``sheet_model``."""
+    n = onboard_noise(scenario, robot) if noise is None and shipped else noise
+    r = onboard_response(scenario, robot) if response is None and shipped else response
+    return {lm.id: SheetModel(n, sheet_systematics(scenario, lm.id, robot), response=r)
+            for lm in scenario.landmarks}
 
 
 def known_landmarks(scenario: Scenario) -> dict[int, list[float]]:

@@ -110,7 +110,7 @@ def pose_err(a, b):
 def test_round_trip_recovers_robot_pose_exactly(name, cam_z):
     mount = CameraMount(*MOUNTS[name])
     cam = camera(MOUNTS[name], z=cam_z)
-    assert CameraMount.of(cam) == mount
+    assert CameraMount.of(cam) == CameraMount(*MOUNTS[name], z=cam_z)
     rng = np.random.default_rng([sorted(MOUNTS).index(name), round(cam_z * 100)])
     X_Ls, poses = random_setup(rng, mount, 300)
     worst = 0.0

@@ -1,22 +1,16 @@
 """The coded-landmark detection pipeline (paper section 2.2) on rendered on-board frames and synthetic images.
 
-Rendered frames: the default scenario's robot "labmate" (640x480, f = 4 mm, 7.5 um pixels, supersample 2,
-sensor effects on, fixed seeds) with its CAMERA placed at a distance d from the centre of landmark 3 (on the
-east wall) or 17 (south wall), at an angle a off the landmark's normal, turned on the spot to face it
-(Testbed.facing). Ground truth: the INNER-frame corners projected through the true pinhole model
-(sim.landmarks.inner_frame_corners_px) and the robot pose.
+Rendered frames: the default scenario's robot "labmate" (640x480, f = 4 mm, 7.5 um pixels, the frame at
+supersample 1 with each sheet's region at 6 x 6 on a turned lattice, sensor effects on, fixed seeds) with its
+CAMERA placed at a distance d from the centre of landmark 3 (on the east wall) or 17 (south wall), at an angle
+a off the landmark's normal, turned on the spot to face it (Testbed.facing). Ground truth: the INNER-frame
+corners projected through the true pinhole model (sim.landmarks.inner_frame_corners_px) and the robot pose.
 
-What limits the corner accuracy on these frames is the renderer, not the pipeline: TinyRenderer has no
-anti-aliasing and the scenario's on-board camera renders 2 x 2 samples per pixel, so an edge only ever
-lands on a half-pixel grid (+-0.25 px). The vertical edges stay vertical for the horizontal camera, so
-every scan line across them shares that error; near-frontal views make the top and bottom edges nearly
-horizontal too, and a staircase with a single step also tilts the fitted line (corner errors up to
-~0.5 px). Measured max corner error (sensor effects on, 160 random poses 1-5 m up to 60 deg off the
-normal, landmarks 3 and 17): 1-2 m 0.50 px (median 0.21), 2-3 m 0.40, 3-4 m 0.50, 4-5 m 0.62; at
-supersample 4, 60 poses: 1-2 m 0.15, 2-3 m 0.37, 3-4 m 0.40, 4-5 m 0.40; on exact area-sampled
-synthetic images 0.04-0.25 px at 1-2 m (test_synthetic_corners). So the issue's 0.3 px at 1-2 m is
-checked on supersample-4 renders (FINE, near-frontal poses included), and the default renders get the
-aliasing bounds NEAR_TOL_PX / FAR_TOL_PX.
+The renderer's own edge error is a few thousandths of a pixel at this setting (tests/test_render_regions.py);
+what is left is the pipeline's. Measured max corner error on these frames: NEAR 0.13 px, FAR 0.45 px (at 4-5 m
+the black band is 2 px wide and its blurred edges pull the inner lines by up to ~0.2 px, the bias the sheet
+estimator's calibrated edge response removes, docs/error-model.md), FINE (the whole frame at supersample 4)
+0.13 px. Bounds NEAR_TOL_PX / FAR_TOL_PX / FINE_TOL_PX at ~1.3-3x these.
 """
 
 from __future__ import annotations
@@ -30,6 +24,7 @@ import numpy as np
 import pytest
 
 from experiments import cli
+from experiments.landmark_eval import onboard_detector
 from sim.frames import onboard_pose
 from sim.landmarks import inner_frame_corners_px, sheet_visible_fraction
 from sim.scenario import load_scenario
@@ -38,9 +33,13 @@ from sim.world import LANDMARK_STANDOFF
 from uncertainty.landmark import CameraMount, landmark_vector, robot_pose
 from vision.landmark.detect import (
     LandmarkPipelineConfig,
+    bilinear,
     detect_landmarks,
+    fit_lines,
     green_regions,
+    inner_frame_edges,
     measurement_vector,
+    outer_frame_edges,
 )
 from vision.landmark.generator import inner_to_pixel, render_landmark
 from vision.landmark.layout import DEFAULT_LAYOUT
@@ -59,14 +58,13 @@ V_L = DEFAULT_LAYOUT.inner_frame_size[1] / 2.0
 NEAR = [(3, 1.0, 0.0), (3, 1.0, -45.0), (3, 1.5, -60.0), (3, 2.0, 0.0), (3, 2.0, -30.0), (3, 2.0, -60.0),
         (17, 1.5, 20.0), (17, 2.0, -30.0)]
 FAR = [(3, 3.0, -45.0), (3, 4.0, -20.0), (3, 5.0, -30.0), (3, 5.0, -40.0)]
-# rendered at supersample 4 (the renderer's quarter-pixel edge grid becomes an eighth): near-frontal poses,
-# where the aliasing of the default supersample 2 is worst (both edge directions nearly axis-aligned)
+# the whole frame rendered at supersample 4 (no sheet regions): near-frontal poses, where both edge directions
+# are nearly axis-aligned
 FINE = [(3, 1.0, 0.0), (17, 1.6, 2.5), (3, 2.0, -30.0), (3, 1.5, -60.0)]
 FINE_SUPERSAMPLE = 4
-FINE_TOL_PX = 0.3      # the issue's goal at 1-2 m; measured <= 0.15 px over 60 random poses at supersample 4
-NEAR_TOL_PX = 0.45     # supersample 2 at 1-2 m; measured <= 0.29 px on NEAR, 0.50 px worst of 54 random poses
-FAR_TOL_PX = 0.6       # supersample 2 at 3-5 m; measured <= 0.47 px on FAR, 0.62 px worst of 65 random poses
-
+FINE_TOL_PX = 0.3      # measured <= 0.13 px
+NEAR_TOL_PX = 0.4      # measured <= 0.13 px on NEAR
+FAR_TOL_PX = 0.6       # measured <= 0.45 px on FAR
 
 def _wrap(a: float) -> float:
     return float(np.arctan2(np.sin(a), np.cos(a)))
@@ -158,7 +156,7 @@ def test_far_id_and_corners(frames: dict, case: tuple) -> None:
 @pytest.mark.parametrize("case", NEAR + FAR, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in NEAR + FAR])
 def test_pose_agrees_with_truth(frames: dict, case: tuple) -> None:
     image, truth, pose = frames[case]
-    # the chain itself (CCD metres, v_l, mount, eq. 9-13 corrected) is exact on the true corners ...
+    # the paper's chain (CCD metres, v_l, mount, eq. 9-13 corrected) is exact on the true corners
     # (the sheet hangs LANDMARK_STANDOFF in front of the wall the scenario's landmark pose is on)
     lm = POSES[case[0]]
     sheet = lm + LANDMARK_STANDOFF * np.array([np.cos(lm[2]), np.sin(lm[2]), 0.0])
@@ -166,22 +164,21 @@ def test_pose_agrees_with_truth(frames: dict, case: tuple) -> None:
     exact = robot_pose(sheet, L, MOUNT)
     np.testing.assert_allclose(exact[:2], pose[:2], atol=1e-6)
     assert abs(_wrap(exact[2] - pose[2])) < 1e-6
-    # ... and on the detected corners: l (eq. 9) and phi1 are well conditioned at every distance; phi2 (eq. 10,
-    # from the difference of the two edge lengths) is not, so the pose is checked against its predicted
-    # covariance where the first order holds (sigma_theta < 0.6 rad, i.e. up to 2 m here), and loosely beyond
-    det = _detect(image).detections[0]
-    L_det = det.diagnostics["L"]
+    # on the detected corners its l (eq. 9) and phi1 are well conditioned at every distance
+    L_det = _detect(image).detections[0].diagnostics["L"]
     assert abs(L_det[0] - L[0]) < 0.02 * L[0] and abs(L_det[1] - L[1]) < 2e-3, f"{case}: L {L_det} vs {L}"
+    # the default (sheet) estimator with the shipped calibration: within its two-level covariance, and close.
+    # Measured on these frames: position <= 1.14 cm (2 m head-on, where the yaw about the sheet is weakest) up to
+    # 2 m, <= 3.1 cm at 3-5 m; heading <= 0.27 / 0.33 deg; NEES against cov <= 0.8.
+    det = next(d for d in onboard_detector(SCENARIO, ROBOT)(image).detections if d.id == case[0])
     e = det.pose - pose
     e[2] = _wrap(e[2])
-    assert det.area95_cm2 > 0 and np.all(np.linalg.eigvalsh(det.cov) > 0)
-    if case[1] <= 2.0:
-        assert np.sqrt(det.cov[2, 2]) < 0.6
-        nees = float(e @ np.linalg.solve(det.cov, e))
-        assert nees < 16.27, f"{case}: error {np.round(e, 4)}, NEES {nees:.2f} (chi2_3 0.999 = 16.27)"
-        assert np.hypot(*e[:2]) < 0.15 and abs(e[2]) < 0.06, f"{case}: pose error {np.round(e, 4)}"
-    else:
-        assert np.hypot(*e[:2]) < 2.5 and abs(e[2]) < 0.6, f"{case}: pose error {np.round(e, 4)}"
+    assert det.estimator == "sheet" and np.allclose(det.cov, det.cov_frame + det.cov_sys)
+    assert np.all(np.linalg.eigvalsh(det.cov_frame) > 0) and np.all(np.linalg.eigvalsh(det.cov_sys) > 0)
+    nees = float(e @ np.linalg.solve(det.cov, e))
+    assert nees < 16.27, f"{case}: error {np.round(e, 4)}, NEES {nees:.2f} (chi2_3 0.999 = 16.27)"
+    pos_bound, heading_bound = (0.035, np.radians(0.9)) if case[1] <= 2.0 else (0.10, np.radians(1.0))
+    assert np.hypot(*e[:2]) < pos_bound and abs(e[2]) < heading_bound, f"{case}: pose error {np.round(e, 4)}"
 
 
 def test_sheet_upside_down_is_reported_and_relabelled(frames: dict) -> None:
@@ -304,6 +301,51 @@ def test_synthetic_corners(channel: str, tol_px: float) -> None:
         assert [d.id for d in res.detections] == [3], (scale, yaw_deg)
         err = np.linalg.norm(res.detections[0].corners_px - corners, axis=1)
         assert err.max() < tol_px, f"{scale} px/m, {yaw_deg} deg: {np.round(err, 3)}"
+
+
+def _cover(lo: float, hi: float, n: int) -> np.ndarray:
+    """Fraction of each pixel [i - 1/2, i + 1/2] inside [lo, hi]: exact area sampling along one axis."""
+    c = np.arange(n, dtype=float)
+    return np.clip(np.minimum(c + 0.5, hi) - np.maximum(c - 0.5, lo), 0.0, 1.0)
+
+
+@pytest.mark.parametrize("quantise", [False, True])
+def test_edge_positions_do_not_depend_on_the_sampling_phase(quantise: bool) -> None:
+    """An exact area-sampled frame band of the layout's proportions at 600 px/m (green 150 inside, black 20,
+    10.8 px wide, white 230 outside), blurred by 0.6 px, moved by tenths of a pixel: the fitted inner and outer
+    sides stay on the true edges to 0.002 px (0.012 px once rounded to 8 bits). Scan lines sampled through
+    cv2.remap's 1/32-px weights and a centroid window anchored on the sampled maximum moved them by
+    +-0.02-0.1 px with the phase."""
+    scale = 600.0
+    iw, ih = (scale * v / 2.0 for v in DEFAULT_LAYOUT.inner_frame_size)
+    band = scale * DEFAULT_LAYOUT.frame_band
+    H, W = int(2 * (ih + band)) + 24, int(2 * (iw + band)) + 24
+    tol = 0.012 if quantise else 0.002
+    for phi in np.linspace(0.0, 1.0, 10, endpoint=False):
+        cx, cy = W / 2 + phi, H / 2 + 0.37
+        inner = np.outer(_cover(cy - ih, cy + ih, H), _cover(cx - iw, cx + iw, W))
+        outer = np.outer(_cover(cy - ih - band, cy + ih + band, H), _cover(cx - iw - band, cx + iw + band, W))
+        img = cv2.GaussianBlur(230.0 - 210.0 * outer + 130.0 * inner, (0, 0), 0.6).astype(np.float32)
+        if quantise:
+            img = np.rint(img).astype(np.uint8)
+        for hw, hh, scan in ((iw, ih, inner_frame_edges), (iw + band, ih + band, outer_frame_edges)):
+            q = np.array([[cx - hw, cy - hh], [cx + hw, cy - hh], [cx + hw, cy + hh], [cx - hw, cy + hh]]) + 0.3
+            e = scan(img, (0, 0, W, H), quad=q, search_px=1.5)
+            lines, _, _ = fit_lines(e.points, e.side)
+            at = np.abs(lines[:, 2] - lines[:, :2] @ np.array([cx, cy]))   # each line's distance from the centre
+            err = at - np.array([hh, hw, hh, hw])
+            assert np.all(np.abs(err) < tol), f"phase {phi:.1f}: sides off by {np.round(err, 4)} px"
+
+
+def test_bilinear_is_exact_on_a_bilinear_surface() -> None:
+    """The scan lines' interpolation reproduces a + b u + c v + d u v exactly (cv2.remap is off by up to
+    1/64 of the gradient per pixel), and clamps outside the image."""
+    v, u = np.mgrid[0:12, 0:17].astype(float)
+    img = 3.0 + 0.7 * u - 1.3 * v + 0.05 * u * v
+    rng = np.random.default_rng(0)
+    pu, pv = rng.uniform(0.0, 16.0, 200), rng.uniform(0.0, 11.0, 200)
+    assert np.allclose(bilinear(img, pu, pv), 3.0 + 0.7 * pu - 1.3 * pv + 0.05 * pu * pv, atol=1e-12)
+    assert bilinear(img, np.array([-5.0, 40.0]), np.array([-1.0, 30.0])).tolist() == [img[0, 0], img[11, 16]]
 
 
 def test_green_regions_finds_each_sheet() -> None:

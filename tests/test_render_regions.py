@@ -45,17 +45,19 @@ ROBOT = "labmate"
 K = onboard_intrinsics(SCENARIO, ROBOT)
 CAM = SCENARIO.robot(ROBOT).camera
 NEAR_POSE = (3, 1.3, -30.0, 4.0)     # landmark, camera distance (m), angle off the normal (deg), turn (deg)
-FAR_POSE = (3, 3.6, 15.0, -3.0)
+FAR_POSE = (3, 3.6, 18.0, -2.0)
 GREY_LEVEL = 1.0 / 255.0
 
 # Measured at the lab setting (frame supersample 1, sheet regions 6 x 6 turned by LATTICE_TURN) on the clean
-# layer, max over the 4 sides / corners of the inner and outer frame: NEAR_POSE edge offsets 0.0009 px, corners
-# of the lines fitted to them 0.0028 px; FAR_POSE 0.0043 / 0.0177 px. The former setting (the whole frame
-# 2 x 2): 0.127 / 0.127 px and 0.187 / 0.193 px. Bounds ~3x the lab setting's.
-EDGE_OFFSET_BOUND_PX = {NEAR_POSE: 0.003, FAR_POSE: 0.013}
-IDEAL_CORNER_BOUND_PX = {NEAR_POSE: 0.009, FAR_POSE: 0.05}
+# layer, max over the 4 sides / corners of the inner and outer frame: NEAR_POSE edge offsets 0.0006 px, corners
+# of the lines fitted to them 0.0035 px; FAR_POSE 0.0104 / 0.0314 px (its outer sides from only 11-13 pixel
+# rows clear of the 1.5 px quiet zone's end). The former setting (the whole frame 2 x 2): 0.127 / 0.127 px and
+# 0.187 / 0.193 px. Bounds ~3x the lab setting's.
+EDGE_OFFSET_BOUND_PX = {NEAR_POSE: 0.003, FAR_POSE: 0.03}
+IDEAL_CORNER_BOUND_PX = {NEAR_POSE: 0.01, FAR_POSE: 0.1}
 # The pipeline on the clean frame (16 dithers) against the analytic corners, max inner / outer: measured
-# 0.017 / 0.025 px (NEAR_POSE), 0.097 / 0.067 px (FAR_POSE): mostly the pipeline's own bias (docs/renderer.md).
+# 0.009 / 0.022 px (NEAR_POSE), 0.100 / 0.061 px (FAR_POSE): the pipeline's own bias, where the blurred edges of
+# a 3 px band overlap (docs/error-model.md, the edge detector's response).
 PIPELINE_BOUND_PX = {NEAR_POSE: (0.05, 0.075), FAR_POSE: (0.3, 0.2)}
 
 

@@ -27,7 +27,14 @@ from uncertainty.sheet import (
     residuals,
     sensitivity,
 )
-from uncertainty.sheet_errors import EdgeNoise, SheetSystematics, predict_fix, systematic_covariance
+from uncertainty.sheet_errors import (
+    EdgeNoise,
+    EdgeResponse,
+    SheetSystematics,
+    frame_covariance,
+    predict_fix,
+    systematic_covariance,
+)
 from vision.landmark.detect import sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.pinhole import PinholeIntrinsics
@@ -60,8 +67,9 @@ def pose_error(estimate, truth):
     return e
 
 
-def synthetic_points(pose, c, rng, sigma, edges=EDGES, spacing=1.5, X=X_L, z=Z_L):
-    """Edge points where the pipeline's scan lines would put them, with Gaussian noise across each edge."""
+def synthetic_points(pose, c, rng, sigma, edges=EDGES, spacing=1.5, X=X_L, z=Z_L, shift=None):
+    """Edge points where the pipeline's scan lines would put them, with Gaussian noise across each edge (and
+    each edge k moved by ``shift[k]`` pixels along the estimator's normal)."""
     ends = project_sheet(pose[None], X, z, np.asarray(edges.endpoints).reshape(-1, 2), c)[0].reshape(-1, 2, 2)
     pts, lab = [], []
     n_all, _, _, _ = edge_fractions(np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1), edges.t_range, spacing, 6, 48)
@@ -72,9 +80,20 @@ def synthetic_points(pose, c, rng, sigma, edges=EDGES, spacing=1.5, X=X_L, z=Z_L
         d = b - a
         nrm = np.array([-d[1], d[0]]) / np.linalg.norm(d)
         p = a + t[:, None] * d + (rng.normal(0.0, sigma[k], n))[:, None] * nrm
+        if shift is not None:
+            p = p + shift[k] * _normal(pose, c, k, X, z)
         pts.append(p)
         lab.append(np.full(n, k))
     return np.concatenate(pts), np.concatenate(lab)
+
+
+def _normal(pose, c, k, X=X_L, z=Z_L):
+    """The estimator's unit normal of edge k in the image (the direction of a positive residual)."""
+    ends = project_sheet(pose[None], X, z, np.asarray(EDGES.endpoints[k]), c)[0]
+    a = 0.5 * (ends[0] + ends[1])
+    e1, e2 = [residuals(pose, X, z, EDGES, c, (a + d)[None], [k])[0] for d in (np.array([1.0, 0.0]),
+                                                                              np.array([0.0, 1.0]))]
+    return np.array([e1, e2])
 
 
 def test_projection_matches_the_testbed_camera():
@@ -221,7 +240,8 @@ def test_predict_fix_validity_and_parts():
     behind[:2] *= -1.0                                      # behind the sheet
     poses = np.vstack([poses, behind])
     sy = SheetSystematics(landmark_yaw=0.01)
-    pred = predict_fix(poses, X_L, Z_L, EDGES, c, RES, noise, sy, margin_m=DEFAULT_LAYOUT.margin)
+    pred = predict_fix(poses, X_L, Z_L, EDGES, c, RES, noise, sy, margin_m=DEFAULT_LAYOUT.margin,
+                       band_m=DEFAULT_LAYOUT.frame_band)
     assert pred.valid.tolist() == [True, False, False, False, False]
     assert [pred.reason_text(i) for i in range(1, 5)] == ["too oblique", "a corner of the sheet is outside the image",
                                                           "too small in the image",
@@ -249,3 +269,58 @@ def test_sheet_edges_follow_the_layout():
     with pytest.raises(ValueError):
         SheetEdges(np.zeros((3, 2, 2)), ("a", "b"))
     assert isinstance(cam(), SheetCamera)
+
+
+def test_a_known_edge_response_is_undone():
+    """Edge points seen off their true edges by known per-edge offsets (the detector's response) give the true
+    pose when the estimator is told the offsets, and a biased one when it is not."""
+    c = cam()
+    pose = facing_pose(3.0, 20.0, c)
+    offset = np.array([0.2, -0.1, 0.15, 0.05, -0.05, 0.1, 0.0, 0.12])
+    pts, lab = synthetic_points(pose, c, np.random.default_rng(0), np.zeros(len(EDGES)), shift=offset)
+    sigma = np.full(len(EDGES), 0.03)
+    told = estimate_pose(pts, lab, sigma, [pose], X_L, Z_L, EDGES, c, offset_px=offset)
+    untold = estimate_pose(pts, lab, sigma, [pose], X_L, Z_L, EDGES, c)
+    assert np.max(np.abs(pose_error(told.pose, pose))) < 1e-7
+    assert np.max(np.abs(pose_error(untold.pose, pose)[:2])) > 1e-3
+    with pytest.raises(ValueError, match="offset_px"):
+        estimate_pose(pts, lab, sigma, [pose], X_L, Z_L, EDGES, c, offset_px=offset[:4])
+
+
+def test_systematic_covariance_counts_the_edge_detectors_offsets():
+    """Each pose's edges off by a random offset of their own (the edge detector's sampling phase, fixed while the
+    robot stands still) plus point noise: the fits scatter as ``frame + systematic(edge_px)`` says (mean NEES in
+    its chi-square band, 400 poses' fits), and well outside the band of the point noise alone."""
+    c = cam()
+    pose = facing_pose(2.5, 30.0, c)
+    sigma = np.where(np.arange(len(EDGES)) < 4, 0.03, 0.02)
+    phase = np.where(np.arange(len(EDGES)) < 4, 0.02, 0.01)
+    C0 = frame_covariance(pose[None], X_L, Z_L, EDGES, c, sigma)[0]
+    C = C0 + systematic_covariance(pose[None], X_L, Z_L, EDGES, c, sigma, SheetSystematics(), edge_px=phase)[0]
+    rng = np.random.default_rng(3)
+    errs = []
+    for _ in range(400):
+        pts, lab = synthetic_points(pose, c, rng, sigma, shift=rng.normal(0.0, phase))
+        errs.append(pose_error(estimate_pose(pts, lab, sigma, [pose], X_L, Z_L, EDGES, c).pose, pose))
+    e = np.asarray(errs)
+    lo, hi = stats.chi2.ppf([0.001, 0.999], 3 * len(e)) / len(e)
+    m = float(np.mean(np.einsum("ni,ij,nj->n", e, np.linalg.inv(C), e)))
+    m0 = float(np.mean(np.einsum("ni,ij,nj->n", e, np.linalg.inv(C0), e)))
+    assert lo < m < hi, f"mean NEES {m:.3f} outside [{lo:.3f}, {hi:.3f}]"
+    assert m0 > hi
+
+
+def test_edge_response_tables():
+    r = EdgeResponse((2.0, 3.0, 4.0), (0.2, 0.05, 0.0), (0.0, 0.04, 0.01), (0.04, 0.01, 0.004), (0.02, 0.008, 0.004),
+                     0.012, 0.01)
+    assert r.offsets([1.0, 2.5, 9.0], [False, False, False]).tolist() == pytest.approx([0.2, 0.125, 0.0])
+    assert r.offsets(2.5, True) == pytest.approx(0.02)
+    assert r.systematic([3.5, 3.5], [False, True]).tolist() == pytest.approx([math.hypot(0.007, 0.012),
+                                                                              math.hypot(0.006, 0.01)])
+    assert EdgeResponse.from_dict(r.to_dict()) == r
+    with pytest.raises(ValueError, match="knots_px"):
+        EdgeResponse((3.0, 2.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    with pytest.raises(ValueError, match="inner_phase_px"):
+        EdgeResponse((2.0, 3.0), (0.0, 0.0), (0.0, 0.0), (-0.1, 0.0), (0.0, 0.0))
+    with pytest.raises(ValueError, match="outer_px"):
+        EdgeResponse((2.0, 3.0), (0.0, 0.0), (0.0, math.nan), (0.0, 0.0), (0.0, 0.0))

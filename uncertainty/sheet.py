@@ -338,14 +338,17 @@ def sensitivity(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
 
 # ------------------------------------------------------------------------------------------ estimation
 def residuals(pose: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-              points: ArrayLike, edge_of: ArrayLike) -> _F:
+              points: ArrayLike, edge_of: ArrayLike, offset_px: ArrayLike | None = None) -> _F:
     """Signed perpendicular distances (M,) (pixels) of edge points (M, 2) from the projected edges they belong
-    to (``edge_of`` (M,) indices into ``edges``) for the robot pose ``pose``."""
+    to (``edge_of`` (M,) indices into ``edges``) for the robot pose ``pose``. ``offset_px`` (K,): where the
+    edge detector is known to see each edge, along its normal, relative to the true edge (its calibrated
+    response); the residuals are then measured from there."""
     ends = _endpoints_px(_poses(pose), X_L, z_l, edges, cam)[0]
     n, _ = _normals(ends)
     k = np.asarray(edge_of, dtype=int)
     q = np.asarray(points, dtype=float).reshape(-1, 2)
-    return np.einsum("mi,mi->m", q - ends[k, 0], n[k])
+    r = np.einsum("mi,mi->m", q - ends[k, 0], n[k])
+    return r if offset_px is None else r - np.asarray(offset_px, dtype=float)[k]
 
 
 @dataclass(frozen=True)
@@ -374,14 +377,14 @@ class _Problem:
     """The weighted residuals of a fit as a function of the parameters ``[x, y, theta(, pitch offset)]``."""
 
     def __init__(self, X_L: _F, z_l: float, edges: SheetEdges, cam: SheetCamera, q: _F, k: _F, w: _F,
-                 pitch_sigma: float | None) -> None:
+                 pitch_sigma: float | None, offset_px: _F | None = None) -> None:
         self.X_L, self.z_l, self.edges, self.cam, self.q, self.k, self.w = X_L, z_l, edges, cam, q, k, w
-        self.pitch_sigma = pitch_sigma
+        self.pitch_sigma, self.offset_px = pitch_sigma, offset_px
         self.n = 3 if pitch_sigma is None else 4
 
     def __call__(self, u: _F) -> _F:
         cam = self.cam if self.pitch_sigma is None else self.cam.shift(pitch=float(u[3]))
-        r = residuals(u[:3], self.X_L, self.z_l, self.edges, cam, self.q, self.k) * self.w
+        r = residuals(u[:3], self.X_L, self.z_l, self.edges, cam, self.q, self.k, self.offset_px) * self.w
         return r if self.pitch_sigma is None else np.append(r, u[3] / self.pitch_sigma)
 
     def jacobian(self, u: _F) -> _F:
@@ -411,16 +414,18 @@ def _fit_from(start: _F, f: _Problem, max_iter: int, tol: float) -> tuple[_F, fl
 
 def estimate_pose(points: ArrayLike, edge_of: ArrayLike, sigma_px: ArrayLike, starts: ArrayLike, X_L: ArrayLike,
                   z_l: float, edges: SheetEdges, cam: SheetCamera, *, pitch_sigma: float | None = None,
-                  max_iter: int = 50, tol: float = 1e-12, distinct: float = 1e-3) -> SheetFit:
+                  offset_px: ArrayLike | None = None, max_iter: int = 50, tol: float = 1e-12,
+                  distinct: float = 1e-3) -> SheetFit:
     """The robot pose that best fits measured edge points to the projected sheet edges (module docstring).
 
     ``points`` (M, 2) pixels, ``edge_of`` (M,) their edges, ``sigma_px`` (K,) the edge-point noise per edge;
     ``starts`` (S, 3) initial poses (e.g. the paper's estimate and its mirror image): a fit is run from each
     and the modes closer than ``distinct`` (m / rad) merged. With ``pitch_sigma`` (rad) the camera's pitch is
     estimated too, with a Gaussian prior of that standard deviation about the nominal pitch: a mount that is off
-    in pitch then shifts the sheet's image vertically without spoiling the pose. The covariance is the pose
-    block of the inverse information of the measured points: ``(J^T W J)^-1`` at the solution. ValueError on
-    malformed inputs.
+    in pitch then shifts the sheet's image vertically without spoiling the pose. ``offset_px`` (K,): the edge
+    detector's calibrated response, where it sees each edge relative to the true one (:func:`residuals`).
+    The covariance is the pose block of the inverse information of the measured points: ``(J^T W J)^-1`` at
+    the solution. ValueError on malformed inputs.
     """
     q = np.asarray(points, dtype=float).reshape(-1, 2)
     k = np.asarray(edge_of, dtype=int).ravel()
@@ -431,7 +436,10 @@ def estimate_pose(points: ArrayLike, edge_of: ArrayLike, sigma_px: ArrayLike, st
         raise ValueError("estimate_pose needs at least 4 finite edge points and positive sigmas")
     if pitch_sigma is not None and not (math.isfinite(pitch_sigma) and pitch_sigma > 0):
         raise ValueError(f"pitch_sigma must be a positive angle (rad), got {pitch_sigma!r}")
-    f = _Problem(np.asarray(X_L, dtype=float), z_l, edges, cam, q, k, 1.0 / sig[k], pitch_sigma)
+    off = None if offset_px is None else np.asarray(offset_px, dtype=float).ravel()
+    if off is not None and (off.shape != (len(edges),) or not np.all(np.isfinite(off))):
+        raise ValueError(f"offset_px must be {len(edges)} finite offsets (pixels), one per edge")
+    f = _Problem(np.asarray(X_L, dtype=float), z_l, edges, cam, q, k, 1.0 / sig[k], pitch_sigma, off)
     fits = []
     for s in np.asarray(starts, dtype=float).reshape(-1, 3):
         u, c, it, ok = _fit_from(np.r_[s, [0.0] * (f.n - 3)], f, max_iter, tol)

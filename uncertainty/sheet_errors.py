@@ -7,10 +7,13 @@ A fix's error is the sum of two parts with different statistics (``docs/error-mo
   :func:`uncertainty.sheet.information`: ``C_frame = I^-1``.
 * **systematic** (``C_sys``): what is fixed for an installation but unknown to the estimator, which takes the
   nominal design as true: where the landmark hangs (along its wall, in height, its yaw), how the camera is
-  mounted (pitch, yaw), and a constant perpendicular offset of each edge (the print, the renderer's sampling).
-  Each source ``s`` with covariance ``S`` moves the estimate by ``A_s = dp/ds`` (:func:`uncertainty.sheet.
-  sensitivity`), so ``C_sys = sum_s A_s S A_s^T``. It is the same in every frame of one installation at one
-  pose, and differs between installations (and, for the edge offsets, between poses).
+  mounted (pitch, yaw), and a constant perpendicular offset of each edge (the print, the renderer's sampling,
+  the edge detector's dependence on where the edge falls between pixels and what remains of its bias after
+  the calibrated correction, :class:`EdgeResponse`). Each source ``s`` with covariance ``S`` moves the
+  estimate by ``A_s = dp/ds`` (:func:`uncertainty.sheet.sensitivity`), so ``C_sys = sum_s A_s S A_s^T``. It is
+  the same in every frame of one installation at one pose, and differs between installations (and, for the
+  edge offsets, between poses: a robot a millimetre or a tenth of a degree elsewhere sees its edges at other
+  sub-pixel phases).
 
 A single fix's error has the covariance ``C_frame + C_sys``; the mean of N fixes at one pose has
 ``C_frame / N + C_sys``. :func:`predict_fix` evaluates all three before any image is taken.
@@ -34,9 +37,11 @@ __all__ = [
     "PITCH_PRIOR",
     "REASONS",
     "EdgeNoise",
+    "EdgeResponse",
     "FixPrediction",
     "SheetModel",
     "SheetSystematics",
+    "edge_offset_covariance",
     "frame_covariance",
     "predict_fix",
     "systematic_covariance",
@@ -119,6 +124,76 @@ class EdgeNoise:
         return cls(**{k: float(v) for k, v in d.items()})
 
 
+@dataclass(frozen=True)
+class EdgeResponse:
+    """Where the edge detector sees the edges of the black frame band, relative to the true edges, and how much
+    a whole edge moves from one frame to the next, as functions of the band's width in the image (pixels):
+    measured on calibration frames with ground truth (``vispos calibrate onboard``).
+
+    When the band is only a few pixels wide, the blurred steps on either side of it overlap, and the sub-pixel
+    position of each is pulled away from the other (the inner edge by ~0.24 px at a 1.5 px band, measured; the
+    outer edge also feels the quiet zone's end). The offsets, along the estimator's edge normals
+    (:func:`uncertainty.sheet.residuals`), are tabulated at the band widths ``knots_px`` (increasing) for the
+    inner (``inner_px``) and the outer (``outer_px``) edges, linear in between and constant beyond the ends.
+    The same overlap makes an edge's position depend on where it falls between pixels: ``inner_phase_px`` /
+    ``outer_phase_px`` are the standard deviations of that offset of a whole edge over sub-pixel phases, at the
+    knots; fixed while the robot stands still, new when it stands a pixel's worth elsewhere, so a systematic
+    error of the fix at a pose. ``inner_residual_px`` / ``outer_residual_px``: the RMS of what the offset
+    table leaves out at one pose besides the phase, also systematic (:func:`systematic_covariance`).
+    """
+
+    knots_px: tuple[float, ...]
+    inner_px: tuple[float, ...]
+    outer_px: tuple[float, ...]
+    inner_phase_px: tuple[float, ...]
+    outer_phase_px: tuple[float, ...]
+    inner_residual_px: float = 0.0
+    outer_residual_px: float = 0.0
+
+    def __post_init__(self) -> None:
+        k = np.asarray(self.knots_px, dtype=float)
+        if k.ndim != 1 or k.size < 1 or not np.all(np.isfinite(k)) or np.any(np.diff(k) <= 0) or k[0] <= 0:
+            raise ValueError(f"EdgeResponse.knots_px must be positive increasing band widths, got {self.knots_px!r}")
+        for name in ("inner_px", "outer_px", "inner_phase_px", "outer_phase_px"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != k.shape or not np.all(np.isfinite(v)) or (name.endswith("phase_px") and np.any(v < 0)):
+                raise ValueError(f"EdgeResponse.{name} must be {k.size} finite values (pixels), one per knot")
+        for name in ("inner_residual_px", "outer_residual_px"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"EdgeResponse.{name} must be a finite standard deviation >= 0, got {v!r}")
+
+    def _at(self, inner: tuple[float, ...], outer: tuple[float, ...], band_px: ArrayLike, is_outer: ArrayLike) -> _F:
+        w = np.asarray(band_px, dtype=float)
+        o = np.broadcast_to(np.asarray(is_outer, dtype=bool), w.shape)
+        return np.where(o, np.interp(w, self.knots_px, outer), np.interp(w, self.knots_px, inner))
+
+    def offsets(self, band_px: ArrayLike, outer: ArrayLike) -> _F:
+        """The detector's offset (pixels) of edges across a band ``band_px`` wide in the image, outer edges
+        where ``outer`` (broadcast to ``band_px``'s shape)."""
+        return self._at(self.inner_px, self.outer_px, band_px, outer)
+
+    def systematic(self, band_px: ArrayLike, outer: ArrayLike) -> _F:
+        """Standard deviation (pixels) of the offset of whole edges across a band ``band_px`` wide that is fixed
+        at a pose: the sampling phase's and the table's residual, in quadrature."""
+        o = np.broadcast_to(np.asarray(outer, dtype=bool), np.shape(band_px))
+        phase = self._at(self.inner_phase_px, self.outer_phase_px, band_px, o)
+        res = np.where(o, self.outer_residual_px, self.inner_residual_px)
+        return np.sqrt(phase * phase + res * res)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready values."""
+        d = asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EdgeResponse:
+        """Inverse of :meth:`to_dict`."""
+        tables = ("knots_px", "inner_px", "outer_px", "inner_phase_px", "outer_phase_px")
+        return cls(*(tuple(float(v) for v in d[k]) for k in tables), float(d["inner_residual_px"]),
+                   float(d["outer_residual_px"]))
+
+
 PITCH_PRIOR = math.radians(1.0)
 """Default standard deviation (rad) of the prior on the camera's pitch, which the sheet estimator estimates with
 the pose: wide enough for a mount a few tenths of a degree off (and a landmark hung a few mm high or low, which
@@ -128,22 +203,40 @@ the pitch absorbs), narrow enough to keep a far sheet's fit well conditioned."""
 @dataclass(frozen=True)
 class SheetModel:
     """What the sheet estimator knows of its own errors: the per-frame edge ``noise`` (None: taken from each
-    image's line-fit residuals), the ``systematics`` (standard deviations of what it takes as known), and
+    image's line-fit residuals), the ``systematics`` (standard deviations of what it takes as known),
     ``pitch_sigma``, the prior of the camera pitch it estimates with the pose (None: the pitch is taken as
-    known)."""
+    known), and the edge detector's calibrated ``response`` (None: the edges are taken where they are seen)."""
 
     noise: EdgeNoise | None = None
     systematics: SheetSystematics = SheetSystematics()
     pitch_sigma: float | None = PITCH_PRIOR
+    response: EdgeResponse | None = None
+
+
+def edge_offset_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
+                           sigma_px: ArrayLike, offset_px: ArrayLike, *, use: ArrayLike | None = None,
+                           pitch_sigma: float | None = None) -> _F:
+    """``sum_k o_k^2 a_k a_k^T`` (N, 3, 3): the covariance of fixes at ``poses`` (edge weights ``sigma_px``, the
+    edges ``use``d, the pitch prior ``pitch_sigma``) from independent offsets of the whole edges, of standard
+    deviations ``offset_px`` (K,) or (N, K) pixels; ``a_k = dp/d(offset of edge k)``."""
+    P = np.asarray(poses, dtype=float).reshape(-1, 3)
+    o = np.broadcast_to(np.asarray(offset_px, dtype=float), (P.shape[0], len(edges)))
+    if use is not None:
+        o = np.where(np.broadcast_to(np.asarray(use, dtype=bool), o.shape), o, 0.0)
+    A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "edges", use=use, pitch_sigma=pitch_sigma)
+    return np.einsum("nia,na,nja->nij", A, o * o, A)
 
 
 def systematic_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
                           sigma_px: ArrayLike, systematics: SheetSystematics, *, use: ArrayLike | None = None,
-                          variance_factor: float = 1.0, pitch_sigma: float | None = None) -> _F:
+                          variance_factor: float = 1.0, pitch_sigma: float | None = None,
+                          edge_px: ArrayLike | None = None) -> _F:
     """``C_sys`` (N, 3, 3) of fixes at ``poses`` (module docstring) with the edge weights ``sigma_px`` (K,) or
     (N, K) of the fit (the sensitivities depend on them), the edges ``use``d and the fit's pitch prior
     ``pitch_sigma`` (None: pitch known). ``variance_factor`` scales the variances of the placement and mount
-    draws (e.g. the variance of a normal truncated at 3 sigma, 0.973)."""
+    draws (e.g. the variance of a normal truncated at 3 sigma, 0.973). ``edge_px`` (K,) or (N, K): the edge
+    detector's own fixed offsets per edge (:meth:`EdgeResponse.systematic`), independent of
+    ``systematics.edge_offset_px``."""
     s = systematics
     P = np.asarray(poses, dtype=float).reshape(-1, 3)
     C = np.zeros((P.shape[0], 3, 3))
@@ -156,11 +249,10 @@ def systematic_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: S
     if np.any(mt > 0):
         A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "camera", **kw)
         C += np.einsum("nia,a,nja->nij", A, mt, A)
-    if s.edge_offset_px > 0:
-        A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "edges", **kw)
-        if use is not None:
-            A = A * np.broadcast_to(np.asarray(use, dtype=bool), (P.shape[0], len(edges)))[:, None, :]
-        C += s.edge_offset_px ** 2 * np.einsum("nia,nja->nij", A, A)
+    own = np.zeros(len(edges)) if edge_px is None else np.asarray(edge_px, dtype=float)
+    offset = np.sqrt(s.edge_offset_px ** 2 + own * own)
+    if np.any(offset > 0):
+        C += edge_offset_covariance(P, X_L, z_l, edges, cam, sigma_px, offset, use=use, pitch_sigma=pitch_sigma)
     return 0.5 * (C + np.swapaxes(C, -1, -2))
 
 
@@ -203,15 +295,17 @@ class FixPrediction:
 
 def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
                 resolution: tuple[int, int], noise: EdgeNoise, systematics: SheetSystematics, *,
-                margin_m: float, pitch_sigma: float | None = PITCH_PRIOR, max_obliquity: float = math.radians(60.0),
-                min_edge_px: float = 10.0, image_margin_px: float = 1.0, variance_factor: float = 1.0
-                ) -> FixPrediction:
+                margin_m: float, band_m: float, pitch_sigma: float | None = PITCH_PRIOR,
+                max_obliquity: float = math.radians(60.0),
+                min_edge_px: float = 10.0, image_margin_px: float = 1.0, variance_factor: float = 1.0,
+                response: EdgeResponse | None = None) -> FixPrediction:
     """The sheet estimator's fix at N robot ``poses`` before any image: which poses give a fix, and its
     ``C_frame``, ``C_sys`` and total covariance (module docstring).
 
     ``edges`` must be the inner edges (K = 4) followed by the outer ones (4 more, optional); the outer edges
-    count only where the quiet zone (``margin_m`` of white paper outside the band) is at least
-    ``noise.outer_min_margin_px`` wide in the image. ``pitch_sigma``: the estimator's pitch prior (as in
+    count only where the quiet zone (``margin_m`` of white paper outside the band, ``band_m`` wide) is at least
+    ``noise.outer_min_margin_px`` wide in the image. ``pitch_sigma``: the estimator's pitch prior and
+    ``response`` the edge detector's calibrated response, whose fixed offsets count as systematic (as in
     :class:`SheetModel`). A pose is valid when the whole sheet outline is in front
     of the camera and inside the image (``image_margin_px``), the camera is in front of the sheet within
     ``max_obliquity`` of its normal, and the shortest inner edge is at least ``min_edge_px`` long.
@@ -238,24 +332,27 @@ def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
         outside = ~np.all((pts[..., 0] >= image_margin_px - 0.5) & (pts[..., 0] <= W - 0.5 - image_margin_px)
                           & (pts[..., 1] >= image_margin_px - 0.5) & (pts[..., 1] <= H - 0.5 - image_margin_px), axis=1)
         oblique = front < math.cos(max_obliquity) * dist
-        small = np.nanmin(length[:, :4], axis=1) < min_edge_px
+        small = np.fmin.reduce(length[:, :4], axis=1) < min_edge_px
     reason = np.zeros(n, dtype=np.int8)
     for code, bad in ((4, small), (3, oblique), (2, outside), (1, behind)):
         reason[bad] = code
     valid = reason == 0
     # the quiet zone's width in the image, across each outer edge: the band's image scale at that edge
     use = np.ones((n, K), dtype=bool)
+    px_per_m = _edge_scales(P, X, z_l, edges, cam)                  # (n, K) across each edge
     if K == 8:
-        px_per_m = _edge_scale(P, X, z_l, edges, cam)
-        use[:, 4:] = (margin_m * px_per_m >= noise.outer_min_margin_px)[:, None]
-    sigma = np.where(np.arange(K) < 4, noise.inner_px, noise.outer_px)
+        use[:, 4:] = (margin_m * np.fmin.reduce(px_per_m[:, 4:], axis=1) >= noise.outer_min_margin_px)[:, None]
+    outer = np.arange(K) >= 4
+    sigma = noise.sigma(np.zeros(K), outer)
     nan = np.full((n, 3, 3), np.nan)
     C_frame, C_sys = nan.copy(), nan.copy()
     if np.any(valid):
         Pv, uv = P[valid], use[valid]
+        band_px = band_m * px_per_m[valid][:, np.arange(K) % 4]      # the band's width across edge k's side
         C_frame[valid] = frame_covariance(Pv, X, z_l, edges, cam, sigma, use=uv, pitch_sigma=pitch_sigma)
         C_sys[valid] = systematic_covariance(Pv, X, z_l, edges, cam, sigma, systematics, use=uv,
-                                             variance_factor=variance_factor, pitch_sigma=pitch_sigma)
+                                             variance_factor=variance_factor, pitch_sigma=pitch_sigma,
+                                             edge_px=None if response is None else response.systematic(band_px, outer))
     cov = C_frame + C_sys
     area = np.full(n, np.nan)
     st = np.full(n, np.nan)
@@ -265,13 +362,13 @@ def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
     return FixPrediction(cov, C_frame, C_sys, valid, reason, use[:, -1] & (K == 8), area, st)
 
 
-def _edge_scale(P: _F, X: _F, z_l: float, edges: SheetEdges, cam: SheetCamera) -> _F:
-    """Smallest image scale (pixels per metre on the sheet, perpendicular to the edge) over the outer edges:
-    the projected distance between each outer edge's midpoint and a point 1 cm further out."""
-    e = np.asarray(edges.endpoints)[4:]
-    mid = e.mean(axis=1)                                         # (4, 2)
+def _edge_scales(P: _F, X: _F, z_l: float, edges: SheetEdges, cam: SheetCamera) -> _F:
+    """Image scale (N, K) (pixels per metre on the sheet, perpendicular to each edge, at its midpoint): the
+    projected distance between the midpoint and a point 1 cm further out."""
+    e = np.asarray(edges.endpoints)
+    mid = e.mean(axis=1)                                         # (K, 2)
     normal = np.sign(mid) * (np.abs(mid) == np.abs(mid).max(axis=1, keepdims=True))
     probe = np.concatenate([mid, mid + 0.01 * normal])
     uv = project_sheet(P, X, z_l, probe, cam)
-    d = np.linalg.norm(uv[:, 4:] - uv[:, :4], axis=-1) / 0.01
-    return np.nanmin(d, axis=1)
+    K = len(mid)
+    return np.linalg.norm(uv[:, K:] - uv[:, :K], axis=-1) / 0.01

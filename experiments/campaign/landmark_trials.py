@@ -9,10 +9,12 @@ clear of the other robots at their start poses. No setup: the on-board camera's 
 shipped calibration's (:func:`sim.fix_models.onboard_noise`), a property of the camera, not of the
 installation.
 
-One trial (:func:`run_trial`), all randomness from the trial's generator: the true pose = nominal + uniform
-jitter of +-2 mm (x, y) and +-0.1 deg (heading) (:data:`JITTER`); the robot is placed in the installation's
-TRUE world (its landmarks where they were hung, its camera as mounted), the on-board frame is rendered and
-sensed (:func:`experiments.landmark_eval.observe_onboard`) and :func:`vision.landmark.detect.detect_landmarks`
+One trial (:func:`run_trial`), all randomness from the trial's generator: the robot stands at the nominal pose
+in the installation's TRUE world (its landmarks where they were hung, its camera as mounted), and a frame is
+sensed (fresh noise and illumination) from the pose's render, made once per pose and worker
+(:func:`experiments.landmark_eval.observe_onboard`): the trials of a pose differ by what changes from one frame
+to the next and nothing else, the frame level; where the sheet's edges fall between pixels is fixed at a pose,
+part of the systematic level (``docs/error-model.md``) and :func:`vision.landmark.detect.detect_landmarks`
 runs with the NOMINAL design (intrinsics, mount, landmark map), the campaign's estimator ("sheet": all the
 sheet's edges, with ``cov_frame`` and ``cov_sys``; "paper": eq. 9-13 with eq. 24-29) and the scenario's
 systematic standard deviations. At the TRUE pose: ``pred_frame`` / ``pred_sys`` the sheet estimator's two-level
@@ -25,16 +27,22 @@ reason ``wrong_id``.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
-from experiments.campaign.runner import WorkerState, jitter_pose, trial_rng
+from experiments.campaign.runner import WorkerState, trial_rng
 from experiments.campaign.store import make_record
-from experiments.landmark_eval import observe_onboard, onboard_detector, predicted_fix, sample_poses, target_result
+from experiments.landmark_eval import (
+    observe_onboard,
+    onboard_detector,
+    predicted_fix,
+    render_onboard,
+    sample_poses,
+    target_result,
+)
 from experiments.placement import footprint
-from sim.fix_models import LandmarkFixModel, onboard_noise
+from sim.fix_models import LandmarkFixModel, onboard_noise, onboard_response
 from sim.scenario.model import Scenario
 from sim.systematics import sheet_systematics
 from vision.landmark.layout import DEFAULT_LAYOUT
@@ -44,7 +52,8 @@ __all__ = ["ANGLE_STRATA", "DEFAULT_CHUNK", "DISTANCE_STRATA", "JITTER", "SENSOR
 
 SENSOR = "landmark"
 DEFAULT_CHUNK = 8           # ~0.2 s a trial here (sheet regions 6x over a 1x frame): tasks of ~1.6 s
-JITTER = {"xy_m": 0.002, "theta_rad": math.radians(0.1)}
+JITTER = {"xy_m": 0.0, "theta_rad": 0.0}
+"""No jitter: a landmark trial's robot stands at the nominal pose (module docstring)."""
 SIGMA_PX = 1.0
 DISTANCE_STRATA = 4
 ANGLE_STRATA = 3
@@ -63,9 +72,10 @@ def design_poses(scenario: Scenario, n: int, rng: np.random.Generator) -> list[d
 def parameters(scenario: Scenario, spec: Any) -> dict[str, Any]:
     """Manifest entries of the models: the estimator, the paper's primary sigma, the edge noise, the landmarks'
     poses and the systematic standard deviations per landmark."""
-    noise = onboard_noise(scenario)
+    noise, response = onboard_noise(scenario), onboard_response(scenario)
     return {"primary": {"model": "paper: corner pixel noise (eq. 25-26)", "sigma_px": SIGMA_PX,
-                        "estimator": spec.estimator, "edge_noise": None if noise is None else noise.to_dict()},
+                        "estimator": spec.estimator, "edge_noise": None if noise is None else noise.to_dict(),
+                        "edge_response": None if response is None else response.to_dict()},
             "landmarks": {str(lm.id): [float(v) for v in lm.pose] for lm in scenario.landmarks},
             "systematics": {str(lm.id): sheet_systematics(scenario, lm.id).to_dict() for lm in scenario.landmarks}}
 
@@ -102,13 +112,17 @@ def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, 
     detect = state.cached(f"detector/{context['estimator']}", lambda: onboard_detector(
         scenario, robot.name, DEFAULT_LAYOUT, SIGMA_PX, estimator=context["estimator"], noise=noise))
     rng = trial_rng(seed, state.index, entry["pose"], trial)
-    truth = jitter_pose(entry["nominal"], rng, JITTER["xy_m"], JITTER["theta_rad"])
-    testbed.place(robot.name, truth)
+    truth = np.asarray(entry["nominal"], dtype=float)
+    key = (lm.id, *truth.tolist())
+    last = state.cache.get("render")
+    if last is None or last[0] != key:                        # one render per pose (the cache keeps the last)
+        testbed.place(robot.name, truth)
+        last = state.cache["render"] = (key, render_onboard(testbed, robot.name, lm.id, DEFAULT_LAYOUT))
+    obs = observe_onboard(testbed, robot.name, lm.id, rng, DEFAULT_LAYOUT, clean=last[1])
     model = state.cached(f"model/{lm.id}", lambda: None if noise is None else LandmarkFixModel.of(
         scenario, lm.id, robot.name, noise))
     pred = None if model is None else model(truth[None])
     pred_paper = predicted_fix(scenario, robot, lm, truth, DEFAULT_LAYOUT, SIGMA_PX)
-    obs = observe_onboard(testbed, robot.name, lm.id, rng, DEFAULT_LAYOUT)
     res = detect(obs.image)
     found = target_result(res, 0.0, lm.id, obs.truth_px, obs.in_view, truth)
     two_level = pred is not None and bool(pred.valid[0])

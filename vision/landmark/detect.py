@@ -76,6 +76,8 @@ __all__ = [
     "LandmarkDetection",
     "LandmarkPipelineConfig",
     "LandmarkResult",
+    "band_widths_px",
+    "bilinear",
     "check_rgb",
     "corners_from_lines",
     "detect_landmarks",
@@ -144,7 +146,7 @@ class LandmarkPipelineConfig:
         min_scan_lines, max_scan_lines: bounds on the number of scan lines per side.
         scan_t_range: the scan lines cover this fraction range of each side, away from the corners, where
             the neighbouring side's edge would spoil the profile.
-        sample_step_px: step of the samples along a scan line (bilinear interpolation, cv2.remap).
+        sample_step_px: step of the samples along a scan line (exact bilinear interpolation, :func:`bilinear`).
         search_out: the search reaches this fraction of the frame band's width outwards (into the black
             band) from the current side estimate; ``search_in``: this fraction of the green gap inwards.
         min_search_px: but at least this far each way (pixels): the first quadrilateral, from the green
@@ -156,7 +158,13 @@ class LandmarkPipelineConfig:
             maximum (exact for an area-sampled step, see :func:`inner_frame_edges`); "parabola": vertex of
             the parabola through the maximum and its two neighbours (measured up to ~0.25 px biased on
             axis-aligned edges at 1 m, where every scan line has the same sampling phase).
-        centroid_halfwidth_px: half-width of the centroid window (pixels).
+        centroid_halfwidth_px: half-width of the centroid window (pixels) where another edge is near;
+            ``wide_centroid_halfwidth_px`` where the nearest other edge across the side (the band's far edge,
+            the green gap's code cells or the quiet zone's end, at the layout's scale) is at least twice as far:
+            the window then holds the whole blurred, interpolated step and the position no longer depends on
+            the sampling phase (measured 0.000 against +-0.010 px at 1.5 px on an exact 8 px band).
+        centroid_iterations: rounds of re-centring the centroid window on its own estimate (the first is
+            centred on the gradient maximum's sample).
         min_edge_strength: weakest accepted gradient maximum (grey levels per pixel).
         rel_edge_strength: a maximum weaker than this fraction of its side's mean is rejected.
         min_edge_points, min_edge_fraction: fewest accepted edge points per side, and fewest as a fraction of
@@ -215,7 +223,7 @@ class LandmarkPipelineConfig:
     min_scan_lines: int = 6
     max_scan_lines: int = 48
     scan_t_range: tuple[float, float] = (0.12, 0.88)
-    sample_step_px: float = 0.5
+    sample_step_px: float = 0.25
     search_out: float = 0.75
     search_in: float = 0.6
     min_search_px: float = 2.5
@@ -223,6 +231,8 @@ class LandmarkPipelineConfig:
     passes: int = 2
     subpixel: str = "centroid"
     centroid_halfwidth_px: float = 1.5
+    wide_centroid_halfwidth_px: float = 2.5
+    centroid_iterations: int = 4
     min_edge_strength: float = 4.0
     rel_edge_strength: float = 0.3
     min_edge_points: int = 4
@@ -256,11 +266,14 @@ class LandmarkPipelineConfig:
         if not 0.0 <= t0 < t1 <= 1.0:
             raise ValueError(f"scan_t_range must satisfy 0 <= t0 < t1 <= 1, got {self.scan_t_range!r}")
         for name in ("sample_step_px", "scan_spacing_px", "min_search_px", "refine_search_px",
-                     "centroid_halfwidth_px", "outlier_k", "max_area_ratio", "max_line_rms_px"):
+                     "centroid_halfwidth_px", "wide_centroid_halfwidth_px", "outlier_k", "max_area_ratio",
+                     "max_line_rms_px"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"LandmarkPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if self.passes < 1 or self.fit_iterations < 1 or self.min_scan_lines < 2 or self.min_edge_points < 2:
-            raise ValueError("passes and fit_iterations must be >= 1, min_scan_lines and min_edge_points >= 2")
+        if (self.passes < 1 or self.fit_iterations < 1 or self.centroid_iterations < 1 or self.min_scan_lines < 2
+                or self.min_edge_points < 2):
+            raise ValueError("passes, fit_iterations and centroid_iterations must be >= 1, min_scan_lines and "
+                             "min_edge_points >= 2")
         if self.segment_decimation < 1:
             raise ValueError(f"segment_decimation must be >= 1, got {self.segment_decimation!r}")
         if self.max_scan_lines < self.min_scan_lines:
@@ -548,7 +561,7 @@ def inner_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np
 
     Scan lines, ``scan_spacing_px`` apart, cross each side of the quadrilateral perpendicularly over the
     middle ``scan_t_range`` of its length. Each is sampled every ``sample_step_px`` by bilinear
-    interpolation (one ``cv2.remap`` for all lines of all sides), from inside (green) to outside (black
+    interpolation (:func:`bilinear`, all lines of all sides at once), from inside (green) to outside (black
     band). The inner edge is the maximum of the outward DECREASE of grey level -- the green -> black step;
     the black -> white step of the outer edge and the black code cells have the opposite sign and are never
     taken. Its sub-pixel position is the centroid of the positive differences in a window around the
@@ -557,7 +570,7 @@ def inner_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np
     of the parabola through the maximum and its two neighbours (``"parabola"``, biased by up to ~0.2 px on
     axis-aligned edges, measured). Maxima at the ends of the search range, weaker than
     ``min_edge_strength`` or than ``rel_edge_strength`` of their side's mean are dropped. Pixel centres
-    are at integer (u, v), as in ``cv2.remap``. None when no quadrilateral can be formed.
+    are at integer (u, v). None when no quadrilateral can be formed.
     """
     u0, v0 = roi[0], roi[1]
     if quad is None:
@@ -569,13 +582,14 @@ def inner_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np
         q = q_local + np.array([u0, v0], dtype=float)
     else:
         q = np.asarray(quad, dtype=float).reshape(4, 2)
+    scale = _perpendicular_scales(q, layout)
     if search_px is None:
-        scale = _perpendicular_scales(q, layout)
         r_out = np.maximum(config.search_out * layout.frame_band * scale, config.min_search_px)
         r_in = np.maximum(config.search_in * min(layout.gap) * scale, config.min_search_px)
     else:
         r_out = r_in = np.full(4, float(search_px))
-    return _scan_sides(grey, roi, q, r_in, r_out, -1.0, config)
+    window = _centroid_window(min(layout.frame_band, *layout.gap) * scale, config)
+    return _scan_sides(grey, roi, q, r_in, r_out, -1.0, config, window)
 
 
 def outer_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], quad: np.ndarray,
@@ -587,20 +601,30 @@ def outer_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], quad: np
     INCREASE of grey level, searched ``search_in`` of the band inwards and half the quiet zone outwards (at
     least ``min_search_px`` each way), or ``search_px`` each way."""
     q = np.asarray(quad, dtype=float).reshape(4, 2)
+    scale = _perpendicular_scales(q, layout, "outer")
     if search_px is None:
-        scale = _perpendicular_scales(q, layout, "outer")
         r_in = np.maximum(config.search_in * layout.frame_band * scale, config.min_search_px)
         r_out = np.maximum(0.5 * layout.margin * scale, config.min_search_px)
     else:
         r_out = r_in = np.full(4, float(search_px))
-    return _scan_sides(grey, roi, q, r_in, r_out, 1.0, config)
+    window = _centroid_window(min(layout.frame_band, layout.margin) * scale, config)
+    return _scan_sides(grey, roi, q, r_in, r_out, 1.0, config, window)
+
+
+def _centroid_window(clear_px: np.ndarray, config: LandmarkPipelineConfig) -> np.ndarray:
+    """(4,) half-width of each side's centroid window (pixels): ``wide_centroid_halfwidth_px`` where the
+    nearest other edge across the side is ``clear_px`` >= twice as far, else ``centroid_halfwidth_px``."""
+    wide = config.wide_centroid_halfwidth_px
+    return np.where(np.asarray(clear_px) >= 2.0 * wide, wide, config.centroid_halfwidth_px)
 
 
 def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray, r_in: np.ndarray,
-                r_out: np.ndarray, polarity: float, config: LandmarkPipelineConfig) -> FrameEdges | None:
+                r_out: np.ndarray, polarity: float, config: LandmarkPipelineConfig, window: np.ndarray
+                ) -> FrameEdges | None:
     """Scan lines across the sides of the quadrilateral ``q`` (image pixels), ``r_in`` / ``r_out`` (4,) pixels
     inwards / outwards; the edge is the maximum of the outward change of grey level of sign ``polarity`` (-1:
-    a decrease, +1: an increase) at sub-pixel precision (:func:`inner_frame_edges` explains the steps)."""
+    a decrease, +1: an increase) at sub-pixel precision, the centroid in a window of half-width ``window``
+    (4,) pixels (:func:`inner_frame_edges` explains the steps)."""
     u0, v0 = roi[0], roi[1]
     offset = np.array([u0, v0], dtype=float)
     a = q - offset
@@ -613,7 +637,7 @@ def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray,
     h = config.sample_step_px
     n_in = np.ceil(r_in / h).astype(int) + 1        # one extra sample each way for the derivative
     n_out = np.ceil(r_out / h).astype(int) + 1
-    w_c = max(1, round(config.centroid_halfwidth_px / h))                # centroid window (samples)
+    w_c = max(1, math.ceil(float(np.max(window)) / h))                   # centroid window (samples)
     n_in_max, n_out_max = int(n_in.max()) + w_c, int(n_out.max()) + w_c  # room for the window at the ends
     s = np.arange(-n_in_max, n_out_max + 1, dtype=np.float32) * np.float32(h)  # (S,) outward offsets
     t0, t1 = config.scan_t_range
@@ -627,7 +651,7 @@ def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray,
     nrm = normal[side_of].astype(np.float32)
     mapx = base[:, 0:1] + s[None, :] * nrm[:, 0:1]                                    # (N, S)
     mapy = base[:, 1:2] + s[None, :] * nrm[:, 1:2]
-    prof = cv2.remap(grey, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    prof = bilinear(grey, mapx, mapy).astype(np.float32)
     diff = (prof[:, 1:] - prof[:, :-1]) * np.float32(polarity)   # outward change of the sought sign
     grad = np.empty_like(prof)
     grad[:, 0] = grad[:, -1] = -np.inf
@@ -647,18 +671,45 @@ def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray,
         off = np.where(den < 0.0, 0.5 * (gm - gp) / np.where(den < 0.0, den, -1.0), 0.0)
         pos = s[kk] + np.clip(off, -0.5, 0.5) * h
     else:
-        # centroid of the positive differences (located half-way between samples) around the maximum
-        j = np.clip(k[:, None] + np.arange(-w_c, w_c)[None, :], 0, diff.shape[1] - 1)
-        wts = np.maximum(diff[rows[:, None], j], 0.0)
-        sw = wts.sum(axis=1)
-        ok &= sw > 0
-        pos = (wts * (s[j] + np.float32(0.5 * h))).sum(axis=1) / np.where(sw > 0, sw, 1.0)
+        pos, found = _recentred_centroid(diff, s, s[k], np.asarray(window, dtype=float)[side_of],
+                                         config.centroid_iterations)
+        ok &= found
     # drop maxima much weaker than their side's mean (a stray edge, a shadow)
     cnt = np.bincount(side_of, weights=ok, minlength=4)
     mean = np.bincount(side_of, weights=np.where(ok, peak, 0.0), minlength=4) / np.maximum(cnt, 1)
     ok &= peak >= config.rel_edge_strength * mean[side_of]
     pts = base[ok] + pos[ok][:, None] * nrm[ok] + offset.astype(np.float32)
     return FrameEdges(pts.astype(float), side_of[ok], peak[ok].astype(float), tuple(int(n) for n in n_lines), q)
+
+
+def _recentred_centroid(diff: np.ndarray, s: np.ndarray, start: np.ndarray, half: np.ndarray, iterations: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel edge positions along scan lines: the centroid of the positive differences ``diff`` (N, S-1)
+    of profiles sampled at offsets ``s`` (S,), in a window of half-width ``half`` (N,) that is centred on the
+    estimate itself (``iterations`` rounds from ``start`` (N,)).
+
+    Each difference is the density of the edge over its sample interval [s_j, s_j + h]; the window takes the
+    part of each interval it covers, so the centroid moves continuously with the window. Centred on the
+    estimate, the window cuts the edge's tails and the noise floor's positive differences symmetrically, and
+    the fixed point is the edge position whatever the phase of the samples. A window anchored on the sampled
+    maximum instead cuts them where the sample grid happens to fall: on rendered sheets that moved a fitted
+    side by +-0.05-0.1 px as the scan lines shifted by a fraction of a sample, a bias shared by every point
+    of the side, and by the outer side scanned from the same corners (``docs/error-model.md``). Returns
+    (positions (N,), found (N,) bool: the window held positive differences).
+    """
+    h = float(s[1] - s[0])
+    lo_j = s[:-1].astype(np.float64)[None, :]
+    wts = np.maximum(diff, 0.0).astype(np.float64)
+    pos = start.astype(np.float64)
+    found = np.ones(pos.shape, dtype=bool)
+    for _ in range(iterations):
+        a = np.maximum(lo_j, (pos - half)[:, None])
+        b = np.minimum(lo_j + h, (pos + half)[:, None])
+        mass = wts * np.clip(b - a, 0.0, None) / h
+        sw = mass.sum(axis=1)
+        found = sw > 0
+        pos = np.where(found, (mass * 0.5 * (a + b)).sum(axis=1) / np.where(found, sw, 1.0), pos)
+    return pos, found
 
 
 @dataclass(frozen=True)
@@ -928,12 +979,29 @@ def _code_points(layout: LandmarkLayout, fraction: float) -> tuple[np.ndarray, t
     return pts, (len(cell_pts), len(green_pts), len(black_pts))
 
 
+def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Bilinear samples (float64, the shape of ``u``) of a 2-D image at pixel positions (``u``, ``v``), pixel
+    centres at integers, positions outside the image clamped to its border.
+
+    The weights are exact: ``cv2.remap`` quantises them to 1/32 pixel, which moves a sampled edge by up to
+    1/64 px with the sub-pixel phase of the scan line -- measured +-0.03 px on the fitted sides of an ideal
+    blurred frame, a bias that changes from one robot pose to the next."""
+    img = np.asarray(image)
+    h, w = img.shape[:2]
+    uu = np.clip(np.asarray(u, dtype=np.float64), 0.0, w - 1.0)
+    vv = np.clip(np.asarray(v, dtype=np.float64), 0.0, h - 1.0)
+    u0 = np.minimum(np.floor(uu).astype(np.intp), max(w - 2, 0))
+    v0 = np.minimum(np.floor(vv).astype(np.intp), max(h - 2, 0))
+    fu, fv = uu - u0, vv - v0
+    u1, v1 = np.minimum(u0 + 1, w - 1), np.minimum(v0 + 1, h - 1)
+    top = (1.0 - fu) * img[v0, u0] + fu * img[v0, u1]
+    bottom = (1.0 - fu) * img[v1, u0] + fu * img[v1, u1]
+    return (1.0 - fv) * top + fv * bottom
+
+
 def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Bilinear samples of a 2-D image at pixel positions uv (..., 2)."""
-    shape = uv.shape[:-1]
-    flat = uv.reshape(1, -1, 2).astype(np.float32)
-    out = cv2.remap(image, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(shape).astype(float)
+    return bilinear(image, uv[..., 0], uv[..., 1])
 
 
 def read_code(image: np.ndarray, corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT,
@@ -1287,6 +1355,14 @@ def sheet_camera(K: PinholeIntrinsics, mount: Any) -> SheetCamera:
 EDGE_SIGMA_FLOOR_PX = 0.01
 
 
+def band_widths_px(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """(4,) the black frame band's width in the image (pixels) across each side (top, right, bottom, left) of
+    the inner frame with the corners ``inner_corners`` (4, 2): the band's width times the sheet's image scale
+    across that side. What the edge detector's response depends on (:class:`uncertainty.sheet_errors.
+    EdgeResponse`)."""
+    return _perpendicular_scales(np.asarray(inner_corners, dtype=float), layout) * layout.frame_band
+
+
 def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool) -> np.ndarray:
     """(4,) edge-point noise per side (pixels): from the calibrated ``noise`` scaled by each side's gradient
     strength (:meth:`EdgeNoise.sigma`) or, without it, the line fit's inlier RMS with the small-sample
@@ -1313,26 +1389,36 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
     edges = sheet_edges(layout, config.scan_t_range)
     flip = 2 if det.rotated else 0                          # image side k is sheet side k + 2 upside down
     pts, lab, sigma = [], [], np.full(len(edges), np.inf)
+    band = np.zeros(len(edges))                              # the band's width in the image across each edge
+    band_px = band_widths_px(inner.corners, layout)
     for fit, base in ((inner, 0), (outer, 4)):
         if fit.corners is None or fit.edges is None:
             continue
         keep = fit.inliers
         pts.append(fit.edges.points[keep])
         lab.append(base + (fit.edges.side[keep] + flip) % 4)
-        sigma[base + (np.arange(4) + flip) % 4] = _edge_sigma(fit, None if model is None else model.noise, base == 4)
+        label = base + (np.arange(4) + flip) % 4
+        sigma[label] = _edge_sigma(fit, None if model is None else model.noise, base == 4)
+        band[label] = band_px
     points, labels = np.concatenate(pts), np.concatenate(lab)
+    use = np.isfinite(sigma)
+    outer_edge = np.arange(len(edges)) >= 4
+    response = None if model is None else model.response
+    offset = None if response is None else np.where(use, response.offsets(band, outer_edge), 0.0)
     L = np.asarray(det.diagnostics["L"], dtype=float)
     mirror = robot_pose(X_L, [L[0], L[1], -L[2]], CameraMount(mount.x, mount.y, mount.yaw))
     try:
         fit = estimate_pose(points, labels, sigma, np.stack([det.pose, mirror]), X_L, z_l, edges, cam,
-                            pitch_sigma=None if model is None else model.pitch_sigma)
+                            pitch_sigma=None if model is None else model.pitch_sigma, offset_px=offset)
     except (ValueError, np.linalg.LinAlgError) as exc:
         _bad_geometry(det, str(exc))
         return
-    r = residuals(fit.pose, X_L, z_l, edges, cam.shift(pitch=fit.pitch), points, labels)
+    r = residuals(fit.pose, X_L, z_l, edges, cam.shift(pitch=fit.pitch), points, labels, offset)
     rms = float(np.sqrt(np.mean(r * r)))
     cov_frame, weights = _mixture(fit)
+    weights_px = np.where(use, sigma, 1.0)
     det.diagnostics["sheet"] = {"outer_found": outer.corners is not None, "outer_rms_px": list(outer.rms_px),
+                                "band_px": [float(v) for v in band_px],
                                 "edges": {"inner": _edge_summary(inner), "outer": _edge_summary(outer)},
                                 "n_points": fit.n_points, "cost": fit.cost, "rms_px": rms,
                                 "iterations": fit.iterations, "converged": fit.converged, "pitch_rad": fit.pitch,
@@ -1343,10 +1429,9 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
     if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):
         _bad_geometry(det, f"the sheet's edges do not fit: RMS residual {rms:.3f} px, converged {fit.converged}")
         return
-    use = np.isfinite(sigma)
     cov_sys = np.zeros((3, 3)) if model is None else systematic_covariance(
-        fit.pose, X_L, z_l, edges, cam, np.where(use, sigma, 1.0), model.systematics, use=use,
-        pitch_sigma=model.pitch_sigma)[0]
+        fit.pose, X_L, z_l, edges, cam, weights_px, model.systematics, use=use, pitch_sigma=model.pitch_sigma,
+        edge_px=None if response is None else response.systematic(band, outer_edge))[0]
     det.pose, det.cov_frame, det.cov_sys = fit.pose, cov_frame, cov_sys
     det.cov = cov_frame + cov_sys
     det.area95_cm2 = float(area95(det.cov)) * 1e4

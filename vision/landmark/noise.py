@@ -1,9 +1,11 @@
-"""The on-board camera's noise calibration file: the per-frame edge-point noise the sheet estimator's two-level
-error model uses (:class:`uncertainty.sheet_errors.EdgeNoise`), measured by ``vispos calibrate onboard``.
+"""The on-board camera's calibration file: the per-frame edge noise the sheet estimator's two-level error model
+uses (:class:`uncertainty.sheet_errors.EdgeNoise`) and the edge detector's response, where it sees the frame
+band's edges (:class:`uncertainty.sheet_errors.EdgeResponse`), measured by ``vispos calibrate onboard``.
 
-Format ``vispos-onboard-noise`` version 1 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields)
-and ``meta`` (how it was measured: poses, frames, per-pose rows). The package ships the default scenario's in
-``assets/calibration/<scenario>/onboard_<robot>.json``.
+Format ``vispos-onboard-noise`` version 2 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
+``response`` (the EdgeResponse fields, or null) and ``meta`` (how it was measured: poses, frames, per-pose
+rows). Version 1 files (no response, no per-frame edge offsets) are read too. The package ships the default
+scenario's in ``assets/calibration/<scenario>/onboard_<robot>.json``.
 """
 
 from __future__ import annotations
@@ -14,14 +16,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uncertainty.sheet_errors import EdgeNoise
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
 from vision.jsonable import jsonable
 from vision.overhead.calibration import CalibrationError
 
-__all__ = ["FORMAT", "VERSION", "OnboardNoise", "default_onboard_noise", "onboard_noise_path"]
+__all__ = ["FORMAT", "READABLE", "VERSION", "OnboardNoise", "default_onboard_noise", "onboard_noise_path"]
 
 FORMAT = "vispos-onboard-noise"
-VERSION = 1
+VERSION = 2
+READABLE = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -32,21 +35,24 @@ class OnboardNoise:
     robot: str
     edge_noise: EdgeNoise
     meta: dict[str, Any] = field(default_factory=dict)
+    response: EdgeResponse | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, versioned."""
         return {"format": FORMAT, "version": VERSION, "scenario": self.scenario, "robot": self.robot,
-                "edge_noise": self.edge_noise.to_dict(), "meta": jsonable(self.meta)}
+                "edge_noise": self.edge_noise.to_dict(),
+                "response": None if self.response is None else self.response.to_dict(), "meta": jsonable(self.meta)}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> OnboardNoise:
-        """Inverse of :meth:`to_dict`; CalibrationError naming ``source`` and the problem."""
-        if d.get("format") != FORMAT or d.get("version") != VERSION:
-            raise CalibrationError(f"{source}: not a {FORMAT} file of version {VERSION} (format "
-                                   f"{d.get('format')!r}, version {d.get('version')!r})")
+        """Inverse of :meth:`to_dict` (and reads version 1); CalibrationError naming ``source`` and the problem."""
+        if d.get("format") != FORMAT or d.get("version") not in READABLE:
+            raise CalibrationError(f"{source}: not a {FORMAT} file of version {' or '.join(map(str, READABLE))} "
+                                   f"(format {d.get('format')!r}, version {d.get('version')!r})")
         try:
+            response = d.get("response")
             return cls(str(d["scenario"]), str(d["robot"]), EdgeNoise.from_dict(d["edge_noise"]),
-                       dict(d.get("meta", {})))
+                       dict(d.get("meta", {})), None if response is None else EdgeResponse.from_dict(response))
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed on-board noise calibration: {exc}") from None
 
