@@ -1,4 +1,4 @@
-"""Accuracy of the coded-landmark positioning on rendered on-board frames, beside OpenCV's ArUco (issue 4).
+"""Accuracy of the coded-landmark positioning on rendered on-board frames, beside OpenCV's ArUco.
 
 Poses. For each trial the position of the robot's CAMERA is drawn: at a distance ``l`` from the landmark
 centre (the paper's ``l``, eq. 9; the robot centre is the mount's 0.38 m farther), stratified so that each of
@@ -21,8 +21,8 @@ against :func:`sim.landmarks.inner_frame_corners_px`, the position and heading e
 robot pose, and the covariance the pipeline reports (NEES) and predicts at the true pose
 (:func:`uncertainty.landmark.predict_covariance`: area95 and sigma_theta). A trial is "eligible" when at
 least 97 % of the sheet is seen (unoccluded) and the prediction is valid (in view, <= 60 deg, not too small).
-The pipeline uses the scenario's landmark pose; the sheet hangs ``sim.world.LANDMARK_STANDOFF`` = 2 mm in
-front of it (no z-fighting with the wall), a 2 mm bias along the normal, negligible beside the errors here.
+The pipeline uses the scenario's landmark pose; the sheet's face is ``sim.world.LANDMARK_STANDOFF`` = 0.1 mm in
+front of it (a sheet's thickness), negligible beside the errors here.
 
 ArUco. At the same poses, with the same camera and the same sensor effects (the same seed: the same
 illumination field and noise realisation), the target landmark's quad is swapped for an ArUco marker
@@ -35,7 +35,7 @@ frame is rendered and put back after. Detection: ``cv2.aruco.ArucoDetector`` wit
 ``cornerRefinementMethod = CORNER_REFINE_SUBPIX`` (other parameters default) on the grey frame; corner
 errors against the black square's corners projected with the true pinhole model; pose from
 ``cv2.solvePnP(SOLVEPNP_IPPE_SQUARE)`` on the four corners (known intrinsics, no distortion) and the
-scenario's landmark pose (like ours, 2 mm behind the sheet), reduced to the robot's planar pose through the
+scenario's landmark pose (like ours, 0.1 mm behind the sheet), reduced to the robot's planar pose through the
 camera mount. Flips / outliers (heading error > :data:`FLIP_DEG`) are counted separately for both methods.
 A second ArUco variant (``aruco_w1``) runs on the same frames with ``relativeCornerRefinmentWinSize`` = 1.0
 instead of the default 0.3: the default limits the cornerSubPix half-window to 0.3 module (2.5 px at 2 m),
