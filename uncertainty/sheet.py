@@ -62,6 +62,7 @@ __all__ = [
     "information",
     "project_sheet",
     "residuals",
+    "sensitivities",
     "sensitivity",
     "sheet_world",
 ]
@@ -321,6 +322,21 @@ def information(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
     return info[:, :3, :3] - b[:, :, None] * b[:, None, :] / info[:, 3, 3][:, None, None]
 
 
+def sensitivities(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
+                  sigma_px: ArrayLike, wrts: tuple[str, ...], *, spacing_px: float = 1.5, min_lines: int = 6,
+                  max_lines: int = 48, use: ArrayLike | None = None, pitch_sigma: float | None = None
+                  ) -> dict[str, _F]:
+    """:func:`sensitivity` for each systematic parameter group of ``wrts``, sharing the fit's information."""
+    Gp, M, info = _augmented(poses, X_L, z_l, edges, cam, sigma_px, spacing_px, min_lines, max_lines, use,
+                             pitch_sigma)
+    out = {}
+    for wrt in wrts:
+        Gs, _, _ = edge_motion(poses, X_L, z_l, edges, cam, wrt=wrt)
+        H = np.einsum("nkai,nkab,nkbj->nij", Gp, M, Gs)
+        out[wrt] = np.linalg.solve(info, H)[:, :3]
+    return out
+
+
 def sensitivity(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
                 sigma_px: ArrayLike, wrt: str, *, spacing_px: float = 1.5, min_lines: int = 6,
                 max_lines: int = 48, use: ArrayLike | None = None, pitch_sigma: float | None = None) -> _F:
@@ -329,11 +345,8 @@ def sensitivity(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
     unit: ``I^-1 sum_k G_k^T M_k G_s,k`` (module docstring), over the estimated parameters (with the pitch
     and its prior when ``pitch_sigma`` is given: a pitch error is then mostly absorbed). Multiply by the
     parameter's covariance to get the systematic covariance of the fix."""
-    Gp, M, info = _augmented(poses, X_L, z_l, edges, cam, sigma_px, spacing_px, min_lines, max_lines, use,
-                             pitch_sigma)
-    Gs, _, _ = edge_motion(poses, X_L, z_l, edges, cam, wrt=wrt)
-    H = np.einsum("nkai,nkab,nkbj->nij", Gp, M, Gs)
-    return np.linalg.solve(info, H)[:, :3]
+    return sensitivities(poses, X_L, z_l, edges, cam, sigma_px, (wrt,), spacing_px=spacing_px, min_lines=min_lines,
+                         max_lines=max_lines, use=use, pitch_sigma=pitch_sigma)[wrt]
 
 
 # ------------------------------------------------------------------------------------------ estimation
@@ -343,11 +356,16 @@ def residuals(pose: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, ca
     to (``edge_of`` (M,) indices into ``edges``) for the robot pose ``pose``. ``offset_px`` (K,): where the
     edge detector is known to see each edge, along its normal, relative to the true edge (its calibrated
     response); the residuals are then measured from there."""
-    ends = _endpoints_px(_poses(pose), X_L, z_l, edges, cam)[0]
-    n, _ = _normals(ends)
-    k = np.asarray(edge_of, dtype=int)
     q = np.asarray(points, dtype=float).reshape(-1, 2)
-    r = np.einsum("mi,mi->m", q - ends[k, 0], n[k])
+    return _residuals(_poses(pose)[:1], X_L, z_l, edges, cam, q, np.asarray(edge_of, dtype=int), offset_px)[0]
+
+
+def _residuals(P: _F, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera, q: _F, k: NDArray[np.intp],
+               offset_px: ArrayLike | None) -> _F:
+    """:func:`residuals` (S, M) for each of the robot poses ``P`` (S, 3)."""
+    ends = _endpoints_px(P, X_L, z_l, edges, cam)
+    n, _ = _normals(ends)
+    r = np.einsum("smi,smi->sm", q[None] - ends[:, k, 0], n[:, k])
     return r if offset_px is None else r - np.asarray(offset_px, dtype=float)[k]
 
 
@@ -382,17 +400,26 @@ class _Problem:
         self.pitch_sigma, self.offset_px = pitch_sigma, offset_px
         self.n = 3 if pitch_sigma is None else 4
 
+    def _weighted(self, P: _F, pitch: float) -> _F:
+        """Weighted point residuals (S, M) at the poses ``P`` (S, 3) with the pitch offset ``pitch``."""
+        cam = self.cam if self.pitch_sigma is None else self.cam.shift(pitch=pitch)
+        return _residuals(P, self.X_L, self.z_l, self.edges, cam, self.q, self.k, self.offset_px) * self.w
+
     def __call__(self, u: _F) -> _F:
-        cam = self.cam if self.pitch_sigma is None else self.cam.shift(pitch=float(u[3]))
-        r = residuals(u[:3], self.X_L, self.z_l, self.edges, cam, self.q, self.k, self.offset_px) * self.w
+        r = self._weighted(u[None, :3], float(u[3]) if self.n == 4 else 0.0)[0]
         return r if self.pitch_sigma is None else np.append(r, u[3] / self.pitch_sigma)
 
     def jacobian(self, u: _F) -> _F:
-        J = np.empty((self.q.shape[0] + (self.n - 3), self.n))
-        for j in range(self.n):
-            d = np.zeros(self.n)
-            d[j] = FD_STEP
-            J[:, j] = (self(u + d) - self(u - d)) / (2.0 * FD_STEP)
+        """Central differences of step FD_STEP; the six pose steps in one projection."""
+        h, m = FD_STEP, self.q.shape[0]
+        pitch = float(u[3]) if self.n == 4 else 0.0
+        steps = np.vstack([np.eye(3), -np.eye(3)]) * h
+        R = self._weighted(u[:3] + steps, pitch)
+        J = np.zeros((m + (self.n - 3), self.n))
+        J[:m, :3] = (R[:3] - R[3:]).T / (2.0 * h)
+        if self.n == 4:
+            J[:m, 3] = (self._weighted(u[None, :3], pitch + h)[0] - self._weighted(u[None, :3], pitch - h)[0]) / (2 * h)
+            J[m, 3] = 1.0 / self.pitch_sigma
         return J
 
 

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uncertainty.ellipse import area95
-from uncertainty.sheet import SheetCamera, SheetEdges, edge_motion, information, project_sheet, sensitivity
+from uncertainty.sheet import SheetCamera, SheetEdges, edge_motion, information, project_sheet, sensitivities
 
 __all__ = [
     "PITCH_PRIOR",
@@ -41,7 +41,6 @@ __all__ = [
     "FixPrediction",
     "SheetModel",
     "SheetSystematics",
-    "edge_offset_covariance",
     "frame_covariance",
     "predict_fix",
     "systematic_covariance",
@@ -213,20 +212,6 @@ class SheetModel:
     response: EdgeResponse | None = None
 
 
-def edge_offset_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                           sigma_px: ArrayLike, offset_px: ArrayLike, *, use: ArrayLike | None = None,
-                           pitch_sigma: float | None = None) -> _F:
-    """``sum_k o_k^2 a_k a_k^T`` (N, 3, 3): the covariance of fixes at ``poses`` (edge weights ``sigma_px``, the
-    edges ``use``d, the pitch prior ``pitch_sigma``) from independent offsets of the whole edges, of standard
-    deviations ``offset_px`` (K,) or (N, K) pixels; ``a_k = dp/d(offset of edge k)``."""
-    P = np.asarray(poses, dtype=float).reshape(-1, 3)
-    o = np.broadcast_to(np.asarray(offset_px, dtype=float), (P.shape[0], len(edges)))
-    if use is not None:
-        o = np.where(np.broadcast_to(np.asarray(use, dtype=bool), o.shape), o, 0.0)
-    A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "edges", use=use, pitch_sigma=pitch_sigma)
-    return np.einsum("nia,na,nja->nij", A, o * o, A)
-
-
 def systematic_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
                           sigma_px: ArrayLike, systematics: SheetSystematics, *, use: ArrayLike | None = None,
                           variance_factor: float = 1.0, pitch_sigma: float | None = None,
@@ -239,20 +224,19 @@ def systematic_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: S
     ``systematics.edge_offset_px``."""
     s = systematics
     P = np.asarray(poses, dtype=float).reshape(-1, 3)
-    C = np.zeros((P.shape[0], 3, 3))
-    kw = {"use": use, "pitch_sigma": pitch_sigma}
-    lm = np.array([s.landmark_along_m, s.landmark_up_m, s.landmark_yaw]) ** 2 * variance_factor
-    if np.any(lm > 0):
-        A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "landmark", **kw)
-        C += np.einsum("nia,a,nja->nij", A, lm, A)
-    mt = np.array([s.camera_pitch, s.camera_yaw]) ** 2 * variance_factor
-    if np.any(mt > 0):
-        A = sensitivity(P, X_L, z_l, edges, cam, sigma_px, "camera", **kw)
-        C += np.einsum("nia,a,nja->nij", A, mt, A)
-    own = np.zeros(len(edges)) if edge_px is None else np.asarray(edge_px, dtype=float)
-    offset = np.sqrt(s.edge_offset_px ** 2 + own * own)
-    if np.any(offset > 0):
-        C += edge_offset_covariance(P, X_L, z_l, edges, cam, sigma_px, offset, use=use, pitch_sigma=pitch_sigma)
+    N, K = P.shape[0], len(edges)
+    own = np.zeros(K) if edge_px is None else np.asarray(edge_px, dtype=float)
+    offset = np.broadcast_to(np.sqrt(s.edge_offset_px ** 2 + own * own), (N, K))
+    if use is not None:                                   # an edge not measured has no offset to carry
+        offset = np.where(np.broadcast_to(np.asarray(use, dtype=bool), (N, K)), offset, 0.0)
+    variances = {"landmark": np.array([s.landmark_along_m, s.landmark_up_m, s.landmark_yaw]) ** 2 * variance_factor,
+                 "camera": np.array([s.camera_pitch, s.camera_yaw]) ** 2 * variance_factor,
+                 "edges": offset * offset}
+    wanted = tuple(k for k, v in variances.items() if np.any(v > 0))
+    A = sensitivities(P, X_L, z_l, edges, cam, sigma_px, wanted, use=use, pitch_sigma=pitch_sigma) if wanted else {}
+    C = np.zeros((N, 3, 3))
+    for k in wanted:
+        C += np.einsum("nia,na,nja->nij", A[k], np.broadcast_to(variances[k], (N, A[k].shape[-1])), A[k])
     return 0.5 * (C + np.swapaxes(C, -1, -2))
 
 

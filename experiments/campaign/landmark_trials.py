@@ -114,15 +114,16 @@ def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, 
     rng = trial_rng(seed, state.index, entry["pose"], trial)
     truth = np.asarray(entry["nominal"], dtype=float)
     key = (lm.id, *truth.tolist())
-    last = state.cache.get("render")
-    if last is None or last[0] != key:                        # one render per pose (the cache keeps the last)
+    last = state.cache.get("pose")
+    if last is None or last[0] != key:      # a pose's render and predictions, once per worker (the last kept)
         testbed.place(robot.name, truth)
-        last = state.cache["render"] = (key, render_onboard(testbed, robot.name, lm.id, DEFAULT_LAYOUT))
-    obs = observe_onboard(testbed, robot.name, lm.id, rng, DEFAULT_LAYOUT, clean=last[1])
-    model = state.cached(f"model/{lm.id}", lambda: None if noise is None else LandmarkFixModel.of(
-        scenario, lm.id, robot.name, noise))
-    pred = None if model is None else model(truth[None])
-    pred_paper = predicted_fix(scenario, robot, lm, truth, DEFAULT_LAYOUT, SIGMA_PX)
+        model = state.cached(f"model/{lm.id}", lambda: None if noise is None else LandmarkFixModel.of(
+            scenario, lm.id, robot.name, noise))
+        last = state.cache["pose"] = (key, render_onboard(testbed, robot.name, lm.id, DEFAULT_LAYOUT),
+                                      None if model is None else model(truth[None]),
+                                      predicted_fix(scenario, robot, lm, truth, DEFAULT_LAYOUT, SIGMA_PX))
+    _, clean, pred, pred_paper = last
+    obs = observe_onboard(testbed, robot.name, lm.id, rng, DEFAULT_LAYOUT, clean=clean)
     res = detect(obs.image)
     found = target_result(res, 0.0, lm.id, obs.truth_px, obs.in_view, truth)
     two_level = pred is not None and bool(pred.valid[0])

@@ -281,8 +281,9 @@ def validation_section(ctx: Context) -> Section:
     section.paragraphs.append(
         f"For each sensor, {size['installations']} installations drawn from the scenario's tolerances (the true "
         f"world the testbed renders; the pipelines know only the nominal design and calibrate it) x "
-        f"{size['poses']} nominal poses over the working area x {size['trials']} trials (a fresh render with new "
-        "sensor noise and illumination, a sub-pixel jitter of the true pose), the real pipeline, and its reported "
+        f"{size['poses']} nominal poses over the working area x {size['trials']} trials (a fresh frame with new "
+        "sensor noise and illumination; an overhead trial also moves the robot within 2 mm and 0.2 deg of the pose, "
+        "a landmark trial's robot stands still), the real pipeline, and its reported "
         "covariance split into a per-frame and a systematic part (docs/error-model.md). The frame level judges "
         "each group's scatter about its own mean against C_frame; the systematic level the groups' means against "
         "C_sys + C_frame / N; the total level single fixes against the reported covariance, with the band of the "
