@@ -269,18 +269,24 @@ class TestLinearisation:
 
 class TestFigures:
     def test_campaign_figures_written(self, landmark_model, tmp_path):
+        from experiments.campaign.levels import level_summary
         from experiments.figures.validation import campaign_figures, magnification
 
         rng = np.random.default_rng(10)
         records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (1.0, 1.6)), 12,
                                      {"sigma_px": 0.5}, rng)
-        summary = summarise(records, manifest, "serial", linearisation=False)
-        summary["primary_fit"] = fit_primary(records, manifest)
+        for r in records:                          # a two-level split of the reported covariance: 3/4 per frame
+            if r["cov"] is not None:
+                r["cov_frame"] = (0.75 * np.asarray(r["cov"])).tolist()
+                r["cov_sys"] = (0.25 * np.asarray(r["cov"])).tolist()
+        levels = level_summary(records)
+        summary = {"sensor": "landmark", "installations": 1, "estimator": "sheet", "groups": levels["groups"],
+                   "levels": {k: levels[k] for k in ("frame", "systematic", "total")}}
         paths = campaign_figures(summary, records, manifest, tmp_path)
-        assert sorted(p.name for p in paths) == ["landmark_area_ratio.png", "landmark_ellipses.png",
-                                                 "landmark_nees.png", "landmark_nees_fitted.png"]
+        assert sorted(p.name for p in paths) == ["landmark_ellipses.png", "landmark_levels.png"]
         for p in paths:
             assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+            assert p.stat().st_size > 20_000                  # drawn, not an empty canvas
         assert not list(tmp_path.glob(".*"))                  # no temporary files left
         # a 1.5 mm major semi-axis is magnified x100 to ~15 cm
         assert magnification([np.diag([(1.5e-3) ** 2 / 5.99, 1e-8, 1e-8])]) == 100.0
