@@ -14,15 +14,18 @@ trial has its own sensor seed.
 
 Our pipeline. The on-board frame is rendered with the scenario's sensor effects (seeded) and
 :func:`vision.landmark.detect.detect_landmarks` runs with the scenario's intrinsics, pixel pitch, focal
-length, camera mount and landmark poses (sigma = 1 px, the paper's primary uncertainty). Compared: the
-target found with the right id and a pose ("detected"), id errors (a detection whose id is none of the
-landmarks whose sheet covers any pixel of the frame: must be 0), the inner-frame corner errors (px)
-against :func:`sim.landmarks.inner_frame_corners_px`, the position and heading errors against the true
-robot pose, and the covariance the pipeline reports (NEES) and predicts at the true pose
-(:func:`uncertainty.landmark.predict_covariance`: area95 and sigma_theta). A trial is "eligible" when at
-least 97 % of the sheet is seen (unoccluded) and the prediction is valid (in view, <= 60 deg, not too small).
-The pipeline uses the scenario's landmark pose; the sheet's face is ``sim.world.LANDMARK_STANDOFF`` = 0.1 mm in
-front of it (a sheet's thickness), negligible beside the errors here.
+length, camera mount and landmark poses, twice on the same frame: with the default sheet estimator (every edge
+of the sheet, its two-level covariance from the camera's shipped edge calibration, ``docs/error-model.md``)
+and with the paper's estimator (eq. 9-13, its covariance eq. 24-29 with sigma = 1 px, the paper's primary
+uncertainty). Compared: the target found with the right id and a pose ("detected"), id errors (a detection
+whose id is none of the landmarks whose sheet covers any pixel of the frame: must be 0), the inner-frame
+corner errors (px) against :func:`sim.landmarks.inner_frame_corners_px`, the position and heading errors
+against the true robot pose (median, 95th percentile, RMS), and the covariance the pipeline reports (NEES)
+and the paper's prediction at the true pose (:func:`uncertainty.landmark.predict_covariance`: area95 and
+sigma_theta). A trial is "eligible" when at least 97 % of the sheet is seen (unoccluded) and the prediction
+is valid (in view, <= 60 deg, not too small). The pipeline uses the scenario's landmark pose; the sheet's
+face is ``sim.world.LANDMARK_STANDOFF`` = 0.1 mm in front of it (a sheet's thickness), negligible beside the
+errors here.
 
 ArUco. At the same poses, with the same camera and the same sensor effects (the same seed: the same
 illumination field and noise realisation), the target landmark's quad is swapped for an ArUco marker
@@ -42,8 +45,9 @@ instead of the default 0.3: the default limits the cornerSubPix half-window to 0
 and its corners come out pulled about 0.3 px into the square (measured at 2 m on supersample-8 renders: max
 0.26-0.37 px, against 0.12-0.23 px with 1.0); the goal is checked against the default, the variant is shown
 so that the comparison does not rest on a weak setting.
-Times: ours the whole ``detect_landmarks``; ArUco ``detectMarkers`` alone (grey conversion not timed),
-``solvePnP`` reported apart; each the fastest of :data:`TIME_REPEATS` alternating runs (:func:`run_trials`).
+Times: ours the whole ``detect_landmarks`` (the paper's estimator is timed once, after the others); ArUco
+``detectMarkers`` alone (grey conversion not timed), ``solvePnP`` reported apart; each the fastest of
+:data:`TIME_REPEATS` alternating runs (:func:`run_trials`).
 """
 
 from __future__ import annotations
@@ -88,6 +92,10 @@ __all__ = [
     "DIST_BINS_M",
     "EVAL_COLUMNS",
     "FLIP_DEG",
+    "GOAL_BAND_M",
+    "GOAL_HEADING_RMS_DEG",
+    "GOAL_POSITION_RMS_CM",
+    "METHODS",
     "ArucoStandIn",
     "LandmarkTrial",
     "MethodResult",
@@ -393,7 +401,8 @@ class MethodResult:
 
 @dataclass
 class LandmarkTrial:
-    """One pose: the frames of our landmark and of the ArUco stand-in, and what each method found."""
+    """One pose: the frames of our landmark and of the ArUco stand-in, and what each method found (``ours``: the
+    default sheet estimator; ``paper``: the paper's estimator, eq. 9-13, on the same frame)."""
 
     index: int
     landmark: int
@@ -412,6 +421,7 @@ class LandmarkTrial:
     ours: MethodResult
     aruco: MethodResult | None = None
     aruco_w1: MethodResult | None = None
+    paper: MethodResult | None = None
     marker_id: int | None = None
     render_ms: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -556,6 +566,7 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
     K = onboard_intrinsics(sc, spec.name)
     mount = CameraMount.of(cam)
     detect = onboard_detector(sc, spec.name, layout)
+    detect_paper = onboard_detector(sc, spec.name, layout, estimator="paper")
     detectors = {"aruco": aruco_detector(), "aruco_w1": aruco_detector(relative_window=ARUCO_WIDE_WINDOW)}
     side = aruco_side(layout)
     home = testbed.world.robots[spec.name].pose.copy()
@@ -598,12 +609,15 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
                         runs.setdefault(key, (out, []))[1].append(dt)
                 res, ts = runs["ours"]
                 ours = target_result(res, float(np.min(ts)), lm.id, truth_px, in_view, pose)
+                t0 = time.perf_counter()
+                res_paper = detect_paper(image)
+                paper = target_result(res_paper, 1e3 * (time.perf_counter() - t0), lm.id, truth_px, in_view, pose)
                 valid = bool(pred.valid[0])
                 trial = LandmarkTrial(
                     i, lm.id, s.pose, s.distance_m, s.angle_deg, s.jitter_deg, s.seed, visible, in_view, valid,
                     int(pred.reason[0]), float(pred.area95_cm2[0]) if valid else None,
                     float(np.degrees(pred.sigma_theta[0])) if valid else None, valid and visible >= MIN_VISIBLE,
-                    ours, render_ms=render_ms, extra=extra)
+                    ours, paper=paper, render_ms=render_ms, extra=extra)
                 if aruco:
                     trial.marker_id = stand_in.marker_id(lm.id)
                     for key in detectors:
@@ -624,6 +638,10 @@ def _bin_index(value: float, edges: Sequence[float]) -> int:
 
 def _pct(values: Sequence[float], q: float, scale: float = 1.0) -> float:
     return round(float(np.percentile(values, q)) * scale, 4) if len(values) else float("nan")
+
+
+def _rms(values: Sequence[float], scale: float = 1.0) -> float:
+    return round(float(np.sqrt(np.mean(np.square(values)))) * scale, 4) if len(values) else float("nan")
 
 
 def _stats(trials: Sequence[LandmarkTrial], method: str) -> dict[str, Any]:
@@ -648,6 +666,7 @@ def _stats(trials: Sequence[LandmarkTrial], method: str) -> dict[str, Any]:
         "corner_median_px": _pct(corners, 50), "corner_p95_px": _pct(corners, 95),
         "pos_median_cm": _pct(exy, 50, 100.0), "pos_p95_cm": _pct(exy, 95, 100.0),
         "head_median_deg": _pct(np.degrees(eth), 50), "head_p95_deg": _pct(np.degrees(eth), 95),
+        "pos_rms_cm": _rms(exy, 100.0), "head_rms_deg": _rms(np.degrees(eth)),
         "flips": flips,
         "time_median_ms": _pct([r.time_ms for _, r in results], 50),
         "pnp_median_ms": _pct([r.pnp_ms for _, r in found if r.pnp_ms is not None], 50),
@@ -696,38 +715,82 @@ def eval_rows(trials: Sequence[LandmarkTrial], by: str = "distance") -> list[lis
 
 COMPARISON_COLUMNS = ["method", "distance", "poses", "detection rate (%)", "id errors", "corner err median (px)",
                       "corner err p95 (px)", "position err median (cm)", "position err p95 (cm)",
-                      "heading err median (deg)", "heading err p95 (deg)", f"flips / outliers (> {FLIP_DEG:g} deg)",
-                      "time per frame median (ms)", "covariance"]
+                      "position err RMS (cm)", "heading err median (deg)", "heading err p95 (deg)",
+                      "heading err RMS (deg)", f"flips / outliers (> {FLIP_DEG:g} deg)", "time per frame median (ms)",
+                      "covariance"]
+METHODS = (("ours", "ours: sheet estimator (all edges of the sheet)", "yes (two-level)"),
+           ("paper", "ours: the paper's estimator (eq. 9-13)", "yes (eq. 24-29)"),
+           ("aruco", f"ArUco {ARUCO_DICT_NAME} (detectMarkers + IPPE_SQUARE)", "none"),
+           ("aruco_w1", f"ArUco, SUBPIX window {ARUCO_WIDE_WINDOW:g} module", "none"))
+"""(key on :class:`LandmarkTrial`, label, what covariance the method reports) of the compared methods."""
+GOAL_BAND_M = (1.2, 3.0)
+"""Camera distances of the accuracy goal: position RMS <= :data:`GOAL_POSITION_RMS_CM`, heading RMS <=
+:data:`GOAL_HEADING_RMS_DEG` with the default estimator."""
+GOAL_POSITION_RMS_CM = 5.0
+GOAL_HEADING_RMS_DEG = 1.5
 
 
 def comparison_rows(trials: Sequence[LandmarkTrial]) -> list[list]:
-    """Ours beside ArUco on the same poses, per distance bin and overall (:data:`COMPARISON_COLUMNS`)."""
+    """Both our estimators beside ArUco on the same poses, per distance bin and overall
+    (:data:`COMPARISON_COLUMNS`)."""
     rows = []
-    for method, label, cov in (("ours", "ours (coded A4, detect_landmarks)", "yes (eq. 24-29)"),
-                               ("aruco", f"ArUco {ARUCO_DICT_NAME} (detectMarkers + IPPE_SQUARE)", "none"),
-                               ("aruco_w1", f"ArUco, SUBPIX window {ARUCO_WIDE_WINDOW:g} module", "none")):
+    for method, label, cov in METHODS:
         for dist, group in _groups(trials, "distance"):
             s = _stats(group, method)
+            if not s["poses"]:
+                continue
             time_ms = s["time_median_ms"]
-            if method != "ours" and np.isfinite(s["pnp_median_ms"]):
+            if method.startswith("aruco") and np.isfinite(s["pnp_median_ms"]):
                 time_ms = f"{time_ms:.3g} (+ solvePnP {s['pnp_median_ms']:.2g})"
             rows.append([label, dist, s["poses"], s["detection_rate_pct"], s["id_errors"], s["corner_median_px"],
-                         s["corner_p95_px"], s["pos_median_cm"], s["pos_p95_cm"], s["head_median_deg"],
-                         s["head_p95_deg"], s["flips"], time_ms, cov])
+                         s["corner_p95_px"], s["pos_median_cm"], s["pos_p95_cm"], s["pos_rms_cm"],
+                         s["head_median_deg"], s["head_p95_deg"], s["head_rms_deg"], s["flips"], time_ms, cov])
     return rows
 
 
+def _band_medians(trials: Sequence[LandmarkTrial]) -> list[dict[str, Any]]:
+    """Per camera-distance band: the median position error of each method and whether ours (the default
+    estimator) is below ArUco's (None where either has no detection)."""
+    out = []
+    for label, group in _groups(trials, "distance")[:-1]:
+        med = {m: _stats(group, m)["pos_median_cm"] for m, _, _ in METHODS}
+        below = (bool(med["ours"] < med["aruco"]) if np.isfinite(med["ours"]) and np.isfinite(med["aruco"])
+                 else None)
+        out.append({"band": label, "poses": len(group), **{f"{m}_pos_median_cm": v for m, v in med.items()},
+                    "ours_below_aruco": below})
+    return out
+
+
+def _goal_band(trials: Sequence[LandmarkTrial], method: str) -> dict[str, Any]:
+    lo, hi = GOAL_BAND_M
+    s = _stats([t for t in trials if lo <= t.distance_m < hi], method)
+    return {"band_m": list(GOAL_BAND_M), "poses": s["poses"], "position_rms_cm": s["pos_rms_cm"],
+            "heading_rms_deg": s["head_rms_deg"], "flips": s["flips"]}
+
+
 def summary(trials: Sequence[LandmarkTrial]) -> dict[str, Any]:
-    """Overall aggregates of both methods and the goals of issue 4 (corner error, time per frame)."""
-    ours, aruco, wide = _stats(trials, "ours"), _stats(trials, "aruco"), _stats(trials, "aruco_w1")
-    out: dict[str, Any] = {"ours": ours, "aruco": aruco, "aruco_w1": wide}
+    """Overall aggregates of every method (:data:`METHODS`) and the goals: corner error and time per frame against
+    ArUco, the median position error below ArUco's in each distance band, position and heading RMS at
+    :data:`GOAL_BAND_M`, no id errors."""
+    out: dict[str, Any] = {m: _stats(trials, m) for m, _, _ in METHODS}
+    ours, aruco, wide = out["ours"], out["aruco"], out["aruco_w1"]
+    out["bands"] = _band_medians(trials)
+    out["goal_band"] = {m: _goal_band(trials, m) for m in ("ours", "paper", "aruco")}
+    g = out["goal_band"]["ours"]
+    goals: dict[str, Any] = {
+        "id_errors_zero": ours["id_errors"] == 0,
+        "position_rms_goal_band": bool(g["position_rms_cm"] <= GOAL_POSITION_RMS_CM),
+        "heading_rms_goal_band": bool(g["heading_rms_deg"] <= GOAL_HEADING_RMS_DEG),
+    }
     if aruco["poses"]:
-        out["goals"] = {
+        verdicts = [b["ours_below_aruco"] for b in out["bands"] if b["ours_below_aruco"] is not None]
+        goals.update({
+            "ours_median_below_aruco_every_band": bool(verdicts) and all(verdicts),
             "corner_err_median_ours_le_aruco": bool(ours["corner_median_px"] <= aruco["corner_median_px"]),
             "corner_err_p95_ours_le_aruco": bool(ours["corner_p95_px"] <= aruco["corner_p95_px"]),
             "corner_err_median_ours_le_aruco_w1": bool(ours["corner_median_px"] <= wide["corner_median_px"]),
             "time_ours_le_2x_aruco_detect": bool(ours["time_median_ms"] <= 2.0 * aruco["time_median_ms"]),
             "ours_over_aruco_time": round(ours["time_median_ms"] / aruco["time_median_ms"], 3),
-            "id_errors_zero": ours["id_errors"] == 0,
-        }
+        })
+    out["goals"] = goals
     return out

@@ -18,6 +18,7 @@ from experiments import cli
 from experiments.landmark_eval import (
     COMPARISON_COLUMNS,
     EVAL_COLUMNS,
+    METHODS,
     ArucoStandIn,
     aruco_corners_world,
     aruco_detector,
@@ -111,7 +112,24 @@ def test_small_evaluation_reads_the_right_ids(testbed: Testbed) -> None:
         assert rows[-1][4] == 0 and rows[-1][3] == 100.0
     comp = comparison_rows(trials)
     assert all(len(r) == len(COMPARISON_COLUMNS) for r in comp)
-    assert summary(trials)["goals"]["id_errors_zero"]
+    occupied = {int(t.distance_m) for t in trials}      # 1 m distance bands with a pose, and "all", per method
+    assert len(comp) == len(METHODS) * (len(occupied) + 1)
+    # both estimators ran on the same frame: the same id and corners, two poses
+    for t in trials:
+        assert t.paper.detected and t.paper.corners_px == t.ours.corners_px
+        assert t.paper.estimate != t.ours.estimate
+    s = summary(trials)
+    assert s["goals"]["id_errors_zero"]
+    assert [b["band"] for b in s["bands"]] == ["1-2 m", "2-3 m", "3-4 m", "4-5 m"]
+    for b in s["bands"]:
+        if b["poses"]:
+            assert b["ours_below_aruco"] == (b["ours_pos_median_cm"] < b["aruco_pos_median_cm"])
+        else:
+            assert b["ours_below_aruco"] is None
+    in_band = [t for t in trials if 1.2 <= t.distance_m < 3.0]
+    rms = 100.0 * np.sqrt(np.mean([t.ours.error_xy_m ** 2 for t in in_band]))
+    assert s["goal_band"]["ours"]["poses"] == len(in_band)
+    assert s["goal_band"]["ours"]["position_rms_cm"] == pytest.approx(rms, abs=1e-4)
 
 
 def test_aruco_texture_is_a_marker_of_the_outer_frame_width() -> None:

@@ -1,6 +1,6 @@
 """Report section of the on-board camera with the coded A4 landmarks: Fig. 8 (predicted 95 % ellipse area and
 sigma_theta in front of a landmark), the accuracy of the real pipeline on rendered frames, and the same
-poses with an ArUco marker in the landmark's place (issue 4)."""
+poses with an ArUco marker in the landmark's place."""
 
 from __future__ import annotations
 
@@ -16,6 +16,9 @@ from experiments.landmark_eval import (
     COMPARISON_COLUMNS,
     EVAL_COLUMNS,
     FLIP_DEG,
+    GOAL_BAND_M,
+    GOAL_HEADING_RMS_DEG,
+    GOAL_POSITION_RMS_CM,
     JITTER_DEG,
     aruco_side,
     comparison_rows,
@@ -120,6 +123,30 @@ def _on_axis(maps: dict[str, Any], distances: tuple[float, ...] = (1.0, 2.0, 3.0
     return rows
 
 
+def _accuracy_verdict(summ: dict[str, Any]) -> str:
+    """One paragraph from :func:`experiments.landmark_eval.summary`: the accuracy goal at 1.2-3 m for each
+    estimator and the median position error against ArUco per distance band."""
+    lo, hi = GOAL_BAND_M
+
+    def band(m: str) -> str:
+        g = summ["goal_band"][m]
+        return (f"position RMS {g['position_rms_cm']:.3g} cm, heading RMS {g['heading_rms_deg']:.3g} deg over "
+                f"{g['poses']} poses")
+
+    goals = summ["goals"]
+    met = goals["position_rms_goal_band"] and goals["heading_rms_goal_band"]
+    parts = [f"At {lo:g}-{hi:g} m from the landmark the sheet estimator gives {band('ours')} (goal <= "
+             f"{GOAL_POSITION_RMS_CM:g} cm and <= {GOAL_HEADING_RMS_DEG:g} deg: {'met' if met else 'missed'}); the "
+             f"paper's estimator on the same frames {band('paper')}; ArUco + IPPE {band('aruco')}."]
+    cells = [f"{b['band']}: {b['ours_pos_median_cm']:.3g} vs {b['aruco_pos_median_cm']:.3g} cm"
+             for b in summ["bands"] if b["ours_below_aruco"] is not None]
+    if cells:
+        every = goals.get("ours_median_below_aruco_every_band")
+        parts.append(f"Median position error, ours vs ArUco, by camera distance: {'; '.join(cells)} (ours below "
+                     f"ArUco in every band: {'yes' if every else 'no'}).")
+    return " ".join(parts)
+
+
 def landmark_section(ctx: Context) -> Section:
     """Fig. 8 and the accuracy tables of the landmark pipeline and of ArUco on the same rendered poses."""
     section = Section("landmark", "On-board camera and coded landmarks: uncertainty maps (Fig. 8), accuracy, "
@@ -154,18 +181,21 @@ def landmark_section(ctx: Context) -> Section:
         "eligible poses (>= 97 % of the sheet seen, predicted fix valid). Id errors count detections whose id is "
         "none of the landmarks with any pixel in the frame. Corner errors are against the true inner-frame corners "
         "(pinhole projection), all four corners of every detection; pose errors against the true robot pose. The "
-        "pipeline places the landmark at the scenario's pose, 2 mm behind the printed sheet (the world's stand-off "
-        "from the wall): negligible here. NEES uses the covariance the pipeline reports with σ = 1 px.")
+        "pipeline places the landmark at the scenario's pose, 0.1 mm behind the printed sheet (the world's stand-off "
+        "from the wall, a sheet's thickness): negligible here. Two estimators run on every frame: the default sheet "
+        "estimator (the robot pose by least squares on every edge of the sheet, with its two-level covariance "
+        "from the camera's edge calibration) and the paper's (eq. 9-13, covariance eq. 24-29 with σ = 1 px); "
+        "NEES uses the covariance each reports.")
     section.paragraphs.append(
-        "How the errors grow with distance is the paper's measurement model, not the detector: the corners stay "
-        "within a few tenths of a pixel at every distance, but the heading comes from phi2 (eq. 10), i.e. from the "
-        "difference of the two vertical edge lengths of a 154 mm wide frame, and the position error across the "
-        "line of sight is about l x the heading error; both grow like l^2 (σθ on Fig. 8B). Beyond about 2 m the "
-        "first-order covariance (eq. 28-29) no longer describes the error's shape (uncertainty.landmark docs), which "
-        "the NEES column shows.")
+        "Why two estimators: the paper's takes the heading from phi2 (eq. 10), i.e. from the difference of the two "
+        "vertical edge lengths of a 154 mm wide frame, so a few tenths of a pixel on a corner turn into degrees of "
+        "heading and, across the line of sight, into l x that in position; both grow like l^2 (σθ on Fig. 8B). The "
+        "sheet estimator uses the inner and outer frame edges as lines over their whole length, which carries "
+        "the landmark's yaw in their directions as well as their lengths.")
     for by, what in (("distance", "camera distance from the landmark centre"), ("angle", "angle off the normal")):
-        section.tables.append(Table(f"Coded landmarks, {n} rendered poses, by {what}: our pipeline (sensor effects "
-                                    "on, σ = 1 px for the covariance).", EVAL_COLUMNS, eval_rows(trials, by)))
+        section.tables.append(Table(f"Coded landmarks, {n} rendered poses, by {what}: our pipeline with the sheet "
+                                    "estimator (sensor effects on; NEES against its reported covariance).",
+                                    EVAL_COLUMNS, eval_rows(trials, by)))
     side_mm = aruco_side() * 1e3
     section.paragraphs.append(
         f"Side by side with ArUco ({ARUCO_DICT_NAME}: 250 ids like our 256, 31.7 mm modules like our 30 mm cells). "
@@ -182,9 +212,11 @@ def landmark_section(ctx: Context) -> Section:
         "detections, flips included. A second ArUco row runs the same frames with `relativeCornerRefinmentWinSize` "
         "= 1 (cornerSubPix window of a whole module instead of the default 0.3 module, which pulls the corners "
         "~0.3 px into the square), so that the comparison does not rest on a weak default.")
-    section.tables.append(Table(f"Ours vs ArUco {ARUCO_DICT_NAME} on the same {n} poses, by camera distance.",
+    section.tables.append(Table(f"Our two estimators vs ArUco {ARUCO_DICT_NAME} on the same {n} poses, by camera "
+                                "distance.",
                                 COMPARISON_COLUMNS, comparison_rows(trials)))
     summ = summary(trials)
+    section.paragraphs.append(_accuracy_verdict(summ))
     section.data = {"poses": n, "trials_file": "landmark/trials.json", "fig8": fig_stats, "summary": summ,
                     "aruco": {"dictionary": ARUCO_DICT_NAME, "black_square_m": aruco_side(),
                               "sheet_m": list(DEFAULT_LAYOUT.sheet_size)}}
