@@ -6,9 +6,9 @@ In ONE process, interleaved round-robin, medians over the repeats:
   (rendered once, sensor effects on, robot about 20 deg off the optical axis, with a prior);
 - ``pipeline_roi_ms``: the same on the region of interest that :func:`roi_for_prior` predicts;
 - ``aruco_detect_ms``: ``cv2.aruco.ArucoDetector.detectMarkers`` (CORNER_REFINE_SUBPIX) on a 640x480 grey
-  frame with one marker (the field's yardstick, DESIGN.md 8); ``full_over_aruco`` = full / ArUco;
+  frame with one marker (the field's yardstick, docs/benchmarks.md); ``full_over_aruco`` = full / ArUco;
 - ``map_poses_per_s``: robot poses per second of the vectorised predicted-covariance map (eq. 18-23).
-Goals (issue 3): full pair <= 3 ms, ROI <= 1 ms.
+Goals: full pair <= 3 ms, ROI <= 1 ms (docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -3,9 +3,9 @@
 Runs :func:`planning.bench.bench_planning_details` (synthetic action graphs of about the requested node
 counts, generated from longer paths; see :mod:`planning.bench` for how they are made and timed) and writes,
 for each of ``pareto``, ``dp``, ``fpas`` and ``conservative``, a map from node count (``"100"``, ...) to
-milliseconds (the issue's stable format), plus ``graphs`` (actual node / edge counts and path lengths),
+milliseconds (the stable format of docs/planning.md), plus ``graphs`` (actual node / edge counts and path lengths),
 ``results`` (each method's outcome), ``turn_costs`` (pareto and fpas with non-integer turn costs, on the
-sizes up to 1000), ``repeats`` and ``machine``. Goal (issue 6): pareto on 1000 nodes under 1 s.
+sizes up to 1000), ``repeats`` and ``machine``. Goal: pareto on 1000 nodes under 1 s (docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Closed-loop execution of a positioning strategy in the testbed (issue 6; paper 5.4, Fig. 15).
+"""Closed-loop execution of a positioning strategy in the testbed (paper 5.4, Fig. 15).
 
 The robot drives the planned path sample by sample, kinematically (no physics):
 
@@ -9,7 +9,7 @@ The robot drives the planned path sample by sample, kinematically (no physics):
   the planner's straight segment, unlike a turn on the spot back to the path). All commands are wheel
   travels ``(ds_r, ds_l)``: the estimate is dead-reckoned from them and its covariance propagated by the
   model (``uncertainty.odometry.propagate_step`` in :data:`SUBSTEPS` sub-steps, ``turn_q`` for turns,
-  DESIGN.md 7.2); the TRUE pose performs the same travels with noise drawn from the same model, each
+  docs/odometry.md); the TRUE pose performs the same travels with noise drawn from the same model, each
   wheel's travel ``ds`` getting ``N(0, k |ds|)`` (``k_r``, ``k_l``) per sub-step. The start: estimate = the
   nominal start with ``c0``, truth = estimate + ``N(0, c0)``.
 * Actions. At a planned node (or when the simple strategy decides, online, from the executed covariance:
@@ -144,7 +144,7 @@ class Execution:
 
 
 def wilson_interval(k: int, n: int, z: float = 1.96) -> list[float]:
-    """Wilson score interval of a binomial proportion ``k / n`` (DESIGN.md 7.5); NaNs for ``n = 0``."""
+    """Wilson score interval of a binomial proportion ``k / n`` (docs/consistency.md); NaNs for ``n = 0``."""
     if n == 0:
         return [float("nan"), float("nan")]
     p = k / n

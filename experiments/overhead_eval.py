@@ -1,4 +1,4 @@
-"""Accuracy of the overhead-camera positioning on rendered frames (issue 3's evaluation).
+"""Accuracy of the overhead-camera positioning on rendered frames.
 
 For random free robot poses within a camera's field of view, render the LEDs on/off pair of the region
 of interest predicted from a noisy prior (sensor effects on, seeded), run the paper's pipeline

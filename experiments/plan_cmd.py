@@ -19,7 +19,7 @@
    table, as the paper's integer costs; ``fpas`` with eps 0.1), or the simple strategy of paper 5.4
    (:func:`planning.simple.simple_strategy`, threshold = C_max).
 
-Outputs in ``--out``: ``plan.json`` with the stable keys of issue 6 (``method``, ``ok``, ``reason``,
+Outputs in ``--out``: ``plan.json`` with the stable keys of docs/planning.md (``method``, ``ok``, ``reason``,
 ``cost_s``, ``actions`` = list of ``{node, s_m, type, aid}``, ``max_area95_cm2``, ``profile`` = list of
 ``{s_m, area95_cm2}``) plus extras (path length, node and edge counts, timings, the graph's ``c0`` and
 ``cmax_cm2``, the search's statistics). ``--export-graph F`` writes ``ActionGraph.to_json`` (re-check any plan

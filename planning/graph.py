@@ -24,9 +24,9 @@ error grows the cross-track error and a later turn can cancel part of it). Every
 follows the same path, so the intermediate samples are stored once per node (``ahead``: the transforms
 from the covariance after ``u``'s action to the covariance at each following path sample, the robot
 heading along the path) and an edge only says how many of them it passes (``via``). All three maps are
-monotone in the Loewner order, so the check stays exact for the label search of DESIGN.md 7.4.
+monotone in the Loewner order, so the check stays exact for the label search of docs/planning.md.
 
-JSON export (:meth:`ActionGraph.to_json`), the issue's stable format plus ``ahead``/``via`` and a
+JSON export (:meth:`ActionGraph.to_json`), the stable format of docs/planning.md plus ``ahead``/``via`` and a
 ``rule`` text: ``c0``, ``cmax_cm2``, ``start``, ``goal``, ``nodes`` (``id``, ``s_m``, ``pose``, ``type``,
 ``aid``, ``cov``, ``cost_s``, ``ahead`` = list of ``{s_m, F, Q}``; start and goal have ``cov: null``) and
 ``edges`` (``from``, ``to``, ``F``, ``Q``, ``via``).

@@ -1,4 +1,4 @@
-"""Searches for the cheapest feasible sequence of positioning actions (paper 5.3, DESIGN.md 7.4).
+"""Searches for the cheapest feasible sequence of positioning actions (paper 5.3, docs/planning.md).
 
 All four work on an :class:`planning.graph.ActionGraph` and use its propagation rule (every intermediate
 path sample and every arrival within ``cmax_cm2``); each returns a :class:`PlanResult` whose profile is
@@ -11,7 +11,7 @@ re-computed by :meth:`ActionGraph.check_sequence`.
   where a feasible sequence exists (a better covariance than ``C_S`` would be needed).
 * :func:`dp` -- the pseudo-polynomial dynamic program exactly as printed in section 5.3: ``C[v, t]`` holds
   the minimum-area covariance over paths to ``v`` of total cost ``<= t``; ``T_max`` defaults to the
-  largest cost of any start-goal path (a search on the costs alone). Not exact (DESIGN.md 7.4).
+  largest cost of any start-goal path (a search on the costs alone). Not exact (docs/planning.md).
 * :func:`fpas` -- cost scaling (Lorenz and Raz 2001) on top of the same table; with ``keep="pareto"``
   (default) each ``C[v, t]`` cell keeps its Loewner-minimal covariances, which makes the scaled table
   exact and gives the ``(1 + eps)`` guarantee; ``keep="min-area"`` is the paper's cell.
@@ -81,7 +81,7 @@ class PlanResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self, graph: ActionGraph) -> dict[str, Any]:
-        """The stable ``plan.json`` fields (issue 6)."""
+        """The stable ``plan.json`` fields (docs/planning.md)."""
         return {
             "method": self.method,
             "ok": self.ok,
@@ -470,7 +470,7 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     """Exact search: every non-dominated (cost, covariance) label per node, nodes in topological order.
 
     Labels at a node hold the covariance after its action; label ``a`` dominates ``b`` when ``t_a <= t_b``
-    and ``C_b - C_a`` is PSD (DESIGN.md 7.4). Optimal: propagation, merging and the area are monotone in
+    and ``C_b - C_a`` is PSD (docs/planning.md). Optimal: propagation, merging and the area are monotone in
     the Loewner order, so a dominated label can never lead to a cheaper feasible plan. Labels that cannot
     beat a known feasible plan are dropped as well: ``t + hL(edge) > UB``, where ``hL`` is the relaxed
     cost-to-go of :class:`_Relaxation` (a lower bound) and ``UB`` the cheapest of ``upper_bound``

@@ -125,7 +125,7 @@ class SimpleResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """The stable ``plan.json`` fields (issue 6); ``node`` is None (no action graph) and every attempt
+        """The stable ``plan.json`` fields (docs/planning.md); ``node`` is None (no action graph) and every attempt
         is listed with ``ok``."""
         return {
             "method": self.method,

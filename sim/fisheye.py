@@ -1,7 +1,7 @@
 """Fish-eye overhead camera: a cube map rendered by TinyRenderer, resampled through a lens mapping.
 
 PyBullet renders pinhole views only. As Gazebo's wide-angle camera and Habitat's fisheye sensor do,
-the fish-eye image is resampled from cube-map faces (DESIGN.md 6): every (supersampled) fish-eye pixel
+the fish-eye image is resampled from cube-map faces (docs/pybullet-notes.md): every (supersampled) fish-eye pixel
 is unprojected through the TRUE lens into a ray, the ray picks the cube face it leaves through, and
 each face is rendered only over the tight sub-window (an asymmetric frustum) its rays reach. The tables
 are built once per camera; a frame is a few face renders, one atlas and one ``cv2.remap``. A region
@@ -11,7 +11,7 @@ range of angles), falling back to the cube faces for a region wider than 120 deg
 is the smallest that samples the scene at least as finely as the fish-eye pixels it serves.
 
 The cube is turned by a small generic rotation against the camera so that no scene vertex lies
-exactly on a face's camera plane (TinyRenderer drops such triangles, DESIGN.md 5).
+exactly on a face's camera plane (TinyRenderer may drop such triangles, docs/pybullet-notes.md).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """OpenGL-style view and projection matrices for PyBullet's TinyRenderer from camera models.
 
 TinyRenderer samples column j at x_ndc = -1 + 2 j / W and (top-origin) row i at
-y_ndc = -1 + 2 (H - 1 - i) / H (measured; DESIGN.md section 3). The frustum below is chosen so that
+y_ndc = -1 + 2 (H - 1 - i) / H (measured; docs/conventions.md). The frustum below is chosen so that
 pixel (row i, col j) samples exactly the ray of pixel (u, v) = (j, i) of the pinhole model; any
 principal point, including a sub-window of a larger image (region of interest, cube-map face), is an
 asymmetric frustum.

@@ -1,7 +1,7 @@
 """Mesh files for the PyBullet world: the textured unit quad and extruded obstacle prisms.
 
 TinyRenderer maps textures per triangle only on meshes with UVs (a box primitive shows about one texel
-per face, DESIGN.md section 5), so landmarks, calibration patterns and the floor are quads, and a
+per face, docs/pybullet-notes.md), so landmarks, calibration patterns and the floor are quads, and a
 polygonal obstacle is written as an OBJ prism.
 """
 

@@ -3,7 +3,7 @@
 A clean render is two float32 layers plus the segmentation (see :class:`sim.sensor.CleanFrame`):
 ``reflectance`` (the scene under uniform light, 1 = white diffuse surface) and ``emission`` (light
 emitted by LEDs that are switched on, in the same units; > 1 saturates). Light and shadow settings
-are passed on every call, since PyBullet keeps them across calls that omit them (DESIGN.md 5).
+are passed on every call, since PyBullet keeps them across calls that omit them (docs/pybullet-notes.md).
 Shadows stay off: they use each view's own projection and would differ between cube faces and ROIs.
 """
 

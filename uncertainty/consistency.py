@@ -1,4 +1,4 @@
-"""Consistency of predicted pose covariances against Monte Carlo errors (DESIGN.md 7.5; paper 3.1, eq. 14-17).
+"""Consistency of predicted pose covariances against Monte Carlo errors (docs/consistency.md; paper 3.1, eq. 14-17).
 
 A covariance model is *consistent* at a pose when the errors ``e_i = x_hat_i - x_i`` (heading wrapped) of
 independent trials behave like draws from ``N(0, C_i)`` with the predicted ``C_i``. The statistics here:
@@ -86,7 +86,7 @@ def whiten(errors: ArrayLike, covs: ArrayLike) -> _F:
 
 
 def nees(errors: ArrayLike, covs: ArrayLike) -> _F:
-    """Normalised estimation error squared ``e_i^T C_i^-1 e_i`` per trial (DESIGN.md 7.5), shape (N,).
+    """Normalised estimation error squared ``e_i^T C_i^-1 e_i`` per trial (docs/consistency.md), shape (N,).
 
     ``errors`` (N, n) are estimate minus truth with any heading already wrapped to (-pi, pi];
     ``covs`` (N, n, n) the covariances the model predicted for those trials.
@@ -99,7 +99,7 @@ def mean_nees_band(n: int, N: int, p: float = 0.95) -> tuple[float, float]:
     """The two-sided ``p`` band of the mean NEES of ``N`` consistent trials of dimension ``n``:
     ``[chi2_{(1-p)/2}(n N) / N, chi2_{(1+p)/2}(n N) / N]`` (the sum of N independent chi2(n) is chi2(n N)).
 
-    DESIGN.md 7.5: n = 3, N = 100 gives [2.54, 3.50]; N = 500 [2.79, 3.22]; N = 1000 [2.85, 3.15]; n = 2,
+    docs/consistency.md: n = 3, N = 100 gives [2.54, 3.50]; N = 500 [2.79, 3.22]; N = 1000 [2.85, 3.15]; n = 2,
     N = 100 [1.63, 2.41].
     """
     if int(n) < 1 or int(N) < 1:
@@ -112,7 +112,7 @@ def mean_nees_band(n: int, N: int, p: float = 0.95) -> tuple[float, float]:
 
 def variance_ratio_band(N: int, p: float = 0.95) -> tuple[float, float]:
     """The ``p`` band of ``sum(e_i^2 / s_i^2) / N`` for one scalar of N consistent trials: chi2(N) / N
-    (DESIGN.md 7.5: [0.88, 1.13] at N = 500). It is :func:`mean_nees_band` with n = 1."""
+    (docs/consistency.md: [0.88, 1.13] at N = 500). It is :func:`mean_nees_band` with n = 1."""
     return mean_nees_band(1, N, p)
 
 
@@ -160,7 +160,7 @@ def cluster_band(values: ArrayLike, clusters: ArrayLike, expected: float, p: flo
 
 @dataclass(frozen=True)
 class WholeMatrixTest:
-    """Whole-matrix test of ``S = mean(z z^T) = I`` (DESIGN.md 7.5): statistic ``lam``, its degrees of
+    """Whole-matrix test of ``S = mean(z z^T) = I`` (docs/consistency.md): statistic ``lam``, its degrees of
     freedom ``n (n + 1) / 2``, the upper-tail ``p_value`` and ``S`` itself (n, n)."""
 
     lam: float
@@ -268,7 +268,7 @@ class OutlierSplit:
 
 def separate_outliers(errors: ArrayLike, covs: ArrayLike, flagged: ArrayLike | None = None,
                       far_quantile: float = FAR_QUANTILE, max_iter: int = 20) -> OutlierSplit:
-    """Split one pose's trials into the Gaussian part and outliers (counted apart, DESIGN.md 8).
+    """Split one pose's trials into the Gaussian part and outliers (counted apart, docs/consistency.md).
 
     Rule: (1) a trial ``flagged`` by the pipeline's bookkeeping (wrong pattern or landmark id, a pi heading
     flip) is an outlier; (2) of the rest, the errors are whitened by their predicted covariance

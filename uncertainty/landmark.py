@@ -22,7 +22,7 @@ so the equations below are exact at any camera height as long as the axis is hor
 - ``l = hypot(X_c, Z_c)`` is exactly the printed eq. 9, ``v_l sqrt(lambda^2 + xb^2) / (2 y1 y2 / (y1 + y2))``
   with ``xb = (x1 y2 + x2 y1) / (y1 + y2) = lambda X_c / Z_c``, PROVIDED ``v_l`` is the half-length of the
   vertical (inner) frame edge. The paper's text calls ``v_l`` "the half-width of the landmark frame": with
-  the half-width, ``l`` comes out scaled by ``w / v_l`` (erratum, DESIGN.md 4).
+  the half-width, ``l`` comes out scaled by ``w / v_l`` (erratum, docs/paper-errata.md).
 - ``phi1 = -arctan(xb / lambda) = -atan2(X_c, Z_c)`` (eq. 9, second line): the bearing of the landmark
   centre off the optical axis, POSITIVE COUNTER-CLOCKWISE seen from above (landmark centre left of the
   image centre, ``x < 0``, gives ``phi1 > 0``). The world direction camera -> landmark centre is
@@ -40,8 +40,8 @@ The direction landmark centre -> camera is ``psi + phi1 + pi = theta_l + phi1 - 
 ``C + l (cos(theta_l + phi1 - phi2), sin(theta_l + phi1 - phi2))``. The printed eq. 13 uses
 ``theta_l + phi2 - phi1`` in x and ``theta_l + phi1 - phi2`` in y: the y line is right, the x line is not
 (they agree only when ``sin(theta_l) sin(phi1 - phi2) = 0``, e.g. landmarks whose normal is along +-x, or a
-camera on the landmark's normal). DESIGN.md 4 says the common angle is ``phi2 - phi1``; with eq. 10's signs as
-printed (and ``x`` to the right) it is ``phi1 - phi2``, checked by the round trip in the tests. The printed
+camera on the landmark's normal). With eq. 10's signs as printed (and ``x`` to the right) the common angle is
+``phi1 - phi2`` (docs/paper-errata.md), checked by the round trip in the tests. The printed
 heading ``theta_l - phi2`` also lacks the ``pi`` (the camera looks against the normal) and the mount.
 With the camera mounted at ``(m_x, m_y)`` in the robot frame, facing ``m_yaw`` relative to the robot heading
 (``X_R = X_C ⊕ ⊖mount``)::

@@ -1,4 +1,4 @@
-"""Differential-drive odometry covariance (DESIGN.md 7.2; Siegwart & Nourbakhsh 2004, section 5.2.4).
+"""Differential-drive odometry covariance (docs/odometry.md; Siegwart & Nourbakhsh 2004, section 5.2.4).
 
 The wheels report travelled distances ``ds_r``, ``ds_l`` whose errors are independent, zero-mean and
 have variances ``k_r |ds_r|`` and ``k_l |ds_l|`` (``k_r``, ``k_l`` in metres, ``b`` the wheel base). One
@@ -17,23 +17,23 @@ that recursion has a closed form, implemented here and checked against :func:`pr
       Cyy = cyy + 2 cyt s + ctt s^2 + q_t s^3 / 3
       Cyt = cyt + ctt s + q_t s^2 / 2                                     Ctt = ctt + q_t s
 
-  which for ``k_r = k_l = k`` are DESIGN.md 7.2's formulas (``k s / 2``, ``2 k s^3 / (3 b^2)``,
+  which for ``k_r = k_l = k`` are docs/odometry.md's formulas (``k s / 2``, ``2 k s^3 / (3 b^2)``,
   ``k s^2 / b^2``, ``2 k s / b^2``). Every term but the ``s^3`` one is reproduced exactly by any number of
   steps; that one converges as ``h^2`` in the step length ``h``. The covariance is rotated into the segment
   frame, propagated and rotated back.
 * a turn on the spot by ``dphi`` (:func:`turn`, ``ds_r = -ds_l = b dphi / 2``, nominal ``ds = 0`` so the
-  Jacobian is the identity): ``var(theta) += (k_r + k_l) |dphi| / (2 b)``, i.e. DESIGN.md 7.2's
+  Jacobian is the identity): ``var(theta) += (k_r + k_l) |dphi| / (2 b)``, i.e. docs/odometry.md's
   ``k |dphi| / b``. The unequal wheel errors also move the centre along the current heading ``u(a)``:
   ``C_xy += (k_r + k_l) b / 8 * int u u^T |da|`` and ``C_{xy,theta} += (k_r - k_l) / 4 * int u |da|``
-  over the swept headings ``a``. DESIGN.md 7.2 states only the heading term; the position term is what the
-  same step model gives in the limit (about 1.4 cm standard deviation for a half turn with
+  over the swept headings ``a``. The position term is small, but it is what the same step model gives in the
+  limit (about 1.4 cm standard deviation for a half turn with
   ``k = 1e-3 m``, ``b = 0.5 m``), so it is kept, and ``turn`` needs the start heading.
 
 :func:`motion_between` chains turn - drive - turn between two poses and returns ``(F, Q)`` with
 ``C_arrive = F C F^T + Q``. Derivation: a turn has Jacobian ``I`` (it adds ``Q_1``); a straight drive by
 ``d`` along ``beta`` has Jacobian ``Fd = [[1, 0, -d sin beta], [0, 1, d cos beta], [0, 0, 1]]``, which is
 the compounding Jacobian ``J1`` of ``pose_a (+) relative(pose_a, pose_b)`` with respect to the start pose
-(DESIGN.md 7.1); so ``F = Fd`` and ``Q = Fd Q_1 Fd^T + Q_d + Q_2``. :func:`max_distance` gives the length
+(docs/odometry.md); so ``F = Fd`` and ``Q = Fd Q_1 Fd^T + Q_d + Q_2``. :func:`max_distance` gives the length
 of a straight segment at which the 95 % ellipse area reaches a bound (a quartic in ``s``).
 
 Units: metres, radians; covariances in the order ``[x, y, theta]``; the bound in cm².
@@ -135,7 +135,7 @@ def _rot3(heading: float) -> NDArray[np.float64]:
 def propagate_step(
     pose: ArrayLike, P: ArrayLike, ds_r: float, ds_l: float, k_r: float, k_l: float, b: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """One odometry step of a differential-drive robot (DESIGN.md 7.2, Siegwart & Nourbakhsh 5.2.4).
+    """One odometry step of a differential-drive robot (docs/odometry.md, Siegwart & Nourbakhsh 5.2.4).
 
     ``pose = [x, y, theta]``, ``P`` its 3x3 covariance, ``ds_r``/``ds_l`` the wheel travels (m). Returns the
     new pose ``[x + ds cos a, y + ds sin a, theta + dtheta]`` (theta wrapped) with ``a = theta + dtheta/2``
@@ -176,7 +176,7 @@ def _straight_local(c: NDArray[np.float64], s: float, kr: float, kl: float, b: f
 
 def straight_segment(C: ArrayLike, s: float, heading: float, k: Gains, b: float) -> NDArray[np.float64]:
     """Covariance after driving a straight segment of length ``s`` (m, >= 0) along ``heading`` (rad),
-    from covariance ``C`` (world frame), in closed form (module docstring, DESIGN.md 7.2)."""
+    from covariance ``C`` (world frame), in closed form (module docstring, docs/odometry.md)."""
     C = _cov(C)
     s = float(s)
     if not math.isfinite(s) or s < 0.0:
@@ -226,7 +226,7 @@ def turn_q(dphi: float, k: Gains, b: float, heading: float) -> NDArray[np.float6
 def turn(C: ArrayLike, dphi: float, k: Gains, b: float, heading: float) -> NDArray[np.float64]:
     """Covariance after turning on the spot by ``dphi`` (rad, sign = direction) starting at ``heading``.
 
-    ``var(theta)`` grows by ``(k_r + k_l) |dphi| / (2 b)`` (``k |dphi| / b``, DESIGN.md 7.2); the position
+    ``var(theta)`` grows by ``(k_r + k_l) |dphi| / (2 b)`` (``k |dphi| / b``, docs/odometry.md); the position
     block by the small centre drift of the module docstring (the only part that depends on ``heading``).
     The Jacobian of a turn is the identity, so this is ``C + turn_q(...)``.
     """
@@ -266,7 +266,7 @@ def max_distance(C0: ArrayLike, cmax_cm2: float, k: Gains, b: float, heading: fl
     The determinant of the xy block is a quartic in ``s`` (module docstring); ``s*`` is its smallest
     non-negative crossing of ``(cmax / (pi k95))^2``. Returns 0.0 when ``C0`` is already at or above the
     bound and ``inf`` when the bound is never reached (no odometry noise).
-    Example (DESIGN.md 7.2): ``k = 1e-3``, ``b = 0.5``, ``C0 = 1e-4 I``, 500 cm² -> 1.4551 m.
+    Example (docs/odometry.md): ``k = 1e-3``, ``b = 0.5``, ``C0 = 1e-4 I``, 500 cm² -> 1.4551 m.
     """
     C = _cov(C0, "C0")
     cmax = float(cmax_cm2)

@@ -16,7 +16,7 @@ Frames and equations (pixels are the fish-eye-*corrected* ones, "spherical trans
 Uncertainty (eq. 18-23): each LED has a 2x2 covariance ``C_D`` in corrected pixels² read from the primary
 maps at its raw pixel (eq. 18-19); ``C_U = J_A C_DA J_A^T + J_B C_DB J_B^T`` (eq. 20, ``J`` the 3x2
 Jacobians of eq. 5 with respect to each LED); ``C' = S C_U S^T`` with ``S = diag(s, -s, -1)`` (eq. 21 as
-printed is one-sided, ``S C``, which is neither symmetric nor correctly scaled; see DESIGN.md 4); and
+printed is one-sided, ``S C``, which is neither symmetric nor correctly scaled; see docs/paper-errata.md); and
 ``C_R = J_K C' J_K^T`` (eq. 22). With four LEDs the two diagonal estimates are independent (disjoint LEDs)
 and are fused by the static Kalman filter of eq. 23.
 

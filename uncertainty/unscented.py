@@ -5,7 +5,7 @@ propagation", eq. 20-22 and 28-29). The unscented transform is the standard seco
 sigma points of ``N(mu, P)`` (m the input dimension) pushed through the exact nonlinear function give a
 mean and covariance that are right to second order for any smooth function (to third order in the mean
 for Gaussian inputs), with no Jacobians. Where it and the first-order covariance differ, linearisation
-breaks down (validation campaigns report this, issue 5).
+breaks down (validation campaigns report this: docs/consistency.md, linearisation check).
 
 Scaled sigma points (Julier 2002; Wan & van der Merwe 2000), ``lambda = alpha^2 (m + kappa) - m``:
 

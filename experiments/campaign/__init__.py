@@ -1,1 +1,2 @@
-"""Validation campaigns: Monte Carlo trials of the real pipelines against the closed-form covariances (issue 5)."""
+"""Validation campaigns: Monte Carlo trials of the real pipelines against the closed-form covariances
+(docs/error-model.md, docs/consistency.md)."""

@@ -1,4 +1,5 @@
-"""Statistics of a validation campaign: per-pose consistency, the linearisation check and the primary fit (issue 5).
+"""Statistics of a validation campaign: per-pose consistency, the linearisation check and the primary fit
+(docs/consistency.md).
 
 Input: the campaign's trial records (``trials.jsonl``, one dict per trial, schema in
 ``experiments.campaign.store.make_record``) and its manifest (parameters and the nominal ``poses``).
@@ -8,7 +9,7 @@ predicted covariance that are not outliers (``uncertainty.consistency.separate_o
 pattern / landmark id and pi heading flips, then errors far outside the ensemble's own robust spread); on it:
 the mean NEES against ``pred_cov`` (the model at the TRUE pose with the nominal primary uncertainty: what a
 planner would use) with its chi-square 95 % band and the verdict (consistent / optimistic / conservative,
-DESIGN.md 7.5), the whole-matrix test, the fraction of truths inside the 95 % ellipse with its Clopper-Pearson
+docs/consistency.md), the whole-matrix test, the fraction of truths inside the 95 % ellipse with its Clopper-Pearson
 interval, the empirical / predicted ratios of the 95 % area and of sigma_theta, and, as a second figure, the
 mean NEES against the covariance the pipeline reported (``cov``). The mean NEES splits exactly into a bias
 part and a spread part, ``mean |z|^2 = |mean z|^2 + mean |z - mean z|^2`` (z the whitened errors): ``nees_bias``
@@ -71,7 +72,7 @@ N_DIM = 3
 MIN_GAUSSIAN_TRIALS = 5
 LINEARISATION_TOLERANCE = 0.10
 CONSISTENCY_GOAL = 0.80
-"""Issue 5: consistent (mean NEES in band) at >= 80 % of poses after fitting."""
+"""Goal: consistent (mean NEES in band) at >= 80 % of poses after fitting (docs/consistency.md)."""
 _CM2 = 1e4
 _F = NDArray[np.float64]
 

@@ -1,4 +1,4 @@
-"""Where the trials of a campaign run: a :class:`concurrent.futures.Executor` chosen by a spec (DESIGN.md 10).
+"""Where the trials of a campaign run: a :class:`concurrent.futures.Executor` chosen by a spec (docs/executors.md).
 
 Specs (:data:`EXECUTOR_SPECS`):
 

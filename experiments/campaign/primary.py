@@ -1,4 +1,4 @@
-"""Primary-uncertainty parameters of the two sensors and the re-prediction of pose covariances (issue 5).
+"""Primary-uncertainty parameters of the two sensors and the re-prediction of pose covariances (docs/consistency.md).
 
 A validation campaign asks whether the closed-form models (paper 3.2-3.3) are right; when they are not, it
 fits their *primary* uncertainty -- the one input the paper sets by hand or by experiment -- so that a user

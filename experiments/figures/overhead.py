@@ -1,5 +1,5 @@
 """Report section of the overhead-camera positioning: Fig. 7 (predicted 95 % area over the field of view)
-and the accuracy of the real pipeline on rendered frames (issue 3)."""
+and the accuracy of the real pipeline on rendered frames."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Report section of positioning-action planning (paper 5, issue 6): Fig. 14 (the planned sequence on the
+"""Report section of positioning-action planning (paper 5): Fig. 14 (the planned sequence on the
 map) and Fig. 15 (uncertainty and cost along the path, planned vs. simple, from the closed-loop execution)."""
 
 from __future__ import annotations

@@ -180,7 +180,7 @@ class OnboardCamera:
 
 @dataclass(frozen=True)
 class Odometry:
-    """Differential-drive odometry noise (DESIGN.md 7.2): variance k_r |ds_r|, k_l |ds_l| (m)."""
+    """Differential-drive odometry noise (docs/odometry.md): variance k_r |ds_r|, k_l |ds_l| (m)."""
 
     k_r: float
     k_l: float

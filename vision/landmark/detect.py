@@ -28,7 +28,7 @@ One function per step:
 5. :func:`detect_landmarks` -- everything, plus L (eq. 9-10), the robot pose (eq. 12-13, corrected, with
    the camera's mounting) and its predicted covariance (eq. 24-29) from :mod:`uncertainty.landmark`.
 
-Pixel convention (OpenCV, DESIGN.md 3): u right, v down, pixel (row i, col j) centre at (u, v) = (j, i).
+Pixel convention (OpenCV, docs/conventions.md): u right, v down, pixel (row i, col j) centre at (u, v) = (j, i).
 Every position this module returns is in pixels of the whole image in that convention.
 
 No PyBullet here: the pipeline runs on camera images. An ordinary failure (nothing green, no frame, an
