@@ -23,7 +23,7 @@ from the contractor: the manager re-runs the negotiation (a new conversation) wi
 :attr:`CnpConfig.reruns` times, then falls back (the robot keeps its odometry estimate). A manager does not
 accept calls on the topic it is negotiating (the paper's loop prevention): :meth:`Manager.negotiating`.
 
-Every timeout is a :class:`CnpConfig` field; elapsed times use ``time.monotonic``; deadlines on the wire are
+Every timeout is a :class:`CnpConfig` field; elapsed times use :func:`agents.clock.now`; deadlines on the wire are
 UNIX times (the envelope's ``deadline``).
 """
 
@@ -34,7 +34,6 @@ import contextlib
 import itertools
 import logging
 import math
-import time
 from collections import Counter
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field, fields
@@ -42,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from agents import clock
 from agents.directory import AgentInfo
 from uncertainty.ellipse import area95
 from uncertainty.gaussian import PoseEstimate
@@ -215,7 +215,7 @@ class Call:
         m._results[self.conv] = (bid.bidder, future)
         others = [a for a in self._open if a.name != bid.bidder]
         rejects = asyncio.gather(*(self._reject(a, "not awarded") for a in others))
-        t_award = time.monotonic()
+        t_award = clock.now()
         try:
             try:
                 answer = await m.endpoint.request(bid.address, "accept", bid.bidder, self.conv,
@@ -226,7 +226,7 @@ class Call:
                 return None, self._done("failure", str(answer.body.get("detail", "award refused")))
             deadline = bid.t_loc_s * cfg.result_slack + cfg.result_grace_s
             try:
-                kind, result = await asyncio.wait_for(future, timeout=max(deadline - (time.monotonic() - t_award), 0))
+                kind, result = await asyncio.wait_for(future, timeout=max(deadline - (clock.now() - t_award), 0))
             except TimeoutError:
                 return None, self._done("result_timeout", f"no result within {deadline:.3f} s of the award")
             if kind == "inform":
@@ -251,7 +251,7 @@ class Call:
     def _done(self, outcome: str, reason: str | None) -> str:
         self.attempt.outcome = outcome
         self.attempt.reason = reason
-        self.attempt.result_s = round(time.monotonic() - self._t0, 6)
+        self.attempt.result_s = round(clock.now() - self._t0, 6)
         return outcome
 
     async def _reject(self, agent: AgentInfo, reason: str) -> None:
@@ -297,10 +297,10 @@ class Manager:
         for ``window_s`` (default the config's bid window), closing early when all have answered."""
         window = self.config.bid_window_s if window_s is None else float(window_s)
         conv = f"{self.endpoint.name}/{self.endpoint.epoch}/{next(self._ids)}"
-        attempt = Attempt(conv, [a.name for a, _ in candidates], time.time())
+        attempt = Attempt(conv, [a.name for a, _ in candidates], clock.wall())
         self._topics[topic] += 1
-        t0 = time.monotonic()
-        deadline = time.time() + window
+        t0 = clock.now()
+        deadline = clock.wall() + window
         loop = asyncio.get_running_loop()
         tasks = {loop.create_task(self.endpoint.request(a.address, "cfp", a.name, conv,
                                                         {**body, "task": task, "topic": topic},
@@ -308,7 +308,7 @@ class Manager:
                  for a, task in candidates}
         if tasks:
             await asyncio.wait(tasks, timeout=window)
-        attempt.bids_closed_s = round(time.monotonic() - t0, 6)
+        attempt.bids_closed_s = round(clock.now() - t0, 6)
         bids: list[Bid] = []
         open_: list[AgentInfo] = []
         for task, agent in tasks.items():
@@ -319,7 +319,7 @@ class Manager:
                 continue
             env = task.result()
             if env.type == "propose":
-                bid = Bid.from_body(agent, env.body, round(time.monotonic() - t0, 6))
+                bid = Bid.from_body(agent, env.body, round(clock.now() - t0, 6))
                 bids.append(bid)
                 attempt.proposals[agent.name] = {"area95_cm2": bid.area95_cm2, "t_loc_s": bid.t_loc_s,
                                                  **({"steps": env.body["steps"]} if "steps" in env.body else {})}
@@ -337,7 +337,7 @@ class Manager:
         """The whole negotiation with re-runs (module docstring). ``candidates(excluded)`` gives the
         ``(agent, task)`` pairs to call, without the names in ``excluded`` (the bidders that failed);
         ``result`` turns an inform body into the estimate."""
-        t0 = time.monotonic()
+        t0 = clock.now()
         excluded: set[str] = set()
         attempts: list[Attempt] = []
         reason = "no_bids"
@@ -356,11 +356,11 @@ class Manager:
                     reason = f"bad result from {winner.bidder}: {exc}"
                 else:
                     return Outcome(True, estimate, winner.bidder, answer, None, attempts,
-                                   round(time.monotonic() - t0, 6))
+                                   round(clock.now() - t0, 6))
             else:
                 reason = f"{outcome} ({winner.bidder}): {call.attempt.reason}"
             excluded.add(winner.bidder)
-        return Outcome(False, None, None, None, f"fallback after {reason}", attempts, round(time.monotonic() - t0, 6))
+        return Outcome(False, None, None, None, f"fallback after {reason}", attempts, round(clock.now() - t0, 6))
 
 
 BidFn = Callable[["Deal"], Awaitable[tuple[str, dict[str, Any]]]]

@@ -23,11 +23,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+from agents import clock
 from agents.schema import TASKS
 
 __all__ = ["AGENT_TYPES", "TASKS", "AgentInfo", "Directory", "DirectoryView", "MemberAgent", "Membership",
@@ -91,7 +91,7 @@ class Directory:
     """The OA's versioned table of agents with heartbeat expiry (module docstring).
 
     ``ttl_s``: an agent not heard of (register or heartbeat) for longer than this is removed by
-    :meth:`expire`. Times are ``time.monotonic()`` values passed in, so tests can drive the clock.
+    :meth:`expire`. Times are monotonic values (:func:`agents.clock.now`) passed in, so tests can drive the clock.
     """
 
     def __init__(self, ttl_s: float) -> None:
@@ -230,9 +230,9 @@ class Membership:
 
     async def start(self) -> None:
         """Register (retrying until ``register_timeout_s``; TimeoutError then) and start heartbeating."""
-        deadline = time.monotonic() + self.config.register_timeout_s
+        deadline = clock.now() + self.config.register_timeout_s
         while not await self._register():
-            if time.monotonic() >= deadline:
+            if clock.now() >= deadline:
                 raise TimeoutError(f"{self.info.name}: the operator agent at {self.oa[0]}:{self.oa[1]} did not "
                                    f"answer the registration within {self.config.register_timeout_s} s")
         self._task = asyncio.get_running_loop().create_task(self._heartbeats())
@@ -328,12 +328,12 @@ class MemberAgent:
 
     async def wait_for(self, task: str, count: int = 1, timeout: float = 10.0, poll_s: float = 0.02) -> list[AgentInfo]:
         """Wait until the directory lists ``count`` agents (other than this one) offering ``task``."""
-        end = time.monotonic() + timeout
+        end = clock.now() + timeout
         while True:
             found = self.view.able(task, exclude=[self.name])
             if len(found) >= count:
                 return found
-            if time.monotonic() >= end:
+            if clock.now() >= end:
                 raise TimeoutError(f"{self.name}: the directory lists {len(found)} agent(s) offering {task}, "
                                    f"wanted {count}, after {timeout} s")
             await asyncio.sleep(poll_s)

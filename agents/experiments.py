@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from agents import clock
 from agents.contract_net import CnpConfig, Outcome
 from agents.directory import MembershipConfig
 from agents.faults import FaultConfig
@@ -424,15 +425,15 @@ async def run_load(scenario: Scenario, calibs: Mapping[str, Any] | None = None, 
         await system.add_pas(scenario, calibrations(scenario, calibs), model_service_s=service_s, seed=seed,
                              config=PerceptionConfig(service_s=service_s, frame_interval_s=0.0))
         fleet = await _clones(system, scenario, robots, rng, cnp)
-        end = time.monotonic() + duration_s
+        end = clock.now() + duration_s
 
         async def loop(robot: RobotAgent) -> None:
-            while time.monotonic() < end:
+            while clock.now() < end:
                 outcomes.append(await robot.position("smallest_area"))
 
-        t0 = time.monotonic()
+        t0 = clock.now()
         await asyncio.gather(*(loop(r) for r in fleet))
-        wall = time.monotonic() - t0
+        wall = clock.now() - t0
         served = [s for pa in system.pas for s in pa.served]
         invariants = _invariants(system, outcomes)
     awarded = [a for o in outcomes for a in o.attempts if a.awarded is not None]
@@ -462,10 +463,12 @@ class FaultRun:
     service_s: float = 0.005
 
 
-async def run_faults(scenario: Scenario, calibs: Mapping[str, Any] | None = None, run: FaultRun | None = None
-                     ) -> dict[str, Any]:
-    """Negotiations under injected faults with MODEL-ONLY PAs: the fraction that completed correctly (a result
-    merged, and the invariants hold in each of its conversations)."""
+async def run_faults(scenario: Scenario, calibs: Mapping[str, Any] | None = None, run: FaultRun | None = None,
+                     record: list[Outcome] | None = None) -> dict[str, Any]:
+    """Negotiations under injected faults with MODEL-ONLY PAs. A negotiation completed correctly when it ended
+    as the protocol says it must -- a result merged, or a reported fallback (under loss a result that does not
+    come by its deadline is a correct outcome) -- and the invariants hold in each of its conversations;
+    ``results`` counts those that merged a result. ``record``, if given, receives every :class:`Outcome`."""
     run = run or FaultRun()
     cnp = CnpConfig(bid_window_s=run.bid_window_s, reruns=1, message_timeout_s=2.0)
     rng = np.random.default_rng(run.faults.seed)
@@ -479,22 +482,26 @@ async def run_faults(scenario: Scenario, calibs: Mapping[str, Any] | None = None
                                                                            frame_interval_s=0.0))
         fleet = await _clones(system, scenario, run.robots, rng, cnp)
         per = [run.negotiations // run.robots + (i < run.negotiations % run.robots) for i in range(run.robots)]
-        t0 = time.monotonic()
+        t0 = clock.now()
 
         async def loop(robot: RobotAgent, n: int) -> None:
             for _ in range(n):
                 outcomes.append(await robot.position("smallest_area"))
 
         await asyncio.gather(*(loop(r, n) for r, n in zip(fleet, per, strict=True)))
-        wall = time.monotonic() - t0
+        wall = clock.now() - t0
         await asyncio.sleep(cnp.message_timeout_s)    # let the last rejects settle
         invariants = _invariants(system, outcomes)
         counters = {"sent": sum(a.endpoint.counters["sent"] for a in [*system.pas, *system.ras]),
                     "retransmitted": sum(a.endpoint.counters["retransmitted"] for a in [*system.pas, *system.ras])}
     bad = set(invariants["bad_conversations"])
-    correct = [o for o in outcomes if o.ok and not any(a.conv in bad for a in o.attempts)]
+    ended = [o for o in outcomes if o.ok or (o.reason or "").startswith("fallback after ")]
+    correct = [o for o in ended if not any(a.conv in bad for a in o.attempts)]
+    if record is not None:
+        record.extend(outcomes)
     return {"negotiations": len(outcomes), "completed_correctly": len(correct),
-            "completion_rate": round(len(correct) / max(len(outcomes), 1), 5),
+            "completion_rate": round(len(correct) / max(len(outcomes), 1), 5), "results": sum(o.ok for o in outcomes),
+            "result_rate": round(sum(o.ok for o in outcomes) / max(len(outcomes), 1), 5),
             "fallbacks": sum(not o.ok for o in outcomes), "reruns": sum(len(o.attempts) - 1 for o in outcomes),
             "faults": asdict(run.faults), "wall_s": round(wall, 3),
             "latency_p50_ms": percentile_ms([o.latency_s for o in outcomes if o.ok], 50),

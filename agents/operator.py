@@ -19,10 +19,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import time
 from dataclasses import dataclass
 from typing import Any
 
+from agents import clock
 from agents.directory import DIRECTORY_CONV, AgentInfo, Directory
 
 __all__ = ["OperatorAgent", "OperatorConfig"]
@@ -81,7 +81,7 @@ class OperatorAgent:
             self.endpoint.send(agent.address, "directory", agent.name, DIRECTORY_CONV, body)
 
     async def _handle(self, env: Any, addr: tuple[str, int]) -> dict[str, Any] | None:
-        now = time.monotonic()
+        now = clock.now()
         if env.type == "register":
             try:
                 info = AgentInfo.from_body(env.body, epoch=env.epoch)
@@ -108,7 +108,7 @@ class OperatorAgent:
     async def _sweep(self) -> None:
         while True:
             await asyncio.sleep(self.config.sweep_s)
-            gone = self.directory.expire(time.monotonic())
+            gone = self.directory.expire(clock.now())
             if gone:
                 log.info("%s: %s silent for more than %.2f s: removed", self.name, gone, self.config.ttl_s)
                 self.expired.extend(gone)

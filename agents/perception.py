@@ -30,6 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from agents import clock
 from agents.contract_net import CnpConfig, Contractor, Deal
 from agents.directory import MemberAgent
 from agents.world import SceneRenderer, sim_poses
@@ -218,13 +219,13 @@ class PerceptionAgent(MemberAgent):
         body = deal.cfp.body
         done = asyncio.get_running_loop().create_future()
         job = _Job(str(body.get("robot", deal.manager)), _model(body, deal.manager),
-                   np.asarray(body["pose"], dtype=float), sim_poses(accept.body), done, time.monotonic())
+                   np.asarray(body["pose"], dtype=float), sim_poses(accept.body), done, clock.now())
         promised = float(deal.answer[1]["t_loc_s"]) if deal.answer else float("nan")
         if self.notify is not None:
             self.notify({"event": "awarded", "conv": deal.conv, "robot": job.robot, "t_loc_s": promised})
         self._queue.put_nowait(job)
         result: Localisation = await done
-        took = time.monotonic() - job.queued
+        took = clock.now() - job.queued
         record = {"conv": deal.conv, "robot": job.robot, "t_loc_s": promised, "took_s": took,
                   "ok": result.reason is None}
         self.served.append(record)
@@ -243,13 +244,13 @@ class PerceptionAgent(MemberAgent):
             self._running = 1
             try:
                 await asyncio.sleep(2.0 * self.config.frame_interval_s)
-                t0 = time.monotonic()
+                t0 = clock.now()
                 try:
                     result = await self.locator(job.robot, job.model, job.prior, job.truth)
                 except Exception as exc:          # the failure path, not a dead worker
                     result = Localisation(None, None, f"{type(exc).__name__}: {exc}", {})
                 a = self.config.ewma
-                self.service_s = (1.0 - a) * self.service_s + a * (time.monotonic() - t0)
+                self.service_s = (1.0 - a) * self.service_s + a * (clock.now() - t0)
                 if not job.done.done():
                     job.done.set_result(result)
             finally:

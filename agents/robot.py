@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from agents import clock
 from agents.contract_net import TOPIC_POSITIONING, CnpConfig, Contractor, Deal, Manager, Outcome
 from agents.directory import AgentInfo, MemberAgent
 from agents.world import SceneRenderer, carried_landmark, sim_field, sim_poses
@@ -165,7 +166,7 @@ class RobotAgent(MemberAgent):
         except (KeyError, ValueError) as exc:
             return "refuse", {"task": task, "reason": str(exc)}
         target = PoseEstimate(body["pose"], body["cov"])
-        remaining = deal.cfp.deadline - time.time() if deal.cfp.deadline else self.cnp.bid_window_s
+        remaining = deal.cfp.deadline - clock.wall() if deal.cfp.deadline else self.cnp.bid_window_s
         window = max(0.0, remaining) * self.config.sub_window_fraction
         sub = await self.manager.announce(TOPIC_POSITIONING, [(a, "ovr_loc_active") for a in
                                                               self.view.able("ovr_loc_active", {self.name})],

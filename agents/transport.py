@@ -35,6 +35,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any
 
+from agents import clock
 from agents.faults import FaultConfig, FaultyTransport
 from agents.wire import (
     MAX_NAME,
@@ -143,7 +144,7 @@ class Endpoint:
         self._tasks: set[asyncio.Task] = set()
         self._seq = 0
         self._rng = random.Random(epoch)
-        self._started = time.monotonic()
+        self._started = clock.now()
         self._closed = False
         self._transport: asyncio.DatagramTransport | None = None
         self._protocol: _Protocol | None = None
@@ -194,7 +195,7 @@ class Endpoint:
     @property
     def uptime_s(self) -> float:
         """Seconds since :meth:`open`."""
-        return time.monotonic() - self._started
+        return clock.now() - self._started
 
     async def __aenter__(self) -> Endpoint:
         return self
@@ -259,14 +260,14 @@ class Endpoint:
         ``asyncio.TimeoutError``) after ``timeout`` seconds (monotonic clock) or at ``deadline`` (UNIX time) if
         that comes first."""
         env, data = self._seal(type, receiver, conv, body, deadline, None)
-        budget = timeout if not deadline else min(timeout, deadline - time.time())
-        end = time.monotonic() + budget
+        budget = timeout if not deadline else min(timeout, deadline - clock.wall())
+        end = clock.now() + budget
         future: asyncio.Future[Envelope] = asyncio.get_running_loop().create_future()
         self._pending[env.seq] = (future, conv, receiver)
         transmissions = 0
         try:
             for i, wait in enumerate(self.retry.waits(self._rng)):
-                remaining = end - time.monotonic()
+                remaining = end - clock.now()
                 if remaining <= 0:
                     break
                 if i:

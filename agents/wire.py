@@ -26,12 +26,12 @@ import json
 import math
 import re
 import struct
-import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents import clock
 from agents.schema import BODY_SCHEMAS, ArrayOf, Obj, Spec
 
 __all__ = ["DEV_KEY", "DROP_KINDS", "HEADER_SIZE", "MAGIC", "MAX_DATAGRAM", "MAX_NAME", "MESSAGE_TYPES",
@@ -264,8 +264,8 @@ def decode(data: bytes, key: bytes) -> Envelope:
 
 def check_deadline(env: Envelope, now: float | None = None) -> None:
     """Raise ``WireError("expired")`` if ``env`` has a deadline (UNIX time, s) that is before ``now``
-    (default ``time.time()``: deadlines cross processes, so they are wall-clock times)."""
-    if env.deadline and env.deadline < (time.time() if now is None else now):
+    (default :func:`agents.clock.wall`: deadlines cross processes, so they are wall-clock times)."""
+    if env.deadline and env.deadline < (clock.wall() if now is None else now):
         raise WireError("expired", f"{env.type} from {env.sender}: deadline {env.deadline:.3f} has passed")
 
 

@@ -10,7 +10,8 @@ sockets on loopback) and writes its JSON atomically under ``--out``:
 * ``load.json``: ``--robots`` robots negotiating at once with the two PAs (MODEL-ONLY: no rendering) for
   ``--duration`` seconds: contracts, lost contracts, p50/p99 latency, T_loc against the queue time;
 * ``faults.json``: ``--negotiations`` negotiations at ``--loss`` datagram loss on every endpoint (MODEL-ONLY
-  PAs): the completion rate and the Contract Net invariants.
+  PAs): the completion rate (ended with a result or a reported fallback, invariants kept), the results merged
+  and the Contract Net invariants.
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ SUMMARY_KEYS = {
     "fig10": ("awarded", "ok", "reason", "latency_s"),
     "load": ("robots", "duration_s", "negotiations", "completed", "contracts_awarded", "lost_contracts",
              "latency_p50_ms", "latency_p99_ms", "t_loc_mean_s", "took_mean_s", "t_loc_vs_took_corr"),
-    "faults": ("negotiations", "completed_correctly", "completion_rate", "fallbacks", "reruns", "latency_p50_ms",
-               "latency_p99_ms", "invariants"),
+    "faults": ("negotiations", "completed_correctly", "completion_rate", "results", "fallbacks", "reruns",
+               "latency_p50_ms", "latency_p99_ms", "invariants"),
 }
 
 

@@ -1,17 +1,22 @@
 """Contract Net for positioning (agents.contract_net) with robot and MODEL-ONLY perception agents on real
 loopback sockets: the award rule, every bidder exactly one accept or reject, the failure paths (failure,
-no result by the deadline, no bids, late proposals), loop prevention, and 1 000 negotiations at 20 % loss."""
+no result by the deadline, no bids, late proposals), loop prevention, and 1 000 negotiations at 20 % loss.
+
+Every test runs on a virtual clock (:func:`agents.clock.run_virtual`): computation takes no time, only the
+protocol's timers do, so what a test sees is what the protocol decides, whatever the machine's load. The
+wall-clock figures of the same runs are printed by ``vispos bench agents``."""
 
 from __future__ import annotations
 
 import asyncio
 import math
-import time
 
 import numpy as np
 import pytest
+from scipy.stats import binom
 
-from agents.contract_net import Bid, CnpConfig, choose
+from agents import clock
+from agents.contract_net import Bid, CnpConfig, Outcome, choose
 from agents.experiments import RELIABLE_RETRY, FaultRun, System, calibrations, run_faults
 from agents.faults import FaultConfig
 from agents.perception import Localisation, ModelLocator, PerceptionAgent
@@ -88,7 +93,18 @@ async def system_with(cnp: CnpConfig, *agents) -> System:
 
 
 def run(coro, timeout: float = 30.0):
-    return asyncio.run(asyncio.wait_for(coro, timeout))
+    """Run ``coro`` on a virtual clock, never longer than ``timeout`` virtual seconds."""
+    return clock.run_virtual(asyncio.wait_for(coro, timeout))
+
+
+def assert_decided(system: System, outcome: Outcome) -> None:
+    """Every conversation of ``outcome``: the awarded bidder got one accept, every other proposer one reject."""
+    for attempt in outcome.attempts:
+        for agent in system.pas:
+            deal = agent.contractor.deals.get(attempt.conv)
+            if deal is None or deal.answer is None or deal.answer[0] != "propose":
+                continue
+            assert deal.decisions == (["accept"] if agent.name == attempt.awarded else ["reject"]), attempt.conv
 
 
 def test_negotiation_awards_the_smallest_ellipse_and_decides_every_bidder() -> None:
@@ -128,6 +144,7 @@ def test_failure_reruns_without_that_bidder() -> None:
             assert first.awarded == "pa_cam_east" and first.outcome == "failure" and first.reason == "no_pattern"
             assert second.candidates == ["pa_cam_west"] and second.awarded == "pa_cam_west"
             assert outcome.ok and outcome.contractor == "pa_cam_west"
+            assert_decided(system, outcome)
         finally:
             await system.close()
 
@@ -141,15 +158,19 @@ def test_no_result_by_the_deadline_then_fallback() -> None:
         ra = system.ras[0]
         try:
             prior = ra.estimate
-            t0 = time.monotonic()
             outcome = await ra.position()
-            elapsed = time.monotonic() - t0
             assert not outcome.ok and outcome.reason.startswith("fallback after result_timeout")
             assert [a.outcome for a in outcome.attempts] == ["result_timeout", "result_timeout"]
-            assert {a.awarded for a in outcome.attempts} == {"pa_cam_west", "pa_cam_east"}
+            first, second = outcome.attempts
+            assert second.candidates == [n for n in first.candidates if n != first.awarded]   # re-run without it
+            assert {first.awarded, second.awarded} == {"pa_cam_west", "pa_cam_east"}
             assert ra.estimate is prior                                  # the fallback keeps odometry
-            t_loc = max(p["t_loc_s"] for a in outcome.attempts for p in a.proposals.values())
-            assert elapsed < 2 * (cnp.bid_window_s + t_loc * cnp.result_slack + cnp.result_grace_s) + 0.5
+            assert_decided(system, outcome)
+            # the manager gives up exactly at the result deadline T_loc * slack + grace after the award (virtual
+            # time: the bids and the accept's ack take none)
+            for a in outcome.attempts:
+                deadline = a.proposals[a.awarded]["t_loc_s"] * cnp.result_slack + cnp.result_grace_s
+                assert a.result_s == pytest.approx(a.bids_closed_s + deadline, abs=1e-3)
         finally:
             await system.close()
 
@@ -212,14 +233,65 @@ def test_a_manager_refuses_calls_on_the_topic_it_negotiates() -> None:
     run(main())
 
 
-def test_1000_negotiations_at_20_percent_loss() -> None:
-    result = run(run_faults(SCENARIO, CALIBS, FaultRun(negotiations=1000, robots=20,
-                                                       faults=FaultConfig(loss=0.2, seed=7))), timeout=120)
+class GridModel:
+    """A PA's fix model memoised on poses rounded to ``GRID`` (m, m, rad): the protocol, not the model, is under
+    test, and the two-level model costs ~35 ms a pose (three per negotiation: two bids and the result)."""
+
+    GRID = 0.01
+
+    def __init__(self, model) -> None:
+        self._model = model
+        self._memo: dict = {}
+
+    @classmethod
+    def of(cls, *args, **kwargs) -> GridModel:
+        from sim.fix_models import OverheadFixModel
+
+        return cls(OverheadFixModel.of(*args, **kwargs))
+
+    def __call__(self, poses):
+        key = tuple(np.round(np.asarray(poses, dtype=float).reshape(3) / self.GRID).astype(int))
+        if key not in self._memo:
+            self._memo[key] = self._model(np.asarray(key, dtype=float)[None] * self.GRID)
+        return self._memo[key]
+
+
+def test_1000_negotiations_at_20_percent_loss(monkeypatch) -> None:
+    monkeypatch.setattr("agents.perception.OverheadFixModel", GridModel)
+    run_cfg = FaultRun(negotiations=1000, robots=20, faults=FaultConfig(loss=0.2, seed=7))
+    outcomes: list[Outcome] = []
+    result = run(run_faults(SCENARIO, CALIBS, run_cfg, record=outcomes), timeout=600)
     print(result)
-    assert result["negotiations"] == 1000
-    assert result["completion_rate"] >= 0.99
+    # nothing lost: every negotiation ends with a merged result or a reported fallback; every conversation that
+    # awarded a contract ends in a result, a reported failure or a timeout, and a re-run leaves out every
+    # bidder that failed before it
+    assert result["negotiations"] == len(outcomes) == 1000
+    assert result["completed_correctly"] >= 1000 - result["invariants"]["proposals_undecided"]
+    for o in outcomes:
+        assert o.ok or o.reason.startswith("fallback after ")
+        assert (o.attempts[-1].outcome == "inform") == o.ok
+        failed: set[str] = set()
+        for a in o.attempts:
+            assert not failed & set(a.candidates)
+            if a.awarded is not None:
+                assert a.outcome in ("inform", "failure", "result_timeout", "accept_unanswered")
+                failed.add(a.awarded)
     inv = result["invariants"]
-    assert inv["multiple_awards"] == 0 and inv["proposals_decided_twice"] == 0
-    assert inv["proposals_undecided"] <= 10                   # counted among the incorrect ones above
-    assert result["datagrams"]["retransmitted"] > 0.1 * result["datagrams"]["sent"]     # the loss was real
+    assert inv["conversations"] >= 1000 and inv["multiple_awards"] == 0 and inv["proposals_decided_twice"] == 0
+    # Bounds derived from the retransmission schedule (RELIABLE_RETRY, first wait <= 0.06 s, x1.5 after each):
+    # one transmission of an exchange gets through both ways with p = 0.8^2. A cfp has 5 transmissions in the
+    # 0.5 s bid window, so a PA's bid is missing with p <= 0.36^5; the accept has 8 in its 2 s timeout
+    # (unanswered with p <= 0.36^8); the result needs one of the contractor's >= 5 inform transmissions in the
+    # >= 0.5 s result grace to arrive (0.2^5). So an attempt fails with q <= 0.36^5 + 0.36^8 + 0.2^5 = 0.0066,
+    # and a negotiation falls back only if its first attempt fails: fallbacks <= Binomial(1000, q), here bounded
+    # at its 1 - 1e-6 quantile (22). A decision (accept or reject) reaches its bidder unless its >= 8 request
+    # transmissions are all lost (0.2^8): undecided proposals <= Binomial(proposals, 0.2^8) at 1 - 1e-6 (2).
+    q = 0.36 ** 5 + 0.36 ** 8 + 0.2 ** 5
+    assert result["fallbacks"] <= binom.ppf(1 - 1e-6, 1000, q)
+    assert result["results"] == sum(o.ok for o in outcomes) == 1000 - result["fallbacks"]
+    proposals = sum(len(a.proposals) for o in outcomes for a in o.attempts)
+    assert inv["proposals_undecided"] <= binom.ppf(1 - 1e-6, proposals, 0.2 ** 8)
+    # the loss was real: a request-answer exchange at 20 % loss each way needs 0.36 / 0.64 = 0.56 retransmissions
+    # on average for its 2 new datagrams (0.28 a datagram); 0.1 leaves room for the fire-and-forget broadcasts
+    assert result["datagrams"]["retransmitted"] > 0.1 * result["datagrams"]["sent"]
     assert math.isfinite(result["latency_p99_ms"])
