@@ -1,6 +1,10 @@
 """Registration, the versioned directory and heartbeats (agents.directory, agents.operator) on real loopback
 sockets: agents register, the OA sends the directory to all, agents that leave or fail disappear, a restarted
-agent (newer epoch) is accepted and replays of its old process are not."""
+agent (newer epoch) is accepted and replays of its old process are not.
+
+The socket test runs on a virtual clock (:func:`agents.clock.run_virtual`), so the heartbeat period, the TTL and
+the sweep are the protocol's times, not the machine's: an agent expires because it fell silent, never because
+the test process was descheduled."""
 
 from __future__ import annotations
 
@@ -10,6 +14,7 @@ import socket
 import numpy as np
 import pytest
 
+from agents import clock
 from agents.directory import AgentInfo, Directory, DirectoryView, MembershipConfig
 from agents.operator import OperatorAgent, OperatorConfig
 from agents.perception import ModelLocator, PerceptionAgent
@@ -87,7 +92,8 @@ def test_registration_broadcast_leave_fail_restart_and_replay() -> None:
     scenario = load_scenario()
 
     async def main() -> None:
-        oa = OperatorAgent(config=OperatorConfig(ttl_s=0.5, sweep_s=0.05))
+        config = OperatorConfig(ttl_s=0.5, sweep_s=0.05)
+        oa = OperatorAgent(config=config)
         await oa.start(DEV_KEY)
         a, b, c = (_pa(scenario, n, cam) for n, cam in (("pa_a", "cam_west"), ("pa_b", "cam_east"),
                                                          ("pa_c", "cam_west")))
@@ -102,8 +108,13 @@ def test_registration_broadcast_leave_fail_restart_and_replay() -> None:
         await _until(lambda: a.view.get("pa_c") is None and b.view.get("pa_c") is None, timeout=2.0)
         # a failure: heartbeats stop without a deregister -> expired after the TTL
         b.membership._task.cancel()
+        silent_at = clock.now()
         await _until(lambda: "pa_b" not in oa.directory, timeout=3.0)
         assert "pa_b" in oa.expired
+        # its last heartbeat came at most one period before it fell silent, and the sweep removes an agent
+        # silent for more than the TTL at its next pass (the wait polls every 0.02 s)
+        took = clock.now() - silent_at
+        assert config.ttl_s - FAST.heartbeat_s < took <= config.ttl_s + config.sweep_s + 0.02 + 1e-9
         await _until(lambda: a.view.get("pa_b") is None, timeout=2.0)
         # a restart of pa_a: a new process epoch is accepted and replaces the entry
         old_epoch = a.endpoint.epoch
@@ -136,7 +147,7 @@ def test_registration_broadcast_leave_fail_restart_and_replay() -> None:
         await restarted.close()
         await oa.close()
 
-    asyncio.run(asyncio.wait_for(main(), timeout=30))
+    clock.run_virtual(asyncio.wait_for(main(), timeout=30))
 
 
 def test_new_epoch_is_increasing() -> None:

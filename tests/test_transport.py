@@ -1,21 +1,26 @@
 """agents.transport / agents.faults / agents.ping on real loopback UDP sockets: request and answer,
 retransmission under loss, duplicate suppression with the cached answer, reordering and delay, bit flips,
-timeouts, restarts and the authenticated ping (DESIGN.md section 9; issue 7)."""
+timeouts, restarts and the authenticated ping.
+
+The in-process tests run on a virtual clock (:func:`agents.clock.run_virtual`): datagrams on loopback arrive at
+once and computation takes no time, so a retransmission happens because a datagram was lost, never because the
+machine was busy, and a timeout is measured on the protocol's own clock. Wall-clock latencies and retransmission
+counts are printed by ``vispos bench agents``."""
 
 from __future__ import annotations
 
 import asyncio
 import random
 import socket
-import statistics
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
 import pytest
+from scipy.stats import nbinom
 
+from agents import clock
 from agents.faults import FaultConfig
 from agents.ping import parse_address, ping, ping_async
 from agents.transport import Endpoint, NoAnswer, RetryPolicy
@@ -28,8 +33,8 @@ exchanges fail (with the default 5 transmissions, 0.36^5 = 0.6 % would)."""
 
 
 def run(coro, timeout: float = 40.0):
-    """Run one test coroutine on a fresh event loop, never longer than ``timeout`` s."""
-    return asyncio.run(asyncio.wait_for(coro, timeout))
+    """Run one test coroutine on a fresh virtual-time loop, never longer than ``timeout`` virtual seconds."""
+    return clock.run_virtual(asyncio.wait_for(coro, timeout))
 
 
 class Recorder:
@@ -178,8 +183,8 @@ def test_bit_flips_are_dropped_and_counted():
         async with server, client:
             for i in range(200):
                 client.send(server.address, "heartbeat", "pa1", f"c{i}", {})
-            deadline = time.monotonic() + 5.0
-            while server.counters["received"] < 200 and time.monotonic() < deadline:
+            deadline = clock.now() + 5.0
+            while server.counters["received"] < 200 and clock.now() < deadline:
                 await asyncio.sleep(0.01)
             counts = server.counters
             assert counts["received"] == 200 and counts["accepted"] == 0 and not handler.calls
@@ -191,22 +196,22 @@ def test_bit_flips_are_dropped_and_counted():
 def test_timeouts_raise():
     async def main():
         server = await Endpoint.open("pa1", b"another-key-entirely!", handler=Recorder())
-        client = await Endpoint.open("ra1", KEY, handler=Recorder())
+        client = await Endpoint.open("ra1", KEY, handler=Recorder(), retry=RetryPolicy(random_factor=1.0))
         async with server, client:
-            start = time.monotonic()
+            start = clock.now()
             with pytest.raises(NoAnswer, match="another key"):
                 await client.request(server.address, "heartbeat", "pa1", "c", {}, timeout=0.3)
-            elapsed = time.monotonic() - start
-            assert 0.3 <= elapsed < 0.5
+            assert clock.now() - start == pytest.approx(0.3, abs=1e-9)  # gives up at its timeout, not later
             await asyncio.sleep(0.02)  # let the server read the last retransmission
-            assert server.counters["forged"] == client.counters["retransmitted"] + 1 >= 3
+            # CoAP's doubling from 0.04 s without jitter: transmissions at 0, 0.04, 0.12 and 0.28 s (next 0.6 s)
+            assert server.counters["forged"] == client.counters["retransmitted"] + 1 == 4
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as free:
                 free.bind(("127.0.0.1", 0))
                 nobody = free.getsockname()
             with pytest.raises(asyncio.TimeoutError):  # NoAnswer is an asyncio.TimeoutError
                 await client.request(nobody, "heartbeat", "pa1", "c", {}, timeout=0.2)
             with pytest.raises(NoAnswer):  # a deadline already past: not even sent
-                await client.request(server.address, "heartbeat", "pa1", "c", {}, deadline=time.time() - 1)
+                await client.request(server.address, "heartbeat", "pa1", "c", {}, deadline=clock.wall() - 1)
     run(main())
 
 
@@ -219,7 +224,7 @@ def test_expired_misaddressed_and_failing_handler_are_not_acted_on():
         handler = Recorder(answer)
         server, client = await _pair(handler)
         async with server, client:
-            client.send(server.address, "heartbeat", "pa1", "late", {}, deadline=time.time() - 0.01)
+            client.send(server.address, "heartbeat", "pa1", "late", {}, deadline=clock.wall() - 0.01)
             client.send(server.address, "heartbeat", "pa2", "wrong", {})
             with pytest.raises(NoAnswer):
                 await client.request(server.address, "heartbeat", "pa1", "boom", {}, timeout=0.2)
@@ -260,31 +265,27 @@ def test_thousand_requests_at_twenty_percent_loss_each_way():
         handler = Recorder()
         server, client = await _pair(handler, server_faults=FaultConfig(loss=0.2, seed=21),
                                      client_faults=FaultConfig(loss=0.2, seed=22), retry=PATIENT)
-        latencies = []
         slots = asyncio.Semaphore(32)
 
         async def one(i: int) -> str:
             async with slots:
-                start = time.monotonic()
                 answer = await client.request(server.address, "heartbeat", "pa1", f"c{i}", {}, timeout=20.0)
-                latencies.append(time.monotonic() - start)
                 return answer.body["echo"]
 
         async with server, client:
-            start = time.monotonic()
             echoes = await asyncio.gather(*(one(i) for i in range(1000)))
-            wall = time.monotonic() - start
             assert echoes == [f"c{i}" for i in range(1000)]
             assert len(handler.calls) == 1000  # duplicates never reach the handler
             retransmitted = client.counters["retransmitted"]
-            # 1000 exchanges, each transmission succeeds both ways with p = 0.64: ~1000 * 0.36 / 0.64 = 562 resends
-            assert 450 < retransmitted < 700
-            p50, p99 = (statistics.quantiles(latencies, n=100)[k] for k in (49, 98))
-            assert p50 < 0.02 and p99 < 3.0
+            # a transmission fails when its request (client side) or its answer (server side) is lost, and each
+            # failure costs exactly one retransmission: no spurious ones, none missing
+            assert retransmitted == client.faults.stats["lost"] + server.faults.stats["lost"]
+            assert server.counters["duplicates"] == server.faults.stats["lost"]  # a lost answer's request again
+            # each transmission gets through both ways with p = 0.8^2 = 0.64, so the retransmissions of 1000
+            # exchanges are negative-binomial (1000 successes at p): mean 562, sd 30; bounds at 1e-6 each side
+            assert nbinom.ppf(1e-6, 1000, 0.64) <= retransmitted <= nbinom.isf(1e-6, 1000, 0.64)
             print(f"\n1000 requests at 20 % loss each way: {retransmitted} retransmissions, "
-                  f"{server.counters['duplicates']} duplicates answered from the cache, "
-                  f"p50 {1e3 * p50:.2f} ms, p99 {1e3 * p99:.1f} ms, max {1e3 * max(latencies):.0f} ms, "
-                  f"wall {wall:.2f} s")
+                  f"{server.counters['duplicates']} duplicates answered from the cache")
     run(main())
 
 
