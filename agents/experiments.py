@@ -416,8 +416,9 @@ def _invariants(system: System, outcomes: Sequence[Outcome]) -> dict[str, Any]:
 
 async def run_load(scenario: Scenario, calibs: Mapping[str, Any] | None = None, *, robots: int = 8,
                    duration_s: float = 60.0, seed: int = 11, service_s: float = 0.05,
-                   bid_window_s: float = 0.3) -> dict[str, Any]:
-    """``robots`` robots negotiating at once with MODEL-ONLY PAs (``service_s`` per job) for ``duration_s``."""
+                   bid_window_s: float = 0.3, record: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """``robots`` robots negotiating at once with MODEL-ONLY PAs (``service_s`` per job) for ``duration_s``;
+    ``record``, if given, receives every job's record as its PA served it (``t_loc_s`` promised, ``took_s``)."""
     cnp = CnpConfig(bid_window_s=bid_window_s, max_t_loc_s=10.0, reruns=1)
     rng = np.random.default_rng(seed)
     outcomes: list[Outcome] = []
@@ -435,6 +436,8 @@ async def run_load(scenario: Scenario, calibs: Mapping[str, Any] | None = None, 
         await asyncio.gather(*(loop(r) for r in fleet))
         wall = clock.now() - t0
         served = [s for pa in system.pas for s in pa.served]
+        if record is not None:
+            record.extend(served)
         invariants = _invariants(system, outcomes)
     awarded = [a for o in outcomes for a in o.attempts if a.awarded is not None]
     lost = [a for a in awarded if a.outcome not in ("inform", "failure")]

@@ -1,5 +1,10 @@
 """``vispos negotiate``: Fig. 9 and Fig. 10 with rendering agents, and a short load run (8 robots, 2 MODEL-ONLY
-PAs), checked against the ground truth and the models; the figure writers; bad input."""
+PAs), checked against the ground truth and the models; the figure writers; bad input.
+
+Fig. 10 and the load run go through :mod:`agents.experiments` on a virtual clock
+(:func:`agents.clock.run_virtual`: rendering and the pipelines take no protocol time), so they check what the
+protocol decides, not whether this machine answered in time; ``vispos negotiate --experiment fig10|load`` runs
+them on the real clock and prints the wall-clock figures."""
 
 from __future__ import annotations
 
@@ -9,8 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agents import clock
+from agents.experiments import run_fig10, run_load
+from agents.world import SceneRenderer
 from experiments.cli import main
 from experiments.figures.agents import fig9_figure, fig10_figure
+from sim.scenario import load_scenario
 from uncertainty.ellipse import area95, chi2_quantile_2dof
 from uncertainty.gaussian import PoseEstimate
 
@@ -18,9 +27,28 @@ from uncertainty.gaussian import PoseEstimate
 @pytest.fixture(scope="module")
 def out(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("negotiate")
-    for experiment, extra in (("fig9", []), ("fig10", []), ("load", ["--duration", "5"])):
-        assert main(["negotiate", "--experiment", experiment, "--out", str(folder), *extra]) == 0
+    assert main(["negotiate", "--experiment", "fig9", "--out", str(folder)]) == 0
     return folder
+
+
+LOAD = {"robots": 8, "duration_s": 3.0, "service_s": 0.05}
+
+
+@pytest.fixture(scope="module")
+def virtual() -> dict:
+    """Fig. 10 and a 3 s load run on the virtual clock, and the load run's served jobs."""
+    from sim.testbed import Testbed
+
+    scenario = load_scenario()
+    with Testbed(scenario) as testbed:
+        renderer = SceneRenderer(testbed)
+        try:
+            fig10 = clock.run_virtual(run_fig10(scenario, renderer))
+        finally:
+            renderer.close()
+    served: list[dict] = []
+    load = clock.run_virtual(run_load(scenario, **LOAD, record=served))
+    return {"fig10": fig10, "load": load, "served": served}
 
 
 def read(out: Path, name: str) -> dict:
@@ -52,12 +80,16 @@ def test_fig9_both_strategies(out: Path) -> None:
     assert data["negotiation"]["profile"][:5] == data["first_available"]["profile"][:5]
 
 
-def test_fig10_cooperative_positioning(out: Path) -> None:
-    data = read(out, "fig10")
+def test_fig10_cooperative_positioning(virtual: dict) -> None:
+    data = virtual["fig10"]
     b = data["robot_b"]
-    assert data["ok"] and data["awarded"] == b
     pa_bids = [v["area95_cm2"] for k, v in data["bids"].items() if k.startswith("pa_")]
     assert pa_bids and data["bids"][b]["area95_cm2"] < min(pa_bids)          # the poor PA bids lose
+    first = data["attempts"][0]
+    assert first["awarded"] == b and sorted(first["rejected"]) == sorted(n for n in first["candidates"] if n != b)
+    # B answers in time on the protocol's clock (on a busy machine's real clock it may not: then the re-run,
+    # without B, goes to a camera PA; tests/test_contract_net.py checks that path)
+    assert data["ok"] and data["awarded"] == b and len(data["attempts"]) == 1
     steps = {s["step"]: s for s in data["steps"]}
     own = PoseEstimate.from_dict(steps["own_merged"])
     z = PoseEstimate.from_dict(steps["relative_measured"])
@@ -71,18 +103,26 @@ def test_fig10_cooperative_positioning(out: Path) -> None:
     assert data["a_after_merge"]["area95_cm2"] < min(steps["composed"]["area95_cm2"], data["a_prior"]["area95_cm2"])
 
 
-def test_load_run(out: Path) -> None:
-    data = read(out, "load")
-    assert data["robots"] == 8 and data["negotiations"] >= 8
-    assert data["lost_contracts"] == 0 and data["completed"] == data["negotiations"]
+def test_load_run(virtual: dict) -> None:
+    data, served = virtual["load"], virtual["served"]
+    robots, s = LOAD["robots"], LOAD["service_s"]
+    # no faults and no machine time: every contract delivers its result, the invariants hold
+    assert data["robots"] == robots and data["negotiations"] >= robots
+    assert data["lost_contracts"] == 0 and data["completed"] == data["negotiations"] == data["contracts_awarded"]
     inv = data["invariants"]
+    assert inv["conversations"] == data["negotiations"]
     assert inv["multiple_awards"] == 0 and inv["proposals_undecided"] == 0 and inv["proposals_decided_twice"] == 0
     assert 0 < data["latency_p50_ms"] <= data["latency_p99_ms"]
-    assert data["t_loc_mean_s"] > data["t_loc_idle_s"]            # queueing shows in the bids ...
-    assert data["t_loc_vs_took_corr"] > 0.5                       # ... and predicts the time taken
+    # queueing shows in the bids ...
+    assert data["t_loc_mean_s"] > data["t_loc_idle_s"] == s
+    # ... and bounds the time taken: T_loc = (jobs queued + running + 1) * s at the bid; by the award at most the
+    # other robots' jobs can have joined the queue, and the job itself takes s
+    assert len(served) == data["contracts_awarded"]
+    for job in served:
+        assert s - 1e-9 <= job["took_s"] <= job["t_loc_s"] + (robots - 1) * s + 1e-9
 
 
-def test_figures_are_written(out: Path, tmp_path: Path) -> None:
+def test_figures_are_written(out: Path, virtual: dict, tmp_path: Path) -> None:
     from sim.scenario import load_scenario
 
     class Ctx:
@@ -93,7 +133,7 @@ def test_figures_are_written(out: Path, tmp_path: Path) -> None:
             return tmp_path / rel
 
     fig9_figure(Ctx, read(out, "fig9"), "fig9.png")
-    fig10_figure(Ctx, read(out, "fig10"), "fig10.png")
+    fig10_figure(Ctx, virtual["fig10"], "fig10.png")
     assert (tmp_path / "fig9.png").stat().st_size > 10_000 and (tmp_path / "fig10.png").stat().st_size > 10_000
 
 
