@@ -239,16 +239,21 @@ class Membership:
 
     async def stop(self) -> None:
         """Stop heartbeating and deregister (best effort: one request exchange)."""
+        registered = self.registered
+        await self.halt()
+        if registered:
+            with contextlib.suppress(TimeoutError, OSError):
+                await self.endpoint.request(self.oa, "deregister", "*", DIRECTORY_CONV, {"reason": "shutdown"},
+                                            timeout=self.config.request_timeout_s)
+
+    async def halt(self) -> None:
+        """Stop heartbeating without deregistering (as a killed process would: the OA expires the member)."""
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
-        if self.registered:
-            with contextlib.suppress(TimeoutError, OSError):
-                await self.endpoint.request(self.oa, "deregister", "*", DIRECTORY_CONV, {"reason": "shutdown"},
-                                            timeout=self.config.request_timeout_s)
-            self.registered = False
+        self.registered = False
 
     def handle(self, env: Any) -> dict[str, Any] | None:
         """A ``directory`` message from the OA: adopt it if newer. Returns the answer body (None: no answer)."""
@@ -323,6 +328,14 @@ class MemberAgent:
         """Deregister and close the endpoint."""
         if self.membership is not None:
             await self.membership.stop()
+        if self.endpoint is not None:
+            await self.endpoint.close()
+
+    async def crash(self) -> None:
+        """Stop at once as a killed process would: heartbeats and socket gone, no deregister (the OA expires the
+        agent after its TTL; its peers' requests go unanswered). :meth:`close` afterwards does nothing more."""
+        if self.membership is not None:
+            await self.membership.halt()
         if self.endpoint is not None:
             await self.endpoint.close()
 

@@ -179,12 +179,20 @@ class PerceptionAgent(MemberAgent):
 
     async def close(self) -> None:
         """Stop the worker and the contractor, deregister, close."""
+        await self._stop_work()
+        await super().close()
+
+    async def crash(self) -> None:
+        """Stop the worker and the contractor, then stop as a killed process would (no deregister)."""
+        await self._stop_work()
+        await super().crash()
+
+    async def _stop_work(self) -> None:
         if self.contractor is not None:
             await self.contractor.close()
         if self._worker is not None:
             self._worker.cancel()
             await asyncio.gather(self._worker, return_exceptions=True)
-        await super().close()
 
     def t_loc(self) -> float:
         """The time (s) a job awarded now would take, queue included."""

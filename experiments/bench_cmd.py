@@ -81,6 +81,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     from experiments.bench_planning_cmd import add_planning_parser
 
     add_planning_parser(actions)
+    from experiments.bench_agents import add_agents_parser
+
+    add_agents_parser(actions)
     return bench
 
 
