@@ -12,6 +12,11 @@ sockets on loopback) and writes its JSON atomically under ``--out``:
 * ``faults.json``: ``--negotiations`` negotiations at ``--loss`` datagram loss on every endpoint (MODEL-ONLY
   PAs): the completion rate (ended with a result or a reported fallback, invariants kept), the results merged
   and the Contract Net invariants.
+
+By default the agents run on the real clock: the times, and whatever depends on them (a result that misses its
+deadline on a busy machine, then the re-run), are this machine's. ``--virtual-clock`` runs them on the virtual
+clock of :mod:`agents.clock` instead: computation (rendering, the pipelines, the models) takes no protocol time,
+so the outcome is the protocol's decision whatever the load, and the times in the output are virtual.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from agents import clock
 from agents.experiments import FaultRun, Fig9Config, Fig10Config, run_faults, run_fig9, run_fig10, run_load
 from agents.faults import FaultConfig
 from agents.world import SceneRenderer
@@ -57,6 +63,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                                                                   "robots (default 20)")
     parser.add_argument("--negotiations", type=int, default=1000, help="faults: negotiations (default 1000)")
     parser.add_argument("--loss", type=float, default=0.2, help="faults: datagram loss probability (default 0.2)")
+    parser.add_argument("--virtual-clock", action="store_true",
+                        help="run the agents on a virtual clock: computation takes no protocol time, so the outcome "
+                             "does not depend on the machine's load (times in the output are virtual)")
     parser.set_defaults(func=run)
     return parser
 
@@ -66,7 +75,9 @@ def _seeded(config: Any, seed: int | None) -> Any:
 
 
 def experiment(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the experiment ``args.experiment`` and return its result."""
+    """Run the experiment ``args.experiment`` (on the virtual clock with ``args.virtual_clock``) and return its
+    result."""
+    drive = clock.run_virtual if args.virtual_clock else asyncio.run
     scenario = load_scenario(args.scenario)
     if args.experiment in ("fig9", "fig10"):
         from sim.testbed import Testbed
@@ -75,21 +86,21 @@ def experiment(args: argparse.Namespace) -> dict[str, Any]:
             renderer = SceneRenderer(testbed)
             try:
                 if args.experiment == "fig9":
-                    return asyncio.run(run_fig9(scenario, renderer, config=_seeded(Fig9Config(), args.seed)))
-                return asyncio.run(run_fig10(scenario, renderer, config=_seeded(Fig10Config(), args.seed)))
+                    return drive(run_fig9(scenario, renderer, config=_seeded(Fig9Config(), args.seed)))
+                return drive(run_fig10(scenario, renderer, config=_seeded(Fig10Config(), args.seed)))
             finally:
                 renderer.close()
     if args.experiment == "load":
         if not args.duration > 0 or (args.robots is not None and args.robots < 1):
             raise ValueError("--duration must be > 0 and --robots >= 1")
-        return asyncio.run(run_load(scenario, robots=args.robots or 8, duration_s=args.duration,
+        return drive(run_load(scenario, robots=args.robots or 8, duration_s=args.duration,
                                     seed=11 if args.seed is None else args.seed))
     if not 0.0 <= args.loss < 1.0 or args.negotiations < 1:
         raise ValueError("--loss must be in [0, 1) and --negotiations >= 1")
     robots = args.robots or 20
     run_cfg = FaultRun(negotiations=args.negotiations, robots=min(robots, args.negotiations),
                        faults=FaultConfig(loss=args.loss, seed=7 if args.seed is None else args.seed))
-    return asyncio.run(run_faults(scenario, run=run_cfg))
+    return drive(run_faults(scenario, run=run_cfg))
 
 
 def run(args: argparse.Namespace) -> int:

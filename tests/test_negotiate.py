@@ -1,10 +1,10 @@
 """``vispos negotiate``: Fig. 9 and Fig. 10 with rendering agents, and a short load run (8 robots, 2 MODEL-ONLY
 PAs), checked against the ground truth and the models; the figure writers; bad input.
 
-Fig. 10 and the load run go through :mod:`agents.experiments` on a virtual clock
-(:func:`agents.clock.run_virtual`: rendering and the pipelines take no protocol time), so they check what the
-protocol decides, not whether this machine answered in time; ``vispos negotiate --experiment fig10|load`` runs
-them on the real clock and prints the wall-clock figures."""
+Fig. 10 (``vispos negotiate --virtual-clock``) and the load run run on the virtual clock of :mod:`agents.clock`
+(rendering and the pipelines take no protocol time), so they check what the protocol decides, not whether this
+machine answered in time; without ``--virtual-clock`` ``vispos negotiate`` runs them on the real clock, and
+``vispos bench agents`` prints the wall-clock figures."""
 
 from __future__ import annotations
 
@@ -15,8 +15,7 @@ import numpy as np
 import pytest
 
 from agents import clock
-from agents.experiments import run_fig10, run_load
-from agents.world import SceneRenderer
+from agents.experiments import run_load
 from experiments.cli import main
 from experiments.figures.agents import fig9_figure, fig10_figure
 from sim.scenario import load_scenario
@@ -28,6 +27,7 @@ from uncertainty.gaussian import PoseEstimate
 def out(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("negotiate")
     assert main(["negotiate", "--experiment", "fig9", "--out", str(folder)]) == 0
+    assert main(["negotiate", "--experiment", "fig10", "--virtual-clock", "--out", str(folder)]) == 0
     return folder
 
 
@@ -36,19 +36,10 @@ LOAD = {"robots": 8, "duration_s": 3.0, "service_s": 0.05}
 
 @pytest.fixture(scope="module")
 def virtual() -> dict:
-    """Fig. 10 and a 3 s load run on the virtual clock, and the load run's served jobs."""
-    from sim.testbed import Testbed
-
-    scenario = load_scenario()
-    with Testbed(scenario) as testbed:
-        renderer = SceneRenderer(testbed)
-        try:
-            fig10 = clock.run_virtual(run_fig10(scenario, renderer))
-        finally:
-            renderer.close()
+    """A 3 s load run on the virtual clock, and its served jobs."""
     served: list[dict] = []
-    load = clock.run_virtual(run_load(scenario, **LOAD, record=served))
-    return {"fig10": fig10, "load": load, "served": served}
+    load = clock.run_virtual(run_load(load_scenario(), **LOAD, record=served))
+    return {"load": load, "served": served}
 
 
 def read(out: Path, name: str) -> dict:
@@ -80,8 +71,8 @@ def test_fig9_both_strategies(out: Path) -> None:
     assert data["negotiation"]["profile"][:5] == data["first_available"]["profile"][:5]
 
 
-def test_fig10_cooperative_positioning(virtual: dict) -> None:
-    data = virtual["fig10"]
+def test_fig10_cooperative_positioning(out: Path) -> None:
+    data = read(out, "fig10")
     b = data["robot_b"]
     pa_bids = [v["area95_cm2"] for k, v in data["bids"].items() if k.startswith("pa_")]
     assert pa_bids and data["bids"][b]["area95_cm2"] < min(pa_bids)          # the poor PA bids lose
@@ -122,7 +113,7 @@ def test_load_run(virtual: dict) -> None:
         assert s - 1e-9 <= job["took_s"] <= job["t_loc_s"] + (robots - 1) * s + 1e-9
 
 
-def test_figures_are_written(out: Path, virtual: dict, tmp_path: Path) -> None:
+def test_figures_are_written(out: Path, tmp_path: Path) -> None:
     from sim.scenario import load_scenario
 
     class Ctx:
@@ -133,7 +124,7 @@ def test_figures_are_written(out: Path, virtual: dict, tmp_path: Path) -> None:
             return tmp_path / rel
 
     fig9_figure(Ctx, read(out, "fig9"), "fig9.png")
-    fig10_figure(Ctx, virtual["fig10"], "fig10.png")
+    fig10_figure(Ctx, read(out, "fig10"), "fig10.png")
     assert (tmp_path / "fig9.png").stat().st_size > 10_000 and (tmp_path / "fig10.png").stat().st_size > 10_000
 
 
