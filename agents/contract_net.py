@@ -1,4 +1,4 @@
-"""FIPA Contract Net for positioning (paper section 4.2; DESIGN.md section 9): manager and contractor state.
+"""FIPA Contract Net for positioning (paper section 4.2): manager and contractor state.
 
 One negotiation is one conversation (a unique ``conv`` id):
 

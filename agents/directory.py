@@ -1,4 +1,4 @@
-"""Registration, the versioned directory and heartbeats (paper section 4.2; DESIGN.md section 9).
+"""Registration, the versioned directory and heartbeats (paper section 4.2).
 
 "At the start of the system, the address of the operator agent is known to all agents. An agent entering
 the system contacts the OA, sending its symbolic name, type (RA or PA), IP address, and port number. This

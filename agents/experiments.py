@@ -6,7 +6,7 @@ agents share one process (and one :class:`agents.world.SceneRenderer` when they 
 * :func:`run_fig9`: the robot follows the scenario's mission path (:func:`planning.path.find_path`, the other
   robots' footprints as obstacles) at :attr:`Fig9Config.speed_mps`, steering by its estimate (closed loop:
   each chord is turned and driven from the ESTIMATED pose), its true motion drawn from the odometry model
-  (wheel noise ``N(0, k |ds|)``, DESIGN.md 7.2) and its covariance propagated by
+  (wheel noise ``N(0, k |ds|)``, :class:`uncertainty.odometry.OdometryModel`) and its covariance propagated by
   :func:`uncertainty.odometry.propagate_step`. It asks for positioning when its 95 % area exceeds
   :attr:`Fig9Config.request_area95_cm2` (a threshold, not periodic) and at least :attr:`Fig9Config.retry_m`
   after an unsuccessful request. It stands still while positioned (simulated motion time; messages, rendering

@@ -1,4 +1,4 @@
-"""Seeded fault injection on send: loss, duplication, reordering, delay and bit flips (issue 7, "Faults").
+"""Seeded fault injection on send: loss, duplication, reordering, delay and bit flips .
 
 An :class:`agents.transport.Endpoint` opened with ``faults=FaultConfig(...)`` sends every datagram through a
 :class:`FaultyTransport`, which decides its fate with one seeded :class:`random.Random`. Each ``sendto`` draws

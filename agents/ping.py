@@ -1,5 +1,4 @@
-"""``vispos agent ping HOST:PORT``: an authenticated liveness probe of a running agent (issue 7, "Stable
-interfaces").
+"""``vispos agent ping HOST:PORT``: an authenticated liveness probe of a running agent.
 
 The client opens a throw-away :class:`agents.transport.Endpoint`, sends a ``"ping"`` to receiver ``"*"`` (it
 need not know the agent's name) and waits for the ``"pong"`` that every Endpoint answers by itself:

@@ -1,4 +1,4 @@
-"""Body schemas of the agents' messages (DESIGN.md section 9; paper section 4.2).
+"""Body schemas of the agents' messages (paper section 4.2).
 
 Each message type of the wire protocol (:mod:`agents.wire`) has one :class:`Obj` here: its required and
 optional keys and their JSON types. :func:`agents.wire.validate_body` checks every body against it, on send
@@ -80,7 +80,7 @@ _SCHEMAS: dict[str, Obj] = {
     "ping": Obj(),
     "pong": Obj(required={"name": "string", "epoch": "integer", "uptime_s": "number"},
                 optional={"type": "string"}),
-    # FIPA Contract Net (DESIGN.md section 9, paper section 4.2): the manager's call for proposals carries its
+    # FIPA Contract Net (paper section 4.2): the manager's call for proposals carries its
     # pose estimate; a bid carries the predicted covariance C_RA(PA) and T_loc; the result carries the pose.
     "cfp": Obj(required={"task": "string", "pose": POSE, "cov": POSE_COV},
                optional={"topic": "string", "robot": "string", "model": "string"}),  # H5: agents.contract_net

@@ -1,5 +1,5 @@
 """An agent's UDP endpoint: authenticated datagrams, replay window, retransmission, duplicate suppression
-(DESIGN.md section 9; issue 7, "Wire protocol").
+(the agents' communication of paper section 4.2 over UDP).
 
 :class:`Endpoint` owns one UDP socket (SO_RCVBUF raised: loopback drops bursts otherwise). Every datagram
 received goes through, in order:

@@ -1,4 +1,4 @@
-"""The agents' wire protocol: an authenticated, versioned, size-limited envelope (DESIGN.md section 9; issue 7).
+"""The agents' wire protocol: an authenticated, versioned, size-limited envelope.
 
 Pure (no sockets, no asyncio): :mod:`agents.transport` sends and receives what this module encodes.
 
@@ -278,7 +278,7 @@ class _SenderWindow:
 
 
 class ReplayGuard:
-    """Per-sender replay window (DESIGN.md section 9, the IPsec / DTLS sliding-window bitmap): the highest epoch
+    """Per-sender replay window (the IPsec / DTLS sliding-window bitmap): the highest epoch
     seen and which of the last ``window`` seqs of that epoch were seen. A higher epoch (a restarted sender)
     resets the window.
 

@@ -1,5 +1,4 @@
-"""How an agent sees the simulated robots' TRUE poses to render them (issue 7: "how a separate PA process sees
-the current robot poses is yours to design").
+"""How an agent sees the simulated robots' TRUE poses to render them.
 
 Design: the truth travels with the award. In the testbed, a robot agent is also the simulator of its own body:
 it alone knows where its body truly is (its simulated motion with the odometry noise drawn from the model).

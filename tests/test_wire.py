@@ -1,5 +1,5 @@
 """The agents' wire protocol (agents.wire, agents.schema): envelope round trip, authentication before parsing,
-every drop kind, the replay window, deadlines and key files (DESIGN.md section 9; issue 7)."""
+every drop kind, the replay window, deadlines and key files."""
 
 from __future__ import annotations
 

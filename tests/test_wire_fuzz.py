@@ -1,4 +1,4 @@
-"""Fuzzing the wire decoder and a live Endpoint with 10 000 random and mutated datagrams (issue 7, "Faults"):
+"""Fuzzing the wire decoder and a live Endpoint with 10 000 random and mutated datagrams:
 no crash, the handler never called, no state change (replay windows and answer cache), each one counted
 under the kind an independent oracle (agents.wire alone) predicts. Seeded."""
 
