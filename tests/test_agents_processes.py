@@ -26,6 +26,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 BID_WINDOW_S = 1.0
 POSE = "4.7,3.0,0.2"                         # under both overhead cameras
+WAITS: list[tuple[float, float]] = []
+"""(seconds waited, timeout) of every event awaited: printed, so the timeouts' margin is on record."""
 
 
 class Agent:
@@ -45,7 +47,8 @@ class Agent:
                 self.events.put(json.loads(line))
 
     def next(self, predicate=lambda e: True, timeout: float = 30.0) -> dict:
-        end = time.monotonic() + timeout
+        start = time.monotonic()
+        end = start + timeout
         while True:
             remaining = end - time.monotonic()
             if remaining <= 0:
@@ -56,6 +59,7 @@ class Agent:
                 continue
             self.history.append(event)
             if predicate(event):
+                WAITS.append((time.monotonic() - start, timeout))
                 return event
 
     def stderr_tail(self) -> str:
@@ -153,3 +157,4 @@ def test_separate_processes_kill_recover_restart(agents) -> None:
         if agent is pas[victim_cam] or agent.proc.poll() is None:
             assert agent.stop() == 0, agent.stderr_tail()
             assert agent.next(lambda e: e["event"] == "stopped", timeout=5)
+    print("waits (s / timeout s):", ", ".join(f"{w:.2f}/{limit:g}" for w, limit in WAITS))

@@ -1,9 +1,10 @@
 """``vispos negotiate``: Fig. 9 and Fig. 10 with rendering agents, and a short load run (8 robots, 2 MODEL-ONLY
 PAs), checked against the ground truth and the models; the figure writers; bad input.
 
-Fig. 10 (``vispos negotiate --virtual-clock``) and the load run run on the virtual clock of :mod:`agents.clock`
-(rendering and the pipelines take no protocol time), so they check what the protocol decides, not whether this
-machine answered in time; without ``--virtual-clock`` ``vispos negotiate`` runs them on the real clock, and
+Fig. 9, Fig. 10 (``vispos negotiate --virtual-clock``) and the load run run on the virtual clock of
+:mod:`agents.clock` (rendering and the pipelines take no protocol time), so they check what the protocol decides,
+not whether this machine answered in time (on a busy machine's real clock Fig. 9's requests may time out and the
+robot drift on odometry); without ``--virtual-clock`` ``vispos negotiate`` runs them on the real clock, and
 ``vispos bench agents`` prints the wall-clock figures."""
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from uncertainty.gaussian import PoseEstimate
 @pytest.fixture(scope="module")
 def out(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("negotiate")
-    assert main(["negotiate", "--experiment", "fig9", "--out", str(folder)]) == 0
+    assert main(["negotiate", "--experiment", "fig9", "--virtual-clock", "--out", str(folder)]) == 0
     assert main(["negotiate", "--experiment", "fig10", "--virtual-clock", "--out", str(folder)]) == 0
     return folder
 
