@@ -4,7 +4,7 @@ virtual clock makes the protocol's timing independent of how fast (or how loaded
 * :func:`now` is the loop's monotonic time (``loop.time()``; ``time.monotonic()`` outside a loop), the one
   every timeout, retransmission, bid window, result deadline, heartbeat and directory TTL of the agents is
   measured on; :func:`wall` the matching UNIX time (the envelope's ``deadline`` crosses processes, so it is a
-  wall-clock time); :func:`sleep` the loop's ``asyncio.sleep``.
+  wall-clock time). ``asyncio.sleep``, ``asyncio.wait_for`` and ``loop.call_later`` already follow the loop.
 * With an ordinary asyncio loop these are the real clocks (the default: agents in separate processes, the
   ``vispos negotiate`` and ``vispos bench agents`` figures).
 * :class:`VirtualTimeLoop` is an asyncio loop whose clock only moves when the loop has nothing to do: when no
@@ -27,7 +27,7 @@ import time
 from collections.abc import Coroutine
 from typing import Any, TypeVar
 
-__all__ = ["VirtualTimeLoop", "now", "run_virtual", "sleep", "wall"]
+__all__ = ["VirtualTimeLoop", "now", "run_virtual", "wall"]
 
 T = TypeVar("T")
 
@@ -48,11 +48,6 @@ def wall() -> float:
     except RuntimeError:
         return time.time()
     return loop.wall() if isinstance(loop, VirtualTimeLoop) else time.time()
-
-
-async def sleep(seconds: float) -> None:
-    """Wait ``seconds`` on the running loop's clock."""
-    await asyncio.sleep(seconds)
 
 
 class _JumpingSelector(selectors.BaseSelector):
