@@ -15,9 +15,10 @@ over the rounds (the rounds' values beside it):
   retransmitted, latency p50 / p99 (ms), wall time (s);
 - ``load``: :func:`agents.experiments.run_load`, 8 robots and two MODEL-ONLY PAs for ``--load-duration`` s:
   negotiations, completed, latency p50 / p99 (ms), promised T_loc and time taken (s), their correlation;
-- ``recovery``: one robot, two MODEL-ONLY PAs (0.3 s a job, bid window 0.3 s, result grace 0.2 s); the PA that
-  gets the award is crashed (:meth:`agents.directory.MemberAgent.crash`: no deregister) as soon as it has it:
-  seconds from the crash to the re-run's award and to its result.
+- ``recovery``: one robot, two MODEL-ONLY PAs (0.3 s a job, bid window 0.3 s, result grace 0.2 s); the first
+  PA that gets an award (the robot asks again until one does) is crashed as soon as it has it
+  (:meth:`agents.directory.MemberAgent.crash`: no deregister): how its conversation ended, seconds from the
+  crash to the re-run's award and to its result.
 """
 
 from __future__ import annotations
@@ -127,21 +128,28 @@ async def bench_recovery(scenario: Scenario, seed: int) -> dict[str, Any]:
         def on_award(pa: PerceptionAgent) -> Any:
             def notify(event: dict[str, Any]) -> None:
                 if event["event"] == "awarded" and not crashed:
-                    crashed.update(name=pa.name, at=clock.wall(), task=loop.create_task(pa.crash()))
+                    crashed.update(name=pa.name, conv=event["conv"], at=clock.wall(),
+                                   task=loop.create_task(pa.crash()))
             return notify
 
         for pa in pas:
             pa.notify = on_award(pa)
-        outcome = await ra.position()
+        for _ in range(20):                  # on a busy machine a call can end without an award (no bids in time)
+            outcome = await ra.position()
+            if crashed:
+                break
+        else:
+            raise RuntimeError("bench agents: no PA got an award in 20 positioning calls")
         await crashed["task"]
-    second = outcome.attempts[1] if len(outcome.attempts) > 1 else None
-    return {"crashed": crashed["name"], "first_outcome": outcome.attempts[0].outcome, "ok": outcome.ok,
+    k = next(i for i, a in enumerate(outcome.attempts) if a.conv == crashed["conv"])
+    lost, rerun = outcome.attempts[k], outcome.attempts[k + 1] if k + 1 < len(outcome.attempts) else None
+    return {"crashed": crashed["name"], "crashed_outcome": lost.outcome, "ok": outcome.ok,
             "contractor": outcome.contractor,
-            "award_after_crash_s": None if second is None else
-            round(second.started_at + second.bids_closed_s - crashed["at"], 4),
-            "result_after_crash_s": None if second is None or second.result_s is None else
-            round(second.started_at + second.result_s - crashed["at"], 4),
-            "result_deadline_s": round(outcome.attempts[0].proposals[crashed["name"]]["t_loc_s"] * cnp.result_slack
+            "award_after_crash_s": None if rerun is None or rerun.bids_closed_s is None else
+            round(rerun.started_at + rerun.bids_closed_s - crashed["at"], 4),
+            "result_after_crash_s": None if rerun is None or rerun.result_s is None else
+            round(rerun.started_at + rerun.result_s - crashed["at"], 4),
+            "result_deadline_s": round(lost.proposals[crashed["name"]]["t_loc_s"] * cnp.result_slack
                                        + cnp.result_grace_s, 4)}
 
 

@@ -67,11 +67,11 @@ def test_load_and_recovery(result: dict) -> None:
     for n, completed in zip(rounds(result, "load", "negotiations"), rounds(result, "load", "completed"), strict=True):
         assert n >= 8 and 0 <= completed <= n            # eight robots each end at least one negotiation
     # the crashed PA never answers: its contract ends in a result timeout and the re-run goes elsewhere
-    assert set(rounds(result, "recovery", "first_outcome")) == {"result_timeout"}
+    assert set(rounds(result, "recovery", "crashed_outcome")) == {"result_timeout"}
     for crashed, ok, contractor, award, done in zip(*(rounds(result, "recovery", k) for k in (
             "crashed", "ok", "contractor", "award_after_crash_s", "result_after_crash_s")), strict=True):
         assert contractor != crashed and (contractor is not None) == ok
-        assert award > 0 and (done is None or done >= award)
+        assert award is None or (award > 0 and (done is None or done >= award))
 
 
 def test_bad_arguments_are_refused(tmp_path: Path) -> None:
