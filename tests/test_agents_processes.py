@@ -5,7 +5,8 @@ fallback), and the PA restarted (new epoch) on the same port is accepted again. 
 SIGTERM and must exit cleanly.
 
 These processes run on the real clock, so the test asserts only what the protocol decides; its waits are
-generous (20-60 s for events that take about a second). The recovery time after the kill is a wall-clock
+generous: 20-30 s for events that took at most ~2 s beside two CPU hogs, 300 s for a process start (at most
+~20 s there). The recovery time after the kill is a wall-clock
 figure: ``vispos bench agents`` measures it."""
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 BID_WINDOW_S = 1.0
 POSE = "4.7,3.0,0.2"                         # under both overhead cameras
+START_S = 300.0
+"""How long a process may take to start (imports, a PA's testbed): up to 20 s measured beside two CPU hogs."""
 WAITS: list[tuple[float, float]] = []
 """(seconds waited, timeout) of every event awaited: printed, so the timeouts' margin is on record."""
 
@@ -93,13 +96,13 @@ def agents():
 
 def test_separate_processes_kill_recover_restart(agents) -> None:
     oa = agents("oa", "--ttl", "2.0")                # four heartbeat periods of the members
-    oa_addr = "{}:{}".format(*oa.next(lambda e: e["event"] == "started")["address"])
+    oa_addr = "{}:{}".format(*oa.next(lambda e: e["event"] == "started", timeout=START_S)["address"])
     pa_args = ("--oa", oa_addr, "--bid-window", str(BID_WINDOW_S), "--frame-interval", "0.1")
     pas = {cam: agents("pa", "--camera", cam, *pa_args) for cam in ("cam_west", "cam_east")}
-    started = {cam: p.next(lambda e: e["event"] == "started", timeout=60) for cam, p in pas.items()}
+    started = {cam: p.next(lambda e: e["event"] == "started", timeout=START_S) for cam, p in pas.items()}
     ra = agents("ra", "--robot", "labmate", "--pose", POSE, "--oa", oa_addr, "--period", "0.3",
                 "--bid-window", str(BID_WINDOW_S), "--result-grace", "0.3")
-    assert ra.next(lambda e: e["event"] == "started")["tasks"] == ["ovr_loc_passive"]
+    assert ra.next(lambda e: e["event"] == "started", timeout=START_S)["tasks"] == ["ovr_loc_passive"]
     first = ra.next(lambda e: e["event"] == "positioned" and e["ok"], timeout=30)
     assert first["contractor"] in {"pa_cam_west", "pa_cam_east"} and first["error_cm"] < 10.0
 
@@ -147,7 +150,7 @@ def test_separate_processes_kill_recover_restart(agents) -> None:
     # restarted on the same port with a new epoch: accepted and awarded again (it is the better PA here)
     port = str(started[victim_cam]["address"][1])
     pas[victim_cam] = agents("pa", "--camera", victim_cam, "--port", port, *pa_args)
-    again = pas[victim_cam].next(lambda e: e["event"] == "started", timeout=60)
+    again = pas[victim_cam].next(lambda e: e["event"] == "started", timeout=START_S)
     assert again["epoch"] > started[victim_cam]["epoch"]
     back = ra.next(lambda e: e["event"] == "positioned" and e["contractor"] == victim, timeout=30)
     assert back["ok"]
