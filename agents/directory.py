@@ -1,4 +1,4 @@
-"""Registration, the versioned directory and heartbeats (paper section 4.2; DESIGN.md section 9).
+"""Registration, the versioned directory and heartbeats (paper section 4.2).
 
 "At the start of the system, the address of the operator agent is known to all agents. An agent entering
 the system contacts the OA, sending its symbolic name, type (RA or PA), IP address, and port number. This
@@ -23,11 +23,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
+from agents import clock
 from agents.schema import TASKS
 
 __all__ = ["AGENT_TYPES", "TASKS", "AgentInfo", "Directory", "DirectoryView", "MemberAgent", "Membership",
@@ -91,7 +91,7 @@ class Directory:
     """The OA's versioned table of agents with heartbeat expiry (module docstring).
 
     ``ttl_s``: an agent not heard of (register or heartbeat) for longer than this is removed by
-    :meth:`expire`. Times are ``time.monotonic()`` values passed in, so tests can drive the clock.
+    :meth:`expire`. Times are monotonic values (:func:`agents.clock.now`) passed in, so tests can drive the clock.
     """
 
     def __init__(self, ttl_s: float) -> None:
@@ -230,25 +230,30 @@ class Membership:
 
     async def start(self) -> None:
         """Register (retrying until ``register_timeout_s``; TimeoutError then) and start heartbeating."""
-        deadline = time.monotonic() + self.config.register_timeout_s
+        deadline = clock.now() + self.config.register_timeout_s
         while not await self._register():
-            if time.monotonic() >= deadline:
+            if clock.now() >= deadline:
                 raise TimeoutError(f"{self.info.name}: the operator agent at {self.oa[0]}:{self.oa[1]} did not "
                                    f"answer the registration within {self.config.register_timeout_s} s")
         self._task = asyncio.get_running_loop().create_task(self._heartbeats())
 
     async def stop(self) -> None:
         """Stop heartbeating and deregister (best effort: one request exchange)."""
+        registered = self.registered
+        await self.halt()
+        if registered:
+            with contextlib.suppress(TimeoutError, OSError):
+                await self.endpoint.request(self.oa, "deregister", "*", DIRECTORY_CONV, {"reason": "shutdown"},
+                                            timeout=self.config.request_timeout_s)
+
+    async def halt(self) -> None:
+        """Stop heartbeating without deregistering (as a killed process would: the OA expires the member)."""
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
-        if self.registered:
-            with contextlib.suppress(TimeoutError, OSError):
-                await self.endpoint.request(self.oa, "deregister", "*", DIRECTORY_CONV, {"reason": "shutdown"},
-                                            timeout=self.config.request_timeout_s)
-            self.registered = False
+        self.registered = False
 
     def handle(self, env: Any) -> dict[str, Any] | None:
         """A ``directory`` message from the OA: adopt it if newer. Returns the answer body (None: no answer)."""
@@ -326,14 +331,22 @@ class MemberAgent:
         if self.endpoint is not None:
             await self.endpoint.close()
 
+    async def crash(self) -> None:
+        """Stop at once as a killed process would: heartbeats and socket gone, no deregister (the OA expires the
+        agent after its TTL; its peers' requests go unanswered). :meth:`close` afterwards does nothing more."""
+        if self.membership is not None:
+            await self.membership.halt()
+        if self.endpoint is not None:
+            await self.endpoint.close()
+
     async def wait_for(self, task: str, count: int = 1, timeout: float = 10.0, poll_s: float = 0.02) -> list[AgentInfo]:
         """Wait until the directory lists ``count`` agents (other than this one) offering ``task``."""
-        end = time.monotonic() + timeout
+        end = clock.now() + timeout
         while True:
             found = self.view.able(task, exclude=[self.name])
             if len(found) >= count:
                 return found
-            if time.monotonic() >= end:
+            if clock.now() >= end:
                 raise TimeoutError(f"{self.name}: the directory lists {len(found)} agent(s) offering {task}, "
                                    f"wanted {count}, after {timeout} s")
             await asyncio.sleep(poll_s)

@@ -1,4 +1,4 @@
-"""The agents' wire protocol: an authenticated, versioned, size-limited envelope (DESIGN.md section 9; issue 7).
+"""The agents' wire protocol: an authenticated, versioned, size-limited envelope.
 
 Pure (no sockets, no asyncio): :mod:`agents.transport` sends and receives what this module encodes.
 
@@ -26,12 +26,12 @@ import json
 import math
 import re
 import struct
-import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents import clock
 from agents.schema import BODY_SCHEMAS, ArrayOf, Obj, Spec
 
 __all__ = ["DEV_KEY", "DROP_KINDS", "HEADER_SIZE", "MAGIC", "MAX_DATAGRAM", "MAX_NAME", "MESSAGE_TYPES",
@@ -264,8 +264,8 @@ def decode(data: bytes, key: bytes) -> Envelope:
 
 def check_deadline(env: Envelope, now: float | None = None) -> None:
     """Raise ``WireError("expired")`` if ``env`` has a deadline (UNIX time, s) that is before ``now``
-    (default ``time.time()``: deadlines cross processes, so they are wall-clock times)."""
-    if env.deadline and env.deadline < (time.time() if now is None else now):
+    (default :func:`agents.clock.wall`: deadlines cross processes, so they are wall-clock times)."""
+    if env.deadline and env.deadline < (clock.wall() if now is None else now):
         raise WireError("expired", f"{env.type} from {env.sender}: deadline {env.deadline:.3f} has passed")
 
 
@@ -278,7 +278,7 @@ class _SenderWindow:
 
 
 class ReplayGuard:
-    """Per-sender replay window (DESIGN.md section 9, the IPsec / DTLS sliding-window bitmap): the highest epoch
+    """Per-sender replay window (the IPsec / DTLS sliding-window bitmap): the highest epoch
     seen and which of the last ``window`` seqs of that epoch were seen. A higher epoch (a restarted sender)
     resets the window.
 
