@@ -63,6 +63,19 @@ def test_shared_errors_widen_the_clustered_band():
     assert chi - clo > 2 * (hi - lo)
 
 
+def test_one_installation_far_outside_its_model_makes_the_mean_inconclusive():
+    """An installation whose systematic error is 100x its covariance (a calibration that failed silently) widens
+    the clustered band down to zero: its mean can be neither consistent nor optimistic."""
+    recs = _records(np.random.default_rng(4))
+    for r in recs:
+        if r["installation"] == 3:
+            r["error"] = (100.0 * np.asarray(r["error"])).tolist()
+    s = level_summary(recs)
+    for level in ("systematic", "total"):
+        assert s[level]["band_clustered"][0] <= 0.0
+        assert s[level]["verdict"] == "inconclusive" and not s[level]["met"]
+
+
 def test_variance_factors_of_a_conservative_model():
     f = variance_factors(_records(np.random.default_rng(4)), "pred_cov")
     lo, hi = f["frame"]["interval"]

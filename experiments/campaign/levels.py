@@ -12,7 +12,8 @@ reported them, or the model's prediction at the true pose, ``pred_frame`` + ``pr
 * **systematic**: each group's mean error against ``C_sys + C_frame / N_g``; the mean NEES over the K M
   groups, with the band of independent groups (``chi2(n K M) / (K M)``) and the clustered band
   (:func:`uncertainty.consistency.cluster_band` over installations: the poses of one installation share its
-  errors, so they are not independent), which is the one the verdict uses.
+  errors, so they are not independent), which is the one the verdict uses; a mean inside a band that reaches down to zero is
+  "inconclusive", not consistent (the installations disagree too much for their mean to be tested).
 * **total** (what a user sees from one fix): the first Gaussian trial of each group against its ``cov``; mean
   NEES with both bands, and the fraction of truths inside the 95 % ellipse with its Clopper-Pearson interval
   (over K M fixes, taken as independent).
@@ -165,6 +166,8 @@ def _mean_level(items: Sequence[tuple[int, float]]) -> dict[str, Any]:
     clustered = cluster_band(v, np.asarray(clusters), float(N_DIM))
     mean = float(v.mean())
     verdict = _band_verdict(mean, clustered if clustered is not None else band)
+    if verdict == "consistent" and clustered is not None and clustered[0] <= 0.0:
+        verdict = "inconclusive"            # the installations disagree too much for their mean to be tested
     return {"n": int(v.size), "mean_nees": mean, "band": list(band),
             "band_clustered": None if clustered is None else list(clustered), "verdict": verdict,
             "met": verdict == "consistent", "installations": len(set(clusters))}

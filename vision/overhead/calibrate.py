@@ -68,7 +68,7 @@ from scipy.spatial import cKDTree
 
 from uncertainty.overhead import RADIUS_NORM, untilt
 from uncertainty.overhead_errors import CalibrationErrors
-from vision.overhead.calibration import OverheadCalibration, PrimaryMaps
+from vision.overhead.calibration import CalibrationError, OverheadCalibration, PrimaryMaps
 
 __all__ = [
     "DEFAULT_TERMS",
@@ -77,6 +77,7 @@ __all__ = [
     "Dots",
     "LensFit",
     "add_mount_maps",
+    "check_pairing",
     "detect_dots",
     "detect_dots_full",
     "disc_centroid_offset",
@@ -104,7 +105,13 @@ SIGMA_FLOOR_PX = 0.02
 MAP_POWERS = (1, 2, 3)
 """Even powers rho^(2k) of the radial and tangential variance polynomials (plus a shared constant)."""
 OUTLIER_SIGMA = 5.0
-ALIGN_MAX_PX = 12.0
+ALIGN_MAX_PX = 24.0
+"""Largest common image shift the pairing absorbs before any dot is paired (pixels): twice the lab's 3-sigma
+principal-point tolerance (12 px), which a 3-sigma mount tilt (1.5 deg, ~4 px) adds to."""
+MIN_MATCHED_FRACTION = 0.9
+"""Fewest detected dots, as a fraction, that the pairing must give a pattern point for a calibration to be
+accepted: a pairing that lost its way pairs far fewer (435 of 915, fitted to 1.75 px RMS, seen from a 70 px
+start radius with a 4 % focal error beside a 12 px principal-point offset)."""
 SOFT_L1_PX = 0.3
 MIN_OUTLIER_PX = 0.5
 
@@ -644,6 +651,16 @@ def _mutual_nearest(det: np.ndarray, pred: np.ndarray, gate: np.ndarray) -> np.n
     return np.column_stack([np.flatnonzero(good), pidx[nearest[good]]])
 
 
+def check_pairing(detected: int, matched: int, what: str) -> None:
+    """Raise :class:`CalibrationError` when fewer than :data:`MIN_MATCHED_FRACTION` of the ``detected`` dots of
+    ``what`` (a camera, an image) were paired with the pattern: the calibration would be fitted to a wrong
+    pairing."""
+    if detected == 0 or matched < MIN_MATCHED_FRACTION * detected:
+        raise CalibrationError(f"{what}: only {matched} of {detected} detected calibration dots were paired with "
+                               f"the pattern (need {MIN_MATCHED_FRACTION:.0%}): the camera is farther from its "
+                               "nominal design than the pairing can follow, or the pattern is not in view")
+
+
 def _spacing(pred: np.ndarray) -> np.ndarray:
     """Distance from each predicted dot to its nearest predicted neighbour (NaN where not predicted)."""
     ok = np.all(np.isfinite(pred), axis=1)
@@ -685,7 +702,7 @@ def _align_translation(geo: _Geometry, uv: np.ndarray, world: np.ndarray, radius
 
 
 def match_dots(uv: np.ndarray, world_points: np.ndarray, initial: OverheadCalibration, *, gate: float = 0.4,
-               start_radius: float = 70.0, growth: float = 1.3, n_terms: int = DEFAULT_TERMS,
+               start_radius: float = 35.0, growth: float = 1.3, n_terms: int = DEFAULT_TERMS,
                refit: bool = True) -> np.ndarray:
     """Pairs (m, 2) of indices [detection, world point] of the detections ``uv`` (n, 2) and the
     pattern's world points (k, 3), starting from ``initial`` (the nominal camera, or a calibration).
@@ -698,7 +715,10 @@ def match_dots(uv: np.ndarray, world_points: np.ndarray, initial: OverheadCalibr
     to the pairs (1 free polynomial term at first, up to ``n_terms`` as the radius grows; the initial
     model's higher terms are kept meanwhile), the radius grows by ``growth``, and so on until every detection
     is inside the radius and the pairs no longer change. ``refit=False`` pairs once with ``initial``
-    as it is. The refits only serve the pairing.
+    as it is. The refits only serve the pairing. The start radius is small (35 px, a few rings of dots) so that
+    a focal length and a yaw within the tolerances (a few per cent, a degree or two) move the first dots by
+    less than the gate; from 70 px a 4 % focal error beside a 12 px principal-point offset paired half the
+    dots wrongly.
     """
     uv = np.asarray(uv, dtype=float).reshape(-1, 2)
     world = np.asarray(world_points, dtype=float).reshape(-1, 3)
