@@ -12,8 +12,9 @@ reported them, or the model's prediction at the true pose, ``pred_frame`` + ``pr
 * **systematic**: each group's mean error against ``C_sys + C_frame / N_g``; the mean NEES over the K M
   groups, with the band of independent groups (``chi2(n K M) / (K M)``) and the clustered band
   (:func:`uncertainty.consistency.cluster_band` over installations: the poses of one installation share its
-  errors, so they are not independent), which is the one the verdict uses; a mean inside a band that reaches down to zero is
-  "inconclusive", not consistent (the installations disagree too much for their mean to be tested).
+  errors, so they are not independent), which is the one the verdict uses; a mean inside a band that
+  reaches down to zero is "inconclusive", not consistent (the installations disagree too much for their
+  mean to be tested).
 * **total** (what a user sees from one fix): the first Gaussian trial of each group against its ``cov``; mean
   NEES with both bands, and the fraction of truths inside the 95 % ellipse with its Clopper-Pearson interval
   (over K M fixes, taken as independent).
