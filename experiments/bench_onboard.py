@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from experiments.campaign import landmark_trials
-from experiments.campaign.runner import WorkerState
+from experiments.campaign.runner import CampaignSpec, WorkerState, installation_of
 from experiments.progress import progress
 from sim.scenario import Scenario
 
@@ -52,12 +52,14 @@ def bench_onboard(scenario: Scenario, poses: int = POSES, seed: int = 0) -> dict
     entries = landmark_trials.design_poses(scenario, poses, np.random.default_rng(seed))
     frames: dict[str, list[float]] = {key: [] for key in variants}
     trials: dict[str, list[float]] = {"scenario": [], "former": []}
-    beds = {key: Testbed(sc) for key, sc in variants.items()}
+    installations = {key: installation_of(sc, seed, None) for key, sc in variants.items()}
+    beds = {key: Testbed(inst.truth) for key, inst in installations.items()}
     try:
-        states = {key: WorkerState(sc, beds[key]) for key, sc in variants.items()}
+        states = {key: WorkerState(sc, installations[key], beds[key]) for key, sc in variants.items()}
         robot = scenario.robot().name
+        context = {"estimator": CampaignSpec("landmark").estimator}     # the landmark campaign's default
         for state in states.values():                      # warm-up, untimed
-            landmark_trials.run_trial(state, entries[0], 0, seed)
+            landmark_trials.run_trial(state, entries[0], 0, seed, context)
         for entry in progress(entries, desc="bench on-board", unit="pose"):
             for key, tb in beds.items():
                 tb.place(robot, np.asarray(entry["nominal"], dtype=float))
@@ -66,7 +68,7 @@ def bench_onboard(scenario: Scenario, poses: int = POSES, seed: int = 0) -> dict
                 frames[key].append(time.perf_counter() - t0)
             for key, state in (("scenario", states["regions"]), ("former", states["former"])):
                 t0 = time.perf_counter()
-                landmark_trials.run_trial(state, entry, 1, seed)
+                landmark_trials.run_trial(state, entry, 1, seed, context)
                 trials[key].append(time.perf_counter() - t0)
     finally:
         for tb in beds.values():
