@@ -104,7 +104,7 @@ def read_frame(path: str | Path) -> np.ndarray:
 def load_calibration(scenario: Any, camera: str, path: str | None) -> Any:
     """The calibration to use: the file ``path`` (checked to be for ``camera``), else the shipped default
     ``vision.overhead.calibration.default_calibration(scenario, camera)``; ValueError when there is none."""
-    from vision.overhead.calibration import CalibrationError, OverheadCalibration
+    from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 
     missing = (f"no calibration for camera {camera} of scenario {scenario.name}: run vispos calibrate overhead "
                f"--camera {camera}")
@@ -113,22 +113,12 @@ def load_calibration(scenario: Any, camera: str, path: str | None) -> Any:
         if calib.camera != camera:
             raise ValueError(f"calibration {path} is for camera {calib.camera!r}, not {camera!r}")
         return calib
-    import vision.overhead.calibration as calibration_module
-
-    default = getattr(calibration_module, "default_calibration", None)
-    if default is None:
-        raise ValueError(missing)
     try:
-        calib = default(scenario, camera)
-    except FileNotFoundError:
-        raise ValueError(f"{missing} (or give --calibration FILE)") from None
+        return default_calibration(scenario, camera)
     except CalibrationError as exc:
         if str(exc).startswith("no shipped calibration"):
             raise ValueError(f"{missing} (or give --calibration FILE)") from None
         raise                           # a shipped file that is unreadable or for another camera: says which
-    if calib is None:
-        raise ValueError(missing)
-    return calib
 
 
 def _check_prior(prior: list[float] | None) -> list[float] | None:

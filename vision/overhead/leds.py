@@ -781,13 +781,16 @@ class _PointOps:
     """Point-wise calibration look-ups of the pipeline (project_world, calibrated, primary_cov) on a
     tabulated twin of the calibration (:class:`uncertainty.overhead.FastCalibration`: same model and maps,
     no Newton iterations, reads only the maps it needs) -- a tenth of a millisecond per frame pair matters
-    against the 1 ms ROI goal -- plus the image-circle mask."""
+    against the 1 ms ROI goal -- plus the image-circle mask. A calibration that cannot be tabulated (theta(r)
+    not increasing from the image centre, a non-positive focal_c or r_max) is refused with a ValueError
+    naming it: the pipeline has no slower path."""
 
     def __init__(self, calib: OverheadCalibration) -> None:
         try:
-            self.fast: Any = FastCalibration.from_calibration(calib)
-        except (ValueError, AttributeError, TypeError):   # an unusual calibration: use it as it is
-            self.fast = calib
+            self.fast = FastCalibration.from_calibration(calib)
+        except ValueError as exc:
+            raise ValueError(f"calibration of camera {calib.camera!r} (scenario {calib.scenario!r}) cannot be "
+                             f"tabulated for the LED pipeline: {exc}") from exc
         self.calib = calib
         W, H = (int(v) for v in calib.image_size)
         u = np.arange(W, dtype=np.float64) - float(calib.center[0])
