@@ -1,12 +1,21 @@
-"""Shared fixtures: the default scenario's TOML text, with and without its tolerances, and a checked text edit."""
+"""Shared fixtures, built once per test run: the default scenario (its TOML text, with and without its
+tolerances, and the loaded lab), one PyBullet testbed of the lab handed to each module in its start state,
+the shipped overhead calibrations as the command line loads them, and a checked text edit.
+
+Tests marked ``slow`` (registered in pyproject.toml) are left out by ``make test-fast``; ``make test`` runs all.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
+import numpy as np
 import pytest
 
-from sim.scenario import default_scenario_path
+from experiments.detect_cmd import load_calibration
+from sim.scenario import Scenario, default_scenario_path, load_scenario
+from sim.testbed import Testbed
+from vision.overhead.calibration import OverheadCalibration
 
 TOLERANCES_START = "\n# How a lab built from this drawing"
 """Where the default scenario's [tolerances] tables (its last) begin."""
@@ -34,3 +43,40 @@ def design_text(lab_text: str) -> str:
 def edit() -> Callable[[str, str, str], str]:
     """``edit(text, old, new)``: ``text`` with the first ``old`` replaced by ``new`` (which must be there)."""
     return _edited
+
+
+@pytest.fixture(scope="session")
+def lab() -> Scenario:
+    """The default scenario (frozen: safe to share)."""
+    return load_scenario()
+
+
+@pytest.fixture(scope="session")
+def _lab_testbed_session(lab: Scenario) -> Iterator[tuple[Testbed, dict[str, tuple[np.ndarray, np.ndarray]]]]:
+    """The one testbed of the lab, with every robot's start pose and LED state."""
+    with Testbed(lab) as tb:
+        start = {name: (body.pose.copy(), body.leds_on.copy()) for name, body in tb.world.robots.items()}
+        yield tb, start
+
+
+def _restore(tb: Testbed, start: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    for name, (pose, leds) in start.items():
+        tb.place(name, pose)
+        tb.leds(name, list(leds))
+
+
+@pytest.fixture(scope="module")
+def lab_testbed(_lab_testbed_session: tuple[Testbed, dict[str, tuple[np.ndarray, np.ndarray]]]) -> Iterator[Testbed]:
+    """The lab's testbed, every robot at its start pose with its LEDs as built, for one module (which places
+    what it renders); put back so after the module."""
+    tb, start = _lab_testbed_session
+    _restore(tb, start)
+    yield tb
+    _restore(tb, start)
+
+
+@pytest.fixture(scope="session")
+def shipped_calibrations(lab: Scenario) -> dict[str, OverheadCalibration]:
+    """Camera name -> the calibration shipped in assets/calibration/lab/, loaded as ``vispos detect leds`` loads
+    it without ``--calibration``."""
+    return {cam.name: load_calibration(lab, cam.name, None) for cam in lab.cameras}

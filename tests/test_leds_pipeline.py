@@ -1,13 +1,14 @@
 """The overhead LED pipeline (vision.overhead.leds, paper 2.1 and 3.2) on rendered pairs of the default scenario.
 
-Robot ``labmate`` under ``cam_west`` (equisolid, sensor effects on, fixed seeds). The pipeline reads a
-calibration, never the simulator's lens: here a test fixture fits the calibration's odd polynomial theta(r) to
-samples of the TRUE lens (test code may read the truth), with simple primary maps (sigma growing with the
-correction's radial stretch), until the shipped calibrations exist.
+Robot ``labmate`` under ``cam_west`` (equisolid, sensor effects on, fixed seeds). The pipeline reads the
+calibration shipped in assets/calibration/lab/, loaded as ``vispos detect leds`` loads it (the shared
+``shipped_calibrations`` fixture), never the simulator's lens; the prior it is given is the truth plus the
+campaigns' odometry noise (experiments.overhead_eval.PRIOR_SIGMA: 5 cm, 5 cm, 10 deg), seeded per test.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -17,12 +18,11 @@ import numpy as np
 import pytest
 
 from experiments import cli
+from experiments.overhead_eval import PRIOR_SIGMA, sample_prior
 from sim import testbed
-from sim.fisheye import true_projection
-from sim.scenario import load_scenario
 from sim.sensor import CleanFrame, sense_pair
+from uncertainty.overhead import FastCalibration
 from vision.overhead import leds as L  # noqa: N812
-from vision.overhead.calibration import OverheadCalibration, PrimaryMaps
 
 ROBOT = "labmate"
 OTHER = "labmate_b"            # starts at (4.0, 4.5), in view of cam_west
@@ -30,54 +30,34 @@ CAMERA = "cam_west"
 SEED = 20240611
 NEAR_AXIS = [(2.75, 3.1, 0.4), (2.3, 2.6, -1.2), (3.1, 3.4, 2.6), (2.6, 3.0, 1.0)]   # LEDs within ~15 deg
 POSE = (3.3, 2.2, -2.0)                                                                # ~20 deg off axis
+FAR_POSE = (8.848858, 5.406886, -0.346652)              # 69 deg off axis, an LED at 70 deg (r_max 72.2 deg)
 JSON_KEYS = {"ok", "pose", "cov", "area95_cm2", "leds_matched", "reason", "diagnostics"}
 
 
-def fitted_calibration(scenario, camera: str, n_coeffs: int = 5, max_deg: float = 84.0) -> OverheadCalibration:
-    """A calibration fitted to the TRUE lens (test code only): least-squares odd polynomial theta(r) on
-    samples of the lens, its principal point and the camera pose; sigma maps 0.15 raw px (fish-eye) and
-    0.075 raw px (mount) times the correction's radial stretch, valid within r_max."""
-    cam = scenario.camera(camera)
-    proj = true_projection(cam)
-    pitch = proj.pixel_pitch[0]
-    r_max = float(proj.lens.radius(math.radians(max_deg)) / pitch)
-    r = np.linspace(0.0, r_max, 400)
-    scale = np.array([r_max ** (2 * k + 1) for k in range(n_coeffs)])
-    A = np.stack([r ** (2 * k + 1) for k in range(n_coeffs)], axis=1) / scale
-    coeffs = tuple(np.linalg.lstsq(A, proj.lens.theta(r * pitch), rcond=None)[0] / scale)
-    focal_c = proj.lens.focal / pitch
-    W, H = cam.resolution
-    gu, gv = np.linspace(0, W - 1, 33), np.linspace(0, H - 1, 25)
-    U, V = np.meshgrid(gu, gv)
-    rr = np.minimum(np.hypot(U - proj.principal_point[0], V - proj.principal_point[1]), r_max)
-    theta = sum(a * rr ** (2 * k + 1) for k, a in enumerate(coeffs))
-    dtheta = sum((2 * k + 1) * a * rr ** (2 * k) for k, a in enumerate(coeffs))
-    sig = 0.15 * focal_c * dtheta / np.cos(theta) ** 2
-    valid = np.hypot(U - proj.principal_point[0], V - proj.principal_point[1]) <= r_max
-    maps = PrimaryMaps(gu, gv, sig, sig, 0.5 * sig, 0.5 * sig, valid)
-    return OverheadCalibration(scenario.name, camera, (W, H), tuple(proj.principal_point), coeffs, r_max, focal_c,
-                               tuple(cam.position), float(cam.yaw), maps, {"source": "test fixture"})
+def prior_of(pose, seed: int) -> np.ndarray:
+    """The prior a positioning request carries: ``pose`` plus the campaigns' odometry noise, seeded."""
+    return sample_prior(np.asarray(pose, dtype=float), np.random.default_rng(seed), PRIOR_SIGMA)
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return load_scenario()
+def calib(shipped_calibrations):
+    return shipped_calibrations[CAMERA]
 
 
 @pytest.fixture(scope="module")
-def calib(scenario):
-    return fitted_calibration(scenario, CAMERA)
+def layout(lab):
+    return lab.robot(ROBOT).leds
 
 
 @pytest.fixture(scope="module")
-def layout(scenario):
-    return scenario.robot(ROBOT).leds
+def bed(lab_testbed):
+    return lab_testbed
 
 
 @pytest.fixture(scope="module")
-def bed(scenario):
-    with testbed.Testbed(scenario) as tb:
-        yield tb
+def prior():
+    """The prior of POSE used throughout (2.8 cm and 1.5 deg off the truth)."""
+    return prior_of(POSE, SEED)
 
 
 def render_pair(tb: testbed.Testbed, pose, seed: int, on_leds=True, blink=(ROBOT,), steady=()) -> tuple:
@@ -126,7 +106,7 @@ def test_near_axis_pose_error_and_four_led_fusion(bed, calib, layout):
     worst_xy = worst_th = 0.0
     for k, pose in enumerate(NEAR_AXIS):
         on, off = render_pair(bed, pose, SEED + k)
-        res = L.locate_robot(on, off, calib, layout, prior=pose)
+        res = L.locate_robot(on, off, calib, layout, prior=prior_of(pose, SEED + k))
         e_xy, e_th = errors(res, pose)
         worst_xy, worst_th = max(worst_xy, e_xy), max(worst_th, e_th)
         assert res.leds_matched == (0, 1, 2, 3) and res.reason is None
@@ -136,12 +116,12 @@ def test_near_axis_pose_error_and_four_led_fusion(bed, calib, layout):
         # eq. 23: the fused 4-LED estimate is tighter than either diagonal alone
         assert res.area95_cm2 < min(d["diagonal_area95_cm2"])
         assert np.allclose(res.cov, res.cov.T) and np.all(np.linalg.eigvalsh(res.cov) > 0)
-    # measured: worst 1.0 mm and 0.23 deg over these four poses and seeds (area95 0.34-0.39 cm2 fused,
-    # 0.68-0.78 cm2 per diagonal with the fixture's maps)
-    assert worst_xy < 0.01 and worst_th < 0.5
+    # measured: worst 0.38 mm and 0.050 deg over these four poses, seeds and priors (area95 0.003 cm2 fused,
+    # 0.004-0.005 cm2 per diagonal: the shipped calibration's per-frame centroid noise)
+    assert worst_xy < 0.0012 and worst_th < 0.15
 
 
-def test_steps_are_exposed_and_consistent(pose_pair, calib, layout):
+def test_steps_are_exposed_and_consistent(pose_pair, calib, layout, prior):
     on, off = pose_pair
     f_on, f_off = L.homomorphic_filter(on, 5.0), L.homomorphic_filter(off, 5.0)
     assert f_on.dtype == np.float32 and f_on.shape == on.shape
@@ -158,18 +138,18 @@ def test_steps_are_exposed_and_consistent(pose_pair, calib, layout):
     assert len(search.triangles) == 4 and len(search.patterns) == 1 and not search.patterns[0].ambiguous
     # the options: automatic threshold, unweighted centroids (eq. 2 exactly)
     for cfg in (L.LedPipelineConfig(threshold="auto"), L.LedPipelineConfig(centroid="binary")):
-        res = L.locate_robot(on, off, calib, layout, prior=POSE, config=cfg)
-        assert errors(res, POSE)[0] < 0.01 and res.leds_matched == (0, 1, 2, 3)
+        res = L.locate_robot(on, off, calib, layout, prior=prior, config=cfg)
+        assert errors(res, POSE)[0] < 0.0035 and res.leds_matched == (0, 1, 2, 3)   # measured 0.62 / 1.13 mm
 
 
 # ------------------------------------------------------------------------------------------ occlusion
-def test_three_leds_give_a_pose_and_two_give_a_clear_reason(bed, calib, layout):
+def test_three_leds_give_a_pose_and_two_give_a_clear_reason(bed, calib, layout, prior):
     on, off = render_pair(bed, POSE, SEED + 10, on_leds=[True, True, True, False])
-    res = L.locate_robot(on, off, calib, layout, prior=POSE)
+    res = L.locate_robot(on, off, calib, layout, prior=prior)
     e_xy, e_th = errors(res, POSE)
     assert res.leds_matched == (0, 1, 2) and len(res.diagnostics["triangles_used"]) == 1
     assert res.diagnostics["diagonals"] == [[2, 0]]
-    assert e_xy < 0.01 and e_th < 0.5                             # measured 2.5 mm, 0.01 deg
+    assert e_xy < 0.0025 and e_th < 0.1                           # measured 0.77 mm, 0.034 deg
     # a reflection where LED 1 mirrored across the diagonal 0-2 would be: a second right-angled triangle on the
     # same hypotenuse that fits as well -- two candidate rectangles for one robot, reported as ambiguous
     world = robot_leds(layout, POSE)
@@ -179,16 +159,16 @@ def test_three_leds_give_a_pose_and_two_give_a_clear_reason(bed, calib, layout):
     u, v = calib.project_world(np.array([*mirror, layout.height])).round().astype(int)
     spotted = on.copy()
     spotted[v - 1:v + 2, u - 1:u + 2] = 255
-    res = L.locate_robot(spotted, off, calib, layout, prior=POSE)
+    res = L.locate_robot(spotted, off, calib, layout, prior=prior)
     assert res.reason == "ambiguous" and res.diagnostics["clusters_kept"] == 4
     on, off = render_pair(bed, POSE, SEED + 11, on_leds=[True, False, True, False])
-    res = L.locate_robot(on, off, calib, layout, prior=POSE)
+    res = L.locate_robot(on, off, calib, layout, prior=prior)
     assert not res.ok and res.reason == "too_few_leds" and res.pose is None and res.cov is None
 
 
-def test_spurious_blobs_are_rejected(pose_pair, calib, layout):
+def test_spurious_blobs_are_rejected(pose_pair, calib, layout, prior):
     on, off = pose_pair
-    clean = L.locate_robot(on, off, calib, layout, prior=POSE)
+    clean = L.locate_robot(on, off, calib, layout, prior=prior)
     uv = np.array(clean.diagnostics["centres_raw"])
     spotted = on.copy()
     # a LED-sized reflection at the middle of the robot (kept by pruning, rejected by the pattern search) and a
@@ -197,7 +177,7 @@ def test_spurious_blobs_are_rejected(pose_pair, calib, layout):
     u, v = uv.mean(axis=0).round().astype(int)
     cv2.circle(spotted, (int(u), int(v)), 1, 255, -1)
     cv2.circle(spotted, (200, 250), 15, 255, -1)
-    res = L.locate_robot(spotted, off, calib, layout, prior=POSE)
+    res = L.locate_robot(spotted, off, calib, layout, prior=prior)
     assert res.ok and res.leds_matched == (0, 1, 2, 3)
     d = res.diagnostics
     assert d["clusters_found"] > d["clusters_kept"] > 5
@@ -211,20 +191,20 @@ def test_spurious_blobs_are_rejected(pose_pair, calib, layout):
 
 
 # ------------------------------------------------------------------------------------------ two robots
-def test_two_robots_in_view(bed, calib, layout, scenario):
-    other = np.asarray(scenario.robot(OTHER).start)
+def test_two_robots_in_view(bed, calib, layout, lab, prior):
+    other = np.asarray(lab.robot(OTHER).start)
     # the other robot's LEDs on in both frames: the difference image shows only the blinking robot
     on, off = render_pair(bed, POSE, SEED + 20, steady=(OTHER,))
-    res = L.locate_robot(on, off, calib, layout, prior=POSE)
-    assert res.ok and res.diagnostics["rectangles"] == 1 and errors(res, POSE)[0] < 0.01
+    res = L.locate_robot(on, off, calib, layout, prior=prior)
+    assert res.ok and res.diagnostics["rectangles"] == 1 and errors(res, POSE)[0] < 0.0015    # measured 0.46 mm
     # both blink: two rectangles; the prior picks the robot; without a prior it is ambiguous
     on, off = render_pair(bed, POSE, SEED + 21, blink=(ROBOT, OTHER))
-    mine = L.locate_robot(on, off, calib, layout, prior=POSE)
-    assert mine.diagnostics["rectangles"] == 2 and errors(mine, POSE)[0] < 0.01
+    mine = L.locate_robot(on, off, calib, layout, prior=prior)
+    assert mine.diagnostics["rectangles"] == 2 and errors(mine, POSE)[0] < 0.0015          # measured 0.45 mm
     centres = np.array(mine.diagnostics["rectangle_centres"])
-    assert np.sort(np.hypot(*(centres - other[:2]).T))[0] < 0.01
-    theirs = L.locate_robot(on, off, calib, scenario.robot(OTHER).leds, prior=other + np.array([0.1, -0.1, 0.3]))
-    assert errors(theirs, other)[0] < 0.01
+    assert np.sort(np.hypot(*(centres - other[:2]).T))[0] < 0.0035                          # measured 1.05 mm
+    theirs = L.locate_robot(on, off, calib, lab.robot(OTHER).leds, prior=prior_of(other, SEED + 22))
+    assert errors(theirs, other)[0] < 0.0035                                                # measured 1.11 mm
     assert L.locate_robot(on, off, calib, layout).reason == "ambiguous"
 
 
@@ -232,31 +212,33 @@ def test_two_robots_in_view(bed, calib, layout, scenario):
 def test_pi_ambiguity_resolved_by_the_prior(pose_pair, calib, layout):
     on, off = pose_pair
     truth = np.asarray(POSE)
+    # measured: 0.62 mm and 0.0064 deg from the truth (or from the truth turned by pi) for every prior here
     for off_deg in (0.0, 55.0, -55.0):
         res = L.locate_robot(on, off, calib, layout, prior=truth + np.array([0.05, -0.05, math.radians(off_deg)]))
-        assert errors(res, POSE)[1] < 0.5
+        assert errors(res, POSE)[1] < 0.02
     flipped = L.locate_robot(on, off, calib, layout, prior=truth + np.array([0.0, 0.0, math.radians(170.0)]))
     e_xy, e_th = errors(flipped, POSE)
-    assert e_xy < 0.01 and abs(e_th - 180.0) < 0.5
+    assert e_xy < 0.002 and abs(e_th - 180.0) < 0.02
     assert flipped.leds_matched == (0, 1, 2, 3)
     perpendicular = L.locate_robot(on, off, calib, layout, prior=truth + np.array([0.0, 0.0, math.radians(89.5)]))
     assert perpendicular.reason == "ambiguous"
     assert L.locate_robot(on, off, calib, layout).reason == "ambiguous"
     forced = L.locate_robot(on, off, calib, layout, config=L.LedPipelineConfig(force_without_prior=True))
     assert forced.ok and abs(forced.pose[2]) <= math.pi / 2 and "forced" in forced.diagnostics["note"]
-    assert abs(math.remainder(forced.pose[2] - truth[2], math.pi)) < math.radians(0.5)
+    assert abs(math.remainder(forced.pose[2] - truth[2], math.pi)) < math.radians(0.02)
 
 
 # ------------------------------------------------------------------------------------------ ROI
-def test_roi_result_equals_full_frame(pose_pair, calib, layout):
+def test_roi_result_equals_full_frame(pose_pair, calib, layout, prior):
     on, off = pose_pair
     cfg = L.LedPipelineConfig()
-    full = L.locate_robot(on, off, calib, layout, prior=POSE)
-    roi = L.roi_for_prior(calib, POSE, layout, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
+    full = L.locate_robot(on, off, calib, layout, prior=prior)
+    roi = L.roi_for_prior(calib, prior, layout, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
     u0, v0, w, h = roi
     assert w <= 128 and h <= 128
-    cropped = L.locate_robot(on[v0:v0 + h, u0:u0 + w], off[v0:v0 + h, u0:u0 + w], calib, layout, prior=POSE, roi=roi)
-    whole = L.locate_robot(on, off, calib, layout, prior=POSE, roi=roi)          # whole frames, cropped inside
+    cropped = L.locate_robot(on[v0:v0 + h, u0:u0 + w], off[v0:v0 + h, u0:u0 + w], calib, layout, prior=prior,
+                             roi=roi)
+    whole = L.locate_robot(on, off, calib, layout, prior=prior, roi=roi)          # whole frames, cropped inside
     for res in (cropped, whole):
         assert res.ok and res.diagnostics["roi"] == list(roi)
         assert np.abs(res.pose - full.pose).max() < 1e-6 and np.allclose(res.cov, full.cov, rtol=1e-9)
@@ -264,16 +246,16 @@ def test_roi_result_equals_full_frame(pose_pair, calib, layout):
 
 
 # ------------------------------------------------------------------------------------------ failures and bad input
-def test_ordinary_failures_have_reasons(pose_pair, calib, layout):
+def test_ordinary_failures_have_reasons(pose_pair, calib, layout, prior):
     on, off = pose_pair
-    assert L.locate_robot(on, on, calib, layout, prior=POSE).reason == "no_clusters"
+    assert L.locate_robot(on, on, calib, layout, prior=prior).reason == "no_clusters"
     far = L.locate_robot(on, off, calib, layout, prior=(40.0, 3.0, 0.0))        # 86 deg: beyond r_max
     assert far.reason == "outside_fov" and not far.ok
     elsewhere = L.locate_robot(on, off, calib, layout, prior=(POSE[0] + 1.5, POSE[1], POSE[2]))
     assert elsewhere.reason == "no_pattern"
 
 
-def test_bad_inputs_raise_value_errors(pose_pair, calib, layout):
+def test_bad_inputs_raise_value_errors(pose_pair, calib, layout, prior):
     on, off = pose_pair
     with pytest.raises(ValueError, match=r"float32.*\(480, 640\)"):
         L.locate_robot(on.astype(np.float32), off, calib, layout)
@@ -286,30 +268,36 @@ def test_bad_inputs_raise_value_errors(pose_pair, calib, layout):
     with pytest.raises(ValueError, match="roi"):
         L.locate_robot(on, off, calib, layout, roi=(600, 0, 100, 100))
     bgr = L.locate_robot(cv2.cvtColor(on, cv2.COLOR_GRAY2BGR), cv2.cvtColor(off, cv2.COLOR_GRAY2BGR), calib, layout,
-                         prior=POSE)
+                         prior=prior)
     assert bgr.ok
 
 
 # ------------------------------------------------------------------------------------------ CLI
-def test_cli_detect_leds(pose_pair, calib, layout, tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+def test_cli_detect_leds(pose_pair, calib, layout, prior, tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     on, off = pose_pair
     cv2.imwrite(str(tmp_path / "on.png"), on)
     cv2.imwrite(str(tmp_path / "off.png"), off)
-    cal = calib.save(tmp_path / "cal.json")
-    args = ["detect", "leds", str(tmp_path / "on.png"), str(tmp_path / "off.png"), "--camera", CAMERA,
-            "--calibration", str(cal)]
-    assert cli.main([*args, "--prior", *(str(v) for v in POSE)]) == 0
+    args = ["detect", "leds", str(tmp_path / "on.png"), str(tmp_path / "off.png"), "--camera", CAMERA]
+    prior_args = ["--prior", *(str(v) for v in prior)]
+    assert cli.main([*args, *prior_args]) == 0                                  # the shipped calibration
     record = json.loads(capsys.readouterr().out)
     assert record.keys() >= JSON_KEYS and record["ok"] is True and record["reason"] is None
-    assert np.hypot(record["pose"][0] - POSE[0], record["pose"][1] - POSE[1]) < 0.01
+    assert np.hypot(record["pose"][0] - POSE[0], record["pose"][1] - POSE[1]) < 0.002        # measured 0.62 mm
     assert np.array(record["cov"]).shape == (3, 3) and record["leds_matched"] == [0, 1, 2, 3]
+    assert record["calibration"] == "shipped default"
+    # the same calibration from a file gives the same pose and covariance
+    cal = calib.save(tmp_path / "cal.json")
+    assert cli.main([*args, "--calibration", str(cal), *prior_args]) == 0
+    from_file = json.loads(capsys.readouterr().out)
+    assert from_file["calibration"] == str(cal)
+    assert from_file["pose"] == record["pose"] and from_file["cov"] == record["cov"]
     # a region-of-interest crop with its offset gives the whole frame's pose
-    roi = L.roi_for_prior(calib, POSE, layout, 0.25, pad_px=10)
+    roi = L.roi_for_prior(calib, prior, layout, 0.25, pad_px=10)
     u0, v0, w, h = roi
     cv2.imwrite(str(tmp_path / "on_roi.png"), on[v0:v0 + h, u0:u0 + w])
     cv2.imwrite(str(tmp_path / "off_roi.png"), off[v0:v0 + h, u0:u0 + w])
     assert cli.main(["detect", "leds", str(tmp_path / "on_roi.png"), str(tmp_path / "off_roi.png"), *args[4:],
-                     "--roi", *(str(v) for v in roi), "--prior", *(str(v) for v in POSE)]) == 0
+                     "--roi", *(str(v) for v in roi), *prior_args]) == 0
     cropped = json.loads(capsys.readouterr().out)
     assert cropped["ok"] and np.allclose(cropped["pose"], record["pose"], atol=1e-6) and cropped["roi"] == list(roi)
     assert cli.main(args) == 0                                                  # no prior: ambiguous, not an error
@@ -323,17 +311,33 @@ def test_cli_detect_leds(pose_pair, calib, layout, tmp_path: Path, capsys: pytes
     assert "missing.png" in capsys.readouterr().err
 
 
-def test_far_off_axis_pose_with_the_shipped_calibration(bed, layout):
-    """Regression (issue 3): at 69 deg off axis an LED at 70 deg lay beyond the shipped calibration's reach
-    (a floor pattern reached 69.8 deg), was masked out and the pose failed with too_few_leds. The pattern now
-    lies in the LED plane (r_max 72.2 deg) and all three visible LEDs are used."""
-    from vision.overhead.calibration import default_calibration
+# ------------------------------------------------------------------------------------------ calibrations
+def test_far_off_axis_pose(bed, calib, layout):
+    """At 69 deg off axis an LED at 70 deg lies within the shipped calibration's reach (its pattern lies in the
+    LED plane: r_max 72.2 deg), and all three visible LEDs are used."""
+    on, off = render_pair(bed, FAR_POSE, SEED + 30)
+    assert np.all(calib.calibrated(calib.project_world(robot_leds(layout, FAR_POSE))))
+    res = L.locate_robot(on, off, calib, layout, prior=prior_of(FAR_POSE, SEED + 30))
+    e_xy, e_th = errors(res, FAR_POSE)
+    # measured 4.7 mm and 0.20 deg; over ten other seeds and priors at this pose 6.1 mm RMS, 10.1 mm and
+    # 0.26 deg at worst
+    assert len(res.leds_matched) >= 3 and e_xy < 0.015 and e_th < 0.6
 
-    shipped = default_calibration("lab", CAMERA)
-    pose = (8.848858, 5.406886, -0.346652)                      # a failing pose of the report's sample
-    on, off = render_pair(bed, pose, SEED + 30)
-    leds = robot_leds(layout, pose)
-    assert np.all(shipped.calibrated(shipped.project_world(leds)))
-    res = L.locate_robot(on, off, shipped, layout, prior=pose)
-    e_xy, e_th = errors(res, pose)
-    assert len(res.leds_matched) >= 3 and e_xy < 0.1 and e_th < 5.0
+
+def test_shipped_calibrations_take_the_tabulated_path(shipped_calibrations, pose_pair, calib, layout, prior):
+    """Every shipped calibration is tabulated (uncertainty.overhead.FastCalibration) for the pipeline, and the
+    table agrees with the calibration's own projection; one that cannot be tabulated is refused, naming it."""
+    assert set(shipped_calibrations) == {"cam_west", "cam_east"}
+    for name, c in shipped_calibrations.items():
+        ops = L._point_ops(c)
+        assert type(ops.fast) is FastCalibration, name
+        grid = np.stack(np.meshgrid(np.linspace(0.5, 11.5, 12), np.linspace(0.5, 5.5, 6), [0.0, 0.37]), -1)
+        points = grid.reshape(-1, 3)
+        uv = c.project_world(points)
+        inside = c.calibrated(uv)
+        assert inside.sum() > 20, name
+        assert np.abs(ops.project_world(points)[inside] - uv[inside]).max() < 1e-3, name
+    on, off = pose_pair
+    broken = dataclasses.replace(calib, theta_coeffs=(-abs(calib.theta_coeffs[0]), *calib.theta_coeffs[1:]))
+    with pytest.raises(ValueError, match=f"camera '{CAMERA}'.*cannot be tabulated"):
+        L.locate_robot(on, off, broken, layout, prior=prior)
