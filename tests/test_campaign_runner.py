@@ -2,7 +2,9 @@
 records that survive a SIGKILL, a Ctrl-C and a killed worker and resume to the same final result, the torn-line
 rule, refused resumes, executor specs.
 
-Small overhead campaigns of the default scenario (2 poses, fixed seed; analysis off where run in-process).
+Small overhead campaigns of the default scenario (2 poses, fixed seed, the nominal world; analysis off where run
+in-process). The tests that kill or interrupt a campaign wait for records on disk, with deadlines scaled to the
+rate at which this machine ran the reference campaign (slow under load, never a fixed wall-clock window).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -32,6 +35,21 @@ LONG = CampaignSpec("overhead", poses=2, trials=30, seed=7, installations=0)
 RECORD_KEYS = {"installation", "pose", "trial", "seed", "sensor", "aid", "truth", "detected", "reason", "estimate",
                "error", "cov", "cov_frame", "cov_sys", "pred_frame", "pred_sys", "pred_cov", "features", "flags"}
 REPO = Path(__file__).resolve().parent.parent
+STARTUP_S = 120.0
+"""Allowance for starting a campaign process (imports, testbed, calibrations) on a loaded machine."""
+SLACK = 20.0
+"""Deadlines allow this many times the measured per-trial time."""
+
+
+class Reference(NamedTuple):
+    """The uninterrupted serial run of LONG: its records and its measured seconds per trial."""
+
+    lines: list[bytes]
+    trial_s: float
+
+    def deadline(self, trials: int) -> float:
+        """Seconds to allow for ``trials`` trials in a fresh campaign process (generous: a wait on a condition)."""
+        return STARTUP_S + SLACK * trials * self.trial_s
 
 
 def _lines(folder: Path) -> list[bytes]:
@@ -46,10 +64,12 @@ def small_ref(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def long_ref(tmp_path_factory: pytest.TempPathFactory) -> list[bytes]:
+def long_ref(tmp_path_factory: pytest.TempPathFactory) -> Reference:
     out = tmp_path_factory.mktemp("long_serial")
+    t0 = time.monotonic()
     run_campaign(LONG, out, executor="serial", analyse=False)
-    return _lines(out)
+    lines = _lines(out)
+    return Reference(lines, (time.monotonic() - t0) / len(lines))
 
 
 def test_records_are_identical_on_every_executor_and_chunking(small_ref: Path, tmp_path: Path) -> None:
@@ -79,11 +99,13 @@ def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> 
         assert r["detected"], r["reason"]           # near-axis poses of the lab: the pipeline must find the robot
         e = np.array(r["estimate"]) - np.array(r["truth"])
         assert np.allclose(r["error"], [e[0], e[1], math.remainder(e[2], 2 * math.pi)], atol=1e-9)
-        assert np.hypot(*e[:2]) < 0.03 and abs(r["error"][2]) < math.radians(3)
+        # measured: <= 0.30 cm and 0.20 deg over these six trials
+        assert np.hypot(*e[:2]) < 0.01 and abs(r["error"][2]) < math.radians(0.6)
         assert np.all(np.linalg.eigvalsh(np.array(r["pred_cov"])) > 0)
         measured, true = r["features"]["measured"], r["features"]["true"]
         pairs = [(m, t) for m, t in zip(measured, true, strict=True) if m is not None and t is not None]
-        assert len(pairs) >= 3 and all(np.hypot(m[0] - t[0], m[1] - t[1]) < 1.0 for m, t in pairs)
+        # measured: LED centres <= 0.14 px from the true image points
+        assert len(pairs) >= 3 and all(np.hypot(m[0] - t[0], m[1] - t[1]) < 0.45 for m, t in pairs)
         assert r["flags"] == {"wrong_id": False, "heading_flip": False}
     trials_of_pose0 = {tuple(r["truth"]) for r in records if r["pose"] == 0}
     assert len(trials_of_pose0) == 3                # every trial its own jitter
@@ -97,7 +119,9 @@ def test_landmark_records_measure_the_inner_frame(tmp_path: Path) -> None:
     for r in (json.loads(line) for line in _lines(tmp_path)):
         assert r["sensor"] == "landmark" and r["aid"] == manifest["poses"][0]["aid"] and r["detected"]
         m, t = np.array(r["features"]["measured"]), np.array(r["features"]["true"])
-        assert np.max(np.linalg.norm(m - t, axis=1)) < 1.5
+        # measured: corners <= 0.034 px off, the pose <= 1.6 mm and 0.064 deg (1.1 m, 5 deg off the normal)
+        assert np.max(np.linalg.norm(m - t, axis=1)) < 0.1
+        assert np.hypot(*r["error"][:2]) < 0.005 and abs(r["error"][2]) < math.radians(0.2)
         assert np.all(np.linalg.eigvalsh(np.array(r["pred_cov"])) > 0)
 
 
@@ -107,44 +131,45 @@ def _start(args: list[str]) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def _wait_for_lines(proc: subprocess.Popen, path: Path, more_than: int, timeout: float = 40.0) -> None:
+def _wait_for_lines(proc: subprocess.Popen, path: Path, more_than: int, timeout: float) -> None:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         if path.exists() and path.read_bytes().count(b"\n") > more_than:
             return
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.02)
-    raise AssertionError(f"no more than {more_than} records after {timeout} s")
+    raise AssertionError(f"no more than {more_than} records after {timeout:.0f} s")
 
 
-def test_killed_and_interrupted_campaign_resumes_to_the_same_records(long_ref: list[bytes], tmp_path: Path) -> None:
+def test_killed_and_interrupted_campaign_resumes_to_the_same_records(long_ref: Reference, tmp_path: Path) -> None:
     out = tmp_path / "campaign"
-    base = ["validate", "overhead", "--poses", "2", "--trials", "30", "--seed", "7", "--out", str(out)]
+    base = ["validate", "overhead", "--installations", "0", "--poses", "2", "--trials", "30", "--seed", "7",
+            "--out", str(out)]                      # LONG
     path = out / TRIALS
     proc = _start([*base, "--executor", "serial", "--chunk", "2"])
-    _wait_for_lines(proc, path, 1)
+    _wait_for_lines(proc, path, 1, long_ref.deadline(2))
     proc.kill()                                     # SIGKILL: no chance to clean up
     proc.wait()
     killed = CampaignStore(out).read_records()
     assert 2 <= len(killed) < 60
     proc = _start(["validate", "overhead", "--resume", "--executor", "process", "--workers", "2", "--chunk", "2",
                    "--out", str(out)])
-    _wait_for_lines(proc, path, len(killed) + 1)
+    _wait_for_lines(proc, path, len(killed) + 1, long_ref.deadline(2))
     proc.send_signal(signal.SIGINT)                 # Ctrl-C
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=long_ref.deadline(4))       # the tasks running finish or are cancelled
     assert proc.returncode == 130, err
     assert "--resume" in err and "interrupted" in err
     kept = CampaignStore(out).read_records()
     assert len(killed) < len(kept) < 60
     assert {(r["pose"], r["trial"]) for r in killed} <= {(r["pose"], r["trial"]) for r in kept}
     proc = _start([*base, "--resume", "--executor", "serial"])
-    _, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=long_ref.deadline(60 - len(kept)))
     assert proc.returncode == 0, err
-    assert _lines(out) == long_ref
+    assert _lines(out) == long_ref.lines
 
 
 def test_a_killed_worker_is_replaced_without_losing_or_repeating_a_trial(
-        long_ref: list[bytes], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        long_ref: Reference, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     result: dict[str, object] = {}
 
     def run() -> None:
@@ -157,15 +182,15 @@ def test_a_killed_worker_is_replaced_without_losing_or_repeating_a_trial(
     thread.start()
     t0 = time.monotonic()
     while not ((tmp_path / TRIALS).exists() and (tmp_path / TRIALS).read_bytes().count(b"\n") >= 2):
-        assert thread.is_alive() and time.monotonic() - t0 < 40, result
+        assert thread.is_alive() and time.monotonic() - t0 < long_ref.deadline(2), result
         time.sleep(0.02)
     workers = multiprocessing.active_children()
     assert workers
     os.kill(workers[0].pid, signal.SIGKILL)
-    thread.join(120)
-    assert "error" not in result, result
+    thread.join(long_ref.deadline(60))
+    assert not thread.is_alive() and "error" not in result, result
     assert "executor broke" in capsys.readouterr().err
-    assert _lines(tmp_path) == long_ref
+    assert _lines(tmp_path) == long_ref.lines
 
 
 def test_torn_last_line_is_dropped_and_the_trial_redone(small_ref: Path, tmp_path: Path) -> None:
