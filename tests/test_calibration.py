@@ -20,7 +20,6 @@ import contextlib
 import dataclasses
 import io
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -40,7 +39,6 @@ from sim.fisheye import true_projection
 from sim.frames import overhead_rotation
 from sim.groundtruth import to_camera
 from sim.patterns import DotPattern, camera_ring_pattern, keep_clear
-from sim.scenario import load_scenario
 from sim.testbed import Testbed as SimTestbed
 from vision.overhead import calibrate as cal
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
@@ -50,27 +48,16 @@ LED_HEIGHT = 0.37
 
 
 @pytest.fixture(scope="module")
-def scenario():
-    return load_scenario()
-
-
-@pytest.fixture(scope="module")
-def testbed(scenario):
-    with SimTestbed(scenario) as tb:
-        yield tb
-
-
-@pytest.fixture(scope="module")
-def east(testbed):
+def east(lab_testbed):
     """cam_east (Kannala-Brandt lens, principal offset (1.5, -1.0) px, 0.3 deg tilt) calibrated."""
-    return calibrate_overhead(testbed, "cam_east", azimuths=AZIMUTHS, degree_study=(), seed=0)
+    return calibrate_overhead(lab_testbed, "cam_east", azimuths=AZIMUTHS, degree_study=(), seed=0)
 
 
 @pytest.fixture(scope="module")
-def east_vertical(scenario):
+def east_vertical(lab):
     """cam_east with its mount tilt set to 0 (the model's assumption), fisheye part only."""
-    cams = tuple(dataclasses.replace(c, tilt=0.0) if c.name == "cam_east" else c for c in scenario.cameras)
-    sc = dataclasses.replace(scenario, cameras=cams)
+    cams = tuple(dataclasses.replace(c, tilt=0.0) if c.name == "cam_east" else c for c in lab.cameras)
+    sc = dataclasses.replace(lab, cameras=cams)
     with SimTestbed(sc) as tb:
         calib, _ = calibrate_overhead(tb, "cam_east", azimuths=0, degree_study=(), seed=0)
     return sc.camera("cam_east"), calib
@@ -106,13 +93,13 @@ def _truth_errors(calib: OverheadCalibration, cam, n: int = 4000) -> tuple[np.nd
 
 
 # ------------------------------------------------------------------------------------------ pattern
-def test_ring_pattern_discs_are_apart_and_clear_of_obstacles(scenario):
-    cam = scenario.camera("cam_west")
-    obstacles = [np.asarray(o.polygon) for o in scenario.obstacles]
-    pat = camera_ring_pattern(scenario.room.size, obstacles, cam.position[:2], cam.position[2],
+def test_ring_pattern_discs_are_apart_and_clear_of_obstacles(lab):
+    cam = lab.camera("cam_west")
+    obstacles = [np.asarray(o.polygon) for o in lab.obstacles]
+    pat = camera_ring_pattern(lab.room.size, obstacles, cam.position[:2], cam.position[2],
                               cam.lens.focal / cam.pixel_pitch[0])
     assert len(pat.centres) > 500
-    assert np.all(keep_clear(pat.centres[:, :2], pat.diameters, (0, 0, *scenario.room.size), obstacles, 0.049))
+    assert np.all(keep_clear(pat.centres[:, :2], pat.diameters, (0, 0, *lab.room.size), obstacles, 0.049))
     from scipy.spatial import cKDTree
     d, j = cKDTree(pat.centres[:, :2]).query(pat.centres[:, :2], k=2)
     gap = d[:, 1] - (pat.diameters + pat.diameters[j[:, 1]]) / 2
@@ -120,13 +107,13 @@ def test_ring_pattern_discs_are_apart_and_clear_of_obstacles(scenario):
     assert np.allclose(pat.centres[:, 2], pat.height) and pat.height > 0.0
 
 
-def test_pattern_is_added_and_removed(testbed):
+def test_pattern_is_added_and_removed(lab_testbed):
     import pybullet as p
 
-    client = testbed.world.client
+    client = lab_testbed.world.client
     before = p.getNumBodies(physicsClientId=client)
     pat = DotPattern(np.array([[1.0, 1.0, 0.004], [2.0, 1.0, 0.004]]), 0.1, sheet=(0.5, 0.5, 2.5, 1.5))
-    with pat.placed(client, testbed.world.folder) as placed:
+    with pat.placed(client, lab_testbed.world.folder) as placed:
         assert p.getNumBodies(physicsClientId=client) == before + 2 and len(placed.bodies) == 2
     assert p.getNumBodies(physicsClientId=client) == before
     with pytest.raises(ValueError, match="shape"):
@@ -164,16 +151,16 @@ def test_detect_dots_under_uneven_light_on_a_synthetic_image():
         cal.detect_dots(np.zeros((4, 4, 2)))
 
 
-def test_matching_from_the_nominal_camera_is_right(east, scenario):
+def test_matching_from_the_nominal_camera_is_right(east, lab):
     """Every matched pair is the dot whose TRUE projection is nearest, and a perturbed nominal camera
     (3 cm, 0.5 deg, focal 3 % off) gives the same pairs."""
     _, run = east
-    cam = scenario.camera("cam_east")
+    cam = lab.camera("cam_east")
     truth = true_projection(cam).project(to_camera(run.matched_world, overhead_rotation(cam), np.asarray(cam.position)))
     assert np.hypot(*(truth - run.matched_uv).T)[run.inliers].max() < 0.8
     assert len(run.matched_uv) >= 0.97 * len(run.detections)
     focal = cam.lens.focal / cam.pixel_pitch[0]
-    pattern = calibration_pattern(scenario, "cam_east")
+    pattern = calibration_pattern(lab, "cam_east")
     nominal = cal.nominal_calibration(cam.resolution, np.add(cam.position, [0.03, -0.02, 0.0]), cam.yaw + 0.009,
                                       1.03 * focal)
     pairs = cal.match_dots(run.detections, pattern.centres, nominal)
@@ -183,9 +170,9 @@ def test_matching_from_the_nominal_camera_is_right(east, scenario):
 
 
 # ------------------------------------------------------------------------------------------ the fit
-def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, scenario):
+def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, lab):
     for calib, name, edge_tol in ((west, "cam_west", 0.08), (east[0], "cam_east", 0.5)):
-        err, deg = _truth_errors(calib, scenario.camera(name))
+        err, deg = _truth_errors(calib, lab.camera(name))
         inside = np.isfinite(err)
         # the pattern lies in the LED plane: it reaches the angles the LEDs reach near the walls (issue 3: at
         # 60-70 deg off axis LEDs beyond a floor pattern's reach were masked out; measured 72.2 / 67.4 deg)
@@ -207,9 +194,9 @@ def test_vertical_camera_principal_point_and_pose_are_recovered(east_vertical):
     assert abs(calib.focal_c - 1.0 / calib.theta_coeffs[0]) < 1e-9
 
 
-def test_tilted_camera_centre_is_the_image_of_the_nadir(east, scenario):
+def test_tilted_camera_centre_is_the_image_of_the_nadir(east, lab):
     calib, run = east
-    cam = scenario.camera("cam_east")
+    cam = lab.camera("cam_east")
     v = run.validation
     nadir = true_projection(cam).project(to_camera(np.array([(*cam.position[:2], 0.0)]), overhead_rotation(cam),
                                                    np.asarray(cam.position)))[0]
@@ -340,14 +327,14 @@ def test_cli_bad_camera_is_an_error(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------------------------ shipped assets
-def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, scenario):
+def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, lab):
     """The regression test that keeps assets/calibration honest: the shipped files (8 azimuths, seed 0)
     must agree with a fresh run of today's code. Seed-to-seed scatter measured: centre 0.005 px,
     position 0.2 mm, yaw 0.0007 deg, theta(r) 0.08 px at the edge; tolerances are a few times that.
     Regenerate them with `vispos calibrate overhead --camera NAME --out assets/calibration`."""
     for fresh in (east[0], west):
-        shipped = default_calibration(scenario, fresh.camera)
-        assert shipped.meta["camera_fingerprint"] == camera_fingerprint(scenario, fresh.camera)
+        shipped = default_calibration(lab, fresh.camera)
+        assert shipped.meta["camera_fingerprint"] == camera_fingerprint(lab, fresh.camera)
         assert shipped.image_size == fresh.image_size and len(shipped.theta_coeffs) == len(fresh.theta_coeffs)
         assert np.hypot(*np.subtract(shipped.center, fresh.center)) < 0.03
         assert np.hypot(*np.subtract(shipped.position[:2], fresh.position[:2])) < 0.0005
@@ -364,16 +351,18 @@ def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, scenari
         assert len(shipped.meta["mount_azimuths_deg"]) == 8 and shipped.meta["mount_tilt_deg"] == 1.0
 
 
-def test_load_or_calibrate_takes_a_matching_file_or_the_shipped_default(testbed, scenario, tmp_path):
-    shipped = default_calibration(scenario, "cam_east")
-    got = load_or_calibrate(testbed, "cam_east", tmp_path)             # nothing in tmp_path: the shipped one
+def test_load_or_calibrate_takes_a_matching_file_or_the_shipped_default(lab_testbed, lab, tmp_path):
+    shipped = default_calibration(lab, "cam_east")
+    got = load_or_calibrate(lab_testbed, "cam_east", tmp_path)             # nothing in tmp_path: the shipped one
     assert got.to_dict() == shipped.to_dict()
     mine = dataclasses.replace(shipped, meta={**shipped.meta, "note": "mine"})
-    mine.save(calibration_path(tmp_path, scenario, "cam_east"))
-    assert load_or_calibrate(testbed, "cam_east", tmp_path).meta["note"] == "mine"
+    mine.save(calibration_path(tmp_path, lab, "cam_east"))
+    assert load_or_calibrate(lab_testbed, "cam_east", tmp_path).meta["note"] == "mine"
     stale = dataclasses.replace(shipped, meta={**shipped.meta, "camera_fingerprint": "0" * 16, "note": "stale"})
-    stale.save(calibration_path(tmp_path, scenario, "cam_east"))
-    assert "note" not in load_or_calibrate(testbed, "cam_east", tmp_path).meta   # stale: the shipped one again
+    stale.save(calibration_path(tmp_path, lab, "cam_east"))
+    assert "note" not in load_or_calibrate(lab_testbed, "cam_east", tmp_path).meta   # stale: the shipped one again
+    # the stale file is where the command line writes it, and it is left as it was (not overwritten)
+    assert calibration_path(tmp_path, lab, "cam_east") == tmp_path / "lab" / "cam_east.json"
+    assert OverheadCalibration.load(tmp_path / "lab" / "cam_east.json").meta["note"] == "stale"
     with pytest.raises(KeyError):
-        load_or_calibrate(testbed, "cam_nowhere", tmp_path)
-    assert isinstance(Path(calibration_path(tmp_path, scenario, "cam_east")), Path)
+        load_or_calibrate(lab_testbed, "cam_nowhere", tmp_path)

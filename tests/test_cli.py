@@ -189,7 +189,7 @@ def test_progress_switch(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """The slowest test here (~4 s): one interleaved round of every benchmark case."""
+    """The slowest test here (~8 s): one interleaved round of every benchmark case."""
     out = tmp_path / "deep" / "bench.json"
     assert cli.main(["bench", "render", "--repeats", "1", "--onboard-poses", "1", "--json", str(out)]) == 0
     assert "fish-eye" in capsys.readouterr().out
@@ -207,3 +207,15 @@ def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert result["onboard"]["trial_ms"].keys() == {"scenario", "former"}
     assert result["fisheye_over_raw"] == pytest.approx(result["fisheye_full_ms"] / result["raw_pinhole_ms"], rel=1e-2)
     assert result["roi_speedup"] == pytest.approx(result["fisheye_full_ms"] / result["fisheye_roi_ms"], rel=1e-2)
+    # the figures are plausible: each ratio within a factor of 3 of what this 2-core machine measured (three
+    # runs, one while the suite ran beside it: absolute times moved 4x, these ratios by < 25 %)
+    frames, trials = result["onboard"]["frame_ms"], result["onboard"]["trial_ms"]
+    for name, ratio, measured in (
+            ("fish-eye / raw pinhole frame", result["fisheye_over_raw"], 1.28),
+            ("full / ROI fish-eye frame", result["roi_speedup"], 11.3),
+            ("supersample 2 / 1 fish-eye frame", result["ss2"]["fisheye_full_ms"] / result["fisheye_full_ms"], 4.2),
+            ("full / ROI fish-eye frame at supersample 2", result["ss2"]["roi_speedup"], 14.5),
+            ("on-board frame with / without sheet regions", frames["regions"] / frames["plain"], 3.0),
+            ("on-board frame at supersample 2 / 1", frames["former"] / frames["plain"], 3.7),
+            ("landmark trial former / scenario settings", trials["former"] / trials["scenario"], 1.12)):
+        assert measured / 3 < ratio < 3 * measured, f"{name}: {ratio:.2f}, measured {measured}"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from experiments import cli
@@ -37,7 +38,16 @@ def test_validate_writes_the_stable_summary_keys(campaign: Path, capsys: pytest.
             assert g["frame_verdict"] == classify(g["frame_nees"], mean_nees_band(3, g["n_gaussian"] - 1))
     frac = summary["levels"]["frame"]["consistent_fraction"]
     judged = [g for g in summary["groups"] if g["frame_verdict"] != "insufficient"]
-    assert frac == sum(g["frame_verdict"] == "consistent" for g in judged) / len(judged)
+    assert len(judged) == 2 and frac == sum(g["frame_verdict"] == "consistent" for g in judged) / len(judged)
+    # the systematic and total levels: the mean over the groups of their NEES, judged against the level's band
+    for level in ("systematic", "total"):
+        stats = summary["levels"][level]
+        assert stats["n"] == 2
+        assert stats["mean_nees"] == pytest.approx(np.mean([g[f"{level}_nees"] for g in summary["groups"]]))
+        assert stats["verdict"] == classify(stats["mean_nees"], tuple(stats["band"]))
+    # measured: mean errors 6.4 and 5.9 mm, 0.04 and 0.06 deg (six trials per pose, the shipped calibrations)
+    for g in summary["groups"]:
+        assert np.hypot(*g["mean_error"][:2]) < 0.02 and abs(g["mean_error"][2]) < np.radians(0.18), g
     assert set(summary["paper_model"]) >= {"frame", "total"}
     assert summary["run"]["trials"] == 12 and summary["run"]["trials_run"] == 12
     assert summary["figures"] and all(Path(f).is_file() for f in summary["figures"])
