@@ -19,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NamedTuple
 
@@ -125,10 +126,23 @@ def test_landmark_records_measure_the_inner_frame(tmp_path: Path) -> None:
         assert np.all(np.linalg.eigvalsh(np.array(r["pred_cov"])) > 0)
 
 
-def _start(args: list[str]) -> subprocess.Popen:
-    env = {**os.environ, "VISPOS_PROGRESS": "0"}
-    return subprocess.Popen([sys.executable, "-m", "experiments", *args], cwd=REPO, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+@pytest.fixture
+def start() -> Iterator[Callable[[list[str]], subprocess.Popen]]:
+    """``start(args)`` runs ``python -m experiments ARGS``; whatever still runs when the test ends (a failed
+    assertion, a deadline) is killed."""
+    started: list[subprocess.Popen] = []
+
+    def run(args: list[str]) -> subprocess.Popen:
+        env = {**os.environ, "VISPOS_PROGRESS": "0"}
+        started.append(subprocess.Popen([sys.executable, "-m", "experiments", *args], cwd=REPO, env=env,
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        return started[-1]
+
+    yield run
+    for proc in started:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
 
 
 def _wait_for_lines(proc: subprocess.Popen, path: Path, more_than: int, timeout: float) -> None:
@@ -141,18 +155,19 @@ def _wait_for_lines(proc: subprocess.Popen, path: Path, more_than: int, timeout:
     raise AssertionError(f"no more than {more_than} records after {timeout:.0f} s")
 
 
-def test_killed_and_interrupted_campaign_resumes_to_the_same_records(long_ref: Reference, tmp_path: Path) -> None:
+def test_killed_and_interrupted_campaign_resumes_to_the_same_records(
+        long_ref: Reference, tmp_path: Path, start: Callable[[list[str]], subprocess.Popen]) -> None:
     out = tmp_path / "campaign"
     base = ["validate", "overhead", "--installations", "0", "--poses", "2", "--trials", "30", "--seed", "7",
             "--out", str(out)]                      # LONG
     path = out / TRIALS
-    proc = _start([*base, "--executor", "serial", "--chunk", "2"])
+    proc = start([*base, "--executor", "serial", "--chunk", "2"])
     _wait_for_lines(proc, path, 1, long_ref.deadline(2))
     proc.kill()                                     # SIGKILL: no chance to clean up
     proc.wait()
     killed = CampaignStore(out).read_records()
     assert 2 <= len(killed) < 60
-    proc = _start(["validate", "overhead", "--resume", "--executor", "process", "--workers", "2", "--chunk", "2",
+    proc = start(["validate", "overhead", "--resume", "--executor", "process", "--workers", "2", "--chunk", "2",
                    "--out", str(out)])
     _wait_for_lines(proc, path, len(killed) + 1, long_ref.deadline(2))
     proc.send_signal(signal.SIGINT)                 # Ctrl-C
@@ -162,7 +177,7 @@ def test_killed_and_interrupted_campaign_resumes_to_the_same_records(long_ref: R
     kept = CampaignStore(out).read_records()
     assert len(killed) < len(kept) < 60
     assert {(r["pose"], r["trial"]) for r in killed} <= {(r["pose"], r["trial"]) for r in kept}
-    proc = _start([*base, "--resume", "--executor", "serial"])
+    proc = start([*base, "--resume", "--executor", "serial"])
     _, err = proc.communicate(timeout=long_ref.deadline(60 - len(kept)))
     assert proc.returncode == 0, err
     assert _lines(out) == long_ref.lines

@@ -10,7 +10,7 @@ import cv2
 import pytest
 
 from experiments import cli, progress, render_cmd
-from sim.scenario import default_scenario_path, load_scenario
+from sim.scenario import default_scenario_path
 
 OVERHEAD_KEYS = {"camera", "robot", "robot_pose", "image_size", "leds", "seed", "leds_state", "roi", "supersample",
                  "scenario", "lens", "true_lens"}
@@ -33,8 +33,8 @@ def _png_size(path: Path) -> list[int]:
 
 
 @pytest.fixture(scope="module")
-def n_robots() -> int:
-    return len(load_scenario().robots)
+def n_robots(lab) -> int:
+    return len(lab.robots)
 
 
 @pytest.fixture(scope="module")

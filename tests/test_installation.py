@@ -19,7 +19,6 @@ from sim.scenario import (
     Scenario,
     default_scenario_path,
     draw_installation,
-    load_scenario,
     loads_scenario,
     nominal_installation,
 )
@@ -28,11 +27,6 @@ from sim.world import LANDMARK_STANDOFF, World
 from uncertainty.truncated import TRUNCATED_NORMAL_VARIANCE, truncated_normal
 
 N_DRAWS = 4000
-
-
-@pytest.fixture(scope="module")
-def lab() -> Scenario:
-    return load_scenario()
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:

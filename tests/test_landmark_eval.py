@@ -52,11 +52,8 @@ BENCH_KEYS = {"pipeline_ms", "aruco_detect_ms", "ours_over_aruco", "corner_err_p
 
 
 @pytest.fixture(scope="module")
-def testbed():
-    from sim.testbed import Testbed
-
-    with Testbed(SCENARIO) as tb:
-        yield tb
+def testbed(lab_testbed):
+    return lab_testbed
 
 
 def test_poses_put_the_camera_on_the_drawn_point_facing_the_landmark() -> None:

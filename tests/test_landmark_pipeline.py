@@ -85,34 +85,33 @@ def _place_camera(tb, landmark_id: int, dist: float, angle_deg: float) -> np.nda
 
 
 @pytest.fixture(scope="module")
-def frames() -> dict:
+def frames(lab_testbed) -> dict:
     """Rendered, sensed frames of every pose in NEAR + FAR: {(id, d, a): (image, truth corners, pose)}, of
     FINE at supersample 4 under ("fine", id, d, a), plus "away": a frame with no landmark in view."""
     from sim.render import render_pinhole
-    from sim.testbed import Testbed
 
     out: dict = {}
-    with Testbed(SCENARIO) as tb:
-        for i, case in enumerate(NEAR + FAR):
-            pose = _place_camera(tb, *case)
-            tb.place(ROBOT, pose)
-            layers = tb.onboard_clean(ROBOT)
-            assert sheet_visible_fraction(tb, ROBOT, case[0], layers) > 0.97, f"{case}: landmark occluded"
-            rng = np.random.default_rng(np.random.SeedSequence([4, i]))
-            image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, rng)
-            out[case] = (image, inner_frame_corners_px(tb, ROBOT, case[0]), pose)
-        for i, case in enumerate(FINE):
-            pose = _place_camera(tb, *case)
-            tb.place(ROBOT, pose)
-            R_wc, t_wc = onboard_pose(CAM, pose)
-            layers = render_pinhole(tb.world.client, K, R_wc, t_wc, {}, supersample=FINE_SUPERSAMPLE)
-            rng = np.random.default_rng(np.random.SeedSequence([5, i]))
-            image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, rng)
-            out[("fine", *case)] = (image, inner_frame_corners_px(tb, ROBOT, case[0]), pose)
-        tb.place(ROBOT, np.array([3.0, 3.0, np.pi]))     # facing the west wall: no landmark
-        image, truth = tb.onboard_frame(ROBOT, np.random.default_rng(7))
-        assert not any(q.visible for q in truth)
-        out["away"] = image
+    tb = lab_testbed
+    for i, case in enumerate(NEAR + FAR):
+        pose = _place_camera(tb, *case)
+        tb.place(ROBOT, pose)
+        layers = tb.onboard_clean(ROBOT)
+        assert sheet_visible_fraction(tb, ROBOT, case[0], layers) > 0.97, f"{case}: landmark occluded"
+        rng = np.random.default_rng(np.random.SeedSequence([4, i]))
+        image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, rng)
+        out[case] = (image, inner_frame_corners_px(tb, ROBOT, case[0]), pose)
+    for i, case in enumerate(FINE):
+        pose = _place_camera(tb, *case)
+        tb.place(ROBOT, pose)
+        R_wc, t_wc = onboard_pose(CAM, pose)
+        layers = render_pinhole(tb.world.client, K, R_wc, t_wc, {}, supersample=FINE_SUPERSAMPLE)
+        rng = np.random.default_rng(np.random.SeedSequence([5, i]))
+        image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, rng)
+        out[("fine", *case)] = (image, inner_frame_corners_px(tb, ROBOT, case[0]), pose)
+    tb.place(ROBOT, np.array([3.0, 3.0, np.pi]))     # facing the west wall: no landmark
+    image, truth = tb.onboard_frame(ROBOT, np.random.default_rng(7))
+    assert not any(q.visible for q in truth)
+    out["away"] = image
     return out
 
 

@@ -16,7 +16,6 @@ import pytest
 from sim import testbed
 from sim.frames import rot_z
 from sim.render import Layers
-from sim.scenario import load_scenario
 
 ROBOT = "labmate"
 CAMERA = "cam_west"
@@ -40,9 +39,8 @@ SEED = 20240611
 
 
 @pytest.fixture(scope="module")
-def bed():
-    with testbed.Testbed(load_scenario()) as tb:
-        yield tb
+def bed(lab_testbed):
+    return lab_testbed
 
 
 def components(image: np.ndarray, threshold: float) -> list[tuple[float, float, float]]:

@@ -12,18 +12,15 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from sim.scenario import load_scenario
 from uncertainty.overhead import FastCalibration, chain_estimate, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
 from uncertainty.overhead_errors import OverheadSystematics, correct_with, frame_cov, predict_fix
 from uncertainty.se2 import wrap_angle
-from vision.overhead.calibration import default_calibration
 
 
 @pytest.fixture(scope="module")
-def setup():
-    sc = load_scenario()
-    calib = default_calibration(sc, "cam_west")
-    return sc, calib, FastCalibration.from_calibration(calib), sc.robot().leds
+def setup(lab, shipped_calibrations):
+    calib = shipped_calibrations["cam_west"]
+    return lab, calib, FastCalibration.from_calibration(calib), lab.robot().leds
 
 
 POSES = np.array([[2.6, 3.0, 0.3], [3.9, 2.1, 1.2], [1.2, 4.6, -2.0]])

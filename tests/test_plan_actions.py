@@ -19,17 +19,11 @@ from planning.graph import area95_cm2, build_action_graph
 from planning.path import FreeSpace, straight_path
 from planning.simple import SimplePolicy, simple_strategy
 from sim.fix_models import LandmarkFixModel, OverheadFixModel
-from sim.scenario import load_scenario
 from sim.scenario.model import Landmark
 from uncertainty.landmark import CameraMount, facing_heading
 from uncertainty.odometry import motion_between
 
 ODO = {"k_r": 1e-3, "k_l": 1e-3, "wheel_base": 0.5}
-
-
-@pytest.fixture(scope="module")
-def lab():
-    return load_scenario(None)
 
 
 @pytest.fixture(scope="module")

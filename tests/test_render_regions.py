@@ -32,7 +32,7 @@ from sim.frames import onboard_pose
 from sim.landmarks import inner_frame_corners_px
 from sim.regions import LATTICE_TURN, SampleLattice, quad_region, render_region
 from sim.render import GREY_WEIGHTS, NEAR, render_pinhole
-from sim.scenario import ScenarioError, default_scenario_path, load_scenario, loads_scenario
+from sim.scenario import ScenarioError, load_scenario, loads_scenario
 from sim.testbed import LED_MARGIN_PX, onboard_intrinsics
 from sim.testbed import Testbed as OnboardTestbed
 from sim.world import LANDMARK_PX_PER_M
@@ -69,9 +69,8 @@ def _pose(case: tuple[int, float, float, float]) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def testbed():
-    with OnboardTestbed(SCENARIO) as tb:
-        yield tb
+def testbed(lab_testbed):
+    return lab_testbed
 
 
 def _view(tb: OnboardTestbed, case: tuple) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int, int]]:
@@ -194,11 +193,6 @@ def test_led_regions_bring_the_rendered_centroid_to_the_fine_render(testbed: Onb
 
 
 # ------------------------------------------------------------------------------------ scenario keys and texture
-@pytest.fixture(scope="module")
-def lab_text() -> str:
-    return default_scenario_path().read_text(encoding="utf-8")
-
-
 @pytest.mark.parametrize(("old", "new", "message"), [
     ("supersample = 1, landmark_supersample = 6", "supersample = 1, landmark_supersample = 6.5",
      "robots[0].camera.landmark_supersample: must be an integer"),

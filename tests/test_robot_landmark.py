@@ -9,27 +9,25 @@ import pytest
 from sim import testbed as tbmod
 from sim.frames import onboard_pose
 from sim.landmarks import inner_frame_corners_world
-from sim.scenario import load_scenario
 from uncertainty.landmark import CameraMount
 from vision.landmark.detect import detect_landmarks
 from vision.pinhole import PinholeIntrinsics
 
 
 @pytest.fixture(scope="module")
-def seen():
-    sc = load_scenario()
-    with tbmod.Testbed(sc) as tb:
-        carrier = tb.world.robots["labmate_b"]
-        tb.place("labmate_b", [4.0, 3.0, 0.3])
-        centre = carrier.landmark_corners().mean(axis=0)
-        behind = np.array([4.0, 3.0]) - 2.2 * np.array([np.cos(0.3), np.sin(0.3)])
-        tb.place("labmate", [*behind, tb.facing("labmate", behind, centre[:2])])
-        image, truth = tb.onboard_frame("labmate", np.random.default_rng(3))
-        R_wc, t_wc = onboard_pose(sc.robot("labmate").camera, tb.world.robots["labmate"].pose)
-        K = tbmod.onboard_intrinsics(sc, "labmate")
-        inner_w = inner_frame_corners_world(carrier.landmark_corners())
-        inner_px = K.project((inner_w - t_wc) @ R_wc)
-        yield sc, image, truth, inner_px, K
+def seen(lab, lab_testbed):
+    sc, tb = lab, lab_testbed
+    carrier = tb.world.robots["labmate_b"]
+    tb.place("labmate_b", [4.0, 3.0, 0.3])
+    centre = carrier.landmark_corners().mean(axis=0)
+    behind = np.array([4.0, 3.0]) - 2.2 * np.array([np.cos(0.3), np.sin(0.3)])
+    tb.place("labmate", [*behind, tb.facing("labmate", behind, centre[:2])])
+    image, truth = tb.onboard_frame("labmate", np.random.default_rng(3))
+    R_wc, t_wc = onboard_pose(sc.robot("labmate").camera, tb.world.robots["labmate"].pose)
+    K = tbmod.onboard_intrinsics(sc, "labmate")
+    inner_w = inner_frame_corners_world(carrier.landmark_corners())
+    inner_px = K.project((inner_w - t_wc) @ R_wc)
+    return sc, image, truth, inner_px, K
 
 
 def test_carried_sheet_is_in_the_ground_truth(seen):

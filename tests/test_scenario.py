@@ -22,11 +22,6 @@ from sim.scenario import (
 from sim.scenario.load import _polygon_problem
 
 
-@pytest.fixture(scope="module")
-def lab_text() -> str:
-    return default_scenario_path().read_text(encoding="utf-8")
-
-
 def _edited(lab_text: str, old: str, new: str) -> str:
     assert old in lab_text, f"test edit does not apply: {old!r}"
     return lab_text.replace(old, new, 1)
