@@ -92,8 +92,14 @@ def _ignore_sigint() -> None:
 
 def _stop(pool: ProcessPoolExecutor) -> None:
     """Cancel the pending tasks and end the workers now: the tasks already handed to a worker would otherwise
-    run to the end before the interpreter can exit (their results are not wanted any more)."""
+    run to the end before the interpreter can exit (their results are not wanted any more). The pool's call
+    queue is told not to wait for its feeder thread at exit: a task (tens of kB, the scenario text) that thread
+    was writing when the workers ended fills the pipe nobody reads any more, and joining it would hang the
+    process after Ctrl-C (multiprocessing.Queue.cancel_join_thread)."""
     workers = list((getattr(pool, "_processes", None) or {}).values())
+    call_queue = getattr(pool, "_call_queue", None)
+    if call_queue is not None:                  # before the shutdown: its manager thread joins the feeder too
+        call_queue.cancel_join_thread()
     pool.shutdown(wait=False, cancel_futures=True)
     for process in workers:
         if process.is_alive():
