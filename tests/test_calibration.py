@@ -151,6 +151,7 @@ def test_detect_dots_under_uneven_light_on_a_synthetic_image():
         cal.detect_dots(np.zeros((4, 4, 2)))
 
 
+@pytest.mark.slow
 def test_matching_from_the_nominal_camera_is_right(east, lab):
     """Every matched pair is the dot whose TRUE projection is nearest, and a perturbed nominal camera
     (3 cm, 0.5 deg, focal 3 % off) gives the same pairs."""
@@ -170,6 +171,7 @@ def test_matching_from_the_nominal_camera_is_right(east, lab):
 
 
 # ------------------------------------------------------------------------------------------ the fit
+@pytest.mark.slow
 def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, lab):
     for calib, name, edge_tol in ((west, "cam_west", 0.08), (east[0], "cam_east", 0.5)):
         err, deg = _truth_errors(calib, lab.camera(name))
@@ -183,6 +185,7 @@ def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, lab
         assert err[inside].max() < edge_tol, (name, err[inside].max())
 
 
+@pytest.mark.slow
 def test_vertical_camera_principal_point_and_pose_are_recovered(east_vertical):
     cam, calib = east_vertical
     pp = true_projection(cam).principal_point
@@ -194,6 +197,7 @@ def test_vertical_camera_principal_point_and_pose_are_recovered(east_vertical):
     assert abs(calib.focal_c - 1.0 / calib.theta_coeffs[0]) < 1e-9
 
 
+@pytest.mark.slow
 def test_tilted_camera_centre_is_the_image_of_the_nadir(east, lab):
     calib, run = east
     cam = lab.camera("cam_east")
@@ -206,6 +210,7 @@ def test_tilted_camera_centre_is_the_image_of_the_nadir(east, lab):
     assert abs(np.degrees(calib.yaw - cam.yaw)) < 0.05
 
 
+@pytest.mark.slow
 def test_correct_distort_round_trip(east):
     calib, _ = east
     rng = np.random.default_rng(3)
@@ -225,6 +230,7 @@ def test_correct_distort_round_trip(east):
         assert np.allclose(calib.camera_floor_to_world(calib.to_camera_floor(uv_c[k], pts[k, 2])), pts[k, :2])
 
 
+@pytest.mark.slow
 def test_more_terms_do_not_help_beyond_four(east):
     """Degree study on the matched points: 2 terms are clearly worse held-out than 4; 4 and 5 agree."""
     _, run = east
@@ -236,6 +242,7 @@ def test_more_terms_do_not_help_beyond_four(east):
 
 
 # ------------------------------------------------------------------------------------------ maps
+@pytest.mark.slow
 def test_primary_maps_are_finite_positive_smooth_and_valid_where_calibrated(east, west):
     for calib in (east[0], west):
         m = calib.maps
@@ -264,6 +271,7 @@ def test_primary_maps_are_finite_positive_smooth_and_valid_where_calibrated(east
         assert cov.shape == (2, 2, 2) and np.all(cov[:, 0, 1] == 0) and np.all(cov[:, [0, 1], [0, 1]] > 0)
 
 
+@pytest.mark.slow
 def test_mount_sigma_at_the_centre_is_the_floor_displacement_of_the_tilt(east, west):
     """A tilt tau moves the nadir's floor point by h tan(tau), i.e. h tan(tau) / s corrected pixels with
     s = h / focal_c the floor scale; over tilt azimuths spread evenly the per-axis RMS is that / sqrt(2).
@@ -280,6 +288,7 @@ def test_mount_sigma_at_the_centre_is_the_floor_displacement_of_the_tilt(east, w
 
 
 # ------------------------------------------------------------------------------------------ files
+@pytest.mark.slow
 def test_save_load_round_trip_and_errors(east, tmp_path):
     calib, _ = east
     path = calib.save(tmp_path / "sub" / "cam.json")
@@ -302,6 +311,7 @@ def test_save_load_round_trip_and_errors(east, tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ CLI
+@pytest.mark.slow
 def test_cli_writes_the_calibration_and_both_figures(west_cli):
     rc, out, text = west_cli
     assert rc == 0
@@ -327,6 +337,7 @@ def test_cli_bad_camera_is_an_error(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------------------------ shipped assets
+@pytest.mark.slow
 def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, lab):
     """The regression test that keeps assets/calibration honest: the shipped files (8 azimuths, seed 0)
     must agree with a fresh run of today's code. Seed-to-seed scatter measured: centre 0.005 px,

@@ -73,6 +73,7 @@ def long_ref(tmp_path_factory: pytest.TempPathFactory) -> Reference:
     return Reference(lines, (time.monotonic() - t0) / len(lines))
 
 
+@pytest.mark.slow
 def test_records_are_identical_on_every_executor_and_chunking(small_ref: Path, tmp_path: Path) -> None:
     ref = (small_ref / TRIALS).read_bytes()
     for executor, chunk in (("process", 2), ("dask-local", 3)):
@@ -82,6 +83,7 @@ def test_records_are_identical_on_every_executor_and_chunking(small_ref: Path, t
         assert (out / TRIALS).read_bytes() == ref, executor
 
 
+@pytest.mark.slow
 def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> None:
     manifest = json.loads((small_ref / "manifest.json").read_text())
     nominal = {p["pose"]: np.array(p["nominal"]) for p in manifest["poses"]}
@@ -112,6 +114,7 @@ def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> 
     assert len(trials_of_pose0) == 3                # every trial its own jitter
 
 
+@pytest.mark.slow
 def test_landmark_records_measure_the_inner_frame(tmp_path: Path) -> None:
     run_campaign(CampaignSpec("landmark", poses=1, trials=2, seed=3, installations=0), tmp_path, executor="serial",
                  analyse=False)
@@ -155,6 +158,7 @@ def _wait_for_lines(proc: subprocess.Popen, path: Path, more_than: int, timeout:
     raise AssertionError(f"no more than {more_than} records after {timeout:.0f} s")
 
 
+@pytest.mark.slow
 def test_killed_and_interrupted_campaign_resumes_to_the_same_records(
         long_ref: Reference, tmp_path: Path, start: Callable[[list[str]], subprocess.Popen]) -> None:
     out = tmp_path / "campaign"
@@ -183,6 +187,7 @@ def test_killed_and_interrupted_campaign_resumes_to_the_same_records(
     assert _lines(out) == long_ref.lines
 
 
+@pytest.mark.slow
 def test_a_killed_worker_is_replaced_without_losing_or_repeating_a_trial(
         long_ref: Reference, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     result: dict[str, object] = {}
@@ -208,6 +213,7 @@ def test_a_killed_worker_is_replaced_without_losing_or_repeating_a_trial(
     assert _lines(tmp_path) == long_ref.lines
 
 
+@pytest.mark.slow
 def test_torn_last_line_is_dropped_and_the_trial_redone(small_ref: Path, tmp_path: Path) -> None:
     lines = _lines(small_ref)
     shutil.copy(small_ref / "manifest.json", tmp_path / "manifest.json")
@@ -226,6 +232,7 @@ def test_a_bad_line_inside_the_file_is_an_error_naming_it(tmp_path: Path) -> Non
         CampaignStore(tmp_path).read_records()
 
 
+@pytest.mark.slow
 def test_resume_refuses_other_parameters_and_overwrites_only_with_force(small_ref: Path, tmp_path: Path) -> None:
     shutil.copytree(small_ref, tmp_path, dirs_exist_ok=True)
     for spec, key in ((CampaignSpec("overhead", poses=2, trials=4, seed=7, installations=0), "n_trials"),

@@ -64,6 +64,7 @@ def test_scenario_check_default(capsys: pytest.CaptureFixture[str]) -> None:
     assert "lab" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_render_overhead_writes_png_and_json(overhead: tuple[int, Path], n_robots: int) -> None:
     rc, out = overhead
     assert rc == 0
@@ -83,6 +84,7 @@ def test_render_overhead_writes_png_and_json(overhead: tuple[int, Path], n_robot
     assert not list(out.parent.glob("*.tmp")), "temporary files left behind"
 
 
+@pytest.mark.slow
 def test_render_overhead_pair_with_roi(tmp_path: Path, n_robots: int) -> None:
     out = tmp_path / "pair.png"
     rc = cli.main(["render", "overhead", "--camera", "cam_west", "--robot-pose", "3.5", "3.0", "0.3",
@@ -100,6 +102,7 @@ def test_render_overhead_pair_with_roi(tmp_path: Path, n_robots: int) -> None:
     assert diff.max() > 60, "the lit LEDs should stand out in the difference image"
 
 
+@pytest.mark.slow
 def test_render_onboard_faces_landmark(onboard: tuple[int, Path]) -> None:
     rc, out = onboard
     assert rc == 0
@@ -115,6 +118,7 @@ def test_render_onboard_faces_landmark(onboard: tuple[int, Path]) -> None:
     assert abs(sum(u) / 4 - record["image_size"][0] / 2) < 20           # facing it: near the image centre
 
 
+@pytest.mark.slow
 def test_render_onboard_png_is_rgb(onboard: tuple[int, Path]) -> None:
     """The landmark sheet is green on the page: in RGB order the green channel dominates its centre."""
     _, out = onboard
@@ -188,6 +192,7 @@ def test_progress_switch(monkeypatch: pytest.MonkeyPatch) -> None:
     assert list(progress.progress(range(3), desc="x")) == [0, 1, 2]
 
 
+@pytest.mark.slow
 def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The slowest test here (~8 s): one interleaved round of every benchmark case."""
     out = tmp_path / "deep" / "bench.json"

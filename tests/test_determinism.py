@@ -22,6 +22,8 @@ import pytest
 from sim import testbed
 from sim.scenario import load_scenario
 
+pytestmark = pytest.mark.slow
+
 ROBOT = "labmate"
 CAMERA = "cam_east"
 POSITION = np.array([9.9, 2.3])

@@ -245,6 +245,7 @@ def lens_result(request, results):
 
 
 # ------------------------------------------------------------------ tests
+@pytest.mark.slow
 def test_pattern_is_rendered_through_the_lens(lens_result, pattern):
     name, r = lens_result
     grey = r.layers.reflectance
@@ -262,6 +263,7 @@ def test_pattern_is_rendered_through_the_lens(lens_result, pattern):
     assert cKDTree(every).query(r.blobs.uv)[0].max() < STRAY_PX
 
 
+@pytest.mark.slow
 def test_dot_centroids_match_true_projection(lens_result):
     name, r = lens_result
     err = np.hypot(*r.error.T)
@@ -352,6 +354,7 @@ def test_cube_face_seams_do_not_shift_dots(results):
     assert np.all(np.abs(vec.mean(axis=0)) < BIAS_TOL_PX), vec.mean(axis=0)
 
 
+@pytest.mark.slow
 def test_mount_tilt_moves_the_image_as_the_tilted_rotation_says(pattern):
     client, centres = pattern
     tilt, azimuth = np.radians(1.0), np.radians(30.0)
@@ -380,6 +383,7 @@ def test_mount_tilt_moves_the_image_as_the_tilted_rotation_says(pattern):
 ROIS = [(290, 210, 60, 60), (380, 150, 96, 80), (130, 280, 120, 90), (0, 0, 640, 240), (0, 0, 640, 480)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("roi", ROIS)
 def test_roi_render_equals_crop_of_full_render(pattern, results, roi):
     """A region of interest is rendered through its own aimed pinhole view(s), not through the cube

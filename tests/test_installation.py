@@ -119,6 +119,7 @@ def draws(lab: Scenario) -> dict[str, list]:
     return out
 
 
+@pytest.mark.slow
 def test_every_component_has_the_truncated_spread(draws: dict[str, list]) -> None:
     """Empirical std of N_DRAWS draws in the 99.9 % chi-square interval of sigma sqrt(0.9733); mean near 0."""
     assert len(draws) == 2 * 9 + 3 * 3 + 2 * 10
@@ -130,6 +131,7 @@ def test_every_component_has_the_truncated_spread(draws: dict[str, list]) -> Non
         assert abs(values.mean()) < 3.3 * expected / math.sqrt(N_DRAWS), name
 
 
+@pytest.mark.slow
 def test_draws_are_truncated_at_3_sigma(draws: dict[str, list]) -> None:
     for name, (values, sigma) in draws.items():
         assert np.abs(values).max() <= 3.0 * sigma, name
@@ -174,6 +176,7 @@ def flat_lab(lab_text: str, edit) -> Scenario:
     return loads_scenario(edit(lab_text, "yaw_deg = 0.5 ", "yaw_deg = 0.0 "))
 
 
+@pytest.mark.slow
 def test_drawn_landmark_shift_keeps_the_sheet_in_its_wall_plane(flat_lab: Scenario) -> None:
     inst = draw_installation(flat_lab, 4, 2)
     with World(inst.truth) as world:
@@ -187,6 +190,7 @@ def test_drawn_landmark_shift_keeps_the_sheet_in_its_wall_plane(flat_lab: Scenar
             assert corners[:, 2].mean() == pytest.approx(lm.position[2] + d["vertical_m"], abs=1e-12)
 
 
+@pytest.mark.slow
 def test_drawn_landmark_yaw_pivots_the_sheet_on_its_wall(lab: Scenario) -> None:
     inst = draw_installation(lab, 4, 2)
     with World(inst.truth) as world:
@@ -200,6 +204,7 @@ def test_drawn_landmark_yaw_pivots_the_sheet_on_its_wall(lab: Scenario) -> None:
             assert inst.truth.landmark(lm.id).normal == pytest.approx(lm.normal + yaw, abs=1e-15)
 
 
+@pytest.mark.slow
 def test_drawn_led_offsets_move_the_led_bodies(lab: Scenario) -> None:
     inst = draw_installation(lab, 6, 0)
     with World(lab) as nominal, World(inst.truth) as truth:

@@ -144,6 +144,7 @@ def test_invalid_id_types_raise() -> None:
             encode(bad)  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_codebook_is_frozen_and_reproduced_by_the_search() -> None:
     assert codec.search_construction(codec.SEARCH_SEED) == (codec._BASIS, codec._COSET)
     # ids of printed landmarks must never change

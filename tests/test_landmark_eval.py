@@ -39,6 +39,8 @@ from sim.testbed import onboard_intrinsics
 from uncertainty.landmark import CameraMount, facing_heading
 from vision.landmark.layout import DEFAULT_LAYOUT
 
+pytestmark = pytest.mark.slow
+
 if TYPE_CHECKING:       # imported by name, pytest would try to collect the class
     from sim.testbed import Testbed
 

@@ -121,6 +121,7 @@ def _detect(image: np.ndarray, poses: dict | None = None, config: LandmarkPipeli
 
 
 # ------------------------------------------------------------------------------------ rendered frames
+@pytest.mark.slow
 @pytest.mark.parametrize("case", NEAR, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in NEAR])
 def test_near_id_and_corners(frames: dict, case: tuple) -> None:
     image, truth, _ = frames[case]
@@ -133,6 +134,7 @@ def test_near_id_and_corners(frames: dict, case: tuple) -> None:
     assert err.max() < NEAR_TOL_PX, f"{case}: corner errors {np.round(err, 3)} px"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", FINE, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in FINE])
 def test_fine_render_corners(frames: dict, case: tuple) -> None:
     image, truth, _ = frames[("fine", *case)]
@@ -142,6 +144,7 @@ def test_fine_render_corners(frames: dict, case: tuple) -> None:
     assert err.max() < FINE_TOL_PX, f"{case}: corner errors {np.round(err, 3)} px"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", FAR, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in FAR])
 def test_far_id_and_corners(frames: dict, case: tuple) -> None:
     image, truth, _ = frames[case]
@@ -152,6 +155,7 @@ def test_far_id_and_corners(frames: dict, case: tuple) -> None:
     assert err.max() < FAR_TOL_PX, f"{case}: corner errors {np.round(err, 3)} px"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", NEAR + FAR, ids=[f"lm{c[0]}-{c[1]}m-{c[2]:g}deg" for c in NEAR + FAR])
 def test_pose_agrees_with_truth(frames: dict, case: tuple) -> None:
     image, truth, pose = frames[case]
@@ -180,6 +184,7 @@ def test_pose_agrees_with_truth(frames: dict, case: tuple) -> None:
     assert np.hypot(*e[:2]) < pos_bound and abs(e[2]) < heading_bound, f"{case}: pose error {np.round(e, 4)}"
 
 
+@pytest.mark.slow
 def test_sheet_upside_down_is_reported_and_relabelled(frames: dict) -> None:
     image, truth, _ = frames[(3, 1.0, -45.0)]
     rot = np.ascontiguousarray(image[::-1, ::-1])               # the view turned by 180 deg
@@ -215,6 +220,7 @@ def _paint_cells(image: np.ndarray, truth: np.ndarray, cells: list[int]) -> np.n
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_cells", [1, 2, 4])
 def test_damaged_code_reads_invalid_never_a_wrong_id(frames: dict, n_cells: int) -> None:
     image, truth, _ = frames[(3, 1.0, 0.0)]
@@ -227,6 +233,7 @@ def test_damaged_code_reads_invalid_never_a_wrong_id(frames: dict, n_cells: int)
         assert res.rejected and res.rejected[0]["code"]["distance"] >= 1
 
 
+@pytest.mark.slow
 def test_unknown_id_is_a_detection_without_pose(frames: dict) -> None:
     image, _, _ = frames[(3, 2.0, 0.0)]
     res = _detect(image, poses={17: POSES[17]})
@@ -234,11 +241,13 @@ def test_unknown_id_is_a_detection_without_pose(frames: dict) -> None:
     assert [(d.id, d.pose, d.cov, d.reason) for d in res.detections] == [(3, None, None, "unknown_id")]
 
 
+@pytest.mark.slow
 def test_no_landmark_in_view(frames: dict) -> None:
     res = _detect(frames["away"])
     assert not res.ok and res.reason == "no_green_region" and res.detections == []
 
 
+@pytest.mark.slow
 def test_landmark_cut_by_the_image_border_is_truncated(frames: dict) -> None:
     image, truth, _ = frames[(3, 1.0, 0.0)]
     shift = int(truth[:, 0].min()) + 20                  # the left part of the sheet leaves the image
@@ -248,6 +257,7 @@ def test_landmark_cut_by_the_image_border_is_truncated(frames: dict) -> None:
     assert not res.ok and res.reason == "truncated" and res.detections == []
 
 
+@pytest.mark.slow
 def test_lighting_does_not_matter(frames: dict) -> None:
     image, truth, _ = frames[(3, 2.0, -30.0)]
     for gain in (0.45, 1.6):
@@ -283,6 +293,7 @@ def _synthetic(corners: np.ndarray, landmark_id: int = 3, ss: int = 4) -> np.nda
 SYNTH_CASES = [(533.0, 0.0), (533.0, 40.0), (400.0, 50.0), (266.0, 0.0), (266.0, 55.0), (300.0, 60.0)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("channel,tol_px", [("grey", 0.3), ("green_chroma", 0.2)])
 def test_synthetic_corners(channel: str, tol_px: float) -> None:
     """Exact area-sampled images (no renderer aliasing), 1-2 m (533-266 px/m), up to 60 deg oblique. On the
@@ -347,6 +358,7 @@ def test_bilinear_is_exact_on_a_bilinear_surface() -> None:
     assert bilinear(img, np.array([-5.0, 40.0]), np.array([-1.0, 30.0])).tolist() == [img[0, 0], img[11, 16]]
 
 
+@pytest.mark.slow
 def test_green_regions_finds_each_sheet() -> None:
     img = np.full((480, 640, 3), 120, np.uint8)
     for u0 in (60, 380):
@@ -372,6 +384,7 @@ def test_other_green_next_to_a_landmark() -> None:
 
 
 # ------------------------------------------------------------------------------------ command line
+@pytest.mark.slow
 def test_cli_detect_landmark(frames: dict, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     image, truth, _ = frames[(3, 2.0, -30.0)]
     path = tmp_path / "frame.png"

@@ -17,6 +17,8 @@ from sim import testbed
 from sim.frames import rot_z
 from sim.render import Layers
 
+pytestmark = pytest.mark.slow
+
 ROBOT = "labmate"
 CAMERA = "cam_west"
 POSES = {                                # LEDs at (deg off the optical axis)

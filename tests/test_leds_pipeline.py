@@ -24,6 +24,8 @@ from sim.sensor import CleanFrame, sense_pair
 from uncertainty.overhead import FastCalibration
 from vision.overhead import leds as L  # noqa: N812
 
+pytestmark = pytest.mark.slow
+
 ROBOT = "labmate"
 OTHER = "labmate_b"            # starts at (4.0, 4.5), in view of cam_west
 CAMERA = "cam_west"

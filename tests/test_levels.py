@@ -8,6 +8,8 @@ import pytest
 from experiments.campaign.levels import groups, level_summary, variance_factors
 from uncertainty.consistency import cluster_band, deviation_nees, mean_nees_band
 
+pytestmark = pytest.mark.slow
+
 K, M, N = 10, 20, 30
 
 

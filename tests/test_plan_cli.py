@@ -13,6 +13,8 @@ from experiments import cli
 from planning.graph import ActionGraph
 from sim.scenario import default_scenario_path
 
+pytestmark = pytest.mark.slow
+
 STABLE_KEYS = ["method", "ok", "reason", "cost_s", "actions", "max_area95_cm2", "profile"]
 
 

@@ -96,6 +96,7 @@ def brute_force(g):
     return best[0], best[1]
 
 
+@pytest.mark.slow
 def test_pareto_matches_brute_force_on_200_random_graphs():
     rng = np.random.default_rng(20240601)
     feasible = dp_suboptimal = conservative_failed = 0

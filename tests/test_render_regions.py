@@ -81,6 +81,7 @@ def _view(tb: OnboardTestbed, case: tuple) -> tuple[np.ndarray, np.ndarray, tupl
 
 
 # ------------------------------------------------------------------------------------ the regions equal frames
+@pytest.mark.slow
 @pytest.mark.parametrize("factor", [3, 4])
 def test_regular_region_equals_the_whole_frame_rendered_at_its_factor(testbed: OnboardTestbed, factor: int) -> None:
     R_wc, t_wc, region = _view(testbed, NEAR_POSE)
@@ -93,6 +94,7 @@ def test_regular_region_equals_the_whole_frame_rendered_at_its_factor(testbed: O
     assert np.array_equal(part.seg, full.seg[v0 * factor:(v0 + h) * factor, u0 * factor:(u0 + w) * factor])
 
 
+@pytest.mark.slow
 def test_turned_region_equals_the_whole_frame_on_the_same_lattice(testbed: OnboardTestbed) -> None:
     R_wc, t_wc, region = _view(testbed, NEAR_POSE)
     u0, v0, w, h = region
@@ -103,6 +105,7 @@ def test_turned_region_equals_the_whole_frame_on_the_same_lattice(testbed: Onboa
     assert np.array_equal(part.seg, full.seg[v0:v0 + h, u0:u0 + w])
 
 
+@pytest.mark.slow
 def test_onboard_frame_pastes_the_sheet_region_into_every_layer(testbed: OnboardTestbed) -> None:
     assert (CAM.supersample, CAM.landmark_supersample) == (1, 6)     # the lab setting (docs/renderer.md)
     R_wc, t_wc, region = _view(testbed, NEAR_POSE)
@@ -138,6 +141,7 @@ def test_quad_region_cuts_at_the_near_plane_and_clips_to_the_image() -> None:
 
 
 # ------------------------------------------------------------------------------------ the renderer's error left
+@pytest.mark.slow
 @pytest.mark.parametrize("case", [NEAR_POSE, FAR_POSE], ids=["1.3m", "3.6m"])
 def test_clean_frame_edges_and_corners_at_the_lab_setting(testbed: OnboardTestbed, case: tuple) -> None:
     _view(testbed, case)
@@ -158,6 +162,7 @@ def test_clean_frame_edges_and_corners_at_the_lab_setting(testbed: OnboardTestbe
     assert bias[0] <= PIPELINE_BOUND_PX[case][0] and bias[1] <= PIPELINE_BOUND_PX[case][1]
 
 
+@pytest.mark.slow
 def test_the_former_setting_is_the_bias_the_regions_remove(testbed: OnboardTestbed) -> None:
     """The whole frame at 2 x 2 (the lab setting before the regions) puts the vertical edges on a half-pixel
     grid: offsets far beyond the bound the regions meet (measured 0.127 px against 0.0009 px)."""
@@ -168,6 +173,7 @@ def test_the_former_setting_is_the_bias_the_regions_remove(testbed: OnboardTestb
     assert worst > 10 * EDGE_OFFSET_BOUND_PX[NEAR_POSE]
 
 
+@pytest.mark.slow
 def test_led_regions_bring_the_rendered_centroid_to_the_fine_render(testbed: OnboardTestbed) -> None:
     """cam_west at 2 x 2 with each LED's region 8 x 8 (the lab setting) against a 16 x 16 render of the LED,
     max per LED: measured 0.0045-0.011 px (regions) and 0.022-0.054 px (the plain 2 x 2 frame) at this pose."""
@@ -231,6 +237,7 @@ def test_sheet_frame_edges_lie_on_texel_boundaries() -> None:
     assert np.allclose(texels, np.rint(texels), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_study_renderer_command_slower(tmp_path: Path) -> None:
     """One on-board and two overhead poses of ``vispos study renderer --quick``: strict JSON and the figure."""
     assert cli.main(["study", "renderer", "--out", str(tmp_path), "--quick", "--landmark-poses", "1",

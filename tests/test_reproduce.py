@@ -13,6 +13,8 @@ from experiments.figures.views import LED_PIXELS_COLUMN
 from experiments.reproduce_cmd import add_parser
 from sim.scenario import load_scenario
 
+pytestmark = pytest.mark.slow
+
 
 def _args(*argv: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="vispos")

@@ -123,6 +123,7 @@ def test_noise_free_points_give_the_true_pose_from_the_paper_like_start():
         assert np.allclose(residuals(fit.pose, X_L, Z_L, EDGES, c, pts, lab), 0.0, atol=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dist,ang", [(1.5, 0.0), (3.0, 10.0), (2.0, 40.0)])
 def test_information_is_the_monte_carlo_covariance(dist, ang):
     """The inverse information (the Cramer-Rao bound) is the covariance of the fit over noisy points: the
@@ -209,6 +210,7 @@ def test_the_mirror_mode_is_found():
     assert np.max(np.abs(fit.pose[:2] - pose[:2])) < 0.05
 
 
+@pytest.mark.slow
 def test_systematic_covariance_matches_monte_carlo_of_installations():
     """C_sys predicts the scatter of the fits over random landmark placements and camera yaws (noise-free
     points), 300 draws: the mean NEES is inside its chi-square band."""
@@ -287,6 +289,7 @@ def test_a_known_edge_response_is_undone():
         estimate_pose(pts, lab, sigma, [pose], X_L, Z_L, EDGES, c, offset_px=offset[:4])
 
 
+@pytest.mark.slow
 def test_systematic_covariance_counts_the_edge_detectors_offsets():
     """Each pose's edges off by a random offset of their own (the edge detector's sampling phase, fixed while the
     robot stands still) plus point noise: the fits scatter as ``frame + systematic(edge_px)`` says (mean NEES in

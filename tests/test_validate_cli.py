@@ -11,6 +11,8 @@ import pytest
 
 from experiments import cli
 
+pytestmark = pytest.mark.slow
+
 GROUP_KEYS = {"installation", "pose", "aid", "n", "n_gaussian", "frame_nees", "frame_verdict", "systematic_nees",
               "total_nees", "mean_error"}
 
