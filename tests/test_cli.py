@@ -10,7 +10,7 @@ import cv2
 import pytest
 
 from experiments import cli, progress, render_cmd
-from sim.scenario import default_scenario_path, load_scenario
+from sim.scenario import default_scenario_path
 
 OVERHEAD_KEYS = {"camera", "robot", "robot_pose", "image_size", "leds", "seed", "leds_state", "roi", "supersample",
                  "scenario", "lens", "true_lens"}
@@ -33,8 +33,8 @@ def _png_size(path: Path) -> list[int]:
 
 
 @pytest.fixture(scope="module")
-def n_robots() -> int:
-    return len(load_scenario().robots)
+def n_robots(lab) -> int:
+    return len(lab.robots)
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +64,7 @@ def test_scenario_check_default(capsys: pytest.CaptureFixture[str]) -> None:
     assert "lab" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_render_overhead_writes_png_and_json(overhead: tuple[int, Path], n_robots: int) -> None:
     rc, out = overhead
     assert rc == 0
@@ -83,6 +84,7 @@ def test_render_overhead_writes_png_and_json(overhead: tuple[int, Path], n_robot
     assert not list(out.parent.glob("*.tmp")), "temporary files left behind"
 
 
+@pytest.mark.slow
 def test_render_overhead_pair_with_roi(tmp_path: Path, n_robots: int) -> None:
     out = tmp_path / "pair.png"
     rc = cli.main(["render", "overhead", "--camera", "cam_west", "--robot-pose", "3.5", "3.0", "0.3",
@@ -100,6 +102,7 @@ def test_render_overhead_pair_with_roi(tmp_path: Path, n_robots: int) -> None:
     assert diff.max() > 60, "the lit LEDs should stand out in the difference image"
 
 
+@pytest.mark.slow
 def test_render_onboard_faces_landmark(onboard: tuple[int, Path]) -> None:
     rc, out = onboard
     assert rc == 0
@@ -115,6 +118,7 @@ def test_render_onboard_faces_landmark(onboard: tuple[int, Path]) -> None:
     assert abs(sum(u) / 4 - record["image_size"][0] / 2) < 20           # facing it: near the image centre
 
 
+@pytest.mark.slow
 def test_render_onboard_png_is_rgb(onboard: tuple[int, Path]) -> None:
     """The landmark sheet is green on the page: in RGB order the green channel dominates its centre."""
     _, out = onboard
@@ -188,8 +192,9 @@ def test_progress_switch(monkeypatch: pytest.MonkeyPatch) -> None:
     assert list(progress.progress(range(3), desc="x")) == [0, 1, 2]
 
 
+@pytest.mark.slow
 def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """The slowest test here (~4 s): one interleaved round of every benchmark case."""
+    """The slowest test here (~8 s): one interleaved round of every benchmark case."""
     out = tmp_path / "deep" / "bench.json"
     assert cli.main(["bench", "render", "--repeats", "1", "--onboard-poses", "1", "--json", str(out)]) == 0
     assert "fish-eye" in capsys.readouterr().out
@@ -207,3 +212,15 @@ def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert result["onboard"]["trial_ms"].keys() == {"scenario", "former"}
     assert result["fisheye_over_raw"] == pytest.approx(result["fisheye_full_ms"] / result["raw_pinhole_ms"], rel=1e-2)
     assert result["roi_speedup"] == pytest.approx(result["fisheye_full_ms"] / result["fisheye_roi_ms"], rel=1e-2)
+    # the figures are plausible: each ratio within a factor of 3 of what this 2-core machine measured (three
+    # runs, one while the suite ran beside it: absolute times moved 4x, these ratios by < 25 %)
+    frames, trials = result["onboard"]["frame_ms"], result["onboard"]["trial_ms"]
+    for name, ratio, measured in (
+            ("fish-eye / raw pinhole frame", result["fisheye_over_raw"], 1.28),
+            ("full / ROI fish-eye frame", result["roi_speedup"], 11.3),
+            ("supersample 2 / 1 fish-eye frame", result["ss2"]["fisheye_full_ms"] / result["fisheye_full_ms"], 4.2),
+            ("full / ROI fish-eye frame at supersample 2", result["ss2"]["roi_speedup"], 14.5),
+            ("on-board frame with / without sheet regions", frames["regions"] / frames["plain"], 3.0),
+            ("on-board frame at supersample 2 / 1", frames["former"] / frames["plain"], 3.7),
+            ("landmark trial former / scenario settings", trials["former"] / trials["scenario"], 1.12)):
+        assert measured / 3 < ratio < 3 * measured, f"{name}: {ratio:.2f}, measured {measured}"
