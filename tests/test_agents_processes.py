@@ -24,6 +24,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow          # renders, calibrations or processes: seconds to minutes
+
 ROOT = Path(__file__).resolve().parent.parent
 BID_WINDOW_S = 1.0
 POSE = "4.7,3.0,0.2"                         # under both overhead cameras

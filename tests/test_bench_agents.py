@@ -31,6 +31,7 @@ def rounds(result: dict, part: str, key: str) -> list:
     return values
 
 
+@pytest.mark.slow
 def test_medians_are_the_rounds_medians(result: dict) -> None:
     assert result["rounds"] == ROUNDS and result["machine"]["cpu_count"] >= 1
     for part in ("transport", "faults", "load", "recovery"):
@@ -40,6 +41,7 @@ def test_medians_are_the_rounds_medians(result: dict) -> None:
                 assert entry["median"] == pytest.approx(statistics.median(values), abs=1e-5), (part, key)
 
 
+@pytest.mark.slow
 def test_transport_every_loss_retransmitted(result: dict) -> None:
     # every exchange was answered (a request that is not raises); with datagrams lost there were retransmissions
     # (how many more than losses depends on how late the answers came on this machine)
@@ -53,6 +55,7 @@ def test_transport_every_loss_retransmitted(result: dict) -> None:
         assert 0 < p50 <= p99 <= top
 
 
+@pytest.mark.slow
 def test_faults_every_negotiation_ends(result: dict) -> None:
     for n, results, fallbacks, double in zip(rounds(result, "faults", "negotiations"),
                                              rounds(result, "faults", "results"),
@@ -63,6 +66,7 @@ def test_faults_every_negotiation_ends(result: dict) -> None:
         assert all(r.startswith("fallback after ") for r in reasons)
 
 
+@pytest.mark.slow
 def test_load_and_recovery(result: dict) -> None:
     for n, completed in zip(rounds(result, "load", "negotiations"), rounds(result, "load", "completed"), strict=True):
         assert n >= 8 and 0 <= completed <= n            # eight robots each end at least one negotiation

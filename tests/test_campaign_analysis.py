@@ -14,6 +14,8 @@ from uncertainty.ellipse import area95
 from uncertainty.landmark import facing_heading
 from uncertainty.se2 import wrap_angle
 
+pytestmark = pytest.mark.slow          # renders, calibrations or processes: seconds to minutes
+
 STABLE_POSE_KEYS = {"pose", "mean_nees", "nees_band", "consistent", "inside95_frac", "area_ratio", "detection_rate",
                     "outliers"}
 

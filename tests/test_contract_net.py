@@ -256,6 +256,7 @@ class GridModel:
         return self._memo[key]
 
 
+@pytest.mark.slow
 def test_1000_negotiations_at_20_percent_loss(monkeypatch) -> None:
     monkeypatch.setattr("agents.perception.OverheadFixModel", GridModel)
     run_cfg = FaultRun(negotiations=1000, robots=20, faults=FaultConfig(loss=0.2, seed=7))

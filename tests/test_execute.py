@@ -16,6 +16,8 @@ from sim.testbed import Testbed as _Testbed
 from uncertainty.odometry import OdometryModel, straight_segment, turn_q
 from uncertainty.se2 import wrap_angle
 
+pytestmark = pytest.mark.slow          # renders, calibrations or processes: seconds to minutes
+
 SAMPLES = 40          # the first 4 m of the mission: three planned overhead fixes under cam_west
 
 

@@ -286,6 +286,7 @@ def test_dot_centroids_match_true_projection(lens_result):
         assert abs(tangential[band].mean()) < BIAS_TOL_PX, f"{name} {lo}-{hi} deg tangential bias"
 
 
+@pytest.mark.slow
 def test_lens_distortion_of_dot_images_is_negligible(lens_result):
     """The exact projected outline's centroid is within 0.02 px of the centre's projection for these
     dots (measured <= 0.009 px, orthographic at 65 deg), so comparing detections with centre

@@ -47,6 +47,7 @@ def read(out: Path, name: str) -> dict:
     return json.loads((out / f"{name}.json").read_text())
 
 
+@pytest.mark.slow
 def test_fig9_both_strategies(out: Path) -> None:
     data = read(out, "fig9")
     path = np.asarray(data["path"])
@@ -72,6 +73,7 @@ def test_fig9_both_strategies(out: Path) -> None:
     assert data["negotiation"]["profile"][:5] == data["first_available"]["profile"][:5]
 
 
+@pytest.mark.slow
 def test_fig10_cooperative_positioning(out: Path) -> None:
     data = read(out, "fig10")
     b = data["robot_b"]
@@ -95,6 +97,7 @@ def test_fig10_cooperative_positioning(out: Path) -> None:
     assert data["a_after_merge"]["area95_cm2"] < min(steps["composed"]["area95_cm2"], data["a_prior"]["area95_cm2"])
 
 
+@pytest.mark.slow
 def test_load_run(virtual: dict) -> None:
     data, served = virtual["load"], virtual["served"]
     robots, s = LOAD["robots"], LOAD["service_s"]
@@ -114,6 +117,7 @@ def test_load_run(virtual: dict) -> None:
         assert s - 1e-9 <= job["took_s"] <= job["t_loc_s"] + (robots - 1) * s + 1e-9
 
 
+@pytest.mark.slow
 def test_figures_are_written(out: Path, tmp_path: Path) -> None:
     from sim.scenario import load_scenario
 
