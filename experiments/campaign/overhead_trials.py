@@ -17,8 +17,11 @@ procedure's and workflow's); the paper's mount maps are not made (the paper's mo
 from the shipped calibration, :func:`vision.overhead.calibration.default_calibration`). The calibration's seed is
 ``SeedSequence(seed, spawn_key=(k, crc32(camera), 1))``.
 
-One trial (:func:`run_trial`), all randomness from the trial's generator: the true pose = nominal + uniform
-jitter of +-2 mm (x, y) and +-0.2 deg (heading) (:data:`JITTER`); then :func:`experiments.overhead_eval.
+One trial (:func:`run_trial`), all randomness from the trial's generator: the robot stands at the nominal pose
+(no jitter, :data:`JITTER`: a LED blob's centroid has a sub-pixel phase error that stays put while the robot
+stands still and is new when it moves by a millimetre, so it belongs to the systematic level, not to the
+frame-to-frame scatter; moving the robot within +-2 mm between trials added ~0.75x the per-frame variance,
+docs/error-model.md); then :func:`experiments.overhead_eval.
 observe_pair`: the prior (truth + N(0, 5 cm, 5 cm, 10 deg)), the region of interest it predicts, the sensed LEDs
 on/off pair (fresh noise and illumination) and :func:`vision.overhead.leds.locate_robot` with the
 installation's calibration, the NOMINAL LED layout and the scenario's systematic standard deviations
@@ -54,7 +57,8 @@ __all__ = ["DEFAULT_CHUNK", "JITTER", "SENSOR", "WRONG_PATTERN_PX", "design_pose
 
 SENSOR = "overhead"
 DEFAULT_CHUNK = 40          # ~40 ms a trial here: tasks of ~1.5 s
-JITTER = {"xy_m": 0.002, "theta_rad": math.radians(0.2)}
+JITTER = {"xy_m": 0.0, "theta_rad": 0.0}
+"""No jitter: an overhead trial's robot stands at the nominal pose (module docstring)."""
 WRONG_PATTERN_PX = 5.0
 MAX_DRAWS = 5000
 
