@@ -110,9 +110,11 @@ def camera_fingerprint(scenario: Scenario, camera: str) -> str:
     it (a stand-in for a real camera's serial number and mount), the overhead sensor, the room and
     its obstacles (where the pattern can lie), the pattern plane and :data:`PROCEDURE_VERSION`. A one-way hash: nothing
     of the simulated lens can be read from it. The camera's ``led_supersample`` takes no part: the robots are
-    parked off the floor while the pattern is rendered."""
+    parked off the floor while the pattern is rendered; nor does the sensor's ``centroid_offset_px``, a LED
+    centroid error declared for the error model at detection time."""
     cam = {k: v for k, v in dataclasses.asdict(scenario.camera(camera)).items() if k != "led_supersample"}
-    key = {"camera": cam, "sensor": dataclasses.asdict(scenario.overhead_sensor),
+    sensor = {k: v for k, v in dataclasses.asdict(scenario.overhead_sensor).items() if k != "centroid_offset_px"}
+    key = {"camera": cam, "sensor": sensor,
            "room": dataclasses.asdict(scenario.room), "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles],
            "pattern_plane_m": pattern_plane_height(scenario), "procedure": PROCEDURE_VERSION}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
