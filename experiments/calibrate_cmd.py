@@ -237,7 +237,8 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | Non
     nominal_calib = cal.nominal_calibration(ncam.resolution, ncam.position, ncam.yaw, focal_px, fov=ncam.lens.fov,
                                             scenario=nom.name, camera=camera)
     pairs = cal.match_dots(dots, pattern.centres, nominal_calib, n_terms=n_terms)
-    cal.check_pairing(len(dots), len(pairs), f"{camera} (as mounted)")
+    if workflow == "in_place":                    # on a stand, the mounted image is paired again below
+        cal.check_pairing(len(dots), len(pairs), f"{camera} (as mounted)")
     uv, pts, diam = dots[pairs[:, 0]], pattern.centres[pairs[:, 1]], pattern.diameters[pairs[:, 1]]
     meta = {"camera_fingerprint": camera_fingerprint(nom, camera), "procedure_version": PROCEDURE_VERSION,
             "scenario_source": _source(nom), "seed": _seed_info(seq), "supersample": ss, "workflow": workflow,
@@ -262,7 +263,7 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | Non
                                      return_fit=True)
     if stand_image is not None:
         mounted = cal.match_dots(dots, pattern.centres, dataclasses.replace(
-            calib, position=tuple(ncam.position), yaw=ncam.yaw), n_terms=n_terms, refit=False)
+            calib, position=tuple(ncam.position), yaw=ncam.yaw), n_terms=n_terms)
         cal.check_pairing(len(dots), len(mounted), f"{camera} (mounted after the stand)")
         offset = cal.disc_centroid_offset(calib, pattern.centres[mounted[:, 1]], pattern.diameters[mounted[:, 1]])
         calib = cal.mounted_calibration(calib, dots[mounted[:, 0]] - offset, pattern.centres[mounted[:, 1]],

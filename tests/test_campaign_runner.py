@@ -97,8 +97,7 @@ def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> 
         assert np.allclose(np.array(r["cov"]), np.array(r["cov_frame"]) + np.array(r["cov_sys"]))
         assert np.all(np.linalg.eigvalsh(np.array(r["pred_frame"])) > 0)
         assert np.all(np.linalg.eigvalsh(np.array(r["pred_sys"])) > 0)
-        d = np.array(r["truth"]) - nominal[r["pose"]]
-        assert np.all(np.abs(d[:2]) <= 0.002) and abs(d[2]) <= math.radians(0.2)
+        np.testing.assert_allclose(r["truth"], nominal[r["pose"]], atol=1e-9)   # the robot stands at the pose
         assert r["detected"], r["reason"]           # near-axis poses of the lab: the pipeline must find the robot
         e = np.array(r["estimate"]) - np.array(r["truth"])
         assert np.allclose(r["error"], [e[0], e[1], math.remainder(e[2], 2 * math.pi)], atol=1e-9)
@@ -110,8 +109,9 @@ def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> 
         # measured: LED centres <= 0.14 px from the true image points
         assert len(pairs) >= 3 and all(np.hypot(m[0] - t[0], m[1] - t[1]) < 0.45 for m, t in pairs)
         assert r["flags"] == {"wrong_id": False, "heading_flip": False}
-    trials_of_pose0 = {tuple(r["truth"]) for r in records if r["pose"] == 0}
-    assert len(trials_of_pose0) == 3                # every trial its own jitter
+    # every trial its own frame: the same pose, a new sensor-noise draw
+    estimates_of_pose0 = {tuple(r["estimate"]) for r in records if r["pose"] == 0}
+    assert len(estimates_of_pose0) == 3
 
 
 @pytest.mark.slow
