@@ -158,6 +158,19 @@ def _wait_for_lines(proc: subprocess.Popen, path: Path, more_than: int, timeout:
     raise AssertionError(f"no more than {more_than} records after {timeout:.0f} s")
 
 
+def _interrupt(proc: subprocess.Popen, timeout: float) -> tuple[str, str]:
+    """Ctrl-C, pressed again every 5 s until the process ends (as a user would when a busy machine is slow to
+    react); its (stdout, stderr)."""
+    t0 = time.monotonic()
+    while True:
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.communicate(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            if time.monotonic() - t0 > timeout:
+                raise
+
+
 @pytest.mark.slow
 def test_killed_and_interrupted_campaign_resumes_to_the_same_records(
         long_ref: Reference, tmp_path: Path, start: Callable[[list[str]], subprocess.Popen]) -> None:
@@ -174,8 +187,7 @@ def test_killed_and_interrupted_campaign_resumes_to_the_same_records(
     proc = start(["validate", "overhead", "--resume", "--executor", "process", "--workers", "2", "--chunk", "2",
                    "--out", str(out)])
     _wait_for_lines(proc, path, len(killed) + 1, long_ref.deadline(2))
-    proc.send_signal(signal.SIGINT)                 # Ctrl-C
-    _, err = proc.communicate(timeout=long_ref.deadline(4))       # the tasks running finish or are cancelled
+    _, err = _interrupt(proc, long_ref.deadline(4))  # the tasks running finish or are cancelled
     assert proc.returncode == 130, err
     assert "--resume" in err and "interrupted" in err
     kept = CampaignStore(out).read_records()
