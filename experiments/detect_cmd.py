@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from sim.scenario import load_scenario
+from sim.systematics import overhead_systematics
 
 __all__ = ["add_parser", "detect_group", "detect_leds_command", "load_calibration", "read_frame", "read_image"]
 
@@ -154,7 +155,8 @@ def detect_leds_command(args: argparse.Namespace) -> int:
     if roi is not None and (on.shape[1], on.shape[0]) not in ((W, H), (roi[2], roi[3])):
         raise ValueError(f"{args.on} is {on.shape[1]}x{on.shape[0]}: neither the whole {W}x{H} image of camera "
                          f"{cam.name!r} nor the {roi[2]}x{roi[3]} --roi")
-    result = locate_robot(on, off, calib, robot.leds, prior=prior, roi=roi, config=config)
+    result = locate_robot(on, off, calib, robot.leds, prior=prior, roi=roi, config=config,
+                          systematics=overhead_systematics(scenario, cam.name, robot.name))
     record: dict[str, Any] = result.to_dict()
     record.update({
         "camera": cam.name,

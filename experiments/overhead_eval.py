@@ -19,6 +19,7 @@ from experiments.placement import footprint, off_axis_angle, sample_free_poses
 from experiments.progress import progress
 from sim.fisheye import FisheyeCamera
 from sim.scenario.model import Robot
+from sim.systematics import overhead_systematics
 from sim.testbed import OverheadPair, Testbed
 from uncertainty.overhead_errors import OverheadSystematics
 from uncertainty.se2 import wrap_angle
@@ -99,14 +100,16 @@ def run_trials(testbed: Testbed, camera: str, calib: OverheadCalibration, poses:
                rng: np.random.Generator, *, robot: str | None = None,
                prior_sigma: tuple[float, float, float] = PRIOR_SIGMA,
                config: LedPipelineConfig | None = None, use_roi: bool = True) -> list[OverheadTrial]:
-    """Render and locate the robot at each of ``poses`` under ``camera`` (:func:`observe_pair`)."""
+    """Render and locate the robot at each of ``poses`` under ``camera`` (:func:`observe_pair`), with the
+    scenario's systematic standard deviations in the reported covariance."""
     spec = testbed.scenario.robot(robot)
+    systematics = overhead_systematics(testbed.scenario, camera, spec.name)
     cam = testbed.scenario.camera(camera)
     fe = testbed.fisheye(camera)
     trials = []
     for pose in progress(poses, total=len(poses), desc=f"overhead accuracy {camera}", unit="pose"):
         obs = observe_pair(testbed, fe, calib, spec, pose, rng, prior_sigma=prior_sigma, config=config,
-                           use_roi=use_roi)
+                           use_roi=use_roi, systematics=systematics)
         result = obs.result
         visible = sum(1 for led in obs.pair.leds if led.robot == spec.name and led.visible)
         angle = float(np.degrees(off_axis_angle(cam, pose[:2], spec.leds.height)))
