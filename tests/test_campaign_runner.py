@@ -137,8 +137,11 @@ def start() -> Iterator[Callable[[list[str]], subprocess.Popen]]:
 
     def run(args: list[str]) -> subprocess.Popen:
         env = {**os.environ, "VISPOS_PROGRESS": "0"}
+        # Ctrl-C as a shell gives it: a child inherits an ignored SIGINT (Python then installs no KeyboardInterrupt
+        # handler), and the test process may ignore it by the time this test runs (seen in the full suite)
         started.append(subprocess.Popen([sys.executable, "-m", "experiments", *args], cwd=REPO, env=env,
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)))
         return started[-1]
 
     yield run
