@@ -176,7 +176,7 @@ def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, lab
     for calib, name, edge_tol in ((west, "cam_west", 0.08), (east[0], "cam_east", 0.5)):
         err, deg = _truth_errors(calib, lab.camera(name))
         inside = np.isfinite(err)
-        # the pattern lies in the LED plane: it reaches the angles the LEDs reach near the walls (issue 3: at
+        # the pattern lies in the LED plane: it reaches the angles the LEDs reach near the walls (the accuracy goal: at
         # 60-70 deg off axis LEDs beyond a floor pattern's reach were masked out; measured 72.2 / 67.4 deg)
         assert inside.sum() > 2500 and np.degrees(calib.theta(calib.r_max)) > (71.5 if name == "cam_west" else 66.8)
         centre = inside & (deg < 30)

@@ -1,4 +1,4 @@
-"""Tests for uncertainty.consistency (DESIGN.md 7.5) and uncertainty.unscented: closed forms and simulated
+"""Tests for uncertainty.consistency (docs/consistency.md) and uncertainty.unscented: closed forms and simulated
 ensembles with known answers (fixed seeds)."""
 
 import math

@@ -1,4 +1,4 @@
-"""Determinism of the testbed (DESIGN.md 3): the same seed gives byte-identical sensed frames, overhead
+"""Determinism of the testbed (docs/conventions.md): the same seed gives byte-identical sensed frames, overhead
 pair and on-board frame, in separate Testbed instances (and in a fresh process); a different seed gives
 different frames; clean renders are identical across instances.
 

@@ -1,5 +1,5 @@
 """Tests for uncertainty.landmark: the on-board camera's landmark measurement equations (paper eq. 9-13,
-with the errata of DESIGN.md 4) and its uncertainty model (eq. 24-29).
+with the errata of docs/paper-errata.md) and its uncertainty model (eq. 24-29).
 
 The ground truth is geometric: the four inner-frame corners of a landmark are projected through the pinhole
 model (``vision.pinhole``) with the camera pose of ``sim.frames.onboard_pose``, independently of the module.
@@ -208,7 +208,7 @@ def test_printed_eq13_is_wrong_and_corrected_one_right():
     x_err = np.abs(printed[:, 0] - poses[:, 0])
     assert np.median(x_err) > 0.05 and np.mean(x_err > 1e-3) > 0.9
     np.testing.assert_allclose(printed[:, 1], poses[:, 1], atol=1e-9)
-    # DESIGN.md 4's proposal (phi2 - phi1 in both lines) is wrong in y as well
+    # the alternative reading (phi2 - phi1 in both lines, docs/paper-errata.md) is wrong in y as well
     design = X_Ls[:, :2] + L[:, :1] * np.column_stack([np.cos(X_Ls[:, 2] + L[:, 2] - L[:, 1]),
                                                        np.sin(X_Ls[:, 2] + L[:, 2] - L[:, 1])])
     assert np.median(np.abs(design - poses[:, :2]).max(axis=1)) > 0.05

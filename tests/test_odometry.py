@@ -87,7 +87,7 @@ def test_max_distance_design_example():
     assert s == pytest.approx(1.4551, abs=5e-5)
     C = straight_segment(1e-4 * np.eye(3), s, 0.0, 1e-3, 0.5)
     assert area95(C) * 1e4 == pytest.approx(500.0, rel=1e-9)
-    # DESIGN.md 7.4's two covariances
+    # the two covariances of docs/planning.md
     A = np.diag([1e-4, 4e-4, 1e-6])
     B = np.diag([3e-4, 1e-4, 4e-4])
     assert max_distance(A, 500.0, 1e-3, 0.5) == pytest.approx(1.451, abs=5e-4)

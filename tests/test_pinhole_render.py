@@ -1,6 +1,6 @@
 """TinyRenderer's pixel sampling convention and the pinhole renderer built on it (sim.gl, sim.render).
 
-DESIGN.md 3: TinyRenderer samples column j at x_ndc = -1 + 2 j / W and (top-origin) row i at
+docs/conventions.md: TinyRenderer samples column j at x_ndc = -1 + 2 j / W and (top-origin) row i at
 y_ndc = -1 + 2 (H - 1 - i) / H; sim.gl.projection_matrix builds the frustum that makes pixel (row i,
 col j) sample the ray of pixel (u, v) = (j, i) of a PinholeIntrinsics. These tests render flat discs
 parallel to the image plane (such a disc projects to an exact circle, or an exact ellipse when
@@ -174,7 +174,7 @@ def test_disc_centroids_match_pinhole_projection(disc_scene, name):
 
 
 def test_raw_tinyrenderer_principal_point_is_w2_h2_minus_1(disc_scene):
-    """The raw convention (DESIGN.md 3), independent of sim.gl.projection_matrix: a symmetric frustum
+    """The raw convention (docs/conventions.md), independent of sim.gl.projection_matrix: a symmetric frustum
     from pybullet's own computeProjectionMatrixFOV puts the principal point at (W/2, H/2 - 1)."""
     client, mesh_discs, _ = disc_scene
     fov_deg = 2 * np.degrees(np.arctan(H / 2 / F))

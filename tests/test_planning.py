@@ -124,7 +124,7 @@ def test_pareto_matches_brute_force_on_200_random_graphs():
     # the generator makes a mix of easy, hard and infeasible problems
     assert 60 <= feasible <= 190
     assert conservative_failed > 0
-    assert dp_suboptimal > 0       # the min-area table misses the optimum on some of them (DESIGN.md 7.4)
+    assert dp_suboptimal > 0       # the min-area table misses the optimum on some of them (docs/planning.md)
     assert most_labels >= 5
 
 
@@ -200,7 +200,7 @@ def test_dp_costs_must_be_integers():
         assert r.cost_s >= opt - 1e-9 and r.cost_s == pytest.approx(g.sequence_cost(r.actions))
 
 
-# ------------------------------------------------------------------------------------------ DESIGN.md 7.4
+# ------------------------------------------------------------------------------------------ docs/planning.md
 
 
 def straight_line_graph(xs, covs, costs, c0, cmax=500.0, k=1e-3, b=0.5, pairs=None):
