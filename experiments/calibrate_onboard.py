@@ -4,19 +4,24 @@ frame level, :class:`uncertainty.sheet_errors.EdgeNoise`, and the correction and
 detector, :class:`~uncertainty.sheet_errors.EdgeResponse`; ``docs/error-model.md``).
 
 Procedure (:func:`calibrate_onboard`): ``poses`` poses in front of the landmarks, stratified over 1-5 m and
-0-60 deg off the normal (:func:`experiments.landmark_eval.sample_poses`); at each, ``frames`` sensed frames
-(fresh noise and illumination), the robot placed each time within :data:`PHASE_JITTER` (+-2 mm, +-0.1 deg) of
-the pose, so that the near-vertical edges fall at new sub-pixel phases, and run through the landmark pipeline
-without any response correction. For every edge of the inner and the outer frame found:
+0-60 deg off the normal (:func:`experiments.landmark_eval.sample_poses`); at each, ``frames`` renders, the
+robot placed each time within :data:`PHASE_JITTER` (+-2 mm, +-0.1 deg) of the pose, so that the near-vertical
+edges fall at new sub-pixel phases, and each render sensed :data:`SENSINGS` times (fresh noise and
+illumination) and run through the landmark pipeline without any response correction. For every edge of the
+inner and the outer frame found in both sensings of a render, the fitted line's offset from the true projected
+edge at the edge's midpoint, along the estimator's edge normal (:func:`uncertainty.sheet.residuals`):
 
-* the edge points' noise ``sigma`` from the line fit's inlier residuals (``rms^2 n / (n - 2)``), and its
-  gradient strength: the frame level;
-* the fitted line's offset from the true projected edge at the edge's midpoint, along the estimator's edge
-  normal (:func:`uncertainty.sheet.residuals`). Over the frames of a pose its mean is the detector's bias
-  there; for an edge that travelled a pixel or more across the frames, its variance less ``sigma^2 / n`` (the
-  points' own noise) is the variance of the sampling-phase error, which stays put while the robot stands still
-  (systematic at a pose). The near-horizontal edges barely move with the robot and do not sample it; the
-  detector treats both directions alike, so the near-vertical edges' phase error stands for all.
+* the difference of the two sensings' offsets is the frame level, free of everything fixed in the render: with
+  ``n`` points, ``Var(o_1 - o_2) = 2 sigma^2 / n`` defines the edges' effective point noise ``sigma``, fitted by
+  maximum likelihood as ``log sigma = a_kind + p log(s_kind / strength) + log(wide_factor) [wide window]``
+  (:func:`fit_edge_noise`: the kind inner or outer, ``s_kind`` its median gradient strength). It is larger than
+  the line fit's residual RMS says where neighbouring scan lines share pixels, and grows with the centroid
+  window;
+* over the renders of a pose, the mean of the two offsets is the detector's bias there; for an edge that
+  travelled a pixel or more across the renders, its variance less the frame level's share is the variance of
+  the sampling-phase error, which stays put while the robot stands still (systematic at a pose). The
+  near-horizontal edges barely move with the robot and do not sample it; the detector treats both directions
+  alike, so the near-vertical edges' phase error stands for all.
 
 Against the band's width in the image (:func:`vision.landmark.detect.band_widths_px`), the biases give the
 response's offsets, a least-squares linear spline at :data:`KNOTS_PX` (lightly smoothed where few poses fall);
@@ -35,10 +40,10 @@ import time
 from typing import Any
 
 import numpy as np
-from scipy.optimize import nnls
+from scipy.optimize import minimize, nnls
 
 from experiments.campaign.runner import jitter_pose
-from experiments.landmark_eval import observe_onboard, onboard_detector, sample_poses
+from experiments.landmark_eval import observe_onboard, onboard_detector, render_onboard, sample_poses
 from experiments.placement import footprint
 from experiments.progress import progress
 from experiments.render_cmd import check_seed
@@ -52,8 +57,8 @@ from vision.landmark.detect import DEFAULT_CONFIG, sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, onboard_noise_path
 
-__all__ = ["DEFAULT_FRAMES", "DEFAULT_POSES", "KNOTS_PX", "PHASE_JITTER", "add_parser", "calibrate_onboard",
-           "fit_response", "onboard_command"]
+__all__ = ["DEFAULT_FRAMES", "DEFAULT_POSES", "KNOTS_PX", "PHASE_JITTER", "SENSINGS", "add_parser",
+           "calibrate_onboard", "fit_edge_noise", "fit_response", "onboard_command"]
 
 DEFAULT_POSES = 48
 DEFAULT_FRAMES = 8
@@ -63,6 +68,9 @@ DEFAULT_OUT = "out/calibration"
 PHASE_JITTER = {"xy_m": 0.002, "theta_rad": math.radians(0.1)}
 """Each calibration frame places the robot uniformly within this of its pose (the heading's +-0.1 deg moves the
 image by ~+-0.9 px)."""
+
+SENSINGS = 2
+"""Sensed frames per render: their differences measure the per-frame noise alone."""
 
 KNOTS_PX = (1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 8.0, 12.0)
 """Band widths (pixels) at which the response is tabulated."""
@@ -75,8 +83,9 @@ their neighbours, negligible where poses are many."""
 def _edge_offsets(det: Any, truth: np.ndarray, X_L: np.ndarray, z_l: float, edges: SheetEdges,
                   cam: SheetCamera) -> list[dict[str, float]]:
     """Per sheet edge the detection found (image side k is sheet edge k; inner 0-3, outer 4-7): the fitted
-    line's offset (pixels) from the true edge at its midpoint along the estimator's normal, the inliers' noise
-    estimate, their count and mean strength, and the band's width in the image (module docstring)."""
+    line's offset (pixels) from the true edge at its midpoint along the estimator's normal, the inliers' residual
+    noise, their count and mean strength, the centroid window's half-width and the band's width in the image
+    (module docstring)."""
     ends = project_sheet(truth[None], X_L, z_l, np.asarray(edges.endpoints).reshape(-1, 2), cam)[0].reshape(-1, 2, 2)
     band = det.diagnostics["sheet"]["band_px"]
     out = []
@@ -95,33 +104,83 @@ def _edge_offsets(det: Any, truth: np.ndarray, X_L: np.ndarray, z_l: float, edge
             out.append({"edge": base + k, "offset_px": offset, "n": n, "band_px": float(band[k]),
                         "at_px": float(a * mid[0] + b * mid[1]),
                         "sigma_px": float(e["rms_px"][k] * np.sqrt(n / (n - 2.0))),
-                        "strength": float(e["strength"][k])})
+                        "strength": float(e["strength"][k]), "window_px": float(e["window_px"][k])})
     return out
 
 
-def _pose_edges(frames: list[list[dict[str, float]]]) -> list[dict[str, float]]:
-    """Per edge seen in at least 3 of a pose's frames: the mean offset (bias), the phase variance estimate (the
-    offset's variance over the frames less the points' sigma^2 / n, may be negative), the variance of the bias
-    estimate, how far the true edge travelled across the frames (pixels, along its normal), the mean noise,
-    strength, count and band width."""
-    by_edge: dict[int, list[dict[str, float]]] = {}
-    for frame in frames:
-        for e in frame:
-            by_edge.setdefault(int(e["edge"]), []).append(e)
+def _pose_edges(renders: list[list[list[dict[str, float]]]], wide_window_px: float) -> list[dict[str, float]]:
+    """Per edge seen in both sensings of at least 3 of a pose's renders: the mean offset (bias), the phase
+    variance estimate (the render means' variance less the frame level's share, may be negative), the variance
+    of the bias estimate, how far the true edge travelled across the renders (pixels, along its normal), the
+    sensings' offset differences (the frame level), the residual noise, strength, count and band width, and
+    whether the detector used its wide centroid window (at least ``wide_window_px``)."""
+    by_edge: dict[int, list[tuple[dict[str, float], dict[str, float]]]] = {}
+    for render in renders:
+        found = [{int(e["edge"]): e for e in sensing} for sensing in render]
+        for k in set(found[0]).intersection(*found[1:]):
+            by_edge.setdefault(k, []).append(tuple(f[k] for f in found))
     out = []
-    for k, es in sorted(by_edge.items()):
-        if len(es) < 3:
+    for k, pairs in sorted(by_edge.items()):
+        if len(pairs) < 3:
             continue
-        off = np.array([e["offset_px"] for e in es])
-        point_var = float(np.mean([e["sigma_px"] ** 2 / e["n"] for e in es]))
-        var = float(off.var(ddof=1))
-        at = [e["at_px"] for e in es]
-        out.append({"edge": k, "frames": len(es), "bias_px": float(off.mean()), "phase_var_px2": var - point_var,
-                    "bias_var_px2": var / len(es), "travel_px": float(max(at) - min(at)),
+        es = [e for pair in pairs for e in pair]
+        off = np.array([[e["offset_px"] for e in pair] for pair in pairs])          # (R, SENSINGS)
+        means = off.mean(axis=1)
+        frame_var = float(np.mean(off.var(axis=1, ddof=1)))     # one offset's variance from frame to frame
+        var = float(means.var(ddof=1))
+        at = [pair[0]["at_px"] for pair in pairs]
+        out.append({"edge": k, "frames": len(pairs), "bias_px": float(means.mean()),
+                    "phase_var_px2": var - frame_var / off.shape[1], "bias_var_px2": var / len(pairs),
+                    "travel_px": float(max(at) - min(at)), "diffs_px": (off[:, 0] - off[:, 1]).tolist(),
+                    "frame_sigma_px": float(np.sqrt(frame_var * np.mean([e["n"] for e in es]))),
                     "sigma_px": float(np.sqrt(np.mean([e["sigma_px"] ** 2 for e in es]))),
                     "strength": float(np.mean([e["strength"] for e in es])),
+                    "wide": bool(np.mean([e["window_px"] for e in es]) >= wide_window_px),
                     "n": float(np.mean([e["n"] for e in es])), "band_px": float(np.mean([e["band_px"] for e in es]))})
     return out
+
+
+def fit_edge_noise(edges: list[dict[str, Any]], *, outer_min_margin_px: float, wide_clear_px: float,
+                   max_sigmas: float = 5.0) -> tuple[EdgeNoise, dict[str, Any]]:
+    """The effective edge-point noise from the sensing pairs' offset differences (:func:`_pose_edges` rows, each
+    with ``edge``, ``diffs_px``, ``n``, ``strength``, ``wide``): maximum likelihood of ``d ~ N(0, 2 sigma^2 /
+    n)`` with ``log sigma`` linear in the edge's kind, ``log(s_kind / strength)`` and the wide window (module
+    docstring); differences beyond ``max_sigmas`` of the first fit (a line that jumped) are dropped and the fit
+    repeated. Returns the :class:`EdgeNoise` and what the fit saw (counts, dropped, the exponent's and the wide
+    factor's standard errors)."""
+    outer = np.array([e["edge"] >= 4 for e in edges])
+    ref = {kind: float(np.median([e["strength"] for e, o in zip(edges, outer, strict=True) if o == kind]))
+           for kind in (False, True)}
+    rep = np.array([len(e["diffs_px"]) for e in edges])
+    d = np.concatenate([e["diffs_px"] for e in edges])
+    n = np.repeat([e["n"] for e in edges], rep)
+    o = np.repeat(outer, rep)
+    log_s = np.repeat([math.log(ref[bool(k)] / e["strength"]) for e, k in zip(edges, outer, strict=True)], rep)
+    wide = np.repeat([float(e["wide"]) for e in edges], rep)
+    X = np.column_stack([~o, o, log_s, wide]).astype(float)
+    if not wide.any():                                   # no wide window seen: its factor is not identified
+        X = X[:, :3]
+    keep = np.ones(d.size, dtype=bool)
+
+    def nll(beta: np.ndarray) -> tuple[float, np.ndarray]:
+        log_v = math.log(2.0) + 2.0 * (X[keep] @ beta) - np.log(n[keep])
+        r = d[keep] ** 2 * np.exp(-log_v)
+        return 0.5 * float(np.sum(log_v + r)), X[keep].T @ (1.0 - r)
+
+    beta = np.zeros(X.shape[1])
+    for _ in range(2):
+        beta[:2] = 0.5 * np.log(np.mean(d[keep] ** 2 * n[keep]) / 2.0)
+        res = minimize(nll, beta, jac=True, method="BFGS")
+        beta = res.x
+        sigma_d = np.sqrt(2.0 / n) * np.exp(X @ beta)
+        keep = np.abs(d) <= max_sigmas * sigma_d
+    se = np.sqrt(np.clip(np.diag(res.hess_inv), 0.0, None)) if res.hess_inv is not None else np.full(beta.size, np.nan)
+    wide_factor = float(math.exp(beta[3])) if X.shape[1] == 4 else 1.0
+    noise = EdgeNoise(float(math.exp(beta[0])), float(math.exp(beta[1])), ref[False], ref[True],
+                      outer_min_margin_px, float(beta[2]), wide_factor, wide_clear_px)
+    fit = {"differences": int(d.size), "dropped": int((~keep).sum()), "wide_edges": int(sum(e["wide"] for e in edges)),
+           "strength_exponent_se": float(se[2]), "log_wide_factor_se": float(se[3]) if X.shape[1] == 4 else None}
+    return noise, fit
 
 
 def _spline(band_px: np.ndarray, y: np.ndarray, knots: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -189,20 +248,26 @@ def calibrate_onboard(scenario: Scenario, robot: str | None = None, *, poses: in
     edges = sheet_edges(DEFAULT_LAYOUT, DEFAULT_CONFIG.scan_t_range)
     known = known_landmarks(scenario)
     rows = []
+    wide_px = DEFAULT_CONFIG.wide_centroid_halfwidth_px
     with Testbed(scenario) as tb:
         for s in progress(samples, total=len(samples), desc="calibrate onboard", unit="pose"):
             X_L, z_l = np.asarray(known[s.landmark][:3]), float(known[s.landmark][3])
-            seen = []
+            renders = []
             for _ in range(frames):
                 truth = jitter_pose(s.pose, rng, PHASE_JITTER["xy_m"], PHASE_JITTER["theta_rad"])
                 tb.place(spec.name, truth)
-                obs = observe_onboard(tb, spec.name, s.landmark, rng)
-                det = next((d for d in detect(obs.image).detections if d.id == s.landmark and d.pose is not None),
-                           None)
-                if det is not None and not det.rotated:
-                    seen.append(_edge_offsets(det, truth, X_L, z_l, edges, cam))
+                clean = render_onboard(tb, spec.name, s.landmark)
+                seen = []
+                for _ in range(SENSINGS):
+                    obs = observe_onboard(tb, spec.name, s.landmark, rng, clean=clean)
+                    det = next((d for d in detect(obs.image).detections if d.id == s.landmark and d.pose is not None),
+                               None)
+                    if det is not None and not det.rotated:
+                        seen.append(_edge_offsets(det, truth, X_L, z_l, edges, cam))
+                if len(seen) == SENSINGS:
+                    renders.append(seen)
             rows.append({"landmark": s.landmark, "distance_m": s.distance_m, "angle_deg": s.angle_deg,
-                         "frames": len(seen), "edges": _pose_edges(seen)})
+                         "frames": len(renders), "edges": _pose_edges(renders, wide_px)})
     groups = {kind: [e for r in rows for e in r["edges"] if (e["edge"] >= 4) == (kind == "outer")]
               for kind in ("inner", "outer")}
     if min(len(g) for g in groups.values()) < 8:
@@ -216,7 +281,8 @@ def calibrate_onboard(scenario: Scenario, robot: str | None = None, *, poses: in
     fits = {kind: fit_response(*(np.array([e[key] for e in g]) for key in keys),
                                np.array([e["travel_px"] >= 1.0 for e in g])) for kind, g in groups.items()}
     inner, outer = groups["inner"], groups["outer"]
-    noise = EdgeNoise(med(inner, "sigma_px"), med(outer, "sigma_px"), med(inner, "strength"), med(outer, "strength"))
+    noise, noise_fit = fit_edge_noise(inner + outer, outer_min_margin_px=EdgeNoise(1.0, 1.0).outer_min_margin_px,
+                                      wide_clear_px=2.0 * DEFAULT_CONFIG.wide_centroid_halfwidth_px)
 
     def knots(values: np.ndarray) -> tuple[float, ...]:
         return tuple(float(v) for v in values)
@@ -226,8 +292,10 @@ def calibrate_onboard(scenario: Scenario, robot: str | None = None, *, poses: in
     meta = {"poses": poses, "frames": frames, "seed": seed, "jitter": PHASE_JITTER,
             "edges_inner": len(inner), "edges_outer": len(outer),
             "bias_rms_px": {k: float(np.sqrt(np.mean([e["bias_px"] ** 2 for e in g]))) for k, g in groups.items()},
-            "sigma_quartiles_px": {k: [float(np.percentile([e["sigma_px"] for e in g], q)) for q in (25, 75)]
-                                   for k, g in groups.items()},
+            "noise_fit": noise_fit,
+            "residual_sigma_px": {k: med(g, "sigma_px") for k, g in groups.items()},
+            "frame_sigma_quartiles_px": {k: [float(np.percentile([e["frame_sigma_px"] for e in g], q))
+                                         for q in (25, 75)] for k, g in groups.items()},
             "rows": rows}
     return OnboardNoise(scenario.name, spec.name, noise, meta, response)
 
@@ -261,8 +329,9 @@ def onboard_command(args: argparse.Namespace) -> int:
     cal = calibrate_onboard(scenario, spec.name, poses=args.poses, frames=args.frames, seed=args.seed)
     path = cal.save(onboard_noise_path(args.out, scenario.name, spec.name))
     n, r = cal.edge_noise, cal.response
-    print(f"calibrated the on-board camera of {spec.name}: edge-point noise {n.inner_px:.4f} px (inner edges, "
-          f"strength {n.inner_strength:.1f}), {n.outer_px:.4f} px (outer, strength {n.outer_strength:.1f}); "
+    print(f"calibrated the on-board camera of {spec.name}: effective edge-point noise {n.inner_px:.4f} px (inner "
+          f"edges, strength {n.inner_strength:.1f}), {n.outer_px:.4f} px (outer, strength {n.outer_strength:.1f}), "
+          f"x (reference / strength)^{n.strength_exponent:.2f}, x {n.wide_factor:.2f} in the wide window; "
           f"sampling-phase offsets up to {max(r.inner_phase_px):.4f} / {max(r.outer_phase_px):.4f} px; "
           f"detector bias RMS {cal.meta['bias_rms_px']['inner']:.4f} / {cal.meta['bias_rms_px']['outer']:.4f} px, "
           f"after its correction {r.inner_residual_px:.4f} / {r.outer_residual_px:.4f} px; {path} "

@@ -36,7 +36,7 @@ from uncertainty.sheet_errors import FixPrediction as LandmarkPrediction
 from uncertainty.sheet_errors import predict_fix as landmark_fix
 from vision.landmark.detect import sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
-from vision.landmark.noise import OnboardNoise, default_onboard_noise
+from vision.landmark.noise import OnboardNoise, default_onboard_noise, shipped_onboard_noise
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 from vision.pinhole import PinholeIntrinsics
 
@@ -100,6 +100,7 @@ class LandmarkFixModel:
     margin_m: float
     band_m: float
     response: EdgeResponse | None = None
+    gap_m: float | None = None
 
     @classmethod
     def of(cls, scenario: Scenario, landmark: int | Landmark, robot: str | None = None,
@@ -121,27 +122,25 @@ class LandmarkFixModel:
         sys = sheet_systematics(scenario, lm.id, spec.name) if lm in scenario.landmarks else SheetSystematics(
             edge_offset_px=scenario.onboard_sensor.edge_offset_px)
         return cls(lm, mount, sheet_camera(K, mount), sheet_edges(layout), tuple(cam.resolution), noise, sys,
-                   layout.margin, layout.frame_band, response)
+                   layout.margin, layout.frame_band, response, min(layout.gap))
 
     def __call__(self, poses: ArrayLike) -> LandmarkPrediction:
         """The fixes of robot ``poses`` (N, 3) (the camera must face the landmark)."""
         return landmark_fix(np.asarray(poses, dtype=float).reshape(-1, 3), self.landmark.pose,
                             self.landmark.position[2], self.edges, self.camera, self.resolution, self.noise,
-                            self.systematics, margin_m=self.margin_m, band_m=self.band_m,
+                            self.systematics, margin_m=self.margin_m, band_m=self.band_m, gap_m=self.gap_m,
                             response=self.response)
 
 
 def _shipped(scenario: Scenario, robot: str | None) -> OnboardNoise | None:
-    try:
-        return default_onboard_noise(scenario, scenario.robot(robot).name)
-    except CalibrationError:
-        return None
+    return shipped_onboard_noise(scenario, scenario.robot(robot).name)
 
 
 def onboard_noise(scenario: Scenario, robot: str | None = None) -> EdgeNoise | None:
     """The per-frame edge noise of ``robot``'s on-board camera: the shipped calibration of the scenario
     (``assets/calibration/<scenario>/onboard_<robot>.json``) when there is one, else None (the sheet estimator
-    then estimates each image's edge noise from its line-fit residuals)."""
+    then estimates each image's edge noise from its line-fit residuals); CalibrationError when the shipped
+    file cannot be read."""
     cal = _shipped(scenario, robot)
     return None if cal is None else cal.edge_noise
 

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import vision.landmark.noise as noise_module
 from experiments import cli
-from experiments.calibrate_onboard import KNOTS_PX, fit_response
+from experiments.calibrate_onboard import KNOTS_PX, fit_edge_noise, fit_response
 from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
 from vision.landmark.noise import OnboardNoise
 from vision.overhead.calibration import CalibrationError
@@ -46,6 +47,31 @@ def test_fit_response_recovers_a_known_response():
         fit_response(w, measured, var / frames, var, np.zeros(n, dtype=bool))
 
 
+def test_fit_edge_noise_recovers_a_known_noise_model():
+    """600 edges with 8 sensing pairs each, drawn from ``sigma = s_kind (s_ref / strength)^0.4 x 1.3 (wide)``
+    with ``Var(o_1 - o_2) = 2 sigma^2 / n`` and two lines that jumped: the fit returns the reference noises to 5
+    %, the exponent to 0.1 and the wide factor to 5 %, and drops the jumps."""
+    rng = np.random.default_rng(1)
+    m = 600
+    outer = rng.random(m) < 0.5
+    strength = np.where(outer, 75.0, 40.0) * np.exp(rng.normal(0.0, 0.3, m))
+    wide = rng.random(m) < 0.3
+    n = rng.integers(8, 48, m).astype(float)
+    ref = {False: float(np.median(strength[~outer])), True: float(np.median(strength[outer]))}
+    sigma = np.where(outer, 0.018, 0.033) * (np.where(outer, ref[True], ref[False]) / strength) ** 0.4
+    sigma *= np.where(wide, 1.3, 1.0)
+    diffs = rng.normal(0.0, 1.0, (m, 8)) * (np.sqrt(2.0 / n) * sigma)[:, None]
+    diffs[0, 0] = diffs[1, 3] = 0.5                                         # two lines that jumped
+    edges = [{"edge": 4 if o else 0, "diffs_px": d.tolist(), "n": k, "strength": g, "wide": bool(w)}
+             for o, d, k, g, w in zip(outer, diffs, n, strength, wide, strict=True)]
+    noise, fit = fit_edge_noise(edges, outer_min_margin_px=2.0, wide_clear_px=5.0)
+    assert noise.inner_px == pytest.approx(0.033, rel=0.05) and noise.outer_px == pytest.approx(0.018, rel=0.05)
+    assert noise.strength_exponent == pytest.approx(0.4, abs=0.1)
+    assert noise.wide_factor == pytest.approx(1.3, rel=0.05)
+    assert (noise.inner_strength, noise.outer_strength) == pytest.approx((ref[False], ref[True]))
+    assert fit["dropped"] >= 2 and fit["differences"] == 8 * m
+
+
 def test_calibration_file_round_trip_and_errors(tmp_path: Path):
     response = EdgeResponse((2.0, 4.0), (0.1, 0.0), (0.05, 0.0), (0.02, 0.003), (0.01, 0.003), 0.01, 0.008)
     cal = OnboardNoise("lab", "labmate", EdgeNoise(0.03, 0.02, 40.0, 70.0), {"poses": 3}, response)
@@ -60,6 +86,20 @@ def test_calibration_file_round_trip_and_errors(tmp_path: Path):
     bad["response"]["inner_phase_px"] = [0.02]
     with pytest.raises(CalibrationError, match=r"bad\.json.*inner_phase_px"):
         OnboardNoise.from_dict(bad, "bad.json")
+
+
+def test_an_unreadable_shipped_calibration_is_an_error_not_no_calibration(tmp_path: Path,
+                                                                          monkeypatch: pytest.MonkeyPatch):
+    """A scenario the package ships no on-board calibration for has none (None: the estimator then takes each
+    image's residuals); a shipped file that cannot be read (corrupt, or written by a newer version) is a
+    CalibrationError naming it, never the same silent None (a campaign ran two installations that way)."""
+    folder = tmp_path / "calibration" / "lab"
+    folder.mkdir(parents=True)
+    (folder / "onboard_labmate.json").write_text('{"format": "vispos-onboard-noise", "version": 99}')
+    monkeypatch.setattr(noise_module.importlib.resources, "files", lambda package: tmp_path)
+    assert noise_module.shipped_onboard_noise("lab", "labmate_b") is None
+    with pytest.raises(CalibrationError, match=r"onboard_labmate\.json.*version 99"):
+        noise_module.shipped_onboard_noise("lab", "labmate")
 
 
 def test_cli_rejects_too_few_poses(tmp_path: Path, capsys: pytest.CaptureFixture[str]):

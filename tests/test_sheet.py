@@ -146,6 +146,34 @@ def test_information_is_the_monte_carlo_covariance(dist, ang):
     assert lo < m < hi, f"mean NEES {m:.3f} outside [{lo:.3f}, {hi:.3f}]"
 
 
+def test_edge_noise_scales_with_strength_and_window():
+    noise = EdgeNoise(0.03, 0.02, 40.0, 80.0, strength_exponent=0.5, wide_factor=1.25, wide_clear_px=5.0)
+    got = noise.sigma([20.0, 160.0, 40.0, 2000.0], [False, True, False, True], noise.wide([5.0, 2.0, 8.0, 1.0]))
+    assert got.tolist() == pytest.approx([0.03 * math.sqrt(2.0) * 1.25, 0.02 / math.sqrt(2.0), 0.03 * 1.25,
+                                          0.02 / math.sqrt(3.0)])        # the last clipped at 3x the strength
+    assert EdgeNoise.from_dict(noise.to_dict()) == noise
+    legacy = EdgeNoise.from_dict({"inner_px": 0.03, "outer_px": 0.02, "inner_strength": 40.0,
+                                  "outer_strength": 80.0, "outer_min_margin_px": 2.0})
+    assert legacy.sigma(20.0, False, legacy.wide(50.0)) == pytest.approx(0.06)   # 1 / strength, one window
+    assert EdgeNoise.from_dict(legacy.to_dict()) == legacy
+    with pytest.raises(ValueError, match="wide_factor"):
+        EdgeNoise(0.03, 0.02, wide_factor=0.0)
+
+
+def test_predict_fix_takes_the_wide_window_where_the_band_is_wide():
+    """Near the sheet the band (18 mm) spans >= 5 px and the detector centres with its wide window there:
+    ``C_frame`` grows with ``wide_factor`` at 1 m, not at 4 m, where the band is ~2.5 px."""
+    c = cam()
+    poses = np.stack([facing_pose(1.0, 10.0, c), facing_pose(4.0, 10.0, c)])
+    narrow = EdgeNoise(0.03, 0.02, wide_clear_px=5.0)
+    wide = EdgeNoise(0.03, 0.02, wide_factor=2.0, wide_clear_px=5.0)
+    kw = {"margin_m": DEFAULT_LAYOUT.margin, "band_m": DEFAULT_LAYOUT.frame_band, "gap_m": min(DEFAULT_LAYOUT.gap)}
+    a = predict_fix(poses, X_L, Z_L, EDGES, c, RES, narrow, SheetSystematics(), **kw).cov_frame
+    b = predict_fix(poses, X_L, Z_L, EDGES, c, RES, wide, SheetSystematics(), **kw).cov_frame
+    assert np.trace(b[0]) > 1.5 * np.trace(a[0])
+    assert np.allclose(b[1], a[1])
+
+
 def test_outer_edges_add_information():
     c = cam()
     pose = facing_pose(3.0, 0.0, c)

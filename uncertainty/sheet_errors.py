@@ -84,11 +84,17 @@ class EdgeNoise:
     """Per-frame noise of the edge points (pixels, perpendicular to the edge), measured on calibration frames
     (``vispos calibrate onboard``), for the inner and the outer edges of the black frame band.
 
-    The noise of a sub-pixel edge point is inversely proportional to the edge's contrast: ``inner_px`` and
-    ``outer_px`` hold at the gradient strengths ``inner_strength`` and ``outer_strength`` (grey levels per pixel)
-    of the calibration frames; :meth:`sigma` scales them to the strength an image shows (0 strengths: no
-    scaling). Predictions before an image use them as they are. ``outer_min_margin_px``: the quiet zone (white
-    margin outside the band) the outer edge needs in the image to be found.
+    The noise is an *effective* point noise: the value that, with the points of an edge taken as independent,
+    gives the frame-to-frame scatter of the fitted line that the calibration measured (neighbouring scan lines
+    share pixels, so their points are not independent, and a line-fit residual would understate it).
+    ``inner_px`` and ``outer_px`` hold at the gradient strengths ``inner_strength`` and ``outer_strength``
+    (grey levels per pixel) with the edge detector's narrow centroid window; :meth:`sigma` scales them to the
+    strength an image shows as ``(reference / strength) ** strength_exponent`` (within 1/3-3x; 0 strengths: no
+    scaling) and by ``wide_factor`` where the detector uses its wide window, which it does where the nearest
+    other edge across a side is at least ``wide_clear_px`` away in the image (more pixels in the window, more
+    noise). Predictions before an image take the reference strengths. ``outer_min_margin_px``: the quiet zone
+    (white margin outside the band) the outer edge needs in the image to be found. The defaults of the last
+    three (1, 1, infinity) are the model of calibrations that did not measure them.
     """
 
     inner_px: float
@@ -96,31 +102,44 @@ class EdgeNoise:
     inner_strength: float = 0.0
     outer_strength: float = 0.0
     outer_min_margin_px: float = 2.0
+    strength_exponent: float = 1.0
+    wide_factor: float = 1.0
+    wide_clear_px: float = math.inf
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
-            if not (math.isfinite(v) and v >= 0.0) or (k in ("inner_px", "outer_px") and v <= 0.0):
+            if math.isnan(v) or v < 0.0 or (math.isinf(v) and k != "wide_clear_px") or (
+                    k in ("inner_px", "outer_px", "wide_factor", "wide_clear_px") and v <= 0.0):
                 raise ValueError(f"EdgeNoise.{k} must be finite and positive, got {v!r}")
 
-    def sigma(self, strength: ArrayLike, outer: ArrayLike) -> _F:
-        """Edge-point noise (pixels) of edges with mean gradient ``strength`` (grey levels per pixel), outer
-        edges where ``outer``: the calibrated noise times calibration strength / strength, within 1/3-3x."""
+    def wide(self, clear_px: ArrayLike) -> NDArray[np.bool_]:
+        """Whether the detector's wide centroid window applies to edges whose nearest other edge across the
+        side is ``clear_px`` away in the image."""
+        return np.asarray(clear_px, dtype=float) >= self.wide_clear_px
+
+    def sigma(self, strength: ArrayLike, outer: ArrayLike, wide: ArrayLike = False) -> _F:
+        """Effective edge-point noise (pixels) of edges with mean gradient ``strength`` (grey levels per pixel),
+        outer edges where ``outer``, seen with the wide centroid window where ``wide`` (class docstring)."""
         g = np.asarray(strength, dtype=float)
         o = np.asarray(outer, dtype=bool)
         base = np.where(o, self.outer_px, self.inner_px)
         ref = np.where(o, self.outer_strength, self.inner_strength)
         with np.errstate(invalid="ignore", divide="ignore"):
             scale = np.where((ref > 0) & (g > 0), ref / np.where(g > 0, g, 1.0), 1.0)
-        return base * np.clip(scale, 1.0 / 3.0, 3.0)
+        factor = np.where(np.asarray(wide, dtype=bool), self.wide_factor, 1.0)
+        return base * np.clip(scale, 1.0 / 3.0, 3.0) ** self.strength_exponent * factor
 
-    def to_dict(self) -> dict[str, float]:
-        """JSON-ready values."""
-        return asdict(self)
+    def to_dict(self) -> dict[str, float | None]:
+        """JSON-ready values (an infinite ``wide_clear_px`` as null)."""
+        d: dict[str, float | None] = dict(asdict(self))
+        if math.isinf(self.wide_clear_px):
+            d["wide_clear_px"] = None
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EdgeNoise:
         """Inverse of :meth:`to_dict`."""
-        return cls(**{k: float(v) for k, v in d.items()})
+        return cls(**{k: math.inf if (k == "wide_clear_px" and v is None) else float(v) for k, v in d.items()})
 
 
 @dataclass(frozen=True)
@@ -279,7 +298,7 @@ class FixPrediction:
 
 def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
                 resolution: tuple[int, int], noise: EdgeNoise, systematics: SheetSystematics, *,
-                margin_m: float, band_m: float, pitch_sigma: float | None = PITCH_PRIOR,
+                margin_m: float, band_m: float, gap_m: float | None = None, pitch_sigma: float | None = PITCH_PRIOR,
                 max_obliquity: float = math.radians(60.0),
                 min_edge_px: float = 10.0, image_margin_px: float = 1.0, variance_factor: float = 1.0,
                 response: EdgeResponse | None = None) -> FixPrediction:
@@ -288,7 +307,10 @@ def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
 
     ``edges`` must be the inner edges (K = 4) followed by the outer ones (4 more, optional); the outer edges
     count only where the quiet zone (``margin_m`` of white paper outside the band, ``band_m`` wide) is at least
-    ``noise.outer_min_margin_px`` wide in the image. ``pitch_sigma``: the estimator's pitch prior and
+    ``noise.outer_min_margin_px`` wide in the image. The edge noise is the wide centroid window's where the
+    nearest other edge across a side is far enough (:meth:`EdgeNoise.wide`): the band's far edge or, for the
+    inner edges, the code area ``gap_m`` inside them (None: as wide as the band), for the outer edges the end of
+    the quiet zone. ``pitch_sigma``: the estimator's pitch prior and
     ``response`` the edge detector's calibrated response, whose fixed offsets count as systematic (as in
     :class:`SheetModel`). A pose is valid when the whole sheet outline is in front
     of the camera and inside the image (``image_margin_px``), the camera is in front of the sheet within
@@ -327,14 +349,16 @@ def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
     if K == 8:
         use[:, 4:] = (margin_m * np.fmin.reduce(px_per_m[:, 4:], axis=1) >= noise.outer_min_margin_px)[:, None]
     outer = np.arange(K) >= 4
-    sigma = noise.sigma(np.zeros(K), outer)
+    clear_m = np.where(outer, min(band_m, margin_m), min(band_m, band_m if gap_m is None else gap_m))
+    sigma = noise.sigma(np.zeros(K), outer, noise.wide(clear_m * px_per_m))          # (n, K)
     nan = np.full((n, 3, 3), np.nan)
     C_frame, C_sys = nan.copy(), nan.copy()
     if np.any(valid):
         Pv, uv = P[valid], use[valid]
         band_px = band_m * px_per_m[valid][:, np.arange(K) % 4]      # the band's width across edge k's side
-        C_frame[valid] = frame_covariance(Pv, X, z_l, edges, cam, sigma, use=uv, pitch_sigma=pitch_sigma)
-        C_sys[valid] = systematic_covariance(Pv, X, z_l, edges, cam, sigma, systematics, use=uv,
+        sv = sigma[valid]
+        C_frame[valid] = frame_covariance(Pv, X, z_l, edges, cam, sv, use=uv, pitch_sigma=pitch_sigma)
+        C_sys[valid] = systematic_covariance(Pv, X, z_l, edges, cam, sv, systematics, use=uv,
                                              variance_factor=variance_factor, pitch_sigma=pitch_sigma,
                                              edge_px=None if response is None else response.systematic(band_px, outer))
     cov = C_frame + C_sys

@@ -516,6 +516,7 @@ class FrameEdges:
         strength: (N,) the gradient maxima (grey levels per pixel) at those points.
         n_scanned: scan lines per side.
         quad: (4, 2) the quadrilateral the scan lines were laid across (image pixels).
+        window_px: per side, the half-width of the centroid window used (pixels).
     """
 
     points: np.ndarray
@@ -523,6 +524,7 @@ class FrameEdges:
     strength: np.ndarray
     n_scanned: tuple[int, ...]
     quad: np.ndarray
+    window_px: tuple[float, ...]
 
     @property
     def counts(self) -> tuple[int, ...]:
@@ -679,7 +681,8 @@ def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray,
     mean = np.bincount(side_of, weights=np.where(ok, peak, 0.0), minlength=4) / np.maximum(cnt, 1)
     ok &= peak >= config.rel_edge_strength * mean[side_of]
     pts = base[ok] + pos[ok][:, None] * nrm[ok] + offset.astype(np.float32)
-    return FrameEdges(pts.astype(float), side_of[ok], peak[ok].astype(float), tuple(int(n) for n in n_lines), q)
+    return FrameEdges(pts.astype(float), side_of[ok], peak[ok].astype(float), tuple(int(n) for n in n_lines), q,
+                      tuple(float(w) for w in np.broadcast_to(window, (4,))))
 
 
 def _recentred_centroid(diff: np.ndarray, s: np.ndarray, start: np.ndarray, half: np.ndarray, iterations: int
@@ -1363,16 +1366,19 @@ def band_widths_px(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_L
     return _perpendicular_scales(np.asarray(inner_corners, dtype=float), layout) * layout.frame_band
 
 
-def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool) -> np.ndarray:
-    """(4,) edge-point noise per side (pixels): from the calibrated ``noise`` scaled by each side's gradient
-    strength (:meth:`EdgeNoise.sigma`) or, without it, the line fit's inlier RMS with the small-sample
-    correction ``sqrt(n / (n - 2))`` (two line parameters); floored at :data:`EDGE_SIGMA_FLOOR_PX`."""
+def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: LandmarkPipelineConfig
+                ) -> np.ndarray:
+    """(4,) edge-point noise per side (pixels): from the calibrated ``noise`` at each side's gradient strength
+    and centroid window (:meth:`EdgeNoise.sigma`) or, without it, the line fit's inlier RMS with the
+    small-sample correction ``sqrt(n / (n - 2))`` (two line parameters); floored at
+    :data:`EDGE_SIGMA_FLOOR_PX`."""
     if noise is not None:
         keep = fit.inliers
         side = fit.edges.side[keep]
         strength = np.bincount(side, weights=fit.edges.strength[keep], minlength=4) / np.maximum(
             np.bincount(side, minlength=4), 1)
-        return np.maximum(noise.sigma(strength, np.full(4, outer)), EDGE_SIGMA_FLOOR_PX)
+        wide = np.asarray(fit.edges.window_px) > config.centroid_halfwidth_px
+        return np.maximum(noise.sigma(strength, np.full(4, outer), wide), EDGE_SIGMA_FLOOR_PX)
     n = np.asarray(fit.n_inliers, dtype=float)
     rms = np.asarray(fit.rms_px, dtype=float)
     return np.maximum(rms * np.sqrt(n / np.maximum(n - 2.0, 1.0)), EDGE_SIGMA_FLOOR_PX)
@@ -1398,7 +1404,7 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
         pts.append(fit.edges.points[keep])
         lab.append(base + (fit.edges.side[keep] + flip) % 4)
         label = base + (np.arange(4) + flip) % 4
-        sigma[label] = _edge_sigma(fit, None if model is None else model.noise, base == 4)
+        sigma[label] = _edge_sigma(fit, None if model is None else model.noise, base == 4, config)
         band[label] = band_px
     points, labels = np.concatenate(pts), np.concatenate(lab)
     use = np.isfinite(sigma)
@@ -1439,7 +1445,8 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
 
 def _edge_summary(fit: FrameFit) -> dict[str, Any] | None:
     """Per side (image order top, right, bottom, left): the fitted line [a, b, c], its inliers, their RMS
-    distance and mean gradient strength (grey levels per pixel) -- for the on-board camera's noise calibration."""
+    distance, mean gradient strength (grey levels per pixel) and centroid window half-width (pixels) -- for the
+    on-board camera's noise calibration."""
     if fit.corners is None or fit.edges is None:
         return None
     keep = fit.inliers
@@ -1447,7 +1454,8 @@ def _edge_summary(fit: FrameFit) -> dict[str, Any] | None:
     strength = np.bincount(side, weights=fit.edges.strength[keep], minlength=4) / np.maximum(
         np.bincount(side, minlength=4), 1)
     return {"lines": np.asarray(fit.lines).tolist(), "n_inliers": list(fit.n_inliers),
-            "rms_px": list(fit.rms_px), "strength": strength.tolist(), "corners_px": np.asarray(fit.corners).tolist()}
+            "rms_px": list(fit.rms_px), "strength": strength.tolist(), "window_px": list(fit.edges.window_px),
+            "corners_px": np.asarray(fit.corners).tolist()}
 
 
 def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:

@@ -2,9 +2,10 @@
 uses (:class:`uncertainty.sheet_errors.EdgeNoise`) and the edge detector's response, where it sees the frame
 band's edges (:class:`uncertainty.sheet_errors.EdgeResponse`), measured by ``vispos calibrate onboard``.
 
-Format ``vispos-onboard-noise`` version 2 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
-``response`` (the EdgeResponse fields, or null) and ``meta`` (how it was measured: poses, frames, per-pose
-rows). Version 1 files (no response, no per-frame edge offsets) are read too. The package ships the default
+Format ``vispos-onboard-noise`` version 3 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
+``response`` (the EdgeResponse fields, or null) and ``meta`` (how it was measured: poses, frames, the noise fit,
+per-pose rows). Older versions are read too: version 2 (no strength exponent or wide-window factor: the noise
+inversely proportional to the strength, one window) and version 1 (no response either). The package ships the default
 scenario's in ``assets/calibration/<scenario>/onboard_<robot>.json``.
 """
 
@@ -20,11 +21,12 @@ from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
 from vision.jsonable import jsonable
 from vision.overhead.calibration import CalibrationError
 
-__all__ = ["FORMAT", "READABLE", "VERSION", "OnboardNoise", "default_onboard_noise", "onboard_noise_path"]
+__all__ = ["FORMAT", "READABLE", "VERSION", "OnboardNoise", "default_onboard_noise", "onboard_noise_path",
+           "shipped_onboard_noise"]
 
 FORMAT = "vispos-onboard-noise"
-VERSION = 2
-READABLE = (1, 2)
+VERSION = 3
+READABLE = (1, 2, 3)
 
 
 @dataclass(frozen=True)
@@ -87,12 +89,26 @@ def default_onboard_noise(scenario: Any, robot: str) -> OnboardNoise:
     """The shipped calibration of ``robot``'s on-board camera in ``scenario`` (an object with ``name`` or the
     name): ``assets/calibration/<scenario>/onboard_<robot>.json``; CalibrationError naming the file and the
     command that makes it when missing."""
+    cal = shipped_onboard_noise(scenario, robot)
+    if cal is None:
+        raise CalibrationError(f"no shipped on-board noise calibration {_shipped_name(scenario, robot)}; run "
+                               f"`vispos calibrate onboard --robot {robot}` and load the file it writes")
+    return cal
+
+
+def _shipped_name(scenario: Any, robot: str) -> str:
     name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
-    where = f"assets/calibration/{name}/onboard_{robot}.json"
+    return f"assets/calibration/{name}/onboard_{robot}.json"
+
+
+def shipped_onboard_noise(scenario: Any, robot: str) -> OnboardNoise | None:
+    """As :func:`default_onboard_noise`, but None when the package ships no calibration for that camera; a
+    shipped file that cannot be read is still a CalibrationError (never silently replaced by no calibration)."""
+    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
+    where = _shipped_name(scenario, robot)
     resource = importlib.resources.files("assets") / "calibration" / name / f"onboard_{robot}.json"
     if not resource.is_file():
-        raise CalibrationError(f"no shipped on-board noise calibration {where}; run `vispos calibrate onboard "
-                               f"--robot {robot}` and load the file it writes")
+        return None
     try:
         data = json.loads(resource.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
