@@ -63,6 +63,12 @@ def test_shared_errors_widen_the_clustered_band():
     lo, hi = s["systematic"]["band"]
     clo, chi = s["systematic"]["band_clustered"]
     assert chi - clo > 2 * (hi - lo)
+    # the single fixes of one installation fall inside or outside their ellipses together: the fraction's
+    # clustered interval is wider than Clopper-Pearson's over K M fixes taken as independent, and it decides
+    t = s["total"]
+    (lo, hi), (clo, chi) = t["inside95_interval"], t["inside95_interval_clustered"]
+    assert clo <= lo and chi >= hi and chi - clo > 1.5 * (hi - lo)
+    assert t["inside95_met"] == (clo <= 0.95 <= chi)
 
 
 def test_one_installation_far_outside_its_model_makes_the_mean_inconclusive():

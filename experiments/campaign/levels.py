@@ -16,8 +16,11 @@ reported them, or the model's prediction at the true pose, ``pred_frame`` + ``pr
   reaches down to zero is "inconclusive", not consistent (the installations disagree too much for their
   mean to be tested).
 * **total** (what a user sees from one fix): the first Gaussian trial of each group against its ``cov``; mean
-  NEES with both bands, and the fraction of truths inside the 95 % ellipse with its Clopper-Pearson interval
-  (over K M fixes, taken as independent).
+  NEES with both bands, and the fraction of truths inside the 95 % position ellipse with its Clopper-Pearson
+  interval (over K M fixes, taken as independent) and its clustered interval (the fraction +- the
+  :func:`~uncertainty.consistency.cluster_band` half-width of the installations' fractions, never narrower
+  than the independent one), which the verdict uses, as for the mean NEES: one installation's fixes share its
+  errors and fall inside or outside together.
 
 Outliers -- flagged wrong patterns or ids, heading flips, errors far outside their group's spread
 (:func:`uncertainty.consistency.separate_outliers`) -- are counted apart: a covariance says nothing about them.
@@ -34,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uncertainty.consistency import (
+    chi2_quantile_2dof,
     classify,
     cluster_band,
     deviation_nees,
@@ -109,7 +113,7 @@ def level_summary(records: Sequence[Mapping[str, Any]], source: str = "reported"
     rows: list[dict[str, Any]] = []
     sys_items: list[tuple[int, float]] = []
     tot_items: list[tuple[int, float]] = []
-    tot_err, tot_cov = [], []
+    tot_err, tot_cov, tot_clusters = [], [], []
     frame_sum, frame_dof = 0.0, 0
     outliers = {"wrong_id": 0, "heading_flip": 0, "far": 0}
     n_fixes = n_detected = 0
@@ -142,6 +146,7 @@ def level_summary(records: Sequence[Mapping[str, Any]], source: str = "reported"
             tn = float(nees(e[:1], Ct[j0][None])[0])
             row["total_nees"] = tn
             tot_items.append((k, tn))
+            tot_clusters.append(k)
             tot_err.append(e[0])
             tot_cov.append(Ct[j0])
         rows.append(row)
@@ -152,8 +157,8 @@ def level_summary(records: Sequence[Mapping[str, Any]], source: str = "reported"
              "goal": CONSISTENCY_GOAL, "pooled_mean_nees": frame_sum / frame_dof if frame_dof else None,
              "pooled_band": list(mean_nees_band(N_DIM, frame_dof)) if frame_dof else None}
     frame["met"] = frame["consistent_fraction"] is not None and frame["consistent_fraction"] >= CONSISTENCY_GOAL
-    return {"source": source, "frame": frame,
-            "systematic": _mean_level(sys_items), "total": {**_mean_level(tot_items), **_inside(tot_err, tot_cov)},
+    total = {**_mean_level(tot_items), **_inside(tot_err, tot_cov, tot_clusters)}
+    return {"source": source, "frame": frame, "systematic": _mean_level(sys_items), "total": total,
             "fixes": n_fixes, "detected": n_detected, "outliers": outliers, "groups": rows}
 
 
@@ -174,13 +179,24 @@ def _mean_level(items: Sequence[tuple[int, float]]) -> dict[str, Any]:
             "met": verdict == "consistent", "installations": len(set(clusters))}
 
 
-def _inside(errors: Sequence[_F], covs: Sequence[_F]) -> dict[str, Any]:
+def _inside(errors: Sequence[_F], covs: Sequence[_F], clusters: Sequence[int]) -> dict[str, Any]:
+    """The fraction of single fixes whose truth is inside the 95 % position ellipse, with its Clopper-Pearson
+    and clustered intervals (module docstring); met when the clustered one (else the Clopper-Pearson one, for
+    fewer than two installations) contains 0.95."""
     if not errors:
-        return {"inside95": None, "inside95_interval": None}
+        return {"inside95": None, "inside95_interval": None, "inside95_interval_clustered": None,
+                "inside95_met": False}
     e = np.stack(errors)
     C = np.stack(covs)
     b = inside_fraction(e[:, :2], C[:, :2, :2])
-    return {"inside95": b.fraction, "inside95_interval": [b.lo, b.hi], "inside95_met": bool(b.lo <= 0.95 <= b.hi)}
+    inside = nees(e[:, :2], C[:, :2, :2]) <= chi2_quantile_2dof(0.95)
+    band = cluster_band(inside.astype(float), np.asarray(clusters), 0.95)
+    # shared errors correlate an installation's fixes positively: never narrower than the independent interval
+    half = None if band is None else band[1] - 0.95
+    clustered = None if half is None else [min(b.lo, b.fraction - half), max(b.hi, b.fraction + half)]
+    lo, hi = (b.lo, b.hi) if clustered is None else clustered
+    return {"inside95": b.fraction, "inside95_interval": [b.lo, b.hi], "inside95_interval_clustered": clustered,
+            "inside95_met": bool(lo <= 0.95 <= hi)}
 
 
 def variance_factors(records: Sequence[Mapping[str, Any]], key: str = "pred_cov") -> dict[str, Any]:

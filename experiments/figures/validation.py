@@ -215,12 +215,13 @@ def _f(v: float | None, fmt: str = ".3g") -> str:
 def _level_row(name: str, summary: Mapping[str, Any]) -> list[Any]:
     lv = summary["levels"]
     f, sy, t = lv["frame"], lv["systematic"], lv["total"]
-    iv = t.get("inside95_interval")
+    iv, ic = t.get("inside95_interval"), t.get("inside95_interval_clustered")
     return [name, summary["installations"], f"{_pct(f['consistent_fraction'])} (goal {_pct(f['goal'])})",
             f"{_f(f['pooled_mean_nees'])} in {_band(f['pooled_band'])}",
             f"{_f(sy['mean_nees'])} in {_band(sy['band_clustered'])}",
             f"{_f(t['mean_nees'])} in {_band(t['band_clustered'])}",
-            f"{_pct(t.get('inside95'))} [{_f(iv and iv[0], '.3f')}, {_f(iv and iv[1], '.3f')}]",
+            f"{_pct(t.get('inside95'))} [{_f(iv and iv[0], '.3f')}, {_f(iv and iv[1], '.3f')}]; "
+            f"[{_f(ic and ic[0], '.3f')}, {_f(ic and ic[1], '.3f')}]",
             _pct(summary["detection_rate"]), sum(summary["outliers"].values())]
 
 
@@ -320,7 +321,8 @@ def validation_section(ctx: Context) -> Section:
     section.tables.append(Table("The two-level model at each level (verdict bands: frame, chi-square; systematic and "
                                 "total, clustered by installation).",
                                 ["campaign", "installations", "frame: groups consistent", "frame: pooled mean NEES",
-                                 "systematic: mean NEES", "total: mean NEES", "total: inside 95 % [CP interval]",
+                                 "systematic: mean NEES", "total: mean NEES",
+                                 "total: inside 95 % [Clopper-Pearson]; [clustered]",
                                  "detected", "outliers"], levels))
     section.tables.append(Table("The paper's one-level models on the same fixes: variance factor (mean NEES / 3; < 1 "
                                 "conservative, > 1 optimistic) with its 95 % interval, per level.",
