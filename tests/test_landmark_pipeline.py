@@ -196,6 +196,68 @@ def test_sheet_upside_down_is_reported_and_relabelled(frames: dict) -> None:
     assert np.linalg.norm(det.corners_px - truth_rot, axis=1).max() < NEAR_TOL_PX
 
 
+def _turned(image: np.ndarray, truth: np.ndarray, quarter_turns: int) -> np.ndarray:
+    """The frame with the sheet turned by ``quarter_turns`` x 90 deg in its own plane about its centre (2: hung
+    upside down, 1 or 3: sideways): the image inside the turned sheet's outline (the outer frame, its quiet zone
+    and, turned sideways, 5 cm more paper, enough to cover the sheet as it was) replaced by itself mapped through
+    ``H R H^-1`` (``H`` the inner frame's plane-to-image homography from the true corners ``truth``, ``R`` the
+    turn)."""
+    inner = DEFAULT_LAYOUT.inner_corners()
+    H = cv2.getPerspectiveTransform(inner.astype(np.float32), truth.astype(np.float32))
+    c = inner.mean(axis=0)
+    cos, sin = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][quarter_turns % 4]
+    R = np.array([[cos, -sin, c[0] - cos * c[0] + sin * c[1]], [sin, cos, c[1] - sin * c[0] - cos * c[1]],
+                  [0.0, 0.0, 1.0]])
+    turned = cv2.warpPerspective(image, H @ R @ np.linalg.inv(H), (image.shape[1], image.shape[0]),
+                                 flags=cv2.INTER_LINEAR)
+    pad = DEFAULT_LAYOUT.frame_band + DEFAULT_LAYOUT.margin + (0.05 if quarter_turns % 2 else 0.0)
+    box = np.array([[-pad, -pad], [inner[1, 0] + pad, -pad], [inner[1, 0] + pad, inner[2, 1] + pad],
+                    [-pad, inner[2, 1] + pad]])
+    box = box @ R[:2, :2].T + R[:2, 2]
+    outline = cv2.perspectiveTransform(box[None].astype(np.float32), H.astype(np.float32))[0]
+    mask = np.zeros(image.shape[:2], np.uint8)
+    cv2.fillConvexPoly(mask, np.rint(outline).astype(np.int32), 1)
+    return np.where(mask[..., None] > 0, turned, image)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", [(3, 1.0, -45.0), (3, 2.0, 0.0), (3, 2.0, -30.0)],
+                         ids=["1m-45deg", "2m-0deg", "2m-30deg"])
+def test_a_sheet_hung_upside_down_gives_the_same_pose(frames: dict, case: tuple) -> None:
+    """The frame is point-symmetric about the sheet's centre: turned by 180 deg, the sheet reads ``rotated`` with
+    its id and its corners relabelled, and the pose -- from the outline in image order -- is within its
+    covariance of the truth and of the upright sheet's (measured 0.0-2.4 cm apart, the most at 2 m head-on,
+    where the yaw about the sheet is weakest; the relabelled corners put the camera behind the wall, 2 d +
+    0.76 m away)."""
+    image, truth, pose = frames[case]
+    detector = onboard_detector(SCENARIO, ROBOT)
+    upright = next(d for d in detector(image).detections if d.id == case[0])
+    res = detector(_turned(image, truth, 2))
+    assert [d.id for d in res.detections] == [case[0]] and res.ok
+    det = res.detections[0]
+    assert det.rotated and not upright.rotated
+    assert np.linalg.norm(det.corners_px - truth[[2, 3, 0, 1]], axis=1).max() < NEAR_TOL_PX
+    e = det.pose - pose
+    e[2] = _wrap(e[2])
+    assert float(e @ np.linalg.solve(det.cov, e)) < 16.27, f"error {np.round(e, 4)}"
+    d = det.pose - upright.pose                   # the turned image is resampled: the edges' phases change
+    d[2] = _wrap(d[2])
+    assert float(d @ np.linalg.solve(det.cov, d)) < 16.27 and np.hypot(*d[:2]) < 0.03, f"difference {np.round(d, 4)}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", [(3, 1.0, 0.0), (3, 2.0, -30.0), (3, 3.0, -45.0)],
+                         ids=["1m-0deg", "2m-30deg", "3m-45deg"])
+@pytest.mark.parametrize("quarter_turns", [1, 3])
+def test_a_sheet_hung_sideways_gives_no_pose(frames: dict, case: tuple, quarter_turns: int) -> None:
+    """A sheet turned by 90 deg is not the sheet the map describes: its outline cannot be fitted by any robot
+    pose (measured RMS residual 5-23 px against the 0.5 px limit), so it gives no pose, whatever its code reads."""
+    image, truth, _ = frames[case]
+    res = onboard_detector(SCENARIO, ROBOT)(_turned(image, truth, quarter_turns))
+    assert not res.ok and all(d.pose is None for d in res.detections)
+    assert res.reason in ("bad_geometry", "invalid_code", "ambiguous_code")
+
+
 def _paint_cells(image: np.ndarray, truth: np.ndarray, cells: list[int]) -> np.ndarray:
     """Flip the colour of the given code cells (paint black cells green and green cells black)."""
     from vision.landmark.codec import encode

@@ -1110,7 +1110,8 @@ class LandmarkDetection:
         cov: 3x3 covariance of ``pose``, ``cov_frame + cov_sys`` (sheet estimator) or eq. 24-29 (paper's).
         area95_cm2: area of its 95 % position ellipse (cm²), or None.
         corners_px: (4, 2) inner-frame corners TL, TR, BR, BL of the SHEET (relabelled if ``rotated``).
-        rotated: the sheet appears upside down in the image.
+        rotated: the sheet appears upside down in the image (hung upside down: its frame's outline is that of
+            an upright sheet, so ``pose`` is computed from the corners in image order, not these).
         reason: None, or why there is no pose.
         diagnostics: ROI, edge points and line fit residuals per side, code read details, P and L, the sheet
             fit (cost, points, modes).
@@ -1290,7 +1291,10 @@ def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float |
         }
         det = LandmarkDetection(int(code.id), None, None, None, code.corners, code.rotated, None, diag,
                                 estimator=estimator)
-        _pose(det, K, pixel_pitch, focal, mount, landmark_poses, layout, sigma_px)
+        # the frame is point-symmetric about the sheet's centre: a sheet hung upside down has the outline of an
+        # upright one, so the pose comes from the corners and sides in image order (the relabelled ones would
+        # put the camera behind the wall)
+        _pose(det, fit.corners, K, pixel_pitch, focal, mount, landmark_poses, layout, sigma_px)
         if estimator == "sheet" and det.pose is not None:
             outer = find_outer_frame(edge_img, region.roi, fit.corners, layout, config)
             model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
@@ -1305,11 +1309,13 @@ def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float |
     return LandmarkResult(ok, None if ok else best_reason, detections, rejected, timings)
 
 
-def _pose(det: LandmarkDetection, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float], focal: float,
-          mount: Any, landmark_poses: Mapping[int, Any], layout: LandmarkLayout, sigma_px: float) -> None:
-    """Fill a detection's P, L, pose and covariance (eq. 9-13, 24-29), or its reason."""
+def _pose(det: LandmarkDetection, corners_px: np.ndarray, K: PinholeIntrinsics,
+          pixel_pitch: float | tuple[float, float], focal: float, mount: Any, landmark_poses: Mapping[int, Any],
+          layout: LandmarkLayout, sigma_px: float) -> None:
+    """Fill a detection's P, L, pose and covariance (eq. 9-13, 24-29) from the inner-frame ``corners_px`` in
+    image order (TL, TR, BR, BL on screen), or its reason."""
     v_l = layout.inner_frame_size[1] / 2.0
-    P = measurement_vector(det.corners_px, K, pixel_pitch)
+    P = measurement_vector(corners_px, K, pixel_pitch)
     det.diagnostics["P_m"] = P
     L = np.asarray(landmark_vector(P, focal, v_l), dtype=float)
     det.diagnostics["L"] = L
@@ -1393,7 +1399,6 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
     cam = sheet_camera(K, mount)
     z_l = cam.z if z_l is None else z_l
     edges = sheet_edges(layout, config.scan_t_range)
-    flip = 2 if det.rotated else 0                          # image side k is sheet side k + 2 upside down
     pts, lab, sigma = [], [], np.full(len(edges), np.inf)
     band = np.zeros(len(edges))                              # the band's width in the image across each edge
     band_px = band_widths_px(inner.corners, layout)
@@ -1402,8 +1407,8 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
             continue
         keep = fit.inliers
         pts.append(fit.edges.points[keep])
-        lab.append(base + (fit.edges.side[keep] + flip) % 4)
-        label = base + (np.arange(4) + flip) % 4
+        lab.append(base + fit.edges.side[keep])         # image side k is sheet edge k (see detect_landmarks)
+        label = base + np.arange(4)
         sigma[label] = _edge_sigma(fit, None if model is None else model.noise, base == 4, config)
         band[label] = band_px
     points, labels = np.concatenate(pts), np.concatenate(lab)
