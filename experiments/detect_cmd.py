@@ -1,15 +1,16 @@
 """``vispos detect leds``: the overhead-camera LED pipeline (paper section 2.1) on an image pair from files.
 
 ``vispos detect leds ON.png OFF.png --camera NAME [--prior X Y THETA] [--roi U0 V0 W H] [--scenario F]
-[--calibration FILE] [--robot NAME] [--force]`` reads the LEDs-on and LEDs-off frames (8-bit grey, or BGR
-converted to grey), runs :func:`vision.overhead.leds.locate_robot` with the camera's CALIBRATION (``--calibration
+[--calibration FILE] [--robot NAME] [--force]`` reads the LEDs-on and LEDs-off frames (8-bit grey, or BGR or
+BGRA converted to grey), runs :func:`vision.overhead.leds.locate_robot` with the camera's CALIBRATION (``--calibration
 FILE``, else the shipped default for the scenario and camera) and the robot's LED layout from the scenario, and
 prints one JSON object (a stable interface; SI units, angles in rad, pixels of the whole image):
 
 - ``ok`` (bool), ``pose`` [x, y, theta] or null, ``cov`` (3x3 list, order x, y, theta) or null,
   ``area95_cm2`` (95 % position ellipse) or null, ``leds_matched`` (LED indices in the layout order),
-  ``reason`` (null when ok, else ``no_clusters``, ``no_pattern``, ``ambiguous``, ``outside_fov`` or
-  ``too_few_leds``), ``diagnostics`` (clusters found and kept, centres, triangles used, timings in ms, ...);
+  ``reason`` (null when ok, else ``no_clusters``, ``no_pattern``, ``ambiguous``, ``outside_fov``,
+  ``too_few_leds`` or ``frames_swapped``), ``diagnostics`` (clusters found and kept, centres, triangles used,
+  timings in ms, ...);
 - context: ``camera``, ``robot``, ``calibration`` (its source), ``prior``, ``roi``, ``images``.
 
 A detection that fails for an ordinary reason is a result (``ok`` false, exit 0). Errors -- unreadable image
@@ -95,7 +96,7 @@ def read_image(path: str | Path) -> np.ndarray:
 
 
 def read_frame(path: str | Path) -> np.ndarray:
-    """An image file as uint8 grey (a 3-channel file is converted from BGR); OSError if unreadable,
+    """An image file as uint8 grey (a 3- or 4-channel file is converted from BGR or BGRA); OSError if unreadable,
     ValueError naming the file, shape and dtype if it is not 8-bit grey or colour."""
     from vision.overhead.leds import as_grey
 

@@ -255,14 +255,20 @@ def test_ordinary_failures_have_reasons(pose_pair, calib, layout, prior):
     assert far.reason == "outside_fov" and not far.ok
     elsewhere = L.locate_robot(on, off, calib, layout, prior=(POSE[0] + 1.5, POSE[1], POSE[2]))
     assert elsewhere.reason == "no_pattern"
+    # the difference of eq. 1 has no sign: swapped frames find the same rectangle, and are refused as such
+    swapped = L.locate_robot(off, on, calib, layout, prior=prior)
+    assert swapped.reason == "frames_swapped" and not swapped.ok and swapped.pose is None
+    assert max(swapped.diagnostics["led_signed_difference"]) < 0.0
+    right = L.locate_robot(on, off, calib, layout, prior=prior)
+    assert right.ok and min(right.diagnostics["led_signed_difference"]) > 0.0
 
 
 def test_bad_inputs_raise_value_errors(pose_pair, calib, layout, prior):
     on, off = pose_pair
     with pytest.raises(ValueError, match=r"float32.*\(480, 640\)"):
         L.locate_robot(on.astype(np.float32), off, calib, layout)
-    with pytest.raises(ValueError, match=r"\(480, 640, 4\)"):
-        L.locate_robot(np.dstack([on] * 4), off, calib, layout)
+    with pytest.raises(ValueError, match=r"\(480, 640, 5\)"):
+        L.locate_robot(np.dstack([on] * 5), off, calib, layout)
     with pytest.raises(ValueError, match=r"\(480, 639\)"):
         L.locate_robot(on, off[:, :639], calib, layout)
     with pytest.raises(ValueError, match="320x240"):
@@ -272,6 +278,10 @@ def test_bad_inputs_raise_value_errors(pose_pair, calib, layout, prior):
     bgr = L.locate_robot(cv2.cvtColor(on, cv2.COLOR_GRAY2BGR), cv2.cvtColor(off, cv2.COLOR_GRAY2BGR), calib, layout,
                          prior=prior)
     assert bgr.ok
+    # a PNG with an alpha channel, as the landmark pipeline takes it: the same pose
+    bgra = L.locate_robot(cv2.cvtColor(on, cv2.COLOR_GRAY2BGRA), cv2.cvtColor(off, cv2.COLOR_GRAY2BGRA), calib,
+                          layout, prior=prior)
+    assert bgra.ok and np.allclose(bgra.pose, bgr.pose)
 
 
 # ------------------------------------------------------------------------------------------ CLI

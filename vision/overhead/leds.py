@@ -115,7 +115,7 @@ __all__ = [
     "threshold",
 ]
 
-REASONS = ("no_clusters", "no_pattern", "ambiguous", "outside_fov", "too_few_leds")
+REASONS = ("no_clusters", "no_pattern", "ambiguous", "outside_fov", "too_few_leds", "frames_swapped")
 CENTROIDS = ("soft", "cluster", "binary")
 """The centroid modes of :func:`cluster_centres` (step 4)."""
 """Failure reasons of :class:`LedResult` (``reason`` is None when ``ok``)."""
@@ -232,15 +232,18 @@ class LedPipelineConfig:
 # ================================================================================================ input checks
 def as_grey(image: Any, name: str = "image") -> np.ndarray:
     """A uint8 grey (H, W) image; a uint8 (H, W, 3) image is taken as OpenCV's BGR (what ``cv2.imread``
-    gives) and converted with ``cv2.COLOR_BGR2GRAY`` (weights 0.114 B, 0.587 G, 0.299 R). Anything else
-    raises ValueError naming the shape and dtype."""
+    gives) and converted with ``cv2.COLOR_BGR2GRAY`` (weights 0.114 B, 0.587 G, 0.299 R), a (H, W, 4) one as
+    BGRA (its alpha dropped, as the landmark pipeline does), a (H, W, 1) one as grey. Anything else raises
+    ValueError naming the shape and dtype."""
     if not isinstance(image, np.ndarray):
         raise ValueError(f"{name} must be a numpy array (uint8 grey or BGR), got {type(image).__name__}")
     if image.dtype != np.uint8:
         raise ValueError(f"{name} must be uint8 (8-bit grey or BGR), got dtype {image.dtype} with shape "
                          f"{image.shape}")
-    if image.ndim == 3 and image.shape[2] == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
     if image.ndim != 2:
         raise ValueError(f"{name} must be a 2-D grey image (H, W) or a BGR image (H, W, 3), got shape "
                          f"{image.shape} (dtype {image.dtype})")
@@ -970,7 +973,8 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
 
     Returns a :class:`LedResult`; an ordinary failure is a result with ``ok`` False and a ``reason``
     (``outside_fov``: the prior is outside the calibrated field of view; ``no_clusters``; ``too_few_leds``:
-    fewer than 3 LED-sized clusters; ``no_pattern``: no LED rectangle (near the prior); ``ambiguous``).
+    fewer than 3 LED-sized clusters; ``no_pattern``: no LED rectangle (near the prior); ``ambiguous``;
+    ``frames_swapped``: the robot's LEDs are darker in ``on`` than in ``off``).
     Bad inputs (dtype, shape, on/off or image size mismatch, roi outside the image) raise ValueError.
     """
     cfg = config or LedPipelineConfig()
@@ -1064,6 +1068,15 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     if chosen is None:
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail(reason, diag)
+    # the difference of eq. 1 has no sign: LEDs that are darker in the ON frame mean the frames were swapped
+    at = np.rint(uv_raw[list(chosen.points)] - np.array([u0, v0])).astype(int)
+    at = np.clip(at, 0, [shape[1] - 1, shape[0] - 1])
+    signed = f_on[at[:, 1], at[:, 0]] - f_off[at[:, 1], at[:, 0]]
+    diag["led_signed_difference"] = np.round(signed, 4).tolist()
+    if np.median(signed) < 0.0:
+        diag["note"] = "the LEDs are darker in the ON frame than in the OFF frame: the frames are swapped"
+        timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
+        return _fail("frames_swapped", diag)
     diag["triangles_used"] = [list(tr) for tr in chosen.triangles]
     # 7. pose (eq. 3-8, 20-23)
     result = pose_from_pattern(chosen, calib, leds_layout, prior, cfg)
