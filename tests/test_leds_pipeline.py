@@ -263,6 +263,23 @@ def test_ordinary_failures_have_reasons(pose_pair, calib, layout, prior):
     assert right.ok and min(right.diagnostics["led_signed_difference"]) > 0.0
 
 
+@pytest.mark.parametrize("force", [False, True])
+def test_noise_is_no_robot(calib, layout, force):
+    """Frames of pure noise (uniform and Gaussian grey levels, 20 seeds) hold hundreds of clusters and, by chance,
+    loose rectangles: none fits the LED layout (their corners are 31-36 mm RMS off it, the robot's at most
+    2.1 mm), so the answer is no_pattern, never a pose, with or without ``force_without_prior``."""
+    cfg = L.LedPipelineConfig(force_without_prior=force)
+    for seed in range(20):
+        g = np.random.default_rng(seed)
+        if seed % 2:
+            on, off = (g.integers(0, 256, (480, 640), dtype=np.uint8) for _ in range(2))
+        else:
+            on, off = (np.clip(g.normal(128.0, 40.0, (480, 640)), 0, 255).astype(np.uint8) for _ in range(2))
+        res = L.locate_robot(on, off, calib, layout, config=cfg)
+        assert not res.ok and res.pose is None and res.reason in ("no_pattern", "no_clusters", "too_few_leds"), (
+            seed, res.reason)
+
+
 def test_bad_inputs_raise_value_errors(pose_pair, calib, layout, prior):
     on, off = pose_pair
     with pytest.raises(ValueError, match=r"float32.*\(480, 640\)"):

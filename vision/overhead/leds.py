@@ -171,7 +171,10 @@ class LedPipelineConfig:
     Pattern (step 6): ``pattern``, a :class:`PatternTolerances` (sides 0.15 relative, right angle 12 deg,
     fourth corner 0.25 x width, ambiguity margin 0.02).
 
-    Pose (step 7): ``prior_gate_m`` (0.6 m) a rectangle's centre must lie this close to the prior position;
+    Pose (step 7): ``max_pattern_rms_m`` (0.01 m): the RMS distance of the rectangle's corners from the LED
+    layout fitted to them, on the floor; a larger one is not the robot (measured at most 2.1 mm on 31 sensed
+    pairs to 50 deg off axis; rectangles that frames of pure noise happen to hold, 31-36 mm);
+    ``prior_gate_m`` (0.6 m) a rectangle's centre must lie this close to the prior position;
     two rivals for one robot closer to each other than ``prior_separation_m`` (0.1 m) relative to the prior
     stay ambiguous; ``prior_heading_tol_deg`` (80): the chosen heading hypothesis must lie within this of the
     prior heading (a prior nearly perpendicular to both is ambiguous); ``force_without_prior`` (False): without
@@ -196,6 +199,7 @@ class LedPipelineConfig:
     centroid_floor: float = 10.0
     centroid_grow_px: int = 2
     pattern: PatternTolerances = field(default_factory=PatternTolerances)
+    max_pattern_rms_m: float = 0.01
     prior_gate_m: float = 0.6
     prior_separation_m: float = 0.1
     prior_heading_tol_deg: float = 80.0
@@ -209,7 +213,7 @@ class LedPipelineConfig:
         elif not (math.isfinite(float(self.threshold)) and float(self.threshold) > 0):
             raise ValueError(f"LedPipelineConfig.threshold must be > 0, got {self.threshold!r}")
         positive = ("homomorphic_sigma_px", "dark_offset", "reference_level", "area_max_factor", "prior_gate_m",
-                    "auto_k")
+                    "auto_k", "max_pattern_rms_m")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"LedPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -1063,20 +1067,20 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     if not search.patterns:
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_pattern", diag)
+    # a rectangle whose corners the LED layout does not fit is not a robot (noise holds loose ones)
+    fit_rms = [float(_label_hypotheses(p.xy, leds[:, :2])[2].min()) for p in search.patterns]
+    diag["rectangle_fit_rms_m"] = np.round(fit_rms, 6).tolist()
+    robots = [p for p, r in zip(search.patterns, fit_rms, strict=True) if r <= cfg.max_pattern_rms_m]
+    if not robots:
+        diag["note"] = (f"the best rectangle's corners are {1e3 * min(fit_rms):.1f} mm (RMS) off the LED layout "
+                        f"(at most {1e3 * cfg.max_pattern_rms_m:.0f} mm): no robot")
+        timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
+        return _fail("no_pattern", diag)
     # choose the robot: by the prior position, else the only (or, forced, the best) rectangle
-    chosen, reason = _choose_pattern(search.patterns, calib, prior, cfg)
+    chosen, reason = _choose_pattern(robots, calib, prior, cfg)
     if chosen is None:
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail(reason, diag)
-    # the difference of eq. 1 has no sign: LEDs that are darker in the ON frame mean the frames were swapped
-    at = np.rint(uv_raw[list(chosen.points)] - np.array([u0, v0])).astype(int)
-    at = np.clip(at, 0, [shape[1] - 1, shape[0] - 1])
-    signed = f_on[at[:, 1], at[:, 0]] - f_off[at[:, 1], at[:, 0]]
-    diag["led_signed_difference"] = np.round(signed, 4).tolist()
-    if np.median(signed) < 0.0:
-        diag["note"] = "the LEDs are darker in the ON frame than in the OFF frame: the frames are swapped"
-        timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
-        return _fail("frames_swapped", diag)
     diag["triangles_used"] = [list(tr) for tr in chosen.triangles]
     # 7. pose (eq. 3-8, 20-23)
     result = pose_from_pattern(chosen, calib, leds_layout, prior, cfg)
@@ -1092,6 +1096,15 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     matched = tuple(sorted(result.labels))
     diag["led_clusters"] = {str(lab): int(chosen.points[i]) for i, lab in enumerate(result.labels)}
     diag["diagonals"] = [list(d) for d in result.diagonals]
+    # the difference of eq. 1 has no sign: LEDs that are darker in the ON frame mean the frames were swapped
+    at = np.rint(uv_raw[list(chosen.points)] - np.array([u0, v0])).astype(int)
+    at = np.clip(at, 0, [shape[1] - 1, shape[0] - 1])
+    signed = f_on[at[:, 1], at[:, 0]] - f_off[at[:, 1], at[:, 0]]
+    diag["led_signed_difference"] = np.round(signed, 4).tolist()
+    if np.median(signed) < 0.0:
+        diag["note"] = "the LEDs are darker in the ON frame than in the OFF frame: the frames are swapped"
+        timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
+        return _fail("frames_swapped", diag)
     if not result.ok:
         tick("pose", t)
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
