@@ -62,11 +62,11 @@ from typing import Any
 
 import cv2
 import numpy as np
-import pybullet as p
 from matplotlib.path import Path as MplPath
 
 from experiments.placement import footprint, is_free
 from experiments.progress import progress
+from sim.bullet import pybullet as p
 from sim.fix_models import known_landmarks, sheet_models
 from sim.frames import onboard_pose
 from sim.groundtruth import seen_pixels

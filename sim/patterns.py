@@ -32,8 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 
+from sim.bullet import pybullet as p
 from sim.meshes import quad_obj_path
 
 DOT_SEGMENTS = 32

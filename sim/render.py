@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import pybullet as p
 
+from sim.bullet import pybullet as p
 from sim.gl import projection_matrix, view_matrix
 from vision.pinhole import PinholeIntrinsics
 

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pybullet as p
 
+from sim.bullet import pybullet as p
 from sim.frames import quaternion, rot_z
 from sim.meshes import quad_obj_path, write_prism_obj
 from sim.scenario.model import Landmark, Robot, Scenario
