@@ -24,6 +24,7 @@ import importlib.resources
 import math
 import re
 import tomllib
+import unicodedata
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -50,14 +51,18 @@ from sim.scenario.model import (
     Tolerances,
     Wall,
 )
-from sim.scenario.walls import WallFace, face_of, nearest_face
+from sim.scenario.walls import WallFace, face_of, nearest_face, wall_polygon
 from uncertainty.truncated import TRUNCATION_SIGMA
+from vision.lens import RadialLens
 
 __all__ = ["ScenarioError", "default_scenario_path", "load_scenario", "loads_scenario"]
 
 _EPS = 1e-9  # tolerance (m) for "on the boundary" tests
 _MAX_SUPERSAMPLE = 8
 _MAX_REGION_SUPERSAMPLE = 16
+_MAX_ROOM_M = 1000.0  # the largest room side and height (m): PyBullet's world and the renderers stay finite
+_RESOLUTION_PX = (16, 16384)  # the smallest and largest image side (pixels) a camera may have
+_ONBOARD_REACH_M = 0.25  # how far (m) an on-board camera may sit outside its robot's footprint
 
 
 class ScenarioError(ValueError):
@@ -268,6 +273,9 @@ class _Node:
             raise self.error(key, f"must be a string, got {_describe(value)}")
         if not value.strip():
             raise self.error(key, "must not be empty")
+        bad = next((c for c in value if unicodedata.category(c).startswith("C")), None)
+        if bad is not None:
+            raise self.error(key, f"must not contain control characters, got {value!r} (U+{ord(bad):04X})")
         if choices is not None and value not in choices:
             close = difflib.get_close_matches(value, choices, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
@@ -377,6 +385,50 @@ def _polygon_problem(pts: Sequence[tuple[float, float]]) -> str | None:
     return None
 
 
+def _point_in_polygon(p: Sequence[float], poly: Sequence[Sequence[float]]) -> bool:
+    """Whether ``p`` lies strictly inside the simple polygon ``poly`` (ray casting)."""
+    inside = False
+    n = len(poly)
+    for i in range(n):
+        (x0, y0), (x1, y1) = poly[i], poly[(i + 1) % n]
+        if (y0 > p[1]) != (y1 > p[1]) and p[0] < x0 + (p[1] - y0) * (x1 - x0) / (y1 - y0):
+            inside = not inside
+    return inside
+
+
+def _polygons_overlap(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> bool:
+    """Whether two simple polygons share a point (an edge crossing, or one inside the other)."""
+    n, m = len(a), len(b)
+    if any(_segments_intersect(a[i], a[(i + 1) % n], b[j], b[(j + 1) % m]) for i in range(n) for j in range(m)):
+        return True
+    return _point_in_polygon(a[0], b) or _point_in_polygon(b[0], a)
+
+
+def _footprint(size: Sequence[float], pose: Sequence[float]) -> list[tuple[float, float]]:
+    """Floor corners of a robot's rectangular footprint ``size`` (length, width) at ``pose`` [x, y, theta]."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return [(pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy)
+            for dx, dy in ((size[0] / 2, size[1] / 2), (size[0] / 2, -size[1] / 2), (-size[0] / 2, -size[1] / 2),
+                           (-size[0] / 2, size[1] / 2))]
+
+
+def _footprint_problem(size: Sequence[float], pose: Sequence[float], room: Room,
+                       obstacles: Sequence[Obstacle]) -> str | None:
+    """Why a robot of footprint ``size`` cannot stand at ``pose`` (outside the room, on an obstacle or an
+    interior wall), or None."""
+    corners = _footprint(size, pose)
+    at = f"a {_g(size[0])} x {_g(size[1])} m robot at ({_g(pose[0])}, {_g(pose[1])})"
+    if not all(-_EPS <= x <= room.size[0] + _EPS and -_EPS <= y <= room.size[1] + _EPS for x, y in corners):
+        return f"{at} sticks out of {_room_text(room)}"
+    for ob in obstacles:
+        if _polygons_overlap(corners, ob.polygon):
+            return f"{at} stands on obstacle {ob.name!r}"
+    for wall in room.walls:
+        if _polygons_overlap(corners, [tuple(v) for v in wall_polygon(wall)]):
+            return f"{at} stands on wall {wall.name!r}"
+    return None
+
+
 def _ccw(pts: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
     """The polygon in counter-clockwise order (clockwise input reversed, first vertex kept)."""
     if _signed_area(pts) < 0.0:
@@ -404,8 +456,8 @@ def _check_on_floor(n: _Node, key: str, xy: Sequence[float], room: Room, *, stri
 # Readers, one per kind of table.
 
 def _read_room(n: _Node) -> Room:
-    sx, sy = n.vec("size", 2, positive=True)
-    room = Room(size=(sx, sy), height=n.number("height", positive=True),
+    sx, sy = n.vec("size", 2, positive=True, le=_MAX_ROOM_M)
+    room = Room(size=(sx, sy), height=n.number("height", positive=True, le=_MAX_ROOM_M),
                 wall_thickness=n.number("wall_thickness", positive=True))
     names = _Unique(n.src, "name")
     walls = []
@@ -448,6 +500,10 @@ def _read_lens(n: _Node) -> Lens:
         raise n.error("k", f"allowed only with model 'kannala_brandt', not {model!r}")
     else:
         k = (0.0, 0.0, 0.0, 0.0)
+    try:
+        RadialLens(model, focal, math.radians(fov_deg), k)      # r(theta) must increase over the field of view
+    except ValueError as exc:
+        raise n.error("k" if model == "kannala_brandt" else "fov_deg", str(exc)) from None
     return Lens(model=model, focal=focal, fov=math.radians(fov_deg), k=k)
 
 
@@ -461,13 +517,19 @@ def _region_supersample(n: _Node, key: str, supersample: int, what: str) -> int:
     return value
 
 
-def _read_camera(n: _Node, room: Room) -> OverheadCamera:
+def _read_camera(n: _Node, room: Room, obstacles: Sequence[Obstacle]) -> OverheadCamera:
     name = n.string("name")
     pos = n.vec("position", 3)
     _check_on_floor(n, "position", pos, room, strict=True)
     if not 0.0 < pos[2] < room.height:
         raise n.error("position", f"z = {_g(pos[2])} must be above the floor and strictly below the "
                                   f"ceiling (room.height = {_g(room.height)})")
+    solids = [(f"obstacle {ob.name!r}", ob.polygon, ob.height) for ob in obstacles]
+    solids += [(f"wall {w.name!r}", [tuple(v) for v in wall_polygon(w)], w.height) for w in room.walls]
+    for what, poly, top in solids:
+        if pos[2] <= top + _EPS and _point_in_polygon(pos[:2], poly):
+            raise n.error("position", f"({_g(pos[0])}, {_g(pos[1])}, {_g(pos[2])}) is inside {what} "
+                                      f"(up to z = {_g(top)})")
     supersample = n.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE)
     return OverheadCamera(
         name=name,
@@ -475,7 +537,7 @@ def _read_camera(n: _Node, room: Room) -> OverheadCamera:
         yaw=_rad(n.number("yaw_deg")),
         tilt=math.radians(n.number("tilt_deg", default=0.0, ge=0.0, lt=90.0)),
         tilt_azimuth=_rad(n.number("tilt_azimuth_deg", default=0.0)),
-        resolution=n.vec("resolution", 2, integer=True, gt=0),
+        resolution=n.vec("resolution", 2, integer=True, ge=_RESOLUTION_PX[0], le=_RESOLUTION_PX[1]),
         ccd_size=_mm(n.vec("ccd_size_mm", 2, positive=True)),
         supersample=supersample,
         led_supersample=_region_supersample(n, "led_supersample", supersample, "LED"),
@@ -534,12 +596,15 @@ def _leds_off_footprint(leds: LedLayout, footprint: Sequence[float], margin: flo
     return None
 
 
-def _read_robot(n: _Node, room: Room) -> Robot:
+def _read_robot(n: _Node, room: Room, obstacles: Sequence[Obstacle]) -> Robot:
     name = n.string("name")
     footprint = n.vec("footprint", 2, positive=True)
     height = n.number("height", positive=True)
     x, y, th_deg = n.vec("start", 3)
     _check_on_floor(n, "start", (x, y), room, strict=True)
+    problem = _footprint_problem(footprint, (x, y, _rad(th_deg)), room, obstacles)
+    if problem:
+        raise n.error("start", problem)
     landmark_id = n.integer("landmark_id", default=None, ge=0, le=255)
 
     ln = n.table("leds", "leds")
@@ -554,7 +619,7 @@ def _read_robot(n: _Node, room: Room) -> Robot:
     cn = n.table("camera", "onboard_camera")
     supersample = cn.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE)
     camera = OnboardCamera(
-        resolution=cn.vec("resolution", 2, integer=True, gt=0),
+        resolution=cn.vec("resolution", 2, integer=True, ge=_RESOLUTION_PX[0], le=_RESOLUTION_PX[1]),
         ccd_size=_mm(cn.vec("ccd_size_mm", 2, positive=True)),
         focal=cn.number("focal_mm", positive=True) * 1e-3,
         position=cn.vec("position", 3),
@@ -563,6 +628,13 @@ def _read_robot(n: _Node, room: Room) -> Robot:
         supersample=supersample,
         landmark_supersample=_region_supersample(cn, "landmark_supersample", supersample, "landmark sheet"),
     )
+    cx, cy, cz = camera.position
+    if abs(cx) > footprint[0] / 2 + _ONBOARD_REACH_M or abs(cy) > footprint[1] / 2 + _ONBOARD_REACH_M:
+        raise cn.error("position", f"({_g(cx)}, {_g(cy)}) m in the robot frame is more than {_g(_ONBOARD_REACH_M)} m "
+                                   f"outside the robot's {_g(footprint[0])} x {_g(footprint[1])} m footprint")
+    if not 0.0 < cz < room.height:
+        raise cn.error("position", f"z = {_g(cz)} must be above the floor and below the ceiling "
+                                   f"(room.height = {_g(room.height)})")
 
     on = n.table("odometry", "odometry")
     odometry = Odometry(k_r=on.number("k_r", ge=0.0), k_l=on.number("k_l", ge=0.0),
@@ -571,12 +643,16 @@ def _read_robot(n: _Node, room: Room) -> Robot:
                  start=(x, y, _rad(th_deg)), landmark_id=landmark_id)
 
 
-def _read_mission(n: _Node, room: Room) -> Mission:
+def _read_mission(n: _Node, room: Room, obstacles: Sequence[Obstacle], robot: Robot) -> Mission:
+    """The mission of the scenario's first robot: its start and goal must be poses that robot can stand at."""
     poses = {}
     for key in ("start", "goal"):
         x, y, th_deg = n.vec(key, 3)
         _check_on_floor(n, key, (x, y), room, strict=True)
         poses[key] = (x, y, _rad(th_deg))
+        problem = _footprint_problem(robot.footprint, poses[key], room, obstacles)
+        if problem:
+            raise n.error(key, f"{problem} (the mission's robot {robot.name!r})")
     return Mission(**poses)
 
 
@@ -735,7 +811,7 @@ def _read_scenario(root: _Node, source: str) -> Scenario:
     cameras = []
     names = _Unique(root.src, "name")
     for c in root.tables("cameras", "camera"):
-        cameras.append(_read_camera(c, room))
+        cameras.append(_read_camera(c, room, obstacles))
         names.add(cameras[-1].name, c.sub("name"))
 
     landmarks = []
@@ -747,12 +823,18 @@ def _read_scenario(root: _Node, source: str) -> Scenario:
     robots = []
     names = _Unique(root.src, "name")
     for r in root.tables("robots", "robot", min_count=1):
-        robots.append(_read_robot(r, room))
+        robots.append(_read_robot(r, room, obstacles))
         names.add(robots[-1].name, r.sub("name"))
+        here = _footprint(robots[-1].footprint, robots[-1].start)
+        for other in robots[:-1]:
+            if _polygons_overlap(here, _footprint(other.footprint, other.start)):
+                raise r.error("start", f"robot {robots[-1].name!r} at ({_g(robots[-1].start[0])}, "
+                                       f"{_g(robots[-1].start[1])}) overlaps robot {other.name!r} at "
+                                       f"({_g(other.start[0])}, {_g(other.start[1])})")
         if robots[-1].landmark_id is not None:
             ids.add(robots[-1].landmark_id, r.sub("landmark_id"))
 
-    mission = _read_mission(root.table("mission", "mission"), room)
+    mission = _read_mission(root.table("mission", "mission"), room, obstacles, robots[0])
     costs = _read_costs(root.table("costs", "costs"))
     sensor = root.table("sensor", "sensor", default={})
     overhead = _read_sensor(sensor.table("overhead", "sensor_effects", default={}), SensorEffects())
