@@ -16,6 +16,7 @@ import time
 from typing import Any
 
 from agents.transport import Endpoint, NoAnswer
+from agents.wire import Keys
 
 __all__ = ["parse_address", "ping", "ping_async"]
 
@@ -39,7 +40,7 @@ def _resolve(host: str, port: int) -> tuple[int, tuple[str, int]]:
     return family, (sockaddr[0], sockaddr[1])
 
 
-async def ping_async(host: str, port: int, key: bytes, timeout: float) -> dict[str, Any]:
+async def ping_async(host: str, port: int, key: Keys, timeout: float) -> dict[str, Any]:
     """The agent's pong body plus ``address`` (``"host:port"``) and ``rtt_ms`` (first transmission to answer).
 
     Raises ValueError for an address that cannot be resolved, :class:`agents.transport.NoAnswer` (a
@@ -63,6 +64,6 @@ async def ping_async(host: str, port: int, key: bytes, timeout: float) -> dict[s
     return {**answer.body, "address": f"{host}:{port}", "rtt_ms": rtt_ms}
 
 
-def ping(host: str, port: int, key: bytes, timeout: float) -> dict[str, Any]:
+def ping(host: str, port: int, key: Keys, timeout: float) -> dict[str, Any]:
     """Blocking :func:`ping_async` (runs its own event loop; call :func:`ping_async` from async code)."""
     return asyncio.run(ping_async(host, port, key, timeout))

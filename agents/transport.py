@@ -39,13 +39,14 @@ from agents import clock
 from agents.faults import FaultConfig, FaultyTransport
 from agents.wire import (
     MAX_NAME,
-    MIN_KEY_BYTES,
     Envelope,
+    Keys,
     ReplayGuard,
     WireError,
     check_deadline,
     decode,
     encode,
+    key_list,
 )
 
 __all__ = ["Address", "Answer", "Endpoint", "Handler", "NoAnswer", "RetryPolicy", "new_epoch"]
@@ -127,7 +128,7 @@ class _Protocol(asyncio.DatagramProtocol):
 class Endpoint:
     """One agent's authenticated UDP endpoint (see the module docstring). Create with :meth:`open`."""
 
-    def __init__(self, name: str, key: bytes, handler: Handler, *, epoch: int, agent_type: str | None,
+    def __init__(self, name: str, key: Keys, handler: Handler, *, epoch: int, agent_type: str | None,
                  retry: RetryPolicy, answer_cache: int) -> None:
         self.name = name
         self.agent_type = agent_type
@@ -151,10 +152,11 @@ class Endpoint:
         self._address: Address = ("", 0)
 
     @classmethod
-    async def open(cls, name: str, key: bytes, host: str = "127.0.0.1", port: int = 0, *, handler: Handler,
+    async def open(cls, name: str, key: Keys, host: str = "127.0.0.1", port: int = 0, *, handler: Handler,
                    faults: FaultConfig | None = None, rcvbuf: int = 4 << 20, retry: RetryPolicy | None = None,
                    agent_type: str | None = None, epoch: int | None = None, answer_cache: int = 4096) -> Endpoint:
-        """Bind a UDP socket on ``host:port`` (0: any free port) for agent ``name`` with the shared ``key``.
+        """Bind a UDP socket on ``host:port`` (0: any free port) for agent ``name`` with the shared ``key`` (or the
+        keys of a rotation: it signs with the first and accepts each).
 
         ``faults`` injects seeded faults on send; ``rcvbuf`` is the requested SO_RCVBUF (bytes, capped by the
         kernel's rmem_max); ``agent_type`` goes into the pong; ``epoch`` defaults to :func:`new_epoch`;
@@ -162,8 +164,10 @@ class Endpoint:
         if the address cannot be bound."""
         if not isinstance(name, str) or not 0 < len(name) <= MAX_NAME or name == "*":
             raise ValueError(f"endpoint name: a string of 1..{MAX_NAME} characters other than '*', got {name!r}")
-        if not isinstance(key, bytes) or len(key) < MIN_KEY_BYTES:
-            raise ValueError(f"endpoint {name}: the key must be >= {MIN_KEY_BYTES} bytes")
+        try:
+            key_list(key)
+        except ValueError as exc:
+            raise ValueError(f"endpoint {name}: {exc}") from None
         loop = asyncio.get_running_loop()
         self = cls(name, key, handler, epoch=new_epoch() if epoch is None else epoch, agent_type=agent_type,
                    retry=retry or RetryPolicy(), answer_cache=answer_cache)

@@ -27,6 +27,7 @@ import math
 import re
 import struct
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,9 +35,10 @@ from typing import Any
 from agents import clock
 from agents.schema import BODY_SCHEMAS, ArrayOf, Obj, Spec
 
-__all__ = ["DEV_KEY", "DROP_KINDS", "HEADER_SIZE", "MAGIC", "MAX_DATAGRAM", "MAX_NAME", "MESSAGE_TYPES",
-           "MIN_KEY_BYTES", "PROTOCOL_VERSION", "REPLAY_WINDOW", "TAG_SIZE", "DevKeyWarning", "Envelope",
-           "ReplayGuard", "WireError", "check_deadline", "decode", "encode", "frame", "load_key", "validate_body"]
+__all__ = ["DEV_KEY", "DROP_KINDS", "HEADER_SIZE", "MAGIC", "MAX_DATAGRAM", "MAX_KEYS", "MAX_NAME", "MESSAGE_TYPES",
+           "MIN_KEY_BYTES", "PROTOCOL_VERSION", "REPLAY_WINDOW", "TAG_SIZE", "DevKeyWarning", "Envelope", "Keys",
+           "ReplayGuard", "WireError", "check_deadline", "decode", "encode", "frame", "key_list", "load_key",
+           "load_keys", "validate_body"]
 
 PROTOCOL_VERSION = 1
 MAX_DATAGRAM = 8192
@@ -48,7 +50,13 @@ TAG_SIZE = hashlib.sha256().digest_size
 MAX_NAME = 128
 """Longest sender / receiver / conversation id, in characters."""
 _MAX_INT = (1 << 63) - 1
-MIN_KEY_BYTES = 16
+MIN_KEY_BYTES = 32
+"""Shortest HMAC key accepted (bytes): the SHA-256 block's half, the length the key's strength tops out at."""
+MAX_KEYS = 2
+"""Keys an agent holds at once: the current one, which signs, and during a rotation the previous one, which is
+still accepted."""
+Keys = bytes | tuple[bytes, ...]
+"""One key, or the keys of a rotation (the first signs; every one is accepted)."""
 REPLAY_WINDOW = 1024
 """Seqs per sender remembered by :class:`ReplayGuard` (an older seq of the current epoch is a replay)."""
 
@@ -187,8 +195,22 @@ def _validate(env: Envelope) -> None:
     validate_body(env.type, env.body)
 
 
-def encode(env: Envelope, key: bytes) -> bytes:
-    """The datagram of ``env`` (see the module docstring), authenticated with ``key``.
+def key_list(key: Keys) -> tuple[bytes, ...]:
+    """``key`` as a tuple of 1..:data:`MAX_KEYS` keys of at least :data:`MIN_KEY_BYTES` bytes; ValueError."""
+    keys = (key,) if isinstance(key, bytes) else tuple(key)
+    if not 1 <= len(keys) <= MAX_KEYS or not all(isinstance(k, bytes) and len(k) >= MIN_KEY_BYTES for k in keys):
+        raise ValueError(f"1 or {MAX_KEYS} keys of >= {MIN_KEY_BYTES} bytes each are needed")
+    return keys
+
+
+def encode(env: Envelope, key: Keys) -> bytes:
+    """The datagram of ``env`` (see the module docstring), authenticated with ``key`` (the first of a
+    rotation's keys)."""
+    return _encode(env, key if isinstance(key, bytes) else key_list(key)[0])
+
+
+def _encode(env: Envelope, key: bytes) -> bytes:
+    """:func:`encode` with one key.
 
     Raises ``WireError("schema")`` for an envelope or body that :func:`decode` would refuse (so a sender learns
     of its own bug at once), ``WireError("oversized")`` for a datagram over :data:`MAX_DATAGRAM` bytes."""
@@ -222,8 +244,9 @@ def _refuse_constant(name: str) -> None:
     raise ValueError(f"non-finite number {name}")
 
 
-def decode(data: bytes, key: bytes) -> Envelope:
-    """The envelope in datagram ``data``, authenticated with ``key``; raises :class:`WireError` (one of
+def decode(data: bytes, key: Keys) -> Envelope:
+    """The envelope in datagram ``data``, authenticated with ``key`` (any of a rotation's keys); raises
+    :class:`WireError` (one of
     :data:`DROP_KINDS` except replay / stale_epoch / expired / misaddressed) for anything else.
 
     Order: size, header (magic, version, length), tag (constant time) and only then JSON, envelope, body."""
@@ -243,7 +266,8 @@ def decode(data: bytes, key: bytes) -> Envelope:
     if size > expected:
         raise WireError("malformed", f"{size - expected} trailing bytes after the tag")
     head, tag = data[:-TAG_SIZE], data[-TAG_SIZE:]
-    if not hmac.compare_digest(hmac.digest(key, head, "sha256"), tag):
+    keys = (key,) if isinstance(key, bytes) else key_list(key)
+    if not any([hmac.compare_digest(hmac.digest(k, head, "sha256"), tag) for k in keys]):   # every key, always
         raise WireError("forged", "HMAC-SHA256 tag mismatch (wrong key or altered datagram)")
     try:
         obj = json.loads(head[HEADER_SIZE:].decode("utf-8"), parse_constant=_refuse_constant)
@@ -328,19 +352,37 @@ class ReplayGuard:
 def load_key(path: str | Path | None) -> bytes:
     """The shared HMAC key: the file's content as hex (if it is an even number of hex digits once surrounding
     whitespace is removed) or else the raw bytes without surrounding whitespace; at least
-    :data:`MIN_KEY_BYTES` bytes. ``None`` gives the public :data:`DEV_KEY` and a :class:`DevKeyWarning`
-    (development only: anyone can forge messages). Raises ValueError naming the file."""
+    :data:`MIN_KEY_BYTES` bytes, in a file only its owner can read (as ssh requires of a private key). ``None``
+    gives the public :data:`DEV_KEY` and a :class:`DevKeyWarning` (development only: anyone can forge
+    messages). Raises ValueError naming the file."""
     if path is None:
         warnings.warn("no key file given: using the public development key (anyone can forge messages); "
                       "pass --key-file for a real deployment", DevKeyWarning, stacklevel=2)
         return DEV_KEY
     try:
+        mode = Path(path).stat().st_mode
         content = Path(path).read_bytes().strip()
     except OSError as exc:
         raise ValueError(f"key file {path}: cannot read it ({exc.strerror or exc})") from exc
+    if mode & 0o077:
+        raise ValueError(f"key file {path}: readable or writable by others (mode {mode & 0o777:o}); "
+                         f"chmod 600 {path}")
     key = bytes.fromhex(content.decode("ascii")) if _HEX.fullmatch(content) else content
     if len(key) < MIN_KEY_BYTES:
         raise ValueError(f"key file {path}: key of {len(key)} bytes, need >= {MIN_KEY_BYTES} "
                          f"(hex digits or raw bytes)")
     return key
 
+
+def load_keys(paths: Sequence[str | Path] | None) -> Keys:
+    """The keys of ``--key-file`` given 0, 1 or 2 times: none gives :func:`load_key` (None)'s development key,
+    one its key, two a rotation (the first, the new key, signs; both are accepted, so agents can change keys one
+    at a time). ValueError naming the file, or for more than :data:`MAX_KEYS` or a key given twice."""
+    if not paths:
+        return load_key(None)
+    if len(paths) > MAX_KEYS:
+        raise ValueError(f"--key-file given {len(paths)} times: at most {MAX_KEYS} (the new and the old key)")
+    keys = tuple(load_key(p) for p in paths)
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"key files {', '.join(map(str, paths))} hold the same key")
+    return keys[0] if len(keys) == 1 else keys

@@ -35,7 +35,7 @@ from agents.operator import OperatorAgent, OperatorConfig
 from agents.perception import ModelLocator, PerceptionAgent, PerceptionConfig, RenderedLocator
 from agents.ping import parse_address, ping
 from agents.robot import RobotAgent
-from agents.wire import load_key
+from agents.wire import load_keys
 from agents.world import SceneRenderer
 from sim.scenario import load_scenario
 from uncertainty.gaussian import PoseEstimate
@@ -64,8 +64,10 @@ def emit(event: str, **fields: Any) -> None:
 def _common(parser: argparse.ArgumentParser, oa: bool = True) -> None:
     parser.add_argument("--port", type=int, default=0, help="UDP port to bind on 127.0.0.1 (default 0: any free)")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    parser.add_argument("--key-file", metavar="F", default=None,
-                        help="shared HMAC key (hex or raw, >= 16 bytes; default: the public development key)")
+    parser.add_argument("--key-file", metavar="F", action="append", default=None,
+                        help="shared HMAC key (hex or raw, >= 32 bytes, a file only its owner can read; given twice "
+                             "during a rotation: the new key, which signs, then the old one, also accepted; default: "
+                             "the public development key)")
     if oa:
         parser.add_argument("--oa", metavar="HOST:PORT", required=True, help="the operator agent's address")
         parser.add_argument("--scenario", metavar="F", default=None, help="scenario TOML (default: the embedded lab)")
@@ -105,7 +107,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.set_defaults(func=run_ra)
     p = sub.add_parser("ping", help="send an authenticated ping and print the answer")
     p.add_argument("address", metavar="HOST:PORT")
-    p.add_argument("--key-file", metavar="F", default=None, help="shared HMAC key file")
+    p.add_argument("--key-file", metavar="F", action="append", default=None,
+                   help="shared HMAC key file (twice during a rotation)")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait (default 2)")
     p.set_defaults(func=run_ping)
     return parser
@@ -121,7 +124,7 @@ async def _until_stopped(stop: asyncio.Event | None = None) -> asyncio.Event:
 
 def run_oa(args: argparse.Namespace) -> int:
     """Handler of ``agent oa``."""
-    key = load_key(args.key_file)
+    key = load_keys(args.key_file)
 
     async def main() -> None:
         stop = await _until_stopped()
@@ -144,7 +147,7 @@ def _scenario(args: argparse.Namespace) -> Any:
 
 def run_pa(args: argparse.Namespace) -> int:
     """Handler of ``agent pa``."""
-    key = load_key(args.key_file)
+    key = load_keys(args.key_file)
     oa = parse_address(args.oa)
     scenario = _scenario(args)
     camera = scenario.camera(args.camera).name
@@ -187,7 +190,7 @@ def run_pa(args: argparse.Namespace) -> int:
 
 def run_ra(args: argparse.Namespace) -> int:
     """Handler of ``agent ra``."""
-    key = load_key(args.key_file)
+    key = load_keys(args.key_file)
     oa = parse_address(args.oa)
     scenario = _scenario(args)
     robot = scenario.robot(args.robot).name
@@ -243,7 +246,7 @@ def run_ping(args: argparse.Namespace) -> int:
     host, port = parse_address(args.address)
     if not args.timeout > 0:
         raise ValueError(f"--timeout must be positive, got {args.timeout}")
-    answer = ping(host, port, load_key(args.key_file), args.timeout)
+    answer = ping(host, port, load_keys(args.key_file), args.timeout)
     print(json.dumps(jsonable(answer)))
     sys.stdout.flush()
     return 0

@@ -26,7 +26,7 @@ from agents.ping import parse_address, ping, ping_async
 from agents.transport import Endpoint, NoAnswer, RetryPolicy
 from agents.wire import DROP_KINDS, Envelope, decode, encode
 
-KEY = b"transport-test-key-0123456789"
+KEY = b"transport-test-key-0123456789abcdef"
 PATIENT = RetryPolicy(max_retransmit=16, backoff=1.5, max_wait_s=0.5)
 """For tests that must not lose an exchange: 17 transmissions, so at 20 % loss each way 0.36^17 = 3e-8 of the
 exchanges fail (with the default 5 transmissions, 0.36^5 = 0.6 % would)."""
@@ -195,7 +195,7 @@ def test_bit_flips_are_dropped_and_counted():
 
 def test_timeouts_raise():
     async def main():
-        server = await Endpoint.open("pa1", b"another-key-entirely!", handler=Recorder())
+        server = await Endpoint.open("pa1", b"another-key-entirely-0123456789abcdef", handler=Recorder())
         client = await Endpoint.open("ra1", KEY, handler=Recorder(), retry=RetryPolicy(random_factor=1.0))
         async with server, client:
             start = clock.now()
@@ -301,7 +301,7 @@ def test_ping_answers_and_errors():
             blocking = await asyncio.to_thread(ping, host, port, KEY, 1.0)  # the blocking client, own loop
             assert blocking["name"] == "pa1"
             with pytest.raises(NoAnswer, match=r"within 0\.2 s: no agent is running there, or it uses another key"):
-                await ping_async(host, port, b"a-wrong-key-of-enough-bytes", 0.2)
+                await ping_async(host, port, b"a-wrong-key-of-enough-bytes-0123456", 0.2)
             assert server.counters["forged"] >= 1
             with pytest.raises(ValueError, match="cannot resolve"):
                 await ping_async("no-such-host.invalid", 9000, KEY, 0.2)
@@ -338,7 +338,7 @@ def test_ping_across_processes_and_restart_epochs():
             pong = ping("127.0.0.1", port, KEY, 2.0)
             assert (pong["name"], pong["type"], pong["epoch"]) == ("pa7", "pa", epoch)
             with pytest.raises(NoAnswer, match="another key"):
-                ping("127.0.0.1", port, b"not-the-agent's-key-at-all", 0.2)
+                ping("127.0.0.1", port, b"not-the-agent's-key-at-all-0123456789", 0.2)
             agent.stdin.close()
             assert agent.wait(timeout=10) == 0
         epochs.append(epoch)
@@ -354,7 +354,7 @@ def test_open_refuses_bad_names_keys_and_busy_ports():
             await Endpoint.open("pa3", KEY, host="no-such-host.invalid", handler=Recorder())
         with pytest.raises(ValueError, match="other than"):
             await Endpoint.open("*", KEY, handler=Recorder())
-        with pytest.raises(ValueError, match=">= 16 bytes"):
+        with pytest.raises(ValueError, match=">= 32 bytes"):
             await Endpoint.open("pa1", b"short", handler=Recorder())
         closed = await Endpoint.open("pa1", KEY, handler=Recorder())
         await closed.close()

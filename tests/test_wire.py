@@ -26,6 +26,7 @@ from agents.wire import (
     encode,
     frame,
     load_key,
+    load_keys,
     validate_body,
 )
 
@@ -247,27 +248,52 @@ def test_deadline_expiry():
         check_deadline(env)  # default now: the wall clock, long past 1970 + 1000 s
 
 
+def _key_file(path, content: bytes | str, mode: int = 0o600):
+    (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
+    path.chmod(mode)
+    return path
+
+
 def test_load_key_files(tmp_path):
-    hex_file = tmp_path / "key.hex"
-    hex_file.write_text(KEY.hex() + "\n")
+    hex_file = _key_file(tmp_path / "key.hex", KEY.hex() + "\n")
     assert load_key(str(hex_file)) == KEY
-    raw = tmp_path / "key.raw"
-    raw.write_bytes(b"\x00\x01 a raw secret key \xff\n")
-    assert load_key(raw) == b"\x00\x01 a raw secret key \xff"
-    odd = tmp_path / "odd"
-    odd.write_text("abc" * 11)  # 33 hex digits: not hex, so the raw text is the key
+    raw = _key_file(tmp_path / "key.raw", b"\x00\x01 a raw secret key of 32 bytes or more \xff\n")
+    assert load_key(raw) == b"\x00\x01 a raw secret key of 32 bytes or more \xff"
+    odd = _key_file(tmp_path / "odd", "abc" * 11)  # 33 hex digits: not hex, so the raw text is the key
     assert load_key(odd) == b"abc" * 11
-    short = tmp_path / "short.hex"
-    short.write_text("00ff" * 7)  # 14 bytes
-    with pytest.raises(ValueError, match=r"short\.hex: key of 14 bytes, need >= 16"):
+    short = _key_file(tmp_path / "short.hex", "00ff" * 15)  # 30 bytes
+    with pytest.raises(ValueError, match=r"short\.hex: key of 30 bytes, need >= 32"):
         load_key(short)
-    (tmp_path / "empty").write_bytes(b"  \n")
+    _key_file(tmp_path / "empty", b"  \n")
     with pytest.raises(ValueError, match="empty: key of 0 bytes"):
         load_key(tmp_path / "empty")
     with pytest.raises(ValueError, match=r"missing\.key: cannot read"):
         load_key(tmp_path / "missing.key")
+    # as ssh does with a private key: a key file others can read is refused, naming the fix
+    for mode in (0o644, 0o640, 0o606):
+        shared = _key_file(tmp_path / f"shared{mode:o}.hex", KEY.hex(), mode)
+        with pytest.raises(ValueError, match=rf"shared{mode:o}\.hex: readable or writable by others \(mode "
+                                             rf"{mode:o}\); chmod 600"):
+            load_key(shared)
     with pytest.warns(DevKeyWarning, match="development key"):
         assert load_key(None) == DEV_KEY
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_key(hex_file)  # a real key: no warning
+
+
+def test_a_key_rotation_signs_with_the_new_key_and_accepts_both(tmp_path):
+    """``--key-file NEW --key-file OLD``: datagrams are signed with the new key; those of agents still on the
+    old key are accepted, those of a third key are not; three keys, or one key twice, are refused."""
+    old, new, other = KEY, bytes(range(100, 132)), bytes(range(200, 232))
+    files = [_key_file(tmp_path / name, k.hex()) for name, k in (("new", new), ("old", old), ("other", other))]
+    keys = load_keys([files[0], files[1]])
+    assert keys == (new, old) and load_keys([files[0]]) == new
+    data = encode(_env(), keys)
+    assert decode(data, new) == _env() and _kind(data, key=old) == "forged"     # signed with the new key only
+    assert decode(encode(_env(), old), keys) == _env()                         # an agent still on the old key
+    assert _kind(encode(_env(), other), key=keys) == "forged"
+    with pytest.raises(ValueError, match="at most 2"):
+        load_keys(files)
+    with pytest.raises(ValueError, match="the same key"):
+        load_keys([files[0], _key_file(tmp_path / "copy", new.hex())])

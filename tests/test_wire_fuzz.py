@@ -26,7 +26,7 @@ from agents.wire import (
     frame,
 )
 
-KEY = b"fuzz-test-key-0123456789abcdef"
+KEY = b"fuzz-test-key-0123456789abcdefghij"
 N = 10_000
 SEED = 20261214
 NAME = "pa1"
