@@ -313,13 +313,15 @@ class MemberAgent:
             raise RuntimeError(f"agent {self.name} is not started")
         return self.membership.view
 
-    async def start(self, key: bytes, oa: tuple[str, int], *, host: str = "127.0.0.1", port: int = 0,
-                    faults: Any = None, retry: Any = None, membership: MembershipConfig | None = None) -> None:
-        """Open the endpoint on ``host:port`` and register with the OA at ``oa``."""
+    async def start(self, key: Any, oa: tuple[str, int], *, host: str = "127.0.0.1", port: int = 0,
+                    faults: Any = None, retry: Any = None, membership: MembershipConfig | None = None,
+                    replay_state: Any = None) -> None:
+        """Open the endpoint on ``host:port`` (its replay windows kept in the file ``replay_state``, if given)
+        and register with the OA at ``oa``."""
         from agents.transport import Endpoint
 
         self.endpoint = await Endpoint.open(self.name, key, host, port, handler=self._handle, faults=faults,
-                                            retry=retry, agent_type=self.kind)
+                                            retry=retry, agent_type=self.kind, replay_state=replay_state)
         self.on_open()
         self.membership = Membership.for_endpoint(self.endpoint, self.kind, self.tasks, oa, membership)
         await self.membership.start()

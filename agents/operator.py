@@ -51,13 +51,14 @@ class OperatorAgent:
         self.expired: list[str] = []
         self._sweeper: asyncio.Task | None = None
 
-    async def start(self, key: bytes, *, host: str = "127.0.0.1", port: int = 0, faults: Any = None,
-                    retry: Any = None) -> None:
-        """Open the endpoint and start the expiry sweep."""
+    async def start(self, key: Any, *, host: str = "127.0.0.1", port: int = 0, faults: Any = None,
+                    retry: Any = None, replay_state: Any = None) -> None:
+        """Open the endpoint (its replay windows kept in the file ``replay_state``, if given) and start the
+        expiry sweep."""
         from agents.transport import Endpoint
 
         self.endpoint = await Endpoint.open(self.name, key, host, port, handler=self._handle, faults=faults,
-                                            retry=retry, agent_type=self.kind)
+                                            retry=retry, agent_type=self.kind, replay_state=replay_state)
         self._sweeper = asyncio.get_running_loop().create_task(self._sweep())
 
     @property

@@ -33,6 +33,7 @@ import time
 from collections import Counter, OrderedDict
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from agents import clock
@@ -129,7 +130,7 @@ class Endpoint:
     """One agent's authenticated UDP endpoint (see the module docstring). Create with :meth:`open`."""
 
     def __init__(self, name: str, key: Keys, handler: Handler, *, epoch: int, agent_type: str | None,
-                 retry: RetryPolicy, answer_cache: int) -> None:
+                 retry: RetryPolicy, answer_cache: int, replay_state: str | Path | None = None) -> None:
         self.name = name
         self.agent_type = agent_type
         self.epoch = epoch
@@ -138,7 +139,7 @@ class Endpoint:
         self.faults: FaultyTransport | None = None
         self._key = key
         self._handler = handler
-        self._guard = ReplayGuard()
+        self._guard = ReplayGuard(path=replay_state)
         self._answers: OrderedDict[tuple[str, int, int], Any] = OrderedDict()
         self._answer_cache = answer_cache
         self._pending: dict[int, tuple[asyncio.Future[Envelope], str, str]] = {}
@@ -154,14 +155,16 @@ class Endpoint:
     @classmethod
     async def open(cls, name: str, key: Keys, host: str = "127.0.0.1", port: int = 0, *, handler: Handler,
                    faults: FaultConfig | None = None, rcvbuf: int = 4 << 20, retry: RetryPolicy | None = None,
-                   agent_type: str | None = None, epoch: int | None = None, answer_cache: int = 4096) -> Endpoint:
+                   agent_type: str | None = None, epoch: int | None = None, answer_cache: int = 4096,
+                   replay_state: str | Path | None = None) -> Endpoint:
         """Bind a UDP socket on ``host:port`` (0: any free port) for agent ``name`` with the shared ``key`` (or the
         keys of a rotation: it signs with the first and accepts each).
 
         ``faults`` injects seeded faults on send; ``rcvbuf`` is the requested SO_RCVBUF (bytes, capped by the
         kernel's rmem_max); ``agent_type`` goes into the pong; ``epoch`` defaults to :func:`new_epoch`;
-        ``answer_cache`` bounds the number of cached answers. Raises ValueError for a bad name or key, OSError
-        if the address cannot be bound."""
+        ``answer_cache`` bounds the number of cached answers; ``replay_state`` a file that keeps the replay
+        windows across restarts (:class:`agents.wire.ReplayGuard`). Raises ValueError for a bad name, key or
+        replay state, OSError if the address cannot be bound."""
         if not isinstance(name, str) or not 0 < len(name) <= MAX_NAME or name == "*":
             raise ValueError(f"endpoint name: a string of 1..{MAX_NAME} characters other than '*', got {name!r}")
         try:
@@ -170,7 +173,7 @@ class Endpoint:
             raise ValueError(f"endpoint {name}: {exc}") from None
         loop = asyncio.get_running_loop()
         self = cls(name, key, handler, epoch=new_epoch() if epoch is None else epoch, agent_type=agent_type,
-                   retry=retry or RetryPolicy(), answer_cache=answer_cache)
+                   retry=retry or RetryPolicy(), answer_cache=answer_cache, replay_state=replay_state)
         sock = None
         try:
             family, _, _, _, sockaddr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]

@@ -24,6 +24,7 @@ import hashlib
 import hmac
 import json
 import math
+import os
 import re
 import struct
 import warnings
@@ -35,10 +36,34 @@ from typing import Any
 from agents import clock
 from agents.schema import BODY_SCHEMAS, ArrayOf, Obj, Spec
 
-__all__ = ["DEV_KEY", "DROP_KINDS", "HEADER_SIZE", "MAGIC", "MAX_DATAGRAM", "MAX_KEYS", "MAX_NAME", "MESSAGE_TYPES",
-           "MIN_KEY_BYTES", "PROTOCOL_VERSION", "REPLAY_WINDOW", "TAG_SIZE", "DevKeyWarning", "Envelope", "Keys",
-           "ReplayGuard", "WireError", "check_deadline", "decode", "encode", "frame", "key_list", "load_key",
-           "load_keys", "validate_body"]
+__all__ = [
+    "DEV_KEY",
+    "DROP_KINDS",
+    "HEADER_SIZE",
+    "MAGIC",
+    "MAX_DATAGRAM",
+    "MAX_KEYS",
+    "MAX_NAME",
+    "MAX_SENDERS",
+    "MESSAGE_TYPES",
+    "MIN_KEY_BYTES",
+    "PROTOCOL_VERSION",
+    "REPLAY_WINDOW",
+    "TAG_SIZE",
+    "DevKeyWarning",
+    "Envelope",
+    "Keys",
+    "ReplayGuard",
+    "WireError",
+    "check_deadline",
+    "decode",
+    "encode",
+    "frame",
+    "key_list",
+    "load_key",
+    "load_keys",
+    "validate_body",
+]
 
 PROTOCOL_VERSION = 1
 MAX_DATAGRAM = 8192
@@ -57,6 +82,9 @@ MAX_KEYS = 2
 still accepted."""
 Keys = bytes | tuple[bytes, ...]
 """One key, or the keys of a rotation (the first signs; every one is accepted)."""
+MAX_SENDERS = 4096
+"""Senders a :class:`ReplayGuard` remembers; beyond, the one with the oldest epoch is forgotten (every ``ping``
+comes from a new sender, and the state must not grow without bound)."""
 REPLAY_WINDOW = 1024
 """Seqs per sender remembered by :class:`ReplayGuard` (an older seq of the current epoch is a replay)."""
 
@@ -310,13 +338,40 @@ class ReplayGuard:
     while a cached answer is re-sent with its original seq: a busy agent must not push the answer a requester
     is still waiting for out of that requester's window.
 
-    :meth:`check` only reads; :meth:`commit` records -- so a datagram is recorded only after it proved valid."""
+    :meth:`check` only reads; :meth:`commit` records -- so a datagram is recorded only after it proved valid.
 
-    def __init__(self, window: int = REPLAY_WINDOW) -> None:
+    With a ``path`` the windows outlive the process: they are read from that file when it exists and written
+    to it (atomically: a temporary file renamed) on every commit, so a restarted receiver still refuses the
+    datagrams its previous process accepted -- without it, traffic captured before a restart could be replayed
+    once after it. ValueError naming the file when it cannot be read as such a state."""
+
+    def __init__(self, window: int = REPLAY_WINDOW, path: str | Path | None = None) -> None:
         if window < 1:
             raise ValueError(f"replay window must be >= 1, got {window}")
         self.window = window
         self._senders: dict[str, _SenderWindow] = {}
+        self._path = None if path is None else Path(path)
+        if self._path is not None and self._path.exists():
+            self._senders = self._load(self._path)
+
+    def _load(self, path: Path) -> dict[str, _SenderWindow]:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            return {str(name): _SenderWindow(int(e), int(top), int(mask, 16) & ((1 << self.window) - 1))
+                    for name, (e, top, mask) in data["senders"].items()}
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ValueError(f"replay state {path}: cannot read it ({exc}); an agent that cannot remember what "
+                             "it accepted could accept it again: remove the file only if no traffic to this "
+                             "agent can have been captured") from None
+
+    def _save(self) -> None:
+        if self._path is None:
+            return
+        data = {"senders": {n: [w.epoch, w.top, format(w.mask, "x")] for n, w in self._senders.items()}}
+        self._path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self._path.with_name(self._path.name + ".tmp")
+        tmp.write_text(json.dumps(data, separators=(",", ":")), encoding="utf-8")
+        os.replace(tmp, self._path)
 
     def check(self, sender: str, epoch: int, seq: int) -> None:
         """Raise ``WireError("stale_epoch")`` for an epoch below the sender's current one, ``WireError("replay")``
@@ -337,12 +392,15 @@ class ReplayGuard:
         state = self._senders.get(sender)
         if state is None or epoch > state.epoch:
             self._senders[sender] = _SenderWindow(epoch, seq, 1)
+            if len(self._senders) > MAX_SENDERS:
+                del self._senders[min(self._senders, key=lambda name: self._senders[name].epoch)]
         elif seq > state.top:
             shift = seq - state.top
             state.mask = (state.mask << shift | 1) & ((1 << self.window) - 1) if shift < self.window else 1
             state.top = seq
         else:
             state.mask |= 1 << (state.top - seq)
+        self._save()
 
     def snapshot(self) -> dict[str, tuple[int, int, int]]:
         """sender -> (epoch, highest seq, window bitmap): a copy, for inspection and tests."""

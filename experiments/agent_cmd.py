@@ -23,9 +23,11 @@ import argparse
 import asyncio
 import contextlib
 import json
+import os
 import signal
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -61,6 +63,18 @@ def emit(event: str, **fields: Any) -> None:
     print(json.dumps(jsonable({"event": event, "t": time.time(), **fields}), separators=(",", ":")), flush=True)
 
 
+def default_state_dir() -> Path:
+    """Where agents keep what must outlive a restart: ``$XDG_STATE_HOME/vispos`` (default
+    ``~/.local/state/vispos``)."""
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "vispos"
+
+
+def replay_state(args: argparse.Namespace, name: str) -> Path:
+    """The file of agent ``name``'s replay windows under ``--state-dir``."""
+    return Path(args.state_dir) / f"replay-{name}.json"
+
+
 def _common(parser: argparse.ArgumentParser, oa: bool = True) -> None:
     parser.add_argument("--port", type=int, default=0, help="UDP port to bind on 127.0.0.1 (default 0: any free)")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
@@ -68,6 +82,9 @@ def _common(parser: argparse.ArgumentParser, oa: bool = True) -> None:
                         help="shared HMAC key (hex or raw, >= 32 bytes, a file only its owner can read; given twice "
                              "during a rotation: the new key, which signs, then the old one, also accepted; default: "
                              "the public development key)")
+    parser.add_argument("--state-dir", metavar="DIR", default=str(default_state_dir()),
+                        help="where the agent keeps the replay windows of its peers across restarts, so traffic "
+                             "captured before a restart cannot be replayed after it (default: %(default)s)")
     if oa:
         parser.add_argument("--oa", metavar="HOST:PORT", required=True, help="the operator agent's address")
         parser.add_argument("--scenario", metavar="F", default=None, help="scenario TOML (default: the embedded lab)")
@@ -129,7 +146,7 @@ def run_oa(args: argparse.Namespace) -> int:
     async def main() -> None:
         stop = await _until_stopped()
         oa = OperatorAgent(config=OperatorConfig(ttl_s=args.ttl))
-        await oa.start(key, host=args.host, port=args.port)
+        await oa.start(key, host=args.host, port=args.port, replay_state=replay_state(args, oa.name))
         emit("started", name=oa.name, type="oa", address=list(oa.address), epoch=oa.endpoint.epoch)
         try:
             await stop.wait()
@@ -172,7 +189,7 @@ def run_pa(args: argparse.Namespace) -> int:
                              config=PerceptionConfig(frame_interval_s=args.frame_interval))
         pa.notify = lambda record: emit(record.pop("event"), name=pa.name, **record)
         try:
-            await pa.start(key, oa, host=args.host, port=args.port)
+            await pa.start(key, oa, host=args.host, port=args.port, replay_state=replay_state(args, pa.name))
             emit("started", name=pa.name, type="pa", address=list(pa.endpoint.address), epoch=pa.endpoint.epoch,
                  camera=camera, model_only=bool(args.model_only))
             await stop.wait()
@@ -214,7 +231,7 @@ def run_ra(args: argparse.Namespace) -> int:
         ra = RobotAgent(scenario, robot, prior, truth, renderer=renderer, rng=rng,
                         cnp=CnpConfig(bid_window_s=args.bid_window, result_grace_s=args.result_grace))
         try:
-            await ra.start(key, oa, host=args.host, port=args.port)
+            await ra.start(key, oa, host=args.host, port=args.port, replay_state=replay_state(args, ra.name))
             emit("started", name=ra.name, type="ra", address=list(ra.endpoint.address), epoch=ra.endpoint.epoch,
                  tasks=list(ra.tasks))
             done = 0

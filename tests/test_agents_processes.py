@@ -18,6 +18,7 @@ import queue
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -35,11 +36,15 @@ WAITS: list[tuple[float, float]] = []
 """(seconds waited, timeout) of every event awaited: printed, so the timeouts' margin is on record."""
 
 
+STATE_HOME = tempfile.mkdtemp(prefix="vispos-test-state-")
+"""The agents' replay state of this run (not the user's ``~/.local/state``)."""
+
+
 class Agent:
     """A child process running one agent; its JSON event lines are collected by a reader thread."""
 
     def __init__(self, *args: str) -> None:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1", "VISPOS_NO_PROGRESS": "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "VISPOS_NO_PROGRESS": "1", "XDG_STATE_HOME": STATE_HOME}
         self.proc = subprocess.Popen([sys.executable, "-m", "experiments.cli", "agent", *args], cwd=ROOT, env=env,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.events: queue.Queue = queue.Queue()

@@ -388,3 +388,56 @@ def test_fault_config_is_validated_and_seeded():
     first, again, other = run(fates(1)), run(fates(1)), run(fates(2))
     assert first == again != other
     assert 15 < first["lost"] < 45
+
+
+def test_a_restarted_receiver_refuses_replays_of_traffic_to_its_previous_process(tmp_path):
+    """100 authenticated datagrams a PA accepted, captured on the way, replayed to it after a restart: with its
+    replay state kept (``replay_state``) none is accepted, all 100 counted as replays; a PA restarted without
+    it accepts all 100 again (what the state is for)."""
+    state = tmp_path / "replay-pa1.json"
+
+    async def main():
+        client = await Endpoint.open("ra1", KEY, handler=Recorder(lambda env: None))
+        captured = []
+        transmit = client._transmit
+
+        def capture(data, addr):
+            captured.append(data)
+            transmit(data, addr)
+
+        client._transmit = capture
+        async with client:
+            server = await Endpoint.open("pa1", KEY, handler=Recorder(lambda env: {"ok": True}), replay_state=state)
+            async with server:
+                for i in range(100):
+                    client.send(server.address, "heartbeat", "pa1", f"conv-{i}", {"queue": i})
+                    await asyncio.sleep(0.001)
+                await asyncio.sleep(0.2)
+                assert server.counters["accepted"] == 100 and len(captured) == 100
+            counts = []
+            for kept in (state, None):
+                restarted = await Endpoint.open("pa1", KEY, handler=Recorder(lambda env: {"ok": True}),
+                                                replay_state=kept)
+                async with restarted:
+                    for data in captured:
+                        transmit(data, restarted.address)
+                        await asyncio.sleep(0.001)
+                    await asyncio.sleep(0.2)
+                    assert _balanced(restarted.counters)
+                    counts.append((restarted.counters["accepted"], restarted.counters["replay"]))
+        return counts
+
+    (kept_accepted, kept_replays), (fresh_accepted, _) = run(main())
+    assert kept_accepted == 0 and kept_replays == 100
+    assert fresh_accepted == 100
+
+
+def test_an_unreadable_replay_state_stops_the_endpoint(tmp_path):
+    bad = tmp_path / "replay-pa1.json"
+    bad.write_text("{not json")
+
+    async def main():
+        await Endpoint.open("pa1", KEY, handler=Recorder(), replay_state=bad)
+
+    with pytest.raises(ValueError, match=r"replay-pa1\.json: cannot read it"):
+        run(main())
