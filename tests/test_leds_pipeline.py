@@ -265,9 +265,10 @@ def test_ordinary_failures_have_reasons(pose_pair, calib, layout, prior):
 
 @pytest.mark.parametrize("force", [False, True])
 def test_noise_is_no_robot(calib, layout, force):
-    """Frames of pure noise (uniform and Gaussian grey levels, 20 seeds) hold hundreds of clusters and, by chance,
-    loose rectangles: none fits the LED layout (their corners are 31-36 mm RMS off it, the robot's at most
-    2.1 mm), so the answer is no_pattern, never a pose, with or without ``force_without_prior``."""
+    """Frames of pure noise (uniform and Gaussian grey levels, 20 seeds) differ everywhere (724 or more clusters
+    before pruning, against the 4 LEDs of a robot and a few strays) and, by chance, hold loose rectangles (31-36
+    mm RMS off the LED layout, where a robot's are at most 2.1 mm near the axis): the answer is no_pattern, never
+    a pose, with or without ``force_without_prior`` (measured on 800 pairs of both cameras)."""
     cfg = L.LedPipelineConfig(force_without_prior=force)
     for seed in range(20):
         g = np.random.default_rng(seed)

@@ -163,7 +163,8 @@ class LedPipelineConfig:
     ``area_max_factor`` (4.0) times the expected area of a LED there (:func:`expected_led_area`, with a
     ``area_halo_px`` (0.5 px) rim for the optics' blur); at most ``max_clusters`` (40) of the strongest are
     kept. Measured on 150 sensed pairs of the default scenario (0-72 deg off axis): LED cluster area / expected
-    area 0.27 - 2.1 (median 1.2).
+    area 0.27 - 2.1 (median 1.2). More than ``max_clusters_found`` (200) clusters before pruning means the two
+    frames differ everywhere (pure noise gives 800-3000), and the answer is ``no_pattern``.
 
     Centres (step 4): ``centroid`` ("soft"; "cluster", "binary"), ``centroid_floor`` (10, filtered units) and
     ``centroid_grow_px`` (2) of the soft centroid (module docstring, :func:`cluster_centres`).
@@ -171,9 +172,11 @@ class LedPipelineConfig:
     Pattern (step 6): ``pattern``, a :class:`PatternTolerances` (sides 0.15 relative, right angle 12 deg,
     fourth corner 0.25 x width, ambiguity margin 0.02).
 
-    Pose (step 7): ``max_pattern_rms_m`` (0.01 m): the RMS distance of the rectangle's corners from the LED
-    layout fitted to them, on the floor; a larger one is not the robot (measured at most 2.1 mm on 31 sensed
-    pairs to 50 deg off axis; rectangles that frames of pure noise happen to hold, 31-36 mm);
+    Pose (step 7): ``max_pattern_rms_m`` (0.01 m) and ``max_pattern_rms_px`` (0.3): the RMS distance of the
+    rectangle's corners from the LED layout fitted to them, on the floor, may be the larger of 10 mm and 0.3 raw
+    pixels at the corners' floor scale (``(H - h) theta'(r) / cos^2 theta``: 15 mm per pixel on the axis, ~160
+    mm at 70 deg); a larger one is not the robot (measured: robots at most 2.1 mm to 50 deg off axis and ~0.1 px
+    at 65-70 deg; rectangles that frames of pure noise happen to hold, 31-36 mm);
     ``prior_gate_m`` (0.6 m) a rectangle's centre must lie this close to the prior position;
     two rivals for one robot closer to each other than ``prior_separation_m`` (0.1 m) relative to the prior
     stay ambiguous; ``prior_heading_tol_deg`` (80): the chosen heading hypothesis must lie within this of the
@@ -195,11 +198,13 @@ class LedPipelineConfig:
     area_max_factor: float = 4.0
     area_halo_px: float = 0.5
     max_clusters: int = 40
+    max_clusters_found: int = 200
     centroid: str = "soft"
     centroid_floor: float = 10.0
     centroid_grow_px: int = 2
     pattern: PatternTolerances = field(default_factory=PatternTolerances)
     max_pattern_rms_m: float = 0.01
+    max_pattern_rms_px: float = 0.3
     prior_gate_m: float = 0.6
     prior_separation_m: float = 0.1
     prior_heading_tol_deg: float = 80.0
@@ -213,14 +218,15 @@ class LedPipelineConfig:
         elif not (math.isfinite(float(self.threshold)) and float(self.threshold) > 0):
             raise ValueError(f"LedPipelineConfig.threshold must be > 0, got {self.threshold!r}")
         positive = ("homomorphic_sigma_px", "dark_offset", "reference_level", "area_max_factor", "prior_gate_m",
-                    "auto_k", "max_pattern_rms_m")
+                    "auto_k", "max_pattern_rms_m", "max_pattern_rms_px")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"LedPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 <= self.area_min_factor < self.area_max_factor:
             raise ValueError("LedPipelineConfig.area_min_factor must be in [0, area_max_factor)")
-        if self.max_clusters < 3:
-            raise ValueError(f"LedPipelineConfig.max_clusters must be >= 3, got {self.max_clusters}")
+        if not 3 <= self.max_clusters <= self.max_clusters_found:
+            raise ValueError(f"LedPipelineConfig.max_clusters must be in [3, max_clusters_found = "
+                             f"{self.max_clusters_found}], got {self.max_clusters}")
         if self.centroid not in CENTROIDS:
             raise ValueError(f"LedPipelineConfig.centroid must be one of {CENTROIDS}, got {self.centroid!r}")
         if not (self.centroid_floor >= 0 and self.centroid_grow_px >= 0):
@@ -706,6 +712,15 @@ def _wrap(a: float) -> float:
     return t + 2.0 * math.pi if t <= -math.pi else t
 
 
+def _floor_per_raw_px(calib: OverheadCalibration, uv_raw: np.ndarray, height: float) -> float:
+    """RMS over the points ``uv_raw`` of how far (m) a raw pixel of radial error moves a point on the plane at
+    ``height``: ``(H - h) theta'(r) / cos^2 theta(r)`` (the floor radius is ``(H - h) tan theta``)."""
+    r = np.hypot(*(np.asarray(uv_raw, dtype=float) - np.asarray(calib.center)).T)
+    theta = calib.theta(r)
+    g = (calib.position[2] - height) * calib.dtheta(r) / np.cos(np.minimum(theta, 1.55)) ** 2
+    return float(np.sqrt(np.mean(g * g)))
+
+
 def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout: Any,
                       prior: Sequence[float] | None = None, config: LedPipelineConfig | None = None
                       ) -> PoseFromPattern:
@@ -1037,6 +1052,11 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         diag["clusters_kept"] = 0
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_clusters", diag)
+    if len(clusters) > cfg.max_clusters_found:
+        diag["note"] = (f"{len(clusters)} clusters in the difference image (at most {cfg.max_clusters_found}): the "
+                        "frames differ everywhere (noise, or the scene changed), not at LEDs")
+        timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
+        return _fail("no_pattern", diag)
     diameter = float(leds_layout.diameter)
     kept, _ = prune_clusters(clusters, lambda uv: expected_led_area(calib, uv, diameter, height, cfg.area_halo_px),
                              cfg.area_min_factor, cfg.area_max_factor, cfg.max_clusters)
@@ -1068,12 +1088,15 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_pattern", diag)
     # a rectangle whose corners the LED layout does not fit is not a robot (noise holds loose ones)
-    fit_rms = [float(_label_hypotheses(p.xy, leds[:, :2])[2].min()) for p in search.patterns]
+    fit_rms = np.array([float(_label_hypotheses(p.xy, leds[:, :2])[2].min()) for p in search.patterns])
+    limit = np.array([max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height))
+                      for p in search.patterns])
     diag["rectangle_fit_rms_m"] = np.round(fit_rms, 6).tolist()
-    robots = [p for p, r in zip(search.patterns, fit_rms, strict=True) if r <= cfg.max_pattern_rms_m]
+    robots = [p for p, ok in zip(search.patterns, fit_rms <= limit, strict=True) if ok]
     if not robots:
-        diag["note"] = (f"the best rectangle's corners are {1e3 * min(fit_rms):.1f} mm (RMS) off the LED layout "
-                        f"(at most {1e3 * cfg.max_pattern_rms_m:.0f} mm): no robot")
+        i = int(np.argmin(fit_rms / limit))
+        diag["note"] = (f"the best rectangle's corners are {1e3 * fit_rms[i]:.1f} mm (RMS) off the LED layout "
+                        f"(at most {1e3 * limit[i]:.0f} mm there): no robot")
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_pattern", diag)
     # choose the robot: by the prior position, else the only (or, forced, the best) rectangle
