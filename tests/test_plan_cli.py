@@ -100,11 +100,17 @@ def test_bad_input_exits_2(tmp_path, capsys, argv, message):
 
 
 def test_unreachable_goal_exits_2(tmp_path, capsys):
-    # the goal inside the desk: no collision-free path
+    # the goal 5 cm from the desk: the robot fits there (the scenario loads), but the planner, which turns it on
+    # the spot (a disc of the footprint's half diagonal), cannot reach it
+    scenario = _lab_with(tmp_path, "goal = [11.0, 3.0, 0.0]", "goal = [11.0, 3.85, 0.0]")
+    assert cli.main(["plan", "--scenario", str(scenario), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: goal (11.000, 3.850) has clearance 0.350 m < robot radius 0.500 m")
+    # inside the desk it is not a scenario at all: refused when the scenario is read, naming the key
     scenario = _lab_with(tmp_path, "goal = [11.0, 3.0, 0.0]", "goal = [11.0, 5.5, 0.0]")
     assert cli.main(["plan", "--scenario", str(scenario), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: goal") and "free space" in err
+    assert "mission.goal" in err and "stands on obstacle 'desk'" in err
 
 
 def test_infeasible_bound_writes_ok_false_and_exits_1(tmp_path):
