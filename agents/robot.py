@@ -15,7 +15,7 @@ As a CONTRACTOR for ``cam_loc_active`` (Fig. 10: robot B localises robot A by th
   estimator's fix model (:class:`sim.fix_models.LandmarkFixModel`) at B's pose in A's frame (from the two
   estimates), with the sheet's pose on A (:func:`agents.world.carried_landmark`). A's global pose is
   ``X_A = X_B (+) (-)Z`` (``Z`` = B's pose in A's frame), so the bid's covariance is the first-order
-  compounding of the two steps (``docs/design.md``, compounding; :meth:`PoseEstimate.compound` and
+  compounding of the two steps (``docs/conventions.md``, compounding; :meth:`PoseEstimate.compound` and
   :meth:`PoseEstimate.inverse`).
 * work: B awards its sub-contract (or releases it when not awarded), merges the PA's result into its own
   estimate, renders its on-board frame with both bodies at their true poses, runs the landmark pipeline
