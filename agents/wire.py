@@ -233,12 +233,7 @@ def key_list(key: Keys) -> tuple[bytes, ...]:
 
 def encode(env: Envelope, key: Keys) -> bytes:
     """The datagram of ``env`` (see the module docstring), authenticated with ``key`` (the first of a
-    rotation's keys)."""
-    return _encode(env, key if isinstance(key, bytes) else key_list(key)[0])
-
-
-def _encode(env: Envelope, key: bytes) -> bytes:
-    """:func:`encode` with one key.
+    rotation's keys).
 
     Raises ``WireError("schema")`` for an envelope or body that :func:`decode` would refuse (so a sender learns
     of its own bug at once), ``WireError("oversized")`` for a datagram over :data:`MAX_DATAGRAM` bytes."""
@@ -256,7 +251,7 @@ def _encode(env: Envelope, key: bytes) -> bytes:
     size = HEADER_SIZE + len(payload) + TAG_SIZE
     if size > MAX_DATAGRAM:
         raise WireError("oversized", f"{env.type} datagram of {size} bytes > {MAX_DATAGRAM}")
-    return frame(payload, key, env.version)
+    return frame(payload, key if isinstance(key, bytes) else key_list(key)[0], env.version)
 
 
 def frame(payload: bytes, key: bytes, version: int = PROTOCOL_VERSION) -> bytes:

@@ -84,8 +84,8 @@ def _edge_offsets(det: Any, truth: np.ndarray, X_L: np.ndarray, z_l: float, edge
                   cam: SheetCamera) -> list[dict[str, float]]:
     """Per sheet edge the detection found (image side k is sheet edge k; inner 0-3, outer 4-7): the fitted
     line's offset (pixels) from the true edge at its midpoint along the estimator's normal, the inliers' residual
-    noise, their count and mean strength, the centroid window's half-width and the band's width in the image
-    (module docstring)."""
+    noise, their count and mean strength, whether the detector used its wide centroid window and the band's
+    width in the image (module docstring)."""
     ends = project_sheet(truth[None], X_L, z_l, np.asarray(edges.endpoints).reshape(-1, 2), cam)[0].reshape(-1, 2, 2)
     band = det.diagnostics["sheet"]["band_px"]
     out = []
@@ -104,16 +104,17 @@ def _edge_offsets(det: Any, truth: np.ndarray, X_L: np.ndarray, z_l: float, edge
             out.append({"edge": base + k, "offset_px": offset, "n": n, "band_px": float(band[k]),
                         "at_px": float(a * mid[0] + b * mid[1]),
                         "sigma_px": float(e["rms_px"][k] * np.sqrt(n / (n - 2.0))),
-                        "strength": float(e["strength"][k]), "window_px": float(e["window_px"][k])})
+                        "strength": float(e["strength"][k]),
+                        "wide": bool(DEFAULT_CONFIG.is_wide(e["window_px"][k]))})
     return out
 
 
-def _pose_edges(renders: list[list[list[dict[str, float]]]], wide_window_px: float) -> list[dict[str, float]]:
+def _pose_edges(renders: list[list[list[dict[str, float]]]]) -> list[dict[str, float]]:
     """Per edge seen in both sensings of at least 3 of a pose's renders: the mean offset (bias), the phase
     variance estimate (the render means' variance less the frame level's share, may be negative), the variance
     of the bias estimate, how far the true edge travelled across the renders (pixels, along its normal), the
     sensings' offset differences (the frame level), the residual noise, strength, count and band width, and
-    whether the detector used its wide centroid window (at least ``wide_window_px``)."""
+    whether the detector used its wide centroid window in every sensing."""
     by_edge: dict[int, list[tuple[dict[str, float], dict[str, float]]]] = {}
     for render in renders:
         found = [{int(e["edge"]): e for e in sensing} for sensing in render]
@@ -135,13 +136,14 @@ def _pose_edges(renders: list[list[list[dict[str, float]]]], wide_window_px: flo
                     "frame_sigma_px": float(np.sqrt(frame_var * np.mean([e["n"] for e in es]))),
                     "sigma_px": float(np.sqrt(np.mean([e["sigma_px"] ** 2 for e in es]))),
                     "strength": float(np.mean([e["strength"] for e in es])),
-                    "wide": bool(np.mean([e["window_px"] for e in es]) >= wide_window_px),
+                    "wide": all(e["wide"] for e in es),
                     "n": float(np.mean([e["n"] for e in es])), "band_px": float(np.mean([e["band_px"] for e in es]))})
     return out
 
 
-def fit_edge_noise(edges: list[dict[str, Any]], *, outer_min_margin_px: float, wide_clear_px: float,
-                   max_sigmas: float = 5.0) -> tuple[EdgeNoise, dict[str, Any]]:
+def fit_edge_noise(edges: list[dict[str, Any]], *, wide_clear_px: float,
+                   outer_min_margin_px: float = EdgeNoise.outer_min_margin_px, max_sigmas: float = 5.0
+                   ) -> tuple[EdgeNoise, dict[str, Any]]:
     """The effective edge-point noise from the sensing pairs' offset differences (:func:`_pose_edges` rows, each
     with ``edge``, ``diffs_px``, ``n``, ``strength``, ``wide``): maximum likelihood of ``d ~ N(0, 2 sigma^2 /
     n)`` with ``log sigma`` linear in the edge's kind, ``log(s_kind / strength)`` and the wide window (module
@@ -248,7 +250,6 @@ def calibrate_onboard(scenario: Scenario, robot: str | None = None, *, poses: in
     edges = sheet_edges(DEFAULT_LAYOUT, DEFAULT_CONFIG.scan_t_range)
     known = known_landmarks(scenario)
     rows = []
-    wide_px = DEFAULT_CONFIG.wide_centroid_halfwidth_px
     with Testbed(scenario) as tb:
         for s in progress(samples, total=len(samples), desc="calibrate onboard", unit="pose"):
             X_L, z_l = np.asarray(known[s.landmark][:3]), float(known[s.landmark][3])
@@ -267,7 +268,7 @@ def calibrate_onboard(scenario: Scenario, robot: str | None = None, *, poses: in
                 if len(seen) == SENSINGS:
                     renders.append(seen)
             rows.append({"landmark": s.landmark, "distance_m": s.distance_m, "angle_deg": s.angle_deg,
-                         "frames": len(renders), "edges": _pose_edges(renders, wide_px)})
+                         "frames": len(renders), "edges": _pose_edges(renders)})
     groups = {kind: [e for r in rows for e in r["edges"] if (e["edge"] >= 4) == (kind == "outer")]
               for kind in ("inner", "outer")}
     if min(len(g) for g in groups.values()) < 8:
@@ -281,8 +282,7 @@ def calibrate_onboard(scenario: Scenario, robot: str | None = None, *, poses: in
     fits = {kind: fit_response(*(np.array([e[key] for e in g]) for key in keys),
                                np.array([e["travel_px"] >= 1.0 for e in g])) for kind, g in groups.items()}
     inner, outer = groups["inner"], groups["outer"]
-    noise, noise_fit = fit_edge_noise(inner + outer, outer_min_margin_px=EdgeNoise(1.0, 1.0).outer_min_margin_px,
-                                      wide_clear_px=2.0 * DEFAULT_CONFIG.wide_centroid_halfwidth_px)
+    noise, noise_fit = fit_edge_noise(inner + outer, wide_clear_px=DEFAULT_CONFIG.wide_clear_px)
 
     def knots(values: np.ndarray) -> tuple[float, ...]:
         return tuple(float(v) for v in values)

@@ -37,11 +37,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uncertainty.consistency import (
+    binomial_interval,
     chi2_quantile_2dof,
     classify,
     cluster_band,
     deviation_nees,
-    inside_fraction,
     mean_nees_band,
     nees,
     separate_outliers,
@@ -188,8 +188,8 @@ def _inside(errors: Sequence[_F], covs: Sequence[_F], clusters: Sequence[int]) -
                 "inside95_met": False}
     e = np.stack(errors)
     C = np.stack(covs)
-    b = inside_fraction(e[:, :2], C[:, :2, :2])
     inside = nees(e[:, :2], C[:, :2, :2]) <= chi2_quantile_2dof(0.95)
+    b = binomial_interval(int(np.count_nonzero(inside)), inside.size)       # Clopper-Pearson, as inside_fraction
     band = cluster_band(inside.astype(float), np.asarray(clusters), 0.95)
     # shared errors correlate an installation's fixes positively: never narrower than the independent interval
     half = None if band is None else band[1] - 0.95

@@ -283,6 +283,16 @@ class LandmarkPipelineConfig:
         if self.subpixel not in ("parabola", "centroid"):
             raise ValueError(f"subpixel must be 'parabola' or 'centroid', got {self.subpixel!r}")
 
+    @property
+    def wide_clear_px(self) -> float:
+        """How far (pixels) the nearest other edge across a side must be for the wide centroid window: twice its
+        half-width."""
+        return 2.0 * self.wide_centroid_halfwidth_px
+
+    def is_wide(self, window_px: Any) -> np.ndarray:
+        """Which of the centroid windows of half-widths ``window_px`` (pixels) are the wide one."""
+        return np.asarray(window_px, dtype=float) >= self.wide_centroid_halfwidth_px
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready parameters."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -616,8 +626,8 @@ def outer_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], quad: np
 def _centroid_window(clear_px: np.ndarray, config: LandmarkPipelineConfig) -> np.ndarray:
     """(4,) half-width of each side's centroid window (pixels): ``wide_centroid_halfwidth_px`` where the
     nearest other edge across the side is ``clear_px`` >= twice as far, else ``centroid_halfwidth_px``."""
-    wide = config.wide_centroid_halfwidth_px
-    return np.where(np.asarray(clear_px) >= 2.0 * wide, wide, config.centroid_halfwidth_px)
+    return np.where(np.asarray(clear_px) >= config.wide_clear_px, config.wide_centroid_halfwidth_px,
+                    config.centroid_halfwidth_px)
 
 
 def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray, r_in: np.ndarray,
@@ -1383,7 +1393,7 @@ def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: Lan
         side = fit.edges.side[keep]
         strength = np.bincount(side, weights=fit.edges.strength[keep], minlength=4) / np.maximum(
             np.bincount(side, minlength=4), 1)
-        wide = np.asarray(fit.edges.window_px) > config.centroid_halfwidth_px
+        wide = config.is_wide(fit.edges.window_px)
         return np.maximum(noise.sigma(strength, np.full(4, outer), wide), EDGE_SIGMA_FLOOR_PX)
     n = np.asarray(fit.n_inliers, dtype=float)
     rms = np.asarray(fit.rms_px, dtype=float)

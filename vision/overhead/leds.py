@@ -722,12 +722,13 @@ def _floor_per_raw_px(calib: OverheadCalibration, uv_raw: np.ndarray, height: fl
 
 
 def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout: Any,
-                      prior: Sequence[float] | None = None, config: LedPipelineConfig | None = None
-                      ) -> PoseFromPattern:
+                      prior: Sequence[float] | None = None, config: LedPipelineConfig | None = None, *,
+                      hypotheses: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> PoseFromPattern:
     """Pose and covariance of a robot from its LED pattern (paper eq. 3-8, 20-23).
 
     Which LED is which: every assignment of LED labels to the pattern's points is fitted rigidly to the
-    layout (``leds_layout.positions()``, order (+x,+y), (+x,-y), (-x,-y), (-x,+y)); for a rectangle that is
+    layout (``leds_layout.positions()``, order (+x,+y), (+x,-y), (-x,-y), (-x,+y); ``hypotheses``: these fits,
+    when the caller has made them already); for a rectangle that is
     not a square the best two are the same up to a rotation by pi -- the symmetric pattern's ambiguity: on
     which side of the diagonal A -> B the right-angle vertex C lies, and which leg is the long one, fix the
     diagonal (0-2 or 1-3) and alpha_AB up to pi. The hypothesis whose heading is nearest the ``prior``
@@ -744,7 +745,7 @@ def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout:
     cfg = config or LedPipelineConfig()
     leds = np.asarray(leds_layout.positions(), dtype=float)
     height = float(np.mean(leds[:, 2]))
-    perms, phi, rms = _label_hypotheses(pattern.xy, leds[:, :2])
+    perms, phi, rms = _label_hypotheses(pattern.xy, leds[:, :2]) if hypotheses is None else hypotheses
     best = float(rms.min())
     hyp = np.flatnonzero(rms <= best + 1e-6)
     headings = np.pi - np.remainder(np.pi - (calib.yaw + phi[hyp]), 2.0 * np.pi)       # wrapped to (-pi, pi]
@@ -1088,11 +1089,13 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_pattern", diag)
     # a rectangle whose corners the LED layout does not fit is not a robot (noise holds loose ones)
-    fit_rms = np.array([float(_label_hypotheses(p.xy, leds[:, :2])[2].min()) for p in search.patterns])
+    hypotheses = [_label_hypotheses(p.xy, leds[:, :2]) for p in search.patterns]
+    fit_rms = np.array([float(h[2].min()) for h in hypotheses])
     limit = np.array([max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height))
                       for p in search.patterns])
     diag["rectangle_fit_rms_m"] = np.round(fit_rms, 6).tolist()
     robots = [p for p, ok in zip(search.patterns, fit_rms <= limit, strict=True) if ok]
+    fitted = {id(p): h for p, h in zip(search.patterns, hypotheses, strict=True)}
     if not robots:
         i = int(np.argmin(fit_rms / limit))
         diag["note"] = (f"the best rectangle's corners are {1e3 * fit_rms[i]:.1f} mm (RMS) off the LED layout "
@@ -1106,7 +1109,7 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         return _fail(reason, diag)
     diag["triangles_used"] = [list(tr) for tr in chosen.triangles]
     # 7. pose (eq. 3-8, 20-23)
-    result = pose_from_pattern(chosen, calib, leds_layout, prior, cfg)
+    result = pose_from_pattern(chosen, calib, leds_layout, prior, cfg, hypotheses=fitted[id(chosen)])
     diag["heading_hypotheses"] = result.details.get("heading_hypotheses", [])
     diag["pattern_fit_rms_m"] = result.details.get("fit_rms_m")
     for key in ("diagonal_poses", "diagonal_area95_cm2", "prior_heading_error_deg"):
