@@ -24,14 +24,14 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from agents import clock
 from agents.schema import TASKS
 
-__all__ = ["AGENT_TYPES", "TASKS", "AgentInfo", "Directory", "DirectoryView", "MemberAgent", "Membership",
-           "MembershipConfig"]
+__all__ = ["AGENT_TYPES", "TASKS", "UNSPECIFIED_HOSTS", "AgentInfo", "Directory", "DirectoryView", "MemberAgent",
+           "Membership", "MembershipConfig", "reachable"]
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +85,21 @@ class AgentInfo:
         """From a ``register`` body or directory entry; ``epoch`` overrides the body's (the envelope's)."""
         return cls(str(body["name"]), str(body["type"]), str(body["host"]), int(body["port"]),
                    tuple(body["tasks"]), int(body.get("epoch", 0) if epoch is None else epoch))
+
+
+UNSPECIFIED_HOSTS = ("0.0.0.0", "::", "")
+"""Addresses an agent may bind (every interface) but no peer can send to: the OA publishes such an agent at the
+address its registration came from (:func:`reachable`)."""
+
+
+def reachable(info: AgentInfo, source: tuple[str, int]) -> AgentInfo:
+    """``info`` as the directory publishes it: an agent bound to every interface (:data:`UNSPECIFIED_HOSTS`) is
+    listed at the host its ``register`` datagram came from (``source``), the address the OA, and so any peer on
+    its network, reaches it at; an agent that names its host (bound to one interface, or advertising an address
+    such as a NAT's) keeps it."""
+    if info.host in UNSPECIFIED_HOSTS:
+        return replace(info, host=str(source[0]))
+    return info
 
 
 class Directory:
@@ -222,10 +237,12 @@ class Membership:
 
     @classmethod
     def for_endpoint(cls, endpoint: Any, kind: str, tasks: Iterable[str], oa: tuple[str, int],
-                     config: MembershipConfig | None = None) -> Membership:
-        """A membership for ``endpoint`` (its name, address and epoch) of agent type ``kind``."""
+                     config: MembershipConfig | None = None, advertise: str | None = None) -> Membership:
+        """A membership for ``endpoint`` (its name, bound address and epoch) of agent type ``kind``, registered
+        at host ``advertise`` when given (the address peers reach it at, e.g. behind a NAT) instead of the bound
+        one (:func:`reachable`)."""
         host, port = endpoint.address
-        info = AgentInfo(endpoint.name, kind, host, port, tuple(tasks), int(endpoint.epoch))
+        info = AgentInfo(endpoint.name, kind, advertise or host, port, tuple(tasks), int(endpoint.epoch))
         return cls(endpoint, info, oa, config or MembershipConfig())
 
     async def start(self) -> None:
@@ -315,15 +332,15 @@ class MemberAgent:
 
     async def start(self, key: Any, oa: tuple[str, int], *, host: str = "127.0.0.1", port: int = 0,
                     faults: Any = None, retry: Any = None, membership: MembershipConfig | None = None,
-                    replay_state: Any = None) -> None:
+                    replay_state: Any = None, advertise: str | None = None) -> None:
         """Open the endpoint on ``host:port`` (its replay windows kept in the file ``replay_state``, if given)
-        and register with the OA at ``oa``."""
+        and register with the OA at ``oa`` (at host ``advertise`` if given, :meth:`Membership.for_endpoint`)."""
         from agents.transport import Endpoint
 
         self.endpoint = await Endpoint.open(self.name, key, host, port, handler=self._handle, faults=faults,
                                             retry=retry, agent_type=self.kind, replay_state=replay_state)
         self.on_open()
-        self.membership = Membership.for_endpoint(self.endpoint, self.kind, self.tasks, oa, membership)
+        self.membership = Membership.for_endpoint(self.endpoint, self.kind, self.tasks, oa, membership, advertise)
         await self.membership.start()
 
     async def close(self) -> None:

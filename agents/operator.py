@@ -3,9 +3,11 @@
 "A specific agent in the system is the operator agent (OA), which initializes, configures and monitors robots
 and PAs." Its address is known to all. It answers:
 
-* ``register`` (name, type, host, port, tasks; the epoch is the envelope's): adds or refreshes the agent and
-  answers with the whole directory; when the directory changed it sends the new version to every agent,
-  point to point (fire-and-forget: a member that missed it is healed by its next heartbeat);
+* ``register`` (name, type, host, port, tasks; the epoch is the envelope's): adds or refreshes the agent (an
+  agent bound to every interface listed at the address its datagram came from,
+  :func:`agents.directory.reachable`) and answers with the whole directory; when the directory changed it
+  sends the new version to every agent, point to point (fire-and-forget: a member that missed it is healed by
+  its next heartbeat);
 * ``heartbeat``: ``{"known": false}`` when the sender is not listed with that epoch (it registers again),
   else ``{"known": true}`` plus the whole directory when the member's version is stale;
 * ``deregister``: removes the agent and sends the new directory.
@@ -23,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from agents import clock
-from agents.directory import DIRECTORY_CONV, AgentInfo, Directory
+from agents.directory import DIRECTORY_CONV, AgentInfo, Directory, reachable
 
 __all__ = ["OperatorAgent", "OperatorConfig"]
 
@@ -85,7 +87,7 @@ class OperatorAgent:
         now = clock.now()
         if env.type == "register":
             try:
-                info = AgentInfo.from_body(env.body, epoch=env.epoch)
+                info = reachable(AgentInfo.from_body(env.body, epoch=env.epoch), addr)
             except ValueError as exc:
                 return {"ok": False, "detail": str(exc)}
             if self.directory.register(info, now):

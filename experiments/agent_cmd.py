@@ -6,6 +6,8 @@ address and epoch; a PA ``awarded`` / ``served``; an RA ``positioned``), flushed
 can follow it. Bad arguments (address, key file, scenario, camera, robot) give ``error: ...`` and exit 2.
 
 * ``oa --port P``: the operator agent (directory service);
+* every agent binds ``--bind ADDR`` (default 127.0.0.1; 0.0.0.0 for every interface: the OA then lists a member
+  at the address its registration came from, or at ``--advertise ADDR`` when the member gives one);
 * ``pa --port P --camera C --oa HOST:PORT``: the perception agent of overhead camera C; it renders the LED
   pair in its own testbed of the scenario and runs the real pipeline, or with ``--model-only`` draws the
   result from the uncertainty model (no rendering; for load tests). ``--calibration FILE`` (default: the
@@ -76,8 +78,11 @@ def replay_state(args: argparse.Namespace, name: str) -> Path:
 
 
 def _common(parser: argparse.ArgumentParser, oa: bool = True) -> None:
-    parser.add_argument("--port", type=int, default=0, help="UDP port to bind on 127.0.0.1 (default 0: any free)")
-    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=0, help="UDP port to bind (default 0: any free)")
+    parser.add_argument("--bind", "--host", dest="bind", metavar="ADDR", default="127.0.0.1",
+                        help="local address to bind: 127.0.0.1 (default, this machine only), one interface's "
+                             "address, or 0.0.0.0 for every interface (the OA then lists the agent at the address "
+                             "its registration came from)")
     parser.add_argument("--key-file", metavar="F", action="append", default=None,
                         help="shared HMAC key (hex or raw, >= 32 bytes, a file only its owner can read; given twice "
                              "during a rotation: the new key, which signs, then the old one, also accepted; default: "
@@ -87,6 +92,9 @@ def _common(parser: argparse.ArgumentParser, oa: bool = True) -> None:
                              "captured before a restart cannot be replayed after it (default: %(default)s)")
     if oa:
         parser.add_argument("--oa", metavar="HOST:PORT", required=True, help="the operator agent's address")
+        parser.add_argument("--advertise", metavar="ADDR", default=None,
+                            help="the address peers reach this agent at, registered with the OA instead of the "
+                                 "bound one (e.g. a NAT's public address; default: the bound address)")
         parser.add_argument("--scenario", metavar="F", default=None, help="scenario TOML (default: the embedded lab)")
         parser.add_argument("--bid-window", type=float, default=0.3, help="Contract Net bid window, s (default 0.3)")
         parser.add_argument("--seed", type=int, default=0, help="random seed (sensor noise, priors)")
@@ -146,7 +154,7 @@ def run_oa(args: argparse.Namespace) -> int:
     async def main() -> None:
         stop = await _until_stopped()
         oa = OperatorAgent(config=OperatorConfig(ttl_s=args.ttl))
-        await oa.start(key, host=args.host, port=args.port, replay_state=replay_state(args, oa.name))
+        await oa.start(key, host=args.bind, port=args.port, replay_state=replay_state(args, oa.name))
         emit("started", name=oa.name, type="oa", address=list(oa.address), epoch=oa.endpoint.epoch)
         try:
             await stop.wait()
@@ -189,7 +197,8 @@ def run_pa(args: argparse.Namespace) -> int:
                              config=PerceptionConfig(frame_interval_s=args.frame_interval))
         pa.notify = lambda record: emit(record.pop("event"), name=pa.name, **record)
         try:
-            await pa.start(key, oa, host=args.host, port=args.port, replay_state=replay_state(args, pa.name))
+            await pa.start(key, oa, host=args.bind, port=args.port, replay_state=replay_state(args, pa.name),
+                           advertise=args.advertise)
             emit("started", name=pa.name, type="pa", address=list(pa.endpoint.address), epoch=pa.endpoint.epoch,
                  camera=camera, model_only=bool(args.model_only))
             await stop.wait()
@@ -231,7 +240,8 @@ def run_ra(args: argparse.Namespace) -> int:
         ra = RobotAgent(scenario, robot, prior, truth, renderer=renderer, rng=rng,
                         cnp=CnpConfig(bid_window_s=args.bid_window, result_grace_s=args.result_grace))
         try:
-            await ra.start(key, oa, host=args.host, port=args.port, replay_state=replay_state(args, ra.name))
+            await ra.start(key, oa, host=args.bind, port=args.port, replay_state=replay_state(args, ra.name),
+                           advertise=args.advertise)
             emit("started", name=ra.name, type="ra", address=list(ra.endpoint.address), epoch=ra.endpoint.epoch,
                  tasks=list(ra.tasks))
             done = 0

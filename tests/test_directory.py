@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from agents import clock
-from agents.directory import AgentInfo, Directory, DirectoryView, MembershipConfig
+from agents.directory import UNSPECIFIED_HOSTS, AgentInfo, Directory, DirectoryView, MembershipConfig, reachable
 from agents.operator import OperatorAgent, OperatorConfig
 from agents.perception import ModelLocator, PerceptionAgent
 from agents.transport import new_epoch
@@ -152,3 +152,41 @@ def test_registration_broadcast_leave_fail_restart_and_replay() -> None:
 
 def test_new_epoch_is_increasing() -> None:
     assert new_epoch() < new_epoch()
+
+
+def test_reachable_publishes_the_source_for_unspecified_hosts_only() -> None:
+    for host in UNSPECIFIED_HOSTS:
+        assert reachable(AgentInfo("pa_a", "pa", host, 5000, ()), ("192.0.2.7", 5000)).host == "192.0.2.7"
+    named = AgentInfo("pa_a", "pa", "198.51.100.4", 5000, ())
+    assert reachable(named, ("192.0.2.7", 5000)) == named
+
+
+def test_agents_bound_to_every_interface_are_listed_where_peers_reach_them() -> None:
+    """The OA and two PAs bind 0.0.0.0 (every interface); one PA advertises another address of its own (as
+    behind a NAT: here 127.0.0.2, which Linux routes to loopback). The directory lists the first at the address
+    its registration came from (loopback here), never at 0.0.0.0, and the second at the address it advertised;
+    a peer can reach the first there."""
+    scenario = load_scenario()
+
+    async def main() -> None:
+        oa = OperatorAgent(config=OperatorConfig(ttl_s=5.0, sweep_s=0.05))
+        await oa.start(DEV_KEY, host="0.0.0.0")
+        assert oa.address[0] == "0.0.0.0"
+        reach_oa = ("127.0.0.1", oa.address[1])
+        a, b = _pa(scenario, "pa_a", "cam_west"), _pa(scenario, "pa_b", "cam_east")
+        await a.start(DEV_KEY, reach_oa, host="0.0.0.0", membership=FAST)
+        await b.start(DEV_KEY, reach_oa, host="0.0.0.0", membership=FAST, advertise="127.0.0.2")
+        await _until(lambda: a.view.version == oa.directory.version and len(a.view.able("ovr_loc_active")) == 2)
+        assert a.endpoint.address[0] == "0.0.0.0"
+        listed_a = oa.directory.get("pa_a")
+        assert listed_a.address == ("127.0.0.1", a.endpoint.address[1])
+        assert oa.directory.get("pa_b").address == ("127.0.0.2", b.endpoint.address[1])
+        assert a.view.get("pa_a").address == listed_a.address      # the members' copies agree
+        # the published address reaches the agent: the directory update of a leave arrives there
+        version = a.view.version
+        await b.close()
+        await _until(lambda: a.view.version > version and a.view.get("pa_b") is None, timeout=3.0)
+        await a.close()
+        await oa.close()
+
+    clock.run_virtual(asyncio.wait_for(main(), timeout=30))
