@@ -82,10 +82,11 @@ DEFAULT_OUT = "out/calibration"
 DEFAULT_TILT_DEG = 1.0
 DEFAULT_AZIMUTHS = 8
 DEGREE_STUDY = (2, 3, 4, 5, 6)
-PROCEDURE_VERSION = 3
+PROCEDURE_VERSION = 4
 """Bump when the calibration procedure changes: older files then no longer match (load_or_calibrate).
 2: the pattern lies in the LED plane and its rings reach :data:`PATTERN_MAX_ANGLE_DEG`.
-3: the two-level error model: the fit's parameter covariance and modes, the workflow, the frame noise."""
+3: the two-level error model: the fit's parameter covariance and modes, the workflow, the frame noise.
+4: the frame noise's correlation of the LEDs' radial errors."""
 PATTERN_MAX_ANGLE_DEG = 78.0
 """The calibration pattern's rings reach this far off the nominal axis (the room's walls cut them earlier)."""
 PARK = np.array([-50.0, -50.0, 0.0])

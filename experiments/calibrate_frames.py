@@ -7,7 +7,8 @@ by the angle off the optical axis, from the axis to the field's edge), ``pairs``
 locate_robot`) with the fresh calibration. Each LED's centroid (raw pixels) scatters about its mean over the
 pairs; the scatter is split into its radial and tangential components about the image centre, and their mean
 squares (unbiased, ``N - 1``) are fitted as smooth functions of the radius
-(:func:`vision.overhead.calibrate.fit_radial_variances`, the basis of the primary maps). What the blobs look
+(:func:`vision.overhead.calibrate.fit_radial_variances`, the basis of the primary maps), and the LEDs' radial
+errors' correlation within a pair is pooled over the poses (:func:`radial_correlation`). What the blobs look
 like where they are -- smaller and dimmer off axis, squashed radially by the lens -- is in the data; nothing is
 assumed about the noise.
 """
@@ -24,7 +25,7 @@ from uncertainty.overhead_errors import FrameNoise
 from vision.overhead.calibrate import MAP_POWERS, fit_radial_variances
 from vision.overhead.calibration import OverheadCalibration
 
-__all__ = ["FRAME_PAIRS", "FRAME_POSES", "frame_poses", "measure_frame_noise"]
+__all__ = ["FRAME_PAIRS", "FRAME_POSES", "frame_poses", "measure_frame_noise", "radial_correlation"]
 
 FRAME_POSES = 24
 FRAME_PAIRS = 8
@@ -58,6 +59,7 @@ def measure_frame_noise(testbed: Testbed, camera: str, calib: OverheadCalibratio
     saved = testbed.world.robots[robot.name].pose.copy()
     fisheye = testbed.fisheye(camera)
     radii, qr2, qt2 = [], [], []
+    radial: list[np.ndarray] = []                 # per pose: (LEDs found in every pair, pairs) radial deviations
     try:
         for pose in frame_poses(testbed, camera, calib, poses, rng):
             centres = []
@@ -66,6 +68,7 @@ def measure_frame_noise(testbed: Testbed, camera: str, calib: OverheadCalibratio
                 found = res.diagnostics.get("centres_raw") or []
                 which = res.diagnostics.get("led_clusters") or {}
                 centres.append([found[which[str(i)]] if res.ok and str(i) in which else None for i in range(4)])
+            pose_radial = []
             for i in range(4):
                 c = [row[i] for row in centres]
                 if any(v is None for v in c):
@@ -81,10 +84,29 @@ def measure_frame_noise(testbed: Testbed, camera: str, calib: OverheadCalibratio
                 radii.append(r)
                 qr2.append(float(e_r @ e_r) / (pairs - 1))
                 qt2.append(float(e_t @ e_t) / (pairs - 1))
+                pose_radial.append(e_r)
+            radial.append(np.asarray(pose_radial))
     finally:
         testbed.place(robot.name, saved)
     if len(radii) < 8:
         raise ValueError(f"camera {camera!r}: only {len(radii)} LEDs were found in every frame pair; cannot "
                          "measure the frame noise")
     coef = fit_radial_variances(np.asarray(radii), np.asarray(qr2), np.asarray(qt2))
-    return FrameNoise(tuple(float(v) for v in coef), float(max(radii)), tuple(MAP_POWERS), samples=len(radii) * pairs)
+    return FrameNoise(tuple(float(v) for v in coef), float(max(radii)), tuple(MAP_POWERS), samples=len(radii) * pairs,
+                      radial_correlation=radial_correlation(radial))
+
+
+def radial_correlation(radial: list[np.ndarray]) -> float:
+    """The correlation of two LEDs' radial centroid errors in one frame pair, pooled over poses: at each pose the
+    deviations from the LEDs' means (``(LEDs, pairs)``), each LED scaled by its own standard deviation, give
+    the pairs' products ``z_i z_j / (N - 1)``; their mean over every LED pair of every pose, clipped to the range
+    an equicorrelation of four LEDs allows ([-1/3, 0.95]); 0 when no pose has two LEDs."""
+    products = []
+    for e in radial:
+        if e.shape[0] < 2:
+            continue
+        sd = np.sqrt(np.sum(e * e, axis=1) / (e.shape[1] - 1))
+        z = e / np.maximum(sd, 1e-12)[:, None]
+        C = z @ z.T / (e.shape[1] - 1)
+        products.extend(C[np.triu_indices(e.shape[0], 1)])
+    return float(np.clip(np.mean(products), -1.0 / 3.0, 0.95)) if products else 0.0

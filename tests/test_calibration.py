@@ -377,3 +377,19 @@ def test_load_or_calibrate_takes_a_matching_file_or_the_shipped_default(lab_test
     assert OverheadCalibration.load(tmp_path / "lab" / "cam_east.json").meta["note"] == "stale"
     with pytest.raises(KeyError):
         load_or_calibrate(lab_testbed, "cam_nowhere", tmp_path)
+
+
+def test_radial_correlation_recovers_a_known_correlation():
+    """radial_correlation on synthetic poses: four LEDs' radial errors equicorrelated at 0.2 with unequal
+    scales, 8 pairs per pose, deviations from each pose's means; poses with fewer than two LEDs are skipped."""
+    from experiments.calibrate_frames import radial_correlation
+
+    rng = np.random.default_rng(3)
+    R = np.linalg.cholesky(0.8 * np.eye(4) + 0.2 * np.ones((4, 4)))
+    poses = []
+    for _ in range(300):
+        e = np.array([0.01, 0.02, 0.03, 0.05])[:, None] * (R @ rng.standard_normal((4, 8)))
+        poses.append(e - e.mean(axis=1, keepdims=True))
+    poses.append(np.zeros((1, 8)))
+    assert abs(radial_correlation(poses) - 0.2) < 0.03
+    assert radial_correlation([np.zeros((1, 8))]) == 0.0

@@ -7,6 +7,7 @@ the predicted one, judged by its mean NEES in the chi-square band. The calibrati
 """
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -80,9 +81,10 @@ def test_frame_cov_is_radial_and_tangential(setup):
 
 
 def test_frame_part_is_the_papers_chain_with_the_frame_noise(setup):
-    """C_frame of predict_fix = eq. 20-23 (hypotenuse_pose + fuse_two) with C_D the per-frame noise."""
+    """C_frame of predict_fix = eq. 20-23 (hypotenuse_pose + fuse_two) with C_D the per-frame noise, for LEDs
+    whose errors are independent."""
     _, calib, fast, leds = setup
-    pred = predict_fix(fast, calib.frame_noise, None, POSES, leds)
+    pred = predict_fix(fast, replace(calib.frame_noise, radial_correlation=0.0), None, POSES, leds)
     L = leds.positions()
     for i, pose in enumerate(POSES):
         raw = fast.project_world(_led_world(pose[None], L))[0]
@@ -95,6 +97,44 @@ def test_frame_part_is_the_papers_chain_with_the_frame_noise(setup):
         assert np.allclose(pred.cov_frame[i], Cf, rtol=1e-6, atol=1e-14)
         assert np.allclose(pred.mean[i][:2], x[:2], atol=1e-9)
         assert np.allclose(pred.cov_sys[i], 0.0)
+
+
+def test_correlated_radial_errors_are_the_monte_carlo(setup):
+    """With the LEDs' radial errors correlated (rho = 0.3 here, the lab's measured ~0.15 doubled to be seen) the
+    frame part of predict_fix matches a Monte Carlo of the raw pixels: each LED's radial and tangential errors
+    with the FrameNoise variances, the radial ones equicorrelated between LEDs, through the real chain."""
+    _, calib, fast, leds = setup
+    noise = replace(calib.frame_noise, radial_correlation=0.3)
+    pred = predict_fix(fast, noise, None, POSES, leds)
+    independent = predict_fix(fast, replace(noise, radial_correlation=0.0), None, POSES, leds)
+    L = leds.positions()
+    raw = fast.project_world(_led_world(POSES, L))
+    CD = frame_cov(calib, noise, raw)
+    base = _estimate(fast, raw, leds, CD)
+    d = raw - np.asarray(fast.center)
+    r = np.hypot(d[..., 0], d[..., 1])
+    n_r = d / r[..., None]
+    n_t = np.stack([-n_r[..., 1], n_r[..., 0]], axis=-1)
+    p_r, p_t = noise.raw_variances(r)
+    rho = noise.radial_correlation
+    R = np.linalg.cholesky((1 - rho) * np.eye(4) + rho * np.ones((4, 4)))
+    rng = np.random.default_rng(5)
+    m = 3000
+    errs = []
+    for _ in range(m):
+        zr = R @ rng.standard_normal(4)
+        zt = rng.standard_normal(4)
+        e = (zr * np.sqrt(p_r))[..., None] * n_r + (zt * np.sqrt(p_t))[..., None] * n_t
+        errs.append(_estimate(fast, raw + e, leds, CD) - base)
+    errs = np.array(errs)
+    lo, hi = _band(m)
+    nees = [_nees(errs[:, i].copy(), pred.cov_frame[i]) for i in range(len(POSES))]
+    assert all(lo < v < hi for v in nees), nees
+    # the independent model fails on the same draws, both ways: under the camera the four radial directions
+    # point apart and a shared outward error mostly rescales the pattern (it overestimates); off axis they point
+    # alike and the shared error moves the pattern (it underestimates)
+    alone = [_nees(errs[:, i].copy(), independent.cov_frame[i]) for i in range(len(POSES))]
+    assert alone[0] < lo and alone[1] > hi and alone[2] > hi, alone
 
 
 def test_led_placement_term_is_the_monte_carlo(setup):

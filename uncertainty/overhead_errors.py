@@ -8,7 +8,8 @@ many fixes, errors come in two kinds (``docs/error-model.md``):
   change between the two frames). It is measured on calibration frames (:class:`FrameNoise`, fitted by
   ``vispos calibrate overhead``) as radial and tangential centroid variances that grow with the radius, as the
   LED blobs shrink and dim off axis; the chain of eq. 3-8 and 20-23 propagates it
-  (:func:`uncertainty.overhead.chain_estimate`), independently for the four LEDs.
+  (:func:`uncertainty.overhead.chain_estimate`) LED by LED, and the LEDs' shared radial part adds the cross
+  terms (``FrameNoise.radial_correlation``).
 * **systematic** (``C_sys``): what is fixed for an installation and unknown to the pipeline, the same in every
   frame at one pose. Each source moves the estimate through the same chain; the derivatives are central
   differences of the estimate (``dp/ds``) and ``C_sys = sum_s (dp/ds) Var(s) (dp/ds)^T``:
@@ -79,6 +80,12 @@ class FrameNoise:
     (``rho = r / RADIUS_NORM``, the radius clamped to ``r_data_px``; ``coefficients_px2 = [c0, c_r..., c_t...]``
     for the ``powers`` k); the corrected-pixel covariance at a raw pixel is ``R diag(G_r^2 p_r, G_t^2 p_t) R^T``
     (``R`` the radial direction, ``G_r``, ``G_t`` the gains) floored at ``floor_px``^2.
+
+    The LEDs of one frame pair are not quite independent: their radial errors share a part (measured on the
+    lab cameras' calibration frames: correlation ~0.1; the tangential ones do not, ``docs/error-model.md``).
+    ``radial_correlation`` is the correlation of any two LEDs' radial errors in one frame; it adds the cross
+    terms of :func:`predict_fix`'s ``C_frame``. Equicorrelation of four LEDs is a covariance for values in
+    [-1/3, 1).
     """
 
     coefficients_px2: tuple[float, ...]
@@ -86,6 +93,11 @@ class FrameNoise:
     powers: tuple[int, ...] = (1, 2, 3)
     floor_px: float = 0.005
     samples: int = 0
+    radial_correlation: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.radial_correlation) and -1.0 / 3.0 <= self.radial_correlation < 1.0):
+            raise ValueError(f"FrameNoise.radial_correlation must be in [-1/3, 1), got {self.radial_correlation!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -93,10 +105,10 @@ class FrameNoise:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FrameNoise:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict` (files written before the correlation was measured read as 0)."""
         return cls(tuple(float(v) for v in d["coefficients_px2"]), float(d["r_data_px"]),
                    tuple(int(v) for v in d.get("powers", (1, 2, 3))), float(d.get("floor_px", 0.005)),
-                   int(d.get("samples", 0)))
+                   int(d.get("samples", 0)), float(d.get("radial_correlation", 0.0)))
 
     def raw_variances(self, r: ArrayLike) -> tuple[_F, _F]:
         """``(p_r, p_t)`` (raw-equivalent px^2) at raw radii ``r``."""
@@ -286,6 +298,9 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
         d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
         return d / (2.0 * step)
 
+    if noise.radial_correlation != 0.0:
+        C_frame = C_frame + _radial_cross_terms(estimate, diff, calib, noise, raw, usable)
+
     sources: dict[str, _F] = {}
 
     def add(name: str, J: _F, var: _F | float) -> None:
@@ -358,6 +373,29 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
         arr[~valid] = np.nan
     return FixPrediction(mean, cov, C_frame, C_sys, valid, reason, (d0.view(np.int8) + d1.view(np.int8)), area,
                          sources)
+
+
+def _radial_cross_terms(estimate: Any, diff: Any, calib: Any, noise: FrameNoise, raw: _F, usable: NDArray[np.bool_]
+                        ) -> _F:
+    """The cross terms of ``C_frame`` that the LEDs' correlated radial errors add (:class:`FrameNoise`):
+    ``rho sum_{i != j} g_i g_j^T = rho ((sum g_i)(sum g_i)^T - sum g_i g_i^T)``, ``g_i`` the change of the
+    estimate when LED i moves outward by its radial standard deviation (raw px, central differences); LEDs the
+    fix does not use count 0."""
+    d = raw - np.asarray(calib.center, dtype=float)
+    r = np.hypot(d[..., 0], d[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = np.where(r[..., None] > 1e-9, d / np.maximum(r, 1e-12)[..., None], 0.0)
+    p_r, _ = noise.raw_variances(r)
+    step = 1e-3
+    total = np.zeros((raw.shape[0], 3))
+    own = np.zeros((raw.shape[0], 3, 3))
+    for i in range(raw.shape[1]):
+        e = np.zeros_like(raw)
+        e[:, i] = step * np.sqrt(p_r[:, i])[:, None] * unit[:, i] * usable[:, i, None]
+        g = diff(estimate(raw + e), estimate(raw - e), step)
+        total += g
+        own += g[:, :, None] * g[:, None, :]
+    return noise.radial_correlation * (total[:, :, None] * total[:, None, :] - own)
 
 
 def _raised(calib: Any, dz: float) -> Any:
