@@ -11,7 +11,11 @@ sockets on loopback) and writes its JSON atomically under ``--out``:
   ``--duration`` seconds: contracts, lost contracts, p50/p99 latency, T_loc against the queue time;
 * ``faults.json``: ``--negotiations`` negotiations at ``--loss`` datagram loss on every endpoint (MODEL-ONLY
   PAs): the completion rate (ended with a result or a reported fallback, invariants kept), the results merged
-  and the Contract Net invariants.
+  and the Contract Net invariants;
+* ``netns.json``: ``--negotiations`` negotiations (default 200) between agent PROCESSES in separate network
+  namespaces joined by veth pairs, with the kernel's ``tc netem`` faults on every interface (``--loss``,
+  ``--delay-ms`` +- ``--jitter-ms``, ``--duplicate``, ``--reorder``; all 0: none): needs root and, for faults,
+  ``sch_netem``; refused with the reason where the machine does not allow it (:mod:`experiments.netns_run`).
 
 By default the agents run on the real clock: the times, and whatever depends on them (a result that misses its
 deadline on a busy machine, then the re-run), are this machine's. ``--virtual-clock`` runs them on the virtual
@@ -31,12 +35,13 @@ from agents import clock
 from agents.experiments import FaultRun, Fig9Config, Fig10Config, run_faults, run_fig9, run_fig10, run_load
 from agents.faults import FaultConfig
 from agents.world import SceneRenderer
+from experiments.netns_run import Netem, run_netns, scenario_path
 from experiments.render_cmd import json_bytes, write_files_atomically
 from sim.scenario import load_scenario
 
 __all__ = ["EXPERIMENTS", "add_parser", "run"]
 
-EXPERIMENTS = ("fig9", "fig10", "load", "faults")
+EXPERIMENTS = ("fig9", "fig10", "load", "faults", "netns")
 
 SUMMARY_KEYS = {
     "fig9": None,
@@ -45,6 +50,8 @@ SUMMARY_KEYS = {
              "latency_p50_ms", "latency_p99_ms", "t_loc_mean_s", "took_mean_s", "t_loc_vs_took_corr"),
     "faults": ("negotiations", "completed_correctly", "completion_rate", "results", "fallbacks", "reruns",
                "latency_p50_ms", "latency_p99_ms", "invariants"),
+    "netns": ("negotiations", "completed_correctly", "results", "fallbacks", "reruns", "multiple_awards",
+              "results_not_from_the_awarded_agent", "latency_p50_ms", "latency_p99_ms", "netem"),
 }
 
 
@@ -61,8 +68,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, default=60.0, help="load: seconds (default 60)")
     parser.add_argument("--robots", type=int, default=None, help="load: robots (default 8); faults: concurrent "
                                                                   "robots (default 20)")
-    parser.add_argument("--negotiations", type=int, default=1000, help="faults: negotiations (default 1000)")
-    parser.add_argument("--loss", type=float, default=0.2, help="faults: datagram loss probability (default 0.2)")
+    parser.add_argument("--negotiations", type=int, default=None,
+                        help="faults: negotiations (default 1000); netns: (default 200)")
+    parser.add_argument("--loss", type=float, default=0.2,
+                        help="faults, netns: datagram loss probability (default 0.2)")
+    parser.add_argument("--delay-ms", type=float, default=50.0, help="netns: netem delay, ms (default 50)")
+    parser.add_argument("--jitter-ms", type=float, default=20.0, help="netns: netem delay jitter, ms (default 20)")
+    parser.add_argument("--duplicate", type=float, default=0.05,
+                        help="netns: netem duplication probability (default 0.05)")
+    parser.add_argument("--reorder", type=float, default=0.25,
+                        help="netns: probability a datagram skips the delay and overtakes (default 0.25)")
     parser.add_argument("--virtual-clock", action="store_true",
                         help="run the agents on a virtual clock: computation takes no protocol time, so the outcome "
                              "does not depend on the machine's load (times in the output are virtual)")
@@ -95,10 +110,16 @@ def experiment(args: argparse.Namespace) -> dict[str, Any]:
             raise ValueError("--duration must be > 0 and --robots >= 1")
         return drive(run_load(scenario, robots=args.robots or 8, duration_s=args.duration,
                                     seed=11 if args.seed is None else args.seed))
-    if not 0.0 <= args.loss < 1.0 or args.negotiations < 1:
+    if args.experiment == "netns":
+        netem = Netem(loss=args.loss, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate,
+                      reorder=args.reorder)
+        return run_netns(scenario, scenario_path(args.scenario), args.negotiations or 200, netem,
+                         seed=7 if args.seed is None else args.seed)
+    negotiations = 1000 if args.negotiations is None else args.negotiations
+    if not 0.0 <= args.loss < 1.0 or negotiations < 1:
         raise ValueError("--loss must be in [0, 1) and --negotiations >= 1")
     robots = args.robots or 20
-    run_cfg = FaultRun(negotiations=args.negotiations, robots=min(robots, args.negotiations),
+    run_cfg = FaultRun(negotiations=negotiations, robots=min(robots, negotiations),
                        faults=FaultConfig(loss=args.loss, seed=7 if args.seed is None else args.seed))
     return drive(run_faults(scenario, run=run_cfg))
 
