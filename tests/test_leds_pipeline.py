@@ -123,6 +123,25 @@ def test_near_axis_pose_error_and_four_led_fusion(bed, calib, layout):
     assert worst_xy < 0.0012 and worst_th < 0.15
 
 
+def test_frame_covariance_carries_the_leds_shared_radial_error(pose_pair, calib, layout, prior):
+    """The reported cov_frame is the chain's LED-by-LED covariance at the measured LEDs plus the cross terms of
+    the LEDs' correlated radial errors that the calibration measured (FrameNoise.radial_correlation); with the
+    correlation set to 0 the cross terms vanish and the rest is unchanged."""
+    from uncertainty.overhead_errors import predict_fix
+
+    on, off = pose_pair
+    assert calib.frame_noise.radial_correlation > 0.05           # measured on the calibration frames
+    res = L.locate_robot(on, off, calib, layout, prior=prior)
+    alone = dataclasses.replace(calib, frame_noise=dataclasses.replace(calib.frame_noise, radial_correlation=0.0))
+    res0 = L.locate_robot(on, off, alone, layout, prior=prior)
+    assert np.allclose(res.pose, res0.pose, atol=1e-12)
+    shared = predict_fix(L._point_ops(calib).fast, calib.frame_noise, calib.errors, res.pose[None], layout,
+                         visible=np.ones((1, 4), bool)).frame_shared[0]
+    assert np.abs(shared).max() > 0.05 * np.abs(res0.cov_frame).max()
+    assert np.allclose(res.cov_frame - res0.cov_frame, shared, rtol=1e-6, atol=1e-16)
+    assert np.allclose(res.cov, res.cov_frame + res.cov_sys)
+
+
 def test_steps_are_exposed_and_consistent(pose_pair, calib, layout, prior):
     on, off = pose_pair
     f_on, f_off = L.homomorphic_filter(on, 5.0), L.homomorphic_filter(off, 5.0)

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -426,7 +426,8 @@ def _at_least_3(m: NDArray[np.bool_]) -> NDArray[np.bool_]:
     return (m0 & m2 & (m1 | m3)) | (m1 & m3 & (m0 | m2))
 
 
-def _diagonal(uvc: _F, CD: _F, a: int, b: int, s: float, cu: float, cv: float, alpha: float) -> tuple[_F, ...]:
+def _diagonal(uvc: _F, CD: _F, a: int, b: int, s: float | _F, cu: float | _F, cv: float | _F, alpha: float
+              ) -> tuple[_F, ...]:
     """Closed form of eq. 3-6 and 20-21 for hypotenuse A=a, B=b of every pose: camera floor mean
     (x', y', theta' unwrapped) and the 6 entries (00, 01, 02, 11, 12, 22) of ``C' = S C_U S^T``.
 
@@ -523,16 +524,18 @@ def led_pixels(calib: CalibratedCamera, poses: _F, P: _F, visible: NDArray[np.bo
     return raw, usable, valid, reason
 
 
-def chain_estimate(uvc: _F, CD: _F, usable: NDArray[np.bool_], valid: NDArray[np.bool_], s: float,
-                   center: tuple[float, float], alphas: _F, position: tuple[float, ...], yaw: float
+def chain_estimate(uvc: _F, CD: _F, usable: NDArray[np.bool_], valid: NDArray[np.bool_], s: float | _F,
+                   center: ArrayLike, alphas: _F, position: Sequence[float | _F], yaw: float | _F
                    ) -> tuple[_F, _F, NDArray[np.bool_], NDArray[np.bool_]]:
     """The pose estimate and its covariance from corrected LED pixels ``uvc`` (n, 4, 2) with covariances ``CD``
     (n, 4, 2, 2) (eq. 3-8, 20-22 per usable diagonal, eq. 23 for both), vectorised: returns ``mean`` (n, 3),
     ``cov`` (n, 3, 3) (not masked: garbage where not ``valid``) and which diagonals were used (n,), (n,).
-    ``s`` metres per corrected pixel at the LED plane, ``center`` the image centre, ``alphas`` the diagonals'
-    directions in the robot frame, ``position``/``yaw`` the camera (eq. 7)."""
+    ``s`` metres per corrected pixel at the LED plane, ``center`` the image centre (2,), ``alphas`` the diagonals'
+    directions in the robot frame, ``position``/``yaw`` the camera (eq. 7); ``s``, ``center`` (n, 2), the
+    position's x, y and ``yaw`` may also be given per row (n,), for rows seen by different calibrations."""
     n = uvc.shape[0]
-    cu, cv = float(center[0]), float(center[1])
+    c = np.asarray(center, dtype=float)
+    cu, cv = c[..., 0], c[..., 1]
     (a0, b0), (a1, b1) = DIAGONALS
     d0 = usable[:, a0] & usable[:, b0] & valid
     d1 = usable[:, a1] & usable[:, b1] & valid
@@ -547,8 +550,8 @@ def chain_estimate(uvc: _F, CD: _F, usable: NDArray[np.bool_], valid: NDArray[np
             res = tuple(np.where(both, f, np.where(d0, a, b)) for f, a, b in zip(mf, m0, m1, strict=True))
     xp, yp, tp, c00, c01, c02, c11, c12, c22 = res
     # eq. 7-8 and 22: J_K is the same rotation for every pose and both diagonals.
-    xk, yk = float(position[0]), float(position[1])
-    cy, sy = math.cos(yaw), math.sin(yaw)
+    xk, yk = np.asarray(position[0], dtype=float), np.asarray(position[1], dtype=float)
+    cy, sy = np.cos(yaw), np.sin(yaw)
     mean = np.empty((n, 3))
     mean[:, 0] = xk + cy * xp - sy * yp
     mean[:, 1] = yk + sy * xp + cy * yp

@@ -172,19 +172,21 @@ class OverheadSystematics:
 
 # --------------------------------------------------------------------------------------------- pieces
 def _theta(coeffs: _F, r: _F) -> tuple[_F, _F]:
-    """theta(r) and d theta / d r of the odd polynomial ``coeffs`` (a1, a3, ...)."""
+    """theta(r) and d theta / d r of the odd polynomial ``coeffs`` (a1, a3, ... along the last axis, which may
+    carry leading axes that broadcast with ``r``)."""
     r2 = r * r
     th = np.zeros_like(r)
     dth = np.zeros_like(r)
-    for k in range(len(coeffs) - 1, -1, -1):
-        th = th * r2 + coeffs[k]
-        dth = dth * r2 + (2 * k + 1) * coeffs[k]
+    for k in range(coeffs.shape[-1] - 1, -1, -1):
+        th = th * r2 + coeffs[..., k]
+        dth = dth * r2 + (2 * k + 1) * coeffs[..., k]
     return th * r, dth
 
 
 def correct_with(uv: ArrayLike, center: ArrayLike, coeffs: ArrayLike) -> _F:
     """The spherical transformation ``r_c = focal_c tan(theta(r))``, ``focal_c = 1 / a1``, of raw pixels (..., 2)
-    with explicit parameters (the same formula as the calibrations' ``correct``)."""
+    with explicit parameters (the same formula as the calibrations' ``correct``); ``center`` (..., 2) and
+    ``coeffs`` (..., n) broadcast with the pixels' leading axes (one calibration per row)."""
     q = np.asarray(uv, dtype=float)
     c = np.asarray(center, dtype=float)
     a = np.asarray(coeffs, dtype=float)
@@ -192,7 +194,7 @@ def correct_with(uv: ArrayLike, center: ArrayLike, coeffs: ArrayLike) -> _F:
     r = np.hypot(d[..., 0], d[..., 1])
     th, _ = _theta(a, r)
     with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.where(r > 1e-9, np.tan(th) / (a[0] * np.maximum(r, 1e-12)), 1.0)
+        ratio = np.where(r > 1e-9, np.tan(th) / (a[..., 0] * np.maximum(r, 1e-12)), 1.0)
     return c + d * ratio[..., None]
 
 
@@ -237,14 +239,17 @@ def _unpack(p: _F, n: int) -> tuple[_F, _F, tuple[float, float], float]:
 @dataclass(frozen=True)
 class FixPrediction:
     """Two-level predicted overhead fixes of N poses (:func:`predict_fix`): ``mean`` (N, 3) the pose the model
-    reports, ``cov`` = ``cov_frame`` + ``cov_sys`` (N, 3, 3), NaN where not ``valid``; ``reason`` codes of
-    :data:`uncertainty.overhead.REASONS`; ``n_diagonals``; ``area95_cm2`` of ``cov``; ``sources`` the
+    reports, ``cov`` = ``cov_frame`` + ``cov_sys`` (N, 3, 3), NaN where not ``valid``; ``frame_shared`` the part
+    of ``cov_frame`` that the LEDs' correlated radial errors add to the chain's LED-by-LED propagation (zero
+    when uncorrelated; the LED pipeline adds it to the chain's covariance at the measured LEDs); ``reason``
+    codes of :data:`uncertainty.overhead.REASONS`; ``n_diagonals``; ``area95_cm2`` of ``cov``; ``sources`` the
     systematic covariance of each source (name -> (N, 3, 3)), for reports."""
 
     mean: _F
     cov: _F
     cov_frame: _F
     cov_sys: _F
+    frame_shared: _F
     valid: NDArray[np.bool_]
     reason: NDArray[np.int8]
     n_diagonals: NDArray[np.int8]
@@ -282,43 +287,27 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
     nt = len(calib.theta_coeffs)
     z = float(calib.position[2])
 
-    def estimate(raw_uv: _F, p: _F = p0, z_cam: float = z) -> _F:
-        center, a, xy, yaw = _unpack(p, nt)
-        uvc = correct_with(raw_uv, center, a)
-        mean, _, _, _ = chain_estimate(uvc, CD, usable, valid, (z_cam - h) * a[0], center, alphas,
-                                       (xy[0], xy[1], z_cam), yaw)
-        return mean
-
     center, a, xy, yaw = _unpack(p0, nt)
     mean, C_frame, d0, d1 = chain_estimate(correct_with(raw, center, a), CD, usable, valid, (z - h) * a[0], center,
                                            alphas, (xy[0], xy[1], z), yaw)
+    diffs = _Differences(CD, usable, valid, h, alphas, nt, p0, z)
+    # every central difference is queued (its source's next column, the two ends), then evaluated in one call
+    queued: list[tuple[str, int]] = []
 
-    def diff(plus: _F, minus: _F, step: float) -> _F:
-        d = plus - minus
-        d[:, 2] = (d[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
-        return d / (2.0 * step)
+    def queue(name: str, plus: tuple[Any, ...], minus: tuple[Any, ...], step: float) -> None:
+        queued.append((name, diffs.add(plus, minus, step)))
 
-    if noise.radial_correlation != 0.0:
-        C_frame = C_frame + _radial_cross_terms(estimate, diff, calib, noise, raw, usable)
-
-    sources: dict[str, _F] = {}
-
-    def add(name: str, J: _F, var: _F | float) -> None:
-        v = np.broadcast_to(np.asarray(var, dtype=float), (J.shape[-1],))
-        sources[name] = np.einsum("nia,a,nja->nij", J, v, J)
-
+    variances: dict[str, _F] = {}
     if errors is not None:
         S = np.asarray(errors.parameter_cov, dtype=float)
         if S.shape != (p0.size, p0.size):
             raise ValueError(f"parameter_cov is {S.shape}, the calibration has {p0.size} parameters")
         free = np.flatnonzero(np.diag(S) > 0)
-        J = np.zeros((n, 3, free.size))
-        for j, k in enumerate(free):
+        for k in free:
             step = 1e-4 * math.sqrt(S[k, k])
             e = np.zeros(p0.size)
             e[k] = step
-            J[:, :, j] = diff(estimate(raw, p0 + e), estimate(raw, p0 - e), step)
-        sources["calibration"] = np.einsum("nia,ab,njb->nij", J, S[np.ix_(free, free)], J)
+            queue("calibration", (raw, p0 + e), (raw, p0 - e), step)
         pos = calib.position
         for name, sigma in (("tilt_x", systematics.tilt), ("tilt_y", systematics.tilt),
                             ("height", systematics.height_m)):
@@ -326,7 +315,6 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
                 continue
             step = 1e-4
             refit = np.asarray(errors.modes[name], dtype=float)
-            J = np.empty((n, 3, 1))
             ends = []
             for sgn in (1.0, -1.0):
                 world = led_world(P0, L)
@@ -336,31 +324,53 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
                     tilt = (sgn * step, 0.0) if name == "tilt_x" else (0.0, sgn * step)
                     moved = calib.project_world(untilt(world, pos, tilt))
                 moved = np.where(usable[..., None], moved, raw)
-                ends.append(estimate(np.nan_to_num(moved), p0 + sgn * step * refit, z))
-            J[:, :, 0] = diff(ends[0], ends[1], step)
-            add(name, J, sigma * sigma * variance_factor)
+                ends.append((np.nan_to_num(moved), p0 + sgn * step * refit))
+            queue(name, ends[0], ends[1], step)
+            variances[name] = np.array([sigma * sigma * variance_factor])
     if systematics.led_position_m > 0.0:
         step = 1e-5
-        J = np.empty((n, 3, 8))
+        shifted = []
         for i in range(4):
             for ax in range(2):
-                ends = []
                 for sgn in (1.0, -1.0):
                     Lm = L.copy()
                     Lm[i, ax] += sgn * step
-                    moved = np.asarray(calib.project_world(led_world(P0, Lm)), dtype=float)
-                    ends.append(estimate(np.nan_to_num(np.where(usable[..., None], moved, raw))))
-                J[:, :, 2 * i + ax] = diff(ends[0], ends[1], step)
-        add("led_placement", J, systematics.led_position_m ** 2 * variance_factor)
+                    shifted.append(led_world(P0, Lm))
+        moved = np.asarray(calib.project_world(np.concatenate(shifted)), dtype=float).reshape(16, n, 4, 2)
+        moved = np.nan_to_num(np.where(usable[None, ..., None], moved, raw))
+        for col in range(8):
+            queue("led_placement", (moved[2 * col],), (moved[2 * col + 1],), step)
+        variances["led_placement"] = np.full(8, systematics.led_position_m ** 2 * variance_factor)
     if systematics.centroid_px > 0.0:
         step = 1e-4
-        J = np.empty((n, 3, 8))
         for i in range(4):
             for ax in range(2):
                 e = np.zeros((4, 2))
                 e[i, ax] = step
-                J[:, :, 2 * i + ax] = diff(estimate(raw + e), estimate(raw - e), step)
-        add("centroid", J, systematics.centroid_px ** 2)
+                queue("centroid", (raw + e,), (raw - e,), step)
+        variances["centroid"] = np.full(8, systematics.centroid_px ** 2)
+    if noise.radial_correlation != 0.0:
+        step = 1e-3
+        for e in _radial_steps(calib, noise, raw, usable, step):
+            queue("radial", (raw + e,), (raw - e,), step)
+    derivative = diffs.run()
+    columns: dict[str, list[_F]] = {}
+    for name, k in queued:
+        columns.setdefault(name, []).append(derivative[k])
+    J = {name: np.stack(cols, axis=-1) for name, cols in columns.items()}
+    sources: dict[str, _F] = {}
+    if "calibration" in J:
+        Sf = S[np.ix_(free, free)]
+        sources["calibration"] = np.einsum("nia,ab,njb->nij", J["calibration"], Sf, J["calibration"])
+    for name, var in variances.items():
+        sources[name] = np.einsum("nia,a,nja->nij", J[name], var, J[name])
+    shared = np.zeros((n, 3, 3))
+    if "radial" in J:
+        # rho sum_{i != j} g_i g_j^T, g_i the estimate's change when LED i moves outward by its radial sd
+        g = J["radial"]
+        total = g.sum(axis=-1)
+        shared = noise.radial_correlation * (total[:, :, None] * total[:, None, :] - np.einsum("nia,nja->nij", g, g))
+        C_frame = C_frame + shared
     C_sys = np.zeros((n, 3, 3))
     for C in sources.values():
         C_sys += C
@@ -369,33 +379,67 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
     area = np.full(n, np.nan)
     if np.any(valid):
         area[valid] = area95(cov[valid]) * _CM2_PER_M2
-    for arr in (mean, cov, C_frame, C_sys, *sources.values()):
+    for arr in (mean, cov, C_frame, C_sys, shared, *sources.values()):
         arr[~valid] = np.nan
-    return FixPrediction(mean, cov, C_frame, C_sys, valid, reason, (d0.view(np.int8) + d1.view(np.int8)), area,
-                         sources)
+    return FixPrediction(mean, cov, C_frame, C_sys, shared, valid, reason, (d0.view(np.int8) + d1.view(np.int8)),
+                         area, sources)
 
 
-def _radial_cross_terms(estimate: Any, diff: Any, calib: Any, noise: FrameNoise, raw: _F, usable: NDArray[np.bool_]
-                        ) -> _F:
-    """The cross terms of ``C_frame`` that the LEDs' correlated radial errors add (:class:`FrameNoise`):
-    ``rho sum_{i != j} g_i g_j^T = rho ((sum g_i)(sum g_i)^T - sum g_i g_i^T)``, ``g_i`` the change of the
-    estimate when LED i moves outward by its radial standard deviation (raw px, central differences); LEDs the
-    fix does not use count 0."""
+def _radial_steps(calib: Any, noise: FrameNoise, raw: _F, usable: NDArray[np.bool_], step: float) -> list[_F]:
+    """For each LED i, the pixel change (n, 4, 2) that moves it outward by ``step`` times its radial standard
+    deviation (:class:`FrameNoise`; raw px), 0 for LEDs the fix does not use: the directions of the cross terms
+    of the LEDs' correlated radial errors."""
     d = raw - np.asarray(calib.center, dtype=float)
     r = np.hypot(d[..., 0], d[..., 1])
     with np.errstate(invalid="ignore", divide="ignore"):
         unit = np.where(r[..., None] > 1e-9, d / np.maximum(r, 1e-12)[..., None], 0.0)
     p_r, _ = noise.raw_variances(r)
-    step = 1e-3
-    total = np.zeros((raw.shape[0], 3))
-    own = np.zeros((raw.shape[0], 3, 3))
+    steps = []
     for i in range(raw.shape[1]):
         e = np.zeros_like(raw)
         e[:, i] = step * np.sqrt(p_r[:, i])[:, None] * unit[:, i] * usable[:, i, None]
-        g = diff(estimate(raw + e), estimate(raw - e), step)
-        total += g
-        own += g[:, :, None] * g[:, None, :]
-    return noise.radial_correlation * (total[:, :, None] * total[:, None, :] - own)
+        steps.append(e)
+    return steps
+
+
+class _Differences:
+    """Central differences of the estimate of eq. 3-8, 20-23 (n poses, the fix's ``CD``, ``usable``, ``valid``)
+    with respect to the raw pixels and the calibration's parameter vector: :meth:`add` queues the two ends (raw
+    pixels (n, 4, 2), optionally a parameter vector, default the calibration's ``p0``), :meth:`run` evaluates
+    all of them in one vectorised call of the chain (one calibration per row) and returns the derivatives
+    (n, 3) in the order added, the heading difference wrapped."""
+
+    def __init__(self, CD: _F, usable: NDArray[np.bool_], valid: NDArray[np.bool_], h: float, alphas: _F,
+                 nt: int, p0: _F, z: float) -> None:
+        self.CD, self.usable, self.valid, self.h, self.alphas, self.nt, self.p0, self.z = (
+            CD, usable, valid, h, alphas, nt, p0, z)
+        self.ends: list[tuple[_F, _F]] = []
+        self.steps: list[float] = []
+
+    def add(self, plus: tuple[Any, ...], minus: tuple[Any, ...], step: float) -> int:
+        """Queue one difference: ``plus`` and ``minus`` are ``(raw,)`` or ``(raw, p)``; returns its index."""
+        for raw, *p in (plus, minus):
+            self.ends.append((raw, p[0] if p else self.p0))
+        self.steps.append(step)
+        return len(self.steps) - 1
+
+    def run(self) -> list[_F]:
+        if not self.ends:
+            return []
+        n, k = self.CD.shape[0], len(self.ends)
+        raw = np.concatenate([r for r, _ in self.ends])
+        P = np.repeat(np.stack([p for _, p in self.ends]), n, axis=0)
+        nt = self.nt
+        a = P[:, 2:2 + nt] / RADIUS_NORM ** (2 * np.arange(nt) + 1)
+        center = P[:, :2]
+        uvc = correct_with(raw, center[:, None, :], a[:, None, :])
+        mean, _, _, _ = chain_estimate(uvc, np.tile(self.CD, (k, 1, 1, 1)), np.tile(self.usable, (k, 1)),
+                                       np.tile(self.valid, k), (self.z - self.h) * a[:, 0], center, self.alphas,
+                                       (P[:, 2 + nt], P[:, 3 + nt], self.z), P[:, 4 + nt])
+        ends = mean.reshape(k, n, 3)
+        d = ends[0::2] - ends[1::2]
+        d[..., 2] = (d[..., 2] + np.pi) % (2.0 * np.pi) - np.pi
+        return [d[i] / (2.0 * step) for i, step in enumerate(self.steps)]
 
 
 def _raised(calib: Any, dz: float) -> Any:

@@ -1147,7 +1147,7 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
             tick("pose", t)
             timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
             return _fail("outside_fov", diag, matched)
-        cov_frame, cov_sys = result.cov, pred.cov_sys[0]
+        cov_frame, cov_sys = result.cov + pred.frame_shared[0], pred.cov_sys[0]
         cov = cov_frame + cov_sys
     area = float(area95(cov)) * 1e4
     tick("pose", t)
