@@ -5,9 +5,17 @@ Bands: the camera distance to the landmark (1-2, 2-3, 3-4, 4-5 m, and the goal b
 campaigns, the angle off the optical axis (0-30, 30-50, 50-60, 60-75 deg) for overhead ones; each pose entry of
 the manifest says where it is. Per band, over the detected fixes that are not flagged outliers: the position and
 heading RMS, the median position error, the RMS of the (installation, pose) groups' mean errors (the bias: what
-averaging frames cannot remove) and of the deviations from them (the spread); and the ratio of the RMS to the
-per-frame prediction ``pred_frame`` at the true pose -- for the sheet estimator that prediction is the inverse
-Fisher information of the edge points, the Cramer-Rao bound.
+averaging frames cannot remove) and of the deviations from them (the spread); and the ratio of the RMS to two
+bounds at the true pose:
+
+* ``crb``: the per-frame prediction ``pred_frame`` -- for the sheet estimator the inverse Fisher information of
+  the edge points, the Cramer-Rao bound of one frame with the installation known exactly;
+* ``bound``: ``pred_frame + pred_sys``, the bound for a user who does not know the installation (its errors
+  drawn from the tolerances, a Gaussian prior). For features ``z = H x + G s + v`` (pose x, systematic
+  parameters s with prior covariance P, frame noise v with covariance R) the hybrid Cramer-Rao bound of x is
+  ``(H^T (R + G P G^T)^-1 H)^-1``; where the systematic parameters move the features as a pose change would
+  (``G = H A``: a landmark placed off its nominal spot, the camera's mount angles) the Woodbury identity turns it
+  into ``(H^T R^-1 H)^-1 + A P A^T`` = CRB + ``C_sys``, which is what the model predicts.
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ BANDS: dict[str, tuple[str, tuple[tuple[float, float], ...]]] = {
 
 
 def _band(rows: Sequence[Mapping[str, Any]], recs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    errs, crb, means, devs = [], [], [], []
+    errs, crb, sys_, means, devs = [], [], [], [], []
     for ix in rows:
         e = np.array([r["error"] for r in ix], dtype=float)
         if e.size == 0:
@@ -39,8 +47,10 @@ def _band(rows: Sequence[Mapping[str, Any]], recs: Sequence[Mapping[str, Any]]) 
         m = e.mean(axis=0)
         means.append(m)
         devs.append(e - m)
-        pf = [r.get("pred_frame") for r in ix if r.get("pred_frame") is not None]
-        crb.extend(np.asarray(pf, dtype=float))
+        both = [(r["pred_frame"], r["pred_sys"]) for r in ix
+                if r.get("pred_frame") is not None and r.get("pred_sys") is not None]
+        crb.extend(np.asarray([f for f, _ in both], dtype=float))
+        sys_.extend(np.asarray([s for _, s in both], dtype=float))
     if not errs:
         return {"fixes": 0}
     e = np.concatenate(errs)
@@ -54,15 +64,15 @@ def _band(rows: Sequence[Mapping[str, Any]], recs: Sequence[Mapping[str, Any]]) 
            "bias_position_rms_cm": 100.0 * float(np.sqrt(np.mean(m[:, 0] ** 2 + m[:, 1] ** 2))),
            "spread_position_rms_cm": 100.0 * float(np.sqrt(np.mean(d[:, 0] ** 2 + d[:, 1] ** 2))),
            "bias_heading_rms_deg": math.degrees(float(np.sqrt(np.mean(m[:, 2] ** 2)))),
-           "crb_position_cm": None, "crb_heading_deg": None, "rms_over_crb_position": None,
-           "rms_over_crb_heading": None}
+           **{f"{k}_{q}": None for k in ("crb", "bound") for q in ("position_cm", "heading_deg")},
+           **{f"rms_over_{k}_{q}": None for k in ("crb", "bound") for q in ("position", "heading")}}
     if crb:
-        C = np.asarray(crb)
-        cp = float(np.sqrt(np.mean(C[:, 0, 0] + C[:, 1, 1])))
-        ct = float(np.sqrt(np.mean(C[:, 2, 2])))
-        out.update({"crb_position_cm": 100.0 * cp, "crb_heading_deg": math.degrees(ct),
-                    "rms_over_crb_position": float(np.sqrt(np.mean(pos ** 2))) / cp,
-                    "rms_over_crb_heading": float(np.sqrt(np.mean(e[:, 2] ** 2))) / ct})
+        for name, C in (("crb", np.asarray(crb)), ("bound", np.asarray(crb) + np.asarray(sys_))):
+            cp = float(np.sqrt(np.mean(C[:, 0, 0] + C[:, 1, 1])))
+            ct = float(np.sqrt(np.mean(C[:, 2, 2])))
+            out.update({f"{name}_position_cm": 100.0 * cp, f"{name}_heading_deg": math.degrees(ct),
+                        f"rms_over_{name}_position": float(np.sqrt(np.mean(pos ** 2))) / cp,
+                        f"rms_over_{name}_heading": float(np.sqrt(np.mean(e[:, 2] ** 2))) / ct})
     return out
 
 

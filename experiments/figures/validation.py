@@ -243,7 +243,8 @@ def _accuracy_rows(name: str, summary: Mapping[str, Any]) -> list[list[Any]]:
             continue
         rows.append([name, f"{b['band'][0]:g}-{b['band'][1]:g} {unit}", b["fixes"], _f(b["position_rms_cm"]),
                      _f(b["heading_rms_deg"]), _f(b["bias_position_rms_cm"]), _f(b["spread_position_rms_cm"]),
-                     _f(b.get("rms_over_crb_position")), _f(b.get("rms_over_crb_heading"))])
+                     _f(b.get("rms_over_crb_position")), _f(b.get("rms_over_crb_heading")),
+                     _f(b.get("rms_over_bound_position")), _f(b.get("rms_over_bound_heading"))])
     return rows
 
 
@@ -329,10 +330,14 @@ def validation_section(ctx: Context) -> Section:
                                 ["campaign", "frame", "systematic (group means vs C / N)", "total (single fixes)"],
                                 paper))
     section.tables.append(Table("Accuracy by band: RMS position and heading error, the RMS of the groups' mean errors "
-                                "(bias) and of the deviations from them (spread), and the RMS over the per-frame "
-                                "prediction (for the sheet estimator the Cramer-Rao bound).",
+                                "(bias) and of the deviations from them (spread), the RMS over the per-frame "
+                                "prediction (for the sheet estimator the Cramer-Rao bound of one frame in a known "
+                                "installation) and over the bound for a user who does not know the installation "
+                                "(the per-frame bound plus the systematic prediction, the hybrid Cramer-Rao bound "
+                                "where the installation's errors act as a pose change; docs/error-model.md).",
                                 ["campaign", "band", "fixes", "position RMS (cm)", "heading RMS (deg)",
-                                 "bias RMS (cm)", "spread RMS (cm)", "RMS / CRB position", "RMS / CRB heading"],
+                                 "bias RMS (cm)", "spread RMS (cm)", "RMS / CRB position", "RMS / CRB heading",
+                                 "RMS / bound position", "RMS / bound heading"],
                                 accuracy))
     section.data = data
     return section
