@@ -29,7 +29,7 @@ A fix reports ``cov = C_frame + C_sys``. Pure NumPy.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -309,6 +309,7 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
             e[k] = step
             queue("calibration", (raw, p0 + e), (raw, p0 - e), step)
         pos = calib.position
+        world = led_world(P0, L)
         for name, sigma in (("tilt_x", systematics.tilt), ("tilt_y", systematics.tilt),
                             ("height", systematics.height_m)):
             if sigma <= 0.0 or name not in errors.modes:
@@ -317,27 +318,27 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
             refit = np.asarray(errors.modes[name], dtype=float)
             ends = []
             for sgn in (1.0, -1.0):
-                world = led_world(P0, L)
-                if name == "height":
-                    moved = _raised(calib, sgn * step).project_world(world)
+                if name == "height":             # a camera dz higher sees the LEDs as points dz lower
+                    seen = world - np.array([0.0, 0.0, sgn * step])
                 else:
-                    tilt = (sgn * step, 0.0) if name == "tilt_x" else (0.0, sgn * step)
-                    moved = calib.project_world(untilt(world, pos, tilt))
-                moved = np.where(usable[..., None], moved, raw)
-                ends.append((np.nan_to_num(moved), p0 + sgn * step * refit))
-            queue(name, ends[0], ends[1], step)
+                    seen = untilt(world, pos, (sgn * step, 0.0) if name == "tilt_x" else (0.0, sgn * step))
+                ends.append((seen, p0 + sgn * step * refit))
+            moved = _seen(calib, [w for w, _ in ends], usable, raw)
+            queue(name, (moved[0], ends[0][1]), (moved[1], ends[1][1]), step)
             variances[name] = np.array([sigma * sigma * variance_factor])
     if systematics.led_position_m > 0.0:
         step = 1e-5
+        world = led_world(P0, L)
+        c, s = np.cos(P0[:, 2]), np.sin(P0[:, 2])
+        axes = (np.stack([c, s, 0 * c], -1), np.stack([-s, c, 0 * c], -1))   # the robot's x and y in the world
         shifted = []
         for i in range(4):
             for ax in range(2):
                 for sgn in (1.0, -1.0):
-                    Lm = L.copy()
-                    Lm[i, ax] += sgn * step
-                    shifted.append(led_world(P0, Lm))
-        moved = np.asarray(calib.project_world(np.concatenate(shifted)), dtype=float).reshape(16, n, 4, 2)
-        moved = np.nan_to_num(np.where(usable[None, ..., None], moved, raw))
+                    w = world.copy()
+                    w[:, i] += sgn * step * axes[ax]
+                    shifted.append(w)
+        moved = _seen(calib, shifted, usable, raw)
         for col in range(8):
             queue("led_placement", (moved[2 * col],), (moved[2 * col + 1],), step)
         variances["led_placement"] = np.full(8, systematics.led_position_m ** 2 * variance_factor)
@@ -442,7 +443,8 @@ class _Differences:
         return [d[i] / (2.0 * step) for i, step in enumerate(self.steps)]
 
 
-def _raised(calib: Any, dz: float) -> Any:
-    """The calibrated camera moved up by ``dz`` (the stand-in for a camera hanging higher than assumed)."""
-    x, y, z = calib.position
-    return replace(calib, position=(x, y, z + dz))
+def _seen(calib: Any, worlds: list[_F], usable: NDArray[np.bool_], raw: _F) -> _F:
+    """The raw pixels (k, n, 4, 2) of k sets of LED world positions (n, 4, 3) through ``calib``, in one
+    projection; the fix's unusable LEDs keep their pixels ``raw``, and none is NaN."""
+    moved = np.asarray(calib.project_world(np.stack(worlds)), dtype=float)
+    return np.nan_to_num(np.where(usable[None, ..., None], moved, raw))
