@@ -492,3 +492,71 @@ def test_cli_landmarks_print_and_image(tmp_path: Path, capsys: pytest.CaptureFix
     assert cv2.imread(str(png)).shape == (594, 420, 3)
     assert cli.main(["landmarks", "image", "--id", "256", "--out", str(png)]) == 2
     assert capsys.readouterr().err.splitlines()[-1].startswith("error: ")
+
+
+# ------------------------------------------------------------------------------------ the adversarial set
+CONFIDENT_WRONG_D2 = 50.0
+"""A fix with ``ok`` whose squared Mahalanobis distance to the truth exceeds this is a confident wrong answer."""
+
+
+def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Variants of one rendered frame that a careless pipeline answers wrongly with confidence, made here: the
+    sheet turned in its plane, code cells painted over, part of the sheet covered, the sheet cut by the border,
+    heavy noise, under-exposure, the colour channels swapped, pure noise; and the milder image degradations the
+    pipeline is calibrated to tolerate (JPEG quality 75, a 0.7 px blur on top of the lens's, 1.6x exposure).
+    Stronger degradations (JPEG 50 or less, blur of 1 px or more, 2x exposure) still give confident wrong
+    answers at a few poses: docs/error-model.md, "Images outside the calibration"."""
+    out = {f"turned_{q * 90}": _turned(image, truth, q) for q in (1, 2, 3)}
+    out["code_damaged"] = _paint_cells(image, truth, sorted(rng.choice(DEFAULT_LAYOUT.n_cells, 2, replace=False)))
+    covered = image.copy()
+    x0, y0 = truth.min(axis=0)
+    x1, y1 = truth.max(axis=0)
+    w, h = x1 - x0, y1 - y0
+    u, v = int(x0 + rng.uniform(0.0, 0.6) * w), int(y0 + rng.uniform(0.0, 0.6) * h)
+    covered[v:v + int(0.4 * h) + 1, u:u + int(0.4 * w) + 1] = rng.integers(40, 200, 3)
+    out["covered"] = covered
+    shift = max(int(x0) + int(0.3 * w), 1)
+    cut = np.zeros_like(image)
+    cut[:, :-shift] = image[:, shift:]
+    out["cut_by_border"] = cut
+    out["noise_sigma_25"] = np.clip(image + rng.normal(0.0, 25.0, image.shape), 0, 255).astype(np.uint8)
+    out["dim_0.25"] = (image * 0.25).astype(np.uint8)
+    out["channels_swapped"] = np.ascontiguousarray(image[..., ::-1])
+    out["pure_noise"] = rng.integers(0, 256, image.shape, dtype=np.uint8)
+    out["jpeg_q75"] = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 75])[1], cv2.IMREAD_COLOR)
+    out["blur_0.7px"] = cv2.GaussianBlur(image, (0, 0), 0.7)
+    out["bright_1.6"] = np.clip(image * 1.6, 0, 255).astype(np.uint8)
+    return out
+
+
+@pytest.mark.slow
+def test_no_confident_wrong_answer_over_the_adversarial_set(frames: dict) -> None:
+    """Over the adversarial variants of every rendered pose (NEAR + FAR: 12 poses x 14 variants), each answer
+    is either a fix within its covariance of the truth (squared Mahalanobis distance <= 50) or a refusal with a
+    reason; none is a confident wrong answer. The counts are printed."""
+    detector = onboard_detector(SCENARIO, ROBOT)
+    rng = np.random.default_rng(2024)
+    counts: dict[str, dict[str, int]] = {}
+    wrong = []
+    for case in NEAR + FAR:
+        image, truth, pose = frames[case]
+        for name, variant in _adversarial(image, truth, rng).items():
+            res = detector(variant)
+            tally = counts.setdefault(name, {"right": 0, "refused": 0, "confident_wrong": 0})
+            fixes = [d for d in res.detections if d.pose is not None]
+            if not res.ok:
+                assert res.reason, (case, name)
+                tally["refused"] += 1
+                continue
+            for det in fixes:
+                e = det.pose - pose
+                e[2] = _wrap(e[2])
+                d2 = float(e @ np.linalg.solve(det.cov, e))
+                if d2 > CONFIDENT_WRONG_D2 or det.id != case[0]:
+                    tally["confident_wrong"] += 1
+                    wrong.append((case, name, det.id, round(d2, 1)))
+                else:
+                    tally["right"] += 1
+    print("\nlandmark adversarial set:", json.dumps(counts))
+    assert not wrong, wrong
+    assert sum(t["refused"] for t in counts.values()) > 0 and sum(t["right"] for t in counts.values()) > 0

@@ -390,3 +390,56 @@ def test_shipped_calibrations_take_the_tabulated_path(shipped_calibrations, pose
     broken = dataclasses.replace(calib, theta_coeffs=(-abs(calib.theta_coeffs[0]), *calib.theta_coeffs[1:]))
     with pytest.raises(ValueError, match=f"camera '{CAMERA}'.*cannot be tabulated"):
         L.locate_robot(on, off, broken, layout, prior=prior)
+
+
+# ------------------------------------------------------------------------------------------ the adversarial set
+CONFIDENT_WRONG_D2 = 50.0
+"""A fix with ``ok`` whose squared Mahalanobis distance to the truth exceeds this is a confident wrong answer."""
+
+
+def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng: np.random.Generator) -> dict:
+    """Variants of one sensed pair, made here: the frames swapped or identical, noise for one or both frames,
+    one LED hidden (its pixels taken from the off frame), both frames blurred by 0.7 px, the frames as RGBA.
+    Other variants still give confident wrong answers at some poses and are measured, not asserted
+    (docs/error-model.md, "Images outside the calibration"): the off frame shifted by a pixel, the exposure
+    changed between the frames, JPEG compression, a stray bright blob beside an LED."""
+    uv = calib.project_world(robot_leds(layout, pose))
+    hidden = on.copy()
+    u, v = (int(np.rint(c)) for c in uv[int(rng.integers(4))])
+    hidden[v - 5:v + 6, u - 5:u + 6] = off[v - 5:v + 6, u - 5:u + 6]
+    noise = rng.integers(0, 256, on.shape, dtype=np.uint8)
+    return {"plain": (on, off), "swapped": (off, on), "identical": (on, on), "noise_on": (noise, off),
+            "noise_both": (noise, rng.integers(0, 256, on.shape, dtype=np.uint8)), "led_hidden": (hidden, off),
+            "blur_0.7px": (cv2.GaussianBlur(on, (0, 0), 0.7), cv2.GaussianBlur(off, (0, 0), 0.7)),
+            "rgba": tuple(cv2.cvtColor(f, cv2.COLOR_GRAY2BGRA) for f in (on, off))}
+
+
+def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout):
+    """Over the adversarial variants of six poses from the axis to 69 deg off it (8 variants each), given the
+    prior a positioning request carries: every answer is a fix within its covariance of the truth (squared
+    Mahalanobis distance <= 50) or a refusal with a reason; none is a confident wrong answer; the plain pairs all
+    give fixes. The counts are printed."""
+    rng = np.random.default_rng(77)
+    counts: dict[str, dict[str, int]] = {}
+    wrong = []
+    for k, pose in enumerate([*NEAR_AXIS[:2], POSE, (4.6, 4.2, 0.9), (6.2, 1.6, -2.4), FAR_POSE]):
+        on, off = render_pair(bed, pose, SEED + 50 + k)
+        prior = prior_of(pose, SEED + 50 + k)
+        for name, (a, b) in _adversarial_pairs(on, off, layout, pose, calib, rng).items():
+            res = L.locate_robot(a, b, calib, layout, prior=prior)
+            tally = counts.setdefault(name, {"right": 0, "refused": 0, "confident_wrong": 0})
+            if not res.ok:
+                assert res.reason in L.REASONS and res.pose is None, (pose, name, res.reason)
+                tally["refused"] += 1
+                continue
+            e = res.pose - np.asarray(pose)
+            e[2] = math.remainder(e[2], 2 * math.pi)
+            d2 = float(e @ np.linalg.solve(res.cov, e))
+            if d2 > CONFIDENT_WRONG_D2:
+                tally["confident_wrong"] += 1
+                wrong.append((pose, name, round(d2, 1)))
+            else:
+                tally["right"] += 1
+    print("\nLED adversarial set:", json.dumps(counts))
+    assert not wrong, wrong
+    assert counts["plain"]["right"] == 6
