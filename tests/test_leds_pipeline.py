@@ -21,6 +21,7 @@ from experiments import cli
 from experiments.overhead_eval import PRIOR_SIGMA, sample_prior
 from sim import testbed
 from sim.sensor import CleanFrame, sense_pair
+from sim.systematics import overhead_systematics
 from uncertainty.overhead import FastCalibration
 from vision.overhead import leds as L  # noqa: N812
 
@@ -399,34 +400,50 @@ CONFIDENT_WRONG_D2 = 50.0
 
 def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng: np.random.Generator) -> dict:
     """Variants of one sensed pair, made here: the frames swapped or identical, noise for one or both frames,
-    one LED hidden (its pixels taken from the off frame), both frames blurred by 0.7 px, the frames as RGBA.
-    Other variants still give confident wrong answers at some poses and are measured, not asserted
-    (docs/error-model.md, "Images outside the calibration"): the off frame shifted by a pixel, the exposure
-    changed between the frames, JPEG compression, a stray bright blob beside an LED."""
+    one LED hidden (its pixels taken from the off frame), a stray bright blob beside the robot, the off frame
+    shifted by a pixel or half a pixel (the camera shook), the exposure changed between the frames, both frames
+    blurred or JPEG-compressed, the frames as RGBA."""
     uv = calib.project_world(robot_leds(layout, pose))
     hidden = on.copy()
     u, v = (int(np.rint(c)) for c in uv[int(rng.integers(4))])
     hidden[v - 5:v + 6, u - 5:u + 6] = off[v - 5:v + 6, u - 5:u + 6]
+    stray = on.copy()
+    centre = uv.mean(axis=0) + rng.uniform(-12.0, 12.0, 2)
+    cv2.circle(stray, (int(centre[0]), int(centre[1])), 2, 255, -1)
     noise = rng.integers(0, 256, on.shape, dtype=np.uint8)
+    half = cv2.warpAffine(off, np.float32([[1, 0, 0.5], [0, 1, 0.0]]), off.shape[::-1],
+                          borderMode=cv2.BORDER_REPLICATE)
+
+    def jpeg(img: np.ndarray) -> np.ndarray:
+        return cv2.imdecode(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 75])[1], cv2.IMREAD_GRAYSCALE)
+
     return {"plain": (on, off), "swapped": (off, on), "identical": (on, on), "noise_on": (noise, off),
             "noise_both": (noise, rng.integers(0, 256, on.shape, dtype=np.uint8)), "led_hidden": (hidden, off),
+            "stray_blob": (stray, off), "off_shifted_1px": (on, np.roll(off, 1, axis=1)),
+            "off_shifted_0.5px": (on, half),
+            "exposure_1.4": (np.clip(on * 1.4, 0, 255).astype(np.uint8), off),
             "blur_0.7px": (cv2.GaussianBlur(on, (0, 0), 0.7), cv2.GaussianBlur(off, (0, 0), 0.7)),
+            "jpeg_q75": (jpeg(on), jpeg(off)),
             "rgba": tuple(cv2.cvtColor(f, cv2.COLOR_GRAY2BGRA) for f in (on, off))}
 
 
-def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout):
-    """Over the adversarial variants of six poses from the axis to 69 deg off it (8 variants each), given the
-    prior a positioning request carries: every answer is a fix within its covariance of the truth (squared
-    Mahalanobis distance <= 50) or a refusal with a reason; none is a confident wrong answer; the plain pairs all
-    give fixes. The counts are printed."""
+def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout, lab):
+    """Over the adversarial variants of six poses from the axis to 69 deg off it (13 variants each), given the
+    prior a positioning request carries and with the covariance `vispos detect leds` reports (the scenario's
+    systematic terms included): every answer is a fix within its covariance of the truth (squared Mahalanobis
+    distance <= 50) or a refusal with a reason; none is a confident wrong answer; the plain pairs all give fixes.
+    The counts are printed. (Against the per-frame and calibration terms alone, the shifted, re-exposed,
+    compressed and stray-blob pairs would be confidently wrong at some poses: their errors are of the size of
+    the centroid offsets the systematic part declares.)"""
     rng = np.random.default_rng(77)
+    systematics = overhead_systematics(lab, CAMERA, ROBOT)        # the covariance `vispos detect leds` reports
     counts: dict[str, dict[str, int]] = {}
     wrong = []
     for k, pose in enumerate([*NEAR_AXIS[:2], POSE, (4.6, 4.2, 0.9), (6.2, 1.6, -2.4), FAR_POSE]):
         on, off = render_pair(bed, pose, SEED + 50 + k)
         prior = prior_of(pose, SEED + 50 + k)
         for name, (a, b) in _adversarial_pairs(on, off, layout, pose, calib, rng).items():
-            res = L.locate_robot(a, b, calib, layout, prior=prior)
+            res = L.locate_robot(a, b, calib, layout, prior=prior, systematics=systematics)
             tally = counts.setdefault(name, {"right": 0, "refused": 0, "confident_wrong": 0})
             if not res.ok:
                 assert res.reason in L.REASONS and res.pose is None, (pose, name, res.reason)
