@@ -502,10 +502,11 @@ CONFIDENT_WRONG_D2 = 50.0
 def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Variants of one rendered frame that a careless pipeline answers wrongly with confidence, made here: the
     sheet turned in its plane, code cells painted over, part of the sheet covered, the sheet cut by the border,
-    heavy noise, under-exposure, the colour channels swapped, pure noise; and the milder image degradations the
-    pipeline is calibrated to tolerate (JPEG quality 75, a 0.7 px blur on top of the lens's, 1.6x exposure).
-    Stronger degradations (JPEG 50 or less, blur of 1 px or more, 2x exposure) still give confident wrong
-    answers at a few poses: docs/error-model.md, "Images outside the calibration"."""
+    heavy noise, under-exposure, the colour channels swapped, pure noise, 2.5x exposure (the paper clipped: the
+    outer edges are then not used); and the milder image degradations the pipeline is calibrated to tolerate
+    (JPEG quality 75, a 0.7 px blur on top of the lens's, 1.6x exposure). Stronger degradations (JPEG 50 or
+    less, blur of 1 px or more) still give confident wrong answers at a few poses: docs/error-model.md,
+    "Images outside the calibration"."""
     out = {f"turned_{q * 90}": _turned(image, truth, q) for q in (1, 2, 3)}
     out["code_damaged"] = _paint_cells(image, truth, sorted(rng.choice(DEFAULT_LAYOUT.n_cells, 2, replace=False)))
     covered = image.copy()
@@ -526,12 +527,30 @@ def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator)
     out["jpeg_q75"] = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 75])[1], cv2.IMREAD_COLOR)
     out["blur_0.7px"] = cv2.GaussianBlur(image, (0, 0), 0.7)
     out["bright_1.6"] = np.clip(image * 1.6, 0, 255).astype(np.uint8)
+    out["bright_2.5"] = np.clip(image * 2.5, 0, 255).astype(np.uint8)       # the white paper clipped
     return out
 
 
 @pytest.mark.slow
+def test_a_clipped_quiet_zone_leaves_the_outer_edges_out(frames: dict) -> None:
+    """At 2.5x exposure the white paper is clipped: the outer edges (black band -> white) are not used, the pose
+    comes from the inner edges and is within its covariance (with them it was 400 squared Mahalanobis units
+    off); at the frame's own exposure the quiet zone is not clipped and both edge sets are used."""
+    image, _, pose = frames[(3, 2.0, 0.0)]
+    detector = onboard_detector(SCENARIO, ROBOT)
+    for gain, clipped in ((1.0, False), (2.5, True)):
+        res = detector(np.clip(image * gain, 0, 255).astype(np.uint8))
+        det = next(d for d in res.detections if d.pose is not None)
+        assert det.diagnostics["quiet_zone_clipped"] is clipped
+        assert det.diagnostics["sheet"]["outer_found"] is not clipped
+        e = det.pose - pose
+        e[2] = _wrap(e[2])
+        assert float(e @ np.linalg.solve(det.cov, e)) < 16.27
+
+
+@pytest.mark.slow
 def test_no_confident_wrong_answer_over_the_adversarial_set(frames: dict) -> None:
-    """Over the adversarial variants of every rendered pose (NEAR + FAR: 12 poses x 14 variants), each answer
+    """Over the adversarial variants of every rendered pose (NEAR + FAR: 12 poses x 15 variants), each answer
     is either a fix within its covariance of the truth (squared Mahalanobis distance <= 50) or a refusal with a
     reason; none is a confident wrong answer. The counts are printed."""
     detector = onboard_detector(SCENARIO, ROBOT)

@@ -91,6 +91,7 @@ __all__ = [
     "measurement_vector",
     "outer_frame_edges",
     "predicted_outer_quad",
+    "quiet_zone_clipped",
     "read_code",
     "settle_roi",
     "sheet_camera",
@@ -204,6 +205,11 @@ class LandmarkPipelineConfig:
     Attributes:
         max_pose_rms_px: largest RMS distance (pixels) of the edge points from the projected sheet edges at the
             fitted pose; above it the detection is "bad_geometry" (measured: <= 0.15 px on landmarks).
+        clip_level, max_clipped_fraction: the outer edges (black band -> white quiet zone) are not used when
+            more than ``max_clipped_fraction`` of the quiet zone's samples reach ``clip_level`` in a colour
+            channel (:func:`quiet_zone_clipped`): a clipped white has another edge profile than the one the
+            edge response was calibrated on, and its bias is not in the covariance (measured at 2x exposure on
+            160 fixes: 10 outside a squared Mahalanobis distance of 50 with the outer edges, 0 without).
     """
 
     hue_deg: tuple[float, float] = (75.0, 165.0)
@@ -252,6 +258,8 @@ class LandmarkPipelineConfig:
     max_ambiguous_cells: int = 1
 
     max_pose_rms_px: float = 0.5
+    clip_level: int = 250
+    max_clipped_fraction: float = 0.05
 
     def __post_init__(self) -> None:
         lo, hi = self.hue_deg
@@ -876,6 +884,34 @@ def find_outer_frame(grey: np.ndarray, roi: tuple[int, int, int, int], inner_cor
 
 
 _NO_FRAME = FrameFit(None, None, (), (), (), "no_frame")
+_CLIPPED = FrameFit(None, None, (), (), (), "clipped")
+
+
+def quiet_zone_clipped(rgb_roi: np.ndarray, roi: tuple[int, int, int, int], inner_corners: np.ndarray,
+                       layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG
+                       ) -> bool:
+    """Whether the white quiet zone beside the outer frame edges is clipped in ``rgb_roi`` (the ROI's colour
+    pixels; ``inner_corners`` in whole-image pixels): the sheet's points halfway across the quiet zone, 32 per
+    side, through the inner frame's homography; the fraction of those in the image whose brightest channel
+    reaches ``config.clip_level``, against ``config.max_clipped_fraction``."""
+    w, h = layout.inner_frame_size
+    b = layout.frame_band + 0.5 * layout.margin
+    t = (np.arange(32) + 0.5) / 32
+    x0, y0, x1, y1 = -b, -b, w + b, h + b
+    pts = np.concatenate([np.column_stack([x0 + t * (x1 - x0), np.full(32, y0)]),
+                          np.column_stack([np.full(32, x1), y0 + t * (y1 - y0)]),
+                          np.column_stack([x0 + t * (x1 - x0), np.full(32, y1)]),
+                          np.column_stack([np.full(32, x0), y0 + t * (y1 - y0)])])
+    Hm = cv2.getPerspectiveTransform(layout.inner_corners().astype(np.float32),
+                                     np.asarray(inner_corners, dtype=np.float32).reshape(4, 2))
+    uv = cv2.perspectiveTransform(pts.reshape(1, -1, 2).astype(np.float64), Hm.astype(np.float64)).reshape(-1, 2)
+    cols = np.rint(uv[:, 0] - roi[0]).astype(int)
+    rows = np.rint(uv[:, 1] - roi[1]).astype(int)
+    inside = (cols >= 0) & (cols < rgb_roi.shape[1]) & (rows >= 0) & (rows < rgb_roi.shape[0])
+    if not inside.any():
+        return False
+    level = rgb_roi[rows[inside], cols[inside]].reshape(int(inside.sum()), -1).max(axis=1)
+    return bool(np.mean(level >= config.clip_level) > config.max_clipped_fraction)
 
 
 def _fit_frame(scan: Callable[[np.ndarray, bool], FrameEdges | None], corners: np.ndarray,
@@ -1306,7 +1342,9 @@ def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float |
         # put the camera behind the wall)
         _pose(det, fit.corners, K, pixel_pitch, focal, mount, landmark_poses, layout, sigma_px)
         if estimator == "sheet" and det.pose is not None:
-            outer = find_outer_frame(edge_img, region.roi, fit.corners, layout, config)
+            clipped = quiet_zone_clipped(crop, region.roi, fit.corners, layout, config)
+            outer = _CLIPPED if clipped else find_outer_frame(edge_img, region.roi, fit.corners, layout, config)
+            diag["quiet_zone_clipped"] = clipped
             model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
             _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model)
         timings["pose"] += (time.perf_counter() - t0) * 1e3
