@@ -7,8 +7,9 @@ with the first-order ``C_frame`` the model predicts at the true pose and with th
 group's fixes about their mean (the real pipeline on rendered frames):
 
 * overhead: the 8 raw LED pixel coordinates, each LED with its radial / tangential frame noise
-  (:class:`uncertainty.overhead_errors.FrameNoise`), through the spherical transformation and eq. 3-8, 23 of the
-  installation's calibration (:func:`uncertainty.overhead.chain_estimate`);
+  (:class:`uncertainty.overhead_errors.FrameNoise`, the used LEDs' radial errors correlated), through the
+  spherical transformation and eq. 3-8, 23 of the installation's calibration
+  (:func:`uncertainty.overhead.chain_estimate`);
 * landmark: the perpendicular offsets of each edge's two endpoints (16 numbers) with the covariance a
   least-squares line through the scan lines' points of noise sigma_k has, applied to the exact edge points of
   the true pose, through the sheet fit (:func:`uncertainty.sheet.estimate_pose`, pitch estimated as the
@@ -59,10 +60,17 @@ def _overhead_chain(calib: OverheadCalibration, pose: _F, leds: Any, visible: ND
     r = np.hypot(d[:, 0], d[:, 1])
     p_r, p_t = calib.frame_noise.raw_variances(r)
     cov = np.zeros((8, 8))
+    radial = d / np.maximum(r, 1e-9)[:, None]
     for i in range(4):
-        n = d[i] / max(r[i], 1e-9)
+        n = radial[i]
         R = np.column_stack([n, [-n[1], n[0]]])
         cov[2 * i:2 * i + 2, 2 * i:2 * i + 2] = R @ np.diag([max(p_r[i], 1e-8), max(p_t[i], 1e-8)]) @ R.T
+    rho = calib.frame_noise.radial_correlation          # the LEDs' shared radial error, between used LEDs
+    for i in range(4):
+        for j in range(4):
+            if i != j and usable[0, i] and usable[0, j]:
+                cov[2 * i:2 * i + 2, 2 * j:2 * j + 2] = rho * math.sqrt(p_r[i] * p_r[j]) * np.outer(radial[i],
+                                                                                                    radial[j])
     s = fast.scale(float(leds.height))
     alphas = diagonal_alphas(L)
 
