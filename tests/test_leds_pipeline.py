@@ -460,3 +460,35 @@ def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout, 
     print("\nLED adversarial set:", json.dumps(counts))
     assert not wrong, wrong
     assert counts["plain"]["right"] == 6
+
+
+def test_a_camera_mounted_with_a_tilt_its_calibration_did_not_see(lab, calib, layout):
+    """A camera calibrated on a stand and mounted 1.3 deg off the vertical (within 3 sigma of the lab's 0.5 deg
+    tolerance) shows a robot at 45-60 deg off axis as a rectangle 13-30 mm (RMS) off the LED layout. Told of
+    the tilt tolerance, the rectangle check allows what such a tilt leaves and the robot is found, its pose
+    within the reported covariance; not told, the rectangle is refused (no_pattern), never a confident wrong
+    fix. Calibrated in place, the same tolerance leaves at most ~2.4 mm and loosens nothing."""
+    tilted = dataclasses.replace(lab.camera(CAMERA), tilt=math.radians(1.3), tilt_azimuth=math.radians(30.0))
+    world = dataclasses.replace(lab, cameras=tuple(tilted if c.name == CAMERA else c for c in lab.cameras))
+    n = np.asarray(calib.errors.parameter_cov).shape[0]          # mounted after calibration: nothing refitted
+    stand = dataclasses.replace(calib, errors=dataclasses.replace(
+        calib.errors, workflow="on_stand", modes={m: (0.0,) * n for m in ("tilt_x", "tilt_y", "height")}))
+    systematics = overhead_systematics(lab, CAMERA, ROBOT)
+    found = refused = 0
+    with testbed.Testbed(world) as tb:
+        for k, pose in enumerate([(5.1, 4.4, 0.3), (5.6, 1.4, 2.0), (0.9, 5.2, -1.0)]):
+            on, off = render_pair(tb, pose, SEED + 70 + k)
+            prior = prior_of(pose, SEED + 70 + k)
+            told = L.locate_robot(on, off, stand, layout, prior=prior, systematics=systematics)
+            assert told.ok, (pose, told.reason, told.diagnostics.get("note"))
+            e = told.pose - np.asarray(pose)
+            e[2] = math.remainder(e[2], 2 * math.pi)
+            assert float(e @ np.linalg.solve(told.cov, e)) < CONFIDENT_WRONG_D2
+            found += 1
+            blind = L.locate_robot(on, off, stand, layout, prior=prior)
+            refused += blind.reason == "no_pattern"
+            assert blind.ok or blind.reason == "no_pattern"
+            pattern = L.Pattern((0, 1, 2, 3), None, None, calib.world_to_camera_floor(robot_leds(layout, pose)[:, :2]),
+                                (), 0.0, np.zeros(2))
+            assert L._tilt_residual_m(calib, pattern, layout.positions()[:, :2], layout.height, systematics) < 0.003
+    assert found == 3 and refused >= 1

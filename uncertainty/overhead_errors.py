@@ -29,7 +29,7 @@ A fix reports ``cov = C_frame + C_sys``. Pure NumPy.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -58,6 +58,7 @@ __all__ = [
     "correct_with",
     "frame_cov",
     "predict_fix",
+    "refitted",
 ]
 
 _F = NDArray[np.float64]
@@ -220,6 +221,18 @@ def frame_cov(calib: Any, noise: FrameNoise, uv: ArrayLike) -> _F:
     out[..., 1, 1] = vr * su * su + vt * cu * cu
     out[..., 0, 1] = out[..., 1, 0] = (vr - vt) * cu * su
     return out
+
+
+def refitted(calib: Any, errors: CalibrationErrors, mode: str, amount: float) -> Any:
+    """``calib`` as its own fit would have come out with ``amount`` (rad, m) of systematic ``mode``
+    (:data:`MODE_NAMES`) in the world: the parameter change :attr:`CalibrationErrors.modes` records per unit,
+    applied (``calib`` itself where the mode is not recorded). ``calib`` is an ``OverheadCalibration``."""
+    refit = errors.modes.get(mode)
+    if refit is None:
+        return calib
+    center, a, xy, yaw = _unpack(_vector(calib) + amount * np.asarray(refit, dtype=float), len(calib.theta_coeffs))
+    return replace(calib, center=(float(center[0]), float(center[1])), theta_coeffs=tuple(float(v) for v in a),
+                   focal_c=1.0 / float(a[0]), position=(xy[0], xy[1], float(calib.position[2])), yaw=yaw)
 
 
 def _vector(calib: Any) -> _F:

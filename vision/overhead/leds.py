@@ -82,8 +82,8 @@ import cv2
 import numpy as np
 
 from uncertainty.ellipse import area95
-from uncertainty.overhead import DIAGONALS, FastCalibration, diagonal_alphas, fuse_two, hypotenuse_pose
-from uncertainty.overhead_errors import OverheadSystematics, frame_cov, predict_fix
+from uncertainty.overhead import DIAGONALS, FastCalibration, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
+from uncertainty.overhead_errors import OverheadSystematics, frame_cov, predict_fix, refitted
 from vision.jsonable import jsonable
 from vision.overhead.calibration import OverheadCalibration
 
@@ -712,6 +712,34 @@ def _wrap(a: float) -> float:
     return t + 2.0 * math.pi if t <= -math.pi else t
 
 
+TILT_BOUND_SIGMAS = 3.0
+"""A mount tilt within its tolerance: the tolerances are drawn as normals truncated at this many sigmas."""
+TILT_MARGIN = 1.25
+"""The rectangle check allows this times the residual such a tilt would leave (:func:`_tilt_residual_m`)."""
+
+
+def _tilt_residual_m(calib: OverheadCalibration, pattern: Pattern, leds_xy: np.ndarray, height: float,
+                     systematics: OverheadSystematics | None) -> float:
+    """RMS residual (m) of the LED layout fitted to the pattern's corners as the camera would show them tilted by
+    :data:`TILT_BOUND_SIGMAS` x the systematics' tilt about either floor axis (the worse), after its calibration
+    absorbed what its workflow lets it (:func:`uncertainty.overhead_errors.refitted`; a camera calibrated on a
+    stand keeps its tilt): a robot under such a camera does not look like its layout by this much, which the
+    rectangle check must allow. 0 without a two-level calibration or a tilt."""
+    if systematics is None or systematics.tilt <= 0.0 or calib.errors is None:
+        return 0.0
+    amount = TILT_BOUND_SIGMAS * systematics.tilt
+    world = np.column_stack([calib.camera_floor_to_world(pattern.xy), np.full(len(pattern.xy), height)])
+    worst = 0.0
+    for mode, tilt in (("tilt_x", (amount, 0.0)), ("tilt_y", (0.0, amount))):
+        seen = calib.project_world(untilt(world, calib.position, tilt))
+        if not np.all(np.isfinite(seen)):
+            continue
+        fitted = refitted(calib, calib.errors, mode, amount)
+        xy = fitted.to_camera_floor(fitted.correct(seen), height)
+        worst = max(worst, float(_label_hypotheses(xy, leds_xy)[2].min()))
+    return worst
+
+
 def _floor_per_raw_px(calib: OverheadCalibration, uv_raw: np.ndarray, height: float) -> float:
     """RMS over the points ``uv_raw`` of how far (m) a raw pixel of radial error moves a point on the plane at
     ``height``: ``(H - h) theta'(r) / cos^2 theta(r)`` (the floor radius is ``(H - h) tan theta``)."""
@@ -1091,7 +1119,8 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     # a rectangle whose corners the LED layout does not fit is not a robot (noise holds loose ones)
     hypotheses = [_label_hypotheses(p.xy, leds[:, :2]) for p in search.patterns]
     fit_rms = np.array([float(h[2].min()) for h in hypotheses])
-    limit = np.array([max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height))
+    limit = np.array([max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height),
+                          TILT_MARGIN * _tilt_residual_m(calib, p, leds[:, :2], height, systematics))
                       for p in search.patterns])
     diag["rectangle_fit_rms_m"] = np.round(fit_rms, 6).tolist()
     robots = [p for p, ok in zip(search.patterns, fit_rms <= limit, strict=True) if ok]
