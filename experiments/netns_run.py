@@ -129,9 +129,11 @@ def unavailable() -> str | None:
 
 def netem_unavailable() -> str | None:
     """Why ``tc netem`` cannot be used here (None when it can; checked inside a namespace of its own)."""
-    why = unavailable()
-    if why is not None:
-        return why
+    return unavailable() or _netem_missing()
+
+
+def _netem_missing() -> str | None:
+    """Why ``tc netem`` is missing on a machine that allows namespaces (None when it is there)."""
     if shutil.which("tc") is None:
         return "the tc command (iproute2) is not installed"
     probe = f"vp{os.getpid()}netem"
@@ -250,11 +252,13 @@ def run_netns(scenario: Scenario, scenario_file: str | None, negotiations: int, 
               bid_window_s: float = 0.3) -> dict[str, Any]:
     """Run ``negotiations`` positioning negotiations (split over two robots) between agent processes in network
     namespaces with ``netem`` on every interface (module docstring), and return what they printed, checked."""
-    why = unavailable() if not netem.active else netem_unavailable()
+    why = unavailable()
     if why is not None:
-        raise NetnsError(f"the netns experiment cannot run here: {why}"
-                           + ("; --loss 0 --delay-ms 0 --jitter-ms 0 --duplicate 0 --reorder 0 runs it without "
-                              "faults" if netem.active and unavailable() is None else ""))
+        raise NetnsError(f"the netns experiment cannot run here: {why}")
+    why = _netem_missing() if netem.active else None
+    if why is not None:
+        raise NetnsError(f"the netns experiment cannot run here: {why}; --loss 0 --delay-ms 0 --jitter-ms 0 "
+                         "--duplicate 0 --reorder 0 runs it without faults")
     if len(scenario.cameras) < 2 or len(scenario.robots) < 2:
         raise ValueError(f"scenario {scenario.name!r}: the netns experiment needs two overhead cameras and two "
                          "robots")
@@ -295,9 +299,7 @@ def run_netns(scenario: Scenario, scenario_file: str | None, negotiations: int, 
         for ra in ras:
             ra.proc.wait(timeout=max(deadline - time.monotonic(), 1.0))
         wall = time.time() - t0
-        for a in agents:
-            a.stop()
-        return _summary(agents, negotiations, netem, ns, wall)
+    return _summary(agents, negotiations, netem, ns, wall)             # the agents stopped, their events read
 
 
 def _summary(agents: list[_Agent], negotiations: int, netem: Netem, ns: Namespaces, wall_s: float
@@ -323,9 +325,11 @@ def _summary(agents: list[_Agent], negotiations: int, netem: Netem, ns: Namespac
             att.get("awarded") == o["contractor"] and o["contractor"] in awards.get(str(att["conv"]), [])
             for att in o.get("attempts", []))
 
+    bad = set(multiple)
+
     def correct(o: dict[str, Any]) -> bool:
         convs = {str(att["conv"]) for att in o.get("attempts", [])}
-        return (from_awarded(o) if o["ok"] else bool(o.get("reason"))) and not convs & set(multiple)
+        return (from_awarded(o) if o["ok"] else bool(o.get("reason"))) and not convs & bad
 
     lat = np.array([o["latency_s"] for o in outcomes], dtype=float) * 1e3
     return {

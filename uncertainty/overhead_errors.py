@@ -58,6 +58,7 @@ __all__ = [
     "correct_with",
     "frame_cov",
     "predict_fix",
+    "radial_sd",
     "refitted",
 ]
 
@@ -311,6 +312,7 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
         queued.append((name, diffs.add(plus, minus, step)))
 
     variances: dict[str, _F] = {}
+    world = led_world(P0, L)
     if errors is not None:
         S = np.asarray(errors.parameter_cov, dtype=float)
         if S.shape != (p0.size, p0.size):
@@ -322,7 +324,6 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
             e[k] = step
             queue("calibration", (raw, p0 + e), (raw, p0 - e), step)
         pos = calib.position
-        world = led_world(P0, L)
         for name, sigma in (("tilt_x", systematics.tilt), ("tilt_y", systematics.tilt),
                             ("height", systematics.height_m)):
             if sigma <= 0.0 or name not in errors.modes:
@@ -341,7 +342,6 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
             variances[name] = np.array([sigma * sigma * variance_factor])
     if systematics.led_position_m > 0.0:
         step = 1e-5
-        world = led_world(P0, L)
         c, s = np.cos(P0[:, 2]), np.sin(P0[:, 2])
         axes = (np.stack([c, s, 0 * c], -1), np.stack([-s, c, 0 * c], -1))   # the robot's x and y in the world
         shifted = []
@@ -365,7 +365,10 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
         variances["centroid"] = np.full(8, systematics.centroid_px ** 2)
     if noise.radial_correlation != 0.0:
         step = 1e-3
-        for e in _radial_steps(calib, noise, raw, usable, step):
+        sd = radial_sd(calib.center, noise, raw, usable)
+        for i in range(4):
+            e = np.zeros_like(raw)
+            e[:, i] = step * sd[:, i]
             queue("radial", (raw + e,), (raw - e,), step)
     derivative = diffs.run()
     columns: dict[str, list[_F]] = {}
@@ -399,21 +402,16 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
                          area, sources)
 
 
-def _radial_steps(calib: Any, noise: FrameNoise, raw: _F, usable: NDArray[np.bool_], step: float) -> list[_F]:
-    """For each LED i, the pixel change (n, 4, 2) that moves it outward by ``step`` times its radial standard
-    deviation (:class:`FrameNoise`; raw px), 0 for LEDs the fix does not use: the directions of the cross terms
-    of the LEDs' correlated radial errors."""
-    d = raw - np.asarray(calib.center, dtype=float)
+def radial_sd(center: ArrayLike, noise: FrameNoise, raw: _F, usable: NDArray[np.bool_]) -> _F:
+    """Each LED's radial standard deviation as an outward pixel vector (n, 4, 2) (:class:`FrameNoise`, raw px)
+    at raw pixels ``raw`` (n, 4, 2), 0 for LEDs the fix does not use (``usable`` (n, 4)): the directions and
+    sizes of the LEDs' correlated radial errors (``radial_correlation``)."""
+    d = raw - np.asarray(center, dtype=float)
     r = np.hypot(d[..., 0], d[..., 1])
     with np.errstate(invalid="ignore", divide="ignore"):
         unit = np.where(r[..., None] > 1e-9, d / np.maximum(r, 1e-12)[..., None], 0.0)
     p_r, _ = noise.raw_variances(r)
-    steps = []
-    for i in range(raw.shape[1]):
-        e = np.zeros_like(raw)
-        e[:, i] = step * np.sqrt(p_r[:, i])[:, None] * unit[:, i] * usable[:, i, None]
-        steps.append(e)
-    return steps
+    return np.sqrt(p_r)[..., None] * unit * usable[..., None]
 
 
 class _Differences:

@@ -33,7 +33,7 @@ from sim.fix_models import LandmarkFixModel
 from sim.scenario import load_scenario
 from uncertainty.ellipse import area95
 from uncertainty.overhead import FastCalibration, chain_estimate, diagonal_alphas, led_pixels
-from uncertainty.overhead_errors import correct_with, frame_cov
+from uncertainty.overhead_errors import correct_with, frame_cov, radial_sd
 from uncertainty.sheet import edge_fractions, estimate_pose, project_sheet
 from uncertainty.sheet_errors import EdgeNoise
 from uncertainty.unscented import unscented_transform
@@ -59,18 +59,13 @@ def _overhead_chain(calib: OverheadCalibration, pose: _F, leds: Any, visible: ND
     d = raw[0] - np.array([cu, cv])
     r = np.hypot(d[:, 0], d[:, 1])
     p_r, p_t = calib.frame_noise.raw_variances(r)
-    cov = np.zeros((8, 8))
-    radial = d / np.maximum(r, 1e-9)[:, None]
+    # the LEDs' shared radial error between the used LEDs (off the diagonal blocks), then each LED's own
+    sd = radial_sd(calib.center, calib.frame_noise, raw, usable)[0].ravel()
+    cov = calib.frame_noise.radial_correlation * np.outer(sd, sd)
     for i in range(4):
-        n = radial[i]
+        n = d[i] / max(r[i], 1e-9)
         R = np.column_stack([n, [-n[1], n[0]]])
         cov[2 * i:2 * i + 2, 2 * i:2 * i + 2] = R @ np.diag([max(p_r[i], 1e-8), max(p_t[i], 1e-8)]) @ R.T
-    rho = calib.frame_noise.radial_correlation          # the LEDs' shared radial error, between used LEDs
-    for i in range(4):
-        for j in range(4):
-            if i != j and usable[0, i] and usable[0, j]:
-                cov[2 * i:2 * i + 2, 2 * j:2 * j + 2] = rho * math.sqrt(p_r[i] * p_r[j]) * np.outer(radial[i],
-                                                                                                    radial[j])
     s = fast.scale(float(leds.height))
     alphas = diagonal_alphas(L)
 

@@ -1119,9 +1119,11 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     # a rectangle whose corners the LED layout does not fit is not a robot (noise holds loose ones)
     hypotheses = [_label_hypotheses(p.xy, leds[:, :2]) for p in search.patterns]
     fit_rms = np.array([float(h[2].min()) for h in hypotheses])
-    limit = np.array([max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height),
-                          TILT_MARGIN * _tilt_residual_m(calib, p, leds[:, :2], height, systematics))
+    limit = np.array([max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height))
                       for p in search.patterns])
+    for k in np.flatnonzero(fit_rms > limit):            # beyond the plain limit: what a mount tilt may leave
+        limit[k] = max(limit[k], TILT_MARGIN * _tilt_residual_m(calib, search.patterns[k], leds[:, :2], height,
+                                                                systematics))
     diag["rectangle_fit_rms_m"] = np.round(fit_rms, 6).tolist()
     robots = [p for p, ok in zip(search.patterns, fit_rms <= limit, strict=True) if ok]
     fitted = {id(p): h for p, h in zip(search.patterns, hypotheses, strict=True)}
