@@ -41,8 +41,9 @@ from experiments.bench_onboard import POSES as ONBOARD_POSES
 from experiments.bench_onboard import bench_onboard
 from experiments.placement import footprint, pose_off_axis
 from experiments.progress import progress
-from experiments.render_cmd import ensure_parent, json_bytes, write_files_atomically
+from experiments.render_cmd import ensure_parent, json_bytes
 from sim.scenario import OverheadCamera, Scenario, load_scenario
+from vision.atomic import write_files_atomically
 
 __all__ = ["GOALS", "OFF_AXIS_DEG", "ROI_SIZE", "add_parser", "bench_command", "bench_render", "machine_info"]
 

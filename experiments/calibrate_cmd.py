@@ -47,9 +47,10 @@ import numpy as np
 
 from experiments import calibrate_onboard
 from experiments.calibrate_frames import FRAME_PAIRS, FRAME_POSES, measure_frame_noise
-from experiments.render_cmd import check_seed, ensure_parent, write_files_atomically
+from experiments.render_cmd import check_seed, ensure_parent
 from sim.scenario import OverheadCamera, Scenario, load_scenario
 from uncertainty.overhead_errors import WORKFLOWS
+from vision.atomic import write_files_atomically
 from vision.overhead import calibrate as cal
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 

@@ -16,14 +16,12 @@ created. The command prints one line naming what it wrote. Bad ids, resolutions 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
-from experiments.render_cmd import encode_png, ensure_parent, write_files_atomically
+from experiments.render_cmd import encode_png, ensure_parent
+from vision.atomic import staged_file, write_files_atomically
 
 __all__ = ["MAX_PX_PER_MM", "add_parser", "image_command", "print_command"]
 
@@ -41,7 +39,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
     pr = actions.add_parser(
         "print", help="write print-ready A4 pages (PDF), one landmark per page, at true scale",
-        description="Write one vector A4 page per landmark at true scale (print at 100 %%, 'actual size'); the "
+        description="Write one vector A4 page per landmark at true scale (print at 100 %, 'actual size'); the "
                     "id is printed small below the frame.")
     pr.add_argument("--ids", required=True, metavar="SPEC",
                     help="landmark ids: ids and inclusive ranges, comma-separated, e.g. 0-9 or 0-9,12,200-203 "
@@ -71,27 +69,14 @@ def _out_path(out: str, suffix: str, option: str = "--out") -> Path:
     return path
 
 
-def _file_mode() -> int:
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
 def print_command(args: argparse.Namespace) -> int:
     """Handler of ``landmarks print``: writes the PDF atomically; returns 0."""
     from vision.landmark.generator import landmark_pdf, parse_ids
 
     ids = parse_ids(args.ids)                      # ValueError naming the bad item
     out = _out_path(args.out, ".pdf")
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with staged_file(out) as tmp:
         pages = landmark_pdf(ids, tmp)
-        os.chmod(tmp, _file_mode())
-        os.replace(tmp, out)
-    finally:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
     print(f"wrote {out} ({pages} A4 page{'s' if pages != 1 else ''}: ids {args.ids.strip()}; print at 100 %)")
     return 0
 

@@ -36,8 +36,9 @@ from agents.experiments import FaultRun, Fig9Config, Fig10Config, run_faults, ru
 from agents.faults import FaultConfig
 from agents.world import SceneRenderer
 from experiments.netns_run import Netem, run_netns, scenario_path
-from experiments.render_cmd import json_bytes, write_files_atomically
+from experiments.render_cmd import json_bytes
 from sim.scenario import load_scenario
+from vision.atomic import write_files_atomically
 
 __all__ = ["EXPERIMENTS", "add_parser", "run"]
 

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.render_cmd import ensure_parent, json_bytes, write_files_atomically
+from experiments.render_cmd import ensure_parent, json_bytes
 from planning.actions import ActionTable, landmark_table, overhead_table, providers, with_combinations
 from planning.graph import ActionGraph, build_action_graph
 from planning.path import FreeSpace, find_path
@@ -56,6 +56,7 @@ from sim.occlusion import led_visibility
 from sim.scenario import Scenario, load_scenario
 from sim.scenario.model import Robot
 from uncertainty.landmark import CameraMount
+from vision.atomic import write_files_atomically
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 
 __all__ = ["C0_SIGMA", "METHODS", "PlanningProblem", "add_parser", "plan_command", "planning_problem",

@@ -26,11 +26,9 @@ written atomically (a temporary file in the same folder, then ``os.replace``), i
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -40,6 +38,7 @@ import numpy as np
 
 from sim.scenario import Landmark, Scenario, load_scenario
 from sim.sensor import CleanFrame, Window, apply_sensor
+from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 
 if TYPE_CHECKING:   # sim.render imports PyBullet: only load it when a frame is rendered
@@ -209,38 +208,6 @@ def json_bytes(record: dict[str, Any]) -> bytes:
     """Pretty, strict JSON bytes (UTF-8, trailing newline); NaN / inf become null (e.g. the corners of a
     landmark behind the camera)."""
     return (json.dumps(jsonable(record), indent=2, allow_nan=False) + "\n").encode("utf-8")
-
-
-def _file_mode() -> int:
-    """Permissions of a newly created file under the current umask (mkstemp would give 0600)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    return 0o666 & ~umask
-
-
-def write_files_atomically(files: Sequence[tuple[Path, bytes]]) -> None:
-    """Write every (path, data) atomically, in order: all are staged as temporary files in their target
-    folders first, then each is moved into place with ``os.replace``. A failure while staging leaves
-    every existing file untouched; temporary files are removed on failure."""
-    staged: list[tuple[str, Path]] = []
-    mode = _file_mode()
-    try:
-        for path, data in files:
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-            staged.append((tmp, path))
-            os.fchmod(fd, mode)
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-        while staged:
-            tmp, path = staged[0]
-            os.replace(tmp, path)
-            staged.pop(0)
-    finally:
-        for tmp, _ in staged:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
 
 
 def _pose_list(pose: np.ndarray) -> list[float]:

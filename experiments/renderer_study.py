@@ -63,7 +63,7 @@ import numpy as np
 from experiments.campaign import landmark_trials, overhead_trials
 from experiments.landmark_eval import onboard_detector
 from experiments.progress import progress
-from experiments.render_cmd import ensure_parent, json_bytes, write_files_atomically
+from experiments.render_cmd import ensure_parent, json_bytes
 from experiments.render_fidelity import (
     EDGES,
     clean_effects,
@@ -85,6 +85,7 @@ from sim.render import GREY_WEIGHTS, Layers
 from sim.scenario import Scenario, load_scenario
 from sim.sensor import CleanFrame, Window, apply_sensor, sense_pair
 from sim.testbed import LED_MARGIN_PX, Testbed, onboard_intrinsics
+from vision.atomic import write_files_atomically
 from vision.overhead.calibration import default_calibration
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 

@@ -12,9 +12,7 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
 import re
-import tempfile
 import tomllib
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -24,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 
 __all__ = ["Figure", "Report", "Section", "Table", "vispos_version"]
@@ -93,17 +92,6 @@ def _png_size(path: Path) -> tuple[int, int] | None:
     if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n":
         return None
     return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 CSS = """body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;margin:2em auto;
@@ -186,7 +174,7 @@ class Report:
         """Write ``report.html`` and ``report.json`` into ``out_dir`` (created); returns the HTML path."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        _write_atomic(out / "report.json", json.dumps(self.to_dict(out), indent=2) + "\n")
         path = out / "report.html"
-        _write_atomic(path, self.to_html())
+        record = json.dumps(self.to_dict(out), indent=2) + "\n"
+        write_files_atomically([(out / "report.json", record.encode("utf-8")), (path, self.to_html().encode("utf-8"))])
         return path

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +13,7 @@ import pytest
 
 from experiments import cli, progress, render_cmd
 from sim.scenario import default_scenario_path
+from vision.atomic import write_files_atomically
 
 OVERHEAD_KEYS = {"camera", "robot", "robot_pose", "image_size", "leds", "seed", "leds_state", "roi", "supersample",
                  "scenario", "lens", "true_lens"}
@@ -179,7 +182,7 @@ def test_atomic_write_keeps_old_files_on_failure(tmp_path: Path) -> None:
     old = tmp_path / "a.json"
     old.write_text("old")
     with pytest.raises(OSError):
-        render_cmd.write_files_atomically([(old, b"new"), (tmp_path / "missing" / "b.json", b"x")])
+        write_files_atomically([(old, b"new"), (tmp_path / "missing" / "b.json", b"x")])
     assert old.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
 
@@ -224,3 +227,21 @@ def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[
             ("on-board frame at supersample 2 / 1", frames["former"] / frames["plain"], 3.7),
             ("landmark trial former / scenario settings", trials["former"] / trials["scenario"], 1.12)):
         assert measured / 3 < ratio < 3 * measured, f"{name}: {ratio:.2f}, measured {measured}"
+
+
+def test_help_texts_print_no_format_escapes() -> None:
+    """argparse %-formats help strings but not descriptions: a "%%" meant as "%" in a description shows up
+    doubled. Every command's and subcommand's help, as the user sees it."""
+    def walk(parser: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
+        yield parser
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in action.choices.values():
+                    yield from walk(sub)
+
+    parsers = list(walk(cli.build_parser()))
+    assert len(parsers) > 20
+    for parser in parsers:
+        assert "%%" not in parser.format_help(), parser.prog
+    landmarks_print = next(p for p in parsers if p.prog.endswith("landmarks print"))
+    assert "print at 100 %" in " ".join(landmarks_print.format_help().split())

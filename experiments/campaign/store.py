@@ -27,8 +27,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from experiments.render_cmd import json_bytes, write_files_atomically
+from experiments.render_cmd import json_bytes
 from uncertainty.se2 import wrap_angle
+from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 
 __all__ = ["FINAL_FILES", "MANIFEST", "SIGNIFICANT_DIGITS", "SUMMARY", "TRIALS", "CampaignStore", "dumps",

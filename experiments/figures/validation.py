@@ -18,8 +18,6 @@ describe the errors of the real pipelines, at the frame, systematic and total le
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -34,6 +32,7 @@ from experiments.figures.layout import draw_layout
 from experiments.report import Figure, Section, Table
 from experiments.scenario_cmd import read_scenario
 from uncertainty.ellipse import ellipse, ellipse_points
+from vision.atomic import staged_file
 
 if TYPE_CHECKING:
     from experiments.reproduce_cmd import Context
@@ -52,15 +51,9 @@ installation calibrates the overhead cameras it uses (~40 s each here)."""
 
 def _save(fig: MplFigure, path: Path) -> Path:
     """Write the PNG atomically (temporary file + rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=DPI)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with staged_file(path) as tmp:
+            fig.savefig(tmp, dpi=DPI, format="png")
     finally:
         plt.close(fig)
     return path

@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import importlib.resources
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from uncertainty.overhead_errors import CalibrationErrors, FrameNoise
+from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 
 FORMAT = "vispos-overhead-calibration"
@@ -254,14 +253,7 @@ class OverheadCalibration:
         """Write atomically as JSON."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write(self.to_json())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_files_atomically([(path, self.to_json().encode("utf-8"))])
         return path
 
     @classmethod
