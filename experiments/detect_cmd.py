@@ -13,7 +13,9 @@ prints one JSON object (a stable interface; SI units, angles in rad, pixels of t
   timings in ms, ...);
 - context: ``camera``, ``robot``, ``calibration`` (its source), ``prior``, ``roi``, ``images``.
 
-A detection that fails for an ordinary reason is a result (``ok`` false, exit 0). Errors -- unreadable image
+Exit status: 0 when the robot was located (``ok`` true); 1 when the detection failed for an ordinary reason
+(``ok`` false: the JSON is printed all the same, with its ``reason``), so a script can test the status as it
+would for ``grep`` or ``vispos plan``; 2 on an error. Errors -- unreadable image
 files, images that are not 8-bit grey or BGR, ON and OFF of different sizes, a size that is neither the
 calibration's image size nor the --roi size, a missing or malformed calibration -- print ``error: ...`` and exit 2.
 
@@ -48,7 +50,9 @@ def detect_group(subparsers: Any) -> Any:
     if group is None:
         detect = subparsers.add_parser(
             "detect", help="run a detection pipeline on image files (JSON)",
-            description="Run one of the paper's image pipelines on image files and print the result as JSON.")
+            description="Run one of the paper's image pipelines on image files and print the result as JSON. "
+                        "Exit status 0: found (ok true); 1: an ordinary failure (ok false, the JSON says why); "
+                        "2: bad input.")
         group = detect.add_subparsers(dest="detect_command", required=True, metavar="DETECTOR")
         setattr(subparsers, _GROUP_ATTR, group)
     return group
@@ -168,4 +172,4 @@ def detect_leds_command(args: argparse.Namespace) -> int:
         "images": {"on": str(args.on), "off": str(args.off)},
     })
     sys.stdout.write(json_bytes(record).decode("utf-8"))
-    return 0
+    return 0 if result.ok else 1

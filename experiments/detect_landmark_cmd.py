@@ -21,7 +21,8 @@ image pixels with u right, v down, pixel centres at integers):
 - ``rejected`` (candidates that failed and why), ``timings_ms``; context: ``image``, ``image_size``,
   ``robot``, ``scenario``, ``camera`` (the intrinsics and mount used), ``estimator``, ``sigma_px``.
 
-An ordinary failure (nothing found, an unreadable code) is a result (``ok`` false, exit 0). Errors -- a
+An ordinary failure (nothing found, an unreadable code) is a result (``ok`` false, the JSON printed all the
+same) with exit status 1; a frame in which at least one landmark was located exits 0. Errors -- a
 missing or undecodable file, an image that is not 8-bit colour, an image whose size is not the camera's --
 print ``error: ...`` and exit 2.
 """
@@ -123,4 +124,4 @@ def detect_landmark_command(args: argparse.Namespace) -> int:
         "estimator": args.estimator, "sigma_px": float(args.sigma_px),
     })
     sys.stdout.write(json_bytes(record).decode("utf-8"))
-    return 0
+    return 0 if result.ok else 1

@@ -461,6 +461,11 @@ def test_cli_detect_landmark(frames: dict, tmp_path: Path, capsys: pytest.Captur
 
 
 def test_cli_detect_landmark_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    empty = tmp_path / "empty.png"                     # a valid frame without a landmark: a result, exit 1
+    cv2.imwrite(str(empty), np.full((480, 640, 3), 128, np.uint8))
+    assert cli.main(["detect", "landmark", str(empty)]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["ok"] is False and out["reason"] and out["detections"] == []
     grey = tmp_path / "grey.png"
     cv2.imwrite(str(grey), np.full((480, 640), 128, np.uint8))
     assert cli.main(["detect", "landmark", str(grey)]) == 2

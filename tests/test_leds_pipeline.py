@@ -350,7 +350,7 @@ def test_cli_detect_leds(pose_pair, calib, layout, prior, tmp_path: Path, capsys
                      "--roi", *(str(v) for v in roi), *prior_args]) == 0
     cropped = json.loads(capsys.readouterr().out)
     assert cropped["ok"] and np.allclose(cropped["pose"], record["pose"], atol=1e-6) and cropped["roi"] == list(roi)
-    assert cli.main(args) == 0                                                  # no prior: ambiguous, not an error
+    assert cli.main(args) == 1                                   # no prior: ambiguous, a result (exit 1), not an error
     record = json.loads(capsys.readouterr().out)
     assert record["ok"] is False and record["reason"] == "ambiguous" and record["pose"] is None
     cv2.imwrite(str(tmp_path / "small.png"), off[:240, :320])
