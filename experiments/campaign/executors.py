@@ -20,6 +20,7 @@ testbed lazily (:func:`experiments.campaign.runner.worker_state`).
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import logging
 import multiprocessing
 import os
@@ -56,17 +57,21 @@ def default_workers() -> int:
 
 
 def check_spec(spec: str, workers: int | None = None) -> None:
-    """Raise ValueError for an unknown executor spec, a malformed ``dask://HOST:PORT`` or ``workers`` < 1."""
+    """Raise ValueError for an unknown executor spec, a malformed ``dask://HOST:PORT``, a Dask spec without Dask's
+    ``distributed`` installed (the optional ``dask`` extra) or ``workers`` < 1."""
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
-    if spec in ("process", "dask-local", "serial"):
+    if spec in ("process", "serial"):
         return
-    if isinstance(spec, str) and spec.startswith(DASK_PREFIX):
+    if spec != "dask-local":
+        if not (isinstance(spec, str) and spec.startswith(DASK_PREFIX)):
+            raise ValueError(f"unknown executor {spec!r}; use one of {', '.join(EXECUTOR_SPECS)}")
         host, _, port = spec[len(DASK_PREFIX):].rpartition(":")
-        if host and port.isdigit():
-            return
-        raise ValueError(f"executor {spec!r}: a Dask scheduler is given as dask://HOST:PORT")
-    raise ValueError(f"unknown executor {spec!r}; use one of {', '.join(EXECUTOR_SPECS)}")
+        if not (host and port.isdigit()):
+            raise ValueError(f"executor {spec!r}: a Dask scheduler is given as dask://HOST:PORT")
+    if importlib.util.find_spec("distributed") is None:
+        raise ValueError(f"executor {spec!r} needs Dask's distributed package, which is not installed: "
+                         "pip install 'vispos[dask]' (the README's make targets install it)")
 
 
 @contextlib.contextmanager
