@@ -274,3 +274,20 @@ def test_bad_executor_specs_are_refused(tmp_path: Path, capsys: pytest.CaptureFi
     assert cli.main(["validate", "overhead", "--executor", "bogus", "--out", str(tmp_path)]) == 2
     assert "error: unknown executor 'bogus'" in capsys.readouterr().err
     assert not (tmp_path / "manifest.json").exists()
+
+
+def test_dask_specs_without_distributed_name_the_extra(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """Dask is an optional extra: without it a Dask spec is refused before anything is written, naming it."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a))
+    for spec in ("dask-local", "dask://127.0.0.1:8786"):
+        with pytest.raises(ValueError, match=r"vispos\[dask\]"), open_executor(spec, 2):
+            pass
+    with open_executor("serial") as ex:                  # the others do not need it
+        assert ex.submit(sum, [1, 2]).result() == 3
+    assert cli.main(["validate", "overhead", "--executor", "dask-local", "--out", str(tmp_path)]) == 2
+    assert "vispos[dask]" in capsys.readouterr().err
+    assert not (tmp_path / "manifest.json").exists()
