@@ -45,8 +45,8 @@ from agents.robot import RobotAgent, RobotConfig, step_record
 from agents.transport import RetryPolicy
 from agents.wire import DEV_KEY
 from agents.world import SceneRenderer
-from experiments.placement import footprint, is_free, sample_free_poses
 from planning.path import FreeSpace, find_path
+from sim.placement import footprint, is_free, sample_free_poses
 from sim.scenario.model import Scenario
 from uncertainty.ellipse import area95
 from uncertainty.gaussian import PoseEstimate

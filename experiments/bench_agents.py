@@ -39,6 +39,7 @@ from agents.perception import ModelLocator, PerceptionAgent, PerceptionConfig
 from agents.robot import RobotAgent
 from agents.transport import Endpoint, RetryPolicy
 from agents.wire import DEV_KEY
+from experiments.bench_common import check_json_target, machine_info, write_result
 from sim.scenario import Scenario
 from uncertainty.gaussian import PoseEstimate
 
@@ -171,7 +172,6 @@ def bench_agents(scenario: Scenario, rounds: int = 3, requests: int = 1000, nego
     if rounds < 1 or requests < 1 or negotiations < 1 or not load_duration_s > 0 or not 0.0 <= loss < 1.0:
         raise ValueError("bench agents: need --rounds, --requests, --negotiations >= 1, --load-duration > 0 and "
                          "--loss in [0, 1)")
-    from experiments.bench_cmd import machine_info
     from experiments.progress import progress
 
     parts: dict[str, list[dict[str, Any]]] = {"transport": [], "faults": [], "load": [], "recovery": []}
@@ -228,7 +228,6 @@ def add_agents_parser(actions: Any) -> None:
 
 
 def _command(args: argparse.Namespace) -> int:
-    from experiments.bench_cmd import check_json_target, write_result
     from sim.scenario import load_scenario
 
     check_json_target(args.json)

@@ -25,6 +25,7 @@ import time
 from concurrent.futures import Executor
 from typing import Any
 
+from experiments.bench_common import check_json_target, machine_info, write_result
 from experiments.campaign.executors import open_executor
 from experiments.campaign.runner import (
     CampaignSpec,
@@ -75,8 +76,6 @@ def _timed(ex: Executor, tasks: list[dict[str, Any]]) -> tuple[float, list[str]]
 def bench_campaign(scenario: str | None = None, sensor: str = "overhead", trials: int | None = None,
                    repeats: int = 3, seed: int = 0) -> dict[str, Any]:
     """Trials per second of a campaign on 1 and on 2 worker processes (module docstring)."""
-    from experiments.bench_cmd import machine_info
-
     module = sensor_module(sensor)
     total = DEFAULT_TRIALS[sensor] if trials is None else int(trials)
     per_pose = max(total // BENCH_POSES, 1)
@@ -140,8 +139,6 @@ def add_campaign_parser(actions: Any) -> None:
 
 
 def _command(args: argparse.Namespace) -> int:
-    from experiments.bench_cmd import check_json_target, write_result
-
     check_json_target(args.json)
     if args.trials is not None and args.trials < BENCH_POSES:
         raise ValueError(f"--trials must be >= {BENCH_POSES}, got {args.trials}")

@@ -23,29 +23,27 @@ meet the targets (full fish-eye <= 2.5 x raw, ROI >= 10 x faster than full). Tim
 from __future__ import annotations
 
 import argparse
-import math
-import os
-import platform
 import statistics
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib import metadata
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from experiments.bench_agents import add_agents_parser
+from experiments.bench_campaign import add_campaign_parser
+from experiments.bench_common import check_json_target, machine_info, robot_off_axis, write_result
+from experiments.bench_landmark import add_landmark_parser
 from experiments.bench_onboard import POSES as ONBOARD_POSES
 from experiments.bench_onboard import bench_onboard
-from experiments.placement import footprint, pose_off_axis
+from experiments.bench_overhead import add_overhead_parser
+from experiments.bench_planning_cmd import add_planning_parser
 from experiments.progress import progress
-from experiments.render_cmd import ensure_parent, json_bytes
 from sim.scenario import OverheadCamera, Scenario, load_scenario
-from vision.atomic import write_files_atomically
 
-__all__ = ["GOALS", "OFF_AXIS_DEG", "ROI_SIZE", "add_parser", "bench_command", "bench_render", "machine_info"]
+__all__ = ["GOALS", "OFF_AXIS_DEG", "ROI_SIZE", "add_parser", "bench_command", "bench_render"]
 
 OFF_AXIS_DEG = (0.0, 20.0, 40.0, 60.0)
 ROI_SIZE = 128
@@ -72,18 +70,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     render.add_argument("--json", metavar="F", default=None,
                         help="also write the results as JSON to F (parent folders are created)")
     render.set_defaults(func=bench_command)
-    from experiments.bench_campaign import add_campaign_parser
-    from experiments.bench_landmark import add_landmark_parser
-    from experiments.bench_overhead import add_overhead_parser
-
     add_overhead_parser(actions)
     add_campaign_parser(actions)
     add_landmark_parser(actions)
-    from experiments.bench_planning_cmd import add_planning_parser
-
     add_planning_parser(actions)
-    from experiments.bench_agents import add_agents_parser
-
     add_agents_parser(actions)
     return bench
 
@@ -97,28 +87,6 @@ class _Case:
 
 def _ms(samples: list[float]) -> float:
     return round(1e3 * statistics.median(samples), 3)
-
-
-def machine_info() -> dict[str, Any]:
-    """CPU count, Python and PyBullet versions and the platform, recorded beside every benchmark result."""
-    try:
-        pybullet_version = metadata.version("pybullet")
-    except metadata.PackageNotFoundError:
-        pybullet_version = "unknown"
-    return {"cpu_count": os.cpu_count(), "python": platform.python_version(), "pybullet": pybullet_version,
-            "platform": platform.platform()}
-
-
-def robot_off_axis(scenario: Scenario, fisheye: Any, robot: str, angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """A free robot pose whose centre (at LED height) is ``angle_deg`` off the camera's optical axis, clear of
-    the other robots' start poses, and the true image position of that centre."""
-    from sim.groundtruth import to_camera
-
-    spec = scenario.robot(robot)
-    others = [footprint(r, np.asarray(r.start)) for r in scenario.robots if r.name != robot]
-    pose = pose_off_axis(scenario, spec, fisheye.R_wc, fisheye.t_wc, math.radians(angle_deg), others=others)
-    point = np.array([pose[0], pose[1], spec.leds.height])
-    return pose, fisheye.projection.project(to_camera(point, fisheye.R_wc, fisheye.t_wc))
 
 
 def roi_around(uv: np.ndarray, resolution: tuple[int, int], size: int = ROI_SIZE) -> tuple[int, int, int, int]:
@@ -267,20 +235,6 @@ def format_table(result: dict[str, Any]) -> str:
               row("landmark trial, scenario settings", trial["scenario"]),
               row("landmark trial, former settings", trial["former"])]
     return "\n".join(lines)
-
-
-def check_json_target(json_path: str | None) -> None:
-    """Fail before a long benchmark if ``--json`` names a folder; create the parent folders."""
-    if json_path is not None:
-        if Path(json_path).is_dir():
-            raise ValueError(f"--json {json_path!r} is a folder; give a file name")
-        ensure_parent(Path(json_path))
-
-
-def write_result(result: dict[str, Any], json_path: str | None) -> None:
-    """Write a benchmark result atomically as JSON to ``json_path``, if given."""
-    if json_path is not None:
-        write_files_atomically([(Path(json_path), json_bytes(result))])
 
 
 def bench_command(args: argparse.Namespace) -> int:

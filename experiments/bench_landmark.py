@@ -31,6 +31,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from experiments.bench_common import check_json_target, write_result
 from experiments.landmark_eval import (
     ARUCO_DICT_NAME,
     ARUCO_WIDE_WINDOW,
@@ -192,7 +193,6 @@ def add_landmark_parser(actions: Any) -> None:
 
 
 def _command(args: argparse.Namespace) -> int:
-    from experiments.bench_cmd import check_json_target, write_result
     from sim.scenario import load_scenario
 
     if args.repeats < 1:

@@ -21,7 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from experiments.bench_cmd import robot_off_axis
+from experiments.bench_common import check_json_target, robot_off_axis, write_result
 from experiments.landmark_eval import aruco_detector
 from experiments.progress import progress
 from sim.scenario import Scenario
@@ -117,7 +117,6 @@ def add_overhead_parser(actions: Any) -> None:
 
 
 def _command(args: argparse.Namespace) -> int:
-    from experiments.bench_cmd import check_json_target, write_result
     from sim.scenario import load_scenario
 
     if args.repeats < 1:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from experiments.bench_cmd import check_json_target, machine_info, write_result
+from experiments.bench_common import check_json_target, machine_info, write_result
 
 __all__ = ["GOAL_PARETO_1000_MS", "add_planning_parser", "bench_planning_command", "parse_sizes"]
 

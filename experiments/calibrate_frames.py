@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from experiments.overhead_eval import observe_pair
-from experiments.placement import footprint, off_axis_angle, sample_free_poses
+from sim.placement import footprint, off_axis_angle, sample_free_poses
 from sim.scenario import Scenario
 from sim.testbed import Testbed
 from uncertainty.overhead_errors import FrameNoise

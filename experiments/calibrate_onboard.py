@@ -44,10 +44,10 @@ from scipy.optimize import minimize, nnls
 
 from experiments.campaign.runner import jitter_pose
 from experiments.landmark_eval import observe_onboard, onboard_detector, render_onboard, sample_poses
-from experiments.placement import footprint
 from experiments.progress import progress
 from experiments.render_cmd import check_seed
 from sim.fix_models import known_landmarks
+from sim.placement import footprint
 from sim.scenario import Scenario, load_scenario
 from sim.testbed import onboard_intrinsics
 from uncertainty.landmark import CameraMount

@@ -36,12 +36,12 @@ import contextlib
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from experiments.landmark_eval import onboard_detector
+from experiments.planning_problem import PlanningProblem
 from experiments.progress import progress
 from planning.graph import jsonable_aid
 from planning.search import PlanResult
@@ -55,10 +55,7 @@ from uncertainty.se2 import wrap_angle
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
-if TYPE_CHECKING:
-    from experiments.plan_cmd import PlanningProblem
-
-__all__ = ["LOOKAHEAD_M", "SUBSTEPS", "Execution", "Executor", "PlannedAction", "execute", "execute_and_report",
+__all__ = ["LOOKAHEAD_M", "SUBSTEPS", "Execution", "Executor", "PlannedAction", "execute",
            "planned_actions", "run_both",
            "wilson_interval"]
 
@@ -339,28 +336,6 @@ def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.Se
         for name, pose in homes.items():
             testbed.place(name, pose)
     return run.rec
-
-
-def execute_and_report(problem: PlanningProblem, result: PlanResult | SimpleResult, out: Path, seed: int) -> str:
-    """``vispos plan --execute``: execute the planned sequence (when ``result`` is a feasible plan) and the
-    simple strategy in one testbed, write ``execution.json``, ``fig14_plan.png`` and ``fig15_execution.png``
-    in ``out``; returns a one-line summary per run."""
-    from experiments.figures.planning import fig14, fig15
-    from experiments.plan_cmd import write_json
-
-    runs = run_both(problem, result, seed)
-    write_json(out / "execution.json", {"seed": seed, "cmax_cm2": problem.cmax_cm2,
-                                        "executions": {k: v.to_dict() for k, v in runs.items()}})
-    fig14(problem, result if isinstance(result, PlanResult) else None, runs.get("planned"), out / "fig14_plan.png")
-    fig15(runs, problem.cmax_cm2, out / "fig15_execution.png")
-    lines = []
-    for key, run in runs.items():
-        s = run.summary()
-        lines.append(f"executed {key}: cost {s['cost_s']:.2f} s, {s['actions']} actions ({s['failed_actions']} "
-                     f"failed), max area95 {s['max_area95_cm2']:.1f} cm^2, {s['samples_above_cmax']} samples above "
-                     f"C_max, truth inside 95 % ellipse at {100 * s['inside95_fraction']:.1f} % of {s['samples']} "
-                     f"samples, mean NEES {s['mean_nees']:.2f}")
-    return "\n".join(lines)
 
 
 def run_both(problem: PlanningProblem, result: PlanResult | SimpleResult | None, seed: int,

@@ -7,7 +7,7 @@ normal of a landmark of the scenario drawn at random (:func:`sample_poses`). The
 (the heading that puts the landmark centre on the optical axis, as :func:`uncertainty.landmark.facing_heading`
 turns it on the spot), turned further by a random ``delta`` uniform in +-8 deg so that the landmark is not
 always at the image centre; the robot centre is put where that heading puts the camera on the drawn point.
-A draw is kept when the robot's footprint is free (:func:`experiments.placement.is_free`, clear of the other
+A draw is kept when the robot's footprint is free (:func:`sim.placement.is_free`, clear of the other
 robots) and the lines of sight from the camera to the sheet's centre and both vertical edges miss every
 obstacle, interior wall and other robot (all are taller than the sheet's top); else it is drawn again. Each
 trial has its own sensor seed.
@@ -64,13 +64,13 @@ import cv2
 import numpy as np
 from matplotlib.path import Path as MplPath
 
-from experiments.placement import footprint, is_free
 from experiments.progress import progress
 from sim.bullet import pybullet as p
 from sim.fix_models import known_landmarks, sheet_models
 from sim.frames import onboard_pose
 from sim.groundtruth import seen_pixels
 from sim.landmarks import inner_frame_corners_px, sheet_points_world, sheet_visible_fraction
+from sim.placement import footprint, is_free
 from sim.scenario.model import Landmark, Robot, Scenario
 from sim.scenario.walls import wall_polygon
 from sim.sensor import CleanFrame, apply_sensor

@@ -15,9 +15,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from experiments.placement import footprint, off_axis_angle, sample_free_poses
 from experiments.progress import progress
 from sim.fisheye import FisheyeCamera
+from sim.placement import footprint, off_axis_angle, sample_free_poses
 from sim.scenario.model import Robot
 from sim.systematics import overhead_systematics
 from sim.testbed import OverheadPair, Testbed

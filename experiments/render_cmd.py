@@ -38,6 +38,7 @@ import numpy as np
 
 from sim.scenario import Landmark, Scenario, load_scenario
 from sim.sensor import CleanFrame, Window, apply_sensor
+from uncertainty.se2 import wrap_angle
 from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 
@@ -56,7 +57,6 @@ __all__ = [
     "json_bytes",
     "onboard_command",
     "overhead_command",
-    "wrap_angle",
     "write_files_atomically",
 ]
 
@@ -115,12 +115,6 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 # ------------------------------------------------------------------------------------------ checks
-def wrap_angle(theta: float) -> float:
-    """``theta`` wrapped to (-pi, pi]."""
-    t = math.remainder(float(theta), 2.0 * math.pi)
-    return t + 2.0 * math.pi if t <= -math.pi else t
-
-
 def check_pose(scenario: Scenario, pose: Sequence[float]) -> np.ndarray:
     """A robot pose [x, y, theta] strictly inside the room, theta wrapped; ValueError otherwise."""
     x, y, theta = (float(v) for v in pose)
@@ -130,7 +124,7 @@ def check_pose(scenario: Scenario, pose: Sequence[float]) -> np.ndarray:
     if not (0.0 < x < sx and 0.0 < y < sy):
         raise ValueError(f"robot pose ({x:g}, {y:g}) is outside the room [0, {sx:g}] x [0, {sy:g}] m of "
                          f"scenario {scenario.name!r}")
-    return np.array([x, y, wrap_angle(theta)])
+    return np.array([x, y, float(wrap_angle(theta))])
 
 
 def check_roi(roi: Sequence[int] | None, resolution: tuple[int, int], camera: str) -> tuple[int, int, int, int] | None:

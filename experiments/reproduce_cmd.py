@@ -18,9 +18,7 @@ import argparse
 import sys
 import time
 import traceback
-import zlib
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +27,7 @@ import numpy as np
 
 from experiments.figures.agents import agents_section
 from experiments.figures.calibration import calibration_section
+from experiments.figures.context import Context, SectionBuilder
 from experiments.figures.landmark import landmark_section
 from experiments.figures.overhead import overhead_section
 from experiments.figures.planning import planning_section
@@ -37,41 +36,16 @@ from experiments.figures.views import views_section
 from experiments.progress import progress
 from experiments.report import Report, Section
 from experiments.scenario_cmd import read_scenario
-from sim.scenario import Scenario
 from sim.testbed import Testbed
 
 matplotlib.use("Agg")
 
-__all__ = ["DEFAULT_OUT", "DEFAULT_SEED", "SECTIONS", "Context", "SectionBuilder", "add_parser", "run"]
+__all__ = ["DEFAULT_OUT", "DEFAULT_SEED", "SECTIONS", "add_parser", "run"]
 
 DEFAULT_OUT = "out/reproduce"
 DEFAULT_SEED = 2004
 
 
-@dataclass
-class Context:
-    """What a section builder gets: the scenario, its testbed, the output folder, the quick flag and the
-    run's seed (derive generators with :meth:`rng`, so each section's draws do not depend on the others)."""
-
-    scenario: Scenario
-    testbed: Testbed
-    out_dir: Path
-    quick: bool
-    seed: np.random.SeedSequence
-
-    def rng(self, name: str) -> np.random.Generator:
-        """A generator for the stream ``name`` (same seed and name: same draws, whatever ran before)."""
-        child = np.random.SeedSequence(self.seed.entropy, spawn_key=(*self.seed.spawn_key, zlib.crc32(name.encode())))
-        return np.random.default_rng(child)
-
-    def path(self, relative: str) -> Path:
-        """The path of an output file under the report folder (its folders created)."""
-        path = self.out_dir / relative
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return path
-
-
-SectionBuilder = Callable[[Context], Section]
 SECTIONS: tuple[SectionBuilder, ...] = (views_section, calibration_section, overhead_section, landmark_section,
                                          planning_section, agents_section, validation_section)
 """The report's sections, in order; later capabilities append their builders."""

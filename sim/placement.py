@@ -1,6 +1,6 @@
 """Where a robot can stand: free poses of a scenario, and poses at a given angle off a camera's axis.
 
-Used by evaluations and figures to place robots in the testbed (it reads the scenario's geometry, never
+Used by the testbed's evaluations, figures and agent runs to place robots (it reads the scenario's geometry, never
 an image). A pose is free when the robot's footprint, grown by a margin, stays inside the room and
 clear of obstacles and interior walls.
 """

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from matplotlib.figure import Figure as MplFigure
 
-from experiments.figures.validation import _save
+from experiments.figures.campaign import _save
 from experiments.report import Report, Section
 from vision.atomic import file_mode, staged_file, write_files_atomically
 

@@ -272,7 +272,7 @@ class TestLinearisation:
 class TestFigures:
     def test_campaign_figures_written(self, landmark_model, tmp_path):
         from experiments.campaign.levels import level_summary
-        from experiments.figures.validation import campaign_figures, magnification
+        from experiments.figures.campaign import campaign_figures, magnification
 
         rng = np.random.default_rng(10)
         records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (1.0, 1.6)), 12,

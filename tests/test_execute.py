@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import chi2
 
 from experiments.execute import PlannedAction, _true_motion, execute, planned_actions, run_both
-from experiments.plan_cmd import planning_problem, run_method
+from experiments.planning_problem import planning_problem, run_method
 from planning.simple import SimplePolicy
 from sim.scenario import load_scenario
 from sim.testbed import Testbed as _Testbed

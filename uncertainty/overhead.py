@@ -628,10 +628,10 @@ def predict_covariance(
     ``poses`` (N, 3) world ``[x, y, theta]``; ``leds`` the robot's LED layout (its diagonals' mid-points
     must be the robot centre, eq. 3); ``visible`` (N, 4) bool, or anything broadcastable to it. The poses
     are evaluated in chunks of ``chunk`` (small enough to stay in cache), on ``workers`` threads (default
-    1: on the 2 shared cores here a second thread gained ~10 % when idle and lost when the other core was
-    busy); ``calib`` must be thread-safe for ``workers > 1`` (``OverheadCalibration`` and
-    :class:`FastCalibration` are). For maps of >= 1e6 poses wrap an ``OverheadCalibration`` in
-    :meth:`FastCalibration.from_calibration` (no Newton iterations nor binary searches per LED).
+    1: on a busy two-core machine a second thread gains little or loses); ``calib`` must be thread-safe for
+    ``workers > 1`` (``OverheadCalibration`` and :class:`FastCalibration` are). For maps of >= 1e6 poses wrap
+    an ``OverheadCalibration`` in :meth:`FastCalibration.from_calibration` (no Newton iterations nor binary
+    searches per LED).
 
     Returns a :class:`Prediction`.
     """

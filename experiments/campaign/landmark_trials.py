@@ -41,8 +41,8 @@ from experiments.landmark_eval import (
     sample_poses,
     target_result,
 )
-from experiments.placement import footprint
 from sim.fix_models import LandmarkFixModel, onboard_noise, onboard_response
+from sim.placement import footprint
 from sim.scenario.model import Scenario
 from sim.systematics import sheet_systematics
 from vision.landmark.layout import DEFAULT_LAYOUT

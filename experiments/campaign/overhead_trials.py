@@ -3,9 +3,9 @@ pipeline (paper 2.1, 3.2; ``docs/error-model.md``).
 
 Pose design. The M poses are split over the scenario's cameras (the first cameras get one more when M is not
 a multiple). For a camera with m poses, the angle of the robot centre (at LED height) off the camera's
-vertical (:func:`experiments.placement.off_axis_angle`) is stratified: pose k lies in the k-th of m equal bands
+vertical (:func:`sim.placement.off_axis_angle`) is stratified: pose k lies in the k-th of m equal bands
 of [0, edge], edge = the angle the calibrated field reaches (``calib.theta(calib.r_max)`` of the shipped
-calibration, 72.2 deg for the lab cameras), drawn with :func:`experiments.placement.sample_free_poses`
+calibration, 72.2 deg for the lab cameras), drawn with :func:`sim.placement.sample_free_poses`
 (uniform position and random heading, free, clear of the other robots at their start poses) until it falls in
 the band and the model predicts a fix there (at least 3 LEDs in the calibrated field and in sight of the camera,
 :func:`sim.occlusion.led_visibility`).
@@ -44,8 +44,8 @@ import numpy as np
 from experiments.campaign.runner import WorkerState, jitter_pose, trial_rng
 from experiments.campaign.store import make_record
 from experiments.overhead_eval import observe_pair
-from experiments.placement import footprint, off_axis_angle, sample_free_poses
 from sim.occlusion import led_visibility
+from sim.placement import footprint, off_axis_angle, sample_free_poses
 from sim.scenario.model import OverheadCamera, Robot, Scenario
 from sim.systematics import overhead_systematics
 from uncertainty.overhead import FastCalibration, predict_covariance

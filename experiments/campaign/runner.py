@@ -25,7 +25,7 @@ missing trials up to :data:`MAX_RESTARTS` times. At the end :func:`experiments.c
 (the two-level statistics against the reported and the predicted covariances), the paper's model's variance
 factors, accuracy by band (:mod:`experiments.campaign.accuracy`), the linearisation check
 (:mod:`experiments.campaign.linearisation`; and, asked, :func:`experiments.campaign.analysis.fit_primary`) and
-:func:`experiments.figures.validation.campaign_figures` run, and the sorted records and ``summary.json`` are
+:func:`experiments.figures.campaign.campaign_figures` run, and the sorted records and ``summary.json`` are
 written atomically.
 """
 
@@ -52,7 +52,7 @@ from experiments.campaign.executors import check_spec, default_workers, open_exe
 from experiments.campaign.levels import level_summary, variance_factors
 from experiments.campaign.linearisation import linearisation
 from experiments.campaign.store import CampaignStore, record_key
-from experiments.figures.validation import campaign_figures
+from experiments.figures.campaign import campaign_figures
 from experiments.progress import progress_enabled
 from sim.scenario import Scenario, default_scenario_path, loads_scenario
 from sim.scenario.installation import Installation, draw_installation, nominal_installation

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -14,13 +14,11 @@ from matplotlib.patches import Polygon
 
 from agents.experiments import Fig9Config, Fig10Config, run_fig9, run_fig10
 from agents.world import SceneRenderer
+from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
 from experiments.figures.overhead import section_calibration
 from experiments.report import Figure, Section, Table
 from uncertainty.ellipse import ellipse_points
-
-if TYPE_CHECKING:
-    from experiments.reproduce_cmd import Context
 
 __all__ = ["agents_section", "fig9_figure", "fig10_figure"]
 

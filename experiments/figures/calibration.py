@@ -13,7 +13,7 @@ can load them. With ``ctx.quick``: 4 tilt azimuths instead of 8 and no degree st
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import cv2
 import numpy as np
@@ -26,10 +26,8 @@ from experiments.calibrate_cmd import (
     figure_bytes,
     map_summary,
 )
+from experiments.figures.context import Context
 from experiments.report import Figure, Section, Table
-
-if TYPE_CHECKING:
-    from experiments.reproduce_cmd import Context
 
 __all__ = ["QUICK_AZIMUTHS", "calibration_section"]
 

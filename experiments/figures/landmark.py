@@ -5,12 +5,13 @@ poses with an ArUco marker in the landmark's place."""
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
 
+from experiments.figures.context import Context
 from experiments.landmark_eval import (
     ARUCO_DICT_NAME,
     COMPARISON_COLUMNS,
@@ -31,9 +32,6 @@ from experiments.landmark_eval import (
 from experiments.report import Figure, Section, Table
 from uncertainty.landmark import REASONS, CameraMount, facing_heading, predict_covariance
 from vision.landmark.layout import DEFAULT_LAYOUT
-
-if TYPE_CHECKING:
-    from experiments.reproduce_cmd import Context
 
 POSES = 200
 POSES_QUICK = 30

@@ -12,7 +12,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.patches import Circle, Polygon, Rectangle
 
-from experiments.placement import footprint
+from sim.placement import footprint
 from sim.scenario.model import OverheadCamera, Scenario
 
 CAMERA_COLOURS = ("#2f6fc0", "#1b9e77", "#d95f02", "#7570b3", "#e7298a")

@@ -4,20 +4,18 @@ and the accuracy of the real pipeline on rendered frames."""
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
 
+from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
 from experiments.overhead_eval import ACCURACY_COLUMNS, accuracy_rows, random_poses, run_trials
 from experiments.report import Figure, Section, Table
 from uncertainty.overhead import FastCalibration, predict_covariance
 from vision.overhead.calibration import OverheadCalibration, default_calibration
-
-if TYPE_CHECKING:
-    from experiments.reproduce_cmd import Context
 
 POSES = 200
 POSES_QUICK = 30

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -13,15 +13,13 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon
 
 from experiments.execute import Execution, run_both
+from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
-from experiments.plan_cmd import METHODS, PlanningProblem, planning_problem, run_method
+from experiments.planning_problem import METHODS, PlanningProblem, planning_problem, run_method
 from experiments.report import Figure, Section, Table
 from planning.search import PlanResult
 from planning.simple import SimpleResult
 from uncertainty.ellipse import ellipse_points
-
-if TYPE_CHECKING:
-    from experiments.reproduce_cmd import Context
 
 __all__ = ["ELLIPSE_MAGNIFICATION", "TYPE_COLOURS", "fig14", "fig15", "planning_section"]
 

@@ -11,23 +11,21 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import cv2
 import numpy as np
 from matplotlib.figure import Figure as MplFigure
 
+from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
-from experiments.placement import footprint, is_free
 from experiments.progress import progress
 from experiments.report import Figure, Section, Table
 from sim.fisheye import FisheyeCamera
 from sim.groundtruth import LedTruth, QuadTruth
+from sim.placement import footprint, is_free
 from sim.scenario.model import Robot
 from sim.testbed import OverheadPair
-
-if TYPE_CHECKING:
-    from experiments.reproduce_cmd import Context
 
 __all__ = ["LED_ANGLES_DEG", "LED_ANGLES_QUICK_DEG", "LED_PIXELS_COLUMN", "views_section"]
 

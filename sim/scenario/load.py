@@ -52,6 +52,7 @@ from sim.scenario.model import (
     Wall,
 )
 from sim.scenario.walls import WallFace, face_of, nearest_face, wall_polygon
+from uncertainty.se2 import wrap_angle
 from uncertainty.truncated import TRUNCATION_SIGMA
 from vision.lens import RadialLens
 
@@ -192,14 +193,8 @@ def _check_vec(src: str, path: str, value: Any, n: int, **bounds: Any) -> tuple:
     return tuple(_check_number(src, f"{path}[{i}]", v, **bounds) for i, v in enumerate(value))
 
 
-def _wrap(angle: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    a = math.remainder(angle, 2.0 * math.pi)
-    return math.pi if a <= -math.pi else a
-
-
 def _rad(deg: float) -> float:
-    return _wrap(math.radians(deg))
+    return float(wrap_angle(math.radians(deg)))
 
 
 def _mm(values: Iterable[float]) -> tuple[float, ...]:

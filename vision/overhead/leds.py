@@ -56,14 +56,10 @@ Choices (the paper leaves them open):
   assignments fit, related by a rotation by pi (the symmetric pattern's ambiguity), and the prior heading
   picks one.
 
-Measured on the default scenario (cam_west, sensor effects on, 200 random poses, prior off by 0.1 m / 0.3 rad,
-a calibration fitted to the true lens): every pose with >= 3 visible LEDs up to 72 deg off axis detected;
-position RMS 0.8 mm (0-20 deg), 1.3 mm (20-40), 2.6 mm (40-55), 5.5 mm (55-65), 21 mm (65-72); heading RMS
-0.07, 0.10, 0.14, 0.49, 1.35 deg. Time per pair (medians per step, 2 shared cores under load, see
-``diagnostics["timings_ms"]``): whole 640x480 pair about 2.3 ms, of which the homomorphic filter of both
-frames 0.9 ms; a ~100x100 region of interest about 1.05 ms, of which the pose step (eq. 3-8, 20-23 in
-``uncertainty.overhead``) 0.5 ms. Frame-sized scratch arrays are reused per thread (fresh ones cost page
-faults: ~0.3 ms each).
+Accuracy and cost are measured, not stated here (they would go stale): ``vispos reproduce`` tabulates the
+position and heading errors by angle off axis, ``vispos bench overhead`` times the whole pair and the region of
+interest side by side with ArUco (``docs/benchmarks.md``), and every result carries its own per-step times
+(``diagnostics["timings_ms"]``). Frame-sized scratch arrays are reused per thread (fresh ones cost page faults).
 """
 
 from __future__ import annotations
@@ -84,6 +80,7 @@ import numpy as np
 from uncertainty.ellipse import area95
 from uncertainty.overhead import DIAGONALS, FastCalibration, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
 from uncertainty.overhead_errors import OverheadSystematics, frame_cov, predict_fix, refitted
+from uncertainty.se2 import wrap_angle
 from vision.jsonable import jsonable
 from vision.overhead.calibration import OverheadCalibration
 
@@ -706,12 +703,6 @@ def _label_hypotheses(xy: np.ndarray, leds_xy: np.ndarray) -> tuple[np.ndarray, 
     return perms, phi, rms
 
 
-def _wrap(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    t = math.remainder(float(a), 2.0 * math.pi)
-    return t + 2.0 * math.pi if t <= -math.pi else t
-
-
 TILT_BOUND_SIGMAS = 3.0
 """A mount tilt within its tolerance: the tolerances are drawn as normals truncated at this many sigmas."""
 TILT_MARGIN = 1.25
@@ -822,7 +813,7 @@ def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout:
         x, cov = fuse_two(X[0], C[0], X[1], C[1])        # eq. 23
     else:
         x, cov = X[0], C[0]
-    x = np.array([x[0], x[1], _wrap(x[2])], dtype=float)
+    x = np.array([x[0], x[1], float(wrap_angle(x[2]))], dtype=float)
     cov = np.asarray(cov, dtype=float)
     return PoseFromPattern(True, x, 0.5 * (cov + cov.T), labels, tuple(DIAGONALS[k] for k in use), None,
                            details)

@@ -1,0 +1,160 @@
+"""The planning problem of a scenario's mission (paper section 5): path, action tables and action graph, and the
+methods that search it. :mod:`experiments.plan_cmd` (``vispos plan``) and the report's planning section use it.
+
+1. The geometric path (:func:`planning.path.find_path`): the generalized Voronoi diagram of the room's
+   walls and obstacles for a disc robot (radius = half the footprint's diagonal), from the mission's start
+   to its goal, resampled every ``step`` m.
+2. The action space (:func:`planning_problem`, the glue between the scenario and :mod:`planning.actions`):
+   one action table per overhead camera (the two-level fix model of its SHIPPED calibration,
+   ``assets/calibration/<scenario>/<cam>.json``, :class:`sim.fix_models.OverheadFixModel`; LEDs hidden by
+   obstacles and walls from the camera are not usable, :func:`sim.occlusion.led_visibility`), per landmark (the sheet
+   estimator's two-level fix model with the robot's on-board camera, :class:`sim.fix_models.LandmarkFixModel`;
+   occlusion by :func:`experiments.landmark_eval.line_of_sight`) and per (camera, landmark) combination, all
+   with the total covariance ``C_frame + C_sys`` (``docs/error-model.md``); costs from the
+   scenario's ``[costs]`` bands and ``turn_s_per_rad``; the start covariance :data:`C0_SIGMA`.
+3. The action graph (:func:`planning.graph.build_action_graph`) and the search method (:func:`run_method`:
+   :func:`planning.search.plan`; ``dp`` with ``cost_unit`` 1 s: costs rounded up to whole seconds in its
+   table, as the paper's integer costs; ``fpas`` with eps 0.1), or the simple strategy of paper 5.4
+   (:func:`planning.simple.simple_strategy`, threshold = C_max). :func:`plan_record` is ``plan.json``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planning.actions import ActionTable, landmark_table, overhead_table, providers, with_combinations
+from planning.graph import ActionGraph, build_action_graph
+from planning.path import FreeSpace, find_path
+from planning.path import Path as PlanPath
+from planning.search import PlanResult, plan
+from planning.simple import SimpleResult, simple_strategy
+from sim.fix_models import LandmarkFixModel, OverheadFixModel
+from sim.occlusion import led_visibility
+from sim.scenario import Scenario
+from sim.scenario.model import Robot
+from uncertainty.landmark import CameraMount
+from vision.overhead.calibration import OverheadCalibration, default_calibration
+
+__all__ = ["C0_SIGMA", "METHODS", "PlanningProblem", "plan_record", "planning_problem", "robot_radius", "run_method"]
+
+METHODS = ("pareto", "dp", "fpas", "conservative", "simple")
+#: standard deviations (m, m, rad) of the start pose: a robot that starts from a known docking pose
+C0_SIGMA = (0.01, 0.01, math.radians(1.0))
+FPAS_EPS = 0.1
+DP_COST_UNIT_S = 1.0
+
+
+@dataclass
+class PlanningProblem:
+    """Everything a method needs: the scenario and robot, the path, the action tables (combinations
+    included), the graph, ``c0``, ``cmax_cm2``, the overhead calibrations (for execution) and timings."""
+
+    scenario: Scenario
+    robot: Robot
+    path: PlanPath
+    tables: list[ActionTable]
+    graph: ActionGraph
+    c0: np.ndarray
+    cmax_cm2: float
+    calibrations: dict[str, OverheadCalibration]
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def single_tables(self) -> list[ActionTable]:
+        """The tables of single aids (no combinations)."""
+        return [t for t in self.tables if "+" not in t.type]
+
+
+def robot_radius(robot: Robot) -> float:
+    """Radius (m) of the disc the geometric planner plans for: half the footprint's diagonal."""
+    return 0.5 * math.hypot(*robot.footprint)
+
+
+def _line_of_sight(scenario: Scenario):
+    from experiments.landmark_eval import line_of_sight
+
+    def check(camera_xy: np.ndarray, landmark: Any) -> np.ndarray:
+        return np.array([line_of_sight(scenario, p, landmark) for p in camera_xy], dtype=bool)
+    return check
+
+
+def planning_problem(scenario: Scenario, robot: str | None = None, cmax_cm2: float = 500.0, step: float = 0.1,
+                     combinations: bool = True) -> PlanningProblem:
+    """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3).
+
+    Raises ValueError for ``cmax_cm2 <= 0`` or ``step <= 0``, KeyError for an unknown robot, and
+    ``planning.path.PathError`` (a ValueError) when the goal cannot be reached."""
+    cmax = float(cmax_cm2)
+    if not (math.isfinite(cmax) and cmax > 0.0):
+        raise ValueError(f"--cmax-cm2 must be a positive area in cm^2, got {cmax_cm2}")
+    if not (math.isfinite(step) and 0.0 < step <= 1.0):
+        raise ValueError(f"--step must be in (0, 1] m, got {step}")
+    spec = scenario.robot(robot)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    space = FreeSpace.from_room(scenario.room, scenario.obstacles)
+    path = find_path(space, scenario.mission.start, scenario.mission.goal, robot_radius(spec), step)
+    timings["path"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    calibs = {cam.name: default_calibration(scenario, cam.name) for cam in scenario.cameras}
+    poses = path.poses()
+    tables = [overhead_table(path, name, OverheadFixModel.of(scenario, name, c, spec.name), spec.leds,
+                             scenario.costs.overhead, led_visibility(scenario, c.position, poses, spec.leds))
+              for name, c in calibs.items()]
+    los = _line_of_sight(scenario)
+    mount = CameraMount.of(spec.camera)
+    tables += [landmark_table(path, lm, mount, LandmarkFixModel.of(scenario, lm.id, spec.name), scenario.costs.landmark,
+                              los) for lm in scenario.landmarks]
+    if combinations:
+        tables = with_combinations(tables)
+    timings["tables"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    c0 = np.diag(np.square(C0_SIGMA))
+    graph = build_action_graph(path, spec.odometry, providers(tables), c0, cmax,
+                               start_heading=float(scenario.mission.start[2]),
+                               goal_heading=float(scenario.mission.goal[2]),
+                               turn_cost_per_rad=scenario.costs.turn_per_rad)
+    timings["graph"] = 1e3 * (time.perf_counter() - t0)
+    return PlanningProblem(scenario, spec, path, tables, graph, c0, cmax, calibs, timings)
+
+
+def run_method(problem: PlanningProblem, method: str) -> PlanResult | SimpleResult:
+    """Run ``method`` (:data:`METHODS`) on the problem; ``simple`` runs the simple strategy on the model."""
+    if method not in METHODS:
+        raise ValueError(f"unknown planning method {method!r}; known: {', '.join(METHODS)}")
+    if method == "simple":
+        sc = problem.scenario
+        return simple_strategy(problem.path, problem.robot.odometry, problem.single_tables, problem.c0,
+                               problem.cmax_cm2, turn_cost_per_rad=sc.costs.turn_per_rad,
+                               start_heading=float(sc.mission.start[2]), goal_heading=float(sc.mission.goal[2]))
+    kwargs: dict[str, Any] = {"dp": {"cost_unit": DP_COST_UNIT_S}, "fpas": {"eps": FPAS_EPS}}.get(method, {})
+    return plan(problem.graph, method, **kwargs)
+
+
+def plan_record(problem: PlanningProblem, result: PlanResult | SimpleResult, search_ms: float) -> dict[str, Any]:
+    """``plan.json``: the stable keys first (``docs/planning.md``), then the extras (:mod:`experiments.plan_cmd`)."""
+    g = problem.graph
+    record = result.to_dict() if isinstance(result, SimpleResult) else result.to_dict(g)
+    record.update({
+        "scenario": problem.scenario.source,
+        "robot": problem.robot.name,
+        "path_length_m": problem.path.length,
+        "path_samples": len(problem.path),
+        "step_m": float(problem.path.s[1] - problem.path.s[0]) if len(problem.path) > 1 else 0.0,
+        "nodes": len(g.nodes),
+        "edges": len(g.edge_arrays),
+        "c0": g.c0,
+        "cmax_cm2": g.cmax_cm2,
+        "timings_ms": {**problem.timings_ms, "search": search_ms},
+        "detail": getattr(result, "detail", ""),
+        "stats": result.stats,
+    })
+    if isinstance(result, SimpleResult):
+        record["threshold_cm2"] = result.threshold_cm2
+        record["exceeded"] = result.exceeded
+    return record
