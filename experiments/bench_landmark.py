@@ -31,8 +31,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from experiments.bench_common import check_json_target, write_result
-from experiments.landmark_eval import (
+from experiments.aruco import (
     ARUCO_DICT_NAME,
     ARUCO_WIDE_WINDOW,
     ArucoStandIn,
@@ -40,10 +39,9 @@ from experiments.landmark_eval import (
     aruco_detector,
     aruco_robot_pose,
     aruco_side,
-    onboard_detector,
-    other_outlines,
-    sample_poses,
 )
+from experiments.bench_common import check_json_target, write_result
+from experiments.landmark_eval import onboard_detector, other_outlines, sample_poses
 from experiments.progress import progress
 from sim.frames import onboard_pose
 from sim.landmarks import inner_frame_corners_px

@@ -21,8 +21,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from experiments.aruco import aruco_detector
 from experiments.bench_common import check_json_target, robot_off_axis, write_result
-from experiments.landmark_eval import aruco_detector
 from experiments.progress import progress
 from sim.scenario import Scenario
 from sim.testbed import Testbed

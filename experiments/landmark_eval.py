@@ -27,24 +27,9 @@ is valid (in view, <= 60 deg, not too small). The pipeline uses the scenario's l
 face is ``sim.world.LANDMARK_STANDOFF`` = 0.1 mm in front of it (a sheet's thickness), negligible beside the
 errors here.
 
-ArUco. At the same poses, with the same camera and the same sensor effects (the same seed: the same
-illumination field and noise realisation), the target landmark's quad is swapped for an ArUco marker
-(``cv2.aruco``, :data:`ARUCO_DICT_NAME` = DICT_4X4_250: 250 ids like our 256, and 6 x 6 modules of 31.7 mm
-on the marker, close to our 30 mm code cells; the 6x6 family would have 23.8 mm modules, 2.5 px at 5 m).
-"Same outer size": the marker is printed on the same A4 sheet (210 x 297 mm) with the same 10 mm white quiet
-zone, so its black square has the side of our outer frame's width, 190 mm (the largest square that
-fits), centred where our landmark's centre is. Our landmark is parked below the floor while the ArUco
-frame is rendered and put back after. Detection: ``cv2.aruco.ArucoDetector`` with
-``cornerRefinementMethod = CORNER_REFINE_SUBPIX`` (other parameters default) on the grey frame; corner
-errors against the black square's corners projected with the true pinhole model; pose from
-``cv2.solvePnP(SOLVEPNP_IPPE_SQUARE)`` on the four corners (known intrinsics, no distortion) and the
-scenario's landmark pose (like ours, 0.1 mm behind the sheet), reduced to the robot's planar pose through the
-camera mount. Flips / outliers (heading error > :data:`FLIP_DEG`) are counted separately for both methods.
-A second ArUco variant (``aruco_w1``) runs on the same frames with ``relativeCornerRefinmentWinSize`` = 1.0
-instead of the default 0.3: the default limits the cornerSubPix half-window to 0.3 module (2.5 px at 2 m),
-and its corners come out pulled about 0.3 px into the square (measured at 2 m on supersample-8 renders: max
-0.26-0.37 px, against 0.12-0.23 px with 1.0); the goal is checked against the default, the variant is shown
-so that the comparison does not rest on a weak setting.
+ArUco. At the same poses, with the same camera and the same sensor effects (the same seed), the target
+landmark's quad is swapped for an ArUco marker on the same A4 sheet and detected by OpenCV
+(:mod:`experiments.aruco`: the marker, the detector, the pose by IPPE, the swap).
 Times: ours the whole ``detect_landmarks`` (the paper's estimator is timed once, after the others); ArUco
 ``detectMarkers`` alone (grey conversion not timed), ``solvePnP`` reported apart; each the fastest of
 :data:`TIME_REPEATS` alternating runs (:func:`run_trials`).
@@ -52,30 +37,34 @@ Times: ours the whole ``detect_landmarks`` (the paper's estimator is timed once,
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import itertools
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import cv2
 import numpy as np
-from matplotlib.path import Path as MplPath
 
+from experiments.aruco import (
+    ARUCO_DICT_NAME,
+    ARUCO_WIDE_WINDOW,
+    ArucoStandIn,
+    aruco_corners_world,
+    aruco_detector,
+    aruco_robot_pose,
+    aruco_side,
+)
 from experiments.progress import progress
-from sim.bullet import pybullet as p
 from sim.fix_models import known_landmarks, sheet_models
 from sim.frames import onboard_pose
 from sim.groundtruth import seen_pixels
-from sim.landmarks import inner_frame_corners_px, sheet_points_world, sheet_visible_fraction
-from sim.placement import footprint, is_free
+from sim.landmarks import inner_frame_corners_px, sheet_visible_fraction
+from sim.placement import footprint, is_free, line_of_sight, robot_behind_camera
 from sim.scenario.model import Landmark, Robot, Scenario
-from sim.scenario.walls import wall_polygon
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import Testbed, onboard_intrinsics
-from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
 from uncertainty.landmark import CameraMount, Prediction, predict_covariance
 from uncertainty.se2 import wrap_angle
 from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
@@ -86,8 +75,6 @@ from vision.pinhole import PinholeIntrinsics
 
 __all__ = [
     "ANGLE_BINS_DEG",
-    "ARUCO_DICT",
-    "ARUCO_DICT_NAME",
     "COMPARISON_COLUMNS",
     "DIST_BINS_M",
     "EVAL_COLUMNS",
@@ -96,18 +83,12 @@ __all__ = [
     "GOAL_HEADING_RMS_DEG",
     "GOAL_POSITION_RMS_CM",
     "METHODS",
-    "ArucoStandIn",
     "LandmarkTrial",
     "MethodResult",
     "OnboardObservation",
     "PoseSample",
-    "aruco_corners_world",
-    "aruco_detector",
-    "aruco_robot_pose",
-    "aruco_texture",
     "comparison_rows",
     "eval_rows",
-    "line_of_sight",
     "observe_onboard",
     "onboard_detector",
     "predicted_fix",
@@ -124,12 +105,7 @@ ANGLE_BINS_DEG = (0.0, 20.0, 40.0, 60.0)
 FLIP_DEG = 20.0
 MIN_VISIBLE = 0.97
 NEES_95_3DOF = 7.814727903251178       # chi2 quantile, 3 dof, 0.95
-ARUCO_DICT = cv2.aruco.DICT_4X4_250
-ARUCO_DICT_NAME = "DICT_4X4_250"
-ARUCO_WIDE_WINDOW = 1.0                # the second ArUco variant: cornerSubPix window of a whole module
-ARUCO_MODULES = 6                      # 4 x 4 data bits + a one-module black border on each side
 TIME_REPEATS = 3
-PARK_Z = -100.0                        # a quad parked here is far beyond the renderer's far plane
 
 
 # ==================================================================================== poses
@@ -147,37 +123,11 @@ class PoseSample:
     seed: int
 
 
-def _rot2(theta: float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return np.array([[c, -s], [s, c]])
-
-
 def camera_placed_pose(camera_xy: np.ndarray, lm: Landmark, mount: CameraMount, jitter: float = 0.0) -> np.ndarray:
     """The robot pose whose camera is at ``camera_xy`` with its optical axis ``jitter`` (rad) off the landmark
     centre: heading = facing heading + ``jitter``, robot centre = camera - R(heading) (m_x, m_y)."""
     d = np.asarray(lm.position[:2]) - np.asarray(camera_xy, dtype=float)
-    heading = float(wrap_angle(np.arctan2(d[1], d[0]) - mount.yaw + jitter))
-    xy = np.asarray(camera_xy, dtype=float) - _rot2(heading) @ np.array([mount.x, mount.y])
-    return np.array([xy[0], xy[1], heading])
-
-
-def line_of_sight(scenario: Scenario, camera_xy: np.ndarray, lm: Landmark,
-                  others: Sequence[np.ndarray] = ()) -> bool:
-    """Whether the floor-plane lines from the camera to the sheet's centre and both vertical edges (ending
-    1 cm in front of the sheet) miss every obstacle, interior wall and outline in ``others``."""
-    R = quad_frame(lm.normal)
-    centre = np.asarray(lm.position[:2]) + 0.01 * R[:2, 2]
-    half = lm.size[0] / 2.0
-    targets = [centre, centre + half * R[:2, 0], centre - half * R[:2, 0]]
-    polys = [np.asarray(ob.polygon, dtype=float) for ob in scenario.obstacles]
-    polys += [wall_polygon(w) for w in scenario.room.walls]
-    polys += [np.asarray(o, dtype=float) for o in others]
-    for target in targets:
-        seg = MplPath(np.array([camera_xy, target], dtype=float))
-        for poly in polys:
-            if MplPath(np.vstack([poly, poly[:1]]), closed=True).intersects_path(seg, filled=True):
-                return False
-    return True
+    return robot_behind_camera(camera_xy, np.arctan2(d[1], d[0]) - mount.yaw + jitter, mount)
 
 
 def other_outlines(testbed: Testbed, robot: str) -> list[np.ndarray]:
@@ -231,149 +181,6 @@ def sample_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Genera
             return out
     raise ValueError(f"found only {len(out)} of {n} free poses in front of landmarks of scenario "
                      f"{scenario.name!r} after {max_tries} tries")
-
-
-# ==================================================================================== ArUco
-def _coverage(n: int, scale: float, edges: np.ndarray) -> np.ndarray:
-    """(n, k) fraction of each of n pixels (pixel j spans [j, j + 1]) covered by each interval
-    [edges[i], edges[i + 1]] (metres, ``scale`` px/m)."""
-    j = np.arange(n, dtype=float)[:, None]
-    lo = np.clip(edges[None, :-1] * scale, j, j + 1.0)
-    hi = np.clip(edges[None, 1:] * scale, j, j + 1.0)
-    return hi - lo
-
-
-def _srgb_to_linear(v: float) -> float:
-    c = v / 255.0
-    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
-
-
-def aruco_side(layout: LandmarkLayout = DEFAULT_LAYOUT) -> float:
-    """Side (m) of the ArUco marker's black square: our outer frame's width (190 mm on A4)."""
-    return layout.outer_frame_size[0]
-
-
-def aruco_texture(marker_id: int, px_per_m: float = LANDMARK_PX_PER_M, layout: LandmarkLayout = DEFAULT_LAYOUT,
-                  dictionary: int = ARUCO_DICT) -> np.ndarray:
-    """(H, W, 3) uint8 sRGB image of an A4 sheet (``layout``'s sheet size) with the ArUco marker ``marker_id``:
-    black square of side :func:`aruco_side`, centred, on white paper; the same black and white as our
-    landmark (``layout.black_srgb``, ``white_srgb``), edges anti-aliased by exact area coverage in linear
-    light (like :func:`vision.landmark.generator.render_landmark`)."""
-    d = cv2.aruco.getPredefinedDictionary(dictionary)
-    bits = cv2.aruco.generateImageMarker(d, int(marker_id), ARUCO_MODULES, borderBits=1)
-    black = (bits < 128).astype(float)
-    sw, sh = layout.sheet_size
-    W, H = max(1, round(sw * px_per_m)), max(1, round(sh * px_per_m))
-    side = aruco_side(layout)
-    edges = np.linspace(0.0, side, ARUCO_MODULES + 1)
-    cov = _coverage(H, H / sh, (sh - side) / 2 + edges) @ black @ _coverage(W, W / sw, (sw - side) / 2 + edges).T
-    k = float(np.mean(layout.black_srgb)), float(np.mean(layout.white_srgb))
-    lin = cov * _srgb_to_linear(k[0]) + (1.0 - cov) * _srgb_to_linear(k[1])
-    s = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(np.clip(lin, 0, 1), 1 / 2.4) - 0.055)
-    grey = np.clip(np.rint(s * 255.0), 0, 255).astype(np.uint8)
-    return np.repeat(grey[:, :, None], 3, axis=2)
-
-
-def aruco_corners_world(quad_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
-    """World corners (4, 3) TL, TR, BR, BL (ArUco's order, sheet upright) of the marker's black square on a
-    sheet whose world corners are ``quad_corners``."""
-    side = aruco_side(layout)
-    sw, sh = layout.sheet_size
-    x0, y0 = (sw - side) / 2, (sh - side) / 2
-    sheet = np.array([[x0, y0], [x0 + side, y0], [x0 + side, y0 + side], [x0, y0 + side]])
-    return sheet_points_world(quad_corners, layout.sheet_to_inner(sheet), layout)
-
-
-def aruco_detector(dictionary: int = ARUCO_DICT, relative_window: float | None = None) -> cv2.aruco.ArucoDetector:
-    """``cv2.aruco.ArucoDetector`` with CORNER_REFINE_SUBPIX, other parameters default; ``relative_window``
-    sets ``relativeCornerRefinmentWinSize`` (OpenCV's spelling; default 0.3: the cornerSubPix half-window is
-    min(cornerRefinementWinSize = 5, 0.3 x the module size in pixels))."""
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    if relative_window is not None:
-        params.relativeCornerRefinmentWinSize = float(relative_window)
-    return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params)
-
-
-def aruco_robot_pose(corners_px: np.ndarray, K: PinholeIntrinsics, lm: Landmark, mount: CameraMount,
-                     side: float) -> np.ndarray | None:
-    """Planar robot pose from the marker's four corners: ``cv2.solvePnP(SOLVEPNP_IPPE_SQUARE)`` gives the
-    camera in the marker frame (x right, y up, z the normal), the landmark pose places it in the world; the
-    heading is that of the optical axis minus the mount yaw, the centre the camera minus the mount offset."""
-    h = side / 2.0
-    obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-    ok, rvec, tvec = cv2.solvePnP(obj, np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2), K.matrix,
-                                  np.zeros(5), flags=cv2.SOLVEPNP_IPPE_SQUARE)
-    if not ok:
-        return None
-    R_cm, _ = cv2.Rodrigues(rvec)
-    R_wm = quad_frame(lm.normal)
-    z_w = R_wm @ R_cm.T[:, 2]                                 # the optical axis in the world
-    c_w = np.asarray(lm.position, dtype=float) + R_wm @ (-R_cm.T @ tvec.reshape(3))
-    heading = float(wrap_angle(np.arctan2(z_w[1], z_w[0]) - mount.yaw))
-    xy = c_w[:2] - _rot2(heading) @ np.array([mount.x, mount.y])
-    return np.array([xy[0], xy[1], heading])
-
-
-class ArucoStandIn:
-    """ArUco sheets that stand in for the landmarks of a testbed: one textured quad per landmark (same size,
-    place and orientation as the landmark's quad), parked below the floor until :meth:`shown`."""
-
-    def __init__(self, testbed: Testbed, layout: LandmarkLayout = DEFAULT_LAYOUT, dictionary: int = ARUCO_DICT):
-        self.testbed = testbed
-        self.layout = layout
-        self.dictionary = dictionary
-        self.n_ids = int(cv2.aruco.getPredefinedDictionary(dictionary).bytesList.shape[0])
-        self.quads: dict[int, Quad] = {}
-
-    def marker_id(self, landmark_id: int) -> int:
-        """The ArUco id standing in for ``landmark_id`` (the same number when the dictionary has it)."""
-        return int(landmark_id) % self.n_ids
-
-    def _quad(self, landmark_id: int) -> Quad:
-        if landmark_id not in self.quads:
-            world = self.testbed.world
-            lm = self.testbed.scenario.landmark(landmark_id)
-            ours = world.landmark_quads[landmark_id]
-            pos, _ = p.getBasePositionAndOrientation(ours.body, physicsClientId=world.client)
-            mid = self.marker_id(landmark_id)
-            quad = world.add_quad(aruco_texture(mid, LANDMARK_PX_PER_M, self.layout, self.dictionary),
-                                  f"aruco_{self.dictionary}_{mid}", np.asarray(pos), quad_frame(lm.normal), lm.size)
-            self._park(quad.body)
-            self.quads[landmark_id] = quad
-        return self.quads[landmark_id]
-
-    def _park(self, body: int) -> None:
-        world = self.testbed.world
-        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=world.client)
-        p.resetBasePositionAndOrientation(body, [pos[0], pos[1], PARK_Z], orn, physicsClientId=world.client)
-
-    @contextlib.contextmanager
-    def shown(self, landmark_id: int) -> Iterator[Quad]:
-        """Within the block, the ArUco sheet hangs where landmark ``landmark_id``'s sheet was (which is parked)."""
-        world = self.testbed.world
-        marker = self._quad(landmark_id)
-        ours = world.landmark_quads[landmark_id].body
-        pos, orn = p.getBasePositionAndOrientation(ours, physicsClientId=world.client)
-        self._park(ours)
-        p.resetBasePositionAndOrientation(marker.body, pos, orn, physicsClientId=world.client)
-        try:
-            yield marker
-        finally:
-            self._park(marker.body)
-            p.resetBasePositionAndOrientation(ours, pos, orn, physicsClientId=world.client)
-
-    def close(self) -> None:
-        """Remove the ArUco quads from the world."""
-        for quad in self.quads.values():
-            self.testbed.world.remove(quad.body)
-        self.quads.clear()
-
-    def __enter__(self) -> ArucoStandIn:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 # ==================================================================================== trials

@@ -9,7 +9,7 @@ methods that search it. :mod:`experiments.plan_cmd` (``vispos plan``) and the re
    ``assets/calibration/<scenario>/<cam>.json``, :class:`sim.fix_models.OverheadFixModel`; LEDs hidden by
    obstacles and walls from the camera are not usable, :func:`sim.occlusion.led_visibility`), per landmark (the sheet
    estimator's two-level fix model with the robot's on-board camera, :class:`sim.fix_models.LandmarkFixModel`;
-   occlusion by :func:`experiments.landmark_eval.line_of_sight`) and per (camera, landmark) combination, all
+   occlusion by :func:`sim.placement.line_of_sight`) and per (camera, landmark) combination, all
    with the total covariance ``C_frame + C_sys`` (``docs/error-model.md``); costs from the
    scenario's ``[costs]`` bands and ``turn_s_per_rad``; the start covariance :data:`C0_SIGMA`.
 3. The action graph (:func:`planning.graph.build_action_graph`) and the search method (:func:`run_method`:
@@ -35,6 +35,7 @@ from planning.search import PlanResult, plan
 from planning.simple import SimpleResult, simple_strategy
 from sim.fix_models import LandmarkFixModel, OverheadFixModel
 from sim.occlusion import led_visibility
+from sim.placement import line_of_sight
 from sim.scenario import Scenario
 from sim.scenario.model import Robot
 from uncertainty.landmark import CameraMount
@@ -76,8 +77,6 @@ def robot_radius(robot: Robot) -> float:
 
 
 def _line_of_sight(scenario: Scenario):
-    from experiments.landmark_eval import line_of_sight
-
     def check(camera_xy: np.ndarray, landmark: Any) -> np.ndarray:
         return np.array([line_of_sight(scenario, p, landmark) for p in camera_xy], dtype=bool)
     return check

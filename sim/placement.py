@@ -1,4 +1,5 @@
-"""Where a robot can stand: free poses of a scenario, and poses at a given angle off a camera's axis.
+"""Where a robot can stand: free poses of a scenario, poses at a given angle off a camera's axis or with the
+on-board camera at a given point, and whether a landmark is in sight from a point.
 
 Used by the testbed's evaluations, figures and agent runs to place robots (it reads the scenario's geometry, never
 an image). A pose is free when the robot's footprint, grown by a margin, stays inside the room and
@@ -12,16 +13,17 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.path import Path as MplPath
 
-from sim.scenario.model import OverheadCamera, Robot, Scenario
+from sim.scenario.geometry import footprint_corners
+from sim.scenario.model import Landmark, OverheadCamera, Robot, Scenario
+from sim.scenario.walls import sheet_axes, wall_polygon
+from uncertainty.landmark import CameraMount
+from uncertainty.se2 import wrap_angle
 
 
 def footprint(robot: Robot, pose: np.ndarray, grow: float = 0.0) -> np.ndarray:
     """Floor corners (4, 2) of a robot's rectangular footprint at ``pose`` [x, y, theta], grown by
     ``grow`` (m) on every side."""
-    length, width = robot.footprint
-    local = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * (np.array([length, width]) / 2.0 + grow)
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return local @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2], dtype=float)
+    return footprint_corners(robot.footprint, pose, grow)
 
 
 def is_free(scenario: Scenario, robot: Robot, pose: np.ndarray, margin: float = 0.05,
@@ -85,3 +87,31 @@ def pose_off_axis(scenario: Scenario, robot: Robot, R_wc: np.ndarray, t_wc: np.n
             return pose
     raise ValueError(f"cannot place robot {robot.name!r} {np.degrees(angle):g} deg off the camera axis in a free "
                      f"spot of scenario {scenario.name!r}")
+
+
+def robot_behind_camera(camera_xy: np.ndarray, heading: float, mount: CameraMount) -> np.ndarray:
+    """The robot pose [x, y, theta] whose on-board camera (mounted at ``mount``'s x, y) is at ``camera_xy`` with
+    the robot heading ``heading`` (wrapped)."""
+    heading = float(wrap_angle(heading))
+    c, s = np.cos(heading), np.sin(heading)
+    xy = np.asarray(camera_xy, dtype=float) - np.array([[c, -s], [s, c]]) @ np.array([mount.x, mount.y])
+    return np.array([xy[0], xy[1], heading])
+
+
+def line_of_sight(scenario: Scenario, camera_xy: np.ndarray, lm: Landmark,
+                  others: Sequence[np.ndarray] = ()) -> bool:
+    """Whether the floor-plane lines from the camera to the sheet's centre and both vertical edges (ending
+    1 cm in front of the sheet) miss every obstacle, interior wall and outline in ``others``."""
+    right, normal = sheet_axes(lm.normal)
+    centre = np.asarray(lm.position[:2]) + 0.01 * normal
+    half = lm.size[0] / 2.0
+    targets = [centre, centre + half * right, centre - half * right]
+    polys = [np.asarray(ob.polygon, dtype=float) for ob in scenario.obstacles]
+    polys += [wall_polygon(w) for w in scenario.room.walls]
+    polys += [np.asarray(o, dtype=float) for o in others]
+    for target in targets:
+        seg = MplPath(np.array([camera_xy, target], dtype=float))
+        for poly in polys:
+            if MplPath(np.vstack([poly, poly[:1]]), closed=True).intersects_path(seg, filled=True):
+                return False
+    return True

@@ -84,6 +84,10 @@ class RobotBody:
         return np.column_stack([xy, local[:, 2]])
 
 
+PARK_Z = -100.0
+"""Height (m) where :meth:`World.park` puts a body out of every camera's view."""
+
+
 def quad_frame(normal: float) -> np.ndarray:
     """Rotation of a vertical quad whose front faces the floor direction ``normal`` (columns: the
     quad's right, up and normal axes, as seen by a viewer in front of it)."""
@@ -180,6 +184,20 @@ class World:
         half = np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]]) * np.array(size) / 2.0
         corners = np.asarray(center) + half @ np.asarray(R)[:, :2].T
         return Quad(body, corners)
+
+    def body_pose(self, body: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Position (m) and orientation quaternion (x, y, z, w) of a body."""
+        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        return tuple(pos), tuple(orn)
+
+    def set_body_pose(self, body: int, position: tuple[float, ...], orientation: tuple[float, ...]) -> None:
+        """Move a body to ``position`` with ``orientation`` (as :meth:`body_pose` gives them)."""
+        p.resetBasePositionAndOrientation(body, list(position), list(orientation), physicsClientId=self.client)
+
+    def park(self, body: int) -> None:
+        """Hide a body from every camera: move it to :data:`PARK_Z`, far beyond the renderer's far plane."""
+        pos, orn = self.body_pose(body)
+        self.set_body_pose(body, (pos[0], pos[1], PARK_Z), orn)
 
     def remove(self, body: int) -> None:
         """Remove a body (e.g. a calibration pattern) from the world."""

@@ -15,25 +15,27 @@ import pybullet as p
 import pytest
 
 from experiments import cli
-from experiments.landmark_eval import (
-    COMPARISON_COLUMNS,
-    EVAL_COLUMNS,
-    METHODS,
+from experiments.aruco import (
     ArucoStandIn,
     aruco_corners_world,
     aruco_detector,
     aruco_robot_pose,
     aruco_side,
     aruco_texture,
+)
+from experiments.landmark_eval import (
+    COMPARISON_COLUMNS,
+    EVAL_COLUMNS,
+    METHODS,
     camera_placed_pose,
     comparison_rows,
     eval_rows,
-    line_of_sight,
     run_trials,
     sample_poses,
     summary,
 )
 from sim.frames import onboard_pose
+from sim.placement import line_of_sight
 from sim.scenario import load_scenario
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import onboard_intrinsics

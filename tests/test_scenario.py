@@ -19,7 +19,7 @@ from sim.scenario import (
     scenario_summary_text,
     scenario_to_dict,
 )
-from sim.scenario.load import _polygon_problem
+from sim.scenario.geometry import polygon_problem
 
 
 def _edited(lab_text: str, old: str, new: str) -> str:
@@ -250,7 +250,7 @@ def test_clockwise_polygon_is_stored_ccw(lab_text: str) -> None:
     ([(0, 0), (2, 0), (2, 2), (1, 0), (0, 2)], False),  # vertex touching another edge
 ])
 def test_polygon_checks(pts, ok: bool) -> None:
-    assert (_polygon_problem([tuple(map(float, p)) for p in pts]) is None) is ok
+    assert (polygon_problem([tuple(map(float, p)) for p in pts]) is None) is ok
 
 
 STABLE_KEYS = {

@@ -11,9 +11,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
 
+from experiments.aruco import ARUCO_DICT_NAME, aruco_side
 from experiments.figures.context import Context
 from experiments.landmark_eval import (
-    ARUCO_DICT_NAME,
     COMPARISON_COLUMNS,
     EVAL_COLUMNS,
     FLIP_DEG,
@@ -21,7 +21,6 @@ from experiments.landmark_eval import (
     GOAL_HEADING_RMS_DEG,
     GOAL_POSITION_RMS_CM,
     JITTER_DEG,
-    aruco_side,
     comparison_rows,
     eval_rows,
     other_outlines,

@@ -29,6 +29,13 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from sim.scenario.geometry import (
+    counter_clockwise,
+    footprint_corners,
+    point_in_polygon,
+    polygon_problem,
+    polygons_overlap,
+)
 from sim.scenario.model import (
     LENS_MODELS,
     CameraTolerance,
@@ -333,102 +340,21 @@ class _Unique:
 
 
 # --------------------------------------------------------------------------------------------------
-# Geometry checks.
-
-def _cross(o: Sequence[float], a: Sequence[float], b: Sequence[float]) -> float:
-    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-
-def _on_segment(p: Sequence[float], a: Sequence[float], b: Sequence[float]) -> bool:
-    """Whether p lies on the closed segment a-b."""
-    return (_cross(a, b, p) == 0.0 and min(a[0], b[0]) <= p[0] <= max(a[0], b[0])
-            and min(a[1], b[1]) <= p[1] <= max(a[1], b[1]))
-
-
-def _segments_intersect(a: Sequence[float], b: Sequence[float], c: Sequence[float],
-                        d: Sequence[float]) -> bool:
-    """Whether closed segments a-b and c-d share a point (touching counts)."""
-    d1, d2, d3, d4 = _cross(c, d, a), _cross(c, d, b), _cross(a, b, c), _cross(a, b, d)
-    if ((d1 > 0) != (d2 > 0) and d1 != 0 and d2 != 0) and ((d3 > 0) != (d4 > 0) and d3 != 0 and d4 != 0):
-        return True
-    return _on_segment(a, c, d) or _on_segment(b, c, d) or _on_segment(c, a, b) or _on_segment(d, a, b)
-
-
-def _signed_area(pts: Sequence[Sequence[float]]) -> float:
-    n = len(pts)
-    return 0.5 * sum(pts[i][0] * pts[(i + 1) % n][1] - pts[(i + 1) % n][0] * pts[i][1] for i in range(n))
-
-
-def _polygon_problem(pts: Sequence[tuple[float, float]]) -> str | None:
-    """Why ``pts`` is not a simple polygon of non-zero area, or None."""
-    n = len(pts)
-    for i in range(n):
-        if pts[i] == pts[(i + 1) % n]:
-            return f"vertices {i} and {(i + 1) % n} coincide"
-    edges = [(i, (i + 1) % n) for i in range(n)]
-    for e in range(n):
-        for f in range(e + 1, n):
-            (a, b), (c, d) = edges[e], edges[f]
-            if b == c or d == a:  # adjacent edges share one vertex: they must not fold back on each other
-                u, w = (a, d) if b == c else (b, c)  # the two non-shared vertices
-                if _on_segment(pts[w], pts[a], pts[b]) or _on_segment(pts[u], pts[c], pts[d]):
-                    return f"is not simple: edges {a}-{b} and {c}-{d} overlap"
-            elif _segments_intersect(pts[a], pts[b], pts[c], pts[d]):
-                return f"is not simple: edges {a}-{b} and {c}-{d} intersect"
-    if abs(_signed_area(pts)) < 1e-12:
-        return "has zero area"
-    return None
-
-
-def _point_in_polygon(p: Sequence[float], poly: Sequence[Sequence[float]]) -> bool:
-    """Whether ``p`` lies strictly inside the simple polygon ``poly`` (ray casting)."""
-    inside = False
-    n = len(poly)
-    for i in range(n):
-        (x0, y0), (x1, y1) = poly[i], poly[(i + 1) % n]
-        if (y0 > p[1]) != (y1 > p[1]) and p[0] < x0 + (p[1] - y0) * (x1 - x0) / (y1 - y0):
-            inside = not inside
-    return inside
-
-
-def _polygons_overlap(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> bool:
-    """Whether two simple polygons share a point (an edge crossing, or one inside the other)."""
-    n, m = len(a), len(b)
-    if any(_segments_intersect(a[i], a[(i + 1) % n], b[j], b[(j + 1) % m]) for i in range(n) for j in range(m)):
-        return True
-    return _point_in_polygon(a[0], b) or _point_in_polygon(b[0], a)
-
-
-def _footprint(size: Sequence[float], pose: Sequence[float]) -> list[tuple[float, float]]:
-    """Floor corners of a robot's rectangular footprint ``size`` (length, width) at ``pose`` [x, y, theta]."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return [(pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy)
-            for dx, dy in ((size[0] / 2, size[1] / 2), (size[0] / 2, -size[1] / 2), (-size[0] / 2, -size[1] / 2),
-                           (-size[0] / 2, size[1] / 2))]
-
-
 def _footprint_problem(size: Sequence[float], pose: Sequence[float], room: Room,
                        obstacles: Sequence[Obstacle]) -> str | None:
     """Why a robot of footprint ``size`` cannot stand at ``pose`` (outside the room, on an obstacle or an
     interior wall), or None."""
-    corners = _footprint(size, pose)
+    corners = footprint_corners(size, pose)
     at = f"a {_g(size[0])} x {_g(size[1])} m robot at ({_g(pose[0])}, {_g(pose[1])})"
     if not all(-_EPS <= x <= room.size[0] + _EPS and -_EPS <= y <= room.size[1] + _EPS for x, y in corners):
         return f"{at} sticks out of {_room_text(room)}"
     for ob in obstacles:
-        if _polygons_overlap(corners, ob.polygon):
+        if polygons_overlap(corners, ob.polygon):
             return f"{at} stands on obstacle {ob.name!r}"
     for wall in room.walls:
-        if _polygons_overlap(corners, [tuple(v) for v in wall_polygon(wall)]):
+        if polygons_overlap(corners, [tuple(v) for v in wall_polygon(wall)]):
             return f"{at} stands on wall {wall.name!r}"
     return None
-
-
-def _ccw(pts: list[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
-    """The polygon in counter-clockwise order (clockwise input reversed, first vertex kept)."""
-    if _signed_area(pts) < 0.0:
-        pts = [pts[0], *pts[:0:-1]]
-    return tuple(pts)
 
 
 def _room_text(room: Room) -> str:
@@ -473,12 +399,12 @@ def _read_room(n: _Node) -> Room:
 def _read_obstacle(n: _Node, room: Room) -> Obstacle:
     name = n.string("name")
     pts = n.points("polygon", min_count=3)
-    problem = _polygon_problem(pts)
+    problem = polygon_problem(pts)
     if problem:
         raise n.error("polygon", problem)
     for i, p in enumerate(pts):
         _check_on_floor(n, f"polygon[{i}]", p, room, strict=False)
-    return Obstacle(name=name, polygon=_ccw(pts), height=n.number("height", positive=True))
+    return Obstacle(name=name, polygon=counter_clockwise(pts), height=n.number("height", positive=True))
 
 
 def _read_lens(n: _Node) -> Lens:
@@ -522,7 +448,7 @@ def _read_camera(n: _Node, room: Room, obstacles: Sequence[Obstacle]) -> Overhea
     solids = [(f"obstacle {ob.name!r}", ob.polygon, ob.height) for ob in obstacles]
     solids += [(f"wall {w.name!r}", [tuple(v) for v in wall_polygon(w)], w.height) for w in room.walls]
     for what, poly, top in solids:
-        if pos[2] <= top + _EPS and _point_in_polygon(pos[:2], poly):
+        if pos[2] <= top + _EPS and point_in_polygon(pos[:2], poly):
             raise n.error("position", f"({_g(pos[0])}, {_g(pos[1])}, {_g(pos[2])}) is inside {what} "
                                       f"(up to z = {_g(top)})")
     supersample = n.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE)
@@ -820,9 +746,9 @@ def _read_scenario(root: _Node, source: str) -> Scenario:
     for r in root.tables("robots", "robot", min_count=1):
         robots.append(_read_robot(r, room, obstacles))
         names.add(robots[-1].name, r.sub("name"))
-        here = _footprint(robots[-1].footprint, robots[-1].start)
+        here = footprint_corners(robots[-1].footprint, robots[-1].start)
         for other in robots[:-1]:
-            if _polygons_overlap(here, _footprint(other.footprint, other.start)):
+            if polygons_overlap(here, footprint_corners(other.footprint, other.start)):
                 raise r.error("start", f"robot {robots[-1].name!r} at ({_g(robots[-1].start[0])}, "
                                        f"{_g(robots[-1].start[1])}) overlaps robot {other.name!r} at "
                                        f"({_g(other.start[0])}, {_g(other.start[1])})")
