@@ -217,23 +217,23 @@ class _Run:
 
     def __init__(self, problem: PlanningProblem, executor: Executor, motion_rng: np.random.Generator,
                  strategy: str) -> None:
-        self.p = problem
-        self.ex = executor
+        self.problem = problem
+        self.executor = executor
         self.rng = motion_rng
-        self.od = OdometryModel.of(problem.robot.odometry)
+        self.odometry = OdometryModel.of(problem.robot.odometry)
         self.poses = problem.path.poses()
         start = np.array([*self.poses[0, :2], float(problem.scenario.mission.start[2])])
         self.est = PoseEstimate(start, problem.c0)
         self.truth = start + motion_rng.multivariate_normal(np.zeros(3), problem.c0)
         self.cost = 0.0
-        self.rec = Execution(strategy, problem.cmax_cm2)
+        self.execution = Execution(strategy, problem.cmax_cm2)
 
     def turn_by(self, dphi: float) -> None:
         """Turn on the spot by the commanded ``dphi``: the truth with wheel noise, the estimate by dead
         reckoning, its covariance by ``turn_q``."""
-        half = 0.5 * self.od.wheel_base * dphi
-        self.truth = _true_motion(self.truth, half, -half, self.od, self.rng)
-        C = self.est.cov + turn_q(dphi, self.od.k, self.od.wheel_base, float(self.est.mean[2]))
+        half = 0.5 * self.odometry.wheel_base * dphi
+        self.truth = _true_motion(self.truth, half, -half, self.odometry, self.rng)
+        C = self.est.cov + turn_q(dphi, self.odometry.k, self.odometry.wheel_base, float(self.est.mean[2]))
         self.est = PoseEstimate(self.est.mean + np.array([0.0, 0.0, dphi]), C)
 
     def drive(self, i: int) -> None:
@@ -251,12 +251,12 @@ class _Run:
         D = float(np.hypot(target[0] - x, target[1] - y))
         alpha = float(wrap_angle(math.atan2(target[1] - y, target[0] - x) - th))
         dth = 2.0 * math.sin(alpha) / max(D, 1e-9) * d
-        b = self.od.wheel_base
+        b = self.odometry.wheel_base
         ds_r, ds_l = d + 0.5 * b * dth, d - 0.5 * b * dth
-        self.truth = _true_motion(self.truth, ds_r, ds_l, self.od, self.rng)
+        self.truth = _true_motion(self.truth, ds_r, ds_l, self.odometry, self.rng)
         mean, C = self.est.mean, self.est.cov
         for _ in range(SUBSTEPS):
-            mean, C = propagate_step(mean, C, ds_r / SUBSTEPS, ds_l / SUBSTEPS, self.od.k_r, self.od.k_l, b)
+            mean, C = propagate_step(mean, C, ds_r / SUBSTEPS, ds_l / SUBSTEPS, self.odometry.k_r, self.odometry.k_l, b)
         self.est = PoseEstimate(mean, C)
 
     def record(self, event: str, i: int, **extra: Any) -> None:
@@ -265,19 +265,19 @@ class _Run:
         e[2] = float(wrap_angle(e[2]))
         exy = e[:2]
         m2 = float(exy @ np.linalg.solve(C[:2, :2], exy))
-        self.rec.rows.append({
-            "event": event, "sample": i, "s_m": float(self.p.path.s[i]),
+        self.execution.rows.append({
+            "event": event, "sample": i, "s_m": float(self.problem.path.s[i]),
             "area95_cm2": float(math.pi * _K95 * math.sqrt(max(np.linalg.det(C[:2, :2]), 0.0)) * 1e4),
             "err_xy_m": float(np.hypot(*exy)), "err_theta_rad": float(e[2]), "inside95": m2 <= _K95,
             "nees": float(e @ np.linalg.solve(C, e)), "cost_s": self.cost, **extra})
-        self.rec.truth.append([float(v) for v in self.truth])
-        self.rec.estimate.append([float(v) for v in self.est.mean])
-        self.rec.cov.append(C.tolist())
+        self.execution.truth.append([float(v) for v in self.truth])
+        self.execution.estimate.append([float(v) for v in self.est.mean])
+        self.execution.cov.append(C.tolist())
 
     def act(self, i: int, kind: str, aid: Any, heading: float | None, cost: float) -> None:
         dphi = 0.0 if heading is None else float(wrap_angle(heading - self.est.mean[2]))
         self.turn_by(dphi)
-        fixes = self.ex.fix(kind, aid, self.truth, self.est.mean.copy())
+        fixes = self.executor.fix(kind, aid, self.truth, self.est.mean.copy())
         self.cost += cost
         ok = fixes is not None
         fix_area = None
@@ -288,7 +288,7 @@ class _Run:
                         for f in fixes]
         self.turn_by(-dphi)
         self.record("action", i, type=kind, aid=jsonable_aid(aid), ok=ok,
-                    reason=None if ok else self.ex.last_reason, fix_area95_cm2=fix_area)
+                    reason=None if ok else self.executor.last_reason, fix_area95_cm2=fix_area)
 
 
 def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.SeedSequence,
@@ -314,7 +314,7 @@ def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.Se
     n = len(problem.path) if samples is None else min(int(samples), len(problem.path))
     try:
         run.record("start", 0)
-        for i in progress(range(n), desc=f"execute {run.rec.strategy}", unit="sample"):
+        for i in progress(range(n), desc=f"execute {run.execution.strategy}", unit="sample"):
             if i > 0:
                 run.drive(i - 1)
             previous = float(problem.scenario.mission.start[2]) if i == 0 else float(run.poses[i - 1, 2])
@@ -335,7 +335,7 @@ def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.Se
     finally:
         for name, pose in homes.items():
             testbed.place(name, pose)
-    return run.rec
+    return run.execution
 
 
 def run_both(problem: PlanningProblem, result: PlanResult | SimpleResult | None, seed: int,
