@@ -36,7 +36,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -47,6 +47,7 @@ from uncertainty.landmark import CameraMount, facing_heading
 __all__ = [
     "ActionTable",
     "LineOfSight",
+    "OverheadModel",
     "band_cost",
     "combined_table",
     "landmark_table",
@@ -57,6 +58,16 @@ __all__ = [
 
 #: ``line_of_sight(camera_xy (N, 2), landmark) -> (N,) bool``: True where nothing hides the landmark
 LineOfSight = Callable[[NDArray[np.float64], Any], NDArray[np.bool_]]
+
+
+class OverheadModel(Protocol):
+    """An overhead camera's fix model as :func:`overhead_table` uses it (e.g. ``sim.fix_models.OverheadFixModel``):
+    ``model(poses, visible)`` a prediction with ``valid`` and ``cov``, ``position`` the camera's ``(x, y, z)``."""
+
+    @property
+    def position(self) -> Sequence[float]: ...
+
+    def __call__(self, poses: NDArray[np.float64], visible: ArrayLike | None, /) -> Any: ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,7 +112,7 @@ def _poses(path: Any) -> NDArray[np.float64]:
     return np.column_stack([np.asarray(path.points, dtype=float), np.asarray(path.headings, dtype=float)])
 
 
-def overhead_table(path: Any, name: str, model: Callable[..., Any], leds: Any, bands: Iterable[Any],
+def overhead_table(path: Any, name: str, model: OverheadModel, leds: Any, bands: Iterable[Any],
                    visible: ArrayLike | None = None) -> ActionTable:
     """The overhead camera ``name``'s action along ``path`` (module docstring).
 

@@ -21,6 +21,7 @@ once per size and is not part of the timing; every search starts from the graph 
 
 from __future__ import annotations
 
+import functools
 import math
 import statistics
 import time
@@ -134,6 +135,8 @@ def _time(fn: Callable[[], PlanResult], repeats: int) -> tuple[float, PlanResult
         t0 = time.perf_counter()
         res = fn()
         times.append(1e3 * (time.perf_counter() - t0))
+    if res is None:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
     return statistics.median(times), res
 
 
@@ -159,7 +162,7 @@ def bench_planning_details(node_counts: Sequence[int] = (100, 1000, 10000), repe
         out["graphs"][key] = {"nodes": len(g.nodes), "edges": len(g.edge_arrays),
                               "path_m": float(g.node(g.goal).s_m)}
         for m in methods:
-            ms, res = _time(lambda m=m, g=g: METHODS[m](g), reps)
+            ms, res = _time(functools.partial(METHODS[m], g), reps)
             out["ms"][m][key] = ms
             out["results"][m][key] = {"ok": res.ok, "cost_s": res.cost_s, "reason": res.reason}
         if n <= turn_costs_upto:

@@ -185,7 +185,7 @@ class ActionNode:
     aid: Any = None
     cov: NDArray[np.float64] | None = None
     cost_s: float = 0.0
-    ahead: Ahead | None = field(default=None, repr=False)
+    ahead: Ahead = field(default_factory=Ahead, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "id", int(self.id))
@@ -207,7 +207,7 @@ class ActionNode:
         if self.cov is None and cost != 0.0:
             raise ValueError(f"node {self.id} has no action (cov is None), so its cost_s must be 0, got {cost}")
         object.__setattr__(self, "cost_s", cost)
-        if self.ahead is None:
+        if self.ahead is None:  # an explicit None (untyped callers) means no samples ahead, as the default
             object.__setattr__(self, "ahead", Ahead())
         elif not isinstance(self.ahead, Ahead):
             raise TypeError(f"node {self.id}: ahead must be an Ahead, got {type(self.ahead).__name__}")
@@ -235,7 +235,9 @@ class ActionNode:
         return cls(
             id=d["id"], s_m=d["s_m"], pose=d["pose"], type=d["type"], aid=_aid_from_json(d.get("aid")),
             cov=d.get("cov"), cost_s=d.get("cost_s", 0.0),
-            ahead=Ahead([a["s_m"] for a in ahead], [a["F"] for a in ahead], [a["Q"] for a in ahead]),
+            ahead=Ahead(np.asarray([a["s_m"] for a in ahead], dtype=float),
+                        np.asarray([a["F"] for a in ahead], dtype=float),
+                        np.asarray([a["Q"] for a in ahead], dtype=float)),
         )
 
 
@@ -625,11 +627,11 @@ def build_action_graph(
         for provider in action_providers:
             for act in provider(i, pose.copy()) or ():
                 typ, aid, cs, cost, heading = act
-                psi = float(hd[i] if heading is None else heading)
-                extra = (abs(float(wrap_angle(psi - h_in))) + abs(float(wrap_angle(hd[i] - psi)))
+                psi_act = float(hd[i] if heading is None else heading)
+                extra = (abs(float(wrap_angle(psi_act - h_in))) + abs(float(wrap_angle(hd[i] - psi_act)))
                          - abs(float(wrap_angle(hd[i] - h_in))))
                 node_sample.append(i)
-                node_heading.append(float(wrap_angle(psi)))
+                node_heading.append(float(wrap_angle(psi_act)))
                 raw.append((str(typ), aid, cs, float(cost) + turn_cost_per_rad * max(extra, 0.0)))
     node_sample.append(n_s - 1)
     node_heading.append(h_goal)
@@ -661,9 +663,9 @@ def build_action_graph(
 
     # base chain per sample (from headings[i], no initial turn), extended while the area from the pruning
     # covariance could stay under the bound for some node leaving this sample
-    base_cache: dict[int, tuple[NDArray, NDArray, NDArray]] = {}
+    base_cache: dict[tuple[int, int], tuple[NDArray, NDArray, NDArray]] = {}
 
-    def base_chain(i: int, C_from: NDArray[np.float64]):
+    def base_chain(i: int, C_from: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
         F = np.eye(3)
         Q = np.zeros((3, 3))
         Fs, Qpre, Qpass = [], [], []
@@ -740,7 +742,7 @@ def build_action_graph(
             e_via.append(np.concatenate(vias))
         typ, aid, _, cost = raw[u]
         nodes.append(ActionNode(
-            id=u, s_m=float(s_arr[i]), pose=[pts[i, 0], pts[i, 1], psi[u]], type=typ, aid=aid, cov=cs_list[u],
+            id=u, s_m=float(s_arr[i]), pose=np.array([pts[i, 0], pts[i, 1], psi[u]]), type=typ, aid=aid, cov=cs_list[u],
             cost_s=cost, ahead=Ahead(s_arr[i + 1:i + 1 + M], Fb[:M], Qpass[:M]),
         ))
 

@@ -49,6 +49,7 @@ from __future__ import annotations
 import heapq
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -640,7 +641,7 @@ def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = N
         return _result(graph, "dp", None, NO_FEASIBLE, "the goal is not connected to the start in the graph")
     T = max(int(hi), 1) if t_max is None else int(t_max)
     t_found, seq, entries, left = _dp_printed(cg, tc, T)
-    stats = {"t_max": T, "entries": entries, "ms": 1e3 * (time.perf_counter() - t0)}
+    stats: dict[str, Any] = {"t_max": T, "entries": entries, "ms": 1e3 * (time.perf_counter() - t0)}
     if seq is None:
         detail = ("candidates remained beyond T_max" if left else
                   "no candidate left: the min-area table holds no feasible sequence up to T_max")
@@ -741,7 +742,8 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
 
 def plan(graph: ActionGraph, method: str = "pareto", **kwargs: Any) -> PlanResult:
     """Run the search called ``method`` (``pareto``, ``dp``, ``fpas``, ``conservative``)."""
-    methods = {"pareto": pareto, "dp": dp, "fpas": fpas, "conservative": conservative}
+    methods: dict[str, Callable[..., PlanResult]] = {"pareto": pareto, "dp": dp, "fpas": fpas,
+                                                     "conservative": conservative}
     if method not in methods:
         raise ValueError(f"unknown planning method {method!r}; known: {', '.join(methods)}")
     return methods[method](graph, **kwargs)

@@ -97,6 +97,8 @@ class SimplePolicy:
             return None
         lm = self._best("landmark", i, C)
         if lm is not None:
+            if lm.heading is None:
+                raise ValueError(f"landmark table {lm.aid!r} has no heading: a landmark fix needs a heading")
             psi = float(lm.heading[i])
             extra = 2.0 * abs(float(wrap_angle(psi - path_heading)))
             return Decision("landmark", lm.aid, lm, psi, float(lm.cost_s[i]) + self.turn_cost_per_rad * extra)

@@ -137,7 +137,8 @@ class PoseEstimate:
         _check_invertible(
             S, "C1 + C2", "both estimates claim zero uncertainty in a common direction and cannot be fused"
         )
-        K = np.linalg.solve(S, self.cov).T  # C1 S^-1 = (S^-1 C1)^T since both are symmetric
+        # C1 S^-1 = (S^-1 C1)^T since both are symmetric; float64 in, float64 out (the stubs say floating)
+        K = np.asarray(np.linalg.solve(S, self.cov), dtype=np.float64).T
         innovation = other.mean - self.mean
         innovation[2] = wrap_angle(innovation[2])
         I_K = np.eye(3) - K
@@ -204,10 +205,10 @@ def merge_information(estimates: Sequence[PoseEstimate]) -> PoseEstimate:
         _check_invertible(
             estimate.cov, f"cov of estimate {i}", "the information form needs every covariance invertible"
         )
-        info = np.linalg.inv(estimate.cov)
+        info = np.asarray(np.linalg.inv(estimate.cov), dtype=np.float64)
         x = estimate.mean.copy()
         x[2] = theta0 + wrap_angle(x[2] - theta0)
         information += _symmetrised(info)
         weighted += info @ x
-    C = _symmetrised(np.linalg.inv(information))
+    C = _symmetrised(np.asarray(np.linalg.inv(information), dtype=np.float64))
     return PoseEstimate(C @ weighted, C)

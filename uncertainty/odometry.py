@@ -285,7 +285,8 @@ def max_distance(C0: ArrayLike, cmax_cm2: float, k: Gains, b: float, heading: fl
     cxy = P([c[0, 1], c[0, 2], 0.5 * qst])
     cyy = P([c[1, 1], 2.0 * c[1, 2], c[2, 2], qt / 3.0])
     g = cxx * cyy - cxy * cxy - target
-    roots = [r.real for r in g.roots() if abs(r.imag) <= 1e-9 * max(1.0, abs(r)) and r.real > 0.0]
+    roots = [r.real for r in np.asarray(g.roots(), dtype=complex)  # real coefficients: float or complex roots
+             if abs(r.imag) <= 1e-9 * max(1.0, abs(r)) and r.real > 0.0]
     if not roots:
         return math.inf
     s = min(roots)

@@ -102,7 +102,8 @@ def untilt(points: ArrayLike, centre: ArrayLike, tilt_xy: ArrayLike) -> _F:
     c)``, ``R`` the tilt (Rodrigues). A vertical camera model projecting these gives the tilted camera's pixels."""
     p = np.asarray(points, dtype=float)
     c = np.asarray(centre, dtype=float)
-    w = np.array([float(tilt_xy[0]), float(tilt_xy[1]), 0.0])
+    t = np.asarray(tilt_xy, dtype=float)
+    w = np.array([float(t[0]), float(t[1]), 0.0])
     angle = float(np.linalg.norm(w))
     if angle == 0.0:
         return p.copy()
@@ -809,10 +810,13 @@ class FastCalibration:
                 raise ValueError(f"map {name} must have shape {shape} (grid_v, grid_u), got {arr.shape}")
             maps[name] = np.ascontiguousarray(arr).ravel()
         size = tuple(int(v) for v in np.asarray(image_size).ravel())
+        pos = np.ravel(position)
+        if pos.size < 3:
+            raise ValueError(f"position must be the optical centre (x, y, z), got {position!r}")
         return cls(
             center=(float(np.ravel(center)[0]), float(np.ravel(center)[1])),
             image_size=(size[0], size[1]),
-            position=tuple(float(v) for v in np.ravel(position)[:3]),
+            position=(float(pos[0]), float(pos[1]), float(pos[2])),
             yaw=float(yaw),
             focal_c=focal_c,
             r_max=r_max,

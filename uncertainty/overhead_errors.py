@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,6 +55,7 @@ __all__ = [
     "FixPrediction",
     "FrameNoise",
     "OverheadSystematics",
+    "PolynomialCamera",
     "correct_with",
     "frame_cov",
     "predict_fix",
@@ -69,6 +70,16 @@ WORKFLOWS = ("in_place", "on_stand")
 on a stand (the lens fitted with the camera vertical; after mounting only x, y and yaw are refitted)."""
 MODE_NAMES = ("tilt_x", "tilt_y", "height")
 """The systematic modes a calibration's fit partly absorbs (:attr:`CalibrationErrors.modes`)."""
+
+
+class PolynomialCamera(CalibratedCamera, Protocol):
+    """A :class:`uncertainty.overhead.CalibratedCamera` with its lens polynomial, as :func:`predict_fix` reads it
+    (``OverheadCalibration`` and its ``FastCalibration`` twin)."""
+
+    @property
+    def theta_coeffs(self) -> tuple[float, ...]:
+        """The odd polynomial theta(r) = a1 r + a3 r^3 + ... (rad, r the raw radius in px): (a1, a3, ...)."""
+        ...
 
 
 # --------------------------------------------------------------------------------------------- models
@@ -275,7 +286,7 @@ class FixPrediction:
         return REASONS[int(self.reason[i])]
 
 
-def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationErrors | None, poses: ArrayLike,
+def predict_fix(calib: PolynomialCamera, noise: FrameNoise, errors: CalibrationErrors | None, poses: ArrayLike,
                 leds: LedLayoutLike, systematics: OverheadSystematics = OverheadSystematics(),
                 visible: ArrayLike | None = None, *, variance_factor: float = 1.0) -> FixPrediction:
     """The overhead fix of N robot ``poses`` (N, 3) before any image: its pose, ``C_frame``, ``C_sys`` and
@@ -372,8 +383,8 @@ def predict_fix(calib: CalibratedCamera, noise: FrameNoise, errors: CalibrationE
             queue("radial", (raw + e,), (raw - e,), step)
     derivative = diffs.run()
     columns: dict[str, list[_F]] = {}
-    for name, k in queued:
-        columns.setdefault(name, []).append(derivative[k])
+    for name, column in queued:
+        columns.setdefault(name, []).append(derivative[column])
     J = {name: np.stack(cols, axis=-1) for name, cols in columns.items()}
     sources: dict[str, _F] = {}
     if "calibration" in J:

@@ -268,7 +268,7 @@ def edge_fractions(length_px: ArrayLike, t_range: tuple[float, float], spacing_p
     return n, n - 2.0 * s1 + s2, s1 - s2, s2
 
 
-def _info_blocks(G: _F, moments: tuple[_F, _F, _F], sigma: _F) -> tuple[_F, _F]:
+def _info_blocks(G: _F, moments: tuple[_F, _F, _F, _F], sigma: _F) -> tuple[_F, _F]:
     """Per-edge weights: ``I`` (N, m, m) summed over edges, and ``M`` (N, K, 2, 2) the edges' moment matrices
     ``[[S_aa, S_ab], [S_ab, S_bb]] / sigma^2``."""
     _, saa, sab, sbb = moments
@@ -394,7 +394,7 @@ class SheetFit:
 class _Problem:
     """The weighted residuals of a fit as a function of the parameters ``[x, y, theta(, pitch offset)]``."""
 
-    def __init__(self, X_L: _F, z_l: float, edges: SheetEdges, cam: SheetCamera, q: _F, k: _F, w: _F,
+    def __init__(self, X_L: _F, z_l: float, edges: SheetEdges, cam: SheetCamera, q: _F, k: NDArray[np.intp], w: _F,
                  pitch_sigma: float | None, offset_px: _F | None = None) -> None:
         self.X_L, self.z_l, self.edges, self.cam, self.q, self.k, self.w = X_L, z_l, edges, cam, q, k, w
         self.pitch_sigma, self.offset_px = pitch_sigma, offset_px
@@ -417,7 +417,7 @@ class _Problem:
         R = self._weighted(u[:3] + steps, pitch)
         J = np.zeros((m + (self.n - 3), self.n))
         J[:m, :3] = (R[:3] - R[3:]).T / (2.0 * h)
-        if self.n == 4:
+        if self.pitch_sigma is not None:  # self.n == 4
             J[:m, 3] = (self._weighted(u[None, :3], pitch + h)[0] - self._weighted(u[None, :3], pitch - h)[0]) / (2 * h)
             J[m, 3] = 1.0 / self.pitch_sigma
         return J

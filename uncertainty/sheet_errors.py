@@ -207,9 +207,12 @@ class EdgeResponse:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EdgeResponse:
         """Inverse of :meth:`to_dict`."""
-        tables = ("knots_px", "inner_px", "outer_px", "inner_phase_px", "outer_phase_px")
-        return cls(*(tuple(float(v) for v in d[k]) for k in tables), float(d["inner_residual_px"]),
-                   float(d["outer_residual_px"]))
+
+        def table(key: str) -> tuple[float, ...]:
+            return tuple(float(v) for v in d[key])
+
+        return cls(table("knots_px"), table("inner_px"), table("outer_px"), table("inner_phase_px"),
+                   table("outer_phase_px"), float(d["inner_residual_px"]), float(d["outer_residual_px"]))
 
 
 PITCH_PRIOR = math.radians(1.0)

@@ -1329,6 +1329,7 @@ def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float |
         if not code.valid:
             reject(region, code.reason or "invalid_code", corners_px=fit.corners, code=code_diag)
             continue
+        assert code.id is not None  # code.valid: read_code gives the id
         t0 = time.perf_counter()
         diag: dict[str, Any] = {
             "roi": list(region.roi), "green_area_px": region.area_px,
@@ -1427,6 +1428,7 @@ def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: Lan
     small-sample correction ``sqrt(n / (n - 2))`` (two line parameters); floored at
     :data:`EDGE_SIGMA_FLOOR_PX`."""
     if noise is not None:
+        assert fit.edges is not None  # the caller passes found frames only
         keep = fit.inliers
         side = fit.edges.side[keep]
         strength = np.bincount(side, weights=fit.edges.strength[keep], minlength=4) / np.maximum(
@@ -1443,6 +1445,7 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
                 model: SheetModel | None) -> None:
     """Replace the paper's pose of ``det`` by the sheet estimator's (module :mod:`uncertainty.sheet`), with
     ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check)."""
+    assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
     z_l = cam.z if z_l is None else z_l
@@ -1450,14 +1453,14 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
     pts, lab, sigma = [], [], np.full(len(edges), np.inf)
     band = np.zeros(len(edges))                              # the band's width in the image across each edge
     band_px = band_widths_px(inner.corners, layout)
-    for fit, base in ((inner, 0), (outer, 4)):
-        if fit.corners is None or fit.edges is None:
+    for frame, base in ((inner, 0), (outer, 4)):
+        if frame.corners is None or frame.edges is None:
             continue
-        keep = fit.inliers
-        pts.append(fit.edges.points[keep])
-        lab.append(base + fit.edges.side[keep])         # image side k is sheet edge k (see detect_landmarks)
+        keep = frame.inliers
+        pts.append(frame.edges.points[keep])
+        lab.append(base + frame.edges.side[keep])       # image side k is sheet edge k (see detect_landmarks)
         label = base + np.arange(4)
-        sigma[label] = _edge_sigma(fit, None if model is None else model.noise, base == 4, config)
+        sigma[label] = _edge_sigma(frame, None if model is None else model.noise, base == 4, config)
         band[label] = band_px
     points, labels = np.concatenate(pts), np.concatenate(lab)
     use = np.isfinite(sigma)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vision.landmark.codec import COLS, N_IDS, ROWS, encode
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
@@ -60,8 +61,8 @@ def inner_to_pixel(points: np.ndarray, image_shape: tuple[int, ...],
     return np.stack([xy[..., 0] * (w / lay.sheet_width) - 0.5, xy[..., 1] * (h / lay.sheet_height) - 0.5], -1)
 
 
-def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, dtype=float) / 255.0
+def _srgb_to_linear(srgb: ArrayLike) -> np.ndarray:
+    c = np.asarray(srgb, dtype=float) / 255.0
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 

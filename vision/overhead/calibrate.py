@@ -59,6 +59,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -233,7 +234,7 @@ def detect_dots_full(image: np.ndarray, *, background_px: int = 21, threshold: f
                 np.array(out_el, dtype=float), np.array(out_peak, dtype=float))
 
 
-def detect_dots(image: np.ndarray, **options: float) -> np.ndarray:
+def detect_dots(image: np.ndarray, **options: Any) -> np.ndarray:
     """Centroids (n, 2) of the dark dots in ``image`` (options: :func:`detect_dots_full`)."""
     return detect_dots_full(image, **options).uv
 
@@ -878,6 +879,7 @@ def fit_calibration(uv: np.ndarray, world: np.ndarray, image_size: tuple[int, in
     geo0 = dataclasses.replace(_Geometry.from_calibration(initial), z=float(nominal_position[2]))
     fit = fit_lens(uv, world, geo0, n_terms=n_terms, folds=folds, seed=seed, diameters=dot_diameters)
     geo, inl = fit.geometry, fit.inliers
+    assert fit.offset is not None                # fit_lens always records it (zeros without dot diameters)
     uv_c = uv - fit.offset                       # detections corrected for the disc-centroid offset
     r_data = float(np.hypot(*(uv_c[inl] - geo.center).T).max())
     if np.any(geo.dtheta(np.linspace(0.0, r_data, 256)) <= 0):
@@ -903,7 +905,8 @@ def fit_calibration(uv: np.ndarray, world: np.ndarray, image_size: tuple[int, in
         "fit_rms_px": fit.rms_px, "fit_rms_corrected_px": _rms(res_c[inl]),
         "heldout_rms_px": fit.heldout_rms_px,
         "heldout_rms_corrected_px": float("nan") if heldout_c is None else _rms(heldout_c[inl]),
-        "folds": int(folds), "r_data_px": r_data, "theta_data_max_deg": float(np.degrees(geo.theta(r_data))),
+        "folds": int(folds), "r_data_px": r_data,
+        "theta_data_max_deg": float(np.degrees(geo.theta(np.asarray(r_data)))),
         "height_fixed_m": float(nominal_position[2]),
         "disc_centroid_correction_max_px": float(np.abs(fit.offset).max()) if dot_diameters is not None else None,
         "sigma_floor_px": SIGMA_FLOOR_PX, "fisheye_map": info,
@@ -928,7 +931,10 @@ def mounted_calibration(stand: OverheadCalibration, uv: np.ndarray, world: np.nd
     x, y and yaw refitted (:func:`fit_extrinsics`) to the mounted camera's matched detections ``uv`` of the
     pattern points ``world``, with the errors of this workflow (``on_stand``: the lens and refit covariance
     of :func:`extrinsic_refit_covariance`, and the modes a refit of x, y, yaw absorbs)."""
-    start = dataclasses.replace(stand, position=tuple(float(v) for v in position), yaw=float(yaw))
+    if len(position) != 3:
+        raise ValueError(f"mounted_calibration: position must be (x, y, z), got {position!r}")
+    start = dataclasses.replace(stand, position=(float(position[0]), float(position[1]), float(position[2])),
+                                yaw=float(yaw))
     calib, inl = fit_extrinsics(uv, world, start)
     if stand.errors is None:
         raise ValueError("mounted_calibration: the stand calibration carries no fit covariance")

@@ -338,8 +338,9 @@ def difference_image(on_f: np.ndarray, off_f: np.ndarray, out: np.ndarray | None
 
 def threshold(diff: np.ndarray, I_T: float) -> np.ndarray:
     """The binary image I_B of eq. 1: 1 where ``diff`` >= ``I_T``, else 0 (uint8)."""
-    mask = cv2.compare(np.asarray(diff, dtype=np.float32), float(I_T), cv2.CMP_GE)
-    return cv2.bitwise_and(mask, 1, dst=mask)
+    # OpenCV takes a scalar operand; its stubs accept arrays only
+    mask = cv2.compare(np.asarray(diff, dtype=np.float32), float(I_T), cv2.CMP_GE)  # type: ignore[call-overload]
+    return cv2.bitwise_and(mask, 1, dst=mask)  # type: ignore[call-overload]
 
 
 def auto_threshold(diff: np.ndarray, k: float = 15.0, floor: float = 30.0, mask: np.ndarray | None = None,
@@ -413,7 +414,8 @@ def label_clusters(binary: np.ndarray, diff: np.ndarray, origin: tuple[int, int]
     weights = np.array(diff[v:v + h, u:u + w], dtype=np.float32)      # a copy: diff may be scratch
     pix = np.flatnonzero(labels)
     peak = np.zeros(n, dtype=np.float32)
-    np.maximum.at(peak, labels.ravel()[pix], weights.ravel()[pix])
+    # labels are CV_32S (ltype); the stubs type every returned Mat as integer | floating
+    np.maximum.at(peak, labels.ravel()[pix], weights.ravel()[pix])  # type: ignore[arg-type]
     bbox = stats[1:, :4].copy()
     bbox[:, 0] += u
     bbox[:, 1] += v
@@ -1125,10 +1127,11 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_pattern", diag)
     # choose the robot: by the prior position, else the only (or, forced, the best) rectangle
-    chosen, reason = _choose_pattern(robots, calib, prior, cfg)
-    if chosen is None:
+    choice = _choose_pattern(robots, calib, prior, cfg)
+    if choice[0] is None:
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
-        return _fail(reason, diag)
+        return _fail(choice[1], diag)
+    chosen = choice[0]
     diag["triangles_used"] = [list(tr) for tr in chosen.triangles]
     # 7. pose (eq. 3-8, 20-23)
     result = pose_from_pattern(chosen, calib, leds_layout, prior, cfg, hypotheses=fitted[id(chosen)])
@@ -1157,6 +1160,7 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         tick("pose", t)
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail(result.reason or "ambiguous", diag, matched)
+    assert result.pose is not None and result.cov is not None  # result.ok: pose_from_pattern gives both
     cov_frame = cov_sys = None
     cov = result.cov
     if calib.frame_noise is not None:
@@ -1178,7 +1182,7 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
 
 
 def _choose_pattern(patterns: Sequence[Pattern], calib: OverheadCalibration, prior: Sequence[float] | None,
-                    cfg: LedPipelineConfig) -> tuple[Pattern | None, str | None]:
+                    cfg: LedPipelineConfig) -> tuple[Pattern, None] | tuple[None, str]:
     """The pattern of the requested robot, or (None, reason)."""
     if prior is None:
         if len(patterns) > 1 and not cfg.force_without_prior:
