@@ -104,7 +104,7 @@ class OdometryModel:
 
 
 def _gains(k: Gains) -> tuple[float, float]:
-    if np.ndim(k) == 0:
+    if np.ndim(k) == 0:  # a scalar (or a 0-d array): np.ndim does not narrow the union for mypy, hence the ignores
         kr = kl = float(k)  # type: ignore[arg-type]
     else:
         kr, kl = (float(v) for v in k)  # type: ignore[union-attr]
