@@ -121,7 +121,8 @@ def validate_command(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     run = summary["run"]
     line = (f"validate {spec.sensor}: {run['trials']} trials ({run['trials_run']} run now, {run['wall_s']} s, "
-            f"{run['trials_per_s']} trials/s on {run['executor']} x{run['workers']}) in {args.out}")
+            f"{run['trials_per_s']} trials/s on {run['executor']}"
+            f"{'' if run['workers'] is None else ' x' + str(run['workers'])}) in {args.out}")
     levels = summary.get("levels")
     if levels:
         f, sy, t = levels["frame"], levels["systematic"], levels["total"]

@@ -29,7 +29,8 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any
 
-__all__ = ["EXECUTOR_SPECS", "SINGLE_THREAD_ENV", "SerialExecutor", "check_spec", "default_workers", "open_executor"]
+__all__ = ["DASK_PREFIX", "EXECUTOR_SPECS", "SINGLE_THREAD_ENV", "SerialExecutor", "check_spec", "default_workers",
+           "open_executor"]
 
 EXECUTOR_SPECS = ("process", "dask-local", "dask://HOST:PORT", "serial")
 DASK_PREFIX = "dask://"

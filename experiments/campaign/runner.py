@@ -48,7 +48,7 @@ from tqdm import tqdm
 
 from experiments.campaign.accuracy import accuracy
 from experiments.campaign.analysis import fit_primary
-from experiments.campaign.executors import check_spec, default_workers, open_executor
+from experiments.campaign.executors import DASK_PREFIX, check_spec, default_workers, open_executor
 from experiments.campaign.levels import level_summary, variance_factors
 from experiments.campaign.linearisation import linearisation
 from experiments.campaign.store import CampaignStore, record_key
@@ -461,7 +461,9 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, executor: str = "proce
         summary, primary = _analyse(records, manifest, executor, fit_primary, store)
     else:
         summary, primary = {"sensor": manifest["sensor"], "executor": executor, "analysis": None}, None
-    n_workers = 1 if executor == "serial" else (default_workers() if workers is None else int(workers))
+    # a running Dask scheduler's cluster decides its workers (None: not known here)
+    n_workers = (1 if executor == "serial" else None if executor.startswith(DASK_PREFIX)
+                 else default_workers() if workers is None else int(workers))
     trials_s = wall_s - setup_s
     summary["run"] = {"executor": executor, "workers": n_workers, "chunk": chunk, "resumed": bool(resume),
                       "trials": expected, "trials_run": ran, "wall_s": round(wall_s, 3), "setup_s": round(setup_s, 3),
