@@ -30,6 +30,21 @@ ELIGIBLE_MAX_OFF_AXIS_DEG = 70.0
 BINS_DEG = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
 PRIOR_SIGMA = (0.05, 0.05, float(np.radians(10.0)))
 """Default prior noise (m, m, rad): the odometry drift a positioning request carries."""
+GOAL_DETECTION_PCT = 99.0
+"""Goal: the robot located at this share (%) of the eligible poses (>= 3 LEDs seen, <= 70 deg off axis)."""
+GOAL_NEAR_AXIS_DEG, GOAL_NEAR_AXIS_RMS_CM = 30.0, 1.0
+"""Goal: position RMS at most 1 cm for robots within 30 deg of the optical axis."""
+
+
+def goal_measures(trials: list[OverheadTrial]) -> dict[str, float | int]:
+    """What the goals judge: the detection rate (%) over the eligible trials and their number, and the position
+    RMS (cm) of the detections within :data:`GOAL_NEAR_AXIS_DEG` and their number (NaN where there are none)."""
+    eligible = [t for t in trials if t.eligible]
+    near = [t.error_xy_m for t in trials if t.ok and t.off_axis_deg < GOAL_NEAR_AXIS_DEG]
+    return {"eligible": len(eligible),
+            "detection_pct": 100.0 * sum(t.ok for t in eligible) / len(eligible) if eligible else float("nan"),
+            "near_axis_fixes": len(near),
+            "near_axis_rms_cm": 100.0 * float(np.sqrt(np.mean(np.square(near)))) if near else float("nan")}
 
 
 @dataclass(frozen=True)

@@ -76,3 +76,18 @@ def test_bad_scenario_exits_2(tmp_path: Path) -> None:
     bad.write_text("[scenario]\nname = 3\n")
     args = _args("--scenario", str(bad), "--out", str(tmp_path / "out"))
     assert args.func(args) == 2
+
+
+def test_summary_lists_every_sections_goals(quick_run: tuple[int, Path]) -> None:
+    _, out = quick_run
+    report = json.loads((out / "report.json").read_text())
+    keys = {s["key"] for s in report["sections"]}
+    summary = report["summary"]
+    assert {r["section"] for r in summary} >= {"overhead", "landmark", "planning", "validation"}
+    assert {r["section"] for r in summary} <= keys
+    assert all(r["met"] in (True, False, None) and r["measured"] and r["goal"] for r in summary)
+    judged = [r for r in summary if r["met"] is not None]
+    html = (out / "report.html").read_text()
+    assert html.index("id='summary'") < html.index("<nav>")
+    met = sum(r["met"] for r in judged)
+    assert f"{met} of the {len(judged)} goals this run judges are met" in html

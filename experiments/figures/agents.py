@@ -17,7 +17,7 @@ from agents.world import SceneRenderer
 from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
 from experiments.figures.overhead import section_calibration
-from experiments.report import Figure, Section, Table
+from experiments.report import Claim, Figure, Section, Table
 from uncertainty.ellipse import ellipse_points
 
 __all__ = ["agents_section", "fig9_figure", "fig10_figure"]
@@ -158,6 +158,14 @@ def agents_section(ctx: Context) -> Section:
                                                       "contract and of A composed by B."))
     section.tables.append(Table("Fig. 10: bids and steps (areas in cm², true errors in cm).",
                                 ["step", "by", "area95 (cm2)", "true error (cm)"], _fig10_rows(fig10)))
+    neg, first = fig9["negotiation"], fig9["first_available"]
+    section.claims += [
+        Claim("Fig. 9: negotiation against 'first available' (same trajectory noise)",
+              f"requests {neg['requests']} vs {first['requests']}, peak area95 {neg['peak_area95_cm2']:.1f} vs "
+              f"{first['peak_area95_cm2']:.1f} cm²", "-", None),
+        Claim("Fig. 10: robot B positions robot A through A's landmark (cooperative positioning)",
+              f"awarded {fig10['awarded']}, A's area95 after the merge {fig10['a_after_merge']['area95_cm2']:.1f} cm²",
+              "-", None)]
     section.data = {"fig9": {k: {f: fig9[k][f] for f in ("requests", "failed", "declined", "peak_area95_cm2")}
                              for k in ("negotiation", "first_available")},
                     "fig10": {"awarded": fig10["awarded"], "ok": fig10["ok"],

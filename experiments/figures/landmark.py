@@ -28,7 +28,7 @@ from experiments.landmark_eval import (
     sample_poses,
     summary,
 )
-from experiments.report import Figure, Section, Table
+from experiments.report import Claim, Figure, Section, Table
 from uncertainty.landmark import REASONS, CameraMount, facing_heading, predict_covariance
 from vision.landmark.layout import DEFAULT_LAYOUT
 
@@ -144,6 +144,34 @@ def _accuracy_verdict(summ: dict[str, Any]) -> str:
     return " ".join(parts)
 
 
+def _claims(summ: dict[str, Any]) -> list[Claim]:
+    """The summary's rows: the landmark goals of :func:`experiments.landmark_eval.summary`."""
+    lo, hi = GOAL_BAND_M
+    g, goals, ours = summ["goal_band"]["ours"], summ["goals"], summ["ours"]
+    claims = [
+        Claim(f"landmark position RMS at {lo:g}-{hi:g} m (sheet estimator)",
+              f"{g['position_rms_cm']:.3g} cm over {g['poses']} poses", f"<= {GOAL_POSITION_RMS_CM:g} cm",
+              goals["position_rms_goal_band"] if g["poses"] else None),
+        Claim(f"landmark heading RMS at {lo:g}-{hi:g} m (sheet estimator)",
+              f"{g['heading_rms_deg']:.3g} deg over {g['poses']} poses", f"<= {GOAL_HEADING_RMS_DEG:g} deg",
+              goals["heading_rms_goal_band"] if g["poses"] else None),
+        Claim("landmark ids read wrongly", f"{ours['id_errors']}", "0", goals["id_errors_zero"])]
+    if "ours_median_below_aruco_every_band" in goals:
+        cells = [f"{b['band']}: {b['ours_pos_median_cm']:.3g} vs {b['aruco_pos_median_cm']:.3g} cm"
+                 for b in summ["bands"] if b["ours_below_aruco"] is not None]
+        aruco = summ["aruco"]
+        claims += [
+            Claim("landmark median position error below ArUco + IPPE's in every distance band",
+                  "; ".join(cells) or "no band with both", "below in every band",
+                  goals["ours_median_below_aruco_every_band"]),
+            Claim("landmark corner error, median (ours vs ArUco)",
+                  f"{ours['corner_median_px']:.3g} vs {aruco['corner_median_px']:.3g} px", "<= ArUco's",
+                  goals["corner_err_median_ours_le_aruco"]),
+            Claim("landmark pipeline time per frame over ArUco's detectMarkers",
+                  f"{goals['ours_over_aruco_time']:.3g} x", "<= 2 x", goals["time_ours_le_2x_aruco_detect"])]
+    return claims
+
+
 def landmark_section(ctx: Context) -> Section:
     """Fig. 8 and the accuracy tables of the landmark pipeline and of ArUco on the same rendered poses."""
     section = Section("landmark", "On-board camera and coded landmarks: uncertainty maps (Fig. 8), accuracy, "
@@ -214,6 +242,7 @@ def landmark_section(ctx: Context) -> Section:
                                 COMPARISON_COLUMNS, comparison_rows(trials)))
     summ = summary(trials)
     section.paragraphs.append(_accuracy_verdict(summ))
+    section.claims += _claims(summ)
     section.data = {"poses": n, "trials_file": "landmark/trials.json", "fig8": fig_stats, "summary": summ,
                     "aruco": {"dictionary": ARUCO_DICT_NAME, "black_square_m": aruco_side(),
                               "sheet_m": list(DEFAULT_LAYOUT.sheet_size)}}

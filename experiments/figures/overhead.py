@@ -12,8 +12,17 @@ from matplotlib.colors import LogNorm
 
 from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
-from experiments.overhead_eval import ACCURACY_COLUMNS, accuracy_rows, random_poses, run_trials
-from experiments.report import Figure, Section, Table
+from experiments.overhead_eval import (
+    ACCURACY_COLUMNS,
+    GOAL_DETECTION_PCT,
+    GOAL_NEAR_AXIS_DEG,
+    GOAL_NEAR_AXIS_RMS_CM,
+    accuracy_rows,
+    goal_measures,
+    random_poses,
+    run_trials,
+)
+from experiments.report import Claim, Figure, Section, Table
 from uncertainty.overhead import FastCalibration, predict_covariance
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 
@@ -83,7 +92,17 @@ def overhead_section(ctx: Context) -> Section:
         rows = accuracy_rows(trials)
         section.tables.append(Table(f"{cam.name}: accuracy of the LED pipeline by angle off the optical axis "
                                     f"({n} rendered pairs, sensor effects on).", ACCURACY_COLUMNS, rows))
+        goals = goal_measures(trials)
+        section.claims += [
+            Claim(f"{cam.name}: robot located (LED pipeline, rendered pairs up to 70 deg off axis)",
+                  f"{goals['detection_pct']:.1f} % of {goals['eligible']} eligible poses",
+                  f">= {GOAL_DETECTION_PCT:g} %",
+                  bool(goals["detection_pct"] >= GOAL_DETECTION_PCT) if goals["eligible"] else None),
+            Claim(f"{cam.name}: position RMS within {GOAL_NEAR_AXIS_DEG:g} deg of the optical axis",
+                  f"{goals['near_axis_rms_cm']:.3g} cm over {goals['near_axis_fixes']} fixes",
+                  f"<= {GOAL_NEAR_AXIS_RMS_CM:g} cm",
+                  bool(goals["near_axis_rms_cm"] <= GOAL_NEAR_AXIS_RMS_CM) if goals["near_axis_fixes"] else None)]
         data["cameras"][cam.name] = {"map": stats, "all": dict(zip(ACCURACY_COLUMNS, rows[-1], strict=True)),
-                                     "trials_file": f"overhead/{cam.name}_trials.json"}
+                                     "goals": goals, "trials_file": f"overhead/{cam.name}_trials.json"}
     section.data = data
     return section

@@ -16,7 +16,7 @@ from experiments.execute import Execution, run_both
 from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
 from experiments.planning_problem import METHODS, PlanningProblem, planning_problem, run_method
-from experiments.report import Figure, Section, Table
+from experiments.report import Claim, Figure, Section, Table
 from planning.search import PlanResult
 from planning.simple import SimpleResult
 from uncertainty.ellipse import ellipse_points
@@ -172,5 +172,24 @@ def planning_section(ctx: Context) -> Section:
                                         for m, r in results.items()},
                             "execution": [{"seed": seed, **s} for seed, s in per_seed], "pooled": pooled,
                             "seeds": seeds}
+    section.claims += _claims(problem, best, pooled, len(seeds))
     section.data = data
     return section
+
+
+def _claims(problem: PlanningProblem, best: PlanResult | SimpleResult, pooled: dict[str, dict[str, Any]],
+            runs: int) -> list[Claim]:
+    """The summary's rows: the exact plan on the model, and what execution on rendered frames made of it."""
+    cmax = f"<= C_max = {problem.cmax_cm2:g} cm²"
+    claims = [Claim("exact (pareto) plan of the mission on the model",
+                    f"cost {best.cost_s:.2f} s, max area95 {best.max_area95_cm2:.1f} cm²" if best.ok else
+                    f"none: {best.reason}", cmax, bool(best.ok))]
+    if "planned" in pooled:
+        p = pooled["planned"]
+        claims.append(Claim("executed plan stays under C_max (closed loop, rendered frames)",
+                            f"C_max exceeded in {p['runs_above_cmax']} of {runs} run(s)", "in none",
+                            p["runs_above_cmax"] == 0))
+    claims += [Claim(f"{key} strategy executed: truth inside its 95 % ellipse", f"{100 * v['inside95_fraction']:.1f} "
+                     f"% of {v['samples']} samples (correlated along the path)", "-", None)
+               for key, v in pooled.items()]
+    return claims

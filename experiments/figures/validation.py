@@ -12,7 +12,7 @@ from typing import Any
 from experiments.campaign.runner import CampaignSpec, run_campaign
 from experiments.figures.campaign import format_band, format_number
 from experiments.figures.context import Context
-from experiments.report import Figure, Section, Table
+from experiments.report import Claim, Figure, Section, Table
 
 __all__ = ["SIZES", "VARIANTS", "validation_section"]
 
@@ -77,6 +77,23 @@ def _conclusion(name: str, summary: Mapping[str, Any]) -> str:
             f"(expected 3), truths inside the 95 % ellipse {_pct(t.get('inside95'))}.{paper}")
 
 
+def _claims(name: str, summary: Mapping[str, Any]) -> list[Claim]:
+    """The summary's rows of one campaign: each level against its goal (``docs/error-model.md``)."""
+    lv = summary["levels"]
+    f, sy, t = lv["frame"], lv["systematic"], lv["total"]
+    iv = t.get("inside95_interval_clustered")
+    size = f"{summary['installations']} installations, report-sized"
+    return [
+        Claim(f"{name}: frame level, groups consistent ({size})", _pct(f["consistent_fraction"]),
+              f">= {_pct(f['goal'])}", f.get("met")),
+        Claim(f"{name}: systematic level, mean NEES", f"{format_number(sy['mean_nees'])}",
+              f"in {format_band(sy['band_clustered'])} (clustered)", sy.get("met")),
+        Claim(f"{name}: total level, mean NEES of single fixes", f"{format_number(t['mean_nees'])}",
+              f"in {format_band(t['band_clustered'])} (clustered)", t.get("met")),
+        Claim(f"{name}: truths inside the reported 95 % ellipse", f"{_pct(t.get('inside95'))}, clustered interval "
+              f"{format_band(iv)}", "interval contains 95 %", t.get("inside95_met"))]
+
+
 VARIANTS = (("overhead", {"calibration": "in_place"}), ("overhead", {"calibration": "on_stand"}),
             ("landmark", {"estimator": "sheet"}))
 """The campaigns of the report: both overhead calibration workflows and the landmark sheet estimator."""
@@ -124,6 +141,7 @@ def validation_section(ctx: Context) -> Section:
         paper.append(_paper_row(name, summary))
         accuracy += _accuracy_rows(name, summary)
         section.paragraphs.append(_conclusion(name, summary))
+        section.claims += _claims(name, summary)
         data["campaigns"][key] = {"levels": summary["levels"], "paper_model": summary["paper_model"],
                                   "accuracy": summary["accuracy"], "seed": seed, "run": summary.get("run"),
                                   "out_dir": out.relative_to(ctx.out_dir).as_posix()}
