@@ -127,7 +127,11 @@ def validate_command(args: argparse.Namespace) -> int:
     if levels:
         f, sy, t = levels["frame"], levels["systematic"], levels["total"]
         frac, inside = f.get("consistent_fraction"), t.get("inside95")
-        line += (f"; frame level consistent at {'-' if frac is None else f'{frac:.0%}'} of groups, systematic mean "
+        counts = f.get("counts") or {}
+        judged = sum(v for k, v in counts.items() if k != "insufficient")
+        short = counts.get("insufficient", 0)
+        line += (f"; frame level consistent at {'-' if frac is None else f'{frac:.0%}'} of {judged} groups with a "
+                 f"verdict{f' ({short} too small to judge)' if short else ''}, systematic mean "
                  f"NEES {_fmt(sy.get('mean_nees'))}, total mean NEES {_fmt(t.get('mean_nees'))}, "
                  f"inside 95 % {'-' if inside is None else f'{inside:.1%}'}")
     fit = summary.get("primary_fit")
