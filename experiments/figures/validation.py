@@ -14,7 +14,7 @@ from experiments.figures.campaign import format_band, format_number
 from experiments.figures.context import Context
 from experiments.report import Claim, Figure, Section, Table
 
-__all__ = ["SIZES", "VARIANTS", "validation_section"]
+__all__ = ["GOAL_SIZE", "SIZES", "VARIANTS", "validation_section"]
 
 SIZES = {"quick": {"installations": 1, "poses": 2, "trials": 4}, "full": {"installations": 2, "poses": 8, "trials": 10}}
 """Campaign size per sensor in ``vispos reproduce`` (``--quick``, serial; default, a 2-worker process pool). Each
@@ -65,9 +65,14 @@ def _conclusion(name: str, summary: Mapping[str, Any]) -> str:
     lv = summary["levels"]
     f, sy, t = lv["frame"], lv["systematic"], lv["total"]
     met = [f.get("met"), sy.get("met"), t.get("met"), t.get("inside95_met")]
-    words = "holds at every level" if all(met) else "misses " + ", ".join(
-        n for n, ok in zip(("the frame level", "the systematic level", "the total level's NEES",
-                            "the total level's 95 % coverage"), met, strict=True) if not ok)
+    names = ("the frame level", "the systematic level", "the total level's NEES", "the total level's 95 % coverage")
+    open_ = [n for n, level in zip(names[1:3], (sy, t), strict=True) if level.get("verdict") == "inconclusive"]
+    missed = [n for n, ok in zip(names, met, strict=True) if not ok and n not in open_]
+    words = ("misses " + ", ".join(missed) if missed else
+             "holds at every level it can judge" if open_ else "holds at every level")
+    if open_:
+        words += (f" ({' and '.join(open_)} inconclusive: {summary['installations']} installations disagree too much "
+                  "for their mean to be tested)")
     pm = summary["paper_model"].get("total")
     paper = ("" if pm is None else f" The paper's one-level model on the same fixes has a variance factor of "
              f"{pm['factor']:.3g} for a single fix ({'conservative' if pm['factor'] < 1 else 'optimistic'}).")
@@ -77,21 +82,39 @@ def _conclusion(name: str, summary: Mapping[str, Any]) -> str:
             f"(expected 3), truths inside the 95 % ellipse {_pct(t.get('inside95'))}.{paper}")
 
 
-def _claims(name: str, summary: Mapping[str, Any]) -> list[Claim]:
-    """The summary's rows of one campaign: each level against its goal (``docs/error-model.md``)."""
+GOAL_SIZE = {"installations": 10, "poses": 30, "trials": 50}
+"""The campaign size at which the consistency goals are judged (``vispos validate``, quoted in the README)."""
+
+
+def _claims(name: str, summary: Mapping[str, Any], size: Mapping[str, int]) -> list[Claim]:
+    """The summary's rows of one campaign: each level with its verdict. A campaign smaller than
+    :data:`GOAL_SIZE` reports its levels without judging the goals (with two installations the clustered bands
+    reach below zero: nothing can be concluded from them)."""
     lv = summary["levels"]
     f, sy, t = lv["frame"], lv["systematic"], lv["total"]
     iv = t.get("inside95_interval_clustered")
-    size = f"{summary['installations']} installations, report-sized"
+    judged = all(size[k] >= v for k, v in GOAL_SIZE.items())
+    of_size = f"{size['installations']} x {size['poses']} x {size['trials']}"
+    goal = "" if judged else f" (judged at {GOAL_SIZE['installations']} x {GOAL_SIZE['poses']} x " \
+                             f"{GOAL_SIZE['trials']}; this run {of_size})"
+
+    def verdict(met: bool | None) -> bool | None:
+        return met if judged else None
+
+    def mean(level: Mapping[str, Any]) -> str:
+        return (f"{format_number(level['mean_nees'])} ({level.get('verdict')}, clustered band "
+                f"{format_band(level['band_clustered'])})")
+
     return [
-        Claim(f"{name}: frame level, groups consistent ({size})", _pct(f["consistent_fraction"]),
-              f">= {_pct(f['goal'])}", f.get("met")),
-        Claim(f"{name}: systematic level, mean NEES", f"{format_number(sy['mean_nees'])}",
-              f"in {format_band(sy['band_clustered'])} (clustered)", sy.get("met")),
-        Claim(f"{name}: total level, mean NEES of single fixes", f"{format_number(t['mean_nees'])}",
-              f"in {format_band(t['band_clustered'])} (clustered)", t.get("met")),
-        Claim(f"{name}: truths inside the reported 95 % ellipse", f"{_pct(t.get('inside95'))}, clustered interval "
-              f"{format_band(iv)}", "interval contains 95 %", t.get("inside95_met"))]
+        Claim(f"{name}: frame level, groups consistent", _pct(f["consistent_fraction"]),
+              f">= {_pct(f['goal'])}{goal}", verdict(f.get("met"))),
+        Claim(f"{name}: systematic level, mean NEES", mean(sy), f"inside the clustered band{goal}",
+              verdict(sy.get("met"))),
+        Claim(f"{name}: total level, mean NEES of single fixes", mean(t), f"inside the clustered band{goal}",
+              verdict(t.get("met"))),
+        Claim(f"{name}: truths inside the reported 95 % ellipse",
+              f"{_pct(t.get('inside95'))}, clustered interval {format_band(iv)}",
+              f"interval contains 95 %{goal}", verdict(t.get("inside95_met")))]
 
 
 VARIANTS = (("overhead", {"calibration": "in_place"}), ("overhead", {"calibration": "on_stand"}),
@@ -141,7 +164,7 @@ def validation_section(ctx: Context) -> Section:
         paper.append(_paper_row(name, summary))
         accuracy += _accuracy_rows(name, summary)
         section.paragraphs.append(_conclusion(name, summary))
-        section.claims += _claims(name, summary)
+        section.claims += _claims(name, summary, size)
         data["campaigns"][key] = {"levels": summary["levels"], "paper_model": summary["paper_model"],
                                   "accuracy": summary["accuracy"], "seed": seed, "run": summary.get("run"),
                                   "out_dir": out.relative_to(ctx.out_dir).as_posix()}
