@@ -46,8 +46,19 @@ from agents.directory import AgentInfo
 from uncertainty.ellipse import area95
 from uncertainty.gaussian import PoseEstimate
 
-__all__ = ["STRATEGIES", "TOPIC_POSITIONING", "Attempt", "Bid", "Call", "CnpConfig", "Contractor", "Deal",
-           "Manager", "Outcome", "choose"]
+__all__ = [
+    "STRATEGIES",
+    "TOPIC_POSITIONING",
+    "Attempt",
+    "Bid",
+    "Call",
+    "CnpConfig",
+    "Contractor",
+    "Deal",
+    "Manager",
+    "Outcome",
+    "choose",
+]
 
 log = logging.getLogger(__name__)
 
@@ -110,12 +121,21 @@ class Bid:
         """From a ``propose`` body; the area is recomputed from the covariance (the bidder's own figure is
         informative only)."""
         cov = np.asarray(body["cov"], dtype=float)
-        return cls(bidder.name, bidder.address, str(body["task"]), cov, float(body["t_loc_s"]),
-                   float(area95(cov)) * _CM2_PER_M2, body, arrived_s)
+        return cls(
+            bidder.name,
+            bidder.address,
+            str(body["task"]),
+            cov,
+            float(body["t_loc_s"]),
+            float(area95(cov)) * _CM2_PER_M2,
+            body,
+            arrived_s,
+        )
 
 
-def choose(bids: Sequence[Bid], config: CnpConfig, strategy: str = "smallest_area"
-           ) -> tuple[Bid | None, list[Bid], str | None]:
+def choose(
+    bids: Sequence[Bid], config: CnpConfig, strategy: str = "smallest_area"
+) -> tuple[Bid | None, list[Bid], str | None]:
     """Pick the award among ``bids`` (in candidate order): ``(winner, too_busy, reason)``; the winner is None
     with reason ``"no_bids"``, ``"too_busy"`` (every bid over ``max_t_loc_s``) or ``"declined"`` (the best
     predicted area over ``max_bid_area95_cm2``; ``smallest_area`` only)."""
@@ -175,24 +195,37 @@ class Outcome:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (the estimate as ``{"pose", "cov"}``)."""
-        return {"ok": self.ok, "estimate": None if self.estimate is None else self.estimate.to_dict(),
-                "contractor": self.contractor, "reason": self.reason, "latency_s": self.latency_s,
-                "attempts": [a.to_dict() for a in self.attempts]}
+        return {
+            "ok": self.ok,
+            "estimate": None if self.estimate is None else self.estimate.to_dict(),
+            "contractor": self.contractor,
+            "reason": self.reason,
+            "latency_s": self.latency_s,
+            "attempts": [a.to_dict() for a in self.attempts],
+        }
 
 
 class Call:
     """The bid phase of one conversation, open until :meth:`award` or :meth:`cancel` (made by
     :meth:`Manager.announce`). ``bids`` in candidate order; ``attempt`` the record."""
 
-    def __init__(self, manager: Manager, conv: str, topic: str, bids: list[Bid], attempt: Attempt,
-                 t0: float, open_: list[AgentInfo]) -> None:
+    def __init__(
+        self,
+        manager: Manager,
+        conv: str,
+        topic: str,
+        bids: list[Bid],
+        attempt: Attempt,
+        t0: float,
+        open_: list[AgentInfo],
+    ) -> None:
         self.manager = manager
         self.conv = conv
         self.topic = topic
         self.bids = bids
         self.attempt = attempt
         self._t0 = t0
-        self._open = open_              # every candidate owed a reject unless awarded (proposers and silent)
+        self._open = open_  # every candidate owed a reject unless awarded (proposers and silent)
         self._closed = False
 
     def choose(self, strategy: str = "smallest_area") -> tuple[Bid | None, str | None]:
@@ -218,8 +251,14 @@ class Call:
         t_award = clock.now()
         try:
             try:
-                answer = await m.endpoint.request(bid.address, "accept", bid.bidder, self.conv,
-                                                  {"task": bid.task, **(body or {})}, timeout=cfg.message_timeout_s)
+                answer = await m.endpoint.request(
+                    bid.address,
+                    "accept",
+                    bid.bidder,
+                    self.conv,
+                    {"task": bid.task, **(body or {})},
+                    timeout=cfg.message_timeout_s,
+                )
             except TimeoutError:
                 return None, self._done("accept_unanswered", "the award was not acknowledged")
             if answer.body.get("ok") is False:
@@ -257,8 +296,14 @@ class Call:
     async def _reject(self, agent: AgentInfo, reason: str) -> None:
         self.attempt.rejected.append(agent.name)
         with contextlib.suppress(TimeoutError):
-            await self.manager.endpoint.request(agent.address, "reject", agent.name, self.conv, {"reason": reason},
-                                                timeout=self.manager.config.message_timeout_s)
+            await self.manager.endpoint.request(
+                agent.address,
+                "reject",
+                agent.name,
+                self.conv,
+                {"reason": reason},
+                timeout=self.manager.config.message_timeout_s,
+            )
 
 
 class Manager:
@@ -291,8 +336,13 @@ class Manager:
             pending[1].set_result((env.type, env.body))
         return {"ok": True}
 
-    async def announce(self, topic: str, candidates: Sequence[tuple[AgentInfo, str]], body: dict[str, Any],
-                       window_s: float | None = None) -> Call:
+    async def announce(
+        self,
+        topic: str,
+        candidates: Sequence[tuple[AgentInfo, str]],
+        body: dict[str, Any],
+        window_s: float | None = None,
+    ) -> Call:
         """Send the cfp ``body`` (plus ``task`` and ``topic``) to each ``(agent, task)`` and collect the bids
         for ``window_s`` (default the config's bid window), closing early when all have answered."""
         window = self.config.bid_window_s if window_s is None else float(window_s)
@@ -302,10 +352,20 @@ class Manager:
         t0 = clock.now()
         deadline = clock.wall() + window
         loop = asyncio.get_running_loop()
-        tasks = {loop.create_task(self.endpoint.request(a.address, "cfp", a.name, conv,
-                                                        {**body, "task": task, "topic": topic},
-                                                        timeout=window, deadline=deadline)): a
-                 for a, task in candidates}
+        tasks = {
+            loop.create_task(
+                self.endpoint.request(
+                    a.address,
+                    "cfp",
+                    a.name,
+                    conv,
+                    {**body, "task": task, "topic": topic},
+                    timeout=window,
+                    deadline=deadline,
+                )
+            ): a
+            for a, task in candidates
+        }
         if tasks:
             await asyncio.wait(tasks, timeout=window)
         attempt.bids_closed_s = round(clock.now() - t0, 6)
@@ -321,8 +381,11 @@ class Manager:
             if env.type == "propose":
                 bid = Bid.from_body(agent, env.body, round(clock.now() - t0, 6))
                 bids.append(bid)
-                attempt.proposals[agent.name] = {"area95_cm2": bid.area95_cm2, "t_loc_s": bid.t_loc_s,
-                                                 **({"steps": env.body["steps"]} if "steps" in env.body else {})}
+                attempt.proposals[agent.name] = {
+                    "area95_cm2": bid.area95_cm2,
+                    "t_loc_s": bid.t_loc_s,
+                    **({"steps": env.body["steps"]} if "steps" in env.body else {}),
+                }
                 open_.append(agent)
             else:
                 attempt.refused[agent.name] = str(env.body.get("reason", env.type))
@@ -330,10 +393,16 @@ class Manager:
         bids.sort(key=lambda b: attempt.candidates.index(b.bidder))
         return Call(self, conv, topic, bids, attempt, t0, open_)
 
-    async def negotiate(self, topic: str, candidates: Callable[[set[str]], Sequence[tuple[AgentInfo, str]]],
-                        body: dict[str, Any], *, strategy: str = "smallest_area",
-                        award_body: dict[str, Any] | None = None,
-                        result: Callable[[dict[str, Any]], PoseEstimate] = PoseEstimate.from_dict) -> Outcome:
+    async def negotiate(
+        self,
+        topic: str,
+        candidates: Callable[[set[str]], Sequence[tuple[AgentInfo, str]]],
+        body: dict[str, Any],
+        *,
+        strategy: str = "smallest_area",
+        award_body: dict[str, Any] | None = None,
+        result: Callable[[dict[str, Any]], PoseEstimate] = PoseEstimate.from_dict,
+    ) -> Outcome:
         """The whole negotiation with re-runs (module docstring). ``candidates(excluded)`` gives the
         ``(agent, task)`` pairs to call, without the names in ``excluded`` (the bidders that failed);
         ``result`` turns an inform body into the estimate."""
@@ -347,7 +416,7 @@ class Manager:
             winner, reason = call.choose(strategy)
             if winner is None:
                 await call.cancel(reason)
-                break                            # no bidder failed: nothing to re-run without
+                break  # no bidder failed: nothing to re-run without
             answer, outcome = await call.award(winner, award_body)
             if outcome == "inform" and answer is not None:
                 try:
@@ -355,8 +424,7 @@ class Manager:
                 except (KeyError, ValueError) as exc:
                     reason = f"bad result from {winner.bidder}: {exc}"
                 else:
-                    return Outcome(True, estimate, winner.bidder, answer, None, attempts,
-                                   round(clock.now() - t0, 6))
+                    return Outcome(True, estimate, winner.bidder, answer, None, attempts, round(clock.now() - t0, 6))
             else:
                 reason = f"{outcome} ({winner.bidder}): {call.attempt.reason}"
             excluded.add(winner.bidder)
@@ -392,9 +460,16 @@ class Contractor:
     ``busy(topic)`` returns a refusal reason or None (a manager negotiating the topic refuses).
     ``on_close(deal)`` is called when a proposal ends without work (rejected or expired)."""
 
-    def __init__(self, endpoint: Any, bid: BidFn, work: WorkFn, config: CnpConfig | None = None, *,
-                 busy: Callable[[str], str | None] | None = None,
-                 on_close: Callable[[Deal], Awaitable[None]] | None = None) -> None:
+    def __init__(
+        self,
+        endpoint: Any,
+        bid: BidFn,
+        work: WorkFn,
+        config: CnpConfig | None = None,
+        *,
+        busy: Callable[[str], str | None] | None = None,
+        on_close: Callable[[Deal], Awaitable[None]] | None = None,
+    ) -> None:
         self.endpoint = endpoint
         self.config = config or CnpConfig()
         self._bid = bid
@@ -414,7 +489,7 @@ class Contractor:
 
     async def _on_cfp(self, env: Any, addr: tuple[str, int]) -> tuple[str, dict[str, Any]]:
         deal = self.deals.get(env.conv)
-        if deal is not None:                     # the same call again (a new message): same answer
+        if deal is not None:  # the same call again (a new message): same answer
             if deal.bid_task is not None:
                 await asyncio.shield(deal.bid_task)
             return deal.answer or ("refuse", {"reason": "conversation closed"})
@@ -430,7 +505,7 @@ class Contractor:
     async def _bid_for(self, deal: Deal) -> tuple[str, dict[str, Any]]:
         try:
             answer = await self._bid(deal)
-        except Exception as exc:                 # a failing model refuses rather than crash the agent
+        except Exception as exc:  # a failing model refuses rather than crash the agent
             log.warning("%s: bid failed in %s: %r", self.endpoint.name, deal.conv, exc, exc_info=True)
             answer = ("refuse", {"task": deal.cfp.body["task"], "reason": f"bid failed: {exc}"})
         deal.answer = answer
@@ -475,14 +550,15 @@ class Contractor:
     async def _perform(self, deal: Deal, accept: Any) -> None:
         try:
             kind, body = await self._work(deal, accept)
-        except Exception as exc:                 # the failure path, never a crash
+        except Exception as exc:  # the failure path, never a crash
             log.warning("%s: work failed in %s: %r", self.endpoint.name, deal.conv, exc, exc_info=True)
             kind, body = "failure", {"reason": f"{type(exc).__name__}: {exc}"}
         deal.state = "done"
         body = {**body, "task": deal.cfp.body["task"]}
         with contextlib.suppress(TimeoutError):
-            await self.endpoint.request(deal.address, kind, deal.manager, deal.conv, body,
-                                        timeout=self.config.message_timeout_s)
+            await self.endpoint.request(
+                deal.address, kind, deal.manager, deal.conv, body, timeout=self.config.message_timeout_s
+            )
 
     async def close(self) -> None:
         """Cancel running work."""

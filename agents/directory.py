@@ -30,8 +30,18 @@ from typing import Any
 from agents import clock
 from agents.schema import TASKS
 
-__all__ = ["AGENT_TYPES", "TASKS", "UNSPECIFIED_HOSTS", "AgentInfo", "Directory", "DirectoryView", "MemberAgent",
-           "Membership", "MembershipConfig", "reachable"]
+__all__ = [
+    "AGENT_TYPES",
+    "TASKS",
+    "UNSPECIFIED_HOSTS",
+    "AgentInfo",
+    "Directory",
+    "DirectoryView",
+    "MemberAgent",
+    "Membership",
+    "MembershipConfig",
+    "reachable",
+]
 
 log = logging.getLogger(__name__)
 
@@ -77,14 +87,26 @@ class AgentInfo:
 
     def to_body(self) -> dict[str, Any]:
         """The ``register`` body / directory entry (agents.schema ``AGENT_ENTRY``)."""
-        return {"name": self.name, "type": self.type, "host": self.host, "port": int(self.port),
-                "tasks": list(self.tasks), "epoch": int(self.epoch)}
+        return {
+            "name": self.name,
+            "type": self.type,
+            "host": self.host,
+            "port": int(self.port),
+            "tasks": list(self.tasks),
+            "epoch": int(self.epoch),
+        }
 
     @classmethod
     def from_body(cls, body: dict[str, Any], epoch: int | None = None) -> AgentInfo:
         """From a ``register`` body or directory entry; ``epoch`` overrides the body's (the envelope's)."""
-        return cls(str(body["name"]), str(body["type"]), str(body["host"]), int(body["port"]),
-                   tuple(body["tasks"]), int(body.get("epoch", 0) if epoch is None else epoch))
+        return cls(
+            str(body["name"]),
+            str(body["type"]),
+            str(body["host"]),
+            int(body["port"]),
+            tuple(body["tasks"]),
+            int(body.get("epoch", 0) if epoch is None else epoch),
+        )
 
 
 UNSPECIFIED_HOSTS = ("0.0.0.0", "::", "")
@@ -142,7 +164,7 @@ class Directory:
         self._seen[info.name] = now
         if old == info:
             return False
-        self._agents.pop(info.name, None)        # a changed entry moves to the end (it re-entered)
+        self._agents.pop(info.name, None)  # a changed entry moves to the end (it re-entered)
         self._agents[info.name] = info
         self.version += 1
         return True
@@ -236,8 +258,15 @@ class Membership:
     _task: asyncio.Task | None = None
 
     @classmethod
-    def for_endpoint(cls, endpoint: Any, kind: str, tasks: Iterable[str], oa: tuple[str, int],
-                     config: MembershipConfig | None = None, advertise: str | None = None) -> Membership:
+    def for_endpoint(
+        cls,
+        endpoint: Any,
+        kind: str,
+        tasks: Iterable[str],
+        oa: tuple[str, int],
+        config: MembershipConfig | None = None,
+        advertise: str | None = None,
+    ) -> Membership:
         """A membership for ``endpoint`` (its name, bound address and epoch) of agent type ``kind``, registered
         at host ``advertise`` when given (the address peers reach it at, e.g. behind a NAT) instead of the bound
         one (:func:`reachable`)."""
@@ -250,8 +279,10 @@ class Membership:
         deadline = clock.now() + self.config.register_timeout_s
         while not await self._register():
             if clock.now() >= deadline:
-                raise TimeoutError(f"{self.info.name}: the operator agent at {self.oa[0]}:{self.oa[1]} did not "
-                                   f"answer the registration within {self.config.register_timeout_s} s")
+                raise TimeoutError(
+                    f"{self.info.name}: the operator agent at {self.oa[0]}:{self.oa[1]} did not "
+                    f"answer the registration within {self.config.register_timeout_s} s"
+                )
         self._task = asyncio.get_running_loop().create_task(self._heartbeats())
 
     async def stop(self) -> None:
@@ -260,8 +291,14 @@ class Membership:
         await self.halt()
         if registered:
             with contextlib.suppress(TimeoutError, OSError):
-                await self.endpoint.request(self.oa, "deregister", "*", DIRECTORY_CONV, {"reason": "shutdown"},
-                                            timeout=self.config.request_timeout_s)
+                await self.endpoint.request(
+                    self.oa,
+                    "deregister",
+                    "*",
+                    DIRECTORY_CONV,
+                    {"reason": "shutdown"},
+                    timeout=self.config.request_timeout_s,
+                )
 
     async def halt(self) -> None:
         """Stop heartbeating without deregistering (as a killed process would: the OA expires the member)."""
@@ -280,9 +317,14 @@ class Membership:
 
     async def _register(self) -> bool:
         try:
-            answer = await self.endpoint.request(self.oa, "register", "*", DIRECTORY_CONV,
-                                                 {k: v for k, v in self.info.to_body().items() if k != "epoch"},
-                                                 timeout=self.config.request_timeout_s)
+            answer = await self.endpoint.request(
+                self.oa,
+                "register",
+                "*",
+                DIRECTORY_CONV,
+                {k: v for k, v in self.info.to_body().items() if k != "epoch"},
+                timeout=self.config.request_timeout_s,
+            )
         except TimeoutError:
             return False
         self._adopt(answer.body)
@@ -298,8 +340,13 @@ class Membership:
             await asyncio.sleep(self.config.heartbeat_s)
             try:
                 answer = await self.endpoint.request(
-                    self.oa, "heartbeat", "*", DIRECTORY_CONV, {"directory_version": max(self.view.version, 0)},
-                    timeout=self.config.request_timeout_s)
+                    self.oa,
+                    "heartbeat",
+                    "*",
+                    DIRECTORY_CONV,
+                    {"directory_version": max(self.view.version, 0)},
+                    timeout=self.config.request_timeout_s,
+                )
             except TimeoutError:
                 log.debug("%s: heartbeat unanswered", self.info.name)
                 continue
@@ -330,15 +377,34 @@ class MemberAgent:
             raise RuntimeError(f"agent {self.name} is not started")
         return self.membership.view
 
-    async def start(self, key: Any, oa: tuple[str, int], *, host: str = "127.0.0.1", port: int = 0,
-                    faults: Any = None, retry: Any = None, membership: MembershipConfig | None = None,
-                    replay_state: Any = None, advertise: str | None = None) -> None:
+    async def start(
+        self,
+        key: Any,
+        oa: tuple[str, int],
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        faults: Any = None,
+        retry: Any = None,
+        membership: MembershipConfig | None = None,
+        replay_state: Any = None,
+        advertise: str | None = None,
+    ) -> None:
         """Open the endpoint on ``host:port`` (its replay windows kept in the file ``replay_state``, if given)
         and register with the OA at ``oa`` (at host ``advertise`` if given, :meth:`Membership.for_endpoint`)."""
         from agents.transport import Endpoint
 
-        self.endpoint = await Endpoint.open(self.name, key, host, port, handler=self._handle, faults=faults,
-                                            retry=retry, agent_type=self.kind, replay_state=replay_state)
+        self.endpoint = await Endpoint.open(
+            self.name,
+            key,
+            host,
+            port,
+            handler=self._handle,
+            faults=faults,
+            retry=retry,
+            agent_type=self.kind,
+            replay_state=replay_state,
+        )
         self.on_open()
         self.membership = Membership.for_endpoint(self.endpoint, self.kind, self.tasks, oa, membership, advertise)
         await self.membership.start()
@@ -366,8 +432,10 @@ class MemberAgent:
             if len(found) >= count:
                 return found
             if clock.now() >= end:
-                raise TimeoutError(f"{self.name}: the directory lists {len(found)} agent(s) offering {task}, "
-                                   f"wanted {count}, after {timeout} s")
+                raise TimeoutError(
+                    f"{self.name}: the directory lists {len(found)} agent(s) offering {task}, "
+                    f"wanted {count}, after {timeout} s"
+                )
             await asyncio.sleep(poll_s)
 
     def on_open(self) -> None:

@@ -50,8 +50,9 @@ class FaultyTransport:
     (``lost``, ``duplicated``, ``flipped``, ``delayed``, ``reordered``, ``delivered``: copies handed to the
     socket)."""
 
-    def __init__(self, transport: asyncio.DatagramTransport, config: FaultConfig,
-                 loop: asyncio.AbstractEventLoop) -> None:
+    def __init__(
+        self, transport: asyncio.DatagramTransport, config: FaultConfig, loop: asyncio.AbstractEventLoop
+    ) -> None:
         self._transport = transport
         self._config = config
         self._loop = loop
@@ -74,7 +75,7 @@ class FaultyTransport:
             return
         if duplicated:
             self.stats["duplicated"] += 1
-        for flip, bit, delay, reorder in copies[:1 + duplicated]:
+        for flip, bit, delay, reorder in copies[: 1 + duplicated]:
             copy = data
             if flip:
                 self.stats["flipped"] += 1
@@ -100,6 +101,7 @@ class FaultyTransport:
         def fire() -> None:
             self._timers.discard(handle)
             self._deliver(data, addr)
+
         handle = self._loop.call_later(delay, fire)
         self._timers.add(handle)
 

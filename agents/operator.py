@@ -53,14 +53,31 @@ class OperatorAgent:
         self.expired: list[str] = []
         self._sweeper: asyncio.Task | None = None
 
-    async def start(self, key: Any, *, host: str = "127.0.0.1", port: int = 0, faults: Any = None,
-                    retry: Any = None, replay_state: Any = None) -> None:
+    async def start(
+        self,
+        key: Any,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        faults: Any = None,
+        retry: Any = None,
+        replay_state: Any = None,
+    ) -> None:
         """Open the endpoint (its replay windows kept in the file ``replay_state``, if given) and start the
         expiry sweep."""
         from agents.transport import Endpoint
 
-        self.endpoint = await Endpoint.open(self.name, key, host, port, handler=self._handle, faults=faults,
-                                            retry=retry, agent_type=self.kind, replay_state=replay_state)
+        self.endpoint = await Endpoint.open(
+            self.name,
+            key,
+            host,
+            port,
+            handler=self._handle,
+            faults=faults,
+            retry=retry,
+            agent_type=self.kind,
+            replay_state=replay_state,
+        )
         self._sweeper = asyncio.get_running_loop().create_task(self._sweep())
 
     @property
@@ -91,8 +108,15 @@ class OperatorAgent:
             except ValueError as exc:
                 return {"ok": False, "detail": str(exc)}
             if self.directory.register(info, now):
-                log.info("%s: registered %s (%s) at %s:%d, tasks %s", self.name, info.name, info.type, info.host,
-                         info.port, list(info.tasks))
+                log.info(
+                    "%s: registered %s (%s) at %s:%d, tasks %s",
+                    self.name,
+                    info.name,
+                    info.type,
+                    info.host,
+                    info.port,
+                    list(info.tasks),
+                )
                 self.broadcast()
             return {"ok": True, **self.directory.snapshot()}
         if env.type == "heartbeat":

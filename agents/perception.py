@@ -72,15 +72,23 @@ class Locator(Protocol):
     """Localises ``robot`` (of scenario robot ``model``: its LED layout) seen by the PA's camera; ``prior`` is
     the cfp's estimate, ``truth`` the award's ``sim`` poses (only to place bodies in a simulation)."""
 
-    async def __call__(self, robot: str, model: str, prior: np.ndarray, truth: Mapping[str, np.ndarray]
-                       ) -> Localisation: ...
+    async def __call__(
+        self, robot: str, model: str, prior: np.ndarray, truth: Mapping[str, np.ndarray]
+    ) -> Localisation: ...
 
 
 class RenderedLocator:
     """Render the LED pair in a :class:`agents.world.SceneRenderer` and run the real pipeline."""
 
-    def __init__(self, scenario: Scenario, camera: str, calib: OverheadCalibration, renderer: SceneRenderer,
-                 rng: np.random.Generator, config: LedPipelineConfig | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        camera: str,
+        calib: OverheadCalibration,
+        renderer: SceneRenderer,
+        rng: np.random.Generator,
+        config: LedPipelineConfig | None = None,
+    ) -> None:
         self.scenario = scenario
         self.camera = camera
         self.calib = calib
@@ -88,8 +96,9 @@ class RenderedLocator:
         self.rng = rng
         self.config = config or LedPipelineConfig()
 
-    async def __call__(self, robot: str, model: str, prior: np.ndarray, truth: Mapping[str, np.ndarray]
-                       ) -> Localisation:
+    async def __call__(
+        self, robot: str, model: str, prior: np.ndarray, truth: Mapping[str, np.ndarray]
+    ) -> Localisation:
         if robot not in truth or robot not in self.renderer.testbed.world.robots:
             return Localisation(None, None, "no_scene", {"note": f"no pose of {robot} to render"})
         leds = self.scenario.robot(model).leds
@@ -97,10 +106,21 @@ class RenderedLocator:
         roi = pipeline_roi(self.calib, prior, leds, cfg)
         pair, render_s = await self.renderer.overhead_pair(self.camera, robot, truth, self.rng, roi)
         t0 = time.perf_counter()
-        result = locate_robot(pair.on, pair.off, self.calib, leds, prior=prior, roi=roi, config=cfg,
-                              systematics=overhead_systematics(self.scenario, self.camera, model))
-        detail = {"render_s": round(render_s, 4), "pipeline_s": round(time.perf_counter() - t0, 4),
-                  "roi": None if roi is None else list(roi)}
+        result = locate_robot(
+            pair.on,
+            pair.off,
+            self.calib,
+            leds,
+            prior=prior,
+            roi=roi,
+            config=cfg,
+            systematics=overhead_systematics(self.scenario, self.camera, model),
+        )
+        detail = {
+            "render_s": round(render_s, 4),
+            "pipeline_s": round(time.perf_counter() - t0, 4),
+            "roi": None if roi is None else list(roi),
+        }
         if not result.ok:
             return Localisation(None, None, result.reason, detail)
         return Localisation(np.asarray(result.pose), np.asarray(result.cov), None, detail)
@@ -118,8 +138,9 @@ class ModelLocator:
         self.service_s = float(service_s)
         self._models: dict[str, OverheadFixModel] = {}
 
-    async def __call__(self, robot: str, model: str, prior: np.ndarray, truth: Mapping[str, np.ndarray]
-                       ) -> Localisation:
+    async def __call__(
+        self, robot: str, model: str, prior: np.ndarray, truth: Mapping[str, np.ndarray]
+    ) -> Localisation:
         await asyncio.sleep(self.service_s)
         if robot not in truth:
             return Localisation(None, None, "no_scene", {})
@@ -154,8 +175,17 @@ class PerceptionAgent(MemberAgent):
 
     kind = "pa"
 
-    def __init__(self, name: str, scenario: Scenario, camera: str, calib: Any, locator: Locator, *,
-                 cnp: CnpConfig | None = None, config: PerceptionConfig | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        scenario: Scenario,
+        camera: str,
+        calib: Any,
+        locator: Locator,
+        *,
+        cnp: CnpConfig | None = None,
+        config: PerceptionConfig | None = None,
+    ) -> None:
         super().__init__(name, ("ovr_loc_active",))
         self.scenario = scenario
         self.camera = camera
@@ -220,22 +250,38 @@ class PerceptionAgent(MemberAgent):
         if not pred.valid[0]:
             return "refuse", {"task": task, "reason": pred.reason_text(0)}
         cov = pred.cov[0]
-        return "propose", {"task": task, "cov": cov.tolist(), "t_loc_s": self.t_loc(),
-                           "area95_cm2": float(area95(cov)) * _CM2_PER_M2, "pose": pred.mean[0].tolist()}
+        return "propose", {
+            "task": task,
+            "cov": cov.tolist(),
+            "t_loc_s": self.t_loc(),
+            "area95_cm2": float(area95(cov)) * _CM2_PER_M2,
+            "pose": pred.mean[0].tolist(),
+        }
 
     async def _work(self, deal: Deal, accept: Any) -> tuple[str, dict[str, Any]]:
         body = deal.cfp.body
         done = asyncio.get_running_loop().create_future()
-        job = _Job(str(body.get("robot", deal.manager)), _model(body, deal.manager),
-                   np.asarray(body["pose"], dtype=float), sim_poses(accept.body), done, clock.now())
+        job = _Job(
+            str(body.get("robot", deal.manager)),
+            _model(body, deal.manager),
+            np.asarray(body["pose"], dtype=float),
+            sim_poses(accept.body),
+            done,
+            clock.now(),
+        )
         promised = float(deal.answer[1]["t_loc_s"]) if deal.answer else float("nan")
         if self.notify is not None:
             self.notify({"event": "awarded", "conv": deal.conv, "robot": job.robot, "t_loc_s": promised})
         self._queue.put_nowait(job)
         result: Localisation = await done
         took = clock.now() - job.queued
-        record = {"conv": deal.conv, "robot": job.robot, "t_loc_s": promised, "took_s": took,
-                  "ok": result.reason is None}
+        record = {
+            "conv": deal.conv,
+            "robot": job.robot,
+            "t_loc_s": promised,
+            "took_s": took,
+            "ok": result.reason is None,
+        }
         self.served.append(record)
         if self.notify is not None:
             self.notify({"event": "served", **record})
@@ -243,8 +289,13 @@ class PerceptionAgent(MemberAgent):
         if result.reason is not None:
             return "failure", {"reason": result.reason, "detail": detail}
         cov = np.asarray(result.cov)
-        return "inform", {"pose": np.asarray(result.pose).tolist(), "cov": cov.tolist(),
-                          "area95_cm2": float(area95(cov)) * _CM2_PER_M2, "t_s": round(took, 4), "detail": detail}
+        return "inform", {
+            "pose": np.asarray(result.pose).tolist(),
+            "cov": cov.tolist(),
+            "area95_cm2": float(area95(cov)) * _CM2_PER_M2,
+            "t_s": round(took, 4),
+            "detail": detail,
+        }
 
     async def _serve(self) -> None:
         while True:
@@ -255,7 +306,7 @@ class PerceptionAgent(MemberAgent):
                 t0 = clock.now()
                 try:
                     result = await self.locator(job.robot, job.model, job.prior, job.truth)
-                except Exception as exc:          # the failure path, not a dead worker
+                except Exception as exc:  # the failure path, not a dead worker
                     result = Localisation(None, None, f"{type(exc).__name__}: {exc}", {})
                 a = self.config.ewma
                 self.service_s = (1.0 - a) * self.service_s + a * (clock.now() - t0)

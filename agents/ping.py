@@ -56,8 +56,10 @@ async def ping_async(host: str, port: int, key: Keys, timeout: float) -> dict[st
         try:
             answer = await endpoint.request(addr, "ping", "*", f"ping-{endpoint.epoch}", {}, timeout=timeout)
         except NoAnswer:
-            raise NoAnswer(f"no answer from {host}:{port} within {timeout:g} s: no agent is running there, or it "
-                           f"uses another key (check --key-file)") from None
+            raise NoAnswer(
+                f"no answer from {host}:{port} within {timeout:g} s: no agent is running there, or it "
+                f"uses another key (check --key-file)"
+            ) from None
         rtt_ms = 1e3 * (time.monotonic() - start)
     if answer.type != "pong":
         raise ValueError(f"{host}:{port} answered a ping with {answer.type!r}, not 'pong'")

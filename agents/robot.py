@@ -67,8 +67,13 @@ class RobotConfig:
 
 def step_record(step: str, estimate: PoseEstimate, **extra: Any) -> dict[str, Any]:
     """One step of a cooperative positioning (JSON-ready): its name, pose, covariance and 95 % area (cm²)."""
-    return {"step": step, "pose": estimate.mean.tolist(), "cov": estimate.cov.tolist(),
-            "area95_cm2": float(area95(estimate.cov)) * _CM2_PER_M2, **extra}
+    return {
+        "step": step,
+        "pose": estimate.mean.tolist(),
+        "cov": estimate.cov.tolist(),
+        "area95_cm2": float(area95(estimate.cov)) * _CM2_PER_M2,
+        **extra,
+    }
 
 
 def _predicted_merge(prior: PoseEstimate, cov: np.ndarray) -> PoseEstimate:
@@ -84,9 +89,19 @@ class RobotAgent(MemberAgent):
 
     kind = "ra"
 
-    def __init__(self, scenario: Scenario, robot: str, estimate: PoseEstimate, truth: np.ndarray, *,
-                 renderer: SceneRenderer | None = None, rng: np.random.Generator | None = None,
-                 cnp: CnpConfig | None = None, config: RobotConfig | None = None, name: str | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        robot: str,
+        estimate: PoseEstimate,
+        truth: np.ndarray,
+        *,
+        renderer: SceneRenderer | None = None,
+        rng: np.random.Generator | None = None,
+        cnp: CnpConfig | None = None,
+        config: RobotConfig | None = None,
+        name: str | None = None,
+    ) -> None:
         self.scenario = scenario
         self.spec = scenario.robot(robot)
         tasks = ["ovr_loc_passive"]
@@ -107,8 +122,9 @@ class RobotAgent(MemberAgent):
     def on_open(self) -> None:
         """Set up the manager and contractor roles before registering."""
         self.manager = Manager(self.endpoint, self.cnp)
-        self.contractor = Contractor(self.endpoint, self._bid, self._work, self.cnp, busy=self._busy,
-                                     on_close=self._release_sub)
+        self.contractor = Contractor(
+            self.endpoint, self._bid, self._work, self.cnp, busy=self._busy, on_close=self._release_sub
+        )
 
     async def close(self) -> None:
         """Stop the contractor's work, deregister, close."""
@@ -135,20 +151,30 @@ class RobotAgent(MemberAgent):
 
     def cfp_body(self) -> dict[str, Any]:
         """The call for proposals: who is to be localised and its current estimate."""
-        return {"robot": self.name, "model": self.spec.name, "pose": self.estimate.mean.tolist(),
-                "cov": self.estimate.cov.tolist()}
+        return {
+            "robot": self.name,
+            "model": self.spec.name,
+            "pose": self.estimate.mean.tolist(),
+            "cov": self.estimate.cov.tolist(),
+        }
 
     async def position(self, strategy: str = "smallest_area") -> Outcome:
         """Negotiate a positioning and merge the result into :attr:`estimate` (unchanged on the fallback)."""
-        outcome = await self.manager.negotiate(TOPIC_POSITIONING, self.candidates, self.cfp_body(),
-                                               strategy=strategy, award_body=sim_field({self.name: self.truth}))
+        outcome = await self.manager.negotiate(
+            TOPIC_POSITIONING,
+            self.candidates,
+            self.cfp_body(),
+            strategy=strategy,
+            award_body=sim_field({self.name: self.truth}),
+        )
         if outcome.ok:
             self.estimate = self.estimate.merge(outcome.estimate)
         return outcome
 
     # ------------------------------------------------------------------ contractor (cam_loc_active)
-    def _relative_prediction(self, target: PoseEstimate, own: PoseEstimate, X_L: np.ndarray,
-                             landmark_z: float, landmark_id: int) -> Any:
+    def _relative_prediction(
+        self, target: PoseEstimate, own: PoseEstimate, X_L: np.ndarray, landmark_z: float, landmark_id: int
+    ) -> Any:
         size = (DEFAULT_LAYOUT.sheet_width, DEFAULT_LAYOUT.sheet_height)
         sheet = Landmark(landmark_id, (float(X_L[0]), float(X_L[1]), float(landmark_z)), float(X_L[2]), size)
         Z = relative(target.mean, own.mean)
@@ -168,9 +194,12 @@ class RobotAgent(MemberAgent):
         target = PoseEstimate(body["pose"], body["cov"])
         remaining = deal.cfp.deadline - clock.wall() if deal.cfp.deadline else self.cnp.bid_window_s
         window = max(0.0, remaining) * self.config.sub_window_fraction
-        sub = await self.manager.announce(TOPIC_POSITIONING, [(a, "ovr_loc_active") for a in
-                                                              self.view.able("ovr_loc_active", {self.name})],
-                                          self.cfp_body(), window_s=window)
+        sub = await self.manager.announce(
+            TOPIC_POSITIONING,
+            [(a, "ovr_loc_active") for a in self.view.able("ovr_loc_active", {self.name})],
+            self.cfp_body(),
+            window_s=window,
+        )
         winner, _reason = sub.choose("smallest_area")
         own = self.estimate if winner is None else _predicted_merge(self.estimate, winner.cov)
         Z, pred = self._relative_prediction(target, own, X_L, landmark_z, int(target_spec.landmark_id))
@@ -179,16 +208,34 @@ class RobotAgent(MemberAgent):
             return "refuse", {"task": task, "reason": "the landmark on the robot is not in view of the camera"}
         z = PoseEstimate(Z, pred.cov[0])
         composed = own.compound(z.inverse())
-        deal.context.update(sub=sub, winner=winner, target=target_name, X_L=X_L, landmark_z=landmark_z,
-                            landmark_id=target_spec.landmark_id)
-        steps = [step_record("own_estimate", self.estimate),
-                 step_record("own_after_pa_bid", own, contractor=None if winner is None else winner.bidder,
-                             pa_bid_area95_cm2=None if winner is None else winner.area95_cm2),
-                 step_record("relative_predicted", z), step_record("composed_predicted", composed)]
+        deal.context.update(
+            sub=sub,
+            winner=winner,
+            target=target_name,
+            X_L=X_L,
+            landmark_z=landmark_z,
+            landmark_id=target_spec.landmark_id,
+        )
+        steps = [
+            step_record("own_estimate", self.estimate),
+            step_record(
+                "own_after_pa_bid",
+                own,
+                contractor=None if winner is None else winner.bidder,
+                pa_bid_area95_cm2=None if winner is None else winner.area95_cm2,
+            ),
+            step_record("relative_predicted", z),
+            step_record("composed_predicted", composed),
+        ]
         t_loc = (0.0 if winner is None else winner.t_loc_s) + self.config.camera_service_s
-        return "propose", {"task": task, "cov": composed.cov.tolist(), "t_loc_s": t_loc,
-                           "area95_cm2": float(area95(composed.cov)) * _CM2_PER_M2, "pose": composed.mean.tolist(),
-                           "steps": steps}
+        return "propose", {
+            "task": task,
+            "cov": composed.cov.tolist(),
+            "t_loc_s": t_loc,
+            "area95_cm2": float(area95(composed.cov)) * _CM2_PER_M2,
+            "pose": composed.mean.tolist(),
+            "steps": steps,
+        }
 
     async def _release_sub(self, deal: Deal) -> None:
         sub = deal.context.get("sub")
@@ -213,22 +260,35 @@ class RobotAgent(MemberAgent):
         image, render_s = await self.renderer.onboard_frame(self.name, truth, self.rng)
         cam = self.spec.camera
         t0 = time.perf_counter()
-        model = SheetModel(onboard_noise(self.scenario, self.spec.name),
-                           SheetSystematics(edge_offset_px=self.scenario.onboard_sensor.edge_offset_px),
-                           response=onboard_response(self.scenario, self.spec.name))
-        result = await asyncio.to_thread(detect_landmarks, image, onboard_intrinsics(self.scenario, self.name),
-                                         cam.pixel_pitch, cam.focal, CameraMount.of(cam),
-                                         {ctx["landmark_id"]: [*ctx["X_L"], ctx["landmark_z"]]}, DEFAULT_LAYOUT,
-                                         sigma_px=self.config.sigma_px, sheet_model=model)
+        model = SheetModel(
+            onboard_noise(self.scenario, self.spec.name),
+            SheetSystematics(edge_offset_px=self.scenario.onboard_sensor.edge_offset_px),
+            response=onboard_response(self.scenario, self.spec.name),
+        )
+        result = await asyncio.to_thread(
+            detect_landmarks,
+            image,
+            onboard_intrinsics(self.scenario, self.name),
+            cam.pixel_pitch,
+            cam.focal,
+            CameraMount.of(cam),
+            {ctx["landmark_id"]: [*ctx["X_L"], ctx["landmark_z"]]},
+            DEFAULT_LAYOUT,
+            sigma_px=self.config.sigma_px,
+            sheet_model=model,
+        )
         found = [d for d in result.detections if d.id == ctx["landmark_id"] and d.pose is not None]
         detail = {"render_s": round(render_s, 4), "pipeline_s": round(time.perf_counter() - t0, 4)}
         if not found:
-            return "failure", {"reason": f"landmark {ctx['landmark_id']} not found ({result.reason})",
-                               "detail": detail}
+            return "failure", {"reason": f"landmark {ctx['landmark_id']} not found ({result.reason})", "detail": detail}
         z = PoseEstimate(found[0].pose, found[0].cov)
         steps.append(step_record("relative_measured", z))
         composed = own.compound(z.inverse())
         steps.append(step_record("composed", composed))
-        return "inform", {"pose": composed.mean.tolist(), "cov": composed.cov.tolist(),
-                          "area95_cm2": float(area95(composed.cov)) * _CM2_PER_M2, "steps": steps,
-                          "detail": detail}
+        return "inform", {
+            "pose": composed.mean.tolist(),
+            "cov": composed.cov.tolist(),
+            "area95_cm2": float(area95(composed.cov)) * _CM2_PER_M2,
+            "steps": steps,
+            "detail": detail,
+        }

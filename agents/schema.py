@@ -62,36 +62,48 @@ POSE = ArrayOf("number", 3, 3)
 POSE_COV = ArrayOf(ArrayOf("number", 3, 3), 3, 3)
 """A 3x3 pose covariance, rows in the order ``[x, y, theta]``."""
 
-AGENT_ENTRY = Obj(required={"name": "string", "type": "string", "host": "string", "port": "integer",
-                            "tasks": ArrayOf("string")},
-                  optional={"epoch": "integer"})
+AGENT_ENTRY = Obj(
+    required={"name": "string", "type": "string", "host": "string", "port": "integer", "tasks": ArrayOf("string")},
+    optional={"epoch": "integer"},
+)
 """One agent of the directory: its symbolic name, type (``"oa"``, ``"pa"``, ``"ra"``), address, port and the
 tasks it can perform (paper section 4.2)."""
 
 _SCHEMAS: dict[str, Obj] = {
     # Directory service (paper section 4.2): an agent entering the system registers with the OA, which sends
     # the (versioned) directory to all; heartbeats keep an agent listed, deregister removes it.
-    "register": Obj(required={"name": "string", "type": "string", "host": "string", "port": "integer",
-                              "tasks": ArrayOf("string")}),
+    "register": Obj(
+        required={"name": "string", "type": "string", "host": "string", "port": "integer", "tasks": ArrayOf("string")}
+    ),
     "directory": Obj(required={"version": "integer", "agents": ArrayOf(AGENT_ENTRY)}),
     "heartbeat": Obj(optional={"directory_version": "integer", "queue": "integer"}),
     "deregister": Obj(optional={"reason": "string"}),
     # Liveness probe, answered by every Endpoint itself (agents.transport).
     "ping": Obj(),
-    "pong": Obj(required={"name": "string", "epoch": "integer", "uptime_s": "number"},
-                optional={"type": "string"}),
+    "pong": Obj(required={"name": "string", "epoch": "integer", "uptime_s": "number"}, optional={"type": "string"}),
     # FIPA Contract Net (paper section 4.2): the manager's call for proposals carries its
     # pose estimate; a bid carries the predicted covariance C_RA(PA) and T_loc; the result carries the pose.
-    "cfp": Obj(required={"task": "string", "pose": POSE, "cov": POSE_COV},
-               optional={"topic": "string", "robot": "string", "model": "string"}),  # H5: agents.contract_net
-    "propose": Obj(required={"task": "string", "cov": POSE_COV, "t_loc_s": "number"},
-                   optional={"area95_cm2": "number", "pose": POSE, "steps": ArrayOf("object")}),
+    "cfp": Obj(
+        required={"task": "string", "pose": POSE, "cov": POSE_COV},
+        optional={"topic": "string", "robot": "string", "model": "string"},
+    ),  # H5: agents.contract_net
+    "propose": Obj(
+        required={"task": "string", "cov": POSE_COV, "t_loc_s": "number"},
+        optional={"area95_cm2": "number", "pose": POSE, "steps": ArrayOf("object")},
+    ),
     "refuse": Obj(optional={"task": "string", "reason": "string"}),
     "accept": Obj(optional={"task": "string", "sim": "object"}),  # H5: "sim" = simulation truth, agents.world
     "reject": Obj(optional={"task": "string", "reason": "string"}),
-    "inform": Obj(required={"pose": POSE, "cov": POSE_COV}, optional={"task": "string", "t_s": "number",
-                                                                      "area95_cm2": "number",
-                                                                      "steps": ArrayOf("object"), "detail": "object"}),
+    "inform": Obj(
+        required={"pose": POSE, "cov": POSE_COV},
+        optional={
+            "task": "string",
+            "t_s": "number",
+            "area95_cm2": "number",
+            "steps": ArrayOf("object"),
+            "detail": "object",
+        },
+    ),
     "failure": Obj(required={"reason": "string"}, optional={"task": "string", "detail": "object"}),
     # The generic answer: an Endpoint's handler returning a dict sends it as an "ack" body.
     "ack": Obj(optional={"ok": "boolean", "detail": "string"}, open=True),

@@ -94,16 +94,23 @@ class RetryPolicy:
     max_wait_s: float | None = None
 
     def __post_init__(self) -> None:
-        if (self.ack_timeout_s <= 0 or self.random_factor < 1 or self.backoff < 1 or self.max_retransmit < 0
-                or (self.max_wait_s is not None and self.max_wait_s < self.ack_timeout_s)):
-            raise ValueError(f"RetryPolicy: need ack_timeout_s > 0, random_factor >= 1, backoff >= 1, "
-                             f"max_retransmit >= 0, max_wait_s >= ack_timeout_s; got {self}")
+        if (
+            self.ack_timeout_s <= 0
+            or self.random_factor < 1
+            or self.backoff < 1
+            or self.max_retransmit < 0
+            or (self.max_wait_s is not None and self.max_wait_s < self.ack_timeout_s)
+        ):
+            raise ValueError(
+                f"RetryPolicy: need ack_timeout_s > 0, random_factor >= 1, backoff >= 1, "
+                f"max_retransmit >= 0, max_wait_s >= ack_timeout_s; got {self}"
+            )
 
     def waits(self, rng: random.Random) -> list[float]:
         """The waits (s) after the first transmission and after each retransmission."""
         first = self.ack_timeout_s * rng.uniform(1.0, self.random_factor)
         cap = float("inf") if self.max_wait_s is None else self.max_wait_s
-        return [min(first * self.backoff ** i, cap) for i in range(self.max_retransmit + 1)]
+        return [min(first * self.backoff**i, cap) for i in range(self.max_retransmit + 1)]
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -129,8 +136,18 @@ class _Protocol(asyncio.DatagramProtocol):
 class Endpoint:
     """One agent's authenticated UDP endpoint (see the module docstring). Create with :meth:`open`."""
 
-    def __init__(self, name: str, key: Keys, handler: Handler, *, epoch: int, agent_type: str | None,
-                 retry: RetryPolicy, answer_cache: int, replay_state: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        key: Keys,
+        handler: Handler,
+        *,
+        epoch: int,
+        agent_type: str | None,
+        retry: RetryPolicy,
+        answer_cache: int,
+        replay_state: str | Path | None = None,
+    ) -> None:
         self.name = name
         self.agent_type = agent_type
         self.epoch = epoch
@@ -153,10 +170,22 @@ class Endpoint:
         self._address: Address = ("", 0)
 
     @classmethod
-    async def open(cls, name: str, key: Keys, host: str = "127.0.0.1", port: int = 0, *, handler: Handler,
-                   faults: FaultConfig | None = None, rcvbuf: int = 4 << 20, retry: RetryPolicy | None = None,
-                   agent_type: str | None = None, epoch: int | None = None, answer_cache: int = 4096,
-                   replay_state: str | Path | None = None) -> Endpoint:
+    async def open(
+        cls,
+        name: str,
+        key: Keys,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        handler: Handler,
+        faults: FaultConfig | None = None,
+        rcvbuf: int = 4 << 20,
+        retry: RetryPolicy | None = None,
+        agent_type: str | None = None,
+        epoch: int | None = None,
+        answer_cache: int = 4096,
+        replay_state: str | Path | None = None,
+    ) -> Endpoint:
         """Bind a UDP socket on ``host:port`` (0: any free port) for agent ``name`` with the shared ``key`` (or the
         keys of a rotation: it signs with the first and accepts each).
 
@@ -172,8 +201,16 @@ class Endpoint:
         except ValueError as exc:
             raise ValueError(f"endpoint {name}: {exc}") from None
         loop = asyncio.get_running_loop()
-        self = cls(name, key, handler, epoch=new_epoch() if epoch is None else epoch, agent_type=agent_type,
-                   retry=retry or RetryPolicy(), answer_cache=answer_cache, replay_state=replay_state)
+        self = cls(
+            name,
+            key,
+            handler,
+            epoch=new_epoch() if epoch is None else epoch,
+            agent_type=agent_type,
+            retry=retry or RetryPolicy(),
+            answer_cache=answer_cache,
+            replay_state=replay_state,
+        )
         sock = None
         try:
             family, _, _, _, sockaddr = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
@@ -181,8 +218,7 @@ class Endpoint:
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
             sock.bind(sockaddr)
             sock.setblocking(False)
-            self._transport, self._protocol = await loop.create_datagram_endpoint(lambda: _Protocol(self),
-                                                                                  sock=sock)
+            self._transport, self._protocol = await loop.create_datagram_endpoint(lambda: _Protocol(self), sock=sock)
         except OSError as exc:
             if sock is not None:
                 sock.close()
@@ -234,13 +270,23 @@ class Endpoint:
 
     # -- sending -------------------------------------------------------------------------------------------------
 
-    def _seal(self, type: str, receiver: str, conv: str, body: dict, deadline: float,
-              reply_to: int | None) -> tuple[Envelope, bytes]:
+    def _seal(
+        self, type: str, receiver: str, conv: str, body: dict, deadline: float, reply_to: int | None
+    ) -> tuple[Envelope, bytes]:
         if self._closed:
             raise RuntimeError(f"endpoint {self.name} is closed")
         self._seq += 1
-        env = Envelope(type=type, sender=self.name, receiver=receiver, conv=conv, seq=self._seq, epoch=self.epoch,
-                       deadline=deadline, body=body, reply_to=reply_to)
+        env = Envelope(
+            type=type,
+            sender=self.name,
+            receiver=receiver,
+            conv=conv,
+            seq=self._seq,
+            epoch=self.epoch,
+            deadline=deadline,
+            body=body,
+            reply_to=reply_to,
+        )
         data = encode(env, self._key)
         self.counters["sent"] += 1
         return env, data
@@ -250,8 +296,17 @@ class Endpoint:
             return
         (self.faults or self._transport).sendto(data, addr)
 
-    def send(self, addr: Address, type: str, receiver: str, conv: str, body: dict,
-             deadline: float = 0.0, *, reply_to: int | None = None) -> Envelope:
+    def send(
+        self,
+        addr: Address,
+        type: str,
+        receiver: str,
+        conv: str,
+        body: dict,
+        deadline: float = 0.0,
+        *,
+        reply_to: int | None = None,
+    ) -> Envelope:
         """Send one message to ``addr``, fire-and-forget (no answer awaited, no retransmission); returns the
         envelope sent. Raises :class:`agents.wire.WireError` for a body the schema refuses or an oversized
         datagram."""
@@ -259,8 +314,17 @@ class Endpoint:
         self._transmit(data, addr)
         return env
 
-    async def request(self, addr: Address, type: str, receiver: str, conv: str, body: dict, *,
-                      timeout: float = 1.0, deadline: float = 0.0) -> Envelope:
+    async def request(
+        self,
+        addr: Address,
+        type: str,
+        receiver: str,
+        conv: str,
+        body: dict,
+        *,
+        timeout: float = 1.0,
+        deadline: float = 0.0,
+    ) -> Envelope:
         """Send a message that needs an answer and return the answer (the first message from ``receiver``, or
         from anyone if it is ``"*"``, with ``reply_to`` = this message's seq and the same ``conv``).
         Retransmits the same datagram on the :class:`RetryPolicy` schedule; raises :class:`NoAnswer` (an
@@ -287,8 +351,10 @@ class Endpoint:
                     return future.result()
         finally:
             self._pending.pop(env.seq, None)
-        raise NoAnswer(f"{self.name}: no answer from {receiver} at {addr[0]}:{addr[1]} to {type!r} within "
-                       f"{timeout:g} s ({transmissions} transmission(s); a peer with another key looks the same)")
+        raise NoAnswer(
+            f"{self.name}: no answer from {receiver} at {addr[0]}:{addr[1]} to {type!r} within "
+            f"{timeout:g} s ({transmissions} transmission(s); a peer with another key looks the same)"
+        )
 
     # -- receiving -----------------------------------------------------------------------------------------------
 

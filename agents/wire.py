@@ -91,8 +91,19 @@ REPLAY_WINDOW = 1024
 MESSAGE_TYPES: frozenset[str] = frozenset(BODY_SCHEMAS)
 """The protocol's message types: the keys of :data:`agents.schema.BODY_SCHEMAS`."""
 
-DROP_KINDS = ("oversized", "truncated", "bad_magic", "bad_version", "forged", "malformed", "schema", "replay",
-              "stale_epoch", "expired", "misaddressed")
+DROP_KINDS = (
+    "oversized",
+    "truncated",
+    "bad_magic",
+    "bad_version",
+    "forged",
+    "malformed",
+    "schema",
+    "replay",
+    "stale_epoch",
+    "expired",
+    "misaddressed",
+)
 """Why a datagram is dropped: size > MAX_DATAGRAM; shorter than its header says; wrong magic; other protocol
 version; tag mismatch (wrong key or altered bytes); payload not a JSON object; envelope or body not matching
 the schema; seq already seen or older than the replay window; epoch older than the sender's current one;
@@ -101,8 +112,16 @@ deadline passed; addressed to another agent (``misaddressed``: set by the transp
 DEV_KEY = b"vispos-development-key-NOT-SECRET"
 """The key used when no key file is configured. Public: anyone can forge messages. For development only."""
 
-_ENVELOPE_KEYS = {"t": "type", "s": "sender", "r": "receiver", "c": "conv", "q": "seq", "e": "epoch",
-                  "d": "deadline", "b": "body"}
+_ENVELOPE_KEYS = {
+    "t": "type",
+    "s": "sender",
+    "r": "receiver",
+    "c": "conv",
+    "q": "seq",
+    "e": "epoch",
+    "d": "deadline",
+    "b": "body",
+}
 _OPTIONAL_KEYS = {"a": "reply_to"}
 _HEX = re.compile(rb"(?:[0-9a-fA-F]{2})+")
 
@@ -209,15 +228,17 @@ def _validate(env: Envelope) -> None:
     for name in ("sender", "receiver", "conv"):
         value = getattr(env, name)
         if not isinstance(value, str) or not 0 < len(value) <= MAX_NAME:
-            raise WireError("schema", f"envelope {name}: expected a string of 1..{MAX_NAME} characters, "
-                                      f"got {value!r:.40}")
+            raise WireError(
+                "schema", f"envelope {name}: expected a string of 1..{MAX_NAME} characters, got {value!r:.40}"
+            )
     for name in ("seq", "epoch"):
         value = getattr(env, name)
         if _json_type(value) != "integer" or not 0 <= value <= _MAX_INT:
             raise WireError("schema", f"envelope {name}: expected an integer in [0, 2^63), got {value!r:.40}")
     if env.reply_to is not None and (_json_type(env.reply_to) != "integer" or not 0 <= env.reply_to <= _MAX_INT):
-        raise WireError("schema", f"envelope reply_to: expected null or an integer in [0, 2^63), "
-                                  f"got {env.reply_to!r:.40}")
+        raise WireError(
+            "schema", f"envelope reply_to: expected null or an integer in [0, 2^63), got {env.reply_to!r:.40}"
+        )
     if not _matches(env.deadline, "number") or env.deadline < 0:
         raise WireError("schema", f"envelope deadline: expected a number >= 0, got {env.deadline!r:.40}")
     validate_body(env.type, env.body)
@@ -244,8 +265,9 @@ def encode(env: Envelope, key: Keys) -> bytes:
     if env.reply_to is not None:
         obj["a"] = env.reply_to
     try:
-        payload = json.dumps(obj, separators=(",", ":"), sort_keys=True, allow_nan=False,
-                             ensure_ascii=False).encode("utf-8")
+        payload = json.dumps(obj, separators=(",", ":"), sort_keys=True, allow_nan=False, ensure_ascii=False).encode(
+            "utf-8"
+        )
     except (TypeError, ValueError) as exc:
         raise WireError("schema", f"{env.type} body is not JSON-ready: {exc}") from exc
     size = HEADER_SIZE + len(payload) + TAG_SIZE
@@ -290,7 +312,7 @@ def decode(data: bytes, key: Keys) -> Envelope:
         raise WireError("malformed", f"{size - expected} trailing bytes after the tag")
     head, tag = data[:-TAG_SIZE], data[-TAG_SIZE:]
     keys = (key,) if isinstance(key, bytes) else key_list(key)
-    if not any([hmac.compare_digest(hmac.digest(k, head, "sha256"), tag) for k in keys]):   # every key, always
+    if not any([hmac.compare_digest(hmac.digest(k, head, "sha256"), tag) for k in keys]):  # every key, always
         raise WireError("forged", "HMAC-SHA256 tag mismatch (wrong key or altered datagram)")
     try:
         obj = json.loads(head[HEADER_SIZE:].decode("utf-8"), parse_constant=_refuse_constant)
@@ -352,12 +374,16 @@ class ReplayGuard:
     def _load(self, path: Path) -> dict[str, _SenderWindow]:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
-            return {str(name): _SenderWindow(int(e), int(top), int(mask, 16) & ((1 << self.window) - 1))
-                    for name, (e, top, mask) in data["senders"].items()}
+            return {
+                str(name): _SenderWindow(int(e), int(top), int(mask, 16) & ((1 << self.window) - 1))
+                for name, (e, top, mask) in data["senders"].items()
+            }
         except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as exc:
-            raise ValueError(f"replay state {path}: cannot read it ({exc}); an agent that cannot remember what "
-                             "it accepted could accept it again: remove the file only if no traffic to this "
-                             "agent can have been captured") from None
+            raise ValueError(
+                f"replay state {path}: cannot read it ({exc}); an agent that cannot remember what "
+                "it accepted could accept it again: remove the file only if no traffic to this "
+                "agent can have been captured"
+            ) from None
 
     def _save(self) -> None:
         if self._path is None:
@@ -409,8 +435,12 @@ def load_key(path: str | Path | None) -> bytes:
     gives the public :data:`DEV_KEY` and a :class:`DevKeyWarning` (development only: anyone can forge
     messages). Raises ValueError naming the file."""
     if path is None:
-        warnings.warn("no key file given: using the public development key (anyone can forge messages); "
-                      "pass --key-file for a real deployment", DevKeyWarning, stacklevel=2)
+        warnings.warn(
+            "no key file given: using the public development key (anyone can forge messages); "
+            "pass --key-file for a real deployment",
+            DevKeyWarning,
+            stacklevel=2,
+        )
         return DEV_KEY
     try:
         mode = Path(path).stat().st_mode
@@ -418,12 +448,10 @@ def load_key(path: str | Path | None) -> bytes:
     except OSError as exc:
         raise ValueError(f"key file {path}: cannot read it ({exc.strerror or exc})") from exc
     if mode & 0o077:
-        raise ValueError(f"key file {path}: readable or writable by others (mode {mode & 0o777:o}); "
-                         f"chmod 600 {path}")
+        raise ValueError(f"key file {path}: readable or writable by others (mode {mode & 0o777:o}); chmod 600 {path}")
     key = bytes.fromhex(content.decode("ascii")) if _HEX.fullmatch(content) else content
     if len(key) < MIN_KEY_BYTES:
-        raise ValueError(f"key file {path}: key of {len(key)} bytes, need >= {MIN_KEY_BYTES} "
-                         f"(hex digits or raw bytes)")
+        raise ValueError(f"key file {path}: key of {len(key)} bytes, need >= {MIN_KEY_BYTES} (hex digits or raw bytes)")
     return key
 
 

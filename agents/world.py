@@ -100,31 +100,43 @@ class SceneRenderer:
     async def prepare(self, cameras: tuple[str, ...] = (), onboard: tuple[str, ...] = ()) -> None:
         """Build the fish-eye tables of ``cameras`` and render one on-board frame of each robot in ``onboard``
         ahead of time (the first of each costs up to a second), so the first job keeps its promised T_loc."""
+
         def job() -> None:
             for camera in cameras:
                 self.testbed.fisheye(camera)
             for robot in onboard:
                 self.testbed.onboard_clean(robot)
+
         await self._run(job)
 
-    async def overhead_pair(self, camera: str, robot: str, poses: Mapping[str, np.ndarray],
-                            rng: np.random.Generator, roi: tuple[int, int, int, int] | None
-                            ) -> tuple[OverheadPair, float]:
+    async def overhead_pair(
+        self,
+        camera: str,
+        robot: str,
+        poses: Mapping[str, np.ndarray],
+        rng: np.random.Generator,
+        roi: tuple[int, int, int, int] | None,
+    ) -> tuple[OverheadPair, float]:
         """The sensed LEDs on/off pair of ``robot`` seen by overhead ``camera`` with the bodies at ``poses``;
         and the seconds it took."""
+
         def job() -> tuple[OverheadPair, float]:
             t0 = time.perf_counter()
             self._place(poses)
             pair = self.testbed.overhead_pair(self.testbed.fisheye(camera), robot, rng, roi=roi)
             return pair, time.perf_counter() - t0
+
         return await self._run(job)
 
-    async def onboard_frame(self, robot: str, poses: Mapping[str, np.ndarray], rng: np.random.Generator
-                            ) -> tuple[np.ndarray, float]:
+    async def onboard_frame(
+        self, robot: str, poses: Mapping[str, np.ndarray], rng: np.random.Generator
+    ) -> tuple[np.ndarray, float]:
         """A sensed on-board RGB frame of ``robot`` with the bodies at ``poses``; and the seconds it took."""
+
         def job() -> tuple[np.ndarray, float]:
             t0 = time.perf_counter()
             self._place(poses)
             image, _truth = self.testbed.onboard_frame(robot, rng)
             return image, time.perf_counter() - t0
+
         return await self._run(job)

@@ -79,22 +79,41 @@ def replay_state(args: argparse.Namespace, name: str) -> Path:
 
 def _common(parser: argparse.ArgumentParser, oa: bool = True) -> None:
     parser.add_argument("--port", type=int, default=0, help="UDP port to bind (default 0: any free)")
-    parser.add_argument("--bind", "--host", dest="bind", metavar="ADDR", default="127.0.0.1",
-                        help="local address to bind: 127.0.0.1 (default, this machine only), one interface's "
-                             "address, or 0.0.0.0 for every interface (the OA then lists the agent at the address "
-                             "its registration came from)")
-    parser.add_argument("--key-file", metavar="F", action="append", default=None,
-                        help="shared HMAC key (hex or raw, >= 32 bytes, a file only its owner can read; given twice "
-                             "during a rotation: the new key, which signs, then the old one, also accepted; default: "
-                             "the public development key)")
-    parser.add_argument("--state-dir", metavar="DIR", default=str(default_state_dir()),
-                        help="where the agent keeps the replay windows of its peers across restarts, so traffic "
-                             "captured before a restart cannot be replayed after it (default: %(default)s)")
+    parser.add_argument(
+        "--bind",
+        "--host",
+        dest="bind",
+        metavar="ADDR",
+        default="127.0.0.1",
+        help="local address to bind: 127.0.0.1 (default, this machine only), one interface's "
+        "address, or 0.0.0.0 for every interface (the OA then lists the agent at the address "
+        "its registration came from)",
+    )
+    parser.add_argument(
+        "--key-file",
+        metavar="F",
+        action="append",
+        default=None,
+        help="shared HMAC key (hex or raw, >= 32 bytes, a file only its owner can read; given twice "
+        "during a rotation: the new key, which signs, then the old one, also accepted; default: "
+        "the public development key)",
+    )
+    parser.add_argument(
+        "--state-dir",
+        metavar="DIR",
+        default=str(default_state_dir()),
+        help="where the agent keeps the replay windows of its peers across restarts, so traffic "
+        "captured before a restart cannot be replayed after it (default: %(default)s)",
+    )
     if oa:
         parser.add_argument("--oa", metavar="HOST:PORT", required=True, help="the operator agent's address")
-        parser.add_argument("--advertise", metavar="ADDR", default=None,
-                            help="the address peers reach this agent at, registered with the OA instead of the "
-                                 "bound one (e.g. a NAT's public address; default: the bound address)")
+        parser.add_argument(
+            "--advertise",
+            metavar="ADDR",
+            default=None,
+            help="the address peers reach this agent at, registered with the OA instead of the "
+            "bound one (e.g. a NAT's public address; default: the bound address)",
+        )
         parser.add_argument("--scenario", metavar="F", default=None, help="scenario TOML (default: the embedded lab)")
         parser.add_argument("--bid-window", type=float, default=0.3, help="Contract Net bid window, s (default 0.3)")
         parser.add_argument("--seed", type=int, default=0, help="random seed (sensor noise, priors)")
@@ -102,9 +121,12 @@ def _common(parser: argparse.ArgumentParser, oa: bool = True) -> None:
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``agent`` with the leaf parsers ``oa``, ``pa``, ``ra`` and ``ping``."""
-    parser = subparsers.add_parser("agent", help="run one agent (oa, pa, ra) or ping a running one",
-                                   description="Run an operator, perception or robot agent over UDP until "
-                                               "SIGINT/SIGTERM, or ping a running agent.")
+    parser = subparsers.add_parser(
+        "agent",
+        help="run one agent (oa, pa, ra) or ping a running one",
+        description="Run an operator, perception or robot agent over UDP until "
+        "SIGINT/SIGTERM, or ping a running agent.",
+    )
     sub = parser.add_subparsers(dest="agent", required=True, metavar="AGENT")
     p = sub.add_parser("oa", help="the operator agent (directory)")
     _common(p, oa=False)
@@ -127,13 +149,18 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--count", type=int, default=0, help="requests before exiting (default 0: until stopped)")
     p.add_argument("--strategy", choices=STRATEGIES, default="smallest_area", help="award rule")
     p.add_argument("--camera", action="store_true", help="render the on-board camera (offer cam_loc_active)")
-    p.add_argument("--result-grace", type=float, default=0.5,
-                   help="result deadline after an award: T_loc * 1.5 + this, s (default 0.5)")
+    p.add_argument(
+        "--result-grace",
+        type=float,
+        default=0.5,
+        help="result deadline after an award: T_loc * 1.5 + this, s (default 0.5)",
+    )
     p.set_defaults(func=run_ra)
     p = sub.add_parser("ping", help="send an authenticated ping and print the answer")
     p.add_argument("address", metavar="HOST:PORT")
-    p.add_argument("--key-file", metavar="F", action="append", default=None,
-                   help="shared HMAC key file (twice during a rotation)")
+    p.add_argument(
+        "--key-file", metavar="F", action="append", default=None, help="shared HMAC key file (twice during a rotation)"
+    )
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait (default 2)")
     p.set_defaults(func=run_ping)
     return parser
@@ -176,8 +203,9 @@ def run_pa(args: argparse.Namespace) -> int:
     oa = parse_address(args.oa)
     scenario = _scenario(args)
     camera = scenario.camera(args.camera).name
-    calib = (OverheadCalibration.load(args.calibration) if args.calibration
-             else default_calibration(scenario.name, camera))
+    calib = (
+        OverheadCalibration.load(args.calibration) if args.calibration else default_calibration(scenario.name, camera)
+    )
     rng = np.random.default_rng(args.seed)
 
     async def main() -> None:
@@ -192,15 +220,34 @@ def run_pa(args: argparse.Namespace) -> int:
             renderer = SceneRenderer(testbed)
             await renderer.prepare((camera,))
             locator = RenderedLocator(scenario, camera, calib, renderer, rng)
-        pa = PerceptionAgent(args.name or f"pa_{camera}", scenario, camera, calib, locator,
-                             cnp=CnpConfig(bid_window_s=args.bid_window),
-                             config=PerceptionConfig(frame_interval_s=args.frame_interval))
+        pa = PerceptionAgent(
+            args.name or f"pa_{camera}",
+            scenario,
+            camera,
+            calib,
+            locator,
+            cnp=CnpConfig(bid_window_s=args.bid_window),
+            config=PerceptionConfig(frame_interval_s=args.frame_interval),
+        )
         pa.notify = lambda record: emit(record.pop("event"), name=pa.name, **record)
         try:
-            await pa.start(key, oa, host=args.bind, port=args.port, replay_state=replay_state(args, pa.name),
-                           advertise=args.advertise)
-            emit("started", name=pa.name, type="pa", address=list(pa.endpoint.address), epoch=pa.endpoint.epoch,
-                 camera=camera, model_only=bool(args.model_only))
+            await pa.start(
+                key,
+                oa,
+                host=args.bind,
+                port=args.port,
+                replay_state=replay_state(args, pa.name),
+                advertise=args.advertise,
+            )
+            emit(
+                "started",
+                name=pa.name,
+                type="pa",
+                address=list(pa.endpoint.address),
+                epoch=pa.endpoint.epoch,
+                camera=camera,
+                model_only=bool(args.model_only),
+            )
             await stop.wait()
         finally:
             await pa.close()
@@ -236,24 +283,51 @@ def run_ra(args: argparse.Namespace) -> int:
 
             testbed = Testbed(scenario)
             renderer = SceneRenderer(testbed)
-        prior = PoseEstimate(truth + rng.normal(0.0, sigma), np.diag(sigma ** 2))
-        ra = RobotAgent(scenario, robot, prior, truth, renderer=renderer, rng=rng,
-                        cnp=CnpConfig(bid_window_s=args.bid_window, result_grace_s=args.result_grace))
+        prior = PoseEstimate(truth + rng.normal(0.0, sigma), np.diag(sigma**2))
+        ra = RobotAgent(
+            scenario,
+            robot,
+            prior,
+            truth,
+            renderer=renderer,
+            rng=rng,
+            cnp=CnpConfig(bid_window_s=args.bid_window, result_grace_s=args.result_grace),
+        )
         try:
-            await ra.start(key, oa, host=args.bind, port=args.port, replay_state=replay_state(args, ra.name),
-                           advertise=args.advertise)
-            emit("started", name=ra.name, type="ra", address=list(ra.endpoint.address), epoch=ra.endpoint.epoch,
-                 tasks=list(ra.tasks))
+            await ra.start(
+                key,
+                oa,
+                host=args.bind,
+                port=args.port,
+                replay_state=replay_state(args, ra.name),
+                advertise=args.advertise,
+            )
+            emit(
+                "started",
+                name=ra.name,
+                type="ra",
+                address=list(ra.endpoint.address),
+                epoch=ra.endpoint.epoch,
+                tasks=list(ra.tasks),
+            )
             done = 0
             while not stop.is_set() and (args.count == 0 or done < args.count):
-                ra.estimate = PoseEstimate(ra.estimate.mean, ra.estimate.cov + np.diag(sigma ** 2))
+                ra.estimate = PoseEstimate(ra.estimate.mean, ra.estimate.cov + np.diag(sigma**2))
                 t0 = time.time()
                 outcome = await ra.position(args.strategy)
                 done += 1
                 e = ra.estimate.mean - truth
-                emit("positioned", name=ra.name, started=t0, ok=outcome.ok, contractor=outcome.contractor,
-                     reason=outcome.reason, latency_s=outcome.latency_s, error_cm=100.0 * float(np.hypot(*e[:2])),
-                     attempts=[a.to_dict() for a in outcome.attempts])
+                emit(
+                    "positioned",
+                    name=ra.name,
+                    started=t0,
+                    ok=outcome.ok,
+                    contractor=outcome.contractor,
+                    reason=outcome.reason,
+                    latency_s=outcome.latency_s,
+                    error_cm=100.0 * float(np.hypot(*e[:2])),
+                    attempts=[a.to_dict() for a in outcome.attempts],
+                )
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stop.wait(), timeout=args.period)
         finally:

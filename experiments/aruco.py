@@ -39,13 +39,22 @@ from uncertainty.landmark import CameraMount
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.pinhole import PinholeIntrinsics
 
-__all__ = ["ARUCO_DICT", "ARUCO_DICT_NAME", "ARUCO_WIDE_WINDOW", "ArucoStandIn", "aruco_corners_world",
-           "aruco_detector", "aruco_robot_pose", "aruco_side", "aruco_texture"]
+__all__ = [
+    "ARUCO_DICT",
+    "ARUCO_DICT_NAME",
+    "ARUCO_WIDE_WINDOW",
+    "ArucoStandIn",
+    "aruco_corners_world",
+    "aruco_detector",
+    "aruco_robot_pose",
+    "aruco_side",
+    "aruco_texture",
+]
 
 ARUCO_DICT = cv2.aruco.DICT_4X4_250
 ARUCO_DICT_NAME = "DICT_4X4_250"
-ARUCO_WIDE_WINDOW = 1.0                # the second ArUco variant: cornerSubPix window of a whole module
-ARUCO_MODULES = 6                      # 4 x 4 data bits + a one-module black border on each side
+ARUCO_WIDE_WINDOW = 1.0  # the second ArUco variant: cornerSubPix window of a whole module
+ARUCO_MODULES = 6  # 4 x 4 data bits + a one-module black border on each side
 
 
 def _coverage(n: int, scale: float, edges: np.ndarray) -> np.ndarray:
@@ -67,8 +76,12 @@ def aruco_side(layout: LandmarkLayout = DEFAULT_LAYOUT) -> float:
     return layout.outer_frame_size[0]
 
 
-def aruco_texture(marker_id: int, px_per_m: float = LANDMARK_PX_PER_M, layout: LandmarkLayout = DEFAULT_LAYOUT,
-                  dictionary: int = ARUCO_DICT) -> np.ndarray:
+def aruco_texture(
+    marker_id: int,
+    px_per_m: float = LANDMARK_PX_PER_M,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    dictionary: int = ARUCO_DICT,
+) -> np.ndarray:
     """(H, W, 3) uint8 sRGB image of an A4 sheet (``layout``'s sheet size) with the ArUco marker ``marker_id``:
     black square of side :func:`aruco_side`, centred, on white paper; the same black and white as our
     landmark (``layout.black_srgb``, ``white_srgb``), edges anti-aliased by exact area coverage in linear
@@ -109,20 +122,26 @@ def aruco_detector(dictionary: int = ARUCO_DICT, relative_window: float | None =
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params)
 
 
-def aruco_robot_pose(corners_px: np.ndarray, K: PinholeIntrinsics, lm: Landmark, mount: CameraMount,
-                     side: float) -> np.ndarray | None:
+def aruco_robot_pose(
+    corners_px: np.ndarray, K: PinholeIntrinsics, lm: Landmark, mount: CameraMount, side: float
+) -> np.ndarray | None:
     """Planar robot pose from the marker's four corners: ``cv2.solvePnP(SOLVEPNP_IPPE_SQUARE)`` gives the
     camera in the marker frame (x right, y up, z the normal), the landmark pose places it in the world; the
     heading is that of the optical axis minus the mount yaw, the centre the camera minus the mount offset."""
     h = side / 2.0
     obj = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-    ok, rvec, tvec = cv2.solvePnP(obj, np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2), K.matrix,
-                                  np.zeros(5), flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    ok, rvec, tvec = cv2.solvePnP(
+        obj,
+        np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2),
+        K.matrix,
+        np.zeros(5),
+        flags=cv2.SOLVEPNP_IPPE_SQUARE,
+    )
     if not ok:
         return None
     R_cm, _ = cv2.Rodrigues(rvec)
     R_wm = quad_frame(lm.normal)
-    z_w = R_wm @ R_cm.T[:, 2]                                 # the optical axis in the world
+    z_w = R_wm @ R_cm.T[:, 2]  # the optical axis in the world
     c_w = np.asarray(lm.position, dtype=float) + R_wm @ (-R_cm.T @ tvec.reshape(3))
     return robot_behind_camera(c_w[:2], np.arctan2(z_w[1], z_w[0]) - mount.yaw, mount)
 
@@ -149,8 +168,13 @@ class ArucoStandIn:
             ours = world.landmark_quads[landmark_id]
             pos, _ = world.body_pose(ours.body)
             mid = self.marker_id(landmark_id)
-            quad = world.add_quad(aruco_texture(mid, LANDMARK_PX_PER_M, self.layout, self.dictionary),
-                                  f"aruco_{self.dictionary}_{mid}", np.asarray(pos), quad_frame(lm.normal), lm.size)
+            quad = world.add_quad(
+                aruco_texture(mid, LANDMARK_PX_PER_M, self.layout, self.dictionary),
+                f"aruco_{self.dictionary}_{mid}",
+                np.asarray(pos),
+                quad_frame(lm.normal),
+                lm.size,
+            )
             world.park(quad.body)
             self.quads[landmark_id] = quad
         return self.quads[landmark_id]

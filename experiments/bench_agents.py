@@ -54,6 +54,7 @@ BOTH_VIEWS = (4.7, 3.0, 0.2)
 
 async def bench_transport(requests: int, loss: float, seed: int) -> dict[str, Any]:
     """``requests`` exchanges at ``loss`` each way (module docstring)."""
+
     async def echo(env: Any, addr: Any) -> dict[str, Any]:
         return {"echo": env.conv}
 
@@ -61,8 +62,9 @@ async def bench_transport(requests: int, loss: float, seed: int) -> dict[str, An
         return None
 
     server = await Endpoint.open("pa1", DEV_KEY, handler=echo, faults=FaultConfig(loss=loss, seed=seed))
-    client = await Endpoint.open("ra1", DEV_KEY, handler=ignore, faults=FaultConfig(loss=loss, seed=seed + 1),
-                                 retry=PATIENT)
+    client = await Endpoint.open(
+        "ra1", DEV_KEY, handler=ignore, faults=FaultConfig(loss=loss, seed=seed + 1), retry=PATIENT
+    )
     latencies: list[float] = []
     slots = asyncio.Semaphore(32)
 
@@ -78,31 +80,61 @@ async def bench_transport(requests: int, loss: float, seed: int) -> dict[str, An
         wall = time.perf_counter() - start
         lost = client.faults.stats["lost"] + server.faults.stats["lost"]
         retransmitted = client.counters["retransmitted"]
-    return {"requests": requests, "loss": loss, "retransmitted": retransmitted, "lost": lost,
-            "spurious_retransmissions": retransmitted - lost,
-            "expected_retransmissions": round(requests * (1 - (1 - loss) ** 2) / (1 - loss) ** 2, 1),
-            "latency_p50_ms": percentile_ms(latencies, 50), "latency_p99_ms": percentile_ms(latencies, 99),
-            "latency_max_ms": round(1e3 * max(latencies), 3), "wall_s": round(wall, 3)}
+    return {
+        "requests": requests,
+        "loss": loss,
+        "retransmitted": retransmitted,
+        "lost": lost,
+        "spurious_retransmissions": retransmitted - lost,
+        "expected_retransmissions": round(requests * (1 - (1 - loss) ** 2) / (1 - loss) ** 2, 1),
+        "latency_p50_ms": percentile_ms(latencies, 50),
+        "latency_p99_ms": percentile_ms(latencies, 99),
+        "latency_max_ms": round(1e3 * max(latencies), 3),
+        "wall_s": round(wall, 3),
+    }
 
 
 async def bench_faults(scenario: Scenario, negotiations: int, loss: float, seed: int) -> dict[str, Any]:
     """:func:`agents.experiments.run_faults` on the real clock, timed."""
     start = time.perf_counter()
-    result = await run_faults(scenario, run=FaultRun(negotiations=negotiations, robots=min(20, negotiations),
-                                                     faults=FaultConfig(loss=loss, seed=seed)))
-    keys = ("negotiations", "completion_rate", "results", "result_rate", "fallbacks", "reruns", "latency_p50_ms",
-            "latency_p99_ms")
-    return {**{k: result[k] for k in keys}, **result["datagrams"],
-            "multiple_awards": result["invariants"]["multiple_awards"],
-            "proposals_undecided": result["invariants"]["proposals_undecided"],
-            "failure_reasons": result["failure_reasons"], "wall_s": round(time.perf_counter() - start, 3)}
+    result = await run_faults(
+        scenario,
+        run=FaultRun(negotiations=negotiations, robots=min(20, negotiations), faults=FaultConfig(loss=loss, seed=seed)),
+    )
+    keys = (
+        "negotiations",
+        "completion_rate",
+        "results",
+        "result_rate",
+        "fallbacks",
+        "reruns",
+        "latency_p50_ms",
+        "latency_p99_ms",
+    )
+    return {
+        **{k: result[k] for k in keys},
+        **result["datagrams"],
+        "multiple_awards": result["invariants"]["multiple_awards"],
+        "proposals_undecided": result["invariants"]["proposals_undecided"],
+        "failure_reasons": result["failure_reasons"],
+        "wall_s": round(time.perf_counter() - start, 3),
+    }
 
 
 async def bench_load(scenario: Scenario, duration_s: float, seed: int) -> dict[str, Any]:
     """:func:`agents.experiments.run_load` (8 robots) on the real clock."""
     result = await run_load(scenario, robots=8, duration_s=duration_s, seed=seed)
-    keys = ("negotiations", "completed", "lost_contracts", "latency_p50_ms", "latency_p99_ms", "t_loc_mean_s",
-            "took_mean_s", "t_loc_vs_took_corr", "duration_s")
+    keys = (
+        "negotiations",
+        "completed",
+        "lost_contracts",
+        "latency_p50_ms",
+        "latency_p99_ms",
+        "t_loc_mean_s",
+        "took_mean_s",
+        "t_loc_vs_took_corr",
+        "duration_s",
+    )
     return {k: result[k] for k in keys}
 
 
@@ -115,13 +147,23 @@ async def bench_recovery(scenario: Scenario, seed: int) -> dict[str, Any]:
         pas = []
         for i, cam in enumerate(scenario.cameras):
             locator = ModelLocator(scenario, calibs[cam.name], np.random.default_rng([seed, i]), service_s)
-            pas.append(await system.add(PerceptionAgent(f"pa_{cam.name}", scenario, cam.name, calibs[cam.name],
-                                                        locator, cnp=cnp,
-                                                        config=PerceptionConfig(service_s=service_s,
-                                                                                frame_interval_s=0.0))))
+            pas.append(
+                await system.add(
+                    PerceptionAgent(
+                        f"pa_{cam.name}",
+                        scenario,
+                        cam.name,
+                        calibs[cam.name],
+                        locator,
+                        cnp=cnp,
+                        config=PerceptionConfig(service_s=service_s, frame_interval_s=0.0),
+                    )
+                )
+            )
         truth = np.asarray(BOTH_VIEWS)
-        ra = await system.add(RobotAgent(scenario, scenario.robot().name, PoseEstimate(truth, np.eye(3) * 4e-3),
-                                         truth, cnp=cnp))
+        ra = await system.add(
+            RobotAgent(scenario, scenario.robot().name, PoseEstimate(truth, np.eye(3) * 4e-3), truth, cnp=cnp)
+        )
         await ra.wait_for("ovr_loc_active", len(pas))
         crashed: dict[str, Any] = {}
         loop = asyncio.get_running_loop()
@@ -129,13 +171,13 @@ async def bench_recovery(scenario: Scenario, seed: int) -> dict[str, Any]:
         def on_award(pa: PerceptionAgent) -> Any:
             def notify(event: dict[str, Any]) -> None:
                 if event["event"] == "awarded" and not crashed:
-                    crashed.update(name=pa.name, conv=event["conv"], at=clock.wall(),
-                                   task=loop.create_task(pa.crash()))
+                    crashed.update(name=pa.name, conv=event["conv"], at=clock.wall(), task=loop.create_task(pa.crash()))
+
             return notify
 
         for pa in pas:
             pa.notify = on_award(pa)
-        for _ in range(20):                  # on a busy machine a call can end without an award (no bids in time)
+        for _ in range(20):  # on a busy machine a call can end without an award (no bids in time)
             outcome = await ra.position()
             if crashed:
                 break
@@ -144,14 +186,21 @@ async def bench_recovery(scenario: Scenario, seed: int) -> dict[str, Any]:
         await crashed["task"]
     k = next(i for i, a in enumerate(outcome.attempts) if a.conv == crashed["conv"])
     lost, rerun = outcome.attempts[k], outcome.attempts[k + 1] if k + 1 < len(outcome.attempts) else None
-    return {"crashed": crashed["name"], "crashed_outcome": lost.outcome, "ok": outcome.ok,
-            "contractor": outcome.contractor,
-            "award_after_crash_s": None if rerun is None or rerun.bids_closed_s is None else
-            round(rerun.started_at + rerun.bids_closed_s - crashed["at"], 4),
-            "result_after_crash_s": None if rerun is None or rerun.result_s is None else
-            round(rerun.started_at + rerun.result_s - crashed["at"], 4),
-            "result_deadline_s": round(lost.proposals[crashed["name"]]["t_loc_s"] * cnp.result_slack
-                                       + cnp.result_grace_s, 4)}
+    return {
+        "crashed": crashed["name"],
+        "crashed_outcome": lost.outcome,
+        "ok": outcome.ok,
+        "contractor": outcome.contractor,
+        "award_after_crash_s": None
+        if rerun is None or rerun.bids_closed_s is None
+        else round(rerun.started_at + rerun.bids_closed_s - crashed["at"], 4),
+        "result_after_crash_s": None
+        if rerun is None or rerun.result_s is None
+        else round(rerun.started_at + rerun.result_s - crashed["at"], 4),
+        "result_deadline_s": round(
+            lost.proposals[crashed["name"]]["t_loc_s"] * cnp.result_slack + cnp.result_grace_s, 4
+        ),
+    }
 
 
 def _median(values: list[Any]) -> Any:
@@ -166,12 +215,20 @@ def _summarise(rounds: list[dict[str, Any]]) -> dict[str, Any]:
     return {k: {"median": _median([r[k] for r in rounds]), "rounds": [r[k] for r in rounds]} for k in rounds[0]}
 
 
-def bench_agents(scenario: Scenario, rounds: int = 3, requests: int = 1000, negotiations: int = 1000,
-                 loss: float = 0.2, load_duration_s: float = 10.0, seed: int = 7) -> dict[str, Any]:
+def bench_agents(
+    scenario: Scenario,
+    rounds: int = 3,
+    requests: int = 1000,
+    negotiations: int = 1000,
+    loss: float = 0.2,
+    load_duration_s: float = 10.0,
+    seed: int = 7,
+) -> dict[str, Any]:
     """Run the agents benchmark (module docstring); returns the JSON-ready results."""
     if rounds < 1 or requests < 1 or negotiations < 1 or not load_duration_s > 0 or not 0.0 <= loss < 1.0:
-        raise ValueError("bench agents: need --rounds, --requests, --negotiations >= 1, --load-duration > 0 and "
-                         "--loss in [0, 1)")
+        raise ValueError(
+            "bench agents: need --rounds, --requests, --negotiations >= 1, --load-duration > 0 and --loss in [0, 1)"
+        )
     from experiments.progress import progress
 
     parts: dict[str, list[dict[str, Any]]] = {"transport": [], "faults": [], "load": [], "recovery": []}
@@ -181,45 +238,57 @@ def bench_agents(scenario: Scenario, rounds: int = 3, requests: int = 1000, nego
         parts["faults"].append(asyncio.run(bench_faults(scenario, negotiations, loss, s)))
         parts["load"].append(asyncio.run(bench_load(scenario, load_duration_s, s)))
         parts["recovery"].append(asyncio.run(bench_recovery(scenario, s)))
-    return {"machine": machine_info(), "rounds": rounds, "loss": loss,
-            **{name: _summarise(values) for name, values in parts.items()},
-            "method": "every part once a round on the real clock, all agents in this process over loopback UDP; "
-                      "medians over the rounds"}
+    return {
+        "machine": machine_info(),
+        "rounds": rounds,
+        "loss": loss,
+        **{name: _summarise(values) for name, values in parts.items()},
+        "method": "every part once a round on the real clock, all agents in this process over loopback UDP; "
+        "medians over the rounds",
+    }
 
 
 def format_agents(result: dict[str, Any]) -> str:
     """A short text summary of :func:`bench_agents`'s result (medians)."""
+
     def m(part: str, key: str) -> Any:
         return result[part][key]["median"]
 
-    return "\n".join([
-        f"bench agents: medians of {result['rounds']} round(s), loss {result['loss']} on every endpoint",
-        f"transport  {m('transport', 'requests')} requests: {m('transport', 'retransmitted')} retransmissions "
-        f"({m('transport', 'lost')} datagrams lost, {m('transport', 'expected_retransmissions')} expected), "
-        f"p50 {m('transport', 'latency_p50_ms')} ms, p99 {m('transport', 'latency_p99_ms')} ms, "
-        f"wall {m('transport', 'wall_s')} s",
-        f"faults     {m('faults', 'negotiations')} negotiations: completion {m('faults', 'completion_rate')}, "
-        f"results {m('faults', 'results')} (rate {m('faults', 'result_rate')}), "
-        f"fallbacks {m('faults', 'fallbacks')}, {m('faults', 'retransmitted')} retransmissions of "
-        f"{m('faults', 'sent')} datagrams, p50 {m('faults', 'latency_p50_ms')} ms, "
-        f"p99 {m('faults', 'latency_p99_ms')} ms, wall {m('faults', 'wall_s')} s",
-        f"load       {m('load', 'negotiations')} negotiations, {m('load', 'completed')} completed, "
-        f"p50 {m('load', 'latency_p50_ms')} ms, p99 {m('load', 'latency_p99_ms')} ms, T_loc "
-        f"{m('load', 't_loc_mean_s')} s promised vs {m('load', 'took_mean_s')} s taken "
-        f"(corr {m('load', 't_loc_vs_took_corr')})",
-        f"recovery   crash -> re-run award {m('recovery', 'award_after_crash_s')} s, -> result "
-        f"{m('recovery', 'result_after_crash_s')} s (result deadline {m('recovery', 'result_deadline_s')} s)"])
+    return "\n".join(
+        [
+            f"bench agents: medians of {result['rounds']} round(s), loss {result['loss']} on every endpoint",
+            f"transport  {m('transport', 'requests')} requests: {m('transport', 'retransmitted')} retransmissions "
+            f"({m('transport', 'lost')} datagrams lost, {m('transport', 'expected_retransmissions')} expected), "
+            f"p50 {m('transport', 'latency_p50_ms')} ms, p99 {m('transport', 'latency_p99_ms')} ms, "
+            f"wall {m('transport', 'wall_s')} s",
+            f"faults     {m('faults', 'negotiations')} negotiations: completion {m('faults', 'completion_rate')}, "
+            f"results {m('faults', 'results')} (rate {m('faults', 'result_rate')}), "
+            f"fallbacks {m('faults', 'fallbacks')}, {m('faults', 'retransmitted')} retransmissions of "
+            f"{m('faults', 'sent')} datagrams, p50 {m('faults', 'latency_p50_ms')} ms, "
+            f"p99 {m('faults', 'latency_p99_ms')} ms, wall {m('faults', 'wall_s')} s",
+            f"load       {m('load', 'negotiations')} negotiations, {m('load', 'completed')} completed, "
+            f"p50 {m('load', 'latency_p50_ms')} ms, p99 {m('load', 'latency_p99_ms')} ms, T_loc "
+            f"{m('load', 't_loc_mean_s')} s promised vs {m('load', 'took_mean_s')} s taken "
+            f"(corr {m('load', 't_loc_vs_took_corr')})",
+            f"recovery   crash -> re-run award {m('recovery', 'award_after_crash_s')} s, -> result "
+            f"{m('recovery', 'result_after_crash_s')} s (result deadline {m('recovery', 'result_deadline_s')} s)",
+        ]
+    )
 
 
 def add_agents_parser(actions: Any) -> None:
     """Register ``bench agents`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser("agents", help="agents on the real clock: loss, load, latency, recovery (medians)",
-                           description=__doc__.split("\n\n")[0])
+    p = actions.add_parser(
+        "agents",
+        help="agents on the real clock: loss, load, latency, recovery (medians)",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
     p.add_argument("--rounds", type=int, default=3, metavar="N", help="rounds; results are medians (default 3)")
     p.add_argument("--requests", type=int, default=1000, metavar="N", help="transport exchanges (default 1000)")
-    p.add_argument("--negotiations", type=int, default=1000, metavar="N",
-                   help="negotiations of the fault part (default 1000)")
+    p.add_argument(
+        "--negotiations", type=int, default=1000, metavar="N", help="negotiations of the fault part (default 1000)"
+    )
     p.add_argument("--loss", type=float, default=0.2, help="datagram loss probability (default 0.2)")
     p.add_argument("--load-duration", type=float, default=10.0, metavar="S", help="load part, s (default 10)")
     p.add_argument("--seed", type=int, default=7, help="fault seed of the first round (default 7)")
@@ -231,8 +300,15 @@ def _command(args: argparse.Namespace) -> int:
     from sim.scenario import load_scenario
 
     check_json_target(args.json)
-    result = bench_agents(load_scenario(args.scenario), args.rounds, args.requests, args.negotiations, args.loss,
-                          args.load_duration, args.seed)
+    result = bench_agents(
+        load_scenario(args.scenario),
+        args.rounds,
+        args.requests,
+        args.negotiations,
+        args.loss,
+        args.load_duration,
+        args.seed,
+    )
     print(format_agents(result))
     write_result(result, args.json)
     return 0

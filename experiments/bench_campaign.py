@@ -73,8 +73,9 @@ def _timed(ex: Executor, tasks: list[dict[str, Any]]) -> tuple[float, list[str]]
     return wall, [dumps(r) for r in sorted(records, key=record_key)]
 
 
-def bench_campaign(scenario: str | None = None, sensor: str = "overhead", trials: int | None = None,
-                   repeats: int = 3, seed: int = 0) -> dict[str, Any]:
+def bench_campaign(
+    scenario: str | None = None, sensor: str = "overhead", trials: int | None = None, repeats: int = 3, seed: int = 0
+) -> dict[str, Any]:
     """Trials per second of a campaign on 1 and on 2 worker processes (module docstring)."""
     module = sensor_module(sensor)
     total = DEFAULT_TRIALS[sensor] if trials is None else int(trials)
@@ -111,27 +112,42 @@ def bench_campaign(scenario: str | None = None, sensor: str = "overhead", trials
     tps1, tps2 = statistics.median(samples[1]), statistics.median(samples[2])
     speedup = tps2 / tps1
     return {
-        "sensor": sensor, "scenario": source, "poses": BENCH_POSES, "trials_per_pose": per_pose,
-        "trials": BENCH_POSES * per_pose, "chunk": chunk, "tasks": len(tasks), "repeats": repeats, "seed": seed,
-        "trials_per_s_1": round(tps1, 3), "trials_per_s_2": round(tps2, 3), "speedup_2": round(speedup, 3),
+        "sensor": sensor,
+        "scenario": source,
+        "poses": BENCH_POSES,
+        "trials_per_pose": per_pose,
+        "trials": BENCH_POSES * per_pose,
+        "chunk": chunk,
+        "tasks": len(tasks),
+        "repeats": repeats,
+        "seed": seed,
+        "trials_per_s_1": round(tps1, 3),
+        "trials_per_s_2": round(tps2, 3),
+        "speedup_2": round(speedup, 3),
         "samples_trials_per_s": {"1": [round(v, 3) for v in samples[1]], "2": [round(v, 3) for v in samples[2]]},
         "goal": {"speedup_2_min": GOAL_SPEEDUP, "met": bool(speedup >= GOAL_SPEEDUP)},
-        "records_identical": outputs[1] == outputs[2], "default_chunk": module.DEFAULT_CHUNK,
-        "loadavg_before": [round(v, 2) for v in load_before], "loadavg_after": [round(v, 2) for v in load_after],
+        "records_identical": outputs[1] == outputs[2],
+        "default_chunk": module.DEFAULT_CHUNK,
+        "loadavg_before": [round(v, 2) for v in load_before],
+        "loadavg_after": [round(v, 2) for v in load_after],
         "machine": machine_info(),
         "method": "two spawn process pools (1 and 2 workers) side by side, warmed up, alternating timed runs, "
-                  "medians of trials/s (wall clock, first submit to last result)",
+        "medians of trials/s (wall clock, first submit to last result)",
     }
 
 
 def add_campaign_parser(actions: Any) -> None:
     """Register ``bench campaign`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser("campaign", help="campaign trials per second with 1 and 2 worker processes",
-                           description=__doc__.split("\n\n")[0])
+    p = actions.add_parser(
+        "campaign",
+        help="campaign trials per second with 1 and 2 worker processes",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
     p.add_argument("--sensor", choices=sorted(DEFAULT_TRIALS), default="overhead", help="default: overhead")
-    p.add_argument("--trials", type=int, default=None, metavar="T",
-                   help=f"trials per timed run (default: {DEFAULT_TRIALS})")
+    p.add_argument(
+        "--trials", type=int, default=None, metavar="T", help=f"trials per timed run (default: {DEFAULT_TRIALS})"
+    )
     p.add_argument("--repeats", type=int, default=3, metavar="R", help="timed runs per pool (default 3)")
     p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
     p.add_argument("--json", metavar="F", required=True, help="write the results as JSON to F")
@@ -143,9 +159,11 @@ def _command(args: argparse.Namespace) -> int:
     if args.trials is not None and args.trials < BENCH_POSES:
         raise ValueError(f"--trials must be >= {BENCH_POSES}, got {args.trials}")
     r = bench_campaign(args.scenario, args.sensor, args.trials, args.repeats, args.seed)
-    print(f"bench campaign ({r['sensor']}, {r['trials']} trials, {r['tasks']} tasks of {r['chunk']}, "
-          f"medians of {r['repeats']}): 1 worker {r['trials_per_s_1']:.2f} trials/s, 2 workers "
-          f"{r['trials_per_s_2']:.2f} trials/s, speed-up {r['speedup_2']:.2f} (goal >= {GOAL_SPEEDUP:g}: "
-          f"{'met' if r['goal']['met'] else 'NOT met'}); load avg {r['loadavg_before'][0]} -> {r['loadavg_after'][0]}")
+    print(
+        f"bench campaign ({r['sensor']}, {r['trials']} trials, {r['tasks']} tasks of {r['chunk']}, "
+        f"medians of {r['repeats']}): 1 worker {r['trials_per_s_1']:.2f} trials/s, 2 workers "
+        f"{r['trials_per_s_2']:.2f} trials/s, speed-up {r['speedup_2']:.2f} (goal >= {GOAL_SPEEDUP:g}: "
+        f"{'met' if r['goal']['met'] else 'NOT met'}); load avg {r['loadavg_before'][0]} -> {r['loadavg_after'][0]}"
+    )
     write_result(r, args.json)
     return 0

@@ -55,20 +55,38 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     bench = subparsers.add_parser("bench", help="benchmarks", description="Benchmarks of the testbed.")
     actions = bench.add_subparsers(dest="bench_command", required=True, metavar="BENCH")
     render = actions.add_parser(
-        "render", help="fish-eye vs raw TinyRenderer frame cost (full frame and 128x128 ROI)",
+        "render",
+        help="fish-eye vs raw TinyRenderer frame cost (full frame and 128x128 ROI)",
         description="Time a raw pinhole frame, a full fish-eye frame and 128x128 fish-eye ROIs at supersample 1 "
-                    "and at the camera's scenario factor, interleaved round-robin in one run; report medians "
-                    "and ratios against the goals.")
-    render.add_argument("--scenario", metavar="FILE", default=None,
-                        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
-    render.add_argument("--camera", metavar="NAME", default=None,
-                        help="overhead camera (default: the scenario's first camera)")
-    render.add_argument("--repeats", type=int, default=15, metavar="N",
-                        help="frames per case; results are medians over them (default: 15)")
-    render.add_argument("--onboard-poses", type=int, default=ONBOARD_POSES, metavar="N",
-                        help=f"landmark campaign poses of the on-board cases (default: {ONBOARD_POSES})")
-    render.add_argument("--json", metavar="F", default=None,
-                        help="also write the results as JSON to F (parent folders are created)")
+        "and at the camera's scenario factor, interleaved round-robin in one run; report medians "
+        "and ratios against the goals.",
+    )
+    render.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+    )
+    render.add_argument(
+        "--camera", metavar="NAME", default=None, help="overhead camera (default: the scenario's first camera)"
+    )
+    render.add_argument(
+        "--repeats",
+        type=int,
+        default=15,
+        metavar="N",
+        help="frames per case; results are medians over them (default: 15)",
+    )
+    render.add_argument(
+        "--onboard-poses",
+        type=int,
+        default=ONBOARD_POSES,
+        metavar="N",
+        help=f"landmark campaign poses of the on-board cases (default: {ONBOARD_POSES})",
+    )
+    render.add_argument(
+        "--json", metavar="F", default=None, help="also write the results as JSON to F (parent folders are created)"
+    )
     render.set_defaults(func=bench_command)
     add_overhead_parser(actions)
     add_campaign_parser(actions)
@@ -99,8 +117,9 @@ def roi_around(uv: np.ndarray, resolution: tuple[int, int], size: int = ROI_SIZE
     return (int(u0), int(v0), size, size)
 
 
-def bench_render(scenario: Scenario, camera: str | None = None, repeats: int = 15,
-                 onboard_poses: int = ONBOARD_POSES) -> dict[str, Any]:
+def bench_render(
+    scenario: Scenario, camera: str | None = None, repeats: int = 15, onboard_poses: int = ONBOARD_POSES
+) -> dict[str, Any]:
     """Run the render benchmark (see the module docstring); returns the JSON-ready results."""
     from sim.fisheye import FisheyeCamera
     from sim.render import render_raw
@@ -125,20 +144,26 @@ def bench_render(scenario: Scenario, camera: str | None = None, repeats: int = 1
         for tag, ss in factors.items():
             t0 = time.perf_counter()
             fe = FisheyeCamera(cam, supersample=ss)
-            _ = fe._full_plan                   # the full-frame tables (cached on the camera)
+            _ = fe._full_plan  # the full-frame tables (cached on the camera)
             tables_ms[tag] = round(1e3 * (time.perf_counter() - t0), 3)
             fisheyes[tag] = fe
 
         placements = []
         for angle in OFF_AXIS_DEG:
             pose, uv = robot_off_axis(scenario, fisheyes["ss1"], robot, angle)
-            placements.append({"off_axis_deg": angle, "robot_pose": [round(float(v), 6) for v in pose],
-                               "uv": [round(float(v), 3) for v in uv], "roi": list(roi_around(uv, cam.resolution))})
+            placements.append(
+                {
+                    "off_axis_deg": angle,
+                    "robot_pose": [round(float(v), 6) for v in pose],
+                    "uv": [round(float(v), 3) for v in uv],
+                    "roi": list(roi_around(uv, cam.resolution)),
+                }
+            )
         roi_tables: dict[str, list[float]] = {tag: [] for tag in factors}
         for tag, fe in fisheyes.items():
             for place in placements:
                 t0 = time.perf_counter()
-                fe._roi_plan(tuple(place["roi"]))   # build (and cache) the ROI's plan
+                fe._roi_plan(tuple(place["roi"]))  # build (and cache) the ROI's plan
                 roi_tables[tag].append(time.perf_counter() - t0)
 
         def placer(pose: list[float]) -> Callable[[], None]:
@@ -150,9 +175,14 @@ def bench_render(scenario: Scenario, camera: str | None = None, repeats: int = 1
             cases.append(_Case(f"{tag}:full", home, lambda fe=fe: fe.render(client, emitters)))
             for i, place in enumerate(placements):
                 roi = tuple(place["roi"])
-                cases.append(_Case(f"{tag}:roi:{i}", placer(place["robot_pose"]),
-                                   lambda fe=fe, roi=roi: fe.render(client, emitters, roi=roi)))
-        for case in cases:                      # warm-up, untimed
+                cases.append(
+                    _Case(
+                        f"{tag}:roi:{i}",
+                        placer(place["robot_pose"]),
+                        lambda fe=fe, roi=roi: fe.render(client, emitters, roi=roi),
+                    )
+                )
+        for case in cases:  # warm-up, untimed
             case.setup()
             case.run()
         samples: dict[str, list[float]] = {case.key: [] for case in cases}
@@ -178,26 +208,33 @@ def bench_render(scenario: Scenario, camera: str | None = None, repeats: int = 1
             "roi_speedup": speedup,
             "tables_ms": tables_ms[tag],
             "roi_tables_ms": _ms(roi_tables[tag]),
-            "goals": {**GOALS, "met": {"fisheye_over_raw": over_raw <= GOALS["fisheye_over_raw_max"],
-                                       "roi_speedup": speedup >= GOALS["roi_speedup_min"],
-                                       "all": over_raw <= GOALS["fisheye_over_raw_max"]
-                                       and speedup >= GOALS["roi_speedup_min"]}},
-            "roi_positions": [{**place, "fisheye_roi_ms": _ms(samples[f"{tag}:roi:{i}"])}
-                              for i, place in enumerate(placements)],
+            "goals": {
+                **GOALS,
+                "met": {
+                    "fisheye_over_raw": over_raw <= GOALS["fisheye_over_raw_max"],
+                    "roi_speedup": speedup >= GOALS["roi_speedup_min"],
+                    "all": over_raw <= GOALS["fisheye_over_raw_max"] and speedup >= GOALS["roi_speedup_min"],
+                },
+            },
+            "roi_positions": [
+                {**place, "fisheye_roi_ms": _ms(samples[f"{tag}:roi:{i}"])} for i, place in enumerate(placements)
+            ],
         }
     result = dict(sections["ss1"])
-    result.update({
-        "ss2": sections["ss2"],
-        "repeats": repeats,
-        "camera": cam.name,
-        "scenario": scenario.source,
-        "image_size": [W, H],
-        "roi_size": [ROI_SIZE, ROI_SIZE],
-        "raw_pinhole": {"image_size": [W, H], "focal_px": K_raw.fx},
-        "onboard": bench_onboard(scenario, onboard_poses),
-        "machine": machine_info(),
-        "method": "interleaved round-robin in one process, medians over repeats, wall-clock ms",
-    })
+    result.update(
+        {
+            "ss2": sections["ss2"],
+            "repeats": repeats,
+            "camera": cam.name,
+            "scenario": scenario.source,
+            "image_size": [W, H],
+            "roi_size": [ROI_SIZE, ROI_SIZE],
+            "raw_pinhole": {"image_size": [W, H], "focal_px": K_raw.fx},
+            "onboard": bench_onboard(scenario, onboard_poses),
+            "machine": machine_info(),
+            "method": "interleaved round-robin in one process, medians over repeats, wall-clock ms",
+        }
+    )
     return result
 
 
@@ -210,30 +247,47 @@ def format_table(result: dict[str, Any]) -> str:
         return f"{label:<36}{cells[0]}{cells[1]}{note}".rstrip()
 
     W, H = result["image_size"]
-    lines = [f"bench render: camera {result['camera']}, {W}x{H}, medians of {result['repeats']} interleaved "
-             f"repeats, {result['machine']['cpu_count']} cpus (wall-clock ms)",
-             row("case", "ss1 ms", f"ss{ss2['supersample']} ms"),
-             row("raw pinhole (1 TinyRenderer frame)", result["raw_pinhole_ms"]),
-             row("fish-eye full frame", result["fisheye_full_ms"], ss2["fisheye_full_ms"]),
-             row("fish-eye 128x128 ROI (all positions)", result["fisheye_roi_ms"], ss2["fisheye_roi_ms"], ".2f")]
+    lines = [
+        f"bench render: camera {result['camera']}, {W}x{H}, medians of {result['repeats']} interleaved "
+        f"repeats, {result['machine']['cpu_count']} cpus (wall-clock ms)",
+        row("case", "ss1 ms", f"ss{ss2['supersample']} ms"),
+        row("raw pinhole (1 TinyRenderer frame)", result["raw_pinhole_ms"]),
+        row("fish-eye full frame", result["fisheye_full_ms"], ss2["fisheye_full_ms"]),
+        row("fish-eye 128x128 ROI (all positions)", result["fisheye_roi_ms"], ss2["fisheye_roi_ms"], ".2f"),
+    ]
     for a, b in zip(result["roi_positions"], ss2["roi_positions"], strict=True):
-        lines.append(row(f"  ROI, robot {a['off_axis_deg']:g} deg off axis", a["fisheye_roi_ms"],
-                         b["fisheye_roi_ms"], ".2f"))
-    lines += [row("tables build (camera + full plan)", result["tables_ms"], ss2["tables_ms"]),
-              row("fish-eye full / raw", result["fisheye_over_raw"], ss2["fisheye_over_raw"], ".2f",
-                  f"   goal <= {goals['fisheye_over_raw_max']:g}"),
-              row("ROI speed-up (full / ROI)", result["roi_speedup"], ss2["roi_speedup"], ".1f",
-                  f"   goal >= {goals['roi_speedup_min']:g}"),
-              f"goals met at supersample 1: {'yes' if goals['met']['all'] else 'NO'} "
-              f"(fisheye_over_raw: {goals['met']['fisheye_over_raw']}, roi_speedup: {goals['met']['roi_speedup']})"]
+        lines.append(
+            row(f"  ROI, robot {a['off_axis_deg']:g} deg off axis", a["fisheye_roi_ms"], b["fisheye_roi_ms"], ".2f")
+        )
+    lines += [
+        row("tables build (camera + full plan)", result["tables_ms"], ss2["tables_ms"]),
+        row(
+            "fish-eye full / raw",
+            result["fisheye_over_raw"],
+            ss2["fisheye_over_raw"],
+            ".2f",
+            f"   goal <= {goals['fisheye_over_raw_max']:g}",
+        ),
+        row(
+            "ROI speed-up (full / ROI)",
+            result["roi_speedup"],
+            ss2["roi_speedup"],
+            ".1f",
+            f"   goal >= {goals['roi_speedup_min']:g}",
+        ),
+        f"goals met at supersample 1: {'yes' if goals['met']['all'] else 'NO'} "
+        f"(fisheye_over_raw: {goals['met']['fisheye_over_raw']}, roi_speedup: {goals['met']['roi_speedup']})",
+    ]
     onboard = result["onboard"]
     c, frame, trial = onboard["camera"], onboard["frame_ms"], onboard["trial_ms"]
-    lines += [f"on-board, medians over {onboard['poses']} landmark campaign poses (wall-clock ms):",
-              row(f"frame ss{c['supersample']} + sheet regions {c['landmark_supersample']}x", frame["regions"]),
-              row(f"frame ss{c['supersample']} without regions", frame["plain"]),
-              row(f"frame ss{c['former_supersample']} (former)", frame["former"]),
-              row("landmark trial, scenario settings", trial["scenario"]),
-              row("landmark trial, former settings", trial["former"])]
+    lines += [
+        f"on-board, medians over {onboard['poses']} landmark campaign poses (wall-clock ms):",
+        row(f"frame ss{c['supersample']} + sheet regions {c['landmark_supersample']}x", frame["regions"]),
+        row(f"frame ss{c['supersample']} without regions", frame["plain"]),
+        row(f"frame ss{c['former_supersample']} (former)", frame["former"]),
+        row("landmark trial, scenario settings", trial["scenario"]),
+        row("landmark trial, former settings", trial["former"]),
+    ]
     return "\n".join(lines)
 
 

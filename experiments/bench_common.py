@@ -27,8 +27,12 @@ def machine_info() -> dict[str, Any]:
         pybullet_version = metadata.version("pybullet")
     except metadata.PackageNotFoundError:
         pybullet_version = "unknown"
-    return {"cpu_count": os.cpu_count(), "python": platform.python_version(), "pybullet": pybullet_version,
-            "platform": platform.platform()}
+    return {
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "pybullet": pybullet_version,
+        "platform": platform.platform(),
+    }
 
 
 def robot_off_axis(scenario: Scenario, fisheye: Any, robot: str, angle_deg: float) -> tuple[np.ndarray, np.ndarray]:

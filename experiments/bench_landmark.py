@@ -56,12 +56,14 @@ DIST_RANGE_M = (2.0, 3.0)
 
 def _frame(tb: Testbed, robot: str, seed: int) -> np.ndarray:
     layers = tb.onboard_clean(robot)
-    return apply_sensor(CleanFrame(layers.reflectance, layers.emission), tb.scenario.onboard_sensor,
-                        np.random.default_rng(seed))
+    return apply_sensor(
+        CleanFrame(layers.reflectance, layers.emission), tb.scenario.onboard_sensor, np.random.default_rng(seed)
+    )
 
 
-def bench_landmark(scenario: Scenario, robot: str | None = None, repeats: int = 50, n_poses: int = 6, seed: int = 0
-                   ) -> dict[str, Any]:
+def bench_landmark(
+    scenario: Scenario, robot: str | None = None, repeats: int = 50, n_poses: int = 6, seed: int = 0
+) -> dict[str, Any]:
     """Median times of our pipeline and of ArUco detection on the same poses, their corner errors and the
     speed of the predicted-covariance map (module docstring)."""
     spec = scenario.robot(robot)
@@ -71,8 +73,15 @@ def bench_landmark(scenario: Scenario, robot: str | None = None, repeats: int = 
     detect = onboard_detector(scenario, spec.name)
     frames: list[dict[str, Any]] = []
     with Testbed(scenario) as tb, ArucoStandIn(tb) as stand_in:
-        samples = sample_poses(scenario, spec, n_poses, np.random.default_rng(seed), dist_range=DIST_RANGE_M, strata=1,
-                               others=other_outlines(tb, spec.name))
+        samples = sample_poses(
+            scenario,
+            spec,
+            n_poses,
+            np.random.default_rng(seed),
+            dist_range=DIST_RANGE_M,
+            strata=1,
+            others=other_outlines(tb, spec.name),
+        )
         for s in samples:
             pose = np.asarray(s.pose, dtype=float)
             tb.place(spec.name, pose)
@@ -82,9 +91,17 @@ def bench_landmark(scenario: Scenario, robot: str | None = None, repeats: int = 
                 aruco = _frame(tb, spec.name, s.seed)
                 R_wc, t_wc = onboard_pose(cam, pose)
                 a_truth = K.project((aruco_corners_world(marker.corners) - t_wc) @ R_wc)
-            frames.append({"sample": s, "rgb": ours, "truth": truth, "grey": cv2.cvtColor(aruco, cv2.COLOR_RGB2GRAY),
-                           "our_grey": cv2.cvtColor(ours, cv2.COLOR_RGB2GRAY), "aruco_truth": a_truth,
-                           "marker_id": stand_in.marker_id(s.landmark)})
+            frames.append(
+                {
+                    "sample": s,
+                    "rgb": ours,
+                    "truth": truth,
+                    "grey": cv2.cvtColor(aruco, cv2.COLOR_RGB2GRAY),
+                    "our_grey": cv2.cvtColor(ours, cv2.COLOR_RGB2GRAY),
+                    "aruco_truth": a_truth,
+                    "marker_id": stand_in.marker_id(s.landmark),
+                }
+            )
     detector = aruco_detector()
     wide = aruco_detector(relative_window=ARUCO_WIDE_WINDOW)
 
@@ -133,8 +150,9 @@ def bench_landmark(scenario: Scenario, robot: str | None = None, repeats: int = 
                 t0 = time.perf_counter()
                 fn(f)
                 samples_ms[key][i].append(1e3 * (time.perf_counter() - t0))
-    result: dict[str, Any] = {k: round(statistics.median([x for per in v for x in per]), 4)
-                              for k, v in samples_ms.items()}
+    result: dict[str, Any] = {
+        k: round(statistics.median([x for per in v for x in per]), 4) for k, v in samples_ms.items()
+    }
     result["ours_over_aruco"] = round(result["pipeline_ms"] / result["aruco_detect_ms"], 3)
     result["corner_err_px_ours"] = round(float(np.median(err_ours)), 4) if err_ours else None
     result["corner_err_px_aruco"] = round(float(np.median(err_aruco)), 4) if err_aruco else None
@@ -143,45 +161,70 @@ def bench_landmark(scenario: Scenario, robot: str | None = None, repeats: int = 
     result["corner_err_px_aruco_max"] = round(float(np.max(err_aruco)), 4) if err_aruco else None
     result["aruco_pnp_ms"] = round(float(np.median(pnp_ms)), 4) if pnp_ms else None
     result["map_poses_per_s"] = round(benchmark_map(1_000_000))
-    corner_ok = (result["corner_err_px_ours"] is not None and result["corner_err_px_aruco"] is not None
-                 and result["corner_err_px_ours"] <= result["corner_err_px_aruco"])
-    result["goals"] = {**GOALS, "met": {
-        "ours_over_aruco": result["ours_over_aruco"] <= GOALS["ours_over_aruco_max"],
-        "corner_err_ours_le_aruco": bool(corner_ok),
-        "map_1e6_per_s": result["map_poses_per_s"] >= GOALS["map_poses_per_s_min"]}}
-    result.update({
-        "detected_ours": found["ours"], "detected_aruco": found["aruco"], "frames": len(frames),
-        "aruco_dictionary": ARUCO_DICT_NAME, "repeats": repeats, "image_size": list(cam.resolution),
-        "robot": spec.name,
-        "poses": [{"landmark": f["sample"].landmark, "robot_pose": [round(v, 6) for v in f["sample"].pose],
-                   "distance_m": round(f["sample"].distance_m, 4), "angle_deg": round(f["sample"].angle_deg, 3),
-                   "jitter_deg": round(f["sample"].jitter_deg, 3), "landmarks_read": f["n_read"],
-                   "pipeline_ms": round(statistics.median(samples_ms["pipeline_ms"][i]), 4),
-                   "aruco_detect_ms": round(statistics.median(samples_ms["aruco_detect_ms"][i]), 4)}
-                  for i, f in enumerate(frames)],
-        "method": "frames rendered first (testbed closed), then interleaved round-robin over rounds x frames in one "
-                  "process; medians, wall-clock ms",
-    })
+    corner_ok = (
+        result["corner_err_px_ours"] is not None
+        and result["corner_err_px_aruco"] is not None
+        and result["corner_err_px_ours"] <= result["corner_err_px_aruco"]
+    )
+    result["goals"] = {
+        **GOALS,
+        "met": {
+            "ours_over_aruco": result["ours_over_aruco"] <= GOALS["ours_over_aruco_max"],
+            "corner_err_ours_le_aruco": bool(corner_ok),
+            "map_1e6_per_s": result["map_poses_per_s"] >= GOALS["map_poses_per_s_min"],
+        },
+    }
+    result.update(
+        {
+            "detected_ours": found["ours"],
+            "detected_aruco": found["aruco"],
+            "frames": len(frames),
+            "aruco_dictionary": ARUCO_DICT_NAME,
+            "repeats": repeats,
+            "image_size": list(cam.resolution),
+            "robot": spec.name,
+            "poses": [
+                {
+                    "landmark": f["sample"].landmark,
+                    "robot_pose": [round(v, 6) for v in f["sample"].pose],
+                    "distance_m": round(f["sample"].distance_m, 4),
+                    "angle_deg": round(f["sample"].angle_deg, 3),
+                    "jitter_deg": round(f["sample"].jitter_deg, 3),
+                    "landmarks_read": f["n_read"],
+                    "pipeline_ms": round(statistics.median(samples_ms["pipeline_ms"][i]), 4),
+                    "aruco_detect_ms": round(statistics.median(samples_ms["aruco_detect_ms"][i]), 4),
+                }
+                for i, f in enumerate(frames)
+            ],
+            "method": "frames rendered first (testbed closed), then interleaved round-robin over rounds x frames "
+            "in one process; medians, wall-clock ms",
+        }
+    )
     return result
 
 
 def format_landmark(result: dict[str, Any]) -> str:
     """A short text table of :func:`bench_landmark`'s result."""
-    lines = [f"bench landmark: {result['frames']} frames at 2-3 m, medians of {result['repeats']} interleaved rounds",
-             f"ours: detect_landmarks (RGB, pose + covariance)  {result['pipeline_ms']:8.3f} ms",
-             f"ArUco {result['aruco_dictionary']} detectMarkers (grey)   {result['aruco_detect_ms']:8.3f} ms"
-             f"   (+ solvePnP {result['aruco_pnp_ms']} ms)",
-             f"ours / ArUco                                    {result['ours_over_aruco']:8.2f}     goal <= 2",
-             f"corner error median (px): ours {result['corner_err_px_ours']}, ArUco {result['corner_err_px_aruco']}"
-             f"   (max {result['corner_err_px_ours_max']} / {result['corner_err_px_aruco_max']})   goal ours <= ArUco",
-             f"predicted-covariance map  {result['map_poses_per_s'] / 1e6:8.2f} M poses/s (goal >= 1)"]
+    lines = [
+        f"bench landmark: {result['frames']} frames at 2-3 m, medians of {result['repeats']} interleaved rounds",
+        f"ours: detect_landmarks (RGB, pose + covariance)  {result['pipeline_ms']:8.3f} ms",
+        f"ArUco {result['aruco_dictionary']} detectMarkers (grey)   {result['aruco_detect_ms']:8.3f} ms"
+        f"   (+ solvePnP {result['aruco_pnp_ms']} ms)",
+        f"ours / ArUco                                    {result['ours_over_aruco']:8.2f}     goal <= 2",
+        f"corner error median (px): ours {result['corner_err_px_ours']}, ArUco {result['corner_err_px_aruco']}"
+        f"   (max {result['corner_err_px_ours_max']} / {result['corner_err_px_aruco_max']})   goal ours <= ArUco",
+        f"predicted-covariance map  {result['map_poses_per_s'] / 1e6:8.2f} M poses/s (goal >= 1)",
+    ]
     return "\n".join(lines)
 
 
 def add_landmark_parser(actions: Any) -> None:
     """Register ``bench landmark`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser("landmark", help="landmark pipeline time and corner error beside ArUco detectMarkers",
-                           description=__doc__.split("\n\n")[0])
+    p = actions.add_parser(
+        "landmark",
+        help="landmark pipeline time and corner error beside ArUco detectMarkers",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
     p.add_argument("--robot", metavar="NAME", default=None, help="robot whose camera is used (default: the first)")
     p.add_argument("--repeats", type=int, default=50, metavar="N", help="rounds; results are medians (default 50)")

@@ -33,9 +33,12 @@ FORMER_SUPERSAMPLE = 2
 
 def _with_camera(scenario: Scenario, supersample: int, landmark_supersample: int) -> Scenario:
     """``scenario`` with every robot's on-board camera rendered at these factors."""
-    robots = tuple(dataclasses.replace(r, camera=dataclasses.replace(r.camera, supersample=supersample,
-                                                                     landmark_supersample=landmark_supersample))
-                   for r in scenario.robots)
+    robots = tuple(
+        dataclasses.replace(
+            r, camera=dataclasses.replace(r.camera, supersample=supersample, landmark_supersample=landmark_supersample)
+        )
+        for r in scenario.robots
+    )
     return dataclasses.replace(scenario, robots=robots)
 
 
@@ -46,9 +49,11 @@ def bench_onboard(scenario: Scenario, poses: int = POSES, seed: int = 0) -> dict
     if poses < 1:
         raise ValueError(f"on-board poses must be >= 1, got {poses}")
     cam = scenario.robot().camera
-    variants = {"regions": scenario,
-                "plain": _with_camera(scenario, cam.supersample, cam.supersample),
-                "former": _with_camera(scenario, FORMER_SUPERSAMPLE, FORMER_SUPERSAMPLE)}
+    variants = {
+        "regions": scenario,
+        "plain": _with_camera(scenario, cam.supersample, cam.supersample),
+        "former": _with_camera(scenario, FORMER_SUPERSAMPLE, FORMER_SUPERSAMPLE),
+    }
     entries = landmark_trials.design_poses(scenario, poses, np.random.default_rng(seed))
     frames: dict[str, list[float]] = {key: [] for key in variants}
     trials: dict[str, list[float]] = {"scenario": [], "former": []}
@@ -57,8 +62,8 @@ def bench_onboard(scenario: Scenario, poses: int = POSES, seed: int = 0) -> dict
     try:
         states = {key: WorkerState(sc, installations[key], beds[key]) for key, sc in variants.items()}
         robot = scenario.robot().name
-        context = {"estimator": CampaignSpec("landmark").estimator}     # the landmark campaign's default
-        for state in states.values():                      # warm-up, untimed
+        context = {"estimator": CampaignSpec("landmark").estimator}  # the landmark campaign's default
+        for state in states.values():  # warm-up, untimed
             landmark_trials.run_trial(state, entries[0], 0, seed, context)
         for entry in progress(entries, desc="bench on-board", unit="pose"):
             for key, tb in beds.items():
@@ -79,8 +84,11 @@ def bench_onboard(scenario: Scenario, poses: int = POSES, seed: int = 0) -> dict
 
     return {
         "poses": poses,
-        "camera": {"supersample": cam.supersample, "landmark_supersample": cam.landmark_supersample,
-                   "former_supersample": FORMER_SUPERSAMPLE},
+        "camera": {
+            "supersample": cam.supersample,
+            "landmark_supersample": cam.landmark_supersample,
+            "former_supersample": FORMER_SUPERSAMPLE,
+        },
         "frame_ms": {key: ms(v) for key, v in frames.items()},
         "trial_ms": {key: ms(v) for key, v in trials.items()},
         "method": "landmark campaign poses, interleaved per pose in one process, medians, wall-clock ms",

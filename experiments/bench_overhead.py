@@ -33,8 +33,7 @@ from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 GOALS = {"pipeline_full_ms_max": 3.0, "pipeline_roi_ms_max": 1.0}
 
 
-def aruco_frame(rng: np.random.Generator, size: tuple[int, int] = (640, 480), noise_sigma: float = 2.0
-                ) -> np.ndarray:
+def aruco_frame(rng: np.random.Generator, size: tuple[int, int] = (640, 480), noise_sigma: float = 2.0) -> np.ndarray:
     """A grey frame with one 6x6 ArUco marker seen in perspective, plus Gaussian noise."""
     W, H = size
     marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_6X6_250), 7, 160)
@@ -42,14 +41,14 @@ def aruco_frame(rng: np.random.Generator, size: tuple[int, int] = (640, 480), no
     m = marker.shape[0]
     src = np.float32([[0, 0], [m, 0], [m, m], [0, m]])
     dst = np.float32([[250, 140], [420, 160], [410, 330], [240, 310]])
-    frame = cv2.warpPerspective(marker, cv2.getPerspectiveTransform(src, dst), (W, H), flags=cv2.INTER_AREA,
-                                borderValue=150)
+    frame = cv2.warpPerspective(
+        marker, cv2.getPerspectiveTransform(src, dst), (W, H), flags=cv2.INTER_AREA, borderValue=150
+    )
     noisy = frame.astype(np.float32) + rng.normal(0.0, noise_sigma, frame.shape).astype(np.float32)
     return np.clip(noisy, 0, 255).astype(np.uint8)
 
 
-def bench_overhead(scenario: Scenario, camera: str | None = None, repeats: int = 50, seed: int = 0
-                   ) -> dict[str, Any]:
+def bench_overhead(scenario: Scenario, camera: str | None = None, repeats: int = 50, seed: int = 0) -> dict[str, Any]:
     """Median times of the pipeline (whole pair, ROI) and of ArUco detection, side by side."""
     cam = scenario.cameras[0] if camera is None else scenario.camera(camera)
     robot = scenario.robot()
@@ -68,12 +67,16 @@ def bench_overhead(scenario: Scenario, camera: str | None = None, repeats: int =
     detector = aruco_detector(cv2.aruco.DICT_6X6_250)
     cases = {
         "pipeline_full_ms": lambda: locate_robot(full.on, full.off, calib, robot.leds, prior=pose, config=cfg),
-        "pipeline_roi_ms": lambda: locate_robot(small.on, small.off, calib, robot.leds, prior=pose, roi=roi,
-                                                config=cfg),
+        "pipeline_roi_ms": lambda: locate_robot(
+            small.on, small.off, calib, robot.leds, prior=pose, roi=roi, config=cfg
+        ),
         "aruco_detect_ms": lambda: detector.detectMarkers(frame),
     }
-    checks = {"pipeline_full_ok": cases["pipeline_full_ms"]().ok, "pipeline_roi_ok": cases["pipeline_roi_ms"]().ok,
-              "aruco_found": len(cases["aruco_detect_ms"]()[0]) == 1}
+    checks = {
+        "pipeline_full_ok": cases["pipeline_full_ms"]().ok,
+        "pipeline_roi_ok": cases["pipeline_roi_ms"]().ok,
+        "aruco_found": len(cases["aruco_detect_ms"]()[0]) == 1,
+    }
     samples: dict[str, list[float]] = {k: [] for k in cases}
     for _ in progress(range(repeats), total=repeats, desc="bench overhead", unit="round"):
         for key, fn in cases.items():
@@ -84,31 +87,49 @@ def bench_overhead(scenario: Scenario, camera: str | None = None, repeats: int =
     result["full_over_aruco"] = round(result["pipeline_full_ms"] / result["aruco_detect_ms"], 3)
     result["roi_over_aruco"] = round(result["pipeline_roi_ms"] / result["aruco_detect_ms"], 3)
     result["map_poses_per_s"] = round(benchmark_map(FastCalibration.from_calibration(calib), robot.leds, 1_000_000))
-    result["goals"] = {**GOALS, "met": {"pipeline_full": result["pipeline_full_ms"] <= GOALS["pipeline_full_ms_max"],
-                                        "pipeline_roi": result["pipeline_roi_ms"] <= GOALS["pipeline_roi_ms_max"],
-                                        "map_1e6_per_s": result["map_poses_per_s"] >= 1e6}}
+    result["goals"] = {
+        **GOALS,
+        "met": {
+            "pipeline_full": result["pipeline_full_ms"] <= GOALS["pipeline_full_ms_max"],
+            "pipeline_roi": result["pipeline_roi_ms"] <= GOALS["pipeline_roi_ms_max"],
+            "map_1e6_per_s": result["map_poses_per_s"] >= 1e6,
+        },
+    }
     result.update(checks)
-    result.update({"camera": cam.name, "roi": list(roi) if roi else None, "robot_pose": [float(v) for v in pose],
-                   "off_axis_deg": 20.0, "repeats": repeats, "image_size": list(cam.resolution),
-                   "step_ms_full": cases["pipeline_full_ms"]().diagnostics["timings_ms"]})
+    result.update(
+        {
+            "camera": cam.name,
+            "roi": list(roi) if roi else None,
+            "robot_pose": [float(v) for v in pose],
+            "off_axis_deg": 20.0,
+            "repeats": repeats,
+            "image_size": list(cam.resolution),
+            "step_ms_full": cases["pipeline_full_ms"]().diagnostics["timings_ms"],
+        }
+    )
     return result
 
 
 def format_overhead(result: dict[str, Any]) -> str:
     """A short text table of :func:`bench_overhead`'s result."""
-    lines = [f"bench overhead: camera {result['camera']}, medians of {result['repeats']} interleaved rounds (ms)",
-             f"pipeline, whole 640x480 pair   {result['pipeline_full_ms']:8.3f}   goal <= 3",
-             f"pipeline, ROI {result['roi']}   {result['pipeline_roi_ms']:8.3f}   goal <= 1",
-             f"ArUco detectMarkers 640x480    {result['aruco_detect_ms']:8.3f}",
-             f"full / ArUco                   {result['full_over_aruco']:8.2f}",
-             f"predicted-covariance map       {result['map_poses_per_s'] / 1e6:8.2f} M poses/s (goal >= 1)"]
+    lines = [
+        f"bench overhead: camera {result['camera']}, medians of {result['repeats']} interleaved rounds (ms)",
+        f"pipeline, whole 640x480 pair   {result['pipeline_full_ms']:8.3f}   goal <= 3",
+        f"pipeline, ROI {result['roi']}   {result['pipeline_roi_ms']:8.3f}   goal <= 1",
+        f"ArUco detectMarkers 640x480    {result['aruco_detect_ms']:8.3f}",
+        f"full / ArUco                   {result['full_over_aruco']:8.2f}",
+        f"predicted-covariance map       {result['map_poses_per_s'] / 1e6:8.2f} M poses/s (goal >= 1)",
+    ]
     return "\n".join(lines)
 
 
 def add_overhead_parser(actions: Any) -> None:
     """Register ``bench overhead`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser("overhead", help="LED pipeline time (whole pair, ROI) beside ArUco detectMarkers",
-                           description=__doc__.split("\n\n")[0])
+    p = actions.add_parser(
+        "overhead",
+        help="LED pipeline time (whole pair, ROI) beside ArUco detectMarkers",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
     p.add_argument("--camera", metavar="NAME", default=None, help="overhead camera (default: the first)")
     p.add_argument("--repeats", type=int, default=50, metavar="N", help="rounds; results are medians (default 50)")

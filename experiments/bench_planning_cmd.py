@@ -33,12 +33,24 @@ def parse_sizes(text: str) -> list[int]:
 
 def add_planning_parser(actions: Any) -> None:
     """Register ``bench planning`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser("planning", help="time of the four planning searches on 100 / 1000 / 10000-node graphs",
-                           description=__doc__.split("\n\n")[0])
-    p.add_argument("--sizes", default="100,1000,10000", metavar="N,N,...",
-                   help="node counts of the synthetic graphs (default: 100,1000,10000)")
-    p.add_argument("--repeats", type=int, default=None, metavar="R",
-                   help="runs per method and size, median reported (default: 3 below 5000 nodes, 1 above)")
+    p = actions.add_parser(
+        "planning",
+        help="time of the four planning searches on 100 / 1000 / 10000-node graphs",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument(
+        "--sizes",
+        default="100,1000,10000",
+        metavar="N,N,...",
+        help="node counts of the synthetic graphs (default: 100,1000,10000)",
+    )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=None,
+        metavar="R",
+        help="runs per method and size, median reported (default: 3 below 5000 nodes, 1 above)",
+    )
     p.add_argument("--json", metavar="F", default=None, help="also write the results as JSON to F")
     p.set_defaults(func=bench_planning_command)
 
@@ -53,14 +65,27 @@ def bench_planning_command(args: argparse.Namespace) -> int:
     check_json_target(args.json)
     details = bench_planning_details(sizes, args.repeats)
     result: dict[str, Any] = {m: details["ms"][m] for m in METHODS}
-    result.update({"graphs": details["graphs"], "results": details["results"], "turn_costs": details["turn_costs"],
-                   "repeats": args.repeats, "machine": machine_info(), "unit": "ms (median wall-clock)"})
+    result.update(
+        {
+            "graphs": details["graphs"],
+            "results": details["results"],
+            "turn_costs": details["turn_costs"],
+            "repeats": args.repeats,
+            "machine": machine_info(),
+            "unit": "ms (median wall-clock)",
+        }
+    )
     if "1000" in result["pareto"]:
-        result["goal"] = {"pareto_1000_ms_max": GOAL_PARETO_1000_MS,
-                          "met": result["pareto"]["1000"] < GOAL_PARETO_1000_MS}
+        result["goal"] = {
+            "pareto_1000_ms_max": GOAL_PARETO_1000_MS,
+            "met": result["pareto"]["1000"] < GOAL_PARETO_1000_MS,
+        }
     print(f"{'nodes':>8} {'edges':>9} " + " ".join(f"{m:>13}" for m in METHODS) + "   (ms)")
     for key, g in details["graphs"].items():
-        print(f"{g['nodes']:>8} {g['edges']:>9} " + " ".join(f"{result[m][key]:>13.1f}" for m in METHODS)
-              + f"   requested {key}")
+        print(
+            f"{g['nodes']:>8} {g['edges']:>9} "
+            + " ".join(f"{result[m][key]:>13.1f}" for m in METHODS)
+            + f"   requested {key}"
+        )
     write_result(result, args.json)
     return 0

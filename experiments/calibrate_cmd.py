@@ -54,7 +54,7 @@ from vision.atomic import write_files_atomically
 from vision.overhead import calibrate as cal
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 
-if TYPE_CHECKING:   # PyBullet only once a frame is rendered
+if TYPE_CHECKING:  # PyBullet only once a frame is rendered
     from sim.testbed import Testbed
 
 __all__ = [
@@ -116,9 +116,14 @@ def camera_fingerprint(scenario: Scenario, camera: str) -> str:
     centroid error declared for the error model at detection time."""
     cam = {k: v for k, v in dataclasses.asdict(scenario.camera(camera)).items() if k != "led_supersample"}
     sensor = {k: v for k, v in dataclasses.asdict(scenario.overhead_sensor).items() if k != "centroid_offset_px"}
-    key = {"camera": cam, "sensor": sensor,
-           "room": dataclasses.asdict(scenario.room), "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles],
-           "pattern_plane_m": pattern_plane_height(scenario), "procedure": PROCEDURE_VERSION}
+    key = {
+        "camera": cam,
+        "sensor": sensor,
+        "room": dataclasses.asdict(scenario.room),
+        "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles],
+        "pattern_plane_m": pattern_plane_height(scenario),
+        "procedure": PROCEDURE_VERSION,
+    }
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -138,9 +143,15 @@ def calibration_pattern(scenario: Scenario, camera: str) -> Any:
     from sim.patterns import camera_ring_pattern
 
     cam = scenario.camera(camera)
-    return camera_ring_pattern(scenario.room.size, [np.asarray(o.polygon) for o in scenario.obstacles],
-                               cam.position[:2], cam.position[2], cam.lens.focal / cam.pixel_pitch[0],
-                               plane_height=pattern_plane_height(scenario), max_angle_deg=PATTERN_MAX_ANGLE_DEG)
+    return camera_ring_pattern(
+        scenario.room.size,
+        [np.asarray(o.polygon) for o in scenario.obstacles],
+        cam.position[:2],
+        cam.position[2],
+        cam.lens.focal / cam.pixel_pitch[0],
+        plane_height=pattern_plane_height(scenario),
+        max_angle_deg=PATTERN_MAX_ANGLE_DEG,
+    )
 
 
 @dataclass
@@ -148,12 +159,12 @@ class CalibrationRun:
     """What a calibration produced besides the calibration itself (for figures, reports, tests)."""
 
     camera: str
-    image: np.ndarray                   # the sensed, untilted pattern frame (uint8)
-    detections: np.ndarray              # all detected dot centroids (n, 2)
-    matched_uv: np.ndarray              # matched detections (m, 2)
-    matched_world: np.ndarray           # their pattern dots (m, 3)
-    inliers: np.ndarray                 # (m,) used by the fit
-    centroid_offset: np.ndarray         # (m, 2) disc-centroid offsets subtracted from the detections
+    image: np.ndarray  # the sensed, untilted pattern frame (uint8)
+    detections: np.ndarray  # all detected dot centroids (n, 2)
+    matched_uv: np.ndarray  # matched detections (m, 2)
+    matched_world: np.ndarray  # their pattern dots (m, 3)
+    inliers: np.ndarray  # (m,) used by the fit
+    centroid_offset: np.ndarray  # (m, 2) disc-centroid offsets subtracted from the detections
     pattern_dots: int
     tilted_detections: list[np.ndarray] = field(default_factory=list)
     validation: dict[str, Any] = field(default_factory=dict)
@@ -164,16 +175,27 @@ def _sense(testbed: Testbed, fisheye: Any, seed: np.random.SeedSequence) -> np.n
     from sim.sensor import CleanFrame, apply_sensor
 
     layers = testbed.overhead_clean(fisheye)
-    return apply_sensor(CleanFrame(layers.reflectance, layers.emission), testbed.scenario.overhead_sensor,
-                        np.random.default_rng(seed))
+    return apply_sensor(
+        CleanFrame(layers.reflectance, layers.emission), testbed.scenario.overhead_sensor, np.random.default_rng(seed)
+    )
 
 
-def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | None = None,
-                       workflow: str = "in_place", mount_tilt_deg: float = DEFAULT_TILT_DEG,
-                       azimuths: int = DEFAULT_AZIMUTHS, seed: int | np.random.SeedSequence = 0,
-                       supersample: int | None = None, n_terms: int = cal.DEFAULT_TERMS, folds: int = 5,
-                       degree_study: Sequence[int] = DEGREE_STUDY, frame_poses: int = FRAME_POSES,
-                       frame_pairs: int = FRAME_PAIRS) -> tuple[OverheadCalibration, CalibrationRun]:
+def calibrate_overhead(
+    testbed: Testbed,
+    camera: str,
+    *,
+    nominal: Scenario | None = None,
+    workflow: str = "in_place",
+    mount_tilt_deg: float = DEFAULT_TILT_DEG,
+    azimuths: int = DEFAULT_AZIMUTHS,
+    seed: int | np.random.SeedSequence = 0,
+    supersample: int | None = None,
+    n_terms: int = cal.DEFAULT_TERMS,
+    folds: int = 5,
+    degree_study: Sequence[int] = DEGREE_STUDY,
+    frame_poses: int = FRAME_POSES,
+    frame_pairs: int = FRAME_PAIRS,
+) -> tuple[OverheadCalibration, CalibrationRun]:
     """Calibrate overhead camera ``camera`` of the testbed's world (see the module docstring).
 
     The testbed renders the world as built; ``nominal`` is the design the calibration starts from (where the
@@ -204,7 +226,7 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | Non
         raise ValueError(f"supersample must be >= 1, got {ss}")
     seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(check_seed(int(seed)))
     streams = seq.spawn(3 + max(azimuths, 0))
-    focal_px = ncam.lens.focal / ncam.pixel_pitch[0]        # the datasheet focal length, in pixels
+    focal_px = ncam.lens.focal / ncam.pixel_pitch[0]  # the datasheet focal length, in pixels
     pattern = calibration_pattern(nom, camera)
     timings: dict[str, float] = {}
     world = testbed.world
@@ -218,8 +240,9 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | Non
         with pattern.placed(world.client, world.folder, f"calibration_{camera}"):
             image = _sense(testbed, testbed.fisheye(camera, supersample=ss), streams[0])
             if workflow == "on_stand":
-                stand_image = _sense(testbed, FisheyeCamera(cam, tilt=0.0, tilt_azimuth=0.0, supersample=ss),
-                                     streams[1])
+                stand_image = _sense(
+                    testbed, FisheyeCamera(cam, tilt=0.0, tilt_azimuth=0.0, supersample=ss), streams[1]
+                )
             timings["render_s"] = time.perf_counter() - t0
             tilted_images = []
             az_deg = [360.0 * k / azimuths for k in range(azimuths)] if azimuths else []
@@ -227,7 +250,7 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | Non
             for k, az in enumerate(az_deg):
                 fe = FisheyeCamera(cam, tilt=np.radians(mount_tilt_deg), tilt_azimuth=np.radians(az), supersample=ss)
                 tilted_images.append(_sense(testbed, fe, streams[k + 3]))
-                del fe                                   # ~50 MB of ray tables each: do not keep them
+                del fe  # ~50 MB of ray tables each: do not keep them
             timings["render_tilted_s"] = time.perf_counter() - t1
     finally:
         for name, (pose, leds) in saved.items():
@@ -236,20 +259,32 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | Non
 
     t2 = time.perf_counter()
     dots = cal.detect_dots(image)
-    nominal_calib = cal.nominal_calibration(ncam.resolution, ncam.position, ncam.yaw, focal_px, fov=ncam.lens.fov,
-                                            scenario=nom.name, camera=camera)
+    nominal_calib = cal.nominal_calibration(
+        ncam.resolution, ncam.position, ncam.yaw, focal_px, fov=ncam.lens.fov, scenario=nom.name, camera=camera
+    )
     pairs = cal.match_dots(dots, pattern.centres, nominal_calib, n_terms=n_terms)
-    if workflow == "in_place":                    # on a stand, the mounted image is paired again below
+    if workflow == "in_place":  # on a stand, the mounted image is paired again below
         cal.check_pairing(len(dots), len(pairs), f"{camera} (as mounted)")
     uv, pts, diam = dots[pairs[:, 0]], pattern.centres[pairs[:, 1]], pattern.diameters[pairs[:, 1]]
-    meta = {"camera_fingerprint": camera_fingerprint(nom, camera), "procedure_version": PROCEDURE_VERSION,
-            "scenario_source": _source(nom), "seed": _seed_info(seq), "supersample": ss, "workflow": workflow,
-            "pattern": {"layout": "rings around the nominal nadir (sim.patterns.ring_layout)",
-                        "plane_height_m": pattern_plane_height(nom), "max_angle_deg": PATTERN_MAX_ANGLE_DEG,
-                        "dots": len(pattern.centres), "height_m": pattern.height,
-                        "diameter_m": [float(pattern.diameters.min()), float(pattern.diameters.max())]},
-            "detected": len(dots), "matched": len(pairs),
-            "sensor_effects": "scenario overhead sensor (illumination, vignetting, blur, noise)"}
+    meta = {
+        "camera_fingerprint": camera_fingerprint(nom, camera),
+        "procedure_version": PROCEDURE_VERSION,
+        "scenario_source": _source(nom),
+        "seed": _seed_info(seq),
+        "supersample": ss,
+        "workflow": workflow,
+        "pattern": {
+            "layout": "rings around the nominal nadir (sim.patterns.ring_layout)",
+            "plane_height_m": pattern_plane_height(nom),
+            "max_angle_deg": PATTERN_MAX_ANGLE_DEG,
+            "dots": len(pattern.centres),
+            "height_m": pattern.height,
+            "diameter_m": [float(pattern.diameters.min()), float(pattern.diameters.max())],
+        },
+        "detected": len(dots),
+        "matched": len(pairs),
+        "sensor_effects": "scenario overhead sensor (illumination, vignetting, blur, noise)",
+    }
     fit_uv, fit_pts, fit_diam, fit_pos = uv, pts, diam, ncam.position
     if stand_image is not None:
         # on the stand: the lens is fitted with the camera vertical at a known distance (its true height)
@@ -259,34 +294,65 @@ def calibrate_overhead(testbed: Testbed, camera: str, *, nominal: Scenario | Non
         fit_uv, fit_pts = stand_dots[stand_pairs[:, 0]], pattern.centres[stand_pairs[:, 1]]
         fit_diam = pattern.diameters[stand_pairs[:, 1]]
         fit_pos = (ncam.position[0], ncam.position[1], cam.position[2])
-    calib, fit = cal.fit_calibration(fit_uv, fit_pts, ncam.resolution, fit_pos, ncam.yaw, nominal_focal_px=focal_px,
-                                     initial=nominal_calib, n_terms=n_terms, dot_diameters=fit_diam, scenario=nom.name,
-                                     camera=camera, folds=folds, degree_study=degree_study, meta=meta,
-                                     return_fit=True)
+    calib, fit = cal.fit_calibration(
+        fit_uv,
+        fit_pts,
+        ncam.resolution,
+        fit_pos,
+        ncam.yaw,
+        nominal_focal_px=focal_px,
+        initial=nominal_calib,
+        n_terms=n_terms,
+        dot_diameters=fit_diam,
+        scenario=nom.name,
+        camera=camera,
+        folds=folds,
+        degree_study=degree_study,
+        meta=meta,
+        return_fit=True,
+    )
     if stand_image is not None:
-        mounted = cal.match_dots(dots, pattern.centres, dataclasses.replace(
-            calib, position=tuple(ncam.position), yaw=ncam.yaw), n_terms=n_terms)
+        mounted = cal.match_dots(
+            dots,
+            pattern.centres,
+            dataclasses.replace(calib, position=tuple(ncam.position), yaw=ncam.yaw),
+            n_terms=n_terms,
+        )
         cal.check_pairing(len(dots), len(mounted), f"{camera} (mounted after the stand)")
         offset = cal.disc_centroid_offset(calib, pattern.centres[mounted[:, 1]], pattern.diameters[mounted[:, 1]])
-        calib = cal.mounted_calibration(calib, dots[mounted[:, 0]] - offset, pattern.centres[mounted[:, 1]],
-                                        ncam.position, ncam.yaw)
+        calib = cal.mounted_calibration(
+            calib, dots[mounted[:, 0]] - offset, pattern.centres[mounted[:, 1]], ncam.position, ncam.yaw
+        )
     timings["fit_s"] = time.perf_counter() - t2
     tilted: list[np.ndarray] = []
     if azimuths:
         t3 = time.perf_counter()
         tilted = [cal.detect_dots(img) for img in tilted_images]
-        calib = cal.add_mount_maps(calib, tilted, pattern.centres, mount_tilt_deg, az_deg,
-                                   dot_diameters=pattern.diameters)
+        calib = cal.add_mount_maps(
+            calib, tilted, pattern.centres, mount_tilt_deg, az_deg, dot_diameters=pattern.diameters
+        )
         timings["mount_s"] = time.perf_counter() - t3
     if frame_poses:
         t4 = time.perf_counter()
-        noise = measure_frame_noise(testbed, camera, calib, np.random.default_rng(streams[2]), poses=frame_poses,
-                                    pairs=frame_pairs, nominal=nom)
+        noise = measure_frame_noise(
+            testbed, camera, calib, np.random.default_rng(streams[2]), poses=frame_poses, pairs=frame_pairs, nominal=nom
+        )
         calib = dataclasses.replace(calib, frame_noise=noise)
         timings["frame_noise_s"] = time.perf_counter() - t4
     timings["total_s"] = time.perf_counter() - t0
-    run = CalibrationRun(camera, image, dots, uv, pts, fit.inliers, fit.offset, len(pattern.centres), tilted,
-                         validate(calib, cam), timings)
+    run = CalibrationRun(
+        camera,
+        image,
+        dots,
+        uv,
+        pts,
+        fit.inliers,
+        fit.offset,
+        len(pattern.centres),
+        tilted,
+        validate(calib, cam),
+        timings,
+    )
     return calib, run
 
 
@@ -332,19 +398,28 @@ def validate(calib: OverheadCalibration, cam: OverheadCamera) -> dict[str, Any]:
     for lo, hi in ((0, 30), (30, 50), (50, 60), (60, 70), (70, 80)):
         b = (deg >= lo) & (deg < hi) & np.isfinite(err)
         if b.sum() >= 10:
-            bands.append({"deg": [lo, hi], "points": int(b.sum()), "max_px": float(err[b].max()),
-                          "rms_px": float(np.sqrt(np.mean(err[b] ** 2)))})
+            bands.append(
+                {
+                    "deg": [lo, hi],
+                    "points": int(b.sum()),
+                    "max_px": float(err[b].max()),
+                    "rms_px": float(np.sqrt(np.mean(err[b] ** 2))),
+                }
+            )
     nadir = proj.project(to_camera(np.array([[t[0], t[1], 0.0]]), R, t))[0]
-    return {"note": "against the simulator's true lens (not used by the calibration)",
-            "bands": bands,
-            "true_principal_point_px": [float(v) for v in proj.principal_point],
-            "centre_minus_principal_point_px": [float(c - q) for c, q in zip(calib.center, proj.principal_point,
-                                                                              strict=True)],
-            "nadir_image_px": [float(v) for v in nadir],
-            "centre_minus_nadir_image_px": [float(c - q) for c, q in zip(calib.center, nadir, strict=True)],
-            "position_error_mm": [1e3 * (c - q) for c, q in zip(calib.position[:2], cam.position[:2], strict=True)],
-            "yaw_error_deg": float(np.degrees(np.angle(np.exp(1j * (calib.yaw - cam.yaw))))),
-            "true_tilt_deg": float(np.degrees(cam.tilt))}
+    return {
+        "note": "against the simulator's true lens (not used by the calibration)",
+        "bands": bands,
+        "true_principal_point_px": [float(v) for v in proj.principal_point],
+        "centre_minus_principal_point_px": [
+            float(c - q) for c, q in zip(calib.center, proj.principal_point, strict=True)
+        ],
+        "nadir_image_px": [float(v) for v in nadir],
+        "centre_minus_nadir_image_px": [float(c - q) for c, q in zip(calib.center, nadir, strict=True)],
+        "position_error_mm": [1e3 * (c - q) for c, q in zip(calib.position[:2], cam.position[:2], strict=True)],
+        "yaw_error_deg": float(np.degrees(np.angle(np.exp(1j * (calib.yaw - cam.yaw))))),
+        "true_tilt_deg": float(np.degrees(cam.tilt)),
+    }
 
 
 # ------------------------------------------------------------------------------------------ summaries
@@ -360,15 +435,20 @@ def map_summary(calib: OverheadCalibration) -> dict[str, Any]:
     at_edge = m.sample(edge)
     for name in ("sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount"):
         v = np.asarray(getattr(m, name))[m.valid]
-        out[name] = {"min": float(v.min()), "max": float(v.max()), "centre": float(centre[name]),
-                     "edge": float(np.mean(at_edge[name]))}
+        out[name] = {
+            "min": float(v.min()),
+            "max": float(v.max()),
+            "centre": float(centre[name]),
+            "edge": float(np.mean(at_edge[name])),
+        }
     out["edge_radius_px"] = float(r_edge)
     out["edge_angle_deg"] = float(np.degrees(calib.theta(r_edge)))
     return out
 
 
-def _summary_text(calib: OverheadCalibration, run: CalibrationRun, path: Path, figures: tuple[Path, Path],
-                  wall_s: float) -> str:
+def _summary_text(
+    calib: OverheadCalibration, run: CalibrationRun, path: Path, figures: tuple[Path, Path], wall_s: float
+) -> str:
     meta = calib.meta
     s = map_summary(calib)
     lines = [
@@ -385,19 +465,25 @@ def _summary_text(calib: OverheadCalibration, run: CalibrationRun, path: Path, f
     ]
     for kind in ("fisheye", "mount"):
         su, sv = s[f"sigma_u_{kind}"], s[f"sigma_v_{kind}"]
-        lines.append(f"  C_{kind}: sigma_u {su['min']:.3f}-{su['max']:.3f} px, "
-                     f"sigma_v {sv['min']:.3f}-{sv['max']:.3f} px (centre {su['centre']:.3f} / {sv['centre']:.3f}, "
-                     f"edge at {s['edge_angle_deg']:.0f} deg "
-                     f"{su['edge']:.3f} / {sv['edge']:.3f}; corrected px)")
+        lines.append(
+            f"  C_{kind}: sigma_u {su['min']:.3f}-{su['max']:.3f} px, "
+            f"sigma_v {sv['min']:.3f}-{sv['max']:.3f} px (centre {su['centre']:.3f} / {sv['centre']:.3f}, "
+            f"edge at {s['edge_angle_deg']:.0f} deg "
+            f"{su['edge']:.3f} / {sv['edge']:.3f}; corrected px)"
+        )
     if meta.get("mount_tilt_deg") is not None:
-        lines.append(f"  mount maps: {meta['mount_tilt_deg']:g} deg tilt in {len(meta['mount_azimuths_deg'])} "
-                     f"azimuths, {meta['mount_points']} dots seen in all")
+        lines.append(
+            f"  mount maps: {meta['mount_tilt_deg']:g} deg tilt in {len(meta['mount_azimuths_deg'])} "
+            f"azimuths, {meta['mount_points']} dots seen in all"
+        )
     v = run.validation
     if v.get("bands"):
         worst = ", ".join(f"{b['deg'][0]}-{b['deg'][1]} deg {b['max_px']:.3f}" for b in v["bands"])
         c = v["centre_minus_principal_point_px"]
-        lines.append(f"  vs simulator truth: max |projection error| {worst} px; centre - true principal point "
-                     f"({c[0]:+.3f}, {c[1]:+.3f}) px")
+        lines.append(
+            f"  vs simulator truth: max |projection error| {worst} px; centre - true principal point "
+            f"({c[0]:+.3f}, {c[1]:+.3f}) px"
+        )
     lines.append(f"  wrote {path}, {figures[0].name}, {figures[1].name} ({wall_s:.1f} s)")
     return "\n".join(lines)
 
@@ -434,8 +520,7 @@ def _heatmaps(calib: OverheadCalibration, kind: str, title: str, points: np.ndar
         values = np.where(sample["valid"], sample[f"sigma_{axis}_{kind}"], np.nan)
         ax.set_facecolor("0.85")
         im = ax.imshow(values, extent=extent, cmap="viridis", norm=norm, interpolation="nearest")
-        ax.plot(calib.center[0] + calib.r_max * np.cos(ang), calib.center[1] + calib.r_max * np.sin(ang), "k--",
-                lw=0.7)
+        ax.plot(calib.center[0] + calib.r_max * np.cos(ang), calib.center[1] + calib.r_max * np.sin(ang), "k--", lw=0.7)
         if points is not None and len(points):
             ax.plot(points[:, 0], points[:, 1], ".", ms=0.7, color="w", alpha=0.45)
         ax.set_xlim(-0.5, W - 0.5)
@@ -458,15 +543,28 @@ def figure_bytes(calib: OverheadCalibration, run: CalibrationRun | None = None) 
     """PNG bytes of Fig. 5 (C_fisheye) and Fig. 6 (C_mount) for ``calib``."""
     meta = calib.meta
     pts = None if run is None else run.matched_uv
-    fig5 = _heatmaps(calib, "fisheye", (
-        f"Fig. 5 - {calib.camera}: errors after the fish-eye correction ({meta.get('lens_model', '')}), corrected px\n"
-        f"from {meta.get('inliers', '?')} pattern dots (white); grey: outside the calibrated radius (dashed)"), pts)
+    fig5 = _heatmaps(
+        calib,
+        "fisheye",
+        (
+            f"Fig. 5 - {calib.camera}: errors after the fish-eye correction ({meta.get('lens_model', '')}), "
+            "corrected px\n"
+            f"from {meta.get('inliers', '?')} pattern dots (white); grey: outside the calibrated radius (dashed)"
+        ),
+        pts,
+    )
     tilt = meta.get("mount_tilt_deg")
     az = len(meta.get("mount_azimuths_deg") or [])
-    fig6 = _heatmaps(calib, "mount", (
-        f"Fig. 6 - {calib.camera}: errors due to a {tilt:g} deg non-vertical camera mount, corrected px\n"
-        f"RMS over {az} tilt azimuths of {meta.get('mount_points', '?')} pattern dots"
-        if tilt is not None else f"Fig. 6 - {calib.camera}: no mount maps computed (floor value)"))
+    fig6 = _heatmaps(
+        calib,
+        "mount",
+        (
+            f"Fig. 6 - {calib.camera}: errors due to a {tilt:g} deg non-vertical camera mount, corrected px\n"
+            f"RMS over {az} tilt azimuths of {meta.get('mount_points', '?')} pattern dots"
+            if tilt is not None
+            else f"Fig. 6 - {calib.camera}: no mount maps computed (floor value)"
+        ),
+    )
     return fig5, fig6
 
 
@@ -488,20 +586,31 @@ def write_calibration(calib: OverheadCalibration, run: CalibrationRun | None, pa
 
 
 # ------------------------------------------------------------------------------------------ reuse
-def load_or_calibrate(testbed: Testbed, camera: str, out_dir: str | Path = DEFAULT_OUT, *,
-                      mount_tilt_deg: float = DEFAULT_TILT_DEG, recalibrate: bool = False, use_default: bool = True,
-                      write: bool = True, **options: Any) -> OverheadCalibration:
+def load_or_calibrate(
+    testbed: Testbed,
+    camera: str,
+    out_dir: str | Path = DEFAULT_OUT,
+    *,
+    mount_tilt_deg: float = DEFAULT_TILT_DEG,
+    recalibrate: bool = False,
+    use_default: bool = True,
+    write: bool = True,
+    **options: Any,
+) -> OverheadCalibration:
     """The calibration of ``camera`` for the testbed's scenario: the file in ``out_dir`` if it matches
     (same :func:`camera_fingerprint` and mount tilt), else the shipped default (``use_default``) if it
     matches, else a fresh :func:`calibrate_overhead` (``options`` passed on), written to ``out_dir``
     with its figures when ``write``."""
     sc = testbed.scenario
-    sc.camera(camera)                                    # KeyError for an unknown camera
+    sc.camera(camera)  # KeyError for an unknown camera
     key = camera_fingerprint(sc, camera)
 
     def fits(c: OverheadCalibration) -> bool:
-        return (c.meta.get("camera_fingerprint") == key and c.camera == camera
-                and c.meta.get("mount_tilt_deg") == float(mount_tilt_deg))
+        return (
+            c.meta.get("camera_fingerprint") == key
+            and c.camera == camera
+            and c.meta.get("mount_tilt_deg") == float(mount_tilt_deg)
+        )
 
     path = calibration_path(out_dir, sc, camera)
     if not recalibrate:
@@ -526,29 +635,51 @@ def load_or_calibrate(testbed: Testbed, camera: str, out_dir: str | Path = DEFAU
 # ------------------------------------------------------------------------------------------ CLI
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``calibrate overhead`` on an argparse ``subparsers`` object."""
-    calibrate = subparsers.add_parser("calibrate", help="calibrate cameras from rendered calibration patterns",
-                                      description="Calibrate cameras from rendered images of a calibration pattern.")
+    calibrate = subparsers.add_parser(
+        "calibrate",
+        help="calibrate cameras from rendered calibration patterns",
+        description="Calibrate cameras from rendered images of a calibration pattern.",
+    )
     kinds = calibrate.add_subparsers(dest="calibrate_command", required=True, metavar="CAMERA_KIND")
     over = kinds.add_parser(
-        "overhead", help="an overhead fish-eye camera: lens model, pose, primary uncertainty maps (Figs. 5, 6)",
+        "overhead",
+        help="an overhead fish-eye camera: lens model, pose, primary uncertainty maps (Figs. 5, 6)",
         description="Render a floor dot pattern through an overhead camera (with the scenario's sensor effects), "
-                    "detect and match the dots, fit the spherical-transformation model (odd polynomial theta(r)) "
-                    "and the camera pose, derive the primary uncertainty maps of C_fisheye from the residuals and "
-                    "of C_mount from views with a tilted mount. Writes OUT/<scenario>/<camera>.json and the "
-                    "figures 5 and 6 beside it.")
+        "detect and match the dots, fit the spherical-transformation model (odd polynomial theta(r)) "
+        "and the camera pose, derive the primary uncertainty maps of C_fisheye from the residuals and "
+        "of C_mount from views with a tilted mount. Writes OUT/<scenario>/<camera>.json and the "
+        "figures 5 and 6 beside it.",
+    )
     over.add_argument("--camera", required=True, metavar="NAME", help="overhead camera name (see scenario check)")
-    over.add_argument("--scenario", metavar="FILE", default=None,
-                      help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
+    over.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+    )
     over.add_argument("--out", metavar="DIR", default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})")
-    over.add_argument("--mount-tilt-deg", type=float, default=DEFAULT_TILT_DEG, metavar="DEG",
-                      help=f"mount tilt for the C_mount maps, degrees (default: {DEFAULT_TILT_DEG:g})")
-    over.add_argument("--azimuths", type=int, default=DEFAULT_AZIMUTHS, metavar="N",
-                      help=f"tilt directions for the C_mount maps, equally spaced (>= 3, or 0 to skip; default: "
-                           f"{DEFAULT_AZIMUTHS})")
+    over.add_argument(
+        "--mount-tilt-deg",
+        type=float,
+        default=DEFAULT_TILT_DEG,
+        metavar="DEG",
+        help=f"mount tilt for the C_mount maps, degrees (default: {DEFAULT_TILT_DEG:g})",
+    )
+    over.add_argument(
+        "--azimuths",
+        type=int,
+        default=DEFAULT_AZIMUTHS,
+        metavar="N",
+        help=f"tilt directions for the C_mount maps, equally spaced (>= 3, or 0 to skip; default: {DEFAULT_AZIMUTHS})",
+    )
     over.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the sensor effects (default: 0)")
-    over.add_argument("--workflow", choices=WORKFLOWS, default="in_place",
-                      help="in_place: calibrated as mounted; on_stand: the lens on a stand, then mounted and its "
-                           "x, y, yaw refitted (default: in_place)")
+    over.add_argument(
+        "--workflow",
+        choices=WORKFLOWS,
+        default="in_place",
+        help="in_place: calibrated as mounted; on_stand: the lens on a stand, then mounted and its "
+        "x, y, yaw refitted (default: in_place)",
+    )
     over.set_defaults(func=calibrate_command)
     calibrate_onboard.add_parser(kinds)
     return calibrate
@@ -570,8 +701,14 @@ def calibrate_command(args: argparse.Namespace) -> int:
     from sim.testbed import Testbed  # PyBullet only once the arguments are checked
 
     with Testbed(scenario) as tb:
-        calib, run = calibrate_overhead(tb, args.camera, mount_tilt_deg=args.mount_tilt_deg, azimuths=args.azimuths,
-                                        seed=args.seed, workflow=args.workflow)
+        calib, run = calibrate_overhead(
+            tb,
+            args.camera,
+            mount_tilt_deg=args.mount_tilt_deg,
+            azimuths=args.azimuths,
+            seed=args.seed,
+            workflow=args.workflow,
+        )
     figures = write_calibration(calib, run, path)
     print(_summary_text(calib, run, path, figures, time.perf_counter() - t0))
     sys.stdout.flush()

@@ -31,8 +31,9 @@ FRAME_POSES = 24
 FRAME_PAIRS = 8
 
 
-def frame_poses(testbed: Testbed, camera: str, calib: OverheadCalibration, n: int, rng: np.random.Generator
-                ) -> np.ndarray:
+def frame_poses(
+    testbed: Testbed, camera: str, calib: OverheadCalibration, n: int, rng: np.random.Generator
+) -> np.ndarray:
     """``n`` free poses of the scenario's robot under ``camera`` whose centres' angles off the axis are spread
     evenly over [0, the calibrated field's edge] (the k-th of n equal quantiles of 20 n random candidates)."""
     sc = testbed.scenario
@@ -46,9 +47,16 @@ def frame_poses(testbed: Testbed, camera: str, calib: OverheadCalibration, n: in
     return cand[order[((np.arange(n) + 0.5) * len(cand) / n).astype(int)]]
 
 
-def measure_frame_noise(testbed: Testbed, camera: str, calib: OverheadCalibration, rng: np.random.Generator, *,
-                        poses: int = FRAME_POSES, pairs: int = FRAME_PAIRS, nominal: Scenario | None = None
-                        ) -> FrameNoise:
+def measure_frame_noise(
+    testbed: Testbed,
+    camera: str,
+    calib: OverheadCalibration,
+    rng: np.random.Generator,
+    *,
+    poses: int = FRAME_POSES,
+    pairs: int = FRAME_PAIRS,
+    nominal: Scenario | None = None,
+) -> FrameNoise:
     """The :class:`FrameNoise` of ``camera`` with the calibration ``calib`` (module docstring). The pipeline is
     told the robot's LED layout of the ``nominal`` design (default: the testbed's scenario), as it would be in
     use; the robot's pose is restored afterwards; a pose where the pipeline misses an LED in any pair is
@@ -59,7 +67,7 @@ def measure_frame_noise(testbed: Testbed, camera: str, calib: OverheadCalibratio
     saved = testbed.world.robots[robot.name].pose.copy()
     fisheye = testbed.fisheye(camera)
     radii, qr2, qt2 = [], [], []
-    radial: list[np.ndarray] = []                 # per pose: (LEDs found in every pair, pairs) radial deviations
+    radial: list[np.ndarray] = []  # per pose: (LEDs found in every pair, pairs) radial deviations
     try:
         for pose in frame_poses(testbed, camera, calib, poses, rng):
             centres = []
@@ -89,11 +97,17 @@ def measure_frame_noise(testbed: Testbed, camera: str, calib: OverheadCalibratio
     finally:
         testbed.place(robot.name, saved)
     if len(radii) < 8:
-        raise ValueError(f"camera {camera!r}: only {len(radii)} LEDs were found in every frame pair; cannot "
-                         "measure the frame noise")
+        raise ValueError(
+            f"camera {camera!r}: only {len(radii)} LEDs were found in every frame pair; cannot measure the frame noise"
+        )
     coef = fit_radial_variances(np.asarray(radii), np.asarray(qr2), np.asarray(qt2))
-    return FrameNoise(tuple(float(v) for v in coef), float(max(radii)), tuple(MAP_POWERS), samples=len(radii) * pairs,
-                      radial_correlation=radial_correlation(radial))
+    return FrameNoise(
+        tuple(float(v) for v in coef),
+        float(max(radii)),
+        tuple(MAP_POWERS),
+        samples=len(radii) * pairs,
+        radial_correlation=radial_correlation(radial),
+    )
 
 
 def radial_correlation(radial: list[np.ndarray]) -> float:

@@ -57,8 +57,18 @@ from vision.landmark.detect import DEFAULT_CONFIG, sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, onboard_noise_path
 
-__all__ = ["DEFAULT_FRAMES", "DEFAULT_POSES", "KNOTS_PX", "PHASE_JITTER", "SENSINGS", "add_parser",
-           "calibrate_onboard", "fit_edge_noise", "fit_response", "onboard_command"]
+__all__ = [
+    "DEFAULT_FRAMES",
+    "DEFAULT_POSES",
+    "KNOTS_PX",
+    "PHASE_JITTER",
+    "SENSINGS",
+    "add_parser",
+    "calibrate_onboard",
+    "fit_edge_noise",
+    "fit_response",
+    "onboard_command",
+]
 
 DEFAULT_POSES = 48
 DEFAULT_FRAMES = 8
@@ -80,8 +90,9 @@ _SMOOTHING = 1e-4
 their neighbours, negligible where poses are many."""
 
 
-def _edge_offsets(det: Any, truth: np.ndarray, X_L: np.ndarray, z_l: float, edges: SheetEdges,
-                  cam: SheetCamera) -> list[dict[str, float]]:
+def _edge_offsets(
+    det: Any, truth: np.ndarray, X_L: np.ndarray, z_l: float, edges: SheetEdges, cam: SheetCamera
+) -> list[dict[str, float]]:
     """Per sheet edge the detection found (image side k is sheet edge k; inner 0-3, outer 4-7): the fitted
     line's offset (pixels) from the true edge at its midpoint along the estimator's normal, the inliers' residual
     noise, their count and mean strength, whether the detector used its wide centroid window and the band's
@@ -101,11 +112,18 @@ def _edge_offsets(det: Any, truth: np.ndarray, X_L: np.ndarray, z_l: float, edge
             mid = ends[base + k].mean(axis=0)
             foot = mid - (a * mid[0] + b * mid[1] - c) * np.array([a, b])
             offset = float(residuals(truth, X_L, z_l, edges, cam, foot[None], [base + k])[0])
-            out.append({"edge": base + k, "offset_px": offset, "n": n, "band_px": float(band[k]),
-                        "at_px": float(a * mid[0] + b * mid[1]),
-                        "sigma_px": float(e["rms_px"][k] * np.sqrt(n / (n - 2.0))),
-                        "strength": float(e["strength"][k]),
-                        "wide": bool(DEFAULT_CONFIG.is_wide(e["window_px"][k]))})
+            out.append(
+                {
+                    "edge": base + k,
+                    "offset_px": offset,
+                    "n": n,
+                    "band_px": float(band[k]),
+                    "at_px": float(a * mid[0] + b * mid[1]),
+                    "sigma_px": float(e["rms_px"][k] * np.sqrt(n / (n - 2.0))),
+                    "strength": float(e["strength"][k]),
+                    "wide": bool(DEFAULT_CONFIG.is_wide(e["window_px"][k])),
+                }
+            )
     return out
 
 
@@ -125,25 +143,38 @@ def _pose_edges(renders: list[list[list[dict[str, float]]]]) -> list[dict[str, f
         if len(pairs) < 3:
             continue
         es = [e for pair in pairs for e in pair]
-        off = np.array([[e["offset_px"] for e in pair] for pair in pairs])          # (R, SENSINGS)
+        off = np.array([[e["offset_px"] for e in pair] for pair in pairs])  # (R, SENSINGS)
         means = off.mean(axis=1)
-        frame_var = float(np.mean(off.var(axis=1, ddof=1)))     # one offset's variance from frame to frame
+        frame_var = float(np.mean(off.var(axis=1, ddof=1)))  # one offset's variance from frame to frame
         var = float(means.var(ddof=1))
         at = [pair[0]["at_px"] for pair in pairs]
-        out.append({"edge": k, "frames": len(pairs), "bias_px": float(means.mean()),
-                    "phase_var_px2": var - frame_var / off.shape[1], "bias_var_px2": var / len(pairs),
-                    "travel_px": float(max(at) - min(at)), "diffs_px": (off[:, 0] - off[:, 1]).tolist(),
-                    "frame_sigma_px": float(np.sqrt(frame_var * np.mean([e["n"] for e in es]))),
-                    "sigma_px": float(np.sqrt(np.mean([e["sigma_px"] ** 2 for e in es]))),
-                    "strength": float(np.mean([e["strength"] for e in es])),
-                    "wide": all(e["wide"] for e in es),
-                    "n": float(np.mean([e["n"] for e in es])), "band_px": float(np.mean([e["band_px"] for e in es]))})
+        out.append(
+            {
+                "edge": k,
+                "frames": len(pairs),
+                "bias_px": float(means.mean()),
+                "phase_var_px2": var - frame_var / off.shape[1],
+                "bias_var_px2": var / len(pairs),
+                "travel_px": float(max(at) - min(at)),
+                "diffs_px": (off[:, 0] - off[:, 1]).tolist(),
+                "frame_sigma_px": float(np.sqrt(frame_var * np.mean([e["n"] for e in es]))),
+                "sigma_px": float(np.sqrt(np.mean([e["sigma_px"] ** 2 for e in es]))),
+                "strength": float(np.mean([e["strength"] for e in es])),
+                "wide": all(e["wide"] for e in es),
+                "n": float(np.mean([e["n"] for e in es])),
+                "band_px": float(np.mean([e["band_px"] for e in es])),
+            }
+        )
     return out
 
 
-def fit_edge_noise(edges: list[dict[str, Any]], *, wide_clear_px: float,
-                   outer_min_margin_px: float = EdgeNoise.outer_min_margin_px, max_sigmas: float = 5.0
-                   ) -> tuple[EdgeNoise, dict[str, Any]]:
+def fit_edge_noise(
+    edges: list[dict[str, Any]],
+    *,
+    wide_clear_px: float,
+    outer_min_margin_px: float = EdgeNoise.outer_min_margin_px,
+    max_sigmas: float = 5.0,
+) -> tuple[EdgeNoise, dict[str, Any]]:
     """The effective edge-point noise from the sensing pairs' offset differences (:func:`_pose_edges` rows, each
     with ``edge``, ``diffs_px``, ``n``, ``strength``, ``wide``): maximum likelihood of ``d ~ N(0, 2 sigma^2 /
     n)`` with ``log sigma`` linear in the edge's kind, ``log(s_kind / strength)`` and the wide window (module
@@ -151,8 +182,10 @@ def fit_edge_noise(edges: list[dict[str, Any]], *, wide_clear_px: float,
     repeated. Returns the :class:`EdgeNoise` and what the fit saw (counts, dropped, the exponent's and the wide
     factor's standard errors)."""
     outer = np.array([e["edge"] >= 4 for e in edges])
-    ref = {kind: float(np.median([e["strength"] for e, o in zip(edges, outer, strict=True) if o == kind]))
-           for kind in (False, True)}
+    ref = {
+        kind: float(np.median([e["strength"] for e, o in zip(edges, outer, strict=True) if o == kind]))
+        for kind in (False, True)
+    }
     rep = np.array([len(e["diffs_px"]) for e in edges])
     d = np.concatenate([e["diffs_px"] for e in edges])
     n = np.repeat([e["n"] for e in edges], rep)
@@ -160,7 +193,7 @@ def fit_edge_noise(edges: list[dict[str, Any]], *, wide_clear_px: float,
     log_s = np.repeat([math.log(ref[bool(k)] / e["strength"]) for e, k in zip(edges, outer, strict=True)], rep)
     wide = np.repeat([float(e["wide"]) for e in edges], rep)
     X = np.column_stack([~o, o, log_s, wide]).astype(float)
-    if not wide.any():                                   # no wide window seen: its factor is not identified
+    if not wide.any():  # no wide window seen: its factor is not identified
         X = X[:, :3]
     keep = np.ones(d.size, dtype=bool)
 
@@ -178,10 +211,23 @@ def fit_edge_noise(edges: list[dict[str, Any]], *, wide_clear_px: float,
         keep = np.abs(d) <= max_sigmas * sigma_d
     se = np.sqrt(np.clip(np.diag(res.hess_inv), 0.0, None)) if res.hess_inv is not None else np.full(beta.size, np.nan)
     wide_factor = float(math.exp(beta[3])) if X.shape[1] == 4 else 1.0
-    noise = EdgeNoise(float(math.exp(beta[0])), float(math.exp(beta[1])), ref[False], ref[True],
-                      outer_min_margin_px, float(beta[2]), wide_factor, wide_clear_px)
-    fit = {"differences": int(d.size), "dropped": int((~keep).sum()), "wide_edges": int(sum(e["wide"] for e in edges)),
-           "strength_exponent_se": float(se[2]), "log_wide_factor_se": float(se[3]) if X.shape[1] == 4 else None}
+    noise = EdgeNoise(
+        float(math.exp(beta[0])),
+        float(math.exp(beta[1])),
+        ref[False],
+        ref[True],
+        outer_min_margin_px,
+        float(beta[2]),
+        wide_factor,
+        wide_clear_px,
+    )
+    fit = {
+        "differences": int(d.size),
+        "dropped": int((~keep).sum()),
+        "wide_edges": int(sum(e["wide"] for e in edges)),
+        "strength_exponent_se": float(se[2]),
+        "log_wide_factor_se": float(se[3]) if X.shape[1] == 4 else None,
+    }
     return noise, fit
 
 
@@ -190,14 +236,20 @@ def _spline(band_px: np.ndarray, y: np.ndarray, knots: tuple[float, ...]) -> tup
     (values at the knots, the data's residuals)."""
     x = np.clip(np.asarray(band_px, dtype=float), knots[0], knots[-1])
     k = np.asarray(knots, dtype=float)
-    basis = np.column_stack([np.interp(x, k, np.eye(len(k))[j]) for j in range(len(k))])   # hat functions
+    basis = np.column_stack([np.interp(x, k, np.eye(len(k))[j]) for j in range(len(k))])  # hat functions
     D = np.diff(np.eye(len(k)), 2, axis=0) * np.sqrt(_SMOOTHING * len(x))
     values = np.linalg.lstsq(np.vstack([basis, D]), np.concatenate([y, np.zeros(D.shape[0])]), rcond=None)[0]
     return values, y - basis @ values
 
 
-def fit_response(band_px: np.ndarray, bias_px: np.ndarray, bias_var_px2: np.ndarray, phase_var_px2: np.ndarray,
-                 moved: np.ndarray, knots: tuple[float, ...] = KNOTS_PX) -> tuple[np.ndarray, np.ndarray, float]:
+def fit_response(
+    band_px: np.ndarray,
+    bias_px: np.ndarray,
+    bias_var_px2: np.ndarray,
+    phase_var_px2: np.ndarray,
+    moved: np.ndarray,
+    knots: tuple[float, ...] = KNOTS_PX,
+) -> tuple[np.ndarray, np.ndarray, float]:
     """From per-pose edges at band widths ``band_px``: the response's offsets at ``knots`` (a spline of the
     biases ``bias_px``), the phase error's standard deviations there (a fit of the variance estimates
     ``phase_var_px2`` of the edges that ``moved`` across a pixel or more over the frames, floored at 0) and the
@@ -221,7 +273,7 @@ def _decay(band_px: np.ndarray, var: np.ndarray, knots: tuple[float, ...]) -> np
     w = np.asarray(band_px, dtype=float) - knots[0]
     y = np.asarray(var, dtype=float)
     weight = np.ones_like(y)
-    for _ in range(4):                  # a variance estimate's scatter grows with the variance: reweight by it
+    for _ in range(4):  # a variance estimate's scatter grows with the variance: reweight by it
         best = None
         for scale in np.geomspace(0.2, 5.0, 25):
             A = np.column_stack([np.ones_like(w), np.exp(-w / scale)])
@@ -234,8 +286,14 @@ def _decay(band_px: np.ndarray, var: np.ndarray, knots: tuple[float, ...]) -> np
     return v0 + v1 * np.exp(-(np.asarray(knots) - knots[0]) / scale)
 
 
-def calibrate_onboard(scenario: Scenario, robot: str | None = None, *, poses: int = DEFAULT_POSES,
-                      frames: int = DEFAULT_FRAMES, seed: int = 0) -> OnboardNoise:
+def calibrate_onboard(
+    scenario: Scenario,
+    robot: str | None = None,
+    *,
+    poses: int = DEFAULT_POSES,
+    frames: int = DEFAULT_FRAMES,
+    seed: int = 0,
+) -> OnboardNoise:
     """The on-board calibration of ``robot`` (default: the scenario's first) (module docstring)."""
     from sim.testbed import Testbed
 
@@ -261,60 +319,97 @@ def calibrate_onboard(scenario: Scenario, robot: str | None = None, *, poses: in
                 seen = []
                 for _ in range(SENSINGS):
                     obs = observe_onboard(tb, spec.name, s.landmark, rng, clean=clean)
-                    det = next((d for d in detect(obs.image).detections if d.id == s.landmark and d.pose is not None),
-                               None)
+                    det = next(
+                        (d for d in detect(obs.image).detections if d.id == s.landmark and d.pose is not None), None
+                    )
                     if det is not None and not det.rotated:
                         seen.append(_edge_offsets(det, truth, X_L, z_l, edges, cam))
                 if len(seen) == SENSINGS:
                     renders.append(seen)
-            rows.append({"landmark": s.landmark, "distance_m": s.distance_m, "angle_deg": s.angle_deg,
-                         "frames": len(renders), "edges": _pose_edges(renders)})
-    groups = {kind: [e for r in rows for e in r["edges"] if (e["edge"] >= 4) == (kind == "outer")]
-              for kind in ("inner", "outer")}
+            rows.append(
+                {
+                    "landmark": s.landmark,
+                    "distance_m": s.distance_m,
+                    "angle_deg": s.angle_deg,
+                    "frames": len(renders),
+                    "edges": _pose_edges(renders),
+                }
+            )
+    groups = {
+        kind: [e for r in rows for e in r["edges"] if (e["edge"] >= 4) == (kind == "outer")]
+        for kind in ("inner", "outer")
+    }
     if min(len(g) for g in groups.values()) < 8:
-        raise ValueError(f"too few edges seen in 3 or more frames of a pose to calibrate (inner "
-                         f"{len(groups['inner'])}, outer {len(groups['outer'])})")
+        raise ValueError(
+            f"too few edges seen in 3 or more frames of a pose to calibrate (inner "
+            f"{len(groups['inner'])}, outer {len(groups['outer'])})"
+        )
 
     def med(g: list[dict[str, float]], key: str) -> float:
         return float(np.median([e[key] for e in g]))
 
     keys = ("band_px", "bias_px", "bias_var_px2", "phase_var_px2")
-    fits = {kind: fit_response(*(np.array([e[key] for e in g]) for key in keys),
-                               np.array([e["travel_px"] >= 1.0 for e in g])) for kind, g in groups.items()}
+    fits = {
+        kind: fit_response(
+            *(np.array([e[key] for e in g]) for key in keys), np.array([e["travel_px"] >= 1.0 for e in g])
+        )
+        for kind, g in groups.items()
+    }
     inner, outer = groups["inner"], groups["outer"]
     noise, noise_fit = fit_edge_noise(inner + outer, wide_clear_px=DEFAULT_CONFIG.wide_clear_px)
 
     def knots(values: np.ndarray) -> tuple[float, ...]:
         return tuple(float(v) for v in values)
 
-    response = EdgeResponse(KNOTS_PX, knots(fits["inner"][0]), knots(fits["outer"][0]), knots(fits["inner"][1]),
-                            knots(fits["outer"][1]), fits["inner"][2], fits["outer"][2])
-    meta = {"poses": poses, "frames": frames, "seed": seed, "jitter": PHASE_JITTER,
-            "edges_inner": len(inner), "edges_outer": len(outer),
-            "bias_rms_px": {k: float(np.sqrt(np.mean([e["bias_px"] ** 2 for e in g]))) for k, g in groups.items()},
-            "noise_fit": noise_fit,
-            "residual_sigma_px": {k: med(g, "sigma_px") for k, g in groups.items()},
-            "frame_sigma_quartiles_px": {k: [float(np.percentile([e["frame_sigma_px"] for e in g], q))
-                                         for q in (25, 75)] for k, g in groups.items()},
-            "rows": rows}
+    response = EdgeResponse(
+        KNOTS_PX,
+        knots(fits["inner"][0]),
+        knots(fits["outer"][0]),
+        knots(fits["inner"][1]),
+        knots(fits["outer"][1]),
+        fits["inner"][2],
+        fits["outer"][2],
+    )
+    meta = {
+        "poses": poses,
+        "frames": frames,
+        "seed": seed,
+        "jitter": PHASE_JITTER,
+        "edges_inner": len(inner),
+        "edges_outer": len(outer),
+        "bias_rms_px": {k: float(np.sqrt(np.mean([e["bias_px"] ** 2 for e in g]))) for k, g in groups.items()},
+        "noise_fit": noise_fit,
+        "residual_sigma_px": {k: med(g, "sigma_px") for k, g in groups.items()},
+        "frame_sigma_quartiles_px": {
+            k: [float(np.percentile([e["frame_sigma_px"] for e in g], q)) for q in (25, 75)] for k, g in groups.items()
+        },
+        "rows": rows,
+    }
     return OnboardNoise(scenario.name, spec.name, noise, meta, response)
 
 
 def add_parser(kinds: Any) -> argparse.ArgumentParser:
     """Register ``calibrate onboard`` on the ``calibrate`` command's sub-parsers."""
-    p = kinds.add_parser("onboard", help="an on-board camera: the landmark edges' noise and the edge detector's "
-                                         "response",
-                         description="Render the scenario's landmarks from poses over 1-5 m and 0-60 deg, several "
-                                     "sensed frames each with the robot placed within +-2 mm / +-0.1 deg, and "
-                                     "measure against the ground truth the noise of the sheets' edge points, and the "
-                                     "edge detector's bias and sampling-phase error as functions of the frame band's "
-                                     "width in the image. Writes OUT/<scenario>/onboard_<robot>.json.")
+    p = kinds.add_parser(
+        "onboard",
+        help="an on-board camera: the landmark edges' noise and the edge detector's response",
+        description="Render the scenario's landmarks from poses over 1-5 m and 0-60 deg, several "
+        "sensed frames each with the robot placed within +-2 mm / +-0.1 deg, and "
+        "measure against the ground truth the noise of the sheets' edge points, and the "
+        "edge detector's bias and sampling-phase error as functions of the frame band's "
+        "width in the image. Writes OUT/<scenario>/onboard_<robot>.json.",
+    )
     p.add_argument("--robot", metavar="NAME", default=None, help="robot (default: the scenario's first)")
-    p.add_argument("--scenario", metavar="FILE", default=None,
-                   help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
+    p.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+    )
     p.add_argument("--poses", type=int, default=DEFAULT_POSES, metavar="P", help=f"poses (default {DEFAULT_POSES})")
-    p.add_argument("--frames", type=int, default=DEFAULT_FRAMES, metavar="N",
-                   help=f"frames per pose (default {DEFAULT_FRAMES})")
+    p.add_argument(
+        "--frames", type=int, default=DEFAULT_FRAMES, metavar="N", help=f"frames per pose (default {DEFAULT_FRAMES})"
+    )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0)")
     p.add_argument("--out", metavar="DIR", default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})")
     p.set_defaults(func=onboard_command)
@@ -329,12 +424,14 @@ def onboard_command(args: argparse.Namespace) -> int:
     cal = calibrate_onboard(scenario, spec.name, poses=args.poses, frames=args.frames, seed=args.seed)
     path = cal.save(onboard_noise_path(args.out, scenario.name, spec.name))
     n, r = cal.edge_noise, cal.response
-    print(f"calibrated the on-board camera of {spec.name}: effective edge-point noise {n.inner_px:.4f} px (inner "
-          f"edges, strength {n.inner_strength:.1f}), {n.outer_px:.4f} px (outer, strength {n.outer_strength:.1f}), "
-          f"x (reference / strength)^{n.strength_exponent:.2f}, x {n.wide_factor:.2f} in the wide window; "
-          f"sampling-phase offsets up to {max(r.inner_phase_px):.4f} / {max(r.outer_phase_px):.4f} px; "
-          f"detector bias RMS {cal.meta['bias_rms_px']['inner']:.4f} / {cal.meta['bias_rms_px']['outer']:.4f} px, "
-          f"after its correction {r.inner_residual_px:.4f} / {r.outer_residual_px:.4f} px; {path} "
-          f"({time.perf_counter() - t0:.0f} s)")
+    print(
+        f"calibrated the on-board camera of {spec.name}: effective edge-point noise {n.inner_px:.4f} px (inner "
+        f"edges, strength {n.inner_strength:.1f}), {n.outer_px:.4f} px (outer, strength {n.outer_strength:.1f}), "
+        f"x (reference / strength)^{n.strength_exponent:.2f}, x {n.wide_factor:.2f} in the wide window; "
+        f"sampling-phase offsets up to {max(r.inner_phase_px):.4f} / {max(r.outer_phase_px):.4f} px; "
+        f"detector bias RMS {cal.meta['bias_rms_px']['inner']:.4f} / {cal.meta['bias_rms_px']['outer']:.4f} px, "
+        f"after its correction {r.inner_residual_px:.4f} / {r.outer_residual_px:.4f} px; {path} "
+        f"({time.perf_counter() - t0:.0f} s)"
+    )
     sys.stdout.flush()
     return 0

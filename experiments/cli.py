@@ -69,13 +69,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="vispos",
         description="Testbed for vision-based mobile-robot positioning (Skrzypczyński, 'Uncertainty models "
-                    "of vision sensors in mobile robot positioning'): rendered fish-eye and on-board cameras, "
-                    "image pipelines and their uncertainty models.",
-        epilog="Units: metres and radians unless an option says otherwise. Exit codes: 0 ok, 2 error, "
-               "130 interrupted.")
+        "of vision sensors in mobile robot positioning'): rendered fish-eye and on-board cameras, "
+        "image pipelines and their uncertainty models.",
+        epilog="Units: metres and radians unless an option says otherwise. Exit codes: 0 ok, 2 error, 130 interrupted.",
+    )
     parser.add_argument("--version", action="version", version=f"%(prog)s {version()}")
-    parser.add_argument("-v", "--verbose", action="store_true",
-                        help="show the traceback of an error (give it before the command: vispos -v render ...)")
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="show the traceback of an error (give it before the command: vispos -v render ...)",
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in _modules():
         module.add_parser(sub)
@@ -85,13 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
 def _message(exc: BaseException) -> str:
     """One line describing a handled error."""
     if isinstance(exc, KeyError) and exc.args:
-        text = str(exc.args[0])          # str(KeyError) would add quotes
+        text = str(exc.args[0])  # str(KeyError) would add quotes
     elif isinstance(exc, OSError) and exc.strerror:
         name = exc.filename if exc.filename is not None else ""
         text = f"{name}: {exc.strerror}" if name != "" else exc.strerror
     else:
         text = str(exc) or type(exc).__name__
-    return " ".join(text.split())        # keep it on one line
+    return " ".join(text.split())  # keep it on one line
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-    except SystemExit as exc:            # --help, --version, usage errors: keep main() returning
+    except SystemExit as exc:  # --help, --version, usage errors: keep main() returning
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else EXIT_ERROR)
     try:

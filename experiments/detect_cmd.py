@@ -49,10 +49,12 @@ def detect_group(subparsers: Any) -> Any:
     group = getattr(subparsers, _GROUP_ATTR, None)
     if group is None:
         detect = subparsers.add_parser(
-            "detect", help="run a detection pipeline on image files (JSON)",
+            "detect",
+            help="run a detection pipeline on image files (JSON)",
             description="Run one of the paper's image pipelines on image files and print the result as JSON. "
-                        "Exit status 0: found (ok true); 1: an ordinary failure (ok false, the JSON says why); "
-                        "2: bad input.")
+            "Exit status 0: found (ok true); 1: an ordinary failure (ok false, the JSON says why); "
+            "2: bad input.",
+        )
         group = detect.add_subparsers(dest="detect_command", required=True, metavar="DETECTOR")
         setattr(subparsers, _GROUP_ATTR, group)
     return group
@@ -61,29 +63,58 @@ def detect_group(subparsers: Any) -> Any:
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``detect leds`` (creating the ``detect`` group if needed)."""
     leds = detect_group(subparsers).add_parser(
-        "leds", help="overhead camera: robot pose from an LEDs-on / LEDs-off pair",
+        "leds",
+        help="overhead camera: robot pose from an LEDs-on / LEDs-off pair",
         description="Locate a robot from an LEDs-on and an LEDs-off overhead frame (paper section 2.1: "
-                    "homomorphic filter, difference and threshold, clusters, centres, fish-eye correction of the "
-                    "centres, LED pattern, pose and covariance) and print JSON. Pixels are those of the whole "
-                    "image; poses in metres and radians.")
+        "homomorphic filter, difference and threshold, clusters, centres, fish-eye correction of the "
+        "centres, LED pattern, pose and covariance) and print JSON. Pixels are those of the whole "
+        "image; poses in metres and radians.",
+    )
     leds.add_argument("on", metavar="ON.png", help="frame with the robot's LEDs on (8-bit grey or colour)")
     leds.add_argument("off", metavar="OFF.png", help="frame with the LEDs off, same size")
     leds.add_argument("--camera", required=True, metavar="NAME", help="overhead camera that took the frames")
-    leds.add_argument("--prior", nargs=3, type=float, metavar=("X", "Y", "THETA"), default=None,
-                      help="prior robot pose (m, m, RADIANS): resolves the pi ambiguity of the symmetric LED "
-                           "pattern and picks the robot when several are in view")
-    leds.add_argument("--roi", nargs=4, type=int, metavar=("U0", "V0", "W", "H"), default=None,
-                      help="process only this region of interest (whole-image pixels); the images may be whole "
-                           "frames or already W x H crops taken at U0, V0")
-    leds.add_argument("--scenario", metavar="FILE", default=None,
-                      help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
-    leds.add_argument("--calibration", metavar="FILE", default=None,
-                      help="overhead calibration JSON (default: the shipped calibration of the scenario's camera)")
-    leds.add_argument("--robot", metavar="NAME", default=None,
-                      help="robot whose LED layout to look for (default: the scenario's first robot)")
-    leds.add_argument("--force", action="store_true",
-                      help="without --prior, pick the heading hypothesis nearest 0 (and the best rectangle) "
-                           "instead of reporting 'ambiguous'")
+    leds.add_argument(
+        "--prior",
+        nargs=3,
+        type=float,
+        metavar=("X", "Y", "THETA"),
+        default=None,
+        help="prior robot pose (m, m, RADIANS): resolves the pi ambiguity of the symmetric LED "
+        "pattern and picks the robot when several are in view",
+    )
+    leds.add_argument(
+        "--roi",
+        nargs=4,
+        type=int,
+        metavar=("U0", "V0", "W", "H"),
+        default=None,
+        help="process only this region of interest (whole-image pixels); the images may be whole "
+        "frames or already W x H crops taken at U0, V0",
+    )
+    leds.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+    )
+    leds.add_argument(
+        "--calibration",
+        metavar="FILE",
+        default=None,
+        help="overhead calibration JSON (default: the shipped calibration of the scenario's camera)",
+    )
+    leds.add_argument(
+        "--robot",
+        metavar="NAME",
+        default=None,
+        help="robot whose LED layout to look for (default: the scenario's first robot)",
+    )
+    leds.add_argument(
+        "--force",
+        action="store_true",
+        help="without --prior, pick the heading hypothesis nearest 0 (and the best rectangle) "
+        "instead of reporting 'ambiguous'",
+    )
     leds.set_defaults(func=detect_leds_command)
     return leds
 
@@ -112,8 +143,10 @@ def load_calibration(scenario: Any, camera: str, path: str | None) -> Any:
     ``vision.overhead.calibration.default_calibration(scenario, camera)``; ValueError when there is none."""
     from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 
-    missing = (f"no calibration for camera {camera} of scenario {scenario.name}: run vispos calibrate overhead "
-               f"--camera {camera}")
+    missing = (
+        f"no calibration for camera {camera} of scenario {scenario.name}: run vispos calibrate overhead "
+        f"--camera {camera}"
+    )
     if path is not None:
         calib = OverheadCalibration.load(path)
         if calib.camera != camera:
@@ -124,7 +157,7 @@ def load_calibration(scenario: Any, camera: str, path: str | None) -> Any:
     except CalibrationError as exc:
         if str(exc).startswith("no shipped calibration"):
             raise ValueError(f"{missing} (or give --calibration FILE)") from None
-        raise                           # a shipped file that is unreadable or for another camera: says which
+        raise  # a shipped file that is unreadable or for another camera: says which
 
 
 def _check_prior(prior: list[float] | None) -> list[float] | None:
@@ -148,28 +181,44 @@ def detect_leds_command(args: argparse.Namespace) -> int:
     on = read_frame(args.on)
     off = read_frame(args.off)
     if on.shape != off.shape:
-        raise ValueError(f"{args.on} is {on.shape[1]}x{on.shape[0]} but {args.off} is {off.shape[1]}x{off.shape[0]}; "
-                         "the ON and OFF frames must have the same size")
+        raise ValueError(
+            f"{args.on} is {on.shape[1]}x{on.shape[0]} but {args.off} is {off.shape[1]}x{off.shape[0]}; "
+            "the ON and OFF frames must have the same size"
+        )
     calib = load_calibration(scenario, cam.name, args.calibration)
     W, H = (int(v) for v in calib.image_size)
     roi = check_roi(args.roi, (W, H), cam.name)
     if roi is None and (on.shape[1], on.shape[0]) != (W, H):
-        raise ValueError(f"{args.on} is {on.shape[1]}x{on.shape[0]} but camera {cam.name!r} is calibrated for "
-                         f"{W}x{H} (give --roi U0 V0 W H for a region-of-interest crop)")
+        raise ValueError(
+            f"{args.on} is {on.shape[1]}x{on.shape[0]} but camera {cam.name!r} is calibrated for "
+            f"{W}x{H} (give --roi U0 V0 W H for a region-of-interest crop)"
+        )
     config = LedPipelineConfig(force_without_prior=bool(args.force))
     if roi is not None and (on.shape[1], on.shape[0]) not in ((W, H), (roi[2], roi[3])):
-        raise ValueError(f"{args.on} is {on.shape[1]}x{on.shape[0]}: neither the whole {W}x{H} image of camera "
-                         f"{cam.name!r} nor the {roi[2]}x{roi[3]} --roi")
-    result = locate_robot(on, off, calib, robot.leds, prior=prior, roi=roi, config=config,
-                          systematics=overhead_systematics(scenario, cam.name, robot.name))
+        raise ValueError(
+            f"{args.on} is {on.shape[1]}x{on.shape[0]}: neither the whole {W}x{H} image of camera "
+            f"{cam.name!r} nor the {roi[2]}x{roi[3]} --roi"
+        )
+    result = locate_robot(
+        on,
+        off,
+        calib,
+        robot.leds,
+        prior=prior,
+        roi=roi,
+        config=config,
+        systematics=overhead_systematics(scenario, cam.name, robot.name),
+    )
     record: dict[str, Any] = result.to_dict()
-    record.update({
-        "camera": cam.name,
-        "robot": robot.name,
-        "calibration": args.calibration if args.calibration is not None else "shipped default",
-        "prior": prior,
-        "roi": None if roi is None else list(roi),
-        "images": {"on": str(args.on), "off": str(args.off)},
-    })
+    record.update(
+        {
+            "camera": cam.name,
+            "robot": robot.name,
+            "calibration": args.calibration if args.calibration is not None else "shipped default",
+            "prior": prior,
+            "roi": None if roi is None else list(roi),
+            "images": {"on": str(args.on), "off": str(args.off)},
+        }
+    )
     sys.stdout.write(json_bytes(record).decode("utf-8"))
     return 0 if result.ok else 1

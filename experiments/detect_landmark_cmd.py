@@ -49,24 +49,43 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     if no other detector has created it yet)."""
 
     parser = detect_group(subparsers).add_parser(
-        "landmark", help="on-board camera: robot pose from coded A4 landmarks in a colour image",
+        "landmark",
+        help="on-board camera: robot pose from coded A4 landmarks in a colour image",
         description="Find the coded A4 landmarks in a colour image of a robot's on-board camera (paper section "
-                    "2.2: green ROIs, gradient maxima of the inner frame edges, fitted lines and their "
-                    "intersections, code read through the corners' homography), and print JSON with each "
-                    "landmark's id, inner-frame corners, the robot pose and its covariance (by default fitted "
-                    "to all the sheet's edges, with its per-frame and systematic parts). Pixels of the whole "
-                    "image; poses in metres and radians.")
+        "2.2: green ROIs, gradient maxima of the inner frame edges, fitted lines and their "
+        "intersections, code read through the corners' homography), and print JSON with each "
+        "landmark's id, inner-frame corners, the robot pose and its covariance (by default fitted "
+        "to all the sheet's edges, with its per-frame and systematic parts). Pixels of the whole "
+        "image; poses in metres and radians.",
+    )
     parser.add_argument("image", metavar="IMG.png", help="colour image (8-bit, 3 channels) of the on-board camera")
-    parser.add_argument("--scenario", metavar="FILE", default=None,
-                        help="scenario TOML file: the robot's camera and the landmark poses (default: the embedded "
-                             "assets/scenarios/lab.toml)")
-    parser.add_argument("--robot", metavar="NAME", default=None,
-                        help="robot whose on-board camera took the image (default: the scenario's first robot)")
-    parser.add_argument("--estimator", choices=("sheet", "paper"), default="sheet",
-                        help="sheet: the pose fitted to all the sheet's edges with its two-level covariance "
-                             "(default); paper: eq. 9-13 on the four inner corners with eq. 24-29")
-    parser.add_argument("--sigma-px", type=float, default=1.0, metavar="S",
-                        help="the paper's primary uncertainty of P in pixels (eq. 25-26: 1 pixel; default: 1)")
+    parser.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file: the robot's camera and the landmark poses (default: the embedded "
+        "assets/scenarios/lab.toml)",
+    )
+    parser.add_argument(
+        "--robot",
+        metavar="NAME",
+        default=None,
+        help="robot whose on-board camera took the image (default: the scenario's first robot)",
+    )
+    parser.add_argument(
+        "--estimator",
+        choices=("sheet", "paper"),
+        default="sheet",
+        help="sheet: the pose fitted to all the sheet's edges with its two-level covariance "
+        "(default); paper: eq. 9-13 on the four inner corners with eq. 24-29",
+    )
+    parser.add_argument(
+        "--sigma-px",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="the paper's primary uncertainty of P in pixels (eq. 25-26: 1 pixel; default: 1)",
+    )
     parser.set_defaults(func=detect_landmark_command)
     return parser
 
@@ -79,8 +98,10 @@ def read_colour_image(path: str | Path) -> np.ndarray:
     image = read_image(p)
     if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] not in (3, 4):
         kind = "a grey image" if image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1) else "not 8-bit colour"
-        raise ValueError(f"image {p} is {kind} (shape {image.shape}, dtype {image.dtype}); the landmark pipeline "
-                         "needs an 8-bit colour image (it finds the landmarks' green filling by its hue)")
+        raise ValueError(
+            f"image {p} is {kind} (shape {image.shape}, dtype {image.dtype}); the landmark pipeline "
+            "needs an 8-bit colour image (it finds the landmarks' green filling by its hue)"
+        )
     code = cv2.COLOR_BGRA2RGB if image.shape[2] == 4 else cv2.COLOR_BGR2RGB
     return cv2.cvtColor(image, code)
 
@@ -103,25 +124,46 @@ def detect_landmark_command(args: argparse.Namespace) -> int:
     mount = CameraMount.of(cam)
     image = read_colour_image(args.image)
     if (image.shape[1], image.shape[0]) != (K.width, K.height):
-        raise ValueError(f"image {args.image} is {image.shape[1]}x{image.shape[0]} but the on-board camera of robot "
-                         f"{robot.name!r} is {K.width}x{K.height}")
-    result = detect_landmarks(image, K, cam.pixel_pitch, cam.focal, mount, known_landmarks(scenario),
-                              sigma_px=float(args.sigma_px), estimator=args.estimator,
-                              sheet_model=sheet_models(scenario, robot.name))
+        raise ValueError(
+            f"image {args.image} is {image.shape[1]}x{image.shape[0]} but the on-board camera of robot "
+            f"{robot.name!r} is {K.width}x{K.height}"
+        )
+    result = detect_landmarks(
+        image,
+        K,
+        cam.pixel_pitch,
+        cam.focal,
+        mount,
+        known_landmarks(scenario),
+        sigma_px=float(args.sigma_px),
+        estimator=args.estimator,
+        sheet_model=sheet_models(scenario, robot.name),
+    )
     record: dict[str, Any] = result.to_dict()
     on_robots = {r.landmark_id: r.name for r in scenario.robots if r.landmark_id is not None}
     for det in record["detections"]:
         if det["reason"] == "unknown_id" and det["id"] in on_robots:
             det["diagnostics"]["on_robot"] = on_robots[det["id"]]
-    record.update({
-        "image": str(args.image),
-        "image_size": [int(image.shape[1]), int(image.shape[0])],
-        "robot": robot.name,
-        "scenario": scenario.source,
-        "camera": {"width": K.width, "height": K.height, "fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy,
-                   "focal_m": float(cam.focal), "pixel_pitch_m": [float(v) for v in cam.pixel_pitch],
-                   "mount": {"x": mount.x, "y": mount.y, "z": mount.z, "yaw": mount.yaw, "pitch": mount.pitch}},
-        "estimator": args.estimator, "sigma_px": float(args.sigma_px),
-    })
+    record.update(
+        {
+            "image": str(args.image),
+            "image_size": [int(image.shape[1]), int(image.shape[0])],
+            "robot": robot.name,
+            "scenario": scenario.source,
+            "camera": {
+                "width": K.width,
+                "height": K.height,
+                "fx": K.fx,
+                "fy": K.fy,
+                "cx": K.cx,
+                "cy": K.cy,
+                "focal_m": float(cam.focal),
+                "pixel_pitch_m": [float(v) for v in cam.pixel_pitch],
+                "mount": {"x": mount.x, "y": mount.y, "z": mount.z, "yaw": mount.yaw, "pitch": mount.pitch},
+            },
+            "estimator": args.estimator,
+            "sigma_px": float(args.sigma_px),
+        }
+    )
     sys.stdout.write(json_bytes(record).decode("utf-8"))
     return 0 if result.ok else 1

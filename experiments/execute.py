@@ -55,9 +55,17 @@ from uncertainty.se2 import wrap_angle
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
-__all__ = ["LOOKAHEAD_M", "SUBSTEPS", "Execution", "Executor", "PlannedAction", "execute",
-           "planned_actions", "run_both",
-           "wilson_interval"]
+__all__ = [
+    "LOOKAHEAD_M",
+    "SUBSTEPS",
+    "Execution",
+    "Executor",
+    "PlannedAction",
+    "execute",
+    "planned_actions",
+    "run_both",
+    "wilson_interval",
+]
 
 SUBSTEPS = 20
 LOOKAHEAD_M = 1.0
@@ -130,8 +138,9 @@ class Execution:
             "inside95_fraction": frac,
             "inside95_interval": wilson_interval(int(inside.sum()), n),
             "mean_nees": float(np.mean([r["nees"] for r in arr])) if n else float("nan"),
-            "rms_error_xy_cm": 100.0 * float(np.sqrt(np.mean([r["err_xy_m"] ** 2 for r in arr]))) if n else
-            float("nan"),
+            "rms_error_xy_cm": 100.0 * float(np.sqrt(np.mean([r["err_xy_m"] ** 2 for r in arr])))
+            if n
+            else float("nan"),
             "failures": sorted({str(r["reason"]) for r in acts if not r["ok"]}),
         }
 
@@ -147,7 +156,7 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> list[float]:
     p = k / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return [0.0 if k == 0 else centre - half, 1.0 if k == n else centre + half]   # exact at the ends
+    return [0.0 if k == 0 else centre - half, 1.0 if k == n else centre + half]  # exact at the ends
 
 
 class Executor:
@@ -174,8 +183,16 @@ class Executor:
             return None
         self.testbed.place(self.spec.name, truth)
         pair = self.testbed.overhead_pair(self.testbed.fisheye(camera), self.spec.name, self.rng, roi=roi)
-        res = locate_robot(pair.on, pair.off, calib, self.spec.leds, prior=prior, roi=roi, config=cfg,
-                           systematics=overhead_systematics(self.testbed.scenario, camera, self.spec.name))
+        res = locate_robot(
+            pair.on,
+            pair.off,
+            calib,
+            self.spec.leds,
+            prior=prior,
+            roi=roi,
+            config=cfg,
+            systematics=overhead_systematics(self.testbed.scenario, camera, self.spec.name),
+        )
         self.last_reason = res.reason
         return PoseEstimate(res.pose, res.cov) if res.ok else None
 
@@ -200,8 +217,7 @@ class Executor:
         return out
 
 
-def _true_motion(pose: np.ndarray, ds_r: float, ds_l: float, od: OdometryModel, rng: np.random.Generator
-                 ) -> np.ndarray:
+def _true_motion(pose: np.ndarray, ds_r: float, ds_l: float, od: OdometryModel, rng: np.random.Generator) -> np.ndarray:
     """The true pose after commanded wheel travels, with wheel noise ``N(0, k |ds|)`` drawn per sub-step."""
     zero = np.zeros((3, 3))
     for _ in range(SUBSTEPS):
@@ -215,8 +231,9 @@ def _true_motion(pose: np.ndarray, ds_r: float, ds_l: float, od: OdometryModel, 
 class _Run:
     """State of one execution: truth, estimate, cost and the record."""
 
-    def __init__(self, problem: PlanningProblem, executor: Executor, motion_rng: np.random.Generator,
-                 strategy: str) -> None:
+    def __init__(
+        self, problem: PlanningProblem, executor: Executor, motion_rng: np.random.Generator, strategy: str
+    ) -> None:
         self.problem = problem
         self.executor = executor
         self.rng = motion_rng
@@ -265,11 +282,20 @@ class _Run:
         e[2] = float(wrap_angle(e[2]))
         exy = e[:2]
         m2 = float(exy @ np.linalg.solve(C[:2, :2], exy))
-        self.execution.rows.append({
-            "event": event, "sample": i, "s_m": float(self.problem.path.s[i]),
-            "area95_cm2": float(math.pi * _K95 * math.sqrt(max(np.linalg.det(C[:2, :2]), 0.0)) * 1e4),
-            "err_xy_m": float(np.hypot(*exy)), "err_theta_rad": float(e[2]), "inside95": m2 <= _K95,
-            "nees": float(e @ np.linalg.solve(C, e)), "cost_s": self.cost, **extra})
+        self.execution.rows.append(
+            {
+                "event": event,
+                "sample": i,
+                "s_m": float(self.problem.path.s[i]),
+                "area95_cm2": float(math.pi * _K95 * math.sqrt(max(np.linalg.det(C[:2, :2]), 0.0)) * 1e4),
+                "err_xy_m": float(np.hypot(*exy)),
+                "err_theta_rad": float(e[2]),
+                "inside95": m2 <= _K95,
+                "nees": float(e @ np.linalg.solve(C, e)),
+                "cost_s": self.cost,
+                **extra,
+            }
+        )
         self.execution.truth.append([float(v) for v in self.truth])
         self.execution.estimate.append([float(v) for v in self.est.mean])
         self.execution.cov.append(C.tolist())
@@ -284,16 +310,28 @@ class _Run:
         if ok:
             for f in fixes:
                 self.est = self.est.merge(f)
-            fix_area = [float(math.pi * _K95 * math.sqrt(max(np.linalg.det(f.cov[:2, :2]), 0.0)) * 1e4)
-                        for f in fixes]
+            fix_area = [float(math.pi * _K95 * math.sqrt(max(np.linalg.det(f.cov[:2, :2]), 0.0)) * 1e4) for f in fixes]
         self.turn_by(-dphi)
-        self.record("action", i, type=kind, aid=jsonable_aid(aid), ok=ok,
-                    reason=None if ok else self.executor.last_reason, fix_area95_cm2=fix_area)
+        self.record(
+            "action",
+            i,
+            type=kind,
+            aid=jsonable_aid(aid),
+            ok=ok,
+            reason=None if ok else self.executor.last_reason,
+            fix_area95_cm2=fix_area,
+        )
 
 
-def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.SeedSequence,
-            planned: Sequence[PlannedAction] | None = None, policy: SimplePolicy | None = None,
-            samples: int | None = None, strategy: str | None = None) -> Execution:
+def execute(
+    problem: PlanningProblem,
+    testbed: Testbed,
+    seed: int | np.random.SeedSequence,
+    planned: Sequence[PlannedAction] | None = None,
+    policy: SimplePolicy | None = None,
+    samples: int | None = None,
+    strategy: str | None = None,
+) -> Execution:
     """Drive the path in the testbed and act by the ``planned`` sequence or, online, by the simple
     ``policy`` (exactly one of them); ``samples`` limits the run to the first path samples."""
     if (planned is None) == (policy is None):
@@ -306,8 +344,12 @@ def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.Se
         if name != spec.name:
             testbed.place(name, PARK)
     executor = Executor(testbed, problem, np.random.default_rng(frame_seed))
-    run = _Run(problem, executor, np.random.default_rng(motion_seed),
-               strategy or ("planned" if planned is not None else "simple"))
+    run = _Run(
+        problem,
+        executor,
+        np.random.default_rng(motion_seed),
+        strategy or ("planned" if planned is not None else "simple"),
+    )
     by_sample: dict[int, list[PlannedAction]] = {}
     for a in planned or ():
         by_sample.setdefault(a.sample, []).append(a)
@@ -326,10 +368,9 @@ def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.Se
                 continue
             d = policy.decide(i, run.est.cov, float(run.poses[i, 2]))
             if d is not None:
-                if d.table is None:     # no camera can see the robot: the request times out
+                if d.table is None:  # no camera can see the robot: the request times out
                     run.cost += d.cost_s
-                    run.record("action", i, type=d.type, aid=None, ok=False, reason="no_camera",
-                               fix_area95_cm2=None)
+                    run.record("action", i, type=d.type, aid=None, ok=False, reason="no_camera", fix_area95_cm2=None)
                 else:
                     run.act(i, d.type, d.aid, d.heading, d.cost_s)
     finally:
@@ -338,8 +379,13 @@ def execute(problem: PlanningProblem, testbed: Testbed, seed: int | np.random.Se
     return run.execution
 
 
-def run_both(problem: PlanningProblem, result: PlanResult | SimpleResult | None, seed: int,
-             samples: int | None = None, testbed: Testbed | None = None) -> dict[str, Execution]:
+def run_both(
+    problem: PlanningProblem,
+    result: PlanResult | SimpleResult | None,
+    seed: int,
+    samples: int | None = None,
+    testbed: Testbed | None = None,
+) -> dict[str, Execution]:
     """Execute the planned sequence (``"planned"``, when ``result`` is a feasible :class:`PlanResult`) and the
     simple strategy (``"simple"``) in ``testbed`` (default: a new one of the problem's scenario), with
     independent seeds."""
@@ -349,7 +395,13 @@ def run_both(problem: PlanningProblem, result: PlanResult | SimpleResult | None,
     runs: dict[str, Execution] = {}
     with contextlib.nullcontext(testbed) if testbed is not None else Testbed(sc) as tb:
         if isinstance(result, PlanResult) and result.ok:
-            runs["planned"] = execute(problem, tb, plan_seed, planned=planned_actions(problem, result),
-                                      samples=samples, strategy=f"planned ({result.method})")
+            runs["planned"] = execute(
+                problem,
+                tb,
+                plan_seed,
+                planned=planned_actions(problem, result),
+                samples=samples,
+                strategy=f"planned ({result.method})",
+            )
         runs["simple"] = execute(problem, tb, simple_seed, policy=policy, samples=samples)
     return runs

@@ -104,7 +104,7 @@ DIST_BINS_M = (1.0, 2.0, 3.0, 4.0, 5.0)
 ANGLE_BINS_DEG = (0.0, 20.0, 40.0, 60.0)
 FLIP_DEG = 20.0
 MIN_VISIBLE = 0.97
-NEES_95_3DOF = 7.814727903251178       # chi2 quantile, 3 dof, 0.95
+NEES_95_3DOF = 7.814727903251178  # chi2 quantile, 3 dof, 0.95
 TIME_REPEATS = 3
 
 
@@ -135,11 +135,22 @@ def other_outlines(testbed: Testbed, robot: str) -> list[np.ndarray]:
     return [footprint(r.spec, r.pose) for name, r in testbed.world.robots.items() if name != robot]
 
 
-def sample_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Generator, *,
-                 dist_range: tuple[float, float] = DIST_RANGE_M, max_angle_deg: float = MAX_ANGLE_DEG,
-                 jitter_deg: float = JITTER_DEG, others: Sequence[np.ndarray] = (),
-                 landmarks: Sequence[int] | None = None, strata: int = 4, angle_strata: int = 1,
-                 tries_per_geometry: int = 24, max_tries: int = 200_000) -> list[PoseSample]:
+def sample_poses(
+    scenario: Scenario,
+    robot: Robot,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    dist_range: tuple[float, float] = DIST_RANGE_M,
+    max_angle_deg: float = MAX_ANGLE_DEG,
+    jitter_deg: float = JITTER_DEG,
+    others: Sequence[np.ndarray] = (),
+    landmarks: Sequence[int] | None = None,
+    strata: int = 4,
+    angle_strata: int = 1,
+    tries_per_geometry: int = 24,
+    max_tries: int = 200_000,
+) -> list[PoseSample]:
     """``n`` random poses in front of the scenario's landmarks (module docstring), each with a sensor seed.
 
     The camera distance is stratified: pose k is drawn uniformly in the ``k mod strata``-th of ``strata``
@@ -174,13 +185,16 @@ def sample_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Genera
             cam_xy = np.asarray(lm.position[:2]) + dist * np.array([np.cos(a), np.sin(a)])
             pose = camera_placed_pose(cam_xy, lm, mount, np.radians(jitter))
             if is_free(scenario, robot, pose, others=others) and line_of_sight(scenario, cam_xy, lm, others):
-                out.append(PoseSample(lm.id, tuple(float(v) for v in pose), dist, angle, jitter,
-                                      int(rng.integers(2 ** 63))))
+                out.append(
+                    PoseSample(lm.id, tuple(float(v) for v in pose), dist, angle, jitter, int(rng.integers(2**63)))
+                )
                 break
         if len(out) == n:
             return out
-    raise ValueError(f"found only {len(out)} of {n} free poses in front of landmarks of scenario "
-                     f"{scenario.name!r} after {max_tries} tries")
+    raise ValueError(
+        f"found only {len(out)} of {n} free poses in front of landmarks of scenario "
+        f"{scenario.name!r} after {max_tries} tries"
+    )
 
 
 # ==================================================================================== trials
@@ -258,14 +272,20 @@ class OnboardObservation:
     truth_px: np.ndarray
 
 
-def render_onboard(testbed: Testbed, robot: str, landmark_id: int, layout: LandmarkLayout = DEFAULT_LAYOUT
-                   ) -> OnboardObservation:
+def render_onboard(
+    testbed: Testbed, robot: str, landmark_id: int, layout: LandmarkLayout = DEFAULT_LAYOUT
+) -> OnboardObservation:
     """Render ``robot``'s on-board view in the current state with the ground truth of landmark ``landmark_id``,
     not yet sensed (``image`` None; :func:`observe_onboard` senses it)."""
     layers = testbed.onboard_clean(robot)
     in_view = [q.id for q in testbed.landmark_truth(robot, layers) if q.pixels > 0]
-    return OnboardObservation(None, layers, in_view, sheet_visible_fraction(testbed, robot, landmark_id, layers),
-                              inner_frame_corners_px(testbed, robot, landmark_id, layout))
+    return OnboardObservation(
+        None,
+        layers,
+        in_view,
+        sheet_visible_fraction(testbed, robot, landmark_id, layers),
+        inner_frame_corners_px(testbed, robot, landmark_id, layout),
+    )
 
 
 def sense_onboard(testbed: Testbed, layers: Any, rng: np.random.Generator) -> np.ndarray:
@@ -274,9 +294,14 @@ def sense_onboard(testbed: Testbed, layers: Any, rng: np.random.Generator) -> np
     return apply_sensor(CleanFrame(layers.reflectance, layers.emission), testbed.scenario.onboard_sensor, rng)
 
 
-def observe_onboard(testbed: Testbed, robot: str, landmark_id: int, rng: np.random.Generator,
-                    layout: LandmarkLayout = DEFAULT_LAYOUT, clean: OnboardObservation | None = None
-                    ) -> OnboardObservation:
+def observe_onboard(
+    testbed: Testbed,
+    robot: str,
+    landmark_id: int,
+    rng: np.random.Generator,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    clean: OnboardObservation | None = None,
+) -> OnboardObservation:
     """Render (unless ``clean``, a :func:`render_onboard` of the same landmark in the same state, is given) and
     sense ``robot``'s on-board frame in the current state (sensor noise and illumination from ``rng``) with the
     ground truth of landmark ``landmark_id``."""
@@ -284,10 +309,17 @@ def observe_onboard(testbed: Testbed, robot: str, landmark_id: int, rng: np.rand
     return replace(clean, image=sense_onboard(testbed, clean.layers, rng))
 
 
-def onboard_detector(scenario: Scenario, robot: str | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT,
-                     sigma_px: float = 1.0, *, estimator: str = "sheet", noise: EdgeNoise | None = None,
-                     response: EdgeResponse | None = None, shipped: bool = True
-                     ) -> Callable[[np.ndarray], LandmarkResult]:
+def onboard_detector(
+    scenario: Scenario,
+    robot: str | None = None,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    sigma_px: float = 1.0,
+    *,
+    estimator: str = "sheet",
+    noise: EdgeNoise | None = None,
+    response: EdgeResponse | None = None,
+    shipped: bool = True,
+) -> Callable[[np.ndarray], LandmarkResult]:
     """:func:`vision.landmark.detect.detect_landmarks` bound to ``robot``'s on-board camera (intrinsics, pixel
     pitch, focal length, mount) and the scenario's wall landmarks (poses and heights): ``detector(rgb) ->
     result``. ``estimator`` "sheet" (the default) or "paper"; the sheet estimator's error model takes the
@@ -296,24 +328,48 @@ def onboard_detector(scenario: Scenario, robot: str | None = None, layout: Landm
     residuals; without a response, the edges where they are seen) and the systematic standard deviations of
     the scenario's tolerances (:func:`sim.systematics.sheet_systematics`)."""
     cam = scenario.robot(robot).camera
-    return functools.partial(detect_landmarks, K=onboard_intrinsics(scenario, robot), pixel_pitch=cam.pixel_pitch,
-                             focal=cam.focal, mount=CameraMount.of(cam), landmark_poses=known_landmarks(scenario),
-                             layout=layout, sigma_px=sigma_px, estimator=estimator,
-                             sheet_model=sheet_models(scenario, robot, noise, response, shipped=shipped))
+    return functools.partial(
+        detect_landmarks,
+        K=onboard_intrinsics(scenario, robot),
+        pixel_pitch=cam.pixel_pitch,
+        focal=cam.focal,
+        mount=CameraMount.of(cam),
+        landmark_poses=known_landmarks(scenario),
+        layout=layout,
+        sigma_px=sigma_px,
+        estimator=estimator,
+        sheet_model=sheet_models(scenario, robot, noise, response, shipped=shipped),
+    )
 
 
-def predicted_fix(scenario: Scenario, robot: Robot, lm: Landmark, pose: np.ndarray,
-                  layout: LandmarkLayout = DEFAULT_LAYOUT, sigma_px: float = 1.0) -> Prediction:
+def predicted_fix(
+    scenario: Scenario,
+    robot: Robot,
+    lm: Landmark,
+    pose: np.ndarray,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    sigma_px: float = 1.0,
+) -> Prediction:
     """The paper's closed-form prediction (eq. 24-29, :func:`uncertainty.landmark.predict_covariance`) of the fix
     on ``lm`` at the robot pose ``pose`` [x, y, theta], with primary uncertainty ``sigma_px`` (1 px: the paper's)."""
     cam = robot.camera
-    return predict_covariance(np.asarray(pose, dtype=float)[None], lm.pose, layout.inner_frame_size[1] / 2.0,
-                              layout.inner_frame_size[0] / 2.0, CameraMount.of(cam), cam.focal, cam.pixel_pitch,
-                              cam.resolution, sigma_px, camera_height_offset=cam.position[2] - lm.position[2])
+    return predict_covariance(
+        np.asarray(pose, dtype=float)[None],
+        lm.pose,
+        layout.inner_frame_size[1] / 2.0,
+        layout.inner_frame_size[0] / 2.0,
+        CameraMount.of(cam),
+        cam.focal,
+        cam.pixel_pitch,
+        cam.resolution,
+        sigma_px,
+        camera_height_offset=cam.position[2] - lm.position[2],
+    )
 
 
-def target_result(res: Any, ms: float, target: int, truth_px: np.ndarray, in_view: list[int], pose: np.ndarray
-                  ) -> MethodResult:
+def target_result(
+    res: Any, ms: float, target: int, truth_px: np.ndarray, in_view: list[int], pose: np.ndarray
+) -> MethodResult:
     """What :func:`vision.landmark.detect.detect_landmarks`' result ``res`` says of landmark ``target`` at the
     true robot ``pose``: detected (a detection of ``target`` with a pose), id errors (ids read whose sheet is
     not in view), corners and their errors against ``truth_px``, pose errors, covariance and NEES."""
@@ -331,34 +387,73 @@ def target_result(res: Any, ms: float, target: int, truth_px: np.ndarray, in_vie
         nees = float(e @ np.linalg.solve(det.cov, e))
     except np.linalg.LinAlgError:
         nees = None
-    return MethodResult(True, None, ids, id_errors, corners.tolist(),
-                        np.linalg.norm(corners - truth_px, axis=1).tolist(), tuple(float(v) for v in det.pose),
-                        err_xy, err_th, ms, np.asarray(det.cov).tolist(), det.area95_cm2, nees,
-                        cov_frame=None if det.cov_frame is None else np.asarray(det.cov_frame).tolist(),
-                        cov_sys=None if det.cov_sys is None else np.asarray(det.cov_sys).tolist())
+    return MethodResult(
+        True,
+        None,
+        ids,
+        id_errors,
+        corners.tolist(),
+        np.linalg.norm(corners - truth_px, axis=1).tolist(),
+        tuple(float(v) for v in det.pose),
+        err_xy,
+        err_th,
+        ms,
+        np.asarray(det.cov).tolist(),
+        det.area95_cm2,
+        nees,
+        cov_frame=None if det.cov_frame is None else np.asarray(det.cov_frame).tolist(),
+        cov_sys=None if det.cov_sys is None else np.asarray(det.cov_sys).tolist(),
+    )
 
 
-def _aruco(detected: tuple, ms: float, marker_id: int, truth_px: np.ndarray, pose: np.ndarray, K: PinholeIntrinsics,
-           lm: Landmark, mount: CameraMount, side: float) -> MethodResult:
+def _aruco(
+    detected: tuple,
+    ms: float,
+    marker_id: int,
+    truth_px: np.ndarray,
+    pose: np.ndarray,
+    K: PinholeIntrinsics,
+    lm: Landmark,
+    mount: CameraMount,
+    side: float,
+) -> MethodResult:
     corners, ids, _ = detected
     found = [] if ids is None else [int(i) for i in np.asarray(ids).ravel()]
     id_errors = sum(1 for i in found if i != marker_id)
     if marker_id not in found:
-        return MethodResult(False, "wrong_id" if found else "not_found", found, id_errors, None, None, None, None,
-                            None, ms)
+        return MethodResult(
+            False, "wrong_id" if found else "not_found", found, id_errors, None, None, None, None, None, ms
+        )
     c = np.asarray(corners[found.index(marker_id)], dtype=float).reshape(4, 2)
     t0 = time.perf_counter()
     est = aruco_robot_pose(c, K, lm, mount, side)
     pnp_ms = 1e3 * (time.perf_counter() - t0)
     err_xy, err_th = _pose_errors(est, pose)
-    return MethodResult(True, None if est is not None else "pnp_failed", found, id_errors, c.tolist(),
-                        np.linalg.norm(c - truth_px, axis=1).tolist(),
-                        None if est is None else tuple(float(v) for v in est), err_xy, err_th, ms, pnp_ms=pnp_ms)
+    return MethodResult(
+        True,
+        None if est is not None else "pnp_failed",
+        found,
+        id_errors,
+        c.tolist(),
+        np.linalg.norm(c - truth_px, axis=1).tolist(),
+        None if est is None else tuple(float(v) for v in est),
+        err_xy,
+        err_th,
+        ms,
+        pnp_ms=pnp_ms,
+    )
 
 
-def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | None = None, *, aruco: bool = True,
-               layout: LandmarkLayout = DEFAULT_LAYOUT, time_repeats: int = TIME_REPEATS,
-               desc: str = "landmark accuracy") -> list[LandmarkTrial]:
+def run_trials(
+    testbed: Testbed,
+    samples: Sequence[PoseSample],
+    robot: str | None = None,
+    *,
+    aruco: bool = True,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    time_repeats: int = TIME_REPEATS,
+    desc: str = "landmark accuracy",
+) -> list[LandmarkTrial]:
     """Render and evaluate every sample (module docstring); the robot's pose is restored afterwards.
 
     Both frames of a pose are rendered first; then the two detectors run alternately ``time_repeats``
@@ -421,16 +516,34 @@ def run_trials(testbed: Testbed, samples: Sequence[PoseSample], robot: str | Non
                 paper = target_result(res_paper, 1e3 * (time.perf_counter() - t0), lm.id, truth_px, in_view, pose)
                 valid = bool(pred.valid[0])
                 trial = LandmarkTrial(
-                    i, lm.id, s.pose, s.distance_m, s.angle_deg, s.jitter_deg, s.seed, visible, in_view, valid,
-                    int(pred.reason[0]), float(pred.area95_cm2[0]) if valid else None,
-                    float(np.degrees(pred.sigma_theta[0])) if valid else None, valid and visible >= MIN_VISIBLE,
-                    ours, paper=paper, render_ms=render_ms, extra=extra)
+                    i,
+                    lm.id,
+                    s.pose,
+                    s.distance_m,
+                    s.angle_deg,
+                    s.jitter_deg,
+                    s.seed,
+                    visible,
+                    in_view,
+                    valid,
+                    int(pred.reason[0]),
+                    float(pred.area95_cm2[0]) if valid else None,
+                    float(np.degrees(pred.sigma_theta[0])) if valid else None,
+                    valid and visible >= MIN_VISIBLE,
+                    ours,
+                    paper=paper,
+                    render_ms=render_ms,
+                    extra=extra,
+                )
                 if aruco:
                     trial.marker_id = stand_in.marker_id(lm.id)
                     for key in detectors:
                         det, ts = runs[key]
-                        setattr(trial, key, _aruco(det, float(np.min(ts)), trial.marker_id, a_truth, pose, K, lm,
-                                                   mount, side))
+                        setattr(
+                            trial,
+                            key,
+                            _aruco(det, float(np.min(ts)), trial.marker_id, a_truth, pose, K, lm, mount, side),
+                        )
                 trials.append(trial)
         finally:
             testbed.place(spec.name, home)
@@ -466,34 +579,71 @@ def _stats(trials: Sequence[LandmarkTrial], method: str) -> dict[str, Any]:
         if not r.detected:
             reasons[r.reason or "?"] = reasons.get(r.reason or "?", 0) + 1
     return {
-        "poses": len(results), "eligible": len(eligible),
+        "poses": len(results),
+        "eligible": len(eligible),
         "detection_rate_pct": round(100.0 * sum(r.detected for _, r in eligible) / len(eligible), 2)
-        if eligible else float("nan"),
+        if eligible
+        else float("nan"),
         "id_errors": sum(r.id_errors for _, r in results),
-        "corner_median_px": _pct(corners, 50), "corner_p95_px": _pct(corners, 95),
-        "pos_median_cm": _pct(exy, 50, 100.0), "pos_p95_cm": _pct(exy, 95, 100.0),
-        "head_median_deg": _pct(np.degrees(eth), 50), "head_p95_deg": _pct(np.degrees(eth), 95),
-        "pos_rms_cm": _rms(exy, 100.0), "head_rms_deg": _rms(np.degrees(eth)),
+        "corner_median_px": _pct(corners, 50),
+        "corner_p95_px": _pct(corners, 95),
+        "pos_median_cm": _pct(exy, 50, 100.0),
+        "pos_p95_cm": _pct(exy, 95, 100.0),
+        "head_median_deg": _pct(np.degrees(eth), 50),
+        "head_p95_deg": _pct(np.degrees(eth), 95),
+        "pos_rms_cm": _rms(exy, 100.0),
+        "head_rms_deg": _rms(np.degrees(eth)),
         "flips": flips,
         "time_median_ms": _pct([r.time_ms for _, r in results], 50),
         "pnp_median_ms": _pct([r.pnp_ms for _, r in found if r.pnp_ms is not None], 50),
         "nees_in_95_pct": round(100.0 * float(np.mean([r.nees <= NEES_95_3DOF for _, r in found])), 1)
-        if found and all(r.nees is not None for _, r in found) else float("nan"),
-        "pred_area95_median_cm2": _pct([t.predicted_area95_cm2 for t, _ in results
-                                        if t.predicted_area95_cm2 is not None], 50),
-        "pred_sigma_theta_median_deg": _pct([t.predicted_sigma_theta_deg for t, _ in results
-                                             if t.predicted_sigma_theta_deg is not None], 50),
+        if found and all(r.nees is not None for _, r in found)
+        else float("nan"),
+        "pred_area95_median_cm2": _pct(
+            [t.predicted_area95_cm2 for t, _ in results if t.predicted_area95_cm2 is not None], 50
+        ),
+        "pred_sigma_theta_median_deg": _pct(
+            [t.predicted_sigma_theta_deg for t, _ in results if t.predicted_sigma_theta_deg is not None], 50
+        ),
         "failures": ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items())) or "-",
     }
 
 
-EVAL_COLUMNS = ["bin", "poses", "eligible", "detection rate (%)", "id errors", "corner err median (px)",
-                "corner err p95 (px)", "position err median (cm)", "position err p95 (cm)", "heading err median (deg)",
-                "heading err p95 (deg)", f"heading err > {FLIP_DEG:g} deg", "NEES <= chi2_3(0.95) (%)",
-                "predicted area95 median (cm2)", "predicted sigma_theta median (deg)", "eligible failures"]
-_EVAL_KEYS = ["poses", "eligible", "detection_rate_pct", "id_errors", "corner_median_px", "corner_p95_px",
-              "pos_median_cm", "pos_p95_cm", "head_median_deg", "head_p95_deg", "flips", "nees_in_95_pct",
-              "pred_area95_median_cm2", "pred_sigma_theta_median_deg", "failures"]
+EVAL_COLUMNS = [
+    "bin",
+    "poses",
+    "eligible",
+    "detection rate (%)",
+    "id errors",
+    "corner err median (px)",
+    "corner err p95 (px)",
+    "position err median (cm)",
+    "position err p95 (cm)",
+    "heading err median (deg)",
+    "heading err p95 (deg)",
+    f"heading err > {FLIP_DEG:g} deg",
+    "NEES <= chi2_3(0.95) (%)",
+    "predicted area95 median (cm2)",
+    "predicted sigma_theta median (deg)",
+    "eligible failures",
+]
+_EVAL_KEYS = [
+    "poses",
+    "eligible",
+    "detection_rate_pct",
+    "id_errors",
+    "corner_median_px",
+    "corner_p95_px",
+    "pos_median_cm",
+    "pos_p95_cm",
+    "head_median_deg",
+    "head_p95_deg",
+    "flips",
+    "nees_in_95_pct",
+    "pred_area95_median_cm2",
+    "pred_sigma_theta_median_deg",
+    "failures",
+]
 
 
 def _groups(trials: Sequence[LandmarkTrial], by: str) -> list[tuple[str, list[LandmarkTrial]]]:
@@ -520,15 +670,30 @@ def eval_rows(trials: Sequence[LandmarkTrial], by: str = "distance") -> list[lis
     return rows
 
 
-COMPARISON_COLUMNS = ["method", "distance", "poses", "detection rate (%)", "id errors", "corner err median (px)",
-                      "corner err p95 (px)", "position err median (cm)", "position err p95 (cm)",
-                      "position err RMS (cm)", "heading err median (deg)", "heading err p95 (deg)",
-                      "heading err RMS (deg)", f"flips / outliers (> {FLIP_DEG:g} deg)", "time per frame median (ms)",
-                      "covariance"]
-METHODS = (("ours", "ours: sheet estimator (all edges of the sheet)", "yes (two-level)"),
-           ("paper", "ours: the paper's estimator (eq. 9-13)", "yes (eq. 24-29)"),
-           ("aruco", f"ArUco {ARUCO_DICT_NAME} (detectMarkers + IPPE_SQUARE)", "none"),
-           ("aruco_w1", f"ArUco, SUBPIX window {ARUCO_WIDE_WINDOW:g} module", "none"))
+COMPARISON_COLUMNS = [
+    "method",
+    "distance",
+    "poses",
+    "detection rate (%)",
+    "id errors",
+    "corner err median (px)",
+    "corner err p95 (px)",
+    "position err median (cm)",
+    "position err p95 (cm)",
+    "position err RMS (cm)",
+    "heading err median (deg)",
+    "heading err p95 (deg)",
+    "heading err RMS (deg)",
+    f"flips / outliers (> {FLIP_DEG:g} deg)",
+    "time per frame median (ms)",
+    "covariance",
+]
+METHODS = (
+    ("ours", "ours: sheet estimator (all edges of the sheet)", "yes (two-level)"),
+    ("paper", "ours: the paper's estimator (eq. 9-13)", "yes (eq. 24-29)"),
+    ("aruco", f"ArUco {ARUCO_DICT_NAME} (detectMarkers + IPPE_SQUARE)", "none"),
+    ("aruco_w1", f"ArUco, SUBPIX window {ARUCO_WIDE_WINDOW:g} module", "none"),
+)
 """(key on :class:`LandmarkTrial`, label, what covariance the method reports) of the compared methods."""
 GOAL_BAND_M = (1.2, 3.0)
 """Camera distances of the accuracy goal: position RMS <= :data:`GOAL_POSITION_RMS_CM`, heading RMS <=
@@ -549,9 +714,26 @@ def comparison_rows(trials: Sequence[LandmarkTrial]) -> list[list]:
             time_ms = s["time_median_ms"]
             if method.startswith("aruco") and np.isfinite(s["pnp_median_ms"]):
                 time_ms = f"{time_ms:.3g} (+ solvePnP {s['pnp_median_ms']:.2g})"
-            rows.append([label, dist, s["poses"], s["detection_rate_pct"], s["id_errors"], s["corner_median_px"],
-                         s["corner_p95_px"], s["pos_median_cm"], s["pos_p95_cm"], s["pos_rms_cm"],
-                         s["head_median_deg"], s["head_p95_deg"], s["head_rms_deg"], s["flips"], time_ms, cov])
+            rows.append(
+                [
+                    label,
+                    dist,
+                    s["poses"],
+                    s["detection_rate_pct"],
+                    s["id_errors"],
+                    s["corner_median_px"],
+                    s["corner_p95_px"],
+                    s["pos_median_cm"],
+                    s["pos_p95_cm"],
+                    s["pos_rms_cm"],
+                    s["head_median_deg"],
+                    s["head_p95_deg"],
+                    s["head_rms_deg"],
+                    s["flips"],
+                    time_ms,
+                    cov,
+                ]
+            )
     return rows
 
 
@@ -561,18 +743,28 @@ def _band_medians(trials: Sequence[LandmarkTrial]) -> list[dict[str, Any]]:
     out = []
     for label, group in _groups(trials, "distance")[:-1]:
         med = {m: _stats(group, m)["pos_median_cm"] for m, _, _ in METHODS}
-        below = (bool(med["ours"] < med["aruco"]) if np.isfinite(med["ours"]) and np.isfinite(med["aruco"])
-                 else None)
-        out.append({"band": label, "poses": len(group), **{f"{m}_pos_median_cm": v for m, v in med.items()},
-                    "ours_below_aruco": below})
+        below = bool(med["ours"] < med["aruco"]) if np.isfinite(med["ours"]) and np.isfinite(med["aruco"]) else None
+        out.append(
+            {
+                "band": label,
+                "poses": len(group),
+                **{f"{m}_pos_median_cm": v for m, v in med.items()},
+                "ours_below_aruco": below,
+            }
+        )
     return out
 
 
 def _goal_band(trials: Sequence[LandmarkTrial], method: str) -> dict[str, Any]:
     lo, hi = GOAL_BAND_M
     s = _stats([t for t in trials if lo <= t.distance_m < hi], method)
-    return {"band_m": list(GOAL_BAND_M), "poses": s["poses"], "position_rms_cm": s["pos_rms_cm"],
-            "heading_rms_deg": s["head_rms_deg"], "flips": s["flips"]}
+    return {
+        "band_m": list(GOAL_BAND_M),
+        "poses": s["poses"],
+        "position_rms_cm": s["pos_rms_cm"],
+        "heading_rms_deg": s["head_rms_deg"],
+        "flips": s["flips"],
+    }
 
 
 def summary(trials: Sequence[LandmarkTrial]) -> dict[str, Any]:
@@ -591,13 +783,15 @@ def summary(trials: Sequence[LandmarkTrial]) -> dict[str, Any]:
     }
     if aruco["poses"]:
         verdicts = [b["ours_below_aruco"] for b in out["bands"] if b["ours_below_aruco"] is not None]
-        goals.update({
-            "ours_median_below_aruco_every_band": bool(verdicts) and all(verdicts),
-            "corner_err_median_ours_le_aruco": bool(ours["corner_median_px"] <= aruco["corner_median_px"]),
-            "corner_err_p95_ours_le_aruco": bool(ours["corner_p95_px"] <= aruco["corner_p95_px"]),
-            "corner_err_median_ours_le_aruco_w1": bool(ours["corner_median_px"] <= wide["corner_median_px"]),
-            "time_ours_le_2x_aruco_detect": bool(ours["time_median_ms"] <= 2.0 * aruco["time_median_ms"]),
-            "ours_over_aruco_time": round(ours["time_median_ms"] / aruco["time_median_ms"], 3),
-        })
+        goals.update(
+            {
+                "ours_median_below_aruco_every_band": bool(verdicts) and all(verdicts),
+                "corner_err_median_ours_le_aruco": bool(ours["corner_median_px"] <= aruco["corner_median_px"]),
+                "corner_err_p95_ours_le_aruco": bool(ours["corner_p95_px"] <= aruco["corner_p95_px"]),
+                "corner_err_median_ours_le_aruco_w1": bool(ours["corner_median_px"] <= wide["corner_median_px"]),
+                "time_ours_le_2x_aruco_detect": bool(ours["time_median_ms"] <= 2.0 * aruco["time_median_ms"]),
+                "ours_over_aruco_time": round(ours["time_median_ms"] / aruco["time_median_ms"], 3),
+            }
+        )
     out["goals"] = goals
     return out

@@ -32,27 +32,41 @@ MAX_PX_PER_MM = 20.0
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``landmarks print`` and ``landmarks image`` on an argparse ``subparsers`` object."""
     landmarks = subparsers.add_parser(
-        "landmarks", help="print-ready PDF pages and images of the coded A4 landmarks",
+        "landmarks",
+        help="print-ready PDF pages and images of the coded A4 landmarks",
         description="Generate the coded A4 landmarks of the on-board vision system (paper section 2.2): black "
-                    "frame, green filling, 3 x 6 code cells carrying one of 256 ids.")
+        "frame, green filling, 3 x 6 code cells carrying one of 256 ids.",
+    )
     actions = landmarks.add_subparsers(dest="landmarks_command", required=True, metavar="ACTION")
 
     pr = actions.add_parser(
-        "print", help="write print-ready A4 pages (PDF), one landmark per page, at true scale",
+        "print",
+        help="write print-ready A4 pages (PDF), one landmark per page, at true scale",
         description="Write one vector A4 page per landmark at true scale (print at 100 %, 'actual size'); the "
-                    "id is printed small below the frame.")
-    pr.add_argument("--ids", required=True, metavar="SPEC",
-                    help="landmark ids: ids and inclusive ranges, comma-separated, e.g. 0-9 or 0-9,12,200-203 "
-                         "(each in 0..255)")
+        "id is printed small below the frame.",
+    )
+    pr.add_argument(
+        "--ids",
+        required=True,
+        metavar="SPEC",
+        help="landmark ids: ids and inclusive ranges, comma-separated, e.g. 0-9 or 0-9,12,200-203 (each in 0..255)",
+    )
     pr.add_argument("--out", required=True, metavar="F.pdf", help="output PDF (parent folders are created)")
     pr.set_defaults(func=print_command)
 
     im = actions.add_parser(
-        "image", help="write one landmark sheet as a PNG image",
-        description="Render one landmark sheet (the whole A4 sheet, quiet zone included) as an sRGB PNG.")
+        "image",
+        help="write one landmark sheet as a PNG image",
+        description="Render one landmark sheet (the whole A4 sheet, quiet zone included) as an sRGB PNG.",
+    )
     im.add_argument("--id", required=True, type=int, metavar="N", help="landmark id, 0..255")
-    im.add_argument("--px-per-mm", type=float, default=4.0, metavar="R",
-                    help=f"resolution in pixels per millimetre of paper (default: 4; at most {MAX_PX_PER_MM:g})")
+    im.add_argument(
+        "--px-per-mm",
+        type=float,
+        default=4.0,
+        metavar="R",
+        help=f"resolution in pixels per millimetre of paper (default: 4; at most {MAX_PX_PER_MM:g})",
+    )
     im.add_argument("--no-label", action="store_true", help="leave out the small id label below the frame")
     im.add_argument("--out", required=True, metavar="F.png", help="output PNG (parent folders are created)")
     im.set_defaults(func=image_command)
@@ -73,7 +87,7 @@ def print_command(args: argparse.Namespace) -> int:
     """Handler of ``landmarks print``: writes the PDF atomically; returns 0."""
     from vision.landmark.generator import landmark_pdf, parse_ids
 
-    ids = parse_ids(args.ids)                      # ValueError naming the bad item
+    ids = parse_ids(args.ids)  # ValueError naming the bad item
     out = _out_path(args.out, ".pdf")
     with staged_file(out) as tmp:
         pages = landmark_pdf(ids, tmp)

@@ -47,41 +47,84 @@ EXPERIMENTS = ("fig9", "fig10", "load", "faults", "netns")
 SUMMARY_KEYS = {
     "fig9": None,
     "fig10": ("awarded", "ok", "reason", "latency_s"),
-    "load": ("robots", "duration_s", "negotiations", "completed", "contracts_awarded", "lost_contracts",
-             "latency_p50_ms", "latency_p99_ms", "t_loc_mean_s", "took_mean_s", "t_loc_vs_took_corr"),
-    "faults": ("negotiations", "completed_correctly", "completion_rate", "results", "fallbacks", "reruns",
-               "latency_p50_ms", "latency_p99_ms", "invariants"),
-    "netns": ("negotiations", "completed_correctly", "results", "fallbacks", "reruns", "multiple_awards",
-              "results_not_from_the_awarded_agent", "latency_p50_ms", "latency_p99_ms", "netem"),
+    "load": (
+        "robots",
+        "duration_s",
+        "negotiations",
+        "completed",
+        "contracts_awarded",
+        "lost_contracts",
+        "latency_p50_ms",
+        "latency_p99_ms",
+        "t_loc_mean_s",
+        "took_mean_s",
+        "t_loc_vs_took_corr",
+    ),
+    "faults": (
+        "negotiations",
+        "completed_correctly",
+        "completion_rate",
+        "results",
+        "fallbacks",
+        "reruns",
+        "latency_p50_ms",
+        "latency_p99_ms",
+        "invariants",
+    ),
+    "netns": (
+        "negotiations",
+        "completed_correctly",
+        "results",
+        "fallbacks",
+        "reruns",
+        "multiple_awards",
+        "results_not_from_the_awarded_agent",
+        "latency_p50_ms",
+        "latency_p99_ms",
+        "netem",
+    ),
 }
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the leaf parser ``negotiate`` (``func`` = :func:`run`)."""
     parser = subparsers.add_parser(
-        "negotiate", help="run an agents experiment (Fig. 9, Fig. 10, load, faults)",
+        "negotiate",
+        help="run an agents experiment (Fig. 9, Fig. 10, load, faults)",
         description="Operator, perception and robot agents over UDP on loopback with Contract Net negotiation; "
-                    "writes <experiment>.json under --out.")
+        "writes <experiment>.json under --out.",
+    )
     parser.add_argument("--experiment", choices=EXPERIMENTS, required=True, help="which experiment")
     parser.add_argument("--out", metavar="DIR", required=True, help="output folder")
     parser.add_argument("--scenario", metavar="F", default=None, help="scenario TOML (default: the embedded lab)")
     parser.add_argument("--seed", type=int, default=None, help="random seed (default: the experiment's)")
     parser.add_argument("--duration", type=float, default=60.0, help="load: seconds (default 60)")
-    parser.add_argument("--robots", type=int, default=None, help="load: robots (default 8); faults: concurrent "
-                                                                  "robots (default 20)")
-    parser.add_argument("--negotiations", type=int, default=None,
-                        help="faults: negotiations (default 1000); netns: (default 200)")
-    parser.add_argument("--loss", type=float, default=0.2,
-                        help="faults, netns: datagram loss probability (default 0.2)")
+    parser.add_argument(
+        "--robots", type=int, default=None, help="load: robots (default 8); faults: concurrent robots (default 20)"
+    )
+    parser.add_argument(
+        "--negotiations", type=int, default=None, help="faults: negotiations (default 1000); netns: (default 200)"
+    )
+    parser.add_argument(
+        "--loss", type=float, default=0.2, help="faults, netns: datagram loss probability (default 0.2)"
+    )
     parser.add_argument("--delay-ms", type=float, default=50.0, help="netns: netem delay, ms (default 50)")
     parser.add_argument("--jitter-ms", type=float, default=20.0, help="netns: netem delay jitter, ms (default 20)")
-    parser.add_argument("--duplicate", type=float, default=0.05,
-                        help="netns: netem duplication probability (default 0.05)")
-    parser.add_argument("--reorder", type=float, default=0.25,
-                        help="netns: probability a datagram skips the delay and overtakes (default 0.25)")
-    parser.add_argument("--virtual-clock", action="store_true",
-                        help="run the agents on a virtual clock: computation takes no protocol time, so the outcome "
-                             "does not depend on the machine's load (times in the output are virtual)")
+    parser.add_argument(
+        "--duplicate", type=float, default=0.05, help="netns: netem duplication probability (default 0.05)"
+    )
+    parser.add_argument(
+        "--reorder",
+        type=float,
+        default=0.25,
+        help="netns: probability a datagram skips the delay and overtakes (default 0.25)",
+    )
+    parser.add_argument(
+        "--virtual-clock",
+        action="store_true",
+        help="run the agents on a virtual clock: computation takes no protocol time, so the outcome "
+        "does not depend on the machine's load (times in the output are virtual)",
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -109,19 +152,35 @@ def experiment(args: argparse.Namespace) -> dict[str, Any]:
     if args.experiment == "load":
         if not args.duration > 0 or (args.robots is not None and args.robots < 1):
             raise ValueError("--duration must be > 0 and --robots >= 1")
-        return drive(run_load(scenario, robots=args.robots or 8, duration_s=args.duration,
-                                    seed=11 if args.seed is None else args.seed))
+        return drive(
+            run_load(
+                scenario, robots=args.robots or 8, duration_s=args.duration, seed=11 if args.seed is None else args.seed
+            )
+        )
     if args.experiment == "netns":
-        netem = Netem(loss=args.loss, delay_ms=args.delay_ms, jitter_ms=args.jitter_ms, duplicate=args.duplicate,
-                      reorder=args.reorder)
-        return run_netns(scenario, scenario_path(args.scenario), args.negotiations or 200, netem,
-                         seed=7 if args.seed is None else args.seed)
+        netem = Netem(
+            loss=args.loss,
+            delay_ms=args.delay_ms,
+            jitter_ms=args.jitter_ms,
+            duplicate=args.duplicate,
+            reorder=args.reorder,
+        )
+        return run_netns(
+            scenario,
+            scenario_path(args.scenario),
+            args.negotiations or 200,
+            netem,
+            seed=7 if args.seed is None else args.seed,
+        )
     negotiations = 1000 if args.negotiations is None else args.negotiations
     if not 0.0 <= args.loss < 1.0 or negotiations < 1:
         raise ValueError("--loss must be in [0, 1) and --negotiations >= 1")
     robots = args.robots or 20
-    run_cfg = FaultRun(negotiations=negotiations, robots=min(robots, negotiations),
-                       faults=FaultConfig(loss=args.loss, seed=7 if args.seed is None else args.seed))
+    run_cfg = FaultRun(
+        negotiations=negotiations,
+        robots=min(robots, negotiations),
+        faults=FaultConfig(loss=args.loss, seed=7 if args.seed is None else args.seed),
+    )
     return drive(run_faults(scenario, run=run_cfg))
 
 
@@ -136,8 +195,10 @@ def run(args: argparse.Namespace) -> int:
     write_files_atomically([(path, json_bytes(result))])
     keys = SUMMARY_KEYS[args.experiment]
     if keys is None:
-        summary = {k: {f: result[k][f] for f in ("requests", "failed", "declined", "peak_area95_cm2")}
-                   for k in ("negotiation", "first_available")}
+        summary = {
+            k: {f: result[k][f] for f in ("requests", "failed", "declined", "peak_area95_cm2")}
+            for k in ("negotiation", "first_available")
+        }
     else:
         summary = {k: result[k] for k in keys}
     print(json.dumps(summary))

@@ -71,8 +71,9 @@ class Netem:
             if not 0.0 <= v < 1.0:
                 raise ValueError(f"netem {name} must be a probability in [0, 1), got {v!r}")
         if not (0.0 <= self.jitter_ms <= self.delay_ms <= 10_000.0):
-            raise ValueError(f"netem needs 0 <= jitter <= delay <= 10000 ms, got {self.jitter_ms!r} and "
-                             f"{self.delay_ms!r}")
+            raise ValueError(
+                f"netem needs 0 <= jitter <= delay <= 10000 ms, got {self.jitter_ms!r} and {self.delay_ms!r}"
+            )
         if self.reorder > 0 and self.delay_ms <= 0:
             raise ValueError("netem reordering needs a delay (--delay-ms > 0)")
 
@@ -184,8 +185,22 @@ class Namespaces:
 
     def netem(self, agent: str, netem: Netem) -> None:
         """Apply ``netem`` to what ``agent`` sends."""
-        _must(["ip", "netns", "exec", self.names[agent], "tc", "qdisc", "add", "dev", "eth0", "root", "netem",
-               *netem.tc_args()])
+        _must(
+            [
+                "ip",
+                "netns",
+                "exec",
+                self.names[agent],
+                "tc",
+                "qdisc",
+                "add",
+                "dev",
+                "eth0",
+                "root",
+                "netem",
+                *netem.tc_args(),
+            ]
+        )
 
     def command(self, agent: str, argv: Sequence[str]) -> list[str]:
         """``argv`` run inside ``agent``'s namespace."""
@@ -199,10 +214,13 @@ class _Agent:
         self.name = name
         self.events: list[dict[str, Any]] = []
         self.stderr: list[str] = []
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     start_new_session=True)
-        self._threads = [threading.Thread(target=self._read, args=(self.proc.stdout, True), daemon=True),
-                         threading.Thread(target=self._read, args=(self.proc.stderr, False), daemon=True)]
+        self.proc = subprocess.Popen(
+            argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        )
+        self._threads = [
+            threading.Thread(target=self._read, args=(self.proc.stdout, True), daemon=True),
+            threading.Thread(target=self._read, args=(self.proc.stderr, False), daemon=True),
+        ]
         for t in self._threads:
             t.start()
 
@@ -223,8 +241,9 @@ class _Agent:
             if self.proc.poll() is not None:
                 break
             time.sleep(0.05)
-        raise NetnsError(f"agent {self.name} printed no {kind!r} event (exit {self.proc.poll()}): "
-                           + " | ".join(self.stderr[-5:]))
+        raise NetnsError(
+            f"agent {self.name} printed no {kind!r} event (exit {self.proc.poll()}): " + " | ".join(self.stderr[-5:])
+        )
 
     def stop(self, timeout: float = 30.0) -> None:
         if self.proc.poll() is None:
@@ -248,8 +267,15 @@ def _agents() -> Iterator[list[_Agent]]:
             a.stop()
 
 
-def run_netns(scenario: Scenario, scenario_file: str | None, negotiations: int, netem: Netem, *, seed: int = 7,
-              bid_window_s: float = 0.3) -> dict[str, Any]:
+def run_netns(
+    scenario: Scenario,
+    scenario_file: str | None,
+    negotiations: int,
+    netem: Netem,
+    *,
+    seed: int = 7,
+    bid_window_s: float = 0.3,
+) -> dict[str, Any]:
     """Run ``negotiations`` positioning negotiations (split over two robots) between agent processes in network
     namespaces with ``netem`` on every interface (module docstring), and return what they printed, checked."""
     why = unavailable()
@@ -257,11 +283,12 @@ def run_netns(scenario: Scenario, scenario_file: str | None, negotiations: int, 
         raise NetnsError(f"the netns experiment cannot run here: {why}")
     why = _netem_missing() if netem.active else None
     if why is not None:
-        raise NetnsError(f"the netns experiment cannot run here: {why}; --loss 0 --delay-ms 0 --jitter-ms 0 "
-                         "--duplicate 0 --reorder 0 runs it without faults")
+        raise NetnsError(
+            f"the netns experiment cannot run here: {why}; --loss 0 --delay-ms 0 --jitter-ms 0 "
+            "--duplicate 0 --reorder 0 runs it without faults"
+        )
     if len(scenario.cameras) < 2 or len(scenario.robots) < 2:
-        raise ValueError(f"scenario {scenario.name!r}: the netns experiment needs two overhead cameras and two "
-                         "robots")
+        raise ValueError(f"scenario {scenario.name!r}: the netns experiment needs two overhead cameras and two robots")
     if negotiations < 2:
         raise ValueError("--negotiations must be >= 2 (one per robot at least)")
     cams = [c.name for c in scenario.cameras[:2]]
@@ -276,14 +303,38 @@ def run_netns(scenario: Scenario, scenario_file: str | None, negotiations: int, 
         common = ["--state-dir", state]
         scen = [] if scenario_file is None else ["--scenario", scenario_file]
         oa_addr = f"{ns.address['oa']}:{OA_PORT}"
-        agents.append(_Agent("oa", ns.command("oa", [*base, "oa", "--bind", ns.address["oa"], "--port", str(OA_PORT),
-                                                     "--ttl", "5", *common])))
+        agents.append(
+            _Agent(
+                "oa",
+                ns.command(
+                    "oa", [*base, "oa", "--bind", ns.address["oa"], "--port", str(OA_PORT), "--ttl", "5", *common]
+                ),
+            )
+        )
         agents[-1].wait_event("started", START_TIMEOUT_S)
         member = ["--oa", oa_addr, "--bid-window", f"{bid_window_s:g}", *scen, *common]
         for i, cam in enumerate(cams):
             a = f"pa{i + 1}"
-            agents.append(_Agent(a, ns.command(a, [*base, "pa", "--bind", "0.0.0.0", "--camera", cam, "--model-only",
-                                                    "--seed", str(seed + i), *member])))
+            agents.append(
+                _Agent(
+                    a,
+                    ns.command(
+                        a,
+                        [
+                            *base,
+                            "pa",
+                            "--bind",
+                            "0.0.0.0",
+                            "--camera",
+                            cam,
+                            "--model-only",
+                            "--seed",
+                            str(seed + i),
+                            *member,
+                        ],
+                    ),
+                )
+            )
         for a in agents[1:]:
             a.wait_event("started", START_TIMEOUT_S)
         t0 = time.time()
@@ -291,19 +342,40 @@ def run_netns(scenario: Scenario, scenario_file: str | None, negotiations: int, 
         for i, (robot, n) in enumerate(zip(robots, counts, strict=True)):
             a = f"ra{i + 1}"
             pose = ",".join(f"{v:.6f}" for v in robot.start)
-            ras.append(_Agent(a, ns.command(a, [*base, "ra", "--bind", ns.address[a], "--robot", robot.name,
-                                                 "--pose", pose, "--count", str(n), "--period", "0.05",
-                                                 "--seed", str(seed + 10 + i), *member])))
+            ras.append(
+                _Agent(
+                    a,
+                    ns.command(
+                        a,
+                        [
+                            *base,
+                            "ra",
+                            "--bind",
+                            ns.address[a],
+                            "--robot",
+                            robot.name,
+                            "--pose",
+                            pose,
+                            "--count",
+                            str(n),
+                            "--period",
+                            "0.05",
+                            "--seed",
+                            str(seed + 10 + i),
+                            *member,
+                        ],
+                    ),
+                )
+            )
         agents.extend(ras)
         deadline = time.monotonic() + 60.0 + 10.0 * max(counts)
         for ra in ras:
             ra.proc.wait(timeout=max(deadline - time.monotonic(), 1.0))
         wall = time.time() - t0
-    return _summary(agents, negotiations, netem, ns, wall)             # the agents stopped, their events read
+    return _summary(agents, negotiations, netem, ns, wall)  # the agents stopped, their events read
 
 
-def _summary(agents: list[_Agent], negotiations: int, netem: Netem, ns: Namespaces, wall_s: float
-             ) -> dict[str, Any]:
+def _summary(agents: list[_Agent], negotiations: int, netem: Netem, ns: Namespaces, wall_s: float) -> dict[str, Any]:
     pa_names = {e["name"] for a in agents if a.name.startswith("pa") for e in a.events if e.get("event") == "started"}
     awards: dict[str, list[str]] = {}
     for a in agents:
@@ -317,13 +389,15 @@ def _summary(agents: list[_Agent], negotiations: int, netem: Netem, ns: Namespac
         for att in o.get("attempts", []):
             if att.get("awarded"):
                 robot_awards.setdefault(str(att["conv"]), set()).add(str(att["awarded"]))
-    multiple = sorted({c for c, who in awards.items() if len(set(who)) > 1}
-                      | {c for c, who in robot_awards.items() if len(who) > 1})
+    multiple = sorted(
+        {c for c, who in awards.items() if len(set(who)) > 1} | {c for c, who in robot_awards.items() if len(who) > 1}
+    )
 
     def from_awarded(o: dict[str, Any]) -> bool:
         return o["contractor"] in pa_names and any(
             att.get("awarded") == o["contractor"] and o["contractor"] in awards.get(str(att["conv"]), [])
-            for att in o.get("attempts", []))
+            for att in o.get("attempts", [])
+        )
 
     bad = set(multiple)
 
@@ -333,19 +407,27 @@ def _summary(agents: list[_Agent], negotiations: int, netem: Netem, ns: Namespac
 
     lat = np.array([o["latency_s"] for o in outcomes], dtype=float) * 1e3
     return {
-        "negotiations": negotiations, "outcomes": len(outcomes),
+        "negotiations": negotiations,
+        "outcomes": len(outcomes),
         "completed_correctly": sum(1 for o in outcomes if correct(o)),
-        "results": len(ok), "fallbacks": len(outcomes) - len(ok),
+        "results": len(ok),
+        "fallbacks": len(outcomes) - len(ok),
         "reruns": sum(1 for o in outcomes if len(o.get("attempts", [])) > 1),
-        "conversations": len({*awards, *robot_awards}), "awarded_conversations": len(awards),
-        "multiple_awards": len(multiple), "bad_conversations": multiple,
+        "conversations": len({*awards, *robot_awards}),
+        "awarded_conversations": len(awards),
+        "multiple_awards": len(multiple),
+        "bad_conversations": multiple,
         "results_not_from_the_awarded_agent": sum(1 for o in ok if not from_awarded(o)),
         "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
         "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
         "wall_s": wall_s,
         "netem": {**asdict(netem), "applied": netem.active, "tc": netem.tc_args()},
-        "network": {"subnet": f"{SUBNET}.0/24", "namespaces": list(ns.names.values()), "hub": ns.hub,
-                    "addresses": ns.address},
+        "network": {
+            "subnet": f"{SUBNET}.0/24",
+            "namespaces": list(ns.names.values()),
+            "hub": ns.hub,
+            "addresses": ns.address,
+        },
         "agents": {a.name: {"exit": a.proc.returncode, "events": len(a.events)} for a in agents},
     }
 

@@ -41,10 +41,12 @@ def goal_measures(trials: list[OverheadTrial]) -> dict[str, float | int]:
     RMS (cm) of the detections within :data:`GOAL_NEAR_AXIS_DEG` and their number (NaN where there are none)."""
     eligible = [t for t in trials if t.eligible]
     near = [t.error_xy_m for t in trials if t.ok and t.off_axis_deg < GOAL_NEAR_AXIS_DEG]
-    return {"eligible": len(eligible),
-            "detection_pct": 100.0 * sum(t.ok for t in eligible) / len(eligible) if eligible else float("nan"),
-            "near_axis_fixes": len(near),
-            "near_axis_rms_cm": 100.0 * float(np.sqrt(np.mean(np.square(near)))) if near else float("nan")}
+    return {
+        "eligible": len(eligible),
+        "detection_pct": 100.0 * sum(t.ok for t in eligible) / len(eligible) if eligible else float("nan"),
+        "near_axis_fixes": len(near),
+        "near_axis_rms_cm": 100.0 * float(np.sqrt(np.mean(np.square(near)))) if near else float("nan"),
+    }
 
 
 @dataclass(frozen=True)
@@ -90,10 +92,19 @@ class OverheadObservation:
     pipeline_ms: float
 
 
-def observe_pair(testbed: Testbed, fisheye: FisheyeCamera, calib: OverheadCalibration, robot: Robot,
-                 pose: np.ndarray, rng: np.random.Generator, *,
-                 prior_sigma: tuple[float, float, float] = PRIOR_SIGMA, config: LedPipelineConfig | None = None,
-                 use_roi: bool = True, systematics: OverheadSystematics | None = None) -> OverheadObservation:
+def observe_pair(
+    testbed: Testbed,
+    fisheye: FisheyeCamera,
+    calib: OverheadCalibration,
+    robot: Robot,
+    pose: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    prior_sigma: tuple[float, float, float] = PRIOR_SIGMA,
+    config: LedPipelineConfig | None = None,
+    use_roi: bool = True,
+    systematics: OverheadSystematics | None = None,
+) -> OverheadObservation:
     """One trial of the overhead positioning: place ``robot`` at ``pose``, draw the prior
     (:func:`sample_prior`) from ``rng``, predict the ROI from it (:func:`pipeline_roi`), render and sense the
     pair with ``rng`` (sensor noise, illumination) and run :func:`locate_robot` with the CALIBRATED camera,
@@ -105,16 +116,25 @@ def observe_pair(testbed: Testbed, fisheye: FisheyeCamera, calib: OverheadCalibr
     t0 = time.perf_counter()
     pair = testbed.overhead_pair(fisheye, robot.name, rng, roi=roi)
     t1 = time.perf_counter()
-    result = locate_robot(pair.on, pair.off, calib, robot.leds, prior=prior, roi=roi, config=cfg,
-                          systematics=systematics)
+    result = locate_robot(
+        pair.on, pair.off, calib, robot.leds, prior=prior, roi=roi, config=cfg, systematics=systematics
+    )
     t2 = time.perf_counter()
     return OverheadObservation(prior, roi, pair, result, 1e3 * (t1 - t0), 1e3 * (t2 - t1))
 
 
-def run_trials(testbed: Testbed, camera: str, calib: OverheadCalibration, poses: np.ndarray,
-               rng: np.random.Generator, *, robot: str | None = None,
-               prior_sigma: tuple[float, float, float] = PRIOR_SIGMA,
-               config: LedPipelineConfig | None = None, use_roi: bool = True) -> list[OverheadTrial]:
+def run_trials(
+    testbed: Testbed,
+    camera: str,
+    calib: OverheadCalibration,
+    poses: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    robot: str | None = None,
+    prior_sigma: tuple[float, float, float] = PRIOR_SIGMA,
+    config: LedPipelineConfig | None = None,
+    use_roi: bool = True,
+) -> list[OverheadTrial]:
     """Render and locate the robot at each of ``poses`` under ``camera`` (:func:`observe_pair`), with the
     scenario's systematic standard deviations in the reported covariance."""
     spec = testbed.scenario.robot(robot)
@@ -123,8 +143,18 @@ def run_trials(testbed: Testbed, camera: str, calib: OverheadCalibration, poses:
     fe = testbed.fisheye(camera)
     trials = []
     for pose in progress(poses, total=len(poses), desc=f"overhead accuracy {camera}", unit="pose"):
-        obs = observe_pair(testbed, fe, calib, spec, pose, rng, prior_sigma=prior_sigma, config=config,
-                           use_roi=use_roi, systematics=systematics)
+        obs = observe_pair(
+            testbed,
+            fe,
+            calib,
+            spec,
+            pose,
+            rng,
+            prior_sigma=prior_sigma,
+            config=config,
+            use_roi=use_roi,
+            systematics=systematics,
+        )
         result = obs.result
         visible = sum(1 for led in obs.pair.leds if led.robot == spec.name and led.visible)
         angle = float(np.degrees(off_axis_angle(cam, pose[:2], spec.leds.height)))
@@ -132,23 +162,48 @@ def run_trials(testbed: Testbed, camera: str, calib: OverheadCalibration, poses:
         if result.ok:
             err_xy = float(np.hypot(*(result.pose[:2] - pose[:2])))
             err_th = float(wrap_angle(result.pose[2] - pose[2]))
-        trials.append(OverheadTrial(
-            camera, tuple(float(v) for v in pose), angle, visible,
-            visible >= 3 and angle <= ELIGIBLE_MAX_OFF_AXIS_DEG, result.ok, result.reason,
-            None if result.pose is None else tuple(float(v) for v in result.pose), err_xy, err_th,
-            result.area95_cm2, None if result.cov is None else np.asarray(result.cov).tolist(),
-            obs.render_ms, obs.pipeline_ms))
+        trials.append(
+            OverheadTrial(
+                camera,
+                tuple(float(v) for v in pose),
+                angle,
+                visible,
+                visible >= 3 and angle <= ELIGIBLE_MAX_OFF_AXIS_DEG,
+                result.ok,
+                result.reason,
+                None if result.pose is None else tuple(float(v) for v in result.pose),
+                err_xy,
+                err_th,
+                result.area95_cm2,
+                None if result.cov is None else np.asarray(result.cov).tolist(),
+                obs.render_ms,
+                obs.pipeline_ms,
+            )
+        )
     return trials
 
 
-def random_poses(testbed: Testbed, camera: str, n: int, rng: np.random.Generator, robot: str | None = None,
-                 max_off_axis_deg: float = ELIGIBLE_MAX_OFF_AXIS_DEG) -> np.ndarray:
+def random_poses(
+    testbed: Testbed,
+    camera: str,
+    n: int,
+    rng: np.random.Generator,
+    robot: str | None = None,
+    max_off_axis_deg: float = ELIGIBLE_MAX_OFF_AXIS_DEG,
+) -> np.ndarray:
     """``n`` random free poses of ``robot`` whose centre is within ``max_off_axis_deg`` of ``camera``'s axis,
     clear of the other robots at their current poses."""
     spec = testbed.scenario.robot(robot)
     others = [footprint(r.spec, r.pose) for name, r in testbed.world.robots.items() if name != spec.name]
-    return sample_free_poses(testbed.scenario, spec, n, rng, camera=testbed.scenario.camera(camera),
-                             max_off_axis=np.radians(max_off_axis_deg), others=others)
+    return sample_free_poses(
+        testbed.scenario,
+        spec,
+        n,
+        rng,
+        camera=testbed.scenario.camera(camera),
+        max_off_axis=np.radians(max_off_axis_deg),
+        others=others,
+    )
 
 
 def accuracy_rows(trials: list[OverheadTrial], bins_deg: tuple[float, ...] = BINS_DEG) -> list[list]:
@@ -166,17 +221,32 @@ def _row(label: str, trials: list[OverheadTrial]) -> list:
     eligible = [t for t in trials if t.eligible]
     found = [t for t in trials if t.ok]
     rate = 100.0 * sum(t.ok for t in eligible) / len(eligible) if eligible else float("nan")
-    rms_xy = 100.0 * float(np.sqrt(np.mean([t.error_xy_m ** 2 for t in found]))) if found else float("nan")
-    rms_th = float(np.degrees(np.sqrt(np.mean([t.error_theta_rad ** 2 for t in found])))) if found else float("nan")
+    rms_xy = 100.0 * float(np.sqrt(np.mean([t.error_xy_m**2 for t in found]))) if found else float("nan")
+    rms_th = float(np.degrees(np.sqrt(np.mean([t.error_theta_rad**2 for t in found])))) if found else float("nan")
     area = float(np.mean([t.area95_cm2 for t in found])) if found else float("nan")
     reasons: dict[str, int] = {}
     for t in eligible:
         if not t.ok:
             reasons[t.reason or "?"] = reasons.get(t.reason or "?", 0) + 1
-    return [label, len(trials), len(eligible), round(rate, 2), round(rms_xy, 3), round(rms_th, 3), round(area, 2),
-            ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items())) or "-"]
+    return [
+        label,
+        len(trials),
+        len(eligible),
+        round(rate, 2),
+        round(rms_xy, 3),
+        round(rms_th, 3),
+        round(area, 2),
+        ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items())) or "-",
+    ]
 
 
-ACCURACY_COLUMNS = ["off-axis (deg)", "poses", "eligible (>= 3 LEDs visible, <= 70 deg)", "detection rate (%)",
-                    "RMS position error (cm)", "RMS heading error (deg)", "mean predicted area95 (cm2)",
-                    "eligible failures"]
+ACCURACY_COLUMNS = [
+    "off-axis (deg)",
+    "poses",
+    "eligible (>= 3 LEDs visible, <= 70 deg)",
+    "detection rate (%)",
+    "RMS position error (cm)",
+    "RMS heading error (deg)",
+    "mean predicted area95 (cm2)",
+    "eligible failures",
+]

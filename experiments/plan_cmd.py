@@ -48,21 +48,38 @@ def write_json(path: Path, record: dict[str, Any]) -> None:
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``plan`` (``func`` = :func:`plan_command`)."""
     p = subparsers.add_parser(
-        "plan", help="plan the positioning actions along the mission path (paper 5)",
+        "plan",
+        help="plan the positioning actions along the mission path (paper 5)",
         description="Build the mission's geometric path and action graph, run a planning method (or the "
-                    "simple strategy), write plan.json; optionally execute it in the testbed. Exit 0 feasible, "
-                    "1 no feasible sequence under C_max, 2 bad input.")
-    p.add_argument("--scenario", metavar="FILE", default=None,
-                   help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
+        "simple strategy), write plan.json; optionally execute it in the testbed. Exit 0 feasible, "
+        "1 no feasible sequence under C_max, 2 bad input.",
+    )
+    p.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+    )
     p.add_argument("--robot", metavar="NAME", default=None, help="robot (default: the scenario's first)")
-    p.add_argument("--method", default="pareto", metavar="M",
-                   help=f"one of {', '.join(METHODS)} (default: pareto, the exact search)")
-    p.add_argument("--cmax-cm2", type=float, default=500.0, metavar="A",
-                   help="bound on the 95 %% ellipse area along the path, cm^2 (default: 500)")
+    p.add_argument(
+        "--method",
+        default="pareto",
+        metavar="M",
+        help=f"one of {', '.join(METHODS)} (default: pareto, the exact search)",
+    )
+    p.add_argument(
+        "--cmax-cm2",
+        type=float,
+        default=500.0,
+        metavar="A",
+        help="bound on the 95 %% ellipse area along the path, cm^2 (default: 500)",
+    )
     p.add_argument("--step", type=float, default=0.1, metavar="M", help="path sampling step, m (default: 0.1)")
-    p.add_argument("--execute", action="store_true",
-                   help="also run the closed loop in the testbed (planned and simple), write execution.json "
-                        "and Figs. 14 and 15")
+    p.add_argument(
+        "--execute",
+        action="store_true",
+        help="also run the closed loop in the testbed (planned and simple), write execution.json and Figs. 14 and 15",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the execution's noise and frames (default: 0)")
     p.add_argument("--export-graph", metavar="F", default=None, help="write the action graph as JSON to F")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
@@ -90,9 +107,11 @@ def plan_command(args: argparse.Namespace) -> int:
     write_json(out / "plan.json", plan_record(problem, result, search_ms))
     cost = "-" if result.cost_s is None else f"{result.cost_s:.2f} s"
     area = "-" if result.max_area95_cm2 is None else f"{result.max_area95_cm2:.1f} cm^2"
-    print(f"plan {args.method}: ok={result.ok} cost={cost} max area95={area} "
-          f"({len(problem.graph.nodes)} nodes, {len(problem.graph.edge_arrays)} edges, path "
-          f"{problem.path.length:.2f} m){'' if result.ok else ': ' + result.reason}")
+    print(
+        f"plan {args.method}: ok={result.ok} cost={cost} max area95={area} "
+        f"({len(problem.graph.nodes)} nodes, {len(problem.graph.edge_arrays)} edges, path "
+        f"{problem.path.length:.2f} m){'' if result.ok else ': ' + result.reason}"
+    )
     if args.execute:
         summary = execute_and_report(problem, result, out, args.seed)
         print(summary)
@@ -104,15 +123,19 @@ def execute_and_report(problem: PlanningProblem, result: PlanResult | SimpleResu
     simple strategy in one testbed, write ``execution.json``, ``fig14_plan.png`` and ``fig15_execution.png``
     in ``out``; returns a one-line summary per run."""
     runs = run_both(problem, result, seed)
-    write_json(out / "execution.json", {"seed": seed, "cmax_cm2": problem.cmax_cm2,
-                                        "executions": {k: v.to_dict() for k, v in runs.items()}})
+    write_json(
+        out / "execution.json",
+        {"seed": seed, "cmax_cm2": problem.cmax_cm2, "executions": {k: v.to_dict() for k, v in runs.items()}},
+    )
     fig14(problem, result if isinstance(result, PlanResult) else None, runs.get("planned"), out / "fig14_plan.png")
     fig15(runs, problem.cmax_cm2, out / "fig15_execution.png")
     lines = []
     for key, run in runs.items():
         s = run.summary()
-        lines.append(f"executed {key}: cost {s['cost_s']:.2f} s, {s['actions']} actions ({s['failed_actions']} "
-                     f"failed), max area95 {s['max_area95_cm2']:.1f} cm^2, {s['samples_above_cmax']} samples above "
-                     f"C_max, truth inside 95 % ellipse at {100 * s['inside95_fraction']:.1f} % of {s['samples']} "
-                     f"samples, mean NEES {s['mean_nees']:.2f}")
+        lines.append(
+            f"executed {key}: cost {s['cost_s']:.2f} s, {s['actions']} actions ({s['failed_actions']} "
+            f"failed), max area95 {s['max_area95_cm2']:.1f} cm^2, {s['samples_above_cmax']} samples above "
+            f"C_max, truth inside 95 % ellipse at {100 * s['inside95_fraction']:.1f} % of {s['samples']} "
+            f"samples, mean NEES {s['mean_nees']:.2f}"
+        )
     return "\n".join(lines)

@@ -79,11 +79,13 @@ def robot_radius(robot: Robot) -> float:
 def _line_of_sight(scenario: Scenario):
     def check(camera_xy: np.ndarray, landmark: Any) -> np.ndarray:
         return np.array([line_of_sight(scenario, p, landmark) for p in camera_xy], dtype=bool)
+
     return check
 
 
-def planning_problem(scenario: Scenario, robot: str | None = None, cmax_cm2: float = 500.0, step: float = 0.1,
-                     combinations: bool = True) -> PlanningProblem:
+def planning_problem(
+    scenario: Scenario, robot: str | None = None, cmax_cm2: float = 500.0, step: float = 0.1, combinations: bool = True
+) -> PlanningProblem:
     """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3).
 
     Raises ValueError for ``cmax_cm2 <= 0`` or ``step <= 0``, KeyError for an unknown robot, and
@@ -102,22 +104,38 @@ def planning_problem(scenario: Scenario, robot: str | None = None, cmax_cm2: flo
     t0 = time.perf_counter()
     calibs = {cam.name: default_calibration(scenario, cam.name) for cam in scenario.cameras}
     poses = path.poses()
-    tables = [overhead_table(path, name, OverheadFixModel.of(scenario, name, c, spec.name), spec.leds,
-                             scenario.costs.overhead, led_visibility(scenario, c.position, poses, spec.leds))
-              for name, c in calibs.items()]
+    tables = [
+        overhead_table(
+            path,
+            name,
+            OverheadFixModel.of(scenario, name, c, spec.name),
+            spec.leds,
+            scenario.costs.overhead,
+            led_visibility(scenario, c.position, poses, spec.leds),
+        )
+        for name, c in calibs.items()
+    ]
     los = _line_of_sight(scenario)
     mount = CameraMount.of(spec.camera)
-    tables += [landmark_table(path, lm, mount, LandmarkFixModel.of(scenario, lm.id, spec.name), scenario.costs.landmark,
-                              los) for lm in scenario.landmarks]
+    tables += [
+        landmark_table(path, lm, mount, LandmarkFixModel.of(scenario, lm.id, spec.name), scenario.costs.landmark, los)
+        for lm in scenario.landmarks
+    ]
     if combinations:
         tables = with_combinations(tables)
     timings["tables"] = 1e3 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     c0 = np.diag(np.square(C0_SIGMA))
-    graph = build_action_graph(path, spec.odometry, providers(tables), c0, cmax,
-                               start_heading=float(scenario.mission.start[2]),
-                               goal_heading=float(scenario.mission.goal[2]),
-                               turn_cost_per_rad=scenario.costs.turn_per_rad)
+    graph = build_action_graph(
+        path,
+        spec.odometry,
+        providers(tables),
+        c0,
+        cmax,
+        start_heading=float(scenario.mission.start[2]),
+        goal_heading=float(scenario.mission.goal[2]),
+        turn_cost_per_rad=scenario.costs.turn_per_rad,
+    )
     timings["graph"] = 1e3 * (time.perf_counter() - t0)
     return PlanningProblem(scenario, spec, path, tables, graph, c0, cmax, calibs, timings)
 
@@ -128,9 +146,16 @@ def run_method(problem: PlanningProblem, method: str) -> PlanResult | SimpleResu
         raise ValueError(f"unknown planning method {method!r}; known: {', '.join(METHODS)}")
     if method == "simple":
         sc = problem.scenario
-        return simple_strategy(problem.path, problem.robot.odometry, problem.single_tables, problem.c0,
-                               problem.cmax_cm2, turn_cost_per_rad=sc.costs.turn_per_rad,
-                               start_heading=float(sc.mission.start[2]), goal_heading=float(sc.mission.goal[2]))
+        return simple_strategy(
+            problem.path,
+            problem.robot.odometry,
+            problem.single_tables,
+            problem.c0,
+            problem.cmax_cm2,
+            turn_cost_per_rad=sc.costs.turn_per_rad,
+            start_heading=float(sc.mission.start[2]),
+            goal_heading=float(sc.mission.goal[2]),
+        )
     kwargs: dict[str, Any] = {"dp": {"cost_unit": DP_COST_UNIT_S}, "fpas": {"eps": FPAS_EPS}}.get(method, {})
     return plan(problem.graph, method, **kwargs)
 
@@ -139,20 +164,22 @@ def plan_record(problem: PlanningProblem, result: PlanResult | SimpleResult, sea
     """``plan.json``: the stable keys first (``docs/planning.md``), then the extras (:mod:`experiments.plan_cmd`)."""
     g = problem.graph
     record = result.to_dict() if isinstance(result, SimpleResult) else result.to_dict(g)
-    record.update({
-        "scenario": problem.scenario.source,
-        "robot": problem.robot.name,
-        "path_length_m": problem.path.length,
-        "path_samples": len(problem.path),
-        "step_m": float(problem.path.s[1] - problem.path.s[0]) if len(problem.path) > 1 else 0.0,
-        "nodes": len(g.nodes),
-        "edges": len(g.edge_arrays),
-        "c0": g.c0,
-        "cmax_cm2": g.cmax_cm2,
-        "timings_ms": {**problem.timings_ms, "search": search_ms},
-        "detail": getattr(result, "detail", ""),
-        "stats": result.stats,
-    })
+    record.update(
+        {
+            "scenario": problem.scenario.source,
+            "robot": problem.robot.name,
+            "path_length_m": problem.path.length,
+            "path_samples": len(problem.path),
+            "step_m": float(problem.path.s[1] - problem.path.s[0]) if len(problem.path) > 1 else 0.0,
+            "nodes": len(g.nodes),
+            "edges": len(g.edge_arrays),
+            "c0": g.c0,
+            "cmax_cm2": g.cmax_cm2,
+            "timings_ms": {**problem.timings_ms, "search": search_ms},
+            "detail": getattr(result, "detail", ""),
+            "stats": result.stats,
+        }
+    )
     if isinstance(result, SimpleResult):
         record["threshold_cm2"] = result.threshold_cm2
         record["exceeded"] = result.exceeded

@@ -31,12 +31,18 @@ def progress_enabled() -> bool:
     isatty = getattr(sys.stderr, "isatty", None)
     try:
         return bool(isatty and isatty())
-    except (OSError, ValueError):      # a closed or detached stream
+    except (OSError, ValueError):  # a closed or detached stream
         return False
 
 
-def progress(iterable: Iterable[T], total: int | None = None, desc: str | None = None, *,
-             unit: str = "frame", leave: bool = False) -> Iterator[T]:
+def progress(
+    iterable: Iterable[T],
+    total: int | None = None,
+    desc: str | None = None,
+    *,
+    unit: str = "frame",
+    leave: bool = False,
+) -> Iterator[T]:
     """Iterate over ``iterable`` with a tqdm bar on stderr (see :func:`progress_enabled`).
 
     ``total`` defaults to ``len(iterable)`` when it has one; ``desc`` labels the bar; ``unit`` names
@@ -44,5 +50,15 @@ def progress(iterable: Iterable[T], total: int | None = None, desc: str | None =
     """
     if total is None and hasattr(iterable, "__len__"):
         total = len(iterable)  # type: ignore[arg-type]
-    return iter(tqdm(iterable, total=total, desc=desc, unit=unit, leave=leave, file=sys.stderr,
-                     disable=not progress_enabled(), dynamic_ncols=True))
+    return iter(
+        tqdm(
+            iterable,
+            total=total,
+            desc=desc,
+            unit=unit,
+            leave=leave,
+            file=sys.stderr,
+            disable=not progress_enabled(),
+            dynamic_ncols=True,
+        )
+    )

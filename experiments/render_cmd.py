@@ -42,7 +42,7 @@ from uncertainty.se2 import wrap_angle
 from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 
-if TYPE_CHECKING:   # sim.render imports PyBullet: only load it when a frame is rendered
+if TYPE_CHECKING:  # sim.render imports PyBullet: only load it when a frame is rendered
     from sim.render import Layers
 
 __all__ = [
@@ -61,57 +61,97 @@ __all__ = [
 ]
 
 LED_STATES = ("on", "off", "pair")
-TRUE_LENS_NOTE = ("simulator ground truth: the lens this frame was rendered through, not a calibration "
-                  "(the pipeline must calibrate from images)")
+TRUE_LENS_NOTE = (
+    "simulator ground truth: the lens this frame was rendered through, not a calibration "
+    "(the pipeline must calibrate from images)"
+)
 
 
 # ------------------------------------------------------------------------------------------ parser
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``render overhead`` and ``render onboard`` on an argparse ``subparsers`` object."""
-    render = subparsers.add_parser("render", help="render one frame with its ground truth (PNG + JSON)",
-                                   description="Render one overhead (fish-eye) or on-board frame of a "
-                                               "scenario and write it as PNG with a JSON ground-truth file.")
+    render = subparsers.add_parser(
+        "render",
+        help="render one frame with its ground truth (PNG + JSON)",
+        description="Render one overhead (fish-eye) or on-board frame of a "
+        "scenario and write it as PNG with a JSON ground-truth file.",
+    )
     views = render.add_subparsers(dest="render_command", required=True, metavar="VIEW")
 
     over = views.add_parser(
-        "overhead", help="fish-eye view of an overhead camera",
+        "overhead",
+        help="fish-eye view of an overhead camera",
         description="Place a robot and render the fish-eye view of an overhead camera through its TRUE lens, "
-                    "with the seeded sensor effects (or clean). Writes F.png and F.json (with --leds pair: "
-                    "F_on.png, F_off.png and F.json).")
+        "with the seeded sensor effects (or clean). Writes F.png and F.json (with --leds pair: "
+        "F_on.png, F_off.png and F.json).",
+    )
     over.add_argument("--camera", required=True, metavar="NAME", help="overhead camera name (see scenario check)")
     _common(over)
-    over.add_argument("--leds", choices=LED_STATES, default="on",
-                      help="LEDs of the placed robot: on, off, or pair (writes F_on.png and F_off.png); "
-                           "default: on")
-    over.add_argument("--roi", nargs=4, type=int, metavar=("U0", "V0", "W", "H"), default=None,
-                      help="render only this region of interest (top-left pixel and size, in pixels of the "
-                           "full image); the PNG is W x H, LED u, v stay in full-image pixels")
+    over.add_argument(
+        "--leds",
+        choices=LED_STATES,
+        default="on",
+        help="LEDs of the placed robot: on, off, or pair (writes F_on.png and F_off.png); default: on",
+    )
+    over.add_argument(
+        "--roi",
+        nargs=4,
+        type=int,
+        metavar=("U0", "V0", "W", "H"),
+        default=None,
+        help="render only this region of interest (top-left pixel and size, in pixels of the "
+        "full image); the PNG is W x H, LED u, v stay in full-image pixels",
+    )
     over.set_defaults(func=overhead_command)
 
     onboard = views.add_parser(
-        "onboard", help="on-board RGB camera view of a robot",
+        "onboard",
+        help="on-board RGB camera view of a robot",
         description="Place a robot and render its on-board RGB camera view with the seeded sensor effects "
-                    "(or clean). Writes F.png and F.json with the landmark corners.")
+        "(or clean). Writes F.png and F.json with the landmark corners.",
+    )
     _common(onboard)
-    onboard.add_argument("--face-landmark", type=int, metavar="ID", default=None,
-                         help="turn the robot on the spot (replacing THETA) so its camera faces landmark ID")
+    onboard.add_argument(
+        "--face-landmark",
+        type=int,
+        metavar="ID",
+        default=None,
+        help="turn the robot on the spot (replacing THETA) so its camera faces landmark ID",
+    )
     onboard.set_defaults(func=onboard_command)
     return render
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robot-pose", nargs=3, type=float, required=True, metavar=("X", "Y", "THETA"),
-                        help="robot pose: X, Y in metres (world frame), THETA in RADIANS, CCW from +x")
-    parser.add_argument("--robot", metavar="NAME", default=None,
-                        help="robot to place (default: the scenario's first robot)")
-    parser.add_argument("--scenario", metavar="FILE", default=None,
-                        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
-    parser.add_argument("--seed", type=int, default=0, metavar="S",
-                        help="seed of the sensor effects (non-negative integer; default: 0)")
-    parser.add_argument("--clean", action="store_true",
-                        help="write the clean render without sensor effects (8-bit, irradiance 1 = 255)")
-    parser.add_argument("--out", required=True, metavar="F.png",
-                        help="output PNG; the JSON is written beside it (F.json); parent folders are created")
+    parser.add_argument(
+        "--robot-pose",
+        nargs=3,
+        type=float,
+        required=True,
+        metavar=("X", "Y", "THETA"),
+        help="robot pose: X, Y in metres (world frame), THETA in RADIANS, CCW from +x",
+    )
+    parser.add_argument(
+        "--robot", metavar="NAME", default=None, help="robot to place (default: the scenario's first robot)"
+    )
+    parser.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the sensor effects (non-negative integer; default: 0)"
+    )
+    parser.add_argument(
+        "--clean", action="store_true", help="write the clean render without sensor effects (8-bit, irradiance 1 = 255)"
+    )
+    parser.add_argument(
+        "--out",
+        required=True,
+        metavar="F.png",
+        help="output PNG; the JSON is written beside it (F.json); parent folders are created",
+    )
 
 
 # ------------------------------------------------------------------------------------------ checks
@@ -122,8 +162,9 @@ def check_pose(scenario: Scenario, pose: Sequence[float]) -> np.ndarray:
         raise ValueError(f"robot pose ({x:g}, {y:g}, {theta:g}) must be finite numbers")
     sx, sy = scenario.room.size
     if not (0.0 < x < sx and 0.0 < y < sy):
-        raise ValueError(f"robot pose ({x:g}, {y:g}) is outside the room [0, {sx:g}] x [0, {sy:g}] m of "
-                         f"scenario {scenario.name!r}")
+        raise ValueError(
+            f"robot pose ({x:g}, {y:g}) is outside the room [0, {sx:g}] x [0, {sy:g}] m of scenario {scenario.name!r}"
+        )
     return np.array([x, y, float(wrap_angle(theta))])
 
 
@@ -136,8 +177,10 @@ def check_roi(roi: Sequence[int] | None, resolution: tuple[int, int], camera: st
     if w <= 0 or h <= 0:
         raise ValueError(f"--roi {u0} {v0} {w} {h}: width and height must be positive")
     if u0 < 0 or v0 < 0 or u0 + w > W or v0 + h > H:
-        raise ValueError(f"--roi {u0} {v0} {w} {h} (U0 V0 W H) is not inside the {W}x{H} image of camera "
-                         f"{camera!r}: need 0 <= U0, U0 + W <= {W}, 0 <= V0, V0 + H <= {H}")
+        raise ValueError(
+            f"--roi {u0} {v0} {w} {h} (U0 V0 W H) is not inside the {W}x{H} image of camera "
+            f"{camera!r}: need 0 <= U0, U0 + W <= {W}, 0 <= V0, V0 + H <= {H}"
+        )
     return (u0, v0, w, h)
 
 
@@ -164,11 +207,13 @@ def ensure_parent(path: Path) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except FileExistsError as exc:
-        raise OSError(exc.errno, "cannot create the output folder: a file of that name exists",
-                      str(exc.filename or path.parent)) from None
+        raise OSError(
+            exc.errno, "cannot create the output folder: a file of that name exists", str(exc.filename or path.parent)
+        ) from None
     except OSError as exc:
-        raise OSError(exc.errno, f"cannot create the output folder: {exc.strerror}",
-                      str(exc.filename or path.parent)) from None
+        raise OSError(
+            exc.errno, f"cannot create the output folder: {exc.strerror}", str(exc.filename or path.parent)
+        ) from None
 
 
 def find_landmark(scenario: Scenario, landmark_id: int) -> Landmark:
@@ -245,8 +290,9 @@ def overhead_command(args: argparse.Namespace) -> int:
                 image = clean_to_uint8(layers)
             else:
                 window = None if roi is None else Window(roi[0], roi[1], *cam.resolution)
-                image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), scenario.overhead_sensor,
-                                     rng, window=window)
+                image = apply_sensor(
+                    CleanFrame(layers.reflectance, layers.emission), scenario.overhead_sensor, rng, window=window
+                )
             frames, names = {"frame": image}, {"frame": out}
         supersample = fisheye.supersample
         projection = fisheye.projection
@@ -270,7 +316,9 @@ def overhead_command(args: argparse.Namespace) -> int:
         "scenario": scenario.source,
         "lens": lens.model,
         "true_lens": {
-            "model": lens.model, "focal_m": float(lens.focal), "fov_rad": float(lens.fov),
+            "model": lens.model,
+            "focal_m": float(lens.focal),
+            "fov_rad": float(lens.fov),
             "k": [float(v) for v in lens.k],
             "principal_point_px": [float(v) for v in projection.principal_point],
             "pixel_pitch_m": [float(v) for v in projection.pixel_pitch],
@@ -318,8 +366,15 @@ def onboard_command(args: argparse.Namespace) -> int:
         "supersample": int(scenario.robot(robot).camera.supersample),
         "landmark_supersample": int(scenario.robot(robot).camera.landmark_supersample),
         "scenario": scenario.source,
-        "true_intrinsics": {"width": K.width, "height": K.height, "fx": K.fx, "fy": K.fy, "cx": K.cx, "cy": K.cy,
-                            "note": "simulator ground truth, not a calibration"},
+        "true_intrinsics": {
+            "width": K.width,
+            "height": K.height,
+            "fx": K.fx,
+            "fy": K.fy,
+            "cx": K.cx,
+            "cy": K.cy,
+            "note": "simulator ground truth, not a calibration",
+        },
         "images": {"frame": out.name},
     }
     write_files_atomically([(out, encode_png(image)), (out.with_suffix(".json"), json_bytes(record))])

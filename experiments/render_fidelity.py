@@ -50,13 +50,27 @@ if TYPE_CHECKING:
     from sim.render import Layers
     from sim.testbed import Testbed
 
-__all__ = ["EDGES", "SheetOutline", "clean_effects", "clean_signal", "disc_image", "dither_codes", "edge_offsets",
-           "emission_centroid", "fitted_corners", "outer_frame_corners", "pipeline_corners", "polygon_moments",
-           "quantised", "sheet_outline", "sphere_image"]
+__all__ = [
+    "EDGES",
+    "SheetOutline",
+    "clean_effects",
+    "clean_signal",
+    "disc_image",
+    "dither_codes",
+    "edge_offsets",
+    "emission_centroid",
+    "fitted_corners",
+    "outer_frame_corners",
+    "pipeline_corners",
+    "polygon_moments",
+    "quantised",
+    "sheet_outline",
+    "sphere_image",
+]
 
 EDGES = ("inner", "outer")
-SCAN_RANGE = (0.12, 0.88)     # the part of an edge measured, away from the corners (the pipeline's scan_t_range)
-OUTLINE_POINTS = 720          # vertices of a projected LED outline: its centroid to < 1e-5 px
+SCAN_RANGE = (0.12, 0.88)  # the part of an edge measured, away from the corners (the pipeline's scan_t_range)
+OUTLINE_POINTS = 720  # vertices of a projected LED outline: its centroid to < 1e-5 px
 
 
 @dataclass(frozen=True)
@@ -74,8 +88,9 @@ class SheetOutline:
         return (self.grid, self.outer) if edge == "inner" else (self.inner, self.sheet)
 
 
-def sheet_outline(testbed: Testbed, robot: str, landmark_id: int, layout: LandmarkLayout = DEFAULT_LAYOUT
-                  ) -> SheetOutline:
+def sheet_outline(
+    testbed: Testbed, robot: str, landmark_id: int, layout: LandmarkLayout = DEFAULT_LAYOUT
+) -> SheetOutline:
     """The :class:`SheetOutline` of wall landmark ``landmark_id`` in ``robot``'s current on-board view."""
     from sim.testbed import onboard_intrinsics
 
@@ -102,12 +117,13 @@ def _touched(p0: np.ndarray, p1: np.ndarray, lines: np.ndarray, axis: int) -> tu
     return np.rint(at.min(axis=0)).astype(int), np.rint(at.max(axis=0)).astype(int)
 
 
-def _edge_crossings(grey: np.ndarray, p0: np.ndarray, p1: np.ndarray, guards: list[tuple[np.ndarray, np.ndarray]]
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def _edge_crossings(
+    grey: np.ndarray, p0: np.ndarray, p1: np.ndarray, guards: list[tuple[np.ndarray, np.ndarray]]
+) -> tuple[np.ndarray, np.ndarray]:
     """Measured crossing points (n, 2) of the edge p0 -> p1 and their offsets (n,) from it along the edge's
     normal (px), on the rows or columns of the middle :data:`SCAN_RANGE` of the edge (module docstring)."""
     d = p1 - p0
-    axis = 1 if abs(d[1]) >= abs(d[0]) else 0          # 1: near-vertical edge, one crossing per pixel row
+    axis = 1 if abs(d[1]) >= abs(d[0]) else 0  # 1: near-vertical edge, one crossing per pixel row
     o = 1 - axis
     a, b = p0 + SCAN_RANGE[0] * d, p0 + SCAN_RANGE[1] * d
     lines = np.arange(int(np.ceil(min(a[axis], b[axis]))), int(np.floor(max(a[axis], b[axis]))) + 1)
@@ -116,18 +132,18 @@ def _edge_crossings(grey: np.ndarray, p0: np.ndarray, p1: np.ndarray, guards: li
     n_o = grey.shape[1 - o]
     ok = (first >= 0) & (last < n_o) & (lines >= 0) & (lines < grey.shape[o])
     for g0, g1 in guards:
-        if abs(g1[axis] - g0[axis]) <= abs(g1[o] - g0[o]):    # only edges running the same way can get close
+        if abs(g1[axis] - g0[axis]) <= abs(g1[o] - g0[o]):  # only edges running the same way can get close
             continue
         glo, ghi = _touched(g0, g1, lines, axis)
         ok &= (ghi < first) | (glo > last)
     pts, offs = [], []
     unit_n = np.array([-d[1], d[0]]) / np.hypot(*d)
     for line, j0, j1 in zip(lines[ok], first[ok], last[ok], strict=True):
-        profile = grey[line, j0:j1 + 1] if axis == 1 else grey[j0:j1 + 1, line]
+        profile = grey[line, j0 : j1 + 1] if axis == 1 else grey[j0 : j1 + 1, line]
         lo_level, hi_level = float(profile[0]), float(profile[-1])
         if abs(hi_level - lo_level) < 1e-3:
             continue
-        area = float(np.sum((profile - hi_level) / (lo_level - hi_level)))    # the first material's share
+        area = float(np.sum((profile - hi_level) / (lo_level - hi_level)))  # the first material's share
         cross = j0 - 0.5 + area
         true = p0[o] + (line - p0[axis]) * d[o] / d[axis]
         point = np.empty(2)
@@ -156,8 +172,12 @@ def edge_offsets(grey: np.ndarray, outline: SheetOutline, edge: str) -> tuple[li
     return points, offsets
 
 
-def outer_frame_corners(grey: np.ndarray, inner_px: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT,
-                        config: LandmarkPipelineConfig = DEFAULT_CONFIG) -> np.ndarray | None:
+def outer_frame_corners(
+    grey: np.ndarray,
+    inner_px: np.ndarray,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+) -> np.ndarray | None:
     """Outer-frame corners (4, 2) px TL, TR, BR, BL from the pipeline's edge machinery on the inverted grey
     image (H, W) uint8, scanning across the outer frame predicted by the homography of the measured inner
     corners ``inner_px`` (module docstring); ``config.passes`` passes of ``config.refine_search_px`` each way.
@@ -169,7 +189,7 @@ def outer_frame_corners(grey: np.ndarray, inner_px: np.ndarray, layout: Landmark
     u0, v0 = (max(int(np.floor(quad[:, i].min())) - pad, 0) for i in (0, 1))
     u1, v1 = (min(int(np.ceil(quad[:, i].max())) + pad, n - 1) for i, n in ((0, w), (1, h)))
     roi = (u0, v0, u1 - u0 + 1, v1 - v0 + 1)
-    inverted = 255 - grey[v0:v1 + 1, u0:u1 + 1]
+    inverted = 255 - grey[v0 : v1 + 1, u0 : u1 + 1]
     for _ in range(config.passes):
         edges = inner_frame_edges(inverted, roi, None, layout, config, quad=quad, search_px=config.refine_search_px)
         if edges is None or min(edges.counts) < config.min_edge_points:
@@ -208,8 +228,14 @@ def pipeline_corners(detect: Any, image: np.ndarray, target: int) -> np.ndarray:
 def clean_effects(effects: SensorEffects) -> SensorEffects:
     """The sensor model with its optical blur and exposure only: no illumination field or change, vignetting
     or noise (the 8-bit rounding stays)."""
-    return dataclasses.replace(effects, illumination_amplitude=0.0, illumination_pair_change=0.0, vignetting=0.0,
-                               shot_noise_gain=0.0, read_noise_sigma=0.0)
+    return dataclasses.replace(
+        effects,
+        illumination_amplitude=0.0,
+        illumination_pair_change=0.0,
+        vignetting=0.0,
+        shot_noise_gain=0.0,
+        read_noise_sigma=0.0,
+    )
 
 
 def clean_signal(layers: Layers, effects: SensorEffects) -> np.ndarray:
@@ -251,16 +277,18 @@ def _ring(axis: np.ndarray, n: int) -> np.ndarray:
     return np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2
 
 
-def disc_image(project: Any, R_wc: np.ndarray, t_wc: np.ndarray, centre_w: np.ndarray, diameter: float
-               ) -> tuple[float, np.ndarray]:
+def disc_image(
+    project: Any, R_wc: np.ndarray, t_wc: np.ndarray, centre_w: np.ndarray, diameter: float
+) -> tuple[float, np.ndarray]:
     """Image area (px^2) and area centroid (2,) px of a horizontal disc (world centre ``centre_w``, ``diameter``
     m) seen by a camera at (``R_wc``, ``t_wc``) whose ``project`` maps camera-frame points (n, 3) to pixels."""
     rim = np.asarray(centre_w, dtype=float) + 0.5 * diameter * _ring(np.array([0.0, 0.0, 1.0]), OUTLINE_POINTS)
     return polygon_moments(project((rim - t_wc) @ R_wc))
 
 
-def sphere_image(project: Any, R_wc: np.ndarray, t_wc: np.ndarray, centre_w: np.ndarray, diameter: float
-                 ) -> tuple[float, np.ndarray]:
+def sphere_image(
+    project: Any, R_wc: np.ndarray, t_wc: np.ndarray, centre_w: np.ndarray, diameter: float
+) -> tuple[float, np.ndarray]:
     """Image area and area centroid of a sphere (world centre ``centre_w``, ``diameter`` m): the outline is the
     cone of rays from the camera centre tangent to the sphere (``project`` as in :func:`disc_image`)."""
     c = (np.asarray(centre_w, dtype=float) - t_wc) @ R_wc
@@ -270,8 +298,14 @@ def sphere_image(project: Any, R_wc: np.ndarray, t_wc: np.ndarray, centre_w: np.
     return polygon_moments(project(np.cos(half) * axis + np.sin(half) * _ring(axis, OUTLINE_POINTS)))
 
 
-def emission_centroid(emission: np.ndarray, seg: np.ndarray, seg_id: int, supersample: int,
-                      origin: tuple[int, int] = (0, 0), pad_px: int = 2) -> np.ndarray | None:
+def emission_centroid(
+    emission: np.ndarray,
+    seg: np.ndarray,
+    seg_id: int,
+    supersample: int,
+    origin: tuple[int, int] = (0, 0),
+    pad_px: int = 2,
+) -> np.ndarray | None:
     """Area centroid (2,) whole-image px of an LED in a clean emission layer (H, W) of a frame or region whose
     top-left pixel is ``origin``: the emission-weighted mean position over the LED's segmentation bounding box
     (``seg`` at ``supersample``) grown by ``pad_px``; None when the segmentation does not show it."""

@@ -89,22 +89,30 @@ from vision.atomic import write_files_atomically
 from vision.overhead.calibration import default_calibration
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
-__all__ = ["DITHERS", "LANDMARK_SETTINGS", "LED_FACTORS", "NOISE_FRAMES", "LandmarkSetting", "add_parser",
-           "renderer_study", "study_command"]
+__all__ = [
+    "DITHERS",
+    "LANDMARK_SETTINGS",
+    "LED_FACTORS",
+    "NOISE_FRAMES",
+    "LandmarkSetting",
+    "add_parser",
+    "renderer_study",
+    "study_command",
+]
 
 DISTANCE_BANDS_M = (1.0, 2.0, 3.0, 4.0, 5.0)
 LED_BANDS_DEG = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0)
 DITHERS = 96
 NOISE_FRAMES = 20
-LED_FACTORS = (1, 2, 4, 6, 8)   # the rendered LED centroid (regions around each LED)
+LED_FACTORS = (1, 2, 4, 6, 8)  # the rendered LED centroid (regions around each LED)
 LED_REFERENCE = 16
-PIPELINE_FACTORS = (1, 2, 4)    # the pipeline on clean pairs of the whole region of interest
-WHOLE_LED = 0.9                 # an LED counts as whole when the reference shows this much of its analytic area
+PIPELINE_FACTORS = (1, 2, 4)  # the pipeline on clean pairs of the whole region of interest
+WHOLE_LED = 0.9  # an LED counts as whole when the reference shows this much of its analytic area
 LANDMARK_POSES = 36
 LED_POSES = 28
 QUICK = {"landmark_poses": 12, "led_poses": 14, "dithers": 16, "noise_frames": 10}
-MATCH_PX = 3.0       # a pipeline cluster centre within this of an LED's projection is that LED's
-MIN_FOUND = 0.5      # a corner needs detections in at least this fraction of the frames of a pose
+MATCH_PX = 3.0  # a pipeline cluster centre within this of an LED's projection is that LED's
+MIN_FOUND = 0.5  # a corner needs detections in at least this fraction of the frames of a pose
 
 
 @dataclass(frozen=True)
@@ -121,8 +129,10 @@ class LandmarkSetting:
         """One line for the JSON."""
         if self.region_supersample is None:
             return f"whole frame, {self.supersample}x{self.supersample} regular grid"
-        return (f"frame {self.supersample}x{self.supersample}, sheet regions {self.region_supersample}x"
-                f"{self.region_supersample} turned {np.degrees(self.turn):.1f} deg")
+        return (
+            f"frame {self.supersample}x{self.supersample}, sheet regions {self.region_supersample}x"
+            f"{self.region_supersample} turned {np.degrees(self.turn):.1f} deg"
+        )
 
 
 REFERENCE = LandmarkSetting("roi16", 1, 16)
@@ -131,7 +141,8 @@ LANDMARK_SETTINGS: tuple[LandmarkSetting, ...] = (
     *(LandmarkSetting(f"ss{k}", k) for k in (1, 2, 4, 8)),
     *(LandmarkSetting(f"roi{k}", 1, k) for k in (3, 4, 5, 6)),
     LandmarkSetting("roi4_turn26.6", 1, 4, float(np.arctan(0.5))),
-    FLOOR, REFERENCE,
+    FLOOR,
+    REFERENCE,
 )
 
 
@@ -154,9 +165,17 @@ def _render_onboard(tb: Testbed, robot: str, setting: LandmarkSetting) -> Layers
     rb = tb.world.robots[robot]
     R_wc, t_wc = onboard_pose(rb.spec.camera, rb.pose)
     regions = tb.sheet_regions(robot) if setting.region_supersample is not None else []
-    return render_with_regions(tb.world.client, onboard_intrinsics(tb.scenario, robot), R_wc, t_wc,
-                               tb.world.emitters(), supersample=setting.supersample, regions=regions,
-                               region_supersample=setting.region_supersample, turn=setting.turn)
+    return render_with_regions(
+        tb.world.client,
+        onboard_intrinsics(tb.scenario, robot),
+        R_wc,
+        t_wc,
+        tb.world.emitters(),
+        supersample=setting.supersample,
+        regions=regions,
+        region_supersample=setting.region_supersample,
+        turn=setting.turn,
+    )
 
 
 def _mean_std(runs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -172,8 +191,15 @@ def _mean_std(runs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return np.where(good, mean, np.nan), np.where(good & (n >= 2), np.sqrt(var), np.nan)
 
 
-def landmark_pose(tb: Testbed, robot: str, entry: dict[str, Any], dithers: np.ndarray, noise_frames: int,
-                  rng: np.random.Generator, settings: Sequence[LandmarkSetting] = LANDMARK_SETTINGS) -> dict[str, Any]:
+def landmark_pose(
+    tb: Testbed,
+    robot: str,
+    entry: dict[str, Any],
+    dithers: np.ndarray,
+    noise_frames: int,
+    rng: np.random.Generator,
+    settings: Sequence[LandmarkSetting] = LANDMARK_SETTINGS,
+) -> dict[str, Any]:
     """Everything measured at one landmark pose (module docstring): per setting the edge offsets, ideal and
     pipeline corners and the render time, and the per-frame noise."""
     sc = tb.scenario
@@ -183,8 +209,14 @@ def landmark_pose(tb: Testbed, robot: str, entry: dict[str, Any], dithers: np.nd
     truth = np.stack([inner_frame_corners_px(tb, robot, target), outline.outer])
     detect = onboard_detector(sc, robot)
     effects = clean_effects(sc.onboard_sensor)
-    record: dict[str, Any] = {"pose": entry["pose"], "landmark": target, "distance_m": entry["distance_m"],
-                              "angle_deg": entry["angle_deg"], "truth_px": truth, "settings": {}}
+    record: dict[str, Any] = {
+        "pose": entry["pose"],
+        "landmark": target,
+        "distance_m": entry["distance_m"],
+        "angle_deg": entry["angle_deg"],
+        "truth_px": truth,
+        "settings": {},
+    }
     for setting in settings:
         t0 = time.perf_counter()
         layers = _render_onboard(tb, robot, setting)
@@ -197,8 +229,13 @@ def landmark_pose(tb: Testbed, robot: str, entry: dict[str, Any], dithers: np.nd
             ideal.append(fitted_corners(points) - truth[k])
         signal = clean_signal(layers, effects)
         pipeline, _ = _mean_std([pipeline_corners(detect, quantised(signal, d), target) for d in dithers])
-        entry_out = {"render_s": round(render_s, 4), "edge_offset_px": sides, "ideal_error_px": np.array(ideal),
-                     "pipeline_px": pipeline, "pipeline_error_px": pipeline - truth}
+        entry_out = {
+            "render_s": round(render_s, 4),
+            "edge_offset_px": sides,
+            "ideal_error_px": np.array(ideal),
+            "pipeline_px": pipeline,
+            "pipeline_error_px": pipeline - truth,
+        }
         if setting is REFERENCE:
             entry_out["undithered_px"] = pipeline_corners(detect, quantised(signal), target)
         record["settings"][setting.name] = entry_out
@@ -215,8 +252,10 @@ def _landmark_bands(records: list[dict[str, Any]], settings: Sequence[LandmarkSe
     renderer's RMS bias below a third of the RMS per-frame noise)."""
     ref, floor = REFERENCE.name, FLOOR.name
     out: dict[str, Any] = {}
-    groups = [(b, [r for r in records if _band(r["distance_m"], DISTANCE_BANDS_M) == b])
-              for b in (f"{lo:g}-{hi:g}" for lo, hi in itertools.pairwise(DISTANCE_BANDS_M))]
+    groups = [
+        (b, [r for r in records if _band(r["distance_m"], DISTANCE_BANDS_M) == b])
+        for b in (f"{lo:g}-{hi:g}" for lo, hi in itertools.pairwise(DISTANCE_BANDS_M))
+    ]
     for band, group in [*groups, ("all", records)]:
         if not group:
             continue
@@ -246,13 +285,17 @@ def _landmark_bands(records: list[dict[str, Any]], settings: Sequence[LandmarkSe
                     "edge_offset": _stats([x["edge_offset_px"][edge] for x in rows]),
                     "ideal_corner": ideal,
                     "renderer_below_third_of_noise_pct": round(100.0 * float(below[counted].mean()), 1)
-                    if counted.any() else float("nan"),
+                    if counted.any()
+                    else float("nan"),
                     "aim_met": bool(rend["rms_px"] <= noise_rms / 3.0 and ideal["rms_px"] <= noise_rms / 3.0),
                     "render_s_median": round(float(np.median([x["render_s"] for x in rows])), 4),
                 }
             per_edge[edge] = common
-        out[band] = {"poses": len(group), "region_px_median": int(np.median([r["region_px"] for r in group])),
-                     **per_edge}
+        out[band] = {
+            "poses": len(group),
+            "region_px_median": int(np.median([r["region_px"] for r in group])),
+            **per_edge,
+        }
     return out
 
 
@@ -269,8 +312,9 @@ def _match(centres: Sequence[Sequence[float]], uv: np.ndarray) -> np.ndarray:
     return out
 
 
-def led_pose(tb: Testbed, entry: dict[str, Any], dithers: int, noise_frames: int, rng: np.random.Generator
-             ) -> dict[str, Any]:
+def led_pose(
+    tb: Testbed, entry: dict[str, Any], dithers: int, noise_frames: int, rng: np.random.Generator
+) -> dict[str, Any]:
     """Everything measured at one overhead pose (module docstring), per LED of the robot."""
     sc = tb.scenario
     robot = sc.robot()
@@ -287,11 +331,18 @@ def led_pose(tb: Testbed, entry: dict[str, Any], dithers: int, noise_frames: int
     project = base.projection.project
     disc = [disc_image(project, base.R_wc, base.t_wc, c, diameter) for c in body.led_positions()]
     sphere = [sphere_image(project, base.R_wc, base.t_wc, c, diameter) for c in body.led_positions()]
-    record: dict[str, Any] = {"pose": entry["pose"], "camera": camera, "off_axis_deg": entry["off_axis_deg"],
-                              "roi": roi, "disc_px": np.array([c for _, c in disc]),
-                              "sphere_px": np.array([c for _, c in sphere]),
-                              "sphere_area_px": np.array([a for a, _ in sphere]), "rendered_px": {}, "seen_px": {},
-                              "pipeline_px": {}}
+    record: dict[str, Any] = {
+        "pose": entry["pose"],
+        "camera": camera,
+        "off_axis_deg": entry["off_axis_deg"],
+        "roi": roi,
+        "disc_px": np.array([c for _, c in disc]),
+        "sphere_px": np.array([c for _, c in sphere]),
+        "sphere_area_px": np.array([a for a, _ in sphere]),
+        "rendered_px": {},
+        "seen_px": {},
+        "pipeline_px": {},
+    }
     tb.leds(robot.name, True)
     for k in (*LED_FACTORS, LED_REFERENCE):
         fe = tb.fisheye(camera, supersample=k)
@@ -301,7 +352,7 @@ def led_pose(tb: Testbed, entry: dict[str, Any], dithers: int, noise_frames: int
             if region is None:
                 continue
             layers = fe.render(tb.world.client, tb.world.emitters(), roi=region)
-            seen[i] = float(np.count_nonzero(layers.seg == sid)) / k ** 2
+            seen[i] = float(np.count_nonzero(layers.seg == sid)) / k**2
             found = emission_centroid(layers.emission, layers.seg, sid, k, (region[0], region[1]))
             if found is not None:
                 centres[i] = found
@@ -310,14 +361,17 @@ def led_pose(tb: Testbed, entry: dict[str, Any], dithers: int, noise_frames: int
     def pair(fe: Any, plain: bool) -> tuple[Layers, Layers, np.ndarray]:
         def clean() -> Layers:
             return fe.render(tb.world.client, tb.world.emitters(), roi=roi) if plain else tb.overhead_clean(fe, roi)
+
         tb.leds(robot.name, True)
         on = clean()
         truth = [t for t in tb.led_truth(fe, on) if t.robot == robot.name]
         tb.leds(robot.name, False)
         return on, clean(), np.array([[t.u, t.v] for t in truth])
 
-    for key, fe, plain in [*((str(k), tb.fisheye(camera, supersample=k), True) for k in PIPELINE_FACTORS),
-                           ("scenario", base, False)]:
+    for key, fe, plain in [
+        *((str(k), tb.fisheye(camera, supersample=k), True) for k in PIPELINE_FACTORS),
+        ("scenario", base, False),
+    ]:
         on, off, uv = pair(fe, plain)
         s_on, s_off = clean_signal(on, effects), clean_signal(off, effects)
         runs = []
@@ -331,8 +385,13 @@ def led_pose(tb: Testbed, entry: dict[str, Any], dithers: int, noise_frames: int
     window = None if roi is None else Window(roi[0], roi[1], *base.spec.resolution)
     runs = []
     for _ in range(noise_frames):
-        img_on, img_off = sense_pair(CleanFrame(on.reflectance, on.emission), CleanFrame(off.reflectance, off.emission),
-                                     sc.overhead_sensor, rng, window)
+        img_on, img_off = sense_pair(
+            CleanFrame(on.reflectance, on.emission),
+            CleanFrame(off.reflectance, off.emission),
+            sc.overhead_sensor,
+            rng,
+            window,
+        )
         res = locate_robot(img_on, img_off, calib, robot.leds, prior=pose, roi=roi)
         runs.append(_match(res.diagnostics.get("centres_raw") or [], uv))
     record["noise_std_px"] = _mean_std(runs)[1]
@@ -367,7 +426,8 @@ def _led_bands(records: list[dict[str, Any]]) -> dict[str, Any]:
                 err = _stats((cat("rendered_px", str(k)) - rendered_ref)[whole])
                 sampling[str(k)] = {**err, "aim_met": bool(err["rms_px"] <= noise_rms / 3.0)}
             bands[band] = {
-                "poses": len(group), "leds_whole": int(whole.sum()),
+                "poses": len(group),
+                "leds_whole": int(whole.sum()),
                 "led_area_median_px": round(float(np.median(cat("sphere_area_px"))), 3),
                 "noise_std": {**_stats(noise), "median_px": round(float(np.nanmedian(noise)), 5)},
                 "disc_minus_centre": _stats(cat("disc_px") - cat("truth_px")),
@@ -376,22 +436,34 @@ def _led_bands(records: list[dict[str, Any]]) -> dict[str, Any]:
                 "renderer_sampling": sampling,
                 "rendered_ref_minus_sphere": _stats((rendered_ref - cat("sphere_px"))[whole]),
                 "rendered_ref_minus_disc": _stats((rendered_ref - cat("disc_px"))[whole]),
-                "pipeline_minus_centre": {key: _stats(cat("pipeline_px", key) - cat("truth_px"))
-                                          for key in group[0]["pipeline_px"]},
-                "pipeline_minus_rendered_ref": {key: _stats((cat("pipeline_px", key) - rendered_ref)[whole])
-                                                for key in group[0]["pipeline_px"]},
+                "pipeline_minus_centre": {
+                    key: _stats(cat("pipeline_px", key) - cat("truth_px")) for key in group[0]["pipeline_px"]
+                },
+                "pipeline_minus_rendered_ref": {
+                    key: _stats((cat("pipeline_px", key) - rendered_ref)[whole]) for key in group[0]["pipeline_px"]
+                },
             }
         out[camera] = bands
     return out
 
 
 # ==================================================================================== study
-def renderer_study(scenario: Scenario, *, seed: int = 0, landmark_poses: int = LANDMARK_POSES,
-                   led_poses: int = LED_POSES, dithers: int = DITHERS, noise_frames: int = NOISE_FRAMES
-                   ) -> dict[str, Any]:
+def renderer_study(
+    scenario: Scenario,
+    *,
+    seed: int = 0,
+    landmark_poses: int = LANDMARK_POSES,
+    led_poses: int = LED_POSES,
+    dithers: int = DITHERS,
+    noise_frames: int = NOISE_FRAMES,
+) -> dict[str, Any]:
     """Run the study (module docstring); returns the JSON-ready result."""
-    for name, value, low in (("--landmark-poses", landmark_poses, 1), ("--led-poses", led_poses, 0),
-                             ("dithers", dithers, 1), ("noise frames", noise_frames, 3)):
+    for name, value, low in (
+        ("--landmark-poses", landmark_poses, 1),
+        ("--led-poses", led_poses, 0),
+        ("dithers", dithers, 1),
+        ("noise frames", noise_frames, 3),
+    ):
         if value < low:
             raise ValueError(f"{name} must be >= {low}, got {value}")
     seq = np.random.SeedSequence(seed)
@@ -403,27 +475,42 @@ def renderer_study(scenario: Scenario, *, seed: int = 0, landmark_poses: int = L
     lm_dithers = dither_codes(draw, dithers, (K.height, K.width, 3))
     with Testbed(scenario) as tb:
         home = tb.world.robots[robot.name].pose.copy()
-        lm_records = [landmark_pose(tb, robot.name, e, lm_dithers, noise_frames, draw)
-                      for e in progress(landmark_entries, desc="renderer study: landmarks", unit="pose")]
-        led_records = [led_pose(tb, e, max(dithers // 2, 1), noise_frames, draw)
-                       for e in progress(led_entries, desc="renderer study: LEDs", unit="pose")]
+        lm_records = [
+            landmark_pose(tb, robot.name, e, lm_dithers, noise_frames, draw)
+            for e in progress(landmark_entries, desc="renderer study: landmarks", unit="pose")
+        ]
+        led_records = [
+            led_pose(tb, e, max(dithers // 2, 1), noise_frames, draw)
+            for e in progress(led_entries, desc="renderer study: LEDs", unit="pose")
+        ]
         tb.place(robot.name, home)
     cam = robot.camera
     return {
-        "scenario": scenario.source, "seed": seed,
-        "method": {"dithers": dithers, "noise_frames": noise_frames, "reference": REFERENCE.name,
-                   "floor": f"{FLOOR.name} - {REFERENCE.name}", "lattice_turn_deg": round(np.degrees(LATTICE_TURN), 4),
-                   "clean_sensor": "optical blur and exposure only (no illumination, vignetting, noise)"},
+        "scenario": scenario.source,
+        "seed": seed,
+        "method": {
+            "dithers": dithers,
+            "noise_frames": noise_frames,
+            "reference": REFERENCE.name,
+            "floor": f"{FLOOR.name} - {REFERENCE.name}",
+            "lattice_turn_deg": round(np.degrees(LATTICE_TURN), 4),
+            "clean_sensor": "optical blur and exposure only (no illumination, vignetting, noise)",
+        },
         "landmarks": {
-            "robot": robot.name, "camera": {"supersample": cam.supersample,
-                                            "landmark_supersample": cam.landmark_supersample},
+            "robot": robot.name,
+            "camera": {"supersample": cam.supersample, "landmark_supersample": cam.landmark_supersample},
             "settings": {s.name: s.describe() for s in LANDMARK_SETTINGS},
             "bands": _landmark_bands(lm_records, LANDMARK_SETTINGS),
             "poses": lm_records,
         },
-        "leds": {"factors": list(LED_FACTORS), "reference": LED_REFERENCE, "pipeline_factors": list(PIPELINE_FACTORS),
-                 "led_supersample": {c.name: c.led_supersample for c in scenario.cameras},
-                 "bands": _led_bands(led_records) if led_records else {}, "poses": led_records},
+        "leds": {
+            "factors": list(LED_FACTORS),
+            "reference": LED_REFERENCE,
+            "pipeline_factors": list(PIPELINE_FACTORS),
+            "led_supersample": {c.name: c.led_supersample for c in scenario.cameras},
+            "bands": _led_bands(led_records) if led_records else {},
+            "poses": led_records,
+        },
     }
 
 
@@ -442,8 +529,10 @@ def figure(result: dict[str, Any], path: Path) -> None:
     x = np.arange(len(bands))
     data = result["landmarks"]["bands"]
     shown = [s for s in LANDMARK_SETTINGS if s is not REFERENCE]
-    for ax, key, title in ((axes[0], "renderer_bias", "landmark inner corners: renderer bias via the pipeline"),
-                           (axes[1], "ideal_corner", "landmark inner corners: renderer error, exact estimator")):
+    for ax, key, title in (
+        (axes[0], "renderer_bias", "landmark inner corners: renderer bias via the pipeline"),
+        (axes[1], "ideal_corner", "landmark inner corners: renderer error, exact estimator"),
+    ):
         for s in shown:
             ax.plot(x, [data[b]["inner"]["settings"][s.name][key]["rms_px"] for b in bands], "o-", label=s.name)
         ax.plot(x, [data[b]["inner"]["noise_std"]["rms_px"] / 3 for b in bands], "k--", lw=2, label="noise / 3")
@@ -460,10 +549,21 @@ def figure(result: dict[str, Any], path: Path) -> None:
         labels = [b for b in bands_c if b != "all"]
         xs = [float(b.split("-")[0]) + 5 for b in labels]
         for colour, k in zip(colours, result["leds"]["factors"], strict=False):
-            ax.plot(xs, [bands_c[b]["renderer_sampling"][str(k)]["rms_px"] for b in labels], style, color=colour,
-                    label=f"{camera} ss{k}")
-        ax.plot(xs, [bands_c[b]["noise_std"]["rms_px"] / 3 for b in labels], style[1:], color="k", lw=2,
-                label=f"{camera} noise / 3")
+            ax.plot(
+                xs,
+                [bands_c[b]["renderer_sampling"][str(k)]["rms_px"] for b in labels],
+                style,
+                color=colour,
+                label=f"{camera} ss{k}",
+            )
+        ax.plot(
+            xs,
+            [bands_c[b]["noise_std"]["rms_px"] / 3 for b in labels],
+            style[1:],
+            color="k",
+            lw=2,
+            label=f"{camera} noise / 3",
+        )
     ax.set_yscale("log")
     ax.set_xlabel("angle off the optical axis (deg)")
     ax.set_ylabel("RMS per coordinate (px)")
@@ -477,24 +577,45 @@ def figure(result: dict[str, Any], path: Path) -> None:
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``study renderer`` on an argparse ``subparsers`` object."""
-    study = subparsers.add_parser("study", help="measurements of the testbed itself",
-                                  description="Measurements of the testbed itself.")
+    study = subparsers.add_parser(
+        "study", help="measurements of the testbed itself", description="Measurements of the testbed itself."
+    )
     kinds = study.add_subparsers(dest="study_command", required=True, metavar="STUDY")
-    p = kinds.add_parser("renderer", help="the renderer's own errors on landmark corners and LED centroids",
-                         description="Measure the renderer's systematic errors (landmark frame corners at several "
-                                     "supersample settings, LED centroids through the fish-eye) against the "
-                                     "per-frame noise; writes OUT/renderer_errors.json and .png.")
-    p.add_argument("--scenario", metavar="FILE", default=None,
-                   help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
+    p = kinds.add_parser(
+        "renderer",
+        help="the renderer's own errors on landmark corners and LED centroids",
+        description="Measure the renderer's systematic errors (landmark frame corners at several "
+        "supersample settings, LED centroids through the fish-eye) against the "
+        "per-frame noise; writes OUT/renderer_errors.json and .png.",
+    )
+    p.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+    )
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="root seed (default 0)")
-    p.add_argument("--landmark-poses", type=int, default=None, metavar="N",
-                   help=f"on-board poses (default {LANDMARK_POSES}, 3 per distance x angle stratum)")
-    p.add_argument("--led-poses", type=int, default=None, metavar="N",
-                   help=f"overhead poses over both cameras (default {LED_POSES}; 0 skips the LEDs)")
-    p.add_argument("--quick", action="store_true",
-                   help=f"a small run: {QUICK['landmark_poses']} + {QUICK['led_poses']} poses, {QUICK['dithers']} "
-                        f"dithers, {QUICK['noise_frames']} noise frames")
+    p.add_argument(
+        "--landmark-poses",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"on-board poses (default {LANDMARK_POSES}, 3 per distance x angle stratum)",
+    )
+    p.add_argument(
+        "--led-poses",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"overhead poses over both cameras (default {LED_POSES}; 0 skips the LEDs)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"a small run: {QUICK['landmark_poses']} + {QUICK['led_poses']} poses, {QUICK['dithers']} "
+        f"dithers, {QUICK['noise_frames']} noise frames",
+    )
     p.set_defaults(func=study_command)
     return study
 
@@ -507,8 +628,16 @@ def study_command(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {args.out!r} is a file; give a folder")
     ensure_parent(out / "renderer_errors.json")
-    sizes = dict(QUICK) if args.quick else {"landmark_poses": LANDMARK_POSES, "led_poses": LED_POSES,
-                                            "dithers": DITHERS, "noise_frames": NOISE_FRAMES}
+    sizes = (
+        dict(QUICK)
+        if args.quick
+        else {
+            "landmark_poses": LANDMARK_POSES,
+            "led_poses": LED_POSES,
+            "dithers": DITHERS,
+            "noise_frames": NOISE_FRAMES,
+        }
+    )
     if args.landmark_poses is not None:
         sizes["landmark_poses"] = args.landmark_poses
     if args.led_poses is not None:
@@ -525,17 +654,24 @@ def summary_text(result: dict[str, Any]) -> str:
     """Inner-corner renderer bias (pipeline / exact estimator, RMS px) per band and setting beside noise / 3."""
     data = result["landmarks"]["bands"]
     names = [s.name for s in LANDMARK_SETTINGS if s is not REFERENCE]
-    lines = ["inner corners, RMS per coordinate (px): renderer bias via the pipeline / with the exact estimator",
-             f"{'band':<8}{'noise/3':>9}" + "".join(f"{n:>16}" for n in names)]
+    lines = [
+        "inner corners, RMS per coordinate (px): renderer bias via the pipeline / with the exact estimator",
+        f"{'band':<8}{'noise/3':>9}" + "".join(f"{n:>16}" for n in names),
+    ]
     for band, row in data.items():
         inner = row["inner"]
-        cells = "".join(f"{inner['settings'][n]['renderer_bias']['rms_px']:>8.4f}/"
-                        f"{inner['settings'][n]['ideal_corner']['rms_px']:<7.4f}" for n in names)
+        cells = "".join(
+            f"{inner['settings'][n]['renderer_bias']['rms_px']:>8.4f}/"
+            f"{inner['settings'][n]['ideal_corner']['rms_px']:<7.4f}"
+            for n in names
+        )
         lines.append(f"{band:<8}{inner['noise_std']['rms_px'] / 3:>9.4f}" + cells)
     for camera, bands in result["leds"]["bands"].items():
         row = bands.get("all")
         if row:
             cells = ", ".join(f"ss{k} {v['rms_px']:.4f}" for k, v in row["renderer_sampling"].items())
-            lines.append(f"LEDs {camera}: rendered centroid - reference RMS {cells}; noise/3 "
-                         f"{row['noise_std']['rms_px'] / 3:.4f} px")
+            lines.append(
+                f"LEDs {camera}: rendered centroid - reference RMS {cells}; noise/3 "
+                f"{row['noise_std']['rms_px'] / 3:.4f} px"
+            )
     return "\n".join(lines)

@@ -143,8 +143,15 @@ class Report:
         rows = []
         for s in self.sections:
             if s.title.endswith("FAILED"):
-                rows.append({"section": s.key, "claim": f"section {s.key.removesuffix('-failed')} built",
-                             "measured": "failed (traceback in its section)", "goal": "built", "met": False})
+                rows.append(
+                    {
+                        "section": s.key,
+                        "claim": f"section {s.key.removesuffix('-failed')} built",
+                        "measured": "failed (traceback in its section)",
+                        "goal": "built",
+                        "met": False,
+                    }
+                )
             rows += [{"section": s.key, **asdict(c)} for c in s.claims]
         return rows
 
@@ -155,16 +162,37 @@ class Report:
             figures = []
             for fig in s.figures:
                 size = _png_size(out_dir / fig.path) if out_dir is not None else None
-                figures.append({"path": fig.path, "caption": fig.caption,
-                                "width_px": size[0] if size else None, "height_px": size[1] if size else None})
-            sections.append({"key": s.key, "title": s.title, "wall_s": s.wall_s, "paragraphs": s.paragraphs,
-                             "figures": figures,
-                             "tables": [{"caption": t.caption, "columns": t.columns, "rows": t.rows} for t in s.tables],
-                             "data": s.data})
-        return jsonable({"title": self.title, "generated_at": self.generated_at, "vispos_version": self.version,
-                          "scenario": self.scenario_source, "meta": self.meta,
-                          "wall_s": sum(s.wall_s or 0.0 for s in self.sections), "summary": self.summary(),
-                          "sections": sections})
+                figures.append(
+                    {
+                        "path": fig.path,
+                        "caption": fig.caption,
+                        "width_px": size[0] if size else None,
+                        "height_px": size[1] if size else None,
+                    }
+                )
+            sections.append(
+                {
+                    "key": s.key,
+                    "title": s.title,
+                    "wall_s": s.wall_s,
+                    "paragraphs": s.paragraphs,
+                    "figures": figures,
+                    "tables": [{"caption": t.caption, "columns": t.columns, "rows": t.rows} for t in s.tables],
+                    "data": s.data,
+                }
+            )
+        return jsonable(
+            {
+                "title": self.title,
+                "generated_at": self.generated_at,
+                "vispos_version": self.version,
+                "scenario": self.scenario_source,
+                "meta": self.meta,
+                "wall_s": sum(s.wall_s or 0.0 for s in self.sections),
+                "summary": self.summary(),
+                "sections": sections,
+            }
+        )
 
     def _summary_html(self) -> list[str]:
         e = html.escape
@@ -173,20 +201,24 @@ class Report:
             return []
         judged = [r for r in rows if r["met"] is not None]
         met = sum(bool(r["met"]) for r in judged)
-        out = ["<h2 id='summary'>Summary</h2>",
-               f"<p>{met} of the {len(judged)} goals this run judges are met"
-               + (f", {len(judged) - met} missed" if met < len(judged) else "")
-               + f"; {len(rows) - len(judged)} further measurements without a goal. Each row links to the section "
-               "that measured it; the numbers are this run's.</p>",
-               "<div class='scroll'><table><tr><th>section</th><th>claim</th><th>measured</th><th>goal</th>"
-               "<th>verdict</th></tr>"]
+        out = [
+            "<h2 id='summary'>Summary</h2>",
+            f"<p>{met} of the {len(judged)} goals this run judges are met"
+            + (f", {len(judged) - met} missed" if met < len(judged) else "")
+            + f"; {len(rows) - len(judged)} further measurements without a goal. Each row links to the section "
+            "that measured it; the numbers are this run's.</p>",
+            "<div class='scroll'><table><tr><th>section</th><th>claim</th><th>measured</th><th>goal</th>"
+            "<th>verdict</th></tr>",
+        ]
         titles = {s.key: s.title for s in self.sections}
         for r in rows:
             verdict, cls = {True: ("met", "met"), False: ("missed", "missed"), None: ("-", "open")}[r["met"]]
-            out.append(f"<tr class='{cls}'><td class='text'><a href='#{e(r['section'])}'>"
-                       f"{e(titles.get(r['section'], r['section']).split(':')[0])}</a></td>"
-                       f"<td class='text'>{e(r['claim'])}</td><td class='text'>{e(r['measured'])}</td>"
-                       f"<td class='text'>{e(r['goal'])}</td><td class='text'>{verdict}</td></tr>")
+            out.append(
+                f"<tr class='{cls}'><td class='text'><a href='#{e(r['section'])}'>"
+                f"{e(titles.get(r['section'], r['section']).split(':')[0])}</a></td>"
+                f"<td class='text'>{e(r['claim'])}</td><td class='text'>{e(r['measured'])}</td>"
+                f"<td class='text'>{e(r['goal'])}</td><td class='text'>{verdict}</td></tr>"
+            )
         out.append("</table></div>")
         return out
 
@@ -197,13 +229,16 @@ class Report:
         e = html.escape
         total = sum(s.wall_s or 0.0 for s in self.sections)
         meta = ", ".join(f"{e(str(k))} = {e(str(v))}" for k, v in self.meta.items())
-        out = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(self.title)}</title>",
-               f"<style>{CSS}</style></head><body><h1>{e(self.title)}</h1>",
-               f"<p class='meta'>Generated {e(self.generated_at)} by vispos {e(self.version)} from scenario "
-               f"<code>{e(self.scenario_source)}</code>; total section wall time {total:.1f} s."
-               + (f"<br>{meta}" if meta else "") + "</p>",
-               *self._summary_html(),
-               "<nav><strong>Contents</strong><ol>"]
+        out = [
+            f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(self.title)}</title>",
+            f"<style>{CSS}</style></head><body><h1>{e(self.title)}</h1>",
+            f"<p class='meta'>Generated {e(self.generated_at)} by vispos {e(self.version)} from scenario "
+            f"<code>{e(self.scenario_source)}</code>; total section wall time {total:.1f} s."
+            + (f"<br>{meta}" if meta else "")
+            + "</p>",
+            *self._summary_html(),
+            "<nav><strong>Contents</strong><ol>",
+        ]
         out += [f"<li><a href='#{e(s.key)}'>{e(s.title)}</a></li>" for s in self.sections]
         out.append("</ol></nav>")
         for s in self.sections:
@@ -216,12 +251,17 @@ class Report:
                     size = _png_size(out_dir / f.path) if out_dir is not None else None
                     wide = size is not None and (size[0] > 1.6 * size[1] or size[0] > 1000)
                     cls = " class='wide'" if wide else ""
-                    out.append(f"<figure{cls}><a href='{e(f.path)}'><img src='{e(f.path)}' alt='{e(f.caption)}'>"
-                               f"</a><figcaption>{e(f.caption)}</figcaption></figure>")
+                    out.append(
+                        f"<figure{cls}><a href='{e(f.path)}'><img src='{e(f.path)}' alt='{e(f.caption)}'>"
+                        f"</a><figcaption>{e(f.caption)}</figcaption></figure>"
+                    )
                 out.append("</div>")
             for t in s.tables:
-                out.append(f"<div class='scroll'><table><caption>{e(t.caption)}</caption><tr>"
-                           + "".join(f"<th>{e(str(c))}</th>" for c in t.columns) + "</tr>")
+                out.append(
+                    f"<div class='scroll'><table><caption>{e(t.caption)}</caption><tr>"
+                    + "".join(f"<th>{e(str(c))}</th>" for c in t.columns)
+                    + "</tr>"
+                )
                 out += ["<tr>" + "".join(f"<td>{_cell(c)}</td>" for c in row) + "</tr>" for row in t.rows]
                 out.append("</table></div>")
             out.append("</section>")

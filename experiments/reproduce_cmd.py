@@ -46,19 +46,32 @@ DEFAULT_OUT = "out/reproduce"
 DEFAULT_SEED = 2004
 
 
-SECTIONS: tuple[SectionBuilder, ...] = (views_section, calibration_section, overhead_section, landmark_section,
-                                         planning_section, agents_section, validation_section)
+SECTIONS: tuple[SectionBuilder, ...] = (
+    views_section,
+    calibration_section,
+    overhead_section,
+    landmark_section,
+    planning_section,
+    agents_section,
+    validation_section,
+)
 """The report's sections, in order; later capabilities append their builders."""
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the leaf parser ``reproduce`` (``func`` = :func:`run`, which returns the exit code)."""
     parser = subparsers.add_parser(
-        "reproduce", help="build the report: figures and tables of every capability",
+        "reproduce",
+        help="build the report: figures and tables of every capability",
         description="Render the scenario's views and run every experiment section; write report.html, "
-                    "report.json and the PNG figures under --out.")
-    parser.add_argument("--scenario", metavar="FILE", default=None,
-                        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
+        "report.json and the PNG figures under --out.",
+    )
+    parser.add_argument(
+        "--scenario",
+        metavar="FILE",
+        default=None,
+        help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+    )
     parser.add_argument("--out", metavar="DIR", default=DEFAULT_OUT, help=f"output folder (default: {DEFAULT_OUT})")
     parser.add_argument("--quick", action="store_true", help="a cheaper run (fewer samples and angles)")
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help=f"root random seed (default: {DEFAULT_SEED})")

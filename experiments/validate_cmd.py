@@ -39,42 +39,91 @@ EXIT_INTERRUPTED = 130
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``validate overhead|landmark`` (leaf parsers set ``func`` = :func:`validate_command`)."""
     validate = subparsers.add_parser(
-        "validate", help="validation campaign: predicted covariances against Monte Carlo errors",
-        description="Run a validation campaign of a sensor's uncertainty model on rendered frames.")
+        "validate",
+        help="validation campaign: predicted covariances against Monte Carlo errors",
+        description="Run a validation campaign of a sensor's uncertainty model on rendered frames.",
+    )
     sensors = validate.add_subparsers(dest="sensor", required=True, metavar="SENSOR")
     for sensor in SENSOR_MODULES:
-        p = sensors.add_parser(sensor, help=f"campaign of the {sensor} positioning",
-                               description=f"M poses x N trials of the {sensor} pipeline against its model; "
-                                           "records in OUT/trials.jsonl, statistics in OUT/summary.json.")
-        p.add_argument("--scenario", metavar="FILE", default=None,
-                       help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)")
-        p.add_argument("--poses", type=int, default=None, metavar="M",
-                       help=f"nominal poses (default {DEFAULT_POSES}; with --resume: the campaign's)")
-        p.add_argument("--trials", type=int, default=None, metavar="N",
-                       help=f"trials per pose (default {DEFAULT_TRIALS}; with --resume: the campaign's)")
-        p.add_argument("--seed", type=int, default=None, metavar="S",
-                       help=f"root seed (default {DEFAULT_SEED}; with --resume: the campaign's)")
-        p.add_argument("--installations", type=int, default=None, metavar="K",
-                       help=f"installations drawn from the scenario's tolerances (default {DEFAULT_INSTALLATIONS}; "
-                            "0: the nominal world, built exactly; with --resume: the campaign's)")
+        p = sensors.add_parser(
+            sensor,
+            help=f"campaign of the {sensor} positioning",
+            description=f"M poses x N trials of the {sensor} pipeline against its model; "
+            "records in OUT/trials.jsonl, statistics in OUT/summary.json.",
+        )
+        p.add_argument(
+            "--scenario",
+            metavar="FILE",
+            default=None,
+            help="scenario TOML file (default: the embedded assets/scenarios/lab.toml)",
+        )
+        p.add_argument(
+            "--poses",
+            type=int,
+            default=None,
+            metavar="M",
+            help=f"nominal poses (default {DEFAULT_POSES}; with --resume: the campaign's)",
+        )
+        p.add_argument(
+            "--trials",
+            type=int,
+            default=None,
+            metavar="N",
+            help=f"trials per pose (default {DEFAULT_TRIALS}; with --resume: the campaign's)",
+        )
+        p.add_argument(
+            "--seed",
+            type=int,
+            default=None,
+            metavar="S",
+            help=f"root seed (default {DEFAULT_SEED}; with --resume: the campaign's)",
+        )
+        p.add_argument(
+            "--installations",
+            type=int,
+            default=None,
+            metavar="K",
+            help=f"installations drawn from the scenario's tolerances (default {DEFAULT_INSTALLATIONS}; "
+            "0: the nominal world, built exactly; with --resume: the campaign's)",
+        )
         if sensor == "overhead":
-            p.add_argument("--calibration", choices=WORKFLOWS, default=None,
-                           help="how each installation's cameras are calibrated: in_place (as mounted) or on_stand "
-                                "(the lens on a stand, then mounted; x, y, yaw refitted) (default in_place)")
+            p.add_argument(
+                "--calibration",
+                choices=WORKFLOWS,
+                default=None,
+                help="how each installation's cameras are calibrated: in_place (as mounted) or on_stand "
+                "(the lens on a stand, then mounted; x, y, yaw refitted) (default in_place)",
+            )
         else:
-            p.add_argument("--estimator", choices=ESTIMATORS, default=None,
-                           help="landmark pose estimator: sheet (all the sheet's edges) or paper (eq. 9-13) "
-                                "(default sheet)")
-        p.add_argument("--executor", default="process", metavar="E",
-                       help=f"where trials run: {', '.join(EXECUTOR_SPECS)} (default: process)")
-        p.add_argument("--workers", type=int, default=None, metavar="W",
-                       help="worker processes (default: the CPU count)")
-        p.add_argument("--chunk", type=int, default=None, metavar="C",
-                       help="trials per task (default: the sensor's, tasks of ~1-3 s)")
+            p.add_argument(
+                "--estimator",
+                choices=ESTIMATORS,
+                default=None,
+                help="landmark pose estimator: sheet (all the sheet's edges) or paper (eq. 9-13) (default sheet)",
+            )
+        p.add_argument(
+            "--executor",
+            default="process",
+            metavar="E",
+            help=f"where trials run: {', '.join(EXECUTOR_SPECS)} (default: process)",
+        )
+        p.add_argument(
+            "--workers", type=int, default=None, metavar="W", help="worker processes (default: the CPU count)"
+        )
+        p.add_argument(
+            "--chunk",
+            type=int,
+            default=None,
+            metavar="C",
+            help="trials per task (default: the sensor's, tasks of ~1-3 s)",
+        )
         p.add_argument("--resume", action="store_true", help="finish the campaign in --out (only missing trials)")
         p.add_argument("--force", action="store_true", help="replace a campaign already in --out")
-        p.add_argument("--fit-primary", action="store_true",
-                       help="also fit the paper's primary uncertainty to the trials (OUT/primary_fit.json)")
+        p.add_argument(
+            "--fit-primary",
+            action="store_true",
+            help="also fit the paper's primary uncertainty to the trials (OUT/primary_fit.json)",
+        )
         p.add_argument("--out", metavar="DIR", required=True, help="output folder")
         p.set_defaults(func=validate_command)
     return validate
@@ -82,19 +131,37 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def _spec(args: argparse.Namespace) -> CampaignSpec:
     """The campaign of the command line; with --resume, what is not given comes from the manifest."""
-    given = {"scenario": args.scenario, "poses": args.poses, "trials": args.trials, "seed": args.seed,
-             "installations": args.installations, "calibration": getattr(args, "calibration", None),
-             "estimator": getattr(args, "estimator", None)}
+    given = {
+        "scenario": args.scenario,
+        "poses": args.poses,
+        "trials": args.trials,
+        "seed": args.seed,
+        "installations": args.installations,
+        "calibration": getattr(args, "calibration", None),
+        "estimator": getattr(args, "estimator", None),
+    }
     if args.resume:
         store = CampaignStore(args.out)
         if store.has_manifest():
             m = store.read_manifest()
-            saved = {"scenario": m.get("scenario"), "poses": m.get("n_poses"), "trials": m.get("n_trials"),
-                     "seed": m.get("seed"), "installations": m.get("n_installations"),
-                     "calibration": m.get("calibration"), "estimator": m.get("estimator")}
+            saved = {
+                "scenario": m.get("scenario"),
+                "poses": m.get("n_poses"),
+                "trials": m.get("n_trials"),
+                "seed": m.get("seed"),
+                "installations": m.get("n_installations"),
+                "calibration": m.get("calibration"),
+                "estimator": m.get("estimator"),
+            }
             given = {k: saved[k] if v is None else v for k, v in given.items()}
-    defaults = {"poses": DEFAULT_POSES, "trials": DEFAULT_TRIALS, "seed": DEFAULT_SEED,
-                "installations": DEFAULT_INSTALLATIONS, "calibration": "in_place", "estimator": "sheet"}
+    defaults = {
+        "poses": DEFAULT_POSES,
+        "trials": DEFAULT_TRIALS,
+        "seed": DEFAULT_SEED,
+        "installations": DEFAULT_INSTALLATIONS,
+        "calibration": "in_place",
+        "estimator": "sheet",
+    }
     values = {k: defaults.get(k) if v is None else v for k, v in given.items()}
     return CampaignSpec(args.sensor, **values)
 
@@ -108,21 +175,34 @@ def validate_command(args: argparse.Namespace) -> int:
     spec = _spec(args)
     store = CampaignStore(args.out)
     try:
-        summary = run_campaign(spec, args.out, args.executor, args.workers, args.resume, args.chunk,
-                               force=args.force, fit_primary=args.fit_primary)
+        summary = run_campaign(
+            spec,
+            args.out,
+            args.executor,
+            args.workers,
+            args.resume,
+            args.chunk,
+            force=args.force,
+            fit_primary=args.fit_primary,
+        )
     except KeyboardInterrupt:
         n = len(store.read_records()) if store.trials_path.exists() else 0
         total = max(spec.installations, 1) * spec.poses * spec.trials
-        print(f"interrupted: {n} of {total} trials are kept in {store.trials_path}; finish with "
-              f"`vispos validate {spec.sensor} --resume --out {args.out}`", file=sys.stderr)
+        print(
+            f"interrupted: {n} of {total} trials are kept in {store.trials_path}; finish with "
+            f"`vispos validate {spec.sensor} --resume --out {args.out}`",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
     except CampaignError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     run = summary["run"]
-    line = (f"validate {spec.sensor}: {run['trials']} trials ({run['trials_run']} run now, {run['wall_s']} s, "
-            f"{run['trials_per_s']} trials/s on {run['executor']}"
-            f"{'' if run['workers'] is None else ' x' + str(run['workers'])}) in {args.out}")
+    line = (
+        f"validate {spec.sensor}: {run['trials']} trials ({run['trials_run']} run now, {run['wall_s']} s, "
+        f"{run['trials_per_s']} trials/s on {run['executor']}"
+        f"{'' if run['workers'] is None else ' x' + str(run['workers'])}) in {args.out}"
+    )
     levels = summary.get("levels")
     if levels:
         f, sy, t = levels["frame"], levels["systematic"], levels["total"]
@@ -130,10 +210,12 @@ def validate_command(args: argparse.Namespace) -> int:
         counts = f.get("counts") or {}
         judged = sum(v for k, v in counts.items() if k != "insufficient")
         short = counts.get("insufficient", 0)
-        line += (f"; frame level consistent at {'-' if frac is None else f'{frac:.0%}'} of {judged} groups with a "
-                 f"verdict{f' ({short} too small to judge)' if short else ''}, systematic mean "
-                 f"NEES {_fmt(sy.get('mean_nees'))}, total mean NEES {_fmt(t.get('mean_nees'))}, "
-                 f"inside 95 % {'-' if inside is None else f'{inside:.1%}'}")
+        line += (
+            f"; frame level consistent at {'-' if frac is None else f'{frac:.0%}'} of {judged} groups with a "
+            f"verdict{f' ({short} too small to judge)' if short else ''}, systematic mean "
+            f"NEES {_fmt(sy.get('mean_nees'))}, total mean NEES {_fmt(t.get('mean_nees'))}, "
+            f"inside 95 % {'-' if inside is None else f'{inside:.1%}'}"
+        )
     fit = summary.get("primary_fit")
     if isinstance(fit, dict) and fit.get("consistent_fraction_after") is not None:
         line += f", {fit['consistent_fraction_after']:.0%} after --fit-primary"

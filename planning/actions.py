@@ -112,8 +112,9 @@ def _poses(path: Any) -> NDArray[np.float64]:
     return np.column_stack([np.asarray(path.points, dtype=float), np.asarray(path.headings, dtype=float)])
 
 
-def overhead_table(path: Any, name: str, model: OverheadModel, leds: Any, bands: Iterable[Any],
-                   visible: ArrayLike | None = None) -> ActionTable:
+def overhead_table(
+    path: Any, name: str, model: OverheadModel, leds: Any, bands: Iterable[Any], visible: ArrayLike | None = None
+) -> ActionTable:
     """The overhead camera ``name``'s action along ``path`` (module docstring).
 
     ``model(poses, visible)`` the camera's fix model (a prediction with ``valid`` and ``cov``; its
@@ -126,12 +127,25 @@ def overhead_table(path: Any, name: str, model: OverheadModel, leds: Any, bands:
     off_axis = np.arctan2(np.hypot(poses[:, 0] - cx, poses[:, 1] - cy), cz - float(leds.height))
     cost = band_cost(bands, off_axis)
     valid = pred.valid & np.isfinite(cost)
-    return ActionTable("overhead", name, valid, np.where(valid[:, None, None], pred.cov, np.nan),
-                       np.where(valid, cost, np.nan), None, np.degrees(off_axis))
+    return ActionTable(
+        "overhead",
+        name,
+        valid,
+        np.where(valid[:, None, None], pred.cov, np.nan),
+        np.where(valid, cost, np.nan),
+        None,
+        np.degrees(off_axis),
+    )
 
 
-def landmark_table(path: Any, landmark: Any, mount: CameraMount, model: Callable[[NDArray[np.float64]], Any],
-                   bands: Iterable[Any], line_of_sight: LineOfSight | None = None) -> ActionTable:
+def landmark_table(
+    path: Any,
+    landmark: Any,
+    mount: CameraMount,
+    model: Callable[[NDArray[np.float64]], Any],
+    bands: Iterable[Any],
+    line_of_sight: LineOfSight | None = None,
+) -> ActionTable:
     """The landmark's action along ``path`` after turning to face it (module docstring).
 
     ``landmark``: ``id`` and ``pose`` ``[x, y, normal]``; ``mount``: the on-board camera's mount on the robot;
@@ -153,8 +167,15 @@ def landmark_table(path: Any, landmark: Any, mount: CameraMount, model: Callable
         idx = np.flatnonzero(valid)
         seen = np.asarray(line_of_sight(cam_xy[idx], landmark), dtype=bool)
         valid[idx[~seen]] = False
-    return ActionTable("landmark", int(landmark.id), valid, np.where(valid[:, None, None], pred.cov, np.nan),
-                       np.where(valid, cost, np.nan), np.where(has, heading, np.nan), dist)
+    return ActionTable(
+        "landmark",
+        int(landmark.id),
+        valid,
+        np.where(valid[:, None, None], pred.cov, np.nan),
+        np.where(valid, cost, np.nan),
+        np.where(has, heading, np.nan),
+        dist,
+    )
 
 
 def combined_table(overhead: ActionTable, landmark: ActionTable) -> ActionTable:
@@ -164,9 +185,15 @@ def combined_table(overhead: ActionTable, landmark: ActionTable) -> ActionTable:
     cov = np.full_like(overhead.cov, np.nan)
     if valid.any():
         cov[valid] = merge_batch(overhead.cov[valid], landmark.cov[valid])
-    return ActionTable(f"{overhead.type}+{landmark.type}", (overhead.aid, landmark.aid), valid, cov,
-                       np.where(valid, overhead.cost_s + landmark.cost_s, np.nan), landmark.heading,
-                       landmark.detail)
+    return ActionTable(
+        f"{overhead.type}+{landmark.type}",
+        (overhead.aid, landmark.aid),
+        valid,
+        cov,
+        np.where(valid, overhead.cost_s + landmark.cost_s, np.nan),
+        landmark.heading,
+        landmark.detail,
+    )
 
 
 def with_combinations(tables: Sequence[ActionTable]) -> list[ActionTable]:
@@ -187,7 +214,7 @@ def providers(tables: Sequence[ActionTable]) -> list[ActionProvider]:
         def provider(i: int, pose: NDArray[np.float64]) -> list[Action]:
             act = table.action(i)
             return [] if act is None else [act]
+
         return provider
 
     return [serve(t) for t in tables]
-

@@ -71,10 +71,14 @@ def _rot_cov(sa: float, sb: float, st: float, angle: float) -> NDArray[np.float6
 
 
 def _providers(length: float):
-    cams = [(f"cam{i}", np.array([x, 1.0 if i % 2 else -1.0]))
-            for i, x in enumerate(np.arange(2.0, length + CAMERA_SPACING, CAMERA_SPACING))]
-    lms = [(i, np.array([x, 3.0 if i % 2 else -3.0]), -math.pi / 2 if i % 2 else math.pi / 2)
-           for i, x in enumerate(np.arange(1.0, length + LANDMARK_SPACING, LANDMARK_SPACING))]
+    cams = [
+        (f"cam{i}", np.array([x, 1.0 if i % 2 else -1.0]))
+        for i, x in enumerate(np.arange(2.0, length + CAMERA_SPACING, CAMERA_SPACING))
+    ]
+    lms = [
+        (i, np.array([x, 3.0 if i % 2 else -3.0]), -math.pi / 2 if i % 2 else math.pi / 2)
+        for i, x in enumerate(np.arange(1.0, length + LANDMARK_SPACING, LANDMARK_SPACING))
+    ]
 
     def overhead(i: int, pose: NDArray[np.float64]) -> list[tuple]:
         out = []
@@ -107,14 +111,23 @@ def _providers(length: float):
     return [overhead, landmark]
 
 
-def synthetic_graph(length: float, cmax_cm2: float = 500.0, prune_from: str = "zero",
-                    turn_cost_per_rad: float = 0.0) -> ActionGraph:
+def synthetic_graph(
+    length: float, cmax_cm2: float = 500.0, prune_from: str = "zero", turn_cost_per_rad: float = 0.0
+) -> ActionGraph:
     """The action graph of the module docstring along a path ``length`` m long."""
     path = synthetic_path(length)
     odo = {"k_r": 1e-3, "k_l": 1e-3, "wheel_base": 0.5}
-    return build_action_graph(path, odo, _providers(length), 1e-4 * np.eye(3), cmax_cm2,
-                              start_heading=0.0, goal_heading=0.0, prune_from=prune_from,
-                              turn_cost_per_rad=turn_cost_per_rad)
+    return build_action_graph(
+        path,
+        odo,
+        _providers(length),
+        1e-4 * np.eye(3),
+        cmax_cm2,
+        start_heading=0.0,
+        goal_heading=0.0,
+        prune_from=prune_from,
+        turn_cost_per_rad=turn_cost_per_rad,
+    )
 
 
 def _graph_with_nodes(n: int, **kwargs: Any) -> ActionGraph:
@@ -140,8 +153,12 @@ def _time(fn: Callable[[], PlanResult], repeats: int) -> tuple[float, PlanResult
     return statistics.median(times), res
 
 
-def bench_planning_details(node_counts: Sequence[int] = (100, 1000, 10000), repeats: int | None = None,
-                           methods: Sequence[str] = tuple(METHODS), turn_costs_upto: int = 1000) -> dict[str, Any]:
+def bench_planning_details(
+    node_counts: Sequence[int] = (100, 1000, 10000),
+    repeats: int | None = None,
+    methods: Sequence[str] = tuple(METHODS),
+    turn_costs_upto: int = 1000,
+) -> dict[str, Any]:
     """Times (ms) per method and size, with the graphs' actual node and edge counts, path lengths and each
     method's outcome (ok, cost, reason), so that the results can be compared.
 
@@ -150,8 +167,12 @@ def bench_planning_details(node_counts: Sequence[int] = (100, 1000, 10000), repe
     turning for a landmark), which makes the costs non-integer: ``pareto`` and ``fpas`` (eps 0.1, the costs
     then really scaled) run on it, under ``turn_costs``.
     """
-    out: dict[str, Any] = {"ms": {m: {} for m in methods}, "graphs": {}, "results": {m: {} for m in methods},
-                           "turn_costs": {}}
+    out: dict[str, Any] = {
+        "ms": {m: {} for m in methods},
+        "graphs": {},
+        "results": {m: {} for m in methods},
+        "turn_costs": {},
+    }
     warm = _graph_with_nodes(min(node_counts))
     for m in methods:
         METHODS[m](warm)
@@ -159,8 +180,7 @@ def bench_planning_details(node_counts: Sequence[int] = (100, 1000, 10000), repe
         reps = repeats if repeats is not None else (3 if n < 5000 else 1)
         g = _graph_with_nodes(n)
         key = str(n)
-        out["graphs"][key] = {"nodes": len(g.nodes), "edges": len(g.edge_arrays),
-                              "path_m": float(g.node(g.goal).s_m)}
+        out["graphs"][key] = {"nodes": len(g.nodes), "edges": len(g.edge_arrays), "path_m": float(g.node(g.goal).s_m)}
         for m in methods:
             ms, res = _time(functools.partial(METHODS[m], g), reps)
             out["ms"][m][key] = ms
@@ -175,7 +195,8 @@ def bench_planning_details(node_counts: Sequence[int] = (100, 1000, 10000), repe
     return out
 
 
-def bench_planning(node_counts: Sequence[int] = (100, 1000, 10000), repeats: int | None = None
-                   ) -> dict[str, dict[str, float]]:
+def bench_planning(
+    node_counts: Sequence[int] = (100, 1000, 10000), repeats: int | None = None
+) -> dict[str, dict[str, float]]:
     """``{method: {str(n): ms}}`` for ``pareto``, ``dp``, ``fpas`` and ``conservative`` (module docstring)."""
     return bench_planning_details(node_counts, repeats, turn_costs_upto=0)["ms"]

@@ -225,19 +225,28 @@ class ActionNode:
             "aid": jsonable_aid(self.aid),
             "cov": None if self.cov is None else self.cov.tolist(),
             "cost_s": self.cost_s,
-            "ahead": [{"s_m": float(s), "F": F.tolist(), "Q": Q.tolist()}
-                      for s, F, Q in zip(self.ahead.s, self.ahead.F, self.ahead.Q, strict=True)],
+            "ahead": [
+                {"s_m": float(s), "F": F.tolist(), "Q": Q.tolist()}
+                for s, F, Q in zip(self.ahead.s, self.ahead.F, self.ahead.Q, strict=True)
+            ],
         }
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> ActionNode:
         ahead = d.get("ahead") or []
         return cls(
-            id=d["id"], s_m=d["s_m"], pose=d["pose"], type=d["type"], aid=_aid_from_json(d.get("aid")),
-            cov=d.get("cov"), cost_s=d.get("cost_s", 0.0),
-            ahead=Ahead(np.asarray([a["s_m"] for a in ahead], dtype=float),
-                        np.asarray([a["F"] for a in ahead], dtype=float),
-                        np.asarray([a["Q"] for a in ahead], dtype=float)),
+            id=d["id"],
+            s_m=d["s_m"],
+            pose=d["pose"],
+            type=d["type"],
+            aid=_aid_from_json(d.get("aid")),
+            cov=d.get("cov"),
+            cost_s=d.get("cost_s", 0.0),
+            ahead=Ahead(
+                np.asarray([a["s_m"] for a in ahead], dtype=float),
+                np.asarray([a["F"] for a in ahead], dtype=float),
+                np.asarray([a["Q"] for a in ahead], dtype=float),
+            ),
         )
 
 
@@ -280,8 +289,10 @@ class EdgeArrays:
     def of(cls, edges: Iterable[Edge]) -> EdgeArrays:
         edges = list(edges)
         return cls(
-            np.array([e.src for e in edges], dtype=np.int64), np.array([e.dst for e in edges], dtype=np.int64),
-            np.array([e.F for e in edges]).reshape(-1, 3, 3), np.array([e.Q for e in edges]).reshape(-1, 3, 3),
+            np.array([e.src for e in edges], dtype=np.int64),
+            np.array([e.dst for e in edges], dtype=np.int64),
+            np.array([e.F for e in edges]).reshape(-1, 3, 3),
+            np.array([e.Q for e in edges]).reshape(-1, 3, 3),
             np.array([e.via for e in edges], dtype=np.int64),
         )
 
@@ -293,21 +304,21 @@ class EdgeArrays:
 class Compiled:
     """Index-based arrays for the searches (internal): nodes in topological order ``0..N-1``."""
 
-    ids: NDArray[np.int64]            # node id at each index
-    cs: NDArray[np.float64]           # (N, 3, 3) action covariance (zeros without action)
-    act: NDArray[np.bool_]            # (N,) has an action
-    cost: NDArray[np.float64]         # (N,)
-    s_m: NDArray[np.float64]          # (N,)
+    ids: NDArray[np.int64]  # node id at each index
+    cs: NDArray[np.float64]  # (N, 3, 3) action covariance (zeros without action)
+    act: NDArray[np.bool_]  # (N,) has an action
+    cost: NDArray[np.float64]  # (N,)
+    s_m: NDArray[np.float64]  # (N,)
     start: int
     goal: int
-    src: NDArray[np.int64]            # (E,) sorted by (src, dst)
+    src: NDArray[np.int64]  # (E,) sorted by (src, dst)
     dst: NDArray[np.int64]
     F: NDArray[np.float64]
     Q: NDArray[np.float64]
     via: NDArray[np.int64]
-    out_ptr: NDArray[np.int64]        # CSR by src over the sorted edges
-    in_edges: tuple[NDArray[np.int64], ...]   # per node, indices of incoming edges (ascending src)
-    ah_ptr: NDArray[np.int64]         # (N + 1,) offsets into the concatenated ahead arrays
+    out_ptr: NDArray[np.int64]  # CSR by src over the sorted edges
+    in_edges: tuple[NDArray[np.int64], ...]  # per node, indices of incoming edges (ascending src)
+    ah_ptr: NDArray[np.int64]  # (N + 1,) offsets into the concatenated ahead arrays
     ah_s: NDArray[np.float64]
     ah_f: NDArray[np.float64]
     ah_q: NDArray[np.float64]
@@ -376,8 +387,9 @@ class ActionGraph:
     @cached_property
     def edges(self) -> tuple[Edge, ...]:
         e = self._edges
-        return tuple(Edge(int(s), int(d), F, Q, int(v)) for s, d, F, Q, v in zip(
-            e.src, e.dst, e.F, e.Q, e.via, strict=True))
+        return tuple(
+            Edge(int(s), int(d), F, Q, int(v)) for s, d, F, Q, v in zip(e.src, e.dst, e.F, e.Q, e.via, strict=True)
+        )
 
     def edge(self, src: int, dst: int) -> Edge | None:
         c = self._compiled
@@ -396,8 +408,10 @@ class ActionGraph:
         return self._compiled
 
     def __repr__(self) -> str:
-        return (f"ActionGraph({len(self.nodes)} nodes, {len(self._edges)} edges, cmax {self.cmax_cm2:g} cm², "
-                f"start {self.start}, goal {self.goal})")
+        return (
+            f"ActionGraph({len(self.nodes)} nodes, {len(self._edges)} edges, cmax {self.cmax_cm2:g} cm², "
+            f"start {self.start}, goal {self.goal})"
+        )
 
     # -- compilation -------------------------------------------------------------------------------
 
@@ -441,12 +455,14 @@ class ActionGraph:
         ah_len = np.array([len(nd.ahead) for nd in nodes], dtype=np.int64)
         if len(via) and np.any(via > ah_len[src]):
             k = int(np.argmax(via > ah_len[src]))
-            raise ValueError(f"edge {nodes[src[k]].id}->{nodes[dst[k]].id} has via {via[k]} but node "
-                             f"{nodes[src[k]].id} lists only {ah_len[src[k]]} samples ahead")
+            raise ValueError(
+                f"edge {nodes[src[k]].id}->{nodes[dst[k]].id} has via {via[k]} but node "
+                f"{nodes[src[k]].id} lists only {ah_len[src[k]]} samples ahead"
+            )
         out_ptr = np.searchsorted(src, np.arange(n + 1)).astype(np.int64)
         by_dst = np.argsort(dst, kind="stable")
         in_ptr = np.searchsorted(dst[by_dst], np.arange(n + 1))
-        in_edges = tuple(by_dst[in_ptr[i]:in_ptr[i + 1]] for i in range(n))
+        in_edges = tuple(by_dst[in_ptr[i] : in_ptr[i + 1]] for i in range(n))
         ah_ptr = np.concatenate([[0], np.cumsum(ah_len)]).astype(np.int64)
         cs = np.zeros((n, 3, 3))
         act = np.zeros(n, dtype=bool)
@@ -454,15 +470,26 @@ class ActionGraph:
             if nd.cov is not None:
                 cs[i], act[i] = nd.cov, True
         return Compiled(
-            ids=np.array([nd.id for nd in nodes], dtype=np.int64), cs=cs, act=act,
-            cost=np.array([nd.cost_s for nd in nodes]), s_m=np.array([nd.s_m for nd in nodes]),
-            start=int(rank[self._index[self.start]]), goal=int(rank[self._index[self.goal]]),
-            src=src, dst=dst, F=e.F[key], Q=e.Q[key], via=via, out_ptr=out_ptr, in_edges=in_edges,
+            ids=np.array([nd.id for nd in nodes], dtype=np.int64),
+            cs=cs,
+            act=act,
+            cost=np.array([nd.cost_s for nd in nodes]),
+            s_m=np.array([nd.s_m for nd in nodes]),
+            start=int(rank[self._index[self.start]]),
+            goal=int(rank[self._index[self.goal]]),
+            src=src,
+            dst=dst,
+            F=e.F[key],
+            Q=e.Q[key],
+            via=via,
+            out_ptr=out_ptr,
+            in_edges=in_edges,
             ah_ptr=ah_ptr,
             ah_s=np.concatenate([nd.ahead.s for nd in nodes]) if n else np.zeros(0),
             ah_f=np.concatenate([nd.ahead.F for nd in nodes]) if n else np.zeros((0, 3, 3)),
             ah_q=np.concatenate([nd.ahead.Q for nd in nodes]) if n else np.zeros((0, 3, 3)),
-            c0=self.c0, cmax=self.cmax_cm2,
+            c0=self.c0,
+            cmax=self.cmax_cm2,
         )
 
     # -- the rule ----------------------------------------------------------------------------------
@@ -623,13 +650,16 @@ def build_action_graph(
     raw: list[tuple[str, Any, Any, float]] = [("start", None, None, 0.0)]
     for i in range(n_s):
         pose = np.array([pts[i, 0], pts[i, 1], hd[i]])
-        h_in = h_start if i == 0 else float(beta[i - 1])   # the heading the robot arrives with
+        h_in = h_start if i == 0 else float(beta[i - 1])  # the heading the robot arrives with
         for provider in action_providers:
             for act in provider(i, pose.copy()) or ():
                 typ, aid, cs, cost, heading = act
                 psi_act = float(hd[i] if heading is None else heading)
-                extra = (abs(float(wrap_angle(psi_act - h_in))) + abs(float(wrap_angle(hd[i] - psi_act)))
-                         - abs(float(wrap_angle(hd[i] - h_in))))
+                extra = (
+                    abs(float(wrap_angle(psi_act - h_in)))
+                    + abs(float(wrap_angle(hd[i] - psi_act)))
+                    - abs(float(wrap_angle(hd[i] - h_in)))
+                )
                 node_sample.append(i)
                 node_heading.append(float(wrap_angle(psi_act)))
                 raw.append((str(typ), aid, cs, float(cost) + turn_cost_per_rad * max(extra, 0.0)))
@@ -741,14 +771,27 @@ def build_action_graph(
             e_Q.append(np.concatenate(Qs))
             e_via.append(np.concatenate(vias))
         typ, aid, _, cost = raw[u]
-        nodes.append(ActionNode(
-            id=u, s_m=float(s_arr[i]), pose=np.array([pts[i, 0], pts[i, 1], psi[u]]), type=typ, aid=aid, cov=cs_list[u],
-            cost_s=cost, ahead=Ahead(s_arr[i + 1:i + 1 + M], Fb[:M], Qpass[:M]),
-        ))
+        nodes.append(
+            ActionNode(
+                id=u,
+                s_m=float(s_arr[i]),
+                pose=np.array([pts[i, 0], pts[i, 1], psi[u]]),
+                type=typ,
+                aid=aid,
+                cov=cs_list[u],
+                cost_s=cost,
+                ahead=Ahead(s_arr[i + 1 : i + 1 + M], Fb[:M], Qpass[:M]),
+            )
+        )
 
     def cat(xs: list[NDArray], shape: tuple[int, ...]) -> NDArray:
         return np.concatenate(xs) if xs else np.zeros(shape)
 
-    edges = EdgeArrays(cat(e_src, (0,)).astype(np.int64), cat(e_dst, (0,)).astype(np.int64),
-                       cat(e_F, (0, 3, 3)), cat(e_Q, (0, 3, 3)), cat(e_via, (0,)).astype(np.int64))
+    edges = EdgeArrays(
+        cat(e_src, (0,)).astype(np.int64),
+        cat(e_dst, (0,)).astype(np.int64),
+        cat(e_F, (0, 3, 3)),
+        cat(e_Q, (0, 3, 3)),
+        cat(e_via, (0,)).astype(np.int64),
+    )
     return ActionGraph(nodes, edges, c0, cmax, start=0, goal=N - 1)

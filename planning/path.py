@@ -184,8 +184,8 @@ class FreeSpace:
         out = np.empty(len(A))
         chunk = max(1, 200_000 // max(1, len(P0)))
         for i in range(0, len(A), chunk):
-            d = _segment_segment_distance(A[i:i + chunk, None], B[i:i + chunk, None], P0[None], P1[None])
-            out[i:i + chunk] = d.min(axis=1)
+            d = _segment_segment_distance(A[i : i + chunk, None], B[i : i + chunk, None], P0[None], P1[None])
+            out[i : i + chunk] = d.min(axis=1)
         free = self.inside_free(A) & self.inside_free(B)
         return np.where(free, out, 0.0)
 
@@ -298,8 +298,9 @@ def _dijkstra(n: int, adj: list[list[tuple[int, float]]], src: int, dst: int) ->
 def _check_endpoint(space: FreeSpace, p: NDArray[np.float64], what: str, radius: float) -> None:
     c = float(space.clearance(p[None])[0])
     if not space.inside_free(p[None])[0]:
-        raise PathError(f"{what} ({p[0]:.3f}, {p[1]:.3f}) is not in free space "
-                        "(outside the room or inside an obstacle)")
+        raise PathError(
+            f"{what} ({p[0]:.3f}, {p[1]:.3f}) is not in free space (outside the room or inside an obstacle)"
+        )
     if c < radius:
         raise PathError(f"{what} ({p[0]:.3f}, {p[1]:.3f}) has clearance {c:.3f} m < robot radius {radius:.3f} m")
 
@@ -378,7 +379,7 @@ def find_path(
         order = np.argsort(d)
         found = 0
         for lo in range(0, n, 256):
-            cand = order[lo:lo + 256]
+            cand = order[lo : lo + 256]
             ok = space.segment_clearance(np.repeat(P[None], len(cand), 0), V[cand]) >= radius
             for c in cand[ok]:
                 adj[pid].append((int(c), float(d[c])))
@@ -389,18 +390,23 @@ def find_path(
             if found >= connect:
                 break
         if found == 0:
-            raise PathError(f"{what} ({P[0]:.3f}, {P[1]:.3f}) sees no point of the Voronoi diagram with clearance "
-                            f">= {radius:.3f} m: it is enclosed")
+            raise PathError(
+                f"{what} ({P[0]:.3f}, {P[1]:.3f}) sees no point of the Voronoi diagram with clearance "
+                f">= {radius:.3f} m: it is enclosed"
+            )
     route = _dijkstra(n + 2, adj, s_id, g_id) if n else None
     if route is None:
-        raise PathError(f"goal ({G[0]:.3f}, {G[1]:.3f}) is not reachable from start ({S[0]:.3f}, {S[1]:.3f}) "
-                        f"through free space with clearance >= robot radius {radius:.3f} m")
+        raise PathError(
+            f"goal ({G[0]:.3f}, {G[1]:.3f}) is not reachable from start ({S[0]:.3f}, {S[1]:.3f}) "
+            f"through free space with clearance >= robot radius {radius:.3f} m"
+        )
     allv = np.vstack([V, S[None], G[None]])
     poly = allv[route]
     pts, s = resample(poly, step)
-    clear = float(space.segment_clearance(pts[:-1], pts[1:]).min()) if len(pts) > 1 else float(
-        space.clearance(pts)[0])
+    clear = float(space.segment_clearance(pts[:-1], pts[1:]).min()) if len(pts) > 1 else float(space.clearance(pts)[0])
     if clear < radius:
-        raise PathError(f"the resampled path (step {step} m) cuts a corner to clearance {clear:.4f} m < radius "
-                        f"{radius:.3f} m; use a smaller step")
+        raise PathError(
+            f"the resampled path (step {step} m) cuts a corner to clearance {clear:.4f} m < radius "
+            f"{radius:.3f} m; use a smaller step"
+        )
     return Path(pts, s, _headings(pts), clearance=clear, polyline=poly)

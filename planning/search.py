@@ -88,15 +88,23 @@ class PlanResult:
             "ok": self.ok,
             "reason": self.reason,
             "cost_s": self.cost_s,
-            "actions": [{"node": a, "s_m": graph.node(a).s_m, "type": graph.node(a).type,
-                         "aid": graph.node(a).to_dict()["aid"]} for a in self.actions],
+            "actions": [
+                {"node": a, "s_m": graph.node(a).s_m, "type": graph.node(a).type, "aid": graph.node(a).to_dict()["aid"]}
+                for a in self.actions
+            ],
             "max_area95_cm2": self.max_area95_cm2,
             "profile": [{"s_m": s, "area95_cm2": a} for s, a in self.profile],
         }
 
 
-def _result(graph: ActionGraph, method: str, seq: list[int] | None, reason: str = "", detail: str = "",
-            stats: dict[str, Any] | None = None) -> PlanResult:
+def _result(
+    graph: ActionGraph,
+    method: str,
+    seq: list[int] | None,
+    reason: str = "",
+    detail: str = "",
+    stats: dict[str, Any] | None = None,
+) -> PlanResult:
     """Turn a sequence of compiled indices (start..goal) into a checked PlanResult."""
     stats = stats or {}
     if seq is None:
@@ -108,8 +116,9 @@ def _result(graph: ActionGraph, method: str, seq: list[int] | None, reason: str 
     # the searches apply the same rule to the same numbers in batches; allow for the last bits of rounding
     if not ok and (len(profile) < 2 or max(a for _, a in profile) > graph.cmax_cm2 * (1 + 1e-9)):
         raise RuntimeError(f"{method} returned a sequence that breaks the propagation rule: {ids}")
-    return PlanResult(method, True, "", graph.sequence_cost(actions), actions, profile,
-                      max(a for _, a in profile), detail, stats)
+    return PlanResult(
+        method, True, "", graph.sequence_cost(actions), actions, profile, max(a for _, a in profile), detail, stats
+    )
 
 
 # ----------------------------------------------------------------------------------------- helpers
@@ -135,8 +144,13 @@ def _psd6(D: NDArray[np.float64], tol: NDArray[np.float64]) -> NDArray[np.bool_]
     return (a >= 0) & (b >= 0) & (c >= 0) & (a * b - d * d >= 0) & (a * c - e * e >= 0) & (m2c >= 0) & (det >= 0)
 
 
-def _dominated_u(Ua: NDArray[np.float64], ta: NDArray[np.float64], Ub: NDArray[np.float64],
-                 tb: NDArray[np.float64], earlier_only: bool = False) -> NDArray[np.bool_]:
+def _dominated_u(
+    Ua: NDArray[np.float64],
+    ta: NDArray[np.float64],
+    Ub: NDArray[np.float64],
+    tb: NDArray[np.float64],
+    earlier_only: bool = False,
+) -> NDArray[np.bool_]:
     """For each label b (upper triangles ``Ub``): is there an a with ``t_a <= t_b`` and ``C_b - C_a`` PSD?
     With ``earlier_only`` (``Ua is Ub``) only ``a < b`` counts. The cost and the diagonal screen the pairs;
     the principal minors are computed for the survivors only."""
@@ -254,8 +268,9 @@ def conservative(graph: ActionGraph) -> PlanResult:
                 heapq.heappush(heap, (nd, v))
     stats = {"edges": len(cg.src), "edges_gc": int(keep.sum()), "ms": 1e3 * (time.perf_counter() - t0)}
     if not math.isfinite(dist[cg.goal]):
-        return _result(graph, "conservative", None, NO_FEASIBLE,
-                       "the goal is not reachable in the conservative graph G_C", stats)
+        return _result(
+            graph, "conservative", None, NO_FEASIBLE, "the goal is not reachable in the conservative graph G_C", stats
+        )
     seq = [cg.goal]
     while seq[-1] != cg.start:
         seq.append(int(prev[seq[-1]]))
@@ -267,8 +282,9 @@ def conservative(graph: ActionGraph) -> PlanResult:
 # ----------------------------------------------------------------------------------------- bounds
 
 
-def _cost_to_go(cg: Compiled, keep: NDArray[np.bool_] | None = None,
-                cost: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+def _cost_to_go(
+    cg: Compiled, keep: NDArray[np.bool_] | None = None, cost: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
     """Cheapest cost from each node to the goal on costs alone, over all edges or the ``keep`` ones
     (inf when unreachable). Over the G_C edges it is the cost of a plan that is feasible from any
     covariance below the node's C_S: an upper bound on the cost still to pay from a label there."""
@@ -363,7 +379,7 @@ class _Pool:
         self.C = np.empty((cap, 3, 3))
         self.t = np.empty(cap)
         self.reach = np.zeros(cap, dtype=np.int64)
-        self.back = np.empty(cap, dtype=np.int64)    # pool index of the predecessor label (-1 at the start)
+        self.back = np.empty(cap, dtype=np.int64)  # pool index of the predecessor label (-1 at the start)
         self.lo = np.zeros(cg.n, dtype=np.int64)
         self.hi = np.zeros(cg.n, dtype=np.int64)
         self.size = 0
@@ -384,7 +400,7 @@ class _Pool:
     def sequence(self, k: int) -> list[int]:
         node_of = np.empty(self.size, dtype=np.int64)
         for v in range(self.cg.n):
-            node_of[self.lo[v]:self.hi[v]] = v
+            node_of[self.lo[v] : self.hi[v]] = v
         seq = []
         while k >= 0:
             seq.append(int(node_of[k]))
@@ -398,7 +414,7 @@ def _slack(x: float) -> float:
 
 @dataclass
 class _SearchOutcome:
-    cost: float                  # in the units of the costs searched (inf when no plan)
+    cost: float  # in the units of the costs searched (inf when no plan)
     seq: list[int] | None
     labels: int
     candidates: int
@@ -406,8 +422,14 @@ class _SearchOutcome:
     ub: float
 
 
-def _label_search(cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float64], ub: float, keep: str,
-                  h_c: NDArray[np.float64] | None = None) -> _SearchOutcome:
+def _label_search(
+    cg: Compiled,
+    cost: NDArray[np.float64],
+    hL: NDArray[np.float64],
+    ub: float,
+    keep: str,
+    h_c: NDArray[np.float64] | None = None,
+) -> _SearchOutcome:
     """Labels in topological order (the section 5.3 table filled node by node instead of cost by cost).
 
     A label is (t, covariance after the node's action, predecessor label). Candidates at ``v``: every label
@@ -463,7 +485,7 @@ def _label_search(cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float6
     g = cg.goal
     if pool.hi[g] == pool.lo[g]:
         return _SearchOutcome(math.inf, None, pool.size, cands, peak, ub)
-    k = int(pool.lo[g] + np.argmin(pool.t[pool.lo[g]:pool.hi[g]]))
+    k = int(pool.lo[g] + np.argmin(pool.t[pool.lo[g] : pool.hi[g]]))
     return _SearchOutcome(float(pool.t[k]), pool.sequence(k), pool.size, cands, peak, ub)
 
 
@@ -489,8 +511,13 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     seed = _label_search(cg, cg.cost, hL, ub, "min-area", h_c)
     t_seed = time.perf_counter()
     out = _label_search(cg, cg.cost, hL, min(seed.ub, seed.cost), "pareto", h_c)
-    stats = {"labels": out.labels, "candidates": out.candidates, "max_labels_per_node": out.peak,
-             "upper_bound": float(min(seed.ub, seed.cost)), "seed_ms": 1e3 * (t_seed - t0)}
+    stats = {
+        "labels": out.labels,
+        "candidates": out.candidates,
+        "max_labels_per_node": out.peak,
+        "upper_bound": float(min(seed.ub, seed.cost)),
+        "seed_ms": 1e3 * (t_seed - t0),
+    }
     if out.seq is None:
         stats["ms"] = 1e3 * (time.perf_counter() - t0)
         return _result(graph, "pareto", None, NO_FEASIBLE, "no label reached the goal", stats)
@@ -508,8 +535,10 @@ def _integer_costs(cg: Compiled, cost_unit: float | None) -> NDArray[np.int64]:
         bad = np.abs(cg.cost - r) > 1e-9
         if np.any(bad):
             k = int(np.argmax(bad))
-            raise ValueError(f"dp needs integer costs (paper 5.2: integer seconds); node {int(cg.ids[k])} costs "
-                             f"{cg.cost[k]}; pass cost_unit (e.g. 1.0) to round costs up to its multiples")
+            raise ValueError(
+                f"dp needs integer costs (paper 5.2: integer seconds); node {int(cg.ids[k])} costs "
+                f"{cg.cost[k]}; pass cost_unit (e.g. 1.0) to round costs up to its multiples"
+            )
         return r.astype(np.int64)
     unit = float(cost_unit)
     if not unit > 0.0:
@@ -534,13 +563,14 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
     area_l: list[float] = []
     M_l: list[NDArray[np.float64]] = []
     back_l: list[int] = []
-    cur = np.full(cg.n, math.inf)               # |C[v, t]| so far
-    last = np.full(cg.n, -1, dtype=np.int64)    # latest entry of each node
+    cur = np.full(cg.n, math.inf)  # |C[v, t]| so far
+    last = np.full(cg.n, -1, dtype=np.int64)  # latest entry of each node
     pending: dict[int, list[tuple[NDArray, ...]]] = {}
     beyond = False
 
-    def add(nodes: NDArray[np.int64], t: int, C: NDArray[np.float64], area: NDArray[np.float64],
-            back: NDArray[np.int64]) -> None:
+    def add(
+        nodes: NDArray[np.int64], t: int, C: NDArray[np.float64], area: NDArray[np.float64], back: NDArray[np.int64]
+    ) -> None:
         nonlocal beyond
         act = cg.act[nodes]
         M = C.copy()
@@ -643,8 +673,11 @@ def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = N
     t_found, seq, entries, left = _dp_printed(cg, tc, T)
     stats: dict[str, Any] = {"t_max": T, "entries": entries, "ms": 1e3 * (time.perf_counter() - t0)}
     if seq is None:
-        detail = ("candidates remained beyond T_max" if left else
-                  "no candidate left: the min-area table holds no feasible sequence up to T_max")
+        detail = (
+            "candidates remained beyond T_max"
+            if left
+            else "no candidate left: the min-area table holds no feasible sequence up to T_max"
+        )
         return _result(graph, "dp", None, TMAX_EXCEEDED, detail, stats)
     stats["t_found"] = t_found
     res = _result(graph, "dp", seq, stats=stats)
@@ -686,8 +719,9 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
         return _result(graph, "fpas", None, NO_FEASIBLE, "c0 itself exceeds C_max", stats=stats)
     lo, hi, h = _dag_cost_bounds(cg, cost)
     if not math.isfinite(lo):
-        return _result(graph, "fpas", None, NO_FEASIBLE, "the goal is not connected to the start in the graph",
-                       stats=stats)
+        return _result(
+            graph, "fpas", None, NO_FEASIBLE, "the goal is not connected to the start in the graph", stats=stats
+        )
     relax = _Relaxation(cg)
     gc = _gc_edges(cg)
 
@@ -733,8 +767,14 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
     out = run(tc, budget)
     stats.update({"labels": out.labels, "ms": 1e3 * (time.perf_counter() - t0)})
     if out.seq is None:
-        return _result(graph, "fpas", None, TMAX_EXCEEDED, "no feasible sequence within the scaled T_max"
-                       + ("" if keep == "pareto" else " (min-area cells)"), stats)
+        return _result(
+            graph,
+            "fpas",
+            None,
+            TMAX_EXCEEDED,
+            "no feasible sequence within the scaled T_max" + ("" if keep == "pareto" else " (min-area cells)"),
+            stats,
+        )
     res = _result(graph, "fpas", out.seq, stats=stats)
     res.stats["ms"] = 1e3 * (time.perf_counter() - t0)
     return res
@@ -742,8 +782,12 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
 
 def plan(graph: ActionGraph, method: str = "pareto", **kwargs: Any) -> PlanResult:
     """Run the search called ``method`` (``pareto``, ``dp``, ``fpas``, ``conservative``)."""
-    methods: dict[str, Callable[..., PlanResult]] = {"pareto": pareto, "dp": dp, "fpas": fpas,
-                                                     "conservative": conservative}
+    methods: dict[str, Callable[..., PlanResult]] = {
+        "pareto": pareto,
+        "dp": dp,
+        "fpas": fpas,
+        "conservative": conservative,
+    }
     if method not in methods:
         raise ValueError(f"unknown planning method {method!r}; known: {', '.join(methods)}")
     return methods[method](graph, **kwargs)

@@ -74,8 +74,13 @@ class SimplePolicy:
             raise ValueError(f"the simple strategy's threshold must be > 0 cm^2, got {self.threshold_cm2}")
 
     @classmethod
-    def of(cls, tables: Sequence[ActionTable], threshold_cm2: float, turn_cost_per_rad: float = 0.0,
-           failed_request_s: float | None = None) -> SimplePolicy:
+    def of(
+        cls,
+        tables: Sequence[ActionTable],
+        threshold_cm2: float,
+        turn_cost_per_rad: float = 0.0,
+        failed_request_s: float | None = None,
+    ) -> SimplePolicy:
         """The policy over ``tables``; ``failed_request_s`` defaults to the largest overhead cost in them
         (0 without overhead actions)."""
         if failed_request_s is None:
@@ -134,17 +139,35 @@ class SimpleResult:
             "ok": self.ok,
             "reason": self.reason,
             "cost_s": self.cost_s,
-            "actions": [{"node": None, "s_m": a["s_m"], "type": a["type"], "aid": jsonable_aid(a["aid"]),
-                         "ok": a["ok"], "cost_s": a["cost_s"]} for a in self.attempts],
+            "actions": [
+                {
+                    "node": None,
+                    "s_m": a["s_m"],
+                    "type": a["type"],
+                    "aid": jsonable_aid(a["aid"]),
+                    "ok": a["ok"],
+                    "cost_s": a["cost_s"],
+                }
+                for a in self.attempts
+            ],
             "max_area95_cm2": self.max_area95_cm2,
             "profile": [{"s_m": s, "area95_cm2": a} for s, a in self.profile],
         }
 
 
-def simple_strategy(path: Any, odometry: Any, tables: Sequence[ActionTable], c0: ArrayLike, cmax_cm2: float,
-                    threshold_cm2: float | None = None, *, turn_cost_per_rad: float = 0.0,
-                    failed_request_s: float | None = None, start_heading: float | None = None,
-                    goal_heading: float | None = None) -> SimpleResult:
+def simple_strategy(
+    path: Any,
+    odometry: Any,
+    tables: Sequence[ActionTable],
+    c0: ArrayLike,
+    cmax_cm2: float,
+    threshold_cm2: float | None = None,
+    *,
+    turn_cost_per_rad: float = 0.0,
+    failed_request_s: float | None = None,
+    start_heading: float | None = None,
+    goal_heading: float | None = None,
+) -> SimpleResult:
     """Run the simple strategy on the model along ``path`` (module docstring).
 
     ``tables``: the action tables of the path (:mod:`planning.actions`); ``c0``: covariance at the start;
@@ -156,8 +179,9 @@ def simple_strategy(path: Any, odometry: Any, tables: Sequence[ActionTable], c0:
     cmax = float(cmax_cm2)
     if not cmax > 0.0:
         raise ValueError(f"C_max must be > 0 cm^2, got {cmax_cm2}")
-    policy = SimplePolicy.of(tables, cmax if threshold_cm2 is None else float(threshold_cm2), turn_cost_per_rad,
-                             failed_request_s)
+    policy = SimplePolicy.of(
+        tables, cmax if threshold_cm2 is None else float(threshold_cm2), turn_cost_per_rad, failed_request_s
+    )
     poses = np.column_stack([np.asarray(path.points, float), np.asarray(path.headings, float)])
     s = np.asarray(path.s, dtype=float)
     h0 = float(poses[0, 2] if start_heading is None else start_heading)
@@ -180,21 +204,40 @@ def simple_strategy(path: Any, odometry: Any, tables: Sequence[ActionTable], c0:
         if d is None:
             continue
         cs = d.cov(i)
-        attempts.append({"sample": i, "s_m": float(s[i]), "type": d.type, "aid": d.aid, "ok": cs is not None,
-                         "cost_s": d.cost_s})
+        attempts.append(
+            {"sample": i, "s_m": float(s[i]), "type": d.type, "aid": d.aid, "ok": cs is not None, "cost_s": d.cost_s}
+        )
         if cs is not None:
             C = _fix(C, cs, d.heading, float(poses[i, 2]), k, b)
             profile.append((float(s[i]), float(area95_cm2(C))))
     cost = float(sum(a["cost_s"] for a in attempts))
-    reason = "" if not exceeded_at else (f"C_max exceeded at {len(exceeded_at)} path sample(s), first at "
-                                         f"s = {exceeded_at[0]:.2f} m")
-    return SimpleResult("simple", not exceeded_at, reason, cost, attempts, profile,
-                        max(a for _, a in profile), bool(exceeded_at), policy.threshold_cm2,
-                        {"failed_attempts": sum(not a["ok"] for a in attempts)})
+    reason = (
+        ""
+        if not exceeded_at
+        else (f"C_max exceeded at {len(exceeded_at)} path sample(s), first at s = {exceeded_at[0]:.2f} m")
+    )
+    return SimpleResult(
+        "simple",
+        not exceeded_at,
+        reason,
+        cost,
+        attempts,
+        profile,
+        max(a for _, a in profile),
+        bool(exceeded_at),
+        policy.threshold_cm2,
+        {"failed_attempts": sum(not a["ok"] for a in attempts)},
+    )
 
 
-def _fix(C: NDArray[np.float64], cs: NDArray[np.float64], heading: float | None, path_heading: float,
-         k: tuple[float, float], b: float) -> NDArray[np.float64]:
+def _fix(
+    C: NDArray[np.float64],
+    cs: NDArray[np.float64],
+    heading: float | None,
+    path_heading: float,
+    k: tuple[float, float],
+    b: float,
+) -> NDArray[np.float64]:
     """Turn to ``heading`` (if any), merge the fix ``cs`` (information form), turn back to the path."""
     if heading is None:
         return merge_batch(C, cs)

@@ -31,8 +31,8 @@ from vision.pinhole import PinholeIntrinsics
 
 CUBE_TWIST = axis_angle(np.array([0.31, 0.53, 0.79]), 0.061)
 ATLAS_GAP = 2
-MAX_VIEW_COS = 0.5   # a region of interest fits one view when its rays are within 60 deg of its mean
-TILE_WHEN_OVERSAMPLED = 1.6   # try 2 x 2 tiles when one view rasterises more pixels than this per ROI pixel
+MAX_VIEW_COS = 0.5  # a region of interest fits one view when its rays are within 60 deg of its mean
+TILE_WHEN_OVERSAMPLED = 1.6  # try 2 x 2 tiles when one view rasterises more pixels than this per ROI pixel
 CALL_COST_PIXELS = 3500
 ROI_PLAN_CACHE = 64
 
@@ -97,8 +97,14 @@ class FisheyeCamera:
     ``supersample`` overrides the scenario's supersampling factor.
     """
 
-    def __init__(self, cam: OverheadCamera, *, tilt: float | None = None, tilt_azimuth: float | None = None,
-                 supersample: int | None = None) -> None:
+    def __init__(
+        self,
+        cam: OverheadCamera,
+        *,
+        tilt: float | None = None,
+        tilt_azimuth: float | None = None,
+        supersample: int | None = None,
+    ) -> None:
         self.spec = cam
         self.supersample = int(cam.supersample if supersample is None else supersample)
         self.tilt, self.tilt_azimuth = tilt, tilt_azimuth
@@ -112,12 +118,14 @@ class FisheyeCamera:
     def finer(self, supersample: int) -> FisheyeCamera:
         """The same camera and mount sampled ``supersample`` times finer (made once, kept)."""
         if supersample not in self._finer:
-            self._finer[supersample] = FisheyeCamera(self.spec, tilt=self.tilt, tilt_azimuth=self.tilt_azimuth,
-                                                     supersample=supersample)
+            self._finer[supersample] = FisheyeCamera(
+                self.spec, tilt=self.tilt, tilt_azimuth=self.tilt_azimuth, supersample=supersample
+            )
         return self._finer[supersample]
 
-    def sphere_region(self, centre_w: np.ndarray, diameter: float, margin_px: int,
-                      bounds: tuple[int, int, int, int] | None = None) -> tuple[int, int, int, int] | None:
+    def sphere_region(
+        self, centre_w: np.ndarray, diameter: float, margin_px: int, bounds: tuple[int, int, int, int] | None = None
+    ) -> tuple[int, int, int, int] | None:
         """Image region (u0, v0, w, h) of a sphere (world centre ``centre_w``, ``diameter`` m) through the TRUE
         lens: the bounding box of its six extreme points along the world axes plus ``margin_px``, clipped to
         ``bounds`` (u0, v0, w, h; default the whole image); None outside the lens or the bounds."""
@@ -232,13 +240,21 @@ class FisheyeCamera:
         u0, v0, rw, rh = (int(x) for x in roi)
         w, h = self.spec.resolution
         if rw <= 0 or rh <= 0 or u0 < 0 or v0 < 0 or u0 + rw > w or v0 + rh > h:
-            raise ValueError(f"region of interest {roi} (u0, v0, width, height) is not inside the "
-                             f"{w}x{h} image of camera {self.spec.name!r}")
+            raise ValueError(
+                f"region of interest {roi} (u0, v0, width, height) is not inside the "
+                f"{w}x{h} image of camera {self.spec.name!r}"
+            )
         ss = self.supersample
         return slice(v0 * ss, (v0 + rh) * ss), slice(u0 * ss, (u0 + rw) * ss)
 
-    def render(self, client: int, emitters: dict[int, float], *, roi: tuple[int, int, int, int] | None = None,
-               grey: bool = True) -> Layers:
+    def render(
+        self,
+        client: int,
+        emitters: dict[int, float],
+        *,
+        roi: tuple[int, int, int, int] | None = None,
+        grey: bool = True,
+    ) -> Layers:
         """Clean layers of the whole image, or of the region of interest ``roi`` (u0, v0, w, h)."""
         plan = self._full_plan if roi is None else self._roi_plan(tuple(int(x) for x in roi))
         n_rows, width = plan.atlas_shape
@@ -266,8 +282,7 @@ def view_focal(fu: np.ndarray, fv: np.ndarray, mask: np.ndarray) -> tuple[float,
     value is >= 1: no fish-eye pixel falls between two view pixels along any direction. Views whose x
     axis is tangential and y radial get fx != fy (the fish-eye compresses radially)."""
     interior = np.zeros_like(mask)
-    interior[1:-1, 1:-1] = (mask[1:-1, 1:-1] & mask[:-2, 1:-1] & mask[2:, 1:-1]
-                            & mask[1:-1, :-2] & mask[1:-1, 2:])
+    interior[1:-1, 1:-1] = mask[1:-1, 1:-1] & mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
     if not interior.any():
         interior = mask
     d_row_u, d_col_u = np.gradient(fu)

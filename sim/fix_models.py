@@ -62,18 +62,27 @@ class OverheadFixModel:
     systematics: OverheadSystematics
 
     @classmethod
-    def of(cls, scenario: Scenario, camera: str, calib: OverheadCalibration | None = None,
-           robot: str | None = None) -> OverheadFixModel:
+    def of(
+        cls, scenario: Scenario, camera: str, calib: OverheadCalibration | None = None, robot: str | None = None
+    ) -> OverheadFixModel:
         """The model of ``camera`` in ``scenario`` with ``calib`` (default: the shipped calibration) for
         ``robot`` (default: the scenario's first). CalibrationError when the calibration has no per-frame noise
         (a calibration made before the two-level model: recalibrate with ``vispos calibrate overhead``)."""
         c = default_calibration(scenario, camera) if calib is None else calib
         if c.frame_noise is None:
-            raise CalibrationError(f"the calibration of {camera!r} carries no per-frame noise (made by an older "
-                                   f"vispos); recalibrate it with `vispos calibrate overhead --camera {camera}`")
+            raise CalibrationError(
+                f"the calibration of {camera!r} carries no per-frame noise (made by an older "
+                f"vispos); recalibrate it with `vispos calibrate overhead --camera {camera}`"
+            )
         spec = scenario.robot(robot)
-        return cls(camera, FastCalibration.from_calibration(c), c.frame_noise, c.errors, spec.leds,
-                   overhead_systematics(scenario, camera, spec.name))
+        return cls(
+            camera,
+            FastCalibration.from_calibration(c),
+            c.frame_noise,
+            c.errors,
+            spec.leds,
+            overhead_systematics(scenario, camera, spec.name),
+        )
 
     @property
     def position(self) -> tuple[float, float, float]:
@@ -82,8 +91,15 @@ class OverheadFixModel:
 
     def __call__(self, poses: ArrayLike, visible: ArrayLike | None = None) -> OverheadPrediction:
         """The fixes of robot ``poses`` (N, 3) with the LEDs ``visible`` (N, 4) (None: all)."""
-        return overhead_fix(self.calib, self.noise, self.errors, np.asarray(poses, dtype=float).reshape(-1, 3),
-                            self.leds, self.systematics, visible)
+        return overhead_fix(
+            self.calib,
+            self.noise,
+            self.errors,
+            np.asarray(poses, dtype=float).reshape(-1, 3),
+            self.leds,
+            self.systematics,
+            visible,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,9 +119,15 @@ class LandmarkFixModel:
     gap_m: float | None = None
 
     @classmethod
-    def of(cls, scenario: Scenario, landmark: int | Landmark, robot: str | None = None,
-           noise: EdgeNoise | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT,
-           response: EdgeResponse | None = None) -> LandmarkFixModel:
+    def of(
+        cls,
+        scenario: Scenario,
+        landmark: int | Landmark,
+        robot: str | None = None,
+        noise: EdgeNoise | None = None,
+        layout: LandmarkLayout = DEFAULT_LAYOUT,
+        response: EdgeResponse | None = None,
+    ) -> LandmarkFixModel:
         """The model of ``landmark`` (an id of the scenario's wall landmarks, or a :class:`Landmark`, e.g. one a
         robot carries) seen by ``robot``'s on-board camera, with the per-frame edge ``noise`` and the edge
         detector's ``response`` (defaults: the shipped calibration of that camera; CalibrationError names the
@@ -119,17 +141,41 @@ class LandmarkFixModel:
             response = onboard_response(scenario, spec.name)
         K = PinholeIntrinsics.from_ccd(cam.resolution, cam.ccd_size, cam.focal)
         mount = CameraMount.of(cam)
-        sys = sheet_systematics(scenario, lm.id, spec.name) if lm in scenario.landmarks else SheetSystematics(
-            edge_offset_px=scenario.onboard_sensor.edge_offset_px)
-        return cls(lm, mount, sheet_camera(K, mount), sheet_edges(layout), tuple(cam.resolution), noise, sys,
-                   layout.margin, layout.frame_band, response, min(layout.gap))
+        sys = (
+            sheet_systematics(scenario, lm.id, spec.name)
+            if lm in scenario.landmarks
+            else SheetSystematics(edge_offset_px=scenario.onboard_sensor.edge_offset_px)
+        )
+        return cls(
+            lm,
+            mount,
+            sheet_camera(K, mount),
+            sheet_edges(layout),
+            tuple(cam.resolution),
+            noise,
+            sys,
+            layout.margin,
+            layout.frame_band,
+            response,
+            min(layout.gap),
+        )
 
     def __call__(self, poses: ArrayLike) -> LandmarkPrediction:
         """The fixes of robot ``poses`` (N, 3) (the camera must face the landmark)."""
-        return landmark_fix(np.asarray(poses, dtype=float).reshape(-1, 3), self.landmark.pose,
-                            self.landmark.position[2], self.edges, self.camera, self.resolution, self.noise,
-                            self.systematics, margin_m=self.margin_m, band_m=self.band_m, gap_m=self.gap_m,
-                            response=self.response)
+        return landmark_fix(
+            np.asarray(poses, dtype=float).reshape(-1, 3),
+            self.landmark.pose,
+            self.landmark.position[2],
+            self.edges,
+            self.camera,
+            self.resolution,
+            self.noise,
+            self.systematics,
+            margin_m=self.margin_m,
+            band_m=self.band_m,
+            gap_m=self.gap_m,
+            response=self.response,
+        )
 
 
 def _shipped(scenario: Scenario, robot: str | None) -> OnboardNoise | None:
@@ -152,8 +198,14 @@ def onboard_response(scenario: Scenario, robot: str | None = None) -> EdgeRespon
     return None if cal is None else cal.response
 
 
-def sheet_models(scenario: Scenario, robot: str | None = None, noise: EdgeNoise | None = None,
-                 response: EdgeResponse | None = None, *, shipped: bool = True) -> dict[int, SheetModel]:
+def sheet_models(
+    scenario: Scenario,
+    robot: str | None = None,
+    noise: EdgeNoise | None = None,
+    response: EdgeResponse | None = None,
+    *,
+    shipped: bool = True,
+) -> dict[int, SheetModel]:
     """What the sheet estimator knows of its errors on each wall landmark, as ``robot``'s on-board camera
     sees it: the per-frame edge ``noise``, the edge detector's ``response`` (each defaulting to the shipped
     calibration's, :func:`onboard_noise` / :func:`onboard_response`, unless ``shipped`` is False: then None
@@ -161,8 +213,7 @@ def sheet_models(scenario: Scenario, robot: str | None = None, noise: EdgeNoise 
     the detector's ``sheet_model``."""
     n = onboard_noise(scenario, robot) if noise is None and shipped else noise
     r = onboard_response(scenario, robot) if response is None and shipped else response
-    return {lm.id: SheetModel(n, sheet_systematics(scenario, lm.id, robot), response=r)
-            for lm in scenario.landmarks}
+    return {lm.id: SheetModel(n, sheet_systematics(scenario, lm.id, robot), response=r) for lm in scenario.landmarks}
 
 
 def known_landmarks(scenario: Scenario) -> dict[int, list[float]]:

@@ -35,8 +35,7 @@ def quaternion(R: np.ndarray) -> list[float]:
     return [float(x), float(y), float(z), float(w)]
 
 
-def overhead_rotation(cam: OverheadCamera, tilt: float | None = None, tilt_azimuth: float | None = None
-                      ) -> np.ndarray:
+def overhead_rotation(cam: OverheadCamera, tilt: float | None = None, tilt_azimuth: float | None = None) -> np.ndarray:
     """``R_wc`` of a downward camera: image u along (cos yaw, sin yaw), then the mount tilt rotates the
     optical axis by ``tilt`` towards the floor direction ``tilt_azimuth`` (defaults: the scenario's)."""
     tilt = cam.tilt if tilt is None else tilt

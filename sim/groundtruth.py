@@ -46,13 +46,17 @@ class QuadTruth:
 
     def to_dict(self) -> dict:
         """JSON-ready record."""
-        return {"id": self.id, "corners_px": np.round(self.corners_px, 4).tolist(), "visible": self.visible,
-                "pixels": round(float(self.pixels), 3)}
+        return {
+            "id": self.id,
+            "corners_px": np.round(self.corners_px, 4).tolist(),
+            "visible": self.visible,
+            "pixels": round(float(self.pixels), 3),
+        }
 
 
 def seen_pixels(layers: Layers, seg_id: int) -> float:
     """Area (output pixels) of the segmentation id ``seg_id`` in a supersampled render."""
-    return float(np.count_nonzero(layers.seg == seg_id)) / layers.supersample ** 2
+    return float(np.count_nonzero(layers.seg == seg_id)) / layers.supersample**2
 
 
 def to_camera(points_w: np.ndarray, R_wc: np.ndarray, t_wc: np.ndarray) -> np.ndarray:
@@ -60,12 +64,23 @@ def to_camera(points_w: np.ndarray, R_wc: np.ndarray, t_wc: np.ndarray) -> np.nd
     return (np.asarray(points_w, dtype=float) - t_wc) @ R_wc
 
 
-def quad_truth(quad_id: int, corners_w: np.ndarray, seg_id: int, K: PinholeIntrinsics, R_wc: np.ndarray,
-               t_wc: np.ndarray, layers: Layers) -> QuadTruth:
+def quad_truth(
+    quad_id: int,
+    corners_w: np.ndarray,
+    seg_id: int,
+    K: PinholeIntrinsics,
+    R_wc: np.ndarray,
+    t_wc: np.ndarray,
+    layers: Layers,
+) -> QuadTruth:
     """Corner pixels of a quad; visible when all corners are in front and inside the image and the
     sheet covers pixels of the render."""
     corners = K.project(to_camera(corners_w, R_wc, t_wc))
-    inside = bool(np.all(np.isfinite(corners)) and np.all(corners >= -0.5)
-                  and np.all(corners[:, 0] <= K.width - 0.5) and np.all(corners[:, 1] <= K.height - 0.5))
+    inside = bool(
+        np.all(np.isfinite(corners))
+        and np.all(corners >= -0.5)
+        and np.all(corners[:, 0] <= K.width - 0.5)
+        and np.all(corners[:, 1] <= K.height - 0.5)
+    )
     pixels = seen_pixels(layers, seg_id)
     return QuadTruth(quad_id, corners, inside and pixels > 0, pixels)

@@ -16,15 +16,16 @@ import numpy as np
 from sim.frames import onboard_pose
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 
-if TYPE_CHECKING:   # sim.testbed and sim.render import PyBullet
+if TYPE_CHECKING:  # sim.testbed and sim.render import PyBullet
     from sim.render import Layers
     from sim.testbed import Testbed
 
 __all__ = ["inner_frame_corners_px", "inner_frame_corners_world", "sheet_points_world", "sheet_visible_fraction"]
 
 
-def sheet_points_world(quad_corners: np.ndarray, points_inner: np.ndarray,
-                       layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
+def sheet_points_world(
+    quad_corners: np.ndarray, points_inner: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT
+) -> np.ndarray:
     """World positions (..., 3) of points (..., 2) given in the layout's inner-frame system (metres, x right,
     y down, origin at the inner frame's top-left corner) on a sheet whose world corners are
     ``quad_corners`` (4, 3), TL, TR, BR, BL as seen from the front.
@@ -47,8 +48,9 @@ def inner_frame_corners_world(quad_corners: np.ndarray, layout: LandmarkLayout =
     return sheet_points_world(quad_corners, layout.inner_corners(), layout)
 
 
-def inner_frame_corners_px(testbed: Testbed, robot: str, landmark_id: int,
-                           layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
+def inner_frame_corners_px(
+    testbed: Testbed, robot: str, landmark_id: int, layout: LandmarkLayout = DEFAULT_LAYOUT
+) -> np.ndarray:
     """Pixels (4, 2) of the inner-frame corners TL, TR, BR, BL of landmark ``landmark_id`` in the current
     on-board view of ``robot`` (the true pinhole model; NaN for a corner behind the camera)."""
     from sim.testbed import onboard_intrinsics

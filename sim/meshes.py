@@ -34,7 +34,7 @@ def _is_ear(poly: np.ndarray, i: int, j: int, k: int, alive: list[int]) -> bool:
         if m in (i, j, k):
             continue
         p = poly[m]
-        if (_cross(b - a, p - a) >= 0 and _cross(c - b, p - b) >= 0 and _cross(a - c, p - c) >= 0):
+        if _cross(b - a, p - a) >= 0 and _cross(c - b, p - b) >= 0 and _cross(a - c, p - c) >= 0:
             return False
     return True
 

@@ -20,26 +20,31 @@ def led_visibility(scenario: Scenario, camera_xyz: Any, poses: np.ndarray, leds:
     each outline's convex hull, exact for the convex outlines of the default scenario; Cyrus-Beck clipping)."""
     P = np.asarray(leds.positions(), dtype=float)
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    led = np.stack([poses[:, None, 0] + c[:, None] * P[:, 0] - s[:, None] * P[:, 1],
-                    poses[:, None, 1] + s[:, None] * P[:, 0] + c[:, None] * P[:, 1],
-                    np.broadcast_to(P[:, 2], (len(poses), 4))], axis=-1)          # (N, 4, 3)
+    led = np.stack(
+        [
+            poses[:, None, 0] + c[:, None] * P[:, 0] - s[:, None] * P[:, 1],
+            poses[:, None, 1] + s[:, None] * P[:, 0] + c[:, None] * P[:, 1],
+            np.broadcast_to(P[:, 2], (len(poses), 4)),
+        ],
+        axis=-1,
+    )  # (N, 4, 3)
     cam = np.asarray(camera_xyz, dtype=float)
     d = led - cam
     prisms = [(np.asarray(o.polygon, dtype=float), o.height) for o in scenario.obstacles]
     prisms += [(wall_polygon(w), w.height) for w in scenario.room.walls]
     visible = np.ones(led.shape[:2], dtype=bool)
     for poly, height in prisms:
-        hull = poly[ConvexHull(poly).vertices]                                      # counter-clockwise
+        hull = poly[ConvexHull(poly).vertices]  # counter-clockwise
         t0, t1 = np.zeros(led.shape[:2]), np.ones(led.shape[:2])
         for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
-            n = np.array([b[1] - a[1], a[0] - b[0]])                                # outward normal
-            num = (a - cam[:2]) @ n                                                # inside: n.(p - a) <= 0
+            n = np.array([b[1] - a[1], a[0] - b[0]])  # outward normal
+            num = (a - cam[:2]) @ n  # inside: n.(p - a) <= 0
             den = d[..., :2] @ n
             with np.errstate(divide="ignore", invalid="ignore"):
                 t = num / den
             t0 = np.where(den < 0, np.maximum(t0, t), t0)
             t1 = np.where(den > 0, np.minimum(t1, t), t1)
             t1 = np.where((den == 0) & (num < 0), -1.0, t1)
-        z_exit = cam[2] + t1 * d[..., 2]                                            # z falls towards the LED
+        z_exit = cam[2] + t1 * d[..., 2]  # z falls towards the LED
         visible &= ~((t0 < t1) & (z_exit < float(height)))
     return visible

@@ -37,8 +37,8 @@ from sim.bullet import pybullet as p
 from sim.meshes import quad_obj_path
 
 DOT_SEGMENTS = 32
-SHEET_HEIGHT = 0.002        # the white sheet lies this far above the floor (no z-fighting with the floor)
-DOT_LIFT = 0.002            # the discs lie this far above the sheet
+SHEET_HEIGHT = 0.002  # the white sheet lies this far above the floor (no z-fighting with the floor)
+DOT_LIFT = 0.002  # the discs lie this far above the sheet
 SHEET_RGBA = [1.0, 1.0, 1.0, 1.0]
 DOT_RGBA = [0.0, 0.0, 0.0, 1.0]
 _MESH_IDS = itertools.count()
@@ -62,8 +62,9 @@ def dot_outline(diameter: float, segments: int = DOT_SEGMENTS) -> np.ndarray:
     return np.column_stack([np.cos(ang), np.sin(ang)]) * diameter / 2
 
 
-def write_dots_obj(centres: np.ndarray, diameters: np.ndarray | float, path: Path,
-                   segments: int = DOT_SEGMENTS) -> Path:
+def write_dots_obj(
+    centres: np.ndarray, diameters: np.ndarray | float, path: Path, segments: int = DOT_SEGMENTS
+) -> Path:
     """Write flat, double-sided disc polygons (a fan of ``segments`` triangles each, both windings)
     at ``centres`` (n, 3) with ``diameters`` (n,) or one diameter, as one OBJ file."""
     centres = np.asarray(centres, dtype=float)
@@ -83,8 +84,9 @@ def write_dots_obj(centres: np.ndarray, diameters: np.ndarray | float, path: Pat
 
 
 # ------------------------------------------------------------------------------------------ layouts
-def grid_layout(center: Sequence[float], pitch: float, half_extent: float,
-                offset: Sequence[float] = (0.0, 0.0)) -> np.ndarray:
+def grid_layout(
+    center: Sequence[float], pitch: float, half_extent: float, offset: Sequence[float] = (0.0, 0.0)
+) -> np.ndarray:
     """Floor points (n, 2) of a square grid of ``pitch`` m around ``center`` (x, y), from
     -``half_extent`` to +``half_extent`` in both axes, shifted by ``offset`` (the grid phase)."""
     g = np.arange(-half_extent, half_extent + 1e-9, pitch)
@@ -92,10 +94,19 @@ def grid_layout(center: Sequence[float], pitch: float, half_extent: float,
     return np.column_stack([X.ravel(), Y.ravel()]) + np.asarray(center, dtype=float)[:2]
 
 
-def ring_layout(nadir: Sequence[float], depth: float, focal_px: float, *, max_angle_deg: float = 74.0,
-                ring_step_px: float = 7.0, spacing_px: float = 11.0, fill: float = 0.42,
-                max_diameter: float = 0.6, gap: float = 1.7, phase: float = 0.37
-                ) -> tuple[np.ndarray, np.ndarray]:
+def ring_layout(
+    nadir: Sequence[float],
+    depth: float,
+    focal_px: float,
+    *,
+    max_angle_deg: float = 74.0,
+    ring_step_px: float = 7.0,
+    spacing_px: float = 11.0,
+    fill: float = 0.42,
+    max_diameter: float = 0.6,
+    gap: float = 1.7,
+    phase: float = 0.37,
+) -> tuple[np.ndarray, np.ndarray]:
     """Disc centres (n, 2) and diameters (n,) on rings around the floor point ``nadir`` (x, y) below
     a downward camera ``depth`` m above the pattern, for a lens of about ``focal_px`` px per rad
     (datasheet focal length / pixel pitch; an equidistant guess r = f theta is enough here).
@@ -125,8 +136,13 @@ def ring_layout(nadir: Sequence[float], depth: float, focal_px: float, *, max_an
     return xy, np.concatenate([np.atleast_1d(d) for d in diam])
 
 
-def keep_clear(xy: np.ndarray, diameters: np.ndarray, bounds: tuple[float, float, float, float],
-               polygons: Sequence[np.ndarray] = (), margin: float = 0.05) -> np.ndarray:
+def keep_clear(
+    xy: np.ndarray,
+    diameters: np.ndarray,
+    bounds: tuple[float, float, float, float],
+    polygons: Sequence[np.ndarray] = (),
+    margin: float = 0.05,
+) -> np.ndarray:
     """Mask (n,) of discs that lie wholly inside ``bounds`` (x0, y0, x1, y1) and at least ``margin``
     m away from every polygon (e.g. obstacle footprints: nobody lays a sheet under a cabinet)."""
     xy = np.asarray(xy, dtype=float)
@@ -196,15 +212,25 @@ class DotPattern:
         bodies = []
         if self.sheet is not None:
             x0, y0, x1, y1 = self.sheet
-            vis = p.createVisualShape(p.GEOM_MESH, fileName=str(quad_obj_path()), meshScale=[x1 - x0, y1 - y0, 1.0],
-                                      rgbaColor=SHEET_RGBA, physicsClientId=client)
-            bodies.append(p.createMultiBody(baseVisualShapeIndex=vis,
-                                            basePosition=[(x0 + x1) / 2, (y0 + y1) / 2, self.sheet_height],
-                                            physicsClientId=client))
+            vis = p.createVisualShape(
+                p.GEOM_MESH,
+                fileName=str(quad_obj_path()),
+                meshScale=[x1 - x0, y1 - y0, 1.0],
+                rgbaColor=SHEET_RGBA,
+                physicsClientId=client,
+            )
+            bodies.append(
+                p.createMultiBody(
+                    baseVisualShapeIndex=vis,
+                    basePosition=[(x0 + x1) / 2, (y0 + y1) / 2, self.sheet_height],
+                    physicsClientId=client,
+                )
+            )
         if len(self.centres):
             # PyBullet caches meshes by file name for the life of the process: every mesh needs its own name
-            obj = write_dots_obj(self.centres, self.diameters, Path(folder) / f"{name}_dots_{next(_MESH_IDS)}.obj",
-                                 self.segments)
+            obj = write_dots_obj(
+                self.centres, self.diameters, Path(folder) / f"{name}_dots_{next(_MESH_IDS)}.obj", self.segments
+            )
             vis = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), rgbaColor=DOT_RGBA, physicsClientId=client)
             bodies.append(p.createMultiBody(baseVisualShapeIndex=vis, physicsClientId=client))
         return PlacedPattern(client, tuple(bodies))
@@ -233,9 +259,18 @@ class PlacedPattern:
         self.bodies = ()
 
 
-def camera_ring_pattern(room_size: tuple[float, float], obstacles: Sequence[np.ndarray], nadir: Sequence[float],
-                        camera_height: float, focal_px: float, *, plane_height: float = 0.0, wall_margin: float = 0.03,
-                        obstacle_margin: float = 0.05, **ring_options: float) -> DotPattern:
+def camera_ring_pattern(
+    room_size: tuple[float, float],
+    obstacles: Sequence[np.ndarray],
+    nadir: Sequence[float],
+    camera_height: float,
+    focal_px: float,
+    *,
+    plane_height: float = 0.0,
+    wall_margin: float = 0.03,
+    obstacle_margin: float = 0.05,
+    **ring_options: float,
+) -> DotPattern:
     """The ring pattern of :func:`ring_layout` for a camera at ``camera_height`` above the floor with
     its NOMINAL nadir at ``nadir``, on a white sheet over the room, keeping ``wall_margin`` from the walls
     and ``obstacle_margin`` from the obstacle footprints ``obstacles``.
@@ -254,5 +289,9 @@ def camera_ring_pattern(room_size: tuple[float, float], obstacles: Sequence[np.n
     keep &= keep_clear(xy, diam, (wall_margin, wall_margin, sx - wall_margin, sy - wall_margin))
     xy, diam = xy[keep], diam[keep]
     inset = 0.005
-    return DotPattern(np.column_stack([xy, np.full(len(xy), z)]), diam, (inset, inset, sx - inset, sy - inset),
-                      plane_height + SHEET_HEIGHT)
+    return DotPattern(
+        np.column_stack([xy, np.full(len(xy), z)]),
+        diam,
+        (inset, inset, sx - inset, sy - inset),
+        plane_height + SHEET_HEIGHT,
+    )

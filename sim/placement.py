@@ -26,8 +26,9 @@ def footprint(robot: Robot, pose: np.ndarray, grow: float = 0.0) -> np.ndarray:
     return footprint_corners(robot.footprint, pose, grow)
 
 
-def is_free(scenario: Scenario, robot: Robot, pose: np.ndarray, margin: float = 0.05,
-            others: Sequence[np.ndarray] = ()) -> bool:
+def is_free(
+    scenario: Scenario, robot: Robot, pose: np.ndarray, margin: float = 0.05, others: Sequence[np.ndarray] = ()
+) -> bool:
     """Whether the footprint (grown by ``margin``) at ``pose`` lies in the room, clear of obstacles,
     interior walls and the outlines ``others`` (e.g. of other robots)."""
     grown = footprint(robot, np.asarray(pose, dtype=float), margin)
@@ -53,9 +54,17 @@ def off_axis_angle(camera: OverheadCamera, xy: np.ndarray, height: float) -> np.
     return np.arctan2(d, camera.position[2] - height)
 
 
-def sample_free_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.Generator, *,
-                      camera: OverheadCamera | None = None, max_off_axis: float = np.radians(70.0),
-                      others: Sequence[np.ndarray] = (), max_tries: int = 200_000) -> np.ndarray:
+def sample_free_poses(
+    scenario: Scenario,
+    robot: Robot,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    camera: OverheadCamera | None = None,
+    max_off_axis: float = np.radians(70.0),
+    others: Sequence[np.ndarray] = (),
+    max_tries: int = 200_000,
+) -> np.ndarray:
     """``n`` random free poses (uniform position and heading), clear of the outlines ``others``; with
     ``camera``, only poses whose centre is within ``max_off_axis`` of the camera's vertical at LED height."""
     sx, sy = scenario.room.size
@@ -68,13 +77,23 @@ def sample_free_poses(scenario: Scenario, robot: Robot, n: int, rng: np.random.G
             poses.append(pose)
             if len(poses) == n:
                 return np.array(poses)
-    raise ValueError(f"found only {len(poses)} of {n} free poses for robot {robot.name!r} in scenario "
-                     f"{scenario.name!r} after {max_tries} tries")
+    raise ValueError(
+        f"found only {len(poses)} of {n} free poses for robot {robot.name!r} in scenario "
+        f"{scenario.name!r} after {max_tries} tries"
+    )
 
 
-def pose_off_axis(scenario: Scenario, robot: Robot, R_wc: np.ndarray, t_wc: np.ndarray, angle: float, *,
-                  heading: float = 0.0, others: Sequence[np.ndarray] = (), azimuth_step_deg: float = 15.0
-                  ) -> np.ndarray:
+def pose_off_axis(
+    scenario: Scenario,
+    robot: Robot,
+    R_wc: np.ndarray,
+    t_wc: np.ndarray,
+    angle: float,
+    *,
+    heading: float = 0.0,
+    others: Sequence[np.ndarray] = (),
+    azimuth_step_deg: float = 15.0,
+) -> np.ndarray:
     """A free pose whose centre, at LED height, lies ``angle`` (rad) off a camera's optical axis (camera
     rotation ``R_wc``, centre ``t_wc``); azimuths are tried from the image u axis on. ValueError if none."""
     for az in np.radians(np.arange(0.0, 360.0, azimuth_step_deg)):
@@ -85,8 +104,10 @@ def pose_off_axis(scenario: Scenario, robot: Robot, R_wc: np.ndarray, t_wc: np.n
         pose = np.array([point[0], point[1], heading])
         if is_free(scenario, robot, pose, others=others):
             return pose
-    raise ValueError(f"cannot place robot {robot.name!r} {np.degrees(angle):g} deg off the camera axis in a free "
-                     f"spot of scenario {scenario.name!r}")
+    raise ValueError(
+        f"cannot place robot {robot.name!r} {np.degrees(angle):g} deg off the camera axis in a free "
+        f"spot of scenario {scenario.name!r}"
+    )
 
 
 def robot_behind_camera(camera_xy: np.ndarray, heading: float, mount: CameraMount) -> np.ndarray:
@@ -98,8 +119,7 @@ def robot_behind_camera(camera_xy: np.ndarray, heading: float, mount: CameraMoun
     return np.array([xy[0], xy[1], heading])
 
 
-def line_of_sight(scenario: Scenario, camera_xy: np.ndarray, lm: Landmark,
-                  others: Sequence[np.ndarray] = ()) -> bool:
+def line_of_sight(scenario: Scenario, camera_xy: np.ndarray, lm: Landmark, others: Sequence[np.ndarray] = ()) -> bool:
     """Whether the floor-plane lines from the camera to the sheet's centre and both vertical edges (ending
     1 cm in front of the sheet) miss every obstacle, interior wall and outline in ``others``."""
     right, normal = sheet_axes(lm.normal)

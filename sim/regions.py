@@ -32,8 +32,18 @@ import numpy as np
 from sim.render import Layers, RawImage, downsample, raw_layers, reflectance_of, render_pinhole, render_raw
 from vision.pinhole import PinholeIntrinsics
 
-__all__ = ["LATTICE_TURN", "REGION_MARGIN_PX", "RegionLayers", "SampleLattice", "nearest_samples", "paste_regions",
-           "quad_region", "region_layers", "render_region", "render_with_regions"]
+__all__ = [
+    "LATTICE_TURN",
+    "REGION_MARGIN_PX",
+    "RegionLayers",
+    "SampleLattice",
+    "nearest_samples",
+    "paste_regions",
+    "quad_region",
+    "region_layers",
+    "render_region",
+    "render_with_regions",
+]
 
 REGION_MARGIN_PX = 3
 """Margin (output pixels) around a sheet's projected bounding box: the optical blur (sigma 0.5 px) and the
@@ -80,8 +90,9 @@ class SampleLattice:
     def window(self, region: Region) -> tuple[int, int, int, int]:
         """Lattice index window (a0, b0, na, nb) holding every sample inside ``region`` (u0, v0, w, h)."""
         u0, v0, w, h = region
-        box = np.array([[u0 - 0.5, v0 - 0.5], [u0 + w - 0.5, v0 - 0.5], [u0 + w - 0.5, v0 + h - 0.5],
-                        [u0 - 0.5, v0 + h - 0.5]])
+        box = np.array(
+            [[u0 - 0.5, v0 - 0.5], [u0 + w - 0.5, v0 - 0.5], [u0 + w - 0.5, v0 + h - 0.5], [u0 - 0.5, v0 + h - 0.5]]
+        )
         ab = (box - self.origin) @ np.linalg.inv(self.matrix).T
         a0, b0 = np.floor(ab.min(axis=0)).astype(int)
         a1, b1 = np.ceil(ab.max(axis=0)).astype(int)
@@ -117,8 +128,14 @@ class RegionLayers:
     seg: np.ndarray
 
 
-def _box_filter(raw: RawImage, lattice: SampleLattice, window: tuple[int, int, int, int], region: Region,
-                emitters: dict[int, float], grey: bool) -> tuple[np.ndarray, np.ndarray]:
+def _box_filter(
+    raw: RawImage,
+    lattice: SampleLattice,
+    window: tuple[int, int, int, int],
+    region: Region,
+    emitters: dict[int, float],
+    grey: bool,
+) -> tuple[np.ndarray, np.ndarray]:
     """Reflectance and emission (h, w[, 3]) of ``region``: the mean of the lattice samples (a raw render of
     ``window``) whose position falls in each pixel."""
     u0, v0, w, h = region
@@ -147,9 +164,18 @@ def _box_filter(raw: RawImage, lattice: SampleLattice, window: tuple[int, int, i
     return reflectance_of(rgb, grey), emission
 
 
-def render_region(client: int, K: PinholeIntrinsics, R_wc: np.ndarray, t_wc: np.ndarray,
-                  emitters: dict[int, float], region: Region, lattice: SampleLattice, *, seg_factor: int,
-                  grey: bool = False) -> RegionLayers:
+def render_region(
+    client: int,
+    K: PinholeIntrinsics,
+    R_wc: np.ndarray,
+    t_wc: np.ndarray,
+    emitters: dict[int, float],
+    region: Region,
+    lattice: SampleLattice,
+    *,
+    seg_factor: int,
+    grey: bool = False,
+) -> RegionLayers:
     """Clean layers of ``region`` (u0, v0, w, h) of the pinhole view ``K`` sampled on ``lattice``: each output
     pixel is the mean of the lattice samples inside it; the segmentation is read at the positions of a
     ``seg_factor`` regular grid (the frame's) from the nearest lattice sample."""
@@ -158,7 +184,7 @@ def render_region(client: int, K: PinholeIntrinsics, R_wc: np.ndarray, t_wc: np.
     R_h, K_h = lattice.view(R_wc, window)
     raw = render_raw(client, K_h, R_h, t_wc)
     k = lattice.factor
-    if lattice.angle == 0.0:      # the regular grid: the window is the region's k x k blocks
+    if lattice.angle == 0.0:  # the regular grid: the window is the region's k x k blocks
         refl, emis = raw_layers(raw, emitters, grey)
         a0, b0 = window[:2]
         rows, cols = slice(v0 * k - b0, (v0 + h) * k - b0), slice(u0 * k - a0, (u0 + w) * k - a0)
@@ -166,8 +192,9 @@ def render_region(client: int, K: PinholeIntrinsics, R_wc: np.ndarray, t_wc: np.
     else:
         reflectance, emission = _box_filter(raw, lattice, window, region, emitters, grey)
     s = int(seg_factor)
-    jj, ii = np.meshgrid((np.arange(u0 * s, (u0 + w) * s) + 0.5) / s - 0.5,
-                         (np.arange(v0 * s, (v0 + h) * s) + 0.5) / s - 0.5)
+    jj, ii = np.meshgrid(
+        (np.arange(u0 * s, (u0 + w) * s) + 0.5) / s - 0.5, (np.arange(v0 * s, (v0 + h) * s) + 0.5) / s - 0.5
+    )
     seg = raw.seg[lattice.nearest(np.stack([jj, ii], axis=-1), window)]
     return RegionLayers(region, reflectance, emission, seg)
 
@@ -186,9 +213,9 @@ def paste_regions(layers: Layers, regions: Sequence[RegionLayers], origin: tuple
     for r in regions:
         u0, v0, w, h = r.region
         u0, v0 = u0 - origin[0], v0 - origin[1]
-        refl[v0:v0 + h, u0:u0 + w] = r.reflectance
-        emis[v0:v0 + h, u0:u0 + w] = r.emission
-        seg[v0 * s:(v0 + h) * s, u0 * s:(u0 + w) * s] = r.seg
+        refl[v0 : v0 + h, u0 : u0 + w] = r.reflectance
+        emis[v0 : v0 + h, u0 : u0 + w] = r.emission
+        seg[v0 * s : (v0 + h) * s, u0 * s : (u0 + w) * s] = r.seg
     return Layers(refl, emis, seg, s)
 
 
@@ -201,8 +228,9 @@ def region_layers(layers: Layers, region: Region, seg_factor: int) -> RegionLaye
     return RegionLayers(region, layers.reflectance, layers.emission, seg)
 
 
-def quad_region(corners_cam: np.ndarray, K: PinholeIntrinsics, near: float,
-                margin_px: int = REGION_MARGIN_PX) -> Region | None:
+def quad_region(
+    corners_cam: np.ndarray, K: PinholeIntrinsics, near: float, margin_px: int = REGION_MARGIN_PX
+) -> Region | None:
     """The bounding box (u0, v0, w, h), grown by ``margin_px`` and clipped to the image, of a planar polygon
     with camera-frame vertices ``corners_cam`` (n, 3) cut at the plane z = ``near``; None when nothing of it
     is in front of the camera or inside the image."""
@@ -225,10 +253,19 @@ def quad_region(corners_cam: np.ndarray, K: PinholeIntrinsics, near: float,
     return int(lo[0]), int(lo[1]), int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
 
 
-def render_with_regions(client: int, K: PinholeIntrinsics, R_wc: np.ndarray, t_wc: np.ndarray,
-                        emitters: dict[int, float], *, supersample: int, regions: Sequence[Region] = (),
-                        region_supersample: int | None = None, turn: float = LATTICE_TURN,
-                        grey: bool = False) -> Layers:
+def render_with_regions(
+    client: int,
+    K: PinholeIntrinsics,
+    R_wc: np.ndarray,
+    t_wc: np.ndarray,
+    emitters: dict[int, float],
+    *,
+    supersample: int,
+    regions: Sequence[Region] = (),
+    region_supersample: int | None = None,
+    turn: float = LATTICE_TURN,
+    grey: bool = False,
+) -> Layers:
     """:func:`sim.render.render_pinhole` at ``supersample``, with each of ``regions`` rendered on the lattice of
     ``region_supersample`` turned by ``turn`` (:data:`LATTICE_TURN`) and pasted over it (module docstring). No
     regions, or ``region_supersample`` <= ``supersample``, is the plain frame."""
@@ -236,5 +273,10 @@ def render_with_regions(client: int, K: PinholeIntrinsics, R_wc: np.ndarray, t_w
     if not regions or region_supersample is None or region_supersample <= supersample:
         return layers
     lattice = SampleLattice(K, int(region_supersample), float(turn))
-    return paste_regions(layers, [render_region(client, K, R_wc, t_wc, emitters, r, lattice, seg_factor=supersample,
-                                                grey=grey) for r in regions])
+    return paste_regions(
+        layers,
+        [
+            render_region(client, K, R_wc, t_wc, emitters, r, lattice, seg_factor=supersample, grey=grey)
+            for r in regions
+        ],
+    )

@@ -53,9 +53,15 @@ class Layers:
 def render_raw(client: int, K: PinholeIntrinsics, R_wc: np.ndarray, t_wc: np.ndarray) -> RawImage:
     """Render the pinhole view ``K`` of a camera at (``R_wc``, ``t_wc``) with TinyRenderer."""
     _, _, rgba, _, seg = p.getCameraImage(
-        K.width, K.height, view_matrix(R_wc, t_wc), projection_matrix(K, NEAR, FAR),
-        renderer=p.ER_TINY_RENDERER, flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-        physicsClientId=client, **LIGHT)
+        K.width,
+        K.height,
+        view_matrix(R_wc, t_wc),
+        projection_matrix(K, NEAR, FAR),
+        renderer=p.ER_TINY_RENDERER,
+        flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+        physicsClientId=client,
+        **LIGHT,
+    )
     rgba = np.asarray(rgba, dtype=np.uint8).reshape(K.height, K.width, 4)
     return RawImage(rgba[:, :, :3], np.asarray(seg, dtype=np.int32).reshape(K.height, K.width))
 
@@ -90,12 +96,26 @@ def downsample(image: np.ndarray, factor: int) -> np.ndarray:
 
 def supersampled(K: PinholeIntrinsics, factor: int) -> PinholeIntrinsics:
     """Intrinsics of the same camera sampled ``factor`` times finer (pixel centres stay consistent)."""
-    return PinholeIntrinsics(K.width * factor, K.height * factor, K.fx * factor, K.fy * factor,
-                             (K.cx + 0.5) * factor - 0.5, (K.cy + 0.5) * factor - 0.5)
+    return PinholeIntrinsics(
+        K.width * factor,
+        K.height * factor,
+        K.fx * factor,
+        K.fy * factor,
+        (K.cx + 0.5) * factor - 0.5,
+        (K.cy + 0.5) * factor - 0.5,
+    )
 
 
-def render_pinhole(client: int, K: PinholeIntrinsics, R_wc: np.ndarray, t_wc: np.ndarray,
-                   emitters: dict[int, float], *, supersample: int = 1, grey: bool = False) -> Layers:
+def render_pinhole(
+    client: int,
+    K: PinholeIntrinsics,
+    R_wc: np.ndarray,
+    t_wc: np.ndarray,
+    emitters: dict[int, float],
+    *,
+    supersample: int = 1,
+    grey: bool = False,
+) -> Layers:
     """Clean layers of a pinhole view, rendered ``supersample`` times finer and area-averaged."""
     raw = render_raw(client, supersampled(K, supersample), R_wc, t_wc)
     reflectance, emission = raw_layers(raw, emitters, grey)

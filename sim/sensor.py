@@ -74,8 +74,10 @@ def _check_layer(name: str, value: object) -> np.ndarray:
     if not isinstance(value, np.ndarray):
         raise ValueError(f"CleanFrame.{name} must be a numpy array, got {type(value).__name__}")
     if not np.issubdtype(value.dtype, np.floating):
-        raise ValueError(f"CleanFrame.{name} must have a float dtype, got {value.dtype} "
-                         f"(an 8-bit image must be scaled to [0, 1] first)")
+        raise ValueError(
+            f"CleanFrame.{name} must have a float dtype, got {value.dtype} "
+            f"(an 8-bit image must be scaled to [0, 1] first)"
+        )
     if not (value.ndim == 2 or (value.ndim == 3 and value.shape[2] == 3)):
         raise ValueError(f"CleanFrame.{name} must have shape (H, W) or (H, W, 3), got {value.shape}")
     if value.shape[0] < 1 or value.shape[1] < 1:
@@ -104,7 +106,7 @@ class Window:
     def crop(self, full: np.ndarray, shape_hw: tuple[int, ...]) -> np.ndarray:
         """The (height, width) = ``shape_hw`` part of a whole-image array under this window."""
         h, w = shape_hw[:2]
-        return full[self.v0:self.v0 + h, self.u0:self.u0 + w]
+        return full[self.v0 : self.v0 + h, self.u0 : self.u0 + w]
 
 
 @dataclass(frozen=True)
@@ -123,11 +125,15 @@ class CleanFrame:
         refl = _check_layer("reflectance", self.reflectance)
         emis = _check_layer("emission", self.emission)
         if refl.shape != emis.shape:
-            raise ValueError(f"CleanFrame.reflectance has shape {refl.shape} but CleanFrame.emission has "
-                             f"shape {emis.shape}; they must match")
+            raise ValueError(
+                f"CleanFrame.reflectance has shape {refl.shape} but CleanFrame.emission has "
+                f"shape {emis.shape}; they must match"
+            )
         if refl.max() > 1.0 + _REFLECTANCE_TOL:
-            raise ValueError(f"CleanFrame.reflectance exceeds 1 (max {float(refl.max()):g}); it must be in "
-                             f"[0, 1] (divide an 8-bit image by 255; bright light belongs in emission)")
+            raise ValueError(
+                f"CleanFrame.reflectance exceeds 1 (max {float(refl.max()):g}); it must be in "
+                f"[0, 1] (divide an 8-bit image by 255; bright light belongs in emission)"
+            )
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -265,8 +271,7 @@ def _lognormal_exponent(g: _SmoothField, shape_hw: tuple[int, int], amplitude: f
     return s
 
 
-def illumination_field(shape_hw: tuple[int, int], effects: SensorEffects, rng: np.random.Generator
-                       ) -> np.ndarray:
+def illumination_field(shape_hw: tuple[int, int], effects: SensorEffects, rng: np.random.Generator) -> np.ndarray:
     """Natural illumination over the image: float32 (H, W), spatial mean 1, relative std
     ``effects.illumination_amplitude``, correlation length ``illumination_scale`` x image diagonal.
 
@@ -348,8 +353,9 @@ def _check_illumination(illumination: np.ndarray, shape_hw: tuple[int, ...]) -> 
     return illumination
 
 
-def mean_signal(frame: CleanFrame, effects: SensorEffects, illumination: np.ndarray,
-                window: Window | None = None) -> np.ndarray:
+def mean_signal(
+    frame: CleanFrame, effects: SensorEffects, illumination: np.ndarray, window: Window | None = None
+) -> np.ndarray:
     """Noise-free sensor response in grey levels (steps 1-5), float32, unclipped.
 
     Shape (H, W) if ``effects.grey`` or the frame is 2-D, else (H, W, 3). ``illumination`` is the
@@ -367,8 +373,11 @@ def mean_signal(frame: CleanFrame, effects: SensorEffects, illumination: np.ndar
     signal = light * refl
     signal += emis
     if effects.vignetting > 0.0:
-        vig = vignetting_field(signal.shape[:2], effects.vignetting) if window is None else \
-            window.crop(vignetting_field(window.full_hw, effects.vignetting), signal.shape)
+        vig = (
+            vignetting_field(signal.shape[:2], effects.vignetting)
+            if window is None
+            else window.crop(vignetting_field(window.full_hw, effects.vignetting), signal.shape)
+        )
         signal *= vig if signal.ndim == 2 else vig[..., None]
     if effects.blur_sigma_px > 0.0:
         sigma = float(effects.blur_sigma_px)
@@ -401,8 +410,13 @@ def digitise(signal: np.ndarray, effects: SensorEffects, rng: np.random.Generato
     return out.astype(np.uint8)
 
 
-def apply_sensor(frame: CleanFrame, effects: SensorEffects, rng: np.random.Generator,
-                 illumination: np.ndarray | None = None, window: Window | None = None) -> np.ndarray:
+def apply_sensor(
+    frame: CleanFrame,
+    effects: SensorEffects,
+    rng: np.random.Generator,
+    illumination: np.ndarray | None = None,
+    window: Window | None = None,
+) -> np.ndarray:
     """Sense a clean render: uint8, (H, W) if ``effects.grey`` or the frame is 2-D, else (H, W, 3).
 
     If ``illumination`` is None a field is drawn from ``rng`` first (:func:`illumination_field`, for
@@ -416,15 +430,21 @@ def apply_sensor(frame: CleanFrame, effects: SensorEffects, rng: np.random.Gener
     return digitise(mean_signal(frame, effects, illumination, window), effects, rng)
 
 
-def _field_for(frame: CleanFrame, effects: SensorEffects, rng: np.random.Generator,
-               window: Window | None) -> np.ndarray:
+def _field_for(
+    frame: CleanFrame, effects: SensorEffects, rng: np.random.Generator, window: Window | None
+) -> np.ndarray:
     if window is None:
         return illumination_field(frame.shape[:2], effects, rng)
     return window.crop(illumination_field(window.full_hw, effects, rng), frame.shape)
 
 
-def sense_pair(frame_on: CleanFrame, frame_off: CleanFrame, effects: SensorEffects,
-               rng: np.random.Generator, window: Window | None = None) -> tuple[np.ndarray, np.ndarray]:
+def sense_pair(
+    frame_on: CleanFrame,
+    frame_off: CleanFrame,
+    effects: SensorEffects,
+    rng: np.random.Generator,
+    window: Window | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Sense an LEDs-on / LEDs-off pair taken a moment apart.
 
     One base illumination field lights ``frame_on``; ``frame_off`` sees it perturbed by
@@ -435,5 +455,4 @@ def sense_pair(frame_on: CleanFrame, frame_off: CleanFrame, effects: SensorEffec
         raise ValueError(f"frame_on has shape {frame_on.shape} but frame_off has {frame_off.shape}")
     base = _field_for(frame_on, effects, rng, window)
     later = perturb_illumination(base, effects, rng)
-    return (apply_sensor(frame_on, effects, rng, base, window),
-            apply_sensor(frame_off, effects, rng, later, window))
+    return (apply_sensor(frame_on, effects, rng, base, window), apply_sensor(frame_off, effects, rng, later, window))

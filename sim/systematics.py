@@ -28,9 +28,12 @@ def overhead_systematics(scenario: Scenario, camera: str, robot: str | None = No
     cam = scenario.camera(camera)
     t = tol.camera(camera)
     r = tol.robot(scenario.robot(robot).name)
-    return OverheadSystematics(tilt=math.sqrt(t.tilt ** 2 * vf + cam.tilt ** 2 / 2.0),
-                               height_m=t.height_m * math.sqrt(vf), led_position_m=r.led_position_m * math.sqrt(vf),
-                               centroid_px=scenario.overhead_sensor.centroid_offset_px)
+    return OverheadSystematics(
+        tilt=math.sqrt(t.tilt**2 * vf + cam.tilt**2 / 2.0),
+        height_m=t.height_m * math.sqrt(vf),
+        led_position_m=r.led_position_m * math.sqrt(vf),
+        centroid_px=scenario.overhead_sensor.centroid_offset_px,
+    )
 
 
 def sheet_systematics(scenario: Scenario, landmark_id: int, robot: str | None = None) -> SheetSystematics:
@@ -39,6 +42,11 @@ def sheet_systematics(scenario: Scenario, landmark_id: int, robot: str | None = 
     s = math.sqrt(tol.variance_factor)
     lm = tol.landmark(landmark_id)
     r = tol.robot(scenario.robot(robot).name)
-    return SheetSystematics(landmark_along_m=lm.position_m * s, landmark_up_m=lm.position_m * s,
-                            landmark_yaw=lm.yaw * s, camera_pitch=r.camera_pitch * s, camera_yaw=r.camera_yaw * s,
-                            edge_offset_px=scenario.onboard_sensor.edge_offset_px)
+    return SheetSystematics(
+        landmark_along_m=lm.position_m * s,
+        landmark_up_m=lm.position_m * s,
+        landmark_yaw=lm.yaw * s,
+        camera_pitch=r.camera_pitch * s,
+        camera_yaw=r.camera_yaw * s,
+        edge_offset_px=scenario.onboard_sensor.edge_offset_px,
+    )

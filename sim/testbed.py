@@ -70,13 +70,20 @@ class Testbed:
         """Switch a robot's LEDs on or off (one flag or four)."""
         self.world.set_leds(robot, on)
 
-    def fisheye(self, camera: str, *, tilt: float | None = None, tilt_azimuth: float | None = None,
-                supersample: int | None = None) -> FisheyeCamera:
+    def fisheye(
+        self,
+        camera: str,
+        *,
+        tilt: float | None = None,
+        tilt_azimuth: float | None = None,
+        supersample: int | None = None,
+    ) -> FisheyeCamera:
         """The fish-eye renderer of an overhead camera (tables built once per configuration)."""
         key = (camera, tilt, tilt_azimuth, supersample)
         if key not in self._fisheyes:
-            self._fisheyes[key] = FisheyeCamera(self.scenario.camera(camera), tilt=tilt,
-                                                tilt_azimuth=tilt_azimuth, supersample=supersample)
+            self._fisheyes[key] = FisheyeCamera(
+                self.scenario.camera(camera), tilt=tilt, tilt_azimuth=tilt_azimuth, supersample=supersample
+            )
         return self._fisheyes[key]
 
     # ----------------------------------------------------------------- overhead
@@ -90,15 +97,20 @@ class Testbed:
         if factor <= fisheye.supersample:
             return layers
         finer = fisheye.finer(factor)
-        regions = [region_layers(finer.render(client, emitters, roi=r), r, fisheye.supersample)
-                   for r in self.led_regions(fisheye, roi)]
+        regions = [
+            region_layers(finer.render(client, emitters, roi=r), r, fisheye.supersample)
+            for r in self.led_regions(fisheye, roi)
+        ]
         return paste_regions(layers, regions, origin=(0, 0) if roi is None else (roi[0], roi[1]))
 
     def led_regions(self, fisheye: FisheyeCamera, roi: tuple[int, int, int, int] | None = None) -> list[Region]:
         """Image regions (u0, v0, w, h) of every robot's LEDs in a fish-eye view, inside ``roi`` if given
         (:meth:`sim.fisheye.FisheyeCamera.sphere_region` with :data:`LED_MARGIN_PX`)."""
-        regions = [fisheye.sphere_region(centre, rb.spec.leds.diameter, LED_MARGIN_PX, roi)
-                   for rb in self.world.robots.values() for centre in rb.led_positions()]
+        regions = [
+            fisheye.sphere_region(centre, rb.spec.leds.diameter, LED_MARGIN_PX, roi)
+            for rb in self.world.robots.values()
+            for centre in rb.led_positions()
+        ]
         return [r for r in regions if r is not None]
 
     def led_truth(self, fisheye: FisheyeCamera, layers: Layers) -> tuple[LedTruth, ...]:
@@ -108,12 +120,21 @@ class Testbed:
             uv = fisheye.projection.project(to_camera(robot.led_positions(), fisheye.R_wc, fisheye.t_wc))
             for i, seg_id in enumerate(robot.led_seg_ids):
                 pixels = seen_pixels(layers, seg_id)
-                truths.append(LedTruth(name, i, float(uv[i, 0]), float(uv[i, 1]),
-                                       bool(pixels > 0 and np.all(np.isfinite(uv[i]))), pixels))
+                truths.append(
+                    LedTruth(
+                        name,
+                        i,
+                        float(uv[i, 0]),
+                        float(uv[i, 1]),
+                        bool(pixels > 0 and np.all(np.isfinite(uv[i]))),
+                        pixels,
+                    )
+                )
         return tuple(truths)
 
-    def overhead_pair(self, fisheye: FisheyeCamera, robot: str, rng: np.random.Generator,
-                      roi: tuple[int, int, int, int] | None = None) -> OverheadPair:
+    def overhead_pair(
+        self, fisheye: FisheyeCamera, robot: str, rng: np.random.Generator, roi: tuple[int, int, int, int] | None = None
+    ) -> OverheadPair:
         """Render and sense the LEDs-on / LEDs-off pair of ``robot`` (other robots keep their state)."""
         self.leds(robot, True)
         on = self.overhead_clean(fisheye, roi)
@@ -123,9 +144,13 @@ class Testbed:
         window = None
         if roi is not None:
             window = Window(roi[0], roi[1], *fisheye.spec.resolution)
-        img_on, img_off = sense_pair(CleanFrame(on.reflectance, on.emission),
-                                     CleanFrame(off.reflectance, off.emission),
-                                     self.scenario.overhead_sensor, rng, window)
+        img_on, img_off = sense_pair(
+            CleanFrame(on.reflectance, on.emission),
+            CleanFrame(off.reflectance, off.emission),
+            self.scenario.overhead_sensor,
+            rng,
+            window,
+        )
         return OverheadPair(fisheye.spec.name, img_on, img_off, roi, truth)
 
     # ----------------------------------------------------------------- on-board
@@ -136,16 +161,26 @@ class Testbed:
         cam = rb.spec.camera
         R_wc, t_wc = onboard_pose(cam, rb.pose)
         regions = self.sheet_regions(robot) if cam.landmark_supersample > cam.supersample else []
-        return render_with_regions(self.world.client, onboard_intrinsics(self.scenario, robot), R_wc, t_wc,
-                                   self.world.emitters(), supersample=cam.supersample, regions=regions,
-                                   region_supersample=cam.landmark_supersample)
+        return render_with_regions(
+            self.world.client,
+            onboard_intrinsics(self.scenario, robot),
+            R_wc,
+            t_wc,
+            self.world.emitters(),
+            supersample=cam.supersample,
+            regions=regions,
+            region_supersample=cam.landmark_supersample,
+        )
 
     def _sheets(self, robot: str) -> list[tuple[int, np.ndarray, int]]:
         """(landmark id, world corners TL, TR, BR, BL, segmentation id) of every sheet ``robot``'s camera may
         see: the wall landmarks and those the other robots carry."""
         walls = [(lid, quad.corners, quad.body) for lid, quad in self.world.landmark_quads.items()]
-        carried = [(other.spec.landmark_id, other.landmark_corners(), other.landmark_seg_id)
-                   for name, other in self.world.robots.items() if name != robot and other.landmark_link is not None]
+        carried = [
+            (other.spec.landmark_id, other.landmark_corners(), other.landmark_seg_id)
+            for name, other in self.world.robots.items()
+            if name != robot and other.landmark_link is not None
+        ]
         return walls + carried
 
     def sheet_regions(self, robot: str) -> list[Region]:
@@ -159,7 +194,7 @@ class Testbed:
             corners = to_camera(corners_w, R_wc, t_wc)
             if np.all(corners[:, 2] > NEAR):
                 u, v = K.project(corners).T
-                if np.dot(u, np.roll(v, -1)) - np.dot(v, np.roll(u, -1)) <= 0.0:   # not clockwise on screen: its back
+                if np.dot(u, np.roll(v, -1)) - np.dot(v, np.roll(u, -1)) <= 0.0:  # not clockwise on screen: its back
                     continue
             region = quad_region(corners, K, NEAR)
             if region is not None:
@@ -172,8 +207,9 @@ class Testbed:
         rb = self.world.robots[robot]
         R_wc, t_wc = onboard_pose(rb.spec.camera, rb.pose)
         K = onboard_intrinsics(self.scenario, robot)
-        return tuple(quad_truth(lid, corners, seg_id, K, R_wc, t_wc, layers)
-                     for lid, corners, seg_id in self._sheets(robot))
+        return tuple(
+            quad_truth(lid, corners, seg_id, K, R_wc, t_wc, layers) for lid, corners, seg_id in self._sheets(robot)
+        )
 
     def onboard_frame(self, robot: str, rng: np.random.Generator) -> tuple[np.ndarray, tuple[QuadTruth, ...]]:
         """A sensed on-board RGB frame with the landmark ground truth."""
@@ -186,7 +222,7 @@ class Testbed:
         optical axis passes through the floor point ``at`` [x, y]."""
         cam = self.scenario.robot(robot).camera
         heading = float(np.arctan2(at[1] - position[1], at[0] - position[0])) - cam.yaw
-        for _ in range(20):     # the camera sits off the turning centre: fixed-point iteration
+        for _ in range(20):  # the camera sits off the turning centre: fixed-point iteration
             _, t_wc = onboard_pose(cam, np.array([position[0], position[1], heading]))
             new = float(np.arctan2(at[1] - t_wc[1], at[0] - t_wc[0])) - cam.yaw
             if abs(new - heading) < 1e-12:

@@ -31,9 +31,9 @@ MOUNT_RGBA = [0.10, 0.10, 0.10, 1.0]
 GROUND_CLEARANCE = 0.04
 LANDMARK_STANDOFF = 0.0001  # a printed sheet's face is this far in front of its wall (0.05 mm renders unmixed)
 LANDMARK_PX_PER_M = 4000.0
-ROBOT_LANDMARK_SIZE = (0.210, 0.297)   # an A4 sheet on a panel at the robot's rear, facing backwards
+ROBOT_LANDMARK_SIZE = (0.210, 0.297)  # an A4 sheet on a panel at the robot's rear, facing backwards
 ROBOT_LANDMARK_CENTRE_Z = 0.5
-ROBOT_LANDMARK_GAP = 0.005             # between the body's rear face and the sheet
+ROBOT_LANDMARK_GAP = 0.005  # between the body's rear face and the sheet
 
 
 @dataclass(frozen=True)
@@ -136,16 +136,21 @@ class World:
         """Place robot ``name`` at ``pose`` [x, y, theta] on the floor."""
         robot = self._robot(name)
         robot.pose = np.asarray(pose, dtype=float).copy()
-        p.resetBasePositionAndOrientation(robot.body, [robot.pose[0], robot.pose[1], 0.0],
-                                          quaternion(rot_z(robot.pose[2])), physicsClientId=self.client)
+        p.resetBasePositionAndOrientation(
+            robot.body,
+            [robot.pose[0], robot.pose[1], 0.0],
+            quaternion(rot_z(robot.pose[2])),
+            physicsClientId=self.client,
+        )
 
     def set_leds(self, name: str, on: bool | list[bool] | np.ndarray) -> None:
         """Switch the LEDs of robot ``name`` on or off (one flag, or one per LED)."""
         robot = self._robot(name)
         state = np.broadcast_to(np.asarray(on, dtype=bool), (4,)).copy()
         for link, lit in zip(robot.led_links, state, strict=True):
-            p.changeVisualShape(robot.body, link, rgbaColor=LED_ON_RGBA if lit else LED_OFF_RGBA,
-                                physicsClientId=self.client)
+            p.changeVisualShape(
+                robot.body, link, rgbaColor=LED_ON_RGBA if lit else LED_OFF_RGBA, physicsClientId=self.client
+            )
         robot.leds_on = state
 
     def emitters(self) -> dict[int, float]:
@@ -172,15 +177,22 @@ class World:
             self._textures[key] = p.loadTexture(str(path), physicsClientId=self.client)
         return self._textures[key]
 
-    def add_quad(self, image: np.ndarray, key: str, center: np.ndarray, R: np.ndarray,
-                 size: tuple[float, float]) -> Quad:
+    def add_quad(
+        self, image: np.ndarray, key: str, center: np.ndarray, R: np.ndarray, size: tuple[float, float]
+    ) -> Quad:
         """A ``size`` (width, height) quad showing ``image`` upright on its front (+R[:, 2]) side."""
-        vis = p.createVisualShape(p.GEOM_MESH, fileName=str(quad_obj_path()),
-                                  meshScale=[size[0], size[1], 1.0], physicsClientId=self.client)
-        body = p.createMultiBody(baseVisualShapeIndex=vis, basePosition=list(map(float, center)),
-                                 baseOrientation=quaternion(R), physicsClientId=self.client)
-        p.changeVisualShape(body, -1, textureUniqueId=self.texture(image, key), rgbaColor=[1, 1, 1, 1],
-                            physicsClientId=self.client)
+        vis = p.createVisualShape(
+            p.GEOM_MESH, fileName=str(quad_obj_path()), meshScale=[size[0], size[1], 1.0], physicsClientId=self.client
+        )
+        body = p.createMultiBody(
+            baseVisualShapeIndex=vis,
+            basePosition=list(map(float, center)),
+            baseOrientation=quaternion(R),
+            physicsClientId=self.client,
+        )
+        p.changeVisualShape(
+            body, -1, textureUniqueId=self.texture(image, key), rgbaColor=[1, 1, 1, 1], physicsClientId=self.client
+        )
         half = np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]]) * np.array(size) / 2.0
         corners = np.asarray(center) + half @ np.asarray(R)[:, :2].T
         return Quad(body, corners)
@@ -206,8 +218,12 @@ class World:
     # ----------------------------------------------------------------- building
     def _box(self, half: list[float], center: list[float], yaw: float, rgba: list[float]) -> int:
         vis = p.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=self.client)
-        return p.createMultiBody(baseVisualShapeIndex=vis, basePosition=center,
-                                 baseOrientation=quaternion(rot_z(yaw)), physicsClientId=self.client)
+        return p.createMultiBody(
+            baseVisualShapeIndex=vis,
+            basePosition=center,
+            baseOrientation=quaternion(rot_z(yaw)),
+            physicsClientId=self.client,
+        )
 
     def _build_room(self) -> None:
         room = self.scenario.room
@@ -226,12 +242,17 @@ class World:
             a, b = np.asarray(wall.start), np.asarray(wall.end)
             d = b - a
             mid = (a + b) / 2
-            self._box([float(np.hypot(*d)) / 2, wall.thickness / 2, wall.height / 2],
-                      [float(mid[0]), float(mid[1]), wall.height / 2], float(np.arctan2(d[1], d[0])), WALL_RGBA)
+            self._box(
+                [float(np.hypot(*d)) / 2, wall.thickness / 2, wall.height / 2],
+                [float(mid[0]), float(mid[1]), wall.height / 2],
+                float(np.arctan2(d[1], d[0])),
+                WALL_RGBA,
+            )
         for i, obstacle in enumerate(self.scenario.obstacles):
             path = write_prism_obj(np.asarray(obstacle.polygon), obstacle.height, self.folder / f"obstacle_{i}.obj")
-            vis = p.createVisualShape(p.GEOM_MESH, fileName=str(path), rgbaColor=OBSTACLE_RGBA,
-                                      physicsClientId=self.client)
+            vis = p.createVisualShape(
+                p.GEOM_MESH, fileName=str(path), rgbaColor=OBSTACLE_RGBA, physicsClientId=self.client
+            )
             p.createMultiBody(baseVisualShapeIndex=vis, physicsClientId=self.client)
 
     def _add_landmark(self, lm: Landmark) -> Quad:
@@ -245,47 +266,70 @@ class World:
         length, width = robot.footprint
         body_h = robot.height - GROUND_CLEARANCE
         cl = self.client
-        base = p.createVisualShape(p.GEOM_BOX, halfExtents=[length / 2, width / 2, body_h / 2], rgbaColor=BODY_RGBA,
-                                   visualFramePosition=[0, 0, GROUND_CLEARANCE + body_h / 2], physicsClientId=cl)
+        base = p.createVisualShape(
+            p.GEOM_BOX,
+            halfExtents=[length / 2, width / 2, body_h / 2],
+            rgbaColor=BODY_RGBA,
+            visualFramePosition=[0, 0, GROUND_CLEARANCE + body_h / 2],
+            physicsClientId=cl,
+        )
         links: list[tuple[int, list[float]]] = []
         radius = robot.leds.diameter / 2
         for xyz in robot.leds.positions():
-            links.append((p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=LED_OFF_RGBA,
-                                              physicsClientId=cl), xyz.tolist()))
-        deck = p.createVisualShape(p.GEOM_BOX, halfExtents=[length / 2 - 0.08, width / 2 - 0.08, 0.005],
-                                   rgbaColor=DECK_RGBA, physicsClientId=cl)
+            links.append(
+                (
+                    p.createVisualShape(p.GEOM_SPHERE, radius=radius, rgbaColor=LED_OFF_RGBA, physicsClientId=cl),
+                    xyz.tolist(),
+                )
+            )
+        deck = p.createVisualShape(
+            p.GEOM_BOX,
+            halfExtents=[length / 2 - 0.08, width / 2 - 0.08, 0.005],
+            rgbaColor=DECK_RGBA,
+            physicsClientId=cl,
+        )
         links.append((deck, [0.0, 0.0, robot.height + 0.004]))
         cx, cy, cz = robot.camera.position
         mast_h = max(cz - robot.height - 0.03, 0.01)
-        mast = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.015, 0.015, mast_h / 2], rgbaColor=MOUNT_RGBA,
-                                   physicsClientId=cl)
+        mast = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[0.015, 0.015, mast_h / 2], rgbaColor=MOUNT_RGBA, physicsClientId=cl
+        )
         links.append((mast, [cx - 0.05, cy, robot.height + mast_h / 2]))
-        head = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.03, 0.04, 0.03], rgbaColor=MOUNT_RGBA,
-                                   physicsClientId=cl)
+        head = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.03, 0.04, 0.03], rgbaColor=MOUNT_RGBA, physicsClientId=cl)
         links.append((head, [cx - 0.035, cy, cz]))
         orientations = [[0.0, 0.0, 0.0, 1.0]] * len(links)
         landmark_link = None
         if robot.landmark_id is not None:
-            sheet = p.createVisualShape(p.GEOM_MESH, fileName=str(quad_obj_path()),
-                                        meshScale=[*ROBOT_LANDMARK_SIZE, 1.0], physicsClientId=cl)
+            sheet = p.createVisualShape(
+                p.GEOM_MESH, fileName=str(quad_obj_path()), meshScale=[*ROBOT_LANDMARK_SIZE, 1.0], physicsClientId=cl
+            )
             landmark_link = len(links)
             links.append((sheet, [-length / 2 - ROBOT_LANDMARK_GAP, 0.0, ROBOT_LANDMARK_CENTRE_Z]))
             orientations = [*orientations, quaternion(quad_frame(np.pi))]
         n = len(links)
         body = p.createMultiBody(
-            baseVisualShapeIndex=base, basePosition=[0, 0, 0],
-            linkMasses=[0.0] * n, linkCollisionShapeIndices=[-1] * n,
-            linkVisualShapeIndices=[v for v, _ in links], linkPositions=[pos for _, pos in links],
-            linkOrientations=orientations, linkInertialFramePositions=[[0, 0, 0]] * n,
-            linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
-            linkJointTypes=[p.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n, physicsClientId=cl)
+            baseVisualShapeIndex=base,
+            basePosition=[0, 0, 0],
+            linkMasses=[0.0] * n,
+            linkCollisionShapeIndices=[-1] * n,
+            linkVisualShapeIndices=[v for v, _ in links],
+            linkPositions=[pos for _, pos in links],
+            linkOrientations=orientations,
+            linkInertialFramePositions=[[0, 0, 0]] * n,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
+            linkParentIndices=[0] * n,
+            linkJointTypes=[p.JOINT_FIXED] * n,
+            linkJointAxis=[[0, 0, 1]] * n,
+            physicsClientId=cl,
+        )
         if landmark_link is not None:
             from vision.landmark.generator import render_landmark
 
             image = render_landmark(robot.landmark_id, LANDMARK_PX_PER_M)
             texture = self.texture(image, f"landmark_{robot.landmark_id}")
-            p.changeVisualShape(body, landmark_link, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1],
-                                physicsClientId=cl)
+            p.changeVisualShape(
+                body, landmark_link, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cl
+            )
         return RobotBody(robot, body, (0, 1, 2, 3), np.asarray(robot.start, dtype=float), landmark_link=landmark_link)
 
 

@@ -36,7 +36,7 @@ def lab_text() -> str:
 def design_text(lab_text: str) -> str:
     """The default scenario without its [tolerances]: an exact design."""
     assert TOLERANCES_START in lab_text
-    return lab_text[:lab_text.index(TOLERANCES_START)] + "\n"
+    return lab_text[: lab_text.index(TOLERANCES_START)] + "\n"
 
 
 @pytest.fixture(scope="session")

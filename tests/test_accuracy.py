@@ -8,19 +8,29 @@ import numpy as np
 from experiments.campaign.accuracy import accuracy
 
 
-def _campaign(rng: np.random.Generator, frame_sd: float, sys_sd: float, installations: int = 200, poses: int = 4,
-              trials: int = 20) -> tuple[list[dict], dict]:
+def _campaign(
+    rng: np.random.Generator, frame_sd: float, sys_sd: float, installations: int = 200, poses: int = 4, trials: int = 20
+) -> tuple[list[dict], dict]:
     records, entries = [], []
     for p in range(poses):
-        entries.append({"pose": p, "distance_m": 1.5 + p})        # one pose per band 1-2 ... 4-5 m
+        entries.append({"pose": p, "distance_m": 1.5 + p})  # one pose per band 1-2 ... 4-5 m
     for k in range(installations):
         for p in range(poses):
             bias = rng.normal(0.0, sys_sd, 3)
             for t in range(trials):
-                records.append({"sensor": "landmark", "installation": k, "pose": p, "trial": t, "detected": True,
-                                "error": (bias + rng.normal(0.0, frame_sd, 3)).tolist(), "flags": {},
-                                "pred_frame": (frame_sd ** 2 * np.eye(3)).tolist(),
-                                "pred_sys": (sys_sd ** 2 * np.eye(3)).tolist()})
+                records.append(
+                    {
+                        "sensor": "landmark",
+                        "installation": k,
+                        "pose": p,
+                        "trial": t,
+                        "detected": True,
+                        "error": (bias + rng.normal(0.0, frame_sd, 3)).tolist(),
+                        "flags": {},
+                        "pred_frame": (frame_sd**2 * np.eye(3)).tolist(),
+                        "pred_sys": (sys_sd**2 * np.eye(3)).tolist(),
+                    }
+                )
     return records, {"sensor": "landmark", "poses": entries}
 
 

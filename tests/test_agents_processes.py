@@ -25,11 +25,11 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow          # renders, calibrations or processes: seconds to minutes
+pytestmark = pytest.mark.slow  # renders, calibrations or processes: seconds to minutes
 
 ROOT = Path(__file__).resolve().parent.parent
 BID_WINDOW_S = 1.0
-POSE = "4.7,3.0,0.2"                         # under both overhead cameras
+POSE = "4.7,3.0,0.2"  # under both overhead cameras
 START_S = 300.0
 """How long a process may take to start (imports, a PA's testbed): up to 20 s measured beside two CPU hogs."""
 WAITS: list[tuple[float, float]] = []
@@ -45,8 +45,14 @@ class Agent:
 
     def __init__(self, *args: str) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "VISPOS_NO_PROGRESS": "1", "XDG_STATE_HOME": STATE_HOME}
-        self.proc = subprocess.Popen([sys.executable, "-m", "experiments.cli", "agent", *args], cwd=ROOT, env=env,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "experiments.cli", "agent", *args],
+            cwd=ROOT,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         self.events: queue.Queue = queue.Queue()
         self.history: list[dict] = []
         threading.Thread(target=self._read, daemon=True).start()
@@ -102,25 +108,43 @@ def agents():
 
 
 def test_separate_processes_kill_recover_restart(agents) -> None:
-    oa = agents("oa", "--ttl", "2.0")                # four heartbeat periods of the members
+    oa = agents("oa", "--ttl", "2.0")  # four heartbeat periods of the members
     oa_addr = "{}:{}".format(*oa.next(lambda e: e["event"] == "started", timeout=START_S)["address"])
     pa_args = ("--oa", oa_addr, "--bid-window", str(BID_WINDOW_S), "--frame-interval", "0.1")
     pas = {cam: agents("pa", "--camera", cam, *pa_args) for cam in ("cam_west", "cam_east")}
     started = {cam: p.next(lambda e: e["event"] == "started", timeout=START_S) for cam, p in pas.items()}
-    ra = agents("ra", "--robot", "labmate", "--pose", POSE, "--oa", oa_addr, "--period", "0.3",
-                "--bid-window", str(BID_WINDOW_S), "--result-grace", "0.3")
+    ra = agents(
+        "ra",
+        "--robot",
+        "labmate",
+        "--pose",
+        POSE,
+        "--oa",
+        oa_addr,
+        "--period",
+        "0.3",
+        "--bid-window",
+        str(BID_WINDOW_S),
+        "--result-grace",
+        "0.3",
+    )
     assert ra.next(lambda e: e["event"] == "started", timeout=START_S)["tasks"] == ["ovr_loc_passive"]
     first = ra.next(lambda e: e["event"] == "positioned" and e["ok"], timeout=30)
     assert first["contractor"] in {"pa_cam_west", "pa_cam_east"} and first["error_cm"] < 10.0
 
     # vispos agent ping: an authenticated answer from another process
-    ping = subprocess.run([sys.executable, "-m", "experiments.cli", "agent", "ping", oa_addr, "--timeout", "2"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=30)
+    ping = subprocess.run(
+        [sys.executable, "-m", "experiments.cli", "agent", "ping", oa_addr, "--timeout", "2"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert ping.returncode == 0, ping.stderr
     assert json.loads(ping.stdout)["name"] == "oa"
 
     # kill the PA that gets the next award, by its pid, while it works on the contract
-    for p in pas.values():                  # forget the awards so far
+    for p in pas.values():  # forget the awards so far
         while not p.events.empty():
             p.history.append(p.events.get())
     victim_cam = None
@@ -143,10 +167,10 @@ def test_separate_processes_kill_recover_restart(agents) -> None:
     outcome = ra.next(lambda e: e["event"] == "positioned" and e["attempts"][0]["conv"] == awarded["conv"])
     attempts = outcome["attempts"]
     assert attempts[0]["awarded"] == victim and attempts[0]["outcome"] == "result_timeout"
-    assert len(attempts) == 2 and attempts[1]["candidates"] == [other]        # re-run without the dead PA
+    assert len(attempts) == 2 and attempts[1]["candidates"] == [other]  # re-run without the dead PA
     if outcome["ok"]:
         assert outcome["contractor"] == other == attempts[1]["awarded"] and attempts[1]["outcome"] == "inform"
-    else:                                       # the other PA missed its deadline too: a reported fallback
+    else:  # the other PA missed its deadline too: a reported fallback
         assert outcome["reason"].startswith("fallback after ") and attempts[1]["outcome"] != "inform"
     recovered_result_s = attempts[1]["started_at"] + attempts[1]["result_s"] - t_kill
     print(f"kill -> re-run's end {recovered_result_s:.3f} s (bid window {BID_WINDOW_S} s; ok {outcome['ok']})")

@@ -6,6 +6,10 @@ import sys
 
 
 def test_importing_the_simulator_prints_nothing():
-    run = subprocess.run([sys.executable, "-c", "import sim.world, sim.render, sim.patterns; print('ok')"],
-                         capture_output=True, text=True, check=True)
+    run = subprocess.run(
+        [sys.executable, "-c", "import sim.world, sim.render, sim.patterns; print('ok')"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert run.stdout == "ok\n" and run.stderr == ""

@@ -20,7 +20,7 @@ from vision.overhead.calibration import CalibrationError
 
 def _truth(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A bias and a phase standard deviation that fade as the band widens, as measured on rendered sheets."""
-    return 0.25 * np.exp(-(w - 1.5) / 0.8), np.sqrt(0.003 ** 2 + 0.04 ** 2 * np.exp(-(w - 1.5) / 0.6))
+    return 0.25 * np.exp(-(w - 1.5) / 0.8), np.sqrt(0.003**2 + 0.04**2 * np.exp(-(w - 1.5) / 0.6))
 
 
 def test_fit_response_recovers_a_known_response():
@@ -34,7 +34,7 @@ def test_fit_response_recovers_a_known_response():
     bias, phase = _truth(w)
     moved = rng.random(n) < 0.5
     draws = rng.normal(0.0, 1.0, (n, frames)) * phase[:, None]
-    observed = np.where(moved[:, None], draws, draws[:, :1])           # a still edge keeps its phase
+    observed = np.where(moved[:, None], draws, draws[:, :1])  # a still edge keeps its phase
     measured = bias + rng.normal(0.0, 0.01, n) + observed.mean(axis=1)
     var = observed.var(axis=1, ddof=1)
     offsets, phase_fit, residual = fit_response(w, measured, var / frames, var, moved)
@@ -61,9 +61,11 @@ def test_fit_edge_noise_recovers_a_known_noise_model():
     sigma = np.where(outer, 0.018, 0.033) * (np.where(outer, ref[True], ref[False]) / strength) ** 0.4
     sigma *= np.where(wide, 1.3, 1.0)
     diffs = rng.normal(0.0, 1.0, (m, 8)) * (np.sqrt(2.0 / n) * sigma)[:, None]
-    diffs[0, 0] = diffs[1, 3] = 0.5                                         # two lines that jumped
-    edges = [{"edge": 4 if o else 0, "diffs_px": d.tolist(), "n": k, "strength": g, "wide": bool(w)}
-             for o, d, k, g, w in zip(outer, diffs, n, strength, wide, strict=True)]
+    diffs[0, 0] = diffs[1, 3] = 0.5  # two lines that jumped
+    edges = [
+        {"edge": 4 if o else 0, "diffs_px": d.tolist(), "n": k, "strength": g, "wide": bool(w)}
+        for o, d, k, g, w in zip(outer, diffs, n, strength, wide, strict=True)
+    ]
     noise, fit = fit_edge_noise(edges, outer_min_margin_px=2.0, wide_clear_px=5.0)
     assert noise.inner_px == pytest.approx(0.033, rel=0.05) and noise.outer_px == pytest.approx(0.018, rel=0.05)
     assert noise.strength_exponent == pytest.approx(0.4, abs=0.1)
@@ -88,8 +90,9 @@ def test_calibration_file_round_trip_and_errors(tmp_path: Path):
         OnboardNoise.from_dict(bad, "bad.json")
 
 
-def test_an_unreadable_shipped_calibration_is_an_error_not_no_calibration(tmp_path: Path,
-                                                                          monkeypatch: pytest.MonkeyPatch):
+def test_an_unreadable_shipped_calibration_is_an_error_not_no_calibration(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
     """A scenario the package ships no on-board calibration for has none (None: the estimator then takes each
     image's residuals); a shipped file that cannot be read (corrupt, or written by a newer version) is a
     CalibrationError naming it, never the same silent None (a campaign ran two installations that way)."""

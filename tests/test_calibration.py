@@ -96,14 +96,16 @@ def _truth_errors(calib: OverheadCalibration, cam, n: int = 4000) -> tuple[np.nd
 def test_ring_pattern_discs_are_apart_and_clear_of_obstacles(lab):
     cam = lab.camera("cam_west")
     obstacles = [np.asarray(o.polygon) for o in lab.obstacles]
-    pat = camera_ring_pattern(lab.room.size, obstacles, cam.position[:2], cam.position[2],
-                              cam.lens.focal / cam.pixel_pitch[0])
+    pat = camera_ring_pattern(
+        lab.room.size, obstacles, cam.position[:2], cam.position[2], cam.lens.focal / cam.pixel_pitch[0]
+    )
     assert len(pat.centres) > 500
     assert np.all(keep_clear(pat.centres[:, :2], pat.diameters, (0, 0, *lab.room.size), obstacles, 0.049))
     from scipy.spatial import cKDTree
+
     d, j = cKDTree(pat.centres[:, :2]).query(pat.centres[:, :2], k=2)
     gap = d[:, 1] - (pat.diameters + pat.diameters[j[:, 1]]) / 2
-    assert gap.min() > 0.02                      # discs never touch (>= 2 cm of white between them)
+    assert gap.min() > 0.02  # discs never touch (>= 2 cm of white between them)
     assert np.allclose(pat.centres[:, 2], pat.height) and pat.height > 0.0
 
 
@@ -129,7 +131,7 @@ def test_detect_dots_under_uneven_light_on_a_synthetic_image():
     truth = np.column_stack([rng.uniform(30, W - 30, 40), rng.uniform(30, H - 30, 40)])
     truth = truth[np.all(np.hypot(*(truth[:, None] - truth[None]).transpose(2, 0, 1)) + 100 * np.eye(40) > 14, axis=1)]
     big = np.full((H * ss, W * ss), 255.0, np.float32)
-    Y, X = np.mgrid[0:H * ss, 0:W * ss]
+    Y, X = np.mgrid[0 : H * ss, 0 : W * ss]
     for u, v in truth:
         # small-image pixel k covers big pixels [k ss, (k + 1) ss): u <-> (u + 0.5) ss - 0.5
         cx, cy = (u + 0.5) * ss - 0.5, (v + 0.5) * ss - 0.5
@@ -138,8 +140,8 @@ def test_detect_dots_under_uneven_light_on_a_synthetic_image():
     yy, xx = np.mgrid[0:H, 0:W]
     light = 0.35 + 0.6 * xx / W + 0.1 * np.sin(yy / 40)
     img = img * light
-    img[:, :8] = 2.0                                          # outside the lens circle
-    cv2.rectangle(img, (5, 5), (25, 40), 10.0, -1)            # a big dark object (touches the dark border too)
+    img[:, :8] = 2.0  # outside the lens circle
+    cv2.rectangle(img, (5, 5), (25, 40), 10.0, -1)  # a big dark object (touches the dark border too)
     img = img + rng.normal(0, 1.5, img.shape)
     img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
     found = cal.detect_dots_full(img)
@@ -162,8 +164,9 @@ def test_matching_from_the_nominal_camera_is_right(east, lab):
     assert len(run.matched_uv) >= 0.97 * len(run.detections)
     focal = cam.lens.focal / cam.pixel_pitch[0]
     pattern = calibration_pattern(lab, "cam_east")
-    nominal = cal.nominal_calibration(cam.resolution, np.add(cam.position, [0.03, -0.02, 0.0]), cam.yaw + 0.009,
-                                      1.03 * focal)
+    nominal = cal.nominal_calibration(
+        cam.resolution, np.add(cam.position, [0.03, -0.02, 0.0]), cam.yaw + 0.009, 1.03 * focal
+    )
     pairs = cal.match_dots(run.detections, pattern.centres, nominal)
     got = {(tuple(run.detections[i]), j) for i, j in pairs}
     want = {(tuple(u), tuple(w)) for u, w in zip(run.matched_uv, run.matched_world, strict=True)}
@@ -193,7 +196,7 @@ def test_vertical_camera_principal_point_and_pose_are_recovered(east_vertical):
     assert np.hypot(*np.subtract(calib.center, pp)) < 0.2, calib.center
     assert np.hypot(*np.subtract(calib.position[:2], cam.position[:2])) < 0.003
     assert abs(np.degrees(calib.yaw - cam.yaw)) < 0.05
-    assert calib.position[2] == cam.position[2]                    # the height is not fitted
+    assert calib.position[2] == cam.position[2]  # the height is not fitted
     assert abs(calib.focal_c - 1.0 / calib.theta_coeffs[0]) < 1e-9
 
 
@@ -202,8 +205,9 @@ def test_tilted_camera_centre_is_the_image_of_the_nadir(east, lab):
     calib, run = east
     cam = lab.camera("cam_east")
     v = run.validation
-    nadir = true_projection(cam).project(to_camera(np.array([(*cam.position[:2], 0.0)]), overhead_rotation(cam),
-                                                   np.asarray(cam.position)))[0]
+    nadir = true_projection(cam).project(
+        to_camera(np.array([(*cam.position[:2], 0.0)]), overhead_rotation(cam), np.asarray(cam.position))
+    )[0]
     assert np.allclose(v["nadir_image_px"], nadir)
     assert np.hypot(*np.subtract(calib.center, nadir)) < 0.3
     assert np.hypot(*np.subtract(calib.position[:2], cam.position[:2])) < 0.005
@@ -220,7 +224,7 @@ def test_correct_distort_round_trip(east):
     assert np.abs(calib.distort(calib.correct(uv)) - uv).max() < 1e-6
     assert np.allclose(calib.correct(np.asarray(calib.center)), calib.center)
     near = np.add(calib.center, [[0.5, -0.3]])
-    assert np.allclose(calib.correct(near), near, atol=1e-4)       # focal_c = 1 / a1: same pixels at the centre
+    assert np.allclose(calib.correct(near), near, atol=1e-4)  # focal_c = 1 / a1: same pixels at the centre
     # project_world is the corrected pinhole image, distorted
     pts = np.array([[6.5, 3.4, LED_HEIGHT], [7.9, 2.2, 0.0], [5.0, 2.0, 0.2]])
     uv_c = calib.correct(calib.project_world(pts))
@@ -234,8 +238,16 @@ def test_correct_distort_round_trip(east):
 def test_more_terms_do_not_help_beyond_four(east):
     """Degree study on the matched points: 2 terms are clearly worse held-out than 4; 4 and 5 agree."""
     _, run = east
-    calib = cal.fit_calibration(run.matched_uv, run.matched_world, (640, 480), (6.8, 3.1, 2.95), np.pi / 2,
-                                nominal_focal_px=166.67, folds=3, degree_study=(2, 4, 5))
+    calib = cal.fit_calibration(
+        run.matched_uv,
+        run.matched_world,
+        (640, 480),
+        (6.8, 3.1, 2.95),
+        np.pi / 2,
+        nominal_focal_px=166.67,
+        folds=3,
+        degree_study=(2, 4, 5),
+    )
     h = {e["terms"]: e["heldout_rms_px"] for e in calib.meta["degree_study"]}
     assert h[2] > 1.15 * h[4]
     assert abs(h[5] - h[4]) < 0.02 * h[4]
@@ -265,7 +277,7 @@ def test_primary_maps_are_finite_positive_smooth_and_valid_where_calibrated(east
                 ratio_v = np.maximum(s[1:] / s[:-1], s[:-1] / s[1:])[both]
                 assert max(ratio_u.max(), ratio_v.max()) < bound, (calib.camera, name, bound)
         s = map_summary(calib)
-        assert s["sigma_u_fisheye"]["edge"] > 3 * s["sigma_u_fisheye"]["centre"]      # errors grow off axis
+        assert s["sigma_u_fisheye"]["edge"] > 3 * s["sigma_u_fisheye"]["centre"]  # errors grow off axis
         assert 0.03 < s["sigma_u_fisheye"]["centre"] < 0.15
         cov = calib.primary_cov(np.array([calib.center, [300.0, 200.0]]))
         assert cov.shape == (2, 2, 2) and np.all(cov[:, 0, 1] == 0) and np.all(cov[:, [0, 1], [0, 1]] > 0)
@@ -305,8 +317,11 @@ def test_save_load_round_trip_and_errors(east, tmp_path):
         OverheadCalibration.load(tmp_path / "v99.json")
     with pytest.raises(CalibrationError, match=r"missing\.json.*vispos calibrate overhead"):
         OverheadCalibration.load(tmp_path / "missing.json")
-    with pytest.raises(CalibrationError, match=r"assets/calibration/nowhere/cam_x\.json.*vispos calibrate overhead "
-                                               r"--camera cam_x"):
+    with pytest.raises(
+        CalibrationError,
+        match=r"assets/calibration/nowhere/cam_x\.json.*vispos calibrate overhead "
+        r"--camera cam_x",
+    ):
         default_calibration("nowhere", "cam_x")
 
 
@@ -319,8 +334,17 @@ def test_cli_writes_the_calibration_and_both_figures(west_cli):
     assert path.is_file()
     data = json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"non-strict JSON {c}"))
     assert data["format"] == "vispos-overhead-calibration" and data["camera"] == "cam_west"
-    for key in ("lens_model", "mount_tilt_deg", "points", "fit_rms_px", "fit_rms_corrected_px", "heldout_rms_px",
-                "date", "vispos_version", "scenario"):
+    for key in (
+        "lens_model",
+        "mount_tilt_deg",
+        "points",
+        "fit_rms_px",
+        "fit_rms_corrected_px",
+        "heldout_rms_px",
+        "date",
+        "vispos_version",
+        "scenario",
+    ):
         assert key in data["meta"], key
     for fig in figure_paths(path):
         image = cv2.imread(str(fig))
@@ -364,14 +388,14 @@ def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, lab):
 
 def test_load_or_calibrate_takes_a_matching_file_or_the_shipped_default(lab_testbed, lab, tmp_path):
     shipped = default_calibration(lab, "cam_east")
-    got = load_or_calibrate(lab_testbed, "cam_east", tmp_path)             # nothing in tmp_path: the shipped one
+    got = load_or_calibrate(lab_testbed, "cam_east", tmp_path)  # nothing in tmp_path: the shipped one
     assert got.to_dict() == shipped.to_dict()
     mine = dataclasses.replace(shipped, meta={**shipped.meta, "note": "mine"})
     mine.save(calibration_path(tmp_path, lab, "cam_east"))
     assert load_or_calibrate(lab_testbed, "cam_east", tmp_path).meta["note"] == "mine"
     stale = dataclasses.replace(shipped, meta={**shipped.meta, "camera_fingerprint": "0" * 16, "note": "stale"})
     stale.save(calibration_path(tmp_path, lab, "cam_east"))
-    assert "note" not in load_or_calibrate(lab_testbed, "cam_east", tmp_path).meta   # stale: the shipped one again
+    assert "note" not in load_or_calibrate(lab_testbed, "cam_east", tmp_path).meta  # stale: the shipped one again
     # the stale file is where the command line writes it, and it is left as it was (not overwritten)
     assert calibration_path(tmp_path, lab, "cam_east") == tmp_path / "lab" / "cam_east.json"
     assert OverheadCalibration.load(tmp_path / "lab" / "cam_east.json").meta["note"] == "stale"

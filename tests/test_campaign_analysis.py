@@ -14,10 +14,18 @@ from uncertainty.ellipse import area95
 from uncertainty.landmark import facing_heading
 from uncertainty.se2 import wrap_angle
 
-pytestmark = pytest.mark.slow          # renders, calibrations or processes: seconds to minutes
+pytestmark = pytest.mark.slow  # renders, calibrations or processes: seconds to minutes
 
-STABLE_POSE_KEYS = {"pose", "mean_nees", "nees_band", "consistent", "inside95_frac", "area_ratio", "detection_rate",
-                    "outliers"}
+STABLE_POSE_KEYS = {
+    "pose",
+    "mean_nees",
+    "nees_band",
+    "consistent",
+    "inside95_frac",
+    "area_ratio",
+    "detection_rate",
+    "outliers",
+}
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +55,13 @@ def overhead_poses(rng, n=12):
     out = []
     for _ in range(n):
         r, phi = rng.uniform(0.0, 1.6), rng.uniform(-math.pi, math.pi)
-        out.append({"aid": "cam_west", "nominal": [2.6 + r * math.cos(phi), 3.0 + r * math.sin(phi),
-                                                   rng.uniform(-math.pi, math.pi)], "off_axis_deg": 0.0})
+        out.append(
+            {
+                "aid": "cam_west",
+                "nominal": [2.6 + r * math.cos(phi), 3.0 + r * math.sin(phi), rng.uniform(-math.pi, math.pi)],
+                "off_axis_deg": 0.0,
+            }
+        )
     return out
 
 
@@ -73,12 +86,24 @@ def campaign(model, poses, trials, true_params, rng, undetected=0.0):
         e = rng.multivariate_normal(np.zeros(3), Ct) if detected else None
         if e is not None:
             e[2] = wrap_angle(e[2])
-        records.append({"pose": p, "trial": t, "seed": [1, p, t], "sensor": sensor, "aid": aid,
-                        "truth": truth.tolist(), "detected": detected, "reason": None if detected else "not_found",
-                        "estimate": None if e is None else (truth + e).tolist(),
-                        "error": None if e is None else e.tolist(), "cov": Cp.tolist() if detected else None,
-                        "pred_cov": Cp.tolist(), "features": {"measured": [None] * 4, "true": [None] * 4},
-                        "flags": {"wrong_id": False, "heading_flip": False}})
+        records.append(
+            {
+                "pose": p,
+                "trial": t,
+                "seed": [1, p, t],
+                "sensor": sensor,
+                "aid": aid,
+                "truth": truth.tolist(),
+                "detected": detected,
+                "reason": None if detected else "not_found",
+                "estimate": None if e is None else (truth + e).tolist(),
+                "error": None if e is None else e.tolist(),
+                "cov": Cp.tolist() if detected else None,
+                "pred_cov": Cp.tolist(),
+                "features": {"measured": [None] * 4, "true": [None] * 4},
+                "flags": {"wrong_id": False, "heading_flip": False},
+            }
+        )
     return records, manifest
 
 
@@ -87,19 +112,19 @@ class TestPrimaryModels:
         calib = overhead_model.base_calibration("cam_west")
         near = np.array([[2.65, 3.0, 0.3]])
         r = np.hypot(*(overhead_model.led_pixels(near[0], "cam_west")[0] - np.asarray(calib.center)))
-        assert r < 40.0                                          # LEDs within a few degrees of the axis
-        far = np.array([[2.6 + 2.4, 3.0, 0.3]])                 # atan(2.4 / 2.58) = 43 deg: 1 / cos^2 = 1.87
+        assert r < 40.0  # LEDs within a few degrees of the axis
+        far = np.array([[2.6 + 2.4, 3.0, 0.3]])  # atan(2.4 / 2.58) = 43 deg: 1 / cos^2 = 1.87
         for X, lo, hi in ((near, 0.98, 1.1), (far, 1.6, 2.3)):
             a1 = area95(overhead_model.predict(X, ["cam_west"], {"radial_exponent": 1.0}))
             a0 = area95(overhead_model.predict(X, ["cam_west"], {}))
-            assert lo < float(a1[0] / a0[0]) < hi               # C_D grows by 1 / cos^2 off axis
+            assert lo < float(a1[0] / a0[0]) < hi  # C_D grows by 1 / cos^2 off axis
 
     def test_landmark_sigma_profile(self, landmark_model):
         lm = landmark_model.scenario.landmark(3)
-        X = np.array([[lm.position[0] - 2.5 - 0.38, lm.position[1], 0.0]])         # facing the wall (+x)
+        X = np.array([[lm.position[0] - 2.5 - 0.38, lm.position[1], 0.0]])  # facing the wall (+x)
         assert landmark_model.camera_distance(X, 3)[0] == pytest.approx(2.5)
         params = {"sigma_factor_2m": 0.5, "sigma_factor_3m": 2.0}
-        assert landmark_model.sigma(X, 3, params)[0] == pytest.approx(1.0)          # geometric mean of 0.5 and 2
+        assert landmark_model.sigma(X, 3, params)[0] == pytest.approx(1.0)  # geometric mean of 0.5 and 2
         assert landmark_model.sigma(X, 3, {"sigma_px": 0.5, "distance_exponent": 1.0})[0] == pytest.approx(1.25)
         C1 = landmark_model.predict(X, [3], {"sigma_px": 1.0})
         # the x1, x2 part plus the y1, y2 part of C_R is the closed form of uncertainty.landmark.predict_covariance
@@ -113,8 +138,9 @@ class TestPrimaryModels:
 class TestSummary:
     def test_consistent_campaign_keys_and_values(self, landmark_model):
         rng = np.random.default_rng(1)
-        records, manifest = campaign(landmark_model, landmark_poses(landmark_model), 60, {"sigma_px": 1.0}, rng,
-                                     undetected=0.1)
+        records, manifest = campaign(
+            landmark_model, landmark_poses(landmark_model), 60, {"sigma_px": 1.0}, rng, undetected=0.1
+        )
         s = summarise(records, manifest, "serial", linearisation=False)
         json.dumps(s, allow_nan=False)
         assert s["sensor"] == "landmark" and s["executor"] == "serial"
@@ -126,7 +152,7 @@ class TestSummary:
             assert p["detection_rate"] == pytest.approx(p["n_detected"] / 60)
             assert p["nees_band"] == pytest.approx(list(mean_nees_band(3, n)))
             assert p["consistent"] == (p["nees_band"][0] <= p["mean_nees"] <= p["nees_band"][1])
-            assert p["mean_nees_reported"] == pytest.approx(p["mean_nees"])   # reported cov = pred_cov here
+            assert p["mean_nees_reported"] == pytest.approx(p["mean_nees"])  # reported cov = pred_cov here
             assert p["distance_m"] in (1.0, 1.4, 1.8, 2.2)
         assert np.median([p["area_ratio"] for p in s["poses"]]) == pytest.approx(1.0, abs=0.15)
         assert np.median([p["inside95_frac"] for p in s["poses"]]) == pytest.approx(0.95, abs=0.04)
@@ -134,18 +160,19 @@ class TestSummary:
     @pytest.mark.parametrize(("scale", "verdict"), [(2.0, "optimistic"), (0.5, "conservative")])
     def test_scaled_covariances_are_found(self, overhead_model, scale, verdict):
         rng = np.random.default_rng(2)
-        params = {"fisheye_scale": scale, "mount_scale": scale}   # C_D and C_R scale by scale^2
+        params = {"fisheye_scale": scale, "mount_scale": scale}  # C_D and C_R scale by scale^2
         records, manifest = campaign(overhead_model, overhead_poses(rng, 8), 50, params, rng)
         s = summarise(records, manifest, "serial", linearisation=False)
         assert s["counts"][verdict] == 8 and s["consistent_fraction"] == 0.0
         for p in s["poses"]:
-            assert p["area_ratio"] == pytest.approx(scale ** 2, rel=0.35)
+            assert p["area_ratio"] == pytest.approx(scale**2, rel=0.35)
             assert p["sigma_theta_ratio"] == pytest.approx(scale, rel=0.3)
 
     def test_outliers_counted_apart(self, landmark_model):
         rng = np.random.default_rng(3)
-        records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (1.2,), (0.0,)), 100,
-                                     {"sigma_px": 1.0}, rng)
+        records, manifest = campaign(
+            landmark_model, landmark_poses(landmark_model, (1.2,), (0.0,)), 100, {"sigma_px": 1.0}, rng
+        )
         for r in records[:3]:
             r["error"][2] = wrap_angle(r["error"][2] + math.pi)
             r["flags"]["heading_flip"] = True
@@ -175,8 +202,7 @@ class TestSummary:
 
     def test_reprediction_with_primary(self, landmark_model):
         rng = np.random.default_rng(4)
-        records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (1.5,)), 80, {"sigma_px": 0.5},
-                                     rng)
+        records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (1.5,)), 80, {"sigma_px": 0.5}, rng)
         assert summarise(records, manifest, "serial", linearisation=False)["counts"]["conservative"] == 3
         s = summarise(records, manifest, "serial", {"sigma_px": 0.5}, linearisation=False)
         assert s["primary"] == {"sigma_px": 0.5} and s["counts"]["consistent"] >= 2
@@ -212,8 +238,9 @@ class TestFitPrimary:
     def test_distance_law_when_one_constant_cannot(self, landmark_model):
         rng = np.random.default_rng(6)
         truth = {"sigma_px": 0.3, "distance_exponent": 2.0}
-        records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (1.0, 1.5, 2.0, 2.5, 3.0)), 60,
-                                     truth, rng)
+        records, manifest = campaign(
+            landmark_model, landmark_poses(landmark_model, (1.0, 1.5, 2.0, 2.5, 3.0)), 60, truth, rng
+        )
         fit = fit_primary(records, manifest)
         assert fit["richer_model_needed"] and fit["model"] == ["sigma_px", "y_factor", "distance_exponent"]
         assert fit["candidates"][0]["consistent_fraction_held_out"] < 0.8
@@ -225,8 +252,9 @@ class TestFitPrimary:
     def test_overhead_dominant_scale_recovered(self, overhead_model):
         # mount term negligible (0.001 x ~14 px): the fish-eye scale is recovered within its interval
         rng = np.random.default_rng(7)
-        records, manifest = campaign(overhead_model, overhead_poses(rng, 12), 60,
-                                     {"fisheye_scale": 2.0, "mount_scale": 0.001}, rng)
+        records, manifest = campaign(
+            overhead_model, overhead_poses(rng, 12), 60, {"fisheye_scale": 2.0, "mount_scale": 0.001}, rng
+        )
         fit = fit_primary(records, manifest)
         assert fit["model"] == ["fisheye_scale", "mount_scale"]
         lo, hi = fit["interval95"]["fisheye_scale"]
@@ -257,13 +285,14 @@ class TestLinearisation:
         assert check["n_poses"] == 5 and check["n_breaks_down"] == 0
         for row in check["poses"]:
             assert row["ut_over_first_order_area"] == pytest.approx(1.0, abs=0.05)
-            assert row["mc_over_first_order_area"] == pytest.approx(1.0, abs=0.45)   # 60 trials: sd ~0.13
+            assert row["mc_over_first_order_area"] == pytest.approx(1.0, abs=0.45)  # 60 trials: sd ~0.13
 
     def test_landmark_breaks_down_with_distance(self, landmark_model):
         rng = np.random.default_rng(9)
         params = {"sigma_px": 0.3}
-        records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (0.7, 2.5), (0.0,)), 10, params,
-                                     rng)
+        records, manifest = campaign(
+            landmark_model, landmark_poses(landmark_model, (0.7, 2.5), (0.0,)), 10, params, rng
+        )
         near, far = linearisation_check(records, manifest, params, model=landmark_model)["poses"]
         assert not near["breaks_down"] and near["ut_over_first_order_area"] < 1.1
         assert far["breaks_down"] and far["ut_over_first_order_area"] > 1.5
@@ -275,20 +304,26 @@ class TestFigures:
         from experiments.figures.campaign import campaign_figures, magnification
 
         rng = np.random.default_rng(10)
-        records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (1.0, 1.6)), 12,
-                                     {"sigma_px": 0.5}, rng)
-        for r in records:                          # a two-level split of the reported covariance: 3/4 per frame
+        records, manifest = campaign(
+            landmark_model, landmark_poses(landmark_model, (1.0, 1.6)), 12, {"sigma_px": 0.5}, rng
+        )
+        for r in records:  # a two-level split of the reported covariance: 3/4 per frame
             if r["cov"] is not None:
                 r["cov_frame"] = (0.75 * np.asarray(r["cov"])).tolist()
                 r["cov_sys"] = (0.25 * np.asarray(r["cov"])).tolist()
         levels = level_summary(records)
-        summary = {"sensor": "landmark", "installations": 1, "estimator": "sheet", "groups": levels["groups"],
-                   "levels": {k: levels[k] for k in ("frame", "systematic", "total")}}
+        summary = {
+            "sensor": "landmark",
+            "installations": 1,
+            "estimator": "sheet",
+            "groups": levels["groups"],
+            "levels": {k: levels[k] for k in ("frame", "systematic", "total")},
+        }
         paths = campaign_figures(summary, records, manifest, tmp_path)
         assert sorted(p.name for p in paths) == ["landmark_ellipses.png", "landmark_levels.png"]
         for p in paths:
             assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-            assert p.stat().st_size > 20_000                  # drawn, not an empty canvas
-        assert not list(tmp_path.glob(".*"))                  # no temporary files left
+            assert p.stat().st_size > 20_000  # drawn, not an empty canvas
+        assert not list(tmp_path.glob(".*"))  # no temporary files left
         # a 1.5 mm major semi-axis is magnified x100 to ~15 cm
         assert magnification([np.diag([(1.5e-3) ** 2 / 5.99, 1e-8, 1e-8])]) == 100.0

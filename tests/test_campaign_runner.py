@@ -33,8 +33,27 @@ from experiments.campaign.store import TRIALS, CampaignStore
 
 SMALL = CampaignSpec("overhead", poses=2, trials=3, seed=7, installations=0)
 LONG = CampaignSpec("overhead", poses=2, trials=30, seed=7, installations=0)
-RECORD_KEYS = {"installation", "pose", "trial", "seed", "sensor", "aid", "truth", "detected", "reason", "estimate",
-               "error", "cov", "cov_frame", "cov_sys", "pred_frame", "pred_sys", "pred_cov", "features", "flags"}
+RECORD_KEYS = {
+    "installation",
+    "pose",
+    "trial",
+    "seed",
+    "sensor",
+    "aid",
+    "truth",
+    "detected",
+    "reason",
+    "estimate",
+    "error",
+    "cov",
+    "cov_frame",
+    "cov_sys",
+    "pred_frame",
+    "pred_sys",
+    "pred_cov",
+    "features",
+    "flags",
+}
 REPO = Path(__file__).resolve().parent.parent
 STARTUP_S = 120.0
 """Allowance for starting a campaign process (imports, testbed, calibrations) on a loaded machine."""
@@ -97,8 +116,8 @@ def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> 
         assert np.allclose(np.array(r["cov"]), np.array(r["cov_frame"]) + np.array(r["cov_sys"]))
         assert np.all(np.linalg.eigvalsh(np.array(r["pred_frame"])) > 0)
         assert np.all(np.linalg.eigvalsh(np.array(r["pred_sys"])) > 0)
-        np.testing.assert_allclose(r["truth"], nominal[r["pose"]], atol=1e-9)   # the robot stands at the pose
-        assert r["detected"], r["reason"]           # near-axis poses of the lab: the pipeline must find the robot
+        np.testing.assert_allclose(r["truth"], nominal[r["pose"]], atol=1e-9)  # the robot stands at the pose
+        assert r["detected"], r["reason"]  # near-axis poses of the lab: the pipeline must find the robot
         e = np.array(r["estimate"]) - np.array(r["truth"])
         assert np.allclose(r["error"], [e[0], e[1], math.remainder(e[2], 2 * math.pi)], atol=1e-9)
         # measured: <= 0.30 cm and 0.20 deg over these six trials
@@ -116,8 +135,9 @@ def test_records_hold_the_schema_and_match_the_ground_truth(small_ref: Path) -> 
 
 @pytest.mark.slow
 def test_landmark_records_measure_the_inner_frame(tmp_path: Path) -> None:
-    run_campaign(CampaignSpec("landmark", poses=1, trials=2, seed=3, installations=0), tmp_path, executor="serial",
-                 analyse=False)
+    run_campaign(
+        CampaignSpec("landmark", poses=1, trials=2, seed=3, installations=0), tmp_path, executor="serial", analyse=False
+    )
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert 1.0 <= manifest["poses"][0]["distance_m"] <= 2.0 and abs(manifest["poses"][0]["angle_deg"]) <= 20.0
     for r in (json.loads(line) for line in _lines(tmp_path)):
@@ -139,9 +159,17 @@ def start() -> Iterator[Callable[[list[str]], subprocess.Popen]]:
         env = {**os.environ, "VISPOS_PROGRESS": "0"}
         # Ctrl-C as a shell gives it: a child inherits an ignored SIGINT (Python then installs no KeyboardInterrupt
         # handler), and the test process may ignore it by the time this test runs (seen in the full suite)
-        started.append(subprocess.Popen([sys.executable, "-m", "experiments", *args], cwd=REPO, env=env,
-                                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)))
+        started.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "experiments", *args],
+                cwd=REPO,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+            )
+        )
         return started[-1]
 
     yield run
@@ -176,19 +204,45 @@ def _interrupt(proc: subprocess.Popen, timeout: float) -> tuple[str, str]:
 
 @pytest.mark.slow
 def test_killed_and_interrupted_campaign_resumes_to_the_same_records(
-        long_ref: Reference, tmp_path: Path, start: Callable[[list[str]], subprocess.Popen]) -> None:
+    long_ref: Reference, tmp_path: Path, start: Callable[[list[str]], subprocess.Popen]
+) -> None:
     out = tmp_path / "campaign"
-    base = ["validate", "overhead", "--installations", "0", "--poses", "2", "--trials", "30", "--seed", "7",
-            "--out", str(out)]                      # LONG
+    base = [
+        "validate",
+        "overhead",
+        "--installations",
+        "0",
+        "--poses",
+        "2",
+        "--trials",
+        "30",
+        "--seed",
+        "7",
+        "--out",
+        str(out),
+    ]  # LONG
     path = out / TRIALS
     proc = start([*base, "--executor", "serial", "--chunk", "2"])
     _wait_for_lines(proc, path, 1, long_ref.deadline(2))
-    proc.kill()                                     # SIGKILL: no chance to clean up
+    proc.kill()  # SIGKILL: no chance to clean up
     proc.wait()
     killed = CampaignStore(out).read_records()
     assert 2 <= len(killed) < 60
-    proc = start(["validate", "overhead", "--resume", "--executor", "process", "--workers", "2", "--chunk", "2",
-                   "--out", str(out)])
+    proc = start(
+        [
+            "validate",
+            "overhead",
+            "--resume",
+            "--executor",
+            "process",
+            "--workers",
+            "2",
+            "--chunk",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     _wait_for_lines(proc, path, len(killed) + 1, long_ref.deadline(2))
     _, err = _interrupt(proc, long_ref.deadline(4))  # the tasks running finish or are cancelled
     assert proc.returncode == 130, err
@@ -204,13 +258,14 @@ def test_killed_and_interrupted_campaign_resumes_to_the_same_records(
 
 @pytest.mark.slow
 def test_a_killed_worker_is_replaced_without_losing_or_repeating_a_trial(
-        long_ref: Reference, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    long_ref: Reference, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     result: dict[str, object] = {}
 
     def run() -> None:
         try:
             result["summary"] = run_campaign(LONG, tmp_path, executor="process", workers=2, chunk=2, analyse=False)
-        except BaseException as exc:     # reported by the assertion below
+        except BaseException as exc:  # reported by the assertion below
             result["error"] = exc
 
     thread = threading.Thread(target=run)
@@ -235,7 +290,7 @@ def test_torn_last_line_is_dropped_and_the_trial_redone(small_ref: Path, tmp_pat
     (tmp_path / TRIALS).write_bytes(b"".join(line + b"\n" for line in lines[:3]) + lines[3][:40])
     store = CampaignStore(tmp_path)
     assert len(store.read_records()) == 3
-    assert (tmp_path / TRIALS).read_bytes().endswith(lines[3][:40])          # reading alone changes nothing
+    assert (tmp_path / TRIALS).read_bytes().endswith(lines[3][:40])  # reading alone changes nothing
     summary = run_campaign(SMALL, tmp_path, executor="serial", resume=True, analyse=False)
     assert summary["run"]["trials_run"] == 3
     assert _lines(tmp_path) == lines
@@ -250,9 +305,11 @@ def test_a_bad_line_inside_the_file_is_an_error_naming_it(tmp_path: Path) -> Non
 @pytest.mark.slow
 def test_resume_refuses_other_parameters_and_overwrites_only_with_force(small_ref: Path, tmp_path: Path) -> None:
     shutil.copytree(small_ref, tmp_path, dirs_exist_ok=True)
-    for spec, key in ((CampaignSpec("overhead", poses=2, trials=4, seed=7, installations=0), "n_trials"),
-                      (CampaignSpec("overhead", poses=2, trials=3, seed=8, installations=0), "seed"),
-                      (CampaignSpec("landmark", poses=2, trials=3, seed=7, installations=0), "sensor")):
+    for spec, key in (
+        (CampaignSpec("overhead", poses=2, trials=4, seed=7, installations=0), "n_trials"),
+        (CampaignSpec("overhead", poses=2, trials=3, seed=8, installations=0), "seed"),
+        (CampaignSpec("landmark", poses=2, trials=3, seed=7, installations=0), "sensor"),
+    ):
         with pytest.raises(ValueError, match=key):
             run_campaign(spec, tmp_path, executor="serial", resume=True, analyse=False)
     with pytest.raises(ValueError, match="already holds a campaign"):
@@ -260,8 +317,13 @@ def test_resume_refuses_other_parameters_and_overwrites_only_with_force(small_re
     with pytest.raises(ValueError, match="no campaign to resume"):
         run_campaign(SMALL, tmp_path / "empty", executor="serial", resume=True, analyse=False)
     assert _lines(tmp_path) == _lines(small_ref)
-    run_campaign(CampaignSpec("overhead", poses=1, trials=2, seed=7, installations=0), tmp_path, executor="serial",
-                 force=True, analyse=False)
+    run_campaign(
+        CampaignSpec("overhead", poses=1, trials=2, seed=7, installations=0),
+        tmp_path,
+        executor="serial",
+        force=True,
+        analyse=False,
+    )
     assert len(_lines(tmp_path)) == 2
 
 
@@ -276,8 +338,9 @@ def test_bad_executor_specs_are_refused(tmp_path: Path, capsys: pytest.CaptureFi
     assert not (tmp_path / "manifest.json").exists()
 
 
-def test_dask_specs_without_distributed_name_the_extra(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
-                                                       capsys: pytest.CaptureFixture[str]) -> None:
+def test_dask_specs_without_distributed_name_the_extra(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """Dask is an optional extra: without it a Dask spec is refused before anything is written, naming it."""
     import importlib.util
 
@@ -286,7 +349,7 @@ def test_dask_specs_without_distributed_name_the_extra(monkeypatch: pytest.Monke
     for spec in ("dask-local", "dask://127.0.0.1:8786"):
         with pytest.raises(ValueError, match=r"vispos\[dask\]"), open_executor(spec, 2):
             pass
-    with open_executor("serial") as ex:                  # the others do not need it
+    with open_executor("serial") as ex:  # the others do not need it
         assert ex.submit(sum, [1, 2]).result() == 3
     assert cli.main(["validate", "overhead", "--executor", "dask-local", "--out", str(tmp_path)]) == 2
     assert "vispos[dask]" in capsys.readouterr().err

@@ -15,17 +15,43 @@ from experiments import cli, progress, render_cmd
 from sim.scenario import default_scenario_path
 from vision.atomic import write_files_atomically
 
-OVERHEAD_KEYS = {"camera", "robot", "robot_pose", "image_size", "leds", "seed", "leds_state", "roi", "supersample",
-                 "scenario", "lens", "true_lens"}
+OVERHEAD_KEYS = {
+    "camera",
+    "robot",
+    "robot_pose",
+    "image_size",
+    "leds",
+    "seed",
+    "leds_state",
+    "roi",
+    "supersample",
+    "scenario",
+    "lens",
+    "true_lens",
+}
 LED_KEYS = {"u", "v", "visible", "robot", "index", "pixels"}
 ONBOARD_KEYS = {"camera", "robot", "robot_pose", "image_size", "landmarks", "seed"}
-BENCH_KEYS = {"raw_pinhole_ms", "fisheye_full_ms", "fisheye_roi_ms", "fisheye_over_raw", "roi_speedup", "goals",
-              "supersample", "ss2", "roi_positions", "machine", "repeats", "tables_ms", "onboard"}
+BENCH_KEYS = {
+    "raw_pinhole_ms",
+    "fisheye_full_ms",
+    "fisheye_roi_ms",
+    "fisheye_over_raw",
+    "roi_speedup",
+    "goals",
+    "supersample",
+    "ss2",
+    "roi_positions",
+    "machine",
+    "repeats",
+    "tables_ms",
+    "onboard",
+}
 
 
 def _strict_json(path: Path) -> dict[str, Any]:
     def no_constant(name: str) -> None:
         raise AssertionError(f"{path.name} holds {name}: not strict JSON")
+
     return json.loads(path.read_text(encoding="utf-8"), parse_constant=no_constant)
 
 
@@ -44,16 +70,31 @@ def n_robots(lab) -> int:
 def overhead(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
     """One full-frame overhead render (written into a folder that does not exist yet)."""
     out = tmp_path_factory.mktemp("overhead") / "new" / "frame.png"
-    rc = cli.main(["render", "overhead", "--camera", "cam_west", "--robot-pose", "3.5", "3.0", "-0.7",
-                   "--seed", "7", "--out", str(out)])
+    rc = cli.main(
+        [
+            "render",
+            "overhead",
+            "--camera",
+            "cam_west",
+            "--robot-pose",
+            "3.5",
+            "3.0",
+            "-0.7",
+            "--seed",
+            "7",
+            "--out",
+            str(out),
+        ]
+    )
     return rc, out
 
 
 @pytest.fixture(scope="module")
 def onboard(tmp_path_factory: pytest.TempPathFactory) -> tuple[int, Path]:
     out = tmp_path_factory.mktemp("onboard") / "view.png"
-    rc = cli.main(["render", "onboard", "--robot-pose", "10.0", "2.3", "1.0", "--face-landmark", "3",
-                   "--out", str(out)])
+    rc = cli.main(
+        ["render", "onboard", "--robot-pose", "10.0", "2.3", "1.0", "--face-landmark", "3", "--out", str(out)]
+    )
     return rc, out
 
 
@@ -90,8 +131,27 @@ def test_render_overhead_writes_png_and_json(overhead: tuple[int, Path], n_robot
 @pytest.mark.slow
 def test_render_overhead_pair_with_roi(tmp_path: Path, n_robots: int) -> None:
     out = tmp_path / "pair.png"
-    rc = cli.main(["render", "overhead", "--camera", "cam_west", "--robot-pose", "3.5", "3.0", "0.3",
-                   "--leds", "pair", "--roi", "320", "180", "96", "80", "--out", str(out)])
+    rc = cli.main(
+        [
+            "render",
+            "overhead",
+            "--camera",
+            "cam_west",
+            "--robot-pose",
+            "3.5",
+            "3.0",
+            "0.3",
+            "--leds",
+            "pair",
+            "--roi",
+            "320",
+            "180",
+            "96",
+            "80",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     on, off = tmp_path / "pair_on.png", tmp_path / "pair_off.png"
     record = _strict_json(tmp_path / "pair.json")
@@ -114,11 +174,11 @@ def test_render_onboard_faces_landmark(onboard: tuple[int, Path]) -> None:
     assert record["camera"] == "onboard:labmate"
     assert record["image_size"] == _png_size(out)
     x, y, theta = record["robot_pose"]
-    assert (x, y) == (10.0, 2.3) and theta != pytest.approx(1.0)      # THETA replaced by the facing heading
+    assert (x, y) == (10.0, 2.3) and theta != pytest.approx(1.0)  # THETA replaced by the facing heading
     marks = {lm["id"]: lm for lm in record["landmarks"]}
     assert marks[3]["visible"] and len(marks[3]["corners_px"]) == 4
     u = [c[0] for c in marks[3]["corners_px"]]
-    assert abs(sum(u) / 4 - record["image_size"][0] / 2) < 20           # facing it: near the image centre
+    assert abs(sum(u) / 4 - record["image_size"][0] / 2) < 20  # facing it: near the image centre
 
 
 @pytest.mark.slow
@@ -130,22 +190,43 @@ def test_render_onboard_png_is_rgb(onboard: tuple[int, Path]) -> None:
     bgr = cv2.imread(str(out), cv2.IMREAD_COLOR)
     us, vs = [c[0] for c in corners], [c[1] for c in corners]
     du, dv = (max(us) - min(us)) / 4, (max(vs) - min(vs)) / 4
-    patch = bgr[int(min(vs) + dv):int(max(vs) - dv), int(min(us) + du):int(max(us) - du)]
+    patch = bgr[int(min(vs) + dv) : int(max(vs) - dv), int(min(us) + du) : int(max(us) - du)]
     b, g, r = patch.reshape(-1, 3).mean(axis=0)
     assert g > r + 30 and g > b + 30
 
 
-@pytest.mark.parametrize(("argv", "needle"), [
-    (["render", "overhead", "--camera", "nope", "--robot-pose", "3", "3", "0"], "cam_west"),
-    (["render", "overhead", "--camera", "cam_west", "--robot-pose", "30", "3", "0"], "outside the room"),
-    (["render", "overhead", "--camera", "cam_west", "--robot-pose", "3", "3", "0", "--roi", "600", "0", "128", "128"],
-     "--roi"),
-    (["render", "overhead", "--camera", "cam_west", "--robot", "bob", "--robot-pose", "3", "3", "0"], "labmate"),
-    (["render", "onboard", "--robot-pose", "3", "3", "0", "--face-landmark", "5"], "known: 3, 17, 42"),
-    (["render", "onboard", "--robot-pose", "3", "3", "0", "--scenario", "/no/such/file.toml"], "/no/such/file.toml"),
-])
-def test_errors_are_one_line(argv: list[str], needle: str, tmp_path: Path,
-                             capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["render", "overhead", "--camera", "nope", "--robot-pose", "3", "3", "0"], "cam_west"),
+        (["render", "overhead", "--camera", "cam_west", "--robot-pose", "30", "3", "0"], "outside the room"),
+        (
+            [
+                "render",
+                "overhead",
+                "--camera",
+                "cam_west",
+                "--robot-pose",
+                "3",
+                "3",
+                "0",
+                "--roi",
+                "600",
+                "0",
+                "128",
+                "128",
+            ],
+            "--roi",
+        ),
+        (["render", "overhead", "--camera", "cam_west", "--robot", "bob", "--robot-pose", "3", "3", "0"], "labmate"),
+        (["render", "onboard", "--robot-pose", "3", "3", "0", "--face-landmark", "5"], "known: 3, 17, 42"),
+        (
+            ["render", "onboard", "--robot-pose", "3", "3", "0", "--scenario", "/no/such/file.toml"],
+            "/no/such/file.toml",
+        ),
+    ],
+)
+def test_errors_are_one_line(argv: list[str], needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main([*argv, "--out", str(tmp_path / "x.png")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1
@@ -174,6 +255,7 @@ def test_usage_error_returns_2(capsys: pytest.CaptureFixture[str]) -> None:
 def test_keyboard_interrupt_returns_130(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     def interrupted(args: object) -> int:
         raise KeyboardInterrupt
+
     monkeypatch.setattr(render_cmd, "onboard_command", interrupted)
     assert cli.main(["render", "onboard", "--robot-pose", "1", "2", "0", "--out", str(tmp_path / "x.png")]) == 130
 
@@ -219,19 +301,21 @@ def test_bench_render_json_slower(tmp_path: Path, capsys: pytest.CaptureFixture[
     # runs, one while the suite ran beside it: absolute times moved 4x, these ratios by < 25 %)
     frames, trials = result["onboard"]["frame_ms"], result["onboard"]["trial_ms"]
     for name, ratio, measured in (
-            ("fish-eye / raw pinhole frame", result["fisheye_over_raw"], 1.28),
-            ("full / ROI fish-eye frame", result["roi_speedup"], 11.3),
-            ("supersample 2 / 1 fish-eye frame", result["ss2"]["fisheye_full_ms"] / result["fisheye_full_ms"], 4.2),
-            ("full / ROI fish-eye frame at supersample 2", result["ss2"]["roi_speedup"], 14.5),
-            ("on-board frame with / without sheet regions", frames["regions"] / frames["plain"], 3.0),
-            ("on-board frame at supersample 2 / 1", frames["former"] / frames["plain"], 3.7),
-            ("landmark trial former / scenario settings", trials["former"] / trials["scenario"], 1.12)):
+        ("fish-eye / raw pinhole frame", result["fisheye_over_raw"], 1.28),
+        ("full / ROI fish-eye frame", result["roi_speedup"], 11.3),
+        ("supersample 2 / 1 fish-eye frame", result["ss2"]["fisheye_full_ms"] / result["fisheye_full_ms"], 4.2),
+        ("full / ROI fish-eye frame at supersample 2", result["ss2"]["roi_speedup"], 14.5),
+        ("on-board frame with / without sheet regions", frames["regions"] / frames["plain"], 3.0),
+        ("on-board frame at supersample 2 / 1", frames["former"] / frames["plain"], 3.7),
+        ("landmark trial former / scenario settings", trials["former"] / trials["scenario"], 1.12),
+    ):
         assert measured / 3 < ratio < 3 * measured, f"{name}: {ratio:.2f}, measured {measured}"
 
 
 def test_help_texts_print_no_format_escapes() -> None:
     """argparse %-formats help strings but not descriptions: a "%%" meant as "%" in a description shows up
     doubled. Every command's and subcommand's help, as the user sees it."""
+
     def walk(parser: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
         yield parser
         for action in parser._actions:

@@ -37,8 +37,12 @@ def draw(rng, covs):
 # ----------------------------------------------------------------------------------------------- NEES
 class TestNees:
     def test_band_pins_design_numbers(self):
-        for (n, N), (lo, hi) in {(3, 100): (2.54, 3.50), (3, 500): (2.79, 3.22), (3, 1000): (2.85, 3.15),
-                                 (2, 100): (1.63, 2.41)}.items():
+        for (n, N), (lo, hi) in {
+            (3, 100): (2.54, 3.50),
+            (3, 500): (2.79, 3.22),
+            (3, 1000): (2.85, 3.15),
+            (2, 100): (1.63, 2.41),
+        }.items():
             band = mean_nees_band(n, N)
             assert band == pytest.approx((lo, hi), abs=0.006)
         assert variance_ratio_band(500) == pytest.approx((0.88, 1.13), abs=0.006)
@@ -130,7 +134,7 @@ class TestWholeMatrix:
 class TestInsideAndRatios:
     def test_clopper_pearson_closed_forms(self):
         b = binomial_interval(0, 10)
-        assert (b.lo, b.hi) == pytest.approx((0.0, 1 - 0.025 ** 0.1), abs=1e-12)
+        assert (b.lo, b.hi) == pytest.approx((0.0, 1 - 0.025**0.1), abs=1e-12)
         b = binomial_interval(20, 20)
         assert (b.lo, b.hi) == pytest.approx((0.025 ** (1 / 20), 1.0), abs=1e-12)
         b = binomial_interval(95, 100)
@@ -152,15 +156,15 @@ class TestInsideAndRatios:
         assert covered / 300 >= 0.93
         C = random_spd(rng, 3, (2000,))
         e = draw(rng, C)
-        assert inside_fraction(e, 0.25 * C).hi < 0.95          # optimistic ellipses hold fewer truths
+        assert inside_fraction(e, 0.25 * C).hi < 0.95  # optimistic ellipses hold fewer truths
         assert inside_fraction(e, 4.0 * C).lo > 0.95
 
     def test_area_and_sigma_theta_ratios(self):
         rng = np.random.default_rng(4)
         C0 = random_spd(rng, 3)
         C = np.broadcast_to(C0, (4000, 3, 3))
-        e = draw(rng, 2.0 * np.asarray(C))                       # errors twice the predicted covariance
-        assert area_ratio(e, C) == pytest.approx(2.0, rel=0.05)   # area ~ sqrt(det) of the 2x2 block
+        e = draw(rng, 2.0 * np.asarray(C))  # errors twice the predicted covariance
+        assert area_ratio(e, C) == pytest.approx(2.0, rel=0.05)  # area ~ sqrt(det) of the 2x2 block
         assert sigma_theta_ratio(e[:, 2], C[:, 2, 2]) == pytest.approx(math.sqrt(2.0), rel=0.03)
         with pytest.raises(ValueError, match="at least 3"):
             area_ratio(e[:2], C[:2])
@@ -174,7 +178,7 @@ class TestOutliers:
         for _ in range(20):
             C = random_spd(rng, 3, (200,))
             false += separate_outliers(draw(rng, C), C).n_outliers
-        assert false <= 3        # expected 20 * 200 * 1e-4 = 0.4
+        assert false <= 3  # expected 20 * 200 * 1e-4 = 0.4
 
     def test_injected_and_flagged_outliers_are_counted_apart(self):
         rng = np.random.default_rng(17)
@@ -231,8 +235,7 @@ class TestUnscented:
 
     def test_heading_near_pi_wraps(self):
         # theta = pi + x: sigma points on both sides of +-pi average to pi, not 0
-        res = unscented_transform(lambda X: np.column_stack([X[:, 0], X[:, 0], math.pi + X[:, 0]]),
-                                  [0.0], [[0.04]])
+        res = unscented_transform(lambda X: np.column_stack([X[:, 0], X[:, 0], math.pi + X[:, 0]]), [0.0], [[0.04]])
         assert abs(abs(res.mean[2]) - math.pi) < 1e-12
         assert res.cov[2, 2] == pytest.approx(0.04, rel=1e-12)
 
@@ -240,8 +243,8 @@ class TestUnscented:
         # y = x^2, x ~ N(mu, s^2): E y = mu^2 + s^2, var y = 4 mu^2 s^2 + 2 s^4; first order misses 2 s^4
         mu, s2 = 1.5, 0.3
         res = unscented_transform(lambda X: np.column_stack([X[:, 0] ** 2, X[:, 0], 0 * X[:, 0]]), [mu], [[s2]])
-        assert res.mean[0] == pytest.approx(mu ** 2 + s2, rel=1e-12)
-        assert res.cov[0, 0] == pytest.approx(4 * mu ** 2 * s2 + 2 * s2 ** 2, rel=1e-12)
+        assert res.mean[0] == pytest.approx(mu**2 + s2, rel=1e-12)
+        assert res.cov[0, 0] == pytest.approx(4 * mu**2 * s2 + 2 * s2**2, rel=1e-12)
         assert res.cov[0, 1] == pytest.approx(2 * mu * s2, rel=1e-12)
 
     def test_nonlinear_against_monte_carlo(self):
@@ -252,7 +255,7 @@ class TestUnscented:
             return np.column_stack([r * np.cos(phi), r * np.sin(phi), 2.0 * phi])
 
         mu = np.array([2.0, 0.4])
-        P = np.array([[0.04, 0.007], [0.007, 0.25 ** 2]])
+        P = np.array([[0.04, 0.007], [0.007, 0.25**2]])
         rng = np.random.default_rng(29)
         Y = f(rng.multivariate_normal(mu, P, size=400_000))
         mc_mean = Y.mean(axis=0)

@@ -27,7 +27,7 @@ from uncertainty.gaussian import PoseEstimate
 
 SCENARIO = load_scenario()
 CALIBS = calibrations(SCENARIO)
-BOTH_VIEWS = np.array([4.7, 3.0, 0.2])       # seen by both overhead cameras
+BOTH_VIEWS = np.array([4.7, 3.0, 0.2])  # seen by both overhead cameras
 
 
 def bid(name: str, area_scale: float, t_loc: float) -> Bid:
@@ -73,8 +73,14 @@ class SlowBidder(PerceptionAgent):
 
 def pa(camera: str, locator=None, cls=PerceptionAgent, cnp: CnpConfig | None = None) -> PerceptionAgent:
     calib = CALIBS[camera]
-    return cls(f"pa_{camera}", SCENARIO, camera, calib,
-               locator or ModelLocator(SCENARIO, calib, np.random.default_rng(1), 0.005), cnp=cnp)
+    return cls(
+        f"pa_{camera}",
+        SCENARIO,
+        camera,
+        calib,
+        locator or ModelLocator(SCENARIO, calib, np.random.default_rng(1), 0.005),
+        cnp=cnp,
+    )
 
 
 def robot(pose: np.ndarray = BOTH_VIEWS, cnp: CnpConfig | None = None, name: str = "labmate", **kw) -> RobotAgent:
@@ -136,8 +142,9 @@ def test_failure_reruns_without_that_bidder() -> None:
     async def main() -> None:
         cnp = CnpConfig(bid_window_s=0.3, reruns=1)
         # cam_east is the better PA at this pose: make it the one that fails
-        system = await system_with(cnp, pa("cam_west"), pa("cam_east", Failing()),
-                                   robot(np.array([6.6, 3.2, 0.0]), cnp=cnp))
+        system = await system_with(
+            cnp, pa("cam_west"), pa("cam_east", Failing()), robot(np.array([6.6, 3.2, 0.0]), cnp=cnp)
+        )
         try:
             outcome = await system.ras[0].position()
             first, second = outcome.attempts
@@ -162,9 +169,9 @@ def test_no_result_by_the_deadline_then_fallback() -> None:
             assert not outcome.ok and outcome.reason.startswith("fallback after result_timeout")
             assert [a.outcome for a in outcome.attempts] == ["result_timeout", "result_timeout"]
             first, second = outcome.attempts
-            assert second.candidates == [n for n in first.candidates if n != first.awarded]   # re-run without it
+            assert second.candidates == [n for n in first.candidates if n != first.awarded]  # re-run without it
             assert {first.awarded, second.awarded} == {"pa_cam_west", "pa_cam_east"}
-            assert ra.estimate is prior                                  # the fallback keeps odometry
+            assert ra.estimate is prior  # the fallback keeps odometry
             assert_decided(system, outcome)
             # the manager gives up exactly at the result deadline T_loc * slack + grace after the award (virtual
             # time: the bids and the accept's ack take none)
@@ -183,10 +190,10 @@ def test_no_bids_has_its_own_path() -> None:
         system = await system_with(cnp, pa("cam_west"), pa("cam_east"), robot(cnp=cnp))
         ra = system.ras[0]
         try:
-            ra.estimate = PoseEstimate([40.0, 40.0, 0.0], np.eye(3) * 1e-2)     # far outside every view
+            ra.estimate = PoseEstimate([40.0, 40.0, 0.0], np.eye(3) * 1e-2)  # far outside every view
             outcome = await ra.position()
             assert not outcome.ok and outcome.reason == "fallback after no_bids"
-            assert len(outcome.attempts) == 1                 # nothing to re-run without
+            assert len(outcome.attempts) == 1  # nothing to re-run without
             attempt = outcome.attempts[0]
             assert set(attempt.refused) == {"pa_cam_west", "pa_cam_east"} and attempt.rejected == []
             assert "outside" in attempt.refused["pa_cam_west"]
@@ -216,12 +223,12 @@ def test_late_proposal_is_rejected_and_the_other_wins() -> None:
 def test_a_manager_refuses_calls_on_the_topic_it_negotiates() -> None:
     async def main() -> None:
         cnp = CnpConfig(bid_window_s=0.3, reruns=0, result_slack=1.0, result_grace_s=1.5)
-        carrier = robot(np.array([5.0, 2.0, 0.0]), cnp=cnp, name="labmate_b")        # carries landmark 99
-        camera_robot = robot(cnp=cnp, renderer=object())       # offers cam_loc_active; never renders here
+        carrier = robot(np.array([5.0, 2.0, 0.0]), cnp=cnp, name="labmate_b")  # carries landmark 99
+        camera_robot = robot(cnp=cnp, renderer=object())  # offers cam_loc_active; never renders here
         system = await system_with(cnp, pa("cam_west", Hanging()), pa("cam_east", Hanging()), camera_robot, carrier)
         try:
             await carrier.wait_for("cam_loc_active", 1)
-            busy = asyncio.get_running_loop().create_task(camera_robot.position())   # negotiating, hangs
+            busy = asyncio.get_running_loop().create_task(camera_robot.position())  # negotiating, hangs
             await asyncio.sleep(0.4)
             assert camera_robot.manager.negotiating("positioning")
             outcome = await carrier.position()
@@ -287,11 +294,11 @@ def test_1000_negotiations_at_20_percent_loss(monkeypatch) -> None:
     # and a negotiation falls back only if its first attempt fails: fallbacks <= Binomial(1000, q), here bounded
     # at its 1 - 1e-6 quantile (22). A decision (accept or reject) reaches its bidder unless its >= 8 request
     # transmissions are all lost (0.2^8): undecided proposals <= Binomial(proposals, 0.2^8) at 1 - 1e-6 (2).
-    q = 0.36 ** 5 + 0.36 ** 8 + 0.2 ** 5
+    q = 0.36**5 + 0.36**8 + 0.2**5
     assert result["fallbacks"] <= binom.ppf(1 - 1e-6, 1000, q)
     assert result["results"] == sum(o.ok for o in outcomes) == 1000 - result["fallbacks"]
     proposals = sum(len(a.proposals) for o in outcomes for a in o.attempts)
-    assert inv["proposals_undecided"] <= binom.ppf(1 - 1e-6, proposals, 0.2 ** 8)
+    assert inv["proposals_undecided"] <= binom.ppf(1 - 1e-6, proposals, 0.2**8)
     # the loss was real: a request-answer exchange at 20 % loss each way needs 0.36 / 0.64 = 0.56 retransmissions
     # on average for its 2 new datagrams (0.28 a datagram); 0.1 leaves room for the fire-and-forget broadcasts
     assert result["datagrams"]["retransmitted"] > 0.1 * result["datagrams"]["sent"]

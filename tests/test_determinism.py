@@ -49,14 +49,16 @@ def frames(tb: testbed.Testbed, seed: int, onboard_first: bool = True) -> dict[s
         pair = tb.overhead_pair(tb.fisheye(CAMERA), ROBOT, np.random.default_rng(seed))
         out["on"], out["off"] = pair.on, pair.off
 
-    for step in ((onboard, overhead) if onboard_first else (overhead, onboard)):
+    for step in (onboard, overhead) if onboard_first else (overhead, onboard):
         step()
     return out
 
 
 def digest(arrays: dict[str, np.ndarray]) -> dict[str, str]:
-    return {k: hashlib.sha256(np.ascontiguousarray(v).tobytes() + str(v.shape).encode() + v.dtype.str.encode())
-            .hexdigest() for k, v in sorted(arrays.items())}
+    return {
+        k: hashlib.sha256(np.ascontiguousarray(v).tobytes() + str(v.shape).encode() + v.dtype.str.encode()).hexdigest()
+        for k, v in sorted(arrays.items())
+    }
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +109,7 @@ def test_different_seed_gives_different_frames(beds, seeded):
     other = frames(a, SEED + 1)
     for key in fa:
         differing = np.count_nonzero(other[key] != fa[key])
-        assert differing > 0.3 * fa[key].size, (key, differing)       # the noise differs at most pixels
+        assert differing > 0.3 * fa[key].size, (key, differing)  # the noise differs at most pixels
 
 
 def test_clean_renders_are_identical_across_instances(beds):
@@ -125,10 +127,12 @@ def test_clean_renders_are_identical_across_instances(beds):
         assert np.array_equal(la.emission, lb.emission)
         assert np.array_equal(la.seg, lb.seg)
         assert la.supersample == lb.supersample
-    assert oa.emission.max() > 1.0                                   # the LEDs were on
+    assert oa.emission.max() > 1.0  # the LEDs were on
     assert a.led_truth(a.fisheye(CAMERA), oa) == b.led_truth(b.fisheye(CAMERA), ob)
-    assert all(np.array_equal(qa.corners_px, qb.corners_px, equal_nan=True) and qa.visible == qb.visible
-               for qa, qb in zip(a.landmark_truth(ROBOT, ca), b.landmark_truth(ROBOT, cb), strict=True))
+    assert all(
+        np.array_equal(qa.corners_px, qb.corners_px, equal_nan=True) and qa.visible == qb.visible
+        for qa, qb in zip(a.landmark_truth(ROBOT, ca), b.landmark_truth(ROBOT, cb), strict=True)
+    )
 
 
 _CHILD = """
@@ -147,7 +151,14 @@ def test_fresh_process_gives_the_same_frames(seeded):
     """A worker process (as a Monte Carlo campaign would use) renders the same bytes."""
     fa, _ = seeded
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    run = subprocess.run([sys.executable, "-c", _CHILD.format(repo=str(REPO))], capture_output=True, text=True,
-                         env=env, cwd=REPO, timeout=300, check=False)
+    run = subprocess.run(
+        [sys.executable, "-c", _CHILD.format(repo=str(REPO))],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO,
+        timeout=300,
+        check=False,
+    )
     assert run.returncode == 0, run.stderr
     assert json.loads(run.stdout.strip().splitlines()[-1]) == digest(fa)

@@ -33,11 +33,11 @@ def info(name: str, epoch: int = 1, tasks: tuple[str, ...] = ("ovr_loc_active",)
 def test_versions_grow_only_on_changes() -> None:
     d = Directory(ttl_s=1.0)
     assert d.register(info("a"), 0.0) and d.version == 1
-    assert not d.register(info("a"), 0.5) and d.version == 1         # refresh only
+    assert not d.register(info("a"), 0.5) and d.version == 1  # refresh only
     assert d.register(info("b"), 0.5) and d.version == 2
-    assert not d.register(info("a", epoch=0), 0.6) and d.get("a").epoch == 1   # an older process: ignored
-    assert d.register(info("a", epoch=2), 0.7) and d.version == 3     # a restart replaces the entry ...
-    assert [a.name for a in d.agents()] == ["b", "a"]                  # ... and it re-entered at the end
+    assert not d.register(info("a", epoch=0), 0.6) and d.get("a").epoch == 1  # an older process: ignored
+    assert d.register(info("a", epoch=2), 0.7) and d.version == 3  # a restart replaces the entry ...
+    assert [a.name for a in d.agents()] == ["b", "a"]  # ... and it re-entered at the end
     assert d.snapshot() == {"version": 3, "agents": [info("b").to_body(), info("a", 2).to_body()]}
 
 
@@ -46,7 +46,7 @@ def test_heartbeats_and_expiry() -> None:
     d.register(info("a"), 0.0)
     d.register(info("b"), 0.0)
     assert d.heartbeat("a", 1, 0.9)
-    assert not d.heartbeat("a", 7, 0.9)          # another epoch is not this process
+    assert not d.heartbeat("a", 7, 0.9)  # another epoch is not this process
     assert not d.heartbeat("nobody", 1, 0.9)
     assert d.expire(1.5) == ["b"] and "b" not in d and "a" in d
     assert d.version == 3
@@ -63,7 +63,7 @@ def test_view_moves_only_forward_and_filters_tasks() -> None:
     newer = d.snapshot()
     view = DirectoryView()
     assert view.update(newer) and view.version == 3
-    assert not view.update(new)                       # a reordered, older broadcast
+    assert not view.update(new)  # a reordered, older broadcast
     assert [a.name for a in view.able("ovr_loc_active")] == ["pa1"] and view.able("cam_loc_active") == []
 
 
@@ -95,8 +95,9 @@ def test_registration_broadcast_leave_fail_restart_and_replay() -> None:
         config = OperatorConfig(ttl_s=0.5, sweep_s=0.05)
         oa = OperatorAgent(config=config)
         await oa.start(DEV_KEY)
-        a, b, c = (_pa(scenario, n, cam) for n, cam in (("pa_a", "cam_west"), ("pa_b", "cam_east"),
-                                                         ("pa_c", "cam_west")))
+        a, b, c = (
+            _pa(scenario, n, cam) for n, cam in (("pa_a", "cam_west"), ("pa_b", "cam_east"), ("pa_c", "cam_west"))
+        )
         for agent in (a, b, c):
             await agent.start(DEV_KEY, oa.address, membership=FAST)
         # everyone ends up with the same, latest directory listing all three with their tasks
@@ -129,17 +130,16 @@ def test_registration_broadcast_leave_fail_restart_and_replay() -> None:
         version = oa.directory.version
         body = {"name": "pa_a", "type": "pa", "host": "127.0.0.1", "port": 1, "tasks": ["ovr_loc_active"]}
         stale = encode(Envelope("register", "pa_a", "*", "directory", old_seq + 100, old_epoch, 0.0, body), DEV_KEY)
-        seq = restarted.endpoint._seq + 1000                  # a seq the live process has not used yet ...
-        restarted.endpoint._seq += 2000                       # ... and never will
-        fresh = encode(Envelope("heartbeat", "pa_a", "*", "directory", seq, restarted.endpoint.epoch, 0.0, {}),
-                       DEV_KEY)
+        seq = restarted.endpoint._seq + 1000  # a seq the live process has not used yet ...
+        restarted.endpoint._seq += 2000  # ... and never will
+        fresh = encode(Envelope("heartbeat", "pa_a", "*", "directory", seq, restarted.endpoint.epoch, 0.0, {}), DEV_KEY)
         counters = oa.endpoint.counters
         before = dict(counters)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             sock.sendto(stale, oa.address)
             sock.sendto(fresh, oa.address)
             await asyncio.sleep(0.1)
-            sock.sendto(fresh, oa.address)                    # the same datagram again: a replay
+            sock.sendto(fresh, oa.address)  # the same datagram again: a replay
             await asyncio.sleep(0.2)
         assert counters["stale_epoch"] == before.get("stale_epoch", 0) + 1
         assert counters["duplicates"] + counters["replay"] == before.get("duplicates", 0) + before.get("replay", 0) + 1
@@ -181,7 +181,7 @@ def test_agents_bound_to_every_interface_are_listed_where_peers_reach_them() -> 
         listed_a = oa.directory.get("pa_a")
         assert listed_a.address == ("127.0.0.1", a.endpoint.address[1])
         assert oa.directory.get("pa_b").address == ("127.0.0.2", b.endpoint.address[1])
-        assert a.view.get("pa_a").address == listed_a.address      # the members' copies agree
+        assert a.view.get("pa_a").address == listed_a.address  # the members' copies agree
         # the published address reaches the agent: the directory update of a leave arrives there
         version = a.view.version
         await b.close()

@@ -117,8 +117,13 @@ class TestEllipse:
 
     @pytest.mark.parametrize(
         ("cov", "word"),
-        [(np.eye(4), "shape"), (np.ones(3), "shape"), ([[1.0, 0.5], [0.0, 1.0]], "symmetric"),
-         ([[1.0, 0.0], [0.0, -1.0]], "positive semi-definite"), ([[np.nan, 0.0], [0.0, 1.0]], "finite")],
+        [
+            (np.eye(4), "shape"),
+            (np.ones(3), "shape"),
+            ([[1.0, 0.5], [0.0, 1.0]], "symmetric"),
+            ([[1.0, 0.0], [0.0, -1.0]], "positive semi-definite"),
+            ([[np.nan, 0.0], [0.0, 1.0]], "finite"),
+        ],
     )
     def test_bad_covariance(self, cov, word):
         with pytest.raises(ValueError, match=word):

@@ -16,9 +16,9 @@ from sim.testbed import Testbed as _Testbed
 from uncertainty.odometry import OdometryModel, straight_segment, turn_q
 from uncertainty.se2 import wrap_angle
 
-pytestmark = pytest.mark.slow          # renders, calibrations or processes: seconds to minutes
+pytestmark = pytest.mark.slow  # renders, calibrations or processes: seconds to minutes
 
-SAMPLES = 40          # the first 4 m of the mission: three planned overhead fixes under cam_west
+SAMPLES = 40  # the first 4 m of the mission: three planned overhead fixes under cam_west
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +46,7 @@ def test_true_motion_draws_the_odometry_model_noise():
     emp = np.cov((ends - [1.0, 0.0, 0.0]).T)
     # variance ratios within ~4 standard errors (sqrt(2 / n) = 3.7 %)
     np.testing.assert_allclose(np.diag(emp) / np.diag(C), 1.0, atol=0.15)
-    assert emp[1, 2] / C[1, 2] == pytest.approx(1.0, abs=0.15)      # cross-track error follows the heading
+    assert emp[1, 2] / C[1, 2] == pytest.approx(1.0, abs=0.15)  # cross-track error follows the heading
     turns = np.array([_true_motion(np.zeros(3), 0.25 * math.pi, -0.25 * math.pi, od, rng)[2] for _ in range(n)])
     # a half turn on the spot: var(theta) = k |dphi| / b (docs/error-model.md, odometry)
     assert np.var(wrap_angle(turns - math.pi)) / (od.k_r * math.pi / od.wheel_base) == pytest.approx(1.0, abs=0.15)
@@ -70,10 +70,10 @@ def test_planned_execution_follows_the_model_profile(problem, runs):
     first = acts[0].sample
     assert run.rows[0]["event"] == "start" and run.rows[0]["area95_cm2"] == pytest.approx(profile[0][1])
     for r in run.rows:
-        if r["event"] != "arrive" or r["sample"] == 0:      # the model's sample 0 is c0, before the first turn
+        if r["event"] != "arrive" or r["sample"] == 0:  # the model's sample 0 is c0, before the first turn
             continue
         want = model[round(r["s_m"], 9)]
-        if r["sample"] <= first:        # before any fix: odometry alone, arcs in sub-steps vs closed form
+        if r["sample"] <= first:  # before any fix: odometry alone, arcs in sub-steps vs closed form
             assert r["area95_cm2"] == pytest.approx(want, rel=0.02)
         else:
             assert r["area95_cm2"] == pytest.approx(want, rel=0.15)
@@ -96,7 +96,7 @@ def test_truth_inside_the_predicted_ellipse(runs):
         nees = [r["nees"] for r in run.rows if r.get("nees") is not None]
         assert len(nees) >= SAMPLES + 1 and max(nees) < bound, (run.strategy, max(nees))
         assert 0.5 < s["mean_nees"] < 9.0, s
-        assert s["rms_error_xy_cm"] < 20.0          # measured 3.0-6.1 cm over seeds 11-13
+        assert s["rms_error_xy_cm"] < 20.0  # measured 3.0-6.1 cm over seeds 11-13
 
 
 def test_simple_execution_decides_online(runs):
@@ -124,8 +124,11 @@ def test_execution_is_seeded_and_a_failed_fix_keeps_the_estimate(problem, testbe
     assert not act["ok"] and act["reason"] and act["cost_s"] == 2.0 and act["fix_area95_cm2"] is None
     np.testing.assert_allclose(run.estimate[k], run.estimate[k - 1], atol=1e-12)
     dphi = float(wrap_angle(psi - run.estimate[k - 1][2]))
-    C = np.asarray(run.cov[k - 1]) + turn_q(dphi, (1e-3, 1e-3), 0.5, run.estimate[k - 1][2]) \
+    C = (
+        np.asarray(run.cov[k - 1])
+        + turn_q(dphi, (1e-3, 1e-3), 0.5, run.estimate[k - 1][2])
         + turn_q(-dphi, (1e-3, 1e-3), 0.5, psi)
+    )
     np.testing.assert_allclose(run.cov[k], C, rtol=1e-9, atol=1e-15)
     assert act["area95_cm2"] >= before["area95_cm2"]
     with pytest.raises(ValueError, match="exactly one"):

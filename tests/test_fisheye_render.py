@@ -41,13 +41,13 @@ from sim.scenario.model import Lens, OverheadCamera
 
 DOT_DIAMETER = 0.06
 DOT_PITCH = 0.5
-GRID_OFFSET = (0.13, 0.07)          # grid phase against the camera axis (dots land at all sub-pixel phases)
+GRID_OFFSET = (0.13, 0.07)  # grid phase against the camera axis (dots land at all sub-pixel phases)
 DOT_SEGMENTS = 32
-MAX_PATTERN_DEG = 74.0              # dots are laid out to this angle off the (vertical) axis
+MAX_PATTERN_DEG = 74.0  # dots are laid out to this angle off the (vertical) axis
 SUPERSAMPLE = 3
-THRESHOLD = 0.03                    # on the dot weight 1 - grey (background 1, dot 0)
+THRESHOLD = 0.03  # on the dot weight 1 - grey (background 1, dot 0)
 MATCH_PX = 1.0
-STRAY_PX = 3.0                      # every blob lies this close to a dot's true projection (measured <= 1.5)
+STRAY_PX = 3.0  # every blob lies this close to a dot's true projection (measured <= 1.5)
 IMAGE_MARGIN_PX = 4
 CENTRE_DEG = 30.0
 CENTRE_TOL_PX = 0.3
@@ -84,7 +84,7 @@ def base_camera() -> OverheadCamera:
 
 def camera_for(name: str) -> OverheadCamera:
     cam = dataclasses.replace(base_camera(), lens=LENSES[name])
-    if name == "kannala_brandt":    # exercise an image yaw and an off-centre principal point too
+    if name == "kannala_brandt":  # exercise an image yaw and an off-centre principal point too
         cam = dataclasses.replace(cam, yaw=0.3, principal_offset_px=(1.5, -1.0))
     return cam
 
@@ -116,9 +116,9 @@ def pattern(tmp_path_factory):
 # ------------------------------------------------------------------ detection and matching
 @dataclass
 class Blobs:
-    uv: np.ndarray          # (n, 2) grey-weighted centroids, whole-image pixels
-    labels: np.ndarray      # component label image (0 = none), label k + 1 for blob k
-    boxes: np.ndarray       # (n, 4) x0, y0, w, h
+    uv: np.ndarray  # (n, 2) grey-weighted centroids, whole-image pixels
+    labels: np.ndarray  # component label image (0 = none), label k + 1 for blob k
+    boxes: np.ndarray  # (n, 4) x0, y0, w, h
 
 
 def lens_mask(fe: FisheyeCamera, shape: tuple[int, int], offset: tuple[int, int] = (0, 0)) -> np.ndarray:
@@ -181,10 +181,10 @@ class Result:
     fe: FisheyeCamera
     layers: Layers
     blobs: Blobs
-    truth_uv: np.ndarray     # true projections of the dots considered (inside the image)
+    truth_uv: np.ndarray  # true projections of the dots considered (inside the image)
     theta_deg: np.ndarray
     centres: np.ndarray
-    matched: np.ndarray      # blob index per dot, -1 if none
+    matched: np.ndarray  # blob index per dot, -1 if none
 
     @property
     def error(self) -> np.ndarray:
@@ -201,8 +201,9 @@ class Result:
         return (e * d).sum(axis=1), e[:, 1] * d[:, 0] - e[:, 0] * d[:, 1]
 
 
-def dots_in_image(fe: FisheyeCamera, centres: np.ndarray, R_wc: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def dots_in_image(
+    fe: FisheyeCamera, centres: np.ndarray, R_wc: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres, true projections and angles off axis of the dots inside the image (with a margin)."""
     cam_pts = to_camera(centres, R_wc, fe.t_wc)
     uv = fe.projection.project(cam_pts)
@@ -210,13 +211,19 @@ def dots_in_image(fe: FisheyeCamera, centres: np.ndarray, R_wc: np.ndarray
     w, h = fe.spec.resolution
     m = IMAGE_MARGIN_PX
     with np.errstate(invalid="ignore"):
-        inside = (np.all(np.isfinite(uv), axis=1) & (uv[:, 0] > m) & (uv[:, 0] < w - 1 - m)
-                  & (uv[:, 1] > m) & (uv[:, 1] < h - 1 - m))
+        inside = (
+            np.all(np.isfinite(uv), axis=1)
+            & (uv[:, 0] > m)
+            & (uv[:, 0] < w - 1 - m)
+            & (uv[:, 1] > m)
+            & (uv[:, 1] < h - 1 - m)
+        )
     return centres[inside], uv[inside], theta[inside]
 
 
-def render_and_match(client: int, centres: np.ndarray, cam: OverheadCamera, R_truth: np.ndarray | None = None
-                     ) -> Result:
+def render_and_match(
+    client: int, centres: np.ndarray, cam: OverheadCamera, R_truth: np.ndarray | None = None
+) -> Result:
     fe = FisheyeCamera(cam, supersample=SUPERSAMPLE)
     layers = fe.render(client, {})
     R = fe.R_wc if R_truth is None else R_truth
@@ -251,7 +258,7 @@ def test_pattern_is_rendered_through_the_lens(lens_result, pattern):
     grey = r.layers.reflectance
     assert grey.shape == (480, 640)
     valid = lens_mask(r.fe, grey.shape)
-    assert np.median(grey[valid]) == 1.0                       # white background inside the lens circle
+    assert np.median(grey[valid]) == 1.0  # white background inside the lens circle
     assert grey[0, 0] == 0.0 and not np.isfinite(r.fe.projection.unproject(np.array([0.0, 0.0]))).any()
     # every dot out to the edge angle is found once ...
     considered = r.theta_deg <= EDGE_DEG[name]
@@ -318,9 +325,9 @@ def seam_flags(r: Result) -> np.ndarray:
         if b < 0:
             continue
         x0, y0, bw, bh = r.blobs.boxes[b]
-        mask = r.blobs.labels[y0:y0 + bh, x0:x0 + bw] == b + 1
+        mask = r.blobs.labels[y0 : y0 + bh, x0 : x0 + bw] == b + 1
         mask = np.kron(mask, np.ones((ss, ss), dtype=bool))
-        faces = np.unique(owner[y0 * ss:(y0 + bh) * ss, x0 * ss:(x0 + bw) * ss][mask])
+        faces = np.unique(owner[y0 * ss : (y0 + bh) * ss, x0 * ss : (x0 + bw) * ss][mask])
         flags[d] = len(faces[faces >= 0]) > 1
     return flags
 
@@ -406,12 +413,13 @@ def test_roi_render_equals_crop_of_full_render(pattern, results, roi):
     layers = full.fe.render(client, {}, roi=roi)
     assert layers.reflectance.shape == (h, w)
     assert layers.seg.shape == (h * SUPERSAMPLE, w * SUPERSAMPLE)
-    crop = full.layers.reflectance[v0:v0 + h, u0:u0 + w]
+    crop = full.layers.reflectance[v0 : v0 + h, u0 : u0 + w]
     assert np.abs(layers.reflectance - crop).mean() < 0.01
     roi_blobs = detect(layers.reflectance, lens_mask(full.fe, (h, w), (u0, v0)), (u0, v0))
     x, y = full.truth_uv[:, 0], full.truth_uv[:, 1]
-    inside = ((x > u0 + 3) & (x < u0 + w - 4) & (y > v0 + 3) & (y < v0 + h - 4)
-              & (full.theta_deg <= EDGE_DEG["equisolid"]))
+    inside = (
+        (x > u0 + 3) & (x < u0 + w - 4) & (y > v0 + 3) & (y < v0 + h - 4) & (full.theta_deg <= EDGE_DEG["equisolid"])
+    )
     assert inside.sum() >= 4
     m = match(full.truth_uv[inside], roi_blobs)
     assert np.all(m >= 0)
@@ -429,8 +437,18 @@ def test_roi_render_equals_crop_of_full_render(pattern, results, roi):
         assert np.all(np.abs(roi_err.mean(axis=0)) < 0.05)
 
 
-@pytest.mark.parametrize("roi", [(600, 400, 64, 100), (-1, 0, 10, 10), (0, -5, 10, 10), (0, 0, 0, 10),
-                                 (10, 10, 5, -1), (0, 0, 641, 480), (0, 470, 640, 11)])
+@pytest.mark.parametrize(
+    "roi",
+    [
+        (600, 400, 64, 100),
+        (-1, 0, 10, 10),
+        (0, -5, 10, 10),
+        (0, 0, 0, 10),
+        (10, 10, 5, -1),
+        (0, 0, 641, 480),
+        (0, 470, 640, 11),
+    ],
+)
 def test_roi_outside_the_image_raises(roi):
     fe = FisheyeCamera(camera_for("equisolid"), supersample=1)
     with pytest.raises(ValueError, match="region of interest"):

@@ -173,8 +173,8 @@ class TestCompound:
     def test_cross_covariance_against_monte_carlo(self, rng):
         a = PoseEstimate([0.5, 0.3, -3.0], np.diag([3e-3, 2e-3, 4e-4]))
         b = PoseEstimate([2.0, -0.5, 0.4], np.diag([2e-3, 1e-3, 3e-4]))
-        C12 = 0.6 * np.sqrt(np.outer(np.diag(a.cov), np.diag(b.cov))) * np.array(
-            [[1, 0, 0.3], [0, -1, 0], [0.2, 0, 0.8]]
+        C12 = (
+            0.6 * np.sqrt(np.outer(np.diag(a.cov), np.diag(b.cov))) * np.array([[1, 0, 0.3], [0, -1, 0], [0.2, 0, 0.8]])
         )
         joint = np.block([[a.cov, C12], [C12.T, b.cov]])
         assert min_eig(joint) > 0
@@ -272,9 +272,7 @@ class TestMerge:
 
     def test_merge_information_matches_sequential_merges(self, rng):
         base = random_estimate(rng, theta=np.pi - 0.05)
-        estimates = [
-            PoseEstimate(base.mean + rng.normal(scale=[0.05, 0.05, 0.04]), random_spd(rng)) for _ in range(4)
-        ]
+        estimates = [PoseEstimate(base.mean + rng.normal(scale=[0.05, 0.05, 0.04]), random_spd(rng)) for _ in range(4)]
         fused = merge_information(estimates)
         sequential = estimates[0]
         for e in estimates[1:]:

@@ -45,8 +45,9 @@ def test_the_documented_seed_rule(lab: Scenario) -> None:
     inst = draw_installation(lab, 7, 5)
     rng = np.random.default_rng(np.random.SeedSequence(7, spawn_key=(5, zlib.crc32(b"camera/cam_east"))))
     t = lab.tolerances.camera("cam_east")
-    d = truncated_normal(rng, 9) * np.array([t.position_m, t.position_m, t.height_m, t.yaw, t.tilt, t.tilt,
-                                             t.focal_rel, t.principal_px, t.principal_px])
+    d = truncated_normal(rng, 9) * np.array(
+        [t.position_m, t.position_m, t.height_m, t.yaw, t.tilt, t.tilt, t.focal_rel, t.principal_px, t.principal_px]
+    )
     dev = inst.deviations["cameras"]["cam_east"]
     assert dev["position_m"] == d[0:3].tolist() and dev["yaw_rad"] == d[3] and dev["tilt_rad"] == d[4:6].tolist()
     assert dev["focal_rel"] == d[6] and dev["principal_px"] == d[7:9].tolist()
@@ -59,12 +60,14 @@ def test_index_zero_is_an_installation_like_any_other(lab: Scenario) -> None:
 
 
 def test_adding_items_does_not_change_the_other_items_draws(lab: Scenario, lab_text: str, edit) -> None:
-    camera = ('[[cameras]]\nname = "cam_north"\nposition = [10.0, 4.0, 2.9]\nyaw_deg = 0.0\nresolution = [640, 480]\n'
-              'ccd_size_mm = [4.8, 3.6]\nlens = { model = "equisolid", focal_mm = 1.25, fov_deg = 170.0 }\n\n')
-    landmark = '[[landmarks]]\nid = 5\nposition = [0.0, 3.0]\nheight = 1.0\nnormal_deg = 0.0\nsize = [0.210, 0.297]\n\n'
+    camera = (
+        '[[cameras]]\nname = "cam_north"\nposition = [10.0, 4.0, 2.9]\nyaw_deg = 0.0\nresolution = [640, 480]\n'
+        'ccd_size_mm = [4.8, 3.6]\nlens = { model = "equisolid", focal_mm = 1.25, fov_deg = 170.0 }\n\n'
+    )
+    landmark = "[[landmarks]]\nid = 5\nposition = [0.0, 3.0]\nheight = 1.0\nnormal_deg = 0.0\nsize = [0.210, 0.297]\n\n"
     bigger = loads_scenario(edit(lab_text, "[[landmarks]]\nid = 3", camera + landmark + "[[landmarks]]\nid = 3"))
     assert [c.name for c in bigger.cameras] == ["cam_west", "cam_east", "cam_north"]
-    assert [lm.id for lm in bigger.landmarks] == [5, 3, 17, 42]   # inserted first: draws are keyed, not ordered
+    assert [lm.id for lm in bigger.landmarks] == [5, 3, 17, 42]  # inserted first: draws are keyed, not ordered
     a, b = draw_installation(lab, 21, 2).deviations, draw_installation(bigger, 21, 2).deviations
     assert {k: b["cameras"][k] for k in a["cameras"]} == a["cameras"]
     assert {k: b["landmarks"][k] for k in a["landmarks"]} == a["landmarks"]
@@ -76,12 +79,16 @@ def test_zero_tolerances_give_the_nominal_world(lab: Scenario, design_text: str)
     assert exact.tolerances.exact
     inst = draw_installation(exact, 3, 9)
     assert inst.truth == exact
-    assert all(v == 0.0 for v in np.concatenate([np.ravel(v) for d in inst.deviations.values() for item in d.values()
-                                                 for v in item.values()]))
+    assert all(
+        v == 0.0
+        for v in np.concatenate(
+            [np.ravel(v) for d in inst.deviations.values() for item in d.values() for v in item.values()]
+        )
+    )
     nominal = nominal_installation(lab)
     assert nominal.truth is lab and (nominal.seed, nominal.index) == (None, None)
     zeros = draw_installation(exact, 0, 0).deviations
-    assert nominal.deviations == zeros   # same structure, every value zero
+    assert nominal.deviations == zeros  # same structure, every value zero
     assert json.loads(json.dumps(nominal.to_dict()))["deviations"] == zeros
 
 
@@ -135,7 +142,7 @@ def test_every_component_has_the_truncated_spread(draws: dict[str, list]) -> Non
 def test_draws_are_truncated_at_3_sigma(draws: dict[str, list]) -> None:
     for name, (values, sigma) in draws.items():
         assert np.abs(values).max() <= 3.0 * sigma, name
-        assert np.abs(values).max() > 2.7 * sigma, name   # ~10 of 4000 draws lie beyond 2.8 sigma
+        assert np.abs(values).max() > 2.7 * sigma, name  # ~10 of 4000 draws lie beyond 2.8 sigma
 
 
 def test_truth_carries_the_deviations(lab: Scenario) -> None:
@@ -152,7 +159,7 @@ def test_truth_carries_the_deviations(lab: Scenario) -> None:
         assert true.camera.pitch == pytest.approx(robot.camera.pitch + d["camera_pitch_rad"], abs=1e-15)
         assert true.camera.yaw == pytest.approx(robot.camera.yaw + d["camera_yaw_rad"], abs=1e-15)
         assert np.asarray(true.leds.offsets) == pytest.approx(np.asarray(d["led_offsets_m"]), abs=1e-15)
-        assert robot.leds.offsets == ((0.0, 0.0),) * 4    # the design stays symmetric
+        assert robot.leds.offsets == ((0.0, 0.0),) * 4  # the design stays symmetric
 
 
 def test_drawn_tilt_turns_the_fisheye_optical_axis_by_the_drawn_angle(lab: Scenario) -> None:
@@ -163,10 +170,10 @@ def test_drawn_tilt_turns_the_fisheye_optical_axis_by_the_drawn_angle(lab: Scena
             axis = FisheyeCamera(cam, supersample=1).R_wc[:, 2]
             true_axis = FisheyeCamera(inst.truth.camera(cam.name), supersample=1).R_wc[:, 2]
             turned = _angle(axis, true_axis)
-            if cam.tilt == 0.0:   # cam_west: exactly the drawn angle, leaning the drawn way
+            if cam.tilt == 0.0:  # cam_west: exactly the drawn angle, leaning the drawn way
                 assert turned == pytest.approx(np.hypot(*drawn), rel=1e-9)
                 assert true_axis[:2] / np.linalg.norm(true_axis[:2]) == pytest.approx(drawn / np.hypot(*drawn))
-            else:                 # cam_east, declared 0.3 deg tilt: the tilt vectors add (to first order)
+            else:  # cam_east, declared 0.3 deg tilt: the tilt vectors add (to first order)
                 assert turned == pytest.approx(np.hypot(*drawn), rel=1e-4)
 
 
@@ -198,8 +205,8 @@ def test_drawn_landmark_yaw_pivots_the_sheet_on_its_wall(lab: Scenario) -> None:
             face = face_of(lab.room, lm.position, lm.normal)
             yaw = inst.deviations["landmarks"][str(lm.id)]["yaw_rad"]
             offsets = [face.offset(c) for c in world.landmark_quads[lm.id].corners]
-            gap = LANDMARK_STANDOFF * math.cos(yaw)   # the world's standoff is along the turned normal
-            assert min(offsets) == pytest.approx(gap, abs=1e-12)   # one edge stays on the wall
+            gap = LANDMARK_STANDOFF * math.cos(yaw)  # the world's standoff is along the turned normal
+            assert min(offsets) == pytest.approx(gap, abs=1e-12)  # one edge stays on the wall
             assert max(offsets) == pytest.approx(gap + lm.size[0] * abs(math.sin(yaw)), abs=1e-12)
             assert inst.truth.landmark(lm.id).normal == pytest.approx(lm.normal + yaw, abs=1e-15)
 
@@ -215,9 +222,11 @@ def test_drawn_led_offsets_move_the_led_bodies(lab: Scenario) -> None:
             moved[:, :2] += offsets @ rot_z(pose[2])[:2, :2].T
             body = truth.robots[robot.name]
             assert body.led_positions() == pytest.approx(moved, abs=1e-12)
-            links = [p.getLinkState(body.body, link, computeForwardKinematics=True, physicsClientId=truth.client)[4]
-                     for link in body.led_links]
-            assert np.asarray(links) == pytest.approx(moved, abs=1e-6)   # the PyBullet bodies, float32 inside
+            links = [
+                p.getLinkState(body.body, link, computeForwardKinematics=True, physicsClientId=truth.client)[4]
+                for link in body.led_links
+            ]
+            assert np.asarray(links) == pytest.approx(moved, abs=1e-6)  # the PyBullet bodies, float32 inside
             assert np.abs(offsets).max() > 1e-4
 
 
@@ -227,13 +236,22 @@ def test_cli_draw_prints_the_deviations(capsys, lab: Scenario) -> None:
     assert out.startswith("installation 1 of seed 3 of scenario 'lab'")
     for part in ("camera cam_west: position", "landmark 42: along its wall", "robot labmate_b: camera pitch"):
         assert part in out, part
-    assert cli.main(["scenario", "draw", "--scenario", str(default_scenario_path()), "--seed", "3", "--index", "1",
-                     "--json"]) == 0
+    assert (
+        cli.main(
+            ["scenario", "draw", "--scenario", str(default_scenario_path()), "--seed", "3", "--index", "1", "--json"]
+        )
+        == 0
+    )
     d = json.loads(capsys.readouterr().out)
     assert d == json.loads(json.dumps(draw_installation(lab, 3, 1).to_dict()))
     assert (d["seed"], d["index"], d["truncation_sigma"]) == (3, 1, 3.0)
-    assert set(d["deviations"]["cameras"]["cam_east"]) == {"position_m", "yaw_rad", "tilt_rad", "focal_rel",
-                                                           "principal_px"}
+    assert set(d["deviations"]["cameras"]["cam_east"]) == {
+        "position_m",
+        "yaw_rad",
+        "tilt_rad",
+        "focal_rel",
+        "principal_px",
+    }
 
 
 def test_cli_draw_errors(capsys, tmp_path) -> None:

@@ -33,6 +33,7 @@ def _pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 # ---- layout --------------------------------------------------------------------------------------
 
+
 def test_layout_geometry_defaults() -> None:
     assert (LAY.rows, LAY.cols) == (codec.ROWS, codec.COLS)
     assert LAY.sheet_size == (0.210, 0.297)
@@ -70,6 +71,7 @@ def test_layout_dict_round_trip_and_validation() -> None:
 
 # ---- codec ---------------------------------------------------------------------------------------
 
+
 def test_round_trip_all_ids_both_orientations() -> None:
     seen = set()
     for i in range(N_IDS):
@@ -102,8 +104,11 @@ def test_all_errors_below_min_distance_are_detected() -> None:
     table = np.zeros(1 << codec.N_CELLS, dtype=bool)
     table[up] = True
     table[rot] = True
-    masks = [sum(1 << k for k in ks) for t in range(1, MIN_DISTANCE)
-             for ks in itertools.combinations(range(codec.N_CELLS), t)]
+    masks = [
+        sum(1 << k for k in ks)
+        for t in range(1, MIN_DISTANCE)
+        for ks in itertools.combinations(range(codec.N_CELLS), t)
+    ]
     masks_a = np.array(masks, dtype=np.int64)
     words = np.concatenate([up, rot])
     assert not table[words[:, None] ^ masks_a[None, :]].any()
@@ -158,6 +163,7 @@ FROZEN_CODEBOOK_SHA256 = "de881643a37cbf6ee34a347a0a3cebafc5882fd4981abb43dbdf8a
 
 # ---- raster --------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("lid", [0, 1, 77, 128, 255])
 def test_render_cell_colours_match_code(lid: int) -> None:
     img = render_landmark(lid, 2000.0)
@@ -198,8 +204,9 @@ def test_render_inner_frame_edges_match_layout(ppm: float) -> None:
     u_mid = round((ox + LAY.gap[0] / 2) * ppm)
     a = int((ox - b / 2) * ppm)  # window from inside the frame band into the gap
     left = a + _edge_position(g[v_mid, a:u_mid], True)
-    top = int((oy - b / 2) * ppm) + _edge_position(g[int((oy - b / 2) * ppm):int((oy + LAY.gap[1] / 2) * ppm),
-                                                         u_mid], True)
+    top = int((oy - b / 2) * ppm) + _edge_position(
+        g[int((oy - b / 2) * ppm) : int((oy + LAY.gap[1] / 2) * ppm), u_mid], True
+    )
     r0 = int((ox + iw - LAY.gap[0] / 2) * ppm)
     r1 = int((ox + iw + b / 2) * ppm)
     right = r0 + _edge_position(g[v_mid, r0:r1], False)  # bright-to-dark: window start + green sum
@@ -223,7 +230,7 @@ def test_label_stays_in_quiet_zone() -> None:
     outer = inner_to_pixel(LAY.outer_corners(), with_label.shape)
     u0, v0 = np.floor(outer[0]).astype(int) - 1
     u1, v1 = np.ceil(outer[2]).astype(int) + 1
-    assert not diff[v0:v1 + 1, u0:u1 + 1].any()
+    assert not diff[v0 : v1 + 1, u0 : u1 + 1].any()
     # too small to read: no label at all
     assert np.array_equal(render_landmark(9, 500.0), render_landmark(9, 500.0, label=False))
 
@@ -231,11 +238,11 @@ def test_label_stays_in_quiet_zone() -> None:
 def test_vision_does_not_import_pybullet() -> None:
     code = "import sys, vision.landmark; assert 'pybullet' not in sys.modules"
     root = Path(__file__).resolve().parents[1]
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=root,
-                   env={"PYTHONPATH": str(root), "PATH": ""})
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=root, env={"PYTHONPATH": str(root), "PATH": ""})
 
 
 # ---- PDF -----------------------------------------------------------------------------------------
+
 
 def _pdf_paths_extent(data: bytes) -> list[tuple[float, float, float, float]]:
     """Bounding boxes (pt) of the paths in each page content stream (tiny parser; page streams are the
@@ -269,8 +276,12 @@ def test_pdf_pages_and_true_scale(tmp_path: Path) -> None:
     mm = 72.0 / 25.4
     extents = _pdf_paths_extent(data)
     assert extents
-    x0, y0, x1, y1 = (min(e[0] for e in extents), min(e[1] for e in extents),
-                      max(e[2] for e in extents), max(e[3] for e in extents))
+    x0, y0, x1, y1 = (
+        min(e[0] for e in extents),
+        min(e[1] for e in extents),
+        max(e[2] for e in extents),
+        max(e[3] for e in extents),
+    )
     np.testing.assert_allclose([x0, y0, x1, y1], np.array([10, 10, 200, 287]) * mm, atol=0.01)
 
 
@@ -284,13 +295,23 @@ def test_pdf_rejects_bad_ids(tmp_path: Path) -> None:
 
 # ---- parse_ids -----------------------------------------------------------------------------------
 
+
 def test_parse_ids_cases() -> None:
     assert parse_ids("0-9,12,200-203") == [*range(10), 12, 200, 201, 202, 203]
     assert parse_ids(" 5 , 3-4 ,5") == [5, 3, 4]
     assert parse_ids("255") == [255]
     assert parse_ids("0-255") == list(range(256))
-    for bad, msg in [("", "empty"), ("  ", "empty"), ("1,,2", "bad landmark id item"),
-                     ("9-3", "start 9 > end 3"), ("250-300", "300"), ("256", "256"), ("-3", "-3"),
-                     ("a", "'a'"), ("1-2-3", "1-2-3"), ("1.5", "1.5")]:
+    for bad, msg in [
+        ("", "empty"),
+        ("  ", "empty"),
+        ("1,,2", "bad landmark id item"),
+        ("9-3", "start 9 > end 3"),
+        ("250-300", "300"),
+        ("256", "256"),
+        ("-3", "-3"),
+        ("a", "'a'"),
+        ("1-2-3", "1-2-3"),
+        ("1.5", "1.5"),
+    ]:
         with pytest.raises(ValueError, match=re.escape(msg)):
             parse_ids(bad)

@@ -44,7 +44,7 @@ from vision.landmark.layout import DEFAULT_LAYOUT
 
 pytestmark = pytest.mark.slow
 
-if TYPE_CHECKING:       # imported by name, pytest would try to collect the class
+if TYPE_CHECKING:  # imported by name, pytest would try to collect the class
     from sim.testbed import Testbed
 
 SCENARIO = load_scenario(None)
@@ -52,8 +52,14 @@ ROBOT = SCENARIO.robot()
 CAM = ROBOT.camera
 K = onboard_intrinsics(SCENARIO, ROBOT.name)
 MOUNT = CameraMount.of(CAM)
-BENCH_KEYS = {"pipeline_ms", "aruco_detect_ms", "ours_over_aruco", "corner_err_px_ours", "corner_err_px_aruco",
-              "map_poses_per_s"}
+BENCH_KEYS = {
+    "pipeline_ms",
+    "aruco_detect_ms",
+    "ours_over_aruco",
+    "corner_err_px_ours",
+    "corner_err_px_aruco",
+    "map_poses_per_s",
+}
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +71,7 @@ def test_poses_put_the_camera_on_the_drawn_point_facing_the_landmark() -> None:
     samples = sample_poses(SCENARIO, ROBOT, 40, np.random.default_rng(3))
     d = np.array([s.distance_m for s in samples])
     assert np.all((d >= 1.0) & (d <= 5.0)) and np.all(np.abs([s.angle_deg for s in samples]) <= 60.0)
-    assert np.histogram(d, [1, 2, 3, 4, 5])[0].tolist() == [10, 10, 10, 10]          # stratified by distance
+    assert np.histogram(d, [1, 2, 3, 4, 5])[0].tolist() == [10, 10, 10, 10]  # stratified by distance
     for s in samples[:10]:
         lm = SCENARIO.landmark(s.landmark)
         pose = np.asarray(s.pose)
@@ -82,7 +88,7 @@ def test_poses_put_the_camera_on_the_drawn_point_facing_the_landmark() -> None:
 
 
 def test_line_of_sight_is_cut_by_the_partition() -> None:
-    lm = SCENARIO.landmark(17)                          # on the south wall at x = 9.5, partition at x = 8.5
+    lm = SCENARIO.landmark(17)  # on the south wall at x = 9.5, partition at x = 8.5
     assert line_of_sight(SCENARIO, np.array([9.5, 2.5]), lm)
     assert not line_of_sight(SCENARIO, np.array([6.0, 2.0]), lm)
 
@@ -113,7 +119,7 @@ def test_small_evaluation_reads_the_right_ids(testbed: Testbed) -> None:
         assert rows[-1][4] == 0 and rows[-1][3] == 100.0
     comp = comparison_rows(trials)
     assert all(len(r) == len(COMPARISON_COLUMNS) for r in comp)
-    occupied = {int(t.distance_m) for t in trials}      # 1 m distance bands with a pose, and "all", per method
+    occupied = {int(t.distance_m) for t in trials}  # 1 m distance bands with a pose, and "all", per method
     assert len(comp) == len(METHODS) * (len(occupied) + 1)
     # both estimators ran on the same frame: the same id and corners, two poses
     for t in trials:
@@ -128,7 +134,7 @@ def test_small_evaluation_reads_the_right_ids(testbed: Testbed) -> None:
         else:
             assert b["ours_below_aruco"] is None
     in_band = [t for t in trials if 1.2 <= t.distance_m < 3.0]
-    rms = 100.0 * np.sqrt(np.mean([t.ours.error_xy_m ** 2 for t in in_band]))
+    rms = 100.0 * np.sqrt(np.mean([t.ours.error_xy_m**2 for t in in_band]))
     assert s["goal_band"]["ours"]["poses"] == len(in_band)
     assert s["goal_band"]["ours"]["position_rms_cm"] == pytest.approx(rms, abs=1e-4)
 
@@ -140,17 +146,18 @@ def test_aruco_texture_is_a_marker_of_the_outer_frame_width() -> None:
     assert ids is not None and ids.ravel().tolist() == [17]
     side = aruco_side() * 2000.0
     assert side == pytest.approx(DEFAULT_LAYOUT.outer_frame_size[0] * 2000.0)
-    x0, y0 = (420 - side) / 2 - 0.5, (594 - side) / 2 - 0.5          # pixel centres at integers
+    x0, y0 = (420 - side) / 2 - 0.5, (594 - side) / 2 - 0.5  # pixel centres at integers
     want = np.array([[x0, y0], [x0 + side, y0], [x0 + side, y0 + side], [x0, y0 + side]])
-    assert np.abs(corners[0].reshape(4, 2) - want).max() < 1.0        # ArUco's own refinement error on a flat image
+    assert np.abs(corners[0].reshape(4, 2) - want).max() < 1.0  # ArUco's own refinement error on a flat image
 
 
 @pytest.mark.parametrize("landmark,angle_deg", [(3, 0.0), (3, 20.0), (17, -15.0)])
 def test_aruco_render_corners_agree_with_projected_truth(testbed: Testbed, landmark: int, angle_deg: float) -> None:
     lm = SCENARIO.landmark(landmark)
     a = lm.normal + np.radians(angle_deg)
-    pose = camera_placed_pose(np.asarray(lm.position[:2]) + 2.0 * np.array([np.cos(a), np.sin(a)]), lm, MOUNT,
-                              np.radians(3.0))
+    pose = camera_placed_pose(
+        np.asarray(lm.position[:2]) + 2.0 * np.array([np.cos(a), np.sin(a)]), lm, MOUNT, np.radians(3.0)
+    )
     testbed.place(ROBOT.name, pose)
     with ArucoStandIn(testbed) as stand_in:
         with stand_in.shown(landmark) as marker:
@@ -158,9 +165,10 @@ def test_aruco_render_corners_agree_with_projected_truth(testbed: Testbed, landm
             R_wc, t_wc = onboard_pose(CAM, pose)
             truth = K.project((aruco_corners_world(marker.corners) - t_wc) @ R_wc)
         seen = p.getBasePositionAndOrientation(marker.body, physicsClientId=testbed.world.client)[0]
-        assert seen[2] < -10                                            # parked again after the block
-    image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor,
-                         np.random.default_rng(5))
+        assert seen[2] < -10  # parked again after the block
+    image = apply_sensor(
+        CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, np.random.default_rng(5)
+    )
     grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     # ArUco's default cornerSubPix window (0.3 module, 2.5 px here) pulls the corners ~0.3 px into the square
     # (see experiments.landmark_eval); with a one-module window they agree with the truth to the renderer's
@@ -171,7 +179,7 @@ def test_aruco_render_corners_agree_with_projected_truth(testbed: Testbed, landm
         c = corners[0].reshape(4, 2)
         err = np.linalg.norm(c - truth, axis=1)
         assert err.max() < tol_px, f"corner errors {np.round(err, 3)} px"
-        assert np.abs((c - truth).mean(axis=0)).max() < 0.15          # no common shift: the sheet is in place
+        assert np.abs((c - truth).mean(axis=0)).max() < 0.15  # no common shift: the sheet is in place
         est = aruco_robot_pose(c, K, lm, MOUNT, aruco_side())
         assert np.hypot(*(est[:2] - pose[:2])) < 0.25
         assert abs(np.arctan2(np.sin(est[2] - pose[2]), np.cos(est[2] - pose[2]))) < np.radians(5.0)

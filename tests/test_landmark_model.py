@@ -131,8 +131,12 @@ def test_round_trip_batched():
     mount = CameraMount(*MOUNTS["offset_yaw"])
     rng = np.random.default_rng(7)
     X_Ls, poses = random_setup(rng, mount, 500)
-    P = np.stack([predict_measurement(p, x, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W)
-                  for p, x in zip(poses, X_Ls, strict=True)])
+    P = np.stack(
+        [
+            predict_measurement(p, x, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W)
+            for p, x in zip(poses, X_Ls, strict=True)
+        ]
+    )
     X_R = robot_pose(X_Ls, landmark_vector(P, FOCAL, V_L), mount)
     assert pose_err(X_R, poses) < 1e-9
     # batch shapes are kept
@@ -167,8 +171,9 @@ def test_printed_eq9_equals_derived_distance():
     vertical edge; with the half-width (the paper's wording) it is off by the factor w / v_l."""
     rng = np.random.default_rng(3)
     X_Ls, poses = random_setup(rng, NO_MOUNT, 400)
-    P = np.stack([predict_measurement(p, x, focal=FOCAL, v_l=V_L, half_width=HALF_W)
-                  for p, x in zip(poses, X_Ls, strict=True)])
+    P = np.stack(
+        [predict_measurement(p, x, focal=FOCAL, v_l=V_L, half_width=HALF_W) for p, x in zip(poses, X_Ls, strict=True)]
+    )
     x1, y1, x2, y2 = P.T
     lam = FOCAL
 
@@ -198,8 +203,9 @@ def printed_eq13(X_L, L):
 def test_printed_eq13_is_wrong_and_corrected_one_right():
     rng = np.random.default_rng(11)
     X_Ls, poses = random_setup(rng, NO_MOUNT, 400)
-    P = np.stack([predict_measurement(p, x, focal=FOCAL, v_l=V_L, half_width=HALF_W)
-                  for p, x in zip(poses, X_Ls, strict=True)])
+    P = np.stack(
+        [predict_measurement(p, x, focal=FOCAL, v_l=V_L, half_width=HALF_W) for p, x in zip(poses, X_Ls, strict=True)]
+    )
     L = landmark_vector(P, FOCAL, V_L)
     printed = printed_eq13(X_Ls, L)
     # the heading lacks pi: the camera looks against the landmark normal
@@ -209,8 +215,9 @@ def test_printed_eq13_is_wrong_and_corrected_one_right():
     assert np.median(x_err) > 0.05 and np.mean(x_err > 1e-3) > 0.9
     np.testing.assert_allclose(printed[:, 1], poses[:, 1], atol=1e-9)
     # the alternative reading (phi2 - phi1 in both lines, docs/paper-errata.md) is wrong in y as well
-    design = X_Ls[:, :2] + L[:, :1] * np.column_stack([np.cos(X_Ls[:, 2] + L[:, 2] - L[:, 1]),
-                                                       np.sin(X_Ls[:, 2] + L[:, 2] - L[:, 1])])
+    design = X_Ls[:, :2] + L[:, :1] * np.column_stack(
+        [np.cos(X_Ls[:, 2] + L[:, 2] - L[:, 1]), np.sin(X_Ls[:, 2] + L[:, 2] - L[:, 1])]
+    )
     assert np.median(np.abs(design - poses[:, :2]).max(axis=1)) > 0.05
     # corrected: exact
     assert pose_err(robot_pose(X_Ls, L), poses) < 1e-9
@@ -222,8 +229,9 @@ def test_printed_eq13_position_right_in_special_cases(theta_l):
     is for a camera on the normal (phi1 = phi2) at any theta_l. With a mount offset it never is."""
     rng = np.random.default_rng(5)
     X_Ls, poses = random_setup(rng, NO_MOUNT, 200, theta_l=theta_l)
-    P = np.stack([predict_measurement(p, x, focal=FOCAL, v_l=V_L, half_width=HALF_W)
-                  for p, x in zip(poses, X_Ls, strict=True)])
+    P = np.stack(
+        [predict_measurement(p, x, focal=FOCAL, v_l=V_L, half_width=HALF_W) for p, x in zip(poses, X_Ls, strict=True)]
+    )
     L = landmark_vector(P, FOCAL, V_L)
     np.testing.assert_allclose(printed_eq13(X_Ls, L)[:, :2], poses[:, :2], atol=1e-9)
     # on the normal, any landmark heading: camera at l along the normal, facing the centre
@@ -234,8 +242,7 @@ def test_printed_eq13_position_right_in_special_cases(theta_l):
     # a camera mounted ahead of the robot centre breaks the printed equation even then
     mount = CameraMount(0.38, 0.0, 0.0)
     pose_m = pose - [0.38 * math.cos(pose[2]), 0.38 * math.sin(pose[2]), 0.0]
-    L = landmark_vector(predict_measurement(pose_m, X_L, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W),
-                        FOCAL, V_L)
+    L = landmark_vector(predict_measurement(pose_m, X_L, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W), FOCAL, V_L)
     assert np.hypot(*(printed_eq13(X_L, L)[:2] - pose_m[:2])) == pytest.approx(0.38, abs=1e-9)
     assert pose_err(robot_pose(X_L, L, mount), pose_m) < 1e-9
 
@@ -257,8 +264,12 @@ def numeric_jacobian(f, x, h):
 def sample_measurements(n, mount=NO_MOUNT, seed=0):
     rng = np.random.default_rng(seed)
     X_Ls, poses = random_setup(rng, mount, n)
-    P = np.stack([predict_measurement(p, x, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W)
-                  for p, x in zip(poses, X_Ls, strict=True)])
+    P = np.stack(
+        [
+            predict_measurement(p, x, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W)
+            for p, x in zip(poses, X_Ls, strict=True)
+        ]
+    )
     return X_Ls, poses, P
 
 
@@ -337,8 +348,15 @@ def mc_setup(d, sigma_px, seed):
     ang = X_L[2] + math.radians(35)
     cam_xy = X_L[:2] + d * np.array([math.cos(ang), math.sin(ang)])
     th = ang + math.pi - math.radians(10) - mount.yaw
-    pose = np.array([*(cam_xy - [math.cos(th) * mount.x - math.sin(th) * mount.y,
-                                 math.sin(th) * mount.x + math.cos(th) * mount.y]), th])
+    pose = np.array(
+        [
+            *(
+                cam_xy
+                - [math.cos(th) * mount.x - math.sin(th) * mount.y, math.sin(th) * mount.x + math.cos(th) * mount.y]
+            ),
+            th,
+        ]
+    )
     P = predict_measurement(pose, X_L, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W)
     C_P = primary_covariance(PITCH, sigma_px)
     X_R, C_R = landmark_covariance(P, C_P, FOCAL, V_L, X_L, mount)
@@ -403,8 +421,7 @@ def test_facing_heading_points_optical_axis_at_centre(name):
     ang = X_L[2] + rng.uniform(-1.2, 1.2, 200)
     xy = X_L[:2] + rng.uniform(1.0, 6.0, 200)[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
     poses = facing_poses(xy, X_L, mount)
-    L = landmark_vector(predict_measurement(poses, X_L, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W),
-                        FOCAL, V_L)
+    L = landmark_vector(predict_measurement(poses, X_L, mount, focal=FOCAL, v_l=V_L, half_width=HALF_W), FOCAL, V_L)
     np.testing.assert_allclose(L[:, 1], 0.0, atol=1e-12)
     # no heading can aim an axis passing farther from the robot centre than the landmark
     assert np.isnan(facing_heading([[0.0, 0.0]], [0.0, 0.1, 0.0], CameraMount(0.0, 0.3, 0.0)))[0]

@@ -55,16 +55,25 @@ PITCH = CAM.pixel_pitch
 V_L = DEFAULT_LAYOUT.inner_frame_size[1] / 2.0
 
 # (landmark id, camera distance m, angle off the normal deg): in view and unoccluded (checked below).
-NEAR = [(3, 1.0, 0.0), (3, 1.0, -45.0), (3, 1.5, -60.0), (3, 2.0, 0.0), (3, 2.0, -30.0), (3, 2.0, -60.0),
-        (17, 1.5, 20.0), (17, 2.0, -30.0)]
+NEAR = [
+    (3, 1.0, 0.0),
+    (3, 1.0, -45.0),
+    (3, 1.5, -60.0),
+    (3, 2.0, 0.0),
+    (3, 2.0, -30.0),
+    (3, 2.0, -60.0),
+    (17, 1.5, 20.0),
+    (17, 2.0, -30.0),
+]
 FAR = [(3, 3.0, -45.0), (3, 4.0, -20.0), (3, 5.0, -30.0), (3, 5.0, -40.0)]
 # the whole frame rendered at supersample 4 (no sheet regions): near-frontal poses, where both edge directions
 # are nearly axis-aligned
 FINE = [(3, 1.0, 0.0), (17, 1.6, 2.5), (3, 2.0, -30.0), (3, 1.5, -60.0)]
 FINE_SUPERSAMPLE = 4
-FINE_TOL_PX = 0.3      # measured <= 0.13 px
-NEAR_TOL_PX = 0.4      # measured <= 0.13 px on NEAR
-FAR_TOL_PX = 0.6       # measured <= 0.45 px on FAR
+FINE_TOL_PX = 0.3  # measured <= 0.13 px
+NEAR_TOL_PX = 0.4  # measured <= 0.13 px on NEAR
+FAR_TOL_PX = 0.6  # measured <= 0.45 px on FAR
+
 
 def _wrap(a: float) -> float:
     return float(np.arctan2(np.sin(a), np.cos(a)))
@@ -108,7 +117,7 @@ def frames(lab_testbed) -> dict:
         rng = np.random.default_rng(np.random.SeedSequence([5, i]))
         image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, rng)
         out[("fine", *case)] = (image, inner_frame_corners_px(tb, ROBOT, case[0]), pose)
-    tb.place(ROBOT, np.array([3.0, 3.0, np.pi]))     # facing the west wall: no landmark
+    tb.place(ROBOT, np.array([3.0, 3.0, np.pi]))  # facing the west wall: no landmark
     image, truth = tb.onboard_frame(ROBOT, np.random.default_rng(7))
     assert not any(q.visible for q in truth)
     out["away"] = image
@@ -116,8 +125,9 @@ def frames(lab_testbed) -> dict:
 
 
 def _detect(image: np.ndarray, poses: dict | None = None, config: LandmarkPipelineConfig | None = None):
-    return detect_landmarks(image, K, PITCH, CAM.focal, MOUNT, POSES if poses is None else poses,
-                            config=config or LandmarkPipelineConfig())
+    return detect_landmarks(
+        image, K, PITCH, CAM.focal, MOUNT, POSES if poses is None else poses, config=config or LandmarkPipelineConfig()
+    )
 
 
 # ------------------------------------------------------------------------------------ rendered frames
@@ -149,7 +159,7 @@ def test_fine_render_corners(frames: dict, case: tuple) -> None:
 def test_far_id_and_corners(frames: dict, case: tuple) -> None:
     image, truth, _ = frames[case]
     res = _detect(image)
-    assert all(d.id == case[0] for d in res.detections)       # never a wrong id
+    assert all(d.id == case[0] for d in res.detections)  # never a wrong id
     assert res.ok, res.rejected
     err = np.linalg.norm(res.detections[0].corners_px - truth, axis=1)
     assert err.max() < FAR_TOL_PX, f"{case}: corner errors {np.round(err, 3)} px"
@@ -187,7 +197,7 @@ def test_pose_agrees_with_truth(frames: dict, case: tuple) -> None:
 @pytest.mark.slow
 def test_sheet_upside_down_is_reported_and_relabelled(frames: dict) -> None:
     image, truth, _ = frames[(3, 1.0, -45.0)]
-    rot = np.ascontiguousarray(image[::-1, ::-1])               # the view turned by 180 deg
+    rot = np.ascontiguousarray(image[::-1, ::-1])  # the view turned by 180 deg
     truth_rot = np.column_stack([K.width - 1 - truth[:, 0], K.height - 1 - truth[:, 1]])
     res = _detect(rot)
     assert [d.id for d in res.detections] == [3]
@@ -206,13 +216,16 @@ def _turned(image: np.ndarray, truth: np.ndarray, quarter_turns: int) -> np.ndar
     H = cv2.getPerspectiveTransform(inner.astype(np.float32), truth.astype(np.float32))
     c = inner.mean(axis=0)
     cos, sin = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][quarter_turns % 4]
-    R = np.array([[cos, -sin, c[0] - cos * c[0] + sin * c[1]], [sin, cos, c[1] - sin * c[0] - cos * c[1]],
-                  [0.0, 0.0, 1.0]])
-    turned = cv2.warpPerspective(image, H @ R @ np.linalg.inv(H), (image.shape[1], image.shape[0]),
-                                 flags=cv2.INTER_LINEAR)
+    R = np.array(
+        [[cos, -sin, c[0] - cos * c[0] + sin * c[1]], [sin, cos, c[1] - sin * c[0] - cos * c[1]], [0.0, 0.0, 1.0]]
+    )
+    turned = cv2.warpPerspective(
+        image, H @ R @ np.linalg.inv(H), (image.shape[1], image.shape[0]), flags=cv2.INTER_LINEAR
+    )
     pad = DEFAULT_LAYOUT.frame_band + DEFAULT_LAYOUT.margin + (0.05 if quarter_turns % 2 else 0.0)
-    box = np.array([[-pad, -pad], [inner[1, 0] + pad, -pad], [inner[1, 0] + pad, inner[2, 1] + pad],
-                    [-pad, inner[2, 1] + pad]])
+    box = np.array(
+        [[-pad, -pad], [inner[1, 0] + pad, -pad], [inner[1, 0] + pad, inner[2, 1] + pad], [-pad, inner[2, 1] + pad]]
+    )
     box = box @ R[:2, :2].T + R[:2, 2]
     outline = cv2.perspectiveTransform(box[None].astype(np.float32), H.astype(np.float32))[0]
     mask = np.zeros(image.shape[:2], np.uint8)
@@ -221,8 +234,9 @@ def _turned(image: np.ndarray, truth: np.ndarray, quarter_turns: int) -> np.ndar
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", [(3, 1.0, -45.0), (3, 2.0, 0.0), (3, 2.0, -30.0)],
-                         ids=["1m-45deg", "2m-0deg", "2m-30deg"])
+@pytest.mark.parametrize(
+    "case", [(3, 1.0, -45.0), (3, 2.0, 0.0), (3, 2.0, -30.0)], ids=["1m-45deg", "2m-0deg", "2m-30deg"]
+)
 def test_a_sheet_hung_upside_down_gives_the_same_pose(frames: dict, case: tuple) -> None:
     """The frame is point-symmetric about the sheet's centre: turned by 180 deg, the sheet reads ``rotated`` with
     its id and its corners relabelled, and the pose -- from the outline in image order -- is within its
@@ -240,14 +254,15 @@ def test_a_sheet_hung_upside_down_gives_the_same_pose(frames: dict, case: tuple)
     e = det.pose - pose
     e[2] = _wrap(e[2])
     assert float(e @ np.linalg.solve(det.cov, e)) < 16.27, f"error {np.round(e, 4)}"
-    d = det.pose - upright.pose                   # the turned image is resampled: the edges' phases change
+    d = det.pose - upright.pose  # the turned image is resampled: the edges' phases change
     d[2] = _wrap(d[2])
     assert float(d @ np.linalg.solve(det.cov, d)) < 16.27 and np.hypot(*d[:2]) < 0.03, f"difference {np.round(d, 4)}"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", [(3, 1.0, 0.0), (3, 2.0, -30.0), (3, 3.0, -45.0)],
-                         ids=["1m-0deg", "2m-30deg", "3m-45deg"])
+@pytest.mark.parametrize(
+    "case", [(3, 1.0, 0.0), (3, 2.0, -30.0), (3, 3.0, -45.0)], ids=["1m-0deg", "2m-30deg", "3m-45deg"]
+)
 @pytest.mark.parametrize("quarter_turns", [1, 3])
 def test_a_sheet_hung_sideways_gives_no_pose(frames: dict, case: tuple, quarter_turns: int) -> None:
     """A sheet turned by 90 deg is not the sheet the map describes: its outline cannot be fitted by any robot
@@ -268,15 +283,15 @@ def _paint_cells(image: np.ndarray, truth: np.ndarray, cells: list[int]) -> np.n
     lay = DEFAULT_LAYOUT
     gx = lay.gap[0]
     green_at = cv2.perspectiveTransform(np.array([[[gx / 2, lay.inner_frame_size[1] / 2]]]), H).reshape(2)
-    black_at = cv2.perspectiveTransform(np.array([[[-lay.frame_band / 2, lay.inner_frame_size[1] / 2]]]),
-                                        H).reshape(2)
+    black_at = cv2.perspectiveTransform(np.array([[[-lay.frame_band / 2, lay.inner_frame_size[1] / 2]]]), H).reshape(2)
     green = image[round(green_at[1]), round(green_at[0])].tolist()
     black = image[round(black_at[1]), round(black_at[0])].tolist()
     for k in cells:
         x0, y0, x1, y1 = lay.cell_boxes()[k]
         grow = 0.1 * lay.cell_size
-        box = np.array([[[x0 - grow, y0 - grow], [x1 + grow, y0 - grow], [x1 + grow, y1 + grow],
-                         [x0 - grow, y1 + grow]]])
+        box = np.array(
+            [[[x0 - grow, y0 - grow], [x1 + grow, y0 - grow], [x1 + grow, y1 + grow], [x0 - grow, y1 + grow]]]
+        )
         poly = cv2.perspectiveTransform(box, H).reshape(-1, 2)
         cv2.fillConvexPoly(out, np.round(poly * 16).astype(np.int32), green if bits[k] else black, cv2.LINE_AA, 4)
     return out
@@ -312,7 +327,7 @@ def test_no_landmark_in_view(frames: dict) -> None:
 @pytest.mark.slow
 def test_landmark_cut_by_the_image_border_is_truncated(frames: dict) -> None:
     image, truth, _ = frames[(3, 1.0, 0.0)]
-    shift = int(truth[:, 0].min()) + 20                  # the left part of the sheet leaves the image
+    shift = int(truth[:, 0].min()) + 20  # the left part of the sheet leaves the image
     cut = np.zeros_like(image)
     cut[:, :-shift] = image[:, shift:]
     res = _detect(cut)
@@ -345,8 +360,13 @@ def _synthetic(corners: np.ndarray, landmark_id: int = 3, ss: int = 4) -> np.nda
     tex = render_landmark(landmark_id, 6000.0)
     src = inner_to_pixel(DEFAULT_LAYOUT.inner_corners(), tex.shape).astype(np.float32)
     dst = ((corners + 0.5) * ss - 0.5).astype(np.float32)
-    big = cv2.warpPerspective(tex, cv2.getPerspectiveTransform(src, dst), (640 * ss, 480 * ss),
-                              flags=cv2.INTER_AREA, borderValue=(110, 115, 120))
+    big = cv2.warpPerspective(
+        tex,
+        cv2.getPerspectiveTransform(src, dst),
+        (640 * ss, 480 * ss),
+        flags=cv2.INTER_AREA,
+        borderValue=(110, 115, 120),
+    )
     img = cv2.resize(big, (640, 480), interpolation=cv2.INTER_AREA).astype(np.float32) * 0.6
     img = cv2.GaussianBlur(img, (0, 0), 0.5) + np.random.default_rng(0).normal(0.0, 1.5, img.shape)
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
@@ -367,7 +387,7 @@ def test_synthetic_corners(channel: str, tol_px: float) -> None:
     x = DEFAULT_LAYOUT.inner_corners()[:, 0] - iw / 2
     y = DEFAULT_LAYOUT.inner_corners()[:, 1] - ih / 2
     for scale, yaw_deg in SYNTH_CASES:
-        z = 1.0 + 0.3 * np.sin(np.radians(yaw_deg)) * x / iw      # the far side is smaller
+        z = 1.0 + 0.3 * np.sin(np.radians(yaw_deg)) * x / iw  # the far side is smaller
         corners = np.column_stack([317.3 + scale * np.cos(np.radians(yaw_deg)) * x / z, 243.6 + scale * y / z])
         res = _detect(_synthetic(corners), config=config)
         assert [d.id for d in res.detections] == [3], (scale, yaw_deg)
@@ -404,7 +424,7 @@ def test_edge_positions_do_not_depend_on_the_sampling_phase(quantise: bool) -> N
             q = np.array([[cx - hw, cy - hh], [cx + hw, cy - hh], [cx + hw, cy + hh], [cx - hw, cy + hh]]) + 0.3
             e = scan(img, (0, 0, W, H), quad=q, search_px=1.5)
             lines, _, _ = fit_lines(e.points, e.side)
-            at = np.abs(lines[:, 2] - lines[:, :2] @ np.array([cx, cy]))   # each line's distance from the centre
+            at = np.abs(lines[:, 2] - lines[:, :2] @ np.array([cx, cy]))  # each line's distance from the centre
             err = at - np.array([hh, hw, hh, hw])
             assert np.all(np.abs(err) < tol), f"phase {phi:.1f}: sides off by {np.round(err, 4)} px"
 
@@ -426,7 +446,7 @@ def test_green_regions_finds_each_sheet() -> None:
     for u0 in (60, 380):
         c = np.array([[u0, 100], [u0 + 120, 100], [u0 + 120, 290], [u0, 290]], float)
         one = _synthetic(c)
-        img[:, u0 - 40:u0 + 160] = one[:, u0 - 40:u0 + 160]
+        img[:, u0 - 40 : u0 + 160] = one[:, u0 - 40 : u0 + 160]
     regions = green_regions(img)
     assert len(regions) == 2 and not any(r.truncated for r in regions)
     res = _detect(img)
@@ -438,7 +458,7 @@ def test_other_green_next_to_a_landmark() -> None:
     c = np.array([[300.0, 200.0], [341.0, 200.0], [341.0, 264.0], [300.0, 264.0]])
     img = _synthetic(c)
     green = [int(v) for v in img[232, 305]]
-    img[150:330, 353:600] = green                      # 12 px right of the inner frame, inside the ROI
+    img[150:330, 353:600] = green  # 12 px right of the inner frame, inside the ROI
     res = _detect(img)
     assert [d.id for d in res.detections] == [3]
     assert np.linalg.norm(res.detections[0].corners_px - c, axis=1).max() < 0.3
@@ -461,7 +481,7 @@ def test_cli_detect_landmark(frames: dict, tmp_path: Path, capsys: pytest.Captur
 
 
 def test_cli_detect_landmark_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    empty = tmp_path / "empty.png"                     # a valid frame without a landmark: a result, exit 1
+    empty = tmp_path / "empty.png"  # a valid frame without a landmark: a result, exit 1
     cv2.imwrite(str(empty), np.full((480, 640, 3), 128, np.uint8))
     assert cli.main(["detect", "landmark", str(empty)]) == 1
     out = json.loads(capsys.readouterr().out)
@@ -487,7 +507,7 @@ def test_cli_landmarks_print_and_image(tmp_path: Path, capsys: pytest.CaptureFix
     assert len(boxes) == 3
     for box in boxes:
         x0, y0, x1, y1 = map(float, box)
-        assert abs(x1 - x0 - 595.28) < 0.5 and abs(y1 - y0 - 841.89) < 0.5     # A4 in points
+        assert abs(x1 - x0 - 595.28) < 0.5 and abs(y1 - y0 - 841.89) < 0.5  # A4 in points
     assert not [p for p in pdf.parent.iterdir() if p.name.endswith(".tmp")]
     capsys.readouterr()
     assert cli.main(["landmarks", "print", "--ids", "0-300", "--out", str(tmp_path / "bad.pdf")]) == 2
@@ -519,7 +539,7 @@ def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator)
     x1, y1 = truth.max(axis=0)
     w, h = x1 - x0, y1 - y0
     u, v = int(x0 + rng.uniform(0.0, 0.6) * w), int(y0 + rng.uniform(0.0, 0.6) * h)
-    covered[v:v + int(0.4 * h) + 1, u:u + int(0.4 * w) + 1] = rng.integers(40, 200, 3)
+    covered[v : v + int(0.4 * h) + 1, u : u + int(0.4 * w) + 1] = rng.integers(40, 200, 3)
     out["covered"] = covered
     shift = max(int(x0) + int(0.3 * w), 1)
     cut = np.zeros_like(image)
@@ -532,7 +552,7 @@ def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator)
     out["jpeg_q75"] = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 75])[1], cv2.IMREAD_COLOR)
     out["blur_0.7px"] = cv2.GaussianBlur(image, (0, 0), 0.7)
     out["bright_1.6"] = np.clip(image * 1.6, 0, 255).astype(np.uint8)
-    out["bright_2.5"] = np.clip(image * 2.5, 0, 255).astype(np.uint8)       # the white paper clipped
+    out["bright_2.5"] = np.clip(image * 2.5, 0, 255).astype(np.uint8)  # the white paper clipped
     return out
 
 

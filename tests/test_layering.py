@@ -107,7 +107,7 @@ def _cycles(graph: dict[str, set[str]], nodes: list[str]) -> list[list[str]]:
 
 def test_no_import_cycle() -> None:
     graph = _graph()
-    assert sum(len(v) for v in graph.values()) > 300          # the graph is read, not empty
+    assert sum(len(v) for v in graph.values()) > 300  # the graph is read, not empty
     cycles = _cycles(graph, list(_modules()))
     assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
 
@@ -118,7 +118,11 @@ def test_the_cycle_check_finds_cycles() -> None:
 
 
 def test_no_private_name_imported_across_modules() -> None:
-    wrong = [f"{path.relative_to(ROOT)}:{line} takes {target}.{name}"
-             for path in _modules().values() for target, names, line in _imports(path)
-             for name in names if name.startswith("_")]
+    wrong = [
+        f"{path.relative_to(ROOT)}:{line} takes {target}.{name}"
+        for path in _modules().values()
+        for target, names, line in _imports(path)
+        for name in names
+        if name.startswith("_")
+    ]
     assert not wrong, "\n".join(wrong)

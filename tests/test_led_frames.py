@@ -21,13 +21,13 @@ pytestmark = pytest.mark.slow
 
 ROBOT = "labmate"
 CAMERA = "cam_west"
-POSES = {                                # LEDs at (deg off the optical axis)
-    "near_axis": (2.75, 3.1, 0.4),       # 6-13
-    "deg45": (0.8, 1.2, 0.7),            # 40-49
-    "deg65": (8.0, 3.2, -0.7),           # 63-66
+POSES = {  # LEDs at (deg off the optical axis)
+    "near_axis": (2.75, 3.1, 0.4),  # 6-13
+    "deg45": (0.8, 1.2, 0.7),  # 40-49
+    "deg65": (8.0, 3.2, -0.7),  # 63-66
 }
-CLEAN_THRESHOLD = 1e-3       # on the clean difference (reflectance + emission units, LEDs add ~4)
-CLEAN_TOL_PX = 0.3           # measured max 0.11 px (65 deg)
+CLEAN_THRESHOLD = 1e-3  # on the clean difference (reflectance + emission units, LEDs add ~4)
+CLEAN_TOL_PX = 0.3  # measured max 0.11 px (65 deg)
 # Sensed threshold (grey levels). Away from the LEDs the on - off difference is noise plus the pair's
 # illumination change: per-frame noise sigma <= sqrt(0.08 * 217 + 1.5^2) = 4.4 grey levels on white,
 # so 6.3 for the difference, and 5 % of the illumination changes a 217-level white by ~11; the largest
@@ -36,7 +36,7 @@ CLEAN_TOL_PX = 0.3           # measured max 0.11 px (65 deg)
 # difference is >= 169 even at 65 deg. 64 sits well clear of both (> 2x the worst background, < 1/2.6 of
 # the weakest LED peak).
 SENSED_THRESHOLD = 64
-SENSED_TOL_PX = 0.5          # measured max 0.23 px over four seeds (0.21 px with SEED)
+SENSED_TOL_PX = 0.5  # measured max 0.23 px over four seeds (0.21 px with SEED)
 SEED = 20240611
 
 
@@ -124,7 +124,7 @@ def test_sensed_pair_difference_shows_the_visible_leds(bed, name):
     assert min(b[2] for b in blobs) > 2 * SENSED_THRESHOLD
     lit = np.zeros(diff.shape, dtype=bool)
     for t in truth:
-        lit[max(round(t.v) - 4, 0):round(t.v) + 5, max(round(t.u) - 4, 0):round(t.u) + 5] = True
+        lit[max(round(t.v) - 4, 0) : round(t.v) + 5, max(round(t.u) - 4, 0) : round(t.u) + 5] = True
     assert np.abs(diff[~lit]).max() < 0.75 * SENSED_THRESHOLD
 
 
@@ -167,7 +167,7 @@ def pillar_occlusion_pose(tb: testbed.Testbed, margin: float = 0.1) -> tuple[np.
                 R = rot_z(heading)[:2, :2]
                 footprint = body @ R.T + (x, y)
                 if np.any(np.all((footprint > lo - 0.05) & (footprint < hi + 0.05), axis=1)):
-                    continue                        # the robot would stand in the pillar
+                    continue  # the robot would stand in the pillar
                 xy = leds @ R.T + (x, y)
                 hidden = [_segment_meets_box(cam, q, lo + margin, hi - margin) for q in xy]
                 clear = [not _segment_meets_box(cam, q, lo - margin, hi + margin) for q in xy]
@@ -192,7 +192,7 @@ def test_led_hidden_by_the_pillar_is_not_visible_and_leaves_no_blob(bed):
     assert mesh.endswith(f"obstacle_{pillar_index}.obj"), mesh
     blobs = components(diff, CLEAN_THRESHOLD)
     assert_blobs_are_the_visible_leds(blobs, truth, CLEAN_TOL_PX)
-    near = diff[round(h.v) - 3:round(h.v) + 4, round(h.u) - 3:round(h.u) + 4]
+    near = diff[round(h.v) - 3 : round(h.v) + 4, round(h.u) - 3 : round(h.u) + 4]
     assert np.abs(near).max() < 1e-6
     # the sensed pair agrees
     fe = bed.fisheye(CAMERA)
@@ -200,4 +200,4 @@ def test_led_hidden_by_the_pillar_is_not_visible_and_leaves_no_blob(bed):
     sensed = pair.on.astype(np.int16) - pair.off.astype(np.int16)
     sensed_blobs = components(sensed, SENSED_THRESHOLD)
     assert_blobs_are_the_visible_leds(sensed_blobs, [t for t in pair.leds if t.robot == ROBOT], SENSED_TOL_PX)
-    assert sensed[round(h.v) - 3:round(h.v) + 4, round(h.u) - 3:round(h.u) + 4].max() < SENSED_THRESHOLD
+    assert sensed[round(h.v) - 3 : round(h.v) + 4, round(h.u) - 3 : round(h.u) + 4].max() < SENSED_THRESHOLD

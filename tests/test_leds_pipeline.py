@@ -28,12 +28,12 @@ from vision.overhead import leds as L  # noqa: N812
 pytestmark = pytest.mark.slow
 
 ROBOT = "labmate"
-OTHER = "labmate_b"            # starts at (4.0, 4.5), in view of cam_west
+OTHER = "labmate_b"  # starts at (4.0, 4.5), in view of cam_west
 CAMERA = "cam_west"
 SEED = 20240611
-NEAR_AXIS = [(2.75, 3.1, 0.4), (2.3, 2.6, -1.2), (3.1, 3.4, 2.6), (2.6, 3.0, 1.0)]   # LEDs within ~15 deg
-POSE = (3.3, 2.2, -2.0)                                                                # ~20 deg off axis
-FAR_POSE = (8.848858, 5.406886, -0.346652)              # 69 deg off axis, an LED at 70 deg (r_max 72.2 deg)
+NEAR_AXIS = [(2.75, 3.1, 0.4), (2.3, 2.6, -1.2), (3.1, 3.4, 2.6), (2.6, 3.0, 1.0)]  # LEDs within ~15 deg
+POSE = (3.3, 2.2, -2.0)  # ~20 deg off axis
+FAR_POSE = (8.848858, 5.406886, -0.346652)  # 69 deg off axis, an LED at 70 deg (r_max 72.2 deg)
 JSON_KEYS = {"ok", "pose", "cov", "area95_cm2", "leds_matched", "reason", "diagnostics"}
 
 
@@ -80,8 +80,12 @@ def render_pair(tb: testbed.Testbed, pose, seed: int, on_leds=True, blink=(ROBOT
     off = tb.overhead_clean(fe)
     for name in names:
         tb.leds(name, False)
-    return sense_pair(CleanFrame(on.reflectance, on.emission), CleanFrame(off.reflectance, off.emission),
-                      tb.scenario.overhead_sensor, np.random.default_rng(seed))
+    return sense_pair(
+        CleanFrame(on.reflectance, on.emission),
+        CleanFrame(off.reflectance, off.emission),
+        tb.scenario.overhead_sensor,
+        np.random.default_rng(seed),
+    )
 
 
 def robot_leds(layout, pose) -> np.ndarray:
@@ -131,13 +135,14 @@ def test_frame_covariance_carries_the_leds_shared_radial_error(pose_pair, calib,
     from uncertainty.overhead_errors import predict_fix
 
     on, off = pose_pair
-    assert calib.frame_noise.radial_correlation > 0.05           # measured on the calibration frames
+    assert calib.frame_noise.radial_correlation > 0.05  # measured on the calibration frames
     res = L.locate_robot(on, off, calib, layout, prior=prior)
     alone = dataclasses.replace(calib, frame_noise=dataclasses.replace(calib.frame_noise, radial_correlation=0.0))
     res0 = L.locate_robot(on, off, alone, layout, prior=prior)
     assert np.allclose(res.pose, res0.pose, atol=1e-12)
-    shared = predict_fix(L._point_ops(calib).fast, calib.frame_noise, calib.errors, res.pose[None], layout,
-                         visible=np.ones((1, 4), bool)).frame_shared[0]
+    shared = predict_fix(
+        L._point_ops(calib).fast, calib.frame_noise, calib.errors, res.pose[None], layout, visible=np.ones((1, 4), bool)
+    ).frame_shared[0]
     assert np.abs(shared).max() > 0.05 * np.abs(res0.cov_frame).max()
     assert np.allclose(res.cov_frame - res0.cov_frame, shared, rtol=1e-6, atol=1e-16)
     assert np.allclose(res.cov, res.cov_frame + res.cov_sys)
@@ -148,7 +153,7 @@ def test_steps_are_exposed_and_consistent(pose_pair, calib, layout, prior):
     f_on, f_off = L.homomorphic_filter(on, 5.0), L.homomorphic_filter(off, 5.0)
     assert f_on.dtype == np.float32 and f_on.shape == on.shape
     diff = L.difference_image(f_on, f_off)
-    assert L.auto_threshold(diff) < 60.0                          # the fixed default sits above the background
+    assert L.auto_threshold(diff) < 60.0  # the fixed default sits above the background
     clusters = L.label_clusters(L.threshold(diff, 60.0), diff)
     assert len(clusters) == 4
     expected = L.expected_led_area(calib, clusters.centroid_full, layout.diameter, layout.height)
@@ -161,7 +166,7 @@ def test_steps_are_exposed_and_consistent(pose_pair, calib, layout, prior):
     # the options: automatic threshold, unweighted centroids (eq. 2 exactly)
     for cfg in (L.LedPipelineConfig(threshold="auto"), L.LedPipelineConfig(centroid="binary")):
         res = L.locate_robot(on, off, calib, layout, prior=prior, config=cfg)
-        assert errors(res, POSE)[0] < 0.0035 and res.leds_matched == (0, 1, 2, 3)   # measured 0.62 / 1.13 mm
+        assert errors(res, POSE)[0] < 0.0035 and res.leds_matched == (0, 1, 2, 3)  # measured 0.62 / 1.13 mm
 
 
 # ------------------------------------------------------------------------------------------ occlusion
@@ -171,7 +176,7 @@ def test_three_leds_give_a_pose_and_two_give_a_clear_reason(bed, calib, layout, 
     e_xy, e_th = errors(res, POSE)
     assert res.leds_matched == (0, 1, 2) and len(res.diagnostics["triangles_used"]) == 1
     assert res.diagnostics["diagonals"] == [[2, 0]]
-    assert e_xy < 0.0025 and e_th < 0.1                           # measured 0.77 mm, 0.034 deg
+    assert e_xy < 0.0025 and e_th < 0.1  # measured 0.77 mm, 0.034 deg
     # a reflection where LED 1 mirrored across the diagonal 0-2 would be: a second right-angled triangle on the
     # same hypotenuse that fits as well -- two candidate rectangles for one robot, reported as ambiguous
     world = robot_leds(layout, POSE)
@@ -180,7 +185,7 @@ def test_three_leds_give_a_pose_and_two_give_a_clear_reason(bed, calib, layout, 
     mirror = a + 2 * np.dot(c - a, d) * d - (c - a)
     u, v = calib.project_world(np.array([*mirror, layout.height])).round().astype(int)
     spotted = on.copy()
-    spotted[v - 1:v + 2, u - 1:u + 2] = 255
+    spotted[v - 1 : v + 2, u - 1 : u + 2] = 255
     res = L.locate_robot(spotted, off, calib, layout, prior=prior)
     assert res.reason == "ambiguous" and res.diagnostics["clusters_kept"] == 4
     on, off = render_pair(bed, POSE, SEED + 11, on_leds=[True, False, True, False])
@@ -218,15 +223,15 @@ def test_two_robots_in_view(bed, calib, layout, lab, prior):
     # the other robot's LEDs on in both frames: the difference image shows only the blinking robot
     on, off = render_pair(bed, POSE, SEED + 20, steady=(OTHER,))
     res = L.locate_robot(on, off, calib, layout, prior=prior)
-    assert res.ok and res.diagnostics["rectangles"] == 1 and errors(res, POSE)[0] < 0.0015    # measured 0.46 mm
+    assert res.ok and res.diagnostics["rectangles"] == 1 and errors(res, POSE)[0] < 0.0015  # measured 0.46 mm
     # both blink: two rectangles; the prior picks the robot; without a prior it is ambiguous
     on, off = render_pair(bed, POSE, SEED + 21, blink=(ROBOT, OTHER))
     mine = L.locate_robot(on, off, calib, layout, prior=prior)
-    assert mine.diagnostics["rectangles"] == 2 and errors(mine, POSE)[0] < 0.0015          # measured 0.45 mm
+    assert mine.diagnostics["rectangles"] == 2 and errors(mine, POSE)[0] < 0.0015  # measured 0.45 mm
     centres = np.array(mine.diagnostics["rectangle_centres"])
-    assert np.sort(np.hypot(*(centres - other[:2]).T))[0] < 0.0035                          # measured 1.05 mm
+    assert np.sort(np.hypot(*(centres - other[:2]).T))[0] < 0.0035  # measured 1.05 mm
     theirs = L.locate_robot(on, off, calib, lab.robot(OTHER).leds, prior=prior_of(other, SEED + 22))
-    assert errors(theirs, other)[0] < 0.0035                                                # measured 1.11 mm
+    assert errors(theirs, other)[0] < 0.0035  # measured 1.11 mm
     assert L.locate_robot(on, off, calib, layout).reason == "ambiguous"
 
 
@@ -258,9 +263,10 @@ def test_roi_result_equals_full_frame(pose_pair, calib, layout, prior):
     roi = L.roi_for_prior(calib, prior, layout, cfg.roi_margin_m, pad_px=cfg.filter_radius_px + 1)
     u0, v0, w, h = roi
     assert w <= 128 and h <= 128
-    cropped = L.locate_robot(on[v0:v0 + h, u0:u0 + w], off[v0:v0 + h, u0:u0 + w], calib, layout, prior=prior,
-                             roi=roi)
-    whole = L.locate_robot(on, off, calib, layout, prior=prior, roi=roi)          # whole frames, cropped inside
+    cropped = L.locate_robot(
+        on[v0 : v0 + h, u0 : u0 + w], off[v0 : v0 + h, u0 : u0 + w], calib, layout, prior=prior, roi=roi
+    )
+    whole = L.locate_robot(on, off, calib, layout, prior=prior, roi=roi)  # whole frames, cropped inside
     for res in (cropped, whole):
         assert res.ok and res.diagnostics["roi"] == list(roi)
         assert np.abs(res.pose - full.pose).max() < 1e-6 and np.allclose(res.cov, full.cov, rtol=1e-9)
@@ -271,7 +277,7 @@ def test_roi_result_equals_full_frame(pose_pair, calib, layout, prior):
 def test_ordinary_failures_have_reasons(pose_pair, calib, layout, prior):
     on, off = pose_pair
     assert L.locate_robot(on, on, calib, layout, prior=prior).reason == "no_clusters"
-    far = L.locate_robot(on, off, calib, layout, prior=(40.0, 3.0, 0.0))        # 86 deg: beyond r_max
+    far = L.locate_robot(on, off, calib, layout, prior=(40.0, 3.0, 0.0))  # 86 deg: beyond r_max
     assert far.reason == "outside_fov" and not far.ok
     elsewhere = L.locate_robot(on, off, calib, layout, prior=(POSE[0] + 1.5, POSE[1], POSE[2]))
     assert elsewhere.reason == "no_pattern"
@@ -298,7 +304,9 @@ def test_noise_is_no_robot(calib, layout, force):
             on, off = (np.clip(g.normal(128.0, 40.0, (480, 640)), 0, 255).astype(np.uint8) for _ in range(2))
         res = L.locate_robot(on, off, calib, layout, config=cfg)
         assert not res.ok and res.pose is None and res.reason in ("no_pattern", "no_clusters", "too_few_leds"), (
-            seed, res.reason)
+            seed,
+            res.reason,
+        )
 
 
 def test_bad_inputs_raise_value_errors(pose_pair, calib, layout, prior):
@@ -313,12 +321,14 @@ def test_bad_inputs_raise_value_errors(pose_pair, calib, layout, prior):
         L.locate_robot(on[:240, :320], off[:240, :320], calib, layout)
     with pytest.raises(ValueError, match="roi"):
         L.locate_robot(on, off, calib, layout, roi=(600, 0, 100, 100))
-    bgr = L.locate_robot(cv2.cvtColor(on, cv2.COLOR_GRAY2BGR), cv2.cvtColor(off, cv2.COLOR_GRAY2BGR), calib, layout,
-                         prior=prior)
+    bgr = L.locate_robot(
+        cv2.cvtColor(on, cv2.COLOR_GRAY2BGR), cv2.cvtColor(off, cv2.COLOR_GRAY2BGR), calib, layout, prior=prior
+    )
     assert bgr.ok
     # a PNG with an alpha channel, as the landmark pipeline takes it: the same pose
-    bgra = L.locate_robot(cv2.cvtColor(on, cv2.COLOR_GRAY2BGRA), cv2.cvtColor(off, cv2.COLOR_GRAY2BGRA), calib,
-                          layout, prior=prior)
+    bgra = L.locate_robot(
+        cv2.cvtColor(on, cv2.COLOR_GRAY2BGRA), cv2.cvtColor(off, cv2.COLOR_GRAY2BGRA), calib, layout, prior=prior
+    )
     assert bgra.ok and np.allclose(bgra.pose, bgr.pose)
 
 
@@ -329,10 +339,10 @@ def test_cli_detect_leds(pose_pair, calib, layout, prior, tmp_path: Path, capsys
     cv2.imwrite(str(tmp_path / "off.png"), off)
     args = ["detect", "leds", str(tmp_path / "on.png"), str(tmp_path / "off.png"), "--camera", CAMERA]
     prior_args = ["--prior", *(str(v) for v in prior)]
-    assert cli.main([*args, *prior_args]) == 0                                  # the shipped calibration
+    assert cli.main([*args, *prior_args]) == 0  # the shipped calibration
     record = json.loads(capsys.readouterr().out)
     assert record.keys() >= JSON_KEYS and record["ok"] is True and record["reason"] is None
-    assert np.hypot(record["pose"][0] - POSE[0], record["pose"][1] - POSE[1]) < 0.002        # measured 0.62 mm
+    assert np.hypot(record["pose"][0] - POSE[0], record["pose"][1] - POSE[1]) < 0.002  # measured 0.62 mm
     assert np.array(record["cov"]).shape == (3, 3) and record["leds_matched"] == [0, 1, 2, 3]
     assert record["calibration"] == "shipped default"
     # the same calibration from a file gives the same pose and covariance
@@ -344,13 +354,26 @@ def test_cli_detect_leds(pose_pair, calib, layout, prior, tmp_path: Path, capsys
     # a region-of-interest crop with its offset gives the whole frame's pose
     roi = L.roi_for_prior(calib, prior, layout, 0.25, pad_px=10)
     u0, v0, w, h = roi
-    cv2.imwrite(str(tmp_path / "on_roi.png"), on[v0:v0 + h, u0:u0 + w])
-    cv2.imwrite(str(tmp_path / "off_roi.png"), off[v0:v0 + h, u0:u0 + w])
-    assert cli.main(["detect", "leds", str(tmp_path / "on_roi.png"), str(tmp_path / "off_roi.png"), *args[4:],
-                     "--roi", *(str(v) for v in roi), *prior_args]) == 0
+    cv2.imwrite(str(tmp_path / "on_roi.png"), on[v0 : v0 + h, u0 : u0 + w])
+    cv2.imwrite(str(tmp_path / "off_roi.png"), off[v0 : v0 + h, u0 : u0 + w])
+    assert (
+        cli.main(
+            [
+                "detect",
+                "leds",
+                str(tmp_path / "on_roi.png"),
+                str(tmp_path / "off_roi.png"),
+                *args[4:],
+                "--roi",
+                *(str(v) for v in roi),
+                *prior_args,
+            ]
+        )
+        == 0
+    )
     cropped = json.loads(capsys.readouterr().out)
     assert cropped["ok"] and np.allclose(cropped["pose"], record["pose"], atol=1e-6) and cropped["roi"] == list(roi)
-    assert cli.main(args) == 1                                   # no prior: ambiguous, a result (exit 1), not an error
+    assert cli.main(args) == 1  # no prior: ambiguous, a result (exit 1), not an error
     record = json.loads(capsys.readouterr().out)
     assert record["ok"] is False and record["reason"] == "ambiguous" and record["pose"] is None
     cv2.imwrite(str(tmp_path / "small.png"), off[:240, :320])
@@ -406,25 +429,31 @@ def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng
     uv = calib.project_world(robot_leds(layout, pose))
     hidden = on.copy()
     u, v = (int(np.rint(c)) for c in uv[int(rng.integers(4))])
-    hidden[v - 5:v + 6, u - 5:u + 6] = off[v - 5:v + 6, u - 5:u + 6]
+    hidden[v - 5 : v + 6, u - 5 : u + 6] = off[v - 5 : v + 6, u - 5 : u + 6]
     stray = on.copy()
     centre = uv.mean(axis=0) + rng.uniform(-12.0, 12.0, 2)
     cv2.circle(stray, (int(centre[0]), int(centre[1])), 2, 255, -1)
     noise = rng.integers(0, 256, on.shape, dtype=np.uint8)
-    half = cv2.warpAffine(off, np.float32([[1, 0, 0.5], [0, 1, 0.0]]), off.shape[::-1],
-                          borderMode=cv2.BORDER_REPLICATE)
+    half = cv2.warpAffine(off, np.float32([[1, 0, 0.5], [0, 1, 0.0]]), off.shape[::-1], borderMode=cv2.BORDER_REPLICATE)
 
     def jpeg(img: np.ndarray) -> np.ndarray:
         return cv2.imdecode(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 75])[1], cv2.IMREAD_GRAYSCALE)
 
-    return {"plain": (on, off), "swapped": (off, on), "identical": (on, on), "noise_on": (noise, off),
-            "noise_both": (noise, rng.integers(0, 256, on.shape, dtype=np.uint8)), "led_hidden": (hidden, off),
-            "stray_blob": (stray, off), "off_shifted_1px": (on, np.roll(off, 1, axis=1)),
-            "off_shifted_0.5px": (on, half),
-            "exposure_1.4": (np.clip(on * 1.4, 0, 255).astype(np.uint8), off),
-            "blur_0.7px": (cv2.GaussianBlur(on, (0, 0), 0.7), cv2.GaussianBlur(off, (0, 0), 0.7)),
-            "jpeg_q75": (jpeg(on), jpeg(off)),
-            "rgba": tuple(cv2.cvtColor(f, cv2.COLOR_GRAY2BGRA) for f in (on, off))}
+    return {
+        "plain": (on, off),
+        "swapped": (off, on),
+        "identical": (on, on),
+        "noise_on": (noise, off),
+        "noise_both": (noise, rng.integers(0, 256, on.shape, dtype=np.uint8)),
+        "led_hidden": (hidden, off),
+        "stray_blob": (stray, off),
+        "off_shifted_1px": (on, np.roll(off, 1, axis=1)),
+        "off_shifted_0.5px": (on, half),
+        "exposure_1.4": (np.clip(on * 1.4, 0, 255).astype(np.uint8), off),
+        "blur_0.7px": (cv2.GaussianBlur(on, (0, 0), 0.7), cv2.GaussianBlur(off, (0, 0), 0.7)),
+        "jpeg_q75": (jpeg(on), jpeg(off)),
+        "rgba": tuple(cv2.cvtColor(f, cv2.COLOR_GRAY2BGRA) for f in (on, off)),
+    }
 
 
 def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout, lab):
@@ -436,7 +465,7 @@ def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout, 
     compressed and stray-blob pairs would be confidently wrong at some poses: their errors are of the size of
     the centroid offsets the systematic part declares.)"""
     rng = np.random.default_rng(77)
-    systematics = overhead_systematics(lab, CAMERA, ROBOT)        # the covariance `vispos detect leds` reports
+    systematics = overhead_systematics(lab, CAMERA, ROBOT)  # the covariance `vispos detect leds` reports
     counts: dict[str, dict[str, int]] = {}
     wrong = []
     for k, pose in enumerate([*NEAR_AXIS[:2], POSE, (4.6, 4.2, 0.9), (6.2, 1.6, -2.4), FAR_POSE]):
@@ -470,9 +499,13 @@ def test_a_camera_mounted_with_a_tilt_its_calibration_did_not_see(lab, calib, la
     fix. Calibrated in place, the same tolerance leaves at most ~2.4 mm and loosens nothing."""
     tilted = dataclasses.replace(lab.camera(CAMERA), tilt=math.radians(1.3), tilt_azimuth=math.radians(30.0))
     world = dataclasses.replace(lab, cameras=tuple(tilted if c.name == CAMERA else c for c in lab.cameras))
-    n = np.asarray(calib.errors.parameter_cov).shape[0]          # mounted after calibration: nothing refitted
-    stand = dataclasses.replace(calib, errors=dataclasses.replace(
-        calib.errors, workflow="on_stand", modes={m: (0.0,) * n for m in ("tilt_x", "tilt_y", "height")}))
+    n = np.asarray(calib.errors.parameter_cov).shape[0]  # mounted after calibration: nothing refitted
+    stand = dataclasses.replace(
+        calib,
+        errors=dataclasses.replace(
+            calib.errors, workflow="on_stand", modes={m: (0.0,) * n for m in ("tilt_x", "tilt_y", "height")}
+        ),
+    )
     systematics = overhead_systematics(lab, CAMERA, ROBOT)
     found = refused = 0
     with testbed.Testbed(world) as tb:
@@ -488,7 +521,14 @@ def test_a_camera_mounted_with_a_tilt_its_calibration_did_not_see(lab, calib, la
             blind = L.locate_robot(on, off, stand, layout, prior=prior)
             refused += blind.reason == "no_pattern"
             assert blind.ok or blind.reason == "no_pattern"
-            pattern = L.Pattern((0, 1, 2, 3), None, None, calib.world_to_camera_floor(robot_leds(layout, pose)[:, :2]),
-                                (), 0.0, np.zeros(2))
+            pattern = L.Pattern(
+                (0, 1, 2, 3),
+                None,
+                None,
+                calib.world_to_camera_floor(robot_leds(layout, pose)[:, :2]),
+                (),
+                0.0,
+                np.zeros(2),
+            )
             assert L._tilt_residual_m(calib, pattern, layout.positions()[:, :2], layout.height, systematics) < 0.003
     assert found == 3 and refused >= 1

@@ -26,10 +26,23 @@ def _records(rng, frame_scale=1.0, sys_scale=1.0, shared=False):
             for t in range(N):
                 e = bias + rng.multivariate_normal(np.zeros(3), Cf)
                 rf, rs = (Cf * frame_scale).tolist(), (Cs * sys_scale).tolist()
-                recs.append({"installation": k, "pose": p, "trial": t, "aid": "a", "detected": True,
-                             "error": e.tolist(), "cov": (Cf * frame_scale + Cs * sys_scale).tolist(),
-                             "cov_frame": rf, "cov_sys": rs, "pred_frame": rf, "pred_sys": rs,
-                             "pred_cov": (Cf * 100).tolist(), "flags": {"wrong_id": False, "heading_flip": False}})
+                recs.append(
+                    {
+                        "installation": k,
+                        "pose": p,
+                        "trial": t,
+                        "aid": "a",
+                        "detected": True,
+                        "error": e.tolist(),
+                        "cov": (Cf * frame_scale + Cs * sys_scale).tolist(),
+                        "cov_frame": rf,
+                        "cov_sys": rs,
+                        "pred_frame": rf,
+                        "pred_sys": rs,
+                        "pred_cov": (Cf * 100).tolist(),
+                        "flags": {"wrong_id": False, "heading_flip": False},
+                    }
+                )
     return recs
 
 
@@ -87,7 +100,7 @@ def test_one_installation_far_outside_its_model_makes_the_mean_inconclusive():
 def test_variance_factors_of_a_conservative_model():
     f = variance_factors(_records(np.random.default_rng(4)), "pred_cov")
     lo, hi = f["frame"]["interval"]
-    assert lo < 0.01 < hi                                    # pred_cov = 100 x the frame covariance
+    assert lo < 0.01 < hi  # pred_cov = 100 x the frame covariance
 
 
 def test_outliers_are_counted_apart():
@@ -104,10 +117,12 @@ def test_outliers_are_counted_apart():
 def test_deviation_nees_and_cluster_band():
     rng = np.random.default_rng(6)
     C = np.diag([1.0, 2.0, 3.0])
-    vals = [deviation_nees(rng.multivariate_normal([5.0, -1.0, 2.0], C, 40), np.broadcast_to(C, (40, 3, 3)))
-            for _ in range(400)]
+    vals = [
+        deviation_nees(rng.multivariate_normal([5.0, -1.0, 2.0], C, 40), np.broadcast_to(C, (40, 3, 3)))
+        for _ in range(400)
+    ]
     lo, hi = mean_nees_band(3, 400 * 39)
-    assert lo < float(np.mean(vals)) < hi                    # a shared bias does not count
+    assert lo < float(np.mean(vals)) < hi  # a shared bias does not count
     assert cluster_band([1.0, 2.0], [0, 0], 3.0) is None
     band = cluster_band(rng.normal(3.0, 1.0, 100), np.repeat(np.arange(10), 10), 3.0)
     assert band[0] < 3.0 < band[1]

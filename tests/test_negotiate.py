@@ -59,7 +59,7 @@ def test_fig9_both_strategies(out: Path) -> None:
         assert d["requests"] >= 3 and 0 <= d["failed"] <= d["requests"]
         assert d["peak_area95_cm2"] == max(p["area95_cm2"] for p in prof)
         assert np.all(np.diff(d_m) >= 0) and d_m[-1] >= 0.95 * length
-        assert max(p["error_cm"] for p in prof) < 30.0                   # positioning keeps the truth close
+        assert max(p["error_cm"] for p in prof) < 30.0  # positioning keeps the truth close
         for r in d["request_log"]:
             assert r["area_before_cm2"] > data["config"]["request_area95_cm2"]
             if r["ok"]:
@@ -68,7 +68,7 @@ def test_fig9_both_strategies(out: Path) -> None:
                 if key == "negotiation":
                     assert r["contractor"] == min(bids, key=bids.get)
                 else:
-                    assert r["contractor"] == next(iter(bids))           # first proposer, directory order
+                    assert r["contractor"] == next(iter(bids))  # first proposer, directory order
     # the same true trajectory noise: the two runs start identically
     assert data["negotiation"]["profile"][:5] == data["first_available"]["profile"][:5]
 
@@ -78,7 +78,7 @@ def test_fig10_cooperative_positioning(out: Path) -> None:
     data = read(out, "fig10")
     b = data["robot_b"]
     pa_bids = [v["area95_cm2"] for k, v in data["bids"].items() if k.startswith("pa_")]
-    assert pa_bids and data["bids"][b]["area95_cm2"] < min(pa_bids)          # the poor PA bids lose
+    assert pa_bids and data["bids"][b]["area95_cm2"] < min(pa_bids)  # the poor PA bids lose
     first = data["attempts"][0]
     assert first["awarded"] == b and sorted(first["rejected"]) == sorted(n for n in first["candidates"] if n != b)
     # B answers in time on the protocol's clock (on a busy machine's real clock it may not: then the re-run,
@@ -87,13 +87,13 @@ def test_fig10_cooperative_positioning(out: Path) -> None:
     steps = {s["step"]: s for s in data["steps"]}
     own = PoseEstimate.from_dict(steps["own_merged"])
     z = PoseEstimate.from_dict(steps["relative_measured"])
-    composed = own.compound(z.inverse())                          # X_A = X_B (+) (-)Z, both steps' uncertainty
+    composed = own.compound(z.inverse())  # X_A = X_B (+) (-)Z, both steps' uncertainty
     np.testing.assert_allclose(composed.mean, steps["composed"]["pose"], atol=1e-9)
     np.testing.assert_allclose(composed.cov, steps["composed"]["cov"], rtol=1e-9, atol=1e-15)
-    assert area95(composed.cov) > area95(own.cov)                 # composing adds uncertainty
+    assert area95(composed.cov) > area95(own.cov)  # composing adds uncertainty
     e = np.asarray(steps["composed"]["pose"][:2]) - np.asarray(data["true_pose_a"][:2])
     nees = float(e @ np.linalg.solve(np.asarray(steps["composed"]["cov"])[:2, :2], e))
-    assert nees < chi2_quantile_2dof(0.999)                       # the truth inside the 99.9 % ellipse
+    assert nees < chi2_quantile_2dof(0.999)  # the truth inside the 99.9 % ellipse
     assert data["a_after_merge"]["area95_cm2"] < min(steps["composed"]["area95_cm2"], data["a_prior"]["area95_cm2"])
 
 
@@ -133,18 +133,21 @@ def test_figures_are_written(out: Path, tmp_path: Path) -> None:
     assert (tmp_path / "fig9.png").stat().st_size > 10_000 and (tmp_path / "fig10.png").stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("argv", [
-    ["negotiate", "--experiment", "load", "--duration", "0", "--out", "{tmp}"],
-    ["negotiate", "--experiment", "fig9", "--out", "{file}"],
-    ["agent", "ra", "--robot", "labmate", "--pose", "1,2", "--oa", "127.0.0.1:9"],
-    ["agent", "ra", "--robot", "nobody", "--pose", "1,2,0", "--oa", "127.0.0.1:9"],
-    ["agent", "pa", "--camera", "cam_west", "--oa", "localhost"],
-    ["agent", "pa", "--camera", "cam_west", "--oa", "127.0.0.1:9", "--key-file", "{tmp}/missing.key"],
-    ["agent", "ping", "127.0.0.1:9", "--timeout", "0.2"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["negotiate", "--experiment", "load", "--duration", "0", "--out", "{tmp}"],
+        ["negotiate", "--experiment", "fig9", "--out", "{file}"],
+        ["agent", "ra", "--robot", "labmate", "--pose", "1,2", "--oa", "127.0.0.1:9"],
+        ["agent", "ra", "--robot", "nobody", "--pose", "1,2,0", "--oa", "127.0.0.1:9"],
+        ["agent", "pa", "--camera", "cam_west", "--oa", "localhost"],
+        ["agent", "pa", "--camera", "cam_west", "--oa", "127.0.0.1:9", "--key-file", "{tmp}/missing.key"],
+        ["agent", "ping", "127.0.0.1:9", "--timeout", "0.2"],
+    ],
+)
 def test_bad_input_is_a_clear_error(argv: list[str], tmp_path: Path, capsys) -> None:
     (tmp_path / "file").write_text("x")
     args = [a.format(tmp=tmp_path, file=tmp_path / "file") for a in argv]
     assert main(args) == 2
-    err = capsys.readouterr().err                 # (the development-key warning may come first)
+    err = capsys.readouterr().err  # (the development-key warning may come first)
     assert err.strip().splitlines()[-1].startswith("error: ") and "Traceback" not in err

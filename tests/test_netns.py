@@ -52,16 +52,35 @@ def test_negotiations_under_netem_faults(lab) -> None:
     agent's interface: all end correctly (a result from the awarded PA, or a reported fallback), one award
     per conversation."""
     result = run_netns(lab, None, 200, Netem())
-    print({k: result[k] for k in ("completed_correctly", "results", "fallbacks", "reruns", "latency_p50_ms",
-                                  "latency_p99_ms")})
+    print(
+        {
+            k: result[k]
+            for k in ("completed_correctly", "results", "fallbacks", "reruns", "latency_p50_ms", "latency_p99_ms")
+        }
+    )
     assert result["outcomes"] == 200 and result["completed_correctly"] == 200
     assert result["multiple_awards"] == 0 and result["results_not_from_the_awarded_agent"] == 0
 
 
 @pytest.mark.skipif(NO_NETEM is None, reason="netem is available here: the run is not refused")
 def test_the_command_refuses_faults_it_cannot_apply(tmp_path) -> None:
-    res = subprocess.run([sys.executable, "-m", "experiments", "negotiate", "--experiment", "netns",
-                          "--negotiations", "4", "--out", str(tmp_path)], capture_output=True, text=True, check=False)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "experiments",
+            "negotiate",
+            "--experiment",
+            "netns",
+            "--negotiations",
+            "4",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert res.returncode == 2
     assert "cannot run here" in res.stderr and "Traceback" not in res.stderr
     assert not (tmp_path / "netns.json").exists()

@@ -78,8 +78,9 @@ def test_straight_fq_is_the_same_map():
         C = random_cov(rng)
         s, h = rng.uniform(0, 3), rng.uniform(-math.pi, math.pi)
         F, Q = straight_segment_fq(s, h, (1e-3, 2e-3), 0.45)
-        np.testing.assert_allclose(F @ C @ F.T + Q, straight_segment(C, s, h, (1e-3, 2e-3), 0.45), rtol=1e-12,
-                                   atol=1e-18)
+        np.testing.assert_allclose(
+            F @ C @ F.T + Q, straight_segment(C, s, h, (1e-3, 2e-3), 0.45), rtol=1e-12, atol=1e-18
+        )
 
 
 def test_max_distance_design_example():

@@ -38,16 +38,22 @@ def _estimate(fast, raw, leds, CD):
     valid = np.ones(n, dtype=bool)
     L = leds.positions()
     s = fast.scale(float(leds.height))
-    mean, _, _, _ = chain_estimate(fast.correct(raw), CD, usable, valid, s, fast.center, diagonal_alphas(L),
-                                   fast.position, float(fast.yaw))
+    mean, _, _, _ = chain_estimate(
+        fast.correct(raw), CD, usable, valid, s, fast.center, diagonal_alphas(L), fast.position, float(fast.yaw)
+    )
     return mean
 
 
 def _led_world(poses, L):
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-    return np.stack([poses[:, 0, None] + c[:, None] * L[:, 0] - s[:, None] * L[:, 1],
-                     poses[:, 1, None] + s[:, None] * L[:, 0] + c[:, None] * L[:, 1],
-                     np.broadcast_to(L[:, 2], (poses.shape[0], 4))], axis=-1)
+    return np.stack(
+        [
+            poses[:, 0, None] + c[:, None] * L[:, 0] - s[:, None] * L[:, 1],
+            poses[:, 1, None] + s[:, None] * L[:, 0] + c[:, None] * L[:, 1],
+            np.broadcast_to(L[:, 2], (poses.shape[0], 4)),
+        ],
+        axis=-1,
+    )
 
 
 def _nees(errors, C):
@@ -69,12 +75,16 @@ def test_frame_cov_is_radial_and_tangential(setup):
         p_r, p_t = noise.raw_variances(np.array(r))
         # the gains of the spherical transformation, by finite differences of the correction
         h = 1e-4
-        g_r = np.linalg.norm(correct_with(uv + h * n, calib.center, calib.theta_coeffs)
-                             - correct_with(uv - h * n, calib.center, calib.theta_coeffs)) / (2 * h)
-        g_t = np.linalg.norm(correct_with(uv + h * t, calib.center, calib.theta_coeffs)
-                             - correct_with(uv - h * t, calib.center, calib.theta_coeffs)) / (2 * h)
-        assert math.isclose(n @ C @ n, g_r ** 2 * p_r, rel_tol=1e-5)
-        assert math.isclose(t @ C @ t, g_t ** 2 * p_t, rel_tol=1e-5)
+        g_r = np.linalg.norm(
+            correct_with(uv + h * n, calib.center, calib.theta_coeffs)
+            - correct_with(uv - h * n, calib.center, calib.theta_coeffs)
+        ) / (2 * h)
+        g_t = np.linalg.norm(
+            correct_with(uv + h * t, calib.center, calib.theta_coeffs)
+            - correct_with(uv - h * t, calib.center, calib.theta_coeffs)
+        ) / (2 * h)
+        assert math.isclose(n @ C @ n, g_r**2 * p_r, rel_tol=1e-5)
+        assert math.isclose(t @ C @ t, g_t**2 * p_t, rel_tol=1e-5)
         assert abs(n @ C @ t) < 1e-9 * (n @ C @ n)
     uv = np.array([cu + 50.0, cv])
     assert np.allclose(frame_cov(fast, noise, uv), frame_cov(calib, noise, uv))
@@ -91,8 +101,16 @@ def test_frame_part_is_the_papers_chain_with_the_frame_noise(setup):
         CD = frame_cov(calib, calib.frame_noise, raw)
         uvc = fast.correct(raw)
         X_K = (fast.position[0], fast.position[1], fast.yaw)
-        X, C = hypotenuse_pose(uvc[[2, 3]], uvc[[0, 1]], CD[[2, 3]], CD[[0, 1]], fast.center,
-                               fast.scale(leds.height), diagonal_alphas(L), X_K)
+        X, C = hypotenuse_pose(
+            uvc[[2, 3]],
+            uvc[[0, 1]],
+            CD[[2, 3]],
+            CD[[0, 1]],
+            fast.center,
+            fast.scale(leds.height),
+            diagonal_alphas(L),
+            X_K,
+        )
         x, Cf = fuse_two(X[0], C[0], X[1], C[1])
         assert np.allclose(pred.cov_frame[i], Cf, rtol=1e-6, atol=1e-14)
         assert np.allclose(pred.mean[i][:2], x[:2], atol=1e-9)
@@ -167,8 +185,14 @@ def test_calibration_term_is_the_monte_carlo(setup):
     CD = frame_cov(calib, calib.frame_noise, raw)
     S = np.asarray(calib.errors.parameter_cov)
     rng = np.random.default_rng(12)
-    p0 = np.concatenate([calib.center, np.asarray(calib.theta_coeffs) * 200.0 ** (2 * np.arange(4) + 1),
-                         calib.position[:2], [calib.yaw]])
+    p0 = np.concatenate(
+        [
+            calib.center,
+            np.asarray(calib.theta_coeffs) * 200.0 ** (2 * np.arange(4) + 1),
+            calib.position[:2],
+            [calib.yaw],
+        ]
+    )
     base = _estimate(fast, raw, leds, CD)
     errs = [[] for _ in POSES]
     draws = rng.multivariate_normal(np.zeros(p0.size), S, 400)
@@ -177,9 +201,17 @@ def test_calibration_term_is_the_monte_carlo(setup):
         coeffs = p[2:6] / 200.0 ** (2 * np.arange(4) + 1)
         uvc = correct_with(raw, p[:2], coeffs)
         usable = np.ones((len(POSES), 4), dtype=bool)
-        est, _, _, _ = chain_estimate(uvc, CD, usable, np.ones(len(POSES), bool),
-                                      (calib.position[2] - leds.height) * coeffs[0], p[:2], diagonal_alphas(L),
-                                      (p[6], p[7], calib.position[2]), float(p[8]))
+        est, _, _, _ = chain_estimate(
+            uvc,
+            CD,
+            usable,
+            np.ones(len(POSES), bool),
+            (calib.position[2] - leds.height) * coeffs[0],
+            p[:2],
+            diagonal_alphas(L),
+            (p[6], p[7], calib.position[2]),
+            float(p[8]),
+        )
         for i in range(len(POSES)):
             errs[i].append(est[i] - base[i])
     lo, hi = _band(400)
@@ -202,13 +234,27 @@ def test_tilt_mode_is_linear_and_mostly_absorbed_in_place(setup):
     tilted = fast.project_world(untilt(world, calib.position, (tilt, 0.0)))
     unabsorbed = _estimate(fast, tilted, leds, CD) - base
     refit = np.asarray(calib.errors.modes["tilt_x"]) * tilt
-    p0 = np.concatenate([calib.center, np.asarray(calib.theta_coeffs) * 200.0 ** (2 * np.arange(4) + 1),
-                         calib.position[:2], [calib.yaw]])
+    p0 = np.concatenate(
+        [
+            calib.center,
+            np.asarray(calib.theta_coeffs) * 200.0 ** (2 * np.arange(4) + 1),
+            calib.position[:2],
+            [calib.yaw],
+        ]
+    )
     p = p0 + refit
     coeffs = p[2:6] / 200.0 ** (2 * np.arange(4) + 1)
-    est, _, _, _ = chain_estimate(correct_with(tilted, p[:2], coeffs), CD, np.ones((3, 4), bool), np.ones(3, bool),
-                                  (calib.position[2] - leds.height) * coeffs[0], p[:2], diagonal_alphas(L),
-                                  (p[6], p[7], calib.position[2]), float(p[8]))
+    est, _, _, _ = chain_estimate(
+        correct_with(tilted, p[:2], coeffs),
+        CD,
+        np.ones((3, 4), bool),
+        np.ones(3, bool),
+        (calib.position[2] - leds.height) * coeffs[0],
+        p[:2],
+        diagonal_alphas(L),
+        (p[6], p[7], calib.position[2]),
+        float(p[8]),
+    )
     left = est - base
     for i in range(len(POSES)):
         assert np.linalg.norm(left[i, :2]) < 0.3 * np.linalg.norm(unabsorbed[i, :2])

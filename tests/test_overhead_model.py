@@ -49,8 +49,9 @@ def make_calib(sigma_of_r=None, valid_radius=200.0, yaw=YAW) -> OverheadCalibrat
     r = np.hypot(U - 320.0, V - 240.0)
     sig = np.full_like(r, 0.3) if sigma_of_r is None else sigma_of_r(r)
     maps = PrimaryMaps(gu, gv, sig, 1.3 * sig, 0.5 * sig, 0.4 * sig, r <= valid_radius)
-    return OverheadCalibration("synthetic", "cam", (640, 480), (320.0, 240.0), coeffs, valid_radius, FOCAL,
-                               (*CAM_XY, 2.95), yaw, maps)
+    return OverheadCalibration(
+        "synthetic", "cam", (640, 480), (320.0, 240.0), coeffs, valid_radius, FOCAL, (*CAM_XY, 2.95), yaw, maps
+    )
 
 
 def random_spd(rng, n, scale=1.0):
@@ -303,8 +304,9 @@ def test_area_grows_away_from_the_optical_axis_when_maps_grow_with_radius():
     calib = make_calib(sigma_of_r=lambda r: 0.1 + 0.004 * r)
     for phi in np.linspace(-np.pi, np.pi, 7, endpoint=False):
         d = np.linspace(0.5, 4.0, 15)
-        poses = np.column_stack([CAM_XY[0] + d * math.cos(phi), CAM_XY[1] + d * math.sin(phi),
-                                 np.full(d.size, 0.4 + phi)])
+        poses = np.column_stack(
+            [CAM_XY[0] + d * math.cos(phi), CAM_XY[1] + d * math.sin(phi), np.full(d.size, 0.4 + phi)]
+        )
         pred = predict_covariance(calib, poses, LEDS)
         assert pred.valid.all()
         assert np.all(np.diff(pred.area95_cm2) > 0), pred.area95_cm2
@@ -335,13 +337,15 @@ def _distance_for_raw_radius(calib, r_px):
 def test_invalid_reasons(rng):
     calib = make_calib(valid_radius=180.0)
     d_uncal = _distance_for_raw_radius(calib, 212.0)
-    poses = np.array([
-        [CAM_XY[0] + 1.0, CAM_XY[1], 0.3],  # ok
-        [CAM_XY[0] + 80.0, CAM_XY[1], 0.3],  # far outside the image circle
-        [CAM_XY[0], CAM_XY[1] + d_uncal, 0.3],  # beyond the calibrated radius r_max: outside the field of view
-        [CAM_XY[0] - 1.0, CAM_XY[1] + 0.5, 1.0],  # two LEDs hidden
-        [CAM_XY[0] - 1.0, CAM_XY[1] + 0.5, 1.0],  # one LED hidden: still fine
-    ])
+    poses = np.array(
+        [
+            [CAM_XY[0] + 1.0, CAM_XY[1], 0.3],  # ok
+            [CAM_XY[0] + 80.0, CAM_XY[1], 0.3],  # far outside the image circle
+            [CAM_XY[0], CAM_XY[1] + d_uncal, 0.3],  # beyond the calibrated radius r_max: outside the field of view
+            [CAM_XY[0] - 1.0, CAM_XY[1] + 0.5, 1.0],  # two LEDs hidden
+            [CAM_XY[0] - 1.0, CAM_XY[1] + 0.5, 1.0],  # one LED hidden: still fine
+        ]
+    )
     raw, _ = led_pixels(calib, poses[2])
     assert not np.any(np.isfinite(raw))
     visible = np.ones((5, 4), dtype=bool)
@@ -368,13 +372,13 @@ def test_vectorised_prediction_equals_a_per_pose_loop(rng):
     n_checked = {1: 0, 2: 0}
     for i, pose in enumerate(poses):
         raw, cor = led_pixels(calib, pose)
-        usable = [bool(visible[i, k] and np.all(np.isfinite(raw[k])) and calib.calibrated(raw[k]))
-                  for k in range(4)]
+        usable = [bool(visible[i, k] and np.all(np.isfinite(raw[k])) and calib.calibrated(raw[k])) for k in range(4)]
         estimates = []
         for (a, b), alpha in zip(DIAGONALS, alphas, strict=True):
             if usable[a] and usable[b]:
-                x, C = hypotenuse_pose(cor[a], cor[b], calib.primary_cov(raw[a]), calib.primary_cov(raw[b]),
-                                       calib.center, s, alpha, X_K)
+                x, C = hypotenuse_pose(
+                    cor[a], cor[b], calib.primary_cov(raw[a]), calib.primary_cov(raw[b]), calib.center, s, alpha, X_K
+                )
                 estimates.append(PoseEstimate(x, C))
         if sum(usable) < 3:
             assert not pred.valid[i]

@@ -68,8 +68,9 @@ def test_bad_endpoints_fail_clearly():
 
 
 def test_free_space_from_duck_typed_room_and_walls():
-    room = SimpleNamespace(size=(6.0, 4.0), walls=(SimpleNamespace(name="w", start=(3.0, 0.0), end=(3.0, 2.8),
-                                                                   thickness=0.1),))
+    room = SimpleNamespace(
+        size=(6.0, 4.0), walls=(SimpleNamespace(name="w", start=(3.0, 0.0), end=(3.0, 2.8), thickness=0.1),)
+    )
     obstacles = (SimpleNamespace(name="crate", polygon=((1.0, 2.8), (1.6, 2.8), (1.6, 3.4), (1.0, 3.4))),)
     space = FreeSpace.from_room(room, obstacles)
     assert space.names == ("wall:w", "obstacle:crate")

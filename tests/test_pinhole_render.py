@@ -40,16 +40,16 @@ INTRINSICS = {
     "tinyrenderer_native": PinholeIntrinsics(W, H, F, F, W / 2.0, H / 2.0 - 1.0),
     "off_centre_fx_ne_fy": PinholeIntrinsics(W, H, F, 1.03 * F, 301.37, 262.81),
 }
-DISC_PX = 16.0           # disc diameter in the image (for the "centre" intrinsics)
+DISC_PX = 16.0  # disc diameter in the image (for the "centre" intrinsics)
 SUPERSAMPLE = 4
-CENTROID_TOL_PX = 0.1       # textured discs
-MESH_TOL_PX = 0.05          # mesh discs (exact polygon edges)
+CENTROID_TOL_PX = 0.1  # textured discs
+MESH_TOL_PX = 0.05  # mesh discs (exact polygon edges)
 
 # the textured disc: centre at texture (column, row) fractions TEX_C, radius TEX_R (of the quad side)
 TEX_N = 512
 TEX_C = (0.3, 0.7)
 TEX_R = 0.12
-QUAD_PX = 64.0           # textured quad side in the image
+QUAD_PX = 64.0  # textured quad side in the image
 
 
 def disc_obj(path: Path, n: int = 256) -> Path:
@@ -68,8 +68,8 @@ def disc_obj(path: Path, n: int = 256) -> Path:
 def disc_texture(path: Path) -> Path:
     """White square texture with one dark anti-aliased disc (8x8 supersampled coverage)."""
     ss = 8
-    yy, xx = (np.mgrid[0:TEX_N * ss, 0:TEX_N * ss] + 0.5) / (TEX_N * ss)
-    inside = ((xx - TEX_C[0]) ** 2 + (yy - TEX_C[1]) ** 2 < TEX_R ** 2).astype(np.float32)
+    yy, xx = (np.mgrid[0 : TEX_N * ss, 0 : TEX_N * ss] + 0.5) / (TEX_N * ss)
+    inside = ((xx - TEX_C[0]) ** 2 + (yy - TEX_C[1]) ** 2 < TEX_R**2).astype(np.float32)
     cover = inside.reshape(TEX_N, ss, TEX_N, ss).mean(axis=(1, 3))
     grey = np.rint((1.0 - cover) * 255).astype(np.uint8)
     cv2.imwrite(str(path), np.repeat(grey[:, :, None], 3, axis=2))
@@ -112,20 +112,34 @@ def disc_scene(tmp_path_factory):
             X = camera_point(u, v, z, K0)
             if (row + col) % 2 == 0:
                 size = DISC_PX * z / F
-                vis = p.createVisualShape(p.GEOM_MESH, fileName=disc_mesh, meshScale=[size, size, 1.0],
-                                          rgbaColor=[0, 0, 0, 1], physicsClientId=client)
-                p.createMultiBody(baseVisualShapeIndex=vis, basePosition=to_world(X).tolist(),
-                                  baseOrientation=quaternion(R_disc), physicsClientId=client)
+                vis = p.createVisualShape(
+                    p.GEOM_MESH,
+                    fileName=disc_mesh,
+                    meshScale=[size, size, 1.0],
+                    rgbaColor=[0, 0, 0, 1],
+                    physicsClientId=client,
+                )
+                p.createMultiBody(
+                    baseVisualShapeIndex=vis,
+                    basePosition=to_world(X).tolist(),
+                    baseOrientation=quaternion(R_disc),
+                    physicsClientId=client,
+                )
                 mesh_discs.append(X)
             else:
                 size = QUAD_PX * z / F
                 # put the quad so that its disc (not its centre) lands at (u, v)
                 offset = R_quad[:, 0] * (TEX_C[0] - 0.5) * size + R_quad[:, 1] * (0.5 - TEX_C[1]) * size
                 centre_w = to_world(X) - offset
-                vis = p.createVisualShape(p.GEOM_MESH, fileName=str(quad_obj_path()), meshScale=[size, size, 1.0],
-                                          physicsClientId=client)
-                body = p.createMultiBody(baseVisualShapeIndex=vis, basePosition=centre_w.tolist(),
-                                         baseOrientation=quaternion(R_quad), physicsClientId=client)
+                vis = p.createVisualShape(
+                    p.GEOM_MESH, fileName=str(quad_obj_path()), meshScale=[size, size, 1.0], physicsClientId=client
+                )
+                body = p.createMultiBody(
+                    baseVisualShapeIndex=vis,
+                    basePosition=centre_w.tolist(),
+                    baseOrientation=quaternion(R_quad),
+                    physicsClientId=client,
+                )
                 p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
                 tex_discs.append((X, to_cam(centre_w)))
     yield client, np.array(mesh_discs), tex_discs
@@ -133,7 +147,7 @@ def disc_scene(tmp_path_factory):
 
 
 def weighted_centroid(weight: np.ndarray, u0: int, v0: int) -> tuple[float, float]:
-    i, j = np.mgrid[0:weight.shape[0], 0:weight.shape[1]]
+    i, j = np.mgrid[0 : weight.shape[0], 0 : weight.shape[1]]
     total = weight.sum()
     return float((weight * j).sum() / total + u0), float((weight * i).sum() / total + v0)
 
@@ -141,7 +155,7 @@ def weighted_centroid(weight: np.ndarray, u0: int, v0: int) -> tuple[float, floa
 def window(image: np.ndarray, u: float, v: float, half: int) -> tuple[np.ndarray, int, int]:
     j0, i0 = round(u) - half, round(v) - half
     assert j0 >= 0 and i0 >= 0 and j0 + 2 * half < image.shape[1] and i0 + 2 * half < image.shape[0]
-    return image[i0:i0 + 2 * half + 1, j0:j0 + 2 * half + 1], j0, i0
+    return image[i0 : i0 + 2 * half + 1, j0 : j0 + 2 * half + 1], j0, i0
 
 
 @pytest.mark.parametrize("name", list(INTRINSICS))
@@ -154,7 +168,7 @@ def test_disc_centroids_match_pinhole_projection(disc_scene, name):
     for X in mesh_discs:
         u, v = K.project(X)
         patch, j0, i0 = window(grey, u, v, 12)
-        assert patch.min() == 0.0 and patch[0, 0] == 1.0        # the whole disc and some background
+        assert patch.min() == 0.0 and patch[0, 0] == 1.0  # the whole disc and some background
         cu, cv = weighted_centroid(1.0 - patch, j0, i0)
         errors.append((cu - u, cv - v))
     # textured discs: weight = (lit white of the quad) - grey, the quad's white sampled at its centre
@@ -162,7 +176,7 @@ def test_disc_centroids_match_pinhole_projection(disc_scene, name):
         u, v = K.project(X)
         qu, qv = K.project(quad_c)
         white = grey[round(qv), round(qu)]
-        assert 0.5 < white <= 1.0          # lit by ambient + diffuse light (sim.render.LIGHT)
+        assert 0.5 < white <= 1.0  # lit by ambient + diffuse light (sim.render.LIGHT)
         patch, j0, i0 = window(grey, u, v, 11)
         cu, cv = weighted_centroid(np.clip(white - patch, 0.0, None), j0, i0)
         errors.append((cu - u, cv - v))
@@ -179,8 +193,15 @@ def test_raw_tinyrenderer_principal_point_is_w2_h2_minus_1(disc_scene):
     client, mesh_discs, _ = disc_scene
     fov_deg = 2 * np.degrees(np.arctan(H / 2 / F))
     proj = p.computeProjectionMatrixFOV(fov_deg, W / H, NEAR, FAR, physicsClientId=client)
-    _, _, rgba, _, _ = p.getCameraImage(W * SUPERSAMPLE, H * SUPERSAMPLE, view_matrix(R_WC, T_WC), proj,
-                                        renderer=p.ER_TINY_RENDERER, physicsClientId=client, **LIGHT)
+    _, _, rgba, _, _ = p.getCameraImage(
+        W * SUPERSAMPLE,
+        H * SUPERSAMPLE,
+        view_matrix(R_WC, T_WC),
+        proj,
+        renderer=p.ER_TINY_RENDERER,
+        physicsClientId=client,
+        **LIGHT,
+    )
     rgb = np.asarray(rgba, dtype=np.uint8).reshape(H * SUPERSAMPLE, W * SUPERSAMPLE, 4)[:, :, 0]
     grey = cv2.resize(rgb.astype(np.float32) / 255.0, (W, H), interpolation=cv2.INTER_AREA)
     # the supersampled render's principal point (W s / 2, H s / 2 - 1) in output pixels
@@ -204,15 +225,20 @@ def plane_scene(tmp_path_factory):
     cv2.imwrite(str(path), rng.integers(0, 256, (256, 256, 3), dtype=np.uint8))
     tex = p.loadTexture(str(path), physicsClientId=client)
     n_c = np.array([0.25, -0.15, -1.0])
-    n_c /= np.linalg.norm(n_c)            # plane normal (camera frame), facing the camera
-    distance = 2.3                        # plane: n_c . X = -distance
+    n_c /= np.linalg.norm(n_c)  # plane normal (camera frame), facing the camera
+    distance = 2.3  # plane: n_c . X = -distance
     x = np.cross([0.0, 1.0, 0.0], n_c)
     x /= np.linalg.norm(x)
     R_plane = R_WC @ np.column_stack([x, np.cross(n_c, x), n_c])
-    vis = p.createVisualShape(p.GEOM_MESH, fileName=str(quad_obj_path()), meshScale=[10.0, 10.0, 1.0],
-                              physicsClientId=client)
-    plane = p.createMultiBody(baseVisualShapeIndex=vis, basePosition=to_world(-distance * n_c).tolist(),
-                              baseOrientation=quaternion(R_plane), physicsClientId=client)
+    vis = p.createVisualShape(
+        p.GEOM_MESH, fileName=str(quad_obj_path()), meshScale=[10.0, 10.0, 1.0], physicsClientId=client
+    )
+    plane = p.createMultiBody(
+        baseVisualShapeIndex=vis,
+        basePosition=to_world(-distance * n_c).tolist(),
+        baseOrientation=quaternion(R_plane),
+        physicsClientId=client,
+    )
     p.changeVisualShape(plane, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], physicsClientId=client)
     for k in range(12):
         X = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.45, 0.45), 1.0]) * rng.uniform(1.0, 1.6)
@@ -220,11 +246,15 @@ def plane_scene(tmp_path_factory):
         if k % 2:
             shape = p.createVisualShape(p.GEOM_SPHERE, radius=0.08, rgbaColor=rgba, physicsClientId=client)
         else:
-            shape = p.createVisualShape(p.GEOM_BOX, halfExtents=[0.1, 0.06, 0.04], rgbaColor=rgba,
-                                        physicsClientId=client)
-        p.createMultiBody(baseVisualShapeIndex=shape, basePosition=to_world(X).tolist(),
-                          baseOrientation=quaternion(axis_angle(rng.normal(size=3), rng.uniform(0, 3))),
-                          physicsClientId=client)
+            shape = p.createVisualShape(
+                p.GEOM_BOX, halfExtents=[0.1, 0.06, 0.04], rgbaColor=rgba, physicsClientId=client
+            )
+        p.createMultiBody(
+            baseVisualShapeIndex=shape,
+            basePosition=to_world(X).tolist(),
+            baseOrientation=quaternion(axis_angle(rng.normal(size=3), rng.uniform(0, 3))),
+            physicsClientId=client,
+        )
     yield client, plane, n_c, distance
     p.disconnect(client)
 
@@ -245,13 +275,13 @@ def test_sub_window_renders_the_crop_of_the_full_render(disc_scene, plane_scene)
     full = render_raw(client, K, R_WC, T_WC)
     for u0, v0, w, h in sub_windows(1, 12):
         sub = render_raw(client, K.crop(u0, v0, w, h), R_WC, T_WC)
-        assert np.array_equal(sub.rgb, full.rgb[v0:v0 + h, u0:u0 + w]), (u0, v0, w, h)
-        assert np.array_equal(sub.seg, full.seg[v0:v0 + h, u0:u0 + w]), (u0, v0, w, h)
+        assert np.array_equal(sub.rgb, full.rgb[v0 : v0 + h, u0 : u0 + w]), (u0, v0, w, h)
+        assert np.array_equal(sub.seg, full.seg[v0 : v0 + h, u0 : u0 + w]), (u0, v0, w, h)
     # supersampled layers too (sim.render.supersampled keeps pixel centres consistent)
     full_ss = render_pinhole(client, K, R_WC, T_WC, {}, supersample=2, grey=True).reflectance
     u0, v0, w, h = 37, 101, 210, 150
     sub_ss = render_pinhole(client, K.crop(u0, v0, w, h), R_WC, T_WC, {}, supersample=2, grey=True).reflectance
-    assert np.array_equal(sub_ss, full_ss[v0:v0 + h, u0:u0 + w])
+    assert np.array_equal(sub_ss, full_ss[v0 : v0 + h, u0 : u0 + w])
 
     # textured and shaded surfaces: the coverage (segmentation) is identical; the colour differs at a
     # handful of pixels where a texel boundary or a shading rounding falls exactly on a sample and the
@@ -263,17 +293,23 @@ def test_sub_window_renders_the_crop_of_the_full_render(disc_scene, plane_scene)
     differing, total = 0, 0
     for u0, v0, w, h in sub_windows(2, 24):
         sub = render_raw(client, K.crop(u0, v0, w, h), R_WC, T_WC)
-        crop = full.rgb[v0:v0 + h, u0:u0 + w]
-        assert np.array_equal(sub.seg, full.seg[v0:v0 + h, u0:u0 + w]), (u0, v0, w, h)
+        crop = full.rgb[v0 : v0 + h, u0 : u0 + w]
+        assert np.array_equal(sub.seg, full.seg[v0 : v0 + h, u0 : u0 + w]), (u0, v0, w, h)
         differing += int(np.count_nonzero(np.any(sub.rgb != crop, axis=2)))
         total += w * h
     assert differing <= 1e-4 * total, f"{differing} of {total} pixels differ"
 
 
 def render_depth(client: int, K: PinholeIntrinsics) -> np.ndarray:
-    _, _, _, depth, _ = p.getCameraImage(K.width, K.height, view_matrix(R_WC, T_WC),
-                                         projection_matrix(K, NEAR, FAR), renderer=p.ER_TINY_RENDERER,
-                                         physicsClientId=client, **LIGHT)
+    _, _, _, depth, _ = p.getCameraImage(
+        K.width,
+        K.height,
+        view_matrix(R_WC, T_WC),
+        projection_matrix(K, NEAR, FAR),
+        renderer=p.ER_TINY_RENDERER,
+        physicsClientId=client,
+        **LIGHT,
+    )
     return linear_depth(np.asarray(depth, dtype=np.float64).reshape(K.height, K.width), NEAR, FAR)
 
 
@@ -281,11 +317,20 @@ def test_linear_depth_of_a_fronto_parallel_plane(tmp_path):
     client = p.connect(p.DIRECT)
     try:
         distance = 1.7
-        vis = p.createVisualShape(p.GEOM_MESH, fileName=str(quad_obj_path()), meshScale=[8.0, 8.0, 1.0],
-                                  rgbaColor=[0.5, 0.5, 0.5, 1], physicsClientId=client)
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            fileName=str(quad_obj_path()),
+            meshScale=[8.0, 8.0, 1.0],
+            rgbaColor=[0.5, 0.5, 0.5, 1],
+            physicsClientId=client,
+        )
         R_plane = np.column_stack([R_WC[:, 0], -R_WC[:, 1], -R_WC[:, 2]])
-        p.createMultiBody(baseVisualShapeIndex=vis, basePosition=to_world(np.array([0.3, -0.2, distance])).tolist(),
-                          baseOrientation=quaternion(R_plane), physicsClientId=client)
+        p.createMultiBody(
+            baseVisualShapeIndex=vis,
+            basePosition=to_world(np.array([0.3, -0.2, distance])).tolist(),
+            baseOrientation=quaternion(R_plane),
+            physicsClientId=client,
+        )
         z = render_depth(client, INTRINSICS["off_centre_fx_ne_fy"])
         # measured: max |error| 4e-5 m
         assert np.abs(z - distance).max() < 1e-3
@@ -305,6 +350,6 @@ def test_linear_depth_of_a_tilted_plane_per_pixel(plane_scene, name):
     z_true = -distance / (K.unproject(np.stack([j, i], axis=-1).astype(float)) @ n_c)
     on_plane = seg == plane
     assert on_plane.sum() > 0.5 * W * H
-    assert z_true[on_plane].max() - z_true[on_plane].min() > 0.5       # the depth really varies
+    assert z_true[on_plane].max() - z_true[on_plane].min() > 0.5  # the depth really varies
     # measured: max |error| 4e-5 m (a one-pixel slip of the rays would be ~2 mm here)
     assert np.abs(z - z_true)[on_plane].max() < 1e-3

@@ -33,8 +33,9 @@ def west(lab):
 
 def test_band_cost_first_band_that_fits():
     bands = [SimpleNamespace(upto=1.0, t=2.0), SimpleNamespace(upto=3.0, t=5.0)]
-    np.testing.assert_array_equal(band_cost(bands, [0.0, 1.0, 1.0001, 3.0, 3.5, np.nan]),
-                                  [2.0, 2.0, 5.0, 5.0, np.nan, np.nan])
+    np.testing.assert_array_equal(
+        band_cost(bands, [0.0, 1.0, 1.0001, 3.0, 3.5, np.nan]), [2.0, 2.0, 5.0, 5.0, np.nan, np.nan]
+    )
     np.testing.assert_array_equal(band_cost([(2.0, 1.0)], [1.0, 2.5]), [1.0, np.nan])
 
 
@@ -44,11 +45,11 @@ def test_overhead_table_is_the_model_at_the_path_poses(lab, west):
     table = overhead_table(path, "cam_west", west, robot.leds, lab.costs.overhead)
     direct = west(path.poses())
     np.testing.assert_array_equal(table.valid, direct.valid)
-    assert table.valid.any() and not table.valid.all()          # the camera's field of view ends on the way
+    assert table.valid.any() and not table.valid.all()  # the camera's field of view ends on the way
     np.testing.assert_allclose(table.cov[table.valid], direct.cov[direct.valid], rtol=0, atol=0)
     assert table.heading is None and table.action(int(np.argmax(table.valid)))[4] is None
     # cost = the band of the angle off the vertical at LED height, computed independently here
-    cx, cy, cz = west.position                                 # the calibrated camera centre
+    cx, cy, cz = west.position  # the calibrated camera centre
     ang = np.degrees(np.arctan2(np.hypot(path.points[:, 0] - cx, path.points[:, 1] - cy), cz - robot.leds.height))
     expect = np.where(ang <= 30, 2.0, np.where(ang <= 60, 3.0, 5.0))
     np.testing.assert_array_equal(table.cost_s[table.valid], expect[table.valid])
@@ -67,13 +68,14 @@ def _landmark(x, y, normal_deg, lid=5, z=0.5):
 
 def _lm_table(lab, path, lm, line_of_sight=None):
     cam = lab.robot().camera
-    return landmark_table(path, lm, CameraMount.of(cam), LandmarkFixModel.of(lab, lm), lab.costs.landmark,
-                          line_of_sight)
+    return landmark_table(
+        path, lm, CameraMount.of(cam), LandmarkFixModel.of(lab, lm), lab.costs.landmark, line_of_sight
+    )
 
 
 def test_landmark_table_faces_the_landmark_and_matches_the_model(lab):
     cam = lab.robot().camera
-    lm = _landmark(6.0, 0.0, 90.0)                              # on the south wall, facing +y
+    lm = _landmark(6.0, 0.0, 90.0)  # on the south wall, facing +y
     path = straight_path((1.0, 2.0), (11.0, 2.0), 0.1)
     table = _lm_table(lab, path, lm)
     mount = CameraMount.of(cam)
@@ -82,7 +84,7 @@ def test_landmark_table_faces_the_landmark_and_matches_the_model(lab):
     direct = LandmarkFixModel.of(lab, lm)(np.column_stack([path.points, heading]))
     # valid = the model's validity where the cost table has a band (<= 6 m of camera distance)
     np.testing.assert_array_equal(table.valid, direct.valid & (table.detail <= 6.0))
-    assert 0 < table.valid.sum() < len(path)                    # too oblique at the ends of the path
+    assert 0 < table.valid.sum() < len(path)  # too oblique at the ends of the path
     np.testing.assert_allclose(table.cov[table.valid], direct.cov[table.valid])
     i = int(np.flatnonzero(table.valid)[len(np.flatnonzero(table.valid)) // 2])
     typ, aid, _, cost, psi = table.action(i)
@@ -101,7 +103,7 @@ def test_landmark_occluded_by_an_obstacle_of_a_synthetic_free_space(lab):
     lm = _landmark(6.0, 0.0, 90.0)
     box = np.array([[4.8, 0.6], [5.6, 0.6], [5.6, 1.2], [4.8, 1.2]])
     space = FreeSpace((12.0, 6.0), (box,), ("box",))
-    target = lm.pose[:2] + 0.01 * np.array([0.0, 1.0])            # just in front of the sheet
+    target = lm.pose[:2] + 0.01 * np.array([0.0, 1.0])  # just in front of the sheet
 
     def sight(xy, landmark):
         return space.segment_clearance(xy, np.broadcast_to(target, xy.shape)) > 0.0
@@ -150,7 +152,7 @@ def test_providers_feed_the_graph_builder(lab, west):
         np.testing.assert_allclose(n.cov, t.cov[i])
         if n.type == "overhead":
             assert n.cost_s == t.cost_s[i] and n.pose[2] == pytest.approx(path.headings[i])
-        else:   # facing the landmark behind: about pi of extra turning there and back, 0.5 s/rad
+        else:  # facing the landmark behind: about pi of extra turning there and back, 0.5 s/rad
             assert n.cost_s == pytest.approx(t.cost_s[i] + 0.5 * 2 * abs(math.remainder(t.heading[i], 2 * math.pi)))
 
 
@@ -160,8 +162,15 @@ def test_providers_feed_the_graph_builder(lab, west):
 def _table(n, valid, cov, cost, kind="overhead", aid="cam", heading=None):
     valid = np.broadcast_to(np.asarray(valid, dtype=bool), (n,)).copy()
     covs = np.where(valid[:, None, None], np.broadcast_to(cov, (n, 3, 3)), np.nan)
-    return ActionTable(kind, aid, valid, covs, np.where(valid, cost, np.nan),
-                       None if heading is None else np.full(n, heading), np.zeros(n))
+    return ActionTable(
+        kind,
+        aid,
+        valid,
+        covs,
+        np.where(valid, cost, np.nan),
+        None if heading is None else np.full(n, heading),
+        np.zeros(n),
+    )
 
 
 def test_simple_strategy_acts_when_the_area_passes_the_threshold():
@@ -185,7 +194,7 @@ def test_simple_strategy_acts_when_the_area_passes_the_threshold():
     assert res.exceeded and not res.ok and res.max_area95_cm2 > 500.0
     arrivals: dict = {}
     for s, a in res.profile:
-        arrivals.setdefault(round(s, 9), a)                      # the first entry at a sample: on arrival
+        arrivals.setdefault(round(s, 9), a)  # the first entry at a sample: on arrival
     assert all(arrivals[round(path.s[i], 9)] > 500.0 for i in acted)
     # a lower threshold keeps it under C_max here, at no lower cost
     low = simple_strategy(path, ODO, [_table(n, True, fix, 2.0)], c0, 500.0, threshold_cm2=400.0)
@@ -195,12 +204,12 @@ def test_simple_strategy_acts_when_the_area_passes_the_threshold():
 def test_simple_strategy_failed_requests_cost_time_and_keep_the_covariance():
     path = straight_path((0.0, 0.0), (4.0, 0.0), 0.1)
     n = len(path)
-    valid = path.s >= 2.5                                       # no camera before s = 2.5 m
+    valid = path.s >= 2.5  # no camera before s = 2.5 m
     res = simple_strategy(path, ODO, [_table(n, valid, 1e-4 * np.eye(3), 3.0)], 1e-4 * np.eye(3), 500.0)
     failed = [a for a in res.attempts if not a["ok"]]
     assert failed and all(a["s_m"] < 2.5 for a in failed)
     assert [a["sample"] for a in failed] == list(range(failed[0]["sample"], failed[0]["sample"] + len(failed)))
-    assert res.cost_s == pytest.approx(3.0 * len(res.attempts))   # a failed request costs the largest band
+    assert res.cost_s == pytest.approx(3.0 * len(res.attempts))  # a failed request costs the largest band
     assert res.stats["failed_attempts"] == len(failed)
     first_ok = next(a for a in res.attempts if a["ok"])
     assert first_ok["s_m"] >= 2.5 - 1e-9

@@ -21,6 +21,7 @@ STABLE_KEYS = ["method", "ok", "reason", "cost_s", "actions", "max_area95_cm2", 
 def _strict(path: Path) -> dict:
     def no_constant(name: str) -> None:
         raise AssertionError(f"{path.name} holds {name}: not strict JSON")
+
     return json.loads(path.read_text(encoding="utf-8"), parse_constant=no_constant)
 
 
@@ -28,8 +29,9 @@ def _strict(path: Path) -> dict:
 def planned(tmp_path_factory):
     out = tmp_path_factory.mktemp("plan")
     graph = out / "graph.json"
-    code = cli.main(["plan", "--method", "pareto", "--cmax-cm2", "500", "--out", str(out), "--export-graph",
-                     str(graph)])
+    code = cli.main(
+        ["plan", "--method", "pareto", "--cmax-cm2", "500", "--out", str(out), "--export-graph", str(graph)]
+    )
     return code, out, graph
 
 
@@ -37,7 +39,7 @@ def test_plan_writes_the_stable_keys(planned):
     code, out, _ = planned
     assert code == 0
     plan = _strict(out / "plan.json")
-    assert list(plan)[:len(STABLE_KEYS)] == STABLE_KEYS
+    assert list(plan)[: len(STABLE_KEYS)] == STABLE_KEYS
     assert plan["method"] == "pareto" and plan["ok"] is True and plan["reason"] == ""
     assert plan["actions"] and all(set(a) == {"node", "s_m", "type", "aid"} for a in plan["actions"])
     assert all(set(p) == {"s_m", "area95_cm2"} for p in plan["profile"])
@@ -72,7 +74,7 @@ def test_other_methods_and_the_simple_strategy(tmp_path):
     # the simple strategy exceeds C_max on the default mission: plan.json says so and the exit code is 1
     assert cli.main(["plan", "--method", "simple", "--out", str(tmp_path / "s")]) == 1
     simple = _strict(tmp_path / "s" / "plan.json")
-    assert list(simple)[:len(STABLE_KEYS)] == STABLE_KEYS
+    assert list(simple)[: len(STABLE_KEYS)] == STABLE_KEYS
     assert simple["ok"] is False and simple["exceeded"] is True and "C_max exceeded" in simple["reason"]
     assert simple["max_area95_cm2"] > 500.0 and all(a["node"] is None for a in simple["actions"])
     assert simple["cost_s"] > cons["cost_s"] * 0.5
@@ -86,12 +88,15 @@ def _lab_with(tmp_path: Path, old: str, new: str) -> Path:
     return path
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--method", "astar"], "unknown planning method 'astar'"),
-    (["--cmax-cm2", "-5"], "--cmax-cm2 must be a positive area"),
-    (["--step", "0"], "--step must be in (0, 1]"),
-    (["--robot", "nobody"], "no robot 'nobody'"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--method", "astar"], "unknown planning method 'astar'"),
+        (["--cmax-cm2", "-5"], "--cmax-cm2 must be a positive area"),
+        (["--step", "0"], "--step must be in (0, 1]"),
+        (["--robot", "nobody"], "no robot 'nobody'"),
+    ],
+)
 def test_bad_input_exits_2(tmp_path, capsys, argv, message):
     assert cli.main(["plan", *argv, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err

@@ -36,7 +36,7 @@ def random_cov(rng):
     C[2, 2] = st * st
     w = rng.uniform(-1, 1, 2)
     w *= rng.uniform(0.0, 0.8) / max(np.linalg.norm(w), 1e-12)
-    C[:2, 2] = C[2, :2] = st * (R @ np.diag([sx, sy]) @ R.T) @ w   # keeps C positive definite
+    C[:2, 2] = C[2, :2] = st * (R @ np.diag([sx, sy]) @ R.T) @ w  # keeps C positive definite
     return C
 
 
@@ -53,15 +53,31 @@ def random_graph(rng, n=None, costs=(1, 9), integer=True, p_edge=0.85, cmax=500.
     nodes = []
     for i in range(n):
         end = i in (0, n - 1)
-        cost = 0.0 if end else float(rng.integers(costs[0], costs[1] + 1)) if integer else float(
-            rng.uniform(*costs))
+        cost = 0.0 if end else float(rng.integers(costs[0], costs[1] + 1)) if integer else float(rng.uniform(*costs))
         FQ = [motion_between(poses[i], poses[j], k, b) for j in range(i + 1, n)]
-        ahead = Ahead([float(j) for j in range(i + 1, n)], np.reshape([f for f, _ in FQ], (-1, 3, 3)),
-                      np.reshape([q for _, q in FQ], (-1, 3, 3)))
-        nodes.append(ActionNode(i, float(i), poses[i], "start" if i == 0 else "goal" if end else "overhead",
-                                None if end else f"aid{i}", None if end else random_cov(rng), cost, ahead))
-    edges = [Edge(i, j, *motion_between(poses[i], poses[j], k, b), via=j - i - 1)
-             for i in range(n) for j in range(i + 1, n) if rng.random() < p_edge]
+        ahead = Ahead(
+            [float(j) for j in range(i + 1, n)],
+            np.reshape([f for f, _ in FQ], (-1, 3, 3)),
+            np.reshape([q for _, q in FQ], (-1, 3, 3)),
+        )
+        nodes.append(
+            ActionNode(
+                i,
+                float(i),
+                poses[i],
+                "start" if i == 0 else "goal" if end else "overhead",
+                None if end else f"aid{i}",
+                None if end else random_cov(rng),
+                cost,
+                ahead,
+            )
+        )
+    edges = [
+        Edge(i, j, *motion_between(poses[i], poses[j], k, b), via=j - i - 1)
+        for i in range(n)
+        for j in range(i + 1, n)
+        if rng.random() < p_edge
+    ]
     return ActionGraph(nodes, edges, 1e-4 * np.eye(3), cmax, 0, n - 1)
 
 
@@ -124,7 +140,7 @@ def test_pareto_matches_brute_force_on_200_random_graphs():
     # the generator makes a mix of easy, hard and infeasible problems
     assert 60 <= feasible <= 190
     assert conservative_failed > 0
-    assert dp_suboptimal > 0       # the min-area table misses the optimum on some of them (docs/planning.md)
+    assert dp_suboptimal > 0  # the min-area table misses the optimum on some of them (docs/planning.md)
     assert most_labels >= 5
 
 
@@ -204,10 +220,24 @@ def test_dp_costs_must_be_integers():
 
 
 def straight_line_graph(xs, covs, costs, c0, cmax=500.0, k=1e-3, b=0.5, pairs=None):
-    nodes = [ActionNode(i, x, [x, 0.0, 0.0], "start" if i == 0 else "goal" if i == len(xs) - 1 else "overhead",
-                        None if covs[i] is None else f"a{i}", covs[i], costs[i]) for i, x in enumerate(xs)]
-    edges = [Edge(i, j, *straight_segment_fq(xs[j] - xs[i], 0.0, k, b))
-             for i in range(len(xs)) for j in range(i + 1, len(xs)) if pairs is None or (i, j) in pairs]
+    nodes = [
+        ActionNode(
+            i,
+            x,
+            [x, 0.0, 0.0],
+            "start" if i == 0 else "goal" if i == len(xs) - 1 else "overhead",
+            None if covs[i] is None else f"a{i}",
+            covs[i],
+            costs[i],
+        )
+        for i, x in enumerate(xs)
+    ]
+    edges = [
+        Edge(i, j, *straight_segment_fq(xs[j] - xs[i], 0.0, k, b))
+        for i in range(len(xs))
+        for j in range(i + 1, len(xs))
+        if pairs is None or (i, j) in pairs
+    ]
     return ActionGraph(nodes, edges, c0, cmax, 0, len(xs) - 1)
 
 
@@ -217,10 +247,16 @@ def test_design_counterexample_min_area_dp_misses_pareto_finds():
     assert area_cm2(A) == pytest.approx(37.6, abs=0.05) and area_cm2(B) == pytest.approx(32.6, abs=0.05)
     c0 = 1e-3 * np.eye(3)
     # actions whose merge with c0 gives exactly A and B; then a node of negligible information, then 1.40 m
-    cs = [None, np.linalg.inv(np.linalg.inv(A) - np.linalg.inv(c0)),
-          np.linalg.inv(np.linalg.inv(B) - np.linalg.inv(c0)), 1e6 * np.eye(3), None]
-    g = straight_line_graph([0.0, 0.0, 0.0, 0.0, 1.40], cs, [0, 1, 1, 1, 0], c0,
-                            pairs={(0, 1), (0, 2), (1, 3), (2, 3), (3, 4)})
+    cs = [
+        None,
+        np.linalg.inv(np.linalg.inv(A) - np.linalg.inv(c0)),
+        np.linalg.inv(np.linalg.inv(B) - np.linalg.inv(c0)),
+        1e6 * np.eye(3),
+        None,
+    ]
+    g = straight_line_graph(
+        [0.0, 0.0, 0.0, 0.0, 1.40], cs, [0, 1, 1, 1, 0], c0, pairs={(0, 1), (0, 2), (1, 3), (2, 3), (3, 4)}
+    )
     a_start = g.edge(1, 3)
     assert np.allclose(a_start.F, np.eye(3))
     assert max_distance(A, 500.0, 1e-3, 0.5) > 1.40 > max_distance(B, 500.0, 1e-3, 0.5)
@@ -276,8 +312,7 @@ def test_conservative_is_always_feasible_and_can_fail_where_pareto_succeeds():
             assert ok and max(a for _, a in profile) <= g.cmax_cm2 * (1 + 1e-12)
     # good start, an action good in position but poor in heading, then 1.3 m: the merged covariance makes
     # it, the action's own C_S would not
-    g = straight_line_graph([0.0, 0.5, 1.8], [None, np.diag([5e-5, 5e-5, 4e-3]), None], [0, 1, 0],
-                            1e-5 * np.eye(3))
+    g = straight_line_graph([0.0, 0.5, 1.8], [None, np.diag([5e-5, 5e-5, 4e-3]), None], [0, 1, 0], 1e-5 * np.eye(3))
     c, p = conservative(g), pareto(g)
     assert not c.ok and c.reason == NO_FEASIBLE
     assert p.ok and p.actions == [1]
@@ -317,7 +352,7 @@ def recheck_from_json(d, actions):
     cost = 0.0
     for u, v in itertools.pairwise(seq):
         e = edges[(u, v)]
-        for a in nodes[u]["ahead"][:e["via"]]:
+        for a in nodes[u]["ahead"][: e["via"]]:
             worst = max(worst, area_cm2(np.array(a["F"]) @ C @ np.array(a["F"]).T + np.array(a["Q"])))
         F, Q = np.array(e["F"]), np.array(e["Q"])
         C = F @ C @ F.T + Q
@@ -329,8 +364,16 @@ def recheck_from_json(d, actions):
 
 
 def test_json_round_trip_and_independent_recheck():
-    g = build_action_graph(corridor_path(), ODO, providers(), 1e-4 * np.eye(3), 300.0, start_heading=0.0,
-                           goal_heading=0.5, turn_cost_per_rad=0.5)
+    g = build_action_graph(
+        corridor_path(),
+        ODO,
+        providers(),
+        1e-4 * np.eye(3),
+        300.0,
+        start_heading=0.0,
+        goal_heading=0.5,
+        turn_cost_per_rad=0.5,
+    )
     text = g.to_json()
     d = json.loads(text)
     assert set(d) == {"rule", "c0", "cmax_cm2", "start", "goal", "nodes", "edges"} and d["rule"] == RULE
@@ -364,12 +407,16 @@ def test_json_round_trip_and_independent_recheck():
 
 
 def test_check_sequence_rejects_bad_plans():
-    g = straight_line_graph([0.0, 0.7, 1.4, 2.1], [None, np.diag([1e-4, 1e-4, 1e-5]),
-                                                   np.diag([1e-4, 1e-4, 1e-5]), None], [0, 1, 1, 0],
-                            1e-4 * np.eye(3), pairs={(0, 1), (1, 2), (2, 3), (0, 3)})
+    g = straight_line_graph(
+        [0.0, 0.7, 1.4, 2.1],
+        [None, np.diag([1e-4, 1e-4, 1e-5]), np.diag([1e-4, 1e-4, 1e-5]), None],
+        [0, 1, 1, 0],
+        1e-4 * np.eye(3),
+        pairs={(0, 1), (1, 2), (2, 3), (0, 3)},
+    )
     assert g.check_sequence([1, 2])[0]
-    assert not g.check_sequence([])[0]          # 2.1 m from c0 is too far
-    assert not g.check_sequence([2])[0]         # no edge 0 -> 2
+    assert not g.check_sequence([])[0]  # 2.1 m from c0 is too far
+    assert not g.check_sequence([2])[0]  # no edge 0 -> 2
     assert g.sequence_cost([1, 2]) == 2.0
     with pytest.raises(ValueError, match="cycle"):
         ActionGraph(g.nodes, [*g.edges, Edge(2, 1, np.eye(3), np.zeros((3, 3)))], g.c0, 500, 0, 3)
@@ -465,7 +512,7 @@ def test_methods_agree_on_a_synthetic_path():
     r = {m: plan(g, m) for m in ("pareto", "dp", "fpas", "conservative")}
     assert all(x.ok for x in r.values())
     assert r["pareto"].cost_s <= min(x.cost_s for x in r.values())
-    assert r["fpas"].cost_s == r["pareto"].cost_s   # integer costs: the FPAS is exact
+    assert r["fpas"].cost_s == r["pareto"].cost_s  # integer costs: the FPAS is exact
     for x in r.values():
         assert x.max_area95_cm2 <= 500.0 * (1 + 1e-12)
 

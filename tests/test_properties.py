@@ -27,22 +27,33 @@ LAB = default_scenario_path().read_text(encoding="utf-8")
 ASSIGNMENTS = [i for i, line in enumerate(LAB.splitlines()) if re.match(r"^\s*[A-Za-z_]+\s*=", line)]
 """The lines of the default scenario that assign a value (the mutation sites)."""
 
-SETTINGS = settings(max_examples=2000, derandomize=True, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+SETTINGS = settings(
+    max_examples=2000,
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 
-_numbers = st.one_of(st.integers(min_value=-(10 ** 30), max_value=10 ** 30),
-                     st.floats(allow_nan=True, allow_infinity=True),
-                     st.sampled_from([0, -1, 1e-300, 1e300, 0.5, 16, 16384, 2 ** 63]))
+_numbers = st.one_of(
+    st.integers(min_value=-(10**30), max_value=10**30),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0, -1, 1e-300, 1e300, 0.5, 16, 16384, 2**63]),
+)
 _text = st.text(st.characters(exclude_categories=("Cs",)), max_size=12)
-_scalars = st.one_of(_numbers.map(lambda v: _toml(v)), st.booleans().map(lambda b: "true" if b else "false"),
-                     _text.map(lambda s: _toml(s)))
-_literals = st.one_of(_scalars,
-                      st.lists(_numbers, max_size=5).map(lambda v: "[" + ", ".join(_toml(x) for x in v) + "]"),
-                      st.lists(_scalars, max_size=3).map(lambda v: "[" + ", ".join(v) + "]"),
-                      st.dictionaries(st.sampled_from(["model", "focal_mm", "fov_deg", "k", "x"]), _scalars,
-                                      max_size=3).map(lambda d: "{ " + ", ".join(f"{k} = {v}" for k, v in d.items())
-                                                      + " }"),
-                      st.sampled_from(["", "=", "[", "{", "\"", "[[x]]", "nan", "-inf"]))
+_scalars = st.one_of(
+    _numbers.map(lambda v: _toml(v)),
+    st.booleans().map(lambda b: "true" if b else "false"),
+    _text.map(lambda s: _toml(s)),
+)
+_literals = st.one_of(
+    _scalars,
+    st.lists(_numbers, max_size=5).map(lambda v: "[" + ", ".join(_toml(x) for x in v) + "]"),
+    st.lists(_scalars, max_size=3).map(lambda v: "[" + ", ".join(v) + "]"),
+    st.dictionaries(st.sampled_from(["model", "focal_mm", "fov_deg", "k", "x"]), _scalars, max_size=3).map(
+        lambda d: "{ " + ", ".join(f"{k} = {v}" for k, v in d.items()) + " }"
+    ),
+    st.sampled_from(["", "=", "[", "{", '"', "[[x]]", "nan", "-inf"]),
+)
 
 
 def _toml(value: object) -> str:
@@ -70,8 +81,7 @@ def _all_finite(value: object) -> bool:
 
 
 @SETTINGS
-@given(edits=st.lists(st.tuples(st.sampled_from(ASSIGNMENTS), st.one_of(st.none(), _literals)), min_size=1,
-                      max_size=3))
+@given(edits=st.lists(st.tuples(st.sampled_from(ASSIGNMENTS), st.one_of(st.none(), _literals)), min_size=1, max_size=3))
 def test_the_scenario_loader_accepts_or_names_the_key(edits):
     """The default scenario with 1-3 assignments replaced by generated literals (numbers of any size or sign,
     NaN, infinities, strings with any character, arrays, inline tables, broken syntax) or deleted: the loader
@@ -101,24 +111,38 @@ def test_the_scenario_loader_accepts_or_names_the_key(edits):
 KEY = b"k" * 32
 _names = st.text(st.characters(exclude_categories=("Cs",)), min_size=0, max_size=10)
 _finite = st.floats(allow_nan=False, allow_infinity=False)
-_json_values = st.recursive(st.one_of(st.none(), st.booleans(), st.integers(), _finite, _names),
-                            lambda inner: st.one_of(st.lists(inner, max_size=3),
-                                                    st.dictionaries(_names, inner, max_size=3)), max_leaves=8)
+_json_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(), _finite, _names),
+    lambda inner: st.one_of(st.lists(inner, max_size=3), st.dictionaries(_names, inner, max_size=3)),
+    max_leaves=8,
+)
 
 
 def _envelopes() -> st.SearchStrategy[dict]:
     """JSON objects that look like envelopes: the envelope's keys (some missing, some extra) with values of any
     JSON type, or of the right type."""
     types = st.one_of(st.sampled_from(sorted(wire.MESSAGE_TYPES)), _names)
-    fields = {"t": types, "s": _names, "r": _names, "c": _names, "q": st.integers(min_value=-1, max_value=2 ** 64),
-              "e": st.integers(min_value=-1, max_value=2 ** 64), "d": _finite, "b": _json_values,
-              "a": st.one_of(st.none(), st.integers())}
+    fields = {
+        "t": types,
+        "s": _names,
+        "r": _names,
+        "c": _names,
+        "q": st.integers(min_value=-1, max_value=2**64),
+        "e": st.integers(min_value=-1, max_value=2**64),
+        "d": _finite,
+        "b": _json_values,
+        "a": st.one_of(st.none(), st.integers()),
+    }
     return st.fixed_dictionaries({}, optional={**fields, "zz": _json_values})
 
 
 @SETTINGS
-@given(kind=st.sampled_from(["bytes", "flipped", "json"]), raw=st.binary(max_size=300),
-       obj=_envelopes(), flip=st.integers(min_value=0, max_value=10 ** 6))
+@given(
+    kind=st.sampled_from(["bytes", "flipped", "json"]),
+    raw=st.binary(max_size=300),
+    obj=_envelopes(),
+    flip=st.integers(min_value=0, max_value=10**6),
+)
 def test_the_wire_decoder_returns_an_envelope_or_a_documented_error(kind, raw, obj, flip):
     """Arbitrary bytes, an authenticated datagram with one bit flipped, and authenticated JSON objects shaped
     like envelopes: ``decode`` gives an envelope or a WireError of a documented kind; a flipped bit is never

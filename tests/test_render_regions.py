@@ -44,7 +44,7 @@ SCENARIO = load_scenario(None)
 ROBOT = "labmate"
 K = onboard_intrinsics(SCENARIO, ROBOT)
 CAM = SCENARIO.robot(ROBOT).camera
-NEAR_POSE = (3, 1.3, -30.0, 4.0)     # landmark, camera distance (m), angle off the normal (deg), turn (deg)
+NEAR_POSE = (3, 1.3, -30.0, 4.0)  # landmark, camera distance (m), angle off the normal (deg), turn (deg)
 FAR_POSE = (3, 3.6, 18.0, -2.0)
 GREY_LEVEL = 1.0 / 255.0
 
@@ -87,11 +87,10 @@ def test_regular_region_equals_the_whole_frame_rendered_at_its_factor(testbed: O
     R_wc, t_wc, region = _view(testbed, NEAR_POSE)
     u0, v0, w, h = region
     full = render_pinhole(testbed.world.client, K, R_wc, t_wc, {}, supersample=factor)
-    part = render_region(testbed.world.client, K, R_wc, t_wc, {}, region, SampleLattice(K, factor),
-                         seg_factor=factor)
-    diff = np.abs(part.reflectance - full.reflectance[v0:v0 + h, u0:u0 + w])
-    assert diff.max() <= GREY_LEVEL                      # measured: 0 (TinyRenderer's sub-window frusta are exact)
-    assert np.array_equal(part.seg, full.seg[v0 * factor:(v0 + h) * factor, u0 * factor:(u0 + w) * factor])
+    part = render_region(testbed.world.client, K, R_wc, t_wc, {}, region, SampleLattice(K, factor), seg_factor=factor)
+    diff = np.abs(part.reflectance - full.reflectance[v0 : v0 + h, u0 : u0 + w])
+    assert diff.max() <= GREY_LEVEL  # measured: 0 (TinyRenderer's sub-window frusta are exact)
+    assert np.array_equal(part.seg, full.seg[v0 * factor : (v0 + h) * factor, u0 * factor : (u0 + w) * factor])
 
 
 @pytest.mark.slow
@@ -101,26 +100,27 @@ def test_turned_region_equals_the_whole_frame_on_the_same_lattice(testbed: Onboa
     lattice = SampleLattice(K, 4, LATTICE_TURN)
     full = render_region(testbed.world.client, K, R_wc, t_wc, {}, (0, 0, K.width, K.height), lattice, seg_factor=1)
     part = render_region(testbed.world.client, K, R_wc, t_wc, {}, region, lattice, seg_factor=1)
-    assert np.abs(part.reflectance - full.reflectance[v0:v0 + h, u0:u0 + w]).max() <= GREY_LEVEL   # measured: 0
-    assert np.array_equal(part.seg, full.seg[v0:v0 + h, u0:u0 + w])
+    assert np.abs(part.reflectance - full.reflectance[v0 : v0 + h, u0 : u0 + w]).max() <= GREY_LEVEL  # measured: 0
+    assert np.array_equal(part.seg, full.seg[v0 : v0 + h, u0 : u0 + w])
 
 
 @pytest.mark.slow
 def test_onboard_frame_pastes_the_sheet_region_into_every_layer(testbed: OnboardTestbed) -> None:
-    assert (CAM.supersample, CAM.landmark_supersample) == (1, 6)     # the lab setting (docs/renderer.md)
+    assert (CAM.supersample, CAM.landmark_supersample) == (1, 6)  # the lab setting (docs/renderer.md)
     R_wc, t_wc, region = _view(testbed, NEAR_POSE)
     u0, v0, w, h = region
     assert region in testbed.sheet_regions(ROBOT)
     layers = testbed.onboard_clean(ROBOT)
     plain = render_pinhole(testbed.world.client, K, R_wc, t_wc, {}, supersample=1)
-    fine = render_region(testbed.world.client, K, R_wc, t_wc, {}, region, SampleLattice(K, 6, LATTICE_TURN),
-                         seg_factor=1)
+    fine = render_region(
+        testbed.world.client, K, R_wc, t_wc, {}, region, SampleLattice(K, 6, LATTICE_TURN), seg_factor=1
+    )
     outside = np.ones((K.height, K.width), dtype=bool)
     for u, v, rw, rh in testbed.sheet_regions(ROBOT):
-        outside[v:v + rh, u:u + rw] = False
+        outside[v : v + rh, u : u + rw] = False
     assert np.array_equal(layers.reflectance[outside], plain.reflectance[outside])
-    assert np.array_equal(layers.reflectance[v0:v0 + h, u0:u0 + w], fine.reflectance)
-    assert np.array_equal(layers.seg[v0:v0 + h, u0:u0 + w], fine.seg)
+    assert np.array_equal(layers.reflectance[v0 : v0 + h, u0 : u0 + w], fine.reflectance)
+    assert np.array_equal(layers.seg[v0 : v0 + h, u0 : u0 + w], fine.seg)
     truth = next(q for q in testbed.landmark_truth(ROBOT, layers) if q.id == NEAR_POSE[0])
     x, y = truth.corners_px.T
     area = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
@@ -134,7 +134,7 @@ def test_quad_region_cuts_at_the_near_plane_and_clips_to_the_image() -> None:
     assert (u0, v0) == (int(np.floor(uv[:, 0].min())) - 2, int(np.floor(uv[:, 1].min())) - 2)
     assert (u0 + w - 1, v0 + h - 1) == (int(np.ceil(uv[:, 0].max())) + 2, int(np.ceil(uv[:, 1].max())) + 2)
     half_behind = square + np.array([[0, 0, -1.5], [0, 0, -1.5], [0, 0, 0], [0, 0, 0]])
-    u0, v0, w, h = quad_region(half_behind, K, NEAR, margin_px=2)   # the near side runs off the top of the image
+    u0, v0, w, h = quad_region(half_behind, K, NEAR, margin_px=2)  # the near side runs off the top of the image
     assert (u0, v0, w) == (0, 0, K.width) and h - 1 == int(np.ceil(uv[:, 1].max())) + 2
     assert quad_region(square * np.array([1, 1, -1]), K, NEAR) is None
     assert quad_region(square + np.array([5.0, 0, 0]), K, NEAR) is None
@@ -156,8 +156,10 @@ def test_clean_frame_edges_and_corners_at_the_lab_setting(testbed: OnboardTestbe
         assert max(abs(float(np.mean(o))) for o in offsets) <= EDGE_OFFSET_BOUND_PX[case]
         assert np.abs(fitted_corners(points) - truth[k]).max() <= IDEAL_CORNER_BOUND_PX[case]
     signal = clean_signal(layers, clean_effects(SCENARIO.onboard_sensor))
-    runs = [pipeline_corners(detect, quantised(signal, d), case[0])
-            for d in dither_codes(np.random.default_rng(11), 16, signal.shape)]
+    runs = [
+        pipeline_corners(detect, quantised(signal, d), case[0])
+        for d in dither_codes(np.random.default_rng(11), 16, signal.shape)
+    ]
     bias = np.abs(np.mean(runs, axis=0) - truth).max(axis=(1, 2))
     assert bias[0] <= PIPELINE_BOUND_PX[case][0] and bias[1] <= PIPELINE_BOUND_PX[case][1]
 
@@ -179,7 +181,7 @@ def test_led_regions_bring_the_rendered_centroid_to_the_fine_render(testbed: Onb
     max per LED: measured 0.0045-0.011 px (regions) and 0.022-0.054 px (the plain 2 x 2 frame) at this pose."""
     cam = SCENARIO.camera("cam_west")
     assert (cam.supersample, cam.led_supersample) == (2, 8)
-    testbed.place(ROBOT, np.array([3.4, 3.5, 0.3]))       # ~20 deg off the axis
+    testbed.place(ROBOT, np.array([3.4, 3.5, 0.3]))  # ~20 deg off the axis
     testbed.leds(ROBOT, True)
     fe = testbed.fisheye("cam_west")
     body = testbed.world.robots[ROBOT]
@@ -199,16 +201,28 @@ def test_led_regions_bring_the_rendered_centroid_to_the_fine_render(testbed: Onb
 
 
 # ------------------------------------------------------------------------------------ scenario keys and texture
-@pytest.mark.parametrize(("old", "new", "message"), [
-    ("supersample = 1, landmark_supersample = 6", "supersample = 1, landmark_supersample = 6.5",
-     "robots[0].camera.landmark_supersample: must be an integer"),
-    ("supersample = 1, landmark_supersample = 6", "supersample = 3, landmark_supersample = 2",
-     "robots[0].camera.landmark_supersample: must be >= supersample (3)"),
-    ("supersample = 1, landmark_supersample = 6", "supersample = 1, landmark_supersample = 17",
-     "robots[0].camera.landmark_supersample: must be in [1, 16], got 17"),
-    ("led_supersample = 8", "led_supersample = true", "cameras[0].led_supersample: must be an integer"),
-    ("led_supersample = 8", "led_supersample = 1", "cameras[0].led_supersample: must be >= supersample (2)"),
-])
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        (
+            "supersample = 1, landmark_supersample = 6",
+            "supersample = 1, landmark_supersample = 6.5",
+            "robots[0].camera.landmark_supersample: must be an integer",
+        ),
+        (
+            "supersample = 1, landmark_supersample = 6",
+            "supersample = 3, landmark_supersample = 2",
+            "robots[0].camera.landmark_supersample: must be >= supersample (3)",
+        ),
+        (
+            "supersample = 1, landmark_supersample = 6",
+            "supersample = 1, landmark_supersample = 17",
+            "robots[0].camera.landmark_supersample: must be in [1, 16], got 17",
+        ),
+        ("led_supersample = 8", "led_supersample = true", "cameras[0].led_supersample: must be an integer"),
+        ("led_supersample = 8", "led_supersample = 1", "cameras[0].led_supersample: must be >= supersample (2)"),
+    ],
+)
 def test_region_supersample_keys_are_validated(lab_text: str, old: str, new: str, message: str) -> None:
     assert old in lab_text
     with pytest.raises(ScenarioError, match=message.replace("[", r"\[").replace("(", r"\(").replace(")", r"\)")):
@@ -228,11 +242,15 @@ def test_sheet_frame_edges_lie_on_texel_boundaries() -> None:
     """Nearest-texel lookups reproduce an edge exactly when it lies on a texel boundary: every frame edge and
     code cell edge of the sheet texture is a whole number of texels from the sheet's corner."""
     w, h = image_size(LANDMARK_PX_PER_M)
-    assert (w, h) == (round(DEFAULT_LAYOUT.sheet_width * LANDMARK_PX_PER_M),
-                      round(DEFAULT_LAYOUT.sheet_height * LANDMARK_PX_PER_M))
-    inner = DEFAULT_LAYOUT.inner_to_sheet(np.concatenate([DEFAULT_LAYOUT.inner_corners(),
-                                                          DEFAULT_LAYOUT.outer_corners(),
-                                                          DEFAULT_LAYOUT.cell_boxes().reshape(-1, 2)]))
+    assert (w, h) == (
+        round(DEFAULT_LAYOUT.sheet_width * LANDMARK_PX_PER_M),
+        round(DEFAULT_LAYOUT.sheet_height * LANDMARK_PX_PER_M),
+    )
+    inner = DEFAULT_LAYOUT.inner_to_sheet(
+        np.concatenate(
+            [DEFAULT_LAYOUT.inner_corners(), DEFAULT_LAYOUT.outer_corners(), DEFAULT_LAYOUT.cell_boxes().reshape(-1, 2)]
+        )
+    )
     texels = inner * np.array([w / DEFAULT_LAYOUT.sheet_width, h / DEFAULT_LAYOUT.sheet_height])
     assert np.allclose(texels, np.rint(texels), atol=1e-6)
 
@@ -240,15 +258,18 @@ def test_sheet_frame_edges_lie_on_texel_boundaries() -> None:
 @pytest.mark.slow
 def test_study_renderer_command_slower(tmp_path: Path) -> None:
     """One on-board and two overhead poses of ``vispos study renderer --quick``: strict JSON and the figure."""
-    assert cli.main(["study", "renderer", "--out", str(tmp_path), "--quick", "--landmark-poses", "1",
-                     "--led-poses", "2"]) == 0
+    assert (
+        cli.main(["study", "renderer", "--out", str(tmp_path), "--quick", "--landmark-poses", "1", "--led-poses", "2"])
+        == 0
+    )
+
     def not_strict(name: str) -> None:
         raise AssertionError(f"renderer_errors.json holds {name}: not strict JSON")
 
     result = json.loads((tmp_path / "renderer_errors.json").read_text(), parse_constant=not_strict)
     assert (tmp_path / "renderer_errors.png").stat().st_size > 10_000
     inner = result["landmarks"]["bands"]["all"]["inner"]
-    assert inner["settings"]["roi16"]["renderer_bias"]["rms_px"] == 0.0          # the reference itself
+    assert inner["settings"]["roi16"]["renderer_bias"]["rms_px"] == 0.0  # the reference itself
     assert inner["settings"]["ss2"]["edge_offset"]["rms_px"] > 10 * inner["settings"]["roi6"]["edge_offset"]["rms_px"]
     assert result["landmarks"]["camera"] == {"supersample": 1, "landmark_supersample": 6}
     assert set(result["leds"]["bands"]) <= {"cam_west", "cam_east"} and result["leds"]["bands"]

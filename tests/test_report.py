@@ -13,10 +13,17 @@ from experiments.report import Claim, Figure, Report, Section, Table
 
 def _report(tmp_path: Path) -> Report:
     report = Report("t", "lab.toml")
-    a = Section("a", "Section A: things", figures=[Figure("wide.png", "a wide figure"), Figure("tall.png", "tall")],
-                tables=[Table("t", ["x"], [[1.0]])])
-    a.claims += [Claim("x small", "0.5 cm", "<= 1 cm", True), Claim("y fast", "3 ms", "<= 1 ms", False),
-                 Claim("z seen", "12 %", "-", None)]
+    a = Section(
+        "a",
+        "Section A: things",
+        figures=[Figure("wide.png", "a wide figure"), Figure("tall.png", "tall")],
+        tables=[Table("t", ["x"], [[1.0]])],
+    )
+    a.claims += [
+        Claim("x small", "0.5 cm", "<= 1 cm", True),
+        Claim("y fast", "3 ms", "<= 1 ms", False),
+        Claim("z seen", "12 %", "-", None),
+    ]
     report.add_section(a)
     report.add_section(Section("b-failed", "b: FAILED", ["Traceback ..."]))
     cv2.imwrite(str(tmp_path / "wide.png"), np.zeros((100, 400), np.uint8))

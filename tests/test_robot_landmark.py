@@ -43,5 +43,5 @@ def test_pipeline_reads_the_carried_landmark_at_its_corners(seen):
     result = detect_landmarks(image, K, cam.pixel_pitch, cam.focal, CameraMount.of(cam), {})
     found = [d for d in result.detections if d.id == 99]
     assert len(found) == 1, result
-    assert found[0].reason == "unknown_id"          # not a wall landmark: its pose comes from the carrier
+    assert found[0].reason == "unknown_id"  # not a wall landmark: its pose comes from the carrier
     assert np.abs(np.asarray(found[0].corners_px) - inner_px).max() < 0.6

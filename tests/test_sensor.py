@@ -26,8 +26,16 @@ from sim.sensor import (
 QUANT_VAR = 1.0 / 12.0  # variance added by rounding to integers (noise much wider than 1 grey level)
 
 # every effect off: the sensed frame is exposure * 255 * (reflectance + emission), rounded
-CLEAN = SensorEffects(grey=True, illumination_amplitude=0.0, illumination_pair_change=0.0, vignetting=0.0,
-                      exposure=1.0, shot_noise_gain=0.0, read_noise_sigma=0.0, blur_sigma_px=0.0)
+CLEAN = SensorEffects(
+    grey=True,
+    illumination_amplitude=0.0,
+    illumination_pair_change=0.0,
+    vignetting=0.0,
+    exposure=1.0,
+    shot_noise_gain=0.0,
+    read_noise_sigma=0.0,
+    blur_sigma_px=0.0,
+)
 
 
 def rng(seed: int) -> np.random.Generator:
@@ -55,6 +63,7 @@ def point_source(amount: float, shape=(101, 121)) -> tuple[CleanFrame, tuple[int
 
 
 # --- determinism ---------------------------------------------------------------------------------
+
 
 def test_same_seed_gives_byte_identical_frames():
     frame, effects = scene(), SensorEffects()
@@ -116,11 +125,19 @@ def test_parameters_do_not_shift_the_random_stream():
 
 # --- noise ---------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("value", "gain", "read"), [(0.5, 0.08, 1.5), (0.2, 0.5, 0.5), (0.8, 0.0, 3.0),
-                                                     (0.3, 0.3, 0.0)])
+
+@pytest.mark.parametrize(
+    ("value", "gain", "read"), [(0.5, 0.08, 1.5), (0.2, 0.5, 0.5), (0.8, 0.0, 3.0), (0.3, 0.3, 0.0)]
+)
 def test_noise_mean_and_variance_match_the_model(value, gain, read):
-    effects = SensorEffects(illumination_amplitude=0.0, vignetting=0.0, blur_sigma_px=0.0, exposure=0.85,
-                            shot_noise_gain=gain, read_noise_sigma=read)
+    effects = SensorEffects(
+        illumination_amplitude=0.0,
+        vignetting=0.0,
+        blur_sigma_px=0.0,
+        exposure=0.85,
+        shot_noise_gain=gain,
+        read_noise_sigma=read,
+    )
     out = apply_sensor(flat(value), effects, rng(1)).astype(np.float64)
     s = 0.85 * 255 * value
     assert out.mean() == pytest.approx(s, abs=0.05)
@@ -211,6 +228,7 @@ def test_illumination_multiplies_reflectance_in_the_frame():
 
 # --- vignetting ----------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("vig", [0.1, 0.25, 0.6])
 def test_vignetting_field_corner_ratio_and_monotone(vig):
     H, W = 481, 641
@@ -237,6 +255,7 @@ def test_vignetting_in_the_sensed_frame():
 
 
 # --- emission ------------------------------------------------------------------------------------
+
 
 def test_saturated_led_independent_of_illumination():
     frame = scene()
@@ -274,6 +293,7 @@ def test_emission_adds_and_is_not_multiplied_by_illumination():
 
 # --- blur ----------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("sigma", [1.0, 1.5, 2.5])
 def test_blur_conserves_energy_and_has_the_stated_sigma(sigma):
     effects = dataclasses.replace(CLEAN, blur_sigma_px=sigma)
@@ -282,7 +302,7 @@ def test_blur_conserves_energy_and_has_the_stated_sigma(sigma):
     linear = mean_signal(frame, effects, np.ones(frame.shape, np.float32)).astype(np.float64)
     out = apply_sensor(frame, effects, rng(0)).astype(np.float64)
     assert 200 < out.max() < 255
-    ii, jj = np.mgrid[0:out.shape[0], 0:out.shape[1]]
+    ii, jj = np.mgrid[0 : out.shape[0], 0 : out.shape[1]]
     # the 8-bit frame loses the faint tails (< 0.5 grey level) to rounding: looser tolerances there
     for img, tol_energy, tol_sigma in ((linear, 1e-4, 0.002), (out, 0.01, 0.02)):
         total = img.sum()
@@ -317,6 +337,7 @@ def test_blur_acts_before_clipping_so_bright_leds_spill():
 
 # --- saturation, dtype, grey ---------------------------------------------------------------------
 
+
 def test_saturation_dtype_and_no_wraparound():
     frame = scene()
     out = apply_sensor(frame, SensorEffects(exposure=1.5), rng(0))
@@ -326,8 +347,7 @@ def test_saturation_dtype_and_no_wraparound():
     assert dark.dtype == np.uint8
     assert np.mean(dark == 0) > 0.4  # negative excursions clip to 0 ...
     assert dark.max() < 20  # ... and never wrap around to 255
-    over = apply_sensor(flat(1.0, (50, 50)), dataclasses.replace(CLEAN, exposure=2.0, read_noise_sigma=3.0),
-                        rng(0))
+    over = apply_sensor(flat(1.0, (50, 50)), dataclasses.replace(CLEAN, exposure=2.0, read_noise_sigma=3.0), rng(0))
     assert np.all(over == 255)
 
 
@@ -365,8 +385,15 @@ def test_grey_conversion_happens_before_the_noise():
     colour = np.empty((600, 600, 3), np.float32)
     colour[..., 0], colour[..., 1], colour[..., 2] = 0.8, 0.3, 0.5
     frame = CleanFrame.unlit(colour)
-    effects = SensorEffects(grey=True, illumination_amplitude=0.0, vignetting=0.0, blur_sigma_px=0.0,
-                            exposure=1.0, shot_noise_gain=0.2, read_noise_sigma=2.0)
+    effects = SensorEffects(
+        grey=True,
+        illumination_amplitude=0.0,
+        vignetting=0.0,
+        blur_sigma_px=0.0,
+        exposure=1.0,
+        shot_noise_gain=0.2,
+        read_noise_sigma=2.0,
+    )
     out = apply_sensor(frame, effects, rng(0)).astype(np.float64)
     s = 255 * (0.299 * 0.8 + 0.587 * 0.3 + 0.114 * 0.5)
     assert out.mean() == pytest.approx(s, abs=0.05)
@@ -374,6 +401,7 @@ def test_grey_conversion_happens_before_the_noise():
 
 
 # --- validation ----------------------------------------------------------------------------------
+
 
 def test_clean_frame_validation_names_the_field():
     ok = np.zeros((4, 5), np.float32)

@@ -44,7 +44,7 @@ CCD = (4.8e-3, 3.6e-3)
 FOCAL = 4e-3
 K = PinholeIntrinsics.from_ccd(RES, CCD, FOCAL)
 EDGES = sheet_edges(DEFAULT_LAYOUT)
-X_L = np.array([0.0, 0.0, 0.0])          # a sheet at the origin facing +x
+X_L = np.array([0.0, 0.0, 0.0])  # a sheet at the origin facing +x
 Z_L = 0.5
 
 
@@ -91,8 +91,9 @@ def _normal(pose, c, k, X=X_L, z=Z_L):
     """The estimator's unit normal of edge k in the image (the direction of a positive residual)."""
     ends = project_sheet(pose[None], X, z, np.asarray(EDGES.endpoints[k]), c)[0]
     a = 0.5 * (ends[0] + ends[1])
-    e1, e2 = [residuals(pose, X, z, EDGES, c, (a + d)[None], [k])[0] for d in (np.array([1.0, 0.0]),
-                                                                              np.array([0.0, 1.0]))]
+    e1, e2 = [
+        residuals(pose, X, z, EDGES, c, (a + d)[None], [k])[0] for d in (np.array([1.0, 0.0]), np.array([0.0, 1.0]))
+    ]
     return np.array([e1, e2])
 
 
@@ -102,8 +103,9 @@ def test_projection_matches_the_testbed_camera():
     c = sheet_camera(K, CameraMount.of(oc))
     pose = np.array([2.3, 0.4, math.pi - 0.1])
     corners = np.array([[-0.105, -0.1485], [0.105, -0.1485], [0.105, 0.1485], [-0.105, 0.1485]])
-    world = np.column_stack([X_L[0] - corners[:, 0] * math.sin(X_L[2]), X_L[1] + corners[:, 0] * math.cos(X_L[2]),
-                             Z_L - corners[:, 1]])
+    world = np.column_stack(
+        [X_L[0] - corners[:, 0] * math.sin(X_L[2]), X_L[1] + corners[:, 0] * math.cos(X_L[2]), Z_L - corners[:, 1]]
+    )
     R_wc, t_wc = onboard_pose(oc, pose)
     expected = K.project((world - t_wc) @ R_wc)
     got = project_sheet(pose[None], X_L, Z_L, corners, c)[0]
@@ -138,8 +140,8 @@ def test_information_is_the_monte_carlo_covariance(dist, ang):
         pts, lab = synthetic_points(pose, c, rng, sigma)
         fit = estimate_pose(pts, lab, sigma, [pose], X_L, Z_L, EDGES, c)
         errs.append(pose_error(fit.pose, pose))
-        ratio = np.linalg.eigvals(np.linalg.solve(C, fit.cov)).real   # the fit's covariance: the same formula
-        assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio   # head-on the information changes fast with yaw
+        ratio = np.linalg.eigvals(np.linalg.solve(C, fit.cov)).real  # the fit's covariance: the same formula
+        assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio  # head-on the information changes fast with yaw
     e = np.asarray(errs)
     m = float(np.mean(np.einsum("ni,ij,nj->n", e, np.linalg.inv(C), e)))
     lo, hi = stats.chi2.ppf([0.001, 0.999], 3 * len(e)) / len(e)
@@ -149,12 +151,14 @@ def test_information_is_the_monte_carlo_covariance(dist, ang):
 def test_edge_noise_scales_with_strength_and_window():
     noise = EdgeNoise(0.03, 0.02, 40.0, 80.0, strength_exponent=0.5, wide_factor=1.25, wide_clear_px=5.0)
     got = noise.sigma([20.0, 160.0, 40.0, 2000.0], [False, True, False, True], noise.wide([5.0, 2.0, 8.0, 1.0]))
-    assert got.tolist() == pytest.approx([0.03 * math.sqrt(2.0) * 1.25, 0.02 / math.sqrt(2.0), 0.03 * 1.25,
-                                          0.02 / math.sqrt(3.0)])        # the last clipped at 3x the strength
+    assert got.tolist() == pytest.approx(
+        [0.03 * math.sqrt(2.0) * 1.25, 0.02 / math.sqrt(2.0), 0.03 * 1.25, 0.02 / math.sqrt(3.0)]
+    )  # the last clipped at 3x the strength
     assert EdgeNoise.from_dict(noise.to_dict()) == noise
-    legacy = EdgeNoise.from_dict({"inner_px": 0.03, "outer_px": 0.02, "inner_strength": 40.0,
-                                  "outer_strength": 80.0, "outer_min_margin_px": 2.0})
-    assert legacy.sigma(20.0, False, legacy.wide(50.0)) == pytest.approx(0.06)   # 1 / strength, one window
+    legacy = EdgeNoise.from_dict(
+        {"inner_px": 0.03, "outer_px": 0.02, "inner_strength": 40.0, "outer_strength": 80.0, "outer_min_margin_px": 2.0}
+    )
+    assert legacy.sigma(20.0, False, legacy.wide(50.0)) == pytest.approx(0.06)  # 1 / strength, one window
     assert EdgeNoise.from_dict(legacy.to_dict()) == legacy
     with pytest.raises(ValueError, match="wide_factor"):
         EdgeNoise(0.03, 0.02, wide_factor=0.0)
@@ -184,8 +188,10 @@ def test_outer_edges_add_information():
     assert C_all[0, 0] + C_all[1, 1] < 0.6 * (C_in[0, 0] + C_in[1, 1])
 
 
-@pytest.mark.parametrize("wrt,index,delta", [("landmark", 0, 0.004), ("landmark", 1, 0.004), ("landmark", 2, 0.008),
-                                             ("camera", 1, 0.005), ("edges", 5, 0.2)])
+@pytest.mark.parametrize(
+    "wrt,index,delta",
+    [("landmark", 0, 0.004), ("landmark", 1, 0.004), ("landmark", 2, 0.008), ("camera", 1, 0.005), ("edges", 5, 0.2)],
+)
 def test_sensitivity_is_what_a_refit_does(wrt, index, delta):
     """dp/ds predicts the pose a fit finds when the truth differs from what the estimator assumes."""
     c = cam()
@@ -223,7 +229,7 @@ def test_a_pitched_mount_is_absorbed_when_the_pitch_is_estimated():
     assert abs(free.pitch - 0.006) < 1e-4
     assert np.max(np.abs(pose_error(free.pose, pose))) < 1e-4
     r_fixed = residuals(fixed.pose, X_L, Z_L, EDGES, c, pts, lab)
-    assert np.sqrt(np.mean(r_fixed ** 2)) > 1.0          # without the pitch the edges cannot fit (px)
+    assert np.sqrt(np.mean(r_fixed**2)) > 1.0  # without the pitch the edges cannot fit (px)
 
 
 def test_the_mirror_mode_is_found():
@@ -264,18 +270,23 @@ def test_systematic_covariance_matches_monte_carlo_of_installations():
 def test_predict_fix_validity_and_parts():
     c = cam()
     noise = EdgeNoise(0.05, 0.025, 30.0, 60.0)
-    poses = np.stack([facing_pose(2.0, 10.0, c), facing_pose(2.0, 75.0, c), facing_pose(0.3, 0.0, c),
-                      facing_pose(12.0, 0.0, c)])
+    poses = np.stack(
+        [facing_pose(2.0, 10.0, c), facing_pose(2.0, 75.0, c), facing_pose(0.3, 0.0, c), facing_pose(12.0, 0.0, c)]
+    )
     behind = facing_pose(2.0, 10.0, c)
-    behind[:2] *= -1.0                                      # behind the sheet
+    behind[:2] *= -1.0  # behind the sheet
     poses = np.vstack([poses, behind])
     sy = SheetSystematics(landmark_yaw=0.01)
-    pred = predict_fix(poses, X_L, Z_L, EDGES, c, RES, noise, sy, margin_m=DEFAULT_LAYOUT.margin,
-                       band_m=DEFAULT_LAYOUT.frame_band)
+    pred = predict_fix(
+        poses, X_L, Z_L, EDGES, c, RES, noise, sy, margin_m=DEFAULT_LAYOUT.margin, band_m=DEFAULT_LAYOUT.frame_band
+    )
     assert pred.valid.tolist() == [True, False, False, False, False]
-    assert [pred.reason_text(i) for i in range(1, 5)] == ["too oblique", "a corner of the sheet is outside the image",
-                                                          "too small in the image",
-                                                          "behind the camera or seen from behind"]
+    assert [pred.reason_text(i) for i in range(1, 5)] == [
+        "too oblique",
+        "a corner of the sheet is outside the image",
+        "too small in the image",
+        "behind the camera or seen from behind",
+    ]
     assert np.allclose(pred.cov[0], pred.cov_frame[0] + pred.cov_sys[0])
     assert np.all(np.linalg.eigvalsh(pred.cov_sys[0]) > 0)
 
@@ -285,7 +296,7 @@ def test_edge_fractions_match_the_scan_rule():
     assert n.tolist() == [6.0, 51.0 if 100 * 0.76 / 1.5 + 1 < 48 else 48.0, 48.0]
     for i, k in enumerate(n.astype(int)):
         t = 0.12 + 0.76 * (np.arange(k) + 0.5) / k
-        assert math.isclose(saa[i], np.sum((1 - t) ** 2)) and math.isclose(sbb[i], np.sum(t ** 2))
+        assert math.isclose(saa[i], np.sum((1 - t) ** 2)) and math.isclose(sbb[i], np.sum(t**2))
         assert math.isclose(sab[i], np.sum(t * (1 - t)))
 
 
@@ -342,12 +353,14 @@ def test_systematic_covariance_counts_the_edge_detectors_offsets():
 
 
 def test_edge_response_tables():
-    r = EdgeResponse((2.0, 3.0, 4.0), (0.2, 0.05, 0.0), (0.0, 0.04, 0.01), (0.04, 0.01, 0.004), (0.02, 0.008, 0.004),
-                     0.012, 0.01)
+    r = EdgeResponse(
+        (2.0, 3.0, 4.0), (0.2, 0.05, 0.0), (0.0, 0.04, 0.01), (0.04, 0.01, 0.004), (0.02, 0.008, 0.004), 0.012, 0.01
+    )
     assert r.offsets([1.0, 2.5, 9.0], [False, False, False]).tolist() == pytest.approx([0.2, 0.125, 0.0])
     assert r.offsets(2.5, True) == pytest.approx(0.02)
-    assert r.systematic([3.5, 3.5], [False, True]).tolist() == pytest.approx([math.hypot(0.007, 0.012),
-                                                                              math.hypot(0.006, 0.01)])
+    assert r.systematic([3.5, 3.5], [False, True]).tolist() == pytest.approx(
+        [math.hypot(0.007, 0.012), math.hypot(0.006, 0.01)]
+    )
     assert EdgeResponse.from_dict(r.to_dict()) == r
     with pytest.raises(ValueError, match="knots_px"):
         EdgeResponse((3.0, 2.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))

@@ -51,14 +51,14 @@ class Recorder:
 
 def _balanced(counters: Counter) -> bool:
     """Every datagram received is accounted for exactly once."""
-    return counters["received"] == counters["accepted"] + counters["duplicates"] + sum(counters[k]
-                                                                                         for k in DROP_KINDS)
+    return counters["received"] == counters["accepted"] + counters["duplicates"] + sum(counters[k] for k in DROP_KINDS)
 
 
 async def _pair(server_handler, *, server_faults=None, client_faults=None, retry=None, client_handler=None):
     server = await Endpoint.open("pa1", KEY, handler=server_handler, faults=server_faults, agent_type="pa")
-    client = await Endpoint.open("ra1", KEY, handler=client_handler or Recorder(lambda env: None),
-                                 faults=client_faults, retry=retry)
+    client = await Endpoint.open(
+        "ra1", KEY, handler=client_handler or Recorder(lambda env: None), faults=client_faults, retry=retry
+    )
     return server, client
 
 
@@ -68,6 +68,7 @@ def test_request_and_answer():
             if env.type == "cfp":
                 return "propose", {"task": env.body["task"], "cov": env.body["cov"], "t_loc_s": 0.25}
             return {"ok": True} if env.type == "heartbeat" else None
+
         handler, client_handler = Recorder(answer), Recorder(lambda env: None)
         server, client = await _pair(handler, client_handler=client_handler)
         async with server, client:
@@ -85,6 +86,7 @@ def test_request_and_answer():
             assert server.counters["accepted"] == 3 and _balanced(server.counters)
             assert [c.seq for c in handler.calls] == [1, 2, 3]  # per-sender seqs, strictly increasing
             assert client.counters["accepted"] == 2 and not client_handler.calls  # answers resolve requests
+
     run(main())
 
 
@@ -93,6 +95,7 @@ def test_slow_handler_late_answer_goes_to_the_handler():
         async def slow(env, addr):
             await asyncio.sleep(0.3)
             return {"late": True}
+
         client_handler = Recorder(lambda env: None)
         server = await Endpoint.open("pa1", KEY, handler=slow)
         client = await Endpoint.open("ra1", KEY, handler=client_handler)
@@ -105,8 +108,10 @@ def test_slow_handler_late_answer_goes_to_the_handler():
             await asyncio.sleep(0.2)
             # the answer came after the requester gave up: not matched, so it goes to the handler
             assert [(e.type, e.conv, e.body, e.reply_to) for e in client_handler.calls] == [
-                ("ack", "slow", {"late": True}, 1)]
+                ("ack", "slow", {"late": True}, 1)
+            ]
             assert server.counters["accepted"] == 1  # one handler run for all the transmissions
+
     run(main())
 
 
@@ -121,6 +126,7 @@ def test_retransmission_under_loss():
             assert len(handler.calls) == 30  # every request reached the handler exactly once
             lost = client.faults.stats["lost"]
             assert lost > 10 and client.counters["retransmitted"] == lost  # each lost request retransmitted
+
     run(main())
 
 
@@ -142,6 +148,7 @@ def test_duplicate_request_runs_the_handler_once_and_gets_the_cached_answer():
         assert decode(answers[0], KEY).body == {"n": 1}
         assert server.counters["duplicates"] == 2 and server.counters["answers_resent"] == 2
         assert _balanced(server.counters)
+
     run(main())
 
 
@@ -158,6 +165,7 @@ def test_duplication_both_ways_is_suppressed():
             assert server.counters["duplicates"] == 20  # each request's twin, answered from the cache
             assert client.counters["replay"] >= 19  # each answer's twin (the last may still be in flight)
             assert _balanced(server.counters) and _balanced(client.counters)
+
     run(main())
 
 
@@ -168,11 +176,13 @@ def test_reordering_and_delay_are_tolerated():
         server, client = await _pair(handler, server_faults=faults, client_faults=faults)
         async with server, client:
             convs = [f"c{i}" for i in range(60)]
-            answers = await asyncio.gather(*(client.request(server.address, "heartbeat", "pa1", c, {}, timeout=5.0)
-                                             for c in convs))
+            answers = await asyncio.gather(
+                *(client.request(server.address, "heartbeat", "pa1", c, {}, timeout=5.0) for c in convs)
+            )
             assert [a.body["echo"] for a in answers] == convs  # each answer matched to its own request
             assert sorted(c.conv for c in handler.calls) == sorted(convs)
             assert server.faults.stats["reordered"] > 5 and server.faults.stats["delayed"] > 5
+
     run(main())
 
 
@@ -190,6 +200,7 @@ def test_bit_flips_are_dropped_and_counted():
             assert counts["received"] == 200 and counts["accepted"] == 0 and not handler.calls
             assert counts["forged"] >= 0.9 * 200  # the header is 5 of ~120 bytes; the rest is under the tag
             assert sum(counts[k] for k in DROP_KINDS) == 200
+
     run(main())
 
 
@@ -212,6 +223,7 @@ def test_timeouts_raise():
                 await client.request(nobody, "heartbeat", "pa1", "c", {}, timeout=0.2)
             with pytest.raises(NoAnswer):  # a deadline already past: not even sent
                 await client.request(server.address, "heartbeat", "pa1", "c", {}, deadline=clock.wall() - 1)
+
     run(main())
 
 
@@ -221,6 +233,7 @@ def test_expired_misaddressed_and_failing_handler_are_not_acted_on():
             if env.conv == "boom":
                 raise RuntimeError("handler bug")
             return {}
+
         handler = Recorder(answer)
         server, client = await _pair(handler)
         async with server, client:
@@ -234,6 +247,7 @@ def test_expired_misaddressed_and_failing_handler_are_not_acted_on():
             assert counts["expired"] == 1 and counts["misaddressed"] == 1 and counts["handler_errors"] == 1
             assert counts["replay"] >= 1  # the failed request's retransmissions: no cached answer
             assert _balanced(counts)
+
     run(main())
 
 
@@ -257,14 +271,19 @@ def test_restarted_sender_is_accepted_and_its_old_epoch_refused():
         await server.close()
         assert [(c.epoch, c.seq) for c in handler.calls] == [(old.epoch, 1), (new.epoch, 1)]
         assert server.counters["stale_epoch"] == 1
+
     run(main())
 
 
 def test_thousand_requests_at_twenty_percent_loss_each_way():
     async def main():
         handler = Recorder()
-        server, client = await _pair(handler, server_faults=FaultConfig(loss=0.2, seed=21),
-                                     client_faults=FaultConfig(loss=0.2, seed=22), retry=PATIENT)
+        server, client = await _pair(
+            handler,
+            server_faults=FaultConfig(loss=0.2, seed=21),
+            client_faults=FaultConfig(loss=0.2, seed=22),
+            retry=PATIENT,
+        )
         slots = asyncio.Semaphore(32)
 
         async def one(i: int) -> str:
@@ -284,8 +303,11 @@ def test_thousand_requests_at_twenty_percent_loss_each_way():
             # each transmission gets through both ways with p = 0.8^2 = 0.64, so the retransmissions of 1000
             # exchanges are negative-binomial (1000 successes at p): mean 562, sd 30; bounds at 1e-6 each side
             assert nbinom.ppf(1e-6, 1000, 0.64) <= retransmitted <= nbinom.isf(1e-6, 1000, 0.64)
-            print(f"\n1000 requests at 20 % loss each way: {retransmitted} retransmissions, "
-                  f"{server.counters['duplicates']} duplicates answered from the cache")
+            print(
+                f"\n1000 requests at 20 % loss each way: {retransmitted} retransmissions, "
+                f"{server.counters['duplicates']} duplicates answered from the cache"
+            )
+
     run(main())
 
 
@@ -294,8 +316,11 @@ def test_ping_answers_and_errors():
         server = await Endpoint.open("pa1", KEY, handler=Recorder(), agent_type="pa")
         async with server:
             pong = await ping_async(*server.address, KEY, 1.0)
-            assert {k: pong[k] for k in ("name", "type", "epoch")} == {"name": "pa1", "type": "pa",
-                                                                       "epoch": server.epoch}
+            assert {k: pong[k] for k in ("name", "type", "epoch")} == {
+                "name": "pa1",
+                "type": "pa",
+                "epoch": server.epoch,
+            }
             assert pong["uptime_s"] >= 0 and pong["rtt_ms"] > 0
             host, port = server.address
             blocking = await asyncio.to_thread(ping, host, port, KEY, 1.0)  # the blocking client, own loop
@@ -305,6 +330,7 @@ def test_ping_answers_and_errors():
             assert server.counters["forged"] >= 1
             with pytest.raises(ValueError, match="cannot resolve"):
                 await ping_async("no-such-host.invalid", 9000, KEY, 0.2)
+
     run(main())
     assert parse_address("127.0.0.1:9000") == ("127.0.0.1", 9000)
     assert parse_address("[::1]:9000") == ("::1", 9000)
@@ -332,8 +358,13 @@ asyncio.run(main())
 def test_ping_across_processes_and_restart_epochs():
     epochs = []
     for _ in range(2):  # the second run is a restart of the same agent
-        with subprocess.Popen([sys.executable, "-c", AGENT_PROCESS, KEY.hex()], stdin=subprocess.PIPE,
-                              stdout=subprocess.PIPE, text=True, cwd=Path(__file__).resolve().parent.parent) as agent:
+        with subprocess.Popen(
+            [sys.executable, "-c", AGENT_PROCESS, KEY.hex()],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=Path(__file__).resolve().parent.parent,
+        ) as agent:
             port, epoch = map(int, agent.stdout.readline().split())
             pong = ping("127.0.0.1", port, KEY, 2.0)
             assert (pong["name"], pong["type"], pong["epoch"]) == ("pa7", "pa", epoch)
@@ -360,6 +391,7 @@ def test_open_refuses_bad_names_keys_and_busy_ports():
         await closed.close()
         with pytest.raises(RuntimeError, match="closed"):
             closed.send(("127.0.0.1", 9), "ping", "*", "c", {})
+
     run(main())
 
 
@@ -377,8 +409,9 @@ def test_fault_config_is_validated_and_seeded():
 
     async def fates(seed: int) -> Counter:
         server = await Endpoint.open("pa1", KEY, handler=Recorder(lambda env: None))
-        client = await Endpoint.open("ra1", KEY, handler=Recorder(), faults=FaultConfig(loss=0.3, duplicate=0.3,
-                                                                                     bitflip=0.3, seed=seed))
+        client = await Endpoint.open(
+            "ra1", KEY, handler=Recorder(), faults=FaultConfig(loss=0.3, duplicate=0.3, bitflip=0.3, seed=seed)
+        )
         async with server, client:
             for i in range(100):
                 client.send(server.address, "heartbeat", "pa1", f"c{i}", {})
@@ -416,8 +449,9 @@ def test_a_restarted_receiver_refuses_replays_of_traffic_to_its_previous_process
                 assert server.counters["accepted"] == 100 and len(captured) == 100
             counts = []
             for kept in (state, None):
-                restarted = await Endpoint.open("pa1", KEY, handler=Recorder(lambda env: {"ok": True}),
-                                                replay_state=kept)
+                restarted = await Endpoint.open(
+                    "pa1", KEY, handler=Recorder(lambda env: {"ok": True}), replay_state=kept
+                )
                 async with restarted:
                     for data in captured:
                         transmit(data, restarted.address)

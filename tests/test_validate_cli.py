@@ -13,15 +13,41 @@ from experiments import cli
 
 pytestmark = pytest.mark.slow
 
-GROUP_KEYS = {"installation", "pose", "aid", "n", "n_gaussian", "frame_nees", "frame_verdict", "systematic_nees",
-              "total_nees", "mean_error"}
+GROUP_KEYS = {
+    "installation",
+    "pose",
+    "aid",
+    "n",
+    "n_gaussian",
+    "frame_nees",
+    "frame_verdict",
+    "systematic_nees",
+    "total_nees",
+    "mean_error",
+}
 
 
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("validate")
-    rc = cli.main(["validate", "overhead", "--installations", "0", "--poses", "2", "--trials", "6", "--seed", "5",
-                   "--executor", "serial", "--out", str(out)])
+    rc = cli.main(
+        [
+            "validate",
+            "overhead",
+            "--installations",
+            "0",
+            "--poses",
+            "2",
+            "--trials",
+            "6",
+            "--seed",
+            "5",
+            "--executor",
+            "serial",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     return out
 
@@ -54,18 +80,22 @@ def test_validate_writes_the_stable_summary_keys(campaign: Path, capsys: pytest.
     assert summary["run"]["trials"] == 12 and summary["run"]["trials_run"] == 12
     assert summary["figures"] and all(Path(f).is_file() for f in summary["figures"])
     records = (campaign / "trials.jsonl").read_text().splitlines()
-    assert [(json.loads(r)["pose"], json.loads(r)["trial"]) for r in records] == [(p, t) for p in (0, 1)
-                                                                                 for t in range(6)]
+    assert [(json.loads(r)["pose"], json.loads(r)["trial"]) for r in records] == [
+        (p, t) for p in (0, 1) for t in range(6)
+    ]
 
 
-def test_resume_takes_the_campaign_parameters_from_the_manifest(campaign: Path,
-                                                               capsys: pytest.CaptureFixture[str]) -> None:
+def test_resume_takes_the_campaign_parameters_from_the_manifest(
+    campaign: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     before = (campaign / "trials.jsonl").read_bytes()
     assert cli.main(["validate", "overhead", "--resume", "--executor", "serial", "--out", str(campaign)]) == 0
     assert "12 trials (0 run now" in capsys.readouterr().out
     assert (campaign / "trials.jsonl").read_bytes() == before
-    assert cli.main(["validate", "overhead", "--resume", "--trials", "7", "--executor", "serial",
-                     "--out", str(campaign)]) == 2
+    assert (
+        cli.main(["validate", "overhead", "--resume", "--trials", "7", "--executor", "serial", "--out", str(campaign)])
+        == 2
+    )
     assert "'n_trials'" in capsys.readouterr().err
 
 

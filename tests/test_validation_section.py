@@ -11,9 +11,18 @@ def _summary(installations: int) -> dict:
         "levels": {
             "frame": {"consistent_fraction": 0.875, "goal": 0.8, "met": True},
             "systematic": {"mean_nees": 3.17, "band_clustered": [-3.19, 9.19], "verdict": "inconclusive", "met": False},
-            "total": {"mean_nees": 3.14, "band_clustered": [-2.5, 8.5], "verdict": "inconclusive", "met": False,
-                      "inside95": 0.9375, "inside95_interval_clustered": [0.14, 1.73], "inside95_met": True}},
-        "paper_model": {"total": {"factor": 0.04}}}
+            "total": {
+                "mean_nees": 3.14,
+                "band_clustered": [-2.5, 8.5],
+                "verdict": "inconclusive",
+                "met": False,
+                "inside95": 0.9375,
+                "inside95_interval_clustered": [0.14, 1.73],
+                "inside95_met": True,
+            },
+        },
+        "paper_model": {"total": {"factor": 0.04}},
+    }
 
 
 def test_report_sized_campaigns_are_not_judged() -> None:

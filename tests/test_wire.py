@@ -36,8 +36,14 @@ COV = [[1e-4, 0.0, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-3]]
 
 def _env(type: str = "cfp", body: dict | None = None, **fields) -> Envelope:
     body = {"task": "ovr_loc_active", "pose": [1.5, -2.0, 0.25], "cov": COV} if body is None else body
-    base = {"sender": "ra1", "receiver": "*", "conv": "ra1-7", "seq": 7, "epoch": 1_700_000_000_000_000_000,
-            "deadline": 0.0}
+    base = {
+        "sender": "ra1",
+        "receiver": "*",
+        "conv": "ra1-7",
+        "seq": 7,
+        "epoch": 1_700_000_000_000_000_000,
+        "deadline": 0.0,
+    }
     return Envelope(type=type, body=body, **{**base, **fields})
 
 
@@ -63,8 +69,14 @@ def _payload(env: Envelope, **overrides) -> bytes:
 def test_round_trip_every_field_and_unicode():
     cases = [
         _env(),
-        _env("propose", {"task": "ovr_loc_active", "cov": COV, "t_loc_s": 0.35, "area95_cm2": 12.5}, receiver="ra1",
-             sender="pa2", reply_to=7, deadline=1.8e9 + 0.125),
+        _env(
+            "propose",
+            {"task": "ovr_loc_active", "cov": COV, "t_loc_s": 0.35, "area95_cm2": 12.5},
+            receiver="ra1",
+            sender="pa2",
+            reply_to=7,
+            deadline=1.8e9 + 0.125,
+        ),
         _env("register", {"name": "pa-ż", "type": "pa", "host": "127.0.0.1", "port": 9001, "tasks": list(TASKS)}),
         _env("ack", {"ok": True, "anything": {"nested": [1, None, "x"]}}, seq=0, epoch=0),
         _env("ping", {}, receiver="oa", conv="c" * wire.MAX_NAME),
@@ -79,8 +91,22 @@ def test_round_trip_every_field_and_unicode():
 
 
 def test_message_types_cover_the_protocol():
-    needed = {"register", "directory", "heartbeat", "deregister", "ping", "pong", "cfp", "propose", "refuse",
-              "accept", "reject", "inform", "failure", "ack"}
+    needed = {
+        "register",
+        "directory",
+        "heartbeat",
+        "deregister",
+        "ping",
+        "pong",
+        "cfp",
+        "propose",
+        "refuse",
+        "accept",
+        "reject",
+        "inform",
+        "failure",
+        "ack",
+    }
     assert needed <= MESSAGE_TYPES == set(BODY_SCHEMAS)
 
 
@@ -132,33 +158,48 @@ def test_bad_magic_and_bad_version():
     assert _kind(frame(_payload(_env()), KEY, version=0)) == "bad_version"
 
 
-@pytest.mark.parametrize(("env", "where"), [
-    (_env(body={"task": "ovr_loc_active", "cov": COV}), "missing key(s) 'pose'"),
-    (_env(body={"task": "ovr_loc_active", "pose": [1.0, "2", 0.0], "cov": COV}), "cfp body.pose[1]"),
-    (_env(body={"task": "ovr_loc_active", "pose": [1.0, 2.0], "cov": COV}), "array of length 2"),
-    (_env(body={"task": 3, "pose": [1.0, 2.0, 0.0], "cov": COV}), "cfp body.task: expected string"),
-    (_env(body={"task": "t", "pose": [1.0, 2.0, 0.0], "cov": COV, "extra": 1}), "unknown key 'extra'"),
-    (_env("register", {"name": "a", "type": "pa", "host": "h", "port": True, "tasks": []}), "port: expected integer"),
-    (_env("inform", {"pose": [1.0, float("nan"), 0.0], "cov": COV}), "inform body.pose[1]"),
-    (_env("teleport", {}), "unknown message type 'teleport'"),
-    (_env("ack", []), "ack body: expected an object"),
-    (_env(seq=-1), "envelope seq"),
-    (_env(seq=True), "envelope seq"),
-    (_env(epoch=1.5), "envelope epoch"),
-    (_env(sender=""), "envelope sender"),
-    (_env(receiver="r" * (wire.MAX_NAME + 1)), "envelope receiver"),
-    (_env(conv=None), "envelope conv"),
-    (_env(deadline=-1.0), "envelope deadline"),
-    (_env(deadline=float("inf")), "envelope deadline"),
-    (_env(reply_to="7"), "envelope reply_to"),
-])
+@pytest.mark.parametrize(
+    ("env", "where"),
+    [
+        (_env(body={"task": "ovr_loc_active", "cov": COV}), "missing key(s) 'pose'"),
+        (_env(body={"task": "ovr_loc_active", "pose": [1.0, "2", 0.0], "cov": COV}), "cfp body.pose[1]"),
+        (_env(body={"task": "ovr_loc_active", "pose": [1.0, 2.0], "cov": COV}), "array of length 2"),
+        (_env(body={"task": 3, "pose": [1.0, 2.0, 0.0], "cov": COV}), "cfp body.task: expected string"),
+        (_env(body={"task": "t", "pose": [1.0, 2.0, 0.0], "cov": COV, "extra": 1}), "unknown key 'extra'"),
+        (
+            _env("register", {"name": "a", "type": "pa", "host": "h", "port": True, "tasks": []}),
+            "port: expected integer",
+        ),
+        (_env("inform", {"pose": [1.0, float("nan"), 0.0], "cov": COV}), "inform body.pose[1]"),
+        (_env("teleport", {}), "unknown message type 'teleport'"),
+        (_env("ack", []), "ack body: expected an object"),
+        (_env(seq=-1), "envelope seq"),
+        (_env(seq=True), "envelope seq"),
+        (_env(epoch=1.5), "envelope epoch"),
+        (_env(sender=""), "envelope sender"),
+        (_env(receiver="r" * (wire.MAX_NAME + 1)), "envelope receiver"),
+        (_env(conv=None), "envelope conv"),
+        (_env(deadline=-1.0), "envelope deadline"),
+        (_env(deadline=float("inf")), "envelope deadline"),
+        (_env(reply_to="7"), "envelope reply_to"),
+    ],
+)
 def test_schema_errors_refused_on_send_and_on_receive(env, where):
     with pytest.raises(WireError) as info:
         encode(env, KEY)
     assert info.value.kind == "schema" and where in str(info.value)
     # the same envelope signed with the right key by a sender that skips the checks is dropped on receive
-    obj = {"t": env.type, "s": env.sender, "r": env.receiver, "c": env.conv, "q": env.seq, "e": env.epoch,
-           "d": env.deadline, "b": env.body, "a": env.reply_to}
+    obj = {
+        "t": env.type,
+        "s": env.sender,
+        "r": env.receiver,
+        "c": env.conv,
+        "q": env.seq,
+        "e": env.epoch,
+        "d": env.deadline,
+        "b": env.body,
+        "a": env.reply_to,
+    }
     try:
         payload = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
     except ValueError:  # NaN / inf cannot be written as strict JSON; as a literal they are "malformed"
@@ -172,17 +213,29 @@ def test_envelope_keys_and_payload_shape():
     assert _kind(frame(_payload(env, q=None), KEY)) == "schema"  # a missing envelope key
     assert _kind(frame(_payload(env, z=1), KEY)) == "schema"  # an unknown one
     assert decode(frame(_payload(env, a=3), KEY), KEY).reply_to == 3
-    for payload in (b"[1,2]", b'"cfp"', b"null", b"NaN", b'{"t":NaN}', b"\xc3\x28", b"[" * 4000 + b"]" * 4000,
-                    b'{"q":1' + b"0" * 5000 + b"}"):
+    for payload in (
+        b"[1,2]",
+        b'"cfp"',
+        b"null",
+        b"NaN",
+        b'{"t":NaN}',
+        b"\xc3\x28",
+        b"[" * 4000 + b"]" * 4000,
+        b'{"q":1' + b"0" * 5000 + b"}",
+    ):
         assert _kind(frame(payload, KEY)) == "malformed", payload[:20]
 
 
 def test_validate_body_accepts_each_minimal_body():
-    minimal = {"register": {"name": "pa1", "type": "pa", "host": "127.0.0.1", "port": 1, "tasks": []},
-               "directory": {"version": 0, "agents": []}, "pong": {"name": "x", "epoch": 1, "uptime_s": 0.5},
-               "cfp": {"task": "t", "pose": [0, 0, 0], "cov": COV},
-               "propose": {"task": "t", "cov": COV, "t_loc_s": 0.2},
-               "inform": {"pose": [0, 0, 0], "cov": COV}, "failure": {"reason": "pipeline"}}
+    minimal = {
+        "register": {"name": "pa1", "type": "pa", "host": "127.0.0.1", "port": 1, "tasks": []},
+        "directory": {"version": 0, "agents": []},
+        "pong": {"name": "x", "epoch": 1, "uptime_s": 0.5},
+        "cfp": {"task": "t", "pose": [0, 0, 0], "cov": COV},
+        "propose": {"task": "t", "cov": COV, "t_loc_s": 0.2},
+        "inform": {"pose": [0, 0, 0], "cov": COV},
+        "failure": {"reason": "pipeline"},
+    }
     for type_ in MESSAGE_TYPES:
         validate_body(type_, minimal.get(type_, {}))
     entry = {"name": "pa1", "type": "pa", "host": "h", "port": 1, "tasks": ["ovr_loc_active"], "epoch": 5}
@@ -272,8 +325,11 @@ def test_load_key_files(tmp_path):
     # as ssh does with a private key: a key file others can read is refused, naming the fix
     for mode in (0o644, 0o640, 0o606):
         shared = _key_file(tmp_path / f"shared{mode:o}.hex", KEY.hex(), mode)
-        with pytest.raises(ValueError, match=rf"shared{mode:o}\.hex: readable or writable by others \(mode "
-                                             rf"{mode:o}\); chmod 600"):
+        with pytest.raises(
+            ValueError,
+            match=rf"shared{mode:o}\.hex: readable or writable by others \(mode "
+            rf"{mode:o}\); chmod 600",
+        ):
             load_key(shared)
     with pytest.warns(DevKeyWarning, match="development key"):
         assert load_key(None) == DEV_KEY
@@ -290,8 +346,8 @@ def test_a_key_rotation_signs_with_the_new_key_and_accepts_both(tmp_path):
     keys = load_keys([files[0], files[1]])
     assert keys == (new, old) and load_keys([files[0]]) == new
     data = encode(_env(), keys)
-    assert decode(data, new) == _env() and _kind(data, key=old) == "forged"     # signed with the new key only
-    assert decode(encode(_env(), old), keys) == _env()                         # an agent still on the old key
+    assert decode(data, new) == _env() and _kind(data, key=old) == "forged"  # signed with the new key only
+    assert decode(encode(_env(), old), keys) == _env()  # an agent still on the old key
     assert _kind(encode(_env(), other), key=keys) == "forged"
     with pytest.raises(ValueError, match="at most 2"):
         load_keys(files)

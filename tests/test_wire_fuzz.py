@@ -43,15 +43,29 @@ BODIES = [
 
 
 def _env(type_: str, body: dict, sender: str, seq: int, epoch: int = EPOCH, **fields) -> Envelope:
-    return Envelope(**{"type": type_, "sender": sender, "receiver": NAME, "conv": f"{sender}-{seq}", "seq": seq,
-                       "epoch": epoch, "deadline": 0.0, "body": body, **fields})
+    return Envelope(
+        **{
+            "type": type_,
+            "sender": sender,
+            "receiver": NAME,
+            "conv": f"{sender}-{seq}",
+            "seq": seq,
+            "epoch": epoch,
+            "deadline": 0.0,
+            "body": body,
+            **fields,
+        }
+    )
 
 
 # The state the endpoint is primed with: fire-and-forget heartbeats (no answer: their replays are "replay"), one
 # answered request (its replays are "duplicates", answered from the cache) and a sender far along its seqs (so
 # a seq older than the replay window exists).
-PRIMED = ([_env("heartbeat", {}, "ra1", seq) for seq in range(1, 21)] + [_env(*BODIES[0], "ra2", 5)]
-          + [_env("heartbeat", {}, "ra3", 5000)])
+PRIMED = (
+    [_env("heartbeat", {}, "ra1", seq) for seq in range(1, 21)]
+    + [_env(*BODIES[0], "ra2", 5)]
+    + [_env("heartbeat", {}, "ra3", 5000)]
+)
 
 
 class Fuzzer:
@@ -92,7 +106,7 @@ class Fuzzer:
 
     def truncated(self) -> bytes:
         data = encode(self._fresh(), KEY)
-        return data[:self.rng.randrange(len(data))]
+        return data[: self.rng.randrange(len(data))]
 
     def bit_flipped(self) -> bytes:
         data = bytearray(encode(self._fresh(), KEY))
@@ -125,8 +139,7 @@ class Fuzzer:
                 if rng.random() < 0.3:
                     del target[key]
                 else:
-                    target[key] = rng.choice([None, True, -1, 2**64, 1.5, "", "x" * 200, [], {}, [1, "a"],
-                                              "teleport"])
+                    target[key] = rng.choice([None, True, -1, 2**64, 1.5, "", "x" * 200, [], {}, [1, "a"], "teleport"])
                 if rng.random() < 0.1:
                     target["extra"] = 1
                 payload = json.dumps(obj, separators=(",", ":")).encode()
@@ -165,8 +178,16 @@ class Fuzzer:
         return encode(env, KEY)
 
 
-CATEGORIES = ("random_bytes", "truncated", "bit_flipped", "authentic_mutation", "bad_length", "replay",
-              "wrong_key", "stale")
+CATEGORIES = (
+    "random_bytes",
+    "truncated",
+    "bit_flipped",
+    "authentic_mutation",
+    "bad_length",
+    "replay",
+    "wrong_key",
+    "stale",
+)
 
 
 def test_fuzz_decoder_and_live_endpoint():

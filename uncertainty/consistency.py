@@ -142,8 +142,9 @@ def deviation_nees(errors: ArrayLike, covs: ArrayLike) -> float:
     return float(np.einsum("ij,ij->", d, np.linalg.solve(Cm, d.T).T)) / (e.shape[0] - 1)
 
 
-def cluster_band(values: ArrayLike, clusters: ArrayLike, expected: float, p: float = 0.95
-                 ) -> tuple[float, float] | None:
+def cluster_band(
+    values: ArrayLike, clusters: ArrayLike, expected: float, p: float = 0.95
+) -> tuple[float, float] | None:
     """The ``p`` band of the mean of ``values`` around its ``expected`` value when the values come in
     ``clusters`` that share errors (the poses of one installation share its systematic errors): the mean of the
     K cluster means, ``expected +- t_{(1+p)/2}(K - 1) s / sqrt(K)``, ``s`` the clusters' means' standard
@@ -266,8 +267,13 @@ class OutlierSplit:
         return int(np.count_nonzero(~self.inlier))
 
 
-def separate_outliers(errors: ArrayLike, covs: ArrayLike, flagged: ArrayLike | None = None,
-                      far_quantile: float = FAR_QUANTILE, max_iter: int = 20) -> OutlierSplit:
+def separate_outliers(
+    errors: ArrayLike,
+    covs: ArrayLike,
+    flagged: ArrayLike | None = None,
+    far_quantile: float = FAR_QUANTILE,
+    max_iter: int = 20,
+) -> OutlierSplit:
     """Split one pose's trials into the Gaussian part and outliers (counted apart, docs/consistency.md).
 
     Rule: (1) a trial ``flagged`` by the pipeline's bookkeeping (wrong pattern or landmark id, a pi heading

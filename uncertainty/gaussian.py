@@ -55,8 +55,7 @@ def validate_covariance(
     asymmetry = float(np.max(np.abs(arr - arr.T)))
     if asymmetry > atol + rtol * scale:
         raise ValueError(
-            f"{name} is not symmetric: max |C - C^T| = {asymmetry:.3g} exceeds the tolerance "
-            f"{atol + rtol * scale:.3g}"
+            f"{name} is not symmetric: max |C - C^T| = {asymmetry:.3g} exceeds the tolerance {atol + rtol * scale:.3g}"
         )
     arr = 0.5 * (arr + arr.T)
     eigenvalues = np.linalg.eigvalsh(arr)
@@ -180,10 +179,7 @@ class PoseEstimate:
     def __repr__(self) -> str:
         x, y, theta = self.mean
         sx, sy, st = np.sqrt(np.diag(self.cov))
-        return (
-            f"PoseEstimate(pose=[{x:.4g}, {y:.4g}, {theta:.4g}], "
-            f"sd=[{sx:.3g} m, {sy:.3g} m, {st:.3g} rad])"
-        )
+        return f"PoseEstimate(pose=[{x:.4g}, {y:.4g}, {theta:.4g}], sd=[{sx:.3g} m, {sy:.3g} m, {st:.3g} rad])"
 
 
 def merge_information(estimates: Sequence[PoseEstimate]) -> PoseEstimate:

@@ -145,8 +145,9 @@ class CameraMount:
         """The mount of any object with ``position`` (x, y[, z]), ``yaw`` and optionally ``pitch`` (e.g. an
         ``OnboardCamera``)."""
         pos = tuple(float(v) for v in camera.position)
-        return cls(pos[0], pos[1], float(camera.yaw), pos[2] if len(pos) > 2 else 0.0,
-                   float(getattr(camera, "pitch", 0.0)))
+        return cls(
+            pos[0], pos[1], float(camera.yaw), pos[2] if len(pos) > 2 else 0.0, float(getattr(camera, "pitch", 0.0))
+        )
 
 
 NO_MOUNT = CameraMount()
@@ -295,8 +296,12 @@ def robot_pose(X_L: ArrayLike, L: ArrayLike, mount: CameraMount = NO_MOUNT) -> N
 def _jl_elements(dist, ca, sa, ct, st, mount: CameraMount):
     """The non-trivial entries of J_L (eq. 29): rows x, y (row theta is [0, 0, -1])."""
     return (
-        ca, -dist * sa, dist * sa - mount.x * st - mount.y * ct,
-        sa, dist * ca, -dist * ca + mount.x * ct - mount.y * st,
+        ca,
+        -dist * sa,
+        dist * sa - mount.x * st - mount.y * ct,
+        sa,
+        dist * ca,
+        -dist * ca + mount.x * ct - mount.y * st,
     )
 
 
@@ -334,8 +339,9 @@ def _pitch2(pixel_pitch: float | tuple[float, float]) -> tuple[float, float]:
     return float(pp[0]), float(pp[1])
 
 
-def primary_covariance(pixel_pitch: float | tuple[float, float] = (7.5e-6, 7.5e-6), sigma_px: float = 1.0
-                       ) -> NDArray[np.float64]:
+def primary_covariance(
+    pixel_pitch: float | tuple[float, float] = (7.5e-6, 7.5e-6), sigma_px: float = 1.0
+) -> NDArray[np.float64]:
     """``C_P = diag(s_x^2, s_y^2, s_x^2, s_y^2)`` (eq. 24-26), order ``[x1, y1, x2, y2]``, m².
 
     ``pixel_pitch`` is ``(pitch_x, pitch_y)`` (m) or one number for square pixels.
@@ -358,9 +364,9 @@ def primary_covariance(pixel_pitch: float | tuple[float, float] = (7.5e-6, 7.5e-
     return np.diag([sx * sx, sy * sy, sx * sx, sy * sy])
 
 
-def landmark_covariance(P: ArrayLike, C_P: ArrayLike, focal: float, v_l: float, X_L: ArrayLike,
-                        mount: CameraMount = NO_MOUNT
-                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def landmark_covariance(
+    P: ArrayLike, C_P: ArrayLike, focal: float, v_l: float, X_L: ArrayLike, mount: CameraMount = NO_MOUNT
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Robot pose and its covariance from a measurement: ``(X_R, C_R)`` (eq. 11-13, 28-29).
 
     ``L = f_pl(P)``, ``X_R = f_lx(X_L, L)``, ``C_L = J_P C_P J_P^T`` (eq. 28), ``C_R = J_L C_L J_L^T``
@@ -410,9 +416,16 @@ def _check_geometry(focal: float, v_l: float, half_width: float) -> None:
             raise ValueError(f"{name} must be a positive length (m), got {value!r}")
 
 
-def predict_measurement(robot_poses: ArrayLike, X_L: ArrayLike, mount: CameraMount = NO_MOUNT,
-                        camera_height_offset: float = 0.0, *, focal: float, v_l: float, half_width: float
-                        ) -> NDArray[np.float64]:
+def predict_measurement(
+    robot_poses: ArrayLike,
+    X_L: ArrayLike,
+    mount: CameraMount = NO_MOUNT,
+    camera_height_offset: float = 0.0,
+    *,
+    focal: float,
+    v_l: float,
+    half_width: float,
+) -> NDArray[np.float64]:
     """The ``P`` (``(..., 4)``, m on the CCD) that the camera of a robot at ``robot_poses`` would measure.
 
     The exact forward model of :func:`landmark_vector` + :func:`robot_pose` (their inverse): the two
@@ -434,9 +447,16 @@ def predict_measurement(robot_poses: ArrayLike, X_L: ArrayLike, mount: CameraMou
     return np.stack([focal * X1 / Z1, focal * v_l / Z1, focal * X2 / Z2, focal * v_l / Z2], axis=-1)
 
 
-def predict_corners(robot_poses: ArrayLike, X_L: ArrayLike, mount: CameraMount = NO_MOUNT,
-                    camera_height_offset: float = 0.0, *, focal: float, v_l: float, half_width: float
-                    ) -> NDArray[np.float64]:
+def predict_corners(
+    robot_poses: ArrayLike,
+    X_L: ArrayLike,
+    mount: CameraMount = NO_MOUNT,
+    camera_height_offset: float = 0.0,
+    *,
+    focal: float,
+    v_l: float,
+    half_width: float,
+) -> NDArray[np.float64]:
     """Inner-frame corners TL, TR, BR, BL (``(..., 4, 2)``, CCD metres, x right, y down) seen from
     ``robot_poses``; ``camera_height_offset`` is the camera height minus the landmark centre height (m).
     :func:`measurement_from_corners` of these equals :func:`predict_measurement`."""
@@ -451,12 +471,13 @@ def predict_corners(robot_poses: ArrayLike, X_L: ArrayLike, mount: CameraMount =
     x1, x2 = focal * X1 / Z1, focal * X2 / Z2
     top1, bot1 = focal * (h - v_l) / Z1, focal * (h + v_l) / Z1
     top2, bot2 = focal * (h - v_l) / Z2, focal * (h + v_l) / Z2
-    return np.stack([np.stack([x1, top1], -1), np.stack([x2, top2], -1),
-                     np.stack([x2, bot2], -1), np.stack([x1, bot1], -1)], axis=-2)
+    return np.stack(
+        [np.stack([x1, top1], -1), np.stack([x2, top2], -1), np.stack([x2, bot2], -1), np.stack([x1, bot1], -1)],
+        axis=-2,
+    )
 
 
-def facing_heading(xy: ArrayLike, X_L: ArrayLike, mount: CameraMount = NO_MOUNT
-                   ) -> NDArray[np.float64]:
+def facing_heading(xy: ArrayLike, X_L: ArrayLike, mount: CameraMount = NO_MOUNT) -> NDArray[np.float64]:
     """Robot headings ``(N,)`` at positions ``xy`` (``(N, 2)``) that point the camera's optical axis exactly
     at the landmark centre (``phi1 = 0``), accounting for the mount offset and yaw: turning on the spot.
 
@@ -500,8 +521,27 @@ class Prediction:
     sigma_theta: NDArray[np.float64]
 
 
-def _predict_chunk(poses, X_L, v_l, w, mount, focal, sx2, sy2, xmax, ymax, px, py, cos_obl, min_edge,
-                   h, out_cov, out_reason, out_area, out_st) -> None:
+def _predict_chunk(
+    poses,
+    X_L,
+    v_l,
+    w,
+    mount,
+    focal,
+    sx2,
+    sy2,
+    xmax,
+    ymax,
+    px,
+    py,
+    cos_obl,
+    min_edge,
+    h,
+    out_cov,
+    out_reason,
+    out_area,
+    out_st,
+) -> None:
     """Fill the output slices for one chunk of poses (elementwise NumPy only)."""
     cx, cy, ct, st, cp, sp = _camera_in_world(poses, mount)
     X1, Z1, X2, Z2 = _edges_in_camera(X_L, w, cx, cy, cp, sp)
@@ -558,11 +598,24 @@ def _predict_chunk(poses, X_L, v_l, w, mount, focal, sx2, sy2, xmax, ymax, px, p
         out_st[:] = np.sqrt(ctt)
 
 
-def predict_covariance(robot_poses: ArrayLike, landmark: Any, v_l: float, half_width: float,
-                       mount: CameraMount, focal: float, pixel_pitch: float | tuple[float, float],
-                       resolution: tuple[int, int], sigma_px: float = 1.0, max_obliquity: float = math.radians(60.0),
-                       *, min_edge_px: float = 10.0, camera_height_offset: float = 0.0, margin_px: float = 0.0,
-                       chunk: int = 16384, workers: int = 1) -> Prediction:
+def predict_covariance(
+    robot_poses: ArrayLike,
+    landmark: Any,
+    v_l: float,
+    half_width: float,
+    mount: CameraMount,
+    focal: float,
+    pixel_pitch: float | tuple[float, float],
+    resolution: tuple[int, int],
+    sigma_px: float = 1.0,
+    max_obliquity: float = math.radians(60.0),
+    *,
+    min_edge_px: float = 10.0,
+    camera_height_offset: float = 0.0,
+    margin_px: float = 0.0,
+    chunk: int = 16384,
+    workers: int = 1,
+) -> Prediction:
     """Predict ``C_R`` of a landmark fix before any image is taken, for N full robot poses (eq. 24-29).
 
     The robot must face the landmark for its fixed camera to see it: pass full poses (use
@@ -607,8 +660,22 @@ def predict_covariance(robot_poses: ArrayLike, landmark: Any, v_l: float, half_w
     reason = np.empty(n, dtype=np.int8)
     area = np.empty(n)
     st = np.empty(n)
-    args = (X_L, float(v_l), float(half_width), mount, float(focal), C_P[0, 0], C_P[1, 1], xmax, ymax, px, py,
-            math.cos(max_obliquity), float(min_edge_px), float(camera_height_offset))
+    args = (
+        X_L,
+        float(v_l),
+        float(half_width),
+        mount,
+        float(focal),
+        C_P[0, 0],
+        C_P[1, 1],
+        xmax,
+        ymax,
+        px,
+        py,
+        math.cos(max_obliquity),
+        float(min_edge_px),
+        float(camera_height_offset),
+    )
     bounds = [(i, min(i + chunk, n)) for i in range(0, n, max(int(chunk), 1))]
 
     def run(b: tuple[int, int]) -> None:

@@ -80,8 +80,9 @@ class OdometryModel:
         for name in ("k_r", "k_l", "wheel_base"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0.0 or (name == "wheel_base" and v == 0.0):
-                raise ValueError(f"OdometryModel.{name} must be finite and {'> 0' if name == 'wheel_base' else '>= 0'}"
-                                 f", got {v}")
+                raise ValueError(
+                    f"OdometryModel.{name} must be finite and {'> 0' if name == 'wheel_base' else '>= 0'}, got {v}"
+                )
             object.__setattr__(self, name, v)
 
     @classmethod
@@ -216,11 +217,13 @@ def turn_q(dphi: float, k: Gains, b: float, heading: float) -> NDArray[np.float6
     ics = 0.5 * (math.sin(hi) ** 2 - math.sin(lo) ** 2)
     ic, is_ = math.sin(hi) - math.sin(lo), math.cos(lo) - math.cos(hi)
     qs, qst, qt = (kr + kl) * b / 8.0, (kr - kl) / 4.0, (kr + kl) / (2.0 * b)
-    return np.array([
-        [qs * icc, qs * ics, qst * ic],
-        [qs * ics, qs * iss, qst * is_],
-        [qst * ic, qst * is_, qt * w],
-    ])
+    return np.array(
+        [
+            [qs * icc, qs * ics, qst * ic],
+            [qs * ics, qs * iss, qst * is_],
+            [qst * ic, qst * is_, qt * w],
+        ]
+    )
 
 
 def turn(C: ArrayLike, dphi: float, k: Gains, b: float, heading: float) -> NDArray[np.float64]:
@@ -285,8 +288,11 @@ def max_distance(C0: ArrayLike, cmax_cm2: float, k: Gains, b: float, heading: fl
     cxy = P([c[0, 1], c[0, 2], 0.5 * qst])
     cyy = P([c[1, 1], 2.0 * c[1, 2], c[2, 2], qt / 3.0])
     g = cxx * cyy - cxy * cxy - target
-    roots = [r.real for r in np.asarray(g.roots(), dtype=complex)  # real coefficients: float or complex roots
-             if abs(r.imag) <= 1e-9 * max(1.0, abs(r)) and r.real > 0.0]
+    roots = [
+        r.real
+        for r in np.asarray(g.roots(), dtype=complex)  # real coefficients: float or complex roots
+        if abs(r.imag) <= 1e-9 * max(1.0, abs(r)) and r.real > 0.0
+    ]
     if not roots:
         return math.inf
     s = min(roots)

@@ -110,7 +110,7 @@ def untilt(points: ArrayLike, centre: ArrayLike, tilt_xy: ArrayLike) -> _F:
     k = w / angle
     K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
     R = np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
-    return c + (p - c) @ R              # row vectors: (R^T d)^T = d^T R
+    return c + (p - c) @ R  # row vectors: (R^T d)^T = d^T R
 
 
 # --------------------------------------------------------------------------------------------- protocols
@@ -427,8 +427,9 @@ def _at_least_3(m: NDArray[np.bool_]) -> NDArray[np.bool_]:
     return (m0 & m2 & (m1 | m3)) | (m1 & m3 & (m0 | m2))
 
 
-def _diagonal(uvc: _F, CD: _F, a: int, b: int, s: float | _F, cu: float | _F, cv: float | _F, alpha: float
-              ) -> tuple[_F, ...]:
+def _diagonal(
+    uvc: _F, CD: _F, a: int, b: int, s: float | _F, cu: float | _F, cv: float | _F, alpha: float
+) -> tuple[_F, ...]:
     """Closed form of eq. 3-6 and 20-21 for hypotenuse A=a, B=b of every pose: camera floor mean
     (x', y', theta' unwrapped) and the 6 entries (00, 01, 02, 11, 12, 22) of ``C' = S C_U S^T``.
 
@@ -499,8 +500,9 @@ def _fuse6(m1: tuple[_F, ...], m2: tuple[_F, ...]) -> tuple[_F, ...]:
     return x, y, t, c00, c01, c02, c11, c12, c22
 
 
-def led_pixels(calib: CalibratedCamera, poses: _F, P: _F, visible: NDArray[np.bool_]
-               ) -> tuple[_F, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int8]]:
+def led_pixels(
+    calib: CalibratedCamera, poses: _F, P: _F, visible: NDArray[np.bool_]
+) -> tuple[_F, NDArray[np.bool_], NDArray[np.bool_], NDArray[np.int8]]:
     """Raw pixels (n, 4, 2) of the LEDs (robot-frame ``P`` (4, 3)) of robot ``poses`` (n, 3) through ``calib``
     (the image centre where not in the image), which are ``usable`` (n, 4) (visible, in the image and the
     calibrated area), which poses are ``valid`` (n,) (at least 3 usable: a full diagonal and one more), and
@@ -525,9 +527,17 @@ def led_pixels(calib: CalibratedCamera, poses: _F, P: _F, visible: NDArray[np.bo
     return raw, usable, valid, reason
 
 
-def chain_estimate(uvc: _F, CD: _F, usable: NDArray[np.bool_], valid: NDArray[np.bool_], s: float | _F,
-                   center: ArrayLike, alphas: _F, position: Sequence[float | _F], yaw: float | _F
-                   ) -> tuple[_F, _F, NDArray[np.bool_], NDArray[np.bool_]]:
+def chain_estimate(
+    uvc: _F,
+    CD: _F,
+    usable: NDArray[np.bool_],
+    valid: NDArray[np.bool_],
+    s: float | _F,
+    center: ArrayLike,
+    alphas: _F,
+    position: Sequence[float | _F],
+    yaw: float | _F,
+) -> tuple[_F, _F, NDArray[np.bool_], NDArray[np.bool_]]:
     """The pose estimate and its covariance from corrected LED pixels ``uvc`` (n, 4, 2) with covariances ``CD``
     (n, 4, 2, 2) (eq. 3-8, 20-22 per usable diagonal, eq. 23 for both), vectorised: returns ``mean`` (n, 3),
     ``cov`` (n, 3, 3) (not masked: garbage where not ``valid``) and which diagonals were used (n,), (n,).
@@ -582,8 +592,9 @@ def _predict_chunk(
     raw, usable, valid, reason = led_pixels(calib, poses, P, visible)
     uvc = np.asarray(calib.correct(raw), dtype=float)
     CD = np.asarray(calib.primary_cov(raw), dtype=float)
-    mean, cov, d0, d1 = chain_estimate(uvc, CD, usable, valid, s, calib.center, alphas, calib.position,
-                                       float(calib.yaw))
+    mean, cov, d0, d1 = chain_estimate(
+        uvc, CD, usable, valid, s, calib.center, alphas, calib.position, float(calib.yaw)
+    )
     out["mean"][sl] = mean
     out["cov"][sl] = cov
     mean, cov = out["mean"][sl], out["cov"][sl].reshape(-1, 9)
@@ -803,8 +814,13 @@ class FastCalibration:
         gv = np.asarray(grid_v, dtype=float)
         shape = (gv.size, gu.size)
         maps = {}
-        for name, m in (("sigma_u_fisheye", sigma_u_fisheye), ("sigma_v_fisheye", sigma_v_fisheye),
-                        ("sigma_u_mount", sigma_u_mount), ("sigma_v_mount", sigma_v_mount), ("valid", valid)):
+        for name, m in (
+            ("sigma_u_fisheye", sigma_u_fisheye),
+            ("sigma_v_fisheye", sigma_v_fisheye),
+            ("sigma_u_mount", sigma_u_mount),
+            ("sigma_v_mount", sigma_v_mount),
+            ("valid", valid),
+        ):
             arr = np.asarray(m, dtype=float)
             if arr.shape != shape:
                 raise ValueError(f"map {name} must have shape {shape} (grid_v, grid_u), got {arr.shape}")
@@ -836,10 +852,21 @@ class FastCalibration:
         """Tabulate an ``OverheadCalibration`` (duck-typed: reads its fields and ``maps``)."""
         m = calib.maps
         return cls.from_parameters(
-            theta_coeffs=calib.theta_coeffs, focal_c=calib.focal_c, center=calib.center, r_max=calib.r_max,
-            position=calib.position, yaw=calib.yaw, image_size=calib.image_size, grid_u=m.grid_u,
-            grid_v=m.grid_v, sigma_u_fisheye=m.sigma_u_fisheye, sigma_v_fisheye=m.sigma_v_fisheye,
-            sigma_u_mount=m.sigma_u_mount, sigma_v_mount=m.sigma_v_mount, valid=m.valid, table_size=table_size,
+            theta_coeffs=calib.theta_coeffs,
+            focal_c=calib.focal_c,
+            center=calib.center,
+            r_max=calib.r_max,
+            position=calib.position,
+            yaw=calib.yaw,
+            image_size=calib.image_size,
+            grid_u=m.grid_u,
+            grid_v=m.grid_v,
+            sigma_u_fisheye=m.sigma_u_fisheye,
+            sigma_v_fisheye=m.sigma_v_fisheye,
+            sigma_u_mount=m.sigma_u_mount,
+            sigma_v_mount=m.sigma_v_mount,
+            valid=m.valid,
+            table_size=table_size,
         )
 
     # ------------------------------------------------------------------ radial model
@@ -863,8 +890,11 @@ class FastCalibration:
         dv = q[..., 1] - cv
         r = np.sqrt(du * du + dv * dv)
         with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.where(r > 1e-9, self.focal_c * np.tan(self.theta(r)) / np.maximum(r, 1e-12),
-                             self.focal_c * self.theta_coeffs[0])
+            ratio = np.where(
+                r > 1e-9,
+                self.focal_c * np.tan(self.theta(r)) / np.maximum(r, 1e-12),
+                self.focal_c * self.theta_coeffs[0],
+            )
         out = np.empty(q.shape)
         out[..., 0] = cu + du * ratio
         out[..., 1] = cv + dv * ratio
@@ -935,8 +965,12 @@ class FastCalibration:
         """Map ``name`` interpolated with the weights ``w`` of the cells ``k``."""
         m = self.maps[name]
         nu = self.grid_u.size
-        return (w[0] * np.take(m, k) + w[1] * np.take(m, k + 1)
-                + w[2] * np.take(m, k + nu) + w[3] * np.take(m, k + (nu + 1)))
+        return (
+            w[0] * np.take(m, k)
+            + w[1] * np.take(m, k + 1)
+            + w[2] * np.take(m, k + nu)
+            + w[3] * np.take(m, k + (nu + 1))
+        )
 
     def primary_cov(self, uv: ArrayLike) -> _F:
         """C_D = C_mount + C_fisheye (eq. 18-19), (..., 2, 2) corrected pixels², at raw pixels (..., 2)."""

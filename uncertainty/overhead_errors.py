@@ -119,9 +119,14 @@ class FrameNoise:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FrameNoise:
         """Inverse of :meth:`to_dict` (files written before the correlation was measured read as 0)."""
-        return cls(tuple(float(v) for v in d["coefficients_px2"]), float(d["r_data_px"]),
-                   tuple(int(v) for v in d.get("powers", (1, 2, 3))), float(d.get("floor_px", 0.005)),
-                   int(d.get("samples", 0)), float(d.get("radial_correlation", 0.0)))
+        return cls(
+            tuple(float(v) for v in d["coefficients_px2"]),
+            float(d["r_data_px"]),
+            tuple(int(v) for v in d.get("powers", (1, 2, 3))),
+            float(d.get("floor_px", 0.005)),
+            int(d.get("samples", 0)),
+            float(d.get("radial_correlation", 0.0)),
+        )
 
     def raw_variances(self, r: ArrayLike) -> tuple[_F, _F]:
         """``(p_r, p_t)`` (raw-equivalent px^2) at raw radii ``r``."""
@@ -129,7 +134,7 @@ class FrameNoise:
         c = np.asarray(self.coefficients_px2, dtype=float)
         m = len(self.powers)
         D = np.stack([rho ** (2 * k) for k in self.powers], axis=-1)
-        return np.maximum(c[0] + D @ c[1:1 + m], 0.0), np.maximum(c[0] + D @ c[1 + m:], 0.0)
+        return np.maximum(c[0] + D @ c[1 : 1 + m], 0.0), np.maximum(c[0] + D @ c[1 + m :], 0.0)
 
 
 @dataclass(frozen=True)
@@ -151,14 +156,20 @@ class CalibrationErrors:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
-        return {"workflow": self.workflow, "parameter_cov": np.asarray(self.parameter_cov).tolist(),
-                "modes": {k: list(v) for k, v in self.modes.items()}}
+        return {
+            "workflow": self.workflow,
+            "parameter_cov": np.asarray(self.parameter_cov).tolist(),
+            "modes": {k: list(v) for k, v in self.modes.items()},
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CalibrationErrors:
         """Inverse of :meth:`to_dict`."""
-        return cls(str(d["workflow"]), np.asarray(d["parameter_cov"], dtype=float),
-                   {str(k): tuple(float(x) for x in v) for k, v in d.get("modes", {}).items()})
+        return cls(
+            str(d["workflow"]),
+            np.asarray(d["parameter_cov"], dtype=float),
+            {str(k): tuple(float(x) for x in v) for k, v in d.get("modes", {}).items()},
+        )
 
 
 @dataclass(frozen=True)
@@ -179,8 +190,12 @@ class OverheadSystematics:
 
     def to_dict(self) -> dict[str, float]:
         """JSON-ready (angles in rad)."""
-        return {"tilt_rad": self.tilt, "height_m": self.height_m, "led_position_m": self.led_position_m,
-                "centroid_px": self.centroid_px}
+        return {
+            "tilt_rad": self.tilt,
+            "height_m": self.height_m,
+            "led_position_m": self.led_position_m,
+            "centroid_px": self.centroid_px,
+        }
 
 
 # --------------------------------------------------------------------------------------------- pieces
@@ -226,8 +241,8 @@ def frame_cov(calib: Any, noise: FrameNoise, uv: ArrayLike) -> _F:
         cu = np.where(r > 1e-9, d[..., 0] / np.maximum(r, 1e-12), 1.0)
         su = np.where(r > 1e-9, d[..., 1] / np.maximum(r, 1e-12), 0.0)
     p_r, p_t = noise.raw_variances(r)
-    vr = np.maximum(g_r * g_r * p_r, noise.floor_px ** 2)
-    vt = np.maximum(g_t * g_t * p_t, noise.floor_px ** 2)
+    vr = np.maximum(g_r * g_r * p_r, noise.floor_px**2)
+    vt = np.maximum(g_t * g_t * p_t, noise.floor_px**2)
     out = np.empty((*q.shape[:-1], 2, 2))
     out[..., 0, 0] = vr * cu * cu + vt * su * su
     out[..., 1, 1] = vr * su * su + vt * cu * cu
@@ -243,20 +258,27 @@ def refitted(calib: Any, errors: CalibrationErrors, mode: str, amount: float) ->
     if refit is None:
         return calib
     center, a, xy, yaw = _unpack(_vector(calib) + amount * np.asarray(refit, dtype=float), len(calib.theta_coeffs))
-    return replace(calib, center=(float(center[0]), float(center[1])), theta_coeffs=tuple(float(v) for v in a),
-                   focal_c=1.0 / float(a[0]), position=(xy[0], xy[1], float(calib.position[2])), yaw=yaw)
+    return replace(
+        calib,
+        center=(float(center[0]), float(center[1])),
+        theta_coeffs=tuple(float(v) for v in a),
+        focal_c=1.0 / float(a[0]),
+        position=(xy[0], xy[1], float(calib.position[2])),
+        yaw=yaw,
+    )
 
 
 def _vector(calib: Any) -> _F:
     """The calibration's parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw]``."""
     a = np.asarray(calib.theta_coeffs, dtype=float)
     b = a * RADIUS_NORM ** (2 * np.arange(len(a)) + 1)
-    return np.concatenate([np.asarray(calib.center, dtype=float), b,
-                           np.asarray(calib.position[:2], dtype=float), [float(calib.yaw)]])
+    return np.concatenate(
+        [np.asarray(calib.center, dtype=float), b, np.asarray(calib.position[:2], dtype=float), [float(calib.yaw)]]
+    )
 
 
 def _unpack(p: _F, n: int) -> tuple[_F, _F, tuple[float, float], float]:
-    a = p[2:2 + n] / RADIUS_NORM ** (2 * np.arange(n) + 1)
+    a = p[2 : 2 + n] / RADIUS_NORM ** (2 * np.arange(n) + 1)
     return p[:2], a, (float(p[2 + n]), float(p[3 + n])), float(p[4 + n])
 
 
@@ -286,9 +308,17 @@ class FixPrediction:
         return REASONS[int(self.reason[i])]
 
 
-def predict_fix(calib: PolynomialCamera, noise: FrameNoise, errors: CalibrationErrors | None, poses: ArrayLike,
-                leds: LedLayoutLike, systematics: OverheadSystematics = OverheadSystematics(),
-                visible: ArrayLike | None = None, *, variance_factor: float = 1.0) -> FixPrediction:
+def predict_fix(
+    calib: PolynomialCamera,
+    noise: FrameNoise,
+    errors: CalibrationErrors | None,
+    poses: ArrayLike,
+    leds: LedLayoutLike,
+    systematics: OverheadSystematics = OverheadSystematics(),
+    visible: ArrayLike | None = None,
+    *,
+    variance_factor: float = 1.0,
+) -> FixPrediction:
     """The overhead fix of N robot ``poses`` (N, 3) before any image: its pose, ``C_frame``, ``C_sys`` and
     total covariance (module docstring).
 
@@ -313,8 +343,9 @@ def predict_fix(calib: PolynomialCamera, noise: FrameNoise, errors: CalibrationE
     z = float(calib.position[2])
 
     center, a, xy, yaw = _unpack(p0, nt)
-    mean, C_frame, d0, d1 = chain_estimate(correct_with(raw, center, a), CD, usable, valid, (z - h) * a[0], center,
-                                           alphas, (xy[0], xy[1], z), yaw)
+    mean, C_frame, d0, d1 = chain_estimate(
+        correct_with(raw, center, a), CD, usable, valid, (z - h) * a[0], center, alphas, (xy[0], xy[1], z), yaw
+    )
     diffs = _Differences(CD, usable, valid, h, alphas, nt, p0, z)
     # every central difference is queued (its source's next column, the two ends), then evaluated in one call
     queued: list[tuple[str, int]] = []
@@ -335,15 +366,18 @@ def predict_fix(calib: PolynomialCamera, noise: FrameNoise, errors: CalibrationE
             e[k] = step
             queue("calibration", (raw, p0 + e), (raw, p0 - e), step)
         pos = calib.position
-        for name, sigma in (("tilt_x", systematics.tilt), ("tilt_y", systematics.tilt),
-                            ("height", systematics.height_m)):
+        for name, sigma in (
+            ("tilt_x", systematics.tilt),
+            ("tilt_y", systematics.tilt),
+            ("height", systematics.height_m),
+        ):
             if sigma <= 0.0 or name not in errors.modes:
                 continue
             step = 1e-4
             refit = np.asarray(errors.modes[name], dtype=float)
             ends = []
             for sgn in (1.0, -1.0):
-                if name == "height":             # a camera dz higher sees the LEDs as points dz lower
+                if name == "height":  # a camera dz higher sees the LEDs as points dz lower
                     seen = world - np.array([0.0, 0.0, sgn * step])
                 else:
                     seen = untilt(world, pos, (sgn * step, 0.0) if name == "tilt_x" else (0.0, sgn * step))
@@ -354,7 +388,7 @@ def predict_fix(calib: PolynomialCamera, noise: FrameNoise, errors: CalibrationE
     if systematics.led_position_m > 0.0:
         step = 1e-5
         c, s = np.cos(P0[:, 2]), np.sin(P0[:, 2])
-        axes = (np.stack([c, s, 0 * c], -1), np.stack([-s, c, 0 * c], -1))   # the robot's x and y in the world
+        axes = (np.stack([c, s, 0 * c], -1), np.stack([-s, c, 0 * c], -1))  # the robot's x and y in the world
         shifted = []
         for i in range(4):
             for ax in range(2):
@@ -365,7 +399,7 @@ def predict_fix(calib: PolynomialCamera, noise: FrameNoise, errors: CalibrationE
         moved = _seen(calib, shifted, usable, raw)
         for col in range(8):
             queue("led_placement", (moved[2 * col],), (moved[2 * col + 1],), step)
-        variances["led_placement"] = np.full(8, systematics.led_position_m ** 2 * variance_factor)
+        variances["led_placement"] = np.full(8, systematics.led_position_m**2 * variance_factor)
     if systematics.centroid_px > 0.0:
         step = 1e-4
         for i in range(4):
@@ -373,7 +407,7 @@ def predict_fix(calib: PolynomialCamera, noise: FrameNoise, errors: CalibrationE
                 e = np.zeros((4, 2))
                 e[i, ax] = step
                 queue("centroid", (raw + e,), (raw - e,), step)
-        variances["centroid"] = np.full(8, systematics.centroid_px ** 2)
+        variances["centroid"] = np.full(8, systematics.centroid_px**2)
     if noise.radial_correlation != 0.0:
         step = 1e-3
         sd = radial_sd(calib.center, noise, raw, usable)
@@ -409,8 +443,9 @@ def predict_fix(calib: PolynomialCamera, noise: FrameNoise, errors: CalibrationE
         area[valid] = area95(cov[valid]) * _CM2_PER_M2
     for arr in (mean, cov, C_frame, C_sys, shared, *sources.values()):
         arr[~valid] = np.nan
-    return FixPrediction(mean, cov, C_frame, C_sys, shared, valid, reason, (d0.view(np.int8) + d1.view(np.int8)),
-                         area, sources)
+    return FixPrediction(
+        mean, cov, C_frame, C_sys, shared, valid, reason, (d0.view(np.int8) + d1.view(np.int8)), area, sources
+    )
 
 
 def radial_sd(center: ArrayLike, noise: FrameNoise, raw: _F, usable: NDArray[np.bool_]) -> _F:
@@ -432,10 +467,27 @@ class _Differences:
     all of them in one vectorised call of the chain (one calibration per row) and returns the derivatives
     (n, 3) in the order added, the heading difference wrapped."""
 
-    def __init__(self, CD: _F, usable: NDArray[np.bool_], valid: NDArray[np.bool_], h: float, alphas: _F,
-                 nt: int, p0: _F, z: float) -> None:
+    def __init__(
+        self,
+        CD: _F,
+        usable: NDArray[np.bool_],
+        valid: NDArray[np.bool_],
+        h: float,
+        alphas: _F,
+        nt: int,
+        p0: _F,
+        z: float,
+    ) -> None:
         self.CD, self.usable, self.valid, self.h, self.alphas, self.nt, self.p0, self.z = (
-            CD, usable, valid, h, alphas, nt, p0, z)
+            CD,
+            usable,
+            valid,
+            h,
+            alphas,
+            nt,
+            p0,
+            z,
+        )
         self.ends: list[tuple[_F, _F]] = []
         self.steps: list[float] = []
 
@@ -453,12 +505,20 @@ class _Differences:
         raw = np.concatenate([r for r, _ in self.ends])
         P = np.repeat(np.stack([p for _, p in self.ends]), n, axis=0)
         nt = self.nt
-        a = P[:, 2:2 + nt] / RADIUS_NORM ** (2 * np.arange(nt) + 1)
+        a = P[:, 2 : 2 + nt] / RADIUS_NORM ** (2 * np.arange(nt) + 1)
         center = P[:, :2]
         uvc = correct_with(raw, center[:, None, :], a[:, None, :])
-        mean, _, _, _ = chain_estimate(uvc, np.tile(self.CD, (k, 1, 1, 1)), np.tile(self.usable, (k, 1)),
-                                       np.tile(self.valid, k), (self.z - self.h) * a[:, 0], center, self.alphas,
-                                       (P[:, 2 + nt], P[:, 3 + nt], self.z), P[:, 4 + nt])
+        mean, _, _, _ = chain_estimate(
+            uvc,
+            np.tile(self.CD, (k, 1, 1, 1)),
+            np.tile(self.usable, (k, 1)),
+            np.tile(self.valid, k),
+            (self.z - self.h) * a[:, 0],
+            center,
+            self.alphas,
+            (P[:, 2 + nt], P[:, 3 + nt], self.z),
+            P[:, 4 + nt],
+        )
         ends = mean.reshape(k, n, 3)
         d = ends[0::2] - ends[1::2]
         d[..., 2] = (d[..., 2] + np.pi) % (2.0 * np.pi) - np.pi

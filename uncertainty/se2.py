@@ -38,7 +38,7 @@ def wrap_angle(a: ArrayLike) -> NDArray[np.float64]:
     Non-finite inputs give NaN.
     """
     a = np.asarray(a, dtype=float)
-    if a.ndim == 0:     # scalar fast path (the pipelines wrap single headings): same result, no temporaries
+    if a.ndim == 0:  # scalar fast path (the pipelines wrap single headings): same result, no temporaries
         x = float(a)
         if -math.pi < x <= math.pi or not math.isfinite(x):
             return np.asarray(x if math.isfinite(x) else math.nan)

@@ -115,8 +115,9 @@ class SheetEdges:
             raise ValueError(f"t_range must satisfy 0 <= t0 < t1 <= 1, got {self.t_range}")
 
     @classmethod
-    def rectangles(cls, sizes: dict[str, tuple[float, float]], t_range: tuple[float, float] = (0.12, 0.88)
-                   ) -> SheetEdges:
+    def rectangles(
+        cls, sizes: dict[str, tuple[float, float]], t_range: tuple[float, float] = (0.12, 0.88)
+    ) -> SheetEdges:
         """The sides of centred rectangles, ``sizes`` name -> (width, height) (m), each as the four edges
         ``<name>_top`` (TL->TR), ``_right`` (TR->BR), ``_bottom`` (BR->BL), ``_left`` (BL->TL): clockwise seen
         from the front, the labelling of the detection pipeline's sides."""
@@ -140,8 +141,7 @@ class SheetEdges:
 def _landmark(X_L: ArrayLike, z_l: float) -> tuple[float, float, float, float]:
     X = np.asarray(X_L, dtype=float)
     if X.shape != (3,) or not np.all(np.isfinite(X)) or not math.isfinite(float(z_l)):
-        raise ValueError(f"the landmark pose must be a finite [x, y, theta] with a finite height, got {X_L!r}, "
-                         f"{z_l!r}")
+        raise ValueError(f"the landmark pose must be a finite [x, y, theta] with a finite height, got {X_L!r}, {z_l!r}")
     return float(X[0]), float(X[1]), float(z_l), float(X[2])
 
 
@@ -158,8 +158,9 @@ def _camera(poses: _F, cam: SheetCamera) -> tuple[_F, _F]:
     """Optical centres (N, 3) and rotations (N, 3, 3) with the camera axes x, y, z as columns."""
     th = poses[:, 2]
     c, s = np.cos(th), np.sin(th)
-    centre = np.stack([poses[:, 0] + c * cam.x - s * cam.y, poses[:, 1] + s * cam.x + c * cam.y,
-                       np.full(th.shape, cam.z)], axis=-1)
+    centre = np.stack(
+        [poses[:, 0] + c * cam.x - s * cam.y, poses[:, 1] + s * cam.x + c * cam.y, np.full(th.shape, cam.z)], axis=-1
+    )
     psi = th + cam.yaw
     cp, sp = math.cos(cam.pitch), math.sin(cam.pitch)
     cs, ss = np.cos(psi), np.sin(psi)
@@ -205,8 +206,16 @@ def _normals(ends: _F) -> tuple[_F, _F]:
 
 
 # ------------------------------------------------------------------------------------------ first order
-def edge_motion(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                *, wrt: str = "pose", step: float = FD_STEP) -> tuple[_F, _F, _F]:
+def edge_motion(
+    poses: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    *,
+    wrt: str = "pose",
+    step: float = FD_STEP,
+) -> tuple[_F, _F, _F]:
     """Perpendicular image motions of every edge's endpoints per unit change of a parameter.
 
     ``wrt`` is "pose" (the robot's x, y, theta), "landmark" (the sheet moved along its rightward axis,
@@ -247,13 +256,14 @@ def edge_motion(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
         raise ValueError(f"wrt must be 'pose', 'landmark', 'camera' or 'edges', got {wrt!r}")
     G = np.empty((*ends.shape[:2], 2, m))
     for k in range(m):
-        diff = (moved(k, step) - moved(k, -step)) / (2.0 * step)       # (N, K, 2, 2)
+        diff = (moved(k, step) - moved(k, -step)) / (2.0 * step)  # (N, K, 2, 2)
         G[..., k] = np.einsum("nkei,nki->nke", diff, n)
     return G, ends, length
 
 
-def edge_fractions(length_px: ArrayLike, t_range: tuple[float, float], spacing_px: float, min_lines: int,
-                   max_lines: int) -> tuple[_F, _F, _F, _F]:
+def edge_fractions(
+    length_px: ArrayLike, t_range: tuple[float, float], spacing_px: float, min_lines: int, max_lines: int
+) -> tuple[_F, _F, _F, _F]:
     """``(n, S_aa, S_ab, S_bb)`` of the edge points that scan lines ``spacing_px`` apart (between ``min_lines``
     and ``max_lines`` per edge, at the centres of equal parts of ``t_range``) put on edges of ``length_px``:
     the detection pipeline's rule (``vision.landmark.detect.inner_frame_edges``)."""
@@ -278,8 +288,9 @@ def _info_blocks(G: _F, moments: tuple[_F, _F, _F, _F], sigma: _F) -> tuple[_F, 
     return info, M
 
 
-def _parameters(poses: _F, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                pitch_sigma: float | None) -> tuple[_F, _F]:
+def _parameters(
+    poses: _F, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera, pitch_sigma: float | None
+) -> tuple[_F, _F]:
     """``(G, length)``: the endpoint motions per unit of the estimated parameters -- the pose, and the camera
     pitch when ``pitch_sigma`` is given -- (N, K, 2, 3 or 4), and the edges' image lengths."""
     G, _, length = edge_motion(poses, X_L, z_l, edges, cam)
@@ -289,9 +300,19 @@ def _parameters(poses: _F, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: S
     return G, length
 
 
-def _augmented(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera, sigma_px: ArrayLike,
-               spacing_px: float, min_lines: int, max_lines: int, use: ArrayLike | None, pitch_sigma: float | None
-               ) -> tuple[_F, _F, _F]:
+def _augmented(
+    poses: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    sigma_px: ArrayLike,
+    spacing_px: float,
+    min_lines: int,
+    max_lines: int,
+    use: ArrayLike | None,
+    pitch_sigma: float | None,
+) -> tuple[_F, _F, _F]:
     """``(G, M, I)``: motions, per-edge weights and the information of the estimated parameters, with the pitch
     prior ``1 / pitch_sigma^2`` added when the pitch is estimated."""
     P = _poses(poses)
@@ -302,13 +323,24 @@ def _augmented(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, 
         sigma = np.where(np.broadcast_to(np.asarray(use, dtype=bool), length.shape), sigma, np.inf)
     info, M = _info_blocks(G, mom, sigma)
     if pitch_sigma is not None:
-        info[:, 3, 3] += 1.0 / pitch_sigma ** 2
+        info[:, 3, 3] += 1.0 / pitch_sigma**2
     return G, M, info
 
 
-def information(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                sigma_px: ArrayLike, *, spacing_px: float = 1.5, min_lines: int = 6, max_lines: int = 48,
-                use: ArrayLike | None = None, pitch_sigma: float | None = None) -> _F:
+def information(
+    poses: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    sigma_px: ArrayLike,
+    *,
+    spacing_px: float = 1.5,
+    min_lines: int = 6,
+    max_lines: int = 48,
+    use: ArrayLike | None = None,
+    pitch_sigma: float | None = None,
+) -> _F:
     """Fisher information (N, 3, 3) of the robot pose from the edge points the pipeline would measure at
     ``poses`` (module docstring), edge-point noise ``sigma_px`` (K,) or (N, K) pixels; ``use`` (K,) or (N, K)
     bool selects the edges (default all). With ``pitch_sigma`` (rad) the camera's pitch is estimated too, with
@@ -322,13 +354,23 @@ def information(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
     return info[:, :3, :3] - b[:, :, None] * b[:, None, :] / info[:, 3, 3][:, None, None]
 
 
-def sensitivities(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                  sigma_px: ArrayLike, wrts: tuple[str, ...], *, spacing_px: float = 1.5, min_lines: int = 6,
-                  max_lines: int = 48, use: ArrayLike | None = None, pitch_sigma: float | None = None
-                  ) -> dict[str, _F]:
+def sensitivities(
+    poses: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    sigma_px: ArrayLike,
+    wrts: tuple[str, ...],
+    *,
+    spacing_px: float = 1.5,
+    min_lines: int = 6,
+    max_lines: int = 48,
+    use: ArrayLike | None = None,
+    pitch_sigma: float | None = None,
+) -> dict[str, _F]:
     """:func:`sensitivity` for each systematic parameter group of ``wrts``, sharing the fit's information."""
-    Gp, M, info = _augmented(poses, X_L, z_l, edges, cam, sigma_px, spacing_px, min_lines, max_lines, use,
-                             pitch_sigma)
+    Gp, M, info = _augmented(poses, X_L, z_l, edges, cam, sigma_px, spacing_px, min_lines, max_lines, use, pitch_sigma)
     out = {}
     for wrt in wrts:
         Gs, _, _ = edge_motion(poses, X_L, z_l, edges, cam, wrt=wrt)
@@ -337,21 +379,53 @@ def sensitivities(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdge
     return out
 
 
-def sensitivity(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                sigma_px: ArrayLike, wrt: str, *, spacing_px: float = 1.5, min_lines: int = 6,
-                max_lines: int = 48, use: ArrayLike | None = None, pitch_sigma: float | None = None) -> _F:
+def sensitivity(
+    poses: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    sigma_px: ArrayLike,
+    wrt: str,
+    *,
+    spacing_px: float = 1.5,
+    min_lines: int = 6,
+    max_lines: int = 48,
+    use: ArrayLike | None = None,
+    pitch_sigma: float | None = None,
+) -> _F:
     """``d p_hat / d s`` (N, 3, m): how the least-squares pose moves when a systematic parameter ``s`` that the
     estimator takes as known (``wrt`` = "landmark", "camera" or "edges", :func:`edge_motion`) is off by one
     unit: ``I^-1 sum_k G_k^T M_k G_s,k`` (module docstring), over the estimated parameters (with the pitch
     and its prior when ``pitch_sigma`` is given: a pitch error is then mostly absorbed). Multiply by the
     parameter's covariance to get the systematic covariance of the fix."""
-    return sensitivities(poses, X_L, z_l, edges, cam, sigma_px, (wrt,), spacing_px=spacing_px, min_lines=min_lines,
-                         max_lines=max_lines, use=use, pitch_sigma=pitch_sigma)[wrt]
+    return sensitivities(
+        poses,
+        X_L,
+        z_l,
+        edges,
+        cam,
+        sigma_px,
+        (wrt,),
+        spacing_px=spacing_px,
+        min_lines=min_lines,
+        max_lines=max_lines,
+        use=use,
+        pitch_sigma=pitch_sigma,
+    )[wrt]
 
 
 # ------------------------------------------------------------------------------------------ estimation
-def residuals(pose: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-              points: ArrayLike, edge_of: ArrayLike, offset_px: ArrayLike | None = None) -> _F:
+def residuals(
+    pose: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    points: ArrayLike,
+    edge_of: ArrayLike,
+    offset_px: ArrayLike | None = None,
+) -> _F:
     """Signed perpendicular distances (M,) (pixels) of edge points (M, 2) from the projected edges they belong
     to (``edge_of`` (M,) indices into ``edges``) for the robot pose ``pose``. ``offset_px`` (K,): where the
     edge detector is known to see each edge, along its normal, relative to the true edge (its calibrated
@@ -360,8 +434,16 @@ def residuals(pose: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, ca
     return _residuals(_poses(pose)[:1], X_L, z_l, edges, cam, q, np.asarray(edge_of, dtype=int), offset_px)[0]
 
 
-def _residuals(P: _F, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera, q: _F, k: NDArray[np.intp],
-               offset_px: ArrayLike | None) -> _F:
+def _residuals(
+    P: _F,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    q: _F,
+    k: NDArray[np.intp],
+    offset_px: ArrayLike | None,
+) -> _F:
     """:func:`residuals` (S, M) for each of the robot poses ``P`` (S, 3)."""
     ends = _endpoints_px(P, X_L, z_l, edges, cam)
     n, _ = _normals(ends)
@@ -394,8 +476,18 @@ class SheetFit:
 class _Problem:
     """The weighted residuals of a fit as a function of the parameters ``[x, y, theta(, pitch offset)]``."""
 
-    def __init__(self, X_L: _F, z_l: float, edges: SheetEdges, cam: SheetCamera, q: _F, k: NDArray[np.intp], w: _F,
-                 pitch_sigma: float | None, offset_px: _F | None = None) -> None:
+    def __init__(
+        self,
+        X_L: _F,
+        z_l: float,
+        edges: SheetEdges,
+        cam: SheetCamera,
+        q: _F,
+        k: NDArray[np.intp],
+        w: _F,
+        pitch_sigma: float | None,
+        offset_px: _F | None = None,
+    ) -> None:
         self.X_L, self.z_l, self.edges, self.cam, self.q, self.k, self.w = X_L, z_l, edges, cam, q, k, w
         self.pitch_sigma, self.offset_px = pitch_sigma, offset_px
         self.n = 3 if pitch_sigma is None else 4
@@ -430,19 +522,40 @@ def _fit_from(start: _F, f: _Problem, max_iter: int, tol: float) -> tuple[_F, fl
     if not np.all(np.isfinite(r0)):
         return start, math.inf, 0, False
     try:
-        sol = least_squares(f, start, jac=f.jacobian, method="lm", x_scale="jac", xtol=tol, ftol=tol, gtol=tol,
-                            max_nfev=max_iter * (f.n + 1))
-    except ValueError:                   # non-finite residuals on the way (the sheet left the view)
+        sol = least_squares(
+            f,
+            start,
+            jac=f.jacobian,
+            method="lm",
+            x_scale="jac",
+            xtol=tol,
+            ftol=tol,
+            gtol=tol,
+            max_nfev=max_iter * (f.n + 1),
+        )
+    except ValueError:  # non-finite residuals on the way (the sheet left the view)
         return start, math.inf, 0, False
     r = f(sol.x)
     cost = float(r @ r) if np.all(np.isfinite(r)) else math.inf
     return sol.x, cost, int(sol.nfev), bool(sol.success)
 
 
-def estimate_pose(points: ArrayLike, edge_of: ArrayLike, sigma_px: ArrayLike, starts: ArrayLike, X_L: ArrayLike,
-                  z_l: float, edges: SheetEdges, cam: SheetCamera, *, pitch_sigma: float | None = None,
-                  offset_px: ArrayLike | None = None, max_iter: int = 50, tol: float = 1e-12,
-                  distinct: float = 1e-3) -> SheetFit:
+def estimate_pose(
+    points: ArrayLike,
+    edge_of: ArrayLike,
+    sigma_px: ArrayLike,
+    starts: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    *,
+    pitch_sigma: float | None = None,
+    offset_px: ArrayLike | None = None,
+    max_iter: int = 50,
+    tol: float = 1e-12,
+    distinct: float = 1e-3,
+) -> SheetFit:
     """The robot pose that best fits measured edge points to the projected sheet edges (module docstring).
 
     ``points`` (M, 2) pixels, ``edge_of`` (M,) their edges, ``sigma_px`` (K,) the edge-point noise per edge;
@@ -483,5 +596,13 @@ def estimate_pose(points: ArrayLike, edge_of: ArrayLike, sigma_px: ArrayLike, st
     best, cost, it, ok = fits[0]
     J = f.jacobian(best)
     cov = np.linalg.inv(J.T @ J)[:3, :3]
-    return SheetFit(best[:3], 0.5 * (cov + cov.T), float(cost), int(q.shape[0]), int(it), bool(ok), tuple(modes),
-                    float(best[3]) if f.n == 4 else 0.0)
+    return SheetFit(
+        best[:3],
+        0.5 * (cov + cov.T),
+        float(cost),
+        int(q.shape[0]),
+        int(it),
+        bool(ok),
+        tuple(modes),
+        float(best[3]) if f.n == 4 else 0.0,
+    )

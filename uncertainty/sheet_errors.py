@@ -49,8 +49,13 @@ __all__ = [
 _F = NDArray[np.float64]
 _CM2_PER_M2 = 1e4
 
-REASONS = {0: "ok", 1: "behind the camera or seen from behind", 2: "a corner of the sheet is outside the image",
-           3: "too oblique", 4: "too small in the image"}
+REASONS = {
+    0: "ok",
+    1: "behind the camera or seen from behind",
+    2: "a corner of the sheet is outside the image",
+    3: "too oblique",
+    4: "too small in the image",
+}
 
 
 @dataclass(frozen=True)
@@ -74,9 +79,14 @@ class SheetSystematics:
 
     def to_dict(self) -> dict[str, float]:
         """JSON-ready values (angles in rad, keys name their units where they have one)."""
-        return {"landmark_along_m": self.landmark_along_m, "landmark_up_m": self.landmark_up_m,
-                "landmark_yaw_rad": self.landmark_yaw, "camera_pitch_rad": self.camera_pitch,
-                "camera_yaw_rad": self.camera_yaw, "edge_offset_px": self.edge_offset_px}
+        return {
+            "landmark_along_m": self.landmark_along_m,
+            "landmark_up_m": self.landmark_up_m,
+            "landmark_yaw_rad": self.landmark_yaw,
+            "camera_pitch_rad": self.camera_pitch,
+            "camera_yaw_rad": self.camera_yaw,
+            "edge_offset_px": self.edge_offset_px,
+        }
 
 
 @dataclass(frozen=True)
@@ -108,8 +118,12 @@ class EdgeNoise:
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
-            if math.isnan(v) or v < 0.0 or (math.isinf(v) and k != "wide_clear_px") or (
-                    k in ("inner_px", "outer_px", "wide_factor", "wide_clear_px") and v <= 0.0):
+            if (
+                math.isnan(v)
+                or v < 0.0
+                or (math.isinf(v) and k != "wide_clear_px")
+                or (k in ("inner_px", "outer_px", "wide_factor", "wide_clear_px") and v <= 0.0)
+            ):
                 raise ValueError(f"EdgeNoise.{k} must be finite and positive, got {v!r}")
 
     def wide(self, clear_px: ArrayLike) -> NDArray[np.bool_]:
@@ -211,8 +225,15 @@ class EdgeResponse:
         def table(key: str) -> tuple[float, ...]:
             return tuple(float(v) for v in d[key])
 
-        return cls(table("knots_px"), table("inner_px"), table("outer_px"), table("inner_phase_px"),
-                   table("outer_phase_px"), float(d["inner_residual_px"]), float(d["outer_residual_px"]))
+        return cls(
+            table("knots_px"),
+            table("inner_px"),
+            table("outer_px"),
+            table("inner_phase_px"),
+            table("outer_phase_px"),
+            float(d["inner_residual_px"]),
+            float(d["outer_residual_px"]),
+        )
 
 
 PITCH_PRIOR = math.radians(1.0)
@@ -234,10 +255,20 @@ class SheetModel:
     response: EdgeResponse | None = None
 
 
-def systematic_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                          sigma_px: ArrayLike, systematics: SheetSystematics, *, use: ArrayLike | None = None,
-                          variance_factor: float = 1.0, pitch_sigma: float | None = None,
-                          edge_px: ArrayLike | None = None) -> _F:
+def systematic_covariance(
+    poses: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    sigma_px: ArrayLike,
+    systematics: SheetSystematics,
+    *,
+    use: ArrayLike | None = None,
+    variance_factor: float = 1.0,
+    pitch_sigma: float | None = None,
+    edge_px: ArrayLike | None = None,
+) -> _F:
     """``C_sys`` (N, 3, 3) of fixes at ``poses`` (module docstring) with the edge weights ``sigma_px`` (K,) or
     (N, K) of the fit (the sensitivities depend on them), the edges ``use``d and the fit's pitch prior
     ``pitch_sigma`` (None: pitch known). ``variance_factor`` scales the variances of the placement and mount
@@ -248,12 +279,14 @@ def systematic_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: S
     P = np.asarray(poses, dtype=float).reshape(-1, 3)
     N, K = P.shape[0], len(edges)
     own = np.zeros(K) if edge_px is None else np.asarray(edge_px, dtype=float)
-    offset = np.broadcast_to(np.sqrt(s.edge_offset_px ** 2 + own * own), (N, K))
-    if use is not None:                                   # an edge not measured has no offset to carry
+    offset = np.broadcast_to(np.sqrt(s.edge_offset_px**2 + own * own), (N, K))
+    if use is not None:  # an edge not measured has no offset to carry
         offset = np.where(np.broadcast_to(np.asarray(use, dtype=bool), (N, K)), offset, 0.0)
-    variances = {"landmark": np.array([s.landmark_along_m, s.landmark_up_m, s.landmark_yaw]) ** 2 * variance_factor,
-                 "camera": np.array([s.camera_pitch, s.camera_yaw]) ** 2 * variance_factor,
-                 "edges": offset * offset}
+    variances = {
+        "landmark": np.array([s.landmark_along_m, s.landmark_up_m, s.landmark_yaw]) ** 2 * variance_factor,
+        "camera": np.array([s.camera_pitch, s.camera_yaw]) ** 2 * variance_factor,
+        "edges": offset * offset,
+    }
     wanted = tuple(k for k, v in variances.items() if np.any(v > 0))
     A = sensitivities(P, X_L, z_l, edges, cam, sigma_px, wanted, use=use, pitch_sigma=pitch_sigma) if wanted else {}
     C = np.zeros((N, 3, 3))
@@ -262,8 +295,17 @@ def systematic_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: S
     return 0.5 * (C + np.swapaxes(C, -1, -2))
 
 
-def frame_covariance(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                     sigma_px: ArrayLike, *, use: ArrayLike | None = None, pitch_sigma: float | None = None) -> _F:
+def frame_covariance(
+    poses: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    sigma_px: ArrayLike,
+    *,
+    use: ArrayLike | None = None,
+    pitch_sigma: float | None = None,
+) -> _F:
     """``C_frame = I^-1`` (N, 3, 3) (module docstring; :func:`uncertainty.sheet.information`, the pitch
     marginalised when estimated with the prior ``pitch_sigma``)."""
     info = information(poses, X_L, z_l, edges, cam, sigma_px, use=use, pitch_sigma=pitch_sigma)
@@ -292,19 +334,40 @@ class FixPrediction:
 
     def to_dict(self, i: int) -> dict[str, Any]:
         """JSON-ready prediction of pose ``i``."""
+
         def m(a: _F) -> list | None:
             return None if not self.valid[i] else np.asarray(a[i]).tolist()
-        return {"valid": bool(self.valid[i]), "reason": REASONS[int(self.reason[i])], "cov": m(self.cov),
-                "cov_frame": m(self.cov_frame), "cov_sys": m(self.cov_sys),
-                "area95_cm2": float(self.area95_cm2[i]) if self.valid[i] else None}
+
+        return {
+            "valid": bool(self.valid[i]),
+            "reason": REASONS[int(self.reason[i])],
+            "cov": m(self.cov),
+            "cov_frame": m(self.cov_frame),
+            "cov_sys": m(self.cov_sys),
+            "area95_cm2": float(self.area95_cm2[i]) if self.valid[i] else None,
+        }
 
 
-def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges, cam: SheetCamera,
-                resolution: tuple[int, int], noise: EdgeNoise, systematics: SheetSystematics, *,
-                margin_m: float, band_m: float, gap_m: float | None = None, pitch_sigma: float | None = PITCH_PRIOR,
-                max_obliquity: float = math.radians(60.0),
-                min_edge_px: float = 10.0, image_margin_px: float = 1.0, variance_factor: float = 1.0,
-                response: EdgeResponse | None = None) -> FixPrediction:
+def predict_fix(
+    poses: ArrayLike,
+    X_L: ArrayLike,
+    z_l: float,
+    edges: SheetEdges,
+    cam: SheetCamera,
+    resolution: tuple[int, int],
+    noise: EdgeNoise,
+    systematics: SheetSystematics,
+    *,
+    margin_m: float,
+    band_m: float,
+    gap_m: float | None = None,
+    pitch_sigma: float | None = PITCH_PRIOR,
+    max_obliquity: float = math.radians(60.0),
+    min_edge_px: float = 10.0,
+    image_margin_px: float = 1.0,
+    variance_factor: float = 1.0,
+    response: EdgeResponse | None = None,
+) -> FixPrediction:
     """The sheet estimator's fix at N robot ``poses`` before any image: which poses give a fix, and its
     ``C_frame``, ``C_sys`` and total covariance (module docstring).
 
@@ -338,8 +401,13 @@ def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
     pts = ends.reshape(n, -1, 2)
     behind = ~np.all(np.isfinite(pts), axis=(1, 2)) | (front <= 0.0)
     with np.errstate(invalid="ignore"):
-        outside = ~np.all((pts[..., 0] >= image_margin_px - 0.5) & (pts[..., 0] <= W - 0.5 - image_margin_px)
-                          & (pts[..., 1] >= image_margin_px - 0.5) & (pts[..., 1] <= H - 0.5 - image_margin_px), axis=1)
+        outside = ~np.all(
+            (pts[..., 0] >= image_margin_px - 0.5)
+            & (pts[..., 0] <= W - 0.5 - image_margin_px)
+            & (pts[..., 1] >= image_margin_px - 0.5)
+            & (pts[..., 1] <= H - 0.5 - image_margin_px),
+            axis=1,
+        )
         oblique = front < math.cos(max_obliquity) * dist
         small = np.fmin.reduce(length[:, :4], axis=1) < min_edge_px
     reason = np.zeros(n, dtype=np.int8)
@@ -348,22 +416,32 @@ def predict_fix(poses: ArrayLike, X_L: ArrayLike, z_l: float, edges: SheetEdges,
     valid = reason == 0
     # the quiet zone's width in the image, across each outer edge: the band's image scale at that edge
     use = np.ones((n, K), dtype=bool)
-    px_per_m = _edge_scales(P, X, z_l, edges, cam)                  # (n, K) across each edge
+    px_per_m = _edge_scales(P, X, z_l, edges, cam)  # (n, K) across each edge
     if K == 8:
         use[:, 4:] = (margin_m * np.fmin.reduce(px_per_m[:, 4:], axis=1) >= noise.outer_min_margin_px)[:, None]
     outer = np.arange(K) >= 4
     clear_m = np.where(outer, min(band_m, margin_m), min(band_m, band_m if gap_m is None else gap_m))
-    sigma = noise.sigma(np.zeros(K), outer, noise.wide(clear_m * px_per_m))          # (n, K)
+    sigma = noise.sigma(np.zeros(K), outer, noise.wide(clear_m * px_per_m))  # (n, K)
     nan = np.full((n, 3, 3), np.nan)
     C_frame, C_sys = nan.copy(), nan.copy()
     if np.any(valid):
         Pv, uv = P[valid], use[valid]
-        band_px = band_m * px_per_m[valid][:, np.arange(K) % 4]      # the band's width across edge k's side
+        band_px = band_m * px_per_m[valid][:, np.arange(K) % 4]  # the band's width across edge k's side
         sv = sigma[valid]
         C_frame[valid] = frame_covariance(Pv, X, z_l, edges, cam, sv, use=uv, pitch_sigma=pitch_sigma)
-        C_sys[valid] = systematic_covariance(Pv, X, z_l, edges, cam, sv, systematics, use=uv,
-                                             variance_factor=variance_factor, pitch_sigma=pitch_sigma,
-                                             edge_px=None if response is None else response.systematic(band_px, outer))
+        C_sys[valid] = systematic_covariance(
+            Pv,
+            X,
+            z_l,
+            edges,
+            cam,
+            sv,
+            systematics,
+            use=uv,
+            variance_factor=variance_factor,
+            pitch_sigma=pitch_sigma,
+            edge_px=None if response is None else response.systematic(band_px, outer),
+        )
     cov = C_frame + C_sys
     area = np.full(n, np.nan)
     st = np.full(n, np.nan)
@@ -377,7 +455,7 @@ def _edge_scales(P: _F, X: _F, z_l: float, edges: SheetEdges, cam: SheetCamera) 
     """Image scale (N, K) (pixels per metre on the sheet, perpendicular to each edge, at its midpoint): the
     projected distance between the midpoint and a point 1 cm further out."""
     e = np.asarray(edges.endpoints)
-    mid = e.mean(axis=1)                                         # (K, 2)
+    mid = e.mean(axis=1)  # (K, 2)
     normal = np.sign(mid) * (np.abs(mid) == np.abs(mid).max(axis=1, keepdims=True))
     probe = np.concatenate([mid, mid + 0.01 * normal])
     uv = project_sheet(P, X, z_l, probe, cam)

@@ -51,8 +51,9 @@ class UnscentedResult:
     outputs: _F
 
 
-def sigma_points(mean: ArrayLike, cov: ArrayLike, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0
-                 ) -> tuple[_F, _F, _F]:
+def sigma_points(
+    mean: ArrayLike, cov: ArrayLike, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0
+) -> tuple[_F, _F, _F]:
     """Scaled sigma points of ``N(mean, cov)`` and their weights (module docstring).
 
     Returns ``points`` (2m+1, m), mean weights ``wm`` (2m+1,) and covariance weights ``wc`` (2m+1,).
@@ -79,8 +80,16 @@ def sigma_points(mean: ArrayLike, cov: ArrayLike, alpha: float = 1.0, beta: floa
     return points, wm, wc
 
 
-def unscented_transform(f: Callable[[_F], ArrayLike], mean: ArrayLike, cov: ArrayLike, *, alpha: float = 1.0,
-                        beta: float = 2.0, kappa: float = 0.0, angle_index: int | None = 2) -> UnscentedResult:
+def unscented_transform(
+    f: Callable[[_F], ArrayLike],
+    mean: ArrayLike,
+    cov: ArrayLike,
+    *,
+    alpha: float = 1.0,
+    beta: float = 2.0,
+    kappa: float = 0.0,
+    angle_index: int | None = 2,
+) -> UnscentedResult:
     """Mean and covariance of ``f(x)``, ``x ~ N(mean, cov)``, by the unscented transform (module docstring).
 
     ``f`` maps a batch of inputs (K, m) to outputs (K, k) -- e.g. feature pixels to a pose ``[x, y, theta]``

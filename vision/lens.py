@@ -44,8 +44,10 @@ class RadialLens:
             raise ValueError("a gnomonic lens needs a field of view below 180 deg")
         theta = np.linspace(0.0, self.max_theta, 512)
         if np.any(self.dradius(theta) <= 0):
-            raise ValueError(f"{self.model} lens mapping is not increasing within its field of view "
-                             f"(k = {self.k}); the image would fold over")
+            raise ValueError(
+                f"{self.model} lens mapping is not increasing within its field of view "
+                f"(k = {self.k}); the image would fold over"
+            )
 
     @property
     def max_theta(self) -> float:

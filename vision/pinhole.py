@@ -23,13 +23,24 @@ class PinholeIntrinsics:
     cy: float
 
     @classmethod
-    def from_ccd(cls, resolution: tuple[int, int], ccd_size: tuple[float, float], focal: float,
-                 principal_offset_px: tuple[float, float] = (0.0, 0.0)) -> PinholeIntrinsics:
+    def from_ccd(
+        cls,
+        resolution: tuple[int, int],
+        ccd_size: tuple[float, float],
+        focal: float,
+        principal_offset_px: tuple[float, float] = (0.0, 0.0),
+    ) -> PinholeIntrinsics:
         """Intrinsics of a CCD of ``ccd_size`` (m) with ``resolution`` pixels behind a lens of ``focal``
         (m); the principal point is at the CCD centre ((W - 1) / 2, (H - 1) / 2) plus the offset."""
         w, h = resolution
-        return cls(w, h, focal * w / ccd_size[0], focal * h / ccd_size[1],
-                   (w - 1) / 2.0 + principal_offset_px[0], (h - 1) / 2.0 + principal_offset_px[1])
+        return cls(
+            w,
+            h,
+            focal * w / ccd_size[0],
+            focal * h / ccd_size[1],
+            (w - 1) / 2.0 + principal_offset_px[0],
+            (h - 1) / 2.0 + principal_offset_px[1],
+        )
 
     @property
     def matrix(self) -> np.ndarray:

@@ -47,8 +47,11 @@ def _band(rows: Sequence[Mapping[str, Any]], recs: Sequence[Mapping[str, Any]]) 
         m = e.mean(axis=0)
         means.append(m)
         devs.append(e - m)
-        both = [(r["pred_frame"], r["pred_sys"]) for r in ix
-                if r.get("pred_frame") is not None and r.get("pred_sys") is not None]
+        both = [
+            (r["pred_frame"], r["pred_sys"])
+            for r in ix
+            if r.get("pred_frame") is not None and r.get("pred_sys") is not None
+        ]
         crb.extend(np.asarray([f for f, _ in both], dtype=float))
         sys_.extend(np.asarray([s for _, s in both], dtype=float))
     if not errs:
@@ -57,22 +60,30 @@ def _band(rows: Sequence[Mapping[str, Any]], recs: Sequence[Mapping[str, Any]]) 
     d = np.concatenate(devs)
     m = np.asarray(means)
     pos = np.hypot(e[:, 0], e[:, 1])
-    out = {"fixes": len(e), "groups": len(errs),
-           "position_rms_cm": 100.0 * float(np.sqrt(np.mean(pos ** 2))),
-           "position_median_cm": 100.0 * float(np.median(pos)),
-           "heading_rms_deg": math.degrees(float(np.sqrt(np.mean(e[:, 2] ** 2)))),
-           "bias_position_rms_cm": 100.0 * float(np.sqrt(np.mean(m[:, 0] ** 2 + m[:, 1] ** 2))),
-           "spread_position_rms_cm": 100.0 * float(np.sqrt(np.mean(d[:, 0] ** 2 + d[:, 1] ** 2))),
-           "bias_heading_rms_deg": math.degrees(float(np.sqrt(np.mean(m[:, 2] ** 2)))),
-           **{f"{k}_{q}": None for k in ("crb", "bound") for q in ("position_cm", "heading_deg")},
-           **{f"rms_over_{k}_{q}": None for k in ("crb", "bound") for q in ("position", "heading")}}
+    out = {
+        "fixes": len(e),
+        "groups": len(errs),
+        "position_rms_cm": 100.0 * float(np.sqrt(np.mean(pos**2))),
+        "position_median_cm": 100.0 * float(np.median(pos)),
+        "heading_rms_deg": math.degrees(float(np.sqrt(np.mean(e[:, 2] ** 2)))),
+        "bias_position_rms_cm": 100.0 * float(np.sqrt(np.mean(m[:, 0] ** 2 + m[:, 1] ** 2))),
+        "spread_position_rms_cm": 100.0 * float(np.sqrt(np.mean(d[:, 0] ** 2 + d[:, 1] ** 2))),
+        "bias_heading_rms_deg": math.degrees(float(np.sqrt(np.mean(m[:, 2] ** 2)))),
+        **{f"{k}_{q}": None for k in ("crb", "bound") for q in ("position_cm", "heading_deg")},
+        **{f"rms_over_{k}_{q}": None for k in ("crb", "bound") for q in ("position", "heading")},
+    }
     if crb:
         for name, C in (("crb", np.asarray(crb)), ("bound", np.asarray(crb) + np.asarray(sys_))):
             cp = float(np.sqrt(np.mean(C[:, 0, 0] + C[:, 1, 1])))
             ct = float(np.sqrt(np.mean(C[:, 2, 2])))
-            out.update({f"{name}_position_cm": 100.0 * cp, f"{name}_heading_deg": math.degrees(ct),
-                        f"rms_over_{name}_position": float(np.sqrt(np.mean(pos ** 2))) / cp,
-                        f"rms_over_{name}_heading": float(np.sqrt(np.mean(e[:, 2] ** 2))) / ct})
+            out.update(
+                {
+                    f"{name}_position_cm": 100.0 * cp,
+                    f"{name}_heading_deg": math.degrees(ct),
+                    f"rms_over_{name}_position": float(np.sqrt(np.mean(pos**2))) / cp,
+                    f"rms_over_{name}_heading": float(np.sqrt(np.mean(e[:, 2] ** 2))) / ct,
+                }
+            )
     return out
 
 
@@ -81,9 +92,16 @@ def accuracy(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any]) 
     sensor = str(manifest.get("sensor", records[0]["sensor"] if records else ""))
     key, bands = BANDS.get(sensor, ("", ()))
     where = {int(p["pose"]): float(p.get(key, math.nan)) for p in manifest.get("poses", [])}
-    good = [[records[i] for i in ix if records[i].get("detected") and records[i].get("error") is not None
-             and not any((records[i].get("flags") or {}).values())]
-            for ix in groups(records).values()]
+    good = [
+        [
+            records[i]
+            for i in ix
+            if records[i].get("detected")
+            and records[i].get("error") is not None
+            and not any((records[i].get("flags") or {}).values())
+        ]
+        for ix in groups(records).values()
+    ]
     out: dict[str, Any] = {"by": key, "bands": []}
     for lo, hi in bands:
         rows = [g for g in good if g and lo <= where.get(int(g[0]["pose"]), math.nan) < hi]

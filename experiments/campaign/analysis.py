@@ -77,10 +77,17 @@ _CM2 = 1e4
 _F = NDArray[np.float64]
 
 FIT_LADDERS: dict[str, tuple[tuple[str, ...], ...]] = {
-    "overhead": (("fisheye_scale", "mount_scale"), ("fisheye_scale", "mount_scale", "radial_exponent"),
-                 ("fisheye_scale", "mount_scale", "radial_exponent", "floor_px")),
-    "landmark": (("sigma_px",), ("sigma_px", "y_factor"), ("sigma_px", "y_factor", "distance_exponent"),
-                 ("y_factor", *LandmarkModel.KNOT_PARAMS)),
+    "overhead": (
+        ("fisheye_scale", "mount_scale"),
+        ("fisheye_scale", "mount_scale", "radial_exponent"),
+        ("fisheye_scale", "mount_scale", "radial_exponent", "floor_px"),
+    ),
+    "landmark": (
+        ("sigma_px",),
+        ("sigma_px", "y_factor"),
+        ("sigma_px", "y_factor", "distance_exponent"),
+        ("y_factor", *LandmarkModel.KNOT_PARAMS),
+    ),
 }
 """The primary models tried by :func:`fit_primary`, smallest first: the paper's parameters, then richer ones (for
 the overhead LEDs a primary sigma growing off axis, then also an isotropic pixel floor; for the landmark its own
@@ -110,8 +117,9 @@ def _visible(records: Sequence[Mapping[str, Any]]) -> NDArray[np.bool_] | None:
     return np.asarray(rows, dtype=bool) if rows else None
 
 
-def _covariances(records: Sequence[Mapping[str, Any]], model: SensorModel | None,
-                 params: Mapping[str, float] | None) -> _F:
+def _covariances(
+    records: Sequence[Mapping[str, Any]], model: SensorModel | None, params: Mapping[str, float] | None
+) -> _F:
     """(N, 3, 3): the records' ``pred_cov`` when ``params`` is None, else re-predicted at their truths."""
     if params is None:
         return np.stack([_matrix(r.get("pred_cov")) for r in records]) if records else np.zeros((0, 3, 3))
@@ -149,8 +157,9 @@ def _flags(r: Mapping[str, Any]) -> tuple[bool, bool]:
 
 
 # ============================================================================================= per pose
-def _gaussian_part(records: Sequence[Mapping[str, Any]], ix: NDArray[np.intp], covs: _F,
-                   usable: NDArray[np.bool_]) -> tuple[NDArray[np.intp], dict[str, int]]:
+def _gaussian_part(
+    records: Sequence[Mapping[str, Any]], ix: NDArray[np.intp], covs: _F, usable: NDArray[np.bool_]
+) -> tuple[NDArray[np.intp], dict[str, int]]:
     """Indices of the pose's Gaussian part and the outlier counts by kind (module docstring)."""
     used = ix[usable[ix]]
     kinds = {"wrong_id": 0, "heading_flip": 0, "far": 0}
@@ -165,22 +174,43 @@ def _gaussian_part(records: Sequence[Mapping[str, Any]], ix: NDArray[np.intp], c
     return used[split.inlier], kinds
 
 
-def _pose_summary(records: Sequence[Mapping[str, Any]], ix: NDArray[np.intp], covs: _F,
-                  usable: NDArray[np.bool_], meta: Mapping[str, Any]) -> dict[str, Any]:
+def _pose_summary(
+    records: Sequence[Mapping[str, Any]],
+    ix: NDArray[np.intp],
+    covs: _F,
+    usable: NDArray[np.bool_],
+    meta: Mapping[str, Any],
+) -> dict[str, Any]:
     detected = sum(bool(records[i].get("detected")) for i in ix)
     gauss, kinds = _gaussian_part(records, ix, covs, usable)
     first = records[int(ix[0])]
     out: dict[str, Any] = {
-        "pose": int(first["pose"]), "aid": meta.get("aid", first["aid"]),
+        "pose": int(first["pose"]),
+        "aid": meta.get("aid", first["aid"]),
         **{k: v for k, v in meta.items() if k not in ("pose", "aid")},
-        "n_trials": len(ix), "n_detected": int(detected), "detection_rate": detected / len(ix),
+        "n_trials": len(ix),
+        "n_detected": int(detected),
+        "detection_rate": detected / len(ix),
         "n_no_prediction": int(detected - usable[ix].sum()),
-        "outliers": int(sum(kinds.values())), "outlier_kinds": kinds, "n_gaussian": int(gauss.size),
-        "mean_nees": None, "nees_band": None, "verdict": "insufficient", "consistent": False,
-        "whole_matrix": None, "inside95_frac": None, "inside95_interval": None, "area_ratio": None,
-        "sigma_theta_ratio": None, "mean_nees_reported": None, "mean_error": None, "nees_bias": None,
-        "nees_spread": None, "verdict_spread": None,
-        "predicted_area95_cm2": None, "empirical_area95_cm2": None,
+        "outliers": int(sum(kinds.values())),
+        "outlier_kinds": kinds,
+        "n_gaussian": int(gauss.size),
+        "mean_nees": None,
+        "nees_band": None,
+        "verdict": "insufficient",
+        "consistent": False,
+        "whole_matrix": None,
+        "inside95_frac": None,
+        "inside95_interval": None,
+        "area_ratio": None,
+        "sigma_theta_ratio": None,
+        "mean_nees_reported": None,
+        "mean_error": None,
+        "nees_bias": None,
+        "nees_spread": None,
+        "verdict_spread": None,
+        "predicted_area95_cm2": None,
+        "empirical_area95_cm2": None,
     }
     if gauss.size < MIN_GAUSSIAN_TRIALS:
         return out
@@ -202,17 +232,26 @@ def _pose_summary(records: Sequence[Mapping[str, Any]], ix: NDArray[np.intp], co
             mean_reported = float(np.mean(nees(e, R)))
         except (np.linalg.LinAlgError, ValueError):
             mean_reported = None
-    out.update({
-        "mean_nees": m, "nees_band": list(band), "verdict": verdict, "consistent": verdict == "consistent",
-        "whole_matrix": {"lambda": wm.lam, "dof": wm.dof, "p_value": wm.p_value},
-        "inside95_frac": inside.fraction, "inside95_interval": [inside.lo, inside.hi],
-        "area_ratio": area_ratio(e[:, :2], C), "sigma_theta_ratio": sigma_theta_ratio(e[:, 2], C[:, 2, 2]),
-        "mean_nees_reported": mean_reported, "mean_error": e.mean(axis=0).tolist(),
-        "nees_bias": float(bias @ bias), "nees_spread": spread,
-        "verdict_spread": classify(spread, mean_nees_band(N_DIM, gauss.size - 1)),
-        "predicted_area95_cm2": float(np.mean(area95(C))) * _CM2,
-        "empirical_area95_cm2": float(area95(np.cov(e[:, :2], rowvar=False))) * _CM2,
-    })
+    out.update(
+        {
+            "mean_nees": m,
+            "nees_band": list(band),
+            "verdict": verdict,
+            "consistent": verdict == "consistent",
+            "whole_matrix": {"lambda": wm.lam, "dof": wm.dof, "p_value": wm.p_value},
+            "inside95_frac": inside.fraction,
+            "inside95_interval": [inside.lo, inside.hi],
+            "area_ratio": area_ratio(e[:, :2], C),
+            "sigma_theta_ratio": sigma_theta_ratio(e[:, 2], C[:, 2, 2]),
+            "mean_nees_reported": mean_reported,
+            "mean_error": e.mean(axis=0).tolist(),
+            "nees_bias": float(bias @ bias),
+            "nees_spread": spread,
+            "verdict_spread": classify(spread, mean_nees_band(N_DIM, gauss.size - 1)),
+            "predicted_area95_cm2": float(np.mean(area95(C))) * _CM2,
+            "empirical_area95_cm2": float(area95(np.cov(e[:, :2], rowvar=False))) * _CM2,
+        }
+    )
     return out
 
 
@@ -228,8 +267,9 @@ def _fraction(counts: Mapping[str, int]) -> float | None:
     return counts["consistent"] / judged if judged else None
 
 
-def _summary_from(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any], executor: str, covs: _F
-                  ) -> dict[str, Any]:
+def _summary_from(
+    records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any], executor: str, covs: _F
+) -> dict[str, Any]:
     meta = _pose_meta(manifest)
     usable = _usable(records, covs)
     poses = [_pose_summary(records, ix, covs, usable, meta.get(p, {})) for p, ix in _by_pose(records).items()]
@@ -237,17 +277,33 @@ def _summary_from(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, A
     by_aid: dict[str, list[dict[str, Any]]] = {}
     for p in poses:
         by_aid.setdefault(str(p["aid"]), []).append(p)
-    per_aid = {aid: {**_counts(ps), "consistent_fraction": _fraction(_counts(ps)), "poses": len(ps)}
-               for aid, ps in by_aid.items()}
+    per_aid = {
+        aid: {**_counts(ps), "consistent_fraction": _fraction(_counts(ps)), "poses": len(ps)}
+        for aid, ps in by_aid.items()
+    }
     spread = _counts([{"verdict": p["verdict_spread"] or "insufficient"} for p in poses])
-    return {"sensor": manifest.get("sensor", records[0]["sensor"] if records else None), "executor": executor,
-            "consistent_fraction": _fraction(counts), "counts": counts, "per_aid": per_aid,
-            "consistent_fraction_spread": _fraction(spread), "counts_spread": spread,
-            "n_poses": len(poses), "n_trials": len(records), "poses": poses}
+    return {
+        "sensor": manifest.get("sensor", records[0]["sensor"] if records else None),
+        "executor": executor,
+        "consistent_fraction": _fraction(counts),
+        "counts": counts,
+        "per_aid": per_aid,
+        "consistent_fraction_spread": _fraction(spread),
+        "counts_spread": spread,
+        "n_poses": len(poses),
+        "n_trials": len(records),
+        "poses": poses,
+    }
 
 
-def summarise(records: list[dict], manifest: dict, executor: str, primary: dict | None = None, *,
-              linearisation: bool | None = None) -> dict:
+def summarise(
+    records: list[dict],
+    manifest: dict,
+    executor: str,
+    primary: dict | None = None,
+    *,
+    linearisation: bool | None = None,
+) -> dict:
     """The content of ``summary.json`` (module docstring; stable keys ``sensor``, ``executor``,
     ``consistent_fraction``, ``poses`` with ``pose``, ``mean_nees``, ``nees_band``, ``consistent``,
     ``inside95_frac``, ``area_ratio``, ``detection_rate``, ``outliers``), JSON-ready.
@@ -277,9 +333,11 @@ def pose_covariances(records: Sequence[Mapping[str, Any]]) -> dict[int, dict[str
         gauss, _ = _gaussian_part(records, ix, covs, usable)
         used = ix[usable[ix]]
         e = np.stack([_vector(records[i]["error"]) for i in gauss]) if gauss.size else np.zeros((0, 3))
-        out[p] = {"predicted": covs[used].mean(axis=0) if used.size else None,
-                  "empirical": np.cov(e, rowvar=False) if gauss.size >= 3 else None,
-                  "truth": np.mean([_vector(records[i]["truth"]) for i in ix], axis=0)}
+        out[p] = {
+            "predicted": covs[used].mean(axis=0) if used.size else None,
+            "empirical": np.cov(e, rowvar=False) if gauss.size >= 3 else None,
+            "truth": np.mean([_vector(records[i]["truth"]) for i in ix], axis=0),
+        }
     return out
 
 
@@ -288,9 +346,13 @@ def _area_cm2(C: _F) -> float:
     return float(area95(C)) * _CM2
 
 
-def linearisation_check(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any],
-                        primary: Mapping[str, float] | None = None, *, model: SensorModel | None = None
-                        ) -> dict[str, Any]:
+def linearisation_check(
+    records: Sequence[Mapping[str, Any]],
+    manifest: Mapping[str, Any],
+    primary: Mapping[str, float] | None = None,
+    *,
+    model: SensorModel | None = None,
+) -> dict[str, Any]:
     """First order vs unscented transform vs Monte Carlo at each pose's nominal true pose (module docstring).
 
     First order: ``model.predict`` (the closed form, eq. 18-23 / 24-29); UT: ``uncertainty.unscented`` of
@@ -317,24 +379,42 @@ def linearisation_check(records: Sequence[Mapping[str, Any]], manifest: Mapping[
             continue
         ut = unscented_transform(chain.f, chain.mean, chain.cov).cov
         st_fo, st_ut = math.sqrt(fo[2, 2]), math.sqrt(ut[2, 2])
-        row.update({"area95_first_order_cm2": _area_cm2(fo), "area95_ut_cm2": _area_cm2(ut),
-                    "sigma_theta_first_order_rad": st_fo, "sigma_theta_ut_rad": st_ut,
-                    "ut_over_first_order_area": _area_cm2(ut) / _area_cm2(fo),
-                    "ut_over_first_order_sigma_theta": st_ut / st_fo})
-        row["breaks_down"] = bool(abs(row["ut_over_first_order_area"] - 1) > LINEARISATION_TOLERANCE
-                                  or abs(row["ut_over_first_order_sigma_theta"] - 1) > LINEARISATION_TOLERANCE)
+        row.update(
+            {
+                "area95_first_order_cm2": _area_cm2(fo),
+                "area95_ut_cm2": _area_cm2(ut),
+                "sigma_theta_first_order_rad": st_fo,
+                "sigma_theta_ut_rad": st_ut,
+                "ut_over_first_order_area": _area_cm2(ut) / _area_cm2(fo),
+                "ut_over_first_order_sigma_theta": st_ut / st_fo,
+            }
+        )
+        row["breaks_down"] = bool(
+            abs(row["ut_over_first_order_area"] - 1) > LINEARISATION_TOLERANCE
+            or abs(row["ut_over_first_order_sigma_theta"] - 1) > LINEARISATION_TOLERANCE
+        )
         gauss, _ = _gaussian_part(records, ix, covs, usable)
         if gauss.size >= 3:
             e = np.stack([_vector(records[i]["error"]) for i in gauss])
             mc = np.cov(e, rowvar=False)
-            row.update({"area95_mc_cm2": _area_cm2(mc), "sigma_theta_mc_rad": math.sqrt(mc[2, 2]),
-                        "mc_over_first_order_area": _area_cm2(mc) / _area_cm2(fo),
-                        "mc_over_ut_area": _area_cm2(mc) / _area_cm2(ut),
-                        "mc_over_first_order_sigma_theta": math.sqrt(mc[2, 2]) / st_fo})
+            row.update(
+                {
+                    "area95_mc_cm2": _area_cm2(mc),
+                    "sigma_theta_mc_rad": math.sqrt(mc[2, 2]),
+                    "mc_over_first_order_area": _area_cm2(mc) / _area_cm2(fo),
+                    "mc_over_ut_area": _area_cm2(mc) / _area_cm2(ut),
+                    "mc_over_first_order_sigma_theta": math.sqrt(mc[2, 2]) / st_fo,
+                }
+            )
         rows.append(row)
     valid = [r for r in rows if r["valid"]]
-    return {"tolerance": LINEARISATION_TOLERANCE, "primary": params, "n_poses": len(valid),
-            "n_breaks_down": sum(r["breaks_down"] for r in valid), "poses": rows}
+    return {
+        "tolerance": LINEARISATION_TOLERANCE,
+        "primary": params,
+        "n_poses": len(valid),
+        "n_breaks_down": sum(r["breaks_down"] for r in valid),
+        "poses": rows,
+    }
 
 
 # ============================================================================================= primary fit
@@ -354,8 +434,14 @@ def _start(names: Sequence[str], base: Mapping[str, float]) -> _F:
     return np.asarray(u)
 
 
-def _neg_log_likelihood(model: SensorModel, truths: _F, aids: Sequence[Any], errors: _F,
-                        visible: NDArray[np.bool_] | None, params: Mapping[str, float]) -> float:
+def _neg_log_likelihood(
+    model: SensorModel,
+    truths: _F,
+    aids: Sequence[Any],
+    errors: _F,
+    visible: NDArray[np.bool_] | None,
+    params: Mapping[str, float],
+) -> float:
     """``sum_i e_i^T C_i^-1 e_i + ln det C_i`` (twice the Gaussian negative log-likelihood, constants dropped)."""
     C = model.predict(truths, aids, params, visible)
     try:
@@ -377,13 +463,15 @@ def _hessian(fun: Any, u: _F, h: float = 1e-2) -> _F:
             if i == j:
                 H[i, i] = (fun(u + E[i]) - 2 * f0 + fun(u - E[i])) / (h * h)
             else:
-                H[i, j] = H[j, i] = (fun(u + E[i] + E[j]) - fun(u + E[i] - E[j]) - fun(u - E[i] + E[j])
-                                     + fun(u - E[i] - E[j])) / (4 * h * h)
+                H[i, j] = H[j, i] = (
+                    fun(u + E[i] + E[j]) - fun(u + E[i] - E[j]) - fun(u - E[i] + E[j]) + fun(u - E[i] - E[j])
+                ) / (4 * h * h)
     return H
 
 
-def _warm_start(names: Sequence[str], base: Mapping[str, float], previous: Mapping[str, float] | None
-                ) -> dict[str, float] | None:
+def _warm_start(
+    names: Sequence[str], base: Mapping[str, float], previous: Mapping[str, float] | None
+) -> dict[str, float] | None:
     """Start values from the previous (smaller) model of the ladder: its parameters, and for the landmark's
     distance profile factors the sigma that model gives at each knot (the profile keeps sigma_px at base)."""
     if previous is None:
@@ -391,13 +479,22 @@ def _warm_start(names: Sequence[str], base: Mapping[str, float], previous: Mappi
     warm = {**base, **{n: previous[n] for n in names if n in previous}}
     for n, knot in zip(LandmarkModel.KNOT_PARAMS, LandmarkModel.KNOTS_M, strict=True):
         if n in names and "sigma_px" not in names and "sigma_px" in previous:
-            warm[n] = (previous["sigma_px"] / base["sigma_px"] * knot ** previous.get("distance_exponent", 0.0)
-                       * previous.get(n, 1.0))
+            warm[n] = (
+                previous["sigma_px"]
+                / base["sigma_px"]
+                * knot ** previous.get("distance_exponent", 0.0)
+                * previous.get(n, 1.0)
+            )
     return warm
 
 
-def _fit(model: SensorModel, names: Sequence[str], data: tuple[Any, ...], base: Mapping[str, float],
-         previous: Mapping[str, float] | None = None) -> dict[str, Any]:
+def _fit(
+    model: SensorModel,
+    names: Sequence[str],
+    data: tuple[Any, ...],
+    base: Mapping[str, float],
+    previous: Mapping[str, float] | None = None,
+) -> dict[str, Any]:
     """Maximum likelihood of the parameters ``names`` (others at ``base``) with 95 % Wald intervals.
 
     L-BFGS-B from the nominal start and from the previous model's optimum (:func:`_warm_start`; the likelihood
@@ -413,12 +510,21 @@ def _fit(model: SensorModel, names: Sequence[str], data: tuple[Any, ...], base: 
     warm = _warm_start(names, base, previous)
     if warm is not None:
         starts.append(np.clip(_start(names, warm), [b[0] for b in bounds], [b[1] for b in bounds]))
-    runs = [optimize.minimize(fun, u0, method="L-BFGS-B", bounds=bounds,
-                              options={"ftol": 1e-13, "gtol": 1e-9, "maxiter": 300}) for u0 in starts]
+    runs = [
+        optimize.minimize(
+            fun, u0, method="L-BFGS-B", bounds=bounds, options={"ftol": 1e-13, "gtol": 1e-9, "maxiter": 300}
+        )
+        for u0 in starts
+    ]
     res = min(runs, key=lambda r: r.fun)
     if not res.success:
-        polish = optimize.minimize(fun, res.x, method="Nelder-Mead", bounds=bounds,
-                                   options={"xatol": 1e-5, "fatol": 1e-8, "maxiter": 100 * len(names)})
+        polish = optimize.minimize(
+            fun,
+            res.x,
+            method="Nelder-Mead",
+            bounds=bounds,
+            options={"xatol": 1e-5, "fatol": 1e-8, "maxiter": 100 * len(names)},
+        )
         res = polish if polish.fun < res.fun else res
     u = np.asarray(res.x, dtype=float)
     at_bound = [n for n, v, (lo, hi) in zip(names, u, bounds, strict=True) if min(v - lo, hi - v) < 1e-3]
@@ -428,7 +534,7 @@ def _fit(model: SensorModel, names: Sequence[str], data: tuple[Any, ...], base: 
     # identified": null interval.
     info = 0.5 * _hessian(fun, u)
     d = np.diag(info)
-    ident = np.isfinite(d) & (d > 1.0 / _MAX_LOG_SE ** 2)
+    ident = np.isfinite(d) & (d > 1.0 / _MAX_LOG_SE**2)
     ident &= np.array([n not in at_bound for n in names])
     se = np.full(u.size, np.nan)
     sub = info[np.ix_(ident, ident)]
@@ -441,9 +547,15 @@ def _fit(model: SensorModel, names: Sequence[str], data: tuple[Any, ...], base: 
             continue
         lo, hi = v - 1.96 * s, v + 1.96 * s
         intervals[n] = [lo, hi] if n in _LINEAR_PARAMS else [math.exp(lo), math.exp(hi)]
-    return {"parameters": _to_params(u, names, base), "interval95": intervals, "at_bound": at_bound,
-            "not_identified": [n for n in names if intervals[n] is None],
-            "converged": bool(res.success), "neg2_log_likelihood": float(res.fun), "n_trials": int(errors.shape[0])}
+    return {
+        "parameters": _to_params(u, names, base),
+        "interval95": intervals,
+        "at_bound": at_bound,
+        "not_identified": [n for n in names if intervals[n] is None],
+        "converged": bool(res.success),
+        "neg2_log_likelihood": float(res.fun),
+        "n_trials": int(errors.shape[0]),
+    }
 
 
 def _fit_data(records: Sequence[Mapping[str, Any]], keep: NDArray[np.bool_], sensor: str) -> tuple[Any, ...]:
@@ -485,8 +597,10 @@ def fit_primary(records: list[dict], manifest: dict) -> dict:
     keep = _gaussian_mask(records, covs0)
     even = np.array([int(r["trial"]) % 2 == 0 for r in records], dtype=bool)
     if np.count_nonzero(keep & even) < MIN_GAUSSIAN_TRIALS:
-        raise ValueError(f"fit_primary: only {int(np.count_nonzero(keep & even))} usable even trials; "
-                         f"need at least {MIN_GAUSSIAN_TRIALS}")
+        raise ValueError(
+            f"fit_primary: only {int(np.count_nonzero(keep & even))} usable even trials; "
+            f"need at least {MIN_GAUSSIAN_TRIALS}"
+        )
     odd_records = [r for r, e in zip(records, even, strict=True) if not e]
     even_records = [r for r, e in zip(records, even, strict=True) if e]
 
@@ -505,32 +619,64 @@ def fit_primary(records: list[dict], manifest: dict) -> dict:
         candidates.append(fit)
         if (fit["consistent_fraction_held_out"] or 0.0) >= CONSISTENCY_GOAL:
             break
-    chosen = max(range(len(candidates)), key=lambda k: ((candidates[k]["consistent_fraction_held_out"] or 0.0)
-                                                         >= CONSISTENCY_GOAL, candidates[k][
-                                                             "consistent_fraction_held_out"] or 0.0, -k))
+    chosen = max(
+        range(len(candidates)),
+        key=lambda k: (
+            (candidates[k]["consistent_fraction_held_out"] or 0.0) >= CONSISTENCY_GOAL,
+            candidates[k]["consistent_fraction_held_out"] or 0.0,
+            -k,
+        ),
+    )
     fitted = candidates[chosen]["parameters"]
     before = _summary_from(records, manifest, executor, covs0)
     after = _summary_from(records, manifest, executor, _covariances(records, model, fitted))
     ratio = {k: fitted[k] / v for k, v in nominal.items() if v}
-    return jsonable({
-        "sensor": sensor, "nominal": nominal, "parameter_defaults": {**defaults, **nominal}, "fitted": fitted,
-        "model": candidates[chosen]["names"],
-        "richer_model_needed": chosen > 0, "fitted_over_nominal": ratio,
-        "interval95": candidates[chosen]["interval95"],
-        "nominal_variance_factor": factor,
-        "nominal_verdict": "conservative" if factor < 1 else "optimistic",
-        "n_fit_trials": candidates[chosen]["n_trials"], "fit_on": "even trial indices", "held_out": "odd",
-        "consistent_fraction_before": before["consistent_fraction"],
-        "consistent_fraction_after": after["consistent_fraction"],
-        "consistent_fraction_before_held_out": fraction(odd_records, nominal),
-        "consistent_fraction_after_held_out": candidates[chosen]["consistent_fraction_held_out"],
-        "consistent_fraction_after_in_sample": candidates[chosen]["consistent_fraction_in_sample"],
-        "goal": CONSISTENCY_GOAL, "candidates": candidates,
-        "linearisation_after": linearisation_check(records, manifest, fitted, model=model),
-        "consistent_fraction_spread_before": before["consistent_fraction_spread"],
-        "consistent_fraction_spread_after": after["consistent_fraction_spread"],
-        "after": {"counts": after["counts"], "per_aid": after["per_aid"], "counts_spread": after["counts_spread"],
-                  "poses": [{k: p[k] for k in ("pose", "aid", "mean_nees", "nees_band", "verdict", "consistent",
-                                               "nees_bias", "nees_spread", "verdict_spread")}
-                            for p in after["poses"]]},
-    })
+    return jsonable(
+        {
+            "sensor": sensor,
+            "nominal": nominal,
+            "parameter_defaults": {**defaults, **nominal},
+            "fitted": fitted,
+            "model": candidates[chosen]["names"],
+            "richer_model_needed": chosen > 0,
+            "fitted_over_nominal": ratio,
+            "interval95": candidates[chosen]["interval95"],
+            "nominal_variance_factor": factor,
+            "nominal_verdict": "conservative" if factor < 1 else "optimistic",
+            "n_fit_trials": candidates[chosen]["n_trials"],
+            "fit_on": "even trial indices",
+            "held_out": "odd",
+            "consistent_fraction_before": before["consistent_fraction"],
+            "consistent_fraction_after": after["consistent_fraction"],
+            "consistent_fraction_before_held_out": fraction(odd_records, nominal),
+            "consistent_fraction_after_held_out": candidates[chosen]["consistent_fraction_held_out"],
+            "consistent_fraction_after_in_sample": candidates[chosen]["consistent_fraction_in_sample"],
+            "goal": CONSISTENCY_GOAL,
+            "candidates": candidates,
+            "linearisation_after": linearisation_check(records, manifest, fitted, model=model),
+            "consistent_fraction_spread_before": before["consistent_fraction_spread"],
+            "consistent_fraction_spread_after": after["consistent_fraction_spread"],
+            "after": {
+                "counts": after["counts"],
+                "per_aid": after["per_aid"],
+                "counts_spread": after["counts_spread"],
+                "poses": [
+                    {
+                        k: p[k]
+                        for k in (
+                            "pose",
+                            "aid",
+                            "mean_nees",
+                            "nees_band",
+                            "verdict",
+                            "consistent",
+                            "nees_bias",
+                            "nees_spread",
+                            "verdict_spread",
+                        )
+                    }
+                    for p in after["poses"]
+                ],
+            },
+        }
+    )

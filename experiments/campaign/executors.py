@@ -29,8 +29,15 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any
 
-__all__ = ["DASK_PREFIX", "EXECUTOR_SPECS", "SINGLE_THREAD_ENV", "SerialExecutor", "check_spec", "default_workers",
-           "open_executor"]
+__all__ = [
+    "DASK_PREFIX",
+    "EXECUTOR_SPECS",
+    "SINGLE_THREAD_ENV",
+    "SerialExecutor",
+    "check_spec",
+    "default_workers",
+    "open_executor",
+]
 
 EXECUTOR_SPECS = ("process", "dask-local", "dask://HOST:PORT", "serial")
 DASK_PREFIX = "dask://"
@@ -47,7 +54,7 @@ class SerialExecutor(Executor):
         future: Future = Future()
         try:
             future.set_result(fn(*args, **kwargs))
-        except Exception as exc:    # KeyboardInterrupt and SystemExit propagate to the caller
+        except Exception as exc:  # KeyboardInterrupt and SystemExit propagate to the caller
             future.set_exception(exc)
         return future
 
@@ -67,12 +74,14 @@ def check_spec(spec: str, workers: int | None = None) -> None:
     if spec != "dask-local":
         if not (isinstance(spec, str) and spec.startswith(DASK_PREFIX)):
             raise ValueError(f"unknown executor {spec!r}; use one of {', '.join(EXECUTOR_SPECS)}")
-        host, _, port = spec[len(DASK_PREFIX):].rpartition(":")
+        host, _, port = spec[len(DASK_PREFIX) :].rpartition(":")
         if not (host and port.isdigit()):
             raise ValueError(f"executor {spec!r}: a Dask scheduler is given as dask://HOST:PORT")
     if importlib.util.find_spec("distributed") is None:
-        raise ValueError(f"executor {spec!r} needs Dask's distributed package, which is not installed: "
-                         "pip install 'vispos[dask]' (the README's make targets install it)")
+        raise ValueError(
+            f"executor {spec!r} needs Dask's distributed package, which is not installed: "
+            "pip install 'vispos[dask]' (the README's make targets install it)"
+        )
 
 
 @contextlib.contextmanager
@@ -104,7 +113,7 @@ def _stop(pool: ProcessPoolExecutor) -> None:
     process after Ctrl-C (multiprocessing.Queue.cancel_join_thread)."""
     workers = list((getattr(pool, "_processes", None) or {}).values())
     call_queue = getattr(pool, "_call_queue", None)
-    if call_queue is not None:                  # before the shutdown: its manager thread joins the feeder too
+    if call_queue is not None:  # before the shutdown: its manager thread joins the feeder too
         call_queue.cancel_join_thread()
     pool.shutdown(wait=False, cancel_futures=True)
     for process in workers:
@@ -125,8 +134,9 @@ def open_executor(spec: str = "process", workers: int | None = None) -> Iterator
         return
     if spec == "process":
         with _single_threaded_children():
-            pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
-                                       initializer=_ignore_sigint)
+            pool = ProcessPoolExecutor(
+                max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_sigint
+            )
             try:
                 yield pool
             except BaseException:
@@ -138,12 +148,19 @@ def open_executor(spec: str = "process", workers: int | None = None) -> Iterator
 
     with contextlib.ExitStack() as stack:
         if spec == "dask-local":
-            cluster = stack.enter_context(LocalCluster(host="127.0.0.1", n_workers=n, threads_per_worker=1,
-                                                       processes=True, dashboard_address=None,
-                                                       silence_logs=logging.ERROR))
+            cluster = stack.enter_context(
+                LocalCluster(
+                    host="127.0.0.1",
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
+            )
             client = stack.enter_context(Client(cluster))
         else:
-            client = stack.enter_context(Client(spec[len(DASK_PREFIX):]))
+            client = stack.enter_context(Client(spec[len(DASK_PREFIX) :]))
         executor = client.get_executor(pure=False)
         try:
             yield executor

@@ -47,11 +47,24 @@ from sim.scenario.model import Scenario
 from sim.systematics import sheet_systematics
 from vision.landmark.layout import DEFAULT_LAYOUT
 
-__all__ = ["ANGLE_STRATA", "DEFAULT_CHUNK", "DISTANCE_STRATA", "JITTER", "SENSOR", "SIGMA_PX", "design_poses",
-           "parameters", "run_setup", "run_trial", "setup_context", "setup_tasks", "trial_context"]
+__all__ = [
+    "ANGLE_STRATA",
+    "DEFAULT_CHUNK",
+    "DISTANCE_STRATA",
+    "JITTER",
+    "SENSOR",
+    "SIGMA_PX",
+    "design_poses",
+    "parameters",
+    "run_setup",
+    "run_trial",
+    "setup_context",
+    "setup_tasks",
+    "trial_context",
+]
 
 SENSOR = "landmark"
-DEFAULT_CHUNK = 8           # ~0.2 s a trial here (sheet regions 6x over a 1x frame): tasks of ~1.6 s
+DEFAULT_CHUNK = 8  # ~0.2 s a trial here (sheet regions 6x over a 1x frame): tasks of ~1.6 s
 JITTER = {"xy_m": 0.0, "theta_rad": 0.0}
 """No jitter: a landmark trial's robot stands at the nominal pose (module docstring)."""
 SIGMA_PX = 1.0
@@ -65,19 +78,34 @@ def design_poses(scenario: Scenario, n: int, rng: np.random.Generator) -> list[d
     robot = scenario.robot()
     others = [footprint(r, np.asarray(r.start)) for r in scenario.robots if r.name != robot.name]
     samples = sample_poses(scenario, robot, n, rng, others=others, strata=DISTANCE_STRATA, angle_strata=ANGLE_STRATA)
-    return [{"pose": i, "nominal": list(s.pose), "aid": int(s.landmark), "distance_m": s.distance_m,
-             "angle_deg": s.angle_deg, "turn_deg": s.jitter_deg} for i, s in enumerate(samples)]
+    return [
+        {
+            "pose": i,
+            "nominal": list(s.pose),
+            "aid": int(s.landmark),
+            "distance_m": s.distance_m,
+            "angle_deg": s.angle_deg,
+            "turn_deg": s.jitter_deg,
+        }
+        for i, s in enumerate(samples)
+    ]
 
 
 def parameters(scenario: Scenario, spec: Any) -> dict[str, Any]:
     """Manifest entries of the models: the estimator, the paper's primary sigma, the edge noise, the landmarks'
     poses and the systematic standard deviations per landmark."""
     noise, response = onboard_noise(scenario), onboard_response(scenario)
-    return {"primary": {"model": "paper: corner pixel noise (eq. 25-26)", "sigma_px": SIGMA_PX,
-                        "estimator": spec.estimator, "edge_noise": None if noise is None else noise.to_dict(),
-                        "edge_response": None if response is None else response.to_dict()},
-            "landmarks": {str(lm.id): [float(v) for v in lm.pose] for lm in scenario.landmarks},
-            "systematics": {str(lm.id): sheet_systematics(scenario, lm.id).to_dict() for lm in scenario.landmarks}}
+    return {
+        "primary": {
+            "model": "paper: corner pixel noise (eq. 25-26)",
+            "sigma_px": SIGMA_PX,
+            "estimator": spec.estimator,
+            "edge_noise": None if noise is None else noise.to_dict(),
+            "edge_response": None if response is None else response.to_dict(),
+        },
+        "landmarks": {str(lm.id): [float(v) for v in lm.pose] for lm in scenario.landmarks},
+        "systematics": {str(lm.id): sheet_systematics(scenario, lm.id).to_dict() for lm in scenario.landmarks},
+    }
 
 
 def setup_context(manifest: dict[str, Any]) -> dict[str, Any]:
@@ -95,42 +123,63 @@ def run_setup(state: WorkerState, setup: dict[str, Any], context: dict[str, Any]
     raise ValueError(f"the landmark campaign has no setup task {setup.get('name')!r}")
 
 
-def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[str, dict[str, Any]]
-                  ) -> dict[str, Any]:
+def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The estimator."""
     return {"estimator": manifest["estimator"]}
 
 
-def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]
-              ) -> dict[str, Any]:
+def run_trial(
+    state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]
+) -> dict[str, Any]:
     """The record of trial ``trial`` at the nominal pose ``entry`` in the state's installation (module
     docstring)."""
     scenario, testbed = state.nominal, state.testbed
     robot = scenario.robot()
     lm = scenario.landmark(int(entry["aid"]))
     noise = state.cached("noise", lambda: onboard_noise(scenario, robot.name))
-    detect = state.cached(f"detector/{context['estimator']}", lambda: onboard_detector(
-        scenario, robot.name, DEFAULT_LAYOUT, SIGMA_PX, estimator=context["estimator"], noise=noise))
+    detect = state.cached(
+        f"detector/{context['estimator']}",
+        lambda: onboard_detector(
+            scenario, robot.name, DEFAULT_LAYOUT, SIGMA_PX, estimator=context["estimator"], noise=noise
+        ),
+    )
     rng = trial_rng(seed, state.index, entry["pose"], trial)
     truth = np.asarray(entry["nominal"], dtype=float)
     key = (lm.id, *truth.tolist())
     last = state.cache.get("pose")
-    if last is None or last[0] != key:      # a pose's render and predictions, once per worker (the last kept)
+    if last is None or last[0] != key:  # a pose's render and predictions, once per worker (the last kept)
         testbed.place(robot.name, truth)
-        model = state.cached(f"model/{lm.id}", lambda: None if noise is None else LandmarkFixModel.of(
-            scenario, lm.id, robot.name, noise))
-        last = state.cache["pose"] = (key, render_onboard(testbed, robot.name, lm.id, DEFAULT_LAYOUT),
-                                      None if model is None else model(truth[None]),
-                                      predicted_fix(scenario, robot, lm, truth, DEFAULT_LAYOUT, SIGMA_PX))
+        model = state.cached(
+            f"model/{lm.id}", lambda: None if noise is None else LandmarkFixModel.of(scenario, lm.id, robot.name, noise)
+        )
+        last = state.cache["pose"] = (
+            key,
+            render_onboard(testbed, robot.name, lm.id, DEFAULT_LAYOUT),
+            None if model is None else model(truth[None]),
+            predicted_fix(scenario, robot, lm, truth, DEFAULT_LAYOUT, SIGMA_PX),
+        )
     _, clean, pred, pred_paper = last
     obs = observe_onboard(testbed, robot.name, lm.id, rng, DEFAULT_LAYOUT, clean=clean)
     res = detect(obs.image)
     found = target_result(res, 0.0, lm.id, obs.truth_px, obs.in_view, truth)
     two_level = pred is not None and bool(pred.valid[0])
     return make_record(
-        installation=state.index, pose=entry["pose"], trial=trial, seed=seed, sensor=SENSOR, aid=lm.id, truth=truth,
-        estimate=found.estimate if found.detected else None, reason=found.reason, cov=found.cov,
-        cov_frame=found.cov_frame, cov_sys=found.cov_sys,
-        pred_frame=pred.cov_frame[0] if two_level else None, pred_sys=pred.cov_sys[0] if two_level else None,
-        pred_cov=pred_paper.cov[0] if pred_paper.valid[0] else None, measured=found.corners_px, true=obs.truth_px,
-        wrong_id=found.id_errors > 0)
+        installation=state.index,
+        pose=entry["pose"],
+        trial=trial,
+        seed=seed,
+        sensor=SENSOR,
+        aid=lm.id,
+        truth=truth,
+        estimate=found.estimate if found.detected else None,
+        reason=found.reason,
+        cov=found.cov,
+        cov_frame=found.cov_frame,
+        cov_sys=found.cov_sys,
+        pred_frame=pred.cov_frame[0] if two_level else None,
+        pred_sys=pred.cov_sys[0] if two_level else None,
+        pred_cov=pred_paper.cov[0] if pred_paper.valid[0] else None,
+        measured=found.corners_px,
+        true=obs.truth_px,
+        wrong_id=found.id_errors > 0,
+    )

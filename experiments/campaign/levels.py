@@ -86,13 +86,21 @@ def _covs(records: Sequence[Mapping[str, Any]], ix: Sequence[int], source: str) 
 
 def _gaussian(records: Sequence[Mapping[str, Any]], ix: Sequence[int], Ct: _F) -> tuple[list[int], dict[str, int]]:
     """The group's Gaussian part (positions into ``ix``) and its outliers by kind."""
-    ok = [j for j, i in enumerate(ix) if records[i].get("detected") and records[i].get("error") is not None
-          and np.all(np.isfinite(Ct[j])) and np.all(np.isfinite(_vec(records[i]["error"])))]
+    ok = [
+        j
+        for j, i in enumerate(ix)
+        if records[i].get("detected")
+        and records[i].get("error") is not None
+        and np.all(np.isfinite(Ct[j]))
+        and np.all(np.isfinite(_vec(records[i]["error"])))
+    ]
     kinds = {"wrong_id": 0, "heading_flip": 0, "far": 0}
     if not ok:
         return [], kinds
-    flags = np.array([[bool((records[ix[j]].get("flags") or {}).get(k)) for k in ("wrong_id", "heading_flip")]
-                      for j in ok], dtype=bool)
+    flags = np.array(
+        [[bool((records[ix[j]].get("flags") or {}).get(k)) for k in ("wrong_id", "heading_flip")] for j in ok],
+        dtype=bool,
+    )
     e = np.stack([_vec(records[ix[j]]["error"]) for j in ok])
     split = separate_outliers(e, Ct[ok], flags.any(axis=1))
     kinds["wrong_id"] = int(flags[:, 0].sum())
@@ -124,10 +132,19 @@ def level_summary(records: Sequence[Mapping[str, Any]], source: str = "reported"
             outliers[name] += v
         n_fixes += len(ix)
         n_detected += sum(bool(records[i].get("detected")) for i in ix)
-        row: dict[str, Any] = {"installation": k, "pose": p, "aid": records[ix[0]].get("aid"), "n": len(ix),
-                               "n_gaussian": len(gauss), "outliers": int(sum(kinds.values())),
-                               "frame_nees": None, "frame_verdict": "insufficient", "systematic_nees": None,
-                               "total_nees": None, "mean_error": None}
+        row: dict[str, Any] = {
+            "installation": k,
+            "pose": p,
+            "aid": records[ix[0]].get("aid"),
+            "n": len(ix),
+            "n_gaussian": len(gauss),
+            "outliers": int(sum(kinds.values())),
+            "frame_nees": None,
+            "frame_verdict": "insufficient",
+            "systematic_nees": None,
+            "total_nees": None,
+            "mean_error": None,
+        }
         if gauss:
             e = np.stack([_vec(records[ix[j]]["error"]) for j in gauss])
             m = e.mean(axis=0)
@@ -153,13 +170,25 @@ def level_summary(records: Sequence[Mapping[str, Any]], source: str = "reported"
     verdicts = [r["frame_verdict"] for r in rows]
     judged = [v for v in verdicts if v != "insufficient"]
     counts = {v: verdicts.count(v) for v in ("consistent", "optimistic", "conservative", "insufficient")}
-    frame = {"consistent_fraction": (counts["consistent"] / len(judged)) if judged else None, "counts": counts,
-             "goal": CONSISTENCY_GOAL, "pooled_mean_nees": frame_sum / frame_dof if frame_dof else None,
-             "pooled_band": list(mean_nees_band(N_DIM, frame_dof)) if frame_dof else None}
+    frame = {
+        "consistent_fraction": (counts["consistent"] / len(judged)) if judged else None,
+        "counts": counts,
+        "goal": CONSISTENCY_GOAL,
+        "pooled_mean_nees": frame_sum / frame_dof if frame_dof else None,
+        "pooled_band": list(mean_nees_band(N_DIM, frame_dof)) if frame_dof else None,
+    }
     frame["met"] = frame["consistent_fraction"] is not None and frame["consistent_fraction"] >= CONSISTENCY_GOAL
     total = {**_mean_level(tot_items), **_inside(tot_err, tot_cov, tot_clusters)}
-    return {"source": source, "frame": frame, "systematic": _mean_level(sys_items), "total": total,
-            "fixes": n_fixes, "detected": n_detected, "outliers": outliers, "groups": rows}
+    return {
+        "source": source,
+        "frame": frame,
+        "systematic": _mean_level(sys_items),
+        "total": total,
+        "fixes": n_fixes,
+        "detected": n_detected,
+        "outliers": outliers,
+        "groups": rows,
+    }
 
 
 def _mean_level(items: Sequence[tuple[int, float]]) -> dict[str, Any]:
@@ -173,10 +202,16 @@ def _mean_level(items: Sequence[tuple[int, float]]) -> dict[str, Any]:
     mean = float(v.mean())
     verdict = _band_verdict(mean, clustered if clustered is not None else band)
     if verdict == "consistent" and clustered is not None and clustered[0] <= 0.0:
-        verdict = "inconclusive"            # the installations disagree too much for their mean to be tested
-    return {"n": int(v.size), "mean_nees": mean, "band": list(band),
-            "band_clustered": None if clustered is None else list(clustered), "verdict": verdict,
-            "met": verdict == "consistent", "installations": len(set(clusters))}
+        verdict = "inconclusive"  # the installations disagree too much for their mean to be tested
+    return {
+        "n": int(v.size),
+        "mean_nees": mean,
+        "band": list(band),
+        "band_clustered": None if clustered is None else list(clustered),
+        "verdict": verdict,
+        "met": verdict == "consistent",
+        "installations": len(set(clusters)),
+    }
 
 
 def _inside(errors: Sequence[_F], covs: Sequence[_F], clusters: Sequence[int]) -> dict[str, Any]:
@@ -184,19 +219,22 @@ def _inside(errors: Sequence[_F], covs: Sequence[_F], clusters: Sequence[int]) -
     and clustered intervals (module docstring); met when the clustered one (else the Clopper-Pearson one, for
     fewer than two installations) contains 0.95."""
     if not errors:
-        return {"inside95": None, "inside95_interval": None, "inside95_interval_clustered": None,
-                "inside95_met": False}
+        return {"inside95": None, "inside95_interval": None, "inside95_interval_clustered": None, "inside95_met": False}
     e = np.stack(errors)
     C = np.stack(covs)
     inside = nees(e[:, :2], C[:, :2, :2]) <= chi2_quantile_2dof(0.95)
-    b = binomial_interval(int(np.count_nonzero(inside)), inside.size)       # Clopper-Pearson, as inside_fraction
+    b = binomial_interval(int(np.count_nonzero(inside)), inside.size)  # Clopper-Pearson, as inside_fraction
     band = cluster_band(inside.astype(float), np.asarray(clusters), 0.95)
     # shared errors correlate an installation's fixes positively: never narrower than the independent interval
     half = None if band is None else band[1] - 0.95
     clustered = None if half is None else [min(b.lo, b.fraction - half), max(b.hi, b.fraction + half)]
     lo, hi = (b.lo, b.hi) if clustered is None else clustered
-    return {"inside95": b.fraction, "inside95_interval": [b.lo, b.hi], "inside95_interval_clustered": clustered,
-            "inside95_met": bool(lo <= 0.95 <= hi)}
+    return {
+        "inside95": b.fraction,
+        "inside95_interval": [b.lo, b.hi],
+        "inside95_interval_clustered": clustered,
+        "inside95_met": bool(lo <= 0.95 <= hi),
+    }
 
 
 def variance_factors(records: Sequence[Mapping[str, Any]], key: str = "pred_cov") -> dict[str, Any]:

@@ -46,8 +46,9 @@ _F = NDArray[np.float64]
 _CM2 = 1e4
 
 
-def _overhead_chain(calib: OverheadCalibration, pose: _F, leds: Any, visible: NDArray[np.bool_]
-                    ) -> tuple[Any, _F, _F] | None:
+def _overhead_chain(
+    calib: OverheadCalibration, pose: _F, leds: Any, visible: NDArray[np.bool_]
+) -> tuple[Any, _F, _F] | None:
     """(f, mean, cov) of the overhead estimate as a function of the 8 raw LED pixel coordinates."""
     fast = FastCalibration.from_calibration(calib)
     L = np.asarray(leds.positions(), dtype=float)
@@ -65,17 +66,24 @@ def _overhead_chain(calib: OverheadCalibration, pose: _F, leds: Any, visible: ND
     for i in range(4):
         n = d[i] / max(r[i], 1e-9)
         R = np.column_stack([n, [-n[1], n[0]]])
-        cov[2 * i:2 * i + 2, 2 * i:2 * i + 2] = R @ np.diag([max(p_r[i], 1e-8), max(p_t[i], 1e-8)]) @ R.T
+        cov[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = R @ np.diag([max(p_r[i], 1e-8), max(p_t[i], 1e-8)]) @ R.T
     s = fast.scale(float(leds.height))
     alphas = diagonal_alphas(L)
 
     def f(x: _F) -> _F:
         uv = x.reshape(-1, 4, 2)
         n = uv.shape[0]
-        m, _, _, _ = chain_estimate(correct_with(uv, calib.center, calib.theta_coeffs),
-                                    np.broadcast_to(CD, (n, 4, 2, 2)), np.broadcast_to(usable, (n, 4)),
-                                    np.broadcast_to(valid, (n,)), s, calib.center, alphas, calib.position,
-                                    float(calib.yaw))
+        m, _, _, _ = chain_estimate(
+            correct_with(uv, calib.center, calib.theta_coeffs),
+            np.broadcast_to(CD, (n, 4, 2, 2)),
+            np.broadcast_to(usable, (n, 4)),
+            np.broadcast_to(valid, (n,)),
+            s,
+            calib.center,
+            alphas,
+            calib.position,
+            float(calib.yaw),
+        )
         return m
 
     return f, raw[0].ravel(), cov
@@ -113,7 +121,7 @@ def _landmark_chain(model: LandmarkFixModel, pose: _F) -> tuple[Any, _F, _F] | N
     edge_index = {int(k): j for j, k in enumerate(np.flatnonzero(use))}
     cov = np.zeros((2 * len(blocks), 2 * len(blocks)))
     for j, B in enumerate(blocks):
-        cov[2 * j:2 * j + 2, 2 * j:2 * j + 2] = B
+        cov[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = B
     sig = np.where(use, sigma, 1e6)
 
     j = np.array([edge_index[int(k)] for k in labels])
@@ -123,8 +131,9 @@ def _landmark_chain(model: LandmarkFixModel, pose: _F) -> tuple[Any, _F, _F] | N
         for xi in np.atleast_2d(x):
             off = (1.0 - tt) * xi[2 * j] + tt * xi[2 * j + 1]
             pts = base_p + off[:, None] * nrm
-            out.append(estimate_pose(pts, labels, sig, [pose], X_L, z_l, edges, cam,
-                                     pitch_sigma=math.radians(1.0)).pose)
+            out.append(
+                estimate_pose(pts, labels, sig, [pose], X_L, z_l, edges, cam, pitch_sigma=math.radians(1.0)).pose
+            )
         return np.asarray(out)
 
     return f, np.zeros(2 * len(blocks)), cov
@@ -133,22 +142,34 @@ def _landmark_chain(model: LandmarkFixModel, pose: _F) -> tuple[Any, _F, _F] | N
 def _compare(fo: _F, ut: _F, mc: _F | None) -> dict[str, Any]:
     a_fo, a_ut = float(area95(fo)) * _CM2, float(area95(ut)) * _CM2
     st_fo, st_ut = math.sqrt(fo[2, 2]), math.sqrt(ut[2, 2])
-    row: dict[str, Any] = {"area95_first_order_cm2": a_fo, "area95_ut_cm2": a_ut,
-                           "sigma_theta_first_order_rad": st_fo, "sigma_theta_ut_rad": st_ut,
-                           "ut_over_first_order_area": a_ut / a_fo, "ut_over_first_order_sigma_theta": st_ut / st_fo}
+    row: dict[str, Any] = {
+        "area95_first_order_cm2": a_fo,
+        "area95_ut_cm2": a_ut,
+        "sigma_theta_first_order_rad": st_fo,
+        "sigma_theta_ut_rad": st_ut,
+        "ut_over_first_order_area": a_ut / a_fo,
+        "ut_over_first_order_sigma_theta": st_ut / st_fo,
+    }
     row["disagree"] = bool(abs(a_ut / a_fo - 1) > TOLERANCE or abs(st_ut / st_fo - 1) > TOLERANCE)
     if mc is not None:
         a_mc, st_mc = float(area95(mc)) * _CM2, math.sqrt(mc[2, 2])
-        row.update({"area95_mc_cm2": a_mc, "sigma_theta_mc_rad": st_mc, "mc_over_first_order_area": a_mc / a_fo,
-                    "mc_over_first_order_sigma_theta": st_mc / st_fo})
+        row.update(
+            {
+                "area95_mc_cm2": a_mc,
+                "sigma_theta_mc_rad": st_mc,
+                "mc_over_first_order_area": a_mc / a_fo,
+                "mc_over_first_order_sigma_theta": st_mc / st_fo,
+            }
+        )
         d_fo = abs(math.log(a_mc / a_fo)) + abs(math.log(st_mc / st_fo))
         d_ut = abs(math.log(a_mc / a_ut)) + abs(math.log(st_mc / st_ut))
         row["nearer_mc"] = "first order" if d_fo <= d_ut else "unscented"
     return row
 
 
-def linearisation(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any],
-                  setup: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+def linearisation(
+    records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any], setup: Mapping[str, Mapping[str, Any]]
+) -> dict[str, Any]:
     """The check of the module docstring on the first installation's groups; ``setup`` are that installation's
     setup results (the overhead calibrations)."""
     scenario = load_scenario(manifest["scenario"])
@@ -167,8 +188,13 @@ def linearisation(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, A
             chain = _overhead_chain(calib, pose, robot.leds, np.array([t is not None for t in true]))
         else:
             chain = _landmark_chain(LandmarkFixModel.of(scenario, int(entry["aid"]), robot.name), pose)
-        row: dict[str, Any] = {"installation": k, "pose": p, "aid": entry["aid"],
-                               "where": entry.get("distance_m", entry.get("off_axis_deg")), "valid": chain is not None}
+        row: dict[str, Any] = {
+            "installation": k,
+            "pose": p,
+            "aid": entry["aid"],
+            "where": entry.get("distance_m", entry.get("off_axis_deg")),
+            "valid": chain is not None,
+        }
         pf = [np.asarray(records[i]["pred_frame"]) for i in ix if records[i].get("pred_frame") is not None]
         if chain is None or not pf:
             row["valid"] = False
@@ -176,14 +202,28 @@ def linearisation(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, A
             continue
         f, mean, cov = chain
         ut = unscented_transform(f, mean, cov).cov
-        e = np.array([records[i]["error"] for i in ix if records[i].get("detected") and records[i].get("error")
-                      and not any((records[i].get("flags") or {}).values())], dtype=float)
+        e = np.array(
+            [
+                records[i]["error"]
+                for i in ix
+                if records[i].get("detected")
+                and records[i].get("error")
+                and not any((records[i].get("flags") or {}).values())
+            ],
+            dtype=float,
+        )
         mc = np.cov(e, rowvar=False) if len(e) >= 5 else None
         row.update(_compare(np.mean(pf, axis=0), ut, mc))
         rows.append(row)
     valid = [r for r in rows if r["valid"]]
     disagree = [r for r in valid if r["disagree"]]
-    return {"tolerance": TOLERANCE, "installation": first, "n_groups": len(valid), "n_disagree": len(disagree),
-            "nearer_mc_where_they_disagree": {w: sum(r.get("nearer_mc") == w for r in disagree)
-                                              for w in ("first order", "unscented")},
-            "groups": rows}
+    return {
+        "tolerance": TOLERANCE,
+        "installation": first,
+        "n_groups": len(valid),
+        "n_disagree": len(disagree),
+        "nearer_mc_where_they_disagree": {
+            w: sum(r.get("nearer_mc") == w for r in disagree) for w in ("first order", "unscented")
+        },
+        "groups": rows,
+    }

@@ -52,11 +52,23 @@ from uncertainty.overhead import FastCalibration, predict_covariance
 from uncertainty.overhead_errors import predict_fix
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 
-__all__ = ["DEFAULT_CHUNK", "JITTER", "SENSOR", "WRONG_PATTERN_PX", "design_poses", "field_edge_deg",
-           "parameters", "run_setup", "run_trial", "setup_context", "setup_tasks", "trial_context"]
+__all__ = [
+    "DEFAULT_CHUNK",
+    "JITTER",
+    "SENSOR",
+    "WRONG_PATTERN_PX",
+    "design_poses",
+    "field_edge_deg",
+    "parameters",
+    "run_setup",
+    "run_trial",
+    "setup_context",
+    "setup_tasks",
+    "trial_context",
+]
 
 SENSOR = "overhead"
-DEFAULT_CHUNK = 40          # ~40 ms a trial here: tasks of ~1.5 s
+DEFAULT_CHUNK = 40  # ~40 ms a trial here: tasks of ~1.5 s
 JITTER = {"xy_m": 0.0, "theta_rad": 0.0}
 """No jitter: an overhead trial's robot stands at the nominal pose (module docstring)."""
 WRONG_PATTERN_PX = 5.0
@@ -72,18 +84,26 @@ def _others(scenario: Scenario, robot: Robot) -> list[np.ndarray]:
     return [footprint(r, np.asarray(r.start)) for r in scenario.robots if r.name != robot.name]
 
 
-def _pose_in_band(scenario: Scenario, robot: Robot, cam: OverheadCamera, calib: OverheadCalibration,
-                  band_deg: tuple[float, float], rng: np.random.Generator, others: list[np.ndarray]) -> np.ndarray:
+def _pose_in_band(
+    scenario: Scenario,
+    robot: Robot,
+    cam: OverheadCamera,
+    calib: OverheadCalibration,
+    band_deg: tuple[float, float],
+    rng: np.random.Generator,
+    others: list[np.ndarray],
+) -> np.ndarray:
     lo, hi = band_deg
     for _ in range(MAX_DRAWS):
-        pose = sample_free_poses(scenario, robot, 1, rng, camera=cam, max_off_axis=math.radians(hi),
-                                 others=others)[0]
+        pose = sample_free_poses(scenario, robot, 1, rng, camera=cam, max_off_axis=math.radians(hi), others=others)[0]
         angle = float(np.degrees(off_axis_angle(cam, pose[:2], robot.leds.height)))
         visible = led_visibility(scenario, cam.position, pose[None], robot.leds)
         if angle >= lo and bool(predict_covariance(calib, pose[None], robot.leds, visible).valid[0]):
             return pose
-    raise ValueError(f"scenario {scenario.name!r}, camera {cam.name!r}: no free pose {lo:.1f}-{hi:.1f} deg off "
-                     f"the axis where the model predicts a fix, after {MAX_DRAWS} draws")
+    raise ValueError(
+        f"scenario {scenario.name!r}, camera {cam.name!r}: no free pose {lo:.1f}-{hi:.1f} deg off "
+        f"the axis where the model predicts a fix, after {MAX_DRAWS} draws"
+    )
 
 
 def design_poses(scenario: Scenario, n: int, rng: np.random.Generator) -> list[dict[str, Any]]:
@@ -99,8 +119,9 @@ def design_poses(scenario: Scenario, n: int, rng: np.random.Generator) -> list[d
         for k in range(m):
             pose = _pose_in_band(scenario, robot, cam, calib, (float(edges[k]), float(edges[k + 1])), rng, others)
             angle = float(np.degrees(off_axis_angle(cam, pose[:2], robot.leds.height)))
-            entries.append({"pose": len(entries), "nominal": [float(v) for v in pose], "aid": cam.name,
-                            "off_axis_deg": angle})
+            entries.append(
+                {"pose": len(entries), "nominal": [float(v) for v in pose], "aid": cam.name, "off_axis_deg": angle}
+            )
     return entries
 
 
@@ -110,12 +131,19 @@ def parameters(scenario: Scenario, spec: Any) -> dict[str, Any]:
     out = {}
     for cam in scenario.cameras:
         calib = default_calibration(scenario.name, cam.name)
-        out[cam.name] = {"paper_calibration": f"assets/calibration/{scenario.name}/{cam.name}.json",
-                         "field_edge_deg": field_edge_deg(calib),
-                         "systematics": overhead_systematics(scenario, cam.name).to_dict()}
-    return {"primary": {"model": "paper: calibration primary maps (eq. 18-19), nominal scale 1",
-                        "two_level": "frame noise and systematics of each installation's calibration",
-                        "workflow": spec.calibration, "cameras": out}}
+        out[cam.name] = {
+            "paper_calibration": f"assets/calibration/{scenario.name}/{cam.name}.json",
+            "field_edge_deg": field_edge_deg(calib),
+            "systematics": overhead_systematics(scenario, cam.name).to_dict(),
+        }
+    return {
+        "primary": {
+            "model": "paper: calibration primary maps (eq. 18-19), nominal scale 1",
+            "two_level": "frame noise and systematics of each installation's calibration",
+            "workflow": spec.calibration,
+            "cameras": out,
+        }
+    }
 
 
 def setup_context(manifest: dict[str, Any]) -> dict[str, Any]:
@@ -142,20 +170,30 @@ def run_setup(state: WorkerState, setup: dict[str, Any], context: dict[str, Any]
         except CalibrationError:
             shipped = None
         meta = {} if shipped is None else shipped.meta
-        if (shipped is not None and shipped.frame_noise is not None and shipped.errors is not None
-                and shipped.errors.workflow == context["workflow"]
-                and meta.get("procedure_version") == PROCEDURE_VERSION
-                and meta.get("camera_fingerprint") == camera_fingerprint(state.nominal, camera)):
+        if (
+            shipped is not None
+            and shipped.frame_noise is not None
+            and shipped.errors is not None
+            and shipped.errors.workflow == context["workflow"]
+            and meta.get("procedure_version") == PROCEDURE_VERSION
+            and meta.get("camera_fingerprint") == camera_fingerprint(state.nominal, camera)
+        ):
             return shipped.to_dict()
     k = 0 if state.index is None else state.index
     seq = np.random.SeedSequence(int(context["seed"]), spawn_key=(k, zlib.crc32(camera.encode()), 1))
-    calib, _ = calibrate_overhead(state.testbed, camera, nominal=state.nominal, workflow=context["workflow"],
-                                  azimuths=0, degree_study=(), seed=seq)
+    calib, _ = calibrate_overhead(
+        state.testbed,
+        camera,
+        nominal=state.nominal,
+        workflow=context["workflow"],
+        azimuths=0,
+        degree_study=(),
+        seed=seq,
+    )
     return calib.to_dict()
 
 
-def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[str, dict[str, Any]]
-                  ) -> dict[str, Any]:
+def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The calibration of the pose's camera in the task's installation."""
     return {"calibration": setup[str(entry["aid"])]}
 
@@ -170,14 +208,16 @@ def _measured_centres(result: Any) -> list[list[float] | None]:
 def _wrong_pattern(measured: list[list[float] | None], projections: np.ndarray) -> bool:
     finite = projections[np.all(np.isfinite(projections), axis=1)]
     for uv in measured:
-        if uv is not None and (len(finite) == 0 or
-                               np.min(np.linalg.norm(finite - np.asarray(uv), axis=1)) > WRONG_PATTERN_PX):
+        if uv is not None and (
+            len(finite) == 0 or np.min(np.linalg.norm(finite - np.asarray(uv), axis=1)) > WRONG_PATTERN_PX
+        ):
             return True
     return False
 
 
-def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]
-              ) -> dict[str, Any]:
+def run_trial(
+    state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]
+) -> dict[str, Any]:
     """The record of trial ``trial`` at the nominal pose ``entry`` in the state's installation (module
     docstring)."""
     scenario, testbed = state.nominal, state.testbed
@@ -198,11 +238,22 @@ def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, 
     measured = _measured_centres(obs.result)
     ok = obs.result.ok
     return make_record(
-        installation=state.index, pose=entry["pose"], trial=trial, seed=seed, sensor=SENSOR, aid=camera, truth=truth,
-        estimate=obs.result.pose if ok else None, reason=obs.result.reason,
-        cov=obs.result.cov if ok else None, cov_frame=obs.result.cov_frame if ok else None,
+        installation=state.index,
+        pose=entry["pose"],
+        trial=trial,
+        seed=seed,
+        sensor=SENSOR,
+        aid=camera,
+        truth=truth,
+        estimate=obs.result.pose if ok else None,
+        reason=obs.result.reason,
+        cov=obs.result.cov if ok else None,
+        cov_frame=obs.result.cov_frame if ok else None,
         cov_sys=obs.result.cov_sys if ok else None,
-        pred_frame=pred.cov_frame[0] if pred.valid[0] else None, pred_sys=pred.cov_sys[0] if pred.valid[0] else None,
+        pred_frame=pred.cov_frame[0] if pred.valid[0] else None,
+        pred_sys=pred.cov_sys[0] if pred.valid[0] else None,
         pred_cov=pred_paper.cov[0] if pred_paper.valid[0] else None,
-        measured=measured, true=[uv if ok else None for uv, ok in zip(projections, visible, strict=True)],
-        wrong_id=_wrong_pattern(measured, projections))
+        measured=measured,
+        true=[uv if ok else None for uv, ok in zip(projections, visible, strict=True)],
+        wrong_id=_wrong_pattern(measured, projections),
+    )

@@ -95,8 +95,9 @@ class SensorModel(Protocol):
     sensor: str
     defaults: Mapping[str, float]
 
-    def predict(self, truths: ArrayLike, aids: Sequence[Any], params: Mapping[str, float],
-                visible: ArrayLike | None = None) -> _F:
+    def predict(
+        self, truths: ArrayLike, aids: Sequence[Any], params: Mapping[str, float], visible: ArrayLike | None = None
+    ) -> _F:
         """Closed-form covariances (N, 3, 3) at true poses (N, 3) seen by ``aids``; NaN where not valid."""
         ...
 
@@ -134,8 +135,12 @@ class OverheadModel:
     defaults: Mapping[str, float] = {**NOMINAL["overhead"], "floor_px": 0.0, "radial_exponent": 0.0}
     MAX_OFF_AXIS_RAD = np.radians(85.0)
 
-    def __init__(self, scenario: Scenario, calibrations: Mapping[str, OverheadCalibration] | None = None,
-                 robot: str | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        calibrations: Mapping[str, OverheadCalibration] | None = None,
+        robot: str | None = None,
+    ) -> None:
         self.scenario = scenario
         self.leds = scenario.robot(robot).leds
         self._calibrations = dict(calibrations or {})
@@ -155,8 +160,9 @@ class OverheadModel:
         calib = self.base_calibration(camera)
         m = calib.maps
         kf, km, floor2 = p["fisheye_scale"], p["mount_scale"], p["floor_px"] ** 2
-        gu, gv = np.meshgrid(np.asarray(m.grid_u, dtype=float) - calib.center[0],
-                             np.asarray(m.grid_v, dtype=float) - calib.center[1])
+        gu, gv = np.meshgrid(
+            np.asarray(m.grid_u, dtype=float) - calib.center[0], np.asarray(m.grid_v, dtype=float) - calib.center[1]
+        )
         theta = np.minimum(np.abs(calib.theta(np.hypot(gu, gv))), self.MAX_OFF_AXIS_RAD)
         g = np.cos(theta) ** -p["radial_exponent"]
         maps = dataclasses.replace(
@@ -164,19 +170,22 @@ class OverheadModel:
             sigma_u_fisheye=g * np.sqrt((kf * np.asarray(m.sigma_u_fisheye)) ** 2 + floor2),
             sigma_v_fisheye=g * np.sqrt((kf * np.asarray(m.sigma_v_fisheye)) ** 2 + floor2),
             sigma_u_mount=g * km * np.asarray(m.sigma_u_mount),
-            sigma_v_mount=g * km * np.asarray(m.sigma_v_mount))
+            sigma_v_mount=g * km * np.asarray(m.sigma_v_mount),
+        )
         return dataclasses.replace(calib, maps=maps)
 
-    def predict(self, truths: ArrayLike, aids: Sequence[Any], params: Mapping[str, float],
-                visible: ArrayLike | None = None) -> _F:
+    def predict(
+        self, truths: ArrayLike, aids: Sequence[Any], params: Mapping[str, float], visible: ArrayLike | None = None
+    ) -> _F:
         """Eq. 18-23 at the true poses (``uncertainty.overhead.predict_covariance``), per camera;
         ``visible`` (N, 4) marks the LEDs seen (default all)."""
         X = np.asarray(truths, dtype=float).reshape(-1, 3)
         vis = None if visible is None else np.asarray(visible, dtype=bool).reshape(-1, 4)
         out = np.full((X.shape[0], 3, 3), np.nan)
         for cam, ix in _groups(aids).items():
-            pred = predict_overhead(self.calibration(str(cam), params), X[ix], self.leds,
-                                    None if vis is None else vis[ix])
+            pred = predict_overhead(
+                self.calibration(str(cam), params), X[ix], self.leds, None if vis is None else vis[ix]
+            )
             out[ix] = pred.cov
         return out
 
@@ -199,14 +208,19 @@ class OverheadModel:
         leds = sorted({i for _, a, b in diagonals for i in (a, b)})
         C_D = np.asarray(calib.primary_cov(raw[leds]), dtype=float)
         h = _JACOBIAN_STEP_PX
-        J = np.stack([(calib.correct(raw[leds] + d) - calib.correct(raw[leds] - d)) / (2 * h)
-                      for d in (np.array([h, 0.0]), np.array([0.0, h]))], axis=-1)   # (k, 2, 2) d uv_c / d uv
+        J = np.stack(
+            [
+                (calib.correct(raw[leds] + d) - calib.correct(raw[leds] - d)) / (2 * h)
+                for d in (np.array([h, 0.0]), np.array([0.0, h]))
+            ],
+            axis=-1,
+        )  # (k, 2, 2) d uv_c / d uv
         Jinv = np.linalg.inv(J)
         cov_raw = Jinv @ C_D @ np.swapaxes(Jinv, -1, -2)
         m = len(leds)
         cov = np.zeros((2 * m, 2 * m))
         for j in range(m):
-            cov[2 * j:2 * j + 2, 2 * j:2 * j + 2] = 0.5 * (cov_raw[j] + cov_raw[j].T)
+            cov[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = 0.5 * (cov_raw[j] + cov_raw[j].T)
         where = {led: j for j, led in enumerate(leds)}
         s = calib.scale(float(self.leds.height))
         alphas = diagonal_alphas(self.leds.positions())
@@ -216,8 +230,18 @@ class OverheadModel:
             uvc = calib.correct(np.asarray(batch, dtype=float).reshape(-1, m, 2))
             poses = []
             for k, a, b in diagonals:
-                poses.append(hypotenuse_pose(uvc[:, where[a]], uvc[:, where[b]], C_D[where[a]], C_D[where[b]],
-                                             calib.center, s, alphas[k], X_K))
+                poses.append(
+                    hypotenuse_pose(
+                        uvc[:, where[a]],
+                        uvc[:, where[b]],
+                        C_D[where[a]],
+                        C_D[where[b]],
+                        calib.center,
+                        s,
+                        alphas[k],
+                        X_K,
+                    )
+                )
             if len(poses) == 1:
                 return poses[0][0]
             return fuse_two(poses[0][0], poses[0][1], poses[1][0], poses[1][1])[0]
@@ -234,8 +258,12 @@ class LandmarkModel:
     sensor = "landmark"
     KNOTS_M = (1.0, 2.0, 3.0, 4.0, 5.0)
     KNOT_PARAMS = tuple(f"sigma_factor_{k:g}m" for k in KNOTS_M)
-    defaults: Mapping[str, float] = {**NOMINAL["landmark"], "y_factor": 1.0, "distance_exponent": 0.0,
-                                     **dict.fromkeys(KNOT_PARAMS, 1.0)}
+    defaults: Mapping[str, float] = {
+        **NOMINAL["landmark"],
+        "y_factor": 1.0,
+        "distance_exponent": 0.0,
+        **dict.fromkeys(KNOT_PARAMS, 1.0),
+    }
     REFERENCE_DISTANCE_M = 1.0
 
     def __init__(self, scenario: Scenario, robot: str | None = None, layout: LandmarkLayout = DEFAULT_LAYOUT) -> None:
@@ -264,8 +292,9 @@ class LandmarkModel:
     def _height_offset(self, landmark_id: Any) -> float:
         return float(self.camera.position[2] - self.scenario.landmark(int(landmark_id)).position[2])
 
-    def predict(self, truths: ArrayLike, aids: Sequence[Any], params: Mapping[str, float],
-                visible: ArrayLike | None = None) -> _F:
+    def predict(
+        self, truths: ArrayLike, aids: Sequence[Any], params: Mapping[str, float], visible: ArrayLike | None = None
+    ) -> _F:
         """Eq. 24-29 at the true poses (``uncertainty.landmark.predict_covariance`` at sigma 1, times
         ``sigma(l)^2``), per landmark; ``visible`` is not used (a landmark fix needs all four corners)."""
         X = np.asarray(truths, dtype=float).reshape(-1, 3)
@@ -273,19 +302,33 @@ class LandmarkModel:
         cam = self.camera
         for lid, ix in _groups(aids).items():
             lm = self.scenario.landmark(int(lid))
-            pred = predict_landmark(X[ix], lm.pose, self.v_l, self.half_width, self.mount, cam.focal,
-                                    cam.pixel_pitch, cam.resolution, 1.0,
-                                    camera_height_offset=self._height_offset(lid))
+            pred = predict_landmark(
+                X[ix],
+                lm.pose,
+                self.v_l,
+                self.half_width,
+                self.mount,
+                cam.focal,
+                cam.pixel_pitch,
+                cam.resolution,
+                1.0,
+                camera_height_offset=self._height_offset(lid),
+            )
             cov = pred.cov
             y_factor = _params(params, self.defaults)["y_factor"]
             if y_factor != 1.0 and np.any(pred.valid):
                 # C_R is linear in C_P = diag(sx^2, sy^2, sx^2, sy^2): its x1, x2 part plus y_factor^2 its y1, y2 part
-                P = predict_measurement(X[ix], lm.pose, self.mount, focal=cam.focal, v_l=self.v_l,
-                                        half_width=self.half_width)
+                P = predict_measurement(
+                    X[ix], lm.pose, self.mount, focal=cam.focal, v_l=self.v_l, half_width=self.half_width
+                )
                 sx2, sy2 = np.diag(primary_covariance(cam.pixel_pitch, 1.0))[:2]
-                parts = [landmark_covariance(np.where(pred.valid[:, None], P, 1.0), np.diag(d), cam.focal, self.v_l,
-                                             lm.pose, self.mount)[1] for d in ([sx2, 0, sx2, 0], [0, sy2, 0, sy2])]
-                cov = np.where(pred.valid[:, None, None], parts[0] + y_factor ** 2 * parts[1], np.nan)
+                parts = [
+                    landmark_covariance(
+                        np.where(pred.valid[:, None], P, 1.0), np.diag(d), cam.focal, self.v_l, lm.pose, self.mount
+                    )[1]
+                    for d in ([sx2, 0, sx2, 0], [0, sy2, 0, sy2])
+                ]
+                cov = np.where(pred.valid[:, None, None], parts[0] + y_factor**2 * parts[1], np.nan)
             out[ix] = cov * (self.sigma(X[ix], lid, params) ** 2)[:, None, None]
         return out
 
@@ -296,11 +339,12 @@ class LandmarkModel:
             return None
         lm = self.scenario.landmark(int(aid))
         cam = self.camera
-        corners = predict_corners(X, lm.pose, self.mount, self._height_offset(aid), focal=cam.focal,
-                                  v_l=self.v_l, half_width=self.half_width)[0]
+        corners = predict_corners(
+            X, lm.pose, self.mount, self._height_offset(aid), focal=cam.focal, v_l=self.v_l, half_width=self.half_width
+        )[0]
         y_factor = _params(params, self.defaults)["y_factor"]
         sigma_c = np.sqrt(2.0) * float(self.sigma(X, aid, params)[0]) * np.asarray(cam.pixel_pitch) * [1.0, y_factor]
-        cov = np.diag(np.tile(sigma_c ** 2, 4))
+        cov = np.diag(np.tile(sigma_c**2, 4))
         X_L = lm.pose
         mount, focal, v_l = self.mount, cam.focal, self.v_l
 

@@ -60,10 +60,29 @@ from uncertainty.overhead_errors import WORKFLOWS
 from vision.jsonable import jsonable
 from vision.landmark.detect import ESTIMATORS
 
-__all__ = ["DEFAULT_INSTALLATIONS", "DEFAULT_POSES", "DEFAULT_SEED", "DEFAULT_TRIALS", "FORMAT", "RESUME_KEYS",
-           "SENSOR_MODULES", "CampaignError", "CampaignSpec", "WorkerState", "build_manifest", "installation_of",
-           "jitter_pose", "plan_tasks", "read_scenario_text", "run_campaign", "run_setup", "run_task",
-           "sensor_module", "trial_rng", "worker_state"]
+__all__ = [
+    "DEFAULT_INSTALLATIONS",
+    "DEFAULT_POSES",
+    "DEFAULT_SEED",
+    "DEFAULT_TRIALS",
+    "FORMAT",
+    "RESUME_KEYS",
+    "SENSOR_MODULES",
+    "CampaignError",
+    "CampaignSpec",
+    "WorkerState",
+    "build_manifest",
+    "installation_of",
+    "jitter_pose",
+    "plan_tasks",
+    "read_scenario_text",
+    "run_campaign",
+    "run_setup",
+    "run_task",
+    "sensor_module",
+    "trial_rng",
+    "worker_state",
+]
 
 FORMAT = "vispos-campaign/2"
 DEFAULT_POSES = 30
@@ -71,10 +90,24 @@ DEFAULT_TRIALS = 50
 DEFAULT_INSTALLATIONS = 10
 DEFAULT_SEED = 2005
 MAX_RESTARTS = 3
-SENSOR_MODULES = {"overhead": "experiments.campaign.overhead_trials",
-                  "landmark": "experiments.campaign.landmark_trials"}
-RESUME_KEYS = ("format", "sensor", "scenario_sha256", "n_installations", "n_poses", "n_trials", "seed", "version",
-               "jitter", "calibration", "estimator", "poses")
+SENSOR_MODULES = {
+    "overhead": "experiments.campaign.overhead_trials",
+    "landmark": "experiments.campaign.landmark_trials",
+}
+RESUME_KEYS = (
+    "format",
+    "sensor",
+    "scenario_sha256",
+    "n_installations",
+    "n_poses",
+    "n_trials",
+    "seed",
+    "version",
+    "jitter",
+    "calibration",
+    "estimator",
+    "poses",
+)
 """Manifest keys that must match for ``--resume`` (the chunk and the executor may change: they do not
 change the records)."""
 
@@ -239,15 +272,28 @@ def build_manifest(spec: CampaignSpec, source: str, text: str, chunk: int) -> di
     for entry in poses:
         per_aid[str(entry["aid"])] = per_aid.get(str(entry["aid"]), 0) + 1
     return {
-        "format": FORMAT, "sensor": spec.sensor, "scenario": source, "scenario_name": scenario.name,
-        "scenario_sha256": _sha256(text), "n_installations": int(spec.installations), "n_poses": int(spec.poses),
-        "n_trials": int(spec.trials), "seed": int(spec.seed), "chunk": int(chunk), "version": version(),
-        "robot": scenario.robot().name, "calibration": spec.calibration, "estimator": spec.estimator,
+        "format": FORMAT,
+        "sensor": spec.sensor,
+        "scenario": source,
+        "scenario_name": scenario.name,
+        "scenario_sha256": _sha256(text),
+        "n_installations": int(spec.installations),
+        "n_poses": int(spec.poses),
+        "n_trials": int(spec.trials),
+        "seed": int(spec.seed),
+        "chunk": int(chunk),
+        "version": version(),
+        "robot": scenario.robot().name,
+        "calibration": spec.calibration,
+        "estimator": spec.estimator,
         "seed_rule": "trial t of pose p in installation k: np.random.default_rng(np.random.SeedSequence(seed, "
-                     "spawn_key=(k, p, t))) (k = 0 for the nominal world); poses designed from "
-                     "np.random.SeedSequence(seed); installations drawn by sim.scenario.installation",
-        "jitter": module.JITTER, **module.parameters(scenario, spec), "poses_per_aid": per_aid,
-        "installations": installations, "poses": poses,
+        "spawn_key=(k, p, t))) (k = 0 for the nominal world); poses designed from "
+        "np.random.SeedSequence(seed); installations drawn by sim.scenario.installation",
+        "jitter": module.JITTER,
+        **module.parameters(scenario, spec),
+        "poses_per_aid": per_aid,
+        "installations": installations,
+        "poses": poses,
     }
 
 
@@ -256,8 +302,9 @@ def _indices(manifest: dict[str, Any]) -> list[int | None]:
     return [None] if K == 0 else list(range(K))
 
 
-def plan_tasks(manifest: dict[str, Any], source: str, text: str, done: set[tuple[int, int, int]], chunk: int,
-               store: CampaignStore) -> list[dict[str, Any]]:
+def plan_tasks(
+    manifest: dict[str, Any], source: str, text: str, done: set[tuple[int, int, int]], chunk: int, store: CampaignStore
+) -> list[dict[str, Any]]:
     """Tasks for the trials not in ``done``, ordered by installation: per installation and pose, its missing
     trials in chunks of ``chunk``, with the setup results the sensor module hands them (``context``)."""
     module = sensor_module(manifest["sensor"])
@@ -270,14 +317,24 @@ def plan_tasks(manifest: dict[str, Any], source: str, text: str, done: set[tuple
                 continue
             context = module.trial_context(manifest, entry, store.setup_results(key))
             for i in range(0, len(missing), chunk):
-                tasks.append({"sensor": manifest["sensor"], "scenario": source, "scenario_text": text,
-                              "seed": int(manifest["seed"]), "installation": k, "entry": entry,
-                              "trials": missing[i:i + chunk], "context": context})
+                tasks.append(
+                    {
+                        "sensor": manifest["sensor"],
+                        "scenario": source,
+                        "scenario_text": text,
+                        "seed": int(manifest["seed"]),
+                        "installation": k,
+                        "entry": entry,
+                        "trials": missing[i : i + chunk],
+                        "context": context,
+                    }
+                )
     return tasks
 
 
-def setup_installations(manifest: dict[str, Any], source: str, text: str, store: CampaignStore, executor: str,
-                        workers: int | None) -> None:
+def setup_installations(
+    manifest: dict[str, Any], source: str, text: str, store: CampaignStore, executor: str, workers: int | None
+) -> None:
     """Run the sensor module's setup tasks that have no stored result yet (e.g. the calibrations of each
     installation's cameras), on the executor, storing each result as it arrives."""
     module = sensor_module(manifest["sensor"])
@@ -288,13 +345,28 @@ def setup_installations(manifest: dict[str, Any], source: str, text: str, store:
         have = store.setup_results(key)
         for setup in module.setup_tasks(manifest):
             if setup["name"] not in have:
-                todo.append({"sensor": manifest["sensor"], "scenario": source, "scenario_text": text,
-                             "seed": int(manifest["seed"]), "installation": k, "setup": setup,
-                             "manifest_context": context, "key": key})
+                todo.append(
+                    {
+                        "sensor": manifest["sensor"],
+                        "scenario": source,
+                        "scenario_text": text,
+                        "seed": int(manifest["seed"]),
+                        "installation": k,
+                        "setup": setup,
+                        "manifest_context": context,
+                        "key": key,
+                    }
+                )
     if not todo:
         return
-    bar = tqdm(total=len(todo), desc=f"setup {manifest['sensor']}", unit="task", file=sys.stderr,
-               disable=not progress_enabled(), dynamic_ncols=True)
+    bar = tqdm(
+        total=len(todo),
+        desc=f"setup {manifest['sensor']}",
+        unit="task",
+        file=sys.stderr,
+        disable=not progress_enabled(),
+        dynamic_ncols=True,
+    )
     try:
         with open_executor(executor, workers) as ex:
             futures = {ex.submit(run_setup, t): t for t in todo}
@@ -310,20 +382,33 @@ def _check_resume(old: dict[str, Any], new: dict[str, Any], where: Path) -> None
     for key in RESUME_KEYS:
         if old.get(key) != new.get(key):
             if key == "poses":
-                raise ValueError(f"{where}: cannot resume: the nominal poses differ from those this version "
-                                 "designs for the same parameters (key 'poses')")
-            raise ValueError(f"{where}: cannot resume: {key!r} is {old.get(key)!r} there but {new.get(key)!r} "
-                             "for this run; give the campaign's parameters, or start over with --force")
+                raise ValueError(
+                    f"{where}: cannot resume: the nominal poses differ from those this version "
+                    "designs for the same parameters (key 'poses')"
+                )
+            raise ValueError(
+                f"{where}: cannot resume: {key!r} is {old.get(key)!r} there but {new.get(key)!r} "
+                "for this run; give the campaign's parameters, or start over with --force"
+            )
 
 
 # ------------------------------------------------------------------------------------------ execution
 def _bar(total: int, initial: int, sensor: str) -> tqdm:
-    return tqdm(total=total, initial=initial, desc=f"validate {sensor}", unit="trial", file=sys.stderr,
-                disable=not progress_enabled(), dynamic_ncols=True, smoothing=0.05)
+    return tqdm(
+        total=total,
+        initial=initial,
+        desc=f"validate {sensor}",
+        unit="trial",
+        file=sys.stderr,
+        disable=not progress_enabled(),
+        dynamic_ncols=True,
+        smoothing=0.05,
+    )
 
 
-def _stream(tasks: Sequence[dict[str, Any]], executor: str, workers: int | None, store: CampaignStore,
-            bar: tqdm) -> None:
+def _stream(
+    tasks: Sequence[dict[str, Any]], executor: str, workers: int | None, store: CampaignStore, bar: tqdm
+) -> None:
     """Run ``tasks`` on a fresh executor, at most a few per worker in flight, appending each task's records
     as it finishes. On Ctrl-C the finished-but-unwritten results are written and the rest cancelled."""
     window = 4 * (default_workers() if workers is None else int(workers))
@@ -359,8 +444,15 @@ def _stream(tasks: Sequence[dict[str, Any]], executor: str, workers: int | None,
             raise
 
 
-def _execute(manifest: dict[str, Any], source: str, text: str, store: CampaignStore, executor: str,
-             workers: int | None, chunk: int) -> int:
+def _execute(
+    manifest: dict[str, Any],
+    source: str,
+    text: str,
+    store: CampaignStore,
+    executor: str,
+    workers: int | None,
+    chunk: int,
+) -> int:
     """Run every missing trial; returns how many ran. Restarts a broken pool for what is still missing."""
     total = _expected(manifest)
     done = {record_key(r) for r in store.read_records(repair=True)}
@@ -375,10 +467,14 @@ def _execute(manifest: dict[str, Any], source: str, text: str, store: CampaignSt
                 _stream(tasks, executor, workers, store, bar)
             except BrokenExecutor as exc:
                 if attempt == MAX_RESTARTS:
-                    raise CampaignError(f"the {executor} executor broke {attempt + 1} times ({exc}); the finished "
-                                        f"trials are in {store.trials_path}: resume with --resume") from exc
-                print(f"warning: the {executor} executor broke ({exc}); restarting it for the missing trials",
-                      file=sys.stderr)
+                    raise CampaignError(
+                        f"the {executor} executor broke {attempt + 1} times ({exc}); the finished "
+                        f"trials are in {store.trials_path}: resume with --resume"
+                    ) from exc
+                print(
+                    f"warning: the {executor} executor broke ({exc}); restarting it for the missing trials",
+                    file=sys.stderr,
+                )
             done = {record_key(r) for r in store.read_records()}
     finally:
         bar.close()
@@ -390,18 +486,23 @@ def _expected(manifest: dict[str, Any]) -> int:
     return len(_indices(manifest)) * int(manifest["n_poses"]) * int(manifest["n_trials"])
 
 
-def _analyse(records: list[dict[str, Any]], manifest: dict[str, Any], executor: str, fit: bool,
-             store: CampaignStore) -> tuple[dict[str, Any], dict[str, Any] | None]:
+def _analyse(
+    records: list[dict[str, Any]], manifest: dict[str, Any], executor: str, fit: bool, store: CampaignStore
+) -> tuple[dict[str, Any], dict[str, Any] | None]:
     levels = level_summary(records, "reported")
     first = min(int(r.get("installation", 0)) for r in records)
     summary: dict[str, Any] = {
-        "sensor": manifest["sensor"], "executor": executor, "installations": int(manifest["n_installations"]),
-        "calibration": manifest.get("calibration"), "estimator": manifest.get("estimator"),
+        "sensor": manifest["sensor"],
+        "executor": executor,
+        "installations": int(manifest["n_installations"]),
+        "calibration": manifest.get("calibration"),
+        "estimator": manifest.get("estimator"),
         "consistent_fraction": levels["frame"]["consistent_fraction"],
         "levels": {k: levels[k] for k in ("frame", "systematic", "total")},
         "predicted_levels": {k: v for k, v in level_summary(records, "predicted").items() if k != "groups"},
         "paper_model": variance_factors(records, "pred_cov"),
-        "detection_rate": levels["detected"] / max(levels["fixes"], 1), "outliers": levels["outliers"],
+        "detection_rate": levels["detected"] / max(levels["fixes"], 1),
+        "outliers": levels["outliers"],
         "accuracy": accuracy(records, manifest),
         "linearisation": linearisation(records, manifest, store.setup_results(first)),
         "groups": levels["groups"],
@@ -413,14 +514,22 @@ def _analyse(records: list[dict[str, Any]], manifest: dict[str, Any], executor: 
     return jsonable(summary), primary
 
 
-def _figures(summary: dict[str, Any], records: list[dict[str, Any]], manifest: dict[str, Any], out: Path
-             ) -> list[str]:
+def _figures(summary: dict[str, Any], records: list[dict[str, Any]], manifest: dict[str, Any], out: Path) -> list[str]:
     return [str(Path(p)) for p in campaign_figures(summary, records, manifest, out)]
 
 
-def run_campaign(spec: CampaignSpec, out_dir: str | Path, executor: str = "process", workers: int | None = None,
-                 resume: bool = False, chunk: int | None = None, *, force: bool = False, fit_primary: bool = False,
-                 analyse: bool = True) -> dict[str, Any]:
+def run_campaign(
+    spec: CampaignSpec,
+    out_dir: str | Path,
+    executor: str = "process",
+    workers: int | None = None,
+    resume: bool = False,
+    chunk: int | None = None,
+    *,
+    force: bool = False,
+    fit_primary: bool = False,
+    analyse: bool = True,
+) -> dict[str, Any]:
     """Run (or, with ``resume``, finish) the campaign ``spec`` into ``out_dir``; returns the summary.
 
     ``executor`` / ``workers``: :func:`experiments.campaign.executors.open_executor`; ``chunk``: trials per
@@ -462,12 +571,27 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, executor: str = "proce
     else:
         summary, primary = {"sensor": manifest["sensor"], "executor": executor, "analysis": None}, None
     # a running Dask scheduler's cluster decides its workers (None: not known here)
-    n_workers = (1 if executor == "serial" else None if executor.startswith(DASK_PREFIX)
-                 else default_workers() if workers is None else int(workers))
+    n_workers = (
+        1
+        if executor == "serial"
+        else None
+        if executor.startswith(DASK_PREFIX)
+        else default_workers()
+        if workers is None
+        else int(workers)
+    )
     trials_s = wall_s - setup_s
-    summary["run"] = {"executor": executor, "workers": n_workers, "chunk": chunk, "resumed": bool(resume),
-                      "trials": expected, "trials_run": ran, "wall_s": round(wall_s, 3), "setup_s": round(setup_s, 3),
-                      "trials_per_s": round(ran / trials_s, 3) if ran and trials_s > 0 else None}
+    summary["run"] = {
+        "executor": executor,
+        "workers": n_workers,
+        "chunk": chunk,
+        "resumed": bool(resume),
+        "trials": expected,
+        "trials_run": ran,
+        "wall_s": round(wall_s, 3),
+        "setup_s": round(setup_s, 3),
+        "trials_per_s": round(ran / trials_s, 3) if ran and trials_s > 0 else None,
+    }
     summary["figures"] = _figures(summary, records, manifest, store.dir) if analyse else []
     store.finish(records, summary, {store.primary_fit_path: primary} if primary is not None else None)
     return summary

@@ -32,8 +32,18 @@ from uncertainty.se2 import wrap_angle
 from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 
-__all__ = ["FINAL_FILES", "MANIFEST", "SIGNIFICANT_DIGITS", "SUMMARY", "TRIALS", "CampaignStore", "dumps",
-           "make_record", "record_key", "rounded"]
+__all__ = [
+    "FINAL_FILES",
+    "MANIFEST",
+    "SIGNIFICANT_DIGITS",
+    "SUMMARY",
+    "TRIALS",
+    "CampaignStore",
+    "dumps",
+    "make_record",
+    "record_key",
+    "rounded",
+]
 
 MANIFEST = "manifest.json"
 TRIALS = "trials.jsonl"
@@ -76,10 +86,27 @@ def _matrix(cov: Any) -> list | None:
     return c.tolist() if c.shape == (3, 3) and np.all(np.isfinite(c)) else None
 
 
-def make_record(*, installation: int | None, pose: int, trial: int, seed: int, sensor: str, aid: str | int,
-                truth: np.ndarray, estimate: np.ndarray | None, reason: str | None, cov: Any, cov_frame: Any,
-                cov_sys: Any, pred_frame: Any, pred_sys: Any, pred_cov: Any, measured: Sequence[Any] | None,
-                true: Sequence[Any] | None, wrong_id: bool) -> dict[str, Any]:
+def make_record(
+    *,
+    installation: int | None,
+    pose: int,
+    trial: int,
+    seed: int,
+    sensor: str,
+    aid: str | int,
+    truth: np.ndarray,
+    estimate: np.ndarray | None,
+    reason: str | None,
+    cov: Any,
+    cov_frame: Any,
+    cov_sys: Any,
+    pred_frame: Any,
+    pred_sys: Any,
+    pred_cov: Any,
+    measured: Sequence[Any] | None,
+    true: Sequence[Any] | None,
+    wrong_id: bool,
+) -> dict[str, Any]:
     """One trial's record (the stable schema the analysis reads).
 
     ``installation`` (0 for the nominal world, None given); ``cov`` = ``cov_frame`` + ``cov_sys`` as the
@@ -95,14 +122,23 @@ def make_record(*, installation: int | None, pose: int, trial: int, seed: int, s
         error[2] = wrap_angle(error[2])
     k = 0 if installation is None else int(installation)
     record = {
-        "installation": k, "pose": int(pose), "trial": int(trial), "seed": [int(seed), k, int(pose), int(trial)],
+        "installation": k,
+        "pose": int(pose),
+        "trial": int(trial),
+        "seed": [int(seed), k, int(pose), int(trial)],
         "sensor": sensor,
-        "aid": aid if isinstance(aid, str) else int(aid), "truth": truth.tolist(),
-        "detected": estimate is not None, "reason": reason,
+        "aid": aid if isinstance(aid, str) else int(aid),
+        "truth": truth.tolist(),
+        "detected": estimate is not None,
+        "reason": reason,
         "estimate": None if estimate is None else np.asarray(estimate, dtype=float).tolist(),
         "error": None if error is None else error.tolist(),
-        "cov": _matrix(cov), "cov_frame": _matrix(cov_frame), "cov_sys": _matrix(cov_sys),
-        "pred_frame": _matrix(pred_frame), "pred_sys": _matrix(pred_sys), "pred_cov": _matrix(pred_cov),
+        "cov": _matrix(cov),
+        "cov_frame": _matrix(cov_frame),
+        "cov_sys": _matrix(cov_sys),
+        "pred_frame": _matrix(pred_frame),
+        "pred_sys": _matrix(pred_sys),
+        "pred_cov": _matrix(pred_cov),
         "features": {"measured": _points(measured), "true": _points(true)},
         "flags": {"wrong_id": bool(wrong_id), "heading_flip": bool(error is not None and abs(error[2]) > FLIP_RAD)},
     }
@@ -223,8 +259,12 @@ class CampaignStore:
         return path
 
     # ----------------------------------------------------------------- final files
-    def finish(self, records: Sequence[dict[str, Any]], summary: dict[str, Any],
-               extra: dict[Path, dict[str, Any]] | None = None) -> None:
+    def finish(
+        self,
+        records: Sequence[dict[str, Any]],
+        summary: dict[str, Any],
+        extra: dict[Path, dict[str, Any]] | None = None,
+    ) -> None:
         """Write ``trials.jsonl`` sorted by (installation, pose, trial), ``summary.json`` and the ``extra`` JSON files
         (path -> content, e.g. ``primary_fit.json``), each atomically."""
         ordered = sorted(records, key=record_key)

@@ -42,14 +42,20 @@ def fig9_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
         ax_a.scatter(ok[:, 0], ok[:, 1], s=22, color=colour, zorder=6, label=f"{key}: positioned")
         ax_a.scatter(bad[:, 0], bad[:, 1], s=40, marker="x", color=colour, zorder=6, label=f"{key}: unsuccessful")
         if len(declined):
-            ax_a.scatter(declined[:, 0], declined[:, 1], s=40, marker="+", color=colour, zorder=6,
-                         label=f"{key}: bids declined")
+            ax_a.scatter(
+                declined[:, 0], declined[:, 1], s=40, marker="+", color=colour, zorder=6, label=f"{key}: bids declined"
+            )
     ax_a.legend(loc="upper left", fontsize=7)
     ax_a.set_title("Fig. 9A/B: path and positioning requests")
     for key, (colour, style) in STYLE.items():
         prof = data[key]["profile"]
-        ax_c.plot([p["d_m"] for p in prof], [p["area95_cm2"] for p in prof], style, color=colour,
-                  label=f"{key} ({data[key]['requests']} requests, {data[key]['failed']} unsuccessful)")
+        ax_c.plot(
+            [p["d_m"] for p in prof],
+            [p["area95_cm2"] for p in prof],
+            style,
+            color=colour,
+            label=f"{key} ({data[key]['requests']} requests, {data[key]['failed']} unsuccessful)",
+        )
     ax_c.axhline(data["config"]["request_area95_cm2"], color="0.5", lw=0.8, ls=":", label="request threshold")
     ax_c.set_xlabel("travelled distance (m)")
     ax_c.set_ylabel("95 % position ellipse area (cm²)")
@@ -63,16 +69,20 @@ def fig9_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
 def _ellipse(ax: Any, step: dict[str, Any], colour: str, label: str, scale: float = 1.0) -> None:
     pts = ellipse_points(np.asarray(step["pose"][:2]), np.asarray(step["cov"]))
     centre = np.asarray(step["pose"][:2])
-    ax.add_patch(Polygon(centre + scale * (pts - centre), closed=True, fill=False, ec=colour, lw=1.4, zorder=7,
-                         label=label))
+    ax.add_patch(
+        Polygon(centre + scale * (pts - centre), closed=True, fill=False, ec=colour, lw=1.4, zorder=7, label=label)
+    )
 
 
 def fig10_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
     """Fig. 10: the robots at their true poses, A's prior, the PA bids for A, B's pose after its PA contract,
     and A's pose composed by B (95 % ellipses)."""
     fig, ax = plt.subplots(figsize=(7.5, 5.5))
-    draw_layout(ax, ctx.scenario, {data["robot_a"]: np.asarray(data["true_pose_a"]),
-                                   data["robot_b"]: np.asarray(data["true_pose_b"])})
+    draw_layout(
+        ax,
+        ctx.scenario,
+        {data["robot_a"]: np.asarray(data["true_pose_a"]), data["robot_b"]: np.asarray(data["true_pose_b"])},
+    )
     _ellipse(ax, data["a_prior"], "0.5", f"A prior ({data['a_prior']['area95_cm2']:.0f} cm²)")
     steps = {s["step"]: s for s in data["steps"]}
     colours = {"own_merged": "tab:green", "composed": "tab:blue"}
@@ -91,7 +101,7 @@ def fig10_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_title(f"Fig. 10: cooperative positioning of {data['robot_a']} (A) by {data['robot_b']} (B)")
-    for text in ax.texts:                       # layout labels outside the zoomed window stay out
+    for text in ax.texts:  # layout labels outside the zoomed window stay out
         text.set_clip_on(True)
     ax.legend(loc="lower left", fontsize=7)
     fig.tight_layout()
@@ -100,9 +110,20 @@ def fig10_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
 
 
 def _fig9_rows(data: dict[str, Any]) -> list[list[Any]]:
-    return [[key, d["requests"], d["successful"], d["failed"], d["declined"], round(d["peak_area95_cm2"], 1),
-             round(d["mean_area95_cm2"], 1), round(d["final_error_cm"], 2), d["positioning_wall_s"]]
-            for key, d in ((k, data[k]) for k in ("negotiation", "first_available"))]
+    return [
+        [
+            key,
+            d["requests"],
+            d["successful"],
+            d["failed"],
+            d["declined"],
+            round(d["peak_area95_cm2"], 1),
+            round(d["mean_area95_cm2"], 1),
+            round(d["final_error_cm"], 2),
+            d["positioning_wall_s"],
+        ]
+        for key, d in ((k, data[k]) for k in ("negotiation", "first_available"))
+    ]
 
 
 def _fig10_rows(data: dict[str, Any]) -> list[list[Any]]:
@@ -110,11 +131,22 @@ def _fig10_rows(data: dict[str, Any]) -> list[list[Any]]:
     for bidder, bid in data["bids"].items():
         rows.append([f"bid of {bidder}", "predicted", round(bid["area95_cm2"], 1), "-"])
     for step in data["steps"]:
-        rows.append([step["step"], step.get("contractor", "-") or "-",
-                     round(step["area95_cm2"], 1) if "area95_cm2" in step else step.get("failed", "-"),
-                     step.get("true_error_cm", "-")])
-    rows.append(["A after merging", data["awarded"] or "fallback", round(data["a_after_merge"]["area95_cm2"], 1),
-                 data["a_after_merge"]["true_error_cm"]])
+        rows.append(
+            [
+                step["step"],
+                step.get("contractor", "-") or "-",
+                round(step["area95_cm2"], 1) if "area95_cm2" in step else step.get("failed", "-"),
+                step.get("true_error_cm", "-"),
+            ]
+        )
+    rows.append(
+        [
+            "A after merging",
+            data["awarded"] or "fallback",
+            round(data["a_after_merge"]["area95_cm2"], 1),
+            data["a_after_merge"]["true_error_cm"],
+        ]
+    )
     return rows
 
 
@@ -142,33 +174,76 @@ def agents_section(ctx: Context) -> Section:
         f"{cfg['speed_mps']} m/s (simulated motion, odometry noise drawn from the model, the robot stands while "
         f"positioned) and asks for positioning when its 95 % area exceeds {cfg['request_area95_cm2']} cm²; with "
         f"negotiation it awards the smallest predicted ellipse and declines bids above "
-        f"{cfg['acceptable_bid_cm2']} cm²; 'first available' awards the first PA in directory order that proposes.")
-    section.figures.append(Figure("agents/fig9.png", "Fig. 9: positioning requests along the path and the 95 % "
-                                                     "ellipse area against the travelled distance."))
-    section.tables.append(Table("Fig. 9: the two strategies on the same true trajectory noise.",
-                                ["strategy", "requests", "successful", "unsuccessful", "declined",
-                                 "peak area95 (cm2)", "mean area95 (cm2)", "final error (cm)",
-                                 "positioning wall time (s)"], _fig9_rows(fig9)))
+        f"{cfg['acceptable_bid_cm2']} cm²; 'first available' awards the first PA in directory order that proposes."
+    )
+    section.figures.append(
+        Figure(
+            "agents/fig9.png",
+            "Fig. 9: positioning requests along the path and the 95 % ellipse area against the travelled distance.",
+        )
+    )
+    section.tables.append(
+        Table(
+            "Fig. 9: the two strategies on the same true trajectory noise.",
+            [
+                "strategy",
+                "requests",
+                "successful",
+                "unsuccessful",
+                "declined",
+                "peak area95 (cm2)",
+                "mean area95 (cm2)",
+                "final error (cm)",
+                "positioning wall time (s)",
+            ],
+            _fig9_rows(fig9),
+        )
+    )
     section.paragraphs.append(
         f"Fig. 10: robot {fig10['robot_a']} (A, landmark on its rear panel) in a corner of the cameras' view asks "
         f"for positioning; robot {fig10['robot_b']} (B, on-board camera) first calls the PAs for its own pose, "
         f"bids the composition X_A = X_B (+) (-)Z with the landmark model's covariance of Z, and on the award "
-        f"renders its on-board frame, reads the landmark and composes. Awarded: {fig10['awarded']}.")
-    section.figures.append(Figure("agents/fig10.png", "Fig. 10: 95 % ellipses of A's prior, of B after its PA "
-                                                      "contract and of A composed by B."))
-    section.tables.append(Table("Fig. 10: bids and steps (areas in cm², true errors in cm).",
-                                ["step", "by", "area95 (cm2)", "true error (cm)"], _fig10_rows(fig10)))
+        f"renders its on-board frame, reads the landmark and composes. Awarded: {fig10['awarded']}."
+    )
+    section.figures.append(
+        Figure(
+            "agents/fig10.png",
+            "Fig. 10: 95 % ellipses of A's prior, of B after its PA contract and of A composed by B.",
+        )
+    )
+    section.tables.append(
+        Table(
+            "Fig. 10: bids and steps (areas in cm², true errors in cm).",
+            ["step", "by", "area95 (cm2)", "true error (cm)"],
+            _fig10_rows(fig10),
+        )
+    )
     neg, first = fig9["negotiation"], fig9["first_available"]
     section.claims += [
-        Claim("Fig. 9: negotiation against 'first available' (same trajectory noise)",
-              f"requests {neg['requests']} vs {first['requests']}, peak area95 {neg['peak_area95_cm2']:.1f} vs "
-              f"{first['peak_area95_cm2']:.1f} cm²", "-", None),
-        Claim("Fig. 10: robot B positions robot A through A's landmark (cooperative positioning)",
-              f"awarded {fig10['awarded']}, A's area95 after the merge {fig10['a_after_merge']['area95_cm2']:.1f} cm²",
-              "-", None)]
-    section.data = {"fig9": {k: {f: fig9[k][f] for f in ("requests", "failed", "declined", "peak_area95_cm2")}
-                             for k in ("negotiation", "first_available")},
-                    "fig10": {"awarded": fig10["awarded"], "ok": fig10["ok"],
-                              "a_after_merge_area95_cm2": fig10["a_after_merge"]["area95_cm2"],
-                              "a_after_merge_error_cm": fig10["a_after_merge"]["true_error_cm"]}}
+        Claim(
+            "Fig. 9: negotiation against 'first available' (same trajectory noise)",
+            f"requests {neg['requests']} vs {first['requests']}, peak area95 {neg['peak_area95_cm2']:.1f} vs "
+            f"{first['peak_area95_cm2']:.1f} cm²",
+            "-",
+            None,
+        ),
+        Claim(
+            "Fig. 10: robot B positions robot A through A's landmark (cooperative positioning)",
+            f"awarded {fig10['awarded']}, A's area95 after the merge {fig10['a_after_merge']['area95_cm2']:.1f} cm²",
+            "-",
+            None,
+        ),
+    ]
+    section.data = {
+        "fig9": {
+            k: {f: fig9[k][f] for f in ("requests", "failed", "declined", "peak_area95_cm2")}
+            for k in ("negotiation", "first_available")
+        },
+        "fig10": {
+            "awarded": fig10["awarded"],
+            "ok": fig10["ok"],
+            "a_after_merge_area95_cm2": fig10["a_after_merge"]["area95_cm2"],
+            "a_after_merge_error_cm": fig10["a_after_merge"]["true_error_cm"],
+        },
+    }
     return section

@@ -35,7 +35,7 @@ QUICK_AZIMUTHS = 4
 
 
 def _seed(ctx: Context, name: str) -> np.random.SeedSequence:
-    return np.random.SeedSequence(int(ctx.rng(name).integers(2 ** 63)))
+    return np.random.SeedSequence(int(ctx.rng(name).integers(2**63)))
 
 
 def calibration_section(ctx: Context) -> Section:
@@ -48,8 +48,14 @@ def calibration_section(ctx: Context) -> Section:
     study_rows: dict[int, list[Any]] = {}
     data: dict[str, Any] = {"mount_tilt_deg": DEFAULT_TILT_DEG, "azimuths": azimuths, "cameras": {}}
     for cam in ctx.scenario.cameras:
-        calib, run = calibrate_overhead(ctx.testbed, cam.name, mount_tilt_deg=DEFAULT_TILT_DEG, azimuths=azimuths,
-                                        seed=_seed(ctx, f"calibration/{cam.name}"), degree_study=study)
+        calib, run = calibrate_overhead(
+            ctx.testbed,
+            cam.name,
+            mount_tilt_deg=DEFAULT_TILT_DEG,
+            azimuths=azimuths,
+            seed=_seed(ctx, f"calibration/{cam.name}"),
+            degree_study=study,
+        )
         base = f"calibration/{cam.name}"
         fig5, fig6 = figure_bytes(calib, run)
         ctx.path(f"{base}_fig5_fisheye.png").write_bytes(fig5)
@@ -58,35 +64,74 @@ def calibration_section(ctx: Context) -> Section:
         cv2.imwrite(str(ctx.path(f"{base}_pattern.png")), run.image)
         meta = calib.meta
         section.figures += [
-            Figure(f"{base}_pattern.png", f"{cam.name}: the calibration pattern as the camera sees it (true lens and "
-                                          f"mount, sensor effects): {run.pattern_dots} black discs on a white sheet, "
-                                          f"rings around the nominal nadir; {meta['detected']} detected."),
-            Figure(f"{base}_fig5_fisheye.png", f"Fig. 5, {cam.name}: sigma_u (a) and sigma_v (b) of C_fisheye, the "
-                                               "errors left after the spherical transformation, corrected pixels "
-                                               "(log colour scale), from the residuals of the pattern dots (white)."),
-            Figure(f"{base}_fig6_mount.png", f"Fig. 6, {cam.name}: sigma_u (a) and sigma_v (b) of C_mount, the "
-                                             f"errors due to a {DEFAULT_TILT_DEG:g} deg non-vertical mount (RMS over "
-                                             f"{azimuths} tilt azimuths), corrected pixels (log colour scale)."),
+            Figure(
+                f"{base}_pattern.png",
+                f"{cam.name}: the calibration pattern as the camera sees it (true lens and "
+                f"mount, sensor effects): {run.pattern_dots} black discs on a white sheet, "
+                f"rings around the nominal nadir; {meta['detected']} detected.",
+            ),
+            Figure(
+                f"{base}_fig5_fisheye.png",
+                f"Fig. 5, {cam.name}: sigma_u (a) and sigma_v (b) of C_fisheye, the "
+                "errors left after the spherical transformation, corrected pixels "
+                "(log colour scale), from the residuals of the pattern dots (white).",
+            ),
+            Figure(
+                f"{base}_fig6_mount.png",
+                f"Fig. 6, {cam.name}: sigma_u (a) and sigma_v (b) of C_mount, the "
+                f"errors due to a {DEFAULT_TILT_DEG:g} deg non-vertical mount (RMS over "
+                f"{azimuths} tilt azimuths), corrected pixels (log colour scale).",
+            ),
         ]
         s = map_summary(calib)
-        rows.append([cam.name, meta["inliers"], meta["outliers"], meta["fit_rms_px"], meta["heldout_rms_px"],
-                     meta["fit_rms_corrected_px"], meta["heldout_rms_corrected_px"], calib.r_max,
-                     meta["theta_data_max_deg"], s["sigma_u_fisheye"]["centre"], s["sigma_u_fisheye"]["edge"],
-                     s["sigma_u_mount"]["centre"], s["sigma_v_mount"]["centre"], s["sigma_u_mount"]["edge"],
-                     s["sigma_v_mount"]["edge"], s["edge_angle_deg"]])
+        rows.append(
+            [
+                cam.name,
+                meta["inliers"],
+                meta["outliers"],
+                meta["fit_rms_px"],
+                meta["heldout_rms_px"],
+                meta["fit_rms_corrected_px"],
+                meta["heldout_rms_corrected_px"],
+                calib.r_max,
+                meta["theta_data_max_deg"],
+                s["sigma_u_fisheye"]["centre"],
+                s["sigma_u_fisheye"]["edge"],
+                s["sigma_u_mount"]["centre"],
+                s["sigma_v_mount"]["centre"],
+                s["sigma_u_mount"]["edge"],
+                s["sigma_v_mount"]["edge"],
+                s["edge_angle_deg"],
+            ]
+        )
         v = run.validation
         bands = {tuple(b["deg"]): b["max_px"] for b in v["bands"]}
-        truth_rows.append([cam.name, bands.get((0, 30), float("nan")), bands.get((30, 50), float("nan")),
-                           bands.get((50, 60), float("nan")), bands.get((60, 70), float("nan")),
-                           *[round(x, 3) for x in v["centre_minus_principal_point_px"]],
-                           *[round(x, 3) for x in v["centre_minus_nadir_image_px"]],
-                           *[round(x, 2) for x in v["position_error_mm"]], v["yaw_error_deg"], v["true_tilt_deg"]])
+        truth_rows.append(
+            [
+                cam.name,
+                bands.get((0, 30), float("nan")),
+                bands.get((30, 50), float("nan")),
+                bands.get((50, 60), float("nan")),
+                bands.get((60, 70), float("nan")),
+                *[round(x, 3) for x in v["centre_minus_principal_point_px"]],
+                *[round(x, 3) for x in v["centre_minus_nadir_image_px"]],
+                *[round(x, 2) for x in v["position_error_mm"]],
+                v["yaw_error_deg"],
+                v["true_tilt_deg"],
+            ]
+        )
         for entry in meta["degree_study"]:
-            study_rows.setdefault(entry["terms"], [entry["terms"]]).extend([entry["fit_rms_px"],
-                                                                             entry["heldout_rms_px"]])
+            study_rows.setdefault(entry["terms"], [entry["terms"]]).extend(
+                [entry["fit_rms_px"], entry["heldout_rms_px"]]
+            )
         expected = calib.focal_c * np.tan(np.radians(DEFAULT_TILT_DEG))
-        data["cameras"][cam.name] = {"meta": meta, "maps": s, "validation": v, "timings_s": run.timings_s,
-                                     "mount_centre_expected_px": expected}
+        data["cameras"][cam.name] = {
+            "meta": meta,
+            "maps": s,
+            "validation": v,
+            "timings_s": run.timings_s,
+            "mount_centre_expected_px": expected,
+        }
     f_c = ctx.scenario.cameras[0].lens.focal / ctx.scenario.cameras[0].pixel_pitch[0]
     section.paragraphs += [
         "Each overhead camera is calibrated as the paper's were: a floor pattern (black discs on a white sheet, "
@@ -107,29 +152,66 @@ def calibration_section(ctx: Context) -> Section:
         "directions that is f_c tan(tau) / sqrt(2) per axis. A camera whose mount is already tilted (the "
         "calibration absorbs it into its centre) sees sqrt(tau^2 + tau_0^2) instead.",
     ]
-    section.tables.append(Table(
-        "Calibration fit and primary maps (px = pixels; raw = image, corrected = after the spherical "
-        "transformation). Held-out: 5-fold cross-validation over the pattern dots. Edge: mean over 8 directions "
-        "at 0.97 x the calibrated radius, at the angle in the last column.",
-        ["camera", "dots used", "outliers", "fit RMS raw (px)", "held-out RMS raw (px)", "fit RMS corrected (px)",
-         "held-out RMS corrected (px)", "r_max (px)", "r_max angle (deg)", "fisheye sigma centre (px)",
-         "fisheye sigma_u edge (px)", "mount sigma_u centre (px)", "mount sigma_v centre (px)",
-         "mount sigma_u edge (px)", "mount sigma_v edge (px)", "edge angle (deg)"], rows))
-    section.tables.append(Table(
-        "Calibrated model against the simulator's TRUE lens and mount (ground truth the calibration never "
-        "reads): max |projection error| of random points at the LED plane height per band of angle off the "
-        "axis, the fitted centre against the true principal point and against the image of the nadir (a tilted "
-        "camera's vertical-model centre is the latter), position and yaw errors.",
-        ["camera", "0-30 deg max (px)", "30-50 deg max (px)", "50-60 deg max (px)", "60-70 deg max (px)",
-         "centre - pp u (px)", "centre - pp v (px)", "centre - nadir u (px)", "centre - nadir v (px)",
-         "x error (mm)", "y error (mm)", "yaw error (deg)", "true tilt (deg)"], truth_rows))
+    section.tables.append(
+        Table(
+            "Calibration fit and primary maps (px = pixels; raw = image, corrected = after the spherical "
+            "transformation). Held-out: 5-fold cross-validation over the pattern dots. Edge: mean over 8 directions "
+            "at 0.97 x the calibrated radius, at the angle in the last column.",
+            [
+                "camera",
+                "dots used",
+                "outliers",
+                "fit RMS raw (px)",
+                "held-out RMS raw (px)",
+                "fit RMS corrected (px)",
+                "held-out RMS corrected (px)",
+                "r_max (px)",
+                "r_max angle (deg)",
+                "fisheye sigma centre (px)",
+                "fisheye sigma_u edge (px)",
+                "mount sigma_u centre (px)",
+                "mount sigma_v centre (px)",
+                "mount sigma_u edge (px)",
+                "mount sigma_v edge (px)",
+                "edge angle (deg)",
+            ],
+            rows,
+        )
+    )
+    section.tables.append(
+        Table(
+            "Calibrated model against the simulator's TRUE lens and mount (ground truth the calibration never "
+            "reads): max |projection error| of random points at the LED plane height per band of angle off the "
+            "axis, the fitted centre against the true principal point and against the image of the nadir (a tilted "
+            "camera's vertical-model centre is the latter), position and yaw errors.",
+            [
+                "camera",
+                "0-30 deg max (px)",
+                "30-50 deg max (px)",
+                "50-60 deg max (px)",
+                "60-70 deg max (px)",
+                "centre - pp u (px)",
+                "centre - pp v (px)",
+                "centre - nadir u (px)",
+                "centre - nadir v (px)",
+                "x error (mm)",
+                "y error (mm)",
+                "yaw error (deg)",
+                "true tilt (deg)",
+            ],
+            truth_rows,
+        )
+    )
     if study_rows:
         names = [c.name for c in ctx.scenario.cameras]
-        section.tables.append(Table(
-            "Degree study: fit and held-out (5-fold) RMS, raw px, vs the number of odd polynomial terms of "
-            "theta(r). The held-out error stops falling at 3 terms; 4 are used (no cost, a margin for lenses "
-            "with stronger high-order distortion).",
-            ["terms"] + [f"{n} {k} (px)" for n in names for k in ("fit", "held-out")],
-            [study_rows[k] for k in sorted(study_rows)]))
+        section.tables.append(
+            Table(
+                "Degree study: fit and held-out (5-fold) RMS, raw px, vs the number of odd polynomial terms of "
+                "theta(r). The held-out error stops falling at 3 terms; 4 are used (no cost, a margin for lenses "
+                "with stronger high-order distortion).",
+                ["terms"] + [f"{n} {k} (px)" for n in names for k in ("fit", "held-out")],
+                [study_rows[k] for k in sorted(study_rows)],
+            )
+        )
     section.data = data
     return section

@@ -34,8 +34,7 @@ from vision.atomic import staged_file
 
 __all__ = ["VERDICT_COLOURS", "campaign_figures", "format_band", "format_number", "magnification"]
 
-VERDICT_COLOURS = {"consistent": "#1b9e77", "optimistic": "#d95f02", "conservative": "#386cb0",
-                   "insufficient": "0.6"}
+VERDICT_COLOURS = {"consistent": "#1b9e77", "optimistic": "#d95f02", "conservative": "#386cb0", "insufficient": "0.6"}
 TARGET_SEMI_AXIS_M = 0.15
 """The magnification makes the median predicted major semi-axis about this long on the map."""
 DPI = 110
@@ -62,8 +61,10 @@ def magnification(covs: Sequence[np.ndarray], target: float = TARGET_SEMI_AXIS_M
 def _metric(manifest: Mapping[str, Any]) -> tuple[str, dict[int, float]]:
     """The x axis of the level figures: camera distance (landmark) or angle off the optical axis (overhead)."""
     poses = manifest.get("poses", [])
-    for key, label in (("distance_m", "camera distance from the landmark (m)"),
-                       ("off_axis_deg", "robot centre off the camera's optical axis (deg)")):
+    for key, label in (
+        ("distance_m", "camera distance from the landmark (m)"),
+        ("off_axis_deg", "robot centre off the camera's optical axis (deg)"),
+    ):
         if poses and all(p.get(key) is not None for p in poses):
             return label, {int(p["pose"]): float(p[key]) for p in poses}
     return "pose", {int(p["pose"]): float(p["pose"]) for p in poses}
@@ -90,15 +91,26 @@ def _levels_figure(summary: Mapping[str, Any], manifest: Mapping[str, Any], path
         ax.plot(x, r["frame_nees"], "o", color=VERDICT_COLOURS[r["frame_verdict"]], ms=4, zorder=3)
     f = lv["frame"]
     frac = f.get("consistent_fraction")
-    ax.set_title(f"frame level: deviations from each group's mean vs C_frame\nconsistent at "
-                 f"{'-' if frac is None else f'{frac:.0%}'} of groups (goal {f['goal']:.0%})", fontsize=9)
+    ax.set_title(
+        f"frame level: deviations from each group's mean vs C_frame\nconsistent at "
+        f"{'-' if frac is None else f'{frac:.0%}'} of groups (goal {f['goal']:.0%})",
+        fontsize=9,
+    )
     ax.set_yscale("log")
     ax.axhline(3.0, color="k", lw=0.8, ls=":")
     ax.set_xlabel(label)
     ax.set_ylabel("mean NEES (3 dof)")
-    ax.legend(handles=[Line2D([], [], marker="o", ls="", color=c, label=v) for v, c in VERDICT_COLOURS.items()
-                       if v != "insufficient"] + [Line2D([], [], color="0.7", lw=3, label="95 % band")],
-              fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.legend(
+        handles=[
+            Line2D([], [], marker="o", ls="", color=c, label=v)
+            for v, c in VERDICT_COLOURS.items()
+            if v != "insufficient"
+        ]
+        + [Line2D([], [], color="0.7", lw=3, label="95 % band")],
+        fontsize=7,
+        loc="upper left",
+        bbox_to_anchor=(1.0, 1.0),
+    )
     ax = axes[1]
     xs = [where.get(int(r["pose"]), float(r["pose"])) for r in rows if r.get("systematic_nees") is not None]
     ys = [r["systematic_nees"] for r in rows if r.get("systematic_nees") is not None]
@@ -107,9 +119,12 @@ def _levels_figure(summary: Mapping[str, Any], manifest: Mapping[str, Any], path
     ax.axhline(stats.chi2.ppf(0.95, 3), color="k", lw=0.8, ls="--", label="chi2(3) 95 %")
     ax.axhline(3.0, color="k", lw=0.8, ls=":", label="expected mean 3")
     s_ = lv["systematic"]
-    ax.set_title("systematic level: group means vs C_sys + C_frame / N\n"
-                 f"mean NEES {format_number(s_.get('mean_nees'))}, "
-                 f"band {format_band(s_.get('band_clustered'))} (clustered by installation)", fontsize=9)
+    ax.set_title(
+        "systematic level: group means vs C_sys + C_frame / N\n"
+        f"mean NEES {format_number(s_.get('mean_nees'))}, "
+        f"band {format_band(s_.get('band_clustered'))} (clustered by installation)",
+        fontsize=9,
+    )
     ax.set_yscale("log")
     ax.set_xlabel(label)
     ax.set_ylabel("NEES of the group mean (3 dof)")
@@ -127,15 +142,21 @@ def _levels_figure(summary: Mapping[str, Any], manifest: Mapping[str, Any], path
         ax.plot(grid, stats.chi2.pdf(grid, 3), "k-", lw=1.0, label="chi2(3)")
         ax.set_xscale("log")
     inside = tl.get("inside95")
-    ax.set_title(f"total level: single fixes vs the reported cov\nmean NEES {format_number(tl.get('mean_nees'))}, "
-                 f"inside 95 %: {'-' if inside is None else f'{inside:.1%}'}", fontsize=9)
+    ax.set_title(
+        f"total level: single fixes vs the reported cov\nmean NEES {format_number(tl.get('mean_nees'))}, "
+        f"inside 95 %: {'-' if inside is None else f'{inside:.1%}'}",
+        fontsize=9,
+    )
     ax.set_xlabel("NEES (3 dof)")
     ax.set_ylabel("density")
     ax.legend(fontsize=7)
     variant = summary.get("estimator") if summary["sensor"] == "landmark" else summary.get("calibration")
-    fig.suptitle(f"{summary['sensor']} ({variant}): {summary.get('installations')} installations x "
-                 f"{manifest.get('n_poses')} poses x "
-                 f"{manifest.get('n_trials')} trials", fontsize=10)
+    fig.suptitle(
+        f"{summary['sensor']} ({variant}): {summary.get('installations')} installations x "
+        f"{manifest.get('n_poses')} poses x "
+        f"{manifest.get('n_trials')} trials",
+        fontsize=10,
+    )
     fig.tight_layout()
     return _save(fig, path)
 
@@ -150,8 +171,9 @@ def format_band(b: Sequence[float] | None) -> str:
     return "-" if not b else f"[{b[0]:.2f}, {b[1]:.2f}]"
 
 
-def _ellipse_figure(summary: Mapping[str, Any], records: Sequence[Mapping[str, Any]], scenario: Any, path: Path
-                    ) -> Path:
+def _ellipse_figure(
+    summary: Mapping[str, Any], records: Sequence[Mapping[str, Any]], scenario: Any, path: Path
+) -> Path:
     """Per nominal pose, over the room map: the reported total 95 % ellipse (mean over the fixes) and the paper's
     (dashed), both magnified by one stated power of ten, with one fix's error per installation as dots."""
     by_pose: dict[int, list[Mapping[str, Any]]] = {}
@@ -175,10 +197,16 @@ def _ellipse_figure(summary: Mapping[str, Any], records: Sequence[Mapping[str, A
             first.setdefault(int(r.get("installation", 0)), r)
         e = np.array([np.asarray(r["error"][:2]) for r in first.values()])
         ax.plot(centre[0] + k * e[:, 0], centre[1] + k * e[:, 1], ".", color="#d95f02", ms=3, zorder=9)
-    ax.legend(handles=[Line2D([], [], color="#1b9e77", label="reported 95 % ellipse (two-level model)"),
-                       Line2D([], [], color="0.4", ls="--", label="the paper's model"),
-                       Line2D([], [], marker=".", ls="", color="#d95f02", label="one fix's error per installation")],
-              fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    ax.legend(
+        handles=[
+            Line2D([], [], color="#1b9e77", label="reported 95 % ellipse (two-level model)"),
+            Line2D([], [], color="0.4", ls="--", label="the paper's model"),
+            Line2D([], [], marker=".", ls="", color="#d95f02", label="one fix's error per installation"),
+        ],
+        fontsize=8,
+        loc="upper left",
+        bbox_to_anchor=(1.0, 1.0),
+    )
     ax.set_title(f"{summary['sensor']}: errors and ellipses magnified x{k:g} (same factor for all)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
@@ -191,5 +219,7 @@ def campaign_figures(summary: dict, records: list[dict], manifest: dict, out_dir
     scenario = read_scenario(manifest.get("scenario"))
     if scenario is None:
         raise ValueError(f"campaign manifest: cannot load scenario {manifest.get('scenario')!r}")
-    return [_levels_figure(summary, manifest, out / f"{sensor}_levels.png"),
-            _ellipse_figure(summary, records, scenario, out / f"{sensor}_ellipses.png")]
+    return [
+        _levels_figure(summary, manifest, out / f"{sensor}_levels.png"),
+        _ellipse_figure(summary, records, scenario, out / f"{sensor}_ellipses.png"),
+    ]

@@ -27,8 +27,9 @@ def coverage_radius(cam: OverheadCamera, height: float, angle_deg: float = COVER
     return float((cam.position[2] - height) * np.tan(np.radians(angle_deg)))
 
 
-def draw_layout(ax: Axes, scenario: Scenario, robot_poses: Mapping[str, np.ndarray] | None = None, *,
-                show_robots: bool = True) -> None:
+def draw_layout(
+    ax: Axes, scenario: Scenario, robot_poses: Mapping[str, np.ndarray] | None = None, *, show_robots: bool = True
+) -> None:
     """Draw the scenario from above onto ``ax`` (metres, world x right, y up).
 
     Outer and interior walls, obstacles (with their heights), overhead cameras (with a circle at
@@ -54,8 +55,18 @@ def draw_layout(ax: Axes, scenario: Scenario, robot_poses: Mapping[str, np.ndarr
     for k, cam in enumerate(scenario.cameras):
         x, y, _ = cam.position
         colour = CAMERA_COLOURS[k % len(CAMERA_COLOURS)]
-        ax.add_patch(Circle((x, y), coverage_radius(cam, led_h), fill=False, ls="--", lw=1.0,
-                            edgecolor=colour, zorder=4, label=f"{cam.name}: {COVERAGE_DEG:.0f} deg off-axis"))
+        ax.add_patch(
+            Circle(
+                (x, y),
+                coverage_radius(cam, led_h),
+                fill=False,
+                ls="--",
+                lw=1.0,
+                edgecolor=colour,
+                zorder=4,
+                label=f"{cam.name}: {COVERAGE_DEG:.0f} deg off-axis",
+            )
+        )
         ax.plot(x, y, marker="s", ms=7, color=colour, zorder=5)
         ax.text(x + 0.12, y + 0.12, cam.name, color=colour, fontsize=8, zorder=5)
     for lm in scenario.landmarks:
@@ -63,21 +74,36 @@ def draw_layout(ax: Axes, scenario: Scenario, robot_poses: Mapping[str, np.ndarr
         n = np.array([np.cos(lm.normal), np.sin(lm.normal)])
         half = 0.5 * lm.size[0] * np.array([-n[1], n[0]])
         ax.plot([x - half[0], x + half[0]], [y - half[1], y + half[1]], color="#b0007a", lw=3, zorder=5)
-        ax.annotate("", xy=(x + 0.5 * n[0], y + 0.5 * n[1]), xytext=(x, y), zorder=5,
-                    arrowprops={"arrowstyle": "->", "color": "#b0007a", "lw": 1.2})
-        ax.text(x + 0.65 * n[0], y + 0.65 * n[1], f"L{lm.id}", color="#b0007a", fontsize=8, ha="center",
-                va="center", zorder=5)
+        ax.annotate(
+            "",
+            xy=(x + 0.5 * n[0], y + 0.5 * n[1]),
+            xytext=(x, y),
+            zorder=5,
+            arrowprops={"arrowstyle": "->", "color": "#b0007a", "lw": 1.2},
+        )
+        ax.text(
+            x + 0.65 * n[0],
+            y + 0.65 * n[1],
+            f"L{lm.id}",
+            color="#b0007a",
+            fontsize=8,
+            ha="center",
+            va="center",
+            zorder=5,
+        )
     for robot in scenario.robots if show_robots else ():
         pose = np.asarray(poses.get(robot.name, robot.start), dtype=float)
-        ax.add_patch(Polygon(footprint(robot, pose), closed=True, facecolor="#4a5570", edgecolor="k",
-                             alpha=0.85, zorder=6))
+        ax.add_patch(
+            Polygon(footprint(robot, pose), closed=True, facecolor="#4a5570", edgecolor="k", alpha=0.85, zorder=6)
+        )
         c, s = np.cos(pose[2]), np.sin(pose[2])
         leds = robot.leds.positions()[:, :2] @ np.array([[c, s], [-s, c]]) + pose[:2]
         ax.plot(leds[:, 0], leds[:, 1], "o", ms=3.5, color="#ffd23f", mec="k", mew=0.4, zorder=7)
         tip = pose[:2] + 0.5 * robot.footprint[0] * np.array([c, s])
         ax.plot([pose[0], tip[0]], [pose[1], tip[1]], color="w", lw=1.2, zorder=7)
-        ax.text(pose[0], pose[1] - 0.5 * robot.footprint[1] - 0.15, robot.name, fontsize=7, ha="center",
-                va="top", zorder=7)
+        ax.text(
+            pose[0], pose[1] - 0.5 * robot.footprint[1] - 0.15, robot.name, fontsize=7, ha="center", va="top", zorder=7
+        )
     ax.set_xlim(-t - 0.3, sx + t + 0.3)
     ax.set_ylim(-t - 0.3, sy + t + 0.3)
     ax.set_aspect("equal")

@@ -52,30 +52,48 @@ def fig14(problem: PlanningProblem, result: PlanResult | None, execution: Execut
             h = hd[np.searchsorted(s_path, [n.s_m for n in sel]).clip(0, len(hd) - 1)]
             lane = NODE_LANE_M * (k - 1) * np.column_stack([-np.sin(h), np.cos(h)])
             xy = np.array([n.pose[:2] for n in sel]) + lane
-            ax.scatter(xy[:, 0], xy[:, 1], s=[6.0 * n.cost_s for n in sel], color=colour, alpha=0.35,
-                       edgecolors="none", zorder=9)
+            ax.scatter(
+                xy[:, 0],
+                xy[:, 1],
+                s=[6.0 * n.cost_s for n in sel],
+                color=colour,
+                alpha=0.35,
+                edgecolors="none",
+                zorder=9,
+            )
     if result is not None and result.ok:
         chosen = [problem.graph.node(a) for a in result.actions]
         xy = np.array([n.pose[:2] for n in chosen])
-        ax.scatter(xy[:, 0], xy[:, 1], s=[14.0 * n.cost_s for n in chosen], facecolors="none", edgecolors="k",
-                   linewidths=1.4, zorder=11)
+        ax.scatter(
+            xy[:, 0],
+            xy[:, 1],
+            s=[14.0 * n.cost_s for n in chosen],
+            facecolors="none",
+            edgecolors="k",
+            linewidths=1.4,
+            zorder=11,
+        )
     if execution is not None:
         last = -np.inf
         for row, mean, C in zip(execution.rows, execution.estimate, execution.cov, strict=True):
             if row["event"] == "arrive" and row["s_m"] - last >= ELLIPSE_EVERY_M - 1e-9:
                 last = row["s_m"]
-                E = ellipse_points(mean[:2], ELLIPSE_MAGNIFICATION ** 2 * np.asarray(C)[:2, :2])
-                ax.add_patch(Polygon(E, closed=True, fill=False, edgecolor=RUN_COLOURS["planned"], lw=0.8,
-                                     zorder=10))
-    handles = [Line2D([], [], ls="", marker="o", color=c, alpha=0.6, label=f"{t} action") for t, c in
-               TYPE_COLOURS.items()]
-    handles += [Line2D([], [], ls="", marker="o", mfc="none", mec="k", label="chosen sequence"),
-                Line2D([], [], color=RUN_COLOURS["planned"],
-                       label=f"predicted 95 % ellipse (executed) x{ELLIPSE_MAGNIFICATION:g}")]
+                E = ellipse_points(mean[:2], ELLIPSE_MAGNIFICATION**2 * np.asarray(C)[:2, :2])
+                ax.add_patch(Polygon(E, closed=True, fill=False, edgecolor=RUN_COLOURS["planned"], lw=0.8, zorder=10))
+    handles = [
+        Line2D([], [], ls="", marker="o", color=c, alpha=0.6, label=f"{t} action") for t, c in TYPE_COLOURS.items()
+    ]
+    handles += [
+        Line2D([], [], ls="", marker="o", mfc="none", mec="k", label="chosen sequence"),
+        Line2D(
+            [], [], color=RUN_COLOURS["planned"], label=f"predicted 95 % ellipse (executed) x{ELLIPSE_MAGNIFICATION:g}"
+        ),
+    ]
     ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.9)
     method = result.method if result is not None else "-"
-    ax.set_title(f"Fig. 14: action nodes (size ~ cost) and the {method} sequence, C_max = {problem.cmax_cm2:g} cm²",
-                 fontsize=10)
+    ax.set_title(
+        f"Fig. 14: action nodes (size ~ cost) and the {method} sequence, C_max = {problem.cmax_cm2:g} cm²", fontsize=10
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
@@ -90,12 +108,23 @@ def fig15(runs: dict[str, Execution], cmax_cm2: float, path: Path) -> None:
         arr = run.arrivals()
         s = [r["s_m"] for r in arr]
         a1.plot(s, [r["area95_cm2"] for r in arr], "-", color=colour, lw=1.2, label=run.strategy)
-        a2.step([r["s_m"] for r in run.rows], [r["cost_s"] for r in run.rows], where="post", color=colour,
-                label=f"{run.strategy}: {run.summary()['cost_s']:.1f} s")
+        a2.step(
+            [r["s_m"] for r in run.rows],
+            [r["cost_s"] for r in run.rows],
+            where="post",
+            color=colour,
+            label=f"{run.strategy}: {run.summary()['cost_s']:.1f} s",
+        )
         bad = [r for r in run.rows if r["event"] == "action" and not r["ok"]]
         if bad:
-            a2.plot([r["s_m"] for r in bad], [r["cost_s"] for r in bad], "x", color=colour, ms=7,
-                    label=f"{run.strategy}: failed actions ({len(bad)})")
+            a2.plot(
+                [r["s_m"] for r in bad],
+                [r["cost_s"] for r in bad],
+                "x",
+                color=colour,
+                ms=7,
+                label=f"{run.strategy}: failed actions ({len(bad)})",
+            )
     a1.axhline(cmax_cm2, color="r", ls="--", lw=1.0, label=f"C_max = {cmax_cm2:g} cm²")
     a1.set_ylabel("predicted area95 (cm²)")
     a1.set_title("Fig. 15: closed-loop execution, planned vs. simple strategy", fontsize=10)
@@ -124,11 +153,10 @@ def planning_section(ctx: Context) -> Section:
         res = run_method(problem, method)
         ms = 1e3 * (time.perf_counter() - t0)
         results[method] = res
-        rows.append([method, res.ok, res.cost_s, res.max_area95_cm2, n_actions(res),
-                     round(ms, 1), res.reason or "-"])
+        rows.append([method, res.ok, res.cost_s, res.max_area95_cm2, n_actions(res), round(ms, 1), res.reason or "-"])
     best = results["pareto"]
     rng = ctx.rng("planning")
-    seeds = [int(v) for v in rng.integers(2 ** 32, size=EXECUTION_SEEDS_QUICK if ctx.quick else EXECUTION_SEEDS)]
+    seeds = [int(v) for v in rng.integers(2**32, size=EXECUTION_SEEDS_QUICK if ctx.quick else EXECUTION_SEEDS)]
     all_runs = [run_both(problem, best, seed, testbed=ctx.testbed) for seed in seeds]
     runs = all_runs[0]
     fig14(problem, best, runs.get("planned"), ctx.path("planning/fig14_plan.png"))
@@ -137,8 +165,11 @@ def planning_section(ctx: Context) -> Section:
     pooled = {}
     for key in runs:
         arr = [r for rs in all_runs for r in rs[key].arrivals()]
-        pooled[key] = {"inside95_fraction": float(np.mean([r["inside95"] for r in arr])), "samples": len(arr),
-                       "runs_above_cmax": sum(rs[key].summary()["samples_above_cmax"] > 0 for rs in all_runs)}
+        pooled[key] = {
+            "inside95_fraction": float(np.mean([r["inside95"] for r in arr])),
+            "samples": len(arr),
+            "runs_above_cmax": sum(rs[key].summary()["samples_above_cmax"] > 0 for rs in all_runs),
+        }
     section.paragraphs.append(
         f"Mission of scenario {ctx.scenario.name!r}: a {problem.path.length:.2f} m generalized-Voronoi path "
         f"({len(problem.path)} samples), {len(problem.graph.nodes)} action nodes (overhead cameras with their "
@@ -149,47 +180,113 @@ def planning_section(ctx: Context) -> Section:
         "fix is merged with the covariance its pipeline reports (the two-level total, docs/error-model.md), and "
         "the plan's fixes are predicted by the same models at the nominal poses, so where an executed fix comes "
         "out larger than predicted the executed area can pass C_max. Pooled over the seeds: "
-        + "; ".join(f"{k}: truth inside the 95 % ellipse at {100 * v['inside95_fraction']:.1f} % of {v['samples']} "
-                    f"samples, C_max exceeded in {v['runs_above_cmax']} of {len(seeds)} run(s)"
-                    for k, v in pooled.items()) + ".")
-    section.tables.append(Table("Methods on the model (cost in s, max area95 in cm², time in ms).",
-                                ["method", "ok", "cost (s)", "max area95 (cm2)", "actions", "time (ms)", "reason"],
-                                rows))
-    cols = ["seed", "strategy", "cost (s)", "actions", "failed", "max area95 (cm2)", "samples > C_max", "samples",
-            "truth inside 95 % (%)", "mean NEES (3 dof)", "RMS error (cm)"]
-    section.tables.append(Table(f"Closed-loop execution in the testbed, {len(seeds)} seed(s) (the figures show the "
-                                "first).", cols, [
-        [seed, s["strategy"], s["cost_s"], s["actions"], s["failed_actions"], s["max_area95_cm2"],
-         s["samples_above_cmax"], s["samples"], 100 * s["inside95_fraction"], s["mean_nees"], s["rms_error_xy_cm"]]
-        for seed, s in per_seed]))
+        + "; ".join(
+            f"{k}: truth inside the 95 % ellipse at {100 * v['inside95_fraction']:.1f} % of {v['samples']} "
+            f"samples, C_max exceeded in {v['runs_above_cmax']} of {len(seeds)} run(s)"
+            for k, v in pooled.items()
+        )
+        + "."
+    )
+    section.tables.append(
+        Table(
+            "Methods on the model (cost in s, max area95 in cm², time in ms).",
+            ["method", "ok", "cost (s)", "max area95 (cm2)", "actions", "time (ms)", "reason"],
+            rows,
+        )
+    )
+    cols = [
+        "seed",
+        "strategy",
+        "cost (s)",
+        "actions",
+        "failed",
+        "max area95 (cm2)",
+        "samples > C_max",
+        "samples",
+        "truth inside 95 % (%)",
+        "mean NEES (3 dof)",
+        "RMS error (cm)",
+    ]
+    section.tables.append(
+        Table(
+            f"Closed-loop execution in the testbed, {len(seeds)} seed(s) (the figures show the first).",
+            cols,
+            [
+                [
+                    seed,
+                    s["strategy"],
+                    s["cost_s"],
+                    s["actions"],
+                    s["failed_actions"],
+                    s["max_area95_cm2"],
+                    s["samples_above_cmax"],
+                    s["samples"],
+                    100 * s["inside95_fraction"],
+                    s["mean_nees"],
+                    s["rms_error_xy_cm"],
+                ]
+                for seed, s in per_seed
+            ],
+        )
+    )
     section.figures += [
-        Figure("planning/fig14_plan.png", "Fig. 14: the map, the path, the action nodes (marker area by cost, colour "
-               "by aid type), the exact (pareto) sequence (black rings) and the executed predicted 95 % ellipses "
-               f"magnified {ELLIPSE_MAGNIFICATION:g} times."),
-        Figure("planning/fig15_execution.png", "Fig. 15: predicted 95 % area along the path with C_max, and the "
-               "cumulative positioning cost, planned vs. simple, from the closed-loop execution.")]
-    data: dict[str, Any] = {"methods": {m: (r.to_dict() if not isinstance(r, PlanResult) else r.to_dict(problem.graph))
-                                        for m, r in results.items()},
-                            "execution": [{"seed": seed, **s} for seed, s in per_seed], "pooled": pooled,
-                            "seeds": seeds}
+        Figure(
+            "planning/fig14_plan.png",
+            "Fig. 14: the map, the path, the action nodes (marker area by cost, colour "
+            "by aid type), the exact (pareto) sequence (black rings) and the executed predicted 95 % ellipses "
+            f"magnified {ELLIPSE_MAGNIFICATION:g} times.",
+        ),
+        Figure(
+            "planning/fig15_execution.png",
+            "Fig. 15: predicted 95 % area along the path with C_max, and the "
+            "cumulative positioning cost, planned vs. simple, from the closed-loop execution.",
+        ),
+    ]
+    data: dict[str, Any] = {
+        "methods": {
+            m: (r.to_dict() if not isinstance(r, PlanResult) else r.to_dict(problem.graph)) for m, r in results.items()
+        },
+        "execution": [{"seed": seed, **s} for seed, s in per_seed],
+        "pooled": pooled,
+        "seeds": seeds,
+    }
     section.claims += _claims(problem, best, pooled, len(seeds))
     section.data = data
     return section
 
 
-def _claims(problem: PlanningProblem, best: PlanResult | SimpleResult, pooled: dict[str, dict[str, Any]],
-            runs: int) -> list[Claim]:
+def _claims(
+    problem: PlanningProblem, best: PlanResult | SimpleResult, pooled: dict[str, dict[str, Any]], runs: int
+) -> list[Claim]:
     """The summary's rows: the exact plan on the model, and what execution on rendered frames made of it."""
     cmax = f"<= C_max = {problem.cmax_cm2:g} cm²"
-    claims = [Claim("exact (pareto) plan of the mission on the model",
-                    f"cost {best.cost_s:.2f} s, max area95 {best.max_area95_cm2:.1f} cm²" if best.ok else
-                    f"none: {best.reason}", cmax, bool(best.ok))]
+    claims = [
+        Claim(
+            "exact (pareto) plan of the mission on the model",
+            f"cost {best.cost_s:.2f} s, max area95 {best.max_area95_cm2:.1f} cm²"
+            if best.ok
+            else f"none: {best.reason}",
+            cmax,
+            bool(best.ok),
+        )
+    ]
     if "planned" in pooled:
         p = pooled["planned"]
-        claims.append(Claim("executed plan stays under C_max (closed loop, rendered frames)",
-                            f"C_max exceeded in {p['runs_above_cmax']} of {runs} run(s)", "in none",
-                            p["runs_above_cmax"] == 0))
-    claims += [Claim(f"{key} strategy executed: truth inside its 95 % ellipse", f"{100 * v['inside95_fraction']:.1f} "
-                     f"% of {v['samples']} samples (correlated along the path)", "-", None)
-               for key, v in pooled.items()]
+        claims.append(
+            Claim(
+                "executed plan stays under C_max (closed loop, rendered frames)",
+                f"C_max exceeded in {p['runs_above_cmax']} of {runs} run(s)",
+                "in none",
+                p["runs_above_cmax"] == 0,
+            )
+        )
+    claims += [
+        Claim(
+            f"{key} strategy executed: truth inside its 95 % ellipse",
+            f"{100 * v['inside95_fraction']:.1f} % of {v['samples']} samples (correlated along the path)",
+            "-",
+            None,
+        )
+        for key, v in pooled.items()
+    ]
     return claims

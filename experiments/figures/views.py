@@ -47,8 +47,9 @@ def _others(ctx: Context, robot: str) -> list[np.ndarray]:
     return [footprint(r.spec, r.pose) for name, r in ctx.testbed.world.robots.items() if name != robot]
 
 
-def _free_pose(ctx: Context, robot: Robot, centre: np.ndarray, distances: list[float],
-               heading: Callable[[float], float]) -> tuple[float, list[np.ndarray]] | None:
+def _free_pose(
+    ctx: Context, robot: Robot, centre: np.ndarray, distances: list[float], heading: Callable[[float], float]
+) -> tuple[float, list[np.ndarray]] | None:
     """First azimuth (from world +x, 15 deg steps) along which the robot fits at every distance from
     ``centre``; returns it with the poses."""
     others = _others(ctx, robot.name)
@@ -101,7 +102,7 @@ def _peak(diff: np.ndarray, led: LedTruth) -> float:
     if not np.isfinite(led.u) or not np.isfinite(led.v):
         return float("nan")
     u, v, r = round(led.u), round(led.v), PEAK_RADIUS_PX
-    win = diff[max(v - r, 0):v + r + 1, max(u - r, 0):u + r + 1]
+    win = diff[max(v - r, 0) : v + r + 1, max(u - r, 0) : u + r + 1]
     return float(win.max()) if win.size else float("nan")
 
 
@@ -153,13 +154,30 @@ def _annotated_onboard(image: np.ndarray, truths: tuple[QuadTruth, ...], title: 
         colour = "#00d000" if q.visible else "red"
         loop = np.vstack([c, c[:1]])
         ax.plot(loop[:, 0], loop[:, 1], "-", color=colour, lw=1.0)
-        for name, (u, v), (dx, dy) in zip(("TL", "TR", "BR", "BL"), c, ((-1, 1), (1, 1), (1, -1), (-1, -1)),
-                                          strict=True):
+        for name, (u, v), (dx, dy) in zip(
+            ("TL", "TR", "BR", "BL"), c, ((-1, 1), (1, 1), (1, -1), (-1, -1)), strict=True
+        ):
             ax.plot(u, v, "o", ms=5, mfc="none", mec=colour, mew=1.2)
-            ax.annotate(name, (u, v), xytext=(5 * dx, 5 * dy), textcoords="offset points", color=colour, fontsize=7,
-                        ha="right" if dx < 0 else "left", va="bottom" if dy > 0 else "top")
-        ax.annotate(f"landmark {q.id}", (c[:, 0].mean(), c[:, 1].min()), xytext=(0, 20), textcoords="offset points",
-                    color=colour, ha="center", va="bottom", fontsize=8)
+            ax.annotate(
+                name,
+                (u, v),
+                xytext=(5 * dx, 5 * dy),
+                textcoords="offset points",
+                color=colour,
+                fontsize=7,
+                ha="right" if dx < 0 else "left",
+                va="bottom" if dy > 0 else "top",
+            )
+        ax.annotate(
+            f"landmark {q.id}",
+            (c[:, 0].mean(), c[:, 1].min()),
+            xytext=(0, 20),
+            textcoords="offset points",
+            color=colour,
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.set_title(title, fontsize=9)
@@ -190,7 +208,7 @@ def _crop(image: np.ndarray, u0: float, v0: float, u1: float, v1: float) -> np.n
     pad = 64
     padded = np.pad(image, pad, mode="constant")
     j0, j1, i0, i1 = (round(x) + pad for x in (u0, u1, v0, v1))
-    return padded[i0:i1 + 1, j0:j1 + 1]
+    return padded[i0 : i1 + 1, j0 : j1 + 1]
 
 
 def _led_crops(pair: OverheadPair, diff: np.ndarray, robot: str) -> list[np.ndarray]:
@@ -201,9 +219,11 @@ def _led_crops(pair: OverheadPair, diff: np.ndarray, robot: str) -> list[np.ndar
     mid = (lo + hi) / 2
     half = 7
     u, v = own[0].u, own[0].v
-    return [_crop(pair.on, mid[0] - side / 2, mid[1] - side / 2, mid[0] + side / 2, mid[1] + side / 2),
-            _crop(pair.on, u - half, v - half, u + half, v + half),
-            _crop(diff, u - half, v - half, u + half, v + half)]
+    return [
+        _crop(pair.on, mid[0] - side / 2, mid[1] - side / 2, mid[0] + side / 2, mid[1] + side / 2),
+        _crop(pair.on, u - half, v - half, u + half, v + half),
+        _crop(diff, u - half, v - half, u + half, v + half),
+    ]
 
 
 # ----------------------------------------------------------------------------- the section
@@ -236,21 +256,48 @@ def views_section(ctx: Context) -> Section:
             section.paragraphs.append(f"{cam_name}: no free pose {VIEW_DISTANCE_M} m from the camera; skipped.")
             return
         tb.place(robot_name, found[1][0])
-        pair = timed("LEDs on/off pair, whole frame (+ building the remap plan)", cam_name,
-                     lambda: tb.overhead_pair(fe, robot_name, rng))
+        pair = timed(
+            "LEDs on/off pair, whole frame (+ building the remap plan)",
+            cam_name,
+            lambda: tb.overhead_pair(fe, robot_name, rng),
+        )
         diff = _diff(pair)
         base = f"views/{cam_name}"
-        cv2.imwrite(str(fig(f"{base}/on.png", f"{cam_name}: sensed frame, LEDs of {robot_name} on (cf. Fig. 2A); "
-                                              f"robot {VIEW_DISTANCE_M} m from the camera, heading "
-                                              f"{VIEW_HEADING_DEG:.0f} deg.")), pair.on)
+        cv2.imwrite(
+            str(
+                fig(
+                    f"{base}/on.png",
+                    f"{cam_name}: sensed frame, LEDs of {robot_name} on (cf. Fig. 2A); "
+                    f"robot {VIEW_DISTANCE_M} m from the camera, heading "
+                    f"{VIEW_HEADING_DEG:.0f} deg.",
+                )
+            ),
+            pair.on,
+        )
         cv2.imwrite(str(fig(f"{base}/off.png", f"{cam_name}: the same scene a moment later, LEDs off.")), pair.off)
-        cv2.imwrite(str(fig(f"{base}/diff.png", f"{cam_name}: |on - off|, contrast-stretched (peak "
-                                                f"{int(diff.max())} grey levels -> 255); the image thresholded "
-                                                f"in Fig. 2B.")), _stretch(diff))
-        _annotated_overhead(pair, robot_name, fig(f"{base}/annotated.png", (
-            f"{cam_name}: LEDs-on frame with the ground-truth LED positions through the true lens "
-            "(green circles: visible, red crosses: hidden; pale green: the other robot, LEDs off) and the "
-            "image centre (+).")))
+        cv2.imwrite(
+            str(
+                fig(
+                    f"{base}/diff.png",
+                    f"{cam_name}: |on - off|, contrast-stretched (peak "
+                    f"{int(diff.max())} grey levels -> 255); the image thresholded "
+                    f"in Fig. 2B.",
+                )
+            ),
+            _stretch(diff),
+        )
+        _annotated_overhead(
+            pair,
+            robot_name,
+            fig(
+                f"{base}/annotated.png",
+                (
+                    f"{cam_name}: LEDs-on frame with the ground-truth LED positions through the true lens "
+                    "(green circles: visible, red crosses: hidden; pale green: the other robot, LEDs off) and the "
+                    "image centre (+)."
+                ),
+            ),
+        )
         readme_cam = README_CAMERA if any(c.name == README_CAMERA for c in sc.cameras) else sc.cameras[0].name
         if cam_name == readme_cam:
             cv2.imwrite(str(ctx.path(README_FIGURE)), pair.on)
@@ -266,14 +313,32 @@ def views_section(ctx: Context) -> Section:
                 if is_free(sc, robot, pose, CLEARANCE_M, _others(ctx, robot_name)):
                     tb.place(robot_name, pose)
                     image, truths = timed("on-board RGB frame", "on-board", lambda: tb.onboard_frame(robot_name, rng))
-                    cv2.imwrite(str(fig("views/onboard.png", f"On-board camera of {robot_name}, {dist} m in front "
-                                                             f"of landmark {lm.id}, turned to face it (cf. Fig. 4).")),
-                                cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-                    _annotated_onboard(image, truths, f"{robot_name} facing landmark {lm.id} from {dist} m",
-                                       fig("views/onboard_annotated.png", "On-board frame with the ground-truth "
-                                           "sheet corners (TL, TR, BR, BL as seen from the front; green: in view)."))
-                    data["onboard"] = {"landmark": lm.id, "distance_m": dist, "robot_pose": pose,
-                                       "landmarks": [q.to_dict() for q in truths]}
+                    cv2.imwrite(
+                        str(
+                            fig(
+                                "views/onboard.png",
+                                f"On-board camera of {robot_name}, {dist} m in front "
+                                f"of landmark {lm.id}, turned to face it (cf. Fig. 4).",
+                            )
+                        ),
+                        cv2.cvtColor(image, cv2.COLOR_RGB2BGR),
+                    )
+                    _annotated_onboard(
+                        image,
+                        truths,
+                        f"{robot_name} facing landmark {lm.id} from {dist} m",
+                        fig(
+                            "views/onboard_annotated.png",
+                            "On-board frame with the ground-truth "
+                            "sheet corners (TL, TR, BR, BL as seen from the front; green: in view).",
+                        ),
+                    )
+                    data["onboard"] = {
+                        "landmark": lm.id,
+                        "distance_m": dist,
+                        "robot_pose": pose,
+                        "landmarks": [q.to_dict() for q in truths],
+                    }
                     return
         section.paragraphs.append("No free pose in front of any landmark: on-board view skipped.")
 
@@ -281,12 +346,17 @@ def views_section(ctx: Context) -> Section:
         f = MplFigure(figsize=(11.5, 5.4))
         ax = f.subplots()
         draw_layout(ax, sc)
-        ax.set_title(f"Scenario {sc.name}: robots at their start poses; dashed circles at LED height",
-                     fontsize=9)
+        ax.set_title(f"Scenario {sc.name}: robots at their start poses; dashed circles at LED height", fontsize=9)
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
         f.tight_layout()
-        _save(f, fig("views/layout.png", "Room layout from above: walls, obstacles (with heights), overhead cameras, "
-                                         "landmarks with their normals, robots with their LEDs (cf. Fig. 14)."))
+        _save(
+            f,
+            fig(
+                "views/layout.png",
+                "Room layout from above: walls, obstacles (with heights), overhead cameras, "
+                "landmarks with their normals, robots with their LEDs (cf. Fig. 14).",
+            ),
+        )
 
     def led_table() -> None:
         cam = sc.cameras[0]
@@ -297,8 +367,14 @@ def views_section(ctx: Context) -> Section:
         for az in np.radians(np.arange(0.0, 360.0, 15.0)):
             probe.append((float(az), [_distance_at_angle(fe, float(az), np.radians(a), h)[0] for a in angles]))
         others = _others(ctx, robot_name)
-        choice = next(((az, pts) for az, pts in probe
-                       if all(is_free(sc, robot, np.array([*p, az]), CLEARANCE_M, others) for p in pts)), None)
+        choice = next(
+            (
+                (az, pts)
+                for az, pts in probe
+                if all(is_free(sc, robot, np.array([*p, az]), CLEARANCE_M, others) for p in pts)
+            ),
+            None,
+        )
         if choice is None:
             section.paragraphs.append(f"No free direction from {cam.name} for the LED appearance table; skipped.")
             return
@@ -306,39 +382,75 @@ def views_section(ctx: Context) -> Section:
         for angle, xy in progress(list(zip(angles, pts, strict=True)), desc="LED appearance"):
             pose = np.array([*xy, az])
             tb.place(robot_name, pose)
-            pair = timed(f"LEDs on/off pair at {angle:.0f} deg", cam.name,
-                         lambda: tb.overhead_pair(fe, robot_name, rng))
+            pair = timed(
+                f"LEDs on/off pair at {angle:.0f} deg", cam.name, lambda: tb.overhead_pair(fe, robot_name, rng)
+            )
             diff = _diff(pair)
             own = [t for t in pair.leds if t.robot == robot_name]
             seen = [t.pixels for t in own if t.visible]
             peaks = [_peak(diff, t) for t in own if t.visible]
             led_angles = _led_angles_deg(fe, tb.world.robots[robot_name].led_positions())
-            rows.append([angle, float(np.hypot(*(xy - fe.t_wc[:2]))), float(led_angles.min()), float(led_angles.max()),
-                         f"{len(seen)}/{len(own)}", float(np.mean(seen)) if seen else 0.0,
-                         float(np.min(seen)) if seen else 0.0, float(np.mean(peaks)) if peaks else float("nan"),
-                         float(np.max(peaks)) if peaks else float("nan")])
+            rows.append(
+                [
+                    angle,
+                    float(np.hypot(*(xy - fe.t_wc[:2]))),
+                    float(led_angles.min()),
+                    float(led_angles.max()),
+                    f"{len(seen)}/{len(own)}",
+                    float(np.mean(seen)) if seen else 0.0,
+                    float(np.min(seen)) if seen else 0.0,
+                    float(np.mean(peaks)) if peaks else float("nan"),
+                    float(np.max(peaks)) if peaks else float("nan"),
+                ]
+            )
             crops.append((angle, _led_crops(pair, diff, robot_name), rows[-1][5]))
-        columns = ["target off-axis (deg)", "robot distance from nadir (m)", "LED off-axis min (deg)",
-                   "LED off-axis max (deg)", "LEDs visible", LED_PIXELS_COLUMN, "seen area min (px)",
-                   "peak |on - off| mean (grey)", "peak |on - off| max (grey)"]
-        section.tables.append(Table(f"LED appearance in {cam.name} vs. angle off the optical axis (robot centre at "
-                                    f"LED height, heading radial, azimuth {np.degrees(az):.0f} deg from world +x). "
-                                    "Seen area: the LED's segmentation pixels in the supersampled render / ss^2; "
-                                    f"peak: max of the difference image within {PEAK_RADIUS_PX} px of the true "
-                                    "position.", columns, rows))
-        _montage(crops, fig("views/led_appearance.png", (
-            f"LED images in {cam.name} at increasing angles off the optical axis: the robot cropped to its LEDs "
-            "(top), LED 0 close up in the LEDs-on frame and in |on - off| (grey levels 0-255 in every panel), "
-            "15 x 15 px, enlarged.")))
+        columns = [
+            "target off-axis (deg)",
+            "robot distance from nadir (m)",
+            "LED off-axis min (deg)",
+            "LED off-axis max (deg)",
+            "LEDs visible",
+            LED_PIXELS_COLUMN,
+            "seen area min (px)",
+            "peak |on - off| mean (grey)",
+            "peak |on - off| max (grey)",
+        ]
+        section.tables.append(
+            Table(
+                f"LED appearance in {cam.name} vs. angle off the optical axis (robot centre at "
+                f"LED height, heading radial, azimuth {np.degrees(az):.0f} deg from world +x). "
+                "Seen area: the LED's segmentation pixels in the supersampled render / ss^2; "
+                f"peak: max of the difference image within {PEAK_RADIUS_PX} px of the true "
+                "position.",
+                columns,
+                rows,
+            )
+        )
+        _montage(
+            crops,
+            fig(
+                "views/led_appearance.png",
+                (
+                    f"LED images in {cam.name} at increasing angles off the optical axis: the robot cropped to its "
+                    "LEDs (top), LED 0 close up in the LEDs-on frame and in |on - off| (grey levels 0-255 in every "
+                    "panel), "
+                    "15 x 15 px, enlarged."
+                ),
+            ),
+        )
         first, last = rows[0], rows[-1]
         section.paragraphs.append(
             f"Measured in {cam.name}: an LED covers {first[5]:.2f} px at {first[0]:.0f} deg and {last[5]:.2f} px at "
             f"{last[0]:.0f} deg off the axis. The peak of |on - off| ({first[7]:.0f} -> {last[7]:.0f} grey levels) is "
             "bounded by saturation minus the off-frame diffuser's grey level (which vignetting and illumination "
             "change across the image) while the LED covers whole pixels, and falls once its image is sub-pixel "
-            "and the blur spreads it.")
-        data["led_table"] = {"camera": cam.name, "azimuth_rad": az,
-                             "rows": [dict(zip(columns, r, strict=True)) for r in rows]}
+            "and the blur spreads it."
+        )
+        data["led_table"] = {
+            "camera": cam.name,
+            "azimuth_rad": az,
+            "rows": [dict(zip(columns, r, strict=True)) for r in rows],
+        }
 
     steps += [(f"overhead {c.name}", lambda c=c: overhead(c.name)) for c in sc.cameras]
     steps += [("on-board", onboard), ("layout", layout), ("LED table", led_table)]
@@ -362,7 +474,12 @@ def views_section(ctx: Context) -> Section:
         f"exposure {fx.exposure}, so an LED saturates its pixels and its blur spills light into its neighbours. "
         "The table shows how its image shrinks away from the optical axis.",
     ]
-    section.tables.append(Table("Render timings (wall time, this machine; a pair = two renders + sensor model).",
-                                ["frame", "camera", "wall (s)"], timings))
+    section.tables.append(
+        Table(
+            "Render timings (wall time, this machine; a pair = two renders + sensor model).",
+            ["frame", "camera", "wall (s)"],
+            timings,
+        )
+    )
     section.data = data
     return section

@@ -9,8 +9,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["counter_clockwise", "cross", "footprint_corners", "on_segment", "point_in_polygon", "polygon_problem",
-           "polygons_overlap", "segments_intersect", "signed_area"]
+__all__ = [
+    "counter_clockwise",
+    "cross",
+    "footprint_corners",
+    "on_segment",
+    "point_in_polygon",
+    "polygon_problem",
+    "polygons_overlap",
+    "segments_intersect",
+    "signed_area",
+]
 
 
 def cross(o: Sequence[float], a: Sequence[float], b: Sequence[float]) -> float:
@@ -20,8 +29,11 @@ def cross(o: Sequence[float], a: Sequence[float], b: Sequence[float]) -> float:
 
 def on_segment(p: Sequence[float], a: Sequence[float], b: Sequence[float]) -> bool:
     """Whether p lies on the closed segment a-b."""
-    return (cross(a, b, p) == 0.0 and min(a[0], b[0]) <= p[0] <= max(a[0], b[0])
-            and min(a[1], b[1]) <= p[1] <= max(a[1], b[1]))
+    return (
+        cross(a, b, p) == 0.0
+        and min(a[0], b[0]) <= p[0] <= max(a[0], b[0])
+        and min(a[1], b[1]) <= p[1] <= max(a[1], b[1])
+    )
 
 
 def segments_intersect(a: Sequence[float], b: Sequence[float], c: Sequence[float], d: Sequence[float]) -> bool:

@@ -46,9 +46,11 @@ __all__ = ["Installation", "draw_installation", "nominal_installation"]
 # item key, number of components -> unit draws (truncated normals, or zeros for the nominal installation)
 _Draws = Callable[[str, int], np.ndarray]
 
-SEED_RULE = ("item k of installation i: np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i, "
-             "zlib.crc32(k)))), k = 'camera/<name>', 'landmark/<id>' or 'robot/<name>'; one unit normal truncated "
-             "at +-3 sigma per component (inverse CDF), in the order of docs/tolerances.md")
+SEED_RULE = (
+    "item k of installation i: np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i, "
+    "zlib.crc32(k)))), k = 'camera/<name>', 'landmark/<id>' or 'robot/<name>'; one unit normal truncated "
+    "at +-3 sigma per component (inverse CDF), in the order of docs/tolerances.md"
+)
 
 
 @dataclass(frozen=True)
@@ -65,10 +67,16 @@ class Installation:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready description: the scenario, seed, index, seed rule, truncation and the deviations."""
-        return {"scenario": self.nominal.name, "source": self.nominal.source, "seed": self.seed,
-                "index": self.index, "seed_rule": SEED_RULE if self.seed is not None else None,
-                "truncation_sigma": float(self.nominal.tolerances.truncation_sigma),
-                "variance_factor": self.nominal.tolerances.variance_factor, "deviations": self.deviations}
+        return {
+            "scenario": self.nominal.name,
+            "source": self.nominal.source,
+            "seed": self.seed,
+            "index": self.index,
+            "seed_rule": SEED_RULE if self.seed is not None else None,
+            "truncation_sigma": float(self.nominal.tolerances.truncation_sigma),
+            "variance_factor": self.nominal.tolerances.variance_factor,
+            "deviations": self.deviations,
+        }
 
 
 def _item_generator(seed: int, index: int, key: str) -> np.random.Generator:
@@ -104,24 +112,34 @@ def _apply(scenario: Scenario, draws: _Draws) -> tuple[Scenario, dict[str, Any]]
     for cam in scenario.cameras:
         t = tol.camera(cam.name)
         d = draws(f"camera/{cam.name}", 9) * np.array(
-            [t.position_m, t.position_m, t.height_m, t.yaw, t.tilt, t.tilt, t.focal_rel, t.principal_px,
-             t.principal_px])
+            [t.position_m, t.position_m, t.height_m, t.yaw, t.tilt, t.tilt, t.focal_rel, t.principal_px, t.principal_px]
+        )
         cameras.append(_true_camera(cam, d))
-        deviations["cameras"][cam.name] = {"position_m": d[0:3].tolist(), "yaw_rad": float(d[3]),
-                                           "tilt_rad": d[4:6].tolist(), "focal_rel": float(d[6]),
-                                           "principal_px": d[7:9].tolist()}
+        deviations["cameras"][cam.name] = {
+            "position_m": d[0:3].tolist(),
+            "yaw_rad": float(d[3]),
+            "tilt_rad": d[4:6].tolist(),
+            "focal_rel": float(d[6]),
+            "principal_px": d[7:9].tolist(),
+        }
     for lm in scenario.landmarks:
         t = tol.landmark(lm.id)
         d = draws(f"landmark/{lm.id}", 3) * np.array([t.position_m, t.position_m, t.yaw])
         landmarks.append(_true_landmark(scenario, lm, d))
-        deviations["landmarks"][str(lm.id)] = {"along_wall_m": float(d[0]), "vertical_m": float(d[1]),
-                                               "yaw_rad": float(d[2])}
+        deviations["landmarks"][str(lm.id)] = {
+            "along_wall_m": float(d[0]),
+            "vertical_m": float(d[1]),
+            "yaw_rad": float(d[2]),
+        }
     for robot in scenario.robots:
         t = tol.robot(robot.name)
         d = draws(f"robot/{robot.name}", 10) * np.array([t.camera_pitch, t.camera_yaw] + [t.led_position_m] * 8)
         robots.append(_true_robot(robot, d))
-        deviations["robots"][robot.name] = {"camera_pitch_rad": float(d[0]), "camera_yaw_rad": float(d[1]),
-                                            "led_offsets_m": d[2:].reshape(4, 2).tolist()}
+        deviations["robots"][robot.name] = {
+            "camera_pitch_rad": float(d[0]),
+            "camera_yaw_rad": float(d[1]),
+            "led_offsets_m": d[2:].reshape(4, 2).tolist(),
+        }
     truth = dataclasses.replace(scenario, cameras=tuple(cameras), landmarks=tuple(landmarks), robots=tuple(robots))
     return truth, deviations
 
@@ -129,14 +147,18 @@ def _apply(scenario: Scenario, draws: _Draws) -> tuple[Scenario, dict[str, Any]]
 def _true_camera(cam: OverheadCamera, d: np.ndarray) -> OverheadCamera:
     """``cam`` with deviations d = (x, y, z, yaw, tilt_x, tilt_y, focal_rel, principal_u, principal_v)."""
     tilt, azimuth = cam.tilt, cam.tilt_azimuth
-    if d[4] != 0.0 or d[5] != 0.0:   # no draw: the declared mount as it is (its azimuth means nothing at tilt 0)
+    if d[4] != 0.0 or d[5] != 0.0:  # no draw: the declared mount as it is (its azimuth means nothing at tilt 0)
         lean = tilt * np.array([math.cos(azimuth), math.sin(azimuth)]) + d[4:6]
         tilt, azimuth = float(np.hypot(*lean)), math.atan2(lean[1], lean[0])
     return dataclasses.replace(
-        cam, position=tuple(float(v) for v in np.asarray(cam.position) + d[0:3]),
-        yaw=float(wrap_angle(cam.yaw + d[3])), tilt=tilt, tilt_azimuth=azimuth,
+        cam,
+        position=tuple(float(v) for v in np.asarray(cam.position) + d[0:3]),
+        yaw=float(wrap_angle(cam.yaw + d[3])),
+        tilt=tilt,
+        tilt_azimuth=azimuth,
         lens=dataclasses.replace(cam.lens, focal=cam.lens.focal * (1.0 + float(d[6]))),
-        principal_offset_px=tuple(float(v) for v in np.asarray(cam.principal_offset_px) + d[7:9]))
+        principal_offset_px=tuple(float(v) for v in np.asarray(cam.principal_offset_px) + d[7:9]),
+    )
 
 
 def _true_landmark(scenario: Scenario, lm: Landmark, d: np.ndarray) -> Landmark:
@@ -146,14 +168,18 @@ def _true_landmark(scenario: Scenario, lm: Landmark, d: np.ndarray) -> Landmark:
         raise ValueError(f"landmark {lm.id} of scenario {scenario.name!r} hangs on no wall")
     out = sheet_axes(lm.normal)[1] * (lm.size[0] / 2.0 * abs(math.sin(d[2])))
     xy = np.asarray(lm.position[:2]) + d[0] * face.tangent + out
-    return dataclasses.replace(lm, position=(float(xy[0]), float(xy[1]), float(lm.position[2] + d[1])),
-                               normal=float(wrap_angle(lm.normal + d[2])))
+    return dataclasses.replace(
+        lm,
+        position=(float(xy[0]), float(xy[1]), float(lm.position[2] + d[1])),
+        normal=float(wrap_angle(lm.normal + d[2])),
+    )
 
 
 def _true_robot(robot: Robot, d: np.ndarray) -> Robot:
     """``robot`` with deviations d = (camera pitch, camera yaw, LED offsets x1, y1, ..., x4, y4)."""
-    cam = dataclasses.replace(robot.camera, pitch=robot.camera.pitch + float(d[0]),
-                              yaw=float(wrap_angle(robot.camera.yaw + d[1])))
+    cam = dataclasses.replace(
+        robot.camera, pitch=robot.camera.pitch + float(d[0]), yaw=float(wrap_angle(robot.camera.yaw + d[1]))
+    )
     offsets = np.asarray(robot.leds.offsets, dtype=float) + d[2:].reshape(4, 2)
     leds = dataclasses.replace(robot.leds, offsets=tuple((float(x), float(y)) for x, y in offsets))
     return dataclasses.replace(robot, camera=cam, leds=leds)

@@ -94,25 +94,63 @@ class ScenarioError(ValueError):
 # Schema: the allowed keys of each kind of table.
 
 _SENSOR_KEYS = (
-    "grey", "illumination_amplitude", "illumination_scale", "illumination_pair_change", "vignetting",
-    "exposure", "shot_noise_gain", "read_noise_sigma", "blur_sigma_px", "centroid_offset_px", "edge_offset_px",
+    "grey",
+    "illumination_amplitude",
+    "illumination_scale",
+    "illumination_pair_change",
+    "vignetting",
+    "exposure",
+    "shot_noise_gain",
+    "read_noise_sigma",
+    "blur_sigma_px",
+    "centroid_offset_px",
+    "edge_offset_px",
 )
 
 _KEYS: dict[str, tuple[str, ...]] = {
-    "root": ("scenario", "room", "obstacles", "cameras", "landmarks", "robots", "mission", "costs", "sensor",
-             "tolerances"),
+    "root": (
+        "scenario",
+        "room",
+        "obstacles",
+        "cameras",
+        "landmarks",
+        "robots",
+        "mission",
+        "costs",
+        "sensor",
+        "tolerances",
+    ),
     "scenario": ("name", "description"),
     "room": ("size", "height", "wall_thickness", "walls"),
     "wall": ("name", "start", "end", "thickness", "height"),
     "obstacle": ("name", "polygon", "height"),
-    "camera": ("name", "position", "yaw_deg", "tilt_deg", "tilt_azimuth_deg", "resolution", "ccd_size_mm",
-               "supersample", "led_supersample", "principal_offset_px", "lens"),
+    "camera": (
+        "name",
+        "position",
+        "yaw_deg",
+        "tilt_deg",
+        "tilt_azimuth_deg",
+        "resolution",
+        "ccd_size_mm",
+        "supersample",
+        "led_supersample",
+        "principal_offset_px",
+        "lens",
+    ),
     "lens": ("model", "focal_mm", "fov_deg", "k"),
     "landmark": ("id", "position", "height", "normal_deg", "size"),
     "robot": ("name", "footprint", "height", "start", "landmark_id", "leds", "camera", "odometry"),
     "leds": ("rectangle", "height", "diameter", "radiance"),
-    "onboard_camera": ("resolution", "ccd_size_mm", "focal_mm", "position", "yaw_deg", "pitch_deg",
-                       "supersample", "landmark_supersample"),
+    "onboard_camera": (
+        "resolution",
+        "ccd_size_mm",
+        "focal_mm",
+        "position",
+        "yaw_deg",
+        "pitch_deg",
+        "supersample",
+        "landmark_supersample",
+    ),
     "odometry": ("k_r", "k_l", "wheel_base"),
     "mission": ("start", "goal"),
     "costs": ("overhead", "landmark", "turn_s_per_rad"),
@@ -148,6 +186,7 @@ _REQUIRED: Any = object()
 # --------------------------------------------------------------------------------------------------
 # Value checks shared by the reader methods.
 
+
 def _describe(value: Any) -> str:
     """A TOML-flavoured description of a value's type, for 'must be X, got Y' messages."""
     if isinstance(value, bool):
@@ -177,8 +216,17 @@ def _range_text(gt: float | None, ge: float | None, lt: float | None, le: float 
     return f"< {_g(lt)}" if lt is not None else f"<= {_g(le)}"
 
 
-def _check_number(src: str, path: str, value: Any, *, integer: bool = False, gt: float | None = None,
-                  ge: float | None = None, lt: float | None = None, le: float | None = None) -> float:
+def _check_number(
+    src: str,
+    path: str,
+    value: Any,
+    *,
+    integer: bool = False,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+) -> float:
     """``value`` as a finite number (an int when ``integer``) within the given bounds."""
     if integer:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -187,8 +235,12 @@ def _check_number(src: str, path: str, value: Any, *, integer: bool = False, gt:
         raise ScenarioError(src, path, f"must be a number, got {_describe(value)}")
     if not math.isfinite(value):
         raise ScenarioError(src, path, f"must be finite, got {value!r}")
-    if ((gt is not None and not value > gt) or (ge is not None and not value >= ge)
-            or (lt is not None and not value < lt) or (le is not None and not value <= le)):
+    if (
+        (gt is not None and not value > gt)
+        or (ge is not None and not value >= ge)
+        or (lt is not None and not value < lt)
+        or (le is not None and not value <= le)
+    ):
         raise ScenarioError(src, path, f"must be {_range_text(gt, ge, lt, le)}, got {value!r}")
     return value if integer else float(value)
 
@@ -284,8 +336,7 @@ class _Node:
             raise self.error(key, f"must be one of {', '.join(choices)}; got {value!r}{hint}")
         return value
 
-    def vec(self, key: str, n: int, *, default: Any = _REQUIRED, positive: bool = False,
-            **bounds: Any) -> tuple:
+    def vec(self, key: str, n: int, *, default: Any = _REQUIRED, positive: bool = False, **bounds: Any) -> tuple:
         """Exactly ``n`` numbers (ints with ``integer=True``); ``positive`` means each > 0."""
         value = self._get(key, default)
         if key not in self.data:
@@ -316,8 +367,9 @@ class _Node:
         if not isinstance(value, list):
             raise self.error(key, f"must be an array of tables ([[{self.sub(key)}]]), got {_describe(value)}")
         if len(value) < min_count:
-            raise self.error(key, f"needs at least {min_count} entr{'y' if min_count == 1 else 'ies'}, "
-                                  f"got {len(value)}")
+            raise self.error(
+                key, f"needs at least {min_count} entr{'y' if min_count == 1 else 'ies'}, got {len(value)}"
+            )
         nodes = []
         for i, item in enumerate(value):
             path = f"{self.sub(key)}[{i}]"
@@ -340,8 +392,9 @@ class _Unique:
 
 
 # --------------------------------------------------------------------------------------------------
-def _footprint_problem(size: Sequence[float], pose: Sequence[float], room: Room,
-                       obstacles: Sequence[Obstacle]) -> str | None:
+def _footprint_problem(
+    size: Sequence[float], pose: Sequence[float], room: Room, obstacles: Sequence[Obstacle]
+) -> str | None:
     """Why a robot of footprint ``size`` cannot stand at ``pose`` (outside the room, on an obstacle or an
     interior wall), or None."""
     corners = footprint_corners(size, pose)
@@ -376,10 +429,14 @@ def _check_on_floor(n: _Node, key: str, xy: Sequence[float], room: Room, *, stri
 # --------------------------------------------------------------------------------------------------
 # Readers, one per kind of table.
 
+
 def _read_room(n: _Node) -> Room:
     sx, sy = n.vec("size", 2, positive=True, le=_MAX_ROOM_M)
-    room = Room(size=(sx, sy), height=n.number("height", positive=True, le=_MAX_ROOM_M),
-                wall_thickness=n.number("wall_thickness", positive=True))
+    room = Room(
+        size=(sx, sy),
+        height=n.number("height", positive=True, le=_MAX_ROOM_M),
+        wall_thickness=n.number("wall_thickness", positive=True),
+    )
     names = _Unique(n.src, "name")
     walls = []
     for w in n.tables("walls", "wall", required=False):
@@ -390,8 +447,15 @@ def _read_room(n: _Node) -> Room:
         _check_on_floor(w, "end", end, room, strict=False)
         if math.dist(start, end) <= _EPS:
             raise w.error(None, f"start and end coincide at ({_g(start[0])}, {_g(start[1])}): zero length")
-        walls.append(Wall(name=name, start=start, end=end, thickness=w.number("thickness", positive=True),
-                          height=w.number("height", positive=True)))
+        walls.append(
+            Wall(
+                name=name,
+                start=start,
+                end=end,
+                thickness=w.number("thickness", positive=True),
+                height=w.number("height", positive=True),
+            )
+        )
         names.add(name, w.sub("name"))
     return Room(size=room.size, height=room.height, wall_thickness=room.wall_thickness, walls=tuple(walls))
 
@@ -422,7 +486,7 @@ def _read_lens(n: _Node) -> Lens:
     else:
         k = (0.0, 0.0, 0.0, 0.0)
     try:
-        RadialLens(model, focal, math.radians(fov_deg), k)      # r(theta) must increase over the field of view
+        RadialLens(model, focal, math.radians(fov_deg), k)  # r(theta) must increase over the field of view
     except ValueError as exc:
         raise n.error("k" if model == "kannala_brandt" else "fov_deg", str(exc)) from None
     return Lens(model=model, focal=focal, fov=math.radians(fov_deg), k=k)
@@ -433,8 +497,11 @@ def _region_supersample(n: _Node, key: str, supersample: int, what: str) -> int:
     from the frame's ``supersample`` (the default: no finer regions) to 16."""
     value = n.integer(key, default=supersample, ge=1, le=_MAX_REGION_SUPERSAMPLE)
     if value < supersample:
-        raise n.error(key, f"must be >= supersample ({supersample}): the {what} regions are rendered at least as "
-                           f"finely as the frame, got {value}")
+        raise n.error(
+            key,
+            f"must be >= supersample ({supersample}): the {what} regions are rendered at least as "
+            f"finely as the frame, got {value}",
+        )
     return value
 
 
@@ -443,14 +510,18 @@ def _read_camera(n: _Node, room: Room, obstacles: Sequence[Obstacle]) -> Overhea
     pos = n.vec("position", 3)
     _check_on_floor(n, "position", pos, room, strict=True)
     if not 0.0 < pos[2] < room.height:
-        raise n.error("position", f"z = {_g(pos[2])} must be above the floor and strictly below the "
-                                  f"ceiling (room.height = {_g(room.height)})")
+        raise n.error(
+            "position",
+            f"z = {_g(pos[2])} must be above the floor and strictly below the "
+            f"ceiling (room.height = {_g(room.height)})",
+        )
     solids = [(f"obstacle {ob.name!r}", ob.polygon, ob.height) for ob in obstacles]
     solids += [(f"wall {w.name!r}", [tuple(v) for v in wall_polygon(w)], w.height) for w in room.walls]
     for what, poly, top in solids:
         if pos[2] <= top + _EPS and point_in_polygon(pos[:2], poly):
-            raise n.error("position", f"({_g(pos[0])}, {_g(pos[1])}, {_g(pos[2])}) is inside {what} "
-                                      f"(up to z = {_g(top)})")
+            raise n.error(
+                "position", f"({_g(pos[0])}, {_g(pos[1])}, {_g(pos[2])}) is inside {what} (up to z = {_g(top)})"
+            )
     supersample = n.integer("supersample", default=2, ge=1, le=_MAX_SUPERSAMPLE)
     return OverheadCamera(
         name=name,
@@ -471,8 +542,7 @@ def _sheet_off_face(lm: Landmark, face: WallFace, margin: float) -> str | None:
     """Why landmark ``lm``'s sheet, widened by ``margin`` (m) each side, is not within its face, or None."""
     s, half = face.along(lm.position), lm.size[0] / 2.0 + margin
     if s - half < -_EPS or s + half > face.length + _EPS:
-        return (f"the sheet spans {_g(s - half)}..{_g(s + half)} m along the {face.describe()} "
-                f"(0..{_g(face.length)} m)")
+        return f"the sheet spans {_g(s - half)}..{_g(s + half)} m along the {face.describe()} (0..{_g(face.length)} m)"
     return None
 
 
@@ -481,8 +551,10 @@ def _sheet_off_height(lm: Landmark, face: WallFace, margin: float) -> str | None
     top of its face, or None."""
     z, half = lm.position[2], lm.size[1] / 2.0 + margin
     if z - half < -_EPS or z + half > face.height + _EPS:
-        return f"the sheet spans z = {_g(z - half)}..{_g(z + half)} m, outside [0, top of the {face.name} = " \
-               f"{_g(face.height)}]"
+        return (
+            f"the sheet spans z = {_g(z - half)}..{_g(z + half)} m, outside [0, top of the {face.name} = "
+            f"{_g(face.height)}]"
+        )
     return None
 
 
@@ -497,10 +569,15 @@ def _read_landmark(n: _Node, room: Room) -> Landmark:
     face = face_of(room, xy, normal)
     if face is None:
         near = nearest_face(room, xy, normal)
-        hint = (f"nearest wall facing that way: the {near[0].describe()}, {_g(near[1])} m away" if near
-                else "no wall faces that way")
-        raise n.error("position", f"a sheet at ({_g(xy[0])}, {_g(xy[1])}) facing {_g(math.degrees(normal))} deg "
-                                  f"hangs on no wall ({hint})")
+        hint = (
+            f"nearest wall facing that way: the {near[0].describe()}, {_g(near[1])} m away"
+            if near
+            else "no wall faces that way"
+        )
+        raise n.error(
+            "position",
+            f"a sheet at ({_g(xy[0])}, {_g(xy[1])}) facing {_g(math.degrees(normal))} deg hangs on no wall ({hint})",
+        )
     for key, problem in (("position", _sheet_off_face(lm, face, 0.0)), ("height", _sheet_off_height(lm, face, 0.0))):
         if problem:
             raise n.error(key, problem)
@@ -512,8 +589,9 @@ def _leds_off_footprint(leds: LedLayout, footprint: Sequence[float], margin: flo
     for axis in range(2):
         half, limit = leds.rectangle[axis] / 2.0 + margin, footprint[axis] / 2.0 + leds.diameter / 2.0
         if half > limit + _EPS:
-            return axis, (f"LEDs at +/-{_g(half)} m stick out of the footprint "
-                          f"(footprint[{axis}]/2 + diameter/2 = {_g(limit)} m)")
+            return axis, (
+                f"LEDs at +/-{_g(half)} m stick out of the footprint (footprint[{axis}]/2 + diameter/2 = {_g(limit)} m)"
+            )
     return None
 
 
@@ -529,10 +607,12 @@ def _read_robot(n: _Node, room: Room, obstacles: Sequence[Obstacle]) -> Robot:
     landmark_id = n.integer("landmark_id", default=None, ge=0, le=255)
 
     ln = n.table("leds", "leds")
-    leds = LedLayout(rectangle=ln.vec("rectangle", 2, positive=True),
-                     height=ln.number("height", positive=True),
-                     diameter=ln.number("diameter", positive=True),
-                     radiance=ln.number("radiance", default=4.0, positive=True))
+    leds = LedLayout(
+        rectangle=ln.vec("rectangle", 2, positive=True),
+        height=ln.number("height", positive=True),
+        diameter=ln.number("diameter", positive=True),
+        radiance=ln.number("radiance", default=4.0, positive=True),
+    )
     off = _leds_off_footprint(leds, footprint, 0.0)
     if off:
         raise ln.error(f"rectangle[{off[0]}]", off[1])
@@ -551,17 +631,30 @@ def _read_robot(n: _Node, room: Room, obstacles: Sequence[Obstacle]) -> Robot:
     )
     cx, cy, cz = camera.position
     if abs(cx) > footprint[0] / 2 + _ONBOARD_REACH_M or abs(cy) > footprint[1] / 2 + _ONBOARD_REACH_M:
-        raise cn.error("position", f"({_g(cx)}, {_g(cy)}) m in the robot frame is more than {_g(_ONBOARD_REACH_M)} m "
-                                   f"outside the robot's {_g(footprint[0])} x {_g(footprint[1])} m footprint")
+        raise cn.error(
+            "position",
+            f"({_g(cx)}, {_g(cy)}) m in the robot frame is more than {_g(_ONBOARD_REACH_M)} m "
+            f"outside the robot's {_g(footprint[0])} x {_g(footprint[1])} m footprint",
+        )
     if not 0.0 < cz < room.height:
-        raise cn.error("position", f"z = {_g(cz)} must be above the floor and below the ceiling "
-                                   f"(room.height = {_g(room.height)})")
+        raise cn.error(
+            "position", f"z = {_g(cz)} must be above the floor and below the ceiling (room.height = {_g(room.height)})"
+        )
 
     on = n.table("odometry", "odometry")
-    odometry = Odometry(k_r=on.number("k_r", ge=0.0), k_l=on.number("k_l", ge=0.0),
-                        wheel_base=on.number("wheel_base", positive=True))
-    return Robot(name=name, footprint=footprint, height=height, leds=leds, camera=camera, odometry=odometry,
-                 start=(x, y, _rad(th_deg)), landmark_id=landmark_id)
+    odometry = Odometry(
+        k_r=on.number("k_r", ge=0.0), k_l=on.number("k_l", ge=0.0), wheel_base=on.number("wheel_base", positive=True)
+    )
+    return Robot(
+        name=name,
+        footprint=footprint,
+        height=height,
+        leds=leds,
+        camera=camera,
+        odometry=odometry,
+        start=(x, y, _rad(th_deg)),
+        landmark_id=landmark_id,
+    )
 
 
 def _read_mission(n: _Node, room: Room, obstacles: Sequence[Obstacle], robot: Robot) -> Mission:
@@ -577,15 +670,13 @@ def _read_mission(n: _Node, room: Room, obstacles: Sequence[Obstacle], robot: Ro
     return Mission(**poses)
 
 
-def _read_bands(n: _Node, key: str, kind: str, upto_key: str, scale: float,
-                **bounds: Any) -> tuple[CostBand, ...]:
+def _read_bands(n: _Node, key: str, kind: str, upto_key: str, scale: float, **bounds: Any) -> tuple[CostBand, ...]:
     bands: list[CostBand] = []
     prev = None
     for b in n.tables(key, kind, min_count=1):
         upto = b.number(upto_key, gt=0.0, **bounds)
         if prev is not None and not upto > prev:
-            raise b.error(upto_key, f"must be strictly greater than the previous band's ({_g(prev)}), "
-                                    f"got {upto!r}")
+            raise b.error(upto_key, f"must be strictly greater than the previous band's ({_g(prev)}), got {upto!r}")
         prev = upto
         bands.append(CostBand(upto=upto * scale, t=b.number("t_s", ge=0.0)))
     return tuple(bands)
@@ -620,8 +711,11 @@ def _tolerance(n: _Node, key: str) -> float:
     value = n.number(key, default=0.0, ge=0.0)
     limit = _IMPLAUSIBLE.get(key)
     if limit is not None and value >= limit:
-        raise n.error(key, f"{_g(value)} is implausible for a tolerance (one standard deviation of a build "
-                           f"error): must be < {_g(limit)}")
+        raise n.error(
+            key,
+            f"{_g(value)} is implausible for a tolerance (one standard deviation of a build "
+            f"error): must be < {_g(limit)}",
+        )
     return value
 
 
@@ -645,10 +739,10 @@ def _read_item_tolerances(parent: _Node, kind: str, what: str, names: Sequence[s
         if name not in items:
             out[name] = base
             continue
-        node = _Node(parent.src, f"{path}.{name if _BARE_KEY.match(name) else repr(name)}", items[name],
-                     defaults.keys)
-        out[name] = {key: (_tolerance(node, key), node.sub(key)) if node.has(key) else base[key]
-                     for key in defaults.keys}
+        node = _Node(parent.src, f"{path}.{name if _BARE_KEY.match(name) else repr(name)}", items[name], defaults.keys)
+        out[name] = {
+            key: (_tolerance(node, key), node.sub(key)) if node.has(key) else base[key] for key in defaults.keys
+        }
     return out
 
 
@@ -658,23 +752,43 @@ def _camera_tolerance(src: str, cam: OverheadCamera, room: Room, t: dict[str, tu
     (pos, pos_path), (height, height_path) = t["position_m"], t["height_m"]
     x, y, z = cam.position
     if min(x, y) - k * pos <= 0.0 or x + k * pos >= room.size[0] or y + k * pos >= room.size[1]:
-        raise ScenarioError(src, pos_path, f"at {_g(k)} sigma ({_g(k * pos)} m) camera {cam.name!r} at ({_g(x)}, "
-                                           f"{_g(y)}) could leave {_room_text(room)}")
-    where = (f"{_g(z + k * height)} m, at or above the ceiling (room.height = {_g(room.height)})"
-             if z + k * height >= room.height else f"{_g(z - k * height)} m, at or below the floor"
-             if z - k * height <= 0.0 else None)
+        raise ScenarioError(
+            src,
+            pos_path,
+            f"at {_g(k)} sigma ({_g(k * pos)} m) camera {cam.name!r} at ({_g(x)}, "
+            f"{_g(y)}) could leave {_room_text(room)}",
+        )
+    where = (
+        f"{_g(z + k * height)} m, at or above the ceiling (room.height = {_g(room.height)})"
+        if z + k * height >= room.height
+        else f"{_g(z - k * height)} m, at or below the floor"
+        if z - k * height <= 0.0
+        else None
+    )
     if where:
-        raise ScenarioError(src, height_path, f"at {_g(k)} sigma ({_g(k * height)} m) camera {cam.name!r} at "
-                                              f"z = {_g(z)} could reach z = {where}")
+        raise ScenarioError(
+            src,
+            height_path,
+            f"at {_g(k)} sigma ({_g(k * height)} m) camera {cam.name!r} at z = {_g(z)} could reach z = {where}",
+        )
     (focal, focal_path), (principal, principal_path) = t["focal_rel"], t["principal_px"]
     if not k * focal < 1.0:
-        raise ScenarioError(src, focal_path, f"at {_g(k)} sigma the focal length of camera {cam.name!r} could "
-                                             f"reach 0")
+        raise ScenarioError(src, focal_path, f"at {_g(k)} sigma the focal length of camera {cam.name!r} could reach 0")
     if not k * principal < min(cam.resolution) / 2.0:
-        raise ScenarioError(src, principal_path, f"at {_g(k)} sigma the principal point of camera {cam.name!r} "
-                                                 f"could leave its {cam.resolution[0]}x{cam.resolution[1]} image")
-    return CameraTolerance(position_m=pos, height_m=height, yaw=math.radians(t["yaw_deg"][0]),
-                           tilt=math.radians(t["tilt_deg"][0]), focal_rel=focal, principal_px=principal)
+        raise ScenarioError(
+            src,
+            principal_path,
+            f"at {_g(k)} sigma the principal point of camera {cam.name!r} "
+            f"could leave its {cam.resolution[0]}x{cam.resolution[1]} image",
+        )
+    return CameraTolerance(
+        position_m=pos,
+        height_m=height,
+        yaw=math.radians(t["yaw_deg"][0]),
+        tilt=math.radians(t["tilt_deg"][0]),
+        focal_rel=focal,
+        principal_px=principal,
+    )
 
 
 def _landmark_tolerance(src: str, lm: Landmark, room: Room, t: dict[str, tuple[float, str]]) -> LandmarkTolerance:
@@ -684,25 +798,32 @@ def _landmark_tolerance(src: str, lm: Landmark, room: Room, t: dict[str, tuple[f
     assert face is not None, "_read_landmark checked that every landmark hangs on a wall"
     for problem in (_sheet_off_face(lm, face, k * pos), _sheet_off_height(lm, face, k * pos)):
         if problem:
-            raise ScenarioError(src, path, f"at {_g(k)} sigma ({_g(k * pos)} m) landmark {lm.id} could leave its "
-                                           f"wall: {problem}")
+            raise ScenarioError(
+                src, path, f"at {_g(k)} sigma ({_g(k * pos)} m) landmark {lm.id} could leave its wall: {problem}"
+            )
     return LandmarkTolerance(position_m=pos, yaw=math.radians(t["yaw_deg"][0]))
 
 
-def _robot_tolerance(src: str, robot: Robot, camera: dict[str, tuple[float, str]],
-                     leds: dict[str, tuple[float, str]]) -> RobotTolerance:
+def _robot_tolerance(
+    src: str, robot: Robot, camera: dict[str, tuple[float, str]], leds: dict[str, tuple[float, str]]
+) -> RobotTolerance:
     """The tolerances of one robot, checked to keep its LEDs on its body at 3 sigma."""
     (pos, path), k = leds["position_m"], TRUNCATION_SIGMA
     off = _leds_off_footprint(robot.leds, robot.footprint, k * pos)
     if off:
-        raise ScenarioError(src, path, f"at {_g(k)} sigma ({_g(k * pos)} m) the LEDs of robot {robot.name!r} "
-                                       f"could leave it: {off[1]}")
-    return RobotTolerance(camera_pitch=math.radians(camera["pitch_deg"][0]),
-                          camera_yaw=math.radians(camera["yaw_deg"][0]), led_position_m=pos)
+        raise ScenarioError(
+            src, path, f"at {_g(k)} sigma ({_g(k * pos)} m) the LEDs of robot {robot.name!r} could leave it: {off[1]}"
+        )
+    return RobotTolerance(
+        camera_pitch=math.radians(camera["pitch_deg"][0]),
+        camera_yaw=math.radians(camera["yaw_deg"][0]),
+        led_position_m=pos,
+    )
 
 
-def _read_tolerances(n: _Node, room: Room, cameras: Sequence[OverheadCamera], landmarks: Sequence[Landmark],
-                     robots: Sequence[Robot]) -> Tolerances:
+def _read_tolerances(
+    n: _Node, room: Room, cameras: Sequence[OverheadCamera], landmarks: Sequence[Landmark], robots: Sequence[Robot]
+) -> Tolerances:
     """``[tolerances]``: one standard deviation of each build error, per item (``docs/tolerances.md``)."""
     cam_names, robot_names = [c.name for c in cameras], [r.name for r in robots]
     lens = _read_item_tolerances(n, "lens", "camera", cam_names)
@@ -749,9 +870,12 @@ def _read_scenario(root: _Node, source: str) -> Scenario:
         here = footprint_corners(robots[-1].footprint, robots[-1].start)
         for other in robots[:-1]:
             if polygons_overlap(here, footprint_corners(other.footprint, other.start)):
-                raise r.error("start", f"robot {robots[-1].name!r} at ({_g(robots[-1].start[0])}, "
-                                       f"{_g(robots[-1].start[1])}) overlaps robot {other.name!r} at "
-                                       f"({_g(other.start[0])}, {_g(other.start[1])})")
+                raise r.error(
+                    "start",
+                    f"robot {robots[-1].name!r} at ({_g(robots[-1].start[0])}, "
+                    f"{_g(robots[-1].start[1])}) overlaps robot {other.name!r} at "
+                    f"({_g(other.start[0])}, {_g(other.start[1])})",
+                )
         if robots[-1].landmark_id is not None:
             ids.add(robots[-1].landmark_id, r.sub("landmark_id"))
 
@@ -760,11 +884,21 @@ def _read_scenario(root: _Node, source: str) -> Scenario:
     sensor = root.table("sensor", "sensor", default={})
     overhead = _read_sensor(sensor.table("overhead", "sensor_effects", default={}), SensorEffects())
     onboard = _read_sensor(sensor.table("onboard", "sensor_effects", default={}), SensorEffects(grey=False))
-    tolerances = _read_tolerances(root.table("tolerances", "tolerances", default={}), room, cameras, landmarks,
-                                  robots)
-    return Scenario(name=name, source=source, room=room, obstacles=tuple(obstacles), cameras=tuple(cameras),
-                    landmarks=tuple(landmarks), robots=tuple(robots), mission=mission, costs=costs,
-                    overhead_sensor=overhead, onboard_sensor=onboard, tolerances=tolerances)
+    tolerances = _read_tolerances(root.table("tolerances", "tolerances", default={}), room, cameras, landmarks, robots)
+    return Scenario(
+        name=name,
+        source=source,
+        room=room,
+        obstacles=tuple(obstacles),
+        cameras=tuple(cameras),
+        landmarks=tuple(landmarks),
+        robots=tuple(robots),
+        mission=mission,
+        costs=costs,
+        overhead_sensor=overhead,
+        onboard_sensor=onboard,
+        tolerances=tolerances,
+    )
 
 
 # --------------------------------------------------------------------------------------------------

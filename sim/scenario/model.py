@@ -325,8 +325,9 @@ class Scenario:
         for cam in self.cameras:
             if cam.name == name:
                 return cam
-        raise KeyError(f"no overhead camera {name!r} in scenario {self.name!r}; known: "
-                       f"{', '.join(c.name for c in self.cameras)}")
+        raise KeyError(
+            f"no overhead camera {name!r} in scenario {self.name!r}; known: {', '.join(c.name for c in self.cameras)}"
+        )
 
     def robot(self, name: str | None = None) -> Robot:
         """The robot called ``name`` (the first robot when ``name`` is None)."""
@@ -335,8 +336,7 @@ class Scenario:
         for robot in self.robots:
             if robot.name == name:
                 return robot
-        raise KeyError(f"no robot {name!r} in scenario {self.name!r}; known: "
-                       f"{', '.join(r.name for r in self.robots)}")
+        raise KeyError(f"no robot {name!r} in scenario {self.name!r}; known: {', '.join(r.name for r in self.robots)}")
 
     def landmark(self, landmark_id: int) -> Landmark:
         """The landmark with ``landmark_id``."""

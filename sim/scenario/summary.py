@@ -35,8 +35,7 @@ def _floats(values: Any) -> list[float]:
 
 
 def _lens(lens: Lens) -> dict[str, Any]:
-    return {"model": lens.model, "focal_m": float(lens.focal), "fov_rad": float(lens.fov),
-            "k": _floats(lens.k)}
+    return {"model": lens.model, "focal_m": float(lens.focal), "fov_rad": float(lens.fov), "k": _floats(lens.k)}
 
 
 def _overhead(cam: OverheadCamera) -> dict[str, Any]:
@@ -75,12 +74,19 @@ def _robot(robot: Robot) -> dict[str, Any]:
         "footprint": _floats(robot.footprint),
         "height": float(robot.height),
         "start": _floats(robot.start),
-        "leds": {"rectangle": _floats(leds.rectangle), "height": float(leds.height),
-                 "diameter": float(leds.diameter), "radiance": float(leds.radiance),
-                 "offsets_m": [_floats(o) for o in leds.offsets]},
+        "leds": {
+            "rectangle": _floats(leds.rectangle),
+            "height": float(leds.height),
+            "diameter": float(leds.diameter),
+            "radiance": float(leds.radiance),
+            "offsets_m": [_floats(o) for o in leds.offsets],
+        },
         "camera": _onboard(robot.camera),
-        "odometry": {"k_r": float(robot.odometry.k_r), "k_l": float(robot.odometry.k_l),
-                     "wheel_base": float(robot.odometry.wheel_base)},
+        "odometry": {
+            "k_r": float(robot.odometry.k_r),
+            "k_l": float(robot.odometry.k_l),
+            "wheel_base": float(robot.odometry.wheel_base),
+        },
         "landmark_id": robot.landmark_id,
     }
 
@@ -94,10 +100,13 @@ def _tolerance(t: CameraTolerance | LandmarkTolerance | RobotTolerance) -> dict[
 
 
 def _tolerances(t: Tolerances) -> dict[str, Any]:
-    return {"truncation_sigma": float(t.truncation_sigma), "variance_factor": t.variance_factor,
-            "cameras": {name: _tolerance(c) for name, c in t.cameras.items()},
-            "landmarks": {str(lid): _tolerance(lm) for lid, lm in t.landmarks.items()},
-            "robots": {name: _tolerance(r) for name, r in t.robots.items()}}
+    return {
+        "truncation_sigma": float(t.truncation_sigma),
+        "variance_factor": t.variance_factor,
+        "cameras": {name: _tolerance(c) for name, c in t.cameras.items()},
+        "landmarks": {str(lid): _tolerance(lm) for lid, lm in t.landmarks.items()},
+        "robots": {name: _tolerance(r) for name, r in t.robots.items()},
+    }
 
 
 def scenario_to_dict(s: Scenario) -> dict[str, Any]:
@@ -110,14 +119,25 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             "size": _floats(room.size),
             "height": float(room.height),
             "wall_thickness": float(room.wall_thickness),
-            "walls": [{"name": w.name, "start": _floats(w.start), "end": _floats(w.end),
-                       "thickness": float(w.thickness), "height": float(w.height)} for w in room.walls],
+            "walls": [
+                {
+                    "name": w.name,
+                    "start": _floats(w.start),
+                    "end": _floats(w.end),
+                    "thickness": float(w.thickness),
+                    "height": float(w.height),
+                }
+                for w in room.walls
+            ],
         },
-        "obstacles": [{"name": o.name, "polygon": [_floats(p) for p in o.polygon], "height": float(o.height)}
-                      for o in s.obstacles],
+        "obstacles": [
+            {"name": o.name, "polygon": [_floats(p) for p in o.polygon], "height": float(o.height)} for o in s.obstacles
+        ],
         "cameras": [_overhead(c) for c in s.cameras],
-        "landmarks": [{"id": int(lm.id), "pose": _floats(lm.pose), "height": float(lm.position[2]),
-                       "size": _floats(lm.size)} for lm in s.landmarks],
+        "landmarks": [
+            {"id": int(lm.id), "pose": _floats(lm.pose), "height": float(lm.position[2]), "size": _floats(lm.size)}
+            for lm in s.landmarks
+        ],
         "robots": [_robot(r) for r in s.robots],
         "mission": {"start": _floats(s.mission.start), "goal": _floats(s.mission.goal)},
         "costs": {
@@ -137,16 +157,24 @@ def _pose_text(pose: tuple[float, float, float]) -> str:
 def _tolerance_text(t: CameraTolerance | LandmarkTolerance | RobotTolerance) -> str:
     """``"position 2 cm, yaw 1 deg"``: the non-zero tolerances of one item, in human units."""
     parts = {
-        CameraTolerance: (("position", "position_m", 100.0, "cm"), ("height", "height_m", 100.0, "cm"),
-                          ("yaw", "yaw", 180.0 / math.pi, "deg"), ("tilt", "tilt", 180.0 / math.pi, "deg"),
-                          ("focal", "focal_rel", 100.0, "%"), ("principal point", "principal_px", 1.0, "px")),
+        CameraTolerance: (
+            ("position", "position_m", 100.0, "cm"),
+            ("height", "height_m", 100.0, "cm"),
+            ("yaw", "yaw", 180.0 / math.pi, "deg"),
+            ("tilt", "tilt", 180.0 / math.pi, "deg"),
+            ("focal", "focal_rel", 100.0, "%"),
+            ("principal point", "principal_px", 1.0, "px"),
+        ),
         LandmarkTolerance: (("position", "position_m", 100.0, "cm"), ("yaw", "yaw", 180.0 / math.pi, "deg")),
-        RobotTolerance: (("camera pitch", "camera_pitch", 180.0 / math.pi, "deg"),
-                         ("camera yaw", "camera_yaw", 180.0 / math.pi, "deg"),
-                         ("LEDs", "led_position_m", 100.0, "cm")),
+        RobotTolerance: (
+            ("camera pitch", "camera_pitch", 180.0 / math.pi, "deg"),
+            ("camera yaw", "camera_yaw", 180.0 / math.pi, "deg"),
+            ("LEDs", "led_position_m", 100.0, "cm"),
+        ),
     }[type(t)]
-    text = ", ".join(f"{label} {getattr(t, key) * scale:.3g} {unit}" for label, key, scale, unit in parts
-                     if getattr(t, key))
+    text = ", ".join(
+        f"{label} {getattr(t, key) * scale:.3g} {unit}" for label, key, scale, unit in parts if getattr(t, key)
+    )
     return text or "exact"
 
 
@@ -179,9 +207,11 @@ def scenario_summary_text(s: Scenario) -> str:
     ]
     for c in s.cameras:
         x, y, z = c.position
-        lines.append(f"  {c.name}: at ({x:g}, {y:g}, {z:g}) m, {c.lens.model} lens "
-                     f"f = {c.lens.focal * 1e3:g} mm, "
-                     f"FOV {math.degrees(c.lens.fov):g} deg, {c.resolution[0]}x{c.resolution[1]} px")
+        lines.append(
+            f"  {c.name}: at ({x:g}, {y:g}, {z:g}) m, {c.lens.model} lens "
+            f"f = {c.lens.focal * 1e3:g} mm, "
+            f"FOV {math.degrees(c.lens.fov):g} deg, {c.resolution[0]}x{c.resolution[1]} px"
+        )
     ids = ", ".join(str(lm.id) for lm in s.landmarks)
     lines.append(f"landmarks: {len(s.landmarks)}" + (f" (ids {ids})" if s.landmarks else ""))
     lines.append(f"robots: {len(s.robots)}")

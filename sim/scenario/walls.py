@@ -23,15 +23,23 @@ import numpy as np
 
 from sim.scenario.model import Room, Wall
 
-__all__ = ["ON_FACE_M", "ON_FACE_RAD", "WallFace", "face_of", "nearest_face", "sheet_axes", "wall_faces",
-           "wall_polygon"]
+__all__ = [
+    "ON_FACE_M",
+    "ON_FACE_RAD",
+    "WallFace",
+    "face_of",
+    "nearest_face",
+    "sheet_axes",
+    "wall_faces",
+    "wall_polygon",
+]
 
 ON_FACE_M = 1e-3
 """Largest distance (m) of a landmark's centre from the plane of the face it hangs on."""
 ON_FACE_RAD = math.radians(0.5)
 """Largest angle (rad) between a landmark's normal and the normal of the face it hangs on."""
 
-_FRONT = 1e-6   # the face is kept where a point this far (m) in front of it is in the room and in no wall
+_FRONT = 1e-6  # the face is kept where a point this far (m) in front of it is in the room and in no wall
 
 
 @dataclass(frozen=True)
@@ -65,7 +73,7 @@ class WallFace:
 
     def describe(self) -> str:
         """``"south wall from (8.56, 0) to (12, 0)"``."""
-        return (f"{self.name} from ({self.start[0]:g}, {self.start[1]:g}) to ({self.end[0]:g}, {self.end[1]:g})")
+        return f"{self.name} from ({self.start[0]:g}, {self.start[1]:g}) to ({self.end[0]:g}, {self.end[1]:g})"
 
 
 def sheet_axes(normal: float) -> tuple[np.ndarray, np.ndarray]:
@@ -93,7 +101,7 @@ def _inside_interval(a: np.ndarray, b: np.ndarray, poly: np.ndarray) -> tuple[fl
     for i in range(len(poly)):
         p, q = poly[i], poly[(i + 1) % len(poly)]
         e = q - p
-        num = e[0] * (a[1] - p[1]) - e[1] * (a[0] - p[0])   # >= 0: a is on the inner (left) side
+        num = e[0] * (a[1] - p[1]) - e[1] * (a[0] - p[0])  # >= 0: a is on the inner (left) side
         den = e[0] * d[1] - e[1] * d[0]
         if den == 0.0:
             if num < 0.0:
@@ -107,8 +115,9 @@ def _inside_interval(a: np.ndarray, b: np.ndarray, poly: np.ndarray) -> tuple[fl
     return t0, t1
 
 
-def _free_pieces(start: np.ndarray, end: np.ndarray, normal: float, room: Room,
-                 walls: Sequence[Wall]) -> list[tuple[float, float]]:
+def _free_pieces(
+    start: np.ndarray, end: np.ndarray, normal: float, room: Room, walls: Sequence[Wall]
+) -> list[tuple[float, float]]:
     """Parameter intervals of the face start -> end whose front is inside the room and outside every wall."""
     front = _FRONT * sheet_axes(normal)[1]
     a, b = start + front, end + front
@@ -121,8 +130,12 @@ def _free_pieces(start: np.ndarray, end: np.ndarray, normal: float, room: Room,
         cut = _inside_interval(a, b, wall_polygon(wall))
         if cut is None:
             continue
-        pieces = [piece for lo, hi in pieces
-                  for piece in ((lo, min(hi, cut[0])), (max(lo, cut[1]), hi)) if piece[1] - piece[0] > 1e-12]
+        pieces = [
+            piece
+            for lo, hi in pieces
+            for piece in ((lo, min(hi, cut[0])), (max(lo, cut[1]), hi))
+            if piece[1] - piece[0] > 1e-12
+        ]
     return pieces
 
 
@@ -156,8 +169,15 @@ def wall_faces(room: Room) -> tuple[WallFace, ...]:
         normal = math.remainder(normal, 2.0 * math.pi)
         for lo, hi in _free_pieces(a, b, normal, room, walls):
             p, q = a + lo * (b - a), a + hi * (b - a)
-            faces.append(WallFace(name=name, start=(float(p[0]), float(p[1])), end=(float(q[0]), float(q[1])),
-                                  normal=normal, height=height))
+            faces.append(
+                WallFace(
+                    name=name,
+                    start=(float(p[0]), float(p[1])),
+                    end=(float(q[0]), float(q[1])),
+                    normal=normal,
+                    height=height,
+                )
+            )
     return tuple(faces)
 
 
@@ -171,8 +191,12 @@ def face_of(room: Room, xy: Sequence[float], normal: float) -> WallFace | None:
     best = None
     for face in wall_faces(room):
         off = abs(face.offset(xy))
-        if (off <= ON_FACE_M and _angle_off(face.normal, normal) <= ON_FACE_RAD
-                and -ON_FACE_M <= face.along(xy) <= face.length + ON_FACE_M and (best is None or off < best[0])):
+        if (
+            off <= ON_FACE_M
+            and _angle_off(face.normal, normal) <= ON_FACE_RAD
+            and -ON_FACE_M <= face.along(xy) <= face.length + ON_FACE_M
+            and (best is None or off < best[0])
+        ):
             best = (off, face)
     return None if best is None else best[1]
 

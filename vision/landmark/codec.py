@@ -108,6 +108,7 @@ def word_to_bits(word: int) -> np.ndarray:
 
 # ---- construction ----------------------------------------------------------------------------------
 
+
 def _echelon(gens: list[int]) -> tuple[int, ...]:
     """Reduced row-echelon basis (pivot = highest bit, pivots cleared elsewhere), descending."""
     basis: list[int] = []
@@ -152,8 +153,12 @@ def _best_coset(basis: tuple[int, ...]) -> int | None:
     n_sym = np.bincount(lab, weights=(rotate_words(allw) == allw), minlength=size)
     labels = np.unique(lab)
     invariant = _reduce(rotate_words(labels), basis) == labels
-    ok = (invariant & (n_sym[labels] == 0) & (minw[labels] >= MIN_CELLS_PER_COLOUR)
-          & (maxw[labels] <= N_CELLS - MIN_CELLS_PER_COLOUR))
+    ok = (
+        invariant
+        & (n_sym[labels] == 0)
+        & (minw[labels] >= MIN_CELLS_PER_COLOUR)
+        & (maxw[labels] <= N_CELLS - MIN_CELLS_PER_COLOUR)
+    )
     if not ok.any():
         return None
     cand = labels[ok]
@@ -175,8 +180,9 @@ class _SplitMix64:
         return z ^ (z >> 31)
 
 
-def search_construction(seed: int = SEARCH_SEED, n_candidates: int = 16,
-                        max_trials: int = 200_000) -> tuple[tuple[int, ...], int]:
+def search_construction(
+    seed: int = SEARCH_SEED, n_candidates: int = 16, max_trials: int = 200_000
+) -> tuple[tuple[int, ...], int]:
     """Seeded search for (basis of L, coset word) as described in the module docstring.
 
     Each trial spans L by 4 random words g_i, their rotations and one random rotation-symmetric word (so L
@@ -235,6 +241,7 @@ def codewords() -> np.ndarray:
 
 
 # ---- public API ------------------------------------------------------------------------------------
+
 
 def _check_id(landmark_id: int) -> int:
     if isinstance(landmark_id, bool) or not isinstance(landmark_id, int | np.integer):

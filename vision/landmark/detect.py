@@ -102,8 +102,17 @@ ESTIMATORS = ("sheet", "paper")
 """The pose estimators of :func:`detect_landmarks`."""
 
 #: Failure reasons, from the earliest step to the latest (a frame's ``reason`` is the latest one reached).
-REASONS = ("no_green_region", "truncated", "no_frame", "too_small", "low_contrast", "ambiguous_code",
-           "invalid_code", "unknown_id", "bad_geometry")
+REASONS = (
+    "no_green_region",
+    "truncated",
+    "no_frame",
+    "too_small",
+    "low_contrast",
+    "ambiguous_code",
+    "invalid_code",
+    "unknown_id",
+    "bad_geometry",
+)
 
 SIDE_NAMES = ("top", "right", "bottom", "left")
 EDGE_CHANNELS = ("grey", "green_chroma")
@@ -265,23 +274,43 @@ class LandmarkPipelineConfig:
         lo, hi = self.hue_deg
         if not 0.0 <= lo < hi <= 360.0:
             raise ValueError(f"hue_deg must be (low, high) with 0 <= low < high <= 360, got {self.hue_deg!r}")
-        for name in ("min_saturation", "min_value", "cell_sample_fraction", "ambiguity", "max_black_ratio",
-                     "min_edge_fraction"):
+        for name in (
+            "min_saturation",
+            "min_value",
+            "cell_sample_fraction",
+            "ambiguity",
+            "max_black_ratio",
+            "min_edge_fraction",
+        ):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"LandmarkPipelineConfig.{name} must be in [0, 1], got {v!r}")
         t0, t1 = self.scan_t_range
         if not 0.0 <= t0 < t1 <= 1.0:
             raise ValueError(f"scan_t_range must satisfy 0 <= t0 < t1 <= 1, got {self.scan_t_range!r}")
-        for name in ("sample_step_px", "scan_spacing_px", "min_search_px", "refine_search_px",
-                     "centroid_halfwidth_px", "wide_centroid_halfwidth_px", "outlier_k", "max_area_ratio",
-                     "max_line_rms_px"):
+        for name in (
+            "sample_step_px",
+            "scan_spacing_px",
+            "min_search_px",
+            "refine_search_px",
+            "centroid_halfwidth_px",
+            "wide_centroid_halfwidth_px",
+            "outlier_k",
+            "max_area_ratio",
+            "max_line_rms_px",
+        ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"LandmarkPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if (self.passes < 1 or self.fit_iterations < 1 or self.centroid_iterations < 1 or self.min_scan_lines < 2
-                or self.min_edge_points < 2):
-            raise ValueError("passes, fit_iterations and centroid_iterations must be >= 1, min_scan_lines and "
-                             "min_edge_points >= 2")
+        if (
+            self.passes < 1
+            or self.fit_iterations < 1
+            or self.centroid_iterations < 1
+            or self.min_scan_lines < 2
+            or self.min_edge_points < 2
+        ):
+            raise ValueError(
+                "passes, fit_iterations and centroid_iterations must be >= 1, min_scan_lines and min_edge_points >= 2"
+            )
         if self.segment_decimation < 1:
             raise ValueError(f"segment_decimation must be >= 1, got {self.segment_decimation!r}")
         if self.max_scan_lines < self.min_scan_lines:
@@ -315,13 +344,16 @@ def check_rgb(rgb: Any, K: PinholeIntrinsics | None = None) -> np.ndarray:
     when its size differs from the camera's (``K.width`` x ``K.height``)."""
     img = np.asarray(rgb)
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
-        raise ValueError(f"expected an RGB image of shape (H, W, 3) and dtype uint8, got shape {img.shape} "
-                         f"and dtype {img.dtype}")
+        raise ValueError(
+            f"expected an RGB image of shape (H, W, 3) and dtype uint8, got shape {img.shape} and dtype {img.dtype}"
+        )
     if img.shape[0] < 8 or img.shape[1] < 8:
         raise ValueError(f"image of shape {img.shape} is too small (at least 8 x 8 pixels)")
     if K is not None and (img.shape[1], img.shape[0]) != (K.width, K.height):
-        raise ValueError(f"image of shape {img.shape} (W x H = {img.shape[1]} x {img.shape[0]}) does not match "
-                         f"the camera's {K.width} x {K.height}")
+        raise ValueError(
+            f"image of shape {img.shape} (W x H = {img.shape[1]} x {img.shape[0]}) does not match "
+            f"the camera's {K.width} x {K.height}"
+        )
     return np.ascontiguousarray(img)
 
 
@@ -348,7 +380,7 @@ class GreenRegion:
     def crop(self, image: np.ndarray) -> np.ndarray:
         """The ROI window of an image (a view)."""
         u0, v0, w, h = self.roi
-        return image[v0:v0 + h, u0:u0 + w]
+        return image[v0 : v0 + h, u0 : u0 + w]
 
 
 def green_mask(rgb: np.ndarray, config: LandmarkPipelineConfig = DEFAULT_CONFIG) -> np.ndarray:
@@ -362,8 +394,7 @@ def green_mask(rgb: np.ndarray, config: LandmarkPipelineConfig = DEFAULT_CONFIG)
     """
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
     lo, hi = config.hue_deg
-    lower = (math.floor(lo / 2.0), math.ceil(config.min_saturation * 255.0),
-             math.ceil(config.min_value * 255.0))
+    lower = (math.floor(lo / 2.0), math.ceil(config.min_saturation * 255.0), math.ceil(config.min_value * 255.0))
     upper = (min(180, math.ceil(hi / 2.0)), 255, 255)
     mask = cv2.inRange(hsv, lower, upper)
     if config.open_px > 1:
@@ -373,8 +404,9 @@ def green_mask(rgb: np.ndarray, config: LandmarkPipelineConfig = DEFAULT_CONFIG)
     return mask
 
 
-def green_regions(rgb: np.ndarray, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
-                  mask: np.ndarray | None = None) -> list[GreenRegion]:
+def green_regions(
+    rgb: np.ndarray, config: LandmarkPipelineConfig = DEFAULT_CONFIG, mask: np.ndarray | None = None
+) -> list[GreenRegion]:
     """Step 1 (paper 2.2): rectangular ROIs around the green fillings of an RGB image, largest first.
 
     The green mask (:func:`green_mask`, of every ``segment_decimation``-th pixel and row unless ``mask`` is
@@ -408,22 +440,31 @@ def green_regions(rgb: np.ndarray, config: LandmarkPipelineConfig = DEFAULT_CONF
             continue
         b = max(1, math.ceil(config.border_px / f))
         truncated = xs < b or ys < b or xs + ws > w_s - b or ys + hs > h_s - b
-        found.append(GreenRegion(_grown_roi(x, y, w, h, W, H, config, extra=f), (x, y, w, h), area,
-                                 (c.reshape(-1, 2) * f).astype(np.int32), bool(truncated)))
+        found.append(
+            GreenRegion(
+                _grown_roi(x, y, w, h, W, H, config, extra=f),
+                (x, y, w, h),
+                area,
+                (c.reshape(-1, 2) * f).astype(np.int32),
+                bool(truncated),
+            )
+        )
     found.sort(key=lambda r: -r.area_px)
-    return found[:config.max_regions]
+    return found[: config.max_regions]
 
 
-def _grown_roi(x: int, y: int, w: int, h: int, W: int, H: int, config: LandmarkPipelineConfig, extra: int = 0
-               ) -> tuple[int, int, int, int]:
+def _grown_roi(
+    x: int, y: int, w: int, h: int, W: int, H: int, config: LandmarkPipelineConfig, extra: int = 0
+) -> tuple[int, int, int, int]:
     mx = math.ceil(config.roi_margin * w) + config.roi_margin_px + extra
     my = math.ceil(config.roi_margin * h) + config.roi_margin_px + extra
     u0, v0 = max(0, x - mx), max(0, y - my)
     return (u0, v0, min(W, x + w + mx) - u0, min(H, y + h + my) - v0)
 
 
-def settle_roi(rgb: np.ndarray, region: GreenRegion, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
-               max_grow: int = 2) -> tuple[GreenRegion, np.ndarray]:
+def settle_roi(
+    rgb: np.ndarray, region: GreenRegion, config: LandmarkPipelineConfig = DEFAULT_CONFIG, max_grow: int = 2
+) -> tuple[GreenRegion, np.ndarray]:
     """The region with its ROI checked at full resolution, and the ROI's full-resolution green mask.
 
     The blob enclosing the region's centre is traced in the ROI's own mask; if it reaches the ROI's edge
@@ -442,10 +483,19 @@ def settle_roi(rgb: np.ndarray, region: GreenRegion, config: LandmarkPipelineCon
         x, y, cw, ch = cv2.boundingRect(c)
         x, y = x + u0, y + v0
         truncated = x < b or y < b or x + cw > W - b or y + ch > H - b
-        at_edge = ((x <= u0 and u0 > 0) or (y <= v0 and v0 > 0) or (x + cw >= u0 + w and u0 + w < W)
-                   or (y + ch >= v0 + h and v0 + h < H))
-        region = GreenRegion(region.roi, (x, y, cw, ch), float(cv2.contourArea(c)),
-                             c.reshape(-1, 2) + np.array([u0, v0], dtype=np.int32), bool(truncated))
+        at_edge = (
+            (x <= u0 and u0 > 0)
+            or (y <= v0 and v0 > 0)
+            or (x + cw >= u0 + w and u0 + w < W)
+            or (y + ch >= v0 + h and v0 + h < H)
+        )
+        region = GreenRegion(
+            region.roi,
+            (x, y, cw, ch),
+            float(cv2.contourArea(c)),
+            c.reshape(-1, 2) + np.array([u0, v0], dtype=np.int32),
+            bool(truncated),
+        )
         if truncated or not at_edge:
             return region, mask
         region = dataclasses.replace(region, roi=_grown_roi(x, y, cw, ch, W, H, config))
@@ -474,8 +524,8 @@ def _order_corners(quad: np.ndarray) -> np.ndarray:
     q = np.asarray(quad, dtype=float).reshape(4, 2)
     c = q.mean(axis=0)
     q = q[np.argsort(np.arctan2(q[:, 1] - c[1], q[:, 0] - c[0]))]  # ascending angle = clockwise on screen
-    side = np.linalg.norm(q[_NEXT] - q, axis=1)                    # side k: corner k -> k + 1
-    start = 0 if side[0] + side[2] <= side[1] + side[3] else 1     # sides start, start + 2 are the short ones
+    side = np.linalg.norm(q[_NEXT] - q, axis=1)  # side k: corner k -> k + 1
+    start = 0 if side[0] + side[2] <= side[1] + side[3] else 1  # sides start, start + 2 are the short ones
     mid_a = q[start, 1] + q[(start + 1) % 4, 1]
     mid_b = q[(start + 2) % 4, 1] + q[(start + 3) % 4, 1]
     if mid_b < mid_a:
@@ -559,14 +609,20 @@ def _perpendicular_scales(quad: np.ndarray, layout: LandmarkLayout, frame: str =
     quadrilateral ``quad``, from the adjacent sides' lengths."""
     side = np.linalg.norm(quad[_NEXT] - quad, axis=1)
     iw, ih = layout.inner_frame_size if frame == "inner" else layout.outer_frame_size
-    vertical = 0.5 * (side[1] + side[3]) / ih     # across top/bottom: along the vertical sides
-    horizontal = 0.5 * (side[0] + side[2]) / iw   # across left/right
+    vertical = 0.5 * (side[1] + side[3]) / ih  # across top/bottom: along the vertical sides
+    horizontal = 0.5 * (side[0] + side[2]) / iw  # across left/right
     return np.array([vertical, horizontal, vertical, horizontal])
 
 
-def inner_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np.ndarray | None = None,
-                      layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
-                      quad: np.ndarray | None = None, search_px: float | None = None) -> FrameEdges | None:
+def inner_frame_edges(
+    grey: np.ndarray,
+    roi: tuple[int, int, int, int],
+    mask: np.ndarray | None = None,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+    quad: np.ndarray | None = None,
+    search_px: float | None = None,
+) -> FrameEdges | None:
     """Step 2a (paper 2.2): "the internal edges of the landmark frame are searched by computing gradient
     maxima", on the grey image of one ROI.
 
@@ -612,9 +668,14 @@ def inner_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np
     return _scan_sides(grey, roi, q, r_in, r_out, -1.0, config, window)
 
 
-def outer_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], quad: np.ndarray,
-                      layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
-                      search_px: float | None = None) -> FrameEdges | None:
+def outer_frame_edges(
+    grey: np.ndarray,
+    roi: tuple[int, int, int, int],
+    quad: np.ndarray,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+    search_px: float | None = None,
+) -> FrameEdges | None:
     """The outer edges of the black frame band (the black -> white step to the quiet zone), scanned like
     :func:`inner_frame_edges` across the sides of ``quad`` (4, 2, image pixels, TL, TR, BR, BL of the OUTER
     frame, e.g. predicted from the inner corners by :func:`predicted_outer_quad`): the maximum of the outward
@@ -634,13 +695,21 @@ def outer_frame_edges(grey: np.ndarray, roi: tuple[int, int, int, int], quad: np
 def _centroid_window(clear_px: np.ndarray, config: LandmarkPipelineConfig) -> np.ndarray:
     """(4,) half-width of each side's centroid window (pixels): ``wide_centroid_halfwidth_px`` where the
     nearest other edge across the side is ``clear_px`` >= twice as far, else ``centroid_halfwidth_px``."""
-    return np.where(np.asarray(clear_px) >= config.wide_clear_px, config.wide_centroid_halfwidth_px,
-                    config.centroid_halfwidth_px)
+    return np.where(
+        np.asarray(clear_px) >= config.wide_clear_px, config.wide_centroid_halfwidth_px, config.centroid_halfwidth_px
+    )
 
 
-def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray, r_in: np.ndarray,
-                r_out: np.ndarray, polarity: float, config: LandmarkPipelineConfig, window: np.ndarray
-                ) -> FrameEdges | None:
+def _scan_sides(
+    grey: np.ndarray,
+    roi: tuple[int, int, int, int],
+    q: np.ndarray,
+    r_in: np.ndarray,
+    r_out: np.ndarray,
+    polarity: float,
+    config: LandmarkPipelineConfig,
+    window: np.ndarray,
+) -> FrameEdges | None:
     """Scan lines across the sides of the quadrilateral ``q`` (image pixels), ``r_in`` / ``r_out`` (4,) pixels
     inwards / outwards; the edge is the maximum of the outward change of grey level of sign ``polarity`` (-1:
     a decrease, +1: an increase) at sub-pixel precision, the centroid in a window of half-width ``window``
@@ -653,30 +722,31 @@ def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray,
     if np.any(length < 2.0):
         return None
     t_hat = d / length[:, None]
-    normal = np.column_stack([t_hat[:, 1], -t_hat[:, 0]])   # outward for a clockwise (on screen) quad
+    normal = np.column_stack([t_hat[:, 1], -t_hat[:, 0]])  # outward for a clockwise (on screen) quad
     h = config.sample_step_px
-    n_in = np.ceil(r_in / h).astype(int) + 1        # one extra sample each way for the derivative
+    n_in = np.ceil(r_in / h).astype(int) + 1  # one extra sample each way for the derivative
     n_out = np.ceil(r_out / h).astype(int) + 1
-    w_c = max(1, math.ceil(float(np.max(window)) / h))                   # centroid window (samples)
+    w_c = max(1, math.ceil(float(np.max(window)) / h))  # centroid window (samples)
     n_in_max, n_out_max = int(n_in.max()) + w_c, int(n_out.max()) + w_c  # room for the window at the ends
     s = np.arange(-n_in_max, n_out_max + 1, dtype=np.float32) * np.float32(h)  # (S,) outward offsets
     t0, t1 = config.scan_t_range
-    n_lines = np.clip((length * (t1 - t0) / config.scan_spacing_px).astype(int) + 1,
-                      config.min_scan_lines, config.max_scan_lines)
+    n_lines = np.clip(
+        (length * (t1 - t0) / config.scan_spacing_px).astype(int) + 1, config.min_scan_lines, config.max_scan_lines
+    )
     side_of = np.repeat(np.arange(4), n_lines)
     N = side_of.size
     first = np.concatenate([[0], np.cumsum(n_lines)[:-1]])
     frac = t0 + (t1 - t0) * ((np.arange(N) - first[side_of]) + 0.5) / n_lines[side_of]
-    base = (a[side_of] + frac[:, None] * d[side_of]).astype(np.float32)              # (N, 2)
+    base = (a[side_of] + frac[:, None] * d[side_of]).astype(np.float32)  # (N, 2)
     nrm = normal[side_of].astype(np.float32)
-    mapx = base[:, 0:1] + s[None, :] * nrm[:, 0:1]                                    # (N, S)
+    mapx = base[:, 0:1] + s[None, :] * nrm[:, 0:1]  # (N, S)
     mapy = base[:, 1:2] + s[None, :] * nrm[:, 1:2]
     prof = bilinear(grey, mapx, mapy).astype(np.float32)
-    diff = (prof[:, 1:] - prof[:, :-1]) * np.float32(polarity)   # outward change of the sought sign
+    diff = (prof[:, 1:] - prof[:, :-1]) * np.float32(polarity)  # outward change of the sought sign
     grad = np.empty_like(prof)
     grad[:, 0] = grad[:, -1] = -np.inf
-    grad[:, 1:-1] = (diff[:, :-1] + diff[:, 1:]) * np.float32(0.5 / h)   # central difference, levels / px
-    lo = n_in_max - n_in[side_of] + 1                   # per-line admissible window [-r_in, r_out]
+    grad[:, 1:-1] = (diff[:, :-1] + diff[:, 1:]) * np.float32(0.5 / h)  # central difference, levels / px
+    lo = n_in_max - n_in[side_of] + 1  # per-line admissible window [-r_in, r_out]
     hi = n_in_max + n_out[side_of] - 1
     idx = np.arange(s.size)[None, :]
     g = np.where((idx >= lo[:, None]) & (idx <= hi[:, None]), grad, -np.inf)
@@ -691,20 +761,28 @@ def _scan_sides(grey: np.ndarray, roi: tuple[int, int, int, int], q: np.ndarray,
         off = np.where(den < 0.0, 0.5 * (gm - gp) / np.where(den < 0.0, den, -1.0), 0.0)
         pos = s[kk] + np.clip(off, -0.5, 0.5) * h
     else:
-        pos, found = _recentred_centroid(diff, s, s[k], np.asarray(window, dtype=float)[side_of],
-                                         config.centroid_iterations)
+        pos, found = _recentred_centroid(
+            diff, s, s[k], np.asarray(window, dtype=float)[side_of], config.centroid_iterations
+        )
         ok &= found
     # drop maxima much weaker than their side's mean (a stray edge, a shadow)
     cnt = np.bincount(side_of, weights=ok, minlength=4)
     mean = np.bincount(side_of, weights=np.where(ok, peak, 0.0), minlength=4) / np.maximum(cnt, 1)
     ok &= peak >= config.rel_edge_strength * mean[side_of]
     pts = base[ok] + pos[ok][:, None] * nrm[ok] + offset.astype(np.float32)
-    return FrameEdges(pts.astype(float), side_of[ok], peak[ok].astype(float), tuple(int(n) for n in n_lines), q,
-                      tuple(float(w) for w in np.broadcast_to(window, (4,))))
+    return FrameEdges(
+        pts.astype(float),
+        side_of[ok],
+        peak[ok].astype(float),
+        tuple(int(n) for n in n_lines),
+        q,
+        tuple(float(w) for w in np.broadcast_to(window, (4,))),
+    )
 
 
-def _recentred_centroid(diff: np.ndarray, s: np.ndarray, start: np.ndarray, half: np.ndarray, iterations: int
-                        ) -> tuple[np.ndarray, np.ndarray]:
+def _recentred_centroid(
+    diff: np.ndarray, s: np.ndarray, start: np.ndarray, half: np.ndarray, iterations: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel edge positions along scan lines: the centroid of the positive differences ``diff`` (N, S-1)
     of profiles sampled at offsets ``s`` (S,), in a window of half-width ``half`` (N,) that is centred on the
     estimate itself (``iterations`` rounds from ``start`` (N,)).
@@ -756,9 +834,12 @@ class FrameFit:
     inliers: np.ndarray | None = None
 
 
-def fit_lines(points: np.ndarray | list[np.ndarray] | tuple[np.ndarray, ...], side: np.ndarray | None = None,
-              config: LandmarkPipelineConfig = DEFAULT_CONFIG, n_lines: int = 4
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fit_lines(
+    points: np.ndarray | list[np.ndarray] | tuple[np.ndarray, ...],
+    side: np.ndarray | None = None,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+    n_lines: int = 4,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Step 2b (paper 2.2: "straight lines are fitted to those maxima"): a robust total-least-squares line
     per side, all sides at once.
 
@@ -796,8 +877,8 @@ def fit_lines(points: np.ndarray | list[np.ndarray] | tuple[np.ndarray, ...], si
         suu = np.bincount(side, weights=w * du * du, minlength=n_lines)
         svv = np.bincount(side, weights=w * dv * dv, minlength=n_lines)
         suv = np.bincount(side, weights=w * du * dv, minlength=n_lines)
-        ang = 0.5 * np.arctan2(2.0 * suv, suu - svv)          # direction of the major axis
-        a, b = -np.sin(ang), np.cos(ang)                        # unit normal
+        ang = 0.5 * np.arctan2(2.0 * suv, suu - svv)  # direction of the major axis
+        a, b = -np.sin(ang), np.cos(ang)  # unit normal
         r = du * a[side] + dv * b[side]
         rms = np.sqrt(np.bincount(side, weights=w * r * r, minlength=n_lines) / nn)
         lines = np.column_stack([a, b, a * cu + b * cv])
@@ -818,9 +899,9 @@ def corners_from_lines(lines: np.ndarray) -> np.ndarray:
     with subpixel accuracy"): corners TL, TR, BR, BL (4, 2) of the lines top, right, bottom, left
     ([a, b, c], a u + b v = c): corner k is where side k - 1 meets side k. NaN where two lines are parallel."""
     L = np.asarray(lines, dtype=float).reshape(4, 3)
-    a1, b1, c1 = L[_PREV, 0], L[_PREV, 1], L[_PREV, 2]    # (left, top), (top, right), (right, bottom), ...
+    a1, b1, c1 = L[_PREV, 0], L[_PREV, 1], L[_PREV, 2]  # (left, top), (top, right), (right, bottom), ...
     a2, b2, c2 = L[:, 0], L[:, 1], L[:, 2]
-    det = a1 * b2 - a2 * b1                                # Cramer's rule
+    det = a1 * b2 - a2 * b1  # Cramer's rule
     ok = np.abs(det) > 1e-12
     den = np.where(ok, det, 1.0)
     out = np.column_stack([(c1 * b2 - c2 * b1) / den, (a1 * c2 - a2 * c1) / den])
@@ -833,10 +914,15 @@ def _polygon_area(q: np.ndarray) -> float:
     return 0.5 * float(np.dot(x, y[_NEXT]) - np.dot(y, x[_NEXT]))
 
 
-def find_inner_frame(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np.ndarray,
-                     layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
-                     green_area_px: float | None = None, centre: tuple[float, float] | None = None
-                     ) -> FrameFit:
+def find_inner_frame(
+    grey: np.ndarray,
+    roi: tuple[int, int, int, int],
+    mask: np.ndarray,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+    green_area_px: float | None = None,
+    centre: tuple[float, float] | None = None,
+) -> FrameFit:
     """Step 2 (paper 2.2): the four sub-pixel inner-frame corners of one ROI: :func:`inner_frame_edges`,
     :func:`fit_lines`, :func:`corners_from_lines`, then ``passes - 1`` more rounds of scan lines laid
     perpendicular to the fitted lines (``refine_search_px`` each way), which no longer depend on the
@@ -854,8 +940,9 @@ def find_inner_frame(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np.
         return _NO_FRAME
 
     def scan(quad: np.ndarray, first: bool) -> FrameEdges | None:
-        return inner_frame_edges(grey, roi, None, layout, config, quad=quad,
-                                 search_px=None if first else config.refine_search_px)
+        return inner_frame_edges(
+            grey, roi, None, layout, config, quad=quad, search_px=None if first else config.refine_search_px
+        )
 
     return _fit_frame(scan, q0 + np.array([roi[0], roi[1]], dtype=float), roi, green_area_px, config)
 
@@ -863,14 +950,19 @@ def find_inner_frame(grey: np.ndarray, roi: tuple[int, int, int, int], mask: np.
 def predicted_outer_quad(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
     """The outer frame's corners TL, TR, BR, BL (4, 2, image pixels) predicted from the inner-frame corners
     through their homography (the sheet is planar)."""
-    Hm = cv2.getPerspectiveTransform(layout.inner_corners().astype(np.float32),
-                                     np.asarray(inner_corners, dtype=np.float32).reshape(4, 2))
+    Hm = cv2.getPerspectiveTransform(
+        layout.inner_corners().astype(np.float32), np.asarray(inner_corners, dtype=np.float32).reshape(4, 2)
+    )
     return cv2.perspectiveTransform(layout.outer_corners().reshape(1, 4, 2), Hm).reshape(4, 2)
 
 
-def find_outer_frame(grey: np.ndarray, roi: tuple[int, int, int, int], inner_corners: np.ndarray,
-                     layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG
-                     ) -> FrameFit:
+def find_outer_frame(
+    grey: np.ndarray,
+    roi: tuple[int, int, int, int],
+    inner_corners: np.ndarray,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+) -> FrameFit:
     """The four outer edges of the black frame band of one ROI, started from the quadrilateral that the inner
     corners predict (:func:`predicted_outer_quad`) and refined like :func:`find_inner_frame`
     (:func:`outer_frame_edges`); ``reason="no_frame"`` when they cannot be found (a far sheet whose quiet zone
@@ -887,9 +979,13 @@ _NO_FRAME = FrameFit(None, None, (), (), (), "no_frame")
 _CLIPPED = FrameFit(None, None, (), (), (), "clipped")
 
 
-def quiet_zone_clipped(rgb_roi: np.ndarray, roi: tuple[int, int, int, int], inner_corners: np.ndarray,
-                       layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG
-                       ) -> bool:
+def quiet_zone_clipped(
+    rgb_roi: np.ndarray,
+    roi: tuple[int, int, int, int],
+    inner_corners: np.ndarray,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+) -> bool:
     """Whether the white quiet zone beside the outer frame edges is clipped in ``rgb_roi`` (the ROI's colour
     pixels; ``inner_corners`` in whole-image pixels): the sheet's points halfway across the quiet zone, 32 per
     side, through the inner frame's homography; the fraction of those in the image whose brightest channel
@@ -898,12 +994,17 @@ def quiet_zone_clipped(rgb_roi: np.ndarray, roi: tuple[int, int, int, int], inne
     b = layout.frame_band + 0.5 * layout.margin
     t = (np.arange(32) + 0.5) / 32
     x0, y0, x1, y1 = -b, -b, w + b, h + b
-    pts = np.concatenate([np.column_stack([x0 + t * (x1 - x0), np.full(32, y0)]),
-                          np.column_stack([np.full(32, x1), y0 + t * (y1 - y0)]),
-                          np.column_stack([x0 + t * (x1 - x0), np.full(32, y1)]),
-                          np.column_stack([np.full(32, x0), y0 + t * (y1 - y0)])])
-    Hm = cv2.getPerspectiveTransform(layout.inner_corners().astype(np.float32),
-                                     np.asarray(inner_corners, dtype=np.float32).reshape(4, 2))
+    pts = np.concatenate(
+        [
+            np.column_stack([x0 + t * (x1 - x0), np.full(32, y0)]),
+            np.column_stack([np.full(32, x1), y0 + t * (y1 - y0)]),
+            np.column_stack([x0 + t * (x1 - x0), np.full(32, y1)]),
+            np.column_stack([np.full(32, x0), y0 + t * (y1 - y0)]),
+        ]
+    )
+    Hm = cv2.getPerspectiveTransform(
+        layout.inner_corners().astype(np.float32), np.asarray(inner_corners, dtype=np.float32).reshape(4, 2)
+    )
     uv = cv2.perspectiveTransform(pts.reshape(1, -1, 2).astype(np.float64), Hm.astype(np.float64)).reshape(-1, 2)
     cols = np.rint(uv[:, 0] - roi[0]).astype(int)
     rows = np.rint(uv[:, 1] - roi[1]).astype(int)
@@ -914,9 +1015,13 @@ def quiet_zone_clipped(rgb_roi: np.ndarray, roi: tuple[int, int, int, int], inne
     return bool(np.mean(level >= config.clip_level) > config.max_clipped_fraction)
 
 
-def _fit_frame(scan: Callable[[np.ndarray, bool], FrameEdges | None], corners: np.ndarray,
-               roi: tuple[int, int, int, int], green_area_px: float | None, config: LandmarkPipelineConfig
-               ) -> FrameFit:
+def _fit_frame(
+    scan: Callable[[np.ndarray, bool], FrameEdges | None],
+    corners: np.ndarray,
+    roi: tuple[int, int, int, int],
+    green_area_px: float | None,
+    config: LandmarkPipelineConfig,
+) -> FrameFit:
     """``config.passes`` rounds of ``scan`` (edge points across the current quadrilateral), :func:`fit_lines`
     and :func:`corners_from_lines`, with the checks of :func:`find_inner_frame`."""
     for p in range(config.passes):
@@ -929,8 +1034,11 @@ def _fit_frame(scan: Callable[[np.ndarray, bool], FrameEdges | None], corners: n
             return FrameFit(None, None, (), counts, (), "no_frame")
         lines, rms, keep = fit_lines(edges.points, edges.side, config)
         inliers = tuple(int(v) for v in np.bincount(edges.side[keep], minlength=4))
-        if not np.all(np.isfinite(lines)) or np.any(np.asarray(inliers) < need) \
-                or not np.all(rms <= config.max_line_rms_px):
+        if (
+            not np.all(np.isfinite(lines))
+            or np.any(np.asarray(inliers) < need)
+            or not np.all(rms <= config.max_line_rms_px)
+        ):
             return FrameFit(None, None, tuple(float(v) for v in rms), counts, inliers, "no_frame")
         corners = corners_from_lines(lines)
         if not _valid_quad(corners, roi, green_area_px, config):
@@ -938,18 +1046,23 @@ def _fit_frame(scan: Callable[[np.ndarray, bool], FrameEdges | None], corners: n
     return FrameFit(corners, lines, tuple(float(v) for v in rms), counts, inliers, None, edges, keep)
 
 
-def _valid_quad(corners: np.ndarray, roi: tuple[int, int, int, int], green_area_px: float | None,
-                config: LandmarkPipelineConfig) -> bool:
+def _valid_quad(
+    corners: np.ndarray, roi: tuple[int, int, int, int], green_area_px: float | None, config: LandmarkPipelineConfig
+) -> bool:
     """A finite, convex, clockwise-on-screen quadrilateral inside the ROI with about the green blob's area."""
     if not np.all(np.isfinite(corners)):
         return False
     u0, v0, w, h = roi
-    if (corners[:, 0].min() < u0 - 0.5 or corners[:, 0].max() > u0 + w - 0.5
-            or corners[:, 1].min() < v0 - 0.5 or corners[:, 1].max() > v0 + h - 0.5):
+    if (
+        corners[:, 0].min() < u0 - 0.5
+        or corners[:, 0].max() > u0 + w - 0.5
+        or corners[:, 1].min() < v0 - 0.5
+        or corners[:, 1].max() > v0 + h - 0.5
+    ):
         return False
     e = corners[_NEXT] - corners
     f = e[_NEXT]
-    if not np.all(e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0] > 0.0):    # convex and clockwise on screen (v down)
+    if not np.all(e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0] > 0.0):  # convex and clockwise on screen (v down)
         return False
     if green_area_px is not None and green_area_px > 0:
         ratio = _polygon_area(corners) / green_area_px
@@ -1053,9 +1166,13 @@ def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return bilinear(image, uv[..., 0], uv[..., 1])
 
 
-def read_code(image: np.ndarray, corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT,
-              config: LandmarkPipelineConfig = DEFAULT_CONFIG, offset: tuple[float, float] = (0.0, 0.0)
-              ) -> CodeRead:
+def read_code(
+    image: np.ndarray,
+    corners: np.ndarray,
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+    offset: tuple[float, float] = (0.0, 0.0),
+) -> CodeRead:
     """Step 3 (paper 2.2: "having determined the image coordinates of the landmark frame corners, one can
     establish the centres of chessboard fields, and read the landmark code").
 
@@ -1080,13 +1197,13 @@ def read_code(image: np.ndarray, corners: np.ndarray, layout: LandmarkLayout = D
 
     pts, (n_c, n_g, n_b) = _code_points(layout, config.cell_sample_fraction)
     all_px = cv2.perspectiveTransform(pts, Hm).reshape(-1, 2)
-    corners_px = all_px[n_c + n_g + n_b:].reshape(-1, 4, 2)
+    corners_px = all_px[n_c + n_g + n_b :].reshape(-1, 4, 2)
     e = corners_px[:, _NEXT, :] - corners_px
     cell_px = float(np.sqrt((e * e).sum(axis=2).min()))
-    values = _sample(img, all_px[:n_c + n_g + n_b])
+    values = _sample(img, all_px[: n_c + n_g + n_b])
     cells = values[:n_c].reshape(-1, 9).mean(axis=1)
-    green = float(np.median(values[n_c:n_c + n_g]))
-    black = float(np.median(values[n_c + n_g:]))
+    green = float(np.median(values[n_c : n_c + n_g]))
+    black = float(np.median(values[n_c + n_g :]))
     thr = 0.5 * (green + black)
     contrast = green - black
     bits = (cells < thr).reshape(ROWS, COLS)
@@ -1098,12 +1215,26 @@ def read_code(image: np.ndarray, corners: np.ndarray, layout: LandmarkLayout = D
         valid = reason is None
         rotated = bool(res.rotated)
         rel = q[[2, 3, 0, 1]] if (valid and rotated) else q.copy()
-        return CodeRead(res.id if valid else None, valid, rotated, rel, bits, int(res.distance),
-                        int(res.nearest_id), green, black, thr, n_amb, float(margin.min()), cell_px, reason)
+        return CodeRead(
+            res.id if valid else None,
+            valid,
+            rotated,
+            rel,
+            bits,
+            int(res.distance),
+            int(res.nearest_id),
+            green,
+            black,
+            thr,
+            n_amb,
+            float(margin.min()),
+            cell_px,
+            reason,
+        )
 
     if cell_px < config.min_cell_px:
         return out("too_small")
-    if black > config.max_black_ratio * green:       # no black band around the green: not a landmark frame
+    if black > config.max_black_ratio * green:  # no black band around the green: not a landmark frame
         return out("no_frame")
     if contrast < config.min_contrast:
         return out("low_contrast")
@@ -1122,8 +1253,7 @@ def _pitch(pixel_pitch: float | tuple[float, float]) -> tuple[float, float]:
     return float(px), float(py)
 
 
-def ccd_corners(corners_px: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float]
-                ) -> np.ndarray:
+def ccd_corners(corners_px: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float]) -> np.ndarray:
     """Corners (..., 4, 2) on the CCD in metres relative to the principal point: x = (u - cx) pitch_u,
     y = (v - cy) pitch_v (x right, y down, as the image)."""
     pu, pv = _pitch(pixel_pitch)
@@ -1131,8 +1261,9 @@ def ccd_corners(corners_px: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float
     return np.stack([(c[..., 0] - K.cx) * pu, (c[..., 1] - K.cy) * pv], axis=-1)
 
 
-def measurement_vector(corners_px: np.ndarray, K: PinholeIntrinsics,
-                       pixel_pitch: float | tuple[float, float] | None = None) -> np.ndarray:
+def measurement_vector(
+    corners_px: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float] | None = None
+) -> np.ndarray:
     """Step 4 (paper 2.2): P = [x1, y1, x2, y2] (metres on the CCD) from the inner-frame corners TL, TR,
     BR, BL in pixels: "the x-coordinates (x1 and x2) of the centres of the left and right frame edge, and
     the half-lengths (y1 and y2) of the vertical left and right landmark frame edge"
@@ -1181,6 +1312,7 @@ class LandmarkDetection:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record (``id``, ``estimator``, ``pose``, ``cov``, ``cov_frame``, ``cov_sys``,
         ``area95_cm2``, ``corners_px``, ``rotated``, ``reason``, ``diagnostics``)."""
+
         def matrix(m: np.ndarray | None) -> list | None:
             return None if m is None else np.asarray(m, dtype=float).tolist()
 
@@ -1222,9 +1354,13 @@ class LandmarkResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record (``ok``, ``reason``, ``detections``, ``rejected``, ``timings_ms``)."""
-        return {"ok": bool(self.ok), "reason": self.reason, "detections": [d.to_dict() for d in self.detections],
-                "rejected": jsonable(self.rejected), "timings_ms": {k: round(float(v), 4)
-                                                                     for k, v in self.timings_ms.items()}}
+        return {
+            "ok": bool(self.ok),
+            "reason": self.reason,
+            "detections": [d.to_dict() for d in self.detections],
+            "rejected": jsonable(self.rejected),
+            "timings_ms": {k: round(float(v), 4) for k, v in self.timings_ms.items()},
+        }
 
 
 def _same_quad(a: np.ndarray, b: np.ndarray, tol_px: float = 2.0) -> bool:
@@ -1237,11 +1373,20 @@ def _rank(reason: str) -> int:
     return REASONS.index(reason) if reason in REASONS else -1
 
 
-def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float | tuple[float, float],
-                     focal: float, mount: Any, landmark_poses: Mapping[int, Any],
-                     layout: LandmarkLayout = DEFAULT_LAYOUT, config: LandmarkPipelineConfig = DEFAULT_CONFIG,
-                     sigma_px: float = 1.0, *, estimator: str = "sheet",
-                     sheet_model: SheetModel | Mapping[int, SheetModel] | None = None) -> LandmarkResult:
+def detect_landmarks(
+    rgb: np.ndarray,
+    K: PinholeIntrinsics,
+    pixel_pitch: float | tuple[float, float],
+    focal: float,
+    mount: Any,
+    landmark_poses: Mapping[int, Any],
+    layout: LandmarkLayout = DEFAULT_LAYOUT,
+    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
+    sigma_px: float = 1.0,
+    *,
+    estimator: str = "sheet",
+    sheet_model: SheetModel | Mapping[int, SheetModel] | None = None,
+) -> LandmarkResult:
     """Steps 1-5 (paper 2.2, 3.3) on one RGB image: every coded landmark in view, its id, inner-frame
     corners, the robot pose from it and the pose's predicted covariance.
 
@@ -1322,22 +1467,33 @@ def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float |
         t0 = time.perf_counter()
         code = read_code(grey, fit.corners, layout, config, offset=(region.roi[0], region.roi[1]))
         timings["code"] += (time.perf_counter() - t0) * 1e3
-        code_diag = {"distance": code.distance, "nearest_id": code.nearest_id,
-                     "bits": code.bits.astype(int).tolist(), "green_level": code.green_level,
-                     "black_level": code.black_level, "threshold": code.threshold,
-                     "n_ambiguous": code.n_ambiguous, "min_margin": code.min_margin, "cell_px": code.cell_px}
+        code_diag = {
+            "distance": code.distance,
+            "nearest_id": code.nearest_id,
+            "bits": code.bits.astype(int).tolist(),
+            "green_level": code.green_level,
+            "black_level": code.black_level,
+            "threshold": code.threshold,
+            "n_ambiguous": code.n_ambiguous,
+            "min_margin": code.min_margin,
+            "cell_px": code.cell_px,
+        }
         if not code.valid:
             reject(region, code.reason or "invalid_code", corners_px=fit.corners, code=code_diag)
             continue
         assert code.id is not None  # code.valid: read_code gives the id
         t0 = time.perf_counter()
         diag: dict[str, Any] = {
-            "roi": list(region.roi), "green_area_px": region.area_px,
-            "edge_points": list(fit.n_points), "edge_inliers": list(fit.n_inliers),
-            "line_rms_px": list(fit.rms_px), "code": code_diag,
+            "roi": list(region.roi),
+            "green_area_px": region.area_px,
+            "edge_points": list(fit.n_points),
+            "edge_inliers": list(fit.n_inliers),
+            "line_rms_px": list(fit.rms_px),
+            "code": code_diag,
         }
-        det = LandmarkDetection(int(code.id), None, None, None, code.corners, code.rotated, None, diag,
-                                estimator=estimator)
+        det = LandmarkDetection(
+            int(code.id), None, None, None, code.corners, code.rotated, None, diag, estimator=estimator
+        )
         # the frame is point-symmetric about the sheet's centre: a sheet hung upside down has the outline of an
         # upright one, so the pose comes from the corners and sides in image order (the relabelled ones would
         # put the camera behind the wall)
@@ -1358,9 +1514,17 @@ def detect_landmarks(rgb: np.ndarray, K: PinholeIntrinsics, pixel_pitch: float |
     return LandmarkResult(ok, None if ok else best_reason, detections, rejected, timings)
 
 
-def _pose(det: LandmarkDetection, corners_px: np.ndarray, K: PinholeIntrinsics,
-          pixel_pitch: float | tuple[float, float], focal: float, mount: Any, landmark_poses: Mapping[int, Any],
-          layout: LandmarkLayout, sigma_px: float) -> None:
+def _pose(
+    det: LandmarkDetection,
+    corners_px: np.ndarray,
+    K: PinholeIntrinsics,
+    pixel_pitch: float | tuple[float, float],
+    focal: float,
+    mount: Any,
+    landmark_poses: Mapping[int, Any],
+    layout: LandmarkLayout,
+    sigma_px: float,
+) -> None:
     """Fill a detection's P, L, pose and covariance (eq. 9-13, 24-29) from the inner-frame ``corners_px`` in
     image order (TL, TR, BR, BL on screen), or its reason."""
     v_l = layout.inner_frame_size[1] / 2.0
@@ -1405,8 +1569,17 @@ def sheet_edges(layout: LandmarkLayout = DEFAULT_LAYOUT, t_range: tuple[float, f
 
 def sheet_camera(K: PinholeIntrinsics, mount: Any) -> SheetCamera:
     """The estimator's camera: intrinsics ``K`` and the mount (x, y, z, yaw, pitch) of a ``CameraMount``."""
-    return SheetCamera(K.fx, K.fy, K.cx, K.cy, float(mount.x), float(mount.y), float(getattr(mount, "z", 0.0)),
-                       float(mount.yaw), float(getattr(mount, "pitch", 0.0)))
+    return SheetCamera(
+        K.fx,
+        K.fy,
+        K.cx,
+        K.cy,
+        float(mount.x),
+        float(mount.y),
+        float(getattr(mount, "z", 0.0)),
+        float(mount.yaw),
+        float(getattr(mount, "pitch", 0.0)),
+    )
 
 
 #: Floor (pixels) of an edge's noise estimated from its line fit's residuals.
@@ -1421,8 +1594,7 @@ def band_widths_px(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_L
     return _perpendicular_scales(np.asarray(inner_corners, dtype=float), layout) * layout.frame_band
 
 
-def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: LandmarkPipelineConfig
-                ) -> np.ndarray:
+def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: LandmarkPipelineConfig) -> np.ndarray:
     """(4,) edge-point noise per side (pixels): from the calibrated ``noise`` at each side's gradient strength
     and centroid window (:meth:`EdgeNoise.sigma`) or, without it, the line fit's inlier RMS with the
     small-sample correction ``sqrt(n / (n - 2))`` (two line parameters); floored at
@@ -1432,7 +1604,8 @@ def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: Lan
         keep = fit.inliers
         side = fit.edges.side[keep]
         strength = np.bincount(side, weights=fit.edges.strength[keep], minlength=4) / np.maximum(
-            np.bincount(side, minlength=4), 1)
+            np.bincount(side, minlength=4), 1
+        )
         wide = config.is_wide(fit.edges.window_px)
         return np.maximum(noise.sigma(strength, np.full(4, outer), wide), EDGE_SIGMA_FLOOR_PX)
     n = np.asarray(fit.n_inliers, dtype=float)
@@ -1440,9 +1613,17 @@ def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: Lan
     return np.maximum(rms * np.sqrt(n / np.maximum(n - 2.0, 1.0)), EDGE_SIGMA_FLOOR_PX)
 
 
-def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: PinholeIntrinsics, mount: Any,
-                landmark: Any, layout: LandmarkLayout, config: LandmarkPipelineConfig,
-                model: SheetModel | None) -> None:
+def _sheet_pose(
+    det: LandmarkDetection,
+    inner: FrameFit,
+    outer: FrameFit,
+    K: PinholeIntrinsics,
+    mount: Any,
+    landmark: Any,
+    layout: LandmarkLayout,
+    config: LandmarkPipelineConfig,
+    model: SheetModel | None,
+) -> None:
     """Replace the paper's pose of ``det`` by the sheet estimator's (module :mod:`uncertainty.sheet`), with
     ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check)."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
@@ -1451,14 +1632,14 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
     z_l = cam.z if z_l is None else z_l
     edges = sheet_edges(layout, config.scan_t_range)
     pts, lab, sigma = [], [], np.full(len(edges), np.inf)
-    band = np.zeros(len(edges))                              # the band's width in the image across each edge
+    band = np.zeros(len(edges))  # the band's width in the image across each edge
     band_px = band_widths_px(inner.corners, layout)
     for frame, base in ((inner, 0), (outer, 4)):
         if frame.corners is None or frame.edges is None:
             continue
         keep = frame.inliers
         pts.append(frame.edges.points[keep])
-        lab.append(base + frame.edges.side[keep])       # image side k is sheet edge k (see detect_landmarks)
+        lab.append(base + frame.edges.side[keep])  # image side k is sheet edge k (see detect_landmarks)
         label = base + np.arange(4)
         sigma[label] = _edge_sigma(frame, None if model is None else model.noise, base == 4, config)
         band[label] = band_px
@@ -1470,8 +1651,18 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
     L = np.asarray(det.diagnostics["L"], dtype=float)
     mirror = robot_pose(X_L, [L[0], L[1], -L[2]], CameraMount(mount.x, mount.y, mount.yaw))
     try:
-        fit = estimate_pose(points, labels, sigma, np.stack([det.pose, mirror]), X_L, z_l, edges, cam,
-                            pitch_sigma=None if model is None else model.pitch_sigma, offset_px=offset)
+        fit = estimate_pose(
+            points,
+            labels,
+            sigma,
+            np.stack([det.pose, mirror]),
+            X_L,
+            z_l,
+            edges,
+            cam,
+            pitch_sigma=None if model is None else model.pitch_sigma,
+            offset_px=offset,
+        )
     except (ValueError, np.linalg.LinAlgError) as exc:
         _bad_geometry(det, str(exc))
         return
@@ -1479,21 +1670,40 @@ def _sheet_pose(det: LandmarkDetection, inner: FrameFit, outer: FrameFit, K: Pin
     rms = float(np.sqrt(np.mean(r * r)))
     cov_frame, weights = _mixture(fit)
     weights_px = np.where(use, sigma, 1.0)
-    det.diagnostics["sheet"] = {"outer_found": outer.corners is not None, "outer_rms_px": list(outer.rms_px),
-                                "band_px": [float(v) for v in band_px],
-                                "edges": {"inner": _edge_summary(inner), "outer": _edge_summary(outer)},
-                                "n_points": fit.n_points, "cost": fit.cost, "rms_px": rms,
-                                "iterations": fit.iterations, "converged": fit.converged, "pitch_rad": fit.pitch,
-                                "modes": [{"pose": m.tolist(), "cost": c, "weight": w}
-                                          for (m, c), w in zip(fit.modes, weights, strict=True)],
-                                "sigma_px": [None if not np.isfinite(v) else float(v) for v in sigma],
-                                "paper_pose": [float(v) for v in det.pose]}
+    det.diagnostics["sheet"] = {
+        "outer_found": outer.corners is not None,
+        "outer_rms_px": list(outer.rms_px),
+        "band_px": [float(v) for v in band_px],
+        "edges": {"inner": _edge_summary(inner), "outer": _edge_summary(outer)},
+        "n_points": fit.n_points,
+        "cost": fit.cost,
+        "rms_px": rms,
+        "iterations": fit.iterations,
+        "converged": fit.converged,
+        "pitch_rad": fit.pitch,
+        "modes": [{"pose": m.tolist(), "cost": c, "weight": w} for (m, c), w in zip(fit.modes, weights, strict=True)],
+        "sigma_px": [None if not np.isfinite(v) else float(v) for v in sigma],
+        "paper_pose": [float(v) for v in det.pose],
+    }
     if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):
         _bad_geometry(det, f"the sheet's edges do not fit: RMS residual {rms:.3f} px, converged {fit.converged}")
         return
-    cov_sys = np.zeros((3, 3)) if model is None else systematic_covariance(
-        fit.pose, X_L, z_l, edges, cam, weights_px, model.systematics, use=use, pitch_sigma=model.pitch_sigma,
-        edge_px=None if response is None else response.systematic(band, outer_edge))[0]
+    cov_sys = (
+        np.zeros((3, 3))
+        if model is None
+        else systematic_covariance(
+            fit.pose,
+            X_L,
+            z_l,
+            edges,
+            cam,
+            weights_px,
+            model.systematics,
+            use=use,
+            pitch_sigma=model.pitch_sigma,
+            edge_px=None if response is None else response.systematic(band, outer_edge),
+        )[0]
+    )
     det.pose, det.cov_frame, det.cov_sys = fit.pose, cov_frame, cov_sys
     det.cov = cov_frame + cov_sys
     det.area95_cm2 = float(area95(det.cov)) * 1e4
@@ -1508,10 +1718,16 @@ def _edge_summary(fit: FrameFit) -> dict[str, Any] | None:
     keep = fit.inliers
     side = fit.edges.side[keep]
     strength = np.bincount(side, weights=fit.edges.strength[keep], minlength=4) / np.maximum(
-        np.bincount(side, minlength=4), 1)
-    return {"lines": np.asarray(fit.lines).tolist(), "n_inliers": list(fit.n_inliers),
-            "rms_px": list(fit.rms_px), "strength": strength.tolist(), "window_px": list(fit.edges.window_px),
-            "corners_px": np.asarray(fit.corners).tolist()}
+        np.bincount(side, minlength=4), 1
+    )
+    return {
+        "lines": np.asarray(fit.lines).tolist(),
+        "n_inliers": list(fit.n_inliers),
+        "rms_px": list(fit.rms_px),
+        "strength": strength.tolist(),
+        "window_px": list(fit.edges.window_px),
+        "corners_px": np.asarray(fit.corners).tolist(),
+    }
 
 
 def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:

@@ -32,8 +32,10 @@ MM = 1e-3
 def _layout(layout: LandmarkLayout | None) -> LandmarkLayout:
     lay = DEFAULT_LAYOUT if layout is None else layout
     if (lay.rows, lay.cols) != (ROWS, COLS):
-        raise ValueError(f"the landmark code is defined for a {COLS} x {ROWS} grid (cols x rows); "
-                         f"the layout has {lay.cols} x {lay.rows}")
+        raise ValueError(
+            f"the landmark code is defined for a {COLS} x {ROWS} grid (cols x rows); "
+            f"the layout has {lay.cols} x {lay.rows}"
+        )
     return lay
 
 
@@ -47,8 +49,9 @@ def image_size(px_per_m: float, layout: LandmarkLayout | None = None) -> tuple[i
     return w, h
 
 
-def inner_to_pixel(points: np.ndarray, image_shape: tuple[int, ...],
-                   layout: LandmarkLayout | None = None) -> np.ndarray:
+def inner_to_pixel(
+    points: np.ndarray, image_shape: tuple[int, ...], layout: LandmarkLayout | None = None
+) -> np.ndarray:
     """Pixel coordinates (u, v) (OpenCV: pixel (row i, col j) centre at (j, i)) in a ``render_landmark``
     image of ``image_shape`` of inner-frame points (..., 2) in metres.
 
@@ -81,15 +84,15 @@ def _overlap(n: int, scale: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return hi - lo
 
 
-def _rect_coverage(w: int, h: int, sx: float, sy: float, x0: float, y0: float, x1: float,
-                   y1: float) -> np.ndarray:
+def _rect_coverage(w: int, h: int, sx: float, sy: float, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
     cx = _overlap(w, sx, np.array([x0]), np.array([x1]))[:, 0]
     cy = _overlap(h, sy, np.array([y0]), np.array([y1]))[:, 0]
     return cy[:, None] * cx[None, :]
 
 
-def render_landmark(landmark_id: int, px_per_m: float, layout: LandmarkLayout | None = None, *,
-                    label: bool = True) -> np.ndarray:
+def render_landmark(
+    landmark_id: int, px_per_m: float, layout: LandmarkLayout | None = None, *, label: bool = True
+) -> np.ndarray:
     """(H, W, 3) uint8 sRGB image of the whole sheet of landmark ``landmark_id`` (paper section 2.2).
 
     W, H = ``image_size(px_per_m, layout)``; use ``inner_to_pixel`` for the exact pixel position of any
@@ -118,9 +121,11 @@ def render_landmark(landmark_id: int, px_per_m: float, layout: LandmarkLayout | 
     a_black = np.clip(outer - inner + cells, 0.0, 1.0)
     a_green = np.clip(inner - cells, 0.0, 1.0)
     a_white = np.clip(1.0 - outer, 0.0, 1.0)
-    lin = (a_black[..., None] * _srgb_to_linear(lay.black_srgb)
-           + a_green[..., None] * _srgb_to_linear(lay.green_srgb)
-           + a_white[..., None] * _srgb_to_linear(lay.white_srgb))
+    lin = (
+        a_black[..., None] * _srgb_to_linear(lay.black_srgb)
+        + a_green[..., None] * _srgb_to_linear(lay.green_srgb)
+        + a_white[..., None] * _srgb_to_linear(lay.white_srgb)
+    )
     img = _linear_to_srgb8(lin)
     if label:
         _draw_label(img, f"id {int(landmark_id)}", lay, sx, sy)
@@ -157,8 +162,9 @@ def parse_ids(spec: str) -> list[int]:
         item = raw.strip()
         m = re.fullmatch(r"(\d+)(?:\s*-\s*(\d+))?", item)
         if m is None:
-            raise ValueError(f"bad landmark id item {item!r} in {spec!r}: expected 'N' or 'A-B' with "
-                             f"0 <= N, A <= B <= {N_IDS - 1}")
+            raise ValueError(
+                f"bad landmark id item {item!r} in {spec!r}: expected 'N' or 'A-B' with 0 <= N, A <= B <= {N_IDS - 1}"
+            )
         lo = int(m.group(1))
         hi = int(m.group(2)) if m.group(2) is not None else lo
         if lo > hi:
@@ -172,8 +178,9 @@ def parse_ids(spec: str) -> list[int]:
     return out
 
 
-def landmark_pdf(ids: Iterable[int] | str, path: str | os.PathLike[str], layout: LandmarkLayout | None = None,
-                 dpi: int = 300) -> int:
+def landmark_pdf(
+    ids: Iterable[int] | str, path: str | os.PathLike[str], layout: LandmarkLayout | None = None, dpi: int = 300
+) -> int:
     """Write print-ready pages, one landmark per page, at true scale; returns the number of pages.
 
     Vector output: the page is exactly the sheet (A4: 595.28 x 841.89 pt), drawn in millimetre
@@ -198,8 +205,7 @@ def landmark_pdf(ids: Iterable[int] | str, path: str | os.PathLike[str], layout:
     b = lay.frame_band / MM
     green = tuple(v / 255.0 for v in lay.green_srgb)
     boxes = lay.cell_boxes() / MM + np.array([ox, oy, ox, oy])
-    meta = {"Title": "vispos coded landmarks", "Creator": "vispos vision.landmark.generator",
-            "CreationDate": None}
+    meta = {"Title": "vispos coded landmarks", "Creator": "vispos vision.landmark.generator", "CreationDate": None}
     with PdfPages(os.fspath(path), metadata=meta) as pdf:
         for lid, bits in zip(id_list, bit_list, strict=True):
             fig = Figure(figsize=(lay.sheet_width / M_PER_INCH, lay.sheet_height / M_PER_INCH), dpi=dpi)
@@ -209,18 +215,24 @@ def landmark_pdf(ids: Iterable[int] | str, path: str | os.PathLike[str], layout:
             ax.set_ylim(sh, 0.0)  # y down, as on the sheet
             ax.set_aspect("auto")
             ax.set_axis_off()
-            ax.add_patch(Rectangle((ox - b, oy - b), iw + 2 * b, ih + 2 * b, facecolor="black",
-                                   edgecolor="none", linewidth=0))
+            ax.add_patch(
+                Rectangle((ox - b, oy - b), iw + 2 * b, ih + 2 * b, facecolor="black", edgecolor="none", linewidth=0)
+            )
             ax.add_patch(Rectangle((ox, oy), iw, ih, facecolor=green, edgecolor="none", linewidth=0))
-            black = [Path.unit_rectangle().transformed(_box_transform(bx))
-                     for bx, on in zip(boxes, bits.ravel(), strict=True) if on]
+            black = [
+                Path.unit_rectangle().transformed(_box_transform(bx))
+                for bx, on in zip(boxes, bits.ravel(), strict=True)
+                if on
+            ]
             if black:
-                ax.add_patch(PathPatch(Path.make_compound_path(*black), facecolor="black",
-                                       edgecolor="none", linewidth=0))
-            label = (f"vispos landmark id {lid}    print at 100 % (actual size): inner frame "
-                     f"{iw:.0f} x {ih:.0f} mm, cells {lay.cell_size / MM:.0f} mm")
-            ax.text(lay.margin / MM, sh - lay.margin / MM / 2.0, label, fontsize=6, color="0.5",
-                    ha="left", va="center")
+                ax.add_patch(
+                    PathPatch(Path.make_compound_path(*black), facecolor="black", edgecolor="none", linewidth=0)
+                )
+            label = (
+                f"vispos landmark id {lid}    print at 100 % (actual size): inner frame "
+                f"{iw:.0f} x {ih:.0f} mm, cells {lay.cell_size / MM:.0f} mm"
+            )
+            ax.text(lay.margin / MM, sh - lay.margin / MM / 2.0, label, fontsize=6, color="0.5", ha="left", va="center")
             pdf.savefig(fig)
     return len(id_list)
 

@@ -87,14 +87,17 @@ class LandmarkLayout:
             raise ValueError(f"LandmarkLayout needs at least one cell, got {self.cols} x {self.rows}")
         iw, ih = self.inner_frame_size
         if iw <= 0.0 or ih <= 0.0:
-            raise ValueError(f"margin + frame band leave no inner frame on a {self.sheet_width} x "
-                             f"{self.sheet_height} m sheet")
+            raise ValueError(
+                f"margin + frame band leave no inner frame on a {self.sheet_width} x {self.sheet_height} m sheet"
+            )
         gx, gy = self.gap
         need = self.min_gap_cells * self.cell_size
         if gx < need - 1e-12 or gy < need - 1e-12:
-            raise ValueError(f"the {self.cols} x {self.rows} grid of {self.cell_size * 1e3:g} mm cells leaves a "
-                             f"green gap of {gx * 1e3:.1f} x {gy * 1e3:.1f} mm; at least {need * 1e3:.1f} mm "
-                             f"({self.min_gap_cells:g} cell) is needed on every side")
+            raise ValueError(
+                f"the {self.cols} x {self.rows} grid of {self.cell_size * 1e3:g} mm cells leaves a "
+                f"green gap of {gx * 1e3:.1f} x {gy * 1e3:.1f} mm; at least {need * 1e3:.1f} mm "
+                f"({self.min_gap_cells:g} cell) is needed on every side"
+            )
         for name in ("black_srgb", "green_srgb", "white_srgb"):
             c = getattr(self, name)
             if len(c) != 3 or any(not 0 <= int(v) <= 255 for v in c):
@@ -219,9 +222,16 @@ class LandmarkLayout:
     def from_dict(cls, d: dict[str, Any]) -> LandmarkLayout:
         """Inverse of ``to_dict`` (derived keys are ignored; missing keys take the defaults)."""
         keys = {
-            "sheet_width": "sheet_width_m", "sheet_height": "sheet_height_m", "margin": "margin_m",
-            "frame_band": "frame_band_m", "cols": "cols", "rows": "rows", "cell_size": "cell_size_m",
-            "min_gap_cells": "min_gap_cells", "black_srgb": "black_srgb8", "green_srgb": "green_srgb8",
+            "sheet_width": "sheet_width_m",
+            "sheet_height": "sheet_height_m",
+            "margin": "margin_m",
+            "frame_band": "frame_band_m",
+            "cols": "cols",
+            "rows": "rows",
+            "cell_size": "cell_size_m",
+            "min_gap_cells": "min_gap_cells",
+            "black_srgb": "black_srgb8",
+            "green_srgb": "green_srgb8",
             "white_srgb": "white_srgb8",
         }
         kw: dict[str, Any] = {}

@@ -21,8 +21,15 @@ from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
 from vision.jsonable import jsonable
 from vision.overhead.calibration import CalibrationError
 
-__all__ = ["FORMAT", "READABLE", "VERSION", "OnboardNoise", "default_onboard_noise", "onboard_noise_path",
-           "shipped_onboard_noise"]
+__all__ = [
+    "FORMAT",
+    "READABLE",
+    "VERSION",
+    "OnboardNoise",
+    "default_onboard_noise",
+    "onboard_noise_path",
+    "shipped_onboard_noise",
+]
 
 FORMAT = "vispos-onboard-noise"
 VERSION = 3
@@ -41,20 +48,33 @@ class OnboardNoise:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, versioned."""
-        return {"format": FORMAT, "version": VERSION, "scenario": self.scenario, "robot": self.robot,
-                "edge_noise": self.edge_noise.to_dict(),
-                "response": None if self.response is None else self.response.to_dict(), "meta": jsonable(self.meta)}
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "scenario": self.scenario,
+            "robot": self.robot,
+            "edge_noise": self.edge_noise.to_dict(),
+            "response": None if self.response is None else self.response.to_dict(),
+            "meta": jsonable(self.meta),
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> OnboardNoise:
         """Inverse of :meth:`to_dict` (and reads version 1); CalibrationError naming ``source`` and the problem."""
         if d.get("format") != FORMAT or d.get("version") not in READABLE:
-            raise CalibrationError(f"{source}: not a {FORMAT} file of version {' or '.join(map(str, READABLE))} "
-                                   f"(format {d.get('format')!r}, version {d.get('version')!r})")
+            raise CalibrationError(
+                f"{source}: not a {FORMAT} file of version {' or '.join(map(str, READABLE))} "
+                f"(format {d.get('format')!r}, version {d.get('version')!r})"
+            )
         try:
             response = d.get("response")
-            return cls(str(d["scenario"]), str(d["robot"]), EdgeNoise.from_dict(d["edge_noise"]),
-                       dict(d.get("meta", {})), None if response is None else EdgeResponse.from_dict(response))
+            return cls(
+                str(d["scenario"]),
+                str(d["robot"]),
+                EdgeNoise.from_dict(d["edge_noise"]),
+                dict(d.get("meta", {})),
+                None if response is None else EdgeResponse.from_dict(response),
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed on-board noise calibration: {exc}") from None
 
@@ -91,8 +111,10 @@ def default_onboard_noise(scenario: Any, robot: str) -> OnboardNoise:
     command that makes it when missing."""
     cal = shipped_onboard_noise(scenario, robot)
     if cal is None:
-        raise CalibrationError(f"no shipped on-board noise calibration {_shipped_name(scenario, robot)}; run "
-                               f"`vispos calibrate onboard --robot {robot}` and load the file it writes")
+        raise CalibrationError(
+            f"no shipped on-board noise calibration {_shipped_name(scenario, robot)}; run "
+            f"`vispos calibrate onboard --robot {robot}` and load the file it writes"
+        )
     return cal
 
 

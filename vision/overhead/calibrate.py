@@ -151,9 +151,17 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return img.astype(np.float32) * np.float32(255.0 / 65535.0 if img.dtype == np.uint16 else 1.0)
 
 
-def detect_dots_full(image: np.ndarray, *, background_px: int = 21, threshold: float = 0.4,
-                     min_area: float = 2.0, max_area: float = 600.0, max_elongation: float = 8.0,
-                     isolation: float = 0.12, min_background: float | None = None) -> Dots:
+def detect_dots_full(
+    image: np.ndarray,
+    *,
+    background_px: int = 21,
+    threshold: float = 0.4,
+    min_area: float = 2.0,
+    max_area: float = 600.0,
+    max_elongation: float = 8.0,
+    isolation: float = 0.12,
+    min_background: float | None = None,
+) -> Dots:
     """Dark dots on a bright background (see the module docstring, step 1).
 
     ``background_px``: median-filter size (odd, larger than any dot image) of the background that
@@ -190,7 +198,7 @@ def detect_dots_full(image: np.ndarray, *, background_px: int = 21, threshold: f
         if area < min_area or area > max_area:
             continue
         if x0 < pad or y0 < pad or x0 + bw + pad > W or y0 + bh + pad > H:
-            continue                        # too close to the image border for its ring
+            continue  # too close to the image border for its ring
         rows, cols = slice(y0 - pad, y0 + bh + pad), slice(x0 - pad, x0 + bw + pad)
         own = labels[rows, cols]
         mine = (own == lab).astype(np.uint8)
@@ -198,12 +206,12 @@ def detect_dots_full(image: np.ndarray, *, background_px: int = 21, threshold: f
         grown = (cv2.dilate(mine, k3) > 0) & ~others
         ring = (cv2.dilate(mine, k7) > 0) & ~(cv2.dilate(mine, np.ones((5, 5), np.uint8)) > 0) & ~others
         if not bright[rows, cols][cv2.dilate(mine, k7) > 0].all() or ring.sum() < 8:
-            continue                        # touches the dark area outside the lens circle
+            continue  # touches the dark area outside the lens circle
         patch = grey[rows, cols].astype(np.float64)
         ring_grey = patch[ring]
         level = float(np.percentile(ring_grey, 75))
         if level <= 0 or np.percentile(ring_grey, 10) < (1.0 - isolation) * level:
-            continue                        # not isolated: something dark next to it
+            continue  # not isolated: something dark next to it
         i, j = np.mgrid[rows, cols]
         # the local background: a plane fitted to the ring (illumination gradients across the dot
         # would otherwise tilt the rim weights and pull the centroid by a few hundredths of a pixel)
@@ -230,8 +238,12 @@ def detect_dots_full(image: np.ndarray, *, background_px: int = 21, threshold: f
         out_area.append(area)
         out_el.append(elongation)
         out_peak.append(float(wk[mine > 0].max()))
-    return Dots(np.array(out_uv, dtype=float).reshape(-1, 2), np.array(out_area, dtype=float),
-                np.array(out_el, dtype=float), np.array(out_peak, dtype=float))
+    return Dots(
+        np.array(out_uv, dtype=float).reshape(-1, 2),
+        np.array(out_area, dtype=float),
+        np.array(out_el, dtype=float),
+        np.array(out_peak, dtype=float),
+    )
 
 
 def detect_dots(image: np.ndarray, **options: Any) -> np.ndarray:
@@ -252,8 +264,13 @@ class _Geometry:
 
     @classmethod
     def from_calibration(cls, calib: OverheadCalibration) -> _Geometry:
-        return cls(np.asarray(calib.center, dtype=float), np.asarray(calib.theta_coeffs, dtype=float),
-                   np.asarray(calib.position[:2], dtype=float), float(calib.yaw), float(calib.position[2]))
+        return cls(
+            np.asarray(calib.center, dtype=float),
+            np.asarray(calib.theta_coeffs, dtype=float),
+            np.asarray(calib.position[:2], dtype=float),
+            float(calib.yaw),
+            float(calib.position[2]),
+        )
 
     def with_terms(self, n: int) -> _Geometry:
         c = np.zeros(n)
@@ -271,10 +288,10 @@ class _Geometry:
     def from_vector(cls, p: np.ndarray, z: float, tail: np.ndarray | None = None) -> _Geometry:
         """Inverse of :meth:`vector`; ``tail`` holds the coefficients that were not free."""
         n = len(p) - 5
-        a = p[2:2 + n] / RADIUS_NORM ** (2 * np.arange(n) + 1)
+        a = p[2 : 2 + n] / RADIUS_NORM ** (2 * np.arange(n) + 1)
         if tail is not None and len(tail):
             a = np.concatenate([a, tail])
-        return cls(np.asarray(p[:2], dtype=float), a, np.asarray(p[2 + n:4 + n], dtype=float), float(p[4 + n]), z)
+        return cls(np.asarray(p[:2], dtype=float), a, np.asarray(p[2 + n : 4 + n], dtype=float), float(p[4 + n]), z)
 
     def theta(self, r: np.ndarray) -> np.ndarray:
         return _poly(r, self.coeffs)
@@ -337,12 +354,22 @@ class _Geometry:
             g_t = np.where(r > 1e-9, f * np.tan(th) / np.maximum(r, 1e-12), 1.0)
         return g_r, g_t
 
-    def calibration(self, scenario: str, camera: str, image_size: tuple[int, int], r_max: float,
-                    maps: PrimaryMaps, meta: dict) -> OverheadCalibration:
-        return OverheadCalibration(scenario, camera, (int(image_size[0]), int(image_size[1])),
-                                   (float(self.center[0]), float(self.center[1])),
-                                   tuple(float(a) for a in self.coeffs), float(r_max), float(1.0 / self.coeffs[0]),
-                                   (float(self.xy[0]), float(self.xy[1]), float(self.z)), float(self.yaw), maps, meta)
+    def calibration(
+        self, scenario: str, camera: str, image_size: tuple[int, int], r_max: float, maps: PrimaryMaps, meta: dict
+    ) -> OverheadCalibration:
+        return OverheadCalibration(
+            scenario,
+            camera,
+            (int(image_size[0]), int(image_size[1])),
+            (float(self.center[0]), float(self.center[1])),
+            tuple(float(a) for a in self.coeffs),
+            float(r_max),
+            float(1.0 / self.coeffs[0]),
+            (float(self.xy[0]), float(self.xy[1]), float(self.z)),
+            float(self.yaw),
+            maps,
+            meta,
+        )
 
 
 def _poly(r: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
@@ -366,8 +393,15 @@ def _dpoly(r: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
 def _empty_maps(image_size: tuple[int, int], grid_shape: tuple[int, int] = GRID_SHAPE) -> PrimaryMaps:
     gu, gv = _grid(image_size, grid_shape)
     z = np.zeros((len(gv), len(gu)))
-    return PrimaryMaps(gu, gv, z + SIGMA_FLOOR_PX, z + SIGMA_FLOOR_PX, z + SIGMA_FLOOR_PX, z + SIGMA_FLOOR_PX,
-                       np.zeros(z.shape, dtype=bool))
+    return PrimaryMaps(
+        gu,
+        gv,
+        z + SIGMA_FLOOR_PX,
+        z + SIGMA_FLOOR_PX,
+        z + SIGMA_FLOOR_PX,
+        z + SIGMA_FLOOR_PX,
+        np.zeros(z.shape, dtype=bool),
+    )
 
 
 def _grid(image_size: tuple[int, int], grid_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -375,17 +409,36 @@ def _grid(image_size: tuple[int, int], grid_shape: tuple[int, int]) -> tuple[np.
     return np.linspace(0.0, W - 1.0, grid_shape[0]), np.linspace(0.0, H - 1.0, grid_shape[1])
 
 
-def nominal_calibration(image_size: tuple[int, int], position: Sequence[float], yaw: float, focal_px: float, *,
-                        fov: float | None = None, scenario: str = "", camera: str = "") -> OverheadCalibration:
+def nominal_calibration(
+    image_size: tuple[int, int],
+    position: Sequence[float],
+    yaw: float,
+    focal_px: float,
+    *,
+    fov: float | None = None,
+    scenario: str = "",
+    camera: str = "",
+) -> OverheadCalibration:
     """The camera as a real engineer knows it before calibrating: hanging vertically at its nominal
     ``position`` with its nominal ``yaw``, an equidistant lens r = f theta with the datasheet focal
     length ``focal_px`` (focal length / pixel pitch) and the principal point at the CCD centre."""
     W, H = image_size
     half = np.pi / 2 * 0.98 if fov is None else fov / 2
-    geo = _Geometry(np.array([(W - 1) / 2.0, (H - 1) / 2.0]), np.array([1.0 / focal_px]),
-                    np.asarray(position[:2], dtype=float), float(yaw), float(position[2]))
-    return geo.calibration(scenario, camera, image_size, focal_px * half, _empty_maps(image_size),
-                           {"kind": "nominal (uncalibrated): equidistant lens, datasheet focal length"})
+    geo = _Geometry(
+        np.array([(W - 1) / 2.0, (H - 1) / 2.0]),
+        np.array([1.0 / focal_px]),
+        np.asarray(position[:2], dtype=float),
+        float(yaw),
+        float(position[2]),
+    )
+    return geo.calibration(
+        scenario,
+        camera,
+        image_size,
+        focal_px * half,
+        _empty_maps(image_size),
+        {"kind": "nominal (uncalibrated): equidistant lens, datasheet focal length"},
+    )
 
 
 # ------------------------------------------------------------------------------------------ fitting
@@ -416,8 +469,9 @@ def _rms(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
 
 
-def _least_squares(geo: _Geometry, uv: np.ndarray, world: np.ndarray, weights: np.ndarray | None = None,
-                   free: int | None = None) -> _Geometry:
+def _least_squares(
+    geo: _Geometry, uv: np.ndarray, world: np.ndarray, weights: np.ndarray | None = None, free: int | None = None
+) -> _Geometry:
     """Weighted least squares on the raw-pixel reprojection error (Levenberg-Marquardt, MINPACK:
     its QR has no threaded BLAS behind it, which on a busy 2-core machine made the SVD of 'trf'
     hundreds of times slower). Only the first ``free`` polynomial coefficients vary (default all)."""
@@ -430,19 +484,33 @@ def _least_squares(geo: _Geometry, uv: np.ndarray, world: np.ndarray, weights: n
         res = _Geometry.from_vector(p, z, tail).project(world) - uv
         return (np.nan_to_num(res, nan=50.0) * sw[:, None]).ravel()
 
-    sol = least_squares(fun, geo.vector(n_free), x_scale="jac", method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-10,
-                        max_nfev=400 * (n_free + 6))
+    sol = least_squares(
+        fun,
+        geo.vector(n_free),
+        x_scale="jac",
+        method="lm",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-10,
+        max_nfev=400 * (n_free + 6),
+    )
     return _Geometry.from_vector(sol.x, z, tail)
 
 
-def _soft_l1(geo: _Geometry, uv: np.ndarray, world: np.ndarray, f_scale: float = SOFT_L1_PX,
-             rounds: int = 3, free: int | None = None) -> _Geometry:
+def _soft_l1(
+    geo: _Geometry,
+    uv: np.ndarray,
+    world: np.ndarray,
+    f_scale: float = SOFT_L1_PX,
+    rounds: int = 3,
+    free: int | None = None,
+) -> _Geometry:
     """The soft-L1 loss rho(z) = 2 (sqrt(1 + z) - 1), z = (|e| / f_scale)^2, by iteratively
     reweighted least squares (weights rho'(z) = 1 / sqrt(1 + z) per point)."""
     geo = _least_squares(geo, uv, world, free=free)
     for _ in range(rounds):
         res = np.nan_to_num(geo.project(world) - uv, nan=50.0)
-        geo = _least_squares(geo, uv, world, 1.0 / np.sqrt(1.0 + np.sum(res * res, axis=1) / f_scale ** 2), free)
+        geo = _least_squares(geo, uv, world, 1.0 / np.sqrt(1.0 + np.sum(res * res, axis=1) / f_scale**2), free)
     return geo
 
 
@@ -455,8 +523,9 @@ def _local_sigma(r: np.ndarray, norms: np.ndarray, window: int = 61) -> np.ndarr
     return out / 1.1774
 
 
-def disc_centroid_offset(geo: _Geometry | OverheadCalibration, world: np.ndarray, diameters: np.ndarray,
-                         segments: int = 64) -> np.ndarray:
+def disc_centroid_offset(
+    geo: _Geometry | OverheadCalibration, world: np.ndarray, diameters: np.ndarray, segments: int = 64
+) -> np.ndarray:
     """Image area centroid minus image of the centre (n, 2), raw px, of horizontal discs (centres
     ``world`` (n, 3), ``diameters`` (n,) m) through the model: the lens and the oblique view magnify a
     disc's near side more than its far side, so its image centroid sits closer to the image centre
@@ -472,13 +541,15 @@ def disc_centroid_offset(geo: _Geometry | OverheadCalibration, world: np.ndarray
     cross = x * y1 - x1 * y
     area = cross.sum(axis=1) / 2
     with np.errstate(invalid="ignore", divide="ignore"):
-        centroid = (np.column_stack([((x + x1) * cross).sum(axis=1), ((y + y1) * cross).sum(axis=1)])
-                    / (6 * area[:, None]))
+        centroid = np.column_stack([((x + x1) * cross).sum(axis=1), ((y + y1) * cross).sum(axis=1)]) / (
+            6 * area[:, None]
+        )
     return np.nan_to_num(centroid - g.project(world))
 
 
-def _robust_fit(geo: _Geometry, uv: np.ndarray, world: np.ndarray, outlier_sigma: float, free: int | None = None
-                ) -> tuple[_Geometry, np.ndarray]:
+def _robust_fit(
+    geo: _Geometry, uv: np.ndarray, world: np.ndarray, outlier_sigma: float, free: int | None = None
+) -> tuple[_Geometry, np.ndarray]:
     geo = _soft_l1(geo, uv, world, free=free)
     inliers = np.ones(len(uv), dtype=bool)
     for _ in range(2):
@@ -491,10 +562,18 @@ def _robust_fit(geo: _Geometry, uv: np.ndarray, world: np.ndarray, outlier_sigma
     return geo, inliers
 
 
-def fit_lens(uv: np.ndarray, world: np.ndarray, initial: _Geometry | OverheadCalibration, *,
-             n_terms: int = DEFAULT_TERMS, folds: int = 0, seed: int = 0,
-             outlier_sigma: float = OUTLIER_SIGMA, diameters: np.ndarray | None = None,
-             free_terms: int | None = None) -> LensFit:
+def fit_lens(
+    uv: np.ndarray,
+    world: np.ndarray,
+    initial: _Geometry | OverheadCalibration,
+    *,
+    n_terms: int = DEFAULT_TERMS,
+    folds: int = 0,
+    seed: int = 0,
+    outlier_sigma: float = OUTLIER_SIGMA,
+    diameters: np.ndarray | None = None,
+    free_terms: int | None = None,
+) -> LensFit:
     """Fit the vertical-camera model (centre, ``n_terms`` coefficients of theta(r), x, y, yaw; z
     fixed) to matched detections ``uv`` (n, 2) and world points (n, 3); robust (soft-L1 pass,
     rejection beyond ``outlier_sigma`` local sigmas, quadratic refit, twice). With the discs'
@@ -541,13 +620,14 @@ def _lens_jacobian(geo: _Geometry, world: np.ndarray, free: Sequence[int]) -> np
         plus, minus = p0.copy(), p0.copy()
         plus[k] += h
         minus[k] -= h
-        d = (_Geometry.from_vector(plus, geo.z).project(world) - _Geometry.from_vector(minus, geo.z).project(world))
+        d = _Geometry.from_vector(plus, geo.z).project(world) - _Geometry.from_vector(minus, geo.z).project(world)
         cols.append(d.ravel() / (2.0 * h))
     return np.column_stack(cols)
 
 
-def parameter_covariance(geo: _Geometry, uv: np.ndarray, world: np.ndarray, free: Sequence[int] | None = None
-                         ) -> np.ndarray:
+def parameter_covariance(
+    geo: _Geometry, uv: np.ndarray, world: np.ndarray, free: Sequence[int] | None = None
+) -> np.ndarray:
     """Covariance (p, p) of the fitted parameters (:meth:`_Geometry.vector`, ``p = 5 + terms``) from the
     matched inliers ``uv`` / ``world`` of the least-squares fit: the heteroscedasticity-consistent sandwich
     ``(J^T J)^-1 J^T diag(e^2) J (J^T J)^-1 n / (n - p)`` (HC1) of the raw-pixel reprojection residuals ``e``
@@ -567,8 +647,9 @@ def parameter_covariance(geo: _Geometry, uv: np.ndarray, world: np.ndarray, free
     return out
 
 
-def extrinsic_refit_covariance(geo: _Geometry, uv: np.ndarray, world: np.ndarray, intrinsic_cov: np.ndarray
-                               ) -> np.ndarray:
+def extrinsic_refit_covariance(
+    geo: _Geometry, uv: np.ndarray, world: np.ndarray, intrinsic_cov: np.ndarray
+) -> np.ndarray:
     """Covariance (p, p) of a camera calibrated on a stand, then mounted and its x, y, yaw refitted
     (:func:`fit_extrinsics`) to ``uv`` / ``world``: the lens block of ``intrinsic_cov`` (the stand fit's
     :func:`parameter_covariance`), the refit's own noise, and the correlation the refit takes from the lens
@@ -589,8 +670,9 @@ def extrinsic_refit_covariance(geo: _Geometry, uv: np.ndarray, world: np.ndarray
     return 0.5 * (out + out.T)
 
 
-def systematic_modes(geo: _Geometry, world: np.ndarray, free: Sequence[int], *, tilt_step: float = 1e-3,
-                     height_step: float = 1e-3) -> dict[str, list[float]]:
+def systematic_modes(
+    geo: _Geometry, world: np.ndarray, free: Sequence[int], *, tilt_step: float = 1e-3, height_step: float = 1e-3
+) -> dict[str, list[float]]:
     """How the calibration's ``free`` parameters absorb what its model cannot represent, per unit of it: a
     tilt of the optical axis about world x and about world y (rad) and a camera height off the assumed one
     (m). For each, the pattern ``world`` points are projected by the fitted model ``geo`` so perturbed (the
@@ -615,8 +697,9 @@ def systematic_modes(geo: _Geometry, world: np.ndarray, free: Sequence[int], *, 
     return out
 
 
-def fit_extrinsics(uv: np.ndarray, world: np.ndarray, calib: OverheadCalibration) -> tuple[OverheadCalibration,
-                                                                                          np.ndarray]:
+def fit_extrinsics(
+    uv: np.ndarray, world: np.ndarray, calib: OverheadCalibration
+) -> tuple[OverheadCalibration, np.ndarray]:
     """The camera's x, y and yaw refitted to matched detections ``uv`` / pattern points ``world`` with the
     lens (centre, theta(r)) and the height of ``calib`` held: the second step of a camera calibrated on a stand
     and then mounted (robust like :func:`fit_lens`). Returns the calibration with the new pose and the inlier
@@ -626,6 +709,7 @@ def fit_extrinsics(uv: np.ndarray, world: np.ndarray, calib: OverheadCalibration
     world = np.asarray(world, dtype=float)
     inl = np.ones(len(uv), dtype=bool)
     for _ in range(3):
+
         def fun(q: np.ndarray, keep: np.ndarray = inl, base: _Geometry = geo) -> np.ndarray:
             g = dataclasses.replace(base, xy=q[:2], yaw=float(q[2]))
             return np.nan_to_num(g.project(world[keep]) - uv[keep], nan=50.0).ravel()
@@ -657,9 +741,11 @@ def check_pairing(detected: int, matched: int, what: str) -> None:
     ``what`` (a camera, an image) were paired with the pattern: the calibration would be fitted to a wrong
     pairing."""
     if detected == 0 or matched < MIN_MATCHED_FRACTION * detected:
-        raise CalibrationError(f"{what}: only {matched} of {detected} detected calibration dots were paired with "
-                               f"the pattern (need {MIN_MATCHED_FRACTION:.0%}): the camera is farther from its "
-                               "nominal design than the pairing can follow, or the pattern is not in view")
+        raise CalibrationError(
+            f"{what}: only {matched} of {detected} detected calibration dots were paired with "
+            f"the pattern (need {MIN_MATCHED_FRACTION:.0%}): the camera is farther from its "
+            "nominal design than the pairing can follow, or the pattern is not in view"
+        )
 
 
 def _spacing(pred: np.ndarray) -> np.ndarray:
@@ -672,8 +758,14 @@ def _spacing(pred: np.ndarray) -> np.ndarray:
     return out
 
 
-def _align_translation(geo: _Geometry, uv: np.ndarray, world: np.ndarray, radius: float,
-                       max_shift: float = ALIGN_MAX_PX, bin_px: float = 0.5) -> _Geometry:
+def _align_translation(
+    geo: _Geometry,
+    uv: np.ndarray,
+    world: np.ndarray,
+    radius: float,
+    max_shift: float = ALIGN_MAX_PX,
+    bin_px: float = 0.5,
+) -> _Geometry:
     """Shift the image centre by the common offset between the predicted dots near the centre and the
     detections: every (detection - prediction) offset up to ``max_shift`` px votes in a 2-D histogram
     of ``bin_px`` bins, the (lightly smoothed) peak wins and is refined by the median of the offsets
@@ -687,8 +779,9 @@ def _align_translation(geo: _Geometry, uv: np.ndarray, world: np.ndarray, radius
     if ok.sum() < 5 or len(det) < 5:
         return geo
     tree = cKDTree(det)
-    offsets = [det[j] - q for q, near in zip(pred[ok], tree.query_ball_point(pred[ok], max_shift), strict=True)
-               for j in near]
+    offsets = [
+        det[j] - q for q, near in zip(pred[ok], tree.query_ball_point(pred[ok], max_shift), strict=True) for j in near
+    ]
     if len(offsets) < 5:
         return geo
     off = np.asarray(offsets)
@@ -702,9 +795,17 @@ def _align_translation(geo: _Geometry, uv: np.ndarray, world: np.ndarray, radius
     return dataclasses.replace(geo, center=geo.center + shift)
 
 
-def match_dots(uv: np.ndarray, world_points: np.ndarray, initial: OverheadCalibration, *, gate: float = 0.4,
-               start_radius: float = 35.0, growth: float = 1.3, n_terms: int = DEFAULT_TERMS,
-               refit: bool = True) -> np.ndarray:
+def match_dots(
+    uv: np.ndarray,
+    world_points: np.ndarray,
+    initial: OverheadCalibration,
+    *,
+    gate: float = 0.4,
+    start_radius: float = 35.0,
+    growth: float = 1.3,
+    n_terms: int = DEFAULT_TERMS,
+    refit: bool = True,
+) -> np.ndarray:
     """Pairs (m, 2) of indices [detection, world point] of the detections ``uv`` (n, 2) and the
     pattern's world points (k, 3), starting from ``initial`` (the nominal camera, or a calibration).
 
@@ -777,8 +878,8 @@ def fit_radial_variances(r: np.ndarray, qr2: np.ndarray, qt2: np.ndarray) -> np.
     n, m = D.shape
     A = np.zeros((2 * n, 1 + 2 * m))
     A[:, 0] = 1.0
-    A[:n, 1:1 + m] = D
-    A[n:, 1 + m:] = D
+    A[:n, 1 : 1 + m] = D
+    A[n:, 1 + m :] = D
     b = np.concatenate([qr2, qt2])
     w = np.ones(2 * n)
     coef = np.zeros(1 + 2 * m)
@@ -786,13 +887,19 @@ def fit_radial_variances(r: np.ndarray, qr2: np.ndarray, qt2: np.ndarray) -> np.
         sw = np.sqrt(w)
         coef = np.linalg.lstsq(A * sw[:, None], b * sw, rcond=None)[0]
         model = np.maximum(A @ coef, max(float(np.mean(b)) * 0.05, 1e-12))
-        w = 1.0 / model ** 2
+        w = 1.0 / model**2
     return coef
 
 
-def sigma_maps(calib: OverheadCalibration, uv: np.ndarray, errors: np.ndarray, r_data: float, *,
-               grid_shape: tuple[int, int] = GRID_SHAPE, floor: float = SIGMA_FLOOR_PX
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+def sigma_maps(
+    calib: OverheadCalibration,
+    uv: np.ndarray,
+    errors: np.ndarray,
+    r_data: float,
+    *,
+    grid_shape: tuple[int, int] = GRID_SHAPE,
+    floor: float = SIGMA_FLOOR_PX,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
     """Smooth sigma_u, sigma_v maps (corrected px) on a ``grid_shape`` (columns, rows) grid over the
     CCD from corrected-pixel ``errors`` (n, 2) (or (n, k, 2): k samples per point, e.g. azimuths) at
     raw pixels ``uv`` (n, 2); see the module docstring, step 4. Returns (grid_u, grid_v, sigma_u,
@@ -819,18 +926,22 @@ def sigma_maps(calib: OverheadCalibration, uv: np.ndarray, errors: np.ndarray, r
     rn = np.hypot(du, dv)
     rc = np.minimum(rn, r_data)
     D = _design(rc / RADIUS_NORM)
-    p_r = np.maximum(coef[0] + D @ coef[1:1 + m], 0.0)
-    p_t = np.maximum(coef[0] + D @ coef[1 + m:], 0.0)
+    p_r = np.maximum(coef[0] + D @ coef[1 : 1 + m], 0.0)
+    p_t = np.maximum(coef[0] + D @ coef[1 + m :], 0.0)
     G_r, G_t = geo.gains(rc)
-    var_r, var_t = G_r ** 2 * p_r, G_t ** 2 * p_t
+    var_r, var_t = G_r**2 * p_r, G_t**2 * p_t
     with np.errstate(invalid="ignore", divide="ignore"):
         c2 = np.where(rn > 1e-9, (du / np.maximum(rn, 1e-12)) ** 2, 0.5)
-    sigma_u = np.sqrt(np.maximum(var_r * c2 + var_t * (1 - c2), floor ** 2))
-    sigma_v = np.sqrt(np.maximum(var_r * (1 - c2) + var_t * c2, floor ** 2))
-    info = {"basis": f"raw-equivalent radial/tangential mean squares: c0 + sum_k c_k rho^(2k), k in "
-                     f"{list(MAP_POWERS)}, rho = r / {RADIUS_NORM:g} px, shared c0",
-            "coefficients_px2": [float(c) for c in coef], "floor_px": floor, "r_data_px": float(r_data),
-            "samples": int(e.shape[0] * e.shape[1])}
+    sigma_u = np.sqrt(np.maximum(var_r * c2 + var_t * (1 - c2), floor**2))
+    sigma_v = np.sqrt(np.maximum(var_r * (1 - c2) + var_t * c2, floor**2))
+    info = {
+        "basis": f"raw-equivalent radial/tangential mean squares: c0 + sum_k c_k rho^(2k), k in "
+        f"{list(MAP_POWERS)}, rho = r / {RADIUS_NORM:g} px, shared c0",
+        "coefficients_px2": [float(c) for c in coef],
+        "floor_px": floor,
+        "r_data_px": float(r_data),
+        "samples": int(e.shape[0] * e.shape[1]),
+    }
     return gu, gv, sigma_u, sigma_v, info
 
 
@@ -852,13 +963,26 @@ def _version() -> str:
         return "unknown"
 
 
-def fit_calibration(uv: np.ndarray, world: np.ndarray, image_size: tuple[int, int],
-                    nominal_position: Sequence[float], nominal_yaw: float, *, nominal_focal_px: float | None = None,
-                    initial: OverheadCalibration | None = None, n_terms: int = DEFAULT_TERMS,
-                    dot_diameters: np.ndarray | None = None, scenario: str = "", camera: str = "", folds: int = 5,
-                    seed: int = 0, degree_study: Sequence[int] = (), grid_shape: tuple[int, int] = GRID_SHAPE,
-                    meta: dict | None = None, return_fit: bool = False
-                    ) -> OverheadCalibration | tuple[OverheadCalibration, LensFit]:
+def fit_calibration(
+    uv: np.ndarray,
+    world: np.ndarray,
+    image_size: tuple[int, int],
+    nominal_position: Sequence[float],
+    nominal_yaw: float,
+    *,
+    nominal_focal_px: float | None = None,
+    initial: OverheadCalibration | None = None,
+    n_terms: int = DEFAULT_TERMS,
+    dot_diameters: np.ndarray | None = None,
+    scenario: str = "",
+    camera: str = "",
+    folds: int = 5,
+    seed: int = 0,
+    degree_study: Sequence[int] = (),
+    grid_shape: tuple[int, int] = GRID_SHAPE,
+    meta: dict | None = None,
+    return_fit: bool = False,
+) -> OverheadCalibration | tuple[OverheadCalibration, LensFit]:
     """Calibrate from matched detections ``uv`` (n, 2) and pattern world points ``world`` (n, 3).
 
     Starts from ``initial`` or from the nominal camera (``nominal_position``, ``nominal_yaw``,
@@ -879,8 +1003,8 @@ def fit_calibration(uv: np.ndarray, world: np.ndarray, image_size: tuple[int, in
     geo0 = dataclasses.replace(_Geometry.from_calibration(initial), z=float(nominal_position[2]))
     fit = fit_lens(uv, world, geo0, n_terms=n_terms, folds=folds, seed=seed, diameters=dot_diameters)
     geo, inl = fit.geometry, fit.inliers
-    assert fit.offset is not None                # fit_lens always records it (zeros without dot diameters)
-    uv_c = uv - fit.offset                       # detections corrected for the disc-centroid offset
+    assert fit.offset is not None  # fit_lens always records it (zeros without dot diameters)
+    uv_c = uv - fit.offset  # detections corrected for the disc-centroid offset
     r_data = float(np.hypot(*(uv_c[inl] - geo.center).T).max())
     if np.any(geo.dtheta(np.linspace(0.0, r_data, 256)) <= 0):
         raise ValueError("fit_calibration: the fitted theta(r) is not increasing over the data radius")
@@ -899,33 +1023,47 @@ def fit_calibration(uv: np.ndarray, world: np.ndarray, image_size: tuple[int, in
         f = fit_lens(uv_c[inl], world[inl], geo, n_terms=int(n), folds=max(folds, 2), seed=seed)
         study.append({"terms": int(n), "fit_rms_px": round(f.rms_px, 5), "heldout_rms_px": round(f.heldout_rms_px, 5)})
     m = {
-        "scenario": scenario, "camera": camera,
+        "scenario": scenario,
+        "camera": camera,
         "lens_model": f"odd polynomial theta(r), {n_terms} terms",
-        "points": len(uv), "inliers": int(inl.sum()), "outliers": int((~inl).sum()),
-        "fit_rms_px": fit.rms_px, "fit_rms_corrected_px": _rms(res_c[inl]),
+        "points": len(uv),
+        "inliers": int(inl.sum()),
+        "outliers": int((~inl).sum()),
+        "fit_rms_px": fit.rms_px,
+        "fit_rms_corrected_px": _rms(res_c[inl]),
         "heldout_rms_px": fit.heldout_rms_px,
         "heldout_rms_corrected_px": float("nan") if heldout_c is None else _rms(heldout_c[inl]),
-        "folds": int(folds), "r_data_px": r_data,
+        "folds": int(folds),
+        "r_data_px": r_data,
         "theta_data_max_deg": float(np.degrees(geo.theta(np.asarray(r_data)))),
         "height_fixed_m": float(nominal_position[2]),
         "disc_centroid_correction_max_px": float(np.abs(fit.offset).max()) if dot_diameters is not None else None,
-        "sigma_floor_px": SIGMA_FLOOR_PX, "fisheye_map": info,
+        "sigma_floor_px": SIGMA_FLOOR_PX,
+        "fisheye_map": info,
         "mount_tilt_deg": None,
         "degree_study": study,
-        "date": datetime.now(UTC).isoformat(timespec="seconds"), "vispos_version": _version(),
-        "nominal": {"position_m": [float(v) for v in nominal_position], "yaw_rad": float(nominal_yaw),
-                    "focal_px": None if nominal_focal_px is None else float(nominal_focal_px)},
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "vispos_version": _version(),
+        "nominal": {
+            "position_m": [float(v) for v in nominal_position],
+            "yaw_rad": float(nominal_yaw),
+            "focal_px": None if nominal_focal_px is None else float(nominal_focal_px),
+        },
     }
     m.update(meta or {})
     pts = world[inl]
-    errors = CalibrationErrors("in_place", parameter_covariance(geo, uv_c[inl], pts),
-                               {k: tuple(v) for k, v in systematic_modes(geo, pts, range(len(geo.vector()))).items()})
+    errors = CalibrationErrors(
+        "in_place",
+        parameter_covariance(geo, uv_c[inl], pts),
+        {k: tuple(v) for k, v in systematic_modes(geo, pts, range(len(geo.vector()))).items()},
+    )
     calib = dataclasses.replace(base, maps=maps, meta=m, errors=errors)
     return (calib, fit) if return_fit else calib
 
 
-def mounted_calibration(stand: OverheadCalibration, uv: np.ndarray, world: np.ndarray,
-                        position: Sequence[float], yaw: float) -> OverheadCalibration:
+def mounted_calibration(
+    stand: OverheadCalibration, uv: np.ndarray, world: np.ndarray, position: Sequence[float], yaw: float
+) -> OverheadCalibration:
     """A camera calibrated on a stand (``stand``: the lens, fitted with the camera vertical at a known
     distance), then hung at its nominal ``position`` (the height is taken as nominal) with nominal ``yaw``:
     x, y and yaw refitted (:func:`fit_extrinsics`) to the mounted camera's matched detections ``uv`` of the
@@ -933,8 +1071,9 @@ def mounted_calibration(stand: OverheadCalibration, uv: np.ndarray, world: np.nd
     of :func:`extrinsic_refit_covariance`, and the modes a refit of x, y, yaw absorbs)."""
     if len(position) != 3:
         raise ValueError(f"mounted_calibration: position must be (x, y, z), got {position!r}")
-    start = dataclasses.replace(stand, position=(float(position[0]), float(position[1]), float(position[2])),
-                                yaw=float(yaw))
+    start = dataclasses.replace(
+        stand, position=(float(position[0]), float(position[1]), float(position[2])), yaw=float(yaw)
+    )
     calib, inl = fit_extrinsics(uv, world, start)
     if stand.errors is None:
         raise ValueError("mounted_calibration: the stand calibration carries no fit covariance")
@@ -944,14 +1083,25 @@ def mounted_calibration(stand: OverheadCalibration, uv: np.ndarray, world: np.nd
     cov = extrinsic_refit_covariance(geo, np.asarray(uv, dtype=float)[inl], pts, stand.errors.parameter_cov)
     modes = systematic_modes(geo, pts, [p - 3, p - 2, p - 1])
     meta = dict(calib.meta)
-    meta["workflow"] = {"kind": "on_stand", "mounted_inliers": int(inl.sum()), "mounted_points": len(inl),
-                        "stand_position_m": list(stand.position), "stand_yaw_rad": stand.yaw}
-    return dataclasses.replace(calib, meta=meta,
-                               errors=CalibrationErrors("on_stand", cov, {k: tuple(v) for k, v in modes.items()}))
+    meta["workflow"] = {
+        "kind": "on_stand",
+        "mounted_inliers": int(inl.sum()),
+        "mounted_points": len(inl),
+        "stand_position_m": list(stand.position),
+        "stand_yaw_rad": stand.yaw,
+    }
+    return dataclasses.replace(
+        calib, meta=meta, errors=CalibrationErrors("on_stand", cov, {k: tuple(v) for k, v in modes.items()})
+    )
 
 
-def mount_displacements(calib: OverheadCalibration, detections: Sequence[np.ndarray], world: np.ndarray, *,
-                        dot_diameters: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def mount_displacements(
+    calib: OverheadCalibration,
+    detections: Sequence[np.ndarray],
+    world: np.ndarray,
+    *,
+    dot_diameters: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Displacements of the pattern seen by a tilted camera, one detection set (n_k, 2) per tilt
     azimuth, as the vertical model ``calib`` sees them (NOT refitted).
 
@@ -977,9 +1127,16 @@ def mount_displacements(calib: OverheadCalibration, detections: Sequence[np.ndar
     return seen[ok], uv[ok], disp[seen[ok]]
 
 
-def add_mount_maps(calib: OverheadCalibration, detections: Sequence[np.ndarray], world: np.ndarray,
-                   tilt_deg: float, azimuths_deg: Sequence[float], *, dot_diameters: np.ndarray | None = None,
-                   floor: float = SIGMA_FLOOR_PX) -> OverheadCalibration:
+def add_mount_maps(
+    calib: OverheadCalibration,
+    detections: Sequence[np.ndarray],
+    world: np.ndarray,
+    tilt_deg: float,
+    azimuths_deg: Sequence[float],
+    *,
+    dot_diameters: np.ndarray | None = None,
+    floor: float = SIGMA_FLOOR_PX,
+) -> OverheadCalibration:
     """``calib`` with the C_mount maps: the RMS over the tilt azimuths of the displacement of every
     pattern point seen in all of them (:func:`mount_displacements`), smoothed like the C_fisheye maps.
 
@@ -995,9 +1152,15 @@ def add_mount_maps(calib: OverheadCalibration, detections: Sequence[np.ndarray],
     shape = (len(calib.maps.grid_u), len(calib.maps.grid_v))
     _, _, su, sv, info = sigma_maps(calib, uv, disp, r_data, grid_shape=shape, floor=floor)
     maps = dataclasses.replace(calib.maps, sigma_u_mount=su, sigma_v_mount=sv)
-    rms = np.sqrt(np.mean(np.sum(disp ** 2, axis=2), axis=1))
+    rms = np.sqrt(np.mean(np.sum(disp**2, axis=2), axis=1))
     meta = dict(calib.meta)
-    meta.update({"mount_tilt_deg": float(tilt_deg), "mount_azimuths_deg": [float(a) for a in azimuths_deg],
-                 "mount_points": len(seen), "mount_map": info,
-                 "mount_rms_displacement_px": {"min": float(rms.min()), "max": float(rms.max())}})
+    meta.update(
+        {
+            "mount_tilt_deg": float(tilt_deg),
+            "mount_azimuths_deg": [float(a) for a in azimuths_deg],
+            "mount_points": len(seen),
+            "mount_map": info,
+            "mount_rms_displacement_px": {"min": float(rms.min()), "max": float(rms.max())},
+        }
+    )
     return dataclasses.replace(calib, maps=maps, meta=meta)

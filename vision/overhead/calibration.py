@@ -72,16 +72,26 @@ class PrimaryMaps:
         out = {}
         for name in ("sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount", "valid"):
             m = np.asarray(getattr(self, name), dtype=float)
-            out[name] = ((1 - tv) * ((1 - tu) * m[i0, j0] + tu * m[i0, j0 + 1])
-                         + tv * ((1 - tu) * m[i0 + 1, j0] + tu * m[i0 + 1, j0 + 1]))
+            out[name] = (1 - tv) * ((1 - tu) * m[i0, j0] + tu * m[i0, j0 + 1]) + tv * (
+                (1 - tu) * m[i0 + 1, j0] + tu * m[i0 + 1, j0 + 1]
+            )
         out["valid"] = out["valid"] > 0.999
         return out
 
     def to_dict(self) -> dict:
         """JSON-ready arrays."""
-        return {k: np.asarray(getattr(self, k)).tolist() for k in
-                ("grid_u", "grid_v", "sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount",
-                 "valid")}
+        return {
+            k: np.asarray(getattr(self, k)).tolist()
+            for k in (
+                "grid_u",
+                "grid_v",
+                "sigma_u_fisheye",
+                "sigma_v_fisheye",
+                "sigma_u_mount",
+                "sigma_v_mount",
+                "valid",
+            )
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> PrimaryMaps:
@@ -142,8 +152,11 @@ class OverheadCalibration:
         d = q - np.asarray(self.center)
         r = np.hypot(d[..., 0], d[..., 1])
         with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.where(r > 1e-9, self.focal_c * np.tan(self.theta(r)) / np.maximum(r, 1e-12),
-                             self.focal_c * self.theta_coeffs[0])
+            ratio = np.where(
+                r > 1e-9,
+                self.focal_c * np.tan(self.theta(r)) / np.maximum(r, 1e-12),
+                self.focal_c * self.theta_coeffs[0],
+            )
         return np.asarray(self.center) + d * ratio[..., None]
 
     def distort(self, uv_c: np.ndarray) -> np.ndarray:
@@ -183,16 +196,19 @@ class OverheadCalibration:
         """Camera floor coordinates -> world floor (x, y) (eq. 7)."""
         p = np.asarray(xy, dtype=float)
         c, s = np.cos(self.yaw), np.sin(self.yaw)
-        return np.stack([self.position[0] + c * p[..., 0] - s * p[..., 1],
-                         self.position[1] + s * p[..., 0] + c * p[..., 1]], axis=-1)
+        return np.stack(
+            [self.position[0] + c * p[..., 0] - s * p[..., 1], self.position[1] + s * p[..., 0] + c * p[..., 1]],
+            axis=-1,
+        )
 
     def project_world(self, points: np.ndarray) -> np.ndarray:
         """World points (..., 3) -> raw pixels (..., 2) through the calibrated model; NaN beyond r_max."""
         p = np.asarray(points, dtype=float)
         xy = self.world_to_camera_floor(p[..., :2])
         dz = self.position[2] - p[..., 2]
-        uv_c = np.stack([self.center[0] + self.focal_c * xy[..., 0] / dz,
-                         self.center[1] - self.focal_c * xy[..., 1] / dz], axis=-1)
+        uv_c = np.stack(
+            [self.center[0] + self.focal_c * xy[..., 0] / dz, self.center[1] - self.focal_c * xy[..., 1] / dz], axis=-1
+        )
         uv = self.distort(uv_c)
         r = np.hypot(uv[..., 0] - self.center[0], uv[..., 1] - self.center[1])
         return np.where(((r <= self.r_max) & (dz > 0))[..., None], uv, np.nan)
@@ -219,13 +235,23 @@ class OverheadCalibration:
     # ----------------------------------------------------------------- files
     def to_dict(self) -> dict:
         """JSON-ready, versioned."""
-        return {"format": FORMAT, "version": VERSION, "scenario": self.scenario, "camera": self.camera,
-                "image_size": list(self.image_size), "center_px": list(self.center),
-                "theta_coeffs": list(self.theta_coeffs), "r_max_px": self.r_max, "focal_c_px": self.focal_c,
-                "position_m": list(self.position), "yaw_rad": self.yaw, "maps": self.maps.to_dict(),
-                "frame_noise": None if self.frame_noise is None else self.frame_noise.to_dict(),
-                "errors": None if self.errors is None else self.errors.to_dict(),
-                "meta": self.meta}
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "scenario": self.scenario,
+            "camera": self.camera,
+            "image_size": list(self.image_size),
+            "center_px": list(self.center),
+            "theta_coeffs": list(self.theta_coeffs),
+            "r_max_px": self.r_max,
+            "focal_c_px": self.focal_c,
+            "position_m": list(self.position),
+            "yaw_rad": self.yaw,
+            "maps": self.maps.to_dict(),
+            "frame_noise": None if self.frame_noise is None else self.frame_noise.to_dict(),
+            "errors": None if self.errors is None else self.errors.to_dict(),
+            "meta": self.meta,
+        }
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "<dict>") -> OverheadCalibration:
@@ -233,15 +259,26 @@ class OverheadCalibration:
         if d.get("format") != FORMAT:
             raise CalibrationError(f"{source}: not a vispos overhead calibration (format {d.get('format')!r})")
         if d.get("version") not in READS:
-            raise CalibrationError(f"{source}: calibration version {d.get('version')!r}, this code reads "
-                                   f"{', '.join(map(str, READS))}")
+            raise CalibrationError(
+                f"{source}: calibration version {d.get('version')!r}, this code reads {', '.join(map(str, READS))}"
+            )
         try:
             noise, errors = d.get("frame_noise"), d.get("errors")
-            return cls(d["scenario"], d["camera"], tuple(d["image_size"]), tuple(d["center_px"]),
-                       tuple(d["theta_coeffs"]), float(d["r_max_px"]), float(d["focal_c_px"]),
-                       tuple(d["position_m"]), float(d["yaw_rad"]), PrimaryMaps.from_dict(d["maps"]),
-                       dict(d.get("meta", {})), None if noise is None else FrameNoise.from_dict(noise),
-                       None if errors is None else CalibrationErrors.from_dict(errors))
+            return cls(
+                d["scenario"],
+                d["camera"],
+                tuple(d["image_size"]),
+                tuple(d["center_px"]),
+                tuple(d["theta_coeffs"]),
+                float(d["r_max_px"]),
+                float(d["focal_c_px"]),
+                tuple(d["position_m"]),
+                float(d["yaw_rad"]),
+                PrimaryMaps.from_dict(d["maps"]),
+                dict(d.get("meta", {})),
+                None if noise is None else FrameNoise.from_dict(noise),
+                None if errors is None else CalibrationErrors.from_dict(errors),
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed calibration: {exc}") from None
 
@@ -283,13 +320,15 @@ def default_calibration(scenario: Any, camera: str) -> OverheadCalibration:
         raise CalibrationError(
             f"no shipped calibration {where} for camera {camera!r} of scenario {name!r}; run `vispos calibrate "
             f"overhead --camera {camera}` (with --scenario FILE for a scenario of your own) and load the file it "
-            f"writes, or copy it to {where}")
+            f"writes, or copy it to {where}"
+        )
     try:
         data = json.loads(resource.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CalibrationError(f"{where}: cannot read calibration: {exc}") from None
     calib = OverheadCalibration.from_dict(data, where)
     if calib.scenario != name or calib.camera != camera:
-        raise CalibrationError(f"{where}: holds camera {calib.camera!r} of scenario {calib.scenario!r}, "
-                               f"not {camera!r} of {name!r}")
+        raise CalibrationError(
+            f"{where}: holds camera {calib.camera!r} of scenario {calib.scenario!r}, not {camera!r} of {name!r}"
+        )
     return calib

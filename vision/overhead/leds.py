@@ -214,16 +214,26 @@ class LedPipelineConfig:
                 raise ValueError(f"LedPipelineConfig.threshold must be a number or 'auto', got {self.threshold!r}")
         elif not (math.isfinite(float(self.threshold)) and float(self.threshold) > 0):
             raise ValueError(f"LedPipelineConfig.threshold must be > 0, got {self.threshold!r}")
-        positive = ("homomorphic_sigma_px", "dark_offset", "reference_level", "area_max_factor", "prior_gate_m",
-                    "auto_k", "max_pattern_rms_m", "max_pattern_rms_px")
+        positive = (
+            "homomorphic_sigma_px",
+            "dark_offset",
+            "reference_level",
+            "area_max_factor",
+            "prior_gate_m",
+            "auto_k",
+            "max_pattern_rms_m",
+            "max_pattern_rms_px",
+        )
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"LedPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if not 0 <= self.area_min_factor < self.area_max_factor:
             raise ValueError("LedPipelineConfig.area_min_factor must be in [0, area_max_factor)")
         if not 3 <= self.max_clusters <= self.max_clusters_found:
-            raise ValueError(f"LedPipelineConfig.max_clusters must be in [3, max_clusters_found = "
-                             f"{self.max_clusters_found}], got {self.max_clusters}")
+            raise ValueError(
+                f"LedPipelineConfig.max_clusters must be in [3, max_clusters_found = "
+                f"{self.max_clusters_found}], got {self.max_clusters}"
+            )
         if self.centroid not in CENTROIDS:
             raise ValueError(f"LedPipelineConfig.centroid must be one of {CENTROIDS}, got {self.centroid!r}")
         if not (self.centroid_floor >= 0 and self.centroid_grow_px >= 0):
@@ -245,15 +255,16 @@ def as_grey(image: Any, name: str = "image") -> np.ndarray:
     if not isinstance(image, np.ndarray):
         raise ValueError(f"{name} must be a numpy array (uint8 grey or BGR), got {type(image).__name__}")
     if image.dtype != np.uint8:
-        raise ValueError(f"{name} must be uint8 (8-bit grey or BGR), got dtype {image.dtype} with shape "
-                         f"{image.shape}")
+        raise ValueError(f"{name} must be uint8 (8-bit grey or BGR), got dtype {image.dtype} with shape {image.shape}")
     if image.ndim == 3 and image.shape[2] in (3, 4):
         return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
     if image.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D grey image (H, W) or a BGR image (H, W, 3), got shape "
-                         f"{image.shape} (dtype {image.dtype})")
+        raise ValueError(
+            f"{name} must be a 2-D grey image (H, W) or a BGR image (H, W, 3), got shape "
+            f"{image.shape} (dtype {image.dtype})"
+        )
     if image.shape[0] < 1 or image.shape[1] < 1:
         raise ValueError(f"{name} is empty, shape {image.shape}")
     return np.ascontiguousarray(image)
@@ -294,8 +305,14 @@ def _buffer(name: str, shape: tuple[int, ...], dtype: type) -> np.ndarray:
     return arr
 
 
-def homomorphic_filter(image: np.ndarray, sigma_px: float, *, dark_offset: float = 32.0,
-                       reference: float = 100.0, out: np.ndarray | None = None) -> np.ndarray:
+def homomorphic_filter(
+    image: np.ndarray,
+    sigma_px: float,
+    *,
+    dark_offset: float = 32.0,
+    reference: float = 100.0,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
     """Homomorphic filter against uneven illumination (paper 2.1, after Kasinski and Hamdy 2003).
 
     An image is illumination times reflectance, I = L R; in the log domain the product is a sum, and the
@@ -343,8 +360,9 @@ def threshold(diff: np.ndarray, I_T: float) -> np.ndarray:
     return cv2.bitwise_and(mask, 1, dst=mask)  # type: ignore[call-overload]
 
 
-def auto_threshold(diff: np.ndarray, k: float = 15.0, floor: float = 30.0, mask: np.ndarray | None = None,
-                   step: int = 4) -> float:
+def auto_threshold(
+    diff: np.ndarray, k: float = 15.0, floor: float = 30.0, mask: np.ndarray | None = None, step: int = 4
+) -> float:
     """A threshold from the robust background statistics of the difference image: median + k x 1.4826 MAD
     (on every ``step``-th pixel in each direction, within ``mask`` if given), never below ``floor``.
 
@@ -393,8 +411,14 @@ class Clusters:
 
     def select(self, keep: np.ndarray) -> Clusters:
         """The clusters where ``keep`` (bool or index array) holds."""
-        return replace(self, ids=self.ids[keep], area=self.area[keep], bbox=self.bbox[keep],
-                       centroid=self.centroid[keep], peak=self.peak[keep])
+        return replace(
+            self,
+            ids=self.ids[keep],
+            area=self.area[keep],
+            bbox=self.bbox[keep],
+            centroid=self.centroid[keep],
+            peak=self.peak[keep],
+        )
 
 
 def label_clusters(binary: np.ndarray, diff: np.ndarray, origin: tuple[int, int] = (0, 0)) -> Clusters:
@@ -407,11 +431,20 @@ def label_clusters(binary: np.ndarray, diff: np.ndarray, origin: tuple[int, int]
     u, v, w, h = cv2.boundingRect(binary)
     if w == 0 or h == 0:
         empty = np.zeros((0,), dtype=np.int32)
-        return Clusters(np.zeros((0, 0), np.int32), (0, 0), np.zeros((0, 0), np.float32), empty,
-                        empty, np.zeros((0, 4), np.int32), np.zeros((0, 2)), np.zeros((0,), np.float32), origin)
-    sub = binary[v:v + h, u:u + w]
+        return Clusters(
+            np.zeros((0, 0), np.int32),
+            (0, 0),
+            np.zeros((0, 0), np.float32),
+            empty,
+            empty,
+            np.zeros((0, 4), np.int32),
+            np.zeros((0, 2)),
+            np.zeros((0,), np.float32),
+            origin,
+        )
+    sub = binary[v : v + h, u : u + w]
     n, labels, stats, cents = cv2.connectedComponentsWithStats(sub, connectivity=8, ltype=cv2.CV_32S)
-    weights = np.array(diff[v:v + h, u:u + w], dtype=np.float32)      # a copy: diff may be scratch
+    weights = np.array(diff[v : v + h, u : u + w], dtype=np.float32)  # a copy: diff may be scratch
     pix = np.flatnonzero(labels)
     peak = np.zeros(n, dtype=np.float32)
     # labels are CV_32S (ltype); the stubs type every returned Mat as integer | floating
@@ -419,12 +452,22 @@ def label_clusters(binary: np.ndarray, diff: np.ndarray, origin: tuple[int, int]
     bbox = stats[1:, :4].copy()
     bbox[:, 0] += u
     bbox[:, 1] += v
-    return Clusters(labels, (u, v), weights, np.arange(1, n, dtype=np.int32), stats[1:, cv2.CC_STAT_AREA].copy(),
-                    bbox, cents[1:] + np.array([u, v], dtype=float), peak[1:], origin)
+    return Clusters(
+        labels,
+        (u, v),
+        weights,
+        np.arange(1, n, dtype=np.int32),
+        stats[1:, cv2.CC_STAT_AREA].copy(),
+        bbox,
+        cents[1:] + np.array([u, v], dtype=float),
+        peak[1:],
+        origin,
+    )
 
 
-def expected_led_area(calib: OverheadCalibration, uv: np.ndarray, diameter: float, height: float,
-                      halo_px: float = 0.5) -> np.ndarray:
+def expected_led_area(
+    calib: OverheadCalibration, uv: np.ndarray, diameter: float, height: float, halo_px: float = 0.5
+) -> np.ndarray:
     """Expected cluster area (pixels) of a LED at raw whole-image pixels ``uv`` (..., 2), from the
     calibration only.
 
@@ -441,13 +484,17 @@ def expected_led_area(calib: OverheadCalibration, uv: np.ndarray, diameter: floa
     radial = 1.0 / calib.dtheta(r)
     with np.errstate(invalid="ignore", divide="ignore"):
         tangential = np.where(theta > 1e-9, r / np.sin(np.maximum(theta, 1e-12)), 1.0 / calib.theta_coeffs[0])
-    area = np.pi * rho ** 2 * radial * tangential
+    area = np.pi * rho**2 * radial * tangential
     return np.pi * (np.sqrt(area / np.pi) + halo_px) ** 2
 
 
-def prune_clusters(clusters: Clusters, expected_area: np.ndarray | Callable[[np.ndarray], np.ndarray],
-                   min_factor: float = 0.2, max_factor: float = 4.0, max_count: int | None = None
-                   ) -> tuple[Clusters, np.ndarray]:
+def prune_clusters(
+    clusters: Clusters,
+    expected_area: np.ndarray | Callable[[np.ndarray], np.ndarray],
+    min_factor: float = 0.2,
+    max_factor: float = 4.0,
+    max_count: int | None = None,
+) -> tuple[Clusters, np.ndarray]:
     """Delete the clusters too small (< ``min_factor`` x expected) or too large (> ``max_factor`` x expected)
     for a LED where they are (paper 2.1, Fig. 2C). ``expected_area`` is one value per cluster or a function
     of whole-image raw pixels (n, 2) (e.g. :func:`expected_led_area` bound to a calibration). At most
@@ -465,8 +512,9 @@ def prune_clusters(clusters: Clusters, expected_area: np.ndarray | Callable[[np.
 
 
 # ================================================================================================ step 4
-def cluster_centres(clusters: Clusters, mode: str = "cluster", diff: np.ndarray | None = None, floor: float = 10.0,
-                    grow_px: int = 2) -> np.ndarray:
+def cluster_centres(
+    clusters: Clusters, mode: str = "cluster", diff: np.ndarray | None = None, floor: float = 10.0, grow_px: int = 2
+) -> np.ndarray:
     """Cluster centres by first moments (eq. 2), in whole-image raw pixels (n, 2) as (u, v).
 
     ``mode`` (:data:`CENTROIDS`): "cluster" -- each pixel of the cluster counts with its difference-image value
@@ -491,7 +539,7 @@ def cluster_centres(clusters: Clusters, mode: str = "cluster", diff: np.ndarray 
             out[k] = (w.sum(axis=0) @ np.arange(u0, u1) / s0, w.sum(axis=1) @ np.arange(v0, v1) / s0)
         return out + origin
     flat = clusters.labels.ravel()
-    pix = np.flatnonzero(flat)                       # the clusters' pixels only
+    pix = np.flatnonzero(flat)  # the clusters' pixels only
     lab = flat[pix]
     n_labels = int(lab.max()) + 1
     ii, jj = np.divmod(pix, clusters.labels.shape[1])
@@ -561,8 +609,9 @@ def _triples(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return out
 
 
-def _triangle_table(xy: np.ndarray, length: float, width: float, tol: PatternTolerances
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def _triangle_table(
+    xy: np.ndarray, length: float, width: float, tol: PatternTolerances
+) -> tuple[np.ndarray, np.ndarray]:
     """All right-angled triangles (A, B, C) with A < B the hypotenuse ends and C the right-angle vertex
     whose sides fit (length, width, diagonal) within ``tol`` (relative), and whose angle at C fits 90 deg
     within ``tol.angle_deg``; and their scores (RMS relative side error)."""
@@ -581,15 +630,24 @@ def _triangle_table(xy: np.ndarray, length: float, width: float, tol: PatternTol
     ea = np.where(swap, l_a, w_a)
     eb = np.where(swap, w_b, l_b)
     sin_err = np.abs(va[:, 0] * vb[:, 0] + va[:, 1] * vb[:, 1]) / np.maximum(la * lb, 1e-12)
-    ok = ((np.abs(e_hyp) <= tol.side) & (np.abs(ea) <= tol.side) & (np.abs(eb) <= tol.side)
-          & (sin_err <= math.sin(math.radians(tol.angle_deg))))
-    score = np.sqrt((e_hyp ** 2 + ea ** 2 + eb ** 2) / 3.0)
+    ok = (
+        (np.abs(e_hyp) <= tol.side)
+        & (np.abs(ea) <= tol.side)
+        & (np.abs(eb) <= tol.side)
+        & (sin_err <= math.sin(math.radians(tol.angle_deg)))
+    )
+    score = np.sqrt((e_hyp**2 + ea**2 + eb**2) / 3.0)
     return np.column_stack([a[ok], b[ok], c[ok]]), score[ok]
 
 
-def find_patterns(uv_c: np.ndarray, calib: OverheadCalibration, rectangle: tuple[float, float],
-                  led_height: float, tolerances: PatternTolerances | None = None,
-                  uv_raw: np.ndarray | None = None) -> PatternSearch:
+def find_patterns(
+    uv_c: np.ndarray,
+    calib: OverheadCalibration,
+    rectangle: tuple[float, float],
+    led_height: float,
+    tolerances: PatternTolerances | None = None,
+    uv_raw: np.ndarray | None = None,
+) -> PatternSearch:
     """Search the corrected points for the LED pattern (paper 2.1, Fig. 2F).
 
     The points are taken to the LED plane (camera floor coordinates, metres, ``calib.scale(led_height)`` per
@@ -653,14 +711,28 @@ def find_patterns(uv_c: np.ndarray, calib: OverheadCalibration, rectangle: tuple
     return PatternSearch(tri, score, patterns)
 
 
-def _pattern(pts: frozenset[int], members: list[int], tri: np.ndarray, score: np.ndarray, raw: np.ndarray,
-             uv_c: np.ndarray, xy: np.ndarray) -> Pattern:
+def _pattern(
+    pts: frozenset[int],
+    members: list[int],
+    tri: np.ndarray,
+    score: np.ndarray,
+    raw: np.ndarray,
+    uv_c: np.ndarray,
+    xy: np.ndarray,
+) -> Pattern:
     """A :class:`Pattern` of the points ``pts`` with the triangles ``members``."""
     triangles = tuple((int(tri[j, 0]), int(tri[j, 1]), int(tri[j, 2])) for j in members)
     idx = sorted(pts)
     mids = np.array([(xy[t[0]] + xy[t[1]]) / 2.0 for t in triangles])
-    return Pattern(tuple(idx), raw[idx], uv_c[idx], xy[idx], triangles,
-                   float(np.sqrt(np.mean(score[members] ** 2))), mids.mean(axis=0))
+    return Pattern(
+        tuple(idx),
+        raw[idx],
+        uv_c[idx],
+        xy[idx],
+        triangles,
+        float(np.sqrt(np.mean(score[members] ** 2))),
+        mids.mean(axis=0),
+    )
 
 
 # ================================================================================================ step 7
@@ -690,7 +762,7 @@ def _label_hypotheses(xy: np.ndarray, leds_xy: np.ndarray) -> tuple[np.ndarray, 
     points ``xy`` (m, 2) for every label assignment. Returns (assignments (k, m), rotation angles (k,) of the
     robot frame in the camera floor frame, RMS residuals (k,))."""
     perms = _assignments(len(xy))
-    model = leds_xy[perms]                                   # (k, m, 2)
+    model = leds_xy[perms]  # (k, m, 2)
     mc = model - model.mean(axis=1, keepdims=True)
     qc = xy - xy.mean(axis=0)
     sxx = np.einsum("km,m->k", mc[..., 0], qc[:, 0])
@@ -711,8 +783,13 @@ TILT_MARGIN = 1.25
 """The rectangle check allows this times the residual such a tilt would leave (:func:`_tilt_residual_m`)."""
 
 
-def _tilt_residual_m(calib: OverheadCalibration, pattern: Pattern, leds_xy: np.ndarray, height: float,
-                     systematics: OverheadSystematics | None) -> float:
+def _tilt_residual_m(
+    calib: OverheadCalibration,
+    pattern: Pattern,
+    leds_xy: np.ndarray,
+    height: float,
+    systematics: OverheadSystematics | None,
+) -> float:
     """RMS residual (m) of the LED layout fitted to the pattern's corners as the camera would show them tilted by
     :data:`TILT_BOUND_SIGMAS` x the systematics' tilt about either floor axis (the worse), after its calibration
     absorbed what its workflow lets it (:func:`uncertainty.overhead_errors.refitted`; a camera calibrated on a
@@ -742,9 +819,15 @@ def _floor_per_raw_px(calib: OverheadCalibration, uv_raw: np.ndarray, height: fl
     return float(np.sqrt(np.mean(g * g)))
 
 
-def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout: Any,
-                      prior: Sequence[float] | None = None, config: LedPipelineConfig | None = None, *,
-                      hypotheses: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> PoseFromPattern:
+def pose_from_pattern(
+    pattern: Pattern,
+    calib: OverheadCalibration,
+    leds_layout: Any,
+    prior: Sequence[float] | None = None,
+    config: LedPipelineConfig | None = None,
+    *,
+    hypotheses: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> PoseFromPattern:
     """Pose and covariance of a robot from its LED pattern (paper eq. 3-8, 20-23).
 
     Which LED is which: every assignment of LED labels to the pattern's points is fitted rigidly to the
@@ -769,7 +852,7 @@ def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout:
     perms, phi, rms = _label_hypotheses(pattern.xy, leds[:, :2]) if hypotheses is None else hypotheses
     best = float(rms.min())
     hyp = np.flatnonzero(rms <= best + 1e-6)
-    headings = np.pi - np.remainder(np.pi - (calib.yaw + phi[hyp]), 2.0 * np.pi)       # wrapped to (-pi, pi]
+    headings = np.pi - np.remainder(np.pi - (calib.yaw + phi[hyp]), 2.0 * np.pi)  # wrapped to (-pi, pi]
     details: dict[str, Any] = {"heading_hypotheses": headings.tolist(), "fit_rms_m": best}
     if prior is not None:
         dist = np.abs(np.remainder(headings - float(prior[2]) + np.pi, 2.0 * np.pi) - np.pi)
@@ -801,24 +884,24 @@ def pose_from_pattern(pattern: Pattern, calib: OverheadCalibration, leds_layout:
         details["diagonals_outside_calibration"] = skipped
     if not use:
         return PoseFromPattern(False, None, None, labels, (), "outside_fov", details)
-    if calib.frame_noise is None:                      # the paper's model: C_D from the primary maps
+    if calib.frame_noise is None:  # the paper's model: C_D from the primary maps
         C_D = np.asarray(ops.primary_cov(pattern.uv_raw), dtype=float)
-    else:                                              # two-level model: the per-frame centroid noise
+    else:  # two-level model: the per-frame centroid noise
         C_D = frame_cov(calib, calib.frame_noise, pattern.uv_raw)
     X_K = (float(calib.position[0]), float(calib.position[1]), float(calib.yaw))
     # both diagonals in one vectorised call of eq. 3-8, 20-22
-    X, C = hypotenuse_pose(pattern.uv_c[ia], pattern.uv_c[ib], C_D[ia], C_D[ib], calib.center,
-                           calib.scale(height), alphas[use], X_K)
+    X, C = hypotenuse_pose(
+        pattern.uv_c[ia], pattern.uv_c[ib], C_D[ia], C_D[ib], calib.center, calib.scale(height), alphas[use], X_K
+    )
     details["diagonal_poses"] = np.asarray(X).tolist()
     details["diagonal_area95_cm2"] = (np.asarray(area95(np.asarray(C))) * 1e4).tolist()
     if len(use) == 2:
-        x, cov = fuse_two(X[0], C[0], X[1], C[1])        # eq. 23
+        x, cov = fuse_two(X[0], C[0], X[1], C[1])  # eq. 23
     else:
         x, cov = X[0], C[0]
     x = np.array([x[0], x[1], float(wrap_angle(x[2]))], dtype=float)
     cov = np.asarray(cov, dtype=float)
-    return PoseFromPattern(True, x, 0.5 * (cov + cov.T), labels, tuple(DIAGONALS[k] for k in use), None,
-                           details)
+    return PoseFromPattern(True, x, 0.5 * (cov + cov.T), labels, tuple(DIAGONALS[k] for k in use), None, details)
 
 
 class _PointOps:
@@ -833,8 +916,10 @@ class _PointOps:
         try:
             self.fast = FastCalibration.from_calibration(calib)
         except ValueError as exc:
-            raise ValueError(f"calibration of camera {calib.camera!r} (scenario {calib.scenario!r}) cannot be "
-                             f"tabulated for the LED pipeline: {exc}") from exc
+            raise ValueError(
+                f"calibration of camera {calib.camera!r} (scenario {calib.scenario!r}) cannot be "
+                f"tabulated for the LED pipeline: {exc}"
+            ) from exc
         self.calib = calib
         W, H = (int(v) for v in calib.image_size)
         u = np.arange(W, dtype=np.float64) - float(calib.center[0])
@@ -876,9 +961,14 @@ def _point_ops(calib: OverheadCalibration) -> _PointOps:
 
 
 # ================================================================================================ step 8
-def roi_for_prior(calib: OverheadCalibration, prior_pose: Sequence[float], leds_layout: Any, margin_m: float,
-                  image_size: tuple[int, int] | None = None, pad_px: int = 0
-                  ) -> tuple[int, int, int, int] | None:
+def roi_for_prior(
+    calib: OverheadCalibration,
+    prior_pose: Sequence[float],
+    leds_layout: Any,
+    margin_m: float,
+    image_size: tuple[int, int] | None = None,
+    pad_px: int = 0,
+) -> tuple[int, int, int, int] | None:
     """The region of interest (u0, v0, w, h) around a prior pose: the LED rectangle grown by ``margin_m`` on
     every side, at the LED height, projected with ``calib.project_world`` (corners and points along the
     edges, since the fish-eye bends straight lines), bounded, grown by ``pad_px`` pixels (give
@@ -889,13 +979,24 @@ def roi_for_prior(calib: OverheadCalibration, prior_pose: Sequence[float], leds_
     a = float(np.max(np.abs(leds[:, 0]))) + margin_m
     b = float(np.max(np.abs(leds[:, 1]))) + margin_m
     t = np.linspace(-1.0, 1.0, 9)
-    edge = np.concatenate([np.column_stack([a * t, np.full_like(t, b)]), np.column_stack([a * t, np.full_like(t, -b)]),
-                           np.column_stack([np.full_like(t, a), b * t]), np.column_stack([np.full_like(t, -a), b * t]),
-                           [[0.0, 0.0]]])
+    edge = np.concatenate(
+        [
+            np.column_stack([a * t, np.full_like(t, b)]),
+            np.column_stack([a * t, np.full_like(t, -b)]),
+            np.column_stack([np.full_like(t, a), b * t]),
+            np.column_stack([np.full_like(t, -a), b * t]),
+            [[0.0, 0.0]],
+        ]
+    )
     x, y, th = (float(v) for v in prior_pose)
     c, s = math.cos(th), math.sin(th)
-    world = np.column_stack([x + c * edge[:, 0] - s * edge[:, 1], y + s * edge[:, 0] + c * edge[:, 1],
-                             np.full(len(edge), float(np.mean(leds[:, 2])))])
+    world = np.column_stack(
+        [
+            x + c * edge[:, 0] - s * edge[:, 1],
+            y + s * edge[:, 0] + c * edge[:, 1],
+            np.full(len(edge), float(np.mean(leds[:, 2]))),
+        ]
+    )
     uv = calib.project_world(world)
     uv = uv[np.all(np.isfinite(uv), axis=1)]
     if len(uv) == 0:
@@ -909,8 +1010,9 @@ def roi_for_prior(calib: OverheadCalibration, prior_pose: Sequence[float], leds_
     return (int(u0), int(v0), int(u1 - u0), int(v1 - v0))
 
 
-def pipeline_roi(calib: OverheadCalibration, prior_pose: Sequence[float], leds_layout: Any,
-                 config: LedPipelineConfig) -> tuple[int, int, int, int] | None:
+def pipeline_roi(
+    calib: OverheadCalibration, prior_pose: Sequence[float], leds_layout: Any, config: LedPipelineConfig
+) -> tuple[int, int, int, int] | None:
     """The region of interest :func:`locate_robot` needs around ``prior_pose`` under ``config`` (step 8):
     :func:`roi_for_prior` with ``config.roi_margin_m`` and a pad of ``config.filter_radius_px + 1`` pixels, so
     that the result on the region is the one on the whole frame."""
@@ -950,37 +1052,46 @@ class LedResult:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record with the stable keys ``ok``, ``pose``, ``cov``, ``cov_frame``, ``cov_sys``,
         ``area95_cm2``, ``leds_matched``, ``reason`` and ``diagnostics``."""
+
         def matrix(m: np.ndarray | None) -> list | None:
             return None if m is None else np.asarray(m, dtype=float).tolist()
 
-        return {"ok": self.ok,
-                "pose": None if self.pose is None else [float(v) for v in self.pose],
-                "cov": matrix(self.cov), "cov_frame": matrix(self.cov_frame), "cov_sys": matrix(self.cov_sys),
-                "area95_cm2": self.area95_cm2,
-                "leds_matched": [int(v) for v in self.leds_matched],
-                "reason": self.reason,
-                "diagnostics": jsonable(self.diagnostics)}
+        return {
+            "ok": self.ok,
+            "pose": None if self.pose is None else [float(v) for v in self.pose],
+            "cov": matrix(self.cov),
+            "cov_frame": matrix(self.cov_frame),
+            "cov_sys": matrix(self.cov_sys),
+            "area95_cm2": self.area95_cm2,
+            "leds_matched": [int(v) for v in self.leds_matched],
+            "reason": self.reason,
+            "diagnostics": jsonable(self.diagnostics),
+        }
 
 
-def _frames(on: Any, off: Any, calib: OverheadCalibration, roi: Sequence[int] | None
-            ) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int, int]]:
+def _frames(
+    on: Any, off: Any, calib: OverheadCalibration, roi: Sequence[int] | None
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int, int]]:
     """Grey uint8 frames of the processed region and that region (u0, v0, w, h) in the whole image."""
     g_on, g_off = as_grey(on, "on"), as_grey(off, "off")
     if g_on.shape != g_off.shape:
-        raise ValueError(f"the on frame has shape {np.shape(on)} but the off frame has {np.shape(off)}; "
-                         "they must match")
+        raise ValueError(
+            f"the on frame has shape {np.shape(on)} but the off frame has {np.shape(off)}; they must match"
+        )
     W, H = (int(v) for v in calib.image_size)
     h, w = g_on.shape
     if roi is None:
         if (w, h) != (W, H):
-            raise ValueError(f"the frames are {w}x{h} but camera {calib.camera!r} is calibrated for {W}x{H}; "
-                             "pass roi=(u0, v0, w, h) for a region-of-interest frame")
+            raise ValueError(
+                f"the frames are {w}x{h} but camera {calib.camera!r} is calibrated for {W}x{H}; "
+                "pass roi=(u0, v0, w, h) for a region-of-interest frame"
+            )
         return g_on, g_off, (0, 0, W, H)
     u0, v0, rw, rh = (int(v) for v in roi)
     if rw <= 0 or rh <= 0 or u0 < 0 or v0 < 0 or u0 + rw > W or v0 + rh > H:
         raise ValueError(f"roi ({u0}, {v0}, {rw}, {rh}) is not inside the {W}x{H} image")
     if (w, h) == (W, H):
-        return g_on[v0:v0 + rh, u0:u0 + rw], g_off[v0:v0 + rh, u0:u0 + rw], (u0, v0, rw, rh)
+        return g_on[v0 : v0 + rh, u0 : u0 + rw], g_off[v0 : v0 + rh, u0 : u0 + rw], (u0, v0, rw, rh)
     if (w, h) == (rw, rh):
         return g_on, g_off, (u0, v0, rw, rh)
     raise ValueError(f"the frames are {w}x{h}: neither the whole {W}x{H} image nor the {rw}x{rh} roi")
@@ -990,10 +1101,16 @@ def _fail(reason: str, diagnostics: dict, leds: tuple[int, ...] = ()) -> LedResu
     return LedResult(False, None, None, None, leds, reason, diagnostics)
 
 
-def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, leds_layout: Any,
-                 prior: Sequence[float] | None = None, roi: Sequence[int] | None = None,
-                 config: LedPipelineConfig | None = None, systematics: OverheadSystematics | None = None
-                 ) -> LedResult:
+def locate_robot(
+    on: np.ndarray,
+    off: np.ndarray,
+    calib: OverheadCalibration,
+    leds_layout: Any,
+    prior: Sequence[float] | None = None,
+    roi: Sequence[int] | None = None,
+    config: LedPipelineConfig | None = None,
+    systematics: OverheadSystematics | None = None,
+) -> LedResult:
     """Locate a robot from an LEDs-on / LEDs-off frame pair (the whole procedure of paper 2.1).
 
     ``on``, ``off``: uint8 grey (H, W) or BGR (H, W, 3) frames, of the same shape. Without ``roi`` they are
@@ -1050,16 +1167,26 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
 
     # 1. homomorphic filter, both frames
     shape = g_on.shape
-    f_on = homomorphic_filter(g_on, cfg.homomorphic_sigma_px, dark_offset=cfg.dark_offset,
-                              reference=cfg.reference_level, out=_buffer("f_on", shape, np.float32))
-    f_off = homomorphic_filter(g_off, cfg.homomorphic_sigma_px, dark_offset=cfg.dark_offset,
-                               reference=cfg.reference_level, out=_buffer("f_off", shape, np.float32))
+    f_on = homomorphic_filter(
+        g_on,
+        cfg.homomorphic_sigma_px,
+        dark_offset=cfg.dark_offset,
+        reference=cfg.reference_level,
+        out=_buffer("f_on", shape, np.float32),
+    )
+    f_off = homomorphic_filter(
+        g_off,
+        cfg.homomorphic_sigma_px,
+        dark_offset=cfg.dark_offset,
+        reference=cfg.reference_level,
+        out=_buffer("f_off", shape, np.float32),
+    )
     t = tick("homomorphic", t)
     # 2. difference and threshold (eq. 1)
     diff = difference_image(f_on, f_off, out=_buffer("diff", shape, np.float32))
     fov = None
     if cfg.mask_outside_fov:
-        fov = _point_ops(calib).fov_mask[v0:v0 + shape[0], u0:u0 + shape[1]]
+        fov = _point_ops(calib).fov_mask[v0 : v0 + shape[0], u0 : u0 + shape[1]]
     I_T = auto_threshold(diff, cfg.auto_k, cfg.auto_floor, fov) if cfg.threshold == "auto" else float(cfg.threshold)
     binary = threshold(diff, I_T)
     if fov is not None:
@@ -1075,13 +1202,20 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_clusters", diag)
     if len(clusters) > cfg.max_clusters_found:
-        diag["note"] = (f"{len(clusters)} clusters in the difference image (at most {cfg.max_clusters_found}): the "
-                        "frames differ everywhere (noise, or the scene changed), not at LEDs")
+        diag["note"] = (
+            f"{len(clusters)} clusters in the difference image (at most {cfg.max_clusters_found}): the "
+            "frames differ everywhere (noise, or the scene changed), not at LEDs"
+        )
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_pattern", diag)
     diameter = float(leds_layout.diameter)
-    kept, _ = prune_clusters(clusters, lambda uv: expected_led_area(calib, uv, diameter, height, cfg.area_halo_px),
-                             cfg.area_min_factor, cfg.area_max_factor, cfg.max_clusters)
+    kept, _ = prune_clusters(
+        clusters,
+        lambda uv: expected_led_area(calib, uv, diameter, height, cfg.area_halo_px),
+        cfg.area_min_factor,
+        cfg.area_max_factor,
+        cfg.max_clusters,
+    )
     diag["clusters_kept"] = len(kept)
     t = tick("prune", t)
     if len(kept) == 0:
@@ -1112,18 +1246,25 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     # a rectangle whose corners the LED layout does not fit is not a robot (noise holds loose ones)
     hypotheses = [_label_hypotheses(p.xy, leds[:, :2]) for p in search.patterns]
     fit_rms = np.array([float(h[2].min()) for h in hypotheses])
-    limit = np.array([max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height))
-                      for p in search.patterns])
-    for k in np.flatnonzero(fit_rms > limit):            # beyond the plain limit: what a mount tilt may leave
-        limit[k] = max(limit[k], TILT_MARGIN * _tilt_residual_m(calib, search.patterns[k], leds[:, :2], height,
-                                                                systematics))
+    limit = np.array(
+        [
+            max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height))
+            for p in search.patterns
+        ]
+    )
+    for k in np.flatnonzero(fit_rms > limit):  # beyond the plain limit: what a mount tilt may leave
+        limit[k] = max(
+            limit[k], TILT_MARGIN * _tilt_residual_m(calib, search.patterns[k], leds[:, :2], height, systematics)
+        )
     diag["rectangle_fit_rms_m"] = np.round(fit_rms, 6).tolist()
     robots = [p for p, ok in zip(search.patterns, fit_rms <= limit, strict=True) if ok]
     fitted = {id(p): h for p, h in zip(search.patterns, hypotheses, strict=True)}
     if not robots:
         i = int(np.argmin(fit_rms / limit))
-        diag["note"] = (f"the best rectangle's corners are {1e3 * fit_rms[i]:.1f} mm (RMS) off the LED layout "
-                        f"(at most {1e3 * limit[i]:.0f} mm there): no robot")
+        diag["note"] = (
+            f"the best rectangle's corners are {1e3 * fit_rms[i]:.1f} mm (RMS) off the LED layout "
+            f"(at most {1e3 * limit[i]:.0f} mm there): no robot"
+        )
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_pattern", diag)
     # choose the robot: by the prior position, else the only (or, forced, the best) rectangle
@@ -1166,8 +1307,15 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     if calib.frame_noise is not None:
         used = np.zeros((1, 4), dtype=bool)
         used[0, list(matched)] = True
-        pred = predict_fix(_point_ops(calib).fast, calib.frame_noise, calib.errors, result.pose[None], leds_layout,
-                           systematics or OverheadSystematics(), used)
+        pred = predict_fix(
+            _point_ops(calib).fast,
+            calib.frame_noise,
+            calib.errors,
+            result.pose[None],
+            leds_layout,
+            systematics or OverheadSystematics(),
+            used,
+        )
         if not pred.valid[0]:
             diag["note"] = "the estimate lies where the calibrated model predicts no fix"
             tick("pose", t)
@@ -1181,8 +1329,9 @@ def locate_robot(on: np.ndarray, off: np.ndarray, calib: OverheadCalibration, le
     return LedResult(True, result.pose, cov, area, matched, None, diag, cov_frame, cov_sys)
 
 
-def _choose_pattern(patterns: Sequence[Pattern], calib: OverheadCalibration, prior: Sequence[float] | None,
-                    cfg: LedPipelineConfig) -> tuple[Pattern, None] | tuple[None, str]:
+def _choose_pattern(
+    patterns: Sequence[Pattern], calib: OverheadCalibration, prior: Sequence[float] | None, cfg: LedPipelineConfig
+) -> tuple[Pattern, None] | tuple[None, str]:
     """The pattern of the requested robot, or (None, reason)."""
     if prior is None:
         if len(patterns) > 1 and not cfg.force_without_prior:
