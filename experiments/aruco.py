@@ -36,6 +36,7 @@ from sim.scenario.model import Landmark
 from sim.testbed import Testbed
 from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
 from uncertainty.landmark import CameraMount
+from vision.landmark.generator import linear_to_srgb8, pixel_coverage, srgb_to_linear
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.pinhole import PinholeIntrinsics
 
@@ -55,20 +56,6 @@ ARUCO_DICT = cv2.aruco.DICT_4X4_250
 ARUCO_DICT_NAME = "DICT_4X4_250"
 ARUCO_WIDE_WINDOW = 1.0  # the second ArUco variant: cornerSubPix window of a whole module
 ARUCO_MODULES = 6  # 4 x 4 data bits + a one-module black border on each side
-
-
-def _coverage(n: int, scale: float, edges: np.ndarray) -> np.ndarray:
-    """(n, k) fraction of each of n pixels (pixel j spans [j, j + 1]) covered by each interval
-    [edges[i], edges[i + 1]] (metres, ``scale`` px/m)."""
-    j = np.arange(n, dtype=float)[:, None]
-    lo = np.clip(edges[None, :-1] * scale, j, j + 1.0)
-    hi = np.clip(edges[None, 1:] * scale, j, j + 1.0)
-    return hi - lo
-
-
-def _srgb_to_linear(v: float) -> float:
-    c = v / 255.0
-    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
 
 
 def aruco_side(layout: LandmarkLayout = DEFAULT_LAYOUT) -> float:
@@ -93,11 +80,10 @@ def aruco_texture(
     W, H = max(1, round(sw * px_per_m)), max(1, round(sh * px_per_m))
     side = aruco_side(layout)
     edges = np.linspace(0.0, side, ARUCO_MODULES + 1)
-    cov = _coverage(H, H / sh, (sh - side) / 2 + edges) @ black @ _coverage(W, W / sw, (sw - side) / 2 + edges).T
+    ey, ex = (sh - side) / 2 + edges, (sw - side) / 2 + edges
+    cov = pixel_coverage(H, H / sh, ey[:-1], ey[1:]) @ black @ pixel_coverage(W, W / sw, ex[:-1], ex[1:]).T
     k = float(np.mean(layout.black_srgb)), float(np.mean(layout.white_srgb))
-    lin = cov * _srgb_to_linear(k[0]) + (1.0 - cov) * _srgb_to_linear(k[1])
-    s = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(np.clip(lin, 0, 1), 1 / 2.4) - 0.055)
-    grey = np.clip(np.rint(s * 255.0), 0, 255).astype(np.uint8)
+    grey = linear_to_srgb8(cov * srgb_to_linear(k[0]) + (1.0 - cov) * srgb_to_linear(k[1]))
     return np.repeat(grey[:, :, None], 3, axis=2)
 
 

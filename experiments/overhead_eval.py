@@ -39,14 +39,24 @@ GOAL_NEAR_AXIS_DEG, GOAL_NEAR_AXIS_RMS_CM = 30.0, 1.0
 def goal_measures(trials: list[OverheadTrial]) -> dict[str, float | int]:
     """What the goals judge: the detection rate (%) over the eligible trials and their number, and the position
     RMS (cm) of the detections within :data:`GOAL_NEAR_AXIS_DEG` and their number (NaN where there are none)."""
-    eligible = [t for t in trials if t.eligible]
-    near = [t.error_xy_m for t in trials if t.ok and t.off_axis_deg < GOAL_NEAR_AXIS_DEG]
+    near = [t for t in trials if t.ok and t.off_axis_deg < GOAL_NEAR_AXIS_DEG]
     return {
-        "eligible": len(eligible),
-        "detection_pct": 100.0 * sum(t.ok for t in eligible) / len(eligible) if eligible else float("nan"),
+        "eligible": sum(t.eligible for t in trials),
+        "detection_pct": _detection_pct(trials),
         "near_axis_fixes": len(near),
-        "near_axis_rms_cm": 100.0 * float(np.sqrt(np.mean(np.square(near)))) if near else float("nan"),
+        "near_axis_rms_cm": _position_rms_cm(near),
     }
+
+
+def _detection_pct(trials: list[OverheadTrial]) -> float:
+    """The share (%) of the eligible trials in which the robot was located (NaN: none eligible)."""
+    eligible = [t for t in trials if t.eligible]
+    return 100.0 * sum(t.ok for t in eligible) / len(eligible) if eligible else float("nan")
+
+
+def _position_rms_cm(found: list[OverheadTrial]) -> float:
+    """RMS position error (cm) of the detections ``found`` (NaN: none)."""
+    return 100.0 * float(np.sqrt(np.mean([t.error_xy_m**2 for t in found]))) if found else float("nan")
 
 
 @dataclass(frozen=True)
@@ -220,8 +230,8 @@ def accuracy_rows(trials: list[OverheadTrial], bins_deg: tuple[float, ...] = BIN
 def _row(label: str, trials: list[OverheadTrial]) -> list:
     eligible = [t for t in trials if t.eligible]
     found = [t for t in trials if t.ok]
-    rate = 100.0 * sum(t.ok for t in eligible) / len(eligible) if eligible else float("nan")
-    rms_xy = 100.0 * float(np.sqrt(np.mean([t.error_xy_m**2 for t in found]))) if found else float("nan")
+    rate = _detection_pct(trials)
+    rms_xy = _position_rms_cm(found)
     rms_th = float(np.degrees(np.sqrt(np.mean([t.error_theta_rad**2 for t in found])))) if found else float("nan")
     area = float(np.mean([t.area95_cm2 for t in found])) if found else float("nan")
     reasons: dict[str, int] = {}

@@ -64,18 +64,20 @@ def inner_to_pixel(
     return np.stack([xy[..., 0] * (w / lay.sheet_width) - 0.5, xy[..., 1] * (h / lay.sheet_height) - 0.5], -1)
 
 
-def _srgb_to_linear(srgb: ArrayLike) -> np.ndarray:
+def srgb_to_linear(srgb: ArrayLike) -> np.ndarray:
+    """8-bit sRGB values to linear light in [0, 1] (the sRGB transfer curve)."""
     c = np.asarray(srgb, dtype=float) / 255.0
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def _linear_to_srgb8(x: np.ndarray) -> np.ndarray:
+def linear_to_srgb8(x: np.ndarray) -> np.ndarray:
+    """Linear light (clipped to [0, 1]) to 8-bit sRGB, rounded: the inverse of :func:`srgb_to_linear`."""
     x = np.clip(x, 0.0, 1.0)
     s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1.0 / 2.4) - 0.055)
     return np.clip(np.rint(s * 255.0), 0, 255).astype(np.uint8)
 
 
-def _overlap(n: int, scale: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def pixel_coverage(n: int, scale: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(n, k) fraction of each of n pixels (pixel j spans [j, j+1] in pixel units) covered by each of the
     k intervals [a, b] (metres, scaled by ``scale`` px/m)."""
     j = np.arange(n, dtype=float)[:, None]
@@ -85,8 +87,8 @@ def _overlap(n: int, scale: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _rect_coverage(w: int, h: int, sx: float, sy: float, x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
-    cx = _overlap(w, sx, np.array([x0]), np.array([x1]))[:, 0]
-    cy = _overlap(h, sy, np.array([y0]), np.array([y1]))[:, 0]
+    cx = pixel_coverage(w, sx, np.array([x0]), np.array([x1]))[:, 0]
+    cy = pixel_coverage(h, sy, np.array([y0]), np.array([y1]))[:, 0]
     return cy[:, None] * cx[None, :]
 
 
@@ -114,19 +116,19 @@ def render_landmark(
     c = lay.cell_size
     xs = ox + gx + c * np.arange(COLS)
     ys = oy + gy + c * np.arange(ROWS)
-    cov_x = _overlap(w, sx, xs, xs + c)  # (w, cols)
-    cov_y = _overlap(h, sy, ys, ys + c)  # (h, rows)
+    cov_x = pixel_coverage(w, sx, xs, xs + c)  # (w, cols)
+    cov_y = pixel_coverage(h, sy, ys, ys + c)  # (h, rows)
     cells = cov_y @ bits.astype(float) @ cov_x.T  # black-cell coverage: cells are disjoint, so it adds up
 
     a_black = np.clip(outer - inner + cells, 0.0, 1.0)
     a_green = np.clip(inner - cells, 0.0, 1.0)
     a_white = np.clip(1.0 - outer, 0.0, 1.0)
     lin = (
-        a_black[..., None] * _srgb_to_linear(lay.black_srgb)
-        + a_green[..., None] * _srgb_to_linear(lay.green_srgb)
-        + a_white[..., None] * _srgb_to_linear(lay.white_srgb)
+        a_black[..., None] * srgb_to_linear(lay.black_srgb)
+        + a_green[..., None] * srgb_to_linear(lay.green_srgb)
+        + a_white[..., None] * srgb_to_linear(lay.white_srgb)
     )
-    img = _linear_to_srgb8(lin)
+    img = linear_to_srgb8(lin)
     if label:
         _draw_label(img, f"id {int(landmark_id)}", lay, sx, sy)
     return img
