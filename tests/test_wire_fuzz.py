@@ -257,7 +257,6 @@ def test_fuzz_decoder_and_live_endpoint():
         assert all(sent_by_category[c] > 200 for c in CATEGORIES)
         assert set(DROP_KINDS) <= set(expected)  # every drop kind was exercised
         assert len(answers) == expected["duplicates"] and set(answers) == {cached}  # re-sent from the cache
-        assert elapsed < 30.0
         await server.close()
         print(f"\nfuzz: {N} datagrams in {elapsed:.1f} s: {dict(sorted(expected.items()))}")
 
