@@ -29,14 +29,14 @@ POSES = {  # LEDs at (deg off the optical axis)
 CLEAN_THRESHOLD = 1e-3  # on the clean difference (reflectance + emission units, LEDs add ~4)
 CLEAN_TOL_PX = 0.3  # measured max 0.11 px (65 deg)
 # Sensed threshold (grey levels). Away from the LEDs the on - off difference is noise plus the pair's
-# illumination change: per-frame noise sigma <= sqrt(0.08 * 217 + 1.5^2) = 4.4 grey levels on white,
-# so 6.3 for the difference, and 5 % of the illumination changes a 217-level white by ~11; the largest
-# background |difference| over the whole frame is measured at 24-30 (four seeds, three poses). A lit LED
-# saturates (radiance 4 x exposure 0.85 x 255 = 867 levels before the 0.6 px blur) and its peak
-# difference is >= 169 even at 65 deg. 64 sits well clear of both (> 2x the worst background, < 1/2.6 of
-# the weakest LED peak).
-SENSED_THRESHOLD = 64
-SENSED_TOL_PX = 0.5  # measured max 0.23 px over four seeds (0.21 px with SEED)
+# illumination change: per-frame noise sigma <= sqrt(0.08 * 89 + 1.5^2) = 3.1 grey levels on white (exposure
+# 0.35), so 4.3 for the difference, and 5 % of the illumination changes an 89-level white by ~4.5; the largest
+# background |difference| over the whole frame is measured at 16-19 (four seeds, three poses). A lit LED's
+# core reaches radiance 4 x exposure 0.35 x 255 = 357 levels before the 0.6 px blur, and its peak difference
+# is >= 199 up to 45 deg, 91-101 at 65 deg. 42 sits clear of both (2.2x the worst background, 1/2.2 of the
+# weakest LED peak).
+SENSED_THRESHOLD = 42
+SENSED_TOL_PX = 0.5  # measured max 0.20 px over four seeds (0.10 px with SEED)
 SEED = 20240611
 
 
@@ -118,8 +118,8 @@ def test_sensed_pair_difference_shows_the_visible_leds(bed, name):
     truth = [t for t in pair.leds if t.robot == ROBOT]
     blobs = components(diff, SENSED_THRESHOLD)
     worst = assert_blobs_are_the_visible_leds(blobs, truth, SENSED_TOL_PX)
-    # measured (SEED): max centroid error 0.135 px (near axis), 0.105 px (45 deg), 0.206 px (65 deg);
-    # background |diff| <= 28, LED peaks >= 176 grey levels
+    # measured (SEED): max centroid error 0.037 px (near axis), 0.073 px (45 deg), 0.104 px (65 deg);
+    # background |diff| <= 17, LED peaks >= 101 grey levels
     assert worst < SENSED_TOL_PX
     assert min(b[2] for b in blobs) > 2 * SENSED_THRESHOLD
     lit = np.zeros(diff.shape, dtype=bool)

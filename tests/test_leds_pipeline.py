@@ -135,7 +135,9 @@ def test_frame_covariance_carries_the_leds_shared_radial_error(pose_pair, calib,
     from uncertainty.overhead_errors import predict_fix
 
     on, off = pose_pair
-    assert calib.frame_noise.radial_correlation > 0.05  # measured on the calibration frames
+    assert calib.frame_noise.radial_correlation > 0.0  # measured on the calibration frames (0.03 on cam_west)
+    # a correlation as large as the lab cameras had when their LEDs clipped (0.15), to see the cross terms well
+    calib = dataclasses.replace(calib, frame_noise=dataclasses.replace(calib.frame_noise, radial_correlation=0.15))
     res = L.locate_robot(on, off, calib, layout, prior=prior)
     alone = dataclasses.replace(calib, frame_noise=dataclasses.replace(calib.frame_noise, radial_correlation=0.0))
     res0 = L.locate_robot(on, off, alone, layout, prior=prior)
@@ -169,6 +171,39 @@ def test_steps_are_exposed_and_consistent(pose_pair, calib, layout, prior):
         assert errors(res, POSE)[0] < 0.0035 and res.leds_matched == (0, 1, 2, 3)  # measured 0.62 / 1.13 mm
 
 
+def test_saturated_pixels_are_counted_in_each_centroid_window(bed, pose_pair, calib, layout, prior):
+    """``centres_saturated_px`` counts the ON frame's full-scale pixels in each kept cluster's soft-centroid
+    window; at the exposure the lab camera had before (0.85) the LEDs' cores clip far more than at its own."""
+    on, off = pose_pair
+    res = L.locate_robot(on, off, calib, layout, prior=prior)
+    assert res.ok
+    diff = L.difference_image(L.homomorphic_filter(on, 5.0), L.homomorphic_filter(off, 5.0))
+    clusters = L.label_clusters(L.threshold(diff, 60.0), diff)
+    grow = L.LedPipelineConfig().centroid_grow_px
+    brute = []
+    for bu, bv, bw, bh in clusters.bbox:
+        u0, v0 = max(int(bu) - grow, 0), max(int(bv) - grow, 0)
+        brute.append(int((on[v0 : int(bv + bh) + grow, u0 : int(bu + bw) + grow] == 255).sum()))
+    assert sorted(res.diagnostics["centres_saturated_px"]) == sorted(brute)
+    assert L.saturated_pixels(clusters, on, grow).tolist() == brute
+    fe = bed.fisheye(CAMERA)
+    bed.place(ROBOT, np.asarray(POSE, dtype=float))
+    bed.leds(ROBOT, True)
+    lit = bed.overhead_clean(fe)
+    bed.leds(ROBOT, False)
+    dark = bed.overhead_clean(fe)
+    bright = dataclasses.replace(bed.scenario.overhead_sensor, exposure=0.85)
+    on85, off85 = sense_pair(
+        CleanFrame(lit.reflectance, lit.emission),
+        CleanFrame(dark.reflectance, dark.emission),
+        bright,
+        np.random.default_rng(SEED),
+    )
+    res85 = L.locate_robot(on85, off85, calib, layout, prior=prior)
+    assert min(brute) > 0  # measured 2-4 a LED at this pose; 7-9 at exposure 0.85
+    assert res85.ok and sum(res85.diagnostics["centres_saturated_px"]) > 1.5 * sum(brute)
+
+
 # ------------------------------------------------------------------------------------------ occlusion
 def test_three_leds_give_a_pose_and_two_give_a_clear_reason(bed, calib, layout, prior):
     on, off = render_pair(bed, POSE, SEED + 10, on_leds=[True, True, True, False])
@@ -199,15 +234,15 @@ def test_spurious_blobs_are_rejected(pose_pair, calib, layout, prior):
     uv = np.array(clean.diagnostics["centres_raw"])
     spotted = on.copy()
     # a LED-sized reflection at the middle of the robot (kept by pruning, rejected by the pattern search) and a
-    # lamp switched on, far larger than a LED: the homomorphic high-pass leaves only fragments of its rim, the
-    # 1-px ones pruned, the rest no LED pattern
+    # lamp switched on, far larger than a LED: the homomorphic high-pass leaves only fragments of its rim,
+    # found and pruned (on the lab camera's exposure all of them), none of them a LED pattern
     u, v = uv.mean(axis=0).round().astype(int)
     cv2.circle(spotted, (int(u), int(v)), 1, 255, -1)
     cv2.circle(spotted, (200, 250), 15, 255, -1)
     res = L.locate_robot(spotted, off, calib, layout, prior=prior)
     assert res.ok and res.leds_matched == (0, 1, 2, 3)
     d = res.diagnostics
-    assert d["clusters_found"] > d["clusters_kept"] > 5
+    assert d["clusters_found"] > d["clusters_kept"] >= 5  # the four LEDs and the reflection kept
     assert np.allclose(res.pose, clean.pose, atol=1e-9) and np.allclose(res.cov, clean.cov)
     # pruning by size: a 12 x 12 cluster is far too large for a LED anywhere in this image
     binary = np.zeros(on.shape, np.uint8)

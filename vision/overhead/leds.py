@@ -109,6 +109,7 @@ __all__ = [
     "pose_from_pattern",
     "prune_clusters",
     "roi_for_prior",
+    "saturated_pixels",
     "threshold",
 ]
 
@@ -550,6 +551,23 @@ def cluster_centres(
     ids = clusters.ids
     off = np.array(clusters.offset, dtype=float) + origin
     return np.column_stack([su[ids] / s0[ids], sv[ids] / s0[ids]]) + off
+
+
+def saturated_pixels(clusters: Clusters, on: np.ndarray, grow_px: int = 2) -> np.ndarray:
+    """Per cluster, how many pixels of the ON frame ``on`` (uint8 grey, the processed frame) are at full scale
+    (255) in the cluster's bounding box grown by ``grow_px`` -- the soft centroid's window (int array (n,)).
+
+    A clipped LED core weighs full scale minus the room's light under it in the difference image, so its
+    centroid moves with the light from one fix to the next by an amount the frame-noise model cannot know
+    (``docs/error-model.md``, "Saturated LEDs"): the count says how far a frame pair is from the exposure its
+    calibration assumed."""
+    H, W = on.shape
+    out = np.zeros(len(clusters), dtype=np.int64)
+    for k, (bu, bv, bw, bh) in enumerate(clusters.bbox):
+        u0, v0 = max(int(bu) - grow_px, 0), max(int(bv) - grow_px, 0)
+        u1, v1 = min(int(bu + bw) + grow_px, W), min(int(bv + bh) + grow_px, H)
+        out[k] = int(np.count_nonzero(on[v0:v1, u0:u1] == 255))
+    return out
 
 
 # ================================================================================================ step 5
@@ -1031,7 +1049,8 @@ class LedResult:
     of ``cov`` or None; ``leds_matched`` the LED indices found
     (layout order); ``reason`` None when ok, else one of :data:`REASONS`; ``diagnostics`` (JSON-ready):
     ``clusters_found``, ``clusters_kept``, ``threshold``, ``centres_raw`` / ``centres_corrected`` (of the kept
-    clusters, whole-image pixels), ``triangles_found``, ``triangles_used`` ((A, B, C) indices into the
+    clusters, whole-image pixels), ``centres_saturated_px`` (full-scale ON pixels in each one's centroid window,
+    :func:`saturated_pixels`), ``triangles_found``, ``triangles_used`` ((A, B, C) indices into the
     centres), ``rectangles`` (how many disjoint ones: one per robot in view) and ``rectangle_centres`` (their
     world x, y), ``led_clusters`` (LED index -> centre index), ``diagonals`` (LED pairs used),
     ``diagonal_poses`` / ``diagonal_area95_cm2`` (each hypotenuse before the fusion of eq. 23),
@@ -1228,6 +1247,7 @@ def locate_robot(
     uv_c = correct_points(calib, uv_raw)
     diag["centres_raw"] = np.round(uv_raw, 6).tolist()
     diag["centres_corrected"] = np.round(uv_c, 6).tolist()
+    diag["centres_saturated_px"] = saturated_pixels(kept, g_on, cfg.centroid_grow_px).tolist()
     t = tick("correct", t)
     if len(kept) < 3:
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
