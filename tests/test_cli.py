@@ -272,10 +272,34 @@ def test_atomic_write_keeps_old_files_on_failure(tmp_path: Path) -> None:
 
 def test_progress_switch(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(progress.ENV_VAR, "1")
-    assert progress.progress_enabled()
+    assert progress.progress_enabled() and progress.progress_mode() == "bar"
     monkeypatch.setenv(progress.ENV_VAR, "0")
-    assert not progress.progress_enabled()
+    assert not progress.progress_enabled() and progress.progress_mode() == "off"
     assert list(progress.progress(range(3), desc="x")) == [0, 1, 2]
+    monkeypatch.delenv(progress.ENV_VAR)
+    assert progress.progress_mode() == "lines"  # pytest's captured stderr is no terminal
+
+
+def test_progress_in_a_pipe_is_plain_lines(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """Not on a terminal: a line at each tenth done (none within 5 s of the last, one at least every minute) and
+    a last one with the total time, no carriage returns."""
+    monkeypatch.setenv(progress.ENV_VAR, "lines")
+    clock = iter(range(0, 10_000, 2))  # every reading of the clock 2 s later
+    monkeypatch.setattr(progress.time, "monotonic", lambda: float(next(clock)))
+    assert list(progress.progress(range(40), desc="validate overhead", unit="trial")) == list(range(40))
+    lines = capsys.readouterr().err.splitlines()
+    # 2 s per step: the tenths at 4, 8, ... trials are 8 s apart, so every one of them is printed
+    assert lines[0] == "validate overhead: 4/40 trials (10 %), 8.0 s"
+    assert len(lines) == 11 and lines[-1].startswith("validate overhead: 40/40 trials (100 %), done in 1 min")
+    assert "\r" not in "".join(lines)
+    bar = progress.progress_bar(None, "render", "frame")
+    for _ in range(40):
+        bar.update(1)  # no total: a line a minute (every 30 steps here)
+    bar.close()
+    assert capsys.readouterr().err.splitlines() == [
+        "render: 30 frames, 1 min 0 s",
+        "render: 40 frames, done in 1 min 22 s",
+    ]
 
 
 @pytest.mark.slow

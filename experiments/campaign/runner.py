@@ -44,7 +44,6 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from experiments.campaign.accuracy import accuracy
 from experiments.campaign.analysis import fit_primary
@@ -53,7 +52,7 @@ from experiments.campaign.levels import level_summary, variance_factors
 from experiments.campaign.linearisation import linearisation
 from experiments.campaign.store import CampaignStore, record_key
 from experiments.figures.campaign import campaign_figures
-from experiments.progress import progress_enabled
+from experiments.progress import Progress, progress_bar
 from sim.scenario import Scenario, default_scenario_path, loads_scenario
 from sim.scenario.installation import Installation, draw_installation, nominal_installation
 from uncertainty.overhead_errors import WORKFLOWS
@@ -359,14 +358,7 @@ def setup_installations(
                 )
     if not todo:
         return
-    bar = tqdm(
-        total=len(todo),
-        desc=f"setup {manifest['sensor']}",
-        unit="task",
-        file=sys.stderr,
-        disable=not progress_enabled(),
-        dynamic_ncols=True,
-    )
+    bar = progress_bar(len(todo), f"setup {manifest['sensor']}", "task")
     try:
         with open_executor(executor, workers) as ex:
             futures = {ex.submit(run_setup, t): t for t in todo}
@@ -393,21 +385,12 @@ def _check_resume(old: dict[str, Any], new: dict[str, Any], where: Path) -> None
 
 
 # ------------------------------------------------------------------------------------------ execution
-def _bar(total: int, initial: int, sensor: str) -> tqdm:
-    return tqdm(
-        total=total,
-        initial=initial,
-        desc=f"validate {sensor}",
-        unit="trial",
-        file=sys.stderr,
-        disable=not progress_enabled(),
-        dynamic_ncols=True,
-        smoothing=0.05,
-    )
+def _bar(total: int, initial: int, sensor: str) -> Progress:
+    return progress_bar(total, f"validate {sensor}", "trial", initial=initial, smoothing=0.05)
 
 
 def _stream(
-    tasks: Sequence[dict[str, Any]], executor: str, workers: int | None, store: CampaignStore, bar: tqdm
+    tasks: Sequence[dict[str, Any]], executor: str, workers: int | None, store: CampaignStore, bar: Progress
 ) -> None:
     """Run ``tasks`` on a fresh executor, at most a few per worker in flight, appending each task's records
     as it finishes. On Ctrl-C the finished-but-unwritten results are written and the rest cancelled."""
