@@ -95,8 +95,10 @@ class _Lines:
 
     def update(self, n: int = 1) -> None:
         """Count ``n`` more steps; print a line when another tenth is done (not within 5 s of the last line) or
-        a minute has passed."""
+        a minute has passed, but not for the last step (:meth:`close` prints that)."""
         self.n += int(n)
+        if self.total and self.n >= self.total:
+            return  # the last line is close()'s
         now = time.monotonic()
         if (self.n >= self.mark and now - self.last >= LINE_AT_LEAST_S) or now - self.last >= LINE_EVERY_S:
             self._line(now)

@@ -290,7 +290,8 @@ def test_progress_in_a_pipe_is_plain_lines(monkeypatch: pytest.MonkeyPatch, caps
     lines = capsys.readouterr().err.splitlines()
     # 2 s per step: the tenths at 4, 8, ... trials are 8 s apart, so every one of them is printed
     assert lines[0] == "validate overhead: 4/40 trials (10 %), 8.0 s"
-    assert len(lines) == 11 and lines[-1].startswith("validate overhead: 40/40 trials (100 %), done in 1 min")
+    assert len(lines) == 10 and lines[-2].startswith("validate overhead: 36/40 trials (90 %)")
+    assert lines[-1].startswith("validate overhead: 40/40 trials (100 %), done in 1 min")
     assert "\r" not in "".join(lines)
     bar = progress.progress_bar(None, "render", "frame")
     for _ in range(40):
