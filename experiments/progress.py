@@ -62,6 +62,10 @@ def progress_enabled() -> bool:
     return progress_mode() == "bar"
 
 
+def _count(n: int) -> str:
+    return f"{n:,}".replace(",", " ")
+
+
 def _duration(seconds: float) -> str:
     s = round(seconds)
     return f"{s // 60} min {s % 60} s" if s >= 60 else f"{seconds:.1f} s"
@@ -83,10 +87,9 @@ class _Lines:
 
     def _line(self, now: float, final: bool = False) -> None:
         units = self.unit if self.unit.endswith("s") else f"{self.unit}s"
-        done = f"{self.n:,}".replace(",", " ")
+        done = _count(self.n)
         if self.total:
-            total = f"{self.total:,}".replace(",", " ")
-            done = f"{done}/{total} {units} ({100.0 * self.n / self.total:.0f} %)"
+            done = f"{done}/{_count(self.total)} {units} ({100.0 * self.n / self.total:.0f} %)"
         else:
             done = f"{done} {units}"
         verb = "done in " if final else ""

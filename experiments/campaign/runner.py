@@ -385,10 +385,6 @@ def _check_resume(old: dict[str, Any], new: dict[str, Any], where: Path) -> None
 
 
 # ------------------------------------------------------------------------------------------ execution
-def _bar(total: int, initial: int, sensor: str) -> Progress:
-    return progress_bar(total, f"validate {sensor}", "trial", initial=initial, smoothing=0.05)
-
-
 def _stream(
     tasks: Sequence[dict[str, Any]], executor: str, workers: int | None, store: CampaignStore, bar: Progress
 ) -> None:
@@ -440,7 +436,7 @@ def _execute(
     total = _expected(manifest)
     done = {record_key(r) for r in store.read_records(repair=True)}
     start = len(done)
-    bar = _bar(total, start, manifest["sensor"])
+    bar = progress_bar(total, f"validate {manifest['sensor']}", "trial", initial=start, smoothing=0.05)
     try:
         for attempt in range(MAX_RESTARTS + 1):
             tasks = plan_tasks(manifest, source, text, done, chunk, store)

@@ -69,7 +69,7 @@ import math
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Any
@@ -513,6 +513,21 @@ def prune_clusters(
 
 
 # ================================================================================================ step 4
+def _centroid_windows(
+    clusters: Clusters, shape_hw: tuple[int, ...], grow_px: int
+) -> Iterator[tuple[int, int, int, int]]:
+    """The soft centroid's window of each cluster: its bounding box grown by ``grow_px`` and clipped to the
+    processed frame of shape ``shape_hw``, as (u0, v0, u1, v1) (processed-frame pixels, end exclusive)."""
+    H, W = shape_hw[:2]
+    for bu, bv, bw, bh in clusters.bbox:
+        yield (
+            max(int(bu) - grow_px, 0),
+            max(int(bv) - grow_px, 0),
+            min(int(bu + bw) + grow_px, W),
+            min(int(bv + bh) + grow_px, H),
+        )
+
+
 def cluster_centres(
     clusters: Clusters, mode: str = "cluster", diff: np.ndarray | None = None, floor: float = 10.0, grow_px: int = 2
 ) -> np.ndarray:
@@ -530,11 +545,8 @@ def cluster_centres(
     if mode == "soft":
         if diff is None:
             raise ValueError("the soft centroid needs the difference image")
-        H, W = diff.shape
         out = np.empty((len(clusters), 2))
-        for k, (bu, bv, bw, bh) in enumerate(clusters.bbox):
-            u0, v0 = max(int(bu) - grow_px, 0), max(int(bv) - grow_px, 0)
-            u1, v1 = min(int(bu + bw) + grow_px, W), min(int(bv + bh) + grow_px, H)
+        for k, (u0, v0, u1, v1) in enumerate(_centroid_windows(clusters, diff.shape, grow_px)):
             w = np.maximum(diff[v0:v1, u0:u1].astype(np.float64) - floor, 0.0)
             s0 = w.sum()
             out[k] = (w.sum(axis=0) @ np.arange(u0, u1) / s0, w.sum(axis=1) @ np.arange(v0, v1) / s0)
@@ -561,13 +573,8 @@ def saturated_pixels(clusters: Clusters, on: np.ndarray, grow_px: int = 2) -> np
     centroid moves with the light from one fix to the next by an amount the frame-noise model cannot know
     (``docs/error-model.md``, "Saturated LEDs"): the count says how far a frame pair is from the exposure its
     calibration assumed."""
-    H, W = on.shape
-    out = np.zeros(len(clusters), dtype=np.int64)
-    for k, (bu, bv, bw, bh) in enumerate(clusters.bbox):
-        u0, v0 = max(int(bu) - grow_px, 0), max(int(bv) - grow_px, 0)
-        u1, v1 = min(int(bu + bw) + grow_px, W), min(int(bv + bh) + grow_px, H)
-        out[k] = int(np.count_nonzero(on[v0:v1, u0:u1] == 255))
-    return out
+    windows = _centroid_windows(clusters, on.shape, grow_px)
+    return np.array([np.count_nonzero(on[v0:v1, u0:u1] == 255) for u0, v0, u1, v1 in windows], dtype=np.int64)
 
 
 # ================================================================================================ step 5
@@ -1242,12 +1249,12 @@ def locate_robot(
         return _fail("no_clusters", diag)
     # 4. centres (eq. 2)
     uv_raw = cluster_centres(kept, cfg.centroid, diff, cfg.centroid_floor, cfg.centroid_grow_px)
+    diag["centres_saturated_px"] = saturated_pixels(kept, g_on, cfg.centroid_grow_px).tolist()
     t = tick("centres", t)
     # 5. fish-eye correction of the centres only
     uv_c = correct_points(calib, uv_raw)
     diag["centres_raw"] = np.round(uv_raw, 6).tolist()
     diag["centres_corrected"] = np.round(uv_c, 6).tolist()
-    diag["centres_saturated_px"] = saturated_pixels(kept, g_on, cfg.centroid_grow_px).tolist()
     t = tick("correct", t)
     if len(kept) < 3:
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
