@@ -83,13 +83,23 @@ DEFAULT_OUT = "out/calibration"
 DEFAULT_TILT_DEG = 1.0
 DEFAULT_AZIMUTHS = 8
 DEGREE_STUDY = (2, 3, 4, 5, 6)
-PROCEDURE_VERSION = 4
+PROCEDURE_VERSION = 5
 """Bump when the calibration procedure changes: older files then no longer match (load_or_calibrate).
 2: the pattern lies in the LED plane and its rings reach :data:`PATTERN_MAX_ANGLE_DEG`.
 3: the two-level error model: the fit's parameter covariance and modes, the workflow, the frame noise.
-4: the frame noise's correlation of the LEDs' radial errors."""
+4: the frame noise's correlation of the LEDs' radial errors.
+5: discs on the walls beyond :data:`WALL_MIN_ANGLE_DEG`."""
 PATTERN_MAX_ANGLE_DEG = 78.0
 """The calibration pattern's rings reach this far off the nominal axis (the room's walls cut them earlier)."""
+WALL_MIN_ANGLE_DEG = 65.0
+"""Beyond this angle off the nominal axis the pattern's rings continue on the walls (:func:`calibration_pattern`),
+where the sheet's last rings stop short of them."""
+WALL_MAX_HEIGHT_M = 1.0
+"""The discs on the walls stay below this height. The vertical model absorbs a tilt of the camera at the depth of
+the sheet (by a fictitious shift of the camera), not at every depth: discs high on the walls pull the fit away from
+the LED plane. Measured on cam_east of the default scenario (0.3 deg tilt), the calibrated projection's RMS error
+at the LED plane within 30 deg of the axis: 0.057 px with the sheet alone, 0.128 px with discs up to 2.3 m from 55
+deg off axis, 0.057 px with discs from 65 deg up to 1 m, which reach 74.6 deg (the sheet alone 67.4 deg)."""
 PARK = np.array([-50.0, -50.0, 0.0])
 """Where the robots wait during a calibration: outside the room, beyond the cameras' far plane."""
 
@@ -109,8 +119,8 @@ def figure_paths(json_path: Path) -> tuple[Path, Path]:
 
 def camera_fingerprint(scenario: Scenario, camera: str) -> str:
     """A cache key of what a calibration of ``camera`` depends on: the camera as the scenario defines
-    it (a stand-in for a real camera's serial number and mount), the overhead sensor, the room and
-    its obstacles (where the pattern can lie), the pattern plane and :data:`PROCEDURE_VERSION`. A one-way hash: nothing
+    it (a stand-in for a real camera's serial number and mount), the overhead sensor, the room, its obstacles and
+    landmarks (where the pattern can lie), the pattern plane and :data:`PROCEDURE_VERSION`. A one-way hash: nothing
     of the simulated lens can be read from it. The camera's ``led_supersample`` takes no part: the robots are
     parked off the floor while the pattern is rendered; nor does the sensor's ``centroid_offset_px``, a LED
     centroid error declared for the error model at detection time."""
@@ -121,6 +131,7 @@ def camera_fingerprint(scenario: Scenario, camera: str) -> str:
         "sensor": sensor,
         "room": dataclasses.asdict(scenario.room),
         "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles],
+        "landmarks": [dataclasses.asdict(lm) for lm in scenario.landmarks],
         "pattern_plane_m": pattern_plane_height(scenario),
         "procedure": PROCEDURE_VERSION,
     }
@@ -131,27 +142,42 @@ def camera_fingerprint(scenario: Scenario, camera: str) -> str:
 def pattern_plane_height(scenario: Scenario) -> float:
     """Height (m) of the calibration sheet: the LED plane of the scenario's (default) robot. The room's
     walls bound how far off axis a floor pattern reaches (cam_east: 68 deg at the farthest corner), while
-    the LEDs, 0.37 m up, are seen at larger angles at the same floor distance (out to ~72 deg); the pattern
-    in their plane reaches every angle they can (:func:`sim.patterns.camera_ring_pattern`)."""
+    the LEDs, 0.37 m up, are seen at larger angles at the same floor distance (out to ~72 deg); a sheet in
+    their plane is calibrated where they move, and the discs on the walls (:func:`calibration_pattern`) reach
+    the angles of the LEDs beside a wall, where the sheet's discs must stop short."""
     return float(scenario.robot(None).leds.height)
 
 
 def calibration_pattern(scenario: Scenario, camera: str) -> Any:
-    """The calibration pattern of ``camera`` (:func:`sim.patterns.camera_ring_pattern`): rings around the
-    camera's NOMINAL nadir out to :data:`PATTERN_MAX_ANGLE_DEG`, on a sheet at
-    :func:`pattern_plane_height`, clear of walls and obstacles."""
-    from sim.patterns import camera_ring_pattern
+    """The calibration pattern of ``camera``: rings around the camera's NOMINAL nadir out to
+    :data:`PATTERN_MAX_ANGLE_DEG`, on a sheet at :func:`pattern_plane_height`, clear of walls and obstacles
+    (:func:`sim.patterns.camera_ring_pattern`), and beyond :data:`WALL_MIN_ANGLE_DEG` on the walls above the
+    sheet (:func:`sim.patterns.wall_ring_layout`), which reach the angles of the LEDs beside a wall."""
+    from sim.patterns import camera_ring_pattern, wall_ring_layout
 
     cam = scenario.camera(camera)
-    return camera_ring_pattern(
+    focal_px = cam.lens.focal / cam.pixel_pitch[0]
+    plane = pattern_plane_height(scenario)
+    sheet = camera_ring_pattern(
         scenario.room.size,
         [np.asarray(o.polygon) for o in scenario.obstacles],
         cam.position[:2],
         cam.position[2],
-        cam.lens.focal / cam.pixel_pitch[0],
-        plane_height=pattern_plane_height(scenario),
+        focal_px,
+        plane_height=plane,
         max_angle_deg=PATTERN_MAX_ANGLE_DEG,
     )
+    walls = wall_ring_layout(
+        scenario,
+        cam.position[:2],
+        cam.position[2],
+        focal_px,
+        above=sheet.sheet_height,
+        min_angle_deg=WALL_MIN_ANGLE_DEG,
+        max_angle_deg=PATTERN_MAX_ANGLE_DEG,
+        max_height=WALL_MAX_HEIGHT_M,
+    )
+    return sheet.joined(walls)
 
 
 @dataclass
@@ -266,6 +292,7 @@ def calibrate_overhead(
     if workflow == "in_place":  # on a stand, the mounted image is paired again below
         cal.check_pairing(len(dots), len(pairs), f"{camera} (as mounted)")
     uv, pts, diam = dots[pairs[:, 0]], pattern.centres[pairs[:, 1]], pattern.diameters[pairs[:, 1]]
+    normals = pattern.normals[pairs[:, 1]]
     meta = {
         "camera_fingerprint": camera_fingerprint(nom, camera),
         "procedure_version": PROCEDURE_VERSION,
@@ -274,25 +301,26 @@ def calibrate_overhead(
         "supersample": ss,
         "workflow": workflow,
         "pattern": {
-            "layout": "rings around the nominal nadir (sim.patterns.ring_layout)",
+            "layout": "rings around the nominal nadir, on a sheet and on the walls (sim.patterns)",
             "plane_height_m": pattern_plane_height(nom),
             "max_angle_deg": PATTERN_MAX_ANGLE_DEG,
             "dots": len(pattern.centres),
-            "height_m": pattern.height,
+            "wall_dots": int(pattern.on_walls.sum()),
+            "wall_min_angle_deg": WALL_MIN_ANGLE_DEG,
             "diameter_m": [float(pattern.diameters.min()), float(pattern.diameters.max())],
         },
         "detected": len(dots),
         "matched": len(pairs),
         "sensor_effects": "scenario overhead sensor (illumination, vignetting, blur, noise)",
     }
-    fit_uv, fit_pts, fit_diam, fit_pos = uv, pts, diam, ncam.position
+    fit_uv, fit_pts, fit_diam, fit_normals, fit_pos = uv, pts, diam, normals, ncam.position
     if stand_image is not None:
         # on the stand: the lens is fitted with the camera vertical at a known distance (its true height)
         stand_dots = cal.detect_dots(stand_image)
         stand_pairs = cal.match_dots(stand_dots, pattern.centres, nominal_calib, n_terms=n_terms)
         cal.check_pairing(len(stand_dots), len(stand_pairs), f"{camera} (on the stand)")
         fit_uv, fit_pts = stand_dots[stand_pairs[:, 0]], pattern.centres[stand_pairs[:, 1]]
-        fit_diam = pattern.diameters[stand_pairs[:, 1]]
+        fit_diam, fit_normals = pattern.diameters[stand_pairs[:, 1]], pattern.normals[stand_pairs[:, 1]]
         fit_pos = (ncam.position[0], ncam.position[1], cam.position[2])
     calib, fit = cal.fit_calibration(
         fit_uv,
@@ -304,6 +332,7 @@ def calibrate_overhead(
         initial=nominal_calib,
         n_terms=n_terms,
         dot_diameters=fit_diam,
+        dot_normals=fit_normals,
         scenario=nom.name,
         camera=camera,
         folds=folds,
@@ -319,7 +348,8 @@ def calibrate_overhead(
             n_terms=n_terms,
         )
         cal.check_pairing(len(dots), len(mounted), f"{camera} (mounted after the stand)")
-        offset = cal.disc_centroid_offset(calib, pattern.centres[mounted[:, 1]], pattern.diameters[mounted[:, 1]])
+        i = mounted[:, 1]
+        offset = cal.disc_centroid_offset(calib, pattern.centres[i], pattern.diameters[i], pattern.normals[i])
         calib = cal.mounted_calibration(
             calib, dots[mounted[:, 0]] - offset, pattern.centres[mounted[:, 1]], ncam.position, ncam.yaw
         )
@@ -329,7 +359,13 @@ def calibrate_overhead(
         t3 = time.perf_counter()
         tilted = [cal.detect_dots(img) for img in tilted_images]
         calib = cal.add_mount_maps(
-            calib, tilted, pattern.centres, mount_tilt_deg, az_deg, dot_diameters=pattern.diameters
+            calib,
+            tilted,
+            pattern.centres,
+            mount_tilt_deg,
+            az_deg,
+            dot_diameters=pattern.diameters,
+            dot_normals=pattern.normals,
         )
         timings["mount_s"] = time.perf_counter() - t3
     if frame_poses:
@@ -644,9 +680,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     over = kinds.add_parser(
         "overhead",
         help="an overhead fish-eye camera: lens model, pose, primary uncertainty maps (Figs. 5, 6)",
-        description="Render a floor dot pattern through an overhead camera (with the scenario's sensor effects), "
-        "detect and match the dots, fit the spherical-transformation model (odd polynomial theta(r)) "
-        "and the camera pose, derive the primary uncertainty maps of C_fisheye from the residuals and "
+        description="Render a dot pattern (a sheet in the LED plane, discs low on the far walls) through an "
+        "overhead camera (with the scenario's sensor effects), detect and match the dots, fit the "
+        "spherical-transformation model (odd polynomial theta(r)) and the camera pose, derive the primary "
+        "uncertainty maps of C_fisheye from the residuals and "
         "of C_mount from views with a tilted mount. Writes OUT/<scenario>/<camera>.json and the "
         "figures 5 and 6 beside it.",
     )

@@ -11,13 +11,12 @@ from scipy.spatial import ConvexHull
 from sim.scenario.model import Scenario
 from sim.scenario.walls import wall_polygon
 
-__all__ = ["led_visibility"]
+__all__ = ["led_visibility", "lines_clear"]
 
 
 def led_visibility(scenario: Scenario, camera_xyz: Any, poses: np.ndarray, leds: Any) -> np.ndarray:
     """(N, 4) bool: whether the straight ray from the camera centre to each LED of a robot at ``poses``
-    misses every obstacle and interior wall (vertical prisms over their floor outlines up to their heights;
-    each outline's convex hull, exact for the convex outlines of the default scenario; Cyrus-Beck clipping)."""
+    misses every obstacle and interior wall (:func:`lines_clear`)."""
     P = np.asarray(leds.positions(), dtype=float)
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     led = np.stack(
@@ -28,14 +27,24 @@ def led_visibility(scenario: Scenario, camera_xyz: Any, poses: np.ndarray, leds:
         ],
         axis=-1,
     )  # (N, 4, 3)
+    return lines_clear(scenario, camera_xyz, led)
+
+
+def lines_clear(scenario: Scenario, camera_xyz: Any, points: np.ndarray) -> np.ndarray:
+    """(...) bool: whether the straight segment from the camera centre down to each world point (..., 3) misses
+    every obstacle and interior wall (vertical prisms over their floor outlines up to their heights; each
+    outline's convex hull, exact for the convex outlines of the default scenario; Cyrus-Beck clipping). The
+    points must lie below the camera."""
+    pts = np.asarray(points, dtype=float)
     cam = np.asarray(camera_xyz, dtype=float)
-    d = led - cam
+    d = pts - cam
+    shape = pts.shape[:-1]
     prisms = [(np.asarray(o.polygon, dtype=float), o.height) for o in scenario.obstacles]
     prisms += [(wall_polygon(w), w.height) for w in scenario.room.walls]
-    visible = np.ones(led.shape[:2], dtype=bool)
+    visible = np.ones(shape, dtype=bool)
     for poly, height in prisms:
         hull = poly[ConvexHull(poly).vertices]  # counter-clockwise
-        t0, t1 = np.zeros(led.shape[:2]), np.ones(led.shape[:2])
+        t0, t1 = np.zeros(shape), np.ones(shape)
         for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
             n = np.array([b[1] - a[1], a[0] - b[0]])  # outward normal
             num = (a - cam[:2]) @ n  # inside: n.(p - a) <= 0
@@ -45,6 +54,6 @@ def led_visibility(scenario: Scenario, camera_xyz: Any, poses: np.ndarray, leds:
             t0 = np.where(den < 0, np.maximum(t0, t), t0)
             t1 = np.where(den > 0, np.minimum(t1, t), t1)
             t1 = np.where((den == 0) & (num < 0), -1.0, t1)
-        z_exit = cam[2] + t1 * d[..., 2]  # z falls towards the LED
+        z_exit = cam[2] + t1 * d[..., 2]  # z falls towards the point
         visible &= ~((t0 < t1) & (z_exit < float(height)))
     return visible

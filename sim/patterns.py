@@ -35,12 +35,17 @@ import numpy as np
 
 from sim.bullet import pybullet as p
 from sim.meshes import quad_obj_path
+from sim.occlusion import lines_clear
+from sim.scenario.model import Scenario
+from sim.scenario.walls import sheet_axes, wall_faces
+from vision.overhead.calibrate import disc_axes
 
 DOT_SEGMENTS = 32
 SHEET_HEIGHT = 0.002  # the white sheet lies this far above the floor (no z-fighting with the floor)
 DOT_LIFT = 0.002  # the discs lie this far above the sheet
 SHEET_RGBA = [1.0, 1.0, 1.0, 1.0]
 DOT_RGBA = [0.0, 0.0, 0.0, 1.0]
+WALL_DOT_STANDOFF = 0.001  # discs painted on a wall lie this far in front of it
 _MESH_IDS = itertools.count()
 
 __all__ = [
@@ -52,6 +57,7 @@ __all__ = [
     "grid_layout",
     "keep_clear",
     "ring_layout",
+    "wall_ring_layout",
     "write_dots_obj",
 ]
 
@@ -63,23 +69,32 @@ def dot_outline(diameter: float, segments: int = DOT_SEGMENTS) -> np.ndarray:
 
 
 def write_dots_obj(
-    centres: np.ndarray, diameters: np.ndarray | float, path: Path, segments: int = DOT_SEGMENTS
+    centres: np.ndarray,
+    diameters: np.ndarray | float,
+    path: Path,
+    segments: int = DOT_SEGMENTS,
+    normals: np.ndarray | None = None,
 ) -> Path:
     """Write flat, double-sided disc polygons (a fan of ``segments`` triangles each, both windings)
-    at ``centres`` (n, 3) with ``diameters`` (n,) or one diameter, as one OBJ file."""
+    at ``centres`` (n, 3) with ``diameters`` (n,) or one diameter, facing ``normals`` (n, 3; default up),
+    as one OBJ file."""
     centres = np.asarray(centres, dtype=float)
     diam = np.broadcast_to(np.asarray(diameters, dtype=float), (len(centres),))
+    normals = np.tile([0.0, 0.0, 1.0], (len(centres), 1)) if normals is None else np.asarray(normals, dtype=float)
+    e1, e2 = disc_axes(normals)
     unit = dot_outline(2.0, segments)
     lines, faces = [], []
-    for k, ((x, y, z), d) in enumerate(zip(centres, diam, strict=True)):
-        ring = unit * (d / 2)
+    for k, (c, d, n) in enumerate(zip(centres, diam, normals, strict=True)):
+        ring = c + (unit[:, :1] * e1[k] + unit[:, 1:] * e2[k]) * (d / 2)
         base = k * (segments + 1) + 1
-        lines.append(f"v {x:.6f} {y:.6f} {z:.6f}")
-        lines += [f"v {x + a:.6f} {y + b:.6f} {z:.6f}" for a, b in ring]
+        lines.append("v {:.6f} {:.6f} {:.6f}".format(*c))
+        lines += ["v {:.6f} {:.6f} {:.6f}".format(*v) for v in ring]
+        lines += ["vn {:.6f} {:.6f} {:.6f}".format(*n), "vn {:.6f} {:.6f} {:.6f}".format(*(-n))]
+        up, down = 2 * k + 1, 2 * k + 2
         for s in range(segments):
             i, j = base + 1 + s, base + 1 + (s + 1) % segments
-            faces += [f"f {base}/1/1 {i}/1/1 {j}/1/1", f"f {base}/1/2 {j}/1/2 {i}/1/2"]
-    path.write_text("\n".join([*lines, "vt 0 0", "vn 0 0 1", "vn 0 0 -1", *faces]) + "\n")
+            faces += [f"f {base}/1/{up} {i}/1/{up} {j}/1/{up}", f"f {base}/1/{down} {j}/1/{down} {i}/1/{down}"]
+    path.write_text("\n".join([*lines, "vt 0 0", *faces]) + "\n")
     return path
 
 
@@ -136,6 +151,135 @@ def ring_layout(
     return xy, np.concatenate([np.atleast_1d(d) for d in diam])
 
 
+def wall_ring_layout(
+    scenario: Scenario,
+    nadir: Sequence[float],
+    camera_height: float,
+    focal_px: float,
+    *,
+    above: float,
+    min_angle_deg: float = 55.0,
+    max_angle_deg: float = 78.0,
+    ring_step_px: float = 7.0,
+    spacing_px: float = 11.0,
+    fill: float = 0.42,
+    max_diameter: float = 0.3,
+    gap: float = 1.7,
+    phase: float = 0.37,
+    clearance: float = 0.3,
+    max_height: float = np.inf,
+) -> DotPattern:
+    """Discs painted on the room's walls (:func:`sim.scenario.walls.wall_faces`) on the rings of
+    :func:`ring_layout` from ``min_angle_deg`` to ``max_angle_deg`` off the NOMINAL axis of a downward camera
+    ``camera_height`` m above the floor point ``nadir``: where a ring's ray meets the first wall, above the height
+    ``above`` (a sheet's plane).
+
+    Far off axis a wall is the better target: a ray 70 deg off the vertical meets the floor at 70 deg from
+    its normal but a wall facing the camera at 20 deg, so a disc there is seen nearly face-on and ~2.5 times
+    larger radially than on the floor; and the walls reach the angles a floor pattern cannot (a robot's
+    LEDs beside a wall are seen farther off axis than the floor where the wall stands). A disc's diameter is
+    ``fill`` x the wall height between rings k -+ 1/2 (capped at ``max_diameter``); along a ring the discs are
+    spaced by ``spacing_px`` in the image and ``gap`` x their diameter on the wall, each ring starting at
+    angle k * ``phase``. Around every disc ``clearance`` m of plain wall is kept -- from the face's ends, its
+    top, the sheet's plane, the landmarks -- and that neighbourhood must be in view of the camera past every
+    obstacle and interior wall (:func:`sim.occlusion.lines_clear`), since the dot detector takes each dot's
+    background from a ring of pixels around it."""
+    faces = wall_faces(scenario.room)
+    cam = np.array([float(nadir[0]), float(nadir[1]), float(camera_height)])
+    step = ring_step_px / focal_px
+    ends = np.array([[f.start, f.end] for f in faces])  # (F, 2, 2)
+    normals = np.array([sheet_axes(f.normal)[1] for f in faces])  # (F, 2)
+    facing = np.einsum("fd,fd->f", cam[:2] - ends[:, 0], normals) > 0
+    centres, diameters, disc_normals = [], [], []
+    for k in range(int(np.ceil(np.radians(min_angle_deg) / step)), int(np.floor(np.radians(max_angle_deg) / step)) + 1):
+        theta = k * step
+        phi = k * phase + np.arange(0.0, 2 * np.pi, 1.0 / (focal_px * theta))  # ~1 px apart in the image
+        u = np.column_stack([np.cos(phi), np.sin(phi)])  # (M, 2)
+        # c + D u = a + t (b - a): the first face the horizontal ray meets
+        e = ends[:, 1] - ends[:, 0]  # (F, 2)
+        w = ends[:, 0] - cam[:2]  # (F, 2)
+        den = u[:, None, 0] * e[None, :, 1] - u[:, None, 1] * e[None, :, 0]  # (M, F)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            D = (w[None, :, 0] * e[None, :, 1] - w[None, :, 1] * e[None, :, 0]) / den
+            t = (w[None, :, 0] * u[:, None, 1] - w[None, :, 1] * u[:, None, 0]) / den
+        hit = facing[None] & (D > 0) & (t >= 0) & (t <= 1)
+        D = np.where(hit, D, np.inf)
+        f = np.argmin(D, axis=1)
+        D, t = D[np.arange(len(phi)), f], t[np.arange(len(phi)), f]
+        ok = np.isfinite(D)
+        z = camera_height - D / np.tan(theta)
+        d = np.minimum(fill * D * (1 / np.tan(theta - step / 2) - 1 / np.tan(theta + step / 2)), max_diameter)
+        length = np.linalg.norm(e[f], axis=1)
+        height = np.array([faces[i].height for i in f])
+        keep = d / 2 + clearance
+        ok &= (z - keep >= above) & (z + keep <= np.minimum(height, camera_height)) & (z <= max_height)
+        ok &= (t * length >= keep) & ((1 - t) * length >= keep)
+        xy = cam[:2] + D[:, None] * u + WALL_DOT_STANDOFF * normals[f]
+        pts = np.column_stack([xy, z])
+        ok &= ~_near_landmarks(scenario, pts, keep)
+        ok &= _neighbourhood_in_view(scenario, cam, pts, normals[f], keep)
+        picked = _spaced(pts[ok], d[ok], phi[ok], focal_px * theta, spacing_px, gap)
+        centres.append(pts[ok][picked])
+        diameters.append(d[ok][picked])
+        disc_normals.append(np.column_stack([normals[f][ok][picked], np.zeros(int(picked.sum()))]))
+    return DotPattern(
+        np.concatenate(centres).reshape(-1, 3),
+        np.concatenate(diameters),
+        normals=np.concatenate(disc_normals).reshape(-1, 3),
+    )
+
+
+def _near_landmarks(scenario: Scenario, pts: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """(n,) bool: wall points within ``keep`` (n,) m of a landmark sheet's outline (on its wall)."""
+    near = np.zeros(len(pts), dtype=bool)
+    for lm in scenario.landmarks:
+        right, n = sheet_axes(lm.normal)
+        rel = pts - np.asarray(lm.position, dtype=float)
+        across, off = rel[:, :2] @ right, rel[:, :2] @ n
+        near |= (
+            (np.abs(off) < 0.05)
+            & (np.abs(across) < lm.size[0] / 2 + keep)
+            & (np.abs(rel[:, 2]) < lm.size[1] / 2 + keep)
+        )
+    return near
+
+
+def _neighbourhood_in_view(
+    scenario: Scenario, cam: np.ndarray, pts: np.ndarray, normals: np.ndarray, keep: np.ndarray
+) -> np.ndarray:
+    """(n,) bool: the wall point and eight points ``keep`` (n,) m around it on its wall are all in view."""
+    right = np.column_stack([-normals[:, 1], normals[:, 0], np.zeros(len(pts))])
+    up = np.array([0.0, 0.0, 1.0])
+    ang = np.arange(8) * np.pi / 4
+    around = (np.cos(ang)[None, :, None] * right[:, None] + np.sin(ang)[None, :, None] * up) * keep[:, None, None]
+    probes = np.concatenate([pts[:, None], pts[:, None] + around], axis=1)  # (n, 9, 3)
+    return lines_clear(scenario, cam, probes).all(axis=1)
+
+
+def _spaced(
+    pts: np.ndarray, d: np.ndarray, phi: np.ndarray, px_per_rad: float, spacing_px: float, gap: float
+) -> np.ndarray:
+    """(n,) bool: a greedy pick along one ring (``phi`` increasing) of discs at least ``spacing_px`` apart in
+    the image (``px_per_rad`` the ring's pixels per radian of azimuth) and ``gap`` x the larger diameter apart
+    on the wall, the last one also from the first."""
+    picked = np.zeros(len(pts), dtype=bool)
+    first = last = -1
+    for i in range(len(pts)):
+        if last >= 0:
+            if px_per_rad * (phi[i] - phi[last]) < spacing_px:
+                continue
+            if np.linalg.norm(pts[i] - pts[last]) < gap * max(d[i], d[last]):
+                continue
+        if first >= 0 and i != first:
+            wrap = px_per_rad * (phi[first] + 2 * np.pi - phi[i])
+            if wrap < spacing_px or np.linalg.norm(pts[i] - pts[first]) < gap * max(d[i], d[first]):
+                continue
+        picked[i] = True
+        first = i if first < 0 else first
+        last = i
+    return picked
+
+
 def keep_clear(
     xy: np.ndarray,
     diameters: np.ndarray,
@@ -174,14 +318,15 @@ def _polygon_distance(xy: np.ndarray, poly: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------------ pattern
 @dataclass(frozen=True)
 class DotPattern:
-    """Black discs (world centres (n, 3), diameters (n,) m) on an optional white sheet
-    ``sheet`` = (x0, y0, x1, y1) at ``sheet_height`` above the floor."""
+    """Black discs (world centres (n, 3), diameters (n,) m, unit ``normals`` (n, 3), default up) on an
+    optional white sheet ``sheet`` = (x0, y0, x1, y1) at ``sheet_height`` above the floor."""
 
     centres: np.ndarray
     diameters: np.ndarray
     sheet: tuple[float, float, float, float] | None = None
     sheet_height: float = SHEET_HEIGHT
     segments: int = DOT_SEGMENTS
+    normals: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         c = np.asarray(self.centres, dtype=float)
@@ -190,22 +335,28 @@ class DotPattern:
         d = np.broadcast_to(np.asarray(self.diameters, dtype=float), (len(c),)).copy()
         if np.any(d <= 0):
             raise ValueError("pattern disc diameters must be > 0")
+        n = np.tile([0.0, 0.0, 1.0], (len(c), 1)) if self.normals is None else np.asarray(self.normals, dtype=float)
+        if n.shape != c.shape or not np.allclose(np.linalg.norm(n, axis=1), 1.0):
+            raise ValueError(f"pattern normals must be unit vectors of shape {c.shape}, got {n.shape}")
         object.__setattr__(self, "centres", c)
         object.__setattr__(self, "diameters", d)
+        object.__setattr__(self, "normals", n)
 
     @property
-    def height(self) -> float:
-        """Height of the disc plane above the floor (m), if all discs lie in one plane."""
-        return float(self.centres[0, 2]) if len(self.centres) else 0.0
+    def on_walls(self) -> np.ndarray:
+        """(n,) bool: the discs that hang on a wall (their normal is horizontal)."""
+        return np.abs(np.asarray(self.normals)[:, 2]) < 0.5
 
-    def outlines(self, samples_per_edge: int = 1) -> np.ndarray:
-        """World outlines (n, segments * samples_per_edge, 3) of the discs (the mesh polygons)."""
-        ring = dot_outline(2.0, self.segments)
-        s = np.linspace(0.0, 1.0, samples_per_edge, endpoint=False)[None, :, None]
-        boundary = (ring[:, None, :] * (1 - s) + np.roll(ring, -1, axis=0)[:, None, :] * s).reshape(-1, 2)
-        xy = self.centres[:, None, :2] + boundary[None] * (self.diameters[:, None, None] / 2)
-        z = np.broadcast_to(self.centres[:, None, 2:3], (*xy.shape[:2], 1))
-        return np.concatenate([xy, z], axis=2)
+    def joined(self, other: DotPattern) -> DotPattern:
+        """This pattern with the discs of ``other`` added (this one's sheet)."""
+        return DotPattern(
+            np.concatenate([self.centres, other.centres]),
+            np.concatenate([self.diameters, other.diameters]),
+            self.sheet,
+            self.sheet_height,
+            self.segments,
+            np.concatenate([np.asarray(self.normals), np.asarray(other.normals)]),
+        )
 
     def add(self, client: int, folder: Path, name: str = "pattern") -> PlacedPattern:
         """Add the sheet and the discs to a PyBullet ``client`` (mesh written into ``folder``)."""
@@ -228,9 +379,8 @@ class DotPattern:
             )
         if len(self.centres):
             # PyBullet caches meshes by file name for the life of the process: every mesh needs its own name
-            obj = write_dots_obj(
-                self.centres, self.diameters, Path(folder) / f"{name}_dots_{next(_MESH_IDS)}.obj", self.segments
-            )
+            path = Path(folder) / f"{name}_dots_{next(_MESH_IDS)}.obj"
+            obj = write_dots_obj(self.centres, self.diameters, path, self.segments, self.normals)
             vis = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), rgbaColor=DOT_RGBA, physicsClientId=client)
             bodies.append(p.createMultiBody(baseVisualShapeIndex=vis, physicsClientId=client))
         return PlacedPattern(client, tuple(bodies))

@@ -38,7 +38,7 @@ from experiments.calibrate_cmd import (
 from sim.fisheye import true_projection
 from sim.frames import overhead_rotation
 from sim.groundtruth import to_camera
-from sim.patterns import DotPattern, camera_ring_pattern, keep_clear
+from sim.patterns import DotPattern, camera_ring_pattern, keep_clear, wall_ring_layout
 from sim.testbed import Testbed as SimTestbed
 from vision.overhead import calibrate as cal
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
@@ -106,7 +106,73 @@ def test_ring_pattern_discs_are_apart_and_clear_of_obstacles(lab):
     d, j = cKDTree(pat.centres[:, :2]).query(pat.centres[:, :2], k=2)
     gap = d[:, 1] - (pat.diameters + pat.diameters[j[:, 1]]) / 2
     assert gap.min() > 0.02  # discs never touch (>= 2 cm of white between them)
-    assert np.allclose(pat.centres[:, 2], pat.height) and pat.height > 0.0
+    assert np.allclose(pat.centres[:, 2], pat.centres[0, 2]) and pat.centres[0, 2] > 0.0
+    assert not pat.on_walls.any()
+
+
+def test_wall_discs_hang_on_free_walls_in_view_and_apart(lab):
+    """The discs of the walls' rings lie on a wall face, facing into the room, off its ends and top, away from the
+    landmarks, in view of the nominal camera, at the ring angles, and apart in the image."""
+    from scipy.spatial import cKDTree
+
+    from sim.occlusion import lines_clear
+    from sim.scenario.walls import sheet_axes, wall_faces
+
+    faces = wall_faces(lab.room)
+    for name in ("cam_west", "cam_east"):
+        cam = lab.camera(name)
+        focal = cam.lens.focal / cam.pixel_pitch[0]
+        pat = wall_ring_layout(lab, cam.position[:2], cam.position[2], focal, above=0.4, min_angle_deg=60.0)
+        c, n, d = pat.centres, pat.normals, pat.diameters
+        assert len(c) > 30 and pat.on_walls.all()
+        for k in range(len(c)):
+            on = [
+                f
+                for f in faces
+                if abs(f.offset(c[k]) - 0.001) < 1e-6
+                and np.allclose(n[k, :2], sheet_axes(f.normal)[1])
+                and d[k] / 2 + 0.3 <= f.along(c[k]) <= f.length - d[k] / 2 - 0.3
+                and 0.4 + d[k] / 2 + 0.3 <= c[k, 2] <= f.height - d[k] / 2 - 0.3
+            ]
+            assert len(on) == 1, (name, c[k])
+        for lm in lab.landmarks:
+            right, normal = sheet_axes(lm.normal)
+            rel = c - np.asarray(lm.position)
+            apart = (np.abs(rel[:, :2] @ right) >= lm.size[0] / 2 + d / 2 + 0.3) | (
+                np.abs(rel[:, 2]) >= lm.size[1] / 2 + d / 2 + 0.3
+            )
+            assert np.all(apart | (np.abs(rel[:, :2] @ normal) > 0.05)), lm.id
+        assert lines_clear(lab, cam.position, c).all()
+        theta = np.arctan2(np.hypot(*(c[:, :2] - cam.position[:2]).T), cam.position[2] - c[:, 2])
+        k = theta * focal / 7.0  # ring index: rings 7 px apart (equidistant guess)
+        assert np.abs(k - np.rint(k)).max() < 0.01 and np.degrees(theta).min() >= 60.0 - 1e-9
+        phi = np.arctan2(c[:, 1] - cam.position[1], c[:, 0] - cam.position[0])
+        uv = focal * theta[:, None] * np.column_stack([np.cos(phi), np.sin(phi)])
+        dist, _ = cKDTree(uv).query(uv, k=2)
+        assert dist[:, 1].min() > 6.0  # apart in the image (rings 7 px, along a ring >= 11 px)
+
+
+def test_disc_centroid_offset_is_the_area_centroid_of_the_disc_image(east):
+    """For floor and wall discs far off axis, the offset equals the centroid of the disc's image drawn at 1/512 px."""
+    calib, _ = east
+    c = np.array([[6.8 - 5.8, 1.0, 0.37], [0.001, 2.5, 0.8], [6.8, 0.001, 1.2]])
+    normals = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    d = np.array([0.3, 0.2, 0.2])
+    off = cal.disc_centroid_offset(calib, c, d, normals)
+    e1, e2 = cal.disc_axes(normals)
+    a = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    for k in range(3):
+        rim = c[k] + (np.cos(a)[:, None] * e1[k] + np.sin(a)[:, None] * e2[k]) * d[k] / 2
+        q = calib.project_world(rim)
+        lo = np.floor(q.min(axis=0)) - 1
+        scale = 512
+        mask = np.zeros((int((q[:, 1].max() - lo[1] + 2) * scale), int((q[:, 0].max() - lo[0] + 2) * scale)), np.uint8)
+        cv2.fillPoly(mask, [np.rint((q - lo) * scale).astype(np.int32)], 1)
+        v, u = np.nonzero(mask)
+        centroid = lo + (np.column_stack([u, v]).mean(axis=0)) / scale
+        want = centroid - calib.project_world(c[k : k + 1])[0]
+        assert np.hypot(*(off[k] - want)) < 0.001, (k, off[k], want)
+    assert np.hypot(*off.T).max() > 0.01  # the offsets are not negligible here
 
 
 def test_pattern_is_added_and_removed(lab_testbed):
@@ -264,17 +330,23 @@ def test_primary_maps_are_finite_positive_smooth_and_valid_where_calibrated(east
         assert np.all(m.valid[r <= calib.r_max - 1e-6]) and not np.any(m.valid[r > calib.r_max + 1e-6])
         assert m.valid.sum() >= 200
         theta = np.degrees(calib.theta(np.minimum(r, calib.r_max)))
+        g_r, _ = cal._Geometry.from_calibration(calib).gains(np.minimum(r, calib.r_max))
         for name in ("sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount"):
             s = np.asarray(getattr(m, name))
             assert np.all(np.isfinite(s)) and s.min() >= cal.SIGMA_FLOOR_PX - 1e-12, name
-            # largest ratio of neighbouring grid nodes (20 px apart) within 45 deg and in the whole valid
-            # area; measured 1.16-1.46 and 1.54-2.05: beyond 60 deg the correction's radial gain
-            # dr_c/dr ~ sec^2(theta) alone grows by 1.8x from one node to the next
-            for inside, bound in ((m.valid & (theta <= 45.0), 1.6), (m.valid, 2.3)):
+            # largest ratio of neighbouring grid nodes (20 px apart) within 45 deg, and in the whole valid area
+            # (to 74.6 / 77 deg): there the correction's radial gain dr_c/dr ~ sec^2(theta) alone grows by up to
+            # 3x from one node to the next, so the fisheye maps are compared as raw-equivalent errors (divided by
+            # it). Measured 1.14-1.47 within 45 deg; whole area 1.39 / 1.64 (fisheye / gain), 2.37 / 2.2 (mount)
+            fisheye = "fisheye" in name
+            for inside, bound, scaled in (
+                (m.valid & (theta <= 45.0), 1.6, s),
+                (m.valid, 2.0 if fisheye else 2.6, s / g_r if fisheye else s),
+            ):
                 both = inside[:, 1:] & inside[:, :-1]
-                ratio_u = np.maximum(s[:, 1:] / s[:, :-1], s[:, :-1] / s[:, 1:])[both]
+                ratio_u = np.maximum(scaled[:, 1:] / scaled[:, :-1], scaled[:, :-1] / scaled[:, 1:])[both]
                 both = inside[1:] & inside[:-1]
-                ratio_v = np.maximum(s[1:] / s[:-1], s[:-1] / s[1:])[both]
+                ratio_v = np.maximum(scaled[1:] / scaled[:-1], scaled[:-1] / scaled[1:])[both]
                 assert max(ratio_u.max(), ratio_v.max()) < bound, (calib.camera, name, bound)
         s = map_summary(calib)
         assert s["sigma_u_fisheye"]["edge"] > 3 * s["sigma_u_fisheye"]["centre"]  # errors grow off axis

@@ -81,6 +81,7 @@ __all__ = [
     "check_pairing",
     "detect_dots",
     "detect_dots_full",
+    "disc_axes",
     "disc_centroid_offset",
     "extrinsic_refit_covariance",
     "fit_calibration",
@@ -523,18 +524,35 @@ def _local_sigma(r: np.ndarray, norms: np.ndarray, window: int = 61) -> np.ndarr
     return out / 1.1774
 
 
+def disc_axes(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (n, 3) spanning the plane of discs with unit ``normals`` (n, 3), right-handed about
+    the normal: world x and y for a disc facing up, the horizontal right axis and the vertical for a disc
+    on a wall."""
+    n = np.asarray(normals, dtype=float).reshape(-1, 3)
+    flat = np.abs(n[:, 2]) > 0.999
+    e1 = np.where(flat[:, None], [1.0, 0.0, 0.0], np.cross([0.0, 0.0, 1.0], n))
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(n, e1)
+
+
 def disc_centroid_offset(
-    geo: _Geometry | OverheadCalibration, world: np.ndarray, diameters: np.ndarray, segments: int = 64
+    geo: _Geometry | OverheadCalibration,
+    world: np.ndarray,
+    diameters: np.ndarray,
+    normals: np.ndarray | None = None,
+    segments: int = 64,
 ) -> np.ndarray:
-    """Image area centroid minus image of the centre (n, 2), raw px, of horizontal discs (centres
-    ``world`` (n, 3), ``diameters`` (n,) m) through the model: the lens and the oblique view magnify a
-    disc's near side more than its far side, so its image centroid sits closer to the image centre
-    than the image of its centre (Heikkilä 2000; here up to ~0.05 px at 70 deg)."""
+    """Image area centroid minus image of the centre (n, 2), raw px, of discs (centres ``world`` (n, 3),
+    ``diameters`` (n,) m, unit ``normals`` (n, 3), default up: horizontal discs) through the model: the lens
+    and the oblique view magnify a disc's near side more than its far side, so its image centroid sits
+    closer to the image centre than the image of its centre (Heikkilä 2000; here up to ~0.05 px at 70 deg)."""
     g = geo if isinstance(geo, _Geometry) else _Geometry.from_calibration(geo)
     world = np.asarray(world, dtype=float)
+    normals = np.tile([0.0, 0.0, 1.0], (len(world), 1)) if normals is None else np.asarray(normals, dtype=float)
+    e1, e2 = disc_axes(normals)
     ang = np.arange(segments) * 2 * np.pi / segments
-    ring = np.stack([np.cos(ang), np.sin(ang), np.zeros(segments)], axis=-1)
-    outline = world[:, None, :] + ring[None] * (np.asarray(diameters, dtype=float)[:, None, None] / 2)
+    ring = np.cos(ang)[None, :, None] * e1[:, None] + np.sin(ang)[None, :, None] * e2[:, None]  # (n, segments, 3)
+    outline = world[:, None, :] + ring * (np.asarray(diameters, dtype=float)[:, None, None] / 2)
     q = g.project(outline.reshape(-1, 3)).reshape(len(world), segments, 2)
     x, y = q[..., 0], q[..., 1]
     x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
@@ -572,15 +590,17 @@ def fit_lens(
     seed: int = 0,
     outlier_sigma: float = OUTLIER_SIGMA,
     diameters: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
     free_terms: int | None = None,
 ) -> LensFit:
     """Fit the vertical-camera model (centre, ``n_terms`` coefficients of theta(r), x, y, yaw; z
     fixed) to matched detections ``uv`` (n, 2) and world points (n, 3); robust (soft-L1 pass,
     rejection beyond ``outlier_sigma`` local sigmas, quadratic refit, twice). With the discs'
-    ``diameters`` (n,), the detections are then corrected by :func:`disc_centroid_offset` through the
-    fitted model and the fit is repeated (once is enough: the offsets change by < 1e-4 px). With
-    ``folds`` >= 2, also the held-out residuals of a ``folds``-fold cross-validation on the inliers.
-    ``free_terms`` < ``n_terms`` holds the higher coefficients at their initial values."""
+    ``diameters`` (n,) (and ``normals`` (n, 3), default up), the detections are then corrected by
+    :func:`disc_centroid_offset` through the fitted model and the fit is repeated (once is enough: the
+    offsets change by < 1e-4 px). With ``folds`` >= 2, also the held-out residuals of a ``folds``-fold
+    cross-validation on the inliers. ``free_terms`` < ``n_terms`` holds the higher coefficients at their
+    initial values."""
     uv = np.asarray(uv, dtype=float)
     world = np.asarray(world, dtype=float)
     if len(uv) != len(world) or uv.ndim != 2 or uv.shape[1] != 2:
@@ -592,7 +612,7 @@ def fit_lens(
     geo, inliers = _robust_fit(geo, uv, world, outlier_sigma, free_terms)
     offset = np.zeros_like(uv)
     if diameters is not None:
-        offset = disc_centroid_offset(geo, world, diameters)
+        offset = disc_centroid_offset(geo, world, diameters, normals)
         uv = uv - offset
         geo, inliers = _robust_fit(geo, uv, world, outlier_sigma, free_terms)
     res = geo.project(world) - uv
@@ -974,6 +994,7 @@ def fit_calibration(
     initial: OverheadCalibration | None = None,
     n_terms: int = DEFAULT_TERMS,
     dot_diameters: np.ndarray | None = None,
+    dot_normals: np.ndarray | None = None,
     scenario: str = "",
     camera: str = "",
     folds: int = 5,
@@ -987,7 +1008,8 @@ def fit_calibration(
 
     Starts from ``initial`` or from the nominal camera (``nominal_position``, ``nominal_yaw``,
     ``nominal_focal_px``); the height stays ``nominal_position[2]``. ``dot_diameters`` (n,) (m) turns
-    on the disc-centroid correction (:func:`disc_centroid_offset`). Returns the calibration with the
+    on the disc-centroid correction (:func:`disc_centroid_offset`; ``dot_normals`` (n, 3) for discs that do not
+    face up). Returns the calibration with the
     C_fisheye maps, the C_mount maps at the floor value (see :func:`add_mount_maps`) and ``meta``:
     lens model, number of points and outliers, fit RMS (raw and corrected px), held-out RMS
     (``folds``-fold cross-validation), the data radius and angle, and for every term count in
@@ -1001,7 +1023,9 @@ def fit_calibration(
             raise ValueError("fit_calibration needs nominal_focal_px or an initial calibration")
         initial = nominal_calibration(image_size, nominal_position, nominal_yaw, nominal_focal_px)
     geo0 = dataclasses.replace(_Geometry.from_calibration(initial), z=float(nominal_position[2]))
-    fit = fit_lens(uv, world, geo0, n_terms=n_terms, folds=folds, seed=seed, diameters=dot_diameters)
+    fit = fit_lens(
+        uv, world, geo0, n_terms=n_terms, folds=folds, seed=seed, diameters=dot_diameters, normals=dot_normals
+    )
     geo, inl = fit.geometry, fit.inliers
     assert fit.offset is not None  # fit_lens always records it (zeros without dot diameters)
     uv_c = uv - fit.offset  # detections corrected for the disc-centroid offset
@@ -1101,6 +1125,7 @@ def mount_displacements(
     world: np.ndarray,
     *,
     dot_diameters: np.ndarray | None = None,
+    dot_normals: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Displacements of the pattern seen by a tilted camera, one detection set (n_k, 2) per tilt
     azimuth, as the vertical model ``calib`` sees them (NOT refitted).
@@ -1113,7 +1138,11 @@ def mount_displacements(
     world = np.asarray(world, dtype=float)
     geo = _Geometry.from_calibration(calib)
     truth_c = geo.corrected_truth(world)
-    offset = np.zeros((len(world), 2)) if dot_diameters is None else disc_centroid_offset(geo, world, dot_diameters)
+    offset = (
+        np.zeros((len(world), 2))
+        if dot_diameters is None
+        else disc_centroid_offset(geo, world, dot_diameters, dot_normals)
+    )
     per = []
     for det in detections:
         pairs = match_dots(det, world, calib)
@@ -1135,6 +1164,7 @@ def add_mount_maps(
     azimuths_deg: Sequence[float],
     *,
     dot_diameters: np.ndarray | None = None,
+    dot_normals: np.ndarray | None = None,
     floor: float = SIGMA_FLOOR_PX,
 ) -> OverheadCalibration:
     """``calib`` with the C_mount maps: the RMS over the tilt azimuths of the displacement of every
@@ -1145,7 +1175,7 @@ def add_mount_maps(
     radial/tangential map model is exact; 2 azimuths would leave it direction-dependent."""
     if len(detections) != len(azimuths_deg) or len(detections) < 3:
         raise ValueError("add_mount_maps needs one detection set per azimuth, at least three azimuths")
-    seen, uv, disp = mount_displacements(calib, detections, world, dot_diameters=dot_diameters)
+    seen, uv, disp = mount_displacements(calib, detections, world, dot_diameters=dot_diameters, dot_normals=dot_normals)
     if len(seen) < 30:
         raise ValueError(f"add_mount_maps: only {len(seen)} pattern points were seen in every tilted view")
     r_data = calib.r_max
