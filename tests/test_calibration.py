@@ -245,9 +245,10 @@ def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, lab
     for calib, name, edge_tol in ((west, "cam_west", 0.08), (east[0], "cam_east", 0.5)):
         err, deg = _truth_errors(calib, lab.camera(name))
         inside = np.isfinite(err)
-        # the pattern lies in the LED plane: it reaches the angles the LEDs reach near the walls (the accuracy goal: at
-        # 60-70 deg off axis LEDs beyond a floor pattern's reach were masked out; measured 72.2 / 67.4 deg)
-        assert inside.sum() > 2500 and np.degrees(calib.theta(calib.r_max)) > (71.5 if name == "cam_west" else 66.8)
+        # the pattern lies in the LED plane and continues low on the walls: it reaches beyond the angles of the LEDs
+        # beside a wall (73.5 / 68 deg; with the sheet alone 72.2 / 67.4 deg, and cam_east's LEDs beyond it were
+        # masked out); measured 77.0 / 74.6 deg
+        assert inside.sum() > 2500 and np.degrees(calib.theta(calib.r_max)) > (76.5 if name == "cam_west" else 74.0)
         centre = inside & (deg < 30)
         # measured: centre max 0.014 (west) / 0.065 (east) px; edge max 0.021 / 0.36 px (east: unmodelled tilt)
         assert err[centre].max() < 0.1, (name, err[centre].max())

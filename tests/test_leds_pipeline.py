@@ -33,7 +33,7 @@ CAMERA = "cam_west"
 SEED = 20240611
 NEAR_AXIS = [(2.75, 3.1, 0.4), (2.3, 2.6, -1.2), (3.1, 3.4, 2.6), (2.6, 3.0, 1.0)]  # LEDs within ~15 deg
 POSE = (3.3, 2.2, -2.0)  # ~20 deg off axis
-FAR_POSE = (8.848858, 5.406886, -0.346652)  # 69 deg off axis, an LED at 70 deg (r_max 72.2 deg)
+FAR_POSE = (8.848858, 5.406886, -0.346652)  # 69 deg off axis, an LED at 70 deg (r_max 77.0 deg)
 JSON_KEYS = {"ok", "pose", "cov", "area95_cm2", "leds_matched", "reason", "diagnostics"}
 
 
@@ -422,7 +422,7 @@ def test_cli_detect_leds(pose_pair, calib, layout, prior, tmp_path: Path, capsys
 # ------------------------------------------------------------------------------------------ calibrations
 def test_far_off_axis_pose(bed, calib, layout):
     """At 69 deg off axis an LED at 70 deg lies within the shipped calibration's reach (its pattern lies in the
-    LED plane: r_max 72.2 deg), and all three visible LEDs are used."""
+    LED plane and continues on the walls: r_max 77.0 deg), and all three visible LEDs are used."""
     on, off = render_pair(bed, FAR_POSE, SEED + 30)
     assert np.all(calib.calibrated(calib.project_world(robot_leds(layout, FAR_POSE))))
     res = L.locate_robot(on, off, calib, layout, prior=prior_of(FAR_POSE, SEED + 30))

@@ -4,11 +4,12 @@ pipeline (paper 2.1, 3.2; ``docs/error-model.md``).
 Pose design. The M poses are split over the scenario's cameras (the first cameras get one more when M is not
 a multiple). For a camera with m poses, the angle of the robot centre (at LED height) off the camera's
 vertical (:func:`sim.placement.off_axis_angle`) is stratified: pose k lies in the k-th of m equal bands
-of [0, edge], edge = the angle the calibrated field reaches (``calib.theta(calib.r_max)`` of the shipped
-calibration, 72.2 deg for the lab cameras), drawn with :func:`sim.placement.sample_free_poses`
-(uniform position and random heading, free, clear of the other robots at their start poses) until it falls in
-the band and the model predicts a fix there (at least 3 LEDs in the calibrated field and in sight of the camera,
-:func:`sim.occlusion.led_visibility`).
+of [0, reach], drawn with :func:`sim.placement.sample_free_poses` (uniform position and random heading, free,
+clear of the other robots at their start poses) until it falls in the band and the model predicts a fix there
+(at least 3 LEDs in the calibrated field and in sight of the camera, :func:`sim.occlusion.led_visibility`).
+The reach is the 99th percentile of the angles of :data:`REACH_DRAWS` such poses within the calibrated field
+(``calib.theta(calib.r_max)`` of the shipped calibration, 77.0 / 74.6 deg for the lab cameras, beyond where
+the room lets a robot stand: 73.4-73.6 / 67.9-68.0 deg over four seeds).
 
 Setup. In each installation every camera is calibrated by :func:`experiments.calibrate_cmd.calibrate_overhead`
 in the installation's true world, starting from the nominal design, with the campaign's workflow (in place or
@@ -73,6 +74,7 @@ JITTER = {"xy_m": 0.0, "theta_rad": 0.0}
 """No jitter: an overhead trial's robot stands at the nominal pose (module docstring)."""
 WRONG_PATTERN_PX = 5.0
 MAX_DRAWS = 5000
+REACH_DRAWS = 4000
 
 
 def field_edge_deg(calib: OverheadCalibration) -> float:
@@ -82,6 +84,30 @@ def field_edge_deg(calib: OverheadCalibration) -> float:
 
 def _others(scenario: Scenario, robot: Robot) -> list[np.ndarray]:
     return [footprint(r, np.asarray(r.start)) for r in scenario.robots if r.name != robot.name]
+
+
+def _fixable(
+    scenario: Scenario, robot: Robot, cam: OverheadCamera, calib: OverheadCalibration, poses: np.ndarray
+) -> np.ndarray:
+    """(n,) bool: the model predicts a fix at ``poses`` (at least 3 LEDs in the calibrated field and in sight)."""
+    visible = led_visibility(scenario, cam.position, poses, robot.leds)
+    return np.asarray(predict_covariance(calib, poses, robot.leds, visible).valid, dtype=bool)
+
+
+def _reach_deg(
+    scenario: Scenario,
+    robot: Robot,
+    cam: OverheadCamera,
+    calib: OverheadCalibration,
+    rng: np.random.Generator,
+    others: list[np.ndarray],
+) -> float:
+    """The 99th percentile of the angles off the axis of :data:`REACH_DRAWS` free poses within the calibrated
+    field where the model predicts a fix (module docstring)."""
+    edge = math.radians(field_edge_deg(calib))
+    poses = sample_free_poses(scenario, robot, REACH_DRAWS, rng, camera=cam, max_off_axis=edge, others=others)
+    angle = np.degrees(off_axis_angle(cam, poses[:, :2], robot.leds.height))
+    return float(np.percentile(angle[_fixable(scenario, robot, cam, calib, poses)], 99.0))
 
 
 def _pose_in_band(
@@ -97,8 +123,7 @@ def _pose_in_band(
     for _ in range(MAX_DRAWS):
         pose = sample_free_poses(scenario, robot, 1, rng, camera=cam, max_off_axis=math.radians(hi), others=others)[0]
         angle = float(np.degrees(off_axis_angle(cam, pose[:2], robot.leds.height)))
-        visible = led_visibility(scenario, cam.position, pose[None], robot.leds)
-        if angle >= lo and bool(predict_covariance(calib, pose[None], robot.leds, visible).valid[0]):
+        if angle >= lo and bool(_fixable(scenario, robot, cam, calib, pose[None])[0]):
             return pose
     raise ValueError(
         f"scenario {scenario.name!r}, camera {cam.name!r}: no free pose {lo:.1f}-{hi:.1f} deg off "
@@ -115,7 +140,7 @@ def design_poses(scenario: Scenario, n: int, rng: np.random.Generator) -> list[d
     entries: list[dict[str, Any]] = []
     for cam, m in zip(cams, counts, strict=True):
         calib = default_calibration(scenario.name, cam.name)
-        edges = np.linspace(0.0, field_edge_deg(calib), m + 1)
+        edges = np.linspace(0.0, _reach_deg(scenario, robot, cam, calib, rng, others), m + 1)
         for k in range(m):
             pose = _pose_in_band(scenario, robot, cam, calib, (float(edges[k]), float(edges[k + 1])), rng, others)
             angle = float(np.degrees(off_axis_angle(cam, pose[:2], robot.leds.height)))
