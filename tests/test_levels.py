@@ -93,8 +93,10 @@ def test_one_installation_far_outside_its_model_makes_the_mean_inconclusive():
             r["error"] = (100.0 * np.asarray(r["error"])).tolist()
     s = level_summary(recs)
     for level in ("systematic", "total"):
-        assert s[level]["band_clustered"][0] <= 0.0
+        assert s[level]["band_clustered"][0] == 0.0  # the t interval reaches below 0; a mean NEES does not
         assert s[level]["verdict"] == "inconclusive" and not s[level]["met"]
+    lo, hi = s["total"]["inside95_interval_clustered"]
+    assert 0.0 <= lo <= hi <= 1.0  # a fraction's interval stays in [0, 1]
 
 
 def test_variance_factors_of_a_conservative_model():

@@ -207,7 +207,8 @@ def _mean_level(items: Sequence[tuple[int, float]]) -> dict[str, Any]:
         "n": int(v.size),
         "mean_nees": mean,
         "band": list(band),
-        "band_clustered": None if clustered is None else list(clustered),
+        # a mean NEES is not negative: the t interval's lower end is cut at 0 (the verdict above saw it uncut)
+        "band_clustered": None if clustered is None else [max(0.0, clustered[0]), clustered[1]],
         "verdict": verdict,
         "met": verdict == "consistent",
         "installations": len(set(clusters)),
@@ -227,7 +228,9 @@ def _inside(errors: Sequence[_F], covs: Sequence[_F], clusters: Sequence[int]) -
     band = cluster_band(inside.astype(float), np.asarray(clusters), 0.95)
     # shared errors correlate an installation's fixes positively: never narrower than the independent interval
     half = None if band is None else band[1] - 0.95
-    clustered = None if half is None else [min(b.lo, b.fraction - half), max(b.hi, b.fraction + half)]
+    clustered = (
+        None if half is None else [max(0.0, min(b.lo, b.fraction - half)), min(1.0, max(b.hi, b.fraction + half))]
+    )
     lo, hi = (b.lo, b.hi) if clustered is None else clustered
     return {
         "inside95": b.fraction,
