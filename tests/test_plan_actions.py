@@ -40,7 +40,8 @@ def test_band_cost_first_band_that_fits():
 
 
 def test_overhead_table_is_the_model_at_the_path_poses(lab, west):
-    path = straight_path((1.0, 3.0), (11.5, 3.0), 0.1)
+    # the calibrated field reaches past the room's walls (77 deg): the path leaves the room to leave the field
+    path = straight_path((1.0, 3.0), (15.0, 3.0), 0.1)
     robot = lab.robot()
     table = overhead_table(path, "cam_west", west, robot.leds, lab.costs.overhead)
     direct = west(path.poses())
