@@ -122,6 +122,7 @@ def _edge_offsets(
                     "sigma_px": float(e["rms_px"][k] * np.sqrt(n / (n - 2.0))),
                     "strength": float(e["strength"][k]),
                     "wide": bool(DEFAULT_CONFIG.is_wide(e["window_px"][k])),
+                    "phase": [float(v) for v in e["phase"][k]],
                 }
             )
     return out
@@ -132,7 +133,8 @@ def _pose_edges(renders: list[list[list[dict[str, float]]]]) -> list[dict[str, f
     variance estimate (the render means' variance less the frame level's share, may be negative), the variance
     of the bias estimate, how far the true edge travelled across the renders (pixels, along its normal), the
     sensings' offset differences (the frame level), the residual noise, strength, count and band width, and
-    whether the detector used its wide centroid window in every sensing."""
+    whether the detector used its wide centroid window in every sensing, and each render's sub-pixel phase of the
+    edge [re, im] (:func:`vision.landmark.detect.edge_phases`, the sensings' mean)."""
     by_edge: dict[int, list[tuple[dict[str, float], dict[str, float]]]] = {}
     for render in renders:
         found = [{int(e["edge"]): e for e in sensing} for sensing in render]
@@ -157,6 +159,7 @@ def _pose_edges(renders: list[list[list[dict[str, float]]]]) -> list[dict[str, f
                 "bias_var_px2": var / len(pairs),
                 "travel_px": float(max(at) - min(at)),
                 "diffs_px": (off[:, 0] - off[:, 1]).tolist(),
+                "phases": [np.mean([e["phase"] for e in pair], axis=0).tolist() for pair in pairs],
                 "frame_sigma_px": float(np.sqrt(frame_var * np.mean([e["n"] for e in es]))),
                 "sigma_px": float(np.sqrt(np.mean([e["sigma_px"] ** 2 for e in es]))),
                 "strength": float(np.mean([e["strength"] for e in es])),
@@ -176,11 +179,12 @@ def fit_edge_noise(
     max_sigmas: float = 5.0,
 ) -> tuple[EdgeNoise, dict[str, Any]]:
     """The effective edge-point noise from the sensing pairs' offset differences (:func:`_pose_edges` rows, each
-    with ``edge``, ``diffs_px``, ``n``, ``strength``, ``wide``): maximum likelihood of ``d ~ N(0, 2 sigma^2 /
-    n)`` with ``log sigma`` linear in the edge's kind, ``log(s_kind / strength)`` and the wide window (module
-    docstring); differences beyond ``max_sigmas`` of the first fit (a line that jumped) are dropped and the fit
-    repeated. Returns the :class:`EdgeNoise` and what the fit saw (counts, dropped, the exponent's and the wide
-    factor's standard errors)."""
+    with ``edge``, ``diffs_px``, ``n``, ``strength``, ``wide`` and the renders' ``phases``): maximum likelihood of
+    ``d ~ N(0, 2 sigma^2 / n)`` with ``log sigma`` linear in the edge's kind, ``log(s_kind / strength)``, the wide
+    window and the real and imaginary parts of its sub-pixel phase (module docstring, :class:`EdgeNoise`);
+    differences beyond ``max_sigmas`` of the first fit (a line that jumped) are dropped and the fit repeated.
+    Returns the :class:`EdgeNoise` and what the fit saw (counts, dropped, the exponent's, the phase terms' and the
+    wide factor's standard errors)."""
     outer = np.array([e["edge"] >= 4 for e in edges])
     ref = {
         kind: float(np.median([e["strength"] for e, o in zip(edges, outer, strict=True) if o == kind]))
@@ -192,9 +196,10 @@ def fit_edge_noise(
     o = np.repeat(outer, rep)
     log_s = np.repeat([math.log(ref[bool(k)] / e["strength"]) for e, k in zip(edges, outer, strict=True)], rep)
     wide = np.repeat([float(e["wide"]) for e in edges], rep)
-    X = np.column_stack([~o, o, log_s, wide]).astype(float)
+    phase = np.concatenate([np.reshape(e["phases"], (-1, 2)) for e in edges])
+    X = np.column_stack([~o, o, log_s, phase, wide]).astype(float)
     if not wide.any():  # no wide window seen: its factor is not identified
-        X = X[:, :3]
+        X = X[:, :5]
     keep = np.ones(d.size, dtype=bool)
 
     def nll(beta: np.ndarray) -> tuple[float, np.ndarray]:
@@ -210,7 +215,7 @@ def fit_edge_noise(
         sigma_d = np.sqrt(2.0 / n) * np.exp(X @ beta)
         keep = np.abs(d) <= max_sigmas * sigma_d
     se = np.sqrt(np.clip(np.diag(res.hess_inv), 0.0, None)) if res.hess_inv is not None else np.full(beta.size, np.nan)
-    wide_factor = float(math.exp(beta[3])) if X.shape[1] == 4 else 1.0
+    wide_factor = float(math.exp(beta[5])) if X.shape[1] == 6 else 1.0
     noise = EdgeNoise(
         float(math.exp(beta[0])),
         float(math.exp(beta[1])),
@@ -220,13 +225,16 @@ def fit_edge_noise(
         float(beta[2]),
         wide_factor,
         wide_clear_px,
+        float(beta[3]),
+        float(beta[4]),
     )
     fit = {
         "differences": int(d.size),
         "dropped": int((~keep).sum()),
         "wide_edges": int(sum(e["wide"] for e in edges)),
         "strength_exponent_se": float(se[2]),
-        "log_wide_factor_se": float(se[3]) if X.shape[1] == 4 else None,
+        "phase_se": [float(se[3]), float(se[4])],
+        "log_wide_factor_se": float(se[5]) if X.shape[1] == 6 else None,
     }
     return noise, fit
 

@@ -48,9 +48,10 @@ def test_fit_response_recovers_a_known_response():
 
 
 def test_fit_edge_noise_recovers_a_known_noise_model():
-    """600 edges with 8 sensing pairs each, drawn from ``sigma = s_kind (s_ref / strength)^0.4 x 1.3 (wide)``
-    with ``Var(o_1 - o_2) = 2 sigma^2 / n`` and two lines that jumped: the fit returns the reference noises to 5
-    %, the exponent to 0.1 and the wide factor to 5 %, and drops the jumps."""
+    """600 edges with 8 sensing pairs each, drawn from ``sigma = s_kind (s_ref / strength)^0.4 x 1.3 (wide) x
+    exp(-0.3 Re z + 0.1 Im z)`` (z: each render's sub-pixel phase of the edge) with ``Var(o_1 - o_2) = 2 sigma^2 /
+    n`` and two lines that jumped: the fit returns the reference noises to 5 %, the exponent to 0.1, the wide
+    factor to 5 % and the phase terms to 0.08 (three standard errors), and drops the jumps."""
     rng = np.random.default_rng(1)
     m = 600
     outer = rng.random(m) < 0.5
@@ -60,16 +61,30 @@ def test_fit_edge_noise_recovers_a_known_noise_model():
     ref = {False: float(np.median(strength[~outer])), True: float(np.median(strength[outer]))}
     sigma = np.where(outer, 0.018, 0.033) * (np.where(outer, ref[True], ref[False]) / strength) ** 0.4
     sigma *= np.where(wide, 1.3, 1.0)
-    diffs = rng.normal(0.0, 1.0, (m, 8)) * (np.sqrt(2.0 / n) * sigma)[:, None]
+    z = rng.random((m, 8)) * np.exp(2j * np.pi * rng.random((m, 8)))  # upright edges |z| ~ 1, slanted ~ 0
+    factor = np.exp(-0.3 * z.real + 0.1 * z.imag)
+    diffs = rng.normal(0.0, 1.0, (m, 8)) * (np.sqrt(2.0 / n) * sigma)[:, None] * factor
     diffs[0, 0] = diffs[1, 3] = 0.5  # two lines that jumped
     edges = [
-        {"edge": 4 if o else 0, "diffs_px": d.tolist(), "n": k, "strength": g, "wide": bool(w)}
-        for o, d, k, g, w in zip(outer, diffs, n, strength, wide, strict=True)
+        {
+            "edge": 4 if o else 0,
+            "diffs_px": d.tolist(),
+            "phases": np.column_stack([q.real, q.imag]).tolist(),
+            "n": k,
+            "strength": g,
+            "wide": bool(w),
+        }
+        for o, d, q, k, g, w in zip(outer, diffs, z, n, strength, wide, strict=True)
     ]
     noise, fit = fit_edge_noise(edges, outer_min_margin_px=2.0, wide_clear_px=5.0)
     assert noise.inner_px == pytest.approx(0.033, rel=0.05) and noise.outer_px == pytest.approx(0.018, rel=0.05)
     assert noise.strength_exponent == pytest.approx(0.4, abs=0.1)
     assert noise.wide_factor == pytest.approx(1.3, rel=0.05)
+    assert (noise.phase_cos, noise.phase_sin) == pytest.approx((-0.3, 0.1), abs=0.08)
+    z = np.array([0.9 + 0.1j, 0.0, -0.5j])
+    assert noise.sigma(np.full(3, ref[False]), np.zeros(3, bool), False, z) == pytest.approx(
+        noise.inner_px * np.exp(noise.phase_cos * z.real + noise.phase_sin * z.imag)
+    )
     assert (noise.inner_strength, noise.outer_strength) == pytest.approx((ref[False], ref[True]))
     assert fit["dropped"] >= 2 and fit["differences"] == 8 * m
 

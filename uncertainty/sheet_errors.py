@@ -102,9 +102,15 @@ class EdgeNoise:
     strength an image shows as ``(reference / strength) ** strength_exponent`` (within 1/3-3x; 0 strengths: no
     scaling) and by ``wide_factor`` where the detector uses its wide window, which it does where the nearest
     other edge across a side is at least ``wide_clear_px`` away in the image (more pixels in the window, more
-    noise). Predictions before an image take the reference strengths. ``outer_min_margin_px``: the quiet zone
-    (white margin outside the band) the outer edge needs in the image to be found. The defaults of the last
-    three (1, 1, infinity) are the model of calibrations that did not measure them.
+    noise). The edge detector samples the grey levels across an edge by bilinear interpolation, so its noise
+    depends on where the edge falls between pixel centres: an edge that keeps one sub-pixel phase ``phi`` along
+    its length (an upright sheet edge seen without roll) has its noise scaled by ``exp(phase_cos cos 2 pi phi +
+    phase_sin sin 2 pi phi)``, and one that crosses the pixel grid the average (the phase's mean ``z`` of
+    ``exp(2 pi i phi)`` over the edge's points, :func:`vision.landmark.detect.edge_phases`, weights the terms).
+    Predictions before an image take the reference strengths and no phase. ``outer_min_margin_px``: the quiet zone
+    (white margin outside the band) the outer edge needs in the image to be found. The defaults of
+    ``strength_exponent``, ``wide_factor``, ``wide_clear_px`` (1, 1, infinity) and of the phase terms (0) are the
+    model of calibrations that did not measure them.
     """
 
     inner_px: float
@@ -115,9 +121,15 @@ class EdgeNoise:
     strength_exponent: float = 1.0
     wide_factor: float = 1.0
     wide_clear_px: float = math.inf
+    phase_cos: float = 0.0
+    phase_sin: float = 0.0
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
+            if k in ("phase_cos", "phase_sin"):
+                if not math.isfinite(v):
+                    raise ValueError(f"EdgeNoise.{k} must be finite, got {v!r}")
+                continue
             if (
                 math.isnan(v)
                 or v < 0.0
@@ -131,9 +143,10 @@ class EdgeNoise:
         side is ``clear_px`` away in the image."""
         return np.asarray(clear_px, dtype=float) >= self.wide_clear_px
 
-    def sigma(self, strength: ArrayLike, outer: ArrayLike, wide: ArrayLike = False) -> _F:
+    def sigma(self, strength: ArrayLike, outer: ArrayLike, wide: ArrayLike = False, phase: ArrayLike = 0.0) -> _F:
         """Effective edge-point noise (pixels) of edges with mean gradient ``strength`` (grey levels per pixel),
-        outer edges where ``outer``, seen with the wide centroid window where ``wide`` (class docstring)."""
+        outer edges where ``outer``, seen with the wide centroid window where ``wide``, with the sub-pixel phase
+        ``phase`` (complex, the mean of ``exp(2 pi i phi)`` over the edge; 0: none) (class docstring)."""
         g = np.asarray(strength, dtype=float)
         o = np.asarray(outer, dtype=bool)
         base = np.where(o, self.outer_px, self.inner_px)
@@ -141,6 +154,8 @@ class EdgeNoise:
         with np.errstate(invalid="ignore", divide="ignore"):
             scale = np.where((ref > 0) & (g > 0), ref / np.where(g > 0, g, 1.0), 1.0)
         factor = np.where(np.asarray(wide, dtype=bool), self.wide_factor, 1.0)
+        z = np.asarray(phase, dtype=complex)
+        factor = factor * np.exp(self.phase_cos * z.real + self.phase_sin * z.imag)
         return base * np.clip(scale, 1.0 / 3.0, 3.0) ** self.strength_exponent * factor
 
     def to_dict(self) -> dict[str, float | None]:

@@ -1594,10 +1594,28 @@ def band_widths_px(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_L
     return _perpendicular_scales(np.asarray(inner_corners, dtype=float), layout) * layout.frame_band
 
 
+def edge_phases(fit: FrameFit) -> np.ndarray:
+    """(4,) complex: per side, the mean of ``exp(2 pi i phi)`` over its inlier points, ``phi`` the sub-pixel phase
+    of the point's coordinate across the side (u for a side nearer vertical, v otherwise; pixel centres at
+    integers). Its modulus is 1 for a side that keeps one phase along its length (an upright edge seen without
+    roll) and ~0 for one that crosses the pixel grid; its angle is that phase (:meth:`EdgeNoise.sigma`)."""
+    assert fit.edges is not None and fit.lines is not None
+    keep = fit.inliers
+    side = fit.edges.side[keep]
+    pts = fit.edges.points[keep]
+    across = np.abs(np.asarray(fit.lines)[:, 0]) >= np.abs(np.asarray(fit.lines)[:, 1])  # normal nearer u
+    coord = np.where(across[side], pts[:, 0], pts[:, 1])
+    z = np.exp(2j * np.pi * coord)
+    count = np.maximum(np.bincount(side, minlength=4), 1)
+    return (
+        np.bincount(side, weights=z.real, minlength=4) + 1j * np.bincount(side, weights=z.imag, minlength=4)
+    ) / count
+
+
 def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: LandmarkPipelineConfig) -> np.ndarray:
-    """(4,) edge-point noise per side (pixels): from the calibrated ``noise`` at each side's gradient strength
-    and centroid window (:meth:`EdgeNoise.sigma`) or, without it, the line fit's inlier RMS with the
-    small-sample correction ``sqrt(n / (n - 2))`` (two line parameters); floored at
+    """(4,) edge-point noise per side (pixels): from the calibrated ``noise`` at each side's gradient strength,
+    centroid window and sub-pixel phase (:meth:`EdgeNoise.sigma`, :func:`edge_phases`) or, without it, the line
+    fit's inlier RMS with the small-sample correction ``sqrt(n / (n - 2))`` (two line parameters); floored at
     :data:`EDGE_SIGMA_FLOOR_PX`."""
     if noise is not None:
         assert fit.edges is not None  # the caller passes found frames only
@@ -1607,7 +1625,8 @@ def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: Lan
             np.bincount(side, minlength=4), 1
         )
         wide = config.is_wide(fit.edges.window_px)
-        return np.maximum(noise.sigma(strength, np.full(4, outer), wide), EDGE_SIGMA_FLOOR_PX)
+        sigma = noise.sigma(strength, np.full(4, outer), wide, edge_phases(fit))
+        return np.maximum(sigma, EDGE_SIGMA_FLOOR_PX)
     n = np.asarray(fit.n_inliers, dtype=float)
     rms = np.asarray(fit.rms_px, dtype=float)
     return np.maximum(rms * np.sqrt(n / np.maximum(n - 2.0, 1.0)), EDGE_SIGMA_FLOOR_PX)
@@ -1711,8 +1730,8 @@ def _sheet_pose(
 
 def _edge_summary(fit: FrameFit) -> dict[str, Any] | None:
     """Per side (image order top, right, bottom, left): the fitted line [a, b, c], its inliers, their RMS
-    distance, mean gradient strength (grey levels per pixel) and centroid window half-width (pixels) -- for the
-    on-board camera's noise calibration."""
+    distance, mean gradient strength (grey levels per pixel), centroid window half-width (pixels) and sub-pixel
+    phase [re, im] (:func:`edge_phases`) -- for the on-board camera's noise calibration."""
     if fit.corners is None or fit.edges is None:
         return None
     keep = fit.inliers
@@ -1727,6 +1746,7 @@ def _edge_summary(fit: FrameFit) -> dict[str, Any] | None:
         "strength": strength.tolist(),
         "window_px": list(fit.edges.window_px),
         "corners_px": np.asarray(fit.corners).tolist(),
+        "phase": [[float(z.real), float(z.imag)] for z in edge_phases(fit)],
     }
 
 
