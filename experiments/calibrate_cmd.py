@@ -351,7 +351,7 @@ def calibrate_overhead(
         i = mounted[:, 1]
         offset = cal.disc_centroid_offset(calib, pattern.centres[i], pattern.diameters[i], pattern.normals[i])
         calib = cal.mounted_calibration(
-            calib, dots[mounted[:, 0]] - offset, pattern.centres[mounted[:, 1]], ncam.position, ncam.yaw
+            calib, dots[mounted[:, 0]] - offset, pattern.centres[i], ncam.position, ncam.yaw
         )
     timings["fit_s"] = time.perf_counter() - t2
     tilted: list[np.ndarray] = []

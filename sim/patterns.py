@@ -69,18 +69,14 @@ def dot_outline(diameter: float, segments: int = DOT_SEGMENTS) -> np.ndarray:
 
 
 def write_dots_obj(
-    centres: np.ndarray,
-    diameters: np.ndarray | float,
-    path: Path,
-    segments: int = DOT_SEGMENTS,
-    normals: np.ndarray | None = None,
+    centres: np.ndarray, diameters: np.ndarray | float, normals: np.ndarray, path: Path, segments: int = DOT_SEGMENTS
 ) -> Path:
     """Write flat, double-sided disc polygons (a fan of ``segments`` triangles each, both windings)
-    at ``centres`` (n, 3) with ``diameters`` (n,) or one diameter, facing ``normals`` (n, 3; default up),
-    as one OBJ file."""
+    at ``centres`` (n, 3) with ``diameters`` (n,) or one diameter, facing the unit ``normals`` (n, 3), as one
+    OBJ file."""
     centres = np.asarray(centres, dtype=float)
     diam = np.broadcast_to(np.asarray(diameters, dtype=float), (len(centres),))
-    normals = np.tile([0.0, 0.0, 1.0], (len(centres), 1)) if normals is None else np.asarray(normals, dtype=float)
+    normals = np.asarray(normals, dtype=float)
     e1, e2 = disc_axes(normals)
     unit = dot_outline(2.0, segments)
     lines, faces = [], []
@@ -187,45 +183,41 @@ def wall_ring_layout(
     faces = wall_faces(scenario.room)
     cam = np.array([float(nadir[0]), float(nadir[1]), float(camera_height)])
     step = ring_step_px / focal_px
-    ends = np.array([[f.start, f.end] for f in faces])  # (F, 2, 2)
-    normals = np.array([sheet_axes(f.normal)[1] for f in faces])  # (F, 2)
-    facing = np.einsum("fd,fd->f", cam[:2] - ends[:, 0], normals) > 0
-    centres, diameters, disc_normals = [], [], []
+    start = np.array([f.start for f in faces])  # (F, 2)
+    e = np.array([f.end for f in faces]) - start  # (F, 2) each face's run along the floor
+    length = np.linalg.norm(e, axis=1)
+    top = np.minimum([f.height for f in faces], camera_height)
+    normals = np.array([[*sheet_axes(f.normal)[1], 0.0] for f in faces])  # (F, 3) into the room
+    w = start - cam[:2]
+    facing = np.einsum("fd,fd->f", -w, normals[:, :2]) > 0
+    sel_pts, sel_d, sel_n = [], [], []
     for k in range(int(np.ceil(np.radians(min_angle_deg) / step)), int(np.floor(np.radians(max_angle_deg) / step)) + 1):
         theta = k * step
         phi = k * phase + np.arange(0.0, 2 * np.pi, 1.0 / (focal_px * theta))  # ~1 px apart in the image
         u = np.column_stack([np.cos(phi), np.sin(phi)])  # (M, 2)
         # c + D u = a + t (b - a): the first face the horizontal ray meets
-        e = ends[:, 1] - ends[:, 0]  # (F, 2)
-        w = ends[:, 0] - cam[:2]  # (F, 2)
         den = u[:, None, 0] * e[None, :, 1] - u[:, None, 1] * e[None, :, 0]  # (M, F)
         with np.errstate(divide="ignore", invalid="ignore"):
             D = (w[None, :, 0] * e[None, :, 1] - w[None, :, 1] * e[None, :, 0]) / den
             t = (w[None, :, 0] * u[:, None, 1] - w[None, :, 1] * u[:, None, 0]) / den
-        hit = facing[None] & (D > 0) & (t >= 0) & (t <= 1)
-        D = np.where(hit, D, np.inf)
+        D = np.where(facing[None] & (D > 0) & (t >= 0) & (t <= 1), D, np.inf)
         f = np.argmin(D, axis=1)
         D, t = D[np.arange(len(phi)), f], t[np.arange(len(phi)), f]
-        ok = np.isfinite(D)
         z = camera_height - D / np.tan(theta)
         d = np.minimum(fill * D * (1 / np.tan(theta - step / 2) - 1 / np.tan(theta + step / 2)), max_diameter)
-        length = np.linalg.norm(e[f], axis=1)
-        height = np.array([faces[i].height for i in f])
         keep = d / 2 + clearance
-        ok &= (z - keep >= above) & (z + keep <= np.minimum(height, camera_height)) & (z <= max_height)
-        ok &= (t * length >= keep) & ((1 - t) * length >= keep)
-        xy = cam[:2] + D[:, None] * u + WALL_DOT_STANDOFF * normals[f]
-        pts = np.column_stack([xy, z])
+        ok = np.isfinite(D) & (z - keep >= above) & (z + keep <= top[f]) & (z <= max_height)
+        ok &= (t * length[f] >= keep) & ((1 - t) * length[f] >= keep)
+        pts = np.column_stack([cam[:2] + D[:, None] * u, z]) + WALL_DOT_STANDOFF * normals[f]
         ok &= ~_near_landmarks(scenario, pts, keep)
         ok &= _neighbourhood_in_view(scenario, cam, pts, normals[f], keep)
-        picked = _spaced(pts[ok], d[ok], phi[ok], focal_px * theta, spacing_px, gap)
-        centres.append(pts[ok][picked])
-        diameters.append(d[ok][picked])
-        disc_normals.append(np.column_stack([normals[f][ok][picked], np.zeros(int(picked.sum()))]))
+        idx = np.flatnonzero(ok)
+        idx = idx[_spaced(pts[idx], d[idx], phi[idx], focal_px * theta, spacing_px, gap)]
+        sel_pts.append(pts[idx])
+        sel_d.append(d[idx])
+        sel_n.append(normals[f[idx]])
     return DotPattern(
-        np.concatenate(centres).reshape(-1, 3),
-        np.concatenate(diameters),
-        normals=np.concatenate(disc_normals).reshape(-1, 3),
+        np.concatenate(sel_pts).reshape(-1, 3), np.concatenate(sel_d), normals=np.concatenate(sel_n).reshape(-1, 3)
     )
 
 
@@ -247,11 +239,11 @@ def _near_landmarks(scenario: Scenario, pts: np.ndarray, keep: np.ndarray) -> np
 def _neighbourhood_in_view(
     scenario: Scenario, cam: np.ndarray, pts: np.ndarray, normals: np.ndarray, keep: np.ndarray
 ) -> np.ndarray:
-    """(n,) bool: the wall point and eight points ``keep`` (n,) m around it on its wall are all in view."""
-    right = np.column_stack([-normals[:, 1], normals[:, 0], np.zeros(len(pts))])
-    up = np.array([0.0, 0.0, 1.0])
+    """(n,) bool: the wall point and eight points ``keep`` (n,) m around it in its disc's plane (unit ``normals``
+    (n, 3)) are all in view."""
+    e1, e2 = disc_axes(normals)
     ang = np.arange(8) * np.pi / 4
-    around = (np.cos(ang)[None, :, None] * right[:, None] + np.sin(ang)[None, :, None] * up) * keep[:, None, None]
+    around = (np.cos(ang)[None, :, None] * e1[:, None] + np.sin(ang)[None, :, None] * e2[:, None]) * keep[:, None, None]
     probes = np.concatenate([pts[:, None], pts[:, None] + around], axis=1)  # (n, 9, 3)
     return lines_clear(scenario, cam, probes).all(axis=1)
 
@@ -380,7 +372,7 @@ class DotPattern:
         if len(self.centres):
             # PyBullet caches meshes by file name for the life of the process: every mesh needs its own name
             path = Path(folder) / f"{name}_dots_{next(_MESH_IDS)}.obj"
-            obj = write_dots_obj(self.centres, self.diameters, path, self.segments, self.normals)
+            obj = write_dots_obj(self.centres, self.diameters, np.asarray(self.normals), path, self.segments)
             vis = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), rgbaColor=DOT_RGBA, physicsClientId=client)
             bodies.append(p.createMultiBody(baseVisualShapeIndex=vis, physicsClientId=client))
         return PlacedPattern(client, tuple(bodies))
