@@ -46,10 +46,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from experiments import calibrate_onboard
-from experiments.calibrate_frames import FRAME_PAIRS, FRAME_POSES, measure_frame_noise
+from experiments.calibrate_frames import (
+    CHARACTERISATION_FRAMES,
+    FRAME_PAIRS,
+    FRAME_POSES,
+    frame_noise_fingerprint,
+    measure_frame_noise,
+)
 from experiments.render_cmd import check_seed, ensure_parent
 from sim.scenario import OverheadCamera, Scenario, load_scenario
-from uncertainty.overhead_errors import WORKFLOWS
+from uncertainty.overhead_errors import WORKFLOWS, FrameNoise
 from vision.atomic import write_files_atomically
 from vision.overhead import calibrate as cal
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
@@ -221,6 +227,7 @@ def calibrate_overhead(
     degree_study: Sequence[int] = DEGREE_STUDY,
     frame_poses: int = FRAME_POSES,
     frame_pairs: int = FRAME_PAIRS,
+    frame_noise: tuple[FrameNoise, dict[str, Any]] | None = None,
 ) -> tuple[OverheadCalibration, CalibrationRun]:
     """Calibrate overhead camera ``camera`` of the testbed's world (see the module docstring).
 
@@ -229,7 +236,10 @@ def calibrate_overhead(
     testbed's own scenario. ``workflow`` (:data:`uncertainty.overhead_errors.WORKFLOWS`): "in_place" fits the
     mounted camera; "on_stand" fits the lens with the camera vertical at a known distance (its true height)
     and, once mounted, refits x, y, yaw only, with the nominal height. Then the per-frame LED centroid noise is
-    measured on ``frame_poses`` x ``frame_pairs`` LED frames (:mod:`experiments.calibrate_frames`).
+    measured on ``frame_poses`` x ``frame_pairs`` LED frames (:mod:`experiments.calibrate_frames`; 0 poses: none),
+    or, given ``frame_noise`` (a :class:`FrameNoise` and its record, :func:`experiments.calibrate_frames.
+    characterised_noise`), the camera design's characterisation is taken instead; ``meta["frame_noise"]`` says
+    which, with how many frames and for which design (:func:`experiments.calibrate_frames.frame_noise_fingerprint`).
     ``azimuths`` = 0 skips the (paper's) mount maps; ``supersample`` overrides the camera's render
     supersampling. The testbed's robots are parked during the pattern renders and restored after.
     """
@@ -368,12 +378,21 @@ def calibrate_overhead(
             dot_normals=pattern.normals,
         )
         timings["mount_s"] = time.perf_counter() - t3
-    if frame_poses:
+    if frame_noise is not None:
+        record = {**frame_noise[1], "source": "the camera design's characterisation"}
+        calib = dataclasses.replace(calib, frame_noise=frame_noise[0], meta={**calib.meta, "frame_noise": record})
+    elif frame_poses:
         t4 = time.perf_counter()
         noise = measure_frame_noise(
             testbed, camera, calib, np.random.default_rng(streams[2]), poses=frame_poses, pairs=frame_pairs, nominal=nom
         )
-        calib = dataclasses.replace(calib, frame_noise=noise)
+        record = {
+            "source": "measured",
+            "poses": frame_poses,
+            "pairs": frame_pairs,
+            "fingerprint": frame_noise_fingerprint(nom, camera),
+        }
+        calib = dataclasses.replace(calib, frame_noise=noise, meta={**calib.meta, "frame_noise": record})
         timings["frame_noise_s"] = time.perf_counter() - t4
     timings["total_s"] = time.perf_counter() - t0
     run = CalibrationRun(
@@ -511,6 +530,12 @@ def _summary_text(
         lines.append(
             f"  mount maps: {meta['mount_tilt_deg']:g} deg tilt in {len(meta['mount_azimuths_deg'])} "
             f"azimuths, {meta['mount_points']} dots seen in all"
+        )
+    noise = meta.get("frame_noise") or {}
+    if calib.frame_noise is not None and noise.get("source") == "measured":
+        lines.append(
+            f"  frame noise: {noise['poses']} poses x {noise['pairs']} LED pairs, "
+            f"{calib.frame_noise.samples} LED samples, radial correlation {calib.frame_noise.radial_correlation:.3f}"
         )
     v = run.validation
     if v.get("bands"):
@@ -717,6 +742,16 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="in_place: calibrated as mounted; on_stand: the lens on a stand, then mounted and its "
         "x, y, yaw refitted (default: in_place)",
     )
+    over.add_argument(
+        "--noise-frames",
+        type=int,
+        nargs=2,
+        default=[FRAME_POSES, FRAME_PAIRS],
+        metavar=("POSES", "PAIRS"),
+        help="LED frames of the per-frame noise measurement: robot poses x sensed pairs at each (default: "
+        f"{FRAME_POSES} {FRAME_PAIRS}; a camera design's characterisation, as shipped: "
+        f"{CHARACTERISATION_FRAMES[0]} {CHARACTERISATION_FRAMES[1]})",
+    )
     over.set_defaults(func=calibrate_command)
     calibrate_onboard.add_parser(kinds)
     return calibrate
@@ -732,6 +767,9 @@ def calibrate_command(args: argparse.Namespace) -> int:
         raise ValueError(f"--azimuths must be 0 (no mount maps) or >= 3, got {args.azimuths}")
     if not 0.0 < args.mount_tilt_deg <= 10.0:
         raise ValueError(f"--mount-tilt-deg must be in (0, 10] deg, got {args.mount_tilt_deg}")
+    noise_poses, noise_pairs = args.noise_frames
+    if noise_poses < 3 or noise_pairs < 3:
+        raise ValueError(f"--noise-frames must be at least 3 poses and 3 pairs, got {noise_poses} {noise_pairs}")
     path = calibration_path(args.out, scenario, args.camera)
     ensure_parent(path)
 
@@ -745,6 +783,8 @@ def calibrate_command(args: argparse.Namespace) -> int:
             azimuths=args.azimuths,
             seed=args.seed,
             workflow=args.workflow,
+            frame_poses=noise_poses,
+            frame_pairs=noise_pairs,
         )
     figures = write_calibration(calib, run, path)
     print(_summary_text(calib, run, path, figures, time.perf_counter() - t0))

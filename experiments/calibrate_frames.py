@@ -11,9 +11,26 @@ squares (unbiased, ``N - 1``) are fitted as smooth functions of the radius
 errors' correlation within a pair is pooled over the poses (:func:`radial_correlation`). What the blobs look
 like where they are -- smaller and dimmer off axis, squashed radially by the lens -- is in the data; nothing is
 assumed about the noise.
+
+Characterised once, shared by the installations. The frame noise belongs to the camera design -- sensor,
+lens, exposure, the robot's LEDs -- not to how one camera of that design hangs: a built room's tolerances
+(a few centimetres of height, a fraction of a degree of tilt, a percent of focal length) change the blobs by
+about a percent. A lab characterises it once on many frames, as a camera's noise is characterised on a bench,
+and calibrates each installation's geometry in place. The few frames a geometric calibration can afford do
+not pin the noise down: fitted on 24 poses x 8 pairs the radial model was 15-25 % off by band of radius
+(cam_west: 2.1e-4 px^2 predicted within 60 px of the centre where 1.6-1.8e-4 were measured, 1.9-2.1e-4 at
+80-120 px where 2.3-2.5e-4 were), and a group of 50 fixes tolerates about +-20 % (``docs/error-model.md``).
+:func:`frame_noise_fingerprint` keys a characterisation to the design it was made for, and
+:func:`characterised_noise` gives the shipped one where it matches (the validation campaigns' installations
+take it; ``vispos calibrate overhead --noise-frames POSES PAIRS`` makes one).
 """
 
 from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from typing import Any
 
 import numpy as np
 
@@ -23,12 +40,58 @@ from sim.scenario import Scenario
 from sim.testbed import Testbed
 from uncertainty.overhead_errors import FrameNoise
 from vision.overhead.calibrate import MAP_POWERS, fit_radial_variances
-from vision.overhead.calibration import OverheadCalibration
+from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 
-__all__ = ["FRAME_PAIRS", "FRAME_POSES", "frame_poses", "measure_frame_noise", "radial_correlation"]
+__all__ = [
+    "CHARACTERISATION_FRAMES",
+    "FRAME_PAIRS",
+    "FRAME_POSES",
+    "characterised_noise",
+    "frame_noise_fingerprint",
+    "frame_poses",
+    "measure_frame_noise",
+    "radial_correlation",
+]
 
 FRAME_POSES = 24
 FRAME_PAIRS = 8
+"""A geometric calibration's own noise frames: poses x pairs."""
+CHARACTERISATION_FRAMES = (64, 40)
+"""Poses x pairs of a camera design's noise characterisation (the shipped calibrations': ~13 times a geometric
+calibration's frames)."""
+FRAME_NOISE_VERSION = 1
+"""Bump when the measurement of the frame noise changes: older characterisations then no longer match."""
+
+
+def frame_noise_fingerprint(scenario: Scenario, camera: str) -> str:
+    """A key of what the frame noise of ``camera`` depends on: the camera's lens, image, rendering and height
+    above the floor, the overhead sensor (not its declared ``centroid_offset_px``, a systematic term), the robot's
+    LEDs and :data:`FRAME_NOISE_VERSION`. Not where over the floor the camera hangs, how it is turned or tilted,
+    nor the room (module docstring): the noise is a function of the LED's raw radius in the image."""
+    sensor = {k: v for k, v in dataclasses.asdict(scenario.overhead_sensor).items() if k != "centroid_offset_px"}
+    spec = scenario.camera(camera)
+    geometry = {"position", "yaw", "tilt", "tilt_azimuth"}
+    key = {
+        "camera": {k: v for k, v in dataclasses.asdict(spec).items() if k not in geometry},
+        "height_m": spec.position[2],
+        "sensor": sensor,
+        "leds": dataclasses.asdict(scenario.robot(None).leds),
+        "version": FRAME_NOISE_VERSION,
+    }
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def characterised_noise(scenario: Scenario, camera: str) -> tuple[FrameNoise, dict[str, Any]] | None:
+    """The shipped calibration's frame noise of ``camera`` and its record (``meta["frame_noise"]``) when it
+    characterises this design (:func:`frame_noise_fingerprint`), else None."""
+    try:
+        shipped = default_calibration(scenario, camera)
+    except CalibrationError:
+        return None
+    record = shipped.meta.get("frame_noise") or {}
+    if shipped.frame_noise is None or record.get("fingerprint") != frame_noise_fingerprint(scenario, camera):
+        return None
+    return shipped.frame_noise, dict(record)
 
 
 def frame_poses(

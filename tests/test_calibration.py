@@ -35,6 +35,13 @@ from experiments.calibrate_cmd import (
     load_or_calibrate,
     map_summary,
 )
+from experiments.calibrate_frames import (
+    CHARACTERISATION_FRAMES,
+    FRAME_PAIRS,
+    FRAME_POSES,
+    characterised_noise,
+    frame_noise_fingerprint,
+)
 from sim.fisheye import true_projection
 from sim.frames import overhead_rotation
 from sim.groundtruth import to_camera
@@ -55,11 +62,14 @@ def east(lab_testbed):
 
 @pytest.fixture(scope="module")
 def east_vertical(lab):
-    """cam_east with its mount tilt set to 0 (the model's assumption), fisheye part only."""
+    """cam_east with its mount tilt set to 0 (the model's assumption), fisheye part only; the frame noise is the
+    design's characterisation (the shipped one: a tilt is how a camera hangs, not what its LED blobs look like)."""
     cams = tuple(dataclasses.replace(c, tilt=0.0) if c.name == "cam_east" else c for c in lab.cameras)
     sc = dataclasses.replace(lab, cameras=cams)
     with SimTestbed(sc) as tb:
-        calib, _ = calibrate_overhead(tb, "cam_east", azimuths=0, degree_study=(), seed=0)
+        calib, _ = calibrate_overhead(
+            tb, "cam_east", azimuths=0, degree_study=(), seed=0, frame_noise=characterised_noise(sc, "cam_east")
+        )
     return sc.camera("cam_east"), calib
 
 
@@ -439,7 +449,7 @@ def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, lab):
     """The regression test that keeps assets/calibration honest: the shipped files (8 azimuths, seed 0)
     must agree with a fresh run of today's code. Seed-to-seed scatter measured: centre 0.005 px,
     position 0.2 mm, yaw 0.0007 deg, theta(r) 0.08 px at the edge; tolerances are a few times that.
-    Regenerate them with `vispos calibrate overhead --camera NAME --out assets/calibration`."""
+    Regenerate them with `vispos calibrate overhead --camera NAME --out assets/calibration --noise-frames 64 40`."""
     for fresh in (east[0], west):
         shipped = default_calibration(lab, fresh.camera)
         assert shipped.meta["camera_fingerprint"] == camera_fingerprint(lab, fresh.camera)
@@ -457,6 +467,54 @@ def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, lab):
         total = [np.hypot(m["sigma_u_mount"], m["sigma_v_mount"]) for m in (m_s, m_f)]
         assert abs(total[0] / total[1] - 1) < 0.03
         assert len(shipped.meta["mount_azimuths_deg"]) == 8 and shipped.meta["mount_tilt_deg"] == 1.0
+
+
+def test_frame_noise_record_says_how_it_was_measured_or_whose_it_is(west, east_vertical, lab):
+    """A calibration's own noise frames are recorded with the design they characterise; a calibration given the
+    design's characterisation takes it unchanged and says so."""
+    assert west.meta["frame_noise"] == {
+        "source": "measured",
+        "poses": FRAME_POSES,
+        "pairs": FRAME_PAIRS,
+        "fingerprint": frame_noise_fingerprint(lab, "cam_west"),
+    }
+    _, calib = east_vertical
+    shipped = default_calibration(lab, "cam_east")
+    assert calib.frame_noise == shipped.frame_noise
+    assert calib.meta["frame_noise"]["source"] == "the camera design's characterisation"
+    assert calib.meta["frame_noise"]["fingerprint"] == shipped.meta["frame_noise"]["fingerprint"]
+
+
+def test_frame_noise_fingerprint_keys_the_design_not_where_the_camera_hangs(lab):
+    key = frame_noise_fingerprint(lab, "cam_east")
+
+    def with_camera(**changes):
+        cams = tuple(dataclasses.replace(c, **changes) if c.name == "cam_east" else c for c in lab.cameras)
+        return dataclasses.replace(lab, cameras=cams)
+
+    east = lab.camera("cam_east")
+    moved = with_camera(position=(6.5, 3.4, east.position[2]), yaw=0.3, tilt=0.01, tilt_azimuth=1.0)
+    assert frame_noise_fingerprint(moved, "cam_east") == key
+    sensor = dataclasses.replace(lab.overhead_sensor, centroid_offset_px=0.2)
+    assert frame_noise_fingerprint(dataclasses.replace(lab, overhead_sensor=sensor, landmarks=()), "cam_east") == key
+    higher = with_camera(position=(*east.position[:2], east.position[2] + 0.1))
+    brighter = dataclasses.replace(lab, overhead_sensor=dataclasses.replace(lab.overhead_sensor, exposure=0.5))
+    robots = (dataclasses.replace(lab.robots[0], leds=dataclasses.replace(lab.robots[0].leds, radiance=2.0)),)
+    dimmer_leds = dataclasses.replace(lab, robots=robots + lab.robots[1:])
+    for other in (higher, brighter, dimmer_leds, with_camera(led_supersample=4)):
+        assert frame_noise_fingerprint(other, "cam_east") != key
+        assert characterised_noise(other, "cam_east") is None
+
+
+def test_shipped_calibrations_carry_the_designs_noise_characterisation(lab):
+    for camera in ("cam_west", "cam_east"):
+        found = characterised_noise(lab, camera)
+        assert found is not None, camera
+        noise, record = found
+        assert (record["poses"], record["pairs"]) == CHARACTERISATION_FRAMES
+        assert noise == default_calibration(lab, camera).frame_noise
+        # poses where an LED is missed in any pair are skipped (the field's edge): most are kept
+        assert noise.samples >= 0.75 * 4 * CHARACTERISATION_FRAMES[0] * CHARACTERISATION_FRAMES[1]
 
 
 def test_load_or_calibrate_takes_a_matching_file_or_the_shipped_default(lab_testbed, lab, tmp_path):

@@ -13,9 +13,11 @@ the room lets a robot stand: 73.4-73.6 / 67.9-68.0 deg over four seeds).
 
 Setup. In each installation every camera is calibrated by :func:`experiments.calibrate_cmd.calibrate_overhead`
 in the installation's true world, starting from the nominal design, with the campaign's workflow (in place or
-on a stand) and the per-frame noise frames (in the nominal world, the shipped calibration when it is this
-procedure's and workflow's); the paper's mount maps are not made (the paper's model is taken
-from the shipped calibration, :func:`vision.overhead.calibration.default_calibration`). The calibration's seed is
+on a stand); its per-frame noise is the camera design's characterisation when the shipped calibration has one
+for this design (:func:`experiments.calibrate_frames.characterised_noise`), else measured on the installation's
+own frames (in the nominal world, the shipped calibration when it is this procedure's and workflow's); the
+paper's mount maps are not made (the paper's model is taken from the shipped calibration,
+:func:`vision.overhead.calibration.default_calibration`). The calibration's seed is
 ``SeedSequence(seed, spawn_key=(k, crc32(camera), 1))``.
 
 One trial (:func:`run_trial`), all randomness from the trial's generator: the robot stands at the nominal pose
@@ -187,6 +189,7 @@ def run_setup(state: WorkerState, setup: dict[str, Any], context: dict[str, Any]
     the nominal world the shipped calibration serves when it was made for this camera design by this procedure
     and workflow (it is what calibrating the nominal world gives)."""
     from experiments.calibrate_cmd import PROCEDURE_VERSION, calibrate_overhead, camera_fingerprint
+    from experiments.calibrate_frames import characterised_noise
 
     camera = setup["camera"]
     if state.index is None:
@@ -214,6 +217,7 @@ def run_setup(state: WorkerState, setup: dict[str, Any], context: dict[str, Any]
         azimuths=0,
         degree_study=(),
         seed=seq,
+        frame_noise=characterised_noise(state.nominal, camera),
     )
     return calib.to_dict()
 
