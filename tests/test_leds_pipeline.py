@@ -135,7 +135,7 @@ def test_frame_covariance_carries_the_leds_shared_radial_error(pose_pair, calib,
     from uncertainty.overhead_errors import predict_fix
 
     on, off = pose_pair
-    # measured on the calibration frames: -0.01 on cam_west (0.15 when its LEDs clipped, docs/error-model.md)
+    # the characterisation (64 x 40 pairs) measures 0.004 on cam_west (0.15 when its LEDs clipped, docs/error-model.md)
     assert abs(calib.frame_noise.radial_correlation) < 0.1
     # a correlation as large as the lab cameras had when their LEDs clipped (0.15), to see the cross terms well
     calib = dataclasses.replace(calib, frame_noise=dataclasses.replace(calib.frame_noise, radial_correlation=0.15))
