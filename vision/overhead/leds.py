@@ -806,6 +806,8 @@ TILT_BOUND_SIGMAS = 3.0
 """A mount tilt within its tolerance: the tolerances are drawn as normals truncated at this many sigmas."""
 TILT_MARGIN = 1.25
 """The rectangle check allows this times the residual such a tilt would leave (:func:`_tilt_residual_m`)."""
+TILT_DIRECTIONS = 8
+"""Directions of the tilt :func:`_tilt_residual_m` tries, equally spaced over half a turn."""
 
 
 def _tilt_residual_m(
@@ -816,20 +818,24 @@ def _tilt_residual_m(
     systematics: OverheadSystematics | None,
 ) -> float:
     """RMS residual (m) of the LED layout fitted to the pattern's corners as the camera would show them tilted by
-    :data:`TILT_BOUND_SIGMAS` x the systematics' tilt about either floor axis (the worse), after its calibration
-    absorbed what its workflow lets it (:func:`uncertainty.overhead_errors.refitted`; a camera calibrated on a
-    stand keeps its tilt): a robot under such a camera does not look like its layout by this much, which the
-    rectangle check must allow. 0 without a two-level calibration or a tilt."""
+    :data:`TILT_BOUND_SIGMAS` x the systematics' tilt, in the worst of :data:`TILT_DIRECTIONS` directions, after
+    its calibration absorbed what its workflow lets it (:func:`uncertainty.overhead_errors.refitted`, linear in
+    the tilt's two components; a camera calibrated on a stand keeps its tilt): a robot under such a camera does
+    not look like its layout by this much, which the rectangle check must allow. The bend is largest for a tilt
+    about the axis across the line from the nadir to the robot, which the floor axes alone miss by up to 1/cos 45
+    deg (measured: a 1.29 deg tilt bent a robot 35 deg off cam_west's axis 11.6 mm, where the worse floor axis
+    at 1.48 deg gave 8.4 mm). 0 without a two-level calibration or a tilt."""
     if systematics is None or systematics.tilt <= 0.0 or calib.errors is None:
         return 0.0
     amount = TILT_BOUND_SIGMAS * systematics.tilt
     world = np.column_stack([calib.camera_floor_to_world(pattern.xy), np.full(len(pattern.xy), height)])
     worst = 0.0
-    for mode, tilt in (("tilt_x", (amount, 0.0)), ("tilt_y", (0.0, amount))):
-        seen = calib.project_world(untilt(world, calib.position, tilt))
+    for a in np.arange(TILT_DIRECTIONS) * (math.pi / TILT_DIRECTIONS):  # a tilt and its opposite bend alike
+        tx, ty = amount * math.cos(a), amount * math.sin(a)
+        seen = calib.project_world(untilt(world, calib.position, (tx, ty)))
         if not np.all(np.isfinite(seen)):
             continue
-        fitted = refitted(calib, calib.errors, mode, amount)
+        fitted = refitted(refitted(calib, calib.errors, "tilt_x", tx), calib.errors, "tilt_y", ty)
         xy = fitted.to_camera_floor(fitted.correct(seen), height)
         worst = max(worst, float(_label_hypotheses(xy, leds_xy)[2].min()))
     return worst
