@@ -33,9 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import hashlib
 import io
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -50,8 +48,10 @@ from experiments.calibrate_frames import (
     CHARACTERISATION_FRAMES,
     FRAME_PAIRS,
     FRAME_POSES,
+    digest,
     frame_noise_fingerprint,
     measure_frame_noise,
+    sensor_key,
 )
 from experiments.render_cmd import check_seed, ensure_parent
 from sim.scenario import OverheadCamera, Scenario, load_scenario
@@ -131,17 +131,16 @@ def camera_fingerprint(scenario: Scenario, camera: str) -> str:
     parked off the floor while the pattern is rendered; nor does the sensor's ``centroid_offset_px``, a LED
     centroid error declared for the error model at detection time."""
     cam = {k: v for k, v in dataclasses.asdict(scenario.camera(camera)).items() if k != "led_supersample"}
-    sensor = {k: v for k, v in dataclasses.asdict(scenario.overhead_sensor).items() if k != "centroid_offset_px"}
     key = {
         "camera": cam,
-        "sensor": sensor,
+        "sensor": sensor_key(scenario),
         "room": dataclasses.asdict(scenario.room),
         "obstacles": [dataclasses.asdict(o) for o in scenario.obstacles],
         "landmarks": [dataclasses.asdict(lm) for lm in scenario.landmarks],
         "pattern_plane_m": pattern_plane_height(scenario),
         "procedure": PROCEDURE_VERSION,
     }
-    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return digest(key)
 
 
 # ------------------------------------------------------------------------------------------ procedure

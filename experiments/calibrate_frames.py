@@ -47,10 +47,12 @@ __all__ = [
     "FRAME_PAIRS",
     "FRAME_POSES",
     "characterised_noise",
+    "digest",
     "frame_noise_fingerprint",
     "frame_poses",
     "measure_frame_noise",
     "radial_correlation",
+    "sensor_key",
 ]
 
 FRAME_POSES = 24
@@ -63,22 +65,32 @@ FRAME_NOISE_VERSION = 1
 """Bump when the measurement of the frame noise changes: older characterisations then no longer match."""
 
 
+def sensor_key(scenario: Scenario) -> dict[str, Any]:
+    """The overhead sensor as a calibration depends on it: every effect but the declared ``centroid_offset_px``,
+    a LED centroid error of the error model at detection time."""
+    return {k: v for k, v in dataclasses.asdict(scenario.overhead_sensor).items() if k != "centroid_offset_px"}
+
+
+def digest(key: dict[str, Any]) -> str:
+    """A one-way 16-hex-digit key of a JSON-ready ``key`` (sorted; other values as ``str``)."""
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
 def frame_noise_fingerprint(scenario: Scenario, camera: str) -> str:
     """A key of what the frame noise of ``camera`` depends on: the camera's lens, image, rendering and height
     above the floor, the overhead sensor (not its declared ``centroid_offset_px``, a systematic term), the robot's
     LEDs and :data:`FRAME_NOISE_VERSION`. Not where over the floor the camera hangs, how it is turned or tilted,
     nor the room (module docstring): the noise is a function of the LED's raw radius in the image."""
-    sensor = {k: v for k, v in dataclasses.asdict(scenario.overhead_sensor).items() if k != "centroid_offset_px"}
     spec = scenario.camera(camera)
     geometry = {"position", "yaw", "tilt", "tilt_azimuth"}
     key = {
         "camera": {k: v for k, v in dataclasses.asdict(spec).items() if k not in geometry},
         "height_m": spec.position[2],
-        "sensor": sensor,
+        "sensor": sensor_key(scenario),
         "leds": dataclasses.asdict(scenario.robot(None).leds),
         "version": FRAME_NOISE_VERSION,
     }
-    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return digest(key)
 
 
 def characterised_noise(scenario: Scenario, camera: str) -> tuple[FrameNoise, dict[str, Any]] | None:
