@@ -23,6 +23,14 @@ edge at the edge's midpoint, along the estimator's edge normal (:func:`uncertain
   near-horizontal edges barely move with the robot and do not sample it; the detector treats both directions
   alike, so the near-vertical edges' phase error stands for all.
 
+* a second pass, with the detector as just calibrated (its edge noise and response), renders each pose
+  :data:`RESENSE_RENDERS` more times and senses each render twice; each detection re-senses its own image
+  (:mod:`vision.landmark.resense`), and the two sensings' pose difference against the sum of their re-sensed
+  ``cov_frame`` gives the correction the detector applies to it,
+  a variance factor against the band's width (:func:`fit_resense`: re-sensing lays the last pass's scan lines
+  where they were, a new frame lays them where its earlier pass put them; and it takes the edges as
+  independent, where the band's two edges share pixels).
+
 Against the band's width in the image (:func:`vision.landmark.detect.band_widths_px`), the biases give the
 response's offsets, a least-squares linear spline at :data:`KNOTS_PX` (lightly smoothed where few poses fall);
 its residual RMS at one pose over the travelled edges, less the frames' own scatter, is the response's
@@ -37,6 +45,7 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -52,7 +61,7 @@ from sim.scenario import Scenario, load_scenario
 from sim.testbed import onboard_intrinsics
 from uncertainty.landmark import CameraMount
 from uncertainty.sheet import SheetCamera, SheetEdges, project_sheet, residuals
-from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, ResenseCorrection
 from vision.landmark.detect import DEFAULT_CONFIG, sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, onboard_noise_path
@@ -62,10 +71,13 @@ __all__ = [
     "DEFAULT_POSES",
     "KNOTS_PX",
     "PHASE_JITTER",
+    "RESENSE_KNOTS_PX",
+    "RESENSE_RENDERS",
     "SENSINGS",
     "add_parser",
     "calibrate_onboard",
     "fit_edge_noise",
+    "fit_resense",
     "fit_response",
     "onboard_command",
 ]
@@ -84,6 +96,21 @@ SENSINGS = 2
 
 KNOTS_PX = (1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 8.0, 12.0)
 """Band widths (pixels) at which the response is tabulated."""
+
+RESENSE_KNOTS_PX = (3.0,)
+"""Band widths (pixels) at which the re-sensing correction is tabulated: one, a single factor. Tabulated at 1.5-6 px
+on the 48 poses, the band dependence did not repeat between two draws of the renders (mean NEES by band 2.7 /
+3.3 / 3.8 / 3.9 / 2.7 / 3.1 and 4.8 / 3.9 / 3.1 / 2.8 / 2.5 / 3.0 from 1.5-2 to 6+ px): a view's factor is the
+same in all its renders, so 48 poses are ~8 per band; over all of them the factor is 1.08 and 1.11."""
+
+_RESENSE_SMOOTHING = 0.1
+"""Weight, per render, of the squared second differences of the re-sensing correction's log factor."""
+
+RESENSE_RENDERS = 8
+"""Renders per calibration pose, each sensed twice, in the pass that measures the re-sensing correction."""
+
+_JUMP_NEES = 50.0
+"""A pose difference beyond this squared Mahalanobis distance is a jump (a line, a mode), not frame noise."""
 
 _SMOOTHING = 1e-4
 """Weight of the response spline's second differences (per pose, pixels^2): keeps knots with few poses near
@@ -169,6 +196,80 @@ def _pose_edges(renders: list[list[list[dict[str, float]]]]) -> list[dict[str, f
             }
         )
     return out
+
+
+def _sensed_render(
+    tb: Any, robot: str, sample: Any, detect: Callable[[np.ndarray], Any], rng: np.random.Generator
+) -> tuple[np.ndarray, list[Any] | None]:
+    """One render of ``sample``'s landmark with the robot placed within :data:`PHASE_JITTER` of its pose, sensed
+    :data:`SENSINGS` times: (the robot's true pose, the detections of the landmark in every sensing, or None when
+    a sensing did not detect it with a pose or read it upside down)."""
+    truth = jitter_pose(sample.pose, rng, PHASE_JITTER["xy_m"], PHASE_JITTER["theta_rad"])
+    tb.place(robot, truth)
+    clean = render_onboard(tb, robot, sample.landmark)
+    dets = []
+    for _ in range(SENSINGS):
+        obs = observe_onboard(tb, robot, sample.landmark, rng, clean=clean)
+        det = next((d for d in detect(obs.image).detections if d.id == sample.landmark and d.pose is not None), None)
+        dets.append(None if det is None or det.rotated else det)
+    return truth, None if any(d is None for d in dets) else dets
+
+
+def _pose_pair(dets: list[Any]) -> dict[str, Any] | None:
+    """The two sensings' detections of one render as a row for :func:`fit_resense`: the pose difference, the sum
+    of their re-sensed ``cov_frame`` and the median of the frame band's width over the four sides (pixels); None
+    when a detection was not re-sensed."""
+    if any(d.diagnostics["sheet"].get("noise_source") != "resensed" for d in dets):
+        return None
+    diff = np.asarray(dets[0].pose, dtype=float) - np.asarray(dets[1].pose, dtype=float)
+    diff[2] = math.remainder(diff[2], 2.0 * math.pi)
+    return {
+        "diff": diff.tolist(),
+        "cov_sum": (np.asarray(dets[0].cov_frame) + np.asarray(dets[1].cov_frame)).tolist(),
+        "band_px": float(np.median(dets[0].diagnostics["sheet"]["band_px"])),
+    }
+
+
+def fit_resense(
+    pairs: list[dict[str, Any]], knots: tuple[float, ...] = RESENSE_KNOTS_PX
+) -> tuple[ResenseCorrection, dict[str, Any]]:
+    """The correction of the re-sensed frame covariance (:class:`uncertainty.sheet_errors.ResenseCorrection`)
+    from the renders' two sensings (:func:`_pose_pair` rows): maximum likelihood of ``d ~ N(0, f(w) (C_1 +
+    C_2))``, ``d`` the pose difference, ``C_i`` the sensings' re-sensed ``cov_frame``, ``w`` the band's median
+    width, ``log f`` a linear spline at ``knots`` with second differences penalised (:data:`_RESENSE_SMOOTHING`);
+    pairs beyond a squared Mahalanobis distance of 50 of the first fit (a line that jumped, a mode that
+    flipped) dropped and the fit repeated. Returns it and what the fit saw (counts, and the mean NEES of the
+    differences by band before the correction, 3 if re-sensing were right)."""
+    if len(pairs) < 8:
+        raise ValueError(f"too few renders re-sensed in both sensings to calibrate the correction ({len(pairs)})")
+    d = np.array([p["diff"] for p in pairs])
+    C = np.array([p["cov_sum"] for p in pairs])
+    q = np.einsum("ni,nij,nj->n", d, np.linalg.inv(C), d)  # chi-square(3) times f(w) when the correction is f
+    w = np.array([p["band_px"] for p in pairs])
+    k = np.asarray(knots, dtype=float)
+    basis = np.column_stack([np.interp(np.clip(w, k[0], k[-1]), k, np.eye(len(k))[j]) for j in range(len(k))])
+    D = np.diff(np.eye(len(k)), 2, axis=0)
+    keep = q <= _JUMP_NEES
+
+    def nll(beta: np.ndarray) -> tuple[float, np.ndarray]:
+        log_f = basis[keep] @ beta
+        r = q[keep] * np.exp(-log_f)
+        pen = _RESENSE_SMOOTHING * keep.sum()
+        value = 0.5 * float(np.sum(3.0 * log_f + r)) + pen * float(np.sum((D @ beta) ** 2))
+        return value, 0.5 * basis[keep].T @ (3.0 - r) + 2.0 * pen * D.T @ (D @ beta)
+
+    beta = np.zeros(len(k))
+    for _ in range(2):
+        beta = minimize(nll, beta, jac=True, method="BFGS").x
+        keep = q <= _JUMP_NEES * np.exp(basis @ beta)
+    bands = [(lo, hi) for lo, hi in zip((0.0, *knots), (*knots, math.inf), strict=True)]
+    seen = {
+        f"{lo:g}-{hi:g}": {"renders": int(m.sum()), "mean_nees": float(q[m].mean())}
+        for lo, hi in bands
+        if (m := keep & (w >= lo) & (w < hi)).sum() > 0
+    }
+    fit = {"renders": int(q.size), "dropped": int((~keep).sum()), "by_band_px": seen}
+    return ResenseCorrection(tuple(float(x) for x in knots), tuple(float(x) for x in np.exp(beta))), fit
 
 
 def fit_edge_noise(
@@ -321,19 +422,9 @@ def calibrate_onboard(
             X_L, z_l = np.asarray(known[s.landmark][:3]), float(known[s.landmark][3])
             renders = []
             for _ in range(frames):
-                truth = jitter_pose(s.pose, rng, PHASE_JITTER["xy_m"], PHASE_JITTER["theta_rad"])
-                tb.place(spec.name, truth)
-                clean = render_onboard(tb, spec.name, s.landmark)
-                seen = []
-                for _ in range(SENSINGS):
-                    obs = observe_onboard(tb, spec.name, s.landmark, rng, clean=clean)
-                    det = next(
-                        (d for d in detect(obs.image).detections if d.id == s.landmark and d.pose is not None), None
-                    )
-                    if det is not None and not det.rotated:
-                        seen.append(_edge_offsets(det, truth, X_L, z_l, edges, cam))
-                if len(seen) == SENSINGS:
-                    renders.append(seen)
+                truth, dets = _sensed_render(tb, spec.name, s, detect, rng)
+                if dets is not None:
+                    renders.append([_edge_offsets(det, truth, X_L, z_l, edges, cam) for det in dets])
             rows.append(
                 {
                     "landmark": s.landmark,
@@ -378,6 +469,18 @@ def calibrate_onboard(
         fits["inner"][2],
         fits["outer"][2],
     )
+    # second pass: the two sensings' pose differences with the detector as calibrated, against its re-sensing
+    calibrated = onboard_detector(scenario, spec.name, noise=noise, response=response, shipped=False)
+    pair_rng = np.random.default_rng(np.random.SeedSequence(check_seed(seed), spawn_key=(1,)))
+    pairs = []
+    with Testbed(scenario) as tb:
+        for s in progress(samples, total=len(samples), desc="calibrate onboard: re-sensing", unit="pose"):
+            for _ in range(RESENSE_RENDERS):
+                _, dets = _sensed_render(tb, spec.name, s, calibrated, pair_rng)
+                pair = None if dets is None else _pose_pair(dets)
+                if pair is not None:
+                    pairs.append(pair)
+    resense, resense_fit = fit_resense(pairs)
     meta = {
         "poses": poses,
         "frames": frames,
@@ -387,13 +490,15 @@ def calibrate_onboard(
         "edges_outer": len(outer),
         "bias_rms_px": {k: float(np.sqrt(np.mean([e["bias_px"] ** 2 for e in g]))) for k, g in groups.items()},
         "noise_fit": noise_fit,
+        "resense_fit": resense_fit,
+        "resense_pairs": pairs,
         "residual_sigma_px": {k: med(g, "sigma_px") for k, g in groups.items()},
         "frame_sigma_quartiles_px": {
             k: [float(np.percentile([e["frame_sigma_px"] for e in g], q)) for q in (25, 75)] for k, g in groups.items()
         },
         "rows": rows,
     }
-    return OnboardNoise(scenario.name, spec.name, noise, meta, response)
+    return OnboardNoise(scenario.name, spec.name, noise, meta, response, resense)
 
 
 def add_parser(kinds: Any) -> argparse.ArgumentParser:
@@ -438,8 +543,16 @@ def onboard_command(args: argparse.Namespace) -> int:
         f"x (reference / strength)^{n.strength_exponent:.2f}, x {n.wide_factor:.2f} in the wide window; "
         f"sampling-phase offsets up to {max(r.inner_phase_px):.4f} / {max(r.outer_phase_px):.4f} px; "
         f"detector bias RMS {cal.meta['bias_rms_px']['inner']:.4f} / {cal.meta['bias_rms_px']['outer']:.4f} px, "
-        f"after its correction {r.inner_residual_px:.4f} / {r.outer_residual_px:.4f} px; {path} "
+        f"after its correction {r.inner_residual_px:.4f} / {r.outer_residual_px:.4f} px; frame scatter over "
+        f"re-sensed {_factors(cal.resense)}; {path} "
         f"({time.perf_counter() - t0:.0f} s)"
     )
     sys.stdout.flush()
     return 0
+
+
+def _factors(resense: ResenseCorrection | None) -> str:
+    """The re-sensing correction as ``x F at W px`` items (or why there is none)."""
+    if resense is None:
+        return "not measured"
+    return ", ".join(f"x {f:.2f} at {w:g} px" for w, f in zip(resense.knots_px, resense.factor, strict=True))

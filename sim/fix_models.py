@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sim.scenario.model import Landmark, LedLayout, Scenario
+from sim.scenario.model import Landmark, LedLayout, Scenario, SensorEffects
+from sim.sensor import LUMA_WEIGHTS
 from sim.systematics import overhead_systematics, sheet_systematics
 from uncertainty.landmark import CameraMount
 from uncertainty.overhead import FastCalibration
@@ -31,7 +32,14 @@ from uncertainty.overhead_errors import CalibrationErrors, FrameNoise, OverheadS
 from uncertainty.overhead_errors import FixPrediction as OverheadPrediction
 from uncertainty.overhead_errors import predict_fix as overhead_fix
 from uncertainty.sheet import SheetCamera, SheetEdges
-from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, SheetModel, SheetSystematics
+from uncertainty.sheet_errors import (
+    EdgeNoise,
+    EdgeResponse,
+    PixelNoise,
+    ResenseCorrection,
+    SheetModel,
+    SheetSystematics,
+)
 from uncertainty.sheet_errors import FixPrediction as LandmarkPrediction
 from uncertainty.sheet_errors import predict_fix as landmark_fix
 from vision.landmark.detect import sheet_camera, sheet_edges
@@ -45,7 +53,9 @@ __all__ = [
     "OverheadFixModel",
     "known_landmarks",
     "onboard_noise",
+    "onboard_resense",
     "onboard_response",
+    "pixel_noise",
     "sheet_models",
 ]
 
@@ -198,6 +208,13 @@ def onboard_response(scenario: Scenario, robot: str | None = None) -> EdgeRespon
     return None if cal is None else cal.response
 
 
+def onboard_resense(scenario: Scenario, robot: str | None = None) -> ResenseCorrection | None:
+    """The correction of re-sensed edge noise of ``robot``'s on-board camera from the shipped calibration (as
+    :func:`onboard_noise`), or None when there is none or it has no correction."""
+    cal = _shipped(scenario, robot)
+    return None if cal is None else cal.resense
+
+
 def sheet_models(
     scenario: Scenario,
     robot: str | None = None,
@@ -209,11 +226,23 @@ def sheet_models(
     """What the sheet estimator knows of its errors on each wall landmark, as ``robot``'s on-board camera
     sees it: the per-frame edge ``noise``, the edge detector's ``response`` (each defaulting to the shipped
     calibration's, :func:`onboard_noise` / :func:`onboard_response`, unless ``shipped`` is False: then None
-    means none) and the scenario's systematic standard deviations (:func:`sim.systematics.sheet_systematics`);
-    the detector's ``sheet_model``."""
+    means none), the scenario's systematic standard deviations (:func:`sim.systematics.sheet_systematics`) and
+    the camera's pixel noise (:func:`pixel_noise`, with which each detection measures its own edges' noise,
+    corrected by the shipped calibration's :func:`onboard_resense`); the detector's ``sheet_model``."""
     n = onboard_noise(scenario, robot) if noise is None and shipped else noise
     r = onboard_response(scenario, robot) if response is None and shipped else response
-    return {lm.id: SheetModel(n, sheet_systematics(scenario, lm.id, robot), response=r) for lm in scenario.landmarks}
+    pixels = pixel_noise(scenario.onboard_sensor)
+    resense = onboard_resense(scenario, robot) if shipped else None
+    return {
+        lm.id: SheetModel(n, sheet_systematics(scenario, lm.id, robot), response=r, pixel_noise=pixels, resense=resense)
+        for lm in scenario.landmarks
+    }
+
+
+def pixel_noise(effects: SensorEffects) -> PixelNoise:
+    """The pixel noise of a camera with sensor ``effects`` as the sheet estimator is told it (the shot-noise gain
+    and read noise of ``[sensor.onboard]``; a colour camera's edges are found on its luminance)."""
+    return PixelNoise(effects.shot_noise_gain, effects.read_noise_sigma, None if effects.grey else LUMA_WEIGHTS)
 
 
 def known_landmarks(scenario: Scenario) -> dict[int, list[float]]:

@@ -12,8 +12,8 @@ import pytest
 
 import vision.landmark.noise as noise_module
 from experiments import cli
-from experiments.calibrate_onboard import KNOTS_PX, fit_edge_noise, fit_response
-from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
+from experiments.calibrate_onboard import KNOTS_PX, fit_edge_noise, fit_resense, fit_response
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, ResenseCorrection
 from vision.landmark.noise import OnboardNoise
 from vision.overhead.calibration import CalibrationError
 
@@ -89,16 +89,49 @@ def test_fit_edge_noise_recovers_a_known_noise_model():
     assert fit["dropped"] >= 2 and fit["differences"] == 8 * m
 
 
+def test_fit_resense_recovers_a_known_correction():
+    """1 200 renders over 1.5-8 px bands, the two sensings' pose difference drawn with ``f(w) = 1 + 0.5 exp(-(w -
+    1.5) / 0.7)`` times the sum of their re-sensed covariances (random, correlated), and two jumps: tabulated
+    against the band, the fit returns ``f`` at the knots to 10 % (25 % at the first, which only the narrowest
+    bands inform) and drops the jumps; with the default single knot, a constant factor of 1.3 to 5 %."""
+    rng = np.random.default_rng(2)
+    m = 1200
+    w = rng.uniform(1.5, 8.0, m)
+
+    def truth(b: np.ndarray) -> np.ndarray:
+        return 1.0 + 0.5 * np.exp(-(np.asarray(b) - 1.5) / 0.7)
+
+    A = rng.normal(0.0, 1.0, (m, 3, 3)) * np.array([1e-3, 3e-3, 2e-3])[:, None]
+    C = A @ A.transpose(0, 2, 1) + 1e-8 * np.eye(3)
+    d = np.einsum("nij,nj->ni", np.linalg.cholesky(C * truth(w)[:, None, None]), rng.normal(0.0, 1.0, (m, 3)))
+    d[:2] *= 30.0  # two jumps
+    pairs = [{"diff": x.tolist(), "cov_sum": c.tolist(), "band_px": b} for x, c, b in zip(d, C, w, strict=True)]
+    knots = (1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
+    corr, fit = fit_resense(pairs, knots)
+    got = np.asarray(corr.factor)
+    want = truth(np.asarray(knots))
+    assert np.all(np.abs(got / want - 1.0) < np.where(np.arange(got.size) == 0, 0.25, 0.1)), np.round(got / want, 3)
+    assert fit["renders"] == m and fit["dropped"] >= 2
+    assert corr.at([1.0, 20.0]) == pytest.approx([got[0], got[-1]])
+    flat = [dict(p, diff=(np.asarray(p["diff"]) * np.sqrt(1.3 / truth(p["band_px"]))).tolist()) for p in pairs[2:]]
+    single, _ = fit_resense(flat)
+    assert len(single.factor) == 1 and single.factor[0] == pytest.approx(1.3, rel=0.05)
+
+
 def test_calibration_file_round_trip_and_errors(tmp_path: Path):
     response = EdgeResponse((2.0, 4.0), (0.1, 0.0), (0.05, 0.0), (0.02, 0.003), (0.01, 0.003), 0.01, 0.008)
-    cal = OnboardNoise("lab", "labmate", EdgeNoise(0.03, 0.02, 40.0, 70.0), {"poses": 3}, response)
+    resense = ResenseCorrection((1.5, 3.0), (1.3, 1.0))
+    cal = OnboardNoise("lab", "labmate", EdgeNoise(0.03, 0.02, 40.0, 70.0), {"poses": 3}, response, resense)
     path = cal.save(tmp_path / "lab" / "onboard_labmate.json")
     assert OnboardNoise.load(path) == cal
     v1 = json.loads(path.read_text())
     v1.update(version=1)
     del v1["response"]
+    del v1["resense"]
     old = OnboardNoise.from_dict(v1, "v1.json")
-    assert old.response is None and old.edge_noise == cal.edge_noise
+    assert old.response is None and old.resense is None and old.edge_noise == cal.edge_noise
+    with pytest.raises(ValueError, match="factor"):
+        ResenseCorrection((1.5, 3.0), (1.3, -1.0))
     bad = json.loads(path.read_text())
     bad["response"]["inner_phase_px"] = [0.02]
     with pytest.raises(CalibrationError, match=r"bad\.json.*inner_phase_px"):

@@ -30,6 +30,7 @@ from uncertainty.sheet import (
 from uncertainty.sheet_errors import (
     EdgeNoise,
     EdgeResponse,
+    PixelNoise,
     SheetSystematics,
     frame_covariance,
     predict_fix,
@@ -146,6 +147,47 @@ def test_information_is_the_monte_carlo_covariance(dist, ang):
     m = float(np.mean(np.einsum("ni,ij,nj->n", e, np.linalg.inv(C), e)))
     lo, hi = stats.chi2.ppf([0.001, 0.999], 3 * len(e)) / len(e)
     assert lo < m < hi, f"mean NEES {m:.3f} outside [{lo:.3f}, {hi:.3f}]"
+
+
+@pytest.mark.slow
+def test_the_covariance_under_other_noise_than_the_weights_is_the_monte_carlo_one():
+    """Weights from one noise model, points drawn with another (edges 2-3 and 5 three times noisier, the others
+    half): the sandwich covariance ``noise_px`` gives is the fits' scatter (mean NEES in its chi-square band over
+    400 fits), and the weights' own ``(J^T W J)^-1`` is not."""
+    c = cam()
+    pose = facing_pose(2.0, 25.0, c)
+    weights = np.where(np.arange(len(EDGES)) < 4, 0.05, 0.025)
+    truth = weights * np.array([0.5, 0.5, 3.0, 3.0, 0.5, 3.0, 0.5, 0.5])
+    rng = np.random.default_rng(4)
+    errs, covs, naive = [], [], []
+    for _ in range(400):
+        pts, lab = synthetic_points(pose, c, rng, truth)
+        fit = estimate_pose(pts, lab, weights, [pose], X_L, Z_L, EDGES, c, noise_px=truth)
+        errs.append(pose_error(fit.pose, pose))
+        covs.append(fit.cov)
+        naive.append(estimate_pose(pts, lab, weights, [pose], X_L, Z_L, EDGES, c).cov)
+    e = np.asarray(errs)
+    lo, hi = stats.chi2.ppf([0.001, 0.999], 3 * len(e)) / len(e)
+    m = float(np.mean(np.einsum("ni,ij,nj->n", e, np.linalg.inv(np.mean(covs, axis=0)), e)))
+    assert lo < m < hi, f"mean NEES {m:.3f} outside [{lo:.3f}, {hi:.3f}]"
+    m_naive = float(np.mean(np.einsum("ni,ij,nj->n", e, np.linalg.inv(np.mean(naive, axis=0)), e)))
+    assert not lo < m_naive < hi, f"the weights' covariance passes too ({m_naive:.3f}): the test cannot tell"
+
+
+def test_pixel_noise_variance_of_the_grey_image():
+    """Shot plus read noise per channel, weighted by the luminance weights squared, a clipped channel without
+    noise, and 1/12 for each rounding; a grey sensor's pixels directly."""
+    rgb = np.array([[[100, 200, 50], [255, 0, 10]]], dtype=np.uint8)
+    p = PixelNoise(0.05, 1.0)
+    w2 = np.square(p.channel_weights)
+    per = np.array([[[6.0, 11.0, 3.5], [0.0, 1.0, 1.5]]]) + 1.0 / 12.0
+    assert np.allclose(p.grey_variance(rgb), per @ w2 + 1.0 / 12.0)
+    grey = PixelNoise(0.05, 1.0, None)
+    assert np.allclose(grey.grey_variance(np.array([[100, 255]], dtype=np.uint8)), [6.0 + 1 / 12, 1 / 12])
+    with pytest.raises(ValueError, match="must be"):
+        grey.grey_variance(rgb)
+    with pytest.raises(ValueError, match="read_sigma"):
+        PixelNoise(0.05, -1.0)
 
 
 def test_edge_noise_scales_with_strength_and_window():

@@ -552,6 +552,7 @@ def estimate_pose(
     *,
     pitch_sigma: float | None = None,
     offset_px: ArrayLike | None = None,
+    noise_px: ArrayLike | None = None,
     max_iter: int = 50,
     tol: float = 1e-12,
     distinct: float = 1e-3,
@@ -565,7 +566,11 @@ def estimate_pose(
     in pitch then shifts the sheet's image vertically without spoiling the pose. ``offset_px`` (K,): the edge
     detector's calibrated response, where it sees each edge relative to the true one (:func:`residuals`).
     The covariance is the pose block of the inverse information of the measured points: ``(J^T W J)^-1`` at
-    the solution. ValueError on malformed inputs.
+    the solution. ``noise_px`` (K,): the edge points' actual noise per edge where ``sigma_px`` only weights the
+    fit (e.g. a calibrated model, and the noise measured on the image itself); the covariance is then that of a
+    weighted least-squares estimate under other noise, ``(J^T W J)^-1 J^T W R W J (J^T W J)^-1`` with ``R`` the
+    points' noise variances (to first order; the pitch prior's row keeps its own). ValueError on malformed
+    inputs.
     """
     q = np.asarray(points, dtype=float).reshape(-1, 2)
     k = np.asarray(edge_of, dtype=int).ravel()
@@ -577,6 +582,9 @@ def estimate_pose(
     if pitch_sigma is not None and not (math.isfinite(pitch_sigma) and pitch_sigma > 0):
         raise ValueError(f"pitch_sigma must be a positive angle (rad), got {pitch_sigma!r}")
     off = None if offset_px is None else np.asarray(offset_px, dtype=float).ravel()
+    noise = None if noise_px is None else np.asarray(noise_px, dtype=float).ravel()
+    if noise is not None and (noise.shape != sig.shape or not np.all(noise[np.isfinite(sig)] > 0)):
+        raise ValueError(f"noise_px must be {len(edges)} positive noises (pixels), one per edge")
     if off is not None and (off.shape != (len(edges),) or not np.all(np.isfinite(off))):
         raise ValueError(f"offset_px must be {len(edges)} finite offsets (pixels), one per edge")
     f = _Problem(np.asarray(X_L, dtype=float), z_l, edges, cam, q, k, 1.0 / sig[k], pitch_sigma, off)
@@ -595,7 +603,12 @@ def estimate_pose(
             modes.append((u[:3], c))
     best, cost, it, ok = fits[0]
     J = f.jacobian(best)
-    cov = np.linalg.inv(J.T @ J)[:3, :3]
+    A = np.linalg.inv(J.T @ J)
+    if noise is not None:
+        ratio2 = np.ones(J.shape[0])
+        ratio2[: q.shape[0]] = (noise[k] / sig[k]) ** 2
+        A = A @ (J.T @ (ratio2[:, None] * J)) @ A
+    cov = A[:3, :3]
     return SheetFit(
         best[:3],
         0.5 * (cov + cov.T),

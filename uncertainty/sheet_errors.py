@@ -39,6 +39,8 @@ __all__ = [
     "EdgeNoise",
     "EdgeResponse",
     "FixPrediction",
+    "PixelNoise",
+    "ResenseCorrection",
     "SheetModel",
     "SheetSystematics",
     "frame_covariance",
@@ -258,16 +260,91 @@ the pitch absorbs), narrow enough to keep a far sheet's fit well conditioned."""
 
 
 @dataclass(frozen=True)
+class PixelNoise:
+    """The camera's own pixel noise, as a photon-transfer measurement or a datasheet gives it: per channel a
+    variance of ``shot_gain * signal + read_sigma ** 2`` grey levels squared at a signal of ``signal`` grey
+    levels, then rounding to 8 bits; ``channel_weights`` the weights of the grey image the edges are found on
+    (an RGB camera's luminance, ITU-R BT.601, itself rounded to 8 bits) or None for a grey sensor."""
+
+    shot_gain: float
+    read_sigma: float
+    channel_weights: tuple[float, ...] | None = (0.299, 0.587, 0.114)
+
+    def __post_init__(self) -> None:
+        for k in ("shot_gain", "read_sigma"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"PixelNoise.{k} must be finite and >= 0, got {v!r}")
+
+    def grey_variance(self, image: ArrayLike) -> _F:
+        """(h, w) variance (grey levels squared) of the grey image made from ``image``: (h, w, C) uint8 channels
+        weighted by ``channel_weights``, or (h, w) of a grey sensor. A channel at 255 is clipped and has no noise
+        left; rounding adds 1/12 per rounding."""
+        img = np.asarray(image, dtype=float)
+        quantum = 1.0 / 12.0
+        if self.channel_weights is None:
+            if img.ndim != 2:
+                raise ValueError(f"a grey sensor's image must be (h, w), got shape {img.shape}")
+            return np.where(img < 255.0, self.shot_gain * img + self.read_sigma**2, 0.0) + quantum
+        w = np.asarray(self.channel_weights, dtype=float)
+        if img.ndim != 3 or img.shape[2] != w.size:
+            raise ValueError(f"the image must be (h, w, {w.size}) for {w.size} channel weights, got shape {img.shape}")
+        per_channel = np.where(img < 255.0, self.shot_gain * img + self.read_sigma**2, 0.0) + quantum
+        return per_channel @ (w * w) + quantum
+
+
+@dataclass(frozen=True)
+class ResenseCorrection:
+    """How much more a landmark fix moves from one frame to the next than the frame covariance re-sensing one
+    image gives (:mod:`vision.landmark.resense`), against the frame band's width in the image (the median over
+    its four sides): ``factor`` (variance ratio) at the band widths ``knots_px`` (increasing), linear in between
+    and constant beyond. Re-sensing lays the last pass's scan lines where they were, while in a new frame they
+    follow the earlier pass's lines and, where the band is narrow, the edge detector's sampling-phase error moves
+    with them; and it takes the edges as independent, while the band's two edges share pixels. Measured by
+    ``vispos calibrate onboard`` on pairs of sensings of one render."""
+
+    knots_px: tuple[float, ...]
+    factor: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        k, f = np.asarray(self.knots_px, dtype=float), np.asarray(self.factor, dtype=float)
+        if k.ndim != 1 or k.size < 1 or f.shape != k.shape or np.any(np.diff(k) <= 0) or not np.all(k > 0):
+            raise ValueError(
+                f"ResenseCorrection.knots_px must be positive increasing band widths, got {self.knots_px!r}"
+            )
+        if not np.all(np.isfinite(f) & (f > 0)):
+            raise ValueError(f"ResenseCorrection.factor must be positive variance ratios, got {self.factor!r}")
+
+    def at(self, band_px: ArrayLike) -> _F:
+        """The variance factor at band widths ``band_px`` (pixels)."""
+        return np.interp(np.asarray(band_px, dtype=float), self.knots_px, self.factor)
+
+    def to_dict(self) -> dict[str, list[float]]:
+        """JSON-ready values."""
+        return {"knots_px": list(self.knots_px), "factor": list(self.factor)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ResenseCorrection:
+        """Inverse of :meth:`to_dict`."""
+        return cls(tuple(float(v) for v in d["knots_px"]), tuple(float(v) for v in d["factor"]))
+
+
+@dataclass(frozen=True)
 class SheetModel:
     """What the sheet estimator knows of its own errors: the per-frame edge ``noise`` (None: taken from each
     image's line-fit residuals), the ``systematics`` (standard deviations of what it takes as known),
     ``pitch_sigma``, the prior of the camera pitch it estimates with the pose (None: the pitch is taken as
-    known), and the edge detector's calibrated ``response`` (None: the edges are taken where they are seen)."""
+    known), the edge detector's calibrated ``response`` (None: the edges are taken where they are seen) and the
+    camera's ``pixel_noise`` (None: unknown), with which each detection measures its own edges' noise by
+    re-sensing the image (:mod:`vision.landmark.resense`), scaled by the calibrated ``resense`` correction (None:
+    as measured)."""
 
     noise: EdgeNoise | None = None
     systematics: SheetSystematics = SheetSystematics()
     pitch_sigma: float | None = PITCH_PRIOR
     response: EdgeResponse | None = None
+    pixel_noise: PixelNoise | None = None
+    resense: ResenseCorrection | None = None
 
 
 def systematic_covariance(

@@ -43,7 +43,7 @@ import functools
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 import cv2
@@ -63,7 +63,10 @@ from uncertainty.sheet import SheetCamera, SheetEdges, SheetFit, estimate_pose, 
 from uncertainty.sheet_errors import EdgeNoise, SheetModel, systematic_covariance
 from vision.jsonable import jsonable
 from vision.landmark.codec import COLS, ROWS, decode
+from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
+from vision.landmark.resense import edge_point_noise, image_rng
+from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, fit_lines, scan_sides
 from vision.pinhole import PinholeIntrinsics
 
 __all__ = [
@@ -113,229 +116,6 @@ REASONS = (
     "unknown_id",
     "bad_geometry",
 )
-
-SIDE_NAMES = ("top", "right", "bottom", "left")
-EDGE_CHANNELS = ("grey", "green_chroma")
-
-
-# ==================================================================================== configuration
-@dataclass(frozen=True)
-class LandmarkPipelineConfig:
-    """Parameters of the landmark pipeline (defaults tuned on the testbed's 640x480 on-board camera, 1-5 m).
-
-    Colour segmentation (step 1, :func:`green_regions`); OpenCV 8-bit HSV, hue in degrees here:
-
-    Attributes:
-        hue_deg: (low, high) hue of the green filling in degrees (pure green is 120; the default sheet
-            green (40, 200, 60) is 127). Hue and saturation do not change when the light gets brighter or
-            dimmer, so the segmentation does not depend on the scene's illumination level.
-        min_saturation: minimum HSV saturation (0..1) of a green pixel; grey walls and white paper are < 0.15.
-        min_value: minimum HSV value (0..1): below it the hue of a dark pixel is noise (the black frame).
-        close_px: side of the square closing kernel (morphological clean-up, at the segmentation's
-            resolution): bridges the one-pixel gaps that decimation and noise leave in the thin green strips
-            around the code of a distant, oblique landmark, so that it stays one blob (0 or 1: none).
-        open_px: side of the square opening kernel applied before the closing (0 or 1: none, the default:
-            at the decimated resolution a 3 x 3 opening erases those strips and splits a landmark at 4-5 m
-            into pieces; isolated noise pixels are dropped by ``min_area_px`` anyway).
-        segment_decimation: the ROI search segments every n-th pixel of every n-th row (2: a quarter of the
-            pixels; a landmark at 5 m is still ~8 x 13 samples); the ROIs are then segmented again at full
-            resolution for the contour. 1 segments the full image.
-        min_area_px: smallest green blob (filled contour area, pixels) kept as a candidate.
-        min_side_px: smallest bounding-box side (pixels) of a candidate.
-        max_regions: at most this many candidates (largest first) are examined per image.
-        roi_margin: the ROI is the blob's bounding box grown by this fraction of its size on every side
-            (plus ``roi_margin_px``), so that it holds the black frame band and the white quiet zone.
-        roi_margin_px: fixed extra margin (pixels).
-        border_px: a blob within this many pixels of the image border is cut off ("truncated").
-
-    Inner frame edges (step 2, :func:`inner_frame_edges`, :func:`fit_lines`):
-
-    Attributes:
-        scan_spacing_px: spacing of the scan lines along a side (pixels); at least ``min_scan_lines`` and
-            at most ``max_scan_lines`` lines per side.
-        min_scan_lines, max_scan_lines: bounds on the number of scan lines per side.
-        scan_t_range: the scan lines cover this fraction range of each side, away from the corners, where
-            the neighbouring side's edge would spoil the profile.
-        sample_step_px: step of the samples along a scan line (exact bilinear interpolation, :func:`bilinear`).
-        search_out: the search reaches this fraction of the frame band's width outwards (into the black
-            band) from the current side estimate; ``search_in``: this fraction of the green gap inwards.
-        min_search_px: but at least this far each way (pixels): the first quadrilateral, from the green
-            mask, can be 2 px off at a corner of a small landmark.
-        refine_search_px: half-width of the search in the second pass, around the first pass's lines.
-        passes: scan / fit passes; pass 2 rescans perpendicular to the lines of pass 1, within
-            ``refine_search_px``, so the result no longer depends on the coarse green contour.
-        subpixel: "centroid" (default): centroid of the positive differences in a window around the gradient
-            maximum (exact for an area-sampled step, see :func:`inner_frame_edges`); "parabola": vertex of
-            the parabola through the maximum and its two neighbours (measured up to ~0.25 px biased on
-            axis-aligned edges at 1 m, where every scan line has the same sampling phase).
-        centroid_halfwidth_px: half-width of the centroid window (pixels) where another edge is near;
-            ``wide_centroid_halfwidth_px`` where the nearest other edge across the side (the band's far edge,
-            the green gap's code cells or the quiet zone's end, at the layout's scale) is at least twice as far:
-            the window then holds the whole blurred, interpolated step and the position no longer depends on
-            the sampling phase (measured 0.000 against +-0.010 px at 1.5 px on an exact 8 px band).
-        centroid_iterations: rounds of re-centring the centroid window on its own estimate (the first is
-            centred on the gradient maximum's sample).
-        min_edge_strength: weakest accepted gradient maximum (grey levels per pixel).
-        rel_edge_strength: a maximum weaker than this fraction of its side's mean is rejected.
-        min_edge_points, min_edge_fraction: fewest accepted edge points per side, and fewest as a fraction of
-            its scan lines, before and after the outlier rejection ("no_frame" below).
-        max_line_rms_px: largest RMS distance of a side's inliers from its line ("no_frame" above: not a
-            straight edge; measured <= 0.15 px on landmarks).
-        outlier_k: robust line fit: points farther than ``outlier_k`` x the inliers' RMS distance from the
-            line are dropped (iterated ``fit_iterations`` times), never those closer than ``outlier_floor_px``.
-        outlier_floor_px, fit_iterations: see ``outlier_k``.
-        max_area_ratio: the fitted quadrilateral's area and the green blob's must agree within this factor.
-        edge_channel: the image the edges are searched on: "grey" (the paper's grey-scale image, default) or
-            "green_chroma" (G - (R + B) / 2, :func:`green_chroma`): white paper and black print are both ~0
-            there, so the frame's outer black -> white edge vanishes and cannot pull the inner edge; measured
-            on exact synthetic images at 2 m and 55 deg off the normal, the far side's corners move from
-            0.24 px to 0.04 px off (grey's bias: the band is only ~2 px wide there), and on renders at
-            supersample 4 the median corner error at 4-5 m drops from 0.34 to 0.16 px; on the default
-            scenario's supersample-2 renders the renderer's aliasing dominates and both are alike.
-
-    Code reading (step 3, :func:`read_code`):
-
-    Attributes:
-        cell_sample_fraction: the cell is sampled on a 3 x 3 grid spanning this fraction of its side,
-            centred on its centre (mapped through the homography, so the pattern follows the perspective).
-        min_cell_px: a projected cell smaller than this (pixels, its shorter side) is not read ("too_small").
-        min_contrast: the green filling must be at least this many grey levels brighter than the black
-            frame ("low_contrast").
-        max_black_ratio: the frame band must be darker than this fraction of the green filling's grey level
-            (black print reflects ~0.1 of the green's light, whatever the lighting), else "no_frame": a green
-            object that is not a landmark.
-        ambiguity: a cell closer to the black/green threshold than this fraction of the contrast is
-            ambiguous; more than ``max_ambiguous_cells`` ambiguous cells reject the read ("ambiguous_code"),
-            so that a wrong id would need MIN_DISTANCE cells misread with confidence.
-        max_ambiguous_cells: see ``ambiguity``.
-
-    Pose (step 5, sheet estimator):
-
-    Attributes:
-        max_pose_rms_px: largest RMS distance (pixels) of the edge points from the projected sheet edges at the
-            fitted pose; above it the detection is "bad_geometry" (measured: <= 0.15 px on landmarks).
-        clip_level, max_clipped_fraction: the outer edges (black band -> white quiet zone) are not used when
-            more than ``max_clipped_fraction`` of the quiet zone's samples reach ``clip_level`` in a colour
-            channel (:func:`quiet_zone_clipped`): a clipped white has another edge profile than the one the
-            edge response was calibrated on, and its bias is not in the covariance (measured at 2x exposure on
-            160 fixes: 10 outside a squared Mahalanobis distance of 50 with the outer edges, 0 without).
-    """
-
-    hue_deg: tuple[float, float] = (75.0, 165.0)
-    min_saturation: float = 0.35
-    min_value: float = 0.08
-    close_px: int = 3
-    open_px: int = 0
-    segment_decimation: int = 2
-    min_area_px: float = 40.0
-    min_side_px: int = 5
-    max_regions: int = 16
-    roi_margin: float = 0.3
-    roi_margin_px: int = 4
-    border_px: int = 1
-
-    scan_spacing_px: float = 1.5
-    min_scan_lines: int = 6
-    max_scan_lines: int = 48
-    scan_t_range: tuple[float, float] = (0.12, 0.88)
-    sample_step_px: float = 0.25
-    search_out: float = 0.75
-    search_in: float = 0.6
-    min_search_px: float = 2.5
-    refine_search_px: float = 1.5
-    passes: int = 2
-    subpixel: str = "centroid"
-    centroid_halfwidth_px: float = 1.5
-    wide_centroid_halfwidth_px: float = 2.5
-    centroid_iterations: int = 4
-    min_edge_strength: float = 4.0
-    rel_edge_strength: float = 0.3
-    min_edge_points: int = 4
-    min_edge_fraction: float = 0.4
-    max_line_rms_px: float = 0.6
-    outlier_k: float = 3.0
-    outlier_floor_px: float = 0.25
-    fit_iterations: int = 3
-    max_area_ratio: float = 1.6
-    edge_channel: str = "grey"
-
-    cell_sample_fraction: float = 0.4
-    min_cell_px: float = 1.5
-    min_contrast: float = 12.0
-    max_black_ratio: float = 0.5
-    ambiguity: float = 0.12
-    max_ambiguous_cells: int = 1
-
-    max_pose_rms_px: float = 0.5
-    clip_level: int = 250
-    max_clipped_fraction: float = 0.05
-
-    def __post_init__(self) -> None:
-        lo, hi = self.hue_deg
-        if not 0.0 <= lo < hi <= 360.0:
-            raise ValueError(f"hue_deg must be (low, high) with 0 <= low < high <= 360, got {self.hue_deg!r}")
-        for name in (
-            "min_saturation",
-            "min_value",
-            "cell_sample_fraction",
-            "ambiguity",
-            "max_black_ratio",
-            "min_edge_fraction",
-        ):
-            v = getattr(self, name)
-            if not 0.0 <= v <= 1.0:
-                raise ValueError(f"LandmarkPipelineConfig.{name} must be in [0, 1], got {v!r}")
-        t0, t1 = self.scan_t_range
-        if not 0.0 <= t0 < t1 <= 1.0:
-            raise ValueError(f"scan_t_range must satisfy 0 <= t0 < t1 <= 1, got {self.scan_t_range!r}")
-        for name in (
-            "sample_step_px",
-            "scan_spacing_px",
-            "min_search_px",
-            "refine_search_px",
-            "centroid_halfwidth_px",
-            "wide_centroid_halfwidth_px",
-            "outlier_k",
-            "max_area_ratio",
-            "max_line_rms_px",
-        ):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"LandmarkPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        if (
-            self.passes < 1
-            or self.fit_iterations < 1
-            or self.centroid_iterations < 1
-            or self.min_scan_lines < 2
-            or self.min_edge_points < 2
-        ):
-            raise ValueError(
-                "passes, fit_iterations and centroid_iterations must be >= 1, min_scan_lines and min_edge_points >= 2"
-            )
-        if self.segment_decimation < 1:
-            raise ValueError(f"segment_decimation must be >= 1, got {self.segment_decimation!r}")
-        if self.max_scan_lines < self.min_scan_lines:
-            raise ValueError("max_scan_lines must be >= min_scan_lines")
-        if self.edge_channel not in EDGE_CHANNELS:
-            raise ValueError(f"edge_channel must be one of {EDGE_CHANNELS}, got {self.edge_channel!r}")
-        if self.subpixel not in ("parabola", "centroid"):
-            raise ValueError(f"subpixel must be 'parabola' or 'centroid', got {self.subpixel!r}")
-
-    @property
-    def wide_clear_px(self) -> float:
-        """How far (pixels) the nearest other edge across a side must be for the wide centroid window: twice its
-        half-width."""
-        return 2.0 * self.wide_centroid_halfwidth_px
-
-    def is_wide(self, window_px: Any) -> np.ndarray:
-        """Which of the centroid windows of half-widths ``window_px`` (pixels) are the wide one."""
-        return np.asarray(window_px, dtype=float) >= self.wide_centroid_halfwidth_px
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready parameters."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
-
-
-DEFAULT_CONFIG = LandmarkPipelineConfig()
 
 
 # ==================================================================================== input checks
@@ -513,7 +293,6 @@ def green_chroma(rgb: np.ndarray) -> np.ndarray:
     return cv2.transform(np.ascontiguousarray(rgb), _CHROMA)
 
 
-_NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 
 
@@ -524,7 +303,7 @@ def _order_corners(quad: np.ndarray) -> np.ndarray:
     q = np.asarray(quad, dtype=float).reshape(4, 2)
     c = q.mean(axis=0)
     q = q[np.argsort(np.arctan2(q[:, 1] - c[1], q[:, 0] - c[0]))]  # ascending angle = clockwise on screen
-    side = np.linalg.norm(q[_NEXT] - q, axis=1)  # side k: corner k -> k + 1
+    side = np.linalg.norm(q[NEXT] - q, axis=1)  # side k: corner k -> k + 1
     start = 0 if side[0] + side[2] <= side[1] + side[3] else 1  # sides start, start + 2 are the short ones
     mid_a = q[start, 1] + q[(start + 1) % 4, 1]
     mid_b = q[(start + 2) % 4, 1] + q[(start + 3) % 4, 1]
@@ -574,40 +353,10 @@ def initial_quad(mask: np.ndarray, contour: np.ndarray | None = None) -> np.ndar
     return _order_corners(quad)
 
 
-@dataclass(frozen=True)
-class FrameEdges:
-    """Edge points of the four inner-frame sides found on scan lines (step 2, first half).
-
-    Attributes:
-        points: (N, 2) sub-pixel edge points (image pixels) of all sides.
-        side: (N,) side of each point: 0 top (TL->TR), 1 right (TR->BR), 2 bottom (BR->BL), 3 left (BL->TL).
-        strength: (N,) the gradient maxima (grey levels per pixel) at those points.
-        n_scanned: scan lines per side.
-        quad: (4, 2) the quadrilateral the scan lines were laid across (image pixels).
-        window_px: per side, the half-width of the centroid window used (pixels).
-    """
-
-    points: np.ndarray
-    side: np.ndarray
-    strength: np.ndarray
-    n_scanned: tuple[int, ...]
-    quad: np.ndarray
-    window_px: tuple[float, ...]
-
-    @property
-    def counts(self) -> tuple[int, ...]:
-        """Edge points per side."""
-        return tuple(int(v) for v in np.bincount(self.side, minlength=4))
-
-    def by_side(self) -> tuple[np.ndarray, ...]:
-        """The points as four (n_k, 2) arrays, sides top, right, bottom, left."""
-        return tuple(self.points[self.side == k] for k in range(4))
-
-
 def _perpendicular_scales(quad: np.ndarray, layout: LandmarkLayout, frame: str = "inner") -> np.ndarray:
     """Pixels per metre across each side (top, right, bottom, left) of the ``frame`` ("inner" or "outer")
     quadrilateral ``quad``, from the adjacent sides' lengths."""
-    side = np.linalg.norm(quad[_NEXT] - quad, axis=1)
+    side = np.linalg.norm(quad[NEXT] - quad, axis=1)
     iw, ih = layout.inner_frame_size if frame == "inner" else layout.outer_frame_size
     vertical = 0.5 * (side[1] + side[3]) / ih  # across top/bottom: along the vertical sides
     horizontal = 0.5 * (side[0] + side[2]) / iw  # across left/right
@@ -665,7 +414,7 @@ def inner_frame_edges(
     else:
         r_out = r_in = np.full(4, float(search_px))
     window = _centroid_window(min(layout.frame_band, *layout.gap) * scale, config)
-    return _scan_sides(grey, roi, q, r_in, r_out, -1.0, config, window)
+    return scan_sides(grey, roi, q, r_in, r_out, -1.0, config, window)
 
 
 def outer_frame_edges(
@@ -689,7 +438,7 @@ def outer_frame_edges(
     else:
         r_out = r_in = np.full(4, float(search_px))
     window = _centroid_window(min(layout.frame_band, layout.margin) * scale, config)
-    return _scan_sides(grey, roi, q, r_in, r_out, 1.0, config, window)
+    return scan_sides(grey, roi, q, r_in, r_out, 1.0, config, window)
 
 
 def _centroid_window(clear_px: np.ndarray, config: LandmarkPipelineConfig) -> np.ndarray:
@@ -698,200 +447,6 @@ def _centroid_window(clear_px: np.ndarray, config: LandmarkPipelineConfig) -> np
     return np.where(
         np.asarray(clear_px) >= config.wide_clear_px, config.wide_centroid_halfwidth_px, config.centroid_halfwidth_px
     )
-
-
-def _scan_sides(
-    grey: np.ndarray,
-    roi: tuple[int, int, int, int],
-    q: np.ndarray,
-    r_in: np.ndarray,
-    r_out: np.ndarray,
-    polarity: float,
-    config: LandmarkPipelineConfig,
-    window: np.ndarray,
-) -> FrameEdges | None:
-    """Scan lines across the sides of the quadrilateral ``q`` (image pixels), ``r_in`` / ``r_out`` (4,) pixels
-    inwards / outwards; the edge is the maximum of the outward change of grey level of sign ``polarity`` (-1:
-    a decrease, +1: an increase) at sub-pixel precision, the centroid in a window of half-width ``window``
-    (4,) pixels (:func:`inner_frame_edges` explains the steps)."""
-    u0, v0 = roi[0], roi[1]
-    offset = np.array([u0, v0], dtype=float)
-    a = q - offset
-    d = a[_NEXT] - a
-    length = np.sqrt((d * d).sum(axis=1))
-    if np.any(length < 2.0):
-        return None
-    t_hat = d / length[:, None]
-    normal = np.column_stack([t_hat[:, 1], -t_hat[:, 0]])  # outward for a clockwise (on screen) quad
-    h = config.sample_step_px
-    n_in = np.ceil(r_in / h).astype(int) + 1  # one extra sample each way for the derivative
-    n_out = np.ceil(r_out / h).astype(int) + 1
-    w_c = max(1, math.ceil(float(np.max(window)) / h))  # centroid window (samples)
-    n_in_max, n_out_max = int(n_in.max()) + w_c, int(n_out.max()) + w_c  # room for the window at the ends
-    s = np.arange(-n_in_max, n_out_max + 1, dtype=np.float32) * np.float32(h)  # (S,) outward offsets
-    t0, t1 = config.scan_t_range
-    n_lines = np.clip(
-        (length * (t1 - t0) / config.scan_spacing_px).astype(int) + 1, config.min_scan_lines, config.max_scan_lines
-    )
-    side_of = np.repeat(np.arange(4), n_lines)
-    N = side_of.size
-    first = np.concatenate([[0], np.cumsum(n_lines)[:-1]])
-    frac = t0 + (t1 - t0) * ((np.arange(N) - first[side_of]) + 0.5) / n_lines[side_of]
-    base = (a[side_of] + frac[:, None] * d[side_of]).astype(np.float32)  # (N, 2)
-    nrm = normal[side_of].astype(np.float32)
-    mapx = base[:, 0:1] + s[None, :] * nrm[:, 0:1]  # (N, S)
-    mapy = base[:, 1:2] + s[None, :] * nrm[:, 1:2]
-    prof = bilinear(grey, mapx, mapy).astype(np.float32)
-    diff = (prof[:, 1:] - prof[:, :-1]) * np.float32(polarity)  # outward change of the sought sign
-    grad = np.empty_like(prof)
-    grad[:, 0] = grad[:, -1] = -np.inf
-    grad[:, 1:-1] = (diff[:, :-1] + diff[:, 1:]) * np.float32(0.5 / h)  # central difference, levels / px
-    lo = n_in_max - n_in[side_of] + 1  # per-line admissible window [-r_in, r_out]
-    hi = n_in_max + n_out[side_of] - 1
-    idx = np.arange(s.size)[None, :]
-    g = np.where((idx >= lo[:, None]) & (idx <= hi[:, None]), grad, -np.inf)
-    k = np.argmax(g, axis=1)
-    rows = np.arange(N)
-    peak = g[rows, k]
-    ok = (k > lo) & (k < hi) & (peak >= config.min_edge_strength)
-    if config.subpixel == "parabola":
-        kk = np.clip(k, 1, s.size - 2)
-        gm, g0, gp = grad[rows, kk - 1], grad[rows, kk], grad[rows, kk + 1]
-        den = gm - 2.0 * g0 + gp
-        off = np.where(den < 0.0, 0.5 * (gm - gp) / np.where(den < 0.0, den, -1.0), 0.0)
-        pos = s[kk] + np.clip(off, -0.5, 0.5) * h
-    else:
-        pos, found = _recentred_centroid(
-            diff, s, s[k], np.asarray(window, dtype=float)[side_of], config.centroid_iterations
-        )
-        ok &= found
-    # drop maxima much weaker than their side's mean (a stray edge, a shadow)
-    cnt = np.bincount(side_of, weights=ok, minlength=4)
-    mean = np.bincount(side_of, weights=np.where(ok, peak, 0.0), minlength=4) / np.maximum(cnt, 1)
-    ok &= peak >= config.rel_edge_strength * mean[side_of]
-    pts = base[ok] + pos[ok][:, None] * nrm[ok] + offset.astype(np.float32)
-    return FrameEdges(
-        pts.astype(float),
-        side_of[ok],
-        peak[ok].astype(float),
-        tuple(int(n) for n in n_lines),
-        q,
-        tuple(float(w) for w in np.broadcast_to(window, (4,))),
-    )
-
-
-def _recentred_centroid(
-    diff: np.ndarray, s: np.ndarray, start: np.ndarray, half: np.ndarray, iterations: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-pixel edge positions along scan lines: the centroid of the positive differences ``diff`` (N, S-1)
-    of profiles sampled at offsets ``s`` (S,), in a window of half-width ``half`` (N,) that is centred on the
-    estimate itself (``iterations`` rounds from ``start`` (N,)).
-
-    Each difference is the density of the edge over its sample interval [s_j, s_j + h]; the window takes the
-    part of each interval it covers, so the centroid moves continuously with the window. Centred on the
-    estimate, the window cuts the edge's tails and the noise floor's positive differences symmetrically, and
-    the fixed point is the edge position whatever the phase of the samples. A window anchored on the sampled
-    maximum instead cuts them where the sample grid happens to fall: on rendered sheets that moved a fitted
-    side by +-0.05-0.1 px as the scan lines shifted by a fraction of a sample, a bias shared by every point
-    of the side, and by the outer side scanned from the same corners (``docs/error-model.md``). Returns
-    (positions (N,), found (N,) bool: the window held positive differences).
-    """
-    h = float(s[1] - s[0])
-    lo_j = s[:-1].astype(np.float64)[None, :]
-    wts = np.maximum(diff, 0.0).astype(np.float64)
-    pos = start.astype(np.float64)
-    found = np.ones(pos.shape, dtype=bool)
-    for _ in range(iterations):
-        a = np.maximum(lo_j, (pos - half)[:, None])
-        b = np.minimum(lo_j + h, (pos + half)[:, None])
-        mass = wts * np.clip(b - a, 0.0, None) / h
-        sw = mass.sum(axis=1)
-        found = sw > 0
-        pos = np.where(found, (mass * 0.5 * (a + b)).sum(axis=1) / np.where(found, sw, 1.0), pos)
-    return pos, found
-
-
-@dataclass(frozen=True)
-class FrameFit:
-    """The inner frame found in one ROI (step 2).
-
-    Attributes:
-        corners: (4, 2) sub-pixel corners TL, TR, BR, BL (image pixels), or None with ``reason``.
-        lines: (4, 3) lines [a, b, c] with a u + b v = c, (a, b) a unit normal (top, right, bottom, left).
-        rms_px: per side, RMS distance of the inlier edge points from the fitted line.
-        n_points, n_inliers: per side, edge points found and kept.
-        reason: None, or why no frame was found ("no_frame").
-        edges: the last pass's edge points, and ``inliers`` (N,) the ones the line fit kept.
-    """
-
-    corners: np.ndarray | None
-    lines: np.ndarray | None
-    rms_px: tuple[float, ...]
-    n_points: tuple[int, ...]
-    n_inliers: tuple[int, ...]
-    reason: str | None = None
-    edges: FrameEdges | None = None
-    inliers: np.ndarray | None = None
-
-
-def fit_lines(
-    points: np.ndarray | list[np.ndarray] | tuple[np.ndarray, ...],
-    side: np.ndarray | None = None,
-    config: LandmarkPipelineConfig = DEFAULT_CONFIG,
-    n_lines: int = 4,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step 2b (paper 2.2: "straight lines are fitted to those maxima"): a robust total-least-squares line
-    per side, all sides at once.
-
-    Args:
-        points: (N, 2) edge points with ``side`` (N,) labels 0..n_lines-1, or a sequence of (n_k, 2) arrays.
-
-    Each line minimises the sum of squared PERPENDICULAR distances: its normal is the minor axis of the
-    points' scatter matrix, in closed form (angle 0.5 atan2(2 S_uv, S_uu - S_vv)), per side via
-    ``np.bincount``. Points farther than max(``outlier_k`` x the inliers' RMS distance,
-    ``outlier_floor_px``) are then dropped and the lines refitted, ``fit_iterations`` times, so that a stray
-    maximum (a code cell, a noise spike) cannot pull a line. Returns (lines (n, 3) [a, b, c] with
-    a u + b v = c and (a, b) a unit normal -- NaN for a side with fewer than 2 points --, rms (n,) of the
-    inliers' distances, inlier mask (N,)).
-    """
-    if side is None:
-        seq = [np.asarray(p, dtype=float).reshape(-1, 2) for p in points]
-        n_lines = len(seq)
-        p = np.concatenate(seq) if seq else np.zeros((0, 2))
-        side = np.repeat(np.arange(n_lines), [len(x) for x in seq])
-    else:
-        p = np.asarray(points, dtype=float).reshape(-1, 2)
-        side = np.asarray(side, dtype=int)
-    keep = np.ones(len(p), dtype=bool)
-    u, v = p[:, 0], p[:, 1]
-    lines = np.full((n_lines, 3), np.nan)
-    rms = np.full(n_lines, np.nan)
-    for it in range(config.fit_iterations + 1):
-        w = keep.astype(float)
-        n = np.bincount(side, weights=w, minlength=n_lines)
-        good = n >= 2
-        nn = np.maximum(n, 1.0)
-        cu = np.bincount(side, weights=w * u, minlength=n_lines) / nn
-        cv = np.bincount(side, weights=w * v, minlength=n_lines) / nn
-        du, dv = u - cu[side], v - cv[side]
-        suu = np.bincount(side, weights=w * du * du, minlength=n_lines)
-        svv = np.bincount(side, weights=w * dv * dv, minlength=n_lines)
-        suv = np.bincount(side, weights=w * du * dv, minlength=n_lines)
-        ang = 0.5 * np.arctan2(2.0 * suv, suu - svv)  # direction of the major axis
-        a, b = -np.sin(ang), np.cos(ang)  # unit normal
-        r = du * a[side] + dv * b[side]
-        rms = np.sqrt(np.bincount(side, weights=w * r * r, minlength=n_lines) / nn)
-        lines = np.column_stack([a, b, a * cu + b * cv])
-        lines[~good] = np.nan
-        rms[~good] = np.nan
-        if it == config.fit_iterations:
-            break
-        thr = np.maximum(config.outlier_k * np.nan_to_num(rms[side]), config.outlier_floor_px)
-        new = np.abs(r) <= thr
-        if np.array_equal(new, keep):
-            break
-        keep = new
-    return lines, rms, keep
 
 
 def corners_from_lines(lines: np.ndarray) -> np.ndarray:
@@ -911,7 +466,7 @@ def corners_from_lines(lines: np.ndarray) -> np.ndarray:
 
 def _polygon_area(q: np.ndarray) -> float:
     x, y = q[:, 0], q[:, 1]
-    return 0.5 * float(np.dot(x, y[_NEXT]) - np.dot(y, x[_NEXT]))
+    return 0.5 * float(np.dot(x, y[NEXT]) - np.dot(y, x[NEXT]))
 
 
 def find_inner_frame(
@@ -1060,8 +615,8 @@ def _valid_quad(
         or corners[:, 1].max() > v0 + h - 0.5
     ):
         return False
-    e = corners[_NEXT] - corners
-    f = e[_NEXT]
+    e = corners[NEXT] - corners
+    f = e[NEXT]
     if not np.all(e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0] > 0.0):  # convex and clockwise on screen (v down)
         return False
     if green_area_px is not None and green_area_px > 0:
@@ -1141,26 +696,6 @@ def _code_points(layout: LandmarkLayout, fraction: float) -> tuple[np.ndarray, t
     return pts, (len(cell_pts), len(green_pts), len(black_pts))
 
 
-def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Bilinear samples (float64, the shape of ``u``) of a 2-D image at pixel positions (``u``, ``v``), pixel
-    centres at integers, positions outside the image clamped to its border.
-
-    The weights are exact: ``cv2.remap`` quantises them to 1/32 pixel, which moves a sampled edge by up to
-    1/64 px with the sub-pixel phase of the scan line -- measured +-0.03 px on the fitted sides of an ideal
-    blurred frame, a bias that changes from one robot pose to the next."""
-    img = np.asarray(image)
-    h, w = img.shape[:2]
-    uu = np.clip(np.asarray(u, dtype=np.float64), 0.0, w - 1.0)
-    vv = np.clip(np.asarray(v, dtype=np.float64), 0.0, h - 1.0)
-    u0 = np.minimum(np.floor(uu).astype(np.intp), max(w - 2, 0))
-    v0 = np.minimum(np.floor(vv).astype(np.intp), max(h - 2, 0))
-    fu, fv = uu - u0, vv - v0
-    u1, v1 = np.minimum(u0 + 1, w - 1), np.minimum(v0 + 1, h - 1)
-    top = (1.0 - fu) * img[v0, u0] + fu * img[v0, u1]
-    bottom = (1.0 - fu) * img[v1, u0] + fu * img[v1, u1]
-    return (1.0 - fv) * top + fv * bottom
-
-
 def _sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Bilinear samples of a 2-D image at pixel positions uv (..., 2)."""
     return bilinear(image, uv[..., 0], uv[..., 1])
@@ -1198,7 +733,7 @@ def read_code(
     pts, (n_c, n_g, n_b) = _code_points(layout, config.cell_sample_fraction)
     all_px = cv2.perspectiveTransform(pts, Hm).reshape(-1, 2)
     corners_px = all_px[n_c + n_g + n_b :].reshape(-1, 4, 2)
-    e = corners_px[:, _NEXT, :] - corners_px
+    e = corners_px[:, NEXT, :] - corners_px
     cell_px = float(np.sqrt((e * e).sum(axis=2).min()))
     values = _sample(img, all_px[: n_c + n_g + n_b])
     cells = values[:n_c].reshape(-1, 9).mean(axis=1)
@@ -1503,7 +1038,8 @@ def detect_landmarks(
             outer = _CLIPPED if clipped else find_outer_frame(edge_img, region.roi, fit.corners, layout, config)
             diag["quiet_zone_clipped"] = clipped
             model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
-            _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model)
+            noise_px = _resensed_noise(edge_img, crop, region.roi, (fit, outer), model, config)
+            _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px)
         timings["pose"] += (time.perf_counter() - t0) * 1e3
         if det.reason is not None and _rank(det.reason) > _rank(best_reason):
             best_reason = det.reason
@@ -1632,6 +1168,30 @@ def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: Lan
     return np.maximum(rms * np.sqrt(n / np.maximum(n - 2.0, 1.0)), EDGE_SIGMA_FLOOR_PX)
 
 
+def _resensed_noise(
+    edge_img: np.ndarray,
+    crop: np.ndarray,
+    roi: tuple[int, int, int, int],
+    frames: tuple[FrameFit, FrameFit],
+    model: SheetModel | None,
+    config: LandmarkPipelineConfig,
+) -> np.ndarray | None:
+    """(8,) the edge-point noise of the inner (0-3) and outer (4-7) sides as re-sensing the ROI's grey image
+    ``edge_img`` measures it (:func:`vision.landmark.resense.edge_point_noise`; NaN where not measured), with
+    the pixel noise of the camera's ``model.pixel_noise`` at the ROI's colour pixels ``crop``; None when the
+    pixel noise is unknown, ``config.noise_draws`` is 0 or the edges are not searched on the grey image."""
+    if model is None or model.pixel_noise is None or config.noise_draws == 0 or config.edge_channel != "grey":
+        return None
+    pixels = crop if model.pixel_noise.channel_weights is not None else crop[..., 0]
+    variance = model.pixel_noise.grey_variance(pixels)
+    rng = image_rng(edge_img)
+    out = np.full(8, np.nan)
+    for frame, base in zip(frames, (0, 4), strict=True):
+        if frame.corners is not None and frame.edges is not None:
+            out[base : base + 4] = edge_point_noise(edge_img, variance, roi, frame, config, rng)
+    return out
+
+
 def _sheet_pose(
     det: LandmarkDetection,
     inner: FrameFit,
@@ -1642,9 +1202,14 @@ def _sheet_pose(
     layout: LandmarkLayout,
     config: LandmarkPipelineConfig,
     model: SheetModel | None,
+    noise_px: np.ndarray | None = None,
 ) -> None:
     """Replace the paper's pose of ``det`` by the sheet estimator's (module :mod:`uncertainty.sheet`), with
-    ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check)."""
+    ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check). The fit
+    weighs each edge by its modelled noise (:func:`_edge_sigma`); ``noise_px`` (8,), the noise re-sensing
+    measured (:func:`_resensed_noise`), scaled by the model's calibrated correction at the band's median width
+    (:class:`uncertainty.sheet_errors.ResenseCorrection`: a factor of the whole ``cov_frame``), replaces it in
+    ``cov_frame`` where it is finite."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1667,6 +1232,12 @@ def _sheet_pose(
     outer_edge = np.arange(len(edges)) >= 4
     response = None if model is None else model.response
     offset = None if response is None else np.where(use, response.offsets(band, outer_edge), 0.0)
+    factor = 1.0
+    if noise_px is not None and model is not None and model.resense is not None:
+        factor = float(model.resense.at(np.median(band_px)))
+        noise_px = noise_px * math.sqrt(factor)
+    noise = sigma if noise_px is None else np.where(use & np.isfinite(noise_px), noise_px, sigma)
+    noise = np.where(use, np.maximum(noise, EDGE_SIGMA_FLOOR_PX), sigma)
     L = np.asarray(det.diagnostics["L"], dtype=float)
     mirror = robot_pose(X_L, [L[0], L[1], -L[2]], CameraMount(mount.x, mount.y, mount.yaw))
     try:
@@ -1681,6 +1252,7 @@ def _sheet_pose(
             cam,
             pitch_sigma=None if model is None else model.pitch_sigma,
             offset_px=offset,
+            noise_px=None if noise_px is None else noise,
         )
     except (ValueError, np.linalg.LinAlgError) as exc:
         _bad_geometry(det, str(exc))
@@ -1702,6 +1274,9 @@ def _sheet_pose(
         "pitch_rad": fit.pitch,
         "modes": [{"pose": m.tolist(), "cost": c, "weight": w} for (m, c), w in zip(fit.modes, weights, strict=True)],
         "sigma_px": [None if not np.isfinite(v) else float(v) for v in sigma],
+        "noise_px": None if noise_px is None else [None if not np.isfinite(v) else float(v) for v in noise],
+        "noise_source": "model" if noise_px is None else "resensed",
+        "resense_factor": factor,
         "paper_pose": [float(v) for v in det.pose],
     }
     if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):

@@ -2,11 +2,13 @@
 uses (:class:`uncertainty.sheet_errors.EdgeNoise`) and the edge detector's response, where it sees the frame
 band's edges (:class:`uncertainty.sheet_errors.EdgeResponse`), measured by ``vispos calibrate onboard``.
 
-Format ``vispos-onboard-noise`` version 3 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
-``response`` (the EdgeResponse fields, or null) and ``meta`` (how it was measured: poses, frames, the noise fit,
-per-pose rows). Older versions are read too: version 2 (no strength exponent or wide-window factor: the noise
-inversely proportional to the strength, one window) and version 1 (no response either). The package ships the default
-scenario's in ``assets/calibration/<scenario>/onboard_<robot>.json``.
+Format ``vispos-onboard-noise`` version 4 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
+``response`` (the EdgeResponse fields, or null), ``resense`` (the re-sensed edge noise's correction,
+:class:`uncertainty.sheet_errors.ResenseCorrection`, or null) and ``meta`` (how it was measured: poses, frames,
+the noise fit, per-pose rows). Older versions are read too: version 3 (no re-sensing correction), version 2 (no
+strength exponent or wide-window factor: the noise inversely proportional to the strength, one window) and
+version 1 (no response either). The package ships the default scenario's in
+``assets/calibration/<scenario>/onboard_<robot>.json``.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, ResenseCorrection
 from vision.jsonable import jsonable
 from vision.overhead.calibration import CalibrationError
 
@@ -32,8 +34,8 @@ __all__ = [
 ]
 
 FORMAT = "vispos-onboard-noise"
-VERSION = 3
-READABLE = (1, 2, 3)
+VERSION = 4
+READABLE = (1, 2, 3, 4)
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,7 @@ class OnboardNoise:
     edge_noise: EdgeNoise
     meta: dict[str, Any] = field(default_factory=dict)
     response: EdgeResponse | None = None
+    resense: ResenseCorrection | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, versioned."""
@@ -55,6 +58,7 @@ class OnboardNoise:
             "robot": self.robot,
             "edge_noise": self.edge_noise.to_dict(),
             "response": None if self.response is None else self.response.to_dict(),
+            "resense": None if self.resense is None else self.resense.to_dict(),
             "meta": jsonable(self.meta),
         }
 
@@ -67,13 +71,14 @@ class OnboardNoise:
                 f"(format {d.get('format')!r}, version {d.get('version')!r})"
             )
         try:
-            response = d.get("response")
+            response, resense = d.get("response"), d.get("resense")
             return cls(
                 str(d["scenario"]),
                 str(d["robot"]),
                 EdgeNoise.from_dict(d["edge_noise"]),
                 dict(d.get("meta", {})),
                 None if response is None else EdgeResponse.from_dict(response),
+                None if resense is None else ResenseCorrection.from_dict(resense),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed on-board noise calibration: {exc}") from None
