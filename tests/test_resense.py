@@ -82,7 +82,8 @@ def test_the_same_image_gives_the_same_covariance(lab: Scenario, lab_testbed) ->
 def test_resensed_edge_noise_is_the_lines_scatter(views: list[dict]) -> None:
     """Edge by edge, the re-sensed noise predicts the variance of the line's offset over the frames (the offset
     of each frame's line at the first frame's side midpoint): the mean log ratio over the edges of four views
-    is within +-0.15 (30 frames: one edge's log ratio scatters by ~0.26)."""
+    is within +-0.2 (30 frames: one edge's log ratio scatters by ~0.26 from sampling alone, the edges of one view
+    share its render; measured -0.10 over 32 edges)."""
     logs = []
     for v in views:
         frames = v["frames"]
@@ -100,7 +101,7 @@ def test_resensed_edge_noise_is_the_lines_scatter(views: list[dict]) -> None:
             predicted = np.mean([f["noise"][k] ** 2 / f["n"][k] for f in frames])
             logs.append(np.log(np.var(offsets, ddof=1) / predicted))
     assert len(logs) >= 24
-    assert abs(np.mean(logs)) < 0.15, f"mean log(measured / re-sensed) {np.mean(logs):+.3f} over {len(logs)} edges"
+    assert abs(np.mean(logs)) < 0.2, f"mean log(measured / re-sensed) {np.mean(logs):+.3f} over {len(logs)} edges"
 
 
 @pytest.mark.slow

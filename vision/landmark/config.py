@@ -59,8 +59,13 @@ class LandmarkPipelineConfig:
         min_search_px: but at least this far each way (pixels): the first quadrilateral, from the green
             mask, can be 2 px off at a corner of a small landmark.
         refine_search_px: half-width of the search in the second pass, around the first pass's lines.
-        passes: scan / fit passes; pass 2 rescans perpendicular to the lines of pass 1, within
-            ``refine_search_px``, so the result no longer depends on the coarse green contour.
+        passes: scan / fit passes; each pass after the first rescans perpendicular to the previous pass's lines,
+            within ``refine_search_px``, so the result no longer depends on the coarse green contour. Three: the
+            first pass's quadrilateral, from the green contour, takes 2-5 distinct shapes between frames of one
+            view (corners 0.3-1.4 px apart), and where the frame band is narrow the edges' sampling-phase error
+            follows the scan lines; after two passes the final lines' offsets vary 1.23 times (log +0.20) what
+            scan lines at fixed positions give at bands under 2.5 px, after three 1.07 times (24 views x 60
+            frames), which is what re-sensing an image assumes (:mod:`vision.landmark.resense`).
         subpixel: "centroid" (default): centroid of the positive differences in a window around the gradient
             maximum (exact for an area-sampled step, see :func:`inner_frame_edges`); "parabola": vertex of
             the parabola through the maximum and its two neighbours (measured up to ~0.25 px biased on
@@ -144,7 +149,7 @@ class LandmarkPipelineConfig:
     search_in: float = 0.6
     min_search_px: float = 2.5
     refine_search_px: float = 1.5
-    passes: int = 2
+    passes: int = 3
     subpixel: str = "centroid"
     centroid_halfwidth_px: float = 1.5
     wide_centroid_halfwidth_px: float = 2.5

@@ -18,7 +18,7 @@ One function per step:
    first quadrilateral from the green contour, then scan
    lines across each of its four sides and the sub-pixel maximum of the green -> black gradient on each;
    :func:`fit_lines` (robust total least squares) and :func:`corners_from_lines` (intersections) give the
-   four inner-frame corners TL, TR, BR, BL. :func:`find_inner_frame` chains them (two passes).
+   four inner-frame corners TL, TR, BR, BL. :func:`find_inner_frame` chains them (``config.passes`` passes).
 3. :func:`read_code` -- the homography of the four corners gives the cell centres; each cell is sampled,
    classified black / green against the sheet's own frame and filling levels and decoded by
    :func:`vision.landmark.codec.decode` (invalid words rejected; an upside-down sheet is reported and its
