@@ -202,24 +202,6 @@ def _interrupt(proc: subprocess.Popen, timeout: float) -> tuple[str, str]:
                 raise
 
 
-def test_a_sigterm_ends_the_pool_workers_with_the_campaign() -> None:
-    """A SIGTERM to a campaign using the process pool (``kill``, a scheduler ending the job) unwinds as
-    SystemExit(143), and the workers that were running a task end with it instead of running on as orphans."""
-    before = signal.getsignal(signal.SIGTERM)
-    with pytest.raises(SystemExit) as exc, open_executor("process", 1) as pool:
-        task = pool.submit(time.sleep, 60.0)
-        while not task.running():
-            time.sleep(0.05)
-        workers = list(pool._processes.values())  # type: ignore[attr-defined]
-        os.kill(os.getpid(), signal.SIGTERM)
-        time.sleep(60.0)  # the signal interrupts this
-    assert exc.value.code == 143
-    for process in workers:
-        process.join(timeout=30.0)
-        assert not process.is_alive()
-    assert signal.getsignal(signal.SIGTERM) == before
-
-
 @pytest.mark.slow
 def test_killed_and_interrupted_campaign_resumes_to_the_same_records(
     long_ref: Reference, tmp_path: Path, start: Callable[[list[str]], subprocess.Popen]

@@ -25,7 +25,6 @@ import logging
 import multiprocessing
 import os
 import signal
-import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from typing import Any
@@ -123,38 +122,18 @@ def _stop(pool: ProcessPoolExecutor) -> None:
 
 
 @contextlib.contextmanager
-def _sigterm_unwinds() -> Iterator[None]:
-    """While the block runs, a SIGTERM to this process (``kill``, a batch scheduler ending the job) raises
-    SystemExit(143) like Ctrl-C raises KeyboardInterrupt, so the pool's workers are ended with it instead of
-    left running as orphans. Only the main thread can take signals; elsewhere nothing changes."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def unwind(signum: int, frame: Any) -> None:
-        raise SystemExit(128 + signum)
-
-    previous = signal.signal(signal.SIGTERM, unwind)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-@contextlib.contextmanager
 def open_executor(spec: str = "process", workers: int | None = None) -> Iterator[Executor]:
     """The executor of ``spec`` (module docstring) with ``workers`` workers, shut down on exit.
 
-    On a normal exit the executor waits for its running tasks; when the block raises (e.g. Ctrl-C, or a SIGTERM,
-    which unwinds as SystemExit(143) for the process pool), pending tasks are cancelled and the executor is shut
-    down without waiting, its local workers ended. ValueError for a bad spec."""
+    On a normal exit the executor waits for its running tasks; when the block raises (e.g. Ctrl-C), pending
+    tasks are cancelled and the executor is shut down without waiting. ValueError for a bad spec."""
     check_spec(spec, workers)
     n = default_workers() if workers is None else int(workers)
     if spec == "serial":
         yield SerialExecutor()
         return
     if spec == "process":
-        with _single_threaded_children(), _sigterm_unwinds():
+        with _single_threaded_children():
             pool = ProcessPoolExecutor(
                 max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=_ignore_sigint
             )
