@@ -246,9 +246,7 @@ def fit_resense(
     C = np.array([p["cov_sum"] for p in pairs])
     q = np.einsum("ni,nij,nj->n", d, np.linalg.inv(C), d)  # chi-square(3) times f(w) when the correction is f
     w = np.array([p["band_px"] for p in pairs])
-    k = np.asarray(knots, dtype=float)
-    basis = np.column_stack([np.interp(np.clip(w, k[0], k[-1]), k, np.eye(len(k))[j]) for j in range(len(k))])
-    D = np.diff(np.eye(len(k)), 2, axis=0)
+    basis, D = _hat_basis(w, knots)
     keep = q <= _JUMP_NEES
 
     def nll(beta: np.ndarray) -> tuple[float, np.ndarray]:
@@ -258,7 +256,7 @@ def fit_resense(
         value = 0.5 * float(np.sum(3.0 * log_f + r)) + pen * float(np.sum((D @ beta) ** 2))
         return value, 0.5 * basis[keep].T @ (3.0 - r) + 2.0 * pen * D.T @ (D @ beta)
 
-    beta = np.zeros(len(k))
+    beta = np.zeros(basis.shape[1])
     for _ in range(2):
         beta = minimize(nll, beta, jac=True, method="BFGS").x
         keep = q <= _JUMP_NEES * np.exp(basis @ beta)
@@ -340,13 +338,20 @@ def fit_edge_noise(
     return noise, fit
 
 
+def _hat_basis(band_px: np.ndarray, knots: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """A linear spline's design at ``knots``: the hat functions at the band widths ``band_px`` (clamped to the
+    knots' range), (N, K), and the second-difference operator of its knot values, (K - 2, K)."""
+    k = np.asarray(knots, dtype=float)
+    x = np.clip(np.asarray(band_px, dtype=float), k[0], k[-1])
+    basis = np.column_stack([np.interp(x, k, np.eye(len(k))[j]) for j in range(len(k))])
+    return basis, np.diff(np.eye(len(k)), 2, axis=0)
+
+
 def _spline(band_px: np.ndarray, y: np.ndarray, knots: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares linear spline of ``y`` against ``band_px`` at ``knots``, smoothed (:data:`_SMOOTHING`):
     (values at the knots, the data's residuals)."""
-    x = np.clip(np.asarray(band_px, dtype=float), knots[0], knots[-1])
-    k = np.asarray(knots, dtype=float)
-    basis = np.column_stack([np.interp(x, k, np.eye(len(k))[j]) for j in range(len(k))])  # hat functions
-    D = np.diff(np.eye(len(k)), 2, axis=0) * np.sqrt(_SMOOTHING * len(x))
+    basis, D = _hat_basis(band_px, knots)
+    D = D * np.sqrt(_SMOOTHING * basis.shape[0])
     values = np.linalg.lstsq(np.vstack([basis, D]), np.concatenate([y, np.zeros(D.shape[0])]), rcond=None)[0]
     return values, y - basis @ values
 

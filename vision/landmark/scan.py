@@ -55,8 +55,8 @@ class FrameEdges:
     n_scanned: tuple[int, ...]
     quad: np.ndarray
     window_px: tuple[float, ...]
-    polarity: float = -1.0
-    search_px: tuple[tuple[float, ...], tuple[float, ...]] = ((), ())
+    polarity: float
+    search_px: tuple[tuple[float, ...], tuple[float, ...]]
 
     @property
     def counts(self) -> tuple[int, ...]:
