@@ -98,10 +98,12 @@ KNOTS_PX = (1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 8.0, 12.0)
 """Band widths (pixels) at which the response is tabulated."""
 
 RESENSE_KNOTS_PX = (3.0,)
-"""Band widths (pixels) at which the re-sensing correction is tabulated: one, a single factor. Tabulated at 1.5-6 px
-on the 48 poses, the band dependence did not repeat between two draws of the renders (mean NEES by band 2.7 /
-3.3 / 3.8 / 3.9 / 2.7 / 3.1 and 4.8 / 3.9 / 3.1 / 2.8 / 2.5 / 3.0 from 1.5-2 to 6+ px): a view's factor is the
-same in all its renders, so 48 poses are ~8 per band; over all of them the factor is 1.08 and 1.11."""
+"""Band widths (pixels) at which the re-sensing correction is tabulated: one, a single factor. Two knots (2 and 4
+px) predicted the calibration's own pairs better, held out by pose (negative log-likelihood 4-6 lower over 384
+pairs), and yet made the 10 x 30 x 50 landmark campaign worse (frame level 72 % against 85 % with one factor:
+near views made optimistic, docs/error-model.md); six bands from 1.5 to 6 px did not repeat between two draws
+of the renders. A view's factor is the same in all its renders, so 48 poses are ~8 per band: one factor is what
+they support."""
 
 _RESENSE_SMOOTHING = 0.1
 """Weight, per render, of the squared second differences of the re-sensing correction's log factor."""

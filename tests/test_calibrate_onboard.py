@@ -12,7 +12,7 @@ import pytest
 
 import vision.landmark.noise as noise_module
 from experiments import cli
-from experiments.calibrate_onboard import KNOTS_PX, fit_edge_noise, fit_resense, fit_response
+from experiments.calibrate_onboard import KNOTS_PX, RESENSE_KNOTS_PX, fit_edge_noise, fit_resense, fit_response
 from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, ResenseCorrection
 from vision.landmark.noise import OnboardNoise
 from vision.overhead.calibration import CalibrationError
@@ -114,8 +114,9 @@ def test_fit_resense_recovers_a_known_correction():
     assert fit["renders"] == m and fit["dropped"] >= 2
     assert corr.at([1.0, 20.0]) == pytest.approx([got[0], got[-1]])
     flat = [dict(p, diff=(np.asarray(p["diff"]) * np.sqrt(1.3 / truth(p["band_px"]))).tolist()) for p in pairs[2:]]
-    single, _ = fit_resense(flat)
-    assert len(single.factor) == 1 and single.factor[0] == pytest.approx(1.3, rel=0.05)
+    constant, _ = fit_resense(flat)
+    assert constant.knots_px == RESENSE_KNOTS_PX
+    assert constant.factor == pytest.approx([1.3] * len(RESENSE_KNOTS_PX), rel=0.05)
 
 
 def test_calibration_file_round_trip_and_errors(tmp_path: Path):

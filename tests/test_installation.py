@@ -13,6 +13,7 @@ import pytest
 from scipy.stats import chi2
 
 from experiments import cli
+from experiments.campaign.draws import installation_draws
 from sim.fisheye import FisheyeCamera
 from sim.frames import rot_z
 from sim.scenario import (
@@ -22,6 +23,7 @@ from sim.scenario import (
     loads_scenario,
     nominal_installation,
 )
+from sim.scenario.installation import standardised_draws
 from sim.scenario.walls import face_of
 from sim.world import LANDMARK_STANDOFF, World
 from uncertainty.truncated import TRUNCATED_NORMAL_VARIANCE, truncated_normal
@@ -160,6 +162,48 @@ def test_truth_carries_the_deviations(lab: Scenario) -> None:
         assert true.camera.yaw == pytest.approx(robot.camera.yaw + d["camera_yaw_rad"], abs=1e-15)
         assert np.asarray(true.leds.offsets) == pytest.approx(np.asarray(d["led_offsets_m"]), abs=1e-15)
         assert robot.leds.offsets == ((0.0, 0.0),) * 4  # the design stays symmetric
+
+
+def test_standardised_draws_are_the_deviations_over_their_tolerances(lab: Scenario) -> None:
+    """Pooled by tolerance, the standardised draws are the installation's deviations divided by the tolerance
+    each was drawn with, item by item in the scenario's order; the nominal world has none."""
+    inst = draw_installation(lab, 2005, 3)
+    z = standardised_draws(inst)
+    tol = lab.tolerances
+    dev = inst.deviations
+    tilts = [v / tol.camera(c.name).tilt for c in lab.cameras for v in dev["cameras"][c.name]["tilt_rad"]]
+    assert z["cameras.tilt_deg"] == pytest.approx(tilts, rel=1e-12)
+    heights = [dev["cameras"][c.name]["position_m"][2] / tol.camera(c.name).height_m for c in lab.cameras]
+    assert z["cameras.height_m"] == pytest.approx(heights, rel=1e-12)
+    leds = [
+        v / tol.robot(r.name).led_position_m
+        for r in lab.robots
+        for v in np.ravel(dev["robots"][r.name]["led_offsets_m"])
+    ]
+    assert z["leds.position_m"] == pytest.approx(leds, rel=1e-12)
+    yaws = [dev["landmarks"][str(lm.id)]["yaw_rad"] / tol.landmark(lm.id).yaw for lm in lab.landmarks]
+    assert z["landmarks.yaw_deg"] == pytest.approx(yaws, rel=1e-12)
+    assert standardised_draws(nominal_installation(lab)) == {}
+
+
+def test_installation_draws_flag_an_unusual_draw_and_not_a_typical_one(lab: Scenario) -> None:
+    """The campaign's draw check: over 40 seeds of ten installations, the camera tilts' two-sided chi-square
+    probability falls below 0.05 about as often as it should (2 of 40 expected; at most 6), their RMS over the
+    tolerance scatters about sqrt(0.973); seed 2005's tilts, 1.34 times their tolerance, are flagged (p 0.002)."""
+    checks = [installation_draws(lab, seed, range(10), ("cameras",))["cameras.tilt_deg"] for seed in range(40)]
+    assert all(c["n"] == 40 for c in checks)
+    assert sum(c["p_two_sided"] < 0.05 for c in checks) <= 6
+    rms = np.array([c["rms_over_tolerance"] for c in checks])
+    assert abs(np.sqrt(np.mean(rms**2)) - math.sqrt(TRUNCATED_NORMAL_VARIANCE)) < 0.03
+    unusual = installation_draws(lab, 2005, range(10), ("cameras", "lens"))["cameras.tilt_deg"]
+    assert unusual["rms_over_tolerance"] == pytest.approx(1.336, abs=1e-3) and unusual["p_two_sided"] < 0.01
+    assert installation_draws(lab, 2005, [None], ("cameras",)) == {}
+    assert set(installation_draws(lab, 2005, range(2), ("landmarks", "robot_camera"))) == {
+        "landmarks.position_m",
+        "landmarks.yaw_deg",
+        "robot_camera.pitch_deg",
+        "robot_camera.yaw_deg",
+    }
 
 
 def test_drawn_tilt_turns_the_fisheye_optical_axis_by_the_drawn_angle(lab: Scenario) -> None:

@@ -43,6 +43,7 @@ from vision.landmark.detect import (
 )
 from vision.landmark.generator import inner_to_pixel, render_landmark
 from vision.landmark.layout import DEFAULT_LAYOUT
+from vision.landmark.scan import scan_lines
 from vision.pinhole import PinholeIntrinsics
 
 ROBOT = "labmate"
@@ -438,6 +439,45 @@ def test_bilinear_is_exact_on_a_bilinear_surface() -> None:
     pu, pv = rng.uniform(0.0, 16.0, 200), rng.uniform(0.0, 11.0, 200)
     assert np.allclose(bilinear(img, pu, pv), 3.0 + 0.7 * pu - 1.3 * pv + 0.05 * pu * pv, atol=1e-12)
     assert bilinear(img, np.array([-5.0, 40.0]), np.array([-1.0, 30.0])).tolist() == [img[0, 0], img[11, 16]]
+
+
+def test_bilinear_samples_each_position_in_its_own_image_of_a_stack() -> None:
+    """With ``index``, a stack of images is sampled position by position in the image each names: the same as
+    sampling that image alone."""
+    rng = np.random.default_rng(1)
+    stack = rng.uniform(0.0, 255.0, (5, 12, 17))
+    pu, pv = rng.uniform(-1.0, 17.0, (40, 6)), rng.uniform(-1.0, 12.0, (40, 6))
+    index = rng.integers(0, 5, (40, 1))
+    expected = np.array([bilinear(stack[i[0]], u, v) for i, u, v in zip(index, pu, pv, strict=True)])
+    assert np.array_equal(bilinear(stack, pu, pv, index), expected)
+
+
+def test_scan_lines_of_several_quadrilaterals_at_once_are_each_ones_own() -> None:
+    """Scan lines laid across D quadrilaterals at once (one per image of a stack) are, image by image, the lines
+    of that quadrilateral alone, its sides labelled 4 d + side; a quadrilateral that is not finite gets none."""
+    config = LandmarkPipelineConfig()
+    roi = (10, 20, 120, 160)
+    rng = np.random.default_rng(2)
+    base = np.array([[40.0, 50.0], [95.0, 48.0], [98.0, 150.0], [37.0, 152.0]])
+    quads = base + rng.normal(0.0, 0.8, (4, 4, 2))
+    quads[2] = np.nan
+    r = np.full(4, 2.5)
+    window = np.array([1.5, 1.5, 2.0, 1.5])
+    many = scan_lines(quads, roi, r, r, config, window)
+    assert many is not None and many.n_sides == 16 and many.image is not None
+    assert not np.any(many.image == 2)
+    for d in (0, 1, 3):
+        one = scan_lines(quads[d], roi, r, r, config, window)
+        assert one is not None and one.image is None
+        mine = many.image == d
+        assert np.array_equal(many.side[mine], one.side + 4 * d)
+        for name in ("base", "normal", "lo", "hi", "window"):
+            assert np.array_equal(getattr(many, name)[mine], getattr(one, name)), name
+        assert many.n_scanned[4 * d : 4 * d + 4] == one.n_scanned
+    stack = rng.uniform(0.0, 255.0, (4, 160, 120)).astype(np.float32)
+    one = scan_lines(quads[1], roi, r, r, config, window)
+    assert one is not None
+    assert np.array_equal(many.profiles(stack)[many.image == 1], one.profiles(stack[1]))
 
 
 @pytest.mark.slow

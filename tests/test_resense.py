@@ -83,7 +83,7 @@ def test_resensed_edge_noise_is_the_lines_scatter(views: list[dict]) -> None:
     """Edge by edge, the re-sensed noise predicts the variance of the line's offset over the frames (the offset
     of each frame's line at the first frame's side midpoint): the mean log ratio over the edges of four views
     is within +-0.2 (30 frames: one edge's log ratio scatters by ~0.26 from sampling alone, the edges of one view
-    share its render; measured -0.10 over 32 edges)."""
+    share its render; measured +0.02 over 32 edges)."""
     logs = []
     for v in views:
         frames = v["frames"]

@@ -54,6 +54,7 @@ __all__ = [
     "JITTER",
     "SENSOR",
     "SIGMA_PX",
+    "TOLERANCE_TABLES",
     "design_poses",
     "parameters",
     "run_setup",
@@ -64,6 +65,8 @@ __all__ = [
 ]
 
 SENSOR = "landmark"
+TOLERANCE_TABLES = ("landmarks", "robot_camera")
+"""The ``[tolerances]`` tables whose build errors act on a landmark fix (``experiments.campaign.draws``)."""
 DEFAULT_CHUNK = 8  # ~0.2 s a trial here (sheet regions 6x over a 1x frame): tasks of ~1.6 s
 JITTER = {"xy_m": 0.0, "theta_rad": 0.0}
 """No jitter: a landmark trial's robot stands at the nominal pose (module docstring)."""

@@ -59,6 +59,7 @@ __all__ = [
     "DEFAULT_CHUNK",
     "JITTER",
     "SENSOR",
+    "TOLERANCE_TABLES",
     "WRONG_PATTERN_PX",
     "design_poses",
     "field_edge_deg",
@@ -71,6 +72,8 @@ __all__ = [
 ]
 
 SENSOR = "overhead"
+TOLERANCE_TABLES = ("cameras", "lens", "leds")
+"""The ``[tolerances]`` tables whose build errors act on an overhead fix (``experiments.campaign.draws``)."""
 DEFAULT_CHUNK = 40  # ~40 ms a trial here: tasks of ~1.5 s
 JITTER = {"xy_m": 0.0, "theta_rad": 0.0}
 """No jitter: an overhead trial's robot stands at the nominal pose (module docstring)."""

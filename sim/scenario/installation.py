@@ -41,7 +41,7 @@ from sim.scenario.walls import face_of, sheet_axes
 from uncertainty.se2 import wrap_angle
 from uncertainty.truncated import truncated_normal
 
-__all__ = ["Installation", "draw_installation", "nominal_installation"]
+__all__ = ["Installation", "draw_installation", "nominal_installation", "standardised_draws"]
 
 # item key, number of components -> unit draws (truncated normals, or zeros for the nominal installation)
 _Draws = Callable[[str, int], np.ndarray]
@@ -89,12 +89,7 @@ def draw_installation(scenario: Scenario, seed: int, index: int) -> Installation
     for name, value in (("seed", seed), ("index", index)):
         if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
             raise ValueError(f"installation {name} must be an integer >= 0, got {value!r}")
-    c = scenario.tolerances.truncation_sigma
-
-    def draws(key: str, n: int) -> np.ndarray:
-        return truncated_normal(_item_generator(int(seed), int(index), key), n, c)
-
-    truth, deviations = _apply(scenario, draws)
+    truth, deviations = _apply(scenario, _unit_draws(scenario, int(seed), int(index)))
     return Installation(seed=int(seed), index=int(index), nominal=scenario, truth=truth, deviations=deviations)
 
 
@@ -104,16 +99,77 @@ def nominal_installation(scenario: Scenario) -> Installation:
     return Installation(seed=None, index=None, nominal=scenario, truth=scenario, deviations=deviations)
 
 
+def _item_tolerances(scenario: Scenario) -> list[tuple[str, tuple[str, ...], np.ndarray]]:
+    """Every item's draw key, the tolerance each of its components is drawn with (``"<table>.<key>"`` of
+    ``[tolerances]``) and those tolerances (SI units, rad), in the module docstring's order."""
+    tol = scenario.tolerances
+    items: list[tuple[str, tuple[str, ...], np.ndarray]] = []
+    for cam in scenario.cameras:
+        t = tol.camera(cam.name)
+        items.append(
+            (
+                f"camera/{cam.name}",
+                ("cameras.position_m",) * 2
+                + ("cameras.height_m", "cameras.yaw_deg")
+                + ("cameras.tilt_deg",) * 2
+                + ("lens.focal_rel",)
+                + ("lens.principal_px",) * 2,
+                np.array(
+                    [
+                        *(t.position_m, t.position_m, t.height_m, t.yaw, t.tilt, t.tilt),
+                        *(t.focal_rel, t.principal_px, t.principal_px),
+                    ]
+                ),
+            )
+        )
+    for lm in scenario.landmarks:
+        t = tol.landmark(lm.id)
+        items.append(
+            (
+                f"landmark/{lm.id}",
+                ("landmarks.position_m",) * 2 + ("landmarks.yaw_deg",),
+                np.array([t.position_m, t.position_m, t.yaw]),
+            )
+        )
+    for robot in scenario.robots:
+        t = tol.robot(robot.name)
+        items.append(
+            (
+                f"robot/{robot.name}",
+                ("robot_camera.pitch_deg", "robot_camera.yaw_deg") + ("leds.position_m",) * 8,
+                np.array([t.camera_pitch, t.camera_yaw] + [t.led_position_m] * 8),
+            )
+        )
+    return items
+
+
+def _unit_draws(scenario: Scenario, seed: int, index: int) -> _Draws:
+    c = scenario.tolerances.truncation_sigma
+    return lambda key, n: truncated_normal(_item_generator(seed, index, key), n, c)
+
+
+def standardised_draws(installation: Installation) -> dict[str, np.ndarray]:
+    """The installation's build errors over their tolerances, pooled by tolerance (``"cameras.tilt_deg"``...,
+    as :func:`_item_tolerances` names them; tolerances of 0 left out): unit truncated normals if the draw is
+    what the tolerances say. Empty for the nominal installation."""
+    if installation.seed is None or installation.index is None:
+        return {}
+    draws = _unit_draws(installation.nominal, installation.seed, installation.index)
+    pooled: dict[str, list[float]] = {}
+    for key, names, sigma in _item_tolerances(installation.nominal):
+        for name, z, sd in zip(names, draws(key, len(names)), sigma, strict=True):
+            if sd > 0.0:
+                pooled.setdefault(name, []).append(float(z))
+    return {name: np.asarray(v) for name, v in pooled.items()}
+
+
 def _apply(scenario: Scenario, draws: _Draws) -> tuple[Scenario, dict[str, Any]]:
     """The true scenario and the deviations, from unit ``draws`` per item."""
-    tol = scenario.tolerances
+    scaled = {key: draws(key, len(names)) * sigma for key, names, sigma in _item_tolerances(scenario)}
     cameras, landmarks, robots = [], [], []
     deviations: dict[str, Any] = {"cameras": {}, "landmarks": {}, "robots": {}}
     for cam in scenario.cameras:
-        t = tol.camera(cam.name)
-        d = draws(f"camera/{cam.name}", 9) * np.array(
-            [t.position_m, t.position_m, t.height_m, t.yaw, t.tilt, t.tilt, t.focal_rel, t.principal_px, t.principal_px]
-        )
+        d = scaled[f"camera/{cam.name}"]
         cameras.append(_true_camera(cam, d))
         deviations["cameras"][cam.name] = {
             "position_m": d[0:3].tolist(),
@@ -123,8 +179,7 @@ def _apply(scenario: Scenario, draws: _Draws) -> tuple[Scenario, dict[str, Any]]
             "principal_px": d[7:9].tolist(),
         }
     for lm in scenario.landmarks:
-        t = tol.landmark(lm.id)
-        d = draws(f"landmark/{lm.id}", 3) * np.array([t.position_m, t.position_m, t.yaw])
+        d = scaled[f"landmark/{lm.id}"]
         landmarks.append(_true_landmark(scenario, lm, d))
         deviations["landmarks"][str(lm.id)] = {
             "along_wall_m": float(d[0]),
@@ -132,8 +187,7 @@ def _apply(scenario: Scenario, draws: _Draws) -> tuple[Scenario, dict[str, Any]]
             "yaw_rad": float(d[2]),
         }
     for robot in scenario.robots:
-        t = tol.robot(robot.name)
-        d = draws(f"robot/{robot.name}", 10) * np.array([t.camera_pitch, t.camera_yaw] + [t.led_position_m] * 8)
+        d = scaled[f"robot/{robot.name}"]
         robots.append(_true_robot(robot, d))
         deviations["robots"][robot.name] = {
             "camera_pitch_rad": float(d[0]),

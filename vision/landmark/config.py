@@ -65,7 +65,7 @@ class LandmarkPipelineConfig:
             view (corners 0.3-1.4 px apart), and where the frame band is narrow the edges' sampling-phase error
             follows the scan lines; after two passes the final lines' offsets vary 1.23 times (log +0.20) what
             scan lines at fixed positions give at bands under 2.5 px, after three 1.07 times (24 views x 60
-            frames), which is what re-sensing an image assumes (:mod:`vision.landmark.resense`).
+            frames); re-sensing an image re-runs the last two (:mod:`vision.landmark.resense`).
         subpixel: "centroid" (default): centroid of the positive differences in a window around the gradient
             maximum (exact for an area-sampled step, see :func:`inner_frame_edges`); "parabola": vertex of
             the parabola through the maximum and its two neighbours (measured up to ~0.25 px biased on
@@ -124,7 +124,7 @@ class LandmarkPipelineConfig:
         noise_draws: re-sensings of the image that measure each detection's own edge noise when the camera's
             pixel noise is known (:mod:`vision.landmark.resense`; 0: the calibrated edge-noise model instead).
             The per-frame covariance then scatters by ~sqrt(2 / (draws - 1)) per edge about what it measures
-            (0.25 at 32, ~0.1 on the pose, whose eight edges average it), and costs ~1 ms per draw.
+            (0.25 at 32, ~0.1 on the pose, whose eight edges average it), and costs ~1 ms per draw (two passes).
     """
 
     hue_deg: tuple[float, float] = (75.0, 165.0)

@@ -66,7 +66,7 @@ from vision.landmark.codec import COLS, ROWS, decode
 from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.landmark.resense import edge_point_noise, image_rng
-from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, fit_lines, scan_sides
+from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, corners_from_lines, fit_lines, scan_sides
 from vision.pinhole import PinholeIntrinsics
 
 __all__ = [
@@ -293,9 +293,6 @@ def green_chroma(rgb: np.ndarray) -> np.ndarray:
     return cv2.transform(np.ascontiguousarray(rgb), _CHROMA)
 
 
-_PREV = np.array([3, 0, 1, 2])
-
-
 def _order_corners(quad: np.ndarray) -> np.ndarray:
     """Four corners ordered TL, TR, BR, BL of an upright portrait sheet: clockwise on screen (u right,
     v down), the first side (TL -> TR) one of the two SHORTER opposite sides, the upper one of those two.
@@ -449,21 +446,6 @@ def _centroid_window(clear_px: np.ndarray, config: LandmarkPipelineConfig) -> np
     )
 
 
-def corners_from_lines(lines: np.ndarray) -> np.ndarray:
-    """Step 2c (paper 2.2: "their crossections determine the picture-location of potential frame-corners
-    with subpixel accuracy"): corners TL, TR, BR, BL (4, 2) of the lines top, right, bottom, left
-    ([a, b, c], a u + b v = c): corner k is where side k - 1 meets side k. NaN where two lines are parallel."""
-    L = np.asarray(lines, dtype=float).reshape(4, 3)
-    a1, b1, c1 = L[_PREV, 0], L[_PREV, 1], L[_PREV, 2]  # (left, top), (top, right), (right, bottom), ...
-    a2, b2, c2 = L[:, 0], L[:, 1], L[:, 2]
-    det = a1 * b2 - a2 * b1  # Cramer's rule
-    ok = np.abs(det) > 1e-12
-    den = np.where(ok, det, 1.0)
-    out = np.column_stack([(c1 * b2 - c2 * b1) / den, (a1 * c2 - a2 * c1) / den])
-    out[~ok] = np.nan
-    return out
-
-
 def _polygon_area(q: np.ndarray) -> float:
     x, y = q[:, 0], q[:, 1]
     return 0.5 * float(np.dot(x, y[NEXT]) - np.dot(y, x[NEXT]))
@@ -579,7 +561,10 @@ def _fit_frame(
 ) -> FrameFit:
     """``config.passes`` rounds of ``scan`` (edge points across the current quadrilateral), :func:`fit_lines`
     and :func:`corners_from_lines`, with the checks of :func:`find_inner_frame`."""
+    previous: FrameEdges | None = None
+    edges: FrameEdges | None = None
     for p in range(config.passes):
+        previous = edges
         edges = scan(corners, p == 0)
         if edges is None:
             return _NO_FRAME
@@ -598,7 +583,7 @@ def _fit_frame(
         corners = corners_from_lines(lines)
         if not _valid_quad(corners, roi, green_area_px, config):
             return FrameFit(None, lines, tuple(float(v) for v in rms), counts, inliers, "no_frame")
-    return FrameFit(corners, lines, tuple(float(v) for v in rms), counts, inliers, None, edges, keep)
+    return FrameFit(corners, lines, tuple(float(v) for v in rms), counts, inliers, None, edges, keep, previous)
 
 
 def _valid_quad(

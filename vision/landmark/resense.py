@@ -10,16 +10,17 @@ frame of that view (``docs/error-model.md``, "Per frame").
 
 Re-sensing measures it where it is: the camera's pixel noise is known (:class:`uncertainty.sheet_errors.
 PixelNoise`), so ``draws`` new noise fields of that variance at the image's own grey levels are added to the
-grey image the edges were found on, the last pass's scan lines are laid again exactly where they were
-(:func:`vision.landmark.scan.scan_lines`), the edge points and lines found again, all draws at once, and each
-side's line offset at its midpoint varies over the draws by what the image's noise does to it. Its variance
-times the side's point count is the side's effective point noise, in the units of ``EdgeNoise``. Adding noise
-to an image that already holds one draw of it leaves the rectified noise in the centroid windows' tails as it
-is on average, and the scatter of the re-found lines matches that of new frames of the clean render: per edge
-the log variance ratio is -0.04 with a spread of 0.37 where 40 frames against 40 draws give 0.32 from
-sampling alone (48 renders, 1-5 m). What it cannot see -- the scan lines following the earlier pass's lines
-from frame to frame, the band's two edges sharing pixels -- the calibration measures on the pose and the
-detector applies (:class:`uncertainty.sheet_errors.ResenseCorrection`).
+grey image the edges were found on, and the detector's last two passes are run again on each, all draws at
+once: the pass before the last lays its scan lines where it laid them (:func:`vision.landmark.scan.
+scan_lines`), finds its edge points and lines again, and the last pass's scan lines follow those lines, as in
+a new frame they follow the previous pass's (where the frame band is narrow in the image, the edge detector's
+sampling-phase error moves with them). Each side's line offset at its midpoint varies over the draws by what
+the image's noise does to it; its variance times the side's point count is the side's effective point noise, in
+the units of ``EdgeNoise``. Adding noise to an image that already holds one draw of it leaves the rectified
+noise in the centroid windows' tails as it is on average, and the scatter of the re-found lines matches that of
+new frames of the clean render (``docs/error-model.md``). What it cannot see -- the first pass's quadrilateral,
+from the green contour, moving from frame to frame; the band's two edges sharing pixels -- the calibration
+measures on the pose and the detector applies (:class:`uncertainty.sheet_errors.ResenseCorrection`).
 
 The draws are seeded by the image's bytes: the same image gives the same covariance.
 """
@@ -31,7 +32,15 @@ import zlib
 import numpy as np
 
 from vision.landmark.config import LandmarkPipelineConfig
-from vision.landmark.scan import FrameFit, edge_positions, fit_lines, scan_lines
+from vision.landmark.scan import (
+    FrameEdges,
+    FrameFit,
+    ScanLines,
+    corners_from_lines,
+    edge_positions,
+    fit_lines,
+    scan_lines,
+)
 
 __all__ = ["MIN_DRAWS", "edge_point_noise", "image_rng"]
 
@@ -45,6 +54,22 @@ def image_rng(image: np.ndarray) -> np.random.Generator:
     return np.random.default_rng([zlib.crc32(img.tobytes()), *img.shape])
 
 
+def _lines_across(
+    quads: np.ndarray, edges: FrameEdges, roi: tuple[int, int, int, int], config: LandmarkPipelineConfig
+) -> ScanLines | None:
+    """The scan lines ``edges``' pass laid, laid across each of the quadrilaterals ``quads`` (D, 4, 2) instead,
+    one per image of a stack (:func:`vision.landmark.scan.scan_lines`)."""
+    r_in, r_out = (np.asarray(r) for r in edges.search_px)
+    return scan_lines(quads, roi, r_in, r_out, config, np.asarray(edges.window_px))
+
+
+def _lines_found(images: np.ndarray, lines: ScanLines, polarity: float, config: LandmarkPipelineConfig) -> np.ndarray:
+    """The lines (D, 4, 3) of the sides that ``lines`` (laid over the D images) find in the (D, h, w) ``images``
+    (NaN for a side found on fewer than two of its lines)."""
+    pts, ok, _ = edge_positions(lines.profiles(images), lines, polarity, config)
+    return fit_lines(pts[ok], lines.side[ok], config, n_lines=lines.n_sides)[0].reshape(images.shape[0], 4, 3)
+
+
 def edge_point_noise(
     grey: np.ndarray,
     variance: np.ndarray,
@@ -55,27 +80,24 @@ def edge_point_noise(
 ) -> np.ndarray:
     """(4,) effective edge-point noise (pixels) of the sides of ``fit`` (a found frame, inner or outer), from
     ``config.noise_draws`` re-sensings of ``grey`` (the (h, w) ROI image ``roi`` the frame was found on) with
-    pixel noise of ``variance`` (h, w) grey levels squared (module docstring); NaN for a side found again in
-    fewer than :data:`MIN_DRAWS` draws."""
+    pixel noise of ``variance`` (h, w) grey levels squared, through the last two passes (module docstring);
+    NaN for a side found again in fewer than :data:`MIN_DRAWS` draws."""
     draws = config.noise_draws
     edges = fit.edges
     assert edges is not None and fit.lines is not None and fit.inliers is not None  # a found frame
-    lines = scan_lines(
-        edges.quad,
-        roi,
-        np.asarray(edges.search_px[0]),
-        np.asarray(edges.search_px[1]),
-        config,
-        np.asarray(edges.window_px),
-    )
-    if lines is None or draws < MIN_DRAWS:
+    if draws < MIN_DRAWS:
         return np.full(4, np.nan)
     noise = rng.standard_normal((draws, *grey.shape), dtype=np.float32) * np.sqrt(variance).astype(np.float32)
-    prof = lines.profiles(grey)[None] + lines.profiles(noise)  # (draws, N, S): bilinear is linear
-    again = lines.repeated(draws)
-    pts, ok, _ = edge_positions(prof.reshape(-1, prof.shape[-1]), again, edges.polarity, config)
-    found, _, _ = fit_lines(pts[ok], again.side[ok], config, n_lines=again.n_sides)
-    found = found.reshape(draws, 4, 3)
+    images = noise + grey.astype(np.float32)
+    quads = np.broadcast_to(edges.quad, (draws, 4, 2))
+    if fit.previous is not None:  # the pass before the last, found again: where the last pass's lines go
+        before = _lines_across(np.broadcast_to(fit.previous.quad, (draws, 4, 2)), fit.previous, roi, config)
+        if before is not None:
+            quads = corners_from_lines(_lines_found(images, before, fit.previous.polarity, config))
+    again = _lines_across(quads, edges, roi, config)
+    if again is None:
+        return np.full(4, np.nan)
+    found = _lines_found(images, again, edges.polarity, config)
     keep = fit.inliers
     side = edges.side[keep]
     count = np.bincount(side, minlength=4)

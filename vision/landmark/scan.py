@@ -2,14 +2,13 @@
 sub-pixel edge on each (the centroid of the grey-level differences of the sought sign), and robust straight lines
 through them (paper 2.2: "the internal edges of the landmark frame are searched by computing gradient maxima.
 Straight lines are fitted to those maxima"). :mod:`vision.landmark.detect` lays the quadrilaterals and chains
-the passes; :mod:`vision.landmark.resense` lays the same scan lines again on re-sensed images.
+the passes; :mod:`vision.landmark.resense` lays them again on re-sensed images, several images at once.
 
 Pixel convention (OpenCV, docs/conventions.md): u right, v down, pixel centres at integer (u, v).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -23,6 +22,7 @@ __all__ = [
     "FrameFit",
     "ScanLines",
     "bilinear",
+    "corners_from_lines",
     "edge_positions",
     "fit_lines",
     "scan_lines",
@@ -31,6 +31,8 @@ __all__ = [
 
 NEXT = np.array([1, 2, 3, 0])
 """Index of the next corner (and side) of a quadrilateral TL, TR, BR, BL: side k runs from corner k to k + 1."""
+PREV = np.array([3, 0, 1, 2])
+"""Index of the previous corner (and side): corner k is where side k - 1 meets side k."""
 
 
 @dataclass(frozen=True)
@@ -68,10 +70,11 @@ class FrameEdges:
         return tuple(self.points[self.side == k] for k in range(4))
 
 
-def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray, index: np.ndarray | None = None) -> np.ndarray:
     """Bilinear samples (float64, the shape of ``u``) of a 2-D image at pixel positions (``u``, ``v``), pixel
     centres at integers, positions outside the image clamped to its border; of a stack of images (D, h, w) at
-    once, (D, *u.shape).
+    once, (D, *u.shape), or with ``index`` (broadcast with ``u``) each position in its own image of the stack,
+    the shape of ``u``.
 
     The weights are exact: ``cv2.remap`` quantises them to 1/32 pixel, which moves a sampled edge by up to
     1/64 px with the sub-pixel phase of the scan line -- measured +-0.03 px on the fitted sides of an ideal
@@ -84,8 +87,9 @@ def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     v0 = np.minimum(np.floor(vv).astype(np.intp), max(h - 2, 0))
     fu, fv = uu - u0, vv - v0
     u1, v1 = np.minimum(u0 + 1, w - 1), np.minimum(v0 + 1, h - 1)
-    top = (1.0 - fu) * img[..., v0, u0] + fu * img[..., v0, u1]
-    bottom = (1.0 - fu) * img[..., v1, u0] + fu * img[..., v1, u1]
+    at = (lambda r, c: img[..., r, c]) if index is None else (lambda r, c: img[index, r, c])
+    top = (1.0 - fu) * at(v0, u0) + fu * at(v0, u1)
+    bottom = (1.0 - fu) * at(v1, u0) + fu * at(v1, u1)
     return (1.0 - fv) * top + fv * bottom
 
 
@@ -93,10 +97,10 @@ def bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 class ScanLines:
     """The scan lines of one frame's four sides (:func:`scan_lines`): ``base`` (N, 2) where each crosses its
     side's quadrilateral edge (ROI pixels), ``normal`` (N, 2) its outward direction, ``s`` (S,) the sample
-    offsets along it (pixels), ``side`` (N,) its side (0-3, or ``4 d + side`` for draw ``d`` of
-    :meth:`repeated`), ``lo`` / ``hi`` (N,) the admissible sample range, ``window`` (N,) the centroid window's
-    half-width (pixels), ``n_sides`` the labels in use, ``n_scanned`` the lines per side and ``offset`` the ROI's
-    top-left pixel."""
+    offsets along it (pixels), ``side`` (N,) its side (0-3, or ``4 d + side`` for image ``d`` of a stack),
+    ``lo`` / ``hi`` (N,) the admissible sample range, ``window`` (N,) the centroid window's
+    half-width (pixels), ``n_sides`` the labels in use, ``n_scanned`` the lines per label, ``offset`` the ROI's
+    top-left pixel and ``image`` (N,) which image of a stack each line samples (None: one image)."""
 
     base: np.ndarray
     normal: np.ndarray
@@ -108,32 +112,15 @@ class ScanLines:
     n_sides: int
     n_scanned: tuple[int, ...]
     offset: np.ndarray
+    image: np.ndarray | None = None
 
     def profiles(self, image: np.ndarray) -> np.ndarray:
-        """(N, S) float32 grey levels of ``image`` ((h, w) ROI, or (D, h, w) for D images at once: (D, N, S))
-        along the scan lines (:func:`bilinear`)."""
+        """(N, S) float32 grey levels along the scan lines (:func:`bilinear`) of ``image``: the (h, w) ROI, or
+        with :attr:`image` set the (D, h, w) stack whose image each line samples."""
         mapx = self.base[:, 0:1] + self.s[None, :] * self.normal[:, 0:1]
         mapy = self.base[:, 1:2] + self.s[None, :] * self.normal[:, 1:2]
-        return bilinear(image, mapx, mapy).astype(np.float32)
-
-    def repeated(self, draws: int) -> ScanLines:
-        """The same lines ``draws`` times over, draw ``d``'s sides labelled ``4 d + side`` (for profiles of
-        several images of one ROI stacked as (draws * N, S))."""
-
-        def rep(a: np.ndarray) -> np.ndarray:
-            return np.tile(a, (draws,) + (1,) * (a.ndim - 1))
-
-        side = (self.side[None, :] + self.n_sides * np.arange(draws)[:, None]).ravel()
-        return dataclasses.replace(
-            self,
-            base=rep(self.base),
-            normal=rep(self.normal),
-            side=side,
-            lo=rep(self.lo),
-            hi=rep(self.hi),
-            window=rep(self.window),
-            n_sides=self.n_sides * draws,
-        )
+        index = None if self.image is None else self.image[:, None]
+        return bilinear(image, mapx, mapy, index).astype(np.float32)
 
 
 def scan_lines(
@@ -144,17 +131,23 @@ def scan_lines(
     config: LandmarkPipelineConfig,
     window: np.ndarray,
 ) -> ScanLines | None:
-    """Scan lines across the sides of the quadrilateral ``q`` (image pixels) of the ROI ``roi``, ``r_in`` /
+    """Scan lines across the sides of the quadrilateral ``q`` (4, 2) (image pixels) of the ROI ``roi``, ``r_in`` /
     ``r_out`` (4,) pixels inwards / outwards, with centroid windows of half-width ``window`` (4,) pixels
-    (:func:`inner_frame_edges` explains them); None when a side is shorter than 2 px."""
+    (:func:`inner_frame_edges` explains them); None when a side is shorter than 2 px. With ``q`` (D, 4, 2), one
+    quadrilateral per image of a (D, h, w) stack, all at once: image ``d``'s sides labelled ``4 d + side``
+    (:attr:`ScanLines.image` ``d``), none for a quadrilateral that is not finite or has a side shorter than
+    2 px; None when no quadrilateral has lines."""
     offset = np.array([roi[0], roi[1]], dtype=float)
-    a = q - offset
-    d = a[NEXT] - a
-    length = np.sqrt((d * d).sum(axis=1))
-    if np.any(length < 2.0):
+    quads = np.asarray(q, dtype=float)
+    a = quads.reshape(-1, 4, 2) - offset
+    d = a[:, NEXT] - a
+    length = np.sqrt((d * d).sum(axis=-1))  # (D, 4)
+    usable = np.all(np.isfinite(length) & (length >= 2.0), axis=1)
+    if not usable.any():
         return None
-    t_hat = d / length[:, None]
-    normal = np.column_stack([t_hat[:, 1], -t_hat[:, 0]])  # outward for a clockwise (on screen) quad
+    length = np.where(usable[:, None], length, 2.0)
+    t_hat = np.nan_to_num(d / length[..., None])
+    normal = np.stack([t_hat[..., 1], -t_hat[..., 0]], axis=-1)  # outward for a clockwise (on screen) quad
     h = config.sample_step_px
     n_in = np.ceil(r_in / h).astype(int) + 1  # one extra sample each way for the derivative
     n_out = np.ceil(r_out / h).astype(int) + 1
@@ -165,21 +158,40 @@ def scan_lines(
     n_lines = np.clip(
         (length * (t1 - t0) / config.scan_spacing_px).astype(int) + 1, config.min_scan_lines, config.max_scan_lines
     )
-    side_of = np.repeat(np.arange(4), n_lines)
+    n_lines = np.where(usable[:, None], n_lines, 0).ravel()  # per label 4 d + side
+    label = np.repeat(np.arange(n_lines.size), n_lines)
     first = np.concatenate([[0], np.cumsum(n_lines)[:-1]])
-    frac = t0 + (t1 - t0) * ((np.arange(side_of.size) - first[side_of]) + 0.5) / n_lines[side_of]
+    frac = t0 + (t1 - t0) * ((np.arange(label.size) - first[label]) + 0.5) / n_lines[label]
+    side = label % 4
     return ScanLines(
-        (a[side_of] + frac[:, None] * d[side_of]).astype(np.float32),
-        normal[side_of].astype(np.float32),
+        (a.reshape(-1, 2)[label] + frac[:, None] * d.reshape(-1, 2)[label]).astype(np.float32),
+        normal.reshape(-1, 2)[label].astype(np.float32),
         s,
-        side_of,
-        n_in_max - n_in[side_of] + 1,  # per-line admissible window [-r_in, r_out]
-        n_in_max + n_out[side_of] - 1,
-        np.asarray(window, dtype=float)[side_of],
-        4,
+        label,
+        n_in_max - n_in[side] + 1,  # per-line admissible window [-r_in, r_out]
+        n_in_max + n_out[side] - 1,
+        np.asarray(window, dtype=float)[side],
+        n_lines.size,
         tuple(int(n) for n in n_lines),
         offset,
+        None if quads.ndim == 2 else label // 4,
     )
+
+
+def corners_from_lines(lines: np.ndarray) -> np.ndarray:
+    """Step 2c (paper 2.2: "their crossections determine the picture-location of potential frame-corners
+    with subpixel accuracy"): corners TL, TR, BR, BL (..., 4, 2) of the lines top, right, bottom, left
+    (..., 4, 3) ([a, b, c], a u + b v = c): corner k is where side k - 1 meets side k. NaN where two lines are
+    parallel."""
+    L = np.asarray(lines, dtype=float)
+    a1, b1, c1 = L[..., PREV, 0], L[..., PREV, 1], L[..., PREV, 2]  # (left, top), (top, right), ...
+    a2, b2, c2 = L[..., 0], L[..., 1], L[..., 2]
+    det = a1 * b2 - a2 * b1  # Cramer's rule
+    ok = np.abs(det) > 1e-12
+    den = np.where(ok, det, 1.0)
+    out = np.stack([(c1 * b2 - c2 * b1) / den, (a1 * c2 - a2 * c1) / den], axis=-1)
+    out[~ok] = np.nan
+    return out
 
 
 def edge_positions(
@@ -288,6 +300,8 @@ class FrameFit:
         n_points, n_inliers: per side, edge points found and kept.
         reason: None, or why no frame was found ("no_frame").
         edges: the last pass's edge points, and ``inliers`` (N,) the ones the line fit kept.
+        previous: the edge points of the pass before the last, whose lines laid the last pass's scan lines
+            (None with one pass).
     """
 
     corners: np.ndarray | None
@@ -298,6 +312,7 @@ class FrameFit:
     reason: str | None = None
     edges: FrameEdges | None = None
     inliers: np.ndarray | None = None
+    previous: FrameEdges | None = None
 
 
 def fit_lines(
