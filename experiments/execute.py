@@ -385,10 +385,12 @@ def run_both(
     seed: int,
     samples: int | None = None,
     testbed: Testbed | None = None,
+    plan_problem: PlanningProblem | None = None,
 ) -> dict[str, Execution]:
-    """Execute the planned sequence (``"planned"``, when ``result`` is a feasible :class:`PlanResult`) and the
-    simple strategy (``"simple"``) in ``testbed`` (default: a new one of the problem's scenario), with
-    independent seeds."""
+    """Execute the planned sequence (``"planned"``, when ``result`` is a feasible :class:`PlanResult` on the graph
+    of ``plan_problem``, default ``problem``: e.g. a chance-constrained plan's inflated one) and the simple
+    strategy (``"simple"``, on ``problem``'s predictions) in ``testbed`` (default: a new one of the problem's
+    scenario), with independent seeds."""
     sc = problem.scenario
     policy = SimplePolicy.of(problem.single_tables, problem.cmax_cm2, sc.costs.turn_per_rad)
     plan_seed, simple_seed = np.random.SeedSequence(seed).spawn(2)
@@ -399,7 +401,7 @@ def run_both(
                 problem,
                 tb,
                 plan_seed,
-                planned=planned_actions(problem, result),
+                planned=planned_actions(plan_problem or problem, result),
                 samples=samples,
                 strategy=f"planned ({result.method})",
             )

@@ -1,35 +1,56 @@
 """``vispos plan``: plan the positioning actions along the scenario's mission path (paper section 5).
 
 ``vispos plan [--scenario F] [--robot R] [--method pareto|dp|fpas|conservative|simple] [--cmax-cm2 500]
-[--step 0.1] [--execute] [--seed S] [--export-graph F.json] --out DIR``
+[--step 0.1] [--risk 0.05] [--margins F | --no-margin] [--execute] [--seed S] [--export-graph F.json] --out DIR``
 
 The geometric path, the action tables and graph, and the search ``--method`` (or the simple strategy) are those
 of :mod:`experiments.planning_problem`, with the path sampled every ``--step`` m and the bound ``--cmax-cm2``.
+A searched plan is chance-constrained (:func:`experiments.planning_problem.chance_constrained`,
+:mod:`planning.risk`): the predicted fixes are inflated by the validated margins (``--margins``, default the
+scenario's shipped ``assets/calibration/<scenario>/fix_margins.json``) so that the probability that some executed
+fix comes out beyond its inflated prediction is at most ``--risk``; ``--no-margin`` plans on the models'
+predictions alone (the paper's plan). The simple strategy decides online and takes no margin.
 
 Outputs in ``--out``: ``plan.json`` with the stable keys of docs/planning.md (``method``, ``ok``, ``reason``,
 ``cost_s``, ``actions`` = list of ``{node, s_m, type, aid}``, ``max_area95_cm2``, ``profile`` = list of
 ``{s_m, area95_cm2}``) plus extras (path length, node and edge counts, timings, the graph's ``c0`` and
-``cmax_cm2``, the search's statistics). ``--export-graph F`` writes ``ActionGraph.to_json`` (re-check any plan
-with ``ActionGraph.from_json`` + ``check_sequence``). ``--execute`` runs the closed loop in the testbed
+``cmax_cm2``, the search's statistics, ``risk`` and ``margin``: the factors per sensor, the per-fix quantile
+level, the fixes assumed and planned, the risk bound and where the margins came from; null without a margin).
+``--export-graph F`` writes ``ActionGraph.to_json`` (re-check any plan with ``ActionGraph.from_json`` +
+``check_sequence``). ``--execute`` runs the closed loop in the testbed
 (:mod:`experiments.execute`) for the planned sequence (or the simple strategy's online decisions with
 ``--method simple``) AND the simple strategy, and writes ``execution.json``, ``fig14_plan.png`` and
 ``fig15_execution.png``.
 
 Exit codes: 0 a feasible plan (``ok`` true); 1 no feasible sequence under C_max (``plan.json`` says why,
 ``ok`` false; for ``simple``: C_max exceeded); 2 bad input (unknown method, C_max <= 0, bad step, unknown
-robot, a goal the path planner cannot reach, unwritable output).
+robot, a goal the path planner cannot reach, a risk outside (0, 0.5), no margins for the scenario and no
+``--no-margin``, a margins file that is missing or malformed, unwritable output).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
 from typing import Any
 
 from experiments.execute import run_both
 from experiments.figures.planning import fig14, fig15
-from experiments.planning_problem import METHODS, PlanningProblem, plan_record, planning_problem, run_method
+from experiments.planning_problem import (
+    DEFAULT_RISK,
+    MARGINS_FILE,
+    METHODS,
+    Margin,
+    PlanningProblem,
+    chance_constrained,
+    default_margins,
+    load_margins,
+    plan_record,
+    planning_problem,
+    run_method,
+)
 from experiments.render_cmd import ensure_parent, json_bytes
 from planning.search import PlanResult
 from planning.simple import SimpleResult
@@ -76,6 +97,24 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("--step", type=float, default=0.1, metavar="M", help="path sampling step, m (default: 0.1)")
     p.add_argument(
+        "--risk",
+        type=float,
+        default=DEFAULT_RISK,
+        metavar="P",
+        help="bound on the probability that an executed fix comes out beyond its validated margin, in (0, 0.5) "
+        f"(default: {DEFAULT_RISK})",
+    )
+    margin = p.add_mutually_exclusive_group()
+    margin.add_argument(
+        "--margins",
+        metavar="FILE",
+        default=None,
+        help="fix margins from `vispos validate margins` (default: the scenario's shipped ones)",
+    )
+    margin.add_argument(
+        "--no-margin", action="store_true", help="plan on the models' predicted fixes alone (the paper's plan)"
+    )
+    p.add_argument(
         "--execute",
         action="store_true",
         help="also run the closed loop in the testbed (planned and simple), write execution.json and Figs. 14 and 15",
@@ -94,17 +133,35 @@ def plan_command(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {args.out!r} is a file; give a folder")
+    if not (math.isfinite(args.risk) and 0.0 < args.risk < 0.5):
+        raise ValueError(f"--risk must be a probability in (0, 0.5), got {args.risk}")
     scenario = load_scenario(args.scenario)
-    problem = planning_problem(scenario, args.robot, args.cmax_cm2, args.step)
-    t0 = time.perf_counter()
-    result = run_method(problem, args.method)
+    margin: Margin | None = None
+    if args.no_margin or args.method == "simple":
+        problem = planning_problem(scenario, args.robot, args.cmax_cm2, args.step)
+        t0 = time.perf_counter()
+        result = run_method(problem, args.method)
+    else:
+        margins = load_margins(args.margins) if args.margins else default_margins(scenario)
+        if margins is None:
+            raise ValueError(
+                f"no validated fix margins for scenario {scenario.name!r} (assets/calibration/{scenario.name}/"
+                f"{MARGINS_FILE}): give --margins FILE (made by `vispos validate margins`) or --no-margin"
+            )
+        t0 = time.perf_counter()  # the rounds' problems and searches (timings_ms.search)
+        problem, result, margin = chance_constrained(
+            scenario, args.robot, args.cmax_cm2, args.step, args.method, margins, args.risk
+        )
     search_ms = 1e3 * (time.perf_counter() - t0)
     out.mkdir(parents=True, exist_ok=True)
     if args.export_graph:
         target = Path(args.export_graph)
         ensure_parent(target)
         write_files_atomically([(target, problem.graph.to_json().encode("utf-8"))])
-    write_json(out / "plan.json", plan_record(problem, result, search_ms))
+    record = plan_record(problem, result, search_ms)
+    record["risk"] = None if margin is None else margin.risk
+    record["margin"] = None if margin is None else margin.to_dict()
+    write_json(out / "plan.json", record)
     cost = "-" if result.cost_s is None else f"{result.cost_s:.2f} s"
     area = "-" if result.max_area95_cm2 is None else f"{result.max_area95_cm2:.1f} cm^2"
     print(
@@ -112,22 +169,42 @@ def plan_command(args: argparse.Namespace) -> int:
         f"({len(problem.graph.nodes)} nodes, {len(problem.graph.edge_arrays)} edges, path "
         f"{problem.path.length:.2f} m){'' if result.ok else ': ' + result.reason}"
     )
+    if margin is not None:
+        factors = ", ".join(f"{k} x{v:.3f}" for k, v in margin.factors.items())
+        print(
+            f"margin: fixes inflated {factors} (the {100 * margin.level:.2f} % quantile of validation, for "
+            f"{margin.fixes_assumed} fixes; the plan takes {margin.fixes}): P(a fix beyond it) <= "
+            f"{margin.risk_bound:.3g}{'' if margin.converged else ' -- NOT converged, the bound is over risk'}"
+        )
     if args.execute:
-        summary = execute_and_report(problem, result, out, args.seed)
-        print(summary)
+        # the simple strategy runs on the models' own predictions; a chance-constrained plan on its inflated graph
+        model = problem if margin is None else planning_problem(scenario, args.robot, args.cmax_cm2, args.step)
+        print(execute_and_report(model, result, out, args.seed, plan_problem=problem))
     return 0 if result.ok else 1
 
 
-def execute_and_report(problem: PlanningProblem, result: PlanResult | SimpleResult, out: Path, seed: int) -> str:
-    """``vispos plan --execute``: execute the planned sequence (when ``result`` is a feasible plan) and the
-    simple strategy in one testbed, write ``execution.json``, ``fig14_plan.png`` and ``fig15_execution.png``
-    in ``out``; returns a one-line summary per run."""
-    runs = run_both(problem, result, seed)
+def execute_and_report(
+    problem: PlanningProblem,
+    result: PlanResult | SimpleResult,
+    out: Path,
+    seed: int,
+    plan_problem: PlanningProblem | None = None,
+) -> str:
+    """``vispos plan --execute``: execute the planned sequence (when ``result`` is a feasible plan on
+    ``plan_problem``'s graph, default ``problem``'s) and the simple strategy (on ``problem``) in one testbed,
+    write ``execution.json``, ``fig14_plan.png`` and ``fig15_execution.png`` in ``out``; returns a one-line
+    summary per run."""
+    runs = run_both(problem, result, seed, plan_problem=plan_problem)
     write_json(
         out / "execution.json",
         {"seed": seed, "cmax_cm2": problem.cmax_cm2, "executions": {k: v.to_dict() for k, v in runs.items()}},
     )
-    fig14(problem, result if isinstance(result, PlanResult) else None, runs.get("planned"), out / "fig14_plan.png")
+    fig14(
+        plan_problem or problem,
+        result if isinstance(result, PlanResult) else None,
+        runs.get("planned"),
+        out / "fig14_plan.png",
+    )
     fig15(runs, problem.cmax_cm2, out / "fig15_execution.png")
     lines = []
     for key, run in runs.items():

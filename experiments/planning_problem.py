@@ -12,6 +12,9 @@ methods that search it. :mod:`experiments.plan_cmd` (``vispos plan``) and the re
    occlusion by :func:`sim.placement.line_of_sight`) and per (camera, landmark) combination, all
    with the total covariance ``C_frame + C_sys`` (``docs/error-model.md``); costs from the
    scenario's ``[costs]`` bands and ``turn_s_per_rad``; the start covariance :data:`C0_SIGMA`.
+   With ``inflation`` (sensor -> factor), each single aid's covariances are multiplied by its sensor's factor
+   before the combinations are formed (:func:`planning.actions.inflated`): the validated margins of a
+   chance-constrained plan (:func:`chance_constrained`, :mod:`planning.risk`).
 3. The action graph (:func:`planning.graph.build_action_graph`) and the search method (:func:`run_method`:
    :func:`planning.search.plan`; ``dp`` with ``cost_unit`` 1 s: costs rounded up to whole seconds in its
    table, as the paper's integer costs; ``fpas`` with eps 0.1), or the simple strategy of paper 5.4
@@ -20,17 +23,21 @@ methods that search it. :mod:`experiments.plan_cmd` (``vispos plan``) and the re
 
 from __future__ import annotations
 
+import importlib.resources
+import json
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from planning.actions import ActionTable, landmark_table, overhead_table, providers, with_combinations
+from planning.actions import ActionTable, inflated, landmark_table, overhead_table, providers, with_combinations
 from planning.graph import ActionGraph, build_action_graph
 from planning.path import FreeSpace, find_path
 from planning.path import Path as PlanPath
+from planning.risk import FixMargins, per_fix_level
 from planning.search import PlanResult, plan
 from planning.simple import SimpleResult, simple_strategy
 from sim.fix_models import LandmarkFixModel, OverheadFixModel
@@ -39,15 +46,72 @@ from sim.placement import line_of_sight
 from sim.scenario import Scenario
 from sim.scenario.model import Robot
 from uncertainty.landmark import CameraMount
+from vision.jsonable import read_json
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 
-__all__ = ["C0_SIGMA", "METHODS", "PlanningProblem", "plan_record", "planning_problem", "robot_radius", "run_method"]
+__all__ = [
+    "C0_SIGMA",
+    "DEFAULT_RISK",
+    "METHODS",
+    "Margin",
+    "PlanningProblem",
+    "chance_constrained",
+    "default_margins",
+    "fix_count",
+    "load_margins",
+    "plan_record",
+    "planning_problem",
+    "robot_radius",
+    "run_method",
+]
 
 METHODS = ("pareto", "dp", "fpas", "conservative", "simple")
 #: standard deviations (m, m, rad) of the start pose: a robot that starts from a known docking pose
 C0_SIGMA = (0.01, 0.01, math.radians(1.0))
 FPAS_EPS = 0.1
 DP_COST_UNIT_S = 1.0
+DEFAULT_RISK = 0.05
+"""The default bound on the probability that some executed fix of a plan comes out beyond its validated margin."""
+MAX_MARGIN_ROUNDS = 8
+"""Rounds of :func:`chance_constrained` (plan, count the fixes, re-inflate) before it gives up converging."""
+MARGINS_FILE = "fix_margins.json"
+"""The validated fix margins shipped for a scenario: ``assets/calibration/<scenario>/fix_margins.json``."""
+
+
+@dataclass(frozen=True)
+class Margin:
+    """The margin a chance-constrained plan used (``plan.json`` ``margin``): the ``risk`` asked for, the
+    per-fix quantile ``level``, the ``fixes`` it was computed for and the plan's own count, the ``factors``
+    per sensor, the ``rounds`` it took, whether it ``converged`` (the plan has no more fixes than assumed:
+    then the union bound holds) and the margins' ``source``."""
+
+    risk: float
+    level: float
+    fixes_assumed: int
+    fixes: int
+    factors: dict[str, float]
+    rounds: int
+    converged: bool
+    source: dict[str, Any]
+
+    @property
+    def risk_bound(self) -> float:
+        """The bound on the probability that some fix of the plan exceeds its inflated prediction."""
+        return self.fixes * (1.0 - self.level)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready, with :attr:`risk_bound`."""
+        return {
+            "risk": self.risk,
+            "per_fix_level": self.level,
+            "fixes_assumed": self.fixes_assumed,
+            "fixes": self.fixes,
+            "factors": self.factors,
+            "risk_bound": self.risk_bound,
+            "rounds": self.rounds,
+            "converged": self.converged,
+            "source": self.source,
+        }
 
 
 @dataclass
@@ -84,9 +148,15 @@ def _line_of_sight(scenario: Scenario):
 
 
 def planning_problem(
-    scenario: Scenario, robot: str | None = None, cmax_cm2: float = 500.0, step: float = 0.1, combinations: bool = True
+    scenario: Scenario,
+    robot: str | None = None,
+    cmax_cm2: float = 500.0,
+    step: float = 0.1,
+    combinations: bool = True,
+    inflation: dict[str, float] | None = None,
 ) -> PlanningProblem:
-    """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3).
+    """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3),
+    the single aids' covariances inflated by ``inflation[sensor]`` where given.
 
     Raises ValueError for ``cmax_cm2 <= 0`` or ``step <= 0``, KeyError for an unknown robot, and
     ``planning.path.PathError`` (a ValueError) when the goal cannot be reached."""
@@ -121,6 +191,8 @@ def planning_problem(
         landmark_table(path, lm, mount, LandmarkFixModel.of(scenario, lm.id, spec.name), scenario.costs.landmark, los)
         for lm in scenario.landmarks
     ]
+    if inflation:
+        tables = [inflated(t, inflation[t.type]) if t.type in inflation else t for t in tables]
     if combinations:
         tables = with_combinations(tables)
     timings["tables"] = 1e3 * (time.perf_counter() - t0)
@@ -158,6 +230,58 @@ def run_method(problem: PlanningProblem, method: str) -> PlanResult | SimpleResu
         )
     kwargs: dict[str, Any] = {"dp": {"cost_unit": DP_COST_UNIT_S}, "fpas": {"eps": FPAS_EPS}}.get(method, {})
     return plan(problem.graph, method, **kwargs)
+
+
+def fix_count(problem: PlanningProblem, result: PlanResult | SimpleResult) -> int:
+    """The fixes a plan takes: one per action node, two for an overhead + landmark one."""
+    if not isinstance(result, PlanResult):
+        return 0
+    return sum(len(problem.graph.node(a).type.split("+")) for a in result.actions)
+
+
+def load_margins(path: str | Path) -> FixMargins:
+    """A fix margins file (``vispos validate margins``); ValueError naming the file and what is wrong."""
+    return FixMargins.from_dict(read_json(path, "fix margins"), str(path))
+
+
+def default_margins(scenario: Scenario) -> FixMargins | None:
+    """The fix margins shipped for the scenario (:data:`MARGINS_FILE` beside its calibrations), None if none."""
+    resource = importlib.resources.files("assets") / "calibration" / scenario.name / MARGINS_FILE
+    if not resource.is_file():
+        return None
+    return FixMargins.from_dict(
+        json.loads(resource.read_text(encoding="utf-8")), f"assets/calibration/{scenario.name}/{MARGINS_FILE}"
+    )
+
+
+def chance_constrained(
+    scenario: Scenario,
+    robot: str | None,
+    cmax_cm2: float,
+    step: float,
+    method: str,
+    margins: FixMargins,
+    risk: float,
+) -> tuple[PlanningProblem, PlanResult | SimpleResult, Margin]:
+    """A plan whose executed fixes all stay within their inflated predictions with probability >= 1 - ``risk``
+    (:mod:`planning.risk`): plan with the fixes inflated to the per-fix level of ``k`` fixes, count the plan's
+    fixes, and repeat with that count until the plan has no more fixes than assumed (``k`` starts at 1). Not
+    for the simple strategy, which decides online on the executed covariance."""
+    if method == "simple":
+        raise ValueError("--risk: the simple strategy decides online on the executed covariance; use --no-margin")
+    assumed = 1
+    for rounds in range(1, MAX_MARGIN_ROUNDS + 1):
+        level = per_fix_level(risk, assumed)
+        factors = margins.factors(level)
+        problem = planning_problem(scenario, robot, cmax_cm2, step, inflation=factors)
+        result = run_method(problem, method)
+        fixes = fix_count(problem, result)
+        converged = fixes <= assumed
+        if converged or not result.ok or rounds == MAX_MARGIN_ROUNDS:
+            break
+        assumed = fixes
+    margin = Margin(risk, level, assumed, fixes, factors, rounds, converged, dict(margins.source))
+    return problem, result, margin
 
 
 def plan_record(problem: PlanningProblem, result: PlanResult | SimpleResult, search_ms: float) -> dict[str, Any]:

@@ -15,6 +15,7 @@ import argparse
 import sys
 from typing import Any
 
+from experiments import margins_cmd
 from experiments.campaign.executors import EXECUTOR_SPECS
 from experiments.campaign.runner import (
     DEFAULT_INSTALLATIONS,
@@ -34,10 +35,14 @@ __all__ = ["add_parser", "validate_command"]
 
 EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
+UNUSUAL_DRAW_P = 0.01
+"""A tolerance whose installations' draws have a two-sided probability below this is named after the run
+(:mod:`experiments.campaign.draws`)."""
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    """Register ``validate overhead|landmark`` (leaf parsers set ``func`` = :func:`validate_command`)."""
+    """Register ``validate overhead|landmark`` (leaf parsers set ``func`` = :func:`validate_command`) and
+    ``validate margins`` (:mod:`experiments.margins_cmd`)."""
     validate = subparsers.add_parser(
         "validate",
         help="validation campaign: predicted covariances against Monte Carlo errors",
@@ -126,6 +131,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         )
         p.add_argument("--out", metavar="DIR", required=True, help="output folder")
         p.set_defaults(func=validate_command)
+    margins_cmd.add_parser(sensors)
     return validate
 
 
@@ -200,7 +206,7 @@ def validate_command(args: argparse.Namespace) -> int:
     run = summary["run"]
     line = (
         f"validate {spec.sensor}: {run['trials']} trials ({run['trials_run']} run now, {run['wall_s']} s, "
-        f"{run['trials_per_s']} trials/s on {run['executor']}"
+        f"{'-' if run['trials_per_s'] is None else run['trials_per_s']} trials/s on {run['executor']}"
         f"{'' if run['workers'] is None else ' x' + str(run['workers'])}) in {args.out}"
     )
     levels = summary.get("levels")
@@ -220,6 +226,13 @@ def validate_command(args: argparse.Namespace) -> int:
     if isinstance(fit, dict) and fit.get("consistent_fraction_after") is not None:
         line += f", {fit['consistent_fraction_after']:.0%} after --fit-primary"
     print(line)
+    for name, draw in (summary.get("installation_draws") or {}).items():
+        if draw["p_two_sided"] < UNUSUAL_DRAW_P:
+            print(
+                f"note: the installations drew {name} at {draw['rms_over_tolerance']:.2f} x its tolerance (RMS over "
+                f"{draw['n']}, p = {draw['p_two_sided']:.3g}): the systematic and total levels are judged on an "
+                "unusual draw"
+            )
     for path in summary.get("figures", []):
         print(path)
     return 0

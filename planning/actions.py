@@ -34,6 +34,8 @@ that fits; beyond the last band the action is not offered. This module is pure N
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -50,6 +52,7 @@ __all__ = [
     "OverheadModel",
     "band_cost",
     "combined_table",
+    "inflated",
     "landmark_table",
     "overhead_table",
     "providers",
@@ -194,6 +197,13 @@ def combined_table(overhead: ActionTable, landmark: ActionTable) -> ActionTable:
         landmark.heading,
         landmark.detail,
     )
+
+
+def inflated(table: ActionTable, factor: float) -> ActionTable:
+    """``table`` with its covariances ``C_S`` times ``factor`` (a validated margin, :mod:`planning.risk`)."""
+    if not (math.isfinite(factor) and factor > 0.0):
+        raise ValueError(f"an inflation factor must be positive and finite, got {factor!r}")
+    return dataclasses.replace(table, cov=table.cov * float(factor))
 
 
 def with_combinations(tables: Sequence[ActionTable]) -> list[ActionTable]:

@@ -58,6 +58,7 @@ def test_validate_writes_the_stable_summary_keys(campaign: Path, capsys: pytest.
     assert [(g["installation"], g["pose"]) for g in summary["groups"]] == [(0, 0), (0, 1)]
     assert all(set(g) >= GROUP_KEYS for g in summary["groups"])
     assert set(summary["levels"]) == {"frame", "systematic", "total"}
+    assert summary["installation_draws"] == {}  # the nominal world draws nothing
     # the frame verdicts are those of each group's NEES against its chi-square band
     from uncertainty.consistency import classify, mean_nees_band
 

@@ -1,11 +1,14 @@
-"""Plain JSON values from results that hold NumPy arrays and scalars.
+"""Plain JSON values from results that hold NumPy arrays and scalars, and JSON files read with errors that name
+them.
 
 Every JSON the project writes is strict (``allow_nan=False``): a non-finite float becomes null.
 """
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,3 +28,16 @@ def jsonable(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [jsonable(v) for v in value]
     return value
+
+
+def read_json(path: str | Path, what: str) -> Any:
+    """The JSON value in file ``path``; ValueError naming the file and ``what`` it should hold when it cannot
+    be read, and the line when it is not JSON."""
+    p = Path(path)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ValueError(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        line = f", line {exc.lineno}" if isinstance(exc, json.JSONDecodeError) else ""
+        raise ValueError(f"{p}: {what} is not JSON ({getattr(exc, 'msg', exc)}{line})") from None

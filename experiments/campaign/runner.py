@@ -47,9 +47,11 @@ import numpy as np
 
 from experiments.campaign.accuracy import accuracy
 from experiments.campaign.analysis import fit_primary
+from experiments.campaign.draws import installation_draws
 from experiments.campaign.executors import DASK_PREFIX, check_spec, default_workers, open_executor
 from experiments.campaign.levels import level_summary, variance_factors
 from experiments.campaign.linearisation import linearisation
+from experiments.campaign.margins import fix_margins
 from experiments.campaign.store import CampaignStore, record_key
 from experiments.figures.campaign import campaign_figures
 from experiments.progress import Progress, progress_bar
@@ -466,7 +468,12 @@ def _expected(manifest: dict[str, Any]) -> int:
 
 
 def _analyse(
-    records: list[dict[str, Any]], manifest: dict[str, Any], executor: str, fit: bool, store: CampaignStore
+    records: list[dict[str, Any]],
+    manifest: dict[str, Any],
+    executor: str,
+    fit: bool,
+    store: CampaignStore,
+    scenario: Scenario,
 ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     levels = level_summary(records, "reported")
     first = min(int(r.get("installation", 0)) for r in records)
@@ -484,6 +491,10 @@ def _analyse(
         "outliers": levels["outliers"],
         "accuracy": accuracy(records, manifest),
         "linearisation": linearisation(records, manifest, store.setup_results(first)),
+        "installation_draws": installation_draws(
+            scenario, int(manifest["seed"]), _indices(manifest), sensor_module(manifest["sensor"]).TOLERANCE_TABLES
+        ),
+        "fix_margins": fix_margins(records),
         "groups": levels["groups"],
     }
     primary = None
@@ -546,7 +557,7 @@ def run_campaign(
     if len(records) != expected:
         raise CampaignError(f"{store.trials_path}: {len(records)} of {expected} trials after the run")
     if analyse:
-        summary, primary = _analyse(records, manifest, executor, fit_primary, store)
+        summary, primary = _analyse(records, manifest, executor, fit_primary, store, loads_scenario(text, source))
     else:
         summary, primary = {"sensor": manifest["sensor"], "executor": executor, "analysis": None}, None
     # a running Dask scheduler's cluster decides its workers (None: not known here)

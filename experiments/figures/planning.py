@@ -15,7 +15,16 @@ from matplotlib.patches import Polygon
 from experiments.execute import Execution, run_both
 from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
-from experiments.planning_problem import METHODS, PlanningProblem, planning_problem, run_method
+from experiments.planning_problem import (
+    DEFAULT_RISK,
+    METHODS,
+    Margin,
+    PlanningProblem,
+    chance_constrained,
+    default_margins,
+    planning_problem,
+    run_method,
+)
 from experiments.report import Claim, Figure, Section, Table
 from planning.search import PlanResult
 from planning.simple import SimpleResult
@@ -29,6 +38,7 @@ NODE_LANE_M = 0.12
 TYPE_COLOURS = {"overhead": "#2f6fc0", "landmark": "#b0007a", "overhead+landmark": "#1b9e77"}
 RUN_COLOURS = {"planned": "#d95f02", "simple": "#4a5570"}
 CMAX_CM2 = 500.0
+STEP_M = 0.1
 EXECUTION_SEEDS = 5
 EXECUTION_SEEDS_QUICK = 1
 DPI = 110
@@ -146,7 +156,7 @@ def planning_section(ctx: Context) -> Section:
     """Plan the default mission with every method, execute the exact plan and the simple strategy, and
     build Figs. 14 and 15 with their tables."""
     section = Section("planning", "Positioning-action planning (paper 5): Figs. 14 and 15")
-    problem = planning_problem(ctx.scenario, cmax_cm2=CMAX_CM2)
+    problem = planning_problem(ctx.scenario, cmax_cm2=CMAX_CM2, step=STEP_M)
     rows, results = [], {}
     for method in METHODS:
         t0 = time.perf_counter()
@@ -155,11 +165,18 @@ def planning_section(ctx: Context) -> Section:
         results[method] = res
         rows.append([method, res.ok, res.cost_s, res.max_area95_cm2, n_actions(res), round(ms, 1), res.reason or "-"])
     best = results["pareto"]
+    margins = default_margins(ctx.scenario)
+    margin: Margin | None = None
+    plan_problem, executed = problem, best
+    if margins is not None:
+        plan_problem, executed, margin = chance_constrained(
+            ctx.scenario, None, CMAX_CM2, STEP_M, "pareto", margins, DEFAULT_RISK
+        )
     rng = ctx.rng("planning")
     seeds = [int(v) for v in rng.integers(2**32, size=EXECUTION_SEEDS_QUICK if ctx.quick else EXECUTION_SEEDS)]
-    all_runs = [run_both(problem, best, seed, testbed=ctx.testbed) for seed in seeds]
+    all_runs = [run_both(problem, executed, seed, testbed=ctx.testbed, plan_problem=plan_problem) for seed in seeds]
     runs = all_runs[0]
-    fig14(problem, best, runs.get("planned"), ctx.path("planning/fig14_plan.png"))
+    fig14(plan_problem, executed, runs.get("planned"), ctx.path("planning/fig14_plan.png"))
     fig15(runs, problem.cmax_cm2, ctx.path("planning/fig15_execution.png"))
     per_seed = [(seed, r.summary()) for seed, rs in zip(seeds, all_runs, strict=True) for r in rs.values()]
     pooled = {}
@@ -179,7 +196,9 @@ def planning_section(ctx: Context) -> Section:
         "kinematic, odometry noise drawn from the model, real LED and landmark pipelines on rendered frames; each "
         "fix is merged with the covariance its pipeline reports (the two-level total, docs/error-model.md), and "
         "the plan's fixes are predicted by the same models at the nominal poses, so where an executed fix comes "
-        "out larger than predicted the executed area can pass C_max. Pooled over the seeds: "
+        "out larger than predicted the executed area can pass C_max. "
+        + _margin_text(margin, best, executed)
+        + " Pooled over the seeds: "
         + "; ".join(
             f"{k}: truth inside the 95 % ellipse at {100 * v['inside95_fraction']:.1f} % of {v['samples']} "
             f"samples, C_max exceeded in {v['runs_above_cmax']} of {len(seeds)} run(s)"
@@ -250,15 +269,37 @@ def planning_section(ctx: Context) -> Section:
         "pooled": pooled,
         "seeds": seeds,
     }
-    section.claims += _claims(problem, best, pooled, len(seeds))
+    data["margin"] = None if margin is None else margin.to_dict()
+    section.claims += _claims(problem, best, pooled, len(seeds), margin, executed)
     section.data = data
     return section
 
 
+def _margin_text(margin: Margin | None, best: PlanResult | SimpleResult, executed: PlanResult | SimpleResult) -> str:
+    """What the executed plan is: the model's exact plan, or its chance-constrained twin (docs/planning.md)."""
+    if margin is None:
+        return "The executed plan is the model's exact plan (no validated margins for this scenario)."
+    factors = ", ".join(f"{k} x{v:.3f}" for k, v in margin.factors.items())
+    cost = "-" if executed.cost_s is None else f"{executed.cost_s:.2f} s"
+    model = "-" if best.cost_s is None else f"{best.cost_s:.2f} s"
+    return (
+        f"The executed plan is chance-constrained (risk {margin.risk:g}, docs/planning.md): the predicted fixes "
+        f"inflated by the validated margins at the {100 * margin.level:.2f} % quantile ({factors}; for "
+        f"{margin.fixes_assumed} fixes, the plan takes {margin.fixes}; bound {margin.risk_bound:.3g}), cost {cost} "
+        f"against {model} for the model's exact plan."
+    )
+
+
 def _claims(
-    problem: PlanningProblem, best: PlanResult | SimpleResult, pooled: dict[str, dict[str, Any]], runs: int
+    problem: PlanningProblem,
+    best: PlanResult | SimpleResult,
+    pooled: dict[str, dict[str, Any]],
+    runs: int,
+    margin: Margin | None,
+    executed: PlanResult | SimpleResult,
 ) -> list[Claim]:
-    """The summary's rows: the exact plan on the model, and what execution on rendered frames made of it."""
+    """The summary's rows: the exact plan on the model, its chance-constrained twin, and what execution on
+    rendered frames made of the executed one."""
     cmax = f"<= C_max = {problem.cmax_cm2:g} cm²"
     claims = [
         Claim(
@@ -270,6 +311,17 @@ def _claims(
             bool(best.ok),
         )
     ]
+    if margin is not None and best.ok and executed.ok and best.cost_s and executed.cost_s is not None:
+        extra = executed.cost_s / best.cost_s - 1.0
+        claims.append(
+            Claim(
+                f"chance-constrained plan (risk {margin.risk:g}) costs little more than the model's optimum",
+                f"{executed.cost_s:.2f} s ({100 * extra:+.1f} %), fixes inflated "
+                + ", ".join(f"{k} x{v:.3f}" for k, v in margin.factors.items()),
+                "<= +10 %",
+                extra <= 0.10,
+            )
+        )
     if "planned" in pooled:
         p = pooled["planned"]
         claims.append(
