@@ -327,6 +327,47 @@ def test_resume_refuses_other_parameters_and_overwrites_only_with_force(small_re
     assert len(_lines(tmp_path)) == 2
 
 
+def test_a_second_run_in_a_running_campaigns_folder_is_refused(
+    small_ref: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """While a campaign holds its folder, a --resume or a --force there is refused (exit 2 naming the folder)
+    and leaves its files as they are; once it is released the folder can be resumed."""
+    folder = tmp_path / "running"
+    folder.mkdir()
+    for name in ("manifest.json", TRIALS):
+        (folder / name).write_bytes((small_ref / name).read_bytes())
+    before = (folder / TRIALS).read_bytes()
+    with CampaignStore(folder).lock():
+        with pytest.raises(ValueError, match="a campaign is running in this folder"):
+            run_campaign(SMALL, folder, executor="serial", resume=True, analyse=False)
+        assert (
+            cli.main(
+                [
+                    "validate",
+                    "overhead",
+                    "--force",
+                    "--poses",
+                    "2",
+                    "--trials",
+                    "3",
+                    "--seed",
+                    "7",
+                    "--installations",
+                    "0",
+                    "--executor",
+                    "serial",
+                    "--out",
+                    str(folder),
+                ]
+            )
+            == 2
+        )
+        assert f"{folder}: a campaign is running in this folder" in capsys.readouterr().err
+        assert (folder / TRIALS).read_bytes() == before and (folder / "manifest.json").exists()
+    summary = run_campaign(SMALL, folder, executor="serial", resume=True, analyse=False)
+    assert summary["run"]["trials_run"] == 0
+
+
 def test_bad_executor_specs_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     for spec in ("bogus", "dask://nohost", "dask://:8786"):
         with pytest.raises(ValueError, match=spec.replace("/", ".")), open_executor(spec, 2):

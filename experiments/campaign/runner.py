@@ -535,53 +535,56 @@ def run_campaign(
     if chunk < 1:
         raise ValueError(f"--chunk must be >= 1, got {chunk}")
     store = CampaignStore(out_dir)
-    source, text = read_scenario_text(spec.scenario)
-    manifest = build_manifest(spec, source, text, chunk)
-    if resume:
-        if not store.has_manifest():
-            raise ValueError(f"{store.manifest_path}: no campaign to resume here (no manifest)")
-        old = store.read_manifest()
-        _check_resume(old, manifest, store.manifest_path)
-        manifest = {**old, "chunk": chunk}
-    elif (store.has_manifest() or store.trials_path.exists()) and not force:
-        raise ValueError(f"{store.dir}: already holds a campaign; use --resume to finish it or --force to start over")
-    else:
-        store.start(manifest)
-    t0 = time.perf_counter()
-    setup_installations(manifest, source, text, store, executor, workers)
-    setup_s = time.perf_counter() - t0
-    ran = _execute(manifest, source, text, store, executor, workers, chunk)
-    wall_s = time.perf_counter() - t0
-    records = store.read_records()
-    expected = _expected(manifest)
-    if len(records) != expected:
-        raise CampaignError(f"{store.trials_path}: {len(records)} of {expected} trials after the run")
-    if analyse:
-        summary, primary = _analyse(records, manifest, executor, fit_primary, store, loads_scenario(text, source))
-    else:
-        summary, primary = {"sensor": manifest["sensor"], "executor": executor, "analysis": None}, None
-    # a running Dask scheduler's cluster decides its workers (None: not known here)
-    n_workers = (
-        1
-        if executor == "serial"
-        else None
-        if executor.startswith(DASK_PREFIX)
-        else default_workers()
-        if workers is None
-        else int(workers)
-    )
-    trials_s = wall_s - setup_s
-    summary["run"] = {
-        "executor": executor,
-        "workers": n_workers,
-        "chunk": chunk,
-        "resumed": bool(resume),
-        "trials": expected,
-        "trials_run": ran,
-        "wall_s": round(wall_s, 3),
-        "setup_s": round(setup_s, 3),
-        "trials_per_s": round(ran / trials_s, 3) if ran and trials_s > 0 else None,
-    }
-    summary["figures"] = _figures(summary, records, manifest, store.dir) if analyse else []
-    store.finish(records, summary, {store.primary_fit_path: primary} if primary is not None else None)
-    return summary
+    with store.lock():  # a second run in this folder is refused, before it could touch its files
+        source, text = read_scenario_text(spec.scenario)
+        manifest = build_manifest(spec, source, text, chunk)
+        if resume:
+            if not store.has_manifest():
+                raise ValueError(f"{store.manifest_path}: no campaign to resume here (no manifest)")
+            old = store.read_manifest()
+            _check_resume(old, manifest, store.manifest_path)
+            manifest = {**old, "chunk": chunk}
+        elif (store.has_manifest() or store.trials_path.exists()) and not force:
+            raise ValueError(
+                f"{store.dir}: already holds a campaign; use --resume to finish it or --force to start over"
+            )
+        else:
+            store.start(manifest)
+        t0 = time.perf_counter()
+        setup_installations(manifest, source, text, store, executor, workers)
+        setup_s = time.perf_counter() - t0
+        ran = _execute(manifest, source, text, store, executor, workers, chunk)
+        wall_s = time.perf_counter() - t0
+        records = store.read_records()
+        expected = _expected(manifest)
+        if len(records) != expected:
+            raise CampaignError(f"{store.trials_path}: {len(records)} of {expected} trials after the run")
+        if analyse:
+            summary, primary = _analyse(records, manifest, executor, fit_primary, store, loads_scenario(text, source))
+        else:
+            summary, primary = {"sensor": manifest["sensor"], "executor": executor, "analysis": None}, None
+        # a running Dask scheduler's cluster decides its workers (None: not known here)
+        n_workers = (
+            1
+            if executor == "serial"
+            else None
+            if executor.startswith(DASK_PREFIX)
+            else default_workers()
+            if workers is None
+            else int(workers)
+        )
+        trials_s = wall_s - setup_s
+        summary["run"] = {
+            "executor": executor,
+            "workers": n_workers,
+            "chunk": chunk,
+            "resumed": bool(resume),
+            "trials": expected,
+            "trials_run": ran,
+            "wall_s": round(wall_s, 3),
+            "setup_s": round(setup_s, 3),
+            "trials_per_s": round(ran / trials_s, 3) if ran and trials_s > 0 else None,
+        }
+        summary["figures"] = _figures(summary, records, manifest, store.dir) if analyse else []
+        store.finish(records, summary, {store.primary_fit_path: primary} if primary is not None else None)
+        return summary

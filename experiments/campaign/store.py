@@ -10,6 +10,9 @@ Files (all JSON, UTF-8):
 - ``summary.json`` (and ``primary_fit.json`` with ``--fit-primary``): written atomically at the end.
 - ``installations/<k>/<name>.json``: the setup results of installation k (e.g. a camera's calibration), each
   written atomically when its task finishes (k = 0 for the nominal world).
+- ``.lock``: held (``flock``) by the process running the campaign (:meth:`CampaignStore.lock`), so that a second
+  run in the same folder -- a ``--resume`` or ``--force`` while the first still appends -- is refused instead of
+  appending beside it or deleting its files.
 
 A record's floats are rounded to :data:`SIGNIFICANT_DIGITS` significant digits and serialised with sorted
 keys, so the same trial gives byte-identical lines whichever executor or chunking ran it; nothing timed goes
@@ -18,10 +21,12 @@ into a record.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -34,6 +39,7 @@ from vision.jsonable import jsonable
 
 __all__ = [
     "FINAL_FILES",
+    "LOCK",
     "MANIFEST",
     "SIGNIFICANT_DIGITS",
     "SUMMARY",
@@ -45,6 +51,7 @@ __all__ = [
     "rounded",
 ]
 
+LOCK = ".lock"
 MANIFEST = "manifest.json"
 TRIALS = "trials.jsonl"
 SUMMARY = "summary.json"
@@ -164,6 +171,33 @@ class CampaignStore:
         self.trials_path = self.dir / TRIALS
         self.summary_path = self.dir / SUMMARY
         self.primary_fit_path = self.dir / PRIMARY_FIT
+
+    @contextlib.contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold the folder's ``.lock`` for a run (module docstring); ValueError naming the folder when another
+        process holds it."""
+        self.dir.mkdir(parents=True, exist_ok=True)
+        path = self.dir / LOCK
+        with open(path, "a+", encoding="utf-8") as fh:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                fh.seek(0)
+                holder = fh.read().strip() or "another process"
+                raise ValueError(
+                    f"{self.dir}: a campaign is running in this folder ({holder} holds {path}); wait for it to "
+                    "finish, or give another --out"
+                ) from None
+            fh.seek(0)
+            fh.truncate()
+            fh.write(f"process {os.getpid()}\n")
+            fh.flush()
+            try:
+                yield
+            finally:
+                fh.seek(0)
+                fh.truncate()
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
     # ----------------------------------------------------------------- manifest
     def has_manifest(self) -> bool:
