@@ -170,12 +170,7 @@ def plan_command(args: argparse.Namespace) -> int:
         f"{problem.path.length:.2f} m){'' if result.ok else ': ' + result.reason}"
     )
     if margin is not None:
-        factors = ", ".join(f"{k} x{v:.3f}" for k, v in margin.factors.items())
-        print(
-            f"margin: fixes inflated {factors} (the {100 * margin.level:.2f} % quantile of validation, for "
-            f"{margin.fixes_assumed} fixes; the plan takes {margin.fixes}): P(a fix beyond it) <= "
-            f"{margin.risk_bound:.3g}{'' if margin.converged else ' -- NOT converged, the bound is over risk'}"
-        )
+        print(f"margin: {margin.describe()}")
     if args.execute:
         # the simple strategy runs on the models' own predictions; a chance-constrained plan on its inflated graph
         model = problem if margin is None else planning_problem(scenario, args.robot, args.cmax_cm2, args.step)

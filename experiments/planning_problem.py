@@ -99,6 +99,15 @@ class Margin:
         """The bound on the probability that some fix of the plan exceeds its inflated prediction."""
         return self.fixes * (1.0 - self.level)
 
+    def describe(self) -> str:
+        """One line for people: the factors, the quantile, the fixes assumed and taken, the bound."""
+        factors = ", ".join(f"{k} x{v:.3f}" for k, v in self.factors.items())
+        return (
+            f"fixes inflated {factors} (the {100 * self.level:.2f} % quantile of validation, for "
+            f"{self.fixes_assumed} fixes; the plan takes {self.fixes}): P(a fix beyond it) <= "
+            f"{self.risk_bound:.3g}{'' if self.converged else ' -- NOT converged, the bound is over the risk'}"
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, with :attr:`risk_bound`."""
         return {

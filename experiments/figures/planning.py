@@ -279,14 +279,11 @@ def _margin_text(margin: Margin | None, best: PlanResult | SimpleResult, execute
     """What the executed plan is: the model's exact plan, or its chance-constrained twin (docs/planning.md)."""
     if margin is None:
         return "The executed plan is the model's exact plan (no validated margins for this scenario)."
-    factors = ", ".join(f"{k} x{v:.3f}" for k, v in margin.factors.items())
     cost = "-" if executed.cost_s is None else f"{executed.cost_s:.2f} s"
     model = "-" if best.cost_s is None else f"{best.cost_s:.2f} s"
     return (
-        f"The executed plan is chance-constrained (risk {margin.risk:g}, docs/planning.md): the predicted fixes "
-        f"inflated by the validated margins at the {100 * margin.level:.2f} % quantile ({factors}; for "
-        f"{margin.fixes_assumed} fixes, the plan takes {margin.fixes}; bound {margin.risk_bound:.3g}), cost {cost} "
-        f"against {model} for the model's exact plan."
+        f"The executed plan is chance-constrained (risk {margin.risk:g}, docs/planning.md): {margin.describe()}; "
+        f"it costs {cost} against {model} for the model's exact plan."
     )
 
 
@@ -316,7 +313,7 @@ def _claims(
         claims.append(
             Claim(
                 f"chance-constrained plan (risk {margin.risk:g}) costs little more than the model's optimum",
-                f"{executed.cost_s:.2f} s ({100 * extra:+.1f} %), fixes inflated "
+                f"{executed.cost_s:.2f} s ({100 * extra:+.1f} %), "
                 + ", ".join(f"{k} x{v:.3f}" for k, v in margin.factors.items()),
                 "<= +10 %",
                 extra <= 0.10,
