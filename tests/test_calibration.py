@@ -249,6 +249,24 @@ def test_matching_from_the_nominal_camera_is_right(east, lab):
     assert {(u, tuple(pattern.centres[j])) for u, j in got} == want
 
 
+@pytest.mark.slow
+def test_the_stand_pairing_lines_up_a_principal_offset_a_ring_away():
+    """Installation 6 of seed 2031: cam_east's principal point is 8.7 / 5.2 px off its design. On the stand
+    (the camera vertical) the shift histogram's highest peak was a ring away (11.8 / -8.7 px) and paired 261
+    of 935 dots, refusing the calibration; the peak that lines the dots up pairs them, and the fitted centre
+    is the true principal point."""
+    from experiments.campaign import overhead_trials
+    from experiments.campaign.runner import read_scenario_text, worker_state
+
+    source, text = read_scenario_text(None)
+    state = worker_state(source, text, 2031, 6)
+    calib = OverheadCalibration.from_dict(
+        overhead_trials.run_setup(state, {"camera": "cam_east"}, {"workflow": "on_stand", "seed": 2031})
+    )
+    truth = true_projection(state.installation.truth.camera("cam_east")).principal_point
+    assert np.hypot(*np.subtract(calib.center, truth)) < 1.0
+
+
 # ------------------------------------------------------------------------------------------ the fit
 @pytest.mark.slow
 def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, lab):

@@ -63,7 +63,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from scipy.ndimage import median_filter
+from scipy.ndimage import maximum_filter, median_filter
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
@@ -107,6 +107,8 @@ SIGMA_FLOOR_PX = 0.02
 MAP_POWERS = (1, 2, 3)
 """Even powers rho^(2k) of the radial and tangential variance polynomials (plus a shared constant)."""
 OUTLIER_SIGMA = 5.0
+ALIGN_CANDIDATES = 5
+"""Highest peaks of the shift histogram that :func:`_align_translation` tries."""
 ALIGN_MAX_PX = 24.0
 """Largest common image shift the pairing absorbs before any dot is paired (pixels): twice the lab's 3-sigma
 principal-point tolerance (12 px), which a 3-sigma mount tilt (1.5 deg, ~4 px) adds to."""
@@ -788,10 +790,13 @@ def _align_translation(
 ) -> _Geometry:
     """Shift the image centre by the common offset between the predicted dots near the centre and the
     detections: every (detection - prediction) offset up to ``max_shift`` px votes in a 2-D histogram
-    of ``bin_px`` bins, the (lightly smoothed) peak wins and is refined by the median of the offsets
-    within one bin of it. This absorbs an unknown principal-point offset or a small mount tilt (a
-    few pixels, more than half the dot spacing near the centre) before any dot is paired; a shift by
-    one ring of the pattern gets no consistent vote because the rings' phases differ."""
+    of ``bin_px`` bins, and of its (lightly smoothed) :data:`ALIGN_CANDIDATES` highest local peaks the one that
+    brings the most predicted dots within a fifth of their spacing of a detection wins, refined by the median of
+    the offsets within one bin of it. This absorbs an unknown principal-point offset or a small mount tilt (a
+    few pixels, more than half the dot spacing near the centre) before any dot is paired. A shift by about
+    one ring of the pattern can get nearly as many votes as the true one (the highest peak was such a shift,
+    11.8 / -8.7 px for 8.7 / 5.2, for a vertical camera on a stand with 9 px of principal-point offset), but it
+    lines up far fewer dots."""
     pred = geo.project(world)
     ok = np.all(np.isfinite(pred), axis=1)
     ok[ok] = np.hypot(*(pred[ok] - geo.center).T) <= radius
@@ -808,8 +813,18 @@ def _align_translation(
     edges = np.arange(-max_shift, max_shift + bin_px / 2, bin_px)
     hist, _, _ = np.histogram2d(off[:, 0], off[:, 1], bins=(edges, edges))
     hist = cv2.GaussianBlur(hist, (0, 0), 0.7)
-    i, j = np.unravel_index(np.argmax(hist), hist.shape)
-    peak = np.array([(edges[i] + edges[i + 1]) / 2, (edges[j] + edges[j + 1]) / 2])
+    peaks = np.flatnonzero((hist == maximum_filter(hist, size=5)) & (hist > 0))
+    peaks = peaks[np.argsort(hist.ravel()[peaks])[::-1][:ALIGN_CANDIDATES]]
+    near = pred[ok]
+    tol = 0.2 * _spacing(near)
+
+    def lined_up(shift: np.ndarray) -> int:
+        d, _ = tree.query(near + shift)
+        return int(np.count_nonzero(d < tol))
+
+    centres = edges[:-1] + bin_px / 2
+    candidates = [np.array([centres[i], centres[j]]) for i, j in zip(*np.unravel_index(peaks, hist.shape), strict=True)]
+    peak = max(candidates, key=lined_up)  # the first (highest) among equals
     close = np.hypot(*(off - peak).T) <= 1.5 * bin_px
     shift = np.median(off[close], axis=0) if close.sum() >= 3 else peak
     return dataclasses.replace(geo, center=geo.center + shift)
