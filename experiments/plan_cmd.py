@@ -136,22 +136,21 @@ def plan_command(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.risk) and 0.0 < args.risk < 0.5):
         raise ValueError(f"--risk must be a probability in (0, 0.5), got {args.risk}")
     scenario = load_scenario(args.scenario)
-    margin: Margin | None = None
-    if args.no_margin or args.method == "simple":
-        problem = planning_problem(scenario, args.robot, args.cmax_cm2, args.step)
-        t0 = time.perf_counter()
-        result = run_method(problem, args.method)
-    else:
+    margins = None
+    if not (args.no_margin or args.method == "simple"):
         margins = load_margins(args.margins) if args.margins else default_margins(scenario)
         if margins is None:
             raise ValueError(
                 f"no validated fix margins for scenario {scenario.name!r} (assets/calibration/{scenario.name}/"
                 f"{MARGINS_FILE}): give --margins FILE (made by `vispos validate margins`) or --no-margin"
             )
-        t0 = time.perf_counter()  # the rounds' problems and searches (timings_ms.search)
-        problem, result, margin = chance_constrained(
-            scenario, args.robot, args.cmax_cm2, args.step, args.method, margins, args.risk
-        )
+    model = planning_problem(scenario, args.robot, args.cmax_cm2, args.step)
+    margin: Margin | None = None
+    t0 = time.perf_counter()
+    if margins is None:
+        problem, result = model, run_method(model, args.method)
+    else:  # timings_ms.search holds the rounds' graphs and searches
+        problem, result, margin = chance_constrained(model, args.method, margins, args.risk)
     search_ms = 1e3 * (time.perf_counter() - t0)
     out.mkdir(parents=True, exist_ok=True)
     if args.export_graph:
@@ -173,7 +172,6 @@ def plan_command(args: argparse.Namespace) -> int:
         print(f"margin: {margin.describe()}")
     if args.execute:
         # the simple strategy runs on the models' own predictions; a chance-constrained plan on its inflated graph
-        model = problem if margin is None else planning_problem(scenario, args.robot, args.cmax_cm2, args.step)
         print(execute_and_report(model, result, out, args.seed, plan_problem=problem))
     return 0 if result.ok else 1
 

@@ -12,9 +12,9 @@ methods that search it. :mod:`experiments.plan_cmd` (``vispos plan``) and the re
    occlusion by :func:`sim.placement.line_of_sight`) and per (camera, landmark) combination, all
    with the total covariance ``C_frame + C_sys`` (``docs/error-model.md``); costs from the
    scenario's ``[costs]`` bands and ``turn_s_per_rad``; the start covariance :data:`C0_SIGMA`.
-   With ``inflation`` (sensor -> factor), each single aid's covariances are multiplied by its sensor's factor
-   before the combinations are formed (:func:`planning.actions.inflated`): the validated margins of a
-   chance-constrained plan (:func:`chance_constrained`, :mod:`planning.risk`).
+   :meth:`PlanningProblem.inflated` multiplies each single aid's covariances by its sensor's factor and forms
+   the combinations again (:func:`planning.actions.inflated`): the validated margins of a chance-constrained
+   plan (:func:`chance_constrained`, :mod:`planning.risk`).
 3. The action graph (:func:`planning.graph.build_action_graph`) and the search method (:func:`run_method`:
    :func:`planning.search.plan`; ``dp`` with ``cost_unit`` 1 s: costs rounded up to whole seconds in its
    table, as the paper's integer costs; ``fpas`` with eps 0.1), or the simple strategy of paper 5.4
@@ -143,6 +143,16 @@ class PlanningProblem:
         """The tables of single aids (no combinations)."""
         return [t for t in self.tables if "+" not in t.type]
 
+    def inflated(self, factors: dict[str, float]) -> PlanningProblem:
+        """The same problem with each single aid's covariances times its sensor's ``factors`` entry (module
+        docstring, 2; the combinations formed again from the inflated ones) and its graph built anew; the path
+        and the fix models are not evaluated again."""
+        singles = [inflated(t, factors[t.type]) if t.type in factors else t for t in self.single_tables]
+        tables = with_combinations(singles) if len(singles) < len(self.tables) else singles
+        return _with_graph(
+            self.scenario, self.robot, self.path, tables, self.cmax_cm2, self.calibrations, self.timings_ms
+        )
+
 
 def robot_radius(robot: Robot) -> float:
     """Radius (m) of the disc the geometric planner plans for: half the footprint's diagonal."""
@@ -162,10 +172,8 @@ def planning_problem(
     cmax_cm2: float = 500.0,
     step: float = 0.1,
     combinations: bool = True,
-    inflation: dict[str, float] | None = None,
 ) -> PlanningProblem:
-    """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3),
-    the single aids' covariances inflated by ``inflation[sensor]`` where given.
+    """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3).
 
     Raises ValueError for ``cmax_cm2 <= 0`` or ``step <= 0``, KeyError for an unknown robot, and
     ``planning.path.PathError`` (a ValueError) when the goal cannot be reached."""
@@ -200,11 +208,22 @@ def planning_problem(
         landmark_table(path, lm, mount, LandmarkFixModel.of(scenario, lm.id, spec.name), scenario.costs.landmark, los)
         for lm in scenario.landmarks
     ]
-    if inflation:
-        tables = [inflated(t, inflation[t.type]) if t.type in inflation else t for t in tables]
     if combinations:
         tables = with_combinations(tables)
     timings["tables"] = 1e3 * (time.perf_counter() - t0)
+    return _with_graph(scenario, spec, path, tables, cmax, calibs, timings)
+
+
+def _with_graph(
+    scenario: Scenario,
+    spec: Robot,
+    path: PlanPath,
+    tables: list[ActionTable],
+    cmax: float,
+    calibs: dict[str, OverheadCalibration],
+    timings: dict[str, float],
+) -> PlanningProblem:
+    """The problem of ``tables`` along ``path``, its action graph built (module docstring, 3)."""
     t0 = time.perf_counter()
     c0 = np.diag(np.square(C0_SIGMA))
     graph = build_action_graph(
@@ -217,8 +236,9 @@ def planning_problem(
         goal_heading=float(scenario.mission.goal[2]),
         turn_cost_per_rad=scenario.costs.turn_per_rad,
     )
-    timings["graph"] = 1e3 * (time.perf_counter() - t0)
-    return PlanningProblem(scenario, spec, path, tables, graph, c0, cmax, calibs, timings)
+    return PlanningProblem(
+        scenario, spec, path, tables, graph, c0, cmax, calibs, {**timings, "graph": 1e3 * (time.perf_counter() - t0)}
+    )
 
 
 def run_method(problem: PlanningProblem, method: str) -> PlanResult | SimpleResult:
@@ -264,25 +284,20 @@ def default_margins(scenario: Scenario) -> FixMargins | None:
 
 
 def chance_constrained(
-    scenario: Scenario,
-    robot: str | None,
-    cmax_cm2: float,
-    step: float,
-    method: str,
-    margins: FixMargins,
-    risk: float,
+    model: PlanningProblem, method: str, margins: FixMargins, risk: float
 ) -> tuple[PlanningProblem, PlanResult | SimpleResult, Margin]:
-    """A plan whose executed fixes all stay within their inflated predictions with probability >= 1 - ``risk``
-    (:mod:`planning.risk`): plan with the fixes inflated to the per-fix level of ``k`` fixes, count the plan's
-    fixes, and repeat with that count until the plan has no more fixes than assumed (``k`` starts at 1). Not
-    for the simple strategy, which decides online on the executed covariance."""
+    """A plan of ``model``'s mission whose executed fixes all stay within their inflated predictions with
+    probability >= 1 - ``risk`` (:mod:`planning.risk`): plan with the fixes inflated to the per-fix level of
+    ``k`` fixes (:meth:`PlanningProblem.inflated`), count the plan's fixes, and repeat with that count until the
+    plan has no more fixes than assumed (``k`` starts at 1). Returns the inflated problem, its plan and the
+    margin. Not for the simple strategy, which decides online on the executed covariance."""
     if method == "simple":
         raise ValueError("--risk: the simple strategy decides online on the executed covariance; use --no-margin")
     assumed = 1
     for rounds in range(1, MAX_MARGIN_ROUNDS + 1):
         level = per_fix_level(risk, assumed)
         factors = margins.factors(level)
-        problem = planning_problem(scenario, robot, cmax_cm2, step, inflation=factors)
+        problem = model.inflated(factors)
         result = run_method(problem, method)
         fixes = fix_count(problem, result)
         converged = fixes <= assumed

@@ -33,6 +33,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from planning.graph import area95_cm2
+
 __all__ = ["FORMAT", "MIN_TAIL", "FixMargins", "area_ratio", "per_fix_level", "quantile_table"]
 
 FORMAT = "vispos-fix-margins"
@@ -47,9 +49,7 @@ def area_ratio(predicted: ArrayLike, reported: ArrayLike) -> NDArray[np.float64]
     """How many times the reported fix's 95 % position ellipse is the predicted one's, of (..., 3, 3) pairs:
     ``sqrt(det C_rep,xy / det C_pred,xy)`` (the area is proportional to the square root of the position block's
     determinant); the factor ``m`` that scales the predicted covariance to the reported area."""
-    P = np.asarray(predicted, dtype=float)[..., :2, :2]
-    R = np.asarray(reported, dtype=float)[..., :2, :2]
-    return np.sqrt(np.linalg.det(R) / np.linalg.det(P))
+    return area95_cm2(reported) / area95_cm2(predicted)
 
 
 def quantile_table(ratios: ArrayLike) -> dict[str, Any]:

@@ -112,7 +112,7 @@ def test_margin_files_round_trip_and_name_what_is_wrong(tmp_path: Path) -> None:
 def test_a_unit_margin_plans_as_the_model_does(lab: Scenario) -> None:
     """With every factor 1 the chance-constrained plan is the model's own plan, found in one round."""
     base = run_method(planning_problem(lab), "pareto")
-    problem, result, margin = chance_constrained(lab, None, 500.0, 0.1, "pareto", _margins(1.0, 1.0), 0.05)
+    problem, result, margin = chance_constrained(planning_problem(lab), "pareto", _margins(1.0, 1.0), 0.05)
     assert result.ok and result.actions == base.actions and result.cost_s == pytest.approx(base.cost_s)
     assert margin.converged and margin.rounds == 2 and margin.fixes == fix_count(problem, result)
 
@@ -123,7 +123,7 @@ def test_chance_constrained_plans_hold_the_bound_with_the_inflated_fixes(lab: Sc
     margins' at the per-fix level."""
     base = run_method(planning_problem(lab), "pareto")
     margins = _margins(1.05, 1.5)
-    problem, result, margin = chance_constrained(lab, None, 500.0, 0.1, "pareto", margins, 0.05)
+    problem, result, margin = chance_constrained(planning_problem(lab), "pareto", margins, 0.05)
     assert result.ok and margin.converged
     assert margin.fixes <= margin.fixes_assumed and margin.risk_bound <= 0.05 + 1e-12
     assert margin.level == pytest.approx(per_fix_level(0.05, margin.fixes_assumed))
@@ -135,7 +135,7 @@ def test_chance_constrained_plans_hold_the_bound_with_the_inflated_fixes(lab: Sc
     plain = next(t for t in planning_problem(lab).tables if t.aid == landmark.aid and t.type == "landmark")
     assert np.allclose(landmark.cov[landmark.valid], 1.5 * plain.cov[plain.valid])
     with pytest.raises(ValueError, match="simple strategy"):
-        chance_constrained(lab, None, 500.0, 0.1, "simple", margins, 0.05)
+        chance_constrained(planning_problem(lab), "simple", margins, 0.05)
 
 
 def _summary(folder: Path, sensor: str, n: int = 1000) -> Path:

@@ -38,7 +38,6 @@ NODE_LANE_M = 0.12
 TYPE_COLOURS = {"overhead": "#2f6fc0", "landmark": "#b0007a", "overhead+landmark": "#1b9e77"}
 RUN_COLOURS = {"planned": "#d95f02", "simple": "#4a5570"}
 CMAX_CM2 = 500.0
-STEP_M = 0.1
 EXECUTION_SEEDS = 5
 EXECUTION_SEEDS_QUICK = 1
 DPI = 110
@@ -156,7 +155,7 @@ def planning_section(ctx: Context) -> Section:
     """Plan the default mission with every method, execute the exact plan and the simple strategy, and
     build Figs. 14 and 15 with their tables."""
     section = Section("planning", "Positioning-action planning (paper 5): Figs. 14 and 15")
-    problem = planning_problem(ctx.scenario, cmax_cm2=CMAX_CM2, step=STEP_M)
+    problem = planning_problem(ctx.scenario, cmax_cm2=CMAX_CM2)
     rows, results = [], {}
     for method in METHODS:
         t0 = time.perf_counter()
@@ -169,9 +168,7 @@ def planning_section(ctx: Context) -> Section:
     margin: Margin | None = None
     plan_problem, executed = problem, best
     if margins is not None:
-        plan_problem, executed, margin = chance_constrained(
-            ctx.scenario, None, CMAX_CM2, STEP_M, "pareto", margins, DEFAULT_RISK
-        )
+        plan_problem, executed, margin = chance_constrained(problem, "pareto", margins, DEFAULT_RISK)
     rng = ctx.rng("planning")
     seeds = [int(v) for v in rng.integers(2**32, size=EXECUTION_SEEDS_QUICK if ctx.quick else EXECUTION_SEEDS)]
     all_runs = [run_both(problem, executed, seed, testbed=ctx.testbed, plan_problem=plan_problem) for seed in seeds]
