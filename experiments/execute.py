@@ -2,13 +2,16 @@
 
 The robot drives the planned path sample by sample, kinematically (no physics):
 
-* Motion. At each path sample the robot turns on the spot by the path's change of bearing there (the
-  turn of the planner's model, ``planning.graph.build_action_graph``), then drives the next chord's length
-  on an arc that steers its ESTIMATE back onto the chord's line (pure pursuit of the point
-  :data:`LOOKAHEAD_M` ahead; an arc adds no wheel travel beyond the chord's, so no odometry noise beyond
-  the planner's straight segment, unlike a turn on the spot back to the path). All commands are wheel
-  travels ``(ds_r, ds_l)``: the estimate is dead-reckoned from them and its covariance propagated by the
-  model (``uncertainty.odometry.propagate_step`` in :data:`SUBSTEPS` sub-steps, ``turn_q`` for turns,
+* Motion: the planner's model (``planning.graph.build_action_graph``), step by step, in closed loop. At a
+  path sample the robot turns on the spot from the chord bearing it arrived with to the path's heading there
+  (the pass turn), or, where the plan acts, straight to the action's heading; it leaves a sample by turning
+  from the path's heading to the next chord's bearing and drives the chord's length on an arc that steers
+  its ESTIMATE back onto the chord's line (pure pursuit of the point :data:`LOOKAHEAD_M` ahead; on the
+  line the arc is the planner's straight segment, and an arc adds no wheel travel beyond the chord's, so no
+  odometry noise beyond it, unlike a turn on the spot back to the path). The turns are the planner's,
+  open loop: the estimate's heading error is the arcs' to remove. All commands are wheel travels
+  ``(ds_r, ds_l)``: the estimate is dead-reckoned from them and its covariance propagated by the model
+  (``uncertainty.odometry.propagate_step`` in :data:`SUBSTEPS` sub-steps, ``turn_q`` for turns,
   docs/odometry.md); the TRUE pose performs the same travels with noise drawn from the same model, each
   wheel's travel ``ds`` getting ``N(0, k |ds|)`` (``k_r``, ``k_l``) per sub-step. The start: estimate = the
   nominal start with ``c0``, truth = estimate + ``N(0, c0)``.
@@ -20,7 +23,9 @@ The robot drives the planned path sample by sample, kinematically (no physics):
   ``vision.overhead.leds.locate_robot`` with the camera's shipped calibration and the estimate as prior;
   landmark, ``Testbed.onboard_frame`` + ``vision.landmark.detect.detect_landmarks`` (the target id's
   detection). A fix is fused by ``uncertainty.gaussian.PoseEstimate.merge`` (eq. 23) with the covariance
-  the pipeline reports; a failed action costs its time and leaves the estimate. Then it turns back.
+  the pipeline reports; a failed action costs its time and leaves the estimate. The turn to the action's
+  heading is the estimate's (the camera must face the landmark); after the sample's actions the robot turns
+  by the planner's amount from the last action's heading to the path's.
 * Record (:class:`Execution`): per path sample on arrival and after every action: ``s_m``, the predicted
   95 % area of the estimate, the true position and heading errors, whether the true position is inside the
   predicted 95 % ellipse (``e_xy^T C_xy^-1 e_xy <= 5.99``), the NEES (3 dof) and the cumulative cost.
@@ -239,6 +244,8 @@ class _Run:
         self.rng = motion_rng
         self.odometry = OdometryModel.of(problem.robot.odometry)
         self.poses = problem.path.poses()
+        chord = np.diff(self.poses[:, :2], axis=0)
+        self.bearing = np.arctan2(chord[:, 1], chord[:, 0])  # of the chord from sample i to i + 1
         start = np.array([*self.poses[0, :2], float(problem.scenario.mission.start[2])])
         self.est = PoseEstimate(start, problem.c0)
         self.truth = start + motion_rng.multivariate_normal(np.zeros(3), problem.c0)
@@ -254,14 +261,16 @@ class _Run:
         self.est = PoseEstimate(self.est.mean + np.array([0.0, 0.0, dphi]), C)
 
     def drive(self, i: int) -> None:
-        """Drive the chord from path sample ``i`` to ``i + 1`` (its length) on an arc that steers the
-        estimate back onto the chord's line (pure pursuit of the point :data:`LOOKAHEAD_M` ahead of sample
-        ``i`` on that line); estimate and covariance by ``propagate_step`` per sub-step, the truth with the
-        same commanded wheel travels plus noise."""
+        """Leave path sample ``i``: turn from the path's heading there to the bearing of the chord to ``i + 1``
+        (the planner's turn), then drive the chord's length on an arc that steers the estimate back onto the
+        chord's line (pure pursuit of the point :data:`LOOKAHEAD_M` ahead of sample ``i`` on that line);
+        estimate and covariance by ``propagate_step`` per sub-step, the truth with the same commanded wheel
+        travels plus noise."""
         p0, p1 = self.poses[i, :2], self.poses[i + 1, :2]
         d = float(np.hypot(*(p1 - p0)))
         if d <= 1e-12:
             return
+        self.turn_by(float(wrap_angle(self.bearing[i] - self.poses[i, 2])))
         u = (p1 - p0) / d
         x, y, th = self.est.mean
         target = p0 + LOOKAHEAD_M * u
@@ -275,6 +284,22 @@ class _Run:
         for _ in range(SUBSTEPS):
             mean, C = propagate_step(mean, C, ds_r / SUBSTEPS, ds_l / SUBSTEPS, self.odometry.k_r, self.odometry.k_l, b)
         self.est = PoseEstimate(mean, C)
+
+    def arrive(self, i: int, facing: float | None) -> None:
+        """Arrive at path sample ``i`` and record: the pass turn from the chord's bearing (the start's heading
+        at sample 0) to the path's heading (the mission's goal heading at the last sample), or, where the robot
+        acts, the turn to the first action's heading ``facing`` (the arriving covariance of the planner's model
+        includes that turn)."""
+        if facing is None:
+            previous = float(self.problem.scenario.mission.start[2]) if i == 0 else float(self.bearing[i - 1])
+            self.turn_by(float(wrap_angle(self.leaving_heading(i) - previous)))
+        else:
+            self.turn_by(float(wrap_angle(facing - self.est.mean[2])))
+        self.record("arrive", i)
+
+    def facing(self, i: int, heading: float | None) -> float:
+        """The heading of an action at sample ``i`` (``heading`` None: the path's)."""
+        return float(self.poses[i, 2]) if heading is None else float(heading)
 
     def record(self, event: str, i: int, **extra: Any) -> None:
         C = self.est.cov
@@ -300,18 +325,19 @@ class _Run:
         self.execution.estimate.append([float(v) for v in self.est.mean])
         self.execution.cov.append(C.tolist())
 
-    def act(self, i: int, kind: str, aid: Any, heading: float | None, cost: float) -> None:
-        dphi = 0.0 if heading is None else float(wrap_angle(heading - self.est.mean[2]))
-        self.turn_by(dphi)
+    def act(self, i: int, kind: str, aid: Any, heading: float | None, cost: float) -> float:
+        """Turn to the action's ``heading`` (None: the path's) as the estimate has it, take the fix(es) and
+        merge them; returns the heading turned to (the caller turns back, :meth:`leave_actions`)."""
+        target = self.facing(i, heading)
+        self.turn_by(float(wrap_angle(target - self.est.mean[2])))
         fixes = self.executor.fix(kind, aid, self.truth, self.est.mean.copy())
         self.cost += cost
         ok = fixes is not None
         fix_area = None
-        if ok:
+        if fixes is not None:
             for f in fixes:
                 self.est = self.est.merge(f)
             fix_area = [float(math.pi * _K95 * math.sqrt(max(np.linalg.det(f.cov[:2, :2]), 0.0)) * 1e4) for f in fixes]
-        self.turn_by(-dphi)
         self.record(
             "action",
             i,
@@ -321,6 +347,18 @@ class _Run:
             reason=None if ok else self.executor.last_reason,
             fix_area95_cm2=fix_area,
         )
+        return target
+
+    def leave_actions(self, i: int, heading: float) -> None:
+        """After the actions at sample ``i``: turn by the planner's amount from the last action's ``heading``
+        to the heading the robot leaves with (:meth:`leaving_heading`)."""
+        self.turn_by(float(wrap_angle(self.leaving_heading(i) - heading)))
+
+    def leaving_heading(self, i: int) -> float:
+        """The path's heading at sample ``i``; at the last sample the mission's goal heading."""
+        if i == len(self.poses) - 1:
+            return float(self.problem.scenario.mission.goal[2])
+        return float(self.poses[i, 2])
 
 
 def execute(
@@ -359,12 +397,12 @@ def execute(
         for i in progress(range(n), desc=f"execute {run.execution.strategy}", unit="sample"):
             if i > 0:
                 run.drive(i - 1)
-            previous = float(problem.scenario.mission.start[2]) if i == 0 else float(run.poses[i - 1, 2])
-            run.turn_by(float(wrap_angle(run.poses[i, 2] - previous)))
-            run.record("arrive", i)
+            here = by_sample.get(i, ()) if policy is None else ()
+            run.arrive(i, run.facing(i, here[0].heading) if here else None)
             if policy is None:
-                for a in by_sample.get(i, ()):
-                    run.act(i, a.type, a.aid, a.heading, a.cost_s)
+                if here:
+                    headings = [run.act(i, a.type, a.aid, a.heading, a.cost_s) for a in here]
+                    run.leave_actions(i, headings[-1])
                 continue
             d = policy.decide(i, run.est.cov, float(run.poses[i, 2]))
             if d is not None:
@@ -372,7 +410,7 @@ def execute(
                     run.cost += d.cost_s
                     run.record("action", i, type=d.type, aid=None, ok=False, reason="no_camera", fix_area95_cm2=None)
                 else:
-                    run.act(i, d.type, d.aid, d.heading, d.cost_s)
+                    run.leave_actions(i, run.act(i, d.type, d.aid, d.heading, d.cost_s))
     finally:
         for name, pose in homes.items():
             testbed.place(name, pose)

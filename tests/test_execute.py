@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
+import experiments.execute as execute_module
 from experiments.execute import PlannedAction, _true_motion, execute, planned_actions, run_both
 from experiments.planning_problem import planning_problem, run_method
 from planning.simple import SimplePolicy
 from sim.scenario import load_scenario
 from sim.testbed import Testbed as _Testbed
+from uncertainty.gaussian import PoseEstimate
 from uncertainty.odometry import OdometryModel, straight_segment, turn_q
 from uncertainty.se2 import wrap_angle
 
@@ -73,8 +76,8 @@ def test_planned_execution_follows_the_model_profile(problem, runs):
         if r["event"] != "arrive" or r["sample"] == 0:  # the model's sample 0 is c0, before the first turn
             continue
         want = model[round(r["s_m"], 9)]
-        if r["sample"] <= first:  # before any fix: odometry alone, arcs in sub-steps vs closed form
-            assert r["area95_cm2"] == pytest.approx(want, rel=0.02)
+        if r["sample"] <= first:  # before any fix: odometry alone, the model's turns and chords in sub-steps
+            assert r["area95_cm2"] == pytest.approx(want, rel=1e-3)
         else:
             assert r["area95_cm2"] == pytest.approx(want, rel=0.15)
     # a fix merges in information form: never worse than either input
@@ -114,22 +117,69 @@ def test_execution_is_seeded_and_a_failed_fix_keeps_the_estimate(problem, testbe
     b = execute(problem, testbed, 3, planned=[], samples=8)
     assert a.truth == b.truth and a.rows == b.rows
     # the robot turns to landmark 42, which faces away from it (it is on the far side of the partition): the
-    # detection fails, the attempt costs its time and the estimate keeps its mean; only the turns add noise
+    # detection fails, the attempt costs its time and the estimate keeps its mean and covariance
     lm = problem.scenario.landmark(42)
     p5 = problem.path.points[5]
     psi = math.atan2(lm.position[1] - p5[1], lm.position[0] - p5[0])
     run = execute(problem, testbed, 3, planned=[PlannedAction(5, None, "landmark", 42, psi, 2.0)], samples=8)
     k = next(k for k, r in enumerate(run.rows) if r["event"] == "action")
-    act, before = run.rows[k], run.rows[k - 1]
+    act, arrival = run.rows[k], run.rows[k - 1]
     assert not act["ok"] and act["reason"] and act["cost_s"] == 2.0 and act["fix_area95_cm2"] is None
+    assert arrival["event"] == "arrive" and arrival["sample"] == 5
     np.testing.assert_allclose(run.estimate[k], run.estimate[k - 1], atol=1e-12)
-    dphi = float(wrap_angle(psi - run.estimate[k - 1][2]))
-    C = (
-        np.asarray(run.cov[k - 1])
-        + turn_q(dphi, (1e-3, 1e-3), 0.5, run.estimate[k - 1][2])
-        + turn_q(-dphi, (1e-3, 1e-3), 0.5, psi)
+    np.testing.assert_allclose(run.cov[k], run.cov[k - 1], atol=0.0)
+    # it arrived facing the landmark: instead of the pass turn from the chord's bearing to the path's heading
+    # (the run without the action, same seed), the turn from that bearing to psi
+    j = next(j for j, r in enumerate(a.rows) if r["event"] == "arrive" and r["sample"] == 5)
+    assert wrap_angle(run.estimate[k][2] - psi) == pytest.approx(0.0, abs=1e-12)
+    chord = problem.path.points[5] - problem.path.points[4]
+    beta = math.atan2(chord[1], chord[0])
+    k_rl, base = (1e-3, 1e-3), 0.5
+    np.testing.assert_allclose(
+        np.asarray(run.cov[k - 1]) - turn_q(float(wrap_angle(psi - beta)), k_rl, base, beta),
+        np.asarray(a.cov[j]) - turn_q(float(wrap_angle(problem.path.poses()[5, 2] - beta)), k_rl, base, beta),
+        rtol=1e-9,
+        atol=1e-15,
     )
-    np.testing.assert_allclose(run.cov[k], C, rtol=1e-9, atol=1e-15)
-    assert act["area95_cm2"] >= before["area95_cm2"]
     with pytest.raises(ValueError, match="exactly one"):
         execute(problem, testbed, 3, planned=[], policy=SimplePolicy([], 500.0), samples=2)
+
+
+class _PlannedFixes:
+    """An executor whose fixes report the planned nodes' covariances at the estimate (no correction)."""
+
+    def __init__(self, problem, nodes):
+        self.problem, self.nodes, self.last_reason = problem, list(nodes), None
+
+    def fix(self, kind, aid, truth, prior):
+        return [PoseEstimate(prior, self.problem.graph.node(self.nodes.pop(0)).cov)]
+
+
+class _NoScene:
+    """A testbed without a scene: no other robots to park, nothing to place."""
+
+    world = SimpleNamespace(robots={})
+
+    def place(self, name, pose):
+        pass
+
+
+def test_executed_motion_is_the_planners_model(problem, monkeypatch):
+    """With fixes that move no estimate and report the planned covariances, the estimate stays on the path and
+    the executed covariance on arrival at every path sample is the planner's profile, landmark fixes (turns to
+    their headings and back) included: the executor's turns, chords and sub-steps are the model's motion."""
+    result = run_method(problem, "pareto")
+    acts = planned_actions(problem, result)
+    assert {a.type for a in acts} >= {"overhead", "landmark"}
+    monkeypatch.setattr(execute_module, "Executor", lambda tb, pb, rng: _PlannedFixes(pb, result.actions))
+    run = execute(problem, _NoScene(), 0, planned=acts)
+    _, profile = problem.graph.check_sequence(result.actions)
+    model: dict[float, float] = {}
+    for s, area in profile:
+        model.setdefault(round(s, 9), area)  # the first entry at a sample: the arriving covariance
+    arrivals = [r for r in run.rows if r["event"] == "arrive" and r["sample"] > 0]
+    assert len(arrivals) == len(problem.path) - 1
+    for r in arrivals:
+        assert r["area95_cm2"] == pytest.approx(model[round(r["s_m"], 9)], rel=1e-3), r["s_m"]
+    assert run.summary()["max_area95_cm2"] == pytest.approx(result.max_area95_cm2, rel=1e-3)
+    np.testing.assert_allclose(np.asarray(run.estimate)[:, :2][-1], problem.path.points[-1], atol=1e-9)
