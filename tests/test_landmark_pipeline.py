@@ -196,6 +196,41 @@ def test_pose_agrees_with_truth(frames: dict, case: tuple) -> None:
 
 
 @pytest.mark.slow
+def test_a_far_oblique_sheet_gives_the_true_mirror_mode(lab_testbed, monkeypatch) -> None:
+    """Landmark 3 from 6.3 m, 30 deg off its normal (12 x 21 px): the paper's yaw about the sheet (eq. 10-11, a
+    length difference of two edges) once came out near 0, between the sheet's two mirror modes, and fitted from
+    there the sheet estimator found the mirror pose 3.9 m off with a 131 cm2 ellipse (a closed-loop run). With
+    the paper's yaw forced to 0 in every draw, the pose is the true one, within its covariance."""
+    import vision.landmark.detect as detect_module
+
+    paper_vector, paper_pose = detect_module.landmark_vector, detect_module.landmark_covariance
+
+    def face_on(P, focal, v_l):
+        return np.array([*paper_vector(P, focal, v_l)[:2], 0.0])
+
+    def face_on_pose(P, C_P, focal, v_l, X_L, mount):
+        _, C_R = paper_pose(P, C_P, focal, v_l, X_L, mount)
+        return robot_pose(X_L, face_on(P, focal, v_l), mount), C_R
+
+    monkeypatch.setattr(detect_module, "landmark_vector", face_on)
+    monkeypatch.setattr(detect_module, "landmark_covariance", face_on_pose)
+    tb = lab_testbed
+    pose = np.array([6.466, 5.1397, -0.5617])  # the closed-loop run's true pose
+    tb.place(ROBOT, pose)
+    layers = tb.onboard_clean(ROBOT)
+    detect = onboard_detector(SCENARIO, ROBOT)
+    for i in range(4):
+        rng = np.random.default_rng(np.random.SeedSequence([6, i]))
+        image = apply_sensor(CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, rng)
+        det = next(d for d in detect(image).detections if d.id == 3)
+        assert abs(det.diagnostics["sheet"]["paper_pose"][2] - pose[2]) > 0.4  # the start is face on
+        e = det.pose - pose
+        e[2] = _wrap(e[2])
+        nees = float(e @ np.linalg.solve(det.cov, e))
+        assert nees < 16.27 and np.hypot(*e[:2]) < 0.3, f"draw {i}: error {np.round(e, 3)}, NEES {nees:.1f}"
+
+
+@pytest.mark.slow
 def test_sheet_upside_down_is_reported_and_relabelled(frames: dict) -> None:
     image, truth, _ = frames[(3, 1.0, -45.0)]
     rot = np.ascontiguousarray(image[::-1, ::-1])  # the view turned by 180 deg

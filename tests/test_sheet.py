@@ -15,7 +15,7 @@ from scipy import stats
 
 from sim.frames import onboard_pose
 from sim.scenario.model import OnboardCamera
-from uncertainty.landmark import CameraMount, facing_heading
+from uncertainty.landmark import CameraMount, facing_heading, landmark_vector_of_pose, mirror_pose, robot_pose
 from uncertainty.se2 import wrap_angle
 from uncertainty.sheet import (
     SheetCamera,
@@ -284,6 +284,39 @@ def test_the_mirror_mode_is_found():
     fit = estimate_pose(pts, lab, np.full(len(EDGES), 0.03), [pose, mirror], X_L, Z_L, EDGES, c)
     assert len(fit.modes) >= 1
     assert np.max(np.abs(fit.pose[:2] - pose[:2])) < 0.05
+
+
+def test_mirror_pose_keeps_distance_and_bearing_and_flips_the_view():
+    c = cam()
+    mount = CameraMount(c.x, c.y, c.yaw)
+    pose = facing_pose(6.0, 30.0, c, turn=0.05)
+    L = landmark_vector_of_pose(X_L, pose, mount)
+    np.testing.assert_allclose(robot_pose(X_L, L, mount), pose, atol=1e-12)  # the inverse of eq. 12-13
+    m = mirror_pose(X_L, pose, mount)
+    Lm = landmark_vector_of_pose(X_L, m, mount)
+    np.testing.assert_allclose(Lm[:2], L[:2], atol=1e-12)  # same distance, same image bearing
+    assert Lm[1] - Lm[2] == pytest.approx(-(L[1] - L[2]), abs=1e-12)  # the line of sight's angle to the normal
+    np.testing.assert_allclose(mirror_pose(X_L, m, mount), pose, atol=1e-12)
+    # the sheet is in the same place in both images, mirrored
+    corners = np.array([[-0.1, -0.14], [0.1, -0.14], [0.1, 0.14], [-0.1, 0.14]])
+    a, b = project_sheet(np.stack([pose, m]), X_L, Z_L, corners, c)
+    np.testing.assert_allclose(a.mean(axis=0), b.mean(axis=0), atol=0.5)
+
+
+def test_a_face_on_start_finds_the_true_mode_through_the_mirror():
+    """A sheet 6 m away seen 30 deg off its normal, the fit started face on (where a yaw estimated near 0 puts
+    it, between the two modes): with the mirror of the best solution as a second start the true mode is found
+    and the mirror's cost is clearly worse."""
+    c = cam()
+    pose = facing_pose(6.0, 30.0, c)
+    sigma = np.full(len(EDGES), 0.03)
+    face_on = facing_pose(6.0, 0.0, c)
+    mount = CameraMount(c.x, c.y, c.yaw)
+    for seed in range(4):
+        pts, lab = synthetic_points(pose, c, np.random.default_rng(seed), sigma)
+        fit = estimate_pose(pts, lab, sigma, [face_on], X_L, Z_L, EDGES, c, mirror=lambda p: mirror_pose(X_L, p, mount))
+        assert np.max(np.abs(pose_error(fit.pose, pose)[:2])) < 0.05, seed
+        assert len(fit.modes) == 2 and fit.modes[1][1] - fit.modes[0][1] > 10.0
 
 
 @pytest.mark.slow

@@ -96,7 +96,9 @@ __all__ = [
     "landmark_covariance",
     "landmark_vector",
     "landmark_vector_jacobian",
+    "landmark_vector_of_pose",
     "measurement_from_corners",
+    "mirror_pose",
     "predict_corners",
     "predict_covariance",
     "predict_measurement",
@@ -291,6 +293,30 @@ def robot_pose(X_L: ArrayLike, L: ArrayLike, mount: CameraMount = NO_MOUNT) -> N
     x = X_L[..., 0] + dist * np.cos(alpha) - mount.x * c + mount.y * s
     y = X_L[..., 1] + dist * np.sin(alpha) - mount.x * s - mount.y * c
     return np.stack(np.broadcast_arrays(x, y, wrap_angle(th)), axis=-1)
+
+
+def landmark_vector_of_pose(X_L: ArrayLike, X_R: ArrayLike, mount: CameraMount = NO_MOUNT) -> NDArray[np.float64]:
+    """``L = [l, phi1, phi2]`` of a robot at ``X_R`` seeing the landmark at ``X_L``: the inverse of
+    :func:`robot_pose` (``phi2 = theta_l + pi - m_yaw - theta_r``; ``l`` and the bearing ``alpha = theta_l +
+    phi1 - phi2`` of the camera from the landmark); batches broadcast, angles wrapped to (-pi, pi]."""
+    X_L = _as_last(X_L, 3, "X_L")
+    X_R = _as_last(X_R, 3, "X_R")
+    th = X_R[..., 2]
+    c, s = np.cos(th), np.sin(th)
+    dx = X_R[..., 0] + mount.x * c - mount.y * s - X_L[..., 0]
+    dy = X_R[..., 1] + mount.x * s + mount.y * c - X_L[..., 1]
+    phi2 = wrap_angle(X_L[..., 2] + np.pi - mount.yaw - th)
+    phi1 = wrap_angle(np.arctan2(dy, dx) - X_L[..., 2] + phi2)
+    return np.stack(np.broadcast_arrays(np.hypot(dx, dy), phi1, phi2), axis=-1)
+
+
+def mirror_pose(X_L: ArrayLike, X_R: ArrayLike, mount: CameraMount = NO_MOUNT) -> NDArray[np.float64]:
+    """The robot pose that sees the landmark at the same distance and image bearing (``l``, ``phi1``) from the
+    other side of its normal, at the same angle: the line of sight's angle to the normal, ``phi1 - phi2``,
+    changes sign (``phi2 -> 2 phi1 - phi2``). A small or far sheet's mirror ambiguity: the two poses its image
+    can hardly tell apart. (Negating ``phi2`` alone is that mirror only for a sheet in the image centre.)"""
+    L = landmark_vector_of_pose(X_L, X_R, mount)
+    return robot_pose(X_L, np.stack([L[..., 0], L[..., 1], 2.0 * L[..., 1] - L[..., 2]], axis=-1), mount)
 
 
 def _jl_elements(dist, ca, sa, ct, st, mount: CameraMount):

@@ -43,6 +43,7 @@ Pure NumPy: nothing here imports OpenCV, PyBullet, ``vision`` or ``sim``. SI uni
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -553,6 +554,7 @@ def estimate_pose(
     pitch_sigma: float | None = None,
     offset_px: ArrayLike | None = None,
     noise_px: ArrayLike | None = None,
+    mirror: Callable[[_F], _F] | None = None,
     max_iter: int = 50,
     tol: float = 1e-12,
     distinct: float = 1e-3,
@@ -560,8 +562,11 @@ def estimate_pose(
     """The robot pose that best fits measured edge points to the projected sheet edges (module docstring).
 
     ``points`` (M, 2) pixels, ``edge_of`` (M,) their edges, ``sigma_px`` (K,) the edge-point noise per edge;
-    ``starts`` (S, 3) initial poses (e.g. the paper's estimate and its mirror image): a fit is run from each
-    and the modes closer than ``distinct`` (m / rad) merged. With ``pitch_sigma`` (rad) the camera's pitch is
+    ``starts`` (S, 3) initial poses (e.g. the paper's estimate): a fit is run from each and the modes closer
+    than ``distinct`` (m / rad) merged. ``mirror`` maps a pose to its mirror image (the sheet's two-fold
+    ambiguity, :func:`uncertainty.landmark.mirror_pose`): a fit is then run from the mirror of the best
+    solution too, so that both modes are found wherever the starts lie (a start between them, face on, runs
+    into either). With ``pitch_sigma`` (rad) the camera's pitch is
     estimated too, with a Gaussian prior of that standard deviation about the nominal pitch: a mount that is off
     in pitch then shifts the sheet's image vertically without spoiling the pose. ``offset_px`` (K,): the edge
     detector's calibrated response, where it sees each edge relative to the true one (:func:`residuals`).
@@ -589,13 +594,20 @@ def estimate_pose(
         raise ValueError(f"offset_px must be {len(edges)} finite offsets (pixels), one per edge")
     f = _Problem(np.asarray(X_L, dtype=float), z_l, edges, cam, q, k, 1.0 / sig[k], pitch_sigma, off)
     fits = []
-    for s in np.asarray(starts, dtype=float).reshape(-1, 3):
-        u, c, it, ok = _fit_from(np.r_[s, [0.0] * (f.n - 3)], f, max_iter, tol)
+
+    def fit_from(start: _F) -> None:
+        u, c, it, ok = _fit_from(start, f, max_iter, tol)
         if math.isfinite(c):
             u[2] = float(wrap_angle(u[2]))
             fits.append((u, c, it, ok))
+
+    for s in np.asarray(starts, dtype=float).reshape(-1, 3):
+        fit_from(np.r_[s, [0.0] * (f.n - 3)])
     if not fits:
         raise ValueError("no start gave a finite fit (the sheet is not in front of the camera)")
+    if mirror is not None:
+        u = min(fits, key=lambda t: t[1])[0]
+        fit_from(np.r_[np.asarray(mirror(u[:3]), dtype=float), u[3:]])
     fits.sort(key=lambda t: t[1])
     modes: list[tuple[_F, float]] = []
     for u, c, _, _ in fits:

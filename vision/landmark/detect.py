@@ -55,8 +55,8 @@ from uncertainty.landmark import (
     landmark_covariance,
     landmark_vector,
     measurement_from_corners,
+    mirror_pose,
     primary_covariance,
-    robot_pose,
 )
 from uncertainty.se2 import wrap_angle
 from uncertainty.sheet import SheetCamera, SheetEdges, SheetFit, estimate_pose, residuals
@@ -935,9 +935,11 @@ def detect_landmarks(
     Paper: L (eq. 9-10, with v_l the physical half-length of the inner frame's vertical edge), the pose (eq.
     12-13 corrected) and C_R = J_L J_P C_P J_P^T J_L^T (eq. 24-29) come from :mod:`uncertainty.landmark`.
     Sheet: the outer frame edges are found from the inner corners (:func:`find_outer_frame`); the fit starts
-    from the paper's pose and its mirror image (the sign of the sheet's yaw is the weakly observed direction);
-    when both starts end in distinct minima whose costs do not rule one out, ``cov_frame`` is the second moment
-    of the two-mode mixture about the reported (better) mode, so the covariance covers the ambiguity. A fit
+    from the paper's pose and then from the mirror image of the best solution
+    (:func:`uncertainty.landmark.mirror_pose`: the sign of the sheet's yaw is the weakly observed direction,
+    and the paper's yaw can put the start face on, between the two modes); when both end in distinct minima
+    whose costs do not rule one out, ``cov_frame`` is the second moment of the two-mode mixture about the
+    reported (better) mode, so the covariance covers the ambiguity (:func:`_mixture`). A fit
     whose RMS residual exceeds ``config.max_pose_rms_px`` is "bad_geometry": the edges do not fit the sheet
     that was decoded. Ordinary failures are reported in the result; ValueError for an image that is not (H, W,
     3) uint8 or not of the camera's size, or an unknown ``estimator``.
@@ -1223,14 +1225,13 @@ def _sheet_pose(
         noise_px = noise_px * math.sqrt(factor)
     noise = sigma if noise_px is None else np.where(use & np.isfinite(noise_px), noise_px, sigma)
     noise = np.where(use, np.maximum(noise, EDGE_SIGMA_FLOOR_PX), sigma)
-    L = np.asarray(det.diagnostics["L"], dtype=float)
-    mirror = robot_pose(X_L, [L[0], L[1], -L[2]], CameraMount(mount.x, mount.y, mount.yaw))
+    view = CameraMount(mount.x, mount.y, mount.yaw)
     try:
         fit = estimate_pose(
             points,
             labels,
             sigma,
-            np.stack([det.pose, mirror]),
+            det.pose[None],
             X_L,
             z_l,
             edges,
@@ -1238,6 +1239,7 @@ def _sheet_pose(
             pitch_sigma=None if model is None else model.pitch_sigma,
             offset_px=offset,
             noise_px=None if noise_px is None else noise,
+            mirror=lambda pose: mirror_pose(X_L, pose, view),
         )
     except (ValueError, np.linalg.LinAlgError) as exc:
         _bad_geometry(det, str(exc))
@@ -1312,10 +1314,18 @@ def _edge_summary(fit: FrameFit) -> dict[str, Any] | None:
 
 def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:
     """The covariance of the fit about its best mode and the modes' weights: with one mode ``fit.cov``; with
-    several, weights ``exp(-(cost_i - cost_best) / 2)`` (normalised) and ``sum_i w_i (C + d_i d_i^T)``,
-    ``d_i`` the mode's offset from the best (``C`` the fit's covariance, the same at nearby minima)."""
+    several, weights ``exp(-(cost_i - cost_best) / (2 s^2))`` (normalised) and ``sum_i w_i (C + d_i d_i^T)``,
+    ``d_i`` the mode's offset from the best (``C`` the fit's covariance, the same at nearby minima).
+
+    ``s^2 = max(1, cost_best / (n_points - 3))`` is the fit's variance of unit weight: the residuals of a
+    sheet's edges carry its fixed errors (sub-pixel edge offsets, the installation's placement), typically
+    2-4 times the per-frame noise the weights assume, and such errors shift the two modes' costs alike, so a
+    cost difference is judged against the residuals' actual scale (measured on a sheet 5.8 m away, 12 deg off its
+    normal: the true mode's cost 10.4 above its mirror's with ``s^2`` = 3.9; unscaled the true mode's weight was
+    0.005 and the fix a confident ellipse 2.4 m off, scaled it is 0.21 and the ellipse covers both)."""
     costs = np.array([c for _, c in fit.modes])
-    w = np.exp(-0.5 * (costs - costs.min()))
+    scale = max(1.0, fit.cost / max(fit.n_points - 3, 1))
+    w = np.exp(-0.5 * (costs - costs.min()) / scale)
     w /= w.sum()
     C = fit.cov.copy()
     for (m, _), wi in zip(fit.modes, w, strict=True):
