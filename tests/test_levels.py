@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from experiments.campaign.levels import groups, level_summary, variance_factors
-from uncertainty.consistency import cluster_band, deviation_nees, mean_nees_band
+from uncertainty.consistency import cluster_band, deviation_nees, mean_interval, mean_nees_band
 
 pytestmark = pytest.mark.slow
 
@@ -130,3 +130,20 @@ def test_deviation_nees_and_cluster_band():
     assert band[0] < 3.0 < band[1]
     with pytest.raises(ValueError):
         deviation_nees(np.zeros((1, 3)), np.eye(3)[None])
+
+
+def test_mean_interval_covers_the_mean_at_its_level():
+    """The bootstrap 95 % interval of the mean of 20 normal values covers the true mean in about 95 % of 400
+    draws (the percentile bootstrap runs a little short at 20 values; binomial sd 1.1 %); a far value widens it
+    on its side only; it is reproducible."""
+    rng = np.random.default_rng(8)
+    hits = sum(
+        lo <= 4.0 <= hi for _, lo, hi in (mean_interval(rng.normal(4.0, 3.0, 20), resamples=999) for _ in range(400))
+    )
+    assert 0.90 < hits / 400 < 0.98
+    m, lo, hi = mean_interval([0.0] * 19 + [47.0])
+    assert m == 2.35 and lo == 0.0 and 4.0 < hi < 10.0
+    assert mean_interval([1.0, 2.0, 5.0]) == mean_interval([1.0, 2.0, 5.0])
+    assert np.isnan(mean_interval([2.0])[1])
+    with pytest.raises(ValueError):
+        mean_interval([])

@@ -43,6 +43,7 @@ __all__ = [
     "cluster_band",
     "deviation_nees",
     "inside_fraction",
+    "mean_interval",
     "mean_nees_band",
     "nees",
     "separate_outliers",
@@ -155,8 +156,33 @@ def cluster_band(
     if keys.size < 2:
         return None
     means = np.array([v[c == k].mean() for k in keys])
-    half = float(stats.t.ppf(0.5 * (1.0 + p), keys.size - 1)) * float(means.std(ddof=1)) / math.sqrt(keys.size)
+    half = _t_half_width(means, p)
     return (expected - half, expected + half)
+
+
+def _t_half_width(values: _F, p: float) -> float:
+    """``t_{(1+p)/2}(n - 1) s / sqrt(n)``: the half width of Student's ``p`` interval of the mean of ``values``."""
+    return float(stats.t.ppf(0.5 * (1.0 + p), values.size - 1)) * float(values.std(ddof=1)) / math.sqrt(values.size)
+
+
+def mean_interval(
+    values: ArrayLike, p: float = 0.95, resamples: int = 9999, seed: int = 0
+) -> tuple[float, float, float]:
+    """``(mean, lo, hi)``: the mean of independent ``values`` (e.g. one per seed) and its percentile-bootstrap
+    ``p`` interval (Efron; ``resamples`` resamples from a generator seeded ``seed``, so the same values give the
+    same interval). Unlike Student's interval it keeps to the values' range when a few runs lie far out (a run
+    whose failed actions cascade). For a difference of paired runs (two strategies on the same seeds) pass the
+    differences. NaN bounds for fewer than two values."""
+    v = np.asarray(values, dtype=float).ravel()
+    if v.size == 0:
+        raise ValueError("mean_interval needs at least one value")
+    m = float(v.mean())
+    if v.size < 2:
+        return m, math.nan, math.nan
+    res = stats.bootstrap(
+        (v,), np.mean, confidence_level=p, n_resamples=resamples, method="percentile", rng=np.random.default_rng(seed)
+    )
+    return m, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
 @dataclass(frozen=True)

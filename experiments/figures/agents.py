@@ -16,7 +16,9 @@ from agents.experiments import Fig9Config, Fig10Config, run_fig9, run_fig10
 from agents.world import SceneRenderer
 from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
+from experiments.figures.over_seeds import SeedComparison, interval_text
 from experiments.figures.overhead import section_calibration
+from experiments.progress import progress
 from experiments.report import Claim, Figure, Section, Table
 from uncertainty.ellipse import ellipse_points
 
@@ -150,17 +152,48 @@ def _fig10_rows(data: dict[str, Any]) -> list[list[Any]]:
     return rows
 
 
+FIG9_SEEDS = 20
+FIG9_SEEDS_QUICK = 1
+FIG9_STRATEGIES = ("negotiation", "first_available")
+FIG9_MEASURES = {
+    "requests": "requests",
+    "failed": "unsuccessful requests",
+    "declined": "declined bids",
+    "peak_area95_cm2": "peak area95 (cm²)",
+    "mean_area95_cm2": "mean area95 (cm²)",
+    "final_error_cm": "final position error (cm)",
+}
+"""What :func:`agents_section` compares over the seeds (``run_fig9`` keys per strategy)."""
+
+
+def _effect_text(comparison: SeedComparison) -> str:
+    """Whether negotiation's paired advantage in requests, peak and mean area shows over the seeds."""
+    words = {True: "negotiation lower", False: "negotiation higher", None: "no difference shown"}
+    return "; ".join(
+        f"{label}: {words[comparison.favours(key, 'negotiation')]}"
+        for key, label in (("requests", "requests"), ("peak_area95_cm2", "peak area"), ("mean_area95_cm2", "mean area"))
+    )
+
+
 def agents_section(ctx: Context) -> Section:
     """Fig. 9 and Fig. 10 with real agents over UDP (the same runs in quick mode: both take seconds)."""
     section = Section("agents", "Negotiation between agents: Fig. 9 and Fig. 10")
     calibs = {c.name: section_calibration(ctx, c.name) for c in ctx.scenario.cameras}
     renderer = SceneRenderer(ctx.testbed)
-    seed = int(ctx.rng("agents").integers(2**31))
+    seeds = [int(v) for v in ctx.rng("agents").integers(2**31, size=FIG9_SEEDS_QUICK if ctx.quick else FIG9_SEEDS)]
+    seed = seeds[0]
     try:
-        fig9 = asyncio.run(run_fig9(ctx.scenario, renderer, calibs, Fig9Config(seed=seed)))
+        fig9_runs = [
+            asyncio.run(run_fig9(ctx.scenario, renderer, calibs, Fig9Config(seed=s)))
+            for s in progress(seeds, total=len(seeds), desc="Fig. 9 seeds", unit="seed")
+        ]
         fig10 = asyncio.run(run_fig10(ctx.scenario, renderer, calibs, Fig10Config(seed=seed)))
     finally:
         renderer.close()
+    fig9 = fig9_runs[0]
+    comparison = SeedComparison(
+        {k: [run[k] for run in fig9_runs] for k in FIG9_STRATEGIES}, FIG9_MEASURES, FIG9_STRATEGIES
+    )
     ctx.path("agents/fig9.json").write_text(json.dumps(fig9))
     ctx.path("agents/fig10.json").write_text(json.dumps(fig10))
     fig9_figure(ctx, fig9, "agents/fig9.png")
@@ -183,8 +216,15 @@ def agents_section(ctx: Context) -> Section:
         )
     )
     section.tables.append(
+        comparison.table(
+            f"Fig. 9 over {len(seeds)} seed(s): mean per run and its bootstrap 95 % interval, and the paired "
+            "difference (both strategies on the same trajectory noise of each seed).",
+            {"requests": 2, "failed": 2, "declined": 2, "final_error_cm": 2},
+        )
+    )
+    section.tables.append(
         Table(
-            "Fig. 9: the two strategies on the same true trajectory noise.",
+            "Fig. 9: the two strategies on the same true trajectory noise (the first seed, the figure's).",
             [
                 "strategy",
                 "requests",
@@ -218,12 +258,15 @@ def agents_section(ctx: Context) -> Section:
             _fig10_rows(fig10),
         )
     )
-    neg, first = fig9["negotiation"], fig9["first_available"]
+    st = comparison.stats
     section.claims += [
         Claim(
-            "Fig. 9: negotiation against 'first available' (same trajectory noise)",
-            f"requests {neg['requests']} vs {first['requests']}, peak area95 {neg['peak_area95_cm2']:.1f} vs "
-            f"{first['peak_area95_cm2']:.1f} cm²",
+            f"Fig. 9: negotiation against 'first available' (paired, {len(seeds)} seed(s); the paper: fewer "
+            "requests, smaller ellipses)",
+            f"requests {interval_text(st['requests']['negotiation'])} vs "
+            f"{interval_text(st['requests']['first_available'])}, peak area95 "
+            f"{interval_text(st['peak_area95_cm2']['negotiation'])} vs "
+            f"{interval_text(st['peak_area95_cm2']['first_available'])} cm²: " + _effect_text(comparison),
             "-",
             None,
         ),
@@ -239,6 +282,8 @@ def agents_section(ctx: Context) -> Section:
             k: {f: fig9[k][f] for f in ("requests", "failed", "declined", "peak_area95_cm2")}
             for k in ("negotiation", "first_available")
         },
+        "fig9_seeds": seeds,
+        "fig9_over_seeds": comparison.to_dict(),
         "fig10": {
             "awarded": fig10["awarded"],
             "ok": fig10["ok"],

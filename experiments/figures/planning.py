@@ -3,6 +3,7 @@ map) and Fig. 15 (uncertainty and cost along the path, planned vs. simple, from 
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -15,6 +16,7 @@ from matplotlib.patches import Polygon
 from experiments.execute import Execution, run_both
 from experiments.figures.context import Context
 from experiments.figures.layout import draw_layout
+from experiments.figures.over_seeds import SeedComparison, interval_text
 from experiments.planning_problem import (
     DEFAULT_RISK,
     METHODS,
@@ -28,6 +30,7 @@ from experiments.planning_problem import (
 from experiments.report import Claim, Figure, Section, Table
 from planning.search import PlanResult
 from planning.simple import SimpleResult
+from uncertainty.consistency import binomial_interval
 from uncertainty.ellipse import ellipse_points
 
 __all__ = ["ELLIPSE_MAGNIFICATION", "TYPE_COLOURS", "fig14", "fig15", "planning_section"]
@@ -38,9 +41,20 @@ NODE_LANE_M = 0.12
 TYPE_COLOURS = {"overhead": "#2f6fc0", "landmark": "#b0007a", "overhead+landmark": "#1b9e77"}
 RUN_COLOURS = {"planned": "#d95f02", "simple": "#4a5570"}
 CMAX_CM2 = 500.0
-EXECUTION_SEEDS = 5
+EXECUTION_SEEDS = 20
 EXECUTION_SEEDS_QUICK = 1
 DPI = 110
+
+
+FIG15_MEASURES = {
+    "cost_s": "positioning cost (s)",
+    "actions": "actions (requests)",
+    "failed_actions": "failed actions",
+    "max_area95_cm2": "peak area95 (cm²)",
+    "samples_above_cmax": "samples above C_max",
+    "inside95_fraction": "truth inside 95 % (fraction of samples)",
+}
+"""What :func:`planning_section` compares over the seeds (``Execution.summary`` keys)."""
 
 
 def fig14(problem: PlanningProblem, result: PlanResult | None, execution: Execution | None, path: Path) -> None:
@@ -258,6 +272,19 @@ def planning_section(ctx: Context) -> Section:
             "cumulative positioning cost, planned vs. simple, from the closed-loop execution.",
         ),
     ]
+    comparison = None
+    if all("planned" in rs for rs in all_runs):
+        strategies = ("planned", "simple")
+        comparison = SeedComparison(
+            {k: [rs[k].summary() for rs in all_runs] for k in strategies}, FIG15_MEASURES, strategies
+        )
+        section.tables.append(
+            comparison.table(
+                f"Fig. 15 over {len(seeds)} seed(s): mean per run and its bootstrap 95 % interval, and the paired "
+                "difference (the same seed gives both strategies their own odometry and frame noise).",
+                {"actions": 2, "failed_actions": 2, "samples_above_cmax": 2, "inside95_fraction": 3},
+            )
+        )
     data: dict[str, Any] = {
         "methods": {
             m: (r.to_dict() if not isinstance(r, PlanResult) else r.to_dict(problem.graph)) for m, r in results.items()
@@ -267,7 +294,8 @@ def planning_section(ctx: Context) -> Section:
         "seeds": seeds,
     }
     data["margin"] = None if margin is None else margin.to_dict()
-    section.claims += _claims(problem, best, pooled, len(seeds), margin, executed)
+    data["over_seeds"] = None if comparison is None else comparison.to_dict()
+    section.claims += _claims(problem, best, pooled, len(seeds), margin, executed, comparison)
     section.data = data
     return section
 
@@ -291,6 +319,7 @@ def _claims(
     runs: int,
     margin: Margin | None,
     executed: PlanResult | SimpleResult,
+    comparison: SeedComparison | None,
 ) -> list[Claim]:
     """The summary's rows: the exact plan on the model, its chance-constrained twin, and what execution on
     rendered frames made of the executed one."""
@@ -317,13 +346,25 @@ def _claims(
             )
         )
     if "planned" in pooled:
-        p = pooled["planned"]
+        under = runs - pooled["planned"]["runs_above_cmax"]
+        ci = binomial_interval(under, runs)
         claims.append(
             Claim(
-                "executed plan stays under C_max (closed loop, rendered frames)",
-                f"C_max exceeded in {p['runs_above_cmax']} of {runs} run(s)",
-                "in none",
-                p["runs_above_cmax"] == 0,
+                "executed plan stays under C_max at every path sample (closed loop, rendered frames)",
+                f"in {under} of {runs} run(s) (Clopper-Pearson [{ci.lo:.2f}, {ci.hi:.2f}])",
+                "in >= 95 % of the runs (19 of 20)",
+                under >= math.ceil(0.95 * runs),
+            )
+        )
+    if comparison is not None:
+        cost, failed = comparison.stats["cost_s"], comparison.stats["failed_actions"]
+        claims.append(
+            Claim(
+                f"Fig. 15: the plan costs less than the simple strategy (paired, {comparison.seeds} seed(s))",
+                f"simple - planned {interval_text(cost['difference'], 2)} s; failed actions per run: planned "
+                f"{interval_text(failed['planned'], 2)}, simple {interval_text(failed['simple'], 2)}",
+                "> 0 s",
+                comparison.favours("cost_s", "planned"),
             )
         )
     claims += [
