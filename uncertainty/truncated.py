@@ -9,8 +9,9 @@ use when it wants the exact spread of the installations it is tested on.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from scipy.special import ndtr, ndtri
 
 __all__ = ["TRUNCATED_NORMAL_VARIANCE", "TRUNCATION_SIGMA", "truncated_normal", "truncated_normal_variance"]
 
@@ -22,8 +23,8 @@ def truncated_normal_variance(c: float) -> float:
     """Variance of a unit normal truncated to [-c, c]: 1 - 2 c phi(c) / (2 Phi(c) - 1)."""
     if not c > 0.0:
         raise ValueError(f"truncation must be > 0 standard deviations, got {c!r}")
-    phi = np.exp(-0.5 * c * c) / np.sqrt(2.0 * np.pi)
-    return float(1.0 - 2.0 * c * phi / (2.0 * ndtr(c) - 1.0))
+    phi = math.exp(-0.5 * c * c) / math.sqrt(2.0 * math.pi)
+    return 1.0 - 2.0 * c * phi / math.erf(c / math.sqrt(2.0))  # 2 Phi(c) - 1 = erf(c / sqrt 2)
 
 
 TRUNCATED_NORMAL_VARIANCE = truncated_normal_variance(TRUNCATION_SIGMA)
@@ -35,5 +36,7 @@ def truncated_normal(rng: np.random.Generator, size: int, c: float = TRUNCATION_
     per draw, so the stream position after a draw does not depend on the values drawn."""
     if not c > 0.0:
         raise ValueError(f"truncation must be > 0 standard deviations, got {c!r}")
-    lo = ndtr(-c)
+    from scipy.special import ndtri  # here, not at import: every vispos command loads this module (0.5 s)
+
+    lo = 0.5 * math.erfc(c / math.sqrt(2.0))  # Phi(-c)
     return np.clip(ndtri(lo + rng.random(size) * (1.0 - 2.0 * lo)), -c, c)
