@@ -3,10 +3,10 @@
 Runs one experiment of :mod:`agents.experiments` (all agents in this process, every message over real UDP
 sockets on loopback) and writes its JSON atomically under ``--out``:
 
-* ``fig9.json``: ``negotiation`` and ``first_available``, each with ``requests``, ``failed``,
-  ``peak_area95_cm2``, ``profile`` (list of ``{"d_m", "area95_cm2", "error_cm"}``) and the request log;
-* ``fig10.json``: the cooperative positioning of robot A by robot B: the bids, the steps with their
-  covariances, areas and true errors;
+* ``fig9.json`` (and the figure ``fig9.png``): ``negotiation`` and ``first_available``, each with ``requests``,
+  ``failed``, ``peak_area95_cm2``, ``profile`` (list of ``{"d_m", "area95_cm2", "error_cm"}``) and the request log;
+* ``fig10.json`` (and ``fig10.png``): the cooperative positioning of robot A by robot B: the bids, the steps
+  with their covariances, areas and true errors;
 * ``load.json``: ``--robots`` robots negotiating at once with the two PAs (MODEL-ONLY: no rendering) for
   ``--duration`` seconds: contracts, lost contracts, p50/p99 latency, T_loc against the queue time;
 * ``faults.json``: ``--negotiations`` negotiations at ``--loss`` datagram loss on every endpoint (MODEL-ONLY
@@ -43,6 +43,8 @@ from vision.atomic import write_files_atomically
 __all__ = ["EXPERIMENTS", "add_parser", "run"]
 
 EXPERIMENTS = ("fig9", "fig10", "load", "faults", "netns")
+FIGURES = ("fig9", "fig10")
+"""The experiments that also write their figure (``<experiment>.png``, as in the report)."""
 
 SUMMARY_KEYS = {
     "fig9": None,
@@ -203,4 +205,10 @@ def run(args: argparse.Namespace) -> int:
         summary = {k: result[k] for k in keys}
     print(json.dumps(summary))
     print(path)
+    if args.experiment in FIGURES:
+        from experiments.figures import agents as figures  # matplotlib: only for the commands that draw
+
+        draw = figures.fig9_figure if args.experiment == "fig9" else figures.fig10_figure
+        draw(load_scenario(args.scenario), result, out / f"{args.experiment}.png")
+        print(out / f"{args.experiment}.png")
     return 0

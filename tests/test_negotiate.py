@@ -18,7 +18,6 @@ import pytest
 from agents import clock
 from agents.experiments import run_load
 from experiments.cli import main
-from experiments.figures.agents import fig9_figure, fig10_figure
 from sim.scenario import load_scenario
 from uncertainty.ellipse import area95, chi2_quantile_2dof
 from uncertainty.gaussian import PoseEstimate
@@ -118,19 +117,9 @@ def test_load_run(virtual: dict) -> None:
 
 
 @pytest.mark.slow
-def test_figures_are_written(out: Path, tmp_path: Path) -> None:
-    from sim.scenario import load_scenario
-
-    class Ctx:
-        scenario = load_scenario()
-
-        @staticmethod
-        def path(rel: str) -> Path:
-            return tmp_path / rel
-
-    fig9_figure(Ctx, read(out, "fig9"), "fig9.png")
-    fig10_figure(Ctx, read(out, "fig10"), "fig10.png")
-    assert (tmp_path / "fig9.png").stat().st_size > 10_000 and (tmp_path / "fig10.png").stat().st_size > 10_000
+def test_figures_are_written(out: Path) -> None:
+    """``vispos negotiate`` draws Figs. 9 and 10 beside their JSON, as the report does."""
+    assert (out / "fig9.png").stat().st_size > 10_000 and (out / "fig10.png").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize(

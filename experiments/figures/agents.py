@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+from pathlib import Path
 from typing import Any
 
 import matplotlib.pyplot as plt
@@ -20,6 +21,7 @@ from experiments.figures.over_seeds import SeedComparison, interval_text
 from experiments.figures.overhead import section_calibration
 from experiments.progress import progress
 from experiments.report import Claim, Figure, Section, Table
+from sim.scenario import Scenario
 from uncertainty.ellipse import ellipse_points
 
 __all__ = ["agents_section", "fig9_figure", "fig10_figure"]
@@ -28,12 +30,12 @@ DPI = 110
 STYLE = {"negotiation": ("tab:blue", "-"), "first_available": ("tab:red", "--")}
 
 
-def fig9_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
+def fig9_figure(scenario: Scenario, data: dict[str, Any], path: Path) -> None:
     """Fig. 9: A the path and the positioning requests of both strategies (x: unsuccessful, +: every bid
     declined), C the 95 % area
     against the travelled distance (solid: negotiation, dashed: first available)."""
     fig, (ax_a, ax_c) = plt.subplots(1, 2, figsize=(14.0, 4.8), gridspec_kw={"width_ratios": [1.6, 1.0]})
-    draw_layout(ax_a, ctx.scenario, show_robots=False)
+    draw_layout(ax_a, scenario, show_robots=False)
     xy = np.asarray(data["path"])
     ax_a.plot(xy[:, 0], xy[:, 1], color="0.3", lw=1.0, zorder=5, label="path")
     for key, (colour, _style) in STYLE.items():
@@ -64,7 +66,7 @@ def fig9_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
     ax_c.set_title("Fig. 9C: uncertainty along the path")
     ax_c.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(ctx.path(path), dpi=DPI)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
 
 
@@ -76,13 +78,13 @@ def _ellipse(ax: Any, step: dict[str, Any], colour: str, label: str, scale: floa
     )
 
 
-def fig10_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
+def fig10_figure(scenario: Scenario, data: dict[str, Any], path: Path) -> None:
     """Fig. 10: the robots at their true poses, A's prior, the PA bids for A, B's pose after its PA contract,
     and A's pose composed by B (95 % ellipses)."""
     fig, ax = plt.subplots(figsize=(7.5, 5.5))
     draw_layout(
         ax,
-        ctx.scenario,
+        scenario,
         {data["robot_a"]: np.asarray(data["true_pose_a"]), data["robot_b"]: np.asarray(data["true_pose_b"])},
     )
     _ellipse(ax, data["a_prior"], "0.5", f"A prior ({data['a_prior']['area95_cm2']:.0f} cm²)")
@@ -107,7 +109,7 @@ def fig10_figure(ctx: Context, data: dict[str, Any], path: str) -> None:
         text.set_clip_on(True)
     ax.legend(loc="lower left", fontsize=7)
     fig.tight_layout()
-    fig.savefig(ctx.path(path), dpi=DPI)
+    fig.savefig(path, dpi=DPI)
     plt.close(fig)
 
 
@@ -196,8 +198,8 @@ def agents_section(ctx: Context) -> Section:
     )
     ctx.path("agents/fig9.json").write_text(json.dumps(fig9))
     ctx.path("agents/fig10.json").write_text(json.dumps(fig10))
-    fig9_figure(ctx, fig9, "agents/fig9.png")
-    fig10_figure(ctx, fig10, "agents/fig10.png")
+    fig9_figure(ctx.scenario, fig9, ctx.path("agents/fig9.png"))
+    fig10_figure(ctx.scenario, fig10, ctx.path("agents/fig10.png"))
     cfg = fig9["config"]
     section.paragraphs.append(
         f"An operator agent, one perception agent per overhead camera and robot agents, each an asyncio UDP "
