@@ -159,9 +159,19 @@ def robot_radius(robot: Robot) -> float:
     return 0.5 * math.hypot(*robot.footprint)
 
 
+SIGHT_CLEARANCE_M = 0.15
+"""How far to either side of the planned camera position the sight lines to a landmark must be clear for a
+landmark action to be offered (:func:`sim.placement.line_of_sight`): about the 95 % position error of a robot
+that asks for a fix at C_max = 500 cm². Without it the simple strategy turned to landmark 17 with the partition
+in the way (the sheet 9-71 % visible from the true pose, 10 cm from the believed one) and failed 47 actions in a
+row (1 of 20 runs)."""
+
+
 def _line_of_sight(scenario: Scenario):
     def check(camera_xy: np.ndarray, landmark: Any) -> np.ndarray:
-        return np.array([line_of_sight(scenario, p, landmark) for p in camera_xy], dtype=bool)
+        return np.array(
+            [line_of_sight(scenario, p, landmark, clearance=SIGHT_CLEARANCE_M) for p in camera_xy], dtype=bool
+        )
 
     return check
 

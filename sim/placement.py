@@ -119,9 +119,23 @@ def robot_behind_camera(camera_xy: np.ndarray, heading: float, mount: CameraMoun
     return np.array([xy[0], xy[1], heading])
 
 
-def line_of_sight(scenario: Scenario, camera_xy: np.ndarray, lm: Landmark, others: Sequence[np.ndarray] = ()) -> bool:
+def line_of_sight(
+    scenario: Scenario,
+    camera_xy: np.ndarray,
+    lm: Landmark,
+    others: Sequence[np.ndarray] = (),
+    clearance: float = 0.0,
+) -> bool:
     """Whether the floor-plane lines from the camera to the sheet's centre and both vertical edges (ending
-    1 cm in front of the sheet) miss every obstacle, interior wall and outline in ``others``."""
+    1 cm in front of the sheet) miss every obstacle, interior wall and outline in ``others``; with a
+    ``clearance`` (m), also from the camera moved that far to either side across the line to the sheet's centre
+    (a robot that is not exactly where it is believed to be still sees the whole sheet)."""
+    if not clearance >= 0.0:
+        raise ValueError(f"clearance must be >= 0 m, got {clearance!r}")
+    if clearance > 0.0:
+        d = np.asarray(lm.position[:2], dtype=float) - np.asarray(camera_xy, dtype=float)
+        side = clearance * np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-12)
+        return all(line_of_sight(scenario, np.asarray(camera_xy) + k * side, lm, others) for k in (0.0, 1.0, -1.0))
     right, normal = sheet_axes(lm.normal)
     centre = np.asarray(lm.position[:2]) + 0.01 * normal
     half = lm.size[0] / 2.0

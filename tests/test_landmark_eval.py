@@ -91,6 +91,19 @@ def test_line_of_sight_is_cut_by_the_partition() -> None:
     lm = SCENARIO.landmark(17)  # on the south wall at x = 9.5, partition at x = 8.5
     assert line_of_sight(SCENARIO, np.array([9.5, 2.5]), lm)
     assert not line_of_sight(SCENARIO, np.array([6.0, 2.0]), lm)
+    # with a clearance the camera may be that far to either side of the sight line: walking from a camera
+    # position the partition hides (a closed-loop run's) across the line to the sheet, the first clear position
+    # is refused with 15 cm of clearance, and 20 cm further on it is accepted
+    blocked = np.array([7.674, 4.361])
+    assert not line_of_sight(SCENARIO, blocked, lm)
+    d = np.asarray(lm.position[:2]) - blocked
+    across = np.array([-d[1], d[0]]) / np.hypot(*d)  # away from the partition
+    steps = [blocked + 0.01 * k * across for k in range(1, 100)]
+    first = next(p for p in steps if line_of_sight(SCENARIO, p, lm))
+    assert not line_of_sight(SCENARIO, first, lm, clearance=0.15)
+    assert line_of_sight(SCENARIO, first + 0.20 * across, lm, clearance=0.15)
+    with pytest.raises(ValueError):
+        line_of_sight(SCENARIO, np.array([9.5, 2.5]), lm, clearance=-0.1)
 
 
 def test_small_evaluation_reads_the_right_ids(testbed: Testbed) -> None:
