@@ -63,6 +63,8 @@ __all__ = ["NO_FEASIBLE", "TMAX_EXCEEDED", "PlanResult", "conservative", "dp", "
 NO_FEASIBLE = "no feasible sequence under C_max"
 TMAX_EXCEEDED = "T_max exceeded"
 _DOM_RTOL = 1e-12
+#: budgets of the seed of :func:`pareto`, relative to the lower bound: ``LB (1 + f)``
+_SEED_BUDGETS = (0.005, 0.01, 0.02, 0.04, 0.08)
 
 
 @dataclass
@@ -302,27 +304,72 @@ def _cost_to_go(
     return h
 
 
+def _gc_path(
+    cg: Compiled, keep: NDArray[np.bool_], cost: NDArray[np.float64], h: NDArray[np.float64], v: int
+) -> list[int]:
+    """The path from ``v`` to the goal that attains ``h[v]`` of :func:`_cost_to_go` over the ``keep`` edges
+    (``v`` excluded): at each node the first kept out-edge with ``cost[dst] + h[dst] == h[u]``."""
+    out = []
+    while v != cg.goal:
+        a, b = cg.out_ptr[v], cg.out_ptr[v + 1]
+        d = cg.dst[a:b]
+        v = int(d[np.flatnonzero(keep[a:b] & (cost[d] + h[d] == h[v]))[0]])
+        out.append(v)
+    return out
+
+
+def _common_lower_bound(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A matrix Loewner-below every one of ``M`` (L, 3, 3), all positive definite: ``lambda B``, ``B`` the
+    one of least trace and ``lambda = min(1, min_i lambda_min(B^-1 M_i))`` lowered by a relative 1e-9 (far
+    more than the rounding of the eigenvalues), or the zero matrix when ``B`` is too ill-conditioned for that
+    margin to be safe."""
+    B = M[int(np.argmin(np.trace(M, axis1=1, axis2=2)))]
+    w = np.linalg.eigvalsh(B)
+    if len(M) == 1 and w[0] > 0.0:
+        return B
+    if not w[0] > 1e-7 * w[-1]:
+        return np.zeros((3, 3))
+    Li = np.linalg.inv(np.linalg.cholesky(B))
+    W = Li[None] @ M @ Li.T[None]
+    lam = float(np.linalg.eigvalsh(0.5 * (W + np.swapaxes(W, 1, 2)))[:, 0].min())
+    return max(0.0, min(1.0, lam) * (1.0 - 1e-9)) * B
+
+
 class _Relaxation:
     """Which edge may follow which in a relaxed problem whose covariances are Loewner-below the true ones.
 
-    Arriving at ``x`` by edge ``e`` the covariance is ``F C F^T + Q_e >= Q_e``, so after the action at
-    ``x`` it is at least ``M_e = merge(Q_e, C_S,x)`` (``Q_e`` at nodes without action). Every continuation
-    feasible from the true covariance is feasible from ``M_e`` (monotonicity). ``follow[x]`` is the boolean
-    matrix (in-edges of x) x (out-edges of x) of the pairs feasible from ``M_e``. The cost-to-go on this
+    Forward, in topological order: ``L_u`` is a matrix below every covariance a label can have after the
+    action at ``u`` (``c0`` at the start). Arriving at ``x`` by edge ``e`` from ``u`` the covariance is
+    ``F C F^T + Q_e >= F L_u F^T + Q_e``, so after the action at ``x`` it is at least
+    ``M_e = merge(F L_u F^T + Q_e, C_S,x)`` (no merge at nodes without action), and ``L_x`` is a common
+    lower bound of the ``M_e`` of its in-edges (:func:`_common_lower_bound`). Every continuation feasible
+    from the true covariance is feasible from ``M_e`` (monotonicity). ``follow[x]`` is the boolean matrix
+    (in-edges of x) x (out-edges of x) of the pairs feasible from ``M_e``. The cost-to-go on this
     relaxation (:meth:`cost_to_go`) is a lower bound on the cost still to pay after arriving by ``e``, much
-    tighter than the cost-only one, which assumes a perfect covariance after every action.
+    tighter than the cost-only one, which assumes a perfect covariance after every action, and tighter than
+    with ``L_u = 0`` (on the 3 000-node bench graph 299 instead of 298 of the optimum 301). ``forward=False``
+    keeps ``L_u = 0`` (``M_e = merge(Q_e, C_S,x)``): :func:`fpas` uses it, since the pruning shapes its
+    min-area cells and its bounds, and so its results.
     """
 
-    def __init__(self, cg: Compiled) -> None:
+    def __init__(self, cg: Compiled, forward: bool = True) -> None:
         self.cg = cg
+        L = np.zeros((cg.n, 3, 3))
+        L[cg.start] = cg.c0
+        M = np.zeros((len(cg.src), 3, 3))
         self.follow: list[NDArray[np.bool_] | None] = [None] * cg.n
         for x in range(cg.n):
             inc = cg.in_edges[x]
-            a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
-            if not len(inc) or a == b:
+            if not len(inc):
                 continue
-            R = np.broadcast_to(cg.cs[x], (len(inc), 3, 3))
-            Ms = merge_batch(cg.Q[inc], R) if cg.act[x] else cg.Q[inc]
+            arr = propagate_batch(cg.F[inc], L[cg.src[inc]], cg.Q[inc])
+            M[inc] = merge_batch(arr, np.broadcast_to(cg.cs[x], arr.shape)) if cg.act[x] else arr
+            if forward and x != cg.start:
+                L[x] = _common_lower_bound(M[inc])
+            a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
+            if a == b:
+                continue
+            Ms = M[inc]
             reach = np.count_nonzero(within_bound(cg.via_max_area(x, Ms)[:, 1:], cg.cmax), axis=1)
             arr = propagate_batch(cg.F[None, a:b], Ms[:, None], cg.Q[None, a:b])
             self.follow[x] = within_bound(area95_cm2(arr), cg.cmax) & (cg.via[None, a:b] <= reach[:, None])
@@ -420,6 +467,25 @@ class _SearchOutcome:
     candidates: int
     peak: int
     ub: float
+    kept: NDArray[np.int64]  # labels kept per node
+
+
+@dataclass(frozen=True)
+class _Completions:
+    """Plans known to be feasible from any label: the cost-to-go ``h`` in the conservative graph G_C (its
+    edges ``keep``, :func:`_gc_edges`), feasible from any covariance below the node's ``C_S``, which a label's
+    covariance after the action always is (the merge never makes it worse than ``C_S``)."""
+
+    h: NDArray[np.float64]
+    keep: NDArray[np.bool_]
+    cost: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, cg: Compiled, keep: NDArray[np.bool_], cost: NDArray[np.float64]) -> _Completions:
+        return cls(_cost_to_go(cg, keep, cost), keep, cost)
+
+    def path(self, cg: Compiled, v: int) -> list[int]:
+        return _gc_path(cg, self.keep, self.cost, self.h, v)
 
 
 def _label_search(
@@ -428,7 +494,9 @@ def _label_search(
     hL: NDArray[np.float64],
     ub: float,
     keep: str,
-    h_c: NDArray[np.float64] | None = None,
+    done: _Completions | None = None,
+    strict: bool = False,
+    known: tuple[float, list[int]] | None = None,
 ) -> _SearchOutcome:
     """Labels in topological order (the section 5.3 table filled node by node instead of cost by cost).
 
@@ -436,15 +504,29 @@ def _label_search(
     of a predecessor ``u`` whose reach covers the edge's intermediate samples, whose arrival is within the
     bound and for which ``t + cost_v + hL[edge] <= ub`` (``hL`` a lower bound on the cost still to pay).
     ``keep="pareto"``: the non-dominated candidates (exact). ``keep="min-area"``: the paper's cell,
-    per total cost the least-area covariance, kept only where it beats every cheaper one. With ``h_c``
-    (an upper bound on the cost-to-go from a label at each node) the bound ``ub`` tightens as labels appear.
-    Returns the cheapest label at the goal.
+    per total cost the least-area covariance, kept only where it beats every cheaper one.
+
+    With ``done`` (plans feasible from a label at each node, :class:`_Completions`) each node's cheapest
+    label followed by its completion is a feasible plan, of cost ``W = t + h(v)``. Without ``strict`` the
+    bound ``ub`` tightens to ``W``. With ``strict`` the cheapest such plan is kept as the witness and a
+    candidate is dropped when ``t + cost_v + hL[edge] >= W``: it cannot lead to a plan cheaper than the
+    witness (``hL`` is a lower bound), so the witness is optimal when no label reaches the goal below it.
+    ``known`` (cost, sequence of compiled indices) is a feasible plan found before, the first witness.
+    Returns the cheapest label at the goal, or the witness when it is not more expensive.
     """
     pool = _Pool(cg)
     pool.store(cg.start, cg.c0[None], np.zeros(1), np.array([-1]))
-    if h_c is not None:
-        ub = min(ub, h_c[cg.start])
-    peak, cands = 1, 0
+    wit, wit_at = math.inf, (-1, -1)  # the witness: its cost, (node, pool index of its label)
+    if known is not None:
+        wit = known[0]
+    if done is not None:
+        if not strict:
+            ub = min(ub, done.h[cg.start])
+        elif done.h[cg.start] < wit:
+            wit, wit_at = float(done.h[cg.start]), (cg.start, 0)
+    kept = np.zeros(cg.n, dtype=np.int64)
+    kept[cg.start] = 1
+    cands = 0
     for v in range(cg.n):
         if v == cg.start:
             continue
@@ -457,7 +539,8 @@ def _label_search(
         idx, which = _ranges(pool.lo[srcs], pool.hi[srcs])
         e = inc[which]
         t = pool.t[idx] + cost[v]
-        ok = (cg.via[e] <= pool.reach[idx]) & (t + hL[e] <= _slack(ub))
+        lb = t + hL[e]
+        ok = (cg.via[e] <= pool.reach[idx]) & (lb <= _slack(ub)) & (lb < wit)
         if not ok.any():
             continue
         idx, e, t = idx[ok], e[ok], t[ok]
@@ -479,14 +562,27 @@ def _label_search(
             sel = _pareto_keep(t, C)
             C, t, idx = C[sel], t[sel], idx[sel]
         pool.store(v, C, t, idx)
-        peak = max(peak, len(t))
-        if h_c is not None:
-            ub = min(ub, float(t.min()) + h_c[v])
+        kept[v] = len(t)
+        if done is not None:
+            k = int(np.argmin(t))
+            w = float(t[k]) + done.h[v]
+            if not strict:
+                ub = min(ub, w)
+            elif w < wit:
+                wit, wit_at = w, (v, int(pool.lo[v]) + k)
     g = cg.goal
-    if pool.hi[g] == pool.lo[g]:
-        return _SearchOutcome(math.inf, None, pool.size, cands, peak, ub)
-    k = int(pool.lo[g] + np.argmin(pool.t[pool.lo[g] : pool.hi[g]]))
-    return _SearchOutcome(float(pool.t[k]), pool.sequence(k), pool.size, cands, peak, ub)
+    best = math.inf
+    if pool.hi[g] > pool.lo[g]:
+        k = int(pool.lo[g] + np.argmin(pool.t[pool.lo[g] : pool.hi[g]]))
+        best = float(pool.t[k])
+    stats = (pool.size, cands, int(kept.max()), min(ub, wit), kept)
+    if best < wit:
+        return _SearchOutcome(best, pool.sequence(k), *stats)
+    if math.isfinite(wit) and wit <= _slack(ub):
+        v, k = wit_at
+        seq = known[1] if v < 0 and known is not None else pool.sequence(k) + done.path(cg, v)  # type: ignore[union-attr]
+        return _SearchOutcome(wit, seq, *stats)
+    return _SearchOutcome(math.inf, None, *stats)
 
 
 def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
@@ -494,28 +590,51 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
 
     Labels at a node hold the covariance after its action; label ``a`` dominates ``b`` when ``t_a <= t_b``
     and ``C_b - C_a`` is PSD (docs/planning.md). Optimal: propagation, merging and the area are monotone in
-    the Loewner order, so a dominated label can never lead to a cheaper feasible plan. Labels that cannot
-    beat a known feasible plan are dropped as well: ``t + hL(edge) > UB``, where ``hL`` is the relaxed
-    cost-to-go of :class:`_Relaxation` (a lower bound) and ``UB`` the cheapest of ``upper_bound``
-    (optional), the paper's min-area table filled with the same bounds, and ``t + h_C(v)`` over the labels
-    made so far (``h_C``: the cost-to-go in the conservative graph G_C, feasible from any covariance below
-    the node's ``C_S``). Pruning by a bound never removes a plan cheaper than the bound, so this stays exact.
+    the Loewner order, so a dominated label can never lead to a cheaper feasible plan.
+
+    Labels that cannot lead to a plan cheaper than a known one are dropped as well (A*-like): a label
+    whose ``t + hL(edge)`` is not below the cost of the best plan known (the witness), where ``hL`` is the
+    relaxed cost-to-go of :class:`_Relaxation`, a lower bound on what any continuation costs. The witness
+    is the seed's plan or a label made so far followed by its path in the conservative graph G_C
+    (:class:`_Completions`); when no label reaches the goal below it, it is optimal. The seed is the
+    paper's min-area table filled with the same bounds, first under budgets just above the lower bound
+    ``LB`` of the start (``LB (1 + f)``, ``f`` = 0.5, 1, 2, 4, 8 % until it finds a plan, then without a
+    budget); it only provides the witness, so it does not affect the optimum.
+    ``upper_bound`` (optional) drops labels with ``t + hL(edge) > upper_bound`` (no plan above it is
+    returned). Pruning by a lower bound never removes a plan cheaper than the bound, so this stays exact;
+    among plans of equal cost the one returned is the first found (the seed's when it is optimal).
     """
     t0 = time.perf_counter()
     cg = graph.compiled()
     if not within_bound(area95_cm2(cg.c0), cg.cmax):
         return _result(graph, "pareto", None, NO_FEASIBLE, "c0 itself exceeds C_max")
     hL = _Relaxation(cg).cost_to_go(cg.cost)
-    h_c = _cost_to_go(cg, _gc_edges(cg))
+    done = _Completions.of(cg, _gc_edges(cg), cg.cost)
     ub = math.inf if upper_bound is None else float(upper_bound)
-    seed = _label_search(cg, cg.cost, hL, ub, "min-area", h_c)
+    a, b = cg.out_ptr[cg.start], cg.out_ptr[cg.start + 1]
+    lb = float(np.min(cg.cost[cg.dst[a:b]] + hL[a:b], initial=math.inf))
+    seed, budgets = None, 0
+    for frac in _SEED_BUDGETS:
+        budget = lb * (1.0 + frac)
+        if not 0.0 < budget < min(ub, done.h[cg.start]):
+            break
+        budgets += 1
+        seed = _label_search(cg, cg.cost, hL, budget, "min-area", strict=True)
+        if seed.seq is not None:
+            break
+    if seed is None or seed.seq is None:
+        seed = _label_search(cg, cg.cost, hL, ub, "min-area", done, strict=True)
     t_seed = time.perf_counter()
-    out = _label_search(cg, cg.cost, hL, min(seed.ub, seed.cost), "pareto", h_c)
+    known = None if seed.seq is None else (seed.cost, seed.seq)
+    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known)
     stats = {
         "labels": out.labels,
         "candidates": out.candidates,
         "max_labels_per_node": out.peak,
-        "upper_bound": float(min(seed.ub, seed.cost)),
+        "labels_kept": _kept_stats(out.kept),
+        "lower_bound": lb,
+        "upper_bound": seed.cost,
+        "seed_budgets": budgets,
         "seed_ms": 1e3 * (t_seed - t0),
     }
     if out.seq is None:
@@ -524,6 +643,18 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     res = _result(graph, "pareto", out.seq, stats=stats)
     res.stats["ms"] = 1e3 * (time.perf_counter() - t0)
     return res
+
+
+def _kept_stats(kept: NDArray[np.int64]) -> dict[str, float]:
+    """Labels kept per node: ``total``, ``max``, ``mean`` over the nodes that kept any, and ``nodes`` (how
+    many did)."""
+    got = kept[kept > 0]
+    return {
+        "total": int(got.sum()),
+        "max": int(got.max(initial=0)),
+        "mean": float(got.mean()) if len(got) else 0.0,
+        "nodes": len(got),
+    }
 
 
 # ----------------------------------------------------------------------------------------- the printed DP
@@ -722,11 +853,11 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
         return _result(
             graph, "fpas", None, NO_FEASIBLE, "the goal is not connected to the start in the graph", stats=stats
         )
-    relax = _Relaxation(cg)
+    relax = _Relaxation(cg, forward=False)
     gc = _gc_edges(cg)
 
     def run(tc: NDArray[np.float64], budget: float) -> _SearchOutcome:
-        return _label_search(cg, tc, relax.cost_to_go(tc), budget, keep, _cost_to_go(cg, gc, tc))
+        return _label_search(cg, tc, relax.cost_to_go(tc), budget, keep, _Completions.of(cg, gc, tc))
 
     pos = cost > 0
     if lo == 0.0:
@@ -738,9 +869,9 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
             return _result(graph, "fpas", None, NO_FEASIBLE, "every plan costs 0 and none is feasible", stats=stats)
     # any feasible plan bounds OPT from above: the dearest path, the conservative plan, the min-area table's
     LB = max(lo, float(cost[pos].min()))
-    h_c = _cost_to_go(cg, gc)
-    seed = _label_search(cg, cost, relax.cost_to_go(cost), hi, "min-area", h_c)
-    UB = min(hi, float(h_c[cg.start]), seed.cost)
+    done = _Completions.of(cg, gc, cost)
+    seed = _label_search(cg, cost, relax.cost_to_go(cost), hi, "min-area", done)
+    UB = min(hi, float(done.h[cg.start]), seed.cost)
     ints = bool(np.all(np.abs(cost - np.round(cost)) <= 1e-9))
     gran = float(np.gcd.reduce(np.round(cost[pos]).astype(np.int64))) if ints else 0.0
     h = max(h, 1)

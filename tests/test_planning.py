@@ -10,7 +10,7 @@ import pytest
 from planning.bench import bench_planning, synthetic_graph
 from planning.graph import RULE, ActionGraph, ActionNode, Ahead, Edge, build_action_graph
 from planning.path import FreeSpace, find_path, straight_path
-from planning.search import NO_FEASIBLE, TMAX_EXCEEDED, conservative, dp, fpas, pareto, plan
+from planning.search import NO_FEASIBLE, TMAX_EXCEEDED, _label_search, conservative, dp, fpas, pareto, plan
 from uncertainty.odometry import max_distance, motion_between, propagate_step, straight_segment_fq
 from uncertainty.se2 import wrap_angle
 
@@ -112,6 +112,46 @@ def brute_force(g):
     return best[0], best[1]
 
 
+def unbounded_pareto(g):
+    """The label search with dominance alone (no cost bound, no witness): (cost, node ids, most labels
+    kept at a node)."""
+    cg = g.compiled()
+    out = _label_search(cg, cg.cost, np.zeros(len(cg.src)), math.inf, "pareto")
+    ids = None if out.seq is None else [int(cg.ids[i]) for i in out.seq[1:-1]]
+    return out.cost, ids, out.peak
+
+
+def check_pareto_against_brute_force(g, opt):
+    """The public search and the dominance-only search both reach the brute-force optimum with a
+    feasible sequence of that cost."""
+    r = pareto(g)
+    u_cost, u_ids, u_peak = unbounded_pareto(g)
+    if not math.isfinite(opt):
+        assert not r.ok and r.reason == NO_FEASIBLE
+        assert u_ids is None
+        return u_peak
+    assert r.ok, r.detail
+    assert r.cost_s == pytest.approx(opt, abs=1e-9)
+    assert r.max_area95_cm2 <= g.cmax_cm2 * (1 + 1e-12)
+    ok, _ = g.check_sequence(r.actions)
+    assert ok and g.sequence_cost(r.actions) == pytest.approx(opt, abs=1e-9)
+    assert u_cost == pytest.approx(opt, abs=1e-9) and g.check_sequence(u_ids)[0]
+    return u_peak
+
+
+def test_pareto_matches_brute_force_on_random_graphs_fixed_seeds():
+    """Fast: 40 random graphs, the same two generators as the 200-graph test below, other seeds."""
+    feasible = most_labels = 0
+    for it in range(40):
+        rng = np.random.default_rng(1000 + it)
+        g = random_graph(rng) if it % 2 else random_graph(rng, costs=(1, 3), cluster=0.4, n=12)
+        opt, _ = brute_force(g)
+        peak = check_pareto_against_brute_force(g, opt)
+        feasible += math.isfinite(opt)
+        most_labels = max(most_labels, peak)
+    assert 10 <= feasible <= 38 and most_labels >= 5
+
+
 @pytest.mark.slow
 def test_pareto_matches_brute_force_on_200_random_graphs():
     rng = np.random.default_rng(20240601)
@@ -121,22 +161,15 @@ def test_pareto_matches_brute_force_on_200_random_graphs():
         # half of them with cheap actions clustered at the same places: many incomparable labels per node
         g = random_graph(rng) if it % 2 else random_graph(rng, costs=(1, 3), cluster=0.4, n=12)
         opt, _ = brute_force(g)
-        r = pareto(g)
-        most_labels = max(most_labels, r.stats.get("max_labels_per_node", 0))
+        peak = check_pareto_against_brute_force(g, opt)
+        most_labels = max(most_labels, peak)
         if math.isfinite(opt):
             feasible += 1
-            assert r.ok, r.detail
-            assert r.cost_s == pytest.approx(opt, abs=1e-9)
-            assert r.max_area95_cm2 <= g.cmax_cm2 * (1 + 1e-12)
-            ok, _ = g.check_sequence(r.actions)
-            assert ok
             d, c = dp(g), conservative(g)
             dp_suboptimal += (not d.ok) or d.cost_s > opt + 1e-9
             conservative_failed += not c.ok
             if c.ok:
                 assert c.cost_s >= opt - 1e-9
-        else:
-            assert not r.ok and r.reason == NO_FEASIBLE
     # the generator makes a mix of easy, hard and infeasible problems
     assert 60 <= feasible <= 190
     assert conservative_failed > 0
