@@ -677,7 +677,13 @@ def _integer_costs(cg: Compiled, cost_unit: float | None) -> NDArray[np.int64]:
     return np.ceil(cg.cost / unit - 1e-9).astype(np.int64)
 
 
-def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | None, list[int] | None, int, bool]:
+def _dp_printed(
+    cg: Compiled,
+    tc: NDArray[np.int64],
+    t_max: int,
+    lb: NDArray[np.float64] | None = None,
+    budget: float = math.inf,
+) -> tuple[int | None, list[int] | None, NDArray[np.int64], bool]:
     """The section 5.3 program, by increasing ``t`` (module docstring, implementation note).
 
     Table entries are kept only where they change (``P[v, t] != nil``): the pool holds, per change, the node,
@@ -686,7 +692,9 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
     when ``C[u, .]`` changes and wait for their ``t``. At one ``t`` the nodes with positive cost only see
     entries of earlier columns, so they are settled together; nodes of zero cost (the goal) see the same
     column and are settled after, one by one in topological order, as the printed loop over the edges in
-    topological order does. Returns (t at which the goal was reached, sequence, entries, candidates left).
+    topological order does. With ``lb`` no candidate ``(v, t)`` with ``t + lb[v] > budget`` is made (a pass
+    of :func:`dp`; ``lb`` must be consistent). Returns (t at which the goal was reached, sequence, entries
+    per node, candidates left).
     """
     cmax = cg.cmax
     node_l: list[int] = []
@@ -717,16 +725,21 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
         last[nodes] = first + np.arange(len(nodes))
         # candidates along every out-edge of the new entries
         e, which = _ranges(cg.out_ptr[nodes], cg.out_ptr[nodes + 1])
+        tt = np.maximum(t + tc[cg.dst[e]], 1)
+        if lb is not None:  # a pruned pass: no candidate beyond the budget
+            ok = tt + lb[cg.dst[e]] <= budget
+            e, which, tt = e[ok], which[ok], tt[ok]
         if not len(e):
             return
-        reach = _reach(cg, nodes, M)
+        used = np.unique(which)
+        reach = np.zeros(len(nodes), dtype=np.int64)
+        reach[used] = _reach(cg, nodes[used], M[used])
         ok = cg.via[e] <= reach[which]
-        e, which = e[ok], which[ok]
+        e, which, tt = e[ok], which[ok], tt[ok]
         Ct = propagate_batch(cg.F[e], M[which], cg.Q[e])
         at = area95_cm2(Ct)
         ok = within_bound(at, cmax)
-        e, which, Ct, at = e[ok], which[ok], Ct[ok], at[ok]
-        tt = np.maximum(t + tc[cg.dst[e]], 1)
+        e, which, Ct, at, tt = e[ok], which[ok], Ct[ok], at[ok], tt[ok]
         late = tt > t_max
         if late.any():
             beyond = True
@@ -749,7 +762,7 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
 
     a0 = float(area95_cm2(cg.c0))
     if not within_bound(a0, cmax):
-        return None, None, 0, False
+        return None, None, np.zeros(cg.n, dtype=np.int64), False
     add(np.array([cg.start]), 0, cg.c0[None], np.array([a0]), np.array([-1]))
     zero = tc == 0
     while pending:
@@ -781,8 +794,8 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
             while k >= 0:
                 seq.append(node_l[k])
                 k = back_l[k]
-            return t, seq[::-1], len(node_l), bool(pending) or beyond
-    return None, None, len(node_l), bool(pending) or beyond
+            return t, seq[::-1], np.bincount(node_l, minlength=cg.n), bool(pending) or beyond
+    return None, None, np.bincount(node_l, minlength=cg.n), bool(pending) or beyond
 
 
 def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = None) -> PlanResult:
@@ -793,16 +806,47 @@ def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = N
     multiples of it for the table; the reported cost is the true sum). ``C[v_s, 0]`` is ``c0`` (the printed
     ``0`` would declare the start pose exact). The test ``|C_temp| <= C_max`` also covers the intermediate
     path samples of the edge (the graph's rule).
+
+    Budgeted passes (same answer, a fraction of the table). With ``h0`` the cheapest cost from each node to
+    the goal on the costs alone, a pass with budget ``B`` makes no candidate ``(v, t)`` with
+    ``t + h0(v) > B``. The table then agrees with the printed one on every entry with ``t + h0(v) <= B``:
+    such an entry depends only on earlier entries of the same node (the strict test against
+    ``|C[v, t - 1]|``) and on the entries ``(u, t - T_v)`` its candidates come from, which lie in the same
+    region because ``h0`` is consistent (``h0(u) <= T_v + h0(v)`` on every edge). The goal has ``h0 = 0``, so
+    its column up to ``B`` and the pointers behind it are the printed ones: a goal reached at ``t <= B`` is
+    the printed answer. Otherwise the printed answer costs more than ``B`` and the next pass doubles the
+    gap ``B - h0(start)``; the first budget is the cost of the conservative plan (G_C), and once ``B``
+    would reach ``T_max`` the program runs unpruned (so its failures and their detail are the printed ones).
     """
     t0 = time.perf_counter()
     cg = graph.compiled()
     tc = _integer_costs(cg, cost_unit)
+    h0 = _cost_to_go(cg, cost=tc.astype(float))
     lo, hi, _ = _dag_cost_bounds(cg, tc.astype(float))
     if not math.isfinite(lo):
         return _result(graph, "dp", None, NO_FEASIBLE, "the goal is not connected to the start in the graph")
     T = max(int(hi), 1) if t_max is None else int(t_max)
-    t_found, seq, entries, left = _dp_printed(cg, tc, T)
-    stats: dict[str, Any] = {"t_max": T, "entries": entries, "ms": 1e3 * (time.perf_counter() - t0)}
+    # budgets: the conservative plan's cost (G_C, feasible), then the gap above the cheapest path doubled
+    budget = float(_cost_to_go(cg, _gc_edges(cg), tc.astype(float))[cg.start])
+    if not math.isfinite(budget):
+        budget = lo + max(1.0, 0.1 * lo)
+    passes, seq = 0, None
+    while budget < T:
+        passes += 1
+        t_found, seq, kept, left = _dp_printed(cg, tc, T, h0, budget)
+        if seq is not None:
+            break
+        budget += max(1.0, budget - lo)
+    if seq is None:
+        passes += 1
+        t_found, seq, kept, left = _dp_printed(cg, tc, T)
+    stats: dict[str, Any] = {
+        "t_max": T,
+        "entries": int(kept.sum()),
+        "labels_kept": _kept_stats(kept),
+        "passes": passes,
+        "ms": 1e3 * (time.perf_counter() - t0),
+    }
     if seq is None:
         detail = (
             "candidates remained beyond T_max"

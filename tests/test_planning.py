@@ -10,7 +10,17 @@ import pytest
 from planning.bench import bench_planning, synthetic_graph
 from planning.graph import RULE, ActionGraph, ActionNode, Ahead, Edge, build_action_graph
 from planning.path import FreeSpace, find_path, straight_path
-from planning.search import NO_FEASIBLE, TMAX_EXCEEDED, _label_search, conservative, dp, fpas, pareto, plan
+from planning.search import (
+    NO_FEASIBLE,
+    TMAX_EXCEEDED,
+    _dp_printed,
+    _label_search,
+    conservative,
+    dp,
+    fpas,
+    pareto,
+    plan,
+)
 from uncertainty.odometry import max_distance, motion_between, propagate_step, straight_segment_fq
 from uncertainty.se2 import wrap_angle
 
@@ -236,6 +246,21 @@ def test_dp_is_the_printed_program():
             compared += 1
             assert r.ok and r.actions == ref
     assert compared >= 20
+
+
+def test_dp_budgeted_passes_give_the_unpruned_table_answer():
+    """dp prunes its table by the cost-to-go under budgets; on a few hundred nodes it returns what the
+    unpruned program does, at the same t, and fails the same way under a small T_max."""
+    g = synthetic_graph(20.0)
+    cg = g.compiled()
+    tc = np.round(cg.cost).astype(np.int64)
+    r = dp(g)
+    t_full, seq_full, kept_full, _ = _dp_printed(cg, tc, r.stats["t_max"])
+    assert r.ok and r.stats["t_found"] == t_full
+    assert r.actions == [int(cg.ids[i]) for i in seq_full[1:-1]]
+    assert r.stats["entries"] < int(kept_full.sum())
+    small = dp(g, t_max=t_full - 1)
+    assert not small.ok and small.reason == TMAX_EXCEEDED and small.detail == "candidates remained beyond T_max"
 
 
 def test_dp_costs_must_be_integers():
