@@ -63,6 +63,8 @@ __all__ = ["NO_FEASIBLE", "TMAX_EXCEEDED", "PlanResult", "conservative", "dp", "
 NO_FEASIBLE = "no feasible sequence under C_max"
 TMAX_EXCEEDED = "T_max exceeded"
 _DOM_RTOL = 1e-12
+#: relative slack on the area in the relaxation's tests (a lower bound may only err on the permissive side)
+_RELAX_SLACK = 1e-9
 #: budgets of the seed of :func:`pareto`, relative to the lower bound: ``LB (1 + f)``
 _SEED_BUDGETS = (0.005, 0.01, 0.02, 0.04, 0.08)
 
@@ -335,6 +337,24 @@ def _common_lower_bound(M: NDArray[np.float64]) -> NDArray[np.float64]:
     return max(0.0, min(1.0, lam) * (1.0 - 1e-9)) * B
 
 
+def _xy_forms(F: NDArray[np.float64], Q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The position block of ``F C F^T + Q`` as linear forms of ``C`` (row-major, 9): ``G`` (n, 3, 9) and
+    ``q`` (n, 3) with ``[s00, s11, s01] = G @ vec(C) + q``."""
+    G = np.stack([(F[:, i, :, None] * F[:, j, None, :]).reshape(-1, 9) for i, j in ((0, 0), (1, 1), (0, 1))], axis=1)
+    return G, np.stack([Q[:, 0, 0], Q[:, 1, 1], Q[:, 0, 1]], axis=1)
+
+
+def _relaxed_ok(
+    m9: NDArray[np.float64], G: NDArray[np.float64], q: NDArray[np.float64], cmax: float
+) -> NDArray[np.bool_]:
+    """For covariances ``m9`` (L, 9) and transforms given by :func:`_xy_forms` (K, 3, 9), (K, 3): is the
+    area of ``F C F^T + Q`` within the bound, with a relative slack of :data:`_RELAX_SLACK` on the area so
+    that the rounding of this evaluation never makes a feasible step infeasible in the relaxation? (L, K)"""
+    S = (m9 @ G.reshape(-1, 9).T).reshape(len(m9), len(G), 3) + q[None]
+    xy = np.stack([S[..., 0], S[..., 2], S[..., 2], S[..., 1]], axis=-1).reshape(*S.shape[:2], 2, 2)
+    return within_bound(area95_cm2(xy) * (1.0 - _RELAX_SLACK), cmax)
+
+
 class _Relaxation:
     """Which edge may follow which in a relaxed problem whose covariances are Loewner-below the true ones.
 
@@ -355,8 +375,11 @@ class _Relaxation:
     def __init__(self, cg: Compiled, forward: bool = True) -> None:
         self.cg = cg
         L = np.zeros((cg.n, 3, 3))
-        L[cg.start] = cg.c0
+        if forward:
+            L[cg.start] = cg.c0
         M = np.zeros((len(cg.src), 3, 3))
+        G, q = _xy_forms(cg.F, cg.Q)
+        Ga, qa = _xy_forms(cg.ah_f, cg.ah_q)
         self.follow: list[NDArray[np.bool_] | None] = [None] * cg.n
         for x in range(cg.n):
             inc = cg.in_edges[x]
@@ -369,10 +392,12 @@ class _Relaxation:
             a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
             if a == b:
                 continue
-            Ms = M[inc]
-            reach = np.count_nonzero(within_bound(cg.via_max_area(x, Ms)[:, 1:], cg.cmax), axis=1)
-            arr = propagate_batch(cg.F[None, a:b], Ms[:, None], cg.Q[None, a:b])
-            self.follow[x] = within_bound(area95_cm2(arr), cg.cmax) & (cg.via[None, a:b] <= reach[:, None])
+            m9 = M[inc].reshape(len(inc), 9)
+            no = np.zeros((len(inc), 1), dtype=bool)
+            lo, hi = cg.ah_ptr[x], cg.ah_ptr[x + 1]
+            # how many leading ahead samples stay within the bound
+            reach = np.argmin(np.concatenate([_relaxed_ok(m9, Ga[lo:hi], qa[lo:hi], cg.cmax), no], axis=1), axis=1)
+            self.follow[x] = _relaxed_ok(m9, G[a:b], q[a:b], cg.cmax) & (cg.via[None, a:b] <= reach[:, None])
 
     def cost_to_go(self, cost: NDArray[np.float64]) -> NDArray[np.float64]:
         """Lower bound per edge on the cost still to pay after arriving by it (its end's cost excluded)."""
