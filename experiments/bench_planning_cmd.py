@@ -4,8 +4,11 @@ Runs :func:`planning.bench.bench_planning_details` (synthetic action graphs of a
 counts, generated from longer paths; see :mod:`planning.bench` for how they are made and timed) and writes,
 for each of ``pareto``, ``dp``, ``fpas`` and ``conservative``, a map from node count (``"100"``, ...) to
 milliseconds (the stable format of docs/planning.md), plus ``graphs`` (actual node / edge counts and path lengths),
-``results`` (each method's outcome), ``turn_costs`` (pareto and fpas with non-integer turn costs, on the
-sizes up to 1000), ``repeats`` and ``machine``. Goal: pareto on 1000 nodes under 1 s (docs/benchmarks.md).
+``results`` (each method's outcome), ``labels_kept`` (labels kept per node by pareto's exact pass and by
+its seed's last pass, ``pareto_seed``, and the entries per node of dp's table: total, max, mean, nodes),
+``turn_costs`` (pareto and fpas with non-integer turn costs, on the sizes up to 1000), ``repeats`` and
+``machine``. Goals (docs/benchmarks.md): pareto on 1000 nodes within 0.3 s and on 10000 within 10 s, dp on 10000
+within 10 s.
 """
 
 from __future__ import annotations
@@ -15,9 +18,11 @@ from typing import Any
 
 from experiments.bench_common import check_json_target, machine_info, write_result
 
-__all__ = ["GOAL_PARETO_1000_MS", "add_planning_parser", "bench_planning_command", "parse_sizes"]
+__all__ = ["GOALS_MS", "GOAL_PARETO_1000_MS", "add_planning_parser", "bench_planning_command", "parse_sizes"]
 
-GOAL_PARETO_1000_MS = 1000.0
+GOAL_PARETO_1000_MS = 300.0
+#: ``(method, requested size): ms`` -- the medians to stay within
+GOALS_MS = {("pareto", "1000"): GOAL_PARETO_1000_MS, ("pareto", "10000"): 10000.0, ("dp", "10000"): 10000.0}
 
 
 def parse_sizes(text: str) -> list[int]:
@@ -70,16 +75,16 @@ def bench_planning_command(args: argparse.Namespace) -> int:
             "graphs": details["graphs"],
             "results": details["results"],
             "turn_costs": details["turn_costs"],
+            "labels_kept": {m: v for m, v in details["labels_kept"].items() if v},
             "repeats": args.repeats,
             "machine": machine_info(),
             "unit": "ms (median wall-clock)",
         }
     )
-    if "1000" in result["pareto"]:
-        result["goal"] = {
-            "pareto_1000_ms_max": GOAL_PARETO_1000_MS,
-            "met": result["pareto"]["1000"] < GOAL_PARETO_1000_MS,
-        }
+    goals = {(m, n): ms for (m, n), ms in GOALS_MS.items() if n in result[m]}
+    if goals:
+        result["goal"] = {f"{m}_{n}_ms_max": ms for (m, n), ms in goals.items()}
+        result["goal"]["met"] = all(result[m][n] <= ms for (m, n), ms in goals.items())
     print(f"{'nodes':>8} {'edges':>9} " + " ".join(f"{m:>13}" for m in METHODS) + "   (ms)")
     for key, g in details["graphs"].items():
         print(

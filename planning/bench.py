@@ -159,8 +159,11 @@ def bench_planning_details(
     methods: Sequence[str] = tuple(METHODS),
     turn_costs_upto: int = 1000,
 ) -> dict[str, Any]:
-    """Times (ms) per method and size, with the graphs' actual node and edge counts, path lengths and each
-    method's outcome (ok, cost, reason), so that the results can be compared.
+    """Times (ms) per method and size, with the graphs' actual node and edge counts, path lengths, each
+    method's outcome (ok, cost, reason), so that the results can be compared, and under ``labels_kept`` the
+    labels (table entries for ``dp``) kept per node by the methods that report them (``total``, ``max``,
+    ``mean`` over the nodes that kept any, ``nodes``; for ``pareto`` its exact pass, and its seed's last pass
+    under ``pareto_seed``).
 
     ``repeats`` (median of that many runs) defaults to 3 below 5 000 nodes and 1 above. For sizes up to
     ``turn_costs_upto`` the same path is also planned with the scenario's turn cost (0.5 s/rad of extra
@@ -172,6 +175,7 @@ def bench_planning_details(
         "graphs": {},
         "results": {m: {} for m in methods},
         "turn_costs": {},
+        "labels_kept": {m: {} for m in methods},
     }
     warm = _graph_with_nodes(min(node_counts))
     for m in methods:
@@ -185,6 +189,9 @@ def bench_planning_details(
             ms, res = _time(functools.partial(METHODS[m], g), reps)
             out["ms"][m][key] = ms
             out["results"][m][key] = {"ok": res.ok, "cost_s": res.cost_s, "reason": res.reason}
+            for stat, name in (("labels_kept", m), ("seed_labels_kept", f"{m}_seed")):
+                if stat in res.stats:
+                    out["labels_kept"].setdefault(name, {})[key] = res.stats[stat]
         if n <= turn_costs_upto:
             gt = _graph_with_nodes(n, turn_cost_per_rad=0.5)
             row = {}

@@ -657,6 +657,7 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
         "candidates": out.candidates,
         "max_labels_per_node": out.peak,
         "labels_kept": _kept_stats(out.kept),
+        "seed_labels_kept": _kept_stats(seed.kept),
         "lower_bound": lb,
         "upper_bound": seed.cost,
         "seed_budgets": budgets,

@@ -134,6 +134,9 @@ def test_bench_planning_json(tmp_path):
         assert set(res[m]) == {"100"} and res[m]["100"] > 0.0
         assert res["results"][m]["100"]["ok"]
     assert abs(res["graphs"]["100"]["nodes"] - 100) <= 2 and res["machine"]["cpu_count"] >= 1
+    for m in ("pareto", "dp"):
+        kept = res["labels_kept"][m]["100"]
+        assert set(kept) == {"total", "max", "mean", "nodes"} and 1 <= kept["max"] <= kept["total"]
     assert cli.main(["bench", "planning", "--sizes", "ten"]) == 2
 
 
