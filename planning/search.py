@@ -154,20 +154,24 @@ def _dominated_u(
     Ub: NDArray[np.float64],
     tb: NDArray[np.float64],
     earlier_only: bool = False,
-) -> NDArray[np.bool_]:
-    """For each label b (upper triangles ``Ub``): is there an a with ``t_a <= t_b`` and ``C_b - C_a`` PSD?
-    With ``earlier_only`` (``Ua is Ub``) only ``a < b`` counts. The cost and the diagonal screen the pairs;
-    the principal minors are computed for the survivors only."""
-    tol = _DOM_RTOL * (Ua[:, :3].sum(1)[:, None] + Ub[:, :3].sum(1)[None, :])
+) -> NDArray[np.int64]:
+    """For each label b (upper triangles ``Ub``): an a with ``t_a <= t_b`` and ``C_b - C_a`` PSD (shifted by
+    the tolerance ``tol_ab = 1e-12 (tr C_a + tr C_b)``), its index, or -1. With ``earlier_only``
+    (``Ua is Ub``) only ``a < b`` counts. The cost and the diagonal screen the pairs, necessary conditions
+    with a tolerance at least ``tol_ab``; the principal minors (:func:`_psd6`, the diagonal again with the
+    exact tolerance) are computed for the pairs that pass only."""
+    tra, trb = Ua[:, :3].sum(1), Ub[:, :3].sum(1)
     m = ta[:, None] <= tb[None, :]
     if earlier_only:
         m &= np.arange(len(Ua))[:, None] < np.arange(len(Ub))[None, :]
+    roof = Ub[:, :3] + _DOM_RTOL * (tra.max(initial=0.0) + trb)[:, None]
     for k in range(3):
-        m &= Ub[None, :, k] - Ua[:, None, k] >= -tol
+        m &= Ua[:, None, k] <= roof[None, :, k]
     i, j = np.nonzero(m)
-    out = np.zeros(len(Ub), dtype=bool)
+    out = np.full(len(Ub), -1, dtype=np.int64)
     if len(i):
-        out[j[_psd6(Ub[j] - Ua[i], tol[i, j])]] = True
+        ok = _psd6(Ub[j] - Ua[i], _DOM_RTOL * (tra[i] + trb[j]))
+        out[j[ok]] = i[ok]
     return out
 
 
@@ -175,24 +179,38 @@ def _pareto_keep(t: NDArray[np.float64], C: NDArray[np.float64], block: int = 64
     """Indices of the non-dominated labels among ``(t, C)``, in (t, trace) order.
 
     A label can only be dominated by one earlier in that order, so near-equal labels never remove each other.
-    Candidates are screened in blocks, against the labels kept so far and within the block (dominance is
-    transitive, so a label dominated by a dropped one is dominated by a kept one too).
+    Candidates are screened in blocks, within the block and against the labels kept so far (dominance is
+    transitive, so a label dominated by a dropped one is dominated by a kept one too): first against the
+    kept labels that dominated some candidate of the previous block (few labels dominate most candidates),
+    then the survivors against all kept ones. Which labels are kept does not depend on that order.
     """
     n = len(t)
     tr = np.trace(C, axis1=1, axis2=2)
     order = np.lexsort((tr, t))
     if n <= 1:
         return order
-    t = t[order]
+    t, tr = t[order], tr[order]
     U = C[order][:, _UPPER[0], _UPPER[1]]
     keep = np.zeros(n, dtype=bool)
     kept = np.zeros(0, dtype=np.int64)
+    hot = np.zeros(0, dtype=np.int64)
     for lo in range(0, n, block):
         hi = min(n, lo + block)
-        dom = _dominated_u(U[lo:hi], t[lo:hi], U[lo:hi], t[lo:hi], earlier_only=True)
-        if len(kept):
+        dom = _dominated_u(U[lo:hi], t[lo:hi], U[lo:hi], t[lo:hi], earlier_only=True) >= 0
+        # a dominator's trace is at most the dominated one's plus 3 tol: the kept labels above the block's
+        # largest trace (plus that) are left out
+        top = tr[lo:hi].max()
+        roof = top + 3.0 * _DOM_RTOL * (top + tr[kept].max(initial=0.0))
+        hits = []
+        for group in (hot, kept):
+            pool = group[tr[group] <= roof]
             rest = np.flatnonzero(~dom)
-            dom[rest] |= _dominated_u(U[kept], t[kept], U[lo + rest], t[lo + rest])
+            if not (len(pool) and len(rest)):
+                continue
+            by = _dominated_u(U[pool], t[pool], U[lo + rest], t[lo + rest])
+            dom[rest] |= by >= 0
+            hits.append(pool[by[by >= 0]])
+        hot = np.unique(np.concatenate(hits)) if hits else hot
         new = lo + np.flatnonzero(~dom)
         keep[new] = True
         kept = np.concatenate([kept, new])
