@@ -344,15 +344,17 @@ def _common_lower_bound(M: NDArray[np.float64]) -> NDArray[np.float64]:
     more than the rounding of the eigenvalues), or the zero matrix when ``B`` is too ill-conditioned for that
     margin to be safe."""
     B = M[int(np.argmin(np.trace(M, axis1=1, axis2=2)))]
-    w = np.linalg.eigvalsh(B)
-    if len(M) == 1 and w[0] > 0.0:
+    if len(M) == 1:
         return B
-    if not w[0] > 1e-7 * w[-1]:
+    try:
+        Li = np.linalg.inv(np.linalg.cholesky(B))
+    except np.linalg.LinAlgError:
         return np.zeros((3, 3))
-    Li = np.linalg.inv(np.linalg.cholesky(B))
     W = Li[None] @ M @ Li.T[None]
-    lam = float(np.linalg.eigvalsh(0.5 * (W + np.swapaxes(W, 1, 2)))[:, 0].min())
-    return max(0.0, min(1.0, lam) * (1.0 - 1e-9)) * B
+    w = np.linalg.eigvalsh(np.concatenate([B[None], 0.5 * (W + np.swapaxes(W, 1, 2))]))
+    if not w[0, 0] > 1e-7 * w[0, -1]:
+        return np.zeros((3, 3))
+    return max(0.0, min(1.0, float(w[1:, 0].min())) * (1.0 - 1e-9)) * B
 
 
 def _xy_forms(F: NDArray[np.float64], Q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -410,12 +412,16 @@ class _Relaxation:
             a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
             if a == b:
                 continue
-            m9 = M[inc].reshape(len(inc), 9)
-            no = np.zeros((len(inc), 1), dtype=bool)
             lo, hi = cg.ah_ptr[x], cg.ah_ptr[x + 1]
+            ok = _relaxed_ok(
+                M[inc].reshape(len(inc), 9),
+                np.concatenate([G[a:b], Ga[lo:hi]]),
+                np.concatenate([q[a:b], qa[lo:hi]]),
+                cg.cmax,
+            )
             # how many leading ahead samples stay within the bound
-            reach = np.argmin(np.concatenate([_relaxed_ok(m9, Ga[lo:hi], qa[lo:hi], cg.cmax), no], axis=1), axis=1)
-            self.follow[x] = _relaxed_ok(m9, G[a:b], q[a:b], cg.cmax) & (cg.via[None, a:b] <= reach[:, None])
+            reach = np.argmin(np.concatenate([ok[:, b - a :], np.zeros((len(inc), 1), dtype=bool)], axis=1), axis=1)
+            self.follow[x] = ok[:, : b - a] & (cg.via[None, a:b] <= reach[:, None])
 
     def cost_to_go(self, cost: NDArray[np.float64]) -> NDArray[np.float64]:
         """Lower bound per edge on the cost still to pay after arriving by it (its end's cost excluded)."""
