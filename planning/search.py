@@ -19,13 +19,17 @@ re-computed by :meth:`ActionGraph.check_sequence`.
   order. Label ``a`` dominates ``b`` when ``t_a <= t_b`` and ``C_b - C_a`` is PSD (full 3x3).
 
 How the exact searches stay fast. Labels are handled as arrays, one node at a time (all candidates of a
-node in one batch). Dominance is tested on the cost and the diagonal first and by the principal minors
-only for the pairs that pass. Labels that cannot lead to a plan cheaper than a known feasible one are
-dropped: the lower bound is the cost-to-go of a relaxation in which the covariance after an action is
-replaced by ``merge(Q_e, C_S)`` (:class:`_Relaxation`; monotone, so never above the truth) and the known
-plans come from the min-area table and from the conservative cost-to-go. On the bench graphs this bound
-is within about 1 % of the optimum, which removes most labels; its gap grows with the length of the path,
-and so does the number of labels that survive (see :mod:`planning.bench`).
+node in one batch). Dominance is tested in (t, trace) order, a label only against earlier ones: in blocks,
+within the block and against the kept labels (first those that dominated in the previous block), the cost and
+the diagonal screening the pairs before the principal minors. Labels that cannot lead to a plan cheaper than a
+known feasible one, the witness, are dropped: ``t + hL >= W``, with ``hL`` the cost-to-go of a relaxation in
+which the covariance after an action is replaced by a Loewner lower bound (:class:`_Relaxation`; monotone,
+so never above the truth). The witness comes from a cheap seed (the min-area table under budgets just above
+the relaxation's lower bound) and from the labels followed by their conservative plans. On the bench graphs
+the bound is within 1 % of the optimum (96 / 299 / 1041 against 96 / 301 / 1049 on 1 000 / 3 000 / 10 000
+nodes); its gap grows with the length of the path, and so does the number of labels that survive (see
+:mod:`planning.bench`, ``labels_kept``). :func:`dp` fills its table in budgeted passes that prune by the
+cost-only cost-to-go and give the printed answer (:func:`dp`).
 
 Failure reasons: :data:`NO_FEASIBLE` ("no feasible sequence under C_max") and :data:`TMAX_EXCEEDED`
 ("T_max exceeded", the printed DP's only failure); :attr:`PlanResult.detail` says more.
@@ -651,7 +655,9 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     budget); it only provides the witness, so it does not affect the optimum.
     ``upper_bound`` (optional) drops labels with ``t + hL(edge) > upper_bound`` (no plan above it is
     returned). Pruning by a lower bound never removes a plan cheaper than the bound, so this stays exact;
-    among plans of equal cost the one returned is the first found (the seed's when it is optimal).
+    among plans of equal cost the one returned is the first found (the seed's when it is optimal). With
+    non-integer costs "equal" is up to the rounding of the sums (``t + hL`` and the witness's cost are added
+    in different orders, about 1e-13 relative); with integer costs the sums are exact.
     """
     t0 = time.perf_counter()
     cg = graph.compiled()
