@@ -19,13 +19,17 @@ re-computed by :meth:`ActionGraph.check_sequence`.
   order. Label ``a`` dominates ``b`` when ``t_a <= t_b`` and ``C_b - C_a`` is PSD (full 3x3).
 
 How the exact searches stay fast. Labels are handled as arrays, one node at a time (all candidates of a
-node in one batch). Dominance is tested on the cost and the diagonal first and by the principal minors
-only for the pairs that pass. Labels that cannot lead to a plan cheaper than a known feasible one are
-dropped: the lower bound is the cost-to-go of a relaxation in which the covariance after an action is
-replaced by ``merge(Q_e, C_S)`` (:class:`_Relaxation`; monotone, so never above the truth) and the known
-plans come from the min-area table and from the conservative cost-to-go. On the bench graphs this bound
-is within about 1 % of the optimum, which removes most labels; its gap grows with the length of the path,
-and so does the number of labels that survive (see :mod:`planning.bench`).
+node in one batch). Dominance is tested in (t, trace) order, a label only against earlier ones: in blocks,
+within the block and against the kept labels (first those that dominated in the previous block), the cost and
+the diagonal screening the pairs before the principal minors. Labels that cannot lead to a plan cheaper than a
+known feasible one, the witness, are dropped: ``t + hL >= W``, with ``hL`` the cost-to-go of a relaxation in
+which the covariance after an action is replaced by a Loewner lower bound (:class:`_Relaxation`; monotone,
+so never above the truth). The witness comes from a cheap seed (the min-area table under budgets just above
+the relaxation's lower bound) and from the labels followed by their conservative plans. On the bench graphs
+the bound is within 1 % of the optimum (96 / 299 / 1041 against 96 / 301 / 1049 on 1 000 / 3 000 / 10 000
+nodes); its gap grows with the length of the path, and so does the number of labels that survive (see
+:mod:`planning.bench`, ``labels_kept``). :func:`dp` fills its table in budgeted passes that prune by the
+cost-only cost-to-go and give the printed answer (:func:`dp`).
 
 Failure reasons: :data:`NO_FEASIBLE` ("no feasible sequence under C_max") and :data:`TMAX_EXCEEDED`
 ("T_max exceeded", the printed DP's only failure); :attr:`PlanResult.detail` says more.
@@ -63,6 +67,10 @@ __all__ = ["NO_FEASIBLE", "TMAX_EXCEEDED", "PlanResult", "conservative", "dp", "
 NO_FEASIBLE = "no feasible sequence under C_max"
 TMAX_EXCEEDED = "T_max exceeded"
 _DOM_RTOL = 1e-12
+#: relative slack on the area in the relaxation's tests (a lower bound may only err on the permissive side)
+_RELAX_SLACK = 1e-9
+#: budgets of the seed of :func:`pareto`, relative to the lower bound: ``LB (1 + f)``
+_SEED_BUDGETS = (0.005, 0.01, 0.02, 0.04, 0.08)
 
 
 @dataclass
@@ -150,20 +158,24 @@ def _dominated_u(
     Ub: NDArray[np.float64],
     tb: NDArray[np.float64],
     earlier_only: bool = False,
-) -> NDArray[np.bool_]:
-    """For each label b (upper triangles ``Ub``): is there an a with ``t_a <= t_b`` and ``C_b - C_a`` PSD?
-    With ``earlier_only`` (``Ua is Ub``) only ``a < b`` counts. The cost and the diagonal screen the pairs;
-    the principal minors are computed for the survivors only."""
-    tol = _DOM_RTOL * (Ua[:, :3].sum(1)[:, None] + Ub[:, :3].sum(1)[None, :])
+) -> NDArray[np.int64]:
+    """For each label b (upper triangles ``Ub``): an a with ``t_a <= t_b`` and ``C_b - C_a`` PSD (shifted by
+    the tolerance ``tol_ab = 1e-12 (tr C_a + tr C_b)``), its index, or -1. With ``earlier_only``
+    (``Ua is Ub``) only ``a < b`` counts. The cost and the diagonal screen the pairs, necessary conditions
+    with a tolerance at least ``tol_ab``; the principal minors (:func:`_psd6`, the diagonal again with the
+    exact tolerance) are computed for the pairs that pass only."""
+    tra, trb = Ua[:, :3].sum(1), Ub[:, :3].sum(1)
     m = ta[:, None] <= tb[None, :]
     if earlier_only:
         m &= np.arange(len(Ua))[:, None] < np.arange(len(Ub))[None, :]
+    roof = Ub[:, :3] + _DOM_RTOL * (tra.max(initial=0.0) + trb)[:, None]
     for k in range(3):
-        m &= Ub[None, :, k] - Ua[:, None, k] >= -tol
+        m &= Ua[:, None, k] <= roof[None, :, k]
     i, j = np.nonzero(m)
-    out = np.zeros(len(Ub), dtype=bool)
+    out = np.full(len(Ub), -1, dtype=np.int64)
     if len(i):
-        out[j[_psd6(Ub[j] - Ua[i], tol[i, j])]] = True
+        ok = _psd6(Ub[j] - Ua[i], _DOM_RTOL * (tra[i] + trb[j]))
+        out[j[ok]] = i[ok]
     return out
 
 
@@ -171,24 +183,38 @@ def _pareto_keep(t: NDArray[np.float64], C: NDArray[np.float64], block: int = 64
     """Indices of the non-dominated labels among ``(t, C)``, in (t, trace) order.
 
     A label can only be dominated by one earlier in that order, so near-equal labels never remove each other.
-    Candidates are screened in blocks, against the labels kept so far and within the block (dominance is
-    transitive, so a label dominated by a dropped one is dominated by a kept one too).
+    Candidates are screened in blocks, within the block and against the labels kept so far (dominance is
+    transitive, so a label dominated by a dropped one is dominated by a kept one too): first against the
+    kept labels that dominated some candidate of the previous block (few labels dominate most candidates),
+    then the survivors against all kept ones. Which labels are kept does not depend on that order.
     """
     n = len(t)
     tr = np.trace(C, axis1=1, axis2=2)
     order = np.lexsort((tr, t))
     if n <= 1:
         return order
-    t = t[order]
+    t, tr = t[order], tr[order]
     U = C[order][:, _UPPER[0], _UPPER[1]]
     keep = np.zeros(n, dtype=bool)
     kept = np.zeros(0, dtype=np.int64)
+    hot = np.zeros(0, dtype=np.int64)
     for lo in range(0, n, block):
         hi = min(n, lo + block)
-        dom = _dominated_u(U[lo:hi], t[lo:hi], U[lo:hi], t[lo:hi], earlier_only=True)
-        if len(kept):
+        dom = _dominated_u(U[lo:hi], t[lo:hi], U[lo:hi], t[lo:hi], earlier_only=True) >= 0
+        # a dominator's trace is at most the dominated one's plus 3 tol: the kept labels above the block's
+        # largest trace (plus that) are left out
+        top = tr[lo:hi].max()
+        roof = top + 3.0 * _DOM_RTOL * (top + tr[kept].max(initial=0.0))
+        hits = []
+        for group in (hot, kept):
+            pool = group[tr[group] <= roof]
             rest = np.flatnonzero(~dom)
-            dom[rest] |= _dominated_u(U[kept], t[kept], U[lo + rest], t[lo + rest])
+            if not (len(pool) and len(rest)):
+                continue
+            by = _dominated_u(U[pool], t[pool], U[lo + rest], t[lo + rest])
+            dom[rest] |= by >= 0
+            hits.append(pool[by[by >= 0]])
+        hot = np.unique(np.concatenate(hits)) if hits else hot
         new = lo + np.flatnonzero(~dom)
         keep[new] = True
         kept = np.concatenate([kept, new])
@@ -302,30 +328,104 @@ def _cost_to_go(
     return h
 
 
+def _gc_path(
+    cg: Compiled, keep: NDArray[np.bool_], cost: NDArray[np.float64], h: NDArray[np.float64], v: int
+) -> list[int]:
+    """The path from ``v`` to the goal that attains ``h[v]`` of :func:`_cost_to_go` over the ``keep`` edges
+    (``v`` excluded): at each node the first kept out-edge with ``cost[dst] + h[dst] == h[u]``."""
+    out = []
+    while v != cg.goal:
+        a, b = cg.out_ptr[v], cg.out_ptr[v + 1]
+        d = cg.dst[a:b]
+        v = int(d[np.flatnonzero(keep[a:b] & (cost[d] + h[d] == h[v]))[0]])
+        out.append(v)
+    return out
+
+
+def _common_lower_bound(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A matrix Loewner-below every one of ``M`` (L, 3, 3), all positive definite: ``lambda B``, ``B`` the
+    one of least trace and ``lambda = min(1, min_i lambda_min(B^-1 M_i))`` lowered by a relative 1e-9 (far
+    more than the rounding of the eigenvalues), or the zero matrix when ``B`` is too ill-conditioned for that
+    margin to be safe."""
+    B = M[int(np.argmin(np.trace(M, axis1=1, axis2=2)))]
+    if len(M) == 1:
+        return B
+    try:
+        Li = np.linalg.inv(np.linalg.cholesky(B))
+    except np.linalg.LinAlgError:
+        return np.zeros((3, 3))
+    W = Li[None] @ M @ Li.T[None]
+    w = np.linalg.eigvalsh(np.concatenate([B[None], 0.5 * (W + np.swapaxes(W, 1, 2))]))
+    if not w[0, 0] > 1e-7 * w[0, -1]:
+        return np.zeros((3, 3))
+    return max(0.0, min(1.0, float(w[1:, 0].min())) * (1.0 - 1e-9)) * B
+
+
+def _xy_forms(F: NDArray[np.float64], Q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The position block of ``F C F^T + Q`` as linear forms of ``C`` (row-major, 9): ``G`` (n, 3, 9) and
+    ``q`` (n, 3) with ``[s00, s11, s01] = G @ vec(C) + q``."""
+    G = np.stack([(F[:, i, :, None] * F[:, j, None, :]).reshape(-1, 9) for i, j in ((0, 0), (1, 1), (0, 1))], axis=1)
+    return G, np.stack([Q[:, 0, 0], Q[:, 1, 1], Q[:, 0, 1]], axis=1)
+
+
+def _relaxed_ok(
+    m9: NDArray[np.float64], G: NDArray[np.float64], q: NDArray[np.float64], cmax: float
+) -> NDArray[np.bool_]:
+    """For covariances ``m9`` (L, 9) and transforms given by :func:`_xy_forms` (K, 3, 9), (K, 3): is the
+    area of ``F C F^T + Q`` within the bound, with a relative slack of :data:`_RELAX_SLACK` on the area so
+    that the rounding of this evaluation never makes a feasible step infeasible in the relaxation? (L, K)"""
+    S = (m9 @ G.reshape(-1, 9).T).reshape(len(m9), len(G), 3) + q[None]
+    xy = np.stack([S[..., 0], S[..., 2], S[..., 2], S[..., 1]], axis=-1).reshape(*S.shape[:2], 2, 2)
+    return within_bound(area95_cm2(xy) * (1.0 - _RELAX_SLACK), cmax)
+
+
 class _Relaxation:
     """Which edge may follow which in a relaxed problem whose covariances are Loewner-below the true ones.
 
-    Arriving at ``x`` by edge ``e`` the covariance is ``F C F^T + Q_e >= Q_e``, so after the action at
-    ``x`` it is at least ``M_e = merge(Q_e, C_S,x)`` (``Q_e`` at nodes without action). Every continuation
-    feasible from the true covariance is feasible from ``M_e`` (monotonicity). ``follow[x]`` is the boolean
-    matrix (in-edges of x) x (out-edges of x) of the pairs feasible from ``M_e``. The cost-to-go on this
+    Forward, in topological order: ``L_u`` is a matrix below every covariance a label can have after the
+    action at ``u`` (``c0`` at the start). Arriving at ``x`` by edge ``e`` from ``u`` the covariance is
+    ``F C F^T + Q_e >= F L_u F^T + Q_e``, so after the action at ``x`` it is at least
+    ``M_e = merge(F L_u F^T + Q_e, C_S,x)`` (no merge at nodes without action), and ``L_x`` is a common
+    lower bound of the ``M_e`` of its in-edges (:func:`_common_lower_bound`). Every continuation feasible
+    from the true covariance is feasible from ``M_e`` (monotonicity). ``follow[x]`` is the boolean matrix
+    (in-edges of x) x (out-edges of x) of the pairs feasible from ``M_e``. The cost-to-go on this
     relaxation (:meth:`cost_to_go`) is a lower bound on the cost still to pay after arriving by ``e``, much
-    tighter than the cost-only one, which assumes a perfect covariance after every action.
+    tighter than the cost-only one, which assumes a perfect covariance after every action, and tighter than
+    with ``L_u = 0`` (on the 3 000-node bench graph 299 instead of 298 of the optimum 301). ``forward=False``
+    keeps ``L_u = 0`` (``M_e = merge(Q_e, C_S,x)``): :func:`fpas` uses it, since the pruning shapes its
+    min-area cells and its bounds, and so its results.
     """
 
-    def __init__(self, cg: Compiled) -> None:
+    def __init__(self, cg: Compiled, forward: bool = True) -> None:
         self.cg = cg
+        L = np.zeros((cg.n, 3, 3))
+        if forward:
+            L[cg.start] = cg.c0
+        M = np.zeros((len(cg.src), 3, 3))
+        G, q = _xy_forms(cg.F, cg.Q)
+        Ga, qa = _xy_forms(cg.ah_f, cg.ah_q)
         self.follow: list[NDArray[np.bool_] | None] = [None] * cg.n
         for x in range(cg.n):
             inc = cg.in_edges[x]
-            a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
-            if not len(inc) or a == b:
+            if not len(inc):
                 continue
-            R = np.broadcast_to(cg.cs[x], (len(inc), 3, 3))
-            Ms = merge_batch(cg.Q[inc], R) if cg.act[x] else cg.Q[inc]
-            reach = np.count_nonzero(within_bound(cg.via_max_area(x, Ms)[:, 1:], cg.cmax), axis=1)
-            arr = propagate_batch(cg.F[None, a:b], Ms[:, None], cg.Q[None, a:b])
-            self.follow[x] = within_bound(area95_cm2(arr), cg.cmax) & (cg.via[None, a:b] <= reach[:, None])
+            arr = propagate_batch(cg.F[inc], L[cg.src[inc]], cg.Q[inc])
+            M[inc] = merge_batch(arr, np.broadcast_to(cg.cs[x], arr.shape)) if cg.act[x] else arr
+            if forward and x != cg.start:
+                L[x] = _common_lower_bound(M[inc])
+            a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
+            if a == b:
+                continue
+            lo, hi = cg.ah_ptr[x], cg.ah_ptr[x + 1]
+            ok = _relaxed_ok(
+                M[inc].reshape(len(inc), 9),
+                np.concatenate([G[a:b], Ga[lo:hi]]),
+                np.concatenate([q[a:b], qa[lo:hi]]),
+                cg.cmax,
+            )
+            # how many leading ahead samples stay within the bound
+            reach = np.argmin(np.concatenate([ok[:, b - a :], np.zeros((len(inc), 1), dtype=bool)], axis=1), axis=1)
+            self.follow[x] = ok[:, : b - a] & (cg.via[None, a:b] <= reach[:, None])
 
     def cost_to_go(self, cost: NDArray[np.float64]) -> NDArray[np.float64]:
         """Lower bound per edge on the cost still to pay after arriving by it (its end's cost excluded)."""
@@ -420,6 +520,25 @@ class _SearchOutcome:
     candidates: int
     peak: int
     ub: float
+    kept: NDArray[np.int64]  # labels kept per node
+
+
+@dataclass(frozen=True)
+class _Completions:
+    """Plans known to be feasible from any label: the cost-to-go ``h`` in the conservative graph G_C (its
+    edges ``keep``, :func:`_gc_edges`), feasible from any covariance below the node's ``C_S``, which a label's
+    covariance after the action always is (the merge never makes it worse than ``C_S``)."""
+
+    h: NDArray[np.float64]
+    keep: NDArray[np.bool_]
+    cost: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, cg: Compiled, keep: NDArray[np.bool_], cost: NDArray[np.float64]) -> _Completions:
+        return cls(_cost_to_go(cg, keep, cost), keep, cost)
+
+    def path(self, cg: Compiled, v: int) -> list[int]:
+        return _gc_path(cg, self.keep, self.cost, self.h, v)
 
 
 def _label_search(
@@ -428,7 +547,9 @@ def _label_search(
     hL: NDArray[np.float64],
     ub: float,
     keep: str,
-    h_c: NDArray[np.float64] | None = None,
+    done: _Completions | None = None,
+    strict: bool = False,
+    known: tuple[float, list[int]] | None = None,
 ) -> _SearchOutcome:
     """Labels in topological order (the section 5.3 table filled node by node instead of cost by cost).
 
@@ -436,15 +557,29 @@ def _label_search(
     of a predecessor ``u`` whose reach covers the edge's intermediate samples, whose arrival is within the
     bound and for which ``t + cost_v + hL[edge] <= ub`` (``hL`` a lower bound on the cost still to pay).
     ``keep="pareto"``: the non-dominated candidates (exact). ``keep="min-area"``: the paper's cell,
-    per total cost the least-area covariance, kept only where it beats every cheaper one. With ``h_c``
-    (an upper bound on the cost-to-go from a label at each node) the bound ``ub`` tightens as labels appear.
-    Returns the cheapest label at the goal.
+    per total cost the least-area covariance, kept only where it beats every cheaper one.
+
+    With ``done`` (plans feasible from a label at each node, :class:`_Completions`) each node's cheapest
+    label followed by its completion is a feasible plan, of cost ``W = t + h(v)``. Without ``strict`` the
+    bound ``ub`` tightens to ``W``. With ``strict`` the cheapest such plan is kept as the witness and a
+    candidate is dropped when ``t + cost_v + hL[edge] >= W``: it cannot lead to a plan cheaper than the
+    witness (``hL`` is a lower bound), so the witness is optimal when no label reaches the goal below it.
+    ``known`` (cost, sequence of compiled indices) is a feasible plan found before, the first witness.
+    Returns the cheapest label at the goal, or the witness when it is not more expensive.
     """
     pool = _Pool(cg)
     pool.store(cg.start, cg.c0[None], np.zeros(1), np.array([-1]))
-    if h_c is not None:
-        ub = min(ub, h_c[cg.start])
-    peak, cands = 1, 0
+    wit, wit_at = math.inf, (-1, -1)  # the witness: its cost, (node, pool index of its label)
+    if known is not None:
+        wit = known[0]
+    if done is not None:
+        if not strict:
+            ub = min(ub, done.h[cg.start])
+        elif done.h[cg.start] < wit:
+            wit, wit_at = float(done.h[cg.start]), (cg.start, 0)
+    kept = np.zeros(cg.n, dtype=np.int64)
+    kept[cg.start] = 1
+    cands = 0
     for v in range(cg.n):
         if v == cg.start:
             continue
@@ -457,7 +592,8 @@ def _label_search(
         idx, which = _ranges(pool.lo[srcs], pool.hi[srcs])
         e = inc[which]
         t = pool.t[idx] + cost[v]
-        ok = (cg.via[e] <= pool.reach[idx]) & (t + hL[e] <= _slack(ub))
+        lb = t + hL[e]
+        ok = (cg.via[e] <= pool.reach[idx]) & (lb <= _slack(ub)) & (lb < wit)
         if not ok.any():
             continue
         idx, e, t = idx[ok], e[ok], t[ok]
@@ -479,14 +615,27 @@ def _label_search(
             sel = _pareto_keep(t, C)
             C, t, idx = C[sel], t[sel], idx[sel]
         pool.store(v, C, t, idx)
-        peak = max(peak, len(t))
-        if h_c is not None:
-            ub = min(ub, float(t.min()) + h_c[v])
+        kept[v] = len(t)
+        if done is not None:
+            k = int(np.argmin(t))
+            w = float(t[k]) + done.h[v]
+            if not strict:
+                ub = min(ub, w)
+            elif w < wit:
+                wit, wit_at = w, (v, int(pool.lo[v]) + k)
     g = cg.goal
-    if pool.hi[g] == pool.lo[g]:
-        return _SearchOutcome(math.inf, None, pool.size, cands, peak, ub)
-    k = int(pool.lo[g] + np.argmin(pool.t[pool.lo[g] : pool.hi[g]]))
-    return _SearchOutcome(float(pool.t[k]), pool.sequence(k), pool.size, cands, peak, ub)
+    best = math.inf
+    if pool.hi[g] > pool.lo[g]:
+        k = int(pool.lo[g] + np.argmin(pool.t[pool.lo[g] : pool.hi[g]]))
+        best = float(pool.t[k])
+    stats = (pool.size, cands, int(kept.max()), min(ub, wit), kept)
+    if best < wit:
+        return _SearchOutcome(best, pool.sequence(k), *stats)
+    if math.isfinite(wit) and wit <= _slack(ub):
+        v, k = wit_at
+        seq = known[1] if v < 0 and known is not None else pool.sequence(k) + done.path(cg, v)  # type: ignore[union-attr]
+        return _SearchOutcome(wit, seq, *stats)
+    return _SearchOutcome(math.inf, None, *stats)
 
 
 def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
@@ -494,28 +643,54 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
 
     Labels at a node hold the covariance after its action; label ``a`` dominates ``b`` when ``t_a <= t_b``
     and ``C_b - C_a`` is PSD (docs/planning.md). Optimal: propagation, merging and the area are monotone in
-    the Loewner order, so a dominated label can never lead to a cheaper feasible plan. Labels that cannot
-    beat a known feasible plan are dropped as well: ``t + hL(edge) > UB``, where ``hL`` is the relaxed
-    cost-to-go of :class:`_Relaxation` (a lower bound) and ``UB`` the cheapest of ``upper_bound``
-    (optional), the paper's min-area table filled with the same bounds, and ``t + h_C(v)`` over the labels
-    made so far (``h_C``: the cost-to-go in the conservative graph G_C, feasible from any covariance below
-    the node's ``C_S``). Pruning by a bound never removes a plan cheaper than the bound, so this stays exact.
+    the Loewner order, so a dominated label can never lead to a cheaper feasible plan.
+
+    Labels that cannot lead to a plan cheaper than a known one are dropped as well (A*-like): a label
+    whose ``t + hL(edge)`` is not below the cost of the best plan known (the witness), where ``hL`` is the
+    relaxed cost-to-go of :class:`_Relaxation`, a lower bound on what any continuation costs. The witness
+    is the seed's plan or a label made so far followed by its path in the conservative graph G_C
+    (:class:`_Completions`); when no label reaches the goal below it, it is optimal. The seed is the
+    paper's min-area table filled with the same bounds, first under budgets just above the lower bound
+    ``LB`` of the start (``LB (1 + f)``, ``f`` = 0.5, 1, 2, 4, 8 % until it finds a plan, then without a
+    budget); it only provides the witness, so it does not affect the optimum.
+    ``upper_bound`` (optional) drops labels with ``t + hL(edge) > upper_bound`` (no plan above it is
+    returned). Pruning by a lower bound never removes a plan cheaper than the bound, so this stays exact;
+    among plans of equal cost the one returned is the first found (the seed's when it is optimal). With
+    non-integer costs "equal" is up to the rounding of the sums (``t + hL`` and the witness's cost are added
+    in different orders, about 1e-13 relative); with integer costs the sums are exact.
     """
     t0 = time.perf_counter()
     cg = graph.compiled()
     if not within_bound(area95_cm2(cg.c0), cg.cmax):
         return _result(graph, "pareto", None, NO_FEASIBLE, "c0 itself exceeds C_max")
     hL = _Relaxation(cg).cost_to_go(cg.cost)
-    h_c = _cost_to_go(cg, _gc_edges(cg))
+    done = _Completions.of(cg, _gc_edges(cg), cg.cost)
     ub = math.inf if upper_bound is None else float(upper_bound)
-    seed = _label_search(cg, cg.cost, hL, ub, "min-area", h_c)
+    a, b = cg.out_ptr[cg.start], cg.out_ptr[cg.start + 1]
+    lb = float(np.min(cg.cost[cg.dst[a:b]] + hL[a:b], initial=math.inf))
+    seed, budgets = None, 0
+    for frac in _SEED_BUDGETS:
+        budget = lb * (1.0 + frac)
+        if not 0.0 < budget < min(ub, done.h[cg.start]):
+            break
+        budgets += 1
+        seed = _label_search(cg, cg.cost, hL, budget, "min-area", strict=True)
+        if seed.seq is not None:
+            break
+    if seed is None or seed.seq is None:
+        seed = _label_search(cg, cg.cost, hL, ub, "min-area", done, strict=True)
     t_seed = time.perf_counter()
-    out = _label_search(cg, cg.cost, hL, min(seed.ub, seed.cost), "pareto", h_c)
+    known = None if seed.seq is None else (seed.cost, seed.seq)
+    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known)
     stats = {
         "labels": out.labels,
         "candidates": out.candidates,
         "max_labels_per_node": out.peak,
-        "upper_bound": float(min(seed.ub, seed.cost)),
+        "labels_kept": _kept_stats(out.kept),
+        "seed_labels_kept": _kept_stats(seed.kept),
+        "lower_bound": lb,
+        "upper_bound": seed.cost,
+        "seed_budgets": budgets,
         "seed_ms": 1e3 * (t_seed - t0),
     }
     if out.seq is None:
@@ -524,6 +699,18 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     res = _result(graph, "pareto", out.seq, stats=stats)
     res.stats["ms"] = 1e3 * (time.perf_counter() - t0)
     return res
+
+
+def _kept_stats(kept: NDArray[np.int64]) -> dict[str, float]:
+    """Labels kept per node: ``total``, ``max``, ``mean`` over the nodes that kept any, and ``nodes`` (how
+    many did)."""
+    got = kept[kept > 0]
+    return {
+        "total": int(got.sum()),
+        "max": int(got.max(initial=0)),
+        "mean": float(got.mean()) if len(got) else 0.0,
+        "nodes": len(got),
+    }
 
 
 # ----------------------------------------------------------------------------------------- the printed DP
@@ -546,7 +733,13 @@ def _integer_costs(cg: Compiled, cost_unit: float | None) -> NDArray[np.int64]:
     return np.ceil(cg.cost / unit - 1e-9).astype(np.int64)
 
 
-def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | None, list[int] | None, int, bool]:
+def _dp_printed(
+    cg: Compiled,
+    tc: NDArray[np.int64],
+    t_max: int,
+    lb: NDArray[np.float64] | None = None,
+    budget: float = math.inf,
+) -> tuple[int | None, list[int] | None, NDArray[np.int64], bool]:
     """The section 5.3 program, by increasing ``t`` (module docstring, implementation note).
 
     Table entries are kept only where they change (``P[v, t] != nil``): the pool holds, per change, the node,
@@ -555,7 +748,9 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
     when ``C[u, .]`` changes and wait for their ``t``. At one ``t`` the nodes with positive cost only see
     entries of earlier columns, so they are settled together; nodes of zero cost (the goal) see the same
     column and are settled after, one by one in topological order, as the printed loop over the edges in
-    topological order does. Returns (t at which the goal was reached, sequence, entries, candidates left).
+    topological order does. With ``lb`` no candidate ``(v, t)`` with ``t + lb[v] > budget`` is made (a pass
+    of :func:`dp`; ``lb`` must be consistent). Returns (t at which the goal was reached, sequence, entries
+    per node, candidates left).
     """
     cmax = cg.cmax
     node_l: list[int] = []
@@ -586,16 +781,21 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
         last[nodes] = first + np.arange(len(nodes))
         # candidates along every out-edge of the new entries
         e, which = _ranges(cg.out_ptr[nodes], cg.out_ptr[nodes + 1])
+        tt = np.maximum(t + tc[cg.dst[e]], 1)
+        if lb is not None:  # a pruned pass: no candidate beyond the budget
+            ok = tt + lb[cg.dst[e]] <= budget
+            e, which, tt = e[ok], which[ok], tt[ok]
         if not len(e):
             return
-        reach = _reach(cg, nodes, M)
+        used = np.unique(which)
+        reach = np.zeros(len(nodes), dtype=np.int64)
+        reach[used] = _reach(cg, nodes[used], M[used])
         ok = cg.via[e] <= reach[which]
-        e, which = e[ok], which[ok]
+        e, which, tt = e[ok], which[ok], tt[ok]
         Ct = propagate_batch(cg.F[e], M[which], cg.Q[e])
         at = area95_cm2(Ct)
         ok = within_bound(at, cmax)
-        e, which, Ct, at = e[ok], which[ok], Ct[ok], at[ok]
-        tt = np.maximum(t + tc[cg.dst[e]], 1)
+        e, which, Ct, at, tt = e[ok], which[ok], Ct[ok], at[ok], tt[ok]
         late = tt > t_max
         if late.any():
             beyond = True
@@ -618,7 +818,7 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
 
     a0 = float(area95_cm2(cg.c0))
     if not within_bound(a0, cmax):
-        return None, None, 0, False
+        return None, None, np.zeros(cg.n, dtype=np.int64), False
     add(np.array([cg.start]), 0, cg.c0[None], np.array([a0]), np.array([-1]))
     zero = tc == 0
     while pending:
@@ -650,8 +850,8 @@ def _dp_printed(cg: Compiled, tc: NDArray[np.int64], t_max: int) -> tuple[int | 
             while k >= 0:
                 seq.append(node_l[k])
                 k = back_l[k]
-            return t, seq[::-1], len(node_l), bool(pending) or beyond
-    return None, None, len(node_l), bool(pending) or beyond
+            return t, seq[::-1], np.bincount(node_l, minlength=cg.n), bool(pending) or beyond
+    return None, None, np.bincount(node_l, minlength=cg.n), bool(pending) or beyond
 
 
 def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = None) -> PlanResult:
@@ -662,16 +862,47 @@ def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = N
     multiples of it for the table; the reported cost is the true sum). ``C[v_s, 0]`` is ``c0`` (the printed
     ``0`` would declare the start pose exact). The test ``|C_temp| <= C_max`` also covers the intermediate
     path samples of the edge (the graph's rule).
+
+    Budgeted passes (same answer, a fraction of the table). With ``h0`` the cheapest cost from each node to
+    the goal on the costs alone, a pass with budget ``B`` makes no candidate ``(v, t)`` with
+    ``t + h0(v) > B``. The table then agrees with the printed one on every entry with ``t + h0(v) <= B``:
+    such an entry depends only on earlier entries of the same node (the strict test against
+    ``|C[v, t - 1]|``) and on the entries ``(u, t - T_v)`` its candidates come from, which lie in the same
+    region because ``h0`` is consistent (``h0(u) <= T_v + h0(v)`` on every edge). The goal has ``h0 = 0``, so
+    its column up to ``B`` and the pointers behind it are the printed ones: a goal reached at ``t <= B`` is
+    the printed answer. Otherwise the printed answer costs more than ``B`` and the next pass doubles the
+    gap ``B - h0(start)``; the first budget is the cost of the conservative plan (G_C), and once ``B``
+    would reach ``T_max`` the program runs unpruned (so its failures and their detail are the printed ones).
     """
     t0 = time.perf_counter()
     cg = graph.compiled()
     tc = _integer_costs(cg, cost_unit)
+    h0 = _cost_to_go(cg, cost=tc.astype(float))
     lo, hi, _ = _dag_cost_bounds(cg, tc.astype(float))
     if not math.isfinite(lo):
         return _result(graph, "dp", None, NO_FEASIBLE, "the goal is not connected to the start in the graph")
     T = max(int(hi), 1) if t_max is None else int(t_max)
-    t_found, seq, entries, left = _dp_printed(cg, tc, T)
-    stats: dict[str, Any] = {"t_max": T, "entries": entries, "ms": 1e3 * (time.perf_counter() - t0)}
+    # budgets: the conservative plan's cost (G_C, feasible), then the gap above the cheapest path doubled
+    budget = float(_cost_to_go(cg, _gc_edges(cg), tc.astype(float))[cg.start])
+    if not math.isfinite(budget):
+        budget = lo + max(1.0, 0.1 * lo)
+    passes, seq = 0, None
+    while budget < T:
+        passes += 1
+        t_found, seq, kept, left = _dp_printed(cg, tc, T, h0, budget)
+        if seq is not None:
+            break
+        budget += max(1.0, budget - lo)
+    if seq is None:
+        passes += 1
+        t_found, seq, kept, left = _dp_printed(cg, tc, T)
+    stats: dict[str, Any] = {
+        "t_max": T,
+        "entries": int(kept.sum()),
+        "labels_kept": _kept_stats(kept),
+        "passes": passes,
+        "ms": 1e3 * (time.perf_counter() - t0),
+    }
     if seq is None:
         detail = (
             "candidates remained beyond T_max"
@@ -722,11 +953,11 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
         return _result(
             graph, "fpas", None, NO_FEASIBLE, "the goal is not connected to the start in the graph", stats=stats
         )
-    relax = _Relaxation(cg)
+    relax = _Relaxation(cg, forward=False)
     gc = _gc_edges(cg)
 
     def run(tc: NDArray[np.float64], budget: float) -> _SearchOutcome:
-        return _label_search(cg, tc, relax.cost_to_go(tc), budget, keep, _cost_to_go(cg, gc, tc))
+        return _label_search(cg, tc, relax.cost_to_go(tc), budget, keep, _Completions.of(cg, gc, tc))
 
     pos = cost > 0
     if lo == 0.0:
@@ -738,9 +969,9 @@ def fpas(graph: ActionGraph, eps: float = 0.1, keep: str = "pareto") -> PlanResu
             return _result(graph, "fpas", None, NO_FEASIBLE, "every plan costs 0 and none is feasible", stats=stats)
     # any feasible plan bounds OPT from above: the dearest path, the conservative plan, the min-area table's
     LB = max(lo, float(cost[pos].min()))
-    h_c = _cost_to_go(cg, gc)
-    seed = _label_search(cg, cost, relax.cost_to_go(cost), hi, "min-area", h_c)
-    UB = min(hi, float(h_c[cg.start]), seed.cost)
+    done = _Completions.of(cg, gc, cost)
+    seed = _label_search(cg, cost, relax.cost_to_go(cost), hi, "min-area", done)
+    UB = min(hi, float(done.h[cg.start]), seed.cost)
     ints = bool(np.all(np.abs(cost - np.round(cost)) <= 1e-9))
     gran = float(np.gcd.reduce(np.round(cost[pos]).astype(np.int64))) if ints else 0.0
     h = max(h, 1)
