@@ -37,7 +37,7 @@ from agents.faults import FaultConfig
 from agents.world import SceneRenderer
 from experiments.netns_run import Netem, run_netns, scenario_path
 from experiments.render_cmd import json_bytes
-from sim.scenario import load_scenario
+from sim.scenario import Scenario, load_scenario
 from vision.atomic import write_files_atomically
 
 __all__ = ["EXPERIMENTS", "add_parser", "run"]
@@ -135,11 +135,10 @@ def _seeded(config: Any, seed: int | None) -> Any:
     return config if seed is None else type(config)(**{**config.__dict__, "seed": seed})
 
 
-def experiment(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the experiment ``args.experiment`` (on the virtual clock with ``args.virtual_clock``) and return its
-    result."""
+def experiment(args: argparse.Namespace, scenario: Scenario) -> dict[str, Any]:
+    """Run the experiment ``args.experiment`` in ``scenario`` (on the virtual clock with ``args.virtual_clock``)
+    and return its result."""
     drive = clock.run_virtual if args.virtual_clock else asyncio.run
-    scenario = load_scenario(args.scenario)
     if args.experiment in ("fig9", "fig10"):
         from sim.testbed import Testbed
 
@@ -191,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {args.out!r} is a file; give a folder")
-    result = experiment(args)
+    scenario = load_scenario(args.scenario)
+    result = experiment(args, scenario)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{args.experiment}.json"
     write_files_atomically([(path, json_bytes(result))])
@@ -209,6 +209,6 @@ def run(args: argparse.Namespace) -> int:
         from experiments.figures import agents as figures  # matplotlib: only for the commands that draw
 
         draw = figures.fig9_figure if args.experiment == "fig9" else figures.fig10_figure
-        draw(load_scenario(args.scenario), result, out / f"{args.experiment}.png")
+        draw(scenario, result, out / f"{args.experiment}.png")
         print(out / f"{args.experiment}.png")
     return 0

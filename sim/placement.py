@@ -132,20 +132,23 @@ def line_of_sight(
     (a robot that is not exactly where it is believed to be still sees the whole sheet)."""
     if not clearance >= 0.0:
         raise ValueError(f"clearance must be >= 0 m, got {clearance!r}")
-    if clearance > 0.0:
-        d = np.asarray(lm.position[:2], dtype=float) - np.asarray(camera_xy, dtype=float)
-        side = clearance * np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-12)
-        return all(line_of_sight(scenario, np.asarray(camera_xy) + k * side, lm, others) for k in (0.0, 1.0, -1.0))
     right, normal = sheet_axes(lm.normal)
     centre = np.asarray(lm.position[:2]) + 0.01 * normal
     half = lm.size[0] / 2.0
     targets = [centre, centre + half * right, centre - half * right]
+    cam = np.asarray(camera_xy, dtype=float)
+    cameras = [cam]
+    if clearance > 0.0:
+        d = np.asarray(lm.position[:2], dtype=float) - cam
+        side = clearance * np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-12)
+        cameras += [cam + side, cam - side]
     polys = [np.asarray(ob.polygon, dtype=float) for ob in scenario.obstacles]
     polys += [wall_polygon(w) for w in scenario.room.walls]
     polys += [np.asarray(o, dtype=float) for o in others]
-    for target in targets:
-        seg = MplPath(np.array([camera_xy, target], dtype=float))
-        for poly in polys:
-            if MplPath(np.vstack([poly, poly[:1]]), closed=True).intersects_path(seg, filled=True):
-                return False
-    return True
+    shapes = [MplPath(np.vstack([poly, poly[:1]]), closed=True) for poly in polys]
+    return not any(
+        shape.intersects_path(MplPath(np.array([c, target], dtype=float)), filled=True)
+        for c in cameras
+        for target in targets
+        for shape in shapes
+    )

@@ -156,13 +156,8 @@ def cluster_band(
     if keys.size < 2:
         return None
     means = np.array([v[c == k].mean() for k in keys])
-    half = _t_half_width(means, p)
+    half = float(stats.t.ppf(0.5 * (1.0 + p), keys.size - 1)) * float(means.std(ddof=1)) / math.sqrt(keys.size)
     return (expected - half, expected + half)
-
-
-def _t_half_width(values: _F, p: float) -> float:
-    """``t_{(1+p)/2}(n - 1) s / sqrt(n)``: the half width of Student's ``p`` interval of the mean of ``values``."""
-    return float(stats.t.ppf(0.5 * (1.0 + p), values.size - 1)) * float(values.std(ddof=1)) / math.sqrt(values.size)
 
 
 def mean_interval(

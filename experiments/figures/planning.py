@@ -189,14 +189,15 @@ def planning_section(ctx: Context) -> Section:
     runs = all_runs[0]
     fig14(plan_problem, executed, runs.get("planned"), ctx.path("planning/fig14_plan.png"))
     fig15(runs, problem.cmax_cm2, ctx.path("planning/fig15_execution.png"))
-    per_seed = [(seed, r.summary()) for seed, rs in zip(seeds, all_runs, strict=True) for r in rs.values()]
+    summaries = [{key: run.summary() for key, run in rs.items()} for rs in all_runs]
+    per_seed = [(seed, s) for seed, ss in zip(seeds, summaries, strict=True) for s in ss.values()]
     pooled = {}
     for key in runs:
         arr = [r for rs in all_runs for r in rs[key].arrivals()]
         pooled[key] = {
             "inside95_fraction": float(np.mean([r["inside95"] for r in arr])),
             "samples": len(arr),
-            "runs_above_cmax": sum(rs[key].summary()["samples_above_cmax"] > 0 for rs in all_runs),
+            "runs_above_cmax": sum(ss[key]["samples_above_cmax"] > 0 for ss in summaries),
         }
     section.paragraphs.append(
         f"Mission of scenario {ctx.scenario.name!r}: a {problem.path.length:.2f} m generalized-Voronoi path "
@@ -273,11 +274,9 @@ def planning_section(ctx: Context) -> Section:
         ),
     ]
     comparison = None
-    if all("planned" in rs for rs in all_runs):
+    if "planned" in runs:
         strategies = ("planned", "simple")
-        comparison = SeedComparison(
-            {k: [rs[k].summary() for rs in all_runs] for k in strategies}, FIG15_MEASURES, strategies
-        )
+        comparison = SeedComparison({k: [ss[k] for ss in summaries] for k in strategies}, FIG15_MEASURES, strategies)
         section.tables.append(
             comparison.table(
                 f"Fig. 15 over {len(seeds)} seed(s): mean per run and its bootstrap 95 % interval, and the paired "
