@@ -123,7 +123,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``agent`` with the leaf parsers ``oa``, ``pa``, ``ra`` and ``ping``."""
     parser = subparsers.add_parser(
         "agent",
-        help="run one agent (oa, pa, ra) or ping a running one",
         description="Run an operator, perception or robot agent over UDP until "
         "SIGINT/SIGTERM, or ping a running agent.",
     )

@@ -43,7 +43,7 @@ from experiments.bench_common import check_json_target, machine_info, write_resu
 from sim.scenario import Scenario
 from uncertainty.gaussian import PoseEstimate
 
-__all__ = ["add_agents_parser", "bench_agents", "format_agents"]
+__all__ = ["bench_agents", "bench_agents_command", "format_agents"]
 
 PATIENT = RetryPolicy(max_retransmit=16, backoff=1.5, max_wait_s=0.5)
 """The transport part's schedule: an exchange fails all its transmissions with p = 0.36^17 at 20 % loss."""
@@ -276,27 +276,7 @@ def format_agents(result: dict[str, Any]) -> str:
     )
 
 
-def add_agents_parser(actions: Any) -> None:
-    """Register ``bench agents`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser(
-        "agents",
-        help="agents on the real clock: loss, load, latency, recovery (medians)",
-        description=__doc__.split("\n\n")[0],
-    )
-    p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
-    p.add_argument("--rounds", type=int, default=3, metavar="N", help="rounds; results are medians (default 3)")
-    p.add_argument("--requests", type=int, default=1000, metavar="N", help="transport exchanges (default 1000)")
-    p.add_argument(
-        "--negotiations", type=int, default=1000, metavar="N", help="negotiations of the fault part (default 1000)"
-    )
-    p.add_argument("--loss", type=float, default=0.2, help="datagram loss probability (default 0.2)")
-    p.add_argument("--load-duration", type=float, default=10.0, metavar="S", help="load part, s (default 10)")
-    p.add_argument("--seed", type=int, default=7, help="fault seed of the first round (default 7)")
-    p.add_argument("--json", metavar="F", default=None, help="also write the results as JSON to F")
-    p.set_defaults(func=_command)
-
-
-def _command(args: argparse.Namespace) -> int:
+def bench_agents_command(args: argparse.Namespace) -> int:
     from sim.scenario import load_scenario
 
     check_json_target(args.json)

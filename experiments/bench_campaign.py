@@ -38,7 +38,7 @@ from experiments.campaign.runner import (
 )
 from experiments.campaign.store import CampaignStore, dumps, record_key
 
-__all__ = ["BENCH_POSES", "GOAL_SPEEDUP", "add_campaign_parser", "bench_campaign"]
+__all__ = ["BENCH_POSES", "GOAL_SPEEDUP", "bench_campaign", "bench_campaign_command"]
 
 BENCH_POSES = 4
 TASKS_PER_POSE = 4
@@ -136,25 +136,7 @@ def bench_campaign(
     }
 
 
-def add_campaign_parser(actions: Any) -> None:
-    """Register ``bench campaign`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser(
-        "campaign",
-        help="campaign trials per second with 1 and 2 worker processes",
-        description=__doc__.split("\n\n")[0],
-    )
-    p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
-    p.add_argument("--sensor", choices=sorted(DEFAULT_TRIALS), default="overhead", help="default: overhead")
-    p.add_argument(
-        "--trials", type=int, default=None, metavar="T", help=f"trials per timed run (default: {DEFAULT_TRIALS})"
-    )
-    p.add_argument("--repeats", type=int, default=3, metavar="R", help="timed runs per pool (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
-    p.add_argument("--json", metavar="F", required=True, help="write the results as JSON to F")
-    p.set_defaults(func=_command)
-
-
-def _command(args: argparse.Namespace) -> int:
+def bench_campaign_command(args: argparse.Namespace) -> int:
     check_json_target(args.json)
     if args.trials is not None and args.trials < BENCH_POSES:
         raise ValueError(f"--trials must be >= {BENCH_POSES}, got {args.trials}")

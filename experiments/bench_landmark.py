@@ -218,22 +218,7 @@ def format_landmark(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def add_landmark_parser(actions: Any) -> None:
-    """Register ``bench landmark`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser(
-        "landmark",
-        help="landmark pipeline time and corner error beside ArUco detectMarkers",
-        description=__doc__.split("\n\n")[0],
-    )
-    p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
-    p.add_argument("--robot", metavar="NAME", default=None, help="robot whose camera is used (default: the first)")
-    p.add_argument("--repeats", type=int, default=50, metavar="N", help="rounds; results are medians (default 50)")
-    p.add_argument("--poses", type=int, default=6, metavar="N", help="rendered poses at 2-3 m (default 6)")
-    p.add_argument("--json", metavar="F", default=None, help="also write the results as JSON to F")
-    p.set_defaults(func=_command)
-
-
-def _command(args: argparse.Namespace) -> int:
+def bench_landmark_command(args: argparse.Namespace) -> int:
     from sim.scenario import load_scenario
 
     if args.repeats < 1:

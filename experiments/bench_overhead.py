@@ -123,21 +123,7 @@ def format_overhead(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def add_overhead_parser(actions: Any) -> None:
-    """Register ``bench overhead`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser(
-        "overhead",
-        help="LED pipeline time (whole pair, ROI) beside ArUco detectMarkers",
-        description=__doc__.split("\n\n")[0],
-    )
-    p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
-    p.add_argument("--camera", metavar="NAME", default=None, help="overhead camera (default: the first)")
-    p.add_argument("--repeats", type=int, default=50, metavar="N", help="rounds; results are medians (default 50)")
-    p.add_argument("--json", metavar="F", default=None, help="also write the results as JSON to F")
-    p.set_defaults(func=_command)
-
-
-def _command(args: argparse.Namespace) -> int:
+def bench_overhead_command(args: argparse.Namespace) -> int:
     from sim.scenario import load_scenario
 
     if args.repeats < 1:

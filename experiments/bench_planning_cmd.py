@@ -18,7 +18,7 @@ from typing import Any
 
 from experiments.bench_common import check_json_target, machine_info, write_result
 
-__all__ = ["GOALS_MS", "GOAL_PARETO_1000_MS", "add_planning_parser", "bench_planning_command", "parse_sizes"]
+__all__ = ["GOALS_MS", "GOAL_PARETO_1000_MS", "bench_planning_command", "parse_sizes"]
 
 GOAL_PARETO_1000_MS = 300.0
 #: ``(method, requested size): ms`` -- the medians to stay within
@@ -34,30 +34,6 @@ def parse_sizes(text: str) -> list[int]:
     if not sizes or any(n < 10 for n in sizes):
         raise ValueError(f"--sizes must list node counts >= 10, got {text!r}")
     return sizes
-
-
-def add_planning_parser(actions: Any) -> None:
-    """Register ``bench planning`` in the ``bench`` group's subparsers ``actions``."""
-    p = actions.add_parser(
-        "planning",
-        help="time of the four planning searches on 100 / 1000 / 10000-node graphs",
-        description=__doc__.split("\n\n")[0],
-    )
-    p.add_argument(
-        "--sizes",
-        default="100,1000,10000",
-        metavar="N,N,...",
-        help="node counts of the synthetic graphs (default: 100,1000,10000)",
-    )
-    p.add_argument(
-        "--repeats",
-        type=int,
-        default=None,
-        metavar="R",
-        help="runs per method and size, median reported (default: 3 below 5000 nodes, 1 above)",
-    )
-    p.add_argument("--json", metavar="F", default=None, help="also write the results as JSON to F")
-    p.set_defaults(func=bench_planning_command)
 
 
 def bench_planning_command(args: argparse.Namespace) -> int:

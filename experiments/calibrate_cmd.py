@@ -697,7 +697,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``calibrate overhead`` on an argparse ``subparsers`` object."""
     calibrate = subparsers.add_parser(
         "calibrate",
-        help="calibrate cameras from rendered calibration patterns",
         description="Calibrate cameras from rendered images of a calibration pattern.",
     )
     kinds = calibrate.add_subparsers(dest="calibrate_command", required=True, metavar="CAMERA_KIND")

@@ -2,7 +2,7 @@
 
 Each command lives in its own module with an ``add_parser(subparsers)`` function that registers its
 sub-parser(s); every leaf parser sets ``func`` to a handler ``handler(args) -> int`` (the exit code).
-To add a command, append its module to :data:`COMMAND_MODULES`.
+To add a command, add it and its module to :data:`COMMANDS`.
 
 Exit codes: 0 success; 2 a usage error or a handled failure (``error: <message>`` on stderr, one line,
 no traceback) -- argparse errors, and any ``ScenarioError``, ``ValueError``, ``KeyError`` or ``OSError``
@@ -18,29 +18,37 @@ import importlib.metadata
 import sys
 import tomllib
 import traceback
+from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
+from typing import Any
 
 from sim.scenario import ScenarioError
 
-__all__ = ["COMMAND_MODULES", "build_parser", "main", "version"]
+__all__ = ["COMMANDS", "build_parser", "main", "version"]
 
-COMMAND_MODULES: tuple[str, ...] = (
-    "experiments.scenario_cmd",
-    "experiments.render_cmd",
-    "experiments.bench_cmd",
-    "experiments.reproduce_cmd",
-    "experiments.detect_cmd",
-    "experiments.detect_landmark_cmd",
-    "experiments.landmarks_cmd",
-    "experiments.calibrate_cmd",
-    "experiments.validate_cmd",
-    "experiments.plan_cmd",
-    "experiments.agent_cmd",
-    "experiments.negotiate_cmd",
-    "experiments.renderer_study",
-)
-"""Command modules, in the order their commands are listed by ``vispos --help``."""
+COMMANDS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "scenario": ("work with scenario files", ("experiments.scenario_cmd",)),
+    "render": ("render one frame with its ground truth (PNG + JSON)", ("experiments.render_cmd",)),
+    "bench": ("benchmarks", ("experiments.bench_cmd",)),
+    "reproduce": ("build the report: figures and tables of every capability", ("experiments.reproduce_cmd",)),
+    "detect": (
+        "run a detection pipeline on image files (JSON)",
+        ("experiments.detect_cmd", "experiments.detect_landmark_cmd"),
+    ),
+    "landmarks": ("print-ready PDF pages and images of the coded A4 landmarks", ("experiments.landmarks_cmd",)),
+    "calibrate": ("calibrate cameras from rendered calibration patterns", ("experiments.calibrate_cmd",)),
+    "validate": (
+        "validation campaign: predicted covariances against Monte Carlo errors",
+        ("experiments.validate_cmd",),
+    ),
+    "plan": ("plan the positioning actions along the mission path (paper 5)", ("experiments.plan_cmd",)),
+    "agent": ("run one agent (oa, pa, ra) or ping a running one", ("experiments.agent_cmd",)),
+    "negotiate": ("run an agents experiment (Fig. 9, Fig. 10, load, faults)", ("experiments.negotiate_cmd",)),
+    "study": ("measurements of the testbed itself", ("experiments.renderer_study",)),
+}
+"""Each top-level command, in the order ``vispos --help`` lists them: its one-line summary and the modules
+that register it. A module is imported only when its command is run (or by ``build_parser(complete=True)``),
+so ``vispos --help`` and each command load only the libraries they use."""
 
 HANDLED_ERRORS = (ScenarioError, ValueError, KeyError, OSError)
 EXIT_ERROR = 2
@@ -60,12 +68,26 @@ def version() -> str:
         return "unknown"
 
 
-def _modules() -> list[ModuleType]:
-    return [importlib.import_module(name) for name in COMMAND_MODULES]
+class _TopLevel:
+    """The top-level sub-parsers as a command module sees them: ``add_parser(name, ...)`` adds the command's
+    summary from :data:`COMMANDS`; attributes set on it (the ``detect`` group) are shared between modules."""
+
+    def __init__(self, subparsers: Any) -> None:
+        self._subparsers = subparsers
+
+    def add_parser(self, name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        parser: argparse.ArgumentParser = self._subparsers.add_parser(name, help=COMMANDS[name][0], **kwargs)
+        return parser
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every command of :data:`COMMAND_MODULES` registered."""
+def _command_of(argv: list[str]) -> str | None:
+    """The command named on a command line: its first word that is not an option."""
+    return next((word for word in argv if not word.startswith("-")), None)
+
+
+def build_parser(command: str | None = None, complete: bool = False) -> argparse.ArgumentParser:
+    """The top-level parser: ``command`` (or, with ``complete``, every command of :data:`COMMANDS`) registered
+    in full by its modules, the others by their name and summary only."""
     parser = argparse.ArgumentParser(
         prog="vispos",
         description="Testbed for vision-based mobile-robot positioning (Skrzypczyński, 'Uncertainty models "
@@ -81,9 +103,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="show the traceback of an error (give it before the command: vispos -v render ...)",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in _modules():
-        module.add_parser(sub)
+    top = _TopLevel(sub)
+    for name, (summary, modules) in COMMANDS.items():
+        if complete or name == command:
+            for module in modules:
+                importlib.import_module(module).add_parser(top)
+        else:
+            sub.add_parser(name, help=summary, add_help=False)
     return parser
+
+
+def _handler(func: Callable[[argparse.Namespace], int] | str) -> Callable[[argparse.Namespace], int]:
+    """A command's handler: the function itself, or a ``"module:function"`` name imported only now, so that
+    parsing the command line (and ``--help``) does not load every command's libraries."""
+    if not isinstance(func, str):
+        return func
+    module, _, name = func.partition(":")
+    handler: Callable[[argparse.Namespace], int] = getattr(importlib.import_module(module), name)
+    return handler
 
 
 def _message(exc: BaseException) -> str:
@@ -100,14 +137,15 @@ def _message(exc: BaseException) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the ``vispos`` command line on ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(_command_of(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version, usage errors: keep main() returning
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else EXIT_ERROR)
     try:
-        return int(args.func(args))
+        return int(_handler(args.func)(args))
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -50,7 +50,6 @@ def detect_group(subparsers: Any) -> Any:
     if group is None:
         detect = subparsers.add_parser(
             "detect",
-            help="run a detection pipeline on image files (JSON)",
             description="Run one of the paper's image pipelines on image files and print the result as JSON. "
             "Exit status 0: found (ok true); 1: an ordinary failure (ok false, the JSON says why); "
             "2: bad input.",

@@ -33,7 +33,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``landmarks print`` and ``landmarks image`` on an argparse ``subparsers`` object."""
     landmarks = subparsers.add_parser(
         "landmarks",
-        help="print-ready PDF pages and images of the coded A4 landmarks",
         description="Generate the coded A4 landmarks of the on-board vision system (paper section 2.2): black "
         "frame, green filling, 3 x 6 code cells carrying one of 256 ids.",
     )

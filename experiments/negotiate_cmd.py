@@ -92,7 +92,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the leaf parser ``negotiate`` (``func`` = :func:`run`)."""
     parser = subparsers.add_parser(
         "negotiate",
-        help="run an agents experiment (Fig. 9, Fig. 10, load, faults)",
         description="Operator, perception and robot agents over UDP on loopback with Contract Net negotiation; "
         "writes <experiment>.json under --out.",
     )

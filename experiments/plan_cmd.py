@@ -70,7 +70,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``plan`` (``func`` = :func:`plan_command`)."""
     p = subparsers.add_parser(
         "plan",
-        help="plan the positioning actions along the mission path (paper 5)",
         description="Build the mission's geometric path and action graph, run a planning method (or the "
         "simple strategy), write plan.json; optionally execute it in the testbed. Exit 0 feasible, "
         "1 no feasible sequence under C_max, 2 bad input.",

@@ -72,7 +72,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``render overhead`` and ``render onboard`` on an argparse ``subparsers`` object."""
     render = subparsers.add_parser(
         "render",
-        help="render one frame with its ground truth (PNG + JSON)",
         description="Render one overhead (fish-eye) or on-board frame of a "
         "scenario and write it as PNG with a JSON ground-truth file.",
     )

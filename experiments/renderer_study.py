@@ -577,9 +577,7 @@ def figure(result: dict[str, Any], path: Path) -> None:
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``study renderer`` on an argparse ``subparsers`` object."""
-    study = subparsers.add_parser(
-        "study", help="measurements of the testbed itself", description="Measurements of the testbed itself."
-    )
+    study = subparsers.add_parser("study", description="Measurements of the testbed itself.")
     kinds = study.add_subparsers(dest="study_command", required=True, metavar="STUDY")
     p = kinds.add_parser(
         "renderer",

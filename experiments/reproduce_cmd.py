@@ -62,7 +62,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the leaf parser ``reproduce`` (``func`` = :func:`run`, which returns the exit code)."""
     parser = subparsers.add_parser(
         "reproduce",
-        help="build the report: figures and tables of every capability",
         description="Render the scenario's views and run every experiment section; write report.html, "
         "report.json and the PNG figures under --out.",
     )

@@ -31,9 +31,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
     The leaf parser sets ``func``: ``args.func(args)`` runs the check and returns the exit code.
     """
-    scenario = subparsers.add_parser(
-        "scenario", help="work with scenario files", description="Work with scenario files (TOML)."
-    )
+    scenario = subparsers.add_parser("scenario", description="Work with scenario files (TOML).")
     actions = scenario.add_subparsers(dest="scenario_command", required=True, metavar="ACTION")
     check = actions.add_parser(
         "check",

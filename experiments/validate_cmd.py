@@ -45,7 +45,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     ``validate margins`` (:mod:`experiments.margins_cmd`)."""
     validate = subparsers.add_parser(
         "validate",
-        help="validation campaign: predicted covariances against Monte Carlo errors",
         description="Run a validation campaign of a sensor's uncertainty model on rendered frames.",
     )
     sensors = validate.add_subparsers(dest="sensor", required=True, metavar="SENSOR")

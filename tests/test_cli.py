@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -342,9 +344,26 @@ def test_help_texts_print_no_format_escapes() -> None:
                 for sub in action.choices.values():
                     yield from walk(sub)
 
-    parsers = list(walk(cli.build_parser()))
+    parsers = list(walk(cli.build_parser(complete=True)))
     assert len(parsers) > 20
     for parser in parsers:
         assert "%%" not in parser.format_help(), parser.prog
     landmarks_print = next(p for p in parsers if p.prog.endswith("landmarks print"))
     assert "print at 100 %" in " ".join(landmarks_print.format_help().split())
+
+
+def test_help_loads_no_command_library() -> None:
+    """``vispos --help`` (and parsing any one command's line) registers the other commands by name only, so it
+    imports neither the renderer, the plotting library, OpenCV nor SciPy's statistics."""
+    heavy = ("pybullet", "matplotlib", "cv2", "scipy.stats", "distributed")
+    probe = (
+        "import sys\n"
+        "from experiments import cli\n"
+        "cli.build_parser()\n"
+        "cli.build_parser('bench')\n"
+        f"print(','.join(m for m in {heavy!r} if m in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == ""
+    out = subprocess.run([sys.executable, "-m", "experiments", "--help"], capture_output=True, text=True, check=True)
+    assert all(f"    {name}" in out.stdout for name in cli.COMMANDS)
