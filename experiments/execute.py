@@ -38,6 +38,7 @@ noise and one for the frames, both from the seed passed in.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -46,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from experiments.landmark_eval import onboard_detector
-from experiments.planning_problem import PlanningProblem
+from experiments.planning_problem import PlanningProblem, run_method
 from experiments.progress import progress
 from planning.graph import jsonable_aid
 from planning.search import PlanResult
@@ -66,6 +67,7 @@ __all__ = [
     "Execution",
     "Executor",
     "PlannedAction",
+    "Replanner",
     "execute",
     "planned_actions",
     "run_both",
@@ -108,11 +110,14 @@ class Execution:
     """The record of one closed-loop run: ``rows`` (dicts: ``event`` "start" / "arrive" / "action",
     ``sample``, ``s_m``, ``area95_cm2``, ``err_xy_m``, ``err_theta_rad``, ``inside95``, ``nees``,
     ``cost_s`` cumulative, and for actions ``type``, ``aid``, ``ok``, ``reason``, ``fix_area95_cm2``),
-    ``truth``/``estimate`` poses and ``cov`` covariances at the rows."""
+    ``replans`` (after each failed planned action: ``sample``, the failed ``type`` and ``aid``, ``ok`` whether a
+    plan was found from there, its ``actions`` and ``expected_cost_s``), ``truth``/``estimate`` poses and ``cov``
+    covariances at the rows."""
 
     strategy: str
     cmax_cm2: float
     rows: list[dict[str, Any]] = field(default_factory=list)
+    replans: list[dict[str, Any]] = field(default_factory=list)
     truth: list[list[float]] = field(default_factory=list)
     estimate: list[list[float]] = field(default_factory=list)
     cov: list[list[list[float]]] = field(default_factory=list)
@@ -147,6 +152,7 @@ class Execution:
             if n
             else float("nan"),
             "failures": sorted({str(r["reason"]) for r in acts if not r["ok"]}),
+            "replans": len(self.replans),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -169,14 +175,28 @@ class Executor:
     the true pose and return the pipeline's estimate (None on failure, with the reason in
     :attr:`last_reason`)."""
 
-    def __init__(self, testbed: Testbed, problem: PlanningProblem, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        testbed: Testbed,
+        problem: PlanningProblem,
+        rng: np.random.Generator,
+        answer_rng: np.random.Generator | None = None,
+    ) -> None:
         self.testbed = testbed
         self.problem = problem
         self.rng = rng
+        self.answer_rng = answer_rng or np.random.default_rng(0)
         self.spec = problem.robot
         self.config = LedPipelineConfig()
         self.detect = onboard_detector(testbed.scenario, self.spec.name, DEFAULT_LAYOUT)
         self.last_reason: str | None = None
+        self.last_failed: tuple[str, Any] | None = None
+
+    def answered(self) -> bool:
+        """Whether the overhead service answers a request: always where its answer probability
+        (``problem.success.answer``) is 1, else a draw of its own generator (the frames' draws are not moved)."""
+        answer = self.problem.success.answer
+        return answer >= 1.0 or bool(self.answer_rng.random() < answer)
 
     def overhead_fix(self, camera: str, truth: np.ndarray, prior: np.ndarray) -> PoseEstimate | None:
         """LED pair of the ROI predicted from ``prior`` at the true pose; ``locate_robot`` with the prior."""
@@ -211,15 +231,52 @@ class Executor:
         return None if det is None else PoseEstimate(det.pose, det.cov)
 
     def fix(self, kind: str, aid: Any, truth: np.ndarray, prior: np.ndarray) -> list[PoseEstimate] | None:
-        """The fixes of an action (two for a combination); None when any of them fails."""
+        """The fixes of an action (two for a combination); None when any of them fails (:attr:`last_failed` the
+        part that did, :attr:`last_reason` why: ``no_answer`` when the overhead service did not answer)."""
         parts = list(zip(kind.split("+"), aid if "+" in kind else (aid,), strict=True))
         out = []
         for k, a in parts:
-            est = self.overhead_fix(a, truth, prior) if k == "overhead" else self.landmark_fix(int(a), truth)
+            if k == "overhead" and not self.answered():
+                est, self.last_reason = None, "no_answer"
+            else:
+                est = self.overhead_fix(a, truth, prior) if k == "overhead" else self.landmark_fix(int(a), truth)
             if est is None:
+                self.last_failed = (k, a)
                 return None
             out.append(est)
         return out
+
+
+MAX_FAILURES = 3
+"""Failed attempts of one aid at one path sample after which the closed loop plans without it there."""
+
+
+@dataclass
+class Replanner:
+    """Plans again after a failed action (paper 5.4's plan, made from the current belief): from the path sample
+    the robot stands at, with its estimate's covariance and heading (:meth:`PlanningProblem.remaining`), by the
+    plan's ``method`` on the ``problem`` it was made on (a chance-constrained plan's inflated one). The new plan
+    may try the failed action again; after :data:`MAX_FAILURES` failures of one aid at one sample it plans
+    without that aid there."""
+
+    problem: PlanningProblem
+    method: str
+    failures: dict[tuple[int, str, Any], int] = field(default_factory=dict)
+
+    def after_failure(
+        self, sample: int, failed: tuple[str, Any], cov: np.ndarray, heading: float
+    ) -> tuple[list[PlannedAction] | None, dict[str, Any]]:
+        """The actions from ``sample`` on (None: no feasible plan from here) and the record of the replan."""
+        key = (sample, failed[0], failed[1])
+        self.failures[key] = self.failures.get(key, 0) + 1
+        unavailable = [k for k, n in self.failures.items() if n >= MAX_FAILURES]
+        rest = self.problem.remaining(sample, cov, heading, unavailable)
+        result = run_method(rest, self.method)
+        record = {"sample": sample, "type": failed[0], "aid": jsonable_aid(failed[1]), "ok": bool(result.ok)}
+        if not (isinstance(result, PlanResult) and result.ok):
+            return None, {**record, "actions": None, "expected_cost_s": None}
+        actions = [dataclasses.replace(a, sample=a.sample + sample) for a in planned_actions(rest, result)]
+        return actions, {**record, "actions": len(actions), "expected_cost_s": result.expected_cost_s}
 
 
 def _true_motion(pose: np.ndarray, ds_r: float, ds_l: float, od: OdometryModel, rng: np.random.Generator) -> np.ndarray:
@@ -325,9 +382,10 @@ class _Run:
         self.execution.estimate.append([float(v) for v in self.est.mean])
         self.execution.cov.append(C.tolist())
 
-    def act(self, i: int, kind: str, aid: Any, heading: float | None, cost: float) -> float:
+    def act(self, i: int, kind: str, aid: Any, heading: float | None, cost: float) -> tuple[float, bool]:
         """Turn to the action's ``heading`` (None: the path's) as the estimate has it, take the fix(es) and
-        merge them; returns the heading turned to (the caller turns back, :meth:`leave_actions`)."""
+        merge them; returns the heading turned to (the caller turns back, :meth:`leave_actions`) and whether
+        the action succeeded."""
         target = self.facing(i, heading)
         self.turn_by(float(wrap_angle(target - self.est.mean[2])))
         fixes = self.executor.fix(kind, aid, self.truth, self.est.mean.copy())
@@ -347,7 +405,7 @@ class _Run:
             reason=None if ok else self.executor.last_reason,
             fix_area95_cm2=fix_area,
         )
-        return target
+        return target, ok
 
     def leave_actions(self, i: int, heading: float) -> None:
         """After the actions at sample ``i``: turn by the planner's amount from the last action's ``heading``
@@ -369,19 +427,21 @@ def execute(
     policy: SimplePolicy | None = None,
     samples: int | None = None,
     strategy: str | None = None,
+    replanner: Replanner | None = None,
 ) -> Execution:
     """Drive the path in the testbed and act by the ``planned`` sequence or, online, by the simple
-    ``policy`` (exactly one of them); ``samples`` limits the run to the first path samples."""
+    ``policy`` (exactly one of them); ``samples`` limits the run to the first path samples; after a failed
+    planned action the ``replanner`` (if any) replaces the rest of the plan."""
     if (planned is None) == (policy is None):
         raise ValueError("execute needs exactly one of planned and policy")
     seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-    motion_seed, frame_seed = seq.spawn(2)
+    motion_seed, frame_seed, answer_seed = seq.spawn(3)  # the first two as spawn(2) gives them
     spec = problem.robot
     homes = {name: r.pose.copy() for name, r in testbed.world.robots.items()}
     for name in homes:
         if name != spec.name:
             testbed.place(name, PARK)
-    executor = Executor(testbed, problem, np.random.default_rng(frame_seed))
+    executor = Executor(testbed, problem, np.random.default_rng(frame_seed), np.random.default_rng(answer_seed))
     run = _Run(
         problem,
         executor,
@@ -397,12 +457,10 @@ def execute(
         for i in progress(range(n), desc=f"execute {run.execution.strategy}", unit="sample"):
             if i > 0:
                 run.drive(i - 1)
-            here = by_sample.get(i, ()) if policy is None else ()
+            here = by_sample.pop(i, []) if policy is None else []
             run.arrive(i, run.facing(i, here[0].heading) if here else None)
             if policy is None:
-                if here:
-                    headings = [run.act(i, a.type, a.aid, a.heading, a.cost_s) for a in here]
-                    run.leave_actions(i, headings[-1])
+                by_sample = _act_on_plan(run, i, here, by_sample, replanner)
                 continue
             d = policy.decide(i, run.est.cov, float(run.poses[i, 2]))
             if d is not None:
@@ -410,11 +468,39 @@ def execute(
                     run.cost += d.cost_s
                     run.record("action", i, type=d.type, aid=None, ok=False, reason="no_camera", fix_area95_cm2=None)
                 else:
-                    run.leave_actions(i, run.act(i, d.type, d.aid, d.heading, d.cost_s))
+                    run.leave_actions(i, run.act(i, d.type, d.aid, d.heading, d.cost_s)[0])
     finally:
         for name, pose in homes.items():
             testbed.place(name, pose)
     return run.execution
+
+
+def _act_on_plan(
+    run: _Run,
+    i: int,
+    here: list[PlannedAction],
+    later: dict[int, list[PlannedAction]],
+    replanner: Replanner | None,
+) -> dict[int, list[PlannedAction]]:
+    """Take the planned actions ``here`` at sample ``i``; after a failure let the ``replanner`` replace them and
+    the ones ``later`` (by sample). Returns the actions of the samples after ``i``."""
+    heading = None
+    queue = list(here)
+    while queue:
+        a = queue.pop(0)
+        heading, ok = run.act(i, a.type, a.aid, a.heading, a.cost_s)
+        if ok or replanner is None or run.executor.last_failed is None:
+            continue
+        actions, record = replanner.after_failure(i, run.executor.last_failed, run.est.cov, heading)
+        run.execution.replans.append(record)
+        if actions is not None:
+            later = {}
+            for b in actions:
+                later.setdefault(b.sample, []).append(b)
+            queue = later.pop(i, [])
+    if heading is not None:
+        run.leave_actions(i, heading)
+    return later
 
 
 def run_both(
@@ -442,6 +528,7 @@ def run_both(
                 planned=planned_actions(plan_problem or problem, result),
                 samples=samples,
                 strategy=f"planned ({result.method})",
+                replanner=Replanner(plan_problem or problem, result.method),
             )
         runs["simple"] = execute(problem, tb, simple_seed, policy=policy, samples=samples)
     return runs

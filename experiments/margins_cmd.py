@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments.render_cmd import ensure_parent, json_bytes
-from planning.risk import FixMargins
+from planning.risk import FORMAT, VERSION, FixMargins
 from vision.atomic import write_files_atomically
 from vision.jsonable import read_json
 
@@ -36,8 +36,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def read_summary(path: str | Path) -> tuple[str, dict[str, Any], dict[str, Any]]:
-    """``(sensor, fix margins table, source)`` of a campaign's summary.json; ValueError naming the file and key."""
+def read_summary(path: str | Path) -> tuple[str, dict[str, Any], dict[str, Any], dict[str, Any] | None]:
+    """``(sensor, fix margins table, source, detection by band or None)`` of a campaign's summary.json;
+    ValueError naming the file and key."""
     p = Path(path)
     s = read_json(p, "the campaign summary")
     sensor = s.get("sensor") if isinstance(s, dict) else None
@@ -69,20 +70,26 @@ def read_summary(path: str | Path) -> tuple[str, dict[str, Any], dict[str, Any]]
                 command=f"vispos validate {sensor} --installations {m.get('n_installations')} --poses "
                 f"{m.get('n_poses')} --trials {m.get('n_trials')} --seed {m.get('seed')}{option}",
             )
-    return sensor, table, source
+    detection = s.get("detection")
+    return sensor, table, source, detection if isinstance(detection, dict) else None
 
 
 def margins_command(args: argparse.Namespace) -> int:
     """Handler of ``validate margins`` (module docstring)."""
     tables: dict[str, Any] = {}
     sources: dict[str, Any] = {}
+    success: dict[str, Any] = {}
     for path in args.summaries:
-        sensor, table, source = read_summary(path)
+        sensor, table, source, detection = read_summary(path)
         if sensor in tables:
             raise ValueError(f"{path}: a second {sensor} campaign (one summary per sensor)")
         tables[sensor] = table
         sources[sensor] = source
-    margins = FixMargins.from_dict({"format": "vispos-fix-margins", "version": 1, "tables": tables, "source": sources})
+        if detection is not None:
+            success[sensor] = detection
+    margins = FixMargins.from_dict(
+        {"format": FORMAT, "version": VERSION, "tables": tables, "source": sources, "success": success or None}
+    )
     out = Path(args.out)
     ensure_parent(out)
     write_files_atomically([(out, json_bytes(margins.to_dict()))])

@@ -1,7 +1,8 @@
 """``vispos plan``: plan the positioning actions along the scenario's mission path (paper section 5).
 
 ``vispos plan [--scenario F] [--robot R] [--method pareto|dp|fpas|conservative|simple] [--cmax-cm2 500]
-[--step 0.1] [--risk 0.05] [--margins F | --no-margin] [--execute] [--seed S] [--export-graph F.json] --out DIR``
+[--step 0.1] [--risk 0.05] [--margins F | --no-margin] [--pa-answer P] [--execute] [--seed S] [--export-graph F.json]
+--out DIR``
 
 The geometric path, the action tables and graph, and the search ``--method`` (or the simple strategy) are those
 of :mod:`experiments.planning_problem`, with the path sampled every ``--step`` m and the bound ``--cmax-cm2``.
@@ -11,11 +12,18 @@ scenario's shipped ``assets/calibration/<scenario>/fix_margins.json``) so that t
 fix comes out beyond its inflated prediction is at most ``--risk``; ``--no-margin`` plans on the models'
 predictions alone (the paper's plan). The simple strategy decides online and takes no margin.
 
+Actions can fail (:mod:`planning.reliability`): each attempt succeeds with the detection rate that validation
+measured in its band (the ``success`` tables of the margins file; none with ``--no-margin``), an overhead one
+also only if the overhead service answers (``--pa-answer``, default 1). The searches minimise the expected cost
+of actions tried until they succeed; ``--execute`` plans again from the current belief after a failure.
+
 Outputs in ``--out``: ``plan.json`` with the stable keys of docs/planning.md (``method``, ``ok``, ``reason``,
-``cost_s``, ``actions`` = list of ``{node, s_m, type, aid}``, ``max_area95_cm2``, ``profile`` = list of
-``{s_m, area95_cm2}``) plus extras (path length, node and edge counts, timings, the graph's ``c0`` and
-``cmax_cm2``, the search's statistics, ``risk`` and ``margin``: the factors per sensor, the per-fix quantile
-level, the fixes assumed and planned, the risk bound and where the margins came from; null without a margin).
+``cost_s``, ``actions`` = list of ``{node, s_m, type, aid}``, ``max_area95_cm2``, ``profile`` = list of ``{s_m,
+area95_cm2}``; ``expected_cost_s`` and ``p_success``, null for the simple strategy), ``success`` (the service's
+``answer`` probability and the success of one attempt per sensor and band) plus extras (path length, node and edge
+counts, timings, the graph's ``c0`` and ``cmax_cm2``, the search's statistics, ``risk`` and ``margin``: the factors
+per sensor, the per-fix quantile level, the fixes assumed and planned, the risk bound and where the margins came
+from; null without a margin).
 ``--export-graph F`` writes ``ActionGraph.to_json`` (re-check any plan with ``ActionGraph.from_json`` +
 ``check_sequence``). ``--execute`` runs the closed loop in the testbed
 (:mod:`experiments.execute`) for the planned sequence (or the simple strategy's online decisions with
@@ -24,8 +32,8 @@ level, the fixes assumed and planned, the risk bound and where the margins came 
 
 Exit codes: 0 a feasible plan (``ok`` true); 1 no feasible sequence under C_max (``plan.json`` says why,
 ``ok`` false; for ``simple``: C_max exceeded); 2 bad input (unknown method, C_max <= 0, bad step, unknown
-robot, a goal the path planner cannot reach, a risk outside (0, 0.5), no margins for the scenario and no
-``--no-margin``, a margins file that is missing or malformed, unwritable output).
+robot, a goal the path planner cannot reach, a risk outside (0, 0.5), an answer probability outside (0, 1], no
+margins for the scenario and no ``--no-margin``, a margins file that is missing or malformed, unwritable output).
 """
 
 from __future__ import annotations
@@ -52,6 +60,7 @@ from experiments.planning_problem import (
     run_method,
 )
 from experiments.render_cmd import ensure_parent, json_bytes
+from planning.reliability import SuccessRates
 from planning.search import PlanResult
 from planning.simple import SimpleResult
 from sim.scenario import load_scenario
@@ -114,6 +123,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--no-margin", action="store_true", help="plan on the models' predicted fixes alone (the paper's plan)"
     )
     p.add_argument(
+        "--pa-answer",
+        type=float,
+        default=1.0,
+        metavar="P",
+        help="probability that the overhead cameras' service answers a request, in (0, 1] (default: 1)",
+    )
+    p.add_argument(
         "--execute",
         action="store_true",
         help="also run the closed loop in the testbed (planned and simple), write execution.json and Figs. 14 and 15",
@@ -134,6 +150,8 @@ def plan_command(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {args.out!r} is a file; give a folder")
     if not (math.isfinite(args.risk) and 0.0 < args.risk < 0.5):
         raise ValueError(f"--risk must be a probability in (0, 0.5), got {args.risk}")
+    if not (math.isfinite(args.pa_answer) and 0.0 < args.pa_answer <= 1.0):
+        raise ValueError(f"--pa-answer must be a probability in (0, 1], got {args.pa_answer}")
     scenario = load_scenario(args.scenario)
     margins = None
     if not (args.no_margin or args.method == "simple"):
@@ -143,7 +161,8 @@ def plan_command(args: argparse.Namespace) -> int:
                 f"no validated fix margins for scenario {scenario.name!r} (assets/calibration/{scenario.name}/"
                 f"{MARGINS_FILE}): give --margins FILE (made by `vispos validate margins`) or --no-margin"
             )
-    model = planning_problem(scenario, args.robot, args.cmax_cm2, args.step)
+    rates = (SuccessRates() if margins is None else margins.success).with_answer(args.pa_answer)
+    model = planning_problem(scenario, args.robot, args.cmax_cm2, args.step).with_success(rates)
     margin: Margin | None = None
     t0 = time.perf_counter()
     if margins is None:
@@ -159,8 +178,15 @@ def plan_command(args: argparse.Namespace) -> int:
     record = plan_record(problem, result, search_ms)
     record["risk"] = None if margin is None else margin.risk
     record["margin"] = None if margin is None else margin.to_dict()
+    record["success"] = {
+        "answer": rates.answer,
+        "bands": {sensor: rates.band_probabilities(sensor) for sensor in rates.tables},
+    }
     write_json(out / "plan.json", record)
     cost = "-" if result.cost_s is None else f"{result.cost_s:.2f} s"
+    expected = getattr(result, "expected_cost_s", None)
+    if expected is not None:
+        cost += f" (expected {expected:.2f} s, P(no failure) {result.p_success:.3f})"
     area = "-" if result.max_area95_cm2 is None else f"{result.max_area95_cm2:.1f} cm^2"
     print(
         f"plan {args.method}: ok={result.ok} cost={cost} max area95={area} "

@@ -23,20 +23,31 @@ methods that search it. :mod:`experiments.plan_cmd` (``vispos plan``) and the re
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.resources
 import json
 import math
 import time
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from planning.actions import ActionTable, inflated, landmark_table, overhead_table, providers, with_combinations
-from planning.graph import ActionGraph, build_action_graph
+from planning.actions import (
+    ActionTable,
+    inflated,
+    landmark_table,
+    overhead_table,
+    providers,
+    with_combinations,
+    with_success,
+)
+from planning.graph import ActionGraph, ActionNode, build_action_graph
 from planning.path import FreeSpace, find_path
 from planning.path import Path as PlanPath
+from planning.reliability import SuccessRates
 from planning.risk import FixMargins, per_fix_level
 from planning.search import PlanResult, plan
 from planning.simple import SimpleResult, simple_strategy
@@ -46,6 +57,7 @@ from sim.placement import line_of_sight
 from sim.scenario import Scenario
 from sim.scenario.model import Robot
 from uncertainty.landmark import CameraMount
+from uncertainty.shared_bias import SharedBias
 from vision.jsonable import read_json
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 
@@ -55,6 +67,7 @@ __all__ = [
     "METHODS",
     "Margin",
     "PlanningProblem",
+    "SharedBiasBelief",
     "chance_constrained",
     "default_margins",
     "fix_count",
@@ -63,6 +76,7 @@ __all__ = [
     "planning_problem",
     "robot_radius",
     "run_method",
+    "shared_bias_check",
 ]
 
 METHODS = ("pareto", "dp", "fpas", "conservative", "simple")
@@ -126,7 +140,9 @@ class Margin:
 @dataclass
 class PlanningProblem:
     """Everything a method needs: the scenario and robot, the path, the action tables (combinations
-    included), the graph, ``c0``, ``cmax_cm2``, the overhead calibrations (for execution) and timings."""
+    included), the graph, ``c0``, ``cmax_cm2``, the overhead calibrations (for execution), timings, the success
+    rates of the actions (:meth:`with_success`) and the heading at the path's first sample (None: the mission's
+    start heading; a plan made again on the way starts with the robot's)."""
 
     scenario: Scenario
     robot: Robot
@@ -137,6 +153,8 @@ class PlanningProblem:
     cmax_cm2: float
     calibrations: dict[str, OverheadCalibration]
     timings_ms: dict[str, float] = field(default_factory=dict)
+    success: SuccessRates = field(default_factory=SuccessRates)
+    start_heading: float | None = None
 
     @property
     def single_tables(self) -> list[ActionTable]:
@@ -148,10 +166,110 @@ class PlanningProblem:
         docstring, 2; the combinations formed again from the inflated ones) and its graph built anew; the path
         and the fix models are not evaluated again."""
         singles = [inflated(t, factors[t.type]) if t.type in factors else t for t in self.single_tables]
-        tables = with_combinations(singles) if len(singles) < len(self.tables) else singles
-        return _with_graph(
-            self.scenario, self.robot, self.path, tables, self.cmax_cm2, self.calibrations, self.timings_ms
+        return self._with_singles(singles)
+
+    def with_success(self, rates: SuccessRates) -> PlanningProblem:
+        """The same problem with its actions able to fail (:mod:`planning.reliability`): each single aid's
+        table carries the success ``rates`` give it and the expected time of its failed attempts, the
+        combinations formed again, the graph built anew (its searches minimise the expected cost)."""
+        return dataclasses.replace(
+            self._with_singles([with_success(t, rates) for t in self.single_tables]), success=rates
         )
+
+    def remaining(
+        self, sample: int, cov: np.ndarray, heading: float, unavailable: Collection[tuple[int, str, Any]] = ()
+    ) -> PlanningProblem:
+        """The problem from path sample ``sample`` on, for a robot that stands there with covariance ``cov`` and
+        ``heading``: the path and the tables cut there (path arc lengths kept, so nodes map to the same
+        samples), without the single aids of ``unavailable`` ``(sample, type, aid)`` at those samples (and the
+        combinations that use them). What the closed loop plans again from after a failed action."""
+        singles = []
+        for t in self.single_tables:
+            valid = t.valid.copy()
+            for i, kind, aid in unavailable:
+                if kind == t.type and aid == t.aid:
+                    valid[i] = False
+            cut = {
+                name: getattr(t, name)[sample:]
+                for name in ("cov", "cost_s", "heading", "detail", "success", "retry_s", "cov_sys")
+                if getattr(t, name) is not None
+            }
+            singles.append(dataclasses.replace(t, valid=valid[sample:], **cut))
+        path = PlanPath(
+            self.path.points[sample:], self.path.s[sample:], self.path.headings[sample:], self.path.clearance
+        )
+        return self._with_singles(singles, path=path, c0=np.asarray(cov, dtype=float), start_heading=float(heading))
+
+    def fix_parts(self, node: ActionNode) -> list[tuple[tuple[str, Any], np.ndarray, np.ndarray]]:
+        """The fixes of an action node, one per aid (two for a combination): ``((type, aid), C_frame, C_sys)``
+        from the single aids' tables at the node's path sample (``C_sys`` zero where a table has no split)."""
+        i = int(np.argmin(np.abs(np.asarray(self.path.s) - node.s_m)))
+        tables = {(t.type, t.aid): t for t in self.single_tables}
+        parts = []
+        for kind, aid in zip(node.type.split("+"), node.aid if "+" in node.type else (node.aid,), strict=True):
+            t = tables[(kind, aid)]
+            sys_ = np.zeros((3, 3)) if t.cov_sys is None else t.cov_sys[i]
+            parts.append(((kind, aid), t.cov[i] - sys_, sys_))
+        return parts
+
+    def _with_singles(
+        self,
+        singles: list[ActionTable],
+        path: PlanPath | None = None,
+        c0: np.ndarray | None = None,
+        start_heading: float | None = None,
+    ) -> PlanningProblem:
+        """This problem with the single aids' tables ``singles`` (the combinations formed again where this one
+        has them), the same success rates and its graph built anew."""
+        tables = with_combinations(singles) if len(singles) < len(self.tables) else singles
+        problem = _with_graph(
+            self.scenario,
+            self.robot,
+            self.path if path is None else path,
+            tables,
+            self.cmax_cm2,
+            self.calibrations,
+            self.timings_ms,
+            self.c0 if c0 is None else c0,
+            self.start_heading if start_heading is None else start_heading,
+        )
+        return dataclasses.replace(problem, success=self.success)
+
+
+@dataclass(frozen=True)
+class SharedBiasBelief:
+    """The belief :meth:`planning.graph.ActionGraph.check_sequence` carries when the fixes of one aid share its
+    systematic error (:class:`uncertainty.shared_bias.SharedBias`), a node's fixes split into their per-frame and
+    systematic parts by the problem's tables (:meth:`PlanningProblem.fix_parts`)."""
+
+    bias: SharedBias
+    problem: PlanningProblem
+
+    @classmethod
+    def start(cls, problem: PlanningProblem) -> SharedBiasBelief:
+        return cls(SharedBias.start(problem.graph.c0), problem)
+
+    @property
+    def cov(self) -> np.ndarray:
+        return self.bias.cov
+
+    def moved(self, F: np.ndarray, Q: np.ndarray) -> SharedBiasBelief:
+        return SharedBiasBelief(self.bias.moved(F, Q), self.problem)
+
+    def fused(self, node: ActionNode) -> SharedBiasBelief:
+        bias = self.bias
+        for key, cov_frame, cov_sys in self.problem.fix_parts(node):
+            bias = bias.fused(key, cov_frame, cov_sys)
+        return SharedBiasBelief(bias, self.problem)
+
+
+def shared_bias_check(problem: PlanningProblem, result: PlanResult) -> dict[str, Any]:
+    """The plan re-checked with its fixes sharing their aids' systematic errors (``plan.json`` ``shared_bias``):
+    ``ok`` (under C_max at every path sample), ``max_area95_cm2`` and the aids used more than once."""
+    ok, profile = problem.graph.check_sequence(result.actions, SharedBiasBelief.start(problem))
+    used = [key for nid in result.actions for key, _, _ in problem.fix_parts(problem.graph.node(nid))]
+    repeated = sorted({f"{kind} {aid}" for kind, aid in used if used.count((kind, aid)) > 1})
+    return {"ok": ok, "max_area95_cm2": max(a for _, a in profile), "repeated_aids": repeated}
 
 
 def robot_radius(robot: Robot) -> float:
@@ -221,7 +339,7 @@ def planning_problem(
     if combinations:
         tables = with_combinations(tables)
     timings["tables"] = 1e3 * (time.perf_counter() - t0)
-    return _with_graph(scenario, spec, path, tables, cmax, calibs, timings)
+    return _with_graph(scenario, spec, path, tables, cmax, calibs, timings, np.diag(np.square(C0_SIGMA)))
 
 
 def _with_graph(
@@ -232,22 +350,33 @@ def _with_graph(
     cmax: float,
     calibs: dict[str, OverheadCalibration],
     timings: dict[str, float],
+    c0: np.ndarray,
+    start_heading: float | None = None,
 ) -> PlanningProblem:
-    """The problem of ``tables`` along ``path``, its action graph built (module docstring, 3)."""
+    """The problem of ``tables`` along ``path`` from ``c0`` (and ``start_heading``, default the mission's), its
+    action graph built (module docstring, 3)."""
     t0 = time.perf_counter()
-    c0 = np.diag(np.square(C0_SIGMA))
     graph = build_action_graph(
         path,
         spec.odometry,
         providers(tables),
         c0,
         cmax,
-        start_heading=float(scenario.mission.start[2]),
+        start_heading=float(scenario.mission.start[2]) if start_heading is None else start_heading,
         goal_heading=float(scenario.mission.goal[2]),
         turn_cost_per_rad=scenario.costs.turn_per_rad,
     )
     return PlanningProblem(
-        scenario, spec, path, tables, graph, c0, cmax, calibs, {**timings, "graph": 1e3 * (time.perf_counter() - t0)}
+        scenario,
+        spec,
+        path,
+        tables,
+        graph,
+        c0,
+        cmax,
+        calibs,
+        {**timings, "graph": 1e3 * (time.perf_counter() - t0)},
+        start_heading=start_heading,
     )
 
 
@@ -338,6 +467,8 @@ def plan_record(problem: PlanningProblem, result: PlanResult | SimpleResult, sea
             "stats": result.stats,
         }
     )
+    if isinstance(result, PlanResult) and result.ok:
+        record["shared_bias"] = shared_bias_check(problem, result)
     if isinstance(result, SimpleResult):
         record["threshold_cm2"] = result.threshold_cm2
         record["exceeded"] = result.exceeded

@@ -44,6 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planning.graph import Action, ActionProvider, merge_batch
+from planning.reliability import SuccessRates, expected_costs
 from uncertainty.landmark import CameraMount, facing_heading
 
 __all__ = [
@@ -57,6 +58,7 @@ __all__ = [
     "overhead_table",
     "providers",
     "with_combinations",
+    "with_success",
 ]
 
 #: ``line_of_sight(camera_xy (N, 2), landmark) -> (N,) bool``: True where nothing hides the landmark
@@ -78,7 +80,10 @@ class ActionTable:
     """One aid's action at every path sample: ``valid`` (n,), ``cov`` (n, 3, 3) ``C_S`` (NaN where not
     valid), ``cost_s`` (n,) without turning (NaN where not valid), ``heading`` (n,) the heading the action
     needs (None: the path heading) and ``detail`` (n,) a model quantity for reports (deg off axis for
-    overhead cameras, m of camera distance for landmarks)."""
+    overhead cameras, m of camera distance for landmarks); ``success`` (n,) the probability that one attempt
+    succeeds and ``retry_s`` (n,) the expected time of the failed attempts before one does
+    (:func:`with_success`; None: the action never fails); ``cov_sys`` (n, 3, 3) the systematic part of ``cov``,
+    the installation's error that every fix of the aid shares (None: not split, e.g. a combination)."""
 
     type: str
     aid: Any
@@ -87,16 +92,22 @@ class ActionTable:
     cost_s: NDArray[np.float64]
     heading: NDArray[np.float64] | None
     detail: NDArray[np.float64]
+    success: NDArray[np.float64] | None = None
+    retry_s: NDArray[np.float64] | None = None
+    cov_sys: NDArray[np.float64] | None = None
 
     def __len__(self) -> int:
         return len(self.valid)
 
     def action(self, i: int) -> Action | None:
-        """The provider tuple ``(type, aid, C_S, cost_s, heading)`` at sample ``i``, None if not valid."""
+        """The provider tuple ``(type, aid, C_S, cost_s, heading, p_success, retry_s)`` at sample ``i``, None if
+        not valid."""
         if not self.valid[i]:
             return None
         heading = None if self.heading is None else float(self.heading[i])
-        return (self.type, self.aid, self.cov[i], float(self.cost_s[i]), heading)
+        p = 1.0 if self.success is None else float(self.success[i])
+        retry = 0.0 if self.retry_s is None else float(self.retry_s[i])
+        return (self.type, self.aid, self.cov[i], float(self.cost_s[i]), heading, p, retry)
 
 
 def band_cost(bands: Iterable[Any], values: ArrayLike) -> NDArray[np.float64]:
@@ -138,6 +149,7 @@ def overhead_table(
         np.where(valid, cost, np.nan),
         None,
         np.degrees(off_axis),
+        cov_sys=_systematic(pred, valid),
     )
 
 
@@ -178,7 +190,15 @@ def landmark_table(
         np.where(valid, cost, np.nan),
         np.where(has, heading, np.nan),
         dist,
+        cov_sys=_systematic(pred, valid),
     )
+
+
+def _systematic(pred: Any, valid: NDArray[np.bool_]) -> NDArray[np.float64] | None:
+    """The systematic part of a fix model's prediction where the action is valid (None: the model has no
+    two-level split, e.g. the paper's closed forms)."""
+    cov_sys = getattr(pred, "cov_sys", None)
+    return None if cov_sys is None else np.where(valid[:, None, None], cov_sys, np.nan)
 
 
 def combined_table(overhead: ActionTable, landmark: ActionTable) -> ActionTable:
@@ -196,14 +216,36 @@ def combined_table(overhead: ActionTable, landmark: ActionTable) -> ActionTable:
         np.where(valid, overhead.cost_s + landmark.cost_s, np.nan),
         landmark.heading,
         landmark.detail,
+        None if overhead.success is None and landmark.success is None else _success(overhead) * _success(landmark),
+        None if overhead.retry_s is None and landmark.retry_s is None else _retry(overhead) + _retry(landmark),
     )
+
+
+def _success(table: ActionTable) -> NDArray[np.float64]:
+    return np.ones(len(table)) if table.success is None else table.success
+
+
+def _retry(table: ActionTable) -> NDArray[np.float64]:
+    return np.zeros(len(table)) if table.retry_s is None else table.retry_s
+
+
+def with_success(table: ActionTable, rates: SuccessRates) -> ActionTable:
+    """A single aid's ``table`` with the validated success of one attempt at each sample (``rates`` by the
+    table's ``detail``) and the expected time of the failed attempts, ``t (1/p - 1)`` for an attempt of ``t``
+    (:func:`planning.reliability.expected_costs`): each part of a combination is tried until it succeeds."""
+    if "+" in table.type:
+        raise ValueError(f"with_success takes a single aid's table, got a {table.type!r} combination")
+    p = rates.probability(table.type, table.detail)
+    retry = np.where(table.valid, expected_costs(np.nan_to_num(table.cost_s), p) - np.nan_to_num(table.cost_s), 0.0)
+    return dataclasses.replace(table, success=p, retry_s=retry)
 
 
 def inflated(table: ActionTable, factor: float) -> ActionTable:
     """``table`` with its covariances ``C_S`` times ``factor`` (a validated margin, :mod:`planning.risk`)."""
     if not (math.isfinite(factor) and factor > 0.0):
         raise ValueError(f"an inflation factor must be positive and finite, got {factor!r}")
-    return dataclasses.replace(table, cov=table.cov * float(factor))
+    f = float(factor)
+    return dataclasses.replace(table, cov=table.cov * f, cov_sys=None if table.cov_sys is None else table.cov_sys * f)
 
 
 def with_combinations(tables: Sequence[ActionTable]) -> list[ActionTable]:

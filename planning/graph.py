@@ -16,7 +16,9 @@ the exported JSON):
   (evaluated in the equivalent Joseph form, which also accepts a singular ``C``);
 * a sequence is feasible when the 95 % ellipse area of ``c0``, of every arriving covariance and of every
   covariance at the intermediate path samples is ``<= cmax_cm2``; its cost is the sum of ``cost_s`` of the
-  nodes it acts at.
+  nodes it acts at (every action succeeding at its first attempt) and its expected cost, which the searches
+  minimise, adds each node's ``retry_s``: the expected time of the attempts that fail before one succeeds
+  (``planning.reliability``; 0 for actions that never fail).
 
 Checking every path sample, not only the action nodes, is what "keeps the area under C_max at every path
 sample" needs: along a curved path the area between two nodes can exceed the area on arrival (a heading
@@ -28,7 +30,8 @@ monotone in the Loewner order, so the check stays exact for the label search of 
 
 JSON export (:meth:`ActionGraph.to_json`), the stable format of docs/planning.md plus ``ahead``/``via`` and a
 ``rule`` text: ``c0``, ``cmax_cm2``, ``start``, ``goal``, ``nodes`` (``id``, ``s_m``, ``pose``, ``type``,
-``aid``, ``cov``, ``cost_s``, ``ahead`` = list of ``{s_m, F, Q}``; start and goal have ``cov: null``) and
+``aid``, ``cov``, ``cost_s``, ``p_success``, ``retry_s``, ``ahead`` = list of ``{s_m, F, Q}``; start and goal
+have ``cov: null``) and
 ``edges`` (``from``, ``to``, ``F``, ``Q``, ``via``).
 
 :func:`build_action_graph` builds the graph from a :class:`planning.path.Path`, the odometry parameters
@@ -44,7 +47,7 @@ import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -59,8 +62,10 @@ __all__ = [
     "ActionGraph",
     "ActionNode",
     "Ahead",
+    "Belief",
     "Edge",
     "EdgeArrays",
+    "IndependentFixes",
     "area95_cm2",
     "build_action_graph",
     "jsonable_aid",
@@ -74,7 +79,8 @@ RULE = (
     "F_k C F_k^T + Q_k and on arrival at v it is F C F^T + Q, C being the covariance after the action at u; "
     "the action at v merges its `cov` in information form, C <- (C^-1 + cov^-1)^-1; a sequence is feasible "
     "when the 95% ellipse area (pi * 5.9915 * sqrt(det C_xy), in cm^2) of c0, of every arriving covariance and "
-    "of every intermediate-sample covariance is <= cmax_cm2; its cost is the sum of cost_s of the acting nodes."
+    "of every intermediate-sample covariance is <= cmax_cm2; its cost is the sum of cost_s of the acting nodes "
+    "and its expected cost (what is minimised) the sum of their cost_s + retry_s."
 )
 
 _K95 = chi2_quantile_2dof(0.95)
@@ -174,8 +180,10 @@ class ActionNode:
     ``id`` (int), ``s_m`` arc length along the path (m), ``pose`` ``[x, y, theta]`` at which the action is
     taken, ``type`` (``'start'``, ``'goal'``, ``'overhead'``, ``'landmark'``, ``'overhead+landmark'``, ...),
     ``aid`` (camera name, landmark id, a tuple for combinations, None for start/goal), ``cov`` the action's
-    covariance ``C_S`` (None for start and goal: they have no action), ``cost_s`` (s), ``ahead`` the path
-    samples passed after leaving this node (:class:`Ahead`; module docstring).
+    covariance ``C_S`` (None for start and goal: they have no action), ``cost_s`` (s) with one attempt,
+    ``p_success`` the probability that an attempt succeeds and ``retry_s`` the expected time of the failed
+    attempts before one does (module docstring), ``ahead`` the path samples passed after leaving this node
+    (:class:`Ahead`; module docstring).
     """
 
     id: int
@@ -186,6 +194,8 @@ class ActionNode:
     cov: NDArray[np.float64] | None = None
     cost_s: float = 0.0
     ahead: Ahead = field(default_factory=Ahead, repr=False)
+    p_success: float = 1.0
+    retry_s: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "id", int(self.id))
@@ -207,6 +217,13 @@ class ActionNode:
         if self.cov is None and cost != 0.0:
             raise ValueError(f"node {self.id} has no action (cov is None), so its cost_s must be 0, got {cost}")
         object.__setattr__(self, "cost_s", cost)
+        p, retry = float(self.p_success), float(self.retry_s)
+        if not (0.0 < p <= 1.0 and math.isfinite(retry) and retry >= 0.0):
+            raise ValueError(f"node {self.id}: needs 0 < p_success <= 1 and a finite retry_s >= 0, got {p}, {retry}")
+        if self.cov is None and (p != 1.0 or retry != 0.0):
+            raise ValueError(f"node {self.id} has no action (cov is None): it cannot fail")
+        object.__setattr__(self, "p_success", p)
+        object.__setattr__(self, "retry_s", retry)
         if self.ahead is None:  # an explicit None (untyped callers) means no samples ahead, as the default
             object.__setattr__(self, "ahead", Ahead())
         elif not isinstance(self.ahead, Ahead):
@@ -225,6 +242,8 @@ class ActionNode:
             "aid": jsonable_aid(self.aid),
             "cov": None if self.cov is None else self.cov.tolist(),
             "cost_s": self.cost_s,
+            "p_success": self.p_success,
+            "retry_s": self.retry_s,
             "ahead": [
                 {"s_m": float(s), "F": F.tolist(), "Q": Q.tolist()}
                 for s, F, Q in zip(self.ahead.s, self.ahead.F, self.ahead.Q, strict=True)
@@ -242,6 +261,8 @@ class ActionNode:
             aid=_aid_from_json(d.get("aid")),
             cov=d.get("cov"),
             cost_s=d.get("cost_s", 0.0),
+            p_success=d.get("p_success", 1.0),
+            retry_s=d.get("retry_s", 0.0),
             ahead=Ahead(
                 np.asarray([a["s_m"] for a in ahead], dtype=float),
                 np.asarray([a["F"] for a in ahead], dtype=float),
@@ -338,6 +359,33 @@ class Compiled:
             areas = area95_cm2(propagate_batch(self.ah_f[None, a:b], C[:, None], self.ah_q[None, a:b]))
             out[:, 1:] = np.maximum.accumulate(areas, axis=1)
         return out
+
+
+class Belief(Protocol):
+    """The pose belief :meth:`ActionGraph.check_sequence` carries: its pose covariance ``cov``, and the belief
+    after a motion ``x <- F x + q`` (``q ~ N(0, Q)``) or after a node's fix."""
+
+    @property
+    def cov(self) -> NDArray[np.float64]: ...
+
+    def moved(self, F: NDArray[np.float64], Q: NDArray[np.float64]) -> Belief: ...
+
+    def fused(self, node: ActionNode) -> Belief: ...
+
+
+@dataclass(frozen=True)
+class IndependentFixes:
+    """The rule's belief (module docstring): the covariance alone, every fix merged as independent (eq. 23)."""
+
+    cov: NDArray[np.float64]
+
+    def moved(self, F: NDArray[np.float64], Q: NDArray[np.float64]) -> IndependentFixes:
+        return IndependentFixes(F @ self.cov @ F.T + Q)
+
+    def fused(self, node: ActionNode) -> IndependentFixes:
+        if node.cov is None:
+            raise ValueError(f"node {node.id} has no action to fuse")
+        return IndependentFixes(merge_batch(self.cov, node.cov))
 
 
 class ActionGraph:
@@ -473,7 +521,7 @@ class ActionGraph:
             ids=np.array([nd.id for nd in nodes], dtype=np.int64),
             cs=cs,
             act=act,
-            cost=np.array([nd.cost_s for nd in nodes]),
+            cost=np.array([nd.cost_s + nd.retry_s for nd in nodes]),
             s_m=np.array([nd.s_m for nd in nodes]),
             start=int(rank[self._index[self.start]]),
             goal=int(rank[self._index[self.goal]]),
@@ -495,16 +543,30 @@ class ActionGraph:
     # -- the rule ----------------------------------------------------------------------------------
 
     def sequence_cost(self, actions: Sequence[int]) -> float:
-        """Sum of ``cost_s`` over the nodes of ``actions`` that have an action."""
+        """Sum of ``cost_s`` over the nodes of ``actions`` that have an action: the cost when each succeeds at
+        its first attempt."""
         return float(sum(self.node(a).cost_s for a in actions if self.node(a).has_action))
 
-    def check_sequence(self, actions: Sequence[int]) -> tuple[bool, list[tuple[float, float]]]:
+    def expected_cost(self, actions: Sequence[int]) -> float:
+        """The expected cost of ``actions``, each tried until it succeeds: :meth:`sequence_cost` plus their
+        ``retry_s`` (what the searches minimise)."""
+        return self.sequence_cost(actions) + float(sum(self.node(a).retry_s for a in actions))
+
+    def success_probability(self, actions: Sequence[int]) -> float:
+        """The probability that every action of ``actions`` succeeds at its first attempt."""
+        return float(np.prod([self.node(a).p_success for a in actions]))
+
+    def check_sequence(
+        self, actions: Sequence[int], belief: Belief | None = None
+    ) -> tuple[bool, list[tuple[float, float]]]:
         """Re-check a plan by the stated rule alone (module docstring), one matrix at a time.
 
         ``actions`` are node ids in travel order; the start and goal are added when missing. Returns
         ``(feasible, profile)`` with ``profile`` the list of ``(s_m, area95_cm2)`` at the start, at every
         intermediate path sample, on arrival at every node and after every action. A missing edge or an
-        unknown node makes the sequence infeasible (the profile stops there).
+        unknown node makes the sequence infeasible (the profile stops there). ``belief``: how fixes are merged,
+        starting from ``c0`` (default :class:`IndependentFixes`, the rule; e.g. fixes that share their aid's
+        systematic error, ``experiments.planning_problem.shared_bias_belief``).
         """
         seq = [int(a) for a in actions]
         if not seq or seq[0] != self.start:
@@ -512,9 +574,9 @@ class ActionGraph:
         if seq[-1] != self.goal:
             seq.append(self.goal)
         cmax = self.cmax_cm2
-        C = self.c0.copy()
+        b: Belief = IndependentFixes(self.c0.copy()) if belief is None else belief
         first = self.node(self.start)
-        profile = [(first.s_m, float(area95_cm2(C)))]
+        profile = [(first.s_m, float(area95_cm2(b.cov)))]
         ok = bool(within_bound(profile[-1][1], cmax))
         for u, v in itertools.pairwise(seq):
             if u not in self._index or v not in self._index:
@@ -525,15 +587,15 @@ class ActionGraph:
             nu, nv = self.node(u), self.node(v)
             ah = nu.ahead
             for k in range(e.via):
-                Ck = ah.F[k] @ C @ ah.F[k].T + ah.Q[k]
+                Ck = ah.F[k] @ b.cov @ ah.F[k].T + ah.Q[k]
                 profile.append((float(ah.s[k]), float(area95_cm2(Ck))))
                 ok &= bool(within_bound(profile[-1][1], cmax))
-            C = e.F @ C @ e.F.T + e.Q
-            profile.append((nv.s_m, float(area95_cm2(C))))
+            b = b.moved(e.F, e.Q)
+            profile.append((nv.s_m, float(area95_cm2(b.cov))))
             ok &= bool(within_bound(profile[-1][1], cmax))
             if nv.cov is not None:
-                C = merge_batch(C, nv.cov)
-                profile.append((nv.s_m, float(area95_cm2(C))))
+                b = b.fused(nv)
+                profile.append((nv.s_m, float(area95_cm2(b.cov))))
         return ok, profile
 
     # -- JSON --------------------------------------------------------------------------------------
@@ -569,8 +631,9 @@ class ActionGraph:
 
 # ----------------------------------------------------------------------------------------- builder
 
-#: what an action provider returns for one path sample: (type, aid, C_S (3x3), cost_s, heading or None)
-Action = tuple[str, Any, ArrayLike, float, float | None]
+#: what an action provider returns for one path sample: (type, aid, C_S (3x3), cost_s, heading or None), and
+#: optionally the attempt's success probability and the expected time of the failed attempts (default 1, 0)
+Action = tuple[str, Any, ArrayLike, float, float | None] | tuple[str, Any, ArrayLike, float, float | None, float, float]
 ActionProvider = Callable[[int, NDArray[np.float64]], Sequence[Action]]
 
 
@@ -599,7 +662,8 @@ def build_action_graph(
         action_providers: callables ``provider(i, pose) -> [(type, aid, C_S, cost_s, heading), ...]`` giving
             the actions possible at path sample ``i`` with nominal pose ``pose = [x_i, y_i, headings[i]]``:
             ``C_S`` the covariance the action yields, ``cost_s`` its cost without any turning, ``heading`` the
-            heading the robot must turn to on the spot for it (None: the path heading, e.g. overhead cameras).
+            heading the robot must turn to on the spot for it (None: the path heading, e.g. overhead cameras);
+            optionally followed by ``p_success`` and ``retry_s`` (:class:`ActionNode`).
         c0: covariance at the start; ``cmax_cm2``: the bound on the 95 % area (cm²).
         start_heading, goal_heading: the robot's heading at the start and the heading wanted at the goal
             (default: the path's first and last headings); the turns are part of the first/last edges.
@@ -648,12 +712,14 @@ def build_action_graph(
     node_sample: list[int] = [0]
     node_heading: list[float] = [h_start]
     raw: list[tuple[str, Any, Any, float]] = [("start", None, None, 0.0)]
+    reliability: list[tuple[float, float]] = [(1.0, 0.0)]
     for i in range(n_s):
         pose = np.array([pts[i, 0], pts[i, 1], hd[i]])
         h_in = h_start if i == 0 else float(beta[i - 1])  # the heading the robot arrives with
         for provider in action_providers:
             for act in provider(i, pose.copy()) or ():
-                typ, aid, cs, cost, heading = act
+                typ, aid, cs, cost, heading = act[:5]
+                reliability.append((float(act[5]), float(act[6])) if len(act) > 5 else (1.0, 0.0))
                 psi_act = float(hd[i] if heading is None else heading)
                 extra = (
                     abs(float(wrap_angle(psi_act - h_in)))
@@ -666,6 +732,7 @@ def build_action_graph(
     node_sample.append(n_s - 1)
     node_heading.append(h_goal)
     raw.append(("goal", None, None, 0.0))
+    reliability.append((1.0, 0.0))
     N = len(raw)
     samp = np.array(node_sample)
     psi = np.array(node_heading)
@@ -781,6 +848,8 @@ def build_action_graph(
                 cov=cs_list[u],
                 cost_s=cost,
                 ahead=Ahead(s_arr[i + 1 : i + 1 + M], Fb[:M], Qpass[:M]),
+                p_success=reliability[u][0],
+                retry_s=reliability[u][1],
             )
         )
 

@@ -34,8 +34,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planning.graph import area95_cm2
+from planning.reliability import SuccessRates
 
-__all__ = ["FORMAT", "MIN_TAIL", "FixMargins", "area_ratio", "per_fix_level", "quantile_table"]
+__all__ = ["FORMAT", "MIN_TAIL", "VERSION", "FixMargins", "area_ratio", "per_fix_level", "quantile_table"]
 
 FORMAT = "vispos-fix-margins"
 VERSION = 1
@@ -83,10 +84,12 @@ def per_fix_level(risk: float, fixes: int) -> float:
 class FixMargins:
     """Validated quantiles of the fixes' area ratio (:func:`area_ratio`) per sensor (``"overhead"``,
     ``"landmark"``): ``tables[sensor]`` as :func:`quantile_table` gives them; ``source`` what they were
-    measured on (e.g. the campaigns' commands)."""
+    measured on (e.g. the campaigns' commands); ``success`` the same campaigns' detection rates by band
+    (:class:`planning.reliability.SuccessRates`; none in a file made before them)."""
 
     tables: Mapping[str, Mapping[str, Any]]
     source: Mapping[str, Any] = field(default_factory=dict)
+    success: SuccessRates = field(default_factory=SuccessRates)
 
     def __post_init__(self) -> None:
         for sensor, t in self.tables.items():
@@ -121,7 +124,10 @@ class FixMargins:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: the file format (``experiments.planning_problem.load_margins`` reads it)."""
-        return {"format": FORMAT, "version": VERSION, "tables": dict(self.tables), "source": dict(self.source)}
+        out = {"format": FORMAT, "version": VERSION, "tables": dict(self.tables), "source": dict(self.source)}
+        if self.success.tables:
+            out["success"] = self.success.to_dict()
+        return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "fix margins") -> FixMargins:
@@ -137,6 +143,7 @@ class FixMargins:
             if not isinstance(t, Mapping) or not {"levels", "quantiles"} <= set(t):
                 raise ValueError(f"{where}: tables.{sensor} needs 'levels' and 'quantiles'")
         try:
-            return cls({str(k): dict(v) for k, v in tables.items()}, dict(d.get("source") or {}))
+            success = SuccessRates.from_dict(d.get("success"))
+            return cls({str(k): dict(v) for k, v in tables.items()}, dict(d.get("source") or {}), success)
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None

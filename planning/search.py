@@ -77,7 +77,10 @@ _SEED_BUDGETS = (0.005, 0.01, 0.02, 0.04, 0.08)
 class PlanResult:
     """Outcome of a search. ``actions``: node ids in travel order (start and goal excluded); ``profile``:
     ``(s_m, area95_cm2)`` at the start, every intermediate path sample, every arrival and after every action
-    (by :meth:`ActionGraph.check_sequence`); ``cost_s``/``max_area95_cm2`` are None on failure."""
+    (by :meth:`ActionGraph.check_sequence`); ``cost_s`` the cost with every action succeeding at its first
+    attempt, ``expected_cost_s`` with each tried until it succeeds (what the searches minimise) and ``p_success``
+    the probability that none fails (:mod:`planning.reliability`); these and ``max_area95_cm2`` are None on
+    failure."""
 
     method: str
     ok: bool
@@ -88,6 +91,8 @@ class PlanResult:
     max_area95_cm2: float | None
     detail: str = ""
     stats: dict[str, Any] = field(default_factory=dict)
+    expected_cost_s: float | None = None
+    p_success: float | None = None
 
     def to_dict(self, graph: ActionGraph) -> dict[str, Any]:
         """The stable ``plan.json`` fields (docs/planning.md)."""
@@ -97,11 +102,19 @@ class PlanResult:
             "reason": self.reason,
             "cost_s": self.cost_s,
             "actions": [
-                {"node": a, "s_m": graph.node(a).s_m, "type": graph.node(a).type, "aid": graph.node(a).to_dict()["aid"]}
+                {
+                    "node": a,
+                    "s_m": graph.node(a).s_m,
+                    "type": graph.node(a).type,
+                    "aid": graph.node(a).to_dict()["aid"],
+                    "p_success": graph.node(a).p_success,
+                }
                 for a in self.actions
             ],
             "max_area95_cm2": self.max_area95_cm2,
             "profile": [{"s_m": s, "area95_cm2": a} for s, a in self.profile],
+            "expected_cost_s": self.expected_cost_s,
+            "p_success": self.p_success,
         }
 
 
@@ -125,7 +138,17 @@ def _result(
     if not ok and (len(profile) < 2 or max(a for _, a in profile) > graph.cmax_cm2 * (1 + 1e-9)):
         raise RuntimeError(f"{method} returned a sequence that breaks the propagation rule: {ids}")
     return PlanResult(
-        method, True, "", graph.sequence_cost(actions), actions, profile, max(a for _, a in profile), detail, stats
+        method,
+        True,
+        "",
+        graph.sequence_cost(actions),
+        actions,
+        profile,
+        max(a for _, a in profile),
+        detail,
+        stats,
+        graph.expected_cost(actions),
+        graph.success_probability(actions),
     )
 
 

@@ -132,8 +132,9 @@ class SimpleResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """The stable ``plan.json`` fields (docs/planning.md); ``node`` is None (no action graph) and every attempt
-        is listed with ``ok``."""
+        """The stable ``plan.json`` fields (docs/planning.md); ``node`` is None (no action graph), every attempt
+        is listed with ``ok``, and ``expected_cost_s`` and ``p_success`` are None: the strategy decides online,
+        so what its attempts cost depends on how they turn out."""
         return {
             "method": self.method,
             "ok": self.ok,
@@ -152,6 +153,8 @@ class SimpleResult:
             ],
             "max_area95_cm2": self.max_area95_cm2,
             "profile": [{"s_m": s, "area95_cm2": a} for s, a in self.profile],
+            "expected_cost_s": None,
+            "p_success": None,
         }
 
 

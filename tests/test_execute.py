@@ -171,7 +171,7 @@ def test_executed_motion_is_the_planners_model(problem, monkeypatch):
     result = run_method(problem, "pareto")
     acts = planned_actions(problem, result)
     assert {a.type for a in acts} >= {"overhead", "landmark"}
-    monkeypatch.setattr(execute_module, "Executor", lambda tb, pb, rng: _PlannedFixes(pb, result.actions))
+    monkeypatch.setattr(execute_module, "Executor", lambda tb, pb, rng, answers: _PlannedFixes(pb, result.actions))
     run = execute(problem, _NoScene(), 0, planned=acts)
     _, profile = problem.graph.check_sequence(result.actions)
     model: dict[float, float] = {}
@@ -183,3 +183,69 @@ def test_executed_motion_is_the_planners_model(problem, monkeypatch):
         assert r["area95_cm2"] == pytest.approx(model[round(r["s_m"], 9)], rel=1e-3), r["s_m"]
     assert run.summary()["max_area95_cm2"] == pytest.approx(result.max_area95_cm2, rel=1e-3)
     np.testing.assert_allclose(np.asarray(run.estimate)[:, :2][-1], problem.path.points[-1], atol=1e-9)
+
+
+class _ModelFixes:
+    """An executor whose fixes report the model's covariance of the aid at the path sample nearest the estimate
+    (no correction), and that fails the attempts ``fail(kind, aid, attempt)`` says, as an unanswered request."""
+
+    def __init__(self, problem, fail):
+        self.problem, self.fail = problem, fail
+        self.tables = {(t.type, t.aid): t for t in problem.single_tables}
+        self.last_reason, self.last_failed, self.attempts = None, None, []
+
+    def fix(self, kind, aid, truth, prior):
+        i = int(np.argmin(np.hypot(*(self.problem.path.points - prior[:2]).T)))
+        out = []
+        for k, a in zip(kind.split("+"), aid if "+" in kind else (aid,), strict=True):
+            self.attempts.append((i, k, a))
+            if self.fail(k, a, len(self.attempts)):
+                self.last_reason, self.last_failed = "no_answer", (k, a)
+                return None
+            out.append(PoseEstimate(prior, self.tables[(k, a)].cov[i]))
+        return out
+
+
+def _run_with_failures(problem, monkeypatch, fail):
+    result = run_method(problem, "pareto")
+    fixes = _ModelFixes(problem, fail)
+    monkeypatch.setattr(execute_module, "Executor", lambda tb, pb, rng, answers: fixes)
+    run = execute(
+        problem,
+        _NoScene(),
+        0,
+        planned=planned_actions(problem, result),
+        replanner=execute_module.Replanner(problem, "pareto"),
+    )
+    return result, fixes, run
+
+
+def test_a_failed_action_is_planned_around_from_the_current_belief(problem, monkeypatch):
+    """The first attempt fails: it costs its time, leaves the covariance, and the robot plans again from where it
+    stands; the new plan holds C_max on the model (the executed arrivals stay under it) and the run's cost is the
+    failed attempt's plus the actions it then took."""
+    result, _, run = _run_with_failures(problem, monkeypatch, lambda kind, aid, attempt: attempt == 1)
+    acts = [r for r in run.rows if r["event"] == "action"]
+    assert not acts[0]["ok"] and acts[0]["reason"] == "no_answer" and all(r["ok"] for r in acts[1:])
+    assert acts[0]["type"] == "overhead"  # no turn before it: the failure leaves the arriving covariance
+    assert acts[0]["area95_cm2"] == pytest.approx(run.rows[run.rows.index(acts[0]) - 1]["area95_cm2"])
+    assert len(run.replans) == 1 and run.replans[0]["ok"] and run.replans[0]["sample"] == acts[0]["sample"]
+    summary = run.summary()
+    assert summary["replans"] == 1 and summary["failed_actions"] == 1
+    assert summary["max_area95_cm2"] <= problem.cmax_cm2 * (1 + 1e-3)
+    assert summary["cost_s"] > result.cost_s  # the failed attempt was paid for
+
+
+def test_an_aid_that_keeps_failing_is_given_up_at_that_place(problem, monkeypatch):
+    """An overhead camera that never answers: after MAX_FAILURES attempts at one sample the robot plans without it
+    there, so no aid is tried more than MAX_FAILURES times at one sample and the run ends."""
+    result = run_method(problem, "pareto")
+    first = planned_actions(problem, result)[0]
+    dead = first.aid if first.type == "overhead" else first.aid[0]
+    _, fixes, run = _run_with_failures(problem, monkeypatch, lambda kind, aid, attempt: aid == dead)
+    tries: dict = {}
+    for key in fixes.attempts:
+        tries[key] = tries.get(key, 0) + 1
+    assert max(n for (_, _, a), n in tries.items() if a == dead) <= execute_module.MAX_FAILURES
+    assert len(run.replans) >= execute_module.MAX_FAILURES
+    assert run.rows[-1]["sample"] == len(problem.path) - 1

@@ -88,7 +88,8 @@ def test_landmark_table_faces_the_landmark_and_matches_the_model(lab):
     assert 0 < table.valid.sum() < len(path)  # too oblique at the ends of the path
     np.testing.assert_allclose(table.cov[table.valid], direct.cov[table.valid])
     i = int(np.flatnonzero(table.valid)[len(np.flatnonzero(table.valid)) // 2])
-    typ, aid, _, cost, psi = table.action(i)
+    typ, aid, _, cost, psi, p, retry = table.action(i)
+    assert (p, retry) == (1.0, 0.0)  # a table without success rates: the action never fails
     assert (typ, aid) == ("landmark", 5) and psi == pytest.approx(heading[i])
     # the camera's distance to the landmark centre (the paper's l) sets the cost band
     c, s = math.cos(psi), math.sin(psi)

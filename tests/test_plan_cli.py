@@ -4,6 +4,7 @@ bad input exits 2 with a clear message."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +42,11 @@ def test_plan_writes_the_stable_keys(planned):
     plan = _strict(out / "plan.json")
     assert list(plan)[: len(STABLE_KEYS)] == STABLE_KEYS
     assert plan["method"] == "pareto" and plan["ok"] is True and plan["reason"] == ""
-    assert plan["actions"] and all(set(a) == {"node", "s_m", "type", "aid"} for a in plan["actions"])
+    assert plan["actions"] and all(set(a) == {"node", "s_m", "type", "aid", "p_success"} for a in plan["actions"])
+    # actions that can fail: the expected cost is the one minimised, at least the first-attempt cost
+    assert plan["expected_cost_s"] >= plan["cost_s"] and 0.0 < plan["p_success"] <= 1.0
+    assert plan["p_success"] == pytest.approx(math.prod(a["p_success"] for a in plan["actions"]))
+    assert plan["success"]["answer"] == 1.0 and set(plan["success"]["bands"]) <= {"overhead", "landmark"}
     assert all(set(p) == {"s_m", "area95_cm2"} for p in plan["profile"])
     assert plan["max_area95_cm2"] == max(p["area95_cm2"] for p in plan["profile"]) <= 500.0
     s = [a["s_m"] for a in plan["actions"]]
@@ -95,6 +100,8 @@ def _lab_with(tmp_path: Path, old: str, new: str) -> Path:
         (["--cmax-cm2", "-5"], "--cmax-cm2 must be a positive area"),
         (["--step", "0"], "--step must be in (0, 1]"),
         (["--robot", "nobody"], "no robot 'nobody'"),
+        (["--pa-answer", "0"], "--pa-answer must be a probability in (0, 1]"),
+        (["--pa-answer", "1.5"], "--pa-answer must be a probability in (0, 1]"),
     ],
 )
 def test_bad_input_exits_2(tmp_path, capsys, argv, message):
@@ -116,6 +123,17 @@ def test_unreachable_goal_exits_2(tmp_path, capsys):
     assert cli.main(["plan", "--scenario", str(scenario), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "mission.goal" in err and "stands on obstacle 'desk'" in err
+
+
+def test_an_unreliable_overhead_service_raises_the_expected_cost(planned, tmp_path):
+    """With the overhead service answering 4 requests in 5 the plan's expected cost exceeds the reliable plan's,
+    and no plan is cheaper in expectation than its own first-attempt cost."""
+    assert cli.main(["plan", "--pa-answer", "0.8", "--out", str(tmp_path)]) == 0
+    unreliable, reliable = _strict(tmp_path / "plan.json"), _strict(planned[1] / "plan.json")
+    assert unreliable["success"]["answer"] == 0.8
+    assert unreliable["expected_cost_s"] > reliable["expected_cost_s"]
+    assert unreliable["expected_cost_s"] > unreliable["cost_s"] and unreliable["p_success"] < reliable["p_success"]
+    assert unreliable["max_area95_cm2"] <= 500.0
 
 
 def test_infeasible_bound_writes_ok_false_and_exits_1(tmp_path):

@@ -50,10 +50,13 @@ def random_cov(rng):
     return C
 
 
-def random_graph(rng, n=None, costs=(1, 9), integer=True, p_edge=0.85, cmax=500.0, k=1e-3, b=0.5, cluster=0.0):
+def random_graph(
+    rng, n=None, costs=(1, 9), integer=True, p_edge=0.85, cmax=500.0, k=1e-3, b=0.5, cluster=0.0, failing=False
+):
     """Nodes along a random curve 0.25-0.8 m apart (with probability ``cluster`` at the previous node's
     position instead: several actions at one place), every ordered pair an edge with probability p_edge,
-    real odometry transforms; every node lists the later nodes' positions as its path samples ahead."""
+    real odometry transforms; every node lists the later nodes' positions as its path samples ahead.
+    ``failing``: actions succeed with probability 0.3-1, their retries priced as ``t (1/p - 1)``."""
     n = int(rng.integers(8, 13)) if n is None else n
     steps = rng.uniform(0.25, 0.8, n) * (rng.random(n) >= cluster)
     steps[0] = 0.0
@@ -70,6 +73,7 @@ def random_graph(rng, n=None, costs=(1, 9), integer=True, p_edge=0.85, cmax=500.
             np.reshape([f for f, _ in FQ], (-1, 3, 3)),
             np.reshape([q for _, q in FQ], (-1, 3, 3)),
         )
+        p = 1.0 if end or not failing else float(rng.uniform(0.3, 1.0))
         nodes.append(
             ActionNode(
                 i,
@@ -80,6 +84,8 @@ def random_graph(rng, n=None, costs=(1, 9), integer=True, p_edge=0.85, cmax=500.
                 None if end else random_cov(rng),
                 cost,
                 ahead,
+                p_success=p,
+                retry_s=cost * (1.0 / p - 1.0),
             )
         )
     edges = [
@@ -91,9 +97,9 @@ def random_graph(rng, n=None, costs=(1, 9), integer=True, p_edge=0.85, cmax=500.
     return ActionGraph(nodes, edges, 1e-4 * np.eye(3), cmax, 0, n - 1)
 
 
-def brute_force(g):
+def brute_force(g, expected=False):
     """Cheapest feasible subsequence by enumerating them all, with the rule written out independently
-    (merging as (C^-1 + C_S^-1)^-1 by explicit inverses)."""
+    (merging as (C^-1 + C_S^-1)^-1 by explicit inverses); ``expected``: by the expected cost (``retry_s`` added)."""
     nodes = {nd.id: nd for nd in g.nodes}
     E = {(e.src, e.dst): e for e in g.edges}
     acts = sorted(nd.id for nd in g.nodes if nd.cov is not None)
@@ -115,7 +121,8 @@ def brute_force(g):
                 if cost < best[0]:
                     best[:] = [cost, seq[1:]]
                 continue
-            rec([*seq, v], np.linalg.inv(np.linalg.inv(Ca) + np.linalg.inv(nodes[v].cov)), cost + nodes[v].cost_s)
+            step = nodes[v].cost_s + (nodes[v].retry_s if expected else 0.0)
+            rec([*seq, v], np.linalg.inv(np.linalg.inv(Ca) + np.linalg.inv(nodes[v].cov)), cost + step)
 
     if area_cm2(g.c0) <= g.cmax_cm2:
         rec([g.start], g.c0, 0.0)
@@ -160,6 +167,26 @@ def test_pareto_matches_brute_force_on_random_graphs_fixed_seeds():
         feasible += math.isfinite(opt)
         most_labels = max(most_labels, peak)
     assert 10 <= feasible <= 38 and most_labels >= 5
+
+
+def test_searches_minimise_the_expected_cost_of_actions_that_can_fail():
+    """With actions that fail (retries priced in ``retry_s``) the exact search reaches the brute-force minimum of
+    the EXPECTED cost, reports the first-attempt cost and the probability that no action fails, and its plan can
+    differ from the one that ignores failures."""
+    differs = 0
+    for it in range(30):
+        g = random_graph(np.random.default_rng(3000 + it), costs=(1, 3), cluster=0.4, n=11, failing=True)
+        opt, seq = brute_force(g, expected=True)
+        r = pareto(g)
+        if not math.isfinite(opt):
+            assert not r.ok
+            continue
+        assert r.ok and r.expected_cost_s == pytest.approx(opt, abs=1e-9)
+        assert r.cost_s == pytest.approx(g.sequence_cost(r.actions), abs=1e-12)
+        assert r.p_success == pytest.approx(math.prod(g.node(a).p_success for a in r.actions))
+        assert dp(g, cost_unit=0.25).expected_cost_s >= opt - 1e-9
+        differs += brute_force(g)[1] != seq
+    assert differs >= 1
 
 
 @pytest.mark.slow
@@ -435,7 +462,7 @@ def test_json_round_trip_and_independent_recheck():
     text = g.to_json()
     d = json.loads(text)
     assert set(d) == {"rule", "c0", "cmax_cm2", "start", "goal", "nodes", "edges"} and d["rule"] == RULE
-    assert set(d["nodes"][0]) == {"id", "s_m", "pose", "type", "aid", "cov", "cost_s", "ahead"}
+    assert set(d["nodes"][0]) == {"id", "s_m", "pose", "type", "aid", "cov", "cost_s", "p_success", "retry_s", "ahead"}
     assert set(d["edges"][0]) == {"from", "to", "F", "Q", "via"}
     assert d["nodes"][0]["type"] == "start" and d["nodes"][0]["cov"] is None
     assert d["nodes"][-1]["type"] == "goal" and d["nodes"][-1]["cov"] is None
@@ -456,8 +483,21 @@ def test_json_round_trip_and_independent_recheck():
     assert ok and worst == pytest.approx(r.max_area95_cm2, rel=1e-9) and cost == pytest.approx(r.cost_s)
     # the plan JSON fields
     pj = r.to_dict(g)
-    assert set(pj) == {"method", "ok", "reason", "cost_s", "actions", "max_area95_cm2", "profile"}
-    assert set(pj["actions"][0]) == {"node", "s_m", "type", "aid"} and set(pj["profile"][0]) == {"s_m", "area95_cm2"}
+    assert set(pj) == {
+        "method",
+        "ok",
+        "reason",
+        "cost_s",
+        "expected_cost_s",
+        "p_success",
+        "actions",
+        "max_area95_cm2",
+        "profile",
+    }
+    assert set(pj["actions"][0]) == {"node", "s_m", "type", "aid", "p_success"} and set(pj["profile"][0]) == {
+        "s_m",
+        "area95_cm2",
+    }
     json.dumps(pj)
     # the profile covers every path sample between the first and the last node
     s_prof = {round(s, 9) for s, _ in r.profile}

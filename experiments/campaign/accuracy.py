@@ -28,7 +28,7 @@ import numpy as np
 
 from experiments.campaign.levels import groups
 
-__all__ = ["BANDS", "accuracy"]
+__all__ = ["BANDS", "accuracy", "detection_by_band"]
 
 BANDS: dict[str, tuple[str, tuple[tuple[float, float], ...]]] = {
     "landmark": ("distance_m", ((1.0, 2.0), (2.0, 3.0), (3.0, 4.0), (4.0, 5.0), (1.2, 3.0))),
@@ -87,11 +87,18 @@ def _band(rows: Sequence[Mapping[str, Any]], recs: Sequence[Mapping[str, Any]]) 
     return out
 
 
+def _bands_of(
+    records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any]
+) -> tuple[str, tuple[tuple[float, float], ...], dict[int, float]]:
+    """The campaign's sensor's band quantity, its bands (:data:`BANDS`) and each pose's value of the quantity."""
+    sensor = str(manifest.get("sensor") or (records[0].get("sensor", "") if records else ""))
+    key, bands = BANDS.get(sensor, ("", ()))
+    return key, bands, {int(p["pose"]): float(p.get(key, math.nan)) for p in manifest.get("poses", [])}
+
+
 def accuracy(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any]) -> dict[str, Any]:
     """Per band of the sensor (:data:`BANDS`): the statistics of the module docstring."""
-    sensor = str(manifest.get("sensor", records[0]["sensor"] if records else ""))
-    key, bands = BANDS.get(sensor, ("", ()))
-    where = {int(p["pose"]): float(p.get(key, math.nan)) for p in manifest.get("poses", [])}
+    key, bands, where = _bands_of(records, manifest)
     good = [
         [
             records[i]
@@ -108,3 +115,19 @@ def accuracy(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any]) 
         out["bands"].append({"band": [lo, hi], **_band(rows, records)})
     out["all"] = _band([g for g in good if g], records)
     return out
+
+
+def detection_by_band(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any]) -> dict[str, Any]:
+    """How often one attempt gave a fix, per band of the sensor's quantity (:data:`BANDS` without the bands that
+    overlap an earlier one, so they partition the range): ``{"by", "bands": [{"band", "trials", "detected"}]}``,
+    the ``success`` table of the fix margins file (``planning.reliability.SuccessRates``)."""
+    key, bands, where = _bands_of(records, manifest)
+    disjoint: list[tuple[float, float]] = []
+    for lo, hi in bands:
+        if not disjoint or lo >= disjoint[-1][1]:
+            disjoint.append((lo, hi))
+    out = []
+    for lo, hi in disjoint:
+        rows = [r for r in records if lo <= where.get(int(r["pose"]), math.nan) < hi]
+        out.append({"band": [lo, hi], "trials": len(rows), "detected": sum(bool(r.get("detected")) for r in rows)})
+    return {"by": key, "bands": out}

@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.campaign.accuracy import accuracy
+from experiments.campaign.accuracy import accuracy, detection_by_band
 from experiments.campaign.analysis import fit_primary
 from experiments.campaign.draws import installation_draws
 from experiments.campaign.executors import DASK_PREFIX, check_spec, default_workers, open_executor
@@ -490,6 +490,7 @@ def _analyse(
         "detection_rate": levels["detected"] / max(levels["fixes"], 1),
         "outliers": levels["outliers"],
         "accuracy": accuracy(records, manifest),
+        "detection": detection_by_band(records, manifest),
         "linearisation": linearisation(records, manifest, store.setup_results(first)),
         "installation_draws": installation_draws(
             scenario, int(manifest["seed"]), _indices(manifest), sensor_module(manifest["sensor"]).TOLERANCE_TABLES

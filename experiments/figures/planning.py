@@ -50,6 +50,7 @@ FIG15_MEASURES = {
     "cost_s": "positioning cost (s)",
     "actions": "actions (requests)",
     "failed_actions": "failed actions",
+    "replans": "plans made again after a failure",
     "max_area95_cm2": "peak area95 (cm²)",
     "samples_above_cmax": "samples above C_max",
     "inside95_fraction": "truth inside 95 % (fraction of samples)",
@@ -169,7 +170,10 @@ def planning_section(ctx: Context) -> Section:
     """Plan the default mission with every method, execute the exact plan and the simple strategy, and
     build Figs. 14 and 15 with their tables."""
     section = Section("planning", "Positioning-action planning (paper 5): Figs. 14 and 15")
+    margins = default_margins(ctx.scenario)
     problem = planning_problem(ctx.scenario, cmax_cm2=CMAX_CM2)
+    if margins is not None:  # actions fail at the rates validation measured (planning.reliability)
+        problem = problem.with_success(margins.success)
     rows, results = [], {}
     for method in METHODS:
         t0 = time.perf_counter()
@@ -178,7 +182,6 @@ def planning_section(ctx: Context) -> Section:
         results[method] = res
         rows.append([method, res.ok, res.cost_s, res.max_area95_cm2, n_actions(res), round(ms, 1), res.reason or "-"])
     best = results["pareto"]
-    margins = default_margins(ctx.scenario)
     margin: Margin | None = None
     plan_problem, executed = problem, best
     if margins is not None:
@@ -231,6 +234,7 @@ def planning_section(ctx: Context) -> Section:
         "cost (s)",
         "actions",
         "failed",
+        "replans",
         "max area95 (cm2)",
         "samples > C_max",
         "samples",
@@ -249,6 +253,7 @@ def planning_section(ctx: Context) -> Section:
                     s["cost_s"],
                     s["actions"],
                     s["failed_actions"],
+                    s["replans"],
                     s["max_area95_cm2"],
                     s["samples_above_cmax"],
                     s["samples"],
@@ -281,7 +286,7 @@ def planning_section(ctx: Context) -> Section:
             comparison.table(
                 f"Fig. 15 over {len(seeds)} seed(s): mean per run and its bootstrap 95 % interval, and the paired "
                 "difference (the same seed gives both strategies their own odometry and frame noise).",
-                {"actions": 2, "failed_actions": 2, "samples_above_cmax": 2, "inside95_fraction": 3},
+                {"actions": 2, "failed_actions": 2, "replans": 2, "samples_above_cmax": 2, "inside95_fraction": 3},
             )
         )
     data: dict[str, Any] = {
@@ -305,9 +310,16 @@ def _margin_text(margin: Margin | None, best: PlanResult | SimpleResult, execute
         return "The executed plan is the model's exact plan (no validated margins for this scenario)."
     cost = "-" if executed.cost_s is None else f"{executed.cost_s:.2f} s"
     model = "-" if best.cost_s is None else f"{best.cost_s:.2f} s"
+    expected = getattr(executed, "expected_cost_s", None)
+    failing = (
+        ""
+        if expected is None
+        else f" (expected {expected:.2f} s with the validated failure rates, all its actions succeeding at the first "
+        f"attempt with probability {executed.p_success:.3f}; after a failure the robot plans again from its belief)"
+    )
     return (
         f"The executed plan is chance-constrained (risk {margin.risk:g}, docs/planning.md): {margin.describe()}; "
-        f"it costs {cost} against {model} for the model's exact plan."
+        f"it costs {cost}{failing} against {model} for the model's exact plan."
     )
 
 
