@@ -22,8 +22,11 @@ The robot drives the planned path sample by sample, kinematically (no physics):
   ``sim.testbed.Testbed.overhead_pair`` at the true pose (sensor effects on) and located by
   ``vision.overhead.leds.locate_robot`` with the camera's shipped calibration and the estimate as prior;
   landmark, ``Testbed.onboard_frame`` + ``vision.landmark.detect.detect_landmarks`` (the target id's
-  detection). A fix is fused by ``uncertainty.gaussian.PoseEstimate.merge`` (eq. 23) with the covariance
-  the pipeline reports; a failed action costs its time and leaves the estimate. The turn to the action's
+  detection). A fix is fused with the covariance the pipeline reports, its per-frame and systematic parts apart:
+  the estimate keeps one bias state per aid, so that two fixes of one camera or landmark share its systematic
+  error (:class:`uncertainty.shared_bias.SharedBias`; with ``shared_bias=False`` every fix is merged as
+  independent, eq. 23); a failed action costs its time and leaves the estimate, and after a failed planned
+  action the robot plans again from its belief (:class:`Replanner`). The turn to the action's
   heading is the estimate's (the camera must face the landmark); after the sample's actions the robot turns
   by the planner's amount from the last action's heading to the path's.
 * Record (:class:`Execution`): per path sample on arrival and after every action: ``s_m``, the predicted
@@ -56,8 +59,9 @@ from sim.systematics import overhead_systematics
 from sim.testbed import Testbed
 from uncertainty.ellipse import chi2_quantile_2dof
 from uncertainty.gaussian import PoseEstimate
-from uncertainty.odometry import OdometryModel, propagate_step, turn_q
+from uncertainty.odometry import OdometryModel, propagate_step, step_jacobians, step_noise, turn_q
 from uncertainty.se2 import wrap_angle
+from uncertainty.shared_bias import SharedBias
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 
@@ -66,6 +70,7 @@ __all__ = [
     "SUBSTEPS",
     "Execution",
     "Executor",
+    "Fix",
     "PlannedAction",
     "Replanner",
     "execute",
@@ -170,6 +175,22 @@ def wilson_interval(k: int, n: int, z: float = 1.96) -> list[float]:
     return [0.0 if k == 0 else centre - half, 1.0 if k == n else centre + half]  # exact at the ends
 
 
+@dataclass(frozen=True)
+class Fix:
+    """A fix a pipeline reported: the ``aid`` ``(type, name or id)``, the ``pose``, its covariance ``cov`` and the
+    systematic part of it ``cov_sys`` (None: not split, taken as zero)."""
+
+    aid: tuple[str, Any]
+    pose: np.ndarray
+    cov: np.ndarray
+    cov_sys: np.ndarray | None = None
+
+    def parts(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(cov_frame, cov_sys)``."""
+        sys_ = np.zeros((3, 3)) if self.cov_sys is None else np.asarray(self.cov_sys, dtype=float)
+        return np.asarray(self.cov, dtype=float) - sys_, sys_
+
+
 class Executor:
     """The real pipelines of one robot in a testbed: :meth:`overhead_fix` and :meth:`landmark_fix` render at
     the true pose and return the pipeline's estimate (None on failure, with the reason in
@@ -198,7 +219,7 @@ class Executor:
         answer = self.problem.success.answer
         return answer >= 1.0 or bool(self.answer_rng.random() < answer)
 
-    def overhead_fix(self, camera: str, truth: np.ndarray, prior: np.ndarray) -> PoseEstimate | None:
+    def overhead_fix(self, camera: str, truth: np.ndarray, prior: np.ndarray) -> Fix | None:
         """LED pair of the ROI predicted from ``prior`` at the true pose; ``locate_robot`` with the prior."""
         calib = self.problem.calibrations[camera]
         cfg = self.config
@@ -219,18 +240,18 @@ class Executor:
             systematics=overhead_systematics(self.testbed.scenario, camera, self.spec.name),
         )
         self.last_reason = res.reason
-        return PoseEstimate(res.pose, res.cov) if res.ok else None
+        return Fix(("overhead", camera), res.pose, res.cov, res.cov_sys) if res.ok else None
 
-    def landmark_fix(self, landmark: int, truth: np.ndarray) -> PoseEstimate | None:
+    def landmark_fix(self, landmark: int, truth: np.ndarray) -> Fix | None:
         """On-board frame at the true pose; the detection of ``landmark`` with a pose."""
         self.testbed.place(self.spec.name, truth)
         image, _ = self.testbed.onboard_frame(self.spec.name, self.rng)
         res = self.detect(image)
         det = next((d for d in res.detections if d.id == landmark and d.pose is not None), None)
         self.last_reason = None if det is not None else (res.reason or "not_found")
-        return None if det is None else PoseEstimate(det.pose, det.cov)
+        return None if det is None else Fix(("landmark", landmark), det.pose, det.cov, det.cov_sys)
 
-    def fix(self, kind: str, aid: Any, truth: np.ndarray, prior: np.ndarray) -> list[PoseEstimate] | None:
+    def fix(self, kind: str, aid: Any, truth: np.ndarray, prior: np.ndarray) -> list[Fix] | None:
         """The fixes of an action (two for a combination); None when any of them fails (:attr:`last_failed` the
         part that did, :attr:`last_reason` why: ``no_answer`` when the overhead service did not answer)."""
         parts = list(zip(kind.split("+"), aid if "+" in kind else (aid,), strict=True))
@@ -294,7 +315,12 @@ class _Run:
     """State of one execution: truth, estimate, cost and the record."""
 
     def __init__(
-        self, problem: PlanningProblem, executor: Executor, motion_rng: np.random.Generator, strategy: str
+        self,
+        problem: PlanningProblem,
+        executor: Executor,
+        motion_rng: np.random.Generator,
+        strategy: str,
+        shared_bias: bool = True,
     ) -> None:
         self.problem = problem
         self.executor = executor
@@ -304,18 +330,26 @@ class _Run:
         chord = np.diff(self.poses[:, :2], axis=0)
         self.bearing = np.arctan2(chord[:, 1], chord[:, 0])  # of the chord from sample i to i + 1
         start = np.array([*self.poses[0, :2], float(problem.scenario.mission.start[2])])
-        self.est = PoseEstimate(start, problem.c0)
+        self.belief = SharedBias.start(problem.c0, start)
+        self.shared = shared_bias
+        self.fixes = 0
         self.truth = start + motion_rng.multivariate_normal(np.zeros(3), problem.c0)
         self.cost = 0.0
         self.execution = Execution(strategy, problem.cmax_cm2)
+
+    @property
+    def est(self) -> PoseEstimate:
+        """The pose estimate: the belief's pose mean and covariance."""
+        return PoseEstimate(self.belief.pose, self.belief.cov)
 
     def turn_by(self, dphi: float) -> None:
         """Turn on the spot by the commanded ``dphi``: the truth with wheel noise, the estimate by dead
         reckoning, its covariance by ``turn_q``."""
         half = 0.5 * self.odometry.wheel_base * dphi
         self.truth = _true_motion(self.truth, half, -half, self.odometry, self.rng)
-        C = self.est.cov + turn_q(dphi, self.odometry.k, self.odometry.wheel_base, float(self.est.mean[2]))
-        self.est = PoseEstimate(self.est.mean + np.array([0.0, 0.0, dphi]), C)
+        pose = self.belief.pose
+        Q = turn_q(dphi, self.odometry.k, self.odometry.wheel_base, float(pose[2]))
+        self.belief = self.belief.moved(np.eye(3), Q, pose + np.array([0.0, 0.0, dphi]))
 
     def drive(self, i: int) -> None:
         """Leave path sample ``i``: turn from the path's heading there to the bearing of the chord to ``i + 1``
@@ -337,10 +371,10 @@ class _Run:
         b = self.odometry.wheel_base
         ds_r, ds_l = d + 0.5 * b * dth, d - 0.5 * b * dth
         self.truth = _true_motion(self.truth, ds_r, ds_l, self.odometry, self.rng)
-        mean, C = self.est.mean, self.est.cov
+        r, lft = ds_r / SUBSTEPS, ds_l / SUBSTEPS
         for _ in range(SUBSTEPS):
-            mean, C = propagate_step(mean, C, ds_r / SUBSTEPS, ds_l / SUBSTEPS, self.odometry.k_r, self.odometry.k_l, b)
-        self.est = PoseEstimate(mean, C)
+            pose, Fp, Frl = step_jacobians(self.belief.pose, r, lft, b)
+            self.belief = self.belief.moved(Fp, step_noise(Frl, r, lft, self.odometry.k_r, self.odometry.k_l), pose)
 
     def arrive(self, i: int, facing: float | None) -> None:
         """Arrive at path sample ``i`` and record: the pass turn from the chord's bearing (the start's heading
@@ -394,7 +428,7 @@ class _Run:
         fix_area = None
         if fixes is not None:
             for f in fixes:
-                self.est = self.est.merge(f)
+                self.fuse(f)
             fix_area = [float(math.pi * _K95 * math.sqrt(max(np.linalg.det(f.cov[:2, :2]), 0.0)) * 1e4) for f in fixes]
         self.record(
             "action",
@@ -406,6 +440,13 @@ class _Run:
             fix_area95_cm2=fix_area,
         )
         return target, ok
+
+    def fuse(self, fix: Fix) -> None:
+        """Merge a reported fix: with its aid's bias state (``shared_bias``), else as an independent one (eq. 23:
+        a bias state of its own, never seen again)."""
+        self.fixes += 1
+        key = fix.aid if self.shared else ("fix", self.fixes)
+        self.belief = self.belief.fused(key, *fix.parts(), fix.pose)
 
     def leave_actions(self, i: int, heading: float) -> None:
         """After the actions at sample ``i``: turn by the planner's amount from the last action's ``heading``
@@ -428,10 +469,13 @@ def execute(
     samples: int | None = None,
     strategy: str | None = None,
     replanner: Replanner | None = None,
+    shared_bias: bool = True,
 ) -> Execution:
     """Drive the path in the testbed and act by the ``planned`` sequence or, online, by the simple
     ``policy`` (exactly one of them); ``samples`` limits the run to the first path samples; after a failed
-    planned action the ``replanner`` (if any) replaces the rest of the plan."""
+    planned action the ``replanner`` (if any) replaces the rest of the plan. ``shared_bias``: the fixes of one aid
+    share its systematic error in the estimate (:class:`uncertainty.shared_bias.SharedBias`), else every fix is
+    merged as independent (eq. 23)."""
     if (planned is None) == (policy is None):
         raise ValueError("execute needs exactly one of planned and policy")
     seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
@@ -447,6 +491,7 @@ def execute(
         executor,
         np.random.default_rng(motion_seed),
         strategy or ("planned" if planned is not None else "simple"),
+        shared_bias,
     )
     by_sample: dict[int, list[PlannedAction]] = {}
     for a in planned or ():
@@ -510,11 +555,12 @@ def run_both(
     samples: int | None = None,
     testbed: Testbed | None = None,
     plan_problem: PlanningProblem | None = None,
+    shared_bias: bool = True,
 ) -> dict[str, Execution]:
     """Execute the planned sequence (``"planned"``, when ``result`` is a feasible :class:`PlanResult` on the graph
     of ``plan_problem``, default ``problem``: e.g. a chance-constrained plan's inflated one) and the simple
     strategy (``"simple"``, on ``problem``'s predictions) in ``testbed`` (default: a new one of the problem's
-    scenario), with independent seeds."""
+    scenario), with independent seeds; ``shared_bias`` as in :func:`execute`."""
     sc = problem.scenario
     policy = SimplePolicy.of(problem.single_tables, problem.cmax_cm2, sc.costs.turn_per_rad)
     plan_seed, simple_seed = np.random.SeedSequence(seed).spawn(2)
@@ -529,6 +575,7 @@ def run_both(
                 samples=samples,
                 strategy=f"planned ({result.method})",
                 replanner=Replanner(plan_problem or problem, result.method),
+                shared_bias=shared_bias,
             )
-        runs["simple"] = execute(problem, tb, simple_seed, policy=policy, samples=samples)
+        runs["simple"] = execute(problem, tb, simple_seed, policy=policy, samples=samples, shared_bias=shared_bias)
     return runs

@@ -1,8 +1,8 @@
 """``vispos plan``: plan the positioning actions along the scenario's mission path (paper section 5).
 
 ``vispos plan [--scenario F] [--robot R] [--method pareto|dp|fpas|conservative|simple] [--cmax-cm2 500]
-[--step 0.1] [--risk 0.05] [--margins F | --no-margin] [--pa-answer P] [--execute] [--seed S] [--export-graph F.json]
---out DIR``
+[--step 0.1] [--risk 0.05] [--margins F | --no-margin] [--pa-answer P] [--execute [--fixes shared|independent]]
+[--seed S] [--export-graph F.json] --out DIR``
 
 The geometric path, the action tables and graph, and the search ``--method`` (or the simple strategy) are those
 of :mod:`experiments.planning_problem`, with the path sampled every ``--step`` m and the bound ``--cmax-cm2``.
@@ -134,6 +134,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         action="store_true",
         help="also run the closed loop in the testbed (planned and simple), write execution.json and Figs. 14 and 15",
     )
+    p.add_argument(
+        "--fixes",
+        choices=("shared", "independent"),
+        default="shared",
+        help="--execute: the estimate keeps one systematic-error state per aid, shared by its fixes (default), or "
+        "merges every fix as independent (eq. 23)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the execution's noise and frames (default: 0)")
     p.add_argument("--export-graph", metavar="F", default=None, help="write the action graph as JSON to F")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
@@ -197,7 +204,9 @@ def plan_command(args: argparse.Namespace) -> int:
         print(f"margin: {margin.describe()}")
     if args.execute:
         # the simple strategy runs on the models' own predictions; a chance-constrained plan on its inflated graph
-        print(execute_and_report(model, result, out, args.seed, plan_problem=problem))
+        print(
+            execute_and_report(model, result, out, args.seed, plan_problem=problem, shared_bias=args.fixes == "shared")
+        )
     return 0 if result.ok else 1
 
 
@@ -207,12 +216,13 @@ def execute_and_report(
     out: Path,
     seed: int,
     plan_problem: PlanningProblem | None = None,
+    shared_bias: bool = True,
 ) -> str:
     """``vispos plan --execute``: execute the planned sequence (when ``result`` is a feasible plan on
     ``plan_problem``'s graph, default ``problem``'s) and the simple strategy (on ``problem``) in one testbed,
     write ``execution.json``, ``fig14_plan.png`` and ``fig15_execution.png`` in ``out``; returns a one-line
-    summary per run."""
-    runs = run_both(problem, result, seed, plan_problem=plan_problem)
+    summary per run; ``shared_bias`` as in :func:`experiments.execute.execute`."""
+    runs = run_both(problem, result, seed, plan_problem=plan_problem, shared_bias=shared_bias)
     write_json(
         out / "execution.json",
         {"seed": seed, "cmax_cm2": problem.cmax_cm2, "executions": {k: v.to_dict() for k, v in runs.items()}},

@@ -10,12 +10,11 @@ import pytest
 from scipy.stats import chi2
 
 import experiments.execute as execute_module
-from experiments.execute import PlannedAction, _true_motion, execute, planned_actions, run_both
+from experiments.execute import Fix, PlannedAction, _true_motion, execute, planned_actions, run_both
 from experiments.planning_problem import planning_problem, run_method
 from planning.simple import SimplePolicy
 from sim.scenario import load_scenario
 from sim.testbed import Testbed as _Testbed
-from uncertainty.gaussian import PoseEstimate
 from uncertainty.odometry import OdometryModel, straight_segment, turn_q
 from uncertainty.se2 import wrap_angle
 
@@ -152,7 +151,7 @@ class _PlannedFixes:
         self.problem, self.nodes, self.last_reason = problem, list(nodes), None
 
     def fix(self, kind, aid, truth, prior):
-        return [PoseEstimate(prior, self.problem.graph.node(self.nodes.pop(0)).cov)]
+        return [Fix((kind, aid), prior, self.problem.graph.node(self.nodes.pop(0)).cov)]
 
 
 class _NoScene:
@@ -202,7 +201,7 @@ class _ModelFixes:
             if self.fail(k, a, len(self.attempts)):
                 self.last_reason, self.last_failed = "no_answer", (k, a)
                 return None
-            out.append(PoseEstimate(prior, self.tables[(k, a)].cov[i]))
+            out.append(Fix((k, a), prior, self.tables[(k, a)].cov[i]))
         return out
 
 

@@ -94,3 +94,36 @@ def test_a_first_fix_of_an_aid_merges_as_eq_23_and_a_repeat_adds_only_its_frame_
     assert area95_cm2(independent) < 0.5 * area95_cm2(floor) < area95_cm2(shared.cov)
     with pytest.raises(ValueError, match="cov_sys"):
         once.fused("b", R, -S)
+
+
+def test_the_filters_mean_errors_follow_its_covariance_where_independent_merging_is_overconfident():
+    """Monte Carlo: one camera bias and one landmark bias drawn per run, fixes ``x + B u + w``, straight moves
+    with noise; the filter's final error has mean NEES 3 (chi-square, 3 dof) while merging every fix as
+    independent gives a NEES well above its band."""
+    rng = np.random.default_rng(11)
+    c0, Q = np.diag([1e-4, 1e-4, 1e-4]), np.diag([4e-6, 4e-6, 1e-6])
+    R, S = np.diag([1e-6, 1e-6, 1e-6]), np.diag([2.5e-5, 1e-5, 4e-6])
+    Bs, d = symmetric_sqrt(S), np.array([0.5, 0.0, 0.0])
+    plan = ["cam", "move", "cam", "move", "cam", "move", "cam"]
+    nees_shared, nees_independent = [], []
+    for _ in range(2000):
+        truth = rng.multivariate_normal(np.zeros(3), c0)
+        u = {"cam": rng.standard_normal(3)}
+        belief = SharedBias.start(c0)
+        mean, C = np.zeros(3), c0.copy()
+        for step in plan:
+            if step == "move":
+                truth = truth + d + rng.multivariate_normal(np.zeros(3), Q)
+                belief = belief.moved(np.eye(3), Q, belief.pose + d)
+                mean, C = mean + d, C + Q
+                continue
+            z = truth + Bs @ u[step] + rng.multivariate_normal(np.zeros(3), R)
+            belief = belief.fused(step, R, S, z)
+            K = C @ np.linalg.inv(C + R + S)
+            mean, C = mean + K @ (z - mean), (np.eye(3) - K) @ C
+        e1, e2 = belief.pose - truth, mean - truth
+        nees_shared.append(e1 @ np.linalg.solve(belief.cov, e1))
+        nees_independent.append(e2 @ np.linalg.solve(C, e2))
+    half = 1.96 * np.sqrt(2 * 3 / 2000)  # the mean of 2000 chi-square(3) draws, 95 % band half-width
+    assert abs(np.mean(nees_shared) - 3.0) < half
+    assert np.mean(nees_independent) > 3.0 + 5 * half

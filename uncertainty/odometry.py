@@ -57,6 +57,8 @@ __all__ = [
     "max_distance",
     "motion_between",
     "propagate_step",
+    "step_jacobians",
+    "step_noise",
     "straight_segment",
     "straight_segment_fq",
     "turn",
@@ -133,6 +135,33 @@ def _rot3(heading: float) -> NDArray[np.float64]:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def step_jacobians(
+    pose: ArrayLike, ds_r: float, ds_l: float, b: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """One odometry step's new pose and its Jacobians (docs/odometry.md): ``(new_pose, Fp, Frl)``, ``Fp`` with
+    respect to the pose and ``Frl`` to the wheel travels ``(ds_r, ds_l)``; see :func:`propagate_step`."""
+    p = np.asarray(pose, dtype=float)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"pose must be a finite [x, y, theta], got {p!r}")
+    b = _base(b)
+    ds = 0.5 * (ds_r + ds_l)
+    dth = (ds_r - ds_l) / b
+    a = p[2] + 0.5 * dth
+    c, s = math.cos(a), math.sin(a)
+    Fp = np.array([[1.0, 0.0, -ds * s], [0.0, 1.0, ds * c], [0.0, 0.0, 1.0]])
+    h = ds / (2.0 * b)
+    Frl = np.array([[0.5 * c - h * s, 0.5 * c + h * s], [0.5 * s + h * c, 0.5 * s - h * c], [1.0 / b, -1.0 / b]])
+    new = np.array([p[0] + ds * c, p[1] + ds * s, float(wrap_angle(p[2] + dth))])
+    return new, Fp, Frl
+
+
+def step_noise(Frl: ArrayLike, ds_r: float, ds_l: float, k_r: float, k_l: float) -> NDArray[np.float64]:
+    """The covariance ``Frl S Frl^T`` a step adds, ``S = diag(k_r |ds_r|, k_l |ds_l|)`` (:func:`propagate_step`)."""
+    kr, kl = _gains((k_r, k_l))
+    F = np.asarray(Frl, dtype=float)
+    return F @ np.diag([kr * abs(ds_r), kl * abs(ds_l)]) @ F.T
+
+
 def propagate_step(
     pose: ArrayLike, P: ArrayLike, ds_r: float, ds_l: float, k_r: float, k_l: float, b: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -142,22 +171,9 @@ def propagate_step(
     new pose ``[x + ds cos a, y + ds sin a, theta + dtheta]`` (theta wrapped) with ``a = theta + dtheta/2``
     and its covariance ``Fp P Fp^T + Frl S Frl^T``, ``S = diag(k_r |ds_r|, k_l |ds_l|)``.
     """
-    p = np.asarray(pose, dtype=float)
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
-        raise ValueError(f"pose must be a finite [x, y, theta], got {p!r}")
     P = _cov(P, "P")
-    b = _base(b)
-    kr, kl = _gains((k_r, k_l))
-    ds = 0.5 * (ds_r + ds_l)
-    dth = (ds_r - ds_l) / b
-    a = p[2] + 0.5 * dth
-    c, s = math.cos(a), math.sin(a)
-    Fp = np.array([[1.0, 0.0, -ds * s], [0.0, 1.0, ds * c], [0.0, 0.0, 1.0]])
-    h = ds / (2.0 * b)
-    Frl = np.array([[0.5 * c - h * s, 0.5 * c + h * s], [0.5 * s + h * c, 0.5 * s - h * c], [1.0 / b, -1.0 / b]])
-    S = np.diag([kr * abs(ds_r), kl * abs(ds_l)])
-    P2 = Fp @ P @ Fp.T + Frl @ S @ Frl.T
-    new = np.array([p[0] + ds * c, p[1] + ds * s, float(wrap_angle(p[2] + dth))])
+    new, Fp, Frl = step_jacobians(pose, ds_r, ds_l, b)
+    P2 = Fp @ P @ Fp.T + step_noise(Frl, ds_r, ds_l, k_r, k_l)
     return new, 0.5 * (P2 + P2.T)
 
 
