@@ -20,7 +20,13 @@ if TYPE_CHECKING:  # sim.testbed and sim.render import PyBullet
     from sim.render import Layers
     from sim.testbed import Testbed
 
-__all__ = ["inner_frame_corners_px", "inner_frame_corners_world", "sheet_points_world", "sheet_visible_fraction"]
+__all__ = [
+    "inner_frame_corners_px",
+    "inner_frame_corners_world",
+    "sheet_points_world",
+    "sheet_visible_fraction",
+    "turn_sheet",
+]
 
 
 def sheet_points_world(
@@ -81,3 +87,36 @@ def sheet_visible_fraction(testbed: Testbed, robot: str, landmark_id: int, layer
     if area <= 0.0:
         return 0.0
     return min(1.0, seen_pixels(layers, quad.body) / area)
+
+
+def turn_sheet(
+    image: np.ndarray, corners_px: np.ndarray, quarter_turns: int, layout: LandmarkLayout = DEFAULT_LAYOUT
+) -> np.ndarray:
+    """The frame ``image`` with a landmark sheet turned by ``quarter_turns`` x 90 deg in its own plane about its
+    centre (2: hung upside down, 1 or 3: sideways), for frames a pipeline must read as such or refuse.
+
+    The image inside the turned sheet's outline (the outer frame, its quiet zone and, turned sideways, 5 cm more
+    paper, enough to cover the sheet as it was) is replaced by itself mapped through ``H R H^-1`` (``H`` the inner
+    frame's plane-to-image homography from the sheet's true inner-frame corners ``corners_px`` (4, 2), TL, TR, BR,
+    BL, :func:`inner_frame_corners_px`; ``R`` the turn)."""
+    import cv2
+
+    inner = layout.inner_corners()
+    H = cv2.getPerspectiveTransform(inner.astype(np.float32), np.asarray(corners_px, dtype=np.float32))
+    c = inner.mean(axis=0)
+    cos, sin = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][quarter_turns % 4]
+    R = np.array(
+        [[cos, -sin, c[0] - cos * c[0] + sin * c[1]], [sin, cos, c[1] - sin * c[0] - cos * c[1]], [0.0, 0.0, 1.0]]
+    )
+    turned = cv2.warpPerspective(
+        image, H @ R @ np.linalg.inv(H), (image.shape[1], image.shape[0]), flags=cv2.INTER_LINEAR
+    )
+    pad = layout.frame_band + layout.margin + (0.05 if quarter_turns % 2 else 0.0)
+    box = np.array(
+        [[-pad, -pad], [inner[1, 0] + pad, -pad], [inner[1, 0] + pad, inner[2, 1] + pad], [-pad, inner[2, 1] + pad]]
+    )
+    box = box @ R[:2, :2].T + R[:2, 2]
+    outline = cv2.perspectiveTransform(box[None].astype(np.float32), H.astype(np.float32))[0]
+    mask = np.zeros(image.shape[:2], np.uint8)
+    cv2.fillConvexPoly(mask, np.rint(outline).astype(np.int32), 1)
+    return np.where(mask[..., None] > 0, turned, image)

@@ -26,7 +26,7 @@ import pytest
 from experiments import cli
 from experiments.landmark_eval import onboard_detector
 from sim.frames import onboard_pose
-from sim.landmarks import inner_frame_corners_px, sheet_visible_fraction
+from sim.landmarks import inner_frame_corners_px, sheet_visible_fraction, turn_sheet
 from sim.scenario import load_scenario
 from sim.sensor import CleanFrame, apply_sensor
 from sim.world import LANDMARK_STANDOFF
@@ -242,33 +242,6 @@ def test_sheet_upside_down_is_reported_and_relabelled(frames: dict) -> None:
     assert np.linalg.norm(det.corners_px - truth_rot, axis=1).max() < NEAR_TOL_PX
 
 
-def _turned(image: np.ndarray, truth: np.ndarray, quarter_turns: int) -> np.ndarray:
-    """The frame with the sheet turned by ``quarter_turns`` x 90 deg in its own plane about its centre (2: hung
-    upside down, 1 or 3: sideways): the image inside the turned sheet's outline (the outer frame, its quiet zone
-    and, turned sideways, 5 cm more paper, enough to cover the sheet as it was) replaced by itself mapped through
-    ``H R H^-1`` (``H`` the inner frame's plane-to-image homography from the true corners ``truth``, ``R`` the
-    turn)."""
-    inner = DEFAULT_LAYOUT.inner_corners()
-    H = cv2.getPerspectiveTransform(inner.astype(np.float32), truth.astype(np.float32))
-    c = inner.mean(axis=0)
-    cos, sin = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)][quarter_turns % 4]
-    R = np.array(
-        [[cos, -sin, c[0] - cos * c[0] + sin * c[1]], [sin, cos, c[1] - sin * c[0] - cos * c[1]], [0.0, 0.0, 1.0]]
-    )
-    turned = cv2.warpPerspective(
-        image, H @ R @ np.linalg.inv(H), (image.shape[1], image.shape[0]), flags=cv2.INTER_LINEAR
-    )
-    pad = DEFAULT_LAYOUT.frame_band + DEFAULT_LAYOUT.margin + (0.05 if quarter_turns % 2 else 0.0)
-    box = np.array(
-        [[-pad, -pad], [inner[1, 0] + pad, -pad], [inner[1, 0] + pad, inner[2, 1] + pad], [-pad, inner[2, 1] + pad]]
-    )
-    box = box @ R[:2, :2].T + R[:2, 2]
-    outline = cv2.perspectiveTransform(box[None].astype(np.float32), H.astype(np.float32))[0]
-    mask = np.zeros(image.shape[:2], np.uint8)
-    cv2.fillConvexPoly(mask, np.rint(outline).astype(np.int32), 1)
-    return np.where(mask[..., None] > 0, turned, image)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "case", [(3, 1.0, -45.0), (3, 2.0, 0.0), (3, 2.0, -30.0)], ids=["1m-45deg", "2m-0deg", "2m-30deg"]
@@ -282,7 +255,7 @@ def test_a_sheet_hung_upside_down_gives_the_same_pose(frames: dict, case: tuple)
     image, truth, pose = frames[case]
     detector = onboard_detector(SCENARIO, ROBOT)
     upright = next(d for d in detector(image).detections if d.id == case[0])
-    res = detector(_turned(image, truth, 2))
+    res = detector(turn_sheet(image, truth, 2))
     assert [d.id for d in res.detections] == [case[0]] and res.ok
     det = res.detections[0]
     assert det.rotated and not upright.rotated
@@ -304,7 +277,7 @@ def test_a_sheet_hung_sideways_gives_no_pose(frames: dict, case: tuple, quarter_
     """A sheet turned by 90 deg is not the sheet the map describes: its outline cannot be fitted by any robot
     pose (measured RMS residual 5-23 px against the 0.5 px limit), so it gives no pose, whatever its code reads."""
     image, truth, _ = frames[case]
-    res = onboard_detector(SCENARIO, ROBOT)(_turned(image, truth, quarter_turns))
+    res = onboard_detector(SCENARIO, ROBOT)(turn_sheet(image, truth, quarter_turns))
     assert not res.ok and all(d.pose is None for d in res.detections)
     assert res.reason in ("bad_geometry", "invalid_code", "ambiguous_code")
 
@@ -607,7 +580,7 @@ def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator)
     (JPEG quality 75, a 0.7 px blur on top of the lens's, 1.6x exposure). Stronger degradations (JPEG 50 or
     less, blur of 1 px or more) still give confident wrong answers at a few poses: docs/error-model.md,
     "Images outside the calibration"."""
-    out = {f"turned_{q * 90}": _turned(image, truth, q) for q in (1, 2, 3)}
+    out = {f"turned_{q * 90}": turn_sheet(image, truth, q) for q in (1, 2, 3)}
     out["code_damaged"] = _paint_cells(image, truth, sorted(rng.choice(DEFAULT_LAYOUT.n_cells, 2, replace=False)))
     covered = image.copy()
     x0, y0 = truth.min(axis=0)
