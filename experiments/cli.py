@@ -35,6 +35,10 @@ COMMANDS: dict[str, tuple[str, tuple[str, ...]]] = {
         "run a detection pipeline on image files (JSON)",
         ("experiments.detect_cmd", "experiments.detect_landmark_cmd"),
     ),
+    "frames": (
+        "golden frame sets: record frames and the pipelines' outputs, check later what moved",
+        ("experiments.frames_cmd",),
+    ),
     "landmarks": ("print-ready PDF pages and images of the coded A4 landmarks", ("experiments.landmarks_cmd",)),
     "calibrate": ("calibrate cameras from rendered calibration patterns", ("experiments.calibrate_cmd",)),
     "validate": (
