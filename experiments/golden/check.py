@@ -34,7 +34,7 @@ from experiments.golden.tolerances import load_tolerances
 from experiments.progress import progress
 from sim.scenario import loads_scenario
 
-__all__ = ["check_set", "format_report", "pixel_drift"]
+__all__ = ["check_set", "format_report", "pixel_drift", "set_scenario"]
 
 
 def pixel_drift(stored: np.ndarray, now: np.ndarray) -> dict[str, Any]:
@@ -51,7 +51,8 @@ def pixel_drift(stored: np.ndarray, now: np.ndarray) -> dict[str, Any]:
     }
 
 
-def _scenario(folder: Path, manifest: Mapping[str, Any]) -> Any:
+def set_scenario(folder: Path, manifest: Mapping[str, Any]) -> Any:
+    """The scenario of the set in ``folder`` (its ``scenario.toml``, checked against the manifest's sha256)."""
     path = folder / manifest["scenario"]["file"]
     raw = path.read_bytes()
     if sha256(raw) != manifest["scenario"]["sha256"]:
@@ -123,7 +124,7 @@ def check_set(
     manifest = read_manifest(folder)
     tolerances = load_tolerances(tolerance_file)
     run: Detector = OurPipelines() if detector is None else load_detector(detector)
-    scenario = _scenario(folder, manifest)
+    scenario = set_scenario(folder, manifest)
     chosen, needed = _selected(manifest["frames"], only)
     stored = {f["id"]: read_images(folder, manifest, f) for f in manifest["frames"] if f["id"] in needed}
     now = stored if frames_only else _render_again(scenario, manifest["frames"], needed)
