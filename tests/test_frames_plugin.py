@@ -8,7 +8,9 @@ import os
 import re
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -34,7 +36,7 @@ def test_loading_the_plugin_imports_nothing_heavy() -> None:
 
 
 @pytest.mark.slow
-def test_rendered_pair_is_the_golden_frame(rendered_pair, vispos_scenario) -> None:  # type: ignore[no-untyped-def]
+def test_rendered_pair_is_the_golden_frame(rendered_pair: Callable[..., Any], vispos_scenario: Any) -> None:
     """``rendered_pair`` at a golden frame's recipe gives its stored pixels, also after another render."""
     frame = _frame("overhead-cam_west-20-40deg-0")
     stored = frame.images()
@@ -46,7 +48,7 @@ def test_rendered_pair_is_the_golden_frame(rendered_pair, vispos_scenario) -> No
 
 
 @pytest.mark.slow
-def test_rendered_onboard_is_the_golden_frame(rendered_onboard) -> None:  # type: ignore[no-untyped-def]
+def test_rendered_onboard_is_the_golden_frame(rendered_onboard: Callable[..., Any]) -> None:
     frame = _frame("onboard-3-4m-00-30deg-0")
     r = _frame_recipe(frame)
     image, landmarks = rendered_onboard(r["pose"], r["seed"])
@@ -71,7 +73,7 @@ def test_golden_set_parametrises_over_the_frames(golden_frame: GoldenFrame) -> N
         assert acc["fix"] and acc["position_error_m"] < 0.1 and acc["heading_error_rad"] < 0.1
 
 
-def test_golden_set_selects_and_names_frames(request: pytest.FixtureRequest) -> None:
+def test_golden_set_selects_and_names_frames() -> None:
     mark = golden_set("golden/lab", only=["onboard-*"])
     assert mark.args[0] == "golden_frame"
     frames = mark.args[1]

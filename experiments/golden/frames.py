@@ -79,8 +79,8 @@ def render_pair(
     ``roi`` (u0, v0, w, h), or the whole image), from the start ``state``, sensor effects from ``seed``."""
     restore(testbed, state)
     testbed.place(robot, np.asarray(pose, dtype=float))
-    region = None if roi is None else tuple(int(v) for v in roi)
-    return testbed.overhead_pair(testbed.fisheye(camera), robot, frame_rng(seed), region)  # type: ignore[arg-type]
+    region = None if roi is None else (int(roi[0]), int(roi[1]), int(roi[2]), int(roi[3]))
+    return testbed.overhead_pair(testbed.fisheye(camera), robot, frame_rng(seed), region)
 
 
 def render_view(

@@ -103,6 +103,9 @@ def golden_set(path: str | Path, only: Sequence[str] | None = None) -> pytest.Ma
 
     folder = Path(path)
     if not folder.is_absolute():
-        folder = Path(inspect.stack()[1].filename).resolve().parent / folder
+        caller = inspect.currentframe()
+        caller = caller.f_back if caller is not None else None
+        where = caller.f_code.co_filename if caller is not None else "."
+        folder = Path(where).resolve().parent / folder
     frames = load_frames(folder, only)
     return pytest.mark.parametrize("golden_frame", frames, ids=[f.id for f in frames])
