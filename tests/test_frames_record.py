@@ -8,6 +8,7 @@ import hashlib
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from experiments import cli
@@ -68,3 +69,22 @@ def test_a_folder_in_use_is_refused(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert cli.main(["frames", "record", "--out", str(golden)]) == 2
     assert "give --force to record it again" in capsys.readouterr().err
     assert (other / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.slow
+def test_vispos_render_writes_the_golden_pixels(tmp_path: Path) -> None:
+    """A golden overhead pair's recipe given to ``vispos render overhead --leds pair --roi``: the stored pixels."""
+    import cv2
+
+    golden = Path(__file__).resolve().parent / "golden" / "lab"
+    manifest = json.loads((golden / "manifest.json").read_text())
+    frame = next(f for f in manifest["frames"] if f["id"] == "overhead-cam_east-20-40deg-0")
+    r = frame["recipe"]["render"]
+    out = tmp_path / "f.png"
+    argv = ["render", "overhead", "--camera", r["camera"], "--robot-pose", *map(str, r["pose"])]
+    argv += ["--seed", str(r["seed"]), "--leds", "pair", "--roi", *map(str, r["roi"]), "--out", str(out)]
+    assert cli.main(argv) == 0
+    for key in ("on", "off"):
+        rendered = cv2.imread(str(tmp_path / f"f_{key}.png"), cv2.IMREAD_UNCHANGED)
+        stored = cv2.imread(str(golden / frame["files"][key]), cv2.IMREAD_UNCHANGED)
+        assert rendered is not None and np.array_equal(rendered, stored)

@@ -28,7 +28,7 @@ import numpy as np
 
 from experiments.golden import frames as gf
 from experiments.golden.compare import accuracy, accuracy_summary, drift, target
-from experiments.golden.manifest import read_images, read_manifest, sha256
+from experiments.golden.manifest import package_versions, read_images, read_manifest, sha256
 from experiments.golden.pipelines import Contexts, Detector, OurPipelines, load_detector, run_detector
 from experiments.golden.tolerances import load_tolerances
 from experiments.progress import progress
@@ -170,7 +170,7 @@ def check_set(
         "detector": "ours" if detector is None else detector,
         "frames": len(rows),
         "tolerances": tolerances,
-        "packages": {"recorded": manifest.get("packages"), "now": _packages_now()},
+        "packages": {"recorded": manifest.get("packages"), "now": package_versions()},
         "renderer": {
             "checked": None if frames_only else files,
             "identical": None if frames_only else sum(s["identical"] for r in rows for s in r["renderer"] or []),
@@ -182,12 +182,6 @@ def check_set(
         "ok": renderer_ok and pipeline_ok,
         "seconds": round(time.perf_counter() - t0, 2),
     }
-
-
-def _packages_now() -> dict[str, str]:
-    from experiments.golden.manifest import package_versions
-
-    return package_versions()
 
 
 def _fmt(value: Any) -> str:
