@@ -52,16 +52,12 @@ def test_a_changed_led_threshold_is_named(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The LED pipeline's threshold 60 -> 50 on the stored frames: exit 1; the moved quantities are all of
-    overhead frames, and the table names each frame and quantity (the pure-noise pair, located at threshold 60,
-    is refused at 50: its outcome changes)."""
+    overhead frames, and the table names each frame and quantity."""
     monkeypatch.setattr(pipelines, "LED_CONFIG", dataclasses.replace(pipelines.LED_CONFIG, threshold=50.0))
     code, report, text = _check(capsys, tmp_path, str(GOLDEN), "--frames-only")
     assert code == 1 and not report["ok"]
     moved = report["pipeline"]["beyond_tolerance"]
     assert moved and all(r["frame"].startswith("overhead-") for r in moved)
-    assert {"frame": "overhead-noise", "quantity": "outcome", "recorded": "ok", "now": "no_pattern"}.items() <= next(
-        r for r in moved if r["frame"] == "overhead-noise" and r["quantity"] == "outcome"
-    ).items()
     for r in moved:
         assert any(r["frame"] in line and r["quantity"] in line for line in text.splitlines()), r
     assert "DRIFT" in text

@@ -345,6 +345,24 @@ def test_noise_is_no_robot(calib, layout, force):
         )
 
 
+def test_noise_in_a_region_of_interest_with_a_prior_is_no_robot(calib, layout, prior):
+    """Noise in the region of interest of a robot's prior (what a request carries): the frames differ at ~46 % of
+    the pixels, where a robot's pair differs at under 1 % (its LEDs), so no_pattern. Without that test 1 of these
+    40 pairs is located (13 of 40 in the golden lab set's region of cam_west, with the mount-tilt allowance of
+    the systematic model), and before the layout test saw a rectangle's rivals, the prior's pick of one raised a
+    KeyError."""
+    roi = L.pipeline_roi(calib, prior, layout, L.LedPipelineConfig())
+    assert roi is not None
+    _, _, w, h = roi
+    for seed in range(40):
+        g = np.random.default_rng(seed)
+        on, off = (g.integers(0, 256, (h, w), dtype=np.uint8) for _ in range(2))
+        res = L.locate_robot(on, off, calib, layout, prior=prior, roi=roi)
+        assert not res.ok and res.reason == "no_pattern" and res.diagnostics["changed_fraction"] > 0.3, seed
+    with pytest.raises(ValueError, match="max_changed_fraction"):
+        L.LedPipelineConfig(max_changed_fraction=0.0)
+
+
 def test_bad_inputs_raise_value_errors(pose_pair, calib, layout, prior):
     on, off = pose_pair
     with pytest.raises(ValueError, match=r"float32.*\(480, 640\)"):

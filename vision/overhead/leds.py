@@ -155,7 +155,10 @@ class LedPipelineConfig:
 
     Threshold (step 2): ``threshold`` I_T (60, in filtered units) or ``"auto"`` (median + ``auto_k`` (15) x
     1.4826 MAD of the difference image, never below ``auto_floor`` (30)); ``mask_outside_fov`` (True) ignores
-    pixels beyond the calibration's ``r_max``.
+    pixels beyond the calibration's ``r_max``. Where more than ``max_changed_fraction`` (0.05) of the pixels pass
+    the threshold the frames differ everywhere, not at LEDs, and the answer is ``no_pattern`` (measured: the
+    LED pairs of the golden lab set, regions of interest at 0-70 deg off axis, 0.34-0.54 %; uniform noise in
+    the same regions 45-46 %, which without this test was located in 13 of 40 pairs, confidently).
 
     Pruning (step 3): a cluster is deleted if its area is below ``area_min_factor`` (0.2) or above
     ``area_max_factor`` (4.0) times the expected area of a LED there (:func:`expected_led_area`, with a
@@ -197,6 +200,7 @@ class LedPipelineConfig:
     area_halo_px: float = 0.5
     max_clusters: int = 40
     max_clusters_found: int = 200
+    max_changed_fraction: float = 0.05
     centroid: str = "soft"
     centroid_floor: float = 10.0
     centroid_grow_px: int = 2
@@ -228,6 +232,10 @@ class LedPipelineConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"LedPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0.0 < self.max_changed_fraction <= 1.0:
+            raise ValueError(
+                f"LedPipelineConfig.max_changed_fraction must be in (0, 1], got {self.max_changed_fraction!r}"
+            )
         if not 0 <= self.area_min_factor < self.area_max_factor:
             raise ValueError("LedPipelineConfig.area_min_factor must be in [0, area_max_factor)")
         if not 3 <= self.max_clusters <= self.max_clusters_found:
@@ -1224,7 +1232,16 @@ def locate_robot(
     if fov is not None:
         binary = cv2.bitwise_and(binary, fov)
     diag["threshold"] = round(I_T, 4)
+    changed = cv2.countNonZero(binary) / max(cv2.countNonZero(fov) if fov is not None else binary.size, 1)
+    diag["changed_fraction"] = round(changed, 6)
     t = tick("difference_threshold", t)
+    if changed > cfg.max_changed_fraction:
+        diag["note"] = (
+            f"{100 * changed:.1f} % of the pixels changed between the frames (at most "
+            f"{100 * cfg.max_changed_fraction:g} %): noise, or the scene changed, not LEDs"
+        )
+        timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
+        return _fail("no_pattern", diag)
     # 3. labelling and pruning
     clusters = label_clusters(binary, diff, (u0, v0))
     diag["clusters_found"] = len(clusters)
@@ -1276,22 +1293,26 @@ def locate_robot(
     if not search.patterns:
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
         return _fail("no_pattern", diag)
-    # a rectangle whose corners the LED layout does not fit is not a robot (noise holds loose ones)
-    hypotheses = [_label_hypotheses(p.xy, leds[:, :2]) for p in search.patterns]
-    fit_rms = np.array([float(h[2].min()) for h in hypotheses])
-    limit = np.array(
-        [
-            max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, p.uv_raw, height))
-            for p in search.patterns
-        ]
-    )
-    for k in np.flatnonzero(fit_rms > limit):  # beyond the plain limit: what a mount tilt may leave
-        limit[k] = max(
-            limit[k], TILT_MARGIN * _tilt_residual_m(calib, search.patterns[k], leds[:, :2], height, systematics)
-        )
+    # a rectangle whose corners the LED layout does not fit is not a robot (noise holds loose ones); the same
+    # test for each pattern's rivals, so that the prior can only choose among rectangles that passed it
+    fits = {
+        id(q): _layout_fit(q, calib, leds[:, :2], height, cfg, systematics)
+        for p in search.patterns
+        for q in (p, *p.rivals)
+    }
+    fitted = {key: fit[0] for key, fit in fits.items()}
+
+    def fits_layout(q: Pattern) -> bool:
+        return fits[id(q)][1] <= fits[id(q)][2]
+
+    fit_rms = np.array([fits[id(p)][1] for p in search.patterns])
+    limit = np.array([fits[id(p)][2] for p in search.patterns])
     diag["rectangle_fit_rms_m"] = np.round(fit_rms, 6).tolist()
-    robots = [p for p, ok in zip(search.patterns, fit_rms <= limit, strict=True) if ok]
-    fitted = {id(p): h for p, h in zip(search.patterns, hypotheses, strict=True)}
+    robots = []
+    for p in filter(fits_layout, search.patterns):
+        robot = replace(p, rivals=tuple(filter(fits_layout, p.rivals)))
+        fitted[id(robot)] = fitted[id(p)]
+        robots.append(robot)
     if not robots:
         i = int(np.argmin(fit_rms / limit))
         diag["note"] = (
@@ -1360,6 +1381,24 @@ def locate_robot(
     tick("pose", t)
     timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
     return LedResult(True, result.pose, cov, area, matched, None, diag, cov_frame, cov_sys)
+
+
+def _layout_fit(
+    pattern: Pattern,
+    calib: OverheadCalibration,
+    leds_xy: np.ndarray,
+    height: float,
+    cfg: LedPipelineConfig,
+    systematics: OverheadSystematics | None,
+) -> tuple[Any, float, float]:
+    """How well the robot's LED layout fits a rectangle: its label hypotheses, the best fit's RMS (m) and the
+    largest RMS a robot's rectangle may have there (the plain limit, or beyond it what a mount tilt may leave)."""
+    hypotheses = _label_hypotheses(pattern.xy, leds_xy)
+    rms = float(hypotheses[2].min())
+    limit = max(cfg.max_pattern_rms_m, cfg.max_pattern_rms_px * _floor_per_raw_px(calib, pattern.uv_raw, height))
+    if rms > limit:
+        limit = max(limit, TILT_MARGIN * _tilt_residual_m(calib, pattern, leds_xy, height, systematics))
+    return hypotheses, rms, limit
 
 
 def _choose_pattern(
