@@ -9,7 +9,7 @@ methods that search it. :mod:`experiments.plan_cmd` (``vispos plan``) and the re
    ``assets/calibration/<scenario>/<cam>.json``, :class:`sim.fix_models.OverheadFixModel`; LEDs hidden by
    obstacles and walls from the camera are not usable, :func:`sim.occlusion.led_visibility`), per landmark (the sheet
    estimator's two-level fix model with the robot's on-board camera, :class:`sim.fix_models.LandmarkFixModel`;
-   occlusion by :func:`sim.placement.line_of_sight`) and per (camera, landmark) combination, all
+   occlusion by :func:`sim.placement.lines_of_sight`) and per (camera, landmark) combination, all
    with the total covariance ``C_frame + C_sys`` (``docs/error-model.md``); costs from the
    scenario's ``[costs]`` bands and ``turn_s_per_rad``; the start covariance :data:`C0_SIGMA`.
    :meth:`PlanningProblem.inflated` multiplies each single aid's covariances by its sensor's factor and forms
@@ -53,7 +53,7 @@ from planning.search import PlanResult, plan
 from planning.simple import SimpleResult, simple_strategy
 from sim.fix_models import LandmarkFixModel, OverheadFixModel
 from sim.occlusion import led_visibility
-from sim.placement import line_of_sight
+from sim.placement import lines_of_sight
 from sim.scenario import Scenario
 from sim.scenario.model import Robot
 from uncertainty.landmark import CameraMount
@@ -287,9 +287,7 @@ row (1 of 20 runs)."""
 
 def _line_of_sight(scenario: Scenario):
     def check(camera_xy: np.ndarray, landmark: Any) -> np.ndarray:
-        return np.array(
-            [line_of_sight(scenario, p, landmark, clearance=SIGHT_CLEARANCE_M) for p in camera_xy], dtype=bool
-        )
+        return lines_of_sight(scenario, np.asarray(camera_xy, dtype=float).reshape(-1, 2), landmark, SIGHT_CLEARANCE_M)
 
     return check
 
@@ -300,8 +298,10 @@ def planning_problem(
     cmax_cm2: float = 500.0,
     step: float = 0.1,
     combinations: bool = True,
+    calibrations: dict[str, OverheadCalibration] | None = None,
 ) -> PlanningProblem:
-    """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3).
+    """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3), with
+    the overhead cameras' ``calibrations`` by name (default: the shipped ones).
 
     Raises ValueError for ``cmax_cm2 <= 0`` or ``step <= 0``, KeyError for an unknown robot, and
     ``planning.path.PathError`` (a ValueError) when the goal cannot be reached."""
@@ -317,7 +317,10 @@ def planning_problem(
     path = find_path(space, scenario.mission.start, scenario.mission.goal, robot_radius(spec), step)
     timings["path"] = 1e3 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    calibs = {cam.name: default_calibration(scenario, cam.name) for cam in scenario.cameras}
+    calibs = {
+        cam.name: default_calibration(scenario, cam.name) if calibrations is None else calibrations[cam.name]
+        for cam in scenario.cameras
+    }
     poses = path.poses()
     tables = [
         overhead_table(

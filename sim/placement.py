@@ -13,11 +13,15 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.path import Path as MplPath
 
+from sim.occlusion import lines_clear
 from sim.scenario.geometry import footprint_corners
 from sim.scenario.model import Landmark, OverheadCamera, Robot, Scenario
 from sim.scenario.walls import sheet_axes, wall_polygon
 from uncertainty.landmark import CameraMount
 from uncertainty.se2 import wrap_angle
+
+_FLOOR_LINE_M = 1e-6
+"""Height (m) of the sight lines of :func:`lines_of_sight` above the floor: below the top of every solid."""
 
 
 def footprint(robot: Robot, pose: np.ndarray, grow: float = 0.0) -> np.ndarray:
@@ -119,6 +123,39 @@ def robot_behind_camera(camera_xy: np.ndarray, heading: float, mount: CameraMoun
     return np.array([xy[0], xy[1], heading])
 
 
+def _sight_targets(lm: Landmark) -> list[np.ndarray]:
+    """The floor points a sight line to a sheet ends at: its centre and both vertical edges, 1 cm in front."""
+    right, normal = sheet_axes(lm.normal)
+    centre = np.asarray(lm.position[:2], dtype=float) + 0.01 * normal
+    half = lm.size[0] / 2.0
+    return [centre, centre + half * right, centre - half * right]
+
+
+def _sight_cameras(cameras_xy: np.ndarray, lm: Landmark, clearance: float) -> np.ndarray:
+    """(C, N, 2): the camera points ``cameras_xy`` (N, 2), and with a ``clearance`` (m) also those points moved that
+    far to either side across the line to the sheet's centre (C = 1 or 3)."""
+    if not clearance >= 0.0:
+        raise ValueError(f"clearance must be >= 0 m, got {clearance!r}")
+    if clearance == 0.0:
+        return cameras_xy[None]
+    d = np.asarray(lm.position[:2], dtype=float) - cameras_xy
+    side = clearance * np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    return np.stack([cameras_xy, cameras_xy + side, cameras_xy - side])
+
+
+def lines_of_sight(scenario: Scenario, cameras_xy: np.ndarray, lm: Landmark, clearance: float = 0.0) -> np.ndarray:
+    """(N,) bool: :func:`line_of_sight` (without ``others``) from each of the camera points ``cameras_xy`` (N, 2) at
+    once: the same floor-plane lines, tested by :func:`sim.occlusion.lines_clear` against the obstacles and
+    interior walls taken as prisms as tall as anything (the lines run at floor level), on their outlines' convex
+    hulls (exact for convex outlines, as the default scenario's)."""
+    cams = _sight_cameras(np.atleast_2d(np.asarray(cameras_xy, dtype=float)), lm, clearance)
+    low = np.concatenate([cams, np.zeros((*cams.shape[:-1], 1))], axis=-1)
+    clear = np.ones(cams.shape[1], dtype=bool)
+    for target in _sight_targets(lm):
+        clear &= lines_clear(scenario, (target[0], target[1], _FLOOR_LINE_M), low).all(axis=0)
+    return clear
+
+
 def line_of_sight(
     scenario: Scenario,
     camera_xy: np.ndarray,
@@ -130,18 +167,8 @@ def line_of_sight(
     1 cm in front of the sheet) miss every obstacle, interior wall and outline in ``others``; with a
     ``clearance`` (m), also from the camera moved that far to either side across the line to the sheet's centre
     (a robot that is not exactly where it is believed to be still sees the whole sheet)."""
-    if not clearance >= 0.0:
-        raise ValueError(f"clearance must be >= 0 m, got {clearance!r}")
-    right, normal = sheet_axes(lm.normal)
-    centre = np.asarray(lm.position[:2]) + 0.01 * normal
-    half = lm.size[0] / 2.0
-    targets = [centre, centre + half * right, centre - half * right]
-    cam = np.asarray(camera_xy, dtype=float)
-    cameras = [cam]
-    if clearance > 0.0:
-        d = np.asarray(lm.position[:2], dtype=float) - cam
-        side = clearance * np.array([-d[1], d[0]]) / max(float(np.hypot(*d)), 1e-12)
-        cameras += [cam + side, cam - side]
+    targets = _sight_targets(lm)
+    cameras = list(_sight_cameras(np.asarray(camera_xy, dtype=float)[None], lm, clearance)[:, 0])
     polys = [np.asarray(ob.polygon, dtype=float) for ob in scenario.obstacles]
     polys += [wall_polygon(w) for w in scenario.room.walls]
     polys += [np.asarray(o, dtype=float) for o in others]
