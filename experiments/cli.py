@@ -42,6 +42,10 @@ COMMANDS: dict[str, tuple[str, tuple[str, ...]]] = {
         ("experiments.validate_cmd",),
     ),
     "plan": ("plan the positioning actions along the mission path (paper 5)", ("experiments.plan_cmd",)),
+    "design": (
+        "design the infrastructure: where to hang the cameras and put the landmarks",
+        ("experiments.design_cmd",),
+    ),
     "agent": ("run one agent (oa, pa, ra) or ping a running one", ("experiments.agent_cmd",)),
     "negotiate": ("run an agents experiment (Fig. 9, Fig. 10, load, faults)", ("experiments.negotiate_cmd",)),
     "study": ("measurements of the testbed itself", ("experiments.renderer_study",)),

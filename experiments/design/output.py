@@ -1,0 +1,184 @@
+"""What a design run writes: the designed scenario as TOML, the coverage maps, the cameras -> coverage curve and the
+comparison table.
+
+The TOML is the input scenario's own text with its ``[[cameras]]`` and ``[[landmarks]]`` entries replaced by the
+layout's (everything else -- comments, the room, the robots, the tolerances -- kept as written), so that
+``vispos scenario check`` judges it like any other scenario; :func:`designed_toml` reads it back to be sure.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.design.coverage import LayoutFixes
+from experiments.design.space import Layout
+from sim.scenario import Scenario, loads_scenario
+from sim.scenario.model import Landmark, OverheadCamera
+
+__all__ = ["coverage_maps", "curve_figure", "designed_toml", "layout_records", "table_lines"]
+
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\]\s]+)\s*\]\]?\s*(#.*)?$")
+
+
+def _num(v: float) -> str:
+    return repr(round(float(v), 6) + 0.0)
+
+
+def _vec(values: Sequence[float]) -> str:
+    return "[" + ", ".join(_num(v) for v in values) + "]"
+
+
+def _camera_block(cam: OverheadCamera) -> str:
+    lens = cam.lens
+    k = f", k = {_vec(lens.k)}" if lens.model == "kannala_brandt" else ""
+    return "\n".join(
+        [
+            "[[cameras]]",
+            f'name = "{cam.name}"',
+            f"position = {_vec(cam.position)}",
+            f"yaw_deg = {_num(math.degrees(cam.yaw))}",
+            f"tilt_deg = {_num(math.degrees(cam.tilt))}",
+            f"tilt_azimuth_deg = {_num(math.degrees(cam.tilt_azimuth))}",
+            f"resolution = [{cam.resolution[0]}, {cam.resolution[1]}]",
+            f"ccd_size_mm = {_vec([1e3 * v for v in cam.ccd_size])}",
+            f"supersample = {cam.supersample}",
+            f"led_supersample = {cam.led_supersample}",
+            f"principal_offset_px = {_vec(cam.principal_offset_px)}",
+            f'lens = {{ model = "{lens.model}", focal_mm = {_num(1e3 * lens.focal)}, '
+            f"fov_deg = {_num(math.degrees(lens.fov))}{k} }}",
+        ]
+    )
+
+
+def _landmark_block(lm: Landmark) -> str:
+    return "\n".join(
+        [
+            "[[landmarks]]",
+            f"id = {lm.id}",
+            f"position = {_vec(lm.position[:2])}",
+            f"height = {_num(lm.position[2])}",
+            f"normal_deg = {_num(math.degrees(lm.normal))}",
+            f"size = {_vec(lm.size)}",
+        ]
+    )
+
+
+def designed_toml(text: str, source: str, layout: Layout, note: str) -> tuple[str, Scenario]:
+    """The input scenario ``text`` with ``layout``'s cameras and landmarks (module docstring), headed by the comment
+    ``note``, and the scenario it loads as. ValueError when the input gives tolerances per camera or landmark (they
+    would name items the design replaces) or the result does not load (with the loader's reason)."""
+    lines = text.splitlines()
+    kept: list[str] = []
+    slots: dict[str, int] = {}
+    section = ""
+    for line in lines:
+        m = _HEADER.match(line)
+        if m:
+            section = m.group(1)
+            root = section.split(".")[0]
+            parts = section.split(".")
+            if len(parts) == 3 and parts[0] == "tolerances" and parts[1] in ("cameras", "lens", "landmarks"):
+                raise ValueError(
+                    f"{source}: [{section}]: tolerances given per camera or landmark name items the design replaces; "
+                    "give them for the whole table"
+                )
+            if root in ("cameras", "landmarks"):
+                slots.setdefault(root, len(kept))
+                continue
+        if section.split(".")[0] in ("cameras", "landmarks"):
+            continue
+        kept.append(line)
+    blocks = {
+        "cameras": "\n\n".join(_camera_block(c) for c in layout.cameras),
+        "landmarks": "\n\n".join(_landmark_block(lm) for lm in layout.landmarks),
+    }
+    order = sorted(blocks, key=lambda k: slots.get(k, len(kept) + (k == "landmarks")))
+    for key in reversed(order):
+        at = slots.get(key, len(kept))
+        if blocks[key]:
+            kept[at:at] = [*blocks[key].splitlines(), ""]
+    out = "\n".join([f"# {note}", *kept]).rstrip() + "\n"
+    return out, loads_scenario(out, source)
+
+
+def layout_records(layout: Layout) -> dict[str, Any]:
+    """JSON-ready cameras (name, position_m, yaw_rad, lens model) and landmarks (id, position_m, normal_rad)."""
+    return {
+        "cameras": [
+            {"name": c.name, "position_m": list(c.position), "yaw_rad": c.yaw, "lens": c.lens.model, "catalogue": k}
+            for c, k in zip(layout.cameras, layout.lenses, strict=True)
+        ],
+        "landmarks": [
+            {"id": lm.id, "position_m": list(lm.position), "normal_rad": lm.normal} for lm in layout.landmarks
+        ],
+    }
+
+
+def coverage_maps(
+    panels: Sequence[tuple[str, Scenario, LayoutFixes]], poses: np.ndarray, area_cm2: float, path: Path
+) -> None:
+    """One panel per (title, scenario, fixes): the room (:func:`experiments.figures.layout.draw_layout`) with every
+    pose coloured by its best 95 % area (log scale; grey crosses: no fix; a black ring: above ``area_cm2``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    from experiments.figures.layout import draw_layout
+
+    sx, sy = panels[0][1].room.size
+    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 0.5 + 5.2 * len(panels) * sy / sx), squeeze=False)
+    norm = LogNorm(vmin=0.1, vmax=max(10 * area_cm2, 1.0))
+    for ax, (title, scenario, fixes) in zip(axes[:, 0], panels, strict=True):
+        draw_layout(ax, scenario, show_robots=False)
+        a = fixes.area95_cm2
+        fin = np.isfinite(a)
+        sc = ax.scatter(poses[fin, 0], poses[fin, 1], c=a[fin], norm=norm, cmap="viridis", s=9, zorder=1)
+        over = fin & (a > area_cm2)
+        ax.scatter(poses[over, 0], poses[over, 1], facecolors="none", edgecolors="k", s=16, lw=0.6, zorder=1)
+        ax.scatter(poses[~fin, 0], poses[~fin, 1], marker="x", color="0.5", s=10, zorder=1)
+        covered = float(np.mean(a <= area_cm2))
+        ax.set_title(f"{title}: {100 * covered:.1f} % of {len(a)} poses with a fix <= {area_cm2:g} cm²")
+        ax.set_aspect("equal")
+        ax.set_xlim(-0.3, sx + 0.3)
+        ax.set_ylim(-0.3, sy + 0.3)
+        fig.colorbar(sc, ax=ax, label="best 95 % area (cm²)", shrink=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def curve_figure(curve: Sequence[dict[str, Any]], path: Path) -> None:
+    """Coverage (%) against the number of cameras."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    ax.plot([c["cameras"] for c in curve], [100 * c["coverage"] for c in curve], "o-")
+    ax.set_xlabel("overhead cameras")
+    ax.set_ylabel("coverage (%)")
+    ax.set_xticks([c["cameras"] for c in curve])
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def table_lines(coverage: dict[str, float | None], mission: dict[str, float | None]) -> list[str]:
+    """The comparison table as text lines: layout, coverage (%), mission cost (s)."""
+    rows = [f"{'layout':<12} {'coverage':>9} {'mission cost':>13}"]
+    for key in ("scenario", "grid", "random_best", "designed"):
+        cov, cost = coverage.get(key), mission.get(key)
+        c = "-" if cov is None else f"{100 * cov:8.2f}%"
+        m = "-" if cost is None else f"{cost:11.2f} s"
+        rows.append(f"{key:<12} {c:>9} {m:>13}")
+    return rows

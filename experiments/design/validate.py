@@ -1,0 +1,146 @@
+"""Validation of a design with the real pipelines: does the designed room keep the coverage model's promise on
+rendered frames?
+
+``n`` poses are drawn over the free floor of the designed room (seeded, :func:`sim.placement.sample_free_poses`);
+at each, the coverage model's best action (:meth:`experiments.design.coverage.CoverageModel.fixes`) is taken for
+real, in one of ``installations`` built labs drawn from the scenario's tolerances (pose i in installation
+i mod K; :func:`experiments.campaign.runner.worker_state`, as a validation campaign): an overhead camera's LED pair
+rendered and located by the LED pipeline (:func:`experiments.campaign.overhead_trials.run_trial`) with the camera
+calibrated in place in that installation by the real calibration pipeline
+(:func:`experiments.calibrate_cmd.calibrate_overhead`, the camera design's characterised per-frame noise of the
+catalogue camera it copies), or the robot turned to face a landmark, its on-board frame rendered and read by the
+sheet estimator (:func:`experiments.campaign.landmark_trials.run_trial`). Poses where the model promises no fix
+are counted, not taken.
+
+Predicted vs measured, over the fixes the pipelines gave: the share of truths inside the model's predicted 95 %
+ellipse (position) with its Clopper-Pearson interval (:func:`uncertainty.consistency.inside_fraction`), and the
+measured over the predicted ellipse area (:func:`uncertainty.consistency.area_ratio`).
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from typing import Any
+
+import numpy as np
+
+from experiments.design.coverage import CoverageModel, moved_calibration
+from experiments.design.space import Layout
+from experiments.progress import progress
+from sim.placement import sample_free_poses
+from sim.scenario import Scenario
+from uncertainty.consistency import area_ratio, inside_fraction
+from vision.overhead.calibration import default_calibration
+
+__all__ = ["validate_design"]
+
+
+def _calibration(state: Any, camera: str, source: str, base: Scenario, seed: int) -> dict[str, Any]:
+    """``camera`` calibrated in place in the state's installation (module docstring), as JSON."""
+    from experiments.calibrate_cmd import calibrate_overhead
+    from experiments.calibrate_frames import characterised_noise
+
+    k = 0 if state.index is None else state.index
+    seq = np.random.SeedSequence(int(seed), spawn_key=(k, zlib.crc32(camera.encode()), 1))
+    calib, _ = calibrate_overhead(
+        state.testbed,
+        camera,
+        nominal=state.nominal,
+        workflow="in_place",
+        azimuths=0,
+        degree_study=(),
+        seed=seq,
+        frame_noise=characterised_noise(base, source),
+    )
+    return calib.to_dict()
+
+
+def validate_design(
+    model: CoverageModel,
+    layout: Layout,
+    text: str,
+    source: str,
+    n: int,
+    seed: int,
+    installations: int = 4,
+) -> dict[str, Any]:
+    """Render and detect at ``n`` poses of the designed room (scenario ``text`` from file ``source``, the layout
+    ``layout``) in ``installations`` drawn labs (module docstring); the JSON-ready result (``inside95`` with its
+    interval, ``area_ratio``, counts, the detection rate per sensor, wall time)."""
+    from experiments.campaign import landmark_trials, overhead_trials
+    from experiments.campaign.runner import worker_state
+
+    if n < 3:
+        raise ValueError(f"--validate-poses must be >= 3, got {n}")
+    if installations < 1:
+        raise ValueError(f"the validation needs at least one installation, got {installations}")
+    t0 = time.monotonic()
+    room = model.space.scenario  # the input scenario: the designed room's floor, walls and obstacles
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(0xD5,)))
+    poses = sample_free_poses(room, model.robot, n, rng)
+    fixes = model.with_poses(poses).fixes(layout)
+    k_cams = len(layout.cameras)
+    errors, covs, sensors, failed = [], [], [], {"overhead": 0, "landmark": 0}
+    taken = {"overhead": 0, "landmark": 0}
+    order = sorted(range(n), key=lambda i: (i % installations, i))
+    calibrations: dict[tuple[int, str], dict[str, Any]] = {}
+    for i in progress(order, total=n, desc="design validation", unit="pose"):
+        aid = int(fixes.aid[i])
+        if aid < 0:
+            continue
+        inst = i % installations
+        state = worker_state(source, text, seed, inst)
+        at, cov, valid = model.with_poses(poses[i : i + 1]).predicted(layout, aid, poses[i : i + 1])
+        if not valid[0]:
+            continue
+        entry = {"pose": i, "nominal": at[0].tolist()}
+        if aid < k_cams:
+            cam = layout.cameras[aid]
+            key = (inst, cam.name)
+            if key not in calibrations:
+                src = model.space.catalogue[layout.lenses[aid]]
+                calibrations[key] = _calibration(state, cam.name, src.name, model.space.scenario, seed)
+                # the paper's one-level model a trial also reports needs the lens's primary maps: the catalogue
+                # camera's shipped calibration, moved (the designed camera has no shipped calibration of its own)
+                shipped = default_calibration(model.space.scenario, src.name)
+                state.cache[f"paper/{cam.name}"] = moved_calibration(shipped, src, cam)
+            rec = overhead_trials.run_trial(
+                state, {**entry, "aid": cam.name}, 0, seed, {"calibration": calibrations[key]}
+            )
+            sensor = "overhead"
+        else:
+            lm = layout.landmarks[aid - k_cams]
+            rec = landmark_trials.run_trial(state, {**entry, "aid": lm.id}, 0, seed, {"estimator": "sheet"})
+            sensor = "landmark"
+        taken[sensor] += 1
+        if rec["error"] is None:
+            failed[sensor] += 1
+            continue
+        errors.append(rec["error"])
+        covs.append(cov[0])
+        sensors.append(sensor)
+    result: dict[str, Any] = {
+        "poses": n,
+        "installations": installations,
+        "no_fix_promised": int(np.count_nonzero(fixes.aid < 0)),
+        "taken": taken,
+        "not_detected": failed,
+        "fixes": len(errors),
+        "wall_s": time.monotonic() - t0,
+    }
+    if len(errors) >= 3:
+        e, C = np.asarray(errors), np.asarray(covs)
+        inside = inside_fraction(e, C)
+        result["inside95"] = {"fraction": inside.fraction, "k": inside.k, "n": inside.N, "cp95": [inside.lo, inside.hi]}
+        result["inside95"]["contains_0.95"] = bool(inside.lo <= 0.95 <= inside.hi)
+        result["area_ratio"] = area_ratio(e, C)
+        for s in ("overhead", "landmark"):
+            sel = np.array([x == s for x in sensors])
+            if sel.sum() >= 3:
+                part = inside_fraction(e[sel], C[sel])
+                result[f"inside95_{s}"] = {"fraction": part.fraction, "n": part.N, "cp95": [part.lo, part.hi]}
+                result[f"area_ratio_{s}"] = area_ratio(e[sel], C[sel])
+    else:
+        result["inside95"], result["area_ratio"] = None, None
+    return result
