@@ -29,7 +29,7 @@ from experiments.design.coverage import CoverageModel, moved_calibration
 from experiments.design.space import Layout
 from experiments.progress import progress
 from sim.placement import sample_free_poses
-from sim.scenario import Scenario
+from sim.scenario import Scenario, loads_scenario
 from uncertainty.consistency import area_ratio, inside_fraction
 from vision.overhead.calibration import default_calibration
 
@@ -67,8 +67,9 @@ def validate_design(
 ) -> dict[str, Any]:
     """Render and detect at ``n`` poses of the designed room (scenario ``text`` from file ``source``, the layout
     ``layout``) in ``installations`` drawn labs (module docstring); the JSON-ready result (``inside95`` with its
-    interval, ``area_ratio``, counts, the detection rate per sensor, wall time)."""
+    interval, ``area_ratio``, counts, the undetected per sensor, the same by sensor and by aid, wall time)."""
     from experiments.campaign import landmark_trials, overhead_trials
+    from experiments.campaign.draws import installation_draws
     from experiments.campaign.runner import worker_state
 
     if n < 3:
@@ -81,7 +82,8 @@ def validate_design(
     poses = sample_free_poses(room, model.robot, n, rng)
     fixes = model.with_poses(poses).fixes(layout)
     k_cams = len(layout.cameras)
-    errors, covs, sensors, failed = [], [], [], {"overhead": 0, "landmark": 0}
+    errors, covs, sensors, aids, failed = [], [], [], [], {"overhead": 0, "landmark": 0}
+    reported: list[Any] = []
     taken = {"overhead": 0, "landmark": 0}
     order = sorted(range(n), key=lambda i: (i % installations, i))
     calibrations: dict[tuple[int, str], dict[str, Any]] = {}
@@ -120,6 +122,8 @@ def validate_design(
         errors.append(rec["error"])
         covs.append(cov[0])
         sensors.append(sensor)
+        aids.append(str(rec["aid"]))
+        reported.append(rec["cov"])
     result: dict[str, Any] = {
         "poses": n,
         "installations": installations,
@@ -128,6 +132,13 @@ def validate_design(
         "not_detected": failed,
         "fixes": len(errors),
         "wall_s": time.monotonic() - t0,
+        # how typical the installations' draws were (a tilt drawn large makes every fix of that camera worse)
+        "installation_draws": installation_draws(
+            loads_scenario(text, source),
+            seed,
+            range(installations),
+            (*overhead_trials.TOLERANCE_TABLES, *landmark_trials.TOLERANCE_TABLES),
+        ),
     }
     if len(errors) >= 3:
         e, C = np.asarray(errors), np.asarray(covs)
@@ -135,12 +146,24 @@ def validate_design(
         result["inside95"] = {"fraction": inside.fraction, "k": inside.k, "n": inside.N, "cp95": [inside.lo, inside.hi]}
         result["inside95"]["contains_0.95"] = bool(inside.lo <= 0.95 <= inside.hi)
         result["area_ratio"] = area_ratio(e, C)
-        for s in ("overhead", "landmark"):
-            sel = np.array([x == s for x in sensors])
-            if sel.sum() >= 3:
-                part = inside_fraction(e[sel], C[sel])
-                result[f"inside95_{s}"] = {"fraction": part.fraction, "n": part.N, "cp95": [part.lo, part.hi]}
-                result[f"area_ratio_{s}"] = area_ratio(e[sel], C[sel])
+        # the same fixes against the covariances the pipelines reported (their own two-level models, with the
+        # installation's in-place calibration): tells the design's model from the installations' draw
+        have = np.array([r is not None for r in reported])
+        if have.sum() >= 3:
+            mine = inside_fraction(e[have], np.asarray([r for r in reported if r is not None]))
+            result["inside95_reported"] = {"fraction": mine.fraction, "n": mine.N, "cp95": [mine.lo, mine.hi]}
+        result["by_sensor"], result["by_aid"] = {}, {}
+        for key, labels in (("by_sensor", sensors), ("by_aid", aids)):
+            for name in sorted(set(labels)):
+                sel = np.array([x == name for x in labels])
+                if sel.sum() >= 3:
+                    part = inside_fraction(e[sel], C[sel])
+                    result[key][name] = {
+                        "inside95": part.fraction,
+                        "n": part.N,
+                        "cp95": [part.lo, part.hi],
+                        "area_ratio": area_ratio(e[sel], C[sel]),
+                    }
     else:
         result["inside95"], result["area_ratio"] = None, None
     return result
