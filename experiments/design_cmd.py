@@ -65,6 +65,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--validate-installations", type=int, default=4, metavar="K", help="built labs the validation draws (4)"
     )
     p.add_argument("--no-mission", action="store_true", help="skip the mission plans of the comparison table")
+    p.add_argument(
+        "--calibration-errors",
+        default="built",
+        metavar="E",
+        help="the cameras' calibration errors: built (calibrated in place in drawn labs, default) or shipped",
+    )
+    p.add_argument("--built-installations", type=int, default=3, metavar="N", help="drawn labs of the built errors (3)")
     p.add_argument("--out", metavar="DIR", required=True, help="output folder")
     p.set_defaults(func=design_command)
     return p
@@ -93,6 +100,8 @@ def design_command(args: argparse.Namespace) -> int:
         validate_installations=args.validate_installations,
         validate=not args.no_validate,
         mission=not args.no_mission,
+        calibration_errors=args.calibration_errors,
+        built_installations=args.built_installations,
     )
     record = run_design(req, out)
     return 0 if record["ok"] else 1

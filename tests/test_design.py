@@ -170,7 +170,17 @@ def test_coverage_agrees_with_a_brute_force_computation_pose_by_pose(lab):
 @pytest.mark.slow
 def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
     req = DesignRequest(
-        None, 2, 3, fix_area_cm2=3.0, budget_s=12.0, seed=3, poses=300, random_layouts=10, validate=False, mission=False
+        None,
+        2,
+        3,
+        fix_area_cm2=3.0,
+        budget_s=12.0,
+        seed=3,
+        poses=300,
+        random_layouts=10,
+        validate=False,
+        mission=False,
+        calibration_errors="shipped",
     )
     record = run_design(req, tmp_path, say=lambda *_: None)
     assert record["ok"]
@@ -194,6 +204,7 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
         (["--cameras", "2", "--landmarks", "3", "--objective", "speed"], "unknown objective"),
         (["--cameras", "2", "--landmarks", "3", "--budget-s", "0"], "--budget-s"),
         (["--cameras", "2", "--landmarks", "1", "--landmark-heights", "2.5", "2.9"], "no sheet fits"),
+        (["--cameras", "2", "--landmarks", "3", "--calibration-errors", "guessed"], "--calibration-errors"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys):

@@ -270,7 +270,8 @@ class LayoutFixes:
 
 class CoverageModel:
     """The coverage objective of a :class:`DesignSpace` (module docstring): ``poses`` free robot poses drawn with
-    ``rng`` (or given), the bound ``area_cm2``."""
+    ``rng`` (or given), the bound ``area_cm2``; ``errors`` the calibration errors of catalogue cameras by name
+    (default: their shipped calibrations')."""
 
     def __init__(
         self,
@@ -278,6 +279,7 @@ class CoverageModel:
         area_cm2: float,
         rng: np.random.Generator | None = None,
         poses: int | np.ndarray = 1500,
+        errors: dict[str, CalibrationErrors] | None = None,
     ) -> None:
         if not (math.isfinite(area_cm2) and area_cm2 > 0.0):
             raise ValueError(f"--fix-area-cm2 must be a positive area, got {area_cm2}")
@@ -290,6 +292,8 @@ class CoverageModel:
         else:
             self.poses = sample_free_poses(sc, self.robot, int(poses), rng or np.random.default_rng(0))
         self.models = [OverheadFixModel.of(sc, cam.name, robot=self.robot.name) for cam in space.catalogue]
+        if errors:  # the catalogue cameras' calibration errors as built (experiments.design.built)
+            self.models = [dataclasses.replace(m, errors=errors.get(m.camera, m.errors)) for m in self.models]
         self.tables = [OverheadTable(m) for m in self.models]
         first = sc.landmarks[0] if sc.landmarks else Landmark(0, (0.0, 0.0, 0.5), 0.0, space.sheet)
         self.sheet_model = LandmarkFixModel.of(sc, first.id if sc.landmarks else first, self.robot.name)

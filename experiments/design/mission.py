@@ -10,6 +10,7 @@ for the scenario's own installation). A layout whose mission has no feasible pla
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,6 +18,7 @@ import numpy as np
 from experiments.design.coverage import moved_calibration
 from experiments.design.space import DesignSpace, Layout, designed_scenario
 from experiments.planning_problem import planning_problem, run_method
+from uncertainty.overhead_errors import CalibrationErrors
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 
 __all__ = ["INFEASIBLE_S", "MissionModel"]
@@ -26,13 +28,18 @@ INFEASIBLE_S = 1000.0
 
 
 class MissionModel:
-    """The mission objective of ``space`` under the bound ``cmax_cm2`` (module docstring)."""
+    """The mission objective of ``space`` under the bound ``cmax_cm2`` (module docstring), with the calibration
+    ``errors`` of catalogue cameras by name (default: their shipped calibrations')."""
 
-    def __init__(self, space: DesignSpace, cmax_cm2: float) -> None:
+    def __init__(self, space: DesignSpace, cmax_cm2: float, errors: dict[str, CalibrationErrors] | None = None) -> None:
         if not (math.isfinite(cmax_cm2) and cmax_cm2 > 0.0):
             raise ValueError(f"--cmax-cm2 must be a positive area, got {cmax_cm2}")
         self.space, self.cmax_cm2 = space, float(cmax_cm2)
         self.calibrations = [default_calibration(space.scenario, c.name) for c in space.catalogue]
+        if errors:  # the catalogue cameras' calibration errors as built (experiments.design.built)
+            self.calibrations = [
+                dataclasses.replace(c, errors=errors.get(c.camera, c.errors)) for c in self.calibrations
+            ]
 
     def calibration(self, layout: Layout, i: int) -> OverheadCalibration:
         """The shipped calibration of camera ``i``'s catalogue entry, moved to where it hangs."""

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from experiments.design.built import built_errors
 from experiments.design.coverage import CoverageModel
 from experiments.design.mission import MissionModel
 from experiments.design.output import coverage_maps, curve_figure, designed_toml, layout_records, table_lines
@@ -27,6 +28,8 @@ from sim.scenario import load_scenario
 __all__ = ["OBJECTIVES", "DesignRequest", "run_design"]
 
 OBJECTIVES = ("coverage", "mission")
+CALIBRATION_ERRORS = ("built", "shipped")
+"""Where the designed cameras' calibration errors come from: calibrations in built labs, or the shipped ones."""
 POPSIZE = {"coverage": 8, "mission": 3}
 """Differential evolution's population per free parameter: a mission plan takes ~1-2 s, a coverage ~20 ms."""
 DESIGNED_FILE = "designed.toml"
@@ -53,6 +56,8 @@ class DesignRequest:
     validate_installations: int = 4
     validate: bool = True
     mission: bool = True
+    calibration_errors: str = "built"
+    built_installations: int = 3
 
 
 def _check(req: DesignRequest) -> None:
@@ -64,6 +69,10 @@ def _check(req: DesignRequest) -> None:
         raise ValueError(f"--poses must be >= 10, got {req.poses}")
     if req.random_layouts < 1:
         raise ValueError(f"--random-layouts must be >= 1, got {req.random_layouts}")
+    if req.calibration_errors not in CALIBRATION_ERRORS:
+        raise ValueError(f"--calibration-errors must be one of {', '.join(CALIBRATION_ERRORS)}")
+    if req.calibration_errors == "built" and req.built_installations < 1:
+        raise ValueError(f"--built-installations must be >= 1, got {req.built_installations}")
     if req.objective == "mission" and not req.mission:
         raise ValueError("--objective mission needs the mission plans: drop --no-mission")
 
@@ -92,8 +101,14 @@ def run_design(req: DesignRequest, out: Path, say: Any = print) -> dict[str, Any
     scenario = load_scenario(req.scenario)
     source, text = read_scenario_text(req.scenario)
     space = DesignSpace(scenario, req.cameras, req.landmarks, req.heights_m)
-    cov_model = CoverageModel(space, req.fix_area_cm2, np.random.default_rng(req.seed), req.poses)
-    mission = MissionModel(space, req.cmax_cm2) if req.mission else None
+    errors = None
+    if req.calibration_errors == "built" and req.cameras:
+        names = [c.name for c in space.catalogue]
+        errors = built_errors(scenario, source, text, names, req.built_installations, req.seed)
+        timings["built_calibrations"] = time.monotonic() - t
+    t = time.monotonic()
+    cov_model = CoverageModel(space, req.fix_area_cm2, np.random.default_rng(req.seed), req.poses, errors)
+    mission = MissionModel(space, req.cmax_cm2, errors) if req.mission else None
     timings["models"] = time.monotonic() - t
     objective = cov_model.objective if req.objective == "coverage" else mission.objective  # type: ignore[union-attr]
 
@@ -146,7 +161,6 @@ def run_design(req: DesignRequest, out: Path, say: Any = print) -> dict[str, Any
     )
     toml, loaded = designed_toml(text, source, best, note)
     (out / DESIGNED_FILE).write_text(toml, encoding="utf-8")
-    names = [c.name for c in space.catalogue]
     designed = Layout(loaded.cameras, loaded.landmarks, best.lenses)
     layouts = {"scenario": own, "grid": space.decode(x_grid), "random_best": space.decode(x_rand), "designed": designed}
     if req.cameras:
@@ -209,7 +223,8 @@ def run_design(req: DesignRequest, out: Path, say: Any = print) -> dict[str, Any
         "seed": req.seed,
         "poses": len(cov_model.poses),
         "random_layouts": req.random_layouts,
-        "catalogue": names,
+        "catalogue": [c.name for c in space.catalogue],
+        "calibration_errors": _errors_record(req, cov_model, errors),
         "landmark_heights_m": list(space.heights),
         "coverage": coverage,
         "mission_cost_s": mission_cost,
@@ -244,3 +259,22 @@ def run_design(req: DesignRequest, out: Path, say: Any = print) -> dict[str, Any
             f"(Clopper-Pearson [{v['cp95'][0]:.3f}, {v['cp95'][1]:.3f}]), area ratio {validation['area_ratio']:.2f}"
         )
     return record
+
+
+def _errors_record(req: DesignRequest, model: CoverageModel, errors: dict[str, Any] | None) -> dict[str, Any]:
+    """Where the calibration errors came from, and per catalogue camera the ratio of the standard deviations of its
+    calibration parameters as built to the shipped calibration's (the median over the parameters)."""
+    from vision.overhead.calibration import default_calibration
+
+    ratios = {}
+    for m in model.models:
+        shipped = default_calibration(model.space.scenario, m.camera).errors
+        if errors and m.camera in errors and shipped is not None:
+            a = np.sqrt(np.diag(np.asarray(errors[m.camera].parameter_cov)))
+            b = np.sqrt(np.diag(np.asarray(shipped.parameter_cov)))
+            ratios[m.camera] = float(np.median(a[b > 0] / b[b > 0]))
+    return {
+        "source": req.calibration_errors,
+        "installations": req.built_installations if req.calibration_errors == "built" else 0,
+        "sd_ratio_built_to_shipped": ratios,
+    }

@@ -7,7 +7,7 @@ real, in one of ``installations`` built labs drawn from the scenario's tolerance
 i mod K; :func:`experiments.campaign.runner.worker_state`, as a validation campaign): an overhead camera's LED pair
 rendered and located by the LED pipeline (:func:`experiments.campaign.overhead_trials.run_trial`) with the camera
 calibrated in place in that installation by the real calibration pipeline
-(:func:`experiments.calibrate_cmd.calibrate_overhead`, the camera design's characterised per-frame noise of the
+(:func:`experiments.design.built.calibrate_in_place`, the camera design's characterised per-frame noise of the
 catalogue camera it copies), or the robot turned to face a landmark, its on-board frame rendered and read by the
 sheet estimator (:func:`experiments.campaign.landmark_trials.run_trial`). Poses where the model promises no fix
 are counted, not taken.
@@ -20,40 +20,20 @@ measured over the predicted ellipse area (:func:`uncertainty.consistency.area_ra
 from __future__ import annotations
 
 import time
-import zlib
 from typing import Any
 
 import numpy as np
 
+from experiments.design.built import calibrate_in_place
 from experiments.design.coverage import CoverageModel, moved_calibration
 from experiments.design.space import Layout
 from experiments.progress import progress
 from sim.placement import sample_free_poses
-from sim.scenario import Scenario, loads_scenario
+from sim.scenario import loads_scenario
 from uncertainty.consistency import area_ratio, inside_fraction
 from vision.overhead.calibration import default_calibration
 
 __all__ = ["validate_design"]
-
-
-def _calibration(state: Any, camera: str, source: str, base: Scenario, seed: int) -> dict[str, Any]:
-    """``camera`` calibrated in place in the state's installation (module docstring), as JSON."""
-    from experiments.calibrate_cmd import calibrate_overhead
-    from experiments.calibrate_frames import characterised_noise
-
-    k = 0 if state.index is None else state.index
-    seq = np.random.SeedSequence(int(seed), spawn_key=(k, zlib.crc32(camera.encode()), 1))
-    calib, _ = calibrate_overhead(
-        state.testbed,
-        camera,
-        nominal=state.nominal,
-        workflow="in_place",
-        azimuths=0,
-        degree_study=(),
-        seed=seq,
-        frame_noise=characterised_noise(base, source),
-    )
-    return calib.to_dict()
 
 
 def validate_design(
@@ -102,7 +82,7 @@ def validate_design(
             key = (inst, cam.name)
             if key not in calibrations:
                 src = model.space.catalogue[layout.lenses[aid]]
-                calibrations[key] = _calibration(state, cam.name, src.name, model.space.scenario, seed)
+                calibrations[key] = calibrate_in_place(state, cam.name, src.name, model.space.scenario, seed)
                 # the paper's one-level model a trial also reports needs the lens's primary maps: the catalogue
                 # camera's shipped calibration, moved (the designed camera has no shipped calibration of its own)
                 shipped = default_calibration(model.space.scenario, src.name)
