@@ -16,6 +16,7 @@ from experiments.design.coverage import CoverageModel, OverheadTable, moved_mode
 from experiments.design.output import designed_toml
 from experiments.design.run import DesignRequest, run_design
 from experiments.design.space import CAMERA_CLEARANCE_M, LANDMARK_GAP_M, DesignSpace, Layout, own_layout
+from experiments.design.validate import validate_design
 from sim.fix_models import LandmarkFixModel, OverheadFixModel
 from sim.occlusion import led_visibility
 from sim.placement import line_of_sight, robot_behind_camera
@@ -237,3 +238,21 @@ def test_a_scenario_with_no_free_wall_exits_2(tmp_path, capsys):
         cli.main(["design", "--scenario", str(path), "--cameras", "1", "--landmarks", "1", "--out", str(tmp_path)]) == 2
     )
     assert "no free wall" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_validation_renders_and_detects_the_promised_fixes(lab, lab_text, tmp_path):
+    sub = dataclasses.replace(lab, cameras=lab.cameras[:1])
+    space = DesignSpace(sub, 1, 1)
+    model = CoverageModel(space, 100.0, np.random.default_rng(SEED), 20)
+    cam = dataclasses.replace(space.catalogue[0], name="design_cam_1", position=(4.2, 2.4, 2.95), yaw=0.7)
+    layout = Layout((cam,), (lab.landmarks[0],), (0,))
+    text, _ = designed_toml(lab_text, "designed.toml", layout, "a test layout")
+    path = tmp_path / "designed.toml"
+    path.write_text(text, encoding="utf-8")
+    result = validate_design(model, layout, text, str(path), 6, SEED, installations=1)
+    assert result["poses"] == 6 and result["taken"]["overhead"] + result["taken"]["landmark"] >= 5
+    assert result["fixes"] == sum(result["taken"].values()) - sum(result["not_detected"].values())
+    assert 0.0 <= result["inside95"]["fraction"] <= 1.0 and result["area_ratio"] > 0.0
+    lo, hi = result["inside95"]["cp95"]
+    assert lo <= result["inside95"]["fraction"] <= hi

@@ -134,7 +134,7 @@ def coverage_maps(
     from experiments.figures.layout import draw_layout
 
     sx, sy = panels[0][1].room.size
-    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 0.5 + 5.2 * len(panels) * sy / sx), squeeze=False)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 0.4 + 9.0 * len(panels) * sy / sx), squeeze=False)
     norm = LogNorm(vmin=0.1, vmax=max(10 * area_cm2, 1.0))
     for ax, (title, scenario, fixes) in zip(axes[:, 0], panels, strict=True):
         draw_layout(ax, scenario, show_robots=False)
@@ -149,7 +149,7 @@ def coverage_maps(
         ax.set_aspect("equal")
         ax.set_xlim(-0.3, sx + 0.3)
         ax.set_ylim(-0.3, sy + 0.3)
-        fig.colorbar(sc, ax=ax, label="best 95 % area (cm²)", shrink=0.8)
+        fig.colorbar(sc, ax=ax, label="best 95 % area (cm²)", fraction=0.025, pad=0.02)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -120,7 +120,9 @@ def run_design(req: DesignRequest, out: Path, say: Any = print) -> dict[str, Any
     except ValueError:
         x_own = None  # the scenario's own layout has other counts, or sheets outside the space: not a start point
     x_grid = grid_layout(space, scenario.robot().camera.position[2])
-    x_rand, _, rand_s = random_best(space, objective, req.random_layouts, np.random.default_rng(req.seed + 1))
+    x_rand, rand_value, rand_s = random_best(space, objective, req.random_layouts, np.random.default_rng(req.seed + 1))
+    # the search starts from the better of the two (the scenario's own on a tie): never worse than either
+    x_start = x_rand if x_own is None or rand_value < float(objective(x_own)) else x_own
     timings["baselines"] = time.monotonic() - t
 
     # the searches: the curve's smaller camera counts, then the asked one
@@ -145,7 +147,7 @@ def run_design(req: DesignRequest, out: Path, say: Any = print) -> dict[str, Any
         objective,
         budget(req.cameras),
         req.seed,
-        x0=x_own,
+        x0=x_start,
         popsize=POPSIZE[req.objective],
         desc=f"design {req.cameras} camera(s)",
     )

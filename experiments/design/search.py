@@ -3,7 +3,8 @@ the baselines it is compared with.
 
 :func:`evolve` minimises an objective of layout vectors evaluated in batches (``vectorized=True``: each
 generation's trial layouts in one call), seeded, without the gradient polish (the objective is a step function of
-the layout), with the scenario's own layout in the first population when it is in the space. A callback stops the
+the layout), with a given start layout (the caller's: the better of the scenario's own and the best random one) in
+the first population. A callback stops the
 search after the generation that brings it nearest the time budget: when the next one, as long as the last, would end
 more than half a generation past it. A progress display (:mod:`experiments.progress`) counts the budget's seconds.
 
