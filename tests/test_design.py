@@ -200,6 +200,7 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
     ("args", "needle"),
     [
         (["--cameras", "-1", "--landmarks", "3"], "must be >= 0"),
+        (["--cameras", "0", "--landmarks", "3"], "at least one overhead camera"),
         (["--cameras", "2", "--landmarks", "400"], "hold at most"),
         (["--cameras", "900", "--landmarks", "1"], "room for at most"),
         (["--cameras", "2", "--landmarks", "3", "--objective", "speed"], "unknown objective"),

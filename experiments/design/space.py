@@ -83,7 +83,8 @@ class DesignSpace:
 
     ``heights`` is the band (m) of the sheet centres' heights (clipped where a sheet would leave its face);
     ``catalogue`` the cameras a designed camera copies (default: the scenario's cameras). ValueError for a
-    negative count, more sheets than the free walls hold, no free wall for a landmark, or a band no sheet fits.
+    negative count, no camera (a scenario needs one), more cameras than the ceiling has room for, more sheets than the
+    free walls hold, no free wall for a landmark, or a band no sheet fits.
     """
 
     def __init__(
@@ -96,13 +97,11 @@ class DesignSpace:
     ) -> None:
         if cameras < 0 or landmarks < 0:
             raise ValueError(f"--cameras and --landmarks must be >= 0, got {cameras} and {landmarks}")
-        if cameras + landmarks == 0:
-            raise ValueError("--cameras and --landmarks are both 0: nothing to design")
+        if cameras == 0:
+            raise ValueError("--cameras must be >= 1: a scenario has at least one overhead camera")
         self.scenario = scenario
         self.n_cameras, self.n_landmarks = int(cameras), int(landmarks)
         self.catalogue = tuple(scenario.cameras if catalogue is None else catalogue)
-        if cameras and not self.catalogue:
-            raise ValueError(f"scenario {scenario.name!r} has no overhead camera to take a lens from")
         self.sheet = scenario.landmarks[0].size if scenario.landmarks else (0.210, 0.297)
         tol = scenario.tolerances
         cam_tol = max((tol.camera(c.name).position_m for c in self.catalogue), default=0.0)
