@@ -163,6 +163,7 @@ def test_coverage_agrees_with_a_brute_force_computation_pose_by_pose(lab):
     expected = np.array(expected)
     assert 0.2 < expected.mean() < 0.95, "the hand-made layout should cover some poses, not all"
     assert np.count_nonzero(covered != expected) <= 1
+    assert np.count_nonzero(model.covered(layout, exact=False) != expected) <= 3  # the search's tables alone
     assert abs(model.coverage(layout) - expected.mean()) <= 1 / len(expected)
     fixes = model.fixes(layout)
     assert np.array_equal(fixes.area95_cm2 <= area, covered)

@@ -233,11 +233,11 @@ class SheetTable:
         good = np.any(self.log_area <= math.log(area_cm2), axis=(1, 2))
         return float(self.dist[good].max()) if good.any() else 0.0
 
-    def area95_cm2(self, lm: Landmark, centres: np.ndarray, area_cm2: float) -> np.ndarray:
+    def area95_cm2(self, lm: Landmark, centres: np.ndarray, area_cm2: float | None) -> np.ndarray:
         """(N,) 95 % area (cm^2; inf: no fix) of a fix on ``lm`` from robot centres ``centres`` (N, 2) after turning
-        to face it: interpolated, and computed by the model itself where the interpolation is within a factor
-        :data:`_EXACT_FACTOR` of ``area_cm2`` or next to the edge of the fixes (the model's area jumps where an edge
-        leaves the image or the quiet zone gets too narrow)."""
+        to face it: interpolated, and (given a bound ``area_cm2``) computed by the model itself where the
+        interpolation is within a factor :data:`_EXACT_FACTOR` of it or next to the edge of the fixes (the model's
+        area jumps where an edge leaves the image or the quiet zone gets too narrow)."""
         d = centres - np.asarray(lm.position[:2])
         n = np.array([math.cos(lm.normal), math.sin(lm.normal)])
         along, across = d @ n, d @ np.array([-n[1], n[0]])
@@ -248,6 +248,8 @@ class SheetTable:
             len(centres), np.interp(z, self.z, np.arange(len(self.z))) if self.z[0] <= z <= self.z[-1] else -1.0
         )
         area, edge = _trilinear(self.log_area, f0, f1, f2, wrap=(False, False, False))
+        if area_cm2 is None:
+            return area
         with np.errstate(divide="ignore", invalid="ignore"):
             near = np.abs(np.log(area / area_cm2)) < math.log(_EXACT_FACTOR)
         exact = np.flatnonzero(edge | near)
@@ -364,9 +366,10 @@ class CoverageModel:
         heading = np.arctan2(d[:, 1], d[:, 0]) - self.mount.yaw
         return np.column_stack([self.poses[:, :2], heading])
 
-    def landmark_area(self, lm: Landmark, where: np.ndarray | None = None) -> np.ndarray:
+    def landmark_area(self, lm: Landmark, where: np.ndarray | None = None, exact: bool = True) -> np.ndarray:
         """(P,) 95 % area (cm^2; inf: no fix) of a fix on ``lm`` after turning to face it, at every pose (only at
-        the poses ``where`` (bool mask) is true, when given: inf elsewhere)."""
+        the poses ``where`` (bool mask) is true, when given: inf elsewhere); interpolated alone unless ``exact``
+        (:meth:`SheetTable.area95_cm2`)."""
         idx = np.arange(len(self.poses)) if where is None else np.flatnonzero(where)
         out = np.full(len(self.poses), np.inf)
         if idx.size == 0:
@@ -378,7 +381,8 @@ class CoverageModel:
         )
         sight = lines_of_sight(self.space.scenario, cam, lm)
         if sight.any():
-            out[idx[sight]] = self.sheet_table.area95_cm2(lm, self.poses[idx[sight], :2], self.area_cm2)
+            bound = self.area_cm2 if exact else None
+            out[idx[sight]] = self.sheet_table.area95_cm2(lm, self.poses[idx[sight], :2], bound)
         return out
 
     # ----------------------------------------------------------------- layouts
@@ -393,10 +397,11 @@ class CoverageModel:
         best = stack[aid, np.arange(len(self.poses))]
         return LayoutFixes(best, np.where(np.isfinite(best), aid, -1))
 
-    def covered(self, layout: Layout) -> np.ndarray:
+    def covered(self, layout: Layout, exact: bool = True) -> np.ndarray:
         """(P,) bool: whether some action of ``layout`` gives a fix of at most ``area_cm2`` at each pose (as
         :meth:`fixes`, but the model asked only where no aid evaluated before covers the pose, and a landmark only
-        within :attr:`sheet_reach` of it)."""
+        within :attr:`sheet_reach` of it); without ``exact`` the landmark fixes are the table's alone (the search's
+        objective: near the bound the sheet model's own calls cost most of a layout's time at tight bounds)."""
         ok = np.zeros(len(self.poses), dtype=bool)
         partial = []
         for cam, k in zip(layout.cameras, layout.lenses, strict=True):
@@ -407,7 +412,7 @@ class CoverageModel:
             self._partial(model, visible, ~ok, area)
             ok |= area <= self.area_cm2
         for lm in layout.landmarks:
-            ok |= self.landmark_area(lm, ~ok & self.near(lm, self.sheet_reach)) <= self.area_cm2
+            ok |= self.landmark_area(lm, ~ok & self.near(lm, self.sheet_reach), exact) <= self.area_cm2
         return ok
 
     def near(self, lm: Landmark, reach: float) -> np.ndarray:
@@ -419,17 +424,18 @@ class CoverageModel:
         cos_off = (d @ n) / np.maximum(dist, 1e-9)
         return (dist <= reach) & (cos_off >= math.cos(_MAX_OBLIQUITY + _OBLIQUITY_MARGIN))
 
-    def coverage(self, layout: Layout) -> float:
-        """The covered share of the poses (module docstring)."""
-        return float(np.mean(self.covered(layout)))
+    def coverage(self, layout: Layout, exact: bool = True) -> float:
+        """The covered share of the poses (module docstring; ``exact`` as :meth:`covered`)."""
+        return float(np.mean(self.covered(layout, exact)))
 
     def objective(self, x: np.ndarray) -> np.ndarray:
         """To minimise: minus the coverage of each layout vector (the columns of ``x`` (D, S), or one (D,)), plus
-        :data:`PENALTY` per broken constraint (:meth:`DesignSpace.violations`)."""
+        :data:`PENALTY` per broken constraint (:meth:`DesignSpace.violations`); the landmark fixes interpolated
+        alone (:meth:`covered` without ``exact``: the figures a run reports are the exact ones)."""
         X = np.asarray(x, dtype=float)
         cols = X[:, None] if X.ndim == 1 else X
         out = np.empty(cols.shape[1])
         for i in range(cols.shape[1]):
             layout = self.space.decode(cols[:, i])
-            out[i] = -self.coverage(layout) + PENALTY * self.space.violations(layout)
+            out[i] = -self.coverage(layout, exact=False) + PENALTY * self.space.violations(layout)
         return out[0] if X.ndim == 1 else out
