@@ -61,7 +61,7 @@ from sim.scenario import Scenario, load_scenario
 from sim.testbed import onboard_intrinsics
 from uncertainty.landmark import CameraMount
 from uncertainty.sheet import SheetCamera, SheetEdges, project_sheet, residuals
-from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, ResenseCorrection
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, EdgeSpread, ResenseCorrection
 from vision.landmark.detect import DEFAULT_CONFIG, sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, onboard_noise_path
@@ -79,6 +79,7 @@ __all__ = [
     "fit_edge_noise",
     "fit_resense",
     "fit_response",
+    "fit_spread",
     "onboard_command",
 ]
 
@@ -402,6 +403,17 @@ def _decay(band_px: np.ndarray, var: np.ndarray, knots: tuple[float, ...]) -> np
     return v0 + v1 * np.exp(-(np.asarray(knots) - knots[0]) / scale)
 
 
+def fit_spread(spreads: list[float]) -> EdgeSpread:
+    """The calibration frames' edge spread (:class:`uncertainty.sheet_errors.EdgeSpread`) from each sensed frame's
+    measured spread (pixels, :func:`vision.landmark.sharpness.measure_spread`; the not finite left out): their
+    median and largest value."""
+    v = np.asarray(spreads, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        raise ValueError("no calibration frame's edge spread was measured")
+    return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size))
+
+
 def calibrate_onboard(
     scenario: Scenario,
     robot: str | None = None,
@@ -424,6 +436,7 @@ def calibrate_onboard(
     edges = sheet_edges(DEFAULT_LAYOUT, DEFAULT_CONFIG.scan_t_range)
     known = known_landmarks(scenario)
     rows = []
+    spreads: list[float] = []
     with Testbed(scenario) as tb:
         for s in progress(samples, total=len(samples), desc="calibrate onboard", unit="pose"):
             X_L, z_l = np.asarray(known[s.landmark][:3]), float(known[s.landmark][3])
@@ -432,6 +445,7 @@ def calibrate_onboard(
                 truth, dets = _sensed_render(tb, spec.name, s, detect, rng)
                 if dets is not None:
                     renders.append([_edge_offsets(det, truth, X_L, z_l, edges, cam) for det in dets])
+                    spreads.extend(float(det.diagnostics["sharpness"]["spread_px"]) for det in dets)
             rows.append(
                 {
                     "landmark": s.landmark,
@@ -488,6 +502,7 @@ def calibrate_onboard(
                 if pair is not None:
                     pairs.append(pair)
     resense, resense_fit = fit_resense(pairs)
+    spread = fit_spread(spreads)
     meta = {
         "poses": poses,
         "frames": frames,
@@ -499,13 +514,14 @@ def calibrate_onboard(
         "noise_fit": noise_fit,
         "resense_fit": resense_fit,
         "resense_pairs": pairs,
+        "spread_quartiles_px": [float(np.percentile(spreads, q)) for q in (25, 50, 75)],
         "residual_sigma_px": {k: med(g, "sigma_px") for k, g in groups.items()},
         "frame_sigma_quartiles_px": {
             k: [float(np.percentile([e["frame_sigma_px"] for e in g], q)) for q in (25, 75)] for k, g in groups.items()
         },
         "rows": rows,
     }
-    return OnboardNoise(scenario.name, spec.name, noise, meta, response, resense)
+    return OnboardNoise(scenario.name, spec.name, noise, meta, response, resense, spread)
 
 
 def add_parser(kinds: Any) -> argparse.ArgumentParser:

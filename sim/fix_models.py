@@ -35,6 +35,7 @@ from uncertainty.sheet import SheetCamera, SheetEdges
 from uncertainty.sheet_errors import (
     EdgeNoise,
     EdgeResponse,
+    EdgeSpread,
     PixelNoise,
     ResenseCorrection,
     SheetModel,
@@ -55,6 +56,7 @@ __all__ = [
     "onboard_noise",
     "onboard_resense",
     "onboard_response",
+    "onboard_spread",
     "pixel_noise",
     "sheet_models",
 ]
@@ -215,6 +217,13 @@ def onboard_resense(scenario: Scenario, robot: str | None = None) -> ResenseCorr
     return None if cal is None else cal.resense
 
 
+def onboard_spread(scenario: Scenario, robot: str | None = None) -> EdgeSpread | None:
+    """The edge spread of ``robot``'s on-board calibration frames from the shipped calibration (as
+    :func:`onboard_noise`), or None when there is none or it did not measure it."""
+    cal = _shipped(scenario, robot)
+    return None if cal is None else cal.spread
+
+
 def sheet_models(
     scenario: Scenario,
     robot: str | None = None,
@@ -228,13 +237,23 @@ def sheet_models(
     calibration's, :func:`onboard_noise` / :func:`onboard_response`, unless ``shipped`` is False: then None
     means none), the scenario's systematic standard deviations (:func:`sim.systematics.sheet_systematics`) and
     the camera's pixel noise (:func:`pixel_noise`, with which each detection measures its own edges' noise,
-    corrected by the shipped calibration's :func:`onboard_resense`); the detector's ``sheet_model``."""
+    corrected by the shipped calibration's :func:`onboard_resense`) and the calibration frames' edge spread
+    (:func:`onboard_spread`, against which each detection checks its frame's sharpness); the detector's
+    ``sheet_model``."""
     n = onboard_noise(scenario, robot) if noise is None and shipped else noise
     r = onboard_response(scenario, robot) if response is None and shipped else response
     pixels = pixel_noise(scenario.onboard_sensor)
     resense = onboard_resense(scenario, robot) if shipped else None
+    spread = onboard_spread(scenario, robot) if shipped else None
     return {
-        lm.id: SheetModel(n, sheet_systematics(scenario, lm.id, robot), response=r, pixel_noise=pixels, resense=resense)
+        lm.id: SheetModel(
+            n,
+            sheet_systematics(scenario, lm.id, robot),
+            response=r,
+            pixel_noise=pixels,
+            resense=resense,
+            spread=spread,
+        )
         for lm in scenario.landmarks
     }
 

@@ -38,6 +38,7 @@ __all__ = [
     "REASONS",
     "EdgeNoise",
     "EdgeResponse",
+    "EdgeSpread",
     "FixPrediction",
     "PixelNoise",
     "ResenseCorrection",
@@ -330,6 +331,36 @@ class ResenseCorrection:
 
 
 @dataclass(frozen=True)
+class EdgeSpread:
+    """How sharp the calibration's frames were: the edge spread of the frame band (the Gaussian ``sigma`` of its
+    blurred steps in the sampled image, :func:`vision.landmark.sharpness.measure_spread`, the median over a
+    frame's four inner sides), its median ``sigma_px`` over the calibration's sensed frames and ``upper_px``, the
+    largest of them (what a frame as sharp as the calibration's may show), from ``frames`` frames. A frame whose
+    spread exceeds ``upper_px`` is outside the calibration: its edge detector's offsets differ from the
+    calibrated response (:class:`EdgeResponse`), by what :func:`vision.landmark.sharpness.detector_offsets`
+    derives."""
+
+    sigma_px: float
+    upper_px: float
+    frames: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.sigma_px) and 0.0 < self.sigma_px <= self.upper_px < math.inf):
+            raise ValueError(
+                f"EdgeSpread needs 0 < sigma_px <= upper_px < inf, got {self.sigma_px!r}, {self.upper_px!r}"
+            )
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-ready values."""
+        return {"sigma_px": self.sigma_px, "upper_px": self.upper_px, "frames": self.frames}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EdgeSpread:
+        """Inverse of :meth:`to_dict`."""
+        return cls(float(d["sigma_px"]), float(d["upper_px"]), int(d.get("frames", 0)))
+
+
+@dataclass(frozen=True)
 class SheetModel:
     """What the sheet estimator knows of its own errors: the per-frame edge ``noise`` (None: taken from each
     image's line-fit residuals), the ``systematics`` (standard deviations of what it takes as known),
@@ -337,7 +368,7 @@ class SheetModel:
     known), the edge detector's calibrated ``response`` (None: the edges are taken where they are seen) and the
     camera's ``pixel_noise`` (None: unknown), with which each detection measures its own edges' noise by
     re-sensing the image (:mod:`vision.landmark.resense`), scaled by the calibrated ``resense`` correction (None:
-    as measured)."""
+    as measured), and the calibration frames' edge ``spread`` (None: the frames' sharpness is not checked)."""
 
     noise: EdgeNoise | None = None
     systematics: SheetSystematics = SheetSystematics()
@@ -345,6 +376,7 @@ class SheetModel:
     response: EdgeResponse | None = None
     pixel_noise: PixelNoise | None = None
     resense: ResenseCorrection | None = None
+    spread: EdgeSpread | None = None
 
 
 def systematic_covariance(

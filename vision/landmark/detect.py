@@ -67,6 +67,7 @@ from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.landmark.resense import edge_point_noise, image_rng
 from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, corners_from_lines, fit_lines, scan_sides
+from vision.landmark.sharpness import BlurCorrection, FrameSpread, blur_correction, measure_spread
 from vision.pinhole import PinholeIntrinsics
 
 __all__ = [
@@ -114,6 +115,7 @@ REASONS = (
     "ambiguous_code",
     "invalid_code",
     "unknown_id",
+    "blurred",
     "bad_geometry",
 )
 
@@ -1026,7 +1028,8 @@ def detect_landmarks(
             diag["quiet_zone_clipped"] = clipped
             model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
             noise_px = _resensed_noise(edge_img, crop, region.roi, (fit, outer), model, config)
-            _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px)
+            spread = measure_spread(edge_img, region.roi, fit, band_widths_px(fit.corners, layout), layout, config)
+            _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px, spread)
         timings["pose"] += (time.perf_counter() - t0) * 1e3
         if det.reason is not None and _rank(det.reason) > _rank(best_reason):
             best_reason = det.reason
@@ -1190,13 +1193,16 @@ def _sheet_pose(
     config: LandmarkPipelineConfig,
     model: SheetModel | None,
     noise_px: np.ndarray | None = None,
+    spread: FrameSpread | None = None,
 ) -> None:
     """Replace the paper's pose of ``det`` by the sheet estimator's (module :mod:`uncertainty.sheet`), with
     ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check). The fit
     weighs each edge by its modelled noise (:func:`_edge_sigma`); ``noise_px`` (8,), the noise re-sensing
     measured (:func:`_resensed_noise`), scaled by the model's calibrated correction at the band's median width
     (:class:`uncertainty.sheet_errors.ResenseCorrection`: a factor of the whole ``cov_frame``), replaces it in
-    ``cov_frame`` where it is finite."""
+    ``cov_frame`` where it is finite. The frame's measured edge ``spread`` adds, where it is blurrier than the
+    calibration's frames, the edge detector's extra bias to the response's offsets and its uncertainty to the
+    systematic edge offsets, or refuses the frame as "blurred" (:func:`_blur_terms`)."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1218,7 +1224,11 @@ def _sheet_pose(
     use = np.isfinite(sigma)
     outer_edge = np.arange(len(edges)) >= 4
     response = None if model is None else model.response
-    offset = None if response is None else np.where(use, response.offsets(band, outer_edge), 0.0)
+    blur = _blur_terms(det, spread, inner, outer, model, config)
+    if blur.reason is not None:
+        _refuse(det, blur.reason, f"edge spread {det.diagnostics['sharpness']['spread_px']:.2f} px")
+        return
+    offset = None if response is None else np.where(use, response.offsets(band, outer_edge) + blur.offset_px, 0.0)
     factor = 1.0
     if noise_px is not None and model is not None and model.resense is not None:
         factor = float(model.resense.at(np.median(band_px)))
@@ -1282,7 +1292,7 @@ def _sheet_pose(
             model.systematics,
             use=use,
             pitch_sigma=model.pitch_sigma,
-            edge_px=None if response is None else response.systematic(band, outer_edge),
+            edge_px=None if response is None else np.hypot(response.systematic(band, outer_edge), blur.sigma_px),
         )[0]
     )
     det.pose, det.cov_frame, det.cov_sys = fit.pose, cov_frame, cov_sys
@@ -1336,6 +1346,44 @@ def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:
 
 
 def _bad_geometry(det: LandmarkDetection, why: str) -> None:
-    det.reason = "bad_geometry"
+    _refuse(det, "bad_geometry", why)
+
+
+def _refuse(det: LandmarkDetection, reason: str, why: str) -> None:
+    """No pose for ``det``: ``reason`` (one of :data:`REASONS`), and ``why`` in its diagnostics (``geometry_error``
+    for "bad_geometry", else ``refused``)."""
+    det.reason = reason
     det.pose = det.cov = det.cov_frame = det.cov_sys = det.area95_cm2 = None
-    det.diagnostics["geometry_error"] = why
+    det.diagnostics["geometry_error" if reason == "bad_geometry" else "refused"] = why
+
+
+def _blur_terms(
+    det: LandmarkDetection,
+    spread: FrameSpread | None,
+    inner: FrameFit,
+    outer: FrameFit,
+    model: SheetModel | None,
+    config: LandmarkPipelineConfig,
+) -> BlurCorrection:
+    """The frame's sharpness check (:func:`vision.landmark.sharpness.blur_correction` against the calibration's
+    ``model.spread``, with the sides' centroid windows; none without a measured spread, a calibrated spread or
+    a calibrated response, which it corrects), its measurement in ``det``'s diagnostics (``sharpness``)."""
+    none = BlurCorrection(np.zeros(8), np.zeros(8))
+    if spread is None:
+        return none
+    checked = model is not None and model.spread is not None and model.response is not None
+    blur = none
+    if checked:
+        assert model is not None and model.spread is not None and inner.edges is not None
+        outer_windows = (math.nan,) * 4 if outer.corners is None or outer.edges is None else outer.edges.window_px
+        windows = np.asarray(inner.edges.window_px + outer_windows, dtype=float)
+        blur = blur_correction(spread, (model.spread.sigma_px, model.spread.upper_px), windows, config)
+    det.diagnostics["sharpness"] = {
+        "spread_px": spread.sigma_px_median,
+        "side_spread_px": [None if not np.isfinite(v) else float(v) for v in spread.sigma_px],
+        "calibrated_px": None if not checked else [model.spread.sigma_px, model.spread.upper_px],  # type: ignore[union-attr]
+        "profile_misfit": [None if not np.isfinite(v) else float(v) for v in spread.misfit],
+        "offset_px": blur.offset_px.tolist(),
+        "offset_sigma_px": blur.sigma_px.tolist(),
+    }
+    return blur

@@ -2,10 +2,12 @@
 uses (:class:`uncertainty.sheet_errors.EdgeNoise`) and the edge detector's response, where it sees the frame
 band's edges (:class:`uncertainty.sheet_errors.EdgeResponse`), measured by ``vispos calibrate onboard``.
 
-Format ``vispos-onboard-noise`` version 4 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
+Format ``vispos-onboard-noise`` version 5 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
 ``response`` (the EdgeResponse fields, or null), ``resense`` (the re-sensed edge noise's correction,
-:class:`uncertainty.sheet_errors.ResenseCorrection`, or null) and ``meta`` (how it was measured: poses, frames,
-the noise fit, per-pose rows). Older versions are read too: version 3 (no re-sensing correction), version 2 (no
+:class:`uncertainty.sheet_errors.ResenseCorrection`, or null), ``spread`` (the calibration frames' edge spread,
+:class:`uncertainty.sheet_errors.EdgeSpread`, or null) and ``meta`` (how it was measured: poses, frames, the
+noise fit, per-pose rows). Older versions are read too: version 4 (no edge spread), version 3 (no re-sensing
+correction), version 2 (no
 strength exponent or wide-window factor: the noise inversely proportional to the strength, one window) and
 version 1 (no response either). The package ships the default scenario's in
 ``assets/calibration/<scenario>/onboard_<robot>.json``.
@@ -19,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, ResenseCorrection
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, EdgeSpread, ResenseCorrection
 from vision.jsonable import jsonable
 from vision.overhead.calibration import CalibrationError
 
@@ -34,8 +36,8 @@ __all__ = [
 ]
 
 FORMAT = "vispos-onboard-noise"
-VERSION = 4
-READABLE = (1, 2, 3, 4)
+VERSION = 5
+READABLE = (1, 2, 3, 4, 5)
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,7 @@ class OnboardNoise:
     meta: dict[str, Any] = field(default_factory=dict)
     response: EdgeResponse | None = None
     resense: ResenseCorrection | None = None
+    spread: EdgeSpread | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready, versioned."""
@@ -59,6 +62,7 @@ class OnboardNoise:
             "edge_noise": self.edge_noise.to_dict(),
             "response": None if self.response is None else self.response.to_dict(),
             "resense": None if self.resense is None else self.resense.to_dict(),
+            "spread": None if self.spread is None else self.spread.to_dict(),
             "meta": jsonable(self.meta),
         }
 
@@ -71,7 +75,7 @@ class OnboardNoise:
                 f"(format {d.get('format')!r}, version {d.get('version')!r})"
             )
         try:
-            response, resense = d.get("response"), d.get("resense")
+            response, resense, spread = d.get("response"), d.get("resense"), d.get("spread")
             return cls(
                 str(d["scenario"]),
                 str(d["robot"]),
@@ -79,6 +83,7 @@ class OnboardNoise:
                 dict(d.get("meta", {})),
                 None if response is None else EdgeResponse.from_dict(response),
                 None if resense is None else ResenseCorrection.from_dict(resense),
+                None if spread is None else EdgeSpread.from_dict(spread),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed on-board noise calibration: {exc}") from None
