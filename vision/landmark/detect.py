@@ -67,7 +67,7 @@ from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.landmark.resense import edge_point_noise, image_rng
 from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, corners_from_lines, fit_lines, scan_sides
-from vision.landmark.sharpness import BlurCorrection, FrameSpread, blur_correction, measure_spread
+from vision.landmark.sharpness import BLOCKY, BlurCorrection, FrameSpread, blur_correction, measure_spread
 from vision.pinhole import PinholeIntrinsics
 
 __all__ = [
@@ -92,6 +92,7 @@ __all__ = [
     "green_regions",
     "initial_quad",
     "inner_frame_edges",
+    "local_band_widths_px",
     "measurement_vector",
     "outer_frame_edges",
     "predicted_outer_quad",
@@ -116,6 +117,7 @@ REASONS = (
     "invalid_code",
     "unknown_id",
     "blurred",
+    "compressed",
     "bad_geometry",
 )
 
@@ -1028,7 +1030,9 @@ def detect_landmarks(
             diag["quiet_zone_clipped"] = clipped
             model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
             noise_px = _resensed_noise(edge_img, crop, region.roi, (fit, outer), model, config)
-            spread = measure_spread(edge_img, region.roi, fit, band_widths_px(fit.corners, layout), layout, config)
+            spread = measure_spread(
+                edge_img, region.roi, fit, local_band_widths_px(fit.corners, layout), layout, config
+            )
             _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px, spread)
         timings["pose"] += (time.perf_counter() - t0) * 1e3
         if det.reason is not None and _rank(det.reason) > _rank(best_reason):
@@ -1120,6 +1124,19 @@ def band_widths_px(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_L
     return _perpendicular_scales(np.asarray(inner_corners, dtype=float), layout) * layout.frame_band
 
 
+def local_band_widths_px(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """(4,) the black frame band's width in the image (pixels) at the middle of each side (top, right, bottom,
+    left) of the inner frame with the corners ``inner_corners`` (4, 2): the distance from the inner side's line to
+    the midpoint of the outer frame's side that the sheet's homography predicts (:func:`predicted_outer_quad`),
+    exact under perspective, where :func:`band_widths_px` takes one scale for both opposite sides."""
+    inner = np.asarray(inner_corners, dtype=float)
+    outer = predicted_outer_quad(inner, layout)
+    mid = 0.5 * (outer + outer[NEXT])
+    d = inner[NEXT] - inner
+    n = np.stack([d[:, 1], -d[:, 0]], axis=1) / np.linalg.norm(d, axis=1, keepdims=True)
+    return np.abs(np.einsum("ij,ij->i", mid - inner, n))
+
+
 def edge_phases(fit: FrameFit) -> np.ndarray:
     """(4,) complex: per side, the mean of ``exp(2 pi i phi)`` over its inlier points, ``phi`` the sub-pixel phase
     of the point's coordinate across the side (u for a side nearer vertical, v otherwise; pixel centres at
@@ -1202,7 +1219,7 @@ def _sheet_pose(
     (:class:`uncertainty.sheet_errors.ResenseCorrection`: a factor of the whole ``cov_frame``), replaces it in
     ``cov_frame`` where it is finite. The frame's measured edge ``spread`` adds, where it is blurrier than the
     calibration's frames, the edge detector's extra bias to the response's offsets and its uncertainty to the
-    systematic edge offsets, or refuses the frame as "blurred" (:func:`_blur_terms`)."""
+    systematic edge offsets, or refuses the frame as "blurred" or, block-coded, "compressed" (:func:`_blur_terms`)."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1226,7 +1243,8 @@ def _sheet_pose(
     response = None if model is None else model.response
     blur = _blur_terms(det, spread, inner, outer, model, config)
     if blur.reason is not None:
-        _refuse(det, blur.reason, f"edge spread {det.diagnostics['sharpness']['spread_px']:.2f} px")
+        sharp = det.diagnostics["sharpness"]
+        _refuse(det, blur.reason, f"edge spread {sharp['spread_px']:.2f} px, blockiness {sharp['blockiness']:.3f}")
         return
     offset = None if response is None else np.where(use, response.offsets(band, outer_edge) + blur.offset_px, 0.0)
     factor = 1.0
@@ -1367,7 +1385,13 @@ def _blur_terms(
 ) -> BlurCorrection:
     """The frame's sharpness check (:func:`vision.landmark.sharpness.blur_correction` against the calibration's
     ``model.spread``, with the sides' centroid windows; none without a measured spread, a calibrated spread or
-    a calibrated response, which it corrects), its measurement in ``det``'s diagnostics (``sharpness``)."""
+    a calibrated response, which it corrects), its measurement in ``det``'s diagnostics (``sharpness``). A
+    block-coded frame (JPEG: a ROI :func:`vision.landmark.sharpness.blockiness` above
+    :data:`vision.landmark.sharpness.BLOCKY`) is refused as "compressed": the coding moves an edge that keeps one
+    phase to the blocks (every vertical edge, every edge of a frontal view) by an offset shared along its length,
+    which the residuals do not show and no calibrated term covers (measured at JPEG quality 30 on a frontal view
+    2.8 m away: 23 cm and 4.7 deg off in 6 of 6 frames, 66-107 squared Mahalanobis units even with ``cov_frame``
+    scaled by the residuals' block-correlated excess)."""
     none = BlurCorrection(np.zeros(8), np.zeros(8))
     if spread is None:
         return none
@@ -1378,6 +1402,8 @@ def _blur_terms(
         outer_windows = (math.nan,) * 4 if outer.corners is None or outer.edges is None else outer.edges.window_px
         windows = np.asarray(inner.edges.window_px + outer_windows, dtype=float)
         blur = blur_correction(spread, (model.spread.sigma_px, model.spread.upper_px), windows, config)
+        if spread.blockiness > BLOCKY:
+            blur = dataclasses.replace(none, reason="compressed")
     det.diagnostics["sharpness"] = {
         "spread_px": spread.sigma_px_median,
         "side_spread_px": [None if not np.isfinite(v) else float(v) for v in spread.sigma_px],
@@ -1385,5 +1411,6 @@ def _blur_terms(
         "profile_misfit": [None if not np.isfinite(v) else float(v) for v in spread.misfit],
         "offset_px": blur.offset_px.tolist(),
         "offset_sigma_px": blur.sigma_px.tolist(),
+        "blockiness": spread.blockiness,
     }
     return blur

@@ -13,9 +13,10 @@ along its middle, the grey levels are sampled (:func:`vision.landmark.scan.bilin
 them) from inside the green gap, across the band and the white quiet zone, and averaged into one profile per side.
 Its model is the sheet's ideal profile -- green, black for the band, white for the quiet zone, the wall beyond --
 blurred by a Gaussian: ``p(s) = l_0 + sum_j (l_{j+1} - l_j) Phi((s - e_j) / sigma)``, steps ``e_0`` (inner edge),
-``e_1`` (outer edge) and ``e_2 = e_1 + (e_1 - e_0) margin / band`` (the sheet's edge); the levels enter linearly
-and are solved for in closed form at each (``e_0``, ``e_1``, ``sigma``) (variable projection), which a
-least-squares fit finds. ``sigma`` is the edge spread of the sampled image: the lens, the renderer's or sensor's
+``e_1 = e_0 + w`` (outer edge) and ``e_2 = e_1 + w margin / band`` (the sheet's edge), ``w`` the band's width in
+the image from the inner frame's size (:func:`vision.landmark.detect.band_widths_px`); the levels enter linearly
+and are solved for in closed form at each (``e_0``, ``sigma``) (variable projection), which a least-squares fit
+finds. ``sigma`` is the edge spread of the sampled image: the lens, the renderer's or sensor's
 pixel footprint and the bilinear sampling in one Gaussian; what the calibration measured on its own frames is the
 reference (:class:`uncertainty.sheet_errors.EdgeSpread`).
 
@@ -40,11 +41,15 @@ from vision.landmark.layout import LandmarkLayout
 from vision.landmark.scan import NEXT, FrameFit, ScanLines, bilinear, edge_positions
 
 __all__ = [
+    "BLOCKY",
+    "BLOCK_PX",
+    "CELL_CLEARANCE",
     "PROFILE_LINES",
     "BandProfile",
     "BlurCorrection",
     "FrameSpread",
     "band_profiles",
+    "blockiness",
     "blur_correction",
     "detector_offsets",
     "measure_spread",
@@ -52,6 +57,11 @@ __all__ = [
 
 PROFILE_LINES = 24
 """Points along each side (over the scan lines' ``scan_t_range``) whose profiles are averaged into the side's."""
+
+CELL_CLEARANCE = 3.0
+"""The model profile leaves out the code cells beyond the green gap: it holds while their blurred edges stay this
+many spreads (Gaussian sigmas) clear of the inner edge's centroid window, i.e. carry less than Phi(-3) = 0.13 % of
+their contrast into it; a frame blurrier than that for its gap in the image is refused ("blurred")."""
 
 _STEP_PX = 0.25
 """Sample step along a profile (pixels)."""
@@ -74,13 +84,14 @@ class BandProfile:
 class FrameSpread:
     """The measured edge spread of a frame: per side of the inner frame the Gaussian ``sigma_px`` (NaN where the
     fit failed), the fitted ``levels`` (green, black, white, wall; grey levels) and the profile fit's RMS residual
-    as a fraction of the green-black contrast (``misfit``), the ``profiles`` fitted; ``sigma_px_median`` over the
-    sides."""
+    as a fraction of the green-black contrast (``misfit``), the ``profiles`` fitted and the ROI's
+    :func:`blockiness`; ``sigma_px_median`` over the sides."""
 
     sigma_px: np.ndarray
     levels: np.ndarray
     misfit: np.ndarray
     profiles: tuple[BandProfile, ...] = ()
+    blockiness: float = math.nan
 
     @property
     def sigma_px_median(self) -> float:
@@ -131,32 +142,34 @@ def _steps(s: np.ndarray, edges: np.ndarray, sigma: float) -> np.ndarray:
 
 
 def _fit_profile(p: BandProfile) -> tuple[float, np.ndarray, float]:
-    """(sigma, levels (4,), misfit) of the blurred-band model fitted to one profile (module docstring)."""
-    ratio = p.margin_px / p.band_px
+    """(sigma, levels (4,), misfit) of the blurred-band model fitted to one profile (module docstring), the band's
+    width held at the side's ``band_px``: left free, it trades against ``sigma`` where the two steps overlap and the
+    fit then finds the band narrower and the spread smaller than they are."""
+    steps = np.array([0.0, p.band_px, p.band_px + p.margin_px])
 
     def basis(x: np.ndarray) -> np.ndarray:
-        e0, e1 = x[0], x[0] + x[1]
-        return _steps(p.s, np.array([e0, e1, e1 + ratio * x[1]]), math.exp(x[2]))
+        return _steps(p.s, x[0] + steps, math.exp(x[1]))
 
     def resid(x: np.ndarray) -> np.ndarray:
         A = basis(x)
         coef = np.linalg.lstsq(A, p.level, rcond=None)[0]
         return A @ coef - p.level
 
-    x0 = np.array([0.0, p.band_px, math.log(0.7)])
-    lo = np.array([-1.5, 0.5 * p.band_px, math.log(0.2)])
-    hi = np.array([1.5, 1.5 * p.band_px + 1.0, math.log(6.0)])
     try:
-        fit = least_squares(resid, x0, bounds=(lo, hi), x_scale=np.array([0.3, 0.3, 0.2]), max_nfev=60)
+        fit = least_squares(
+            resid,
+            np.array([0.0, math.log(0.7)]),
+            bounds=(np.array([-1.5, math.log(0.2)]), np.array([1.5, math.log(6.0)])),
+            x_scale=np.array([0.3, 0.2]),
+            max_nfev=60,
+        )
     except (ValueError, np.linalg.LinAlgError):
         return math.nan, np.full(4, np.nan), math.nan
-    A = basis(fit.x)
-    coef = np.linalg.lstsq(A, p.level, rcond=None)[0]
+    coef = np.linalg.lstsq(basis(fit.x), p.level, rcond=None)[0]
     levels = np.cumsum(coef)  # green, black, white, wall
     contrast = abs(levels[0] - levels[1])
     rms = float(np.sqrt(np.mean(fit.fun**2)))
-    misfit = rms / contrast if contrast > 0 else math.inf
-    return math.exp(float(fit.x[2])), levels, misfit
+    return math.exp(float(fit.x[1])), levels, (rms / contrast if contrast > 0 else math.inf)
 
 
 def measure_spread(
@@ -168,12 +181,12 @@ def measure_spread(
     config: LandmarkPipelineConfig,
 ) -> FrameSpread:
     """The edge spread of the found inner frame ``inner`` in the ROI's grey image (module docstring): the
-    blurred-band model fitted to each side's mean profile (:func:`band_profiles`)."""
+    blurred-band model fitted to each side's mean profile (:func:`band_profiles`), and the ROI's
+    :func:`blockiness`."""
     profiles = tuple(band_profiles(grey, roi, inner, band_px, layout, config))
     fits = [_fit_profile(p) for p in profiles]
-    return FrameSpread(
-        np.array([f[0] for f in fits]), np.array([f[1] for f in fits]), np.array([f[2] for f in fits]), profiles
-    )
+    sigma, levels, misfit = (np.array([f[i] for f in fits]) for i in range(3))
+    return FrameSpread(sigma, levels, misfit, profiles, blockiness(grey, roi))
 
 
 def _model_lines(s: np.ndarray, lo: float, hi: float, window: float, n: int) -> ScanLines:
@@ -281,7 +294,9 @@ def blur_correction(
     median: how sharp this frame was before it was blurred is not known) and the standard error of the sides'
     spreads. None of it for a frame no blurrier than the calibration's largest (zero correction), nor for the outer
     edges where their ``windows`` are NaN (the outer frame not found); "blurred" when the spread was measured on
-    fewer than two sides, or the detector finds no edge on the model there."""
+    fewer than two sides, when on a side the code cells' blurred edges reach the inner edge's centroid window (the
+    green gap less the window under :data:`CELL_CLEARANCE` times the measured spread, beyond the model) or
+    the detector finds no edge on the model there."""
     zero = np.zeros(8)
     sig = spread.sigma_px
     ok = np.isfinite(sig)
@@ -296,6 +311,8 @@ def blur_correction(
     offset, sd = np.zeros(8), np.zeros(8)
     for k, p in enumerate(spread.profiles):
         win = (float(windows[k]), float(windows[4 + k]))
+        if p.gap_px - win[0] < CELL_CLEARANCE * measured:
+            return BlurCorrection(zero, zero, "blurred")
         at = {s: _edge_offsets(s, p, _side_levels(spread.levels, k), win, config) for s in (median, lo, measured, hi)}
         keep = np.array([True, math.isfinite(win[1])])  # the outer edge only where the outer frame was found
         if not all(np.all(np.isfinite(v[keep])) for v in at.values()):
@@ -303,3 +320,30 @@ def blur_correction(
         offset[[k, 4 + k]] = np.where(keep, at[measured] - at[median], 0.0)
         sd[[k, 4 + k]] = np.where(keep, 0.5 * np.abs(at[hi] - at[lo]), 0.0)
     return BlurCorrection(offset, sd)
+
+
+BLOCK_PX = 8
+"""The block size of JPEG-like transform coding (8 x 8 pixels, aligned with the image's origin)."""
+
+BLOCKY = 0.06
+"""A ROI whose :func:`blockiness` exceeds this was block-coded (measured on 30 landmark ROIs at 0.8-3 m: sensor
+frames -0.028 to 0.018, blurred by 1 px up to 0.047; JPEG quality 90 0.107-0.204, 75 0.285-0.414, 50 0.234-0.345,
+30 0.207-0.306)."""
+
+
+def blockiness(grey: np.ndarray, roi: tuple[int, int, int, int]) -> float:
+    """How much the ROI's grey image ``grey`` (of the window ``roi`` of the whole image) looks block-coded: the
+    fraction of neighbouring pixel pairs with equal grey levels inside the image's :data:`BLOCK_PX` blocks less
+    that across the blocks' borders, along rows and columns. Transform coding quantises each block on its own:
+    it smooths the sensor's noise inside a block, so equal neighbours become common there, and leaves steps at
+    the borders; a frame straight from the sensor has the same fraction at every phase (~0, within +-0.02 over a
+    landmark's ROI). NaN for a ROI without a border pair."""
+    g = np.asarray(grey, dtype=np.int16)
+    inside, border = [], []
+    for a, off in ((g, roi[0]), (g.T, roi[1])):
+        equal = np.diff(a, axis=1) == 0  # pair (j, j + 1): across a border where off + j + 1 is a multiple
+        at_border = (off + np.arange(equal.shape[1]) + 1) % BLOCK_PX == 0
+        inside.append(equal[:, ~at_border].ravel())
+        border.append(equal[:, at_border].ravel())
+    b, i = np.concatenate(border), np.concatenate(inside)
+    return float(i.mean() - b.mean()) if b.size and i.size else math.nan

@@ -1,0 +1,171 @@
+"""The landmark pipeline's sharpness check (:mod:`vision.landmark.sharpness`): the frame band's edge spread measured
+on each detection against the on-board calibration's, and what a blurrier or compressed frame then gets -- the
+edge detector's derived extra bias and its uncertainty, or the reason "blurred" -- never a confident wrong fix.
+
+Rendered frames of the default scenario's robot "labmate" (sensor effects on, fixed seeds) standing at a distance
+from landmark 3 (east wall) or 17 (south wall), off its normal, turned to face it; the degraded variants are made
+here with OpenCV (Gaussian blur on the sensed frame, JPEG).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from experiments.calibrate_onboard import fit_spread
+from experiments.landmark_eval import onboard_detector
+from sim.landmarks import sheet_visible_fraction
+from sim.scenario import load_scenario
+from uncertainty.sheet_errors import EdgeSpread
+from vision.landmark.config import DEFAULT_CONFIG
+from vision.landmark.layout import DEFAULT_LAYOUT
+from vision.landmark.noise import OnboardNoise, shipped_onboard_noise
+from vision.landmark.sharpness import detector_offsets
+
+ROBOT = "labmate"
+SCENARIO = load_scenario(None)
+CALIBRATION = shipped_onboard_noise(SCENARIO, ROBOT)
+CONFIDENT_WRONG_D2 = 50.0
+"""A fix whose squared Mahalanobis distance to the truth exceeds this is a confident wrong answer."""
+
+# (landmark id, robot distance m, angle off the normal deg)
+POSES = [(3, 1.2, 0.0), (3, 2.0, -30.0), (3, 2.6, 20.0), (3, 3.0, -45.0), (17, 1.8, 25.0), (17, 2.8, -10.0)]
+DEGRADED = {
+    "blur_1px": lambda im: cv2.GaussianBlur(im, (0, 0), 1.0),
+    "blur_2px": lambda im: cv2.GaussianBlur(im, (0, 0), 2.0),
+    "jpeg_50": lambda im: _jpeg(im, 50),
+    "jpeg_30": lambda im: _jpeg(im, 30),
+}
+
+
+def _jpeg(image: np.ndarray, quality: int) -> np.ndarray:
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+
+def _facing(landmark_id: int, dist: float, angle_deg: float) -> np.ndarray:
+    """The robot pose ``dist`` from the landmark's centre, ``angle_deg`` off its normal, heading at it."""
+    lm = SCENARIO.landmark(landmark_id)
+    centre = np.asarray(lm.position[:2], dtype=float)
+    a = lm.normal + np.radians(angle_deg)
+    p = centre + dist * np.array([np.cos(a), np.sin(a)])
+    return np.array([p[0], p[1], np.arctan2(*(centre - p)[::-1])])
+
+
+@pytest.fixture(scope="module")
+def frames(lab_testbed) -> dict:
+    """Sensed frames of every pose of POSES: {case: (image, robot pose)}."""
+    out = {}
+    for i, case in enumerate(POSES):
+        pose = _facing(*case)
+        lab_testbed.place(ROBOT, pose)
+        image, _ = lab_testbed.onboard_frame(ROBOT, np.random.default_rng(np.random.SeedSequence([31, i])))
+        assert sheet_visible_fraction(lab_testbed, ROBOT, case[0], lab_testbed.onboard_clean(ROBOT)) > 0.97, case
+        out[case] = (image, pose)
+    return out
+
+
+def _fix(result, landmark_id: int):
+    return next((d for d in result.detections if d.id == landmark_id), None)
+
+
+def _d2(det, pose: np.ndarray) -> float:
+    e = det.pose - pose
+    e[2] = np.arctan2(np.sin(e[2]), np.cos(e[2]))
+    return float(e @ np.linalg.solve(det.cov, e))
+
+
+# ------------------------------------------------------------------------------------ the derived bias
+def test_the_model_detector_reproduces_the_calibrated_response() -> None:
+    """At the calibration frames' spread, the edge detector run on the model profile of a narrow band pulls the
+    inner edge by about what the calibration measured on rendered frames (its response table: 0.25, 0.14, 0.09,
+    0.03 px at band widths 1.5, 2, 2.5, 3 px; the model 0.32, 0.18, 0.08, 0.03 px at these grey levels), and at
+    a larger spread by more."""
+    assert CALIBRATION is not None and CALIBRATION.spread is not None and CALIBRATION.response is not None
+    r, sigma = CALIBRATION.response, CALIBRATION.spread.sigma_px
+    levels = np.array([64.0, 6.0, 115.0, 95.0])  # green, black, white, wall as the profile fits measure them
+    h = DEFAULT_CONFIG.refine_search_px
+    for band, table in zip(r.knots_px[:4], r.inner_px[:4], strict=True):
+        margin = band * DEFAULT_LAYOUT.margin / DEFAULT_LAYOUT.frame_band
+        args = (band, margin, levels, (DEFAULT_CONFIG.centroid_halfwidth_px,) * 2, ((h, h), (h, h)), DEFAULT_CONFIG)
+        inner = -detector_offsets(sigma, *args)[0]  # towards the sheet's centre, as the table
+        assert inner == pytest.approx(table, abs=0.08), band
+        assert -detector_offsets(2.0 * sigma, *args)[0] > inner + 0.05, band
+
+
+def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
+    """The calibration frames' spread round-trips through the calibration file; a file of the format before it
+    (version 4) reads with none; :func:`fit_spread` is the median and largest of the finite values."""
+    assert CALIBRATION is not None and CALIBRATION.spread is not None
+    path = CALIBRATION.save(tmp_path / "onboard.json")
+    assert OnboardNoise.load(path).spread == CALIBRATION.spread
+    old = json.loads(path.read_text())
+    old["version"] = 4
+    del old["spread"]
+    assert OnboardNoise.from_dict(old).spread is None
+    assert fit_spread([0.5, 0.7, float("nan"), 0.6]) == EdgeSpread(0.6, 0.7, 3)
+    with pytest.raises(ValueError):
+        EdgeSpread(0.8, 0.7)
+
+
+# ------------------------------------------------------------------------------------ rendered frames
+@pytest.mark.slow
+def test_sharp_frames_are_unaffected(frames: dict) -> None:
+    """On the camera's own frames the measured spread is within the calibration's and the fix is exactly the one
+    without the check (same pose, same covariance); the spread is in the diagnostics."""
+    assert CALIBRATION is not None and CALIBRATION.spread is not None
+    checked = onboard_detector(SCENARIO, ROBOT)
+    unchecked = onboard_detector(SCENARIO, ROBOT)
+    models = unchecked.keywords["sheet_model"]
+    unchecked.keywords["sheet_model"] = {k: dataclasses.replace(m, spread=None) for k, m in models.items()}
+    for case, (image, _) in frames.items():
+        a, b = _fix(checked(image), case[0]), _fix(unchecked(image), case[0])
+        assert a is not None and b is not None and a.pose is not None, case
+        spread = a.diagnostics["sharpness"]["spread_px"]
+        assert 0.4 < spread <= CALIBRATION.spread.upper_px, (case, spread)
+        np.testing.assert_array_equal(a.pose, b.pose)
+        np.testing.assert_array_equal(a.cov, b.cov)
+
+
+@pytest.mark.slow
+def test_degraded_frames_give_no_confident_wrong_fix(frames: dict) -> None:
+    """Blurred by 1 and 2 px and compressed at JPEG quality 50 and 30, every frame of POSES is a fix within its
+    covariance (squared Mahalanobis distance <= 50) or refused with a reason; a blurred frame's spread is
+    measured above the calibration's and its fix carries the derived extra bias and its uncertainty."""
+    assert CALIBRATION is not None and CALIBRATION.spread is not None
+    detector = onboard_detector(SCENARIO, ROBOT)
+    wrong, counts = [], {}
+    for name, degrade in DEGRADED.items():
+        tally = counts.setdefault(name, {"right": 0, "refused": 0})
+        for case, (image, pose) in frames.items():
+            det = _fix(detector(degrade(image)), case[0])
+            if det is None or det.pose is None:
+                assert det is None or det.reason, (name, case)
+                tally["refused"] += 1
+                continue
+            tally["right"] += 1
+            sharp = det.diagnostics["sharpness"]
+            if name.startswith("blur"):
+                assert sharp["spread_px"] > CALIBRATION.spread.upper_px, (name, case)
+                assert max(sharp["offset_sigma_px"]) > 0.0, (name, case)
+            if _d2(det, pose) > CONFIDENT_WRONG_D2:
+                wrong.append((name, case, round(_d2(det, pose), 1)))
+    print("\nlandmark degraded frames:", json.dumps(counts))
+    assert not wrong, wrong
+    assert all(t["right"] > 0 for t in counts.values()), counts
+
+
+@pytest.mark.slow
+def test_a_frame_beyond_the_model_is_refused_as_blurred(frames: dict) -> None:
+    """A far frame blurred by 3 px: no pose, the reason "blurred" and the measured spread in the diagnostics."""
+    image, _ = frames[(3, 3.0, -45.0)]
+    det = _fix(onboard_detector(SCENARIO, ROBOT)(cv2.GaussianBlur(image, (0, 0), 3.0)), 3)
+    assert det is None or det.pose is None
+    if det is not None:
+        assert det.reason == "blurred", det.reason
+        assert det.diagnostics["sharpness"]["spread_px"] > 2.0
