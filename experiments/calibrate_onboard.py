@@ -31,6 +31,10 @@ edge at the edge's midpoint, along the estimator's edge normal (:func:`uncertain
   where they were, a new frame lays them where its earlier pass put them; and it takes the edges as
   independent, where the band's two edges share pixels).
 
+* every sensed frame of the first pass also measures its frame band's edge spread (:func:`vision.landmark.
+  sharpness.measure_spread`); their median and largest value (:func:`fit_spread`) are what the detector checks
+  each frame's sharpness against (:class:`uncertainty.sheet_errors.EdgeSpread`).
+
 Against the band's width in the image (:func:`vision.landmark.detect.band_widths_px`), the biases give the
 response's offsets, a least-squares linear spline at :data:`KNOTS_PX` (lightly smoothed where few poses fall);
 its residual RMS at one pose over the travelled edges, less the frames' own scatter, is the response's

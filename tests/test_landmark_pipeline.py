@@ -603,10 +603,10 @@ def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator)
     """Variants of one rendered frame that a careless pipeline answers wrongly with confidence, made here: the
     sheet turned in its plane, code cells painted over, part of the sheet covered, the sheet cut by the border,
     heavy noise, under-exposure, the colour channels swapped, pure noise, 2.5x exposure (the paper clipped: the
-    outer edges are then not used); and the milder image degradations the pipeline is calibrated to tolerate
-    (JPEG quality 75, a 0.7 px blur on top of the lens's, 1.6x exposure). Stronger degradations (JPEG 50 or
-    less, blur of 1 px or more) still give confident wrong answers at a few poses: docs/error-model.md,
-    "Images outside the calibration"."""
+    outer edges are then not used); JPEG quality 75 (refused as "compressed"), a 0.7 px blur on top of the
+    lens's (blurrier than the calibration's frames: the edge detector's derived extra bias corrected and its
+    uncertainty carried) and 1.6x exposure. Stronger blur and JPEG: tests/test_landmark_sharpness.py and
+    docs/error-model.md, "Images outside the calibration"."""
     out = {f"turned_{q * 90}": _turned(image, truth, q) for q in (1, 2, 3)}
     out["code_damaged"] = _paint_cells(image, truth, sorted(rng.choice(DEFAULT_LAYOUT.n_cells, 2, replace=False)))
     covered = image.copy()

@@ -1,6 +1,7 @@
 """The landmark pipeline's sharpness check (:mod:`vision.landmark.sharpness`): the frame band's edge spread measured
 on each detection against the on-board calibration's, and what a blurrier or compressed frame then gets -- the
-edge detector's derived extra bias and its uncertainty, or the reason "blurred" -- never a confident wrong fix.
+edge detector's derived extra bias and its uncertainty, or the reason "blurred"; a block-coded (JPEG) frame the reason
+"compressed" -- never a confident wrong fix.
 
 Rendered frames of the default scenario's robot "labmate" (sensor effects on, fixed seeds) standing at a distance
 from landmark 3 (east wall) or 17 (south wall), off its normal, turned to face it; the degraded variants are made
@@ -24,7 +25,7 @@ from uncertainty.sheet_errors import EdgeSpread
 from vision.landmark.config import DEFAULT_CONFIG
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, shipped_onboard_noise
-from vision.landmark.sharpness import detector_offsets
+from vision.landmark.sharpness import BLOCKY, blockiness, detector_offsets
 
 ROBOT = "labmate"
 SCENARIO = load_scenario(None)
@@ -113,6 +114,23 @@ def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
         EdgeSpread(0.8, 0.7)
 
 
+def test_blockiness_tells_a_coded_image_from_a_sensed_one() -> None:
+    """A noisy image straight from a sensor has as many equal neighbours across the 8 x 8 block borders as inside
+    them (0.005 here); coded at JPEG quality 75 or 30 it has many more inside (0.19, 0.15: above :data:`BLOCKY`),
+    whatever the ROI's offset in the image."""
+    rng = np.random.default_rng(3)
+    x = np.linspace(0.0, 1.0, 160)
+    scene = 60.0 + 120.0 * (x[None, :] > 0.4) + 40.0 * np.sin(6.0 * x[:, None])
+    image = np.clip(scene + rng.normal(0.0, 3.0, scene.shape), 0, 255).astype(np.uint8)
+    for roi in ((0, 0, 160, 160), (13, 5, 120, 90)):
+        u0, v0, w, h = roi
+        crop = image[v0 : v0 + h, u0 : u0 + w]
+        assert abs(blockiness(crop, roi)) < BLOCKY / 2
+        for quality in (75, 30):
+            coded = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], 0)
+            assert blockiness(coded[v0 : v0 + h, u0 : u0 + w], roi) > BLOCKY, (roi, quality)
+
+
 # ------------------------------------------------------------------------------------ rendered frames
 @pytest.mark.slow
 def test_sharp_frames_are_unaffected(frames: dict) -> None:
@@ -128,6 +146,7 @@ def test_sharp_frames_are_unaffected(frames: dict) -> None:
         assert a is not None and b is not None and a.pose is not None, case
         spread = a.diagnostics["sharpness"]["spread_px"]
         assert 0.4 < spread <= CALIBRATION.spread.upper_px, (case, spread)
+        assert a.diagnostics["sharpness"]["blockiness"] < BLOCKY, case
         np.testing.assert_array_equal(a.pose, b.pose)
         np.testing.assert_array_equal(a.cov, b.cov)
 
@@ -136,7 +155,8 @@ def test_sharp_frames_are_unaffected(frames: dict) -> None:
 def test_degraded_frames_give_no_confident_wrong_fix(frames: dict) -> None:
     """Blurred by 1 and 2 px and compressed at JPEG quality 50 and 30, every frame of POSES is a fix within its
     covariance (squared Mahalanobis distance <= 50) or refused with a reason; a blurred frame's spread is
-    measured above the calibration's and its fix carries the derived extra bias and its uncertainty."""
+    measured above the calibration's and its fix carries the derived extra bias and its uncertainty, or it is
+    refused as "blurred"; a compressed frame is refused as "compressed"."""
     assert CALIBRATION is not None and CALIBRATION.spread is not None
     detector = onboard_detector(SCENARIO, ROBOT)
     wrong, counts = [], {}
@@ -145,19 +165,21 @@ def test_degraded_frames_give_no_confident_wrong_fix(frames: dict) -> None:
         for case, (image, pose) in frames.items():
             det = _fix(detector(degrade(image)), case[0])
             if det is None or det.pose is None:
-                assert det is None or det.reason, (name, case)
+                expected = "compressed" if name.startswith("jpeg") else "blurred"
+                assert det is None or det.reason == expected, (name, case, det.reason)
                 tally["refused"] += 1
                 continue
+            assert name.startswith("blur"), (name, case)
             tally["right"] += 1
             sharp = det.diagnostics["sharpness"]
-            if name.startswith("blur"):
-                assert sharp["spread_px"] > CALIBRATION.spread.upper_px, (name, case)
-                assert max(sharp["offset_sigma_px"]) > 0.0, (name, case)
+            assert sharp["spread_px"] > CALIBRATION.spread.upper_px, (name, case)
+            assert max(sharp["offset_sigma_px"]) > 0.0, (name, case)
             if _d2(det, pose) > CONFIDENT_WRONG_D2:
                 wrong.append((name, case, round(_d2(det, pose), 1)))
     print("\nlandmark degraded frames:", json.dumps(counts))
     assert not wrong, wrong
-    assert all(t["right"] > 0 for t in counts.values()), counts
+    assert counts["blur_1px"]["right"] == len(POSES) and counts["blur_2px"]["right"] > 0, counts
+    assert counts["jpeg_50"]["refused"] == counts["jpeg_30"]["refused"] == len(POSES), counts
 
 
 @pytest.mark.slow

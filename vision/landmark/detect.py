@@ -806,7 +806,8 @@ class LandmarkDetection:
     Attributes:
         id: the landmark id read from the code.
         pose: robot pose [x, y, theta] in the world, or None (``reason`` says why: "unknown_id" for an id the
-            scenario does not list, "bad_geometry"): by the sheet estimator (all the sheet's edges,
+            scenario does not list, "blurred" or "compressed" for a frame outside the calibration's sharpness
+            (:mod:`vision.landmark.sharpness`), "bad_geometry"): by the sheet estimator (all the sheet's edges,
             :mod:`uncertainty.sheet`) or the paper's (eq. 9-13 with the camera mounting), see ``estimator``.
         cov: 3x3 covariance of ``pose``, ``cov_frame + cov_sys`` (sheet estimator) or eq. 24-29 (paper's).
         area95_cm2: area of its 95 % position ellipse (cm²), or None.
@@ -815,7 +816,8 @@ class LandmarkDetection:
             an upright sheet, so ``pose`` is computed from the corners in image order, not these).
         reason: None, or why there is no pose.
         diagnostics: ROI, edge points and line fit residuals per side, code read details, P and L, the sheet
-            fit (cost, points, modes).
+            fit (cost, points, modes), the sharpness check (``sharpness``: the measured edge spread, per side and
+            the calibration's, the ROI's blockiness, the derived extra edge offsets and their uncertainty).
         cov_frame, cov_sys: the per-frame and systematic parts of ``cov`` (sheet estimator;
             :mod:`uncertainty.sheet_errors`); None for the paper's estimator, whose model has one level.
         estimator: "sheet" or "paper".
@@ -863,7 +865,7 @@ class LandmarkResult:
         ok: at least one detection has a pose.
         reason: None when ``ok``; else the furthest step any candidate reached before it failed
             (:data:`REASONS`: "no_green_region", "truncated", "no_frame", "too_small", "low_contrast",
-            "ambiguous_code", "invalid_code", "unknown_id", "bad_geometry").
+            "ambiguous_code", "invalid_code", "unknown_id", "blurred", "compressed", "bad_geometry").
         detections: every valid code read (with or without a pose), largest first.
         rejected: the candidates that failed: ROI, reason (one of :data:`REASONS`, or "duplicate" for a second
             ROI around a frame already found) and what was measured.
@@ -1219,7 +1221,12 @@ def _sheet_pose(
     (:class:`uncertainty.sheet_errors.ResenseCorrection`: a factor of the whole ``cov_frame``), replaces it in
     ``cov_frame`` where it is finite. The frame's measured edge ``spread`` adds, where it is blurrier than the
     calibration's frames, the edge detector's extra bias to the response's offsets and its uncertainty to the
-    systematic edge offsets, or refuses the frame as "blurred" or, block-coded, "compressed" (:func:`_blur_terms`)."""
+    systematic edge offsets, or refuses the frame as "blurred" or, block-coded, "compressed" (:func:`_blur_terms`).
+    A blurrier frame in which the fit finds two poses (the sheet's yaw weakly seen, a near-frontal view) is refused
+    as "blurred" too: the modes' costs are weighed against the calibrated noise, and the derived bias's uncertainty
+    (tenths of a pixel per edge at 2 px of blur) moves them by more than tells them apart -- measured at 2 px of
+    blur, 1.9-2.4 m, 1-6 deg off the normal: the wrong mode taken with the true one's weight 0.0001-0.0, 17-47 cm
+    off (squared Mahalanobis distance 127-662)."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1296,6 +1303,13 @@ def _sheet_pose(
     }
     if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):
         _bad_geometry(det, f"the sheet's edges do not fit: RMS residual {rms:.3f} px, converged {fit.converged}")
+        return
+    if len(fit.modes) > 1 and np.any(blur.sigma_px > 0):
+        _refuse(
+            det,
+            "blurred",
+            f"two poses fit the edges of a frame blurrier than the calibration's: {len(fit.modes)} modes",
+        )
         return
     cov_sys = (
         np.zeros((3, 3))
