@@ -1222,11 +1222,8 @@ def _sheet_pose(
     ``cov_frame`` where it is finite. The frame's measured edge ``spread`` adds, where it is blurrier than the
     calibration's frames, the edge detector's extra bias to the response's offsets and its uncertainty to the
     systematic edge offsets, or refuses the frame as "blurred" or, block-coded, "compressed" (:func:`_blur_terms`).
-    A blurrier frame in which the fit finds two poses (the sheet's yaw weakly seen, a near-frontal view) is refused
-    as "blurred" too: the modes' costs are weighed against the calibrated noise, and the derived bias's uncertainty
-    (tenths of a pixel per edge at 2 px of blur) moves them by more than tells them apart -- measured at 2 px of
-    blur, 1.9-2.4 m, 1-6 deg off the normal: the wrong mode taken with the true one's weight 0.0001-0.0, 17-47 cm
-    off (squared Mahalanobis distance 127-662)."""
+    A blurrier frame in which the fit finds two poses whose costs the derived bias's uncertainty can swap is
+    refused as "blurred" too (:func:`_modes_confused`)."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1304,12 +1301,8 @@ def _sheet_pose(
     if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):
         _bad_geometry(det, f"the sheet's edges do not fit: RMS residual {rms:.3f} px, converged {fit.converged}")
         return
-    if len(fit.modes) > 1 and np.any(blur.sigma_px > 0):
-        _refuse(
-            det,
-            "blurred",
-            f"two poses fit the edges of a frame blurrier than the calibration's: {len(fit.modes)} modes",
-        )
+    if _modes_confused(fit, blur, labels, sigma):
+        _refuse(det, "blurred", "two poses fit the edges of a frame blurrier than the calibration's")
         return
     cov_sys = (
         np.zeros((3, 3))
@@ -1387,6 +1380,23 @@ def _refuse(det: LandmarkDetection, reason: str, why: str) -> None:
     det.reason = reason
     det.pose = det.cov = det.cov_frame = det.cov_sys = det.area95_cm2 = None
     det.diagnostics["geometry_error" if reason == "bad_geometry" else "refused"] = why
+
+
+def _modes_confused(fit: SheetFit, blur: BlurCorrection, labels: np.ndarray, noise_px: np.ndarray) -> bool:
+    """Whether the fit's modes (the sheet's yaw weakly seen: a near-frontal view) are closer in cost than the
+    derived blur bias's uncertainty can move them: their costs are weighed against the noise ``noise_px`` (K,) of
+    the edges (the fit's weights), and an unknown offset of standard deviation ``s_k`` shared by the ``n_k`` points
+    of edge ``k`` adds up to ``D = sum_k n_k (s_k / noise_k)^2`` to a mode's cost; a second mode within ``D`` of
+    the best cannot be ruled out. Measured at 2 px of blur, 1.9-2.4 m, 1-6 deg off the normal, without this: the
+    wrong mode taken with the true one's weight 0.0001 or less, 17-47 cm off (squared Mahalanobis distance
+    127-662)."""
+    if len(fit.modes) < 2 or not np.any(blur.sigma_px > 0):
+        return False
+    n = np.bincount(labels, minlength=blur.sigma_px.size).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = float(np.nansum(n * (blur.sigma_px / noise_px) ** 2))
+    costs = np.array([c for _, c in fit.modes])
+    return bool(np.sum(costs - costs.min() < d) > 1)
 
 
 def _blur_terms(

@@ -229,6 +229,9 @@ def detector_offsets(
         (-1.0, 0.0, windows[0], search[0]),
         (1.0, band_px, windows[1], search[1]),
     ):
+        if not math.isfinite(window):
+            out.append(math.nan)
+            continue
         reach = max(r_in, r_out) + window + 2.0 * h
         s = np.arange(-math.ceil(reach / h), math.ceil(reach / h) + 1) * h
         shift = (np.arange(phases) / phases - 0.5) * h  # the true edge between samples
