@@ -67,7 +67,14 @@ from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.landmark.resense import edge_point_noise, image_rng
 from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, corners_from_lines, fit_lines, scan_sides
-from vision.landmark.sharpness import BLOCKY, BlurCorrection, FrameSpread, blur_correction, measure_spread
+from vision.landmark.sharpness import (
+    BLOCKY,
+    BlurCorrection,
+    FrameSpread,
+    band_profiles,
+    blur_correction,
+    measure_spread,
+)
 from vision.pinhole import PinholeIntrinsics
 
 __all__ = [
@@ -1032,8 +1039,9 @@ def detect_landmarks(
             diag["quiet_zone_clipped"] = clipped
             model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
             noise_px = _resensed_noise(edge_img, crop, region.roi, (fit, outer), model, config)
+            band = local_band_widths_px(fit.corners, layout)
             spread = measure_spread(
-                edge_img, region.roi, fit, local_band_widths_px(fit.corners, layout), layout, config
+                edge_img, region.roi, band_profiles(edge_img, region.roi, fit, band, layout, config)
             )
             _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px, spread)
         timings["pose"] += (time.perf_counter() - t0) * 1e3

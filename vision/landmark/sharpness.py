@@ -172,21 +172,13 @@ def _fit_profile(p: BandProfile) -> tuple[float, np.ndarray, float]:
     return math.exp(float(fit.x[1])), levels, (rms / contrast if contrast > 0 else math.inf)
 
 
-def measure_spread(
-    grey: np.ndarray,
-    roi: tuple[int, int, int, int],
-    inner: FrameFit,
-    band_px: np.ndarray,
-    layout: LandmarkLayout,
-    config: LandmarkPipelineConfig,
-) -> FrameSpread:
-    """The edge spread of the found inner frame ``inner`` in the ROI's grey image (module docstring): the
-    blurred-band model fitted to each side's mean profile (:func:`band_profiles`), and the ROI's
+def measure_spread(grey: np.ndarray, roi: tuple[int, int, int, int], profiles: list[BandProfile]) -> FrameSpread:
+    """The edge spread of a found inner frame (module docstring): the blurred-band model fitted to each side's
+    mean profile ``profiles`` (:func:`band_profiles` of the ROI's grey image ``grey``), and the ROI's
     :func:`blockiness`."""
-    profiles = tuple(band_profiles(grey, roi, inner, band_px, layout, config))
     fits = [_fit_profile(p) for p in profiles]
     sigma, levels, misfit = (np.array([f[i] for f in fits]) for i in range(3))
-    return FrameSpread(sigma, levels, misfit, profiles, blockiness(grey, roi))
+    return FrameSpread(sigma, levels, misfit, tuple(profiles), blockiness(grey, roi))
 
 
 def _model_lines(s: np.ndarray, lo: float, hi: float, window: float, n: int) -> ScanLines:
