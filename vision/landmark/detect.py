@@ -1122,6 +1122,12 @@ def sheet_camera(K: PinholeIntrinsics, mount: Any) -> SheetCamera:
     )
 
 
+MAX_BLURRED_UNIT_VARIANCE = 6.0
+"""A frame blurrier than the calibration's whose sheet fit leaves a variance of unit weight (cost per degree of
+freedom) above this is refused ("blurred"): its edges are not the blurred band the derived bias models (4 % of
+317 good frames at 1-5 m exceed it; at 2 px of blur the frontal views 1.9 m away that took a wrong yaw mode, 15-20
+cm off, left 8.9-14)."""
+
 #: Floor (pixels) of an edge's noise estimated from its line fit's residuals.
 EDGE_SIGMA_FLOOR_PX = 0.01
 
@@ -1230,8 +1236,9 @@ def _sheet_pose(
     ``cov_frame`` where it is finite. The frame's measured edge ``spread`` adds, where it is blurrier than the
     calibration's frames, the edge detector's extra bias to the response's offsets and its uncertainty to the
     systematic edge offsets, or refuses the frame as "blurred" or, block-coded, "compressed" (:func:`_blur_terms`).
-    A blurrier frame in which the fit finds two poses whose costs the derived bias's uncertainty can swap is
-    refused as "blurred" too (:func:`_modes_confused`)."""
+    A blurrier frame in which the fit finds two poses whose costs the derived bias's uncertainty can swap
+    (:func:`_modes_confused`), or whose residuals exceed :data:`MAX_BLURRED_UNIT_VARIANCE` times the edges' noise,
+    is refused as "blurred" too."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1309,7 +1316,16 @@ def _sheet_pose(
     if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):
         _bad_geometry(det, f"the sheet's edges do not fit: RMS residual {rms:.3f} px, converged {fit.converged}")
         return
-    if _modes_confused(fit, blur, labels, sigma):
+    shifted = cam.shift(pitch=fit.pitch)
+
+    def resid(pose: np.ndarray) -> np.ndarray:
+        return residuals(pose, X_L, z_l, edges, shifted, points, labels, offset)
+
+    s2 = fit.cost / max(fit.n_points - 3, 1)
+    if np.any(blur.sigma_px > 0) and s2 > MAX_BLURRED_UNIT_VARIANCE:
+        _refuse(det, "blurred", f"the edges of a frame blurrier than the calibration's fit {s2:.1f} x their noise")
+        return
+    if _modes_confused(fit, blur, labels, sigma, resid):
         _refuse(det, "blurred", "two poses fit the edges of a frame blurrier than the calibration's")
         return
     cov_sys = (
@@ -1390,21 +1406,40 @@ def _refuse(det: LandmarkDetection, reason: str, why: str) -> None:
     det.diagnostics["geometry_error" if reason == "bad_geometry" else "refused"] = why
 
 
-def _modes_confused(fit: SheetFit, blur: BlurCorrection, labels: np.ndarray, noise_px: np.ndarray) -> bool:
-    """Whether the fit's modes (the sheet's yaw weakly seen: a near-frontal view) are closer in cost than the
-    derived blur bias's uncertainty can move them: their costs are weighed against the noise ``noise_px`` (K,) of
-    the edges (the fit's weights), and an unknown offset of standard deviation ``s_k`` shared by the ``n_k`` points
-    of edge ``k`` adds up to ``D = sum_k n_k (s_k / noise_k)^2`` to a mode's cost; a second mode within ``D`` of
-    the best cannot be ruled out. Measured at 2 px of blur, 1.9-2.4 m, 1-6 deg off the normal, without this: the
-    wrong mode taken with the true one's weight 0.0001 or less, 17-47 cm off (squared Mahalanobis distance
-    127-662)."""
+def _modes_confused(
+    fit: SheetFit,
+    blur: BlurCorrection,
+    labels: np.ndarray,
+    sigma_px: np.ndarray,
+    resid: Callable[[np.ndarray], np.ndarray],
+) -> bool:
+    """Whether a second mode of the fit (the sheet's yaw weakly seen: a near-frontal view) is closer in cost to the
+    best than the derived blur bias's uncertainty can move their difference. An unknown offset ``delta_k`` (standard
+    deviation ``s_k``) shared by the ``n_k`` points of edge ``k`` (weights ``sigma_px``) changes the cost difference
+    of two modes whose point residuals (``resid`` of a pose) differ by ``dr_i`` by ``2 sum_k delta_k g_k`` to first
+    order, ``g_k = sum_(i in k) dr_i / sigma_k^2``, and each cost by up to ``D = sum_k n_k (s_k / sigma_k)^2``; a
+    mode within ``D + 2 * 2 sqrt(sum_k (s_k g_k)^2)`` (two standard deviations of the linear term) of the best
+    cannot be ruled out. Measured at 2 px of blur, 1.9-2.4 m, 1-6 deg off the normal, without this: the wrong mode
+    taken with the true one's weight 0.0001 or less, 16-47 cm off (squared Mahalanobis distance 79-662); with it,
+    some (their costs 500-1400 apart) are left to :data:`MAX_BLURRED_UNIT_VARIANCE`."""
     if len(fit.modes) < 2 or not np.any(blur.sigma_px > 0):
         return False
-    n = np.bincount(labels, minlength=blur.sigma_px.size).astype(float)
+    k = blur.sigma_px.size
+    n = np.bincount(labels, minlength=k).astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
-        d = float(np.nansum(n * (blur.sigma_px / noise_px) ** 2))
-    costs = np.array([c for _, c in fit.modes])
-    return bool(np.sum(costs - costs.min() < d) > 1)
+        ratio = np.where(n > 0, blur.sigma_px / sigma_px, 0.0)
+        inv_var = np.where(n > 0, 1.0 / sigma_px**2, 0.0)
+    reach = float(np.sum(n * ratio**2))
+    costs = [c for _, c in fit.modes]
+    best = int(np.argmin(costs))
+    r_best = resid(fit.modes[best][0])
+    for j, (pose, cost) in enumerate(fit.modes):
+        if j == best:
+            continue
+        g = np.bincount(labels, weights=resid(pose) - r_best, minlength=k) * inv_var
+        if cost - costs[best] < reach + 4.0 * float(np.sqrt(np.sum((blur.sigma_px * g) ** 2))):
+            return True
+    return False
 
 
 def _blur_terms(
