@@ -1124,9 +1124,9 @@ def sheet_camera(K: PinholeIntrinsics, mount: Any) -> SheetCamera:
 
 MAX_BLURRED_UNIT_VARIANCE = 6.0
 """A frame blurrier than the calibration's whose sheet fit leaves a variance of unit weight (cost per degree of
-freedom) above this is refused ("blurred"): its edges are not the blurred band the derived bias models (4 % of
-317 good frames at 1-5 m exceed it; at 2 px of blur the frontal views 1.9 m away that took a wrong yaw mode, 15-20
-cm off, left 8.9-14)."""
+freedom) above this is refused ("blurred"): its edges are not the blurred band the derived bias models (300
+sharp fixes at 0.8-3 m: median 1.23, largest 1.96; at 2 px of blur the frontal views 1.9 m away that took a wrong
+yaw mode, 15-20 cm off, left 8.9-14)."""
 
 #: Floor (pixels) of an edge's noise estimated from its line fit's residuals.
 EDGE_SIGMA_FLOOR_PX = 0.01
