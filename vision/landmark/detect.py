@@ -67,6 +67,14 @@ from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.landmark.resense import edge_point_noise, image_rng
 from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, corners_from_lines, fit_lines, scan_sides
+from vision.landmark.sharpness import (
+    BLOCKY,
+    BlurCorrection,
+    FrameSpread,
+    band_profiles,
+    blur_correction,
+    measure_spread,
+)
 from vision.pinhole import PinholeIntrinsics
 
 __all__ = [
@@ -91,6 +99,7 @@ __all__ = [
     "green_regions",
     "initial_quad",
     "inner_frame_edges",
+    "local_band_widths_px",
     "measurement_vector",
     "outer_frame_edges",
     "predicted_outer_quad",
@@ -114,6 +123,8 @@ REASONS = (
     "ambiguous_code",
     "invalid_code",
     "unknown_id",
+    "blurred",
+    "compressed",
     "bad_geometry",
 )
 
@@ -802,7 +813,8 @@ class LandmarkDetection:
     Attributes:
         id: the landmark id read from the code.
         pose: robot pose [x, y, theta] in the world, or None (``reason`` says why: "unknown_id" for an id the
-            scenario does not list, "bad_geometry"): by the sheet estimator (all the sheet's edges,
+            scenario does not list, "blurred" or "compressed" for a frame outside the calibration's sharpness
+            (:mod:`vision.landmark.sharpness`), "bad_geometry"): by the sheet estimator (all the sheet's edges,
             :mod:`uncertainty.sheet`) or the paper's (eq. 9-13 with the camera mounting), see ``estimator``.
         cov: 3x3 covariance of ``pose``, ``cov_frame + cov_sys`` (sheet estimator) or eq. 24-29 (paper's).
         area95_cm2: area of its 95 % position ellipse (cm²), or None.
@@ -811,7 +823,8 @@ class LandmarkDetection:
             an upright sheet, so ``pose`` is computed from the corners in image order, not these).
         reason: None, or why there is no pose.
         diagnostics: ROI, edge points and line fit residuals per side, code read details, P and L, the sheet
-            fit (cost, points, modes).
+            fit (cost, points, modes), the sharpness check (``sharpness``: the measured edge spread, per side and
+            the calibration's, the ROI's blockiness, the derived extra edge offsets and their uncertainty).
         cov_frame, cov_sys: the per-frame and systematic parts of ``cov`` (sheet estimator;
             :mod:`uncertainty.sheet_errors`); None for the paper's estimator, whose model has one level.
         estimator: "sheet" or "paper".
@@ -859,7 +872,7 @@ class LandmarkResult:
         ok: at least one detection has a pose.
         reason: None when ``ok``; else the furthest step any candidate reached before it failed
             (:data:`REASONS`: "no_green_region", "truncated", "no_frame", "too_small", "low_contrast",
-            "ambiguous_code", "invalid_code", "unknown_id", "bad_geometry").
+            "ambiguous_code", "invalid_code", "unknown_id", "blurred", "compressed", "bad_geometry").
         detections: every valid code read (with or without a pose), largest first.
         rejected: the candidates that failed: ROI, reason (one of :data:`REASONS`, or "duplicate" for a second
             ROI around a frame already found) and what was measured.
@@ -1026,7 +1039,11 @@ def detect_landmarks(
             diag["quiet_zone_clipped"] = clipped
             model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
             noise_px = _resensed_noise(edge_img, crop, region.roi, (fit, outer), model, config)
-            _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px)
+            band = local_band_widths_px(fit.corners, layout)
+            spread = measure_spread(
+                edge_img, region.roi, band_profiles(edge_img, region.roi, fit, band, layout, config)
+            )
+            _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px, spread)
         timings["pose"] += (time.perf_counter() - t0) * 1e3
         if det.reason is not None and _rank(det.reason) > _rank(best_reason):
             best_reason = det.reason
@@ -1105,6 +1122,12 @@ def sheet_camera(K: PinholeIntrinsics, mount: Any) -> SheetCamera:
     )
 
 
+MAX_BLURRED_UNIT_VARIANCE = 6.0
+"""A frame blurrier than the calibration's whose sheet fit leaves a variance of unit weight (cost per degree of
+freedom) above this is refused ("blurred"): its edges are not the blurred band the derived bias models (300
+sharp fixes at 0.8-3 m: median 1.23, largest 1.96; at 2 px of blur the frontal views 1.9 m away that took a wrong
+yaw mode, 15-20 cm off, left 8.9-14)."""
+
 #: Floor (pixels) of an edge's noise estimated from its line fit's residuals.
 EDGE_SIGMA_FLOOR_PX = 0.01
 
@@ -1115,6 +1138,19 @@ def band_widths_px(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_L
     across that side. What the edge detector's response depends on (:class:`uncertainty.sheet_errors.
     EdgeResponse`)."""
     return _perpendicular_scales(np.asarray(inner_corners, dtype=float), layout) * layout.frame_band
+
+
+def local_band_widths_px(inner_corners: np.ndarray, layout: LandmarkLayout = DEFAULT_LAYOUT) -> np.ndarray:
+    """(4,) the black frame band's width in the image (pixels) at the middle of each side (top, right, bottom,
+    left) of the inner frame with the corners ``inner_corners`` (4, 2): the distance from the inner side's line to
+    the midpoint of the outer frame's side that the sheet's homography predicts (:func:`predicted_outer_quad`),
+    exact under perspective, where :func:`band_widths_px` takes one scale for both opposite sides."""
+    inner = np.asarray(inner_corners, dtype=float)
+    outer = predicted_outer_quad(inner, layout)
+    mid = 0.5 * (outer + outer[NEXT])
+    d = inner[NEXT] - inner
+    n = np.stack([d[:, 1], -d[:, 0]], axis=1) / np.linalg.norm(d, axis=1, keepdims=True)
+    return np.abs(np.einsum("ij,ij->i", mid - inner, n))
 
 
 def edge_phases(fit: FrameFit) -> np.ndarray:
@@ -1190,13 +1226,19 @@ def _sheet_pose(
     config: LandmarkPipelineConfig,
     model: SheetModel | None,
     noise_px: np.ndarray | None = None,
+    spread: FrameSpread | None = None,
 ) -> None:
     """Replace the paper's pose of ``det`` by the sheet estimator's (module :mod:`uncertainty.sheet`), with
     ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check). The fit
     weighs each edge by its modelled noise (:func:`_edge_sigma`); ``noise_px`` (8,), the noise re-sensing
     measured (:func:`_resensed_noise`), scaled by the model's calibrated correction at the band's median width
     (:class:`uncertainty.sheet_errors.ResenseCorrection`: a factor of the whole ``cov_frame``), replaces it in
-    ``cov_frame`` where it is finite."""
+    ``cov_frame`` where it is finite. The frame's measured edge ``spread`` adds, where it is blurrier than the
+    calibration's frames, the edge detector's extra bias to the response's offsets and its uncertainty to the
+    systematic edge offsets, or refuses the frame as "blurred" or, block-coded, "compressed" (:func:`_blur_terms`).
+    A blurrier frame in which the fit finds two poses whose costs the derived bias's uncertainty can swap
+    (:func:`_modes_confused`), or whose residuals exceed :data:`MAX_BLURRED_UNIT_VARIANCE` times the edges' noise,
+    is refused as "blurred" too."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1218,7 +1260,12 @@ def _sheet_pose(
     use = np.isfinite(sigma)
     outer_edge = np.arange(len(edges)) >= 4
     response = None if model is None else model.response
-    offset = None if response is None else np.where(use, response.offsets(band, outer_edge), 0.0)
+    blur = _blur_terms(det, spread, inner, outer, model, config)
+    if blur.reason is not None:
+        sharp = det.diagnostics["sharpness"]
+        _refuse(det, blur.reason, f"edge spread {sharp['spread_px']:.2f} px, blockiness {sharp['blockiness']:.3f}")
+        return
+    offset = None if response is None else np.where(use, response.offsets(band, outer_edge) + blur.offset_px, 0.0)
     factor = 1.0
     if noise_px is not None and model is not None and model.resense is not None:
         factor = float(model.resense.at(np.median(band_px)))
@@ -1269,6 +1316,18 @@ def _sheet_pose(
     if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):
         _bad_geometry(det, f"the sheet's edges do not fit: RMS residual {rms:.3f} px, converged {fit.converged}")
         return
+    shifted = cam.shift(pitch=fit.pitch)
+
+    def resid(pose: np.ndarray) -> np.ndarray:
+        return residuals(pose, X_L, z_l, edges, shifted, points, labels, offset)
+
+    s2 = fit.cost / max(fit.n_points - 3, 1)
+    if np.any(blur.sigma_px > 0) and s2 > MAX_BLURRED_UNIT_VARIANCE:
+        _refuse(det, "blurred", f"the edges of a frame blurrier than the calibration's fit {s2:.1f} x their noise")
+        return
+    if _modes_confused(fit, blur, labels, sigma, resid):
+        _refuse(det, "blurred", "two poses fit the edges of a frame blurrier than the calibration's")
+        return
     cov_sys = (
         np.zeros((3, 3))
         if model is None
@@ -1282,7 +1341,7 @@ def _sheet_pose(
             model.systematics,
             use=use,
             pitch_sigma=model.pitch_sigma,
-            edge_px=None if response is None else response.systematic(band, outer_edge),
+            edge_px=None if response is None else np.hypot(response.systematic(band, outer_edge), blur.sigma_px),
         )[0]
     )
     det.pose, det.cov_frame, det.cov_sys = fit.pose, cov_frame, cov_sys
@@ -1336,6 +1395,89 @@ def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:
 
 
 def _bad_geometry(det: LandmarkDetection, why: str) -> None:
-    det.reason = "bad_geometry"
+    _refuse(det, "bad_geometry", why)
+
+
+def _refuse(det: LandmarkDetection, reason: str, why: str) -> None:
+    """No pose for ``det``: ``reason`` (one of :data:`REASONS`), and ``why`` in its diagnostics (``geometry_error``
+    for "bad_geometry", else ``refused``)."""
+    det.reason = reason
     det.pose = det.cov = det.cov_frame = det.cov_sys = det.area95_cm2 = None
-    det.diagnostics["geometry_error"] = why
+    det.diagnostics["geometry_error" if reason == "bad_geometry" else "refused"] = why
+
+
+def _modes_confused(
+    fit: SheetFit,
+    blur: BlurCorrection,
+    labels: np.ndarray,
+    sigma_px: np.ndarray,
+    resid: Callable[[np.ndarray], np.ndarray],
+) -> bool:
+    """Whether a second mode of the fit (the sheet's yaw weakly seen: a near-frontal view) is closer in cost to the
+    best than the derived blur bias's uncertainty can move their difference. An unknown offset ``delta_k`` (standard
+    deviation ``s_k``) shared by the ``n_k`` points of edge ``k`` (weights ``sigma_px``) changes the cost difference
+    of two modes whose point residuals (``resid`` of a pose) differ by ``dr_i`` by ``2 sum_k delta_k g_k`` to first
+    order, ``g_k = sum_(i in k) dr_i / sigma_k^2``, and each cost by up to ``D = sum_k n_k (s_k / sigma_k)^2``; a
+    mode within ``D + 2 * 2 sqrt(sum_k (s_k g_k)^2)`` (two standard deviations of the linear term) of the best
+    cannot be ruled out. Measured at 2 px of blur, 1.9-2.4 m, 1-6 deg off the normal, without this: the wrong mode
+    taken with the true one's weight 0.0001 or less, 16-47 cm off (squared Mahalanobis distance 79-662); with it,
+    some (their costs 500-1400 apart) are left to :data:`MAX_BLURRED_UNIT_VARIANCE`."""
+    if len(fit.modes) < 2 or not np.any(blur.sigma_px > 0):
+        return False
+    k = blur.sigma_px.size
+    n = np.bincount(labels, minlength=k).astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(n > 0, blur.sigma_px / sigma_px, 0.0)
+        inv_var = np.where(n > 0, 1.0 / sigma_px**2, 0.0)
+    reach = float(np.sum(n * ratio**2))
+    costs = [c for _, c in fit.modes]
+    best = int(np.argmin(costs))
+    r_best = resid(fit.modes[best][0])
+    for j, (pose, cost) in enumerate(fit.modes):
+        if j == best:
+            continue
+        g = np.bincount(labels, weights=resid(pose) - r_best, minlength=k) * inv_var
+        if cost - costs[best] < reach + 4.0 * float(np.sqrt(np.sum((blur.sigma_px * g) ** 2))):
+            return True
+    return False
+
+
+def _blur_terms(
+    det: LandmarkDetection,
+    spread: FrameSpread | None,
+    inner: FrameFit,
+    outer: FrameFit,
+    model: SheetModel | None,
+    config: LandmarkPipelineConfig,
+) -> BlurCorrection:
+    """The frame's sharpness check (:func:`vision.landmark.sharpness.blur_correction` against the calibration's
+    ``model.spread``, with the sides' centroid windows; none without a measured spread, a calibrated spread or
+    a calibrated response, which it corrects), its measurement in ``det``'s diagnostics (``sharpness``). A
+    block-coded frame (JPEG: a ROI :func:`vision.landmark.sharpness.blockiness` above
+    :data:`vision.landmark.sharpness.BLOCKY`) is refused as "compressed": the coding moves an edge that keeps one
+    phase to the blocks (every vertical edge, every edge of a frontal view) by an offset shared along its length,
+    which the residuals do not show and no calibrated term covers (measured at JPEG quality 30 on a frontal view
+    2.8 m away: 23 cm and 4.7 deg off in 6 of 6 frames, 66-107 squared Mahalanobis units even with ``cov_frame``
+    scaled by the residuals' block-correlated excess)."""
+    none = BlurCorrection(np.zeros(8), np.zeros(8))
+    if spread is None:
+        return none
+    checked = model is not None and model.spread is not None and model.response is not None
+    blur = none
+    if checked:
+        assert model is not None and model.spread is not None and inner.edges is not None
+        outer_windows = (math.nan,) * 4 if outer.corners is None or outer.edges is None else outer.edges.window_px
+        windows = np.asarray(inner.edges.window_px + outer_windows, dtype=float)
+        blur = blur_correction(spread, (model.spread.sigma_px, model.spread.upper_px), windows, config)
+        if spread.blockiness > BLOCKY:
+            blur = dataclasses.replace(none, reason="compressed")
+    det.diagnostics["sharpness"] = {
+        "spread_px": spread.sigma_px_median,
+        "side_spread_px": [None if not np.isfinite(v) else float(v) for v in spread.sigma_px],
+        "calibrated_px": None if not checked else [model.spread.sigma_px, model.spread.upper_px],  # type: ignore[union-attr]
+        "profile_misfit": [None if not np.isfinite(v) else float(v) for v in spread.misfit],
+        "offset_px": blur.offset_px.tolist(),
+        "offset_sigma_px": blur.sigma_px.tolist(),
+        "blockiness": spread.blockiness,
+    }
+    return blur
