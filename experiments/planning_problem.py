@@ -28,8 +28,10 @@ import importlib.resources
 import json
 import math
 import time
+from collections import Counter
 from collections.abc import Collection
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -204,13 +206,17 @@ class PlanningProblem:
         """The fixes of an action node, one per aid (two for a combination): ``((type, aid), C_frame, C_sys)``
         from the single aids' tables at the node's path sample (``C_sys`` zero where a table has no split)."""
         i = int(np.argmin(np.abs(np.asarray(self.path.s) - node.s_m)))
-        tables = {(t.type, t.aid): t for t in self.single_tables}
         parts = []
         for kind, aid in zip(node.type.split("+"), node.aid if "+" in node.type else (node.aid,), strict=True):
-            t = tables[(kind, aid)]
+            t = self._tables_by_aid[(kind, aid)]
             sys_ = np.zeros((3, 3)) if t.cov_sys is None else t.cov_sys[i]
             parts.append(((kind, aid), t.cov[i] - sys_, sys_))
         return parts
+
+    @cached_property
+    def _tables_by_aid(self) -> dict[tuple[str, Any], ActionTable]:
+        """The single aids' tables by ``(type, aid)``, for :meth:`fix_parts`."""
+        return {(t.type, t.aid): t for t in self.single_tables}
 
     def _with_singles(
         self,
@@ -267,8 +273,8 @@ def shared_bias_check(problem: PlanningProblem, result: PlanResult) -> dict[str,
     """The plan re-checked with its fixes sharing their aids' systematic errors (``plan.json`` ``shared_bias``):
     ``ok`` (under C_max at every path sample), ``max_area95_cm2`` and the aids used more than once."""
     ok, profile = problem.graph.check_sequence(result.actions, SharedBiasBelief.start(problem))
-    used = [key for nid in result.actions for key, _, _ in problem.fix_parts(problem.graph.node(nid))]
-    repeated = sorted({f"{kind} {aid}" for kind, aid in used if used.count((kind, aid)) > 1})
+    used = Counter(key for nid in result.actions for key, _, _ in problem.fix_parts(problem.graph.node(nid)))
+    repeated = sorted(f"{kind} {aid}" for (kind, aid), n in used.items() if n > 1)
     return {"ok": ok, "max_area95_cm2": max(a for _, a in profile), "repeated_aids": repeated}
 
 

@@ -64,10 +64,10 @@ class SuccessRates:
 
     tables: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     answer: float = 1.0
+    _bands: Mapping[str, list[tuple[float, float, int, int]]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for sensor, table in self.tables.items():
-            _checked_bands(sensor, table)
+        object.__setattr__(self, "_bands", {sensor: _checked_bands(sensor, t) for sensor, t in self.tables.items()})
         if not (math.isfinite(self.answer) and 0.0 < self.answer <= 1.0):
             raise ValueError(f"the overhead service's answer probability must be in (0, 1], got {self.answer!r}")
 
@@ -79,7 +79,7 @@ class SuccessRates:
         """Each band of ``sensor`` with its ``p`` (the posterior mean), for reports."""
         return [
             {"band": [lo, hi], "trials": n, "detected": d, "p": (d + 1) / (n + 2)}
-            for lo, hi, n, d in _checked_bands(sensor, self.tables[sensor])
+            for lo, hi, n, d in self._bands[sensor]
         ]
 
     def probability(self, sensor: str, detail: ArrayLike) -> NDArray[np.float64]:
@@ -88,7 +88,7 @@ class SuccessRates:
         x = np.asarray(detail, dtype=float)
         p = np.ones(x.shape)
         if sensor in self.tables:
-            bands = _checked_bands(sensor, self.tables[sensor])
+            bands = self._bands[sensor]
             lows = np.array([lo for lo, _, _, _ in bands])
             rates = np.array([(d + 1) / (n + 2) for _, _, n, d in bands])
             k = np.clip(np.searchsorted(lows, x, side="right") - 1, 0, len(bands) - 1)  # the band x is in

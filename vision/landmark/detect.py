@@ -1462,19 +1462,20 @@ def _blur_terms(
     none = BlurCorrection(np.zeros(8), np.zeros(8))
     if spread is None:
         return none
-    checked = model is not None and model.spread is not None and model.response is not None
+    calibrated = None if model is None or model.response is None else model.spread
     blur = none
-    if checked:
-        assert model is not None and model.spread is not None and inner.edges is not None
+    if calibrated is not None:
+        assert inner.edges is not None
         outer_windows = (math.nan,) * 4 if outer.corners is None or outer.edges is None else outer.edges.window_px
         windows = np.asarray(inner.edges.window_px + outer_windows, dtype=float)
-        blur = blur_correction(spread, (model.spread.sigma_px, model.spread.upper_px), windows, config)
         if spread.blockiness > BLOCKY:
             blur = dataclasses.replace(none, reason="compressed")
+        else:
+            blur = blur_correction(spread, (calibrated.sigma_px, calibrated.upper_px), windows, config)
     det.diagnostics["sharpness"] = {
         "spread_px": spread.sigma_px_median,
         "side_spread_px": [None if not np.isfinite(v) else float(v) for v in spread.sigma_px],
-        "calibrated_px": None if not checked else [model.spread.sigma_px, model.spread.upper_px],  # type: ignore[union-attr]
+        "calibrated_px": None if calibrated is None else [calibrated.sigma_px, calibrated.upper_px],
         "profile_misfit": [None if not np.isfinite(v) else float(v) for v in spread.misfit],
         "offset_px": blur.offset_px.tolist(),
         "offset_sigma_px": blur.sigma_px.tolist(),
