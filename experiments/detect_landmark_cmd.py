@@ -15,7 +15,9 @@ image pixels with u right, v down, pixel centres at integers):
   ``{"id", "estimator", "pose", "cov", "cov_frame", "cov_sys", "area95_cm2", "corners_px", "rotated", "reason",
   "diagnostics"}``: ``pose`` the robot pose [x, y, theta] from that landmark or null (``reason``
   "unknown_id" when the scenario does not list the id, "blurred" / "compressed" for a frame blurrier than the
-  camera's calibration can model / block-coded, "bad_geometry" when the sheet's edges do not fit),
+  camera's calibration can model / block-coded by an unidentified coding or with two poses the coding's offsets
+  could swap, "bad_geometry" when the sheet's edges do not fit; a JPEG file's fix carries the coding's edge
+  offsets in ``cov_sys``, and ``diagnostics.sharpness`` its estimated ``jpeg_quality`` and ``coding_sigma_px``),
   ``cov`` its 3x3 covariance (order x, y, theta; the sheet estimator's ``cov_frame + cov_sys``, or eq. 24-29
   for the paper's), ``area95_cm2`` the 95 % position ellipse, ``corners_px`` the inner-frame corners TL, TR,
   BR, BL of the sheet (relabelled when the sheet is upside down, ``rotated``);

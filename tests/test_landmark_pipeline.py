@@ -526,6 +526,12 @@ def test_cli_detect_landmark(frames: dict, tmp_path: Path, capsys: pytest.Captur
     assert {"id", "pose", "cov", "area95_cm2", "corners_px", "rotated"} <= set(det)
     assert det["id"] == 3 and len(det["pose"]) == 3 and np.asarray(det["cov"]).shape == (3, 3)
     assert np.linalg.norm(np.asarray(det["corners_px"]) - truth, axis=1).max() < NEAR_TOL_PX
+    coded = tmp_path / "frame.jpg"  # a camera's JPEG file: a fix with the quality it was coded at
+    cv2.imwrite(str(coded), cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    assert cli.main(["detect", "landmark", str(coded)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    sharpness = out["detections"][0]["diagnostics"]["sharpness"]
+    assert out["ok"] is True and 82 <= sharpness["jpeg_quality"] <= 85 and min(sharpness["coding_sigma_px"]) > 0
 
 
 def test_cli_detect_landmark_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -576,7 +582,7 @@ def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator)
     """Variants of one rendered frame that a careless pipeline answers wrongly with confidence, made here: the
     sheet turned in its plane, code cells painted over, part of the sheet covered, the sheet cut by the border,
     heavy noise, under-exposure, the colour channels swapped, pure noise, 2.5x exposure (the paper clipped: the
-    outer edges are then not used); JPEG quality 75 (refused as "compressed"), a 0.7 px blur on top of the
+    outer edges are then not used); JPEG quality 75 (the coding's edge offsets carried), a 0.7 px blur on top of the
     lens's (blurrier than the calibration's frames: the edge detector's derived extra bias corrected and its
     uncertainty carried) and 1.6x exposure. Stronger blur and JPEG: tests/test_landmark_sharpness.py and
     docs/error-model.md, "Images outside the calibration"."""
@@ -597,7 +603,8 @@ def _adversarial(image: np.ndarray, truth: np.ndarray, rng: np.random.Generator)
     out["dim_0.25"] = (image * 0.25).astype(np.uint8)
     out["channels_swapped"] = np.ascontiguousarray(image[..., ::-1])
     out["pure_noise"] = rng.integers(0, 256, image.shape, dtype=np.uint8)
-    out["jpeg_q75"] = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 75])[1], cv2.IMREAD_COLOR)
+    coded = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 75])[1]
+    out["jpeg_q75"] = cv2.cvtColor(cv2.imdecode(coded, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     out["blur_0.7px"] = cv2.GaussianBlur(image, (0, 0), 0.7)
     out["bright_1.6"] = np.clip(image * 1.6, 0, 255).astype(np.uint8)
     out["bright_2.5"] = np.clip(image * 2.5, 0, 255).astype(np.uint8)  # the white paper clipped

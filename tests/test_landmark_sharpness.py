@@ -1,7 +1,8 @@
-"""The landmark pipeline's sharpness check (:mod:`vision.landmark.sharpness`): the frame band's edge spread measured
-on each detection against the on-board calibration's, and what a blurrier or compressed frame then gets -- the
-edge detector's derived extra bias and its uncertainty, or the reason "blurred"; a block-coded (JPEG) frame the reason
-"compressed" -- never a confident wrong fix.
+"""The landmark pipeline's sharpness check (:mod:`vision.landmark.sharpness`) and its block-coding check
+(:mod:`vision.landmark.coding`) on rendered frames: the frame band's edge spread measured on each detection against
+the on-board calibration's, and what a blurrier or JPEG-coded frame then gets -- the edge detector's derived extra
+bias and its uncertainty, the coding's edge offsets, or the reason "blurred" / "compressed" -- never a confident
+wrong fix.
 
 Rendered frames of the default scenario's robot "labmate" (sensor effects on, fixed seeds) standing at a distance
 from landmark 3 (east wall) or 17 (south wall), off its normal, turned to face it; the degraded variants are made
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import cv2
 import numpy as np
@@ -22,10 +24,11 @@ from experiments.landmark_eval import onboard_detector
 from sim.landmarks import sheet_visible_fraction
 from sim.scenario import load_scenario
 from uncertainty.sheet_errors import EdgeSpread
+from vision.landmark.coding import BLOCKY
 from vision.landmark.config import DEFAULT_CONFIG
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, shipped_onboard_noise
-from vision.landmark.sharpness import BLOCKY, blockiness, detector_offsets
+from vision.landmark.sharpness import detector_offsets
 
 ROBOT = "labmate"
 SCENARIO = load_scenario(None)
@@ -38,15 +41,17 @@ POSES = [(3, 1.2, 0.0), (3, 2.0, -30.0), (3, 2.6, 20.0), (3, 3.0, -45.0), (17, 1
 DEGRADED = {
     "blur_1px": lambda im: cv2.GaussianBlur(im, (0, 0), 1.0),
     "blur_2px": lambda im: cv2.GaussianBlur(im, (0, 0), 2.0),
+    "jpeg_75": lambda im: _jpeg(im, 75),
     "jpeg_50": lambda im: _jpeg(im, 50),
     "jpeg_30": lambda im: _jpeg(im, 30),
 }
 
 
 def _jpeg(image: np.ndarray, quality: int) -> np.ndarray:
-    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    """The RGB ``image`` as a camera's JPEG file at ``quality`` decodes (OpenCV codes BGR)."""
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
     assert ok
-    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
 def _facing(landmark_id: int, dist: float, angle_deg: float) -> np.ndarray:
@@ -114,23 +119,6 @@ def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
         EdgeSpread(0.8, 0.7)
 
 
-def test_blockiness_tells_a_coded_image_from_a_sensed_one() -> None:
-    """A noisy image straight from a sensor has as many equal neighbours across the 8 x 8 block borders as inside
-    them (0.005 here); coded at JPEG quality 75 or 30 it has many more inside (0.19, 0.15: above :data:`BLOCKY`),
-    whatever the ROI's offset in the image."""
-    rng = np.random.default_rng(3)
-    x = np.linspace(0.0, 1.0, 160)
-    scene = 60.0 + 120.0 * (x[None, :] > 0.4) + 40.0 * np.sin(6.0 * x[:, None])
-    image = np.clip(scene + rng.normal(0.0, 3.0, scene.shape), 0, 255).astype(np.uint8)
-    for roi in ((0, 0, 160, 160), (13, 5, 120, 90)):
-        u0, v0, w, h = roi
-        crop = image[v0 : v0 + h, u0 : u0 + w]
-        assert abs(blockiness(crop, roi)) < BLOCKY / 2
-        for quality in (75, 30):
-            coded = cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], 0)
-            assert blockiness(coded[v0 : v0 + h, u0 : u0 + w], roi) > BLOCKY, (roi, quality)
-
-
 # ------------------------------------------------------------------------------------ rendered frames
 @pytest.mark.slow
 def test_sharp_frames_are_unaffected(frames: dict) -> None:
@@ -153,33 +141,85 @@ def test_sharp_frames_are_unaffected(frames: dict) -> None:
 
 @pytest.mark.slow
 def test_degraded_frames_give_no_confident_wrong_fix(frames: dict) -> None:
-    """Blurred by 1 and 2 px and compressed at JPEG quality 50 and 30, every frame of POSES is a fix within its
+    """Blurred by 1 and 2 px and coded at JPEG quality 75, 50 and 30, every frame of POSES is a fix within its
     covariance (squared Mahalanobis distance <= 50) or refused with a reason; a blurred frame's spread is
     measured above the calibration's and its fix carries the derived extra bias and its uncertainty, or it is
-    refused as "blurred"; a compressed frame is refused as "compressed"."""
+    refused as "blurred"; a coded frame's fix carries its estimated quality (the coded one or below: a coarser
+    estimate overstates the coding) and the coding offsets' uncertainty, or it is refused as "compressed"."""
     assert CALIBRATION is not None and CALIBRATION.spread is not None
     detector = onboard_detector(SCENARIO, ROBOT)
     wrong, counts = [], {}
     for name, degrade in DEGRADED.items():
         tally = counts.setdefault(name, {"right": 0, "refused": 0})
+        coded = name.startswith("jpeg")
         for case, (image, pose) in frames.items():
             det = _fix(detector(degrade(image)), case[0])
             if det is None or det.pose is None:
-                expected = "compressed" if name.startswith("jpeg") else "blurred"
-                assert det is None or det.reason == expected, (name, case, det.reason)
+                assert det is None or det.reason in (("compressed", "blurred") if coded else ("blurred",)), (
+                    name,
+                    case,
+                    det.reason,
+                )
                 tally["refused"] += 1
                 continue
-            assert name.startswith("blur"), (name, case)
             tally["right"] += 1
             sharp = det.diagnostics["sharpness"]
-            assert sharp["spread_px"] > CALIBRATION.spread.upper_px, (name, case)
+            if coded:
+                assert int(name[5:]) - 8 <= sharp["jpeg_quality"] <= int(name[5:]) + 1, (name, case, sharp)
+                assert min(sharp["coding_sigma_px"]) > 0.0, (name, case)
+            else:
+                assert sharp["spread_px"] > CALIBRATION.spread.upper_px, (name, case)
             assert max(sharp["offset_sigma_px"]) > 0.0, (name, case)
             if _d2(det, pose) > CONFIDENT_WRONG_D2:
                 wrong.append((name, case, round(_d2(det, pose), 1)))
     print("\nlandmark degraded frames:", json.dumps(counts))
     assert not wrong, wrong
     assert counts["blur_1px"]["right"] >= len(POSES) - 1 and counts["blur_2px"]["right"] > 0, counts
-    assert counts["jpeg_50"]["refused"] == counts["jpeg_30"]["refused"] == len(POSES), counts
+    assert counts["jpeg_75"]["right"] == len(POSES) and counts["jpeg_50"]["right"] >= len(POSES) - 1, counts
+    assert counts["jpeg_30"]["right"] >= len(POSES) // 2, counts
+
+
+def _line_offsets(coded, sharp) -> list[float]:
+    """Per found side of both detections (inner 0-3, outer 4-7): how far ``coded``'s line lies from ``sharp``'s
+    at the midpoint of ``sharp``'s side (pixels, along the line's normal); NaN where a side is missing."""
+    out = []
+    for frame in ("inner", "outer"):
+        a, b = (d.diagnostics["sheet"]["edges"][frame] for d in (sharp, coded))
+        if a is None or b is None:
+            out += [math.nan] * 4
+            continue
+        corners = np.asarray(a["corners_px"])
+        mid = 0.5 * (corners + np.roll(corners, -1, axis=0))  # side k between corners k and k + 1
+        lines = np.asarray(b["lines"])
+        out += list(lines[:, 0] * mid[:, 0] + lines[:, 1] * mid[:, 1] - lines[:, 2])
+    return out
+
+
+@pytest.mark.slow
+def test_the_coding_offsets_cover_what_the_coding_did(frames: dict) -> None:
+    """Each side's line in a JPEG-coded frame (quality 75, 50, 30) lies from the same frame's uncoded line by what
+    the coding did to it; over the sides of POSES, that offset over the coding offset's standard deviation the
+    coded frame's detection reports has a root mean square near 1 (0.7-0.9 over 100 views, docs/error-model.md)
+    and few large values."""
+    detector = onboard_detector(SCENARIO, ROBOT)
+    z = []
+    for case, (image, _) in frames.items():
+        sharp = _fix(detector(image), case[0])
+        assert sharp is not None and sharp.pose is not None, case
+        for quality in (75, 50, 30):
+            coded = _fix(detector(_jpeg(image, quality)), case[0])
+            if coded is None or coded.pose is None:
+                continue
+            sigma = np.asarray(coded.diagnostics["sharpness"]["coding_sigma_px"], dtype=float)
+            offset = np.asarray(_line_offsets(coded, sharp))
+            keep = np.isfinite(offset) & (sigma > 0)
+            z += list(offset[keep] / sigma[keep])
+    z = np.asarray(z)
+    rms = float(np.sqrt(np.mean(z**2)))
+    print(f"\ncoded sides: {z.size}, RMS offset / sigma {rms:.2f}, beyond 3 sigma {np.mean(abs(z) > 3):.3f}")
+    assert z.size >= 100
+    assert 0.4 < rms < 1.25
+    assert np.mean(abs(z) > 3) < 0.03
 
 
 @pytest.mark.slow

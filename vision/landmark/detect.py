@@ -63,12 +63,12 @@ from uncertainty.sheet import SheetCamera, SheetEdges, SheetFit, estimate_pose, 
 from uncertainty.sheet_errors import EdgeNoise, SheetModel, systematic_covariance
 from vision.jsonable import jsonable
 from vision.landmark.codec import COLS, ROWS, decode
+from vision.landmark.coding import FrameCoding, frame_coding
 from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.landmark.resense import edge_point_noise, image_rng
 from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, corners_from_lines, fit_lines, scan_sides
 from vision.landmark.sharpness import (
-    BLOCKY,
     BlurCorrection,
     FrameSpread,
     band_profiles,
@@ -813,9 +813,10 @@ class LandmarkDetection:
     Attributes:
         id: the landmark id read from the code.
         pose: robot pose [x, y, theta] in the world, or None (``reason`` says why: "unknown_id" for an id the
-            scenario does not list, "blurred" or "compressed" for a frame outside the calibration's sharpness
-            (:mod:`vision.landmark.sharpness`), "bad_geometry"): by the sheet estimator (all the sheet's edges,
-            :mod:`uncertainty.sheet`) or the paper's (eq. 9-13 with the camera mounting), see ``estimator``.
+            scenario does not list, "blurred" for a frame outside the calibration's sharpness
+            (:mod:`vision.landmark.sharpness`), "compressed" for a block-coded frame whose coding is not
+            identified (:mod:`vision.landmark.coding`), "bad_geometry"): by the sheet estimator (all the sheet's
+            edges, :mod:`uncertainty.sheet`) or the paper's (eq. 9-13 with the camera mounting), see ``estimator``.
         cov: 3x3 covariance of ``pose``, ``cov_frame + cov_sys`` (sheet estimator) or eq. 24-29 (paper's).
         area95_cm2: area of its 95 % position ellipse (cm²), or None.
         corners_px: (4, 2) inner-frame corners TL, TR, BR, BL of the SHEET (relabelled if ``rotated``).
@@ -824,7 +825,8 @@ class LandmarkDetection:
         reason: None, or why there is no pose.
         diagnostics: ROI, edge points and line fit residuals per side, code read details, P and L, the sheet
             fit (cost, points, modes), the sharpness check (``sharpness``: the measured edge spread, per side and
-            the calibration's, the ROI's blockiness, the derived extra edge offsets and their uncertainty).
+            the calibration's, the derived extra edge offsets and their uncertainty, the ROI's blockiness and, for
+            a block-coded frame, the estimated JPEG quality and the coding offsets' standard deviations).
         cov_frame, cov_sys: the per-frame and systematic parts of ``cov`` (sheet estimator;
             :mod:`uncertainty.sheet_errors`); None for the paper's estimator, whose model has one level.
         estimator: "sheet" or "paper".
@@ -1040,10 +1042,11 @@ def detect_landmarks(
             model = sheet_model.get(det.id) if isinstance(sheet_model, Mapping) else sheet_model
             noise_px = _resensed_noise(edge_img, crop, region.roi, (fit, outer), model, config)
             band = local_band_widths_px(fit.corners, layout)
-            spread = measure_spread(
-                edge_img, region.roi, band_profiles(edge_img, region.roi, fit, band, layout, config)
+            spread = measure_spread(band_profiles(edge_img, region.roi, fit, band, layout, config))
+            coding = frame_coding(crop, edge_img, region.roi, (fit, outer), config, config.edge_channel == "grey")
+            _sheet_pose(
+                det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px, spread, coding
             )
-            _sheet_pose(det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px, spread)
         timings["pose"] += (time.perf_counter() - t0) * 1e3
         if det.reason is not None and _rank(det.reason) > _rank(best_reason):
             best_reason = det.reason
@@ -1227,6 +1230,7 @@ def _sheet_pose(
     model: SheetModel | None,
     noise_px: np.ndarray | None = None,
     spread: FrameSpread | None = None,
+    coding: FrameCoding | None = None,
 ) -> None:
     """Replace the paper's pose of ``det`` by the sheet estimator's (module :mod:`uncertainty.sheet`), with
     ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check). The fit
@@ -1235,10 +1239,12 @@ def _sheet_pose(
     (:class:`uncertainty.sheet_errors.ResenseCorrection`: a factor of the whole ``cov_frame``), replaces it in
     ``cov_frame`` where it is finite. The frame's measured edge ``spread`` adds, where it is blurrier than the
     calibration's frames, the edge detector's extra bias to the response's offsets and its uncertainty to the
-    systematic edge offsets, or refuses the frame as "blurred" or, block-coded, "compressed" (:func:`_blur_terms`).
-    A blurrier frame in which the fit finds two poses whose costs the derived bias's uncertainty can swap
+    systematic edge offsets, or refuses the frame as "blurred"; a block-coded frame's ``coding``
+    (:func:`vision.landmark.coding.frame_coding`) adds the coding offsets' standard deviations to those systematic
+    edge offsets, or refuses it as "compressed" where the coding is not identified (:func:`_blur_terms`). A blurrier
+    or block-coded frame in which the fit finds two poses whose costs these offsets' uncertainty can swap
     (:func:`_modes_confused`), or whose residuals exceed :data:`MAX_BLURRED_UNIT_VARIANCE` times the edges' noise,
-    is refused as "blurred" too."""
+    is refused too ("blurred", or "compressed" for a block-coded frame)."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1260,11 +1266,12 @@ def _sheet_pose(
     use = np.isfinite(sigma)
     outer_edge = np.arange(len(edges)) >= 4
     response = None if model is None else model.response
-    blur = _blur_terms(det, spread, inner, outer, model, config)
+    blur = _blur_terms(det, spread, coding, inner, outer, model, config)
     if blur.reason is not None:
         sharp = det.diagnostics["sharpness"]
         _refuse(det, blur.reason, f"edge spread {sharp['spread_px']:.2f} px, blockiness {sharp['blockiness']:.3f}")
         return
+    degraded = "compressed" if coding is not None and coding.coded else "blurred"
     offset = None if response is None else np.where(use, response.offsets(band, outer_edge) + blur.offset_px, 0.0)
     factor = 1.0
     if noise_px is not None and model is not None and model.resense is not None:
@@ -1322,11 +1329,11 @@ def _sheet_pose(
         return residuals(pose, X_L, z_l, edges, shifted, points, labels, offset)
 
     s2 = fit.cost / max(fit.n_points - 3, 1)
-    if np.any(blur.sigma_px > 0) and s2 > MAX_BLURRED_UNIT_VARIANCE:
-        _refuse(det, "blurred", f"the edges of a frame blurrier than the calibration's fit {s2:.1f} x their noise")
+    if degraded == "blurred" and np.any(blur.sigma_px > 0) and s2 > MAX_BLURRED_UNIT_VARIANCE:
+        _refuse(det, degraded, f"the edges of a {degraded} frame fit {s2:.1f} x their noise")
         return
     if _modes_confused(fit, blur, labels, sigma, resid):
-        _refuse(det, "blurred", "two poses fit the edges of a frame blurrier than the calibration's")
+        _refuse(det, degraded, f"two poses fit the edges of a {degraded} frame")
         return
     cov_sys = (
         np.zeros((3, 3))
@@ -1445,6 +1452,7 @@ def _modes_confused(
 def _blur_terms(
     det: LandmarkDetection,
     spread: FrameSpread | None,
+    coding: FrameCoding | None,
     inner: FrameFit,
     outer: FrameFit,
     model: SheetModel | None,
@@ -1452,13 +1460,13 @@ def _blur_terms(
 ) -> BlurCorrection:
     """The frame's sharpness check (:func:`vision.landmark.sharpness.blur_correction` against the calibration's
     ``model.spread``, with the sides' centroid windows; none without a measured spread, a calibrated spread or
-    a calibrated response, which it corrects), its measurement in ``det``'s diagnostics (``sharpness``). A
-    block-coded frame (JPEG: a ROI :func:`vision.landmark.sharpness.blockiness` above
-    :data:`vision.landmark.sharpness.BLOCKY`) is refused as "compressed": the coding moves an edge that keeps one
-    phase to the blocks (every vertical edge, every edge of a frontal view) by an offset shared along its length,
-    which the residuals do not show and no calibrated term covers (measured at JPEG quality 30 on a frontal view
-    2.8 m away: 23 cm and 4.7 deg off in 6 of 6 frames, 66-107 squared Mahalanobis units even with ``cov_frame``
-    scaled by the residuals' block-correlated excess)."""
+    a calibrated response, which it corrects), with a block-coded frame's ``coding`` offsets (:mod:`vision.landmark.
+    coding`) added in quadrature to its edge offsets' standard deviations, and both in ``det``'s diagnostics
+    (``sharpness``). A block-coded frame whose quality is not identified, or whose found sides' coding offsets
+    could not all be measured, is refused as "compressed": the coding moves an edge that keeps one phase to the
+    blocks by an offset shared along its length, which the residuals do not show (measured at JPEG quality 30 on
+    a frontal view 2.8 m away: 23 cm and 4.7 deg off in 6 of 6 frames, 66-107 squared Mahalanobis units with
+    ``cov_frame`` scaled by the residuals' block-correlated excess)."""
     none = BlurCorrection(np.zeros(8), np.zeros(8))
     if spread is None:
         return none
@@ -1468,10 +1476,12 @@ def _blur_terms(
         assert inner.edges is not None
         outer_windows = (math.nan,) * 4 if outer.corners is None or outer.edges is None else outer.edges.window_px
         windows = np.asarray(inner.edges.window_px + outer_windows, dtype=float)
-        if spread.blockiness > BLOCKY:
+        if coding is not None and not coding.covered:
             blur = dataclasses.replace(none, reason="compressed")
         else:
             blur = blur_correction(spread, (calibrated.sigma_px, calibrated.upper_px), windows, config)
+            if coding is not None and coding.coded and blur.reason is None:
+                blur = dataclasses.replace(blur, sigma_px=np.hypot(blur.sigma_px, coding.sigma_px))
     det.diagnostics["sharpness"] = {
         "spread_px": spread.sigma_px_median,
         "side_spread_px": [None if not np.isfinite(v) else float(v) for v in spread.sigma_px],
@@ -1479,6 +1489,8 @@ def _blur_terms(
         "profile_misfit": [None if not np.isfinite(v) else float(v) for v in spread.misfit],
         "offset_px": blur.offset_px.tolist(),
         "offset_sigma_px": blur.sigma_px.tolist(),
-        "blockiness": spread.blockiness,
+        "blockiness": math.nan if coding is None else coding.blockiness,
+        "jpeg_quality": None if coding is None else coding.quality,
+        "coding_sigma_px": None if coding is None or not coding.coded else jsonable(coding.sigma_px),
     }
     return blur

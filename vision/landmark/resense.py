@@ -42,7 +42,7 @@ from vision.landmark.scan import (
     scan_lines,
 )
 
-__all__ = ["MIN_DRAWS", "edge_point_noise", "image_rng"]
+__all__ = ["MIN_DRAWS", "edge_point_noise", "image_rng", "refound_offsets"]
 
 MIN_DRAWS = 8
 """A side whose line is found again in fewer draws than this gets NaN (its noise not measured)."""
@@ -83,12 +83,28 @@ def edge_point_noise(
     pixel noise of ``variance`` (h, w) grey levels squared, through the last two passes (module docstring);
     NaN for a side found again in fewer than :data:`MIN_DRAWS` draws."""
     draws = config.noise_draws
-    edges = fit.edges
-    assert edges is not None and fit.lines is not None and fit.inliers is not None  # a found frame
     if draws < MIN_DRAWS:
         return np.full(4, np.nan)
     noise = rng.standard_normal((draws, *grey.shape), dtype=np.float32) * np.sqrt(variance).astype(np.float32)
-    images = noise + grey.astype(np.float32)
+    offset = refound_offsets(noise + grey.astype(np.float32), roi, fit, config)
+    seen = np.isfinite(offset)
+    n_seen = seen.sum(axis=0)
+    mean = np.where(seen, offset, 0.0).sum(axis=0) / np.maximum(n_seen, 1)
+    var = np.where(seen, (offset - mean) ** 2, 0.0).sum(axis=0) / np.maximum(n_seen - 1, 1)
+    sigma = np.sqrt(var * np.asarray(fit.n_inliers, dtype=float))
+    return np.where(n_seen >= MIN_DRAWS, sigma, np.nan)
+
+
+def refound_offsets(
+    images: np.ndarray, roi: tuple[int, int, int, int], fit: FrameFit, config: LandmarkPipelineConfig
+) -> np.ndarray:
+    """(D, 4) how far each side's line of ``fit`` (a found frame) moves, at the midpoint of its inlier edge
+    points and along its normal, when the detector's last two passes are run again on each of the (D, h, w)
+    ``images`` of the ROI ``roi`` (module docstring: the pass before the last finds its lines again, the last
+    pass's scan lines follow them); NaN for a side not found again in an image."""
+    edges = fit.edges
+    assert edges is not None and fit.lines is not None and fit.inliers is not None  # a found frame
+    draws = images.shape[0]
     quads = np.broadcast_to(edges.quad, (draws, 4, 2))
     if fit.previous is not None:  # the pass before the last, found again: where the last pass's lines go
         before = _lines_across(np.broadcast_to(fit.previous.quad, (draws, 4, 2)), fit.previous, roi, config)
@@ -96,7 +112,7 @@ def edge_point_noise(
             quads = corners_from_lines(_lines_found(images, before, fit.previous.polarity, config))
     again = _lines_across(quads, edges, roi, config)
     if again is None:
-        return np.full(4, np.nan)
+        return np.full((draws, 4), np.nan)
     found = _lines_found(images, again, edges.polarity, config)
     keep = fit.inliers
     side = edges.side[keep]
@@ -105,10 +121,4 @@ def edge_point_noise(
     mid = sums.astype(float) / np.maximum(count, 1)[:, None]
     ref = np.asarray(fit.lines)
     sign = np.sign(found[..., 0] * ref[:, 0] + found[..., 1] * ref[:, 1])
-    offset = sign * (found[..., 0] * mid[:, 0] + found[..., 1] * mid[:, 1] - found[..., 2])  # (draws, 4)
-    seen = np.isfinite(offset)
-    n_seen = seen.sum(axis=0)
-    mean = np.where(seen, offset, 0.0).sum(axis=0) / np.maximum(n_seen, 1)
-    var = np.where(seen, (offset - mean) ** 2, 0.0).sum(axis=0) / np.maximum(n_seen - 1, 1)
-    sigma = np.sqrt(var * np.asarray(fit.n_inliers, dtype=float))
-    return np.where(n_seen >= MIN_DRAWS, sigma, np.nan)
+    return sign * (found[..., 0] * mid[:, 0] + found[..., 1] * mid[:, 1] - found[..., 2])

@@ -41,15 +41,12 @@ from vision.landmark.layout import LandmarkLayout
 from vision.landmark.scan import NEXT, FrameFit, ScanLines, bilinear, edge_positions
 
 __all__ = [
-    "BLOCKY",
-    "BLOCK_PX",
     "CELL_CLEARANCE",
     "PROFILE_LINES",
     "BandProfile",
     "BlurCorrection",
     "FrameSpread",
     "band_profiles",
-    "blockiness",
     "blur_correction",
     "detector_offsets",
     "measure_spread",
@@ -84,14 +81,13 @@ class BandProfile:
 class FrameSpread:
     """The measured edge spread of a frame: per side of the inner frame the Gaussian ``sigma_px`` (NaN where the
     fit failed), the fitted ``levels`` (green, black, white, wall; grey levels) and the profile fit's RMS residual
-    as a fraction of the green-black contrast (``misfit``), the ``profiles`` fitted and the ROI's
-    :func:`blockiness`; ``sigma_px_median`` over the sides."""
+    as a fraction of the green-black contrast (``misfit``) and the ``profiles`` fitted; ``sigma_px_median`` over
+    the sides."""
 
     sigma_px: np.ndarray
     levels: np.ndarray
     misfit: np.ndarray
     profiles: tuple[BandProfile, ...] = ()
-    blockiness: float = math.nan
 
     @property
     def sigma_px_median(self) -> float:
@@ -172,13 +168,12 @@ def _fit_profile(p: BandProfile) -> tuple[float, np.ndarray, float]:
     return math.exp(float(fit.x[1])), levels, (rms / contrast if contrast > 0 else math.inf)
 
 
-def measure_spread(grey: np.ndarray, roi: tuple[int, int, int, int], profiles: list[BandProfile]) -> FrameSpread:
+def measure_spread(profiles: list[BandProfile]) -> FrameSpread:
     """The edge spread of a found inner frame (module docstring): the blurred-band model fitted to each side's
-    mean profile ``profiles`` (:func:`band_profiles` of the ROI's grey image ``grey``), and the ROI's
-    :func:`blockiness`."""
+    mean profile ``profiles`` (:func:`band_profiles`)."""
     fits = [_fit_profile(p) for p in profiles]
     sigma, levels, misfit = (np.array([f[i] for f in fits]) for i in range(3))
-    return FrameSpread(sigma, levels, misfit, tuple(profiles), blockiness(grey, roi))
+    return FrameSpread(sigma, levels, misfit, tuple(profiles))
 
 
 def _model_lines(s: np.ndarray, lo: float, hi: float, window: float, n: int) -> ScanLines:
@@ -315,30 +310,3 @@ def blur_correction(
         offset[[k, 4 + k]] = np.where(keep, at[measured] - at[median], 0.0)
         sd[[k, 4 + k]] = np.where(keep, 0.5 * np.abs(at[hi] - at[lo]), 0.0)
     return BlurCorrection(offset, sd)
-
-
-BLOCK_PX = 8
-"""The block size of JPEG-like transform coding (8 x 8 pixels, aligned with the image's origin)."""
-
-BLOCKY = 0.06
-"""A ROI whose :func:`blockiness` exceeds this was block-coded (measured on 30 landmark ROIs at 0.8-3 m: sensor
-frames -0.028 to 0.018, blurred by 1 px up to 0.047; JPEG quality 90 0.107-0.204, 75 0.285-0.414, 50 0.234-0.345,
-30 0.207-0.306)."""
-
-
-def blockiness(grey: np.ndarray, roi: tuple[int, int, int, int]) -> float:
-    """How much the ROI's grey image ``grey`` (of the window ``roi`` of the whole image) looks block-coded: the
-    fraction of neighbouring pixel pairs with equal grey levels inside the image's :data:`BLOCK_PX` blocks less
-    that across the blocks' borders, along rows and columns. Transform coding quantises each block on its own:
-    it smooths the sensor's noise inside a block, so equal neighbours become common there, and leaves steps at
-    the borders; a frame straight from the sensor has the same fraction at every phase (~0, within +-0.02 over a
-    landmark's ROI). NaN for a ROI without a border pair."""
-    g = np.asarray(grey, dtype=np.int16)
-    inside, border = [], []
-    for a, off in ((g, roi[0]), (g.T, roi[1])):
-        equal = np.diff(a, axis=1) == 0  # pair (j, j + 1): across a border where off + j + 1 is a multiple
-        at_border = (off + np.arange(equal.shape[1]) + 1) % BLOCK_PX == 0
-        inside.append(equal[:, ~at_border].ravel())
-        border.append(equal[:, at_border].ravel())
-    b, i = np.concatenate(border), np.concatenate(inside)
-    return float(i.mean() - b.mean()) if b.size and i.size else math.nan
