@@ -9,8 +9,10 @@ prints one JSON object (a stable interface; SI units, angles in rad, pixels of t
 - ``ok`` (bool), ``pose`` [x, y, theta] or null, ``cov`` (3x3 list, order x, y, theta) or null,
   ``area95_cm2`` (95 % position ellipse) or null, ``leds_matched`` (LED indices in the layout order),
   ``reason`` (null when ok, else ``no_clusters``, ``no_pattern``, ``ambiguous``, ``outside_fov``,
-  ``too_few_leds`` or ``frames_swapped``), ``diagnostics`` (clusters found and kept, centres, triangles used,
-  timings in ms, ...);
+  ``too_few_leds``, ``frames_swapped`` or ``compressed``), ``diagnostics`` (clusters found and kept, centres,
+  triangles used, ``coding``: the frames' blockiness and, for JPEG-coded frames, the estimated quality and the
+  standard deviation of the coding's LED centroid offsets, which joins the systematic part of ``cov``; timings in
+  ms, ...);
 - context: ``camera``, ``robot``, ``calibration`` (its source), ``prior``, ``roi``, ``images``.
 
 Exit status: 0 when the robot was located (``ok`` true); 1 when the detection failed for an ordinary reason

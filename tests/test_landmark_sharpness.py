@@ -24,7 +24,7 @@ from experiments.landmark_eval import onboard_detector
 from sim.landmarks import sheet_visible_fraction
 from sim.scenario import load_scenario
 from uncertainty.sheet_errors import EdgeSpread
-from vision.landmark.coding import BLOCKY
+from vision.block_coding import BLOCKY
 from vision.landmark.config import DEFAULT_CONFIG
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, shipped_onboard_noise

@@ -475,11 +475,16 @@ CONFIDENT_WRONG_D2 = 50.0
 """A fix with ``ok`` whose squared Mahalanobis distance to the truth exceeds this is a confident wrong answer."""
 
 
+def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
+    """A grey frame coded as a JPEG file at ``quality`` and decoded."""
+    return cv2.imdecode(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], cv2.IMREAD_GRAYSCALE)
+
+
 def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng: np.random.Generator) -> dict:
     """Variants of one sensed pair, made here: the frames swapped or identical, noise for one or both frames,
     one LED hidden (its pixels taken from the off frame), a stray bright blob beside the robot, the off frame
     shifted by a pixel or half a pixel (the camera shook), the exposure changed between the frames, both frames
-    blurred or JPEG-compressed, the frames as RGBA."""
+    blurred or JPEG-coded (quality 75, 50, 30), the frames as RGBA."""
     uv = calib.project_world(robot_leds(layout, pose))
     hidden = on.copy()
     u, v = (int(np.rint(c)) for c in uv[int(rng.integers(4))])
@@ -489,9 +494,6 @@ def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng
     cv2.circle(stray, (int(centre[0]), int(centre[1])), 2, 255, -1)
     noise = rng.integers(0, 256, on.shape, dtype=np.uint8)
     half = cv2.warpAffine(off, np.float32([[1, 0, 0.5], [0, 1, 0.0]]), off.shape[::-1], borderMode=cv2.BORDER_REPLICATE)
-
-    def jpeg(img: np.ndarray) -> np.ndarray:
-        return cv2.imdecode(cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 75])[1], cv2.IMREAD_GRAYSCALE)
 
     return {
         "plain": (on, off),
@@ -505,13 +507,13 @@ def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng
         "off_shifted_0.5px": (on, half),
         "exposure_1.4": (np.clip(on * 1.4, 0, 255).astype(np.uint8), off),
         "blur_0.7px": (cv2.GaussianBlur(on, (0, 0), 0.7), cv2.GaussianBlur(off, (0, 0), 0.7)),
-        "jpeg_q75": (jpeg(on), jpeg(off)),
+        **{f"jpeg_q{q}": (_jpeg(on, q), _jpeg(off, q)) for q in (75, 50, 30)},
         "rgba": tuple(cv2.cvtColor(f, cv2.COLOR_GRAY2BGRA) for f in (on, off)),
     }
 
 
 def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout, lab):
-    """Over the adversarial variants of six poses from the axis to 69 deg off it (13 variants each), given the
+    """Over the adversarial variants of six poses from the axis to 69 deg off it (15 variants each), given the
     prior a positioning request carries and with the covariance `vispos detect leds` reports (the scenario's
     systematic terms included): every answer is a fix within its covariance of the truth (squared Mahalanobis
     distance <= 50) or a refusal with a reason; none is a confident wrong answer; the plain pairs all give fixes.
@@ -543,6 +545,61 @@ def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout, 
     print("\nLED adversarial set:", json.dumps(counts))
     assert not wrong, wrong
     assert counts["plain"]["right"] == 6
+
+
+def test_the_coding_offsets_cover_what_the_coding_did(bed, calib, layout, lab):
+    """Each LED centroid of a JPEG-coded pair (quality 75, 50, 30) lies from the same pair's uncoded centroid by
+    what the coding did to it; over six poses from the axis to 69 deg off it, that offset over the coding's
+    centroid standard deviation the coded pair's result reports has a root mean square near 1 (0.59-0.88 over 20
+    pairs per camera, docs/error-model.md) and no large values; the coded pairs' fixes carry the quality they were
+    coded at (or one below) and are within their covariance."""
+    systematics = overhead_systematics(lab, CAMERA, ROBOT)
+    z = []
+    for k, pose in enumerate([*NEAR_AXIS[:2], POSE, (4.6, 4.2, 0.9), (6.2, 1.6, -2.4), FAR_POSE]):
+        on, off = render_pair(bed, pose, SEED + 70 + k)
+        prior = prior_of(pose, SEED + 70 + k)
+        plain = L.locate_robot(on, off, calib, layout, prior=prior, systematics=systematics)
+        assert plain.ok and plain.diagnostics["coding"]["jpeg_quality"] is None, pose
+        uncoded = np.asarray(plain.diagnostics["centres_raw"])
+        for quality in (75, 50, 30):
+            res = L.locate_robot(
+                _jpeg(on, quality), _jpeg(off, quality), calib, layout, prior=prior, systematics=systematics
+            )
+            assert res.ok, (pose, quality, res.reason)
+            coding = res.diagnostics["coding"]
+            assert quality - 1 <= coding["jpeg_quality"] <= quality, (pose, quality, coding)
+            e = res.pose - np.asarray(pose)
+            e[2] = math.remainder(e[2], 2 * math.pi)
+            assert float(e @ np.linalg.solve(res.cov, e)) < 16.27, (pose, quality)
+            for c in np.asarray(res.diagnostics["centres_raw"]):
+                nearest = uncoded[np.argmin(np.linalg.norm(uncoded - c, axis=1))]
+                if np.linalg.norm(nearest - c) < 1.0:  # the same LED
+                    z += list((c - nearest) / coding["centroid_sigma_px"])
+    z = np.asarray(z)
+    rms = float(np.sqrt(np.mean(z**2)))
+    print(f"\ncoded LED centroids: {z.size // 2}, RMS offset / sigma {rms:.2f}, largest {np.abs(z).max():.2f}")
+    assert z.size >= 100
+    assert 0.4 < rms < 1.25
+    assert np.abs(z).max() < 4.0
+
+
+def test_a_block_coding_unlike_jpegs_is_refused(bed, calib, layout, lab):
+    """Frames quantised block by block with one step (24) for every transform coefficient are block-coded but have no
+    JPEG quality: the pair is refused as "compressed", not given a fix whose covariance knows nothing of the coding."""
+    on, off = render_pair(bed, POSE, SEED + 90)
+
+    def quantised(img: np.ndarray) -> np.ndarray:
+        g = img.astype(np.float32)
+        out = g.copy()
+        for i in range(0, g.shape[0] - 7, 8):
+            for j in range(0, g.shape[1] - 7, 8):
+                block = cv2.dct(g[i : i + 8, j : j + 8] - 128.0)
+                out[i : i + 8, j : j + 8] = cv2.idct(np.round(block / 24.0) * 24.0) + 128.0
+        return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+    res = L.locate_robot(quantised(on), quantised(off), calib, layout, prior=prior_of(POSE, SEED + 90))
+    assert not res.ok and res.reason == "compressed", res.reason
+    assert res.diagnostics["coding"]["blockiness"] > 0.06 and res.diagnostics["coding"]["jpeg_quality"] is None
 
 
 def test_a_camera_mounted_with_a_tilt_its_calibration_did_not_see(lab, calib, layout):

@@ -81,8 +81,10 @@ from uncertainty.ellipse import area95
 from uncertainty.overhead import DIAGONALS, FastCalibration, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
 from uncertainty.overhead_errors import OverheadSystematics, frame_cov, predict_fix, refitted
 from uncertainty.se2 import wrap_angle
+from vision.block_coding import BLOCK_PX
 from vision.jsonable import jsonable
 from vision.overhead.calibration import OverheadCalibration
+from vision.overhead.coding import CentroidCoding, centroid_coding
 
 __all__ = [
     "CENTROIDS",
@@ -113,10 +115,10 @@ __all__ = [
     "threshold",
 ]
 
-REASONS = ("no_clusters", "no_pattern", "ambiguous", "outside_fov", "too_few_leds", "frames_swapped")
+REASONS = ("no_clusters", "no_pattern", "ambiguous", "outside_fov", "too_few_leds", "frames_swapped", "compressed")
+"""Failure reasons of :class:`LedResult` (``reason`` is None when ``ok``)."""
 CENTROIDS = ("soft", "cluster", "binary")
 """The centroid modes of :func:`cluster_centres` (step 4)."""
-"""Failure reasons of :class:`LedResult` (``reason`` is None when ``ok``)."""
 
 MAD_TO_SIGMA = 1.4826
 """MAD of a Gaussian times this is its standard deviation."""
@@ -1137,6 +1139,30 @@ def _frames(
     raise ValueError(f"the frames are {w}x{h}: neither the whole {W}x{H} image nor the {rw}x{rh} roi")
 
 
+def _coding(
+    g_on: np.ndarray, g_off: np.ndarray, region: tuple[int, int, int, int], kept: Clusters, cfg: LedPipelineConfig
+) -> CentroidCoding:
+    """The block coding of the processed frames and the LED centroid offsets it may have brought
+    (:func:`vision.overhead.coding.centroid_coding`), measured with the pipeline's own filter, difference and soft
+    centroid on a window of the ``kept`` clusters; a coded pair under another centroid mode is not measured (its
+    offsets None: refused as "compressed")."""
+    u0, v0 = region[0], region[1]
+
+    def centres(on: np.ndarray, off: np.ndarray, at: tuple[int, int]) -> np.ndarray:
+        f_on, f_off = (
+            homomorphic_filter(f, cfg.homomorphic_sigma_px, dark_offset=cfg.dark_offset, reference=cfg.reference_level)
+            for f in (on, off)
+        )
+        shifted = replace(kept, bbox=kept.bbox - np.array([at[0], at[1], 0, 0]), origin=(u0 + at[0], v0 + at[1]))
+        return cluster_centres(shifted, "soft", difference_image(f_on, f_off), cfg.centroid_floor, cfg.centroid_grow_px)
+
+    margin = cfg.filter_radius_px + cfg.centroid_grow_px + BLOCK_PX
+    coding = centroid_coding(g_on, g_off, region, kept.bbox, margin, centres)
+    if coding.coded and cfg.centroid != "soft":
+        return CentroidCoding(coding.blockiness)
+    return coding
+
+
 def _fail(reason: str, diagnostics: dict, leds: tuple[int, ...] = ()) -> LedResult:
     return LedResult(False, None, None, None, leds, reason, diagnostics)
 
@@ -1172,7 +1198,9 @@ def locate_robot(
     Returns a :class:`LedResult`; an ordinary failure is a result with ``ok`` False and a ``reason``
     (``outside_fov``: the prior is outside the calibrated field of view; ``no_clusters``; ``too_few_leds``:
     fewer than 3 LED-sized clusters; ``no_pattern``: no LED rectangle (near the prior); ``ambiguous``;
-    ``frames_swapped``: the robot's LEDs are darker in ``on`` than in ``off``).
+    ``frames_swapped``: the robot's LEDs are darker in ``on`` than in ``off``; ``compressed``: the frames are
+    block-coded, and the coding is not identified (:mod:`vision.overhead.coding`) or the centroid mode is not
+    "soft"). Block-coded (JPEG) frames otherwise add the coding's centroid offsets to ``systematics``.
     Bad inputs (dtype, shape, on/off or image size mismatch, roi outside the image) raise ValueError.
     """
     cfg = config or LedPipelineConfig()
@@ -1274,6 +1302,20 @@ def locate_robot(
     uv_raw = cluster_centres(kept, cfg.centroid, diff, cfg.centroid_floor, cfg.centroid_grow_px)
     diag["centres_saturated_px"] = saturated_pixels(kept, g_on, cfg.centroid_grow_px).tolist()
     t = tick("centres", t)
+    coding = _coding(g_on, g_off, region, kept, cfg)
+    diag["coding"] = {
+        "blockiness": coding.blockiness,
+        "jpeg_quality": coding.quality,
+        "centroid_sigma_px": coding.sigma_px,
+    }
+    if not coding.covered:
+        diag["note"] = "block-coded frames whose coding is not identified (or not measurable with this centroid)"
+        timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
+        return _fail("compressed", diag)
+    if coding.coded:
+        base = systematics or OverheadSystematics()
+        systematics = replace(base, centroid_px=math.hypot(base.centroid_px, coding.sigma_px))
+    t = tick("coding", t)
     # 5. fish-eye correction of the centres only
     uv_c = correct_points(calib, uv_raw)
     diag["centres_raw"] = np.round(uv_raw, 6).tolist()

@@ -1,4 +1,4 @@
-"""The block-coding check of the landmark pipeline (:mod:`vision.landmark.coding`) on images made here: whether an
+"""The block-coding checks of the pipelines (:mod:`vision.block_coding`) on images made here: whether an
 image was block-coded, the JPEG quality read from its ghost, and a coding unlike JPEG's given no quality. On
 rendered frames: tests/test_landmark_sharpness.py."""
 
@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vision.landmark.coding import BLOCK_PX, BLOCKY, blockiness, coding_quality
+from vision.block_coding import BLOCK_PX, BLOCKY, blockiness, coding_quality
 
 
 def _scene(size: int = 200) -> np.ndarray:
