@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -43,9 +44,11 @@ __all__ = [
     "HARMONIC_SLACK",
     "PHASES",
     "QUALITIES",
+    "BlockCoding",
     "blockiness",
     "coding_quality",
     "recode",
+    "recodings",
 ]
 
 BLOCK_PX = 8
@@ -125,6 +128,33 @@ def recode(image: np.ndarray, origin: tuple[int, int], quality: int, shift: tupl
         raise RuntimeError(f"OpenCV could not JPEG-code a {padded.shape} image")
     decoded = decoded[py : py + h, px : px + w]
     return cv2.cvtColor(decoded, cv2.COLOR_BGR2GRAY) if colour else decoded
+
+
+def recodings(image: np.ndarray, origin: tuple[int, int], quality: int) -> np.ndarray:
+    """(P, h, w) uint8 grey: ``image`` (of :func:`recode`) coded again at ``quality`` on the block grid shifted by
+    each of :data:`PHASES`."""
+    return np.stack([recode(image, origin, quality, shift) for shift in PHASES])
+
+
+@dataclass(frozen=True)
+class BlockCoding:
+    """What block coding did to what a pipeline located: the ``blockiness`` of the image about it; for a coded one
+    (``coded``) the estimated ``quality`` (None when not identified) and ``sigma_px``, the standard deviation of the
+    coding's offset of each located feature (pixels; NaN where it could not be measured, 0 where not coded)."""
+
+    blockiness: float
+    quality: int | None = None
+    sigma_px: np.ndarray = field(default_factory=lambda: np.zeros(1))
+
+    @property
+    def coded(self) -> bool:
+        """The :func:`blockiness` is above :data:`BLOCKY`."""
+        return self.blockiness > BLOCKY
+
+    @property
+    def covered(self) -> bool:
+        """Not coded, or coded at an identified quality with every offset measured."""
+        return not self.coded or (self.quality is not None and bool(np.all(np.isfinite(self.sigma_px))))
 
 
 def coding_quality(image: np.ndarray, roi: tuple[int, int, int, int]) -> int | None:

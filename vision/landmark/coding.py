@@ -16,16 +16,14 @@ joins the systematic edge offsets of ``cov_sys``).
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
-from vision.block_coding import BLOCKY, PHASES, blockiness, coding_quality, recode
+from vision.block_coding import PHASES, BlockCoding, blockiness, coding_quality, recodings
 from vision.landmark.config import LandmarkPipelineConfig
 from vision.landmark.resense import refound_offsets
 from vision.landmark.scan import FrameFit
 
-__all__ = ["RECODING_FACTOR", "FrameCoding", "frame_coding"]
+__all__ = ["RECODING_FACTOR", "frame_coding"]
 
 RECODING_FACTOR = 1.5
 """The coding offsets' root mean square over the phases is multiplied by this: coding an image a second time moves
@@ -35,28 +33,6 @@ over the re-coded RMS, had an RMS of 1.14, 1.29, 1.11, 1.14 and 1.11 at JPEG qua
 720-800 sides each; docs/error-model.md, "A frame blurrier than the calibration's, or JPEG-coded")."""
 
 
-@dataclasses.dataclass(frozen=True)
-class FrameCoding:
-    """What block coding did to a landmark's frame: the ROI's ``blockiness``; for a block-coded one (``coded``) the
-    estimated ``quality`` (None when not identified) and per sheet edge (inner 0-3, outer 4-7, image order) the
-    standard deviation ``sigma_px`` of the offset the coding brings, along the edge's normal (0 for a frame not
-    found and for a frame not coded; NaN for a side found again in fewer than half the phases)."""
-
-    blockiness: float
-    quality: int | None = None
-    sigma_px: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(8))
-
-    @property
-    def coded(self) -> bool:
-        """The ROI's :func:`vision.block_coding.blockiness` is above :data:`vision.block_coding.BLOCKY`."""
-        return self.blockiness > BLOCKY
-
-    @property
-    def covered(self) -> bool:
-        """Not coded, or coded at an identified quality with every found side's offset measured."""
-        return not self.coded or (self.quality is not None and bool(np.all(np.isfinite(self.sigma_px))))
-
-
 def frame_coding(
     crop: np.ndarray,
     grey: np.ndarray,
@@ -64,23 +40,25 @@ def frame_coding(
     frames: tuple[FrameFit, FrameFit],
     config: LandmarkPipelineConfig,
     measure: bool = True,
-) -> FrameCoding:
+) -> BlockCoding:
     """The block coding of the ROI ``crop`` (uint8 RGB or grey, of the window ``roi``) whose grey image ``grey``
     the inner and outer ``frames`` were found in (module docstring): its blockiness; if coded (and ``measure``:
-    the edges were found on ``grey``), the quality and the root mean square over the phases of each side's line
-    offset in the ROI coded again at that quality on the shifted grid, times :data:`RECODING_FACTOR`."""
-    coding = FrameCoding(blockiness(grey, roi))
+    the edges were found on ``grey``), the quality and, per sheet edge (inner 0-3, outer 4-7, image order; 0 for a
+    frame not found, NaN for a side found again in fewer than half the phases), the root mean square over the
+    phases of the side's line offset in the ROI coded again at that quality on the shifted grid, times
+    :data:`RECODING_FACTOR`."""
+    sigma = np.zeros(8)  # per sheet edge: inner 0-3, outer 4-7 (image order); 0 for a frame not found
+    coding = BlockCoding(blockiness(grey, roi), None, sigma)
     quality = coding_quality(crop, roi) if coding.coded and measure else None
     if quality is None:
         return coding
-    sigma = np.zeros(8)
-    origin = (roi[0], roi[1])
-    images = np.stack([recode(crop, origin, quality, shift) for shift in PHASES]).astype(np.float32)
+    images = recodings(crop, (roi[0], roi[1]), quality).astype(np.float32)
     for frame, base in zip(frames, (0, 4), strict=True):
         if frame.corners is None or frame.edges is None:
             continue
         offset = refound_offsets(images, roi, frame, config)
         seen = np.isfinite(offset)
-        rms = np.sqrt(np.where(seen, offset**2, 0.0).sum(axis=0) / np.maximum(seen.sum(axis=0), 1))
-        sigma[base : base + 4] = np.where(seen.sum(axis=0) >= len(PHASES) // 2, RECODING_FACTOR * rms, np.nan)
-    return dataclasses.replace(coding, quality=quality, sigma_px=sigma)
+        n_seen = seen.sum(axis=0)
+        rms = np.sqrt(np.where(seen, offset**2, 0.0).sum(axis=0) / np.maximum(n_seen, 1))
+        sigma[base : base + 4] = np.where(n_seen >= len(PHASES) // 2, RECODING_FACTOR * rms, np.nan)
+    return BlockCoding(coding.blockiness, quality, sigma)

@@ -61,9 +61,10 @@ from uncertainty.landmark import (
 from uncertainty.se2 import wrap_angle
 from uncertainty.sheet import SheetCamera, SheetEdges, SheetFit, estimate_pose, residuals
 from uncertainty.sheet_errors import EdgeNoise, SheetModel, systematic_covariance
+from vision.block_coding import BlockCoding
 from vision.jsonable import jsonable
 from vision.landmark.codec import COLS, ROWS, decode
-from vision.landmark.coding import FrameCoding, frame_coding
+from vision.landmark.coding import frame_coding
 from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.landmark.resense import edge_point_noise, image_rng
@@ -1230,7 +1231,7 @@ def _sheet_pose(
     model: SheetModel | None,
     noise_px: np.ndarray | None = None,
     spread: FrameSpread | None = None,
-    coding: FrameCoding | None = None,
+    coding: BlockCoding | None = None,
 ) -> None:
     """Replace the paper's pose of ``det`` by the sheet estimator's (module :mod:`uncertainty.sheet`), with
     ``cov_frame`` and ``cov_sys`` (:func:`detect_landmarks` explains the modes and the geometry check). The fit
@@ -1452,7 +1453,7 @@ def _modes_confused(
 def _blur_terms(
     det: LandmarkDetection,
     spread: FrameSpread | None,
-    coding: FrameCoding | None,
+    coding: BlockCoding | None,
     inner: FrameFit,
     outer: FrameFit,
     model: SheetModel | None,

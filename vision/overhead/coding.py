@@ -19,15 +19,13 @@ which it is added in quadrature.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
-from vision.block_coding import BLOCK_PX, BLOCKY, PHASES, blockiness, coding_quality, recode
+from vision.block_coding import BlockCoding, blockiness, coding_quality, recodings
 
-__all__ = ["RECODING_FACTOR", "CentroidCoding", "centroid_coding"]
+__all__ = ["RECODING_FACTOR", "centroid_coding"]
 
 RECODING_FACTOR = 1.2
 """The centroid offsets' root mean square over the phases is multiplied by this margin (on 20 rendered pairs per
@@ -40,28 +38,6 @@ Centres = Callable[[np.ndarray, np.ndarray, tuple[int, int]], np.ndarray]
 ``off`` a window of the processed region's grey frames whose top-left pixel is ``at`` (u, v) in that region."""
 
 
-@dataclass(frozen=True)
-class CentroidCoding:
-    """What block coding did to an overhead pair's LED centroids: the ON frame's ``blockiness`` about the LEDs; for
-    a coded pair
-    (``coded``) the estimated ``quality`` (None when not identified) and ``sigma_px``, the standard deviation of
-    the coding's constant offset of each LED centroid (pixels, each axis; 0 for a pair not coded)."""
-
-    blockiness: float
-    quality: int | None = None
-    sigma_px: float = 0.0
-
-    @property
-    def coded(self) -> bool:
-        """The ON frame's blockiness is above :data:`vision.block_coding.BLOCKY`."""
-        return self.blockiness > BLOCKY
-
-    @property
-    def covered(self) -> bool:
-        """Not coded, or coded at an identified quality with its centroid offsets measured."""
-        return not self.coded or (self.quality is not None and math.isfinite(self.sigma_px))
-
-
 def centroid_coding(
     on: np.ndarray,
     off: np.ndarray,
@@ -69,11 +45,14 @@ def centroid_coding(
     bbox: np.ndarray,
     margin_px: int,
     centres: Centres,
-) -> CentroidCoding:
+    measure: bool = True,
+) -> BlockCoding:
     """The block coding of the grey ``on`` / ``off`` frames of the processed ``region`` (u0, v0, w, h of the whole
     image) at LED clusters of bounding boxes ``bbox`` (n, 4: u, v, w, h in the region's pixels), on a window of
     the clusters grown by ``margin_px`` (at least the centroid's filter reach, so that the window's centroids are
-    the region's), its centroids measured by ``centres`` (module docstring)."""
+    the region's), its centroids measured by ``centres`` (module docstring); ``sigma_px`` (1,) the one standard
+    deviation of every LED centroid's offset on each axis. A coded pair is not measured (no quality) where not
+    ``measure``."""
     h, w = on.shape
     b = np.asarray(bbox, dtype=int).reshape(-1, 4)
     u_lo = max(int(b[:, 0].min()) - margin_px, 0)
@@ -84,15 +63,12 @@ def centroid_coding(
     win_on, win_off = on[v_lo:v_hi, u_lo:u_hi], off[v_lo:v_hi, u_lo:u_hi]
     origin = (region[0] + u_lo, region[1] + v_lo)
     window = (*origin, u_hi - u_lo, v_hi - v_lo)
-    coding = CentroidCoding(blockiness(win_on, window))
-    if not coding.coded:
+    coding = BlockCoding(blockiness(win_on, window))
+    quality = coding_quality(win_on, window) if coding.coded and measure else None
+    if quality is None:
         return coding
-    quality = coding_quality(win_on, window)
-    if quality is None or min(win_on.shape) < 2 * BLOCK_PX:
-        return CentroidCoding(coding.blockiness)
     base = centres(win_on, win_off, at)
-    shifts = np.stack(
-        [centres(recode(win_on, origin, quality, s), recode(win_off, origin, quality, s), at) - base for s in PHASES]
-    )
-    rms = float(np.sqrt(np.nanmean(shifts**2))) if np.isfinite(shifts).any() else math.nan
-    return CentroidCoding(coding.blockiness, quality, RECODING_FACTOR * rms)
+    pairs = zip(recodings(win_on, origin, quality), recodings(win_off, origin, quality), strict=True)
+    shifts = np.stack([centres(on_k, off_k, at) - base for on_k, off_k in pairs])
+    rms = np.sqrt(np.nanmean(shifts**2)) if np.isfinite(shifts).any() else np.nan
+    return BlockCoding(coding.blockiness, quality, np.array([RECODING_FACTOR * rms]))

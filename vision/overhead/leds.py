@@ -81,10 +81,10 @@ from uncertainty.ellipse import area95
 from uncertainty.overhead import DIAGONALS, FastCalibration, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
 from uncertainty.overhead_errors import OverheadSystematics, frame_cov, predict_fix, refitted
 from uncertainty.se2 import wrap_angle
-from vision.block_coding import BLOCK_PX
+from vision.block_coding import BLOCK_PX, BlockCoding
 from vision.jsonable import jsonable
 from vision.overhead.calibration import OverheadCalibration
-from vision.overhead.coding import CentroidCoding, centroid_coding
+from vision.overhead.coding import centroid_coding
 
 __all__ = [
     "CENTROIDS",
@@ -1141,11 +1141,11 @@ def _frames(
 
 def _coding(
     g_on: np.ndarray, g_off: np.ndarray, region: tuple[int, int, int, int], kept: Clusters, cfg: LedPipelineConfig
-) -> CentroidCoding:
+) -> BlockCoding:
     """The block coding of the processed frames and the LED centroid offsets it may have brought
     (:func:`vision.overhead.coding.centroid_coding`), measured with the pipeline's own filter, difference and soft
-    centroid on a window of the ``kept`` clusters; a coded pair under another centroid mode is not measured (its
-    offsets None: refused as "compressed")."""
+    centroid on a window of the ``kept`` clusters; a coded pair under another centroid mode is not measured (no
+    quality: refused as "compressed")."""
     u0, v0 = region[0], region[1]
 
     def centres(on: np.ndarray, off: np.ndarray, at: tuple[int, int]) -> np.ndarray:
@@ -1157,10 +1157,7 @@ def _coding(
         return cluster_centres(shifted, "soft", difference_image(f_on, f_off), cfg.centroid_floor, cfg.centroid_grow_px)
 
     margin = cfg.filter_radius_px + cfg.centroid_grow_px + BLOCK_PX
-    coding = centroid_coding(g_on, g_off, region, kept.bbox, margin, centres)
-    if coding.coded and cfg.centroid != "soft":
-        return CentroidCoding(coding.blockiness)
-    return coding
+    return centroid_coding(g_on, g_off, region, kept.bbox, margin, centres, measure=cfg.centroid == "soft")
 
 
 def _fail(reason: str, diagnostics: dict, leds: tuple[int, ...] = ()) -> LedResult:
@@ -1306,7 +1303,7 @@ def locate_robot(
     diag["coding"] = {
         "blockiness": coding.blockiness,
         "jpeg_quality": coding.quality,
-        "centroid_sigma_px": coding.sigma_px,
+        "centroid_sigma_px": float(coding.sigma_px[0]) if coding.quality is not None else 0.0,
     }
     if not coding.covered:
         diag["note"] = "block-coded frames whose coding is not identified (or not measurable with this centroid)"
@@ -1314,7 +1311,7 @@ def locate_robot(
         return _fail("compressed", diag)
     if coding.coded:
         base = systematics or OverheadSystematics()
-        systematics = replace(base, centroid_px=math.hypot(base.centroid_px, coding.sigma_px))
+        systematics = replace(base, centroid_px=math.hypot(base.centroid_px, float(coding.sigma_px[0])))
     t = tick("coding", t)
     # 5. fish-eye correction of the centres only
     uv_c = correct_points(calib, uv_raw)
