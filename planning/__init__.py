@@ -6,5 +6,5 @@ that predicts a covariance), the action graph with its propagation rule (``graph
 nodes, eq. 23 merging at an action, the 95 % area bound C_max checked at every path sample), the searches
 (``search``: the paper's dynamic programme as printed, the exact Pareto search, FPAS, a conservative
 Dijkstra), the paper's simple strategy (``simple``) and their benchmark (``bench``). Imports only
-``uncertainty``; the scenario glue lives in the application (``experiments.planning_problem``).
+``uncertainty``; the scenario glue lives in the application (``vispos.studies.planning_problem``).
 """

@@ -566,7 +566,7 @@ class ActionGraph:
         intermediate path sample, on arrival at every node and after every action. A missing edge or an
         unknown node makes the sequence infeasible (the profile stops there). ``belief``: how fixes are merged,
         starting from ``c0`` (default :class:`IndependentFixes`, the rule; e.g. fixes that share their aid's
-        systematic error, ``experiments.planning_problem.shared_bias_belief``).
+        systematic error, ``vispos.studies.planning_problem.shared_bias_belief``).
         """
         seq = [int(a) for a in actions]
         if not seq or seq[0] != self.start:

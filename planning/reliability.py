@@ -7,7 +7,7 @@ unreachable). A failed attempt costs its time and leaves the covariance as it wa
 it tries. Tried again until it succeeds, an action whose attempt takes ``t`` and succeeds with probability ``p``
 costs ``t / p`` on average (the number of attempts is geometric), and its fix is the one of a success. That is
 the cost the planner minimises (:func:`expected_costs`); the executed robot does better than retrying blindly,
-it plans again from where it stands after a failure (``experiments.execute``).
+it plans again from where it stands after a failure (``vispos.studies.execute``).
 
 :class:`SuccessRates` holds, per sensor, the detection counts of a validation campaign in bands of the quantity
 the action tables report as ``detail`` (the angle off the camera's axis in degrees for overhead fixes, the

@@ -6,7 +6,7 @@ re-sensed on the image, is 0.7-1.4 times the calibrated model's; ``docs/error-mo
 on the model passes C_max when a fix comes out larger than predicted.
 
 The margin of a fix is the ratio ``m`` of its reported 95 % position-ellipse area to the predicted one
-(:func:`area_ratio`); a validation campaign measures its distribution per sensor (``experiments.campaign.
+(:func:`area_ratio`); a validation campaign measures its distribution per sensor (``vispos.studies.campaign.
 margins``: the covariance reported at the estimate against the model's at the true pose) and
 :class:`FixMargins` holds its quantiles. The planner multiplies each sensor's predicted fix covariances by the
 quantile at ``1 - risk / k``, ``k`` the plan's number of fixes (an overhead + landmark action counts two), so
@@ -123,7 +123,7 @@ class FixMargins:
         return {s: self.factor(s, level) for s in sensors}
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: the file format (``experiments.planning_problem.load_margins`` reads it)."""
+        """JSON-ready: the file format (``vispos.studies.planning_problem.load_margins`` reads it)."""
         out = {"format": FORMAT, "version": VERSION, "tables": dict(self.tables), "source": dict(self.source)}
         if self.success.tables:
             out["success"] = self.success.to_dict()

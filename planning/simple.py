@@ -7,7 +7,7 @@ external cameras." An unsuccessful attempt costs its time and the robot stays wh
 move during the attempt, keeps its covariance and tries again at the next path sample.
 
 :class:`SimplePolicy` is the decision, shared by the run on the model (:func:`simple_strategy`) and the
-closed-loop execution in the testbed (``experiments.execute``), where the decision is taken online from the
+closed-loop execution in the testbed (``vispos.studies.execute``), where the decision is taken online from the
 executed covariance and the real pipelines decide success. At a path sample whose arriving 95 % area
 exceeds ``threshold_cm2`` (default: C_max, as in the paper, which used the same 500 cm² for both
 strategies; the robot reacts only once the threshold is passed, so with threshold = C_max every action it

@@ -18,7 +18,7 @@ def quad_obj_path() -> Path:
 
     A texture image maps upright and unmirrored when the quad is seen from +z with local y up.
     """
-    return Path(str(files("assets") / "meshes" / "quad.obj"))
+    return Path(str(files("vispos.assets") / "meshes" / "quad.obj"))
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> float:

@@ -12,10 +12,10 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from experiments.detect_cmd import load_calibration
 from sim.scenario import Scenario, default_scenario_path, load_scenario
 from sim.testbed import Testbed
 from vision.overhead.calibration import OverheadCalibration
+from vispos.files import load_calibration
 
 TOLERANCES_START = "\n# How a lab built from this drawing"
 """Where the default scenario's [tolerances] tables (its last) begin."""

@@ -1,11 +1,11 @@
-"""experiments.campaign.accuracy: RMS, bias and spread by band, against the per-frame bound and the bound that
+"""vispos.studies.campaign.accuracy: RMS, bias and spread by band, against the per-frame bound and the bound that
 counts the installation's unknowns."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from experiments.campaign.accuracy import accuracy
+from vispos.studies.campaign.accuracy import accuracy
 
 
 def _campaign(

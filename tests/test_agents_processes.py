@@ -1,4 +1,4 @@
-"""The OA, two rendering PAs and an RA as separate OS processes on loopback (``python -m experiments.cli agent
+"""The OA, two rendering PAs and an RA as separate OS processes on loopback (``python -m vispos agent
 ...``): positioning works across processes, ``agent ping`` answers, a PA killed by its pid mid-contract ends
 its contract in a result timeout and the negotiation re-runs without it (the other PA's result, or a reported
 fallback), and the PA restarted (new epoch) on the same port is accepted again. Every process is stopped with
@@ -46,7 +46,7 @@ class Agent:
     def __init__(self, *args: str) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "VISPOS_NO_PROGRESS": "1", "XDG_STATE_HOME": STATE_HOME}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "experiments.cli", "agent", *args],
+            [sys.executable, "-m", "vispos", "agent", *args],
             cwd=ROOT,
             env=env,
             stdout=subprocess.PIPE,
@@ -134,7 +134,7 @@ def test_separate_processes_kill_recover_restart(agents) -> None:
 
     # vispos agent ping: an authenticated answer from another process
     ping = subprocess.run(
-        [sys.executable, "-m", "experiments.cli", "agent", "ping", oa_addr, "--timeout", "2"],
+        [sys.executable, "-m", "vispos", "agent", "ping", oa_addr, "--timeout", "2"],
         cwd=ROOT,
         capture_output=True,
         text=True,

@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from matplotlib.figure import Figure as MplFigure
 
-from experiments.figures.campaign import _save
-from experiments.report import Report, Section
 from vision.atomic import file_mode, staged_file, write_files_atomically
+from vispos.report.campaign import _save
+from vispos.report.html import Report, Section
 
 
 @pytest.fixture(params=[0o022, 0o077, 0o002])

@@ -1,4 +1,4 @@
-"""``vispos bench agents`` (experiments.bench_agents): one small run of every part on the real clock. The figures
+"""``vispos bench agents`` (vispos.studies.bench.agents): one small run of every part on the real clock. The figures
 depend on the machine's load, so only what the protocol guarantees on any clock is asserted: every exchange
 answered, every negotiation ended (a result or a reported fallback), no double
 award, the crashed PA's contract ended by its result deadline and the re-run left it out; and the medians are
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from experiments.cli import main
+from vispos.cli import main
 
 ROUNDS = 2
 ARGS = ["--rounds", str(ROUNDS), "--requests", "100", "--negotiations", "20", "--load-duration", "1"]

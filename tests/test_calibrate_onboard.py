@@ -1,5 +1,5 @@
 """``vispos calibrate onboard``: the fits that turn per-pose measurements into the edge detector's response
-(:func:`experiments.calibrate_onboard.fit_response`), on synthetic measurements with a known truth, and the
+(:func:`vispos.studies.calibrate_onboard.fit_response`), on synthetic measurements with a known truth, and the
 calibration file's round trip and input errors."""
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import vision.landmark.noise as noise_module
-from experiments import cli
-from experiments.calibrate_onboard import KNOTS_PX, RESENSE_KNOTS_PX, fit_edge_noise, fit_resense, fit_response
 from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, ResenseCorrection
 from vision.landmark.noise import OnboardNoise
 from vision.overhead.calibration import CalibrationError
+from vispos import cli
+from vispos.studies.calibrate_onboard import KNOTS_PX, RESENSE_KNOTS_PX, fit_edge_noise, fit_resense, fit_response
 
 
 def _truth(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -25,23 +25,6 @@ import cv2
 import numpy as np
 import pytest
 
-from experiments import cli
-from experiments.calibrate_cmd import (
-    calibrate_overhead,
-    calibration_path,
-    calibration_pattern,
-    camera_fingerprint,
-    figure_paths,
-    load_or_calibrate,
-    map_summary,
-)
-from experiments.calibrate_frames import (
-    CHARACTERISATION_FRAMES,
-    FRAME_PAIRS,
-    FRAME_POSES,
-    characterised_noise,
-    frame_noise_fingerprint,
-)
 from sim.fisheye import true_projection
 from sim.frames import overhead_rotation
 from sim.groundtruth import to_camera
@@ -49,6 +32,23 @@ from sim.patterns import DotPattern, camera_ring_pattern, keep_clear, wall_ring_
 from sim.testbed import Testbed as SimTestbed
 from vision.overhead import calibrate as cal
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
+from vispos import cli
+from vispos.cli.calibrate import load_or_calibrate
+from vispos.studies.calibrate_frames import (
+    CHARACTERISATION_FRAMES,
+    FRAME_PAIRS,
+    FRAME_POSES,
+    characterised_noise,
+    frame_noise_fingerprint,
+)
+from vispos.studies.calibration import (
+    calibrate_overhead,
+    calibration_path,
+    calibration_pattern,
+    camera_fingerprint,
+    figure_paths,
+    map_summary,
+)
 
 AZIMUTHS = 3
 LED_HEIGHT = 0.37
@@ -255,8 +255,8 @@ def test_the_stand_pairing_lines_up_a_principal_offset_a_ring_away():
     (the camera vertical) the shift histogram's highest peak was a ring away (11.8 / -8.7 px) and paired 261
     of 935 dots, refusing the calibration; the peak that lines the dots up pairs them, and the fitted centre
     is the true principal point."""
-    from experiments.campaign import overhead_trials
-    from experiments.campaign.runner import read_scenario_text, worker_state
+    from vispos.studies.campaign import overhead_trials
+    from vispos.studies.campaign.runner import read_scenario_text, worker_state
 
     source, text = read_scenario_text(None)
     state = worker_state(source, text, 2031, 6)
@@ -555,7 +555,7 @@ def test_load_or_calibrate_takes_a_matching_file_or_the_shipped_default(lab_test
 def test_radial_correlation_recovers_a_known_correlation():
     """radial_correlation on synthetic poses: four LEDs' radial errors equicorrelated at 0.2 with unequal
     scales, 8 pairs per pose, deviations from each pose's means; poses with fewer than two LEDs are skipped."""
-    from experiments.calibrate_frames import radial_correlation
+    from vispos.studies.calibrate_frames import radial_correlation
 
     rng = np.random.default_rng(3)
     R = np.linalg.cholesky(0.8 * np.eye(4) + 0.2 * np.ones((4, 4)))

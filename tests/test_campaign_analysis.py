@@ -1,4 +1,4 @@
-"""Tests for experiments.campaign.{analysis,primary} on synthetic campaigns with known truth: errors drawn from
+"""Tests for vispos.studies.campaign.{analysis,primary} on synthetic campaigns with known truth: errors drawn from
 the closed-form model of the default scenario with known primary parameters, plus injected outliers."""
 
 import json
@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from experiments.campaign.analysis import fit_primary, linearisation_check, summarise
-from experiments.campaign.primary import NOMINAL, sensor_model
 from uncertainty.consistency import mean_nees_band
 from uncertainty.ellipse import area95
 from uncertainty.landmark import facing_heading
 from uncertainty.se2 import wrap_angle
+from vispos.studies.campaign.analysis import fit_primary, linearisation_check, summarise
+from vispos.studies.campaign.primary import NOMINAL, sensor_model
 
 pytestmark = pytest.mark.slow  # renders, calibrations or processes: seconds to minutes
 
@@ -300,8 +300,8 @@ class TestLinearisation:
 
 class TestFigures:
     def test_campaign_figures_written(self, landmark_model, tmp_path):
-        from experiments.campaign.levels import level_summary
-        from experiments.figures.campaign import campaign_figures, magnification
+        from vispos.report.campaign import campaign_figures, magnification
+        from vispos.studies.campaign.levels import level_summary
 
         rng = np.random.default_rng(10)
         records, manifest = campaign(

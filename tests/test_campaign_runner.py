@@ -1,4 +1,4 @@
-"""The campaign runner (experiments.campaign): identical records on every executor and chunking, streaming
+"""The campaign runner (vispos.studies.campaign): identical records on every executor and chunking, streaming
 records that survive a SIGKILL, a Ctrl-C and a killed worker and resume to the same final result, the torn-line
 rule, refused resumes, executor specs.
 
@@ -26,10 +26,10 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 
-from experiments import cli
-from experiments.campaign.executors import open_executor
-from experiments.campaign.runner import CampaignSpec, run_campaign
-from experiments.campaign.store import TRIALS, CampaignStore
+from vispos import cli
+from vispos.studies.campaign.executors import open_executor
+from vispos.studies.campaign.runner import CampaignSpec, run_campaign
+from vispos.studies.campaign.store import TRIALS, CampaignStore
 
 SMALL = CampaignSpec("overhead", poses=2, trials=3, seed=7, installations=0)
 LONG = CampaignSpec("overhead", poses=2, trials=30, seed=7, installations=0)
@@ -151,7 +151,7 @@ def test_landmark_records_measure_the_inner_frame(tmp_path: Path) -> None:
 
 @pytest.fixture
 def start() -> Iterator[Callable[[list[str]], subprocess.Popen]]:
-    """``start(args)`` runs ``python -m experiments ARGS``; whatever still runs when the test ends (a failed
+    """``start(args)`` runs ``python -m vispos ARGS``; whatever still runs when the test ends (a failed
     assertion, a deadline) is killed."""
     started: list[subprocess.Popen] = []
 
@@ -161,7 +161,7 @@ def start() -> Iterator[Callable[[list[str]], subprocess.Popen]]:
         # handler), and the test process may ignore it by the time this test runs (seen in the full suite)
         started.append(
             subprocess.Popen(
-                [sys.executable, "-m", "experiments", *args],
+                [sys.executable, "-m", "vispos", *args],
                 cwd=REPO,
                 env=env,
                 stdout=subprocess.PIPE,

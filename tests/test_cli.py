@@ -14,9 +14,10 @@ from typing import Any
 import cv2
 import pytest
 
-from experiments import cli, progress, render_cmd
 from sim.scenario import default_scenario_path
 from vision.atomic import write_files_atomically
+from vispos import cli, progress
+from vispos.cli import render as render_cmd
 
 OVERHEAD_KEYS = {
     "camera",
@@ -358,12 +359,12 @@ def test_help_loads_no_command_library() -> None:
     heavy = ("pybullet", "matplotlib", "cv2", "scipy.stats", "distributed")
     probe = (
         "import sys\n"
-        "from experiments import cli\n"
+        "from vispos import cli\n"
         "cli.build_parser()\n"
         "cli.build_parser('bench')\n"
         f"print(','.join(m for m in {heavy!r} if m in sys.modules))\n"
     )
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == ""
-    out = subprocess.run([sys.executable, "-m", "experiments", "--help"], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-m", "vispos", "--help"], capture_output=True, text=True, check=True)
     assert all(f"    {name}" in out.stdout for name in cli.COMMANDS)

@@ -1,8 +1,8 @@
-"""Contract Net for positioning (agents.contract_net) with robot and MODEL-ONLY perception agents on real
+"""Contract Net for positioning (vispos.agents.contract_net) with robot and MODEL-ONLY perception agents on real
 loopback sockets: the award rule, every bidder exactly one accept or reject, the failure paths (failure,
 no result by the deadline, no bids, late proposals), loop prevention, and 1 000 negotiations at 20 % loss.
 
-Every test runs on a virtual clock (:func:`agents.clock.run_virtual`): computation takes no time, only the
+Every test runs on a virtual clock (:func:`vispos.agents.clock.run_virtual`): computation takes no time, only the
 protocol's timers do, so what a test sees is what the protocol decides, whatever the machine's load. The
 wall-clock figures of the same runs are printed by ``vispos bench agents``."""
 
@@ -15,15 +15,15 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-from agents import clock
-from agents.contract_net import Bid, CnpConfig, Outcome, choose
-from agents.experiments import RELIABLE_RETRY, FaultRun, System, calibrations, run_faults
-from agents.faults import FaultConfig
-from agents.perception import Localisation, ModelLocator, PerceptionAgent
-from agents.robot import RobotAgent
 from sim.scenario import load_scenario
 from uncertainty.ellipse import area95
 from uncertainty.gaussian import PoseEstimate
+from vispos.agents import clock
+from vispos.agents.contract_net import Bid, CnpConfig, Outcome, choose
+from vispos.agents.experiments import RELIABLE_RETRY, FaultRun, System, calibrations, run_faults
+from vispos.agents.faults import FaultConfig
+from vispos.agents.perception import Localisation, ModelLocator, PerceptionAgent
+from vispos.agents.robot import RobotAgent
 
 SCENARIO = load_scenario()
 CALIBS = calibrations(SCENARIO)
@@ -265,7 +265,7 @@ class GridModel:
 
 @pytest.mark.slow
 def test_1000_negotiations_at_20_percent_loss(monkeypatch) -> None:
-    monkeypatch.setattr("agents.perception.OverheadFixModel", GridModel)
+    monkeypatch.setattr("vispos.agents.perception.OverheadFixModel", GridModel)
     run_cfg = FaultRun(negotiations=1000, robots=20, faults=FaultConfig(loss=0.2, seed=7))
     outcomes: list[Outcome] = []
     result = run(run_faults(SCENARIO, CALIBS, run_cfg, record=outcomes), timeout=600)

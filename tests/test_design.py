@@ -11,12 +11,6 @@ import math
 import numpy as np
 import pytest
 
-from experiments import cli
-from experiments.design.coverage import CoverageModel, OverheadTable, moved_model
-from experiments.design.output import designed_toml
-from experiments.design.run import DesignRequest, run_design
-from experiments.design.space import CAMERA_CLEARANCE_M, LANDMARK_GAP_M, DesignSpace, Layout, own_layout
-from experiments.design.validate import validate_design
 from sim.fix_models import LandmarkFixModel, OverheadFixModel
 from sim.occlusion import led_visibility
 from sim.placement import line_of_sight, robot_behind_camera
@@ -25,6 +19,13 @@ from sim.scenario.geometry import point_in_polygon, polygons_overlap
 from sim.scenario.model import Landmark
 from sim.scenario.walls import face_of, sheet_axes, wall_polygon
 from uncertainty.landmark import CameraMount
+from vispos import cli
+from vispos.report.design import design_figures
+from vispos.studies.design.coverage import CoverageModel, OverheadTable, moved_model
+from vispos.studies.design.output import designed_toml
+from vispos.studies.design.run import DesignRequest, run_design
+from vispos.studies.design.space import CAMERA_CLEARANCE_M, LANDMARK_GAP_M, DesignSpace, Layout, own_layout
+from vispos.studies.design.validate import validate_design
 
 SEED = 20261224
 
@@ -184,7 +185,7 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
         mission=False,
         calibration_errors="shipped",
     )
-    record = run_design(req, tmp_path, say=lambda *_: None)
+    record = run_design(req, tmp_path, say=lambda *_: None, figures=design_figures)
     assert record["ok"]
     cov = record["coverage"]
     assert cov["designed"] >= cov["scenario"] - 1e-12

@@ -1,8 +1,9 @@
-"""Registration, the versioned directory and heartbeats (agents.directory, agents.operator) on real loopback
+"""Registration, the versioned directory and heartbeats (vispos.agents.directory,
+vispos.agents.operator) on real loopback
 sockets: agents register, the OA sends the directory to all, agents that leave or fail disappear, a restarted
 agent (newer epoch) is accepted and replays of its old process are not.
 
-The socket test runs on a virtual clock (:func:`agents.clock.run_virtual`), so the heartbeat period, the TTL and
+The socket test runs on a virtual clock (:func:`vispos.agents.clock.run_virtual`), so the heartbeat period, the TTL and
 the sweep are the protocol's times, not the machine's: an agent expires because it fell silent, never because
 the test process was descheduled."""
 
@@ -14,14 +15,14 @@ import socket
 import numpy as np
 import pytest
 
-from agents import clock
-from agents.directory import UNSPECIFIED_HOSTS, AgentInfo, Directory, DirectoryView, MembershipConfig, reachable
-from agents.operator import OperatorAgent, OperatorConfig
-from agents.perception import ModelLocator, PerceptionAgent
-from agents.transport import new_epoch
-from agents.wire import DEV_KEY, Envelope, encode
 from sim.scenario import load_scenario
 from vision.overhead.calibration import default_calibration
+from vispos.agents import clock
+from vispos.agents.directory import UNSPECIFIED_HOSTS, AgentInfo, Directory, DirectoryView, MembershipConfig, reachable
+from vispos.agents.operator import OperatorAgent, OperatorConfig
+from vispos.agents.perception import ModelLocator, PerceptionAgent
+from vispos.agents.transport import new_epoch
+from vispos.agents.wire import DEV_KEY, Envelope, encode
 
 FAST = MembershipConfig(heartbeat_s=0.1, request_timeout_s=0.3, register_timeout_s=5.0)
 

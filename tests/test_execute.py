@@ -1,4 +1,4 @@
-"""experiments.execute: closed-loop execution in the testbed with the real pipelines."""
+"""vispos.studies.execute: closed-loop execution in the testbed with the real pipelines."""
 
 from __future__ import annotations
 
@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-import experiments.execute as execute_module
-from experiments.execute import Fix, PlannedAction, _true_motion, execute, planned_actions, run_both
-from experiments.planning_problem import planning_problem, run_method
+import vispos.studies.execute as execute_module
 from planning.simple import SimplePolicy
 from sim.scenario import load_scenario
 from sim.testbed import Testbed as _Testbed
 from uncertainty.odometry import OdometryModel, straight_segment, turn_q
 from uncertainty.se2 import wrap_angle
+from vispos.studies.execute import Fix, PlannedAction, _true_motion, execute, planned_actions, run_both
+from vispos.studies.planning_problem import planning_problem, run_method
 
 pytestmark = pytest.mark.slow  # renders, calibrations or processes: seconds to minutes
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-import experiments.golden.pipelines as pipelines
-from experiments import cli
-from experiments.golden.check import check_set
+import vispos.studies.golden.pipelines as pipelines
+from vispos import cli
+from vispos.studies.golden.check import check_set
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "lab"
 
@@ -88,7 +88,7 @@ def test_a_users_detector_runs_against_the_truth(
     answers: its accuracy is reported beside ours (0 overhead fixes, every adversarial frame refused), its
     differences from our recorded outputs are reported but are not drift (exit 0)."""
     (tmp_path / "my_detector.py").write_text(
-        "from experiments.golden.pipelines import OurPipelines\n"
+        "from vispos.studies.golden.pipelines import OurPipelines\n"
         "ours = OurPipelines()\n"
         "def detect(images, context):\n"
         "    if context['kind'] == 'overhead':\n"

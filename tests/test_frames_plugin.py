@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from experiments.golden.golden_set import GoldenFrame, load_frames
-from experiments.golden.pytest_plugin import golden_set
+from vispos.studies.golden.golden_set import GoldenFrame, load_frames
+from vispos.studies.golden.pytest_plugin import golden_set
 
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden" / "lab"
@@ -28,7 +28,7 @@ def _frame(frame_id: str) -> GoldenFrame:
 
 def test_loading_the_plugin_imports_nothing_heavy() -> None:
     probe = (
-        "import sys\nimport experiments.golden.pytest_plugin\n"
+        "import sys\nimport vispos.studies.golden.pytest_plugin\n"
         "print(','.join(m for m in ('pybullet', 'cv2', 'matplotlib', 'numpy') if m in sys.modules))\n"
     )
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
@@ -57,7 +57,7 @@ def test_rendered_onboard_is_the_golden_frame(rendered_onboard: Callable[..., An
 
 
 def _frame_recipe(frame: GoldenFrame) -> dict:
-    from experiments.golden.manifest import read_manifest
+    from vispos.studies.golden.manifest import read_manifest
 
     return next(f for f in read_manifest(frame.folder)["frames"] if f["id"] == frame.id)["recipe"]["render"]
 

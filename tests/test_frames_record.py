@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import cli
-from experiments.golden.manifest import FORMAT, FORMAT_VERSION
 from sim.scenario import default_scenario_path
+from vispos import cli
+from vispos.studies.golden.manifest import FORMAT, FORMAT_VERSION
 
 
 @pytest.mark.slow

@@ -12,8 +12,6 @@ import pybullet as p
 import pytest
 from scipy.stats import chi2
 
-from experiments import cli
-from experiments.campaign.draws import installation_draws
 from sim.fisheye import FisheyeCamera
 from sim.frames import rot_z
 from sim.scenario import (
@@ -27,6 +25,8 @@ from sim.scenario.installation import standardised_draws
 from sim.scenario.walls import face_of
 from sim.world import LANDMARK_STANDOFF, World
 from uncertainty.truncated import TRUNCATED_NORMAL_VARIANCE, truncated_normal
+from vispos import cli
+from vispos.studies.campaign.draws import installation_draws
 
 N_DRAWS = 4000
 

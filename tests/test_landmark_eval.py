@@ -1,4 +1,4 @@
-"""The landmark evaluation (experiments.landmark_eval), its ArUco stand-in and ``vispos bench landmark``.
+"""The landmark evaluation (vispos.studies.landmark_eval), its ArUco stand-in and ``vispos bench landmark``.
 
 Rendered with the default scenario's robot "labmate" (640x480, supersample 2, sensor effects on, fixed seeds).
 """
@@ -14,8 +14,15 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from experiments import cli
-from experiments.aruco import (
+from sim.frames import onboard_pose
+from sim.placement import line_of_sight
+from sim.scenario import load_scenario
+from sim.sensor import CleanFrame, apply_sensor
+from sim.testbed import onboard_intrinsics
+from uncertainty.landmark import CameraMount, facing_heading
+from vision.landmark.layout import DEFAULT_LAYOUT
+from vispos import cli
+from vispos.studies.aruco import (
     ArucoStandIn,
     aruco_corners_world,
     aruco_detector,
@@ -23,7 +30,7 @@ from experiments.aruco import (
     aruco_side,
     aruco_texture,
 )
-from experiments.landmark_eval import (
+from vispos.studies.landmark_eval import (
     COMPARISON_COLUMNS,
     EVAL_COLUMNS,
     METHODS,
@@ -34,13 +41,6 @@ from experiments.landmark_eval import (
     sample_poses,
     summary,
 )
-from sim.frames import onboard_pose
-from sim.placement import line_of_sight
-from sim.scenario import load_scenario
-from sim.sensor import CleanFrame, apply_sensor
-from sim.testbed import onboard_intrinsics
-from uncertainty.landmark import CameraMount, facing_heading
-from vision.landmark.layout import DEFAULT_LAYOUT
 
 pytestmark = pytest.mark.slow
 
@@ -184,7 +184,7 @@ def test_aruco_render_corners_agree_with_projected_truth(testbed: Testbed, landm
     )
     grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     # ArUco's default cornerSubPix window (0.3 module, 2.5 px here) pulls the corners ~0.3 px into the square
-    # (see experiments.landmark_eval); with a one-module window they agree with the truth to the renderer's
+    # (see vispos.studies.landmark_eval); with a one-module window they agree with the truth to the renderer's
     # aliasing (measured on these poses: max 0.15-0.38 px; default window 0.16-0.60 px)
     for detector, tol_px in ((aruco_detector(relative_window=1.0), 0.5), (aruco_detector(), 0.7)):
         corners, ids, _ = detector.detectMarkers(grey)

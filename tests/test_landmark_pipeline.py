@@ -23,8 +23,6 @@ import cv2
 import numpy as np
 import pytest
 
-from experiments import cli
-from experiments.landmark_eval import onboard_detector
 from sim.frames import onboard_pose
 from sim.landmarks import inner_frame_corners_px, sheet_visible_fraction, turn_sheet
 from sim.scenario import load_scenario
@@ -45,6 +43,8 @@ from vision.landmark.generator import inner_to_pixel, render_landmark
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.scan import scan_lines
 from vision.pinhole import PinholeIntrinsics
+from vispos import cli
+from vispos.studies.landmark_eval import onboard_detector
 
 ROBOT = "labmate"
 SCENARIO = load_scenario(None)

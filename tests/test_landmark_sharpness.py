@@ -19,8 +19,6 @@ import cv2
 import numpy as np
 import pytest
 
-from experiments.calibrate_onboard import fit_spread
-from experiments.landmark_eval import onboard_detector
 from sim.landmarks import sheet_visible_fraction
 from sim.scenario import load_scenario
 from uncertainty.sheet_errors import EdgeSpread
@@ -29,6 +27,8 @@ from vision.landmark.config import DEFAULT_CONFIG
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, shipped_onboard_noise
 from vision.landmark.sharpness import detector_offsets
+from vispos.studies.calibrate_onboard import fit_spread
+from vispos.studies.landmark_eval import onboard_detector
 
 ROBOT = "labmate"
 SCENARIO = load_scenario(None)

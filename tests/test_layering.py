@@ -5,20 +5,37 @@ and ``TYPE_CHECKING`` blocks: a cycle dodged by a late import is still a cycle t
 from __future__ import annotations
 
 import ast
+import tomllib
 from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("uncertainty", "vision", "sim", "planning", "agents", "experiments")
+PACKAGES = ("uncertainty", "vision", "sim", "planning", "vispos")
+LOWER = {"uncertainty", "vision", "sim", "planning"}
 ALLOWED = {
     "uncertainty": set(),
     "vision": {"uncertainty"},
     "sim": {"uncertainty", "vision"},
     "planning": {"uncertainty"},
-    "agents": {"uncertainty", "vision", "sim", "planning"},
-    "experiments": {"uncertainty", "vision", "sim", "planning", "agents"},
+    "vispos.agents": LOWER,
+    "vispos": LOWER,
+    "vispos.studies": LOWER | {"vispos", "vispos.agents"},
+    "vispos.report": LOWER | {"vispos", "vispos.agents", "vispos.studies"},
+    "vispos.cli": LOWER | {"vispos", "vispos.agents", "vispos.studies", "vispos.report"},
 }
-"""The project packages each floor may import (besides itself)."""
+"""The floors each floor may import (besides itself). ``vispos`` alone is the application's base (``vispos.files``,
+``vispos.progress``); its rooms are the agents, the studies, the report and the command line, in that order."""
+ROOMS = ("vispos.agents", "vispos.studies", "vispos.report", "vispos.cli")
+
+
+def floor(module: str) -> str:
+    """The floor of a module: a lower-floor package, a room of ``vispos``, or ``vispos``'s base."""
+    if module == "vispos.__main__":
+        return "vispos.cli"
+    for room in ROOMS:
+        if module == room or module.startswith(room + "."):
+            return room
+    return module.split(".")[0]
 
 
 def _modules() -> dict[str, Path]:
@@ -62,10 +79,10 @@ def _graph() -> dict[str, set[str]]:
 def test_each_floor_imports_only_the_floors_below() -> None:
     wrong = []
     for mod, path in _modules().items():
-        pkg = mod.split(".")[0]
+        here = floor(mod)
         for target, _, line in _imports(path):
-            dep = target.split(".")[0]
-            if dep != pkg and dep not in ALLOWED[pkg]:
+            dep = floor(target)
+            if dep != here and dep not in ALLOWED[here]:
                 wrong.append(f"{path.relative_to(ROOT)}:{line} imports {target}")
     assert not wrong, "\n".join(wrong)
 
@@ -126,3 +143,19 @@ def test_no_private_name_imported_across_modules() -> None:
         if name.startswith("_")
     ]
     assert not wrong, "\n".join(wrong)
+
+
+def test_the_floor_check_sees_the_rooms() -> None:
+    assert floor("vispos.studies.campaign.runner") == "vispos.studies"
+    assert floor("vispos.files") == "vispos" and floor("vispos.__main__") == "vispos.cli"
+    assert floor("vispos.cli") == "vispos.cli" and floor("vision.overhead.leds") == "vision"
+    assert "vispos.report" not in ALLOWED["vispos.studies"] and "vispos.cli" not in ALLOWED["vispos.report"]
+
+
+def test_the_wheel_lists_every_package() -> None:
+    """``pyproject.toml`` names its packages one by one (the data folder is mapped to ``vispos.assets``): a package
+    added to the tree but not to the list would be missing from an installed vispos."""
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]["packages"])
+    tree = {".".join(f.parent.relative_to(ROOT).parts) for pkg in PACKAGES for f in (ROOT / pkg).rglob("__init__.py")}
+    assert listed == tree | {"vispos.assets"}
+    assert (ROOT / "assets" / "__init__.py").is_file()

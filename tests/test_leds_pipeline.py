@@ -3,7 +3,7 @@
 Robot ``labmate`` under ``cam_west`` (equisolid, sensor effects on, fixed seeds). The pipeline reads the
 calibration shipped in assets/calibration/lab/, loaded as ``vispos detect leds`` loads it (the shared
 ``shipped_calibrations`` fixture), never the simulator's lens; the prior it is given is the truth plus the
-campaigns' odometry noise (experiments.overhead_eval.PRIOR_SIGMA: 5 cm, 5 cm, 10 deg), seeded per test.
+campaigns' odometry noise (vispos.studies.overhead_eval.PRIOR_SIGMA: 5 cm, 5 cm, 10 deg), seeded per test.
 """
 
 from __future__ import annotations
@@ -17,13 +17,13 @@ import cv2
 import numpy as np
 import pytest
 
-from experiments import cli
-from experiments.overhead_eval import PRIOR_SIGMA, sample_prior
 from sim import testbed
 from sim.sensor import CleanFrame, sense_pair
 from sim.systematics import overhead_systematics
 from uncertainty.overhead import FastCalibration
 from vision.overhead import leds as L  # noqa: N812
+from vispos import cli
+from vispos.studies.overhead_eval import PRIOR_SIGMA, sample_prior
 
 pytestmark = pytest.mark.slow
 

@@ -1,12 +1,12 @@
-"""Tests for experiments.campaign.levels: the two-level consistency statistics on synthetic records whose
+"""Tests for vispos.studies.campaign.levels: the two-level consistency statistics on synthetic records whose
 errors are drawn from a known two-level model (K installations x M poses x N trials): the right model passes
 every level, a model that gets one level wrong fails that level and not the other."""
 
 import numpy as np
 import pytest
 
-from experiments.campaign.levels import groups, level_summary, variance_factors
 from uncertainty.consistency import cluster_band, deviation_nees, mean_interval, mean_nees_band
+from vispos.studies.campaign.levels import groups, level_summary, variance_factors
 
 pytestmark = pytest.mark.slow
 

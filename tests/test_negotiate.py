@@ -2,7 +2,7 @@
 PAs), checked against the ground truth and the models; the figure writers; bad input.
 
 Fig. 9, Fig. 10 (``vispos negotiate --virtual-clock``) and the load run run on the virtual clock of
-:mod:`agents.clock` (rendering and the pipelines take no protocol time), so they check what the protocol decides,
+:mod:`vispos.agents.clock` (rendering and the pipelines take no protocol time), so they check what the protocol decides,
 not whether this machine answered in time (on a busy machine's real clock Fig. 9's requests may time out and the
 robot drift on odometry); without ``--virtual-clock`` ``vispos negotiate`` runs them on the real clock, and
 ``vispos bench agents`` prints the wall-clock figures."""
@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents import clock
-from agents.experiments import run_load
-from experiments.cli import main
 from sim.scenario import load_scenario
 from uncertainty.ellipse import area95, chi2_quantile_2dof
 from uncertainty.gaussian import PoseEstimate
+from vispos.agents import clock
+from vispos.agents.experiments import run_load
+from vispos.cli import main
 
 
 @pytest.fixture(scope="module")

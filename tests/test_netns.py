@@ -1,4 +1,4 @@
-"""Contract Net between agent processes in separate network namespaces (experiments.netns_run).
+"""Contract Net between agent processes in separate network namespaces (vispos.studies.netns_run).
 
 Where the machine does not allow namespaces (not root, no iproute2) or the kernel has no ``sch_netem``, the
 tests that need them skip and say why; the options and the refusal are checked everywhere.
@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from experiments.netns_run import Netem, netem_unavailable, run_netns, unavailable
+from vispos.studies.netns_run import Netem, netem_unavailable, run_netns, unavailable
 
 NO_NETNS = unavailable()
 NO_NETEM = netem_unavailable()
@@ -68,7 +68,7 @@ def test_the_command_refuses_faults_it_cannot_apply(tmp_path) -> None:
         [
             sys.executable,
             "-m",
-            "experiments",
+            "vispos",
             "negotiate",
             "--experiment",
             "netns",

@@ -1,11 +1,11 @@
-"""experiments.figures.over_seeds: two strategies compared over the same seeds."""
+"""vispos.report.over_seeds: two strategies compared over the same seeds."""
 
 import math
 
 import numpy as np
 import pytest
 
-from experiments.figures.over_seeds import SeedComparison, interval_text
+from vispos.report.over_seeds import SeedComparison, interval_text
 
 
 def _runs(rng, n, shift):

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import cli
 from planning.graph import ActionGraph
 from sim.scenario import default_scenario_path
+from vispos import cli
 
 pytestmark = pytest.mark.slow
 

@@ -16,10 +16,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agents import wire
 from sim.scenario import ScenarioError, loads_scenario
 from sim.scenario.load import default_scenario_path
 from sim.scenario.summary import scenario_to_dict
+from vispos.agents import wire
 
 pytestmark = pytest.mark.slow
 

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from experiments.campaign.accuracy import detection_by_band
 from planning.actions import ActionTable, combined_table, with_success
 from planning.reliability import SuccessRates, expected_costs, sequence_success
 from planning.risk import FixMargins
+from vispos.studies.campaign.accuracy import detection_by_band
 
 OVERHEAD = {
     "by": "off_axis_deg",

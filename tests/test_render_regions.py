@@ -3,7 +3,7 @@ the LEDs' regions (Testbed.overhead_clean), their scenario keys, and the rendere
 (docs/renderer.md; the study behind the numbers: ``vispos study renderer``).
 
 Poses: the robot's camera at a distance d from a wall landmark, an angle a off its normal, facing it turned
-by j (experiments.landmark_eval.camera_placed_pose), fixed, so the frames are the same on every run.
+by j (vispos.studies.landmark_eval.camera_placed_pose), fixed, so the frames are the same on every run.
 """
 
 from __future__ import annotations
@@ -15,19 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import cli
-from experiments.landmark_eval import camera_placed_pose, onboard_detector
-from experiments.render_fidelity import (
-    clean_effects,
-    clean_signal,
-    dither_codes,
-    edge_offsets,
-    emission_centroid,
-    fitted_corners,
-    pipeline_corners,
-    quantised,
-    sheet_outline,
-)
 from sim.frames import onboard_pose
 from sim.landmarks import inner_frame_corners_px
 from sim.regions import LATTICE_TURN, SampleLattice, quad_region, render_region
@@ -39,6 +26,19 @@ from sim.world import LANDMARK_PX_PER_M
 from uncertainty.landmark import CameraMount
 from vision.landmark.generator import image_size
 from vision.landmark.layout import DEFAULT_LAYOUT
+from vispos import cli
+from vispos.studies.landmark_eval import camera_placed_pose, onboard_detector
+from vispos.studies.render_fidelity import (
+    clean_effects,
+    clean_signal,
+    dither_codes,
+    edge_offsets,
+    emission_centroid,
+    fitted_corners,
+    pipeline_corners,
+    quantised,
+    sheet_outline,
+)
 
 SCENARIO = load_scenario(None)
 ROBOT = "labmate"

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from experiments.report import Claim, Figure, Report, Section, Table
+from vispos.report.html import Claim, Figure, Report, Section, Table
 
 
 def _report(tmp_path: Path) -> Report:

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from experiments.report import Claim, Figure, Report, Section, Table
+from vispos.report.html import Claim, Figure, Report, Section, Table
 
 BROWSER = next((b for b in ("chromium", "chromium-browser", "google-chrome") if shutil.which(b)), None)
 pytestmark = pytest.mark.skipif(BROWSER is None, reason="no Chromium installed (apt-get install chromium)")

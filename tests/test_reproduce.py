@@ -9,9 +9,9 @@ from pathlib import Path
 import cv2
 import pytest
 
-from experiments.figures.views import LED_PIXELS_COLUMN
-from experiments.reproduce_cmd import add_parser
 from sim.scenario import load_scenario
+from vispos.cli.reproduce import add_parser
+from vispos.report.views import LED_PIXELS_COLUMN
 
 pytestmark = pytest.mark.slow
 

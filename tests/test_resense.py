@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from experiments.landmark_eval import observe_onboard, onboard_detector, render_onboard, sample_poses
 from sim.scenario import Scenario
 from uncertainty.se2 import wrap_angle
 from vision.landmark.config import DEFAULT_CONFIG
 from vision.landmark.resense import image_rng
+from vispos.studies.landmark_eval import observe_onboard, onboard_detector, render_onboard, sample_poses
 
 SENSINGS = 30
 

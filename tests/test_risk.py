@@ -1,4 +1,4 @@
-"""Chance-constrained planning (``planning.risk``, ``experiments.planning_problem.chance_constrained``, ``vispos
+"""Chance-constrained planning (``planning.risk``, ``vispos.studies.planning_problem.chance_constrained``, ``vispos
 plan --risk``, ``vispos validate margins``): the area ratio, the propagation's monotonicity that carries a
 bounded fix through a plan, quantile tables and their interpolation, the planner's rounds, and the command
 lines' errors. Fixed seeds."""
@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import cli
-from experiments.planning_problem import chance_constrained, fix_count, load_margins, planning_problem, run_method
 from planning.graph import area95_cm2, merge_batch
 from planning.risk import MIN_TAIL, FixMargins, area_ratio, per_fix_level, quantile_table
 from sim.scenario import Scenario
+from vispos import cli
+from vispos.studies.planning_problem import chance_constrained, fix_count, load_margins, planning_problem, run_method
 
 
 def _spd(rng: np.random.Generator, n: int, size: int) -> np.ndarray:

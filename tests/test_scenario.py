@@ -9,7 +9,6 @@ import pickle
 
 import pytest
 
-from experiments import scenario_cmd
 from sim.scenario import (
     Scenario,
     ScenarioError,
@@ -20,6 +19,7 @@ from sim.scenario import (
     scenario_to_dict,
 )
 from sim.scenario.geometry import polygon_problem
+from vispos.cli import scenario as scenario_cmd
 
 
 def _edited(lab_text: str, old: str, new: str) -> str:

@@ -9,7 +9,6 @@ import math
 import pytest
 from scipy.stats import truncnorm
 
-from experiments import cli
 from sim.scenario import (
     CameraTolerance,
     LandmarkTolerance,
@@ -23,6 +22,7 @@ from sim.scenario import (
 )
 from sim.scenario.walls import face_of, wall_faces
 from uncertainty.truncated import TRUNCATED_NORMAL_VARIANCE, truncated_normal_variance
+from vispos import cli
 
 
 def test_truncated_variance_is_computed_not_typed() -> None:

@@ -1,8 +1,8 @@
-"""agents.transport / agents.faults / agents.ping on real loopback UDP sockets: request and answer,
+"""vispos.agents.transport / vispos.agents.faults / vispos.agents.ping on real loopback UDP sockets: request and answer,
 retransmission under loss, duplicate suppression with the cached answer, reordering and delay, bit flips,
 timeouts, restarts and the authenticated ping.
 
-The in-process tests run on a virtual clock (:func:`agents.clock.run_virtual`): datagrams on loopback arrive at
+The in-process tests run on a virtual clock (:func:`vispos.agents.clock.run_virtual`): datagrams on loopback arrive at
 once and computation takes no time, so a retransmission happens because a datagram was lost, never because the
 machine was busy, and a timeout is measured on the protocol's own clock. Wall-clock latencies and retransmission
 counts are printed by ``vispos bench agents``."""
@@ -20,11 +20,11 @@ from pathlib import Path
 import pytest
 from scipy.stats import nbinom
 
-from agents import clock
-from agents.faults import FaultConfig
-from agents.ping import parse_address, ping, ping_async
-from agents.transport import Endpoint, NoAnswer, RetryPolicy
-from agents.wire import DROP_KINDS, Envelope, decode, encode
+from vispos.agents import clock
+from vispos.agents.faults import FaultConfig
+from vispos.agents.ping import parse_address, ping, ping_async
+from vispos.agents.transport import Endpoint, NoAnswer, RetryPolicy
+from vispos.agents.wire import DROP_KINDS, Envelope, decode, encode
 
 KEY = b"transport-test-key-0123456789abcdef"
 PATIENT = RetryPolicy(max_retransmit=16, backoff=1.5, max_wait_s=0.5)
@@ -341,7 +341,7 @@ def test_ping_answers_and_errors():
 
 AGENT_PROCESS = """
 import asyncio, sys
-from agents.transport import Endpoint
+from vispos.agents.transport import Endpoint
 
 async def main():
     async def ignore(env, addr):

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import cli
+from vispos import cli
 
 pytestmark = pytest.mark.slow
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from experiments.figures.validation import GOAL_SIZE, _claims, _conclusion
+from vispos.report.validation import GOAL_SIZE, _claims, _conclusion
 
 
 def _summary(installations: int) -> dict:

@@ -1,5 +1,5 @@
-"""The agents' wire protocol (agents.wire, agents.schema): envelope round trip, authentication before parsing,
-every drop kind, the replay window, deadlines and key files."""
+"""The agents' wire protocol (vispos.agents.wire, vispos.agents.schema): envelope round trip, authentication before
+parsing, every drop kind, the replay window, deadlines and key files."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import warnings
 
 import pytest
 
-from agents import schema, wire
-from agents.schema import BODY_SCHEMAS, TASKS, ArrayOf, Obj
-from agents.wire import (
+from vispos.agents import schema, wire
+from vispos.agents.schema import BODY_SCHEMAS, TASKS, ArrayOf, Obj
+from vispos.agents.wire import (
     DEV_KEY,
     HEADER_SIZE,
     MAX_DATAGRAM,
@@ -245,7 +245,7 @@ def test_validate_body_accepts_each_minimal_body():
 
 
 def test_schema_typos_fail_at_import():
-    with pytest.raises(ValueError, match=r"agents.schema cfp\.pose\[\]: unknown JSON type 'float'"):
+    with pytest.raises(ValueError, match=r"vispos.agents.schema cfp\.pose\[\]: unknown JSON type 'float'"):
         schema._verify(Obj(required={"pose": ArrayOf("float")}), "cfp")
     with pytest.raises(ValueError, match="both required and optional"):
         schema._verify(Obj(required={"a": "string"}, optional={"a": "string"}), "x")

@@ -1,6 +1,6 @@
 """Fuzzing the wire decoder and a live Endpoint with 10 000 random and mutated datagrams:
 no crash, the handler never called, no state change (replay windows and answer cache), each one counted
-under the kind an independent oracle (agents.wire alone) predicts. Seeded."""
+under the kind an independent oracle (vispos.agents.wire alone) predicts. Seeded."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import socket
 import time
 from collections import Counter
 
-from agents.transport import Endpoint
-from agents.wire import (
+from vispos.agents.transport import Endpoint
+from vispos.agents.wire import (
     DROP_KINDS,
     HEADER_SIZE,
     MAX_DATAGRAM,

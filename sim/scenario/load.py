@@ -925,7 +925,7 @@ def loads_scenario(text: str, source: str = "<string>") -> Scenario:
 
 def default_scenario_path() -> Path:
     """Path of the embedded default scenario ``assets/scenarios/lab.toml``."""
-    return Path(str(importlib.resources.files("assets") / "scenarios" / "lab.toml"))
+    return Path(str(importlib.resources.files("vispos.assets") / "scenarios" / "lab.toml"))
 
 
 def load_scenario(path: str | Path | None = None) -> Scenario:
@@ -935,7 +935,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     :class:`OSError` (e.g. FileNotFoundError) when the file cannot be read.
     """
     if path is None:
-        resource = importlib.resources.files("assets") / "scenarios" / "lab.toml"
+        resource = importlib.resources.files("vispos.assets") / "scenarios" / "lab.toml"
         source, raw = str(resource), resource.read_bytes()
     else:
         source, raw = str(path), Path(path).read_bytes()

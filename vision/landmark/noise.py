@@ -138,7 +138,7 @@ def shipped_onboard_noise(scenario: Any, robot: str) -> OnboardNoise | None:
     shipped file that cannot be read is still a CalibrationError (never silently replaced by no calibration)."""
     name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
     where = _shipped_name(scenario, robot)
-    resource = importlib.resources.files("assets") / "calibration" / name / f"onboard_{robot}.json"
+    resource = importlib.resources.files("vispos.assets") / "calibration" / name / f"onboard_{robot}.json"
     if not resource.is_file():
         return None
     try:

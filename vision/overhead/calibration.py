@@ -314,7 +314,7 @@ def default_calibration(scenario: Any, camera: str) -> OverheadCalibration:
     name = scenario if isinstance(scenario, str) else getattr(scenario, "name", None)
     if not isinstance(name, str) or not name:
         raise CalibrationError(f"default_calibration: need a scenario name, got {scenario!r}")
-    resource = importlib.resources.files("assets") / "calibration" / name / f"{camera}.json"
+    resource = importlib.resources.files("vispos.assets") / "calibration" / name / f"{camera}.json"
     where = f"assets/calibration/{name}/{camera}.json"
     if not resource.is_file():
         raise CalibrationError(

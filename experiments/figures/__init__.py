@@ -1,1 +1,0 @@
-"""Figure and section builders of ``vispos reproduce`` (one module per section; shared drawing helpers)."""

@@ -1,0 +1,127 @@
+"""What a design run writes besides its figures (:mod:`vispos.report.design`): the designed scenario as TOML, the
+layouts' records and the comparison table.
+
+The TOML is the input scenario's own text with its ``[[cameras]]`` and ``[[landmarks]]`` entries replaced by the
+layout's (everything else -- comments, the room, the robots, the tolerances -- kept as written), so that
+``vispos scenario check`` judges it like any other scenario; :func:`designed_toml` reads it back to be sure.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from typing import Any
+
+from sim.scenario import Scenario, loads_scenario
+from sim.scenario.model import Landmark, OverheadCamera
+from vispos.studies.design.space import Layout
+
+__all__ = ["designed_toml", "layout_records", "table_lines"]
+
+_HEADER = re.compile(r"^\s*\[\[?\s*([^\]\s]+)\s*\]\]?\s*(#.*)?$")
+
+
+def _num(v: float) -> str:
+    return repr(round(float(v), 6) + 0.0)
+
+
+def _vec(values: Sequence[float]) -> str:
+    return "[" + ", ".join(_num(v) for v in values) + "]"
+
+
+def _camera_block(cam: OverheadCamera) -> str:
+    lens = cam.lens
+    k = f", k = {_vec(lens.k)}" if lens.model == "kannala_brandt" else ""
+    return "\n".join(
+        [
+            "[[cameras]]",
+            f'name = "{cam.name}"',
+            f"position = {_vec(cam.position)}",
+            f"yaw_deg = {_num(math.degrees(cam.yaw))}",
+            f"tilt_deg = {_num(math.degrees(cam.tilt))}",
+            f"tilt_azimuth_deg = {_num(math.degrees(cam.tilt_azimuth))}",
+            f"resolution = [{cam.resolution[0]}, {cam.resolution[1]}]",
+            f"ccd_size_mm = {_vec([1e3 * v for v in cam.ccd_size])}",
+            f"supersample = {cam.supersample}",
+            f"led_supersample = {cam.led_supersample}",
+            f"principal_offset_px = {_vec(cam.principal_offset_px)}",
+            f'lens = {{ model = "{lens.model}", focal_mm = {_num(1e3 * lens.focal)}, '
+            f"fov_deg = {_num(math.degrees(lens.fov))}{k} }}",
+        ]
+    )
+
+
+def _landmark_block(lm: Landmark) -> str:
+    return "\n".join(
+        [
+            "[[landmarks]]",
+            f"id = {lm.id}",
+            f"position = {_vec(lm.position[:2])}",
+            f"height = {_num(lm.position[2])}",
+            f"normal_deg = {_num(math.degrees(lm.normal))}",
+            f"size = {_vec(lm.size)}",
+        ]
+    )
+
+
+def designed_toml(text: str, source: str, layout: Layout, note: str) -> tuple[str, Scenario]:
+    """The input scenario ``text`` with ``layout``'s cameras and landmarks (module docstring), headed by the comment
+    ``note``, and the scenario it loads as. ValueError when the input gives tolerances per camera or landmark (they
+    would name items the design replaces) or the result does not load (with the loader's reason)."""
+    lines = text.splitlines()
+    kept: list[str] = []
+    slots: dict[str, int] = {}
+    section = ""
+    for line in lines:
+        m = _HEADER.match(line)
+        if m:
+            section = m.group(1)
+            root = section.split(".")[0]
+            parts = section.split(".")
+            if len(parts) == 3 and parts[0] == "tolerances" and parts[1] in ("cameras", "lens", "landmarks"):
+                raise ValueError(
+                    f"{source}: [{section}]: tolerances given per camera or landmark name items the design replaces; "
+                    "give them for the whole table"
+                )
+            if root in ("cameras", "landmarks"):
+                slots.setdefault(root, len(kept))
+                continue
+        if section.split(".")[0] in ("cameras", "landmarks"):
+            continue
+        kept.append(line)
+    blocks = {
+        "cameras": "\n\n".join(_camera_block(c) for c in layout.cameras),
+        "landmarks": "\n\n".join(_landmark_block(lm) for lm in layout.landmarks),
+    }
+    order = sorted(blocks, key=lambda k: slots.get(k, len(kept) + (k == "landmarks")))
+    for key in reversed(order):
+        at = slots.get(key, len(kept))
+        if blocks[key]:
+            kept[at:at] = [*blocks[key].splitlines(), ""]
+    out = "\n".join([f"# {note}", *kept]).rstrip() + "\n"
+    return out, loads_scenario(out, source)
+
+
+def layout_records(layout: Layout) -> dict[str, Any]:
+    """JSON-ready cameras (name, position_m, yaw_rad, lens model) and landmarks (id, position_m, normal_rad)."""
+    return {
+        "cameras": [
+            {"name": c.name, "position_m": list(c.position), "yaw_rad": c.yaw, "lens": c.lens.model, "catalogue": k}
+            for c, k in zip(layout.cameras, layout.lenses, strict=True)
+        ],
+        "landmarks": [
+            {"id": lm.id, "position_m": list(lm.position), "normal_rad": lm.normal} for lm in layout.landmarks
+        ],
+    }
+
+
+def table_lines(coverage: dict[str, float | None], mission: dict[str, float | None]) -> list[str]:
+    """The comparison table as text lines: layout, coverage (%), mission cost (s)."""
+    rows = [f"{'layout':<12} {'coverage':>9} {'mission cost':>13}"]
+    for key in ("scenario", "grid", "random_best", "designed"):
+        cov, cost = coverage.get(key), mission.get(key)
+        c = "-" if cov is None else f"{100 * cov:8.2f}%"
+        m = "-" if cost is None else f"{cost:11.2f} s"
+        rows.append(f"{key:<12} {c:>9} {m:>13}")
+    return rows
