@@ -27,7 +27,6 @@ from sim.scenario.model import Landmark, LedLayout, Scenario, SensorEffects
 from sim.sensor import LUMA_WEIGHTS
 from sim.systematics import overhead_systematics, sheet_systematics
 from uncertainty.landmark import CameraMount
-from uncertainty.overhead import FastCalibration
 from uncertainty.overhead_errors import CalibrationErrors, FrameNoise, OverheadSystematics
 from uncertainty.overhead_errors import FixPrediction as OverheadPrediction
 from uncertainty.overhead_errors import predict_fix as overhead_fix
@@ -89,7 +88,7 @@ class OverheadFixModel:
         spec = scenario.robot(robot)
         return cls(
             camera,
-            FastCalibration.from_calibration(c),
+            c.fast,
             c.frame_noise,
             c.errors,
             spec.leds,

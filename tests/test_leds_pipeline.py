@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import pickle
 from pathlib import Path
 
 import cv2
@@ -20,7 +21,8 @@ import pytest
 from sim import testbed
 from sim.sensor import CleanFrame, sense_pair
 from sim.systematics import overhead_systematics
-from uncertainty.overhead import FastCalibration
+from uncertainty.fast_camera import FastCalibration
+from uncertainty.overhead import led_world
 from vision.overhead import leds as L  # noqa: N812
 from vispos import cli
 from vispos.studies.overhead_eval import PRIOR_SIGMA, sample_prior
@@ -144,7 +146,7 @@ def test_frame_covariance_carries_the_leds_shared_radial_error(pose_pair, calib,
     res0 = L.locate_robot(on, off, alone, layout, prior=prior)
     assert np.allclose(res.pose, res0.pose, atol=1e-12)
     shared = predict_fix(
-        L._point_ops(calib).fast, calib.frame_noise, calib.errors, res.pose[None], layout, visible=np.ones((1, 4), bool)
+        calib.fast, calib.frame_noise, calib.errors, res.pose[None], layout, visible=np.ones((1, 4), bool)
     ).frame_shared[0]
     assert np.abs(shared).max() > 0.05 * np.abs(res0.cov_frame).max()
     assert np.allclose(res.cov_frame - res0.cov_frame, shared, rtol=1e-6, atol=1e-16)
@@ -227,6 +229,23 @@ def test_three_leds_give_a_pose_and_two_give_a_clear_reason(bed, calib, layout, 
     on, off = render_pair(bed, POSE, SEED + 11, on_leds=[True, False, True, False])
     res = L.locate_robot(on, off, calib, layout, prior=prior)
     assert not res.ok and res.reason == "too_few_leds" and res.pose is None and res.cov is None
+
+
+def test_matched_centres_are_the_leds_projections(bed, pose_pair, calib, layout, prior):
+    """``centres_px``: each LED's matched cluster centre in layout order, next to its projection through the
+    calibration at the true pose (within a pixel), and in the JSON record; none for an LED left out."""
+    on, off = pose_pair
+    res = L.locate_robot(on, off, calib, layout, prior=prior)
+    assert res.ok and len(res.centres_px) == 4
+    truth = calib.project_world(led_world(np.asarray(POSE)[None], np.asarray(layout.positions()))[0])
+    for k, c in enumerate(res.centres_px):
+        assert c is not None and np.hypot(*(np.asarray(c) - truth[k])) < 1.0, k
+        assert list(c) == res.diagnostics["centres_raw"][res.diagnostics["led_clusters"][str(k)]]
+    assert res.to_dict()["centres_px"] == [list(c) for c in res.centres_px]
+    on, off = render_pair(bed, POSE, SEED + 12, on_leds=[True, True, True, False])
+    three = L.locate_robot(on, off, calib, layout, prior=prior)
+    assert three.ok and three.leds_matched == (0, 1, 2) and three.centres_px[3] is None
+    assert all(three.centres_px[k] is not None for k in range(3))
 
 
 def test_spurious_blobs_are_rejected(pose_pair, calib, layout, prior):
@@ -452,18 +471,21 @@ def test_far_off_axis_pose(bed, calib, layout):
 
 
 def test_shipped_calibrations_take_the_tabulated_path(shipped_calibrations, pose_pair, calib, layout, prior):
-    """Every shipped calibration is tabulated (uncertainty.overhead.FastCalibration) for the pipeline, and the
-    table agrees with the calibration's own projection; one that cannot be tabulated is refused, naming it."""
+    """Every shipped calibration is tabulated (uncertainty.fast_camera.FastCalibration, the calibration's ``fast``
+    form, built once per calibration and not pickled with it) for the pipeline, and the table agrees with the
+    calibration's own projection; one that cannot be tabulated is refused, naming it."""
     assert set(shipped_calibrations) == {"cam_west", "cam_east"}
     for name, c in shipped_calibrations.items():
-        ops = L._point_ops(c)
-        assert type(ops.fast) is FastCalibration, name
+        assert type(c.fast) is FastCalibration and c.fast is c.fast, name
+        assert c.image_circle.shape == (c.image_size[1], c.image_size[0]) and not c.image_circle.flags.writeable
+        copy = pickle.loads(pickle.dumps(c))
+        assert "fast" not in copy.__dict__ and copy.fast is not c.fast and copy.to_dict() == c.to_dict(), name
         grid = np.stack(np.meshgrid(np.linspace(0.5, 11.5, 12), np.linspace(0.5, 5.5, 6), [0.0, 0.37]), -1)
         points = grid.reshape(-1, 3)
         uv = c.project_world(points)
         inside = c.calibrated(uv)
         assert inside.sum() > 20, name
-        assert np.abs(ops.project_world(points)[inside] - uv[inside]).max() < 1e-3, name
+        assert np.abs(c.fast.project_world(points)[inside] - uv[inside]).max() < 1e-3, name
     on, off = pose_pair
     broken = dataclasses.replace(calib, theta_coeffs=(-abs(calib.theta_coeffs[0]), *calib.theta_coeffs[1:]))
     with pytest.raises(ValueError, match=f"camera '{CAMERA}'.*cannot be tabulated"):

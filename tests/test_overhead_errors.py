@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from uncertainty.overhead import FastCalibration, chain_estimate, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
+from uncertainty.fast_camera import FastCalibration
+from uncertainty.overhead import chain_estimate, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
 from uncertainty.overhead_errors import OverheadSystematics, correct_with, frame_cov, predict_fix
 from uncertainty.se2 import wrap_angle
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from sim.scenario.model import LedLayout
+from uncertainty.fast_camera import FastCalibration
 from uncertainty.gaussian import PoseEstimate, merge_information
 from uncertainty.overhead import (
     DIAGONALS,
     CalibratedCamera,
-    FastCalibration,
     Prediction,
     benchmark_map,
     camera_pose,

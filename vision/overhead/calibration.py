@@ -28,11 +28,13 @@ from __future__ import annotations
 import importlib.resources
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from uncertainty.fast_camera import FastCalibration
 from uncertainty.overhead_errors import CalibrationErrors, FrameNoise
 from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
@@ -231,6 +233,38 @@ class OverheadCalibration:
         q = np.asarray(uv, dtype=float)
         with np.errstate(invalid="ignore"):
             return np.hypot(q[..., 0] - self.center[0], q[..., 1] - self.center[1]) <= self.r_max
+
+    # ----------------------------------------------------------------- the fast form
+    @cached_property
+    def fast(self) -> FastCalibration:
+        """This calibration tabulated for map-sized calls (:class:`uncertainty.fast_camera.FastCalibration`: the
+        same model and maps, no Newton iterations), built once per calibration object. ValueError naming the
+        camera if it cannot be tabulated (theta(r) not increasing from the image centre, a non-positive
+        ``focal_c`` or ``r_max``): the LED pipeline and the maps have no slower path."""
+        try:
+            return FastCalibration.from_calibration(self)
+        except ValueError as exc:
+            raise ValueError(
+                f"calibration of camera {self.camera!r} (scenario {self.scenario!r}) cannot be tabulated: {exc}"
+            ) from exc
+
+    @cached_property
+    def image_circle(self) -> np.ndarray:
+        """(H, W) uint8 mask, read-only: 1 on the pixels within ``r_max`` of the image centre (the calibrated
+        area; the LED pipeline's field-of-view mask)."""
+        W, H = (int(v) for v in self.image_size)
+        u = np.arange(W, dtype=np.float64) - float(self.center[0])
+        v = np.arange(H, dtype=np.float64) - float(self.center[1])
+        mask = ((u[None, :] ** 2 + v[:, None] ** 2) <= float(self.r_max) ** 2).astype(np.uint8)
+        mask.flags.writeable = False
+        return mask
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled without the cached fast form and mask (rebuilt on first use where it is unpickled)."""
+        return {k: v for k, v in self.__dict__.items() if k not in ("fast", "image_circle")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
     # ----------------------------------------------------------------- files
     def to_dict(self) -> dict:

@@ -68,7 +68,6 @@ import itertools
 import math
 import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
@@ -78,7 +77,7 @@ import cv2
 import numpy as np
 
 from uncertainty.ellipse import area95
-from uncertainty.overhead import DIAGONALS, FastCalibration, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
+from uncertainty.overhead import DIAGONALS, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
 from uncertainty.overhead_errors import OverheadSystematics, frame_cov, predict_fix, refitted
 from uncertainty.se2 import wrap_angle
 from vision.block_coding import BLOCK_PX, BlockCoding
@@ -908,8 +907,8 @@ def pose_from_pattern(
         return PoseFromPattern(False, None, None, (), (), "ambiguous", details)
     labels = tuple(int(v) for v in perms[hyp[pick]])
     where = {lab: i for i, lab in enumerate(labels)}
-    ops = _point_ops(calib)
-    in_cal = np.asarray(ops.calibrated(pattern.uv_raw), dtype=bool)
+    fast = calib.fast
+    in_cal = np.asarray(fast.calibrated(pattern.uv_raw), dtype=bool)
     alphas = diagonal_alphas(leds)
     ia, ib, use, skipped = [], [], [], []
     for k, (a, b) in enumerate(DIAGONALS):
@@ -926,7 +925,7 @@ def pose_from_pattern(
     if not use:
         return PoseFromPattern(False, None, None, labels, (), "outside_fov", details)
     if calib.frame_noise is None:  # the paper's model: C_D from the primary maps
-        C_D = np.asarray(ops.primary_cov(pattern.uv_raw), dtype=float)
+        C_D = np.asarray(fast.primary_cov(pattern.uv_raw), dtype=float)
     else:  # two-level model: the per-frame centroid noise
         C_D = frame_cov(calib, calib.frame_noise, pattern.uv_raw)
     X_K = (float(calib.position[0]), float(calib.position[1]), float(calib.yaw))
@@ -943,62 +942,6 @@ def pose_from_pattern(
     x = np.array([x[0], x[1], float(wrap_angle(x[2]))], dtype=float)
     cov = np.asarray(cov, dtype=float)
     return PoseFromPattern(True, x, 0.5 * (cov + cov.T), labels, tuple(DIAGONALS[k] for k in use), None, details)
-
-
-class _PointOps:
-    """Point-wise calibration look-ups of the pipeline (project_world, calibrated, primary_cov) on a
-    tabulated twin of the calibration (:class:`uncertainty.overhead.FastCalibration`: same model and maps,
-    no Newton iterations, reads only the maps it needs) -- a tenth of a millisecond per frame pair matters
-    against the 1 ms ROI goal -- plus the image-circle mask. A calibration that cannot be tabulated (theta(r)
-    not increasing from the image centre, a non-positive focal_c or r_max) is refused with a ValueError
-    naming it: the pipeline has no slower path."""
-
-    def __init__(self, calib: OverheadCalibration) -> None:
-        try:
-            self.fast = FastCalibration.from_calibration(calib)
-        except ValueError as exc:
-            raise ValueError(
-                f"calibration of camera {calib.camera!r} (scenario {calib.scenario!r}) cannot be "
-                f"tabulated for the LED pipeline: {exc}"
-            ) from exc
-        self.calib = calib
-        W, H = (int(v) for v in calib.image_size)
-        u = np.arange(W, dtype=np.float64) - float(calib.center[0])
-        v = np.arange(H, dtype=np.float64) - float(calib.center[1])
-        self.fov_mask = ((u[None, :] ** 2 + v[:, None] ** 2) <= float(calib.r_max) ** 2).astype(np.uint8)
-        self.fov_mask.flags.writeable = False
-
-    def project_world(self, points: np.ndarray) -> np.ndarray:
-        p = np.asarray(points, dtype=float)
-        return np.asarray(self.fast.project_world(p.reshape(-1, 3)), dtype=float).reshape(*p.shape[:-1], 2)
-
-    def calibrated(self, uv: np.ndarray) -> np.ndarray:
-        q = np.asarray(uv, dtype=float)
-        return np.asarray(self.fast.calibrated(q.reshape(-1, 2)), dtype=bool).reshape(q.shape[:-1])
-
-    def primary_cov(self, uv: np.ndarray) -> np.ndarray:
-        q = np.asarray(uv, dtype=float)
-        return np.asarray(self.fast.primary_cov(q.reshape(-1, 2)), dtype=float).reshape(*q.shape[:-1], 2, 2)
-
-
-_POINT_OPS: OrderedDict[int, tuple[OverheadCalibration, _PointOps]] = OrderedDict()
-_POINT_OPS_LOCK = threading.Lock()
-
-
-def _point_ops(calib: OverheadCalibration) -> _PointOps:
-    """The cached :class:`_PointOps` of a calibration object (by identity; the 8 most recent)."""
-    key = id(calib)
-    with _POINT_OPS_LOCK:
-        hit = _POINT_OPS.get(key)
-        if hit is not None and hit[0] is calib:
-            _POINT_OPS.move_to_end(key)
-            return hit[1]
-    ops = _PointOps(calib)
-    with _POINT_OPS_LOCK:
-        _POINT_OPS[key] = (calib, ops)
-        while len(_POINT_OPS) > 8:
-            _POINT_OPS.popitem(last=False)
-    return ops
 
 
 # ================================================================================================ step 8
@@ -1078,7 +1021,9 @@ class LedResult:
     world x, y), ``led_clusters`` (LED index -> centre index), ``diagonals`` (LED pairs used),
     ``diagonal_poses`` / ``diagonal_area95_cm2`` (each hypotenuse before the fusion of eq. 23),
     ``heading_hypotheses`` (the two headings of the symmetric pattern), ``roi``, ``timings_ms`` (per step) and,
-    when relevant, ``note``.
+    when relevant, ``note``. ``centres_px``: the raw whole-image pixel centre (u, v) of the cluster matched to each
+    LED (to 1e-6 px, as ``centres_raw``), in layout order, None for an LED not matched; empty when the pipeline
+    stopped before matching LEDs.
     """
 
     ok: bool
@@ -1090,10 +1035,11 @@ class LedResult:
     diagnostics: dict = field(default_factory=dict)
     cov_frame: np.ndarray | None = None
     cov_sys: np.ndarray | None = None
+    centres_px: tuple[tuple[float, float] | None, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record with the stable keys ``ok``, ``pose``, ``cov``, ``cov_frame``, ``cov_sys``,
-        ``area95_cm2``, ``leds_matched``, ``reason`` and ``diagnostics``."""
+        ``area95_cm2``, ``leds_matched``, ``reason`` and ``diagnostics``, then ``centres_px``."""
 
         def matrix(m: np.ndarray | None) -> list | None:
             return None if m is None else np.asarray(m, dtype=float).tolist()
@@ -1108,6 +1054,7 @@ class LedResult:
             "leds_matched": [int(v) for v in self.leds_matched],
             "reason": self.reason,
             "diagnostics": jsonable(self.diagnostics),
+            "centres_px": [None if c is None else [float(v) for v in c] for c in self.centres_px],
         }
 
 
@@ -1160,8 +1107,10 @@ def _coding(
     return centroid_coding(g_on, g_off, region, kept.bbox, margin, centres, measure=cfg.centroid == "soft")
 
 
-def _fail(reason: str, diagnostics: dict, leds: tuple[int, ...] = ()) -> LedResult:
-    return LedResult(False, None, None, None, leds, reason, diagnostics)
+def _fail(
+    reason: str, diagnostics: dict, leds: tuple[int, ...] = (), centres: tuple[tuple[float, float] | None, ...] = ()
+) -> LedResult:
+    return LedResult(False, None, None, None, leds, reason, diagnostics, centres_px=centres)
 
 
 def locate_robot(
@@ -1221,9 +1170,8 @@ def locate_robot(
         prior = [float(v) for v in prior]
         if len(prior) != 3 or not all(math.isfinite(v) for v in prior):
             raise ValueError(f"prior must be three finite numbers [x, y, theta], got {prior}")
-        ops = _point_ops(calib)
-        uv_prior = ops.project_world(np.array([[prior[0], prior[1], height]]))
-        inside = bool(np.all(np.isfinite(uv_prior))) and bool(ops.calibrated(uv_prior)[0])
+        uv_prior = np.asarray(calib.fast.project_world(np.array([[prior[0], prior[1], height]])), dtype=float)
+        inside = bool(np.all(np.isfinite(uv_prior))) and bool(calib.fast.calibrated(uv_prior)[0])
         t = tick("prior_check", t)
         if not inside:
             diag["note"] = "the prior pose projects outside the calibrated field of view"
@@ -1251,7 +1199,7 @@ def locate_robot(
     diff = difference_image(f_on, f_off, out=_buffer("diff", shape, np.float32))
     fov = None
     if cfg.mask_outside_fov:
-        fov = _point_ops(calib).fov_mask[v0 : v0 + shape[0], u0 : u0 + shape[1]]
+        fov = calib.image_circle[v0 : v0 + shape[0], u0 : u0 + shape[1]]
     I_T = auto_threshold(diff, cfg.auto_k, cfg.auto_floor, fov) if cfg.threshold == "auto" else float(cfg.threshold)
     binary = threshold(diff, I_T)
     if fov is not None:
@@ -1379,7 +1327,12 @@ def locate_robot(
     if result.details.get("heading_forced"):
         diag["note"] = "no prior: the heading hypothesis nearest 0 was forced (the pattern is symmetric)"
     matched = tuple(sorted(result.labels))
-    diag["led_clusters"] = {str(lab): int(chosen.points[i]) for i, lab in enumerate(result.labels)}
+    at_led = {int(lab): int(chosen.points[i]) for i, lab in enumerate(result.labels)}
+    diag["led_clusters"] = {str(lab): i for lab, i in at_led.items()}
+    raw6 = np.round(uv_raw, 6)  # as in diagnostics["centres_raw"]
+    led_centres = tuple(
+        (float(raw6[at_led[k], 0]), float(raw6[at_led[k], 1])) if k in at_led else None for k in range(len(leds))
+    )
     diag["diagonals"] = [list(d) for d in result.diagonals]
     # the difference of eq. 1 has no sign: LEDs that are darker in the ON frame mean the frames were swapped
     at = np.rint(uv_raw[list(chosen.points)] - np.array([u0, v0])).astype(int)
@@ -1389,11 +1342,11 @@ def locate_robot(
     if np.median(signed) < 0.0:
         diag["note"] = "the LEDs are darker in the ON frame than in the OFF frame: the frames are swapped"
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
-        return _fail("frames_swapped", diag)
+        return _fail("frames_swapped", diag, (), led_centres)
     if not result.ok:
         tick("pose", t)
         timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
-        return _fail(result.reason or "ambiguous", diag, matched)
+        return _fail(result.reason or "ambiguous", diag, matched, led_centres)
     assert result.pose is not None and result.cov is not None  # result.ok: pose_from_pattern gives both
     cov_frame = cov_sys = None
     cov = result.cov
@@ -1401,7 +1354,7 @@ def locate_robot(
         used = np.zeros((1, 4), dtype=bool)
         used[0, list(matched)] = True
         pred = predict_fix(
-            _point_ops(calib).fast,
+            calib.fast,
             calib.frame_noise,
             calib.errors,
             result.pose[None],
@@ -1413,13 +1366,13 @@ def locate_robot(
             diag["note"] = "the estimate lies where the calibrated model predicts no fix"
             tick("pose", t)
             timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
-            return _fail("outside_fov", diag, matched)
+            return _fail("outside_fov", diag, matched, led_centres)
         cov_frame, cov_sys = result.cov + pred.frame_shared[0], pred.cov_sys[0]
         cov = cov_frame + cov_sys
     area = float(area95(cov)) * 1e4
     tick("pose", t)
     timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
-    return LedResult(True, result.pose, cov, area, matched, None, diag, cov_frame, cov_sys)
+    return LedResult(True, result.pose, cov, area, matched, None, diag, cov_frame, cov_sys, led_centres)
 
 
 def _layout_fit(

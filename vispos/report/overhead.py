@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
 
-from uncertainty.overhead import FastCalibration, predict_covariance
+from uncertainty.overhead import predict_covariance
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 from vispos.report.context import Context
 from vispos.report.html import Claim, Figure, Section, Table
@@ -50,7 +50,7 @@ def area_map(
     ys = np.arange(step / 2, room_size[1], step)
     X, Y = np.meshgrid(xs, ys)
     poses = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, heading)])
-    pred = predict_covariance(FastCalibration.from_calibration(calib), poses, leds)
+    pred = predict_covariance(calib.fast, poses, leds)
     return xs, ys, pred.area95_cm2.reshape(X.shape)
 
 

@@ -148,9 +148,7 @@ def measure_frame_noise(
             centres = []
             for _ in range(pairs):
                 res = observe_pair(testbed, fisheye, calib, robot, pose, rng).result
-                found = res.diagnostics.get("centres_raw") or []
-                which = res.diagnostics.get("led_clusters") or {}
-                centres.append([found[which[str(i)]] if res.ok and str(i) in which else None for i in range(4)])
+                centres.append(list(res.centres_px) if res.ok else [None] * 4)
             pose_radial = []
             for i in range(4):
                 c = [row[i] for row in centres]

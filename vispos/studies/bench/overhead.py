@@ -22,7 +22,7 @@ import numpy as np
 
 from sim.scenario import Scenario
 from sim.testbed import Testbed
-from uncertainty.overhead import FastCalibration, benchmark_map
+from uncertainty.overhead import benchmark_map
 from vision.overhead.calibration import default_calibration
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 from vispos.progress import progress
@@ -85,7 +85,7 @@ def bench_overhead(scenario: Scenario, camera: str | None = None, repeats: int =
     result: dict[str, Any] = {k: round(statistics.median(v), 4) for k, v in samples.items()}
     result["full_over_aruco"] = round(result["pipeline_full_ms"] / result["aruco_detect_ms"], 3)
     result["roi_over_aruco"] = round(result["pipeline_roi_ms"] / result["aruco_detect_ms"], 3)
-    result["map_poses_per_s"] = round(benchmark_map(FastCalibration.from_calibration(calib), robot.leds, 1_000_000))
+    result["map_poses_per_s"] = round(benchmark_map(calib.fast, robot.leds, 1_000_000))
     result["goals"] = {
         **GOALS,
         "met": {

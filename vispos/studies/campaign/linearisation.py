@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from sim.fix_models import LandmarkFixModel
 from sim.scenario import load_scenario
 from uncertainty.ellipse import area95
-from uncertainty.overhead import FastCalibration, chain_estimate, diagonal_alphas, led_pixels
+from uncertainty.overhead import chain_estimate, diagonal_alphas, led_pixels
 from uncertainty.overhead_errors import correct_with, frame_cov, radial_sd
 from uncertainty.sheet import edge_fractions, estimate_pose, project_sheet
 from uncertainty.sheet_errors import EdgeNoise
@@ -50,7 +50,7 @@ def _overhead_chain(
     calib: OverheadCalibration, pose: _F, leds: Any, visible: NDArray[np.bool_]
 ) -> tuple[Any, _F, _F] | None:
     """(f, mean, cov) of the overhead estimate as a function of the 8 raw LED pixel coordinates."""
-    fast = FastCalibration.from_calibration(calib)
+    fast = calib.fast
     L = np.asarray(leds.positions(), dtype=float)
     raw, usable, valid, _ = led_pixels(fast, pose[None], L, visible[None])
     if not valid[0]:

@@ -48,7 +48,7 @@ from sim.occlusion import led_visibility
 from sim.placement import footprint, off_axis_angle, sample_free_poses
 from sim.scenario.model import OverheadCamera, Robot, Scenario
 from sim.systematics import overhead_systematics
-from uncertainty.overhead import FastCalibration, predict_covariance
+from uncertainty.overhead import predict_covariance
 from uncertainty.overhead_errors import predict_fix
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 from vispos.studies.campaign.runner import WorkerState, jitter_pose, trial_rng
@@ -232,9 +232,8 @@ def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[s
 
 def _measured_centres(result: Any) -> list[list[float] | None]:
     """The matched cluster centre of each LED (layout order), None where no cluster was matched."""
-    centres = result.diagnostics.get("centres_raw") or []
-    clusters = result.diagnostics.get("led_clusters") or {}
-    return [centres[clusters[str(i)]] if str(i) in clusters else None for i in range(4)]
+    centres = result.centres_px or (None,) * 4
+    return [None if c is None else list(c) for c in centres]
 
 
 def _wrong_pattern(measured: list[list[float] | None], projections: np.ndarray) -> bool:
@@ -256,7 +255,7 @@ def run_trial(
     robot = scenario.robot()
     camera = str(entry["aid"])
     calib = state.cached(f"calibration/{camera}", lambda: OverheadCalibration.from_dict(context["calibration"]))
-    fast = state.cached(f"fast/{camera}", lambda: FastCalibration.from_calibration(calib))
+    fast = calib.fast
     paper = state.cached(f"paper/{camera}", lambda: default_calibration(scenario.name, camera))
     systematics = state.cached(f"systematics/{camera}", lambda: overhead_systematics(scenario, camera))
     rng = trial_rng(seed, state.index, entry["pose"], trial)

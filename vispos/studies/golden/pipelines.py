@@ -128,11 +128,7 @@ class OurPipelines:
             systematics=systematics,
         )
         out = result.to_dict()
-        diag = out["diagnostics"]
-        centres: list[list[float] | None] = [None] * 4
-        for led, index in diag.get("led_clusters", {}).items():
-            centres[int(led)] = [float(v) for v in diag["centres_raw"][int(index)]]
-        return {k: out[k] for k in ("ok", "reason", "pose", "cov")} | {"centres_px": centres}
+        return {k: out[k] for k in ("ok", "reason", "pose", "cov")} | {"centres_px": out["centres_px"] or [None] * 4}
 
 
 def load_detector(spec: str) -> Detector:
