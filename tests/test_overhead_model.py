@@ -13,7 +13,6 @@ from uncertainty.overhead import (
     DIAGONALS,
     CalibratedCamera,
     Prediction,
-    benchmark_map,
     camera_pose,
     camera_pose_jacobian,
     diagonal_alphas,
@@ -28,6 +27,7 @@ from uncertainty.overhead import (
 )
 from uncertainty.se2 import compose, wrap_angle
 from vision.overhead.calibration import OverheadCalibration, PrimaryMaps
+from vispos.studies.bench.overhead import map_poses_per_s
 
 LEDS = LedLayout(rectangle=(0.70, 0.50), height=0.37, diameter=0.045)
 FOCAL = 1.25e-3 / 7.5e-6  # the lab cameras: 1.25 mm lens, 7.5 um pixels
@@ -445,7 +445,7 @@ def test_predict_covariance_rejects_bad_input():
         predict_covariance(calib, np.zeros((3, 3)), LEDS, visible=np.ones((2, 4), dtype=bool))
 
 
-def test_benchmark_map_smoke():
+def test_map_speed_benchmark_smoke():
     """Speed is measured by `vispos bench overhead`, not asserted here."""
     fast = FastCalibration.from_calibration(make_calib())
-    assert benchmark_map(fast, LEDS, n=2000, repeats=1) > 0
+    assert map_poses_per_s(fast, LEDS, n=2000, repeats=1) > 0

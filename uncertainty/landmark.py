@@ -70,7 +70,6 @@ at the edges. Nothing here imports OpenCV, PyBullet, ``vision`` or ``sim``: plai
 from __future__ import annotations
 
 import math
-import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -91,7 +90,6 @@ __all__ = [
     "REASON_TOO_SMALL",
     "CameraMount",
     "Prediction",
-    "benchmark_map",
     "facing_heading",
     "landmark_covariance",
     "landmark_vector",
@@ -715,25 +713,3 @@ def predict_covariance(
         with ThreadPoolExecutor(max_workers=int(workers)) as pool:
             list(pool.map(run, bounds))
     return Prediction(cov, reason == REASON_OK, reason, area, st)
-
-
-def benchmark_map(n: int = 1_000_000, repeats: int = 3, workers: int = 1) -> float:
-    """Poses per second of :func:`predict_covariance` on an ``n``-cell map in front of a landmark.
-
-    The paper's camera (640 x 480, 7.5 um pixels, f = 4 mm, mounted 0.38 m ahead of the robot centre) and
-    an A4 inner frame (154 x 241 mm); the robot faces the landmark (:func:`facing_heading`) at each cell of a
-    square grid over 0.5-6 m in front of it. Best of ``repeats`` runs.
-    """
-    side = max(int(math.sqrt(n)), 1)
-    gx, gy = np.meshgrid(np.linspace(0.5, 6.0, side), np.linspace(-3.0, 3.0, side))
-    xy = np.column_stack([gx.ravel(), gy.ravel()])
-    mount = CameraMount(0.38, 0.0, 0.0)
-    X_L = np.array([0.0, 0.0, 0.0])
-    poses = np.column_stack([xy, facing_heading(xy, X_L, mount)])
-    poses = poses[np.isfinite(poses[:, 2])]
-    best = math.inf
-    for _ in range(max(int(repeats), 1)):
-        t0 = time.perf_counter()
-        predict_covariance(poses, X_L, 0.1205, 0.077, mount, 4e-3, (7.5e-6, 7.5e-6), (640, 480), workers=workers)
-        best = min(best, time.perf_counter() - t0)
-    return poses.shape[0] / best

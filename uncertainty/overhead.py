@@ -32,8 +32,7 @@ from __future__ import annotations
 
 import math
 import os
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -51,7 +50,6 @@ __all__ = [
     "CalibratedCamera",
     "LedLayoutLike",
     "Prediction",
-    "benchmark_map",
     "camera_pose",
     "camera_pose_jacobian",
     "chain_estimate",
@@ -692,37 +690,3 @@ def predict_covariance(
         with ThreadPoolExecutor(max_workers=nworkers) as pool:
             list(pool.map(run, slices))
     return Prediction(**out)
-
-
-# --------------------------------------------------------------------------------------------- fast tables
-# --------------------------------------------------------------------------------------------- benchmark
-def benchmark_map(
-    calib: CalibratedCamera,
-    leds: LedLayoutLike,
-    n: int = 1_000_000,
-    *,
-    repeats: int = 3,
-    extent: float = 3.0,
-    seed: int = 0,
-    workers: int | None = None,
-    timer: Callable[[], float] = time.perf_counter,
-) -> float:
-    """Robot poses per second of :func:`predict_covariance` on an uncertainty map (median of ``repeats``).
-
-    The poses are a square grid of about ``n`` cells, ``extent`` metres either side of the camera's nadir,
-    with seeded random headings; ``calib`` is used as given (give an ``OverheadCalibration``'s ``fast``
-    twin: that is what maps use).
-    """
-    if n < 1 or repeats < 1:
-        raise ValueError(f"n and repeats must be positive, got {n}, {repeats}")
-    side = max(1, round(math.sqrt(n)))
-    xk, yk, _ = calib.position
-    gx, gy = np.meshgrid(np.linspace(xk - extent, xk + extent, side), np.linspace(yk - extent, yk + extent, side))
-    rng = np.random.default_rng(seed)
-    poses = np.stack([gx.ravel(), gy.ravel(), rng.uniform(-np.pi, np.pi, side * side)], axis=-1)
-    rates = []
-    for _ in range(repeats):
-        t0 = timer()
-        predict_covariance(calib, poses, leds, workers=workers)
-        rates.append(poses.shape[0] / max(timer() - t0, 1e-12))
-    return float(np.median(rates))

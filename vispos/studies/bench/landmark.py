@@ -18,11 +18,12 @@ interleaved round-robin, medians over every (round, frame):
   (goal: ours <= ArUco's), with the maxima beside; ``corner_err_px_aruco_w1``: ArUco with
   ``relativeCornerRefinmentWinSize`` = 1.0 (see :mod:`vispos.studies.landmark_eval`);
 - ``map_poses_per_s``: robot poses per second of :func:`uncertainty.landmark.predict_covariance` on a
-  1e6-cell map (:func:`uncertainty.landmark.benchmark_map`; goal >= 1e6).
+  1e6-cell map (:func:`map_poses_per_s`; goal >= 1e6).
 """
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 from typing import Any
@@ -35,7 +36,7 @@ from sim.landmarks import inner_frame_corners_px
 from sim.scenario import Scenario
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import Testbed, onboard_intrinsics
-from uncertainty.landmark import CameraMount, benchmark_map
+from uncertainty.landmark import CameraMount, facing_heading, predict_covariance
 from vispos.progress import progress
 from vispos.studies.aruco import (
     ARUCO_DICT_NAME,
@@ -158,7 +159,7 @@ def bench_landmark(
     result["corner_err_px_ours_max"] = round(float(np.max(err_ours)), 4) if err_ours else None
     result["corner_err_px_aruco_max"] = round(float(np.max(err_aruco)), 4) if err_aruco else None
     result["aruco_pnp_ms"] = round(float(np.median(pnp_ms)), 4) if pnp_ms else None
-    result["map_poses_per_s"] = round(benchmark_map(1_000_000))
+    result["map_poses_per_s"] = round(map_poses_per_s(1_000_000))
     corner_ok = (
         result["corner_err_px_ours"] is not None
         and result["corner_err_px_aruco"] is not None
@@ -214,3 +215,25 @@ def format_landmark(result: dict[str, Any]) -> str:
         f"predicted-covariance map  {result['map_poses_per_s'] / 1e6:8.2f} M poses/s (goal >= 1)",
     ]
     return "\n".join(lines)
+
+
+def map_poses_per_s(n: int = 1_000_000, repeats: int = 3, workers: int = 1) -> float:
+    """Poses per second of :func:`predict_covariance` on an ``n``-cell map in front of a landmark.
+
+    The paper's camera (640 x 480, 7.5 um pixels, f = 4 mm, mounted 0.38 m ahead of the robot centre) and
+    an A4 inner frame (154 x 241 mm); the robot faces the landmark (:func:`facing_heading`) at each cell of a
+    square grid over 0.5-6 m in front of it. Best of ``repeats`` runs.
+    """
+    side = max(int(math.sqrt(n)), 1)
+    gx, gy = np.meshgrid(np.linspace(0.5, 6.0, side), np.linspace(-3.0, 3.0, side))
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    mount = CameraMount(0.38, 0.0, 0.0)
+    X_L = np.array([0.0, 0.0, 0.0])
+    poses = np.column_stack([xy, facing_heading(xy, X_L, mount)])
+    poses = poses[np.isfinite(poses[:, 2])]
+    best = math.inf
+    for _ in range(max(int(repeats), 1)):
+        t0 = time.perf_counter()
+        predict_covariance(poses, X_L, 0.1205, 0.077, mount, 4e-3, (7.5e-6, 7.5e-6), (640, 480), workers=workers)
+        best = min(best, time.perf_counter() - t0)
+    return poses.shape[0] / best

@@ -13,8 +13,10 @@ Goals: full pair <= 3 ms, ROI <= 1 ms (docs/benchmarks.md).
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -22,7 +24,7 @@ import numpy as np
 
 from sim.scenario import Scenario
 from sim.testbed import Testbed
-from uncertainty.overhead import benchmark_map
+from uncertainty.overhead import CalibratedCamera, LedLayoutLike, predict_covariance
 from vision.overhead.calibration import default_calibration
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 from vispos.progress import progress
@@ -85,7 +87,7 @@ def bench_overhead(scenario: Scenario, camera: str | None = None, repeats: int =
     result: dict[str, Any] = {k: round(statistics.median(v), 4) for k, v in samples.items()}
     result["full_over_aruco"] = round(result["pipeline_full_ms"] / result["aruco_detect_ms"], 3)
     result["roi_over_aruco"] = round(result["pipeline_roi_ms"] / result["aruco_detect_ms"], 3)
-    result["map_poses_per_s"] = round(benchmark_map(calib.fast, robot.leds, 1_000_000))
+    result["map_poses_per_s"] = round(map_poses_per_s(calib.fast, robot.leds, 1_000_000))
     result["goals"] = {
         **GOALS,
         "met": {
@@ -120,3 +122,35 @@ def format_overhead(result: dict[str, Any]) -> str:
         f"predicted-covariance map       {result['map_poses_per_s'] / 1e6:8.2f} M poses/s (goal >= 1)",
     ]
     return "\n".join(lines)
+
+
+def map_poses_per_s(
+    calib: CalibratedCamera,
+    leds: LedLayoutLike,
+    n: int = 1_000_000,
+    *,
+    repeats: int = 3,
+    extent: float = 3.0,
+    seed: int = 0,
+    workers: int | None = None,
+    timer: Callable[[], float] = time.perf_counter,
+) -> float:
+    """Robot poses per second of :func:`predict_covariance` on an uncertainty map (median of ``repeats``).
+
+    The poses are a square grid of about ``n`` cells, ``extent`` metres either side of the camera's nadir,
+    with seeded random headings; ``calib`` is used as given (give an ``OverheadCalibration``'s ``fast``
+    twin: that is what maps use).
+    """
+    if n < 1 or repeats < 1:
+        raise ValueError(f"n and repeats must be positive, got {n}, {repeats}")
+    side = max(1, round(math.sqrt(n)))
+    xk, yk, _ = calib.position
+    gx, gy = np.meshgrid(np.linspace(xk - extent, xk + extent, side), np.linspace(yk - extent, yk + extent, side))
+    rng = np.random.default_rng(seed)
+    poses = np.stack([gx.ravel(), gy.ravel(), rng.uniform(-np.pi, np.pi, side * side)], axis=-1)
+    rates = []
+    for _ in range(repeats):
+        t0 = timer()
+        predict_covariance(calib, poses, leds, workers=workers)
+        rates.append(poses.shape[0] / max(timer() - t0, 1e-12))
+    return float(np.median(rates))
