@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from vispos.studies.campaign.accuracy import accuracy
+from vispos.studies.campaign.record import from_json as typed
 
 
 def _campaign(
@@ -39,7 +40,7 @@ def test_bias_spread_and_the_two_bounds():
     bound with the installation's unknowns (ratio ~1) and sqrt(1 + sys/frame) times the per-frame bound; the
     bias and spread RMS recover the two parts."""
     records, manifest = _campaign(np.random.default_rng(1), frame_sd=0.002, sys_sd=0.006)
-    acc = accuracy(records, manifest)
+    acc = accuracy(typed(records), manifest)
     assert acc["by"] == "distance_m"
     band = acc["bands"][0]
     assert band["fixes"] == 200 * 20 and band["groups"] == 200

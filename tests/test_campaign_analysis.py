@@ -13,6 +13,7 @@ from uncertainty.landmark import facing_heading
 from uncertainty.se2 import wrap_angle
 from vispos.studies.campaign.analysis import fit_primary, linearisation_check, summarise
 from vispos.studies.campaign.primary import NOMINAL, sensor_model
+from vispos.studies.campaign.record import from_json as typed
 
 pytestmark = pytest.mark.slow  # renders, calibrations or processes: seconds to minutes
 
@@ -141,7 +142,7 @@ class TestSummary:
         records, manifest = campaign(
             landmark_model, landmark_poses(landmark_model), 60, {"sigma_px": 1.0}, rng, undetected=0.1
         )
-        s = summarise(records, manifest, "serial", linearisation=False)
+        s = summarise(typed(records), manifest, "serial", linearisation=False)
         json.dumps(s, allow_nan=False)
         assert s["sensor"] == "landmark" and s["executor"] == "serial"
         assert len(s["poses"]) == 12 and all(set(p) >= STABLE_POSE_KEYS for p in s["poses"])
@@ -162,7 +163,7 @@ class TestSummary:
         rng = np.random.default_rng(2)
         params = {"fisheye_scale": scale, "mount_scale": scale}  # C_D and C_R scale by scale^2
         records, manifest = campaign(overhead_model, overhead_poses(rng, 8), 50, params, rng)
-        s = summarise(records, manifest, "serial", linearisation=False)
+        s = summarise(typed(records), manifest, "serial", linearisation=False)
         assert s["counts"][verdict] == 8 and s["consistent_fraction"] == 0.0
         for p in s["poses"]:
             assert p["area_ratio"] == pytest.approx(scale**2, rel=0.35)
@@ -179,7 +180,7 @@ class TestSummary:
         records[3]["flags"]["wrong_id"] = True
         for r in records[4:8]:
             r["error"] = (50.0 * np.asarray(r["error"])).tolist()
-        s = summarise(records, manifest, "serial", linearisation=False)
+        s = summarise(typed(records), manifest, "serial", linearisation=False)
         (p,) = s["poses"]
         assert p["outlier_kinds"] == {"wrong_id": 1, "heading_flip": 3, "far": 4}
         assert p["outliers"] == 8 and p["n_gaussian"] == 92
@@ -194,7 +195,7 @@ class TestSummary:
         offset = 3.0 * np.sqrt(np.diag(C)) * np.array([1.0, 0.0, 0.0])
         for r in records:
             r["error"] = (np.asarray(r["error"]) + offset).tolist()
-        (p,) = summarise(records, manifest, "serial", linearisation=False)["poses"]
+        (p,) = summarise(typed(records), manifest, "serial", linearisation=False)["poses"]
         n = p["n_gaussian"]
         assert p["mean_nees"] == pytest.approx(p["nees_bias"] + p["nees_spread"] * (n - 1) / n, rel=1e-9)
         assert p["nees_bias"] == pytest.approx(9.0, rel=0.3)
@@ -203,18 +204,18 @@ class TestSummary:
     def test_reprediction_with_primary(self, landmark_model):
         rng = np.random.default_rng(4)
         records, manifest = campaign(landmark_model, landmark_poses(landmark_model, (1.5,)), 80, {"sigma_px": 0.5}, rng)
-        assert summarise(records, manifest, "serial", linearisation=False)["counts"]["conservative"] == 3
-        s = summarise(records, manifest, "serial", {"sigma_px": 0.5}, linearisation=False)
+        assert summarise(typed(records), manifest, "serial", linearisation=False)["counts"]["conservative"] == 3
+        s = summarise(typed(records), manifest, "serial", {"sigma_px": 0.5}, linearisation=False)
         assert s["primary"] == {"sigma_px": 0.5} and s["counts"]["consistent"] >= 2
         with pytest.raises(KeyError, match="unknown primary parameter"):
-            summarise(records, manifest, "serial", {"sigma": 0.5}, linearisation=False)
+            summarise(typed(records), manifest, "serial", {"sigma": 0.5}, linearisation=False)
 
 
 class TestFitPrimary:
     def test_recovers_a_global_sigma(self, landmark_model):
         rng = np.random.default_rng(5)
         records, manifest = campaign(landmark_model, landmark_poses(landmark_model), 60, {"sigma_px": 0.6}, rng)
-        fit = fit_primary(records, manifest)
+        fit = fit_primary(typed(records), manifest)
         json.dumps(fit, allow_nan=False)
         lo, hi = fit["interval95"]["sigma_px"]
         assert lo <= 0.6 <= hi and hi - lo < 0.07
@@ -228,7 +229,7 @@ class TestFitPrimary:
         rng = np.random.default_rng(12)
         truth = {"sigma_px": 0.5, "y_factor": 0.2}
         records, manifest = campaign(landmark_model, landmark_poses(landmark_model), 60, truth, rng)
-        fit = fit_primary(records, manifest)
+        fit = fit_primary(typed(records), manifest)
         assert fit["model"] == ["sigma_px", "y_factor"]
         for name, value in truth.items():
             lo, hi = fit["interval95"][name]
@@ -241,7 +242,7 @@ class TestFitPrimary:
         records, manifest = campaign(
             landmark_model, landmark_poses(landmark_model, (1.0, 1.5, 2.0, 2.5, 3.0)), 60, truth, rng
         )
-        fit = fit_primary(records, manifest)
+        fit = fit_primary(typed(records), manifest)
         assert fit["richer_model_needed"] and fit["model"] == ["sigma_px", "y_factor", "distance_exponent"]
         assert fit["candidates"][0]["consistent_fraction_held_out"] < 0.8
         for name, value in {**truth, "y_factor": 1.0}.items():
@@ -255,7 +256,7 @@ class TestFitPrimary:
         records, manifest = campaign(
             overhead_model, overhead_poses(rng, 12), 60, {"fisheye_scale": 2.0, "mount_scale": 0.001}, rng
         )
-        fit = fit_primary(records, manifest)
+        fit = fit_primary(typed(records), manifest)
         assert fit["model"] == ["fisheye_scale", "mount_scale"]
         lo, hi = fit["interval95"]["fisheye_scale"]
         assert lo <= 2.0 <= hi and hi - lo < 0.3
@@ -269,7 +270,7 @@ class TestFitPrimary:
         truth = {"fisheye_scale": 0.5, "mount_scale": 0.3}
         poses = overhead_poses(rng, 12)
         records, manifest = campaign(overhead_model, poses, 60, truth, rng)
-        fit = fit_primary(records, manifest)
+        fit = fit_primary(typed(records), manifest)
         X = np.array([p["nominal"] for p in poses])
         aids = ["cam_west"] * len(poses)
         ratio = area95(overhead_model.predict(X, aids, fit["fitted"])) / area95(overhead_model.predict(X, aids, truth))
@@ -281,7 +282,7 @@ class TestLinearisation:
     def test_overhead_first_order_holds(self, overhead_model):
         rng = np.random.default_rng(8)
         records, manifest = campaign(overhead_model, overhead_poses(rng, 5), 60, NOMINAL["overhead"], rng)
-        check = linearisation_check(records, manifest, model=overhead_model)
+        check = linearisation_check(typed(records), manifest, model=overhead_model)
         assert check["n_poses"] == 5 and check["n_breaks_down"] == 0
         for row in check["poses"]:
             assert row["ut_over_first_order_area"] == pytest.approx(1.0, abs=0.05)
@@ -293,7 +294,7 @@ class TestLinearisation:
         records, manifest = campaign(
             landmark_model, landmark_poses(landmark_model, (0.7, 2.5), (0.0,)), 10, params, rng
         )
-        near, far = linearisation_check(records, manifest, params, model=landmark_model)["poses"]
+        near, far = linearisation_check(typed(records), manifest, params, model=landmark_model)["poses"]
         assert not near["breaks_down"] and near["ut_over_first_order_area"] < 1.1
         assert far["breaks_down"] and far["ut_over_first_order_area"] > 1.5
 
@@ -311,7 +312,7 @@ class TestFigures:
             if r["cov"] is not None:
                 r["cov_frame"] = (0.75 * np.asarray(r["cov"])).tolist()
                 r["cov_sys"] = (0.25 * np.asarray(r["cov"])).tolist()
-        levels = level_summary(records)
+        levels = level_summary(typed(records))
         summary = {
             "sensor": "landmark",
             "installations": 1,
@@ -319,7 +320,7 @@ class TestFigures:
             "groups": levels["groups"],
             "levels": {k: levels[k] for k in ("frame", "systematic", "total")},
         }
-        paths = campaign_figures(summary, records, manifest, tmp_path)
+        paths = campaign_figures(summary, typed(records), manifest, tmp_path)
         assert sorted(p.name for p in paths) == ["landmark_ellipses.png", "landmark_levels.png"]
         for p in paths:
             assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

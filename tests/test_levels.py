@@ -7,6 +7,7 @@ import pytest
 
 from uncertainty.consistency import cluster_band, deviation_nees, mean_interval, mean_nees_band
 from vispos.studies.campaign.levels import groups, level_summary, variance_factors
+from vispos.studies.campaign.record import from_json as typed
 
 pytestmark = pytest.mark.slow
 
@@ -47,7 +48,7 @@ def _records(rng, frame_scale=1.0, sys_scale=1.0, shared=False):
 
 
 def test_the_right_model_passes_every_level():
-    s = level_summary(_records(np.random.default_rng(0)))
+    s = level_summary(typed(_records(np.random.default_rng(0))))
     assert s["frame"]["consistent_fraction"] >= 0.9 and s["frame"]["met"]
     lo, hi = s["frame"]["pooled_band"]
     assert lo < s["frame"]["pooled_mean_nees"] < hi
@@ -57,13 +58,13 @@ def test_the_right_model_passes_every_level():
 
 
 def test_an_optimistic_frame_model_fails_the_frame_level_only():
-    s = level_summary(_records(np.random.default_rng(1), frame_scale=0.5))
+    s = level_summary(typed(_records(np.random.default_rng(1), frame_scale=0.5)))
     assert s["frame"]["consistent_fraction"] < 0.3 and not s["frame"]["met"]
     assert s["systematic"]["met"]
 
 
 def test_a_missing_systematic_part_fails_the_systematic_and_total_levels():
-    s = level_summary(_records(np.random.default_rng(2), sys_scale=0.05))
+    s = level_summary(typed(_records(np.random.default_rng(2), sys_scale=0.05)))
     assert s["frame"]["met"]
     assert s["systematic"]["verdict"] == "optimistic" and s["total"]["verdict"] == "optimistic"
     assert not s["total"]["inside95_met"]
@@ -72,7 +73,7 @@ def test_a_missing_systematic_part_fails_the_systematic_and_total_levels():
 def test_shared_errors_widen_the_clustered_band():
     """Poses of one installation sharing one error are not independent: the clustered band is wider than the
     chi-square band of independent items, and the verdict uses it."""
-    s = level_summary(_records(np.random.default_rng(3), shared=True))
+    s = level_summary(typed(_records(np.random.default_rng(3), shared=True)))
     lo, hi = s["systematic"]["band"]
     clo, chi = s["systematic"]["band_clustered"]
     assert chi - clo > 2 * (hi - lo)
@@ -91,7 +92,7 @@ def test_one_installation_far_outside_its_model_makes_the_mean_inconclusive():
     for r in recs:
         if r["installation"] == 3:
             r["error"] = (100.0 * np.asarray(r["error"])).tolist()
-    s = level_summary(recs)
+    s = level_summary(typed(recs))
     for level in ("systematic", "total"):
         assert s[level]["band_clustered"][0] == 0.0  # the t interval reaches below 0; a mean NEES does not
         assert s[level]["verdict"] == "inconclusive" and not s[level]["met"]
@@ -100,7 +101,7 @@ def test_one_installation_far_outside_its_model_makes_the_mean_inconclusive():
 
 
 def test_variance_factors_of_a_conservative_model():
-    f = variance_factors(_records(np.random.default_rng(4)), "pred_cov")
+    f = variance_factors(typed(_records(np.random.default_rng(4))), "pred_cov")
     lo, hi = f["frame"]["interval"]
     assert lo < 0.01 < hi  # pred_cov = 100 x the frame covariance
 
@@ -110,10 +111,10 @@ def test_outliers_are_counted_apart():
     recs[0]["flags"]["heading_flip"] = True
     recs[1]["error"] = [1.0, 1.0, 1.0]
     recs[2]["detected"] = False
-    s = level_summary(recs)
+    s = level_summary(typed(recs))
     assert s["outliers"]["heading_flip"] == 1 and s["outliers"]["far"] >= 1
     assert s["detected"] == s["fixes"] - 1
-    assert groups(recs)[(0, 0)][:3] == [0, 1, 2]
+    assert groups(typed(recs))[(0, 0)][:3] == [0, 1, 2]
 
 
 def test_deviation_nees_and_cluster_band():

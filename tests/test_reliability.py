@@ -11,6 +11,7 @@ from planning.actions import ActionTable, combined_table, with_success
 from planning.reliability import SuccessRates, expected_costs, sequence_success
 from planning.risk import FixMargins
 from vispos.studies.campaign.accuracy import detection_by_band
+from vispos.studies.campaign.record import from_json as typed
 
 OVERHEAD = {
     "by": "off_axis_deg",
@@ -98,7 +99,7 @@ def test_tables_with_success_and_their_combinations():
 def test_campaign_detection_by_band_counts_every_trial_once():
     manifest = {"sensor": "landmark", "poses": [{"pose": 0, "distance_m": 1.5}, {"pose": 1, "distance_m": 3.5}]}
     records = [{"pose": 0, "detected": True}] * 3 + [{"pose": 0, "detected": False}] + [{"pose": 1, "detected": True}]
-    out = detection_by_band(records, manifest)
+    out = detection_by_band(typed(records), manifest)
     assert out["by"] == "distance_m"
     bands = {tuple(b["band"]): (b["trials"], b["detected"]) for b in out["bands"]}
     assert bands == {(1.0, 2.0): (4, 3), (2.0, 3.0): (0, 0), (3.0, 4.0): (1, 1), (4.0, 5.0): (0, 0)}

@@ -31,6 +31,7 @@ from uncertainty.ellipse import ellipse, ellipse_points
 from vision.atomic import staged_file
 from vispos.files import read_scenario
 from vispos.report.layout import draw_layout
+from vispos.studies.campaign.record import TrialRecord
 
 __all__ = ["VERDICT_COLOURS", "campaign_figures", "format_band", "format_number", "magnification"]
 
@@ -171,31 +172,29 @@ def format_band(b: Sequence[float] | None) -> str:
     return "-" if not b else f"[{b[0]:.2f}, {b[1]:.2f}]"
 
 
-def _ellipse_figure(
-    summary: Mapping[str, Any], records: Sequence[Mapping[str, Any]], scenario: Any, path: Path
-) -> Path:
+def _ellipse_figure(summary: Mapping[str, Any], records: Sequence[TrialRecord], scenario: Any, path: Path) -> Path:
     """Per nominal pose, over the room map: the reported total 95 % ellipse (mean over the fixes) and the paper's
     (dashed), both magnified by one stated power of ten, with one fix's error per installation as dots."""
-    by_pose: dict[int, list[Mapping[str, Any]]] = {}
+    by_pose: dict[int, list[TrialRecord]] = {}
     for r in records:
-        if r.get("detected") and r.get("cov") is not None:
-            by_pose.setdefault(int(r["pose"]), []).append(r)
-    mean_cov = {p: np.mean([np.asarray(r["cov"]) for r in rs], axis=0) for p, rs in by_pose.items()}
+        if r.detected and r.cov is not None and r.truth is not None:
+            by_pose.setdefault(r.pose, []).append(r)
+    mean_cov = {p: np.mean([r.cov for r in rs], axis=0) for p, rs in by_pose.items()}
     k = magnification(list(mean_cov.values()))
     fig, ax = plt.subplots(figsize=(11.0, 5.6))
     draw_layout(ax, scenario, show_robots=False)
     for p, rs in by_pose.items():
-        centre = np.mean([np.asarray(r["truth"][:2]) for r in rs], axis=0)
+        centre = np.mean([r.truth[:2] for r in rs], axis=0)
         pts = ellipse_points(centre, k * k * mean_cov[p][:2, :2])
         ax.add_patch(Polygon(pts, closed=True, fill=False, lw=1.2, edgecolor="#1b9e77", zorder=8))
-        paper = [np.asarray(r["pred_cov"]) for r in rs if r.get("pred_cov") is not None]
+        paper = [r.pred_cov for r in rs if r.pred_cov is not None]
         if paper:
             q = ellipse_points(centre, k * k * np.mean(paper, axis=0)[:2, :2])
             ax.add_patch(Polygon(q, closed=True, fill=False, lw=0.8, ls="--", edgecolor="0.4", zorder=7))
-        first = {}
+        first: dict[int, TrialRecord] = {}
         for r in rs:
-            first.setdefault(int(r.get("installation", 0)), r)
-        e = np.array([np.asarray(r["error"][:2]) for r in first.values()])
+            first.setdefault(r.installation, r)
+        e = np.array([r.error[:2] for r in first.values() if r.error is not None])
         ax.plot(centre[0] + k * e[:, 0], centre[1] + k * e[:, 1], ".", color="#d95f02", ms=3, zorder=9)
     ax.legend(
         handles=[
@@ -212,7 +211,7 @@ def _ellipse_figure(
     return _save(fig, path)
 
 
-def campaign_figures(summary: dict, records: list[dict], manifest: dict, out_dir: str | Path) -> list[Path]:
+def campaign_figures(summary: dict, records: Sequence[TrialRecord], manifest: dict, out_dir: str | Path) -> list[Path]:
     """Write the campaign's PNG figures into ``out_dir`` (module docstring) and return their paths."""
     out = Path(out_dir)
     sensor = summary["sensor"]

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from vispos.studies.campaign.levels import groups
+from vispos.studies.campaign.record import TrialRecord
 
 __all__ = ["BANDS", "accuracy", "detection_by_band"]
 
@@ -37,21 +38,17 @@ BANDS: dict[str, tuple[str, tuple[tuple[float, float], ...]]] = {
 """Per sensor: the pose entry's key and the bands (the last landmark band is the accuracy goal's)."""
 
 
-def _band(rows: Sequence[Mapping[str, Any]], recs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+def _band(rows: Sequence[Sequence[TrialRecord]], recs: Sequence[TrialRecord]) -> dict[str, Any]:
     errs, crb, sys_, means, devs = [], [], [], [], []
     for ix in rows:
-        e = np.array([r["error"] for r in ix], dtype=float)
+        e = np.array([r.error for r in ix], dtype=float)
         if e.size == 0:
             continue
         errs.append(e)
         m = e.mean(axis=0)
         means.append(m)
         devs.append(e - m)
-        both = [
-            (r["pred_frame"], r["pred_sys"])
-            for r in ix
-            if r.get("pred_frame") is not None and r.get("pred_sys") is not None
-        ]
+        both = [(r.pred_frame, r.pred_sys) for r in ix if r.pred_frame is not None and r.pred_sys is not None]
         crb.extend(np.asarray([f for f, _ in both], dtype=float))
         sys_.extend(np.asarray([s for _, s in both], dtype=float))
     if not errs:
@@ -88,36 +85,36 @@ def _band(rows: Sequence[Mapping[str, Any]], recs: Sequence[Mapping[str, Any]]) 
 
 
 def _bands_of(
-    records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any]
+    records: Sequence[TrialRecord], manifest: Mapping[str, Any]
 ) -> tuple[str, tuple[tuple[float, float], ...], dict[int, float]]:
     """The campaign's sensor's band quantity, its bands (:data:`BANDS`) and each pose's value of the quantity."""
-    sensor = str(manifest.get("sensor") or (records[0].get("sensor", "") if records else ""))
+    sensor = str(manifest.get("sensor") or (records[0].sensor if records else ""))
     key, bands = BANDS.get(sensor, ("", ()))
     return key, bands, {int(p["pose"]): float(p.get(key, math.nan)) for p in manifest.get("poses", [])}
 
 
-def accuracy(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any]) -> dict[str, Any]:
+def accuracy(records: Sequence[TrialRecord], manifest: Mapping[str, Any]) -> dict[str, Any]:
     """Per band of the sensor (:data:`BANDS`): the statistics of the module docstring."""
     key, bands, where = _bands_of(records, manifest)
     good = [
         [
             records[i]
             for i in ix
-            if records[i].get("detected")
-            and records[i].get("error") is not None
-            and not any((records[i].get("flags") or {}).values())
+            if records[i].detected
+            and records[i].error is not None
+            and not (records[i].wrong_id or records[i].heading_flip)
         ]
         for ix in groups(records).values()
     ]
     out: dict[str, Any] = {"by": key, "bands": []}
     for lo, hi in bands:
-        rows = [g for g in good if g and lo <= where.get(int(g[0]["pose"]), math.nan) < hi]
+        rows = [g for g in good if g and lo <= where.get(g[0].pose, math.nan) < hi]
         out["bands"].append({"band": [lo, hi], **_band(rows, records)})
     out["all"] = _band([g for g in good if g], records)
     return out
 
 
-def detection_by_band(records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any]) -> dict[str, Any]:
+def detection_by_band(records: Sequence[TrialRecord], manifest: Mapping[str, Any]) -> dict[str, Any]:
     """How often one attempt gave a fix, per band of the sensor's quantity (:data:`BANDS` without the bands that
     overlap an earlier one, so they partition the range): ``{"by", "bands": [{"band", "trials", "detected"}]}``,
     the ``success`` table of the fix margins file (``planning.reliability.SuccessRates``)."""
@@ -128,6 +125,6 @@ def detection_by_band(records: Sequence[Mapping[str, Any]], manifest: Mapping[st
             disjoint.append((lo, hi))
     out = []
     for lo, hi in disjoint:
-        rows = [r for r in records if lo <= where.get(int(r["pose"]), math.nan) < hi]
-        out.append({"band": [lo, hi], "trials": len(rows), "detected": sum(bool(r.get("detected")) for r in rows)})
+        rows = [r for r in records if lo <= where.get(r.pose, math.nan) < hi]
+        out.append({"band": [lo, hi], "trials": len(rows), "detected": sum(r.detected for r in rows)})
     return {"by": key, "bands": out}

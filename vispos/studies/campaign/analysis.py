@@ -1,8 +1,8 @@
 """Statistics of a validation campaign: per-pose consistency, the linearisation check and the primary fit
 (docs/consistency.md).
 
-Input: the campaign's trial records (``trials.jsonl``, one dict per trial, schema in
-``vispos.studies.campaign.store.make_record``) and its manifest (parameters and the nominal ``poses``).
+Input: the campaign's trial records (read from ``trials.jsonl``, typed as
+``vispos.studies.campaign.record.TrialRecord``) and its manifest (parameters and the nominal ``poses``).
 
 :func:`summarise` -> ``summary.json``. Per pose, the *Gaussian part* is the detected trials with a valid
 predicted covariance that are not outliers (``uncertainty.consistency.separate_outliers``: flagged wrong
@@ -56,6 +56,7 @@ from uncertainty.ellipse import area95
 from uncertainty.unscented import unscented_transform
 from vision.jsonable import jsonable
 from vispos.studies.campaign.primary import NOMINAL, LandmarkModel, SensorModel, sensor_model
+from vispos.studies.campaign.record import TrialRecord
 
 __all__ = [
     "CONSISTENCY_GOAL",
@@ -107,34 +108,32 @@ def _vector(value: Any) -> _F:
     return np.full(N_DIM, np.nan) if value is None else np.asarray(value, dtype=float)
 
 
-def _visible(records: Sequence[Mapping[str, Any]]) -> NDArray[np.bool_] | None:
+def _visible(records: Sequence[TrialRecord]) -> NDArray[np.bool_] | None:
     """(N, 4) LEDs seen (true feature present) of overhead records, all True for a record without features;
     None for no records."""
     rows = []
     for r in records:
-        true = (r.get("features") or {}).get("true")
+        true = r.true_points
         rows.append([True] * 4 if not true or all(p is None for p in true) else [p is not None for p in true])
     return np.asarray(rows, dtype=bool) if rows else None
 
 
-def _covariances(
-    records: Sequence[Mapping[str, Any]], model: SensorModel | None, params: Mapping[str, float] | None
-) -> _F:
+def _covariances(records: Sequence[TrialRecord], model: SensorModel | None, params: Mapping[str, float] | None) -> _F:
     """(N, 3, 3): the records' ``pred_cov`` when ``params`` is None, else re-predicted at their truths."""
     if params is None:
-        return np.stack([_matrix(r.get("pred_cov")) for r in records]) if records else np.zeros((0, 3, 3))
+        return np.stack([_matrix(r.pred_cov) for r in records]) if records else np.zeros((0, 3, 3))
     if model is None:
         raise ValueError("re-predicting covariances needs the sensor model of the campaign")
-    truths = np.stack([_vector(r["truth"]) for r in records])
-    aids = [r["aid"] for r in records]
+    truths = np.stack([_vector(r.truth) for r in records])
+    aids = [r.aid for r in records]
     visible = _visible(records) if model.sensor == "overhead" else None
     return model.predict(truths, aids, params, visible)
 
 
-def _by_pose(records: Sequence[Mapping[str, Any]]) -> dict[int, NDArray[np.intp]]:
+def _by_pose(records: Sequence[TrialRecord]) -> dict[int, NDArray[np.intp]]:
     out: dict[int, list[int]] = {}
     for i, r in enumerate(records):
-        out.setdefault(int(r["pose"]), []).append(i)
+        out.setdefault(r.pose, []).append(i)
     return {p: np.asarray(ix, dtype=np.intp) for p, ix in sorted(out.items())}
 
 
@@ -142,23 +141,22 @@ def _pose_meta(manifest: Mapping[str, Any]) -> dict[int, dict[str, Any]]:
     return {int(p["pose"]): dict(p) for p in manifest.get("poses", [])}
 
 
-def _usable(records: Sequence[Mapping[str, Any]], covs: _F) -> NDArray[np.bool_]:
+def _usable(records: Sequence[TrialRecord], covs: _F) -> NDArray[np.bool_]:
     """Detected trials with a finite error and a finite (valid) predicted covariance."""
     ok = np.zeros(len(records), dtype=bool)
     for i, r in enumerate(records):
-        if r.get("detected") and r.get("error") is not None:
-            ok[i] = bool(np.all(np.isfinite(_vector(r["error"]))) and np.all(np.isfinite(covs[i])))
+        if r.detected and r.error is not None:
+            ok[i] = bool(np.all(np.isfinite(r.error)) and np.all(np.isfinite(covs[i])))
     return ok
 
 
-def _flags(r: Mapping[str, Any]) -> tuple[bool, bool]:
-    f = r.get("flags") or {}
-    return bool(f.get("wrong_id", False)), bool(f.get("heading_flip", False))
+def _flags(r: TrialRecord) -> tuple[bool, bool]:
+    return r.wrong_id, r.heading_flip
 
 
 # ============================================================================================= per pose
 def _gaussian_part(
-    records: Sequence[Mapping[str, Any]], ix: NDArray[np.intp], covs: _F, usable: NDArray[np.bool_]
+    records: Sequence[TrialRecord], ix: NDArray[np.intp], covs: _F, usable: NDArray[np.bool_]
 ) -> tuple[NDArray[np.intp], dict[str, int]]:
     """Indices of the pose's Gaussian part and the outlier counts by kind (module docstring)."""
     used = ix[usable[ix]]
@@ -166,7 +164,7 @@ def _gaussian_part(
     if used.size == 0:
         return used, kinds
     flags = np.array([_flags(records[i]) for i in used], dtype=bool).reshape(-1, 2)
-    errors = np.stack([_vector(records[i]["error"]) for i in used])
+    errors = np.stack([_vector(records[i].error) for i in used])
     split = separate_outliers(errors, covs[used], flags.any(axis=1))
     kinds["wrong_id"] = int(flags[:, 0].sum())
     kinds["heading_flip"] = int((flags[:, 1] & ~flags[:, 0]).sum())
@@ -175,18 +173,18 @@ def _gaussian_part(
 
 
 def _pose_summary(
-    records: Sequence[Mapping[str, Any]],
+    records: Sequence[TrialRecord],
     ix: NDArray[np.intp],
     covs: _F,
     usable: NDArray[np.bool_],
     meta: Mapping[str, Any],
 ) -> dict[str, Any]:
-    detected = sum(bool(records[i].get("detected")) for i in ix)
+    detected = sum(records[i].detected for i in ix)
     gauss, kinds = _gaussian_part(records, ix, covs, usable)
     first = records[int(ix[0])]
     out: dict[str, Any] = {
-        "pose": int(first["pose"]),
-        "aid": meta.get("aid", first["aid"]),
+        "pose": first.pose,
+        "aid": meta.get("aid", first.aid),
         **{k: v for k, v in meta.items() if k not in ("pose", "aid")},
         "n_trials": len(ix),
         "n_detected": int(detected),
@@ -214,7 +212,7 @@ def _pose_summary(
     }
     if gauss.size < MIN_GAUSSIAN_TRIALS:
         return out
-    e = np.stack([_vector(records[i]["error"]) for i in gauss])
+    e = np.stack([_vector(records[i].error) for i in gauss])
     C = covs[gauss]
     m = float(np.mean(nees(e, C)))
     band = mean_nees_band(N_DIM, gauss.size)
@@ -224,7 +222,7 @@ def _pose_summary(
     spread = float(np.mean(np.sum((z - bias) ** 2, axis=1))) * gauss.size / (gauss.size - 1)
     wm = whole_matrix_test(e, C)
     inside = inside_fraction(e[:, :2], C)
-    reported = [records[i].get("cov") for i in gauss]
+    reported = [records[i].cov for i in gauss]
     mean_reported = None
     if all(c is not None for c in reported):
         R = np.stack([_matrix(c) for c in reported])
@@ -268,7 +266,7 @@ def _fraction(counts: Mapping[str, int]) -> float | None:
 
 
 def _summary_from(
-    records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any], executor: str, covs: _F
+    records: Sequence[TrialRecord], manifest: Mapping[str, Any], executor: str, covs: _F
 ) -> dict[str, Any]:
     meta = _pose_meta(manifest)
     usable = _usable(records, covs)
@@ -283,7 +281,7 @@ def _summary_from(
     }
     spread = _counts([{"verdict": p["verdict_spread"] or "insufficient"} for p in poses])
     return {
-        "sensor": manifest.get("sensor", records[0]["sensor"] if records else None),
+        "sensor": manifest.get("sensor", records[0].sensor if records else None),
         "executor": executor,
         "consistent_fraction": _fraction(counts),
         "counts": counts,
@@ -323,7 +321,7 @@ def summarise(
     return jsonable(out)
 
 
-def pose_covariances(records: Sequence[Mapping[str, Any]]) -> dict[int, dict[str, Any]]:
+def pose_covariances(records: Sequence[TrialRecord]) -> dict[int, dict[str, Any]]:
     """Per pose: the mean predicted covariance (``pred_cov``) and the sample covariance of the errors of its
     Gaussian part (None below 3 trials), both (3, 3), with the nominal pose -- what the ellipse figures draw."""
     covs = _covariances(records, None, None)
@@ -332,11 +330,11 @@ def pose_covariances(records: Sequence[Mapping[str, Any]]) -> dict[int, dict[str
     for p, ix in _by_pose(records).items():
         gauss, _ = _gaussian_part(records, ix, covs, usable)
         used = ix[usable[ix]]
-        e = np.stack([_vector(records[i]["error"]) for i in gauss]) if gauss.size else np.zeros((0, 3))
+        e = np.stack([_vector(records[i].error) for i in gauss]) if gauss.size else np.zeros((0, 3))
         out[p] = {
             "predicted": covs[used].mean(axis=0) if used.size else None,
             "empirical": np.cov(e, rowvar=False) if gauss.size >= 3 else None,
-            "truth": np.mean([_vector(records[i]["truth"]) for i in ix], axis=0),
+            "truth": np.mean([_vector(records[i].truth) for i in ix], axis=0),
         }
     return out
 
@@ -347,7 +345,7 @@ def _area_cm2(C: _F) -> float:
 
 
 def linearisation_check(
-    records: Sequence[Mapping[str, Any]],
+    records: Sequence[TrialRecord],
     manifest: Mapping[str, Any],
     primary: Mapping[str, float] | None = None,
     *,
@@ -369,8 +367,8 @@ def linearisation_check(
     rows = []
     for p, ix in _by_pose(records).items():
         first = records[int(ix[0])]
-        aid = meta.get(p, {}).get("aid", first["aid"])
-        truth = np.asarray(meta.get(p, {}).get("nominal", first["truth"]), dtype=float)
+        aid = meta.get(p, {}).get("aid", first.aid)
+        truth = np.asarray(meta.get(p, {}).get("nominal", first.truth), dtype=float)
         fo = model.predict(truth[None], [aid], params)[0]
         chain = model.feature_chain(truth, aid, params)
         row: dict[str, Any] = {"pose": p, "aid": aid, "valid": bool(np.all(np.isfinite(fo))) and chain is not None}
@@ -395,7 +393,7 @@ def linearisation_check(
         )
         gauss, _ = _gaussian_part(records, ix, covs, usable)
         if gauss.size >= 3:
-            e = np.stack([_vector(records[i]["error"]) for i in gauss])
+            e = np.stack([_vector(records[i].error) for i in gauss])
             mc = np.cov(e, rowvar=False)
             row.update(
                 {
@@ -558,15 +556,15 @@ def _fit(
     }
 
 
-def _fit_data(records: Sequence[Mapping[str, Any]], keep: NDArray[np.bool_], sensor: str) -> tuple[Any, ...]:
+def _fit_data(records: Sequence[TrialRecord], keep: NDArray[np.bool_], sensor: str) -> tuple[Any, ...]:
     chosen = [r for r, k in zip(records, keep, strict=True) if k]
-    truths = np.stack([_vector(r["truth"]) for r in chosen])
-    errors = np.stack([_vector(r["error"]) for r in chosen])
+    truths = np.stack([_vector(r.truth) for r in chosen])
+    errors = np.stack([_vector(r.error) for r in chosen])
     visible = _visible(chosen) if sensor == "overhead" else None
-    return truths, [r["aid"] for r in chosen], errors, visible
+    return truths, [r.aid for r in chosen], errors, visible
 
 
-def _gaussian_mask(records: Sequence[Mapping[str, Any]], covs: _F) -> NDArray[np.bool_]:
+def _gaussian_mask(records: Sequence[TrialRecord], covs: _F) -> NDArray[np.bool_]:
     usable = _usable(records, covs)
     keep = np.zeros(len(records), dtype=bool)
     for ix in _by_pose(records).values():
@@ -574,7 +572,7 @@ def _gaussian_mask(records: Sequence[Mapping[str, Any]], covs: _F) -> NDArray[np
     return keep
 
 
-def fit_primary(records: list[dict], manifest: dict) -> dict:
+def fit_primary(records: Sequence[TrialRecord], manifest: dict) -> dict:
     """Fit the primary uncertainty by maximum likelihood and re-summarise (content of ``primary_fit.json``).
 
     Trials: detected, with a valid prediction, not outliers (split with the nominal covariance; the split is
@@ -595,7 +593,7 @@ def fit_primary(records: list[dict], manifest: dict) -> dict:
     executor = str(manifest.get("executor", "analysis"))
     covs0 = _covariances(records, model, nominal)
     keep = _gaussian_mask(records, covs0)
-    even = np.array([int(r["trial"]) % 2 == 0 for r in records], dtype=bool)
+    even = np.array([r.trial % 2 == 0 for r in records], dtype=bool)
     if np.count_nonzero(keep & even) < MIN_GAUSSIAN_TRIALS:
         raise ValueError(
             f"fit_primary: only {int(np.count_nonzero(keep & even))} usable even trials; "
@@ -604,10 +602,10 @@ def fit_primary(records: list[dict], manifest: dict) -> dict:
     odd_records = [r for r, e in zip(records, even, strict=True) if not e]
     even_records = [r for r, e in zip(records, even, strict=True) if e]
 
-    def fraction(recs: Sequence[Mapping[str, Any]], params: Mapping[str, float]) -> float | None:
+    def fraction(recs: Sequence[TrialRecord], params: Mapping[str, float]) -> float | None:
         return _summary_from(recs, manifest, executor, _covariances(recs, model, params))["consistent_fraction"]
 
-    e0 = np.stack([_vector(r["error"]) for r, k in zip(records, keep, strict=True) if k])
+    e0 = np.stack([_vector(r.error) for r, k in zip(records, keep, strict=True) if k])
     factor = float(np.mean(nees(e0, covs0[keep]))) / N_DIM
     data = _fit_data(records, keep & even, sensor)
     candidates: list[dict[str, Any]] = []

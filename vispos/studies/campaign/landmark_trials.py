@@ -36,8 +36,8 @@ from sim.placement import footprint
 from sim.scenario.model import Scenario
 from sim.systematics import sheet_systematics
 from vision.landmark.layout import DEFAULT_LAYOUT
+from vispos.studies.campaign.record import TrialRecord
 from vispos.studies.campaign.runner import WorkerState, trial_rng
-from vispos.studies.campaign.store import make_record
 from vispos.studies.landmark_eval import (
     observe_onboard,
     onboard_detector,
@@ -131,9 +131,7 @@ def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[s
     return {"estimator": manifest["estimator"]}
 
 
-def run_trial(
-    state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]
-) -> dict[str, Any]:
+def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]) -> TrialRecord:
     """The record of trial ``trial`` at the nominal pose ``entry`` in the state's installation (module
     docstring)."""
     scenario, testbed = state.nominal, state.testbed
@@ -166,7 +164,7 @@ def run_trial(
     res = detect(obs.image)
     found = target_result(res, 0.0, lm.id, obs.truth_px, obs.in_view, truth)
     two_level = pred is not None and bool(pred.valid[0])
-    return make_record(
+    return TrialRecord.of(
         installation=state.index,
         pose=entry["pose"],
         trial=trial,

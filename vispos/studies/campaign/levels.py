@@ -30,7 +30,7 @@ optimistic it is at each level: the mean NEES / n with its interval.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -46,6 +46,7 @@ from uncertainty.consistency import (
     nees,
     separate_outliers,
 )
+from vispos.studies.campaign.record import TrialRecord
 
 __all__ = ["CONSISTENCY_GOAL", "MIN_GROUP", "groups", "level_summary", "variance_factors"]
 
@@ -57,7 +58,7 @@ CONSISTENCY_GOAL = 0.80
 _F = NDArray[np.float64]
 
 SOURCES = {"reported": ("cov", "cov_frame", "cov_sys"), "predicted": (None, "pred_frame", "pred_sys")}
-"""Which record keys hold the total, frame and systematic covariances for each ``source``."""
+"""Which record fields hold the total, frame and systematic covariances for each ``source``."""
 
 
 def _mat(value: Any) -> _F:
@@ -68,40 +69,37 @@ def _vec(value: Any) -> _F:
     return np.full(N_DIM, np.nan) if value is None else np.asarray(value, dtype=float)
 
 
-def groups(records: Sequence[Mapping[str, Any]]) -> dict[tuple[int, int], list[int]]:
+def groups(records: Sequence[TrialRecord]) -> dict[tuple[int, int], list[int]]:
     """Record indices by (installation, pose), in trial order."""
     out: dict[tuple[int, int], list[int]] = {}
     for i, r in enumerate(records):
-        out.setdefault((int(r.get("installation", 0)), int(r["pose"])), []).append(i)
-    return {k: sorted(v, key=lambda i: int(records[i]["trial"])) for k, v in sorted(out.items())}
+        out.setdefault((r.installation, r.pose), []).append(i)
+    return {k: sorted(v, key=lambda i: records[i].trial) for k, v in sorted(out.items())}
 
 
-def _covs(records: Sequence[Mapping[str, Any]], ix: Sequence[int], source: str) -> tuple[_F, _F, _F]:
+def _covs(records: Sequence[TrialRecord], ix: Sequence[int], source: str) -> tuple[_F, _F, _F]:
     total_key, frame_key, sys_key = SOURCES[source]
-    Cf = np.stack([_mat(records[i].get(frame_key)) for i in ix])
-    Cs = np.stack([_mat(records[i].get(sys_key)) for i in ix])
-    Ct = Cf + Cs if total_key is None else np.stack([_mat(records[i].get(total_key)) for i in ix])
+    Cf = np.stack([_mat(getattr(records[i], frame_key)) for i in ix])
+    Cs = np.stack([_mat(getattr(records[i], sys_key)) for i in ix])
+    Ct = Cf + Cs if total_key is None else np.stack([_mat(getattr(records[i], total_key)) for i in ix])
     return Ct, Cf, Cs
 
 
-def _gaussian(records: Sequence[Mapping[str, Any]], ix: Sequence[int], Ct: _F) -> tuple[list[int], dict[str, int]]:
+def _gaussian(records: Sequence[TrialRecord], ix: Sequence[int], Ct: _F) -> tuple[list[int], dict[str, int]]:
     """The group's Gaussian part (positions into ``ix``) and its outliers by kind."""
     ok = [
         j
         for j, i in enumerate(ix)
-        if records[i].get("detected")
-        and records[i].get("error") is not None
+        if records[i].detected
+        and records[i].error is not None
         and np.all(np.isfinite(Ct[j]))
-        and np.all(np.isfinite(_vec(records[i]["error"])))
+        and np.all(np.isfinite(_vec(records[i].error)))
     ]
     kinds = {"wrong_id": 0, "heading_flip": 0, "far": 0}
     if not ok:
         return [], kinds
-    flags = np.array(
-        [[bool((records[ix[j]].get("flags") or {}).get(k)) for k in ("wrong_id", "heading_flip")] for j in ok],
-        dtype=bool,
-    )
-    e = np.stack([_vec(records[ix[j]]["error"]) for j in ok])
+    flags = np.array([[records[ix[j]].wrong_id, records[ix[j]].heading_flip] for j in ok], dtype=bool)
+    e = np.stack([_vec(records[ix[j]].error) for j in ok])
     split = separate_outliers(e, Ct[ok], flags.any(axis=1))
     kinds["wrong_id"] = int(flags[:, 0].sum())
     kinds["heading_flip"] = int((flags[:, 1] & ~flags[:, 0]).sum())
@@ -113,7 +111,7 @@ def _band_verdict(mean: float, band: tuple[float, float] | None) -> str | None:
     return None if band is None else classify(mean, band)
 
 
-def level_summary(records: Sequence[Mapping[str, Any]], source: str = "reported") -> dict[str, Any]:
+def level_summary(records: Sequence[TrialRecord], source: str = "reported") -> dict[str, Any]:
     """The three levels (module docstring) of ``records`` against the covariances of ``source`` ("reported"
     or "predicted"): ``{"frame": ..., "systematic": ..., "total": ..., "outliers": ..., "groups": [...]}``."""
     if source not in SOURCES:
@@ -131,11 +129,11 @@ def level_summary(records: Sequence[Mapping[str, Any]], source: str = "reported"
         for name, v in kinds.items():
             outliers[name] += v
         n_fixes += len(ix)
-        n_detected += sum(bool(records[i].get("detected")) for i in ix)
+        n_detected += sum(records[i].detected for i in ix)
         row: dict[str, Any] = {
             "installation": k,
             "pose": p,
-            "aid": records[ix[0]].get("aid"),
+            "aid": records[ix[0]].aid,
             "n": len(ix),
             "n_gaussian": len(gauss),
             "outliers": int(sum(kinds.values())),
@@ -146,7 +144,7 @@ def level_summary(records: Sequence[Mapping[str, Any]], source: str = "reported"
             "mean_error": None,
         }
         if gauss:
-            e = np.stack([_vec(records[ix[j]]["error"]) for j in gauss])
+            e = np.stack([_vec(records[ix[j]].error) for j in gauss])
             m = e.mean(axis=0)
             row["mean_error"] = m.tolist()
             if np.all(np.isfinite(Cs[gauss])):
@@ -240,7 +238,7 @@ def _inside(errors: Sequence[_F], covs: Sequence[_F], clusters: Sequence[int]) -
     }
 
 
-def variance_factors(records: Sequence[Mapping[str, Any]], key: str = "pred_cov") -> dict[str, Any]:
+def variance_factors(records: Sequence[TrialRecord], key: str = "pred_cov") -> dict[str, Any]:
     """How conservative (< 1) or optimistic (> 1) a one-level covariance ``key`` is at each level: the variance
     factor ``mean NEES / n`` of the frame deviations, of the group means (against ``C / N`` as the model has no
     split: the factor says how far a per-trial covariance is from describing a fixed error) and of single
@@ -248,11 +246,11 @@ def variance_factors(records: Sequence[Mapping[str, Any]], key: str = "pred_cov"
     frame_sum, frame_dof = 0.0, 0
     sys_v, tot_v, clusters = [], [], []
     for (k, _), ix in groups(records).items():
-        C = np.stack([_mat(records[i].get(key)) for i in ix])
+        C = np.stack([_mat(getattr(records[i], key)) for i in ix])
         gauss, _ = _gaussian(records, ix, C)
         if not gauss:
             continue
-        e = np.stack([_vec(records[ix[j]]["error"]) for j in gauss])
+        e = np.stack([_vec(records[ix[j]].error) for j in gauss])
         Cg = C[gauss]
         if len(gauss) >= 2:
             frame_sum += deviation_nees(e, Cg) * (len(gauss) - 1)

@@ -38,6 +38,7 @@ from uncertainty.sheet_errors import EdgeNoise
 from uncertainty.unscented import unscented_transform
 from vision.overhead.calibration import OverheadCalibration
 from vispos.studies.campaign.levels import groups
+from vispos.studies.campaign.record import TrialRecord
 
 __all__ = ["TOLERANCE", "linearisation"]
 
@@ -168,13 +169,13 @@ def _compare(fo: _F, ut: _F, mc: _F | None) -> dict[str, Any]:
 
 
 def linearisation(
-    records: Sequence[Mapping[str, Any]], manifest: Mapping[str, Any], setup: Mapping[str, Mapping[str, Any]]
+    records: Sequence[TrialRecord], manifest: Mapping[str, Any], setup: Mapping[str, Mapping[str, Any]]
 ) -> dict[str, Any]:
     """The check of the module docstring on the first installation's groups; ``setup`` are that installation's
     setup results (the overhead calibrations)."""
     scenario = load_scenario(manifest["scenario"])
     robot = scenario.robot()
-    first = min(int(r.get("installation", 0)) for r in records) if records else 0
+    first = min(r.installation for r in records) if records else 0
     meta = {int(p["pose"]): p for p in manifest["poses"]}
     rows = []
     for (k, p), ix in groups(records).items():
@@ -184,7 +185,7 @@ def linearisation(
         pose = np.asarray(entry["nominal"], dtype=float)
         if manifest["sensor"] == "overhead":
             calib = OverheadCalibration.from_dict(dict(setup[str(entry["aid"])]))
-            true = (records[ix[0]].get("features") or {}).get("true") or [None] * 4
+            true = records[ix[0]].true_points or (None,) * 4
             chain = _overhead_chain(calib, pose, robot.leds, np.array([t is not None for t in true]))
         else:
             chain = _landmark_chain(LandmarkFixModel.of(scenario, int(entry["aid"]), robot.name), pose)
@@ -195,7 +196,7 @@ def linearisation(
             "where": entry.get("distance_m", entry.get("off_axis_deg")),
             "valid": chain is not None,
         }
-        pf = [np.asarray(records[i]["pred_frame"]) for i in ix if records[i].get("pred_frame") is not None]
+        pf = [records[i].pred_frame for i in ix if records[i].pred_frame is not None]
         if chain is None or not pf:
             row["valid"] = False
             rows.append(row)
@@ -204,11 +205,11 @@ def linearisation(
         ut = unscented_transform(f, mean, cov).cov
         e = np.array(
             [
-                records[i]["error"]
+                records[i].error
                 for i in ix
-                if records[i].get("detected")
-                and records[i].get("error")
-                and not any((records[i].get("flags") or {}).values())
+                if records[i].detected
+                and records[i].error is not None
+                and not (records[i].wrong_id or records[i].heading_flip)
             ],
             dtype=float,
         )

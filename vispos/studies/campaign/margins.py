@@ -11,24 +11,24 @@ it merges is, right or wrong.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from planning.risk import area_ratio, quantile_table
+from vispos.studies.campaign.record import TrialRecord
 
 __all__ = ["fix_margins", "fix_ratios"]
 
 
-def fix_ratios(records: Sequence[Mapping[str, Any]]) -> np.ndarray:
+def fix_ratios(records: Sequence[TrialRecord]) -> np.ndarray:
     """The area ratio (module docstring) of every detected fix with a reported and a predicted covariance."""
     rep, pred = [], []
     for r in records:
-        if not r.get("detected") or r.get("cov") is None or r.get("pred_frame") is None or r.get("pred_sys") is None:
+        if not r.detected or r.cov is None or r.pred_frame is None or r.pred_sys is None:
             continue
-        C = np.asarray(r["cov"], dtype=float)
-        P = np.asarray(r["pred_frame"], dtype=float) + np.asarray(r["pred_sys"], dtype=float)
+        C, P = r.cov, r.pred_frame + r.pred_sys
         if np.all(np.isfinite(C)) and np.all(np.isfinite(P)):
             rep.append(C)
             pred.append(P)
@@ -37,7 +37,7 @@ def fix_ratios(records: Sequence[Mapping[str, Any]]) -> np.ndarray:
     return area_ratio(np.stack(pred), np.stack(rep))
 
 
-def fix_margins(records: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
+def fix_margins(records: Sequence[TrialRecord]) -> dict[str, Any] | None:
     """The quantile table of :func:`fix_ratios` (None when too few fixes for one)."""
     ratios = fix_ratios(records)
     try:

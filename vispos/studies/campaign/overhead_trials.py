@@ -51,8 +51,8 @@ from sim.systematics import overhead_systematics
 from uncertainty.overhead import predict_covariance
 from uncertainty.overhead_errors import predict_fix
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
+from vispos.studies.campaign.record import TrialRecord
 from vispos.studies.campaign.runner import WorkerState, jitter_pose, trial_rng
-from vispos.studies.campaign.store import make_record
 from vispos.studies.overhead_eval import observe_pair
 
 __all__ = [
@@ -246,9 +246,7 @@ def _wrong_pattern(measured: list[list[float] | None], projections: np.ndarray) 
     return False
 
 
-def run_trial(
-    state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]
-) -> dict[str, Any]:
+def run_trial(state: WorkerState, entry: dict[str, Any], trial: int, seed: int, context: dict[str, Any]) -> TrialRecord:
     """The record of trial ``trial`` at the nominal pose ``entry`` in the state's installation (module
     docstring)."""
     scenario, testbed = state.nominal, state.testbed
@@ -268,7 +266,7 @@ def run_trial(
     projections = np.array([[led.u, led.v] for led in leds], dtype=float)
     measured = _measured_centres(obs.result)
     ok = obs.result.ok
-    return make_record(
+    return TrialRecord.of(
         installation=state.index,
         pose=entry["pose"],
         trial=trial,

@@ -59,6 +59,8 @@ from vispos.studies.campaign.executors import DASK_PREFIX, check_spec, default_w
 from vispos.studies.campaign.levels import level_summary, variance_factors
 from vispos.studies.campaign.linearisation import linearisation
 from vispos.studies.campaign.margins import fix_margins
+from vispos.studies.campaign.record import TrialRecord
+from vispos.studies.campaign.record import from_json as trial_records
 from vispos.studies.campaign.store import CampaignStore, record_key
 
 __all__ = [
@@ -235,11 +237,12 @@ def worker_state(source: str, text: str, seed: int, index: int | None) -> Worker
 
 
 def run_task(task: dict[str, Any]) -> list[dict[str, Any]]:
-    """Worker entry point: the records of the trials ``task["trials"]`` of the pose ``task["entry"]`` in
-    installation ``task["installation"]``."""
+    """Worker entry point: the records (JSON form) of the trials ``task["trials"]`` of the pose ``task["entry"]``
+    in installation ``task["installation"]``."""
     state = worker_state(task["scenario"], task["scenario_text"], task["seed"], task["installation"])
     module = sensor_module(task["sensor"])
-    return [module.run_trial(state, task["entry"], trial, task["seed"], task["context"]) for trial in task["trials"]]
+    trials = task["trials"]
+    return [module.run_trial(state, task["entry"], t, task["seed"], task["context"]).to_json() for t in trials]
 
 
 def run_setup(task: dict[str, Any]) -> dict[str, Any]:
@@ -467,7 +470,7 @@ def _expected(manifest: dict[str, Any]) -> int:
 
 
 def _analyse(
-    records: list[dict[str, Any]],
+    records: Sequence[TrialRecord],
     manifest: dict[str, Any],
     executor: str,
     fit: bool,
@@ -475,7 +478,7 @@ def _analyse(
     scenario: Scenario,
 ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     levels = level_summary(records, "reported")
-    first = min(int(r.get("installation", 0)) for r in records)
+    first = min(r.installation for r in records)
     summary: dict[str, Any] = {
         "sensor": manifest["sensor"],
         "executor": executor,
@@ -504,7 +507,7 @@ def _analyse(
     return jsonable(summary), primary
 
 
-CampaignFigures = Callable[[dict[str, Any], list[dict[str, Any]], dict[str, Any], Path], Sequence[str | Path]]
+CampaignFigures = Callable[[dict[str, Any], Sequence[TrialRecord], dict[str, Any], Path], Sequence[str | Path]]
 """Draws a campaign's figures into its folder from (summary, records, manifest, folder); returns their paths
 (:func:`vispos.report.campaign.campaign_figures`)."""
 
@@ -562,8 +565,9 @@ def run_campaign(
         expected = _expected(manifest)
         if len(records) != expected:
             raise CampaignError(f"{store.trials_path}: {len(records)} of {expected} trials after the run")
+        trials = trial_records(records) if analyse else []
         if analyse:
-            summary, primary = _analyse(records, manifest, executor, fit_primary, store, loads_scenario(text, source))
+            summary, primary = _analyse(trials, manifest, executor, fit_primary, store, loads_scenario(text, source))
         else:
             summary, primary = {"sensor": manifest["sensor"], "executor": executor, "analysis": None}, None
         # a running Dask scheduler's cluster decides its workers (None: not known here)
@@ -588,7 +592,7 @@ def run_campaign(
             "setup_s": round(setup_s, 3),
             "trials_per_s": round(ran / trials_s, 3) if ran and trials_s > 0 else None,
         }
-        drawn = figures(summary, records, manifest, store.dir) if analyse and figures is not None else []
+        drawn = figures(summary, trials, manifest, store.dir) if analyse and figures is not None else []
         summary["figures"] = [str(Path(f)) for f in drawn]
         store.finish(records, summary, {store.primary_fit_path: primary} if primary is not None else None)
         return summary

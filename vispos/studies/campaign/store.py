@@ -3,9 +3,10 @@
 Files (all JSON, UTF-8):
 
 - ``manifest.json``: the campaign's parameters and nominal poses, written first (atomically: tmp + rename).
-- ``trials.jsonl``: one record per finished trial (:func:`make_record`), appended by the parent process as
-  task results arrive, flushed and fsync'ed per task batch. A torn last line (the process died while writing
-  it) is dropped when the file is read, and cut off before appending (:meth:`CampaignStore.open_records`).
+- ``trials.jsonl``: one record per finished trial (:meth:`vispos.studies.campaign.record.TrialRecord.to_json`),
+  appended by the parent process as task results arrive, flushed and fsync'ed per task batch. A torn last line
+  (the process died while writing it) is dropped when the file is read, and cut off before appending
+  (:meth:`CampaignStore.open_records`).
   When the campaign completes it is rewritten sorted by (pose, trial), atomically.
 - ``summary.json`` (and ``primary_fit.json`` with ``--fit-primary``): written atomically at the end.
 - ``installations/<k>/<name>.json``: the setup results of installation k (e.g. a camera's calibration), each
@@ -14,9 +15,8 @@ Files (all JSON, UTF-8):
   run in the same folder -- a ``--resume`` or ``--force`` while the first still appends -- is refused instead of
   appending beside it or deleting its files.
 
-A record's floats are rounded to :data:`SIGNIFICANT_DIGITS` significant digits and serialised with sorted
-keys, so the same trial gives byte-identical lines whichever executor or chunking ran it; nothing timed goes
-into a record.
+A record (rounded by :mod:`vispos.studies.campaign.record`) is serialised with sorted keys, so the same trial gives
+byte-identical lines whichever executor or chunking ran it.
 """
 
 from __future__ import annotations
@@ -24,31 +24,23 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
-import math
 import os
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
-
-from uncertainty.se2 import wrap_angle
 from vision.atomic import write_files_atomically
-from vision.jsonable import jsonable
 from vispos.files import json_bytes
 
 __all__ = [
     "FINAL_FILES",
     "LOCK",
     "MANIFEST",
-    "SIGNIFICANT_DIGITS",
     "SUMMARY",
     "TRIALS",
     "CampaignStore",
     "dumps",
-    "make_record",
     "record_key",
-    "rounded",
 ]
 
 LOCK = ".lock"
@@ -57,99 +49,6 @@ TRIALS = "trials.jsonl"
 SUMMARY = "summary.json"
 PRIMARY_FIT = "primary_fit.json"
 FINAL_FILES = (TRIALS, SUMMARY, PRIMARY_FIT)
-SIGNIFICANT_DIGITS = 12
-FLIP_RAD = math.pi / 2.0
-"""A heading error beyond this (90 deg) is a heading flip (the pattern's pi ambiguity resolved wrongly)."""
-
-
-def rounded(value: Any) -> Any:
-    """``value`` made JSON-ready (:func:`vision.jsonable.jsonable`: NaN -> None) with floats rounded to
-    :data:`SIGNIFICANT_DIGITS` significant digits."""
-    value = jsonable(value)
-    if isinstance(value, float):
-        return float(f"{value:.{SIGNIFICANT_DIGITS}g}")
-    if isinstance(value, list):
-        return [rounded(v) for v in value]
-    if isinstance(value, dict):
-        return {k: rounded(v) for k, v in value.items()}
-    return value
-
-
-def _points(points: Sequence[Any] | None) -> list[list[float] | None]:
-    """(4, 2) pixel points -> list of [u, v] or None (non-finite or missing)."""
-    if points is None:
-        return [None] * 4
-    out: list[list[float] | None] = []
-    for pt in points:
-        arr = None if pt is None else np.asarray(pt, dtype=float)
-        out.append(None if arr is None or not np.all(np.isfinite(arr)) else arr.tolist())
-    return out
-
-
-def _matrix(cov: Any) -> list | None:
-    if cov is None:
-        return None
-    c = np.asarray(cov, dtype=float)
-    return c.tolist() if c.shape == (3, 3) and np.all(np.isfinite(c)) else None
-
-
-def make_record(
-    *,
-    installation: int | None,
-    pose: int,
-    trial: int,
-    seed: int,
-    sensor: str,
-    aid: str | int,
-    truth: np.ndarray,
-    estimate: np.ndarray | None,
-    reason: str | None,
-    cov: Any,
-    cov_frame: Any,
-    cov_sys: Any,
-    pred_frame: Any,
-    pred_sys: Any,
-    pred_cov: Any,
-    measured: Sequence[Any] | None,
-    true: Sequence[Any] | None,
-    wrong_id: bool,
-) -> dict[str, Any]:
-    """One trial's record (the stable schema the analysis reads).
-
-    ``installation`` (0 for the nominal world, None given); ``cov`` = ``cov_frame`` + ``cov_sys`` as the
-    pipeline reported them; ``pred_frame`` / ``pred_sys`` the two-level model's prediction at the true pose;
-    ``pred_cov`` the paper's one-level model there. ``error`` = ``estimate - truth`` with the heading wrapped
-    to (-pi, pi]; ``detected`` = an estimate exists; ``flags.heading_flip`` = |heading error| > 90 deg;
-    ``flags.wrong_id`` as the sensor module defines it. Covariances become None unless finite 3x3; feature
-    points None where missing or non-finite."""
-    truth = np.asarray(truth, dtype=float)
-    error = None
-    if estimate is not None:
-        error = np.asarray(estimate, dtype=float) - truth
-        error[2] = wrap_angle(error[2])
-    k = 0 if installation is None else int(installation)
-    record = {
-        "installation": k,
-        "pose": int(pose),
-        "trial": int(trial),
-        "seed": [int(seed), k, int(pose), int(trial)],
-        "sensor": sensor,
-        "aid": aid if isinstance(aid, str) else int(aid),
-        "truth": truth.tolist(),
-        "detected": estimate is not None,
-        "reason": reason,
-        "estimate": None if estimate is None else np.asarray(estimate, dtype=float).tolist(),
-        "error": None if error is None else error.tolist(),
-        "cov": _matrix(cov),
-        "cov_frame": _matrix(cov_frame),
-        "cov_sys": _matrix(cov_sys),
-        "pred_frame": _matrix(pred_frame),
-        "pred_sys": _matrix(pred_sys),
-        "pred_cov": _matrix(pred_cov),
-        "features": {"measured": _points(measured), "true": _points(true)},
-        "flags": {"wrong_id": bool(wrong_id), "heading_flip": bool(error is not None and abs(error[2]) > FLIP_RAD)},
-    }
-    return rounded(record)
 
 
 def record_key(record: dict[str, Any]) -> tuple[int, int, int]:

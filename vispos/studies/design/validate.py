@@ -96,14 +96,14 @@ def validate_design(
             rec = landmark_trials.run_trial(state, {**entry, "aid": lm.id}, 0, seed, {"estimator": "sheet"})
             sensor = "landmark"
         taken[sensor] += 1
-        if rec["error"] is None:
+        if rec.error is None:
             failed[sensor] += 1
             continue
-        errors.append(rec["error"])
+        errors.append(rec.error)
         covs.append(cov[0])
         sensors.append(sensor)
-        aids.append(str(rec["aid"]))
-        reported.append(rec["cov"])
+        aids.append(str(rec.aid))
+        reported.append(rec.cov)
     result: dict[str, Any] = {
         "poses": n,
         "installations": installations,
