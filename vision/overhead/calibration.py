@@ -263,9 +263,6 @@ class OverheadCalibration:
         """Pickled without the cached fast form and mask (rebuilt on first use where it is unpickled)."""
         return {k: v for k, v in self.__dict__.items() if k not in ("fast", "image_circle")}
 
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-
     # ----------------------------------------------------------------- files
     def to_dict(self) -> dict:
         """JSON-ready, versioned."""

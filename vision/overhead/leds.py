@@ -1263,7 +1263,8 @@ def locate_robot(
     t = tick("coding", t)
     # 5. fish-eye correction of the centres only
     uv_c = correct_points(calib, uv_raw)
-    diag["centres_raw"] = np.round(uv_raw, 6).tolist()
+    uv_raw6 = np.round(uv_raw, 6)  # the centres as reported (diagnostics, LedResult.centres_px)
+    diag["centres_raw"] = uv_raw6.tolist()
     diag["centres_corrected"] = np.round(uv_c, 6).tolist()
     t = tick("correct", t)
     if len(kept) < 3:
@@ -1329,9 +1330,8 @@ def locate_robot(
     matched = tuple(sorted(result.labels))
     at_led = {int(lab): int(chosen.points[i]) for i, lab in enumerate(result.labels)}
     diag["led_clusters"] = {str(lab): i for lab, i in at_led.items()}
-    raw6 = np.round(uv_raw, 6)  # as in diagnostics["centres_raw"]
     led_centres = tuple(
-        (float(raw6[at_led[k], 0]), float(raw6[at_led[k], 1])) if k in at_led else None for k in range(len(leds))
+        (float(uv_raw6[at_led[k], 0]), float(uv_raw6[at_led[k], 1])) if k in at_led else None for k in range(len(leds))
     )
     diag["diagonals"] = [list(d) for d in result.diagonals]
     # the difference of eq. 1 has no sign: LEDs that are darker in the ON frame mean the frames were swapped

@@ -12,7 +12,7 @@ from typing import Any
 
 from sim.scenario import load_scenario
 from vision.atomic import write_files_atomically
-from vispos.files import ensure_parent, json_bytes
+from vispos.files import check_seed, ensure_parent, json_bytes
 from vispos.report.renderer import figure
 from vispos.studies.renderer_study import (
     DITHERS,
@@ -73,8 +73,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def study_command(args: argparse.Namespace) -> int:
     """Handler of ``study renderer``: runs the study, writes the JSON and the figure, prints a summary."""
-    if args.seed < 0:
-        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
+    seed = check_seed(args.seed)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {args.out!r} is a file; give a folder")
@@ -93,7 +92,7 @@ def study_command(args: argparse.Namespace) -> int:
         sizes["landmark_poses"] = args.landmark_poses
     if args.led_poses is not None:
         sizes["led_poses"] = args.led_poses
-    result = renderer_study(load_scenario(args.scenario), seed=args.seed, **sizes)
+    result = renderer_study(load_scenario(args.scenario), seed=seed, **sizes)
     write_files_atomically([(out / "renderer_errors.json", json_bytes(result))])
     figure(result, out / "renderer_errors.png")
     print(summary_text(result))

@@ -230,13 +230,12 @@ def trial_context(manifest: dict[str, Any], entry: dict[str, Any], setup: dict[s
     return {"calibration": setup[str(entry["aid"])]}
 
 
-def _measured_centres(result: Any) -> list[list[float] | None]:
+def _measured_centres(result: Any) -> tuple[tuple[float, float] | None, ...]:
     """The matched cluster centre of each LED (layout order), None where no cluster was matched."""
-    centres = result.centres_px or (None,) * 4
-    return [None if c is None else list(c) for c in centres]
+    return result.centres_px or (None,) * 4
 
 
-def _wrong_pattern(measured: list[list[float] | None], projections: np.ndarray) -> bool:
+def _wrong_pattern(measured: tuple[tuple[float, float] | None, ...], projections: np.ndarray) -> bool:
     finite = projections[np.all(np.isfinite(projections), axis=1)]
     for uv in measured:
         if uv is not None and (

@@ -159,11 +159,6 @@ class TrialRecord:
             heading_flip=bool(error is not None and abs(error[2]) > FLIP_RAD),
         )
 
-    @property
-    def key(self) -> tuple[int, int, int]:
-        """(installation, pose, trial)."""
-        return self.installation, self.pose, self.trial
-
     def to_json(self) -> dict[str, Any]:
         """The ``trials.jsonl`` record (module docstring), rounded."""
 
