@@ -5,9 +5,10 @@ their own rendering (``[sensor.*]`` ``centroid_offset_px`` and ``edge_offset_px`
 
 The tolerances are the standard deviations of normal draws truncated at 3 sigma: the variances here are scaled
 by the truncation's variance factor (0.973), so they are the variances of the draws. A tilt that the scenario
-declares for a camera (``tilt_deg``) is not modelled by the overhead pipeline (it assumes a vertical camera)
-and is unknown to it; it counts as a tilt of that size in an unknown direction (its square split evenly over the
-two components).
+declares for a camera (``tilt_deg``) is not part of the nominal design the pipeline starts from: it counts as a
+tilt of that size in an unknown direction (its square split evenly over the two components). What a tilt leaves
+of its error depends on the calibration workflow (``uncertainty.overhead_errors``): calibrated in place, the tilt
+is fitted and nothing is left; calibrated on a stand, all of it.
 """
 
 from __future__ import annotations

@@ -5,13 +5,13 @@ sensor effects, 3 tilt azimuths to keep the module under a minute) and compared 
 TRUE lens and mount, which the calibration never reads. Measured on these machines (seed 0):
 
   camera     fit RMS raw / held-out   |calib - true| projection, max px       centre - true pp (px)
-  cam_west   0.067 / 0.067 px         0.014 (< 30 deg), 0.021 (30-70 deg)     (+0.02, +0.00)
-  cam_east   0.105 / 0.106 px         0.065 (< 30 deg), 0.36 (30-65 deg)      (-0.36, -0.60): its 0.3 deg tilt
-  cam_east with the tilt set to 0:    pp recovered to < 0.1 px
+  cam_west   0.075 / 0.075 px         0.006 (< 30 deg), 0.015 (30-70 deg)     (-0.02, -0.00)
+  cam_east   0.070 / 0.071 px         0.006 (< 30 deg), 0.031 (30-70 deg)     (+0.01, +0.04)
 
-cam_east's mount is tilted by 0.3 deg; the vertical model cannot represent a tilt and absorbs it into the
-image centre (a small rotation moves the whole image like a principal-point shift): its fitted centre is
-the image of the nadir (within 0.25 px), not the principal point, and the misfit grows to 0.36 px at 65 deg.
+cam_east's mount is tilted by 0.3 deg. Calibrated as mounted, the tilt is a parameter of the fit (recovered to
+0.02 deg); the vertical model without it absorbed the tilt into the image centre (a small rotation moves the
+whole image like a principal-point shift: its fitted centre was the image of the nadir, (-0.36, -0.60) px off
+the principal point) and its misfit grew to 0.36 px at 65 deg.
 """
 
 from __future__ import annotations
@@ -267,6 +267,28 @@ def test_the_stand_pairing_lines_up_a_principal_offset_a_ring_away():
     assert np.hypot(*np.subtract(calib.center, truth)) < 1.0
 
 
+@pytest.mark.slow
+def test_the_pairing_follows_a_focal_length_drawn_far_from_its_design():
+    """Installation 9 of seed 7919: cam_west's focal length is 5.4 % short (the tolerance is 2 %), its principal
+    point 6.1 px off and its mount tilted 1.15 deg. Aligned at its design's focal length the dots 35 px from the
+    centre were 1.9 px off, a shift by a ring lined up more of them, and 360 of 914 dots were paired (the
+    calibration refused); the alignment now tries focal lengths too, and every dot is paired as the simulator
+    sees it, the tilt fitted as it is."""
+    from vispos.studies.calibration import tilt_vector
+    from vispos.studies.campaign import overhead_trials
+    from vispos.studies.campaign.runner import read_scenario_text, worker_state
+
+    source, text = read_scenario_text(None)
+    state = worker_state(source, text, 7919, 9)
+    calib = OverheadCalibration.from_dict(
+        overhead_trials.run_setup(state, {"camera": "cam_west"}, {"workflow": "in_place", "seed": 7919})
+    )
+    assert calib.meta["matched"] == calib.meta["detected"]
+    cam = state.installation.truth.camera("cam_west")
+    assert np.hypot(*np.subtract(calib.center, true_projection(cam).principal_point)) < 0.3
+    assert np.degrees(np.hypot(*np.subtract(calib.tilt, tilt_vector(cam)))) < 0.05
+
+
 # ------------------------------------------------------------------------------------------ the fit
 @pytest.mark.slow
 def test_fitted_model_agrees_with_the_true_lens_on_unseen_points(east, west, lab):
@@ -296,17 +318,20 @@ def test_vertical_camera_principal_point_and_pose_are_recovered(east_vertical):
 
 
 @pytest.mark.slow
-def test_tilted_camera_centre_is_the_image_of_the_nadir(east, lab):
+def test_tilted_camera_tilt_principal_point_and_pose_are_recovered(east, lab):
+    """Calibrated as mounted, cam_east's 0.3 deg tilt is a parameter of the fit: recovered to a few hundredths of
+    a degree, and with it the principal point (not the image of the nadir, which a vertical model would take
+    for the centre), the position and the yaw."""
     calib, run = east
     cam = lab.camera("cam_east")
     v = run.validation
-    nadir = true_projection(cam).project(
-        to_camera(np.array([(*cam.position[:2], 0.0)]), overhead_rotation(cam), np.asarray(cam.position))
-    )[0]
-    assert np.allclose(v["nadir_image_px"], nadir)
-    assert np.hypot(*np.subtract(calib.center, nadir)) < 0.3
+    assert np.hypot(*v["tilt_error_deg"]) < 0.03, v["tilt_error_deg"]
+    assert np.hypot(*v["centre_minus_principal_point_px"]) < 0.2, v["centre_minus_principal_point_px"]
+    # the nadir's image is focal_c tan(0.3 deg) = 0.87 px off the principal point
+    assert np.hypot(*v["centre_minus_nadir_image_px"]) > 0.7
     assert np.hypot(*np.subtract(calib.position[:2], cam.position[:2])) < 0.005
     assert abs(np.degrees(calib.yaw - cam.yaw)) < 0.05
+    assert calib.meta["tilt_fitted"] is True
 
 
 @pytest.mark.slow
@@ -317,9 +342,13 @@ def test_correct_distort_round_trip(east):
     a = rng.uniform(0, 2 * np.pi, 500)
     uv = np.asarray(calib.center) + np.column_stack([r * np.cos(a), r * np.sin(a)])
     assert np.abs(calib.distort(calib.correct(uv)) - uv).max() < 1e-6
-    assert np.allclose(calib.correct(np.asarray(calib.center)), calib.center)
+    vertical = dataclasses.replace(calib, tilt=(0.0, 0.0))  # the radial part alone
+    assert np.allclose(vertical.correct(np.asarray(calib.center)), calib.center)
     near = np.add(calib.center, [[0.5, -0.3]])
-    assert np.allclose(calib.correct(near), near, atol=1e-4)  # focal_c = 1 / a1: same pixels at the centre
+    assert np.allclose(vertical.correct(near), near, atol=1e-4)  # focal_c = 1 / a1: same pixels at the centre
+    # the tilted camera's corrected pixels are the vertical camera's, rotated about the optical centre
+    tilt = np.asarray(calib.tilt)
+    assert np.hypot(*(calib.correct(np.asarray(calib.center)) - calib.center)) > 0.5 * calib.focal_c * np.hypot(*tilt)
     # project_world is the corrected pinhole image, distorted
     pts = np.array([[6.5, 3.4, LED_HEIGHT], [7.9, 2.2, 0.0], [5.0, 2.0, 0.2]])
     uv_c = calib.correct(calib.project_world(pts))
@@ -388,7 +417,8 @@ def test_primary_maps_are_finite_positive_smooth_and_valid_where_calibrated(east
 def test_mount_sigma_at_the_centre_is_the_floor_displacement_of_the_tilt(east, west):
     """A tilt tau moves the nadir's floor point by h tan(tau), i.e. h tan(tau) / s corrected pixels with
     s = h / focal_c the floor scale; over tilt azimuths spread evenly the per-axis RMS is that / sqrt(2).
-    cam_east's calibration absorbed its own 0.3 deg tilt, so it sees sqrt(tan^2 1 + tan^2 0.3) instead."""
+    cam_east's calibration has its own 0.3 deg tilt, which the tilted views replace: it sees
+    sqrt(tan^2 1 + tan^2 0.3)."""
     for calib, own_tilt in ((west, 0.0), (east[0], 0.3)):
         h = calib.position[2]
         s = calib.scale(0.0)
@@ -475,6 +505,7 @@ def test_shipped_default_calibrations_agree_with_a_fresh_fit(east, west, lab):
         assert np.hypot(*np.subtract(shipped.center, fresh.center)) < 0.03
         assert np.hypot(*np.subtract(shipped.position[:2], fresh.position[:2])) < 0.0005
         assert abs(np.degrees(shipped.yaw - fresh.yaw)) < 0.005
+        assert np.degrees(np.hypot(*np.subtract(shipped.tilt, fresh.tilt))) < 0.005
         assert abs(shipped.r_max - fresh.r_max) < 1.0
         r = np.linspace(0.0, min(shipped.r_max, fresh.r_max), 60)
         assert np.abs(shipped.radius(fresh.theta(r)) - r).max() < 0.15
@@ -566,3 +597,23 @@ def test_radial_correlation_recovers_a_known_correlation():
     poses.append(np.zeros((1, 8)))
     assert abs(radial_correlation(poses) - 0.2) < 0.03
     assert radial_correlation([np.zeros((1, 8))]) == 0.0
+
+
+def test_offset_table_recovers_offsets_that_grow_at_the_edge():
+    """offset_table on synthetic LEDs: radial offsets of 0.02 px within 150 px rising to 0.12 px at 200 px,
+    tangential 0.02 px throughout; nodes of 24 samples at increasing radii with their mean squares."""
+    from vispos.studies.calibrate_frames import offset_table
+
+    rng = np.random.default_rng(4)
+    r = rng.uniform(0.0, 200.0, 2400)
+    sd_r = 0.02 + 0.1 * np.clip((r - 150.0) / 50.0, 0.0, 1.0)
+    radii, radial, tangential = offset_table(
+        r, (sd_r * rng.standard_normal(r.size)) ** 2, (0.02 * rng.standard_normal(r.size)) ** 2
+    )
+    assert len(radii) == 100 and np.all(np.diff(radii) > 0)
+    expected = np.interp(radii, r[np.argsort(r)], sd_r[np.argsort(r)] ** 2)
+    assert np.all(np.abs(np.asarray(radial) / expected - 1.0) < 1.0)  # 24 squares: ~30 % each
+    assert abs(np.mean(np.asarray(radial) / expected) - 1.0) < 0.08
+    assert abs(np.sqrt(np.mean(tangential)) - 0.02) < 0.002
+    short = offset_table(np.array([1.0, 2.0, 3.0]), np.ones(3), -np.ones(3))  # one node; no negative mean squares
+    assert short == ((2.0,), (1.0,), (0.0,))

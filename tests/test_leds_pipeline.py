@@ -21,6 +21,7 @@ import pytest
 from sim import testbed
 from sim.sensor import CleanFrame, sense_pair
 from sim.systematics import overhead_systematics
+from uncertainty.ellipse import area95
 from uncertainty.fast_camera import FastCalibration
 from uncertainty.overhead import led_world
 from vision.overhead import leds as L  # noqa: N812
@@ -122,8 +123,8 @@ def test_near_axis_pose_error_and_four_led_fusion(bed, calib, layout):
         d = res.diagnostics
         assert d["clusters_found"] == d["clusters_kept"] == 4 and len(d["triangles_used"]) == 4
         assert len(d["diagonals"]) == 2
-        # eq. 23: the fused 4-LED estimate is tighter than either diagonal alone
-        assert res.area95_cm2 < min(d["diagonal_area95_cm2"])
+        # eq. 23: the fused 4-LED estimate's per-frame part is tighter than either diagonal alone
+        assert area95(res.cov_frame) * 1e4 < min(d["diagonal_area95_cm2"])
         assert np.allclose(res.cov, res.cov.T) and np.all(np.linalg.eigvalsh(res.cov) > 0)
     # measured: worst 0.38 mm and 0.050 deg over these four poses, seeds and priors (area95 0.003 cm2 fused,
     # 0.004-0.005 cm2 per diagonal: the shipped calibration's per-frame centroid noise)

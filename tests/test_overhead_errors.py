@@ -14,8 +14,16 @@ import pytest
 from scipy import stats
 
 from uncertainty.fast_camera import FastCalibration
-from uncertainty.overhead import chain_estimate, diagonal_alphas, fuse_two, hypotenuse_pose, untilt
-from uncertainty.overhead_errors import OverheadSystematics, correct_with, frame_cov, predict_fix
+from uncertainty.overhead import (
+    RADIUS_NORM,
+    chain_estimate,
+    diagonal_alphas,
+    fuse_two,
+    hypotenuse_pose,
+    parameter_names,
+    untilt,
+)
+from uncertainty.overhead_errors import FrameNoise, OverheadSystematics, correct_with, frame_cov, predict_fix
 from uncertainty.se2 import wrap_angle
 
 
@@ -45,6 +53,35 @@ def _estimate(fast, raw, leds, CD):
     return mean
 
 
+def _parameters(calib):
+    """The calibration's parameter vector, built from its fields by name (uncertainty.overhead.parameter_names)."""
+    values = {"c_u": calib.center[0], "c_v": calib.center[1], "x": calib.position[0], "y": calib.position[1]}
+    values.update(yaw=calib.yaw, tilt_x=calib.tilt[0], tilt_y=calib.tilt[1])
+    values.update({f"b{2 * k + 1}": a * RADIUS_NORM ** (2 * k + 1) for k, a in enumerate(calib.theta_coeffs)})
+    return np.array([values[n] for n in parameter_names(len(calib.theta_coeffs))])
+
+
+def _estimate_with(calib, p, raw, leds, CD):
+    """The chain's estimate from raw LED pixels with the calibration given by its parameter vector ``p``."""
+    nt = len(calib.theta_coeffs)
+    ix = {n: i for i, n in enumerate(parameter_names(nt))}
+    coeffs = p[2 : 2 + nt] / RADIUS_NORM ** (2 * np.arange(nt) + 1)
+    yaw = float(p[ix["yaw"]])
+    n = raw.shape[0]
+    est, _, _, _ = chain_estimate(
+        correct_with(raw, p[:2], coeffs, yaw, p[[ix["tilt_x"], ix["tilt_y"]]]),
+        CD,
+        np.ones((n, 4), bool),
+        np.ones(n, bool),
+        (calib.position[2] - leds.height) * coeffs[0],
+        p[:2],
+        diagonal_alphas(leds.positions()),
+        (p[ix["x"]], p[ix["y"]], calib.position[2]),
+        yaw,
+    )
+    return est
+
+
 def _led_world(poses, L):
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     return np.stack(
@@ -64,7 +101,10 @@ def _nees(errors, C):
 
 
 def test_frame_cov_is_radial_and_tangential(setup):
-    _, calib, fast, _ = setup
+    """In the radial part of the correction (the tilt's rectification: tests/test_tilted_camera.py)."""
+    _, calib, _, _ = setup
+    calib = replace(calib, tilt=(0.0, 0.0))
+    fast = FastCalibration.from_calibration(calib)
     noise = calib.frame_noise
     cu, cv = calib.center
     for ang in (0.0, 0.7, 2.0):
@@ -93,9 +133,12 @@ def test_frame_cov_is_radial_and_tangential(setup):
 
 def test_frame_part_is_the_papers_chain_with_the_frame_noise(setup):
     """C_frame of predict_fix = eq. 20-23 (hypotenuse_pose + fuse_two) with C_D the per-frame noise, for LEDs
-    whose errors are independent."""
+    whose errors are independent; without systematic sources (nor measured centroid offsets) C_sys is 0."""
     _, calib, fast, leds = setup
-    pred = predict_fix(fast, replace(calib.frame_noise, radial_correlation=0.0), None, POSES, leds)
+    noise = replace(
+        calib.frame_noise, radial_correlation=0.0, offset_radii_px=(), offset_radial_px2=(), offset_tangential_px2=()
+    )
+    pred = predict_fix(fast, noise, None, POSES, leds)
     L = leds.positions()
     for i, pose in enumerate(POSES):
         raw = fast.project_world(_led_world(pose[None], L))[0]
@@ -186,33 +229,12 @@ def test_calibration_term_is_the_monte_carlo(setup):
     CD = frame_cov(calib, calib.frame_noise, raw)
     S = np.asarray(calib.errors.parameter_cov)
     rng = np.random.default_rng(12)
-    p0 = np.concatenate(
-        [
-            calib.center,
-            np.asarray(calib.theta_coeffs) * 200.0 ** (2 * np.arange(4) + 1),
-            calib.position[:2],
-            [calib.yaw],
-        ]
-    )
+    p0 = _parameters(calib)
     base = _estimate(fast, raw, leds, CD)
     errs = [[] for _ in POSES]
     draws = rng.multivariate_normal(np.zeros(p0.size), S, 400)
     for d in draws:
-        p = p0 + d
-        coeffs = p[2:6] / 200.0 ** (2 * np.arange(4) + 1)
-        uvc = correct_with(raw, p[:2], coeffs)
-        usable = np.ones((len(POSES), 4), dtype=bool)
-        est, _, _, _ = chain_estimate(
-            uvc,
-            CD,
-            usable,
-            np.ones(len(POSES), bool),
-            (calib.position[2] - leds.height) * coeffs[0],
-            p[:2],
-            diagonal_alphas(L),
-            (p[6], p[7], calib.position[2]),
-            float(p[8]),
-        )
+        est = _estimate_with(calib, p0 + d, raw, leds, CD)
         for i in range(len(POSES)):
             errs[i].append(est[i] - base[i])
     lo, hi = _band(400)
@@ -220,13 +242,14 @@ def test_calibration_term_is_the_monte_carlo(setup):
         assert lo < _nees(errs[i], pred.sources["calibration"][i]) < hi
 
 
-def test_tilt_mode_is_linear_and_mostly_absorbed_in_place(setup):
-    """A tilt's effect left after the in-place fit (the refit mode): predicted by the model and checked by
-    projecting the LEDs through the tilted camera and estimating with the refitted parameters; the residual
-    error is far smaller than what an unmodelled tilt does to an uncalibrated vertical model."""
+def test_tilt_is_absorbed_by_the_in_place_fit(setup):
+    """A camera calibrated as mounted has its tilt fitted: a further tilt of the world is refitted into the tilt
+    parameters (the refit mode), which leaves the estimate where it was, while the same tilt unmodelled moves it by
+    centimetres; its predicted systematic term is nil beside the LEDs' placement."""
     _, calib, fast, leds = setup
     tilt = math.radians(0.5)
-    pred = predict_fix(fast, calib.frame_noise, calib.errors, POSES, leds, OverheadSystematics(tilt=tilt))
+    sy = OverheadSystematics(tilt=tilt, led_position_m=0.002)
+    pred = predict_fix(fast, calib.frame_noise, calib.errors, POSES, leds, sy)
     L = leds.positions()
     world = _led_world(POSES, L)
     raw = fast.project_world(world)
@@ -235,38 +258,19 @@ def test_tilt_mode_is_linear_and_mostly_absorbed_in_place(setup):
     tilted = fast.project_world(untilt(world, calib.position, (tilt, 0.0)))
     unabsorbed = _estimate(fast, tilted, leds, CD) - base
     refit = np.asarray(calib.errors.modes["tilt_x"]) * tilt
-    p0 = np.concatenate(
-        [
-            calib.center,
-            np.asarray(calib.theta_coeffs) * 200.0 ** (2 * np.arange(4) + 1),
-            calib.position[:2],
-            [calib.yaw],
-        ]
-    )
-    p = p0 + refit
-    coeffs = p[2:6] / 200.0 ** (2 * np.arange(4) + 1)
-    est, _, _, _ = chain_estimate(
-        correct_with(tilted, p[:2], coeffs),
-        CD,
-        np.ones((3, 4), bool),
-        np.ones(3, bool),
-        (calib.position[2] - leds.height) * coeffs[0],
-        p[:2],
-        diagonal_alphas(L),
-        (p[6], p[7], calib.position[2]),
-        float(p[8]),
-    )
-    left = est - base
+    left = _estimate_with(calib, _parameters(calib) + refit, tilted, leds, CD) - base
     for i in range(len(POSES)):
-        assert np.linalg.norm(left[i, :2]) < 0.3 * np.linalg.norm(unabsorbed[i, :2])
-        sd = math.sqrt(pred.sources["tilt_x"][i][0, 0] + pred.sources["tilt_x"][i][1, 1])
-        assert math.isclose(np.linalg.norm(left[i, :2]), sd, rel_tol=0.05)
+        assert np.linalg.norm(unabsorbed[i, :2]) > 0.01
+        assert np.linalg.norm(left[i, :2]) < 0.02 * np.linalg.norm(unabsorbed[i, :2])
+        assert np.trace(pred.sources["tilt_x"][i]) < 1e-3 * np.trace(pred.sources["led_placement"][i])
 
 
 def test_centroid_term_and_total(setup):
+    """The scenario's declared centroid offset (a calibration whose frames did not measure the offsets)."""
     _, calib, fast, leds = setup
+    noise = replace(calib.frame_noise, offset_radii_px=(), offset_radial_px2=(), offset_tangential_px2=())
     sy = OverheadSystematics(tilt=math.radians(0.3), height_m=0.01, led_position_m=0.002, centroid_px=0.05)
-    pred = predict_fix(fast, calib.frame_noise, calib.errors, POSES, leds, sy)
+    pred = predict_fix(fast, noise, calib.errors, POSES, leds, sy)
     assert set(pred.sources) == {"calibration", "tilt_x", "tilt_y", "height", "led_placement", "centroid"}
     total = sum(pred.sources.values())
     assert np.allclose(pred.cov_sys, 0.5 * (total + np.swapaxes(total, 1, 2)))
@@ -282,3 +286,45 @@ def test_centroid_term_and_total(setup):
     lo, hi = _band(400)
     for i in range(len(POSES)):
         assert lo < _nees([e[i] for e in errs], pred.sources["centroid"][i]) < hi
+
+
+def test_measured_centroid_offsets_replace_the_declared_constant(setup):
+    """With the offsets the characterisation frames measured (radial and tangential mean squares by radius), the
+    centroid term is the Monte Carlo of offsets drawn so, LED by LED, along and across each LED's radius; the
+    scenario's declared constant no longer enters."""
+    _, calib, fast, leds = setup
+    noise = calib.frame_noise
+    assert noise.offset_radii_px, "the shipped characterisation measures the offsets"
+    pred = predict_fix(fast, noise, None, POSES, leds, OverheadSystematics(centroid_px=0.3))
+    L = leds.positions()
+    raw = fast.project_world(_led_world(POSES, L))
+    CD = frame_cov(calib, noise, raw)
+    base = _estimate(fast, raw, leds, CD)
+    d = raw - np.asarray(calib.center)
+    r = np.hypot(d[..., 0], d[..., 1])
+    n_r = d / r[..., None]
+    n_t = np.stack([-n_r[..., 1], n_r[..., 0]], axis=-1)
+    o_r, o_t = noise.raw_offset_variances(r)
+    rng = np.random.default_rng(14)
+    errs = []
+    for _ in range(400):
+        a, b = rng.normal(size=r.shape) * np.sqrt(o_r), rng.normal(size=r.shape) * np.sqrt(o_t)
+        errs.append(_estimate(fast, raw + a[..., None] * n_r + b[..., None] * n_t, leds, CD) - base)
+    lo, hi = _band(400)
+    for i in range(len(POSES)):
+        assert lo < _nees([e[i] for e in errs], pred.sources["centroid"][i]) < hi
+    declared = predict_fix(fast, noise, None, POSES, leds, OverheadSystematics(centroid_px=0.01))
+    assert np.allclose(declared.sources["centroid"], pred.sources["centroid"])
+
+
+def test_frame_noise_offsets_round_trip_and_are_checked(setup):
+    noise = setup[1].frame_noise
+    assert FrameNoise.from_dict(noise.to_dict()) == noise
+    assert (
+        FrameNoise.from_dict({k: v for k, v in noise.to_dict().items() if not k.startswith("offset")}).offset_radii_px
+        == ()
+    )
+    with pytest.raises(ValueError, match="offsets"):
+        replace(noise, offset_radial_px2=noise.offset_radial_px2[:-1])
+    with pytest.raises(ValueError, match="offsets"):
+        replace(noise, offset_radii_px=tuple(reversed(noise.offset_radii_px)))

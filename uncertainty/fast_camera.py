@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from uncertainty.overhead import rectify, untilt
+
 __all__ = ["FastCalibration"]
 
 _F = NDArray[np.float64]
@@ -82,6 +84,7 @@ class FastCalibration:
     grid_v: _F
     maps: dict[str, _F]
     uniform_grid: bool
+    tilt: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
     def from_parameters(
@@ -101,11 +104,12 @@ class FastCalibration:
         sigma_u_mount: ArrayLike,
         sigma_v_mount: ArrayLike,
         valid: ArrayLike,
+        tilt: ArrayLike = (0.0, 0.0),
         table_size: int = 65536,
     ) -> FastCalibration:
         """Tabulate a calibration given by its parameters (the fields of ``OverheadCalibration`` and its
-        ``PrimaryMaps``). The table covers theta in [0, theta(1.05 r_max)] (capped below pi/2 and where
-        d theta / d r > 0); ``table_size`` intervals."""
+        ``PrimaryMaps``; ``tilt`` the fitted tilt, rad). The table covers theta in [0, theta(1.05 r_max)]
+        (capped below pi/2 and where d theta / d r > 0); ``table_size`` intervals."""
         coeffs = tuple(float(a) for a in np.asarray(theta_coeffs, dtype=float).ravel())
         if not coeffs or coeffs[0] <= 0:
             raise ValueError(f"theta_coeffs must start with a positive a1, got {coeffs}")
@@ -154,6 +158,9 @@ class FastCalibration:
             maps[name] = np.ascontiguousarray(arr).ravel()
         size = tuple(int(v) for v in np.asarray(image_size).ravel())
         pos = np.ravel(position)
+        t = np.ravel(np.asarray(tilt, dtype=float))
+        if t.size != 2 or not np.all(np.isfinite(t)):
+            raise ValueError(f"tilt must be two finite components (rad), got {tilt!r}")
         if pos.size < 3:
             raise ValueError(f"position must be the optical centre (x, y, z), got {position!r}")
         return cls(
@@ -172,6 +179,7 @@ class FastCalibration:
             grid_v=gv,
             maps=maps,
             uniform_grid=_uniform(gu) and _uniform(gv),
+            tilt=(float(t[0]), float(t[1])),
         )
 
     @classmethod
@@ -193,6 +201,7 @@ class FastCalibration:
             sigma_u_mount=m.sigma_u_mount,
             sigma_v_mount=m.sigma_v_mount,
             valid=m.valid,
+            tilt=calib.tilt,
             table_size=table_size,
         )
 
@@ -210,7 +219,8 @@ class FastCalibration:
         return self.table_g[i] + (t - i) * self.table_dg[i]
 
     def correct(self, uv: ArrayLike) -> _F:
-        """Raw pixels (..., 2) -> corrected pixels (..., 2): ``r_c = focal_c tan(theta(r))`` (section 2.1)."""
+        """Raw pixels (..., 2) -> corrected pixels (..., 2): ``r_c = focal_c tan(theta(r))`` (section 2.1), then
+        rectified for a tilted camera (:func:`uncertainty.overhead.rectify`)."""
         q = np.asarray(uv, dtype=float)
         cu, cv = self.center
         du = q[..., 0] - cu
@@ -225,11 +235,15 @@ class FastCalibration:
         out = np.empty(q.shape)
         out[..., 0] = cu + du * ratio
         out[..., 1] = cv + dv * ratio
+        if self.tilt != (0.0, 0.0):
+            out = rectify(out, self.center, self.focal_c, self.yaw, self.tilt)
         return out
 
     def distort(self, uv_c: ArrayLike) -> _F:
         """Corrected pixels -> raw pixels by the table; NaN beyond the table (about 1.05 r_max)."""
         q = np.asarray(uv_c, dtype=float)
+        if self.tilt != (0.0, 0.0):
+            q = rectify(q, self.center, self.focal_c, self.yaw, self.tilt, inverse=True)
         cu, cv = self.center
         du = q[..., 0] - cu
         dv = q[..., 1] - cv
@@ -248,6 +262,8 @@ class FastCalibration:
     def project_world(self, points: ArrayLike) -> _F:
         """World points (..., 3) -> raw pixels (..., 2); NaN beyond r_max or behind the camera."""
         p = np.asarray(points, dtype=float)
+        if self.tilt != (0.0, 0.0):
+            p = untilt(p, self.position, self.tilt)
         xk, yk, zk = self.position
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         dx = p[..., 0] - xk

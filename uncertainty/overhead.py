@@ -64,7 +64,10 @@ __all__ = [
     "led_world",
     "parameter_names",
     "predict_covariance",
+    "rectify",
+    "rectify_jacobian",
     "scale_covariance",
+    "tilt_rotation",
     "untilt",
 ]
 
@@ -84,31 +87,102 @@ _CM2_PER_M2 = 1e4
 _F = NDArray[np.float64]
 
 RADIUS_NORM = 200.0
-"""Normalisation of the raw radius (px) in the calibration's parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw]``
+"""Normalisation of the raw radius (px) in the calibration's parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw,
+tilt_x, tilt_y]``
 with ``b_k = a_k RADIUS_NORM^(2k - 1)`` (the odd polynomial theta(r) = sum a_k r^(2k - 1)), so the coefficients
 are of comparable size for the fit and its covariance."""
 
 
 def parameter_names(n_terms: int) -> tuple[str, ...]:
     """Names of the calibration's parameter vector for ``n_terms`` polynomial terms (:data:`RADIUS_NORM`)."""
-    return ("c_u", "c_v", *(f"b{2 * k + 1}" for k in range(n_terms)), "x", "y", "yaw")
+    return ("c_u", "c_v", *(f"b{2 * k + 1}" for k in range(n_terms)), "x", "y", "yaw", "tilt_x", "tilt_y")
+
+
+def tilt_rotation(tilt_xy: ArrayLike) -> _F:
+    """The rotation matrices (..., 3, 3) of tilt rotation vectors ``(tilt_x, tilt_y, 0)`` (..., 2) (rad, about
+    world x and y; Rodrigues): a camera tilted by ``R`` sees along ``R d`` what a vertical one sees along ``d``."""
+    t = np.asarray(tilt_xy, dtype=float)
+    wx, wy = t[..., 0], t[..., 1]
+    angle = np.hypot(wx, wy)
+    safe = np.where(angle > 0.0, angle, 1.0)
+    kx, ky = wx / safe, wy / safe
+    s, c1 = np.sin(angle), 1.0 - np.cos(angle)
+    R = np.zeros((*t.shape[:-1], 3, 3))
+    R[..., 0, 0] = 1.0 - c1 * ky * ky
+    R[..., 1, 1] = 1.0 - c1 * kx * kx
+    R[..., 2, 2] = 1.0 - c1 * (kx * kx + ky * ky)
+    R[..., 0, 1] = R[..., 1, 0] = c1 * kx * ky
+    R[..., 0, 2] = s * ky
+    R[..., 2, 0] = -s * ky
+    R[..., 1, 2] = -s * kx
+    R[..., 2, 1] = s * kx
+    return R
 
 
 def untilt(points: ArrayLike, centre: ArrayLike, tilt_xy: ArrayLike) -> _F:
     """World points (..., 3) as a VERTICAL camera at ``centre`` would have to see them to image them where a
     camera tilted by the rotation vector ``(tilt_x, tilt_y, 0)`` (rad, about world x and y) does: ``c + R^T (p -
-    c)``, ``R`` the tilt (Rodrigues). A vertical camera model projecting these gives the tilted camera's pixels."""
+    c)``, ``R`` the tilt (:func:`tilt_rotation`). A vertical camera model projecting these gives the tilted
+    camera's pixels."""
     p = np.asarray(points, dtype=float)
-    c = np.asarray(centre, dtype=float)
     t = np.asarray(tilt_xy, dtype=float)
-    w = np.array([float(t[0]), float(t[1]), 0.0])
-    angle = float(np.linalg.norm(w))
-    if angle == 0.0:
+    if not np.any(t):
         return p.copy()
-    k = w / angle
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    R = np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * K @ K
-    return c + (p - c) @ R  # row vectors: (R^T d)^T = d^T R
+    c = np.asarray(centre, dtype=float)
+    return c + (p - c) @ tilt_rotation(t[:2])  # row vectors: (R^T d)^T = d^T R
+
+
+def rectify(
+    uv_c: ArrayLike,
+    center: ArrayLike,
+    focal_c: float | ArrayLike,
+    yaw: float | ArrayLike,
+    tilt_xy: ArrayLike,
+    *,
+    inverse: bool = False,
+) -> _F:
+    """Corrected pixels (..., 2) of the vertical camera model -> those of the camera tilted by ``tilt_xy``
+    (rad, :func:`tilt_rotation`): the pinhole image rotated about the optical centre, ``d -> R d`` for the
+    ray ``d = (x', y', -1)`` of the camera floor frame turned by ``yaw`` into the world (a homography);
+    ``inverse`` undoes it (``d -> R^T d``). With it, corrected pixels are the ideal vertical pinhole image of a
+    tilted camera, so eq. 3-8 hold unchanged. ``center`` (..., 2), ``focal_c``, ``yaw`` and ``tilt_xy``
+    (..., 2) broadcast with the pixels' leading axes (one camera per row)."""
+    q = np.asarray(uv_c, dtype=float)
+    c = np.asarray(center, dtype=float)
+    f = np.asarray(focal_c, dtype=float)
+    R = tilt_rotation(tilt_xy)
+    if inverse:
+        R = np.swapaxes(R, -1, -2)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    xf = (q[..., 0] - c[..., 0]) / f
+    yf = -(q[..., 1] - c[..., 1]) / f
+    dx, dy = cy * xf - sy * yf, sy * xf + cy * yf
+    rx = R[..., 0, 0] * dx + R[..., 0, 1] * dy - R[..., 0, 2]
+    ry = R[..., 1, 0] * dx + R[..., 1, 1] * dy - R[..., 1, 2]
+    rz = R[..., 2, 0] * dx + R[..., 2, 1] * dy - R[..., 2, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ex, ey = rx / -rz, ry / -rz
+    out = np.empty(np.broadcast_shapes(q.shape, (*np.shape(ex), 2)))
+    out[..., 0] = c[..., 0] + f * (cy * ex + sy * ey)
+    out[..., 1] = c[..., 1] - f * (-sy * ex + cy * ey)
+    return out
+
+
+def rectify_jacobian(
+    uv_c: ArrayLike, center: ArrayLike, focal_c: float | ArrayLike, yaw: float | ArrayLike, tilt_xy: ArrayLike
+) -> _F:
+    """d :func:`rectify` / d uv_c (..., 2, 2) at corrected pixels (..., 2), by central differences (exact to
+    ~1e-9 for the homography)."""
+    q = np.asarray(uv_c, dtype=float)
+    h = 1e-3
+    J = np.empty((*q.shape[:-1], 2, 2))
+    for k in range(2):
+        e = np.zeros(2)
+        e[k] = h
+        J[..., :, k] = (
+            rectify(q + e, center, focal_c, yaw, tilt_xy) - rectify(q - e, center, focal_c, yaw, tilt_xy)
+        ) / (2 * h)
+    return J
 
 
 # --------------------------------------------------------------------------------------------- protocols

@@ -15,13 +15,16 @@ many fixes, errors come in two kinds (``docs/error-model.md``):
   differences of the estimate (``dp/ds``) and ``C_sys = sum_s (dp/ds) Var(s) (dp/ds)^T``:
 
   - the calibration's own parameter error (``CalibrationErrors.parameter_cov``: the covariance of the fitted
-    centre, theta(r) coefficients, x, y, yaw), with the LEDs' raw pixels held;
+    centre, theta(r) coefficients, x, y, yaw and, calibrated in place, the tilt), with the LEDs' raw pixels held;
   - a mount tilt (two components) and a camera height off the assumed one, after the calibration workflow's
     fit has absorbed what it can (``CalibrationErrors.modes``: the refit per unit of each; in place, the fit
-    on the mounted camera absorbs most of a tilt and all of a height error at the pattern's plane; on a stand,
-    only x, y and yaw are refitted after mounting);
+    on the mounted camera has the tilt among its parameters and absorbs all of a tilt, and all of a height
+    error at the pattern's plane; on a stand, only x, y and yaw are refitted after mounting);
   - the LEDs' placement on the robot (each LED, each axis);
-  - a constant centroid offset of each LED blob (pixels; e.g. the renderer's sampling of small blobs).
+  - a fixed centroid offset of each LED blob (pixels: its sub-pixel phase, the renderer's sampling of small
+    blobs), measured with the frame noise on the characterisation frames as a function of the radius
+    (:class:`FrameNoise` ``offset_radii_px`` ..., :func:`centroid_offset_cov`), or the scenario's declared
+    constant where it was not measured.
 
 A fix reports ``cov = C_frame + C_sys``. Pure NumPy.
 """
@@ -45,6 +48,8 @@ from uncertainty.overhead import (
     diagonal_alphas,
     led_pixels,
     led_world,
+    rectify,
+    rectify_jacobian,
     untilt,
 )
 
@@ -56,6 +61,7 @@ __all__ = [
     "FrameNoise",
     "OverheadSystematics",
     "PolynomialCamera",
+    "centroid_offset_cov",
     "correct_with",
     "frame_cov",
     "predict_fix",
@@ -99,6 +105,14 @@ class FrameNoise:
     ``radial_correlation`` is the correlation of any two LEDs' radial errors in one frame; it adds the cross
     terms of :func:`predict_fix`'s ``C_frame``. Equicorrelation of four LEDs is a covariance for values in
     [-1/3, 1).
+
+    The same frames show what does not change from frame to frame at a pose: each LED's mean centroid over the
+    pairs is off the calibrated projection of the LED's centre by a fixed offset (the blob's sub-pixel phase,
+    its rendering, the lens's squeeze of the blob), small near the axis and steep at the field's edge, too steep
+    for the noise's polynomial: ``offset_radii_px`` with ``offset_radial_px2`` and ``offset_tangential_px2``
+    tabulate its radial and tangential mean squares at those radii (linear in between, constant beyond; empty
+    where it was not measured); :func:`predict_fix` takes it as the per-LED systematic centroid term in place of
+    a constant.
     """
 
     coefficients_px2: tuple[float, ...]
@@ -107,18 +121,34 @@ class FrameNoise:
     floor_px: float = 0.005
     samples: int = 0
     radial_correlation: float = 0.0
+    offset_radii_px: tuple[float, ...] = ()
+    offset_radial_px2: tuple[float, ...] = ()
+    offset_tangential_px2: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.radial_correlation) and -1.0 / 3.0 <= self.radial_correlation < 1.0):
             raise ValueError(f"FrameNoise.radial_correlation must be in [-1/3, 1), got {self.radial_correlation!r}")
+        table = (self.offset_radii_px, self.offset_radial_px2, self.offset_tangential_px2)
+        if len({len(t) for t in table}) != 1 or not all(math.isfinite(v) for t in table for v in t):
+            raise ValueError("FrameNoise offsets: radii and radial / tangential mean squares of one length, finite")
+        if any(v < 0 for t in table[1:] for v in t) or np.any(np.diff(self.offset_radii_px) <= 0):
+            raise ValueError("FrameNoise offsets: mean squares >= 0 at increasing radii")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
-        return {**asdict(self), "coefficients_px2": list(self.coefficients_px2), "powers": list(self.powers)}
+        return {
+            **asdict(self),
+            "coefficients_px2": list(self.coefficients_px2),
+            "powers": list(self.powers),
+            "offset_radii_px": list(self.offset_radii_px),
+            "offset_radial_px2": list(self.offset_radial_px2),
+            "offset_tangential_px2": list(self.offset_tangential_px2),
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FrameNoise:
-        """Inverse of :meth:`to_dict` (files written before the correlation was measured read as 0)."""
+        """Inverse of :meth:`to_dict` (files written before the correlation was measured read as 0, before the
+        offsets were measured without them)."""
         return cls(
             tuple(float(v) for v in d["coefficients_px2"]),
             float(d["r_data_px"]),
@@ -126,6 +156,20 @@ class FrameNoise:
             float(d.get("floor_px", 0.005)),
             int(d.get("samples", 0)),
             float(d.get("radial_correlation", 0.0)),
+            tuple(float(v) for v in d.get("offset_radii_px", ())),
+            tuple(float(v) for v in d.get("offset_radial_px2", ())),
+            tuple(float(v) for v in d.get("offset_tangential_px2", ())),
+        )
+
+    def raw_offset_variances(self, r: ArrayLike) -> tuple[_F, _F] | None:
+        """The fixed centroid offsets' mean squares ``(o_r, o_t)`` (raw px^2) at raw radii ``r``; None where they
+        were not measured."""
+        if not self.offset_radii_px:
+            return None
+        q = np.asarray(r, dtype=float)
+        return (
+            np.interp(q, self.offset_radii_px, self.offset_radial_px2),
+            np.interp(q, self.offset_radii_px, self.offset_tangential_px2),
         )
 
     def raw_variances(self, r: ArrayLike) -> tuple[_F, _F]:
@@ -140,7 +184,8 @@ class FrameNoise:
 @dataclass(frozen=True)
 class CalibrationErrors:
     """What a calibration knows of its own errors: its ``workflow`` (:data:`WORKFLOWS`), the covariance of its
-    parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw]`` (``b_k = a_k RADIUS_NORM^(2k-1)``), and for each mode
+    parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw, tilt_x, tilt_y]`` (``b_k = a_k RADIUS_NORM^(2k-1)``; the
+    tilt's rows zero where it was not fitted), and for each mode
     of :data:`MODE_NAMES` the parameter change its fit makes per unit (rad, m) of that mode."""
 
     workflow: str
@@ -211,10 +256,14 @@ def _theta(coeffs: _F, r: _F) -> tuple[_F, _F]:
     return th * r, dth
 
 
-def correct_with(uv: ArrayLike, center: ArrayLike, coeffs: ArrayLike) -> _F:
+def correct_with(
+    uv: ArrayLike, center: ArrayLike, coeffs: ArrayLike, yaw: float | ArrayLike = 0.0, tilt: ArrayLike | None = None
+) -> _F:
     """The spherical transformation ``r_c = focal_c tan(theta(r))``, ``focal_c = 1 / a1``, of raw pixels (..., 2)
-    with explicit parameters (the same formula as the calibrations' ``correct``); ``center`` (..., 2) and
-    ``coeffs`` (..., n) broadcast with the pixels' leading axes (one calibration per row)."""
+    with explicit parameters, then the rectification of a camera with ``tilt`` (rad; its ``yaw``;
+    :func:`uncertainty.overhead.rectify`): the calibrations' ``correct``; ``center`` (..., 2), ``coeffs``
+    (..., n), ``yaw`` (...) and ``tilt`` (..., 2) broadcast with the pixels' leading axes (one calibration per
+    row)."""
     q = np.asarray(uv, dtype=float)
     c = np.asarray(center, dtype=float)
     a = np.asarray(coeffs, dtype=float)
@@ -223,12 +272,16 @@ def correct_with(uv: ArrayLike, center: ArrayLike, coeffs: ArrayLike) -> _F:
     th, _ = _theta(a, r)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(r > 1e-9, np.tan(th) / (a[..., 0] * np.maximum(r, 1e-12)), 1.0)
-    return c + d * ratio[..., None]
+    out = c + d * ratio[..., None]
+    if tilt is None or not np.any(tilt):
+        return out
+    return rectify(out, c, 1.0 / a[..., 0], yaw, tilt)
 
 
 def frame_cov(calib: Any, noise: FrameNoise, uv: ArrayLike) -> _F:
     """``C_frame`` of each LED centroid (..., 2, 2), corrected px^2, at raw pixels ``uv`` (..., 2) of the
-    calibrated camera ``calib`` (its ``center``, ``theta_coeffs``) (:class:`FrameNoise`)."""
+    calibrated camera ``calib`` (its ``center``, ``theta_coeffs``, and for a tilted camera the rectification's
+    Jacobian) (:class:`FrameNoise`)."""
     q = np.asarray(uv, dtype=float)
     a = np.asarray(calib.theta_coeffs, dtype=float)
     d = q - np.asarray(calib.center, dtype=float)
@@ -247,7 +300,14 @@ def frame_cov(calib: Any, noise: FrameNoise, uv: ArrayLike) -> _F:
     out[..., 0, 0] = vr * cu * cu + vt * su * su
     out[..., 1, 1] = vr * su * su + vt * cu * cu
     out[..., 0, 1] = out[..., 1, 0] = (vr - vt) * cu * su
-    return out
+    tilt = tuple(getattr(calib, "tilt", (0.0, 0.0)))
+    if not any(tilt):
+        return out
+    c = np.asarray(calib.center, dtype=float)
+    J = rectify_jacobian(
+        c + d * np.where(r > 1e-9, f * np.tan(th) / np.maximum(r, 1e-12), 1.0)[..., None], c, f, calib.yaw, tilt
+    )
+    return J @ out @ np.swapaxes(J, -1, -2)
 
 
 def refitted(calib: Any, errors: CalibrationErrors, mode: str, amount: float) -> Any:
@@ -257,7 +317,9 @@ def refitted(calib: Any, errors: CalibrationErrors, mode: str, amount: float) ->
     refit = errors.modes.get(mode)
     if refit is None:
         return calib
-    center, a, xy, yaw = _unpack(_vector(calib) + amount * np.asarray(refit, dtype=float), len(calib.theta_coeffs))
+    center, a, xy, yaw, tilt = _unpack(
+        _vector(calib) + amount * np.asarray(refit, dtype=float), len(calib.theta_coeffs)
+    )
     return replace(
         calib,
         center=(float(center[0]), float(center[1])),
@@ -265,21 +327,29 @@ def refitted(calib: Any, errors: CalibrationErrors, mode: str, amount: float) ->
         focal_c=1.0 / float(a[0]),
         position=(xy[0], xy[1], float(calib.position[2])),
         yaw=yaw,
+        tilt=tilt,
     )
 
 
 def _vector(calib: Any) -> _F:
-    """The calibration's parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw]``."""
+    """The calibration's parameter vector ``[c_u, c_v, b_1..b_n, x, y, yaw, tilt_x, tilt_y]``
+    (:func:`uncertainty.overhead.parameter_names`)."""
     a = np.asarray(calib.theta_coeffs, dtype=float)
     b = a * RADIUS_NORM ** (2 * np.arange(len(a)) + 1)
     return np.concatenate(
-        [np.asarray(calib.center, dtype=float), b, np.asarray(calib.position[:2], dtype=float), [float(calib.yaw)]]
+        [
+            np.asarray(calib.center, dtype=float),
+            b,
+            np.asarray(calib.position[:2], dtype=float),
+            [float(calib.yaw)],
+            np.asarray(getattr(calib, "tilt", (0.0, 0.0)), dtype=float),
+        ]
     )
 
 
-def _unpack(p: _F, n: int) -> tuple[_F, _F, tuple[float, float], float]:
+def _unpack(p: _F, n: int) -> tuple[_F, _F, tuple[float, float], float, tuple[float, float]]:
     a = p[2 : 2 + n] / RADIUS_NORM ** (2 * np.arange(n) + 1)
-    return p[:2], a, (float(p[2 + n]), float(p[3 + n])), float(p[4 + n])
+    return p[:2], a, (float(p[2 + n]), float(p[3 + n])), float(p[4 + n]), (float(p[5 + n]), float(p[6 + n]))
 
 
 # --------------------------------------------------------------------------------------------- prediction
@@ -342,9 +412,17 @@ def predict_fix(
     nt = len(calib.theta_coeffs)
     z = float(calib.position[2])
 
-    center, a, xy, yaw = _unpack(p0, nt)
+    center, a, xy, yaw, tilt = _unpack(p0, nt)
     mean, C_frame, d0, d1 = chain_estimate(
-        correct_with(raw, center, a), CD, usable, valid, (z - h) * a[0], center, alphas, (xy[0], xy[1], z), yaw
+        correct_with(raw, center, a, yaw, tilt),
+        CD,
+        usable,
+        valid,
+        (z - h) * a[0],
+        center,
+        alphas,
+        (xy[0], xy[1], z),
+        yaw,
     )
     diffs = _Differences(CD, usable, valid, h, alphas, nt, p0, z)
     # every central difference is queued (its source's next column, the two ends), then evaluated in one call
@@ -400,14 +478,14 @@ def predict_fix(
         for col in range(8):
             queue("led_placement", (moved[2 * col],), (moved[2 * col + 1],), step)
         variances["led_placement"] = np.full(8, systematics.led_position_m**2 * variance_factor)
-    if systematics.centroid_px > 0.0:
+    offsets = centroid_offset_cov(calib.center, noise, raw, systematics.centroid_px)
+    if offsets is not None:
         step = 1e-4
         for i in range(4):
             for ax in range(2):
                 e = np.zeros((4, 2))
                 e[i, ax] = step
                 queue("centroid", (raw + e,), (raw - e,), step)
-        variances["centroid"] = np.full(8, systematics.centroid_px**2)
     if noise.radial_correlation != 0.0:
         step = 1e-3
         sd = radial_sd(calib.center, noise, raw, usable)
@@ -426,6 +504,8 @@ def predict_fix(
         sources["calibration"] = np.einsum("nia,ab,njb->nij", J["calibration"], Sf, J["calibration"])
     for name, var in variances.items():
         sources[name] = np.einsum("nia,a,nja->nij", J[name], var, J[name])
+    if offsets is not None:
+        sources["centroid"] = np.einsum("nia,nab,njb->nij", J["centroid"], offsets, J["centroid"])
     shared = np.zeros((n, 3, 3))
     if "radial" in J:
         # rho sum_{i != j} g_i g_j^T, g_i the estimate's change when LED i moves outward by its radial sd
@@ -446,6 +526,35 @@ def predict_fix(
     return FixPrediction(
         mean, cov, C_frame, C_sys, shared, valid, reason, (d0.view(np.int8) + d1.view(np.int8)), area, sources
     )
+
+
+def centroid_offset_cov(center: ArrayLike, noise: FrameNoise, raw: _F, declared_px: float) -> _F | None:
+    """The covariance (n, 8, 8) of the LEDs' fixed centroid offsets (raw px^2, block-diagonal over the four LEDs
+    at raw pixels ``raw`` (n, 4, 2), the order of their (u, v)): measured on the characterisation frames where
+    ``noise`` has them (:meth:`FrameNoise.raw_offset_variances`, radial and tangential), else ``declared_px``^2
+    per axis (the scenario's ``centroid_offset_px``); None when neither is there."""
+    d = raw - np.asarray(center, dtype=float)
+    r = np.hypot(d[..., 0], d[..., 1])
+    measured = noise.raw_offset_variances(r)
+    if measured is None and declared_px <= 0.0:
+        return None
+    n = raw.shape[0]
+    out = np.zeros((n, 8, 8))
+    if measured is None:
+        out[:, np.arange(8), np.arange(8)] = declared_px**2
+        return out
+    o_r, o_t = measured
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cu = np.where(r > 1e-9, d[..., 0] / np.maximum(r, 1e-12), 1.0)
+        su = np.where(r > 1e-9, d[..., 1] / np.maximum(r, 1e-12), 0.0)
+    uu = o_r * cu * cu + o_t * su * su
+    vv = o_r * su * su + o_t * cu * cu
+    uv = (o_r - o_t) * cu * su
+    for i in range(4):
+        u, v = 2 * i, 2 * i + 1
+        out[:, u, u], out[:, v, v] = uu[:, i], vv[:, i]
+        out[:, u, v] = out[:, v, u] = uv[:, i]
+    return out
 
 
 def radial_sd(center: ArrayLike, noise: FrameNoise, raw: _F, usable: NDArray[np.bool_]) -> _F:
@@ -507,7 +616,7 @@ class _Differences:
         nt = self.nt
         a = P[:, 2 : 2 + nt] / RADIUS_NORM ** (2 * np.arange(nt) + 1)
         center = P[:, :2]
-        uvc = correct_with(raw, center[:, None, :], a[:, None, :])
+        uvc = correct_with(raw, center[:, None, :], a[:, None, :], P[:, 4 + nt, None], P[:, None, 5 + nt : 7 + nt])
         mean, _, _, _ = chain_estimate(
             uvc,
             np.tile(self.CD, (k, 1, 1, 1)),

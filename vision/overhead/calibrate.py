@@ -67,7 +67,7 @@ from scipy.ndimage import maximum_filter, median_filter
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
-from uncertainty.overhead import RADIUS_NORM, untilt
+from uncertainty.overhead import RADIUS_NORM, rectify, untilt
 from uncertainty.overhead_errors import CalibrationErrors
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, PrimaryMaps
 
@@ -109,6 +109,10 @@ MAP_POWERS = (1, 2, 3)
 OUTLIER_SIGMA = 5.0
 ALIGN_CANDIDATES = 5
 """Highest peaks of the shift histogram that :func:`_align_translation` tries."""
+ALIGN_SCALES = (1.0, 0.97, 1.03, 0.94, 1.06)
+"""Relative focal lengths :func:`_align_translation` tries (the first among equals wins): the lab's tolerance is
+2 %, and a 5.4 % shorter focal length (installation 9 of seed 7919) moved the dots 35 px from the centre by 1.9
+px, a quarter of their spacing, so that a shift by a ring lined up more of them than the true one."""
 ALIGN_MAX_PX = 24.0
 """Largest common image shift the pairing absorbs before any dot is paired (pixels): twice the lab's 3-sigma
 principal-point tolerance (12 px), which a 3-sigma mount tilt (1.5 deg, ~4 px) adds to."""
@@ -257,13 +261,15 @@ def detect_dots(image: np.ndarray, **options: Any) -> np.ndarray:
 # ------------------------------------------------------------------------------------------ model
 @dataclass(frozen=True)
 class _Geometry:
-    """A vertical camera: image centre, theta(r) coefficients a1, a3, ..., position x, y, z and yaw."""
+    """The camera model: image centre, theta(r) coefficients a1, a3, ..., position x, y, z, yaw and the tilt
+    (rotation vector about world x and y, rad; :func:`uncertainty.overhead.untilt`)."""
 
     center: np.ndarray
     coeffs: np.ndarray
     xy: np.ndarray
     yaw: float
     z: float
+    tilt: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
 
     @classmethod
     def from_calibration(cls, calib: OverheadCalibration) -> _Geometry:
@@ -273,6 +279,7 @@ class _Geometry:
             np.asarray(calib.position[:2], dtype=float),
             float(calib.yaw),
             float(calib.position[2]),
+            np.asarray(calib.tilt, dtype=float),
         )
 
     def with_terms(self, n: int) -> _Geometry:
@@ -281,20 +288,25 @@ class _Geometry:
         c[:m] = self.coeffs[:m]
         return dataclasses.replace(self, coeffs=c)
 
-    def vector(self, free: int | None = None) -> np.ndarray:
-        """Parameters [c_u, c_v, b_1..b_free, x, y, yaw], b_k = a_k R^(2k - 1) (R = RADIUS_NORM)."""
+    def vector(self, free: int | None = None, tilt: bool = True) -> np.ndarray:
+        """Parameters [c_u, c_v, b_1..b_free, x, y, yaw, tilt_x, tilt_y], b_k = a_k R^(2k - 1) (R =
+        RADIUS_NORM; :func:`uncertainty.overhead.parameter_names`); without the tilt if not ``tilt``."""
         n = len(self.coeffs) if free is None else free
         b = self.coeffs[:n] * RADIUS_NORM ** (2 * np.arange(n) + 1)
-        return np.concatenate([self.center, b, self.xy, [self.yaw]])
+        return np.concatenate([self.center, b, self.xy, [self.yaw], self.tilt if tilt else []])
 
     @classmethod
-    def from_vector(cls, p: np.ndarray, z: float, tail: np.ndarray | None = None) -> _Geometry:
-        """Inverse of :meth:`vector`; ``tail`` holds the coefficients that were not free."""
-        n = len(p) - 5
+    def from_vector(
+        cls, p: np.ndarray, z: float, tail: np.ndarray | None = None, tilt: np.ndarray | None = None
+    ) -> _Geometry:
+        """Inverse of :meth:`vector`; ``tail`` holds the coefficients that were not free, ``tilt`` the tilt if
+        it was not in ``p``."""
+        n = len(p) - (5 if tilt is not None else 7)
         a = p[2 : 2 + n] / RADIUS_NORM ** (2 * np.arange(n) + 1)
         if tail is not None and len(tail):
             a = np.concatenate([a, tail])
-        return cls(np.asarray(p[:2], dtype=float), a, np.asarray(p[2 + n : 4 + n], dtype=float), float(p[4 + n]), z)
+        t = np.asarray(p[5 + n : 7 + n] if tilt is None else tilt, dtype=float)
+        return cls(np.asarray(p[:2], dtype=float), a, np.asarray(p[2 + n : 4 + n], dtype=float), float(p[4 + n]), z, t)
 
     def theta(self, r: np.ndarray) -> np.ndarray:
         return _poly(r, self.coeffs)
@@ -325,7 +337,7 @@ class _Geometry:
 
     def project(self, world: np.ndarray) -> np.ndarray:
         """Raw pixels (n, 2) of world points; NaN where the polynomial cannot be inverted."""
-        x, y, dz = self.floor(world)
+        x, y, dz = self.floor(untilt(world, (float(self.xy[0]), float(self.xy[1]), self.z), self.tilt))
         rho = np.hypot(x, y)
         theta = np.arctan2(rho, dz)
         r = self.radius(theta)
@@ -334,7 +346,8 @@ class _Geometry:
         return np.stack([self.center[0] + x * scale, self.center[1] - y * scale], axis=-1)
 
     def corrected_truth(self, world: np.ndarray) -> np.ndarray:
-        """Corrected pixels of world points (the ideal long-focal-length image, focal_c = 1 / a1)."""
+        """Corrected pixels of world points (the ideal long-focal-length image of a vertical camera, focal_c =
+        1 / a1)."""
         x, y, dz = self.floor(world)
         f = 1.0 / self.coeffs[0]
         return np.stack([self.center[0] + f * x / dz, self.center[1] - f * y / dz], axis=-1)
@@ -345,7 +358,8 @@ class _Geometry:
         f = 1.0 / self.coeffs[0]
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = np.where(r > 1e-9, f * np.tan(self.theta(r)) / np.maximum(r, 1e-12), 1.0)
-        return self.center + d * ratio[..., None]
+        out = self.center + d * ratio[..., None]
+        return rectify(out, self.center, f, self.yaw, self.tilt) if np.any(self.tilt) else out
 
     def gains(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G_r, G_t) = (d r_c / d r, r_c / r) of the spherical transformation (both 1 at r = 0)."""
@@ -372,6 +386,7 @@ class _Geometry:
             float(self.yaw),
             maps,
             meta,
+            tilt=(float(self.tilt[0]), float(self.tilt[1])),
         )
 
 
@@ -473,31 +488,38 @@ def _rms(e: np.ndarray) -> float:
 
 
 def _least_squares(
-    geo: _Geometry, uv: np.ndarray, world: np.ndarray, weights: np.ndarray | None = None, free: int | None = None
+    geo: _Geometry,
+    uv: np.ndarray,
+    world: np.ndarray,
+    weights: np.ndarray | None = None,
+    free: int | None = None,
+    fit_tilt: bool = True,
 ) -> _Geometry:
     """Weighted least squares on the raw-pixel reprojection error (Levenberg-Marquardt, MINPACK:
     its QR has no threaded BLAS behind it, which on a busy 2-core machine made the SVD of 'trf'
-    hundreds of times slower). Only the first ``free`` polynomial coefficients vary (default all)."""
+    hundreds of times slower). Only the first ``free`` polynomial coefficients vary (default all), and the
+    tilt only with ``fit_tilt`` (else it is held)."""
     z = geo.z
     n_free = len(geo.coeffs) if free is None else min(free, len(geo.coeffs))
     tail = geo.coeffs[n_free:]
+    held = None if fit_tilt else geo.tilt
     sw = np.ones(len(uv)) if weights is None else np.sqrt(np.asarray(weights, dtype=float))
 
     def fun(p: np.ndarray) -> np.ndarray:
-        res = _Geometry.from_vector(p, z, tail).project(world) - uv
+        res = _Geometry.from_vector(p, z, tail, held).project(world) - uv
         return (np.nan_to_num(res, nan=50.0) * sw[:, None]).ravel()
 
     sol = least_squares(
         fun,
-        geo.vector(n_free),
+        geo.vector(n_free, tilt=fit_tilt),
         x_scale="jac",
         method="lm",
         xtol=1e-12,
         ftol=1e-12,
         gtol=1e-10,
-        max_nfev=400 * (n_free + 6),
+        max_nfev=400 * (n_free + 8),
     )
-    return _Geometry.from_vector(sol.x, z, tail)
+    return _Geometry.from_vector(sol.x, z, tail, held)
 
 
 def _soft_l1(
@@ -507,13 +529,15 @@ def _soft_l1(
     f_scale: float = SOFT_L1_PX,
     rounds: int = 3,
     free: int | None = None,
+    fit_tilt: bool = True,
 ) -> _Geometry:
     """The soft-L1 loss rho(z) = 2 (sqrt(1 + z) - 1), z = (|e| / f_scale)^2, by iteratively
     reweighted least squares (weights rho'(z) = 1 / sqrt(1 + z) per point)."""
-    geo = _least_squares(geo, uv, world, free=free)
+    geo = _least_squares(geo, uv, world, free=free, fit_tilt=fit_tilt)
     for _ in range(rounds):
         res = np.nan_to_num(geo.project(world) - uv, nan=50.0)
-        geo = _least_squares(geo, uv, world, 1.0 / np.sqrt(1.0 + np.sum(res * res, axis=1) / f_scale**2), free)
+        w = 1.0 / np.sqrt(1.0 + np.sum(res * res, axis=1) / f_scale**2)
+        geo = _least_squares(geo, uv, world, w, free, fit_tilt)
     return geo
 
 
@@ -568,9 +592,14 @@ def disc_centroid_offset(
 
 
 def _robust_fit(
-    geo: _Geometry, uv: np.ndarray, world: np.ndarray, outlier_sigma: float, free: int | None = None
+    geo: _Geometry,
+    uv: np.ndarray,
+    world: np.ndarray,
+    outlier_sigma: float,
+    free: int | None = None,
+    fit_tilt: bool = True,
 ) -> tuple[_Geometry, np.ndarray]:
-    geo = _soft_l1(geo, uv, world, free=free)
+    geo = _soft_l1(geo, uv, world, free=free, fit_tilt=fit_tilt)
     inliers = np.ones(len(uv), dtype=bool)
     for _ in range(2):
         res = geo.project(world) - uv
@@ -578,7 +607,7 @@ def _robust_fit(
         r = np.hypot(*(uv - geo.center).T)
         sigma = _local_sigma(r, norms)
         inliers = norms < np.maximum(outlier_sigma * sigma, MIN_OUTLIER_PX)
-        geo = _least_squares(geo, uv[inliers], world[inliers], free=free)
+        geo = _least_squares(geo, uv[inliers], world[inliers], free=free, fit_tilt=fit_tilt)
     return geo, inliers
 
 
@@ -594,9 +623,10 @@ def fit_lens(
     diameters: np.ndarray | None = None,
     normals: np.ndarray | None = None,
     free_terms: int | None = None,
+    fit_tilt: bool = True,
 ) -> LensFit:
-    """Fit the vertical-camera model (centre, ``n_terms`` coefficients of theta(r), x, y, yaw; z
-    fixed) to matched detections ``uv`` (n, 2) and world points (n, 3); robust (soft-L1 pass,
+    """Fit the camera model (centre, ``n_terms`` coefficients of theta(r), x, y, yaw and, with ``fit_tilt``, the
+    tilt; z fixed) to matched detections ``uv`` (n, 2) and world points (n, 3); robust (soft-L1 pass,
     rejection beyond ``outlier_sigma`` local sigmas, quadratic refit, twice). With the discs'
     ``diameters`` (n,) (and ``normals`` (n, 3), default up), the detections are then corrected by
     :func:`disc_centroid_offset` through the fitted model and the fit is repeated (once is enough: the
@@ -609,14 +639,15 @@ def fit_lens(
         raise ValueError(f"fit_lens: uv {uv.shape} and world {world.shape} must be (n, 2) and (n, 3)")
     geo = initial if isinstance(initial, _Geometry) else _Geometry.from_calibration(initial)
     geo = geo.with_terms(n_terms)
-    if len(uv) < 3 * (n_terms + 5):
-        raise ValueError(f"fit_lens: {len(uv)} matched points are too few for {n_terms + 5} parameters")
-    geo, inliers = _robust_fit(geo, uv, world, outlier_sigma, free_terms)
+    n_par = n_terms + (7 if fit_tilt else 5)
+    if len(uv) < 3 * n_par:
+        raise ValueError(f"fit_lens: {len(uv)} matched points are too few for {n_par} parameters")
+    geo, inliers = _robust_fit(geo, uv, world, outlier_sigma, free_terms, fit_tilt)
     offset = np.zeros_like(uv)
     if diameters is not None:
         offset = disc_centroid_offset(geo, world, diameters, normals)
         uv = uv - offset
-        geo, inliers = _robust_fit(geo, uv, world, outlier_sigma, free_terms)
+        geo, inliers = _robust_fit(geo, uv, world, outlier_sigma, free_terms, fit_tilt)
     res = geo.project(world) - uv
     heldout = None
     if folds >= 2:
@@ -626,7 +657,7 @@ def fit_lens(
         for k in range(folds):
             test = perm[k::folds]
             train = np.setdiff1d(idx, test)
-            g = _least_squares(geo, uv[train], world[train], free=free_terms)
+            g = _least_squares(geo, uv[train], world[train], free=free_terms, fit_tilt=fit_tilt)
             heldout[test] = g.project(world[test]) - uv[test]
     return LensFit(geo, inliers, res, heldout, offset)
 
@@ -677,7 +708,7 @@ def extrinsic_refit_covariance(
     :func:`parameter_covariance`), the refit's own noise, and the correlation the refit takes from the lens
     error (``dq = A dl`` with ``A = -(J_q^T J_q)^-1 J_q^T J_l``, ``q`` = x, y, yaw, ``l`` the lens)."""
     p = len(geo.vector())
-    ext, lens = [p - 3, p - 2, p - 1], list(range(p - 3))
+    ext, lens = [p - 5, p - 4, p - 3], list(range(p - 5))
     J_q = _lens_jacobian(geo, world, ext)
     J_l = _lens_jacobian(geo, world, lens)
     ok = np.all(np.isfinite(J_q), axis=1) & np.all(np.isfinite(J_l), axis=1)
@@ -789,45 +820,48 @@ def _align_translation(
     bin_px: float = 0.5,
 ) -> _Geometry:
     """Shift the image centre by the common offset between the predicted dots near the centre and the
-    detections: every (detection - prediction) offset up to ``max_shift`` px votes in a 2-D histogram
-    of ``bin_px`` bins, and of its (lightly smoothed) :data:`ALIGN_CANDIDATES` highest local peaks the one that
-    brings the most predicted dots within a fifth of their spacing of a detection wins, refined by the median of
-    the offsets within one bin of it. This absorbs an unknown principal-point offset or a small mount tilt (a
-    few pixels, more than half the dot spacing near the centre) before any dot is paired. A shift by about
-    one ring of the pattern can get nearly as many votes as the true one (the highest peak was such a shift,
-    11.8 / -8.7 px for 8.7 / 5.2, for a vertical camera on a stand with 9 px of principal-point offset), but it
-    lines up far fewer dots."""
-    pred = geo.project(world)
-    ok = np.all(np.isfinite(pred), axis=1)
-    ok[ok] = np.hypot(*(pred[ok] - geo.center).T) <= radius
+    detections, and scale the focal length: for each relative focal length of :data:`ALIGN_SCALES` (the
+    predictions' radii scaled), every (detection - prediction) offset up to ``max_shift`` px votes in a 2-D
+    histogram of ``bin_px`` bins, and of its (lightly smoothed) :data:`ALIGN_CANDIDATES` highest local peaks the
+    (shift, scale) that brings the most predicted dots within a fifth of their spacing of a detection wins, the
+    shift refined by the median of the offsets within one bin of it. This absorbs an unknown principal-point
+    offset or a small mount tilt (a few pixels, more than half the dot spacing near the centre) and a focal
+    length within its tolerance before any dot is paired. A shift by about one ring of the pattern can get
+    nearly as many votes as the true one (the highest peak was such a shift, 11.8 / -8.7 px for 8.7 / 5.2, for a
+    vertical camera on a stand with 9 px of principal-point offset), but it lines up far fewer dots."""
+    pred0 = geo.project(world)
+    ok = np.all(np.isfinite(pred0), axis=1)
+    ok[ok] = np.hypot(*(pred0[ok] - geo.center).T) <= radius
     det = uv[np.hypot(*(uv - geo.center).T) <= radius + max_shift]
     if ok.sum() < 5 or len(det) < 5:
         return geo
     tree = cKDTree(det)
-    offsets = [
-        det[j] - q for q, near in zip(pred[ok], tree.query_ball_point(pred[ok], max_shift), strict=True) for j in near
-    ]
-    if len(offsets) < 5:
-        return geo
-    off = np.asarray(offsets)
     edges = np.arange(-max_shift, max_shift + bin_px / 2, bin_px)
-    hist, _, _ = np.histogram2d(off[:, 0], off[:, 1], bins=(edges, edges))
-    hist = cv2.GaussianBlur(hist, (0, 0), 0.7)
-    peaks = np.flatnonzero((hist == maximum_filter(hist, size=5)) & (hist > 0))
-    peaks = peaks[np.argsort(hist.ravel()[peaks])[::-1][:ALIGN_CANDIDATES]]
-    near = pred[ok]
-    tol = 0.2 * _spacing(near)
-
-    def lined_up(shift: np.ndarray) -> int:
-        d, _ = tree.query(near + shift)
-        return int(np.count_nonzero(d < tol))
-
     centres = edges[:-1] + bin_px / 2
-    candidates = [np.array([centres[i], centres[j]]) for i, j in zip(*np.unravel_index(peaks, hist.shape), strict=True)]
-    peak = max(candidates, key=lined_up)  # the first (highest) among equals
+    best: tuple[int, float, np.ndarray, np.ndarray] | None = None
+    for scale in ALIGN_SCALES:
+        near = geo.center + scale * (pred0[ok] - geo.center)
+        offsets = [det[j] - q for q, nb in zip(near, tree.query_ball_point(near, max_shift), strict=True) for j in nb]
+        if len(offsets) < 5:
+            continue
+        off = np.asarray(offsets)
+        hist, _, _ = np.histogram2d(off[:, 0], off[:, 1], bins=(edges, edges))
+        hist = cv2.GaussianBlur(hist, (0, 0), 0.7)
+        peaks = np.flatnonzero((hist == maximum_filter(hist, size=5)) & (hist > 0))
+        peaks = peaks[np.argsort(hist.ravel()[peaks])[::-1][:ALIGN_CANDIDATES]]
+        tol = 0.2 * _spacing(near)
+        for i, j in zip(*np.unravel_index(peaks, hist.shape), strict=True):
+            shift = np.array([centres[i], centres[j]])
+            count = int(np.count_nonzero(tree.query(near + shift)[0] < tol))
+            if best is None or count > best[0]:
+                best = (count, scale, shift, off)
+    if best is None:
+        return geo
+    _, scale, peak, off = best
     close = np.hypot(*(off - peak).T) <= 1.5 * bin_px
     shift = np.median(off[close], axis=0) if close.sum() >= 3 else peak
-    return dataclasses.replace(geo, center=geo.center + shift)
+    coeffs = geo.coeffs / scale ** (2 * np.arange(len(geo.coeffs)) + 1)  # theta(r) = theta_0(r / scale)
+    return dataclasses.replace(geo, center=geo.center + shift, coeffs=coeffs)
 
 
 def match_dots(
@@ -852,7 +886,8 @@ def match_dots(
     to the pairs (1 free polynomial term at first, up to ``n_terms`` as the radius grows; the initial
     model's higher terms are kept meanwhile), the radius grows by ``growth``, and so on until every detection
     is inside the radius and the pairs no longer change. ``refit=False`` pairs once with ``initial``
-    as it is. The refits only serve the pairing. The start radius is small (35 px, a few rings of dots) so that
+    as it is. The refits only serve the pairing, and hold the tilt (a few rings of dots cannot tell it from the
+    image centre; the final fit takes it). The start radius is small (35 px, a few rings of dots) so that
     a focal length and a yaw within the tolerances (a few per cent, a degree or two) move the first dots by
     less than the gate; from 70 px a 4 % focal error beside a 12 px principal-point offset paired half the
     dots wrongly.
@@ -888,7 +923,9 @@ def match_dots(
         free = min(n_terms, 1 + step // 2)
         terms = max(first_terms, free)
         if len(pairs) >= 3 * (free + 5):
-            geo = fit_lens(uv[pairs[:, 0]], world[pairs[:, 1]], geo, n_terms=terms, free_terms=free).geometry
+            geo = fit_lens(
+                uv[pairs[:, 0]], world[pairs[:, 1]], geo, n_terms=terms, free_terms=free, fit_tilt=False
+            ).geometry
         radius = min(radius * growth, r_det.max()) if radius < r_det.max() else radius
         step += 1
 
@@ -1018,11 +1055,14 @@ def fit_calibration(
     grid_shape: tuple[int, int] = GRID_SHAPE,
     meta: dict | None = None,
     return_fit: bool = False,
+    fit_tilt: bool = True,
 ) -> OverheadCalibration | tuple[OverheadCalibration, LensFit]:
     """Calibrate from matched detections ``uv`` (n, 2) and pattern world points ``world`` (n, 3).
 
     Starts from ``initial`` or from the nominal camera (``nominal_position``, ``nominal_yaw``,
-    ``nominal_focal_px``); the height stays ``nominal_position[2]``. ``dot_diameters`` (n,) (m) turns
+    ``nominal_focal_px``); the height stays ``nominal_position[2]``. ``fit_tilt``: the camera's tilt is a
+    parameter of the fit (a camera calibrated as mounted); without it the camera is taken as vertical (on a
+    stand). ``dot_diameters`` (n,) (m) turns
     on the disc-centroid correction (:func:`disc_centroid_offset`; ``dot_normals`` (n, 3) for discs that do not
     face up). Returns the calibration with the
     C_fisheye maps, the C_mount maps at the floor value (see :func:`add_mount_maps`) and ``meta``:
@@ -1039,7 +1079,15 @@ def fit_calibration(
         initial = nominal_calibration(image_size, nominal_position, nominal_yaw, nominal_focal_px)
     geo0 = dataclasses.replace(_Geometry.from_calibration(initial), z=float(nominal_position[2]))
     fit = fit_lens(
-        uv, world, geo0, n_terms=n_terms, folds=folds, seed=seed, diameters=dot_diameters, normals=dot_normals
+        uv,
+        world,
+        geo0,
+        n_terms=n_terms,
+        folds=folds,
+        seed=seed,
+        diameters=dot_diameters,
+        normals=dot_normals,
+        fit_tilt=fit_tilt,
     )
     geo, inl = fit.geometry, fit.inliers
     assert fit.offset is not None  # fit_lens always records it (zeros without dot diameters)
@@ -1059,7 +1107,7 @@ def fit_calibration(
         heldout_c = base.correct(uv_c + fit.heldout) - base.correct(uv_c)
     study = []
     for n in degree_study:
-        f = fit_lens(uv_c[inl], world[inl], geo, n_terms=int(n), folds=max(folds, 2), seed=seed)
+        f = fit_lens(uv_c[inl], world[inl], geo, n_terms=int(n), folds=max(folds, 2), seed=seed, fit_tilt=fit_tilt)
         study.append({"terms": int(n), "fit_rms_px": round(f.rms_px, 5), "heldout_rms_px": round(f.heldout_rms_px, 5)})
     m = {
         "scenario": scenario,
@@ -1076,6 +1124,8 @@ def fit_calibration(
         "r_data_px": r_data,
         "theta_data_max_deg": float(np.degrees(geo.theta(np.asarray(r_data)))),
         "height_fixed_m": float(nominal_position[2]),
+        "tilt_fitted": bool(fit_tilt),
+        "tilt_deg": [float(np.degrees(t)) for t in geo.tilt],
         "disc_centroid_correction_max_px": float(np.abs(fit.offset).max()) if dot_diameters is not None else None,
         "sigma_floor_px": SIGMA_FLOOR_PX,
         "fisheye_map": info,
@@ -1091,10 +1141,11 @@ def fit_calibration(
     }
     m.update(meta or {})
     pts = world[inl]
+    free = range(len(geo.vector()) - (0 if fit_tilt else 2))
     errors = CalibrationErrors(
         "in_place",
-        parameter_covariance(geo, uv_c[inl], pts),
-        {k: tuple(v) for k, v in systematic_modes(geo, pts, range(len(geo.vector()))).items()},
+        parameter_covariance(geo, uv_c[inl], pts, free),
+        {k: tuple(v) for k, v in systematic_modes(geo, pts, free).items()},
     )
     calib = dataclasses.replace(base, maps=maps, meta=m, errors=errors)
     return (calib, fit) if return_fit else calib
@@ -1120,7 +1171,7 @@ def mounted_calibration(
     pts = np.asarray(world, dtype=float)[inl]
     p = len(geo.vector())
     cov = extrinsic_refit_covariance(geo, np.asarray(uv, dtype=float)[inl], pts, stand.errors.parameter_cov)
-    modes = systematic_modes(geo, pts, [p - 3, p - 2, p - 1])
+    modes = systematic_modes(geo, pts, [p - 5, p - 4, p - 3])
     meta = dict(calib.meta)
     meta["workflow"] = {
         "kind": "on_stand",

@@ -7,8 +7,12 @@ calibration-pattern images as the paper's cameras were calibrated (section 3.2, 
   (r in raw pixels from the centre, theta the angle off the optical axis, rad);
 * the spherical transformation: only the distance from the image centre is corrected, to the radius an
   ideal long-focal-length lens would give, r_c = focal_c tan(theta(r)) (corrected pixels);
-* the camera's pose: optical centre ``position`` (x_k, y_k, z_k) and ``yaw`` psi (image u axis on the
-  floor), the camera assumed vertical (the paper's assumption; the mount error is what C_mount models);
+* the camera's pose: optical centre ``position`` (x_k, y_k, z_k), ``yaw`` psi (image u axis on the
+  floor) and ``tilt`` (the optical axis's tilt as a rotation vector about world x and y, rad). The paper
+  assumes a vertical camera (tilt 0; the mount error is what C_mount models): so does a camera calibrated on a
+  stand, whose tilt as mounted is unknown. A camera calibrated as mounted has its tilt fitted, and its
+  corrected pixels are rectified to the vertical camera's (:func:`uncertainty.overhead.rectify`), so that
+  eq. 3-8 hold as printed;
 * primary uncertainty maps (eq. 19): sigma_u, sigma_v of the corrected coordinates (corrected pixels)
   due to the fish-eye correction and due to a non-vertical mount, over the raw CCD (the paper's model);
 * the two-level error model (:mod:`uncertainty.overhead_errors`): ``frame_noise``, the per-frame LED centroid
@@ -35,15 +39,17 @@ from typing import Any
 import numpy as np
 
 from uncertainty.fast_camera import FastCalibration
+from uncertainty.overhead import rectify, untilt
 from uncertainty.overhead_errors import CalibrationErrors, FrameNoise
 from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 
 FORMAT = "vispos-overhead-calibration"
-VERSION = 2
-READS = (1, 2)
+VERSION = 3
+READS = (1, 2, 3)
 """Versions this code reads: 1 has no ``frame_noise`` nor ``errors`` (the two-level error model then falls
-back to the paper's primary maps)."""
+back to the paper's primary maps); 1 and 2 have no ``tilt_rad`` (a vertical camera) and their parameter
+vector ends at the yaw (read with the tilt's rows and columns zero: not fitted)."""
 
 
 class CalibrationError(ValueError):
@@ -118,6 +124,7 @@ class OverheadCalibration:
     meta: dict = field(default_factory=dict)
     frame_noise: FrameNoise | None = None
     errors: CalibrationErrors | None = None
+    tilt: tuple[float, float] = (0.0, 0.0)
 
     # ----------------------------------------------------------------- radial model
     def theta(self, r: np.ndarray) -> np.ndarray:
@@ -149,7 +156,14 @@ class OverheadCalibration:
 
     # ----------------------------------------------------------------- spherical transformation
     def correct(self, uv: np.ndarray) -> np.ndarray:
-        """Raw pixels (..., 2) -> corrected pixels (..., 2): only the radius changes (section 2.1)."""
+        """Raw pixels (..., 2) -> corrected pixels (..., 2): the radius corrected (section 2.1), then, for a
+        tilted camera, rectified to the vertical camera's (:func:`uncertainty.overhead.rectify`)."""
+        out = self._radial_correct(uv)
+        if any(self.tilt):
+            out = rectify(out, self.center, self.focal_c, self.yaw, self.tilt)
+        return out
+
+    def _radial_correct(self, uv: np.ndarray) -> np.ndarray:
         q = np.asarray(uv, dtype=float)
         d = q - np.asarray(self.center)
         r = np.hypot(d[..., 0], d[..., 1])
@@ -163,6 +177,11 @@ class OverheadCalibration:
 
     def distort(self, uv_c: np.ndarray) -> np.ndarray:
         """Corrected pixels -> raw pixels (inverse of :meth:`correct`)."""
+        if any(self.tilt):
+            uv_c = rectify(uv_c, self.center, self.focal_c, self.yaw, self.tilt, inverse=True)
+        return self._radial_distort(uv_c)
+
+    def _radial_distort(self, uv_c: np.ndarray) -> np.ndarray:
         q = np.asarray(uv_c, dtype=float)
         d = q - np.asarray(self.center)
         rc = np.hypot(d[..., 0], d[..., 1])
@@ -205,13 +224,13 @@ class OverheadCalibration:
 
     def project_world(self, points: np.ndarray) -> np.ndarray:
         """World points (..., 3) -> raw pixels (..., 2) through the calibrated model; NaN beyond r_max."""
-        p = np.asarray(points, dtype=float)
+        p = untilt(points, self.position, self.tilt)
         xy = self.world_to_camera_floor(p[..., :2])
         dz = self.position[2] - p[..., 2]
         uv_c = np.stack(
             [self.center[0] + self.focal_c * xy[..., 0] / dz, self.center[1] - self.focal_c * xy[..., 1] / dz], axis=-1
         )
-        uv = self.distort(uv_c)
+        uv = self._radial_distort(uv_c)
         r = np.hypot(uv[..., 0] - self.center[0], uv[..., 1] - self.center[1])
         return np.where(((r <= self.r_max) & (dz > 0))[..., None], uv, np.nan)
 
@@ -278,6 +297,7 @@ class OverheadCalibration:
             "focal_c_px": self.focal_c,
             "position_m": list(self.position),
             "yaw_rad": self.yaw,
+            "tilt_rad": list(self.tilt),
             "maps": self.maps.to_dict(),
             "frame_noise": None if self.frame_noise is None else self.frame_noise.to_dict(),
             "errors": None if self.errors is None else self.errors.to_dict(),
@@ -294,7 +314,9 @@ class OverheadCalibration:
                 f"{source}: calibration version {d.get('version')!r}, this code reads {', '.join(map(str, READS))}"
             )
         try:
-            noise, errors = d.get("frame_noise"), d.get("errors")
+            noise, errors, tilt = d.get("frame_noise"), d.get("errors"), d.get("tilt_rad", (0.0, 0.0))
+            if len(tilt) != 2:
+                raise ValueError(f"tilt_rad must have two components, got {tilt!r}")
             return cls(
                 d["scenario"],
                 d["camera"],
@@ -308,7 +330,8 @@ class OverheadCalibration:
                 PrimaryMaps.from_dict(d["maps"]),
                 dict(d.get("meta", {})),
                 None if noise is None else FrameNoise.from_dict(noise),
-                None if errors is None else CalibrationErrors.from_dict(errors),
+                None if errors is None else _with_tilt_rows(CalibrationErrors.from_dict(errors), d["version"]),
+                (float(tilt[0]), float(tilt[1])),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed calibration: {exc}") from None
@@ -335,6 +358,19 @@ class OverheadCalibration:
         except (OSError, json.JSONDecodeError) as exc:
             raise CalibrationError(f"{path}: cannot read calibration: {exc}") from None
         return cls.from_dict(data, str(path))
+
+
+def _with_tilt_rows(errors: CalibrationErrors, version: int) -> CalibrationErrors:
+    """``errors`` of a file of ``version`` with the parameter vector of this one: before version 3 it ended at
+    the yaw, and the tilt (not fitted) gets zero rows, columns and mode components."""
+    if version >= 3:
+        return errors
+    C = np.asarray(errors.parameter_cov, dtype=float)
+    p = C.shape[0]
+    padded = np.zeros((p + 2, p + 2))
+    padded[:p, :p] = C
+    modes = {k: (*v, 0.0, 0.0) for k, v in errors.modes.items()}
+    return CalibrationErrors(errors.workflow, padded, modes)
 
 
 def default_calibration(scenario: Any, camera: str) -> OverheadCalibration:

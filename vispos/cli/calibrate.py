@@ -69,7 +69,12 @@ def _summary_text(
         f"{meta['heldout_rms_corrected_px']:.3f} px corrected",
         f"  centre ({calib.center[0]:.3f}, {calib.center[1]:.3f}) px, focal_c {calib.focal_c:.3f} px, position "
         f"({calib.position[0]:.4f}, {calib.position[1]:.4f}, {calib.position[2]:.3f}) m (height fixed), yaw "
-        f"{np.degrees(calib.yaw):.3f} deg",
+        f"{np.degrees(calib.yaw):.3f} deg, tilt "
+        + (
+            f"({np.degrees(calib.tilt[0]):.3f}, {np.degrees(calib.tilt[1]):.3f}) deg about x, y (fitted)"
+            if meta.get("tilt_fitted")
+            else "0 (taken as vertical)"
+        ),
         f"  r_max {calib.r_max:.1f} px ({meta['theta_data_max_deg']:.1f} deg off axis)",
     ]
     for kind in ("fisheye", "mount"):
@@ -94,10 +99,10 @@ def _summary_text(
     v = run.validation
     if v.get("bands"):
         worst = ", ".join(f"{b['deg'][0]}-{b['deg'][1]} deg {b['max_px']:.3f}" for b in v["bands"])
-        c = v["centre_minus_principal_point_px"]
+        c, t = v["centre_minus_principal_point_px"], v["tilt_error_deg"]
         lines.append(
             f"  vs simulator truth: max |projection error| {worst} px; centre - true principal point "
-            f"({c[0]:+.3f}, {c[1]:+.3f}) px"
+            f"({c[0]:+.3f}, {c[1]:+.3f}) px; tilt error ({t[0]:+.3f}, {t[1]:+.3f}) deg"
         )
     lines.append(f"  wrote {path}, {figures[0].name}, {figures[1].name} ({wall_s:.1f} s)")
     return "\n".join(lines)

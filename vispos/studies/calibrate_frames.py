@@ -8,7 +8,12 @@ locate_robot`) with the fresh calibration. Each LED's centroid (raw pixels) scat
 pairs; the scatter is split into its radial and tangential components about the image centre, and their mean
 squares (unbiased, ``N - 1``) are fitted as smooth functions of the radius
 (:func:`vision.overhead.calibrate.fit_radial_variances`, the basis of the primary maps), and the LEDs' radial
-errors' correlation within a pair is pooled over the poses (:func:`radial_correlation`). What the blobs look
+errors' correlation within a pair is pooled over the poses (:func:`radial_correlation`). Each LED's mean over
+the pairs is also off the calibrated projection of its centre (the robot stands at a known pose, as on a
+bench) by an offset that stays while the robot stands (the blob's sub-pixel phase, its rendering): the radial
+and tangential squares of those offsets, less the mean's own noise, are tabulated by radius
+(:func:`offset_table`: they grow too steeply at the field's edge for the noise's polynomial), the systematic
+centroid term of a fix. What the blobs look
 like where they are -- smaller and dimmer off axis, squashed radially by the lens -- is in the data; nothing is
 assumed about the noise.
 
@@ -37,6 +42,7 @@ import numpy as np
 from sim.placement import footprint, off_axis_angle, sample_free_poses
 from sim.scenario import Scenario
 from sim.testbed import Testbed
+from uncertainty.overhead import led_world
 from uncertainty.overhead_errors import FrameNoise
 from vision.overhead.calibrate import MAP_POWERS, fit_radial_variances
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
@@ -51,6 +57,7 @@ __all__ = [
     "frame_noise_fingerprint",
     "frame_poses",
     "measure_frame_noise",
+    "offset_table",
     "radial_correlation",
     "sensor_key",
 ]
@@ -61,8 +68,11 @@ FRAME_PAIRS = 8
 CHARACTERISATION_FRAMES = (64, 40)
 """Poses x pairs of a camera design's noise characterisation (the shipped calibrations': ~13 times a geometric
 calibration's frames)."""
-FRAME_NOISE_VERSION = 1
-"""Bump when the measurement of the frame noise changes: older characterisations then no longer match."""
+OFFSET_SAMPLES_PER_NODE = 24
+"""LED samples per node of the offsets' table (the mean of 24 squares has a relative error of ~30 %)."""
+FRAME_NOISE_VERSION = 2
+"""Bump when the measurement of the frame noise changes: older characterisations then no longer match.
+2: the LEDs' fixed centroid offsets are measured with the noise."""
 
 
 def sensor_key(scenario: Scenario) -> dict[str, Any]:
@@ -141,10 +151,12 @@ def measure_frame_noise(
     robot = (testbed.scenario if nominal is None else nominal).robot()
     saved = testbed.world.robots[robot.name].pose.copy()
     fisheye = testbed.fisheye(camera)
-    radii, qr2, qt2 = [], [], []
+    radii, qr2, qt2, or2, ot2 = [], [], [], [], []
     radial: list[np.ndarray] = []  # per pose: (LEDs found in every pair, pairs) radial deviations
+    layout = np.asarray(robot.leds.positions(), dtype=float)
     try:
         for pose in frame_poses(testbed, camera, calib, poses, rng):
+            expected = calib.project_world(led_world(np.asarray(pose, dtype=float)[None], layout)[0])
             centres = []
             for _ in range(pairs):
                 res = observe_pair(testbed, fisheye, calib, robot, pose, rng).result
@@ -166,6 +178,10 @@ def measure_frame_noise(
                 qr2.append(float(e_r @ e_r) / (pairs - 1))
                 qt2.append(float(e_t @ e_t) / (pairs - 1))
                 pose_radial.append(e_r)
+                # the mean's offset from the LED centre's calibrated projection, less its own noise (p / N)
+                offset = mean - expected[i]
+                or2.append(float(offset @ n_r) ** 2 - qr2[-1] / pairs)
+                ot2.append(float(offset @ np.array([-n_r[1], n_r[0]])) ** 2 - qt2[-1] / pairs)
             radial.append(np.asarray(pose_radial))
     finally:
         testbed.place(robot.name, saved)
@@ -174,13 +190,36 @@ def measure_frame_noise(
             f"camera {camera!r}: only {len(radii)} LEDs were found in every frame pair; cannot measure the frame noise"
         )
     coef = fit_radial_variances(np.asarray(radii), np.asarray(qr2), np.asarray(qt2))
+    offsets = offset_table(np.asarray(radii), np.asarray(or2), np.asarray(ot2))
     return FrameNoise(
         tuple(float(v) for v in coef),
         float(max(radii)),
         tuple(MAP_POWERS),
         samples=len(radii) * pairs,
         radial_correlation=radial_correlation(radial),
+        offset_radii_px=offsets[0],
+        offset_radial_px2=offsets[1],
+        offset_tangential_px2=offsets[2],
     )
+
+
+def offset_table(
+    r: np.ndarray, or2: np.ndarray, ot2: np.ndarray, per_node: int | None = None
+) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """The LEDs' fixed centroid offsets tabulated by radius (``FrameNoise.offset_radii_px`` ...): the samples
+    (raw radius ``r``, radial and tangential squares less the mean's noise) sorted by radius and cut into runs of
+    ``per_node`` (default :data:`OFFSET_SAMPLES_PER_NODE`; the last run takes the remainder); each run gives a
+    node at its median radius with its mean squares (at least 0). The field's edge, where the offsets grow
+    fastest, has as many nodes as its share of the samples."""
+    n = OFFSET_SAMPLES_PER_NODE if per_node is None else per_node
+    order = np.argsort(r)
+    runs = [order[k : k + n] for k in range(0, len(order), n)]
+    if len(runs) > 1 and len(runs[-1]) < n:
+        last = runs.pop()
+        runs[-1] = np.concatenate([runs[-1], last])
+    nodes = [(float(np.median(r[i])), max(float(np.mean(or2[i])), 0.0), max(float(np.mean(ot2[i])), 0.0)) for i in runs]
+    radii, radial, tangential = (tuple(v) for v in zip(*nodes, strict=True))
+    return radii, radial, tangential
 
 
 def radial_correlation(radial: list[np.ndarray]) -> float:

@@ -32,6 +32,7 @@ k + 1, so the fisheye fit does not depend on the number of azimuths.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -74,6 +75,7 @@ __all__ = [
     "figure_paths",
     "map_summary",
     "pattern_plane_height",
+    "tilt_vector",
     "validate",
 ]
 
@@ -82,12 +84,13 @@ DEFAULT_OUT = "out/calibration"
 DEFAULT_TILT_DEG = 1.0
 DEFAULT_AZIMUTHS = 8
 DEGREE_STUDY = (2, 3, 4, 5, 6)
-PROCEDURE_VERSION = 5
+PROCEDURE_VERSION = 6
 """Bump when the calibration procedure changes: older files then no longer match (load_or_calibrate).
 2: the pattern lies in the LED plane and its rings reach :data:`PATTERN_MAX_ANGLE_DEG`.
 3: the two-level error model: the fit's parameter covariance and modes, the workflow, the frame noise.
 4: the frame noise's correlation of the LEDs' radial errors.
-5: discs on the walls beyond :data:`WALL_MIN_ANGLE_DEG`."""
+5: discs on the walls beyond :data:`WALL_MIN_ANGLE_DEG`.
+6: the tilt of a camera calibrated as mounted is fitted."""
 PATTERN_MAX_ANGLE_DEG = 78.0
 """The calibration pattern's rings reach this far off the nominal axis (the room's walls cut them earlier)."""
 WALL_MIN_ANGLE_DEG = 65.0
@@ -341,6 +344,7 @@ def calibrate_overhead(
         degree_study=degree_study,
         meta=meta,
         return_fit=True,
+        fit_tilt=stand_image is None,
     )
     if stand_image is not None:
         mounted = cal.match_dots(
@@ -422,8 +426,8 @@ def _seed_info(seq: np.random.SeedSequence) -> Any:
 def validate(calib: OverheadCalibration, cam: OverheadCamera) -> dict[str, Any]:
     """How the calibration agrees with the simulator's TRUE lens and mount (ground truth, for reports and
     tests only): |calibrated - true| projection of random points at the LED plane height (0.37 m)
-    per band of angle off the axis (within the calibrated radius), and the recovered centre, position
-    and yaw against the true principal point, the image of the nadir, the position and yaw."""
+    per band of angle off the axis (within the calibrated radius), and the recovered centre, position,
+    yaw and tilt against the true principal point, the image of the nadir, the position, yaw and tilt."""
     from sim.fisheye import true_projection
     from sim.frames import overhead_rotation
     from sim.groundtruth import to_camera
@@ -466,7 +470,15 @@ def validate(calib: OverheadCalibration, cam: OverheadCamera) -> dict[str, Any]:
         "position_error_mm": [1e3 * (c - q) for c, q in zip(calib.position[:2], cam.position[:2], strict=True)],
         "yaw_error_deg": float(np.degrees(np.angle(np.exp(1j * (calib.yaw - cam.yaw))))),
         "true_tilt_deg": float(np.degrees(cam.tilt)),
+        "tilt_error_deg": [float(np.degrees(e)) for e in np.subtract(calib.tilt, tilt_vector(cam))],
     }
+
+
+def tilt_vector(cam: OverheadCamera) -> tuple[float, float]:
+    """The rotation vector (rad, about world x and y; :func:`uncertainty.overhead.tilt_rotation`) of a camera
+    whose optical axis leans by ``cam.tilt`` towards the floor direction ``cam.tilt_azimuth``: leaning towards
+    +x is a rotation about -y, towards +y one about +x."""
+    return (cam.tilt * math.sin(cam.tilt_azimuth), -cam.tilt * math.cos(cam.tilt_azimuth))
 
 
 # ------------------------------------------------------------------------------------------ summaries

@@ -75,7 +75,7 @@ def _overhead_chain(
         uv = x.reshape(-1, 4, 2)
         n = uv.shape[0]
         m, _, _, _ = chain_estimate(
-            correct_with(uv, calib.center, calib.theta_coeffs),
+            correct_with(uv, calib.center, calib.theta_coeffs, calib.yaw, calib.tilt),
             np.broadcast_to(CD, (n, 4, 2, 2)),
             np.broadcast_to(usable, (n, 4)),
             np.broadcast_to(valid, (n,)),

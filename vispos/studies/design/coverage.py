@@ -67,13 +67,17 @@ _REACH_MARGIN_M = 0.5
 
 
 def moved_pose(calib: Any, source: OverheadCamera, camera: OverheadCamera) -> dict[str, Any]:
-    """The ``position`` and ``yaw`` of calibration ``calib`` of catalogue camera ``source`` once the camera hangs as
-    ``camera``: moved by the change of the camera's place and turned by the change of its yaw (the calibrated height
-    kept)."""
+    """The ``position``, ``yaw`` and ``tilt`` of calibration ``calib`` of catalogue camera ``source`` once the camera
+    hangs as ``camera``: moved by the change of the camera's place and turned by the change of its yaw, its tilt
+    (a rotation vector about the world's x and y) turned with it (the calibrated height kept)."""
     dx, dy = camera.position[0] - source.position[0], camera.position[1] - source.position[1]
+    turn = math.remainder(camera.yaw - source.yaw, 2.0 * math.pi)
+    c, s = math.cos(turn), math.sin(turn)
+    tx, ty = calib.tilt
     return {
         "position": (calib.position[0] + dx, calib.position[1] + dy, calib.position[2]),
-        "yaw": calib.yaw + math.remainder(camera.yaw - source.yaw, 2.0 * math.pi),
+        "yaw": calib.yaw + turn,
+        "tilt": (c * tx - s * ty, s * tx + c * ty),
     }
 
 
@@ -81,9 +85,10 @@ def turned_errors(
     errors: CalibrationErrors | None, source: OverheadCamera, camera: OverheadCamera
 ) -> CalibrationErrors | None:
     """A calibration's own errors (:class:`uncertainty.overhead_errors.CalibrationErrors`) once its camera hangs as
-    ``camera`` instead of ``source``, turned with it: the world x, y of the parameter vector ``[c_u, c_v, b_1..b_n,
-    x, y, yaw]`` in its covariance and its modes, and the refits of the tilts about the world x and y axes (a tilt
-    about the new world x is one about a turned axis of the camera as calibrated)."""
+    ``camera`` instead of ``source``, turned with it: the world x, y and the tilt of the parameter vector ``[c_u,
+    c_v, b_1..b_n, x, y, yaw, tilt_x, tilt_y]`` in its covariance and its modes, and the refits of the tilts about
+    the world x and y axes (a tilt about the new world x is one about a turned axis of the camera as
+    calibrated)."""
     if errors is None:
         return None
     turn = math.remainder(camera.yaw - source.yaw, 2.0 * math.pi)
@@ -91,7 +96,8 @@ def turned_errors(
     S = np.asarray(errors.parameter_cov, dtype=float)
     n = S.shape[0]
     R = np.eye(n)
-    R[n - 3 : n - 1, n - 3 : n - 1] = [[c, -s], [s, c]]
+    R[n - 5 : n - 3, n - 5 : n - 3] = [[c, -s], [s, c]]  # x, y
+    R[n - 2 :, n - 2 :] = [[c, -s], [s, c]]  # tilt_x, tilt_y
     modes = {k: tuple(R @ np.asarray(v, dtype=float)) for k, v in errors.modes.items()}
     if "tilt_x" in modes and "tilt_y" in modes:
         mx, my = np.asarray(modes["tilt_x"]), np.asarray(modes["tilt_y"])
