@@ -66,8 +66,9 @@ def test_fig9_both_strategies(out: Path) -> None:
                 bids = r["bids"]
                 if key == "negotiation":
                     assert r["contractor"] == min(bids, key=bids.get)
-                else:
-                    assert r["contractor"] == next(iter(bids))  # first proposer, directory order
+                else:  # the first proposer in directory order that is not too busy (not the first to answer)
+                    first = next(c for c in r["candidates"] if c in bids and c not in r["too_busy"])
+                    assert r["contractor"] == first
     # the same true trajectory noise: the two runs start identically
     assert data["negotiation"]["profile"][:5] == data["first_available"]["profile"][:5]
 
@@ -77,7 +78,9 @@ def test_fig10_cooperative_positioning(out: Path) -> None:
     data = read(out, "fig10")
     b = data["robot_b"]
     pa_bids = [v["area95_cm2"] for k, v in data["bids"].items() if k.startswith("pa_")]
-    assert pa_bids and data["bids"][b]["area95_cm2"] < min(pa_bids)  # the poor PA bids lose
+    assert pa_bids and b in data["bids"]  # the open call: the PAs and B bid, the smallest wins
+    assert data["open_call"]["awarded"] == min(data["bids"], key=lambda k: data["bids"][k]["area95_cm2"])
+    # the call to the robots only: B is the one candidate
     first = data["attempts"][0]
     assert first["awarded"] == b and sorted(first["rejected"]) == sorted(n for n in first["candidates"] if n != b)
     # B answers in time on the protocol's clock (on a busy machine's real clock it may not: then the re-run,

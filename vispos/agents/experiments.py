@@ -13,9 +13,11 @@ agents share one process (and one :class:`vispos.agents.world.SceneRenderer` whe
   and the pipeline are real). Run twice on the same true trajectory noise: ``negotiation`` (smallest ellipse;
   bids over :attr:`Fig9Config.acceptable_bid_cm2` are declined and asked again later) and ``first_available``
   (the first PA in directory order that proposes).
-* :func:`run_fig10`: robot A (carrying landmark 99) in a corner of the cameras' view asks for positioning;
-  the PAs bid poorly, robot B (on-board camera) subcontracts a PA for its own pose and bids the composition;
-  the steps with their covariances and the true errors.
+* :func:`run_fig10`: robot A (carrying landmark 99) in a corner of the cameras' view asks for positioning
+  twice from its prior: an open call (the PAs and robot B bid; the smallest wins) and a call to the robots
+  only, where robot B (on-board camera) subcontracts a PA for its own pose, bids the composition and on the
+  award renders, reads A's landmark and composes; the steps with their covariances and the true errors. In the
+  lab a camera PA wins the open call (the cameras see every free pose well, ``docs/agents.md``).
 * :func:`run_load`: N robots negotiating at once with the MODEL-ONLY PAs
   (:class:`vispos.agents.perception.ModelLocator`)
   for a duration: contracts, lost contracts, p50/p99 latency, T_loc against the measured queue time.
@@ -313,7 +315,9 @@ def _request_record(drive: _Drive, outcome: Outcome, before: float, robot: Robot
         "reason_kind": kind,
         "area_before_cm2": round(before, 3),
         "area_after_cm2": round(area_cm2(robot.estimate.cov), 3) if outcome.ok else None,
-        "bids": {} if last is None else {k: round(v["area95_cm2"], 2) for k, v in last.proposals.items()},
+        "bids": {} if last is None else {k: v["area95_cm2"] for k, v in last.proposals.items()},
+        "candidates": [] if last is None else list(last.candidates),
+        "too_busy": [] if last is None else list(last.too_busy),
         "latency_s": outcome.latency_s,
     }
 
@@ -437,14 +441,17 @@ async def run_fig10(
         await ra_a.wait_for("ovr_loc_active", len(scenario.cameras))
         await ra_a.wait_for("cam_loc_active", 1)
         prior_a = ra_a.estimate
-        outcome = await ra_a.position("smallest_area")
-    attempt = outcome.attempts[0]
+        open_call = await ra_a.position("smallest_area")
+        after_open = ra_a.estimate
+        ra_a.estimate = prior_a
+        outcome = await ra_a.position("smallest_area", tasks=("cam_loc_active",))
+    first_open = open_call.attempts[0]
     truths = {"own": b_pose, "relative": relative(a_pose, b_pose)}
 
     def checked(step: dict[str, Any]) -> dict[str, Any]:
         return _true_error(step, truths.get(step["step"].split("_")[0], a_pose))
 
-    bids = {name: {**v, "steps": [checked(s) for s in v.get("steps", [])]} for name, v in attempt.proposals.items()}
+    bids = {name: {**v, "steps": [checked(s) for s in v.get("steps", [])]} for name, v in first_open.proposals.items()}
     steps = [checked(s) for s in (outcome.result or {}).get("steps", [])]
     final = _true_error(step_record("a_merged", ra_a.estimate), a_pose)
     return {
@@ -462,6 +469,12 @@ async def run_fig10(
         "a_after_merge": final,
         "attempts": [x.to_dict() for x in outcome.attempts],
         "latency_s": outcome.latency_s,
+        "open_call": {
+            "awarded": open_call.contractor,
+            "ok": open_call.ok,
+            "a_after_merge": _true_error(step_record("a_merged", after_open), a_pose),
+            "attempts": [x.to_dict() for x in open_call.attempts],
+        },
     }
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any
 
@@ -158,11 +159,16 @@ class RobotAgent(MemberAgent):
             "cov": self.estimate.cov.tolist(),
         }
 
-    async def position(self, strategy: str = "smallest_area") -> Outcome:
-        """Negotiate a positioning and merge the result into :attr:`estimate` (unchanged on the fallback)."""
+    async def position(self, strategy: str = "smallest_area", tasks: Collection[str] | None = None) -> Outcome:
+        """Negotiate a positioning and merge the result into :attr:`estimate` (unchanged on the fallback); with
+        ``tasks``, only the candidates offering one of them are called."""
+
+        def candidates(excluded: set[str]) -> list[tuple[AgentInfo, str]]:
+            return [(a, t) for a, t in self.candidates(excluded) if tasks is None or t in tasks]
+
         outcome = await self.manager.negotiate(
             TOPIC_POSITIONING,
-            self.candidates,
+            candidates,
             self.cfp_body(),
             strategy=strategy,
             award_body=sim_field({self.name: self.truth}),

@@ -87,19 +87,19 @@ def fig10_figure(scenario: Scenario, data: dict[str, Any], path: Path) -> None:
         scenario,
         {data["robot_a"]: np.asarray(data["true_pose_a"]), data["robot_b"]: np.asarray(data["true_pose_b"])},
     )
-    _ellipse(ax, data["a_prior"], "0.5", f"A prior ({data['a_prior']['area95_cm2']:.0f} cm²)")
+    _ellipse(ax, data["a_prior"], "0.5", f"A prior ({data['a_prior']['area95_cm2']:.3g} cm²)")
     steps = {s["step"]: s for s in data["steps"]}
     colours = {"own_merged": "tab:green", "composed": "tab:blue"}
     labels = {"own_merged": "B after its PA contract", "composed": "A composed by B"}
     for name, colour in colours.items():
         if name in steps and "cov" in steps[name]:
-            _ellipse(ax, steps[name], colour, f"{labels[name]} ({steps[name]['area95_cm2']:.0f} cm²)")
+            _ellipse(ax, steps[name], colour, f"{labels[name]} ({steps[name]['area95_cm2']:.3g} cm²)")
     for bidder, bid in data["bids"].items():
         if bidder.startswith("pa_"):
-            ax.plot([], [], " ", label=f"bid of {bidder}: {bid['area95_cm2']:.0f} cm²")
+            ax.plot([], [], " ", label=f"bid of {bidder}: {bid['area95_cm2']:.3g} cm²")
     b_bid = data["bids"].get(data["robot_b"])
     if b_bid:
-        ax.plot([], [], " ", label=f"bid of {data['robot_b']}: {b_bid['area95_cm2']:.0f} cm²")
+        ax.plot([], [], " ", label=f"bid of {data['robot_b']}: {b_bid['area95_cm2']:.3g} cm²")
     a, b = np.asarray(data["true_pose_a"]), np.asarray(data["true_pose_b"])
     lo, hi = np.minimum(a[:2], b[:2]) - 1.2, np.maximum(a[:2], b[:2]) + 1.2
     ax.set_xlim(lo[0], hi[0])
@@ -128,6 +128,12 @@ def _fig9_rows(data: dict[str, Any]) -> list[list[Any]]:
         ]
         for key, d in ((k, data[k]) for k in ("negotiation", "first_available"))
     ]
+
+
+def _bids_text(bids: dict[str, Any]) -> str:
+    return ", ".join(
+        f"{name} {bid['area95_cm2']:.2f} cm²" for name, bid in sorted(bids.items(), key=lambda kv: kv[1]["area95_cm2"])
+    )
 
 
 def _fig10_rows(data: dict[str, Any]) -> list[list[Any]]:
@@ -245,7 +251,9 @@ def agents_section(ctx: Context) -> Section:
         f"Fig. 10: robot {fig10['robot_a']} (A, landmark on its rear panel) in a corner of the cameras' view asks "
         f"for positioning; robot {fig10['robot_b']} (B, on-board camera) first calls the PAs for its own pose, "
         f"bids the composition X_A = X_B (+) (-)Z with the landmark model's covariance of Z, and on the award "
-        f"renders its on-board frame, reads the landmark and composes. Awarded: {fig10['awarded']}."
+        f"renders its on-board frame, reads the landmark and composes. Asked by everyone (the open call), "
+        f"{fig10['open_call']['awarded']} wins with the smallest bid ({_bids_text(fig10['bids'])}); asked by the "
+        f"robots only, {fig10['awarded']} positions A."
     )
     section.figures.append(
         Figure(
@@ -274,6 +282,7 @@ def agents_section(ctx: Context) -> Section:
         ),
         Claim(
             "Fig. 10: robot B positions robot A through A's landmark (cooperative positioning)",
+            f"open call awarded {fig10['open_call']['awarded']} ({_bids_text(fig10['bids'])}); robots only: "
             f"awarded {fig10['awarded']}, A's area95 after the merge {fig10['a_after_merge']['area95_cm2']:.1f} cm²",
             "-",
             None,
