@@ -362,7 +362,9 @@ async def run_fig9(
 class Fig10Config:
     """Fig. 10 set-up: robot A (the landmark carrier) in a corner of the cameras' view, robot B (on-board
     camera) at ``b_distance_m`` from A (centre to centre) on the bearing ``b_bearing_deg`` from A, facing A's
-    landmark; the prior standard deviations (m, m, deg) of A and B; the bid window (s)."""
+    landmark; the prior standard deviations (m, m, deg) of A and B; the bid window (s); the grace (s) B's result
+    has beyond ``T_loc x result_slack`` (B contracts a PA that renders a pair, then renders its own frame and runs
+    the landmark pipeline: at 1 s its result came too late on the 2-core machine beside the test suite)."""
 
     a_xy: tuple[float, float] = (9.5, 5.2)
     b_distance_m: float = 1.4
@@ -370,6 +372,7 @@ class Fig10Config:
     a_sigma: tuple[float, float, float] = (0.05, 0.05, 3.0)
     b_sigma: tuple[float, float, float] = (0.03, 0.03, 2.0)
     bid_window_s: float = 1.0
+    result_grace_s: float = 4.0
     seed: int = 10
 
 
@@ -421,7 +424,7 @@ async def run_fig10(
     b = next(r.name for r in scenario.robots if r.name != a)
     a_pose, b_pose = fig10_poses(scenario, cfg, a, b)
     rng = np.random.default_rng(cfg.seed)
-    cnp = CnpConfig(bid_window_s=cfg.bid_window_s, reruns=1, result_grace_s=1.0)
+    cnp = CnpConfig(bid_window_s=cfg.bid_window_s, reruns=1, result_grace_s=cfg.result_grace_s)
     async with System(cnp=cnp, retry=RELIABLE_RETRY) as system:
         await system.add_pas(scenario, calibrations(scenario, calibs), renderer=renderer, seed=cfg.seed)
         await renderer.prepare(onboard=(b,))

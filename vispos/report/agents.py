@@ -283,7 +283,9 @@ def agents_section(ctx: Context) -> Section:
         Claim(
             "Fig. 10: robot B positions robot A through A's landmark (cooperative positioning)",
             f"open call awarded {fig10['open_call']['awarded']} ({_bids_text(fig10['bids'])}); robots only: "
-            f"awarded {fig10['awarded']}, A's area95 after the merge {fig10['a_after_merge']['area95_cm2']:.1f} cm²",
+            f"awarded {fig10['awarded']}"
+            + ("" if fig10["ok"] else f" ({fig10['reason']})")
+            + f", A's area95 after the merge {fig10['a_after_merge']['area95_cm2']:.3g} cm²",
             "-",
             None,
         ),
