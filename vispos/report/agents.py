@@ -136,16 +136,22 @@ def _bids_text(bids: dict[str, Any]) -> str:
     )
 
 
+def _area(value: float) -> float:
+    """An area (cm²) to three significant figures: A's prior is hundreds, a camera's fix tenths, a relative
+    measurement thousandths."""
+    return float(f"{value:.3g}")
+
+
 def _fig10_rows(data: dict[str, Any]) -> list[list[Any]]:
-    rows = [["A prior", "-", round(data["a_prior"]["area95_cm2"], 1), data["a_prior"]["true_error_cm"]]]
+    rows = [["A prior", "-", _area(data["a_prior"]["area95_cm2"]), data["a_prior"]["true_error_cm"]]]
     for bidder, bid in data["bids"].items():
-        rows.append([f"bid of {bidder}", "predicted", round(bid["area95_cm2"], 1), "-"])
+        rows.append([f"bid of {bidder}", "predicted", _area(bid["area95_cm2"]), "-"])
     for step in data["steps"]:
         rows.append(
             [
                 step["step"],
                 step.get("contractor", "-") or "-",
-                round(step["area95_cm2"], 1) if "area95_cm2" in step else step.get("failed", "-"),
+                _area(step["area95_cm2"]) if "area95_cm2" in step else step.get("failed", "-"),
                 step.get("true_error_cm", "-"),
             ]
         )
@@ -153,7 +159,7 @@ def _fig10_rows(data: dict[str, Any]) -> list[list[Any]]:
         [
             "A after merging",
             data["awarded"] or "fallback",
-            round(data["a_after_merge"]["area95_cm2"], 1),
+            _area(data["a_after_merge"]["area95_cm2"]),
             data["a_after_merge"]["true_error_cm"],
         ]
     )
