@@ -87,6 +87,11 @@ class PolynomialCamera(CalibratedCamera, Protocol):
         """The odd polynomial theta(r) = a1 r + a3 r^3 + ... (rad, r the raw radius in px): (a1, a3, ...)."""
         ...
 
+    @property
+    def tilt(self) -> tuple[float, float]:
+        """The fitted tilt (rotation vector about world x, y, rad; (0, 0) for a vertical camera)."""
+        ...
+
 
 # --------------------------------------------------------------------------------------------- models
 @dataclass(frozen=True)
@@ -291,23 +296,28 @@ def frame_cov(calib: Any, noise: FrameNoise, uv: ArrayLike) -> _F:
     g_r = f * dth / np.cos(th) ** 2
     with np.errstate(invalid="ignore", divide="ignore"):
         g_t = np.where(r > 1e-9, f * np.tan(th) / np.maximum(r, 1e-12), 1.0)
-        cu = np.where(r > 1e-9, d[..., 0] / np.maximum(r, 1e-12), 1.0)
-        su = np.where(r > 1e-9, d[..., 1] / np.maximum(r, 1e-12), 0.0)
     p_r, p_t = noise.raw_variances(r)
     vr = np.maximum(g_r * g_r * p_r, noise.floor_px**2)
     vt = np.maximum(g_t * g_t * p_t, noise.floor_px**2)
-    out = np.empty((*q.shape[:-1], 2, 2))
-    out[..., 0, 0] = vr * cu * cu + vt * su * su
-    out[..., 1, 1] = vr * su * su + vt * cu * cu
-    out[..., 0, 1] = out[..., 1, 0] = (vr - vt) * cu * su
-    tilt = tuple(getattr(calib, "tilt", (0.0, 0.0)))
-    if not any(tilt):
+    out = _radial_cov(d, r, vr, vt)
+    if not any(calib.tilt):
         return out
     c = np.asarray(calib.center, dtype=float)
-    J = rectify_jacobian(
-        c + d * np.where(r > 1e-9, f * np.tan(th) / np.maximum(r, 1e-12), 1.0)[..., None], c, f, calib.yaw, tilt
-    )
+    J = rectify_jacobian(c + d * g_t[..., None], c, f, calib.yaw, calib.tilt)  # at the radially corrected pixels
     return J @ out @ np.swapaxes(J, -1, -2)
+
+
+def _radial_cov(d: _F, r: _F, var_r: _F, var_t: _F) -> _F:
+    """The covariance (..., 2, 2) ``R diag(var_r, var_t) R^T`` of a point at ``d`` (..., 2) from the image centre
+    (``r`` its length), ``R`` its radial and tangential directions (u along the radius at the centre)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cu = np.where(r > 1e-9, d[..., 0] / np.maximum(r, 1e-12), 1.0)
+        su = np.where(r > 1e-9, d[..., 1] / np.maximum(r, 1e-12), 0.0)
+    out = np.empty((*d.shape[:-1], 2, 2))
+    out[..., 0, 0] = var_r * cu * cu + var_t * su * su
+    out[..., 1, 1] = var_r * su * su + var_t * cu * cu
+    out[..., 0, 1] = out[..., 1, 0] = (var_r - var_t) * cu * su
+    return out
 
 
 def refitted(calib: Any, errors: CalibrationErrors, mode: str, amount: float) -> Any:
@@ -342,7 +352,7 @@ def _vector(calib: Any) -> _F:
             b,
             np.asarray(calib.position[:2], dtype=float),
             [float(calib.yaw)],
-            np.asarray(getattr(calib, "tilt", (0.0, 0.0)), dtype=float),
+            np.asarray(calib.tilt, dtype=float),
         ]
     )
 
@@ -543,17 +553,9 @@ def centroid_offset_cov(center: ArrayLike, noise: FrameNoise, raw: _F, declared_
     if measured is None:
         out[:, np.arange(8), np.arange(8)] = declared_px**2
         return out
-    o_r, o_t = measured
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cu = np.where(r > 1e-9, d[..., 0] / np.maximum(r, 1e-12), 1.0)
-        su = np.where(r > 1e-9, d[..., 1] / np.maximum(r, 1e-12), 0.0)
-    uu = o_r * cu * cu + o_t * su * su
-    vv = o_r * su * su + o_t * cu * cu
-    uv = (o_r - o_t) * cu * su
+    per_led = _radial_cov(d, r, *measured)
     for i in range(4):
-        u, v = 2 * i, 2 * i + 1
-        out[:, u, u], out[:, v, v] = uu[:, i], vv[:, i]
-        out[:, u, v] = out[:, v, u] = uv[:, i]
+        out[:, 2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = per_led[:, i]
     return out
 
 
