@@ -1,4 +1,5 @@
-"""The report model: the summary of the sections' claims, links, scrolling tables, wide figures."""
+"""The report model: the summary of the sections' claims, each section's conclusion from them, links, scrolling
+tables, wide figures."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vispos.report.html import Claim, Figure, Report, Section, Table
+from vispos.report.html import Claim, Figure, Report, Section, Table, conclusion
 
 
 def _report(tmp_path: Path) -> Report:
@@ -50,8 +51,26 @@ def test_figures_open_full_size_wide_ones_span_tables_scroll(tmp_path: Path) -> 
     assert "<div class='scroll'><table><caption>t</caption>" in html
 
 
+def test_each_section_opens_with_a_conclusion_computed_from_its_claims(tmp_path: Path) -> None:
+    report = _report(tmp_path)
+    text = conclusion(report.sections[0])
+    assert text == (
+        "1 of the 2 goals it judges are met; missed: y fast: 3 ms (goal <= 1 ms). "
+        "Measured without a goal: z seen: 12 %."
+    )
+    html = report.write(tmp_path).read_text()
+    assert html.index("<p class='conclusion'><strong>Conclusion.</strong> 1 of the 2") < html.index("<figure")
+    sections = json.loads((tmp_path / "report.json").read_text())["sections"]
+    assert sections[0]["conclusion"] == text and sections[1]["conclusion"] == ""
+    one = Section("c", "C", claims=[Claim("x small", "0.5 cm", "<= 1 cm", True)])
+    assert conclusion(one) == "Its one goal is met."
+    one.claims.append(Claim("w small", "0.1 cm", "<= 1 cm", True))
+    assert conclusion(one) == "All 2 goals it judges are met."
+
+
 def test_no_claims_no_summary(tmp_path: Path) -> None:
     report = Report("t", "lab.toml")
     report.add_section(Section("a", "A"))
-    assert "id='summary'" not in report.write(tmp_path).read_text()
+    html = report.write(tmp_path).read_text()
+    assert "id='summary'" not in html and "class='conclusion'" not in html
     assert json.loads((tmp_path / "report.json").read_text())["summary"] == []

@@ -21,7 +21,7 @@ import numpy as np
 
 from vision.overhead.calibration import OverheadCalibration
 from vispos.report.context import Context
-from vispos.report.html import Figure, Section, Table
+from vispos.report.html import Claim, Figure, Section, Table
 from vispos.studies.calibration import (
     DEFAULT_AZIMUTHS,
     DEFAULT_TILT_DEG,
@@ -206,6 +206,16 @@ def calibration_section(ctx: Context) -> Section:
             study_rows.setdefault(entry["terms"], [entry["terms"]]).extend(
                 [entry["fit_rms_px"], entry["heldout_rms_px"]]
             )
+        error = np.asarray(v["position_error_mm"], dtype=float)
+        section.claims.append(
+            Claim(
+                f"{cam.name}: calibration residual on held-out dots, and the calibrated pose against the truth",
+                f"{meta['heldout_rms_corrected_px']:.3g} px RMS (corrected pixels) to {meta['theta_data_max_deg']:.1f} "
+                f"deg; position {np.hypot(*error[:2]):.2g} mm, yaw {v['yaw_error_deg']:.2g} deg off",
+                "-",
+                None,
+            )
+        )
         expected = calib.focal_c * np.tan(np.radians(DEFAULT_TILT_DEG))
         data["cameras"][cam.name] = {
             "meta": meta,

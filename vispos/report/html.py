@@ -24,7 +24,7 @@ from vision.atomic import write_files_atomically
 from vision.jsonable import jsonable
 from vispos import version
 
-__all__ = ["Claim", "Figure", "Report", "Section", "Table"]
+__all__ = ["Claim", "Figure", "Report", "Section", "Table", "conclusion"]
 
 
 @dataclass(frozen=True)
@@ -57,8 +57,9 @@ class Claim:
 
 @dataclass
 class Section:
-    """One part of the report, built by one section builder; ``claims`` go to the summary at the top, ``data``
-    carries extra JSON-ready results and ``wall_s`` the builder's wall time (set by the runner)."""
+    """One part of the report, built by one section builder; ``claims`` go to the summary at the top and make the
+    section's conclusion (:func:`conclusion`), ``data`` carries extra JSON-ready results and ``wall_s`` the
+    builder's wall time (set by the runner)."""
 
     key: str
     title: str
@@ -68,6 +69,26 @@ class Section:
     data: dict[str, Any] = field(default_factory=dict)
     wall_s: float | None = None
     claims: list[Claim] = field(default_factory=list)
+
+
+def conclusion(section: Section) -> str:
+    """The section's conclusion, computed from its claims: how many of its goals are met, each missed one with
+    what was measured against its goal, and the measurements without a goal; empty for a section without claims."""
+    judged = [c for c in section.claims if c.met is not None]
+    missed = [c for c in judged if not c.met]
+    free = [c for c in section.claims if c.met is None]
+    parts = []
+    if judged and not missed:
+        parts.append("Its one goal is met." if len(judged) == 1 else f"All {len(judged)} goals it judges are met.")
+    elif judged:
+        parts.append(
+            f"{len(judged) - len(missed)} of the {len(judged)} goals it judges are met; missed: "
+            + "; ".join(f"{c.claim}: {c.measured} (goal {c.goal})" for c in missed)
+            + "."
+        )
+    if free:
+        parts.append(f"Measured without a goal: {'; '.join(f'{c.claim}: {c.measured}' for c in free)}.")
+    return " ".join(parts)
 
 
 def _cell(value: Any) -> str:
@@ -98,6 +119,7 @@ nav{background:#f4f4f6;padding:.6em 1.2em;border-radius:6px}section{margin-top:2
 .wall{color:#777;font-size:.85em}.figs{display:flex;flex-wrap:wrap;gap:1em}
 figure{margin:0;flex:1 1 460px;max-width:100%}figure.wide{flex-basis:100%}
 figure img{max-width:100%;border:1px solid #ccc}
+.conclusion{background:#f4f4f6;padding:.5em .8em;border-left:4px solid #889}
 .scroll{overflow-x:auto;max-width:100%}.met{background:#e3f4e8}.missed{background:#fbe3e1}.open{background:#f4f4f6}
 td.text{text-align:left}
 figcaption{font-size:.85em;color:#444;max-width:660px}
@@ -161,6 +183,7 @@ class Report:
                     "key": s.key,
                     "title": s.title,
                     "wall_s": s.wall_s,
+                    "conclusion": conclusion(s),
                     "paragraphs": s.paragraphs,
                     "figures": figures,
                     "tables": [{"caption": t.caption, "columns": t.columns, "rows": t.rows} for t in s.tables],
@@ -230,6 +253,8 @@ class Report:
         for s in self.sections:
             wall = "" if s.wall_s is None else f"<p class='wall'>wall time {s.wall_s:.2f} s</p>"
             out.append(f"<section id='{e(s.key)}'><h2>{e(s.title)}</h2>{wall}")
+            if text := conclusion(s):
+                out.append(f"<p class='conclusion'><strong>Conclusion.</strong> {_paragraph(text)}</p>")
             out += [f"<p>{_paragraph(p)}</p>" for p in s.paragraphs]
             if s.figures:
                 out.append("<div class='figs'>")

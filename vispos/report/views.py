@@ -24,7 +24,7 @@ from sim.scenario.model import Robot
 from sim.testbed import OverheadPair
 from vispos.progress import progress
 from vispos.report.context import Context
-from vispos.report.html import Figure, Section, Table
+from vispos.report.html import Claim, Figure, Section, Table
 from vispos.report.layout import draw_layout
 
 __all__ = ["LED_ANGLES_DEG", "LED_ANGLES_QUICK_DEG", "LED_PIXELS_COLUMN", "views_section"]
@@ -445,6 +445,15 @@ def views_section(ctx: Context) -> Section:
             "bounded by saturation minus the off-frame diffuser's grey level (which vignetting and illumination "
             "change across the image) while the LED covers whole pixels, and falls once its image is sub-pixel "
             "and the blur spreads it."
+        )
+        section.claims.append(
+            Claim(
+                f"{cam.name}: LED image area on the axis and at the field's edge",
+                f"{first[5]:.2f} px at {first[0]:.0f} deg, {last[5]:.2f} px at {last[0]:.0f} deg; |on - off| peak "
+                f"{first[7]:.0f} -> {last[7]:.0f} grey levels",
+                "-",
+                None,
+            )
         )
         data["led_table"] = {
             "camera": cam.name,
