@@ -57,6 +57,7 @@ __all__ = [
     "landmark_table",
     "overhead_table",
     "providers",
+    "single_aids",
     "with_combinations",
     "with_success",
 ]
@@ -199,6 +200,12 @@ def _systematic(pred: Any, valid: NDArray[np.bool_]) -> NDArray[np.float64] | No
     two-level split, e.g. the paper's closed forms)."""
     cov_sys = getattr(pred, "cov_sys", None)
     return None if cov_sys is None else np.where(valid[:, None, None], cov_sys, np.nan)
+
+
+def single_aids(kind: str, aid: Any) -> list[tuple[str, Any]]:
+    """The single aids ``(type, aid)`` of an action: itself, or the parts of a combination (:func:`combined_table`:
+    type ``"overhead+landmark"``, aid ``(camera, landmark id)``)."""
+    return list(zip(kind.split("+"), aid if "+" in kind else (aid,), strict=True))
 
 
 def combined_table(overhead: ActionTable, landmark: ActionTable) -> ActionTable:

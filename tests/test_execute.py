@@ -150,7 +150,7 @@ class _PlannedFixes:
     def __init__(self, problem, nodes):
         self.problem, self.nodes, self.last_reason = problem, list(nodes), None
 
-    def fix(self, kind, aid, truth, prior):
+    def fix(self, kind, aid, truth, prior, sample):
         return [Fix((kind, aid), prior, self.problem.graph.node(self.nodes.pop(0)).cov)]
 
 
@@ -193,7 +193,7 @@ class _ModelFixes:
         self.tables = {(t.type, t.aid): t for t in problem.single_tables}
         self.last_reason, self.last_failed, self.attempts = None, None, []
 
-    def fix(self, kind, aid, truth, prior):
+    def fix(self, kind, aid, truth, prior, sample):
         i = int(np.argmin(np.hypot(*(self.problem.path.points - prior[:2]).T)))
         out = []
         for k, a in zip(kind.split("+"), aid if "+" in kind else (aid,), strict=True):

@@ -5,6 +5,7 @@ lines' errors. Fixed seeds."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 from pathlib import Path
@@ -107,6 +108,53 @@ def test_margin_files_round_trip_and_name_what_is_wrong(tmp_path: Path) -> None:
     path.write_text("{")
     with pytest.raises(ValueError, match="not JSON"):
         load_margins(path)
+
+
+def _with_motion(m: FixMargins, factor: float, n: int = 4000) -> FixMargins:
+    """``m`` with a flat motion margin: every quantile ``factor``."""
+    table = quantile_table(np.ones(n), what="runs")
+    return dataclasses.replace(
+        m, motion={**table, "quantiles": [factor] * len(table["levels"]), "source": {"command": "test"}}
+    )
+
+
+def test_motion_margins_round_trip_and_a_version_1_file_has_none(tmp_path: Path) -> None:
+    m = _with_motion(_margins(1.05, 1.4), 1.01)
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(m.to_dict()))
+    loaded = load_margins(path)
+    assert loaded.to_dict() == m.to_dict() and loaded.motion_factor(0.99) == pytest.approx(1.01)
+    path.write_text(json.dumps({**_margins(1.05, 1.4).to_dict(), "version": 1}))
+    old = load_margins(path)
+    assert old.motion is None and old.factor("landmark", 0.99) == pytest.approx(1.4)
+    with pytest.raises(ValueError, match="no motion margin"):
+        old.motion_factor(0.99)
+    bad = m.to_dict()
+    bad["motion"] = {"levels": [0.5]}
+    path.write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="motion needs 'levels' and 'quantiles'"):
+        load_margins(path)
+    bad["motion"] = {**m.motion, "quantiles": [*m.motion["quantiles"][:-1], 0.5]}  # type: ignore[index]
+    path.write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="the motion margin: quantiles must be positive and non-decreasing"):
+        load_margins(path)
+    path.write_text(json.dumps({**m.to_dict(), "version": 3}))
+    with pytest.raises(ValueError, match="unsupported version 3"):
+        load_margins(path)
+
+
+def test_the_motion_margin_is_one_more_event_and_tightens_the_bound(lab: Scenario) -> None:
+    """With a motion margin the union bound has the plan's fixes and the motion as events, and the plan holds
+    C_max divided by the motion's factor on the inflated fixes."""
+    margins = _with_motion(_margins(1.05, 1.5), 1.02)
+    problem, result, margin = chance_constrained(planning_problem(lab), "pareto", margins, 0.05)
+    assert result.ok and margin.converged and margin.motion_factor == pytest.approx(1.02)
+    assert margin.events == margin.fixes + 1 and margin.risk_bound <= 0.05 + 1e-12
+    assert margin.level == pytest.approx(per_fix_level(0.05, margin.fixes_assumed + 1))
+    assert problem.cmax_cm2 == margin.cmax_planned_cm2 == pytest.approx(500.0 / 1.02)
+    ok, profile = problem.graph.check_sequence(result.actions)
+    assert ok and max(a for _, a in profile) <= 500.0 / 1.02 * (1 + 1e-9)
+    assert margin.source["motion"] == {"command": "test"} and "the closed loop's motion x1.0200" in margin.describe()
 
 
 def test_a_unit_margin_plans_as_the_model_does(lab: Scenario) -> None:

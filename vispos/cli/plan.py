@@ -8,9 +8,10 @@ The geometric path, the action tables and graph, and the search ``--method`` (or
 of :mod:`vispos.studies.planning_problem`, with the path sampled every ``--step`` m and the bound ``--cmax-cm2``.
 A searched plan is chance-constrained (:func:`vispos.studies.planning_problem.chance_constrained`,
 :mod:`planning.risk`): the predicted fixes are inflated by the validated margins (``--margins``, default the
-scenario's shipped ``assets/calibration/<scenario>/fix_margins.json``) so that the probability that some executed
-fix comes out beyond its inflated prediction is at most ``--risk``; ``--no-margin`` plans on the models'
-predictions alone (the paper's plan). The simple strategy decides online and takes no margin.
+scenario's shipped ``assets/calibration/<scenario>/fix_margins.json``), and the bound divided by its motion margin
+(the closed loop's motion, ``vispos validate motion``), so that the probability that some executed fix comes out
+beyond its inflated prediction or the motion beyond its margin is at most ``--risk``; ``--no-margin`` plans on the
+models' predictions alone (the paper's plan). The simple strategy decides online and takes no margin.
 
 Actions can fail (:mod:`planning.reliability`): each attempt succeeds with the detection rate that validation
 measured in its band (the ``success`` tables of the margins file; none with ``--no-margin``), an overhead one
@@ -21,9 +22,10 @@ Outputs in ``--out``: ``plan.json`` with the stable keys of docs/planning.md (``
 ``cost_s``, ``actions`` = list of ``{node, s_m, type, aid}``, ``max_area95_cm2``, ``profile`` = list of ``{s_m,
 area95_cm2}``; ``expected_cost_s`` and ``p_success``, null for the simple strategy), ``success`` (the service's
 ``answer`` probability and the success of one attempt per sensor and band) plus extras (path length, node and edge
-counts, timings, the graph's ``c0`` and ``cmax_cm2``, the search's statistics, ``risk`` and ``margin``: the factors
-per sensor, the per-fix quantile level, the fixes assumed and planned, the risk bound and where the margins came
-from; null without a margin).
+counts, timings, the graph's ``c0``, the mission's ``cmax_cm2``, the search's statistics, ``risk`` and ``margin``:
+the factors per sensor, the closed loop's motion factor and the bound the plan holds (``cmax_planned_cm2``), the
+per-event quantile level, the fixes assumed and planned, the risk bound and where the margins came from; null
+without a margin).
 ``--export-graph F`` writes ``ActionGraph.to_json`` (re-check any plan with ``ActionGraph.from_json`` +
 ``check_sequence``). ``--execute`` runs the closed loop in the testbed
 (:mod:`vispos.studies.execute`) for the planned sequence (or the simple strategy's online decisions with
@@ -177,6 +179,7 @@ def plan_command(args: argparse.Namespace) -> int:
         ensure_parent(target)
         write_files_atomically([(target, problem.graph.to_json().encode("utf-8"))])
     record = plan_record(problem, result, search_ms)
+    record["cmax_cm2"] = model.cmax_cm2  # the mission's; the plan's graph may hold a tighter one (margin)
     record["risk"] = None if margin is None else margin.risk
     record["margin"] = None if margin is None else margin.to_dict()
     record["success"] = {
@@ -226,6 +229,7 @@ def execute_and_report(
         result if isinstance(result, PlanResult) else None,
         runs.get("planned"),
         out / "fig14_plan.png",
+        problem.cmax_cm2,
     )
     fig15(runs, problem.cmax_cm2, out / "fig15_execution.png")
     lines = []

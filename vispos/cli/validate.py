@@ -18,6 +18,7 @@ from typing import Any
 from uncertainty.overhead_errors import WORKFLOWS
 from vision.landmark.detect import ESTIMATORS
 from vispos.cli import margins as margins_cmd
+from vispos.cli import motion as motion_cmd
 from vispos.report.campaign import campaign_figures
 from vispos.studies.campaign.executors import EXECUTOR_SPECS
 from vispos.studies.campaign.runner import (
@@ -43,7 +44,7 @@ UNUSUAL_DRAW_P = 0.01
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``validate overhead|landmark`` (leaf parsers set ``func`` = :func:`validate_command`) and
-    ``validate margins`` (:mod:`vispos.cli.margins`)."""
+    ``validate margins`` (:mod:`vispos.cli.margins`) and ``validate motion`` (:mod:`vispos.cli.motion`)."""
     validate = subparsers.add_parser(
         "validate",
         description="Run a validation campaign of a sensor's uncertainty model on rendered frames.",
@@ -132,6 +133,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         p.add_argument("--out", metavar="DIR", required=True, help="output folder")
         p.set_defaults(func=validate_command)
     margins_cmd.add_parser(sensors)
+    motion_cmd.add_parser(sensors)
     return validate
 
 

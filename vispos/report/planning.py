@@ -58,11 +58,18 @@ FIG15_MEASURES = {
 """What :func:`planning_section` compares over the seeds (``Execution.summary`` keys)."""
 
 
-def fig14(problem: PlanningProblem, result: PlanResult | None, execution: Execution | None, path: Path) -> None:
+def fig14(
+    problem: PlanningProblem,
+    result: PlanResult | None,
+    execution: Execution | None,
+    path: Path,
+    cmax_cm2: float | None = None,
+) -> None:
     """Fig. 14: the map, the path, every action node (marker area by cost, colour by aid type; each type on a
     lane :data:`NODE_LANE_M` beside the path: overhead right of the travel direction, landmark on it,
     combination left), the chosen sequence (black rings) and the predicted 95 % ellipses of the executed plan every
-    :data:`ELLIPSE_EVERY_M` m, magnified :data:`ELLIPSE_MAGNIFICATION` times."""
+    :data:`ELLIPSE_EVERY_M` m, magnified :data:`ELLIPSE_MAGNIFICATION` times. ``cmax_cm2``: the mission's bound
+    where the plan's graph holds a tighter one (a motion margin, :mod:`planning.risk`)."""
     fig, ax = plt.subplots(figsize=(10, 5.6))
     draw_layout(ax, problem.scenario, show_robots=False)
     pts = problem.path.points
@@ -115,9 +122,10 @@ def fig14(problem: PlanningProblem, result: PlanResult | None, execution: Execut
     ]
     ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.9)
     method = result.method if result is not None else "-"
-    ax.set_title(
-        f"Fig. 14: action nodes (size ~ cost) and the {method} sequence, C_max = {problem.cmax_cm2:g} cm²", fontsize=10
-    )
+    bound = f"C_max = {problem.cmax_cm2:g} cm²"
+    if cmax_cm2 is not None and cmax_cm2 != problem.cmax_cm2:
+        bound = f"C_max = {cmax_cm2:g} cm², planned under {problem.cmax_cm2:.1f} cm²"
+    ax.set_title(f"Fig. 14: action nodes (size ~ cost) and the {method} sequence, {bound}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
@@ -190,7 +198,7 @@ def planning_section(ctx: Context) -> Section:
     seeds = [int(v) for v in rng.integers(2**32, size=EXECUTION_SEEDS_QUICK if ctx.quick else EXECUTION_SEEDS)]
     all_runs = [run_both(problem, executed, seed, testbed=ctx.testbed, plan_problem=plan_problem) for seed in seeds]
     runs = all_runs[0]
-    fig14(plan_problem, executed, runs.get("planned"), ctx.path("planning/fig14_plan.png"))
+    fig14(plan_problem, executed, runs.get("planned"), ctx.path("planning/fig14_plan.png"), problem.cmax_cm2)
     fig15(runs, problem.cmax_cm2, ctx.path("planning/fig15_execution.png"))
     summaries = [{key: run.summary() for key, run in rs.items()} for rs in all_runs]
     per_seed = [(seed, s) for seed, ss in zip(seeds, summaries, strict=True) for s in ss.values()]
@@ -351,7 +359,8 @@ def _claims(
             Claim(
                 f"chance-constrained plan (risk {margin.risk:g}) costs little more than the model's optimum",
                 f"{executed.cost_s:.2f} s ({100 * extra:+.1f} %), "
-                + ", ".join(f"{k} x{v:.3f}" for k, v in margin.factors.items()),
+                + ", ".join(f"{k} x{v:.3f}" for k, v in margin.factors.items())
+                + ("" if margin.motion_factor is None else f", motion x{margin.motion_factor:.4f}"),
                 "<= +10 %",
                 extra <= 0.10,
             )

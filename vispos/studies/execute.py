@@ -43,12 +43,13 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
+from planning.actions import single_aids
 from planning.graph import jsonable_aid
 from planning.search import PlanResult
 from planning.simple import SimplePolicy, SimpleResult
@@ -58,7 +59,7 @@ from uncertainty.ellipse import chi2_quantile_2dof
 from uncertainty.gaussian import PoseEstimate
 from uncertainty.odometry import OdometryModel, propagate_step, step_jacobians, step_noise, turn_q
 from uncertainty.se2 import wrap_angle
-from uncertainty.shared_bias import SharedBias
+from uncertainty.shared_bias import SharedBias, symmetric_sqrt
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.overhead.leds import LedPipelineConfig, locate_robot, pipeline_roi
 from vispos.progress import progress
@@ -71,6 +72,8 @@ __all__ = [
     "Execution",
     "Executor",
     "Fix",
+    "FixSource",
+    "ModelFixes",
     "PlannedAction",
     "Replanner",
     "execute",
@@ -251,12 +254,12 @@ class Executor:
         self.last_reason = None if det is not None else (res.reason or "not_found")
         return None if det is None else Fix(("landmark", landmark), det.pose, det.cov, det.cov_sys)
 
-    def fix(self, kind: str, aid: Any, truth: np.ndarray, prior: np.ndarray) -> list[Fix] | None:
-        """The fixes of an action (two for a combination); None when any of them fails (:attr:`last_failed` the
-        part that did, :attr:`last_reason` why: ``no_answer`` when the overhead service did not answer)."""
-        parts = list(zip(kind.split("+"), aid if "+" in kind else (aid,), strict=True))
+    def fix(self, kind: str, aid: Any, truth: np.ndarray, prior: np.ndarray, sample: int) -> list[Fix] | None:
+        """The fixes of an action (two for a combination) at path sample ``sample`` (:class:`FixSource`); None when
+        any of them fails (:attr:`last_failed` the part that did, :attr:`last_reason` why: ``no_answer`` when the
+        overhead service did not answer)."""
         out = []
-        for k, a in parts:
+        for k, a in single_aids(kind, aid):
             if k == "overhead" and not self.answered():
                 est, self.last_reason = None, "no_answer"
             else:
@@ -266,6 +269,45 @@ class Executor:
                 return None
             out.append(est)
         return out
+
+
+class ModelFixes:
+    """A :class:`FixSource` that draws the fixes from the fix models instead of rendering them: at the action's
+    path sample each aid's predicted covariance from ``problem``'s tables (its per-frame and systematic parts,
+    :meth:`PlanningProblem.fix_parts_at`), reported as it is, and the pose drawn about the truth from it, as
+    :class:`uncertainty.shared_bias.SharedBias` models a fix: ``C_sys^(1/2) u_a`` with ``u_a ~ N(0, I_3)`` drawn
+    once per aid and run, plus ``N(0, C_frame)`` per fix. Never fails. The executed covariance then differs
+    from the plan's only by the closed loop's motion (:mod:`vispos.studies.motion_margin`)."""
+
+    def __init__(self, problem: PlanningProblem, rng: np.random.Generator) -> None:
+        self.problem = problem
+        self.rng = rng
+        self.shared: dict[tuple[str, Any], np.ndarray] = {}
+        self.last_reason: str | None = None
+        self.last_failed: tuple[str, Any] | None = None
+
+    def fix(self, kind: str, aid: Any, truth: np.ndarray, prior: np.ndarray, sample: int) -> list[Fix]:
+        """The fixes of the action ``kind``/``aid`` at path sample ``sample`` (class docstring; ``prior`` unused)."""
+        out = []
+        for key, cov_frame, cov_sys in self.problem.fix_parts_at(sample, kind, aid):
+            u = self.shared.setdefault(key, self.rng.standard_normal(3))
+            error = symmetric_sqrt(cov_sys) @ u + self.rng.multivariate_normal(np.zeros(3), cov_frame)
+            pose = np.asarray(truth, dtype=float) + error
+            pose[2] = float(wrap_angle(pose[2]))
+            out.append(Fix(key, pose, cov_frame + cov_sys, cov_sys))
+        return out
+
+
+class FixSource(Protocol):
+    """Where the closed loop's fixes come from: :class:`Executor` (rendered frames and the real pipelines) or
+    :class:`ModelFixes` (the fix models). ``fix(kind, aid, truth, prior, sample)`` returns the fixes of an action
+    at path sample ``sample`` for the robot at ``truth`` believed at ``prior``, or None when it failed (then
+    ``last_failed`` names the part and ``last_reason`` why)."""
+
+    last_reason: str | None
+    last_failed: tuple[str, Any] | None
+
+    def fix(self, kind: str, aid: Any, truth: np.ndarray, prior: np.ndarray, sample: int) -> list[Fix] | None: ...
 
 
 MAX_FAILURES = 3
@@ -317,7 +359,7 @@ class _Run:
     def __init__(
         self,
         problem: PlanningProblem,
-        executor: Executor,
+        executor: FixSource,
         motion_rng: np.random.Generator,
         strategy: str,
         shared_bias: bool = True,
@@ -422,7 +464,7 @@ class _Run:
         the action succeeded."""
         target = self.facing(i, heading)
         self.turn_by(float(wrap_angle(target - self.est.mean[2])))
-        fixes = self.executor.fix(kind, aid, self.truth, self.est.mean.copy())
+        fixes = self.executor.fix(kind, aid, self.truth, self.est.mean.copy(), i)
         self.cost += cost
         ok = fixes is not None
         fix_area = None
@@ -462,7 +504,7 @@ class _Run:
 
 def execute(
     problem: PlanningProblem,
-    testbed: Testbed,
+    testbed: Testbed | None,
     seed: int | np.random.SeedSequence,
     planned: Sequence[PlannedAction] | None = None,
     policy: SimplePolicy | None = None,
@@ -470,25 +512,26 @@ def execute(
     strategy: str | None = None,
     replanner: Replanner | None = None,
     shared_bias: bool = True,
+    source: FixSource | None = None,
 ) -> Execution:
     """Drive the path in the testbed and act by the ``planned`` sequence or, online, by the simple
     ``policy`` (exactly one of them); ``samples`` limits the run to the first path samples; after a failed
     planned action the ``replanner`` (if any) replaces the rest of the plan. ``shared_bias``: the fixes of one aid
     share its systematic error in the estimate (:class:`uncertainty.shared_bias.SharedBias`), else every fix is
-    merged as independent (eq. 23)."""
+    merged as independent (eq. 23). ``source``: where the fixes come from (default: an :class:`Executor` on
+    ``testbed``, which may then be None only if ``source`` renders nothing, e.g. :class:`ModelFixes`)."""
     if (planned is None) == (policy is None):
         raise ValueError("execute needs exactly one of planned and policy")
     seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
     motion_seed, frame_seed, answer_seed = seq.spawn(3)  # the first two as spawn(2) gives them
     spec = problem.robot
-    homes = {name: r.pose.copy() for name, r in testbed.world.robots.items()}
-    for name in homes:
-        if name != spec.name:
-            testbed.place(name, PARK)
-    executor = Executor(testbed, problem, np.random.default_rng(frame_seed), np.random.default_rng(answer_seed))
+    if source is None:
+        if testbed is None:
+            raise ValueError("execute renders its fixes in a testbed: give one, or a fix source")
+        source = Executor(testbed, problem, np.random.default_rng(frame_seed), np.random.default_rng(answer_seed))
     run = _Run(
         problem,
-        executor,
+        source,
         np.random.default_rng(motion_seed),
         strategy or ("planned" if planned is not None else "simple"),
         shared_bias,
@@ -497,7 +540,7 @@ def execute(
     for a in planned or ():
         by_sample.setdefault(a.sample, []).append(a)
     n = len(problem.path) if samples is None else min(int(samples), len(problem.path))
-    try:
+    with _others_parked(testbed, spec.name):
         run.record("start", 0)
         for i in progress(range(n), desc=f"execute {run.execution.strategy}", unit="sample"):
             if i > 0:
@@ -514,10 +557,22 @@ def execute(
                     run.record("action", i, type=d.type, aid=None, ok=False, reason="no_camera", fix_area95_cm2=None)
                 else:
                     run.leave_actions(i, run.act(i, d.type, d.aid, d.heading, d.cost_s)[0])
+    return run.execution
+
+
+@contextlib.contextmanager
+def _others_parked(testbed: Testbed | None, robot: str) -> Iterator[None]:
+    """The testbed's robots other than ``robot`` parked at :data:`PARK` for the run, then put back home."""
+    homes = {} if testbed is None else {name: r.pose.copy() for name, r in testbed.world.robots.items()}
+    try:
+        for name in homes:
+            if name != robot and testbed is not None:
+                testbed.place(name, PARK)
+        yield
     finally:
         for name, pose in homes.items():
-            testbed.place(name, pose)
-    return run.execution
+            if testbed is not None:
+                testbed.place(name, pose)
 
 
 def _act_on_plan(

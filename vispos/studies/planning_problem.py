@@ -43,6 +43,7 @@ from planning.actions import (
     landmark_table,
     overhead_table,
     providers,
+    single_aids,
     with_combinations,
     with_success,
 )
@@ -97,30 +98,44 @@ MARGINS_FILE = "fix_margins.json"
 @dataclass(frozen=True)
 class Margin:
     """The margin a chance-constrained plan used (``plan.json`` ``margin``): the ``risk`` asked for, the
-    per-fix quantile ``level``, the ``fixes`` it was computed for and the plan's own count, the ``factors``
-    per sensor, the ``rounds`` it took, whether it ``converged`` (the plan has no more fixes than assumed:
-    then the union bound holds) and the margins' ``source``."""
+    per-event quantile ``level``, the ``fixes`` it was computed for and the plan's own count, the ``factors``
+    per sensor, the ``motion_factor`` the bound was divided by (None: the margins have no motion margin), the
+    bound ``cmax_planned_cm2`` the plan holds, the ``rounds`` it took, whether it ``converged`` (the plan has no
+    more fixes than assumed: then the union bound holds) and the margins' ``source``."""
 
     risk: float
     level: float
     fixes_assumed: int
     fixes: int
     factors: dict[str, float]
+    motion_factor: float | None
+    cmax_planned_cm2: float
     rounds: int
     converged: bool
     source: dict[str, Any]
 
     @property
+    def events(self) -> int:
+        """The union bound's events: the plan's fixes, and the closed loop's motion where it has a margin."""
+        return self.fixes + (self.motion_factor is not None)
+
+    @property
     def risk_bound(self) -> float:
-        """The bound on the probability that some fix of the plan exceeds its inflated prediction."""
-        return self.fixes * (1.0 - self.level)
+        """The bound on the probability that some fix of the plan exceeds its inflated prediction or the motion
+        its margin."""
+        return self.events * (1.0 - self.level)
 
     def describe(self) -> str:
         """One line for people: the factors, the quantile, the fixes assumed and taken, the bound."""
         factors = ", ".join(f"{k} x{v:.3f}" for k, v in self.factors.items())
+        motion = (
+            ""
+            if self.motion_factor is None
+            else f"; the closed loop's motion x{self.motion_factor:.4f}, C_max held {self.cmax_planned_cm2:.1f} cm^2"
+        )
         return (
-            f"fixes inflated {factors} (the {100 * self.level:.2f} % quantile of validation, for "
-            f"{self.fixes_assumed} fixes; the plan takes {self.fixes}): P(a fix beyond it) <= "
+            f"fixes inflated {factors}{motion} (the {100 * self.level:.2f} % quantile of validation, for "
+            f"{self.fixes_assumed} fixes; the plan takes {self.fixes}): P(any beyond it) <= "
             f"{self.risk_bound:.3g}{'' if self.converged else ' -- NOT converged, the bound is over the risk'}"
         )
 
@@ -132,6 +147,8 @@ class Margin:
             "fixes_assumed": self.fixes_assumed,
             "fixes": self.fixes,
             "factors": self.factors,
+            "motion_factor": self.motion_factor,
+            "cmax_planned_cm2": self.cmax_planned_cm2,
             "risk_bound": self.risk_bound,
             "rounds": self.rounds,
             "converged": self.converged,
@@ -163,12 +180,12 @@ class PlanningProblem:
         """The tables of single aids (no combinations)."""
         return [t for t in self.tables if "+" not in t.type]
 
-    def inflated(self, factors: dict[str, float]) -> PlanningProblem:
+    def inflated(self, factors: dict[str, float], cmax_cm2: float | None = None) -> PlanningProblem:
         """The same problem with each single aid's covariances times its sensor's ``factors`` entry (module
-        docstring, 2; the combinations formed again from the inflated ones) and its graph built anew; the path
-        and the fix models are not evaluated again."""
+        docstring, 2; the combinations formed again from the inflated ones), the bound ``cmax_cm2`` (default
+        its own) and its graph built anew; the path and the fix models are not evaluated again."""
         singles = [inflated(t, factors[t.type]) if t.type in factors else t for t in self.single_tables]
-        return self._with_singles(singles)
+        return self._with_singles(singles, cmax_cm2=cmax_cm2)
 
     def with_success(self, rates: SuccessRates) -> PlanningProblem:
         """The same problem with its actions able to fail (:mod:`planning.reliability`): each single aid's
@@ -205,12 +222,15 @@ class PlanningProblem:
     def fix_parts(self, node: ActionNode) -> list[tuple[tuple[str, Any], np.ndarray, np.ndarray]]:
         """The fixes of an action node, one per aid (two for a combination): ``((type, aid), C_frame, C_sys)``
         from the single aids' tables at the node's path sample (``C_sys`` zero where a table has no split)."""
-        i = int(np.argmin(np.abs(np.asarray(self.path.s) - node.s_m)))
+        return self.fix_parts_at(int(np.argmin(np.abs(np.asarray(self.path.s) - node.s_m))), node.type, node.aid)
+
+    def fix_parts_at(self, sample: int, kind: str, aid: Any) -> list[tuple[tuple[str, Any], np.ndarray, np.ndarray]]:
+        """:meth:`fix_parts` of the action ``kind``/``aid`` at path sample ``sample``."""
         parts = []
-        for kind, aid in zip(node.type.split("+"), node.aid if "+" in node.type else (node.aid,), strict=True):
-            t = self._tables_by_aid[(kind, aid)]
-            sys_ = np.zeros((3, 3)) if t.cov_sys is None else t.cov_sys[i]
-            parts.append(((kind, aid), t.cov[i] - sys_, sys_))
+        for key in single_aids(kind, aid):
+            t = self._tables_by_aid[key]
+            sys_ = np.zeros((3, 3)) if t.cov_sys is None else t.cov_sys[sample]
+            parts.append((key, t.cov[sample] - sys_, sys_))
         return parts
 
     @cached_property
@@ -224,16 +244,18 @@ class PlanningProblem:
         path: PlanPath | None = None,
         c0: np.ndarray | None = None,
         start_heading: float | None = None,
+        cmax_cm2: float | None = None,
     ) -> PlanningProblem:
         """This problem with the single aids' tables ``singles`` (the combinations formed again where this one
-        has them), the same success rates and its graph built anew."""
+        has them), the same success rates and its graph built anew (on ``path``, from ``c0`` and
+        ``start_heading``, under ``cmax_cm2``: each default this problem's)."""
         tables = with_combinations(singles) if len(singles) < len(self.tables) else singles
         problem = _with_graph(
             self.scenario,
             self.robot,
             self.path if path is None else path,
             tables,
-            self.cmax_cm2,
+            self.cmax_cm2 if cmax_cm2 is None else float(cmax_cm2),
             self.calibrations,
             self.timings_ms,
             self.c0 if c0 is None else c0,
@@ -413,7 +435,7 @@ def fix_count(problem: PlanningProblem, result: PlanResult | SimpleResult) -> in
     """The fixes a plan takes: one per action node, two for an overhead + landmark one."""
     if not isinstance(result, PlanResult):
         return 0
-    return sum(len(problem.graph.node(a).type.split("+")) for a in result.actions)
+    return sum(len(single_aids(nd.type, nd.aid)) for nd in map(problem.graph.node, result.actions))
 
 
 def load_margins(path: str | Path) -> FixMargins:
@@ -434,25 +456,33 @@ def default_margins(scenario: Scenario) -> FixMargins | None:
 def chance_constrained(
     model: PlanningProblem, method: str, margins: FixMargins, risk: float
 ) -> tuple[PlanningProblem, PlanResult | SimpleResult, Margin]:
-    """A plan of ``model``'s mission whose executed fixes all stay within their inflated predictions with
-    probability >= 1 - ``risk`` (:mod:`planning.risk`): plan with the fixes inflated to the per-fix level of
-    ``k`` fixes (:meth:`PlanningProblem.inflated`), count the plan's fixes, and repeat with that count until the
-    plan has no more fixes than assumed (``k`` starts at 1). Returns the inflated problem, its plan and the
-    margin. Not for the simple strategy, which decides online on the executed covariance."""
+    """A plan of ``model``'s mission whose executed fixes all stay within their inflated predictions, and whose
+    closed-loop motion within its margin where the margins have one, with probability >= 1 - ``risk``
+    (:mod:`planning.risk`): plan with the fixes inflated to the per-event level of ``k`` fixes (and the motion)
+    and under C_max divided by the motion margin (:meth:`PlanningProblem.inflated`), count the plan's fixes, and
+    repeat with that count until the plan has no more fixes than assumed (``k`` starts at 1). Returns the
+    inflated problem, its plan and the margin. Not for the simple strategy, which decides online on the executed
+    covariance."""
     if method == "simple":
         raise ValueError("--risk: the simple strategy decides online on the executed covariance; use --no-margin")
     assumed = 1
+    with_motion = margins.motion is not None
     for rounds in range(1, MAX_MARGIN_ROUNDS + 1):
-        level = per_fix_level(risk, assumed)
+        level = per_fix_level(risk, assumed + with_motion)
         factors = margins.factors(level)
-        problem = model.inflated(factors)
+        motion = margins.motion_factor(level) if with_motion else None
+        cmax = model.cmax_cm2 / (motion or 1.0)
+        problem = model.inflated(factors, cmax_cm2=cmax)
         result = run_method(problem, method)
         fixes = fix_count(problem, result)
         converged = fixes <= assumed
         if converged or not result.ok or rounds == MAX_MARGIN_ROUNDS:
             break
         assumed = fixes
-    margin = Margin(risk, level, assumed, fixes, factors, rounds, converged, dict(margins.source))
+    source = dict(margins.source)
+    if margins.motion is not None:
+        source["motion"] = margins.motion.get("source")
+    margin = Margin(risk, level, assumed, fixes, factors, motion, cmax, rounds, converged, source)
     return problem, result, margin
 
 
