@@ -45,7 +45,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from planning.graph import Action, ActionProvider, merge_batch
 from planning.reliability import SuccessRates, expected_costs
-from uncertainty.landmark import CameraMount, facing_heading
+from uncertainty.landmark import facing_heading
+from uncertainty.onboard_camera import CameraMount
 
 __all__ = [
     "ActionTable",

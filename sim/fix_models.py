@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike
 from sim.scenario.model import Landmark, LedLayout, Scenario, SensorEffects
 from sim.sensor import LUMA_WEIGHTS
 from sim.systematics import overhead_systematics, sheet_systematics
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.overhead_errors import CalibrationErrors, FrameNoise, OverheadSystematics
 from uncertainty.overhead_errors import FixPrediction as OverheadPrediction
 from uncertainty.overhead_errors import predict_fix as overhead_fix

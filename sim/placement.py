@@ -17,7 +17,7 @@ from sim.occlusion import lines_clear
 from sim.scenario.geometry import footprint_corners
 from sim.scenario.model import Landmark, OverheadCamera, Robot, Scenario
 from sim.scenario.walls import sheet_axes, wall_polygon
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.se2 import wrap_angle
 
 _FLOOR_LINE_M = 1e-6

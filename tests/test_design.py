@@ -18,7 +18,7 @@ from sim.scenario import default_scenario_path, loads_scenario
 from sim.scenario.geometry import point_in_polygon, polygons_overlap
 from sim.scenario.model import Landmark
 from sim.scenario.walls import face_of, sheet_axes, wall_polygon
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from vispos import cli
 from vispos.report.design import design_figures
 from vispos.studies.design.coverage import CoverageModel, OverheadTable, moved_model

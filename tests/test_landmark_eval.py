@@ -19,7 +19,8 @@ from sim.placement import line_of_sight
 from sim.scenario import load_scenario
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import onboard_intrinsics
-from uncertainty.landmark import CameraMount, facing_heading
+from uncertainty.landmark import facing_heading
+from uncertainty.onboard_camera import CameraMount
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vispos import cli
 from vispos.studies.aruco import (

@@ -13,13 +13,11 @@ import pytest
 from sim.frames import onboard_pose
 from sim.scenario.model import OnboardCamera
 from uncertainty.landmark import (
-    NO_MOUNT,
     REASON_BEHIND,
     REASON_OK,
     REASON_OUTSIDE_IMAGE,
     REASON_TOO_OBLIQUE,
     REASON_TOO_SMALL,
-    CameraMount,
     facing_heading,
     landmark_covariance,
     landmark_vector,
@@ -32,6 +30,7 @@ from uncertainty.landmark import (
     robot_pose,
     robot_pose_jacobian,
 )
+from uncertainty.onboard_camera import NO_MOUNT, CameraMount
 from uncertainty.se2 import wrap_angle
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.pinhole import PinholeIntrinsics
@@ -405,7 +404,8 @@ def test_first_order_breaks_down_with_distance():
 
 
 def predict(poses, X_L, mount, **kw):
-    return predict_covariance(poses, X_L, V_L, HALF_W, mount, FOCAL, PITCH, RES, **kw)
+    cam = OnboardCamera(RES, CCD, FOCAL, (mount.x, mount.y, mount.z), mount.yaw, mount.pitch)
+    return predict_covariance(poses, X_L, (HALF_W, V_L), cam, **kw)
 
 
 def facing_poses(xy, X_L, mount):

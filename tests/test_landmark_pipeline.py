@@ -28,7 +28,8 @@ from sim.landmarks import inner_frame_corners_px, sheet_visible_fraction, turn_s
 from sim.scenario import load_scenario
 from sim.sensor import CleanFrame, apply_sensor
 from sim.world import LANDMARK_STANDOFF
-from uncertainty.landmark import CameraMount, landmark_vector, robot_pose
+from uncertainty.landmark import landmark_vector, robot_pose
+from uncertainty.onboard_camera import CameraMount
 from vision.landmark.detect import (
     LandmarkPipelineConfig,
     bilinear,

@@ -20,8 +20,9 @@ from planning.path import FreeSpace, straight_path
 from planning.simple import SimplePolicy, simple_strategy
 from sim.fix_models import LandmarkFixModel, OverheadFixModel
 from sim.scenario.model import Landmark
-from uncertainty.landmark import CameraMount, facing_heading
+from uncertainty.landmark import facing_heading
 from uncertainty.odometry import motion_between
+from uncertainty.onboard_camera import CameraMount
 
 ODO = {"k_r": 1e-3, "k_l": 1e-3, "wheel_base": 0.5}
 

@@ -23,7 +23,7 @@ from sim.scenario import ScenarioError, load_scenario, loads_scenario
 from sim.testbed import LED_MARGIN_PX, onboard_intrinsics
 from sim.testbed import Testbed as OnboardTestbed
 from sim.world import LANDMARK_PX_PER_M
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from vision.landmark.generator import image_size
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vispos import cli

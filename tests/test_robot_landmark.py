@@ -9,7 +9,7 @@ import pytest
 from sim import testbed as tbmod
 from sim.frames import onboard_pose
 from sim.landmarks import inner_frame_corners_world
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from vision.landmark.detect import detect_landmarks
 from vision.pinhole import PinholeIntrinsics
 

@@ -15,7 +15,8 @@ from scipy import stats
 
 from sim.frames import onboard_pose
 from sim.scenario.model import OnboardCamera
-from uncertainty.landmark import CameraMount, facing_heading, landmark_vector_of_pose, mirror_pose, robot_pose
+from uncertainty.landmark import facing_heading, landmark_vector_of_pose, mirror_pose, robot_pose
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.se2 import wrap_angle
 from uncertainty.sheet import (
     SheetCamera,

@@ -78,17 +78,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uncertainty.ellipse import chi2_quantile_2dof
+from uncertainty.onboard_camera import NO_MOUNT, CameraMount, PinholeCamera
 from uncertainty.se2 import wrap_angle
 
 __all__ = [
-    "NO_MOUNT",
     "REASONS",
     "REASON_BEHIND",
     "REASON_OK",
     "REASON_OUTSIDE_IMAGE",
     "REASON_TOO_OBLIQUE",
     "REASON_TOO_SMALL",
-    "CameraMount",
     "Prediction",
     "facing_heading",
     "landmark_covariance",
@@ -120,38 +119,6 @@ REASONS = {
 
 _K95 = chi2_quantile_2dof(0.95)
 _CM2_PER_M2 = 1e4
-
-
-@dataclass(frozen=True)
-class CameraMount:
-    """Where the on-board camera sits on the robot: position ``(x, y)`` (m) in the robot frame (x forward,
-    y left), ``yaw`` (rad), the facing of its optical axis relative to the robot heading, and, for the sheet
-    estimator (:mod:`uncertainty.sheet`), ``z`` the optical centre's height above the floor (m) and ``pitch``
-    (rad, up positive).
-
-    This is ``sim.scenario.model.OnboardCamera`` (``position``, ``yaw``, ``pitch``). The paper's measurement
-    equations need a horizontal optical axis and do not depend on the height (module docstring): they read
-    ``x``, ``y``, ``yaw`` only, and :func:`predict_covariance` refuses a pitched camera.
-    """
-
-    x: float = 0.0
-    y: float = 0.0
-    yaw: float = 0.0
-    z: float = 0.0
-    pitch: float = 0.0
-
-    @classmethod
-    def of(cls, camera: Any) -> CameraMount:
-        """The mount of any object with ``position`` (x, y[, z]), ``yaw`` and optionally ``pitch`` (e.g. an
-        ``OnboardCamera``)."""
-        pos = tuple(float(v) for v in camera.position)
-        return cls(
-            pos[0], pos[1], float(camera.yaw), pos[2] if len(pos) > 2 else 0.0, float(getattr(camera, "pitch", 0.0))
-        )
-
-
-NO_MOUNT = CameraMount()
-"""A camera at the robot centre facing the robot heading (the paper's eq. 13 case)."""
 
 
 def _as_last(a: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
@@ -625,12 +592,8 @@ def _predict_chunk(
 def predict_covariance(
     robot_poses: ArrayLike,
     landmark: Any,
-    v_l: float,
-    half_width: float,
-    mount: CameraMount,
-    focal: float,
-    pixel_pitch: float | tuple[float, float],
-    resolution: tuple[int, int],
+    half_size: tuple[float, float],
+    camera: PinholeCamera,
     sigma_px: float = 1.0,
     max_obliquity: float = math.radians(60.0),
     *,
@@ -652,9 +615,8 @@ def predict_covariance(
     Args:
         robot_poses: ``(N, 3)`` robot poses ``[x, y, theta]`` (m, rad).
         landmark: ``X_L = [x_l, y_l, theta_l]`` (or any object with a ``pose`` attribute).
-        v_l, half_width: half-height and half-width of the inner frame (m).
-        mount: the camera's mounting on the robot (pitch 0).
-        focal: focal length (m); ``pixel_pitch`` (m) and ``resolution`` (W, H) of the CCD.
+        half_size: ``(half_width, v_l)``, the inner frame's half-width and half-height (m).
+        camera: the on-board camera (:class:`PinholeCamera`; its mount's pitch must be 0).
         sigma_px: primary standard deviation in pixels (eq. 25-26: 1 pixel).
         max_obliquity: largest angle (rad) between the ray landmark centre -> camera and the landmark
             normal.
@@ -667,6 +629,9 @@ def predict_covariance(
     Returns:
         :class:`Prediction`.
     """
+    half_width, v_l = (float(v) for v in half_size)
+    focal, pixel_pitch, resolution = float(camera.focal), camera.pixel_pitch, camera.resolution
+    mount = CameraMount.of(camera)
     _check_geometry(focal, v_l, half_width)
     if mount.pitch != 0.0:
         raise ValueError(f"the landmark measurement equations need a horizontal optical axis, got pitch {mount.pitch}")

@@ -51,13 +51,13 @@ import numpy as np
 
 from uncertainty.ellipse import area95
 from uncertainty.landmark import (
-    CameraMount,
     landmark_covariance,
     landmark_vector,
     measurement_from_corners,
     mirror_pose,
     primary_covariance,
 )
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.se2 import wrap_angle
 from uncertainty.sheet import SheetCamera, SheetEdges, SheetFit, estimate_pose, residuals
 from uncertainty.sheet_errors import EdgeNoise, SheetModel, systematic_covariance
@@ -931,7 +931,7 @@ def detect_landmarks(
         K: the camera's intrinsics (pixels), :class:`vision.pinhole.PinholeIntrinsics`.
         pixel_pitch: CCD pixel size (m), scalar or (u, v) (eq. 25-26: sigma = pixel size).
         focal: focal length (m), the paper's lambda.
-        mount: the camera's mounting on the robot, :class:`uncertainty.landmark.CameraMount` (x, y, yaw; the
+        mount: the camera's mounting on the robot, :class:`uncertainty.onboard_camera.CameraMount` (x, y, yaw; the
             sheet estimator also reads its height z and pitch).
         landmark_poses: id -> ``[x, y, theta]`` or ``[x, y, theta, z]`` of the landmarks known a priori
             (theta = the outward normal, z the sheet centre's height; without z the sheet estimator takes the

@@ -39,7 +39,7 @@ from sim.scenario.model import Landmark, Scenario
 from sim.testbed import onboard_intrinsics
 from uncertainty.ellipse import area95
 from uncertainty.gaussian import PoseEstimate
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.se2 import relative
 from uncertainty.sheet_errors import SheetModel, SheetSystematics
 from vision.landmark.detect import detect_landmarks

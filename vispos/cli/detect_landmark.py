@@ -113,7 +113,7 @@ def detect_landmark_command(args: argparse.Namespace) -> int:
     """Handler of ``detect landmark``: prints the JSON result; returns 0 (also when nothing valid is found:
     see ``ok`` and ``reason``)."""
     from sim.fix_models import known_landmarks, sheet_models
-    from uncertainty.landmark import CameraMount
+    from uncertainty.onboard_camera import CameraMount
     from vision.landmark.detect import detect_landmarks
     from vision.pinhole import PinholeIntrinsics
     from vispos.files import json_bytes

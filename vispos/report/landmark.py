@@ -11,7 +11,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
 
-from uncertainty.landmark import REASONS, CameraMount, facing_heading, predict_covariance
+from uncertainty.landmark import REASONS, facing_heading, predict_covariance
+from uncertainty.onboard_camera import CameraMount
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vispos.report.context import Context
 from vispos.report.html import Claim, Figure, Section, Table
@@ -60,16 +61,7 @@ def uncertainty_maps(ctx: Context, step: float) -> dict[str, Any]:
     poses = np.column_stack([xy, np.where(good, heading, 0.0)])
     iw, ih = DEFAULT_LAYOUT.inner_frame_size
     pred = predict_covariance(
-        poses,
-        X_L,
-        ih / 2,
-        iw / 2,
-        mount,
-        cam.focal,
-        cam.pixel_pitch,
-        cam.resolution,
-        SIGMA_PX,
-        camera_height_offset=cam.position[2] - lm.position[2],
+        poses, X_L, (iw / 2, ih / 2), cam, SIGMA_PX, camera_height_offset=cam.position[2] - lm.position[2]
     )
     valid = pred.valid & good
     area = np.where(valid, pred.area95_cm2, np.nan).reshape(X.shape)

@@ -35,7 +35,7 @@ from sim.placement import robot_behind_camera
 from sim.scenario.model import Landmark
 from sim.testbed import Testbed
 from sim.world import LANDMARK_PX_PER_M, Quad, quad_frame
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from vision.landmark.generator import linear_to_srgb8, pixel_coverage, srgb_to_linear
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.pinhole import PinholeIntrinsics

@@ -56,7 +56,7 @@ from sim.fix_models import known_landmarks
 from sim.placement import footprint
 from sim.scenario import Scenario
 from sim.testbed import onboard_intrinsics
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.sheet import SheetCamera, SheetEdges, project_sheet, residuals
 from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, EdgeSpread, ResenseCorrection
 from vision.landmark.detect import DEFAULT_CONFIG, sheet_camera, sheet_edges

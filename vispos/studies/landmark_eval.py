@@ -55,7 +55,8 @@ from sim.placement import footprint, is_free, line_of_sight, robot_behind_camera
 from sim.scenario.model import Landmark, Robot, Scenario
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import Testbed, onboard_intrinsics
-from uncertainty.landmark import CameraMount, Prediction, predict_covariance
+from uncertainty.landmark import Prediction, predict_covariance
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.se2 import wrap_angle
 from uncertainty.sheet_errors import EdgeNoise, EdgeResponse
 from vision.jsonable import jsonable
@@ -356,12 +357,8 @@ def predicted_fix(
     return predict_covariance(
         np.asarray(pose, dtype=float)[None],
         lm.pose,
-        layout.inner_frame_size[1] / 2.0,
-        layout.inner_frame_size[0] / 2.0,
-        CameraMount.of(cam),
-        cam.focal,
-        cam.pixel_pitch,
-        cam.resolution,
+        (layout.inner_frame_size[0] / 2.0, layout.inner_frame_size[1] / 2.0),
+        cam,
         sigma_px,
         camera_height_offset=cam.position[2] - lm.position[2],
     )

@@ -59,7 +59,7 @@ from sim.occlusion import led_visibility
 from sim.placement import lines_of_sight
 from sim.scenario import Scenario
 from sim.scenario.model import Robot
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.shared_bias import SharedBias
 from vision.jsonable import read_json
 from vision.overhead.calibration import OverheadCalibration, default_calibration

@@ -34,9 +34,11 @@ import numpy as np
 from sim.frames import onboard_pose
 from sim.landmarks import inner_frame_corners_px
 from sim.scenario import Scenario
+from sim.scenario.model import OnboardCamera
 from sim.sensor import CleanFrame, apply_sensor
 from sim.testbed import Testbed, onboard_intrinsics
-from uncertainty.landmark import CameraMount, facing_heading, predict_covariance
+from uncertainty.landmark import facing_heading, predict_covariance
+from uncertainty.onboard_camera import CameraMount
 from vispos.progress import progress
 from vispos.studies.aruco import (
     ARUCO_DICT_NAME,
@@ -227,13 +229,13 @@ def map_poses_per_s(n: int = 1_000_000, repeats: int = 3, workers: int = 1) -> f
     side = max(int(math.sqrt(n)), 1)
     gx, gy = np.meshgrid(np.linspace(0.5, 6.0, side), np.linspace(-3.0, 3.0, side))
     xy = np.column_stack([gx.ravel(), gy.ravel()])
-    mount = CameraMount(0.38, 0.0, 0.0)
+    camera = OnboardCamera((640, 480), (4.8e-3, 3.6e-3), 4e-3, (0.38, 0.0, 0.0))
     X_L = np.array([0.0, 0.0, 0.0])
-    poses = np.column_stack([xy, facing_heading(xy, X_L, mount)])
+    poses = np.column_stack([xy, facing_heading(xy, X_L, CameraMount.of(camera))])
     poses = poses[np.isfinite(poses[:, 2])]
     best = math.inf
     for _ in range(max(int(repeats), 1)):
         t0 = time.perf_counter()
-        predict_covariance(poses, X_L, 0.1205, 0.077, mount, 4e-3, (7.5e-6, 7.5e-6), (640, 480), workers=workers)
+        predict_covariance(poses, X_L, (0.077, 0.1205), camera, workers=workers)
         best = min(best, time.perf_counter() - t0)
     return poses.shape[0] / best

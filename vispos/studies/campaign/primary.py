@@ -50,7 +50,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from sim.scenario import Scenario
 from uncertainty.landmark import (
-    CameraMount,
     landmark_covariance,
     landmark_vector,
     measurement_from_corners,
@@ -60,6 +59,7 @@ from uncertainty.landmark import (
     robot_pose,
 )
 from uncertainty.landmark import predict_covariance as predict_landmark
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.overhead import DIAGONALS, diagonal_alphas, fuse_two, hypotenuse_pose
 from uncertainty.overhead import predict_covariance as predict_overhead
 from uncertainty.se2 import compose

@@ -35,7 +35,7 @@ from sim.fix_models import LandmarkFixModel, OverheadFixModel
 from sim.occlusion import led_visibility
 from sim.placement import lines_of_sight, sample_free_poses
 from sim.scenario.model import Landmark, OverheadCamera
-from uncertainty.landmark import CameraMount
+from uncertainty.onboard_camera import CameraMount
 from uncertainty.overhead_errors import CalibrationErrors
 from vision.overhead.calibration import OverheadCalibration
 from vispos.studies.design.space import DesignSpace, Layout
