@@ -1,6 +1,6 @@
 """``vispos design``: the layout vector round-trips to a scenario the loader accepts, layouts keep their constraints,
 the coverage objective agrees with a brute-force computation pose by pose, the search does not lose to the
-scenario's own layout, and bad input exits 2."""
+scenario's own layout, a run writes its missions' costs, and bad input exits 2."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from uncertainty.landmark import CameraMount
 from vispos import cli
 from vispos.report.design import design_figures
 from vispos.studies.design.coverage import CoverageModel, OverheadTable, moved_model
+from vispos.studies.design.mission import mission_objective
 from vispos.studies.design.output import designed_toml
 from vispos.studies.design.run import DesignRequest, run_design
 from vispos.studies.design.space import CAMERA_CLEARANCE_M, LANDMARK_GAP_M, DesignSpace, Layout, own_layout
@@ -182,7 +183,7 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
         poses=300,
         random_layouts=10,
         validate=False,
-        mission=False,
+        missions=1,
         calibration_errors="shipped",
     )
     record = run_design(req, tmp_path, say=lambda *_: None, figures=design_figures)
@@ -190,9 +191,15 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
     cov = record["coverage"]
     assert cov["designed"] >= cov["scenario"] - 1e-12
     saved = json.loads((tmp_path / "design.json").read_text(encoding="utf-8"))
-    for key in ("ok", "reason", "objective", "scenario_file", "coverage", "mission_cost_s", "validation"):
+    keys = ("ok", "reason", "objective", "scenario_file", "coverage", "mission_cost_s", "validation")
+    for key in (*keys, "missions", "mission_costs_s", "mission_mean_cost_s"):
         assert key in saved
-    assert set(saved["coverage"]) == {"scenario", "grid", "random_best", "designed"}
+    layouts = {"scenario", "grid", "random_best", "designed"}
+    assert set(saved["coverage"]) == set(saved["mission_costs_s"]) == set(saved["mission_mean_cost_s"]) == layouts
+    assert [m["kind"] for m in saved["missions"]] == ["scenario", "random"]
+    for key, costs in saved["mission_costs_s"].items():  # the scenario's mission first, the mean the objective
+        assert len(costs) == 2 and costs[0] == saved["mission_cost_s"][key]
+        assert saved["mission_mean_cost_s"][key] == pytest.approx(mission_objective(costs))
     assert cli.main(["scenario", "check", saved["scenario_file"]]) == 0
     assert [c["cameras"] for c in saved["curve"]] == [1, 2]
     assert (tmp_path / "coverage_maps.png").is_file()
@@ -209,6 +216,7 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
         (["--cameras", "2", "--landmarks", "3", "--budget-s", "0"], "--budget-s"),
         (["--cameras", "2", "--landmarks", "1", "--landmark-heights", "2.5", "2.9"], "no sheet fits"),
         (["--cameras", "2", "--landmarks", "3", "--calibration-errors", "guessed"], "--calibration-errors"),
+        (["--cameras", "2", "--landmarks", "3", "--missions", "-2"], "--missions"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys):

@@ -1,40 +1,64 @@
-"""The mission objective: the planned cost (s) of the scenario's mission with a layout, by the exact (Pareto) search.
+"""The mission objective: the mean planned cost (s) of a set of missions with a layout, each by the exact (Pareto)
+search.
 
-The planning problem is :func:`vispos.studies.planning_problem.planning_problem` on the designed scenario
-(:func:`vispos.studies.design.space.designed_scenario`), its overhead cameras' calibrations the catalogue cameras'
-shipped ones moved to where the designed cameras hang (:func:`vispos.studies.design.coverage.moved_calibration`, as the
-coverage objective's models), planned on the models' predictions (no validated margin: the margins were validated
-for the scenario's own installation). A layout whose mission has no feasible plan under C_max scores
-:data:`INFEASIBLE_S`.
+The missions (:mod:`vispos.studies.design.missions`) are the scenario's own and ``--missions`` random ones over its
+free floor. Each is planned by :func:`vispos.studies.planning_problem.planning_problem` on the designed scenario
+(:func:`vispos.studies.design.space.designed_scenario`) with that mission, its overhead cameras' calibrations the
+catalogue cameras' shipped ones moved to where the designed cameras hang
+(:func:`vispos.studies.design.coverage.moved_calibration`, as the coverage objective's models), on the models'
+predictions (no validated margin: the margins were validated for the scenario's own installation). A mission with
+no feasible plan under C_max counts :data:`INFEASIBLE_S`.
+
+The objective is the MEAN over the missions, not the sum: it keeps the unit of one mission's cost (seconds per
+mission, comparable across ``--missions`` and with a design of the scenario's mission alone), and
+:data:`INFEASIBLE_S` stays above any mean of feasible plans, so that a broken constraint (one
+:data:`INFEASIBLE_S` more) still ranks below every layout without one. Mean and sum rank layouts alike.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
+from planning.path import PathError
 from uncertainty.overhead_errors import CalibrationErrors
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 from vispos.studies.design.coverage import moved_calibration
+from vispos.studies.design.missions import DesignMission
 from vispos.studies.design.space import DesignSpace, Layout, designed_scenario
 from vispos.studies.planning_problem import planning_problem, run_method
 
-__all__ = ["INFEASIBLE_S", "MissionModel"]
+__all__ = ["INFEASIBLE_S", "MissionModel", "mission_objective"]
 
 INFEASIBLE_S = 1000.0
-"""The objective of a layout with no feasible plan of the mission under C_max (s): above any plan's cost."""
+"""What a mission with no feasible plan under C_max costs in the objective (s): above any plan's cost."""
+
+
+def mission_objective(costs: Sequence[float | None]) -> float:
+    """The mean cost (s) over the missions' planned ``costs``, :data:`INFEASIBLE_S` for each infeasible one (None)."""
+    return float(np.mean([INFEASIBLE_S if c is None else c for c in costs]))
 
 
 class MissionModel:
-    """The mission objective of ``space`` under the bound ``cmax_cm2`` (module docstring), with the calibration
-    ``errors`` of catalogue cameras by name (default: their shipped calibrations')."""
+    """The mission objective of ``space`` over ``missions`` (the scenario's own first) under the bound ``cmax_cm2``
+    (module docstring), with the calibration ``errors`` of catalogue cameras by name (default: their shipped
+    calibrations')."""
 
-    def __init__(self, space: DesignSpace, cmax_cm2: float, errors: dict[str, CalibrationErrors] | None = None) -> None:
+    def __init__(
+        self,
+        space: DesignSpace,
+        cmax_cm2: float,
+        missions: Sequence[DesignMission],
+        errors: dict[str, CalibrationErrors] | None = None,
+    ) -> None:
         if not (math.isfinite(cmax_cm2) and cmax_cm2 > 0.0):
             raise ValueError(f"--cmax-cm2 must be a positive area, got {cmax_cm2}")
-        self.space, self.cmax_cm2 = space, float(cmax_cm2)
+        if not missions:
+            raise ValueError("the mission objective needs at least one mission")
+        self.space, self.cmax_cm2, self.missions = space, float(cmax_cm2), list(missions)
         self.calibrations = [default_calibration(space.scenario, c.name) for c in space.catalogue]
         if errors:  # the catalogue cameras' calibration errors as built (vispos.studies.design.built)
             self.calibrations = [
@@ -46,23 +70,34 @@ class MissionModel:
         k = layout.lenses[i]
         return moved_calibration(self.calibrations[k], self.space.catalogue[k], layout.cameras[i])
 
-    def cost_s(self, layout: Layout) -> float | None:
-        """The planned cost (s) of the mission with ``layout``, None when no plan meets C_max."""
+    def costs_s(self, layout: Layout) -> list[float | None]:
+        """The planned cost (s) of each mission with ``layout``, None where no plan meets C_max (or the planner
+        finds no path)."""
         scenario = designed_scenario(self.space, layout)
         calibs = {c.name: self.calibration(layout, i) for i, c in enumerate(layout.cameras)}
-        problem = planning_problem(scenario, None, self.cmax_cm2, calibrations=calibs)
-        result = run_method(problem, "pareto")
-        return float(result.cost_s) if result.ok and result.cost_s is not None else None
+        out: list[float | None] = []
+        for m in self.missions:
+            try:
+                problem = planning_problem(
+                    dataclasses.replace(scenario, mission=m.mission), None, self.cmax_cm2, calibrations=calibs
+                )
+            except PathError:
+                out.append(None)
+                continue
+            result = run_method(problem, "pareto")
+            out.append(float(result.cost_s) if result.ok and result.cost_s is not None else None)
+        return out
 
     def objective(self, x: np.ndarray) -> np.ndarray:
-        """To minimise: the cost (s) of each layout vector (columns of ``x`` (D, S), or one (D,)), :data:`INFEASIBLE_S`
-        when infeasible, plus that much again per broken constraint."""
+        """To minimise: the mean cost (s) over the missions of each layout vector (columns of ``x`` (D, S), or one
+        (D,); :func:`mission_objective`), plus :data:`INFEASIBLE_S` per broken constraint (the missions are not
+        planned then)."""
         X = np.asarray(x, dtype=float)
         cols = X[:, None] if X.ndim == 1 else X
         out = np.empty(cols.shape[1])
         for i in range(cols.shape[1]):
             layout = self.space.decode(cols[:, i])
             bad = self.space.violations(layout)
-            cost = None if bad else self.cost_s(layout)
-            out[i] = (INFEASIBLE_S if cost is None else cost) + INFEASIBLE_S * bad
+            value = INFEASIBLE_S if bad else mission_objective(self.costs_s(layout))
+            out[i] = value + INFEASIBLE_S * bad
         return out[0] if X.ndim == 1 else out

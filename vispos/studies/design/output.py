@@ -1,5 +1,5 @@
 """What a design run writes besides its figures (:mod:`vispos.report.design`): the designed scenario as TOML, the
-layouts' records and the comparison table.
+layouts' records, the comparison table and the run's one-line notes.
 
 The TOML is the input scenario's own text with its ``[[cameras]]`` and ``[[landmarks]]`` entries replaced by the
 layout's (everything else -- comments, the room, the robots, the tolerances -- kept as written), so that
@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from sim.scenario import Scenario, loads_scenario
 from sim.scenario.model import Landmark, OverheadCamera
 from vispos.studies.design.space import Layout
 
-__all__ = ["designed_toml", "layout_records", "table_lines"]
+__all__ = ["designed_toml", "layout_records", "note_lines", "table_lines"]
 
 _HEADER = re.compile(r"^\s*\[\[?\s*([^\]\s]+)\s*\]\]?\s*(#.*)?$")
 
@@ -116,12 +116,33 @@ def layout_records(layout: Layout) -> dict[str, Any]:
     }
 
 
-def table_lines(coverage: dict[str, float | None], mission: dict[str, float | None]) -> list[str]:
-    """The comparison table as text lines: layout, coverage (%), mission cost (s)."""
-    rows = [f"{'layout':<12} {'coverage':>9} {'mission cost':>13}"]
+def table_lines(
+    coverage: Mapping[str, float | None], mission: Mapping[str, float | None], mean: Mapping[str, float | None]
+) -> list[str]:
+    """The comparison table as text lines: layout, coverage (%), the scenario's mission cost (s) and the mean cost
+    (s) over all the missions (:func:`vispos.studies.design.mission.mission_objective`)."""
+    rows = [f"{'layout':<12} {'coverage':>9} {'mission cost':>13} {'mean of missions':>17}"]
     for key in ("scenario", "grid", "random_best", "designed"):
-        cov, cost = coverage.get(key), mission.get(key)
+        cov, cost, avg = coverage.get(key), mission.get(key), mean.get(key)
         c = "-" if cov is None else f"{100 * cov:8.2f}%"
         m = "-" if cost is None else f"{cost:11.2f} s"
-        rows.append(f"{key:<12} {c:>9} {m:>13}")
+        a = "-" if avg is None else f"{avg:15.2f} s"
+        rows.append(f"{key:<12} {c:>9} {m:>13} {a:>17}")
     return rows
+
+
+def note_lines(record: dict[str, Any]) -> list[str]:
+    """One line each for the search and the validation's rendered fixes of ``design.json``'s ``record`` (the
+    last when it ran)."""
+    main, validation = record["search"], record["validation"]
+    lines = [
+        f"search: {main['evaluations']} layouts in {main['wall_s']:.1f} s ({main['layouts_per_min']:.0f}/min, "
+        f"stopped: {main['stopped']}); designed scenario {record['scenario_file']}"
+    ]
+    if validation.get("inside95"):
+        v = validation["inside95"]
+        lines.append(
+            f"validation: truth inside the predicted 95 % ellipse at {100 * v['fraction']:.1f} % of {v['n']} fixes "
+            f"(Clopper-Pearson [{v['cp95'][0]:.3f}, {v['cp95'][1]:.3f}]), area ratio {validation['area_ratio']:.2f}"
+        )
+    return lines

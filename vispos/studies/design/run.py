@@ -20,8 +20,9 @@ import numpy as np
 from sim.scenario import Scenario, load_scenario
 from vispos.studies.design.built import built_errors
 from vispos.studies.design.coverage import CoverageModel, LayoutFixes
-from vispos.studies.design.mission import MissionModel
-from vispos.studies.design.output import designed_toml, layout_records, table_lines
+from vispos.studies.design.mission import MissionModel, mission_objective
+from vispos.studies.design.missions import design_missions
+from vispos.studies.design.output import designed_toml, layout_records, note_lines, table_lines
 from vispos.studies.design.search import SearchResult, evolve, grid_layout, random_best
 from vispos.studies.design.space import DesignSpace, Layout, designed_scenario, own_layout
 from vispos.studies.design.validate import validate_design
@@ -60,6 +61,7 @@ class DesignRequest:
     validate_installations: int = 4
     validate: bool = True
     mission: bool = True
+    missions: int = 4
     calibration_errors: str = "built"
     built_installations: int = 3
 
@@ -71,6 +73,8 @@ def _check(req: DesignRequest) -> None:
         raise ValueError(f"--budget-s must be a positive time, got {req.budget_s}")
     if req.poses < 10:
         raise ValueError(f"--poses must be >= 10, got {req.poses}")
+    if req.missions < 0:
+        raise ValueError(f"--missions must be >= 0, got {req.missions}")
     if req.random_layouts < 1:
         raise ValueError(f"--random-layouts must be >= 1, got {req.random_layouts}")
     if req.calibration_errors not in CALIBRATION_ERRORS:
@@ -113,7 +117,8 @@ def run_design(req: DesignRequest, out: Path, say: Any = print, figures: DesignF
         timings["built_calibrations"] = time.monotonic() - t
     t = time.monotonic()
     cov_model = CoverageModel(space, req.fix_area_cm2, np.random.default_rng(req.seed), req.poses, errors)
-    mission = MissionModel(space, req.cmax_cm2, errors) if req.mission else None
+    missions = design_missions(scenario, req.missions, req.seed) if req.mission else []
+    mission = MissionModel(space, req.cmax_cm2, missions, errors) if req.mission else None
     timings["models"] = time.monotonic() - t
     objective = cov_model.objective if req.objective == "coverage" else mission.objective  # type: ignore[union-attr]
 
@@ -180,9 +185,11 @@ def run_design(req: DesignRequest, out: Path, say: Any = print, figures: DesignF
         )
     coverage = {k: cov_model.coverage(v) for k, v in layouts.items()}
     t = time.monotonic()
-    mission_cost: dict[str, float | None] = {k: None for k in layouts}
+    mission_costs: dict[str, list[float | None]] = {k: [] for k in layouts}
     if mission is not None:
-        mission_cost = {k: mission.cost_s(v) for k, v in layouts.items()}
+        mission_costs = {k: mission.costs_s(v) for k, v in layouts.items()}
+    mission_cost = {k: v[0] if v else None for k, v in mission_costs.items()}  # the scenario's own mission
+    mission_mean = {k: mission_objective(v) if v else None for k, v in mission_costs.items()}
     timings["mission_plans"] = time.monotonic() - t
 
     figure_files: list[str] = []
@@ -230,6 +237,9 @@ def run_design(req: DesignRequest, out: Path, say: Any = print, figures: DesignF
         "landmark_heights_m": list(space.heights),
         "coverage": coverage,
         "mission_cost_s": mission_cost,
+        "missions": [m.to_dict() for m in missions],
+        "mission_costs_s": mission_costs,
+        "mission_mean_cost_s": mission_mean,
         "margin": {
             "coverage_vs_scenario": coverage["designed"] - coverage["scenario"],
             "coverage_vs_random_best": coverage["designed"] - coverage["random_best"],
@@ -248,18 +258,10 @@ def run_design(req: DesignRequest, out: Path, say: Any = print, figures: DesignF
         "figures": figure_files,
     }
     write_json(out / "design.json", record)
-    for line in table_lines(coverage, mission_cost):
+    for line in table_lines(coverage, mission_cost, mission_mean):
         say(line)
-    say(
-        f"search: {main.evaluations} layouts in {main.wall_s:.1f} s ({main.layouts_per_min:.0f}/min, stopped: "
-        f"{main.stopped}); designed scenario {out / DESIGNED_FILE}"
-    )
-    if validation.get("inside95"):
-        v = validation["inside95"]
-        say(
-            f"validation: truth inside the predicted 95 % ellipse at {100 * v['fraction']:.1f} % of {v['n']} fixes "
-            f"(Clopper-Pearson [{v['cp95'][0]:.3f}, {v['cp95'][1]:.3f}]), area ratio {validation['area_ratio']:.2f}"
-        )
+    for line in note_lines(record):
+        say(line)
     return record
 
 
