@@ -217,6 +217,7 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
         (["--cameras", "2", "--landmarks", "1", "--landmark-heights", "2.5", "2.9"], "no sheet fits"),
         (["--cameras", "2", "--landmarks", "3", "--calibration-errors", "guessed"], "--calibration-errors"),
         (["--cameras", "2", "--landmarks", "3", "--missions", "-2"], "--missions"),
+        (["--cameras", "2", "--landmarks", "3", "--execute-runs", "-1"], "--execute-runs"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys):

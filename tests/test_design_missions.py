@@ -1,8 +1,10 @@
-"""``vispos design``'s missions and mission objective: the random missions are reachable and seeded, an infeasible
-mission is penalised (a whole run's ``design.json`` and a negative count: tests/test_design.py)."""
+"""``vispos design``'s missions, mission objective and closed-loop execution: the random missions are reachable
+and seeded, an infeasible mission is penalised, and the designed mission is executed on rendered frames (a whole
+run's ``design.json`` and a negative count: tests/test_design.py)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,9 +13,11 @@ import pytest
 from planning.path import FreeSpace, find_path
 from sim.placement import is_free
 from sim.scenario.model import Mission
+from vispos.studies.design.execution import execute_design
 from vispos.studies.design.mission import INFEASIBLE_S, MissionModel, mission_objective
 from vispos.studies.design.missions import MIN_DISTANCE_M, DesignMission, design_missions
-from vispos.studies.design.space import DesignSpace, own_layout
+from vispos.studies.design.output import designed_toml
+from vispos.studies.design.space import DesignSpace, Layout, own_layout
 from vispos.studies.planning_problem import robot_radius
 
 SEED = 20261225
@@ -54,3 +58,20 @@ def test_the_mission_objective_penalises_an_infeasible_mission(lab):
         (costs[0] + INFEASIBLE_S) / 2
     )
     assert float(tight.objective(x)) == INFEASIBLE_S
+
+
+@pytest.mark.slow
+def test_the_designed_mission_is_executed_on_rendered_frames(lab, lab_text, tmp_path):
+    space = DesignSpace(lab, 2, 3)
+    own = own_layout(space)
+    cams = tuple(dataclasses.replace(c, name=f"design_cam_{i + 1}") for i, c in enumerate(own.cameras))
+    layout = Layout(cams, own.landmarks, own.lenses)
+    text, _ = designed_toml(lab_text, "designed.toml", layout, "the lab's layout, renamed")
+    path = tmp_path / "designed.toml"
+    path.write_text(text, encoding="utf-8")
+    ex = execute_design(space, layout, text, str(path), 500.0, SEED, 1)
+    assert ex["plan"]["ok"] and ex["plan"]["chance_constrained"], "the lab ships fix margins"
+    assert ex["runs"] == 1 and ex["seeds"] == [SEED] and len(ex["per_run"]) == 1
+    assert 0 <= ex["runs_under_cmax"] <= 1 and ex["max_area95_cm2"] > 0.0
+    inside = ex["inside95"]
+    assert inside["n"] > 100 and inside["interval"][0] <= inside["fraction"] <= inside["interval"][1]

@@ -2,7 +2,7 @@
 
 ``vispos design [--scenario F] --cameras K --landmarks L [--objective coverage|mission] [--fix-area-cm2 A]
 [--cmax-cm2 C] [--budget-s S] [--seed S] [--poses P] [--random-layouts N] [--landmark-heights LO HI]
-[--validate-poses N | --no-validate] [--no-mission] [--missions N] --out DIR``
+[--validate-poses N | --no-validate] [--no-mission] [--missions N] [--execute-runs N] --out DIR``
 
 The library is :mod:`vispos.studies.design` (docs/design.md): the layout space (:mod:`~vispos.studies.design.space`),
 the coverage and mission objectives (:mod:`~vispos.studies.design.coverage`, :mod:`~vispos.studies.design.mission`), the
@@ -15,7 +15,7 @@ scenario check`` accepts it), ``coverage_maps.png`` (before and after), ``camera
 cameras -> coverage, 1..K), ``design.json`` (``ok``, ``reason``, ``objective``, ``scenario_file``,
 ``coverage``, ``mission_cost_s``, ``mission_costs_s`` and ``mission_mean_cost_s`` for the scenario's own layout, a
 regular grid, the best of N random layouts and the designed one, ``missions``, ``validation`` with ``inside95``,
-``area_ratio``, the search's figures, the curve).
+``area_ratio`` and ``execution``, the search's figures, the curve).
 
 Exit codes: 0 a design without broken constraints; 1 the best layout found breaks one (``design.json`` says so);
 2 bad input (a negative or too large count for the room, no free wall for a landmark, an unknown objective, a
@@ -74,6 +74,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="random missions (seeded) planned beside the scenario's own; the objective is the mean cost (4)",
     )
     p.add_argument(
+        "--execute-runs",
+        type=int,
+        default=5,
+        metavar="N",
+        help="closed-loop runs of the designed mission in the validation (5; 0: none)",
+    )
+    p.add_argument(
         "--calibration-errors",
         default="built",
         metavar="E",
@@ -110,6 +117,7 @@ def design_command(args: argparse.Namespace) -> int:
         validate=not args.no_validate,
         mission=not args.no_mission,
         missions=args.missions,
+        execute_runs=args.execute_runs,
         calibration_errors=args.calibration_errors,
         built_installations=args.built_installations,
     )

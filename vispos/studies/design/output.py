@@ -132,8 +132,8 @@ def table_lines(
 
 
 def note_lines(record: dict[str, Any]) -> list[str]:
-    """One line each for the search and the validation's rendered fixes of ``design.json``'s ``record`` (the
-    last when it ran)."""
+    """One line each for the search, the validation's rendered fixes and the execution of ``design.json``'s
+    ``record`` (the last two when they ran)."""
     main, validation = record["search"], record["validation"]
     lines = [
         f"search: {main['evaluations']} layouts in {main['wall_s']:.1f} s ({main['layouts_per_min']:.0f}/min, "
@@ -145,4 +145,14 @@ def note_lines(record: dict[str, Any]) -> list[str]:
             f"validation: truth inside the predicted 95 % ellipse at {100 * v['fraction']:.1f} % of {v['n']} fixes "
             f"(Clopper-Pearson [{v['cp95'][0]:.3f}, {v['cp95'][1]:.3f}]), area ratio {validation['area_ratio']:.2f}"
         )
+    ex = validation.get("execution")
+    if ex and ex["runs"]:
+        lines.append(
+            f"execution: the designed mission's plan ({ex['plan']['cost_s']:.2f} s) under C_max in "
+            f"{ex['runs_under_cmax']} of {ex['runs']} closed-loop runs, largest executed area "
+            f"{ex['max_area95_cm2']:.1f} cm^2, truth inside 95 % at {100 * ex['inside95']['fraction']:.1f} % of "
+            f"{ex['inside95']['n']} path samples"
+        )
+    elif ex:
+        lines.append(f"execution: no plan of the designed mission ({ex['plan']['reason']})")
     return lines

@@ -1,9 +1,10 @@
 """One design run, end to end (``vispos design``): the space, the objective, the baselines, the search, the curve of
-cameras -> coverage, the designed scenario, the maps and table, the validation and ``design.json``.
+cameras -> coverage, the designed scenario, the maps and table, the validation (rendered fixes and the designed
+mission executed closed-loop) and ``design.json``.
 
 The time budget covers the searches (the curve's runs and the main one, each given a share of the time left in
 proportion to its number of free parameters); the models' tables, the baselines, the mission plans of the table and
-the validation come on top, each timed in ``timings_s``.
+the validation and the execution come on top, each timed in ``timings_s``.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 from sim.scenario import Scenario, load_scenario
 from vispos.studies.design.built import built_errors
 from vispos.studies.design.coverage import CoverageModel, LayoutFixes
+from vispos.studies.design.execution import execute_design
 from vispos.studies.design.mission import MissionModel, mission_objective
 from vispos.studies.design.missions import design_missions
 from vispos.studies.design.output import designed_toml, layout_records, note_lines, table_lines
@@ -62,6 +64,7 @@ class DesignRequest:
     validate: bool = True
     mission: bool = True
     missions: int = 4
+    execute_runs: int = 5
     calibration_errors: str = "built"
     built_installations: int = 3
 
@@ -75,6 +78,8 @@ def _check(req: DesignRequest) -> None:
         raise ValueError(f"--poses must be >= 10, got {req.poses}")
     if req.missions < 0:
         raise ValueError(f"--missions must be >= 0, got {req.missions}")
+    if req.execute_runs < 0:
+        raise ValueError(f"--execute-runs must be >= 0, got {req.execute_runs}")
     if req.random_layouts < 1:
         raise ValueError(f"--random-layouts must be >= 1, got {req.random_layouts}")
     if req.calibration_errors not in CALIBRATION_ERRORS:
@@ -216,6 +221,12 @@ def run_design(req: DesignRequest, out: Path, say: Any = print, figures: DesignF
             req.validate_installations,
         )
         timings["validation"] = time.monotonic() - t
+        if req.execute_runs:
+            t = time.monotonic()
+            validation["execution"] = execute_design(
+                space, designed, toml, str(out / DESIGNED_FILE), req.cmax_cm2, req.seed, req.execute_runs
+            )
+            timings["execution"] = time.monotonic() - t
 
     ok = bad == 0
     reason = "" if ok else f"the best layout found breaks {bad} constraint(s): no layout without violations was found"
