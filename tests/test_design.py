@@ -1,10 +1,11 @@
 """``vispos design``: the layout vector round-trips to a scenario the loader accepts, layouts keep their constraints,
 the coverage objective agrees with a brute-force computation pose by pose, the search does not lose to the
-scenario's own layout, a run writes its missions' costs, and bad input exits 2."""
+scenario's own layout, a run writes its missions' costs and its report, and bad input exits 2."""
 
 from __future__ import annotations
 
 import dataclasses
+import html
 import json
 import math
 
@@ -21,6 +22,7 @@ from sim.scenario.walls import face_of, sheet_axes, wall_polygon
 from uncertainty.landmark import CameraMount
 from vispos import cli
 from vispos.report.design import design_figures
+from vispos.report.design_report import write_design_report
 from vispos.studies.design.coverage import CoverageModel, OverheadTable, moved_model
 from vispos.studies.design.mission import mission_objective
 from vispos.studies.design.output import designed_toml
@@ -203,6 +205,15 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
     assert cli.main(["scenario", "check", saved["scenario_file"]]) == 0
     assert [c["cameras"] for c in saved["curve"]] == [1, 2]
     assert (tmp_path / "coverage_maps.png").is_file()
+    page = write_design_report(record, tmp_path)
+    report = json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
+    assert page == tmp_path / "report.html" and page.is_file()
+    claims = [r["claim"] for r in report["summary"]]
+    assert "designed coverage beats the scenario's own layout" in claims
+    assert "designed layout's mean cost over the 2 missions" in claims
+    page_text = page.read_text(encoding="utf-8")
+    assert all(html.escape(c) in page_text for c in claims) and "coverage_maps.png" in page_text
+    assert [s["key"] for s in report["sections"]] == ["design", "validation"] and report["sections"][0]["conclusion"]
 
 
 @pytest.mark.parametrize(

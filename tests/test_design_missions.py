@@ -1,6 +1,6 @@
-"""``vispos design``'s missions, mission objective and closed-loop execution: the random missions are reachable
-and seeded, an infeasible mission is penalised, and the designed mission is executed on rendered frames (a whole
-run's ``design.json`` and a negative count: tests/test_design.py)."""
+"""``vispos design``'s missions, mission objective, closed-loop execution and report: the random missions are reachable
+and seeded, an infeasible mission is penalised, the report judges its claims, and the designed mission is executed
+on rendered frames (a whole run's ``design.json`` and report, and a negative count: tests/test_design.py)."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ import pytest
 from planning.path import FreeSpace, find_path
 from sim.placement import is_free
 from sim.scenario.model import Mission
+from vispos.report.design_report import design_section, validation_section
 from vispos.studies.design.execution import execute_design
 from vispos.studies.design.mission import INFEASIBLE_S, MissionModel, mission_objective
 from vispos.studies.design.missions import MIN_DISTANCE_M, DesignMission, design_missions
@@ -58,6 +59,71 @@ def test_the_mission_objective_penalises_an_infeasible_mission(lab):
         (costs[0] + INFEASIBLE_S) / 2
     )
     assert float(tight.objective(x)) == INFEASIBLE_S
+
+
+def _record(coverage: dict[str, float], own_cost: float, designed_cost: float, execution: dict | None) -> dict:
+    """A design.json record with the keys the report reads."""
+    layouts = ("scenario", "grid", "random_best", "designed")
+    costs = {k: [own_cost if k == "scenario" else designed_cost, 5.0] for k in layouts}
+    return {
+        "objective": "coverage",
+        "scenario": "lab.toml",
+        "scenario_file": "out/designed.toml",
+        "seed": 0,
+        "cameras": 2,
+        "landmarks": 3,
+        "fix_area_cm2": 100.0,
+        "cmax_cm2": 500.0,
+        "poses": 1500,
+        "random_layouts": 100,
+        "coverage": coverage,
+        "mission_cost_s": {k: v[0] for k, v in costs.items()},
+        "mission_costs_s": costs,
+        "mission_mean_cost_s": {k: mission_objective(v) for k, v in costs.items()},
+        "missions": [
+            {"kind": "scenario", "start": [1, 1.5, 0], "goal": [11, 3, 0], "path_length_m": 12.9},
+            {"kind": "random", "start": [2, 2, 0], "goal": [5, 4, 1], "path_length_m": 4.1},
+        ],
+        "search": {"evaluations": 10, "wall_s": 1.0, "layouts_per_min": 600.0, "stopped": "budget"},
+        "figures": [],
+        "timings_s": {"search": 1.0, "validation": 2.0, "execution": 3.0},
+        "validation": {
+            "poses": 200,
+            "installations": 4,
+            "fixes": 200,
+            "no_fix_promised": 0,
+            "inside95": {"fraction": 0.935, "n": 200, "cp95": [0.891, 0.965], "contains_0.95": True},
+            "area_ratio": 0.9,
+            "by_sensor": {},
+            "execution": execution,
+        },
+    }
+
+
+def test_the_report_judges_its_goals():
+    full = {"scenario": 1.0, "grid": 1.0, "random_best": 1.0, "designed": 1.0}
+    execution = {
+        "plan": {"cost_s": 20.6, "chance_constrained": True, "reason": ""},
+        "runs": 5,
+        "runs_under_cmax": 4,
+        "max_area95_cm2": 512.0,
+        "cmax_cm2": 500.0,
+        "seeds": [0, 1, 2, 3, 4],
+        "failed_actions": 0,
+        "inside95": {"fraction": 0.97, "n": 660},
+    }
+    rec = _record(full, 20.0, 19.0, execution)
+    design = {c.claim: c.met for c in design_section(rec).claims}
+    assert list(design.values()) == [True, True, True, True], "a tie at 100 % coverage meets the goal"
+    judged = {c.claim: c.met for c in validation_section(rec).claims if c.met is not None}
+    assert judged == {
+        "truth inside the predicted 95 % ellipse (rendered fixes)": True,
+        "the designed mission executed closed-loop under C_max": False,
+    }
+    partial = {"scenario": 0.8, "grid": 0.8, "random_best": 0.9, "designed": 0.9}
+    rec = _record(partial, 20.0, 21.0, None)
+    assert [c.met for c in design_section(rec).claims] == [True, False, False, False]
+    assert [c.met for c in validation_section(rec).claims] == [True, None]
 
 
 @pytest.mark.slow

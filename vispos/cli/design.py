@@ -15,7 +15,8 @@ scenario check`` accepts it), ``coverage_maps.png`` (before and after), ``camera
 cameras -> coverage, 1..K), ``design.json`` (``ok``, ``reason``, ``objective``, ``scenario_file``,
 ``coverage``, ``mission_cost_s``, ``mission_costs_s`` and ``mission_mean_cost_s`` for the scenario's own layout, a
 regular grid, the best of N random layouts and the designed one, ``missions``, ``validation`` with ``inside95``,
-``area_ratio`` and ``execution``, the search's figures, the curve).
+``area_ratio`` and ``execution``, the search's figures, the curve) and ``report.html`` + ``report.json`` (the run
+as a report with its claims: :mod:`vispos.report.design_report`).
 
 Exit codes: 0 a design without broken constraints; 1 the best layout found breaks one (``design.json`` says so);
 2 bad input (a negative or too large count for the room, no free wall for a landmark, an unknown objective, a
@@ -95,6 +96,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def design_command(args: argparse.Namespace) -> int:
     """Handler of ``design`` (module docstring)."""
     from vispos.report.design import design_figures
+    from vispos.report.design_report import write_design_report
     from vispos.studies.design.run import DesignRequest, run_design
 
     out = Path(args.out)
@@ -122,4 +124,5 @@ def design_command(args: argparse.Namespace) -> int:
         built_installations=args.built_installations,
     )
     record = run_design(req, out, figures=design_figures)
+    print(f"report: {write_design_report(record, out)}")
     return 0 if record["ok"] else 1
