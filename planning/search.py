@@ -365,23 +365,33 @@ def _gc_path(
     return out
 
 
-def _common_lower_bound(M: NDArray[np.float64]) -> NDArray[np.float64]:
-    """A matrix Loewner-below every one of ``M`` (L, 3, 3), all positive definite: ``lambda B``, ``B`` the
-    one of least trace and ``lambda = min(1, min_i lambda_min(B^-1 M_i))`` lowered by a relative 1e-9 (far
-    more than the rounding of the eigenvalues), or the zero matrix when ``B`` is too ill-conditioned for that
-    margin to be safe."""
-    B = M[int(np.argmin(np.trace(M, axis1=1, axis2=2)))]
-    if len(M) == 1:
-        return B
-    try:
-        Li = np.linalg.inv(np.linalg.cholesky(B))
-    except np.linalg.LinAlgError:
-        return np.zeros((3, 3))
-    W = Li[None] @ M @ Li.T[None]
-    w = np.linalg.eigvalsh(np.concatenate([B[None], 0.5 * (W + np.swapaxes(W, 1, 2))]))
-    if not w[0, 0] > 1e-7 * w[0, -1]:
-        return np.zeros((3, 3))
-    return max(0.0, min(1.0, float(w[1:, 0].min())) * (1.0 - 1e-9)) * B
+def _common_lower_bounds(M: NDArray[np.float64], group: NDArray[np.int64], n: int) -> NDArray[np.float64]:
+    """Per group ``k < n`` of ``M`` (L, 3, 3), all positive definite, a matrix Loewner-below every member:
+    ``lambda B``, ``B`` the member of least trace and ``lambda = min(1, min_i lambda_min(B^-1 M_i))`` lowered
+    by a relative 1e-9 (far more than the rounding of the eigenvalues), or the zero matrix when ``B`` is too
+    ill-conditioned for that margin to be safe; a group of one member is its own bound. (n, 3, 3); every
+    group must have a member."""
+    tr = np.trace(M, axis1=1, axis2=2)
+    order = np.lexsort((tr, group))
+    g = group[order]
+    first = order[np.concatenate([[True], g[1:] != g[:-1]])]
+    B = M[first]
+    size = np.bincount(group, minlength=n)
+    wB = np.linalg.eigvalsh(B)
+    safe = wB[:, 0] > 1e-7 * wB[:, -1]
+    out = np.where((safe | (size == 1))[:, None, None], B, 0.0)
+    many = safe & (size > 1)
+    if many.any():
+        Li = np.zeros_like(B)
+        Li[many] = np.linalg.inv(np.linalg.cholesky(B[many]))
+        m = many[group]
+        Lm = Li[group[m]]
+        W = Lm @ M[m] @ np.swapaxes(Lm, 1, 2)
+        w = np.linalg.eigvalsh(0.5 * (W + np.swapaxes(W, 1, 2)))[:, 0]
+        lam = np.ones(n)
+        np.minimum.at(lam, group[m], w)
+        out[many] *= np.maximum(0.0, lam[many] * (1.0 - 1e-9))[:, None, None]
+    return out
 
 
 def _xy_forms(F: NDArray[np.float64], Q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -409,7 +419,7 @@ class _Relaxation:
     action at ``u`` (``c0`` at the start). Arriving at ``x`` by edge ``e`` from ``u`` the covariance is
     ``F C F^T + Q_e >= F L_u F^T + Q_e``, so after the action at ``x`` it is at least
     ``M_e = merge(F L_u F^T + Q_e, C_S,x)`` (no merge at nodes without action), and ``L_x`` is a common
-    lower bound of the ``M_e`` of its in-edges (:func:`_common_lower_bound`). Every continuation feasible
+    lower bound of the ``M_e`` of its in-edges (:func:`_common_lower_bounds`). Every continuation feasible
     from the true covariance is feasible from ``M_e`` (monotonicity). ``follow[x]`` is the boolean matrix
     (in-edges of x) x (out-edges of x) of the pairs feasible from ``M_e``. The cost-to-go on this
     relaxation (:meth:`cost_to_go`) is a lower bound on the cost still to pay after arriving by ``e``, much
@@ -435,7 +445,7 @@ class _Relaxation:
             arr = propagate_batch(cg.F[inc], L[cg.src[inc]], cg.Q[inc])
             M[inc] = merge_batch(arr, np.broadcast_to(cg.cs[x], arr.shape)) if cg.act[x] else arr
             if forward and x != cg.start:
-                L[x] = _common_lower_bound(M[inc])
+                L[x] = _common_lower_bounds(M[inc], np.zeros(len(inc), dtype=np.int64), 1)[0]
             a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
             if a == b:
                 continue
@@ -479,14 +489,16 @@ def _ranges(lo: NDArray[np.int64], hi: NDArray[np.int64]) -> tuple[NDArray[np.in
     return lo[which] + (np.arange(total) - start[which]), which
 
 
-def _reach(cg: Compiled, nodes: NDArray[np.int64], M: NDArray[np.float64]) -> NDArray[np.int64]:
+def _reach(cg: Compiled, nodes: NDArray[np.int64], M: NDArray[np.float64], slack: float = 0.0) -> NDArray[np.int64]:
     """For labels (node, covariance after its action): how many leading samples of the node's ahead list
-    stay within the bound (an edge with ``via <= reach`` passes them all)."""
+    stay within the bound (an edge with ``via <= reach`` passes them all), the areas lowered by the relative
+    ``slack`` (:data:`_RELAX_SLACK` for lower bounds, so that rounding never shortens their reach)."""
     lo, hi = cg.ah_ptr[nodes], cg.ah_ptr[nodes + 1]
     r = hi - lo
     idx, which = _ranges(lo, hi)
     if len(idx):
-        bad = ~within_bound(area95_cm2(propagate_batch(cg.ah_f[idx], M[which], cg.ah_q[idx])), cg.cmax)
+        area = area95_cm2(propagate_batch(cg.ah_f[idx], M[which], cg.ah_q[idx]))
+        bad = ~within_bound(area * (1.0 - slack) if slack else area, cg.cmax)
         np.minimum.at(r, which[bad], (idx - lo[which])[bad])
     return r
 
@@ -495,10 +507,14 @@ def _reach(cg: Compiled, nodes: NDArray[np.int64], M: NDArray[np.float64]) -> ND
 
 
 class _Pool:
-    """Growing label pool; the labels of one node are contiguous, ``[lo[v], hi[v])``."""
+    """Growing label pool; the labels of one node are contiguous, ``[lo[v], hi[v])``. ``slack``: the relative
+    slack of the area tests (0 for true covariances, :data:`_RELAX_SLACK` for lower bounds); ``state``: each
+    label's state in a :class:`_Cover` (0 without one)."""
 
-    def __init__(self, cg: Compiled, cap: int = 1024) -> None:
+    def __init__(self, cg: Compiled, cap: int = 1024, slack: float = 0.0) -> None:
         self.cg = cg
+        self.slack = slack
+        self.state = np.zeros(cap, dtype=np.int64)
         self.C = np.empty((cap, 3, 3))
         self.t = np.empty(cap)
         self.reach = np.zeros(cap, dtype=np.int64)
@@ -507,16 +523,23 @@ class _Pool:
         self.hi = np.zeros(cg.n, dtype=np.int64)
         self.size = 0
 
-    def store(self, v: int, C: NDArray[np.float64], t: NDArray[np.float64], back: NDArray[np.int64]) -> None:
+    def store(
+        self,
+        v: int,
+        C: NDArray[np.float64],
+        t: NDArray[np.float64],
+        back: NDArray[np.int64],
+        state: NDArray[np.int64] | int = 0,
+    ) -> None:
         L = len(t)
         while self.size + L > len(self.t):
             cap = 2 * len(self.t)
             self.C = np.resize(self.C, (cap, 3, 3))
             self.t, self.back = np.resize(self.t, cap), np.resize(self.back, cap)
-            self.reach = np.resize(self.reach, cap)
+            self.reach, self.state = np.resize(self.reach, cap), np.resize(self.state, cap)
         a, b = self.size, self.size + L
-        self.C[a:b], self.t[a:b], self.back[a:b] = C, t, back
-        self.reach[a:b] = _reach(self.cg, np.full(L, v), C) if v != self.cg.goal else 0
+        self.C[a:b], self.t[a:b], self.back[a:b], self.state[a:b] = C, t, back, state
+        self.reach[a:b] = _reach(self.cg, np.full(L, v), C, self.slack) if v != self.cg.goal else 0
         self.lo[v], self.hi[v] = a, b
         self.size = b
 
@@ -564,6 +587,138 @@ class _Completions:
         return _gc_path(cg, self.keep, self.cost, self.h, v)
 
 
+@dataclass
+class _Arrivals:
+    """Candidates at a node from the labels of its predecessors (:func:`_arrivals`): predecessor label
+    ``idx``, edge ``e``, cost ``t``, arrival covariance ``C`` and its area, cover state (:class:`_Cover`)."""
+
+    idx: NDArray[np.int64]
+    e: NDArray[np.int64]
+    t: NDArray[np.float64]
+    C: NDArray[np.float64]
+    area: NDArray[np.float64]
+    state: NDArray[np.int64]
+
+    def take(self, sel: NDArray[np.int64]) -> _Arrivals:
+        return _Arrivals(self.idx[sel], self.e[sel], self.t[sel], self.C[sel], self.area[sel], self.state[sel])
+
+    def after_action(self, cg: Compiled, v: int) -> NDArray[np.float64]:
+        """The covariances after the action at ``v`` (merged with its ``C_S``; as they arrived without one)."""
+        return merge_batch(self.C, np.broadcast_to(cg.cs[v], self.C.shape)) if cg.act[v] else self.C
+
+
+def _arrivals(
+    cg: Compiled,
+    pool: _Pool,
+    v: int,
+    cost: NDArray[np.float64],
+    hL: NDArray[np.float64],
+    ub: float,
+    wit: float,
+    cover: _Cover | None = None,
+) -> _Arrivals | None:
+    """Every label of a predecessor ``u`` of ``v`` along the edge ``e = (u, v)`` when its reach covers the
+    edge's intermediate samples, ``t + cost_v + hL[e] <= ub`` and ``< wit``, the cover's bound is below
+    ``wit`` (with ``cover``) and the arrival is within the bound (areas lowered by the pool's slack); None
+    when there is none."""
+    inc = cg.in_edges[v]
+    srcs = cg.src[inc]
+    if not len(inc) or not (pool.hi[srcs] - pool.lo[srcs]).any():
+        return None
+    idx, which = _ranges(pool.lo[srcs], pool.hi[srcs])
+    e = inc[which]
+    t = pool.t[idx] + cost[v]
+    lb = t + hL[e]
+    ok = (cg.via[e] <= pool.reach[idx]) & (lb <= _slack(ub)) & (lb < wit)
+    state = np.zeros(len(e), dtype=np.int64)
+    if cover is not None:
+        state = cover.step(pool.state[idx], e)
+        ok &= cover.bound(state) < wit
+    if not ok.any():
+        return None
+    idx, e, t, state = idx[ok], e[ok], t[ok], state[ok]
+    C = propagate_batch(cg.F[e], pool.C[idx], cg.Q[e])
+    area = area95_cm2(C)
+    ok = within_bound(area * (1.0 - pool.slack) if pool.slack else area, cg.cmax)
+    if not ok.any():
+        return None
+    return _Arrivals(idx[ok], e[ok], t[ok], C[ok], area[ok], state[ok])
+
+
+@dataclass(frozen=True)
+class _Cover:
+    """A lower bound on the cost of every plan through a label, from a coarser search with one label per node
+    and cost bin (:meth:`of`).
+
+    The cover's labels, its states, are made like those of :func:`_label_search` (same tests, same ``hL``,
+    ``ub`` and ``W``), but the candidates at a node whose costs fall in one bin (``floor(t / width)``) become
+    ONE state: a common Loewner lower bound of their covariances after the action
+    (:func:`_common_lower_bounds`) and the least of their costs; the area tests are lowered by
+    :data:`_RELAX_SLACK`. The candidate of a state ``s`` along an edge ``e`` joins the state ``step(s, e)``.
+    ``bound(s)`` is the least cost of a goal state reachable from ``s`` (inf when there is none).
+
+    Exactness. Give each label of the label search the state of its predecessor's state along its edge
+    (the start's label: the start state). Then the state's covariance is below the label's and its cost is
+    at most the label's, by induction along the label's path: every test a label passes (reach, arrival,
+    ``t + hL <= ub`` and ``< W``) its state passes too, propagation and the merge are monotone, the state
+    is below each candidate of its bin, and rounding is monotone (a sum with a smaller term is not larger).
+    So for a label on a plan of cost ``c < W`` (every later label of the plan then passes the tests), the
+    states along the rest of the plan lead to a goal state of cost at most ``c``: ``bound(state) <= c``.
+    Dropping a label with ``bound(state) >= W`` (a cost of at least the witness's) keeps every plan cheaper
+    than the witness; when the goal has no state, no plan is cheaper than ``W``.
+    """
+
+    keys: NDArray[np.int64]  # transitions, sorted: state * edges + edge
+    to: NDArray[np.int64]  # the state each transition leads to
+    best: NDArray[np.float64]  # bound per state
+    edges: int
+
+    @classmethod
+    def of(
+        cls, cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float64], ub: float, W: float, width: float
+    ) -> _Cover:
+        """The states in topological order, then their bounds backwards from the goal."""
+        pool = _Pool(cg, slack=_RELAX_SLACK)
+        pool.store(cg.start, cg.c0[None], np.zeros(1), np.array([-1]))
+        src, to = [], []
+        for v in range(cg.n):
+            got = None if v == cg.start else _arrivals(cg, pool, v, cost, hL, ub, W)
+            if got is None:
+                continue
+            bins, group = np.unique(np.floor(got.t / width), return_inverse=True)
+            t = np.full(len(bins), math.inf)
+            np.minimum.at(t, group, got.t)
+            first = pool.size
+            pool.store(v, _common_lower_bounds(got.after_action(cg, v), group, len(bins)), t, np.full(len(t), -1))
+            src.append(got.idx * len(cg.src) + got.e)
+            to.append(first + group)
+        best = np.full(pool.size, math.inf)
+        g = slice(pool.lo[cg.goal], pool.hi[cg.goal])
+        best[g] = pool.t[g]
+        for k, d in zip(reversed(src), reversed(to), strict=True):
+            np.minimum.at(best, k // len(cg.src), best[d])
+        keys = np.concatenate(src) if src else np.zeros(0, dtype=np.int64)
+        order = np.argsort(keys)
+        return cls(keys[order], (np.concatenate(to) if to else keys)[order], best, len(cg.src))
+
+    def step(self, state: NDArray[np.int64], e: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The state each ``(state, edge)`` leads to, -1 where the cover made no candidate."""
+        k = state * self.edges + e
+        i = np.minimum(np.searchsorted(self.keys, k), max(len(self.keys) - 1, 0))
+        return np.where(self.keys[i] == k, self.to[i], -1) if len(self.keys) else np.full(len(k), -1)
+
+    def bound(self, state: NDArray[np.int64]) -> NDArray[np.float64]:
+        """:attr:`best` of each state (inf for -1)."""
+        return np.where(state >= 0, self.best[state], math.inf)
+
+
+def _bin_width(cost: NDArray[np.float64]) -> float:
+    """The cover's cost bins (:class:`_Cover`): the least positive cost (1 when there is none), so that with
+    integer costs of gcd 1 each bin holds one cost."""
+    pos = cost[cost > 0]
+    return float(pos.min()) if len(pos) else 1.0
+
+
 def _label_search(
     cg: Compiled,
     cost: NDArray[np.float64],
@@ -573,6 +728,7 @@ def _label_search(
     done: _Completions | None = None,
     strict: bool = False,
     known: tuple[float, list[int]] | None = None,
+    cover: _Cover | None = None,
 ) -> _SearchOutcome:
     """Labels in topological order (the section 5.3 table filled node by node instead of cost by cost).
 
@@ -604,40 +760,19 @@ def _label_search(
     kept[cg.start] = 1
     cands = 0
     for v in range(cg.n):
-        if v == cg.start:
+        got = None if v == cg.start else _arrivals(cg, pool, v, cost, hL, ub, wit, cover)
+        if got is None:
             continue
-        inc = cg.in_edges[v]
-        if not len(inc):
-            continue
-        srcs = cg.src[inc]
-        if not (pool.hi[srcs] - pool.lo[srcs]).any():
-            continue
-        idx, which = _ranges(pool.lo[srcs], pool.hi[srcs])
-        e = inc[which]
-        t = pool.t[idx] + cost[v]
-        lb = t + hL[e]
-        ok = (cg.via[e] <= pool.reach[idx]) & (lb <= _slack(ub)) & (lb < wit)
-        if not ok.any():
-            continue
-        idx, e, t = idx[ok], e[ok], t[ok]
-        C = propagate_batch(cg.F[e], pool.C[idx], cg.Q[e])
-        area = area95_cm2(C)
-        ok = within_bound(area, cg.cmax)
-        if not ok.any():
-            continue
-        idx, e, t, C, area = idx[ok], e[ok], t[ok], C[ok], area[ok]
-        cands += len(t)
+        cands += len(got.t)
         if keep == "min-area":
-            order = np.lexsort((e, area, t))
-            run = np.minimum.accumulate(area[order])
-            sel = order[np.concatenate([[True], area[order][1:] < run[:-1]])]
-            C, t, idx = C[sel], t[sel], idx[sel]
-        if cg.act[v]:
-            C = merge_batch(C, np.broadcast_to(cg.cs[v], C.shape))
+            order = np.lexsort((got.e, got.area, got.t))
+            run = np.minimum.accumulate(got.area[order])
+            got = got.take(order[np.concatenate([[True], got.area[order][1:] < run[:-1]])])
+        C, t, idx, state = got.after_action(cg, v), got.t, got.idx, got.state
         if keep == "pareto":
             sel = _pareto_keep(t, C)
-            C, t, idx = C[sel], t[sel], idx[sel]
-        pool.store(v, C, t, idx)
+            C, t, idx, state = C[sel], t[sel], idx[sel], state[sel]
+        pool.store(v, C, t, idx, state)
         kept[v] = len(t)
         if done is not None:
             k = int(np.argmin(t))
@@ -704,7 +839,10 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
         seed = _label_search(cg, cg.cost, hL, ub, "min-area", done, strict=True)
     t_seed = time.perf_counter()
     known = None if seed.seq is None else (seed.cost, seed.seq)
-    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known)
+    wit = min(seed.cost, float(done.h[cg.start]))
+    cover = _Cover.of(cg, cg.cost, hL, ub, wit, _bin_width(cg.cost)) if lb < wit else None
+    t_cover = time.perf_counter()
+    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known, cover=cover)
     stats = {
         "labels": out.labels,
         "candidates": out.candidates,
@@ -715,6 +853,9 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
         "upper_bound": seed.cost,
         "seed_budgets": budgets,
         "seed_ms": 1e3 * (t_seed - t0),
+        "cover_states": 0 if cover is None else len(cover.best),
+        "cover_bound": wit if cover is None else min(wit, float(cover.best[0])),
+        "cover_ms": 1e3 * (t_cover - t_seed),
     }
     if out.seq is None:
         stats["ms"] = 1e3 * (time.perf_counter() - t0)

@@ -7,14 +7,19 @@ import math
 import numpy as np
 import pytest
 
-from planning.bench import bench_planning, synthetic_graph
+from planning.bench import _graph_with_nodes, bench_planning, synthetic_graph
 from planning.graph import RULE, ActionGraph, ActionNode, Ahead, Edge, build_action_graph
 from planning.path import FreeSpace, find_path, straight_path
 from planning.search import (
     NO_FEASIBLE,
     TMAX_EXCEEDED,
+    _bin_width,
+    _Completions,
+    _Cover,
     _dp_printed,
+    _gc_edges,
     _label_search,
+    _Relaxation,
     conservative,
     dp,
     fpas,
@@ -212,6 +217,58 @@ def test_pareto_matches_brute_force_on_200_random_graphs():
     assert conservative_failed > 0
     assert dp_suboptimal > 0  # the min-area table misses the optimum on some of them (docs/planning.md)
     assert most_labels >= 5
+
+
+def covered_search(g, W):
+    """The exact pass of ``pareto`` with witness cost ``W`` (no plan) and a cover built for it: (the cover's bound
+    at the start, the search's outcome)."""
+    cg = g.compiled()
+    hL = _Relaxation(cg).cost_to_go(cg.cost)
+    cover = _Cover.of(cg, cg.cost, hL, math.inf, W, _bin_width(cg.cost))
+    done = _Completions.of(cg, _gc_edges(cg), cg.cost)
+    return float(cover.best[0]), _label_search(cg, cg.cost, hL, math.inf, "pareto", done, True, (W, []), cover)
+
+
+@pytest.mark.parametrize("integer", [True, False])
+def test_cover_bound_is_a_lower_bound_and_keeps_the_optimum(integer):
+    """Against brute force on random graphs (integer costs: one cost per bin; non-integer: bins of the least
+    cost): with the witness above the optimum the cover's bound at the start is at most the optimum and the
+    covered exact pass reaches the optimum; with the witness AT the optimum the cover has no goal state below
+    it (the proof that the witness is optimal)."""
+    checked = 0
+    for it in range(40):
+        rng = np.random.default_rng(5000 + it)
+        g = (
+            random_graph(rng, integer=integer)
+            if it % 2
+            else random_graph(rng, costs=(1, 3), cluster=0.4, n=12, integer=integer)
+        )
+        opt, _ = brute_force(g)
+        if not math.isfinite(opt):
+            continue
+        checked += 1
+        for W in (opt + 2.5, math.inf):
+            bound, out = covered_search(g, W)
+            assert bound <= opt + 1e-9
+            assert (
+                out.cost == pytest.approx(opt, abs=1e-9)
+                and g.check_sequence([int(g.compiled().ids[i]) for i in out.seq[1:-1]])[0]
+            )
+        bound, out = covered_search(g, opt)
+        assert bound >= opt - 1e-9 and out.cost == pytest.approx(opt, abs=1e-9)
+    assert checked >= 15
+
+
+def test_cover_keeps_the_optimum_on_the_bench_graph():
+    """On the bench's 1 000-node graph, with a witness 2 s above the optimum, the exact pass finds the same
+    optimum with the cover as without it, and the cover proves the optimum once it is the witness."""
+    g = _graph_with_nodes(1000)
+    cg = g.compiled()
+    hL = _Relaxation(cg).cost_to_go(cg.cost)
+    plain = _label_search(cg, cg.cost, hL, math.inf, "pareto", strict=True, known=(98.0, []))
+    bound, covered = covered_search(g, 98.0)
+    assert plain.cost == covered.cost == pareto(g).cost_s == 96.0 and bound == 96.0
+    assert covered_search(g, 96.0)[0] == math.inf
 
 
 # ------------------------------------------------------------------------------------------ the printed DP
