@@ -69,6 +69,8 @@ TMAX_EXCEEDED = "T_max exceeded"
 _DOM_RTOL = 1e-12
 #: relative slack on the area in the relaxation's tests (a lower bound may only err on the permissive side)
 _RELAX_SLACK = 1e-9
+#: relative margin of the area floor of :func:`_dp_printed` (far above the rounding of the areas it bounds)
+_FLOOR_RTOL = 1e-6
 #: budgets of the seed of :func:`pareto`, relative to the lower bound: ``LB (1 + f)``
 _SEED_BUDGETS = (0.005, 0.01, 0.02, 0.04, 0.08)
 
@@ -489,11 +491,21 @@ def _ranges(lo: NDArray[np.int64], hi: NDArray[np.int64]) -> tuple[NDArray[np.in
     return lo[which] + (np.arange(total) - start[which]), which
 
 
-def _reach(cg: Compiled, nodes: NDArray[np.int64], M: NDArray[np.float64], slack: float = 0.0) -> NDArray[np.int64]:
+def _reach(
+    cg: Compiled,
+    nodes: NDArray[np.int64],
+    M: NDArray[np.float64],
+    slack: float = 0.0,
+    upto: NDArray[np.int64] | None = None,
+) -> NDArray[np.int64]:
     """For labels (node, covariance after its action): how many leading samples of the node's ahead list
     stay within the bound (an edge with ``via <= reach`` passes them all), the areas lowered by the relative
-    ``slack`` (:data:`_RELAX_SLACK` for lower bounds, so that rounding never shortens their reach)."""
+    ``slack`` (:data:`_RELAX_SLACK` for lower bounds, so that rounding never shortens their reach). With
+    ``upto`` only that many samples are looked at (the reach is then ``min(reach, upto)``, which decides
+    ``via <= reach`` alike for every ``via <= upto``)."""
     lo, hi = cg.ah_ptr[nodes], cg.ah_ptr[nodes + 1]
+    if upto is not None:
+        hi = np.minimum(hi, lo + upto)
     r = hi - lo
     idx, which = _ranges(lo, hi)
     if len(idx):
@@ -926,6 +938,8 @@ def _dp_printed(
     last = np.full(cg.n, -1, dtype=np.int64)  # latest entry of each node
     pending: dict[int, list[tuple[NDArray, ...]]] = {}
     beyond = False
+    # |F C F^T + Q_e| >= |Q_e| (position blocks, PSD): below this no candidate along e has an area
+    floor = area95_cm2(cg.Q) * (1.0 - _FLOOR_RTOL)
 
     def add(
         nodes: NDArray[np.int64], t: int, C: NDArray[np.float64], area: NDArray[np.float64], back: NDArray[np.int64]
@@ -946,21 +960,27 @@ def _dp_printed(
         # candidates along every out-edge of the new entries
         e, which = _ranges(cg.out_ptr[nodes], cg.out_ptr[nodes + 1])
         tt = np.maximum(t + tc[cg.dst[e]], 1)
+        # a candidate wins only below |C[v, t - 1]|, which never grows, and its area is at least the floor:
+        # those that cannot win are dropped now (the ones beyond T_max are kept to be reported, below)
+        late = tt > t_max
+        ok = (floor[e] < cur[cg.dst[e]]) | late
         if lb is not None:  # a pruned pass: no candidate beyond the budget
-            ok = tt + lb[cg.dst[e]] <= budget
-            e, which, tt = e[ok], which[ok], tt[ok]
+            ok &= tt + lb[cg.dst[e]] <= budget
+        e, which, tt = e[ok], which[ok], tt[ok]
         if not len(e):
             return
-        used = np.unique(which)
+        upto = np.zeros(len(nodes), dtype=np.int64)
+        np.maximum.at(upto, which, cg.via[e])
+        used = np.flatnonzero(upto)
         reach = np.zeros(len(nodes), dtype=np.int64)
-        reach[used] = _reach(cg, nodes[used], M[used])
+        reach[used] = _reach(cg, nodes[used], M[used], upto=upto[used])
         ok = cg.via[e] <= reach[which]
         e, which, tt = e[ok], which[ok], tt[ok]
         Ct = propagate_batch(cg.F[e], M[which], cg.Q[e])
         at = area95_cm2(Ct)
-        ok = within_bound(at, cmax)
-        e, which, Ct, at, tt = e[ok], which[ok], Ct[ok], at[ok], tt[ok]
         late = tt > t_max
+        ok = within_bound(at, cmax) & ((at < cur[cg.dst[e]]) | late)
+        e, which, Ct, at, tt, late = e[ok], which[ok], Ct[ok], at[ok], tt[ok], late[ok]
         if late.any():
             beyond = True
             keep = ~late

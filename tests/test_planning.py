@@ -274,9 +274,10 @@ def test_cover_keeps_the_optimum_on_the_bench_graph():
 # ------------------------------------------------------------------------------------------ the printed DP
 
 
-def literal_printed_dp(g, t_max):
+def literal_printed_dp(g, t_max, changes=None):
     """Section 5.3's procedure transcribed line by line (all edges relaxed at every t, in topological
-    order of their source; C[v_s, 0] = c0). Returns the sequence of node ids or None."""
+    order of their source; C[v_s, 0] = c0). Returns the sequence of node ids or None; ``changes`` (a list),
+    if given, gets the number of cells that changed (``P[v, t] != nil``, the start's included)."""
     cg = g.compiled()
     ids = [int(i) for i in cg.ids]
     node = {nd.id: nd for nd in g.nodes}
@@ -313,6 +314,8 @@ def literal_printed_dp(g, t_max):
                     tt -= 1
                 seq.append(v)
                 v, tt = P[(v, tt)], int(tt - node[v].cost_s)
+            if changes is not None:
+                changes.append(1 + sum(p is not None for p in P.values()))
             return seq[::-1][:-1]
     return None
 
@@ -323,12 +326,17 @@ def test_dp_is_the_printed_program():
     for _ in range(60):
         g = random_graph(rng, n=int(rng.integers(6, 10)), costs=(1, 4))
         r = dp(g)
-        ref = literal_printed_dp(g, r.stats.get("t_max", 0) or 1)
+        changes = []
+        ref = literal_printed_dp(g, r.stats.get("t_max", 0) or 1, changes)
         if ref is None:
             assert not r.ok and r.reason == TMAX_EXCEEDED
         else:
             compared += 1
             assert r.ok and r.actions == ref
+            # the whole table up to the answer, not only the answer: the same cells change
+            cg = g.compiled()
+            kept = _dp_printed(cg, np.round(cg.cost).astype(np.int64), r.stats["t_max"])[2]
+            assert int(kept.sum()) == changes[0]
     assert compared >= 20
 
 
