@@ -27,9 +27,13 @@ which the covariance after an action is replaced by a Loewner lower bound (:clas
 so never above the truth). The witness comes from a cheap seed (the min-area table under budgets just above
 the relaxation's lower bound) and from the labels followed by their conservative plans. On the bench graphs
 the bound is within 1 % of the optimum (96 / 299 / 1041 against 96 / 301 / 1049 on 1 000 / 3 000 / 10 000
-nodes); its gap grows with the length of the path, and so does the number of labels that survive (see
-:mod:`planning.bench`, ``labels_kept``). :func:`dp` fills its table in budgeted passes that prune by the
-cost-only cost-to-go and give the printed answer (:func:`dp`).
+nodes); its gap grows with the length of the path, and without more the labels that survive in it are many
+(430 441 at 10 000 nodes). Where the bound is below the witness a cover is built first (:class:`_Cover`):
+the same search with one label per node and cost bin, the common Loewner lower bound of its candidates,
+which bounds from below the cost of every plan through a label; it proves the seed optimal on the 3 000 and
+10 000-node bench graphs, and the exact pass then keeps no label. :func:`dp` fills its table in budgeted
+passes that prune by the cost-only cost-to-go and give the printed answer; a candidate that can no longer
+win its cell is dropped when it is made (:func:`dp`).
 
 Failure reasons: :data:`NO_FEASIBLE` ("no feasible sequence under C_max") and :data:`TMAX_EXCEEDED`
 ("T_max exceeded", the printed DP's only failure); :attr:`PlanResult.detail` says more.
@@ -367,32 +371,57 @@ def _gc_path(
     return out
 
 
+def _below_scales(
+    B: NDArray[np.float64], Li: NDArray[np.float64], M: NDArray[np.float64], base: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """For positive definite bases ``B`` (k, 3, 3), ``Li`` the inverses of their Cholesky factors, and members
+    ``M`` (L, 3, 3) of base ``base`` (ascending, every base has one): ``lambda`` per base with ``lambda B``
+    Loewner-below each of its members, ``min(1, min_i lambda_min(B^-1 M_i))`` lowered by a relative 1e-9 (far
+    more than the rounding of the eigenvalues), or 0 when ``B`` is too ill-conditioned for that margin to be
+    safe."""
+    Lm = Li[base]
+    W = Lm @ M @ np.swapaxes(Lm, 1, 2)
+    w = np.linalg.eigvalsh(np.concatenate([B, 0.5 * (W + np.swapaxes(W, 1, 2))]))
+    wB = w[: len(B)]
+    heads = np.flatnonzero(np.concatenate([[True], base[1:] != base[:-1]]))
+    lam = np.minimum(1.0, np.minimum.reduceat(w[len(B) :, 0], heads))
+    return np.where(wB[:, 0] > 1e-7 * wB[:, -1], np.maximum(0.0, lam * (1.0 - 1e-9)), 0.0)
+
+
+def _common_lower_bound(M: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A matrix Loewner-below every one of ``M`` (L, 3, 3), all positive definite: ``lambda B``, ``B`` the one
+    of least trace (:func:`_below_scales`), or the zero matrix when ``B`` is not numerically positive
+    definite; a single matrix is its own bound."""
+    B = M[int(np.argmin(np.trace(M, axis1=1, axis2=2)))]
+    if len(M) == 1:
+        return B
+    try:
+        Li = np.linalg.inv(np.linalg.cholesky(B))
+    except np.linalg.LinAlgError:
+        return np.zeros((3, 3))
+    return float(_below_scales(B[None], Li[None], M, np.zeros(len(M), dtype=np.int64))[0]) * B
+
+
 def _common_lower_bounds(M: NDArray[np.float64], group: NDArray[np.int64], n: int) -> NDArray[np.float64]:
-    """Per group ``k < n`` of ``M`` (L, 3, 3), all positive definite, a matrix Loewner-below every member:
-    ``lambda B``, ``B`` the member of least trace and ``lambda = min(1, min_i lambda_min(B^-1 M_i))`` lowered
-    by a relative 1e-9 (far more than the rounding of the eigenvalues), or the zero matrix when ``B`` is too
-    ill-conditioned for that margin to be safe; a group of one member is its own bound. (n, 3, 3); every
-    group must have a member."""
-    tr = np.trace(M, axis1=1, axis2=2)
-    order = np.lexsort((tr, group))
-    g = group[order]
-    first = order[np.concatenate([[True], g[1:] != g[:-1]])]
-    B = M[first]
-    size = np.bincount(group, minlength=n)
-    wB = np.linalg.eigvalsh(B)
-    safe = wB[:, 0] > 1e-7 * wB[:, -1]
-    out = np.where((safe | (size == 1))[:, None, None], B, 0.0)
-    many = safe & (size > 1)
-    if many.any():
-        Li = np.zeros_like(B)
-        Li[many] = np.linalg.inv(np.linalg.cholesky(B[many]))
-        m = many[group]
-        Lm = Li[group[m]]
-        W = Lm @ M[m] @ np.swapaxes(Lm, 1, 2)
-        w = np.linalg.eigvalsh(0.5 * (W + np.swapaxes(W, 1, 2)))[:, 0]
-        lam = np.ones(n)
-        np.minimum.at(lam, group[m], w)
-        out[many] *= np.maximum(0.0, lam[many] * (1.0 - 1e-9))[:, None, None]
+    """:func:`_common_lower_bound` of each group ``k < n`` of ``M`` (L, 3, 3), every group with a member
+    (n, 3, 3); when the base of some group of several members is not numerically positive definite, all
+    those groups get the zero matrix (a valid bound, covariances being PSD)."""
+    order = np.lexsort((np.trace(M, axis1=1, axis2=2), group))
+    M, group = M[order], group[order]
+    head = np.flatnonzero(np.concatenate([[True], group[1:] != group[:-1]]))
+    out = M[head].copy()
+    multi = np.diff(np.append(head, len(M))) > 1
+    if not multi.any():
+        return out
+    B = out[multi]
+    try:
+        Li = np.linalg.inv(np.linalg.cholesky(B))
+    except np.linalg.LinAlgError:
+        out[multi] = 0.0
+        return out
+    base = np.cumsum(multi) - 1  # index among the groups of several members
+    m = multi[group]
+    out[multi] = _below_scales(B, Li, M[m], base[group[m]])[:, None, None] * B
     return out
 
 
@@ -421,7 +450,7 @@ class _Relaxation:
     action at ``u`` (``c0`` at the start). Arriving at ``x`` by edge ``e`` from ``u`` the covariance is
     ``F C F^T + Q_e >= F L_u F^T + Q_e``, so after the action at ``x`` it is at least
     ``M_e = merge(F L_u F^T + Q_e, C_S,x)`` (no merge at nodes without action), and ``L_x`` is a common
-    lower bound of the ``M_e`` of its in-edges (:func:`_common_lower_bounds`). Every continuation feasible
+    lower bound of the ``M_e`` of its in-edges (:func:`_common_lower_bound`). Every continuation feasible
     from the true covariance is feasible from ``M_e`` (monotonicity). ``follow[x]`` is the boolean matrix
     (in-edges of x) x (out-edges of x) of the pairs feasible from ``M_e``. The cost-to-go on this
     relaxation (:meth:`cost_to_go`) is a lower bound on the cost still to pay after arriving by ``e``, much
@@ -436,7 +465,6 @@ class _Relaxation:
         L = np.zeros((cg.n, 3, 3))
         if forward:
             L[cg.start] = cg.c0
-        M = np.zeros((len(cg.src), 3, 3))
         G, q = _xy_forms(cg.F, cg.Q)
         Ga, qa = _xy_forms(cg.ah_f, cg.ah_q)
         self.follow: list[NDArray[np.bool_] | None] = [None] * cg.n
@@ -445,15 +473,15 @@ class _Relaxation:
             if not len(inc):
                 continue
             arr = propagate_batch(cg.F[inc], L[cg.src[inc]], cg.Q[inc])
-            M[inc] = merge_batch(arr, np.broadcast_to(cg.cs[x], arr.shape)) if cg.act[x] else arr
+            M = merge_batch(arr, np.broadcast_to(cg.cs[x], arr.shape)) if cg.act[x] else arr
             if forward and x != cg.start:
-                L[x] = _common_lower_bounds(M[inc], np.zeros(len(inc), dtype=np.int64), 1)[0]
+                L[x] = _common_lower_bound(M)
             a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
             if a == b:
                 continue
             lo, hi = cg.ah_ptr[x], cg.ah_ptr[x + 1]
             ok = _relaxed_ok(
-                M[inc].reshape(len(inc), 9),
+                M.reshape(len(inc), 9),
                 np.concatenate([G[a:b], Ga[lo:hi]]),
                 np.concatenate([q[a:b], qa[lo:hi]]),
                 cg.cmax,
@@ -602,17 +630,19 @@ class _Completions:
 @dataclass
 class _Arrivals:
     """Candidates at a node from the labels of its predecessors (:func:`_arrivals`): predecessor label
-    ``idx``, edge ``e``, cost ``t``, arrival covariance ``C`` and its area, cover state (:class:`_Cover`)."""
+    ``idx``, edge ``e``, cost ``t``, arrival covariance ``C`` and its area, cover state (:class:`_Cover`; None
+    without a cover)."""
 
     idx: NDArray[np.int64]
     e: NDArray[np.int64]
     t: NDArray[np.float64]
     C: NDArray[np.float64]
     area: NDArray[np.float64]
-    state: NDArray[np.int64]
+    state: NDArray[np.int64] | None
 
     def take(self, sel: NDArray[np.int64]) -> _Arrivals:
-        return _Arrivals(self.idx[sel], self.e[sel], self.t[sel], self.C[sel], self.area[sel], self.state[sel])
+        state = None if self.state is None else self.state[sel]
+        return _Arrivals(self.idx[sel], self.e[sel], self.t[sel], self.C[sel], self.area[sel], state)
 
     def after_action(self, cg: Compiled, v: int) -> NDArray[np.float64]:
         """The covariances after the action at ``v`` (merged with its ``C_S``; as they arrived without one)."""
@@ -642,19 +672,21 @@ def _arrivals(
     t = pool.t[idx] + cost[v]
     lb = t + hL[e]
     ok = (cg.via[e] <= pool.reach[idx]) & (lb <= _slack(ub)) & (lb < wit)
-    state = np.zeros(len(e), dtype=np.int64)
-    if cover is not None:
-        state = cover.step(pool.state[idx], e)
-        ok &= cover.bound(state) < wit
     if not ok.any():
         return None
-    idx, e, t, state = idx[ok], e[ok], t[ok], state[ok]
+    idx, e, t, state = idx[ok], e[ok], t[ok], None
+    if cover is not None:
+        state = cover.step(pool.state[idx], e)
+        ok = cover.bound(state) < wit
+        if not ok.any():
+            return None
+        idx, e, t, state = idx[ok], e[ok], t[ok], state[ok]
     C = propagate_batch(cg.F[e], pool.C[idx], cg.Q[e])
     area = area95_cm2(C)
     ok = within_bound(area * (1.0 - pool.slack) if pool.slack else area, cg.cmax)
     if not ok.any():
         return None
-    return _Arrivals(idx[ok], e[ok], t[ok], C[ok], area[ok], state[ok])
+    return _Arrivals(idx[ok], e[ok], t[ok], C[ok], area[ok], None if state is None else state[ok])
 
 
 @dataclass(frozen=True)
@@ -664,9 +696,10 @@ class _Cover:
 
     The cover's labels, its states, are made like those of :func:`_label_search` (same tests, same ``hL``,
     ``ub`` and ``W``), but the candidates at a node whose costs fall in one bin (``floor(t / width)``) become
-    ONE state: a common Loewner lower bound of their covariances after the action
-    (:func:`_common_lower_bounds`) and the least of their costs; the area tests are lowered by
-    :data:`_RELAX_SLACK`. The candidate of a state ``s`` along an edge ``e`` joins the state ``step(s, e)``.
+    ONE state: a common Loewner lower bound of their arrival covariances (:func:`_common_lower_bounds`)
+    merged with the node's ``C_S`` (the merge is monotone, so this is below each candidate's covariance after
+    the action; one merge per state instead of one per candidate) and the least of their costs; the area
+    tests are lowered by :data:`_RELAX_SLACK`. The candidate of a state ``s`` along an edge ``e`` joins the state ``step(s, e)``.
     ``bound(s)`` is the least cost of a goal state reachable from ``s`` (inf when there is none).
 
     Exactness. Give each label of the label search the state of its predecessor's state along its edge
@@ -701,7 +734,10 @@ class _Cover:
             t = np.full(len(bins), math.inf)
             np.minimum.at(t, group, got.t)
             first = pool.size
-            pool.store(v, _common_lower_bounds(got.after_action(cg, v), group, len(bins)), t, np.full(len(t), -1))
+            low = _common_lower_bounds(got.C, group, len(bins))
+            if cg.act[v]:
+                low = merge_batch(low, np.broadcast_to(cg.cs[v], low.shape))
+            pool.store(v, low, t, np.full(len(t), -1))
             src.append(got.idx * len(cg.src) + got.e)
             to.append(first + group)
         best = np.full(pool.size, math.inf)
@@ -783,8 +819,8 @@ def _label_search(
         C, t, idx, state = got.after_action(cg, v), got.t, got.idx, got.state
         if keep == "pareto":
             sel = _pareto_keep(t, C)
-            C, t, idx, state = C[sel], t[sel], idx[sel], state[sel]
-        pool.store(v, C, t, idx, state)
+            C, t, idx, state = C[sel], t[sel], idx[sel], None if state is None else state[sel]
+        pool.store(v, C, t, idx, 0 if state is None else state)
         kept[v] = len(t)
         if done is not None:
             k = int(np.argmin(t))
@@ -823,6 +859,11 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     paper's min-area table filled with the same bounds, first under budgets just above the lower bound
     ``LB`` of the start (``LB (1 + f)``, ``f`` = 0.5, 1, 2, 4, 8 % until it finds a plan, then without a
     budget); it only provides the witness, so it does not affect the optimum.
+    Before the exact pass, unless the relaxation's bound already meets the witness, the cover
+    (:class:`_Cover`) is built for the witness's cost ``W``: its bound at a label is at most the cost of any
+    plan through it, so labels with a bound of ``W`` or more are dropped too; when the cover has no goal
+    state below ``W`` (on the bench graphs of 3 000 and 10 000 nodes) no plan is cheaper than the witness and
+    the exact pass keeps no label.
     ``upper_bound`` (optional) drops labels with ``t + hL(edge) > upper_bound`` (no plan above it is
     returned). Pruning by a lower bound never removes a plan cheaper than the bound, so this stays exact;
     among plans of equal cost the one returned is the first found (the seed's when it is optimal). With
@@ -1057,6 +1098,14 @@ def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = N
     the printed answer. Otherwise the printed answer costs more than ``B`` and the next pass doubles the
     gap ``B - h0(start)``; the first budget is the cost of the conservative plan (G_C), and once ``B``
     would reach ``T_max`` the program runs unpruned (so its failures and their detail are the printed ones).
+
+    Candidates that cannot win (same table). A candidate for ``C[v, t]`` wins only if its area is strictly
+    below ``|C[v, t - 1]|``, and the areas of a node's cells never grow with ``t``; so a candidate whose area,
+    or the floor ``|Q_uv|`` below it (``det(A + B) >= det(B)`` for PSD 2x2 blocks; lowered by
+    :data:`_FLOOR_RTOL`, far more than the rounding of either area), is not below the node's current area
+    when it is made can never win, and dropping it leaves the table, its pointers and the answer unchanged
+    (the least-area candidate of a cell that does win is never dropped). Candidates beyond ``T_max`` are
+    kept to be reported in the failure detail, as before.
     """
     t0 = time.perf_counter()
     cg = graph.compiled()
