@@ -699,8 +699,9 @@ class _Cover:
     ONE state: a common Loewner lower bound of their arrival covariances (:func:`_common_lower_bounds`)
     merged with the node's ``C_S`` (the merge is monotone, so this is below each candidate's covariance after
     the action; one merge per state instead of one per candidate) and the least of their costs; the area
-    tests are lowered by :data:`_RELAX_SLACK`. The candidate of a state ``s`` along an edge ``e`` joins the state ``step(s, e)``.
-    ``bound(s)`` is the least cost of a goal state reachable from ``s`` (inf when there is none).
+    tests are lowered by :data:`_RELAX_SLACK`. The candidate of a state ``s`` along an edge ``e`` joins the
+    state ``step(s, e)``. ``bound(s)`` is the least cost of a goal state reachable from ``s`` (inf when there
+    is none).
 
     Exactness. Give each label of the label search the state of its predecessor's state along its edge
     (the start's label: the start state). Then the state's covariance is below the label's and its cost is
