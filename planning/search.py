@@ -27,9 +27,13 @@ which the covariance after an action is replaced by a Loewner lower bound (:clas
 so never above the truth). The witness comes from a cheap seed (the min-area table under budgets just above
 the relaxation's lower bound) and from the labels followed by their conservative plans. On the bench graphs
 the bound is within 1 % of the optimum (96 / 299 / 1041 against 96 / 301 / 1049 on 1 000 / 3 000 / 10 000
-nodes); its gap grows with the length of the path, and so does the number of labels that survive (see
-:mod:`planning.bench`, ``labels_kept``). :func:`dp` fills its table in budgeted passes that prune by the
-cost-only cost-to-go and give the printed answer (:func:`dp`).
+nodes); its gap grows with the length of the path, and without more the labels that survive in it are many
+(430 441 at 10 000 nodes). Where the bound is below the witness a cover is built first (:class:`_Cover`):
+the same search with one label per node and cost bin, the common Loewner lower bound of its candidates,
+which bounds from below the cost of every plan through a label; it proves the seed optimal on the 3 000 and
+10 000-node bench graphs, and the exact pass then keeps no label. :func:`dp` fills its table in budgeted
+passes that prune by the cost-only cost-to-go and give the printed answer; a candidate that can no longer
+win its cell is dropped when it is made (:func:`dp`).
 
 Failure reasons: :data:`NO_FEASIBLE` ("no feasible sequence under C_max") and :data:`TMAX_EXCEEDED`
 ("T_max exceeded", the printed DP's only failure); :attr:`PlanResult.detail` says more.
@@ -69,6 +73,8 @@ TMAX_EXCEEDED = "T_max exceeded"
 _DOM_RTOL = 1e-12
 #: relative slack on the area in the relaxation's tests (a lower bound may only err on the permissive side)
 _RELAX_SLACK = 1e-9
+#: relative margin of the area floor of :func:`_dp_printed` (far above the rounding of the areas it bounds)
+_FLOOR_RTOL = 1e-6
 #: budgets of the seed of :func:`pareto`, relative to the lower bound: ``LB (1 + f)``
 _SEED_BUDGETS = (0.005, 0.01, 0.02, 0.04, 0.08)
 
@@ -365,11 +371,27 @@ def _gc_path(
     return out
 
 
+def _below_scales(
+    B: NDArray[np.float64], Li: NDArray[np.float64], M: NDArray[np.float64], base: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """For positive definite bases ``B`` (k, 3, 3), ``Li`` the inverses of their Cholesky factors, and members
+    ``M`` (L, 3, 3) of base ``base`` (ascending, every base has one): ``lambda`` per base with ``lambda B``
+    Loewner-below each of its members, ``min(1, min_i lambda_min(B^-1 M_i))`` lowered by a relative 1e-9 (far
+    more than the rounding of the eigenvalues), or 0 when ``B`` is too ill-conditioned for that margin to be
+    safe."""
+    Lm = Li[base]
+    W = Lm @ M @ np.swapaxes(Lm, 1, 2)
+    w = np.linalg.eigvalsh(np.concatenate([B, 0.5 * (W + np.swapaxes(W, 1, 2))]))
+    wB = w[: len(B)]
+    heads = np.flatnonzero(np.concatenate([[True], base[1:] != base[:-1]]))
+    lam = np.minimum(1.0, np.minimum.reduceat(w[len(B) :, 0], heads))
+    return np.where(wB[:, 0] > 1e-7 * wB[:, -1], np.maximum(0.0, lam * (1.0 - 1e-9)), 0.0)
+
+
 def _common_lower_bound(M: NDArray[np.float64]) -> NDArray[np.float64]:
-    """A matrix Loewner-below every one of ``M`` (L, 3, 3), all positive definite: ``lambda B``, ``B`` the
-    one of least trace and ``lambda = min(1, min_i lambda_min(B^-1 M_i))`` lowered by a relative 1e-9 (far
-    more than the rounding of the eigenvalues), or the zero matrix when ``B`` is too ill-conditioned for that
-    margin to be safe."""
+    """A matrix Loewner-below every one of ``M`` (L, 3, 3), all positive definite: ``lambda B``, ``B`` the one
+    of least trace (:func:`_below_scales`), or the zero matrix when ``B`` is not numerically positive
+    definite; a single matrix is its own bound."""
     B = M[int(np.argmin(np.trace(M, axis1=1, axis2=2)))]
     if len(M) == 1:
         return B
@@ -377,11 +399,30 @@ def _common_lower_bound(M: NDArray[np.float64]) -> NDArray[np.float64]:
         Li = np.linalg.inv(np.linalg.cholesky(B))
     except np.linalg.LinAlgError:
         return np.zeros((3, 3))
-    W = Li[None] @ M @ Li.T[None]
-    w = np.linalg.eigvalsh(np.concatenate([B[None], 0.5 * (W + np.swapaxes(W, 1, 2))]))
-    if not w[0, 0] > 1e-7 * w[0, -1]:
-        return np.zeros((3, 3))
-    return max(0.0, min(1.0, float(w[1:, 0].min())) * (1.0 - 1e-9)) * B
+    return float(_below_scales(B[None], Li[None], M, np.zeros(len(M), dtype=np.int64))[0]) * B
+
+
+def _common_lower_bounds(M: NDArray[np.float64], group: NDArray[np.int64], n: int) -> NDArray[np.float64]:
+    """:func:`_common_lower_bound` of each group ``k < n`` of ``M`` (L, 3, 3), every group with a member
+    (n, 3, 3); when the base of some group of several members is not numerically positive definite, all
+    those groups get the zero matrix (a valid bound, covariances being PSD)."""
+    order = np.lexsort((np.trace(M, axis1=1, axis2=2), group))
+    M, group = M[order], group[order]
+    head = np.flatnonzero(np.concatenate([[True], group[1:] != group[:-1]]))
+    out = M[head].copy()
+    multi = np.diff(np.append(head, len(M))) > 1
+    if not multi.any():
+        return out
+    B = out[multi]
+    try:
+        Li = np.linalg.inv(np.linalg.cholesky(B))
+    except np.linalg.LinAlgError:
+        out[multi] = 0.0
+        return out
+    base = np.cumsum(multi) - 1  # index among the groups of several members
+    m = multi[group]
+    out[multi] = _below_scales(B, Li, M[m], base[group[m]])[:, None, None] * B
+    return out
 
 
 def _xy_forms(F: NDArray[np.float64], Q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -424,7 +465,6 @@ class _Relaxation:
         L = np.zeros((cg.n, 3, 3))
         if forward:
             L[cg.start] = cg.c0
-        M = np.zeros((len(cg.src), 3, 3))
         G, q = _xy_forms(cg.F, cg.Q)
         Ga, qa = _xy_forms(cg.ah_f, cg.ah_q)
         self.follow: list[NDArray[np.bool_] | None] = [None] * cg.n
@@ -433,15 +473,15 @@ class _Relaxation:
             if not len(inc):
                 continue
             arr = propagate_batch(cg.F[inc], L[cg.src[inc]], cg.Q[inc])
-            M[inc] = merge_batch(arr, np.broadcast_to(cg.cs[x], arr.shape)) if cg.act[x] else arr
+            M = merge_batch(arr, np.broadcast_to(cg.cs[x], arr.shape)) if cg.act[x] else arr
             if forward and x != cg.start:
-                L[x] = _common_lower_bound(M[inc])
+                L[x] = _common_lower_bound(M)
             a, b = cg.out_ptr[x], cg.out_ptr[x + 1]
             if a == b:
                 continue
             lo, hi = cg.ah_ptr[x], cg.ah_ptr[x + 1]
             ok = _relaxed_ok(
-                M[inc].reshape(len(inc), 9),
+                M.reshape(len(inc), 9),
                 np.concatenate([G[a:b], Ga[lo:hi]]),
                 np.concatenate([q[a:b], qa[lo:hi]]),
                 cg.cmax,
@@ -479,14 +519,26 @@ def _ranges(lo: NDArray[np.int64], hi: NDArray[np.int64]) -> tuple[NDArray[np.in
     return lo[which] + (np.arange(total) - start[which]), which
 
 
-def _reach(cg: Compiled, nodes: NDArray[np.int64], M: NDArray[np.float64]) -> NDArray[np.int64]:
+def _reach(
+    cg: Compiled,
+    nodes: NDArray[np.int64],
+    M: NDArray[np.float64],
+    slack: float = 0.0,
+    upto: NDArray[np.int64] | None = None,
+) -> NDArray[np.int64]:
     """For labels (node, covariance after its action): how many leading samples of the node's ahead list
-    stay within the bound (an edge with ``via <= reach`` passes them all)."""
+    stay within the bound (an edge with ``via <= reach`` passes them all), the areas lowered by the relative
+    ``slack`` (:data:`_RELAX_SLACK` for lower bounds, so that rounding never shortens their reach). With
+    ``upto`` only that many samples are looked at (the reach is then ``min(reach, upto)``, which decides
+    ``via <= reach`` alike for every ``via <= upto``)."""
     lo, hi = cg.ah_ptr[nodes], cg.ah_ptr[nodes + 1]
+    if upto is not None:
+        hi = np.minimum(hi, lo + upto)
     r = hi - lo
     idx, which = _ranges(lo, hi)
     if len(idx):
-        bad = ~within_bound(area95_cm2(propagate_batch(cg.ah_f[idx], M[which], cg.ah_q[idx])), cg.cmax)
+        area = area95_cm2(propagate_batch(cg.ah_f[idx], M[which], cg.ah_q[idx]))
+        bad = ~within_bound(area * (1.0 - slack) if slack else area, cg.cmax)
         np.minimum.at(r, which[bad], (idx - lo[which])[bad])
     return r
 
@@ -495,10 +547,14 @@ def _reach(cg: Compiled, nodes: NDArray[np.int64], M: NDArray[np.float64]) -> ND
 
 
 class _Pool:
-    """Growing label pool; the labels of one node are contiguous, ``[lo[v], hi[v])``."""
+    """Growing label pool; the labels of one node are contiguous, ``[lo[v], hi[v])``. ``slack``: the relative
+    slack of the area tests (0 for true covariances, :data:`_RELAX_SLACK` for lower bounds); ``state``: each
+    label's state in a :class:`_Cover` (0 without one)."""
 
-    def __init__(self, cg: Compiled, cap: int = 1024) -> None:
+    def __init__(self, cg: Compiled, cap: int = 1024, slack: float = 0.0) -> None:
         self.cg = cg
+        self.slack = slack
+        self.state = np.zeros(cap, dtype=np.int64)
         self.C = np.empty((cap, 3, 3))
         self.t = np.empty(cap)
         self.reach = np.zeros(cap, dtype=np.int64)
@@ -507,16 +563,23 @@ class _Pool:
         self.hi = np.zeros(cg.n, dtype=np.int64)
         self.size = 0
 
-    def store(self, v: int, C: NDArray[np.float64], t: NDArray[np.float64], back: NDArray[np.int64]) -> None:
+    def store(
+        self,
+        v: int,
+        C: NDArray[np.float64],
+        t: NDArray[np.float64],
+        back: NDArray[np.int64],
+        state: NDArray[np.int64] | int = 0,
+    ) -> None:
         L = len(t)
         while self.size + L > len(self.t):
             cap = 2 * len(self.t)
             self.C = np.resize(self.C, (cap, 3, 3))
             self.t, self.back = np.resize(self.t, cap), np.resize(self.back, cap)
-            self.reach = np.resize(self.reach, cap)
+            self.reach, self.state = np.resize(self.reach, cap), np.resize(self.state, cap)
         a, b = self.size, self.size + L
-        self.C[a:b], self.t[a:b], self.back[a:b] = C, t, back
-        self.reach[a:b] = _reach(self.cg, np.full(L, v), C) if v != self.cg.goal else 0
+        self.C[a:b], self.t[a:b], self.back[a:b], self.state[a:b] = C, t, back, state
+        self.reach[a:b] = _reach(self.cg, np.full(L, v), C, self.slack) if v != self.cg.goal else 0
         self.lo[v], self.hi[v] = a, b
         self.size = b
 
@@ -564,6 +627,147 @@ class _Completions:
         return _gc_path(cg, self.keep, self.cost, self.h, v)
 
 
+@dataclass
+class _Arrivals:
+    """Candidates at a node from the labels of its predecessors (:func:`_arrivals`): predecessor label
+    ``idx``, edge ``e``, cost ``t``, arrival covariance ``C`` and its area, cover state (:class:`_Cover`; None
+    without a cover)."""
+
+    idx: NDArray[np.int64]
+    e: NDArray[np.int64]
+    t: NDArray[np.float64]
+    C: NDArray[np.float64]
+    area: NDArray[np.float64]
+    state: NDArray[np.int64] | None
+
+    def take(self, sel: NDArray[np.int64]) -> _Arrivals:
+        state = None if self.state is None else self.state[sel]
+        return _Arrivals(self.idx[sel], self.e[sel], self.t[sel], self.C[sel], self.area[sel], state)
+
+    def after_action(self, cg: Compiled, v: int) -> NDArray[np.float64]:
+        """The covariances after the action at ``v`` (merged with its ``C_S``; as they arrived without one)."""
+        return merge_batch(self.C, np.broadcast_to(cg.cs[v], self.C.shape)) if cg.act[v] else self.C
+
+
+def _arrivals(
+    cg: Compiled,
+    pool: _Pool,
+    v: int,
+    cost: NDArray[np.float64],
+    hL: NDArray[np.float64],
+    ub: float,
+    wit: float,
+    cover: _Cover | None = None,
+) -> _Arrivals | None:
+    """Every label of a predecessor ``u`` of ``v`` along the edge ``e = (u, v)`` when its reach covers the
+    edge's intermediate samples, ``t + cost_v + hL[e] <= ub`` and ``< wit``, the cover's bound is below
+    ``wit`` (with ``cover``) and the arrival is within the bound (areas lowered by the pool's slack); None
+    when there is none."""
+    inc = cg.in_edges[v]
+    srcs = cg.src[inc]
+    if not len(inc) or not (pool.hi[srcs] - pool.lo[srcs]).any():
+        return None
+    idx, which = _ranges(pool.lo[srcs], pool.hi[srcs])
+    e = inc[which]
+    t = pool.t[idx] + cost[v]
+    lb = t + hL[e]
+    ok = (cg.via[e] <= pool.reach[idx]) & (lb <= _slack(ub)) & (lb < wit)
+    if not ok.any():
+        return None
+    idx, e, t, state = idx[ok], e[ok], t[ok], None
+    if cover is not None:
+        state = cover.step(pool.state[idx], e)
+        ok = cover.bound(state) < wit
+        if not ok.any():
+            return None
+        idx, e, t, state = idx[ok], e[ok], t[ok], state[ok]
+    C = propagate_batch(cg.F[e], pool.C[idx], cg.Q[e])
+    area = area95_cm2(C)
+    ok = within_bound(area * (1.0 - pool.slack) if pool.slack else area, cg.cmax)
+    if not ok.any():
+        return None
+    return _Arrivals(idx[ok], e[ok], t[ok], C[ok], area[ok], None if state is None else state[ok])
+
+
+@dataclass(frozen=True)
+class _Cover:
+    """A lower bound on the cost of every plan through a label, from a coarser search with one label per node
+    and cost bin (:meth:`of`).
+
+    The cover's labels, its states, are made like those of :func:`_label_search` (same tests, same ``hL``,
+    ``ub`` and ``W``), but the candidates at a node whose costs fall in one bin (``floor(t / width)``) become
+    ONE state: a common Loewner lower bound of their arrival covariances (:func:`_common_lower_bounds`)
+    merged with the node's ``C_S`` (the merge is monotone, so this is below each candidate's covariance after
+    the action; one merge per state instead of one per candidate) and the least of their costs; the area
+    tests are lowered by :data:`_RELAX_SLACK`. The candidate of a state ``s`` along an edge ``e`` joins the
+    state ``step(s, e)``. ``bound(s)`` is the least cost of a goal state reachable from ``s`` (inf when there
+    is none).
+
+    Exactness. Give each label of the label search the state of its predecessor's state along its edge
+    (the start's label: the start state). Then the state's covariance is below the label's and its cost is
+    at most the label's, by induction along the label's path: every test a label passes (reach, arrival,
+    ``t + hL <= ub`` and ``< W``) its state passes too, propagation and the merge are monotone, the state
+    is below each candidate of its bin, and rounding is monotone (a sum with a smaller term is not larger).
+    So for a label on a plan of cost ``c < W`` (every later label of the plan then passes the tests), the
+    states along the rest of the plan lead to a goal state of cost at most ``c``: ``bound(state) <= c``.
+    Dropping a label with ``bound(state) >= W`` (a cost of at least the witness's) keeps every plan cheaper
+    than the witness; when the goal has no state, no plan is cheaper than ``W``.
+    """
+
+    keys: NDArray[np.int64]  # transitions, sorted: state * edges + edge
+    to: NDArray[np.int64]  # the state each transition leads to
+    best: NDArray[np.float64]  # bound per state
+    edges: int
+
+    @classmethod
+    def of(
+        cls, cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float64], ub: float, W: float, width: float
+    ) -> _Cover:
+        """The states in topological order, then their bounds backwards from the goal."""
+        pool = _Pool(cg, slack=_RELAX_SLACK)
+        pool.store(cg.start, cg.c0[None], np.zeros(1), np.array([-1]))
+        src, to = [], []
+        for v in range(cg.n):
+            got = None if v == cg.start else _arrivals(cg, pool, v, cost, hL, ub, W)
+            if got is None:
+                continue
+            bins, group = np.unique(np.floor(got.t / width), return_inverse=True)
+            t = np.full(len(bins), math.inf)
+            np.minimum.at(t, group, got.t)
+            first = pool.size
+            low = _common_lower_bounds(got.C, group, len(bins))
+            if cg.act[v]:
+                low = merge_batch(low, np.broadcast_to(cg.cs[v], low.shape))
+            pool.store(v, low, t, np.full(len(t), -1))
+            src.append(got.idx * len(cg.src) + got.e)
+            to.append(first + group)
+        best = np.full(pool.size, math.inf)
+        g = slice(pool.lo[cg.goal], pool.hi[cg.goal])
+        best[g] = pool.t[g]
+        for k, d in zip(reversed(src), reversed(to), strict=True):
+            np.minimum.at(best, k // len(cg.src), best[d])
+        keys = np.concatenate(src) if src else np.zeros(0, dtype=np.int64)
+        order = np.argsort(keys)
+        return cls(keys[order], (np.concatenate(to) if to else keys)[order], best, len(cg.src))
+
+    def step(self, state: NDArray[np.int64], e: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The state each ``(state, edge)`` leads to, -1 where the cover made no candidate."""
+        k = state * self.edges + e
+        i = np.minimum(np.searchsorted(self.keys, k), max(len(self.keys) - 1, 0))
+        return np.where(self.keys[i] == k, self.to[i], -1) if len(self.keys) else np.full(len(k), -1)
+
+    def bound(self, state: NDArray[np.int64]) -> NDArray[np.float64]:
+        """:attr:`best` of each state (inf for -1)."""
+        return np.where(state >= 0, self.best[state], math.inf)
+
+
+def _bin_width(cost: NDArray[np.float64]) -> float:
+    """The cover's cost bins (:class:`_Cover`): the least positive cost (1 when there is none), so that with
+    integer costs of gcd 1 each bin holds one cost."""
+    pos = cost[cost > 0]
+    return float(pos.min()) if len(pos) else 1.0
+
+
 def _label_search(
     cg: Compiled,
     cost: NDArray[np.float64],
@@ -573,6 +777,7 @@ def _label_search(
     done: _Completions | None = None,
     strict: bool = False,
     known: tuple[float, list[int]] | None = None,
+    cover: _Cover | None = None,
 ) -> _SearchOutcome:
     """Labels in topological order (the section 5.3 table filled node by node instead of cost by cost).
 
@@ -604,40 +809,19 @@ def _label_search(
     kept[cg.start] = 1
     cands = 0
     for v in range(cg.n):
-        if v == cg.start:
+        got = None if v == cg.start else _arrivals(cg, pool, v, cost, hL, ub, wit, cover)
+        if got is None:
             continue
-        inc = cg.in_edges[v]
-        if not len(inc):
-            continue
-        srcs = cg.src[inc]
-        if not (pool.hi[srcs] - pool.lo[srcs]).any():
-            continue
-        idx, which = _ranges(pool.lo[srcs], pool.hi[srcs])
-        e = inc[which]
-        t = pool.t[idx] + cost[v]
-        lb = t + hL[e]
-        ok = (cg.via[e] <= pool.reach[idx]) & (lb <= _slack(ub)) & (lb < wit)
-        if not ok.any():
-            continue
-        idx, e, t = idx[ok], e[ok], t[ok]
-        C = propagate_batch(cg.F[e], pool.C[idx], cg.Q[e])
-        area = area95_cm2(C)
-        ok = within_bound(area, cg.cmax)
-        if not ok.any():
-            continue
-        idx, e, t, C, area = idx[ok], e[ok], t[ok], C[ok], area[ok]
-        cands += len(t)
+        cands += len(got.t)
         if keep == "min-area":
-            order = np.lexsort((e, area, t))
-            run = np.minimum.accumulate(area[order])
-            sel = order[np.concatenate([[True], area[order][1:] < run[:-1]])]
-            C, t, idx = C[sel], t[sel], idx[sel]
-        if cg.act[v]:
-            C = merge_batch(C, np.broadcast_to(cg.cs[v], C.shape))
+            order = np.lexsort((got.e, got.area, got.t))
+            run = np.minimum.accumulate(got.area[order])
+            got = got.take(order[np.concatenate([[True], got.area[order][1:] < run[:-1]])])
+        C, t, idx, state = got.after_action(cg, v), got.t, got.idx, got.state
         if keep == "pareto":
             sel = _pareto_keep(t, C)
-            C, t, idx = C[sel], t[sel], idx[sel]
-        pool.store(v, C, t, idx)
+            C, t, idx, state = C[sel], t[sel], idx[sel], None if state is None else state[sel]
+        pool.store(v, C, t, idx, 0 if state is None else state)
         kept[v] = len(t)
         if done is not None:
             k = int(np.argmin(t))
@@ -676,6 +860,11 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     paper's min-area table filled with the same bounds, first under budgets just above the lower bound
     ``LB`` of the start (``LB (1 + f)``, ``f`` = 0.5, 1, 2, 4, 8 % until it finds a plan, then without a
     budget); it only provides the witness, so it does not affect the optimum.
+    Before the exact pass, unless the relaxation's bound already meets the witness, the cover
+    (:class:`_Cover`) is built for the witness's cost ``W``: its bound at a label is at most the cost of any
+    plan through it, so labels with a bound of ``W`` or more are dropped too; when the cover has no goal
+    state below ``W`` (on the bench graphs of 3 000 and 10 000 nodes) no plan is cheaper than the witness and
+    the exact pass keeps no label.
     ``upper_bound`` (optional) drops labels with ``t + hL(edge) > upper_bound`` (no plan above it is
     returned). Pruning by a lower bound never removes a plan cheaper than the bound, so this stays exact;
     among plans of equal cost the one returned is the first found (the seed's when it is optimal). With
@@ -704,7 +893,10 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
         seed = _label_search(cg, cg.cost, hL, ub, "min-area", done, strict=True)
     t_seed = time.perf_counter()
     known = None if seed.seq is None else (seed.cost, seed.seq)
-    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known)
+    wit = min(seed.cost, float(done.h[cg.start]))
+    cover = _Cover.of(cg, cg.cost, hL, ub, wit, _bin_width(cg.cost)) if lb < wit else None
+    t_cover = time.perf_counter()
+    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known, cover=cover)
     stats = {
         "labels": out.labels,
         "candidates": out.candidates,
@@ -715,6 +907,9 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
         "upper_bound": seed.cost,
         "seed_budgets": budgets,
         "seed_ms": 1e3 * (t_seed - t0),
+        "cover_states": 0 if cover is None else len(cover.best),
+        "cover_bound": wit if cover is None else min(wit, float(cover.best[0])),
+        "cover_ms": 1e3 * (t_cover - t_seed),
     }
     if out.seq is None:
         stats["ms"] = 1e3 * (time.perf_counter() - t0)
@@ -785,6 +980,8 @@ def _dp_printed(
     last = np.full(cg.n, -1, dtype=np.int64)  # latest entry of each node
     pending: dict[int, list[tuple[NDArray, ...]]] = {}
     beyond = False
+    # |F C F^T + Q_e| >= |Q_e| (position blocks, PSD): below this no candidate along e has an area
+    floor = area95_cm2(cg.Q) * (1.0 - _FLOOR_RTOL)
 
     def add(
         nodes: NDArray[np.int64], t: int, C: NDArray[np.float64], area: NDArray[np.float64], back: NDArray[np.int64]
@@ -805,21 +1002,27 @@ def _dp_printed(
         # candidates along every out-edge of the new entries
         e, which = _ranges(cg.out_ptr[nodes], cg.out_ptr[nodes + 1])
         tt = np.maximum(t + tc[cg.dst[e]], 1)
+        # a candidate wins only below |C[v, t - 1]|, which never grows, and its area is at least the floor:
+        # those that cannot win are dropped now (the ones beyond T_max are kept to be reported, below)
+        late = tt > t_max
+        ok = (floor[e] < cur[cg.dst[e]]) | late
         if lb is not None:  # a pruned pass: no candidate beyond the budget
-            ok = tt + lb[cg.dst[e]] <= budget
-            e, which, tt = e[ok], which[ok], tt[ok]
+            ok &= tt + lb[cg.dst[e]] <= budget
+        e, which, tt = e[ok], which[ok], tt[ok]
         if not len(e):
             return
-        used = np.unique(which)
+        upto = np.zeros(len(nodes), dtype=np.int64)
+        np.maximum.at(upto, which, cg.via[e])
+        used = np.flatnonzero(upto)
         reach = np.zeros(len(nodes), dtype=np.int64)
-        reach[used] = _reach(cg, nodes[used], M[used])
+        reach[used] = _reach(cg, nodes[used], M[used], upto=upto[used])
         ok = cg.via[e] <= reach[which]
         e, which, tt = e[ok], which[ok], tt[ok]
         Ct = propagate_batch(cg.F[e], M[which], cg.Q[e])
         at = area95_cm2(Ct)
-        ok = within_bound(at, cmax)
-        e, which, Ct, at, tt = e[ok], which[ok], Ct[ok], at[ok], tt[ok]
         late = tt > t_max
+        ok = within_bound(at, cmax) & ((at < cur[cg.dst[e]]) | late)
+        e, which, Ct, at, tt, late = e[ok], which[ok], Ct[ok], at[ok], tt[ok], late[ok]
         if late.any():
             beyond = True
             keep = ~late
@@ -896,6 +1099,14 @@ def dp(graph: ActionGraph, t_max: int | None = None, cost_unit: float | None = N
     the printed answer. Otherwise the printed answer costs more than ``B`` and the next pass doubles the
     gap ``B - h0(start)``; the first budget is the cost of the conservative plan (G_C), and once ``B``
     would reach ``T_max`` the program runs unpruned (so its failures and their detail are the printed ones).
+
+    Candidates that cannot win (same table). A candidate for ``C[v, t]`` wins only if its area is strictly
+    below ``|C[v, t - 1]|``, and the areas of a node's cells never grow with ``t``; so a candidate whose area,
+    or the floor ``|Q_uv|`` below it (``det(A + B) >= det(B)`` for PSD 2x2 blocks; lowered by
+    :data:`_FLOOR_RTOL`, far more than the rounding of either area), is not below the node's current area
+    when it is made can never win, and dropping it leaves the table, its pointers and the answer unchanged
+    (the least-area candidate of a cell that does win is never dropped). Candidates beyond ``T_max`` are
+    kept to be reported in the failure detail, as before.
     """
     t0 = time.perf_counter()
     cg = graph.compiled()

@@ -7,14 +7,19 @@ import math
 import numpy as np
 import pytest
 
-from planning.bench import bench_planning, synthetic_graph
+from planning.bench import _graph_with_nodes, bench_planning, synthetic_graph
 from planning.graph import RULE, ActionGraph, ActionNode, Ahead, Edge, build_action_graph
 from planning.path import FreeSpace, find_path, straight_path
 from planning.search import (
     NO_FEASIBLE,
     TMAX_EXCEEDED,
+    _bin_width,
+    _Completions,
+    _Cover,
     _dp_printed,
+    _gc_edges,
     _label_search,
+    _Relaxation,
     conservative,
     dp,
     fpas,
@@ -214,12 +219,65 @@ def test_pareto_matches_brute_force_on_200_random_graphs():
     assert most_labels >= 5
 
 
+def covered_search(g, W):
+    """The exact pass of ``pareto`` with witness cost ``W`` (no plan) and a cover built for it: (the cover's bound
+    at the start, the search's outcome)."""
+    cg = g.compiled()
+    hL = _Relaxation(cg).cost_to_go(cg.cost)
+    cover = _Cover.of(cg, cg.cost, hL, math.inf, W, _bin_width(cg.cost))
+    done = _Completions.of(cg, _gc_edges(cg), cg.cost)
+    return float(cover.best[0]), _label_search(cg, cg.cost, hL, math.inf, "pareto", done, True, (W, []), cover)
+
+
+@pytest.mark.parametrize("integer", [True, False])
+def test_cover_bound_is_a_lower_bound_and_keeps_the_optimum(integer):
+    """Against brute force on random graphs (integer costs: one cost per bin; non-integer: bins of the least
+    cost): with the witness above the optimum the cover's bound at the start is at most the optimum and the
+    covered exact pass reaches the optimum; with the witness AT the optimum the cover has no goal state below
+    it (the proof that the witness is optimal)."""
+    checked = 0
+    for it in range(40):
+        rng = np.random.default_rng(5000 + it)
+        g = (
+            random_graph(rng, integer=integer)
+            if it % 2
+            else random_graph(rng, costs=(1, 3), cluster=0.4, n=12, integer=integer)
+        )
+        opt, _ = brute_force(g)
+        if not math.isfinite(opt):
+            continue
+        checked += 1
+        for W in (opt + 2.5, math.inf):
+            bound, out = covered_search(g, W)
+            assert bound <= opt + 1e-9
+            assert (
+                out.cost == pytest.approx(opt, abs=1e-9)
+                and g.check_sequence([int(g.compiled().ids[i]) for i in out.seq[1:-1]])[0]
+            )
+        bound, out = covered_search(g, opt)
+        assert bound >= opt - 1e-9 and out.cost == pytest.approx(opt, abs=1e-9)
+    assert checked >= 15
+
+
+def test_cover_keeps_the_optimum_on_the_bench_graph():
+    """On the bench's 1 000-node graph, with a witness 2 s above the optimum, the exact pass finds the same
+    optimum with the cover as without it, and the cover proves the optimum once it is the witness."""
+    g = _graph_with_nodes(1000)
+    cg = g.compiled()
+    hL = _Relaxation(cg).cost_to_go(cg.cost)
+    plain = _label_search(cg, cg.cost, hL, math.inf, "pareto", strict=True, known=(98.0, []))
+    bound, covered = covered_search(g, 98.0)
+    assert plain.cost == covered.cost == pareto(g).cost_s == 96.0 and bound == 96.0
+    assert covered_search(g, 96.0)[0] == math.inf
+
+
 # ------------------------------------------------------------------------------------------ the printed DP
 
 
-def literal_printed_dp(g, t_max):
+def literal_printed_dp(g, t_max, changes=None):
     """Section 5.3's procedure transcribed line by line (all edges relaxed at every t, in topological
-    order of their source; C[v_s, 0] = c0). Returns the sequence of node ids or None."""
+    order of their source; C[v_s, 0] = c0). Returns the sequence of node ids or None; ``changes`` (a list),
+    if given, gets the number of cells that changed (``P[v, t] != nil``, the start's included)."""
     cg = g.compiled()
     ids = [int(i) for i in cg.ids]
     node = {nd.id: nd for nd in g.nodes}
@@ -256,6 +314,8 @@ def literal_printed_dp(g, t_max):
                     tt -= 1
                 seq.append(v)
                 v, tt = P[(v, tt)], int(tt - node[v].cost_s)
+            if changes is not None:
+                changes.append(1 + sum(p is not None for p in P.values()))
             return seq[::-1][:-1]
     return None
 
@@ -266,12 +326,17 @@ def test_dp_is_the_printed_program():
     for _ in range(60):
         g = random_graph(rng, n=int(rng.integers(6, 10)), costs=(1, 4))
         r = dp(g)
-        ref = literal_printed_dp(g, r.stats.get("t_max", 0) or 1)
+        changes = []
+        ref = literal_printed_dp(g, r.stats.get("t_max", 0) or 1, changes)
         if ref is None:
             assert not r.ok and r.reason == TMAX_EXCEEDED
         else:
             compared += 1
             assert r.ok and r.actions == ref
+            # the whole table up to the answer, not only the answer: the same cells change
+            cg = g.compiled()
+            kept = _dp_printed(cg, np.round(cg.cost).astype(np.int64), r.stats["t_max"])[2]
+            assert int(kept.sum()) == changes[0]
     assert compared >= 20
 
 
