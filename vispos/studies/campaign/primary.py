@@ -303,16 +303,7 @@ class LandmarkModel:
         for lid, ix in _groups(aids).items():
             lm = self.scenario.landmark(int(lid))
             pred = predict_landmark(
-                X[ix],
-                lm.pose,
-                self.v_l,
-                self.half_width,
-                self.mount,
-                cam.focal,
-                cam.pixel_pitch,
-                cam.resolution,
-                1.0,
-                camera_height_offset=self._height_offset(lid),
+                X[ix], lm.pose, (self.half_width, self.v_l), cam, 1.0, camera_height_offset=self._height_offset(lid)
             )
             cov = pred.cov
             y_factor = _params(params, self.defaults)["y_factor"]
