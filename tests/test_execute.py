@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
 import vispos.studies.execute as execute_module
+from planning.actions import single_aids
 from planning.simple import SimplePolicy
 from sim.scenario import load_scenario
 from sim.testbed import Testbed as _Testbed
@@ -154,24 +154,14 @@ class _PlannedFixes:
         return [Fix((kind, aid), prior, self.problem.graph.node(self.nodes.pop(0)).cov)]
 
 
-class _NoScene:
-    """A testbed without a scene: no other robots to park, nothing to place."""
-
-    world = SimpleNamespace(robots={})
-
-    def place(self, name, pose):
-        pass
-
-
-def test_executed_motion_is_the_planners_model(problem, monkeypatch):
+def test_executed_motion_is_the_planners_model(problem):
     """With fixes that move no estimate and report the planned covariances, the estimate stays on the path and
     the executed covariance on arrival at every path sample is the planner's profile, landmark fixes (turns to
     their headings and back) included: the executor's turns, chords and sub-steps are the model's motion."""
     result = run_method(problem, "pareto")
     acts = planned_actions(problem, result)
     assert {a.type for a in acts} >= {"overhead", "landmark"}
-    monkeypatch.setattr(execute_module, "Executor", lambda tb, pb, rng, answers: _PlannedFixes(pb, result.actions))
-    run = execute(problem, _NoScene(), 0, planned=acts)
+    run = execute(problem, None, 0, planned=acts, source=_PlannedFixes(problem, result.actions))
     _, profile = problem.graph.check_sequence(result.actions)
     model: dict[float, float] = {}
     for s, area in profile:
@@ -185,8 +175,8 @@ def test_executed_motion_is_the_planners_model(problem, monkeypatch):
 
 
 class _ModelFixes:
-    """An executor whose fixes report the model's covariance of the aid at the path sample nearest the estimate
-    (no correction), and that fails the attempts ``fail(kind, aid, attempt)`` says, as an unanswered request."""
+    """An executor whose fixes report the model's covariance of the aid at the action's path sample (no
+    correction), and that fails the attempts ``fail(kind, aid, attempt)`` says, as an unanswered request."""
 
     def __init__(self, problem, fail):
         self.problem, self.fail = problem, fail
@@ -194,9 +184,9 @@ class _ModelFixes:
         self.last_reason, self.last_failed, self.attempts = None, None, []
 
     def fix(self, kind, aid, truth, prior, sample):
-        i = int(np.argmin(np.hypot(*(self.problem.path.points - prior[:2]).T)))
+        i = sample
         out = []
-        for k, a in zip(kind.split("+"), aid if "+" in kind else (aid,), strict=True):
+        for k, a in single_aids(kind, aid):
             self.attempts.append((i, k, a))
             if self.fail(k, a, len(self.attempts)):
                 self.last_reason, self.last_failed = "no_answer", (k, a)
@@ -205,25 +195,25 @@ class _ModelFixes:
         return out
 
 
-def _run_with_failures(problem, monkeypatch, fail):
+def _run_with_failures(problem, fail):
     result = run_method(problem, "pareto")
     fixes = _ModelFixes(problem, fail)
-    monkeypatch.setattr(execute_module, "Executor", lambda tb, pb, rng, answers: fixes)
     run = execute(
         problem,
-        _NoScene(),
+        None,
         0,
         planned=planned_actions(problem, result),
         replanner=execute_module.Replanner(problem, "pareto"),
+        source=fixes,
     )
     return result, fixes, run
 
 
-def test_a_failed_action_is_planned_around_from_the_current_belief(problem, monkeypatch):
+def test_a_failed_action_is_planned_around_from_the_current_belief(problem):
     """The first attempt fails: it costs its time, leaves the covariance, and the robot plans again from where it
     stands; the new plan holds C_max on the model (the executed arrivals stay under it) and the run's cost is the
     failed attempt's plus the actions it then took."""
-    result, _, run = _run_with_failures(problem, monkeypatch, lambda kind, aid, attempt: attempt == 1)
+    result, _, run = _run_with_failures(problem, lambda kind, aid, attempt: attempt == 1)
     acts = [r for r in run.rows if r["event"] == "action"]
     assert not acts[0]["ok"] and acts[0]["reason"] == "no_answer" and all(r["ok"] for r in acts[1:])
     assert acts[0]["type"] == "overhead"  # no turn before it: the failure leaves the arriving covariance
@@ -235,13 +225,13 @@ def test_a_failed_action_is_planned_around_from_the_current_belief(problem, monk
     assert summary["cost_s"] > result.cost_s  # the failed attempt was paid for
 
 
-def test_an_aid_that_keeps_failing_is_given_up_at_that_place(problem, monkeypatch):
+def test_an_aid_that_keeps_failing_is_given_up_at_that_place(problem):
     """An overhead camera that never answers: after MAX_FAILURES attempts at one sample the robot plans without it
     there, so no aid is tried more than MAX_FAILURES times at one sample and the run ends."""
     result = run_method(problem, "pareto")
     first = planned_actions(problem, result)[0]
     dead = first.aid if first.type == "overhead" else first.aid[0]
-    _, fixes, run = _run_with_failures(problem, monkeypatch, lambda kind, aid, attempt: aid == dead)
+    _, fixes, run = _run_with_failures(problem, lambda kind, aid, attempt: aid == dead)
     tries: dict = {}
     for key in fixes.attempts:
         tries[key] = tries.get(key, 0) + 1

@@ -58,14 +58,12 @@ from vispos.studies.planning_problem import (
     DEFAULT_RISK,
     MARGINS_FILE,
     METHODS,
-    Margin,
     PlanningProblem,
-    chance_constrained,
     default_margins,
     load_margins,
+    plan_mission,
     plan_record,
     planning_problem,
-    run_method,
 )
 
 __all__ = ["add_parser", "execute_and_report", "plan_command", "write_json"]
@@ -166,12 +164,8 @@ def plan_command(args: argparse.Namespace) -> int:
             )
     rates = (SuccessRates() if margins is None else margins.success).with_answer(args.pa_answer)
     model = planning_problem(scenario, args.robot, args.cmax_cm2, args.step).with_success(rates)
-    margin: Margin | None = None
     t0 = time.perf_counter()
-    if margins is None:
-        problem, result = model, run_method(model, args.method)
-    else:  # timings_ms.search holds the rounds' graphs and searches
-        problem, result, margin = chance_constrained(model, args.method, margins, args.risk)
+    problem, result, margin = plan_mission(model, args.method, margins, args.risk)  # with a margin: all its rounds
     search_ms = 1e3 * (time.perf_counter() - t0)
     out.mkdir(parents=True, exist_ok=True)
     if args.export_graph:

@@ -562,17 +562,20 @@ def execute(
 
 @contextlib.contextmanager
 def _others_parked(testbed: Testbed | None, robot: str) -> Iterator[None]:
-    """The testbed's robots other than ``robot`` parked at :data:`PARK` for the run, then put back home."""
-    homes = {} if testbed is None else {name: r.pose.copy() for name, r in testbed.world.robots.items()}
+    """The testbed's robots other than ``robot`` parked at :data:`PARK` for the run, then put back home (nothing to
+    do without a testbed)."""
+    if testbed is None:
+        yield
+        return
+    homes = {name: r.pose.copy() for name, r in testbed.world.robots.items()}
     try:
         for name in homes:
-            if name != robot and testbed is not None:
+            if name != robot:
                 testbed.place(name, PARK)
         yield
     finally:
         for name, pose in homes.items():
-            if testbed is not None:
-                testbed.place(name, pose)
+            testbed.place(name, pose)
 
 
 def _act_on_plan(

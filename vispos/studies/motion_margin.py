@@ -16,6 +16,7 @@ another mission's path.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -80,7 +81,7 @@ def motion_margin(
     chance-constrained plan with ``margins``' fix margins only (:func:`chance_constrained` at ``risk``), ``runs``
     closed-loop runs of it (:func:`motion_ratios`), the ratios pooled into a :func:`quantile_table` with
     ``plans`` (per bound: fixes, median and largest ratio) and ``source``."""
-    fix_only = FixMargins(margins.tables, margins.source, margins.success)
+    fix_only = dataclasses.replace(margins, motion=None)
     seeds = np.random.SeedSequence(seed).spawn(len(cmax_cm2))
     ratios, plans = [], []
     for cmax, child in zip(cmax_cm2, seeds, strict=True):

@@ -75,6 +75,7 @@ __all__ = [
     "default_margins",
     "fix_count",
     "load_margins",
+    "plan_mission",
     "plan_record",
     "planning_problem",
     "robot_radius",
@@ -484,6 +485,16 @@ def chance_constrained(
         source["motion"] = margins.motion.get("source")
     margin = Margin(risk, level, assumed, fixes, factors, motion, cmax, rounds, converged, source)
     return problem, result, margin
+
+
+def plan_mission(
+    model: PlanningProblem, method: str, margins: FixMargins | None, risk: float = DEFAULT_RISK
+) -> tuple[PlanningProblem, PlanResult | SimpleResult, Margin | None]:
+    """``model``'s plan by ``method``: chance-constrained on ``margins`` (:func:`chance_constrained`), or, without
+    them, on the models' predictions alone (the problem itself, margin None)."""
+    if margins is None:
+        return model, run_method(model, method), None
+    return chance_constrained(model, method, margins, risk)
 
 
 def plan_record(problem: PlanningProblem, result: PlanResult | SimpleResult, search_ms: float) -> dict[str, Any]:

@@ -27,13 +27,7 @@ from vision.overhead.calibration import OverheadCalibration
 from vispos.studies.design.built import calibrate_in_place
 from vispos.studies.design.space import DesignSpace, Layout
 from vispos.studies.execute import Execution, Replanner, execute, planned_actions, wilson_interval
-from vispos.studies.planning_problem import (
-    DEFAULT_RISK,
-    chance_constrained,
-    default_margins,
-    planning_problem,
-    run_method,
-)
+from vispos.studies.planning_problem import default_margins, plan_mission, planning_problem
 
 __all__ = ["execute_design", "execution_summary"]
 
@@ -57,12 +51,9 @@ def execute_design(
     }
     model = planning_problem(state.nominal, None, cmax_cm2, calibrations=calibs)
     margins = default_margins(state.nominal)
-    margin = None
-    if margins is None:
-        problem, result = model, run_method(model, "pareto")
-    else:
+    if margins is not None:
         model = model.with_success(margins.success)
-        problem, result, margin = chance_constrained(model, "pareto", margins, DEFAULT_RISK)
+    problem, result, margin = plan_mission(model, "pareto", margins)
     record: dict[str, Any] = {
         "plan": {
             "ok": result.ok,
