@@ -232,6 +232,38 @@ def test_a_far_oblique_sheet_gives_the_true_mirror_mode(lab_testbed, monkeypatch
 
 
 @pytest.mark.slow
+def test_a_sheet_partly_hidden_by_the_partition_gives_no_confident_pose(lab_testbed) -> None:
+    """Landmark 17 from 4.3 m, the line of sight to its west side grazing the end of the partition (a closed-loop
+    run's true pose): the partition hides a sliver of that side, 0.7-0.9 px, and the fit once moved the side
+    inward and gave a pose 22 cm off at a squared Mahalanobis distance of 52. Robots a few millimetres apart
+    see more or less of the sliver: each fix is refused as "bad_geometry" (its edges fit far worse than their
+    noise and systematic offsets allow) or lies within its covariance; where nothing is hidden (2-5 cm east) the
+    fix is taken."""
+    tb = lab_testbed
+    detect = onboard_detector(SCENARIO, ROBOT)
+    refused, taken = 0, 0
+    for k, dx in enumerate((-0.005, 0.0, 0.0, 0.02, 0.05)):
+        pose = np.array([8.023 + dx, 4.02, -1.626 + 0.003 * (k == 2)])
+        tb.place(ROBOT, pose)
+        layers = tb.onboard_clean(ROBOT)
+        image = apply_sensor(
+            CleanFrame(layers.reflectance, layers.emission), SCENARIO.onboard_sensor, np.random.default_rng(k)
+        )
+        det = next(d for d in detect(image).detections if d.id == 17)
+        if det.pose is None:
+            assert det.reason == "bad_geometry" and dx < 0.01, (dx, det.reason)
+            assert det.diagnostics["sheet"]["fit_excess"] > 8.0
+            refused += 1
+            continue
+        e = det.pose - pose
+        e[2] = _wrap(e[2])
+        d2 = float(e @ np.linalg.solve(det.cov, e))
+        assert d2 < 16.27, f"dx {dx}: error {np.round(e, 3)}, squared Mahalanobis distance {d2:.1f}"
+        taken += dx > 0.01
+    assert refused >= 2 and taken == 2, (refused, taken)
+
+
+@pytest.mark.slow
 def test_sheet_upside_down_is_reported_and_relabelled(frames: dict) -> None:
     image, truth, _ = frames[(3, 1.0, -45.0)]
     rot = np.ascontiguousarray(image[::-1, ::-1])  # the view turned by 180 deg

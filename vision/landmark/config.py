@@ -116,6 +116,15 @@ class LandmarkPipelineConfig:
     Attributes:
         max_pose_rms_px: largest RMS distance (pixels) of the edge points from the projected sheet edges at the
             fitted pose; above it the detection is "bad_geometry" (measured: <= 0.15 px on landmarks).
+        max_fit_excess: largest ratio of the sheet fit's cost to what the camera's model lets it reach (the
+            edges' noise and their systematic offsets, :func:`vision.landmark.detect.fit_excess`); above it the
+            detection is "bad_geometry": the edges are not those of a whole, flat sheet, as where an obstacle's
+            edge hides a sliver of the sheet along one side. Measured in the lab: 346 sharp fixes at 0.8-5.5 m,
+            up to 60 deg off the normal and 30 deg off the optical axis, median 0.78, 99 % 2.1, largest 7.0
+            (its pose within its covariance); a sheet whose side the partition hides by up to a pixel 11-105
+            where its pose was off by more than its covariance allows (squared Mahalanobis distance 19-340).
+            Judged only with the camera's model (without it the noise is the line fits' own and there are no
+            systematic offsets to judge against).
         clip_level, max_clipped_fraction: the outer edges (black band -> white quiet zone) are not used when
             more than ``max_clipped_fraction`` of the quiet zone's samples reach ``clip_level`` in a colour
             channel (:func:`quiet_zone_clipped`): a clipped white has another edge profile than the one the
@@ -173,6 +182,7 @@ class LandmarkPipelineConfig:
     max_ambiguous_cells: int = 1
 
     max_pose_rms_px: float = 0.5
+    max_fit_excess: float = 8.0
     clip_level: int = 250
     max_clipped_fraction: float = 0.05
     noise_draws: int = 32
@@ -205,6 +215,7 @@ class LandmarkPipelineConfig:
             "outlier_k",
             "max_area_ratio",
             "max_line_rms_px",
+            "max_fit_excess",
         ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"LandmarkPipelineConfig.{name} must be > 0, got {getattr(self, name)!r}")

@@ -1245,7 +1245,9 @@ def _sheet_pose(
     edge offsets, or refuses it as "compressed" where the coding is not identified (:func:`_blur_terms`). A blurrier
     or block-coded frame in which the fit finds two poses whose costs these offsets' uncertainty can swap
     (:func:`_modes_confused`), or whose residuals exceed :data:`MAX_BLURRED_UNIT_VARIANCE` times the edges' noise,
-    is refused too ("blurred", or "compressed" for a block-coded frame)."""
+    is refused too ("blurred", or "compressed" for a block-coded frame). With the camera's ``model``, a fit whose
+    cost exceeds ``config.max_fit_excess`` times what the edges' noise and systematic offsets let it reach
+    (:func:`fit_excess`) is "bad_geometry": a part of the sheet is hidden, or it is not flat."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1330,6 +1332,19 @@ def _sheet_pose(
         return residuals(pose, X_L, z_l, edges, shifted, points, labels, offset)
 
     s2 = fit.cost / max(fit.n_points - 3, 1)
+    # the detector's own edge offsets beside the declared ones (cov_sys: uncertainty.sheet_errors.systematic_covariance)
+    edge_own = None if response is None else np.hypot(response.systematic(band, outer_edge), blur.sigma_px)
+    if model is not None:
+        edge_sys = np.hypot(model.systematics.edge_offset_px, 0.0 if edge_own is None else edge_own)
+        excess = fit_excess(fit.cost, labels, sigma, noise, edge_sys)
+        det.diagnostics["sheet"]["fit_excess"] = excess
+        if excess > config.max_fit_excess:
+            _bad_geometry(
+                det,
+                f"the sheet's edges fit {excess:.1f} x worse than their noise and offsets allow (at most "
+                f"{config.max_fit_excess:g}): a part of the sheet is hidden, or it is not flat",
+            )
+            return
     if degraded == "blurred" and np.any(blur.sigma_px > 0) and s2 > MAX_BLURRED_UNIT_VARIANCE:
         _refuse(det, degraded, f"the edges of a {degraded} frame fit {s2:.1f} x their noise")
         return
@@ -1349,7 +1364,7 @@ def _sheet_pose(
             model.systematics,
             use=use,
             pitch_sigma=model.pitch_sigma,
-            edge_px=None if response is None else np.hypot(response.systematic(band, outer_edge), blur.sigma_px),
+            edge_px=edge_own,
         )[0]
     )
     det.pose, det.cov_frame, det.cov_sys = fit.pose, cov_frame, cov_sys
@@ -1400,6 +1415,21 @@ def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:
         d[2] = wrap_angle(d[2])
         C += wi * np.outer(d, d)
     return 0.5 * (C + C.T), [float(v) for v in w]
+
+
+def fit_excess(
+    cost: float, labels: np.ndarray, sigma_px: np.ndarray, noise_px: np.ndarray, offset_px: np.ndarray
+) -> float:
+    """The sheet fit's ``cost`` over what the model lets it reach: its expected value
+    ``sum_k n_k (noise_k^2 + s_k^2) / sigma_k^2`` when edge ``k``'s ``n_k`` points (``labels``) carry their
+    noise ``noise_px`` and one shared offset of standard deviation ``offset_px`` (``s_k``, the systematic edge
+    offsets of ``cov_sys``), weighted by ``sigma_px``. About 1 (or less: the pose absorbs part of the offsets)
+    for a whole, flat sheet; an edge that the model does not explain, as a side partly hidden behind an obstacle's
+    edge, adds its own squared offset over its weight for each of its points."""
+    n = np.bincount(labels, minlength=len(sigma_px)).astype(float)
+    used = n > 0
+    expected = float(np.sum(n[used] * (noise_px[used] ** 2 + offset_px[used] ** 2) / sigma_px[used] ** 2))
+    return float(cost) / max(expected, 1e-12)
 
 
 def _bad_geometry(det: LandmarkDetection, why: str) -> None:
