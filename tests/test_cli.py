@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import numpy as np
 import pytest
 
 from sim.scenario import default_scenario_path
@@ -236,6 +237,79 @@ def test_errors_are_one_line(argv: list[str], needle: str, tmp_path: Path, capsy
     assert err.startswith("error: ") and err.count("\n") == 1
     assert needle in err and "Traceback" not in err
     assert not list(tmp_path.iterdir()), "nothing may be written on an error"
+
+
+def _png_header_only(path: Path, width: int, height: int) -> Path:
+    """A PNG file that declares ``width`` x ``height`` RGB pixels and holds the data of a few (made here)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    body = chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(bytes(301))) + chunk(b"IEND", b"")
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + body)
+    return path
+
+
+@pytest.mark.parametrize(("width", "height"), [(100_000, 100_000), (640, 480)])
+@pytest.mark.parametrize("detector", ["landmark", "leds"])
+def test_images_the_codec_refuses_are_one_line_errors(
+    width: int, height: int, detector: str, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A PNG declaring more pixels than OpenCV decodes, or fewer bytes than it declares: exit 2 and one line naming
+    the file (with the codec's own complaint), nothing from the codec beside it and no traceback."""
+    bad = _png_header_only(tmp_path / "bad.png", width, height)
+    argv = ["detect", "landmark", str(bad)]
+    if detector == "leds":
+        off = tmp_path / "off.png"
+        cv2.imwrite(str(off), np.zeros((480, 640), np.uint8))
+        argv = ["detect", "leds", str(bad), str(off), "--camera", "cam_west"]
+    assert cli.main(argv) == 2
+    err = capfd.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert str(bad) in err and "cannot read the image" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "needle"),
+    [
+        ("center_px", [320.0], "center_px"),
+        ("focal_c_px", float("nan"), "focal_c_px"),
+        ("position_m", [2.6, None, 2.95], "position_m"),
+        ("image_size", [640.5, 480], "image_size"),
+        ("theta_coeffs", "abc", "theta_coeffs"),
+        ("maps.sigma_u_fisheye", [[float("nan")]], "maps.sigma_u_fisheye"),
+        ("maps.grid_u", [0.0], "maps.grid_u"),
+        ("frame_noise.r_data_px", 0.0, "r_data_px"),
+        ("errors.modes.height", [0.0], "mode 'height'"),
+        ("r_max_px", None, "r_max_px"),
+    ],
+)
+def test_detect_leds_names_a_malformed_calibration_field(
+    field: str, value: Any, needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A calibration file with a field of the wrong shape, type or value: exit 2 and one line naming the file and
+    the field, before any image is processed (the shipped calibration, one field changed)."""
+    from vision.overhead.calibration import default_calibration
+
+    data = default_calibration("lab", "cam_west").to_dict()
+    *parents, last = field.split(".")
+    node = data
+    for key in parents:
+        node = node[key]
+    node[last] = value
+    calib = tmp_path / "calib.json"
+    calib.write_text(json.dumps(data))
+    frames = [tmp_path / "on.png", tmp_path / "off.png"]
+    for f in frames:
+        cv2.imwrite(str(f), np.zeros((480, 640), np.uint8))
+    argv = ["detect", "leds", *map(str, frames), "--camera", "cam_west", "--calibration", str(calib)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert str(calib) in err and needle in err and "Traceback" not in err
 
 
 def test_error_wrong_extension(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -131,6 +131,12 @@ class FrameNoise:
     offset_tangential_px2: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        if not self.coefficients_px2 or not all(math.isfinite(v) for v in self.coefficients_px2):
+            raise ValueError(f"FrameNoise.coefficients_px2 must be finite numbers, got {self.coefficients_px2!r}")
+        if not (math.isfinite(self.r_data_px) and self.r_data_px > 0.0):
+            raise ValueError(f"FrameNoise.r_data_px must be a radius > 0, got {self.r_data_px!r}")
+        if not (math.isfinite(self.floor_px) and self.floor_px >= 0.0):
+            raise ValueError(f"FrameNoise.floor_px must be a standard deviation >= 0, got {self.floor_px!r}")
         if not (math.isfinite(self.radial_correlation) and -1.0 / 3.0 <= self.radial_correlation < 1.0):
             raise ValueError(f"FrameNoise.radial_correlation must be in [-1/3, 1), got {self.radial_correlation!r}")
         table = (self.offset_radii_px, self.offset_radial_px2, self.offset_tangential_px2)
@@ -203,6 +209,9 @@ class CalibrationErrors:
         C = np.asarray(self.parameter_cov, dtype=float)
         if C.ndim != 2 or C.shape[0] != C.shape[1] or not np.all(np.isfinite(C)):
             raise ValueError(f"parameter_cov must be a finite square matrix, got shape {C.shape}")
+        for name, mode in self.modes.items():
+            if len(mode) != C.shape[0] or not all(math.isfinite(v) for v in mode):
+                raise ValueError(f"mode {name!r} must hold {C.shape[0]} finite numbers (one per parameter)")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""

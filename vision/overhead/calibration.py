@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import importlib.resources
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -100,6 +101,19 @@ class PrimaryMaps:
                 "valid",
             )
         }
+
+    def __post_init__(self) -> None:
+        for name in ("grid_u", "grid_v"):
+            g = np.asarray(getattr(self, name))
+            if g.ndim != 1 or g.size < 2 or not np.all(np.isfinite(g)) or np.any(np.diff(g) <= 0):
+                raise ValueError(f"maps.{name} must be at least two finite, increasing pixel positions")
+        shape = (len(self.grid_v), len(self.grid_u))
+        for name in ("sigma_u_fisheye", "sigma_v_fisheye", "sigma_u_mount", "sigma_v_mount", "valid"):
+            m = np.asarray(getattr(self, name))
+            if m.shape != shape:
+                raise ValueError(f"maps.{name} must be {shape[0]} x {shape[1]} (grid_v x grid_u), got shape {m.shape}")
+            if name != "valid" and not (np.all(np.isfinite(m)) and np.all(m >= 0.0)):
+                raise ValueError(f"maps.{name} must hold finite standard deviations >= 0")
 
     @classmethod
     def from_dict(cls, d: dict) -> PrimaryMaps:
@@ -317,24 +331,30 @@ class OverheadCalibration:
             noise, errors, tilt = d.get("frame_noise"), d.get("errors"), d.get("tilt_rad", (0.0, 0.0))
             if len(tilt) != 2:
                 raise ValueError(f"tilt_rad must have two components, got {tilt!r}")
-            return cls(
-                d["scenario"],
-                d["camera"],
-                tuple(d["image_size"]),
-                tuple(d["center_px"]),
-                tuple(d["theta_coeffs"]),
-                float(d["r_max_px"]),
-                float(d["focal_c_px"]),
-                tuple(d["position_m"]),
-                float(d["yaw_rad"]),
-                PrimaryMaps.from_dict(d["maps"]),
+            calib = cls(
+                _read(d, "scenario", str),
+                _read(d, "camera", str),
+                _read(d, "image_size", tuple),
+                _read(d, "center_px", tuple),
+                _read(d, "theta_coeffs", tuple),
+                _read(d, "r_max_px", float),
+                _read(d, "focal_c_px", float),
+                _read(d, "position_m", tuple),
+                _read(d, "yaw_rad", float),
+                _read(d, "maps", PrimaryMaps.from_dict),
                 dict(d.get("meta", {})),
-                None if noise is None else FrameNoise.from_dict(noise),
-                None if errors is None else _with_tilt_rows(CalibrationErrors.from_dict(errors), d["version"]),
+                None if noise is None else _read(d, "frame_noise", FrameNoise.from_dict),
+                None
+                if errors is None
+                else _with_tilt_rows(_read(d, "errors", CalibrationErrors.from_dict), d["version"]),
                 (float(tilt[0]), float(tilt[1])),
             )
-        except (KeyError, TypeError, ValueError) as exc:
+            _check_geometry(calib)
+        except KeyError as exc:
+            raise CalibrationError(f"{source}: malformed calibration: missing field {exc}") from None
+        except (TypeError, ValueError) as exc:
             raise CalibrationError(f"{source}: malformed calibration: {exc}") from None
+        return calib
 
     def to_json(self) -> str:
         """Strict, compact JSON (non-finite numbers in ``meta`` become null)."""
@@ -358,6 +378,40 @@ class OverheadCalibration:
         except (OSError, json.JSONDecodeError) as exc:
             raise CalibrationError(f"{path}: cannot read calibration: {exc}") from None
         return cls.from_dict(data, str(path))
+
+
+def _read(d: dict, key: str, convert: Callable[[Any], Any]) -> Any:
+    """``convert(d[key])``: KeyError for a missing field, ValueError naming ``key`` for one ``convert`` refuses."""
+    value = d[key]
+    try:
+        return convert(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{key}: {exc}") from None
+    except KeyError as exc:
+        raise ValueError(f"{key}: missing field {exc}") from None
+
+
+def _check_geometry(calib: OverheadCalibration) -> None:
+    """ValueError naming the field of ``calib`` (as read from a file) whose shape or values cannot be a camera:
+    the image size two positive integers, the centre, position, yaw and tilt finite, the radial polynomial's
+    coefficients finite with a positive first one, the radius and focal length finite and positive."""
+    size = calib.image_size
+    if len(size) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):
+        raise ValueError(f"image_size must be two positive integers, got {list(size)!r}")
+    for name, value, n in (
+        ("center_px", calib.center, 2),
+        ("position_m", calib.position, 3),
+        ("yaw_rad", (calib.yaw,), 1),
+        ("tilt_rad", calib.tilt, 2),
+    ):
+        if len(value) != n or not all(isinstance(v, int | float) and np.isfinite(v) for v in value):
+            raise ValueError(f"{name} must be {n} finite number{'s' if n > 1 else ''}, got {list(value)!r}")
+    coeffs = calib.theta_coeffs
+    if not coeffs or not all(isinstance(v, int | float) and np.isfinite(v) for v in coeffs) or coeffs[0] <= 0:
+        raise ValueError(f"theta_coeffs must be finite numbers, the first > 0, got {list(coeffs)!r}")
+    for name, value in (("r_max_px", calib.r_max), ("focal_c_px", calib.focal_c)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
 
 
 def _with_tilt_rows(errors: CalibrationErrors, version: int) -> CalibrationErrors:

@@ -29,8 +29,12 @@ their own ``add_parser(subparsers)`` calling ``detect_group(subparsers)`` and ad
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import sys
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -121,14 +125,41 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return leds
 
 
+@contextlib.contextmanager
+def _native_stderr_captured() -> Iterator[list[str]]:
+    """Capture what native code (the image codecs, e.g. "libpng error: ...") writes to file descriptor 2 while
+    the block runs, so that a bad file gives the command's one-line error and not the codec's lines as well; the
+    captured lines are in the list yielded, once the block has ended."""
+    lines: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(line.strip() for line in sink.read().decode("utf-8", "replace").splitlines() if line.strip())
+
+
 def read_image(path: str | Path) -> np.ndarray:
-    """An image file as OpenCV decodes it (unchanged depth and channels); OSError if missing or undecodable."""
+    """An image file as OpenCV decodes it (unchanged depth and channels); OSError naming the file if it is
+    missing, not a file or undecodable (a truncated file, a size beyond what OpenCV decodes), with the codec's own
+    complaint where it gave one."""
     p = Path(path)
     if not p.is_file():
         raise OSError(2, "no such image file", str(p))
-    image = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    image, problem = None, "not an image file OpenCV can decode"
+    with _native_stderr_captured() as codec:
+        try:
+            image = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:
+            problem = f"OpenCV refused to decode it, failed check: {exc.err}"
     if image is None:
-        raise OSError(5, "cannot read the image (not an image file OpenCV can decode)", str(p))
+        said = "; ".join(codec)
+        raise OSError(5, f"cannot read the image ({problem}{': ' + said if said else ''})", str(p))
     return image
 
 
