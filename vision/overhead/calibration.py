@@ -409,9 +409,9 @@ def _check_geometry(calib: OverheadCalibration) -> None:
     coeffs = calib.theta_coeffs
     if not coeffs or not all(isinstance(v, int | float) and np.isfinite(v) for v in coeffs) or coeffs[0] <= 0:
         raise ValueError(f"theta_coeffs must be finite numbers, the first > 0, got {list(coeffs)!r}")
-    for name, value in (("r_max_px", calib.r_max), ("focal_c_px", calib.focal_c)):
-        if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    for name, number in (("r_max_px", calib.r_max), ("focal_c_px", calib.focal_c)):
+        if not (np.isfinite(number) and number > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {number!r}")
 
 
 def _with_tilt_rows(errors: CalibrationErrors, version: int) -> CalibrationErrors:
