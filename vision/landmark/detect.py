@@ -75,6 +75,7 @@ from vision.landmark.sharpness import (
     band_profiles,
     blur_correction,
     measure_spread,
+    sides_without_band,
 )
 from vision.pinhole import PinholeIntrinsics
 
@@ -127,6 +128,7 @@ REASONS = (
     "blurred",
     "compressed",
     "bad_geometry",
+    "inconsistent",
 )
 
 
@@ -816,7 +818,8 @@ class LandmarkDetection:
         pose: robot pose [x, y, theta] in the world, or None (``reason`` says why: "unknown_id" for an id the
             scenario does not list, "blurred" for a frame outside the calibration's sharpness
             (:mod:`vision.landmark.sharpness`), "compressed" for a block-coded frame whose coding is not
-            identified (:mod:`vision.landmark.coding`), "bad_geometry"): by the sheet estimator (all the sheet's
+            identified (:mod:`vision.landmark.coding`), "bad_geometry", "inconsistent" for a landmark read twice in
+            the frame or whose pose another landmark's contradicts): by the sheet estimator (all the sheet's
             edges, :mod:`uncertainty.sheet`) or the paper's (eq. 9-13 with the camera mounting), see ``estimator``.
         cov: 3x3 covariance of ``pose``, ``cov_frame + cov_sys`` (sheet estimator) or eq. 24-29 (paper's).
         area95_cm2: area of its 95 % position ellipse (cm²), or None.
@@ -875,7 +878,8 @@ class LandmarkResult:
         ok: at least one detection has a pose.
         reason: None when ``ok``; else the furthest step any candidate reached before it failed
             (:data:`REASONS`: "no_green_region", "truncated", "no_frame", "too_small", "low_contrast",
-            "ambiguous_code", "invalid_code", "unknown_id", "blurred", "compressed", "bad_geometry").
+            "ambiguous_code", "invalid_code", "unknown_id", "blurred", "compressed", "bad_geometry",
+            "inconsistent").
         detections: every valid code read (with or without a pose), largest first.
         rejected: the candidates that failed: ROI, reason (one of :data:`REASONS`, or "duplicate" for a second
             ROI around a frame already found) and what was measured.
@@ -956,8 +960,11 @@ def detect_landmarks(
     and the paper's yaw can put the start face on, between the two modes); when both end in distinct minima
     whose costs do not rule one out, ``cov_frame`` is the second moment of the two-mode mixture about the
     reported (better) mode, so the covariance covers the ambiguity (:func:`_mixture`). A fit
-    whose RMS residual exceeds ``config.max_pose_rms_px`` is "bad_geometry": the edges do not fit the sheet
-    that was decoded. Ordinary failures are reported in the result; ValueError for an image that is not (H, W,
+    whose RMS residual exceeds ``config.max_pose_rms_px``, or with ``sheet_model`` whose variance of unit weight
+    exceeds :data:`MAX_UNIT_VARIANCE`, is "bad_geometry": the edges do not fit the sheet that was decoded. Located
+    detections that cannot all be right -- an id read twice, robot poses that disagree beyond
+    :data:`INCONSISTENT_D2` -- are "inconsistent" (:func:`_refuse_inconsistent`). Ordinary failures are reported in
+    the result; ValueError for an image that is not (H, W,
     3) uint8 or not of the camera's size, or an unknown ``estimator``.
     """
     t_start = time.perf_counter()
@@ -1045,14 +1052,19 @@ def detect_landmarks(
             band = local_band_widths_px(fit.corners, layout)
             spread = measure_spread(band_profiles(edge_img, region.roi, fit, band, layout, config))
             coding = frame_coding(crop, edge_img, region.roi, (fit, outer), config, config.edge_channel == "grey")
-            _sheet_pose(
-                det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px, spread, coding
-            )
+            if lost := sides_without_band(spread):
+                _bad_geometry(det, f"no black band and white quiet zone beyond side(s) {lost}: not the sheet's edge")
+            else:
+                _sheet_pose(
+                    det, fit, outer, K, mount, landmark_poses[det.id], layout, config, model, noise_px, spread, coding
+                )
         timings["pose"] += (time.perf_counter() - t0) * 1e3
         if det.reason is not None and _rank(det.reason) > _rank(best_reason):
             best_reason = det.reason
         detections.append(det)
 
+    if _refuse_inconsistent(detections):
+        best_reason = "inconsistent"
     ok = any(d.pose is not None for d in detections)
     timings["total"] = (time.perf_counter() - t_start) * 1e3
     return LandmarkResult(ok, None if ok else best_reason, detections, rejected, timings)
@@ -1125,6 +1137,15 @@ def sheet_camera(K: PinholeIntrinsics, mount: Any) -> SheetCamera:
         float(getattr(mount, "pitch", 0.0)),
     )
 
+
+MAX_UNIT_VARIANCE = 25.0
+"""A fit weighed by the calibrated edge noise whose variance of unit weight (cost per degree of freedom) is above
+this is "bad_geometry", however sharp the frame: its edges are not the sheet's under the noise the covariance
+assumes -- a camera rolled about its axis, a tone curve that is not linear, an occluder whose edge was taken for the
+frame's (measured on frames made outside the project: 1 deg of roll at 1.5-3 m left 58-200, an sRGB or gamma 2.2
+tone curve 60-190, a bar over the bottom 5-15 % of the sheet 46-89, while the lab's rendered frames leave 1-2 up to
+4 m and up to 10.6 at 5 m, 40 deg off the normal). Without the calibrated noise the weights come from each edge's
+own line fit, which leaves the far frames' variance of unit weight at 20-30, and this check is not made."""
 
 MAX_BLURRED_UNIT_VARIANCE = 6.0
 """A frame blurrier than the calibration's whose sheet fit leaves a variance of unit weight (cost per degree of
@@ -1333,6 +1354,9 @@ def _sheet_pose(
     if degraded == "blurred" and np.any(blur.sigma_px > 0) and s2 > MAX_BLURRED_UNIT_VARIANCE:
         _refuse(det, degraded, f"the edges of a {degraded} frame fit {s2:.1f} x their noise")
         return
+    if model is not None and s2 > MAX_UNIT_VARIANCE:
+        _bad_geometry(det, f"the sheet's edges fit {s2:.1f} x their noise (at most {MAX_UNIT_VARIANCE:g})")
+        return
     if _modes_confused(fit, blur, labels, sigma, resid):
         _refuse(det, degraded, f"two poses fit the edges of a {degraded} frame")
         return
@@ -1400,6 +1424,45 @@ def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:
         d[2] = wrap_angle(d[2])
         C += wi * np.outer(d, d)
     return 0.5 * (C + C.T), [float(v) for v in w]
+
+
+INCONSISTENT_D2 = 16.27
+"""Two landmarks' robot poses in one frame that differ by more than this squared Mahalanobis distance under the
+sum of their covariances (the chi-square quantile of 3 degrees of freedom at 0.999) cannot both be right."""
+
+
+def _pose_distance2(a: LandmarkDetection, b: LandmarkDetection) -> float:
+    """Squared Mahalanobis distance between the robot poses of two located detections under ``a.cov + b.cov``."""
+    assert a.pose is not None and b.pose is not None and a.cov is not None and b.cov is not None
+    e = np.asarray(a.pose, dtype=float) - np.asarray(b.pose, dtype=float)
+    e[2] = wrap_angle(e[2])
+    try:
+        return float(e @ np.linalg.solve(np.asarray(a.cov) + np.asarray(b.cov), e))
+    except np.linalg.LinAlgError:
+        return math.inf
+
+
+def _refuse_inconsistent(detections: list[LandmarkDetection]) -> bool:
+    """Refuse ("inconsistent") the located detections of one frame that cannot all be right: an id read on two
+    sheets (the map holds each landmark once, so one of them is not where the map says) and two landmarks whose
+    robot poses differ beyond :data:`INCONSISTENT_D2` (a sheet moved or another one's copy); which one is wrong the
+    frame does not say, so every one involved loses its pose. True when any was refused."""
+    located = [d for d in detections if d.pose is not None]
+    bad: dict[int, str] = {}
+    for i, a in enumerate(located):
+        for b in located[i + 1 :]:
+            if a.id == b.id:
+                why = f"landmark {a.id} read on two sheets in one frame"
+            elif (d2 := _pose_distance2(a, b)) > INCONSISTENT_D2:
+                why = f"the robot poses from landmarks {a.id} and {b.id} differ by {math.sqrt(d2):.1f} sigma"
+            else:
+                continue
+            bad.setdefault(id(a), why)
+            bad.setdefault(id(b), why)
+    for det in located:
+        if id(det) in bad:
+            _refuse(det, "inconsistent", bad[id(det)])
+    return bool(bad)
 
 
 def _bad_geometry(det: LandmarkDetection, why: str) -> None:

@@ -42,6 +42,7 @@ from vision.landmark.scan import NEXT, FrameFit, ScanLines, bilinear, edge_posit
 
 __all__ = [
     "CELL_CLEARANCE",
+    "MIN_BAND_PX",
     "PROFILE_LINES",
     "BandProfile",
     "BlurCorrection",
@@ -50,6 +51,7 @@ __all__ = [
     "blur_correction",
     "detector_offsets",
     "measure_spread",
+    "sides_without_band",
 ]
 
 PROFILE_LINES = 24
@@ -244,15 +246,40 @@ class BlurCorrection:
     reason: str | None = None
 
 
-def _side_levels(levels: np.ndarray, k: int) -> np.ndarray:
-    """Side ``k``'s fitted grey levels (green, black, white, wall) where they show a band -- black darker than
-    green and white by at least half the sides' median contrasts --, else the sides' median levels (a side whose
-    profile fit lost a step, e.g. the quiet zone against a white wall)."""
+def _shows_band(levels: np.ndarray, k: int) -> bool:
+    """Whether side ``k``'s fitted grey levels (green, black, white, wall) show the frame's band: black darker than
+    green and than white by at least half the sides' median contrasts."""
     med = np.nanmedian(levels, axis=0)
     lv = levels[k]
     contrast = np.array([med[0] - med[1], med[2] - med[1]])
     own = np.array([lv[0] - lv[1], lv[2] - lv[1]])
-    return lv if np.all(np.isfinite(lv)) and np.all(own >= 0.5 * contrast) else med
+    return bool(np.all(np.isfinite(lv)) and np.all(own >= 0.5 * contrast))
+
+
+def _side_levels(levels: np.ndarray, k: int) -> np.ndarray:
+    """Side ``k``'s fitted grey levels (green, black, white, wall) where they show a band (:func:`_shows_band`),
+    else the sides' median levels (a side whose profile fit lost a step, e.g. the quiet zone against a white
+    wall)."""
+    return levels[k] if _shows_band(levels, k) else np.nanmedian(levels, axis=0)
+
+
+MIN_BAND_PX = 2.0
+"""A side's band narrower than this in the image (pixels: an oblique view's far side) is not judged by
+:func:`sides_without_band`: its two blurred steps merge and the profile fit cannot tell its levels apart."""
+
+
+def sides_without_band(spread: FrameSpread) -> list[int]:
+    """The sides (0-3: top, right, bottom, left) whose fitted profile shows no black band between the green and a
+    white quiet zone (:func:`_shows_band`) although the others do: the edge found there is not the sheet's frame
+    but, say, an occluder's over the band (a bar over 15 % of the sheet: black and white both at the bar's 54
+    grey levels against 2-13 and 113-149 on the other sides). Sides whose fit failed, or whose band is narrower
+    than :data:`MIN_BAND_PX`, are not judged."""
+    judged = [
+        k for k, p in enumerate(spread.profiles) if p.band_px >= MIN_BAND_PX and np.all(np.isfinite(spread.levels[k]))
+    ]
+    if len(judged) < 3:
+        return []
+    return [k for k in judged if not _shows_band(spread.levels[judged], judged.index(k))]
 
 
 def _edge_offsets(

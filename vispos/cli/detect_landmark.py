@@ -10,13 +10,16 @@ image pixels with u right, v down, pixel centres at integers):
 
 - ``ok`` (bool: at least one landmark gave a robot pose), ``reason`` (null when ok, else the furthest step a
   candidate reached: ``no_green_region``, ``truncated``, ``no_frame``, ``too_small``, ``low_contrast``,
-  ``ambiguous_code``, ``invalid_code``, ``unknown_id``, ``blurred``, ``compressed``, ``bad_geometry``);
+  ``ambiguous_code``, ``invalid_code``, ``unknown_id``, ``blurred``, ``compressed``, ``bad_geometry``,
+  ``inconsistent``);
 - ``detections``: one per valid code read (several landmarks in one image give several), each
   ``{"id", "estimator", "pose", "cov", "cov_frame", "cov_sys", "area95_cm2", "corners_px", "rotated", "reason",
   "diagnostics"}``: ``pose`` the robot pose [x, y, theta] from that landmark or null (``reason``
   "unknown_id" when the scenario does not list the id, "blurred" / "compressed" for a frame blurrier than the
   camera's calibration can model / block-coded by an unidentified coding or with two poses the coding's offsets
-  could swap, "bad_geometry" when the sheet's edges do not fit; a JPEG file's fix carries the coding's edge
+  could swap, "bad_geometry" when the sheet's edges do not fit,
+  "inconsistent" when the frame holds an id twice or two landmarks whose robot poses disagree beyond their
+  covariances; a JPEG file's fix carries the coding's edge
   offsets in ``cov_sys``, and ``diagnostics.sharpness`` its estimated ``jpeg_quality`` and ``coding_sigma_px``),
   ``cov`` its 3x3 covariance (order x, y, theta; the sheet estimator's ``cov_frame + cov_sys``, or eq. 24-29
   for the paper's), ``area95_cm2`` the 95 % position ellipse, ``corners_px`` the inner-frame corners TL, TR,
