@@ -505,7 +505,8 @@ def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:
 
 def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng: np.random.Generator) -> dict:
     """Variants of one sensed pair, made here: the frames swapped or identical, noise for one or both frames,
-    one LED hidden (its pixels taken from the off frame), a stray bright blob beside the robot, the off frame
+    one LED hidden (its pixels taken from the off frame), a stray bright blob beside the robot, a light just outside
+    one LED (its cluster's centre moved by a part of their distance), the off frame
     shifted by a pixel or half a pixel (the camera shook), the exposure changed between the frames, both frames
     blurred or JPEG-coded (quality 75, 50, 30), the frames as RGBA."""
     uv = calib.project_world(robot_leds(layout, pose))
@@ -515,6 +516,14 @@ def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng
     stray = on.copy()
     centre = uv.mean(axis=0) + rng.uniform(-12.0, 12.0, 2)
     cv2.circle(stray, (int(centre[0]), int(centre[1])), 2, 255, -1)
+    beside = on.copy()  # a light a LED's size just outside one LED (a reflection on the robot): one cluster with it
+    k = int(rng.integers(4))
+    size = math.sqrt(
+        4.0 / math.pi * float(L.expected_led_area(calib, uv[k : k + 1], layout.diameter, layout.height)[0])
+    )
+    out = (uv[k] - uv.mean(axis=0)) / np.linalg.norm(uv[k] - uv.mean(axis=0))
+    u, v = (int(np.rint(c)) for c in uv[k] + out * max(2.0, 0.9 * size))
+    cv2.circle(beside, (u, v), max(1, int(size // 3)), 255, -1)
     noise = rng.integers(0, 256, on.shape, dtype=np.uint8)
     half = cv2.warpAffine(off, np.float32([[1, 0, 0.5], [0, 1, 0.0]]), off.shape[::-1], borderMode=cv2.BORDER_REPLICATE)
 
@@ -526,6 +535,7 @@ def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng
         "noise_both": (noise, rng.integers(0, 256, on.shape, dtype=np.uint8)),
         "led_hidden": (hidden, off),
         "stray_blob": (stray, off),
+        "light_beside_led": (beside, off),
         "off_shifted_1px": (on, np.roll(off, 1, axis=1)),
         "off_shifted_0.5px": (on, half),
         "exposure_1.4": (np.clip(on * 1.4, 0, 255).astype(np.uint8), off),
@@ -536,7 +546,7 @@ def _adversarial_pairs(on: np.ndarray, off: np.ndarray, layout, pose, calib, rng
 
 
 def test_no_confident_wrong_answer_over_the_adversarial_set(bed, calib, layout, lab):
-    """Over the adversarial variants of six poses from the axis to 69 deg off it (15 variants each), given the
+    """Over the adversarial variants of six poses from the axis to 69 deg off it (16 variants each), given the
     prior a positioning request carries and with the covariance `vispos detect leds` reports (the scenario's
     systematic terms included): every answer is a fix within its covariance of the truth (squared Mahalanobis
     distance <= 50) or a refusal with a reason; none is a confident wrong answer; the plain pairs all give fixes.

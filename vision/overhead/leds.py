@@ -850,6 +850,54 @@ def _tilt_residual_m(
     return worst
 
 
+PATTERN_MISFIT_SIGMAS = 2.0
+"""A fix's LED rectangle may fit the robot's layout this many times worse (RMS) than its LEDs' modelled errors
+predict before its covariance is scaled up to the misfit (:func:`_misfit_factor`; the increase joins the per-frame
+part). Under the model the RMS exceeds twice its expectation with probability 0.1 % (chi-square of 5 degrees of
+freedom above 20)."""
+
+
+def _misfit_factor(
+    fit_rms_m: float,
+    calib: OverheadCalibration,
+    pattern: Pattern,
+    labels: Sequence[int],
+    leds_xy: np.ndarray,
+    height: float,
+    systematics: OverheadSystematics | None,
+) -> float:
+    """The factor (>= 1) on a fix's covariance when the rectangle of its LED centres fits the layout
+    worse than the model lets it: ``(fit_rms_m / (PATTERN_MISFIT_SIGMAS r_model))^2`` where above 1 (Birge's
+    ratio), ``r_model = sqrt(5/4) sigma`` the RMS residual a rigid fit to four points (3 of their 8 coordinates)
+    leaves under an error ``sigma`` per point and axis on the LED plane: the per-frame centroid noise, the centroid
+    offsets and the LEDs' placement of ``systematics``, and a third of the bend the rectangle check allows for a
+    tilt at its bound (:func:`_tilt_residual_m` of the layout fitted to the centres, ``labels`` the LED of each
+    of the ``pattern``'s points). A cluster that holds a LED and a light beside it (a reflection on
+    the robot, a lamp) moves the LED's centre by part of their distance, which no term of the model holds: fixes
+    0.5-1.3 cm off with 1 mm standard deviations left rectangles 24 mm off the layout against 0.4-1.1 mm."""
+    if calib.frame_noise is None:
+        return 1.0
+    sys_ = systematics or OverheadSystematics()
+    C_D = frame_cov(calib, calib.frame_noise, pattern.uv_raw)
+    noise = calib.scale(height) ** 2 * float(np.mean(np.trace(C_D, axis1=-2, axis2=-1))) / 2.0
+    offsets = (_floor_per_raw_px(calib, pattern.uv_raw, height) * sys_.centroid_px) ** 2
+    r_model = math.sqrt(1.25 * (noise + offsets + sys_.led_position_m**2))
+    if fit_rms_m <= PATTERN_MISFIT_SIGMAS * r_model:
+        return 1.0
+    ideal = replace(pattern, xy=_layout_fitted(pattern.xy, leds_xy[list(labels)]))
+    bend = _tilt_residual_m(calib, ideal, leds_xy, height, systematics) / TILT_BOUND_SIGMAS
+    r_model = math.hypot(r_model, bend)
+    return max(1.0, (fit_rms_m / (PATTERN_MISFIT_SIGMAS * r_model)) ** 2)
+
+
+def _layout_fitted(xy: np.ndarray, layout_xy: np.ndarray) -> np.ndarray:
+    """The points ``layout_xy`` (N, 2) moved rigidly onto ``xy`` (N, 2) by least squares (2-D Procrustes)."""
+    a, b = layout_xy - layout_xy.mean(axis=0), xy - xy.mean(axis=0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    d = np.diag([1.0, math.copysign(1.0, float(np.linalg.det(u @ vt)))])
+    return a @ (u @ d @ vt) + xy.mean(axis=0)
+
+
 def _floor_per_raw_px(calib: OverheadCalibration, uv_raw: np.ndarray, height: float) -> float:
     """RMS over the points ``uv_raw`` of how far (m) a raw pixel of radial error moves a point on the plane at
     ``height``: ``(H - h) theta'(r) / cos^2 theta(r)`` (the floor radius is ``(H - h) tan theta``)."""
@@ -1367,7 +1415,11 @@ def locate_robot(
             tick("pose", t)
             timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
             return _fail("outside_fov", diag, matched, led_centres)
+        misfit_m = float(result.details["fit_rms_m"])
+        factor = _misfit_factor(misfit_m, calib, chosen, result.labels, leds[:, :2], height, systematics)
+        diag["pattern_misfit_factor"] = round(factor, 4)
         cov_frame, cov_sys = result.cov + pred.frame_shared[0], pred.cov_sys[0]
+        cov_frame = cov_frame + (factor - 1.0) * (cov_frame + cov_sys)  # the misfit is this frame's
         cov = cov_frame + cov_sys
     area = float(area95(cov)) * 1e4
     tick("pose", t)
