@@ -236,9 +236,9 @@ def test_a_sheet_partly_hidden_by_the_partition_gives_no_confident_pose(lab_test
     """Landmark 17 from 4.3 m, the line of sight to its west side grazing the end of the partition (a closed-loop
     run's true pose): the partition hides a sliver of that side, 0.7-0.9 px, and the fit once moved the side
     inward and gave a pose 22 cm off at a squared Mahalanobis distance of 52. Robots a few millimetres apart
-    see more or less of the sliver: each fix is refused as "bad_geometry" (its edges fit far worse than their
-    noise and systematic offsets allow) or lies within its covariance; where nothing is hidden (2-5 cm east) the
-    fix is taken."""
+    see more or less of the sliver: each fix is refused as "bad_geometry" (that side's profile shows no quiet zone,
+    or its edges fit far worse than their noise and systematic offsets allow) or lies within its covariance;
+    where nothing is hidden (2-5 cm east) the fix is taken."""
     tb = lab_testbed
     detect = onboard_detector(SCENARIO, ROBOT)
     refused, taken = 0, 0
@@ -252,7 +252,6 @@ def test_a_sheet_partly_hidden_by_the_partition_gives_no_confident_pose(lab_test
         det = next(d for d in detect(image).detections if d.id == 17)
         if det.pose is None:
             assert det.reason == "bad_geometry" and dx < 0.01, (dx, det.reason)
-            assert det.diagnostics["sheet"]["fit_excess"] > 8.0
             refused += 1
             continue
         e = det.pose - pose
