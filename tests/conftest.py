@@ -1,18 +1,20 @@
 """Shared fixtures, built once per test run: the default scenario (its TOML text, with and without its
-tolerances, and the loaded lab), one PyBullet testbed of the lab handed to each module in its start state,
-the shipped overhead calibrations as the command line loads them, and a checked text edit.
+tolerances, walled in by low rims, and the loaded lab), one PyBullet testbed of the lab handed to each module in its
+start state, the shipped overhead calibrations as the command line loads them, a checked text edit and the error of
+an invalid scenario.
 
 Tests marked ``slow`` (registered in pyproject.toml) are left out by ``make test-fast``; ``make test`` runs all.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Iterator
 
 import numpy as np
 import pytest
 
-from sim.scenario import Scenario, default_scenario_path, load_scenario
+from sim.scenario import Scenario, ScenarioError, default_scenario_path, load_scenario, loads_scenario
 from sim.testbed import Testbed
 from vision.overhead.calibration import OverheadCalibration
 from vispos.files import load_calibration
@@ -37,6 +39,41 @@ def design_text(lab_text: str) -> str:
     """The default scenario without its [tolerances]: an exact design."""
     assert TOLERANCES_START in lab_text
     return lab_text[: lab_text.index(TOLERANCES_START)] + "\n"
+
+
+_RIMS = (
+    "[[0.0, 0.0], [8.44, 0.0], [8.44, 0.2], [0.0, 0.2]]",
+    "[[8.56, 0.0], [12.0, 0.0], [12.0, 0.2], [8.56, 0.2]]",
+    "[[11.8, 0.2], [12.0, 0.2], [12.0, 5.8], [11.8, 5.8]]",
+    "[[0.0, 5.8], [12.0, 5.8], [12.0, 6.0], [0.0, 6.0]]",
+    "[[0.0, 0.2], [0.2, 0.2], [0.2, 5.8], [0.0, 5.8]]",
+    "[[8.2, 0.2], [8.44, 0.2], [8.44, 2.2], [8.2, 2.2]]",
+    "[[8.56, 0.2], [8.8, 0.2], [8.8, 2.2], [8.56, 2.2]]",
+)
+
+
+@pytest.fixture(scope="session")
+def rimmed_text(lab_text: str) -> str:
+    """The default scenario with its obstacles replaced by rims 0.2 m deep and 0.3 m tall along every wall and both
+    sides of the partition: no free wall is left for a landmark sheet (an obstacle stands in front of each), and no
+    sheet fits on the rims' own faces (too low)."""
+    text = re.sub(r"\[\[obstacles\]\]\n(?:[^\[\n].*\n)*\n", "", lab_text)
+    rims = "".join(f'\n[[obstacles]]\nname = "rim_{i}"\npolygon = {p}\nheight = 0.3\n' for i, p in enumerate(_RIMS))
+    return text.replace("\n[[cameras]]", rims + "\n[[cameras]]", 1)
+
+
+def _rejection(text: str) -> str:
+    with pytest.raises(ScenarioError) as info:
+        loads_scenario(text, "lab.toml")
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("lab.toml: "), message
+    return message
+
+
+@pytest.fixture(scope="session")
+def rejection() -> Callable[[str], str]:
+    """``rejection(text)``: the one-line error of scenario ``text`` (loaded as ``lab.toml``), which must be invalid."""
+    return _rejection
 
 
 @pytest.fixture(scope="session")

@@ -15,10 +15,11 @@ import pytest
 from sim.fix_models import LandmarkFixModel, OverheadFixModel
 from sim.occlusion import led_visibility
 from sim.placement import line_of_sight, robot_behind_camera
-from sim.scenario import default_scenario_path, loads_scenario
+from sim.scenario import loads_scenario
+from sim.scenario.faces import face_of
 from sim.scenario.geometry import point_in_polygon, polygons_overlap
 from sim.scenario.model import Landmark
-from sim.scenario.walls import face_of, sheet_axes, wall_polygon
+from sim.scenario.walls import sheet_axes, wall_polygon
 from uncertainty.onboard_camera import CameraMount
 from vispos import cli
 from vispos.report.design import design_figures
@@ -77,6 +78,7 @@ def test_random_layouts_keep_the_constraints(space, lab):
     room = lab.room
     sx, sy = room.size
     solids = [np.asarray(o.polygon) for o in lab.obstacles] + [wall_polygon(w) for w in room.walls]
+    on_faces = 0
     for x in _random_layouts(space, 20):
         layout = space.decode(x)
         assert space.violations(layout) == 0
@@ -91,21 +93,24 @@ def test_random_layouts_keep_the_constraints(space, lab):
             pillar = next(o for o in lab.obstacles if o.name == "pillar")
             assert not point_in_polygon(cam.position[:2], pillar.polygon)
         for lm in layout.landmarks:
-            face = face_of(room, lm.position, lm.normal)
+            face = face_of(room, lab.obstacles, lm.position, lm.normal)
             assert face is not None, "a sheet off every wall face"
             half = lm.size[0] / 2
             assert half <= face.along(lm.position) <= face.length - half
             right, normal = sheet_axes(lm.normal)
-            c = np.asarray(lm.position[:2])
+            c = np.asarray(lm.position[:2]) + 1e-3 * normal  # off the face: its own obstacle only touches the strip
             strip = [tuple(c - half * right), tuple(c + half * right), tuple(c + half * right + 0.3 * normal)]
             strip.append(tuple(c - half * right + 0.3 * normal))
             assert not any(polygons_overlap(strip, o.polygon) for o in lab.obstacles), "a sheet behind an obstacle"
             assert space.heights[0] <= lm.position[2] <= space.heights[1]
+            assert lm.position[2] + lm.size[1] / 2 < face.height, "a sheet over the top of its face"
+            on_faces += face.obstacle is not None
         lms = layout.landmarks
         for i in range(len(lms)):
             for j in range(i + 1, len(lms)):
                 if lms[i].normal == lms[j].normal:
                     assert math.dist(lms[i].position[:2], lms[j].position[:2]) >= lms[i].size[0] + LANDMARK_GAP_M - 1e-9
+    assert on_faces > 0, "no random sheet on an obstacle's face"
 
 
 def test_overlapping_sheets_and_a_camera_over_the_pillar_are_violations(space, lab):
@@ -225,7 +230,10 @@ def test_the_design_is_no_worse_than_the_scenarios_own_layout(tmp_path):
         (["--cameras", "900", "--landmarks", "1"], "room for at most"),
         (["--cameras", "2", "--landmarks", "3", "--objective", "speed"], "unknown objective"),
         (["--cameras", "2", "--landmarks", "3", "--budget-s", "0"], "--budget-s"),
-        (["--cameras", "2", "--landmarks", "1", "--landmark-heights", "2.5", "2.9"], "no sheet fits"),
+        (
+            ["--cameras", "2", "--landmarks", "1", "--landmark-heights", "3.5", "3.9"],
+            "sheet fits with its centre at 3.5",
+        ),
         (["--cameras", "2", "--landmarks", "3", "--calibration-errors", "guessed"], "--calibration-errors"),
         (["--cameras", "2", "--landmarks", "3", "--missions", "-2"], "--missions"),
         (["--cameras", "2", "--landmarks", "3", "--execute-runs", "-1"], "--execute-runs"),
@@ -237,30 +245,14 @@ def test_bad_input_exits_2_with_one_line(args, needle, tmp_path, capsys):
     assert err.startswith("error: ") and "\n" not in err and needle in err
 
 
-def test_a_scenario_with_no_free_wall_exits_2(tmp_path, capsys):
-    text = default_scenario_path().read_text(encoding="utf-8")
-    rims = "".join(
-        f'\n[[obstacles]]\nname = "rim_{i}"\npolygon = {poly}\nheight = 1.0\n'
-        for i, poly in enumerate(
-            [
-                "[[0.0, 0.0], [8.44, 0.0], [8.44, 0.2], [0.0, 0.2]]",
-                "[[8.56, 0.0], [12.0, 0.0], [12.0, 0.2], [8.56, 0.2]]",
-                "[[11.8, 0.2], [12.0, 0.2], [12.0, 4.2], [11.8, 4.2]]",
-                "[[0.0, 5.8], [10.2, 5.8], [10.2, 6.0], [0.0, 6.0]]",
-                "[[0.0, 0.2], [0.2, 0.2], [0.2, 4.6], [0.0, 4.6]]",
-                "[[8.2, 0.2], [8.44, 0.2], [8.44, 2.2], [8.2, 2.2]]",
-                "[[8.56, 0.2], [8.8, 0.2], [8.8, 2.2], [8.56, 2.2]]",
-            ]
-        )
-    )
-    text = text.replace("\n[[cameras]]", rims + "\n[[cameras]]", 1)
+def test_a_scenario_with_no_free_wall_or_face_exits_2(rimmed_text, tmp_path, capsys):
     path = tmp_path / "walled.toml"
-    path.write_text(text, encoding="utf-8")
-    loads_scenario(text, str(path))  # the scenario itself is valid
+    path.write_text(rimmed_text, encoding="utf-8")
+    loads_scenario(rimmed_text, str(path))  # the scenario itself is valid
     assert (
         cli.main(["design", "--scenario", str(path), "--cameras", "1", "--landmarks", "1", "--out", str(tmp_path)]) == 2
     )
-    assert "no free wall" in capsys.readouterr().err
+    assert "no free wall or obstacle face" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -21,8 +21,8 @@ from sim.scenario import (
     loads_scenario,
     nominal_installation,
 )
+from sim.scenario.faces import face_of
 from sim.scenario.installation import standardised_draws
-from sim.scenario.walls import face_of
 from sim.world import LANDMARK_STANDOFF, World
 from uncertainty.truncated import TRUNCATED_NORMAL_VARIANCE, truncated_normal
 from vispos import cli
@@ -232,7 +232,7 @@ def test_drawn_landmark_shift_keeps_the_sheet_in_its_wall_plane(flat_lab: Scenar
     inst = draw_installation(flat_lab, 4, 2)
     with World(inst.truth) as world:
         for lm in flat_lab.landmarks:
-            face = face_of(flat_lab.room, lm.position, lm.normal)
+            face = face_of(flat_lab.room, flat_lab.obstacles, lm.position, lm.normal)
             true, d = inst.truth.landmark(lm.id), inst.deviations["landmarks"][str(lm.id)]
             corners = world.landmark_quads[lm.id].corners
             assert [face.offset(c) for c in corners] == pytest.approx([LANDMARK_STANDOFF] * 4, abs=1e-12)
@@ -246,7 +246,7 @@ def test_drawn_landmark_yaw_pivots_the_sheet_on_its_wall(lab: Scenario) -> None:
     inst = draw_installation(lab, 4, 2)
     with World(inst.truth) as world:
         for lm in lab.landmarks:
-            face = face_of(lab.room, lm.position, lm.normal)
+            face = face_of(lab.room, lab.obstacles, lm.position, lm.normal)
             yaw = inst.deviations["landmarks"][str(lm.id)]["yaw_rad"]
             offsets = [face.offset(c) for c in world.landmark_quads[lm.id].corners]
             gap = LANDMARK_STANDOFF * math.cos(yaw)  # the world's standoff is along the turned normal

@@ -20,7 +20,8 @@ from sim.scenario import (
     scenario_summary_text,
     scenario_to_dict,
 )
-from sim.scenario.walls import face_of, wall_faces
+from sim.scenario.faces import face_of
+from sim.scenario.walls import wall_faces
 from uncertainty.truncated import TRUNCATED_NORMAL_VARIANCE, truncated_normal_variance
 from vispos import cli
 
@@ -219,7 +220,7 @@ BAD = {
         None,
         [
             "tolerances.landmarks.17.position_m: at 3 sigma (0.9 m) landmark 17 "
-            "could leave its wall: the sheet spans 1.495..3.505 m along the south "
+            "could leave its face: the sheet spans 1.495..3.505 m along the south "
             "wall from (12, 0) to (8.56, 0) (0..3.44 m)"
         ],
     ),
@@ -228,7 +229,7 @@ BAD = {
         None,
         [
             "tolerances.landmarks.position_m: at 3 sigma (0.45 m) landmark 3 could leave "
-            "its wall: the sheet spans z = -0.0985..1.0985 m, outside [0, top of the east "
+            "its face: the sheet spans z = -0.0985..1.0985 m, outside [0, top of the east "
             "wall = 3]"
         ],
     ),
@@ -236,7 +237,7 @@ BAD = {
         "[tolerances.landmarks.42]\nposition_m = 0.02\n",
         ("id = 42\nposition = [8.56, 1.2]\nheight = 0.5", "id = 42\nposition = [8.56, 1.2]\nheight = 1.8"),
         [
-            "tolerances.landmarks.42.position_m: at 3 sigma (0.06 m) landmark 42 could leave its wall: the sheet "
+            "tolerances.landmarks.42.position_m: at 3 sigma (0.06 m) landmark 42 could leave its face: the sheet "
             "spans z = 1.5915..2.0085 m, outside [0, top of the partition east side = 2]"
         ],
     ),
@@ -272,14 +273,17 @@ BAD = {
         "",
         ("position = [9.5, 0.0]", "position = [9.5, 0.5]"),
         [
-            "landmarks[1].position: a sheet at (9.5, 0.5) facing 90 deg hangs on no wall "
-            "(nearest wall facing that way: the south wall from (12, 0) to (8.56, 0), 0.5 m away)"
+            "landmarks[1].position: a sheet at (9.5, 0.5) facing 90 deg hangs on no wall or obstacle face "
+            "(nearest face facing that way: the south wall from (12, 0) to (8.56, 0), 0.5 m away)"
         ],
     ),
     "landmark facing the wall": (
         "",
         ("normal_deg = 90.0", "normal_deg = -90.0"),
-        ["landmarks[1].position: a sheet at (9.5, 0) facing -90 deg hangs on no wall"],
+        [
+            "landmarks[1].position: a sheet at (9.5, 0) facing -90 deg faces into the south wall from (12, 0) to "
+            "(8.56, 0) (a sheet faces out of its face: 90 deg)"
+        ],
     ),
     "landmark over the end of its wall": (
         "",
@@ -293,13 +297,9 @@ BAD = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
-def test_bad_tolerances_are_rejected_with_one_clear_line(case: str, design_text: str, edit) -> None:
+def test_bad_tolerances_are_rejected_with_one_clear_line(case: str, design_text: str, edit, rejection) -> None:
     block, change, expected = BAD[case]
-    text = (edit(design_text, *change) if change else design_text) + block
-    with pytest.raises(ScenarioError) as info:
-        loads_scenario(text, "lab.toml")
-    message = str(info.value)
-    assert "\n" not in message and message.startswith("lab.toml: ")
+    message = rejection((edit(design_text, *change) if change else design_text) + block)
     for part in expected:
         assert part in message, message
 
@@ -330,10 +330,10 @@ def test_lab_wall_faces_are_cut_by_the_partition() -> None:
 
 def test_each_lab_landmark_hangs_on_its_wall() -> None:
     s = load_scenario()
-    names = {lm.id: face_of(s.room, lm.position, lm.normal).name for lm in s.landmarks}
+    names = {lm.id: face_of(s.room, s.obstacles, lm.position, lm.normal).name for lm in s.landmarks}
     assert names == {3: "east wall", 17: "south wall", 42: "partition east side"}
     for lm in s.landmarks:
-        face = face_of(s.room, lm.position, lm.normal)
+        face = face_of(s.room, s.obstacles, lm.position, lm.normal)
         assert face.offset(lm.position) == pytest.approx(0.0, abs=1e-12)
         assert math.cos(face.normal - lm.normal) == pytest.approx(1.0)
 

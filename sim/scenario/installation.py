@@ -13,14 +13,15 @@ per component, in this order, and scaled by its tolerance (a zero tolerance stil
 
 - overhead camera: x, y, z of the optical centre; yaw; tilt towards world +x, towards +y; relative focal length;
   principal point u, v;
-- wall landmark: along its wall (its face's tangent, ``sim.scenario.walls``), vertical; yaw of its normal;
+- landmark: along its face (the tangent of its wall's or obstacle's face, ``sim.scenario.faces``), vertical;
+  yaw of its normal;
 - robot: on-board camera pitch, yaw; then x, y (robot frame) of each LED in ``LedLayout.positions`` order.
 
 Applying them. A camera's position and yaw add; its tilt vector ``tilt * (cos az, sin az)`` (the floor direction
 the optical axis leans to, ``sim.frames.overhead_rotation``) adds the two drawn components and is turned back into
 (tilt, tilt_azimuth); the focal length is scaled by ``1 + d``; the principal offset adds. The declared tilt and
 principal offset (e.g. a scenario's "true" mount) are part of the design: the draws add to them. A landmark moves
-along its wall and vertically and its normal turns by the drawn yaw; since a sheet cannot sink into its wall it
+along its face and vertically and its normal turns by the drawn yaw; since a sheet cannot sink into its face it
 pivots about the vertical edge that would, which moves its centre ``width / 2 * |sin yaw|`` out along the normal.
 A robot's camera pitch and yaw add, and its LEDs carry the drawn offsets (``LedLayout.offsets``).
 """
@@ -36,8 +37,9 @@ from typing import Any
 
 import numpy as np
 
+from sim.scenario.faces import face_of
 from sim.scenario.model import Landmark, OverheadCamera, Robot, Scenario
-from sim.scenario.walls import face_of, sheet_axes
+from sim.scenario.walls import sheet_axes
 from uncertainty.se2 import wrap_angle
 from uncertainty.truncated import truncated_normal
 
@@ -216,10 +218,10 @@ def _true_camera(cam: OverheadCamera, d: np.ndarray) -> OverheadCamera:
 
 
 def _true_landmark(scenario: Scenario, lm: Landmark, d: np.ndarray) -> Landmark:
-    """``lm`` moved by d = (along its wall, vertical, yaw), pivoting about its rear vertical edge."""
-    face = face_of(scenario.room, lm.position, lm.normal)
+    """``lm`` moved by d = (along its face, vertical, yaw), pivoting about its rear vertical edge."""
+    face = face_of(scenario.room, scenario.obstacles, lm.position, lm.normal)
     if face is None:
-        raise ValueError(f"landmark {lm.id} of scenario {scenario.name!r} hangs on no wall")
+        raise ValueError(f"landmark {lm.id} of scenario {scenario.name!r} hangs on no wall or obstacle face")
     out = sheet_axes(lm.normal)[1] * (lm.size[0] / 2.0 * abs(math.sin(d[2])))
     xy = np.asarray(lm.position[:2]) + d[0] * face.tangent + out
     return dataclasses.replace(

@@ -5,9 +5,9 @@ in millimetres in keys ending ``_mm``; times in seconds in keys ending ``_s``. T
 in SI units (m, rad, s); pose and heading angles are wrapped to (-pi, pi].
 
 Besides the types and ranges of single values, the geometry is checked: everything lies in the room, every
-wall landmark hangs on a wall face (:mod:`sim.scenario.walls`) with its whole sheet on it, and the
-``[tolerances]`` (one standard deviation of each build error, ``docs/tolerances.md``) keep cameras in the
-room, sheets on their walls and LEDs on their robots at 3 sigma.
+landmark hangs on a free face of a wall or an obstacle (:mod:`sim.scenario.faces`), facing out of it, with its whole
+sheet on it and clear of every other sheet, and the ``[tolerances]`` (one standard deviation of each build error,
+``docs/tolerances.md``) keep cameras in the room, sheets on their faces and LEDs on their robots at 3 sigma.
 
 Every problem is reported as a :class:`ScenarioError` with one line ``"<file>: <key.path>: <problem>"``;
 the first problem found (in file order, roughly) is the one raised. Unknown keys are errors at every
@@ -29,6 +29,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from sim.scenario.faces import face_of, nearest_face
 from sim.scenario.geometry import (
     counter_clockwise,
     footprint_corners,
@@ -58,7 +59,7 @@ from sim.scenario.model import (
     Tolerances,
     Wall,
 )
-from sim.scenario.walls import WallFace, face_of, nearest_face, wall_polygon
+from sim.scenario.walls import WallFace, wall_polygon
 from uncertainty.se2 import wrap_angle
 from uncertainty.truncated import TRUNCATION_SIGMA
 from vision.lens import RadialLens
@@ -558,7 +559,27 @@ def _sheet_off_height(lm: Landmark, face: WallFace, margin: float) -> str | None
     return None
 
 
-def _read_landmark(n: _Node, room: Room) -> Landmark:
+def _no_face_problem(room: Room, obstacles: Sequence[Obstacle], xy: Sequence[float], normal: float) -> str:
+    """Why a sheet at floor point ``xy`` facing ``normal`` hangs on no face: it faces into one, or the nearest face
+    facing its way."""
+    at = f"a sheet at ({_g(xy[0])}, {_g(xy[1])}) facing {_g(math.degrees(normal))} deg"
+    behind = face_of(room, obstacles, xy, normal + math.pi)
+    if behind is not None:
+        return (
+            f"{at} faces into the {behind.describe()} (a sheet faces out of its face: "
+            f"{_g(round(math.degrees(behind.normal), 6))} deg)"
+        )
+    near = nearest_face(room, obstacles, xy, normal)
+    hint = (
+        f"nearest face facing that way: the {near[0].describe()}, {_g(near[1])} m away"
+        if near
+        else "no face faces that way"
+    )
+    return f"{at} hangs on no wall or obstacle face ({hint})"
+
+
+def _read_landmark(n: _Node, room: Room, obstacles: Sequence[Obstacle]) -> tuple[Landmark, WallFace]:
+    """A landmark and the face it hangs on (:func:`sim.scenario.faces.face_of`), its whole sheet on the face."""
     lid = n.integer("id", ge=0, le=255)
     xy = n.vec("position", 2)
     _check_on_floor(n, "position", xy, room, strict=False)
@@ -566,22 +587,28 @@ def _read_landmark(n: _Node, room: Room) -> Landmark:
     normal = _rad(n.number("normal_deg"))
     w, h = n.vec("size", 2, positive=True)
     lm = Landmark(id=lid, position=(xy[0], xy[1], z), normal=normal, size=(w, h))
-    face = face_of(room, xy, normal)
+    face = face_of(room, obstacles, xy, normal)
     if face is None:
-        near = nearest_face(room, xy, normal)
-        hint = (
-            f"nearest wall facing that way: the {near[0].describe()}, {_g(near[1])} m away"
-            if near
-            else "no wall faces that way"
-        )
-        raise n.error(
-            "position",
-            f"a sheet at ({_g(xy[0])}, {_g(xy[1])}) facing {_g(math.degrees(normal))} deg hangs on no wall ({hint})",
-        )
+        raise n.error("position", _no_face_problem(room, obstacles, xy, normal))
     for key, problem in (("position", _sheet_off_face(lm, face, 0.0)), ("height", _sheet_off_height(lm, face, 0.0))):
         if problem:
             raise n.error(key, problem)
-    return lm
+    return lm, face
+
+
+def _sheets_overlap(a: Landmark, b: Landmark, face: WallFace) -> str | None:
+    """How sheets ``a`` and ``b`` on one ``face`` overlap (touching does not), or None."""
+    spans = []
+    for lm in (a, b):
+        s, z, half_w, half_h = face.along(lm.position), lm.position[2], lm.size[0] / 2.0, lm.size[1] / 2.0
+        spans.append(((s - half_w, s + half_w), (z - half_h, z + half_h)))
+    (sa, za), (sb, zb) = spans
+    if min(sa[1], sb[1]) - max(sa[0], sb[0]) <= _EPS or min(za[1], zb[1]) - max(za[0], zb[0]) <= _EPS:
+        return None
+    return (
+        f"the sheet ({_g(sa[0])}..{_g(sa[1])} m along the {face.describe()}, z = {_g(za[0])}..{_g(za[1])} m) "
+        f"overlaps landmark {b.id}'s ({_g(sb[0])}..{_g(sb[1])} m, z = {_g(zb[0])}..{_g(zb[1])} m)"
+    )
 
 
 def _leds_off_footprint(leds: LedLayout, footprint: Sequence[float], margin: float) -> tuple[int, str] | None:
@@ -791,15 +818,13 @@ def _camera_tolerance(src: str, cam: OverheadCamera, room: Room, t: dict[str, tu
     )
 
 
-def _landmark_tolerance(src: str, lm: Landmark, room: Room, t: dict[str, tuple[float, str]]) -> LandmarkTolerance:
-    """The tolerances of one wall landmark, checked to keep its sheet on its wall at 3 sigma."""
+def _landmark_tolerance(src: str, lm: Landmark, face: WallFace, t: dict[str, tuple[float, str]]) -> LandmarkTolerance:
+    """The tolerances of one landmark, checked to keep its sheet on its ``face`` at 3 sigma."""
     (pos, path), k = t["position_m"], TRUNCATION_SIGMA
-    face = face_of(room, lm.position, lm.normal)
-    assert face is not None, "_read_landmark checked that every landmark hangs on a wall"
     for problem in (_sheet_off_face(lm, face, k * pos), _sheet_off_height(lm, face, k * pos)):
         if problem:
             raise ScenarioError(
-                src, path, f"at {_g(k)} sigma ({_g(k * pos)} m) landmark {lm.id} could leave its wall: {problem}"
+                src, path, f"at {_g(k)} sigma ({_g(k * pos)} m) landmark {lm.id} could leave its face: {problem}"
             )
     return LandmarkTolerance(position_m=pos, yaw=math.radians(t["yaw_deg"][0]))
 
@@ -822,18 +847,23 @@ def _robot_tolerance(
 
 
 def _read_tolerances(
-    n: _Node, room: Room, cameras: Sequence[OverheadCamera], landmarks: Sequence[Landmark], robots: Sequence[Robot]
+    n: _Node,
+    room: Room,
+    cameras: Sequence[OverheadCamera],
+    landmarks: Sequence[tuple[Landmark, WallFace]],
+    robots: Sequence[Robot],
 ) -> Tolerances:
-    """``[tolerances]``: one standard deviation of each build error, per item (``docs/tolerances.md``)."""
+    """``[tolerances]``: one standard deviation of each build error, per item (``docs/tolerances.md``); each
+    landmark with the face it hangs on."""
     cam_names, robot_names = [c.name for c in cameras], [r.name for r in robots]
     lens = _read_item_tolerances(n, "lens", "camera", cam_names)
     mount = _read_item_tolerances(n, "cameras", "camera", cam_names)
-    sheets = _read_item_tolerances(n, "landmarks", "landmark", [str(lm.id) for lm in landmarks])
+    sheets = _read_item_tolerances(n, "landmarks", "landmark", [str(lm.id) for lm, _ in landmarks])
     onboard = _read_item_tolerances(n, "robot_camera", "robot", robot_names)
     leds = _read_item_tolerances(n, "leds", "robot", robot_names)
     return Tolerances(
         cameras={c.name: _camera_tolerance(n.src, c, room, {**mount[c.name], **lens[c.name]}) for c in cameras},
-        landmarks={lm.id: _landmark_tolerance(n.src, lm, room, sheets[str(lm.id)]) for lm in landmarks},
+        landmarks={lm.id: _landmark_tolerance(n.src, lm, face, sheets[str(lm.id)]) for lm, face in landmarks},
         robots={r.name: _robot_tolerance(n.src, r, onboard[r.name], leds[r.name]) for r in robots},
     )
 
@@ -856,11 +886,16 @@ def _read_scenario(root: _Node, source: str) -> Scenario:
         cameras.append(_read_camera(c, room, obstacles))
         names.add(cameras[-1].name, c.sub("name"))
 
-    landmarks = []
+    landmarks: list[tuple[Landmark, WallFace]] = []
     ids = _Unique(root.src, "id")
-    for lm in root.tables("landmarks", "landmark", required=False):
-        landmarks.append(_read_landmark(lm, room))
-        ids.add(landmarks[-1].id, lm.sub("id"))
+    for node in root.tables("landmarks", "landmark", required=False):
+        lm, face = _read_landmark(node, room, obstacles)
+        ids.add(lm.id, node.sub("id"))
+        for other, other_face in landmarks:
+            overlap = _sheets_overlap(lm, other, face) if other_face == face else None
+            if overlap:
+                raise node.error("position", overlap)
+        landmarks.append((lm, face))
 
     robots = []
     names = _Unique(root.src, "name")
@@ -891,7 +926,7 @@ def _read_scenario(root: _Node, source: str) -> Scenario:
         room=room,
         obstacles=tuple(obstacles),
         cameras=tuple(cameras),
-        landmarks=tuple(landmarks),
+        landmarks=tuple(lm for lm, _ in landmarks),
         robots=tuple(robots),
         mission=mission,
         costs=costs,

@@ -114,8 +114,9 @@ class OverheadCamera:
 
 @dataclass(frozen=True)
 class Landmark:
-    """A planar landmark on a wall face (``sim.scenario.walls``): ``position`` is its centre (x, y, z);
-    ``normal`` the heading (rad) of its outward normal into the room; ``size`` (width, height) of the sheet (m)."""
+    """A planar landmark on a free face of a wall or an obstacle (``sim.scenario.faces``): ``position`` is its centre
+    (x, y, z); ``normal`` the heading (rad) of its outward normal into the room; ``size`` (width, height) of the
+    sheet (m)."""
 
     id: int
     position: tuple[float, float, float]
@@ -247,7 +248,7 @@ class CameraTolerance:
 
 @dataclass(frozen=True)
 class LandmarkTolerance:
-    """One standard deviation of a wall landmark's placement errors: ``position_m`` along its wall and
+    """One standard deviation of a landmark's placement errors: ``position_m`` along its face and
     vertically, each (m); ``yaw`` of the sheet's normal about the vertical (rad)."""
 
     position_m: float = 0.0

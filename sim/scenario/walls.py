@@ -1,15 +1,12 @@
 """Wall geometry of a room: interior walls' footprints and the vertical faces landmarks hang on.
 
-A :class:`WallFace` is a free stretch of wall surface facing into the room: the inner faces of the four outer
-walls (``south`` at y = 0, ``east`` at x = sx, ``north`` at y = sy, ``west`` at x = 0), both long sides of every
-interior wall and its free ends. Where an interior wall meets a face, the face is cut there: the south wall of a
-room with a partition standing on it is two faces, one each side of the partition. A face runs from ``start``
-to ``end`` along the right axis of a sheet hanging on it (as seen from the room, :func:`sheet_axes`). Obstacles
-do not cut faces (a sheet may hang above a desk).
-
-:func:`face_of` finds the face a landmark hangs on; the loader (``sim.scenario.load``) uses it to check that
-every sheet, with its tolerances at 3 sigma, stays on its face, and an installation (``sim.scenario.installation``)
-moves a sheet along its face's tangent (``docs/tolerances.md``). Pure geometry over :class:`Room`, no PyBullet.
+A :class:`WallFace` is a free stretch of a vertical face facing into the room. :func:`wall_faces` lists the walls'
+ones: the inner faces of the four outer walls (``south`` at y = 0, ``east`` at x = sx, ``north`` at y = sy,
+``west`` at x = 0), both long sides of every interior wall and its free ends. Where an interior wall meets a face,
+the face is cut there: the south wall of a room with a partition standing on it is two faces, one each side of the
+partition. A face runs from ``start`` to ``end`` along the right axis of a sheet hanging on it (as seen from the
+room, :func:`sheet_axes`). Obstacles do not cut wall faces (a sheet may hang above a desk); :mod:`sim.scenario.faces`
+adds the free sides of the obstacles. Pure geometry over :class:`Room`, no PyBullet.
 """
 
 from __future__ import annotations
@@ -23,35 +20,23 @@ import numpy as np
 
 from sim.scenario.model import Room, Wall
 
-__all__ = [
-    "ON_FACE_M",
-    "ON_FACE_RAD",
-    "WallFace",
-    "face_of",
-    "nearest_face",
-    "sheet_axes",
-    "wall_faces",
-    "wall_polygon",
-]
+__all__ = ["WallFace", "compass", "free_pieces", "sheet_axes", "wall_faces", "wall_polygon"]
 
-ON_FACE_M = 1e-3
-"""Largest distance (m) of a landmark's centre from the plane of the face it hangs on."""
-ON_FACE_RAD = math.radians(0.5)
-"""Largest angle (rad) between a landmark's normal and the normal of the face it hangs on."""
-
-_FRONT = 1e-6  # the face is kept where a point this far (m) in front of it is in the room and in no wall
+_FRONT = 1e-6  # the face is kept where a point this far (m) in front of it is in the room and in no solid
 
 
 @dataclass(frozen=True)
 class WallFace:
-    """A free vertical stretch of wall facing the room: floor segment ``start`` -> ``end`` (m), ``normal`` the
-    heading (rad) of its normal into the room, ``height`` (m) the top of the wall."""
+    """A free vertical stretch of a wall or an obstacle facing the room: floor segment ``start`` -> ``end`` (m),
+    ``normal`` the heading (rad) of its normal into the room, ``height`` (m) its top; ``obstacle`` names the
+    obstacle it is a side of (None: a wall's face)."""
 
     name: str
     start: tuple[float, float]
     end: tuple[float, float]
     normal: float
     height: float
+    obstacle: str | None = None
 
     @property
     def length(self) -> float:
@@ -91,7 +76,8 @@ def wall_polygon(wall: Wall) -> np.ndarray:
     return np.array([a - n, b - n, b + n, a + n])
 
 
-def _compass(normal: float) -> str:
+def compass(normal: float) -> str:
+    """The compass name (east, north, west, south) nearest to heading ``normal`` (rad)."""
     return ("east", "north", "west", "south")[round(math.degrees(normal) / 90.0) % 4]
 
 
@@ -115,10 +101,11 @@ def _inside_interval(a: np.ndarray, b: np.ndarray, poly: np.ndarray) -> tuple[fl
     return t0, t1
 
 
-def _free_pieces(
-    start: np.ndarray, end: np.ndarray, normal: float, room: Room, walls: Sequence[Wall]
+def free_pieces(
+    start: np.ndarray, end: np.ndarray, normal: float, room: Room, solids: Sequence[np.ndarray]
 ) -> list[tuple[float, float]]:
-    """Parameter intervals of the face start -> end whose front is inside the room and outside every wall."""
+    """Parameter intervals of the face start -> end whose front is inside the room and outside every one of the
+    convex counter-clockwise floor outlines ``solids``."""
     front = _FRONT * sheet_axes(normal)[1]
     a, b = start + front, end + front
     sx, sy = room.size
@@ -126,8 +113,8 @@ def _free_pieces(
     if inside is None:
         return []
     pieces = [inside]
-    for wall in walls:
-        cut = _inside_interval(a, b, wall_polygon(wall))
+    for solid in solids:
+        cut = _inside_interval(a, b, solid)
         if cut is None:
             continue
         pieces = [
@@ -159,15 +146,15 @@ def wall_faces(room: Room) -> tuple[WallFace, ...]:
         others = tuple(w for w in room.walls if w is not wall)
         left, right = heading + math.pi / 2.0, heading - math.pi / 2.0
         candidates += [
-            (f"{wall.name} {_compass(left)} side", e + n, s + n, left, wall.height, others),
-            (f"{wall.name} {_compass(right)} side", s - n, e - n, right, wall.height, others),
+            (f"{wall.name} {compass(left)} side", e + n, s + n, left, wall.height, others),
+            (f"{wall.name} {compass(right)} side", s - n, e - n, right, wall.height, others),
             (f"{wall.name} end", e - n, e + n, heading, wall.height, others),
             (f"{wall.name} start", s + n, s - n, heading + math.pi, wall.height, others),
         ]
     faces = []
     for name, a, b, normal, height, walls in candidates:
         normal = math.remainder(normal, 2.0 * math.pi)
-        for lo, hi in _free_pieces(a, b, normal, room, walls):
+        for lo, hi in free_pieces(a, b, normal, room, [wall_polygon(w) for w in walls]):
             p, q = a + lo * (b - a), a + hi * (b - a)
             faces.append(
                 WallFace(
@@ -179,38 +166,3 @@ def wall_faces(room: Room) -> tuple[WallFace, ...]:
                 )
             )
     return tuple(faces)
-
-
-def _angle_off(a: float, b: float) -> float:
-    return abs(math.remainder(a - b, 2.0 * math.pi))
-
-
-def face_of(room: Room, xy: Sequence[float], normal: float) -> WallFace | None:
-    """The face a sheet centred over floor point ``xy`` and facing ``normal`` (rad) hangs on: within
-    :data:`ON_FACE_M` of its plane, :data:`ON_FACE_RAD` of its normal, its centre over the face; None if none."""
-    best = None
-    for face in wall_faces(room):
-        off = abs(face.offset(xy))
-        if (
-            off <= ON_FACE_M
-            and _angle_off(face.normal, normal) <= ON_FACE_RAD
-            and -ON_FACE_M <= face.along(xy) <= face.length + ON_FACE_M
-            and (best is None or off < best[0])
-        ):
-            best = (off, face)
-    return None if best is None else best[1]
-
-
-def nearest_face(room: Room, xy: Sequence[float], normal: float) -> tuple[WallFace, float] | None:
-    """The face facing ``normal`` (within :data:`ON_FACE_RAD`) nearest to floor point ``xy``, with the distance
-    (m) from the point to it; None when no face faces that way (for error messages)."""
-    best = None
-    p = np.asarray(xy[:2], dtype=float)
-    for face in wall_faces(room):
-        if _angle_off(face.normal, normal) > ON_FACE_RAD:
-            continue
-        t = min(max(face.along(p), 0.0), face.length)
-        dist = float(np.hypot(*(p - face.start - t * face.tangent)))
-        if best is None or dist < best[1]:
-            best = (face, dist)
-    return best

@@ -1,4 +1,4 @@
-"""``vispos design``: where to hang the overhead cameras and put the wall landmarks before building the room.
+"""``vispos design``: where to hang the overhead cameras and put the landmarks before building the room.
 
 ``vispos design [--scenario F] --cameras K --landmarks L [--objective coverage|mission] [--fix-area-cm2 A]
 [--cmax-cm2 C] [--budget-s S] [--seed S] [--poses P] [--random-layouts N] [--landmark-heights LO HI]
@@ -19,8 +19,8 @@ regular grid, the best of N random layouts and the designed one, ``missions``, `
 as a report with its claims: :mod:`vispos.report.design_report`).
 
 Exit codes: 0 a design without broken constraints; 1 the best layout found breaks one (``design.json`` says so);
-2 bad input (a negative or too large count for the room, no free wall for a landmark, an unknown objective, a
-bad number, unwritable output).
+2 bad input (a negative or too large count for the room, no free wall or obstacle face for a landmark, an unknown
+objective, a bad number, unwritable output).
 """
 
 from __future__ import annotations
@@ -36,13 +36,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``design`` (``func`` = :func:`design_command`)."""
     p = subparsers.add_parser(
         "design",
-        description="Search the overhead cameras' places, yaws and lenses and the wall landmarks' places for the "
-        "largest coverage (or the cheapest mission), compare with the scenario's layout, a grid and random "
-        "layouts, validate on rendered frames. Exit 0 ok, 1 constraints broken, 2 bad input.",
+        description="Search the overhead cameras' places, yaws and lenses and the landmarks' places (on walls and "
+        "obstacles) for the largest coverage (or the cheapest mission), compare with the scenario's layout, a grid "
+        "and random layouts, validate on rendered frames. Exit 0 ok, 1 constraints broken, 2 bad input.",
     )
     p.add_argument("--scenario", metavar="FILE", default=None, help="scenario TOML (default: the embedded lab)")
     p.add_argument("--cameras", type=int, required=True, metavar="K", help="overhead cameras to place")
-    p.add_argument("--landmarks", type=int, required=True, metavar="L", help="wall landmarks to place")
+    p.add_argument(
+        "--landmarks", type=int, required=True, metavar="L", help="landmarks to place (on walls and obstacle faces)"
+    )
     p.add_argument("--objective", default="coverage", metavar="O", help="coverage (default) or mission")
     p.add_argument(
         "--fix-area-cm2", type=float, default=100.0, metavar="A", help="a pose is covered by a fix up to A cm^2 (100)"

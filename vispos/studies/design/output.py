@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from sim.scenario import Scenario, loads_scenario
+from sim.scenario.faces import face_of
 from sim.scenario.model import Landmark, OverheadCamera
 from vispos.studies.design.space import Layout
 
@@ -103,16 +104,28 @@ def designed_toml(text: str, source: str, layout: Layout, note: str) -> tuple[st
     return out, loads_scenario(out, source)
 
 
-def layout_records(layout: Layout) -> dict[str, Any]:
-    """JSON-ready cameras (name, position_m, yaw_rad, lens model) and landmarks (id, position_m, normal_rad)."""
+def _landmark_record(scenario: Scenario, lm: Landmark) -> dict[str, Any]:
+    """A landmark's id, ``position_m``, ``normal_rad``, the name of the face it hangs on in ``scenario`` and
+    ``on_obstacle``, whether that face is an obstacle's."""
+    face = face_of(scenario.room, scenario.obstacles, lm.position, lm.normal)
+    return {
+        "id": lm.id,
+        "position_m": list(lm.position),
+        "normal_rad": lm.normal,
+        "face": None if face is None else face.name,
+        "on_obstacle": face is not None and face.obstacle is not None,
+    }
+
+
+def layout_records(layout: Layout, scenario: Scenario) -> dict[str, Any]:
+    """JSON-ready cameras (name, position_m, yaw_rad, lens model) and landmarks (:func:`_landmark_record`: where
+    each hangs among ``scenario``'s faces)."""
     return {
         "cameras": [
             {"name": c.name, "position_m": list(c.position), "yaw_rad": c.yaw, "lens": c.lens.model, "catalogue": k}
             for c, k in zip(layout.cameras, layout.lenses, strict=True)
         ],
-        "landmarks": [
-            {"id": lm.id, "position_m": list(lm.position), "normal_rad": lm.normal} for lm in layout.landmarks
-        ],
+        "landmarks": [_landmark_record(scenario, lm) for lm in layout.landmarks],
     }
 
 

@@ -264,7 +264,7 @@ def run_design(req: DesignRequest, out: Path, say: Any = print, figures: DesignF
         },
         "random_best_wall_s": rand_s,
         "curve": curve,
-        "layouts": {k: layout_records(v) for k, v in layouts.items()},
+        "layouts": {k: layout_records(v, scenario) for k, v in layouts.items()},
         "validation": validation,
         "timings_s": timings,
         "figures": figure_files,

@@ -9,7 +9,7 @@ search after the generation that brings it nearest the time budget: when the nex
 more than half a generation past it. A progress display (:mod:`vispos.progress`) counts the budget's seconds.
 
 Baselines: :func:`grid_layout` -- the cameras at the centres of a regular grid of cells over the room (moved to the
-nearest allowed point), yaw 0, the catalogue's lenses in turn; the sheets spread evenly along the free walls at the
+nearest allowed point), yaw 0, the catalogue's lenses in turn; the sheets spread evenly along the free faces at the
 on-board camera's height (clipped to the band) -- and :func:`random_best`, the best of N random layouts without
 violations.
 """
@@ -199,7 +199,7 @@ def grid_layout(space: DesignSpace, robot_camera_z: float) -> np.ndarray:
                 out.append(i % len(space.catalogue) + 0.5)
     z = float(np.clip(robot_camera_z, *space.heights))
     for i in range(space.n_landmarks):
-        out += [(i + 0.5) * space.wall_length / space.n_landmarks, z]
+        out += [(i + 0.5) * space.free_length / space.n_landmarks, z]
     return np.asarray(out, dtype=float)
 
 

@@ -1,4 +1,4 @@
-"""The search space of an infrastructure design: a layout vector <-> overhead cameras and wall landmarks.
+"""The search space of an infrastructure design: a layout vector <-> overhead cameras and landmarks.
 
 A layout of K cameras and L landmarks is a vector of ``3 K (+ K) + 2 L`` numbers (:class:`DesignSpace`):
 
@@ -7,11 +7,13 @@ A layout of K cameras and L landmarks is a vector of ``3 K (+ K) + 2 L`` numbers
   one entry, a lens number in [0, n) (its floor picks the entry). The catalogue is the scenario's own overhead
   cameras: a designed camera is a copy of a catalogue camera (lens, sensor, declared tilt and principal offset,
   supersampling) hung at the new ``x, y`` and ``yaw``, at that camera's height (the ceiling mount's);
-* per landmark ``s`` (m), its place along the concatenation of the room's free wall stretches
-  (:func:`sim.scenario.walls.wall_faces`) where a sheet fits whole -- its tolerance at 3 sigma included, so that
-  the loader accepts it -- and no obstacle stands within :data:`LANDMARK_FRONT_M` in front of it (a sheet behind
-  a desk or a cabinet is hidden), and ``z`` (m), the sheet centre's height in the band. A sheet faces into the
-  room (its face's normal). Obstacle faces are not offered: the scenario loader hangs landmarks on walls only.
+* per landmark ``s`` (m), its place along the concatenation of the free stretches of the walls' and the obstacles'
+  faces (:func:`sim.scenario.faces.sheet_faces`: a side of an obstacle against a wall or another obstacle is not
+  free) where a sheet fits whole -- its tolerance at 3 sigma included, so that the loader accepts it -- and the
+  strip :data:`LANDMARK_FRONT_M` deep in front of it is in the room and clear of every obstacle and interior wall
+  (a sheet behind a desk or a cabinet is hidden), and ``z`` (m), the sheet centre's height in the band, lowered on a
+  face too low for it to the highest the sheet fits (a face is offered when the sheet fits at the band's bottom). A
+  sheet faces out of its face, into the room.
 
 Constraints the vector cannot express are counted by :meth:`DesignSpace.violations`: a camera over a solid
 that reaches the ceiling or within :data:`CAMERA_CLEARANCE_M` of a wall's or an obstacle's outline (not above
@@ -27,9 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 from matplotlib.path import Path as MplPath
 
+from sim.scenario.faces import sheet_faces
 from sim.scenario.geometry import polygons_overlap
 from sim.scenario.model import Landmark, OverheadCamera, Scenario
-from sim.scenario.walls import WallFace, sheet_axes, wall_faces, wall_polygon
+from sim.scenario.walls import WallFace, sheet_axes, wall_polygon
 from uncertainty.truncated import TRUNCATION_SIGMA
 
 __all__ = [
@@ -38,8 +41,8 @@ __all__ = [
     "LANDMARK_FRONT_M",
     "LANDMARK_GAP_M",
     "DesignSpace",
+    "FaceSlot",
     "Layout",
-    "WallSlot",
 ]
 
 CAMERA_EDGE_M = 0.1
@@ -47,21 +50,26 @@ CAMERA_EDGE_M = 0.1
 CAMERA_CLEARANCE_M = 0.1
 """Least floor distance (m) of a camera's centre from the outline of an interior wall or an obstacle."""
 LANDMARK_FRONT_M = 0.3
-"""Depth (m) of the strip in front of a sheet that must be clear of obstacles."""
+"""Depth (m) of the strip in front of a sheet that must be in the room and clear of obstacles and interior walls."""
 LANDMARK_GAP_M = 0.05
 """Least gap (m) between two sheets on one face."""
 _ALONG_STEP_M = 0.01
+_STRIP_INSET_M = 1e-4
+"""The strip in front of a sheet starts this far (m) in front of its face and inside the sheet's edges: a solid that
+only touches it (the face's own, a wall the face ends at) is not in it."""
 
 
 @dataclass(frozen=True)
-class WallSlot:
-    """A stretch of a wall face where a sheet's centre may go: ``lo``..``hi`` m along ``face`` from its start;
-    ``offset`` (m) is where the stretch begins in the concatenation of all slots."""
+class FaceSlot:
+    """A stretch of a wall's or an obstacle's face where a sheet's centre may go: ``lo``..``hi`` m along ``face``
+    from its start, at heights up to ``top`` (m); ``offset`` (m) is where the stretch begins in the concatenation of
+    all slots."""
 
     face: WallFace
     lo: float
     hi: float
     offset: float
+    top: float
 
     @property
     def length(self) -> float:
@@ -79,12 +87,12 @@ class Layout:
 
 
 class DesignSpace:
-    """Layouts of ``cameras`` overhead cameras and ``landmarks`` wall landmarks in ``scenario`` (module docstring).
+    """Layouts of ``cameras`` overhead cameras and ``landmarks`` landmarks in ``scenario`` (module docstring).
 
     ``heights`` is the band (m) of the sheet centres' heights (clipped where a sheet would leave its face);
     ``catalogue`` the cameras a designed camera copies (default: the scenario's cameras). ValueError for a
     negative count, no camera (a scenario needs one), more cameras than the ceiling has room for, more sheets than the
-    free walls hold, no free wall for a landmark, or a band no sheet fits.
+    free faces hold, no free face for a landmark, or a band no sheet fits.
     """
 
     def __init__(
@@ -108,18 +116,22 @@ class DesignSpace:
         lm_tol = max((tol.landmark(lm.id).position_m for lm in scenario.landmarks), default=0.0)
         self.camera_margin = CAMERA_EDGE_M + TRUNCATION_SIGMA * cam_tol
         self.sheet_margin = TRUNCATION_SIGMA * lm_tol + 1e-3
-        self.slots = self._slots() if landmarks else ()
-        self.wall_length = sum(s.length for s in self.slots)
         self.heights = self._heights(heights) if landmarks else (0.0, 0.0)
+        self.slots = self._slots() if landmarks else ()
+        self.free_length = sum(s.length for s in self.slots)
         if landmarks:
             if not self.slots:
-                raise ValueError(f"scenario {scenario.name!r} has no free wall where a landmark sheet fits")
+                raise ValueError(
+                    f"scenario {scenario.name!r} has no free wall or obstacle face where a landmark sheet fits "
+                    f"with its centre at {self.heights[0]:g} m or higher"
+                )
+            self.heights = (self.heights[0], min(self.heights[1], max(s.top for s in self.slots)))
             fits = sum(
                 int((s.length + self.sheet[0] + LANDMARK_GAP_M) // (self.sheet[0] + LANDMARK_GAP_M)) for s in self.slots
             )
             if landmarks > fits:
                 raise ValueError(
-                    f"--landmarks {landmarks}: the free walls of scenario {scenario.name!r} hold at most {fits} "
+                    f"--landmarks {landmarks}: the free faces of scenario {scenario.name!r} hold at most {fits} "
                     f"sheets of {self.sheet[0]:g} m without overlapping"
                 )
         if cameras:
@@ -131,47 +143,53 @@ class DesignSpace:
                 raise ValueError(f"--cameras {cameras}: the ceiling has room for at most {len(lattice)} cameras")
         self.ids = self._ids()
 
-    # ----------------------------------------------------------------- geometry of the walls
-    def _slots(self) -> tuple[WallSlot, ...]:
+    # ----------------------------------------------------------------- geometry of the faces
+    def _clear_in_front(self, strip: np.ndarray) -> bool:
+        """Whether the floor quadrilateral ``strip`` (4, 2) is in the room and clear of every obstacle and wall."""
+        sx, sy = self.scenario.room.size
+        if np.any(strip < 0.0) or np.any(strip[:, 0] > sx) or np.any(strip[:, 1] > sy):
+            return False
+        solids = [ob.polygon for ob in self.scenario.obstacles]
+        solids += [[tuple(v) for v in wall_polygon(w)] for w in self.scenario.room.walls]
+        quad = [tuple(v) for v in strip]
+        return not any(polygons_overlap(quad, solid) for solid in solids)
+
+    def _slots(self) -> tuple[FaceSlot, ...]:
         half = self.sheet[0] / 2.0 + self.sheet_margin
-        obstacles = [np.asarray(ob.polygon, dtype=float) for ob in self.scenario.obstacles]
-        slots: list[WallSlot] = []
+        half_h = self.sheet[1] / 2.0 + self.sheet_margin
+        slots: list[FaceSlot] = []
         offset = 0.0
-        for face in wall_faces(self.scenario.room):
-            if face.length < 2 * half:
+        for face in sheet_faces(self.scenario.room, self.scenario.obstacles):
+            top = face.height - half_h
+            if face.length < 2 * half or top < self.heights[0]:
                 continue
             right, normal = sheet_axes(face.normal)
+            near, far, side = _STRIP_INSET_M * normal, LANDMARK_FRONT_M * normal, (half - _STRIP_INSET_M) * right
             along = np.arange(half, face.length - half + 1e-9, _ALONG_STEP_M)
             ok = []
             for s in along:
                 c = np.asarray(face.start) + s * face.tangent
-                a, b = c - half * right, c + half * right
-                strip = [tuple(a), tuple(b), tuple(b + LANDMARK_FRONT_M * normal), tuple(a + LANDMARK_FRONT_M * normal)]
-                ok.append(not any(polygons_overlap(strip, [tuple(p) for p in ob]) for ob in obstacles))
-            ok_arr = np.asarray(ok, dtype=bool)
+                a, b = c - side, c + side
+                ok.append(self._clear_in_front(np.array([a + near, b + near, b + far, a + far])))
             start = None
-            for i, good in enumerate([*ok_arr.tolist(), False]):
+            for i, good in enumerate([*ok, False]):
                 if good and start is None:
                     start = i
                 elif not good and start is not None:
                     lo, hi = float(along[start]), float(along[i - 1])
-                    if hi - lo >= 0.0:
-                        slots.append(WallSlot(face, lo, hi, offset))
-                        offset += hi - lo
+                    slots.append(FaceSlot(face, lo, hi, offset, top))
+                    offset += hi - lo
                     start = None
         return tuple(slots)
 
     def _heights(self, band: tuple[float, float]) -> tuple[float, float]:
+        """The band of sheet centre heights: above the floor by half a sheet (the faces' tops clip it later)."""
         lo, hi = float(band[0]), float(band[1])
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
             raise ValueError(f"--landmark-heights must be 0 < LO <= HI (m), got {lo:g} {hi:g}")
-        half = self.sheet[1] / 2.0 + self.sheet_margin
-        top = min(s.face.height for s in self.slots) - half if self.slots else hi
-        lo, hi = max(lo, half), min(hi, top)
+        lo = max(lo, self.sheet[1] / 2.0 + self.sheet_margin)
         if lo > hi:
-            raise ValueError(
-                f"--landmark-heights {band[0]:g} {band[1]:g}: no sheet fits between the floor and the wall tops"
-            )
+            raise ValueError(f"--landmark-heights {band[0]:g} {band[1]:g}: no sheet fits above the floor")
         return lo, hi
 
     def _ids(self) -> tuple[int, ...]:
@@ -234,7 +252,7 @@ class DesignSpace:
         cam = [(m, sx - m), (m, sy - m), (-math.pi, math.pi)]
         if self.lens_genes:
             cam.append((0.0, len(self.catalogue) - 1e-9))
-        lm = [(0.0, max(self.wall_length, 1e-9)), self.heights]
+        lm = [(0.0, max(self.free_length, 1e-9)), self.heights]
         return cam * self.n_cameras + lm * self.n_landmarks
 
     def split(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -243,13 +261,13 @@ class DesignSpace:
         w = self.camera_width * self.n_cameras
         return v[:w].reshape(self.n_cameras, self.camera_width), v[w:].reshape(self.n_landmarks, 2)
 
-    def place(self, s: float) -> tuple[WallSlot, float]:
+    def place(self, s: float) -> tuple[FaceSlot, float]:
         """The slot and the distance along its face (m) of place ``s`` along the concatenated slots."""
-        s = float(np.clip(s, 0.0, self.wall_length))
+        s = float(np.clip(s, 0.0, self.free_length))
         for slot in self.slots:
             if s <= slot.offset + slot.length or slot is self.slots[-1]:
                 return slot, slot.lo + min(s - slot.offset, slot.length)
-        raise ValueError("no wall slot")  # pragma: no cover - self.slots is not empty when landmarks are asked
+        raise ValueError("no face slot")  # pragma: no cover - self.slots is not empty when landmarks are asked
 
     def decode(self, x: np.ndarray) -> Layout:
         """The cameras, landmarks and lens choices of layout vector ``x``."""
@@ -269,9 +287,10 @@ class DesignSpace:
         for lid, (s, z) in zip(self.ids, lms, strict=True):
             slot, along = self.place(s)
             xy = np.asarray(slot.face.start) + along * slot.face.tangent
+            height = min(float(z), slot.top)
             landmarks.append(
                 Landmark(
-                    id=lid, position=(float(xy[0]), float(xy[1]), float(z)), normal=slot.face.normal, size=self.sheet
+                    id=lid, position=(float(xy[0]), float(xy[1]), height), normal=slot.face.normal, size=self.sheet
                 )
             )
         return Layout(tuple(cameras), tuple(landmarks), tuple(lenses))
@@ -304,7 +323,7 @@ class DesignSpace:
                 a = face.along(lm.position)
                 if slot.lo - 1e-6 <= a <= slot.hi + 1e-6:
                     return slot.offset + min(max(a - slot.lo, 0.0), slot.length)
-        raise ValueError(f"landmark {lm.id} at {lm.position[:2]} is on no free wall stretch of the design space")
+        raise ValueError(f"landmark {lm.id} at {lm.position[:2]} is on no free face stretch of the design space")
 
     def violations(self, layout: Layout) -> int:
         """The count of broken constraints (module docstring): cameras not allowed, pairs of overlapping sheets."""
