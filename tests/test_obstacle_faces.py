@@ -114,6 +114,13 @@ BAD = {
             "(6.6, 4.2), z = 0.5515..0.8485 m) overlaps landmark 5's (0.095..0.305 m, z = 0.3515..0.6485 m)"
         ],
     ),
+    "on a wall behind an obstacle": (
+        FACE_SHEET.replace("[6.6, 4.0]", "[4.5, 0.0]").replace("normal_deg = 0.0", "normal_deg = 90.0"),
+        [
+            "landmarks[3].position: the sheet is behind obstacle 'bench': it stands against the sheet up to 0.9 m, "
+            "over the sheet's lower edge at 0.3515 m"
+        ],
+    ),
     "off its face at 3 sigma": (
         FACE_SHEET + "\n[tolerances.landmarks.5]\nposition_m = 0.04\n",
         [

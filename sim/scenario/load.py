@@ -590,10 +590,33 @@ def _read_landmark(n: _Node, room: Room, obstacles: Sequence[Obstacle]) -> tuple
     face = face_of(room, obstacles, xy, normal)
     if face is None:
         raise n.error("position", _no_face_problem(room, obstacles, xy, normal))
-    for key, problem in (("position", _sheet_off_face(lm, face, 0.0)), ("height", _sheet_off_height(lm, face, 0.0))):
+    for key, problem in (
+        ("position", _sheet_off_face(lm, face, 0.0)),
+        ("height", _sheet_off_height(lm, face, 0.0)),
+        ("position", _sheet_behind_obstacle(lm, obstacles)),
+    ):
         if problem:
             raise n.error(key, problem)
     return lm, face
+
+
+def _sheet_behind_obstacle(lm: Landmark, obstacles: Sequence[Obstacle]) -> str | None:
+    """Why sheet ``lm`` cannot be seen: an obstacle stands against it, taller than the sheet's lower edge (it
+    covers the floor strip 1-10 mm in front of the sheet, the sheet's width), or None. Obstacle faces are cut where
+    another obstacle stands in front of them; a wall's are not, so a wall sheet behind a bench is caught here."""
+    x, y, z = lm.position
+    c, s = math.cos(lm.normal), math.sin(lm.normal)
+    half, bottom = lm.size[0] / 2.0, z - lm.size[1] / 2.0
+    strip = [
+        (x + d * c - a * s, y + d * s + a * c) for d, a in ((0.001, -half), (0.01, -half), (0.01, half), (0.001, half))
+    ]
+    for ob in obstacles:
+        if ob.height > bottom and polygons_overlap(strip, ob.polygon):
+            return (
+                f"the sheet is behind obstacle {ob.name!r}: it stands against the sheet up to {_g(ob.height)} m, "
+                f"over the sheet's lower edge at {_g(bottom)} m"
+            )
+    return None
 
 
 def _sheets_overlap(a: Landmark, b: Landmark, face: WallFace) -> str | None:
