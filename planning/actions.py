@@ -54,6 +54,7 @@ __all__ = [
     "OverheadModel",
     "band_cost",
     "combined_table",
+    "facing_poses",
     "inflated",
     "landmark_table",
     "overhead_table",
@@ -155,6 +156,14 @@ def overhead_table(
     )
 
 
+def facing_poses(path: Any, landmark: Any, mount: CameraMount) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The poses (n, 3) at which :func:`landmark_table` evaluates the landmark's fix model, each path sample turned
+    to face the landmark (heading 0 where it cannot), and the facing heading (n,) (NaN where it cannot)."""
+    pts = np.asarray(path.points, dtype=float)
+    heading = facing_heading(pts, np.asarray(landmark.pose, dtype=float), mount)
+    return np.column_stack([pts, np.where(np.isfinite(heading), heading, 0.0)]), heading
+
+
 def landmark_table(
     path: Any,
     landmark: Any,
@@ -171,9 +180,8 @@ def landmark_table(
     test (None: never occluded)."""
     pts = np.asarray(path.points, dtype=float)
     X_L = np.asarray(landmark.pose, dtype=float)
-    heading = facing_heading(pts, X_L, mount)
+    poses, heading = facing_poses(path, landmark, mount)
     has = np.isfinite(heading)
-    poses = np.column_stack([pts, np.where(has, heading, 0.0)])
     pred = model(poses)
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     cam_xy = np.column_stack([pts[:, 0] + c * mount.x - s * mount.y, pts[:, 1] + s * mount.x + c * mount.y])

@@ -53,8 +53,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from uncertainty.ellipse import chi2_quantile_2dof
-from uncertainty.gaussian import validate_covariance
-from uncertainty.odometry import OdometryModel, straight_segment_fq, turn_q
+from uncertainty.gaussian import covariances_ok, validate_covariance
+from uncertainty.odometry import OdometryModel, straight_segment_fq, turn_qs
 from uncertainty.se2 import wrap_angle
 
 __all__ = [
@@ -169,6 +169,16 @@ class Ahead:
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 
+    @classmethod
+    def _unchecked(cls, s: NDArray[np.float64], F: NDArray[np.float64], Q: NDArray[np.float64]) -> Ahead:
+        """The samples of :func:`build_action_graph`, which checked that they are finite, as given: (M,), (M, 3, 3)
+        and (M, 3, 3) float arrays that nothing writes to (made read-only here)."""
+        ahead = object.__new__(cls)
+        for name, arr in (("s", s), ("F", F), ("Q", Q)):
+            arr.setflags(write=False)
+            object.__setattr__(ahead, name, arr)
+        return ahead
+
     def __len__(self) -> int:
         return len(self.s)
 
@@ -228,6 +238,18 @@ class ActionNode:
             object.__setattr__(self, "ahead", Ahead())
         elif not isinstance(self.ahead, Ahead):
             raise TypeError(f"node {self.id}: ahead must be an Ahead, got {type(self.ahead).__name__}")
+
+    @classmethod
+    def _unchecked(cls, **fields: Any) -> ActionNode:
+        """A node whose fields :func:`build_action_graph` has checked, all its nodes at once, as
+        :meth:`__post_init__` checks them (every field given: ``pose`` a finite float array, ``cov`` None or a
+        read-only positive definite one, ``cost_s``, ``p_success`` and ``retry_s`` floats in range, ``ahead`` an
+        :class:`Ahead`): set as given, the pose made read-only."""
+        node = object.__new__(cls)
+        for name, value in fields.items():
+            object.__setattr__(node, name, value)
+        node.pose.setflags(write=False)
+        return node
 
     @property
     def has_action(self) -> bool:
@@ -350,15 +372,27 @@ class Compiled:
     def n(self) -> int:
         return len(self.ids)
 
-    def via_max_area(self, u: int, C: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Running maximum of the area (cm²) over ``u``'s ahead samples for covariances ``C`` (L, 3, 3):
-        shape (L, M + 1) where column k is the max over the first k samples (column 0 is 0)."""
-        a, b = self.ah_ptr[u], self.ah_ptr[u + 1]
-        out = np.zeros((len(C), b - a + 1))
-        if b > a:
-            areas = area95_cm2(propagate_batch(self.ah_f[None, a:b], C[:, None], self.ah_q[None, a:b]))
-            out[:, 1:] = np.maximum.accumulate(areas, axis=1)
-        return out
+
+def _topological_order(src: NDArray[np.int64], dst: NDArray[np.int64], n: int) -> list[int]:
+    """Kahn's topological order of ``n`` nodes with edges ``src -> dst`` (positions), ties by position (the
+    identity when every edge goes to a later position); ValueError for a cycle."""
+    indeg = np.bincount(dst, minlength=n)
+    succ: list[list[int]] = [[] for _ in range(n)]
+    for s, d in zip(src.tolist(), dst.tolist(), strict=True):
+        succ[s].append(d)
+    heap = [i for i in range(n) if indeg[i] == 0]
+    heapq.heapify(heap)
+    order = []
+    while heap:
+        u = heapq.heappop(heap)
+        order.append(u)
+        for v in succ[u]:
+            indeg[v] -= 1
+            if indeg[v] == 0:
+                heapq.heappush(heap, v)
+    if len(order) != n:
+        raise ValueError("the action graph has a cycle; it must be a DAG (nodes ordered along the path)")
+    return order
 
 
 class Belief(Protocol):
@@ -466,40 +500,23 @@ class ActionGraph:
     def _compile(self) -> Compiled:
         e = self._edges
         n = len(self.nodes)
-        try:
-            src = np.array([self._index[int(s)] for s in e.src], dtype=np.int64)
-            dst = np.array([self._index[int(d)] for d in e.dst], dtype=np.int64)
-        except KeyError as exc:
-            raise ValueError(f"edge refers to unknown node {exc.args[0]}") from None
+        src, dst = self._positions(e.src), self._positions(e.dst)
         if np.any(src == dst):
             raise ValueError("self-loop edge")
-        # topological order (Kahn), ties by the given node order
-        indeg = np.bincount(dst, minlength=n)
-        succ: list[list[int]] = [[] for _ in range(n)]
-        for s, d in zip(src.tolist(), dst.tolist(), strict=True):
-            succ[s].append(d)
-        heap = [i for i in range(n) if indeg[i] == 0]
-        heapq.heapify(heap)
-        order = []
-        indeg = indeg.copy()
-        while heap:
-            u = heapq.heappop(heap)
-            order.append(u)
-            for v in succ[u]:
-                indeg[v] -= 1
-                if indeg[v] == 0:
-                    heapq.heappush(heap, v)
-        if len(order) != n:
-            raise ValueError("the action graph has a cycle; it must be a DAG (nodes ordered along the path)")
+        order = np.arange(n) if np.all(src < dst) else _topological_order(src, dst, n)
         rank = np.empty(n, dtype=np.int64)
         rank[order] = np.arange(n)
         src, dst = rank[src], rank[dst]
-        key = np.lexsort((dst, src))
-        src, dst = src[key], dst[key]
-        if len(src) > 1 and np.any((np.diff(src) == 0) & (np.diff(dst) == 0)):
-            raise ValueError("at most one edge per (from, to) pair")
+        d_src, d_dst = np.diff(src), np.diff(dst)
+        if np.all((d_src > 0) | ((d_src == 0) & (d_dst > 0))):  # already by (src, dst), one edge a pair: as given
+            F, Q, via = e.F, e.Q, e.via
+        else:
+            key = np.lexsort((dst, src))
+            src, dst = src[key], dst[key]
+            if len(src) > 1 and np.any((np.diff(src) == 0) & (np.diff(dst) == 0)):
+                raise ValueError("at most one edge per (from, to) pair")
+            F, Q, via = e.F[key], e.Q[key], e.via[key]
         nodes = [self.nodes[i] for i in order]
-        via = e.via[key]
         ah_len = np.array([len(nd.ahead) for nd in nodes], dtype=np.int64)
         if len(via) and np.any(via > ah_len[src]):
             k = int(np.argmax(via > ah_len[src]))
@@ -527,8 +544,8 @@ class ActionGraph:
             goal=int(rank[self._index[self.goal]]),
             src=src,
             dst=dst,
-            F=e.F[key],
-            Q=e.Q[key],
+            F=F,
+            Q=Q,
             via=via,
             out_ptr=out_ptr,
             in_edges=in_edges,
@@ -539,6 +556,16 @@ class ActionGraph:
             c0=self.c0,
             cmax=self.cmax_cm2,
         )
+
+    def _positions(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The positions in :attr:`nodes` of the node ``ids`` (ValueError naming an unknown one)."""
+        known = np.array(list(self._index), dtype=np.int64)
+        order = np.argsort(known)
+        k = np.minimum(np.searchsorted(known[order], ids), max(len(known) - 1, 0))
+        bad = known[order][k] != ids if len(known) else np.ones(len(ids), dtype=bool)
+        if np.any(bad):
+            raise ValueError(f"edge refers to unknown node {int(ids[np.argmax(bad)])}")
+        return np.array(list(self._index.values()), dtype=np.int64)[order][k]
 
     # -- the rule ----------------------------------------------------------------------------------
 
@@ -637,8 +664,71 @@ Action = tuple[str, Any, ArrayLike, float, float | None] | tuple[str, Any, Array
 ActionProvider = Callable[[int, NDArray[np.float64]], Sequence[Action]]
 
 
-def _turn_qs(dphi: NDArray[np.float64], heading: NDArray[np.float64], k: tuple[float, float], b: float):
-    return np.array([turn_q(float(d), k, b, float(h)) for d, h in zip(dphi, heading, strict=True)]).reshape(-1, 3, 3)
+def _base_chains(
+    leg_F: NDArray[np.float64],
+    leg_Q: NDArray[np.float64],
+    pass_Q: NDArray[np.float64],
+    starts: Sequence[int],
+    C_from: NDArray[np.float64],
+    cmax: float,
+) -> dict[int, tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
+    """The base chain of each path sample of ``starts`` (ascending, distinct) for :func:`build_action_graph`: to
+    each following sample, the transform's ``F`` and its ``Q`` before and after the pass turn there (from the
+    covariance at the start sample, heading along the path), until the sample whose area from ``C_from`` exceeds
+    ``cmax`` (included). The chains are stepped together, one leg (``leg_F``, ``leg_Q``, then ``pass_Q``) at a
+    time; read-only arrays."""
+    first = np.asarray(starts, dtype=np.int64)
+    F = np.broadcast_to(np.eye(3), (len(first), 3, 3)).copy()
+    Q = np.zeros((len(first), 3, 3))
+    alive = np.zeros(len(first), dtype=bool)
+    rec: list[tuple[NDArray, ...]] = []
+    for m in range(int(first[0]) if len(first) else 0, len(leg_F)):
+        alive |= first == m
+        a = np.flatnonzero(alive)
+        if not len(a):
+            continue
+        F[a] = leg_F[m] @ F[a]
+        Q[a] = leg_F[m] @ Q[a] @ leg_F[m].T + leg_Q[m]
+        pre = Q[a]
+        Q[a] = pre + pass_Q[m]
+        rec.append((a, F[a], pre, Q[a]))
+        Fa = F[a]
+        alive[a[area95_cm2(Fa @ C_from @ np.swapaxes(Fa, 1, 2) + Q[a]) > cmax]] = False
+    if not rec:
+        empty = np.zeros((0, 3, 3))
+        return {int(i): (empty, empty, empty) for i in first}
+    which, Fs, Qpre, Qpass = (np.concatenate(x) for x in zip(*rec, strict=True))
+    order = np.argsort(which, kind="stable")
+    Fs, Qpre, Qpass = Fs[order], Qpre[order], Qpass[order]
+    for x in (Fs, Qpre, Qpass):
+        x.setflags(write=False)
+    counts = np.bincount(which, minlength=len(first))
+    ends = np.cumsum(counts)
+    return {
+        int(i): (Fs[e - n : e], Qpre[e - n : e], Qpass[e - n : e]) for i, e, n in zip(first, ends, counts, strict=True)
+    }
+
+
+def _action_covariances(raw: Sequence[tuple[str, Any, Any, float]]) -> tuple[list[NDArray[np.float64] | None], bool]:
+    """Each node's action covariance ``C_S`` (``raw[j][2]``; None without action), symmetrised and read-only,
+    checked all at once as :class:`ActionNode` checks one (:func:`uncertainty.gaussian.validate_covariance`, then
+    positive definite), and whether all passed; if not, each is checked alone (which raises for the first bad one,
+    or leaves it to the node when it is only not positive definite)."""
+    at = [j for j, r in enumerate(raw) if r[2] is not None]
+    try:
+        C = np.stack([np.asarray(raw[j][2], dtype=float) for j in at]) if at else np.zeros((0, 3, 3))
+    except (TypeError, ValueError):
+        C = np.zeros((0, 0, 0))
+    if C.shape == (len(at), 3, 3):
+        ok, sym, w = covariances_ok(C)
+        if np.all(ok & (w[:, 0] > 0.0)):
+            sym.setflags(write=False)
+            out: list[NDArray[np.float64] | None] = [None] * len(raw)
+            for r, j in enumerate(at):
+                out[j] = sym[r]
+            return out, True
+    each = [None if r[2] is None else validate_covariance(r[2], 3, f"C_S of node {j}") for j, r in enumerate(raw)]
+    return each, False
 
 
 def build_action_graph(
@@ -710,33 +800,41 @@ def build_action_graph(
 
     # ---- nodes: start, actions per sample, goal
     node_sample: list[int] = [0]
-    node_heading: list[float] = [h_start]
-    raw: list[tuple[str, Any, Any, float]] = [("start", None, None, 0.0)]
+    acts: list[tuple[str, Any, Any, float, float]] = []
     reliability: list[tuple[float, float]] = [(1.0, 0.0)]
     for i in range(n_s):
         pose = np.array([pts[i, 0], pts[i, 1], hd[i]])
-        h_in = h_start if i == 0 else float(beta[i - 1])  # the heading the robot arrives with
         for provider in action_providers:
             for act in provider(i, pose.copy()) or ():
                 typ, aid, cs, cost, heading = act[:5]
                 reliability.append((float(act[5]), float(act[6])) if len(act) > 5 else (1.0, 0.0))
-                psi_act = float(hd[i] if heading is None else heading)
-                extra = (
-                    abs(float(wrap_angle(psi_act - h_in)))
-                    + abs(float(wrap_angle(hd[i] - psi_act)))
-                    - abs(float(wrap_angle(hd[i] - h_in)))
-                )
                 node_sample.append(i)
-                node_heading.append(float(wrap_angle(psi_act)))
-                raw.append((str(typ), aid, cs, float(cost) + turn_cost_per_rad * max(extra, 0.0)))
+                acts.append((str(typ), aid, cs, float(cost), float(hd[i] if heading is None else heading)))
     node_sample.append(n_s - 1)
-    node_heading.append(h_goal)
-    raw.append(("goal", None, None, 0.0))
     reliability.append((1.0, 0.0))
-    N = len(raw)
     samp = np.array(node_sample)
-    psi = np.array(node_heading)
-    cs_list = [None if r[2] is None else validate_covariance(r[2], 3, f"C_S of node {j}") for j, r in enumerate(raw)]
+    # the extra turn of each action: to its heading and back, minus the turn the path makes at its sample anyway
+    at = samp[1:-1]
+    psi_act = np.array([a[4] for a in acts])
+    h_in = np.where(at == 0, h_start, beta[np.maximum(at - 1, 0)] if n_s > 1 else h_start)  # arriving heading
+    there = hd[at]
+    extra = np.abs(wrap_angle(psi_act - h_in)) + np.abs(wrap_angle(there - psi_act)) - np.abs(wrap_angle(there - h_in))
+    cost_act = np.array([a[3] for a in acts]) + turn_cost_per_rad * np.maximum(extra, 0.0)
+    raw: list[tuple[str, Any, Any, float]] = [("start", None, None, 0.0)]
+    raw += [(typ, aid, cs, float(c)) for (typ, aid, cs, _, _), c in zip(acts, cost_act, strict=True)]
+    raw.append(("goal", None, None, 0.0))
+    N = len(raw)
+    psi = np.concatenate([[h_start], wrap_angle(psi_act), [h_goal]])
+    cs_list, checked = _action_covariances(raw)
+    costs, rel = np.array([r[3] for r in raw]), np.array(reliability)
+    checked &= bool(
+        np.all(np.isfinite(costs) & (costs >= 0.0))
+        and np.all((rel[:, 0] > 0.0) & (rel[:, 0] <= 1.0) & np.isfinite(rel[:, 1]) & (rel[:, 1] >= 0.0))
+        and np.all(np.isfinite(pts))
+        and np.all(np.isfinite(psi))
+        and np.all(np.isfinite(s_arr))
+    )
+    make_node = ActionNode._unchecked if checked else ActionNode  # the checking constructor raises for a bad one
     if prune_from == "best_cs" and any(c is not None for c in cs_list):
         acts = [c for c in cs_list if c is not None]
         c_prune = acts[int(np.argmin([float(area95_cm2(c)) for c in acts]))]
@@ -746,112 +844,96 @@ def build_action_graph(
     # ---- legs: drive from sample m to m + 1 (turn to the chord bearing first), then the pass turn at m + 1
     leg_F = np.empty((max(n_s - 1, 0), 3, 3))
     leg_Q = np.empty((max(n_s - 1, 0), 3, 3))
+    leg_T = turn_qs(wrap_angle(beta - hd[:-1]), k, b, hd[:-1]) if n_s > 1 else np.zeros((0, 3, 3))
     for m in range(n_s - 1):
         Fd, Qd = straight_segment_fq(float(dist[m]), float(beta[m]), k, b)
-        Qt = turn_q(float(wrap_angle(beta[m] - hd[m])), k, b, float(hd[m]))
-        leg_F[m], leg_Q[m] = Fd, Fd @ Qt @ Fd.T + Qd
-    pass_Q = _turn_qs(wrap_angle(hd[1:] - beta), beta, k, b) if n_s > 1 else np.zeros((0, 3, 3))
+        leg_F[m], leg_Q[m] = Fd, Fd @ leg_T[m] @ Fd.T + Qd
+    pass_Q = turn_qs(wrap_angle(hd[1:] - beta), k, b, beta) if n_s > 1 else np.zeros((0, 3, 3))
     # arrival turn of every node (from the bearing it arrives with), used by edges from earlier samples
     arr_T = np.zeros((N, 3, 3))
-    for j in range(N):
-        if samp[j] > 0:
-            arr_T[j] = turn_q(float(wrap_angle(psi[j] - beta[samp[j] - 1])), k, b, float(beta[samp[j] - 1]))
+    later = np.flatnonzero(samp > 0)
+    if len(later):
+        b_in = beta[samp[later] - 1]
+        arr_T[later] = turn_qs(wrap_angle(psi[later] - b_in), k, b, b_in)
+    # the turn of every node from its heading back to the path's, before it leaves
+    leave_Q = turn_qs(wrap_angle(hd[samp] - psi), k, b, psi)
     nodes_at = [np.flatnonzero(samp == i) for i in range(n_s)]
 
-    # base chain per sample (from headings[i], no initial turn), extended while the area from the pruning
-    # covariance could stay under the bound for some node leaving this sample
-    base_cache: dict[tuple[int, int], tuple[NDArray, NDArray, NDArray]] = {}
+    def from_start(F: NDArray[np.float64], C: NDArray[np.float64], Q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``F C F^T + Q`` (``Q``'s shape); ``Q`` itself from the zero matrix (exactly: ``F`` is finite)."""
+        return propagate_batch(F, C, Q) if C.any() else Q
 
-    def base_chain(i: int, C_from: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
-        F = np.eye(3)
-        Q = np.zeros((3, 3))
-        Fs, Qpre, Qpass = [], [], []
-        for m in range(i, n_s - 1):
-            F = leg_F[m] @ F
-            Q = leg_F[m] @ Q @ leg_F[m].T + leg_Q[m]
-            Fs.append(F)
-            Qpre.append(Q)
-            Q = Q + pass_Q[m]
-            Qpass.append(Q)
-            if float(area95_cm2(F @ C_from @ F.T + Q)) > cmax:
-                break
-        if not Fs:
-            return np.zeros((0, 3, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3, 3))
-        return np.array(Fs), np.array(Qpre), np.array(Qpass)
+    def leaving(G: NDArray[np.int64], i: int, C_from: NDArray[np.float64], chain: tuple[NDArray, ...]) -> tuple:
+        """The edges leaving the nodes ``G`` (all at sample ``i``, in node order) from ``C_from`` along the base
+        ``chain`` of sample ``i`` (:func:`_base_chains`), in the order of their sources and, for each, later nodes
+        at sample ``i`` first, then nodes at samples i+1 .. (src, dst, F, Q, via), and each node's ahead list (its
+        length per node, the chain's F and each node's Q)."""
+        Fb, Qpre_b, Qpass_b = chain
+        mb = len(Fb)
+        FQ0 = Fb[None] @ leave_Q[G][:, None] @ np.swapaxes(Fb, 1, 2)[None]  # the leaving turn, carried along
+        Qpre, Qpass = Qpre_b[None] + FQ0, Qpass_b[None] + FQ0
+        # ahead: pass samples i+1.. while the area from C_from stays within the bound
+        bad = area95_cm2(from_start(Fb, C_from, Qpass)) > cmax
+        M = np.where(bad.any(axis=1), np.argmax(bad, axis=1), mb) if mb else np.zeros(len(G), dtype=np.int64)
+        last = np.minimum(M + 1, mb)
+        # candidate targets: later nodes at sample i, then nodes at samples i+1 .. i+M+1 (arrival may be
+        # feasible at the first sample whose pass is not)
+        S = nodes_at[i]
+        dphi = wrap_angle(psi[S][None] - psi[G][:, None]).reshape(-1)
+        Qt = turn_qs(dphi, k, b, np.repeat(psi[G], len(S))).reshape(len(G), len(S), 3, 3)
+        r_s, c_s = np.nonzero((S[None] > G[:, None]) & (area95_cm2(C_from + Qt) <= cmax))
+        reach = int(last.max(initial=0))
+        T = np.concatenate([np.zeros(0, dtype=np.int64), *(nodes_at[j] for j in range(i + 1, i + 1 + reach))])
+        mi = samp[T] - i - 1
+        Qv = Qpre[:, mi] + arr_T[T][None]
+        r_t, c_t = np.nonzero((mi[None] < last[:, None]) & (area95_cm2(from_start(Fb[mi], C_from, Qv)) <= cmax))
+        # by source, the same sample's targets first (each part is in that order already)
+        order = np.argsort(np.concatenate([r_s, r_t]), kind="stable")
+        F = np.concatenate([np.broadcast_to(np.eye(3), (len(c_s), 3, 3)), Fb[mi[c_t]]])[order]
+        Q = np.concatenate([Qt[r_s, c_s], Qv[r_t, c_t]])[order]
+        via = np.concatenate([np.zeros(len(c_s), dtype=np.int64), mi[c_t]])[order]
+        dst = np.concatenate([S[c_s], T[c_t]])[order]
+        return G[np.concatenate([r_s, r_t])[order]], dst, F, Q, via, M, Fb, Qpass
 
+    # the nodes by sample, the start apart (its own covariance); the base chain of each sample a node leaves from
+    # (from headings[i], no initial turn), extended while the area from the pruning covariance could stay under
+    # the bound for some node leaving it
+    at_samples = [i for i, at in enumerate(nodes_at) if np.any(at > 0)]
+    chains = _base_chains(leg_F, leg_Q, pass_Q, at_samples, c_prune, cmax)
+    groups = [(np.zeros(1, dtype=np.int64), 0, c0, _base_chains(leg_F, leg_Q, pass_Q, [0], c0, cmax)[0])]
+    groups += [(nodes_at[i][nodes_at[i] > 0], i, c_prune, chains[i]) for i in at_samples]
     nodes: list[ActionNode] = []
     e_src: list[NDArray] = []
     e_dst: list[NDArray] = []
     e_F: list[NDArray] = []
     e_Q: list[NDArray] = []
     e_via: list[NDArray] = []
-    for u in range(N):
-        i = int(samp[u])
-        C_from = c0 if u == 0 else c_prune
-        key = 0 if u == 0 else 1
-        if u == 0:
-            Fb, Qpre_b, Qpass_b = base_chain(i, C_from)
-        else:
-            if (i, key) not in base_cache:
-                base_cache.clear()
-                base_cache[(i, key)] = base_chain(i, C_from)
-            Fb, Qpre_b, Qpass_b = base_cache[(i, key)]
-        Q0 = turn_q(float(wrap_angle(hd[i] - psi[u])), k, b, float(psi[u]))
-        FQ0 = Fb @ Q0 @ np.swapaxes(Fb, 1, 2) if len(Fb) else np.zeros((0, 3, 3))
-        Qpre = Qpre_b + FQ0
-        Qpass = Qpass_b + FQ0
-        # ahead: pass samples i+1.. while the area from C_from stays within the bound
-        if len(Fb):
-            a_pass = area95_cm2(propagate_batch(Fb, C_from, Qpass))
-            bad = np.flatnonzero(a_pass > cmax)
-            M = int(bad[0]) if len(bad) else len(Fb)
-        else:
-            M = 0
-        # candidate targets: later nodes at sample i, then nodes at samples i+1 .. i+M+1 (arrival may be
-        # feasible at the first sample whose pass is not)
-        same = nodes_at[i][nodes_at[i] > u]
-        dsts, Fs, Qs, vias = [], [], [], []
-        if len(same):
-            Qt = np.array([turn_q(float(wrap_angle(psi[v] - psi[u])), k, b, float(psi[u])) for v in same])
-            ok = area95_cm2(C_from + Qt) <= cmax
-            dsts.append(same[ok])
-            Fs.append(np.broadcast_to(np.eye(3), (int(ok.sum()), 3, 3)))
-            Qs.append(Qt[ok])
-            vias.append(np.zeros(int(ok.sum()), dtype=np.int64))
-        last = min(M + 1, len(Fb))
-        if last:
-            tgt = np.concatenate([nodes_at[j] for j in range(i + 1, i + 1 + last)])
-            if len(tgt):
-                mi = samp[tgt] - i - 1
-                Fv = Fb[mi]
-                Qv = Qpre[mi] + arr_T[tgt]
-                ok = area95_cm2(propagate_batch(Fv, C_from, Qv)) <= cmax
-                dsts.append(tgt[ok])
-                Fs.append(Fv[ok])
-                Qs.append(Qv[ok])
-                vias.append(mi[ok].astype(np.int64))
-        if dsts:
-            dd = np.concatenate(dsts)
-            e_src.append(np.full(len(dd), u, dtype=np.int64))
-            e_dst.append(dd)
-            e_F.append(np.concatenate(Fs))
-            e_Q.append(np.concatenate(Qs))
-            e_via.append(np.concatenate(vias))
-        typ, aid, _, cost = raw[u]
-        nodes.append(
-            ActionNode(
-                id=u,
-                s_m=float(s_arr[i]),
-                pose=np.array([pts[i, 0], pts[i, 1], psi[u]]),
-                type=typ,
-                aid=aid,
-                cov=cs_list[u],
-                cost_s=cost,
-                ahead=Ahead(s_arr[i + 1 : i + 1 + M], Fb[:M], Qpass[:M]),
-                p_success=reliability[u][0],
-                retry_s=reliability[u][1],
+    for G, i, C_from, chain in groups:
+        src, dst, F, Q, via, M, Fb, Qpass = leaving(G, i, C_from, chain)
+        finite = checked and bool(np.all(np.isfinite(Fb)) and np.all(np.isfinite(Qpass)))
+        make_ahead = Ahead._unchecked if finite else Ahead
+        e_src.append(src)
+        e_dst.append(dst)
+        e_F.append(F)
+        e_Q.append(Q)
+        e_via.append(via)
+        for r, u in enumerate(G.tolist()):
+            m = int(M[r])
+            typ, aid, _, cost = raw[u]
+            nodes.append(
+                make_node(
+                    id=u,
+                    s_m=float(s_arr[i]),
+                    pose=np.array([pts[i, 0], pts[i, 1], psi[u]]),
+                    type=typ,
+                    aid=aid,
+                    cov=cs_list[u],
+                    cost_s=cost,
+                    ahead=make_ahead(s_arr[i + 1 : i + 1 + m].copy(), Fb[:m], Qpass[r, :m]),
+                    p_success=reliability[u][0],
+                    retry_s=reliability[u][1],
+                )
             )
-        )
 
     def cat(xs: list[NDArray], shape: tuple[int, ...]) -> NDArray:
         return np.concatenate(xs) if xs else np.zeros(shape)

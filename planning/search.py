@@ -66,7 +66,7 @@ from numpy.typing import NDArray
 
 from planning.graph import ActionGraph, Compiled, area95_cm2, merge_batch, propagate_batch, within_bound
 
-__all__ = ["NO_FEASIBLE", "TMAX_EXCEEDED", "PlanResult", "conservative", "dp", "fpas", "pareto", "plan"]
+__all__ = ["BOUNDS", "NO_FEASIBLE", "TMAX_EXCEEDED", "PlanResult", "conservative", "dp", "fpas", "pareto", "plan"]
 
 NO_FEASIBLE = "no feasible sequence under C_max"
 TMAX_EXCEEDED = "T_max exceeded"
@@ -284,12 +284,11 @@ def _gc_edges(cg: Compiled) -> NDArray[np.bool_]:
     usable[cg.start] = True
     arr = propagate_batch(cg.F, Cst[cg.src], cg.Q)
     keep = usable[cg.src] & within_bound(area95_cm2(arr), cg.cmax)
-    for u in np.flatnonzero(usable):
-        a, b = cg.out_ptr[u], cg.out_ptr[u + 1]
-        if a < b and np.any(cg.via[a:b] > 0):
-            vm = cg.via_max_area(int(u), Cst[u][None])[0]
-            keep[a:b] &= within_bound(vm[cg.via[a:b]], cg.cmax)
-    return keep
+    # the intermediate samples: an edge passes its first `via` ones, within the bound while via <= the reach
+    nodes = np.flatnonzero(usable)
+    reach = np.zeros(cg.n, dtype=np.int64)
+    reach[nodes] = _reach(cg, nodes, Cst[nodes])
+    return keep & (cg.via <= reach[cg.src])
 
 
 def conservative(graph: ActionGraph) -> PlanResult:
@@ -561,6 +560,7 @@ class _Pool:
         self.back = np.empty(cap, dtype=np.int64)  # pool index of the predecessor label (-1 at the start)
         self.lo = np.zeros(cg.n, dtype=np.int64)
         self.hi = np.zeros(cg.n, dtype=np.int64)
+        self.fed = np.zeros(cg.n, dtype=bool)  # nodes with an in-edge from a node that holds labels
         self.size = 0
 
     def store(
@@ -582,6 +582,7 @@ class _Pool:
         self.reach[a:b] = _reach(self.cg, np.full(L, v), C, self.slack) if v != self.cg.goal else 0
         self.lo[v], self.hi[v] = a, b
         self.size = b
+        self.fed[self.cg.dst[self.cg.out_ptr[v] : self.cg.out_ptr[v + 1]]] = True
 
     def sequence(self, k: int) -> list[int]:
         node_of = np.empty(self.size, dtype=np.int64)
@@ -663,10 +664,10 @@ def _arrivals(
     edge's intermediate samples, ``t + cost_v + hL[e] <= ub`` and ``< wit``, the cover's bound is below
     ``wit`` (with ``cover``) and the arrival is within the bound (areas lowered by the pool's slack); None
     when there is none."""
+    if not pool.fed[v]:
+        return None
     inc = cg.in_edges[v]
     srcs = cg.src[inc]
-    if not len(inc) or not (pool.hi[srcs] - pool.lo[srcs]).any():
-        return None
     idx, which = _ranges(pool.lo[srcs], pool.hi[srcs])
     e = inc[which]
     t = pool.t[idx] + cost[v]
@@ -768,6 +769,22 @@ def _bin_width(cost: NDArray[np.float64]) -> float:
     return float(pos.min()) if len(pos) else 1.0
 
 
+def _floor(cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per node, a lower bound of the ``t + cost_v + hL[edge]`` of every candidate there (:func:`_arrivals`):
+    over its in-edges, the cheapest cost-only arrival at the edge's source plus ``cost_v`` plus ``hL``. A label's
+    ``t`` is a sum of costs along its path, added in path order as the cost-only recurrence adds them, and
+    floating-point addition is monotone, so the bound holds in floating point too (inf where nothing arrives)."""
+    g = np.full(cg.n, math.inf)
+    g[cg.start] = 0.0
+    for v in range(cg.n):
+        inc = cg.in_edges[v]
+        if len(inc) and v != cg.start:
+            g[v] = float(np.min(g[cg.src[inc]])) + cost[v]
+    out = np.full(cg.n, math.inf)
+    np.minimum.at(out, cg.dst, g[cg.src] + cost[cg.dst] + hL)
+    return out
+
+
 def _label_search(
     cg: Compiled,
     cost: NDArray[np.float64],
@@ -778,6 +795,7 @@ def _label_search(
     strict: bool = False,
     known: tuple[float, list[int]] | None = None,
     cover: _Cover | None = None,
+    floor: NDArray[np.float64] | None = None,
 ) -> _SearchOutcome:
     """Labels in topological order (the section 5.3 table filled node by node instead of cost by cost).
 
@@ -793,6 +811,8 @@ def _label_search(
     candidate is dropped when ``t + cost_v + hL[edge] >= W``: it cannot lead to a plan cheaper than the
     witness (``hL`` is a lower bound), so the witness is optimal when no label reaches the goal below it.
     ``known`` (cost, sequence of compiled indices) is a feasible plan found before, the first witness.
+    ``floor`` (:func:`_floor` of ``cost`` and ``hL``): a node whose floor fails the tests of ``ub`` or the witness
+    is passed over (none of its candidates would pass them).
     Returns the cheapest label at the goal, or the witness when it is not more expensive.
     """
     pool = _Pool(cg)
@@ -809,7 +829,9 @@ def _label_search(
     kept[cg.start] = 1
     cands = 0
     for v in range(cg.n):
-        got = None if v == cg.start else _arrivals(cg, pool, v, cost, hL, ub, wit, cover)
+        if v == cg.start or (floor is not None and (floor[v] >= wit or floor[v] > _slack(ub))):
+            continue
+        got = _arrivals(cg, pool, v, cost, hL, ub, wit, cover)
         if got is None:
             continue
         cands += len(got.t)
@@ -845,7 +867,12 @@ def _label_search(
     return _SearchOutcome(math.inf, None, *stats)
 
 
-def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
+BOUNDS = ("relaxed", "costs")
+"""The lower bounds :func:`pareto` prunes by: the relaxation's cost-to-go (:class:`_Relaxation`) or the cost-only
+one (:func:`_cost_to_go`)."""
+
+
+def pareto(graph: ActionGraph, upper_bound: float | None = None, bound: str = "relaxed") -> PlanResult:
     """Exact search: every non-dominated (cost, covariance) label per node, nodes in topological order.
 
     Labels at a node hold the covariance after its action; label ``a`` dominates ``b`` when ``t_a <= t_b``
@@ -866,37 +893,44 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None) -> PlanResult:
     state below ``W`` (on the bench graphs of 3 000 and 10 000 nodes) no plan is cheaper than the witness and
     the exact pass keeps no label.
     ``upper_bound`` (optional) drops labels with ``t + hL(edge) > upper_bound`` (no plan above it is
-    returned). Pruning by a lower bound never removes a plan cheaper than the bound, so this stays exact;
-    among plans of equal cost the one returned is the first found (the seed's when it is optimal). With
-    non-integer costs "equal" is up to the rounding of the sums (``t + hL`` and the witness's cost are added
-    in different orders, about 1e-13 relative); with integer costs the sums are exact.
+    returned). ``bound="costs"`` takes for ``hL`` the cost-only cost-to-go of the edge's end (a plan that
+    ignores the bound C_max): weaker, but without the relaxation's pass over every (in-edge, out-edge) pair of
+    every node, which dominates the search on graphs of a few hundred nodes whose seed is already optimal (the
+    design's missions, :mod:`vispos.studies.design.mission`). Pruning by a lower bound never removes a plan
+    cheaper than the bound, so this stays exact with either; among plans of equal cost the one returned is the
+    first found (the seed's when it is optimal). With non-integer costs "equal" is up to the rounding of the sums
+    (``t + hL`` and the witness's cost are added in different orders, about 1e-13 relative); with integer costs
+    the sums are exact.
     """
     t0 = time.perf_counter()
     cg = graph.compiled()
     if not within_bound(area95_cm2(cg.c0), cg.cmax):
         return _result(graph, "pareto", None, NO_FEASIBLE, "c0 itself exceeds C_max")
-    hL = _Relaxation(cg).cost_to_go(cg.cost)
+    if bound not in BOUNDS:
+        raise ValueError(f"unknown bound {bound!r}; known: {', '.join(BOUNDS)}")
+    hL = _Relaxation(cg).cost_to_go(cg.cost) if bound == "relaxed" else _cost_to_go(cg)[cg.dst]
     done = _Completions.of(cg, _gc_edges(cg), cg.cost)
     ub = math.inf if upper_bound is None else float(upper_bound)
     a, b = cg.out_ptr[cg.start], cg.out_ptr[cg.start + 1]
     lb = float(np.min(cg.cost[cg.dst[a:b]] + hL[a:b], initial=math.inf))
+    floor = _floor(cg, cg.cost, hL)
     seed, budgets = None, 0
     for frac in _SEED_BUDGETS:
         budget = lb * (1.0 + frac)
         if not 0.0 < budget < min(ub, done.h[cg.start]):
             break
         budgets += 1
-        seed = _label_search(cg, cg.cost, hL, budget, "min-area", strict=True)
+        seed = _label_search(cg, cg.cost, hL, budget, "min-area", strict=True, floor=floor)
         if seed.seq is not None:
             break
     if seed is None or seed.seq is None:
-        seed = _label_search(cg, cg.cost, hL, ub, "min-area", done, strict=True)
+        seed = _label_search(cg, cg.cost, hL, ub, "min-area", done, strict=True, floor=floor)
     t_seed = time.perf_counter()
     known = None if seed.seq is None else (seed.cost, seed.seq)
     wit = min(seed.cost, float(done.h[cg.start]))
     cover = _Cover.of(cg, cg.cost, hL, ub, wit, _bin_width(cg.cost)) if lb < wit else None
     t_cover = time.perf_counter()
-    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known, cover=cover)
+    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known, cover=cover, floor=floor)
     stats = {
         "labels": out.labels,
         "candidates": out.candidates,

@@ -3,12 +3,13 @@ interior walls (the occlusion the sensor models need, for the planner and for de
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from sim.scenario.model import Scenario
+from sim.scenario.model import Obstacle, Scenario, Wall
 from sim.scenario.walls import wall_polygon
 
 __all__ = ["led_visibility", "lines_clear"]
@@ -39,11 +40,8 @@ def lines_clear(scenario: Scenario, camera_xyz: Any, points: np.ndarray) -> np.n
     cam = np.asarray(camera_xyz, dtype=float)
     d = pts - cam
     shape = pts.shape[:-1]
-    prisms = [(np.asarray(o.polygon, dtype=float), o.height) for o in scenario.obstacles]
-    prisms += [(wall_polygon(w), w.height) for w in scenario.room.walls]
     visible = np.ones(shape, dtype=bool)
-    for poly, height in prisms:
-        hull = poly[ConvexHull(poly).vertices]  # counter-clockwise
+    for hull, height in _prisms(scenario.obstacles, scenario.room.walls):
         t0, t1 = np.zeros(shape), np.ones(shape)
         for a, b in zip(hull, np.roll(hull, -1, axis=0), strict=True):
             n = np.array([b[1] - a[1], a[0] - b[0]])  # outward normal
@@ -57,3 +55,17 @@ def lines_clear(scenario: Scenario, camera_xyz: Any, points: np.ndarray) -> np.n
         z_exit = cam[2] + t1 * d[..., 2]  # z falls towards the point
         visible &= ~((t0 < t1) & (z_exit < float(height)))
     return visible
+
+
+@functools.lru_cache(maxsize=16)
+def _prisms(obstacles: tuple[Obstacle, ...], walls: tuple[Wall, ...]) -> tuple[tuple[np.ndarray, float], ...]:
+    """The obstacles' and interior walls' outline hulls (counter-clockwise, read-only) and heights, computed once
+    per room: the planner tests the sight lines of every aid along every path against them."""
+    polys = [(np.asarray(o.polygon, dtype=float), o.height) for o in obstacles]
+    polys += [(wall_polygon(w), w.height) for w in walls]
+    out = []
+    for poly, height in polys:
+        hull = poly[ConvexHull(poly).vertices]
+        hull.setflags(write=False)
+        out.append((hull, float(height)))
+    return tuple(out)

@@ -159,3 +159,27 @@ def test_cli_rejects_too_few_poses(tmp_path: Path, capsys: pytest.CaptureFixture
     err = capsys.readouterr().err
     assert "--poses" in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())
+
+
+def test_the_shipped_calibration_is_read_once_per_version_of_its_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """The planner asks for the shipped on-board calibration with every landmark's fix model: the file is parsed
+    once and the same object served while it is unchanged; a file rewritten (or replaced) is read again."""
+    shipped = noise_module.shipped_onboard_noise("lab", "labmate")
+    assert shipped is not None
+    assert noise_module.shipped_onboard_noise("lab", "labmate") is shipped, "the shipped file is parsed once"
+    folder = tmp_path / "calibration" / "lab"
+    folder.mkdir(parents=True)
+    path = folder / "onboard_labmate.json"
+    record = {**shipped.to_dict(), "meta": {}}
+    path.write_text(json.dumps(record))
+    monkeypatch.setattr(noise_module.importlib.resources, "files", lambda package: tmp_path)
+    first = noise_module.shipped_onboard_noise("lab", "labmate")
+    assert first is not None and first.edge_noise == shipped.edge_noise and first is not shipped
+    assert noise_module.shipped_onboard_noise("lab", "labmate") is first
+    path.write_text(json.dumps({**record, "robot": "labmate_renamed"}))  # another size: another version
+    again = noise_module.shipped_onboard_noise("lab", "labmate")
+    assert again is not None and again.robot == "labmate_renamed"
+    tmp = folder / "new.json"
+    tmp.write_text(json.dumps({**record, "robot": "labmate_v3!"}))  # same size, replaced: another inode
+    tmp.replace(path)
+    assert noise_module.shipped_onboard_noise("lab", "labmate").robot == "labmate_v3!"  # type: ignore[union-attr]

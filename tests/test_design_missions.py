@@ -10,16 +10,20 @@ import math
 import numpy as np
 import pytest
 
+from planning.actions import facing_poses
 from planning.path import FreeSpace, find_path
+from sim.fix_models import LandmarkFixModel
 from sim.placement import is_free
 from sim.scenario.model import Mission
+from uncertainty.onboard_camera import CameraMount
 from vispos.report.design_report import design_section, validation_section
 from vispos.studies.design.execution import execute_design
+from vispos.studies.design.layout_models import PosesAtOnce
 from vispos.studies.design.mission import INFEASIBLE_S, MissionModel, mission_objective
 from vispos.studies.design.missions import MIN_DISTANCE_M, DesignMission, design_missions
 from vispos.studies.design.output import designed_toml
-from vispos.studies.design.space import DesignSpace, Layout, own_layout
-from vispos.studies.planning_problem import robot_radius
+from vispos.studies.design.space import DesignSpace, Layout, designed_scenario, own_layout
+from vispos.studies.planning_problem import mission_path, planning_problem, robot_radius, run_method
 
 SEED = 20261225
 
@@ -141,3 +145,43 @@ def test_the_designed_mission_is_executed_on_rendered_frames(lab, lab_text, tmp_
     assert 0 <= ex["runs_under_cmax"] <= 1 and ex["max_area95_cm2"] > 0.0
     inside = ex["inside95"]
     assert inside["n"] > 100 and inside["interval"][0] <= inside["fraction"] <= inside["interval"][1]
+
+
+def test_the_mission_objective_is_each_missions_own_plan(lab):
+    """The objective plans every layout on paths and fix models it makes once (one path per mission; per layout the
+    cameras' models, and the landmarks' evaluated on every mission's poses at once) and prunes the exact search by
+    the cost-only bound: its costs are those of planning each mission alone (its path planned, its models made, the
+    relaxation's bound), to 1e-9, on seeded random layouts."""
+    space = DesignSpace(lab, 2, 3)
+    missions = design_missions(lab, 2, SEED)
+    model = MissionModel(space, 500.0, missions)
+    rng = np.random.default_rng(SEED)
+    for _ in range(2):
+        layout = space.decode(space.random(rng))
+        scenario = designed_scenario(space, layout)
+        calibs = {c.name: model.calibration(layout, i) for i, c in enumerate(layout.cameras)}
+        want = []
+        for m in missions:
+            alone = planning_problem(dataclasses.replace(scenario, mission=m.mission), None, 500.0, calibrations=calibs)
+            result = run_method(alone, "pareto")
+            want.append(result.cost_s if result.ok else None)
+        got = model.costs_s(layout)
+        assert [c is None for c in got] == [c is None for c in want]
+        for a, b in zip(got, want, strict=True):
+            assert a is None or a == pytest.approx(b, abs=1e-9)
+
+
+def test_a_landmark_model_on_every_missions_poses_at_once_gives_each_its_own(lab):
+    lm = lab.landmarks[0]
+    model = LandmarkFixModel.of(lab, lm.id)
+    mount = CameraMount.of(lab.robot().camera)
+    robot = lab.robot()
+    poses = [
+        facing_poses(mission_path(dataclasses.replace(lab, mission=m.mission), robot), lm, mount)[0]
+        for m in design_missions(lab, 2, SEED)
+    ]
+    shared = PosesAtOnce.of(model, poses)
+    for p in [*poses, poses[0][3:9]]:  # each mission's poses, and others (evaluated on their own)
+        a, b = shared(p), model(p)
+        for f in dataclasses.fields(b):
+            np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))

@@ -15,6 +15,7 @@ from uncertainty.odometry import (
     straight_segment_fq,
     turn,
     turn_q,
+    turn_qs,
 )
 from uncertainty.se2 import wrap_angle
 
@@ -173,3 +174,14 @@ def test_odometry_model_accepts_duck_types():
         OdometryModel(1e-3, 1e-3, 0.0)
     with pytest.raises(TypeError):
         OdometryModel.of(object())
+
+
+def test_turns_in_a_batch_are_the_single_turns():
+    rng = np.random.default_rng(7)
+    dphi, heading = rng.uniform(-4.0, 4.0, 50), rng.uniform(-math.pi, math.pi, 50)
+    Q = turn_qs(dphi, (1e-3, 2e-3), 0.5, heading)
+    assert Q.shape == (50, 3, 3)
+    for q, d, h in zip(Q, dphi, heading, strict=True):
+        np.testing.assert_array_equal(q, turn_q(d, (1e-3, 2e-3), 0.5, h))
+    with pytest.raises(ValueError, match="finite"):
+        turn_qs([0.1, math.inf], 1e-3, 0.5, [0.0, 0.0])

@@ -11,6 +11,7 @@ from planning.bench import _graph_with_nodes, bench_planning, synthetic_graph
 from planning.graph import RULE, ActionGraph, ActionNode, Ahead, Edge, build_action_graph
 from planning.path import FreeSpace, find_path, straight_path
 from planning.search import (
+    BOUNDS,
     NO_FEASIBLE,
     TMAX_EXCEEDED,
     _bin_width,
@@ -144,19 +145,22 @@ def unbounded_pareto(g):
 
 
 def check_pareto_against_brute_force(g, opt):
-    """The public search and the dominance-only search both reach the brute-force optimum with a
-    feasible sequence of that cost."""
-    r = pareto(g)
+    """The public search, with either lower bound, and the dominance-only search all reach the brute-force
+    optimum with a feasible sequence of that cost."""
     u_cost, u_ids, u_peak = unbounded_pareto(g)
+    for bound in BOUNDS:
+        r = pareto(g, bound=bound)
+        if not math.isfinite(opt):
+            assert not r.ok and r.reason == NO_FEASIBLE
+            continue
+        assert r.ok, r.detail
+        assert r.cost_s == pytest.approx(opt, abs=1e-9)
+        assert r.max_area95_cm2 <= g.cmax_cm2 * (1 + 1e-12)
+        ok, _ = g.check_sequence(r.actions)
+        assert ok and g.sequence_cost(r.actions) == pytest.approx(opt, abs=1e-9)
     if not math.isfinite(opt):
-        assert not r.ok and r.reason == NO_FEASIBLE
         assert u_ids is None
         return u_peak
-    assert r.ok, r.detail
-    assert r.cost_s == pytest.approx(opt, abs=1e-9)
-    assert r.max_area95_cm2 <= g.cmax_cm2 * (1 + 1e-12)
-    ok, _ = g.check_sequence(r.actions)
-    assert ok and g.sequence_cost(r.actions) == pytest.approx(opt, abs=1e-9)
     assert u_cost == pytest.approx(opt, abs=1e-9) and g.check_sequence(u_ids)[0]
     return u_peak
 
@@ -594,6 +598,8 @@ def test_plan_dispatch_and_failure_reason():
         assert not r.ok and r.reason in (NO_FEASIBLE, TMAX_EXCEEDED) and r.cost_s is None
     with pytest.raises(ValueError, match="unknown planning method"):
         plan(g, "astar")
+    with pytest.raises(ValueError, match="unknown bound"):
+        plan(g, "pareto", bound="none")
 
 
 # ------------------------------------------------------------------------------------------ builder
@@ -650,6 +656,27 @@ def test_builder_reach_on_a_straight_path_is_max_distance():
     g_best = build_action_graph(path, ODO, providers(), c0, 500.0, prune_from="best_cs")
     assert len(g_best.edge_arrays) < len(g_zero.edge_arrays)
     assert pareto(g_zero).cost_s <= pareto(g_best).cost_s
+
+
+@pytest.mark.parametrize(
+    ("cov", "cost", "needle"),
+    [
+        (np.diag([1e-4, 1e-4, 0.0]), 2.0, "positive definite"),
+        (np.array([[1e-4, 1e-5, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-4]]), 2.0, "not symmetric"),
+        (np.diag([1e-4, np.nan, 1e-4]), 2.0, "finite"),
+        (np.ones((2, 2)), 2.0, "shape"),
+        (1e-4 * np.eye(3), -1.0, "cost_s"),
+    ],
+)
+def test_builder_checks_what_the_providers_give(cov, cost, needle):
+    """The builder checks the actions' covariances and costs all at once; a bad one raises as the node would."""
+    path = corridor_path()
+
+    def bad(i, pose):
+        return [("overhead", "cam", cov, cost, None)] if i == 3 else []
+
+    with pytest.raises(ValueError, match=needle):
+        build_action_graph(path, ODO, [*providers(), bad], 1e-4 * np.eye(3), 500.0)
 
 
 def test_builder_turn_cost_and_node_layout():

@@ -25,13 +25,35 @@ from uncertainty.se2 import (
     wrap_angle,
 )
 
-__all__ = ["PoseEstimate", "merge_information", "validate_covariance"]
+__all__ = ["COV_ATOL", "COV_RTOL", "PoseEstimate", "covariances_ok", "merge_information", "validate_covariance"]
 
 _EPS = np.finfo(float).eps
 
 
+COV_ATOL = 1e-12
+"""Absolute tolerance of :func:`validate_covariance`'s symmetry and semi-definiteness tests."""
+COV_RTOL = 1e-8
+"""Relative tolerance of :func:`validate_covariance`'s symmetry and semi-definiteness tests."""
+
+
+def covariances_ok(C: ArrayLike) -> tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`validate_covariance`'s tests (default tolerances) of a batch ``C`` (K, n, n) at once: whether each
+    passes, the symmetrised matrices and their eigenvalues (ascending; those of zeros where a matrix is not
+    finite)."""
+    arr = np.asarray(C, dtype=float)
+    finite = np.all(np.isfinite(arr), axis=(1, 2))
+    safe = np.where(finite[:, None, None], arr, 0.0)
+    scale = np.max(np.abs(safe), axis=(1, 2), initial=0.0)
+    asym = np.max(np.abs(safe - np.swapaxes(safe, 1, 2)), axis=(1, 2), initial=0.0)
+    sym = 0.5 * (safe + np.swapaxes(safe, 1, 2))
+    w = np.linalg.eigvalsh(sym) if len(sym) else np.zeros((0, arr.shape[-1]))
+    psd = w[:, 0] >= -(COV_ATOL + COV_RTOL * np.max(np.abs(w), axis=1, initial=0.0))
+    ok = finite & (asym <= COV_ATOL + COV_RTOL * scale) & psd
+    return ok, sym, w
+
+
 def validate_covariance(
-    cov: ArrayLike, n: int = 3, name: str = "cov", atol: float = 1e-12, rtol: float = 1e-8
+    cov: ArrayLike, n: int = 3, name: str = "cov", atol: float = COV_ATOL, rtol: float = COV_RTOL
 ) -> NDArray[np.float64]:
     """Check that ``cov`` is an ``n`` x ``n`` covariance matrix and return a symmetrised float copy.
 

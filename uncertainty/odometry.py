@@ -63,6 +63,7 @@ __all__ = [
     "straight_segment_fq",
     "turn",
     "turn_q",
+    "turn_qs",
 ]
 
 _CM2_PER_M2 = 1e4
@@ -221,25 +222,28 @@ def straight_segment_fq(
 
 def turn_q(dphi: float, k: Gains, b: float, heading: float) -> NDArray[np.float64]:
     """Covariance added by turning on the spot by ``dphi`` (rad) from ``heading`` (module docstring)."""
+    return turn_qs(np.array([float(dphi)]), k, b, np.array([float(heading)]))[0]
+
+
+def turn_qs(dphi: ArrayLike, k: Gains, b: float, heading: ArrayLike) -> NDArray[np.float64]:
+    """:func:`turn_q` of each turn by ``dphi`` (n,) from ``heading`` (n,): (n, 3, 3)."""
     kr, kl = _gains(k)
     b = _base(b)
-    dphi = float(dphi)
-    if not math.isfinite(dphi):
-        raise ValueError(f"turn angle must be finite, got {dphi}")
-    lo, hi = sorted((float(heading), float(heading) + dphi))
+    d = np.asarray(dphi, dtype=float).reshape(-1)
+    h = np.asarray(heading, dtype=float).reshape(-1)
+    if not np.all(np.isfinite(d)):
+        raise ValueError(f"turn angle must be finite, got {d[~np.isfinite(d)][0]}")
+    lo, hi = np.minimum(h, h + d), np.maximum(h, h + d)
     w = hi - lo
-    sin2 = math.sin(2.0 * hi) - math.sin(2.0 * lo)
+    sin2 = np.sin(2.0 * hi) - np.sin(2.0 * lo)
     icc, iss = 0.5 * w + 0.25 * sin2, 0.5 * w - 0.25 * sin2
-    ics = 0.5 * (math.sin(hi) ** 2 - math.sin(lo) ** 2)
-    ic, is_ = math.sin(hi) - math.sin(lo), math.cos(lo) - math.cos(hi)
+    s_hi, s_lo = np.sin(hi), np.sin(lo)
+    ics = 0.5 * (s_hi**2 - s_lo**2)
+    ic, is_ = s_hi - s_lo, np.cos(lo) - np.cos(hi)
     qs, qst, qt = (kr + kl) * b / 8.0, (kr - kl) / 4.0, (kr + kl) / (2.0 * b)
-    return np.array(
-        [
-            [qs * icc, qs * ics, qst * ic],
-            [qs * ics, qs * iss, qst * is_],
-            [qst * ic, qst * is_, qt * w],
-        ]
-    )
+    return np.stack(
+        [qs * icc, qs * ics, qst * ic, qs * ics, qs * iss, qst * is_, qst * ic, qst * is_, qt * w], axis=-1
+    ).reshape(-1, 3, 3)
 
 
 def turn(C: ArrayLike, dphi: float, k: Gains, b: float, heading: float) -> NDArray[np.float64]:

@@ -15,8 +15,10 @@ version 1 (no response either). The package ships the default scenario's in
 
 from __future__ import annotations
 
+import functools
 import importlib.resources
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -141,6 +143,22 @@ def shipped_onboard_noise(scenario: Any, robot: str) -> OnboardNoise | None:
     resource = importlib.resources.files("vispos.assets") / "calibration" / name / f"onboard_{robot}.json"
     if not resource.is_file():
         return None
+    if isinstance(resource, os.PathLike):
+        st = os.stat(resource)
+        return _read_shipped(resource, where, (st.st_ino, st.st_mtime_ns, st.st_size))
+    return _parse_shipped(resource, where)
+
+
+@functools.lru_cache(maxsize=16)
+def _read_shipped(resource: os.PathLike[str], where: str, stamp: tuple[int, int, int]) -> OnboardNoise:
+    """A shipped calibration file read once per version of it: ``stamp`` (inode, mtime, size) is part of the key,
+    so a file replaced or rewritten is read again. The planner asks for it with every landmark's fix model (the
+    design's mission objective thousands of times); the object is shared: read-only."""
+    return _parse_shipped(resource, where)
+
+
+def _parse_shipped(resource: Any, where: str) -> OnboardNoise:
+    """The calibration in the shipped file ``resource`` (a Traversable), CalibrationError naming ``where``."""
     try:
         data = json.loads(resource.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:

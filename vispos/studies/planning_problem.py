@@ -29,7 +29,7 @@ import json
 import math
 import time
 from collections import Counter
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -75,6 +75,7 @@ __all__ = [
     "default_margins",
     "fix_count",
     "load_margins",
+    "mission_path",
     "plan_mission",
     "plan_record",
     "planning_problem",
@@ -306,6 +307,13 @@ def robot_radius(robot: Robot) -> float:
     return 0.5 * math.hypot(*robot.footprint)
 
 
+def mission_path(scenario: Scenario, spec: Robot, step: float = 0.1) -> PlanPath:
+    """The geometric path of the scenario's mission for the robot ``spec`` (module docstring, 1), resampled every
+    ``step`` m; ``planning.path.PathError`` when the goal cannot be reached."""
+    space = FreeSpace.from_room(scenario.room, scenario.obstacles)
+    return find_path(space, scenario.mission.start, scenario.mission.goal, robot_radius(spec), step)
+
+
 SIGHT_CLEARANCE_M = 0.15
 """How far to either side of the planned camera position the sight lines to a landmark must be clear for a
 landmark action to be offered (:func:`sim.placement.line_of_sight`): about the 95 % position error of a robot
@@ -328,9 +336,15 @@ def planning_problem(
     step: float = 0.1,
     combinations: bool = True,
     calibrations: dict[str, OverheadCalibration] | None = None,
+    path: PlanPath | None = None,
+    fix_models: Mapping[tuple[str, Any], Any] | None = None,
 ) -> PlanningProblem:
     """Path, action tables and action graph of the scenario's mission for ``robot`` (module docstring, 1-3), with
-    the overhead cameras' ``calibrations`` by name (default: the shipped ones).
+    the overhead cameras' ``calibrations`` by name (default: the shipped ones). ``path``: the mission's geometric
+    path when the caller has it (it depends on the room, the obstacles, the robot's radius and ``step`` alone: a
+    design plans every layout on one path per mission); default: planned here. ``fix_models``: the aids' fix
+    models by ``(type, aid)``, ``("overhead", camera name)`` or ``("landmark", id)``, where the caller has them
+    (one installation planned on several missions); the others are made here (module docstring, 2).
 
     Raises ValueError for ``cmax_cm2 <= 0`` or ``step <= 0``, KeyError for an unknown robot, and
     ``planning.path.PathError`` (a ValueError) when the goal cannot be reached."""
@@ -342,8 +356,8 @@ def planning_problem(
     spec = scenario.robot(robot)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    space = FreeSpace.from_room(scenario.room, scenario.obstacles)
-    path = find_path(space, scenario.mission.start, scenario.mission.goal, robot_radius(spec), step)
+    if path is None:
+        path = mission_path(scenario, spec, step)
     timings["path"] = 1e3 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     calibs = {
@@ -351,11 +365,12 @@ def planning_problem(
         for cam in scenario.cameras
     }
     poses = path.poses()
+    given = fix_models or {}
     tables = [
         overhead_table(
             path,
             name,
-            OverheadFixModel.of(scenario, name, c, spec.name),
+            given.get(("overhead", name)) or OverheadFixModel.of(scenario, name, c, spec.name),
             spec.leds,
             scenario.costs.overhead,
             led_visibility(scenario, c.position, poses, spec.leds),
@@ -365,7 +380,14 @@ def planning_problem(
     los = _line_of_sight(scenario)
     mount = CameraMount.of(spec.camera)
     tables += [
-        landmark_table(path, lm, mount, LandmarkFixModel.of(scenario, lm.id, spec.name), scenario.costs.landmark, los)
+        landmark_table(
+            path,
+            lm,
+            mount,
+            given.get(("landmark", lm.id)) or LandmarkFixModel.of(scenario, lm.id, spec.name),
+            scenario.costs.landmark,
+            los,
+        )
         for lm in scenario.landmarks
     ]
     if combinations:

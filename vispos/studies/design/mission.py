@@ -9,6 +9,11 @@ catalogue cameras' shipped ones moved to where the designed cameras hang
 predictions (no validated margin: the margins were validated for the scenario's own installation). A mission with
 no feasible plan under C_max counts :data:`INFEASIBLE_S`.
 
+What does not depend on the layout is done once: each mission's geometric path (:attr:`MissionModel.paths`, the room
+and the robot's alone); per layout the aids' fix models are made once for all its missions, the landmarks' evaluated on
+every mission's poses in one call (:mod:`vispos.studies.design.layout_models`). The exact search prunes by the
+cost-only bound (:data:`SEARCH_BOUND`). The costs are those of planning each mission alone.
+
 The objective is the MEAN over the missions, not the sum: it keeps the unit of one mission's cost (seconds per
 mission, comparable across ``--missions`` and with a design of the scenario's mission alone), and
 :data:`INFEASIBLE_S` stays above any mean of feasible plans, so that a broken constraint (one
@@ -23,18 +28,24 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from planning.path import Path as PlanPath
 from planning.path import PathError
+from planning.search import plan
 from uncertainty.overhead_errors import CalibrationErrors
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 from vispos.studies.design.coverage import moved_calibration
+from vispos.studies.design.layout_models import layout_fix_models
 from vispos.studies.design.missions import DesignMission
 from vispos.studies.design.space import DesignSpace, Layout, designed_scenario
-from vispos.studies.planning_problem import planning_problem, run_method
+from vispos.studies.planning_problem import mission_path, planning_problem
 
 __all__ = ["INFEASIBLE_S", "MissionModel", "mission_objective"]
 
 INFEASIBLE_S = 1000.0
 """What a mission with no feasible plan under C_max costs in the objective (s): above any plan's cost."""
+SEARCH_BOUND = "costs"
+"""The lower bound the exact search prunes by (:func:`planning.search.pareto`): the cost-only one. The optimum is the
+same with either; on the lab's missions (graphs of 200-800 nodes) the relaxation's pass took most of the search."""
 
 
 def mission_objective(costs: Sequence[float | None]) -> float:
@@ -64,6 +75,16 @@ class MissionModel:
             self.calibrations = [
                 dataclasses.replace(c, errors=errors.get(c.camera, c.errors)) for c in self.calibrations
             ]
+        self.paths = [self._path(m) for m in self.missions]
+
+    def _path(self, mission: DesignMission) -> PlanPath | None:
+        """The geometric path of ``mission`` for the scenario's first robot (None: the planner finds none), planned
+        once: it depends on the room and the robot only, so every layout is planned on it."""
+        sc = self.space.scenario
+        try:
+            return mission_path(dataclasses.replace(sc, mission=mission.mission), sc.robot())
+        except PathError:
+            return None
 
     def calibration(self, layout: Layout, i: int) -> OverheadCalibration:
         """The shipped calibration of camera ``i``'s catalogue entry, moved to where it hangs."""
@@ -75,16 +96,22 @@ class MissionModel:
         finds no path)."""
         scenario = designed_scenario(self.space, layout)
         calibs = {c.name: self.calibration(layout, i) for i, c in enumerate(layout.cameras)}
+        paths = [p for p in self.paths if p is not None]
+        models = layout_fix_models(scenario, calibs, paths) if paths else {}
         out: list[float | None] = []
-        for m in self.missions:
-            try:
-                problem = planning_problem(
-                    dataclasses.replace(scenario, mission=m.mission), None, self.cmax_cm2, calibrations=calibs
-                )
-            except PathError:
+        for m, path in zip(self.missions, self.paths, strict=True):
+            if path is None:
                 out.append(None)
                 continue
-            result = run_method(problem, "pareto")
+            problem = planning_problem(
+                dataclasses.replace(scenario, mission=m.mission),
+                None,
+                self.cmax_cm2,
+                calibrations=calibs,
+                path=path,
+                fix_models=models,
+            )
+            result = plan(problem.graph, "pareto", bound=SEARCH_BOUND)
             out.append(float(result.cost_s) if result.ok and result.cost_s is not None else None)
         return out
 
