@@ -722,16 +722,28 @@ class _Cover:
 
     @classmethod
     def of(
-        cls, cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float64], ub: float, W: float, width: float
+        cls,
+        cg: Compiled,
+        cost: NDArray[np.float64],
+        hL: NDArray[np.float64],
+        ub: float,
+        W: float,
+        width: float,
+        most: int | None = None,
     ) -> _Cover:
-        """The states in topological order, then their bounds backwards from the goal."""
+        """The states in topological order, then their bounds backwards from the goal; :class:`_TooManyError` when
+        the candidates made exceed ``most``."""
         pool = _Pool(cg, slack=_RELAX_SLACK)
         pool.store(cg.start, cg.c0[None], np.zeros(1), np.array([-1]))
         src, to = [], []
+        cands = 0
         for v in range(cg.n):
             got = None if v == cg.start else _arrivals(cg, pool, v, cost, hL, ub, W)
             if got is None:
                 continue
+            cands += len(got.t)
+            if most is not None and cands > most:
+                raise _TooManyError(cands)
             bins, group = np.unique(np.floor(got.t / width), return_inverse=True)
             t = np.full(len(bins), math.inf)
             np.minimum.at(t, group, got.t)
@@ -769,6 +781,10 @@ def _bin_width(cost: NDArray[np.float64]) -> float:
     return float(pos.min()) if len(pos) else 1.0
 
 
+class _TooManyError(Exception):
+    """A label search made more candidates than it was allowed (:func:`_label_search`'s ``most``)."""
+
+
 def _floor(cg: Compiled, cost: NDArray[np.float64], hL: NDArray[np.float64]) -> NDArray[np.float64]:
     """Per node, a lower bound of the ``t + cost_v + hL[edge]`` of every candidate there (:func:`_arrivals`):
     over its in-edges, the cheapest cost-only arrival at the edge's source plus ``cost_v`` plus ``hL``. A label's
@@ -796,6 +812,7 @@ def _label_search(
     known: tuple[float, list[int]] | None = None,
     cover: _Cover | None = None,
     floor: NDArray[np.float64] | None = None,
+    most: int | None = None,
 ) -> _SearchOutcome:
     """Labels in topological order (the section 5.3 table filled node by node instead of cost by cost).
 
@@ -813,7 +830,8 @@ def _label_search(
     ``known`` (cost, sequence of compiled indices) is a feasible plan found before, the first witness.
     ``floor`` (:func:`_floor` of ``cost`` and ``hL``): a node whose floor fails the tests of ``ub`` or the witness
     is passed over (none of its candidates would pass them).
-    Returns the cheapest label at the goal, or the witness when it is not more expensive.
+    Returns the cheapest label at the goal, or the witness when it is not more expensive; :class:`_TooManyError` when
+    the candidates made exceed ``most``.
     """
     pool = _Pool(cg)
     pool.store(cg.start, cg.c0[None], np.zeros(1), np.array([-1]))
@@ -835,6 +853,8 @@ def _label_search(
         if got is None:
             continue
         cands += len(got.t)
+        if most is not None and cands > most:
+            raise _TooManyError(cands)
         if keep == "min-area":
             order = np.lexsort((got.e, got.area, got.t))
             run = np.minimum.accumulate(got.area[order])
@@ -870,6 +890,10 @@ def _label_search(
 BOUNDS = ("relaxed", "costs")
 """The lower bounds :func:`pareto` prunes by: the relaxation's cost-to-go (:class:`_Relaxation`) or the cost-only
 one (:func:`_cost_to_go`)."""
+COST_BOUND_CANDIDATES = 100_000
+"""Candidates the cover and the exact pass of :func:`pareto` may each make with the cost-only bound before the search
+starts again with the relaxation's (a graph whose plans the cost-only bound leaves far below their optimum: with it
+the cover of one such layout grew past a gigabyte)."""
 
 
 def pareto(graph: ActionGraph, upper_bound: float | None = None, bound: str = "relaxed") -> PlanResult:
@@ -896,7 +920,10 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None, bound: str = "r
     returned). ``bound="costs"`` takes for ``hL`` the cost-only cost-to-go of the edge's end (a plan that
     ignores the bound C_max): weaker, but without the relaxation's pass over every (in-edge, out-edge) pair of
     every node, which dominates the search on graphs of a few hundred nodes whose seed is already optimal (the
-    design's missions, :mod:`vispos.studies.design.mission`). Pruning by a lower bound never removes a plan
+    design's missions, :mod:`vispos.studies.design.mission`); where the exact pass makes more than
+    :data:`COST_BOUND_CANDIDATES` candidates with it (or the cover does), the search starts again with the
+    relaxation's bound.
+    Pruning by a lower bound never removes a plan
     cheaper than the bound, so this stays exact with either; among plans of equal cost the one returned is the
     first found (the seed's when it is optimal). With non-integer costs "equal" is up to the rounding of the sums
     (``t + hL`` and the witness's cost are added in different orders, about 1e-13 relative); with integer costs
@@ -928,9 +955,13 @@ def pareto(graph: ActionGraph, upper_bound: float | None = None, bound: str = "r
     t_seed = time.perf_counter()
     known = None if seed.seq is None else (seed.cost, seed.seq)
     wit = min(seed.cost, float(done.h[cg.start]))
-    cover = _Cover.of(cg, cg.cost, hL, ub, wit, _bin_width(cg.cost)) if lb < wit else None
-    t_cover = time.perf_counter()
-    out = _label_search(cg, cg.cost, hL, ub, "pareto", done, strict=True, known=known, cover=cover, floor=floor)
+    most = COST_BOUND_CANDIDATES if bound == "costs" else None
+    try:
+        cover = _Cover.of(cg, cg.cost, hL, ub, wit, _bin_width(cg.cost), most) if lb < wit else None
+        t_cover = time.perf_counter()
+        out = _label_search(cg, cg.cost, hL, ub, "pareto", done, True, known, cover, floor, most)
+    except _TooManyError:  # the cost-only bound leaves too many candidates: the relaxation's instead
+        return pareto(graph, upper_bound, "relaxed")
     stats = {
         "labels": out.labels,
         "candidates": out.candidates,

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+import planning.search as search_module
 from planning.bench import _graph_with_nodes, bench_planning, synthetic_graph
 from planning.graph import RULE, ActionGraph, ActionNode, Ahead, Edge, build_action_graph
 from planning.path import FreeSpace, find_path, straight_path
@@ -589,6 +590,18 @@ def test_check_sequence_rejects_bad_plans():
         ActionGraph(g.nodes, [*g.edges, Edge(2, 1, np.eye(3), np.zeros((3, 3)))], g.c0, 500, 0, 3)
     with pytest.raises(ValueError, match="must not have an action"):
         ActionGraph(g.nodes, g.edges, g.c0, 500, 1, 3)
+
+
+def test_the_cost_only_bound_falls_back_to_the_relaxation(monkeypatch):
+    """Where the cost-only bound leaves the cover or the exact pass too many candidates, the search is the
+    relaxation's (its plan, and its lower bound in the stats)."""
+    g = synthetic_graph(8.0)
+    want, cheap = pareto(g), pareto(g, bound="costs")
+    assert cheap.cost_s == want.cost_s and cheap.stats["lower_bound"] < want.stats["lower_bound"]
+    monkeypatch.setattr(search_module, "COST_BOUND_CANDIDATES", 0)
+    got = pareto(g, bound="costs")
+    assert got.cost_s == want.cost_s and got.actions == want.actions
+    assert got.stats["lower_bound"] == want.stats["lower_bound"]
 
 
 def test_plan_dispatch_and_failure_reason():

@@ -36,7 +36,7 @@ CALIBRATION_ERRORS = ("built", "shipped")
 """Where the designed cameras' calibration errors come from: calibrations in built labs, or the shipped ones."""
 POPSIZE = {"coverage": 8, "mission": 3}
 """Differential evolution's population per free parameter: a mission layout's 1 + ``--missions`` plans take about a
-second (0.5-1.3 s for 5 in the lab, by the machine's load), a coverage ~20 ms."""
+second (0.4-1.3 s for 5 in the lab, by the machine's load), a coverage ~20 ms."""
 DESIGNED_FILE = "designed.toml"
 DesignFigures = Callable[
     [Sequence[tuple[str, Scenario, LayoutFixes]], np.ndarray, float, Sequence[dict[str, Any]], Path], list[str]
