@@ -800,7 +800,7 @@ def build_action_graph(
 
     # ---- nodes: start, actions per sample, goal
     node_sample: list[int] = [0]
-    acts: list[tuple[str, Any, Any, float, float]] = []
+    offered: list[tuple[str, Any, Any, float, float]] = []
     reliability: list[tuple[float, float]] = [(1.0, 0.0)]
     for i in range(n_s):
         pose = np.array([pts[i, 0], pts[i, 1], hd[i]])
@@ -809,19 +809,19 @@ def build_action_graph(
                 typ, aid, cs, cost, heading = act[:5]
                 reliability.append((float(act[5]), float(act[6])) if len(act) > 5 else (1.0, 0.0))
                 node_sample.append(i)
-                acts.append((str(typ), aid, cs, float(cost), float(hd[i] if heading is None else heading)))
+                offered.append((str(typ), aid, cs, float(cost), float(hd[i] if heading is None else heading)))
     node_sample.append(n_s - 1)
     reliability.append((1.0, 0.0))
     samp = np.array(node_sample)
     # the extra turn of each action: to its heading and back, minus the turn the path makes at its sample anyway
     at = samp[1:-1]
-    psi_act = np.array([a[4] for a in acts])
+    psi_act = np.array([a[4] for a in offered])
     h_in = np.where(at == 0, h_start, beta[np.maximum(at - 1, 0)] if n_s > 1 else h_start)  # arriving heading
     there = hd[at]
     extra = np.abs(wrap_angle(psi_act - h_in)) + np.abs(wrap_angle(there - psi_act)) - np.abs(wrap_angle(there - h_in))
-    cost_act = np.array([a[3] for a in acts]) + turn_cost_per_rad * np.maximum(extra, 0.0)
+    cost_act = np.array([a[3] for a in offered]) + turn_cost_per_rad * np.maximum(extra, 0.0)
     raw: list[tuple[str, Any, Any, float]] = [("start", None, None, 0.0)]
-    raw += [(typ, aid, cs, float(c)) for (typ, aid, cs, _, _), c in zip(acts, cost_act, strict=True)]
+    raw += [(typ, aid, cs, float(c)) for (typ, aid, cs, _, _), c in zip(offered, cost_act, strict=True)]
     raw.append(("goal", None, None, 0.0))
     N = len(raw)
     psi = np.concatenate([[h_start], wrap_angle(psi_act), [h_goal]])
