@@ -774,7 +774,8 @@ def _pattern(
 class PoseFromPattern:
     """The pose of one pattern: ``ok``, ``pose`` [x, y, theta] (world), ``cov`` (3, 3), ``labels`` (LED index
     of each pattern point), ``diagonals`` ((LED i, LED j) of each hypotenuse used), ``reason`` and
-    ``details`` (heading hypotheses, per-diagonal poses)."""
+    ``details`` (heading hypotheses, per-diagonal poses), ``centres_cov`` the covariance (n, 2, 2) of each pattern
+    point's centre the pose was computed with (None without a pose)."""
 
     ok: bool
     pose: np.ndarray | None
@@ -783,6 +784,7 @@ class PoseFromPattern:
     diagonals: tuple[tuple[int, int], ...]
     reason: str | None
     details: dict = field(default_factory=dict)
+    centres_cov: np.ndarray | None = None
 
 
 @lru_cache(maxsize=4)
@@ -791,12 +793,9 @@ def _assignments(m: int) -> np.ndarray:
     return np.array(list(itertools.permutations(range(4), m)), dtype=int)
 
 
-def _label_hypotheses(xy: np.ndarray, leds_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rigid least-squares fit (2-D Kabsch: rotation, translation, no reflection) of the LED layout to the
-    points ``xy`` (m, 2) for every label assignment. Returns (assignments (k, m), rotation angles (k,) of the
-    robot frame in the camera floor frame, RMS residuals (k,))."""
-    perms = _assignments(len(xy))
-    model = leds_xy[perms]  # (k, m, 2)
+def _rigid_fits(model: np.ndarray, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid least-squares fits (2-D Kabsch: rotation, translation, no reflection) of each point set of ``model``
+    (k, m, 2) to the points ``xy`` (m, 2): the rotation angles (k,) and the fitted model points (k, m, 2)."""
     mc = model - model.mean(axis=1, keepdims=True)
     qc = xy - xy.mean(axis=0)
     sxx = np.einsum("km,m->k", mc[..., 0], qc[:, 0])
@@ -804,10 +803,18 @@ def _label_hypotheses(xy: np.ndarray, leds_xy: np.ndarray) -> tuple[np.ndarray, 
     sxy = np.einsum("km,m->k", mc[..., 0], qc[:, 1])
     syx = np.einsum("km,m->k", mc[..., 1], qc[:, 0])
     phi = np.arctan2(sxy - syx, sxx + syy)
-    c, s = np.cos(phi), np.sin(phi)
-    rx = c[:, None] * mc[..., 0] - s[:, None] * mc[..., 1]
-    ry = s[:, None] * mc[..., 0] + c[:, None] * mc[..., 1]
-    rms = np.sqrt(np.mean((rx - qc[:, 0]) ** 2 + (ry - qc[:, 1]) ** 2, axis=1))
+    c, s = np.cos(phi)[:, None], np.sin(phi)[:, None]
+    fitted = np.stack([c * mc[..., 0] - s * mc[..., 1], s * mc[..., 0] + c * mc[..., 1]], axis=-1)
+    return phi, fitted + xy.mean(axis=0)
+
+
+def _label_hypotheses(xy: np.ndarray, leds_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The LED layout fitted rigidly to the points ``xy`` (m, 2) for every label assignment (:func:`_rigid_fits`).
+    Returns (assignments (k, m), rotation angles (k,) of the robot frame in the camera floor frame, RMS residuals
+    (k,))."""
+    perms = _assignments(len(xy))
+    phi, fitted = _rigid_fits(leds_xy[perms], xy)
+    rms = np.sqrt(np.mean(np.sum((fitted - xy) ** 2, axis=-1), axis=1))
     return perms, phi, rms
 
 
@@ -860,6 +867,7 @@ freedom above 20)."""
 def _misfit_factor(
     fit_rms_m: float,
     calib: OverheadCalibration,
+    C_D: np.ndarray,
     pattern: Pattern,
     labels: Sequence[int],
     leds_xy: np.ndarray,
@@ -869,33 +877,23 @@ def _misfit_factor(
     """The factor (>= 1) on a fix's covariance when the rectangle of its LED centres fits the layout
     worse than the model lets it: ``(fit_rms_m / (PATTERN_MISFIT_SIGMAS r_model))^2`` where above 1 (Birge's
     ratio), ``r_model = sqrt(5/4) sigma`` the RMS residual a rigid fit to four points (3 of their 8 coordinates)
-    leaves under an error ``sigma`` per point and axis on the LED plane: the per-frame centroid noise, the centroid
+    leaves under an error ``sigma`` per point and axis on the LED plane: the per-frame centroid noise (``C_D`` of
+    the pattern's points, :attr:`PoseFromPattern.centres_cov`), the centroid
     offsets and the LEDs' placement of ``systematics``, and a third of the bend the rectangle check allows for a
     tilt at its bound (:func:`_tilt_residual_m` of the layout fitted to the centres, ``labels`` the LED of each
     of the ``pattern``'s points). A cluster that holds a LED and a light beside it (a reflection on
     the robot, a lamp) moves the LED's centre by part of their distance, which no term of the model holds: fixes
     0.5-1.3 cm off with 1 mm standard deviations left rectangles 24 mm off the layout against 0.4-1.1 mm."""
-    if calib.frame_noise is None:
-        return 1.0
     sys_ = systematics or OverheadSystematics()
-    C_D = frame_cov(calib, calib.frame_noise, pattern.uv_raw)
     noise = calib.scale(height) ** 2 * float(np.mean(np.trace(C_D, axis1=-2, axis2=-1))) / 2.0
     offsets = (_floor_per_raw_px(calib, pattern.uv_raw, height) * sys_.centroid_px) ** 2
     r_model = math.sqrt(1.25 * (noise + offsets + sys_.led_position_m**2))
     if fit_rms_m <= PATTERN_MISFIT_SIGMAS * r_model:
         return 1.0
-    ideal = replace(pattern, xy=_layout_fitted(pattern.xy, leds_xy[list(labels)]))
+    ideal = replace(pattern, xy=_rigid_fits(leds_xy[list(labels)][None], pattern.xy)[1][0])
     bend = _tilt_residual_m(calib, ideal, leds_xy, height, systematics) / TILT_BOUND_SIGMAS
     r_model = math.hypot(r_model, bend)
     return max(1.0, (fit_rms_m / (PATTERN_MISFIT_SIGMAS * r_model)) ** 2)
-
-
-def _layout_fitted(xy: np.ndarray, layout_xy: np.ndarray) -> np.ndarray:
-    """The points ``layout_xy`` (N, 2) moved rigidly onto ``xy`` (N, 2) by least squares (2-D Procrustes)."""
-    a, b = layout_xy - layout_xy.mean(axis=0), xy - xy.mean(axis=0)
-    u, _, vt = np.linalg.svd(a.T @ b)
-    d = np.diag([1.0, math.copysign(1.0, float(np.linalg.det(u @ vt)))])
-    return a @ (u @ d @ vt) + xy.mean(axis=0)
 
 
 def _floor_per_raw_px(calib: OverheadCalibration, uv_raw: np.ndarray, height: float) -> float:
@@ -989,7 +987,8 @@ def pose_from_pattern(
         x, cov = X[0], C[0]
     x = np.array([x[0], x[1], float(wrap_angle(x[2]))], dtype=float)
     cov = np.asarray(cov, dtype=float)
-    return PoseFromPattern(True, x, 0.5 * (cov + cov.T), labels, tuple(DIAGONALS[k] for k in use), None, details)
+    diagonals = tuple(DIAGONALS[k] for k in use)
+    return PoseFromPattern(True, x, 0.5 * (cov + cov.T), labels, diagonals, None, details, C_D)
 
 
 # ================================================================================================ step 8
@@ -1416,7 +1415,10 @@ def locate_robot(
             timings["total"] = round(1e3 * (time.perf_counter() - t_start), 4)
             return _fail("outside_fov", diag, matched, led_centres)
         misfit_m = float(result.details["fit_rms_m"])
-        factor = _misfit_factor(misfit_m, calib, chosen, result.labels, leds[:, :2], height, systematics)
+        assert result.centres_cov is not None  # result.ok
+        factor = _misfit_factor(
+            misfit_m, calib, result.centres_cov, chosen, result.labels, leds[:, :2], height, systematics
+        )
         diag["pattern_misfit_factor"] = round(factor, 4)
         cov_frame, cov_sys = result.cov + pred.frame_shared[0], pred.cov_sys[0]
         cov_frame = cov_frame + (factor - 1.0) * (cov_frame + cov_sys)  # the misfit is this frame's

@@ -144,19 +144,20 @@ class DesignSpace:
         self.ids = self._ids()
 
     # ----------------------------------------------------------------- geometry of the faces
-    def _clear_in_front(self, strip: np.ndarray) -> bool:
-        """Whether the floor quadrilateral ``strip`` (4, 2) is in the room and clear of every obstacle and wall."""
+    def _clear_in_front(self, strip: np.ndarray, solids: list) -> bool:
+        """Whether the floor quadrilateral ``strip`` (4, 2) is in the room and clear of every outline of ``solids``
+        (the obstacles' and the interior walls')."""
         sx, sy = self.scenario.room.size
         if np.any(strip < 0.0) or np.any(strip[:, 0] > sx) or np.any(strip[:, 1] > sy):
             return False
-        solids = [ob.polygon for ob in self.scenario.obstacles]
-        solids += [[tuple(v) for v in wall_polygon(w)] for w in self.scenario.room.walls]
         quad = [tuple(v) for v in strip]
         return not any(polygons_overlap(quad, solid) for solid in solids)
 
     def _slots(self) -> tuple[FaceSlot, ...]:
         half = self.sheet[0] / 2.0 + self.sheet_margin
         half_h = self.sheet[1] / 2.0 + self.sheet_margin
+        solids = [ob.polygon for ob in self.scenario.obstacles]
+        solids += [[tuple(v) for v in wall_polygon(w)] for w in self.scenario.room.walls]
         slots: list[FaceSlot] = []
         offset = 0.0
         for face in sheet_faces(self.scenario.room, self.scenario.obstacles):
@@ -170,7 +171,7 @@ class DesignSpace:
             for s in along:
                 c = np.asarray(face.start) + s * face.tangent
                 a, b = c - side, c + side
-                ok.append(self._clear_in_front(np.array([a + near, b + near, b + far, a + far])))
+                ok.append(self._clear_in_front(np.array([a + near, b + near, b + far, a + far]), solids))
             start = None
             for i, good in enumerate([*ok, False]):
                 if good and start is None:
