@@ -183,3 +183,15 @@ def test_the_shipped_calibration_is_read_once_per_version_of_its_file(tmp_path: 
     tmp.write_text(json.dumps({**record, "robot": "labmate_v3!"}))  # same size, replaced: another inode
     tmp.replace(path)
     assert noise_module.shipped_onboard_noise("lab", "labmate").robot == "labmate_v3!"  # type: ignore[union-attr]
+
+
+@pytest.mark.slow
+def test_a_small_calibration_runs_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`vispos calibrate onboard` on 3 poses x 3 frames writes a calibration file that reads back, with the frames'
+    edge spread and the lab's wall contrast (its walls at 0.74-0.82 of the paper's white in RGB, before the
+    camera's tone; the sheet fit's excess gate once stopped it: the model under calibration has no response yet)."""
+    assert cli.main(["calibrate", "onboard", "--poses", "3", "--frames", "3", "--out", str(tmp_path)]) == 0
+    cal = OnboardNoise.load(tmp_path / "lab" / "onboard_labmate.json")
+    assert cal.response is not None and cal.spread is not None and cal.spread.frames >= 3
+    assert cal.spread.wall_contrast is not None and 0.7 < cal.spread.wall_contrast < 0.95
+    assert "onboard_labmate.json" in capsys.readouterr().out

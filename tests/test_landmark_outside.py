@@ -77,9 +77,9 @@ def _draw_sheet(image: np.ndarray, landmark_id: int, landmark: list[float], robo
     image[y0:y1, x0:x1] = fine.reshape(y1 - y0, s, x1 - x0, s, 3).mean(axis=(1, 3))
 
 
-def _frame(robot: np.ndarray, sheets: list[tuple[int, list[float]]]) -> np.ndarray:
-    """(H, W, 3) linear light of ``sheets`` (id, where) on a plain wall seen from ``robot``, unnoised."""
-    image = np.broadcast_to(WALL.astype(np.float32), (K.height, K.width, 3)).copy()
+def _frame(robot: np.ndarray, sheets: list[tuple[int, list[float]]], wall: np.ndarray = WALL) -> np.ndarray:
+    """(H, W, 3) linear light of ``sheets`` (id, where) on a plain ``wall`` (RGB) seen from ``robot``, unnoised."""
+    image = np.broadcast_to(wall.astype(np.float32), (K.height, K.width, 3)).copy()
     for landmark_id, where in sheets:
         _draw_sheet(image, landmark_id, where, robot)
     return image
@@ -118,6 +118,57 @@ def test_a_frame_of_the_linear_camera_gives_the_true_pose(
     assert _d2(out["detections"][0], robot) < 16.0
 
 
+@pytest.mark.parametrize(
+    ("distance_m", "angle_deg", "seed"), [(3.5, -5.0, 0), (4.0, 0.0, 0), (4.5, 5.0, 0), (5.0, 0.0, 1)]
+)
+def test_a_far_frame_with_edge_offsets_beyond_the_models_is_right_within_its_covariance(
+    distance_m: float, angle_deg: float, seed: int, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Frames of this maker seen from 3.5-5 m near the sheet's normal: their edges lie 0.05-0.15 px from where the
+    renderer's would, beyond the offsets the camera's model declares, and the fix was 13-57 cm (the mirror mode's
+    yaw taken from between the two) or 2-3 cm off at squared Mahalanobis distances of 44-125. The offsets the edges'
+    mean residuals show join ``cov_sys`` (3.5-4 m), and modes whose order the offsets can swap weigh alike (4.5-5
+    m): the truth is within the covariance, or no pose is given."""
+    robot = _robot_facing(_landmark(3), distance_m, angle_deg)
+    code, out = _detect(_sensed(_frame(robot, [(3, _landmark(3))]), seed), tmp_path, capsys)
+    located = [d for d in out["detections"] if d["pose"] is not None]
+    assert (code == 0) == bool(located)
+    assert all(_d2(d, robot) < 16.27 for d in located), [round(_d2(d, robot), 1) for d in located]
+
+
+@pytest.mark.parametrize(
+    ("landmark_id", "distance_m", "angle_deg", "grey"),
+    [
+        (17, 5.2, 20.1, 0.55),
+        (3, 5.56, -16.7, 0.55),
+        (17, 4.32, -18.0, 0.55),
+        (17, 5.2, 20.1, 0.3),
+        (17, 4.32, -18.0, 0.3),
+        (17, 5.2, 20.1, 1.0),
+        (3, 5.56, -16.7, 1.0),
+    ],
+)
+def test_a_far_sheet_on_a_wall_unlike_the_calibrations_is_right_within_its_covariance(
+    landmark_id: int,
+    distance_m: float,
+    angle_deg: float,
+    grey: float,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """A sheet 4.3-5.6 m away, its quiet zone 1-1.4 px wide in the image, on a wall darker or brighter than the lab's
+    (0.85 of the paper's white against the band's black): the paper's edge pulls the band's outer edges by another
+    amount than the calibrated response holds, and on a wall at 0.55 the fix was 3.8-6.4 cm too far at squared
+    Mahalanobis distances of 64-114 (on a wall at 0.3, 1.3 m off as the mirror mode). The pull's change, derived
+    from the frame's own band profiles, corrects the outer edges: the truth is within the covariance."""
+    robot = _robot_facing(_landmark(landmark_id), distance_m, angle_deg)
+    wall = grey * np.array([1.0, 0.97, 0.92])
+    code, out = _detect(_sensed(_frame(robot, [(landmark_id, _landmark(landmark_id))], wall)), tmp_path, capsys)
+    located = [d for d in out["detections"] if d["pose"] is not None]
+    assert code == 0 and len(located) == 1
+    assert _d2(located[0], robot) < 16.27, round(_d2(located[0], robot), 1)
+
+
 @pytest.mark.parametrize(("copy_id", "along_m"), [(3, 0.3), (17, -0.3)])
 def test_two_sheets_that_disagree_give_no_pose(
     copy_id: int, along_m: float, tmp_path: Path, capsys: pytest.CaptureFixture[str]
@@ -151,17 +202,20 @@ def test_two_landmarks_that_agree_both_give_their_pose(tmp_path: Path, capsys: p
 
 
 @pytest.mark.parametrize("gamma", [1 / 2.2, 0.7])
-def test_a_tone_curve_the_camera_model_lacks_gives_no_pose(
+def test_a_tone_curve_the_camera_model_lacks_gives_no_confident_pose(
     gamma: float, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """The same frame with its grey levels through a power curve (a camera's gamma): the sheet's edges move by a
-    fraction of the blur each, inner and outer frame apart, and no longer fit the sheet (unrefused, 5-7 cm off
-    at 3 m with an ellipse of 12 cm²): no pose."""
+    fraction of the blur each, inner and outer frame apart (unrefused, 5-7 cm off at 3 m with an ellipse of 12
+    cm²). Under the sRGB-like 1/2.2 they no longer fit the sheet: no pose; under 0.7 the offsets the edges' mean
+    residuals show and the wall's changed contrast enter the covariance, or no pose."""
     robot = _robot_facing(_landmark(3), 3.0, 20.0)
     linear = _frame(robot, [(3, _landmark(3))])
     code, out = _detect(_sensed(np.clip(linear * LIGHT, 0.0, 1.0) ** gamma / LIGHT), tmp_path, capsys)
-    assert code == 1 and not out["ok"]
-    assert all(d["pose"] is None for d in out["detections"])
+    located = [d for d in out["detections"] if d["pose"] is not None]
+    assert (code == 0) == bool(located)
+    assert all(_d2(d, robot) < 16.27 for d in located)
+    assert gamma > 0.5 or not located
 
 
 @pytest.mark.parametrize(("side", "fraction"), [("bottom", 0.15), ("right", 0.15), ("bottom", 0.05)])

@@ -105,8 +105,9 @@ def test_the_model_detector_reproduces_the_calibrated_response() -> None:
 
 
 def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
-    """The calibration frames' spread round-trips through the calibration file; a file of the format before it
-    (version 4) reads with none; :func:`fit_spread` is the median and largest of the finite values."""
+    """The calibration frames' spread and wall contrast round-trip through the calibration file; a file of the
+    format before the spread (version 4) reads with none, one before the contrast (version 5) with no contrast;
+    :func:`fit_spread` is the median and largest of the finite spreads and the median of the finite contrasts."""
     assert CALIBRATION is not None and CALIBRATION.spread is not None
     path = CALIBRATION.save(tmp_path / "onboard.json")
     assert OnboardNoise.load(path).spread == CALIBRATION.spread
@@ -115,6 +116,14 @@ def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
     del old["spread"]
     assert OnboardNoise.from_dict(old).spread is None
     assert fit_spread([0.5, 0.7, float("nan"), 0.6]) == EdgeSpread(0.6, 0.7, 3)
+    assert fit_spread([0.5, 0.7, 0.6], [0.8, float("nan"), 0.9]).wall_contrast == pytest.approx(0.85)
+    assert CALIBRATION.spread.wall_contrast is not None  # the shipped file (version 6) has the wall's contrast
+    v5 = json.loads(path.read_text())
+    v5["version"] = 5
+    del v5["spread"]["wall_contrast"]
+    assert OnboardNoise.from_dict(v5).spread == dataclasses.replace(CALIBRATION.spread, wall_contrast=None)
+    with pytest.raises(ValueError):
+        EdgeSpread(0.6, 0.7, 3, float("nan"))
     with pytest.raises(ValueError):
         EdgeSpread(0.8, 0.7)
 
@@ -122,8 +131,10 @@ def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
 # ------------------------------------------------------------------------------------ rendered frames
 @pytest.mark.slow
 def test_sharp_frames_are_unaffected(frames: dict) -> None:
-    """On the camera's own frames the measured spread is within the calibration's and the fix is exactly the one
-    without the check (same pose, same covariance); the spread is in the diagnostics."""
+    """On the camera's own frames the measured spread is within the calibration's: no blur correction, and the fix
+    is the one without the check but for the backdrop's (:mod:`vision.landmark.backdrop`; the wall here is the
+    calibration's, so its correction is small: under half the fix's standard deviation, the covariance within
+    1 %); the spread is in the diagnostics."""
     assert CALIBRATION is not None and CALIBRATION.spread is not None
     checked = onboard_detector(SCENARIO, ROBOT)
     unchecked = onboard_detector(SCENARIO, ROBOT)
@@ -135,8 +146,11 @@ def test_sharp_frames_are_unaffected(frames: dict) -> None:
         spread = a.diagnostics["sharpness"]["spread_px"]
         assert 0.4 < spread <= CALIBRATION.spread.upper_px, (case, spread)
         assert a.diagnostics["sharpness"]["blockiness"] < BLOCKY, case
-        np.testing.assert_array_equal(a.pose, b.pose)
-        np.testing.assert_array_equal(a.cov, b.cov)
+        assert not np.any(a.diagnostics["sharpness"]["offset_px"]), case
+        assert not np.any(a.diagnostics["sharpness"]["offset_sigma_px"]), case
+        shift = a.pose - b.pose
+        assert float(shift @ np.linalg.solve(a.cov, shift)) < 0.25, case  # half a standard deviation
+        np.testing.assert_allclose(a.cov, b.cov, rtol=0.01, atol=1e-12)
 
 
 @pytest.mark.slow

@@ -338,26 +338,42 @@ class EdgeSpread:
     largest of them (what a frame as sharp as the calibration's may show), from ``frames`` frames. A frame whose
     spread exceeds ``upper_px`` is outside the calibration: its edge detector's offsets differ from the
     calibrated response (:class:`EdgeResponse`), by what :func:`vision.landmark.sharpness.detector_offsets`
-    derives."""
+    derives. ``wall_contrast``: the median over the same frames of the wall's grey level beside the sheet, from the
+    band's black (0) to the paper's white (1) (:func:`vision.landmark.backdrop.wall_contrast`), whose pull on the
+    outer edges the response holds; None: not measured (no backdrop correction)."""
 
     sigma_px: float
     upper_px: float
     frames: int = 0
+    wall_contrast: float | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.sigma_px) and 0.0 < self.sigma_px <= self.upper_px < math.inf):
             raise ValueError(
                 f"EdgeSpread needs 0 < sigma_px <= upper_px < inf, got {self.sigma_px!r}, {self.upper_px!r}"
             )
+        if self.wall_contrast is not None and not math.isfinite(self.wall_contrast):
+            raise ValueError(f"EdgeSpread.wall_contrast must be finite or None, got {self.wall_contrast!r}")
 
-    def to_dict(self) -> dict[str, float]:
+    def to_dict(self) -> dict[str, float | None]:
         """JSON-ready values."""
-        return {"sigma_px": self.sigma_px, "upper_px": self.upper_px, "frames": self.frames}
+        return {
+            "sigma_px": self.sigma_px,
+            "upper_px": self.upper_px,
+            "frames": self.frames,
+            "wall_contrast": self.wall_contrast,
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EdgeSpread:
         """Inverse of :meth:`to_dict`."""
-        return cls(float(d["sigma_px"]), float(d["upper_px"]), int(d.get("frames", 0)))
+        contrast = d.get("wall_contrast")
+        return cls(
+            float(d["sigma_px"]),
+            float(d["upper_px"]),
+            int(d.get("frames", 0)),
+            None if contrast is None else float(contrast),
+        )
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ import dataclasses
 import functools
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -63,10 +63,12 @@ from uncertainty.sheet import SheetCamera, SheetEdges, SheetFit, estimate_pose, 
 from uncertainty.sheet_errors import EdgeNoise, SheetModel, systematic_covariance
 from vision.block_coding import BlockCoding
 from vision.jsonable import jsonable
+from vision.landmark.backdrop import BackdropCorrection, backdrop_correction, wall_contrast
 from vision.landmark.codec import COLS, ROWS, decode
 from vision.landmark.coding import frame_coding
 from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
+from vision.landmark.offsets_seen import confused_modes, seen_edge_offset
 from vision.landmark.resense import edge_point_noise, image_rng
 from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, corners_from_lines, fit_lines, scan_sides
 from vision.landmark.sharpness import (
@@ -1257,10 +1259,13 @@ def _sheet_pose(
     (:func:`vision.landmark.coding.frame_coding`) adds the coding offsets' standard deviations to those systematic
     edge offsets, or refuses it as "compressed" where the coding is not identified (:func:`_blur_terms`). A blurrier
     or block-coded frame in which the fit finds two poses whose costs these offsets' uncertainty can swap
-    (:func:`_modes_confused`), or whose residuals exceed :data:`MAX_BLURRED_UNIT_VARIANCE` times the edges' noise,
-    is refused too ("blurred", or "compressed" for a block-coded frame). With the camera's ``model``, a fit whose
-    cost exceeds ``config.max_fit_excess`` times what the edges' noise and systematic offsets let it reach
-    (:func:`fit_excess`) is "bad_geometry": a part of the sheet is hidden, or it is not flat."""
+    (:func:`vision.landmark.offsets_seen.confused_modes`), or whose residuals exceed
+    :data:`MAX_BLURRED_UNIT_VARIANCE` times the edges' noise, is refused too ("blurred", or "compressed" for a
+    block-coded frame). With the camera's ``model``, a fit whose cost exceeds ``config.max_fit_excess`` times what
+    the edges' noise and systematic offsets let it reach (:func:`fit_excess`) is "bad_geometry": a part of the
+    sheet is hidden, or it is not flat; edge offsets beyond the model's that the edges' mean residuals show
+    (:func:`vision.landmark.offsets_seen.seen_edge_offset`) join the systematic ones, and modes whose order all
+    these offsets can swap weigh alike in ``cov_frame`` (:func:`_mixture`)."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame
     X_L, z_l = _known_landmark(landmark)
     cam = sheet_camera(K, mount)
@@ -1288,7 +1293,11 @@ def _sheet_pose(
         _refuse(det, blur.reason, f"edge spread {sharp['spread_px']:.2f} px, blockiness {sharp['blockiness']:.3f}")
         return
     degraded = "compressed" if coding is not None and coding.coded else "blurred"
-    offset = None if response is None else np.where(use, response.offsets(band, outer_edge) + blur.offset_px, 0.0)
+    backdrop = _backdrop_terms(det, spread, inner, outer, model, config)
+    extra_offset, extra_sigma = blur.offset_px, blur.sigma_px
+    if backdrop is not None:
+        extra_offset, extra_sigma = extra_offset + backdrop.offset_px, np.hypot(extra_sigma, backdrop.sigma_px)
+    offset = None if response is None else np.where(use, response.offsets(band, outer_edge) + extra_offset, 0.0)
     factor = 1.0
     if noise_px is not None and model is not None and model.resense is not None:
         factor = float(model.resense.at(np.median(band_px)))
@@ -1316,7 +1325,6 @@ def _sheet_pose(
         return
     r = residuals(fit.pose, X_L, z_l, edges, cam.shift(pitch=fit.pitch), points, labels, offset)
     rms = float(np.sqrt(np.mean(r * r)))
-    cov_frame, weights = _mixture(fit)
     weights_px = np.where(use, sigma, 1.0)
     det.diagnostics["sheet"] = {
         "outer_found": outer.corners is not None,
@@ -1329,14 +1337,13 @@ def _sheet_pose(
         "iterations": fit.iterations,
         "converged": fit.converged,
         "pitch_rad": fit.pitch,
-        "modes": [{"pose": m.tolist(), "cost": c, "weight": w} for (m, c), w in zip(fit.modes, weights, strict=True)],
         "sigma_px": [None if not np.isfinite(v) else float(v) for v in sigma],
         "noise_px": None if noise_px is None else [None if not np.isfinite(v) else float(v) for v in noise],
         "noise_source": "model" if noise_px is None else "resensed",
         "resense_factor": factor,
         "paper_pose": [float(v) for v in det.pose],
     }
-    if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(cov_frame))):
+    if not (fit.converged and rms <= config.max_pose_rms_px and np.all(np.isfinite(fit.cov))):
         _bad_geometry(det, f"the sheet's edges do not fit: RMS residual {rms:.3f} px, converged {fit.converged}")
         return
     shifted = cam.shift(pitch=fit.pitch)
@@ -1346,9 +1353,10 @@ def _sheet_pose(
 
     s2 = fit.cost / max(fit.n_points - 3, 1)
     # the detector's own edge offsets beside the declared ones (cov_sys: uncertainty.sheet_errors.systematic_covariance)
-    edge_own = None if response is None else np.hypot(response.systematic(band, outer_edge), blur.sigma_px)
+    edge_own = None if response is None else np.hypot(response.systematic(band, outer_edge), extra_sigma)
+    edge_sys = np.zeros(len(edges)) if edge_own is None else edge_own
     if model is not None:
-        edge_sys = np.hypot(model.systematics.edge_offset_px, 0.0 if edge_own is None else edge_own)
+        edge_sys = np.hypot(model.systematics.edge_offset_px, edge_sys)
         excess = fit_excess(fit.cost, labels, sigma, noise, edge_sys)
         det.diagnostics["sheet"]["fit_excess"] = excess
         if excess > config.max_fit_excess:
@@ -1361,9 +1369,21 @@ def _sheet_pose(
     if degraded == "blurred" and np.any(blur.sigma_px > 0) and s2 > MAX_BLURRED_UNIT_VARIANCE:
         _refuse(det, degraded, f"the edges of a {degraded} frame fit {s2:.1f} x their noise")
         return
-    if _modes_confused(fit, blur, labels, sigma, resid):
+    blur_confused = len(fit.modes) > 1 and np.any(blur.sigma_px > 0)
+    if blur_confused and len(confused_modes(fit.modes, blur.sigma_px, labels, sigma, resid, whole_cost=True)) > 1:
         _refuse(det, degraded, f"two poses fit the edges of a {degraded} frame")
         return
+    # offsets beyond the model's, seen in the edges' mean residuals, join the systematic ones (module offsets_seen)
+    seen = 0.0 if model is None else seen_edge_offset(r, labels, noise, edge_sys)
+    det.diagnostics["sheet"]["seen_offset_px"] = seen
+    if seen > 0.0:
+        edge_own = np.hypot(0.0 if edge_own is None else edge_own, seen)
+        edge_sys = np.hypot(edge_sys, seen)
+    even = [] if len(fit.modes) < 2 else confused_modes(fit.modes, edge_sys, labels, sigma, resid)
+    cov_frame, weights = _mixture(fit, even)
+    det.diagnostics["sheet"]["modes"] = [
+        {"pose": m.tolist(), "cost": c, "weight": w} for (m, c), w in zip(fit.modes, weights, strict=True)
+    ]
     cov_sys = (
         np.zeros((3, 3))
         if model is None
@@ -1407,10 +1427,12 @@ def _edge_summary(fit: FrameFit) -> dict[str, Any] | None:
     }
 
 
-def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:
+def _mixture(fit: SheetFit, even: Sequence[int] = ()) -> tuple[np.ndarray, list[float]]:
     """The covariance of the fit about its best mode and the modes' weights: with one mode ``fit.cov``; with
     several, weights ``exp(-(cost_i - cost_best) / (2 s^2))`` (normalised) and ``sum_i w_i (C + d_i d_i^T)``,
-    ``d_i`` the mode's offset from the best (``C`` the fit's covariance, the same at nearby minima).
+    ``d_i`` the mode's offset from the best (``C`` the fit's covariance, the same at nearby minima). The modes
+    ``even`` (indices, the best among them: :func:`vision.landmark.offsets_seen.confused_modes`) whose order the
+    edges' systematic offsets can swap weigh as the best one.
 
     ``s^2 = max(1, cost_best / (n_points - 3))`` is the fit's variance of unit weight: the residuals of a
     sheet's edges carry its fixed errors (sub-pixel edge offsets, the installation's placement), typically
@@ -1421,6 +1443,7 @@ def _mixture(fit: SheetFit) -> tuple[np.ndarray, list[float]]:
     costs = np.array([c for _, c in fit.modes])
     scale = max(1.0, fit.cost / max(fit.n_points - 3, 1))
     w = np.exp(-0.5 * (costs - costs.min()) / scale)
+    w[list(even)] = 1.0
     w /= w.sum()
     C = fit.cov.copy()
     for (m, _), wi in zip(fit.modes, w, strict=True):
@@ -1496,42 +1519,6 @@ def _refuse(det: LandmarkDetection, reason: str, why: str) -> None:
     det.diagnostics["geometry_error" if reason == "bad_geometry" else "refused"] = why
 
 
-def _modes_confused(
-    fit: SheetFit,
-    blur: BlurCorrection,
-    labels: np.ndarray,
-    sigma_px: np.ndarray,
-    resid: Callable[[np.ndarray], np.ndarray],
-) -> bool:
-    """Whether a second mode of the fit (the sheet's yaw weakly seen: a near-frontal view) is closer in cost to the
-    best than the derived blur bias's uncertainty can move their difference. An unknown offset ``delta_k`` (standard
-    deviation ``s_k``) shared by the ``n_k`` points of edge ``k`` (weights ``sigma_px``) changes the cost difference
-    of two modes whose point residuals (``resid`` of a pose) differ by ``dr_i`` by ``2 sum_k delta_k g_k`` to first
-    order, ``g_k = sum_(i in k) dr_i / sigma_k^2``, and each cost by up to ``D = sum_k n_k (s_k / sigma_k)^2``; a
-    mode within ``D + 2 * 2 sqrt(sum_k (s_k g_k)^2)`` (two standard deviations of the linear term) of the best
-    cannot be ruled out. Measured at 2 px of blur, 1.9-2.4 m, 1-6 deg off the normal, without this: the wrong mode
-    taken with the true one's weight 0.0001 or less, 16-47 cm off (squared Mahalanobis distance 79-662); with it,
-    some (their costs 500-1400 apart) are left to :data:`MAX_BLURRED_UNIT_VARIANCE`."""
-    if len(fit.modes) < 2 or not np.any(blur.sigma_px > 0):
-        return False
-    k = blur.sigma_px.size
-    n = np.bincount(labels, minlength=k).astype(float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.where(n > 0, blur.sigma_px / sigma_px, 0.0)
-        inv_var = np.where(n > 0, 1.0 / sigma_px**2, 0.0)
-    reach = float(np.sum(n * ratio**2))
-    costs = [c for _, c in fit.modes]
-    best = int(np.argmin(costs))
-    r_best = resid(fit.modes[best][0])
-    for j, (pose, cost) in enumerate(fit.modes):
-        if j == best:
-            continue
-        g = np.bincount(labels, weights=resid(pose) - r_best, minlength=k) * inv_var
-        if cost - costs[best] < reach + 4.0 * float(np.sqrt(np.sum((blur.sigma_px * g) ** 2))):
-            return True
-    return False
-
-
 def _blur_terms(
     det: LandmarkDetection,
     spread: FrameSpread | None,
@@ -1556,12 +1543,10 @@ def _blur_terms(
     calibrated = None if model is None or model.response is None else model.spread
     blur = none
     if calibrated is not None:
-        assert inner.edges is not None
-        outer_windows = (math.nan,) * 4 if outer.corners is None or outer.edges is None else outer.edges.window_px
-        windows = np.asarray(inner.edges.window_px + outer_windows, dtype=float)
         if coding is not None and not coding.covered:
             blur = dataclasses.replace(none, reason="compressed")
         else:
+            windows = _side_windows(inner, outer)
             blur = blur_correction(spread, (calibrated.sigma_px, calibrated.upper_px), windows, config)
             if coding is not None and coding.coded and blur.reason is None:
                 blur = dataclasses.replace(blur, sigma_px=np.hypot(blur.sigma_px, coding.sigma_px))
@@ -1570,6 +1555,7 @@ def _blur_terms(
         "side_spread_px": [None if not np.isfinite(v) else float(v) for v in spread.sigma_px],
         "calibrated_px": None if calibrated is None else [calibrated.sigma_px, calibrated.upper_px],
         "profile_misfit": [None if not np.isfinite(v) else float(v) for v in spread.misfit],
+        "wall_contrast": wall_contrast(spread),
         "offset_px": blur.offset_px.tolist(),
         "offset_sigma_px": blur.sigma_px.tolist(),
         "blockiness": math.nan if coding is None else coding.blockiness,
@@ -1577,3 +1563,33 @@ def _blur_terms(
         "coding_sigma_px": None if coding is None or not coding.coded else jsonable(coding.sigma_px),
     }
     return blur
+
+
+def _side_windows(inner: FrameFit, outer: FrameFit) -> np.ndarray:
+    """(8,) the edge detector's centroid half-windows of the inner and the outer sides (NaN for the outer ones
+    where the outer frame was not found)."""
+    assert inner.edges is not None
+    outer_windows = (math.nan,) * 4 if outer.corners is None or outer.edges is None else outer.edges.window_px
+    return np.asarray(inner.edges.window_px + outer_windows, dtype=float)
+
+
+def _backdrop_terms(
+    det: LandmarkDetection,
+    spread: FrameSpread | None,
+    inner: FrameFit,
+    outer: FrameFit,
+    model: SheetModel | None,
+    config: LandmarkPipelineConfig,
+) -> BackdropCorrection | None:
+    """The change of the outer edges' offsets that the frame's wall makes against the calibration's
+    (:func:`vision.landmark.backdrop.backdrop_correction`, at the frame's measured spread, no sharper than the
+    calibration's median), in ``det``'s diagnostics (``sharpness``); None without a measured spread, a calibrated
+    response or the calibration's wall contrast."""
+    calibrated = None if model is None or model.response is None else model.spread
+    if spread is None or calibrated is None or calibrated.wall_contrast is None:
+        return None
+    measured = spread.sigma_px_median
+    sigma = max(measured, calibrated.sigma_px) if math.isfinite(measured) else calibrated.sigma_px
+    backdrop = backdrop_correction(spread, calibrated.wall_contrast, sigma, _side_windows(inner, outer), config)
+    det.diagnostics["sharpness"]["backdrop_offset_px"] = backdrop.offset_px.tolist()
+    return backdrop

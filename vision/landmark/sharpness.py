@@ -246,7 +246,7 @@ class BlurCorrection:
     reason: str | None = None
 
 
-def _shows_band(levels: np.ndarray, k: int) -> bool:
+def shows_band(levels: np.ndarray, k: int) -> bool:
     """Whether side ``k``'s fitted grey levels (green, black, white, wall) show the frame's band: black darker than
     green and than white by at least half the sides' median contrasts."""
     med = np.nanmedian(levels, axis=0)
@@ -256,11 +256,11 @@ def _shows_band(levels: np.ndarray, k: int) -> bool:
     return bool(np.all(np.isfinite(lv)) and np.all(own >= 0.5 * contrast))
 
 
-def _side_levels(levels: np.ndarray, k: int) -> np.ndarray:
-    """Side ``k``'s fitted grey levels (green, black, white, wall) where they show a band (:func:`_shows_band`),
+def side_levels(levels: np.ndarray, k: int) -> np.ndarray:
+    """Side ``k``'s fitted grey levels (green, black, white, wall) where they show a band (:func:`shows_band`),
     else the sides' median levels (a side whose profile fit lost a step, e.g. the quiet zone against a white
     wall)."""
-    return levels[k] if _shows_band(levels, k) else np.nanmedian(levels, axis=0)
+    return levels[k] if shows_band(levels, k) else np.nanmedian(levels, axis=0)
 
 
 MIN_BAND_PX = 2.0
@@ -270,7 +270,7 @@ MIN_BAND_PX = 2.0
 
 def sides_without_band(spread: FrameSpread) -> list[int]:
     """The sides (0-3: top, right, bottom, left) whose fitted profile shows no black band between the green and a
-    white quiet zone (:func:`_shows_band`) although the others do: the edge found there is not the sheet's frame
+    white quiet zone (:func:`shows_band`) although the others do: the edge found there is not the sheet's frame
     but, say, an occluder's over the band (a bar over 15 % of the sheet: black and white both at the bar's 54
     grey levels against 2-13 and 113-149 on the other sides). Sides whose fit failed, or whose band is narrower
     than :data:`MIN_BAND_PX`, are not judged."""
@@ -279,10 +279,10 @@ def sides_without_band(spread: FrameSpread) -> list[int]:
     ]
     if len(judged) < 3:
         return []
-    return [k for k in judged if not _shows_band(spread.levels[judged], judged.index(k))]
+    return [k for k in judged if not shows_band(spread.levels[judged], judged.index(k))]
 
 
-def _edge_offsets(
+def side_offsets(
     sigma_px: float,
     profile: BandProfile,
     levels: np.ndarray,
@@ -330,7 +330,7 @@ def blur_correction(
         win = (float(windows[k]), float(windows[4 + k]))
         if p.gap_px - win[0] < CELL_CLEARANCE * measured:
             return BlurCorrection(zero, zero, "blurred")
-        at = {s: _edge_offsets(s, p, _side_levels(spread.levels, k), win, config) for s in (median, lo, measured, hi)}
+        at = {s: side_offsets(s, p, side_levels(spread.levels, k), win, config) for s in (median, lo, measured, hi)}
         keep = np.array([True, math.isfinite(win[1])])  # the outer edge only where the outer frame was found
         if not all(np.all(np.isfinite(v[keep])) for v in at.values()):
             return BlurCorrection(zero, zero, "blurred")

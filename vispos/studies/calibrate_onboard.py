@@ -402,15 +402,18 @@ def _decay(band_px: np.ndarray, var: np.ndarray, knots: tuple[float, ...]) -> np
     return v0 + v1 * np.exp(-(np.asarray(knots) - knots[0]) / scale)
 
 
-def fit_spread(spreads: list[float]) -> EdgeSpread:
+def fit_spread(spreads: list[float], contrasts: list[float] | None = None) -> EdgeSpread:
     """The calibration frames' edge spread (:class:`uncertainty.sheet_errors.EdgeSpread`) from each sensed frame's
     measured spread (pixels, :func:`vision.landmark.sharpness.measure_spread`; the not finite left out): their
-    median and largest value."""
+    median and largest value; and the median of the frames' wall ``contrasts``
+    (:func:`vision.landmark.backdrop.wall_contrast`; None, or none finite: not measured)."""
     v = np.asarray(spreads, dtype=float)
     v = v[np.isfinite(v)]
     if v.size == 0:
         raise ValueError("no calibration frame's edge spread was measured")
-    return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size))
+    c = np.asarray([] if contrasts is None else contrasts, dtype=float)
+    c = c[np.isfinite(c)]
+    return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size), float(np.median(c)) if c.size else None)
 
 
 def calibrate_onboard(
@@ -436,6 +439,7 @@ def calibrate_onboard(
     known = known_landmarks(scenario)
     rows = []
     spreads: list[float] = []
+    contrasts: list[float] = []
     with Testbed(scenario) as tb:
         for s in progress(samples, total=len(samples), desc="calibrate onboard", unit="pose"):
             X_L, z_l = np.asarray(known[s.landmark][:3]), float(known[s.landmark][3])
@@ -445,6 +449,7 @@ def calibrate_onboard(
                 if dets is not None:
                     renders.append([_edge_offsets(det, truth, X_L, z_l, edges, cam) for det in dets])
                     spreads.extend(float(det.diagnostics["sharpness"]["spread_px"]) for det in dets)
+                    contrasts.extend(float(det.diagnostics["sharpness"]["wall_contrast"]) for det in dets)
             rows.append(
                 {
                     "landmark": s.landmark,
@@ -501,7 +506,7 @@ def calibrate_onboard(
                 if pair is not None:
                     pairs.append(pair)
     resense, resense_fit = fit_resense(pairs)
-    spread = fit_spread(spreads)
+    spread = fit_spread(spreads, contrasts)
     meta = {
         "poses": poses,
         "frames": frames,

@@ -1,0 +1,93 @@
+"""The surface a landmark sheet hangs on, as the outer edges of its frame band see it.
+
+The band's outer edge is a black -> white step, and a quiet zone further out the paper's own edge is a white ->
+wall step. Where the quiet zone is a pixel or two wide in the image (a sheet 4-6 m away), the blurred paper edge
+reaches into the edge detector's centroid window of the outer edge and pulls the position it finds, by an amount
+that grows with the step's height: the wall's grey level against the paper's. The calibrated edge response
+(:class:`uncertainty.sheet_errors.EdgeResponse`) holds the pull of the calibration's own walls; another wall pulls
+otherwise. Measured on frames made outside the renderer with a wall at 0.55 of the paper's white (the lab's walls
+are at 0.80): fixes 4.3-5.6 m away came out 3.8-6.4 cm too far, at squared Mahalanobis distances of 64-114.
+
+The frame's own band profiles (:mod:`vision.landmark.sharpness`) give the wall's level beside each side: its
+contrast ``(wall - black) / (white - black)`` (:func:`wall_contrast`; 1 for a wall as white as the paper, 0 as
+black as the band). :func:`backdrop_correction` is, per side, the detector's offsets on the side's model profile
+with its measured levels less those with the wall at the calibration's contrast (``EdgeSpread.wall_contrast``),
+at the frame's measured spread: the change of the pull. Its standard deviation is its own size: the profile model
+(a Gaussian blur, a sharp paper edge) predicted about 70 % of the error a wall at 0.55 caused, and twice the error
+a white wall caused (there the pull itself was over-predicted).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from vision.landmark.config import LandmarkPipelineConfig
+from vision.landmark.sharpness import FrameSpread, shows_band, side_offsets
+
+MODEL_UNCERTAINTY = 0.5
+"""The standard deviation of a backdrop correction over its size (module docstring)."""
+
+
+@dataclass(frozen=True)
+class BackdropCorrection:
+    """Per sheet edge (inner 0-3, outer 4-7) the change ``offset_px`` of the edge detector's offset that the frame's
+    wall makes against the calibration's, along the estimator's edge normals (towards the sheet's centre), and its
+    standard deviation ``sigma_px``; ``contrast`` the frame's wall contrast (:func:`wall_contrast`)."""
+
+    offset_px: np.ndarray
+    sigma_px: np.ndarray
+    contrast: float
+
+
+def _band_sides(spread: FrameSpread) -> list[int]:
+    """The sides whose profile fit gave finite levels (green, black, white, wall) that show the band
+    (:func:`vision.landmark.sharpness.shows_band`): an oblique view's far sides, a band of little more than a
+    pixel, merge the steps and their levels are the fit's guess."""
+    levels = np.asarray(spread.levels, dtype=float).reshape(-1, 4)
+    return [k for k, lv in enumerate(levels) if np.all(np.isfinite(lv)) and lv[2] > lv[1] and shows_band(levels, k)]
+
+
+def wall_contrast(spread: FrameSpread) -> float:
+    """The wall's grey level beside the sheet over the paper's, from black (0) to white (1): the median over the
+    sides that show the band (:func:`_band_sides`) of ``(wall - black) / (white - black)`` of their fitted levels
+    (:class:`vision.landmark.sharpness.FrameSpread`); NaN where none does."""
+    lv = np.asarray(spread.levels, dtype=float).reshape(-1, 4)[_band_sides(spread)]
+    return float(np.median((lv[:, 3] - lv[:, 1]) / (lv[:, 2] - lv[:, 1]))) if lv.size else math.nan
+
+
+def backdrop_correction(
+    spread: FrameSpread,
+    calibrated_contrast: float,
+    sigma_px: float,
+    windows: np.ndarray,
+    config: LandmarkPipelineConfig,
+) -> BackdropCorrection:
+    """The change of the detector's edge offsets from a wall of ``calibrated_contrast`` to the frame's (module
+    docstring) at the edge spread ``sigma_px``, with the sides' centroid half-``windows`` (8,) of the inner and the
+    outer sides (NaN for the outer ones where the outer frame was not found: no correction there). A side that does
+    not show the band (:func:`_band_sides`) takes the median levels of those that do. Zero where no side shows it.
+    """
+    zero = np.zeros(8)
+    contrast = wall_contrast(spread)
+    if not (math.isfinite(contrast) and math.isfinite(calibrated_contrast) and math.isfinite(sigma_px)):
+        return BackdropCorrection(zero, zero, contrast)
+    good = _band_sides(spread)
+    levels = np.asarray(spread.levels, dtype=float).reshape(-1, 4)
+    typical = np.median(levels[good], axis=0)
+    offset = np.zeros(8)
+    for k, profile in enumerate(spread.profiles):
+        win = (float(windows[k]), float(windows[4 + k]))
+        if not math.isfinite(win[1]):
+            continue
+        seen = levels[k] if k in good else typical
+        calibrated = seen.copy()
+        calibrated[3] = seen[1] + calibrated_contrast * (seen[2] - seen[1])
+        change = side_offsets(sigma_px, profile, seen, win, config) - side_offsets(
+            sigma_px, profile, calibrated, win, config
+        )
+        if np.all(np.isfinite(change)):
+            offset[[k, 4 + k]] = change
+    return BackdropCorrection(offset, MODEL_UNCERTAINTY * np.abs(offset), contrast)
