@@ -537,6 +537,40 @@ def _centroid_windows(
         )
 
 
+def _neighbours(bbox: np.ndarray, grow_px: int) -> np.ndarray:
+    """(n, n) bool: which other clusters' light may reach each cluster's soft-centroid window -- the boxes
+    ``bbox`` (u, v, w, h) at most ``2 grow_px + 1`` pixels apart (Chebyshev gap), so that the window of one can
+    hold pixels nearer the other."""
+    lo = bbox[:, :2].astype(np.int64)
+    hi = lo + bbox[:, 2:].astype(np.int64) - 1
+    gap = np.maximum(np.maximum(lo[:, None] - hi[None], lo[None] - hi[:, None]).max(axis=-1), 0)
+    near = gap <= 2 * grow_px + 1
+    np.fill_diagonal(near, False)
+    return near
+
+
+def _window_share(bbox: np.ndarray, k: int, others: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+    """The share of each pixel of cluster ``k``'s soft-centroid ``window`` (u0, v0, u1, v1) that is cluster
+    ``k``'s light: 1 where its box (``bbox``) is nearer than every box of ``others`` (Euclidean distance from the
+    pixel to the box), 0 where another is nearer, 1 / m where m boxes tie (a tied pixel's light is split, so the
+    windows of two neighbours together count each pixel once)."""
+    u0, v0, u1, v1 = window
+    uu = np.arange(u0, u1)[None, :]
+    vv = np.arange(v0, v1)[:, None]
+
+    def dist2(m: int) -> np.ndarray:
+        bu, bv, bw, bh = (int(x) for x in bbox[m])
+        du = np.maximum(np.maximum(bu - uu, uu - (bu + bw - 1)), 0)
+        dv = np.maximum(np.maximum(bv - vv, vv - (bv + bh - 1)), 0)
+        return du * du + dv * dv
+
+    own = dist2(k)
+    rival = np.stack([dist2(int(m)) for m in others])
+    nearer = np.any(rival < own, axis=0)
+    ties = np.count_nonzero(rival == own, axis=0)
+    return np.where(nearer, 0.0, 1.0 / (1.0 + ties))
+
+
 def cluster_centres(
     clusters: Clusters, mode: str = "cluster", diff: np.ndarray | None = None, floor: float = 10.0, grow_px: int = 2
 ) -> np.ndarray:
@@ -545,7 +579,9 @@ def cluster_centres(
     ``mode`` (:data:`CENTROIDS`): "cluster" -- each pixel of the cluster counts with its difference-image value
     (a grey-weighted centroid); "binary" -- every pixel counts 1 (eq. 2 exactly); "soft" -- over the cluster's
     bounding box grown by ``grow_px`` pixels of the processed frame's difference image ``diff`` (required),
-    each pixel counts ``max(diff - floor, 0)`` (module docstring)."""
+    each pixel counts ``max(diff - floor, 0)`` (module docstring), times its share of the cluster's light where
+    another cluster's box is as near (:func:`_window_share`): two LEDs a few pixels apart (far off axis) light each
+    other's windows, and without the split each centre is pulled towards the other."""
     if len(clusters) == 0:
         return np.zeros((0, 2))
     if mode not in CENTROIDS:
@@ -555,8 +591,11 @@ def cluster_centres(
         if diff is None:
             raise ValueError("the soft centroid needs the difference image")
         out = np.empty((len(clusters), 2))
+        near = _neighbours(clusters.bbox, grow_px)
         for k, (u0, v0, u1, v1) in enumerate(_centroid_windows(clusters, diff.shape, grow_px)):
             w = np.maximum(diff[v0:v1, u0:u1].astype(np.float64) - floor, 0.0)
+            if near[k].any():
+                w *= _window_share(clusters.bbox, k, np.flatnonzero(near[k]), (u0, v0, u1, v1))
             s0 = w.sum()
             out[k] = (w.sum(axis=0) @ np.arange(u0, u1) / s0, w.sum(axis=1) @ np.arange(v0, v1) / s0)
         return out + origin
