@@ -51,6 +51,10 @@ Choices (the paper leaves them open):
   0.071 px beyond 160 px from the centre), and the LED-to-LED spread of the noise about a smooth function of
   the radius (log variance) 0.67 vs 0.40 (0.30 from the finite sample alone): the soft centroid is more
   precise and its noise is predictable from where the LED is, which the two-level error model needs.
+  Where another cluster's box is as near to a window pixel as the cluster's own, the pixel counts only for the
+  cluster whose box is nearest (a tie split evenly): far off axis two LEDs of a short side lie 3-5 px apart and
+  light each other's windows, which pulled both centres together by up to 1.3 px and broke the rectangle
+  (``docs/error-model.md``, "Two LEDs a few pixels apart"); an isolated cluster's centre is unchanged.
 * Which LED is which: a rigid (rotation + translation, no reflection) least-squares fit of the LED layout
   to the matched points for every assignment of LED labels; for a rectangle that is not a square exactly two
   assignments fit, related by a rotation by pi (the symmetric pattern's ambiguity), and the prior heading
@@ -537,19 +541,31 @@ def _centroid_windows(
         )
 
 
-def _neighbours(bbox: np.ndarray, grow_px: int) -> np.ndarray:
-    """(n, n) bool: which other clusters' light may reach each cluster's soft-centroid window -- the boxes
-    ``bbox`` (u, v, w, h) at most ``2 grow_px + 1`` pixels apart (Chebyshev gap), so that the window of one can
-    hold pixels nearer the other."""
-    lo = bbox[:, :2].astype(np.int64)
-    hi = lo + bbox[:, 2:].astype(np.int64) - 1
-    gap = np.maximum(np.maximum(lo[:, None] - hi[None], lo[None] - hi[:, None]).max(axis=-1), 0)
-    near = gap <= 2 * grow_px + 1
-    np.fill_diagonal(near, False)
-    return near
+def _neighbours(bbox: np.ndarray, grow_px: int) -> list[list[int]]:
+    """For each cluster, the other clusters whose boxes may be as near as its own box to a pixel of its
+    soft-centroid window (the box grown by ``grow_px``): boxes ``bbox`` (u, v, w, h) whose gap along each axis is
+    at most ``grow_px + floor(sqrt(2) grow_px)`` pixels (a window pixel lies within ``sqrt(2) grow_px`` of its own
+    box). A sweep along u: a region of interest holds a few clusters, a whole frame at most ``max_clusters``."""
+    limit = grow_px + math.isqrt(2 * grow_px * grow_px)
+    boxes = bbox.tolist()
+    out: list[list[int]] = [[] for _ in boxes]
+    if len(boxes) < 2:
+        return out
+    order = sorted(range(len(boxes)), key=lambda i: boxes[i][0])
+    widest = max(b[2] for b in boxes)
+    for a, i in enumerate(order):
+        ui, vi, wi, hi = boxes[i]
+        for j in order[a + 1 :]:
+            uj, vj, wj, hj = boxes[j]
+            if uj - ui - widest >= limit:  # this box and every later one lie beyond the limit along u
+                break
+            if max(uj - ui - wi, ui - uj - wj, vj - vi - hi, vi - vj - hj) < limit:
+                out[i].append(j)
+                out[j].append(i)
+    return out
 
 
-def _window_share(bbox: np.ndarray, k: int, others: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+def _window_share(bbox: np.ndarray, k: int, others: Sequence[int], window: tuple[int, int, int, int]) -> np.ndarray:
     """The share of each pixel of cluster ``k``'s soft-centroid ``window`` (u0, v0, u1, v1) that is cluster
     ``k``'s light: 1 where its box (``bbox``) is nearer than every box of ``others`` (Euclidean distance from the
     pixel to the box), 0 where another is nearer, 1 / m where m boxes tie (a tied pixel's light is split, so the
@@ -565,10 +581,12 @@ def _window_share(bbox: np.ndarray, k: int, others: np.ndarray, window: tuple[in
         return du * du + dv * dv
 
     own = dist2(k)
-    rival = np.stack([dist2(int(m)) for m in others])
-    nearer = np.any(rival < own, axis=0)
-    ties = np.count_nonzero(rival == own, axis=0)
-    return np.where(nearer, 0.0, 1.0 / (1.0 + ties))
+    share = np.ones(own.shape)
+    for m in others:
+        rival = dist2(int(m))
+        share += rival == own
+        share[rival < own] = np.inf
+    return 1.0 / share
 
 
 def cluster_centres(
@@ -594,8 +612,8 @@ def cluster_centres(
         near = _neighbours(clusters.bbox, grow_px)
         for k, (u0, v0, u1, v1) in enumerate(_centroid_windows(clusters, diff.shape, grow_px)):
             w = np.maximum(diff[v0:v1, u0:u1].astype(np.float64) - floor, 0.0)
-            if near[k].any():
-                w *= _window_share(clusters.bbox, k, np.flatnonzero(near[k]), (u0, v0, u1, v1))
+            if near[k]:
+                w *= _window_share(clusters.bbox, k, near[k], (u0, v0, u1, v1))
             s0 = w.sum()
             out[k] = (w.sum(axis=0) @ np.arange(u0, u1) / s0, w.sum(axis=1) @ np.arange(v0, v1) / s0)
         return out + origin
