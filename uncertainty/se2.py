@@ -31,6 +31,18 @@ __all__ = [
 _TWO_PI = 2.0 * np.pi
 
 
+_FEW = 8
+"""Arrays of at most this many angles are wrapped by :func:`_wrap_one` (faster than NumPy's calls for them)."""
+
+
+def _wrap_one(x: float) -> float:
+    """:func:`wrap_angle` of one float, in Python's arithmetic (its ``%`` is NumPy's ``mod``)."""
+    if -math.pi < x <= math.pi or not math.isfinite(x):
+        return x if math.isfinite(x) else math.nan
+    w = math.pi - math.fmod(math.pi - x, _TWO_PI) % _TWO_PI
+    return w + _TWO_PI if w <= -math.pi else w
+
+
 def wrap_angle(a: ArrayLike) -> NDArray[np.float64]:
     """Wrap angles (rad) to the half-open interval (-pi, pi], elementwise.
 
@@ -39,11 +51,9 @@ def wrap_angle(a: ArrayLike) -> NDArray[np.float64]:
     """
     a = np.asarray(a, dtype=float)
     if a.ndim == 0:  # scalar fast path (the pipelines wrap single headings): same result, no temporaries
-        x = float(a)
-        if -math.pi < x <= math.pi or not math.isfinite(x):
-            return np.asarray(x if math.isfinite(x) else math.nan)
-        w = math.pi - math.fmod(math.pi - x, _TWO_PI) % _TWO_PI
-        return np.asarray(w + _TWO_PI if w <= -math.pi else w)
+        return np.asarray(_wrap_one(float(a)))
+    if a.size <= _FEW:  # a few headings (one fix's): the scalar path element by element, same result
+        return np.array([_wrap_one(x) for x in a.ravel().tolist()]).reshape(a.shape)
     with np.errstate(invalid="ignore"):
         w = np.pi - np.mod(np.pi - a, _TWO_PI)
     # np.mod may round a tiny negative argument up to exactly 2 pi, which would give -pi.
