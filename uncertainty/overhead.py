@@ -35,6 +35,7 @@ import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -119,17 +120,40 @@ def tilt_rotation(tilt_xy: ArrayLike) -> _F:
     return R
 
 
+@lru_cache(maxsize=64)
+def _fixed_tilt_rotation(tilt_x: float, tilt_y: float) -> _F:
+    """:func:`tilt_rotation` of one tilt given by two numbers (a calibration's, a difference step's), computed once
+    (read-only)."""
+    R = tilt_rotation((tilt_x, tilt_y))
+    R.flags.writeable = False
+    return R
+
+
+def _rotation(tilt_xy: ArrayLike) -> _F:
+    """:func:`tilt_rotation` of ``tilt_xy``, from the cache of :func:`_fixed_tilt_rotation` for a tuple of two
+    numbers (the form calibrations hold their tilt in)."""
+    if type(tilt_xy) is tuple and len(tilt_xy) == 2:
+        return _fixed_tilt_rotation(float(tilt_xy[0]), float(tilt_xy[1]))
+    return tilt_rotation(tilt_xy)
+
+
 def untilt(points: ArrayLike, centre: ArrayLike, tilt_xy: ArrayLike) -> _F:
     """World points (..., 3) as a VERTICAL camera at ``centre`` would have to see them to image them where a
     camera tilted by the rotation vector ``(tilt_x, tilt_y, 0)`` (rad, about world x and y) does: ``c + R^T (p -
     c)``, ``R`` the tilt (:func:`tilt_rotation`). A vertical camera model projecting these gives the tilted
     camera's pixels."""
     p = np.asarray(points, dtype=float)
-    t = np.asarray(tilt_xy, dtype=float)
-    if not np.any(t):
-        return p.copy()
+    if type(tilt_xy) is tuple and len(tilt_xy) == 2:
+        if tilt_xy == (0.0, 0.0):
+            return p.copy()
+        R = _rotation(tilt_xy)
+    else:
+        t = np.asarray(tilt_xy, dtype=float)
+        if not np.any(t):
+            return p.copy()
+        R = tilt_rotation(t[:2])
     c = np.asarray(centre, dtype=float)
-    return c + (p - c) @ tilt_rotation(t[:2])  # row vectors: (R^T d)^T = d^T R
+    return c + (p - c) @ R  # row vectors: (R^T d)^T = d^T R
 
 
 def rectify(
@@ -150,7 +174,7 @@ def rectify(
     q = np.asarray(uv_c, dtype=float)
     c = np.asarray(center, dtype=float)
     f = np.asarray(focal_c, dtype=float)
-    R = tilt_rotation(tilt_xy)
+    R = _rotation(tilt_xy)
     if inverse:
         R = np.swapaxes(R, -1, -2)
     cy, sy = np.cos(yaw), np.sin(yaw)
@@ -168,20 +192,22 @@ def rectify(
     return out
 
 
+_JACOBIAN_STEP = 1e-3
+"""The step h (corrected px) of :func:`rectify_jacobian`'s central differences."""
+_JACOBIAN_ENDS = np.array([[1.0, 0.0], [-1.0, -0.0], [0.0, 1.0], [-0.0, -1.0]]) * _JACOBIAN_STEP
+"""Its ends: +-h along u, then along v (``q - e`` taken as ``q + (-e)``: the same numbers)."""
+
+
 def rectify_jacobian(
     uv_c: ArrayLike, center: ArrayLike, focal_c: float | ArrayLike, yaw: float | ArrayLike, tilt_xy: ArrayLike
 ) -> _F:
     """d :func:`rectify` / d uv_c (..., 2, 2) at corrected pixels (..., 2), by central differences (exact to
-    ~1e-9 for the homography)."""
+    ~1e-9 for the homography), the four ends rectified in one call."""
     q = np.asarray(uv_c, dtype=float)
-    h = 1e-3
+    ends = rectify(q + _JACOBIAN_ENDS.reshape(4, *(1,) * (q.ndim - 1), 2), center, focal_c, yaw, tilt_xy)
     J = np.empty((*q.shape[:-1], 2, 2))
     for k in range(2):
-        e = np.zeros(2)
-        e[k] = h
-        J[..., :, k] = (
-            rectify(q + e, center, focal_c, yaw, tilt_xy) - rectify(q - e, center, focal_c, yaw, tilt_xy)
-        ) / (2 * h)
+        J[..., :, k] = (ends[2 * k] - ends[2 * k + 1]) / (2 * _JACOBIAN_STEP)
     return J
 
 
@@ -330,8 +356,9 @@ def camera_pose(U_R: ArrayLike, center: ArrayLike, s: ArrayLike, alpha: ArrayLik
     x = s * (U_R[..., 0] - c[..., 0])
     y = -s * (U_R[..., 1] - c[..., 1])
     t = wrap_angle(-U_R[..., 2] - alpha)
-    x, y, t = np.broadcast_arrays(x, y, t)
-    return np.stack([x, y, t], axis=-1)
+    out = np.empty((*np.broadcast(x, y, t).shape, 3))
+    out[..., 0], out[..., 1], out[..., 2] = x, y, t
+    return out
 
 
 def camera_pose_jacobian(s: ArrayLike) -> _F:
@@ -352,7 +379,8 @@ def scale_covariance(C_UR: ArrayLike, s: ArrayLike) -> _F:
     if C.ndim < 2 or C.shape[-2:] != (3, 3):
         raise ValueError(f"C_UR must have shape (..., 3, 3), got shape {C.shape}")
     s = _arr(s, "s")
-    sv = np.stack(np.broadcast_arrays(s, -s, -np.ones_like(s)), axis=-1)
+    sv = np.empty((*s.shape, 3))
+    sv[..., 0], sv[..., 1], sv[..., 2] = s, -s, -1.0
     return C * sv[..., :, None] * sv[..., None, :]
 
 
@@ -418,6 +446,10 @@ def hypotenuse_pose(
     return X_R, _sym(_sandwich(J_K, C_Rp))  # eq. 22
 
 
+_I3 = np.eye(3)
+_I3.flags.writeable = False
+
+
 def fuse_two(x1: ArrayLike, C1: ArrayLike, x2: ArrayLike, C2: ArrayLike) -> tuple[_F, _F]:
     """Static Kalman fusion of two independent estimates of one pose (eq. 23), vectorised.
 
@@ -437,8 +469,8 @@ def fuse_two(x1: ArrayLike, C1: ArrayLike, x2: ArrayLike, C2: ArrayLike) -> tupl
     e[..., 2] = wrap_angle(e[..., 2])
     x = x1 + (K @ e[..., None])[..., 0]
     x[..., 2] = wrap_angle(x[..., 2])
-    I_K = np.eye(3) - K
-    C = _sandwich(I_K, C1) + _sandwich(K, np.broadcast_to(C2, K.shape))
+    I_K = _I3 - K
+    C = _sandwich(I_K, C1) + _sandwich(K, C2 if C2.shape == K.shape else np.broadcast_to(C2, K.shape))
     return x, _sym(C)
 
 
