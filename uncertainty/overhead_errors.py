@@ -32,8 +32,9 @@ A fix reports ``cov = C_frame + C_sys``. Pure NumPy.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Protocol
+from dataclasses import asdict, dataclass, field, fields, replace
+from functools import lru_cache
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -188,7 +189,9 @@ class FrameNoise:
         rho = np.minimum(np.asarray(r, dtype=float), self.r_data_px) / RADIUS_NORM
         c = np.asarray(self.coefficients_px2, dtype=float)
         m = len(self.powers)
-        D = np.stack([rho ** (2 * k) for k in self.powers], axis=-1)
+        D = np.empty((*rho.shape, m))
+        for j, k in enumerate(self.powers):
+            D[..., j] = rho ** (2 * k)
         return np.maximum(c[0] + D @ c[1 : 1 + m], 0.0), np.maximum(c[0] + D @ c[1 + m :], 0.0)
 
 
@@ -243,7 +246,8 @@ class OverheadSystematics:
     centroid_px: float = 0.0
 
     def __post_init__(self) -> None:
-        for k, v in asdict(self).items():
+        for f in fields(self):
+            k, v = f.name, getattr(self, f.name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"OverheadSystematics.{k} must be a finite standard deviation >= 0, got {v!r}")
 
@@ -423,104 +427,26 @@ def predict_fix(
     n = P0.shape[0]
     L = np.asarray(leds.positions(), dtype=float)
     vis = np.ones((n, 4), dtype=bool) if visible is None else np.broadcast_to(np.asarray(visible, dtype=bool), (n, 4))
-    h = float(leds.height)
-    alphas = diagonal_alphas(L)
+    const = _constants(calib, errors)
     raw, usable, valid, reason = led_pixels(calib, P0, L, vis)
     CD = frame_cov(calib, noise, raw)
-    p0 = _vector(calib)
-    nt = len(calib.theta_coeffs)
-    z = float(calib.position[2])
-
-    center, a, xy, yaw, tilt = _unpack(p0, nt)
-    mean, C_frame, d0, d1 = chain_estimate(
-        correct_with(raw, center, a, yaw, tilt),
-        CD,
-        usable,
-        valid,
-        (z - h) * a[0],
-        center,
-        alphas,
-        (xy[0], xy[1], z),
-        yaw,
-    )
-    diffs = _Differences(CD, usable, valid, h, alphas, nt, p0, z)
-    # every central difference is queued (its source's next column, the two ends), then evaluated in one call
-    queued: list[tuple[str, int]] = []
-
-    def queue(name: str, plus: tuple[Any, ...], minus: tuple[Any, ...], step: float) -> None:
-        queued.append((name, diffs.add(plus, minus, step)))
-
-    variances: dict[str, _F] = {}
-    world = led_world(P0, L)
-    if errors is not None:
-        S = np.asarray(errors.parameter_cov, dtype=float)
-        if S.shape != (p0.size, p0.size):
-            raise ValueError(f"parameter_cov is {S.shape}, the calibration has {p0.size} parameters")
-        free = np.flatnonzero(np.diag(S) > 0)
-        for k in free:
-            step = 1e-4 * math.sqrt(S[k, k])
-            e = np.zeros(p0.size)
-            e[k] = step
-            queue("calibration", (raw, p0 + e), (raw, p0 - e), step)
-        pos = calib.position
-        for name, sigma in (
-            ("tilt_x", systematics.tilt),
-            ("tilt_y", systematics.tilt),
-            ("height", systematics.height_m),
-        ):
-            if sigma <= 0.0 or name not in errors.modes:
-                continue
-            step = 1e-4
-            refit = np.asarray(errors.modes[name], dtype=float)
-            ends = []
-            for sgn in (1.0, -1.0):
-                if name == "height":  # a camera dz higher sees the LEDs as points dz lower
-                    seen = world - np.array([0.0, 0.0, sgn * step])
-                else:
-                    seen = untilt(world, pos, (sgn * step, 0.0) if name == "tilt_x" else (0.0, sgn * step))
-                ends.append((seen, p0 + sgn * step * refit))
-            moved = _seen(calib, [w for w, _ in ends], usable, raw)
-            queue(name, (moved[0], ends[0][1]), (moved[1], ends[1][1]), step)
-            variances[name] = np.array([sigma * sigma * variance_factor])
-    if systematics.led_position_m > 0.0:
-        step = 1e-5
-        c, s = np.cos(P0[:, 2]), np.sin(P0[:, 2])
-        axes = (np.stack([c, s, 0 * c], -1), np.stack([-s, c, 0 * c], -1))  # the robot's x and y in the world
-        shifted = []
-        for i in range(4):
-            for ax in range(2):
-                for sgn in (1.0, -1.0):
-                    w = world.copy()
-                    w[:, i] += sgn * step * axes[ax]
-                    shifted.append(w)
-        moved = _seen(calib, shifted, usable, raw)
-        for col in range(8):
-            queue("led_placement", (moved[2 * col],), (moved[2 * col + 1],), step)
-        variances["led_placement"] = np.full(8, systematics.led_position_m**2 * variance_factor)
+    # the estimate and every source's central differences (the two ends of its columns), evaluated in one call
+    diffs = _Differences(raw, CD, usable, valid, float(leds.height), diagonal_alphas(L), const)
+    if errors is not None and const.free_steps.size:
+        held = raw[None].repeat(const.free_steps.size, axis=0)  # the LEDs' raw pixels held
+        diffs.add("calibration", held, held, const.free_steps, *const.free_ends)
+    modes = [] if errors is None else [m for m in MODE_NAMES if m in const.mode_ends and _sigma(systematics, m) > 0]
+    variances = _queue_world_sources(diffs, calib, P0, L, modes, systematics, variance_factor)
     offsets = centroid_offset_cov(calib.center, noise, raw, systematics.centroid_px)
     if offsets is not None:
-        step = 1e-4
-        for i in range(4):
-            for ax in range(2):
-                e = np.zeros((4, 2))
-                e[i, ax] = step
-                queue("centroid", (raw + e,), (raw - e,), step)
+        diffs.add("centroid", raw + _CENTROID_ENDS, raw - _CENTROID_ENDS, _CENTROID_STEPS)
     if noise.radial_correlation != 0.0:
-        step = 1e-3
-        sd = radial_sd(calib.center, noise, raw, usable)
-        for i in range(4):
-            e = np.zeros_like(raw)
-            e[:, i] = step * sd[:, i]
-            queue("radial", (raw + e,), (raw - e,), step)
-    derivative = diffs.run()
-    columns: dict[str, list[_F]] = {}
-    for name, column in queued:
-        columns.setdefault(name, []).append(derivative[column])
-    J = {name: np.stack(cols, axis=-1) for name, cols in columns.items()}
+        outward = _RADIAL_STEP * radial_sd(calib.center, noise, raw, usable) * _LED_MASKS
+        diffs.add("radial", raw + outward, raw - outward, _RADIAL_STEPS)
+    mean, C_frame, d0, d1, J = diffs.run()
     sources: dict[str, _F] = {}
     if "calibration" in J:
-        Sf = S[np.ix_(free, free)]
-        sources["calibration"] = np.einsum("nia,ab,njb->nij", J["calibration"], Sf, J["calibration"])
+        sources["calibration"] = np.einsum("nia,ab,njb->nij", J["calibration"], const.S_free, J["calibration"])
     for name, var in variances.items():
         sources[name] = np.einsum("nia,a,nja->nij", J[name], var, J[name])
     if offsets is not None:
@@ -540,8 +466,9 @@ def predict_fix(
     area = np.full(n, np.nan)
     if np.any(valid):
         area[valid] = area95(cov[valid]) * _CM2_PER_M2
-    for arr in (mean, cov, C_frame, C_sys, shared, *sources.values()):
-        arr[~valid] = np.nan
+    if not valid.all():
+        for arr in (mean, cov, C_frame, C_sys, shared, *sources.values()):
+            arr[~valid] = np.nan
     return FixPrediction(
         mean, cov, C_frame, C_sys, shared, valid, reason, (d0.view(np.int8) + d1.view(np.int8)), area, sources
     )
@@ -580,69 +507,256 @@ def radial_sd(center: ArrayLike, noise: FrameNoise, raw: _F, usable: NDArray[np.
     return np.sqrt(p_r)[..., None] * unit * usable[..., None]
 
 
+class _Camera(NamedTuple):
+    """The fields of a calibration :func:`predict_fix` reads (what :func:`_vector` packs), as a hashable key."""
+
+    center: tuple[float, ...]
+    theta_coeffs: tuple[float, ...]
+    position: tuple[float, ...]
+    yaw: float
+    tilt: tuple[float, ...]
+
+
+class _Fit(NamedTuple):
+    """The fields of :class:`CalibrationErrors` :func:`predict_fix` reads, as a hashable key."""
+
+    shape: tuple[int, ...]
+    parameter_cov: bytes
+    modes: tuple[tuple[str, tuple[float, ...]], ...]
+
+
+@dataclass(frozen=True, eq=False)
+class _Constants:
+    """What :func:`predict_fix` reads of a calibration and of its fit's errors, computed once for them
+    (:func:`_constants`): the parameter vector ``p0`` (:func:`_vector`), the camera height ``z``, the number of
+    theta coefficients ``nt``; the central differences of the calibration's own error: a step for each parameter
+    the fit has a variance for (``free_steps``, 1e-4 of its sd) and the parameter vectors at their ends
+    (``free_ends`` (2, k, p): ``p0 + step e_k``, ``p0 - step e_k``), the covariance ``S_free`` of those
+    parameters; for each mode of :attr:`CalibrationErrors.modes` the parameter vectors its refit gives at
+    +-:data:`_MODE_STEP` (``mode_ends`` name -> (2, p))."""
+
+    p0: _F
+    nt: int
+    z: float
+    free_steps: _F
+    free_ends: _F
+    S_free: _F
+    mode_ends: dict[str, _F]
+
+
+def _constants(calib: PolynomialCamera, errors: CalibrationErrors | None) -> _Constants:
+    """:class:`_Constants` of ``calib`` and ``errors``, cached by the values they are computed from (the
+    calibration's centre, theta coefficients, position, yaw and tilt; the errors' parameter covariance and modes):
+    an ``OverheadCalibration`` and its ``FastCalibration`` twin share them, and neither an object's identity nor
+    a later change to its arrays can hand one calibration another's."""
+    cam = _Camera(
+        tuple(calib.center), tuple(calib.theta_coeffs), tuple(calib.position), float(calib.yaw), tuple(calib.tilt)
+    )
+    if errors is None:
+        return _constants_of(cam, None)
+    S = np.asarray(errors.parameter_cov, dtype=float)
+    modes = tuple((name, tuple(float(v) for v in refit)) for name, refit in sorted(errors.modes.items()))
+    return _constants_of(cam, _Fit(S.shape, S.tobytes(), modes))
+
+
+@lru_cache(maxsize=32)
+def _constants_of(cam: _Camera, fit: _Fit | None) -> _Constants:
+    """:class:`_Constants` computed (:func:`_constants`)."""
+    p0 = _vector(cam)
+    p0.flags.writeable = False
+    none = np.zeros((2, 0, p0.size))
+    if fit is None:
+        return _Constants(p0, len(cam.theta_coeffs), float(cam.position[2]), np.zeros(0), none, np.zeros((0, 0)), {})
+    S = np.frombuffer(fit.parameter_cov, dtype=float).reshape(fit.shape)
+    if S.shape != (p0.size, p0.size):
+        raise ValueError(f"parameter_cov is {S.shape}, the calibration has {p0.size} parameters")
+    free = np.flatnonzero(np.diag(S) > 0)
+    steps = 1e-4 * np.sqrt(S[free, free])
+    e = np.zeros((free.size, p0.size))
+    e[np.arange(free.size), free] = steps
+    mode_ends = {
+        name: np.stack([p0 + sgn * _MODE_STEP * np.asarray(refit) for sgn in (1.0, -1.0)]) for name, refit in fit.modes
+    }
+    out = _Constants(
+        p0,
+        len(cam.theta_coeffs),
+        float(cam.position[2]),
+        steps,
+        np.stack([p0 + e, p0 - e]),
+        S[np.ix_(free, free)],
+        mode_ends,
+    )
+    for a in (out.free_steps, out.free_ends, out.S_free, *mode_ends.values()):
+        a.flags.writeable = False
+    return out
+
+
+_MODE_STEP = 1e-4
+"""Central-difference step of the modes (rad of tilt, m of height)."""
+_MODE_STEPS = np.array([_MODE_STEP])
+_PLACEMENT_STEPS = np.full(8, 1e-5)
+"""Steps (m) of the LEDs' placement, each LED along the robot's x and y."""
+_CENTROID_STEPS = np.full(8, 1e-4)
+"""Steps (raw px) of the LEDs' centroid offsets, each LED along u and v."""
+_CENTROID_ENDS = np.zeros((8, 1, 4, 2))
+_CENTROID_ENDS[np.arange(8), 0, np.arange(8) // 2, np.arange(8) % 2] = _CENTROID_STEPS
+"""The centroid differences' pixel offsets (column 2 i + axis moves LED i along u or v)."""
+_RADIAL_STEP = 1e-3
+"""Step of the LEDs' shared radial error, in radial standard deviations."""
+_RADIAL_STEPS = np.full(4, _RADIAL_STEP)
+_LED_MASKS = np.eye(4).reshape(4, 1, 4, 1)
+"""Column i of a per-LED difference moves LED i only."""
+for _a in (_MODE_STEPS, _PLACEMENT_STEPS, _CENTROID_STEPS, _CENTROID_ENDS, _RADIAL_STEPS, _LED_MASKS):
+    _a.flags.writeable = False
+
+
+def _mode_worlds(world: _F, position: tuple[float, float, float], name: str) -> tuple[_F, _F]:
+    """The LEDs' world positions (n, 4, 3) as a camera with +-:data:`_MODE_STEP` of mode ``name`` would image
+    them were it the calibrated one: tilted (:func:`uncertainty.overhead.untilt`), or higher (a camera dz higher
+    sees the LEDs as points dz lower)."""
+    ends = []
+    for sgn in (1.0, -1.0):
+        step = sgn * _MODE_STEP
+        if name == "height":
+            ends.append(world - np.array([0.0, 0.0, step]))
+        else:
+            ends.append(untilt(world, position, (step, 0.0) if name == "tilt_x" else (0.0, step)))
+    return ends[0], ends[1]
+
+
+def _placement_worlds(world: _F, poses: _F) -> _F:
+    """The LEDs' world positions (16, n, 4, 3) with one LED moved by +-1e-5 m along the robot's x or y: LED i,
+    axis, sign at ``(2 i + axis) 2 + (0 for +, 1 for -)``."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    axes = np.stack([np.stack([c, s, 0 * c], -1), np.stack([-s, c, 0 * c], -1)])  # the robot's x and y in the world
+    step = np.array([1.0, -1.0]) * _PLACEMENT_STEPS[0]
+    moves = step[None, :, None, None] * axes[:, None]  # (axis, sign, n, 3)
+    out = np.repeat(world[None], 16, axis=0).reshape(4, 2, 2, *world.shape)
+    for i in range(4):
+        out[i, :, :, :, i] += moves
+    return out.reshape(16, *world.shape)
+
+
+def _sigma(systematics: OverheadSystematics, mode: str) -> float:
+    """The standard deviation of ``mode`` (:data:`MODE_NAMES`) in ``systematics``."""
+    return systematics.height_m if mode == "height" else systematics.tilt
+
+
+def _queue_world_sources(
+    diffs: _Differences,
+    calib: PolynomialCamera,
+    poses: _F,
+    L: _F,
+    modes: list[str],
+    systematics: OverheadSystematics,
+    variance_factor: float,
+) -> dict[str, _F]:
+    """Queue the sources that move the LEDs in the world -- the ``modes`` (each with the refit of the calibration's
+    fit, :attr:`_Constants.mode_ends`) and the LEDs' placement on the robot -- their world ends projected in one
+    call (:func:`_seen`); returns each one's variances (``variance_factor`` times the squared sd)."""
+    placement = systematics.led_position_m > 0.0
+    if not (modes or placement):
+        return {}
+    world = led_world(poses, L)
+    worlds = [w for name in modes for w in _mode_worlds(world, calib.position, name)]
+    if placement:
+        worlds.extend(_placement_worlds(world, poses))
+    moved = _seen(calib, worlds, diffs.usable, diffs.raw)
+    variances: dict[str, _F] = {}
+    for k, name in enumerate(modes):
+        ends = diffs.const.mode_ends[name]
+        diffs.add(name, moved[2 * k : 2 * k + 1], moved[2 * k + 1 : 2 * k + 2], _MODE_STEPS, ends[:1], ends[1:])
+        sigma = _sigma(systematics, name)
+        variances[name] = np.array([sigma * sigma * variance_factor])
+    if placement:
+        shifted = moved[2 * len(modes) :]
+        diffs.add("led_placement", shifted[0::2], shifted[1::2], _PLACEMENT_STEPS)
+        variances["led_placement"] = np.full(8, systematics.led_position_m**2 * variance_factor)
+    return variances
+
+
 class _Differences:
-    """Central differences of the estimate of eq. 3-8, 20-23 (n poses, the fix's ``CD``, ``usable``, ``valid``)
-    with respect to the raw pixels and the calibration's parameter vector: :meth:`add` queues the two ends (raw
-    pixels (n, 4, 2), optionally a parameter vector, default the calibration's ``p0``), :meth:`run` evaluates
-    all of them in one vectorised call of the chain (one calibration per row) and returns the derivatives
-    (n, 3) in the order added, the heading difference wrapped."""
+    """The estimate of eq. 3-8, 20-23 of n poses (their raw pixels ``raw``, the fix's ``CD``, ``usable``,
+    ``valid``) and its central differences with respect to the raw pixels and the calibration's parameter vector:
+    :meth:`add` queues a source's columns by their two ends (raw pixels (k, n, 4, 2), parameter vectors (k, p),
+    default the calibration's), :meth:`run` evaluates the estimate and every end in one vectorised call of the
+    chain (one calibration per row)."""
 
     def __init__(
         self,
+        raw: _F,
         CD: _F,
         usable: NDArray[np.bool_],
         valid: NDArray[np.bool_],
         h: float,
         alphas: _F,
-        nt: int,
-        p0: _F,
-        z: float,
+        const: _Constants,
     ) -> None:
-        self.CD, self.usable, self.valid, self.h, self.alphas, self.nt, self.p0, self.z = (
+        self.raw, self.CD, self.usable, self.valid, self.h, self.alphas, self.const = (
+            raw,
             CD,
             usable,
             valid,
             h,
             alphas,
-            nt,
-            p0,
-            z,
+            const,
         )
-        self.ends: list[tuple[_F, _F]] = []
-        self.steps: list[float] = []
+        self.names: list[str] = []
+        self.raw_ends: tuple[list[_F], list[_F]] = ([], [])
+        self.p_ends: tuple[list[_F], list[_F]] = ([], [])
+        self.steps: list[_F] = []
 
-    def add(self, plus: tuple[Any, ...], minus: tuple[Any, ...], step: float) -> int:
-        """Queue one difference: ``plus`` and ``minus`` are ``(raw,)`` or ``(raw, p)``; returns its index."""
-        for raw, *p in (plus, minus):
-            self.ends.append((raw, p[0] if p else self.p0))
-        self.steps.append(step)
-        return len(self.steps) - 1
+    def add(
+        self, name: str, plus: _F, minus: _F, steps: _F, p_plus: _F | None = None, p_minus: _F | None = None
+    ) -> None:
+        """Queue source ``name``'s columns: their ends' raw pixels ``plus``, ``minus`` (k, n, 4, 2), parameter
+        vectors ``p_plus``, ``p_minus`` (k, p) (default the calibration's) and ``steps`` (k,)."""
+        held = self.const.p0[None].repeat(len(steps), axis=0)
+        self.names.append(name)
+        for ends, value in zip(self.raw_ends, (plus, minus), strict=True):
+            ends.append(value)
+        for ends, p in zip(self.p_ends, (p_plus, p_minus), strict=True):
+            ends.append(held if p is None else p)
+        self.steps.append(steps)
 
-    def run(self) -> list[_F]:
-        if not self.ends:
-            return []
-        n, k = self.CD.shape[0], len(self.ends)
-        raw = np.concatenate([r for r, _ in self.ends])
-        P = np.repeat(np.stack([p for _, p in self.ends]), n, axis=0)
-        nt = self.nt
+    def run(self) -> tuple[_F, _F, NDArray[np.bool_], NDArray[np.bool_], dict[str, _F]]:
+        """The estimate (n, 3), its covariance (n, 3, 3), the diagonals it used ((n,), (n,)) and each source's
+        derivatives (n, 3, k) in the order of its columns, the heading's differences wrapped."""
+        n, nt, z = self.raw.shape[0], self.const.nt, self.const.z
+        raw = np.concatenate([self.raw[None], *self.raw_ends[0], *self.raw_ends[1]])
+        P = np.repeat(np.concatenate([self.const.p0[None], *self.p_ends[0], *self.p_ends[1]]), n, axis=0)
+        rows = raw.shape[0]
         a = P[:, 2 : 2 + nt] / RADIUS_NORM ** (2 * np.arange(nt) + 1)
         center = P[:, :2]
-        uvc = correct_with(raw, center[:, None, :], a[:, None, :], P[:, 4 + nt, None], P[:, None, 5 + nt : 7 + nt])
-        mean, _, _, _ = chain_estimate(
+        uvc = correct_with(
+            raw.reshape(rows * n, 4, 2),
+            center[:, None, :],
+            a[:, None, :],
+            P[:, 4 + nt, None],
+            P[:, None, 5 + nt : 7 + nt],
+        )
+        mean, cov, d0, d1 = chain_estimate(
             uvc,
-            np.tile(self.CD, (k, 1, 1, 1)),
-            np.tile(self.usable, (k, 1)),
-            np.tile(self.valid, k),
-            (self.z - self.h) * a[:, 0],
+            self.CD[None].repeat(rows, axis=0).reshape(rows * n, 4, 2, 2),
+            self.usable[None].repeat(rows, axis=0).reshape(rows * n, 4),
+            self.valid[None].repeat(rows, axis=0).reshape(rows * n),
+            (z - self.h) * a[:, 0],
             center,
             self.alphas,
-            (P[:, 2 + nt], P[:, 3 + nt], self.z),
+            (P[:, 2 + nt], P[:, 3 + nt], z),
             P[:, 4 + nt],
         )
-        ends = mean.reshape(k, n, 3)
-        d = ends[0::2] - ends[1::2]
+        ends = mean.reshape(rows, n, 3)
+        k = (rows - 1) // 2
+        d = ends[1 : 1 + k] - ends[1 + k :]
         d[..., 2] = (d[..., 2] + np.pi) % (2.0 * np.pi) - np.pi
-        return [d[i] / (2.0 * step) for i, step in enumerate(self.steps)]
+        if k:
+            d /= 2.0 * np.concatenate(self.steps)[:, None, None]
+        J, at = {}, 0
+        for name, steps in zip(self.names, self.steps, strict=True):
+            J[name] = d[at : at + len(steps)].transpose(1, 2, 0).copy()
+            at += len(steps)
+        return ends[0], cov[:n], d0[:n], d1[:n], J
 
 
 def _seen(calib: Any, worlds: list[_F], usable: NDArray[np.bool_], raw: _F) -> _F:
