@@ -102,16 +102,16 @@ def area95(cov_batch: ArrayLike, p: float = 0.95) -> NDArray[np.float64]:
     C = np.asarray(cov_batch, dtype=float)
     if C.ndim < 2 or C.shape[-2:] not in ((2, 2), (3, 3)):
         raise ValueError(f"cov_batch must have shape (..., 2, 2) or (..., 3, 3), got shape {C.shape}")
-    if not np.all(np.isfinite(C[..., :2, :2])):
+    if not np.isfinite(C[..., :2, :2]).all():
         raise ValueError("cov_batch has non-finite xy entries (NaN or inf)")
     sxx, syy, sxy, syx = C[..., 0, 0], C[..., 1, 1], C[..., 0, 1], C[..., 1, 0]
     scale = np.maximum(np.abs(sxx), np.abs(syy))
-    if np.any(np.abs(sxy - syx) > 1e-12 + 1e-8 * scale):
+    if (np.abs(sxy - syx) > 1e-12 + 1e-8 * scale).any():
         raise ValueError("cov_batch xy blocks are not symmetric within tolerance")
     sxy = 0.5 * (sxy + syx)
     det = sxx * syy - sxy * sxy
     bad = (sxx < 0.0) | (syy < 0.0) | (det < -1e-9 * (sxx * syy + sxy * sxy) - 1e-24)
-    if np.any(bad):
+    if bad.any():
         raise ValueError(f"cov_batch has {int(np.count_nonzero(bad))} xy block(s) not positive semi-definite")
     return np.pi * k * np.sqrt(np.maximum(det, 0.0))
 

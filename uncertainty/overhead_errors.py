@@ -422,7 +422,7 @@ def predict_fix(
     variances of the drawn sources (tilt, height, LED placement: e.g. 0.973 for normals truncated at 3 sigma).
     """
     P0 = np.asarray(poses, dtype=float).reshape(-1, 3)
-    if not np.all(np.isfinite(P0)):
+    if not np.isfinite(P0).all():
         raise ValueError("poses contain non-finite values")
     n = P0.shape[0]
     L = np.asarray(leds.positions(), dtype=float)
@@ -464,7 +464,7 @@ def predict_fix(
     C_sys = 0.5 * (C_sys + np.swapaxes(C_sys, -1, -2))
     cov = C_frame + C_sys
     area = np.full(n, np.nan)
-    if np.any(valid):
+    if valid.any():
         area[valid] = area95(cov[valid]) * _CM2_PER_M2
     if not valid.all():
         for arr in (mean, cov, C_frame, C_sys, shared, *sources.values()):
