@@ -12,7 +12,8 @@ array's largest entry), every flag and reason exactly. The same module records t
 (``python tests/test_led_pose_pinned.py --record``), which is only right on the code the values are meant to
 pin.
 
-A batch of poses and each pose alone give the same prediction (the single-pose path is the batched one).
+A batch of poses and each pose alone give the same prediction (the single-pose path is the batched one), and
+the per-calibration constants predict_fix caches follow the values they are computed from.
 """
 
 from __future__ import annotations
@@ -283,6 +284,30 @@ def test_a_batch_predicts_each_pose_as_alone(lab):
             assert sorted(one.sources) == sorted(batch.sources)
             for key in one.sources:
                 _same(one.sources[key][0], batch.sources[key][i], f"{name}/{i}/{key}")
+
+
+def test_the_cached_calibration_constants_follow_the_values(lab):
+    """predict_fix's per-calibration constants are keyed by the values they come from: a calibration rebuilt
+    with other values, or whose errors' covariance array was changed in place, predicts as a fresh one would."""
+    calib = load_calibration(lab, "cam_west", None)
+    assert calib.errors is not None and calib.frame_noise is not None
+    leds = lab.robot(ROBOT).leds
+    pose = np.asarray(POSES["cam_west"][1:2])
+    scen = overhead_systematics(lab, "cam_west", ROBOT)
+
+    def predicted(c: OverheadCalibration, errors: Any) -> np.ndarray:
+        return predict_fix(c.fast, c.frame_noise, errors, pose, leds, scen).cov_sys[0]
+
+    first = predicted(calib, calib.errors)
+    moved = dataclasses.replace(calib, yaw=calib.yaw + 0.01)
+    assert not np.allclose(predicted(moved, calib.errors), first, rtol=1e-6, atol=0.0)
+    errors = dataclasses.replace(calib.errors, parameter_cov=np.array(calib.errors.parameter_cov, dtype=float))
+    np.testing.assert_array_equal(predicted(calib, errors), first)
+    errors.parameter_cov[:] *= 4.0  # the same object, its array changed
+    bigger = predicted(calib, errors)
+    fresh = dataclasses.replace(errors, parameter_cov=np.array(errors.parameter_cov))
+    np.testing.assert_array_equal(bigger, predicted(calib, fresh))
+    assert not np.allclose(bigger, first, rtol=1e-6, atol=0.0)
 
 
 if __name__ == "__main__":
