@@ -36,28 +36,35 @@ def test_the_wall_contrast_runs_from_the_bands_black_to_the_papers_white() -> No
     assert math.isnan(wall_contrast(unfit))
 
 
-def test_a_wall_like_the_calibrations_needs_no_correction() -> None:
-    c = backdrop_correction(_spread(1.7, 76.0), 0.55, SIGMA, WINDOWS, DEFAULT_CONFIG)
-    assert np.allclose(c.offset_px, 0.0) and np.allclose(c.sigma_px, 0.0)
+def test_a_wall_within_the_calibrations_range_needs_no_correction() -> None:
+    for calibrated in ((0.55, 0.55), (0.5, 0.6)):
+        c = backdrop_correction(_spread(1.7, 76.0), calibrated, SIGMA, WINDOWS, DEFAULT_CONFIG)
+        assert np.all(c.offset_px == 0.0) and np.all(c.sigma_px == 0.0)
 
 
 def test_a_darker_wall_pulls_the_outer_edges_where_the_quiet_zone_is_narrow() -> None:
     """A band 1.7 px wide (a sheet about 5 m away: its quiet zone about 1 px) on a wall at 0.55 of the paper's white
     where the calibration's was at 0.85: the outer edges move by a tenth of a pixel or more, the inner ones hardly;
     with a quiet zone three times as wide the pull is smaller."""
-    near = backdrop_correction(_spread(1.7, 76.0), 0.85, SIGMA, WINDOWS, DEFAULT_CONFIG)
+    near = backdrop_correction(_spread(1.7, 76.0), (0.85, 0.85), SIGMA, WINDOWS, DEFAULT_CONFIG)
     assert np.all(np.abs(near.offset_px[4:]) > 0.05)
     assert np.all(np.abs(near.offset_px[:4]) < 0.2 * np.abs(near.offset_px[4:]))
     assert np.allclose(near.sigma_px, MODEL_UNCERTAINTY * np.abs(near.offset_px))
-    wide = backdrop_correction(_spread(5.1, 76.0), 0.85, SIGMA, WINDOWS, DEFAULT_CONFIG)
+    wide = backdrop_correction(_spread(5.1, 76.0), (0.85, 0.85), SIGMA, WINDOWS, DEFAULT_CONFIG)
     assert np.all(np.abs(wide.offset_px[4:]) < 0.5 * np.abs(near.offset_px[4:]))
-    brighter = backdrop_correction(_spread(1.7, 124.0), 0.85, SIGMA, WINDOWS, DEFAULT_CONFIG)
+    brighter = backdrop_correction(_spread(1.7, 124.0), (0.85, 0.85), SIGMA, WINDOWS, DEFAULT_CONFIG)
     assert np.all(np.sign(brighter.offset_px[4:]) == -np.sign(near.offset_px[4:]))
+    from_range = backdrop_correction(_spread(1.7, 76.0), (0.75, 0.95), SIGMA, WINDOWS, DEFAULT_CONFIG)
+    assert np.all(from_range.offset_px[4:] / near.offset_px[4:] > 0.0) and np.all(
+        from_range.offset_px[4:] / near.offset_px[4:] < 1.0
+    )  # from the range's nearer end, 0.75: less than from 0.85
 
 
-def test_no_outer_frame_and_no_calibrated_contrast_give_no_correction() -> None:
+def test_no_outer_frame_and_no_measured_contrast_give_no_correction() -> None:
     windows = WINDOWS.copy()
     windows[4:] = np.nan
-    c = backdrop_correction(_spread(1.7, 76.0), 0.85, SIGMA, windows, DEFAULT_CONFIG)
+    c = backdrop_correction(_spread(1.7, 76.0), (0.85, 0.85), SIGMA, windows, DEFAULT_CONFIG)
     assert np.all(c.offset_px == 0.0)
-    assert np.all(backdrop_correction(_spread(1.7, 76.0), math.nan, SIGMA, WINDOWS, DEFAULT_CONFIG).offset_px == 0.0)
+    spread = _spread(1.7, 76.0)
+    unfit = FrameSpread(spread.sigma_px, np.full((4, 4), np.nan), spread.misfit, spread.profiles)
+    assert np.all(backdrop_correction(unfit, (0.85, 0.85), SIGMA, WINDOWS, DEFAULT_CONFIG).offset_px == 0.0)

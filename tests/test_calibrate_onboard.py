@@ -194,4 +194,5 @@ def test_a_small_calibration_runs_end_to_end(tmp_path: Path, capsys: pytest.Capt
     cal = OnboardNoise.load(tmp_path / "lab" / "onboard_labmate.json")
     assert cal.response is not None and cal.spread is not None and cal.spread.frames >= 3
     assert cal.spread.wall_contrast is not None and 0.7 < cal.spread.wall_contrast < 0.95
+    assert cal.spread.wall_contrast_range is not None
     assert "onboard_labmate.json" in capsys.readouterr().out

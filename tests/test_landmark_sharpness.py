@@ -116,14 +116,20 @@ def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
     del old["spread"]
     assert OnboardNoise.from_dict(old).spread is None
     assert fit_spread([0.5, 0.7, float("nan"), 0.6]) == EdgeSpread(0.6, 0.7, 3)
-    assert fit_spread([0.5, 0.7, 0.6], [0.8, float("nan"), 0.9]).wall_contrast == pytest.approx(0.85)
+    fitted = fit_spread([0.5, 0.7, 0.6], [0.8, float("nan"), 0.9])
+    assert fitted.wall_contrast == pytest.approx(0.85)
+    assert fitted.wall_contrast_range == pytest.approx((0.8025, 0.8975))
     assert CALIBRATION.spread.wall_contrast is not None  # the shipped file (version 6) has the wall's contrast
     v5 = json.loads(path.read_text())
     v5["version"] = 5
-    del v5["spread"]["wall_contrast"]
-    assert OnboardNoise.from_dict(v5).spread == dataclasses.replace(CALIBRATION.spread, wall_contrast=None)
+    del v5["spread"]["wall_contrast"], v5["spread"]["wall_contrast_range"]
+    assert OnboardNoise.from_dict(v5).spread == dataclasses.replace(
+        CALIBRATION.spread, wall_contrast=None, wall_contrast_range=None
+    )
     with pytest.raises(ValueError):
         EdgeSpread(0.6, 0.7, 3, float("nan"))
+    with pytest.raises(ValueError):
+        EdgeSpread(0.6, 0.7, 3, 0.8, (0.85, 0.9))
     with pytest.raises(ValueError):
         EdgeSpread(0.8, 0.7)
 

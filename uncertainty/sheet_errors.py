@@ -340,12 +340,14 @@ class EdgeSpread:
     calibrated response (:class:`EdgeResponse`), by what :func:`vision.landmark.sharpness.detector_offsets`
     derives. ``wall_contrast``: the median over the same frames of the wall's grey level beside the sheet, from the
     band's black (0) to the paper's white (1) (:func:`vision.landmark.backdrop.wall_contrast`), whose pull on the
-    outer edges the response holds; None: not measured (no backdrop correction)."""
+    outer edges the response holds, and ``wall_contrast_range`` its 2.5 and 97.5 percentiles (a frame within them
+    is as the calibration's); None: not measured (no backdrop correction)."""
 
     sigma_px: float
     upper_px: float
     frames: int = 0
     wall_contrast: float | None = None
+    wall_contrast_range: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.sigma_px) and 0.0 < self.sigma_px <= self.upper_px < math.inf):
@@ -354,25 +356,32 @@ class EdgeSpread:
             )
         if self.wall_contrast is not None and not math.isfinite(self.wall_contrast):
             raise ValueError(f"EdgeSpread.wall_contrast must be finite or None, got {self.wall_contrast!r}")
+        r = self.wall_contrast_range
+        if r is not None and not (
+            self.wall_contrast is not None and all(map(math.isfinite, r)) and r[0] <= self.wall_contrast <= r[1]
+        ):
+            raise ValueError(f"EdgeSpread.wall_contrast_range must hold wall_contrast, got {r!r}")
 
-    def to_dict(self) -> dict[str, float | None]:
+    def to_dict(self) -> dict[str, Any]:
         """JSON-ready values."""
         return {
             "sigma_px": self.sigma_px,
             "upper_px": self.upper_px,
             "frames": self.frames,
             "wall_contrast": self.wall_contrast,
+            "wall_contrast_range": None if self.wall_contrast_range is None else list(self.wall_contrast_range),
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EdgeSpread:
         """Inverse of :meth:`to_dict`."""
-        contrast = d.get("wall_contrast")
+        contrast, spread = d.get("wall_contrast"), d.get("wall_contrast_range")
         return cls(
             float(d["sigma_px"]),
             float(d["upper_px"]),
             int(d.get("frames", 0)),
             None if contrast is None else float(contrast),
+            None if spread is None else (float(spread[0]), float(spread[1])),
         )
 
 

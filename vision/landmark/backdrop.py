@@ -11,10 +11,13 @@ are at 0.80): fixes 4.3-5.6 m away came out 3.8-6.4 cm too far, at squared Mahal
 The frame's own band profiles (:mod:`vision.landmark.sharpness`) give the wall's level beside each side: its
 contrast ``(wall - black) / (white - black)`` (:func:`wall_contrast`; 1 for a wall as white as the paper, 0 as
 black as the band). :func:`backdrop_correction` is, per side, the detector's offsets on the side's model profile
-with its measured levels less those with the wall at the calibration's contrast (``EdgeSpread.wall_contrast``),
-at the frame's measured spread: the change of the pull. Its standard deviation is its own size: the profile model
-(a Gaussian blur, a sharp paper edge) predicted about 70 % of the error a wall at 0.55 caused, and twice the error
-a white wall caused (there the pull itself was over-predicted).
+with its measured levels less those with the wall at the calibration's contrast, at the frame's measured spread:
+the change of the pull. A frame whose contrast lies within the calibration frames' own range
+(``EdgeSpread.wall_contrast_range``, their 2.5 and 97.5 percentiles) is as the calibration's and has none (within
+it the correction would follow the contrast estimate's noise from frame to frame: on the lab's frames that doubled
+the spread of a pose's fixes beyond what ``C_frame`` holds); beyond it the change is from the range's nearer end.
+Its standard deviation is half its size (:data:`MODEL_UNCERTAINTY`): the profile model (a Gaussian blur, a sharp
+paper edge) predicted about 70 % of the error a wall at 0.55 caused, and over-predicted the one of a white wall.
 """
 
 from __future__ import annotations
@@ -29,6 +32,10 @@ from vision.landmark.sharpness import FrameSpread, shows_band, side_offsets
 
 MODEL_UNCERTAINTY = 0.5
 """The standard deviation of a backdrop correction over its size (module docstring)."""
+
+SIGNIFICANCE = 2.0
+"""A frame's wall contrast is beyond the calibration's range where it lies beyond it by more than this many standard
+errors of the sides' contrasts (fewer than two sides that show the band: not judged)."""
 
 
 @dataclass(frozen=True)
@@ -50,29 +57,45 @@ def _band_sides(spread: FrameSpread) -> list[int]:
     return [k for k, lv in enumerate(levels) if np.all(np.isfinite(lv)) and lv[2] > lv[1] and shows_band(levels, k)]
 
 
+def _side_contrasts(spread: FrameSpread) -> np.ndarray:
+    """``(wall - black) / (white - black)`` of the fitted levels of each side that shows the band."""
+    lv = np.asarray(spread.levels, dtype=float).reshape(-1, 4)[_band_sides(spread)]
+    return (lv[:, 3] - lv[:, 1]) / (lv[:, 2] - lv[:, 1])
+
+
 def wall_contrast(spread: FrameSpread) -> float:
     """The wall's grey level beside the sheet over the paper's, from black (0) to white (1): the median over the
     sides that show the band (:func:`_band_sides`) of ``(wall - black) / (white - black)`` of their fitted levels
     (:class:`vision.landmark.sharpness.FrameSpread`); NaN where none does."""
-    lv = np.asarray(spread.levels, dtype=float).reshape(-1, 4)[_band_sides(spread)]
-    return float(np.median((lv[:, 3] - lv[:, 1]) / (lv[:, 2] - lv[:, 1]))) if lv.size else math.nan
+    c = _side_contrasts(spread)
+    return float(np.median(c)) if c.size else math.nan
 
 
 def backdrop_correction(
     spread: FrameSpread,
-    calibrated_contrast: float,
+    calibrated: tuple[float, float],
     sigma_px: float,
     windows: np.ndarray,
     config: LandmarkPipelineConfig,
 ) -> BackdropCorrection:
-    """The change of the detector's edge offsets from a wall of ``calibrated_contrast`` to the frame's (module
-    docstring) at the edge spread ``sigma_px``, with the sides' centroid half-``windows`` (8,) of the inner and the
+    """The change of the detector's edge offsets from a wall of the calibration's contrast to the frame's (module
+    docstring): zero for a frame whose contrast is within the ``calibrated`` range of the calibration's frames
+    (their 2.5 and 97.5 percentiles: the response holds those walls, and a correction there would be the contrast
+    estimate's noise) or beyond it by no more than :data:`SIGNIFICANCE` standard errors of the sides' contrasts,
+    else from the range's nearer end. At the edge spread ``sigma_px``, with the sides' centroid
+    half-``windows`` (8,) of the inner and the
     outer sides (NaN for the outer ones where the outer frame was not found: no correction there). A side that does
     not show the band (:func:`_band_sides`) takes the median levels of those that do. Zero where no side shows it.
     """
     zero = np.zeros(8)
-    contrast = wall_contrast(spread)
-    if not (math.isfinite(contrast) and math.isfinite(calibrated_contrast) and math.isfinite(sigma_px)):
+    sides = _side_contrasts(spread)
+    contrast = float(np.median(sides)) if sides.size else math.nan
+    nearest = min(max(contrast, calibrated[0]), calibrated[1])
+    if (
+        sides.size < 2
+        or not math.isfinite(sigma_px)
+        or abs(contrast - nearest) <= SIGNIFICANCE * float(np.std(sides, ddof=1) / math.sqrt(sides.size))
+    ):
         return BackdropCorrection(zero, zero, contrast)
     good = _band_sides(spread)
     levels = np.asarray(spread.levels, dtype=float).reshape(-1, 4)
@@ -83,10 +106,10 @@ def backdrop_correction(
         if not math.isfinite(win[1]):
             continue
         seen = levels[k] if k in good else typical
-        calibrated = seen.copy()
-        calibrated[3] = seen[1] + calibrated_contrast * (seen[2] - seen[1])
+        as_calibrated = seen.copy()
+        as_calibrated[3] = seen[1] + nearest * (seen[2] - seen[1])
         change = side_offsets(sigma_px, profile, seen, win, config) - side_offsets(
-            sigma_px, profile, calibrated, win, config
+            sigma_px, profile, as_calibrated, win, config
         )
         if np.all(np.isfinite(change)):
             offset[[k, 4 + k]] = change

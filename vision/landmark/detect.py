@@ -1586,10 +1586,10 @@ def _backdrop_terms(
     calibration's median), in ``det``'s diagnostics (``sharpness``); None without a measured spread, a calibrated
     response or the calibration's wall contrast."""
     calibrated = None if model is None or model.response is None else model.spread
-    if spread is None or calibrated is None or calibrated.wall_contrast is None:
+    if spread is None or calibrated is None or calibrated.wall_contrast_range is None:
         return None
     measured = spread.sigma_px_median
     sigma = max(measured, calibrated.sigma_px) if math.isfinite(measured) else calibrated.sigma_px
-    backdrop = backdrop_correction(spread, calibrated.wall_contrast, sigma, _side_windows(inner, outer), config)
+    backdrop = backdrop_correction(spread, calibrated.wall_contrast_range, sigma, _side_windows(inner, outer), config)
     det.diagnostics["sharpness"]["backdrop_offset_px"] = backdrop.offset_px.tolist()
     return backdrop

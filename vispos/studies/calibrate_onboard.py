@@ -405,7 +405,7 @@ def _decay(band_px: np.ndarray, var: np.ndarray, knots: tuple[float, ...]) -> np
 def fit_spread(spreads: list[float], contrasts: list[float] | None = None) -> EdgeSpread:
     """The calibration frames' edge spread (:class:`uncertainty.sheet_errors.EdgeSpread`) from each sensed frame's
     measured spread (pixels, :func:`vision.landmark.sharpness.measure_spread`; the not finite left out): their
-    median and largest value; and the median of the frames' wall ``contrasts``
+    median and largest value; and the median and the 2.5 and 97.5 percentiles of the frames' wall ``contrasts``
     (:func:`vision.landmark.backdrop.wall_contrast`; None, or none finite: not measured)."""
     v = np.asarray(spreads, dtype=float)
     v = v[np.isfinite(v)]
@@ -413,7 +413,10 @@ def fit_spread(spreads: list[float], contrasts: list[float] | None = None) -> Ed
         raise ValueError("no calibration frame's edge spread was measured")
     c = np.asarray([] if contrasts is None else contrasts, dtype=float)
     c = c[np.isfinite(c)]
-    return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size), float(np.median(c)) if c.size else None)
+    if c.size == 0:
+        return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size))
+    lo, mid, hi = (float(x) for x in np.percentile(c, [2.5, 50.0, 97.5]))
+    return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size), mid, (lo, hi))
 
 
 def calibrate_onboard(
