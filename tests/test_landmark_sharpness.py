@@ -137,10 +137,9 @@ def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
 # ------------------------------------------------------------------------------------ rendered frames
 @pytest.mark.slow
 def test_sharp_frames_are_unaffected(frames: dict) -> None:
-    """On the camera's own frames the measured spread is within the calibration's: no blur correction, and the fix
-    is the one without the check but for the backdrop's (:mod:`vision.landmark.backdrop`; the wall here is the
-    calibration's, so its correction is small: under half the fix's standard deviation, the covariance within
-    1 %); the spread is in the diagnostics."""
+    """On the camera's own frames the measured spread is within the calibration's and so is the wall's contrast: the
+    fix is exactly the one without the check (same pose, same covariance: no blur and no backdrop correction); the
+    spread is in the diagnostics."""
     assert CALIBRATION is not None and CALIBRATION.spread is not None
     checked = onboard_detector(SCENARIO, ROBOT)
     unchecked = onboard_detector(SCENARIO, ROBOT)
@@ -154,9 +153,9 @@ def test_sharp_frames_are_unaffected(frames: dict) -> None:
         assert a.diagnostics["sharpness"]["blockiness"] < BLOCKY, case
         assert not np.any(a.diagnostics["sharpness"]["offset_px"]), case
         assert not np.any(a.diagnostics["sharpness"]["offset_sigma_px"]), case
-        shift = a.pose - b.pose
-        assert float(shift @ np.linalg.solve(a.cov, shift)) < 0.25, case  # half a standard deviation
-        np.testing.assert_allclose(a.cov, b.cov, rtol=0.01, atol=1e-12)
+        assert not np.any(a.diagnostics["sharpness"]["backdrop_offset_px"]), case
+        np.testing.assert_array_equal(a.pose, b.pose)
+        np.testing.assert_array_equal(a.cov, b.cov)
 
 
 @pytest.mark.slow
