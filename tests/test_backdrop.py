@@ -1,5 +1,5 @@
 """The wall beside a landmark sheet and its pull on the frame band's outer edges (:mod:`vision.landmark.backdrop`),
-on model profiles of the band."""
+on model profiles of the band and on the lab's own rendered frames."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from vision.landmark.backdrop import MODEL_UNCERTAINTY, backdrop_correction, wal
 from vision.landmark.config import DEFAULT_CONFIG
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.sharpness import BandProfile, FrameSpread
+from vispos.studies.landmark_eval import observe_onboard, onboard_detector
 
 SIGMA = 0.7
 WINDOWS = np.full(8, DEFAULT_CONFIG.centroid_halfwidth_px, dtype=float)
@@ -68,3 +69,33 @@ def test_no_outer_frame_and_no_measured_contrast_give_no_correction() -> None:
     spread = _spread(1.7, 76.0)
     unfit = FrameSpread(spread.sigma_px, np.full((4, 4), np.nan), spread.misfit, spread.profiles)
     assert np.all(backdrop_correction(unfit, (0.85, 0.85), SIGMA, WINDOWS, DEFAULT_CONFIG).offset_px == 0.0)
+
+
+# ------------------------------------------------------------------------------------ rendered frames
+LAB_FAR_VIEWS = [
+    (3, (7.691212, 4.476999, -0.57449), 681830459933929381),
+    (3, (8.158951, 5.131029, -0.620168), 6147359358018001163),
+    (17, (8.533208, 4.826507, -1.34678), 5233179488214911331),
+]
+"""Poses 4.5-4.6 m from the lab's landmarks 3 and 17 and the sensing seeds of frames whose band profiles give
+wall contrasts of 0.95-1.05, beyond the 0.81-0.88 of the calibration's frames over all band widths though the wall
+is the calibration's own: a band of 2 px leaves the quiet zone's white partly unresolved."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("landmark_id", "pose", "seed"), LAB_FAR_VIEWS)
+def test_the_labs_own_far_frames_get_no_backdrop_correction(
+    lab_testbed, landmark_id: int, pose: tuple[float, float, float], seed: int
+) -> None:
+    """Against one contrast range over all band widths these frames were corrected by 0.07-0.12 px on their outer
+    edges and their fixes moved from 0.8-1.9 cm to 1.8-11 cm off; against the calibration's range where its bands
+    were as narrow, they are as the calibration's frames: no correction, the truth within the covariance."""
+    truth = np.asarray(pose)
+    lab_testbed.place("labmate", truth)
+    obs = observe_onboard(lab_testbed, "labmate", landmark_id, np.random.default_rng(seed))
+    result = onboard_detector(lab_testbed.scenario, "labmate")(obs.image)
+    fix = next(d for d in result.detections if d.id == landmark_id and d.pose is not None)
+    assert not np.any(fix.diagnostics["sharpness"]["backdrop_offset_px"])
+    e = np.asarray(fix.pose) - truth
+    e[2] = math.remainder(e[2], 2.0 * math.pi)
+    assert float(e @ np.linalg.solve(fix.cov, e)) < 11.34  # chi-square(3) at 0.99

@@ -67,7 +67,9 @@ def test_a_changed_corner_refinement_is_named(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The landmark pipeline's centroid window 1.5 -> 1.0 px: the corners, poses and covariances of on-board
-    frames move, beyond the tolerances; a tolerance file loose enough lets the same change pass."""
+    frames move, beyond the tolerances; a tolerance file loose enough lets the same change pass. (The detector is
+    then unlike its calibration: at 3-4 m its edges' residuals show offsets of 0.1 px and the mirror mode fits within
+    them, so that frame's covariance grows 2 700-fold.)"""
     config = dataclasses.replace(pipelines.LANDMARK_CONFIG, centroid_halfwidth_px=1.0)
     monkeypatch.setattr(pipelines, "LANDMARK_CONFIG", config)
     code, report, text = _check(capsys, tmp_path, str(GOLDEN), "--frames-only")
@@ -76,7 +78,7 @@ def test_a_changed_corner_refinement_is_named(
     assert {r["quantity"] for r in moved} >= {"position_m", "heading_rad", "points_px"}
     assert all(r["frame"].startswith("onboard-") for r in moved)
     loose = tmp_path / "loose.toml"
-    loose.write_text("position_m = 0.5\nheading_rad = 0.5\npoints_px = 2.0\ncov_ratio = 10.0\n")
+    loose.write_text("position_m = 0.5\nheading_rad = 0.5\npoints_px = 2.0\ncov_ratio = 10000.0\n")
     code, report, text = _check(capsys, tmp_path, str(GOLDEN), "--frames-only", "--tolerance-file", str(loose))
     assert code == 0 and report["tolerances"]["position_m"] == 0.5, text
 

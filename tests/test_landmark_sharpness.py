@@ -21,13 +21,14 @@ import pytest
 
 from sim.landmarks import sheet_visible_fraction
 from sim.scenario import load_scenario
-from uncertainty.sheet_errors import EdgeSpread
+from uncertainty.sheet_errors import EdgeSpread, WallContrastRange
 from vision.block_coding import BLOCKY
 from vision.landmark.config import DEFAULT_CONFIG
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise, shipped_onboard_noise
 from vision.landmark.sharpness import detector_offsets
-from vispos.studies.calibrate_onboard import fit_spread
+from vision.overhead.calibration import CalibrationError
+from vispos.studies.calibrate_onboard import CONTRAST_WIDTH_CLASSES, fit_spread
 from vispos.studies.landmark_eval import onboard_detector
 
 ROBOT = "labmate"
@@ -106,8 +107,8 @@ def test_the_model_detector_reproduces_the_calibrated_response() -> None:
 
 def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
     """The calibration frames' spread and wall contrast round-trip through the calibration file; a file of the
-    format before the spread (version 4) reads with none, one before the contrast (version 5) with no contrast;
-    :func:`fit_spread` is the median and largest of the finite spreads and the median of the finite contrasts."""
+    format before the spread (version 4) reads with none, one before the contrast (version 5) with no contrast, one
+    with a single contrast range (version 6) with that range at every band width."""
     assert CALIBRATION is not None and CALIBRATION.spread is not None
     path = CALIBRATION.save(tmp_path / "onboard.json")
     assert OnboardNoise.load(path).spread == CALIBRATION.spread
@@ -115,23 +116,58 @@ def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
     old["version"] = 4
     del old["spread"]
     assert OnboardNoise.from_dict(old).spread is None
-    assert fit_spread([0.5, 0.7, float("nan"), 0.6]) == EdgeSpread(0.6, 0.7, 3)
-    fitted = fit_spread([0.5, 0.7, 0.6], [0.8, float("nan"), 0.9])
-    assert fitted.wall_contrast == pytest.approx(0.85)
-    assert fitted.wall_contrast_range == pytest.approx((0.8025, 0.8975))
-    assert CALIBRATION.spread.wall_contrast is not None  # the shipped file (version 6) has the wall's contrast
+    assert CALIBRATION.spread.wall_contrast_range is not None  # the shipped file (version 7) has the wall's contrast
     v5 = json.loads(path.read_text())
     v5["version"] = 5
     del v5["spread"]["wall_contrast"], v5["spread"]["wall_contrast_range"]
     assert OnboardNoise.from_dict(v5).spread == dataclasses.replace(
         CALIBRATION.spread, wall_contrast=None, wall_contrast_range=None
     )
+    v6 = json.loads(path.read_text())
+    v6["version"] = 6
+    v6["spread"]["wall_contrast_range"] = [0.81, 0.88]
+    one = OnboardNoise.from_dict(v6).spread.wall_contrast_range  # type: ignore[union-attr]
+    assert one is not None and one.at(1.5) == one.at(9.0) == (0.81, 0.88)
+    for bad in ([0.81], {"knots_px": [2.0, 1.0], "low": [0.8, 0.8], "high": [0.9, 0.9]}):
+        v6["spread"]["wall_contrast_range"] = bad
+        with pytest.raises(CalibrationError, match=r"wall_contrast_range|knots_px"):
+            OnboardNoise.from_dict(v6)
     with pytest.raises(ValueError):
         EdgeSpread(0.6, 0.7, 3, float("nan"))
     with pytest.raises(ValueError):
-        EdgeSpread(0.6, 0.7, 3, 0.8, (0.85, 0.9))
+        EdgeSpread(0.6, 0.7, 3, None, WallContrastRange((2.0,), (0.8,), (0.9,)))
+    with pytest.raises(ValueError):
+        WallContrastRange((2.0, 3.0), (0.8, 0.95), (0.9, 0.9))
     with pytest.raises(ValueError):
         EdgeSpread(0.8, 0.7)
+
+
+def test_the_wall_contrast_range_follows_the_bands_width() -> None:
+    """:func:`fit_spread` is the median and largest of the finite spreads and the median of the finite contrasts;
+    their range is taken by band width, in classes of equal count, never narrower than over all frames: where the
+    contrasts of narrow bands scatter more, their range is wider, and a frame's range is interpolated between the
+    classes' median widths and constant beyond them."""
+    assert fit_spread([0.5, 0.7, float("nan"), 0.6]) == EdgeSpread(0.6, 0.7, 3)
+    few = fit_spread([0.5, 0.7, 0.6], [0.8, float("nan"), 0.9], [3.0, 4.0, 5.0])
+    assert few.wall_contrast == pytest.approx(0.85)
+    assert few.wall_contrast_range is not None and few.wall_contrast_range.knots_px == (4.0,)
+    assert few.wall_contrast_range.at(2.0) == pytest.approx((0.8025, 0.8975))
+    with pytest.raises(ValueError, match="one band width per wall contrast"):
+        fit_spread([0.5], [0.8, 0.9], [3.0])
+    rng = np.random.default_rng(3)
+    width = rng.uniform(1.5, 9.0, 960)
+    contrast = 0.84 + rng.standard_normal(960) * (0.01 + 0.1 / width**2)  # the scatter grows as the band narrows
+    table = fit_spread(list(np.full(960, 0.6)), list(contrast), list(width)).wall_contrast_range
+    assert table is not None and len(table.knots_px) == CONTRAST_WIDTH_CLASSES
+    narrow, wide = table.at(1.0), table.at(20.0)
+    whole = tuple(np.percentile(contrast, [2.5, 97.5]))
+    assert wide == pytest.approx(whole) and all(table.at(w)[0] <= whole[0] <= whole[1] <= table.at(w)[1] for w in width)
+    assert narrow[1] - narrow[0] > 1.5 * (whole[1] - whole[0])
+    assert narrow == (table.low[0], table.high[0]) and wide == (table.low[-1], table.high[-1])
+    mid = 0.5 * (table.knots_px[2] + table.knots_px[3])
+    assert table.at(mid)[1] == pytest.approx(0.5 * (table.high[2] + table.high[3]))
+    same = fit_spread(list(np.full(960, 0.6)), list(contrast), list(np.full(960, 4.0))).wall_contrast_range
+    assert same is not None and same.knots_px == (4.0,)
 
 
 # ------------------------------------------------------------------------------------ rendered frames

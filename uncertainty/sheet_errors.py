@@ -44,6 +44,7 @@ __all__ = [
     "ResenseCorrection",
     "SheetModel",
     "SheetSystematics",
+    "WallContrastRange",
     "frame_covariance",
     "predict_fix",
     "systematic_covariance",
@@ -331,6 +332,59 @@ class ResenseCorrection:
 
 
 @dataclass(frozen=True)
+class WallContrastRange:
+    """The range of wall contrasts the calibration's frames showed (:class:`EdgeSpread`), against the frame band's
+    width in the image (the median over its four sides): the 2.5 and 97.5 percentiles ``low`` and ``high`` of the
+    frames whose band is about ``knots_px`` wide (increasing; linear in between and constant beyond). The contrast
+    a frame's band profiles give scatters more where the band is narrow: a quiet zone of a pixel or two, blurred,
+    shows the paper's white level only in part, and the profile fit trades that level against the spread (on the
+    lab's own wall, frames 4.3-5 m away gave 0.78-1.05 where the calibration's range over all widths was
+    0.81-0.88)."""
+
+    knots_px: tuple[float, ...]
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        k = np.asarray(self.knots_px, dtype=float)
+        lo, hi = np.asarray(self.low, dtype=float), np.asarray(self.high, dtype=float)
+        if k.ndim != 1 or k.size < 1 or np.any(np.diff(k) <= 0) or not np.all(np.isfinite(k) & (k > 0)):
+            raise ValueError(
+                f"WallContrastRange.knots_px must be positive increasing band widths, got {self.knots_px!r}"
+            )
+        if lo.shape != k.shape or hi.shape != k.shape or not np.all(np.isfinite(lo) & np.isfinite(hi) & (lo <= hi)):
+            raise ValueError(
+                f"WallContrastRange.low and .high must be finite, low <= high, one per knot, got {self.low!r}, "
+                f"{self.high!r}"
+            )
+
+    def at(self, band_px: float) -> tuple[float, float]:
+        """``(low, high)`` at a band ``band_px`` wide (pixels)."""
+        return (
+            float(np.interp(band_px, self.knots_px, self.low)),
+            float(np.interp(band_px, self.knots_px, self.high)),
+        )
+
+    def to_dict(self) -> dict[str, list[float]]:
+        """JSON-ready values."""
+        return {"knots_px": list(self.knots_px), "low": list(self.low), "high": list(self.high)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | list[float]) -> WallContrastRange:
+        """Inverse of :meth:`to_dict`; a pair ``[low, high]`` (calibration files of version 6) is that range at every
+        band width."""
+        if isinstance(d, list):
+            if len(d) != 2:
+                raise ValueError(f"wall_contrast_range: a pair [low, high] or a table, got {d!r}")
+            return cls((1.0,), (float(d[0]),), (float(d[1]),))
+        return cls(
+            tuple(float(v) for v in d["knots_px"]),
+            tuple(float(v) for v in d["low"]),
+            tuple(float(v) for v in d["high"]),
+        )
+
+
+@dataclass(frozen=True)
 class EdgeSpread:
     """How sharp the calibration's frames were: the edge spread of the frame band (the Gaussian ``sigma`` of its
     blurred steps in the sampled image, :func:`vision.landmark.sharpness.measure_spread`, the median over a
@@ -340,14 +394,15 @@ class EdgeSpread:
     calibrated response (:class:`EdgeResponse`), by what :func:`vision.landmark.sharpness.detector_offsets`
     derives. ``wall_contrast``: the median over the same frames of the wall's grey level beside the sheet, from the
     band's black (0) to the paper's white (1) (:func:`vision.landmark.backdrop.wall_contrast`), whose pull on the
-    outer edges the response holds, and ``wall_contrast_range`` its 2.5 and 97.5 percentiles (a frame within them
-    is as the calibration's); None: not measured (no backdrop correction)."""
+    outer edges the response holds, and ``wall_contrast_range`` their range by the band's width
+    (:class:`WallContrastRange`: a frame within it is as the calibration's); None: not measured (no backdrop
+    correction)."""
 
     sigma_px: float
     upper_px: float
     frames: int = 0
     wall_contrast: float | None = None
-    wall_contrast_range: tuple[float, float] | None = None
+    wall_contrast_range: WallContrastRange | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.sigma_px) and 0.0 < self.sigma_px <= self.upper_px < math.inf):
@@ -356,11 +411,8 @@ class EdgeSpread:
             )
         if self.wall_contrast is not None and not math.isfinite(self.wall_contrast):
             raise ValueError(f"EdgeSpread.wall_contrast must be finite or None, got {self.wall_contrast!r}")
-        r = self.wall_contrast_range
-        if r is not None and not (
-            self.wall_contrast is not None and all(map(math.isfinite, r)) and r[0] <= self.wall_contrast <= r[1]
-        ):
-            raise ValueError(f"EdgeSpread.wall_contrast_range must hold wall_contrast, got {r!r}")
+        if self.wall_contrast_range is not None and self.wall_contrast is None:
+            raise ValueError("EdgeSpread.wall_contrast_range needs the wall_contrast it is the range of")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready values."""
@@ -369,19 +421,19 @@ class EdgeSpread:
             "upper_px": self.upper_px,
             "frames": self.frames,
             "wall_contrast": self.wall_contrast,
-            "wall_contrast_range": None if self.wall_contrast_range is None else list(self.wall_contrast_range),
+            "wall_contrast_range": None if self.wall_contrast_range is None else self.wall_contrast_range.to_dict(),
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EdgeSpread:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict` (and of a version 6 calibration file's, whose range is one pair)."""
         contrast, spread = d.get("wall_contrast"), d.get("wall_contrast_range")
         return cls(
             float(d["sigma_px"]),
             float(d["upper_px"]),
             int(d.get("frames", 0)),
             None if contrast is None else float(contrast),
-            None if spread is None else (float(spread[0]), float(spread[1])),
+            None if spread is None else WallContrastRange.from_dict(spread),
         )
 
 

@@ -13,9 +13,12 @@ contrast ``(wall - black) / (white - black)`` (:func:`wall_contrast`; 1 for a wa
 black as the band). :func:`backdrop_correction` is, per side, the detector's offsets on the side's model profile
 with its measured levels less those with the wall at the calibration's contrast, at the frame's measured spread:
 the change of the pull. A frame whose contrast lies within the calibration frames' own range
-(``EdgeSpread.wall_contrast_range``, their 2.5 and 97.5 percentiles) is as the calibration's and has none (within
-it the correction would follow the contrast estimate's noise from frame to frame: on the lab's frames that doubled
-the spread of a pose's fixes beyond what ``C_frame`` holds); beyond it the change is from the range's nearer end.
+(``EdgeSpread.wall_contrast_range``: their 2.5 and 97.5 percentiles among calibration frames whose band was about
+as wide in the image, :class:`uncertainty.sheet_errors.WallContrastRange`) is as the calibration's and has none
+(within it the correction would follow the contrast estimate's noise from frame to frame: on the lab's frames that
+doubled the spread of a pose's fixes beyond what ``C_frame`` holds; and that noise grows as the band narrows: with
+one range over all widths, 7 of 96 of the lab's own frames 3-5 m away were corrected, one fix moved 0.8 -> 11 cm);
+beyond it the change is from the range's nearer end.
 Its standard deviation is half its size (:data:`MODEL_UNCERTAINTY`): the profile model (a Gaussian blur, a sharp
 paper edge) predicted about 70 % of the error a wall at 0.55 caused, and over-predicted the one of a white wall.
 """
@@ -80,12 +83,12 @@ def backdrop_correction(
 ) -> BackdropCorrection:
     """The change of the detector's edge offsets from a wall of the calibration's contrast to the frame's (module
     docstring): zero for a frame whose contrast is within the ``calibrated`` range of the calibration's frames
-    (their 2.5 and 97.5 percentiles: the response holds those walls, and a correction there would be the contrast
-    estimate's noise) or beyond it by no more than :data:`SIGNIFICANCE` standard errors of the sides' contrasts,
-    else from the range's nearer end. At the edge spread ``sigma_px``, with the sides' centroid
-    half-``windows`` (8,) of the inner and the
-    outer sides (NaN for the outer ones where the outer frame was not found: no correction there). A side that does
-    not show the band (:func:`_band_sides`) takes the median levels of those that do. Zero where no side shows it.
+    (their 2.5 and 97.5 percentiles where the band was as wide as in this frame: the response holds those walls,
+    and a correction there would be the contrast estimate's noise) or beyond it by no more than
+    :data:`SIGNIFICANCE` standard errors of the sides' contrasts, else from the range's nearer end. At the edge
+    spread ``sigma_px``, with the sides' centroid half-``windows`` (8,) of the inner and the outer sides (NaN for
+    the outer ones where the outer frame was not found: no correction there). A side that does not show the band
+    (:func:`_band_sides`) takes the median levels of those that do. Zero where no side shows it.
     """
     zero = np.zeros(8)
     sides = _side_contrasts(spread)

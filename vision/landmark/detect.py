@@ -1293,7 +1293,7 @@ def _sheet_pose(
         _refuse(det, blur.reason, f"edge spread {sharp['spread_px']:.2f} px, blockiness {sharp['blockiness']:.3f}")
         return
     degraded = "compressed" if coding is not None and coding.coded else "blurred"
-    backdrop = _backdrop_terms(det, spread, inner, outer, model, config)
+    backdrop = _backdrop_terms(det, spread, inner, outer, band_px, model, config)
     extra_offset, extra_sigma = blur.offset_px, blur.sigma_px
     if backdrop is not None:
         extra_offset, extra_sigma = extra_offset + backdrop.offset_px, np.hypot(extra_sigma, backdrop.sigma_px)
@@ -1578,18 +1578,22 @@ def _backdrop_terms(
     spread: FrameSpread | None,
     inner: FrameFit,
     outer: FrameFit,
+    band_px: np.ndarray,
     model: SheetModel | None,
     config: LandmarkPipelineConfig,
 ) -> BackdropCorrection | None:
     """The change of the outer edges' offsets that the frame's wall makes against the calibration's
     (:func:`vision.landmark.backdrop.backdrop_correction`, at the frame's measured spread, no sharper than the
-    calibration's median), in ``det``'s diagnostics (``sharpness``); None without a measured spread, a calibrated
-    response or the calibration's wall contrast."""
+    calibration's median, against the calibration frames' range of wall contrasts where their band was as wide as
+    the median of this frame's ``band_px``), in ``det``'s diagnostics (``sharpness``); None without a measured
+    spread, a calibrated response or the calibration's wall contrast."""
     calibrated = None if model is None or model.response is None else model.spread
     if spread is None or calibrated is None or calibrated.wall_contrast_range is None:
         return None
     measured = spread.sigma_px_median
     sigma = max(measured, calibrated.sigma_px) if math.isfinite(measured) else calibrated.sigma_px
-    backdrop = backdrop_correction(spread, calibrated.wall_contrast_range, sigma, _side_windows(inner, outer), config)
+    contrast_range = calibrated.wall_contrast_range.at(float(np.median(band_px)))
+    backdrop = backdrop_correction(spread, contrast_range, sigma, _side_windows(inner, outer), config)
     det.diagnostics["sharpness"]["backdrop_offset_px"] = backdrop.offset_px.tolist()
+    det.diagnostics["sharpness"]["wall_contrast_range"] = list(contrast_range)
     return backdrop

@@ -2,11 +2,12 @@
 uses (:class:`uncertainty.sheet_errors.EdgeNoise`) and the edge detector's response, where it sees the frame
 band's edges (:class:`uncertainty.sheet_errors.EdgeResponse`), measured by ``vispos calibrate onboard``.
 
-Format ``vispos-onboard-noise`` version 6 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
+Format ``vispos-onboard-noise`` version 7 (JSON): ``scenario``, ``robot``, ``edge_noise`` (the EdgeNoise fields),
 ``response`` (the EdgeResponse fields, or null), ``resense`` (the re-sensed edge noise's correction,
 :class:`uncertainty.sheet_errors.ResenseCorrection`, or null), ``spread`` (the calibration frames' edge spread and
 wall contrast, :class:`uncertainty.sheet_errors.EdgeSpread`, or null) and ``meta`` (how it was measured: poses,
-frames, the noise fit, per-pose rows). Older versions are read too: version 5 (no wall contrast: no backdrop
+frames, the noise fit, per-pose rows). Older versions are read too: version 6 (one wall contrast range at every
+band width), version 5 (no wall contrast: no backdrop
 correction), version 4 (no edge spread), version 3 (no re-sensing
 correction), version 2 (no
 strength exponent or wide-window factor: the noise inversely proportional to the strength, one window) and
@@ -39,8 +40,8 @@ __all__ = [
 ]
 
 FORMAT = "vispos-onboard-noise"
-VERSION = 6
-READABLE = (1, 2, 3, 4, 5, 6)
+VERSION = 7
+READABLE = (1, 2, 3, 4, 5, 6, 7)
 
 
 @dataclass(frozen=True)

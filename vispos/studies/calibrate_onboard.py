@@ -32,8 +32,10 @@ edge at the edge's midpoint, along the estimator's edge normal (:func:`uncertain
   independent, where the band's two edges share pixels).
 
 * every sensed frame of the first pass also measures its frame band's edge spread (:func:`vision.landmark.
-  sharpness.measure_spread`); their median and largest value (:func:`fit_spread`) are what the detector checks
-  each frame's sharpness against (:class:`uncertainty.sheet_errors.EdgeSpread`).
+  sharpness.measure_spread`) and the wall's contrast beside the sheet (:func:`vision.landmark.backdrop.
+  wall_contrast`); the spreads' median and largest value and the contrasts' range by the band's width
+  (:func:`fit_spread`) are what the detector checks each frame's sharpness and wall against
+  (:class:`uncertainty.sheet_errors.EdgeSpread`).
 
 Against the band's width in the image (:func:`vision.landmark.detect.band_widths_px`), the biases give the
 response's offsets, a least-squares linear spline at :data:`KNOTS_PX` (lightly smoothed where few poses fall);
@@ -58,7 +60,7 @@ from sim.scenario import Scenario
 from sim.testbed import onboard_intrinsics
 from uncertainty.onboard_camera import CameraMount
 from uncertainty.sheet import SheetCamera, SheetEdges, project_sheet, residuals
-from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, EdgeSpread, ResenseCorrection
+from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, EdgeSpread, ResenseCorrection, WallContrastRange
 from vision.landmark.detect import DEFAULT_CONFIG, sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT
 from vision.landmark.noise import OnboardNoise
@@ -402,21 +404,49 @@ def _decay(band_px: np.ndarray, var: np.ndarray, knots: tuple[float, ...]) -> np
     return v0 + v1 * np.exp(-(np.asarray(knots) - knots[0]) / scale)
 
 
-def fit_spread(spreads: list[float], contrasts: list[float] | None = None) -> EdgeSpread:
+CONTRAST_FRAMES_PER_WIDTH = 80
+"""Calibration frames per band-width class of the wall contrast range (:func:`fit_spread`): its percentiles rest on
+the two frames at each end of 80."""
+
+CONTRAST_WIDTH_CLASSES = 6
+"""The most band-width classes of the wall contrast range."""
+
+
+def fit_spread(
+    spreads: list[float], contrasts: list[float] | None = None, band_px: list[float] | None = None
+) -> EdgeSpread:
     """The calibration frames' edge spread (:class:`uncertainty.sheet_errors.EdgeSpread`) from each sensed frame's
     measured spread (pixels, :func:`vision.landmark.sharpness.measure_spread`; the not finite left out): their
-    median and largest value; and the median and the 2.5 and 97.5 percentiles of the frames' wall ``contrasts``
-    (:func:`vision.landmark.backdrop.wall_contrast`; None, or none finite: not measured)."""
+    median and largest value; and from the frames' wall ``contrasts`` (:func:`vision.landmark.backdrop.
+    wall_contrast`; None, or none finite: not measured) and their bands' widths in the image ``band_px`` (the
+    median over a frame's four sides), the contrasts' median and their range by band width
+    (:class:`uncertainty.sheet_errors.WallContrastRange`): the frames sorted by width in classes of equal count
+    (:data:`CONTRAST_FRAMES_PER_WIDTH` each, at most :data:`CONTRAST_WIDTH_CLASSES`), each class's 2.5 and 97.5
+    percentiles at its median width, never narrower than those over all frames (a class holds the frames of a few
+    poses, whose contrasts are alike: alone, the classes of wide bands were narrower than the wall's own variation
+    over the room, and the lab's frames at 2.8 m were corrected)."""
     v = np.asarray(spreads, dtype=float)
     v = v[np.isfinite(v)]
     if v.size == 0:
         raise ValueError("no calibration frame's edge spread was measured")
     c = np.asarray([] if contrasts is None else contrasts, dtype=float)
-    c = c[np.isfinite(c)]
+    w = np.asarray([] if band_px is None else band_px, dtype=float)
+    if w.shape != c.shape:
+        raise ValueError(f"one band width per wall contrast, got {w.size} and {c.size}")
+    keep = np.isfinite(c) & np.isfinite(w) & (w > 0)
+    c, w = c[keep], w[keep]
     if c.size == 0:
         return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size))
-    lo, mid, hi = (float(x) for x in np.percentile(c, [2.5, 50.0, 97.5]))
-    return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size), mid, (lo, hi))
+    order = np.argsort(w, kind="stable")
+    classes = np.array_split(order, min(max(c.size // CONTRAST_FRAMES_PER_WIDTH, 1), CONTRAST_WIDTH_CLASSES))
+    knots = np.array([np.median(w[k]) for k in classes])
+    whole = np.percentile(c, [2.5, 97.5])
+    lo = np.minimum([np.percentile(c[k], 2.5) for k in classes], whole[0])
+    hi = np.maximum([np.percentile(c[k], 97.5) for k in classes], whole[1])
+    if np.any(np.diff(knots) <= 0):  # classes of one width (a calibration at one distance): one range
+        knots, lo, hi = knots[:1], whole[:1], whole[1:]
+    spread_range = WallContrastRange(tuple(knots.tolist()), tuple(lo.tolist()), tuple(hi.tolist()))
+    return EdgeSpread(float(np.median(v)), float(v.max()), int(v.size), float(np.median(c)), spread_range)
 
 
 def calibrate_onboard(
@@ -443,6 +473,7 @@ def calibrate_onboard(
     rows = []
     spreads: list[float] = []
     contrasts: list[float] = []
+    band_px: list[float] = []
     with Testbed(scenario) as tb:
         for s in progress(samples, total=len(samples), desc="calibrate onboard", unit="pose"):
             X_L, z_l = np.asarray(known[s.landmark][:3]), float(known[s.landmark][3])
@@ -453,6 +484,7 @@ def calibrate_onboard(
                     renders.append([_edge_offsets(det, truth, X_L, z_l, edges, cam) for det in dets])
                     spreads.extend(float(det.diagnostics["sharpness"]["spread_px"]) for det in dets)
                     contrasts.extend(float(det.diagnostics["sharpness"]["wall_contrast"]) for det in dets)
+                    band_px.extend(float(np.median(det.diagnostics["sheet"]["band_px"])) for det in dets)
             rows.append(
                 {
                     "landmark": s.landmark,
@@ -509,7 +541,7 @@ def calibrate_onboard(
                 if pair is not None:
                     pairs.append(pair)
     resense, resense_fit = fit_resense(pairs)
-    spread = fit_spread(spreads, contrasts)
+    spread = fit_spread(spreads, contrasts, band_px)
     meta = {
         "poses": poses,
         "frames": frames,
