@@ -128,7 +128,7 @@ def test_the_calibration_file_keeps_the_spread(tmp_path) -> None:
     v6["spread"]["wall_contrast_range"] = [0.81, 0.88]
     one = OnboardNoise.from_dict(v6).spread.wall_contrast_range  # type: ignore[union-attr]
     assert one is not None and one.at(1.5) == one.at(9.0) == (0.81, 0.88)
-    for bad in ([0.81], {"knots_px": [2.0, 1.0], "low": [0.8, 0.8], "high": [0.9, 0.9]}):
+    for bad in ([0.81], "0.81", {"knots_px": [2.0]}, {"knots_px": [2.0, 1.0], "low": [0.8, 0.8], "high": [0.9, 0.9]}):
         v6["spread"]["wall_contrast_range"] = bad
         with pytest.raises(CalibrationError, match=r"wall_contrast_range|knots_px"):
             OnboardNoise.from_dict(v6)

@@ -377,6 +377,11 @@ class WallContrastRange:
             if len(d) != 2:
                 raise ValueError(f"wall_contrast_range: a pair [low, high] or a table, got {d!r}")
             return cls((1.0,), (float(d[0]),), (float(d[1]),))
+        if not isinstance(d, dict):
+            raise ValueError(f"wall_contrast_range: a pair [low, high] or a table of knots_px, low, high, got {d!r}")
+        missing = [k for k in ("knots_px", "low", "high") if k not in d]
+        if missing:
+            raise ValueError(f"wall_contrast_range: missing {', '.join(missing)}")
         return cls(
             tuple(float(v) for v in d["knots_px"]),
             tuple(float(v) for v in d["low"]),
