@@ -17,7 +17,7 @@ the change of the pull. A frame whose contrast lies within the calibration frame
 as wide in the image, :class:`uncertainty.sheet_errors.WallContrastRange`) is as the calibration's and has none
 (within it the correction would follow the contrast estimate's noise from frame to frame: on the lab's frames that
 doubled the spread of a pose's fixes beyond what ``C_frame`` holds; and that noise grows as the band narrows: with
-one range over all widths, 7 of 96 of the lab's own frames 3-5 m away were corrected, one fix moved 0.8 -> 11 cm);
+one range over all widths, 6 of 96 of the lab's own frames 3-5 m away were corrected, one fix moved 0.8 -> 11 cm);
 beyond it the change is from the range's nearer end.
 Its standard deviation is half its size (:data:`MODEL_UNCERTAINTY`): the profile model (a Gaussian blur, a sharp
 paper edge) predicted about 70 % of the error a wall at 0.55 caused, and over-predicted the one of a white wall.
@@ -60,9 +60,9 @@ def _band_sides(spread: FrameSpread) -> list[int]:
     return [k for k, lv in enumerate(levels) if np.all(np.isfinite(lv)) and lv[2] > lv[1] and shows_band(levels, k)]
 
 
-def _side_contrasts(spread: FrameSpread) -> np.ndarray:
-    """``(wall - black) / (white - black)`` of the fitted levels of each side that shows the band."""
-    lv = np.asarray(spread.levels, dtype=float).reshape(-1, 4)[_band_sides(spread)]
+def _side_contrasts(spread: FrameSpread, sides: list[int]) -> np.ndarray:
+    """``(wall - black) / (white - black)`` of the fitted levels of each of the ``sides`` (:func:`_band_sides`)."""
+    lv = np.asarray(spread.levels, dtype=float).reshape(-1, 4)[sides]
     return (lv[:, 3] - lv[:, 1]) / (lv[:, 2] - lv[:, 1])
 
 
@@ -70,7 +70,7 @@ def wall_contrast(spread: FrameSpread) -> float:
     """The wall's grey level beside the sheet over the paper's, from black (0) to white (1): the median over the
     sides that show the band (:func:`_band_sides`) of ``(wall - black) / (white - black)`` of their fitted levels
     (:class:`vision.landmark.sharpness.FrameSpread`); NaN where none does."""
-    c = _side_contrasts(spread)
+    c = _side_contrasts(spread, _band_sides(spread))
     return float(np.median(c)) if c.size else math.nan
 
 
@@ -91,7 +91,8 @@ def backdrop_correction(
     (:func:`_band_sides`) takes the median levels of those that do. Zero where no side shows it.
     """
     zero = np.zeros(8)
-    sides = _side_contrasts(spread)
+    good = _band_sides(spread)
+    sides = _side_contrasts(spread, good)
     contrast = float(np.median(sides)) if sides.size else math.nan
     nearest = min(max(contrast, calibrated[0]), calibrated[1])
     if (
@@ -100,7 +101,6 @@ def backdrop_correction(
         or abs(contrast - nearest) <= SIGNIFICANCE * float(np.std(sides, ddof=1) / math.sqrt(sides.size))
     ):
         return BackdropCorrection(zero, zero, contrast)
-    good = _band_sides(spread)
     levels = np.asarray(spread.levels, dtype=float).reshape(-1, 4)
     typical = np.median(levels[good], axis=0)
     offset = np.zeros(8)
