@@ -296,6 +296,19 @@ def test_torn_last_line_is_dropped_and_the_trial_redone(small_ref: Path, tmp_pat
     assert _lines(tmp_path) == lines
 
 
+def test_a_manifest_or_setup_result_that_is_not_text_is_an_error_naming_it(tmp_path: Path) -> None:
+    """Binary bytes (an image saved over the file) in the manifest or a setup result: a ValueError naming it."""
+    store = CampaignStore(tmp_path)
+    store.manifest_path.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(16))
+    with pytest.raises(ValueError, match=f"{store.manifest_path}: not valid JSON"):
+        store.read_manifest()
+    store.setup_dir(0).mkdir(parents=True)
+    bad = store.setup_dir(0) / "calibration.json"
+    bad.write_bytes(b"\xff\xfe{}")
+    with pytest.raises(ValueError, match=f"{bad}: not valid JSON"):
+        store.setup_results(0)
+
+
 def test_a_bad_line_inside_the_file_is_an_error_naming_it(tmp_path: Path) -> None:
     (tmp_path / TRIALS).write_text('{"pose": 0, "trial": 0}\nnot json\n{"pose": 0, "trial": 1}\n')
     with pytest.raises(ValueError, match="line 2"):

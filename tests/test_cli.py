@@ -7,6 +7,7 @@ import json
 import math
 import subprocess
 import sys
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -272,6 +273,14 @@ def test_images_the_codec_refuses_are_one_line_errors(
     assert str(bad) in err and "cannot read the image" in err and "Traceback" not in err
 
 
+def _black_pair(folder: Path) -> list[str]:
+    """An ON and an OFF frame of cam_west's size, all black, written in ``folder``: their paths."""
+    frames = [folder / "on.png", folder / "off.png"]
+    for f in frames:
+        cv2.imwrite(str(f), np.zeros((480, 640), np.uint8))
+    return [str(f) for f in frames]
+
+
 @pytest.mark.parametrize(
     ("field", "value", "needle"),
     [
@@ -302,14 +311,51 @@ def test_detect_leds_names_a_malformed_calibration_field(
     node[last] = value
     calib = tmp_path / "calib.json"
     calib.write_text(json.dumps(data))
-    frames = [tmp_path / "on.png", tmp_path / "off.png"]
-    for f in frames:
-        cv2.imwrite(str(f), np.zeros((480, 640), np.uint8))
-    argv = ["detect", "leds", *map(str, frames), "--camera", "cam_west", "--calibration", str(calib)]
+    argv = ["detect", "leds", *_black_pair(tmp_path), "--camera", "cam_west", "--calibration", str(calib)]
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1, err
     assert str(calib) in err and needle in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("content", [b"\x89PNG\r\n\x1a\n" + bytes(64), b"\xff\xfe{}"])
+def test_detect_leds_names_a_calibration_file_that_is_not_text(
+    content: bytes, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A binary file given as the calibration (an image, UTF-16): exit 2 and one line naming the file."""
+    calib = tmp_path / "calib.json"
+    calib.write_bytes(content)
+    argv = ["detect", "leds", *_black_pair(tmp_path), "--camera", "cam_west", "--calibration", str(calib)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {calib}: cannot read calibration") and err.count("\n") == 1, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [(["detect", "landmark", "{dir}"], "a folder, not an image file"), (["frames", "check", "{file}"], "a file, not")],
+)
+def test_a_folder_for_a_file_and_a_file_for_a_folder_are_named(
+    argv: list[str], needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "a.png").write_bytes(b"")
+    filled = [a.format(dir=tmp_path, file=tmp_path / "a.png") for a in argv]
+    assert cli.main(filled) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {filled[-1]}: {needle}") and err.count("\n") == 1, err
+
+
+def test_detect_leds_prior_far_off_the_room_is_outside_fov_quietly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A prior at 1e300 m: the result says ``outside_fov`` (exit 1) and nothing but the JSON is printed (no
+    overflow warning of its projection)."""
+    argv = ["detect", "leds", *_black_pair(tmp_path), "--camera", "cam_west", "--prior", "1e300", "3", "0"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert cli.main(argv) == 1
+    out = capsys.readouterr()
+    assert json.loads(out.out)["reason"] == "outside_fov" and out.err == ""
 
 
 def test_error_wrong_extension(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

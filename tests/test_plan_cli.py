@@ -98,7 +98,8 @@ def _lab_with(tmp_path: Path, old: str, new: str) -> Path:
     [
         (["--method", "astar"], "unknown planning method 'astar'"),
         (["--cmax-cm2", "-5"], "--cmax-cm2 must be a positive area"),
-        (["--step", "0"], "--step must be in (0, 1]"),
+        (["--step", "0"], "--step must be in [0.02, 1]"),
+        (["--step", "1e-9"], "--step must be in [0.02, 1]"),
         (["--robot", "nobody"], "no robot 'nobody'"),
         (["--pa-answer", "0"], "--pa-answer must be a probability in (0, 1]"),
         (["--pa-answer", "1.5"], "--pa-answer must be a probability in (0, 1]"),

@@ -372,10 +372,10 @@ class OverheadCalibration:
         """Read a calibration file; CalibrationError names the file and the problem."""
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise CalibrationError(f"{path}: no such calibration file (run `vispos calibrate overhead`)") from None
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise CalibrationError(f"{path}: cannot read calibration: {exc}") from None
         return cls.from_dict(data, str(path))
 

@@ -1274,7 +1274,8 @@ def locate_robot(
         prior = [float(v) for v in prior]
         if len(prior) != 3 or not all(math.isfinite(v) for v in prior):
             raise ValueError(f"prior must be three finite numbers [x, y, theta], got {prior}")
-        uv_prior = np.asarray(calib.fast.project_world(np.array([[prior[0], prior[1], height]])), dtype=float)
+        with np.errstate(over="ignore", invalid="ignore"):  # a prior far off the room projects to inf / NaN
+            uv_prior = np.asarray(calib.fast.project_world(np.array([[prior[0], prior[1], height]])), dtype=float)
         inside = bool(np.all(np.isfinite(uv_prior))) and bool(calib.fast.calibrated(uv_prior)[0])
         t = tick("prior_check", t)
         if not inside:

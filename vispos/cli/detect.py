@@ -149,6 +149,8 @@ def read_image(path: str | Path) -> np.ndarray:
     missing, not a file or undecodable (a truncated file, a size beyond what OpenCV decodes), with the codec's own
     complaint where it gave one."""
     p = Path(path)
+    if p.is_dir():
+        raise OSError(21, "a folder, not an image file", str(p))
     if not p.is_file():
         raise OSError(2, "no such image file", str(p))
     image, problem = None, "not an image file OpenCV can decode"

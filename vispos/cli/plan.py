@@ -97,7 +97,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="A",
         help="bound on the 95 %% ellipse area along the path, cm^2 (default: 500)",
     )
-    p.add_argument("--step", type=float, default=0.1, metavar="M", help="path sampling step, m (default: 0.1)")
+    p.add_argument(
+        "--step", type=float, default=0.1, metavar="M", help="path sampling step, m, 0.02 to 1 (default: 0.1)"
+    )
     p.add_argument(
         "--risk",
         type=float,

@@ -307,6 +307,11 @@ def robot_radius(robot: Robot) -> float:
     return 0.5 * math.hypot(*robot.footprint)
 
 
+MIN_STEP_M = 0.02
+"""The finest path sampling step: the action graph's edges grow with the square of the samples (1.15 million
+edges, 1.6 GB and about a minute at 2 cm on the lab's 13 m mission), and no fix is needed more often."""
+
+
 def mission_path(scenario: Scenario, spec: Robot, step: float = 0.1) -> PlanPath:
     """The geometric path of the scenario's mission for the robot ``spec`` (module docstring, 1), resampled every
     ``step`` m; ``planning.path.PathError`` when the goal cannot be reached."""
@@ -346,13 +351,13 @@ def planning_problem(
     models by ``(type, aid)``, ``("overhead", camera name)`` or ``("landmark", id)``, where the caller has them
     (one installation planned on several missions); the others are made here (module docstring, 2).
 
-    Raises ValueError for ``cmax_cm2 <= 0`` or ``step <= 0``, KeyError for an unknown robot, and
-    ``planning.path.PathError`` (a ValueError) when the goal cannot be reached."""
+    Raises ValueError for ``cmax_cm2 <= 0`` or ``step`` outside [:data:`MIN_STEP_M`, 1], KeyError for an unknown
+    robot, and ``planning.path.PathError`` (a ValueError) when the goal cannot be reached."""
     cmax = float(cmax_cm2)
     if not (math.isfinite(cmax) and cmax > 0.0):
         raise ValueError(f"--cmax-cm2 must be a positive area in cm^2, got {cmax_cm2}")
-    if not (math.isfinite(step) and 0.0 < step <= 1.0):
-        raise ValueError(f"--step must be in (0, 1] m, got {step}")
+    if not (math.isfinite(step) and MIN_STEP_M <= step <= 1.0):
+        raise ValueError(f"--step must be in [{MIN_STEP_M:g}, 1] m, got {step}")
     spec = scenario.robot(robot)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()

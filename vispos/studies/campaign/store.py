@@ -107,7 +107,7 @@ class CampaignStore:
         """The manifest; OSError when missing, ValueError naming the file when it is not a JSON object."""
         try:
             data = json.loads(self.manifest_path.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as exc:
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ValueError(f"{self.manifest_path}: not valid JSON: {exc}") from None
         if not isinstance(data, dict):
             raise ValueError(f"{self.manifest_path}: expected a JSON object")
@@ -180,7 +180,7 @@ class CampaignStore:
             for f in sorted(d.glob("*.json")):
                 try:
                     out[f.stem] = json.loads(f.read_text(encoding="utf-8"))
-                except json.JSONDecodeError as exc:
+                except (UnicodeDecodeError, json.JSONDecodeError) as exc:
                     raise ValueError(f"{f}: not valid JSON: {exc}") from None
         return out
 

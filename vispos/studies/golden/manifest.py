@@ -75,6 +75,8 @@ def read_manifest(folder: str | Path) -> dict[str, Any]:
     """The manifest of the golden set in ``folder``, checked: ValueError (or OSError for a missing file) naming
     the file and what is wrong with it."""
     path = Path(folder) / MANIFEST
+    if Path(folder).is_file():
+        raise OSError(20, "a file, not a golden-set folder", str(folder))
     if not Path(folder).is_dir():
         raise OSError(2, "no such golden-set folder", str(folder))
     if not path.is_file():
