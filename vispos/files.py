@@ -88,14 +88,11 @@ def read_scenario(path: str | None) -> Scenario | None:
 
 
 def load_calibration(scenario: Any, camera: str, path: str | None) -> Any:
-    """The calibration to use: the file ``path`` (checked to be for ``camera``), else the shipped default
-    ``vision.overhead.calibration.default_calibration(scenario, camera)``; ValueError when there is none."""
-    from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
+    """The calibration to use: the file ``path`` (checked to be for ``camera``), else the scenario's
+    ``vision.overhead.calibration.default_calibration(scenario, camera)`` (the user's calibration folders, then
+    the package's); ValueError when there is none."""
+    from vision.overhead.calibration import NO_CALIBRATION, CalibrationError, OverheadCalibration, default_calibration
 
-    missing = (
-        f"no calibration for camera {camera} of scenario {scenario.name}: run vispos calibrate overhead "
-        f"--camera {camera}"
-    )
     if path is not None:
         calib = OverheadCalibration.load(path)
         if calib.camera != camera:
@@ -104,6 +101,6 @@ def load_calibration(scenario: Any, camera: str, path: str | None) -> Any:
     try:
         return default_calibration(scenario, camera)
     except CalibrationError as exc:
-        if str(exc).startswith("no shipped calibration"):
-            raise ValueError(f"{missing} (or give --calibration FILE)") from None
+        if str(exc).startswith(NO_CALIBRATION):
+            raise ValueError(f"{exc}, or give --calibration FILE") from None
         raise  # a shipped file that is unreadable or for another camera: says which

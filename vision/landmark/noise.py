@@ -18,7 +18,6 @@ version 1 (no response either). The package ships the default scenario's in
 from __future__ import annotations
 
 import functools
-import importlib.resources
 import json
 import os
 from dataclasses import dataclass, field
@@ -26,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, EdgeSpread, ResenseCorrection
+from vision.calibration_files import ENVIRONMENT, calibration_file, searched
 from vision.jsonable import jsonable
 from vision.overhead.calibration import CalibrationError
 
@@ -120,29 +120,25 @@ def onboard_noise_path(out_dir: str | Path, scenario: str, robot: str) -> Path:
 
 
 def default_onboard_noise(scenario: Any, robot: str) -> OnboardNoise:
-    """The shipped calibration of ``robot``'s on-board camera in ``scenario`` (an object with ``name`` or the
-    name): ``assets/calibration/<scenario>/onboard_<robot>.json``; CalibrationError naming the file and the
+    """The calibration of ``robot``'s on-board camera in ``scenario`` (an object with ``name`` or the name):
+    ``<scenario>/onboard_<robot>.json`` in the user's calibration folders or else among the package's
+    (:func:`vision.calibration_files.calibration_file`); CalibrationError naming the places looked in and the
     command that makes it when missing."""
     cal = shipped_onboard_noise(scenario, robot)
     if cal is None:
+        name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
         raise CalibrationError(
-            f"no shipped on-board noise calibration {_shipped_name(scenario, robot)}; run "
-            f"`vispos calibrate onboard --robot {robot}` and load the file it writes"
+            f"no on-board noise calibration (looked for {searched(name, f'onboard_{robot}.json')}); run "
+            f"`vispos calibrate onboard --scenario FILE --robot {robot} --out DIR` and put DIR on {ENVIRONMENT}"
         )
     return cal
 
 
-def _shipped_name(scenario: Any, robot: str) -> str:
-    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
-    return f"assets/calibration/{name}/onboard_{robot}.json"
-
-
 def shipped_onboard_noise(scenario: Any, robot: str) -> OnboardNoise | None:
-    """As :func:`default_onboard_noise`, but None when the package ships no calibration for that camera; a
-    shipped file that cannot be read is still a CalibrationError (never silently replaced by no calibration)."""
+    """As :func:`default_onboard_noise`, but None when there is no calibration for that camera; a file that
+    cannot be read is still a CalibrationError (never silently replaced by no calibration)."""
     name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
-    where = _shipped_name(scenario, robot)
-    resource = importlib.resources.files("vispos.assets") / "calibration" / name / f"onboard_{robot}.json"
+    resource, where = calibration_file(name, f"onboard_{robot}.json")
     if not resource.is_file():
         return None
     if isinstance(resource, os.PathLike):

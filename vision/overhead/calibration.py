@@ -29,7 +29,6 @@ image v axis points to -y'); then eq. 7 turns them into world coordinates with t
 
 from __future__ import annotations
 
-import importlib.resources
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -43,6 +42,7 @@ from uncertainty.fast_camera import FastCalibration
 from uncertainty.overhead import rectify, untilt
 from uncertainty.overhead_errors import CalibrationErrors, FrameNoise
 from vision.atomic import write_files_atomically
+from vision.calibration_files import ENVIRONMENT, calibration_file, searched
 from vision.jsonable import jsonable
 
 FORMAT = "vispos-overhead-calibration"
@@ -427,21 +427,24 @@ def _with_tilt_rows(errors: CalibrationErrors, version: int) -> CalibrationError
     return CalibrationErrors(errors.workflow, padded, modes)
 
 
+NO_CALIBRATION = "no calibration file"
+"""How the message of a calibration that is nowhere to be found begins."""
+
+
 def default_calibration(scenario: Any, camera: str) -> OverheadCalibration:
-    """The calibration shipped with the package for ``camera`` of ``scenario`` (a scenario object with
-    a ``name`` or the name itself): ``assets/calibration/<scenario name>/<camera>.json``, found with
-    importlib.resources. CalibrationError names the file and the command that makes it when it is
-    missing, and when the file is for another scenario or camera."""
+    """The calibration of ``camera`` of ``scenario`` (a scenario object with a ``name`` or the name itself):
+    ``<scenario name>/<camera>.json`` in the user's calibration folders or else among the package's
+    (:func:`vision.calibration_files.calibration_file`). CalibrationError names the places looked in and the
+    command that makes the file when there is none, and the file when it is for another scenario or camera."""
     name = scenario if isinstance(scenario, str) else getattr(scenario, "name", None)
     if not isinstance(name, str) or not name:
         raise CalibrationError(f"default_calibration: need a scenario name, got {scenario!r}")
-    resource = importlib.resources.files("vispos.assets") / "calibration" / name / f"{camera}.json"
-    where = f"assets/calibration/{name}/{camera}.json"
+    resource, where = calibration_file(name, f"{camera}.json")
     if not resource.is_file():
         raise CalibrationError(
-            f"no shipped calibration {where} for camera {camera!r} of scenario {name!r}; run `vispos calibrate "
-            f"overhead --camera {camera}` (with --scenario FILE for a scenario of your own) and load the file it "
-            f"writes, or copy it to {where}"
+            f"{NO_CALIBRATION} for camera {camera!r} of scenario {name!r} (looked for "
+            f"{searched(name, f'{camera}.json')}); run `vispos calibrate overhead --scenario FILE --camera {camera} "
+            f"--out DIR` and put DIR on {ENVIRONMENT}"
         )
     try:
         data = json.loads(resource.read_text(encoding="utf-8"))

@@ -21,6 +21,7 @@ from sim.scenario import load_scenario
 from uncertainty.overhead_errors import WORKFLOWS
 from uncertainty.sheet_errors import ResenseCorrection
 from vision.atomic import write_files_atomically
+from vision.calibration_files import ENVIRONMENT
 from vision.landmark.noise import onboard_noise_path
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 from vispos.files import check_seed, ensure_parent
@@ -105,7 +106,13 @@ def _summary_text(
             f"({c[0]:+.3f}, {c[1]:+.3f}) px; tilt error ({t[0]:+.3f}, {t[1]:+.3f}) deg"
         )
     lines.append(f"  wrote {path}, {figures[0].name}, {figures[1].name} ({wall_s:.1f} s)")
+    lines.append(f"  {_path_hint(path.parent.parent)}")
     return "\n".join(lines)
+
+
+def _path_hint(folder: Path) -> str:
+    """How the other commands find what was written in ``folder`` (vision.calibration_files)."""
+    return f"every command finds it with {ENVIRONMENT}={folder} in the environment"
 
 
 def write_figures(calib: OverheadCalibration, run: CalibrationRun | None, fig5: Path, fig6: Path) -> None:
@@ -315,7 +322,7 @@ def onboard_command(args: argparse.Namespace) -> int:
         f"detector bias RMS {cal.meta['bias_rms_px']['inner']:.4f} / {cal.meta['bias_rms_px']['outer']:.4f} px, "
         f"after its correction {r.inner_residual_px:.4f} / {r.outer_residual_px:.4f} px; frame scatter over "
         f"re-sensed {_factors(cal.resense)}; {path} "
-        f"({time.perf_counter() - t0:.0f} s)"
+        f"({time.perf_counter() - t0:.0f} s); {_path_hint(path.parent.parent)}"
     )
     sys.stdout.flush()
     return 0

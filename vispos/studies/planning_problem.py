@@ -24,7 +24,6 @@ methods that search it. :mod:`vispos.cli.plan` (``vispos plan``) and the report'
 from __future__ import annotations
 
 import dataclasses
-import importlib.resources
 import json
 import math
 import time
@@ -61,6 +60,7 @@ from sim.scenario import Scenario
 from sim.scenario.model import Robot
 from uncertainty.onboard_camera import CameraMount
 from uncertainty.shared_bias import SharedBias
+from vision.calibration_files import calibration_file
 from vision.jsonable import read_json
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 
@@ -472,13 +472,16 @@ def load_margins(path: str | Path) -> FixMargins:
 
 
 def default_margins(scenario: Scenario) -> FixMargins | None:
-    """The fix margins shipped for the scenario (:data:`MARGINS_FILE` beside its calibrations), None if none."""
-    resource = importlib.resources.files("vispos.assets") / "calibration" / scenario.name / MARGINS_FILE
+    """The fix margins of the scenario (:data:`MARGINS_FILE` beside its calibrations: the user's calibration
+    folders, then the package's, :func:`vision.calibration_files.calibration_file`), None if none."""
+    resource, where = calibration_file(scenario.name, MARGINS_FILE)
     if not resource.is_file():
         return None
-    return FixMargins.from_dict(
-        json.loads(resource.read_text(encoding="utf-8")), f"assets/calibration/{scenario.name}/{MARGINS_FILE}"
-    )
+    try:
+        data = json.loads(resource.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{where}: cannot read the fix margins ({exc})") from None
+    return FixMargins.from_dict(data, where)
 
 
 def chance_constrained(
