@@ -136,6 +136,23 @@ def test_a_far_frame_with_edge_offsets_beyond_the_models_is_right_within_its_cov
     assert all(_d2(d, robot) < 16.27 for d in located), [round(_d2(d, robot), 1) for d in located]
 
 
+@pytest.mark.parametrize("angle_deg", [-3.0, 3.0])
+def test_a_near_frontal_frame_is_inside_its_95_percent_ellipse(
+    angle_deg: float, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A sheet 2.5 m away, 3 deg off its normal, on a wall like the lab's: every edge keeps one sub-pixel phase, and
+    this maker's lens blurs before its pixels integrate, so the edges' sampling-phase offsets are about twice the
+    calibration's (the renderer blurs after). The fix was 6.5-7.2 cm and 1.3-1.4 deg off with a 4.7 cm^2 ellipse
+    (squared Mahalanobis distance 12-15); with the bound of :mod:`vision.landmark.phase_bound` in ``cov_sys`` the
+    truth is inside the 95 % ellipse."""
+    robot = _robot_facing(_landmark(3), 2.5, angle_deg)
+    wall = 0.855 * np.array([1.0, 0.97, 0.92])
+    code, out = _detect(_sensed(_frame(robot, [(3, _landmark(3))], wall)), tmp_path, capsys)
+    located = [d for d in out["detections"] if d["pose"] is not None]
+    assert code == 0 and len(located) == 1
+    assert _d2(located[0], robot) < 7.815, round(_d2(located[0], robot), 1)
+
+
 @pytest.mark.parametrize(
     ("landmark_id", "distance_m", "angle_deg", "grey"),
     [

@@ -69,6 +69,7 @@ from vision.landmark.coding import frame_coding
 from vision.landmark.config import DEFAULT_CONFIG, LandmarkPipelineConfig
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
 from vision.landmark.offsets_seen import confused_modes, seen_edge_offset
+from vision.landmark.phase_bound import coherent_phase_excess
 from vision.landmark.resense import edge_point_noise, image_rng
 from vision.landmark.scan import NEXT, FrameEdges, FrameFit, bilinear, corners_from_lines, fit_lines, scan_sides
 from vision.landmark.sharpness import (
@@ -1190,6 +1191,13 @@ def edge_phases(fit: FrameFit) -> np.ndarray:
     ) / count
 
 
+def _coherence(inner: FrameFit, outer: FrameFit) -> np.ndarray:
+    """(8,) how well each edge of the inner and the outer frame keeps one sub-pixel phase along its length:
+    ``|z|`` of :func:`edge_phases` (0 for the outer ones where the outer frame was not found)."""
+    found = outer.corners is not None and outer.edges is not None
+    return np.abs(np.concatenate([edge_phases(inner), edge_phases(outer) if found else np.zeros(4)]))
+
+
 def _edge_sigma(fit: FrameFit, noise: EdgeNoise | None, outer: bool, config: LandmarkPipelineConfig) -> np.ndarray:
     """(4,) edge-point noise per side (pixels): from the calibrated ``noise`` at each side's gradient strength,
     centroid window and sub-pixel phase (:meth:`EdgeNoise.sigma`, :func:`edge_phases`) or, without it, the line
@@ -1354,6 +1362,8 @@ def _sheet_pose(
     s2 = fit.cost / max(fit.n_points - 3, 1)
     # the detector's own edge offsets beside the declared ones (cov_sys: uncertainty.sheet_errors.systematic_covariance)
     edge_own = None if response is None else np.hypot(response.systematic(band, outer_edge), extra_sigma)
+    if edge_own is not None:  # a camera unlike the calibration's samples edges that keep one phase worse
+        edge_own = np.hypot(edge_own, coherent_phase_excess(band, outer_edge, _coherence(inner, outer)))
     edge_sys = np.zeros(len(edges)) if edge_own is None else edge_own
     if model is not None:
         edge_sys = np.hypot(model.systematics.edge_offset_px, edge_sys)
