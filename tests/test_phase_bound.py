@@ -17,7 +17,7 @@ def test_the_excess_scales_with_how_well_the_edge_keeps_its_phase() -> None:
     assert np.isclose(full, OUTER_PX[KNOTS_PX.index(3.0)])
 
 
-def test_the_table_is_constant_beyond_its_ends_and_grows_as_the_band_narrows() -> None:
+def test_the_table_is_constant_beyond_its_ends_and_largest_at_the_narrowest_band() -> None:
     inner = coherent_phase_excess([1.0, KNOTS_PX[0], 20.0], False, 1.0)
     assert np.allclose(inner, [INNER_PX[0], INNER_PX[0], INNER_PX[-1]])
-    assert np.all(np.diff(INNER_PX) <= 0) and OUTER_PX[0] == max(OUTER_PX)
+    assert INNER_PX[0] == max(INNER_PX) and OUTER_PX[0] == max(OUTER_PX)

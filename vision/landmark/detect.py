@@ -1271,7 +1271,9 @@ def _sheet_pose(
     :data:`MAX_BLURRED_UNIT_VARIANCE` times the edges' noise, is refused too ("blurred", or "compressed" for a
     block-coded frame). With the camera's ``model``, a fit whose cost exceeds ``config.max_fit_excess`` times what
     the edges' noise and systematic offsets let it reach (:func:`fit_excess`) is "bad_geometry": a part of the
-    sheet is hidden, or it is not flat; edge offsets beyond the model's that the edges' mean residuals show
+    sheet is hidden, or it is not flat; the edges that keep one sub-pixel phase carry the sampling-phase bound of a
+    camera unlike the calibration's in their systematic offsets (:mod:`vision.landmark.phase_bound`, scaled by
+    :func:`_coherence`); edge offsets beyond the model's that the edges' mean residuals show
     (:func:`vision.landmark.offsets_seen.seen_edge_offset`) join the systematic ones, and modes whose order all
     these offsets can swap weigh alike in ``cov_frame`` (:func:`_mixture`)."""
     assert det.pose is not None and inner.corners is not None  # the caller: the paper's pose from a found frame

@@ -12,18 +12,19 @@ a camera unlike the calibration's"). An edge that crosses the pixel grid average
 ``vispos calibrate onboard`` measures the phase error on the renderer's frames (:class:`uncertainty.
 sheet_errors.EdgeResponse`), whose optical blur is applied to the image after its pixels are integrated
 (``sim.sensor``, step 4). A camera whose lens blurs the scene before its pixels integrate it -- every lens --
-samples another edge profile, and the same detector's phase error is larger there: on frames made that way by
-OpenCV alone (the maker of ``tests/test_landmark_outside.py``, the lab camera's intrinsics, blur sigma 0.5 px,
-8 x 8 supersampled; 471 frames of landmarks 3 and 17 at 1-5 m, up to 60 deg off the normal, wall 0.855 of the
-paper's white, draw seed 1001), the whole-edge offsets of edges with ``|z| > 0.8``, about the true edge and
-less the frame noise's share, had an RMS of 0.075 / 0.045 / 0.027 / 0.023 px (inner edges) and 0.053 / 0.037
-/ 0.030 / 0.030 px (outer edges) at bands 2, 2.5, 3 and 3.6 px wide, against the calibration's 0.046 / 0.023 /
-0.016 / 0.015 and 0.025 / 0.018 / 0.015 / 0.014; the same frames with the blur applied after the pixels (the
-renderer's order) gave first-harmonic phase amplitudes of 0.004-0.009 px instead of 0.029-0.036. The edges
-that cross the grid were within the calibration's figures. The excess in quadrature is tabulated here
-(:data:`KNOTS_PX`, :data:`INNER_PX`, :data:`OUTER_PX`); the detector cannot tell which chain made a frame, so
-it adds it to every edge's systematic offset, scaled by the edge's ``|z|`` (the first harmonic's share that
-survives the average along the edge).
+samples another edge profile, and the same detector's phase error is larger there. Measured on frames made that
+way by OpenCV alone (the maker of ``tests/test_landmark_outside.py``: the lab camera's intrinsics, blur sigma 0.5
+px, 8 x 8 supersampled; 471 frames of landmarks 3 and 17 at 1-5 m, up to 60 deg off the normal, a wall at 0.855
+of the paper's white, draw seed 1001): per side and class of band width, the whole-edge offsets (about the true
+edge) of the edges that keep their phase (``|z| > 0.8``) regressed on the first two harmonics of their phase;
+the harmonics' standard deviation was 0.054 / 0.039 / 0.020 / 0.016 / 0.019 px (inner edges) and 0.036 / 0.032 /
+0.026 / 0.024 / 0.024 px (outer edges) at bands 2, 2.5, 3, 3.6 and 4.4 px wide, against the calibration's phase
+terms 0.037 / 0.017 / 0.009 / 0.006 / 0.006 and 0.020 / 0.014 / 0.010 / 0.008 / 0.007. On 150 views of that maker
+near the normal (2-4 m, up to 8 deg off it) the first harmonic explained 58-80 % of the edges' offsets' variance
+(amplitudes 0.029-0.036 px); 80 of the same views with the blur applied after the pixels (the renderer's order)
+gave 0.004-0.009 px. The excess in quadrature is tabulated here (:data:`KNOTS_PX`, :data:`INNER_PX`,
+:data:`OUTER_PX`); the detector cannot tell which chain made a frame, so it adds it to every edge's systematic
+offset, scaled by the edge's ``|z|`` (the share of a phase error that survives the average along the edge).
 """
 
 from __future__ import annotations
@@ -35,12 +36,11 @@ KNOTS_PX = (2.0, 2.5, 3.0, 3.6, 4.4, 5.8, 8.3)
 """Band widths in the image (pixels, :func:`vision.landmark.detect.band_widths_px`): the medians of the
 measurement's classes (module docstring); linear in between, constant beyond the ends."""
 
-INNER_PX = (0.060, 0.041, 0.023, 0.018, 0.018, 0.0, 0.0)
+INNER_PX = (0.040, 0.035, 0.018, 0.015, 0.018, 0.0, 0.004)
 """Standard deviation (pixels) of an inner edge's whole offset beyond the calibration's, for ``|z|`` = 1."""
 
-OUTER_PX = (0.049, 0.034, 0.026, 0.027, 0.027, 0.023, 0.032)
-"""Standard deviation (pixels) of an outer edge's whole offset beyond the calibration's, for ``|z|`` = 1 (the
-outer edge also feels the quiet zone and the wall, which the optics-first chain images differently too)."""
+OUTER_PX = (0.030, 0.029, 0.024, 0.023, 0.023, 0.015, 0.015)
+"""Standard deviation (pixels) of an outer edge's whole offset beyond the calibration's, for ``|z|`` = 1."""
 
 
 def coherent_phase_excess(band_px: ArrayLike, outer: ArrayLike, coherence: ArrayLike) -> NDArray[np.float64]:
