@@ -12,6 +12,7 @@ import pytest
 
 import vision.landmark.noise as noise_module
 from uncertainty.sheet_errors import EdgeNoise, EdgeResponse, ResenseCorrection
+from vision.calibration_files import ENVIRONMENT
 from vision.landmark.noise import OnboardNoise
 from vision.overhead.calibration import CalibrationError
 from vispos import cli
@@ -142,13 +143,13 @@ def test_calibration_file_round_trip_and_errors(tmp_path: Path):
 def test_an_unreadable_shipped_calibration_is_an_error_not_no_calibration(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ):
-    """A scenario the package ships no on-board calibration for has none (None: the estimator then takes each
-    image's residuals); a shipped file that cannot be read (corrupt, or written by a newer version) is a
+    """A scenario with no on-board calibration file has none (None: the estimator then takes each
+    image's residuals); a file that cannot be read (corrupt, or written by a newer version) is a
     CalibrationError naming it, never the same silent None (a campaign ran two installations that way)."""
     folder = tmp_path / "calibration" / "lab"
     folder.mkdir(parents=True)
     (folder / "onboard_labmate.json").write_text('{"format": "vispos-onboard-noise", "version": 99}')
-    monkeypatch.setattr(noise_module.importlib.resources, "files", lambda package: tmp_path)
+    monkeypatch.setenv(ENVIRONMENT, str(tmp_path / "calibration"))  # the file found before the package's
     assert noise_module.shipped_onboard_noise("lab", "labmate_b") is None
     with pytest.raises(CalibrationError, match=r"onboard_labmate\.json.*version 99"):
         noise_module.shipped_onboard_noise("lab", "labmate")
@@ -172,7 +173,7 @@ def test_the_shipped_calibration_is_read_once_per_version_of_its_file(tmp_path: 
     path = folder / "onboard_labmate.json"
     record = {**shipped.to_dict(), "meta": {}}
     path.write_text(json.dumps(record))
-    monkeypatch.setattr(noise_module.importlib.resources, "files", lambda package: tmp_path)
+    monkeypatch.setenv(ENVIRONMENT, str(tmp_path / "calibration"))  # the file found before the package's
     first = noise_module.shipped_onboard_noise("lab", "labmate")
     assert first is not None and first.edge_noise == shipped.edge_noise and first is not shipped
     assert noise_module.shipped_onboard_noise("lab", "labmate") is first

@@ -450,8 +450,8 @@ def test_save_load_round_trip_and_errors(east, tmp_path):
         OverheadCalibration.load(tmp_path / "missing.json")
     with pytest.raises(
         CalibrationError,
-        match=r"assets/calibration/nowhere/cam_x\.json.*vispos calibrate overhead "
-        r"--camera cam_x",
+        match=r"assets/calibration/nowhere/cam_x\.json.*vispos calibrate overhead --scenario FILE "
+        r"--camera cam_x --out DIR` and put DIR on VISPOS_CALIBRATION_PATH",
     ):
         default_calibration("nowhere", "cam_x")
 
