@@ -44,7 +44,7 @@ from uncertainty.sheet_errors import FixPrediction as LandmarkPrediction
 from uncertainty.sheet_errors import predict_fix as landmark_fix
 from vision.landmark.detect import sheet_camera, sheet_edges
 from vision.landmark.layout import DEFAULT_LAYOUT, LandmarkLayout
-from vision.landmark.noise import OnboardNoise, default_onboard_noise, shipped_onboard_noise
+from vision.landmark.noise import OnboardNoise, default_onboard_noise, find_onboard_noise
 from vision.overhead.calibration import CalibrationError, OverheadCalibration, default_calibration
 from vision.pinhole import PinholeIntrinsics
 
@@ -76,7 +76,7 @@ class OverheadFixModel:
     def of(
         cls, scenario: Scenario, camera: str, calib: OverheadCalibration | None = None, robot: str | None = None
     ) -> OverheadFixModel:
-        """The model of ``camera`` in ``scenario`` with ``calib`` (default: the shipped calibration) for
+        """The model of ``camera`` in ``scenario`` with ``calib`` (default: the scenario's calibration file) for
         ``robot`` (default: the scenario's first). CalibrationError when the calibration has no per-frame noise
         (a calibration made before the two-level model: recalibrate with ``vispos calibrate overhead``)."""
         c = default_calibration(scenario, camera) if calib is None else calib
@@ -141,7 +141,7 @@ class LandmarkFixModel:
     ) -> LandmarkFixModel:
         """The model of ``landmark`` (an id of the scenario's wall landmarks, or a :class:`Landmark`, e.g. one a
         robot carries) seen by ``robot``'s on-board camera, with the per-frame edge ``noise`` and the edge
-        detector's ``response`` (defaults: the shipped calibration of that camera; CalibrationError names the
+        detector's ``response`` (defaults: the calibration file of that camera; CalibrationError names the
         file when there is none and no ``noise`` is given)."""
         lm = scenario.landmark(landmark) if isinstance(landmark, int) else landmark
         spec = scenario.robot(robot)
@@ -189,37 +189,38 @@ class LandmarkFixModel:
         )
 
 
-def _shipped(scenario: Scenario, robot: str | None) -> OnboardNoise | None:
-    return shipped_onboard_noise(scenario, scenario.robot(robot).name)
+def _calibration(scenario: Scenario, robot: str | None) -> OnboardNoise | None:
+    return find_onboard_noise(scenario, scenario.robot(robot).name)
 
 
 def onboard_noise(scenario: Scenario, robot: str | None = None) -> EdgeNoise | None:
-    """The per-frame edge noise of ``robot``'s on-board camera: the shipped calibration of the scenario
-    (``assets/calibration/<scenario>/onboard_<robot>.json``) when there is one, else None (the sheet estimator
-    then estimates each image's edge noise from its line-fit residuals); CalibrationError when the shipped
-    file cannot be read."""
-    cal = _shipped(scenario, robot)
+    """The per-frame edge noise of ``robot``'s on-board camera: the scenario's calibration file
+    (``<scenario>/onboard_<robot>.json`` in the user's calibration folders or the package's,
+    :func:`vision.landmark.noise.find_onboard_noise`) when there is one, else None (the sheet estimator then
+    estimates each image's edge noise from its line-fit residuals); CalibrationError when the file cannot be
+    read."""
+    cal = _calibration(scenario, robot)
     return None if cal is None else cal.edge_noise
 
 
 def onboard_response(scenario: Scenario, robot: str | None = None) -> EdgeResponse | None:
-    """The edge detector's response of ``robot``'s on-board camera from the shipped calibration (as
+    """The edge detector's response of ``robot``'s on-board camera from the scenario's calibration file (as
     :func:`onboard_noise`), or None when there is none or it has no response table."""
-    cal = _shipped(scenario, robot)
+    cal = _calibration(scenario, robot)
     return None if cal is None else cal.response
 
 
 def onboard_resense(scenario: Scenario, robot: str | None = None) -> ResenseCorrection | None:
-    """The correction of re-sensed edge noise of ``robot``'s on-board camera from the shipped calibration (as
+    """The correction of re-sensed edge noise of ``robot``'s on-board camera from the scenario's calibration file (as
     :func:`onboard_noise`), or None when there is none or it has no correction."""
-    cal = _shipped(scenario, robot)
+    cal = _calibration(scenario, robot)
     return None if cal is None else cal.resense
 
 
 def onboard_spread(scenario: Scenario, robot: str | None = None) -> EdgeSpread | None:
-    """The edge spread of ``robot``'s on-board calibration frames from the shipped calibration (as
+    """The edge spread of ``robot``'s on-board calibration frames from the scenario's calibration file (as
     :func:`onboard_noise`), or None when there is none or it did not measure it."""
-    cal = _shipped(scenario, robot)
+    cal = _calibration(scenario, robot)
     return None if cal is None else cal.spread
 
 

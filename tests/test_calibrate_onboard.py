@@ -150,9 +150,9 @@ def test_an_unreadable_shipped_calibration_is_an_error_not_no_calibration(
     folder.mkdir(parents=True)
     (folder / "onboard_labmate.json").write_text('{"format": "vispos-onboard-noise", "version": 99}')
     monkeypatch.setenv(ENVIRONMENT, str(tmp_path / "calibration"))  # the file found before the package's
-    assert noise_module.shipped_onboard_noise("lab", "labmate_b") is None
+    assert noise_module.find_onboard_noise("lab", "labmate_b") is None
     with pytest.raises(CalibrationError, match=r"onboard_labmate\.json.*version 99"):
-        noise_module.shipped_onboard_noise("lab", "labmate")
+        noise_module.find_onboard_noise("lab", "labmate")
 
 
 def test_cli_rejects_too_few_poses(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
@@ -165,25 +165,25 @@ def test_cli_rejects_too_few_poses(tmp_path: Path, capsys: pytest.CaptureFixture
 def test_the_shipped_calibration_is_read_once_per_version_of_its_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     """The planner asks for the shipped on-board calibration with every landmark's fix model: the file is parsed
     once and the same object served while it is unchanged; a file rewritten (or replaced) is read again."""
-    shipped = noise_module.shipped_onboard_noise("lab", "labmate")
+    shipped = noise_module.find_onboard_noise("lab", "labmate")
     assert shipped is not None
-    assert noise_module.shipped_onboard_noise("lab", "labmate") is shipped, "the shipped file is parsed once"
+    assert noise_module.find_onboard_noise("lab", "labmate") is shipped, "the shipped file is parsed once"
     folder = tmp_path / "calibration" / "lab"
     folder.mkdir(parents=True)
     path = folder / "onboard_labmate.json"
     record = {**shipped.to_dict(), "meta": {}}
     path.write_text(json.dumps(record))
     monkeypatch.setenv(ENVIRONMENT, str(tmp_path / "calibration"))  # the file found before the package's
-    first = noise_module.shipped_onboard_noise("lab", "labmate")
+    first = noise_module.find_onboard_noise("lab", "labmate")
     assert first is not None and first.edge_noise == shipped.edge_noise and first is not shipped
-    assert noise_module.shipped_onboard_noise("lab", "labmate") is first
+    assert noise_module.find_onboard_noise("lab", "labmate") is first
     path.write_text(json.dumps({**record, "robot": "labmate_renamed"}))  # another size: another version
-    again = noise_module.shipped_onboard_noise("lab", "labmate")
+    again = noise_module.find_onboard_noise("lab", "labmate")
     assert again is not None and again.robot == "labmate_renamed"
     tmp = folder / "new.json"
     tmp.write_text(json.dumps({**record, "robot": "labmate_v3!"}))  # same size, replaced: another inode
     tmp.replace(path)
-    assert noise_module.shipped_onboard_noise("lab", "labmate").robot == "labmate_v3!"  # type: ignore[union-attr]
+    assert noise_module.find_onboard_noise("lab", "labmate").robot == "labmate_v3!"  # type: ignore[union-attr]
 
 
 @pytest.mark.slow

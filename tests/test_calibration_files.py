@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from vision.calibration_files import ENVIRONMENT, calibration_file
-from vision.landmark.noise import default_onboard_noise, shipped_onboard_noise
+from vision.landmark.noise import default_onboard_noise, find_onboard_noise
 from vision.overhead.calibration import NO_CALIBRATION, CalibrationError, OverheadCalibration, default_calibration
 from vispos import cli
 
@@ -48,7 +48,7 @@ def test_without_the_path_the_message_names_the_places_and_the_variable(
     )
     with pytest.raises(CalibrationError, match=ENVIRONMENT):
         default_onboard_noise("office", "labmate")
-    assert shipped_onboard_noise("office", "labmate") is None
+    assert find_onboard_noise("office", "labmate") is None
 
 
 def test_a_folder_on_the_path_shadows_the_packages_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -25,7 +25,7 @@ from uncertainty.sheet_errors import EdgeSpread, WallContrastRange
 from vision.block_coding import BLOCKY
 from vision.landmark.config import DEFAULT_CONFIG
 from vision.landmark.layout import DEFAULT_LAYOUT
-from vision.landmark.noise import OnboardNoise, shipped_onboard_noise
+from vision.landmark.noise import OnboardNoise, find_onboard_noise
 from vision.landmark.sharpness import detector_offsets
 from vision.overhead.calibration import CalibrationError
 from vispos.studies.calibrate_onboard import CONTRAST_WIDTH_CLASSES, fit_spread
@@ -33,7 +33,7 @@ from vispos.studies.landmark_eval import onboard_detector
 
 ROBOT = "labmate"
 SCENARIO = load_scenario(None)
-CALIBRATION = shipped_onboard_noise(SCENARIO, ROBOT)
+CALIBRATION = find_onboard_noise(SCENARIO, ROBOT)
 CONFIDENT_WRONG_D2 = 50.0
 """A fix whose squared Mahalanobis distance to the truth exceeds this is a confident wrong answer."""
 

@@ -35,8 +35,8 @@ __all__ = [
     "VERSION",
     "OnboardNoise",
     "default_onboard_noise",
+    "find_onboard_noise",
     "onboard_noise_path",
-    "shipped_onboard_noise",
 ]
 
 FORMAT = "vispos-onboard-noise"
@@ -124,7 +124,7 @@ def default_onboard_noise(scenario: Any, robot: str) -> OnboardNoise:
     ``<scenario>/onboard_<robot>.json`` in the user's calibration folders or else among the package's
     (:func:`vision.calibration_files.calibration_file`); CalibrationError naming the places looked in and the
     command that makes it when missing."""
-    cal = shipped_onboard_noise(scenario, robot)
+    cal = find_onboard_noise(scenario, robot)
     if cal is None:
         name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
         raise CalibrationError(
@@ -134,7 +134,7 @@ def default_onboard_noise(scenario: Any, robot: str) -> OnboardNoise:
     return cal
 
 
-def shipped_onboard_noise(scenario: Any, robot: str) -> OnboardNoise | None:
+def find_onboard_noise(scenario: Any, robot: str) -> OnboardNoise | None:
     """As :func:`default_onboard_noise`, but None when there is no calibration for that camera; a file that
     cannot be read is still a CalibrationError (never silently replaced by no calibration)."""
     name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
@@ -143,20 +143,20 @@ def shipped_onboard_noise(scenario: Any, robot: str) -> OnboardNoise | None:
         return None
     if isinstance(resource, os.PathLike):
         st = os.stat(resource)
-        return _read_shipped(resource, where, (st.st_ino, st.st_mtime_ns, st.st_size))
-    return _parse_shipped(resource, where)
+        return _read_found(resource, where, (st.st_ino, st.st_mtime_ns, st.st_size))
+    return _parse_found(resource, where)
 
 
 @functools.lru_cache(maxsize=16)
-def _read_shipped(resource: os.PathLike[str], where: str, stamp: tuple[int, int, int]) -> OnboardNoise:
-    """A shipped calibration file read once per version of it: ``stamp`` (inode, mtime, size) is part of the key,
+def _read_found(resource: os.PathLike[str], where: str, stamp: tuple[int, int, int]) -> OnboardNoise:
+    """A calibration file read once per version of it: ``stamp`` (inode, mtime, size) is part of the key,
     so a file replaced or rewritten is read again. The planner asks for it with every landmark's fix model (the
     design's mission objective thousands of times); the object is shared: read-only."""
-    return _parse_shipped(resource, where)
+    return _parse_found(resource, where)
 
 
-def _parse_shipped(resource: Any, where: str) -> OnboardNoise:
-    """The calibration in the shipped file ``resource`` (a Traversable), CalibrationError naming ``where``."""
+def _parse_found(resource: Any, where: str) -> OnboardNoise:
+    """The calibration in the file ``resource`` (a Path or a Traversable), CalibrationError naming ``where``."""
     try:
         data = json.loads(resource.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
