@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from sim.scenario import load_scenario
+from uncertainty.overhead import led_world
 from vision.overhead.calibration import OverheadCalibration, default_calibration
 from vispos import cli
 
@@ -40,14 +41,6 @@ def _pose_off_axis(calib: OverheadCalibration, off_axis_deg: float, azimuth_deg:
     return np.array([calib.position[0] + reach * math.cos(a), calib.position[1] + reach * math.sin(a), heading])
 
 
-def _led_world(pose: np.ndarray) -> np.ndarray:
-    leds = np.asarray(ROBOT.leds.positions(), dtype=float)
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return np.column_stack(
-        [pose[0] + c * leds[:, 0] - s * leds[:, 1], pose[1] + s * leds[:, 0] + c * leds[:, 1], leds[:, 2]]
-    )
-
-
 def _pair(calib: OverheadCalibration, pose: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """The LEDs-on and LEDs-off frames (uint8 grey) of the robot at ``pose``, made as the module docstring says."""
     rng = np.random.default_rng(seed)
@@ -57,7 +50,7 @@ def _pair(calib: OverheadCalibration, pose: np.ndarray, seed: int) -> tuple[np.n
     s = SUPERSAMPLE
     fine = np.zeros((height * s, width * s), np.float32)
     ring = np.linspace(0.0, 2.0 * math.pi, 32, endpoint=False)
-    for centre in _led_world(pose):
+    for centre in led_world(pose[None], np.asarray(ROBOT.leds.positions(), dtype=float))[0]:
         sight = centre - np.asarray(calib.position, dtype=float)
         sight /= np.linalg.norm(sight)
         e1 = np.cross(sight, [0.0, 0.0, 1.0])

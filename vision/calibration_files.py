@@ -20,22 +20,25 @@ ENVIRONMENT = "VISPOS_CALIBRATION_PATH"
 """The environment variable that lists the user's calibration folders."""
 
 
+def _folders() -> list[Path]:
+    """The user's calibration folders, in the order of :data:`ENVIRONMENT`."""
+    return [Path(f).expanduser() for f in os.environ.get(ENVIRONMENT, "").split(os.pathsep) if f]
+
+
 def calibration_file(scenario: str, filename: str) -> tuple[Traversable, str]:
     """The file ``filename`` of ``scenario``'s calibrations: the first ``<folder>/<scenario>/<filename>`` that is a
     file among the folders of :data:`ENVIRONMENT`, else the package's ``assets/calibration/<scenario>/<filename>``
     (which may not exist: ``is_file()`` tells). Returns the file and the name to show in messages (the path, or
     ``assets/calibration/...`` for the package's)."""
-    for folder in os.environ.get(ENVIRONMENT, "").split(os.pathsep):
-        if folder:
-            path = Path(folder).expanduser() / scenario / filename
-            if path.is_file():
-                return path, str(path)
+    for folder in _folders():
+        path = folder / scenario / filename
+        if path.is_file():
+            return path, str(path)
     shipped = importlib.resources.files("vispos.assets") / "calibration" / scenario / filename
     return shipped, f"assets/calibration/{scenario}/{filename}"
 
 
 def searched(scenario: str, filename: str) -> str:
     """Where :func:`calibration_file` looked, for a message that none was found."""
-    folders = [f for f in os.environ.get(ENVIRONMENT, "").split(os.pathsep) if f]
-    places = [str(Path(f).expanduser() / scenario / filename) for f in folders]
+    places = [str(folder / scenario / filename) for folder in _folders()]
     return ", ".join([*places, f"assets/calibration/{scenario}/{filename}"])

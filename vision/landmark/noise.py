@@ -126,19 +126,22 @@ def default_onboard_noise(scenario: Any, robot: str) -> OnboardNoise:
     command that makes it when missing."""
     cal = find_onboard_noise(scenario, robot)
     if cal is None:
-        name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
         raise CalibrationError(
-            f"no on-board noise calibration (looked for {searched(name, f'onboard_{robot}.json')}); run "
+            f"no on-board noise calibration (looked for {searched(_name(scenario), f'onboard_{robot}.json')}); run "
             f"`vispos calibrate onboard --scenario FILE --robot {robot} --out DIR` and put DIR on {ENVIRONMENT}"
         )
     return cal
 
 
+def _name(scenario: Any) -> str:
+    """The name of ``scenario`` (an object with ``name``, or the name itself)."""
+    return scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
+
+
 def find_onboard_noise(scenario: Any, robot: str) -> OnboardNoise | None:
     """As :func:`default_onboard_noise`, but None when there is no calibration for that camera; a file that
     cannot be read is still a CalibrationError (never silently replaced by no calibration)."""
-    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "")
-    resource, where = calibration_file(name, f"onboard_{robot}.json")
+    resource, where = calibration_file(_name(scenario), f"onboard_{robot}.json")
     if not resource.is_file():
         return None
     if isinstance(resource, os.PathLike):
